@@ -1,0 +1,177 @@
+"""Frames of the Scout wire protocol and an incremental frame finder (§2).
+
+Owns: building a frame from a type and payload, validating one, and finding frames in a byte
+stream fed in arbitrary chunks. Must never: open a port, sleep, read a clock, start a thread
+or log. Errors are returned as values from the finder (so a stream keeps flowing) and raised
+by the one-shot helpers.
+
+Frame layout: START 0x01, LENGTH u16 LE (= TYPE + PAYLOAD + CHECKSUM), TYPE, PAYLOAD,
+CHECKSUM (8-bit sum of every byte before it, START included), END 0x5C.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from firmware_proto.errors import (
+    BadEndError,
+    BadLengthError,
+    BadStartError,
+    ChecksumError,
+    EncodeError,
+    FrameError,
+)
+
+START = 0x01
+END = 0x5C
+#: LENGTH counts TYPE and CHECKSUM at least.
+MIN_LENGTH = 2
+#: The largest LENGTH the field can carry.
+MAX_WIRE_LENGTH = 0xFFFF
+#: Default bound for the finder: the Nomadic client's reply buffer is 4096 bytes, and every
+#: frame a Scout sends or a Scout client needs is far smaller.
+DEFAULT_MAX_LENGTH = 4092
+_START_BYTES = bytes((START,))
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """A frame that passed every framing check. ``raw`` is the whole frame as received."""
+
+    type: int
+    payload: bytes
+    raw: bytes = field(repr=False, compare=False, default=b"")
+
+
+def checksum(data: bytes) -> int:
+    """8-bit sum of ``data`` (the bytes before the checksum, START included)."""
+    return sum(data) & 0xFF
+
+
+def encode_frame(frame_type: int, payload: bytes = b"") -> bytes:
+    """Build the full frame bytes. Raises ``EncodeError`` for a bad type or oversized payload."""
+    if not 0 <= frame_type <= 0xFF:
+        raise EncodeError(f"frame type {frame_type} does not fit a byte")
+    length = len(payload) + 2
+    if length > MAX_WIRE_LENGTH:
+        raise EncodeError(f"payload of {len(payload)} bytes does not fit the 16-bit LENGTH field")
+    head = bytes((START, length & 0xFF, length >> 8, frame_type)) + bytes(payload)
+    return head + bytes((checksum(head), END))
+
+
+def decode_frame(data: bytes, max_length: int = MAX_WIRE_LENGTH) -> Frame:
+    """Validate exactly one whole frame. Raises a ``FrameError`` subclass saying what failed."""
+    data = bytes(data)
+    if len(data) < 4 + MIN_LENGTH or data[0] != START:
+        if data[:1] != _START_BYTES:
+            raise BadStartError(f"frame starts with {data[:1].hex() or 'nothing'}, not 01", data)
+        raise BadLengthError(f"frame of {len(data)} bytes is shorter than the minimum", data)
+    length = data[1] | (data[2] << 8)
+    if not MIN_LENGTH <= length <= max_length:
+        raise BadLengthError(f"LENGTH {length} outside {MIN_LENGTH}..{max_length}", data)
+    if len(data) != length + 4:
+        raise BadLengthError(f"LENGTH {length} says {length + 4} bytes, got {len(data)}", data)
+    if checksum(data[:-2]) != data[-2]:
+        raise ChecksumError(f"checksum {data[-2]:02x} != {checksum(data[:-2]):02x}", data)
+    if data[-1] != END:
+        raise BadEndError(f"end byte {data[-1]:02x}, not 5c", data)
+    return Frame(data[3], data[4:-2], data)
+
+
+@dataclass
+class FinderCounters:
+    frames: int = 0
+    bad_checksums: int = 0
+    bad_end_bytes: int = 0
+    bad_lengths: int = 0
+    resyncs: int = 0
+    garbage_bytes: int = 0
+
+
+class FrameFinder:
+    """Find frames in a byte stream fed in arbitrary chunks.
+
+    ``feed(chunk)`` returns, in stream order, every ``Frame`` completed by the chunk and a
+    ``FrameError`` for each failed candidate. After a failed candidate the finder rescans from
+    the byte after its start byte, never skipping the whole claimed length, so an intact frame
+    hidden behind a false start is still found. The internal buffer never holds more than one
+    maximal frame (``max_length + 4`` bytes).
+    """
+
+    def __init__(self, max_length: int = DEFAULT_MAX_LENGTH) -> None:
+        if not MIN_LENGTH <= max_length <= MAX_WIRE_LENGTH:
+            raise ValueError(f"max_length must be within {MIN_LENGTH}..{MAX_WIRE_LENGTH}")
+        self.max_length = max_length
+        self.max_frame_size = max_length + 4
+        self.counters = FinderCounters()
+        self._buf = bytearray()
+
+    @property
+    def pending(self) -> int:
+        """Bytes held while waiting for the rest of a candidate frame."""
+        return len(self._buf)
+
+    def reset(self) -> int:
+        """Forget any partial candidate (e.g. after a reply timeout); returns bytes dropped."""
+        dropped = len(self._buf)
+        self._buf.clear()
+        return dropped
+
+    def feed(self, chunk: bytes) -> list[Frame | FrameError]:
+        out: list[Frame | FrameError] = []
+        view = memoryview(chunk)
+        pos = 0
+        while pos < len(view):
+            room = self.max_frame_size - len(self._buf)
+            self._buf += view[pos : pos + room]
+            pos += room
+            self._scan(out)
+        return out
+
+    def _scan(self, out: list[Frame | FrameError]) -> None:
+        buf = self._buf
+        counters = self.counters
+        max_length = self.max_length
+        i = 0
+        n = len(buf)
+        while True:
+            if i >= n:
+                break
+            if buf[i] != START:
+                j = buf.find(_START_BYTES, i)
+                if j < 0:
+                    counters.garbage_bytes += n - i
+                    i = n
+                    break
+                counters.garbage_bytes += j - i
+                i = j
+            if n - i < 3:
+                break
+            length = buf[i + 1] | (buf[i + 2] << 8)
+            if length < MIN_LENGTH or length > max_length:
+                counters.bad_lengths += 1
+                counters.resyncs += 1
+                out.append(BadLengthError(f"LENGTH {length} outside {MIN_LENGTH}..{max_length}", bytes(buf[i : i + 3])))
+                i += 1
+                continue
+            end = i + length + 4
+            if end > n:
+                break
+            raw = bytes(buf[i:end])
+            if sum(raw[:-2]) & 0xFF != raw[-2]:
+                counters.bad_checksums += 1
+                counters.resyncs += 1
+                out.append(ChecksumError("checksum mismatch", raw))
+                i += 1
+                continue
+            if raw[-1] != END:
+                counters.bad_end_bytes += 1
+                counters.resyncs += 1
+                out.append(BadEndError(f"end byte {raw[-1]:02x}, not 5c", raw))
+                i += 1
+                continue
+            counters.frames += 1
+            out.append(Frame(raw[3], raw[4:-2], raw))
+            i = end
+        if i:
+            del buf[:i]
