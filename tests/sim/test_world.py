@@ -1,0 +1,210 @@
+"""World maps: loading, validation, and the cone geometry every sonar reading rests on."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from sim_backend.world import Pose, World, WorldFileError, available_worlds
+
+SHIPPED = {"straight-wall", "hallway", "room", "wall-ends", "hallway-narrowing"}
+HALF_12_5 = math.radians(12.5)
+
+
+def world_of(walls) -> World:
+    return World("test", np.array(walls, dtype=float), Pose(0.0, 0.0, 0.0))
+
+
+# ----------------------------------------------------------------------------- cone geometry
+
+
+def test_cone_range_to_a_perpendicular_wall_is_the_perpendicular_distance():
+    world = world_of([[2.0, -1.0, 2.0, 1.0]])
+    assert world.nearest_echo_m(0.0, 0.0, 0.0, HALF_12_5, 10.0) == pytest.approx(2.0)
+
+
+def test_wall_just_outside_the_cone_gives_no_echo():
+    # The near end of the wall lies at atan(0.25) = 14.04 deg, beyond the 12.5 deg half-angle.
+    world = world_of([[2.0, 0.5, 2.0, 1.0]])
+    assert world.nearest_echo_m(0.0, 0.0, 0.0, HALF_12_5, 10.0) == math.inf
+    # A 15 deg half-angle catches its near end.
+    assert world.nearest_echo_m(0.0, 0.0, 0.0, math.radians(15), 10.0) == pytest.approx(math.hypot(2.0, 0.5))
+
+
+def test_nearest_point_is_a_segment_endpoint_when_the_perpendicular_foot_misses_the_segment():
+    world = world_of([[2.0, 0.1, 5.0, 0.1]])
+    assert world.nearest_echo_m(0.0, 0.0, 0.0, HALF_12_5, 10.0) == pytest.approx(math.hypot(2.0, 0.1))
+
+
+def test_oblique_cone_hits_the_wall_at_its_edge_nearest_the_normal():
+    world = world_of([[2.0, -3.0, 2.0, 3.0]])
+    distance = world.nearest_echo_m(0.0, 0.0, math.radians(30), math.radians(10), 10.0)
+    assert distance == pytest.approx(2.0 / math.cos(math.radians(20)))
+
+
+def test_wall_behind_or_beyond_range_gives_no_echo():
+    world = world_of([[-2.0, -1.0, -2.0, 1.0]])
+    assert world.nearest_echo_m(0.0, 0.0, 0.0, HALF_12_5, 10.0) == math.inf
+    ahead = world_of([[2.0, -1.0, 2.0, 1.0]])
+    assert ahead.nearest_echo_m(0.0, 0.0, 0.0, HALF_12_5, 1.5) == math.inf
+
+
+def test_nearest_of_several_walls_wins_and_an_empty_world_echoes_nothing():
+    world = world_of([[3.0, -1.0, 3.0, 1.0], [1.5, -1.0, 1.5, 1.0], [0.5, 2.0, 0.5, 3.0]])
+    assert world.nearest_echo_m(0.0, 0.0, 0.0, HALF_12_5, 10.0) == pytest.approx(1.5)
+    assert World("empty", np.zeros((0, 4)), Pose(0, 0, 0)).nearest_echo_m(0, 0, 0, HALF_12_5, 10) == math.inf
+
+
+def test_half_angle_outside_its_range_is_refused():
+    world = world_of([[2.0, -1.0, 2.0, 1.0]])
+    with pytest.raises(ValueError, match="half_angle_rad"):
+        world.nearest_echo_m(0.0, 0.0, 0.0, math.radians(95), 10.0)
+
+
+coordinate = st.floats(-5.0, 5.0, allow_nan=False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    segment=st.tuples(coordinate, coordinate, coordinate, coordinate).filter(
+        lambda s: math.hypot(s[2] - s[0], s[3] - s[1]) > 0.05
+    ),
+    bearing=st.floats(-math.pi, math.pi),
+    half_angle=st.floats(0.05, 1.4),
+)
+def test_cone_range_matches_dense_sampling_of_the_wall(segment, bearing, half_angle):
+    world = world_of([list(segment)])
+    exact = world.nearest_echo_m(0.0, 0.0, bearing, half_angle, 100.0)
+    t = np.linspace(0.0, 1.0, 20001)
+    xs = segment[0] + t * (segment[2] - segment[0])
+    ys = segment[1] + t * (segment[3] - segment[1])
+    off_axis = np.abs((np.arctan2(ys, xs) - bearing + math.pi) % (2 * math.pi) - math.pi)
+    sampled = np.hypot(xs, ys)[off_axis <= half_angle]
+    if sampled.size == 0:
+        # Sampling can miss a sliver of the cone, never the other way round.
+        assert exact == math.inf or exact >= 0.0
+    else:
+        assert exact <= sampled.min() + 1e-9
+        assert exact == pytest.approx(sampled.min(), abs=2e-3)
+
+
+# ----------------------------------------------------------------------------- loading
+
+
+def test_every_shipped_world_loads():
+    assert SHIPPED <= set(available_worlds())
+    for name in SHIPPED:
+        world = World.load(name)
+        assert world.name == name
+        assert world.walls.ndim == 2 and world.walls.shape[1] == 4 and world.walls.shape[0] >= 1
+
+
+def test_unknown_world_name_lists_the_shipped_worlds():
+    with pytest.raises(ValueError) as error:
+        World.load("no-such-world")
+    for name in SHIPPED:
+        assert name in str(error.value)
+
+
+def test_a_file_path_loads_like_a_shipped_name(tmp_path):
+    path = tmp_path / "tiny.json"
+    path.write_text(
+        json.dumps(
+            {
+                "name": "tiny",
+                "description": "",
+                "walls": [[0, 0, 1, 0]],
+                "start": {"x": 0.5, "y": -0.5, "heading_deg": 90},
+                "tasks": {},
+            }
+        )
+    )
+    world = World.load(path)
+    assert world.start == pytest.approx(Pose(0.5, -0.5, math.pi / 2))
+    assert world.walls.tolist() == [[0.0, 0.0, 1.0, 0.0]]
+
+
+def write_map(tmp_path, **document):
+    path = tmp_path / "broken.json"
+    path.write_text(json.dumps(document))
+    return path
+
+
+GOOD_START = {"x": 0, "y": 0, "heading_deg": 0}
+
+
+def test_missing_key_names_file_and_key(tmp_path):
+    path = write_map(tmp_path, name="x", walls=[[0, 0, 1, 0]])
+    with pytest.raises(WorldFileError, match=r"broken\.json.*'start'"):
+        World.load(path)
+    path = write_map(tmp_path, name="x", walls=[[0, 0, 1, 0]], start={"x": 0, "y": 0})
+    with pytest.raises(WorldFileError, match=r"broken\.json.*start\.heading_deg"):
+        World.load(path)
+    path = write_map(tmp_path, name="x", walls=[], start=GOOD_START, tasks={"midline": {"start": GOOD_START}})
+    with pytest.raises(WorldFileError, match=r"broken\.json.*tasks\.midline\.ideal_path"):
+        World.load(path)
+
+
+def test_degenerate_or_malformed_walls_are_refused(tmp_path):
+    path = write_map(tmp_path, name="x", walls=[[0, 0, 1, 0], [2, 2, 2, 2]], start=GOOD_START)
+    with pytest.raises(WorldFileError, match=r"broken\.json.*walls\[1\].*zero length"):
+        World.load(path)
+    path = write_map(tmp_path, name="x", walls=[[0, 0, 1]], start=GOOD_START)
+    with pytest.raises(WorldFileError, match=r"walls\[0\]"):
+        World.load(path)
+
+
+def test_invalid_json_names_the_file(tmp_path):
+    path = tmp_path / "garbage.json"
+    path.write_text("{not json")
+    with pytest.raises(WorldFileError, match="garbage.json"):
+        World.load(path)
+
+
+# ----------------------------------------------------------------------------- tasks
+
+
+def test_straight_wall_task_starts_on_its_path_with_the_wall_on_the_left():
+    world = World.load("straight-wall")
+    start = world.task_start("wall-follow-left")
+    assert world.distance_to_ideal_path("wall-follow-left", start.x, start.y) == pytest.approx(0.0)
+    # Looking left (heading + 90 deg) from the start, the wall is at the following distance.
+    left = world.nearest_echo_m(start.x, start.y, start.heading + math.pi / 2, math.radians(5), 10.0)
+    assert left == pytest.approx(0.6)
+    assert world.distance_to_ideal_path("wall-follow-left", 3.0, 0.0) == pytest.approx(0.6)
+
+
+def test_unknown_task_lists_the_worlds_tasks():
+    with pytest.raises(ValueError, match="wall-follow-left"):
+        World.load("straight-wall").task_start("midline")
+
+
+def test_hallway_width_varies_and_its_midline_is_centred():
+    world = World.load("hallway")
+    widths = []
+    path = world.task("midline").ideal_path
+    for x in np.linspace(0.5, 11.5, 23):
+        left_wall_y = -0.2 + world.nearest_echo_m(x, -0.2, math.pi / 2, 1e-3, 10.0)
+        right_wall_y = -0.2 - world.nearest_echo_m(x, -0.2, -math.pi / 2, 1e-3, 10.0)
+        widths.append(left_wall_y - right_wall_y)
+        centre_y = np.interp(x, path[:, 0], path[:, 1])
+        assert centre_y == pytest.approx((left_wall_y + right_wall_y) / 2, abs=0.01)
+    assert min(widths) == pytest.approx(1.6, abs=0.01) and max(widths) == pytest.approx(2.6, abs=0.01)
+
+
+def test_every_task_path_keeps_clear_of_walls_and_starts_on_the_path():
+    for name in SHIPPED:
+        world = World.load(name)
+        for task, entry in world.tasks.items():
+            start = entry.start
+            assert world.distance_to_ideal_path(task, start.x, start.y) < 0.05, (name, task)
+            path = entry.ideal_path
+            for a, b in zip(path[:-1], path[1:]):
+                for t in np.linspace(0, 1, 20):
+                    point = a + t * (b - a)
+                    assert world.distances_to_walls(*point).min() >= 0.35, (name, task, point)
