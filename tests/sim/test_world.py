@@ -66,10 +66,10 @@ def test_half_angle_outside_its_range_is_refused():
         world.nearest_echo_m(0.0, 0.0, 0.0, math.radians(95), 10.0)
 
 
-coordinate = st.floats(-5.0, 5.0, allow_nan=False)
+coordinate = st.integers(-500, 500).map(lambda cm: cm / 100.0)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(
     segment=st.tuples(coordinate, coordinate, coordinate, coordinate).filter(
         lambda s: math.hypot(s[2] - s[0], s[3] - s[1]) > 0.05
@@ -84,13 +84,15 @@ def test_cone_range_matches_dense_sampling_of_the_wall(segment, bearing, half_an
     xs = segment[0] + t * (segment[2] - segment[0])
     ys = segment[1] + t * (segment[3] - segment[1])
     off_axis = np.abs((np.arctan2(ys, xs) - bearing + math.pi) % (2 * math.pi) - math.pi)
-    sampled = np.hypot(xs, ys)[off_axis <= half_angle]
-    if sampled.size == 0:
-        # Sampling can miss a sliver of the cone, never the other way round.
-        assert exact == math.inf or exact >= 0.0
-    else:
-        assert exact <= sampled.min() + 1e-9
-        assert exact == pytest.approx(sampled.min(), abs=2e-3)
+    distances = np.hypot(xs, ys)
+    # Points a hair inside the cone bound the answer from above, a hair outside from below,
+    # so rounding on the cone's edge cannot decide the outcome.
+    surely_inside = distances[off_axis <= half_angle - 1e-6]
+    maybe_inside = distances[off_axis <= half_angle + 1e-6]
+    if surely_inside.size:
+        assert exact <= surely_inside.min() + 1e-9
+    if math.isfinite(exact) and maybe_inside.size:
+        assert exact >= maybe_inside.min() - 2e-3
 
 
 # ----------------------------------------------------------------------------- loading
