@@ -26,7 +26,8 @@ CONTACT_TOLERANCE_M = 0.002
 #: The body's centre moves at most this fraction of its radius between collision checks,
 #: so even a coarse step cannot jump through a thin wall.
 _SUBSTEP_FRACTION_OF_RADIUS = 0.25
-_CONTACT_SEARCH_ITERATIONS = 30
+#: The contact search stops once the centre's remaining uncertainty is this small.
+_CONTACT_RESOLUTION_M = 1e-5
 
 
 def _check_step_args(dt_s: float, right_m_s: float, left_m_s: float) -> None:
@@ -131,7 +132,7 @@ class DiffDriveBody:
                 continue
             blocked = True
             lo, hi = free_until, fraction
-            for _ in range(_CONTACT_SEARCH_ITERATIONS):
+            while (hi - lo) * travel > _CONTACT_RESOLUTION_M:
                 mid = (lo + hi) / 2.0
                 if clearance(pose_at(mid)) >= allowed:
                     lo = mid
