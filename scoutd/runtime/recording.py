@@ -1,0 +1,647 @@
+"""Reading recorded sessions: recovery of torn files, conversion to DemoArrays, CSV, summaries.
+
+Owns: ``open_recording`` (every complete record of a session file, recovering a file that a
+crash or power loss left without its footer), ``load_demo_arrays`` (recordings as the learning
+pipeline sees them), ``summarize`` and ``list_recordings`` (for ``scoutctl demos``), and the
+CSV interchange (``export_csv``, ``import_csv``: imported data becomes an MCAP session, so it
+meets the filter and the trainer exactly as recorded data does).
+
+Must never: modify or delete an original recording (a recovered copy is written beside it as
+``<name>.recovered.mcap``), write a recovered copy of a file that a live recorder still holds,
+or read ``/label`` into anything but ``DemoArrays.label`` (the filter must not see it).
+"""
+
+from __future__ import annotations
+
+import csv
+import errno
+import fcntl
+import json
+import math
+import os
+import struct
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.records import Attachment, Channel, DataEnd, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, IndexType, Writer
+
+from firmware_proto.units import METRES_PER_TENTH_INCH, RADIANS_PER_TENTH_DEGREE
+from scoutd.learning.dataset import SONAR_COUNT, DemoArrays
+from scoutd.runtime.recorder import (
+    EPISODE_TOPIC,
+    EVENT_TOPIC,
+    LABEL_TOPIC,
+    SESSION_TOPIC,
+    STEP_TOPIC,
+    Recorder,
+    RecordingError,
+)
+
+RECOVERED_SUFFIX = ".recovered.mcap"
+# Anything that can go wrong while parsing bytes a crash or power loss left behind.
+_TEAR_ERRORS = (McapError, EOFError, struct.error, ValueError)
+
+
+@dataclass
+class Episode:
+    """One episode as found in a file. ``status``: "complete", "open" (no end marker: the
+    session crashed or is still recording) or "discarded"."""
+
+    episode: int
+    tags: tuple[str, ...] = ()
+    status: str = "open"
+    stats: dict = field(default_factory=dict)
+    steps: list[dict] = field(default_factory=list)
+    labels: dict[int, bool] = field(default_factory=dict)
+    events: list[dict] = field(default_factory=list)
+
+    @property
+    def usable(self) -> bool:
+        return self.status != "discarded"
+
+
+@dataclass
+class Recording:
+    """Everything readable in one session file.
+
+    ``recovered`` is True when the file was torn (no footer) and was not being written by a
+    live recorder; ``recovered_path`` then names the complete copy written beside it (None if
+    the directory refused it; ``recovery_note`` says why). ``torn_at`` is the byte offset of
+    the first lost byte, None for a complete file.
+    """
+
+    path: Path
+    session: dict
+    episodes: dict[int, Episode]
+    events: list[dict]
+    message_count: int
+    recovered: bool = False
+    recovered_path: Path | None = None
+    recovery_note: str = ""
+    live: bool = False
+    torn_at: int | None = None
+
+    @property
+    def meta(self) -> dict:
+        return self.session.get("meta", {})
+
+    @property
+    def started_host_monotonic_s(self) -> float:
+        return float(self.session.get("started_host_monotonic_s", 0.0))
+
+    def usable_episodes(self) -> list[Episode]:
+        return [episode for episode in self.episodes.values() if episode.usable]
+
+
+# -- reading and recovery -----------------------------------------------------------------
+
+
+def open_recording(path: str | os.PathLike) -> Recording:
+    """Read a session file, recovering it if a crash left it torn.
+
+    Raises ``RecordingError`` if the file is missing, is not MCAP, or ends inside its header.
+    """
+    path = Path(path)
+    try:
+        stream = open(path, "rb")
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot open recording: {exc}") from exc
+    with stream:
+        live = _held_by_recorder(stream)
+        scan = _scan(path, stream)
+    recording = _assemble(path, scan)
+    recording.live = live
+    if scan.torn_at is not None and not live:
+        recording.recovered = True
+        target = path.with_name(path.name.removesuffix(".mcap") + RECOVERED_SUFFIX)
+        try:
+            _write_recovered_copy(scan, target)
+            recording.recovered_path = target
+        except OSError as exc:
+            recording.recovery_note = f"recovered copy not written to {target}: {exc}"
+    return recording
+
+
+@dataclass
+class _Scan:
+    header: Header
+    schemas: list[Schema] = field(default_factory=list)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    metadata: list[Metadata] = field(default_factory=list)
+    attachments: list[Attachment] = field(default_factory=list)
+    messages: list[tuple[Message, dict]] = field(default_factory=list)
+    torn_at: int | None = None
+
+
+class _CountingReader:
+    """Tracks how many bytes the MCAP reader consumed, i.e. where the last good record ended."""
+
+    def __init__(self, stream) -> None:
+        self._stream = stream
+        self.offset = 0
+
+    def read(self, size: int = -1) -> bytes:
+        data = self._stream.read(size)
+        self.offset += len(data)
+        return data
+
+
+def _held_by_recorder(stream) -> bool:
+    try:
+        fcntl.flock(stream.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    except OSError as exc:
+        if exc.errno in (errno.EAGAIN, errno.EACCES):
+            return True
+        return False  # a filesystem without flock: nothing can be known, treat as finished
+    fcntl.flock(stream.fileno(), fcntl.LOCK_UN)
+    return False
+
+
+def _scan(path: Path, stream) -> _Scan:
+    size = os.fstat(stream.fileno()).st_size
+    counting = _CountingReader(stream)
+    # A length beyond the file is a torn or garbled length field, not a huge record.
+    records = StreamReader(counting, record_size_limit=size).records
+    try:
+        header = next(records)
+    except _TEAR_ERRORS + (StopIteration,) as exc:
+        raise RecordingError(
+            f"{path}: not a readable MCAP recording ({size} bytes; it ends or breaks before "
+            f"the end of its header: {str(exc) or type(exc).__name__})"
+        ) from exc
+    if not isinstance(header, Header):
+        raise RecordingError(f"{path}: not an MCAP recording (first record is not a header)")
+    scan = _Scan(header=header)
+    good_end = counting.offset
+    in_data = True
+    while True:
+        try:
+            record = next(records)
+        except StopIteration:
+            return scan
+        except _TEAR_ERRORS:
+            scan.torn_at = good_end
+            return scan
+        if in_data and not _take(scan, record):
+            # A complete-looking record that does not decode is damage: stop trusting here.
+            scan.torn_at = good_end
+            return scan
+        if isinstance(record, DataEnd):
+            in_data = False  # the summary section only repeats what was read
+        good_end = counting.offset
+
+
+def _take(scan: _Scan, record) -> bool:
+    if isinstance(record, Schema):
+        scan.schemas.append(record)
+    elif isinstance(record, Channel):
+        scan.channels[record.id] = record
+    elif isinstance(record, Metadata):
+        scan.metadata.append(record)
+    elif isinstance(record, Attachment):
+        scan.attachments.append(record)
+    elif isinstance(record, Message):
+        channel = scan.channels.get(record.channel_id)
+        if channel is None:
+            return False
+        decoded = None
+        if channel.message_encoding == "json":
+            try:
+                decoded = json.loads(record.data)
+            except ValueError:
+                return False
+        scan.messages.append((record, decoded))
+    return True
+
+
+def _write_recovered_copy(scan: _Scan, target: Path) -> None:
+    temporary = target.with_name(f".{target.name}.tmp-{os.getpid()}")
+    try:
+        with open(temporary, "wb") as stream:
+            writer = Writer(stream, use_chunking=False, compression=CompressionType.NONE,
+                            index_types=IndexType.ATTACHMENT | IndexType.METADATA)
+            writer.start(profile=scan.header.profile,
+                         library=f"{scan.header.library}; recovered by superscout")
+            schema_ids = {0: 0}
+            for schema in scan.schemas:
+                schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding,
+                                                               schema.data)
+            channel_ids = {}
+            for channel in scan.channels.values():
+                channel_ids[channel.id] = writer.register_channel(
+                    channel.topic, channel.message_encoding,
+                    schema_ids.get(channel.schema_id, 0), dict(channel.metadata),
+                )
+            for metadata in scan.metadata:
+                writer.add_metadata(metadata.name, dict(metadata.metadata))
+            for attachment in scan.attachments:
+                writer.add_attachment(attachment.create_time, attachment.log_time,
+                                      attachment.name, attachment.media_type, attachment.data)
+            for message, _ in scan.messages:
+                writer.add_message(channel_ids[message.channel_id], message.log_time,
+                                   message.data, message.publish_time, message.sequence)
+            writer.finish()
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, target)
+    finally:
+        if temporary.exists():
+            temporary.unlink()
+    directory = os.open(target.parent, os.O_RDONLY)
+    try:
+        os.fsync(directory)
+    finally:
+        os.close(directory)
+
+
+def _assemble(path: Path, scan: _Scan) -> Recording:
+    session: dict = {}
+    episodes: dict[int, Episode] = {}
+    events: list[dict] = []
+
+    def episode_of(number: int) -> Episode:
+        if number not in episodes:
+            episodes[number] = Episode(episode=number)
+        return episodes[number]
+
+    for message, value in scan.messages:
+        topic = scan.channels[message.channel_id].topic
+        if not isinstance(value, dict):
+            continue
+        if topic == SESSION_TOPIC:
+            session = value
+        elif topic == STEP_TOPIC:
+            episode_of(value["episode"]).steps.append(value)
+        elif topic == LABEL_TOPIC:
+            episode_of(value["episode"]).labels[int(value["step"])] = bool(value["repositioning"])
+        elif topic == EVENT_TOPIC:
+            events.append(value)
+            if value.get("episode") is not None:
+                episode_of(value["episode"]).events.append(value)
+        elif topic == EPISODE_TOPIC:
+            episode = episode_of(value["episode"])
+            phase = value.get("phase")
+            if value.get("tags"):
+                episode.tags = tuple(value["tags"])
+            if phase == "end" and episode.status != "discarded":
+                episode.status = "complete"
+            elif phase == "discarded":
+                episode.status = "discarded"
+            if value.get("stats"):
+                episode.stats = dict(value["stats"])
+    for episode in episodes.values():
+        episode.steps.sort(key=lambda step: step["step"])
+    if not session:
+        # Session written via the metadata record only (or the message was lost).
+        for metadata in scan.metadata:
+            if metadata.name == "session" and "json" in metadata.metadata:
+                session = json.loads(metadata.metadata["json"])
+    return Recording(path=path, session=session, episodes=dict(sorted(episodes.items())),
+                     events=events, message_count=len(scan.messages), torn_at=scan.torn_at)
+
+
+# -- conversion ---------------------------------------------------------------------------
+
+
+def load_demo_arrays(
+    paths: str | os.PathLike | Iterable[str | os.PathLike],
+    *,
+    include_tags: Iterable[str] | None = None,
+) -> DemoArrays:
+    """Turn recordings into one ``DemoArrays``; discarded and empty episodes are skipped.
+
+    Episode ids are renumbered 0.. in file order so they stay unique across files
+    (``meta["episodes"]`` maps them back). ``label`` comes from "/label" (None if no step has
+    one; steps without one are False and counted in ``meta["unlabelled_steps"]``). ``pose`` is
+    the true pose when every step has one, else odometry, else None (``meta["pose_source"]``);
+    odometry is also in ``meta["odometry_pose"]`` when available. With ``include_tags``, only
+    episodes carrying at least one of those tags are kept.
+    """
+    if isinstance(paths, (str, os.PathLike)):
+        paths = [paths]
+    paths = [Path(p) for p in paths]
+    wanted = None if include_tags is None else set(include_tags)
+    rows: list[tuple[Recording, Episode, dict, bool | None]] = []
+    episodes_meta = []
+    recovered = []
+    for path in paths:
+        recording = open_recording(path)
+        if recording.recovered:
+            recovered.append(str(path))
+        for episode in recording.usable_episodes():
+            if not episode.steps:
+                continue
+            if wanted is not None and not wanted.intersection(episode.tags):
+                continue
+            episodes_meta.append({"file": str(path), "episode": episode.episode,
+                                  "tags": list(episode.tags), "status": episode.status})
+            for step in episode.steps:
+                rows.append((recording, episode, step, episode.labels.get(step["step"])))
+    if not rows:
+        tags = f" with tags {sorted(wanted)}" if wanted is not None else ""
+        raise RecordingError(
+            f"no usable steps{tags} in {', '.join(map(str, paths)) or 'no files'}; "
+            "check the paths and tags (discarded episodes are skipped)"
+        )
+
+    count = len(rows)
+    sonar = np.empty((count, SONAR_COUNT))
+    cmd = np.empty((count, 2))
+    episode_ids = np.empty(count, dtype=np.int64)
+    t = np.empty(count)
+    label = np.zeros(count, dtype=bool)
+    labelled = 0
+    true_pose = np.full((count, 3), np.nan)
+    odometry = np.full((count, 3), np.nan)
+    episode_number, previous = -1, None
+    for i, (recording, episode, step, step_label) in enumerate(rows):
+        if (id(recording), episode.episode) != previous:
+            episode_number += 1
+            previous = (id(recording), episode.episode)
+        where = f"{recording.path}: episode {episode.episode} step {step['step']}"
+        state = step["state"]
+        ranges = state.get("sonar_ranges_in")
+        if not isinstance(ranges, list) or len(ranges) != SONAR_COUNT:
+            raise RecordingError(f"{where}: state.sonar_ranges_in must hold {SONAR_COUNT} ranges")
+        sonar[i] = ranges
+        cmd[i] = (step["cmd"]["right"], step["cmd"]["left"])
+        episode_ids[i] = episode_number
+        t[i] = step["host_monotonic_s"] - recording.started_host_monotonic_s
+        if step_label is not None:
+            label[i] = step_label
+            labelled += 1
+        if step.get("true_pose") is not None:
+            true_pose[i] = step["true_pose"]
+        odometry[i] = _odometry_pose(state)
+
+    meta = {"files": [str(p) for p in paths], "episodes": episodes_meta,
+            "recovered_files": recovered, "unlabelled_steps": count - labelled if labelled else 0}
+    have_odometry = not np.isnan(odometry).any()
+    if have_odometry:
+        meta["odometry_pose"] = odometry
+    if not np.isnan(true_pose).any():
+        pose, meta["pose_source"] = true_pose, "true"
+    elif have_odometry:
+        pose, meta["pose_source"] = odometry, "odometry"
+    else:
+        pose, meta["pose_source"] = None, None
+    return DemoArrays(
+        sonar_in=sonar, cmd=cmd, episode=episode_ids, t=t,
+        label=label if labelled else None, pose=pose,
+        source=", ".join(str(p) for p in paths), meta=meta,
+    )
+
+
+def _odometry_pose(state: dict) -> tuple[float, float, float]:
+    try:
+        return (state["x_tenth_in"] * METRES_PER_TENTH_INCH,
+                state["y_tenth_in"] * METRES_PER_TENTH_INCH,
+                state["heading_tenth_deg"] * RADIANS_PER_TENTH_DEGREE)
+    except (KeyError, TypeError):
+        return (math.nan, math.nan, math.nan)
+
+
+# -- summaries ----------------------------------------------------------------------------
+
+
+def summarize(path: str | os.PathLike) -> dict:
+    """What ``scoutctl demos show`` prints: per episode and totals, JSON-able."""
+    recording = open_recording(path)
+    episodes = []
+    for episode in recording.episodes.values():
+        times = [step["host_monotonic_s"] for step in episode.steps]
+        duration = times[-1] - times[0] if len(times) > 1 else 0.0
+        episodes.append({
+            "episode": episode.episode,
+            "status": episode.status,
+            "tags": list(episode.tags),
+            "steps": len(episode.steps),
+            "duration_s": duration,
+            "achieved_rate_hz": (len(times) - 1) / duration if duration > 0 else None,
+            "loop_rate_hz": episode.stats.get("loop_rate_hz"),
+            "late_ticks": episode.stats.get("late_ticks"),
+            "safety_events": episode.stats.get("safety_events"),
+            "events": len(episode.events),
+            "labelled_steps": len(episode.labels),
+        })
+    usable = [e for e in episodes if e["status"] != "discarded"]
+    kinds: dict[str, int] = {}
+    for event in recording.events:
+        kinds[event["kind"]] = kinds.get(event["kind"], 0) + 1
+    return {
+        "path": str(recording.path),
+        "recovered": recording.recovered,
+        "recovered_path": str(recording.recovered_path) if recording.recovered_path else None,
+        "recovery_note": recording.recovery_note,
+        "live": recording.live,
+        "torn_at_byte": recording.torn_at,
+        "session": recording.meta,
+        "episodes": episodes,
+        "totals": {
+            "episodes": len(episodes),
+            "usable_episodes": len(usable),
+            "discarded_episodes": len(episodes) - len(usable),
+            "steps": sum(e["steps"] for e in usable),
+            "duration_s": sum(e["duration_s"] for e in usable),
+            "events": len(recording.events),
+        },
+        "events_by_kind": kinds,
+    }
+
+
+def list_recordings(directory: str | os.PathLike) -> list[Path]:
+    """Session files in ``directory``, oldest name first; recovered copies are not listed
+    (opening the original finds or rewrites its copy)."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise RecordingError(f"{directory}: not a directory of recordings")
+    return sorted(
+        p for p in directory.glob("*.mcap")
+        if not p.name.endswith(RECOVERED_SUFFIX) and not p.name.startswith(".")
+    )
+
+
+# -- CSV ----------------------------------------------------------------------------------
+
+SONAR_COLUMNS = tuple(f"sonar_{i}" for i in range(SONAR_COUNT))
+REQUIRED_COLUMNS = ("episode", "t", *SONAR_COLUMNS, "cmd_right", "cmd_left")
+OPTIONAL_COLUMNS = ("x", "y", "heading", "bumper", "label")
+
+
+class CsvFormatError(RecordingError, ValueError):
+    """A CSV file that cannot be imported; the message names the file, line and column."""
+
+
+def export_csv(path: str | os.PathLike, out_csv: str | os.PathLike) -> int:
+    """Write the usable steps of a recording as CSV; returns the number of rows.
+
+    x, y (m) and heading (rad) are odometry; they, bumper and label are written only when
+    every step has them. Refuses to overwrite ``out_csv``.
+    """
+    recording = open_recording(path)
+    steps = [(episode, step) for episode in recording.usable_episodes() for step in episode.steps]
+    columns = list(REQUIRED_COLUMNS)
+    if steps and all(not math.isnan(_odometry_pose(s["state"])[0]) for _, s in steps):
+        columns += ["x", "y", "heading"]
+    if steps and all(isinstance(s["state"].get("bumper"), int) for _, s in steps):
+        columns.append("bumper")
+    if steps and all(s["step"] in e.labels for e, s in steps):
+        columns.append("label")
+    start = recording.started_host_monotonic_s
+    try:
+        out = open(out_csv, "x", newline="")
+    except FileExistsError:
+        raise RecordingError(f"{out_csv}: already exists; choose another name") from None
+    with out:
+        writer = csv.writer(out)
+        writer.writerow(columns)
+        for episode, step in steps:
+            state = step["state"]
+            row = [episode.episode, repr(step["host_monotonic_s"] - start),
+                   *state["sonar_ranges_in"], step["cmd"]["right"], step["cmd"]["left"]]
+            if "x" in columns:
+                row += [repr(v) for v in _odometry_pose(state)]
+            if "bumper" in columns:
+                row.append(state["bumper"])
+            if "label" in columns:
+                row.append(int(episode.labels[step["step"]]))
+            writer.writerow(row)
+    return len(steps)
+
+
+def import_csv(csv_path: str | os.PathLike, out_mcap: str | os.PathLike, *,
+               session_meta: dict | None = None) -> Path:
+    """Turn a CSV of demonstration steps into an MCAP session at ``out_mcap``.
+
+    Rows of one episode must be contiguous and ``t`` must not decrease within an episode.
+    Raises ``CsvFormatError`` (naming file, line, column) for missing columns, non-numeric or
+    non-finite values; ``RecordingError`` if ``out_mcap`` exists.
+    """
+    csv_path = Path(csv_path)
+    episodes = _read_csv(csv_path)
+    meta = {"source": "csv", "csv_file": csv_path.name} | dict(session_meta or {})
+    # Session time 0 on the recorder's clock makes the CSV's t the step's session time.
+    with Recorder(out_mcap, meta, clock=lambda: 0.0) as recorder:
+        for csv_episode, rows in episodes:
+            recorder.begin_episode(tags=("csv", f"csv_episode={csv_episode}"))
+            for step, row in enumerate(rows):
+                state = {"sonar_ranges_in": row["sonar"],
+                         "controller_time_ms": int(round(row["t"] * 1000))}
+                if "x" in row:
+                    state["x_tenth_in"] = round(row["x"] / METRES_PER_TENTH_INCH)
+                    state["y_tenth_in"] = round(row["y"] / METRES_PER_TENTH_INCH)
+                    state["heading_tenth_deg"] = round(row["heading"] / RADIANS_PER_TENTH_DEGREE)
+                if "bumper" in row:
+                    state["bumper"] = row["bumper"]
+                recorder.write_step({"state": state, "cmd": row["cmd"], "source": "human",
+                                     "host_monotonic_s": row["t"]})
+                if "label" in row:
+                    recorder.write_label(step, row["label"])
+            recorder.end_episode({"loop_rate_hz": None, "late_ticks": None})
+    return Path(out_mcap)
+
+
+def _read_csv(csv_path: Path) -> list[tuple[int, list[dict]]]:
+    try:
+        stream = open(csv_path, newline="")
+    except OSError as exc:
+        raise CsvFormatError(f"{csv_path}: cannot read CSV: {exc}") from exc
+    with stream:
+        reader = csv.reader(stream)
+        header = next(reader, None)
+        if header is None:
+            raise CsvFormatError(f"{csv_path}: empty file; expected a header line with "
+                                 f"{', '.join(REQUIRED_COLUMNS)}")
+        header = [name.strip() for name in header]
+        missing = [name for name in REQUIRED_COLUMNS if name not in header]
+        if missing:
+            raise CsvFormatError(f"{csv_path}: line 1 (header): missing column(s) "
+                                 f"{', '.join(missing)}; required: {', '.join(REQUIRED_COLUMNS)}")
+        unknown = [n for n in header if n not in REQUIRED_COLUMNS + OPTIONAL_COLUMNS]
+        duplicated = sorted({n for n in header if header.count(n) > 1})
+        if unknown or duplicated:
+            problem = (f"unknown column(s) {', '.join(unknown)}" if unknown
+                       else f"duplicated column(s) {', '.join(duplicated)}")
+            raise CsvFormatError(f"{csv_path}: line 1 (header): {problem}; allowed: "
+                                 f"{', '.join(REQUIRED_COLUMNS + OPTIONAL_COLUMNS)}")
+        pose_columns = [n for n in ("x", "y", "heading") if n in header]
+        if pose_columns and len(pose_columns) != 3:
+            raise CsvFormatError(f"{csv_path}: line 1 (header): x, y and heading go together; "
+                                 f"found only {', '.join(pose_columns)}")
+        index = {name: header.index(name) for name in header}
+        episodes: list[tuple[int, list[dict]]] = []
+        seen: set[int] = set()
+        for values in reader:
+            line = reader.line_num
+            if not values or all(not v.strip() for v in values):
+                continue
+            if len(values) != len(header):
+                raise CsvFormatError(f"{csv_path}: line {line}: {len(values)} fields, the "
+                                     f"header has {len(header)}")
+
+            def number(name: str, what: str = "a finite number") -> float:
+                text = values[index[name]].strip()
+                try:
+                    value = float(text)
+                except ValueError:
+                    value = math.nan
+                if not math.isfinite(value):
+                    raise CsvFormatError(f"{csv_path}: line {line}, column {name}: expected "
+                                         f"{what}, got {text!r}")
+                return value
+
+            def integer(name: str) -> int:
+                value = number(name, "an integer")
+                if value != int(value):
+                    raise CsvFormatError(f"{csv_path}: line {line}, column {name}: expected an "
+                                         f"integer, got {values[index[name]].strip()!r}")
+                return int(value)
+
+            row = {"t": number("t", "seconds (a finite number)"),
+                   "sonar": [_compact(number(n, "a range in inches")) for n in SONAR_COLUMNS],
+                   "cmd": {"right": _compact(number("cmd_right", "0.1 in/s (a finite number)")),
+                           "left": _compact(number("cmd_left", "0.1 in/s (a finite number)"))}}
+            for name, value in zip(SONAR_COLUMNS, row["sonar"]):
+                if value < 0:
+                    raise CsvFormatError(f"{csv_path}: line {line}, column {name}: expected a "
+                                         f"range in inches >= 0, got {value!r}")
+            if pose_columns:
+                row.update(x=number("x", "metres"), y=number("y", "metres"),
+                           heading=number("heading", "radians"))
+            if "bumper" in index:
+                row["bumper"] = integer("bumper")
+            if "label" in index:
+                text = values[index["label"]].strip().lower()
+                if text not in ("0", "1", "true", "false"):
+                    raise CsvFormatError(f"{csv_path}: line {line}, column label: expected 0, 1, "
+                                         f"true or false, got {values[index['label']]!r}")
+                row["label"] = text in ("1", "true")
+            episode = integer("episode")
+            if not episodes or episodes[-1][0] != episode:
+                if episode in seen:
+                    raise CsvFormatError(f"{csv_path}: line {line}, column episode: episode "
+                                         f"{episode} appeared earlier; rows of an episode must "
+                                         "be contiguous")
+                seen.add(episode)
+                episodes.append((episode, []))
+            rows = episodes[-1][1]
+            if rows and row["t"] < rows[-1]["t"]:
+                raise CsvFormatError(f"{csv_path}: line {line}, column t: {row['t']!r} is earlier "
+                                     f"than the previous step ({rows[-1]['t']!r}); t must not "
+                                     "decrease within an episode")
+            rows.append(row)
+    if not episodes:
+        raise CsvFormatError(f"{csv_path}: header only, no data rows")
+    return episodes
+
+
+def _compact(value: float) -> int | float:
+    """Whole numbers stay ints, as the robot reports them."""
+    return int(value) if value == int(value) else value

@@ -1,0 +1,223 @@
+"""The session writer: what it puts in the file, and how it fails."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+from mcap.reader import make_reader
+
+from _record_worker import SESSION_META, realistic_step
+from scoutd.runtime import recorder as recorder_module
+from scoutd.runtime.recorder import CHANNEL_SCHEMAS, Recorder, RecordingError
+from scoutd.runtime.recording import open_recording
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.now_s = 100.0
+
+    def __call__(self) -> float:
+        return self.now_s
+
+
+def read_messages(path):
+    with open(path, "rb") as stream:
+        reader = make_reader(stream)
+        return [(channel.topic, json.loads(message.data))
+                for _, channel, message in reader.iter_messages()]
+
+
+def record_session(path, episodes=((5, ("a",)), (3, ("b",)), (4, ("a", "c")))):
+    clock = FakeClock()
+    with Recorder(path, SESSION_META, clock=clock) as recorder:
+        index = 0
+        for steps, tags in episodes:
+            recorder.begin_episode(tags=tags)
+            for step in range(steps):
+                clock.now_s += 0.01
+                recorder.write_step(realistic_step(index) | {"host_monotonic_s": clock.now_s})
+                recorder.write_label(step, step % 2 == 0)
+                index += 1
+            recorder.write_event("safety.bumper", {"bumper": 1})
+            recorder.end_episode({"loop_rate_hz": 100.0, "late_ticks": 2})
+    return clock
+
+
+def test_round_trip_of_several_episodes(tmp_path):
+    path = tmp_path / "s.mcap"
+    record_session(path)
+    recording = open_recording(path)
+    assert not recording.recovered and recording.torn_at is None
+    assert recording.meta == SESSION_META
+    assert recording.started_host_monotonic_s == 100.0
+    assert list(recording.episodes) == [0, 1, 2]
+    assert [len(e.steps) for e in recording.episodes.values()] == [5, 3, 4]
+    assert [e.tags for e in recording.episodes.values()] == [("a",), ("b",), ("a", "c")]
+    assert all(e.status == "complete" for e in recording.episodes.values())
+    second = recording.episodes[1]
+    assert [s["step"] for s in second.steps] == [0, 1, 2]
+    assert second.steps[0]["state"] == realistic_step(5)["state"]
+    assert second.steps[0]["cmd"] == realistic_step(5)["cmd"]
+    assert second.labels == {0: True, 1: False, 2: True}
+    assert second.stats == {"steps": 3, "duration_s": pytest.approx(0.02), "safety_events": 1,
+                            "loop_rate_hz": 100.0, "late_ticks": 2}
+    assert [e["kind"] for e in recording.events] == ["safety.bumper"] * 3
+
+
+def test_file_is_plain_mcap_with_a_schema_per_channel_and_session_first(tmp_path):
+    path = tmp_path / "s.mcap"
+    record_session(path)
+    with open(path, "rb") as stream:
+        reader = make_reader(stream)
+        summary = reader.get_summary()
+        assert summary.statistics.chunk_count == 0
+        topics = {c.topic: c for c in summary.channels.values()}
+        assert set(topics) == set(CHANNEL_SCHEMAS)
+        for topic, channel in topics.items():
+            schema = summary.schemas[channel.schema_id]
+            assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+            assert json.loads(schema.data) == CHANNEL_SCHEMAS[topic]
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert json.loads(metadata["session"]["json"])["meta"] == SESSION_META
+    messages = read_messages(path)
+    assert messages[0][0] == "/session"
+    step = next(value for topic, value in messages if topic == "/step")
+    assert set(step) == set(CHANNEL_SCHEMAS["/step"]["required"])
+
+
+def test_discarded_episode_is_marked_and_its_messages_kept(tmp_path):
+    path = tmp_path / "s.mcap"
+    with Recorder(path, {}) as recorder:
+        recorder.begin_episode()
+        recorder.write_step(realistic_step(0))
+        recorder.end_episode()
+        recorder.begin_episode()
+        recorder.write_step(realistic_step(1))
+        recorder.write_step(realistic_step(2))
+        recorder.discard_episode()
+        assert recorder.episode is None
+        recorder.begin_episode()
+        recorder.write_step(realistic_step(3))
+        recorder.end_episode()
+        recorder.discard_episode(0)
+    recording = open_recording(path)
+    assert [e.status for e in recording.episodes.values()] == ["discarded", "discarded",
+                                                              "complete"]
+    assert [e.episode for e in recording.usable_episodes()] == [2]
+    steps_on_disk = [v for topic, v in read_messages(path) if topic == "/step"]
+    assert [s["controller_time_ms"] for s in steps_on_disk] == [0, 10, 20, 30]
+
+
+def test_close_ends_an_open_episode(tmp_path):
+    path = tmp_path / "s.mcap"
+    with Recorder(path, {}) as recorder:
+        recorder.begin_episode()
+        recorder.write_step(realistic_step(0))
+    episode = open_recording(path).episodes[0]
+    assert episode.status == "complete" and episode.stats["ended_by_close"] is True
+
+
+def test_existing_file_is_never_overwritten(tmp_path):
+    path = tmp_path / "s.mcap"
+    path.write_bytes(b"precious")
+    with pytest.raises(RecordingError, match="already exists"):
+        Recorder(path, {})
+    assert path.read_bytes() == b"precious"
+
+
+def test_missing_directory_is_a_clear_error(tmp_path):
+    with pytest.raises(RecordingError, match="does not exist"):
+        Recorder(tmp_path / "nowhere" / "s.mcap", {})
+
+
+def test_fsync_error_is_fatal_and_never_retried(tmp_path, monkeypatch):
+    clock = FakeClock()
+    recorder = Recorder(tmp_path / "s.mcap", {}, clock=clock, fsync_interval_s=1.0)
+    recorder.begin_episode()
+    calls = []
+
+    def failing_fsync(fd):
+        calls.append(fd)
+        raise OSError(5, "Input/output error")
+
+    monkeypatch.setattr(recorder_module.os, "fsync", failing_fsync)
+    recorder.write_step(realistic_step(0))  # within the interval: no fsync yet
+    assert calls == []
+    clock.now_s += 1.0
+    with pytest.raises(RecordingError, match="fsync"):
+        recorder.write_step(realistic_step(1))
+    assert len(calls) == 1
+    for action in (lambda: recorder.write_step(realistic_step(2)),
+                   lambda: recorder.write_event("x"),
+                   lambda: recorder.end_episode()):
+        with pytest.raises(RecordingError, match="earlier write error"):
+            action()
+    recorder.close()  # closes the descriptor without a footer, raises nothing more
+    assert len(calls) == 1
+    recording = open_recording(tmp_path / "s.mcap")
+    assert recording.recovered
+    assert len(recording.episodes[0].steps) == 2
+
+
+def test_episode_end_always_fsyncs(tmp_path, monkeypatch):
+    recorder = Recorder(tmp_path / "s.mcap", {}, clock=FakeClock())
+    recorder.begin_episode()
+    recorder.write_step(realistic_step(0))
+    synced = []
+    real_fsync = os.fsync
+    monkeypatch.setattr(recorder_module.os, "fsync", lambda fd: (synced.append(fd), real_fsync(fd)))
+    recorder.end_episode()
+    assert len(synced) == 1
+    recorder.close()
+
+
+def test_write_error_is_fatal(tmp_path, monkeypatch):
+    recorder = Recorder(tmp_path / "s.mcap", {})
+    recorder.begin_episode()
+
+    def failing_write(fd, data):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(recorder_module.os, "write", failing_write)
+    with pytest.raises(RecordingError, match="No space left"):
+        recorder.write_step(realistic_step(0))
+    monkeypatch.undo()
+    with pytest.raises(RecordingError, match="earlier write error"):
+        recorder.write_step(realistic_step(1))
+    recorder.close()
+
+
+def test_bad_steps_are_refused_with_what_is_wrong(tmp_path):
+    with Recorder(tmp_path / "s.mcap", {}) as recorder:
+        with pytest.raises(RecordingError, match="no open episode"):
+            recorder.write_step(realistic_step(0))
+        recorder.begin_episode()
+        with pytest.raises(ValueError, match="missing 'cmd'"):
+            recorder.write_step({"state": {}, "source": "human"})
+        with pytest.raises(ValueError, match="source must be one of"):
+            recorder.write_step(realistic_step(0) | {"source": "ghost"})
+        with pytest.raises(ValueError, match="recorder is at episode 0 step 0"):
+            recorder.write_step(realistic_step(0) | {"step": 4})
+        with pytest.raises(ValueError, match="JSON"):
+            recorder.write_step(realistic_step(0) | {"true_pose": [float("nan"), 0.0, 0.0]})
+        with pytest.raises(RecordingError, match="still open"):
+            recorder.begin_episode()
+        recorder.write_step(realistic_step(0))
+    with pytest.raises(RecordingError, match="closed"):
+        recorder.begin_episode()
+    assert len(open_recording(tmp_path / "s.mcap").episodes[0].steps) == 1
+
+
+def test_a_file_being_recorded_is_read_as_live_not_recovered(tmp_path):
+    path = tmp_path / "s.mcap"
+    with Recorder(path, {}) as recorder:
+        recorder.begin_episode()
+        recorder.write_step(realistic_step(0))
+        recording = open_recording(path)
+        assert recording.live and not recording.recovered
+        assert recording.torn_at is not None
+        assert len(recording.episodes[0].steps) == 1
+        assert recording.episodes[0].status == "open"
+    assert not (tmp_path / "s.recovered.mcap").exists()
