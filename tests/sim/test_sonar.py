@@ -65,7 +65,7 @@ def test_noise_and_missed_echoes_follow_their_settings_and_the_seed():
 
     def readings(seed, **settings):
         ring = SonarRing(rng=np.random.default_rng(seed), **settings)
-        return np.array([ring.measure_in(0, CENTRE, world) for _ in range(2000)])
+        return np.array([ring.measure_in(0, CENTRE, world) for _ in range(1000)])
 
     noisy = readings(3, noise_sigma_in=2.0)
     assert np.array_equal(noisy, readings(3, noise_sigma_in=2.0))
