@@ -6,7 +6,7 @@ Owns: every error type a caller of ``firmware_proto`` or ``drivers`` may see, ro
     ScoutError
     ├── EncodeError      a value cannot be put on the wire (never wrapped or truncated)
     ├── FrameError       bytes that are not a valid frame
-    │   ├── BadStartError, BadLengthError, ChecksumError, BadEndError
+    │   ├── BadStartError, BadLengthError, ChecksumError, BadEndError, TruncatedFrameError
     ├── DecodeError      a valid frame whose payload does not fit its message type
     ├── LinkError        the transport failed or is gone (missing device, unplugged)
     ├── ReplyTimeoutError no (complete) reply within the command's deadline
@@ -48,6 +48,10 @@ class ChecksumError(FrameError):
 
 class BadEndError(FrameError):
     """The byte after the checksum was not the end byte 0x5C."""
+
+
+class TruncatedFrameError(FrameError):
+    """A candidate frame was still incomplete when the stream paused (``FrameFinder.flush``)."""
 
 
 class DecodeError(ScoutError, ValueError):

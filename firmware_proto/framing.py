@@ -11,7 +11,8 @@ CHECKSUM (8-bit sum of every byte before it, START included), END 0x5C.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import NamedTuple
 
 from firmware_proto.errors import (
     BadEndError,
@@ -20,6 +21,7 @@ from firmware_proto.errors import (
     ChecksumError,
     EncodeError,
     FrameError,
+    TruncatedFrameError,
 )
 
 START = 0x01
@@ -34,13 +36,16 @@ DEFAULT_MAX_LENGTH = 4092
 _START_BYTES = bytes((START,))
 
 
-@dataclass(frozen=True, slots=True)
-class Frame:
-    """A frame that passed every framing check. ``raw`` is the whole frame as received."""
+class Frame(NamedTuple):
+    """A frame that passed every framing check. ``raw`` is the whole frame as received.
+
+    A named tuple rather than a frozen dataclass: the finder makes hundreds of thousands of
+    these a second in the benchmark and a tuple is several times cheaper to build.
+    """
 
     type: int
     payload: bytes
-    raw: bytes = field(repr=False, compare=False, default=b"")
+    raw: bytes = b""
 
 
 def checksum(data: bytes) -> int:
@@ -117,6 +122,24 @@ class FrameFinder:
         self._buf.clear()
         return dropped
 
+    def flush(self) -> list[Frame | FrameError]:
+        """The stream has paused (e.g. a reply deadline passed): give up on the pending
+        candidate, rescan what followed its start byte, and return what that finds.
+
+        A false start whose claimed length reaches past the bytes received would otherwise hold
+        back the intact frames behind it until more bytes arrive. Afterwards nothing is pending.
+        """
+        out: list[Frame | FrameError] = []
+        while self._buf:
+            length = self._buf[1] | (self._buf[2] << 8) if len(self._buf) >= 3 else None
+            out.append(TruncatedFrameError(
+                f"incomplete frame: LENGTH {length} needs {length + 4 if length is not None else '?'} bytes, "
+                f"only {len(self._buf)} arrived", bytes(self._buf)))
+            self.counters.resyncs += 1
+            del self._buf[:1]
+            self._scan(out)
+        return out
+
     def feed(self, chunk: bytes) -> list[Frame | FrameError]:
         out: list[Frame | FrameError] = []
         view = memoryview(chunk)
@@ -132,6 +155,9 @@ class FrameFinder:
         buf = self._buf
         counters = self.counters
         max_length = self.max_length
+        append = out.append
+        new_frame = tuple.__new__  # skips the named tuple's Python-level __new__
+        frames = 0
         i = 0
         n = len(buf)
         while True:
@@ -157,21 +183,24 @@ class FrameFinder:
             end = i + length + 4
             if end > n:
                 break
-            raw = bytes(buf[i:end])
-            if sum(raw[:-2]) & 0xFF != raw[-2]:
-                counters.bad_checksums += 1
-                counters.resyncs += 1
-                out.append(ChecksumError("checksum mismatch", raw))
-                i += 1
-                continue
-            if raw[-1] != END:
+            # The end byte is checked before the sum: one index rejects almost every false
+            # start without copying or summing anything.
+            if buf[end - 1] != END:
                 counters.bad_end_bytes += 1
                 counters.resyncs += 1
-                out.append(BadEndError(f"end byte {raw[-1]:02x}, not 5c", raw))
+                append(BadEndError(f"end byte {buf[end - 1]:02x}, not 5c", bytes(buf[i:end])))
                 i += 1
                 continue
-            counters.frames += 1
-            out.append(Frame(raw[3], raw[4:-2], raw))
+            raw = bytes(buf[i:end])
+            if (sum(raw) - raw[-1] - raw[-2]) & 0xFF != raw[-2]:
+                counters.bad_checksums += 1
+                counters.resyncs += 1
+                append(ChecksumError("checksum mismatch", raw))
+                i += 1
+                continue
+            frames += 1
+            append(new_frame(Frame, (raw[3], raw[4:-2], raw)))
             i = end
+        counters.frames += frames
         if i:
             del buf[:i]
