@@ -16,6 +16,8 @@ from sim_backend.physics import (
     bumper_bits,
     unicycle_pose,
 )
+from sim_backend.robot import SimRobot
+from sim_backend.sonar import STANDARD_FIRING_ORDER, STANDARD_RATE_4MS
 from sim_backend.world import Pose, World
 
 EMPTY = World("empty", np.zeros((0, 4)), Pose(0, 0, 0))
@@ -226,3 +228,58 @@ def test_battery_charges_when_plugged_in_and_never_leaves_its_range():
 def test_battery_parameters_are_checked():
     with pytest.raises(ValueError, match="initial_charge"):
         BatteryParams(initial_charge=1.5)
+
+
+# ----------------------------------------------------------------------------- the whole robot
+
+
+def drive_robot(seed: int, **settings):
+    robot = SimRobot(World.load("hallway"), seed=seed, slip_sigma=0.02, sonar_noise_in=1.0, **settings)
+    robot.configure_sonar(STANDARD_RATE_4MS, STANDARD_FIRING_ORDER)
+    sonar, odometry = [], []
+    for tick in range(1, 301):
+        robot.step(0.01, 0.25, 0.2)
+        robot.advance_sonar(tick * 10)
+        sonar.append(robot.sonar_ranges_in)
+        odometry.append(robot.odometry_pose)
+    return robot, sonar, odometry
+
+
+def test_sim_robot_is_deterministic_for_a_seed():
+    _, sonar_a, odometry_a = drive_robot(11)
+    _, sonar_b, odometry_b = drive_robot(11)
+    _, sonar_c, odometry_c = drive_robot(12)
+    assert sonar_a == sonar_b and odometry_a == odometry_b
+    assert sonar_a != sonar_c and odometry_a != odometry_c
+
+
+def test_sim_robot_starts_at_the_world_start_and_reports_its_sensors():
+    robot, sonar, _ = drive_robot(1)
+    assert sonar[-1][0] != 255
+    assert sum(reading != 255 for reading in sonar[-1]) >= 10
+    assert robot.true_pose.x > World.load("hallway").start.x + 0.6
+    assert robot.wheel_speeds_m_s[0] == pytest.approx(0.25, rel=0.1)
+    assert 10.0 < robot.motor_voltage_v <= 12.85 and 10.0 < robot.cpu_voltage_v <= 12.0
+    assert not robot.plugged_in and not robot.charging and robot.bumper_bits == 0
+
+
+def test_sim_robot_estop_cuts_the_motors_until_released():
+    robot = SimRobot(World.load("straight-wall"), seed=0)
+    start = robot.true_pose
+    robot.press_estop()
+    result = robot.step(0.5, 0.3, 0.3)
+    assert robot.estop_pressed and robot.true_pose == start
+    assert (result.right_m_s, result.left_m_s) == (0.0, 0.0) and robot.wheel_speeds_m_s == (0.0, 0.0)
+    robot.release_estop()
+    robot.step(0.5, 0.3, 0.3)
+    assert robot.true_pose.x == pytest.approx(start.x + 0.15)
+
+
+def test_sim_robot_at_a_wall_reports_the_bumper_and_its_odometry_stops():
+    robot = SimRobot(World.load("straight-wall"), seed=0, start_pose=Pose(5.0, -0.6, math.pi / 2))
+    for _ in range(300):
+        result = robot.step(0.01, 0.2, 0.2)
+    assert result.blocked and robot.bumper_bits == 1
+    assert robot.true_pose.y == pytest.approx(-0.2, abs=1e-3)
+    assert robot.odometry_pose.x == pytest.approx(0.4, abs=2e-3)  # odometry frame: +x = start heading
+    assert robot.wheel_speeds_m_s == (0.0, 0.0)
