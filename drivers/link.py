@@ -1,0 +1,197 @@
+"""The byte transport under the Scout driver: one serial-like port opened by URL.
+
+Owns: opening any transport through ``serial.serial_for_url`` (a device path, ``socket://``,
+the emulator's ``scoutsim://``) with the Scout line settings (8N1, raw, no flow control), the
+exclusive lock on real ports, turning every OS or pyserial failure into a ``LinkError`` with one
+sentence saying what to do, raw-byte taps in both directions, and the byte counters.
+Must never: build or parse frames, decide what to send, retry, or import ``sim_backend``
+(the ``scoutsim://`` handler is found by package name only).
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import time
+from collections.abc import Callable
+from typing import Literal
+
+import serial
+
+from firmware_proto.errors import LinkError
+
+log = logging.getLogger(__name__)
+
+#: Baud rates the Nomadic client accepts (§1.1).
+SUPPORTED_BAUDS = (4800, 9600, 19200, 38400)
+DEFAULT_BAUD = 38400
+#: Bits on the wire per byte at 8N1: start, 8 data, stop.
+BITS_PER_BYTE = 10
+#: Longest single blocking read. Reads never block past a caller's deadline by more than this,
+#: and the pyserial timeout is set once at open (changing it re-applies termios every time).
+POLL_SLICE_S = 0.02
+#: A write that cannot finish in this time means the line is wedged, not slow.
+WRITE_TIMEOUT_S = 1.0
+#: The package that holds the emulator's pyserial URL handler (``protocol_scoutsim``).
+SIM_HANDLER_PACKAGE = "sim_backend"
+
+Direction = Literal["tx", "rx"]
+Tap = Callable[[Direction, bytes, float], None]
+
+_EMULATOR_HINT = ("To try without a robot use --sim or `scoutctl emulator --link /tmp/scout`.")
+
+
+def _is_url(url: str) -> bool:
+    return "://" in url
+
+
+def _prepare_url_handlers(url: str) -> None:
+    """Let pyserial find ``scoutsim://`` without this module importing the emulator."""
+    if url.lower().startswith("scoutsim://") and SIM_HANDLER_PACKAGE not in serial.protocol_handler_packages:
+        serial.protocol_handler_packages.append(SIM_HANDLER_PACKAGE)
+
+
+def open_error(url: str, exc: BaseException) -> LinkError:
+    """One sentence for a failed open: what is wrong with ``url`` and what to do next."""
+    code = getattr(exc, "errno", None)
+    if code in (errno.ENOENT, errno.ENODEV, errno.ENXIO):
+        return LinkError(f"no serial device at {url}: is the robot connected? {_EMULATOR_HINT}")
+    if code in (errno.EAGAIN, errno.EWOULDBLOCK, errno.EBUSY):
+        return LinkError(f"{url} is busy: another program holds it (a running scoutd or a "
+                         f"terminal program); stop that program and try again")
+    if code in (errno.EACCES, errno.EPERM):
+        return LinkError(f"no permission to open {url}: add your user to the group that owns it "
+                         f"(usually `dialout`) or install the udev rule from systemd/")
+    if isinstance(exc, ValueError):
+        return LinkError(f"cannot open {url}: {exc}. Use a device path such as /dev/scout, "
+                         f"socket://host:port, or scoutsim://?world=straight-wall")
+    return LinkError(f"cannot open {url}: {exc}")
+
+
+class SerialLink:
+    """One open port. Every method raises ``LinkError`` (from the original) when the port fails.
+
+    Not thread-safe on its own: the driver serialises every use behind its transaction lock.
+    Taps are called with the raw bytes, before anything is decoded, and with the monotonic time.
+    """
+
+    def __init__(self, port: serial.SerialBase, url: str, baud: int, taps: list[Tap] | None = None) -> None:
+        self._port = port
+        self.url = url
+        self.baud = baud
+        self.byte_time_s = BITS_PER_BYTE / baud
+        self.bytes_in = 0
+        self.bytes_out = 0
+        self.tap_errors = 0
+        # Shared with the owner on purpose, so taps survive a reconnect onto a new link.
+        self._taps: list[Tap] = taps if taps is not None else []
+
+    @classmethod
+    def open(cls, url: str, *, baud: int = DEFAULT_BAUD, exclusive: bool = True,
+             taps: list[Tap] | None = None) -> "SerialLink":
+        """Open ``url`` at ``baud`` 8N1 raw without flow control.
+
+        ``exclusive`` takes an advisory lock on a real port so a second program cannot share it;
+        URL transports have no device to lock. Raises ``LinkError`` saying why it failed, or
+        ``ValueError`` for a baud rate the Scout does not use.
+        """
+        if baud not in SUPPORTED_BAUDS:
+            raise ValueError(f"baud {baud} is not one the Scout controller uses; "
+                             f"choose one of {', '.join(map(str, SUPPORTED_BAUDS))}")
+        _prepare_url_handlers(url)
+        options = dict(baudrate=baud, bytesize=serial.EIGHTBITS, parity=serial.PARITY_NONE,
+                       stopbits=serial.STOPBITS_ONE, xonxoff=False, rtscts=False, dsrdtr=False,
+                       timeout=POLL_SLICE_S, write_timeout=WRITE_TIMEOUT_S)
+        if not _is_url(url):
+            options["exclusive"] = exclusive
+        try:
+            port = serial.serial_for_url(url, **options)
+        except (OSError, ValueError, serial.SerialException) as exc:
+            raise open_error(url, exc) from exc
+        return cls(port, url, baud, taps)
+
+    # -- taps -----------------------------------------------------------------------------
+    def add_tap(self, tap: Tap) -> None:
+        self._taps.append(tap)
+
+    def remove_tap(self, tap: Tap) -> None:
+        self._taps.remove(tap)
+
+    def _tap(self, direction: Direction, data: bytes) -> None:
+        if not self._taps:
+            return
+        t = time.monotonic()
+        for tap in tuple(self._taps):
+            try:
+                tap(direction, data, t)
+            except Exception:  # a broken recorder must not take the link down with it
+                self.tap_errors += 1
+                log.exception("raw-byte tap %r failed on %d %s bytes", tap, len(data), direction)
+
+    # -- bytes ----------------------------------------------------------------------------
+    def write(self, data: bytes) -> None:
+        self._tap("tx", data)
+        try:
+            self._port.write(data)
+        except (OSError, serial.SerialException) as exc:
+            raise LinkError(f"writing to {self.url} failed: {exc}") from exc
+        self.bytes_out += len(data)
+
+    def waiting(self) -> int:
+        """Bytes that can be read now without blocking."""
+        try:
+            return self._port.in_waiting
+        except (OSError, serial.SerialException) as exc:
+            raise LinkError(f"{self.url} failed: {exc}") from exc
+
+    def read_ready(self) -> bytes:
+        """Whatever has arrived, without blocking (possibly nothing)."""
+        n = self.waiting()
+        return self._read(n) if n else b""
+
+    def read_some(self) -> bytes:
+        """Whatever has arrived; if nothing has, block up to ``POLL_SLICE_S`` for a first byte."""
+        n = self.waiting()
+        if n:
+            return self._read(n)
+        data = self._read(1)
+        if data:
+            n = self.waiting()
+            if n:
+                data += self._read(n)
+        return data
+
+    def _read(self, n: int) -> bytes:
+        try:
+            data = self._port.read(n)
+        except (OSError, serial.SerialException) as exc:
+            raise LinkError(f"reading from {self.url} failed: {exc}") from exc
+        if data:
+            self.bytes_in += len(data)
+            self._tap("rx", data)
+        return data
+
+    def cancel_read(self) -> None:
+        """Wake a read blocked in another thread (best effort; not every transport can)."""
+        cancel = getattr(self._port, "cancel_read", None)
+        if cancel is not None:
+            try:
+                cancel()
+            except (OSError, serial.SerialException, NotImplementedError):
+                pass
+
+    @property
+    def is_open(self) -> bool:
+        return bool(self._port.is_open)
+
+    @property
+    def port(self) -> serial.SerialBase:
+        """The pyserial object, for transports that expose more (e.g. the emulator's)."""
+        return self._port
+
+    def close(self) -> None:
+        """Close the port; idempotent, and quiet if the device is already gone."""
+        try:
+            self._port.close()
+        except (OSError, serial.SerialException) as exc:
+            log.debug("closing %s: %s", self.url, exc)

@@ -1,0 +1,544 @@
+"""The host-side client of the Scout controller.
+
+Owns: the transaction model (one command at a time: drain stale input, send once, wait for the
+reply within the command's deadline, accept only an intact frame of the command's own type),
+the robot-terms API on top of it, the link counters, and reconnecting after the link is lost.
+Must never: decide what the robot should do (no re-sending of motion after a reconnect, no
+clamping of speeds: that is the runtime's safety layer), parse bytes itself (``firmware_proto``
+does), import ``sim_backend``, or read the wall clock.
+
+Stricter than the Nomadic client (protocol reference §4): a reply of another type raises
+``WrongReplyError``, a NAK raises ``NakError``, a frame that fails its checks is counted and
+never accepted, and a missing reply raises ``ReplyTimeoutError`` instead of leaving stale state.
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+
+from firmware_proto import messages as msg
+from firmware_proto import units
+from firmware_proto.errors import (
+    DecodeError,
+    EncodeError,
+    FrameError,
+    LinkError,
+    NakError,
+    ReplyTimeoutError,
+    WrongReplyError,
+)
+from firmware_proto.framing import DEFAULT_MAX_LENGTH, FrameFinder
+from firmware_proto.messages import STANDARD_SONAR_ORDER, MessageType
+from firmware_proto.state import SONAR_COUNT, STATE_PAYLOAD_SIZE, ScoutState
+
+from drivers.link import DEFAULT_BAUD, SerialLink, Tap
+
+#: Watchdog the driver arms on every connect (§14: power-on value is 0, the host must set it).
+DEFAULT_WATCHDOG_S = 1
+#: Frame overhead: START, LENGTH (2), TYPE, CHECKSUM, END.
+_FRAME_OVERHEAD = 6
+#: Whole-frame size of each reply the driver asks for; used only to know how long the rest of a
+#: reply needs on the wire, never to validate it (the frame finder does that).
+_REPLY_FRAME_SIZE = {
+    **{t: STATE_PAYLOAD_SIZE + _FRAME_OVERHEAD for t in msg.STATE_REPLY_TYPES},
+    MessageType.GET_SN: SONAR_COUNT + 4 + _FRAME_OVERHEAD,
+    MessageType.GET_RC: 8 + _FRAME_OVERHEAD,
+    MessageType.GET_RV: 6 + _FRAME_OVERHEAD,
+    MessageType.GET_RA: 6 + _FRAME_OVERHEAD,
+    MessageType.GET_BP: 7 + _FRAME_OVERHEAD,
+}
+#: Waiting for the rest of a reply by sleeping only pays when the wait is this long; shorter
+#: gaps are left to the blocking read.
+_MIN_PACING_SLEEP_S = 0.001
+
+_TYPE_NAMES = {v: k for k, v in vars(MessageType).items() if not k.startswith("_")}
+
+
+def type_name(frame_type: int) -> str:
+    return _TYPE_NAMES.get(frame_type, f"type {frame_type}")
+
+
+@dataclass(frozen=True)
+class ReplyTimeouts:
+    """How long each command may take to answer, in seconds (protocol reference §1.3)."""
+
+    default_s: float = 1.0
+    #: ZR may take up to two minutes on a real controller (PLAYER-ND, ISR-ND, RWI).
+    zero_odometry_s: float = 120.0
+    special_s: float = 30.0
+    #: WS answers after its own timeout at the latest; this is the margin on top of it.
+    wait_stopped_margin_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name, value in asdict(self).items():
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"ReplyTimeouts.{name} must be a positive number of seconds, got {value!r}")
+
+    def for_command(self, command: msg.Message) -> float:
+        if isinstance(command, msg.WS):
+            return command.timeout_s + self.wait_stopped_margin_s
+        if isinstance(command, msg.ZR):
+            return self.zero_odometry_s
+        if isinstance(command, msg.SPECIAL):
+            return self.special_s
+        return self.default_s
+
+
+@dataclass(frozen=True)
+class ReconnectPolicy:
+    """Exponential back-off between re-open attempts; stops at whichever limit comes first."""
+
+    initial_delay_s: float = 0.05
+    max_delay_s: float = 2.0
+    #: ``None``: no limit on the number of attempts.
+    max_attempts: int | None = None
+    #: ``None``: no time limit. Measured on the monotonic clock from the first attempt.
+    deadline_s: float | None = 30.0
+
+    def __post_init__(self) -> None:
+        if not (0 < self.initial_delay_s <= self.max_delay_s):
+            raise ValueError("ReconnectPolicy needs 0 < initial_delay_s <= max_delay_s, got "
+                             f"{self.initial_delay_s} and {self.max_delay_s}")
+        if self.max_attempts is not None and self.max_attempts < 1:
+            raise ValueError(f"ReconnectPolicy.max_attempts must be at least 1, got {self.max_attempts}")
+        if self.deadline_s is not None and not self.deadline_s > 0:
+            raise ValueError(f"ReconnectPolicy.deadline_s must be positive, got {self.deadline_s}")
+
+
+@dataclass(frozen=True)
+class LinkCounters:
+    """A snapshot of what the link has seen since the driver was opened."""
+
+    transactions: int = 0
+    #: Replies accepted (intact, of the right type, decoded).
+    frames: int = 0
+    #: Candidate frames that failed a framing check (checksum, end byte, length); never accepted.
+    bad_frames: int = 0
+    resyncs: int = 0
+    #: Intact frames of the right type whose payload did not fit it.
+    decode_errors: int = 0
+    timeouts: int = 0
+    naks: int = 0
+    wrong_replies: int = 0
+    #: Bytes found waiting before a command was sent, and thrown away.
+    stale_bytes_drained: int = 0
+    link_errors: int = 0
+    reconnects: int = 0
+    reconnect_attempts: int = 0
+    bytes_in: int = 0
+    bytes_out: int = 0
+    tap_errors: int = 0
+
+
+@dataclass
+class _Tally:
+    transactions: int = 0
+    frames: int = 0
+    bad_frames: int = 0
+    decode_errors: int = 0
+    timeouts: int = 0
+    naks: int = 0
+    wrong_replies: int = 0
+    stale_bytes_drained: int = 0
+    link_errors: int = 0
+    reconnects: int = 0
+    reconnect_attempts: int = 0
+    # Byte and tap counts of links already closed; the open link keeps its own.
+    bytes_in: int = 0
+    bytes_out: int = 0
+    tap_errors: int = 0
+
+
+def _finite(value: float, name: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise EncodeError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise EncodeError(f"{name} must be finite, got {value!r}; nothing was sent")
+    return v
+
+
+def _whole(value: object, name: str, unit: str) -> int:
+    """An integer field given in firmware units; floats are refused rather than rounded."""
+    if isinstance(value, float) and not math.isfinite(value):
+        raise EncodeError(f"{name} must be finite, got {value!r}; nothing was sent")
+    try:
+        return operator.index(value)
+    except TypeError:
+        raise EncodeError(f"{name} must be a whole number of {unit}, got {value!r}; "
+                          f"round it first (nothing was sent)") from None
+
+
+class ScoutDriver:
+    """A connection to one Scout controller (real or emulated), usable from several threads.
+
+    Every call that talks to the controller is one transaction and returns fresh data: the
+    ``ScoutState`` of the reply, or the typed reply for the GET_* queries. Each may raise:
+
+    * ``EncodeError`` (a ``ValueError``) before anything is sent, for a value that cannot be
+      put on the wire;
+    * ``LinkError`` when the transport fails; the driver is then down until ``reconnect()``;
+    * ``ReplyTimeoutError`` when no intact reply arrives within the command's deadline;
+    * ``NakError`` / ``WrongReplyError`` when the controller answers with a NAK or another type;
+    * ``DecodeError`` for an intact reply whose payload does not fit its type.
+    """
+
+    def __init__(self, link: SerialLink, *, url: str, baud: int, exclusive: bool,
+                 timeouts: ReplyTimeouts, reconnect_policy: ReconnectPolicy,
+                 watchdog_s: int | None, taps: list[Tap]) -> None:
+        self.url = url
+        self._baud = baud
+        self._exclusive = exclusive
+        self.timeouts = timeouts
+        self.reconnect_policy = reconnect_policy
+        self.watchdog_s = watchdog_s
+        self._taps = taps
+        self._link: SerialLink | None = link
+        self._finder = FrameFinder(max_length=DEFAULT_MAX_LENGTH)
+        self._lock = threading.Lock()
+        self._reconnect_lock = threading.Lock()
+        self._stats_lock = threading.Lock()
+        self._tally = _Tally()
+        self._closed = False
+        self._down_reason: LinkError | None = None
+        self._last_state: ScoutState | None = None
+        self._last_state_monotonic: float | None = None
+
+    # -- life-cycle -------------------------------------------------------------------------
+    @classmethod
+    def open(cls, url: str, *, baud: int = DEFAULT_BAUD, exclusive: bool = True,
+             timeouts: ReplyTimeouts | None = None,
+             reconnect_policy: ReconnectPolicy | None = None,
+             watchdog_s: int | None = DEFAULT_WATCHDOG_S) -> "ScoutDriver":
+        """Open ``url`` (device path, ``socket://``, ``scoutsim://``) and arm the watchdog.
+
+        Sends nothing but CONF_TM ``watchdog_s`` (``None`` sends nothing at all). Raises
+        ``LinkError`` for a missing or busy device, or the errors of ``set_watchdog``.
+        """
+        if watchdog_s is not None:
+            _whole(watchdog_s, "watchdog_s", "seconds")
+        taps: list[Tap] = []
+        link = SerialLink.open(url, baud=baud, exclusive=exclusive, taps=taps)
+        driver = cls(link, url=url, baud=baud, exclusive=exclusive,
+                     timeouts=timeouts or ReplyTimeouts(),
+                     reconnect_policy=reconnect_policy or ReconnectPolicy(),
+                     watchdog_s=watchdog_s, taps=taps)
+        try:
+            if watchdog_s is not None:
+                driver.set_watchdog(watchdog_s)
+        except BaseException:
+            driver.close()
+            raise
+        return driver
+
+    def close(self) -> None:
+        """Close the port. Idempotent; sends nothing (stop the robot first if it moves)."""
+        if self._closed:
+            return
+        self._closed = True
+        link = self._link
+        if link is not None:
+            link.cancel_read()
+        with self._lock:
+            self._drop_link()
+
+    def __enter__(self) -> "ScoutDriver":
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    @property
+    def is_connected(self) -> bool:
+        return self._link is not None and not self._closed
+
+    @property
+    def link(self) -> SerialLink | None:
+        """The open transport, or ``None`` while the driver is down."""
+        return self._link
+
+    def reconnect(self, policy: ReconnectPolicy | None = None) -> None:
+        """Re-open the same URL with exponential back-off, then arm the watchdog again.
+
+        Re-sends no motion: the caller decides when the robot may move again. Raises
+        ``LinkError`` naming the last failure once the policy's attempts or deadline run out.
+        """
+        policy = policy or self.reconnect_policy
+        with self._reconnect_lock:
+            if self._closed:
+                raise LinkError(f"the driver for {self.url} is closed; open a new one")
+            with self._lock:
+                self._drop_link()
+            start = time.monotonic()
+            delay = policy.initial_delay_s
+            attempts = 0
+            while True:
+                attempts += 1
+                self._count(reconnect_attempts=1)
+                try:
+                    self._try_connect()
+                except (LinkError, ReplyTimeoutError) as exc:
+                    last_error = exc
+                else:
+                    self._count(reconnects=1)
+                    return
+                if policy.max_attempts is not None and attempts >= policy.max_attempts:
+                    break
+                if policy.deadline_s is not None and time.monotonic() + delay - start > policy.deadline_s:
+                    break
+                time.sleep(delay)
+                delay = min(delay * 2.0, policy.max_delay_s)
+            raise LinkError(f"could not reconnect to {self.url} after {attempts} attempts over "
+                            f"{time.monotonic() - start:.1f} s: {last_error}") from last_error
+
+    def _try_connect(self) -> None:
+        link = SerialLink.open(self.url, baud=self._baud, exclusive=self._exclusive, taps=self._taps)
+        with self._lock:
+            if self._closed:
+                link.close()
+                raise LinkError(f"the driver for {self.url} was closed while reconnecting")
+            self._link = link
+            self._down_reason = None
+            if self.watchdog_s is None:
+                return
+            command = msg.CONF_TM(self.watchdog_s)
+            try:
+                self._transact(command, command.to_bytes())
+            except ReplyTimeoutError:
+                self._drop_link()
+                raise
+
+    def _drop_link(self) -> None:
+        """Close and forget the link, folding its counts into the totals. Caller holds _lock."""
+        link = self._link
+        if link is None:
+            return
+        self._link = None
+        link.close()
+        self._count(bytes_in=link.bytes_in, bytes_out=link.bytes_out, tap_errors=link.tap_errors)
+
+    # -- observation --------------------------------------------------------------------------
+    def add_tap(self, tap: Tap) -> None:
+        """Call ``tap(direction, data, t_monotonic)`` with every raw chunk sent ("tx") and
+        received ("rx"), before decoding. A tap that raises is logged and counted, not fatal."""
+        self._taps.append(tap)
+
+    def remove_tap(self, tap: Tap) -> None:
+        self._taps.remove(tap)
+
+    @property
+    def counters(self) -> LinkCounters:
+        with self._stats_lock:
+            t = asdict(self._tally)
+            link = self._link
+        if link is not None:
+            t["bytes_in"] += link.bytes_in
+            t["bytes_out"] += link.bytes_out
+            t["tap_errors"] += link.tap_errors
+        return LinkCounters(resyncs=self._finder.counters.resyncs, **t)
+
+    @property
+    def last_state(self) -> ScoutState | None:
+        """The state of the last accepted state reply (``None`` before the first)."""
+        return self._last_state
+
+    @property
+    def last_state_monotonic(self) -> float | None:
+        """Host monotonic time at which ``last_state`` arrived."""
+        return self._last_state_monotonic
+
+    def _count(self, **deltas: int) -> None:
+        with self._stats_lock:
+            for name, delta in deltas.items():
+                setattr(self._tally, name, getattr(self._tally, name) + delta)
+
+    # -- the transaction ----------------------------------------------------------------------
+    def request(self, command: msg.Message) -> msg.Message:
+        """Send one command and return its decoded reply. See the class docstring for errors."""
+        frame = command.to_bytes()  # an unencodable value fails here, before the lock or wire
+        with self._lock:
+            if self._closed:
+                raise LinkError(f"the driver for {self.url} is closed; open a new one")
+            if self._link is None:
+                raise LinkError(f"the link to {self.url} is down ({self._down_reason}); "
+                                f"call reconnect()") from self._down_reason
+            return self._transact(command, frame)
+
+    def _transact(self, command: msg.Message, frame: bytes) -> msg.Message:
+        """One exchange on the current link. Caller holds ``_lock``."""
+        link = self._link
+        assert link is not None
+        self._count(transactions=1)
+        try:
+            return self._exchange(link, frame, command.frame_type, self.timeouts.for_command(command))
+        except LinkError as exc:
+            self._count(link_errors=1)
+            self._down_reason = exc
+            self._drop_link()
+            raise
+
+    def _exchange(self, link: SerialLink, frame: bytes, expected_type: int, timeout_s: float) -> msg.Message:
+        drained = 0
+        while chunk := link.read_ready():
+            drained += len(chunk)
+        if drained:
+            self._count(stale_bytes_drained=drained)
+        self._finder.reset()
+        link.write(frame)
+        deadline = time.monotonic() + timeout_s
+        reply_size = _REPLY_FRAME_SIZE.get(expected_type, 0)
+        received = 0
+        while True:
+            chunk = link.read_some()
+            if chunk:
+                received += len(chunk)
+                reply = self._first_reply(self._finder.feed(chunk), expected_type)
+                if reply is not None:
+                    return reply
+                missing_s = (reply_size - received) * link.byte_time_s
+                if missing_s >= _MIN_PACING_SLEEP_S:
+                    # The rest cannot arrive faster than the baud rate: sleeping through its wire
+                    # time costs one wake-up instead of one per byte.
+                    time.sleep(min(missing_s, max(0.0, deadline - time.monotonic())))
+            if time.monotonic() >= deadline:
+                flush = getattr(self._finder, "flush", None)
+                if flush is not None:
+                    reply = self._first_reply(flush(), expected_type)
+                    if reply is not None:
+                        return reply
+                self._count(timeouts=1)
+                raise ReplyTimeoutError(f"no intact reply to {type_name(expected_type)} from {self.url} "
+                                        f"within {timeout_s:g} s")
+
+    def _first_reply(self, found: list, expected_type: int) -> msg.Message | None:
+        """The first intact frame among ``found``, checked against the command's type."""
+        for item in found:
+            if isinstance(item, FrameError):  # counted, skipped, never accepted
+                self._count(bad_frames=1)
+                continue
+            if item.type == expected_type:
+                try:
+                    reply = msg.decode_reply(item)
+                except DecodeError as exc:
+                    self._count(decode_errors=1)
+                    raise DecodeError(f"reply to {type_name(expected_type)}: {exc}") from exc
+                self._count(frames=1)
+                if isinstance(reply, msg.StateReply):
+                    self._last_state = reply.state
+                    self._last_state_monotonic = time.monotonic()
+                return reply
+            if item.type == MessageType.NAK:
+                self._count(naks=1)
+                raise NakError(f"the controller refused {type_name(expected_type)} with a NAK")
+            self._count(wrong_replies=1)
+            raise WrongReplyError(f"asked {type_name(expected_type)}, the controller answered "
+                                  f"{type_name(item.type)}")
+        return None
+
+    def _state(self, command: msg.Message) -> ScoutState:
+        reply = self.request(command)
+        assert isinstance(reply, msg.StateReply)
+        return reply.state
+
+    # -- robot-terms API ----------------------------------------------------------------------
+    def read_state(self) -> ScoutState:
+        """GS: the controller's current state."""
+        return self._state(msg.GS())
+
+    def drive_wheels(self, right_wheel_speed: int, left_wheel_speed: int) -> ScoutState:
+        """VM: run the wheels at these speeds (0.1 in/s, integers) until replaced or the
+        watchdog expires."""
+        return self._state(msg.VM(_whole(right_wheel_speed, "right_wheel_speed", "0.1 in/s"),
+                                  _whole(left_wheel_speed, "left_wheel_speed", "0.1 in/s")))
+
+    def drive(self, linear_m_s: float, angular_rad_s: float) -> ScoutState:
+        """VM from a body velocity (m/s forward, rad/s counter-clockwise); wheel speeds are
+        truncated toward zero, as Nomadic's ``scout_vm`` does."""
+        right, left = units.twist_to_wheels(_finite(linear_m_s, "linear_m_s"),
+                                            _finite(angular_rad_s, "angular_rad_s"))
+        if max(abs(right), abs(left)) > units.S16_MAX:
+            raise EncodeError(f"drive({linear_m_s}, {angular_rad_s}) needs wheel speeds "
+                              f"({right:.0f}, {left:.0f}) beyond ±{units.S16_MAX} 0.1 in/s; nothing was sent")
+        return self.drive_wheels(int(right), int(left))
+
+    def stop(self) -> ScoutState:
+        """ST: stop and hold position."""
+        return self._state(msg.ST())
+
+    def limp(self) -> ScoutState:
+        """LP: motors off; the wheels turn freely."""
+        return self._state(msg.LP())
+
+    def zero_odometry(self) -> ScoutState:
+        """ZR: x, y and heading become 0 (may take long on a real controller)."""
+        return self._state(msg.ZR())
+
+    def set_odometry(self, x_m: float, y_m: float, heading_rad: float) -> ScoutState:
+        """DP then DA: redefine the odometry pose. Both frames are checked before either is sent."""
+        dp = msg.DP(round(units.m_to_tenth_inches(_finite(x_m, "x_m"))),
+                    round(units.m_to_tenth_inches(_finite(y_m, "y_m"))))
+        da = msg.DA(units.heading_to_wire(_finite(heading_rad, "heading_rad")))
+        dp.to_bytes()
+        da.to_bytes()
+        self._state(dp)
+        return self._state(da)
+
+    def configure_sonar(self, rate_4ms: int = 15, order: Sequence[int] = STANDARD_SONAR_ORDER) -> ScoutState:
+        """CONF_SN: fire one sonar every ``rate_4ms`` x 4 ms, in ``order``."""
+        return self._state(msg.CONF_SN(_whole(rate_4ms, "rate_4ms", "4 ms steps"), tuple(order)))
+
+    def sonar_off(self) -> ScoutState:
+        """CONF_SN with an order that begins with 255: the ring stops firing."""
+        return self._state(msg.CONF_SN.ring_off())
+
+    def set_watchdog(self, timeout_s: int) -> ScoutState:
+        """CONF_TM: the controller stops the wheels when no frame arrives for ``timeout_s``
+        whole seconds (0 disables it)."""
+        if isinstance(timeout_s, float) and timeout_s.is_integer():
+            timeout_s = int(timeout_s)
+        return self._state(msg.CONF_TM(_whole(timeout_s, "timeout_s", "seconds (0..255)")))
+
+    def set_acceleration(self, right_tenth_in_s2: int, left_tenth_in_s2: int | None = None) -> ScoutState:
+        """AC: wheel accelerations (0.1 in/s^2) for VM and PR; the left wheel defaults to the
+        right's, as every Scout driver sends them."""
+        right = _whole(right_tenth_in_s2, "right_tenth_in_s2", "0.1 in/s^2")
+        left = right if left_tenth_in_s2 is None else _whole(left_tenth_in_s2, "left_tenth_in_s2", "0.1 in/s^2")
+        return self._state(msg.AC(right, left))
+
+    def set_move_speed(self, right_tenth_in_s: int, left_tenth_in_s: int | None = None) -> ScoutState:
+        """SP: wheel speeds (0.1 in/s) that PR moves use; does not move the robot."""
+        right = _whole(right_tenth_in_s, "right_tenth_in_s", "0.1 in/s")
+        left = right if left_tenth_in_s is None else _whole(left_tenth_in_s, "left_tenth_in_s", "0.1 in/s")
+        return self._state(msg.SP(right, left))
+
+    def move_relative(self, right_tenth_in: int, left_tenth_in: int) -> ScoutState:
+        """PR: move each wheel by a distance (0.1 in) at the SP speeds."""
+        return self._state(msg.PR(_whole(right_tenth_in, "right_tenth_in", "0.1 in"),
+                                  _whole(left_tenth_in, "left_tenth_in", "0.1 in")))
+
+    def wait_stopped(self, timeout_s: int) -> ScoutState:
+        """WS: the reply comes when both wheels have stopped, or after ``timeout_s`` whole
+        seconds without stopping them."""
+        return self._state(msg.WS(True, True, False, _whole(timeout_s, "timeout_s", "seconds (0..255)")))
+
+    def read_sonar(self) -> msg.SonarReply:
+        """GET_SN: the 16 sonar ranges (inches) and the controller time."""
+        return self.request(msg.GET_SN())  # type: ignore[return-value]
+
+    def read_configuration(self) -> msg.ConfigurationReply:
+        """GET_RC: x, y (0.1 in) and heading (0.1 degree)."""
+        return self.request(msg.GET_RC())  # type: ignore[return-value]
+
+    def read_velocity(self) -> msg.VelocityReply:
+        """GET_RV: right and left wheel speeds (0.1 in/s)."""
+        return self.request(msg.GET_RV())  # type: ignore[return-value]
+
+    def read_bumpers(self) -> msg.BumperReply:
+        """GET_BP: the bumper vector and the controller time."""
+        return self.request(msg.GET_BP())  # type: ignore[return-value]
