@@ -410,7 +410,7 @@ class Gamepad:
         self._reopen_delay_s = self._reopen_initial_s
 
     def read(self) -> JoystickInput:
-        """Drain pending events and return the current snapshot; never blocks or raises on unplug."""
+        """Drain pending events and return the current snapshot; never blocks, survives unplug."""
         if self._closed:
             return DISCONNECTED_INPUT
         if self._device is None:

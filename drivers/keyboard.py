@@ -37,6 +37,7 @@ from firmware_proto.errors import LinkError
 
 ESC = 0x1B
 _MAX_ESCAPE_LEN = 16
+_MAX_READS_PER_POLL = 16
 
 # key -> (axis, deflection); the arrow letters are the final bytes of ESC [ A .. ESC [ D.
 _MOTION_KEYS = {
@@ -176,9 +177,12 @@ class TerminalKeyboard:
         termios.tcsetattr(self._fd, termios.TCSADRAIN, mode)
 
     def read(self) -> JoystickInput:
-        """Consume every byte waiting on the terminal and return the current snapshot."""
+        """Consume the bytes waiting (up to 4 KiB a call) and return the current snapshot."""
         now_s = self._clock()
-        while self._state.connected and not self._restored:
+        # Bounded, so a flood of input (a pasted file) cannot stall the control tick.
+        for _ in range(_MAX_READS_PER_POLL):
+            if self._restored or not self._state.connected:
+                break
             try:
                 ready, _, _ = select.select([self._fd], [], [], 0.0)
                 if not ready:
