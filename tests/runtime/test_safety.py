@@ -311,3 +311,15 @@ def test_no_bad_value_ever_leaves_the_layer(steps, max_speed):
         latched_since_reset = latched_since_reset or decision.latched is not None
         if latched_since_reset:
             assert not is_motion(decision)  # nothing here resets, so the latch holds
+
+
+def test_the_decoded_scout_state_drives_the_latches():
+    from firmware_proto.state import MotorStatus, ScoutState
+
+    layer = SafetyLayer()
+    assert not layer.filter(0.0, None, ScoutState()).events
+    bumped = layer.filter(0.05, None, ScoutState(bumper=0b000100))
+    assert kinds(bumped) == ["bumper_latched"]
+    estop = MotorStatus.build(emergency_stop=True).raw
+    stopped = layer.filter(0.10, None, ScoutState(motor_status=estop))
+    assert kinds(stopped) == ["estop_latched"]
