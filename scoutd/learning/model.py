@@ -1,0 +1,155 @@
+"""The policy network (paper §3.1.1) and its one-step evaluation.
+
+Owns: the MLP shape (default 9-6-2: every other sonar plus the key sensors in, the two wheel
+commands out), the list of its inputs as computed from a sensor view, and ``Policy``, which runs
+the trained weights on one sonar reading with numpy (the runtime path) or torch (the reference).
+Must never: read files, talk to the robot, or return a non-finite wheel command.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from scoutd.learning.errors import LearningError, PolicyError
+from scoutd.learning.views import EVERY_OTHER_SONAR, make_view
+
+DEFAULT_HIDDEN = (6,)
+DEFAULT_ACTIVATION = "tanh"
+OUTPUT_NAMES = ("right_wheel_tenth_in_s", "left_wheel_tenth_in_s")
+
+_TORCH_ACTIVATIONS = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "sigmoid": torch.nn.Sigmoid}
+_NUMPY_ACTIVATIONS = {
+    "tanh": np.tanh,
+    "relu": lambda x: np.maximum(x, 0.0),
+    "sigmoid": lambda x: 1.0 / (1.0 + np.exp(-x)),
+}
+ACTIVATIONS = tuple(_TORCH_ACTIVATIONS)
+
+
+def build_mlp(layer_sizes: list[int], activation: str = DEFAULT_ACTIVATION) -> torch.nn.Sequential:
+    """Fully connected layers with ``activation`` between them and a linear output."""
+    if activation not in _TORCH_ACTIVATIONS:
+        raise LearningError(f"unknown activation {activation!r}: use one of {', '.join(ACTIVATIONS)}")
+    if len(layer_sizes) < 2 or any(int(n) < 1 for n in layer_sizes):
+        raise LearningError(f"layer sizes must be at least [inputs, outputs], all >= 1, got {layer_sizes}")
+    layers: list[torch.nn.Module] = []
+    for i, (n_in, n_out) in enumerate(zip(layer_sizes[:-1], layer_sizes[1:])):
+        layers.append(torch.nn.Linear(int(n_in), int(n_out), dtype=torch.float64))
+        if i < len(layer_sizes) - 2:
+            layers.append(_TORCH_ACTIVATIONS[activation]())
+    return torch.nn.Sequential(*layers)
+
+
+@dataclass(frozen=True)
+class PolicyInputs:
+    """Which values feed the network, in order: base sonars, then key sensors of the view."""
+
+    view: str
+    key_indices: tuple[int, ...]
+    key_names: tuple[str, ...]
+    base_sonars: tuple[int, ...] = EVERY_OTHER_SONAR
+
+    @property
+    def names(self) -> list[str]:
+        return [f"sonar_{i}" for i in self.base_sonars] + [f"key:{n}" for n in self.key_names]
+
+    @property
+    def count(self) -> int:
+        return len(self.base_sonars) + len(self.key_indices)
+
+    def compute(self, sonar_in: np.ndarray, t: np.ndarray | None = None,
+                episode: np.ndarray | None = None) -> np.ndarray:
+        """(T, inputs) matrix from (T, 16) sonar ranges in inches."""
+        sonar_in = np.asarray(sonar_in, dtype=np.float64)
+        view_values = make_view(self.view).compute(sonar_in, t, episode)
+        return np.concatenate(
+            [sonar_in[:, list(self.base_sonars)], view_values[:, list(self.key_indices)]], axis=1
+        )
+
+
+class Policy:
+    """Trained network plus normalisation, evaluated one step at a time.
+
+    ``step`` keeps the previous reading so that a view with rates sees the same differences
+    it saw in training.
+    """
+
+    def __init__(self, weights: list[tuple[np.ndarray, np.ndarray]], activation: str,
+                 inputs: PolicyInputs, input_mean, input_std, output_mean, output_std):
+        if activation not in _NUMPY_ACTIVATIONS:
+            raise LearningError(f"unknown activation {activation!r}: use one of {', '.join(ACTIVATIONS)}")
+        self.weights = [(np.asarray(w, np.float64), np.asarray(b, np.float64)) for w, b in weights]
+        self.activation = activation
+        self.inputs = inputs
+        self.input_mean = np.asarray(input_mean, np.float64)
+        self.input_std = np.asarray(input_std, np.float64)
+        self.output_mean = np.asarray(output_mean, np.float64)
+        self.output_std = np.asarray(output_std, np.float64)
+        if self.weights[0][0].shape[1] != inputs.count or self.input_mean.shape != (inputs.count,):
+            raise LearningError(
+                f"network takes {self.weights[0][0].shape[1]} inputs but the input list has {inputs.count}"
+            )
+        self._previous: tuple[np.ndarray, float] | None = None
+        self._act = _NUMPY_ACTIVATIONS[activation]
+
+    @staticmethod
+    def from_bundle(bundle: dict) -> "Policy":
+        norm = bundle["normalisation"]
+        inputs = PolicyInputs(view=bundle["input_view"], key_indices=tuple(bundle["key_sensor_indices"]),
+                              key_names=tuple(bundle["key_sensor_names"]),
+                              base_sonars=tuple(bundle["base_sonars"]))
+        weights = [(layer["weight"].numpy(), layer["bias"].numpy()) for layer in bundle["weights"]]
+        return Policy(weights, bundle["activation"], inputs, norm["input_mean"].numpy(),
+                      norm["input_std"].numpy(), norm["output_mean"].numpy(), norm["output_std"].numpy())
+
+    def forward_numpy(self, inputs: np.ndarray) -> np.ndarray:
+        """Wheel commands (right, left) in 0.1 in/s for rows of network inputs."""
+        x = (np.atleast_2d(inputs) - self.input_mean) / self.input_std
+        for i, (w, b) in enumerate(self.weights):
+            x = x @ w.T + b
+            if i < len(self.weights) - 1:
+                x = self._act(x)
+        return self._checked(x * self.output_std + self.output_mean)
+
+    def forward_torch(self, inputs: np.ndarray) -> np.ndarray:
+        """Same as ``forward_numpy`` through a torch module (the training code path)."""
+        sizes = [self.weights[0][0].shape[1]] + [w.shape[0] for w, _ in self.weights]
+        net = build_mlp(sizes, self.activation)
+        linear = [m for m in net if isinstance(m, torch.nn.Linear)]
+        with torch.no_grad():
+            for module, (w, b) in zip(linear, self.weights):
+                module.weight.copy_(torch.from_numpy(w))
+                module.bias.copy_(torch.from_numpy(b))
+            x = (torch.from_numpy(np.atleast_2d(inputs).astype(np.float64)) - torch.from_numpy(self.input_mean))
+            y = net(x / torch.from_numpy(self.input_std)).numpy()
+        return self._checked(y * self.output_std + self.output_mean)
+
+    def step(self, sonar_in_row: np.ndarray, t: float | None = None) -> np.ndarray:
+        """Wheel commands (right, left) in 0.1 in/s for one 16-sonar reading in inches.
+
+        Raises:
+            PolicyError: a non-finite reading or output (the caller must stop the robot).
+        """
+        row = np.asarray(sonar_in_row, dtype=np.float64).reshape(1, -1)
+        if not np.all(np.isfinite(row)):
+            raise PolicyError("sonar reading contains NaN or infinity; stop the robot and check the sensor link")
+        now = float(t) if t is not None else (self._previous[1] + 1.0 if self._previous else 0.0)
+        if self._previous is None:
+            rows, times = row, np.array([now])
+        else:
+            rows, times = np.vstack([self._previous[0], row]), np.array([self._previous[1], now])
+        self._previous = (row, now)
+        return self.forward_numpy(self.inputs.compute(rows, times)[-1:])[0]
+
+    def reset(self) -> None:
+        """Forget the previous reading (a new episode starts)."""
+        self._previous = None
+
+    @staticmethod
+    def _checked(commands: np.ndarray) -> np.ndarray:
+        if not np.all(np.isfinite(commands)):
+            raise PolicyError("policy produced a non-finite wheel command; stop the robot and retrain or reload")
+        return commands

@@ -1,0 +1,255 @@
+"""On-line performance analysis (paper §4): is the robot drifting away from its task?
+
+Owns: ``OnlineMonitor``, a pure function of the stream of sonar readings that keeps a history
+window of distances to the characteristic vector and raises one alert per bad stretch (the
+distance stays above a threshold over the whole window and its least-squares slope is
+positive), a second guard for readings far outside the training range, the calibration of both
+from training data, and ``replay`` for offline use. Must never: command the robot, read files,
+or alert again for a stretch it already reported.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from scoutd.learning.dataset import DemoArrays
+from scoutd.learning.errors import LearningError
+from scoutd.learning.selection import SelectionResult, calibrate_tolerance, episode_bounds, window_slopes
+from scoutd.learning.views import EVERY_OTHER_SONAR, make_view
+
+DEGRADING = "degrading"
+OUT_OF_RANGE = "out_of_range"
+RECOVERED = "recovered"
+ALERT_KINDS = (DEGRADING, OUT_OF_RANGE)
+
+DEFAULT_WINDOW = 20
+DEFAULT_MIN_DWELL = 10
+DEFAULT_QUANTILE = 0.95
+DEFAULT_MARGIN = 1.5
+DEFAULT_CLEAR_QUANTILE = 0.75
+
+
+@dataclass(frozen=True)
+class MonitorVerdict:
+    """What the monitor saw at one step."""
+
+    kind: str  # "degrading", "out_of_range" or "recovered"
+    step: int
+    t: float
+    distance: float
+    slope: float
+    threshold: float
+    inputs_out: tuple[str, ...] = ()
+
+    @property
+    def is_alert(self) -> bool:
+        return self.kind in ALERT_KINDS
+
+
+def _ls_slope(x: np.ndarray, y: np.ndarray) -> float:
+    x = x - x.mean()
+    sxx = float(x @ x)
+    return float(x @ (y - y.mean()) / sxx) if sxx > 0 else 0.0
+
+
+class OnlineMonitor:
+    """Feed it one sonar reading per control tick with ``update``.
+
+    threshold / clear_level: distance (view units) above which the window counts as bad, and
+        below which it must stay for ``min_dwell`` steps before a new alert is possible.
+    window: history length in steps. slope_tol: the window slope (per second when times are
+        given, else per step) must exceed this. input_low / input_high: allowed range of each
+        policy input (base sonars then key sensors), margins already applied; None = no guard.
+    """
+
+    def __init__(self, characteristic_vector, key_indices, view: str = "raw", *, threshold: float,
+                 window: int = DEFAULT_WINDOW, clear_level: float | None = None,
+                 min_dwell: int = DEFAULT_MIN_DWELL, slope_tol: float = 0.0,
+                 input_low=None, input_high=None, base_sonars=EVERY_OTHER_SONAR,
+                 input_names=None):
+        self.characteristic_vector = np.asarray(characteristic_vector, dtype=np.float64)
+        self.key_indices = [int(i) for i in key_indices]
+        if len(self.key_indices) != self.characteristic_vector.size or not self.key_indices:
+            raise LearningError("monitor needs one characteristic reading per key sensor (at least one)")
+        if window < 2:
+            raise LearningError(f"monitor window must be >= 2 steps to fit a slope, got {window}")
+        if min_dwell < 1:
+            raise LearningError(f"min_dwell must be >= 1 step, got {min_dwell}")
+        clear_level = threshold if clear_level is None else clear_level
+        if clear_level > threshold:
+            raise LearningError(f"clear level {clear_level:g} must not exceed the threshold {threshold:g}")
+        self.view = make_view(view)
+        self.threshold = float(threshold)
+        self.clear_level = float(clear_level)
+        self.window = int(window)
+        self.min_dwell = int(min_dwell)
+        self.slope_tol = float(slope_tol)
+        self.base_sonars = list(base_sonars)
+        self.input_low = None if input_low is None else np.asarray(input_low, dtype=np.float64)
+        self.input_high = None if input_high is None else np.asarray(input_high, dtype=np.float64)
+        count = len(self.base_sonars) + len(self.key_indices)
+        if self.input_low is not None and (self.input_low.shape != (count,) or self.input_high.shape != (count,)):
+            raise LearningError(f"input range must have {count} entries (base sonars then key sensors)")
+        self.input_names = list(input_names) if input_names else (
+            [f"sonar_{i}" for i in self.base_sonars] + [f"key_{i}" for i in self.key_indices])
+        self.reset()
+
+    @staticmethod
+    def from_calibration(calibration: dict) -> "OnlineMonitor":
+        return OnlineMonitor(
+            calibration["characteristic_vector"], calibration["key_indices"], calibration["view"],
+            threshold=calibration["threshold"], window=calibration["window"],
+            clear_level=calibration["clear_level"], min_dwell=calibration["min_dwell"],
+            slope_tol=calibration["slope_tol"], input_low=calibration.get("input_low"),
+            input_high=calibration.get("input_high"), base_sonars=calibration.get("base_sonars", EVERY_OTHER_SONAR),
+            input_names=calibration.get("input_names"),
+        )
+
+    def reset(self) -> None:
+        """Forget the history (a new run or episode begins)."""
+        self._times: deque[float] = deque(maxlen=self.window)
+        self._distances: deque[float] = deque(maxlen=self.window)
+        self._previous: tuple[np.ndarray, float] | None = None
+        self._step = -1
+        self._alerting = False
+        self._calm_steps = 0
+        self._range_alerting = False
+        self._range_calm_steps = 0
+
+    def update(self, sonar_in_row, t: float | None = None) -> MonitorVerdict | None:
+        """Take one 16-sonar reading (inches); return a verdict when something changes."""
+        row = np.asarray(sonar_in_row, dtype=np.float64).reshape(1, -1)
+        self._step += 1
+        now = float(t) if t is not None else float(self._step)
+        if self._previous is None:
+            values = self.view.compute(row, np.array([now]))[-1]
+        else:
+            values = self.view.compute(np.vstack([self._previous[0], row]),
+                                       np.array([self._previous[1], now]))[-1]
+        self._previous = (row, now)
+        diff = values[self.key_indices] - self.characteristic_vector
+        distance = float(np.sqrt(diff @ diff))
+        self._times.append(now)
+        self._distances.append(distance)
+        slope = _ls_slope(np.array(self._times), np.array(self._distances)) if len(self._times) > 1 else 0.0
+
+        verdict = self._degradation(distance, slope, now)
+        if verdict is None and self.input_low is not None:
+            verdict = self._range(np.concatenate([row[0, self.base_sonars], values[self.key_indices]]),
+                                  distance, slope, now)
+        return verdict
+
+    def _degradation(self, distance, slope, now):
+        if self._alerting:
+            self._calm_steps = self._calm_steps + 1 if distance < self.clear_level else 0
+            if self._calm_steps >= self.min_dwell:
+                self._alerting = False
+                return MonitorVerdict(RECOVERED, self._step, now, distance, slope, self.threshold)
+            return None
+        full = len(self._distances) == self.window
+        if full and min(self._distances) > self.threshold and slope > self.slope_tol:
+            self._alerting = True
+            self._calm_steps = 0
+            return MonitorVerdict(DEGRADING, self._step, now, distance, slope, self.threshold)
+        return None
+
+    def _range(self, inputs, distance, slope, now):
+        outside = (inputs < self.input_low) | (inputs > self.input_high)
+        if self._range_alerting:
+            self._range_calm_steps = 0 if outside.any() else self._range_calm_steps + 1
+            if self._range_calm_steps >= self.min_dwell:
+                self._range_alerting = False
+            return None
+        if outside.any():
+            self._range_alerting = True
+            self._range_calm_steps = 0
+            names = tuple(n for n, o in zip(self.input_names, outside) if o)
+            return MonitorVerdict(OUT_OF_RANGE, self._step, now, distance, slope, self.threshold, names)
+        return None
+
+
+def replay(monitor: OnlineMonitor, sonar_in: np.ndarray, t: np.ndarray | None = None, *,
+           include_recovered: bool = False) -> list[MonitorVerdict]:
+    """Run a recorded stream through the monitor; the alerts (and recoveries if asked)."""
+    sonar_in = np.asarray(sonar_in, dtype=np.float64)
+    verdicts = []
+    for i in range(sonar_in.shape[0]):
+        verdict = monitor.update(sonar_in[i], None if t is None else float(t[i]))
+        if verdict is not None and (verdict.is_alert or include_recovered):
+            verdicts.append(verdict)
+    return verdicts
+
+
+def calibrate_monitor(selection: SelectionResult, keep: np.ndarray | None = None, *,
+                      demo: DemoArrays | None = None, quantile: float = DEFAULT_QUANTILE,
+                      margin: float = DEFAULT_MARGIN, clear_quantile: float = DEFAULT_CLEAR_QUANTILE,
+                      window: int = DEFAULT_WINDOW, min_dwell: int = DEFAULT_MIN_DWELL,
+                      slope_k: float = 3.0, range_margin_in: float = 6.0,
+                      range_margin_fraction: float = 0.1) -> dict:
+    """Monitor settings from the distances of the kept training steps.
+
+    threshold = ``quantile`` of the distances of the steady kept steps (kept, and |slope| within
+    the selection tolerance) x ``margin``; clear level = ``clear_quantile`` of them (capped at
+    0.9 x threshold). With ``demo`` also: the slope tolerance (k x the
+    noise sigma of window slopes of the raw distance on kept steps, per second) and the
+    per-input training range widened by max(range_margin_in, fraction x span). Without a
+    demo the slope tolerance is 0 (the paper's "positive slope") and there is no range guard.
+    """
+    keep = selection.keep if keep is None else np.asarray(keep, dtype=bool)
+    if keep.shape != selection.distance.shape or not keep.any():
+        raise LearningError("monitor calibration needs a keep mask of the selection's length with kept steps")
+    if not (0.0 < clear_quantile <= quantile < 1.0) or margin <= 0:
+        raise LearningError("need 0 < clear_quantile <= quantile < 1 and margin > 0")
+    kept = selection.distance[keep]
+    # Kept steps include corrections that start far away; the threshold must describe how far
+    # the robot strays while *holding* the task, so it uses the steady kept steps (|slope|
+    # within the selection's tolerance), falling back to all kept steps if there are none.
+    steady_mask = keep & (np.abs(selection.slope) <= selection.tolerance)
+    steady = selection.distance[steady_mask] if steady_mask.any() else kept
+
+    def levels(values):
+        return {f"q{int(round(q * 100))}": float(np.quantile(values, q)) for q in (0.5, 0.75, 0.9, 0.95, 0.99)}
+
+    threshold = float(np.quantile(steady, quantile) * margin)
+    clear_level = min(float(np.quantile(steady, clear_quantile)), 0.9 * threshold)
+    calibration = {
+        "view": selection.view,
+        "key_indices": list(selection.key_indices),
+        "key_names": list(selection.key_names),
+        "characteristic_vector": selection.characteristic_vector.tolist(),
+        "threshold": threshold,
+        "clear_level": clear_level,
+        "window": int(window),
+        "min_dwell": int(min_dwell),
+        "slope_tol": 0.0,
+        "quantiles": levels(kept),
+        "steady_quantiles": levels(steady),
+        "kept_distances": kept.tolist(),
+        "settings": {"quantile": quantile, "margin": margin, "clear_quantile": clear_quantile,
+                     "slope_k": slope_k, "range_margin_in": range_margin_in,
+                     "range_margin_fraction": range_margin_fraction},
+    }
+    if demo is None:
+        return calibration
+    if demo.steps != keep.size:
+        raise LearningError("demonstration and selection differ in length; recompute the selection")
+    start, end = episode_bounds(demo.episode)
+    long_enough = (end - start) >= window
+    if long_enough.any():
+        # Episodes shorter than the window never fill it on-line either; leave them out.
+        idx = np.flatnonzero(long_enough)
+        slopes = window_slopes(selection.distance[idx], np.asarray(demo.t, float)[idx], window,
+                               np.searchsorted(idx, start[idx]), np.searchsorted(idx, end[idx]))
+        calibration["slope_tol"] = calibrate_tolerance(slopes[keep[idx]], "core", slope_k)[0]
+    from scoutd.learning.model import PolicyInputs
+
+    inputs = PolicyInputs(selection.view, tuple(selection.key_indices), tuple(selection.key_names))
+    values = inputs.compute(demo.sonar_in, demo.t, demo.episode)[keep]
+    low, high = values.min(axis=0), values.max(axis=0)
+    pad = np.maximum(range_margin_in, range_margin_fraction * (high - low))
+    calibration.update(input_low=(low - pad).tolist(), input_high=(high + pad).tolist(),
+                       input_names=inputs.names, base_sonars=list(inputs.base_sonars))
+    return calibration

@@ -1,0 +1,462 @@
+"""Training-data selection (paper §2.2): keep the steps that move toward the characteristic pose.
+
+Owns: the per-step distance to the characteristic vector, its smoothing (centred moving average,
+or a Kalman filter + RTS smoother), the least-squares slope over a centred window that never
+crosses an episode boundary, the tolerance calibrated from the data's own slope noise, the
+``SelectionResult`` that keeps every parameter and intermediate series, and its JSON sidecar
+beside the demonstration. Must never: rewrite or open the demonstration file, read labels to
+decide (labels are only scored against), or loop in Python per step on the default path.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+
+import numpy as np
+
+from scoutd.learning.characteristic import Characteristic, KeySensorRule, find_characteristic
+from scoutd.learning.dataset import DemoArrays
+from scoutd.learning.errors import LearningError
+from scoutd.learning.views import InformativeRule, make_view
+
+SIDECAR_SUFFIX = ".selection.json"
+SIDECAR_FORMAT = "superscout-selection"
+SIDECAR_VERSION = 1
+#: Consistency constant that makes the median absolute deviation estimate a Gaussian sigma.
+MAD_TO_SIGMA = 1.4826
+
+__all__ = [
+    "LearningError", "SelectionParams", "SelectionResult", "select", "save_sidecar", "load_sidecar",
+    "sidecar_path", "demo_sha256", "episode_bounds", "moving_average", "window_slopes",
+    "kalman_level_slope", "calibrate_tolerance", "key_distance", "score_against_labels",
+]
+
+
+@dataclass(frozen=True)
+class SelectionParams:
+    """Every knob of the filter; defaults are argued in docs/learning.md."""
+
+    view: str = "raw"
+    # key sensors (characteristic.KeySensorRule)
+    key_mode: str = "relative"
+    key_fraction: float = 0.5
+    key_threshold: float | None = None
+    key_count: int | None = None
+    bins: int = 20
+    # uninformative sonars (views.InformativeRule)
+    no_echo_fraction: float = 0.95
+    constant_tol_in: float = 0.0
+    derived_exclude: str = "any"
+    # smoothing of the distance series
+    smoothing: str = "moving_average"  # or "kalman" or "none"
+    smooth_window: int = 5  # steps, centred; truncated at episode edges
+    kalman_q: float = 4.0  # white-noise "acceleration" of the distance, in^2/s^3
+    kalman_r: float | None = None  # measurement variance in^2; None = from the data
+    # slope
+    slope_window: int = 11  # steps, centred; shifted inward at episode edges
+    slope_source: str = "window"  # or "kalman" (the smoother's slope state)
+    # tolerance on the slope, inches of distance per second
+    tolerance: float | None = None  # None = calibrated from the data
+    tolerance_method: str = "core"  # or "mad" or "quantile"
+    tolerance_k: float = 3.0
+    core_quantile: float = 0.25  # quantile of |slope| that estimates the noise (method "core")
+    tolerance_quantile: float = 0.5  # of the positive slopes (method "quantile")
+
+    def __post_init__(self) -> None:
+        if self.smoothing not in ("moving_average", "kalman", "none"):
+            raise LearningError(f"smoothing must be moving_average, kalman or none, got {self.smoothing!r}")
+        if self.slope_source not in ("window", "kalman"):
+            raise LearningError(f"slope_source must be window or kalman, got {self.slope_source!r}")
+        if self.slope_source == "kalman" and self.smoothing != "kalman":
+            raise LearningError("slope_source='kalman' needs smoothing='kalman'")
+        if self.smooth_window < 1:
+            raise LearningError(f"smooth_window must be >= 1 step, got {self.smooth_window}")
+        if self.slope_window < 2:
+            raise LearningError(f"slope_window must be >= 2 steps to fit a line, got {self.slope_window}")
+        if self.tolerance_method not in ("core", "mad", "quantile"):
+            raise LearningError(f"tolerance_method must be core, mad or quantile, got {self.tolerance_method!r}")
+        if not 0.0 < self.core_quantile < 1.0:
+            raise LearningError(f"core_quantile must be in (0, 1), got {self.core_quantile}")
+        if self.tolerance is not None and self.tolerance < 0:
+            raise LearningError(f"tolerance must be >= 0 in/s, got {self.tolerance}")
+        if not 0.0 < self.tolerance_quantile < 1.0:
+            raise LearningError(f"tolerance_quantile must be in (0, 1), got {self.tolerance_quantile}")
+        if self.kalman_q <= 0 or (self.kalman_r is not None and self.kalman_r <= 0):
+            raise LearningError("kalman_q and kalman_r must be > 0")
+
+    def key_rule(self) -> KeySensorRule:
+        return KeySensorRule(mode=self.key_mode, relative_fraction=self.key_fraction,
+                             threshold=self.key_threshold, k=self.key_count, bins=self.bins)
+
+    def informative_rule(self) -> InformativeRule:
+        return InformativeRule(no_echo_fraction=self.no_echo_fraction,
+                               constant_tol_in=self.constant_tol_in, derived=self.derived_exclude)
+
+
+@dataclass
+class SelectionResult:
+    """Everything the filter computed, so a mask can be explained and reproduced."""
+
+    params: dict
+    view: str
+    sensor_names: list[str]
+    deviations: np.ndarray
+    uninformative: np.ndarray
+    key_indices: list[int]
+    key_names: list[str]
+    key_cut: float
+    characteristic_vector: np.ndarray
+    distance: np.ndarray  # (T,) inches (view units)
+    smoothed: np.ndarray  # (T,)
+    slope: np.ndarray  # (T,) per second
+    keep: np.ndarray  # (T,) bool
+    tolerance: float
+    slope_noise: float  # robust sigma of the slope distribution around zero
+    episode_ids: list[int]
+    episode_kept_fraction: dict[int, float]
+    data_sha256: str
+    source: str = ""
+    scores: dict | None = None  # precision/recall of dropped steps vs labels, if labelled
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def steps(self) -> int:
+        return int(self.keep.shape[0])
+
+    @property
+    def kept_fraction(self) -> float:
+        return float(self.keep.mean()) if self.steps else 0.0
+
+    def to_json_dict(self) -> dict:
+        out = {"format": SIDECAR_FORMAT, "format_version": SIDECAR_VERSION}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, np.ndarray):
+                value = value.tolist()
+            elif f.name == "episode_kept_fraction":
+                value = {str(k): v for k, v in value.items()}
+            out[f.name] = value
+        return out
+
+    @staticmethod
+    def from_json_dict(data: dict, where: str = "sidecar") -> "SelectionResult":
+        if data.get("format") != SIDECAR_FORMAT or data.get("format_version") != SIDECAR_VERSION:
+            raise LearningError(
+                f"{where}: not a selection sidecar of format {SIDECAR_FORMAT} v{SIDECAR_VERSION}; "
+                "re-run the selection to regenerate it"
+            )
+        arrays = {"deviations": float, "characteristic_vector": float, "distance": float,
+                  "smoothed": float, "slope": float, "keep": bool, "uninformative": bool}
+        kwargs = {}
+        try:
+            for f in fields(SelectionResult):
+                value = data[f.name] if f.name not in ("source", "scores", "extra") else data.get(f.name)
+                if f.name in arrays:
+                    value = np.asarray(value, dtype=arrays[f.name])
+                elif f.name == "episode_kept_fraction":
+                    value = {int(k): float(v) for k, v in value.items()}
+                kwargs[f.name] = value
+        except (KeyError, TypeError, ValueError) as exc:
+            raise LearningError(f"{where}: sidecar is incomplete or malformed ({exc}); re-run the selection") from exc
+        kwargs["extra"] = kwargs["extra"] or {}
+        kwargs["source"] = kwargs["source"] or ""
+        return SelectionResult(**kwargs)
+
+
+# --- series helpers (all vectorised; windows never cross an episode boundary) -------------
+
+
+def episode_bounds(episode: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per step: index of the first step of its episode run and one past its last."""
+    episode = np.asarray(episode)
+    steps = episode.shape[0]
+    change = np.flatnonzero(episode[1:] != episode[:-1]) + 1
+    starts = np.concatenate(([0], change))
+    ends = np.concatenate((change, [steps]))
+    run = np.repeat(np.arange(starts.size), ends - starts)
+    return starts[run], ends[run]
+
+
+def moving_average(values: np.ndarray, window: int, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """Centred moving average; near an episode edge it averages only the steps inside."""
+    half_before = (window - 1) // 2
+    half_after = window - 1 - half_before
+    index = np.arange(values.shape[0])
+    lo = np.maximum(index - half_before, start)
+    hi = np.minimum(index + half_after + 1, end)
+    csum = np.concatenate(([0.0], np.cumsum(values, dtype=np.float64)))
+    return (csum[hi] - csum[lo]) / (hi - lo)
+
+
+def window_slopes(values: np.ndarray, t: np.ndarray, window: int, start: np.ndarray,
+                  end: np.ndarray) -> np.ndarray:
+    """Least-squares slope (units per second) over a centred window of ``window`` steps.
+
+    The window keeps its size at episode edges by shifting inward, so the first and last
+    half-window of each episode share the slope of the nearest full window that fits; a
+    shrinking window would fit a line through one point at the very edge. The caller makes
+    sure every episode holds at least ``window`` steps.
+    """
+    index = np.arange(values.shape[0])
+    lo = np.clip(index - (window - 1) // 2, start, end - window)
+    members = lo[:, None] + np.arange(window)[None, :]
+    x = t[members]
+    x = x - x.mean(axis=1, keepdims=True)
+    y = values[members]
+    y = y - y.mean(axis=1, keepdims=True)
+    sxx = np.einsum("ij,ij->i", x, x)
+    if np.any(sxx <= 0.0):
+        bad = int(np.flatnonzero(sxx <= 0.0)[0])
+        raise LearningError(f"timestamps do not advance inside the slope window at step {bad}: check t")
+    return np.einsum("ij,ij->i", x, y) / sxx
+
+
+def robust_noise_sigma(values: np.ndarray) -> float:
+    """Gaussian-equivalent sigma of a series' step-to-step noise (MAD of first differences)."""
+    if values.size < 2:
+        return 0.0
+    return float(MAD_TO_SIGMA * np.median(np.abs(np.diff(values))) / np.sqrt(2.0))
+
+
+def kalman_level_slope(values: np.ndarray, t: np.ndarray, start: np.ndarray, end: np.ndarray,
+                       q: float, r: float) -> tuple[np.ndarray, np.ndarray]:
+    """Level and slope of the distance by a constant-velocity Kalman filter + RTS smoother.
+
+    State (level, slope per second); process noise is white "acceleration" of spectral density
+    ``q``; ``r`` is the measurement variance. Run per episode, so nothing leaks across. Uses
+    filterpy's update-first ordering so that F[k] maps step k to k+1 in both the filter and
+    the smoother (filterpy's predict-first ordering would shift F by one step between them).
+    """
+    from filterpy.kalman import KalmanFilter
+
+    level = np.empty_like(values)
+    slope = np.empty_like(values)
+    for s in np.unique(start):
+        e = int(end[s])
+        z = values[s:e]
+        dt = np.diff(t[s:e], append=t[e - 1] + (t[e - 1] - t[s]) / max(e - s - 1, 1))
+        fs = np.zeros((e - s, 2, 2))
+        fs[:, 0, 0] = fs[:, 1, 1] = 1.0
+        fs[:, 0, 1] = dt
+        qs = np.empty((e - s, 2, 2))
+        qs[:, 0, 0] = q * dt**3 / 3.0
+        qs[:, 0, 1] = qs[:, 1, 0] = q * dt**2 / 2.0
+        qs[:, 1, 1] = q * dt
+        kf = KalmanFilter(dim_x=2, dim_z=1)
+        kf.x = np.array([z[0], 0.0])
+        kf.P = np.diag([r, 1e4])
+        kf.H = np.array([[1.0, 0.0]])
+        kf.R = np.array([[r]])
+        means, covs, _, _ = kf.batch_filter(z, Fs=list(fs), Qs=list(qs), update_first=True)
+        smoothed, _, _, _ = kf.rts_smoother(means, covs, Fs=list(fs), Qs=list(qs))
+        level[s:e] = smoothed[:, 0]
+        slope[s:e] = smoothed[:, 1]
+    return level, slope
+
+
+def _half_normal_quantile(q: float) -> float:
+    """z such that P(|N(0,1)| <= z) = q, i.e. the (1+q)/2 quantile of the standard normal."""
+    from statistics import NormalDist
+
+    return NormalDist().inv_cdf((1.0 + q) / 2.0)
+
+
+def calibrate_tolerance(slopes: np.ndarray, method: str = "core", k: float = 3.0,
+                        core_quantile: float = 0.25, quantile: float = 0.5) -> tuple[float, float]:
+    """(tolerance, noise sigma) from the slope distribution itself.
+
+    The slopes of a demonstration are a sharp peak of noise around zero (steady steps) plus
+    broad tails (repositioning > 0, corrections < 0). The noise sigma is estimated from the
+    peak only: "core" takes the ``core_quantile`` of |slope| and divides by the same quantile
+    of a half-normal, which stays right while at least that fraction (x ~1.5) of the steps is
+    steady; "mad" is 1.4826 x median |slope| (needs more than half the steps steady). Either
+    gives tolerance = k x sigma. "quantile": tolerance = that quantile of the positive slopes.
+    """
+    absolute = np.abs(slopes)
+    if method == "mad":
+        sigma = float(MAD_TO_SIGMA * np.median(absolute))
+    else:
+        sigma = float(np.quantile(absolute, core_quantile) / _half_normal_quantile(core_quantile))
+    if method in ("core", "mad"):
+        return k * sigma, sigma
+    positive = slopes[slopes > 0]
+    return (float(np.quantile(positive, quantile)) if positive.size else 0.0), sigma
+
+
+def key_distance(values: np.ndarray, key_indices, characteristic_vector: np.ndarray) -> np.ndarray:
+    """Euclidean distance v(t) between key-sensor readings and the characteristic vector."""
+    diff = values[:, list(key_indices)] - np.asarray(characteristic_vector)[None, :]
+    return np.sqrt(np.einsum("ij,ij->i", diff, diff))
+
+
+def score_against_labels(keep: np.ndarray, label: np.ndarray) -> dict:
+    """Precision and recall of the dropped steps against "repositioning" labels."""
+    dropped = ~np.asarray(keep, dtype=bool)
+    truth = np.asarray(label, dtype=bool)
+    hits = int(np.sum(dropped & truth))
+    precision = hits / int(dropped.sum()) if dropped.any() else 1.0
+    recall = hits / int(truth.sum()) if truth.any() else 1.0
+    return {"precision": precision, "recall": recall, "dropped": int(dropped.sum()),
+            "labelled_repositioning": int(truth.sum()), "true_drops": hits}
+
+
+def demo_sha256(demo: DemoArrays) -> str:
+    """Hash of what the filter and trainer read (sonar, commands, episodes, time)."""
+    digest = hashlib.sha256()
+    for name, dtype in (("sonar_in", np.float64), ("cmd", np.float64), ("episode", np.int64), ("t", np.float64)):
+        array = np.ascontiguousarray(getattr(demo, name), dtype=dtype)
+        digest.update(f"{name}{array.shape}".encode())
+        digest.update(array.tobytes())
+    return digest.hexdigest()
+
+
+# --- the method ---------------------------------------------------------------------------
+
+
+def _check_demo(demo: DemoArrays, params: SelectionParams) -> None:
+    where = demo.source or "demonstration"
+    if demo.steps == 0:
+        raise LearningError(f"{where}: no steps to select from")
+    for name in ("sonar_in", "t"):
+        bad = ~np.isfinite(getattr(demo, name))
+        if bad.any():
+            step = int(np.flatnonzero(bad.reshape(demo.steps, -1).any(axis=1))[0])
+            raise LearningError(
+                f"{where}: {name} has NaN or infinite values (first at step {step}); repair or "
+                "drop those steps before selecting (255 is the no-echo value, not NaN)"
+            )
+    need = max(params.slope_window, 2)
+    for episode_id, part in demo.episode_slices():
+        length = part.stop - part.start
+        if length < need:
+            raise LearningError(
+                f"{where}: episode {episode_id} has {length} steps, shorter than the slope window "
+                f"of {need}: lower slope_window or drop that episode"
+            )
+
+
+def select(demo: DemoArrays, params: SelectionParams | None = None, **overrides) -> SelectionResult:
+    """Filter a demonstration: which steps move toward the characteristic behaviour.
+
+    Raises:
+        LearningError: NaN readings, an episode shorter than the slope window, no key sensor,
+            or a selection that keeps nothing.
+    """
+    params = replace(params or SelectionParams(), **overrides)
+    _check_demo(demo, params)
+    view = make_view(params.view, params.informative_rule())
+    readings = view(demo)
+    character: Characteristic = find_characteristic(readings, params.key_rule())
+    distance = key_distance(readings.values, character.key_indices, character.characteristic_vector)
+    t = np.asarray(demo.t, dtype=np.float64)
+    start, end = episode_bounds(demo.episode)
+
+    kalman_slope = None
+    if params.smoothing == "moving_average":
+        smoothed = moving_average(distance, params.smooth_window, start, end)
+    elif params.smoothing == "kalman":
+        r = params.kalman_r or max(robust_noise_sigma(distance) ** 2, 1e-6)
+        smoothed, kalman_slope = kalman_level_slope(distance, t, start, end, params.kalman_q, r)
+    else:
+        smoothed = distance.copy()
+    if params.slope_source == "kalman":
+        slope = kalman_slope
+    else:
+        slope = window_slopes(smoothed, t, params.slope_window, start, end)
+
+    if params.tolerance is None:
+        tolerance, noise = calibrate_tolerance(slope, params.tolerance_method, params.tolerance_k,
+                                               params.core_quantile, params.tolerance_quantile)
+    else:
+        tolerance = float(params.tolerance)
+        noise = calibrate_tolerance(slope, core_quantile=params.core_quantile)[1]
+    keep = slope <= tolerance
+    if not keep.any():
+        raise LearningError(
+            f"{demo.source or 'demonstration'}: the selection keeps no step (tolerance "
+            f"{tolerance:.3g}/s): raise the tolerance or tolerance_k, or check the key sensors "
+            f"{list(character.key_names)}"
+        )
+    per_episode = {eid: float(keep[part].mean()) for eid, part in demo.episode_slices()}
+    return SelectionResult(
+        params=asdict(params),
+        view=view.name,
+        sensor_names=list(readings.sensor_names),
+        deviations=character.deviations,
+        uninformative=readings.uninformative,
+        key_indices=list(character.key_indices),
+        key_names=list(character.key_names),
+        key_cut=character.threshold_used,
+        characteristic_vector=character.characteristic_vector,
+        distance=distance,
+        smoothed=smoothed,
+        slope=slope,
+        keep=keep,
+        tolerance=float(tolerance),
+        slope_noise=float(noise),
+        episode_ids=[eid for eid, _ in demo.episode_slices()],
+        episode_kept_fraction=per_episode,
+        data_sha256=demo_sha256(demo),
+        source=demo.source,
+        scores=score_against_labels(keep, demo.label) if demo.label is not None else None,
+    )
+
+
+# --- sidecar ------------------------------------------------------------------------------
+
+
+def sidecar_path(demo_path: str | os.PathLike) -> Path:
+    demo_path = Path(demo_path)
+    return demo_path.with_name(demo_path.name + SIDECAR_SUFFIX)
+
+
+def _fsync_dir(directory: Path) -> None:
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def save_sidecar(result: SelectionResult, demo_path: str | os.PathLike) -> Path:
+    """Write ``<demo>.selection.json`` atomically beside the demonstration; never opens the demo."""
+    target = sidecar_path(demo_path)
+    payload = json.dumps(result.to_json_dict(), separators=(",", ":")).encode()
+    fd, tmp = tempfile.mkstemp(prefix=target.name + ".", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(payload)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    _fsync_dir(target.parent)
+    return target
+
+
+def load_sidecar(path: str | os.PathLike) -> SelectionResult:
+    """Read a sidecar (either the sidecar path or the demonstration path beside it).
+
+    Raises:
+        LearningError: missing, not JSON, or not a selection sidecar.
+    """
+    path = Path(path)
+    if not path.name.endswith(SIDECAR_SUFFIX):
+        path = sidecar_path(path)
+    try:
+        data = json.loads(path.read_bytes())
+    except FileNotFoundError as exc:
+        raise LearningError(f"{path}: no selection sidecar; run the selection first") from exc
+    except (OSError, ValueError) as exc:
+        raise LearningError(f"{path}: unreadable selection sidecar ({exc}); re-run the selection") from exc
+    if not isinstance(data, dict):
+        raise LearningError(f"{path}: not a selection sidecar; re-run the selection")
+    return SelectionResult.from_json_dict(data, where=str(path))

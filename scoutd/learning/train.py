@@ -1,0 +1,264 @@
+"""Training the policy network from a demonstration and its selection (paper §3.1).
+
+Owns: which steps train (the filter's mask, all steps, or the ground-truth labels), the
+validation split by episode, normalisation, one deterministic training run per seed with Adam
+on minibatches, the pick of the best seed by validation loss, and an optional one-line progress
+bar on stderr. Must never: read or write files, touch the robot, or change torch's global
+settings beyond the call (seed, threads and determinism are restored afterwards).
+"""
+
+from __future__ import annotations
+
+import sys
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from scoutd.learning.dataset import DemoArrays
+from scoutd.learning.errors import LearningError
+from scoutd.learning.model import DEFAULT_ACTIVATION, DEFAULT_HIDDEN, OUTPUT_NAMES, PolicyInputs, build_mlp
+from scoutd.learning.selection import SelectionResult, demo_sha256, select
+
+SELECTIONS = ("auto", "none", "truth")
+DEFAULT_SEEDS = (0, 1, 2, 3, 4)
+#: Inputs whose spread in the training set is below this keep std 1, so a sonar that read 255
+#: throughout passes through as a constant instead of dividing by zero.
+MIN_STD = 1e-6
+
+
+@dataclass
+class TrainResult:
+    """One trained network per seed and everything needed to judge and bundle them."""
+
+    networks: list[torch.nn.Sequential]
+    per_seed: list[dict]
+    best_index: int
+    layer_sizes: list[int]
+    activation: str
+    inputs: PolicyInputs
+    normalisation: dict[str, np.ndarray]
+    selection: str
+    train_mask: np.ndarray
+    val_mask: np.ndarray
+    split: str
+    data_sha256: str
+    input_low: np.ndarray
+    input_high: np.ndarray
+    settings: dict = field(default_factory=dict)
+
+    @property
+    def best(self) -> torch.nn.Sequential:
+        return self.networks[self.best_index]
+
+    def summary(self) -> dict:
+        """Plain-data summary for ``--json``."""
+        return {
+            "selection": self.selection,
+            "layer_sizes": self.layer_sizes,
+            "activation": self.activation,
+            "inputs": self.inputs.names,
+            "outputs": list(OUTPUT_NAMES),
+            "train_steps": int(self.train_mask.sum()),
+            "val_steps": int(self.val_mask.sum()),
+            "split": self.split,
+            "seeds": self.per_seed,
+            "best_seed": self.per_seed[self.best_index]["seed"],
+            "data_sha256": self.data_sha256,
+            **self.settings,
+        }
+
+
+def training_mask(demo: DemoArrays, result: SelectionResult, selection: str) -> np.ndarray:
+    """Steps that may train under ``selection`` ("auto", "none" or "truth")."""
+    if selection == "auto":
+        return result.keep.copy()
+    if selection == "none":
+        return np.ones(demo.steps, dtype=bool)
+    if selection == "truth":
+        if demo.label is None:
+            raise LearningError(
+                f"{demo.source or 'demonstration'}: selection 'truth' needs ground-truth labels, "
+                "which this demonstration lacks; use selection 'auto'"
+            )
+        return ~np.asarray(demo.label, dtype=bool)
+    raise LearningError(f"unknown selection {selection!r}: use one of {', '.join(SELECTIONS)}")
+
+
+def split_by_episode(demo: DemoArrays, val_fraction: float) -> tuple[np.ndarray, str]:
+    """Validation mask holding out whole episodes (the last ones), or a tail block of one.
+
+    The last ``ceil(val_fraction x episodes)`` episodes are held out, keeping at least one for
+    training. With a single episode its last ``val_fraction`` of steps is held out as one
+    contiguous block, so neighbouring (nearly identical) steps do not leak into validation.
+    """
+    if not 0.0 < val_fraction < 1.0:
+        raise LearningError(f"validation fraction must be in (0, 1), got {val_fraction}")
+    slices = demo.episode_slices()
+    val = np.zeros(demo.steps, dtype=bool)
+    if len(slices) == 1:
+        cut = int(round(demo.steps * (1.0 - val_fraction)))
+        val[cut:] = True
+        return val, f"single episode: last {demo.steps - cut} steps held out"
+    held = min(len(slices) - 1, max(1, int(np.ceil(val_fraction * len(slices)))))
+    for _, part in slices[-held:]:
+        val[part] = True
+    return val, f"episodes {[eid for eid, _ in slices[-held:]]} held out of {len(slices)}"
+
+
+class _Progress:
+    """One updating line on stderr; silent when not a terminal or when disabled."""
+
+    def __init__(self, enabled: bool | None):
+        stream = sys.stderr
+        self.enabled = stream.isatty() if enabled is None else enabled
+        self.stream = stream
+        self.width = 0
+
+    def show(self, text: str) -> None:
+        if self.enabled:
+            self.stream.write("\r" + text.ljust(self.width))
+            self.stream.flush()
+            self.width = len(text)
+
+    def close(self) -> None:
+        if self.enabled and self.width:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+@contextmanager
+def _deterministic(seed: int, threads: int):
+    previous_threads = torch.get_num_threads()
+    previous_det = torch.are_deterministic_algorithms_enabled()
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        torch.set_num_threads(threads)
+        torch.use_deterministic_algorithms(True)
+        try:
+            yield
+        finally:
+            torch.use_deterministic_algorithms(previous_det)
+            torch.set_num_threads(previous_threads)
+
+
+def _fit_one(x_train, y_train, x_val, y_val, layer_sizes, activation, seed, epochs, lr,
+             batch_size, threads, progress, label):
+    with _deterministic(seed, threads):
+        net = build_mlp(layer_sizes, activation)
+        optimiser = torch.optim.Adam(net.parameters(), lr=lr)
+        generator = torch.Generator().manual_seed(seed)
+        loss_fn = torch.nn.MSELoss()
+        n = x_train.shape[0]
+        history = []
+        for epoch in range(epochs):
+            order = torch.randperm(n, generator=generator)
+            net.train()
+            for begin in range(0, n, batch_size):
+                batch = order[begin:begin + batch_size]
+                optimiser.zero_grad()
+                loss = loss_fn(net(x_train[batch]), y_train[batch])
+                loss.backward()
+                optimiser.step()
+            with torch.no_grad():
+                train_loss = float(loss_fn(net(x_train), y_train))
+                val_loss = float(loss_fn(net(x_val), y_val)) if x_val.shape[0] else float("nan")
+            history.append((train_loss, val_loss))
+            progress.show(f"{label} epoch {epoch + 1}/{epochs} loss {train_loss:.4f} val {val_loss:.4f}")
+        if not np.isfinite(train_loss):
+            raise LearningError(f"training diverged for seed {seed} (loss {train_loss}); lower the learning rate")
+    return net, history
+
+
+def _rmse(net, x, y, y_std) -> float:
+    """Root-mean-square wheel-command error in 0.1 in/s."""
+    error = (net(x) - y).numpy() * y_std
+    return float(np.sqrt(np.mean(error**2)))
+
+
+def train(demos: DemoArrays, selection_result: SelectionResult | None = None, *,
+          selection: str = "auto", seeds=DEFAULT_SEEDS, epochs: int = 100,
+          hidden=DEFAULT_HIDDEN, activation: str = DEFAULT_ACTIVATION, lr: float = 0.01,
+          batch_size: int = 256, val_fraction: float = 0.2, threads: int = 1,
+          progress: bool | None = None) -> TrainResult:
+    """Train one network per seed; the best by validation loss is ``result.best``.
+
+    ``selection_result`` supplies the key sensors (network inputs) whatever ``selection`` is;
+    without one the filter runs with its defaults.
+
+    Raises:
+        LearningError: unknown selection, missing labels for "truth", a selection result from
+            other data, too few training steps, or a diverging run.
+    """
+    if selection not in SELECTIONS:
+        raise LearningError(f"unknown selection {selection!r}: use one of {', '.join(SELECTIONS)}")
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise LearningError("give at least one seed")
+    if epochs < 1 or batch_size < 1:
+        raise LearningError("epochs and batch size must be >= 1")
+    sha = demo_sha256(demos)
+    result = selection_result if selection_result is not None else select(demos)
+    if result.data_sha256 != sha:
+        raise LearningError(
+            "the selection result was computed on other data (sha256 differs): re-run the "
+            "selection on this demonstration"
+        )
+    if not np.all(np.isfinite(demos.cmd)):
+        raise LearningError(f"{demos.source or 'demonstration'}: wheel commands contain NaN; repair the data")
+    inputs = PolicyInputs(view=result.view, key_indices=tuple(result.key_indices),
+                          key_names=tuple(result.key_names))
+    x_all = inputs.compute(demos.sonar_in, demos.t, demos.episode)
+    y_all = np.asarray(demos.cmd, dtype=np.float64)
+    usable = training_mask(demos, result, selection)
+    held_out, split = split_by_episode(demos, val_fraction)
+    train_mask, val_mask = usable & ~held_out, usable & held_out
+    if train_mask.sum() < 2:
+        raise LearningError(
+            f"only {int(train_mask.sum())} training steps after selection '{selection}' and the "
+            "validation split: record more or lower the validation fraction"
+        )
+    x_mean, x_std = x_all[train_mask].mean(axis=0), x_all[train_mask].std(axis=0)
+    y_mean, y_std = y_all[train_mask].mean(axis=0), y_all[train_mask].std(axis=0)
+    x_std = np.where(x_std < MIN_STD, 1.0, x_std)
+    y_std = np.where(y_std < MIN_STD, 1.0, y_std)
+
+    def tensors(mask):
+        return (torch.from_numpy((x_all[mask] - x_mean) / x_std),
+                torch.from_numpy((y_all[mask] - y_mean) / y_std))
+
+    x_train, y_train = tensors(train_mask)
+    x_val, y_val = tensors(val_mask)
+    clean = None
+    if demos.label is not None:
+        clean = tensors(held_out & ~np.asarray(demos.label, dtype=bool))
+    layer_sizes = [inputs.count, *[int(h) for h in hidden], len(OUTPUT_NAMES)]
+    bar = _Progress(progress)
+    networks, per_seed = [], []
+    try:
+        for n, seed in enumerate(seeds):
+            net, history = _fit_one(x_train, y_train, x_val, y_val, layer_sizes, activation, seed,
+                                    epochs, lr, batch_size, threads, bar,
+                                    f"seed {seed} ({n + 1}/{len(seeds)})")
+            networks.append(net)
+            entry = {"seed": seed, "train_loss": history[-1][0], "val_loss": history[-1][1]}
+            with torch.no_grad():
+                if x_val.shape[0]:
+                    entry["val_rmse_tenth_in_s"] = _rmse(net, x_val, y_val, y_std)
+                if clean is not None and clean[0].shape[0]:
+                    # Physical units, so runs with different selections compare directly.
+                    entry["clean_val_rmse_tenth_in_s"] = _rmse(net, *clean, y_std)
+            per_seed.append(entry)
+    finally:
+        bar.close()
+    scores = [e["val_loss"] if np.isfinite(e["val_loss"]) else e["train_loss"] for e in per_seed]
+    return TrainResult(
+        networks=networks, per_seed=per_seed, best_index=int(np.argmin(scores)),
+        layer_sizes=layer_sizes, activation=activation, inputs=inputs,
+        normalisation={"input_mean": x_mean, "input_std": x_std, "output_mean": y_mean, "output_std": y_std},
+        selection=selection, train_mask=train_mask, val_mask=val_mask, split=split,
+        data_sha256=sha, input_low=x_all[train_mask].min(axis=0), input_high=x_all[train_mask].max(axis=0),
+        settings={"epochs": epochs, "lr": lr, "batch_size": batch_size, "val_fraction": val_fraction,
+                  "optimiser": "adam", "loss": "mse on normalised wheel commands"},
+    )

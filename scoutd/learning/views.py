@@ -1,0 +1,252 @@
+"""Sensor views: the "sensors" the characteristic-vector method looks at.
+
+Owns: turning raw sonar ranges (inches, 255 = no echo) into a (T, S) matrix of named sensors
+(``raw``, ``pairs``, ``rates`` and "+"-compositions of them, chosen by ``make_view``), and
+flagging sensors that cannot carry information (a sonar that never gets an echo, or one that is
+exactly constant because it is switched off). Must never: read files, keep state between calls,
+or look at the demonstrator's ground-truth labels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from itertools import combinations
+
+import numpy as np
+
+from scoutd.learning.dataset import SONAR_COUNT, DemoArrays
+from scoutd.learning.errors import LearningError
+
+NO_ECHO_IN = 255.0
+#: Sonars used by the pair view and as the policy's base inputs: every other transducer,
+#: 45 degrees apart (0 straight ahead, counter-clockwise).
+EVERY_OTHER_SONAR = tuple(range(0, SONAR_COUNT, 2))
+
+
+@dataclass(frozen=True)
+class InformativeRule:
+    """When a sonar is judged to carry no information.
+
+    no_echo_fraction: a sonar whose readings are at ``no_echo_in`` for at least this fraction
+        of the steps is uninformative (it sees nothing; its tiny deviation is an artefact).
+    constant_tol_in: a sonar whose peak-to-peak range is at most this is uninformative
+        (0.0 = exactly constant, e.g. switched off and holding its last value).
+    derived: "any" excludes a derived sensor when any sonar it depends on is uninformative
+        (a difference against the 255 sentinel is a sentinel, not a measurement); "all"
+        excludes it only when every sonar it depends on is.
+    """
+
+    no_echo_in: float = NO_ECHO_IN
+    no_echo_fraction: float = 0.95
+    constant_tol_in: float = 0.0
+    derived: str = "any"
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.no_echo_fraction <= 1.0:
+            raise LearningError(f"no_echo_fraction must be in (0, 1], got {self.no_echo_fraction}")
+        if self.constant_tol_in < 0.0:
+            raise LearningError(f"constant_tol_in must be >= 0, got {self.constant_tol_in}")
+        if self.derived not in ("any", "all"):
+            raise LearningError(f"derived must be 'any' or 'all', got {self.derived!r}")
+
+    def uninformative_sonars(self, sonar_in: np.ndarray) -> tuple[np.ndarray, list[str]]:
+        """Per sonar: True when it carries no information, with a reason string each."""
+        no_echo = np.mean(sonar_in >= self.no_echo_in, axis=0) >= self.no_echo_fraction
+        constant = np.ptp(sonar_in, axis=0) <= self.constant_tol_in
+        reasons = []
+        for i in range(sonar_in.shape[1]):
+            if no_echo[i]:
+                reasons.append(f"no echo ({self.no_echo_in:g}) on >= {self.no_echo_fraction:.0%} of steps")
+            elif constant[i]:
+                reasons.append("constant readings (switched off?)")
+            else:
+                reasons.append("")
+        return no_echo | constant, reasons
+
+
+@dataclass(frozen=True)
+class ViewReadings:
+    """A view applied to a demonstration: values plus what each sensor is made of."""
+
+    view: str
+    sensor_names: tuple[str, ...]
+    values: np.ndarray  # (T, S) float64
+    sources: tuple[tuple[int, ...], ...]  # sonar indices each sensor depends on
+    uninformative: np.ndarray  # (S,) bool
+    uninformative_reasons: tuple[str, ...] = field(default=())
+
+    @property
+    def sensor_count(self) -> int:
+        return len(self.sensor_names)
+
+
+def _check_sonar(sonar_in: np.ndarray) -> np.ndarray:
+    sonar_in = np.asarray(sonar_in, dtype=np.float64)
+    if sonar_in.ndim != 2 or sonar_in.shape[1] != SONAR_COUNT:
+        raise LearningError(
+            f"sonar readings must be (steps, {SONAR_COUNT}) in inches, got shape {sonar_in.shape}"
+        )
+    return sonar_in
+
+
+class _Component:
+    """One named family of sensors computed from the sonar ring."""
+
+    name = ""
+
+    def sensor_names(self) -> tuple[str, ...]:
+        raise NotImplementedError
+
+    def sources(self) -> tuple[tuple[int, ...], ...]:
+        raise NotImplementedError
+
+    def compute(self, sonar_in: np.ndarray, t: np.ndarray, episode: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+
+class _Raw(_Component):
+    name = "raw"
+
+    def sensor_names(self):
+        return tuple(f"sonar_{i}" for i in range(SONAR_COUNT))
+
+    def sources(self):
+        return tuple((i,) for i in range(SONAR_COUNT))
+
+    def compute(self, sonar_in, t, episode):
+        return sonar_in.copy()
+
+
+_PAIRS = tuple(combinations(EVERY_OTHER_SONAR, 2))
+
+
+class _Pairs(_Component):
+    """Differences between every pair of every other sonar (28): midline traversal (§3.2)."""
+
+    name = "pairs"
+
+    def sensor_names(self):
+        return tuple(f"sonar_{a}-sonar_{b}" for a, b in _PAIRS)
+
+    def sources(self):
+        return _PAIRS
+
+    def compute(self, sonar_in, t, episode):
+        first = np.array([a for a, _ in _PAIRS])
+        second = np.array([b for _, b in _PAIRS])
+        return sonar_in[:, first] - sonar_in[:, second]
+
+
+class _Rates(_Component):
+    """Rate of change of each sonar, inches per second, never across an episode boundary.
+
+    Backward difference at every step but the first of an episode, which takes the forward
+    difference of its episode (the best estimate it has); a one-step episode has rate 0.
+    """
+
+    name = "rates"
+
+    def sensor_names(self):
+        return tuple(f"rate_sonar_{i}" for i in range(SONAR_COUNT))
+
+    def sources(self):
+        return tuple((i,) for i in range(SONAR_COUNT))
+
+    def compute(self, sonar_in, t, episode):
+        steps = sonar_in.shape[0]
+        rates = np.zeros_like(sonar_in)
+        if steps < 2:
+            return rates
+        dt = np.diff(t)
+        same = episode[1:] == episode[:-1]
+        if np.any(dt[same] <= 0.0):
+            bad = int(np.flatnonzero(same & (dt <= 0.0))[0]) + 1
+            raise LearningError(
+                f"time does not increase at step {bad} (t={t[bad]:.6g} s): the rates view needs "
+                "strictly increasing timestamps within each episode"
+            )
+        safe_dt = np.where(same, dt, 1.0)[:, None]
+        backward = (sonar_in[1:] - sonar_in[:-1]) / safe_dt
+        rates[1:][same] = backward[same]
+        # Step i starts an episode when i == 0 or episode changed; its forward difference is
+        # backward[i] provided steps i and i+1 share the episode.
+        starts = np.concatenate(([0], np.flatnonzero(~same) + 1))
+        has_next = starts < steps - 1
+        has_next[has_next] &= same[starts[has_next]]
+        rates[starts[has_next]] = backward[starts[has_next]]
+        return rates
+
+
+_COMPONENTS: dict[str, type[_Component]] = {"raw": _Raw, "pairs": _Pairs, "rates": _Rates}
+VIEW_NAMES = tuple(_COMPONENTS)
+
+
+class View:
+    """A composition of components, e.g. ``raw+pairs``; apply with ``compute`` or ``__call__``."""
+
+    def __init__(self, components: list[_Component], rule: InformativeRule | None = None):
+        self._components = components
+        self.rule = rule or InformativeRule()
+        self.name = "+".join(c.name for c in components)
+
+    @property
+    def sensor_names(self) -> tuple[str, ...]:
+        return tuple(n for c in self._components for n in c.sensor_names())
+
+    @property
+    def sources(self) -> tuple[tuple[int, ...], ...]:
+        return tuple(s for c in self._components for s in c.sources())
+
+    def compute(self, sonar_in: np.ndarray, t: np.ndarray | None = None,
+                episode: np.ndarray | None = None) -> np.ndarray:
+        """(T, S) sensor matrix from (T, 16) sonar ranges in inches.
+
+        ``t`` (seconds) and ``episode`` are needed only by time-based components; without
+        them one episode sampled at 1 s is assumed.
+        """
+        sonar_in = _check_sonar(sonar_in)
+        steps = sonar_in.shape[0]
+        t = np.arange(steps, dtype=np.float64) if t is None else np.asarray(t, dtype=np.float64)
+        episode = np.zeros(steps, dtype=np.int64) if episode is None else np.asarray(episode)
+        return np.concatenate([c.compute(sonar_in, t, episode) for c in self._components], axis=1)
+
+    def uninformative(self, sonar_in: np.ndarray) -> tuple[np.ndarray, tuple[str, ...]]:
+        """Per sensor of this view: excluded from key sensors, with the reason."""
+        sonar_in = _check_sonar(sonar_in)
+        bad_sonar, sonar_reasons = self.rule.uninformative_sonars(sonar_in)
+        combine = np.any if self.rule.derived == "any" else np.all
+        flags, reasons = [], []
+        for name, src in zip(self.sensor_names, self.sources):
+            flagged = bool(combine(bad_sonar[list(src)]))
+            flags.append(flagged)
+            why = "; ".join(f"sonar_{i}: {sonar_reasons[i]}" for i in src if bad_sonar[i])
+            reasons.append(why if flagged else "")
+        return np.array(flags, dtype=bool), tuple(reasons)
+
+    def __call__(self, demo: DemoArrays) -> ViewReadings:
+        values = self.compute(demo.sonar_in, demo.t, demo.episode)
+        flags, reasons = self.uninformative(demo.sonar_in)
+        # A derived series that is exactly constant says nothing either (e.g. two switched-off
+        # sonars holding equal values would pass the per-sonar test under derived="all").
+        if values.shape[0]:
+            flags = flags | (np.ptp(values, axis=0) <= self.rule.constant_tol_in)
+            reasons = tuple(r or ("constant series" if f else "") for r, f in zip(reasons, flags))
+        return ViewReadings(self.name, self.sensor_names, values, self.sources, flags, reasons)
+
+
+def make_view(spec: str, rule: InformativeRule | None = None) -> View:
+    """View from a name such as ``"raw"``, ``"pairs"`` or ``"raw+pairs"``.
+
+    Raises:
+        LearningError: an unknown or repeated component name.
+    """
+    parts = [p.strip() for p in str(spec).split("+")]
+    unknown = [p for p in parts if p not in _COMPONENTS]
+    if not parts or unknown:
+        raise LearningError(
+            f"unknown sensor view {spec!r}: use one of {', '.join(VIEW_NAMES)} or a '+' "
+            "composition such as 'raw+pairs'"
+        )
+    if len(set(parts)) != len(parts):
+        raise LearningError(f"sensor view {spec!r} names a component twice; list each once")
+    return View([_COMPONENTS[p]() for p in parts], rule)
