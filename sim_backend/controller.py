@@ -15,7 +15,8 @@ Calling it (sans-IO):
   then exactly one reply per valid frame the bytes completed. Garbage and frames failing their
   checksum, length or end byte get no reply at all (the finder resynchronises; counters rise).
 * ``poll() -> bytes``: advance to the clock's present and return delayed replies that came due
-  (WS when its wheels stopped or its timeout passed; ZR when zeroing finished).
+  (WS when its wheels stopped or its timeout passed; ZR when zeroing finished; frames that a
+  false start had held back, released once ``frame_gap_timeout_s`` of silence abandons it).
 * ``advance_to(now_s)``: step physics at the fixed ``physics_step_s`` up to ``now_s``; delayed
   replies that come due are queued for the next ``poll()``/``receive()``.
 * ``next_event_s``: when a queued or pending reply may next become due (for a transport that
@@ -108,6 +109,10 @@ class ControllerConfig:
     battery_medium_v: float = 11.4
     #: Largest LENGTH accepted from the host; longer candidates are treated as garbage.
     max_frame_length: int = DEFAULT_MAX_LENGTH
+    #: A partial frame followed by this much silence is abandoned and the bytes after its start
+    #: are rescanned, so a false header claiming a long LENGTH cannot hold back the frames
+    #: behind it. A frame's own bytes follow each other within microseconds at any Scout baud.
+    frame_gap_timeout_s: float = 0.1
 
     def __post_init__(self) -> None:
         def bad(name: str, expected: str) -> ValueError:
@@ -131,6 +136,8 @@ class ControllerConfig:
             raise bad("battery_medium_v", f"a voltage below battery_high_v ({self.battery_high_v})")
         if not 2 <= self.max_frame_length <= 0xFFFF:
             raise bad("max_frame_length", "2..65535")
+        if not 0 < self.frame_gap_timeout_s <= 1.0:
+            raise bad("frame_gap_timeout_s", "0 < t <= 1 s (the Nomadic client gives up on a reply after 1 s)")
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> "ControllerConfig":
@@ -154,6 +161,7 @@ class ControllerCounters:
     estop_refusals: int = 0
     ws_interrupted: int = 0
     odometry_saturations: int = 0
+    abandoned_partials: int = 0
     physics_steps: int = 0
 
 
@@ -257,6 +265,7 @@ class ScoutController:
         self.config = config or ControllerConfig()
         self.counters = ControllerCounters()
         self._finder = FrameFinder(self.config.max_frame_length)
+        self._last_rx_s = clock.now()
         self._power_on_s = clock.now()
         self._sim_time_s = self._power_on_s
         self._right = WheelDrive(self.config.default_acceleration, self.config.default_pr_speed)
@@ -298,11 +307,9 @@ class ScoutController:
         """Feed host bytes; return the reply bytes now due (see the module docstring)."""
         now_s = self.clock.now()
         self.advance_to(now_s)
-        for item in self._finder.feed(data):
-            if isinstance(item, FrameError):
-                self.counters.bad_frames += 1
-                continue
-            self._on_frame(item, now_s)
+        if data:
+            self._last_rx_s = now_s
+            self._handle_found(self._finder.feed(data), now_s)
         return self._take_outbox()
 
     def poll(self) -> bytes:
@@ -316,6 +323,9 @@ class ScoutController:
         # A hair of tolerance so that a clock advanced by exactly k steps runs k steps.
         while self._sim_time_s + dt <= now_s + 1e-9:
             self._physics_step(dt)
+        if self._finder.pending and now_s - self._last_rx_s >= self.config.frame_gap_timeout_s - 1e-9:
+            self.counters.abandoned_partials += 1
+            self._handle_found(self._finder.flush(), now_s)
 
     @property
     def next_event_s(self) -> float | None:
@@ -325,14 +335,18 @@ class ScoutController:
         """
         if self._outbox:
             return self._sim_time_s
-        if self._pending is None:
-            return None
-        return self._pending.deadline_s
+        candidates = []
+        if self._pending is not None:
+            candidates.append(self._pending.deadline_s)
+        if self._finder.pending:
+            candidates.append(self._last_rx_s + self.config.frame_gap_timeout_s)
+        return min(candidates) if candidates else None
 
     @property
     def awaiting_reply(self) -> bool:
-        """A delayed reply (WS, slow ZR) is still waiting for its condition."""
-        return self._pending is not None
+        """A reply may still come without more host bytes: a delayed one (WS, slow ZR) is
+        waiting for its condition, or a partial frame is waiting out the frame gap."""
+        return self._pending is not None or bool(self._finder.pending)
 
     # ------------------------------------------------------------------ hooks for tests/tools
 
@@ -363,6 +377,13 @@ class ScoutController:
         self._finder.reset()
 
     # ------------------------------------------------------------------ frames
+
+    def _handle_found(self, found: list, now_s: float) -> None:
+        for item in found:
+            if isinstance(item, FrameError):
+                self.counters.bad_frames += 1
+            else:
+                self._on_frame(item, now_s)
 
     def _on_frame(self, frame: Frame, now_s: float) -> None:
         self.counters.frames += 1
