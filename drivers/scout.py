@@ -52,9 +52,6 @@ _REPLY_FRAME_SIZE = {
     MessageType.GET_RA: 6 + _FRAME_OVERHEAD,
     MessageType.GET_BP: 7 + _FRAME_OVERHEAD,
 }
-#: Waiting for the rest of a reply by sleeping only pays when the wait is this long; shorter
-#: gaps are left to the blocking read.
-_MIN_PACING_SLEEP_S = 0.001
 
 _TYPE_NAMES = {v: k for k, v in vars(MessageType).items() if not k.startswith("_")}
 
@@ -395,17 +392,18 @@ class ScoutDriver:
         reply_size = _REPLY_FRAME_SIZE.get(expected_type, 0)
         received = 0
         while True:
-            chunk = link.read_some()
+            if received:
+                chunk = link.read_rest(reply_size - received, deadline)
+            else:
+                chunk = link.read_some()
             if chunk:
                 received += len(chunk)
                 reply = self._first_reply(self._finder.feed(chunk), expected_type)
                 if reply is not None:
                     return reply
-                missing_s = (reply_size - received) * link.byte_time_s
-                if missing_s >= _MIN_PACING_SLEEP_S:
-                    # The rest cannot arrive faster than the baud rate: sleeping through its wire
-                    # time costs one wake-up instead of one per byte.
-                    time.sleep(min(missing_s, max(0.0, deadline - time.monotonic())))
+            elif self._closed:  # close() woke this read; the reply will never be wanted
+                raise LinkError(f"the driver for {self.url} was closed while waiting for "
+                                f"{type_name(expected_type)}'s reply")
             if time.monotonic() >= deadline:
                 flush = getattr(self._finder, "flush", None)
                 if flush is not None:

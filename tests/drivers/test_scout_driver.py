@@ -332,3 +332,18 @@ def test_transactions_from_many_threads_never_interleave(driver, fake):
     assert errors == []
     assert driver.counters.frames == 100 and len(fake.frames) == 100
     assert driver.counters.bad_frames == 0 and driver.counters.stale_bytes_drained == 0
+
+
+def test_close_wakes_a_transaction_waiting_for_a_reply(fake):
+    driver = ScoutDriver.open(fake.path, watchdog_s=None, timeouts=ReplyTimeouts(default_s=30.0))
+    fake.answer = lambda frame, n: b""  # the controller has gone silent
+    outcome: list[BaseException] = []
+    waiter = threading.Thread(target=lambda: outcome.append(pytest.raises(LinkError, driver.read_state).value))
+    waiter.start()
+    deadline = time.monotonic() + 5.0
+    while not fake.frames and time.monotonic() < deadline:
+        time.sleep(0.005)
+    driver.close()
+    waiter.join(timeout=10.0)
+    assert not waiter.is_alive()
+    assert "closed" in str(outcome[0])
