@@ -213,12 +213,16 @@ def test_the_tap_sees_both_directions_raw(driver, fake):
 
 
 def test_a_failing_tap_is_counted_and_does_not_break_the_link(driver):
+    calls: list[str] = []
+
     def broken(direction, data, t):
+        calls.append(direction)
         raise RuntimeError("recorder bug")
 
     driver.add_tap(broken)
-    driver.read_state()
-    assert driver.counters.tap_errors == 2
+    assert driver.read_state().x_tenth_in == 1
+    assert "tx" in calls and "rx" in calls  # rx may come in several chunks
+    assert driver.counters.tap_errors == len(calls)
 
 
 @pytest.mark.parametrize("call", [
