@@ -19,8 +19,8 @@ Calling it (sans-IO):
   false start had held back, released once ``frame_gap_timeout_s`` of silence abandons it).
 * ``advance_to(now_s)``: step physics at the fixed ``physics_step_s`` up to ``now_s``; delayed
   replies that come due are queued for the next ``poll()``/``receive()``.
-* ``next_event_s``: when a queued or pending reply may next become due (for a transport that
-  runs on virtual time and wants to wait exactly that long), or ``None``.
+* ``awaiting_reply``: a reply may still come without more host bytes (a transport on virtual
+  time then lets time pass in physics steps rather than jumping to its read deadline).
 
 Decisions where the sources are silent (each one a ``ControllerConfig`` setting or documented
 here):
@@ -53,7 +53,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from enum import Enum
 from typing import Any
 
@@ -63,7 +63,6 @@ from firmware_proto.framing import DEFAULT_MAX_LENGTH, Frame, FrameFinder, encod
 from firmware_proto.messages import (
     COMMANDS,
     NAK,
-    UNSUPPORTED_ON_SCOUT,
     AccelerationReply,
     BumperReply,
     ConfigurationReply,
@@ -328,21 +327,6 @@ class ScoutController:
             self._handle_found(self._finder.flush(), now_s)
 
     @property
-    def next_event_s(self) -> float | None:
-        """Clock time by which a pending reply may come due, or ``None`` if none is pending.
-
-        Already-queued bytes are due at once (returns the present physics time).
-        """
-        if self._outbox:
-            return self._sim_time_s
-        candidates = []
-        if self._pending is not None:
-            candidates.append(self._pending.deadline_s)
-        if self._finder.pending:
-            candidates.append(self._last_rx_s + self.config.frame_gap_timeout_s)
-        return min(candidates) if candidates else None
-
-    @property
     def awaiting_reply(self) -> bool:
         """A reply may still come without more host bytes: a delayed one (WS, slow ZR) is
         waiting for its condition, or a partial frame is waiting out the frame gap."""
@@ -397,7 +381,7 @@ class ScoutController:
 
     def _answer(self, frame: Frame, now_s: float) -> bytes | None:
         handler = self._handlers.get(frame.type)
-        if handler is None or frame.type in UNSUPPORTED_ON_SCOUT or frame.type not in COMMANDS:
+        if handler is None:  # unknown types, and those a Scout does not support (§14)
             self.counters.unsupported += 1
             return self._nak()
         try:

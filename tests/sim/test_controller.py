@@ -43,7 +43,6 @@ from firmware_proto.messages import (
     ConfigurationReply,
     MessageType,
     MVMode,
-    NAK,
     SonarReply,
     SpecialReply,
     StateReply,
