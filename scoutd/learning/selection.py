@@ -271,18 +271,20 @@ def calibrate_tolerance(slopes: np.ndarray, method: str = "core", k: float = 3.0
     """(tolerance, noise sigma) from the slope distribution itself.
 
     The slopes of a demonstration are a sharp peak of noise around zero (steady steps) plus
-    broad tails (repositioning > 0, corrections < 0). The noise sigma is estimated from the
-    peak only: "core" takes the ``core_quantile`` of |slope| and divides by the same quantile
-    of a half-normal, which stays right while at least that fraction (x ~1.5) of the steps is
-    steady; "mad" is 1.4826 x median |slope| (needs more than half the steps steady). Either
-    gives tolerance = k x sigma. "quantile": tolerance = that quantile of the positive slopes.
+    broad tails (repositioning > 0, corrections < 0). Each method estimates the sigma of that
+    peak and sets tolerance = k x sigma, except "quantile":
+    "core" (default): the ``core_quantile`` of |slope| over the same quantile of a half-normal
+    (right while about 1.5 x that fraction of the steps is steady); "mad": 1.4826 x median
+    |slope| (needs most steps steady); "quantile": tolerance = that quantile of the positive
+    slopes.
     """
+    slopes = np.asarray(slopes, dtype=np.float64)
     absolute = np.abs(slopes)
     if method == "mad":
         sigma = float(MAD_TO_SIGMA * np.median(absolute))
     else:
         sigma = float(np.quantile(absolute, core_quantile) / _half_normal_quantile(core_quantile))
-    if method in ("core", "mad"):
+    if method != "quantile":
         return k * sigma, sigma
     positive = slopes[slopes > 0]
     return (float(np.quantile(positive, quantile)) if positive.size else 0.0), sigma

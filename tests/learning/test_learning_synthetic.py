@@ -74,27 +74,25 @@ def _drive(steps, rng, error_of, walls_at, events, noise_in, speed_in_s=10.0):
     return sonar, cmd, label, pose
 
 
-def _events(rng, steps, count, away_heading):
-    starts = np.sort(rng.choice(np.arange(80, steps - 160, 20), size=count, replace=False))
-    events, last_end = [], -1
-    for s in starts:
-        if s <= last_end + 120:
-            continue
-        length = int(rng.integers(45, 80))
-        sign = away_heading(rng)
-        events.append((int(s), length, sign * float(rng.uniform(0.35, 0.55))))
-        last_end = s + length
+def _events(rng, steps, count, away_sign):
+    """``count`` repositionings spread over the episode, each followed by time to correct."""
+    spacing = (steps - 100) // count
+    events = []
+    for j in range(count):
+        start = 60 + j * spacing + int(rng.integers(0, 20))
+        length = int(rng.integers(40, 65))
+        events.append((start, length, away_sign(rng) * float(rng.uniform(0.35, 0.55))))
     return events
 
 
-def wall_following(episodes=3, steps=600, seed=0, noise_in=0.7, dead_sonar=None):
+def wall_following(episodes=3, steps=900, seed=0, noise_in=0.7, dead_sonar=None, repositionings=3):
     """Left wall following: the wall is on the robot's left, sonar 4 reads ~18 in."""
     rng = np.random.default_rng(seed)
     wall_y = TARGET_LEFT_IN + RING_RADIUS_IN  # the robot starts (y = 0) where it should be
     parts = []
     for e in range(episodes):
         # Repositioning mostly drives away from the wall (never into it).
-        events = _events(rng, steps, 4, lambda r: -1.0)
+        events = _events(rng, steps, repositionings, lambda r: -1.0) if repositionings else []
         sonar, cmd, label, pose = _drive(
             steps, rng, lambda y, x: -y, lambda x: (wall_y,), events, noise_in,
         )
@@ -107,7 +105,7 @@ def wall_following(episodes=3, steps=600, seed=0, noise_in=0.7, dead_sonar=None)
     return DemoArrays.concatenate(parts)
 
 
-def midline_traversal(episodes=3, steps=600, seed=1, noise_in=0.7):
+def midline_traversal(episodes=3, steps=900, seed=1, noise_in=0.7):
     """Hallway centre line; the hallway changes width every 15 ft, so no single sonar is steady."""
     rng = np.random.default_rng(seed)
 
@@ -116,7 +114,7 @@ def midline_traversal(episodes=3, steps=600, seed=1, noise_in=0.7):
 
     parts = []
     for e in range(episodes):
-        events = _events(rng, steps, 4, lambda r: float(r.choice([-1.0, 1.0])))
+        events = _events(rng, steps, 3, lambda r: float(r.choice([-1.0, 1.0])))
         sonar, cmd, label, pose = _drive(
             steps, rng, lambda y, x: -y, lambda x: (half_width(x), -half_width(x)), events, noise_in,
         )
@@ -133,6 +131,12 @@ def test_wall_following_sonar_4_tracks_the_wall_and_the_right_side_sees_nothing(
     assert abs(np.median(demo.sonar_in[steady, 4]) - TARGET_LEFT_IN) < 3.0
     assert np.all(demo.sonar_in[:, 12] == 255.0)
     assert 0.1 < demo.label.mean() < 0.5
+
+
+def test_without_repositioning_the_robot_stays_near_the_wall():
+    demo = wall_following(episodes=1, repositionings=0)
+    assert not demo.label.any()
+    assert np.all(np.abs(demo.sonar_in[:, 4] - TARGET_LEFT_IN) < 5.0)
 
 
 def test_midline_traversal_sees_both_walls():

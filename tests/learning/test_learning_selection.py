@@ -1,0 +1,153 @@
+"""Training-data selection (paper §2.2): distance, smoothing, slope, tolerance, sidecar, errors."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from scoutd.learning.dataset import DemoArrays
+from scoutd.learning.errors import LearningError
+from scoutd.learning.selection import (
+    calibrate_tolerance, episode_bounds, load_sidecar, moving_average, save_sidecar, select,
+    sidecar_path, window_slopes,
+)
+from test_learning_synthetic import midline_traversal, wall_following
+
+
+def test_slope_of_a_linear_ramp_is_exact_everywhere_including_edges():
+    t = np.arange(40) * 0.1
+    ramp = 3.0 + 2.5 * t
+    start, end = episode_bounds(np.zeros(40, dtype=int))
+    np.testing.assert_allclose(window_slopes(ramp, t, 11, start, end), 2.5)
+
+
+def test_slope_uses_time_not_step_count():
+    t = np.cumsum(np.r_[0.0, np.full(29, 0.2)])
+    start, end = episode_bounds(np.zeros(30, dtype=int))
+    np.testing.assert_allclose(window_slopes(4.0 * t, t, 7, start, end), 4.0)
+
+
+def test_windows_never_cross_an_episode_boundary():
+    # Episode 0 rises, episode 1 falls; any window straddling the change would mix the signs.
+    t = np.r_[np.arange(20) * 0.1, 100 + np.arange(20) * 0.1]
+    episode = np.r_[np.zeros(20, int), np.ones(20, int)]
+    series = np.r_[np.arange(20) * 1.0, 50 - np.arange(20) * 1.0]
+    start, end = episode_bounds(episode)
+    slopes = window_slopes(series, t, 11, start, end)
+    np.testing.assert_allclose(slopes[:20], 10.0)
+    np.testing.assert_allclose(slopes[20:], -10.0)
+    smoothed = moving_average(series, 5, start, end)
+    assert smoothed[19] == pytest.approx(np.mean(series[17:20]))
+    assert smoothed[20] == pytest.approx(np.mean(series[20:23]))
+
+
+def test_tolerance_comes_from_the_noise_not_the_tails():
+    rng = np.random.default_rng(3)
+    noise = rng.normal(0.0, 0.5, 6000)
+    tails = np.r_[rng.uniform(3, 8, 2000), rng.uniform(-8, -3, 2000)]
+    tolerance, sigma = calibrate_tolerance(noise, "core", k=3.0)
+    assert sigma == pytest.approx(0.5, rel=0.1)
+    # With 40 % of the steps in the tails the estimate inflates (documented), but the
+    # tolerance stays below the slopes of real repositioning.
+    tolerance, sigma = calibrate_tolerance(np.r_[noise, tails], "core", k=3.0)
+    assert 0.5 < sigma < 1.0
+    assert tolerance < 3.0
+
+
+@pytest.mark.parametrize("make, view", [(wall_following, "raw"), (midline_traversal, "pairs")])
+@pytest.mark.parametrize("smoothing", ["moving_average", "kalman"])
+def test_dropped_steps_match_the_repositioning_labels(make, view, smoothing):
+    demo = make()
+    overrides = {"slope_source": "kalman"} if smoothing == "kalman" else {}
+    result = select(demo, view=view, smoothing=smoothing, **overrides)
+    # The Kalman smoother rounds the turn-arounds more, costing some precision (docs).
+    wanted_precision = 0.9 if smoothing == "moving_average" else 0.85
+    assert result.scores["precision"] >= wanted_precision
+    assert result.scores["recall"] >= 0.9
+
+
+def test_zero_tolerance_drops_about_half_of_the_steady_steps():
+    demo = wall_following()
+    calibrated = select(demo)
+    # Steady: labelled as holding the task and not moving either way beyond the noise.
+    steady = ~demo.label & (np.abs(calibrated.slope) <= calibrated.tolerance)
+    strict = select(demo, tolerance=0.0)
+    assert 0.3 < np.mean(~strict.keep[steady]) < 0.7
+    assert np.mean(~calibrated.keep[steady]) < 0.1
+
+
+def test_result_keeps_every_intermediate_and_per_episode_fractions():
+    demo = wall_following()
+    result = select(demo)
+    assert result.view == "raw" and len(result.sensor_names) == 16
+    for series in (result.distance, result.smoothed, result.slope, result.keep):
+        assert series.shape == (demo.steps,)
+    assert set(result.episode_kept_fraction) == {0, 1, 2}
+    assert result.params["slope_window"] == 11 and result.tolerance > 0
+    assert all(0.5 < f < 1.0 for f in result.episode_kept_fraction.values())
+
+
+def test_sidecar_round_trip_is_atomic_and_leaves_the_demo_alone(tmp_path):
+    demo_file = tmp_path / "session.mcap"
+    demo_file.write_bytes(b"raw demonstration bytes")
+    result = select(wall_following(episodes=2))
+    written = save_sidecar(result, demo_file)
+    assert written == sidecar_path(demo_file) == tmp_path / "session.mcap.selection.json"
+    assert demo_file.read_bytes() == b"raw demonstration bytes"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["session.mcap", "session.mcap.selection.json"]
+    loaded = load_sidecar(demo_file)
+    np.testing.assert_array_equal(loaded.keep, result.keep)
+    np.testing.assert_allclose(loaded.slope, result.slope)
+    np.testing.assert_allclose(loaded.characteristic_vector, result.characteristic_vector)
+    assert loaded.key_names == result.key_names and loaded.params == result.params
+    assert loaded.episode_kept_fraction == result.episode_kept_fraction
+    assert json.loads(written.read_text())["format"] == "superscout-selection"
+
+
+def test_bad_sidecars_are_clear_errors(tmp_path):
+    with pytest.raises(LearningError, match="no selection sidecar"):
+        load_sidecar(tmp_path / "missing.mcap")
+    bad = tmp_path / "x.mcap.selection.json"
+    bad.write_text("{not json")
+    with pytest.raises(LearningError, match="unreadable"):
+        load_sidecar(bad)
+    bad.write_text(json.dumps({"format": "something-else"}))
+    with pytest.raises(LearningError, match="not a selection sidecar"):
+        load_sidecar(bad)
+
+
+def test_nan_readings_are_a_clear_error():
+    demo = wall_following(episodes=1)
+    sonar = demo.sonar_in.copy()
+    sonar[37, 4] = np.nan
+    with pytest.raises(LearningError, match="NaN.*step 37"):
+        select(replace(demo, sonar_in=sonar))
+
+
+def test_episode_shorter_than_the_slope_window_is_a_clear_error():
+    demo = wall_following(episodes=1)
+    short = DemoArrays.concatenate([demo, DemoArrays(
+        sonar_in=demo.sonar_in[:5], cmd=demo.cmd[:5], episode=np.zeros(5, int), t=demo.t[:5],
+        label=demo.label[:5])])
+    with pytest.raises(LearningError, match="episode 1 has 5 steps.*lower slope_window"):
+        select(short)
+
+
+def test_a_selection_that_keeps_nothing_is_a_clear_error():
+    t = np.arange(100) * 0.1
+    sonar = np.full((100, 16), 255.0)
+    sonar[:, 4] = 10.0 + np.abs(t - 5.0) * 0 + t * 3.0  # always moving away from the wall
+    sonar[:, 4] += np.where(np.arange(100) % 2, 0.4, 0.0)  # not exactly constant anywhere
+    demo = DemoArrays(sonar_in=sonar, cmd=np.zeros((100, 2)), episode=np.zeros(100, int), t=t)
+    with pytest.raises(LearningError, match="keeps no step.*raise the tolerance"):
+        select(demo, tolerance=0.5, key_mode="count", key_count=1)
+
+
+def test_bad_parameters_are_rejected_with_the_name():
+    with pytest.raises(LearningError, match="smoothing"):
+        select(wall_following(episodes=1), smoothing="median")
+    with pytest.raises(LearningError, match="slope_window"):
+        select(wall_following(episodes=1), slope_window=1)

@@ -1,0 +1,158 @@
+"""Training, bundles and the one-step policy."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from scoutd.learning.bundle import BundleError, load_bundle, save_bundle
+from scoutd.learning.errors import LearningError, PolicyError
+from scoutd.learning.model import Policy
+from scoutd.learning.monitor import calibrate_monitor
+from scoutd.learning.selection import select
+from scoutd.learning.train import split_by_episode, train
+from test_learning_synthetic import wall_following
+
+FAST = {"epochs": 5, "progress": False}
+
+
+@pytest.fixture(scope="module")
+def demo_and_selection():
+    demo = wall_following(episodes=3, steps=500)
+    return demo, select(demo)
+
+
+@pytest.fixture(scope="module")
+def trained(demo_and_selection):
+    demo, result = demo_and_selection
+    return train(demo, result, seeds=[0, 1], **FAST)
+
+
+def _weights(net):
+    return [p.detach().clone() for p in net.parameters()]
+
+
+def test_same_seed_gives_identical_weights(demo_and_selection):
+    demo, result = demo_and_selection
+    a = train(demo, result, seeds=[3], **FAST)
+    b = train(demo, result, seeds=[3], **FAST)
+    c = train(demo, result, seeds=[4], **FAST)
+    assert all(torch.equal(x, y) for x, y in zip(_weights(a.best), _weights(b.best)))
+    assert not all(torch.equal(x, y) for x, y in zip(_weights(a.best), _weights(c.best)))
+
+
+def test_default_network_is_9_6_2_with_one_key_sensor(demo_and_selection):
+    demo, _ = demo_and_selection
+    result = select(demo, key_mode="count", key_count=1)
+    out = train(demo, result, seeds=[0], epochs=1, progress=False)
+    assert out.layer_sizes == [9, 6, 2]
+    assert out.inputs.names[-1] == "key:sonar_4"
+
+
+def test_training_reduces_the_loss_and_reports_every_seed(demo_and_selection):
+    demo, result = demo_and_selection
+    out = train(demo, result, seeds=[0, 1], epochs=30, progress=False)
+    summary = out.summary()
+    assert [s["seed"] for s in summary["seeds"]] == [0, 1]
+    assert all(s["val_loss"] < 1.0 for s in summary["seeds"])  # better than predicting the mean
+    assert summary["best_seed"] in (0, 1) and summary["selection"] == "auto"
+
+
+def test_selection_modes_choose_different_training_steps(demo_and_selection):
+    demo, result = demo_and_selection
+    auto = train(demo, result, selection="auto", seeds=[0], epochs=1, progress=False)
+    none = train(demo, result, selection="none", seeds=[0], epochs=1, progress=False)
+    truth = train(demo, result, selection="truth", seeds=[0], epochs=1, progress=False)
+    assert none.train_mask.sum() > auto.train_mask.sum()
+    assert not np.any(truth.train_mask & demo.label)
+    with pytest.raises(LearningError, match="needs ground-truth labels"):
+        train(replace(demo, label=None), result, selection="truth", seeds=[0], epochs=1, progress=False)
+    with pytest.raises(LearningError, match="unknown selection"):
+        train(demo, result, selection="magic", seeds=[0], epochs=1, progress=False)
+
+
+def test_selection_from_other_data_is_refused(demo_and_selection):
+    demo, result = demo_and_selection
+    other = wall_following(episodes=1, seed=9)
+    with pytest.raises(LearningError, match="other data"):
+        train(other, result, seeds=[0], epochs=1, progress=False)
+
+
+def test_validation_holds_out_whole_episodes_or_a_tail_block(demo_and_selection):
+    demo, _ = demo_and_selection
+    val, _ = split_by_episode(demo, 0.2)
+    assert set(np.unique(demo.episode[val])) == {2}
+    single = wall_following(episodes=1, steps=500)
+    val, how = split_by_episode(single, 0.2)
+    assert val.sum() == 100 and val[-100:].all() and "single episode" in how
+
+
+def test_progress_bar_is_one_updating_line(demo_and_selection, capsys):
+    demo, result = demo_and_selection
+    train(demo, result, seeds=[0], epochs=3, progress=True)
+    err = capsys.readouterr().err
+    assert err.count("\r") == 3 and err.endswith("\n") and err.count("\n") == 1
+    assert "epoch 3/3" in err and "loss" in err
+
+
+def test_bundle_round_trip_and_numpy_equals_torch(trained, demo_and_selection, tmp_path):
+    demo, result = demo_and_selection
+    calibration = calibrate_monitor(result, demo=demo)
+    path = save_bundle(tmp_path / "wall.policy", trained, result, calibration)
+    assert [p.name for p in tmp_path.iterdir()] == ["wall.policy"]
+    bundle = load_bundle(path)
+    assert bundle["layer_sizes"] == trained.layer_sizes and bundle["activation"] == "tanh"
+    assert bundle["input_names"] == trained.inputs.names
+    assert bundle["training"]["data_sha256"] == trained.data_sha256
+    assert bundle["monitor"]["threshold"] == pytest.approx(calibration["threshold"])
+    assert isinstance(bundle["software_version"], str) and bundle["software_version"]
+    policy = Policy.from_bundle(bundle)
+    inputs = trained.inputs.compute(demo.sonar_in, demo.t, demo.episode)[:200]
+    np.testing.assert_allclose(policy.forward_numpy(inputs), policy.forward_torch(inputs), atol=1e-6)
+    with torch.no_grad():
+        norm = trained.normalisation
+        expected = trained.best(torch.from_numpy((inputs - norm["input_mean"]) / norm["input_std"])).numpy()
+    np.testing.assert_allclose(policy.forward_numpy(inputs), expected * norm["output_std"] + norm["output_mean"],
+                               atol=1e-6)
+    step = policy.step(demo.sonar_in[0], demo.t[0])
+    np.testing.assert_allclose(step, policy.forward_numpy(inputs[:1])[0], atol=1e-9)
+
+
+def test_torn_bundle_is_a_bundle_error_naming_the_file(trained, demo_and_selection, tmp_path):
+    _, result = demo_and_selection
+    path = save_bundle(tmp_path / "wall.policy", trained, result)
+    data = path.read_bytes()
+    torn = tmp_path / "torn.policy"
+    torn.write_bytes(data[: len(data) // 2])
+    with pytest.raises(BundleError, match="torn.policy.*torn or corrupt"):
+        load_bundle(torn)
+    with pytest.raises(BundleError, match="no such bundle"):
+        load_bundle(tmp_path / "absent.policy")
+
+
+def test_mismatched_bundle_is_a_bundle_error(trained, demo_and_selection, tmp_path):
+    _, result = demo_and_selection
+    path = save_bundle(tmp_path / "wall.policy", trained, result)
+    bundle = torch.load(path, weights_only=True)
+    bundle["layer_sizes"] = [9, 7, 2]
+    torch.save(bundle, tmp_path / "bad.policy")
+    with pytest.raises(BundleError, match="bad.policy.*layer 0 weights"):
+        load_bundle(tmp_path / "bad.policy")
+    torch.save({"format": "other"}, tmp_path / "foreign.policy")
+    with pytest.raises(BundleError, match="not a superscout policy bundle"):
+        load_bundle(tmp_path / "foreign.policy")
+
+
+def test_nan_in_or_out_of_the_policy_is_a_policy_error(trained, demo_and_selection, tmp_path):
+    demo, result = demo_and_selection
+    policy = Policy.from_bundle(load_bundle(save_bundle(tmp_path / "p.policy", trained, result)))
+    row = demo.sonar_in[0].copy()
+    row[2] = np.nan
+    with pytest.raises(PolicyError, match="stop the robot"):
+        policy.step(row)
+    policy.weights[0] = (policy.weights[0][0] * np.nan, policy.weights[0][1])
+    with pytest.raises(PolicyError, match="non-finite wheel command"):
+        policy.forward_numpy(np.zeros((1, policy.inputs.count)))
