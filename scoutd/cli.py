@@ -14,15 +14,20 @@ import logging
 import math
 import sys
 import textwrap
+import time
+from pathlib import Path
 from collections.abc import Callable
 
 from firmware_proto.errors import ScoutError
 from firmware_proto.state import ScoutState
 
 from scoutd.robot import DEFAULT_WORLD, open_robot, sim_url
+from scoutd.runtime.demo import DemoPlan, DemoSession, RecordingListener
 from scoutd.runtime.loop import ConnectSettings, ControlLoop, Tick
+from scoutd.runtime.recorder import Recorder
 from scoutd.runtime.route import Leg, RouteSource
 from scoutd.runtime.safety import SafetyLayer
+from scoutd.runtime.sources import ScriptedSource, TeleopSource
 
 EXIT_OK = 0
 EXIT_FAILURE = 1
@@ -112,6 +117,178 @@ def cmd_drive(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# -- demo -----------------------------------------------------------------------------------
+TASKS = ("wall-follow-left", "midline")
+DEFAULT_WORLD_FOR_TASK = {"wall-follow-left": "straight-wall", "midline": "hallway"}
+
+
+def software_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("superscout")
+    except Exception:
+        return "0+unknown"
+
+
+def _new_session_path(out_dir: Path, stem: str) -> Path:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    base = f"{stem}-{time.strftime('%Y%m%d-%H%M%S')}"
+    path = out_dir / f"{base}.mcap"
+    n = 1
+    while path.exists():
+        n += 1
+        path = out_dir / f"{base}-{n}.mcap"
+    return path
+
+
+class StatusLine:
+    """One updating line on a terminal; silent when standard error is not a terminal."""
+
+    def __init__(self, stream=sys.stderr, enabled: bool | None = None) -> None:
+        self.stream = stream
+        self.enabled = stream.isatty() if enabled is None else enabled
+        self._last = 0.0
+
+    def __call__(self, text: str) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if now - self._last < 0.1:
+            return
+        self._last = now
+        self.stream.write("\r" + text[:160].ljust(160))
+        self.stream.flush()
+
+    def done(self) -> None:
+        if self.enabled:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _make_input_source(args: argparse.Namespace, robot, world_name: str):
+    """The command source for --input, and the sim reset hook (None on a real robot)."""
+    if args.input == "scripted":
+        if not robot.simulated:
+            raise CliError("--input scripted drives the simulated robot only; use --sim, or --input gamepad|keyboard")
+        from sim_backend.demonstrators import make_demonstrator
+        from sim_backend.world import Pose, World
+
+        world = World.load(world_name)
+        if args.task not in world.tasks:
+            raise CliError(f"world {world_name!r} has no {args.task!r} task (it has: {', '.join(sorted(world.tasks))}); "
+                           f"choose another --world or --task")
+        source = ScriptedSource(lambda n: make_demonstrator(args.task, world, args.seed * 1000 + n),
+                                lambda: Pose(*robot.true_pose()))
+    elif args.input == "gamepad":
+        from drivers.joystick import Gamepad
+
+        source = TeleopSource(Gamepad(device=args.device))
+    else:
+        from drivers.keyboard import TerminalKeyboard
+
+        source = TeleopSource(TerminalKeyboard())
+    reset_hook = None
+    if robot.simulated:
+        from sim_backend.world import World
+
+        start = World.load(world_name).task_start(args.task)
+
+        def reset_hook(episode: int) -> None:
+            robot.sim.robot.place(start)
+    return source, reset_hook
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    if args.task not in TASKS:
+        raise CliError(f"unknown task {args.task!r}; choose one of {', '.join(TASKS)}")
+    if args.input is None:
+        args.input = "scripted" if not args.robot else "gamepad"
+    world_name = args.world or DEFAULT_WORLD_FOR_TASK[args.task]
+    args.world = world_name
+    if args.input == "scripted" and not args.realtime:
+        url = _robot_url(args)
+    else:
+        args.realtime = True if not args.robot else args.realtime
+        url = _robot_url(args)
+    plan = DemoPlan(episodes=args.episodes, episode_time_s=args.episode_time, reset_time_s=args.reset_time)
+    robot = open_robot(url)
+    try:
+        source, reset_hook = _make_input_source(args, robot, world_name)
+        connect = ConnectSettings(zero_odometry=True)
+        loop = ControlLoop(robot.driver, SafetyLayer(), rate_hz=args.rate, clock=robot.clock, connect=connect)
+        path = _new_session_path(Path(args.out), args.task)
+        meta = {
+            "robot": {"url": url, "simulated": robot.simulated, "world": world_name if robot.simulated else None},
+            "firmware": {"watchdog_s": connect.watchdog_s, "baud": 38400},
+            "sonar": {"order": list(connect.sonar_order), "rate_4ms": connect.sonar_rate_4ms},
+            "loop_rate_hz": args.rate, "task": args.task, "input": args.input,
+            "software_version": software_version(),
+            "configuration": {k: v for k, v in vars(args).items() if k != "func"},
+        }
+        recorder = Recorder(path, meta, clock=robot.clock.now)
+        listener = RecordingListener(recorder)
+        status = StatusLine()
+        session = DemoSession(loop, source, listener, plan, reset_hook=reset_hook, on_status=status)
+        try:
+            reports = session.run()
+        finally:
+            status.done()
+    finally:
+        robot.close()
+    summary = {"file": str(path), "episodes": [r.__dict__ for r in reports], "stopped_by_user": session.stopped_by_user}
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        for r in reports:
+            rate = r.stats.get("loop_rate_hz", 0)
+            print(f"episode {r.episode}: {r.status}, {r.steps} steps, {r.duration_s:.1f} s, {rate:.1f} Hz, "
+                  f"{r.stats.get('late_ticks', 0)} late ticks, {r.stats.get('safety_events', 0)} safety events")
+        print(f"recorded {path}")
+    return EXIT_OK
+
+
+# -- demos ----------------------------------------------------------------------------------
+def cmd_demos(args: argparse.Namespace) -> int:
+    from scoutd.runtime import recording
+
+    if args.demos_verb == "list":
+        paths = recording.list_recordings(args.dir)
+        for p in paths:
+            s = recording.summarize(p)
+            print(f"{p}  {len(s['episodes'])} episodes  {s['totals'].get('steps', 0)} steps"
+                  f"{'  (recovered)' if s['recovered'] else ''}")
+        if not paths:
+            print(f"no recordings in {args.dir}")
+    elif args.demos_verb == "show":
+        s = recording.summarize(args.file)
+        if args.json:
+            print(json.dumps(s, indent=2, default=str))
+        else:
+            recovered = f" (recovered from a torn file into {s['recovered_path']})" if s["recovered"] else ""
+            print(f"{args.file}: {len(s['episodes'])} episodes, {s['totals'].get('steps', 0)} steps{recovered}")
+            for e in s["episodes"]:
+                print(f"  episode {e['episode']}: {e['status']}, {e['steps']} steps, "
+                      f"{e.get('duration_s') or 0:.1f} s, {e.get('achieved_rate_hz') or 0:.1f} Hz achieved, "
+                      f"{e.get('late_ticks') or 0} late ticks, {e.get('safety_events') or 0} safety events, "
+                      f"tags {e.get('tags', [])}")
+            if s["events_by_kind"]:
+                print("  events: " + ", ".join(f"{k} x{n}" for k, n in sorted(s["events_by_kind"].items())))
+    elif args.demos_verb == "plot":
+        from scoutd.runtime.demo_plots import plot_demo
+
+        out = Path(args.out or Path(args.file).with_suffix(".png"))
+        plot_demo(args.file, out)
+        print(f"wrote {out}")
+    elif args.demos_verb == "export":
+        rows = recording.export_csv(args.file, args.csv)
+        print(f"wrote {rows} rows to {args.csv}")
+    elif args.demos_verb == "import":
+        out = recording.import_csv(args.csv, args.out)
+        print(f"wrote {out}")
+    return EXIT_OK
+
+
 # -- emulator -------------------------------------------------------------------------------
 def cmd_emulator(args: argparse.Namespace, rest: list[str]) -> int:
     from sim_backend.pty_server import main as emulator_main
@@ -154,6 +331,45 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, default=10.0, help="control rate in Hz (default %(default)s)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=cmd_drive)
+
+    p = sub.add_parser("demo", help="record demonstrations (a person with a gamepad or keyboard, or the scripted demonstrator in simulation)",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog=_example("scoutctl demo --sim --task wall-follow-left --episodes 3\n"
+                                       "scoutctl demo --robot /dev/scout --input gamepad --episodes 5 --out ~/demos"))
+    _add_robot_options(p)
+    p.set_defaults(world=None)
+    p.add_argument("--task", default="wall-follow-left", choices=TASKS, help="what is demonstrated (default %(default)s)")
+    p.add_argument("--input", choices=("gamepad", "keyboard", "scripted"), default=None,
+                   help="who drives: scripted (simulation default), gamepad (robot default) or keyboard")
+    p.add_argument("--device", default=None, help="gamepad device path or name (default: the first gamepad found)")
+    p.add_argument("--episodes", type=int, default=3, help="number of episodes (default %(default)s)")
+    p.add_argument("--episode-time", type=float, default=40.0, help="seconds per episode (default %(default)s)")
+    p.add_argument("--reset-time", type=float, default=3.0, help="seconds between episodes to reposition the robot (default %(default)s)")
+    p.add_argument("--rate", type=float, default=10.0, help="control rate in Hz (default %(default)s)")
+    p.add_argument("--out", default="demos", help="directory for the session file (default %(default)s)")
+    p.add_argument("--json", action="store_true", help="print the session summary as JSON")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("demos", help="list, show, plot, export and import recorded demonstrations",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog=_example("scoutctl demos list demos/\nscoutctl demos show demos/x.mcap --json\n"
+                                       "scoutctl demos export demos/x.mcap --csv x.csv\nscoutctl demos import x.csv --out y.mcap"))
+    dsub = p.add_subparsers(dest="demos_verb", metavar="ACTION", required=True)
+    q = dsub.add_parser("list", help="recordings in a directory")
+    q.add_argument("dir", nargs="?", default="demos")
+    q = dsub.add_parser("show", help="episodes, steps, durations, rates and events of a recording")
+    q.add_argument("file")
+    q.add_argument("--json", action="store_true")
+    q = dsub.add_parser("plot", help="trajectory, sonar traces and commands as a PNG")
+    q.add_argument("file")
+    q.add_argument("--out", default=None, help="PNG path (default: beside the recording)")
+    q = dsub.add_parser("export", help="write a recording as CSV (format in the README)")
+    q.add_argument("file")
+    q.add_argument("--csv", required=True)
+    q = dsub.add_parser("import", help="turn a CSV (format in the README) into a recording")
+    q.add_argument("csv")
+    q.add_argument("--out", required=True)
+    p.set_defaults(func=cmd_demos)
 
     p = sub.add_parser("emulator", help="serve an emulated Scout on a pseudo-terminal", add_help=False,
                        formatter_class=argparse.RawDescriptionHelpFormatter,

@@ -184,6 +184,8 @@ class ControlLoop:
         self._pending_events: list[SafetyEvent] = []
         self._index = 0
         self.healthy = threading.Event()
+        self._shut_down = False
+        self._last_source_error: str | None = None
 
     # -- wiring --------------------------------------------------------------------------
     def add_listener(self, listener: Listener) -> None:
@@ -222,6 +224,18 @@ class ControlLoop:
         self._last_reply_s = self.clock.now()
         return state
 
+    def zero_odometry(self) -> ScoutState | None:
+        """ZR between ticks (e.g. at an episode start), from the loop's own thread."""
+        if not self._link_up:
+            return None
+        try:
+            state = self.driver.zero_odometry()
+        except LinkError as exc:
+            self._link_down(self.clock.now(), self._pending_events, exc)
+            return None
+        self._last_state = state
+        return state
+
     # -- running ----------------------------------------------------------------------------
     def request_stop(self) -> None:
         """Ask the loop to finish after the current tick (thread-safe, idempotent)."""
@@ -232,21 +246,23 @@ class ControlLoop:
         return self._stop.is_set()
 
     def run(self, duration_s: float | None = None, *, connect: bool = True,
-            until: Callable[[Tick], bool] | None = None) -> LoopStats:
+            until: Callable[[Tick], bool] | None = None, shutdown: bool = True) -> LoopStats:
         """Tick until ``duration_s`` (loop clock), ``until(tick)`` is true, or ``request_stop``.
 
-        Always ends by sending zero speed (when the link is up) and stopping the listeners.
+        With ``shutdown`` (the default) it ends by sending zero speed (when the link is up) and
+        stopping the listeners; a caller running several phases passes False and calls
+        ``shutdown()`` itself. Any exception shuts down regardless.
         """
+        clean = False
         try:
             if connect:
                 self.connect()
             start = self.clock.now()
-            self.stats.started_s = None
             deadline = start
             while not self._stop.is_set():
-                now = self.clock.now()
-                if duration_s is not None and now - start >= duration_s - 1e-9:
+                if duration_s is not None and deadline - start >= duration_s - 1e-9:
                     break
+                now = self.clock.now()
                 if now < deadline:
                     self.clock.sleep(deadline - now)
                     now = self.clock.now()
@@ -259,11 +275,13 @@ class ControlLoop:
                 deadline += self.period_s
                 if until is not None and until(tick):
                     break
+            clean = True
         except BaseException as exc:
             self.failure = exc
             raise
         finally:
-            self._shutdown()
+            if shutdown or not clean:
+                self.shutdown()
         return self.stats
 
     def step(self, scheduled_s: float | None = None, skipped_before: int = 0) -> Tick:
@@ -316,9 +334,12 @@ class ControlLoop:
         try:
             return self._source.poll(now, self._last_state)
         except Exception as exc:  # a faulty source must stop the robot, not the loop
-            log.error("event=source_error error=%r", str(exc))
-            self._pending_events.append(SafetyEvent("source_error", now, {"error": str(exc)}))
-            self.safety.stop_request(now, f"command source failed: {exc}")
+            message = f"{type(exc).__name__}: {exc}"
+            if message != self._last_source_error:  # one event per distinct failure, not one per tick
+                self._last_source_error = message
+                log.error("event=source_error error=%r", message)
+                self._pending_events.append(SafetyEvent("source_error", now, {"error": message}))
+                self.safety.stop_request(now, f"command source failed: {message}")
             return SourceOutput()
 
     def _check_stale(self, now: float, events: list[SafetyEvent], exc: BaseException) -> None:
@@ -369,8 +390,11 @@ class ControlLoop:
                     raise LoopError(f"listener {type(listener).__name__} failed: {exc}") from exc
                 self._on_error(listener, exc)
 
-    def _shutdown(self) -> None:
-        """Zero speed first, then stop the listeners (they flush)."""
+    def shutdown(self) -> None:
+        """Zero speed first, then stop the listeners (they flush). Idempotent."""
+        if self._shut_down:
+            return
+        self._shut_down = True
         self.healthy.clear()
         if self._link_up:
             try:

@@ -1,0 +1,233 @@
+"""The control loop against the emulated robot in virtual time: schedule, one command per
+tick, connect sequence, safety latches, link loss and listener failures."""
+
+from __future__ import annotations
+
+import itertools
+
+import pytest
+
+from firmware_proto.framing import FrameFinder, Frame
+from firmware_proto.messages import MessageType, decode_command
+from scoutd.robot import open_robot, sim_url
+from scoutd.runtime.loop import ConnectSettings, ControlLoop, LoopError, SourceOutput
+from scoutd.runtime.safety import SafetyConfig, SafetyLayer, WheelCommand
+
+_link_names = itertools.count()
+
+
+class WireLog:
+    """Tap that decodes every command the host sends."""
+
+    def __init__(self) -> None:
+        self.finder = FrameFinder()
+        self.commands = []
+
+    def __call__(self, direction, data, t) -> None:
+        if direction == "tx":
+            self.commands += [decode_command(e) for e in self.finder.feed(data) if isinstance(e, Frame)]
+
+    def of_type(self, frame_type):
+        return [c for c in self.commands if c.TYPE == frame_type]
+
+
+@pytest.fixture
+def robot():
+    handle = open_robot(sim_url("straight-wall", seed=3, link=f"loop-test-{next(_link_names)}"))
+    yield handle
+    handle.close()
+
+
+def make_loop(robot, **kw) -> tuple[ControlLoop, WireLog]:
+    wire = WireLog()
+    robot.driver.add_tap(wire)
+    safety = kw.pop("safety", SafetyLayer())
+    loop = ControlLoop(robot.driver, safety, clock=robot.clock, **kw)
+    return loop, wire
+
+
+class Constant:
+    def __init__(self, right, left, source="human"):
+        self.cmd = WheelCommand(right, left, source)
+
+    def poll(self, now_s, state):
+        return SourceOutput(self.cmd)
+
+
+class Once:
+    """A fresh command on the first poll only, then silence."""
+
+    def __init__(self, right, left):
+        self.cmd = WheelCommand(right, left, "human")
+        self.sent = False
+
+    def poll(self, now_s, state):
+        if self.sent:
+            return SourceOutput()
+        self.sent = True
+        return SourceOutput(self.cmd)
+
+
+def test_connect_arms_watchdog_and_sonar_then_one_motion_command_per_tick(robot):
+    loop, wire = make_loop(robot, rate_hz=10, connect=ConnectSettings(watchdog_s=2, sonar_rate_4ms=15))
+    loop.set_source(Constant(50, 50))
+    ticks = []
+    loop.add_listener(type("L", (), {"on_tick": lambda self, t: ticks.append(t)})())
+    loop.run(duration_s=3.0)
+    assert [c.timeout_s for c in wire.of_type(MessageType.CONF_TM)][-1] == 2
+    assert wire.of_type(MessageType.CONF_SN)[0].firing_order[:3] == (0, 2, 15)
+    vms = wire.of_type(MessageType.VM)
+    # one VM per tick, plus the final zero on shutdown
+    assert len(ticks) == 30 and len(vms) == len(ticks) + 1
+    assert (vms[-1].right_wheel, vms[-1].left_wheel) == (0, 0)
+    assert all(t.state is not None for t in ticks)
+    assert [t.index for t in ticks] == list(range(30))
+    assert ticks[-1].scheduled_s - ticks[0].scheduled_s == pytest.approx(2.9)
+
+
+def test_late_ticks_are_counted_and_skipped_not_replayed(robot):
+    loop, wire = make_loop(robot, rate_hz=10)
+    loop.set_source(Constant(0, 0))
+    seen = []
+
+    class Slow:
+        def on_tick(self, tick):
+            seen.append(tick)
+            if tick.index == 5:
+                robot.clock.sleep(0.35)  # this tick (at 0.5 s) overran into the 0.8 s slot
+
+    loop.add_listener(Slow())
+    loop.run(duration_s=2.0)
+    gaps = [b.scheduled_s - a.scheduled_s for a, b in zip(seen, seen[1:])]
+    # The 0.6 and 0.7 s slots are skipped, the 0.8 s slot runs (late, within its period)...
+    assert max(gaps) == pytest.approx(0.3)
+    assert min(gaps) == pytest.approx(0.1)  # ...and nothing is replayed in a burst
+    assert loop.stats.late_ticks == 2
+    assert seen[6].skipped_before == 2
+
+
+def test_command_silence_sends_zero_within_timeout_plus_one_tick(robot):
+    config = SafetyConfig(command_timeout_s=0.5)
+    loop, wire = make_loop(robot, rate_hz=10, safety=SafetyLayer(config))
+    loop.set_source(Once(100, 100))
+    ticks = []
+    loop.add_listener(type("L", (), {"on_tick": lambda self, t: ticks.append(t)})())
+    loop.run(duration_s=2.0)
+    first = ticks[0].host_monotonic_s
+    zero_at = next(t.host_monotonic_s for t in ticks if t.command == (0, 0))
+    assert zero_at - first <= config.command_timeout_s + loop.period_s + 1e-9
+    assert any(e.kind == "command_timeout" for t in ticks for e in t.events)
+
+
+def test_bumper_contact_latches_a_stop_until_reset(robot):
+    # Face the wall (at y = 0) from 0.3 m away.
+    robot.sim.robot.place(robot.sim.true_pose._replace(y=-0.30, heading=1.5708))
+    loop, wire = make_loop(robot, rate_hz=10)
+    loop.set_source(Constant(150, 150))
+    ticks = []
+    loop.add_listener(type("L", (), {"on_tick": lambda self, t: ticks.append(t)})())
+    loop.run(duration_s=4.0)
+    latched = [t for t in ticks if t.latched == "bumper"]
+    assert latched, "driving into the wall must press a bumper"
+    first = ticks.index(latched[0])
+    assert all(t.command == (0, 0) for t in ticks[first:])
+    assert any(e.kind == "bumper_latched" for t in ticks for e in t.events)
+
+
+def test_link_loss_stops_reconnects_and_stays_stopped_until_rearmed(robot):
+    loop, wire = make_loop(robot, rate_hz=10, reconnect_initial_s=0.1)
+    loop.set_source(Constant(60, 60))
+    ticks = []
+
+    class Cable:
+        def on_tick(self, tick):
+            ticks.append(tick)
+            if tick.index == 5:
+                robot.sim.unplug()
+            if tick.index == 12:
+                robot.sim.replug()
+
+    loop.add_listener(Cable())
+    loop.run(duration_s=3.0)
+    kinds = [e.kind for t in ticks for e in t.events]
+    assert "link_down" in kinds and "link_restored" in kinds
+    restored = next(i for i, t in enumerate(ticks) if any(e.kind == "link_restored" for e in t.events))
+    after = [t for t in ticks[restored:] if t.command is not None]
+    assert after and all(t.command == (0, 0) for t in after)  # 0 motion commands before re-arm
+    assert all(t.latched == "link_lost" for t in after)
+    assert loop.stats.reconnects == 1
+
+
+def test_a_failing_listener_stops_the_loop_and_the_robot(robot):
+    loop, wire = make_loop(robot, rate_hz=10)
+    loop.set_source(Constant(80, 80))
+
+    class Broken:
+        def on_tick(self, tick):
+            if tick.index == 3:
+                raise RuntimeError("disk on fire")
+
+    loop.add_listener(Broken())
+    with pytest.raises(LoopError, match="disk on fire"):
+        loop.run(duration_s=5.0)
+    last = wire.of_type(MessageType.VM)[-1]
+    assert (last.right_wheel, last.left_wheel) == (0, 0)
+    assert isinstance(loop.failure, LoopError)
+
+
+def test_a_failing_source_latches_a_stop_with_one_event(robot):
+    loop, wire = make_loop(robot, rate_hz=10)
+
+    class Exploding:
+        def poll(self, now_s, state):
+            raise ValueError("model returned NaN")
+
+    loop.set_source(Exploding())
+    ticks = []
+    loop.add_listener(type("L", (), {"on_tick": lambda self, t: ticks.append(t)})())
+    loop.run(duration_s=1.0)
+    assert all(t.command == (0, 0) for t in ticks)
+    assert sum(e.kind == "source_error" for t in ticks for e in t.events) == 1
+    assert ticks[-1].latched is not None
+
+
+def test_rate_above_the_wire_limit_is_refused(robot):
+    with pytest.raises(ValueError, match="wire limit"):
+        ControlLoop(robot.driver, SafetyLayer(), rate_hz=100)
+
+
+def test_non_finite_policy_output_never_reaches_the_wire(robot):
+    loop, wire = make_loop(robot, rate_hz=10)
+    values = itertools.cycle([float("nan"), float("inf"), -float("inf"), 1e12, 40000.0, 30.0])
+
+    class Wild:
+        def poll(self, now_s, state):
+            v = next(values)
+            return SourceOutput(WheelCommand(v, -v, "policy"))
+
+    loop.set_source(Wild())
+    loop.run(duration_s=3.0)
+    vms = wire.of_type(MessageType.VM)
+    assert vms
+    limit = loop.safety.config.max_wheel_speed
+    assert all(abs(v.right_wheel) <= limit and abs(v.left_wheel) <= limit for v in vms)
+
+
+def test_emergency_stop_latches_until_reset(robot):
+    loop, wire = make_loop(robot, rate_hz=10)
+    loop.set_source(Constant(60, 60))
+    ticks = []
+
+    class Button:
+        def on_tick(self, tick):
+            ticks.append(tick)
+            if tick.index == 5:
+                robot.sim.robot.press_estop()
+            if tick.index == 10:
+                robot.sim.robot.release_estop()
+
+    loop.add_listener(Button())
+    loop.run(duration_s=2.0)
+    latched = [i for i, t in enumerate(ticks) if t.latched == "estop"]
+    assert latched and latched[-1] == len(ticks) - 1  # still latched after release: needs reset
+    assert all(t.command == (0, 0) for t in ticks[latched[0]:])
