@@ -19,7 +19,7 @@ import operator
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 from firmware_proto import messages as msg
 from firmware_proto import units
@@ -52,6 +52,10 @@ _REPLY_FRAME_SIZE = {
     MessageType.GET_RA: 6 + _FRAME_OVERHEAD,
     MessageType.GET_BP: 7 + _FRAME_OVERHEAD,
 }
+
+#: Reads spent discarding stale input before a command; what keeps arriving after them is left
+#: to the frame finder, which never takes a frame of the wrong type as the reply.
+_MAX_DRAIN_READS = 8
 
 _TYPE_NAMES = {v: k for k, v in vars(MessageType).items() if not k.startswith("_")}
 
@@ -263,8 +267,10 @@ class ScoutDriver:
     def reconnect(self, policy: ReconnectPolicy | None = None) -> None:
         """Re-open the same URL with exponential back-off, then arm the watchdog again.
 
-        Re-sends no motion: the caller decides when the robot may move again. Raises
-        ``LinkError`` naming the last failure once the policy's attempts or deadline run out.
+        Re-sends no motion: the caller decides when the robot may move again. A port that opens
+        but does not answer counts as a failed attempt. Raises ``LinkError`` naming the last
+        failure once the policy's attempts or deadline run out, and ``NakError`` /
+        ``WrongReplyError`` at once if what answers is not a Scout controller.
         """
         policy = policy or self.reconnect_policy
         with self._reconnect_lock:
@@ -307,7 +313,8 @@ class ScoutDriver:
             command = msg.CONF_TM(self.watchdog_s)
             try:
                 self._transact(command, command.to_bytes())
-            except ReplyTimeoutError:
+            except BaseException:
+                # Half a connection is none: a silent or refusing controller is not "connected".
                 self._drop_link()
                 raise
 
@@ -316,9 +323,12 @@ class ScoutDriver:
         link = self._link
         if link is None:
             return
-        self._link = None
         link.close()
-        self._count(bytes_in=link.bytes_in, bytes_out=link.bytes_out, tap_errors=link.tap_errors)
+        with self._stats_lock:  # one step, so a counters snapshot never counts a link twice
+            self._link = None
+            self._tally.bytes_in += link.bytes_in
+            self._tally.bytes_out += link.bytes_out
+            self._tally.tap_errors += link.tap_errors
 
     # -- observation --------------------------------------------------------------------------
     def add_tap(self, tap: Tap) -> None:
@@ -334,10 +344,10 @@ class ScoutDriver:
         with self._stats_lock:
             t = asdict(self._tally)
             link = self._link
-        if link is not None:
-            t["bytes_in"] += link.bytes_in
-            t["bytes_out"] += link.bytes_out
-            t["tap_errors"] += link.tap_errors
+            if link is not None:
+                t["bytes_in"] += link.bytes_in
+                t["bytes_out"] += link.bytes_out
+                t["tap_errors"] += link.tap_errors
         return LinkCounters(resyncs=self._finder.counters.resyncs, **t)
 
     @property
@@ -382,7 +392,10 @@ class ScoutDriver:
 
     def _exchange(self, link: SerialLink, frame: bytes, expected_type: int, timeout_s: float) -> msg.Message:
         drained = 0
-        while chunk := link.read_ready():
+        for _ in range(_MAX_DRAIN_READS):  # bounded: a babbling line must not hold the host here
+            chunk = link.read_ready()
+            if not chunk:
+                break
             drained += len(chunk)
         if drained:
             self._count(stale_bytes_drained=drained)
@@ -405,11 +418,10 @@ class ScoutDriver:
                 raise LinkError(f"the driver for {self.url} was closed while waiting for "
                                 f"{type_name(expected_type)}'s reply")
             if time.monotonic() >= deadline:
-                flush = getattr(self._finder, "flush", None)
-                if flush is not None:
-                    reply = self._first_reply(flush(), expected_type)
-                    if reply is not None:
-                        return reply
+                # A false start may be holding back an intact reply that arrived behind it.
+                reply = self._first_reply(self._finder.flush(), expected_type)
+                if reply is not None:
+                    return reply
                 self._count(timeouts=1)
                 raise ReplyTimeoutError(f"no intact reply to {type_name(expected_type)} from {self.url} "
                                         f"within {timeout_s:g} s")

@@ -351,3 +351,19 @@ def test_close_wakes_a_transaction_waiting_for_a_reply(fake):
     waiter.join(timeout=10.0)
     assert not waiter.is_alive()
     assert "closed" in str(outcome[0])
+
+
+def test_a_reply_arriving_after_its_deadline_is_never_taken_for_the_next_one(driver, fake):
+    def late_first(frame: Frame, n: int) -> bytes:
+        if n == 1:
+            time.sleep(SHORT_TIMEOUTS.default_s + 0.1)
+        return state_frame(frame.type, x_tenth_in=n)
+
+    fake.answer = late_first
+    with pytest.raises(ReplyTimeoutError):
+        driver.read_state()
+    deadline = time.monotonic() + 5.0
+    while driver.link.waiting() < 48 and time.monotonic() < deadline:
+        time.sleep(0.005)
+    assert driver.read_state().x_tenth_in == 2
+    assert driver.counters.stale_bytes_drained == 48
