@@ -233,6 +233,11 @@ class ScoutDriver:
         try:
             if watchdog_s is not None:
                 driver.set_watchdog(watchdog_s)
+        except ReplyTimeoutError as exc:
+            driver.close()
+            raise ReplyTimeoutError(f"{url} opened but nothing answered CONF_TM within "
+                                    f"{driver.timeouts.default_s:g} s: is the robot switched on, "
+                                    f"and cabled to this port at {baud} baud?") from exc
         except BaseException:
             driver.close()
             raise

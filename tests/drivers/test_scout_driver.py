@@ -367,3 +367,11 @@ def test_a_reply_arriving_after_its_deadline_is_never_taken_for_the_next_one(dri
         time.sleep(0.005)
     assert driver.read_state().x_tenth_in == 2
     assert driver.counters.stale_bytes_drained == 48
+
+
+def test_a_port_where_nothing_answers_says_so_at_open(fake):
+    fake.answer = lambda frame, n: b""
+    with pytest.raises(ReplyTimeoutError, match="nothing answered CONF_TM.*switched on"):
+        ScoutDriver.open(fake.path, timeouts=SHORT_TIMEOUTS)
+    with ScoutDriver.open(fake.path, watchdog_s=None):  # and the port was released
+        pass
