@@ -30,6 +30,8 @@ BITS_PER_BYTE = 10
 #: Longest single blocking read. Reads never block past a caller's deadline by more than this,
 #: and the pyserial timeout is set once at open (changing it re-applies termios every time).
 POLL_SLICE_S = 0.02
+#: Sleeping for the rest of a reply only pays off above this (shorter waits block in read).
+MIN_SLEEP_S = 0.001
 #: A write that cannot finish in this time means the line is wedged, not slow.
 WRITE_TIMEOUT_S = 1.0
 #: The package that holds the emulator's pyserial URL handler (``protocol_scoutsim``).
@@ -83,6 +85,10 @@ class SerialLink:
         self.bytes_in = 0
         self.bytes_out = 0
         self.tap_errors = 0
+        # An OS serial device (or pty) delivers bytes as they come off the line, so the rest of
+        # a reply is best waited for by sleeping through its wire time; any other transport (a
+        # socket, the emulator's URL, which may run on virtual time) is asked to block for it.
+        self._sleep_for_rest = isinstance(port, serial.Serial)
         # Shared with the owner on purpose, so taps survive a reconnect onto a new link.
         self._taps: list[Tap] = taps if taps is not None else []
 
@@ -160,6 +166,19 @@ class SerialLink:
             if n:
                 data += self._read(n)
         return data
+
+    def read_rest(self, n: int, latest_s: float) -> bytes:
+        """Wait for about ``n`` more bytes, but not past the monotonic time ``latest_s``; return
+        what has arrived (possibly fewer, possibly nothing)."""
+        if n <= 0:
+            return self.read_some()
+        if not self._sleep_for_rest:
+            return self._read(n)
+        wire_s = min(n * self.byte_time_s, latest_s - time.monotonic())
+        if wire_s >= MIN_SLEEP_S:
+            # Sleeping costs one wake-up; a blocking read would wake once per paced byte.
+            time.sleep(wire_s)
+        return self.read_some()
 
     def _read(self, n: int) -> bytes:
         try:
