@@ -74,8 +74,16 @@ class DemonstratorParams:
     end_margin_m: float = 0.6
     max_linear_m_s: float = DEFAULT_MAX_LINEAR_M_S
     max_angular_rad_s: float = DEFAULT_MAX_ANGULAR_RAD_S
+    #: What the ground-truth label means. "motion" (default): True while the robot is being
+    #: taken away from the path: the whole drive-out, the heading set-up while it still drifts
+    #: away, and the tail after the person has begun the correction while the robot is still
+    #: carried away (it cannot turn instantly). "intent": True exactly during the person's
+    #: repositioning phases, as a person pressing a "don't record" button would mark them.
+    label_mode: str = "motion"
 
     def __post_init__(self) -> None:
+        if self.label_mode not in ("motion", "intent"):
+            raise ValueError(f"demonstrator label_mode must be 'motion' or 'intent', got {self.label_mode!r}")
         for name in ("reposition_interval_s", "first_reposition_after_s", "offset_m", "approach_deg", "final_heading_deg"):
             low, high = getattr(self, name)
             if not low <= high:
@@ -150,6 +158,8 @@ class JoystickDemonstrator:
         self._offset_m = 0.0
         self._approach_rad = 0.0
         self._final_rad = 0.0
+        self._prev_offset_m: float | None = None
+        self._carried_away = False
 
     @property
     def finished(self) -> bool:
@@ -174,8 +184,26 @@ class JoystickDemonstrator:
         if self._phase is _Phase.FINISHED:
             return DemonstratorStep(0.0, 0.0, deadman=False, turbo=False, repositioning=False)
         forward, turn = np.clip(np.array([forward, turn]) + self._hand_noise(dt), -1.0, 1.0)
-        repositioning = self._phase in (_Phase.DRIVE_OUT, _Phase.SET_HEADING)
-        return DemonstratorStep(float(forward), float(turn), deadman=True, turbo=False, repositioning=repositioning)
+        return DemonstratorStep(float(forward), float(turn), deadman=True, turbo=False,
+                                repositioning=self._label(true_pose))
+
+    def _label(self, true_pose: Pose) -> bool:
+        """Ground truth for this step (see ``DemonstratorParams.label_mode``)."""
+        offset = abs(self._path.project(true_pose.x, true_pose.y)[1])
+        moving_away = self._prev_offset_m is not None and offset > self._prev_offset_m
+        self._prev_offset_m = offset
+        if self.params.label_mode == "intent":
+            return self._phase in (_Phase.DRIVE_OUT, _Phase.SET_HEADING)
+        if self._phase is _Phase.DRIVE_OUT:
+            self._carried_away = True
+            return True
+        if self._phase is _Phase.SET_HEADING:
+            self._carried_away = True
+            return moving_away
+        # Following: the correction has begun, but until the robot actually turns back it is
+        # still being carried away from the path by the repositioning.
+        self._carried_away = self._carried_away and moving_away
+        return self._carried_away
 
     # ----------------------------------------------------------------------------- the person
 
