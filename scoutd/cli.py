@@ -371,6 +371,33 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--out", required=True)
     p.set_defaults(func=cmd_demos)
 
+    from scoutd.verbs import learn
+
+    p = sub.add_parser("filter", help="run the characteristic-vector filter on demonstrations and write sidecars",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog=_example("scoutctl filter demos/wall-follow-left-*.mcap --plot figures/\n"
+                                       "scoutctl filter demos/midline.mcap --view pairs --json"))
+    p.add_argument("files", nargs="+", metavar="FILE", help="recordings (.mcap) or CSV files")
+    learn.add_selection_options(p)
+    p.add_argument("--json", action="store_true", help="print everything, including every episode's per-step mask")
+    p.add_argument("--plot", metavar="DIR", default=None, help="write the paper's Figure 2 and Figure 3 as PNGs into DIR")
+    p.set_defaults(func=learn.cmd_filter)
+
+    p = sub.add_parser("train", help="train the policy network on filtered demonstrations",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog=_example("scoutctl train demos/*.mcap --out wall.pt\n"
+                                       "scoutctl train demos/*.mcap --out wall-raw.pt --selection none --seeds 5 --json"))
+    p.add_argument("files", nargs="*", metavar="FILE", help="recordings (.mcap) or CSV files")
+    p.add_argument("--out", required=True, metavar="MODEL", help="model bundle to write (atomically)")
+    p.add_argument("--selection", choices=("auto", "none", "truth"), default="auto",
+                   help="training set: auto = filtered (default), none = unfiltered, truth = ground-truth filtered (simulation)")
+    p.add_argument("--seeds", type=int, default=5, help="number of initial weight seeds (default %(default)s)")
+    p.add_argument("--epochs", type=int, default=100, help="epochs per network (default %(default)s)")
+    p.add_argument("--append", metavar="DIR", default=None, help="also train on every recording in DIR (e.g. interventions)")
+    learn.add_selection_options(p)
+    p.add_argument("--json", action="store_true", help="print the training summary as JSON")
+    p.set_defaults(func=learn.cmd_train)
+
     p = sub.add_parser("emulator", help="serve an emulated Scout on a pseudo-terminal", add_help=False,
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        epilog=_example("scoutctl emulator --world hallway --link /tmp/scout"))

@@ -1,0 +1,174 @@
+"""``scoutctl filter`` and ``scoutctl train``: the paper's method on recorded demonstrations.
+
+Owns: the wiring from recording files to the pure learning functions and back to files
+(sidecars beside each recording, model bundles, figures), and what those verbs print. Must
+never: compute the method itself (``scoutd.learning`` does) or write a model when anything
+about the input is wrong.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from scoutd.learning.dataset import DemoArrays
+from scoutd.learning.errors import LearningError
+from scoutd.learning.selection import SelectionParams, SelectionResult, save_sidecar, select
+
+
+def add_selection_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("characteristic-vector filter (defaults in docs/learning.md)")
+    g.add_argument("--view", default=None, help="sensor view: raw, pairs, rates, or a sum like raw+rates "
+                   "(default raw; midline traversal wants pairs)")
+    g.add_argument("--key-threshold", type=float, default=None, help="absolute key-sensor threshold on the standard deviation")
+    g.add_argument("--key-sensors", type=int, default=None, metavar="K", help="use the K most consistent sensors as key sensors")
+    g.add_argument("--smoothing", choices=("moving_average", "kalman", "none"), default=None)
+    g.add_argument("--smooth-window", type=int, default=None, help="steps of the moving average")
+    g.add_argument("--slope-window", type=int, default=None, help="steps of the centred least-squares slope window")
+    g.add_argument("--tolerance", type=float, default=None, help="slope tolerance per second (default: calibrated from the data)")
+
+
+def selection_params(args: argparse.Namespace) -> SelectionParams:
+    overrides = {}
+    if args.view:
+        overrides["view"] = args.view
+    if args.key_threshold is not None and args.key_sensors is not None:
+        raise LearningError("give either --key-threshold or --key-sensors, not both")
+    if args.key_threshold is not None:
+        overrides.update(key_mode="absolute", key_threshold=args.key_threshold)
+    if args.key_sensors is not None:
+        overrides.update(key_mode="count", key_count=args.key_sensors)
+    for name in ("smoothing", "smooth_window", "slope_window", "tolerance"):
+        if getattr(args, name) is not None:
+            overrides[name] = getattr(args, name)
+    return SelectionParams(**overrides)
+
+
+def load_demos(paths: list[str]) -> DemoArrays:
+    """Recordings (.mcap) or CSV files, as one DemoArrays. Raises with the file named."""
+    from scoutd.runtime import recording
+
+    if not paths:
+        raise LearningError("give at least one demonstration file")
+    parts = []
+    for path in paths:
+        p = Path(path)
+        if not p.exists():
+            raise LearningError(f"{p}: no such demonstration file")
+        if p.suffix.lower() == ".csv":
+            parts.append(_csv_via_import(p))
+        else:
+            parts.append(recording.load_demo_arrays([p]))
+    demo = parts[0] if len(parts) == 1 else DemoArrays.concatenate(parts)
+    if demo.steps == 0:
+        raise LearningError(f"{', '.join(paths)}: no usable steps (every episode discarded or empty)")
+    return demo
+
+
+def _csv_via_import(path: Path) -> DemoArrays:
+    """A CSV goes through the same path as a recording: imported to MCAP in a temp dir, read back."""
+    import tempfile
+
+    from scoutd.runtime import recording
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / (path.stem + ".mcap")
+        recording.import_csv(path, out)
+        demo = recording.load_demo_arrays([out])
+    return DemoArrays(demo.sonar_in, demo.cmd, demo.episode, demo.t, demo.label, demo.pose, str(path), demo.meta)
+
+
+def _episode_table(demo: DemoArrays, result: SelectionResult) -> list[dict]:
+    rows = []
+    for eid, part in demo.episode_slices():
+        row = {"episode": eid, "steps": int(part.stop - part.start), "kept_fraction": float(result.keep[part].mean())}
+        rows.append(row)
+    return rows
+
+
+def cmd_filter(args: argparse.Namespace) -> int:
+    params = selection_params(args)
+    report = []
+    for path in args.files:
+        demo = load_demos([path])
+        result = select(demo, params)
+        sidecar = save_sidecar(result, path)
+        entry = {
+            "file": str(path), "sidecar": str(sidecar), "view": result.view,
+            "key_sensors": result.key_names, "characteristic_vector": result.characteristic_vector.tolist(),
+            "tolerance": result.tolerance, "kept_fraction": result.kept_fraction,
+            "episodes": _episode_table(demo, result), "scores": result.scores,
+        }
+        if args.plot:
+            from scoutd.reports.filter_plots import plot_deviations, plot_selection_trajectory
+
+            out = Path(args.plot)
+            stem = Path(path).stem
+            entry["plots"] = [str(plot_deviations(result, out / f"{stem}-deviation.png")),
+                              str(plot_selection_trajectory(demo, result, out / f"{stem}-selection.png"))]
+        if args.json:
+            entry["masks"] = {str(eid): result.keep[part].astype(int).tolist() for eid, part in demo.episode_slices()}
+            entry["selection"] = result.to_json_dict()
+        report.append(entry)
+        if not args.json:
+            cv = ", ".join(f"{n}={v:.1f}" for n, v in zip(result.key_names, result.characteristic_vector))
+            print(f"{path}")
+            print(f"  key sensors: {', '.join(result.key_names)}; characteristic vector: {cv}")
+            print(f"  slope tolerance {result.tolerance:.3g}/s; kept {result.kept_fraction:.1%} of {demo.steps} steps")
+            for row in entry["episodes"]:
+                print(f"    episode {row['episode']}: kept {row['kept_fraction']:.1%} of {row['steps']} steps")
+            if result.scores:
+                s = result.scores
+                print(f"  against the ground truth: precision {s['precision']:.2f}, recall {s['recall']:.2f} "
+                      f"of the dropped steps")
+            print(f"  sidecar: {sidecar}")
+            for plot in entry.get("plots", []):
+                print(f"  figure: {plot}")
+    if args.json:
+        print(json.dumps(report if len(report) > 1 else report[0], indent=2))
+    return 0
+
+
+def train_from_files(files: list[str], out: str, *, params: SelectionParams, selection: str, seeds: int,
+                     epochs: int, progress: bool | None = None):
+    """Everything ``scoutctl train`` does; returns (bundle path, TrainResult, SelectionResult).
+
+    The selection is computed over all the files together, so one characteristic vector
+    describes the whole training set. Nothing is written unless training succeeds.
+    """
+    from scoutd.learning.bundle import save_bundle
+    from scoutd.learning.monitor import calibrate_monitor
+    from scoutd.learning.train import train
+
+    out_path = Path(out)
+    if not out_path.parent.exists():
+        raise LearningError(f"{out_path.parent}: the folder for the model does not exist; create it first")
+    demo = load_demos(files)
+    result = select(demo, params)
+    trained = train(demo, result, selection=selection, seeds=list(range(seeds)), epochs=epochs, progress=progress)
+    calibration = calibrate_monitor(result, trained.train_mask | trained.val_mask, demo=demo)
+    path = save_bundle(out_path, trained, result, calibration)
+    return path, trained, result
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    files = list(args.files)
+    if args.append:
+        from scoutd.runtime.recording import list_recordings
+
+        files += [str(p) for p in list_recordings(args.append) if str(p) not in files]
+    path, trained, result = train_from_files(files, args.out, params=selection_params(args), selection=args.selection,
+                                             seeds=args.seeds, epochs=args.epochs, progress=None if not args.json else False)
+    summary = {"model": str(path), "files": files, **trained.summary(),
+               "key_sensors": result.key_names, "kept_fraction": result.kept_fraction}
+    if args.json:
+        print(json.dumps(summary, indent=2, default=float))
+    else:
+        best = trained.per_seed[trained.best_index]
+        print(f"trained {len(trained.per_seed)} networks {trained.layer_sizes} on {summary['train_steps']} steps "
+              f"(selection {args.selection}, {result.kept_fraction:.1%} kept); best seed {best['seed']}")
+        for s in trained.per_seed:
+            print("  " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in s.items()))
+        print(f"model: {path}")
+    return 0
