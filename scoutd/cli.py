@@ -398,6 +398,45 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the training summary as JSON")
     p.set_defaults(func=learn.cmd_train)
 
+    from scoutd.verbs import run as run_verbs
+
+    p = sub.add_parser("run", help="let a trained model drive the robot, watched by the on-line monitor",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog=_example("scoutctl run wall.pt --sim --duration 60 --plot figures/\n"
+                                       "scoutctl run wall.pt --robot /dev/scout --handover gamepad"))
+    p.add_argument("model", help="model bundle from scoutctl train")
+    _add_robot_options(p)
+    p.set_defaults(world=None)
+    p.add_argument("--task", default="wall-follow-left", choices=TASKS, help="task, for the metrics and the simulated start pose")
+    p.add_argument("--duration", type=float, default=60.0, help="seconds to run (default %(default)s)")
+    p.add_argument("--rate", type=float, default=10.0, help="control rate in Hz (default %(default)s)")
+    p.add_argument("--on-alert", choices=run_verbs.ON_ALERT, default="stop",
+                   help="what a monitor alert does: stop the robot (default), slow it down, or only log")
+    p.add_argument("--requests", default="requests.jsonl", help="requests log to append to (default %(default)s)")
+    p.add_argument("--handover", choices=("none", "gamepad", "keyboard", "scripted"), default="none",
+                   help="after an alert, hand control to a person (scripted: the simulated demonstrator) and record it")
+    p.add_argument("--handover-time", type=float, default=20.0, help="seconds of each hand-over (default %(default)s)")
+    p.add_argument("--record", default="interventions", help="directory for intervention recordings (default %(default)s)")
+    p.add_argument("--device", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--page-command", default=None, help="command run on every request (env SCOUT_REQUEST_ID, SCOUT_ALERT_KIND)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--plot", metavar="DIR", default=None, help="write the trajectory with alert markers as a PNG")
+    p.set_defaults(func=run_verbs.cmd_run)
+
+    p = sub.add_parser("requests", help="list the requests for new demonstrations",
+                       epilog="example: scoutctl requests --json")
+    p.add_argument("--requests", default="requests.jsonl", help="requests log (default %(default)s)")
+    p.add_argument("--all", action="store_true", help="closed requests too")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run_verbs.cmd_requests)
+
+    p = sub.add_parser("monitor", help="replay a recording through the on-line monitor and list the alerts",
+                       epilog="example: scoutctl monitor demos/run.mcap --model wall.pt")
+    p.add_argument("file")
+    p.add_argument("--model", required=True)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run_verbs.cmd_monitor)
+
     p = sub.add_parser("emulator", help="serve an emulated Scout on a pseudo-terminal", add_help=False,
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        epilog=_example("scoutctl emulator --world hallway --link /tmp/scout"))
