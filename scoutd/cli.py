@@ -199,6 +199,26 @@ def _make_input_source(args: argparse.Namespace, robot, world_name: str):
     return source, reset_hook
 
 
+def record_session(robot, source, plan: DemoPlan, *, out_dir: Path, task: str, input_name: str, rate_hz: float,
+                   world_name: str | None, reset_hook=None, on_status=None, configuration: dict | None = None):
+    """Record one demonstration session on ``robot``; returns (path, episode reports, session)."""
+    connect = ConnectSettings(zero_odometry=True)
+    loop = ControlLoop(robot.driver, SafetyLayer(), rate_hz=rate_hz, clock=robot.clock, connect=connect)
+    path = _new_session_path(out_dir, task)
+    meta = {
+        "robot": {"url": robot.url, "simulated": robot.simulated, "world": world_name if robot.simulated else None},
+        "firmware": {"watchdog_s": connect.watchdog_s, "baud": 38400},
+        "sonar": {"order": list(connect.sonar_order), "rate_4ms": connect.sonar_rate_4ms},
+        "loop_rate_hz": rate_hz, "task": task, "input": input_name,
+        "software_version": software_version(),
+        "configuration": configuration or {},
+    }
+    recorder = Recorder(path, meta, clock=robot.clock.now)
+    session = DemoSession(loop, source, RecordingListener(recorder), plan, reset_hook=reset_hook, on_status=on_status)
+    reports = session.run()
+    return path, reports, session
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     if args.task not in TASKS:
         raise CliError(f"unknown task {args.task!r}; choose one of {', '.join(TASKS)}")
@@ -215,23 +235,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
     robot = open_robot(url)
     try:
         source, reset_hook = _make_input_source(args, robot, world_name)
-        connect = ConnectSettings(zero_odometry=True)
-        loop = ControlLoop(robot.driver, SafetyLayer(), rate_hz=args.rate, clock=robot.clock, connect=connect)
-        path = _new_session_path(Path(args.out), args.task)
-        meta = {
-            "robot": {"url": url, "simulated": robot.simulated, "world": world_name if robot.simulated else None},
-            "firmware": {"watchdog_s": connect.watchdog_s, "baud": 38400},
-            "sonar": {"order": list(connect.sonar_order), "rate_4ms": connect.sonar_rate_4ms},
-            "loop_rate_hz": args.rate, "task": args.task, "input": args.input,
-            "software_version": software_version(),
-            "configuration": {k: v for k, v in vars(args).items() if k != "func"},
-        }
-        recorder = Recorder(path, meta, clock=robot.clock.now)
-        listener = RecordingListener(recorder)
         status = StatusLine()
-        session = DemoSession(loop, source, listener, plan, reset_hook=reset_hook, on_status=status)
         try:
-            reports = session.run()
+            path, reports, session = record_session(
+                robot, source, plan, out_dir=Path(args.out), task=args.task, input_name=args.input,
+                rate_hz=args.rate, world_name=world_name, reset_hook=reset_hook, on_status=status,
+                configuration={k: v for k, v in vars(args).items() if k != "func"})
         finally:
             status.done()
     finally:
@@ -436,6 +445,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", required=True)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run_verbs.cmd_monitor)
+
+    from scoutd.verbs import experiment
+
+    p = sub.add_parser("experiment", help="reproduce the paper's experiments in simulation (Tables 1 and 2)",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog=_example("scoutctl experiment wall-follow --quick\nscoutctl experiment midline --out results/midline"))
+    p.add_argument("which", choices=("wall-follow", "midline"))
+    p.add_argument("--quick", action="store_true", help="a smaller version for CI (2 sets, 2 seeds, shorter runs)")
+    p.add_argument("--seeds", type=int, default=None, help="initial weight seeds per training set (default 5)")
+    p.add_argument("--sets", type=int, default=None, help="demonstration sets (default 3)")
+    p.add_argument("--out", default=None, help="output directory (default experiment-WHICH)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=experiment.cmd_experiment)
 
     p = sub.add_parser("emulator", help="serve an emulated Scout on a pseudo-terminal", add_help=False,
                        formatter_class=argparse.RawDescriptionHelpFormatter,
