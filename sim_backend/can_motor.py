@@ -433,6 +433,10 @@ class CanMotorBoard:
         self.axis(node_id)
         self._heartbeats_on[node_id] = False
 
+    def resume_heartbeats(self, node_id: int) -> None:
+        self.axis(node_id)
+        self._heartbeats_on[node_id] = True
+
     def kill_node(self, node_id: int) -> None:
         """The node loses power: silent, deaf, and its motor runs down."""
         self.axis(node_id).powered = False
