@@ -17,6 +17,10 @@ from scoutd.learning.errors import LearningError
 from scoutd.learning.selection import SelectionParams, SelectionResult, save_sidecar, select
 
 
+#: Below this many usable steps a 9-6-2 network learns noise; refuse rather than write a model.
+MIN_TRAINING_STEPS = 50
+
+
 def add_selection_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("characteristic-vector filter (defaults in docs/learning.md)")
     g.add_argument("--view", default=None, help="sensor view: raw, pairs, rates, or a sum like raw+rates "
@@ -146,6 +150,12 @@ def train_from_files(files: list[str], out: str, *, params: SelectionParams, sel
         raise LearningError(f"{out_path.parent}: the folder for the model does not exist; create it first")
     demo = load_demos(files)
     result = select(demo, params)
+    usable = demo.steps if selection == "none" else int(result.keep.sum())
+    if usable < MIN_TRAINING_STEPS:
+        raise LearningError(
+            f"the {selection!r} selection leaves {usable} of {demo.steps} steps, fewer than the "
+            f"{MIN_TRAINING_STEPS} a network needs: record more demonstrations or loosen the filter "
+            "(--tolerance, --key-sensors)")
     trained = train(demo, result, selection=selection, seeds=list(range(seeds)), epochs=epochs, progress=progress)
     calibration = calibrate_monitor(result, trained.train_mask | trained.val_mask, demo=demo)
     path = save_bundle(out_path, trained, result, calibration)

@@ -21,13 +21,13 @@ import numpy as np
 from firmware_proto.state import SONAR_COUNT
 
 from scoutd.learning.bundle import SONAR_ORDER, load_bundle, policy_from_bundle
-from scoutd.learning.errors import BundleError
+from scoutd.learning.errors import BundleError, PolicyError
 from scoutd.learning.metrics import RunMetrics, run_metrics
 from scoutd.learning.monitor import OnlineMonitor
 from scoutd.runtime.loop import ControlLoop, IdleSource, Tick
 from scoutd.runtime.policy_source import PolicySource
 from scoutd.runtime.requests import RequestsLog
-from scoutd.runtime.safety import SafetyEvent
+from scoutd.runtime.safety import ResetRefusedError, SafetyEvent
 
 log = logging.getLogger("scoutd.run")
 
@@ -186,22 +186,35 @@ class PolicyRun:
         self.loop.set_source(self.source)
         clock = self.loop.clock
         end = clock.now() + self.options.duration_s
+        fault: list[str] = []
+
+        def until(tick: Tick) -> bool:
+            for event in tick.events:
+                if event.kind == "source_error":
+                    fault.append(str(event.detail.get("error")))
+            return bool(fault) or self._handover_pending is not None
+
         try:
-            while clock.now() < end - 1e-9 and not self.loop.stopping:
-                self.loop.run(duration_s=end - clock.now(), connect=False, shutdown=False,
-                              until=lambda tick: self._handover_pending is not None)
-                if self._handover_pending is not None:
+            while clock.now() < end - 1e-9 and not self.loop.stopping and not fault:
+                self.loop.run(duration_s=end - clock.now(), connect=False, shutdown=False, until=until)
+                if self._handover_pending is not None and not fault:
                     self._hand_over(self._handover_pending)
                     self._handover_pending = None
         finally:
             self.loop.set_source(IdleSource())
             self.loop.shutdown()
+        if fault:
+            raise PolicyError(f"{self.model_path}: the policy failed ({fault[0]}); the robot was stopped")
         return self.trace
 
     def _hand_over(self, request_id: str) -> None:
         """Control passes to the person; the stretch is recorded as an intervention episode."""
         now = self.loop.clock.now()
-        self.loop.safety.reset(now)  # the operator takes over: the monitor's stop is released to them
+        try:
+            self.loop.safety.reset(now)  # the operator takes over: the monitor's stop is released to them
+        except ResetRefusedError as exc:
+            log.warning("event=handover_refused reason=%r", str(exc))
+            return
         listener = self.options.recorder_listener
         source = self.options.handover
         restart = getattr(source, "restart", None)

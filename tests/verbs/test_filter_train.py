@@ -1,0 +1,136 @@
+"""scoutctl filter and train on recorded demonstrations: outputs, sidecars, bundles, and every
+kind of bad input giving one clear error with no model written."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from scoutd.learning.bundle import load_bundle
+from scoutd.learning.selection import load_sidecar, sidecar_path
+
+
+def _sha(path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_filter_writes_a_sidecar_and_never_touches_the_recording(wall_demo, tmp_path, run_cli):
+    before = _sha(wall_demo)
+    code, out, err = run_cli("filter", wall_demo, "--json", "--plot", tmp_path / "fig")
+    assert code == 0, err
+    report = json.loads(out)
+    assert _sha(wall_demo) == before
+    assert report["key_sensors"] and all(name.startswith("sonar_") for name in report["key_sensors"])
+    assert len(report["characteristic_vector"]) == len(report["key_sensors"])
+    assert set(report["masks"]) == {"0", "1", "2"} and all(len(m) == 450 for m in report["masks"].values())
+    sidecar = load_sidecar(sidecar_path(wall_demo))
+    assert sidecar.key_names == report["key_sensors"]
+    assert sidecar.distance.shape == sidecar.smoothed.shape == sidecar.slope.shape == sidecar.keep.shape == (1350,)
+    assert report["scores"]["precision"] > 0 and report["scores"]["recall"] > 0
+    pngs = sorted((tmp_path / "fig").glob("*.png"))
+    assert len(pngs) == 2 and all(p.read_bytes()[:4] == b"\x89PNG" for p in pngs)
+
+
+def test_train_writes_a_bundle_that_loads_with_weights_only(wall_model):
+    bundle = torch.load(wall_model, weights_only=True)
+    assert bundle["layer_sizes"][0] == 8 + len(bundle["key_sensor_indices"]) and bundle["layer_sizes"][-1] == 2
+    assert bundle["monitor"]["threshold"] > 0
+    assert load_bundle(wall_model)["training"]["data_sha256"]
+
+
+@pytest.mark.parametrize("selection", ["none", "truth"])
+def test_other_training_sets(wall_demo, tmp_path, run_cli, selection):
+    model = tmp_path / f"{selection}.pt"
+    code, out, err = run_cli("train", wall_demo, "--out", model, "--selection", selection,
+                             "--seeds", "1", "--epochs", "5", "--json")
+    assert code == 0, err
+    summary = json.loads(out)
+    assert summary["selection"] == selection and model.exists()
+
+
+def test_training_is_deterministic_for_a_seed(wall_demo, tmp_path, run_cli):
+    weights = []
+    for name in ("a", "b"):
+        model = tmp_path / f"{name}.pt"
+        assert run_cli("train", wall_demo, "--out", model, "--seeds", "1", "--epochs", "3", "--json")[0] == 0
+        weights.append(torch.load(model, weights_only=True)["weights"][0]["weight"])
+    assert torch.equal(weights[0], weights[1])
+
+
+def _write_csv(path, rows, header=None):
+    header = header or (["episode", "t"] + [f"sonar_{i}" for i in range(16)] + ["cmd_right", "cmd_left"])
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(header)
+        w.writerows(rows)
+    return path
+
+
+def _rows(steps, sonar4, *, episode=0, others=True):
+    """CSV rows: sonar 4 follows ``sonar4(step)``; with ``others`` two more sonars read noise,
+    the rest never get an echo (255)."""
+    rng = np.random.default_rng(0)
+    out = []
+    for i in range(steps):
+        sonar = [255] * 16
+        sonar[4] = sonar4(i)
+        if others:
+            sonar[3] = 40 + int(rng.integers(0, 30))
+            sonar[0] = 100 + int(rng.integers(0, 50))
+        out.append([episode, i / 10] + sonar + [50, 50])
+    return out
+
+
+def _assert_one_clear_error(code, out, err, model, *words):
+    assert code != 0
+    lines = [line for line in err.strip().splitlines() if line]
+    assert len(lines) == 1, err
+    assert any(w in lines[0] for w in words), lines[0]
+    assert not model.exists()
+
+
+def test_csv_with_missing_columns(tmp_path, run_cli):
+    bad = _write_csv(tmp_path / "bad.csv", [[0, 0.0, 1, 2]], header=["episode", "t", "sonar_0", "cmd_right"])
+    model = tmp_path / "m.pt"
+    _assert_one_clear_error(*run_cli("train", bad, "--out", model), model, "sonar_1", "column")
+
+
+def test_csv_with_nan_readings(tmp_path, run_cli):
+    rows = _rows(100, lambda i: 30)
+    rows[40][6] = "nan"
+    bad = _write_csv(tmp_path / "nan.csv", rows)
+    model = tmp_path / "m.pt"
+    _assert_one_clear_error(*run_cli("train", bad, "--out", model), model, "NaN", "nan", "not a number")
+
+
+def test_episode_shorter_than_the_window(tmp_path, run_cli):
+    short = _write_csv(tmp_path / "short.csv", _rows(4, lambda i: 30))
+    model = tmp_path / "m.pt"
+    _assert_one_clear_error(*run_cli("train", short, "--out", model), model, "window", "shorter")
+
+
+def test_no_key_sensor(tmp_path, run_cli):
+    data = _write_csv(tmp_path / "d.csv", _rows(200, lambda i: 30 + (i % 7)))
+    model = tmp_path / "m.pt"
+    _assert_one_clear_error(*run_cli("train", data, "--out", model, "--key-threshold", "0.0001"),
+                            model, "key sensor")
+
+
+def test_empty_selection(tmp_path, run_cli):
+    # The key sensor drifts away from its usual reading for the whole demonstration.
+    data = _write_csv(tmp_path / "d.csv", _rows(300, lambda i: 20 + 0.3 * i, others=False))
+    model = tmp_path / "m.pt"
+    _assert_one_clear_error(*run_cli("train", data, "--out", model, "--key-sensors", "1", "--tolerance", "0"),
+                            model, "keeps no step", "fewer than")
+
+
+def test_missing_file_and_missing_output_folder(tmp_path, run_cli, wall_demo):
+    model = tmp_path / "m.pt"
+    _assert_one_clear_error(*run_cli("train", tmp_path / "nope.mcap", "--out", model), model, "nope.mcap")
+    deep = tmp_path / "no" / "such" / "m.pt"
+    _assert_one_clear_error(*run_cli("train", wall_demo, "--out", deep), deep, "does not exist")

@@ -1,0 +1,145 @@
+"""scoutctl run, monitor and requests: the policy drives, the monitor fires on a situation it
+never saw and stays quiet on a clean run, alerts stop the robot and become requests, a
+hand-over records a tagged intervention that closes its request and feeds retraining."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import torch
+
+from firmware_proto.framing import Frame, FrameFinder
+from firmware_proto.messages import MessageType, decode_command
+from scoutd.learning.bundle import load_bundle
+from scoutd.robot import open_robot, sim_url
+from scoutd.runtime.loop import ControlLoop, ConnectSettings
+from scoutd.runtime.recording import open_recording
+from scoutd.runtime.requests import RequestsLog
+from scoutd.runtime.safety import SafetyLayer
+from scoutd.verbs.run import PolicyRun, RunOptions
+from sim_backend.world import World
+
+
+def test_clean_run_follows_the_wall_and_stays_quiet(wall_model, run_cli, tmp_path):
+    code, out, err = run_cli("run", wall_model, "--sim", "--duration", "40", "--json",
+                             "--requests", tmp_path / "req.jsonl", "--plot", tmp_path / "fig")
+    assert code == 0, err
+    m = json.loads(out)["metrics"]
+    assert m["alerts"] == 0 and m["collisions"] == 0 and not m["failed"]
+    assert m["positional_error_m"] < 0.2 and m["progress_m"] > 3.0
+    assert (tmp_path / "fig" / "run-trajectory.png").exists()
+    assert RequestsLog(tmp_path / "req.jsonl").entries() == []
+
+
+def test_monitor_fires_when_the_wall_ends_and_logs_a_request(wall_model, run_cli, tmp_path):
+    requests = tmp_path / "req.jsonl"
+    code, out, err = run_cli("run", wall_model, "--sim", "--world", "wall-ends", "--duration", "60", "--json",
+                             "--requests", requests)
+    assert code == 0, err
+    summary = json.loads(out)
+    assert summary["metrics"]["alerts"] >= 1
+    wall_end_x = max(max(x1, x2) for x1, y1, x2, y2 in World.load("wall-ends").walls if abs(y1 - y2) < 1e-9)
+    first = summary["alerts"][0]
+    assert first["true_pose"][0] > wall_end_x - 1.0  # fired where the wall ends, not before
+    entries = RequestsLog(requests).open_requests()
+    assert len(entries) == summary["metrics"]["alerts"]
+    assert entries[0]["model"] == str(wall_model) and len(entries[0]["sensor_history"]) >= 2
+    code, out, err = run_cli("requests", "--requests", requests, "--json")
+    assert code == 0 and [r["id"] for r in json.loads(out)] == [e["id"] for e in entries]
+
+
+def test_an_alert_stops_the_robot(wall_model, tmp_path):
+    robot = open_robot(sim_url("wall-ends", seed=5, link="run-alert-stop"))
+    sent = []
+    finder = FrameFinder()
+    robot.driver.add_tap(lambda d, data, t: sent.extend(
+        decode_command(e) for e in finder.feed(data) if isinstance(e, Frame)) if d == "tx" else None)
+    try:
+        world = World.load("wall-ends")
+        robot.sim.robot.place(world.task_start("wall-follow-left"))
+        loop = ControlLoop(robot.driver, SafetyLayer(), clock=robot.clock, connect=ConnectSettings(zero_odometry=True))
+        run = PolicyRun(loop, load_bundle(wall_model), str(wall_model),
+                        RunOptions(duration_s=60, on_alert="stop", requests_path=tmp_path / "r.jsonl",
+                                   task="wall-follow-left"), true_pose=robot.true_pose)
+        marker = {"vm_at_alert": None}
+        original = run._alert
+
+        def alert(tick, verdict, history):
+            original(tick, verdict, history)
+            if marker["vm_at_alert"] is None:
+                marker["vm_at_alert"] = sum(1 for c in sent if c.TYPE == MessageType.VM)
+
+        run._alert = alert
+        run.run()
+    finally:
+        robot.close()
+    assert marker["vm_at_alert"] is not None, "the monitor never fired"
+    vms = [c for c in sent if c.TYPE == MessageType.VM]
+    after = vms[marker["vm_at_alert"]:]
+    assert after and all((c.right_wheel, c.left_wheel) == (0, 0) for c in after)
+
+
+def test_handover_records_an_intervention_that_closes_the_request_and_retrains(wall_model, wall_demo, run_cli, tmp_path):
+    requests, record = tmp_path / "req.jsonl", tmp_path / "interventions"
+    code, out, err = run_cli("run", wall_model, "--sim", "--world", "wall-ends", "--duration", "60", "--json",
+                             "--requests", requests, "--handover", "scripted", "--handover-time", "8",
+                             "--record", record)
+    assert code == 0, err
+    summary = json.loads(out)
+    assert summary["interventions"], summary
+    files = list(record.glob("*.mcap"))
+    rec = open_recording(files[0])
+    episodes = list(rec.episodes.values())
+    assert episodes and "intervention" in episodes[0].tags
+    closed = [e for e in RequestsLog(requests).entries() if e["status"] == "closed"]
+    assert {e["id"] for e in closed} == {i["request_id"] for i in summary["interventions"]}
+
+    base = tmp_path / "base.pt"
+    appended = tmp_path / "appended.pt"
+    assert run_cli("train", wall_demo, "--out", base, "--seeds", "1", "--epochs", "3", "--selection", "none",
+                   "--json")[0] == 0
+    code, out, err = run_cli("train", wall_demo, "--append", record, "--out", appended, "--seeds", "1",
+                             "--epochs", "3", "--selection", "none", "--json")
+    assert code == 0, err
+    grown = json.loads(out)
+    assert str(files[0]) in grown["files"]
+    assert grown["train_steps"] + grown["val_steps"] > 1350
+
+
+def test_a_bundle_with_nan_weights_is_refused(wall_model, run_cli, tmp_path):
+    bundle = torch.load(wall_model, weights_only=True)
+    bundle["weights"][-1]["bias"] = torch.full_like(bundle["weights"][-1]["bias"], float("nan"))
+    broken = tmp_path / "nan.pt"
+    torch.save(bundle, broken)
+    code, out, err = run_cli("run", broken, "--sim", "--duration", "10")
+    assert code != 0 and "nan.pt" in err and "non-finite" in err
+
+
+def test_a_model_whose_output_overflows_stops_the_robot_with_one_clear_error(wall_model, run_cli, tmp_path):
+    bundle = torch.load(wall_model, weights_only=True)
+    # Finite weights whose products overflow to infinity: only the running policy can see it.
+    bundle["weights"][-1]["weight"] = torch.full_like(bundle["weights"][-1]["weight"], 1e308)
+    broken = tmp_path / "overflow.pt"
+    torch.save(bundle, broken)
+    code, out, err = run_cli("run", broken, "--sim", "--duration", "10")
+    assert code != 0
+    lines = err.strip().splitlines()
+    assert "non-finite" in lines[-1] and "stopped" in lines[-1]
+
+
+def test_a_torn_model_is_refused_before_the_robot_is_touched(wall_model, run_cli, tmp_path):
+    torn = tmp_path / "torn.pt"
+    torn.write_bytes(wall_model.read_bytes()[:500])
+    code, out, err = run_cli("run", torn, "--robot", "/dev/definitely-not-a-robot")
+    assert code != 0
+    assert "torn.pt" in err and "definitely-not-a-robot" not in err  # failed on the bundle, never opened the port
+
+
+def test_monitor_verb_replays_a_recording(wall_model, wall_demo, run_cli):
+    code, out, err = run_cli("monitor", wall_demo, "--model", wall_model, "--json")
+    assert code == 0, err
+    alerts = json.loads(out)
+    assert isinstance(alerts, list)
+    for a in alerts:
+        assert a["kind"] in ("degrading", "out_of_range") and a["distance"] >= 0
