@@ -15,42 +15,49 @@ import numpy as np
 from scoutd.learning.errors import LearningError
 from scoutd.learning.views import ViewReadings
 
-#: Key sensor if its deviation is at most this fraction of the median deviation of the
-#: informative sensors (see docs/learning.md for why 0.5).
-DEFAULT_RELATIVE_FRACTION = 0.5
+#: Default rule: key sensor if its deviation is at most this multiple of the smallest
+#: deviation among the informative sensors (docs/learning.md says why 1.5).
+DEFAULT_RELATIVE_RATIO = 1.5
+#: "median" rule: key sensor if its deviation is at most this fraction of the median.
+DEFAULT_MEDIAN_FRACTION = 0.5
 DEFAULT_BINS = 20
 
 
 @dataclass(frozen=True)
 class KeySensorRule:
-    """How key sensors are chosen; exactly one of the three modes is in force.
+    """How key sensors are chosen; exactly one of the four modes is in force.
 
-    mode "relative": deviation <= relative_fraction x median deviation (informative sensors).
+    Deviations are compared among the informative sensors only.
+    mode "relative": deviation <= relative_ratio x the smallest deviation.
+    mode "median": deviation <= median_fraction x the median deviation.
     mode "absolute": deviation <= threshold (sensor units: inches, or in/s for rates).
-    mode "count": the k informative sensors with the smallest deviation.
+    mode "count": the k sensors with the smallest deviation.
     """
 
     mode: str = "relative"
-    relative_fraction: float = DEFAULT_RELATIVE_FRACTION
+    relative_ratio: float = DEFAULT_RELATIVE_RATIO
+    median_fraction: float = DEFAULT_MEDIAN_FRACTION
     threshold: float | None = None
     k: int | None = None
     bins: int = DEFAULT_BINS
 
     def __post_init__(self) -> None:
-        if self.mode not in ("relative", "absolute", "count"):
-            raise LearningError(f"key-sensor mode must be relative, absolute or count, got {self.mode!r}")
+        if self.mode not in ("relative", "median", "absolute", "count"):
+            raise LearningError(f"key-sensor mode must be relative, median, absolute or count, got {self.mode!r}")
         if self.mode == "absolute" and (self.threshold is None or self.threshold <= 0):
             raise LearningError("absolute key-sensor mode needs a threshold > 0 (e.g. --key-threshold 3)")
         if self.mode == "count" and (self.k is None or self.k < 1):
             raise LearningError("count key-sensor mode needs k >= 1 (e.g. --key-sensors 1)")
-        if self.mode == "relative" and not self.relative_fraction > 0:
-            raise LearningError(f"relative_fraction must be > 0, got {self.relative_fraction}")
+        if not self.relative_ratio >= 1.0:
+            raise LearningError(f"relative_ratio must be >= 1, got {self.relative_ratio}")
+        if not self.median_fraction > 0:
+            raise LearningError(f"median_fraction must be > 0, got {self.median_fraction}")
         if self.bins < 1:
             raise LearningError(f"histogram bins must be >= 1, got {self.bins}")
 
     @staticmethod
     def from_options(threshold: float | None = None, k: int | None = None,
-                     relative_fraction: float | None = None, bins: int = DEFAULT_BINS) -> "KeySensorRule":
+                     relative_ratio: float | None = None, bins: int = DEFAULT_BINS) -> "KeySensorRule":
         """The rule a command line gives: a threshold or k wins over the relative default."""
         if threshold is not None and k is not None:
             raise LearningError("give either a key-sensor threshold or a key-sensor count, not both")
@@ -58,14 +65,16 @@ class KeySensorRule:
             return KeySensorRule(mode="absolute", threshold=threshold, bins=bins)
         if k is not None:
             return KeySensorRule(mode="count", k=k, bins=bins)
-        return KeySensorRule(relative_fraction=relative_fraction or DEFAULT_RELATIVE_FRACTION, bins=bins)
+        return KeySensorRule(relative_ratio=relative_ratio or DEFAULT_RELATIVE_RATIO, bins=bins)
 
     def describe(self) -> str:
         if self.mode == "absolute":
             return f"deviation <= {self.threshold:g}"
         if self.mode == "count":
             return f"the {self.k} most consistent sensors"
-        return f"deviation <= {self.relative_fraction:g} x median deviation"
+        if self.mode == "median":
+            return f"deviation <= {self.median_fraction:g} x median deviation"
+        return f"deviation <= {self.relative_ratio:g} x smallest deviation"
 
 
 @dataclass(frozen=True)
@@ -124,8 +133,10 @@ def find_characteristic(readings: ViewReadings, rule: KeySensorRule | None = Non
     else:
         if rule.mode == "absolute":
             cut = float(rule.threshold)
+        elif rule.mode == "median":
+            cut = float(rule.median_fraction * np.median(deviations[candidates]))
         else:
-            cut = float(rule.relative_fraction * np.median(deviations[candidates]))
+            cut = float(rule.relative_ratio * np.min(deviations[candidates]))
         key = candidates[deviations[candidates] <= cut]
     if key.size == 0:
         best = candidates[np.argsort(deviations[candidates])[:3]]

@@ -44,7 +44,8 @@ class SelectionParams:
     view: str = "raw"
     # key sensors (characteristic.KeySensorRule)
     key_mode: str = "relative"
-    key_fraction: float = 0.5
+    key_ratio: float = 1.5  # mode "relative": x the smallest deviation
+    key_fraction: float = 0.5  # mode "median": x the median deviation
     key_threshold: float | None = None
     key_count: int | None = None
     bins: int = 20
@@ -90,7 +91,7 @@ class SelectionParams:
             raise LearningError("kalman_q and kalman_r must be > 0")
 
     def key_rule(self) -> KeySensorRule:
-        return KeySensorRule(mode=self.key_mode, relative_fraction=self.key_fraction,
+        return KeySensorRule(mode=self.key_mode, relative_ratio=self.key_ratio, median_fraction=self.key_fraction,
                              threshold=self.key_threshold, k=self.key_count, bins=self.bins)
 
     def informative_rule(self) -> InformativeRule:
