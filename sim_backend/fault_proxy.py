@@ -507,17 +507,14 @@ class FaultProxy:
         delivered = self._damage(lane, rates, data) if rates.any else data
         for tap in tuple(self._taps):
             tap(direction, data, delivered)
-        with self._stats_lock:
+        lost = len(delivered)
+        if self._destination(direction) is not None:
+            lane.out += delivered
+            lost = max(0, len(lane.out) - MAX_HELD_BYTES)
+            del lane.out[:lost]
+        with self._stats_lock:  # one step, so a snapshot never sees bytes received but not held
             lane.counts["bytes_received"] += len(data)
-        if self._destination(direction) is None:
-            self._lose(direction, len(delivered))
-            return
-        lane.out += delivered
-        overflow = len(lane.out) - MAX_HELD_BYTES
-        if overflow > 0:
-            del lane.out[:overflow]
-            self._lose(direction, overflow)
-        with self._stats_lock:
+            lane.counts["lost"] += lost
             lane.counts["held"] = len(lane.out)
 
     def _damage(self, lane: _Lane, rates: FaultRates, data: bytes) -> bytes:

@@ -94,6 +94,12 @@ def balanced(c: DirectionCounters) -> bool:
     return c.bytes_delivered + c.held + c.lost + c.dropped == made
 
 
+def settled(proxy, direction: str) -> DirectionCounters:
+    """The counters once nothing is waiting (they are updated just after each write)."""
+    assert wait_for(lambda: proxy.counters(direction).held == 0)
+    return proxy.counters(direction)
+
+
 @pytest.fixture
 def robot_end():
     end = FakeRobotEnd()
@@ -148,8 +154,8 @@ def test_bytes_pass_unchanged_both_ways(robot_end, proxy, host):
     assert read_n(robot_end.master, len(PAYLOAD)) == PAYLOAD
     os.write(robot_end.master, PAYLOAD[::-1])
     assert read_n(host, len(PAYLOAD)) == PAYLOAD[::-1]
-    assert proxy.counters(HOST_TO_ROBOT).bytes_delivered == len(PAYLOAD)
-    assert proxy.counters(ROBOT_TO_HOST).bytes_delivered == len(PAYLOAD)
+    assert settled(proxy, HOST_TO_ROBOT).bytes_delivered == len(PAYLOAD)
+    assert settled(proxy, ROBOT_TO_HOST).bytes_delivered == len(PAYLOAD)
 
 
 def test_host_can_close_and_reopen_the_link(robot_end, proxy):
@@ -176,7 +182,7 @@ def test_each_fault_at_certainty_damages_every_byte(robot_end, proxy, host, faul
     expansion = {"noise_rate": 2, "fake_header_rate": 4}.get(fault, 1)
     got = read_n(host, expansion * len(PAYLOAD))
     assert check(PAYLOAD, got)
-    c = proxy.counters(ROBOT_TO_HOST)
+    c = settled(proxy, ROBOT_TO_HOST)
     counter = {"corrupt_rate": c.corrupted, "bit_flip_rate": c.bits_flipped, "noise_rate": c.noise_bytes,
                "fake_header_rate": c.fake_headers}[fault]
     assert counter == len(PAYLOAD)
@@ -198,7 +204,7 @@ def test_corruption_counter_matches_the_bytes_that_changed(robot_end, proxy, hos
     got = read_n(host, len(data))
     changed = sum(a != b for a, b in zip(data, got))
     assert len(got) == len(data)
-    assert 0 < changed == proxy.counters(ROBOT_TO_HOST).corrupted < len(data)
+    assert 0 < changed == settled(proxy, ROBOT_TO_HOST).corrupted < len(data)
 
 
 def test_faults_apply_only_to_their_direction(robot_end, proxy, host):
@@ -242,7 +248,7 @@ def test_a_stall_holds_bytes_with_the_port_open_and_resume_delivers_them_in_orde
     assert proxy.counters(ROBOT_TO_HOST).held == len(PAYLOAD)
     proxy.resume()
     assert read_n(host, len(PAYLOAD)) == PAYLOAD
-    assert proxy.counters(ROBOT_TO_HOST).held == 0
+    assert settled(proxy, ROBOT_TO_HOST).bytes_delivered == len(PAYLOAD)
 
 
 def test_resume_with_discard_drops_what_was_held(robot_end, proxy, host):
@@ -251,7 +257,7 @@ def test_resume_with_discard_drops_what_was_held(robot_end, proxy, host):
     proxy.resume(discard=True)
     os.write(robot_end.master, b"fresh")
     assert read_n(host, 5) == b"fresh"
-    c = proxy.counters(ROBOT_TO_HOST)
+    c = settled(proxy, ROBOT_TO_HOST)
     assert c.dropped == len(PAYLOAD) and balanced(c)
 
 
@@ -278,7 +284,8 @@ def test_inject_puts_bytes_on_the_line_untouched_by_the_rates(robot_end, proxy, 
     proxy.plan.set(ROBOT_TO_HOST, corrupt_rate=1.0)
     proxy.inject(ROBOT_TO_HOST, b"\x01\xff\xff")
     assert read_n(host, 3) == b"\x01\xff\xff"
-    assert proxy.counters(ROBOT_TO_HOST).injected == 3
+    c = settled(proxy, ROBOT_TO_HOST)
+    assert c.injected == 3 and c.corrupted == 0 and balanced(c)
 
 
 def test_the_proxy_finds_the_emulator_again_after_the_emulator_unplugs(tmp_path):
