@@ -215,7 +215,12 @@ class OdriveCanDrive:
         self._samples = 0
         self._bus = self._config.open() if self._config is not None else bus_or_config
         if start:
-            self.start()
+            try:
+                self.start()
+            except BaseException:
+                if self._config is not None:  # half a drive is none: release the bus it opened
+                    self._shutdown_bus()
+                raise
 
     # -- life-cycle -------------------------------------------------------------------------------
     def start(self) -> None:
@@ -392,7 +397,7 @@ class OdriveCanDrive:
         frame_id, data, remote = cs.encode(message, node_id)
         try:
             self._bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False,
-                                       is_remote_frame=remote))
+                                       is_remote_frame=remote, dlc=message.dlc if remote else len(data)))
         except (can.CanError, OSError) as exc:
             self.counters.bus_errors += 1
             self._latch(f"the bus refused a frame: {exc}")
@@ -457,7 +462,11 @@ class OdriveCanDrive:
         if message.is_extended_id or message.is_remote_frame:
             self.counters.foreign_frames += 1
             return
-        node_id, _ = cs.split_arbitration_id(message.arbitration_id)
+        try:
+            node_id, _ = cs.split_arbitration_id(message.arbitration_id)
+        except cs.CanFrameError:
+            self.counters.bad_frames += 1
+            return
         wheel = self._wheels.get(node_id)
         if wheel is None:
             self.counters.foreign_frames += 1

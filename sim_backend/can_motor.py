@@ -280,6 +280,19 @@ class _OwnPhysics:
             self._sim_time_s += self._step_s
 
 
+class LockedPhysics:
+    """Shared mode in real time: step the serial emulator's physics under its own lock
+    (``protocol_scoutsim.SimLink.lock``, ``pty_server``'s), so two threads never step it at once."""
+
+    def __init__(self, physics, lock) -> None:
+        self._physics = physics
+        self._lock = lock
+
+    def advance_to(self, now_s: float) -> None:
+        with self._lock:
+            self._physics.advance_to(now_s)
+
+
 @dataclass
 class BoardCounters:
     late_broadcasts: int = 0
@@ -522,8 +535,8 @@ class CanMotorThread:
     """Runs a pump in real time on its own thread until ``stop()``.
 
     An exception in the pump stops the thread and is kept in ``failure`` (never swallowed).
-    In shared mode the serial emulator's physics is stepped from this thread: give the board a
-    ``physics`` whose ``advance_to`` holds that emulator's lock.
+    In shared mode the serial emulator's physics is stepped from this thread: give the board
+    ``physics=LockedPhysics(controller, lock)`` with the lock that emulator's server holds.
     """
 
     def __init__(self, pump: CanMotorPump, *, wake_s: float = 0.001) -> None:

@@ -261,3 +261,25 @@ def test_the_serial_controller_and_the_can_wheels_share_one_body():
     state = serial.state()
     assert state.sonar_ranges_in[4] != 255  # the ring has fired at the wall on the left
     assert state.x_tenth_in == round(travelled / 0.00254)  # serial odometry sees the real motion
+
+
+def test_locked_physics_steps_the_serial_controller_under_its_lock():
+    import threading
+
+    clock = VirtualClock()
+    body = CanDrivenBody(SimRobot(World.load("straight-wall"), seed=1, sonar_noise_in=0.0))
+    serial = ScoutController(body, clock)
+    lock = threading.Lock()
+    seen = []
+
+    class Spy:
+        def advance_to(self, now_s):
+            seen.append(lock.locked())
+            serial.advance_to(now_s)
+
+    from sim_backend.can_motor import LockedPhysics
+
+    board = CanMotorBoard(body, clock, right=WheelMount(RIGHT, RADIUS_M, GEAR), left=WheelMount(LEFT, RADIUS_M, GEAR),
+                          physics=LockedPhysics(Spy(), lock))
+    run(board, clock, 0.1)
+    assert seen and all(seen) and serial.counters.physics_steps == 20

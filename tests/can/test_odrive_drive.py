@@ -6,6 +6,7 @@ joining the serial controller's senses with the CAN wheels, up to a ControlLoop 
 from __future__ import annotations
 
 import math
+import time
 import uuid
 
 import can
@@ -444,3 +445,39 @@ def test_the_control_loop_runs_a_retrofitted_scout_through_merged_base():
         assert rig.board.right.input_vel_turns_s == 0.0  # the loop's shutdown sent zero
     finally:
         rig.close()
+
+
+def test_real_time_thread_brings_the_drive_to_closed_loop():
+    """Real time on the emulator's thread; the generous timeout only bounds a broken run."""
+    from sim_backend.can_motor import CanMotorThread
+    from sim_backend.clock import MonotonicClock
+
+    channel = f"odrive-{uuid.uuid4().hex}"
+    clock = MonotonicClock()
+    board = CanMotorBoard(SimRobot(World.load("straight-wall"), seed=1), clock,
+                          right=WheelMount(RIGHT, RADIUS_M, GEAR, +1), left=WheelMount(LEFT, RADIUS_M, GEAR, -1))
+    emulator_bus = can.Bus(interface="virtual", channel=channel)
+    host_bus = can.Bus(interface="virtual", channel=channel)
+    thread = CanMotorThread(CanMotorPump(board, emulator_bus)).start()
+    try:
+        drive = OdriveCanDrive(host_bus, RIGHT, LEFT, RADIUS_M, GEAR, clock=clock)
+        drive.wait_ready(5.0)
+        drive.drive_wheels(50, 50)
+        drive.close()
+    finally:
+        thread.stop()
+        host_bus.shutdown()
+    assert thread.failure is None
+    emulator_bus.shutdown()
+    dead = CanMotorThread(CanMotorPump(board, emulator_bus)).start()
+    for _ in range(500):  # the thread ends on its own once the closed bus raises
+        if dead.failure is not None:
+            break
+        time.sleep(0.01)
+    dead.stop()
+    assert isinstance(dead.failure, can.CanOperationError)  # kept, not swallowed
+
+
+def test_wait_ready_names_what_it_waited_for(rig):
+    with pytest.raises(DriveNotReadyError, match="not in closed loop after 0.05 s"):
+        rig.drive.wait_ready(0.05)  # nobody pumps the emulator: virtual time passes in vain
