@@ -307,9 +307,49 @@ def cmd_emulator(args: argparse.Namespace, rest: list[str]) -> int:
 
 # -- quickstart -----------------------------------------------------------------------------
 def cmd_quickstart(args: argparse.Namespace) -> int:
-    print("superscout quickstart: the emulated Scout, driven through the real driver and control loop\n")
-    args.robot, args.sim, args.json = None, True, False
-    return cmd_drive(args)
+    """The whole pipeline on the emulated robot: record, filter, train, run with the monitor."""
+    from scoutd.verbs import learn
+    from scoutd.verbs import run as run_verbs
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    step = lambda n, text: print(f"\n[{n}/5] {text}", flush=True)  # noqa: E731
+
+    step(1, "driving the emulated Scout through the driver and control loop")
+    drive = argparse.Namespace(robot=None, sim=True, world="straight-wall", seed=args.seed, realtime=False,
+                               rate=10.0, json=False)
+    cmd_drive(drive)
+
+    step(2, f"recording {args.episodes} demonstrations of left wall-following (scripted demonstrator, simulation)")
+    demo = argparse.Namespace(robot=None, sim=True, world=None, seed=args.seed, realtime=False, task="wall-follow-left",
+                              input="scripted", device=None, episodes=args.episodes, episode_time=args.episode_time,
+                              reset_time=1.0, rate=10.0, out=str(out / "demos"), json=False)
+    cmd_demo(demo)
+    recording = sorted((out / "demos").glob("*.mcap"))[-1]
+
+    step(3, "characteristic-vector filter (figures: deviation per sensor, trajectory with dropped steps)")
+    filt = argparse.Namespace(files=[str(recording)], view=None, key_threshold=None, key_sensors=None, smoothing=None,
+                              smooth_window=None, slope_window=None, tolerance=None, json=False, plot=str(out / "figures"))
+    learn.cmd_filter(filt)
+
+    step(4, f"training the 9-6-2 network ({args.seeds} seeds, {args.epochs} epochs) on the filtered steps")
+    model = out / "wall-follow-left.pt"
+    train = argparse.Namespace(files=[str(recording)], out=str(model), selection="auto", seeds=args.seeds,
+                               epochs=args.epochs, append=None, view=None, key_threshold=None, key_sensors=None,
+                               smoothing=None, smooth_window=None, slope_window=None, tolerance=None, json=False)
+    learn.cmd_train(train)
+
+    step(5, "running the network with the on-line monitor: along the wall, then where the wall ends")
+    for world, plot_dir in (("straight-wall", "run-straight-wall"), ("wall-ends", "run-wall-ends")):
+        run = argparse.Namespace(model=str(model), robot=None, sim=True, world=world, seed=args.seed, realtime=False,
+                                 task="wall-follow-left", duration=45.0, rate=10.0, on_alert="stop",
+                                 requests=str(out / "requests.jsonl"), handover="none", handover_time=20.0,
+                                 record=str(out / "interventions"), device=None, page_command=None, json=False,
+                                 plot=str(out / "figures" / plot_dir))
+        print(f"\n-- world {world}")
+        run_verbs.cmd_run(run)
+    print(f"\neverything is in {out}/ (recordings, sidecars, model, requests log, figures)")
+    return EXIT_OK
 
 
 # -- parser ---------------------------------------------------------------------------------
@@ -327,10 +367,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("quickstart", help="the main job on the emulated robot",
                        formatter_class=argparse.RawDescriptionHelpFormatter, epilog=_example("scoutctl quickstart"))
-    p.add_argument("--world", default=DEFAULT_WORLD, help=argparse.SUPPRESS)
     p.add_argument("--seed", type=int, default=0, help="seed of the simulation (default %(default)s)")
-    p.add_argument("--rate", type=float, default=10.0, help=argparse.SUPPRESS)
-    p.add_argument("--realtime", action="store_true", help="run the emulated robot in real time")
+    p.add_argument("--out", default="quickstart-out", help="where everything goes (default %(default)s)")
+    p.add_argument("--episodes", type=int, default=3, help="demonstration episodes (default %(default)s)")
+    p.add_argument("--episode-time", type=float, default=60.0, help="seconds per episode (default %(default)s)")
+    p.add_argument("--seeds", type=int, default=3, help="network seeds (default %(default)s)")
+    p.add_argument("--epochs", type=int, default=100, help="epochs (default %(default)s)")
     p.set_defaults(func=cmd_quickstart)
 
     p = sub.add_parser("drive", help="drive a short scripted route and print state and odometry",
