@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Create .venv (if missing or stale) and install the project with its test tools.
-# Idempotent: a second run with nothing changed takes a second or two.
+# Create .venv (if missing) and install the project with its test tools; reinstall only when
+# pyproject.toml or constraints.txt changed. pip's output goes to .venv/pip.log and is shown
+# only if the install fails.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
@@ -9,7 +10,11 @@ if [ ! -x .venv/bin/python ]; then
 fi
 stamp=.venv/.superscout-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ constraints.txt -nt "$stamp" ]; then
-    .venv/bin/python -m pip install --quiet --upgrade pip >/dev/null 2>&1 || true
-    .venv/bin/python -m pip install --quiet -c constraints.txt -e '.[dev]'
+    echo "bootstrap: installing superscout and its dependencies into .venv (log: .venv/pip.log)" >&2
+    if ! .venv/bin/python -m pip install -c constraints.txt -e '.[dev]' >.venv/pip.log 2>&1; then
+        tail -n 40 .venv/pip.log >&2
+        echo "bootstrap: pip install failed; the whole log is in .venv/pip.log" >&2
+        exit 1
+    fi
     touch "$stamp"
 fi
