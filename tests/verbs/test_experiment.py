@@ -1,0 +1,27 @@
+"""The paper's experiment protocol end to end, at a tiny size: every training set trained and
+run, Tables 1 and 2 and the targets reported in markdown and JSON, and a trajectory figure."""
+
+from __future__ import annotations
+
+import json
+
+from scoutd.verbs.experiment import SELECTIONS, ExperimentPlan, run_experiment
+
+
+def test_tiny_wall_following_experiment(tmp_path):
+    plan = ExperimentPlan(task="wall-follow-left", demo_world="straight-wall", test_world="straight-wall", view="raw",
+                          sets=1, seeds=1, episodes=2, episode_time_s=30.0, epochs=5, run_time_s=10.0)
+    report = run_experiment(plan, tmp_path, progress=lambda *_: None)
+    runs = report["runs"]
+    assert sorted({r["selection"] for r in runs}) == sorted(SELECTIONS) and len(runs) == 3
+    assert set(report["table2"]) == set(SELECTIONS)
+    for row in report["table2"].values():
+        assert row["networks"] == 1 and row["failures"] in (0, 1)
+    assert set(report["targets"]) == {"filtered_vs_unfiltered_mvd", "filtered_vs_hand_filtered_mvd", "failures"}
+    assert all(isinstance(t["met"], bool) for t in report["targets"].values())
+    md = (tmp_path / "report.md").read_text()
+    assert "Table 1" in md and "Table 2" in md and "hand filtered" in md
+    saved = json.loads((tmp_path / "report.json").read_text())
+    assert saved["plan"]["task"] == "wall-follow-left"
+    assert (tmp_path / "trajectories.png").read_bytes()[:4] == b"\x89PNG"
+    assert len(list((tmp_path / "models").glob("*.pt"))) == 3
