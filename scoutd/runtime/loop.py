@@ -186,6 +186,7 @@ class ControlLoop:
         self.healthy = threading.Event()
         self._shut_down = False
         self._last_source_error: str | None = None
+        self._stale = False
 
     # -- wiring --------------------------------------------------------------------------
     def add_listener(self, listener: Listener) -> None:
@@ -303,6 +304,13 @@ class ControlLoop:
                 state = self.driver.drive_wheels(right, left)
                 sent = (right, left)
                 self._last_reply_s = self.clock.now()
+                if self._stale:
+                    # Replies are back: the link is usable again, but the stop stays latched
+                    # until someone re-arms it.
+                    self._stale = False
+                    self.safety.link_restored(now)
+                    events.append(SafetyEvent("link_restored", now, {"latched": self.safety.latched}))
+                    log.info("event=link_restored after=stale latched=%s", self.safety.latched)
             except ReplyTimeoutError as exc:
                 sent = (right, left)  # written, but unanswered
                 self.stats.reply_timeouts += 1
@@ -343,7 +351,10 @@ class ControlLoop:
             return SourceOutput()
 
     def _check_stale(self, now: float, events: list[SafetyEvent], exc: BaseException) -> None:
+        if self._stale:
+            return  # already declared: one event per stale stretch, not one per tick
         if self._last_reply_s is None or now - self._last_reply_s >= self.link_stale_s:
+            self._stale = True
             ev = self.safety.link_lost(now)
             events.append(SafetyEvent("link_stale", now, {"error": str(exc)}))
             if ev is not None:

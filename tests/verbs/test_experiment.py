@@ -25,3 +25,13 @@ def test_tiny_wall_following_experiment(tmp_path):
     assert saved["plan"]["task"] == "wall-follow-left"
     assert (tmp_path / "trajectories.png").read_bytes()[:4] == b"\x89PNG"
     assert len(list((tmp_path / "models").glob("*.pt"))) == 3
+
+
+def test_quick_wall_following_experiment_from_the_command_line(tmp_path, run_cli):
+    code, out, err = run_cli("experiment", "wall-follow", "--quick", "--json", "--out", tmp_path)
+    assert code == 0, err
+    report = json.loads(out)
+    assert report["plan"]["sets"] == 2 and report["plan"]["seeds"] == 2
+    t2 = report["table2"]
+    # Whatever the targets say, the filtered networks must not be worse than the unfiltered ones.
+    assert t2["auto"]["mean_vector_difference"] <= t2["none"]["mean_vector_difference"] * 1.1
