@@ -139,7 +139,7 @@ def test_without_faults_the_real_driver_talks_to_the_emulator_through_it(tmp_pat
             counters = robot.driver.counters
         finally:
             robot.close()
-        to_robot, to_host = proxy.counters(HOST_TO_ROBOT), proxy.counters(ROBOT_TO_HOST)
+        to_robot, to_host = settled(proxy, HOST_TO_ROBOT), settled(proxy, ROBOT_TO_HOST)
     assert counters.frames == counters.transactions == 6  # CONF_TM, GS, 3 VM, GS
     assert counters.bad_frames == counters.timeouts == 0
     assert to_robot.bytes_delivered == to_robot.bytes_received == counters.bytes_out

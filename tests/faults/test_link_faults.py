@@ -216,6 +216,8 @@ def test_row5_unplug_mid_motion_link_down_watchdog_stops_wheels_reconnect_stays_
                                        for w in emu.controller.wheel_drives)
                 proxy.unplug()
                 marks["unplugged"] = tick.index
+                # Its counters are updated just after each write: let the last one land first.
+                assert wait_for(lambda: proxy.counters(HOST_TO_ROBOT).held == 0)
                 marks["last_byte_s"] = proxy.counters(HOST_TO_ROBOT).last_delivered_s
                 marks["commands_at_unplug"] = len(wire.commands)
                 watcher.start()
