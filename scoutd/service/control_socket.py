@@ -281,6 +281,8 @@ class ControlServer:
         self._ids = itertools.count(1)
         self._stopping = threading.Event()
         self._closed = False
+        #: The exception that stopped the I/O thread, for the supervisor (None while healthy).
+        self.failure: BaseException | None = None
         self.refused = 0
         self.requests = 0
         self.bad_requests = 0
@@ -311,11 +313,13 @@ class ControlServer:
             log.info(kv(event="control_stale_socket_removed", path=self.path))
             os.unlink(self.path)
         listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC)
+        bound = False
         try:
             with _UMASK_LOCK:
                 previous = os.umask(_BIND_UMASK)
                 try:
                     listener.bind(self.path)
+                    bound = True
                 finally:
                     os.umask(previous)
             os.chmod(self.path, self.mode)
@@ -332,6 +336,11 @@ class ControlServer:
             listener.setblocking(False)
         except OSError as exc:
             listener.close()
+            if bound:
+                try:
+                    os.unlink(self.path)  # ours, half set up: leave no file for a client to find
+                except OSError:
+                    pass
             if exc.errno == errno.EADDRINUSE:
                 raise ControlSocketError(f"{self.path} appeared while this scoutd was starting: another scoutd "
                                          "is starting too; run only one") from exc
@@ -396,6 +405,11 @@ class ControlServer:
             return self._seat is not None and self._seat.peer.client_id == peer.client_id
 
     @property
+    def running(self) -> bool:
+        """True while the I/O thread serves; False before start, after close or a crash."""
+        return self._thread is not None and self._thread.is_alive()
+
+    @property
     def client_count(self) -> int:
         with self._lock:
             return len(self._conns)
@@ -417,9 +431,9 @@ class ControlServer:
                         if mask & selectors.EVENT_WRITE and not conn.closed:
                             self._flush(conn)
                 self._flush_dirty()
-        except Exception:
-            log.exception(kv(event="control_server_crashed"))
-            raise
+        except Exception as exc:
+            self.failure = exc
+            log.exception(kv(event="control_server_crashed", error=f"{type(exc).__name__}: {exc}"))
         finally:
             self._teardown()
 

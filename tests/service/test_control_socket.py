@@ -368,7 +368,10 @@ def test_a_peer_outside_the_rules_is_refused_and_logged(tmp_path, daemon, monkey
     srv.allowed_gid = 1234
     with srv, caplog.at_level(logging.WARNING, logger="scoutd.control"):
         raw = Raw(srv.path)
-        raw.send(b'{"id": 1, "cmd": "stop"}\n{"id": 2, "cmd": "drive"}\n')
+        try:
+            raw.send(b'{"id": 1, "cmd": "stop"}\n{"id": 2, "cmd": "drive"}\n')
+        except (BrokenPipeError, ConnectionResetError):
+            pass  # refused and closed before the request went out: the refusal line still waits
         answer = raw.line()
         assert answer["ok"] is False and answer["code"] == "permission_denied" and answer["id"] is None
         assert "uid 1000" in answer["error"]
