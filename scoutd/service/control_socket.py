@@ -365,8 +365,8 @@ class ControlServer:
         self._closed = True
         self._stopping.set()
         self._wake()
-        if self._thread is not None:
-            self._thread.join()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join()  # from a handler on the I/O thread (stop), the loop ends by itself
         if self._executor is not None:
             self._executor.shutdown(wait=False, cancel_futures=True)
 
@@ -381,7 +381,8 @@ class ControlServer:
         """Queue ``{"event": event, **fields}`` for every subscriber; never blocks.
 
         Returns how many subscribers it was queued for. Raises TypeError for fields that are
-        not JSON-able (a programming error, caught where it was made).
+        not JSON-able and ValueError for NaN or infinity (strict JSON has neither): a
+        programming error, raised where it was made rather than sent to every client.
         """
         line = _encode({"event": event, **fields})
         count = 0

@@ -646,3 +646,22 @@ def test_setup_logging_is_idempotent_and_uses_journal_form():
         root.removeHandler(handler)
         root.handlers[:] = before[0]
         root.setLevel(before[1])
+
+
+def test_stop_handler_may_close_the_server(tmp_path):
+    holder = {}
+
+    def stop(args, peer):
+        holder["server"].close()  # a daemon shutting down from its stop command
+        return {"stopped": True}
+
+    srv = ControlServer(str(tmp_path / "c.sock"), {"stop": stop}, group=OWN_GROUP).start()
+    holder["server"] = srv
+    raw = Raw(srv.path)
+    raw.send(b'{"id": 1, "cmd": "stop"}\n')
+    assert raw.line() == {"id": 1, "ok": True, "result": {"stopped": True}}  # answered, then closed
+    assert raw.file.readline() == b""
+    raw.close()
+    srv._thread.join(5)
+    assert not srv.running and srv.failure is None
+    assert not os.path.exists(srv.path)
