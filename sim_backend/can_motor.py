@@ -38,6 +38,11 @@ Decisions where the CANSimple message list is silent:
 * Idle, Estop, an axis error and a dead node all bring the motor's set-point to 0 along the
   same ramp (a Scout on a lab floor stops within centimetres either way). Estop sets
   ESTOP_REQUESTED and goes idle. Clear_Errors clears the bits and leaves the state alone.
+* Axis watchdog (what an ODrive's ``axis.config.enable_watchdog`` / ``watchdog_timeout`` do):
+  an axis in closed loop that hears no Set_Input_Vel for ``watchdog_timeout_s`` sets
+  WATCHDOG_TIMER_EXPIRED and goes idle, so the wheels stop when the host dies. Only
+  Set_Input_Vel feeds it (the one message a live host sends every tick); entering closed loop
+  starts a fresh period. Time is the motor's own: the physics steps it is planned over.
 * Bus-off: the board puts one error frame on the bus (SocketCAN's CAN_ERR_BUSOFF class, what
   the host's interface reports), then neither hears nor sends until ``recover_bus()``; the
   motors keep their last set-point, which is why the host must treat it as a fault.
@@ -118,12 +123,15 @@ class CanMotorConfig:
     #: Fixed physics step in CAN-only mode (the serial controller's own step otherwise).
     physics_step_s: float = 0.005
     bus_voltage_v: float = 24.0
+    #: Axis watchdog: idle with WATCHDOG_TIMER_EXPIRED after this long without Set_Input_Vel
+    #: in closed loop; 0 turns it off.
+    watchdog_timeout_s: float = 1.0
 
     def __post_init__(self) -> None:
         def bad(name: str, expected: str) -> ValueError:
             return ValueError(f"CanMotorConfig.{name} = {getattr(self, name)!r}: expected {expected}")
 
-        for name in ("heartbeat_period_s", "encoder_period_s"):
+        for name in ("heartbeat_period_s", "encoder_period_s", "watchdog_timeout_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise bad(name, "a period >= 0 s (0 = off)")
@@ -140,6 +148,7 @@ class AxisCounters:
     ignored_inputs: int = 0
     refused_states: int = 0
     remote_requests: int = 0
+    watchdog_trips: int = 0
 
 
 class EmulatedAxis:
@@ -158,6 +167,11 @@ class EmulatedAxis:
         self.vel_turns_s = 0.0
         self.powered = True
         self.counters = AxisCounters()
+        # The bus side only counts feeds and the motor side only reads them, so a pump thread
+        # and a physics thread never race on one variable (see ``plan``).
+        self._feeds = 0
+        self._feeds_seen = 0
+        self._unfed_s = 0.0
 
     @property
     def node_id(self) -> int:
@@ -175,6 +189,7 @@ class EmulatedAxis:
             self.counters.remote_requests += 1
             return [self.report(message.message)]
         if isinstance(message, cs.SetInputVel):
+            self._feeds += 1
             if self.closed_loop and self.control_mode == ControlMode.VELOCITY:
                 self.input_vel_turns_s = message.vel_turns_s
             else:
@@ -199,6 +214,7 @@ class EmulatedAxis:
                 return
             self.state = AxisState.CLOSED_LOOP_CONTROL
             self.input_vel_turns_s = 0.0
+            self._feeds += 1  # a fresh watchdog period, as the firmware starts one on arming
         else:
             self.counters.refused_states += 1
             self.fail(AxisError.INVALID_STATE)
@@ -223,11 +239,24 @@ class EmulatedAxis:
     # -- the motor ------------------------------------------------------------------------------
     def plan(self, dt_s: float) -> float:
         """Ramp the set-point toward its target for ``dt_s``; returns the wheel speed (m/s)."""
+        self._run_watchdog(dt_s)
         driving = self.powered and self.closed_loop and self.control_mode == ControlMode.VELOCITY
         target = self.input_vel_turns_s if driving else 0.0
         step = self.config.max_accel_turns_s2 * dt_s
         self.setpoint_turns_s += max(-step, min(step, target - self.setpoint_turns_s))
         return self.mount.wheel_m_s(self.setpoint_turns_s)
+
+    def _run_watchdog(self, dt_s: float) -> None:
+        if self._feeds != self._feeds_seen:
+            self._feeds_seen = self._feeds
+            self._unfed_s = 0.0
+        timeout = self.config.watchdog_timeout_s
+        if timeout <= 0 or not (self.powered and self.closed_loop):
+            return
+        self._unfed_s += dt_s
+        if self._unfed_s > timeout + _EPS_S:  # float sums of steps land a hair off the period
+            self.counters.watchdog_trips += 1
+            self.fail(AxisError.WATCHDOG_TIMER_EXPIRED)
 
     def moved(self, dt_s: float, wheel_m_s: float) -> None:
         """What the wheel actually did (a wall stops it): the encoder's view."""
