@@ -11,16 +11,26 @@ On a retrofitted Scout the serial controller's own wheel fields describe motors 
 longer fitted, so ``MergedBase`` replaces x, y, heading, both wheel speeds and the two
 "wheel moving" status bits with the CAN drive's odometry; every other field (sonar, bumpers,
 e-stop, battery, controller time) is the serial controller's.
+
+Stops. The serial controller's CONF_TM watchdog does not reach the CAN motors, so every
+stop that matters is made on the CAN side too: ``stop()`` and ``close()`` send zero velocity,
+then idle; a lost serial link (any ``LinkError`` from the senses) does the same before the
+error is raised, because the runtime cannot see the wheels once it is blind; a CAN fault is
+stopped by the drive itself when it latches. A drive that was stopped is idle, so a zero
+command needs nothing from it; the first non-zero command arms it again (start-up, and with
+``ready_timeout_s`` a wait for closed loop).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Protocol, runtime_checkable
+from typing import Protocol, TypeVar, runtime_checkable
 
 from firmware_proto import units
+from firmware_proto.errors import LinkError
 from firmware_proto.messages import STANDARD_SONAR_ORDER
 from firmware_proto.state import ScoutState
 
@@ -73,6 +83,16 @@ class OdometryDrive(Drive, Protocol):
 
     def reconnect(self, policy: object | None = None) -> None: ...
 
+    def start(self) -> None: ...
+
+    def wait_ready(self, timeout_s: float = 1.0) -> None: ...
+
+    @property
+    def stopped(self) -> bool: ...
+
+
+_T = TypeVar("_T")
+
 
 def _s16(value: float) -> int:
     rounded = int(round(value))
@@ -107,14 +127,21 @@ class MergedBase:
 
     ``sensing`` is a ``drivers.scout.ScoutDriver`` (or anything with its ``read_state``,
     ``set_watchdog``, ``configure_sonar``, ``reconnect``, ``close``, ``is_connected``);
-    ``drive`` an ``OdometryDrive`` such as ``drivers.odrive_can.OdriveCanDrive``. Every call
+    ``drive`` an ``OdometryDrive`` such as ``drivers.odrive_can.OdriveCanDrive``.
+    ``ready_timeout_s`` None leaves waiting for closed loop to the caller (``reconnect`` and
+    re-arming return at once; driving before the axes are ready raises the drive's
+    ``RejectedError``); a number makes both wait that long on the drive's clock. Every call
     raises what the part it reaches raises: a CAN fault is a ``LinkError`` like a lost serial
     link, a drive not yet in closed loop a ``RejectedError``.
     """
 
-    def __init__(self, sensing, drive: OdometryDrive) -> None:
+    def __init__(self, sensing, drive: OdometryDrive, *, ready_timeout_s: float | None = None) -> None:
+        if ready_timeout_s is not None and not (isinstance(ready_timeout_s, (int, float))
+                                                and math.isfinite(ready_timeout_s) and ready_timeout_s > 0):
+            raise ValueError(f"ready_timeout_s = {ready_timeout_s!r}: expected seconds > 0, or None")
         self.sensing = sensing
         self.drive = drive
+        self.ready_timeout_s = ready_timeout_s
         self._last_state: ScoutState | None = None
 
     def _merged(self, sensed: ScoutState) -> ScoutState:
@@ -122,40 +149,90 @@ class MergedBase:
         self._last_state = state
         return state
 
+    def _sense(self, call: Callable[[], _T]) -> _T:
+        """One call to the serial controller; losing it stops the CAN wheels first."""
+        try:
+            return call()
+        except LinkError:
+            self._stop_wheels_best_effort()
+            raise
+
+    def _stop_wheels_best_effort(self) -> None:
+        try:
+            self.drive.stop()
+        except LinkError:
+            pass  # the CAN side is down too; its own fault latch already stopped what it could
+
+    def _arm(self) -> None:
+        self.drive.start()
+        if self.ready_timeout_s is not None:
+            self.drive.wait_ready(self.ready_timeout_s)
+
     # -- the calls the control loop makes --------------------------------------------------------
     def set_watchdog(self, timeout_s: int) -> ScoutState:
-        """CONF_TM on the serial controller (its watchdog guards only its own outputs)."""
-        return self._merged(self.sensing.set_watchdog(timeout_s))
+        """CONF_TM on the serial controller (its watchdog guards only its own outputs; the CAN
+        axes need their own, see ``drivers.odrive_can``)."""
+        return self._merged(self._sense(lambda: self.sensing.set_watchdog(timeout_s)))
 
     def configure_sonar(self, rate_4ms: int = 15, order: Sequence[int] = STANDARD_SONAR_ORDER) -> ScoutState:
-        return self._merged(self.sensing.configure_sonar(rate_4ms, order))
+        return self._merged(self._sense(lambda: self.sensing.configure_sonar(rate_4ms, order)))
 
     def zero_odometry(self) -> ScoutState:
         """Zero the CAN odometry (the pose the merged state reports); the serial controller's
         own odometry is not consulted, so no slow ZR is sent."""
         self.drive.zero_odometry()
-        return self._merged(self.sensing.read_state())
+        return self._merged(self._sense(self.sensing.read_state))
 
     def drive_wheels(self, right_wheel_speed: int, left_wheel_speed: int) -> ScoutState:
-        """Command the CAN wheels (0.1 in/s), then read the senses (GS): one merged state."""
+        """Command the CAN wheels (0.1 in/s), then read the senses (GS): one merged state.
+
+        Refused with the serial link's ``LinkError`` while that link is down (the wheels are
+        stopped first). A stopped drive stays idle for a zero command and is armed again for
+        any other."""
+        if not self.sensing.is_connected:
+            self._stop_wheels_best_effort()
+            raise LinkError("the serial link to the Scout controller is down, so the robot is blind; "
+                            "the CAN wheels were stopped; reconnect() first")
+        if self.drive.stopped:
+            if right_wheel_speed == 0 and left_wheel_speed == 0:
+                return self.read_state()
+            self._arm()
         self.drive.drive_wheels(right_wheel_speed, left_wheel_speed)
-        return self._merged(self.sensing.read_state())
+        return self._merged(self._sense(self.sensing.read_state))
+
+    def drive(self, linear_m_s: float, angular_rad_s: float) -> ScoutState:
+        """A body velocity (m/s forward, rad/s counter-clockwise) as wheel speeds, truncated
+        toward zero like ``ScoutDriver.drive``. Raises ``ValueError`` for a non-finite value."""
+        for name, value in (("linear_m_s", linear_m_s), ("angular_rad_s", angular_rad_s)):
+            if not (isinstance(value, (int, float)) and math.isfinite(value)):
+                raise ValueError(f"{name} must be a finite number, got {value!r}; nothing was sent")
+        right, left = units.twist_to_wheels(linear_m_s, angular_rad_s)
+        return self.drive_wheels(int(right), int(left))
 
     def read_state(self) -> ScoutState:
-        return self._merged(self.sensing.read_state())
+        return self._merged(self._sense(self.sensing.read_state))
+
+    def read_sonar(self):
+        """The serial controller's sonar reply (GET_SN); sonar is sensing, untouched by CAN."""
+        return self._sense(self.sensing.read_sonar)
 
     def stop(self) -> ScoutState:
-        """Zero the CAN wheels and disarm them, then read the senses."""
+        """Zero the CAN wheels and idle them, then read the senses."""
         self.drive.stop()
-        return self._merged(self.sensing.read_state())
+        return self._merged(self._sense(self.sensing.read_state))
 
     def reconnect(self, policy=None) -> None:
         """Bring back whichever part is down: the serial link (with ``policy``), the CAN drive
-        (clear its fault, start it again). Re-sends no motion."""
+        (clear its fault, start it again, and with ``ready_timeout_s`` wait for closed loop).
+        Re-sends no motion. Raises what the failing part raises (``LinkError``, or the
+        drive's ``RejectedError`` when the axes never report closed loop)."""
         if not self.sensing.is_connected:
             self.sensing.reconnect(policy)
-        if not self.drive.is_connected:
+        # A start-up an earlier attempt left unready is run again: its frames may have been lost.
+        if not self.drive.is_connected or not (self.drive.stopped or self.drive.ready):
             self.drive.reconnect(policy)
+            if self.ready_timeout_s is not None:
+                self.drive.wait_ready(self.ready_timeout_s)
 
     @property
     def is_connected(self) -> bool:
@@ -173,6 +250,13 @@ class MergedBase:
     @property
     def last_state(self) -> ScoutState | None:
         return self._last_state
+
+    def add_tap(self, tap) -> None:
+        """Tap the serial link (``tap(direction, data, t)``); the drive has its own ``add_tap``."""
+        self.sensing.add_tap(tap)
+
+    def remove_tap(self, tap) -> None:
+        self.sensing.remove_tap(tap)
 
     def close(self) -> None:
         """Stop and close the drive, then the serial link; both are attempted."""

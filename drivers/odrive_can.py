@@ -14,6 +14,17 @@ The drive is pull-driven: every public call first drains the frames waiting on t
 heartbeats and estimates are seen at the caller's rate (the control loop's 10 Hz is plenty;
 the bus queue holds what arrives between calls). A fault is reported the way a lost serial
 link is: ``DriveFaultError`` (a ``LinkError``) on the next call, the reason kept in ``fault``.
+Latching a fault also sends zero velocity, then idle, to both axes (best effort: a dead bus
+carries nothing), so every stop the drive decides itself ends the way ``stop()`` does.
+
+If the host dies, nothing here runs, and the serial controller's CONF_TM watchdog does not
+reach these motors. The controllers' own axis watchdog must therefore be configured on them
+(ODrive: ``axis.config.watchdog_timeout`` and ``axis.config.enable_watchdog``, set once over
+USB and saved; the CANSimple subset used here cannot set it). With it, an axis that hears no
+Set_Input_Vel for that long sets WATCHDOG_TIMER_EXPIRED and goes idle; the drive then reports
+the axis error as a latched fault. Choose it well above the command period (1 s at the
+runtime's 10 Hz, as the emulated controllers default to), and remember that a drive armed but
+not commanded for that long trips it.
 """
 
 from __future__ import annotations
@@ -28,7 +39,7 @@ from dataclasses import dataclass, fields
 from firmware_proto import units
 from firmware_proto.errors import EncodeError, LinkError, RejectedError
 from odrive_proto import cansimple as cs
-from odrive_proto.cansimple import AxisState, ControlMode, InputMode
+from odrive_proto.cansimple import AxisError, AxisState, ControlMode, InputMode
 
 from drivers.base import WheelOdometry
 
@@ -140,8 +151,17 @@ class _Wheel:
         if hb is None:
             return f"{self.name} has sent no heartbeat yet"
         state = AxisState(hb.axis_state).name if hb.axis_state in AxisState._value2member_map_ else str(hb.axis_state)
-        error = f", axis error 0x{hb.axis_error:X}" if hb.axis_error else ""
+        error = f", {describe_axis_error(hb.axis_error)}" if hb.axis_error else ""
         return f"{self.name} reports state {state}{error}"
+
+
+def describe_axis_error(bits: int) -> str:
+    """``axis error 0x840 (MOTOR_FAILED, WATCHDOG_TIMER_EXPIRED)``: the bits and their names."""
+    names = [flag.name for flag in AxisError if flag and bits & flag]
+    unknown = bits & ~sum(int(flag) for flag in AxisError)
+    if unknown:
+        names.append(f"unknown 0x{unknown:X}")
+    return f"axis error 0x{bits:X} ({', '.join(names)})"
 
 
 def _whole(value: object, name: str) -> int:
@@ -314,6 +334,12 @@ class OdriveCanDrive:
         return self._fault
 
     @property
+    def stopped(self) -> bool:
+        """No start-up is under way: before the first ``start()``, or after ``stop()`` (axes
+        idle) until the next. A latched fault does not count: ``reconnect()`` clears that."""
+        return self._started_s is None
+
+    @property
     def ready(self) -> bool:
         """Both axes reported closed loop since the last start (reads the bus first)."""
         with self._lock:
@@ -384,9 +410,21 @@ class OdriveCanDrive:
             raise LinkError("the CAN drive is closed; open a new one")
 
     def _latch(self, reason: str) -> None:
-        if self._fault is None:
+        first = self._fault is None
+        if first:
             self._fault = reason
         self._armed = False
+        if first:
+            self._stop_axes_best_effort()
+
+    def _stop_axes_best_effort(self) -> None:
+        """Zero velocity, then idle, on both axes; a bus that refuses is already latched."""
+        for message in (cs.SetInputVel(0.0, 0.0), cs.SetAxisState(AxisState.IDLE)):
+            for wheel in (self.right, self.left):
+                try:
+                    self._send(wheel.node_id, message)
+                except DriveFaultError:
+                    return
 
     def _raise_fault(self) -> None:
         raise DriveFaultError(f"CAN drive fault: {self._fault}; call reconnect() once it is fixed")
@@ -488,7 +526,7 @@ class OdriveCanDrive:
         if not self._armed:
             return  # while starting, an old error or idle state only keeps the drive unready
         if heartbeat.axis_error:
-            self._latch(f"{wheel.name} reports axis error 0x{heartbeat.axis_error:X}")
+            self._latch(f"{wheel.name} reports {describe_axis_error(heartbeat.axis_error)}")
         elif heartbeat.axis_state != AxisState.CLOSED_LOOP_CONTROL:
             self._latch(f"{wheel.describe()}: it left closed loop")
 
