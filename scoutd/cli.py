@@ -46,14 +46,20 @@ def _add_robot_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--world", default=DEFAULT_WORLD, help="world of the emulated robot: a shipped name or a map file (default %(default)s)")
     g.add_argument("--seed", type=int, default=0, help="seed of the simulation and of anything random (default %(default)s)")
     g.add_argument("--realtime", action="store_true", help="run the emulated robot in real time instead of virtual time")
+    g.add_argument("--drive", choices=("serial", "odrive-can"), default="serial",
+                   help="what drives the wheels: the Scout controller (serial, default) or ODrive CAN controllers "
+                        "of a retrofitted Scout (odrive-can; with --sim the emulator gets emulated ones)")
 
 
 def _robot_url(args: argparse.Namespace) -> str:
     if args.robot and args.sim:
         raise CliError("give either --robot URL or --sim, not both")
     if args.robot:
+        if args.drive != "serial":
+            raise CliError("--drive odrive-can on a real robot needs the CAN wheel settings of scoutd.toml's [drive] "
+                           "table; run scoutd with drive.kind = \"odrive-can\", or use --sim")
         return args.robot
-    return sim_url(args.world, seed=args.seed, virtual=not args.realtime)
+    return sim_url(args.world, seed=args.seed, virtual=not args.realtime, drive=args.drive)
 
 
 def _fmt_state(state: ScoutState | None) -> str:

@@ -1,10 +1,12 @@
 """The ``scoutsim://`` pyserial URL: an emulated Scout in this process, behind a serial port.
 
 Owns: a ``serial.SerialBase`` subclass whose far end is a ``ScoutController`` in front of a
-``SimRobot``, the line model between them (10 bits per byte at the port's baud rate), and the
-virtual-time rules that let tests run faster than real time and identically every run. Must
-never: import ``drivers`` or ``scoutd``, start a thread, or register itself anywhere; pyserial
-finds it once ``sim_backend.register_url_handler()`` has put "sim_backend" in
+``SimRobot``, the line model between them (10 bits per byte at the port's baud rate), the
+virtual-time rules that let tests run faster than real time and identically every run, and,
+for a retrofitted Scout (``drive=can``), the emulated CANSimple wheel controllers on a
+python-can virtual bus driving that same body. Must never: import ``drivers`` or ``scoutd``,
+start a thread other than the CAN emulator's in real time, or register itself anywhere;
+pyserial finds it once ``sim_backend.register_url_handler()`` has put "sim_backend" in
 ``serial.protocol_handler_packages``.
 
 URL: ``scoutsim://?world=straight-wall&seed=1&virtual=1`` with these options (all optional):
@@ -21,7 +23,27 @@ slip       0          relative wheel-slip standard deviation per step (odometry 
 watchdog   0          CONF_TM value at power-on, seconds (0 = off, as §14 decides)
 link       (none)     a name: every port opened with the same name while one is alive
                       shares one emulator (a driver that reconnects finds the same robot)
+drive      serial     ``can``: a retrofitted Scout; see below
+can_channel (none)    with drive=can, required: the python-can ``virtual`` channel the
+                      emulated wheel controllers listen on (the host opens the same one)
+can_nodes  0,1        right,left CANSimple node ids
+wheel_radius 0.0825   wheel radius, metres
+gear_ratio 1          motor turns per wheel turn
 ========== ========== ===================================================================
+
+A retrofitted Scout (``drive=can``): the body is wrapped in ``CanDrivenBody`` before the
+serial controller is built on it, so the serial controller keeps reporting sonar, bumpers,
+e-stop and battery while the wheels obey two emulated ODrive-style controllers
+(``sim_backend.can_motor``), right motor +1 and left motor mirrored (-1), as ``scoutd.toml``'s
+defaults. Their velocity ramp is the Scout's own default acceleration (AC 300, 0.762 m/s^2
+at the wheel), so a retrofitted robot brakes like the original and one set of demonstrations
+and tolerances serves both; their axis watchdog is the emulator's default, 1 s. With
+``virtual=1`` the CAN side is pumped whenever the link catches up with the clock (every
+read, write and ``advance``), and also before a write's bytes take their time on the line,
+so a CAN frame the host sent reaches the controllers at the virtual instant it was sent;
+nothing runs between calls, so the run stays deterministic. With ``virtual=0`` a
+``CanMotorThread`` pumps it in real time, stepping the shared physics under the link's lock;
+it stops when the emulator is dropped. Test hook: ``port.can_board`` (fault hooks, axes).
 
 Line and time rules (the same in both modes; only what "letting time pass" means differs):
 
@@ -40,7 +62,7 @@ Line and time rules (the same in both modes; only what "letting time pass" means
   to let time pass while not touching the port. Everything (clock start 0, seeded body) is
   deterministic.
 
-Test hooks on an open port: ``controller``, ``robot``, ``clock``, ``true_pose``,
+Test hooks on an open port: ``controller``, ``robot``, ``clock``, ``virtual_time``, ``true_pose``, ``can_board``,
 ``advance(dt_s)``, ``unplug()`` (reads and writes raise ``SerialException`` and bytes on the
 line are lost until ``replug()``; the robot keeps running).
 """
@@ -51,20 +73,49 @@ import threading
 import urllib.parse
 import weakref
 from collections import deque
+from dataclasses import dataclass
 
 import serial
 from serial.serialutil import PortNotOpenError, SerialBase, SerialException
 
+from firmware_proto import units
+from sim_backend.can_motor import (CanDrivenBody, CanMotorBoard, CanMotorConfig, CanMotorPump,
+                                   CanMotorThread, LockedPhysics, WheelMount)
 from sim_backend.clock import MonotonicClock, VirtualClock
-from sim_backend.controller import ControllerConfig, ScoutController, build_controller
+from sim_backend.controller import ControllerConfig, ScoutController
+from sim_backend.robot import SimRobot
+from sim_backend.world import World
 
 BITS_PER_BYTE = 10
 DEFAULT_WORLD = "straight-wall"
 #: Times closer than this are the same instant (float sums of byte times are not exact).
 _EPS_S = 1e-9
-_OPTIONS = ("world", "seed", "virtual", "pacing", "sonar_noise", "slip", "watchdog", "link")
+_OPTIONS = ("world", "seed", "virtual", "pacing", "sonar_noise", "slip", "watchdog", "link",
+            "drive", "can_channel", "can_nodes", "wheel_radius", "gear_ratio")
 _USAGE = ("scoutsim://?world=NAME|PATH&seed=N&virtual=0|1&pacing=0|1&sonar_noise=IN&slip=SIGMA"
-          "&watchdog=S&link=NAME")
+          "&watchdog=S&link=NAME&drive=serial|can&can_channel=NAME&can_nodes=R,L&wheel_radius=M"
+          "&gear_ratio=G")
+DEFAULT_CAN_NODES = (0, 1)
+DEFAULT_WHEEL_RADIUS_M = 0.0825
+DEFAULT_GEAR_RATIO = 1.0
+#: Mounting of the emulated retrofit: the left motor is mirrored.
+CAN_RIGHT_DIRECTION, CAN_LEFT_DIRECTION = 1, -1
+
+
+@dataclass
+class CanSide:
+    """The emulated wheel controllers of a retrofitted Scout and what moves their frames."""
+
+    board: CanMotorBoard
+    pump: CanMotorPump
+    bus: object
+    thread: CanMotorThread | None = None
+
+
+def _shut_can(side: CanSide) -> None:
+    if side.thread is not None:
+        side.thread.stop()
+    side.bus.shutdown()
 
 
 class SimLink:
@@ -82,6 +133,18 @@ class SimLink:
         #: Bytes on their way to the host, each with the time it finishes arriving.
         self.line: deque[tuple[float, int]] = deque()
         self.line_free_s = clock.now()
+        #: The CAN wheel controllers of a retrofitted Scout (``drive=can``), else None.
+        self.can: CanSide | None = None
+
+    def attach_can(self, side: CanSide) -> None:
+        """Give this robot CAN wheels; they are shut down when the link is dropped."""
+        self.can = side
+        weakref.finalize(self, _shut_can, side)
+
+    def pump_can(self) -> None:
+        """Virtual time: move CAN frames both ways at the present (real time has a thread)."""
+        if self.can is not None and self.virtual:
+            self.can.pump.pump()
 
     def unplug(self) -> None:
         with self.lock:
@@ -94,7 +157,10 @@ class SimLink:
             self.plugged_in = True
 
     def sync(self, byte_time_s: float) -> None:
-        """Catch the controller up with the clock and put its due replies on the line."""
+        """Catch the CAN controllers and the serial controller up with the clock and put the
+        serial controller's due replies on the line."""
+        # CAN first: the board steps the shared physics up to each broadcast's own time.
+        self.pump_can()
         reply = self.controller.poll()
         self.send(reply, byte_time_s)
 
@@ -150,22 +216,82 @@ def _flag(options: dict[str, str], key: str, default: bool) -> bool:
     raise SerialException(f"scoutsim: option {key}={text!r} must be 0 or 1")
 
 
+def _drive_kind(options: dict[str, str]) -> str:
+    kind = (options.get("drive") or "serial").lower()
+    if kind not in ("serial", "can"):
+        raise SerialException(f"scoutsim: option drive={options['drive']!r} must be serial or can")
+    if kind == "serial":
+        extra = sorted(k for k in ("can_channel", "can_nodes", "wheel_radius", "gear_ratio") if options.get(k))
+        if extra:
+            raise SerialException(f"scoutsim: option(s) {', '.join(extra)} need drive=can")
+    return kind
+
+
+def _can_mounts(options: dict[str, str]) -> tuple[WheelMount, WheelMount]:
+    text = options.get("can_nodes") or ""
+    nodes = DEFAULT_CAN_NODES
+    if text:
+        try:
+            nodes = tuple(int(part) for part in text.split(","))
+        except ValueError:
+            nodes = ()
+        if len(nodes) != 2:
+            raise SerialException(f"scoutsim: option can_nodes={text!r} must be two node ids, right,left (e.g. 0,1)")
+    radius = _number(options, "wheel_radius", DEFAULT_WHEEL_RADIUS_M, float)
+    gear = _number(options, "gear_ratio", DEFAULT_GEAR_RATIO, float)
+    try:
+        return (WheelMount(nodes[0], radius, gear, CAN_RIGHT_DIRECTION),
+                WheelMount(nodes[1], radius, gear, CAN_LEFT_DIRECTION))
+    except ValueError as exc:
+        raise SerialException(f"scoutsim: {exc}") from exc
+
+
+def _attach_can(link: SimLink, body: CanDrivenBody, options: dict[str, str], serial_config: ControllerConfig) -> None:
+    import can  # only a retrofitted Scout needs python-can
+
+    channel = options.get("can_channel")
+    if not channel:
+        raise SerialException("scoutsim: drive=can needs can_channel=NAME, the python-can virtual channel "
+                              "the host's CAN drive opens")
+    right, left = _can_mounts(options)
+    if right.node_id == left.node_id:
+        raise SerialException(f"scoutsim: can_nodes gives both wheels node {right.node_id}; each needs its own")
+    wheel_accel_m_s2 = units.tenth_inches_to_m(serial_config.default_acceleration)
+    config = CanMotorConfig(max_accel_turns_s2=wheel_accel_m_s2 / abs(right.metres_per_motor_turn))
+    physics = link.controller if link.virtual else LockedPhysics(link.controller, link.lock)
+    board = CanMotorBoard(body, link.clock, right=right, left=left, config=config, physics=physics)
+    try:
+        bus = can.Bus(interface="virtual", channel=channel)
+    except (can.CanError, OSError, ValueError) as exc:
+        raise SerialException(f"scoutsim: cannot open the virtual CAN channel {channel!r}: {exc}") from exc
+    pump = CanMotorPump(board, bus)
+    side = CanSide(board, pump, bus)
+    if not link.virtual:
+        side.thread = CanMotorThread(pump)
+    link.attach_can(side)
+    if side.thread is not None:
+        side.thread.start()
+
+
 def _build_link(options: dict[str, str]) -> SimLink:
     virtual = _flag(options, "virtual", False)
     clock = VirtualClock() if virtual else MonotonicClock()
     watchdog = _number(options, "watchdog", 0, int)
+    kind = _drive_kind(options)
     try:
-        controller = build_controller(
-            options.get("world") or DEFAULT_WORLD,
-            clock=clock,
-            seed=_number(options, "seed", 0, int),
-            sonar_noise_in=_number(options, "sonar_noise", 0.0, float),
-            slip=_number(options, "slip", 0.0, float),
-            config=ControllerConfig(power_on_watchdog_s=watchdog),
-        )
+        world = World.load(options.get("world") or DEFAULT_WORLD)
+        robot = SimRobot(world, seed=_number(options, "seed", 0, int),
+                         sonar_noise_in=_number(options, "sonar_noise", 0.0, float),
+                         slip_sigma=_number(options, "slip", 0.0, float))
+        config = ControllerConfig(power_on_watchdog_s=watchdog)
+        body = CanDrivenBody(robot) if kind == "can" else robot
+        controller = ScoutController(body, clock, config=config)
     except ValueError as exc:  # unknown world, bad map file, bad setting
         raise SerialException(f"scoutsim: {exc}") from exc
-    return SimLink(controller, clock, virtual=virtual)
+    link = SimLink(controller, clock, virtual=virtual)
+    if kind == "can":
+        _attach_can(link, body, options, config)
+    return link
 
 
 class Serial(SerialBase):
@@ -249,6 +375,7 @@ class Serial(SerialBase):
         link = self._live_link()
         data = serial.serialutil.to_bytes(data)
         with link.lock:
+            link.pump_can()  # CAN frames the host sent before these bytes arrive when they were sent
             link.clock.sleep(len(data) * self._byte_time_s)
             link.sync(self._byte_time_s)
             link.send(link.controller.receive(data), self._byte_time_s)
@@ -343,6 +470,17 @@ class Serial(SerialBase):
         return self._any_link().clock
 
     @property
+    def virtual_time(self) -> bool:
+        """True when this emulator runs on virtual time (``virtual=1``)."""
+        return self._any_link().virtual
+
+    @property
+    def can_board(self) -> CanMotorBoard | None:
+        """The emulated CAN wheel controllers (``drive=can``), None for a serial-only Scout."""
+        side = self._any_link().can
+        return side.board if side is not None else None
+
+    @property
     def true_pose(self):
         """Ground truth, after catching the body up with the clock."""
         link = self._any_link()
@@ -354,6 +492,7 @@ class Serial(SerialBase):
         """Let ``dt_s`` pass without touching the port (virtual clocks jump, real ones sleep)."""
         link = self._any_link()
         with link.lock:
+            link.pump_can()
             link.clock.sleep(dt_s)
             link.sync(self._byte_time_s)
 
