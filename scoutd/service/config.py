@@ -220,6 +220,8 @@ class DriveSection:
                                    choices=(1, -1), only_when=_CAN)
     left_direction: int = setting(-1, "int", "+1 or -1: sign of a forward turn of the left motor",
                                   choices=(1, -1), only_when=_CAN)
+    heartbeat_timeout_s: float = setting(0.3, "float", "an ODrive silent for this long latches a drive fault",
+                                         minimum=0.05, maximum=5.0, only_when=_CAN)
 
 
 @dataclass(frozen=True)

@@ -90,6 +90,10 @@ def test_constants_match_the_runtime():
 
     assert cfg.STANDARD_SONAR_ORDER == STANDARD_SONAR_ORDER
     assert cfg.WIRE_LIMIT_HZ == WIRE_LIMIT_HZ
+    from odrive_proto.cansimple import MAX_NODE_ID
+
+    node_spec = cfg.schema()["drive"]["right_node_id"][0]
+    assert node_spec.maximum == MAX_NODE_ID
     runtime = SafetyConfig()
     section = Config().safety
     assert (section.command_timeout_s, section.max_wheel_speed, section.max_wheel_accel) == (
