@@ -28,6 +28,7 @@ from scoutd.runtime.recorder import Recorder
 from scoutd.runtime.route import Leg, RouteSource
 from scoutd.runtime.safety import SafetyLayer
 from scoutd.runtime.sources import ScriptedSource, TeleopSource
+from scoutd.verbs.helpers import new_session_path, software_version
 
 EXIT_OK = 0
 EXIT_FAILURE = 1
@@ -128,26 +129,6 @@ TASKS = ("wall-follow-left", "midline")
 DEFAULT_WORLD_FOR_TASK = {"wall-follow-left": "straight-wall", "midline": "hallway"}
 
 
-def software_version() -> str:
-    try:
-        from importlib.metadata import version
-
-        return version("superscout")
-    except Exception:
-        return "0+unknown"
-
-
-def _new_session_path(out_dir: Path, stem: str) -> Path:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    base = f"{stem}-{time.strftime('%Y%m%d-%H%M%S')}"
-    path = out_dir / f"{base}.mcap"
-    n = 1
-    while path.exists():
-        n += 1
-        path = out_dir / f"{base}-{n}.mcap"
-    return path
-
-
 class StatusLine:
     """One updating line on a terminal; silent when standard error is not a terminal."""
 
@@ -210,7 +191,7 @@ def record_session(robot, source, plan: DemoPlan, *, out_dir: Path, task: str, i
     """Record one demonstration session on ``robot``; returns (path, episode reports, session)."""
     connect = ConnectSettings(zero_odometry=True)
     loop = ControlLoop(robot.driver, SafetyLayer(), rate_hz=rate_hz, clock=robot.clock, connect=connect)
-    path = _new_session_path(out_dir, task)
+    path = new_session_path(out_dir, task)
     meta = {
         "robot": {"url": robot.url, "simulated": robot.simulated, "world": world_name if robot.simulated else None},
         "firmware": {"watchdog_s": connect.watchdog_s, "baud": 38400},
@@ -369,6 +350,9 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=_example("scoutctl quickstart\nscoutctl drive --robot /dev/ttyS0"))
     parser.add_argument("-v", "--verbose", action="store_true", help="log runtime events to standard error")
+    parser.add_argument("--socket", default=None, metavar="PATH",
+                        help="control socket of a running scoutd (default /run/scoutd/control.sock or $SCOUTD_SOCKET); "
+                             "demo, train and run go to the daemon when one answers there")
     sub = parser.add_subparsers(dest="verb", metavar="VERB")
 
     p = sub.add_parser("quickstart", help="the main job on the emulated robot",
@@ -507,11 +491,58 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=experiment.cmd_experiment)
 
+    from scoutd.verbs import service_verbs as sv
+
+    p = sub.add_parser("status", help="what the daemon is doing", epilog="example: scoutctl status --json")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=sv.cmd_status)
+    p = sub.add_parser("watch", help="follow the daemon's events live (alerts, safety, ticks)",
+                       epilog="example: scoutctl watch")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--count", type=int, default=0, help="stop after this many events (default: until Ctrl-C)")
+    p.set_defaults(func=sv.cmd_watch)
+    p = sub.add_parser("stop", help="stop the robot now (always allowed, always first)",
+                       epilog="example: scoutctl stop")
+    p.add_argument("--robot", default=None, help="with no daemon running: stop this robot directly")
+    p.set_defaults(func=sv.cmd_stop)
+    p = sub.add_parser("reset", help="re-arm after a latched stop (bumper, e-stop, link loss, operator)",
+                       epilog="example: scoutctl reset")
+    p.set_defaults(func=sv.cmd_reset)
+    p = sub.add_parser("stop-robot", help="send zero speed and ST straight to the controller (no daemon)",
+                       epilog="example: scoutctl stop-robot --device /dev/scout")
+    p.add_argument("--device", required=True)
+    p.set_defaults(func=sv.cmd_stop_robot)
+
     p = sub.add_parser("emulator", help="serve an emulated Scout on a pseudo-terminal", add_help=False,
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        epilog=_example("scoutctl emulator --world hallway --link /tmp/scout"))
     p.set_defaults(func=cmd_emulator, passthrough=True)
     return parser
+
+
+def _through_daemon(args: argparse.Namespace) -> int | None:
+    """demo, train and run go to a running daemon (which owns the robot), unless the user
+    asked for a robot or the simulator explicitly."""
+    from scoutd.verbs import service_verbs as sv
+
+    if args.verb not in ("demo", "train", "run"):
+        return None
+    if getattr(args, "robot", None) or getattr(args, "sim", False):
+        return None
+    path = sv.socket_path(args)
+    if not sv.daemon_available(path):
+        return None
+    if args.verb == "demo":
+        payload = {"task": args.task, "episodes": args.episodes, "episode_time": args.episode_time,
+                   "reset_time": args.reset_time}
+    elif args.verb == "run":
+        payload = {"model": str(Path(args.model).resolve()), "duration": args.duration, "on_alert": args.on_alert,
+                   "task": args.task}
+    else:
+        payload = {"files": [str(Path(f).resolve()) for f in args.files], "out": str(Path(args.out).resolve()),
+                   "selection": args.selection, "seeds": args.seeds, "epochs": args.epochs, "view": args.view}
+    print(f"scoutctl: handing {args.verb} to scoutd on {path}", file=sys.stderr)
+    return sv.forward_to_daemon(args.verb, payload, path)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -529,11 +560,14 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(asctime)s %(levelname)s %(name)s %(message)s")
     func: Callable[[argparse.Namespace], int] = args.func
     try:
+        forwarded = _through_daemon(args)
+        if forwarded is not None:
+            return forwarded
         return func(args)
     except CliError as exc:
         print(f"scoutctl: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except (ScoutError, ValueError, OSError) as exc:
+    except (ScoutError, ValueError, OSError, RuntimeError) as exc:
         print(f"scoutctl {args.verb}: {exc}", file=sys.stderr)
         return EXIT_FAILURE
     except KeyboardInterrupt:

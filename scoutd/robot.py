@@ -4,8 +4,9 @@ Owns: turning ``--robot URL`` / ``--sim --world W`` (and ``--drive odrive-can``)
 connected driver and the clock the control loop must run on, and, for the simulator only, the
 handle that scripted demonstrators and reports use to read ground truth. With the CAN drive of
 a retrofitted Scout the driver is a ``drivers.base.MergedBase``: the serial controller for the
-senses, ``drivers.odrive_can.OdriveCanDrive`` for the wheels, armed (closed loop on both axes)
-before ``open_robot`` returns. This is the one module of ``scoutd`` that knows a simulator
+senses, ``drivers.odrive_can.OdriveCanDrive`` for the wheels, whose start-up must reach closed
+loop on both axes before ``open_robot`` returns (the axes are then idled until the first motion
+command arms them again). This is the one module of ``scoutd`` that knows a simulator
 exists; the runtime and learning layers never import it, and nothing here decides motion.
 """
 
@@ -220,4 +221,7 @@ def _open_can_base(sensing: ScoutDriver, settings: CanDriveSettings, sim, ready_
     except BaseException:
         drive.close()
         raise
+    # Armed once to prove both controllers answer, then idle until the first motion command
+    # (MergedBase arms them again): an armed axis that nobody commands trips its watchdog.
+    drive.stop()
     return MergedBase(sensing, drive, ready_timeout_s=ready_timeout_s)

@@ -3,7 +3,9 @@
 Owns: the MLP shape (default 9-6-2: every other sonar plus the key sensors in, the two wheel
 commands out), the list of its inputs as computed from a sensor view, and ``Policy``, which runs
 the trained weights on one sonar reading with numpy (the runtime path) or torch (the reference).
-Must never: read files, talk to the robot, or return a non-finite wheel command.
+``Policy.step`` is the per-tick path: it keeps its view, index arrays and buffers from one call
+to the next (bench/inference_latency.py measures it). Must never: read files, talk to the
+robot, or return a non-finite wheel command.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from scoutd.learning.dataset import SONAR_COUNT
 from scoutd.learning.errors import LearningError, PolicyError
 from scoutd.learning.views import EVERY_OTHER_SONAR, make_view
 
@@ -92,8 +95,17 @@ class Policy:
             raise LearningError(
                 f"network takes {self.weights[0][0].shape[1]} inputs but the input list has {inputs.count}"
             )
-        self._previous: tuple[np.ndarray, float] | None = None
         self._act = _NUMPY_ACTIVATIONS[activation]
+        # Per-tick state of ``step``: built once here because a tick costs as much in making the
+        # view, index lists and arrays as in the network itself. Row 0 holds the previous
+        # reading, row 1 the current one; ``_has_previous`` says whether row 0 is valid.
+        self._view = make_view(inputs.view)
+        self._base = np.array(inputs.base_sonars, dtype=np.intp)
+        self._keys = np.array(inputs.key_indices, dtype=np.intp)
+        self._readings = np.zeros((2, SONAR_COUNT))
+        self._times = np.zeros(2)
+        self._inputs_row = np.zeros((1, inputs.count))
+        self._has_previous = False
 
     @staticmethod
     def from_bundle(bundle: dict) -> "Policy":
@@ -107,7 +119,11 @@ class Policy:
 
     def forward_numpy(self, inputs: np.ndarray) -> np.ndarray:
         """Wheel commands (right, left) in 0.1 in/s for rows of network inputs."""
-        x = (np.atleast_2d(inputs) - self.input_mean) / self.input_std
+        return self._forward(np.atleast_2d(inputs))
+
+    def _forward(self, rows: np.ndarray) -> np.ndarray:
+        # The one numpy evaluation: ``step`` goes through it too, so both give identical bits.
+        x = (rows - self.input_mean) / self.input_std
         for i, (w, b) in enumerate(self.weights):
             x = x @ w.T + b
             if i < len(self.weights) - 1:
@@ -133,20 +149,33 @@ class Policy:
         Raises:
             PolicyError: a non-finite reading or output (the caller must stop the robot).
         """
-        row = np.asarray(sonar_in_row, dtype=np.float64).reshape(1, -1)
-        if not np.all(np.isfinite(row)):
+        row = np.asarray(sonar_in_row, dtype=np.float64)
+        if row.size != SONAR_COUNT:
+            raise LearningError(f"a sonar reading has {SONAR_COUNT} ranges in inches, got shape {row.shape}")
+        if not np.isfinite(row).all():
             raise PolicyError("sonar reading contains NaN or infinity; stop the robot and check the sensor link")
-        now = float(t) if t is not None else (self._previous[1] + 1.0 if self._previous else 0.0)
-        if self._previous is None:
-            rows, times = row, np.array([now])
+        readings, times = self._readings, self._times
+        if self._has_previous:
+            now = float(t) if t is not None else times[1] + 1.0
+            readings[0] = readings[1]
+            times[0] = times[1]
+            first = 0
         else:
-            rows, times = np.vstack([self._previous[0], row]), np.array([self._previous[1], now])
-        self._previous = (row, now)
-        return self.forward_numpy(self.inputs.compute(rows, times)[-1:])[0]
+            now = float(t) if t is not None else 0.0
+            first = 1
+        readings[1] = row.reshape(-1)
+        times[1] = now
+        self._has_previous = True
+        # The view sees exactly the one or two rows it saw in training at this step.
+        values = self._view.compute(readings[first:], times[first:])
+        x = self._inputs_row
+        x[0, :self._base.size] = readings[1, self._base]
+        x[0, self._base.size:] = values[-1, self._keys]
+        return self._forward(x)[0]
 
     def reset(self) -> None:
         """Forget the previous reading (a new episode starts)."""
-        self._previous = None
+        self._has_previous = False
 
     @staticmethod
     def _checked(commands: np.ndarray) -> np.ndarray:

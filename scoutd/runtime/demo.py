@@ -120,7 +120,7 @@ class DemoSession:
 
     def __init__(self, loop: ControlLoop, source, listener: RecordingListener, plan: DemoPlan, *,
                  reset_hook: Callable[[int], None] | None = None,
-                 on_status: Callable[[str], None] | None = None) -> None:
+                 on_status: Callable[[str], None] | None = None, manage_loop: bool = True) -> None:
         self.loop = loop
         self.source = source
         self.listener = listener
@@ -129,6 +129,13 @@ class DemoSession:
         self.on_status = on_status
         self.reports: list[EpisodeReport] = []
         self.stopped_by_user = False
+        #: False when the loop belongs to someone else (the daemon): no connect, no shutdown.
+        self.manage_loop = manage_loop
+        self._cancel = False
+
+    def cancel(self) -> None:
+        """End the session after the current tick (thread-safe)."""
+        self._cancel = True
 
     def _status(self, tick: Tick, episode: int, left_s: float, phase: str) -> None:
         if self.on_status is None:
@@ -150,6 +157,9 @@ class DemoSession:
         def until(tick: Tick) -> bool:
             left = duration_s - (self.loop.clock.now() - start)
             self._status(tick, episode, max(0.0, left), phase)
+            if self._cancel:
+                outcome["why"] = "stop"
+                return True
             for word in ("stop", "rerecord", "next"):
                 if word in tick.control:
                     outcome["why"] = word
@@ -167,7 +177,8 @@ class DemoSession:
     def run(self) -> list[EpisodeReport]:
         """Connect, run every episode, and always end with the robot stopped and the file closed."""
         try:
-            self.loop.connect()
+            if self.manage_loop:
+                self.loop.connect()
             self.loop.add_listener(self.listener)
             episode_index = 0
             while episode_index < self.plan.episodes:
@@ -176,7 +187,7 @@ class DemoSession:
                 self.loop.set_source(IdleSource())
                 if self.plan.reset_time_s > 0:
                     self._run_phase(self.plan.reset_time_s, episode_index, "reset")
-                    if self.loop.stopping:
+                    if self.loop.stopping or self._cancel:
                         self.stopped_by_user = True
                         break
                 self.loop.zero_odometry()  # each episode's odometry starts at its own origin
@@ -202,5 +213,9 @@ class DemoSession:
                     break
         finally:
             self.loop.set_source(IdleSource())
-            self.loop.shutdown()
+            if self.manage_loop:
+                self.loop.shutdown()  # stops the listeners too: the recorder is closed
+            else:
+                self.loop.remove_listener(self.listener)
+                self.listener.stop()
         return self.reports

@@ -124,7 +124,7 @@ class PolicyRun:
     """One autonomous run: policy drives, monitor watches, alerts become requests."""
 
     def __init__(self, loop: ControlLoop, bundle: dict, model_path: str, options: RunOptions, *,
-                 true_pose=None) -> None:
+                 true_pose=None, manage_loop: bool = True) -> None:
         self.loop = loop
         self.bundle = bundle
         self.model_path = model_path
@@ -139,6 +139,14 @@ class PolicyRun:
         self.true_pose = true_pose
         calibration = bundle.get("monitor") or {}
         self.monitor = OnlineMonitor.from_calibration(calibration) if calibration else None
+        #: False when the loop belongs to someone else (the daemon): no connect, no shutdown.
+        self.manage_loop = manage_loop
+        self._cancel = False
+        self._listeners: list = []
+
+    def cancel(self) -> None:
+        """End the run after the current tick (thread-safe)."""
+        self._cancel = True
 
     def _alert(self, tick: Tick, verdict, history) -> None:
         pose = None
@@ -173,16 +181,19 @@ class PolicyRun:
             self.source.speed_scale = self.options.slow_factor
 
     def run(self) -> Trace:
-        self.loop.connect()
+        if self.manage_loop:
+            self.loop.connect()
         # Sonars keep their power-on 255 until they first fire: wait one full ring (16 firings at
         # the configured rate) so neither the policy nor the monitor sees a blind robot.
         settings = self.loop.connect_settings
         ring_s = len(tuple(settings.sonar_order)) * settings.sonar_rate_4ms * 0.004
         self.loop.set_source(IdleSource())
         self.loop.run(duration_s=ring_s + self.loop.period_s, connect=False, shutdown=False)
-        self.loop.add_listener(TraceListener(self.trace, self.true_pose))
+        self._listeners = [TraceListener(self.trace, self.true_pose)]
         if self.monitor is not None:
-            self.loop.add_listener(MonitorListener(self.monitor, self._alert))
+            self._listeners.append(MonitorListener(self.monitor, self._alert))
+        for listener in self._listeners:
+            self.loop.add_listener(listener)
         self.loop.set_source(self.source)
         clock = self.loop.clock
         end = clock.now() + self.options.duration_s
@@ -192,17 +203,20 @@ class PolicyRun:
             for event in tick.events:
                 if event.kind == "source_error":
                     fault.append(str(event.detail.get("error")))
-            return bool(fault) or self._handover_pending is not None
+            return bool(fault) or self._handover_pending is not None or self._cancel
 
         try:
-            while clock.now() < end - 1e-9 and not self.loop.stopping and not fault:
+            while clock.now() < end - 1e-9 and not self.loop.stopping and not fault and not self._cancel:
                 self.loop.run(duration_s=end - clock.now(), connect=False, shutdown=False, until=until)
                 if self._handover_pending is not None and not fault:
                     self._hand_over(self._handover_pending)
                     self._handover_pending = None
         finally:
             self.loop.set_source(IdleSource())
-            self.loop.shutdown()
+            if self.manage_loop:
+                self.loop.shutdown()
+            for listener in self._listeners:
+                self.loop.remove_listener(listener)
         if fault:
             raise PolicyError(f"{self.model_path}: the policy failed ({fault[0]}); the robot was stopped")
         return self.trace
@@ -313,9 +327,9 @@ def cmd_run(args) -> int:
             handover, _ = _make_input_source(args, robot, args.world)
             out_dir = Path(args.record)
             out_dir.mkdir(parents=True, exist_ok=True)
-            from scoutd.cli import _new_session_path
+            from scoutd.verbs.helpers import new_session_path
 
-            path = _new_session_path(out_dir, f"intervention-{task}")
+            path = new_session_path(out_dir, f"intervention-{task}")
             meta = {"robot": {"url": url, "simulated": robot.simulated, "world": args.world if robot.simulated else None},
                     "task": task, "input": args.handover, "model": args.model, "loop_rate_hz": args.rate,
                     "sonar": {"order": list(loop.connect_settings.sonar_order), "rate_4ms": loop.connect_settings.sonar_rate_4ms},

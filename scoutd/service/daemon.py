@@ -1,0 +1,418 @@
+"""The ``scoutd`` daemon: owns the robot link and the control loop for as long as it runs.
+
+Owns: the daemon's life-cycle (configuration checked before the port is touched, the control
+socket, waiting for the robot with back-off and saying so in STATUS, READY only after the first
+valid frame, watchdog pings only while the loop ticks, SIGTERM -> zero speed, recorder flushed,
+STOPPING), the mode (idle, demo, run, intervention) and its one source of motion, and the
+handlers behind the control socket. Must never: speak bytes (the driver does), run a long
+job on the socket's I/O thread, or let anything but the loop thread command the robot.
+
+Jobs (a demonstration session, a policy run) run on the loop thread, one at a time; between
+jobs the loop idles with zero speed. ``stop`` latches the safety stop and cancels the job at
+once; ``reset`` re-arms.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import queue
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from drivers.joystick import JoystickInput
+from firmware_proto.errors import ScoutError
+
+from scoutd.runtime.loop import ConnectSettings, ControlLoop, IdleSource, SourceOutput, SystemClock, Tick
+from scoutd.runtime.safety import ResetRefusedError, SafetyConfig, SafetyLayer
+from scoutd.runtime.teleop import TeleopMapping
+from scoutd.service.config import Config
+from scoutd.service.control_socket import ControlServer, ControlSocketError, PeerInfo
+from scoutd.service.logfmt import kv
+from scoutd.service.notify import Notifier, WatchdogPinger, healthy_while_ticking
+
+log = logging.getLogger("scoutd.daemon")
+
+MODES = ("idle", "demo", "run", "intervention")
+#: How long the socket's teleop input stays valid without a fresh message.
+SOCKET_TELEOP_HOLD_S = 0.3
+#: Tick events to subscribers at most this often (safety and monitor events go out at once).
+TICK_EVENT_PERIOD_S = 0.5
+
+
+class SocketTeleopSource:
+    """Teleoperation from the client holding the driver's seat (``teleop`` requests)."""
+
+    def __init__(self, mapping: TeleopMapping, clock=time.monotonic) -> None:
+        from scoutd.runtime.sources import TeleopSource
+
+        self._latest: tuple[float, JoystickInput] | None = None
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._inner = TeleopSource(self, mapping)
+
+    def push(self, js: JoystickInput) -> None:
+        with self._lock:
+            self._latest = (self._clock(), js)
+
+    def read(self) -> JoystickInput:
+        with self._lock:
+            latest = self._latest
+        if latest is None or self._clock() - latest[0] > SOCKET_TELEOP_HOLD_S:
+            return JoystickInput(0.0, 0.0, False, False, frozenset(), True)
+        return latest[1]
+
+    def poll(self, now_s: float, state) -> SourceOutput:
+        return self._inner.poll(now_s, state)
+
+
+class EventPublisher:
+    """A loop listener that forwards events (and a tick summary now and then) to subscribers."""
+
+    def __init__(self, server: ControlServer, daemon: "Daemon") -> None:
+        self.server = server
+        self.daemon = daemon
+        self._last_tick_event = 0.0
+
+    def on_tick(self, tick: Tick) -> None:
+        for event in tick.events:
+            self.server.publish(event.kind, time_s=event.time_s, detail=dict(event.detail))
+        if tick.host_monotonic_s - self._last_tick_event >= TICK_EVENT_PERIOD_S:
+            self._last_tick_event = tick.host_monotonic_s
+            state = tick.state
+            self.server.publish("tick", index=tick.index, mode=self.daemon.mode, latched=tick.latched,
+                                command=tick.command, source=tick.source,
+                                nearest_sonar_in=min(state.sonar_ranges_in) if state else None,
+                                odometry=[state.x_m, state.y_m, state.heading_rad] if state else None)
+
+
+@dataclass
+class Job:
+    kind: str  # "demo" or "run"
+    args: dict
+    done: threading.Event
+    result: dict | None = None
+    error: str | None = None
+    runner: Any = None
+
+
+class Daemon:
+    """One daemon. ``run()`` blocks until SIGTERM/SIGINT (or ``request_shutdown()``)."""
+
+    def __init__(self, config: Config, *, notifier: Notifier | None = None, install_signals: bool = True) -> None:
+        self.config = config
+        self.notifier = notifier or Notifier.from_environment()
+        self.install_signals = install_signals
+        self.state_dir = Path(config.paths.state_dir)
+        self.mode = "idle"
+        self.robot = None
+        self.loop: ControlLoop | None = None
+        self.server: ControlServer | None = None
+        self.pinger: WatchdogPinger | None = None
+        self._shutdown = threading.Event()
+        self._jobs: queue.Queue[Job] = queue.Queue()
+        self._job: Job | None = None
+        self._teleop = SocketTeleopSource(TeleopMapping(config.teleop.max_linear_m_s, config.teleop.max_angular_rad_s))
+        self._status_text = "starting"
+        self.ready = threading.Event()
+        self.exit_code = 0
+
+    # -- life-cycle ---------------------------------------------------------------------------
+    def request_shutdown(self, *_signal_args) -> None:
+        self._shutdown.set()
+        if self.loop is not None:
+            self.loop.request_stop()
+        job = self._job
+        if job is not None and job.runner is not None:
+            job.runner.cancel()
+
+    def _status(self, text: str) -> None:
+        self._status_text = text
+        self.notifier.status(text)
+        log.info(kv(event="status", status=text))
+
+    def run(self) -> int:
+        if self.install_signals:
+            signal.signal(signal.SIGTERM, self.request_shutdown)
+            signal.signal(signal.SIGINT, self.request_shutdown)
+        for sub in ("demos", "models", "interventions"):
+            (self.state_dir / sub).mkdir(parents=True, exist_ok=True)
+        self.server = ControlServer(self.config.socket.path, self._handlers(), group=self.config.socket.group,
+                                    mode=self.config.socket.mode, seat_commands=("teleop",),
+                                    on_seat_change=self._seat_changed)
+        try:
+            self.server.start()
+        except ControlSocketError as exc:
+            log.error(kv(event="socket_failed", error=str(exc)))
+            raise
+        try:
+            if not self._connect_robot():
+                return 0  # asked to stop while waiting for the robot
+            self.pinger = WatchdogPinger(self.notifier, healthy_while_ticking(self.loop, max(1.0, 5 * self.loop.period_s)))
+            self.pinger.start()
+            self.notifier.ready(f"ready: idle, robot on {self.config.robot.url}")
+            self.ready.set()
+            self._status(f"ready: idle, robot on {self.config.robot.url}")
+            loop_thread = threading.Thread(target=self._loop_main, name="scoutd-loop", daemon=True)
+            loop_thread.start()
+            while loop_thread.is_alive():
+                loop_thread.join(0.2)
+                if self._shutdown.is_set():
+                    loop_thread.join(10.0)
+                    break
+            if self.loop.failure is not None and not self._shutdown.is_set():
+                log.error(kv(event="loop_failed", error=repr(self.loop.failure)))
+                self.exit_code = 1
+        finally:
+            self.notifier.stopping()
+            log.info(kv(event="stopping"))
+            if self.pinger is not None:
+                self.pinger.stop()
+            if self.loop is not None:
+                self.loop.shutdown()
+            if self.robot is not None:
+                self.robot.close()
+            self.server.close()
+        return self.exit_code
+
+    def _connect_robot(self) -> bool:
+        """Open the robot with back-off until the first valid frame. False if told to stop."""
+        from scoutd.robot import open_robot
+
+        url = self.config.robot.url
+        delay = 0.5
+        while not self._shutdown.is_set():
+            self._status(f"waiting for the robot on {url}")
+            robot = None
+            try:
+                robot = open_robot(url, watchdog_s=self.config.robot.watchdog_s)
+                rc = self.config.robot
+                loop = ControlLoop(robot.driver, SafetyLayer(SafetyConfig(
+                    command_timeout_s=self.config.safety.command_timeout_s,
+                    max_wheel_speed=self.config.safety.max_wheel_speed,
+                    max_wheel_accel=self.config.safety.max_wheel_accel)),
+                    rate_hz=self.config.loop.rate_hz, clock=SystemClock(),
+                    connect=ConnectSettings(watchdog_s=rc.watchdog_s, sonar_rate_4ms=rc.sonar_rate_4ms,
+                                            sonar_order=tuple(rc.sonar_order)),
+                    link_stale_s=self.config.loop.link_stale_s, on_error=self._listener_error)
+                loop.connect()  # the first valid frame: only now may READY be sent
+            except ScoutError as exc:
+                if "another program" in str(exc) or "busy" in str(exc).lower():
+                    raise  # a second daemon on the same port: exit, never interleave writes
+                self._status(f"waiting for the robot on {url}: {exc}")
+                if robot is not None:
+                    try:
+                        robot.close()
+                    except ScoutError:
+                        pass
+                self._shutdown.wait(delay)
+                delay = min(delay * 2, 5.0)
+                continue
+            self.robot, self.loop = robot, loop
+            loop.add_listener(EventPublisher(self.server, self))
+            return True
+        return False
+
+    def _listener_error(self, listener, exc: BaseException) -> None:
+        log.error(kv(event="listener_error", listener=type(listener).__name__, error=str(exc)))
+        self.loop.remove_listener(listener)
+        self.loop.safety.stop_request(self.loop.clock.now(), f"listener {type(listener).__name__} failed: {exc}")
+
+    def _loop_main(self) -> None:
+        loop = self.loop
+        try:
+            while not self._shutdown.is_set():
+                try:
+                    job = self._jobs.get_nowait()
+                except queue.Empty:
+                    job = None
+                if job is None:
+                    self.mode = "idle"
+                    # Idle: only the driver's seat can move the robot, and only with the deadman held.
+                    loop.set_source(self._teleop)
+                    loop.run(connect=False, shutdown=False, until=lambda _t: not self._jobs.empty())
+                    continue
+                self._run_job(job)
+        except BaseException as exc:  # kept for the supervisor; the robot is stopped by shutdown
+            log.error(kv(event="loop_thread_failed", error=repr(exc)))
+            loop.failure = loop.failure or exc
+        finally:
+            loop.shutdown()
+
+    def _run_job(self, job: Job) -> None:
+        self._job = job
+        self.mode = job.kind
+        self._status(f"{job.kind}: {job.args}")
+        self.server.publish("job_started", kind=job.kind, args=job.args)
+        try:
+            job.result = self._job_runners[job.kind](self, job)
+        except Exception as exc:
+            job.error = str(exc)
+            log.error(kv(event="job_failed", kind=job.kind, error=str(exc)))
+        finally:
+            self._job = None
+            self.mode = "idle"
+            job.done.set()
+            self.server.publish("job_finished", kind=job.kind, error=job.error)
+            self._status(f"ready: idle, robot on {self.config.robot.url}")
+
+    # -- jobs (on the loop thread) ---------------------------------------------------------------
+    def _demo_job(self, job: Job) -> dict:
+        from scoutd.runtime.demo import DemoPlan, DemoSession, RecordingListener
+        from scoutd.runtime.recorder import Recorder
+        from scoutd.verbs.helpers import new_session_path, software_version
+
+        a = job.args
+        task = a.get("task", "wall-follow-left")
+        plan = DemoPlan(int(a.get("episodes", 3)), float(a.get("episode_time", 40.0)), float(a.get("reset_time", 3.0)))
+        path = new_session_path(self.state_dir / "demos", task)
+        meta = {"robot": {"url": self.config.robot.url, "simulated": self.robot.simulated},
+                "task": task, "input": "socket-teleop", "loop_rate_hz": self.loop.rate_hz,
+                "sonar": {"order": list(self.loop.connect_settings.sonar_order),
+                          "rate_4ms": self.loop.connect_settings.sonar_rate_4ms},
+                "software_version": software_version(), "configuration": self.config.to_dict()}
+        listener = RecordingListener(Recorder(path, meta, clock=self.loop.clock.now))
+        session = DemoSession(self.loop, self._teleop, listener, plan, manage_loop=False)
+        job.runner = session
+        reports = session.run()
+        return {"file": str(path), "episodes": [r.__dict__ for r in reports]}
+
+    def _run_model_job(self, job: Job) -> dict:
+        from scoutd.verbs.run import PolicyRun, RunOptions, load_checked_bundle
+
+        a = job.args
+        model = str(a["model"])
+        bundle = load_checked_bundle(model)
+        options = RunOptions(duration_s=float(a.get("duration", 60.0)), on_alert=a.get("on_alert", self.config.monitor.on_alert),
+                             requests_path=self.state_dir / "requests.jsonl",
+                             page_command=self.config.monitor.page_command or None, task=a.get("task"))
+        run = PolicyRun(self.loop, bundle, model, options, manage_loop=False)
+        job.runner = run
+        trace = run.run()
+        return {"model": model, "alerts": trace.alerts, "requests": run.request_ids,
+                "metrics": run.metrics().to_dict()}
+
+    _job_runners = {"demo": _demo_job, "run": _run_model_job}
+
+    # -- control socket handlers (worker threads) ------------------------------------------------
+    def _handlers(self) -> dict:
+        return {
+            "stop": self._h_stop, "reset": self._h_reset, "status": self._h_status,
+            "demo": self._h_demo, "run": self._h_run, "train": self._h_train,
+            "requests": self._h_requests, "teleop": self._h_teleop,
+        }
+
+    def _h_stop(self, args: dict, peer: PeerInfo) -> dict:
+        loop = self.loop
+        if loop is not None:
+            loop.safety.stop_request(loop.clock.now(), f"operator stop from {peer.describe()}")
+        job = self._job
+        if job is not None and job.runner is not None:
+            job.runner.cancel()
+        log.warning(kv(event="operator_stop", peer=peer.describe()))
+        return {"stopped": True, "latched": loop.safety.latched if loop else None}
+
+    def _h_reset(self, args: dict, peer: PeerInfo) -> dict:
+        if self.loop is None:
+            raise RuntimeError("no robot connected yet")
+        try:
+            self.loop.safety.reset(self.loop.clock.now())
+        except ResetRefusedError as exc:
+            raise RuntimeError(str(exc)) from exc
+        log.info(kv(event="rearmed", peer=peer.describe()))
+        return {"latched": self.loop.safety.latched}
+
+    def _h_status(self, args: dict, peer: PeerInfo) -> dict:
+        loop = self.loop
+        state = loop.last_state if loop else None
+        return {
+            "status": self._status_text, "mode": self.mode, "ready": self.ready.is_set(),
+            "robot": self.config.robot.url, "latched": loop.safety.latched if loop else None,
+            "loop": {"ticks": loop.stats.ticks, "late_ticks": loop.stats.late_ticks,
+                     "rate_hz": round(loop.stats.achieved_rate_hz(), 2), "link_errors": loop.stats.link_errors,
+                     "reconnects": loop.stats.reconnects} if loop else None,
+            "state": state.to_dict() if state else None,
+            "job": {"kind": self._job.kind, "args": self._job.args} if self._job else None,
+            "seat": self.server.seat_holder.describe() if self.server and self.server.seat_holder else None,
+            "pid": os.getpid(),
+        }
+
+    def _submit(self, kind: str, args: dict, wait: bool) -> dict:
+        if not self.ready.is_set():
+            raise RuntimeError(f"not ready: {self._status_text}")
+        if self._job is not None or not self._jobs.empty():
+            raise RuntimeError(f"busy with a {self._job.kind if self._job else 'queued'} job; `scoutctl stop` ends it")
+        job = Job(kind, dict(args), threading.Event())
+        self._jobs.put(job)
+        if not wait:
+            return {"queued": kind}
+        job.done.wait()
+        if job.error:
+            raise RuntimeError(job.error)
+        return job.result or {}
+
+    def _h_demo(self, args: dict, peer: PeerInfo) -> dict:
+        return self._submit("demo", args, bool(args.get("wait", True)))
+
+    def _h_run(self, args: dict, peer: PeerInfo) -> dict:
+        if "model" not in args:
+            raise ValueError("run needs a model path")
+        return self._submit("run", args, bool(args.get("wait", True)))
+
+    def _h_train(self, args: dict, peer: PeerInfo) -> dict:
+        from scoutd.learning.selection import SelectionParams
+        from scoutd.verbs.learn import train_from_files
+
+        files = [str(f) for f in args.get("files", [])] or [str(p) for p in sorted((self.state_dir / "demos").glob("*.mcap"))]
+        out = str(args.get("out") or self.state_dir / "models" / "model.pt")
+        path, trained, result = train_from_files(files, out, params=SelectionParams(view=args.get("view") or "raw"),
+                                                 selection=args.get("selection", "auto"),
+                                                 seeds=int(args.get("seeds", 5)), epochs=int(args.get("epochs", 100)),
+                                                 progress=False)
+        return {"model": str(path), **trained.summary()}
+
+    def _h_requests(self, args: dict, peer: PeerInfo) -> list:
+        from scoutd.runtime.requests import RequestsLog
+
+        log_ = RequestsLog(self.state_dir / "requests.jsonl")
+        entries = log_.entries() if args.get("all") else log_.open_requests()
+        return [{k: v for k, v in e.items() if k != "sensor_history"} for e in entries]
+
+    def _h_teleop(self, args: dict, peer: PeerInfo) -> dict:
+        js = JoystickInput(float(args.get("forward", 0.0)), float(args.get("turn", 0.0)), bool(args.get("deadman", False)),
+                           bool(args.get("turbo", False)), frozenset(args.get("buttons", ())), True)
+        self._teleop.push(js)
+        return {"ok": True}
+
+    def _seat_changed(self, holder: PeerInfo | None, reason: str) -> None:
+        if holder is None:
+            # The driver left: whatever they were doing, the robot stops.
+            self._teleop.push(JoystickInput(0.0, 0.0, False, False, frozenset(), True))
+            log.info(kv(event="seat_released", reason=reason))
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    from scoutd.service.config import DEFAULT_CONFIG_PATH, ConfigError, load_config
+    from scoutd.service.logfmt import setup_logging
+
+    parser = argparse.ArgumentParser(prog="scoutd", description="The Super Scout runtime daemon.",
+                                     epilog="example: scoutd --config /etc/scoutd/scoutd.toml")
+    parser.add_argument("--config", default=DEFAULT_CONFIG_PATH, help="configuration file (default %(default)s)")
+    args = parser.parse_args(argv)
+    try:
+        config = load_config(args.config)
+    except ConfigError as exc:
+        print(f"scoutd: {exc}", file=__import__("sys").stderr)
+        return 2
+    setup_logging(config.log.level)
+    try:
+        return Daemon(config).run()
+    except (ControlSocketError, ScoutError, OSError) as exc:
+        print(f"scoutd: {exc}", file=__import__("sys").stderr)
+        return 1

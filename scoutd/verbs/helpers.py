@@ -1,0 +1,31 @@
+"""Small helpers shared by the verbs and the daemon: session file names, the software version.
+
+Owns: those two things only. Must never: grow into a grab bag; anything with logic of its own
+gets its own module.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+
+def software_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("superscout")
+    except Exception:
+        return "0+unknown"
+
+
+def new_session_path(out_dir: Path, stem: str) -> Path:
+    """A fresh ``<stem>-<date>-<time>[-n].mcap`` in ``out_dir`` (created if missing)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    base = f"{stem}-{time.strftime('%Y%m%d-%H%M%S')}"
+    path = out_dir / f"{base}.mcap"
+    n = 1
+    while path.exists():
+        n += 1
+        path = out_dir / f"{base}-{n}.mcap"
+    return path

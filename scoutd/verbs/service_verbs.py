@@ -1,0 +1,120 @@
+"""``scoutctl status | watch | stop | reset | stop-robot``, and handing demo/train/run to a
+running daemon.
+
+Owns: the client side of the control socket for people (printing status and events, one-line
+errors when no daemon runs) and ``stop-robot``, the last-resort stop that talks to the robot
+directly (systemd's ExecStopPost runs it after the daemon is gone). Must never: move the robot.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+from scoutd.service.control_client import ControlClient, ControlClientError, DaemonNotRunningError
+from scoutd.service.control_socket import DEFAULT_SOCKET_PATH
+
+EXIT_NO_DAEMON = 3
+
+
+def socket_path(args) -> str:
+    return getattr(args, "socket", None) or os.environ.get("SCOUTD_SOCKET") or DEFAULT_SOCKET_PATH
+
+
+def daemon_available(path: str) -> bool:
+    """True when a daemon answers on ``path`` (a quick ping)."""
+    if not os.path.exists(path):
+        return False
+    try:
+        with ControlClient(path, timeout_s=1.0) as client:
+            client.request("ping")
+        return True
+    except ControlClientError:
+        return False
+
+
+def cmd_status(args) -> int:
+    path = socket_path(args)
+    try:
+        with ControlClient(path) as client:
+            status = client.request("status")
+    except DaemonNotRunningError:
+        print(f"no scoutd on {path}: scoutctl runs demo/train/run in-process (on the emulated robot "
+              "unless --robot is given)")
+        return EXIT_NO_DAEMON
+    if args.json:
+        print(json.dumps(status, indent=2, default=str))
+        return 0
+    print(f"scoutd (pid {status['pid']}): {status['status']}")
+    print(f"  mode {status['mode']}, robot {status['robot']}, safety {status['latched'] or 'armed'}")
+    if status.get("loop"):
+        loop = status["loop"]
+        print(f"  loop {loop['rate_hz']} Hz, {loop['ticks']} ticks, {loop['late_ticks']} late, "
+              f"{loop['link_errors']} link errors, {loop['reconnects']} reconnects")
+    if status.get("job"):
+        print(f"  job: {status['job']['kind']} {status['job']['args']}")
+    if status.get("seat"):
+        print(f"  driver's seat: {status['seat']}")
+    return 0
+
+
+def cmd_watch(args) -> int:
+    path = socket_path(args)
+    client = ControlClient(path)
+    stream = client.subscribe(timeout_s=None)
+    try:
+        for n, event in enumerate(stream, start=1):
+            print(json.dumps(event, default=str) if args.json else
+                  f"{event['event']:>16}  " + " ".join(f"{k}={v}" for k, v in event.items() if k != "event"),
+                  flush=True)
+            if args.count and n >= args.count:
+                break
+    except KeyboardInterrupt:
+        pass
+    finally:
+        stream.close()
+    return 0
+
+
+def cmd_stop(args) -> int:
+    path = socket_path(args)
+    try:
+        with ControlClient(path, timeout_s=2.0) as client:
+            result = client.request("stop")
+    except DaemonNotRunningError:
+        if getattr(args, "robot", None):
+            return stop_robot(args.robot)
+        print(f"no scoutd on {path}; to stop a robot directly: scoutctl stop-robot --device /dev/scout")
+        return EXIT_NO_DAEMON
+    print(f"stopped; safety latched ({result.get('latched')}): `scoutctl reset` re-arms")
+    return 0
+
+
+def cmd_reset(args) -> int:
+    with ControlClient(socket_path(args)) as client:
+        result = client.request("reset")
+    print(f"re-armed; safety {result.get('latched') or 'armed'}")
+    return 0
+
+
+def stop_robot(device: str) -> int:
+    """Send zero speed and ST straight to the controller (no daemon involved)."""
+    from drivers.scout import ReplyTimeouts, ScoutDriver
+
+    with ScoutDriver.open(device, watchdog_s=None, timeouts=ReplyTimeouts(default_s=0.5)) as driver:
+        driver.drive_wheels(0, 0)
+        driver.stop()
+    print(f"sent zero speed and ST to {device}")
+    return 0
+
+
+def cmd_stop_robot(args) -> int:
+    return stop_robot(args.device)
+
+
+def forward_to_daemon(verb: str, payload: dict, path: str) -> int:
+    """Run ``verb`` inside the daemon and print its result."""
+    with ControlClient(path, timeout_s=None) as client:
+        result = client.call(verb, payload, timeout_s=None)
+    print(json.dumps(result, indent=2, default=str))
+    return 0
