@@ -5,7 +5,8 @@ exactly as it would open ``/dev/scout``), a raw connection to the emulator's own
 path, the "robot end"), a background thread that forwards bytes both ways, and the faults it
 applies per direction from a thread-safe ``FaultPlan``: garbage bytes inserted, bytes replaced,
 single bits flipped, bytes dropped, fake frame starts with random LENGTH fields inserted,
-stalls (the port stays open but nothing arrives) and unplugging the host's side of the cable.
+stalls (the port stays open but nothing arrives), unplugging the host's side of the cable, and
+bytes injected on demand (now, or just ahead of the source's next bytes).
 Every random draw comes from one seeded generator per direction, so a run with the same seed
 over the same byte stream does the same damage. Counters say what was done.
 Must never: import ``drivers`` or ``scoutd``, parse or build frames beyond inserting a start
@@ -28,7 +29,7 @@ import threading
 import time
 import tty
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 from firmware_proto.framing import START
@@ -184,8 +185,11 @@ class _Lane:
     """One direction's working state, touched only by the proxy thread (counters under lock)."""
 
     rng: random.Random
-    out: bytearray
     counts: dict
+    #: Bytes on their way to the destination.
+    out: bytearray = field(default_factory=bytearray)
+    #: Injected bytes waiting to go out in front of the source's next chunk.
+    prefix: bytearray = field(default_factory=bytearray)
 
 
 class FaultProxy:
@@ -211,8 +215,7 @@ class FaultProxy:
         os.set_blocking(self._wake_w, False)
         self.plan = FaultPlan(on_change=self._wake)
         self._stats_lock = threading.Lock()
-        self._lanes = {d: _Lane(random.Random(f"{seed}:{d}"), bytearray(),
-                                asdict(DirectionCounters())) for d in DIRECTIONS}
+        self._lanes = {d: _Lane(random.Random(f"{seed}:{d}"), asdict(DirectionCounters())) for d in DIRECTIONS}
         self._taps: list[Tap] = []
         self._requests: queue.Queue[tuple[str, tuple, threading.Event]] = queue.Queue()
         self._stop = threading.Event()
@@ -275,11 +278,13 @@ class FaultProxy:
         """A new host-side pty, published at the same link path; the host must reopen it."""
         self._request("replug")
 
-    def inject(self, direction: str, data: bytes) -> None:
-        """Queue ``data`` for ``direction`` now, untouched by the fault rates (returns at once)."""
+    def inject(self, direction: str, data: bytes, *, ahead_of_next: bool = False) -> None:
+        """Put ``data`` on the line in ``direction``, untouched by the fault rates: now, or with
+        ``ahead_of_next`` just in front of the next bytes the source sends (e.g. the reply to a
+        command about to be written). Returns at once."""
         _check_direction(direction)
         self._check_alive()
-        self._requests.put(("inject", (direction, bytes(data)), threading.Event()))
+        self._requests.put(("inject", (direction, bytes(data), ahead_of_next), threading.Event()))
         self._wake()
 
     def counters(self, direction: str) -> DirectionCounters:
@@ -349,16 +354,11 @@ class FaultProxy:
                         lane.counts["held"] = 0
                     lane.out.clear()
             elif action == "inject":
-                direction, data = args
-                lane = self._lanes[direction]
-                with self._stats_lock:
-                    lane.counts["injected"] += len(data)
-                if self._destination(direction) is None:
-                    self._lose(direction, len(data))
+                direction, data, ahead_of_next = args
+                if ahead_of_next:
+                    self._lanes[direction].prefix += data
                 else:
-                    lane.out += data
-                    with self._stats_lock:
-                        lane.counts["held"] = len(lane.out)
+                    self._put(direction, data, injected=len(data))
             done.set()
 
     # ------------------------------------------------------------------ descriptors
@@ -505,15 +505,25 @@ class FaultProxy:
         lane = self._lanes[direction]
         rates = self.plan.rates(direction)
         delivered = self._damage(lane, rates, data) if rates.any else data
+        injected = len(lane.prefix)
+        if injected:
+            delivered = bytes(lane.prefix) + delivered
+            lane.prefix.clear()
         for tap in tuple(self._taps):
             tap(direction, data, delivered)
+        self._put(direction, delivered, received=len(data), injected=injected)
+
+    def _put(self, direction: str, delivered: bytes, *, received: int = 0, injected: int = 0) -> None:
+        """Queue bytes for the destination (or count them lost if it is gone)."""
+        lane = self._lanes[direction]
         lost = len(delivered)
         if self._destination(direction) is not None:
             lane.out += delivered
             lost = max(0, len(lane.out) - MAX_HELD_BYTES)
             del lane.out[:lost]
         with self._stats_lock:  # one step, so a snapshot never sees bytes received but not held
-            lane.counts["bytes_received"] += len(data)
+            lane.counts["bytes_received"] += received
+            lane.counts["injected"] += injected
             lane.counts["lost"] += lost
             lane.counts["held"] = len(lane.out)
 

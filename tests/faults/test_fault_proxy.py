@@ -288,6 +288,17 @@ def test_inject_puts_bytes_on_the_line_untouched_by_the_rates(robot_end, proxy, 
     assert c.injected == 3 and c.corrupted == 0 and balanced(c)
 
 
+def test_inject_ahead_of_next_goes_out_just_before_the_sources_next_bytes(robot_end, proxy, host):
+    proxy.inject(ROBOT_TO_HOST, b"garbage", ahead_of_next=True)
+    proxy.inject(HOST_TO_ROBOT, b"x")  # requests are carried out in order: once this one is...
+    assert read_n(robot_end.master, 1) == b"x"
+    assert read_ready(host) == b""  # ...the first was too, and it is still waiting
+    os.write(robot_end.master, b"reply")
+    assert read_n(host, 12) == b"garbagereply"
+    c = settled(proxy, ROBOT_TO_HOST)
+    assert c.injected == 7 and c.bytes_received == 5 and balanced(c)
+
+
 def test_the_proxy_finds_the_emulator_again_after_the_emulator_unplugs(tmp_path):
     with EmulatorThread(seed=2) as emu, FaultProxy(emu.link_path, tmp_path / "scout", seed=1) as proxy:
         robot = open_robot(str(proxy.link_path), reply_timeout_s=0.5)

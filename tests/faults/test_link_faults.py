@@ -62,12 +62,25 @@ class RobotWire:
         self._to_robot = FrameFinder()
         self.commands: list = []
         self.from_robot = bytearray()
+        self.to_host = bytearray()
 
     def __call__(self, direction: str, received: bytes, delivered: bytes) -> None:
         if direction == HOST_TO_ROBOT:
             self.commands += [decode_command(f) for f in self._to_robot.feed(delivered) if isinstance(f, Frame)]
         else:
             self.from_robot += received
+            self.to_host += delivered
+
+    def damaged_bytes_per_frame(self) -> list[int]:
+        """For faults that keep every byte in place (bit flips): how many bytes of each frame
+        the robot sent were changed on the way. The robot's stream holds frames only."""
+        assert len(self.to_host) == len(self.from_robot), "only for faults that neither add nor drop bytes"
+        counts, offset = [], 0
+        for frame in self.robot_frames():
+            end = offset + len(frame.raw)
+            counts.append(sum(a != b for a, b in zip(self.from_robot[offset:end], self.to_host[offset:end])))
+            offset = end
+        return counts
 
     def robot_frames(self) -> list[Frame]:
         return [f for f in FrameFinder().feed(bytes(self.from_robot)) if isinstance(f, Frame)]
@@ -392,13 +405,16 @@ def test_row7_bit_flips_inside_frames_are_rejected_and_slips_are_measured(cable)
         robot.close()
     assert proxy.counters(ROBOT_TO_HOST).bits_flipped > 0
     slips = check_nothing_corrupt_accepted(run)
-    flipped_frames = len(run.sent_frames) - run.intact_frames_seen()
+    damage = wire.damaged_bytes_per_frame()[-len(run.sent_frames):]
+    flipped_frames = sum(1 for n in damage if n)
+    multiple = sum(1 for n in damage if n >= 2)
     assert flipped_frames > 0 and after.bad_frames > before.bad_frames
-    rejected = flipped_frames - len(slips)
-    print(f"\nrow 7: {flipped_frames} frames with flipped bits, {after.bad_frames - before.bad_frames} bad "
-          f"frames counted; {len(slips)} slipped past the 8-bit sum "
-          f"({len(slips) / flipped_frames:.2%} of damaged frames, byte distances {slips}); "
-          f"{rejected} rejected; outcomes {dict(run.outcomes)}")
+    assert len(slips) <= multiple
+    print(f"\nrow 7: {flipped_frames} of {len(damage)} frames had flipped bits ({multiple} with two or more "
+          f"damaged bytes); {after.bad_frames - before.bad_frames} bad frames counted, "
+          f"{flipped_frames - len(slips)} rejected; {len(slips)} slipped past the 8-bit sum = "
+          f"{len(slips) / flipped_frames:.2%} of damaged frames, {len(slips) / max(multiple, 1):.2%} of multiply "
+          f"damaged ones (byte distances {slips}); outcomes {dict(run.outcomes)}")
 
 
 @pytest.mark.parametrize("cable", [False], indirect=True)
@@ -416,30 +432,37 @@ def test_row8_absurd_length_fields_keep_the_driver_buffer_within_one_frame(cable
             return found
 
         setattr(finder, name, watched)
-    # A header claiming the longest LENGTH the finder allows, then more garbage than a frame.
+    # In front of each reply: a header claiming the longest LENGTH the finder allows, then
+    # more garbage than a whole frame of that length.
     longest = finder.max_length
     garbage = bytes((i * 37 + 11) & 0xFF for i in range(2 * finder.max_frame_size))
     blob = bytes((START, longest & 0xFF, longest >> 8)) + garbage
-    injected = []
 
-    def inject_once(direction, data, t):
-        if direction == "tx" and not injected:
-            injected.append(len(blob))
-            proxy.inject(ROBOT_TO_HOST, blob)  # lands after the driver's drain, during its wait
+    def ahead_of_each_reply(direction, data, t):
+        if direction == "tx":
+            proxy.inject(ROBOT_TO_HOST, blob, ahead_of_next=True)
 
-    robot.driver.add_tap(inject_once)
     try:
         before = robot.driver.counters
+        robot.driver.add_tap(ahead_of_each_reply)
+        held_back = exchange_series(emu, proxy, wire, robot, 8)
+        robot.driver.remove_tap(ahead_of_each_reply)
+        peak_behind_blob = peak[0]
         proxy.plan.set(ROBOT_TO_HOST, fake_header_rate=0.004, noise_rate=0.004)
         run = exchange_series(emu, proxy, wire, robot, 150)
         after = robot.driver.counters
     finally:
         robot.close()
-    assert injected and proxy.counters(ROBOT_TO_HOST).injected == len(blob)
+    assert proxy.counters(ROBOT_TO_HOST).injected == held_back.exchanges * len(blob)
+    # Every intact reply behind a maximal false frame and its garbage was still found...
+    assert held_back.outcomes["accepted"] == held_back.exchanges
+    # ...while the finder never held more than one frame of the largest length it allows.
+    assert peak_behind_blob <= finder.max_frame_size and peak[0] <= finder.max_frame_size
     assert proxy.counters(ROBOT_TO_HOST).fake_headers > 0
-    assert STATE_FRAME_SIZE < peak[0] <= finder.max_frame_size
     assert after.bad_frames > before.bad_frames and after.resyncs > before.resyncs
+    check_nothing_corrupt_accepted(held_back)
     check_nothing_corrupt_accepted(run)
-    print(f"\nrow 8: finder buffer peak {peak[0]} bytes (max frame size {finder.max_frame_size}); "
+    print(f"\nrow 8: finder buffer peak {peak_behind_blob} bytes behind {held_back.exchanges} maximal false "
+          f"headers, {peak[0]} overall (max frame size {finder.max_frame_size}); "
           f"{after.bad_frames - before.bad_frames} bad frames, {after.resyncs - before.resyncs} resyncs; "
-          f"outcomes {dict(run.outcomes)}")
+          f"random fake headers: outcomes {dict(run.outcomes)}")
