@@ -102,6 +102,9 @@ class PtyEmulator:
         self._slave_name = ""
         self._outgoing: deque[tuple[float, int]] = deque()
         self._line_free_s = 0.0
+        #: Host bytes still "on the wire" towards the controller: (arrival time, bytes).
+        self._incoming: deque[tuple[float, bytes]] = deque()
+        self._rx_line_free_s = 0.0
         self._requests: queue.Queue[tuple[str, threading.Event]] = queue.Queue()
         self.eio_count = 0
         self.unplugs = 0
@@ -141,6 +144,7 @@ class PtyEmulator:
         _remove_link(self.link_path, self._slave_name)
         self._close_fds()
         self._outgoing.clear()
+        self._incoming.clear()
         with self.lock:
             self.controller.reset_link()
         self.unplugs += 1
@@ -194,15 +198,30 @@ class PtyEmulator:
             except (OSError, ValueError):
                 continue
             data = self._read(master) if readable else b""
+            if data:
+                # The host's bytes reach the controller only after their wire time, as on a
+                # real 38400-baud line (a pty would deliver them at once).
+                arrival = max(self.clock.now(), self._rx_line_free_s) + len(data) * self.byte_time_s
+                self._rx_line_free_s = arrival
+                self._incoming.append((arrival, data))
+            arrived = self._take_arrived()
             with self.lock:
-                reply = self.controller.receive(data) if data else self.controller.poll()
+                reply = self.controller.receive(arrived) if arrived else self.controller.poll()
             self._queue(reply)
             self._flush(master)
 
+    def _take_arrived(self) -> bytes:
+        now = self.clock.now()
+        out = bytearray()
+        while self._incoming and self._incoming[0][0] <= now:
+            out += self._incoming.popleft()[1]
+        return bytes(out)
+
     def _wait_s(self) -> float:
         wait = _TICK_S
-        if self._outgoing:
-            wait = min(wait, max(0.0, self._outgoing[0][0] - self.clock.now()))
+        for line in (self._outgoing, self._incoming):
+            if line:
+                wait = min(wait, max(0.0, line[0][0] - self.clock.now()))
         return wait
 
     def _read(self, master: int) -> bytes:
