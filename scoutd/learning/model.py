@@ -179,6 +179,6 @@ class Policy:
 
     @staticmethod
     def _checked(commands: np.ndarray) -> np.ndarray:
-        if not np.all(np.isfinite(commands)):
+        if not np.isfinite(commands).all():
             raise PolicyError("policy produced a non-finite wheel command; stop the robot and retrain or reload")
         return commands
