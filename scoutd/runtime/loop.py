@@ -308,8 +308,7 @@ class ControlLoop:
                     # Replies are back: the link is usable again, but the stop stays latched
                     # until someone re-arms it.
                     self._stale = False
-                    self.safety.link_restored(now)
-                    events.append(SafetyEvent("link_restored", now, {"latched": self.safety.latched}))
+                    self.safety.link_restored(now)  # queues "link_restored" for the next decision
                     log.info("event=link_restored after=stale latched=%s", self.safety.latched)
             except ReplyTimeoutError as exc:
                 sent = (right, left)  # written, but unanswered
@@ -355,19 +354,15 @@ class ControlLoop:
             return  # already declared: one event per stale stretch, not one per tick
         if self._last_reply_s is None or now - self._last_reply_s >= self.link_stale_s:
             self._stale = True
-            ev = self.safety.link_lost(now)
+            self.safety.link_lost(now)  # its "link_lost" event comes with the next decision
             events.append(SafetyEvent("link_stale", now, {"error": str(exc)}))
-            if ev is not None:
-                events.append(ev)
             log.warning("event=link_stale error=%r", str(exc))
 
     def _link_down(self, now: float, events: list[SafetyEvent], exc: BaseException) -> None:
         self._link_up = False
         self.stats.link_errors += 1
-        ev = self.safety.link_lost(now)
+        self.safety.link_lost(now)  # its "link_lost" event comes with the next decision
         events.append(SafetyEvent("link_down", now, {"error": str(exc)}))
-        if ev is not None:
-            events.append(ev)
         self._next_reconnect_s = now + self._reconnect_delay_s
         log.error("event=link_down error=%r", str(exc))
 
@@ -386,8 +381,7 @@ class ControlLoop:
             return
         self.stats.reconnects += 1
         self._reconnect_delay_s = self._reconnect_initial_s
-        self.safety.link_restored(now)
-        events.append(SafetyEvent("link_restored", now, {"latched": self.safety.latched}))
+        self.safety.link_restored(now)  # queues "link_restored" for the next decision
         log.info("event=link_restored latched=%s", self.safety.latched)
 
     def _fan_out(self, tick: Tick) -> None:

@@ -231,3 +231,33 @@ def test_emergency_stop_latches_until_reset(robot):
     latched = [i for i, t in enumerate(ticks) if t.latched == "estop"]
     assert latched and latched[-1] == len(ticks) - 1  # still latched after release: needs reset
     assert all(t.command == (0, 0) for t in ticks[latched[0]:])
+
+
+def test_deadman_release_sends_one_zero_command_then_the_safety_timeout_holds(robot):
+    from drivers.joystick import JoystickInput
+    from scoutd.runtime.sources import TeleopSource
+
+    class Pad:
+        def __init__(self):
+            self.held = True
+
+        def read(self):
+            return JoystickInput(0.8 if self.held else 0.0, 0.0, self.held, False, frozenset(), True)
+
+    pad = Pad()
+    loop, wire = make_loop(robot, rate_hz=10)
+    loop.set_source(TeleopSource(pad))
+    ticks = []
+
+    class Hand:
+        def on_tick(self, tick):
+            ticks.append(tick)
+            if tick.index == 15:
+                pad.held = False
+
+    loop.add_listener(Hand())
+    loop.run(duration_s=3.0)
+    release = 16  # the first tick that reads the released deadman
+    assert ticks[release - 1].command != (0, 0)
+    assert ticks[release].command == (0, 0) and ticks[release].source == "human"
+    assert all(t.command == (0, 0) for t in ticks[release:])
