@@ -3,12 +3,24 @@
 * ``sim``: the emulator in this process through ``scoutsim://`` on virtual time (fast, exact);
 * ``pty``: the emulator in a thread on a real pseudo-terminal, in real time, bytes paced at
   38400 baud, reached through its stable symlink like ``/dev/scout``;
+* ``can``: a retrofitted Scout in this process on virtual time: the serial emulator for the
+  senses, emulated CANSimple wheel controllers on a python-can virtual bus for the wheels, the
+  driver a ``MergedBase`` from ``scoutd.robot.open_robot(..., drive="odrive-can")``;
+* ``can-realtime``: the same in real time, the CAN emulator on its own thread (only in the
+  ``backend`` cases, which every backend must pass);
 * ``hardware``: a real Scout, only when ``SCOUT_HW_URL`` names its port (e.g. ``/dev/scout``).
   The robot then really drives: give it 1.5 m of clear floor ahead and to its left.
 
 A backend lets time pass (virtual clocks jump, real ones sleep), tells the true pose when it
 knows it, and can pull the cable when it is an emulator. Tests that need the world's geometry
-or the cable use ``emulated_backend``, which never includes the hardware.
+or the cable use ``emulated_backend``, which never includes the hardware; tests of the CAN
+wheels' own faults use ``can_backend``.
+
+Where the two drives differ by design, the backend says so instead of the test guessing:
+``set_acceleration`` is an AC command to a serial Scout, while the CAN controllers' ramp is
+configured on them (the emulated ones use the Scout's default, which the backend checks);
+``silence_latches_a_fault`` is true where the wheels' own watchdog stopping them is a fault
+the host must reconnect from (an axis error), not a quiet stop.
 """
 
 from __future__ import annotations
@@ -20,6 +32,8 @@ import uuid
 import pytest
 
 from drivers.scout import ScoutDriver
+from firmware_proto import units
+from scoutd.robot import open_robot, sim_url
 from sim_backend.pty_server import EmulatorThread
 
 WORLD = "straight-wall"
@@ -30,9 +44,13 @@ HARDWARE_URL_ENV = "SCOUT_HW_URL"
 class Backend:
     name = ""
     has_world = False
+    silence_latches_a_fault = False
 
     def __init__(self) -> None:
         self.driver: ScoutDriver | None = None
+
+    def set_acceleration(self, tenth_in_s2: int) -> None:
+        self.driver.set_acceleration(tenth_in_s2)
 
     def open_driver(self, url: str) -> ScoutDriver:
         self.driver = ScoutDriver.open(url)
@@ -115,6 +133,45 @@ class PtyBackend(Backend):
             self.emulator.stop()
 
 
+class CanBackend(Backend):
+    """A retrofitted Scout: the emulator's serial controller senses, its CAN controllers drive."""
+
+    name = "can"
+    has_world = True
+    silence_latches_a_fault = True
+
+    def __init__(self, *, virtual: bool = True) -> None:
+        super().__init__()
+        url = sim_url(WORLD, seed=SEED, virtual=virtual, sonar_noise_in=0.0, slip=0.0,
+                      link=f"contract-can-{uuid.uuid4().hex}", drive="odrive-can")
+        self.robot = open_robot(url)
+        self.driver = self.robot.driver
+        self._port = self.robot.sim
+        self.can_board = self._port.can_board
+        self.virtual = virtual
+
+    def set_acceleration(self, tenth_in_s2: int) -> None:
+        """The CAN controllers' ramp is theirs to configure; check it is the one asked for."""
+        axis = self.can_board.right
+        wheel_m_s2 = axis.config.max_accel_turns_s2 * abs(axis.mount.metres_per_motor_turn)
+        assert wheel_m_s2 == pytest.approx(units.tenth_inches_to_m(tenth_in_s2), rel=1e-9)
+
+    def let_time_pass(self, dt_s: float) -> None:
+        self._port.advance(dt_s)
+
+    def true_pose(self):
+        return self._port.true_pose
+
+    def unplug(self) -> None:
+        self._port.unplug()
+
+    def replug(self) -> None:
+        self._port.replug()
+
+    def close(self) -> None:
+        self.robot.close()  # zero velocity, idle, then the serial port
+
+
 class HardwareBackend(Backend):
     name = "hardware"
 
@@ -128,11 +185,15 @@ def _make(name: str) -> Backend:
         return InProcessBackend()
     if name == "pty":
         return PtyBackend()
+    if name == "can":
+        return CanBackend()
+    if name == "can-realtime":
+        return CanBackend(virtual=False)
     return HardwareBackend(os.environ[HARDWARE_URL_ENV])
 
 
-EMULATED = ["sim", "pty"]
-ALL_BACKENDS = EMULATED + (["hardware"] if os.environ.get(HARDWARE_URL_ENV) else [])
+EMULATED = ["sim", "pty", "can"]
+ALL_BACKENDS = EMULATED + ["can-realtime"] + (["hardware"] if os.environ.get(HARDWARE_URL_ENV) else [])
 
 
 @pytest.fixture(params=ALL_BACKENDS)
@@ -145,5 +206,20 @@ def backend(request):
 @pytest.fixture(params=EMULATED)
 def emulated_backend(request):
     made = _make(request.param)
+    yield made
+    made.close()
+
+
+@pytest.fixture(params=["can", "can-realtime"])
+def can_backend(request):
+    made = _make(request.param)
+    yield made
+    made.close()
+
+
+@pytest.fixture
+def can_sim_backend():
+    """The retrofitted Scout on virtual time only, for figures that are exact there."""
+    made = _make("can")
     yield made
     made.close()

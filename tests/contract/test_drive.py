@@ -76,7 +76,7 @@ def brake_then_settle(backend) -> ScoutState:
 
 def start_from_zero(backend) -> tuple[ScoutState, object]:
     driver = backend.driver
-    driver.set_acceleration(ACCELERATION)
+    backend.set_acceleration(ACCELERATION)
     state = driver.zero_odometry()
     assert (state.x_tenth_in, state.y_tenth_in, state.heading_tenth_deg) == (0, 0, 0)
     return state, backend.true_pose()
@@ -138,7 +138,7 @@ def test_rotate_90_degrees_counter_clockwise(backend):
 def test_controller_watchdog_stops_the_wheels_when_the_host_goes_silent(backend):
     driver = backend.driver
     watchdog_s = 1
-    driver.set_acceleration(ACCELERATION)
+    backend.set_acceleration(ACCELERATION)
     driver.set_watchdog(watchdog_s)
     moving = run_until(backend, lambda: driver.drive(0.3, 0.0), lambda s: s.status.wheels_moving, max_s=2.0)
     speed_m_s = units.wheels_to_twist(moving.right_wheel_speed, moving.left_wheel_speed)[0]
@@ -148,10 +148,14 @@ def test_controller_watchdog_stops_the_wheels_when_the_host_goes_silent(backend)
     truth_before = backend.true_pose()
     backend.let_time_pass(0.2)
     truth_after = backend.true_pose()
-    state = driver.read_state()
 
     assert speed_m_s > 0.0
-    assert stopped(state)
+    if backend.silence_latches_a_fault:
+        with pytest.raises(LinkError, match="WATCHDOG_TIMER_EXPIRED"):
+            driver.read_state()
+        assert not driver.is_connected
+    else:
+        assert stopped(driver.read_state())
     if truth_before is not None:
         assert math.hypot(truth_after.x - truth_before.x, truth_after.y - truth_before.y) <= 1e-6
 
@@ -175,7 +179,7 @@ def test_sonar_facing_the_wall_reads_its_distance(emulated_backend):
 def test_driving_into_the_wall_presses_the_front_bumper_and_the_body_stops(emulated_backend):
     backend = emulated_backend
     driver = backend.driver
-    driver.set_acceleration(ACCELERATION)
+    backend.set_acceleration(ACCELERATION)
     turn_left_90(backend)  # now facing the wall
 
     bumped = run_until(backend, lambda: driver.drive(0.2, 0.0), lambda s: s.bumper != 0, max_s=5.0)
