@@ -30,7 +30,7 @@ from dataclasses import dataclass, replace
 from typing import Protocol, TypeVar, runtime_checkable
 
 from firmware_proto import units
-from firmware_proto.errors import LinkError
+from firmware_proto.errors import LinkError, RejectedError
 from firmware_proto.messages import STANDARD_SONAR_ORDER
 from firmware_proto.state import ScoutState
 
@@ -132,7 +132,9 @@ class MergedBase:
     re-arming return at once; driving before the axes are ready raises the drive's
     ``RejectedError``); a number makes both wait that long on the drive's clock. Every call
     raises what the part it reaches raises: a CAN fault is a ``LinkError`` like a lost serial
-    link, a drive not yet in closed loop a ``RejectedError``.
+    link, a drive not yet in closed loop a ``RejectedError``. The parts stay reachable as
+    ``sensing`` and ``wheel_drive``; ``drive(v, w)`` is the body-velocity call, as on a
+    ``ScoutDriver``.
     """
 
     def __init__(self, sensing, drive: OdometryDrive, *, ready_timeout_s: float | None = None) -> None:
@@ -140,12 +142,12 @@ class MergedBase:
                                                 and math.isfinite(ready_timeout_s) and ready_timeout_s > 0):
             raise ValueError(f"ready_timeout_s = {ready_timeout_s!r}: expected seconds > 0, or None")
         self.sensing = sensing
-        self.drive = drive
+        self.wheel_drive = drive
         self.ready_timeout_s = ready_timeout_s
         self._last_state: ScoutState | None = None
 
     def _merged(self, sensed: ScoutState) -> ScoutState:
-        state = merge_state(sensed, self.drive.odometry())
+        state = merge_state(sensed, self.wheel_drive.odometry())
         self._last_state = state
         return state
 
@@ -159,14 +161,20 @@ class MergedBase:
 
     def _stop_wheels_best_effort(self) -> None:
         try:
-            self.drive.stop()
+            self.wheel_drive.stop()
         except LinkError:
             pass  # the CAN side is down too; its own fault latch already stopped what it could
 
     def _arm(self) -> None:
-        self.drive.start()
-        if self.ready_timeout_s is not None:
-            self.drive.wait_ready(self.ready_timeout_s)
+        """Start the stopped drive again. Axes that will not arm mid-run are a lost link to the
+        runtime (stop latched, reconnect with back-off), not one refused command per tick."""
+        self.wheel_drive.start()
+        if self.ready_timeout_s is None:
+            return
+        try:
+            self.wheel_drive.wait_ready(self.ready_timeout_s)
+        except RejectedError as exc:
+            raise LinkError(f"the wheels would not arm again: {exc}") from exc
 
     # -- the calls the control loop makes --------------------------------------------------------
     def set_watchdog(self, timeout_s: int) -> ScoutState:
@@ -180,7 +188,7 @@ class MergedBase:
     def zero_odometry(self) -> ScoutState:
         """Zero the CAN odometry (the pose the merged state reports); the serial controller's
         own odometry is not consulted, so no slow ZR is sent."""
-        self.drive.zero_odometry()
+        self.wheel_drive.zero_odometry()
         return self._merged(self._sense(self.sensing.read_state))
 
     def drive_wheels(self, right_wheel_speed: int, left_wheel_speed: int) -> ScoutState:
@@ -193,11 +201,11 @@ class MergedBase:
             self._stop_wheels_best_effort()
             raise LinkError("the serial link to the Scout controller is down, so the robot is blind; "
                             "the CAN wheels were stopped; reconnect() first")
-        if self.drive.stopped:
+        if self.wheel_drive.stopped:
             if right_wheel_speed == 0 and left_wheel_speed == 0:
                 return self.read_state()
             self._arm()
-        self.drive.drive_wheels(right_wheel_speed, left_wheel_speed)
+        self.wheel_drive.drive_wheels(right_wheel_speed, left_wheel_speed)
         return self._merged(self._sense(self.sensing.read_state))
 
     def drive(self, linear_m_s: float, angular_rad_s: float) -> ScoutState:
@@ -218,7 +226,7 @@ class MergedBase:
 
     def stop(self) -> ScoutState:
         """Zero the CAN wheels and idle them, then read the senses."""
-        self.drive.stop()
+        self.wheel_drive.stop()
         return self._merged(self._sense(self.sensing.read_state))
 
     def reconnect(self, policy=None) -> None:
@@ -229,14 +237,14 @@ class MergedBase:
         if not self.sensing.is_connected:
             self.sensing.reconnect(policy)
         # A start-up an earlier attempt left unready is run again: its frames may have been lost.
-        if not self.drive.is_connected or not (self.drive.stopped or self.drive.ready):
-            self.drive.reconnect(policy)
+        if not self.wheel_drive.is_connected or not (self.wheel_drive.stopped or self.wheel_drive.ready):
+            self.wheel_drive.reconnect(policy)
             if self.ready_timeout_s is not None:
-                self.drive.wait_ready(self.ready_timeout_s)
+                self.wheel_drive.wait_ready(self.ready_timeout_s)
 
     @property
     def is_connected(self) -> bool:
-        return self.sensing.is_connected and self.drive.is_connected
+        return self.sensing.is_connected and self.wheel_drive.is_connected
 
     @property
     def link(self):
@@ -261,7 +269,7 @@ class MergedBase:
     def close(self) -> None:
         """Stop and close the drive, then the serial link; both are attempted."""
         try:
-            self.drive.close()
+            self.wheel_drive.close()
         finally:
             self.sensing.close()
 

@@ -263,13 +263,22 @@ class OdriveCanDrive:
 
     def wait_ready(self, timeout_s: float = 1.0, *, poll_s: float = 0.005) -> None:
         """Service the bus until both axes are in closed loop (real time, or a clock whose
-        ``sleep`` lets the controllers run). Raises ``DriveNotReadyError`` after ``timeout_s``."""
+        ``sleep`` lets the controllers run). Raises ``DriveNotReadyError`` after ``timeout_s``.
+
+        Asks each axis not yet in closed loop for a heartbeat once (a remote frame), so arming
+        takes one round trip rather than up to a heartbeat period."""
         deadline = self.clock.now() + timeout_s
+        asked = False
         while True:
             with self._lock:
                 self._service_or_raise()
                 if self._armed:
                     return
+                if not asked and self._started_s is not None:
+                    asked = True
+                    for wheel in (self.right, self.left):
+                        if not wheel.closed_loop:
+                            self._send(wheel.node_id, cs.RemoteRequest(cs.Heartbeat))
                 if self.clock.now() >= deadline:
                     raise DriveNotReadyError(f"not in closed loop after {timeout_s:g} s: {self._not_ready_reason()}")
             self.clock.sleep(poll_s)

@@ -213,7 +213,7 @@ def _open_can_base(sensing: ScoutDriver, settings: CanDriveSettings, sim, ready_
                            clock=_EmulatorClock(sim) if virtual_time else None)
     try:
         drive.wait_ready(ready_timeout_s)
-    except DriveNotReadyError as exc:
+    except (DriveNotReadyError, LinkError) as exc:  # unready, or silent past the heartbeat timeout
         drive.close()
         raise LinkError(f"the CAN wheel controllers on {settings.interface}:{settings.channel} did not "
                         f"reach closed loop: {exc}; check their power, node ids "
