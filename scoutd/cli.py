@@ -542,6 +542,10 @@ def _through_daemon(args: argparse.Namespace) -> int | None:
         payload = {"files": [str(Path(f).resolve()) for f in args.files], "out": str(Path(args.out).resolve()),
                    "selection": args.selection, "seeds": args.seeds, "epochs": args.epochs, "view": args.view}
     print(f"scoutctl: handing {args.verb} to scoutd on {path}", file=sys.stderr)
+    if args.verb == "demo" and args.input == "keyboard":
+        return sv.forward_demo_with_keyboard(payload, path)
+    if args.verb == "demo" and args.input:
+        payload["input"] = args.input
     return sv.forward_to_daemon(args.verb, payload, path)
 
 

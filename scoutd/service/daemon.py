@@ -116,7 +116,8 @@ class Daemon:
         self._shutdown = threading.Event()
         self._jobs: queue.Queue[Job] = queue.Queue()
         self._job: Job | None = None
-        self._teleop = SocketTeleopSource(TeleopMapping(config.teleop.max_linear_m_s, config.teleop.max_angular_rad_s))
+        self._teleop_mapping = TeleopMapping(config.teleop.max_linear_m_s, config.teleop.max_angular_rad_s)
+        self._teleop = SocketTeleopSource(self._teleop_mapping)
         self._status_text = "starting"
         self.ready = threading.Event()
         self.exit_code = 0
@@ -275,8 +276,20 @@ class Daemon:
                 "sonar": {"order": list(self.loop.connect_settings.sonar_order),
                           "rate_4ms": self.loop.connect_settings.sonar_rate_4ms},
                 "software_version": software_version(), "configuration": self.config.to_dict()}
+        source_name = a.get("input") or ("socket" if self.server.seat_holder else self.config.teleop.input)
+        if source_name == "gamepad":
+            from drivers.joystick import Gamepad
+            from scoutd.runtime.sources import TeleopSource
+
+            source = TeleopSource(Gamepad(device=self.config.teleop.device or None), self._teleop_mapping)
+        elif source_name == "socket":
+            source = self._teleop  # the client holding the driver's seat drives
+        else:
+            raise ValueError(f"the daemon has no terminal for {source_name!r} input; use a gamepad on the robot "
+                             "or `scoutctl demo --input keyboard`, which drives through the driver's seat")
+        meta["input"] = source_name
         listener = RecordingListener(Recorder(path, meta, clock=self.loop.clock.now))
-        session = DemoSession(self.loop, self._teleop, listener, plan, manage_loop=False)
+        session = DemoSession(self.loop, source, listener, plan, manage_loop=False)
         job.runner = session
         reports = session.run()
         return {"file": str(path), "episodes": [r.__dict__ for r in reports]}
@@ -416,3 +429,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ControlSocketError, ScoutError, OSError) as exc:
         print(f"scoutd: {exc}", file=__import__("sys").stderr)
         return 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

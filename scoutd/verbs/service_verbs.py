@@ -118,3 +118,46 @@ def forward_to_daemon(verb: str, payload: dict, path: str) -> int:
         result = client.call(verb, payload, timeout_s=None)
     print(json.dumps(result, indent=2, default=str))
     return 0
+
+
+def forward_demo_with_keyboard(payload: dict, path: str) -> int:
+    """A demonstration driven from this terminal: hold the driver's seat, send the keyboard's
+    stick state ~20 times a second, and let the daemon record. Releasing the seat (Ctrl-C,
+    a closed SSH session) stops the robot."""
+    import threading
+    import time
+
+    from drivers.keyboard import TerminalKeyboard
+
+    seat = ControlClient(path, timeout_s=5.0)
+    seat.request("seat", action="acquire")
+    done = threading.Event()
+    result: dict = {}
+
+    def record() -> None:
+        try:
+            with ControlClient(path, timeout_s=None) as client:
+                result["value"] = client.call("demo", {**payload, "input": "socket"}, timeout_s=None)
+        except ControlClientError as exc:
+            result["error"] = str(exc)
+        finally:
+            done.set()
+
+    worker = threading.Thread(target=record, daemon=True)
+    worker.start()
+    try:
+        with TerminalKeyboard() as keyboard:
+            while not done.is_set():
+                js = keyboard.read()
+                seat.request("teleop", forward=js.forward, turn=js.turn, deadman=js.deadman, turbo=js.turbo,
+                             buttons=sorted(js.buttons))
+                time.sleep(0.05)
+    except KeyboardInterrupt:
+        seat.request("stop")
+    finally:
+        seat.close()  # releases the seat: the daemon stops the robot
+        done.wait(5.0)
+    if "error" in result:
+        raise ControlClientError(result["error"])
+    print(json.dumps(result.get("value"), indent=2, default=str))
+    return 0
