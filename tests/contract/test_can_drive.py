@@ -64,9 +64,14 @@ def sent_commands(backend) -> list:
     return sent
 
 
+def wheel_ramp_m_s2(board) -> float:
+    """The emulated controllers' velocity ramp at the wheel."""
+    return board.config.max_accel_turns_s2 * abs(board.right.mount.metres_per_motor_turn)
+
+
 def assert_wheels_stay_still(backend) -> None:
     board = backend.can_board
-    braking_s = 1.0 / units.tenth_inches_to_m(units.DEFAULT_ACCELERATION)  # from 1 m/s, more than enough
+    braking_s = 1.0 / wheel_ramp_m_s2(board)  # from 1 m/s, more than any of these tests reach
     backend.let_time_pass(braking_s + 0.2)
     before = backend.true_pose()
     backend.let_time_pass(0.2)
@@ -139,7 +144,7 @@ def test_the_axis_watchdog_stops_the_wheels_when_the_host_dies(can_sim_backend):
                       lambda s: units.tenth_inches_to_m(s.right_wheel_speed) >= speed_m_s - 0.01, max_s=2.0)
     assert state.status.wheels_moving
     watchdog_s = board.config.watchdog_timeout_s
-    braking_s = speed_m_s / units.tenth_inches_to_m(units.DEFAULT_ACCELERATION)
+    braking_s = speed_m_s / wheel_ramp_m_s2(board)
 
     # The host is gone: nothing more reaches either bus, the emulator's time runs on.
     backend.let_time_pass(watchdog_s - 0.1)
