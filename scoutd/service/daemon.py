@@ -190,7 +190,11 @@ class Daemon:
             self._status(f"waiting for the robot on {url}")
             robot = None
             try:
-                robot = open_robot(url, watchdog_s=self.config.robot.watchdog_s)
+                # A reply later than link_stale_s marks the link stale anyway; waiting longer (the
+                # driver's 1 s default) makes each stalled tick outlast the watchdog's health
+                # window, and systemd would restart a daemon that is only riding out a stall.
+                robot = open_robot(url, watchdog_s=self.config.robot.watchdog_s,
+                                   reply_timeout_s=self.config.loop.link_stale_s)
                 rc = self.config.robot
                 loop = ControlLoop(robot.driver, SafetyLayer(SafetyConfig(
                     command_timeout_s=self.config.safety.command_timeout_s,
