@@ -187,6 +187,7 @@ class ControlLoop:
         self._shut_down = False
         self._last_source_error: str | None = None
         self._stale = False
+        self._was_latched = False
 
     # -- wiring --------------------------------------------------------------------------
     def add_listener(self, listener: Listener) -> None:
@@ -301,7 +302,12 @@ class ControlLoop:
         if self._link_up:
             right, left = int(decision.cmd.right), int(decision.cmd.left)
             try:
-                state = self.driver.drive_wheels(right, left)
+                if decision.latched is not None and not self._was_latched:
+                    # A stop just latched: the drive's own stop (ST on the Scout controller;
+                    # zero velocity then idle on a CAN drive) instead of a zero VM.
+                    state = self.driver.stop()
+                else:
+                    state = self.driver.drive_wheels(right, left)
                 sent = (right, left)
                 self._last_reply_s = self.clock.now()
                 if self._stale:
@@ -321,6 +327,8 @@ class ControlLoop:
                 events.append(SafetyEvent("bad_reply", now, {"error": str(exc)}))
         if state is not None:
             self._last_state = state
+        if sent is not None:
+            self._was_latched = decision.latched is not None
         self.stats.ticks += 1
         if self.stats.started_s is None:
             self.stats.started_s = now
