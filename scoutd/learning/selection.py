@@ -32,7 +32,7 @@ MAD_TO_SIGMA = 1.4826
 
 __all__ = [
     "LearningError", "SelectionParams", "SelectionResult", "select", "save_sidecar", "load_sidecar",
-    "sidecar_path", "demo_sha256", "episode_bounds", "moving_average", "window_slopes",
+    "sidecar_path", "demo_sha256", "episode_bounds", "median_step_s", "moving_average", "window_slopes",
     "kalman_level_slope", "calibrate_tolerance", "key_distance", "score_against_labels",
 ]
 
@@ -42,12 +42,14 @@ class SelectionParams:
     """Every knob of the filter; defaults are argued in docs/learning.md."""
 
     view: str = "raw"
-    # key sensors (characteristic.KeySensorRule)
-    key_mode: str = "relative"
+    # key sensors (characteristic.KeySensorRule): the single most consistent one, as the paper
+    # found ("Sonar 4 was the only one falling below the threshold"); measured best on the
+    # simulator recordings (docs/learning.md)
+    key_mode: str = "count"
     key_ratio: float = 1.5  # mode "relative": x the smallest deviation
     key_fraction: float = 0.5  # mode "median": x the median deviation
     key_threshold: float | None = None
-    key_count: int | None = None
+    key_count: int | None = 1
     bins: int = 20
     # uninformative sonars (views.InformativeRule)
     no_echo_fraction: float = 0.95
@@ -55,16 +57,20 @@ class SelectionParams:
     derived_exclude: str = "any"
     # smoothing of the distance series
     smoothing: str = "moving_average"  # or "kalman" or "none"
-    smooth_window: int = 5  # steps, centred; truncated at episode edges
+    smooth_window_s: float = 0.5  # centred; truncated at episode edges
     kalman_q: float = 4.0  # white-noise "acceleration" of the distance, in^2/s^3
     kalman_r: float | None = None  # measurement variance in^2; None = from the data
     # slope
-    slope_window: int = 11  # steps, centred; shifted inward at episode edges
+    slope_window_s: float = 4.0  # centred; shifted inward at episode edges
     slope_source: str = "window"  # or "kalman" (the smoother's slope state)
+    #: Window lengths in steps; None = from the seconds above and the demonstration's median
+    #: step time, so a different control rate filters the same. A result records the steps used.
+    smooth_window: int | None = None
+    slope_window: int | None = None
     # tolerance on the slope, inches of distance per second
     tolerance: float | None = None  # None = calibrated from the data
     tolerance_method: str = "core"  # or "mad" or "quantile"
-    tolerance_k: float = 3.0
+    tolerance_k: float = 1.25
     core_quantile: float = 0.25  # quantile of |slope| that estimates the noise (method "core")
     tolerance_quantile: float = 0.5  # of the positive slopes (method "quantile")
 
@@ -75,10 +81,16 @@ class SelectionParams:
             raise LearningError(f"slope_source must be window or kalman, got {self.slope_source!r}")
         if self.slope_source == "kalman" and self.smoothing != "kalman":
             raise LearningError("slope_source='kalman' needs smoothing='kalman'")
-        if self.smooth_window < 1:
+        if self.smooth_window is not None and self.smooth_window < 1:
             raise LearningError(f"smooth_window must be >= 1 step, got {self.smooth_window}")
-        if self.slope_window < 2:
+        if self.slope_window is not None and self.slope_window < 2:
             raise LearningError(f"slope_window must be >= 2 steps to fit a line, got {self.slope_window}")
+        if not self.smooth_window_s >= 0.0:
+            raise LearningError(f"smooth_window_s must be >= 0 s, got {self.smooth_window_s}")
+        if not self.slope_window_s > 0.0:
+            raise LearningError(f"slope_window_s must be > 0 s, got {self.slope_window_s}")
+        if not self.tolerance_k >= 0.0:
+            raise LearningError(f"tolerance_k must be >= 0, got {self.tolerance_k}")
         if self.tolerance_method not in ("core", "mad", "quantile"):
             raise LearningError(f"tolerance_method must be core, mad or quantile, got {self.tolerance_method!r}")
         if not 0.0 < self.core_quantile < 1.0:
@@ -89,6 +101,20 @@ class SelectionParams:
             raise LearningError(f"tolerance_quantile must be in (0, 1), got {self.tolerance_quantile}")
         if self.kalman_q <= 0 or (self.kalman_r is not None and self.kalman_r <= 0):
             raise LearningError("kalman_q and kalman_r must be > 0")
+
+    def in_steps(self, step_s: float) -> "SelectionParams":
+        """These parameters with both windows in steps for a step time of ``step_s`` seconds.
+
+        A window of W seconds spans round(W / step_s) steps, made odd (rounding up) so that it
+        is centred on its step; windows already given in steps are kept.
+        """
+        def steps(seconds: float, least: int) -> int:
+            count = max(least, int(round(seconds / step_s)))
+            return count if count % 2 else count + 1
+
+        return replace(self,
+                       smooth_window=self.smooth_window or steps(self.smooth_window_s, 1),
+                       slope_window=self.slope_window or steps(self.slope_window_s, 2))
 
     def key_rule(self) -> KeySensorRule:
         return KeySensorRule(mode=self.key_mode, relative_ratio=self.key_ratio, median_fraction=self.key_fraction,
@@ -321,7 +347,21 @@ def demo_sha256(demo: DemoArrays) -> str:
 # --- the method ---------------------------------------------------------------------------
 
 
-def _check_demo(demo: DemoArrays, params: SelectionParams) -> None:
+def median_step_s(demo: DemoArrays) -> float:
+    """Median time between consecutive steps of the same episode (the control period)."""
+    t = np.asarray(demo.t, dtype=np.float64)
+    same = demo.episode[1:] == demo.episode[:-1]
+    dt = np.diff(t)[same]
+    dt = dt[dt > 0.0]
+    if dt.size == 0:
+        raise LearningError(
+            f"{demo.source or 'demonstration'}: time never advances within an episode, so windows in "
+            "seconds cannot be converted to steps: check t, or give the windows in steps"
+        )
+    return float(np.median(dt))
+
+
+def _check_demo(demo: DemoArrays) -> None:
     where = demo.source or "demonstration"
     if demo.steps == 0:
         raise LearningError(f"{where}: no steps to select from")
@@ -333,13 +373,17 @@ def _check_demo(demo: DemoArrays, params: SelectionParams) -> None:
                 f"{where}: {name} has NaN or infinite values (first at step {step}); repair or "
                 "drop those steps before selecting (255 is the no-echo value, not NaN)"
             )
+
+
+def _check_episode_lengths(demo: DemoArrays, params: SelectionParams) -> None:
+    where = demo.source or "demonstration"
     need = max(params.slope_window, 2)
     for episode_id, part in demo.episode_slices():
         length = part.stop - part.start
         if length < need:
             raise LearningError(
                 f"{where}: episode {episode_id} has {length} steps, shorter than the slope window "
-                f"of {need}: lower slope_window or drop that episode"
+                f"of {need} steps: lower slope_window (or slope_window_s) or drop that episode"
             )
 
 
@@ -351,7 +395,10 @@ def select(demo: DemoArrays, params: SelectionParams | None = None, **overrides)
             or a selection that keeps nothing.
     """
     params = replace(params or SelectionParams(), **overrides)
-    _check_demo(demo, params)
+    _check_demo(demo)
+    if params.smooth_window is None or params.slope_window is None:
+        params = params.in_steps(median_step_s(demo))
+    _check_episode_lengths(demo, params)
     view = make_view(params.view, params.informative_rule())
     readings = view(demo)
     character: Characteristic = find_characteristic(readings, params.key_rule())

@@ -10,13 +10,13 @@ from scoutd.learning.monitor import (
     DEGRADING, OUT_OF_RANGE, RECOVERED, OnlineMonitor, calibrate_monitor, replay,
 )
 from scoutd.learning.selection import select
-from test_learning_synthetic import wall_following
+from test_learning_synthetic import SYNTHETIC_FILTER, wall_following
 
 
 @pytest.fixture(scope="module")
 def calibration():
     demo = wall_following()
-    return calibrate_monitor(select(demo), demo=demo)
+    return calibrate_monitor(select(demo, **SYNTHETIC_FILTER), demo=demo)
 
 
 def _steady_stream(seed=7, steps=300):

@@ -14,7 +14,7 @@ from scoutd.learning.selection import (
     calibrate_tolerance, episode_bounds, load_sidecar, moving_average, save_sidecar, select,
     sidecar_path, window_slopes,
 )
-from test_learning_synthetic import midline_traversal, wall_following
+from test_learning_synthetic import SYNTHETIC_FILTER, midline_traversal, wall_following
 
 
 def test_slope_of_a_linear_ramp_is_exact_everywhere_including_edges():
@@ -62,7 +62,7 @@ def test_tolerance_comes_from_the_noise_not_the_tails():
 def test_dropped_steps_match_the_repositioning_labels(make, view, smoothing):
     demo = make()
     overrides = {"slope_source": "kalman"} if smoothing == "kalman" else {}
-    result = select(demo, view=view, smoothing=smoothing, **overrides)
+    result = select(demo, view=view, smoothing=smoothing, **SYNTHETIC_FILTER, **overrides)
     # The Kalman smoother rounds the turn-arounds more, costing some precision (docs).
     wanted_precision = 0.9 if smoothing == "moving_average" else 0.85
     assert result.scores["precision"] >= wanted_precision
@@ -71,10 +71,10 @@ def test_dropped_steps_match_the_repositioning_labels(make, view, smoothing):
 
 def test_zero_tolerance_drops_about_half_of_the_steady_steps():
     demo = wall_following()
-    calibrated = select(demo)
+    calibrated = select(demo, **SYNTHETIC_FILTER)
     # Steady: labelled as holding the task and not moving either way beyond the noise.
     steady = ~demo.label & (np.abs(calibrated.slope) <= calibrated.tolerance)
-    strict = select(demo, tolerance=0.0)
+    strict = select(demo, **SYNTHETIC_FILTER, tolerance=0.0)
     assert 0.3 < np.mean(~strict.keep[steady]) < 0.7
     assert np.mean(~calibrated.keep[steady]) < 0.1
 
@@ -86,7 +86,9 @@ def test_result_keeps_every_intermediate_and_per_episode_fractions():
     for series in (result.distance, result.smoothed, result.slope, result.keep):
         assert series.shape == (demo.steps,)
     assert set(result.episode_kept_fraction) == {0, 1, 2}
-    assert result.params["slope_window"] == 11 and result.tolerance > 0
+    # The default 4 s slope window and 0.5 s smoothing, in steps at this 10 Hz demonstration.
+    assert result.params["slope_window"] == 41 and result.params["smooth_window"] == 5
+    assert result.tolerance > 0
     assert all(0.5 < f < 1.0 for f in result.episode_kept_fraction.values())
 
 
