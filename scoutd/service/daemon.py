@@ -182,7 +182,7 @@ class Daemon:
 
     def _connect_robot(self) -> bool:
         """Open the robot with back-off until the first valid frame. False if told to stop."""
-        from scoutd.robot import open_robot
+        from scoutd.robot import CanDriveSettings, open_robot
 
         url = self.config.robot.url
         delay = 0.5
@@ -193,8 +193,10 @@ class Daemon:
                 # A reply later than link_stale_s marks the link stale anyway; waiting longer (the
                 # driver's 1 s default) makes each stalled tick outlast the watchdog's health
                 # window, and systemd would restart a daemon that is only riding out a stall.
+                drive = self.config.drive
+                can = CanDriveSettings.from_drive_section(drive) if drive.kind == "odrive-can" else None
                 robot = open_robot(url, watchdog_s=self.config.robot.watchdog_s,
-                                   reply_timeout_s=self.config.loop.link_stale_s)
+                                   reply_timeout_s=self.config.loop.link_stale_s, drive=drive.kind, can=can)
                 rc = self.config.robot
                 loop = ControlLoop(robot.driver, SafetyLayer(SafetyConfig(
                     command_timeout_s=self.config.safety.command_timeout_s,
