@@ -1,0 +1,74 @@
+"""Filter quality on real simulator recordings: the defaults keep a floor well above tolerance 0.
+
+Records two short scripted sessions (virtual time, through the CLI as a user would) and scores
+the default filter against the demonstrator's labels. The floors sit about 0.1 below what the
+defaults measure on these sessions (docs/learning.md; bench/filter_quality.py has the full
+figures on held-out seeds); the former synthetic-tuned defaults fail them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from scoutd.cli import main as scoutctl
+from scoutd.learning.selection import select
+from scoutd.runtime.recording import load_demo_arrays
+from test_learning_synthetic import wall_following
+
+FLOOR = 0.75
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    def record(task: str, seed: int):
+        out = tmp_path_factory.mktemp(task)
+        with contextlib.redirect_stdout(io.StringIO()):
+            code = scoutctl(["demo", "--sim", "--task", task, "--seed", str(seed), "--episodes", "2",
+                             "--episode-time", "40", "--out", str(out)])
+        assert code == 0
+        return load_demo_arrays(sorted(Path(out).glob("*.mcap")))
+
+    return {"wall-follow-left": record("wall-follow-left", 3), "midline": record("midline", 3)}
+
+
+@pytest.mark.parametrize("task, view, key_sensor", [("wall-follow-left", "raw", "sonar_4"),
+                                                    ("midline", "pairs", "sonar_4-sonar_12")])
+def test_default_filter_drops_the_repositioning_of_a_recorded_session(recorded, task, view, key_sensor):
+    demo = recorded[task]
+    assert demo.label is not None and 0.1 < demo.label.mean() < 0.4
+    result = select(demo, view=view)
+    assert result.key_names == [key_sensor]
+    assert result.scores["precision"] >= FLOOR and result.scores["recall"] >= FLOOR
+
+
+@pytest.mark.parametrize("task, view", [("wall-follow-left", "raw"), ("midline", "pairs")])
+def test_zero_tolerance_drops_about_half_of_the_steady_steps_and_the_calibrated_one_almost_none(recorded, task, view):
+    demo = recorded[task]
+    calibrated = select(demo, view=view)
+    strict = select(demo, view=view, tolerance=0.0)
+    steady = ~demo.label & (np.abs(calibrated.slope) <= calibrated.tolerance)
+    assert 0.3 < np.mean(~strict.keep[steady]) < 0.7
+    assert not np.any(~calibrated.keep[steady])
+    assert calibrated.scores["precision"] > strict.scores["precision"] + 0.2
+
+
+def test_the_former_one_second_window_misses_most_of_the_recorded_repositioning(recorded):
+    # Each sonar refreshes about once a second, so a 1 s window sees at most one fresh reading.
+    result = select(recorded["wall-follow-left"], key_mode="relative", smooth_window=5, slope_window=11, tolerance_k=3.0)
+    assert result.scores["recall"] < FLOOR
+
+
+def test_windows_in_seconds_give_the_same_span_at_another_control_rate():
+    demo = wall_following(episodes=1)
+    at_10_hz = select(demo)
+    at_20_hz = select(replace(demo, t=demo.t / 2.0))
+    assert (at_10_hz.params["smooth_window"], at_10_hz.params["slope_window"]) == (5, 41)
+    assert (at_20_hz.params["smooth_window"], at_20_hz.params["slope_window"]) == (11, 81)
+    fixed = select(demo, slope_window=21)
+    assert fixed.params["slope_window"] == 21
