@@ -34,6 +34,8 @@ class ExperimentPlan:
     episode_time_s: float = 60.0
     epochs: int = 100
     run_time_s: float = 60.0
+    #: Overrides of the scripted demonstrator's DemonstratorParams for the demonstrations.
+    demonstrator: tuple[tuple[str, object], ...] = ()
 
     @staticmethod
     def for_task(task: str, *, quick: bool, seeds: int | None, sets: int | None) -> "ExperimentPlan":
@@ -85,7 +87,8 @@ def run_experiment(plan: ExperimentPlan, out_dir: Path, *, progress=print) -> di
         robot = open_robot(sim_url(plan.demo_world, seed=100 + set_index))
         try:
             start = demo_world.task_start(plan.task)
-            source = ScriptedSource(lambda n, s=set_index: make_demonstrator(plan.task, demo_world, 1000 * (s + 1) + n),
+            source = ScriptedSource(lambda n, s=set_index: make_demonstrator(plan.task, demo_world, 1000 * (s + 1) + n,
+                                                                             **dict(plan.demonstrator)),
                                     lambda: Pose(*robot.true_pose()))
             demo_path, _, _ = record_session(
                 robot, source, DemoPlan(plan.episodes, plan.episode_time_s, 1.0), out_dir=out_dir / "demos",
