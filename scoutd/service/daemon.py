@@ -190,13 +190,14 @@ class Daemon:
             self._status(f"waiting for the robot on {url}")
             robot = None
             try:
-                # A reply later than link_stale_s marks the link stale anyway; waiting longer (the
-                # driver's 1 s default) makes each stalled tick outlast the watchdog's health
-                # window, and systemd would restart a daemon that is only riding out a stall.
+                # Replies are awaited half the stale threshold: one lost reply (a command damaged
+                # on the line gets none) is ridden out, two in a row mark the link stale. The
+                # driver's 1 s default made every stalled tick outlast the watchdog's health
+                # window, so systemd would restart a daemon only riding out a stall (row 4).
                 drive = self.config.drive
                 can = CanDriveSettings.from_drive_section(drive) if drive.kind == "odrive-can" else None
                 robot = open_robot(url, watchdog_s=self.config.robot.watchdog_s,
-                                   reply_timeout_s=self.config.loop.link_stale_s, drive=drive.kind, can=can)
+                                   reply_timeout_s=self.config.loop.link_stale_s / 2, drive=drive.kind, can=can)
                 rc = self.config.robot
                 loop = ControlLoop(robot.driver, SafetyLayer(SafetyConfig(
                     command_timeout_s=self.config.safety.command_timeout_s,
