@@ -10,12 +10,13 @@ than plain tensors, dicts, lists, strings and numbers, or leave a half-written b
 from __future__ import annotations
 
 import os
-import tempfile
 from importlib import metadata
 from pathlib import Path
 
 import numpy as np
 import torch
+
+from scoutd.durable import atomic_write
 
 from scoutd.learning.dataset import SONAR_COUNT
 from scoutd.learning.errors import BundleError
@@ -112,22 +113,7 @@ def save_bundle(path: str | os.PathLike, train_result: TrainResult, selection: S
     """Write the bundle atomically: temp file in the same folder, fsync, rename, folder fsync."""
     target = Path(path)
     bundle = _build(train_result, selection, monitor_calibration, network_index)
-    fd, tmp = tempfile.mkstemp(prefix=target.name + ".", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            torch.save(bundle, handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    dir_fd = os.open(target.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
+    atomic_write(target, lambda stream: torch.save(bundle, stream))
     return target
 
 

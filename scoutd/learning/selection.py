@@ -13,12 +13,12 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
 
+from scoutd.durable import atomic_write
 from scoutd.learning.characteristic import Characteristic, KeySensorRule, find_characteristic
 from scoutd.learning.dataset import DemoArrays
 from scoutd.learning.errors import LearningError
@@ -465,30 +465,11 @@ def sidecar_path(demo_path: str | os.PathLike) -> Path:
     return demo_path.with_name(demo_path.name + SIDECAR_SUFFIX)
 
 
-def _fsync_dir(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def save_sidecar(result: SelectionResult, demo_path: str | os.PathLike) -> Path:
     """Write ``<demo>.selection.json`` atomically beside the demonstration; never opens the demo."""
     target = sidecar_path(demo_path)
     payload = json.dumps(result.to_json_dict(), separators=(",", ":")).encode()
-    fd, tmp = tempfile.mkstemp(prefix=target.name + ".", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(payload)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    _fsync_dir(target.parent)
+    atomic_write(target, lambda stream: stream.write(payload))
     return target
 
 

@@ -25,6 +25,8 @@ from mcap.writer import CompressionType, IndexType, Writer
 
 from firmware_proto.errors import ScoutError
 
+from scoutd.durable import fsync_directory
+
 FORMAT_VERSION = 1
 PROFILE = "superscout"
 
@@ -213,7 +215,7 @@ class Recorder:
             self._writer.add_metadata("session", {"json": session_bytes.decode()})
             self._write(SESSION_TOPIC, session_bytes, session["started_host_monotonic_s"])
             self._sync()
-            _fsync_directory(self.path.parent)
+            fsync_directory(self.path.parent)  # the new entry must last too
         except RecordingError:
             self._file.close(quiet=True)
             raise
@@ -451,15 +453,6 @@ def _encode(record: dict, what: str) -> bytes:
         return json.dumps(record, separators=(",", ":"), allow_nan=False).encode()
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{what} cannot be recorded as JSON: {exc}") from exc
-
-
-def _fsync_directory(directory: Path) -> None:
-    # The new file's directory entry must reach the disk too, or power loss can drop the file.
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 class _DirectFile:

@@ -31,6 +31,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 
 from firmware_proto.units import METRES_PER_TENTH_INCH, RADIANS_PER_TENTH_DEGREE
+from scoutd.durable import atomic_write
 from scoutd.learning.dataset import SONAR_COUNT, DemoArrays
 from scoutd.runtime.recorder import (
     EPISODE_TOPIC,
@@ -222,43 +223,32 @@ def _take(scan: _Scan, record) -> bool:
 
 
 def _write_recovered_copy(scan: _Scan, target: Path) -> None:
-    temporary = target.with_name(f".{target.name}.tmp-{os.getpid()}")
-    try:
-        with open(temporary, "wb") as stream:
-            writer = Writer(stream, use_chunking=False, compression=CompressionType.NONE,
-                            index_types=IndexType.ATTACHMENT | IndexType.METADATA)
-            writer.start(profile=scan.header.profile,
-                         library=f"{scan.header.library}; recovered by superscout")
-            schema_ids = {0: 0}
-            for schema in scan.schemas:
-                schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding,
-                                                               schema.data)
-            channel_ids = {}
-            for channel in scan.channels.values():
-                channel_ids[channel.id] = writer.register_channel(
-                    channel.topic, channel.message_encoding,
-                    schema_ids.get(channel.schema_id, 0), dict(channel.metadata),
-                )
-            for metadata in scan.metadata:
-                writer.add_metadata(metadata.name, dict(metadata.metadata))
-            for attachment in scan.attachments:
-                writer.add_attachment(attachment.create_time, attachment.log_time,
-                                      attachment.name, attachment.media_type, attachment.data)
-            for message, _ in scan.messages:
-                writer.add_message(channel_ids[message.channel_id], message.log_time,
-                                   message.data, message.publish_time, message.sequence)
-            writer.finish()
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(temporary, target)
-    finally:
-        if temporary.exists():
-            temporary.unlink()
-    directory = os.open(target.parent, os.O_RDONLY)
-    try:
-        os.fsync(directory)
-    finally:
-        os.close(directory)
+    def write(stream) -> None:
+        writer = Writer(stream, use_chunking=False, compression=CompressionType.NONE,
+                        index_types=IndexType.ATTACHMENT | IndexType.METADATA)
+        writer.start(profile=scan.header.profile,
+                     library=f"{scan.header.library}; recovered by superscout")
+        schema_ids = {0: 0}
+        for schema in scan.schemas:
+            schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding,
+                                                           schema.data)
+        channel_ids = {}
+        for channel in scan.channels.values():
+            channel_ids[channel.id] = writer.register_channel(
+                channel.topic, channel.message_encoding,
+                schema_ids.get(channel.schema_id, 0), dict(channel.metadata),
+            )
+        for metadata in scan.metadata:
+            writer.add_metadata(metadata.name, dict(metadata.metadata))
+        for attachment in scan.attachments:
+            writer.add_attachment(attachment.create_time, attachment.log_time,
+                                  attachment.name, attachment.media_type, attachment.data)
+        for message, _ in scan.messages:
+            writer.add_message(channel_ids[message.channel_id], message.log_time,
+                               message.data, message.publish_time, message.sequence)
+        writer.finish()
+
+    atomic_write(target, write)
 
 
 def _assemble(path: Path, scan: _Scan) -> Recording:
