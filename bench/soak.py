@@ -1,0 +1,301 @@
+"""Soak (reliability row 22): one simulated hour of recording with line noise and unplugs.
+
+Owns: running the daemon's stack (the real ``ScoutDriver``, ``ControlLoop`` with its safety
+layer, ``DemoSession`` with the ``Recorder``) against the emulated Scout for one simulated
+hour, and reporting resident-memory growth, thread counts and whether every acknowledged
+step is in the recording. Must never: assert (it prints figures and writes
+bench/results/soak.json), or touch anything but a temporary directory.
+
+How the hour is simulated: the emulator runs on virtual time (``scoutsim://?virtual=1``), so
+the loop's clock is the simulation's and an hour of 10 Hz ticks runs as fast as the CPU allows.
+Everything else is the real code: the driver's transactions, frame finder, reconnect; the
+loop's stale/link-down handling; the recorder's writes and fsyncs (paced by the simulated
+clock, so one fsync per simulated second). Faults:
+
+* corrupted bytes: each byte crossing the emulated cable (both ways) is replaced by another
+  value with probability ``--corrupt`` (default 0.1 %), by wrapping the emulated port's
+  ``read`` and ``write``, since a virtual-time port cannot sit behind the pty fault proxy;
+* unplugs: every ``--unplug-every`` simulated seconds the cable is pulled (the port raises
+  as a vanished USB adapter does) for ``--unplug-for`` seconds, then put back; the driver
+  reconnects through the loop's back-off and an operator re-arms the latched stop one second
+  after the link is restored (bumper latches are re-armed the same way once clear).
+
+Demonstrations are the scripted demonstrator's (wall-follow-left), in episodes of
+``--episode`` seconds with the robot put back at the task start between them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import shutil
+import sys
+import tempfile
+import threading
+import time
+from array import array
+from pathlib import Path
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import drivers.link  # noqa: E402
+import drivers.scout  # noqa: E402
+from bench._common import write_result  # noqa: E402
+from scoutd.robot import open_robot, sim_url  # noqa: E402
+from scoutd.runtime.demo import DemoPlan, DemoSession, RecordingListener  # noqa: E402
+from scoutd.runtime.loop import ConnectSettings, ControlLoop  # noqa: E402
+from scoutd.runtime.recorder import Recorder  # noqa: E402
+from scoutd.runtime.recording import open_recording  # noqa: E402
+from scoutd.runtime.safety import ResetRefusedError, SafetyLayer  # noqa: E402
+from scoutd.runtime.sources import ScriptedSource  # noqa: E402
+from scoutd.service.config import LoopSection  # noqa: E402
+from sim_backend import protocol_scoutsim  # noqa: E402
+from sim_backend.demonstrators import make_demonstrator  # noqa: E402
+from sim_backend.world import Pose, World  # noqa: E402
+
+TASK = "wall-follow-left"
+WORLD = "straight-wall"
+RATE_HZ = 10.0
+#: Samples of memory and threads are taken this often (simulated seconds).
+SAMPLE_EVERY_S = 60.0
+#: The operator re-arms this long after a latch, once the cause is gone (simulated seconds).
+REARM_AFTER_S = 1.0
+
+
+def rss_kb() -> int:
+    with open("/proc/self/status") as status:
+        for line in status:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    raise RuntimeError("no VmRSS in /proc/self/status")
+
+
+def os_threads() -> int:
+    return len(os.listdir("/proc/self/task"))
+
+
+class NoisyCable:
+    """Replaces bytes on the emulated port at ``rate`` per byte, both ways (seeded)."""
+
+    def __init__(self, rate: float, seed: int) -> None:
+        self.rate = rate
+        self.rng = random.Random(seed)
+        self.corrupted = 0
+        self.bytes = 0
+        self._read = protocol_scoutsim.Serial.read
+        self._write = protocol_scoutsim.Serial.write
+
+    def _damage(self, data: bytes) -> bytes:
+        out = bytearray(data)
+        for i in range(len(out)):
+            if self.rng.random() < self.rate:
+                out[i] ^= self.rng.randrange(1, 256)
+                self.corrupted += 1
+        self.bytes += len(out)
+        return bytes(out)
+
+    def install(self) -> None:
+        cable = self
+
+        def read(port, size=1):
+            return cable._damage(cable._read(port, size))
+
+        def write(port, data):
+            cable._write(port, cable._damage(bytes(data)))
+            return len(data)
+
+        protocol_scoutsim.Serial.read = read
+        protocol_scoutsim.Serial.write = write
+
+    def remove(self) -> None:
+        protocol_scoutsim.Serial.read = self._read
+        protocol_scoutsim.Serial.write = self._write
+
+
+class SimulatedTime:
+    """``time`` as the driver sees it, running on the simulation's clock.
+
+    The driver measures reply deadlines with ``time.monotonic()``; on virtual time that would
+    let a timed-out read spin the simulated clock forward by seconds per real 0.2 s. Giving the
+    driver modules the simulation's clock keeps every deadline in simulated seconds.
+    """
+
+    def __init__(self, clock) -> None:
+        self._clock = clock
+
+    def monotonic(self) -> float:
+        return self._clock.now()
+
+    def sleep(self, dt_s: float) -> None:
+        self._clock.sleep(dt_s)
+
+    def __getattr__(self, name: str):
+        return getattr(time, name)
+
+
+class AcknowledgingListener(RecordingListener):
+    """The recording listener, noting each step whose ``write_step`` returned (an ack)."""
+
+    def __init__(self, recorder: Recorder) -> None:
+        super().__init__(recorder)
+        self.acked_controller_ms = array("q")
+
+    def on_tick(self, tick) -> None:
+        before = self.steps_written
+        super().on_tick(tick)
+        if self.steps_written > before:
+            self.acked_controller_ms.append(tick.state.controller_time_ms)
+
+
+class Operator:
+    """Pulls and replugs the cable on schedule, re-arms latches, samples memory and threads."""
+
+    def __init__(self, loop: ControlLoop, sim, *, unplug_every_s: float, unplug_for_s: float,
+                 warmup_s: float) -> None:
+        self.loop = loop
+        self.sim = sim
+        self.unplug_every_s = unplug_every_s
+        self.unplug_for_s = unplug_for_s
+        self.warmup_s = warmup_s
+        self.start_s = loop.clock.now()
+        self.next_unplug_s = self.start_s + unplug_every_s
+        self.replug_at_s: float | None = None
+        self.latched_since_s: float | None = None
+        self.unplugs = 0
+        self.rearms = 0
+        self.refused_rearms = 0
+        self.events: dict[str, int] = {}
+        self.samples: list[dict] = []
+        self.next_sample_s = self.start_s
+
+    def on_tick(self, tick) -> None:
+        now = self.loop.clock.now()
+        for event in tick.events:
+            self.events[event.kind] = self.events.get(event.kind, 0) + 1
+        if self.replug_at_s is None and now >= self.next_unplug_s:
+            self.sim.unplug()
+            self.unplugs += 1
+            self.replug_at_s = now + self.unplug_for_s
+            self.next_unplug_s += self.unplug_every_s
+        elif self.replug_at_s is not None and now >= self.replug_at_s:
+            self.sim.replug()
+            self.replug_at_s = None
+        if tick.latched is None:
+            self.latched_since_s = None
+        elif self.latched_since_s is None:
+            self.latched_since_s = now
+        elif now - self.latched_since_s >= REARM_AFTER_S and self.replug_at_s is None:
+            try:
+                self.loop.safety.reset(now)
+                self.rearms += 1
+            except ResetRefusedError:
+                self.refused_rearms += 1
+            self.latched_since_s = now
+        if now >= self.next_sample_s:
+            self.samples.append({"sim_s": round(now - self.start_s, 1), "rss_kb": rss_kb(),
+                                 "python_threads": threading.active_count(), "os_threads": os_threads()})
+            self.next_sample_s += SAMPLE_EVERY_S
+
+
+def soak(hours: float, corrupt: float, unplug_every_s: float, unplug_for_s: float, episode_s: float,
+         warmup_s: float, seed: int) -> dict:
+    duration_s = hours * 3600.0
+    work = Path(tempfile.mkdtemp(prefix="scout-soak-"))
+    cable = NoisyCable(corrupt, seed)
+    url = sim_url(WORLD, seed=seed, virtual=True, link=f"soak-{os.getpid()}")
+    # The daemon's reply deadline: the link-stale threshold (scoutd.service.daemon).
+    robot = open_robot(url, reply_timeout_s=LoopSection().link_stale_s)
+    sim = robot.sim  # the first port's handle on the shared emulator survives every reconnect
+    world = World.load(WORLD)
+    start_pose = world.task_start(TASK)
+    loop = ControlLoop(robot.driver, SafetyLayer(), rate_hz=RATE_HZ, clock=robot.clock,
+                       connect=ConnectSettings(zero_odometry=True), link_stale_s=LoopSection().link_stale_s)
+    recorder = Recorder(work / "soak.mcap", {"task": TASK, "world": WORLD, "soak": True}, clock=robot.clock.now)
+    listener = AcknowledgingListener(recorder)
+    source = ScriptedSource(lambda n: make_demonstrator(TASK, world, seed * 1000 + n), lambda: Pose(*robot.true_pose()))
+    reset_s = 5.0
+    episodes = max(1, int(duration_s // (episode_s + reset_s)))
+    plan = DemoPlan(episodes=episodes, episode_time_s=episode_s, reset_time_s=reset_s)
+    operator = Operator(loop, sim, unplug_every_s=unplug_every_s, unplug_for_s=unplug_for_s, warmup_s=warmup_s)
+    loop.add_listener(operator)
+    session = DemoSession(loop, source, listener, plan, reset_hook=lambda _n: sim.robot.place(start_pose))
+    wall_start = time.monotonic()
+    simulated = SimulatedTime(robot.clock)
+    drivers.scout.time = drivers.link.time = simulated
+    cable.install()
+    try:
+        reports = session.run()
+    finally:
+        cable.remove()
+        drivers.scout.time = drivers.link.time = time
+        robot.close()
+    wall_s = time.monotonic() - wall_start
+    simulated_s = loop.clock.now() - operator.start_s
+
+    recording = open_recording(work / "soak.mcap")
+    readable = {s["controller_time_ms"] for e in recording.episodes.values() for s in e.steps}
+    acked = set(listener.acked_controller_ms)
+    lost = len(acked - readable)
+    after_warmup = [s for s in operator.samples if s["sim_s"] >= warmup_s]
+    base, last = after_warmup[0], after_warmup[-1]
+    figures = {
+        "simulated_s": round(simulated_s, 1),
+        "wall_s": round(wall_s, 1),
+        "speed_up": round(simulated_s / wall_s, 1),
+        "how": "virtual-time scoutsim:// emulator, real driver/loop/safety/recorder, bytes corrupted by wrapping "
+               "the emulated port, unplugged through its unplug()/replug() hooks",
+        "corrupt_rate": corrupt,
+        "bytes_on_cable": cable.bytes,
+        "bytes_corrupted": cable.corrupted,
+        "unplugs": operator.unplugs,
+        "reconnects": loop.stats.reconnects,
+        "link_errors": loop.stats.link_errors,
+        "reply_timeouts": loop.stats.reply_timeouts,
+        "rearms": operator.rearms,
+        "refused_rearms": operator.refused_rearms,
+        "events": operator.events,
+        "episodes": len(reports),
+        "ticks": loop.stats.ticks,
+        "acknowledged_steps": len(acked),
+        "readable_steps": len(readable),
+        "lost_acknowledged_steps": lost,
+        "recording_recovered": recording.recovered,
+        "rss_warmup_kb": base["rss_kb"],
+        "rss_end_kb": last["rss_kb"],
+        "rss_growth_pct": round(100.0 * (last["rss_kb"] - base["rss_kb"]) / base["rss_kb"], 2),
+        "rss_max_kb": max(s["rss_kb"] for s in after_warmup),
+        "python_threads": sorted({s["python_threads"] for s in after_warmup}),
+        "os_threads": sorted({s["os_threads"] for s in after_warmup}),
+        "thread_count_constant": len({(s["python_threads"], s["os_threads"]) for s in after_warmup}) == 1,
+        "warmup_s": warmup_s,
+        "samples": operator.samples,
+    }
+    shutil.rmtree(work, ignore_errors=True)
+    return figures
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        description="One simulated hour of demonstrations with corrupted bytes and unplugs (reliability row 22).",
+        epilog="example: .venv/bin/python bench/soak.py --hours 1")
+    parser.add_argument("--hours", type=float, default=1.0, help="simulated hours (default %(default)s)")
+    parser.add_argument("--corrupt", type=float, default=0.001, help="corrupted-byte rate (default %(default)s)")
+    parser.add_argument("--unplug-every", type=float, default=180.0, help="simulated s between unplugs (default %(default)s)")
+    parser.add_argument("--unplug-for", type=float, default=2.0, help="simulated s unplugged (default %(default)s)")
+    parser.add_argument("--episode", type=float, default=55.0, help="simulated s per episode (default %(default)s)")
+    parser.add_argument("--warmup", type=float, default=300.0, help="simulated s before the RSS baseline (default %(default)s)")
+    parser.add_argument("--seed", type=int, default=22)
+    args = parser.parse_args(argv)
+    figures = soak(args.hours, args.corrupt, args.unplug_every, args.unplug_for, args.episode, args.warmup, args.seed)
+    shown = {k: v for k, v in figures.items() if k not in ("samples", "how")}
+    for key, value in shown.items():
+        print(f"{key:>26}: {value}")
+    path = write_result("soak", figures)
+    print(f"{'written':>26}: {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
