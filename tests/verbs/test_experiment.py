@@ -35,3 +35,12 @@ def test_quick_wall_following_experiment_from_the_command_line(tmp_path, run_cli
     t2 = report["table2"]
     # Whatever the targets say, the filtered networks must not be worse than the unfiltered ones.
     assert t2["auto"]["mean_vector_difference"] <= t2["none"]["mean_vector_difference"] * 1.1
+
+
+def test_tiny_midline_experiment_uses_the_pair_differences(tmp_path):
+    plan = ExperimentPlan.for_task("midline", quick=True, seeds=1, sets=1)
+    plan = ExperimentPlan(**{**plan.__dict__, "episodes": 2, "episode_time_s": 30.0, "epochs": 5, "run_time_s": 10.0})
+    report = run_experiment(plan, tmp_path, progress=lambda *_: None)
+    assert report["plan"]["view"] == "pairs" and report["plan"]["test_world"] == "hallway"
+    assert all("-" in name for name in report["filter_scores"][0]["key_sensors"])  # pair sensors
+    assert len(report["runs"]) == 3
