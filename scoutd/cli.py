@@ -28,7 +28,7 @@ from scoutd.runtime.recorder import Recorder
 from scoutd.runtime.route import Leg, RouteSource
 from scoutd.runtime.safety import SafetyLayer
 from scoutd.runtime.sources import ScriptedSource, TeleopSource
-from scoutd.verbs.helpers import new_session_path, software_version
+from scoutd.verbs.helpers import ON_ALERT, lazy, new_session_path, software_version
 
 EXIT_OK = 0
 EXIT_FAILURE = 1
@@ -296,7 +296,6 @@ def cmd_emulator(args: argparse.Namespace, rest: list[str]) -> int:
 def cmd_quickstart(args: argparse.Namespace) -> int:
     """The whole pipeline on the emulated robot: record, filter, train, run with the monitor."""
     from scoutd.verbs import learn
-    from scoutd.verbs import run as run_verbs
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -422,7 +421,7 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_selection_options(p)
     p.add_argument("--json", action="store_true", help="print everything, including every episode's per-step mask")
     p.add_argument("--plot", metavar="DIR", default=None, help="write the paper's Figure 2 and Figure 3 as PNGs into DIR")
-    p.set_defaults(func=learn.cmd_filter)
+    p.set_defaults(func=lazy("scoutd.verbs.learn", "cmd_filter"))
 
     p = sub.add_parser("train", help="train the policy network on filtered demonstrations",
                        formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -437,9 +436,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--append", metavar="DIR", default=None, help="also train on every recording in DIR (e.g. interventions)")
     learn.add_selection_options(p)
     p.add_argument("--json", action="store_true", help="print the training summary as JSON")
-    p.set_defaults(func=learn.cmd_train)
+    p.set_defaults(func=lazy("scoutd.verbs.learn", "cmd_train"))
 
-    from scoutd.verbs import run as run_verbs
 
     p = sub.add_parser("run", help="let a trained model drive the robot, watched by the on-line monitor",
                        formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -451,7 +449,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task", default="wall-follow-left", choices=TASKS, help="task, for the metrics and the simulated start pose")
     p.add_argument("--duration", type=float, default=60.0, help="seconds to run (default %(default)s)")
     p.add_argument("--rate", type=float, default=10.0, help="control rate in Hz (default %(default)s)")
-    p.add_argument("--on-alert", choices=run_verbs.ON_ALERT, default="stop",
+    p.add_argument("--on-alert", choices=ON_ALERT, default="stop",
                    help="what a monitor alert does: stop the robot (default), slow it down, or only log")
     p.add_argument("--requests", default="requests.jsonl", help="requests log to append to (default %(default)s)")
     p.add_argument("--handover", choices=("none", "gamepad", "keyboard", "scripted"), default="none",
@@ -462,23 +460,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--page-command", default=None, help="command run on every request (env SCOUT_REQUEST_ID, SCOUT_ALERT_KIND)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--plot", metavar="DIR", default=None, help="write the trajectory with alert markers as a PNG")
-    p.set_defaults(func=run_verbs.cmd_run)
+    p.set_defaults(func=lazy("scoutd.verbs.run", "cmd_run"))
 
     p = sub.add_parser("requests", help="list the requests for new demonstrations",
                        epilog="example: scoutctl requests --json")
     p.add_argument("--requests", default="requests.jsonl", help="requests log (default %(default)s)")
     p.add_argument("--all", action="store_true", help="closed requests too")
     p.add_argument("--json", action="store_true")
-    p.set_defaults(func=run_verbs.cmd_requests)
+    p.set_defaults(func=lazy("scoutd.verbs.run", "cmd_requests"))
 
     p = sub.add_parser("monitor", help="replay a recording through the on-line monitor and list the alerts",
                        epilog="example: scoutctl monitor demos/run.mcap --model wall.pt")
     p.add_argument("file")
     p.add_argument("--model", required=True)
     p.add_argument("--json", action="store_true")
-    p.set_defaults(func=run_verbs.cmd_monitor)
-
-    from scoutd.verbs import experiment
+    p.set_defaults(func=lazy("scoutd.verbs.run", "cmd_monitor"))
 
     p = sub.add_parser("experiment", help="reproduce the paper's experiments in simulation (Tables 1 and 2)",
                        formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -489,7 +485,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sets", type=int, default=None, help="demonstration sets (default 3)")
     p.add_argument("--out", default=None, help="output directory (default experiment-WHICH)")
     p.add_argument("--json", action="store_true")
-    p.set_defaults(func=experiment.cmd_experiment)
+    p.set_defaults(func=lazy("scoutd.verbs.experiment", "cmd_experiment"))
 
     from scoutd.verbs import service_verbs as sv
 

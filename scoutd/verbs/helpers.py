@@ -1,13 +1,28 @@
 """Small helpers shared by the verbs and the daemon: session file names, the software version.
 
-Owns: those two things only. Must never: grow into a grab bag; anything with logic of its own
+Owns: those, the on-alert vocabulary and the lazy import of verb functions. Must never: grow into a grab bag; anything with logic of its own
 gets its own module.
 """
 
 from __future__ import annotations
 
+import importlib
 import time
 from pathlib import Path
+
+#: What an on-line monitor alert does during ``scoutctl run`` (the daemon's [monitor] section too).
+ON_ALERT = ("stop", "slow", "continue")
+
+
+def lazy(module: str, name: str):
+    """``module.name`` imported on first call: the parser stays quick (torch takes seconds to
+    import, and ``scoutctl stop`` must not wait for it)."""
+
+    def call(*args, **kwargs):
+        return getattr(importlib.import_module(module), name)(*args, **kwargs)
+
+    call.__name__ = name
+    return call
 
 
 def software_version() -> str:

@@ -28,10 +28,10 @@ from scoutd.runtime.loop import ControlLoop, IdleSource, Tick
 from scoutd.runtime.policy_source import PolicySource
 from scoutd.runtime.requests import RequestsLog
 from scoutd.runtime.safety import ResetRefusedError, SafetyEvent
+from scoutd.verbs.helpers import ON_ALERT
 
 log = logging.getLogger("scoutd.run")
 
-ON_ALERT = ("stop", "slow", "continue")
 
 
 def check_bundle_against_robot(bundle: dict, path: str) -> None:
