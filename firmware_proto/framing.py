@@ -14,7 +14,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
-import numpy as np
 
 from firmware_proto.errors import (
     BadEndError,
@@ -36,9 +35,6 @@ MAX_WIRE_LENGTH = 0xFFFF
 #: frame a Scout sends or a Scout client needs is far smaller.
 DEFAULT_MAX_LENGTH = 4092
 _START_BYTES = bytes((START,))
-#: Buffers at least this long are scanned with numpy: the per-call setup (~20 us) pays for
-#: itself once a buffer holds a few dozen frames, and is wasted on a single reply.
-VECTOR_SCAN_MIN_BYTES = 512
 
 
 class Frame(NamedTuple):
@@ -157,92 +153,20 @@ class FrameFinder:
         return out
 
     def _scan(self, out: list[Frame | FrameError]) -> None:
-        if len(self._buf) >= VECTOR_SCAN_MIN_BYTES:
-            self._scan_vectorised(out)
-        else:
-            self._scan_bytes(out)
-
-    def _scan_vectorised(self, out: list[Frame | FrameError]) -> None:
-        """The same walk as ``_scan_bytes``, with every candidate start judged at once.
-
-        Every 0x01 is a candidate; its length, end byte and checksum are computed for all of
-        them with numpy (the checksum from a running sum). The walk then only visits candidates
-        in order, skipping those inside an accepted frame, so the result is identical to the
-        byte-by-byte scan (a test checks both on the same streams).
-        """
         buf = self._buf
-        n = len(buf)
-        data = bytes(buf)  # numpy must not hold an export of the bytearray we resize below
-        arr = np.frombuffer(data, dtype=np.uint8)
-        starts = np.flatnonzero(arr == START)
-        counters = self.counters
-        if starts.size == 0:
-            counters.garbage_bytes += n
-            del buf[:]
-            return
-        have_len = starts + 3 <= n
-        padded = np.concatenate((arr, np.zeros(2, dtype=np.uint8)))  # length bytes of a start at the very end
-        lengths = padded[starts + 1].astype(np.int64) | (padded[starts + 2].astype(np.int64) << 8)
-        ends = starts + lengths + 4
-        length_ok = (lengths >= MIN_LENGTH) & (lengths <= self.max_length)
-        complete = have_len & length_ok & (ends <= n)
-        end_idx = np.where(complete, ends, starts + 1)
-        running = np.concatenate(([0], np.cumsum(arr, dtype=np.uint32)))
-        end_ok = complete & (arr[np.minimum(end_idx - 1, n - 1)] == END)
-        sums = (running[np.maximum(end_idx - 2, starts)] - running[starts]) & 0xFF
-        sum_ok = end_ok & (sums == arr[np.maximum(end_idx - 2, 0)])
-        # status per candidate: 0 frame, 1 pending, 2 bad length, 3 bad end, 4 bad checksum
-        status = np.where(~have_len, 1, np.where(~length_ok, 2, np.where(ends > n, 1,
-                          np.where(~end_ok, 3, np.where(~sum_ok, 4, 0)))))
-        append = out.append
-        new_frame = tuple.__new__
-        frames = 0
-        i = 0
-        for p, st, end, length in zip(starts.tolist(), status.tolist(), ends.tolist(), lengths.tolist()):
-            if p < i:
-                continue
-            counters.garbage_bytes += p - i
-            if st == 0:
-                raw = data[p:end]
-                frames += 1
-                append(new_frame(Frame, (raw[3], raw[4:-2], raw)))
-                i = end
-                continue
-            if st == 1:
-                i = p
-                break
-            counters.resyncs += 1
-            if st == 2:
-                counters.bad_lengths += 1
-                append(BadLengthError(f"LENGTH {length} outside {MIN_LENGTH}..{self.max_length}", data[p:p + 3]))
-            elif st == 3:
-                counters.bad_end_bytes += 1
-                append(BadEndError(f"end byte {data[end - 1]:02x}, not 5c", data[p:end]))
-            else:
-                counters.bad_checksums += 1
-                append(ChecksumError("checksum mismatch", data[p:end]))
-            i = p + 1
-        else:
-            counters.garbage_bytes += n - i
-            i = n
-        counters.frames += frames
-        if i:
-            del buf[:i]
-
-    def _scan_bytes(self, out: list[Frame | FrameError]) -> None:
-        buf = self._buf
+        # One copy of the buffer per scan, then cheap bytes slices (a bytearray slice copies
+        # twice on the way to bytes). This loop is the finder's whole cost; see bench/frame_finder.py.
+        data = bytes(buf)
         counters = self.counters
         max_length = self.max_length
         append = out.append
         new_frame = tuple.__new__  # skips the named tuple's Python-level __new__
         frames = 0
         i = 0
-        n = len(buf)
-        while True:
-            if i >= n:
-                break
-            if buf[i] != START:
-                j = buf.find(_START_BYTES, i)
+        n = len(data)
+        while i < n:
+            if data[i] != START:
+                j = data.find(_START_BYTES, i)
                 if j < 0:
                     counters.garbage_bytes += n - i
                     i = n
@@ -251,11 +175,11 @@ class FrameFinder:
                 i = j
             if n - i < 3:
                 break
-            length = buf[i + 1] | (buf[i + 2] << 8)
+            length = data[i + 1] | (data[i + 2] << 8)
             if length < MIN_LENGTH or length > max_length:
                 counters.bad_lengths += 1
                 counters.resyncs += 1
-                out.append(BadLengthError(f"LENGTH {length} outside {MIN_LENGTH}..{max_length}", bytes(buf[i : i + 3])))
+                append(BadLengthError(f"LENGTH {length} outside {MIN_LENGTH}..{max_length}", data[i : i + 3]))
                 i += 1
                 continue
             end = i + length + 4
@@ -263,13 +187,13 @@ class FrameFinder:
                 break
             # The end byte is checked before the sum: one index rejects almost every false
             # start without copying or summing anything.
-            if buf[end - 1] != END:
+            if data[end - 1] != END:
                 counters.bad_end_bytes += 1
                 counters.resyncs += 1
-                append(BadEndError(f"end byte {buf[end - 1]:02x}, not 5c", bytes(buf[i:end])))
+                append(BadEndError(f"end byte {data[end - 1]:02x}, not 5c", data[i:end]))
                 i += 1
                 continue
-            raw = bytes(buf[i:end])
+            raw = data[i:end]
             if (sum(raw) - raw[-1] - raw[-2]) & 0xFF != raw[-2]:
                 counters.bad_checksums += 1
                 counters.resyncs += 1

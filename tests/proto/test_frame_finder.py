@@ -9,7 +9,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from firmware_proto import framing
 from firmware_proto.errors import BadEndError, BadLengthError, ChecksumError, FrameError
 from firmware_proto.framing import (
     END, START, Frame, FrameFinder, decode_frame, encode_frame,
@@ -152,24 +151,3 @@ def test_decode_frame_rejects_each_fault_with_its_own_type():
     with pytest.raises(BadLengthError):
         decode_frame(good + b"\x00")
 
-
-@given(st.lists(st.tuples(garbage, frames), max_size=40), garbage, st.lists(st.integers(0, 10_000), max_size=8),
-       st.integers(0, 10_000))
-@settings(max_examples=200)
-def test_vectorised_and_bytewise_scans_agree(pairs, tail, cuts, seed):
-    rng = random.Random(seed)
-    stream = bytearray(b"".join(g + f for g, f in pairs) + tail)
-    for k in range(len(stream)):
-        if rng.random() < 0.02:
-            stream[k] = rng.randrange(256)
-    results = []
-    for threshold in (0, 10**9):  # always numpy / never numpy
-        original = framing.VECTOR_SCAN_MIN_BYTES
-        framing.VECTOR_SCAN_MIN_BYTES = threshold
-        try:
-            finder = FrameFinder(max_length=300)
-            events = feed_in_chunks(finder, bytes(stream), cuts) + finder.flush()
-        finally:
-            framing.VECTOR_SCAN_MIN_BYTES = original
-        results.append(([(type(e).__name__, e.raw) for e in events], finder.counters))
-    assert results[0] == results[1]
