@@ -37,9 +37,7 @@ from sim_backend.pty_server import (
     DEFAULT_BAUD,
     SCOUT_BAUD_RATES,
     EmulatorError,
-    _publish_link,
-    _raw_pty,
-    _remove_link,
+    PublishedPty,
 )
 
 HOST_TO_ROBOT = "host_to_robot"
@@ -222,9 +220,7 @@ class FaultProxy:
         self._dead = threading.Event()
         self._closed = False
         self.error: BaseException | None = None
-        self._master: int | None = None
-        self._slave: int | None = None
-        self._slave_name = ""
+        self._host_pty = PublishedPty(self.link_path, self.baud)
         self._upstream: int | None = None
         self._next_upstream_try_s = 0.0
         self.unplugs = 0
@@ -252,7 +248,7 @@ class FaultProxy:
     @property
     def slave_name(self) -> str:
         """The host-side pty the link points at (changes with every replug)."""
-        return self._slave_name
+        return self._host_pty.slave_name
 
     def add_tap(self, tap: Tap) -> None:
         """Call ``tap(direction, received, delivered)`` for every chunk; an exception in it
@@ -377,29 +373,18 @@ class FaultProxy:
                                   f"path") from exc
         return fd
 
+    @property
+    def _master(self) -> int | None:
+        return self._host_pty.master
+
     def _plug_in(self) -> None:
         try:
-            self._master, self._slave, self._slave_name = _raw_pty(self.baud)
-        except OSError as exc:
-            raise FaultProxyError(f"cannot open a pseudo-terminal: {exc}") from exc
-        try:
-            _publish_link(self.link_path, self._slave_name)
-        except (OSError, EmulatorError) as exc:
-            self._close_host_side()
-            raise FaultProxyError(f"cannot create the link {self.link_path}: {exc}") from exc
-
-    def _close_host_side(self) -> None:
-        for fd in (self._master, self._slave):
-            if fd is not None:
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
-        self._master = self._slave = None
+            self._host_pty.open()
+        except EmulatorError as exc:
+            raise FaultProxyError(str(exc)) from exc
 
     def _unplug(self) -> None:
-        _remove_link(self.link_path, self._slave_name)
-        self._close_host_side()
+        self._host_pty.close()
         self._lose_held(ROBOT_TO_HOST)
         self.unplugs += 1
 
@@ -423,9 +408,7 @@ class FaultProxy:
             self._next_upstream_try_s = time.monotonic() + _UPSTREAM_RETRY_S
 
     def _release(self) -> None:
-        if self._master is not None:
-            _remove_link(self.link_path, self._slave_name)
-        self._close_host_side()
+        self._host_pty.close()
         if self._upstream is not None:
             try:
                 os.close(self._upstream)

@@ -79,6 +79,53 @@ def _remove_link(link_path: Path, target: str) -> None:
         pass
 
 
+class PublishedPty:
+    """A raw pseudo-terminal whose slave end is published as a symlink at ``link_path``: the
+    end a host program opens as its serial port. ``open()`` and ``close()`` may repeat (an
+    unplug and a replug); ``close()`` removes the link only while it still points at our slave.
+    """
+
+    def __init__(self, link_path: str | os.PathLike, baud: int) -> None:
+        self.link_path = Path(link_path)
+        self.baud = baud
+        self.master: int | None = None
+        self._slave: int | None = None
+        self.slave_name = ""
+
+    @property
+    def is_open(self) -> bool:
+        return self.master is not None
+
+    def open(self) -> int:
+        """Create the pty and publish the link; returns the master descriptor.
+
+        Raises ``EmulatorError`` naming what failed (no pty available, link path taken)."""
+        try:
+            self.master, self._slave, self.slave_name = _raw_pty(self.baud)
+        except OSError as exc:
+            raise EmulatorError(f"cannot open a pseudo-terminal: {exc}") from exc
+        try:
+            _publish_link(self.link_path, self.slave_name)
+        except OSError as exc:
+            self._close_fds()
+            raise EmulatorError(f"cannot create the link {self.link_path}: {exc}") from exc
+        return self.master
+
+    def close(self) -> None:
+        if self.master is not None:
+            _remove_link(self.link_path, self.slave_name)
+        self._close_fds()
+
+    def _close_fds(self) -> None:
+        for fd in (self.master, self._slave):
+            if fd is not None:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        self.master = self._slave = None
+
+
 class PtyEmulator:
     """One controller served on a pty. ``serve(stop)`` runs the loop in the calling thread.
 
@@ -97,9 +144,7 @@ class PtyEmulator:
         self.byte_time_s = BITS_PER_BYTE / baud if pacing else 0.0
         self.lock = threading.RLock()
         self.clock = controller.clock
-        self._master: int | None = None
-        self._slave: int | None = None
-        self._slave_name = ""
+        self._pty = PublishedPty(self.link_path, baud)
         self._outgoing: deque[tuple[float, int]] = deque()
         self._line_free_s = 0.0
         #: Host bytes still "on the wire" towards the controller: (arrival time, bytes).
@@ -111,38 +156,24 @@ class PtyEmulator:
 
     @property
     def slave_name(self) -> str:
-        return self._slave_name
+        return self._pty.slave_name
+
+    @property
+    def _master(self) -> int | None:
+        return self._pty.master
 
     @property
     def plugged_in(self) -> bool:
-        return self._master is not None
+        return self._pty.is_open
 
     # ------------------------------------------------------------------ pty life-cycle
 
     def open_link(self) -> None:
         """Create the pty and publish the link. Raises ``EmulatorError`` if it cannot."""
-        try:
-            self._master, self._slave, self._slave_name = _raw_pty(self.baud)
-        except OSError as exc:
-            raise EmulatorError(f"cannot open a pseudo-terminal: {exc}") from exc
-        try:
-            _publish_link(self.link_path, self._slave_name)
-        except OSError as exc:
-            self._close_fds()
-            raise EmulatorError(f"cannot create the link {self.link_path}: {exc}") from exc
-
-    def _close_fds(self) -> None:
-        for fd in (self._master, self._slave):
-            if fd is not None:
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
-        self._master = self._slave = None
+        self._pty.open()
 
     def _unplug(self) -> None:
-        _remove_link(self.link_path, self._slave_name)
-        self._close_fds()
+        self._pty.close()
         self._outgoing.clear()
         self._incoming.clear()
         with self.lock:
@@ -150,9 +181,7 @@ class PtyEmulator:
         self.unplugs += 1
 
     def shutdown(self) -> None:
-        if self._master is not None:
-            _remove_link(self.link_path, self._slave_name)
-        self._close_fds()
+        self._pty.close()
 
     def close_link(self, timeout_s: float = 5.0) -> None:
         """Unplug: close the pty and remove the link; the host's port gets EIO/hang-up."""
