@@ -53,14 +53,15 @@ def _add_robot_options(p: argparse.ArgumentParser) -> None:
 
 
 def _robot_url(args: argparse.Namespace) -> str:
+    drive = getattr(args, "drive", "serial")  # verbs composed in code (quickstart) need not say
     if args.robot and args.sim:
         raise CliError("give either --robot URL or --sim, not both")
     if args.robot:
-        if args.drive != "serial":
+        if drive != "serial":
             raise CliError("--drive odrive-can on a real robot needs the CAN wheel settings of scoutd.toml's [drive] "
                            "table; run scoutd with drive.kind = \"odrive-can\", or use --sim")
         return args.robot
-    return sim_url(args.world, seed=args.seed, virtual=not args.realtime, drive=args.drive)
+    return sim_url(args.world, seed=args.seed, virtual=not args.realtime, drive=drive)
 
 
 def _fmt_state(state: ScoutState | None) -> str:
@@ -296,6 +297,7 @@ def cmd_emulator(args: argparse.Namespace, rest: list[str]) -> int:
 def cmd_quickstart(args: argparse.Namespace) -> int:
     """The whole pipeline on the emulated robot: record, filter, train, run with the monitor."""
     from scoutd.verbs import learn
+    from scoutd.verbs import run as run_verbs
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
