@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+from support import parse_unit
 
 from firmware_proto.errors import ScoutError
 from firmware_proto.framing import Frame, FrameFinder
@@ -62,22 +63,6 @@ def wait_for(predicate, wait_s: float = WAIT_S, step_s: float = 0.01) -> bool:
 
 
 # -- the unit file ---------------------------------------------------------------------------------
-
-def parse_unit(text: str) -> dict[str, dict[str, list[str]]]:
-    """Section -> key -> values (a key may repeat); comments and blank lines dropped."""
-    sections: dict[str, dict[str, list[str]]] = {}
-    current: dict[str, list[str]] = {}
-    for raw in text.splitlines():
-        line = raw.strip()
-        if not line or line.startswith(("#", ";")):
-            continue
-        if line.startswith("["):
-            current = sections.setdefault(line.strip("[]"), {})
-            continue
-        key, _, value = line.partition("=")
-        current.setdefault(key.strip(), []).append(value.strip())
-    return sections
-
 
 def unit_service() -> dict[str, list[str]]:
     return parse_unit(UNIT_PATH.read_text())["Service"]

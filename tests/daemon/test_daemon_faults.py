@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 import pytest
+from support import NOBODY, run_as_nobody
 
 from daemon_rig import (
     CLOCK_STEP_HOOK,
@@ -52,7 +53,6 @@ from scoutd.service.config import load_config
 from scoutd.service.control_client import ControlClient, RequestFailedError
 from sim_backend.fault_proxy import HOST_TO_ROBOT, ROBOT_TO_HOST
 
-NOBODY = 65534
 
 
 def settings(rig):
@@ -500,38 +500,13 @@ def _outsider_tries_to_drive(path: str) -> dict:
     return {"connect": "ok", "lines": [json.loads(line) for line in data.splitlines()]}
 
 
-def _as_nobody(path: str) -> dict:
-    read_end, write_end = os.pipe()
-    pid = os.fork()
-    if pid == 0:  # the child: syscalls and os._exit only, never back into pytest
-        status = 1
-        try:
-            os.close(read_end)
-            os.setgroups([])
-            os.setgid(NOBODY)
-            os.setuid(NOBODY)
-            os.write(write_end, json.dumps(_outsider_tries_to_drive(path)).encode())
-            status = 0
-        except BaseException as exc:
-            os.write(write_end, json.dumps({"child_error": repr(exc)}).encode())
-        finally:
-            os._exit(status)
-    os.close(write_end)
-    with os.fdopen(read_end, "rb") as pipe:
-        data = pipe.read()
-    _, status = os.waitpid(pid, 0)
-    result = json.loads(data)
-    assert os.WEXITSTATUS(status) == 0, result
-    return result
-
-
 def test_row16_an_unauthorised_user_cannot_command_motion(rig):
     assert os.geteuid() == 0, "this test switches to uid 65534 and so must run as root (as CI does)"
     daemon = rig.start_daemon()
     start_s = time.monotonic()
-    assert _as_nobody(rig.socket_path) == {"connect": "EACCES"}  # the socket's mode stops it first
+    assert run_as_nobody(lambda: _outsider_tries_to_drive(rig.socket_path)) == {"connect": "EACCES"}  # the socket's mode stops it first
     os.chmod(rig.socket_path, 0o666)  # as if loosened by hand: the credential check must hold alone
-    result = _as_nobody(rig.socket_path)
+    result = run_as_nobody(lambda: _outsider_tries_to_drive(rig.socket_path))
     assert result["connect"] == "ok"
     [refusal] = result["lines"]  # one line, then the door closes: no request was ever run
     assert refusal["ok"] is False and refusal["code"] == "permission_denied" and f"uid {NOBODY}" in refusal["error"]

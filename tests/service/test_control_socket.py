@@ -19,6 +19,7 @@ import threading
 from pathlib import Path
 
 import pytest
+from support import NOBODY, run_as_nobody
 
 from scoutd.service import control_socket as cs
 from scoutd.service.control_client import (ControlClient, ControlPermissionError, DaemonNotRunningError,
@@ -28,7 +29,6 @@ from scoutd.service.control_socket import (ControlServer, ControlSocketError, Pe
 from scoutd.service.logfmt import KeyValueFormatter, kv, quote, setup_logging, stream_is_journal
 
 OWN_GROUP = grp.getgrgid(os.getegid()).gr_name
-NOBODY = 65534
 
 
 class Daemon:
@@ -402,32 +402,6 @@ def _outsider(path: str) -> dict:
     return {"connect": "ok", "lines": [json.loads(line) for line in data.splitlines()]}
 
 
-def _run_as_nobody(path: str) -> dict:
-    """Fork, drop to nobody with os.setuid, run ``_outsider``, hand the result back by pipe."""
-    read_end, write_end = os.pipe()
-    pid = os.fork()
-    if pid == 0:  # the child: only syscalls and os._exit, never back into pytest
-        status = 1
-        try:
-            os.close(read_end)
-            os.setgroups([])
-            os.setgid(NOBODY)
-            os.setuid(NOBODY)
-            os.write(write_end, json.dumps(_outsider(path)).encode())
-            status = 0
-        except BaseException as exc:  # report, never raise into the forked pytest
-            os.write(write_end, json.dumps({"child_error": repr(exc)}).encode())
-        finally:
-            os._exit(status)
-    os.close(write_end)
-    with os.fdopen(read_end, "rb") as pipe:
-        data = pipe.read()
-    _, status = os.waitpid(pid, 0)
-    result = json.loads(data)
-    assert os.WEXITSTATUS(status) == 0, result
-    return result
-
-
 @pytest.fixture
 def shared_dir():
     # pytest's tmp_path sits under a 0700 directory nobody cannot traverse.
@@ -445,9 +419,9 @@ def test_real_outsider_is_refused_by_mode_and_by_credentials(shared_dir, daemon,
     path = os.path.join(shared_dir, "control.sock")
     with ControlServer(path, daemon.handlers(), group=OWN_GROUP) as srv, \
             caplog.at_level(logging.WARNING, logger="scoutd.control"):
-        assert _run_as_nobody(path) == {"connect": "EACCES"}  # 0660: the file mode stops it first
+        assert run_as_nobody(lambda: _outsider(path)) == {"connect": "EACCES"}  # 0660: the file mode stops it first
         os.chmod(path, 0o666)  # as if someone loosened it by hand: the credential check must hold
-        result = _run_as_nobody(path)
+        result = run_as_nobody(lambda: _outsider(path))
         assert result["connect"] == "ok"
         [line] = result["lines"]
         assert line["ok"] is False and line["code"] == "permission_denied" and f"uid {NOBODY}" in line["error"]

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from support import parse_unit
 
 from scoutd.service.config import DEFAULT_CONFIG_PATH, Config, load_config
 
@@ -28,22 +29,6 @@ def tool(name: str) -> str:
     if path is None:
         pytest.fail(f"{name} is not installed; install systemd (apt-get install systemd) to check the unit files")
     return path
-
-
-def parse_unit(text: str) -> dict[str, dict[str, list[str]]]:
-    """Section -> key -> values (a key may repeat), comments and blank lines dropped."""
-    sections: dict[str, dict[str, list[str]]] = {}
-    current = None
-    for raw in text.splitlines():
-        line = raw.strip()
-        if not line or line.startswith(("#", ";")):
-            continue
-        if line.startswith("["):
-            current = sections.setdefault(line.strip("[]"), {})
-            continue
-        key, _, value = line.partition("=")
-        current.setdefault(key.strip(), []).append(value.strip())
-    return sections
 
 
 @pytest.fixture(scope="module")
