@@ -18,7 +18,7 @@ from typing import Literal
 
 import serial
 
-from firmware_proto.errors import LinkError
+from firmware_proto.errors import LinkError, PortBusyError
 
 log = logging.getLogger(__name__)
 
@@ -59,7 +59,7 @@ def open_error(url: str, exc: BaseException) -> LinkError:
     if code in (errno.ENOENT, errno.ENODEV, errno.ENXIO):
         return LinkError(f"no serial device at {url}: is the robot connected? {_EMULATOR_HINT}")
     if code in (errno.EAGAIN, errno.EWOULDBLOCK, errno.EBUSY):
-        return LinkError(f"{url} is busy: another program holds it (a running scoutd or a "
+        return PortBusyError(f"{url} is busy: another program holds it (a running scoutd or a "
                          f"terminal program); stop that program and try again")
     if code in (errno.EACCES, errno.EPERM):
         return LinkError(f"no permission to open {url}: add your user to the group that owns it "

@@ -9,6 +9,7 @@ Owns: every error type a caller of ``firmware_proto`` or ``drivers`` may see, ro
     │   ├── BadStartError, BadLengthError, ChecksumError, BadEndError, TruncatedFrameError
     ├── DecodeError      a valid frame whose payload does not fit its message type
     ├── LinkError        the transport failed or is gone (missing device, unplugged)
+    │   └── PortBusyError  another program holds the port
     ├── ReplyTimeoutError no (complete) reply within the command's deadline
     └── RejectedError    the controller answered, but not with what was asked
         ├── NakError       it sent a NAK
@@ -60,6 +61,10 @@ class DecodeError(ScoutError, ValueError):
 
 class LinkError(ScoutError, OSError):
     """The transport failed: device missing, unplugged, or closed under us."""
+
+
+class PortBusyError(LinkError):
+    """Another program holds the serial port (its exclusive lock); never share it."""
 
 
 class ReplyTimeoutError(ScoutError, TimeoutError):

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from drivers.joystick import JoystickInput
-from firmware_proto.errors import ScoutError
+from firmware_proto.errors import PortBusyError, ScoutError
 
 from scoutd.runtime.loop import ConnectSettings, ControlLoop, IdleSource, SourceOutput, SystemClock, Tick
 from scoutd.runtime.safety import ResetRefusedError, SafetyConfig, SafetyLayer
@@ -208,9 +208,9 @@ class Daemon:
                                             sonar_order=tuple(rc.sonar_order)),
                     link_stale_s=self.config.loop.link_stale_s, on_error=self._listener_error)
                 loop.connect()  # the first valid frame: only now may READY be sent
+            except PortBusyError:
+                raise  # a second daemon on the same port: exit, never interleave writes
             except ScoutError as exc:
-                if "another program" in str(exc) or "busy" in str(exc).lower():
-                    raise  # a second daemon on the same port: exit, never interleave writes
                 self._status(f"waiting for the robot on {url}: {exc}")
                 if robot is not None:
                     try:
