@@ -183,7 +183,6 @@ class ControlLoop:
         self._reconnect_delay_s = reconnect_initial_s
         self._pending_events: list[SafetyEvent] = []
         self._index = 0
-        self.healthy = threading.Event()
         self._shut_down = False
         self._last_source_error: str | None = None
         self._stale = False
@@ -338,10 +337,6 @@ class ControlLoop:
                     dict(output.annotations), output.control, tuple(events), self.safety.latched,
                     skipped_before)
         self._index += 1
-        if self._link_up:
-            self.healthy.set()
-        else:
-            self.healthy.clear()
         self._fan_out(tick)
         return tick
 
@@ -408,7 +403,6 @@ class ControlLoop:
         if self._shut_down:
             return
         self._shut_down = True
-        self.healthy.clear()
         if self._link_up:
             try:
                 self.driver.drive_wheels(0, 0)
