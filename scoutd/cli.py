@@ -536,6 +536,10 @@ def _through_daemon(args: argparse.Namespace) -> int | None:
     elif args.verb == "run":
         payload = {"model": str(Path(args.model).resolve()), "duration": args.duration, "on_alert": args.on_alert,
                    "task": args.task}
+        if args.handover != "none":
+            # the robot's own gamepad, or whoever holds the driver's seat
+            payload.update(handover="gamepad" if args.handover == "gamepad" else "socket",
+                           handover_time=args.handover_time)
     else:
         payload = {"files": [str(Path(f).resolve()) for f in args.files], "out": str(Path(args.out).resolve()),
                    "selection": args.selection, "seeds": args.seeds, "epochs": args.epochs, "view": args.view}

@@ -84,7 +84,7 @@ class EventPublisher:
         if tick.host_monotonic_s - self._last_tick_event >= TICK_EVENT_PERIOD_S:
             self._last_tick_event = tick.host_monotonic_s
             state = tick.state
-            self.server.publish("tick", index=tick.index, mode=self.daemon.mode, latched=tick.latched,
+            self.server.publish("tick", index=tick.index, mode=self.daemon.current_mode, latched=tick.latched,
                                 command=tick.command, source=tick.source,
                                 nearest_sonar_in=min(state.sonar_ranges_in) if state else None,
                                 odometry=[state.x_m, state.y_m, state.heading_rad] if state else None)
@@ -310,11 +310,38 @@ class Daemon:
         options = RunOptions(duration_s=float(a.get("duration", 60.0)), on_alert=a.get("on_alert", self.config.monitor.on_alert),
                              requests_path=self.state_dir / "requests.jsonl",
                              page_command=self.config.monitor.page_command or None, task=a.get("task"))
+        listener = None
+        if a.get("handover"):
+            # After an alert the driver's seat (or the robot's gamepad) takes over, and that
+            # stretch is recorded as an intervention episode that closes the request.
+            from scoutd.runtime.demo import RecordingListener
+            from scoutd.runtime.recorder import Recorder
+            from scoutd.verbs.helpers import new_session_path, software_version
+
+            if a["handover"] == "gamepad":
+                from drivers.joystick import Gamepad
+                from scoutd.runtime.sources import TeleopSource
+
+                options.handover = TeleopSource(Gamepad(device=self.config.teleop.device or None), self._teleop_mapping)
+            else:
+                options.handover = self._teleop
+            options.handover_time_s = float(a.get("handover_time", options.handover_time_s))
+            path = new_session_path(self.state_dir / "interventions", "intervention")
+            listener = RecordingListener(Recorder(path, {"robot": {"url": self.config.robot.url}, "model": model,
+                                                         "input": a["handover"], "software_version": software_version(),
+                                                         "loop_rate_hz": self.loop.rate_hz}, clock=self.loop.clock.now))
+            options.recorder_listener = listener
+            self.loop.add_listener(listener)
         run = PolicyRun(self.loop, bundle, model, options, manage_loop=False)
         job.runner = run
-        trace = run.run()
+        try:
+            trace = run.run()
+        finally:
+            if listener is not None:
+                self.loop.remove_listener(listener)
+                listener.stop()
         return {"model": model, "alerts": trace.alerts, "requests": run.request_ids,
-                "metrics": run.metrics().to_dict()}
+                "interventions": run.interventions, "metrics": run.metrics().to_dict()}
 
     _job_runners = {"demo": _demo_job, "run": _run_model_job}
 
@@ -346,11 +373,19 @@ class Daemon:
         log.info(kv(event="rearmed", peer=peer.describe()))
         return {"latched": self.loop.safety.latched}
 
+    @property
+    def current_mode(self) -> str:
+        """idle, demo, run, or intervention (a person has control after an alert)."""
+        job = self._job
+        if job is not None and getattr(job.runner, "in_handover", False):
+            return "intervention"
+        return self.mode
+
     def _h_status(self, args: dict, peer: PeerInfo) -> dict:
         loop = self.loop
         state = loop.last_state if loop else None
         return {
-            "status": self._status_text, "mode": self.mode, "ready": self.ready.is_set(),
+            "status": self._status_text, "mode": self.current_mode, "ready": self.ready.is_set(),
             "robot": self.config.robot.url, "latched": loop.safety.latched if loop else None,
             "loop": {"ticks": loop.stats.ticks, "late_ticks": loop.stats.late_ticks,
                      "rate_hz": round(loop.stats.achieved_rate_hz(), 2), "link_errors": loop.stats.link_errors,

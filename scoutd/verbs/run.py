@@ -143,6 +143,8 @@ class PolicyRun:
         self.manage_loop = manage_loop
         self._cancel = False
         self._listeners: list = []
+        #: True while a person has control after an alert (the daemon reports mode "intervention").
+        self.in_handover = False
 
     def cancel(self) -> None:
         """End the run after the current tick (thread-safe)."""
@@ -236,9 +238,13 @@ class PolicyRun:
             restart()
         episode = listener.begin(("intervention", f"request:{request_id}")) if listener is not None else None
         self.loop.set_source(source)
-        self.loop.run(duration_s=self.options.handover_time_s, connect=False, shutdown=False,
-                      until=lambda tick: "next" in tick.control or "stop" in tick.control)
-        self.loop.set_source(IdleSource())
+        self.in_handover = True
+        try:
+            self.loop.run(duration_s=self.options.handover_time_s, connect=False, shutdown=False,
+                          until=lambda tick: "next" in tick.control or "stop" in tick.control or self._cancel)
+        finally:
+            self.in_handover = False
+            self.loop.set_source(IdleSource())
         if listener is not None:
             stats = listener.end()
             self.interventions.append({"request_id": request_id, "episode": episode, "steps": stats.get("steps")})

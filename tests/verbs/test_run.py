@@ -143,3 +143,31 @@ def test_monitor_verb_replays_a_recording(wall_model, wall_demo, run_cli):
     assert isinstance(alerts, list)
     for a in alerts:
         assert a["kind"] in ("degrading", "out_of_range") and a["distance"] >= 0
+
+
+def test_the_run_reports_the_intervention_while_a_person_has_control(wall_model, tmp_path):
+    from scoutd.runtime.demo import RecordingListener
+    from scoutd.runtime.recorder import Recorder
+    from scoutd.runtime.sources import ScriptedSource
+    from sim_backend.demonstrators import make_demonstrator
+    from sim_backend.world import Pose
+
+    robot = open_robot(sim_url("wall-ends", seed=6, link="run-handover-mode"))
+    try:
+        world = World.load("wall-ends")
+        robot.sim.robot.place(world.task_start("wall-follow-left"))
+        loop = ControlLoop(robot.driver, SafetyLayer(), clock=robot.clock, connect=ConnectSettings(zero_odometry=True))
+        person = ScriptedSource(lambda n: make_demonstrator("wall-follow-left", world, 9 + n), lambda: Pose(*robot.true_pose()))
+        listener = RecordingListener(Recorder(tmp_path / "i.mcap", {}, clock=robot.clock.now))
+        loop.add_listener(listener)
+        run = PolicyRun(loop, load_bundle(wall_model), str(wall_model),
+                        RunOptions(duration_s=50, on_alert="stop", requests_path=tmp_path / "r.jsonl",
+                                   handover=person, handover_time_s=3.0, recorder_listener=listener,
+                                   task="wall-follow-left"), true_pose=robot.true_pose)
+        modes = []
+        loop.add_listener(type("M", (), {"on_tick": lambda self, t: modes.append(run.in_handover)})())
+        run.run()
+    finally:
+        robot.close()
+    assert run.interventions and any(modes) and not all(modes)
+    assert run.in_handover is False  # over once the run has ended
