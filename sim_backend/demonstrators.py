@@ -26,7 +26,7 @@ from enum import Enum
 import numpy as np
 
 from sim_backend.physics import DEFAULT_BODY_RADIUS_M
-from sim_backend.world import Pose, World, wrap_angle
+from sim_backend.world import PathGeometry, Pose, World, wrap_angle
 
 DEFAULT_MAX_LINEAR_M_S = 0.3
 DEFAULT_MAX_ANGULAR_RAD_S = 0.8
@@ -103,42 +103,6 @@ class _Phase(Enum):
     FINISHED = "finished"
 
 
-class _Path:
-    """An ideal path polyline with arc length, projection and lateral offsets (left positive)."""
-
-    def __init__(self, points: np.ndarray) -> None:
-        self.points = np.asarray(points, dtype=float)
-        self.closed = bool(np.allclose(self.points[0], self.points[-1]))
-        self.starts = self.points[:-1]
-        self.alongs = self.points[1:] - self.starts
-        self.seg_lengths = np.hypot(self.alongs[:, 0], self.alongs[:, 1])
-        self.cum = np.concatenate(([0.0], np.cumsum(self.seg_lengths)))
-        self.length = float(self.cum[-1])
-        self.headings = np.arctan2(self.alongs[:, 1], self.alongs[:, 0])
-
-    def project(self, x: float, y: float) -> tuple[float, float, float]:
-        """(arc length, signed lateral offset, path heading) of the nearest path point."""
-        rel = np.array([x, y]) - self.starts
-        t = np.clip(np.einsum("ij,ij->i", rel, self.alongs) / self.seg_lengths**2, 0.0, 1.0)
-        feet = self.starts + t[:, None] * self.alongs
-        distances = np.hypot(feet[:, 0] - x, feet[:, 1] - y)
-        k = int(np.argmin(distances))
-        cross = self.alongs[k, 0] * (y - feet[k, 1]) - self.alongs[k, 1] * (x - feet[k, 0])
-        return float(self.cum[k] + t[k] * self.seg_lengths[k]), math.copysign(float(distances[k]), cross), float(self.headings[k])
-
-    def _segment_at(self, s: float) -> tuple[int, float]:
-        s = s % self.length if self.closed else min(max(s, 0.0), self.length)
-        k = int(min(np.searchsorted(self.cum, s, side="right") - 1, len(self.seg_lengths) - 1))
-        return k, s
-
-    def point_at(self, s: float) -> np.ndarray:
-        k, s = self._segment_at(s)
-        return self.starts[k] + (s - self.cum[k]) / self.seg_lengths[k] * self.alongs[k]
-
-    def heading_at(self, s: float) -> float:
-        return float(self.headings[self._segment_at(s)[0]])
-
-
 class JoystickDemonstrator:
     """A person demonstrating one task in one world; call :meth:`step` at the control rate."""
 
@@ -147,7 +111,7 @@ class JoystickDemonstrator:
         self.world = world
         self.params = params
         self._rng = rng
-        self._path = _Path(world.task(task).ideal_path)
+        self._path = PathGeometry(world.task(task).ideal_path)
         self._seen: deque[tuple[float, Pose]] = deque()
         self._phase = _Phase.FOLLOW
         self._last_t: float | None = None

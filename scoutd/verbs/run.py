@@ -264,7 +264,7 @@ class PolicyRun:
             xy = np.asarray(truth)[:, :2]
             err = np.array([world.distance_to_ideal_path(self.options.task, x, y) for x, y in xy])
             kind = "distance from the ideal path (true pose)"
-            along = _along_path(world, self.options.task, xy)
+            along = np.array([world.along_ideal_path(self.options.task, x, y) for x, y in xy])
         else:
             odo = np.asarray(self.trace.odometry, dtype=np.float64).reshape(-1, 3)
             err = odo[:, 1] if odo.size else np.zeros(0)
@@ -274,22 +274,6 @@ class PolicyRun:
                            characteristic_vector=b["characteristic_vector"].numpy(), positional_error_m=err,
                            positional_error_kind=kind, along_m=along, t=t,
                            collisions=self.trace.bumper_presses, alerts=len(self.trace.alerts))
-
-
-def _along_path(world, task: str, xy: np.ndarray) -> np.ndarray:
-    """Arc length along the task's ideal path of each position (for forward progress)."""
-    points = np.asarray(world.task(task).ideal_path, dtype=float)
-    seg = points[1:] - points[:-1]
-    lengths = np.hypot(seg[:, 0], seg[:, 1])
-    cum = np.concatenate(([0.0], np.cumsum(lengths)))
-    out = np.empty(len(xy))
-    for n, (x, y) in enumerate(xy):
-        rel = np.array([x, y]) - points[:-1]
-        u = np.clip(np.einsum("ij,ij->i", rel, seg) / lengths**2, 0.0, 1.0)
-        feet = points[:-1] + u[:, None] * seg
-        k = int(np.argmin(np.hypot(feet[:, 0] - x, feet[:, 1] - y)))
-        out[n] = cum[k] + u[k] * lengths[k]
-    return out
 
 
 def load_checked_bundle(path: str) -> dict:
@@ -303,7 +287,8 @@ def cmd_run(args) -> int:
     import json
     import math
 
-    from scoutd.cli import CliError, _make_input_source, _robot_url, software_version
+    from scoutd.cli import _make_input_source, _robot_url
+    from scoutd.verbs.helpers import software_version
     from scoutd.robot import open_robot
     from scoutd.runtime.demo import RecordingListener
     from scoutd.runtime.loop import ConnectSettings
