@@ -261,7 +261,7 @@ def soak(hours: float, corrupt: float, unplug_every_s: float, unplug_for_s: floa
         "acknowledged_steps": len(acked),
         "readable_steps": len(readable),
         "lost_acknowledged_steps": lost,
-        "recording_recovered": recording.recovered,
+        "recording_recovered": recording.torn,  # torn: it needed recovery
         "rss_warmup_kb": base["rss_kb"],
         "rss_end_kb": last["rss_kb"],
         "rss_growth_pct": round(100.0 * (last["rss_kb"] - base["rss_kb"]) / base["rss_kb"], 2),

@@ -38,6 +38,10 @@ EPISODE_TOPIC = "/episode"
 
 COMMAND_SOURCES = ("human", "policy", "safety")
 EPISODE_PHASES = ("start", "end", "discarded")
+#: How an episode ended, in its "end" marker. "interrupted": cut short (Ctrl-C, the session
+#: closed under it); its steps are valid but it did not run its course. Files written before
+#: the field existed have no status: their ended episodes read as "complete".
+EPISODE_END_STATUSES = ("complete", "interrupted")
 
 _EPISODE_ID = {"type": ["integer", "null"]}
 
@@ -119,6 +123,8 @@ CHANNEL_SCHEMAS: dict[str, dict] = {
         "properties": {
             "episode": {"type": "integer"},
             "phase": {"enum": list(EPISODE_PHASES)},
+            "status": {"enum": list(EPISODE_END_STATUSES),
+                       "description": "end markers only; absent in older files: complete"},
             "tags": {"type": "array", "items": {"type": "string"}},
             "stats": {
                 "type": "object",
@@ -249,16 +255,19 @@ class Recorder:
         self._episode_safety_events = 0
         return episode
 
-    def end_episode(self, stats: dict | None = None) -> dict:
+    def end_episode(self, stats: dict | None = None, *, status: str = "complete") -> dict:
         """Close the open episode, fsync, and return the stats written.
 
         ``stats`` from the control loop (``loop_rate_hz``, ``late_ticks``) are merged over the
         figures the recorder knows itself (``steps``, ``duration_s``, ``safety_events``).
+        ``status`` is "complete" or "interrupted" (see ``EPISODE_END_STATUSES``).
         """
+        if status not in EPISODE_END_STATUSES:
+            raise ValueError(f"episode end status must be one of {EPISODE_END_STATUSES}, got {status!r}")
         self._check_writable()
         episode = self._require_open("end")
         merged = self._own_stats() | dict(stats or {})
-        self._write_marker(episode, "end", self._episode_tags, merged)
+        self._write_marker(episode, "end", self._episode_tags, merged, status=status)
         self._episode = None
         self._sync()
         return merged
@@ -357,7 +366,8 @@ class Recorder:
     # -- lifetime -------------------------------------------------------------------------
 
     def close(self) -> None:
-        """End an open episode, write the summary and footer, fsync, close. Idempotent.
+        """End an open episode (as "interrupted": it did not reach its end), write the summary
+        and footer, fsync, close. Idempotent.
 
         After a write error the file is closed without a footer (it will be recovered on the
         next open) and nothing is raised again.
@@ -371,7 +381,7 @@ class Recorder:
         try:
             if self._episode is not None:
                 stats = self._own_stats() | {"ended_by_close": True}
-                self._write_marker(self._episode, "end", self._episode_tags, stats)
+                self._write_marker(self._episode, "end", self._episode_tags, stats, status="interrupted")
                 self._episode = None
             self._writer.finish()
             os.fsync(self._file.fileno())
@@ -399,8 +409,11 @@ class Recorder:
         return {"steps": self._episode_steps, "duration_s": duration,
                 "safety_events": self._episode_safety_events}
 
-    def _write_marker(self, episode: int, phase: str, tags: tuple[str, ...], stats: dict) -> None:
+    def _write_marker(self, episode: int, phase: str, tags: tuple[str, ...], stats: dict,
+                      status: str | None = None) -> None:
         record = {"episode": episode, "phase": phase, "tags": list(tags), "stats": stats}
+        if status is not None:
+            record["status"] = status
         self._write(EPISODE_TOPIC, _encode(record, "episode stats"), self._clock())
 
     def _require_open(self, action: str) -> int:

@@ -1,20 +1,25 @@
-"""Reading recorded sessions: recovery of torn files, conversion to DemoArrays, CSV, summaries.
+"""Reading recorded sessions: torn files, their recovery, conversion to DemoArrays, CSV, summaries.
 
-Owns: ``open_recording`` (every complete record of a session file, recovering a file that a
-crash or power loss left without its footer), ``load_demo_arrays`` (recordings as the learning
-pipeline sees them), ``summarize`` and ``list_recordings`` (for ``scoutctl demos``), and the
-CSV interchange (``export_csv``, ``import_csv``: imported data becomes an MCAP session, so it
-meets the filter and the trainer exactly as recorded data does).
+Owns: ``open_recording`` (every complete record of a session file; a file that a crash or power
+loss left without its footer is read up to its last intact record, in memory),
+``recover_recording`` (the one place a complete copy of a torn file is written),
+``load_demo_arrays`` (recordings as the learning pipeline sees them), ``summarize`` and
+``list_recordings`` (for ``scoutctl demos``), and the CSV interchange (``export_csv``,
+``import_csv``: imported data becomes an MCAP session, so it meets the filter and the trainer
+exactly as recorded data does).
 
-Must never: modify or delete an original recording (a recovered copy is written beside it as
-``<name>.recovered.mcap``), write a recovered copy of a file that a live recorder still holds,
-or read ``/label`` into anything but ``DemoArrays.label`` (the filter must not see it).
+Must never: write anything while reading (only ``recover_recording``, or a reader called with
+``recover=True`` — ``scoutctl demos recover`` and training — writes the copy
+``<name>.recovered.mcap`` beside the original), modify or delete an original recording, write
+a recovered copy of a file that a live recorder still holds, or read ``/label`` into anything
+but ``DemoArrays.label`` (the filter must not see it).
 """
 
 from __future__ import annotations
 
 import csv
 import errno
+import io
 import fcntl
 import json
 import math
@@ -33,6 +38,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 from firmware_proto.units import METRES_PER_TENTH_INCH, RADIANS_PER_TENTH_DEGREE
 from scoutd.durable import atomic_write
 from scoutd.learning.dataset import SONAR_COUNT, DemoArrays
+from scoutd.outputs import OutputRefusedError, check_output
 from scoutd.runtime.recorder import (
     EPISODE_TOPIC,
     EVENT_TOPIC,
@@ -50,8 +56,9 @@ _TEAR_ERRORS = (McapError, EOFError, struct.error, ValueError)
 
 @dataclass
 class Episode:
-    """One episode as found in a file. ``status``: "complete", "open" (no end marker: the
-    session crashed or is still recording) or "discarded"."""
+    """One episode as found in a file. ``status``: "complete", "interrupted" (ended, but cut
+    short: Ctrl-C, or the session closed under it), "open" (no end marker: the session crashed
+    or is still recording) or "discarded"."""
 
     episode: int
     tags: tuple[str, ...] = ()
@@ -65,15 +72,21 @@ class Episode:
     def usable(self) -> bool:
         return self.status != "discarded"
 
+    @property
+    def cut_short(self) -> bool:
+        """Interrupted, or without an end marker: its steps are valid, its course unfinished."""
+        return self.status in ("interrupted", "open")
+
 
 @dataclass
 class Recording:
     """Everything readable in one session file.
 
-    ``recovered`` is True when the file was torn (no footer) and was not being written by a
-    live recorder; ``recovered_path`` then names the complete copy written beside it (None if
-    the directory refused it; ``recovery_note`` says why). ``torn_at`` is the byte offset of
-    the first lost byte, None for a complete file.
+    ``torn`` is True when the file ends without its footer and no live recorder holds it (a
+    crash or power loss cut it); what was read is its intact prefix. ``recovered_path`` names
+    the complete copy when one was written (``recover=True``); ``recovery_note`` says why one
+    could not be. ``torn_at`` is the byte offset of the first lost byte, None for a complete
+    file.
     """
 
     path: Path
@@ -81,7 +94,7 @@ class Recording:
     episodes: dict[int, Episode]
     events: list[dict]
     message_count: int
-    recovered: bool = False
+    torn: bool = False
     recovered_path: Path | None = None
     recovery_note: str = ""
     live: bool = False
@@ -102,8 +115,9 @@ class Recording:
 # -- reading and recovery -----------------------------------------------------------------
 
 
-def open_recording(path: str | os.PathLike) -> Recording:
-    """Read a session file, recovering it if a crash left it torn.
+def open_recording(path: str | os.PathLike, *, recover: bool = False) -> Recording:
+    """Read a session file; a torn one up to its last intact record, writing nothing, unless
+    ``recover``: then a complete copy is written beside it (see ``recover_recording``).
 
     Raises ``RecordingError`` if the file is missing, is not MCAP, or ends inside its header.
     """
@@ -118,13 +132,38 @@ def open_recording(path: str | os.PathLike) -> Recording:
     recording = _assemble(path, scan)
     recording.live = live
     if scan.torn_at is not None and not live:
-        recording.recovered = True
-        target = path.with_name(path.name.removesuffix(".mcap") + RECOVERED_SUFFIX)
-        try:
-            _write_recovered_copy(scan, target)
-            recording.recovered_path = target
-        except OSError as exc:
-            recording.recovery_note = f"recovered copy not written to {target}: {exc}"
+        recording.torn = True
+        if recover:
+            target = recovered_path_for(path)
+            try:
+                check_output(target, "recording", inputs=[path], replaceable=True)
+                _write_recovered_copy(scan, target)
+                recording.recovered_path = target
+            except (OSError, RecordingError, OutputRefusedError) as exc:
+                recording.recovery_note = f"recovered copy not written to {target}: {exc}"
+    return recording
+
+
+def recovered_path_for(path: str | os.PathLike) -> Path:
+    """Where the recovered copy of ``path`` goes: ``<name>.recovered.mcap`` beside it."""
+    path = Path(path)
+    return path.with_name(path.name.removesuffix(".mcap") + RECOVERED_SUFFIX)
+
+
+def recover_recording(path: str | os.PathLike) -> Recording:
+    """Write the intact prefix of a torn recording as a complete copy beside it; the original
+    is kept as it is. The copy is rewritten from the original on every call.
+
+    Raises ``RecordingError`` if the file cannot be read, is complete, is still being
+    recorded, or the copy cannot be written (the message says where and why).
+    """
+    recording = open_recording(path, recover=True)
+    if recording.live:
+        raise RecordingError(f"{path}: still being recorded; recover it after the recorder has stopped")
+    if not recording.torn:
+        raise RecordingError(f"{path}: not torn (it ends with its footer); there is nothing to recover")
+    if recording.recovered_path is None:
+        raise RecordingError(f"{path}: {recording.recovery_note}")
     return recording
 
 
@@ -281,7 +320,7 @@ def _assemble(path: Path, scan: _Scan) -> Recording:
             if value.get("tags"):
                 episode.tags = tuple(value["tags"])
             if phase == "end" and episode.status != "discarded":
-                episode.status = "complete"
+                episode.status = value.get("status") or "complete"  # older files: no field
             elif phase == "discarded":
                 episode.status = "discarded"
             if value.get("stats"):
@@ -304,8 +343,16 @@ def load_demo_arrays(
     paths: str | os.PathLike | Iterable[str | os.PathLike],
     *,
     include_tags: Iterable[str] | None = None,
+    exclude_cut_short: bool = False,
+    recover: bool = False,
 ) -> DemoArrays:
     """Turn recordings into one ``DemoArrays``; discarded and empty episodes are skipped.
+
+    An interrupted episode (or one a crash left without an end marker) is kept: its steps are
+    valid. ``exclude_cut_short`` drops those. A torn file is read up to its last intact
+    record; with ``recover`` its complete copy is also written beside it (``meta
+    ["recovered_files"]`` lists ``(original, copy or None, note)``, ``meta["torn_files"]`` the
+    torn originals).
 
     Episode ids are renumbered 0.. in file order so they stay unique across files
     (``meta["episodes"]`` maps them back). ``label`` comes from "/label" (None if no step has
@@ -321,14 +368,22 @@ def load_demo_arrays(
     rows: list[tuple[Recording, Episode, dict, bool | None]] = []
     episodes_meta = []
     recovered = []
+    torn = []
+    cut_short = 0
     for path in paths:
-        recording = open_recording(path)
-        if recording.recovered:
-            recovered.append(str(path))
+        recording = open_recording(path, recover=recover)
+        if recording.torn:
+            torn.append(str(path))
+            if recover:
+                copy = str(recording.recovered_path) if recording.recovered_path else None
+                recovered.append((str(path), copy, recording.recovery_note))
         for episode in recording.usable_episodes():
             if not episode.steps:
                 continue
             if wanted is not None and not wanted.intersection(episode.tags):
+                continue
+            if exclude_cut_short and episode.cut_short:
+                cut_short += 1
                 continue
             episodes_meta.append({"file": str(path), "episode": episode.episode,
                                   "tags": list(episode.tags), "status": episode.status})
@@ -336,8 +391,9 @@ def load_demo_arrays(
                 rows.append((recording, episode, step, episode.labels.get(step["step"])))
     if not rows:
         tags = f" with tags {sorted(wanted)}" if wanted is not None else ""
+        excluded = f", {cut_short} interrupted episode(s) excluded" if cut_short else ""
         raise RecordingError(
-            f"no usable steps{tags} in {', '.join(map(str, paths)) or 'no files'}; "
+            f"no usable steps{tags} in {', '.join(map(str, paths)) or 'no files'}{excluded}; "
             "check the paths and tags (discarded episodes are skipped)"
         )
 
@@ -371,8 +427,9 @@ def load_demo_arrays(
             true_pose[i] = step["true_pose"]
         odometry[i] = _odometry_pose(state)
 
-    meta = {"files": [str(p) for p in paths], "episodes": episodes_meta,
-            "recovered_files": recovered, "unlabelled_steps": count - labelled if labelled else 0}
+    meta = {"files": [str(p) for p in paths], "episodes": episodes_meta, "torn_files": torn,
+            "recovered_files": recovered, "excluded_cut_short_episodes": cut_short,
+            "unlabelled_steps": count - labelled if labelled else 0}
     have_odometry = not np.isnan(odometry).any()
     if have_odometry:
         meta["odometry_pose"] = odometry
@@ -402,7 +459,8 @@ def _odometry_pose(state: dict) -> tuple[float, float, float]:
 
 
 def summarize(path: str | os.PathLike) -> dict:
-    """What ``scoutctl demos show`` prints: per episode and totals, JSON-able."""
+    """What ``scoutctl demos show`` prints: per episode and totals, JSON-able. Writes nothing:
+    a torn file is summarised from its intact prefix."""
     recording = open_recording(path)
     episodes = []
     for episode in recording.episodes.values():
@@ -422,14 +480,15 @@ def summarize(path: str | os.PathLike) -> dict:
             "labelled_steps": len(episode.labels),
         })
     usable = [e for e in episodes if e["status"] != "discarded"]
+    copy = recovered_path_for(recording.path)
     kinds: dict[str, int] = {}
     for event in recording.events:
         kinds[event["kind"]] = kinds.get(event["kind"], 0) + 1
     return {
         "path": str(recording.path),
-        "recovered": recording.recovered,
-        "recovered_path": str(recording.recovered_path) if recording.recovered_path else None,
-        "recovery_note": recording.recovery_note,
+        "torn": recording.torn,
+        # a copy an earlier `scoutctl demos recover` (or training) left, if any
+        "recovered_path": str(copy) if recording.torn and copy.exists() else None,
         "live": recording.live,
         "torn_at_byte": recording.torn_at,
         "session": recording.meta,
@@ -438,6 +497,7 @@ def summarize(path: str | os.PathLike) -> dict:
             "episodes": len(episodes),
             "usable_episodes": len(usable),
             "discarded_episodes": len(episodes) - len(usable),
+            "interrupted_episodes": sum(e["status"] == "interrupted" for e in episodes),
             "steps": sum(e["steps"] for e in usable),
             "duration_s": sum(e["duration_s"] for e in usable),
             "events": len(recording.events),
@@ -448,7 +508,7 @@ def summarize(path: str | os.PathLike) -> dict:
 
 def list_recordings(directory: str | os.PathLike) -> list[Path]:
     """Session files in ``directory``, oldest name first; recovered copies are not listed
-    (opening the original finds or rewrites its copy)."""
+    (they repeat their original)."""
     directory = Path(directory)
     if not directory.is_dir():
         raise RecordingError(f"{directory}: not a directory of recordings")
@@ -469,12 +529,15 @@ class CsvFormatError(RecordingError, ValueError):
     """A CSV file that cannot be imported; the message names the file, line and column."""
 
 
-def export_csv(path: str | os.PathLike, out_csv: str | os.PathLike) -> int:
+def export_csv(path: str | os.PathLike, out_csv: str | os.PathLike, *, force: bool = False) -> int:
     """Write the usable steps of a recording as CSV; returns the number of rows.
 
     x, y (m) and heading (rad) are odometry; they, bumper and label are written only when
-    every step has them. Refuses to overwrite ``out_csv``.
+    every step has them. A torn recording is exported from its intact prefix, writing nothing
+    beside it. ``out_csv`` is checked with ``scoutd.outputs.check_output`` (an existing CSV
+    export is replaced, atomically, only with ``force``).
     """
+    check_output(out_csv, "csv", inputs=[path], force=force)
     recording = open_recording(path)
     steps = [(episode, step) for episode in recording.usable_episodes() for step in episode.steps]
     columns = list(REQUIRED_COLUMNS)
@@ -485,37 +548,62 @@ def export_csv(path: str | os.PathLike, out_csv: str | os.PathLike) -> int:
     if steps and all(s["step"] in e.labels for e, s in steps):
         columns.append("label")
     start = recording.started_host_monotonic_s
-    try:
-        out = open(out_csv, "x", newline="")
-    except FileExistsError:
-        raise RecordingError(f"{out_csv}: already exists; choose another name") from None
-    with out:
-        writer = csv.writer(out)
-        writer.writerow(columns)
-        for episode, step in steps:
-            state = step["state"]
-            row = [episode.episode, repr(step["host_monotonic_s"] - start),
-                   *state["sonar_ranges_in"], step["cmd"]["right"], step["cmd"]["left"]]
-            if "x" in columns:
-                row += [repr(v) for v in _odometry_pose(state)]
-            if "bumper" in columns:
-                row.append(state["bumper"])
-            if "label" in columns:
-                row.append(int(episode.labels[step["step"]]))
-            writer.writerow(row)
+    text = io.StringIO(newline="")
+    writer = csv.writer(text)
+    writer.writerow(columns)
+    for episode, step in steps:
+        state = step["state"]
+        row = [episode.episode, repr(step["host_monotonic_s"] - start),
+               *state["sonar_ranges_in"], step["cmd"]["right"], step["cmd"]["left"]]
+        if "x" in columns:
+            row += [repr(v) for v in _odometry_pose(state)]
+        if "bumper" in columns:
+            row.append(state["bumper"])
+        if "label" in columns:
+            row.append(int(episode.labels[step["step"]]))
+        writer.writerow(row)
+    payload = text.getvalue().encode()
+    if force:
+        atomic_write(out_csv, lambda stream: stream.write(payload))
+    else:
+        try:
+            with open(out_csv, "xb") as out:  # a file that appeared since the check stays
+                out.write(payload)
+        except FileExistsError:
+            raise RecordingError(f"{out_csv}: already exists; pass --force to replace it") from None
     return len(steps)
 
 
 def import_csv(csv_path: str | os.PathLike, out_mcap: str | os.PathLike, *,
-               session_meta: dict | None = None) -> Path:
+               session_meta: dict | None = None, force: bool = False) -> Path:
     """Turn a CSV of demonstration steps into an MCAP session at ``out_mcap``.
 
     Rows of one episode must be contiguous and ``t`` must not decrease within an episode.
     Raises ``CsvFormatError`` (naming file, line, column) for missing columns, non-numeric or
-    non-finite values; ``RecordingError`` if ``out_mcap`` exists.
+    non-finite values; ``OutputRefusedError`` if ``out_mcap`` is the CSV itself, is not a
+    recording, or is an existing recording and ``force`` is false (with ``force`` it is
+    replaced whole, by a rename, once the new recording is complete).
     """
     csv_path = Path(csv_path)
+    out_mcap = Path(out_mcap)
+    check_output(out_mcap, "recording", inputs=[csv_path], force=force)
     episodes = _read_csv(csv_path)
+    if force and out_mcap.exists():
+        # Recorders never overwrite: record beside it, then replace it in one rename.
+        fresh = out_mcap.with_name(f".{out_mcap.name}.{os.getpid()}.importing")
+        try:
+            _record_csv(csv_path, episodes, fresh, session_meta)
+            os.replace(fresh, out_mcap)
+        finally:
+            if fresh.exists():
+                fresh.unlink()
+        return out_mcap
+    _record_csv(csv_path, episodes, out_mcap, session_meta)
+    return out_mcap
+
+
+def _record_csv(csv_path: Path, episodes: list[tuple[int, list[dict]]], out_mcap: Path,
+                session_meta: dict | None) -> None:
     meta = {"source": "csv", "csv_file": csv_path.name} | dict(session_meta or {})
     # Session time 0 on the recorder's clock makes the CSV's t the step's session time.
     with Recorder(out_mcap, meta, clock=lambda: 0.0) as recorder:
@@ -535,7 +623,6 @@ def import_csv(csv_path: str | os.PathLike, out_mcap: str | os.PathLike, *,
                 if "label" in row:
                     recorder.write_label(step, row["label"])
             recorder.end_episode({"loop_rate_hz": None, "late_ticks": None})
-    return Path(out_mcap)
 
 
 def _read_csv(csv_path: Path) -> list[tuple[int, list[dict]]]:

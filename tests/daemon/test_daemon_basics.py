@@ -64,7 +64,7 @@ def test_the_seat_is_the_one_source_of_motion_and_a_demo_records_what_it_drives(
     driver.go_silent()
     [path] = list((rig.state_dir / "demos").glob("*.mcap"))
     recording = open_recording(path)
-    assert not recording.recovered
+    assert not recording.torn
     [episode] = recording.episodes.values()
     assert episode.status == "complete" and episode.steps
     moving = [s for s in episode.steps if s["cmd"]["right"] or s["cmd"]["left"]]

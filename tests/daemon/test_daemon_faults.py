@@ -329,8 +329,8 @@ def test_row10_kill_9_during_a_demo_recording_loses_no_step_older_than_the_fsync
         killed_s = time.monotonic()
         assert daemon.wait() == -signal.SIGKILL
         driver.close()
-        recording = open_recording(path)
-        assert recording.recovered and not recording.live and recording.recovered_path.exists()
+        recording = open_recording(path, recover=True)
+        assert recording.torn and not recording.live and recording.recovered_path.exists()
         [episode] = recording.episodes.values()
         assert episode.status == "open"
         assert [s["step"] for s in episode.steps] == list(range(len(episode.steps)))
@@ -625,7 +625,7 @@ def test_row19_sigterm_at_full_rate_zero_speed_recorder_closed_stopping_exit_0(r
     assert wheel_targets(rig.emulator) == (0.0, 0.0)
     [path] = list((rig.state_dir / "demos").glob("*.mcap"))
     recording = open_recording(path)
-    assert not recording.recovered and recording.torn_at is None and not recording.live
+    assert not recording.torn and recording.torn_at is None and not recording.live
     [episode] = recording.episodes.values()
     assert episode.status == "complete" and len(episode.steps) >= 5
     assert max(max(abs(s["cmd"]["right"]), abs(s["cmd"]["left"])) for s in episode.steps) == top_speed

@@ -32,7 +32,7 @@ def test_scripted_session_records_content_and_ground_truth(tmp_path, capsys):
     assert [e["status"] for e in summary["episodes"]] == ["complete", "complete"]
 
     rec = open_recording(path)
-    assert not rec.recovered
+    assert not rec.torn
     meta = rec.meta
     assert meta["task"] == "wall-follow-left" and meta["sonar"]["rate_4ms"] == 15
     assert meta["loop_rate_hz"] == 10.0 and meta["software_version"]

@@ -10,7 +10,7 @@ from mcap.reader import make_reader
 
 from _record_worker import SESSION_META, realistic_step
 from scoutd.runtime import recorder as recorder_module
-from scoutd.runtime.recorder import CHANNEL_SCHEMAS, Recorder, RecordingError
+from scoutd.runtime.recorder import CHANNEL_SCHEMAS, EPISODE_TOPIC, Recorder, RecordingError
 from scoutd.runtime.recording import open_recording
 
 
@@ -49,7 +49,7 @@ def test_round_trip_of_several_episodes(tmp_path):
     path = tmp_path / "s.mcap"
     record_session(path)
     recording = open_recording(path)
-    assert not recording.recovered and recording.torn_at is None
+    assert not recording.torn and recording.torn_at is None
     assert recording.meta == SESSION_META
     assert recording.started_host_monotonic_s == 100.0
     assert list(recording.episodes) == [0, 1, 2]
@@ -110,13 +110,37 @@ def test_discarded_episode_is_marked_and_its_messages_kept(tmp_path):
     assert [s["controller_time_ms"] for s in steps_on_disk] == [0, 10, 20, 30]
 
 
-def test_close_ends_an_open_episode(tmp_path):
+def test_close_ends_an_open_episode_as_interrupted(tmp_path):
     path = tmp_path / "s.mcap"
     with Recorder(path, {}) as recorder:
         recorder.begin_episode()
         recorder.write_step(realistic_step(0))
-    episode = open_recording(path).episodes[0]
-    assert episode.status == "complete" and episode.stats["ended_by_close"] is True
+        recorder.end_episode()
+        recorder.begin_episode()
+        recorder.write_step(realistic_step(0))
+    first, cut = open_recording(path).episodes.values()
+    assert first.status == "complete" and not first.cut_short
+    assert cut.status == "interrupted" and cut.cut_short and cut.stats["ended_by_close"] is True
+
+
+def test_an_end_marker_without_a_status_reads_as_complete(tmp_path):
+    """Files written before episodes had an end status keep reading as they did."""
+    path = tmp_path / "old.mcap"
+    with Recorder(path, {}) as recorder:
+        recorder.begin_episode()
+        recorder.write_step(realistic_step(0))
+        # what end_episode() wrote before the field existed
+        recorder._write(EPISODE_TOPIC, json.dumps({"episode": 0, "phase": "end", "tags": [],
+                                                   "stats": {"steps": 1}}).encode(), 0.0)
+        recorder._episode = None
+    assert open_recording(path).episodes[0].status == "complete"
+
+
+def test_end_episode_refuses_an_unknown_status(tmp_path):
+    with Recorder(tmp_path / "s.mcap", {}) as recorder:
+        recorder.begin_episode()
+        with pytest.raises(ValueError, match="interrupted"):
+            recorder.end_episode(status="aborted")
 
 
 def test_existing_file_is_never_overwritten(tmp_path):
@@ -157,7 +181,7 @@ def test_fsync_error_is_fatal_and_never_retried(tmp_path, monkeypatch):
     recorder.close()  # closes the descriptor without a footer, raises nothing more
     assert len(calls) == 1
     recording = open_recording(tmp_path / "s.mcap")
-    assert recording.recovered
+    assert recording.torn
     assert len(recording.episodes[0].steps) == 2
 
 
@@ -216,7 +240,7 @@ def test_a_file_being_recorded_is_read_as_live_not_recovered(tmp_path):
         recorder.begin_episode()
         recorder.write_step(realistic_step(0))
         recording = open_recording(path)
-        assert recording.live and not recording.recovered
+        assert recording.live and not recording.torn
         assert recording.torn_at is not None
         assert len(recording.episodes[0].steps) == 1
         assert recording.episodes[0].status == "open"

@@ -101,8 +101,8 @@ def test_kill_9_at_random_moments_loses_no_acknowledged_step(tmp_path):
         acks, killed_s = run_until_killed(path, run_s)
         assert [index for index, _ in acks] == list(range(len(acks)))
 
-        recording = open_recording(path)
-        assert recording.recovered and not recording.live, f"kill {kill}"
+        recording = open_recording(path, recover=True)
+        assert recording.torn and not recording.live, f"kill {kill}"
         assert recording.recovered_path.exists() and path.exists()
         readable = [step["controller_time_ms"] // 10
                     for episode in recording.episodes.values() for step in episode.steps]

@@ -13,6 +13,7 @@ from mcap.reader import make_reader
 
 from _record_worker import SESSION_META, realistic_step
 from scoutd.learning.dataset import DemoArrays
+from scoutd.outputs import OutputRefusedError
 from scoutd.runtime.demo_plots import plot_demo
 from scoutd.runtime.recorder import Recorder, RecordingError
 from scoutd.runtime.recording import (
@@ -23,6 +24,7 @@ from scoutd.runtime.recording import (
     list_recordings,
     load_demo_arrays,
     open_recording,
+    recover_recording,
     summarize,
 )
 
@@ -105,8 +107,8 @@ def test_random_truncations_recover_every_message_before_the_cut(tmp_path):
             with pytest.raises(RecordingError, match="not a readable MCAP"):
                 open_recording(torn)
             continue
-        recording = open_recording(torn)
-        assert recording.recovered, cut
+        recording = open_recording(torn, recover=True)
+        assert recording.torn, cut
         assert hashlib.sha256(torn.read_bytes()).hexdigest() == before, "original was changed"
         assert recording.recovered_path == tmp_path / f"cut{cut}.recovered.mcap"
         expected = [body for end, body in messages if end <= cut]
@@ -116,15 +118,47 @@ def test_random_truncations_recover_every_message_before_the_cut(tmp_path):
                 for b in expected] == got, cut
         assert recording.message_count == len(expected)
         again = open_recording(recording.recovered_path)
-        assert not again.recovered and again.message_count == len(expected)
+        assert not again.torn and again.message_count == len(expected)
 
 
 def test_finished_file_is_not_recovered(tmp_path):
     path = tmp_path / "s.mcap"
     record(path, [(3, ())])
     recording = open_recording(path)
-    assert not recording.recovered and recording.recovered_path is None
+    assert not recording.torn and recording.recovered_path is None
     assert not (tmp_path / "s.recovered.mcap").exists()
+
+
+def test_reading_a_torn_file_writes_nothing_and_recovery_is_asked_for(tmp_path):
+    finished = tmp_path / "finished.mcap"
+    record(finished, [(6, ()), (4, ())])
+    torn = tmp_path / "torn.mcap"
+    torn.write_bytes(finished.read_bytes()[:-300])
+    before = sorted(p.name for p in tmp_path.iterdir())
+    recording = open_recording(torn)
+    summarize(torn)
+    load_demo_arrays([torn])
+    assert recording.torn and recording.recovered_path is None
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+    recovered = recover_recording(torn)
+    assert recovered.recovered_path == tmp_path / "torn.recovered.mcap"
+    assert open_recording(recovered.recovered_path).message_count == recording.message_count
+    assert torn.read_bytes() == finished.read_bytes()[:-300]
+    with pytest.raises(RecordingError, match="nothing to recover"):
+        recover_recording(finished)
+
+
+def test_recovery_never_replaces_a_foreign_file_at_the_copys_name(tmp_path):
+    finished = tmp_path / "s.mcap"
+    record(finished, [(6, ())])
+    torn = tmp_path / "t.mcap"
+    torn.write_bytes(finished.read_bytes()[:-300])
+    notes = tmp_path / "t.recovered.mcap"
+    notes.write_text("my notes")
+    with pytest.raises(RecordingError, match="not a recording"):
+        recover_recording(torn)
+    assert notes.read_text() == "my notes"
 
 
 def test_zeroed_tail_after_power_loss_is_cut_at_the_tear(tmp_path):
@@ -136,7 +170,7 @@ def test_zeroed_tail_after_power_loss_is_cut_at_the_tear(tmp_path):
     torn = tmp_path / "torn.mcap"
     torn.write_bytes(data[:cut] + bytes(4096))
     recording = open_recording(torn)
-    assert recording.recovered and recording.message_count == 5
+    assert recording.torn and recording.message_count == 5
     assert recording.torn_at == messages[4][0]
 
 
@@ -201,19 +235,19 @@ def test_summarize_reports_episodes_rates_and_recovery(tmp_path):
     record(path, [(11, ("a",)), (4, ())], discard=(1,))
     summary = summarize(path)
     json.dumps(summary)  # scoutctl prints it with --json
-    assert summary["recovered"] is False and summary["session"] == SESSION_META
+    assert summary["torn"] is False and summary["session"] == SESSION_META
     first, second = summary["episodes"]
     assert first["status"] == "complete" and second["status"] == "discarded"
     assert first["steps"] == 11 and first["duration_s"] == pytest.approx(1.0)
     assert first["achieved_rate_hz"] == pytest.approx(10.0)
     assert first["loop_rate_hz"] == 10.0 and first["late_ticks"] == 0
     assert summary["totals"] == {"episodes": 2, "usable_episodes": 1, "discarded_episodes": 1,
-                                 "steps": 11, "duration_s": pytest.approx(1.0), "events": 2}
+                                 "interrupted_episodes": 0, "steps": 11, "duration_s": pytest.approx(1.0), "events": 2}
     assert summary["events_by_kind"] == {"runtime.note": 2}
 
     torn = tmp_path / "torn.mcap"
     torn.write_bytes(path.read_bytes()[:-200])
-    assert summarize(torn)["recovered"] is True
+    assert summarize(torn)["torn"] is True
     assert list_recordings(tmp_path) == [path, torn]
 
 
@@ -235,7 +269,7 @@ def test_csv_round_trip_keeps_what_training_uses(tmp_path):
     np.testing.assert_array_equal(again.t, original.t)
     np.testing.assert_array_equal(again.label, original.label)
     np.testing.assert_array_equal(again.meta["odometry_pose"], original.meta["odometry_pose"])
-    with pytest.raises(RecordingError, match="already exists"):
+    with pytest.raises(OutputRefusedError, match="pass --force"):
         export_csv(path, csv_path)
 
 

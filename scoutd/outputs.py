@@ -1,0 +1,165 @@
+"""Where a verb may write: the one check made before any output file is created or replaced.
+
+Owns: telling by its content what an existing file is (a model bundle, a selection sidecar, a
+recording, a figure, a CSV export, a requests log, an experiment report of ours) and
+``check_output``, which refuses to write over one of the verb's inputs, over a file that is
+not of the kind being written (a "foreign" file: a recording where a model goes, a document
+where a figure goes), or, unless the user passed ``--force``, over an existing output of the
+same kind. Derived kinds (sidecars, figures, recovered copies) are regenerated from their
+source, so replacing one of ours is expected and needs no ``--force``.
+
+Must never: write, delete or create anything, or import torch (the model check reads the zip
+archive torch writes, so that ``scoutctl demos plot`` stays quick).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+from collections.abc import Iterable
+from pathlib import Path
+
+from firmware_proto.errors import ScoutError
+
+# The content marks, each the first thing a reader of that kind checks.
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+#: ``scoutd.learning.bundle.BUNDLE_FORMAT``, stored as a pickled string inside torch's zip.
+_BUNDLE_MARK = b"superscout-policy-bundle"
+#: ``scoutd.learning.selection.SIDECAR_FORMAT``.
+_SIDECAR_FORMAT = "superscout-selection"
+#: The first columns of ``scoutd.runtime.recording.export_csv``.
+_CSV_HEADER_START = "episode,t,sonar_0,"
+#: Keys every ``scoutctl experiment`` report.json holds.
+_REPORT_KEYS = ("plan", "table1", "table2", "targets")
+
+#: kind -> what the user is told the file is not.
+KIND_NAMES = {
+    "model": "a model bundle of ours",
+    "sidecar": "a selection sidecar of ours",
+    "recording": "a recording (MCAP)",
+    "figure": "a PNG figure",
+    "csv": "a CSV export of ours",
+    "requests": "a requests log of ours",
+    "report": "an experiment report of ours",
+}
+#: Kinds that are rebuilt from their source whenever asked: replacing one needs no --force.
+DERIVED_KINDS = frozenset({"sidecar", "figure"})
+
+
+class OutputRefusedError(ScoutError):
+    """A verb would have destroyed a file: the message names it and says what to do."""
+
+
+def _head(path: Path, size: int) -> bytes:
+    with open(path, "rb") as stream:
+        return stream.read(size)
+
+
+def _is_model(path: Path) -> bool:
+    try:
+        with zipfile.ZipFile(path) as archive:
+            pickles = [name for name in archive.namelist() if name.endswith("/data.pkl") or name == "data.pkl"]
+            return any(_BUNDLE_MARK in archive.read(name) for name in pickles)
+    except (zipfile.BadZipFile, OSError, KeyError, ValueError):
+        return False
+
+
+def _is_sidecar(path: Path) -> bool:
+    try:
+        data = json.loads(path.read_bytes())
+    except (OSError, ValueError):
+        return False
+    return isinstance(data, dict) and data.get("format") == _SIDECAR_FORMAT
+
+
+def _is_csv(path: Path) -> bool:
+    try:
+        first = _head(path, 256).decode("utf-8").splitlines()
+    except (OSError, UnicodeDecodeError):
+        return False
+    return bool(first) and first[0].replace(" ", "").startswith(_CSV_HEADER_START)
+
+
+def _is_requests(path: Path) -> bool:
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except (OSError, UnicodeDecodeError):
+        return False
+    lines = [line for line in text.splitlines() if line.strip()]
+    if not lines:
+        return True  # an empty log is a log nobody has appended to yet
+    try:
+        first = json.loads(lines[0])
+    except ValueError:
+        return False
+    return isinstance(first, dict) and first.get("type") in ("request", "closed")
+
+
+def _is_report(path: Path) -> bool:
+    try:
+        data = json.loads(path.read_bytes())
+    except (OSError, ValueError):
+        return False
+    return isinstance(data, dict) and all(key in data for key in _REPORT_KEYS)
+
+
+_DETECTORS = {
+    "model": _is_model,
+    "sidecar": _is_sidecar,
+    "recording": lambda path: _head(path, len(_MCAP_MAGIC)) == _MCAP_MAGIC,
+    "figure": lambda path: _head(path, len(_PNG_MAGIC)) == _PNG_MAGIC,
+    "csv": _is_csv,
+    "requests": _is_requests,
+    "report": _is_report,
+}
+
+
+def is_kind(path: str | os.PathLike, kind: str) -> bool:
+    """Whether the existing file at ``path`` is of ``kind`` (one of ``KIND_NAMES``), by content."""
+    path = Path(path)
+    try:
+        return path.is_file() and _DETECTORS[kind](path)
+    except OSError:
+        return False
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.resolve() == b.resolve() or (a.exists() and b.exists() and os.path.samefile(a, b))
+    except OSError:
+        return False
+
+
+def check_output(target: str | os.PathLike, kind: str, *, inputs: Iterable[str | os.PathLike] = (),
+                 force: bool = False, replaceable: bool | None = None) -> Path:
+    """Refuse, before any work, to write ``target`` when that would destroy something.
+
+    Refused: ``target`` is one of ``inputs``; it is a folder; it exists and is not of ``kind``
+    (never allowed, not even with ``force``); it exists, is of ``kind``, and ``kind`` is not
+    replaceable (default: only ``DERIVED_KINDS`` are) and ``force`` is false. Returns ``target``
+    as a Path.
+
+    Raises:
+        OutputRefusedError: one sentence naming the file, why, and what to do.
+    """
+    if kind not in KIND_NAMES:
+        raise ValueError(f"unknown output kind {kind!r}; one of {', '.join(KIND_NAMES)}")
+    target = Path(target)
+    for source in inputs:
+        if _same_file(target, Path(source)):
+            raise OutputRefusedError(f"{target} is also an input of this command; refusing to write over it, "
+                                     f"give the output another name")
+    if target.is_dir():
+        raise OutputRefusedError(f"{target} is a folder; give a file name for {KIND_NAMES[kind]}")
+    if not target.exists() and not target.is_symlink():
+        return target
+    if not is_kind(target, kind):
+        raise OutputRefusedError(f"{target} exists and is not {KIND_NAMES[kind]}; refusing to replace it, "
+                                 f"give the output another name")
+    if replaceable is None:
+        replaceable = kind in DERIVED_KINDS
+    if not (replaceable or force):
+        raise OutputRefusedError(f"{target} already exists; pass --force to replace it, or give another name")
+    return target
