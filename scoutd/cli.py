@@ -21,13 +21,15 @@ from collections.abc import Callable
 from firmware_proto.errors import ScoutError
 from firmware_proto.state import ScoutState
 
+from scoutd.outputs import check_output, is_kind
 from scoutd.robot import DEFAULT_WORLD, open_robot, sim_url
-from scoutd.runtime.demo import DemoPlan, DemoSession, RecordingListener
+from scoutd.runtime.demo import DemoPlan, DemoSession, EpisodeReport, RecordingListener
 from scoutd.runtime.loop import ConnectSettings, ControlLoop, Tick
 from scoutd.runtime.recorder import Recorder
 from scoutd.runtime.route import Leg, RouteSource
 from scoutd.runtime.safety import SafetyLayer
 from scoutd.runtime.sources import ScriptedSource, TeleopSource
+from scoutd.userdata import DataLayout, data_layout
 from scoutd.verbs.helpers import ON_ALERT, lazy, new_session_path, software_version
 
 EXIT_OK = 0
@@ -37,6 +39,21 @@ EXIT_USAGE = 2
 
 class CliError(Exception):
     """A user-facing failure: the message is one sentence saying what to do."""
+
+
+def layout(args: argparse.Namespace) -> DataLayout:
+    """Where this invocation's default paths are: under --state-dir, or the user data directory."""
+    return data_layout(getattr(args, "state_dir", None))
+
+
+class SessionInterrupted(KeyboardInterrupt):
+    """Ctrl-C ended a recording session: the robot is stopped, the file closed, the cut episode
+    marked "interrupted". ``path`` is the recording, ``reports`` its episodes."""
+
+    def __init__(self, path: Path, reports: list[EpisodeReport]) -> None:
+        super().__init__(str(path))
+        self.path = path
+        self.reports = reports
 
 
 def _add_robot_options(p: argparse.ArgumentParser) -> None:
@@ -203,7 +220,10 @@ def record_session(robot, source, plan: DemoPlan, *, out_dir: Path, task: str, i
     }
     recorder = Recorder(path, meta, clock=robot.clock.now)
     session = DemoSession(loop, source, RecordingListener(recorder), plan, reset_hook=reset_hook, on_status=on_status)
-    reports = session.run()
+    try:
+        reports = session.run()
+    except KeyboardInterrupt:
+        raise SessionInterrupted(path, session.reports) from None
     return path, reports, session
 
 
@@ -220,17 +240,23 @@ def cmd_demo(args: argparse.Namespace) -> int:
         args.realtime = True if not args.robot else args.realtime
         url = _robot_url(args)
     plan = DemoPlan(episodes=args.episodes, episode_time_s=args.episode_time, reset_time_s=args.reset_time)
+    out_dir = Path(args.out) if args.out else layout(args).demos
     robot = open_robot(url)
     try:
         source, reset_hook = _make_input_source(args, robot, world_name)
         status = StatusLine()
         try:
             path, reports, session = record_session(
-                robot, source, plan, out_dir=Path(args.out), task=args.task, input_name=args.input,
+                robot, source, plan, out_dir=out_dir, task=args.task, input_name=args.input,
                 rate_hz=args.rate, world_name=world_name, reset_hook=reset_hook, on_status=status,
                 configuration={k: v for k, v in vars(args).items() if k != "func"})
         finally:
             status.done()
+    except SessionInterrupted as cut:
+        cut_short = [r for r in cut.reports if r.status == "interrupted"]
+        marked = "".join(f"; episode {r.episode} ({r.steps} steps) is marked interrupted" for r in cut_short)
+        print(f"scoutctl demo: interrupted; the robot was stopped and {cut.path} closed{marked}", file=sys.stderr)
+        return 130
     finally:
         robot.close()
     summary = {"file": str(path), "episodes": [r.__dict__ for r in reports], "stopped_by_user": session.stopped_by_user}
@@ -246,24 +272,55 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 # -- demos ----------------------------------------------------------------------------------
+def _torn_note(s: dict) -> str:
+    """How ``demos show``/``list`` say a file is torn, and where its complete copy is."""
+    if not s["torn"]:
+        return ""
+    copy = f"; recovered copy: {s['recovered_path']}" if s["recovered_path"] else \
+        f"; `scoutctl demos recover {s['path']}` writes a complete copy"
+    return f" (torn at byte {s['torn_at_byte']}: a crash cut it; {s['totals']['steps']} steps readable{copy})"
+
+
+def _episode_counts(s: dict) -> str:
+    t = s["totals"]
+    cut = [f"{t[key]} {word}" for key, word in (("interrupted_episodes", "interrupted"),
+                                                 ("discarded_episodes", "discarded")) if t[key]]
+    return f"{t['episodes']} episodes" + (f" ({', '.join(cut)})" if cut else "")
+
+
 def cmd_demos(args: argparse.Namespace) -> int:
     from scoutd.runtime import recording
 
     if args.demos_verb == "list":
-        paths = recording.list_recordings(args.dir)
+        directory = Path(args.dir) if args.dir else layout(args).demos
+        paths = recording.list_recordings(directory)
+        listed, unreadable = [], []
         for p in paths:
-            s = recording.summarize(p)
-            print(f"{p}  {len(s['episodes'])} episodes  {s['totals'].get('steps', 0)} steps"
-                  f"{'  (recovered)' if s['recovered'] else ''}")
-        if not paths:
-            print(f"no recordings in {args.dir}")
+            try:
+                listed.append(recording.summarize(p))
+            except (ScoutError, OSError) as exc:
+                unreadable.append({"path": str(p), "error": str(exc)})
+                print(f"scoutctl demos list: skipped {exc}", file=sys.stderr)
+        if args.json:
+            print(json.dumps({"dir": str(directory), "recordings": [
+                {"path": s["path"], "episodes": s["totals"]["episodes"], "steps": s["totals"]["steps"],
+                 "interrupted_episodes": s["totals"]["interrupted_episodes"],
+                 "discarded_episodes": s["totals"]["discarded_episodes"], "torn": s["torn"], "live": s["live"],
+                 "task": s["session"].get("task")} for s in listed], "unreadable": unreadable}, indent=2))
+        else:
+            for s in listed:
+                print(f"{s['path']}  {_episode_counts(s)}  {s['totals']['steps']} steps"
+                      f"{'  (being recorded)' if s['live'] else ''}{_torn_note(s)}")
+            if not paths:
+                print(f"no recordings in {directory}")
+        if unreadable and args.strict:
+            return EXIT_FAILURE
     elif args.demos_verb == "show":
         s = recording.summarize(args.file)
         if args.json:
             print(json.dumps(s, indent=2, default=str))
         else:
-            recovered = f" (recovered from a torn file into {s['recovered_path']})" if s["recovered"] else ""
-            print(f"{args.file}: {len(s['episodes'])} episodes, {s['totals'].get('steps', 0)} steps{recovered}")
+            print(f"{args.file}: {_episode_counts(s)}, {s['totals'].get('steps', 0)} steps{_torn_note(s)}")
             for e in s["episodes"]:
                 print(f"  episode {e['episode']}: {e['status']}, {e['steps']} steps, "
                       f"{e.get('duration_s') or 0:.1f} s, {e.get('achieved_rate_hz') or 0:.1f} Hz achieved, "
@@ -274,15 +331,20 @@ def cmd_demos(args: argparse.Namespace) -> int:
     elif args.demos_verb == "plot":
         from scoutd.runtime.demo_plots import plot_demo
 
-        out = Path(args.out or Path(args.file).with_suffix(".png"))
+        out = check_output(args.out or Path(args.file).with_suffix(".png"), "figure", inputs=[args.file])
         plot_demo(args.file, out)
         print(f"wrote {out}")
     elif args.demos_verb == "export":
-        rows = recording.export_csv(args.file, args.csv)
+        rows = recording.export_csv(args.file, args.csv, force=args.force)
         print(f"wrote {rows} rows to {args.csv}")
     elif args.demos_verb == "import":
-        out = recording.import_csv(args.csv, args.out)
+        out = recording.import_csv(args.csv, args.out, force=args.force)
         print(f"wrote {out}")
+    elif args.demos_verb == "recover":
+        rec = recording.recover_recording(args.file)
+        steps = sum(len(e.steps) for e in rec.usable_episodes())
+        print(f"recovered {steps} steps of {args.file} (torn at byte {rec.torn_at}) into {rec.recovered_path}; "
+              f"the original is kept as it was")
     return EXIT_OK
 
 
@@ -299,7 +361,15 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
     from scoutd.verbs import learn
     from scoutd.verbs import run as run_verbs
 
-    out = Path(args.out)
+    data = layout(args)
+    out = Path(args.out) if args.out else data.quickstart
+    model = out / "wall-follow-left.pt"
+    # Before any work: an earlier quickstart's model is replaced only when asked.
+    if not args.force and is_kind(model, "model"):
+        raise CliError(f"{out} holds an earlier quickstart ({model.name}); pass --force to run it again there "
+                       f"(its model and figures are replaced), or --out DIR")
+    check_output(model, "model", force=args.force)
+    check_output(data.requests, "requests", replaceable=True)
     out.mkdir(parents=True, exist_ok=True)
     step = lambda n, text: print(f"\n[{n}/5] {text}", flush=True)  # noqa: E731
 
@@ -321,22 +391,23 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
     learn.cmd_filter(filt)
 
     step(4, f"training the 9-6-2 network ({args.seeds} seeds, {args.epochs} epochs) on the filtered steps")
-    model = out / "wall-follow-left.pt"
     train = argparse.Namespace(files=[str(recording)], out=str(model), selection="auto", seeds=args.seeds,
                                epochs=args.epochs, append=None, view=None, key_threshold=None, key_sensors=None,
-                               smoothing=None, smooth_window=None, slope_window=None, tolerance=None, json=False)
+                               smoothing=None, smooth_window=None, slope_window=None, tolerance=None, json=False,
+                               force=args.force, exclude_interrupted=False)
     learn.cmd_train(train)
 
     step(5, "running the network with the on-line monitor: along the wall, then where the wall ends")
     for world, plot_dir in (("straight-wall", "run-straight-wall"), ("wall-ends", "run-wall-ends")):
         run = argparse.Namespace(model=str(model), robot=None, sim=True, world=world, seed=args.seed, realtime=False,
                                  task="wall-follow-left", duration=45.0, rate=10.0, on_alert="stop",
-                                 requests=str(out / "requests.jsonl"), handover="none", handover_time=20.0,
+                                 requests=str(data.requests), handover="none", handover_time=20.0,
                                  record=str(out / "interventions"), device=None, page_command=None, json=False,
                                  plot=str(out / "figures" / plot_dir))
         print(f"\n-- world {world}")
         run_verbs.cmd_run(run)
-    print(f"\neverything is in {out}/ (recordings, sidecars, model, requests log, figures)")
+    print(f"\neverything is in {out}/ (recordings, sidecars, model, figures); the requests are in "
+          f"{data.requests} (`scoutctl requests` lists them)")
     return EXIT_OK
 
 
@@ -354,12 +425,20 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--socket", default=None, metavar="PATH",
                         help="control socket of a running scoutd (default /run/scoutd/control.sock or $SCOUTD_SOCKET); "
                              "demo, train and run go to the daemon when one answers there")
+    parser.add_argument("--state-dir", metavar="DIR", default=None,
+                        help="the data directory (DATA in the verbs' help): where recordings, models, the requests "
+                             "log and figures go by default: DIR/demos, "
+                             "DIR/models, DIR/requests.jsonl, DIR/figures, DIR/quickstart (default $SUPERSCOUT_STATE_DIR, "
+                             "else $XDG_DATA_HOME/superscout, else ~/.local/share/superscout)")
     sub = parser.add_subparsers(dest="verb", metavar="VERB")
 
     p = sub.add_parser("quickstart", help="the main job on the emulated robot",
                        formatter_class=argparse.RawDescriptionHelpFormatter, epilog=_example("scoutctl quickstart"))
     p.add_argument("--seed", type=int, default=0, help="seed of the simulation (default %(default)s)")
-    p.add_argument("--out", default="quickstart-out", help="where everything goes (default %(default)s)")
+    p.add_argument("--out", default=None, help="where the recordings, model and figures go (default DATA/quickstart; "
+                   "the requests go to DATA/requests.jsonl)")
+    p.add_argument("--force", action="store_true", help="run again into a folder an earlier quickstart used, "
+                   "replacing its model")
     p.add_argument("--episodes", type=int, default=3, help="demonstration episodes (default %(default)s)")
     p.add_argument("--episode-time", type=float, default=60.0, help="seconds per episode (default %(default)s)")
     p.add_argument("--seeds", type=int, default=3, help="network seeds (default %(default)s)")
@@ -388,29 +467,38 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episode-time", type=float, default=40.0, help="seconds per episode (default %(default)s)")
     p.add_argument("--reset-time", type=float, default=3.0, help="seconds between episodes to reposition the robot (default %(default)s)")
     p.add_argument("--rate", type=float, default=10.0, help="control rate in Hz (default %(default)s)")
-    p.add_argument("--out", default="demos", help="directory for the session file (default %(default)s)")
+    p.add_argument("--out", default=None, help="directory for the session file (default DATA/demos)")
     p.add_argument("--json", action="store_true", help="print the session summary as JSON")
     p.set_defaults(func=cmd_demo)
 
-    p = sub.add_parser("demos", help="list, show, plot, export and import recorded demonstrations",
+    p = sub.add_parser("demos", help="list, show, plot, export, import and recover recorded demonstrations",
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        epilog=_example("scoutctl demos list demos/\nscoutctl demos show demos/x.mcap --json\n"
-                                       "scoutctl demos export demos/x.mcap --csv x.csv\nscoutctl demos import x.csv --out y.mcap"))
+                                       "scoutctl demos export demos/x.mcap --csv x.csv\nscoutctl demos import x.csv --out y.mcap\n"
+                                       "scoutctl demos recover demos/x.mcap"))
     dsub = p.add_subparsers(dest="demos_verb", metavar="ACTION", required=True)
     q = dsub.add_parser("list", help="recordings in a directory")
-    q.add_argument("dir", nargs="?", default="demos")
+    q.add_argument("dir", nargs="?", default=None, help="directory of recordings (default DATA/demos)")
+    q.add_argument("--strict", action="store_true",
+                   help="exit 1 when any file cannot be read (by default it is named on stderr and skipped)")
+    q.add_argument("--json", action="store_true", help="print the listing as JSON (unreadable files included)")
     q = dsub.add_parser("show", help="episodes, steps, durations, rates and events of a recording")
     q.add_argument("file")
     q.add_argument("--json", action="store_true")
+    q = dsub.add_parser("recover", help="write the readable part of a torn recording as a complete copy beside it")
+    q.add_argument("file", help="a recording a crash or power loss cut (the original is kept); "
+                   "the copy is FILE.recovered.mcap")
     q = dsub.add_parser("plot", help="trajectory, sonar traces and commands as a PNG")
     q.add_argument("file")
     q.add_argument("--out", default=None, help="PNG path (default: beside the recording)")
     q = dsub.add_parser("export", help="write a recording as CSV (format in the README)")
     q.add_argument("file")
     q.add_argument("--csv", required=True)
+    q.add_argument("--force", action="store_true", help="replace an existing CSV export at --csv")
     q = dsub.add_parser("import", help="turn a CSV (format in the README) into a recording")
     q.add_argument("csv")
     q.add_argument("--out", required=True)
+    q.add_argument("--force", action="store_true", help="replace an existing recording at --out")
     p.set_defaults(func=cmd_demos)
 
     from scoutd.verbs import learn
@@ -436,6 +524,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, default=5, help="number of initial weight seeds (default %(default)s)")
     p.add_argument("--epochs", type=int, default=100, help="epochs per network (default %(default)s)")
     p.add_argument("--append", metavar="DIR", default=None, help="also train on every recording in DIR (e.g. interventions)")
+    p.add_argument("--force", action="store_true", help="replace an existing model bundle at --out")
+    p.add_argument("--exclude-interrupted", action="store_true",
+                   help="leave out episodes cut short (Ctrl-C, or a crash); by default their steps are used")
     learn.add_selection_options(p)
     p.add_argument("--json", action="store_true", help="print the training summary as JSON")
     p.set_defaults(func=lazy("scoutd.verbs.learn", "cmd_train"))
@@ -453,11 +544,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, default=10.0, help="control rate in Hz (default %(default)s)")
     p.add_argument("--on-alert", choices=ON_ALERT, default="stop",
                    help="what a monitor alert does: stop the robot (default), slow it down, or only log")
-    p.add_argument("--requests", default="requests.jsonl", help="requests log to append to (default %(default)s)")
+    p.add_argument("--requests", default=None, help="requests log to append to (default DATA/requests.jsonl)")
     p.add_argument("--handover", choices=("none", "gamepad", "keyboard", "scripted"), default="none",
                    help="after an alert, hand control to a person (scripted: the simulated demonstrator) and record it")
     p.add_argument("--handover-time", type=float, default=20.0, help="seconds of each hand-over (default %(default)s)")
-    p.add_argument("--record", default="interventions", help="directory for intervention recordings (default %(default)s)")
+    p.add_argument("--record", default=None, help="directory for intervention recordings (default DATA/interventions)")
     p.add_argument("--device", default=None, help=argparse.SUPPRESS)
     p.add_argument("--page-command", default=None, help="command run on every request (env SCOUT_REQUEST_ID, SCOUT_ALERT_KIND)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -466,7 +557,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("requests", help="list the requests for new demonstrations",
                        epilog="example: scoutctl requests --json")
-    p.add_argument("--requests", default="requests.jsonl", help="requests log (default %(default)s)")
+    p.add_argument("--requests", default=None, help="requests log (default DATA/requests.jsonl)")
     p.add_argument("--all", action="store_true", help="closed requests too")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=lazy("scoutd.verbs.run", "cmd_requests"))
@@ -485,7 +576,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="a smaller version for CI (2 sets, 2 seeds, shorter runs)")
     p.add_argument("--seeds", type=int, default=None, help="initial weight seeds per training set (default 5)")
     p.add_argument("--sets", type=int, default=None, help="demonstration sets (default 3)")
-    p.add_argument("--out", default=None, help="output directory (default experiment-WHICH)")
+    p.add_argument("--out", default=None, help="output directory (default DATA/experiments/WHICH)")
+    p.add_argument("--force", action="store_true", help="run again into a directory an earlier experiment used, "
+                   "replacing its report and models")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=lazy("scoutd.verbs.experiment", "cmd_experiment"))
 
@@ -542,7 +635,8 @@ def _through_daemon(args: argparse.Namespace) -> int | None:
                            handover_time=args.handover_time)
     else:
         payload = {"files": [str(Path(f).resolve()) for f in args.files], "out": str(Path(args.out).resolve()),
-                   "selection": args.selection, "seeds": args.seeds, "epochs": args.epochs, "view": args.view}
+                   "selection": args.selection, "seeds": args.seeds, "epochs": args.epochs, "view": args.view,
+                   "force": args.force, "exclude_interrupted": args.exclude_interrupted}
     print(f"scoutctl: handing {args.verb} to scoutd on {path}", file=sys.stderr)
     if args.verb == "demo" and args.input == "keyboard":
         return sv.forward_demo_with_keyboard(payload, path)

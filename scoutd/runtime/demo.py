@@ -33,6 +33,8 @@ class RecordingListener:
         self._episode_first_s: float | None = None
         self._episode_last_s: float | None = None
         self.steps_written = 0
+        #: (episode id, stats) of an episode still open when the listener was stopped.
+        self.interrupted_episode: tuple[int, dict] | None = None
 
     def begin(self, tags=()) -> int:
         episode = self.recorder.begin_episode(tags)
@@ -47,9 +49,9 @@ class RecordingListener:
         rate = (self._episode_ticks - 1) / span if self._episode_ticks > 1 and span > 0 else 0.0
         return {"loop_rate_hz": round(rate, 3), "late_ticks": self._episode_late}
 
-    def end(self) -> dict:
+    def end(self, status: str = "complete") -> dict:
         self.recording = False
-        return self.recorder.end_episode(self._stats())
+        return self.recorder.end_episode(self._stats(), status=status)
 
     def discard(self) -> None:
         self.recording = False
@@ -80,15 +82,17 @@ class RecordingListener:
         self.steps_written += 1
 
     def stop(self) -> None:
+        """The loop is shutting down: an episode still open was cut short (Ctrl-C, a fault)."""
         if self.recording:
-            self.end()
+            episode = self.recorder.episode
+            self.interrupted_episode = (episode, self.end(status="interrupted"))
         self.recorder.close()
 
 
 @dataclass
 class EpisodeReport:
     episode: int
-    status: str  # "complete", "discarded"
+    status: str  # "complete", "interrupted" (Ctrl-C cut it; its steps are kept), "discarded"
     steps: int
     duration_s: float
     stats: dict = field(default_factory=dict)
@@ -129,6 +133,8 @@ class DemoSession:
         self.on_status = on_status
         self.reports: list[EpisodeReport] = []
         self.stopped_by_user = False
+        #: True when Ctrl-C (KeyboardInterrupt) ended the session; the cut episode is "interrupted".
+        self.interrupted = False
         #: False when the loop belongs to someone else (the daemon): no connect, no shutdown.
         self.manage_loop = manage_loop
         self._cancel = False
@@ -175,7 +181,11 @@ class DemoSession:
         return outcome["why"]
 
     def run(self) -> list[EpisodeReport]:
-        """Connect, run every episode, and always end with the robot stopped and the file closed."""
+        """Connect, run every episode, and always end with the robot stopped and the file closed.
+
+        A KeyboardInterrupt is passed on after the open episode is ended as "interrupted"
+        (its steps are valid; it did not run its course) and ``interrupted`` is set.
+        """
         try:
             if self.manage_loop:
                 self.loop.connect()
@@ -211,6 +221,9 @@ class DemoSession:
                 if why == "stop":
                     self.stopped_by_user = True
                     break
+        except KeyboardInterrupt:
+            self.interrupted = True
+            raise
         finally:
             self.loop.set_source(IdleSource())
             if self.manage_loop:
@@ -218,4 +231,9 @@ class DemoSession:
             else:
                 self.loop.remove_listener(self.listener)
                 self.listener.stop()
+            if self.listener.interrupted_episode is not None:
+                episode_id, stats = self.listener.interrupted_episode
+                self.reports.append(EpisodeReport(episode_id, "interrupted", stats.get("steps", 0),
+                                                  stats.get("duration_s", 0.0), stats))
+                log.info("event=episode_interrupted episode=%d steps=%s", episode_id, stats.get("steps"))
         return self.reports

@@ -34,6 +34,7 @@ from scoutd.service.config import Config
 from scoutd.service.control_socket import ControlServer, ControlSocketError, PeerInfo
 from scoutd.service.logfmt import kv
 from scoutd.service.notify import Notifier, WatchdogPinger, healthy_while_ticking
+from scoutd.userdata import DataLayout
 
 log = logging.getLogger("scoutd.daemon")
 
@@ -108,6 +109,7 @@ class Daemon:
         self.notifier = notifier or Notifier.from_environment()
         self.install_signals = install_signals
         self.state_dir = Path(config.paths.state_dir)
+        self.data = DataLayout(self.state_dir)  # the same folders scoutctl uses under --state-dir
         self.mode = "idle"
         self.robot = None
         self.loop: ControlLoop | None = None
@@ -140,8 +142,8 @@ class Daemon:
         if self.install_signals:
             signal.signal(signal.SIGTERM, self.request_shutdown)
             signal.signal(signal.SIGINT, self.request_shutdown)
-        for sub in ("demos", "models", "interventions"):
-            (self.state_dir / sub).mkdir(parents=True, exist_ok=True)
+        for folder in (self.data.demos, self.data.models, self.data.interventions):
+            folder.mkdir(parents=True, exist_ok=True)
         self.server = ControlServer(self.config.socket.path, self._handlers(), group=self.config.socket.group,
                                     mode=self.config.socket.mode, seat_commands=("teleop",),
                                     on_seat_change=self._seat_changed)
@@ -277,7 +279,7 @@ class Daemon:
         a = job.args
         task = a.get("task", "wall-follow-left")
         plan = DemoPlan(int(a.get("episodes", 3)), float(a.get("episode_time", 40.0)), float(a.get("reset_time", 3.0)))
-        path = new_session_path(self.state_dir / "demos", task)
+        path = new_session_path(self.data.demos, task)
         meta = {"robot": {"url": self.config.robot.url, "simulated": self.robot.simulated},
                 "task": task, "input": "socket-teleop", "loop_rate_hz": self.loop.rate_hz,
                 "sonar": {"order": list(self.loop.connect_settings.sonar_order),
@@ -308,7 +310,7 @@ class Daemon:
         model = str(a["model"])
         bundle = load_checked_bundle(model)
         options = RunOptions(duration_s=float(a.get("duration", 60.0)), on_alert=a.get("on_alert", self.config.monitor.on_alert),
-                             requests_path=self.state_dir / "requests.jsonl",
+                             requests_path=self.data.requests,
                              page_command=self.config.monitor.page_command or None, task=a.get("task"))
         listener = None
         if a.get("handover"):
@@ -326,7 +328,7 @@ class Daemon:
             else:
                 options.handover = self._teleop
             options.handover_time_s = float(a.get("handover_time", options.handover_time_s))
-            path = new_session_path(self.state_dir / "interventions", "intervention")
+            path = new_session_path(self.data.interventions, "intervention")
             listener = RecordingListener(Recorder(path, {"robot": {"url": self.config.robot.url}, "model": model,
                                                          "input": a["handover"], "software_version": software_version(),
                                                          "loop_rate_hz": self.loop.rate_hz}, clock=self.loop.clock.now))
@@ -422,18 +424,19 @@ class Daemon:
         from scoutd.learning.selection import SelectionParams
         from scoutd.verbs.learn import train_from_files
 
-        files = [str(f) for f in args.get("files", [])] or [str(p) for p in sorted((self.state_dir / "demos").glob("*.mcap"))]
-        out = str(args.get("out") or self.state_dir / "models" / "model.pt")
-        path, trained, result = train_from_files(files, out, params=SelectionParams(view=args.get("view") or "raw"),
-                                                 selection=args.get("selection", "auto"),
-                                                 seeds=int(args.get("seeds", 5)), epochs=int(args.get("epochs", 100)),
-                                                 progress=False)
-        return {"model": str(path), **trained.summary()}
+        files = [str(f) for f in args.get("files", [])] or [str(p) for p in sorted(self.data.demos.glob("*.mcap"))]
+        out = str(args.get("out") or self.data.models / "model.pt")
+        outcome = train_from_files(files, out, params=SelectionParams(view=args.get("view") or "raw"),
+                                   selection=args.get("selection", "auto"),
+                                   seeds=int(args.get("seeds", 5)), epochs=int(args.get("epochs", 100)),
+                                   progress=False, force=bool(args.get("force")),
+                                   exclude_interrupted=bool(args.get("exclude_interrupted")))
+        return {"model": str(outcome.path), **outcome.trained.summary()}
 
     def _h_requests(self, args: dict, peer: PeerInfo) -> list:
         from scoutd.runtime.requests import RequestsLog
 
-        log_ = RequestsLog(self.state_dir / "requests.jsonl")
+        log_ = RequestsLog(self.data.requests)
         entries = log_.entries() if args.get("all") else log_.open_requests()
         return [{k: v for k, v in e.items() if k != "sensor_history"} for e in entries]
 

@@ -209,9 +209,28 @@ def markdown(report: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def check_experiment_out(out: Path, *, force: bool) -> None:
+    """Before any work: ``out`` is new, or holds an earlier experiment (replaced only with
+    ``force``); no file of another kind is ever written over."""
+    from scoutd.outputs import OutputRefusedError, check_output, is_kind
+
+    if out.exists() and not out.is_dir():
+        raise OutputRefusedError(f"{out} is a file, not a folder; give --out a folder for the experiment")
+    report = check_output(out / "report.json", "report", force=force)
+    if (out / "report.md").exists() and not is_kind(report, "report"):
+        raise OutputRefusedError(f"{out / 'report.md'} exists and is not an experiment report of ours; "
+                                 "refusing to replace it, give --out another folder")
+    check_output(out / "trajectories.png", "figure")
+    for model in sorted((out / "models").glob("*.pt")):
+        check_output(model, "model", force=force)
+
+
 def cmd_experiment(args) -> int:
+    from scoutd.cli import layout
+
     plan = ExperimentPlan.for_task(args.which, quick=args.quick, seeds=args.seeds, sets=args.sets)
-    out = Path(args.out or f"experiment-{args.which}")
+    out = Path(args.out) if args.out else layout(args).experiments / args.which
+    check_experiment_out(out, force=args.force)
     report = run_experiment(plan, out, progress=(lambda *_: None) if args.json else print)
     if args.json:
         print(json.dumps({k: v for k, v in report.items() if k != "runs"}, indent=2, default=float))

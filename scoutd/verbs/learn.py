@@ -9,12 +9,18 @@ about the input is wrong.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from scoutd.learning.dataset import DemoArrays
 from scoutd.learning.errors import LearningError
-from scoutd.learning.selection import SelectionParams, SelectionResult, save_sidecar, select
+from scoutd.learning.selection import SelectionParams, SelectionResult, save_sidecar, select, sidecar_path
+from scoutd.outputs import check_output
+
+if TYPE_CHECKING:
+    from scoutd.learning.train import TrainResult
 
 
 #: Below this many usable steps a 9-6-2 network learns noise; refuse rather than write a model.
@@ -49,8 +55,12 @@ def selection_params(args: argparse.Namespace) -> SelectionParams:
     return SelectionParams(**overrides)
 
 
-def load_demos(paths: list[str]) -> DemoArrays:
-    """Recordings (.mcap) or CSV files, as one DemoArrays. Raises with the file named."""
+def load_demos(paths: list[str], *, exclude_cut_short: bool = False, recover: bool = False) -> DemoArrays:
+    """Recordings (.mcap) or CSV files, as one DemoArrays. Raises with the file named.
+
+    ``exclude_cut_short`` leaves out interrupted episodes; ``recover`` writes the complete copy
+    of a torn recording beside it (``meta["recovered_files"]``: (original, copy, note) each).
+    """
     from scoutd.runtime import recording
 
     if not paths:
@@ -63,8 +73,11 @@ def load_demos(paths: list[str]) -> DemoArrays:
         if p.suffix.lower() == ".csv":
             parts.append(_csv_via_import(p))
         else:
-            parts.append(recording.load_demo_arrays([p]))
+            parts.append(recording.load_demo_arrays([p], exclude_cut_short=exclude_cut_short, recover=recover))
     demo = parts[0] if len(parts) == 1 else DemoArrays.concatenate(parts)
+    meta = {key: [item for part in parts for item in part.meta.get(key, [])] for key in ("recovered_files", "torn_files")}
+    meta["excluded_cut_short_episodes"] = sum(part.meta.get("excluded_cut_short_episodes", 0) for part in parts)
+    demo = dataclasses.replace(demo, meta={**demo.meta, **meta})
     if demo.steps == 0:
         raise LearningError(f"{', '.join(paths)}: no usable steps (every episode discarded or empty)")
     return demo
@@ -91,9 +104,22 @@ def _episode_table(demo: DemoArrays, result: SelectionResult) -> list[dict]:
     return rows
 
 
+def _filter_outputs(path: str, plot_dir: str | None) -> tuple[Path, list[Path]]:
+    """The sidecar and figures ``filter`` writes for ``path``, checked before any work: ours are
+    regenerated, a file of any other kind in their place is never replaced."""
+    sidecar = check_output(sidecar_path(path), "sidecar", inputs=[path])
+    figures = []
+    if plot_dir:
+        stem = Path(path).stem
+        figures = [check_output(Path(plot_dir) / f"{stem}-{name}.png", "figure", inputs=[path])
+                   for name in ("deviation", "selection")]
+    return sidecar, figures
+
+
 def cmd_filter(args: argparse.Namespace) -> int:
     params = selection_params(args)
     report = []
+    outputs = {path: _filter_outputs(path, args.plot) for path in args.files}
     for path in args.files:
         demo = load_demos([path])
         result = select(demo, params)
@@ -107,10 +133,9 @@ def cmd_filter(args: argparse.Namespace) -> int:
         if args.plot:
             from scoutd.reports.filter_plots import plot_deviations, plot_selection_trajectory
 
-            out = Path(args.plot)
-            stem = Path(path).stem
-            entry["plots"] = [str(plot_deviations(result, out / f"{stem}-deviation.png")),
-                              str(plot_selection_trajectory(demo, result, out / f"{stem}-selection.png"))]
+            deviation_png, selection_png = outputs[path][1]
+            entry["plots"] = [str(plot_deviations(result, deviation_png)),
+                              str(plot_selection_trajectory(demo, result, selection_png))]
         if args.json:
             entry["masks"] = {str(eid): result.keep[part].astype(int).tolist() for eid, part in demo.episode_slices()}
             entry["selection"] = result.to_json_dict()
@@ -134,21 +159,38 @@ def cmd_filter(args: argparse.Namespace) -> int:
     return 0
 
 
+@dataclasses.dataclass(frozen=True)
+class TrainOutcome:
+    """What ``train_from_files`` produced: the bundle written and what it was trained from."""
+
+    path: Path
+    trained: TrainResult
+    selection: SelectionResult
+    #: (torn original, its complete copy or None, why no copy) for each torn recording used.
+    recovered_files: list[tuple[str, str | None, str]]
+    excluded_interrupted_episodes: int
+
+
 def train_from_files(files: list[str], out: str, *, params: SelectionParams, selection: str, seeds: int,
-                     epochs: int, progress: bool | None = None):
-    """Everything ``scoutctl train`` does; returns (bundle path, TrainResult, SelectionResult).
+                     epochs: int, progress: bool | None = None, force: bool = False,
+                     exclude_interrupted: bool = False) -> TrainOutcome:
+    """Everything ``scoutctl train`` does.
 
     The selection is computed over all the files together, so one characteristic vector
-    describes the whole training set. Nothing is written unless training succeeds.
+    describes the whole training set. Nothing is written unless training succeeds, and never
+    over an input, a file that is not a model bundle, or (unless ``force``) an existing
+    bundle. A torn recording is trained on from its intact part, and its complete copy is
+    written beside it (the outcome's ``recovered_files`` says where). Interrupted episodes
+    are used unless ``exclude_interrupted``.
     """
     from scoutd.learning.bundle import save_bundle
     from scoutd.learning.monitor import calibrate_monitor
     from scoutd.learning.train import train
 
-    out_path = Path(out)
+    out_path = check_output(out, "model", inputs=files, force=force)
     if not out_path.parent.exists():
         raise LearningError(f"{out_path.parent}: the folder for the model does not exist; create it first")
-    demo = load_demos(files)
+    demo = load_demos(files, exclude_cut_short=exclude_interrupted, recover=True)
     result = select(demo, params)
     usable = demo.steps if selection == "none" else int(result.keep.sum())
     if usable < MIN_TRAINING_STEPS:
@@ -159,7 +201,8 @@ def train_from_files(files: list[str], out: str, *, params: SelectionParams, sel
     trained = train(demo, result, selection=selection, seeds=list(range(seeds)), epochs=epochs, progress=progress)
     calibration = calibrate_monitor(result, trained.train_mask | trained.val_mask, demo=demo)
     path = save_bundle(out_path, trained, result, calibration)
-    return path, trained, result
+    return TrainOutcome(path, trained, result, list(demo.meta["recovered_files"]),
+                        int(demo.meta["excluded_cut_short_episodes"]))
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -168,13 +211,22 @@ def cmd_train(args: argparse.Namespace) -> int:
         from scoutd.runtime.recording import list_recordings
 
         files += [str(p) for p in list_recordings(args.append) if str(p) not in files]
-    path, trained, result = train_from_files(files, args.out, params=selection_params(args), selection=args.selection,
-                                             seeds=args.seeds, epochs=args.epochs, progress=None if not args.json else False)
+    outcome = train_from_files(files, args.out, params=selection_params(args), selection=args.selection,
+                               seeds=args.seeds, epochs=args.epochs, progress=None if not args.json else False,
+                               force=args.force, exclude_interrupted=args.exclude_interrupted)
+    path, trained, result = outcome.path, outcome.trained, outcome.selection
+    recovered = [{"file": original, "copy": copy, "note": note} for original, copy, note in outcome.recovered_files]
     summary = {"model": str(path), "files": files, **trained.summary(),
-               "key_sensors": result.key_names, "kept_fraction": result.kept_fraction}
+               "key_sensors": result.key_names, "kept_fraction": result.kept_fraction,
+               "recovered_files": recovered, "excluded_interrupted_episodes": outcome.excluded_interrupted_episodes}
     if args.json:
         print(json.dumps(summary, indent=2, default=float))
     else:
+        for r in recovered:
+            where = f"a complete copy is in {r['copy']}" if r["copy"] else r["note"]
+            print(f"{r['file']} was torn (a crash cut it): trained on its readable part; {where}")
+        if summary["excluded_interrupted_episodes"]:
+            print(f"left out {summary['excluded_interrupted_episodes']} interrupted episode(s) (--exclude-interrupted)")
         best = trained.per_seed[trained.best_index]
         print(f"trained {len(trained.per_seed)} networks {trained.layer_sizes} on {summary['train_steps']} steps "
               f"(selection {args.selection}, {result.kept_fraction:.1%} kept); best seed {best['seed']}")

@@ -28,6 +28,7 @@ from scoutd.runtime.loop import ControlLoop, IdleSource, Tick
 from scoutd.runtime.policy_source import PolicySource
 from scoutd.runtime.requests import RequestsLog
 from scoutd.runtime.safety import ResetRefusedError, SafetyEvent
+from scoutd.outputs import check_output
 from scoutd.verbs.helpers import ON_ALERT
 
 log = logging.getLogger("scoutd.run")
@@ -287,7 +288,7 @@ def cmd_run(args) -> int:
     import json
     import math
 
-    from scoutd.cli import _make_input_source, _robot_url
+    from scoutd.cli import _make_input_source, _robot_url, layout
     from scoutd.verbs.helpers import software_version
     from scoutd.robot import open_robot
     from scoutd.runtime.demo import RecordingListener
@@ -296,6 +297,10 @@ def cmd_run(args) -> int:
     from scoutd.runtime.safety import SafetyLayer
 
     bundle = load_checked_bundle(args.model)
+    # Every output is checked before the robot moves: a run is not repeated to save its plot.
+    requests_path = check_output(args.requests or layout(args).requests, "requests", inputs=[args.model],
+                                 replaceable=True)
+    plot_path = check_output(Path(args.plot) / "run-trajectory.png", "figure", inputs=[args.model]) if args.plot else None
     task = args.task
     if args.world is None:
         args.world = {"wall-follow-left": "straight-wall", "midline": "hallway"}.get(task, "straight-wall")
@@ -316,7 +321,7 @@ def cmd_run(args) -> int:
         if args.handover != "none":
             args.input = args.handover
             handover, _ = _make_input_source(args, robot, args.world)
-            out_dir = Path(args.record)
+            out_dir = Path(args.record) if args.record else layout(args).interventions
             out_dir.mkdir(parents=True, exist_ok=True)
             from scoutd.verbs.helpers import new_session_path
 
@@ -327,7 +332,7 @@ def cmd_run(args) -> int:
                     "software_version": software_version()}
             recorder_listener = RecordingListener(Recorder(path, meta, clock=robot.clock.now))
             loop.add_listener(recorder_listener)
-        options = RunOptions(duration_s=args.duration, on_alert=args.on_alert, requests_path=Path(args.requests),
+        options = RunOptions(duration_s=args.duration, on_alert=args.on_alert, requests_path=requests_path,
                              page_command=args.page_command, handover=handover, handover_time_s=args.handover_time,
                              recorder_listener=recorder_listener, task=task)
         run = PolicyRun(loop, bundle, args.model, options, true_pose=robot.true_pose if robot.simulated else None)
@@ -345,7 +350,7 @@ def cmd_run(args) -> int:
         xy = np.asarray(truth if len(truth) == len(trace.t) and truth else trace.odometry)[:, :2] if trace.t else np.zeros((0, 2))
         alerts_xy = [(a["true_pose"] or a["odometry"])[:2] for a in trace.alerts if (a["true_pose"] or a["odometry"])]
         ideal = world.task(task).ideal_path if world is not None and task in world.tasks else None
-        summary["plot"] = str(plot_run(xy, alerts_xy, Path(args.plot) / "run-trajectory.png",
+        summary["plot"] = str(plot_run(xy, alerts_xy, plot_path,
                                        title=f"{Path(args.model).name} on {args.world if robot.simulated else url}",
                                        world=world, ideal_path=ideal))
     if args.json:
@@ -358,7 +363,7 @@ def cmd_run(args) -> int:
         print(f"  positional error         {m.positional_error_m:8.3f} m  ({m.positional_error_kind})")
         print(f"  forward progress         {m.progress_m:8.2f} m  {'FAILED (no forward progress)' if m.failed else ''}")
         print(f"  collisions               {m.collisions:8d}")
-        print(f"  alerts                   {m.alerts:8d}" + (f"  (requests logged in {args.requests})" if m.alerts else ""))
+        print(f"  alerts                   {m.alerts:8d}" + (f"  (requests logged in {requests_path})" if m.alerts else ""))
         for i in run.interventions:
             print(f"  intervention recorded: episode {i['episode']} ({i['steps']} steps) for request {i['request_id']}")
         if "plot" in summary:
@@ -369,14 +374,17 @@ def cmd_run(args) -> int:
 def cmd_requests(args) -> int:
     import json
 
-    log_ = RequestsLog(args.requests)
+    from scoutd.cli import layout
+
+    path = Path(args.requests) if args.requests else layout(args).requests
+    log_ = RequestsLog(path)
     entries = log_.entries() if args.all else log_.open_requests()
     if args.json:
         print(json.dumps([{k: v for k, v in e.items() if k != "sensor_history"} | {"history_steps": len(e.get("sensor_history", []))}
                           for e in entries], indent=2, default=float))
         return 0
-    if not entries:
-        print(f"no {'' if args.all else 'open '}requests in {args.requests}")
+    print(f"{len(entries)} {'' if args.all else 'open '}request(s) in {path}"
+          f"{'' if path.exists() else ' (no log there yet: nothing has been requested)'}")
     for e in entries:
         pose = e.get("pose") or [float("nan")] * 3
         print(f"{e['id']}  {e['status']:6}  {e['kind']:12}  pose x={pose[0]:+.2f} y={pose[1]:+.2f}  model={e.get('model')}")

@@ -143,3 +143,43 @@ def test_scripted_input_on_a_real_robot_is_refused_with_a_clear_message(tmp_path
     assert code != 0
     assert "/dev/does-not-exist" in err or "scripted" in err
     assert not list(tmp_path.glob("*.mcap"))
+
+
+class _CtrlCAfter:
+    """A person who drives steadily, then presses Ctrl-C after ``ticks`` ticks of episode 2."""
+
+    def __init__(self, ticks: int) -> None:
+        self.ticks = ticks
+        self.episode = -1
+        self.polls = 0
+
+    def restart(self):
+        self.episode += 1
+
+    def poll(self, now_s, state):
+        if self.episode == 1:
+            self.polls += 1
+            if self.polls > self.ticks:
+                raise KeyboardInterrupt
+        return SourceOutput(WheelCommand(30, 30, "human"), {"deadman": True}, {})
+
+
+def test_ctrl_c_mid_episode_marks_the_cut_episode_interrupted(tmp_path):
+    robot = open_robot(sim_url("straight-wall", seed=3, link="demo-ctrl-c"))
+    session = None
+    try:
+        loop = ControlLoop(robot.driver, SafetyLayer(), clock=robot.clock)
+        recorder = Recorder(tmp_path / "c.mcap", {}, clock=robot.clock.now)
+        session = DemoSession(loop, _CtrlCAfter(12), RecordingListener(recorder), DemoPlan(3, 2.0, 0.0))
+        with pytest.raises(KeyboardInterrupt):
+            session.run()
+    finally:
+        robot.close()
+    assert session.interrupted
+    assert [(r.status, r.steps) for r in session.reports] == [("complete", 20), ("interrupted", 12)]
+    rec = open_recording(tmp_path / "c.mcap")
+    assert not rec.torn
+    assert [e.status for e in rec.episodes.values()] == ["complete", "interrupted"]
+    # its steps are valid: kept by default, dropped on request
+    assert load_demo_arrays([tmp_path / "c.mcap"]).steps == 32
+    assert load_demo_arrays([tmp_path / "c.mcap"], exclude_cut_short=True).steps == 20

@@ -8,6 +8,15 @@ import pytest
 from scoutd import cli
 
 
+@pytest.fixture(autouse=True)
+def user_data_dir(tmp_path_factory, monkeypatch):
+    """Every verb's default paths point into a fresh data directory, never the user's own."""
+    data_home = tmp_path_factory.mktemp("xdg-data")
+    monkeypatch.setenv("XDG_DATA_HOME", str(data_home))
+    monkeypatch.delenv("SUPERSCOUT_STATE_DIR", raising=False)
+    return data_home / "superscout"
+
+
 @pytest.fixture
 def run_cli(capsys):
     """Call scoutctl in-process: ``run_cli(*argv) -> (exit code, stdout, stderr)``."""
