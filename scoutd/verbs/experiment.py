@@ -64,6 +64,7 @@ def run_experiment(plan: ExperimentPlan, out_dir: Path, *, progress=print) -> di
     from scoutd.learning.monitor import calibrate_monitor
     from scoutd.learning.selection import SelectionParams, save_sidecar, select
     from scoutd.learning.train import train
+    from scoutd.reports.run_plots import RunPath, plot_comparison
     from scoutd.robot import open_robot, sim_url
     from scoutd.runtime.demo import DemoPlan
     from scoutd.runtime.loop import ConnectSettings, ControlLoop
@@ -82,7 +83,7 @@ def run_experiment(plan: ExperimentPlan, out_dir: Path, *, progress=print) -> di
     test_world = World.load(plan.test_world)
     results = []
     selection_scores = []
-    paths_by_selection: dict[str, list[np.ndarray]] = {s: [] for s in SELECTIONS}
+    paths_by_selection: dict[str, list[RunPath]] = {s: [] for s in SELECTIONS}
     for set_index in range(plan.sets):
         robot = open_robot(sim_url(plan.demo_world, seed=100 + set_index))
         try:
@@ -123,9 +124,10 @@ def run_experiment(plan: ExperimentPlan, out_dir: Path, *, progress=print) -> di
                 finally:
                     robot.close()
                 xy = np.asarray([p for p in trace.truth if p is not None])[:, :2] if trace.truth else np.zeros((0, 2))
-                paths_by_selection[sel].append(xy)
                 results.append({"set": set_index, "selection": sel, "seed": seed_info["seed"],
                                 "model": str(model_path), **metrics.to_dict()})
+                paths_by_selection[sel].append(RunPath(xy, set_index, seed_info["seed"], failed=bool(metrics.failed),
+                                                       collisions=int(metrics.collisions)))
             progress(f"set {set_index} {SELECTION_TITLES[sel]:>13}: "
                      + ", ".join(f"mvd {r['mean_vector_difference']:.1f}{' FAIL' if r['failed'] else ''}"
                                  for r in results if r["set"] == set_index and r["selection"] == sel))
@@ -133,8 +135,6 @@ def run_experiment(plan: ExperimentPlan, out_dir: Path, *, progress=print) -> di
     report["seconds"] = round(time.monotonic() - started, 1)
     (out_dir / "report.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
     (out_dir / "report.md").write_text(markdown(report))
-    from scoutd.reports.run_plots import plot_comparison
-
     ideal = test_world.task(plan.task).ideal_path
     report["plot"] = str(plot_comparison({SELECTION_TITLES[s]: paths_by_selection[s] for s in SELECTIONS},
                                          out_dir / "trajectories.png", title=plan.task, world=test_world,

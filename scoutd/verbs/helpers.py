@@ -34,13 +34,13 @@ def software_version() -> str:
         return "0+unknown"
 
 
-def new_session_path(out_dir: Path, stem: str) -> Path:
-    """A fresh ``<stem>-<date>-<time>[-n].mcap`` in ``out_dir`` (created if missing)."""
+def new_session_path(out_dir: Path, stem: str, suffix: str = ".mcap") -> Path:
+    """A fresh ``<stem>-<date>-<time>[-n]<suffix>`` in ``out_dir`` (created if missing)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     base = f"{stem}-{time.strftime('%Y%m%d-%H%M%S')}"
-    path = out_dir / f"{base}.mcap"
+    path = out_dir / f"{base}{suffix}"
     n = 1
     while path.exists():
         n += 1
-        path = out_dir / f"{base}-{n}.mcap"
+        path = out_dir / f"{base}-{n}{suffix}"
     return path

@@ -55,6 +55,8 @@ class Trace:
     sonar: list[tuple[int, ...]] = field(default_factory=list)
     odometry: list[tuple[float, float, float]] = field(default_factory=list)
     truth: list[tuple[float, float, float] | None] = field(default_factory=list)
+    #: Per state: True while a person drove after a hand-over (the plot draws that stretch apart).
+    by_person: list[bool] = field(default_factory=list)
     bumper_presses: int = 0
     alerts: list[dict] = field(default_factory=list)
     events: list[str] = field(default_factory=list)
@@ -62,9 +64,10 @@ class Trace:
 
 
 class TraceListener:
-    def __init__(self, trace: Trace, true_pose=None) -> None:
+    def __init__(self, trace: Trace, true_pose=None, in_handover=lambda: False) -> None:
         self.trace = trace
         self._true_pose = true_pose
+        self._in_handover = in_handover
         self._bumper_was = 0
 
     def on_tick(self, tick: Tick) -> None:
@@ -77,6 +80,7 @@ class TraceListener:
         self.trace.sonar.append(s.sonar_ranges_in)
         self.trace.odometry.append((s.x_m, s.y_m, s.heading_rad))
         self.trace.truth.append(self._true_pose() if self._true_pose else None)
+        self.trace.by_person.append(bool(self._in_handover()))
         if s.bumper and not self._bumper_was:
             self.trace.bumper_presses += 1
         self._bumper_was = s.bumper
@@ -191,7 +195,7 @@ class PolicyRun:
         ring_s = len(tuple(settings.sonar_order)) * settings.sonar_rate_4ms * 0.004
         self.loop.set_source(IdleSource())
         self.loop.run(duration_s=ring_s + self.loop.period_s, connect=False, shutdown=False)
-        self._listeners = [TraceListener(self.trace, self.true_pose)]
+        self._listeners = [TraceListener(self.trace, self.true_pose, lambda: self.in_handover)]
         if self.monitor is not None:
             self._listeners.append(MonitorListener(self.monitor, self._alert))
         for listener in self._listeners:
@@ -340,14 +344,19 @@ def cmd_run(args) -> int:
                "interventions": run.interventions, "events": sorted(set(trace.events))}
     if args.plot:
         from scoutd.reports.run_plots import plot_run
+        from scoutd.verbs.helpers import new_session_path
 
         truth = [p for p in trace.truth if p is not None]
         xy = np.asarray(truth if len(truth) == len(trace.t) and truth else trace.odometry)[:, :2] if trace.t else np.zeros((0, 2))
         alerts_xy = [(a["true_pose"] or a["odometry"])[:2] for a in trace.alerts if (a["true_pose"] or a["odometry"])]
         ideal = world.task(task).ideal_path if world is not None and task in world.tasks else None
-        summary["plot"] = str(plot_run(xy, alerts_xy, Path(args.plot) / "run-trajectory.png",
-                                       title=f"{Path(args.model).name} on {args.world if robot.simulated else url}",
-                                       world=world, ideal_path=ideal))
+        where = f"world {args.world}" if robot.simulated else url
+        pose_kind = "true pose" if len(truth) == len(trace.t) and truth else "odometry"
+        # One file per run, never over an earlier one: runs are compared side by side.
+        out_png = new_session_path(Path(args.plot), f"run-{Path(args.model).stem}", suffix=".png")
+        summary["plot"] = str(plot_run(xy, alerts_xy, out_png, world=world, ideal_path=ideal,
+                                       handover=np.asarray(trace.by_person, dtype=bool),
+                                       title=f"{Path(args.model).name} on {where}, {args.duration:g} s ({pose_kind})"))
     if args.json:
         print(json.dumps(summary, indent=2, default=float))
     else:
