@@ -250,3 +250,15 @@ def make_view(spec: str, rule: InformativeRule | None = None) -> View:
     if len(set(parts)) != len(parts):
         raise LearningError(f"sensor view {spec!r} names a component twice; list each once")
     return View([_COMPONENTS[p]() for p in parts], rule)
+
+
+#: The view a recording is filtered in when none is asked for, by the task recorded in it: the
+#: wall follower keeps one range steady (raw), the midline traverser keeps opposite ranges equal
+#: (pairs, the paper's §3.2). A task not listed here, or none recorded, gets ``raw``.
+VIEW_FOR_TASK = {"wall-follow-left": "raw", "midline": "pairs"}
+DEFAULT_VIEW = "raw"
+
+
+def view_for_task(task: str | None) -> str:
+    """The view for recordings of ``task`` (``DEFAULT_VIEW`` when unknown or None)."""
+    return VIEW_FOR_TASK.get(task, DEFAULT_VIEW) if isinstance(task, str) else DEFAULT_VIEW

@@ -131,10 +131,13 @@ def comparison_figure(runs: dict[str, list[RunPath]], *, title: str, world=None,
     axes[-1].set_xlabel("x (m)")
     handles += [Line2D([], [], color=colour[s], label=f"demonstration set {chr(ord('A') + s)}") for s in demo_sets]
     handles.append(Line2D([], [], linestyle="none", label=f"one line per seed ({len(seeds)} seeds)"))
-    handles.append(Line2D([], [], marker="x", markersize=9, markeredgewidth=2, linestyle="none", color=ALERT_COLOUR,
-                          label="failed (no forward progress), at its end"))
-    handles.append(Line2D([], [], marker="^", markersize=8, linestyle="none", color="black", fillstyle="none",
-                          label="had a collision (marked at its end)"))
+    every = [r for paths in runs.values() for r in paths]
+    if any(r.failed for r in every):
+        handles.append(Line2D([], [], marker="x", markersize=9, markeredgewidth=2, linestyle="none",
+                              color=ALERT_COLOUR, label="failed (no forward progress), at its end"))
+    if any(r.collisions for r in every):
+        handles.append(Line2D([], [], marker="^", markersize=8, linestyle="none", color="black", fillstyle="none",
+                              label="had a collision (marked at its end)"))
     fig.suptitle(f"{title}: trajectories of every trained network", fontsize=11)
     fig.legend(handles=handles, loc="outside right upper", fontsize=8)
     return fig

@@ -311,6 +311,7 @@ def load_demo_arrays(
     (``meta["episodes"]`` maps them back). ``label`` comes from "/label" (None if no step has
     one; steps without one are False and counted in ``meta["unlabelled_steps"]``). ``pose`` is
     the true pose when every step has one, else odometry, else None (``meta["pose_source"]``);
+    ``meta["tasks"]`` holds the task recorded in each file (None where none was);
     odometry is also in ``meta["odometry_pose"]`` when available. With ``include_tags``, only
     episodes carrying at least one of those tags are kept.
     """
@@ -321,8 +322,10 @@ def load_demo_arrays(
     rows: list[tuple[Recording, Episode, dict, bool | None]] = []
     episodes_meta = []
     recovered = []
+    tasks = []
     for path in paths:
         recording = open_recording(path)
+        tasks.append(recording.meta.get("task") if isinstance(recording.meta, dict) else None)
         if recording.recovered:
             recovered.append(str(path))
         for episode in recording.usable_episodes():
@@ -371,7 +374,7 @@ def load_demo_arrays(
             true_pose[i] = step["true_pose"]
         odometry[i] = _odometry_pose(state)
 
-    meta = {"files": [str(p) for p in paths], "episodes": episodes_meta,
+    meta = {"files": [str(p) for p in paths], "tasks": tasks, "episodes": episodes_meta,
             "recovered_files": recovered, "unlabelled_steps": count - labelled if labelled else 0}
     have_odometry = not np.isnan(odometry).any()
     if have_odometry:

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from scoutd.learning.views import view_for_task
+
 SELECTIONS = ("none", "auto", "truth")
 SELECTION_TITLES = {"none": "non-filtered", "auto": "filtered", "truth": "hand filtered"}
 
@@ -39,8 +41,9 @@ class ExperimentPlan:
 
     @staticmethod
     def for_task(task: str, *, quick: bool, seeds: int | None, sets: int | None) -> "ExperimentPlan":
-        base = {"wall-follow": dict(task="wall-follow-left", demo_world="straight-wall", test_world="straight-wall", view="raw"),
-                "midline": dict(task="midline", demo_world="hallway", test_world="hallway", view="pairs")}[task]
+        base = {"wall-follow": dict(task="wall-follow-left", demo_world="straight-wall", test_world="straight-wall"),
+                "midline": dict(task="midline", demo_world="hallway", test_world="hallway")}[task]
+        base["view"] = view_for_task(base["task"])  # the view filter and train choose for this task
         if quick:
             plan = ExperimentPlan(**base, sets=2, seeds=2, episodes=2, episode_time_s=40.0, epochs=40, run_time_s=30.0)
         else:

@@ -10,11 +10,14 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import replace
 from pathlib import Path
 
 from scoutd.learning.dataset import DemoArrays
 from scoutd.learning.errors import LearningError
-from scoutd.learning.selection import SelectionParams, SelectionResult, save_sidecar, select
+from scoutd.learning.selection import (SelectionParams, SelectionResult, load_sidecar, save_sidecar, select,
+                                       sidecar_path)
+from scoutd.learning.views import view_for_task
 
 
 #: Below this many usable steps a 9-6-2 network learns noise; refuse rather than write a model.
@@ -24,7 +27,9 @@ MIN_TRAINING_STEPS = 50
 def add_selection_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("characteristic-vector filter (defaults in docs/learning.md)")
     g.add_argument("--view", default=None, help="sensor view: raw, pairs, rates, or a sum like raw+rates "
-                   "(default raw; midline traversal wants pairs)")
+                   "(default: from the task recorded in the file, pairs for midline, raw for wall-follow-left "
+                   "and for files with no task; filter chooses per file, train refuses files whose tasks "
+                   "want different views unless --view is given)")
     g.add_argument("--key-threshold", type=float, default=None, help="absolute key-sensor threshold on the standard deviation")
     g.add_argument("--key-sensors", type=int, default=None, metavar="K", help="use the K most consistent sensors as key sensors")
     g.add_argument("--smoothing", choices=("moving_average", "kalman", "none"), default=None)
@@ -64,7 +69,11 @@ def load_demos(paths: list[str]) -> DemoArrays:
             parts.append(_csv_via_import(p))
         else:
             parts.append(recording.load_demo_arrays([p]))
-    demo = parts[0] if len(parts) == 1 else DemoArrays.concatenate(parts)
+    if len(parts) == 1:
+        demo = parts[0]
+    else:  # concatenate keeps the arrays; the recorded tasks are kept for the default view
+        demo = replace(DemoArrays.concatenate(parts),
+                       meta={"tasks": [t for part in parts for t in part.meta.get("tasks", [None])]})
     if demo.steps == 0:
         raise LearningError(f"{', '.join(paths)}: no usable steps (every episode discarded or empty)")
     return demo
@@ -83,6 +92,34 @@ def _csv_via_import(path: Path) -> DemoArrays:
     return DemoArrays(demo.sonar_in, demo.cmd, demo.episode, demo.t, demo.label, demo.pose, str(path), demo.meta)
 
 
+def recorded_view(demo: DemoArrays, where: str) -> tuple[str, str]:
+    """The view the task(s) recorded in ``demo`` call for, and why (for the user).
+
+    Raises:
+        LearningError: the files hold tasks that call for different views.
+    """
+    tasks = demo.meta.get("tasks") or [None]
+    views = {view_for_task(task) for task in tasks}
+    if len(views) > 1:
+        named = ", ".join(sorted({str(task) for task in tasks}))
+        raise LearningError(f"{where}: these recordings are of different tasks ({named}) whose default views differ "
+                            f"({', '.join(sorted(views))}); give --view, or use the files of one task at a time")
+    known = sorted({task for task in tasks if isinstance(task, str)})
+    reason = f"for the recorded task {', '.join(known)}" if known else "no task recorded"
+    return views.pop(), reason
+
+
+def _previous_sidecar(path: Path) -> str | None:
+    """What an existing sidecar at ``path`` said, in a few words; None when there is none."""
+    if not path.exists():
+        return None
+    try:
+        old = load_sidecar(path)
+    except LearningError:
+        return "unreadable"
+    return f"view {old.view}, key sensors {', '.join(old.key_names)}, kept {old.kept_fraction:.1%}"
+
+
 def _episode_table(demo: DemoArrays, result: SelectionResult) -> list[dict]:
     rows = []
     for eid, part in demo.episode_slices():
@@ -96,10 +133,18 @@ def cmd_filter(args: argparse.Namespace) -> int:
     report = []
     for path in args.files:
         demo = load_demos([path])
-        result = select(demo, params)
+        if args.view:
+            view_reason = "--view"
+            file_params = params
+        else:
+            view, view_reason = recorded_view(demo, str(path))
+            file_params = replace(params, view=view)
+        result = select(demo, file_params)
+        previous = _previous_sidecar(sidecar_path(path))
         sidecar = save_sidecar(result, path)
         entry = {
-            "file": str(path), "sidecar": str(sidecar), "view": result.view,
+            "file": str(path), "sidecar": str(sidecar), "view": result.view, "view_reason": view_reason,
+            "replaced": previous,
             "key_sensors": result.key_names, "characteristic_vector": result.characteristic_vector.tolist(),
             "tolerance": result.tolerance, "kept_fraction": result.kept_fraction,
             "episodes": _episode_table(demo, result), "scores": result.scores,
@@ -118,6 +163,7 @@ def cmd_filter(args: argparse.Namespace) -> int:
         if not args.json:
             cv = ", ".join(f"{n}={v:.1f}" for n, v in zip(result.key_names, result.characteristic_vector))
             print(f"{path}")
+            print(f"  view {result.view} ({view_reason})")
             print(f"  key sensors: {', '.join(result.key_names)}; characteristic vector: {cv}")
             print(f"  slope tolerance {result.tolerance:.3g}/s; kept {result.kept_fraction:.1%} of {demo.steps} steps")
             for row in entry["episodes"]:
@@ -126,7 +172,10 @@ def cmd_filter(args: argparse.Namespace) -> int:
                 s = result.scores
                 print(f"  against the ground truth: precision {s['precision']:.2f}, recall {s['recall']:.2f} "
                       f"of the dropped steps")
-            print(f"  sidecar: {sidecar}")
+            if previous is None:
+                print(f"  sidecar: {sidecar}")
+            else:
+                print(f"  replaced {sidecar} (previous: {previous})")
             for plot in entry.get("plots", []):
                 print(f"  figure: {plot}")
     if args.json:
@@ -135,11 +184,12 @@ def cmd_filter(args: argparse.Namespace) -> int:
 
 
 def train_from_files(files: list[str], out: str, *, params: SelectionParams, selection: str, seeds: int,
-                     epochs: int, progress: bool | None = None):
+                     epochs: int, progress: bool | None = None, view_from_task: bool = False):
     """Everything ``scoutctl train`` does; returns (bundle path, TrainResult, SelectionResult).
 
     The selection is computed over all the files together, so one characteristic vector
-    describes the whole training set. Nothing is written unless training succeeds.
+    describes the whole training set; with ``view_from_task`` its view is the one the recorded
+    task calls for (as ``filter`` chooses it). Nothing is written unless training succeeds.
     """
     from scoutd.learning.bundle import save_bundle
     from scoutd.learning.monitor import calibrate_monitor
@@ -149,6 +199,8 @@ def train_from_files(files: list[str], out: str, *, params: SelectionParams, sel
     if not out_path.parent.exists():
         raise LearningError(f"{out_path.parent}: the folder for the model does not exist; create it first")
     demo = load_demos(files)
+    if view_from_task:
+        params = replace(params, view=recorded_view(demo, ", ".join(files))[0])
     result = select(demo, params)
     usable = demo.steps if selection == "none" else int(result.keep.sum())
     if usable < MIN_TRAINING_STEPS:
@@ -169,15 +221,16 @@ def cmd_train(args: argparse.Namespace) -> int:
 
         files += [str(p) for p in list_recordings(args.append) if str(p) not in files]
     path, trained, result = train_from_files(files, args.out, params=selection_params(args), selection=args.selection,
-                                             seeds=args.seeds, epochs=args.epochs, progress=None if not args.json else False)
+                                             seeds=args.seeds, epochs=args.epochs, progress=None if not args.json else False,
+                                             view_from_task=not args.view)
     summary = {"model": str(path), "files": files, **trained.summary(),
-               "key_sensors": result.key_names, "kept_fraction": result.kept_fraction}
+               "view": result.view, "key_sensors": result.key_names, "kept_fraction": result.kept_fraction}
     if args.json:
         print(json.dumps(summary, indent=2, default=float))
     else:
         best = trained.per_seed[trained.best_index]
         print(f"trained {len(trained.per_seed)} networks {trained.layer_sizes} on {summary['train_steps']} steps "
-              f"(selection {args.selection}, {result.kept_fraction:.1%} kept); best seed {best['seed']}")
+              f"(selection {args.selection}, view {result.view}, {result.kept_fraction:.1%} kept); best seed {best['seed']}")
         for s in trained.per_seed:
             print("  " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in s.items()))
         print(f"model: {path}")

@@ -25,10 +25,11 @@ def test_clean_run_follows_the_wall_and_stays_quiet(wall_model, run_cli, tmp_pat
     code, out, err = run_cli("run", wall_model, "--sim", "--duration", "40", "--json",
                              "--requests", tmp_path / "req.jsonl", "--plot", tmp_path / "fig")
     assert code == 0, err
-    m = json.loads(out)["metrics"]
+    summary = json.loads(out)
+    m = summary["metrics"]
     assert m["alerts"] == 0 and m["collisions"] == 0 and not m["failed"]
     assert m["positional_error_m"] < 0.2 and m["progress_m"] > 3.0
-    assert (tmp_path / "fig" / "run-trajectory.png").exists()
+    assert [p.name for p in (tmp_path / "fig").glob("*.png")] == [summary["plot"].split("/")[-1]]
     assert RequestsLog(tmp_path / "req.jsonl").entries() == []
 
 
