@@ -1,6 +1,6 @@
 """Pictures of a demonstration: the path driven, the sonar ring over time, the commands sent.
 
-Owns: ``plot_demo``, one PNG per call, drawn with matplotlib's Agg canvas on a private Figure.
+Owns: ``demo_figure`` and ``plot_demo``, one PNG per call, drawn with matplotlib's Agg canvas on a private Figure.
 Must never: use pyplot (its global state is not thread-safe and may pick a GUI backend),
 open a window, or change the data it is given.
 """
@@ -22,11 +22,18 @@ from scoutd.runtime.recording import load_demo_arrays
 
 
 def plot_demo(path_or_arrays: str | os.PathLike | DemoArrays, out_png: str | os.PathLike) -> Path:
-    """Draw a recording (or ``DemoArrays``) to ``out_png`` and return its path.
+    """Draw a recording (or ``DemoArrays``) to ``out_png`` and return its path (see ``demo_figure``)."""
+    out_png = Path(out_png)
+    demo_figure(path_or_arrays).savefig(out_png, format="png")
+    return out_png
+
+
+def demo_figure(path_or_arrays: str | os.PathLike | DemoArrays) -> Figure:
+    """The figure of a recording (or ``DemoArrays``).
 
     Trajectory: odometry, and the true path when the recording has one; repositioning steps
     are drawn in another colour when labels exist. Then all sonar ranges and both wheel
-    commands against time.
+    commands against time, the repositioning stretches shaded.
     """
     if isinstance(path_or_arrays, DemoArrays):
         demo = path_or_arrays
@@ -45,7 +52,7 @@ def plot_demo(path_or_arrays: str | os.PathLike | DemoArrays, out_png: str | os.
         first = number == 0
         if odometry is not None:
             trajectory.plot(odometry[steps, 0], odometry[steps, 1], color="tab:blue", lw=1,
-                            label="odometry" if first else None)
+                            label="odometry (zeroed at each episode start)" if first else None)
         if true_path is not None:
             trajectory.plot(true_path[steps, 0], true_path[steps, 1], color="tab:green", lw=1,
                             label="true path" if first else None)
@@ -55,8 +62,8 @@ def plot_demo(path_or_arrays: str | os.PathLike | DemoArrays, out_png: str | os.
                 moving = demo.label[steps]
                 trajectory.scatter(shown[steps][moving, 0], shown[steps][moving, 1], s=6,
                                    color="tab:red", zorder=3,
-                                   label="repositioning" if first else None)
-    trajectory.set_title("trajectory")
+                                   label="repositioning (ground truth)" if first else None)
+    trajectory.set_title("Trajectory")
     trajectory.set_xlabel("x (m)")
     trajectory.set_ylabel("y (m)")
     trajectory.set_aspect("equal", adjustable="datalim")
@@ -74,8 +81,9 @@ def plot_demo(path_or_arrays: str | os.PathLike | DemoArrays, out_png: str | os.
     # One colour bar for the sonar index instead of sixteen legend entries.
     index_scale = ScalarMappable(norm=Normalize(-0.5, sonar_count - 0.5), cmap=palette)
     figure.colorbar(index_scale, ax=sonar, label="sonar index")
-    sonar.set_ylabel("range (in)")
-    sonar.set_title("sonar ranges")
+    sonar.set_ylabel("range (in; 255 = no echo)")
+    sonar.set_xlabel("t (s)")
+    sonar.set_title("Sonar ranges")
 
     commands.plot(demo.t, demo.cmd[:, 0], lw=1, label="right")
     commands.plot(demo.t, demo.cmd[:, 1], lw=1, label="left")
@@ -83,14 +91,13 @@ def plot_demo(path_or_arrays: str | os.PathLike | DemoArrays, out_png: str | os.
         _shade(commands, demo.t, demo.label)
     commands.set_xlabel("t (s)")
     commands.set_ylabel("wheel command (0.1 in/s)")
-    commands.set_title("commands")
-    commands.legend(loc="best", fontsize="small")
+    commands.set_title("Wheel commands sent")
+    # Beneath the panel: inside, it would cover the command peaks it explains.
+    commands.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), ncols=3, fontsize="small", frameon=False)
 
     figure.suptitle(demo.source or "demonstration", fontsize="small")
     figure.tight_layout()
-    out_png = Path(out_png)
-    figure.savefig(out_png, format="png")
-    return out_png
+    return figure
 
 
 def _paths(demo: DemoArrays) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -107,4 +114,5 @@ def _paths(demo: DemoArrays) -> tuple[np.ndarray | None, np.ndarray | None]:
 def _shade(axes, t: np.ndarray, label: np.ndarray) -> None:
     edges = np.flatnonzero(np.diff(np.concatenate(([0], label.astype(np.int8), [0]))))
     for start, stop in zip(edges[::2], edges[1::2]):
-        axes.axvspan(t[start], t[stop - 1], color="tab:red", alpha=0.15, lw=0)
+        axes.axvspan(t[start], t[stop - 1], color="tab:red", alpha=0.15, lw=0,
+                     label="repositioning (ground truth)" if start == edges[0] else None)

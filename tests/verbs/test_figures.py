@@ -126,3 +126,15 @@ def test_two_runs_leave_two_plots(wall_model, run_cli, tmp_path):
     assert code == 0, err
     printed = [line.split("plot: ", 1)[1] for line in out.splitlines() if "plot: " in line]
     assert len(printed) == 1 and printed[0] not in plots and len(list((tmp_path / "fig").glob("*.png"))) == 3
+
+
+def test_demonstration_figure_names_every_axis_with_its_unit_and_the_shading(wall_demo):
+    from scoutd.runtime.demo_plots import demo_figure
+
+    fig = demo_figure(wall_demo)
+    trajectory, sonar, commands = fig.axes[:3]
+    assert (trajectory.get_xlabel(), trajectory.get_ylabel()) == ("x (m)", "y (m)")
+    assert sonar.get_xlabel() == "t (s)" and "(in" in sonar.get_ylabel() and "255" in sonar.get_ylabel()
+    assert commands.get_xlabel() == "t (s)" and "0.1 in/s" in commands.get_ylabel()
+    assert "repositioning (ground truth)" in _legend_labels(commands.get_legend())
+    assert any("zeroed" in label for label in _legend_labels(trajectory.get_legend()))

@@ -134,3 +134,60 @@ def test_missing_file_and_missing_output_folder(tmp_path, run_cli, wall_demo):
     _assert_one_clear_error(*run_cli("train", tmp_path / "nope.mcap", "--out", model), model, "nope.mcap")
     deep = tmp_path / "no" / "such" / "m.pt"
     _assert_one_clear_error(*run_cli("train", wall_demo, "--out", deep), deep, "does not exist")
+
+
+@pytest.fixture(scope="module")
+def midline_demo(tmp_path_factory):
+    from scoutd import cli
+
+    out = tmp_path_factory.mktemp("midline-demo")
+    code = cli.main(["demo", "--sim", "--task", "midline", "--episodes", "2", "--episode-time", "20",
+                     "--reset-time", "1", "--seed", "3", "--out", str(out), "--json"])
+    assert code == 0
+    return next(out.glob("*.mcap"))
+
+
+def test_filter_takes_the_view_from_the_recorded_task_and_an_explicit_view_wins(midline_demo, wall_demo,
+                                                                                tmp_path, run_cli):
+    midline, wall = tmp_path / midline_demo.name, tmp_path / wall_demo.name
+    midline.write_bytes(midline_demo.read_bytes())
+    wall.write_bytes(wall_demo.read_bytes())
+    code, out, err = run_cli("filter", midline, wall, "--json")
+    assert code == 0, err
+    by_file = {entry["file"]: entry for entry in json.loads(out)}
+    assert load_sidecar(sidecar_path(midline)).view == "pairs" and by_file[str(midline)]["view"] == "pairs"
+    assert "midline" in by_file[str(midline)]["view_reason"]
+    assert load_sidecar(sidecar_path(wall)).view == "raw"  # each file gets its own task's view
+
+    code, out, err = run_cli("filter", midline, "--view", "raw")
+    assert code == 0, err
+    assert load_sidecar(sidecar_path(midline)).view == "raw"
+    assert "view raw (--view)" in out
+
+
+def test_filter_says_when_it_replaces_a_sidecar(midline_demo, tmp_path, run_cli):
+    midline = tmp_path / midline_demo.name
+    midline.write_bytes(midline_demo.read_bytes())
+    code, out, err = run_cli("filter", midline)
+    assert code == 0, err
+    assert "replaced" not in out and f"sidecar: {sidecar_path(midline)}" in out
+    code, out, err = run_cli("filter", midline, "--view", "raw")
+    assert code == 0, err
+    line = next(line for line in out.splitlines() if "replaced" in line)
+    assert f"replaced {sidecar_path(midline)} (previous: view pairs, key sensors " in line
+    sidecar_path(midline).write_text("{not json")
+    code, out, err = run_cli("filter", midline, "--json")
+    assert code == 0, err
+    assert json.loads(out)["replaced"] == "unreadable"
+
+
+def test_train_refuses_files_whose_tasks_want_different_views(midline_demo, wall_demo, tmp_path, run_cli):
+    model = tmp_path / "mixed.pt"
+    code, out, err = run_cli("train", midline_demo, wall_demo, "--out", model, "--seeds", "1", "--epochs", "1")
+    assert code != 0 and not model.exists()
+    assert len(err.strip().splitlines()) == 1
+    assert "different tasks" in err and "--view" in err and "midline" in err and "wall-follow-left" in err
+    code, out, err = run_cli("train", midline_demo, "--out", tmp_path / "mid.pt", "--seeds", "1", "--epochs", "1",
+                             "--json")
+    assert code == 0, err
+    assert json.loads(out)["view"] == "pairs"
