@@ -32,7 +32,8 @@ OUTSIDE_RIGHT = dict(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, b
 
 
 def _units(result: SelectionResult) -> str:
-    return "in" if result.view == "raw" else f"in, {result.view} view"
+    """Ranges and their differences are inches; a view with rates in it mixes units."""
+    return "in" if set(result.view.split("+")) <= {"raw", "pairs"} else "view units"
 
 
 def deviation_figure(result: SelectionResult) -> Figure:
@@ -136,14 +137,15 @@ def selection_figure(demo: DemoArrays, result: SelectionResult) -> Figure:
     ax_d.plot(steps, result.distance, color="black", linewidth=0.7, zorder=3,
               label="distance to characteristic vector")
     ax_d.set_ylabel(f"distance ({_units(result)})")
-    ax_d.set_title("Distance to the characteristic vector", fontsize=10)
+    ax_d.set_title(f"Distance to the characteristic vector ({result.view} view, key sensors "
+                   f"{', '.join(result.key_names)})", fontsize=10)
     ax_d.legend(**OUTSIDE_RIGHT)
     ax_s.plot(steps, result.slope, color="tab:purple", linewidth=1, zorder=3, label="slope of smoothed distance")
     ax_s.axhline(result.tolerance, color="tab:red", linestyle="--", linewidth=1, zorder=2,
                  label=f"tolerance {result.tolerance:.3g}/s")
     ax_s.axhline(0.0, color="grey", linewidth=0.6, zorder=2)
     ax_s.set_xlabel("step")
-    ax_s.set_ylabel(f"slope ({'in' if result.view == 'raw' else 'view units'}/s)")
+    ax_s.set_ylabel(f"slope ({_units(result)}/s)")
     ax_s.set_title("Slope: a step is dropped while the distance grows faster than the tolerance", fontsize=10)
     ax_s.legend(**OUTSIDE_RIGHT)
     return fig
