@@ -28,7 +28,7 @@ KEPT_COLOUR = "tab:olive"
 DROPPED_COLOUR = "black"
 TRUTH_COLOUR = "tab:red"
 #: Legends of the step panels sit beside them: inside they would cover the peaks they explain.
-OUTSIDE_RIGHT = dict(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, borderaxespad=0.0)
+OUTSIDE_RIGHT = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "fontsize": 8, "borderaxespad": 0.0}
 
 
 def _units(result: SelectionResult) -> str:

@@ -12,7 +12,12 @@ from matplotlib.colors import to_rgba
 
 from scoutd.learning.selection import select
 from scoutd.reports.filter_plots import deviation_figure, selection_figure
-from scoutd.reports.run_plots import PERSON_COLOUR, RunPath, comparison_figure, run_figure
+from scoutd.reports.run_plots import (
+    PERSON_COLOUR,
+    RunPath,
+    comparison_figure,
+    run_figure,
+)
 from scoutd.runtime.recording import load_demo_arrays
 from sim_backend.world import World
 
@@ -40,7 +45,7 @@ def test_figure_2_title_fits_and_zero_deviation_sensors_are_drawn_and_named(wall
     assert {"key sensor", "zero deviation"} <= labels and any(label.startswith("key-sensor cut") for label in labels)
     markers = [c for c in ax.collections if isinstance(c, PathCollection) and c.get_label() == "zero deviation"]
     assert markers, "no marker drawn for the zero-deviation sensors"
-    drawn_at = {int(round(x)) for x, _ in markers[0].get_offsets()}
+    drawn_at = set(np.rint(markers[0].get_offsets()[:, 0]).astype(int).tolist())
     assert zero in drawn_at and drawn_at == set(np.flatnonzero(deviations == 0.0).tolist())
     # Key sensors are named in bold green on the axis, not only by the bar colour.
     ticks = ax.get_xticklabels()
