@@ -29,7 +29,7 @@ from scoutd.runtime.policy_source import PolicySource
 from scoutd.runtime.requests import RequestsLog
 from scoutd.runtime.safety import ResetRefusedError, SafetyEvent
 from scoutd.outputs import check_output
-from scoutd.verbs.helpers import ON_ALERT
+from scoutd.verbs.helpers import ON_ALERT, new_session_path
 
 log = logging.getLogger("scoutd.run")
 
