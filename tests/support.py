@@ -1,8 +1,9 @@
 """Helpers shared by test folders (importable as ``support``: pytest puts tests/ on the path).
 
-Owns: parsing a systemd unit file, and running a function in a forked child that dropped to
-the unprivileged user ``nobody``. Must never: hold fixtures (those live in each folder's
-conftest) or anything a single folder alone uses.
+Owns: the path of the project's test data (``tests/data``) and loading the golden Nomadic
+client exchanges from it, parsing a systemd unit file, and running a function in a forked child
+that dropped to the unprivileged user ``nobody``. Must never: hold fixtures (those live in each
+folder's conftest), anything a single folder alone uses, or read a file outside the repository.
 """
 
 from __future__ import annotations
@@ -10,8 +11,16 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Callable
+from pathlib import Path
 
 NOBODY = 65534
+DATA_DIR = Path(__file__).resolve().parent / "data"
+"""The project's own test data; ``tests/data/README.md`` says where each file comes from."""
+
+
+def nomadic_client_vectors() -> list[dict]:
+    """The 24 request/reply exchanges recorded from the unmodified Nomadic client library."""
+    return json.loads((DATA_DIR / "nomadic-client-vectors.json").read_text())
 
 
 def parse_unit(text: str) -> dict[str, dict[str, list[str]]]:

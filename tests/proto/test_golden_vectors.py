@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import json
 import re
-from pathlib import Path
 
 import pytest
 
@@ -13,9 +11,9 @@ from firmware_proto import units
 from firmware_proto.framing import decode_frame
 from firmware_proto.messages import decode_command, decode_reply
 from firmware_proto.state import ScoutState
+from support import nomadic_client_vectors
 
-VECTORS_PATH = Path(__file__).resolve().parents[2].parent / "shared" / "protocol" / "nomadic-client-vectors.json"
-VECTORS = json.loads(VECTORS_PATH.read_text())
+VECTORS = nomadic_client_vectors()
 
 
 def _args(call: str) -> list[str]:

@@ -6,9 +6,7 @@ are about behaviour at a simulated instant, never about how long anything took.
 
 from __future__ import annotations
 
-import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -54,8 +52,9 @@ from sim_backend.clock import VirtualClock
 from sim_backend.controller import NAK_FRAME, ControllerConfig, ScoutController, build_controller
 from sim_backend.robot import SimRobot
 from sim_backend.world import Pose, World
+from support import nomadic_client_vectors
 
-VECTORS = json.loads(Path("/work/shared/protocol/nomadic-client-vectors.json").read_text())
+VECTORS = nomadic_client_vectors()
 OPEN = World("open", np.zeros((0, 4)), Pose(0.0, 0.0, 0.0))
 
 

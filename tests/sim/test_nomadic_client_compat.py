@@ -11,21 +11,19 @@ project), so this reproduces its serial behaviour from the protocol reference (Â
 
 from __future__ import annotations
 
-import json
 import os
 import select
 import termios
 import time
-from pathlib import Path
 
 import pytest
 
 from firmware_proto.framing import decode_frame
 from firmware_proto.messages import VM
 from sim_backend.pty_server import EmulatorThread
+from support import nomadic_client_vectors
 
-VECTORS = json.loads((Path(__file__).resolve().parents[2].parent / "shared" / "protocol"
-                      / "nomadic-client-vectors.json").read_text())
+VECTORS = nomadic_client_vectors()
 
 
 def _cooked_then_closed(path: str) -> None:
