@@ -8,6 +8,13 @@ written) and fsynced at least once per ``fsync_interval_s``, at every episode en
 it is reported once as ``RecordingError`` and every later write is refused, because after a
 failed fsync the kernel may have dropped the pages and a retry would report success falsely.
 
+Time: every record carries the host's monotonic time as a field (``host_monotonic_s``), which
+is what readers order by and measure durations with. MCAP ``log_time`` and ``publish_time``
+are Unix time in nanoseconds, as MCAP tools expect: the session's start on the wall clock
+plus the monotonic time elapsed since, so a wall clock stepped during a session neither
+reorders the file nor moves its records in a viewer. Files before this rule carry monotonic
+``log_time``; no reader looks at ``log_time``, so they read the same.
+
 Must never: overwrite an existing file, rewrite or delete a record once written (a discarded
 episode is only marked), retry a failed write, or read the robot.
 """
@@ -99,6 +106,7 @@ CHANNEL_SCHEMAS: dict[str, dict] = {
             "episode": {"type": "integer"},
             "step": {"type": "integer"},
             "repositioning": {"type": "boolean"},
+            "host_monotonic_s": {"type": "number"},
         },
     },
     EVENT_TOPIC: {
@@ -120,6 +128,7 @@ CHANNEL_SCHEMAS: dict[str, dict] = {
             "episode": {"type": "integer"},
             "phase": {"enum": list(EPISODE_PHASES)},
             "tags": {"type": "array", "items": {"type": "string"}},
+            "host_monotonic_s": {"type": "number"},
             "stats": {
                 "type": "object",
                 "properties": {
@@ -144,8 +153,9 @@ class RecordingError(ScoutError):
 class Recorder:
     """Writes one session to ``path``; see the module docstring for the durability promise.
 
-    ``clock`` must be monotonic (seconds); it timestamps the session, events and markers and
-    paces the periodic fsync. Raises ``RecordingError`` if ``path`` exists, its directory is
+    ``clock`` must be monotonic (seconds); it timestamps the session, events, labels and
+    markers and paces the periodic fsync; ``log_time`` is that time moved onto the Unix epoch
+    (see the module docstring). Raises ``RecordingError`` if ``path`` exists, its directory is
     missing, or the file cannot be created.
     """
 
@@ -172,12 +182,15 @@ class Recorder:
         self._episode_last_s: float | None = None
         self._episode_safety_events = 0
         self._sequence: dict[int, int] = {}
+        started_unix_ns = time.time_ns()
         session = {
             "format_version": FORMAT_VERSION,
             "started_host_monotonic_s": float(clock()),
-            "started_unix_s": time.time(),
+            "started_unix_s": started_unix_ns / 1e9,
             "meta": session_meta,
         }
+        self._started_host_monotonic_s = session["started_host_monotonic_s"]
+        self._started_unix_ns = started_unix_ns
         session_bytes = _encode(session, "session_meta")
 
         if not self.path.parent.is_dir():
@@ -332,8 +345,10 @@ class Recorder:
         """Record the ground-truth label of a step of the open episode (simulation only)."""
         self._check_writable()
         episode = self._require_open("label a step of")
-        record = {"episode": episode, "step": int(step), "repositioning": bool(repositioning)}
-        self._write(LABEL_TOPIC, _encode(record, "label"), self._clock())
+        host_s = float(self._clock())
+        record = {"episode": episode, "step": int(step), "repositioning": bool(repositioning),
+                  "host_monotonic_s": host_s}
+        self._write(LABEL_TOPIC, _encode(record, "label"), host_s)
         self._maybe_sync()
 
     def write_event(self, kind: str, detail: dict | None = None, *,
@@ -400,8 +415,10 @@ class Recorder:
                 "safety_events": self._episode_safety_events}
 
     def _write_marker(self, episode: int, phase: str, tags: tuple[str, ...], stats: dict) -> None:
-        record = {"episode": episode, "phase": phase, "tags": list(tags), "stats": stats}
-        self._write(EPISODE_TOPIC, _encode(record, "episode stats"), self._clock())
+        host_s = float(self._clock())
+        record = {"episode": episode, "phase": phase, "tags": list(tags), "stats": stats,
+                  "host_monotonic_s": host_s}
+        self._write(EPISODE_TOPIC, _encode(record, "episode stats"), host_s)
 
     def _require_open(self, action: str) -> int:
         if self._episode is None:
@@ -421,12 +438,17 @@ class Recorder:
         channel = self._channels[topic]
         sequence = self._sequence.get(channel, 0)
         self._sequence[channel] = sequence + 1
-        log_time_ns = max(0, int(host_s * 1e9))
+        log_time_ns = self._unix_time_ns(host_s)
         try:
             self._writer.add_message(channel, log_time=log_time_ns, data=data,
                                      publish_time=log_time_ns, sequence=sequence)
         except (OSError, ValueError) as exc:
             self._fail(exc, "writing")
+
+    def _unix_time_ns(self, host_s: float) -> int:
+        """``host_s`` on the session's monotonic clock as Unix nanoseconds (never negative)."""
+        elapsed_ns = round((host_s - self._started_host_monotonic_s) * 1e9)
+        return max(0, self._started_unix_ns + elapsed_ns)
 
     def _maybe_sync(self) -> None:
         if self._clock() - self._last_sync_s >= self._fsync_interval_s:

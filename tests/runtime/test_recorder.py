@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import json
 import os
+import time
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
 from _record_worker import SESSION_META, realistic_step
 from scoutd.runtime import recorder as recorder_module
 from scoutd.runtime.recorder import CHANNEL_SCHEMAS, Recorder, RecordingError
-from scoutd.runtime.recording import open_recording
+from scoutd.runtime.recording import load_demo_arrays, open_recording, summarize
 
 
 class FakeClock:
@@ -221,3 +223,94 @@ def test_a_file_being_recorded_is_read_as_live_not_recovered(tmp_path):
         assert len(recording.episodes[0].steps) == 1
         assert recording.episodes[0].status == "open"
     assert not (tmp_path / "s.recovered.mcap").exists()
+
+
+# -- time -------------------------------------------------------------------------------
+
+
+def _log_times(path):
+    with open(path, "rb") as stream:
+        return [(channel.topic, message.log_time, message.publish_time, json.loads(message.data))
+                for _, channel, message in make_reader(stream).iter_messages(log_time_order=False)]
+
+
+def test_log_time_is_unix_nanoseconds_on_the_sessions_monotonic_clock(tmp_path):
+    path = tmp_path / "s.mcap"
+    record_session(path)  # monotonic clock starts at 100 s, steps 0.01 s apart
+    messages = _log_times(path)
+    session = messages[0][3]
+    start_ns = round(session["started_unix_s"] * 1e9)
+    assert abs(start_ns - time.time_ns()) < 60e9, "log_time must be Unix time, not monotonic"
+    for topic, log_time, publish_time, value in messages:
+        assert publish_time == log_time, topic
+        assert abs(log_time - time.time_ns()) < 60e9, topic
+        # Every record keeps its monotonic time as a field; log_time is that time on the epoch.
+        host_s = value.get("host_monotonic_s", value.get("started_host_monotonic_s"))
+        assert host_s is not None, f"{topic} record has no monotonic time field"
+        assert log_time - start_ns == pytest.approx((host_s - 100.0) * 1e9, abs=2000), topic
+    steps = [log_time for topic, log_time, _, _ in messages if topic == "/step"]
+    assert steps == sorted(steps) and steps[1] - steps[0] == pytest.approx(10_000_000, abs=2000)
+
+
+def test_a_stepped_wall_clock_does_not_move_log_times(tmp_path, monkeypatch):
+    path = tmp_path / "s.mcap"
+    clock = FakeClock()
+    with Recorder(path, SESSION_META, clock=clock) as recorder:
+        monkeypatch.setattr(recorder_module.time, "time_ns", lambda: 0)  # wall clock jumps back
+        recorder.begin_episode()
+        clock.now_s += 1.0
+        recorder.write_step(realistic_step(0) | {"host_monotonic_s": clock.now_s})
+    log_times = [log_time for _, log_time, _, _ in _log_times(path)]
+    assert log_times == sorted(log_times)
+    assert log_times[-1] - log_times[0] == pytest.approx(1e9, abs=2000)
+
+
+def _rewrite_as_old_format(new_path, old_path):
+    """The same session as files written before log_time became Unix time: log_time and
+    publish_time the monotonic time in ns, and no monotonic field on labels and markers."""
+    from mcap.writer import CompressionType, IndexType, Writer
+
+    with open(new_path, "rb") as stream:
+        reader = make_reader(stream)
+        summary = reader.get_summary()
+        metadata = list(reader.iter_metadata())
+        messages = list(reader.iter_messages(log_time_order=False))
+    with open(old_path, "wb") as out:
+        writer = Writer(out, use_chunking=False, compression=CompressionType.NONE,
+                        index_types=IndexType.ATTACHMENT | IndexType.METADATA)
+        writer.start(profile="superscout")
+        channel_ids = {}
+        for channel in summary.channels.values():
+            schema = summary.schemas[channel.schema_id]
+            schema_id = writer.register_schema(schema.name, schema.encoding, schema.data)
+            channel_ids[channel.id] = writer.register_channel(channel.topic, "json", schema_id)
+        for record in metadata:
+            writer.add_metadata(record.name, dict(record.metadata))
+        host_s = 0.0
+        for _, channel, message in messages:
+            value = json.loads(message.data)
+            host_s = value.get("host_monotonic_s", value.get("started_host_monotonic_s", host_s))
+            if channel.topic in ("/label", "/episode"):
+                value.pop("host_monotonic_s")
+            old_ns = int(host_s * 1e9)
+            writer.add_message(channel_ids[channel.id], old_ns, json.dumps(value).encode(),
+                               old_ns, message.sequence)
+        writer.finish()
+
+
+def test_files_with_monotonic_log_times_read_the_same(tmp_path):
+    new, old = tmp_path / "new.mcap", tmp_path / "old.mcap"
+    record_session(new)
+    _rewrite_as_old_format(new, old)
+    assert max(log_time for _, log_time, _, _ in _log_times(old)) < 1e12  # 1970, as before
+
+    def episodes_as_read(recording):
+        return {number: (e.status, e.tags, e.stats, e.steps, e.labels, e.events)
+                for number, e in recording.episodes.items()}
+
+    assert episodes_as_read(open_recording(old)) == episodes_as_read(open_recording(new))
+    old_summary, new_summary = summarize(old), summarize(new)
+    assert old_summary | {"path": ""} == new_summary | {"path": ""}
+    old_arrays, new_arrays = load_demo_arrays(old), load_demo_arrays(new)
+    for name in ("t", "sonar_in", "cmd", "episode"):
+        np.testing.assert_array_equal(getattr(old_arrays, name), getattr(new_arrays, name))
