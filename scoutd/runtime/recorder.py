@@ -32,7 +32,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 
 from firmware_proto.errors import ScoutError
 
-from scoutd.durable import fsync_directory
+from scoutd.durable import USER_DATA_MODE, fsync_directory
 
 FORMAT_VERSION = 1
 PROFILE = "superscout"
@@ -487,7 +487,8 @@ class _DirectFile:
 
     def __init__(self, path: Path) -> None:
         # O_EXCL: never overwrite; a session name is used once.
-        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o644)
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC,
+                           USER_DATA_MODE)
         self._position = 0
 
     def write(self, data) -> int:

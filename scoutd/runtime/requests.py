@@ -15,6 +15,8 @@ import time
 import uuid
 from pathlib import Path
 
+from scoutd.durable import USER_DATA_MODE
+
 
 class RequestsLog:
     def __init__(self, path: str | os.PathLike) -> None:
@@ -23,7 +25,7 @@ class RequestsLog:
     def _append(self, record: dict) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         line = (json.dumps(record, sort_keys=True) + "\n").encode()
-        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o640)
+        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, USER_DATA_MODE)
         try:
             os.write(fd, line)
             os.fsync(fd)
