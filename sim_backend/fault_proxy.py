@@ -408,7 +408,7 @@ class FaultProxy:
             self._next_upstream_try_s = time.monotonic() + _UPSTREAM_RETRY_S
 
     def _release(self) -> None:
-        self._host_pty.close()
+        self._host_pty.release()
         if self._upstream is not None:
             try:
                 os.close(self._upstream)

@@ -6,6 +6,16 @@ the baud rate (10 bits per byte), surviving the host closing and reopening the p
 unplug/replug, and the ``scoutctl emulator`` entry point (``main``). Must never: import
 ``drivers`` or ``scoutd``, or run on anything but real (monotonic) time.
 
+One emulator per link. The path is claimed through a lock file beside it, ``<link>.lock``,
+held with ``flock`` for the emulator's whole life (across simulated unplugs) and holding
+"<pid> <pty>" of the owner. The kernel drops the lock when the owner dies however it dies, so
+a held lock means a live owner: a second emulator refuses the path. With the lock free, an
+existing link is stale, and replaced, when it dangles (a pty's node vanishes once no process
+holds its master) or points at the pty the last owner recorded (that number may since belong
+to someone else's terminal). A link to a live pty that no emulator recorded belongs to some
+other program and is refused. The link is removed on exit only while it points at our own
+pty, and the lock file is unlinked while still locked, so a waiting claimant re-checks it.
+
 The server keeps its own descriptor of the slave open for the pty's whole life: then the
 master never reports EIO when the host closes the port, the raw settings persist across the
 host's reopen, and the next open is served like the first. An EIO that does occur (another
@@ -16,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import fcntl
 import os
 import queue
 import select
@@ -57,11 +68,92 @@ def _raw_pty(baud: int) -> tuple[int, int, str]:
     return master, slave, os.ttyname(slave)
 
 
+LOCK_SUFFIX = ".lock"
+
+
+class LinkClaim:
+    """The right to publish ``link_path``: ``<link>.lock`` locked (see the module docstring).
+
+    ``LinkClaim(path)`` raises ``EmulatorError`` naming the owner if another live process
+    serves the path, or if the link points at a live pty no emulator recorded; it never
+    touches the link itself. ``record(pty)`` notes the pty we publish; ``release()`` ends the
+    claim (idempotent).
+    """
+
+    def __init__(self, link_path: Path) -> None:
+        self.link_path = link_path
+        self.lock_path = link_path.with_name(link_path.name + LOCK_SUFFIX)
+        link_path.parent.mkdir(parents=True, exist_ok=True)
+        self._fd: int | None = None
+        previous = self._lock()
+        try:
+            self._check_link(previous)
+        except BaseException:
+            self.release()
+            raise
+
+    def _lock(self) -> str:
+        """Lock the file at ``lock_path``; returns what the last owner recorded in it."""
+        while True:
+            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                owner = os.pread(fd, 200, 0).decode(errors="replace").split()
+                os.close(fd)
+                who = f"process {owner[0]}" if owner else "another process"
+                raise EmulatorError(
+                    f"{self.link_path} is served by another emulator ({who}, see {self.lock_path}); "
+                    "stop it or pass --link another path") from None
+            except BaseException:
+                os.close(fd)
+                raise
+            try:
+                same_file = os.stat(self.lock_path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same_file = False
+            if same_file:
+                self._fd = fd
+                return os.pread(fd, 200, 0).decode(errors="replace")
+            os.close(fd)  # the owner unlinked it as we locked; claim the new file
+
+    def _check_link(self, previous: str) -> None:
+        if not os.path.lexists(self.link_path):
+            return
+        if not self.link_path.is_symlink():
+            raise EmulatorError(f"{self.link_path} exists and is not a symlink; remove it or pass --link another path")
+        target = os.readlink(self.link_path)
+        recorded = previous.split()[1:2]
+        if not os.path.exists(self.link_path) or recorded == [target]:
+            return  # dangling, or left by an emulator that is gone: stale
+        raise EmulatorError(
+            f"{self.link_path} points to {target}, which another program holds open (not an emulator "
+            f"of ours); stop that program, remove {self.link_path} if it is stale, or pass --link another path")
+
+    def record(self, pty_name: str) -> None:
+        if self._fd is not None:
+            line = f"{os.getpid()} {pty_name}\n".encode()
+            os.ftruncate(self._fd, 0)
+            os.pwrite(self._fd, line, 0)
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        fd, self._fd = self._fd, None
+        try:
+            # Unlinked while locked: a claimant blocked on the old file sees it gone and retries.
+            if os.stat(self.lock_path).st_ino == os.fstat(fd).st_ino:
+                os.unlink(self.lock_path)
+        except OSError:
+            pass
+        finally:
+            os.close(fd)
+
+
 def _publish_link(link_path: Path, target: str) -> None:
-    """Point ``link_path`` at ``target`` atomically, replacing a stale link but nothing else."""
-    if link_path.exists() or link_path.is_symlink():
-        if not link_path.is_symlink():
-            raise EmulatorError(f"{link_path} exists and is not a symlink; remove it or pass --link another path")
+    """Point ``link_path`` at ``target`` atomically; the caller holds the path's claim."""
+    if os.path.lexists(link_path) and not link_path.is_symlink():
+        raise EmulatorError(f"{link_path} exists and is not a symlink; remove it or pass --link another path")
     link_path.parent.mkdir(parents=True, exist_ok=True)
     temp = link_path.with_name(f".{link_path.name}.{os.getpid()}.{threading.get_ident()}")
     if temp.is_symlink():
@@ -83,6 +175,7 @@ class PublishedPty:
     """A raw pseudo-terminal whose slave end is published as a symlink at ``link_path``: the
     end a host program opens as its serial port. ``open()`` and ``close()`` may repeat (an
     unplug and a replug); ``close()`` removes the link only while it still points at our slave.
+    The first ``open()`` claims the path (``LinkClaim``); ``release()`` closes and gives it up.
     """
 
     def __init__(self, link_path: str | os.PathLike, baud: int) -> None:
@@ -91,6 +184,7 @@ class PublishedPty:
         self.master: int | None = None
         self._slave: int | None = None
         self.slave_name = ""
+        self._claim: LinkClaim | None = None
 
     @property
     def is_open(self) -> bool:
@@ -99,22 +193,41 @@ class PublishedPty:
     def open(self) -> int:
         """Create the pty and publish the link; returns the master descriptor.
 
-        Raises ``EmulatorError`` naming what failed (no pty available, link path taken)."""
+        Raises ``EmulatorError`` naming what failed (no pty available, link path taken); a
+        failed first open leaves the path unclaimed."""
+        first = self._claim is None
+        if first:
+            try:
+                self._claim = LinkClaim(self.link_path)
+            except OSError as exc:
+                raise EmulatorError(f"cannot claim the link {self.link_path}: {exc}") from exc
+        step = "open a pseudo-terminal"
         try:
             self.master, self._slave, self.slave_name = _raw_pty(self.baud)
-        except OSError as exc:
-            raise EmulatorError(f"cannot open a pseudo-terminal: {exc}") from exc
-        try:
+            step = f"create the link {self.link_path}"
+            self._claim.record(self.slave_name)
             _publish_link(self.link_path, self.slave_name)
-        except OSError as exc:
+        except (OSError, EmulatorError) as exc:
             self._close_fds()
-            raise EmulatorError(f"cannot create the link {self.link_path}: {exc}") from exc
+            if first:
+                self._claim.release()
+                self._claim = None
+            if isinstance(exc, EmulatorError):
+                raise
+            raise EmulatorError(f"cannot {step}: {exc}") from exc
         return self.master
 
     def close(self) -> None:
         if self.master is not None:
             _remove_link(self.link_path, self.slave_name)
         self._close_fds()
+
+    def release(self) -> None:
+        """Close, remove our link, and give up the claim on the path. Idempotent."""
+        self.close()
+        if self._claim is not None:
+            self._claim.release()
+            self._claim = None
 
     def _close_fds(self) -> None:
         for fd in (self.master, self._slave):
@@ -181,7 +294,7 @@ class PtyEmulator:
         self.unplugs += 1
 
     def shutdown(self) -> None:
-        self._pty.close()
+        self._pty.release()
 
     def close_link(self, timeout_s: float = 5.0) -> None:
         """Unplug: close the pty and remove the link; the host's port gets EIO/hang-up."""

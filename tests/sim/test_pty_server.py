@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import io
 import os
+import subprocess
+import sys
 import threading
 from pathlib import Path
 
@@ -118,3 +120,108 @@ def test_main_refuses_a_baud_the_scout_does_not_use(capsys):
     with pytest.raises(SystemExit):
         main(["--baud", "115200"])
     assert "115200" in capsys.readouterr().err
+
+
+# -- one emulator per link ------------------------------------------------------------------
+
+PROJECT = Path(__file__).resolve().parents[2]
+
+
+def _scoutctl_emulator(link: Path) -> subprocess.Popen:
+    """``scoutctl emulator --link LINK`` in its own process, as a second user would start it."""
+    env = dict(os.environ, PYTHONPATH=str(PROJECT))
+    return subprocess.Popen([sys.executable, "-m", "scoutd.cli", "emulator", "--link", str(link),
+                             "--no-pacing"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+
+
+def _wait_for_link(link: Path, process: subprocess.Popen) -> str:
+    for _ in range(3000):  # bounded: the child is up within seconds or has failed
+        if os.path.exists(link):
+            return os.readlink(link)
+        assert process.poll() is None, process.communicate()
+        threading.Event().wait(0.01)
+    raise AssertionError(f"{link} never appeared")
+
+
+def test_a_second_emulator_refuses_a_link_a_live_one_serves_and_leaves_it_alone(tmp_path: Path):
+    link = tmp_path / "scout"
+    owner = _scoutctl_emulator(link)
+    try:
+        target = _wait_for_link(link, owner)
+        second = subprocess.run([sys.executable, "-m", "scoutd.cli", "emulator", "--link", str(link)],
+                                env=dict(os.environ, PYTHONPATH=str(PROJECT)), capture_output=True,
+                                text=True, timeout=60)
+        assert second.returncode != 0
+        err = second.stderr.strip()
+        assert "\n" not in err and "Traceback" not in err
+        assert f"{link} is served by another emulator (process {owner.pid}" in err
+        assert "--link another path" in err
+        # The owner's link is untouched and still served.
+        assert os.readlink(link) == target
+        with serial.Serial(str(link), 38400, timeout=1) as port:
+            assert exchange(port, GS()).reply_type == MessageType.GS
+        # In-process, the same refusal.
+        with pytest.raises(EmulatorError, match="served by another emulator"):
+            EmulatorThread(link_path=link, seed=1).start()
+        assert os.readlink(link) == target
+    finally:
+        owner.kill()
+        owner.wait(timeout=30)
+    # Killed with SIGKILL: its lock died with it and its pty vanished, so the link is stale.
+    assert os.path.lexists(link) and not os.path.exists(link)
+    with EmulatorThread(link_path=link, seed=1) as emu:
+        assert os.readlink(link) == emu.server.slave_name
+        with serial.Serial(str(link), 38400, timeout=1) as port:
+            assert exchange(port, GS()).reply_type == MessageType.GS
+    assert not os.path.lexists(link) and not os.path.lexists(f"{link}.lock")
+
+
+def test_a_link_to_a_pty_another_program_holds_is_refused(tmp_path: Path):
+    link = tmp_path / "scout"
+    master, slave = os.openpty()  # e.g. socat's pty, published without our lock
+    try:
+        os.symlink(os.ttyname(slave), link)
+        with pytest.raises(EmulatorError, match="another program holds open"):
+            EmulatorThread(link_path=link, seed=1).start()
+        assert os.readlink(link) == os.ttyname(slave)
+        assert not os.path.lexists(f"{link}.lock")
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def test_a_link_left_by_a_dead_emulator_is_replaced_even_if_its_pty_number_was_reused(tmp_path: Path):
+    link = tmp_path / "scout"
+    master, slave = os.openpty()  # someone's terminal that now has the dead emulator's number
+    try:
+        os.symlink(os.ttyname(slave), link)
+        Path(f"{link}.lock").write_text(f"999999 {os.ttyname(slave)}\n")  # lock not held
+        with EmulatorThread(link_path=link, seed=1) as emu:
+            assert os.readlink(link) == emu.server.slave_name != os.ttyname(slave)
+            assert Path(f"{link}.lock").read_text() == f"{os.getpid()} {emu.server.slave_name}\n"
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert not os.path.lexists(link)
+
+
+def test_on_exit_the_link_is_removed_only_while_it_points_at_our_pty(tmp_path: Path):
+    link = tmp_path / "scout"
+    elsewhere = tmp_path / "elsewhere"
+    with EmulatorThread(link_path=link, seed=1):
+        os.unlink(link)
+        os.symlink(elsewhere, link)  # someone re-pointed it meanwhile
+    assert os.readlink(link) == str(elsewhere)
+    assert not os.path.lexists(f"{link}.lock")
+
+
+def test_an_unplugged_emulator_keeps_its_claim_on_the_link(tmp_path: Path):
+    link = tmp_path / "scout"
+    with EmulatorThread(link_path=link, seed=1) as emu:
+        emu.close_link()
+        assert not os.path.lexists(link)
+        with pytest.raises(EmulatorError, match="served by another emulator"):
+            EmulatorThread(link_path=link, seed=2).start()
+        emu.restore_link()
+        assert os.readlink(link) == emu.server.slave_name
