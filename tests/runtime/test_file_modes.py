@@ -58,7 +58,7 @@ def _write_every_kind(folder, session) -> dict[str, os.PathLike]:
                           model=str(model))
     torn = folder / "torn.mcap"
     torn.write_bytes(demo_recording.read_bytes()[:-200])
-    recovered = open_recording(torn).recovered_path
+    recovered = open_recording(torn, recover=True).recovered_path
     return {"recording": recording, "sidecar": sidecar, "model": model,
             "requests log": requests.path, "recovered recording": recovered}
 
