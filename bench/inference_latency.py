@@ -76,8 +76,8 @@ def torch_network(bundle: dict) -> torch.nn.Sequential:
     linear = [m for m in net if isinstance(m, torch.nn.Linear)]
     with torch.no_grad():
         for module, layer in zip(linear, bundle["weights"]):
-            module.weight.copy_(layer["weight"])
-            module.bias.copy_(layer["bias"])
+            module.weight.copy_(torch.from_numpy(layer["weight"]))
+            module.bias.copy_(torch.from_numpy(layer["bias"]))
     return net.eval()
 
 
@@ -120,8 +120,8 @@ def main() -> None:
         bundle = trained_bundle(Path(tmp), demo)
     policy = Policy.from_bundle(bundle)
     net = torch_network(bundle)
-    norm = {k: v.numpy() for k, v in bundle["normalisation"].items()}
-    norm_t = {k: v.clone() for k, v in bundle["normalisation"].items()}
+    norm = dict(bundle["normalisation"])
+    norm_t = {k: torch.from_numpy(v.copy()) for k, v in bundle["normalisation"].items()}
 
     # Readings cycle through the demonstration so every call sees a different row, as on the robot.
     sonar_rows = [row.copy() for row in demo.sonar_in]

@@ -464,6 +464,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", metavar="DIR", default=None, help="write the trajectory with alert markers as a PNG")
     p.set_defaults(func=lazy("scoutd.verbs.run", "cmd_run"))
 
+    from scoutd.verbs import model as model_verbs
+
+    model_verbs.add_parser(sub, _example)
+
     p = sub.add_parser("requests", help="list the requests for new demonstrations",
                        epilog="example: scoutctl requests --json")
     p.add_argument("--requests", default="requests.jsonl", help="requests log (default %(default)s)")

@@ -11,7 +11,7 @@ fi
 stamp=.venv/.superscout-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ constraints.txt -nt "$stamp" ]; then
     echo "bootstrap: installing superscout and its dependencies into .venv (log: .venv/pip.log)" >&2
-    if ! .venv/bin/python -m pip install -c constraints.txt -e '.[dev]' >.venv/pip.log 2>&1; then
+    if ! .venv/bin/python -m pip install -c constraints.txt -e '.[train,dev]' >.venv/pip.log 2>&1; then
         tail -n 40 .venv/pip.log >&2
         echo "bootstrap: pip install failed; the whole log is in .venv/pip.log" >&2
         exit 1

@@ -11,30 +11,36 @@ robot, or return a non-finite wheel command.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
 from scoutd.learning.dataset import SONAR_COUNT
 from scoutd.learning.errors import LearningError, PolicyError
 from scoutd.learning.views import EVERY_OTHER_SONAR, make_view
 
+if TYPE_CHECKING:
+    import torch
+
 DEFAULT_HIDDEN = (6,)
 DEFAULT_ACTIVATION = "tanh"
 OUTPUT_NAMES = ("right_wheel_tenth_in_s", "left_wheel_tenth_in_s")
 
-_TORCH_ACTIVATIONS = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "sigmoid": torch.nn.Sigmoid}
 _NUMPY_ACTIVATIONS = {
     "tanh": np.tanh,
     "relu": lambda x: np.maximum(x, 0.0),
     "sigmoid": lambda x: 1.0 / (1.0 + np.exp(-x)),
 }
-ACTIVATIONS = tuple(_TORCH_ACTIVATIONS)
+ACTIVATIONS = tuple(_NUMPY_ACTIVATIONS)
 
 
 def build_mlp(layer_sizes: list[int], activation: str = DEFAULT_ACTIVATION) -> torch.nn.Sequential:
-    """Fully connected layers with ``activation`` between them and a linear output."""
-    if activation not in _TORCH_ACTIVATIONS:
+    """Fully connected layers with ``activation`` between them and a linear output (torch: the
+    training path; imported here so that running a policy never needs torch)."""
+    import torch
+
+    torch_activations = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "sigmoid": torch.nn.Sigmoid}
+    if activation not in torch_activations:
         raise LearningError(f"unknown activation {activation!r}: use one of {', '.join(ACTIVATIONS)}")
     if len(layer_sizes) < 2 or any(int(n) < 1 for n in layer_sizes):
         raise LearningError(f"layer sizes must be at least [inputs, outputs], all >= 1, got {layer_sizes}")
@@ -42,7 +48,7 @@ def build_mlp(layer_sizes: list[int], activation: str = DEFAULT_ACTIVATION) -> t
     for i, (n_in, n_out) in enumerate(zip(layer_sizes[:-1], layer_sizes[1:])):
         layers.append(torch.nn.Linear(int(n_in), int(n_out), dtype=torch.float64))
         if i < len(layer_sizes) - 2:
-            layers.append(_TORCH_ACTIVATIONS[activation]())
+            layers.append(torch_activations[activation]())
     return torch.nn.Sequential(*layers)
 
 
@@ -113,9 +119,9 @@ class Policy:
         inputs = PolicyInputs(view=bundle["input_view"], key_indices=tuple(bundle["key_sensor_indices"]),
                               key_names=tuple(bundle["key_sensor_names"]),
                               base_sonars=tuple(bundle["base_sonars"]))
-        weights = [(layer["weight"].numpy(), layer["bias"].numpy()) for layer in bundle["weights"]]
-        return Policy(weights, bundle["activation"], inputs, norm["input_mean"].numpy(),
-                      norm["input_std"].numpy(), norm["output_mean"].numpy(), norm["output_std"].numpy())
+        weights = [(layer["weight"], layer["bias"]) for layer in bundle["weights"]]
+        return Policy(weights, bundle["activation"], inputs, norm["input_mean"],
+                      norm["input_std"], norm["output_mean"], norm["output_std"])
 
     def forward_numpy(self, inputs: np.ndarray) -> np.ndarray:
         """Wheel commands (right, left) in 0.1 in/s for rows of network inputs."""
@@ -131,7 +137,9 @@ class Policy:
         return self._checked(x * self.output_std + self.output_mean)
 
     def forward_torch(self, inputs: np.ndarray) -> np.ndarray:
-        """Same as ``forward_numpy`` through a torch module (the training code path)."""
+        """Same as ``forward_numpy`` through a torch module (the training code path; needs torch)."""
+        import torch
+
         sizes = [self.weights[0][0].shape[1]] + [w.shape[0] for w, _ in self.weights]
         net = build_mlp(sizes, self.activation)
         linear = [m for m in net if isinstance(m, torch.nn.Linear)]

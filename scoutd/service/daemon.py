@@ -419,11 +419,15 @@ class Daemon:
         return self._submit("run", args, bool(args.get("wait", True)))
 
     def _h_train(self, args: dict, peer: PeerInfo) -> dict:
+        from scoutd.learning.bundle import BUNDLE_SUFFIX
         from scoutd.learning.selection import SelectionParams
+        from scoutd.verbs.helpers import require_torch
         from scoutd.verbs.learn import train_from_files
 
+        require_torch("train")
+
         files = [str(f) for f in args.get("files", [])] or [str(p) for p in sorted((self.state_dir / "demos").glob("*.mcap"))]
-        out = str(args.get("out") or self.state_dir / "models" / "model.pt")
+        out = str(args.get("out") or self.state_dir / "models" / f"model{BUNDLE_SUFFIX}")
         path, trained, result = train_from_files(files, out, params=SelectionParams(view=args.get("view") or "raw"),
                                                  selection=args.get("selection", "auto"),
                                                  seeds=int(args.get("seeds", 5)), epochs=int(args.get("epochs", 100)),

@@ -60,7 +60,7 @@ def _mean(values) -> float:
 
 def run_experiment(plan: ExperimentPlan, out_dir: Path, *, progress=print) -> dict:
     from scoutd.cli import record_session
-    from scoutd.learning.bundle import load_bundle, save_bundle
+    from scoutd.learning.bundle import BUNDLE_SUFFIX, load_bundle, save_bundle
     from scoutd.learning.monitor import calibrate_monitor
     from scoutd.learning.selection import SelectionParams, save_sidecar, select
     from scoutd.learning.train import train
@@ -107,7 +107,7 @@ def run_experiment(plan: ExperimentPlan, out_dir: Path, *, progress=print) -> di
                             progress=False)
             calibration = calibrate_monitor(selection, trained.train_mask | trained.val_mask, demo=demo)
             for index, seed_info in enumerate(trained.per_seed):
-                model_path = out_dir / "models" / f"set{set_index}-{sel}-seed{seed_info['seed']}.pt"
+                model_path = out_dir / "models" / f"set{set_index}-{sel}-seed{seed_info['seed']}{BUNDLE_SUFFIX}"
                 save_bundle(model_path, trained, selection, calibration, network_index=index)
                 bundle = load_bundle(model_path)
                 robot = open_robot(sim_url(plan.test_world, seed=7))
@@ -210,6 +210,9 @@ def markdown(report: dict) -> str:
 
 
 def cmd_experiment(args) -> int:
+    from scoutd.verbs.helpers import require_torch
+
+    require_torch("scoutctl experiment")
     plan = ExperimentPlan.for_task(args.which, quick=args.quick, seeds=args.seeds, sets=args.sets)
     out = Path(args.out or f"experiment-{args.which}")
     report = run_experiment(plan, out, progress=(lambda *_: None) if args.json else print)

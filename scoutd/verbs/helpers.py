@@ -44,3 +44,22 @@ def new_session_path(out_dir: Path, stem: str) -> Path:
         n += 1
         path = out_dir / f"{base}-{n}.mcap"
     return path
+
+
+#: What to install for the verbs that train (the robot's base install has no torch).
+TRAIN_EXTRA_HINT = "pip install 'superscout[train]'"
+
+
+def require_torch(verb: str) -> None:
+    """Refuse, before any work starts, a verb that trains where torch is not installed.
+
+    Raises:
+        LearningError: torch is missing, with the command that adds it.
+    """
+    import importlib.util
+
+    from scoutd.learning.errors import LearningError
+
+    if importlib.util.find_spec("torch") is None:
+        raise LearningError(f"{verb} trains networks and needs torch, which this install does not have: "
+                            f"{TRAIN_EXTRA_HINT} (running a model on the robot needs only the base install)")

@@ -15,6 +15,7 @@ from pathlib import Path
 from scoutd.learning.dataset import DemoArrays
 from scoutd.learning.errors import LearningError
 from scoutd.learning.selection import SelectionParams, SelectionResult, save_sidecar, select
+from scoutd.verbs.helpers import require_torch
 
 
 #: Below this many usable steps a 9-6-2 network learns noise; refuse rather than write a model.
@@ -163,6 +164,7 @@ def train_from_files(files: list[str], out: str, *, params: SelectionParams, sel
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    require_torch("scoutctl train")
     files = list(args.files)
     if args.append:
         from scoutd.runtime.recording import list_recordings

@@ -271,7 +271,7 @@ class PolicyRun:
             kind = "odometry y (as in the paper)"
             along = odo[:, 0] if odo.size else np.zeros(0)
         return run_metrics(sonar, view=b["input_view"], key_indices=b["key_sensor_indices"],
-                           characteristic_vector=b["characteristic_vector"].numpy(), positional_error_m=err,
+                           characteristic_vector=b["characteristic_vector"], positional_error_m=err,
                            positional_error_kind=kind, along_m=along, t=t,
                            collisions=self.trace.bumper_presses, alerts=len(self.trace.alerts))
 

@@ -28,6 +28,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pytest
 from support import parse_unit
 
@@ -594,29 +595,26 @@ def trained() -> Trained:
 def bundles(trained, tmp_path_factory) -> dict[str, Path]:
     """Model files: "good", "runaway" (finite outputs far beyond any wheel limit), "infinite"
     (outputs overflow to inf), "foreign" (another sonar numbering), "corrupt" (not a bundle)."""
-    import torch
-
-    from scoutd.learning.bundle import load_bundle, save_bundle
+    from scoutd.learning.bundle import load_bundle, save_bundle, write_bundle
 
     out = tmp_path_factory.mktemp("bundles")
-    good = save_bundle(out / "good.pt", trained.result, trained.selection)
+    good = save_bundle(out / "good.safetensors", trained.result, trained.selection)
     paths = {"good": good}
 
     def variant(name: str, change) -> None:
         bundle = load_bundle(good)
         change(bundle)
-        torch.save(bundle, out / f"{name}.pt")
-        paths[name] = out / f"{name}.pt"
+        paths[name] = write_bundle(out / f"{name}.safetensors", bundle)
 
     def runaway(bundle):
-        bundle["normalisation"]["output_mean"] = torch.tensor([1e12, -1e12], dtype=torch.float64)
+        bundle["normalisation"]["output_mean"] = np.array([1e12, -1e12])
 
     def infinite(bundle):
         last = bundle["weights"][-1]
-        last["weight"] = torch.zeros_like(last["weight"])
-        last["bias"] = torch.ones_like(last["bias"])
-        bundle["normalisation"]["output_std"] = torch.tensor([1e308, 1e308], dtype=torch.float64)
-        bundle["normalisation"]["output_mean"] = torch.tensor([1e308, 1e308], dtype=torch.float64)
+        last["weight"] = np.zeros_like(last["weight"])
+        last["bias"] = np.ones_like(last["bias"])
+        bundle["normalisation"]["output_std"] = np.array([1e308, 1e308])
+        bundle["normalisation"]["output_mean"] = np.array([1e308, 1e308])
 
     def foreign(bundle):
         bundle["sonar_order"] = "sonar 0 at the back, numbers increasing clockwise"
@@ -624,7 +622,7 @@ def bundles(trained, tmp_path_factory) -> dict[str, Path]:
     variant("runaway", runaway)
     variant("infinite", infinite)
     variant("foreign", foreign)
-    corrupt = out / "corrupt.pt"
+    corrupt = out / "corrupt.safetensors"
     corrupt.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
     paths["corrupt"] = corrupt
     return paths

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from scoutd.learning.bundle import BundleError, load_bundle, save_bundle
+from scoutd.learning.bundle import BundleError, load_bundle, save_bundle, write_bundle
 from scoutd.learning.errors import LearningError, PolicyError
 from scoutd.learning.model import Policy
 from scoutd.learning.monitor import calibrate_monitor
@@ -136,12 +136,12 @@ def test_torn_bundle_is_a_bundle_error_naming_the_file(trained, demo_and_selecti
 def test_mismatched_bundle_is_a_bundle_error(trained, demo_and_selection, tmp_path):
     _, result = demo_and_selection
     path = save_bundle(tmp_path / "wall.policy", trained, result)
-    bundle = torch.load(path, weights_only=True)
+    bundle = load_bundle(path)
     bundle["layer_sizes"] = [9, 7, 2]
-    torch.save(bundle, tmp_path / "bad.policy")
+    write_bundle(tmp_path / "bad.policy", bundle)
     with pytest.raises(BundleError, match="bad.policy.*layer 0 weights"):
         load_bundle(tmp_path / "bad.policy")
-    torch.save({"format": "other"}, tmp_path / "foreign.policy")
+    write_bundle(tmp_path / "foreign.policy", {"format": "other", "weights": [], "normalisation": {}})
     with pytest.raises(BundleError, match="not a superscout policy bundle"):
         load_bundle(tmp_path / "foreign.policy")
 
@@ -156,3 +156,69 @@ def test_nan_in_or_out_of_the_policy_is_a_policy_error(trained, demo_and_selecti
     policy.weights[0] = (policy.weights[0][0] * np.nan, policy.weights[0][1])
     with pytest.raises(PolicyError, match="non-finite wheel command"):
         policy.forward_numpy(np.zeros((1, policy.inputs.count)))
+
+
+def test_bundles_are_safetensors_and_every_kind_of_wrong_file_is_one_bundle_error(trained, demo_and_selection,
+                                                                                  tmp_path):
+    from safetensors.numpy import load, save
+
+    _, result = demo_and_selection
+    path = save_bundle(tmp_path / "wall.safetensors", trained, result)
+    tensors = load(path.read_bytes())  # a plain safetensors reader sees the weights
+    assert tensors["layers.0.weight"].shape == (trained.layer_sizes[1], trained.layer_sizes[0])
+    assert load_bundle(path)["file_format"] == "safetensors"
+    cases = {
+        "random.bin": (bytes(range(256)) * 8, "torn or corrupt"),
+        "empty.bin": (b"", "torn or corrupt"),
+        "foreign.safetensors": (save({"w": np.zeros(3)}), "not a superscout policy bundle"),
+        "torn.safetensors": (path.read_bytes()[:-40], "torn or corrupt"),
+    }
+    for name, (data, message) in cases.items():
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(BundleError, match=f"{name}: .*{message}") as caught:
+            load_bundle(tmp_path / name)
+        assert "weights_only" not in str(caught.value) and "file an issue" not in str(caught.value)
+
+
+def test_an_old_torch_bundle_loads_and_converts(trained, demo_and_selection, tmp_path, capsys):
+    from scoutd.cli import main
+
+    _, result = demo_and_selection
+    bundle = load_bundle(save_bundle(tmp_path / "wall.safetensors", trained, result))
+    old = {k: v for k, v in bundle.items() if k != "file_format"}
+    old["weights"] = [{k: torch.from_numpy(v) for k, v in layer.items()} for layer in old["weights"]]
+    old["normalisation"] = {k: torch.from_numpy(v) for k, v in old["normalisation"].items()}
+    for key in ("input_low", "input_high", "characteristic_vector"):
+        old[key] = torch.from_numpy(old[key])
+    torch.save(old, tmp_path / "old.pt")
+    legacy = load_bundle(tmp_path / "old.pt")
+    assert legacy["file_format"] == "torch-legacy"
+    np.testing.assert_array_equal(legacy["weights"][0]["weight"], bundle["weights"][0]["weight"])
+    assert main(["model", "show", str(tmp_path / "old.pt")]) == 0
+    assert "scoutctl model convert" in capsys.readouterr().out
+    assert main(["model", "convert", str(tmp_path / "old.pt")]) == 0
+    converted = load_bundle(tmp_path / "old.safetensors")
+    assert converted["file_format"] == "safetensors"
+    np.testing.assert_array_equal(converted["normalisation"]["output_std"], bundle["normalisation"]["output_std"])
+    assert main(["model", "convert", str(tmp_path / "old.pt")]) != 0  # the target exists: never replaced
+    assert "exists" in capsys.readouterr().err
+
+
+def test_model_show_prints_what_the_bundle_holds(trained, demo_and_selection, tmp_path, capsys):
+    import json
+
+    from scoutd.cli import main
+
+    demo, result = demo_and_selection
+    path = save_bundle(tmp_path / "wall.safetensors", trained, result, calibrate_monitor(result, demo=demo))
+    assert main(["model", "show", str(path), "--json"]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["layer_sizes"] == trained.layer_sizes and shown["inputs"] == trained.inputs.names
+    assert [k["index"] for k in shown["key_sensors"]] == list(trained.inputs.key_indices)
+    assert shown["training"]["data_sha256"] == trained.data_sha256 and shown["monitor"]["threshold"] > 0
+    assert shown["software_version"] and len(shown["characteristic_vector"]) == len(shown["key_sensors"])
+    assert main(["model", "show", str(path)]) == 0
+    text = capsys.readouterr().out
+    assert "key sensors" in text and trained.data_sha256 in text
+    assert main(["model", "show", str(tmp_path / "absent.safetensors")]) != 0
+    assert "no such bundle" in capsys.readouterr().err

@@ -31,7 +31,7 @@ def wall_demo(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def wall_model(wall_demo, tmp_path_factory):
-    model = tmp_path_factory.mktemp("wall-model") / "wall.pt"
+    model = tmp_path_factory.mktemp("wall-model") / "wall.safetensors"
     code = cli.main(["train", str(wall_demo), "--out", str(model), "--seeds", "2", "--epochs", "60", "--json"])
     assert code == 0 and model.exists()
     return model

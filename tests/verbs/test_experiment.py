@@ -24,7 +24,7 @@ def test_tiny_wall_following_experiment(tmp_path):
     saved = json.loads((tmp_path / "report.json").read_text())
     assert saved["plan"]["task"] == "wall-follow-left"
     assert (tmp_path / "trajectories.png").read_bytes()[:4] == b"\x89PNG"
-    assert len(list((tmp_path / "models").glob("*.pt"))) == 3
+    assert len(list((tmp_path / "models").glob("*.safetensors"))) == 3
 
 
 def test_quick_wall_following_experiment_from_the_command_line(tmp_path, run_cli):

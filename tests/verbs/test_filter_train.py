@@ -9,7 +9,6 @@ import json
 
 import numpy as np
 import pytest
-import torch
 
 from scoutd.learning.bundle import load_bundle
 from scoutd.learning.selection import load_sidecar, sidecar_path
@@ -36,8 +35,12 @@ def test_filter_writes_a_sidecar_and_never_touches_the_recording(wall_demo, tmp_
     assert len(pngs) == 2 and all(p.read_bytes()[:4] == b"\x89PNG" for p in pngs)
 
 
-def test_train_writes_a_bundle_that_loads_with_weights_only(wall_model):
-    bundle = torch.load(wall_model, weights_only=True)
+def test_train_writes_a_safetensors_bundle_that_loads_without_torch(wall_model):
+    from safetensors import safe_open
+
+    with safe_open(str(wall_model), framework="numpy") as f:  # any safetensors reader can open it
+        assert "layers.0.weight" in f.keys() and "superscout.bundle" in f.metadata()
+    bundle = load_bundle(wall_model)
     assert bundle["layer_sizes"][0] == 8 + len(bundle["key_sensor_indices"]) and bundle["layer_sizes"][-1] == 2
     assert bundle["monitor"]["threshold"] > 0
     assert load_bundle(wall_model)["training"]["data_sha256"]
@@ -58,8 +61,8 @@ def test_training_is_deterministic_for_a_seed(wall_demo, tmp_path, run_cli):
     for name in ("a", "b"):
         model = tmp_path / f"{name}.pt"
         assert run_cli("train", wall_demo, "--out", model, "--seeds", "1", "--epochs", "3", "--json")[0] == 0
-        weights.append(torch.load(model, weights_only=True)["weights"][0]["weight"])
-    assert torch.equal(weights[0], weights[1])
+        weights.append(load_bundle(model)["weights"][0]["weight"])
+    np.testing.assert_array_equal(weights[0], weights[1])
 
 
 def _write_csv(path, rows, header=None):

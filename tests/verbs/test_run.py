@@ -7,11 +7,10 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import torch
 
 from firmware_proto.framing import Frame, FrameFinder
 from firmware_proto.messages import MessageType, decode_command
-from scoutd.learning.bundle import load_bundle
+from scoutd.learning.bundle import load_bundle, write_bundle
 from scoutd.robot import open_robot, sim_url
 from scoutd.runtime.loop import ControlLoop, ConnectSettings
 from scoutd.runtime.recording import open_recording
@@ -108,20 +107,18 @@ def test_handover_records_an_intervention_that_closes_the_request_and_retrains(w
 
 
 def test_a_bundle_with_nan_weights_is_refused(wall_model, run_cli, tmp_path):
-    bundle = torch.load(wall_model, weights_only=True)
-    bundle["weights"][-1]["bias"] = torch.full_like(bundle["weights"][-1]["bias"], float("nan"))
-    broken = tmp_path / "nan.pt"
-    torch.save(bundle, broken)
+    bundle = load_bundle(wall_model)
+    bundle["weights"][-1]["bias"] = np.full_like(bundle["weights"][-1]["bias"], np.nan)
+    broken = write_bundle(tmp_path / "nan.safetensors", bundle)
     code, out, err = run_cli("run", broken, "--sim", "--duration", "10")
-    assert code != 0 and "nan.pt" in err and "non-finite" in err
+    assert code != 0 and "nan.safetensors" in err and "non-finite" in err
 
 
 def test_a_model_whose_output_overflows_stops_the_robot_with_one_clear_error(wall_model, run_cli, tmp_path):
-    bundle = torch.load(wall_model, weights_only=True)
+    bundle = load_bundle(wall_model)
     # Finite weights whose products overflow to infinity: only the running policy can see it.
-    bundle["weights"][-1]["weight"] = torch.full_like(bundle["weights"][-1]["weight"], 1e308)
-    broken = tmp_path / "overflow.pt"
-    torch.save(bundle, broken)
+    bundle["weights"][-1]["weight"] = np.full_like(bundle["weights"][-1]["weight"], 1e308)
+    broken = write_bundle(tmp_path / "overflow.safetensors", bundle)
     code, out, err = run_cli("run", broken, "--sim", "--duration", "10")
     assert code != 0
     lines = err.strip().splitlines()
