@@ -30,7 +30,7 @@ from scoutd.runtime.route import Leg, RouteSource
 from scoutd.runtime.safety import SafetyLayer
 from scoutd.runtime.sources import ScriptedSource, TeleopSource
 from scoutd.userdata import DataLayout, data_layout
-from scoutd.verbs.helpers import ON_ALERT, lazy, new_session_path, software_version
+from scoutd.verbs.helpers import ON_ALERT, lazy, new_session_path, require_torch, software_version
 
 EXIT_OK = 0
 EXIT_FAILURE = 1
@@ -361,9 +361,14 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
     from scoutd.verbs import learn
     from scoutd.verbs import run as run_verbs
 
+    from scoutd.learning.bundle import BUNDLE_SUFFIX
+
+    require_torch("scoutctl quickstart")
     data = layout(args)
-    out = Path(args.out) if args.out else data.quickstart
-    model = out / "wall-follow-left.pt"
+    # Each run without --out gets a folder of its own, so running the README's command again works
+    # and keeps the earlier run to compare with.
+    out = Path(args.out) if args.out else data.quickstart / time.strftime("%Y%m%d-%H%M%S")
+    model = out / f"wall-follow-left{BUNDLE_SUFFIX}"
     # Before any work: an earlier quickstart's model is replaced only when asked.
     if not args.force and is_kind(model, "model"):
         raise CliError(f"{out} holds an earlier quickstart ({model.name}); pass --force to run it again there "
@@ -554,6 +559,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--plot", metavar="DIR", default=None, help="write the trajectory with alert markers as a PNG")
     p.set_defaults(func=lazy("scoutd.verbs.run", "cmd_run"))
+
+    from scoutd.verbs import model as model_verbs
+
+    model_verbs.add_parser(sub, _example)
 
     p = sub.add_parser("requests", help="list the requests for new demonstrations",
                        epilog="example: scoutctl requests --json")

@@ -8,7 +8,7 @@ where a figure goes), or, unless the user passed ``--force``, over an existing o
 same kind. Derived kinds (sidecars, figures, recovered copies) are regenerated from their
 source, so replacing one of ours is expected and needs no ``--force``.
 
-Must never: write, delete or create anything, or import torch (the model check reads the zip
+Must never: write, delete or create anything, or import torch (the model check reads the header or the zip
 archive torch writes, so that ``scoutctl demos plot`` stays quick).
 """
 
@@ -25,8 +25,11 @@ from firmware_proto.errors import ScoutError
 # The content marks, each the first thing a reader of that kind checks.
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-#: ``scoutd.learning.bundle.BUNDLE_FORMAT``, stored as a pickled string inside torch's zip.
+#: ``scoutd.learning.bundle.BUNDLE_FORMAT``: in a safetensors bundle's JSON header, and stored as
+#: a pickled string inside the zip of an old torch bundle.
 _BUNDLE_MARK = b"superscout-policy-bundle"
+#: A safetensors header longer than this is not one of our bundles (ours are a few kB).
+_MAX_BUNDLE_HEADER = 1 << 20
 #: ``scoutd.learning.selection.SIDECAR_FORMAT``.
 _SIDECAR_FORMAT = "superscout-selection"
 #: The first columns of ``scoutd.runtime.recording.export_csv``.
@@ -59,6 +62,11 @@ def _head(path: Path, size: int) -> bytes:
 
 def _is_model(path: Path) -> bool:
     try:
+        head = _head(path, 8)
+        header_len = int.from_bytes(head, "little") if len(head) == 8 else 0
+        if 0 < header_len <= _MAX_BUNDLE_HEADER and not head.startswith(b"PK"):
+            # safetensors: an 8-byte little-endian length, then the JSON header with our metadata
+            return _BUNDLE_MARK in _head(path, 8 + header_len)[8:]
         with zipfile.ZipFile(path) as archive:
             pickles = [name for name in archive.namelist() if name.endswith("/data.pkl") or name == "data.pkl"]
             return any(_BUNDLE_MARK in archive.read(name) for name in pickles)

@@ -20,7 +20,7 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ constraints.txt -nt
     others=$(.venv/bin/python - 2>/dev/null <<'PYTHON' || true
 import tomllib
 project = tomllib.load(open("pyproject.toml", "rb"))["project"]
-names = project["dependencies"] + project.get("optional-dependencies", {}).get("dev", [])
+names = project["dependencies"] + project.get("optional-dependencies", {}).get("dev", []) + project.get("optional-dependencies", {}).get("train", [])
 print(sum(1 for name in names if not name.startswith("torch")))
 PYTHON
 )
@@ -30,7 +30,7 @@ PYTHON
     # pip's own output (progress bars on a terminal, one line per step without one) goes to
     # stderr; --log keeps the whole, verbose log, started afresh for each install.
     : >.venv/pip.log
-    if ! .venv/bin/python -m pip install --log .venv/pip.log -c constraints.txt -e '.[dev]' >&2; then
+    if ! .venv/bin/python -m pip install --log .venv/pip.log -c constraints.txt -e '.[train,dev]' >&2; then
         echo "bootstrap: pip install failed; the last lines of its log:" >&2
         tail -n 20 .venv/pip.log >&2
         echo "bootstrap: the whole log is in .venv/pip.log" >&2

@@ -24,6 +24,7 @@ from scoutd.outputs import check_output
 
 if TYPE_CHECKING:
     from scoutd.learning.train import TrainResult
+from scoutd.verbs.helpers import require_torch
 
 
 #: Below this many usable steps a 9-6-2 network learns noise; refuse rather than write a model.
@@ -256,6 +257,7 @@ def train_from_files(files: list[str], out: str, *, params: SelectionParams, sel
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    require_torch("scoutctl train")
     files = list(args.files)
     if args.append:
         from scoutd.runtime.recording import list_recordings

@@ -178,7 +178,7 @@ def test_experiment_refuses_an_earlier_experiment_without_force_and_any_file(tmp
 def test_quickstart_refuses_an_earlier_quickstarts_folder_before_any_work(wall_model, tmp_path, run_cli):
     out = tmp_path / "qs"
     out.mkdir()
-    (out / "wall-follow-left.pt").write_bytes(wall_model.read_bytes())
+    (out / "wall-follow-left.safetensors").write_bytes(wall_model.read_bytes())
     before = _listing(tmp_path)
     code, stdout, err = run_cli("quickstart", "--out", out)
     assert code != 0 and "[1/5]" not in stdout

@@ -18,9 +18,11 @@ def test_quickstart_runs_the_whole_pipeline_into_the_data_directory(run_cli, use
     for stage in ("[1/5]", "[2/5]", "[3/5]", "[4/5]", "[5/5]"):
         assert stage in stdout
     assert list(checkout.iterdir()) == [], "quickstart left files in the current folder"
-    out = user_data_dir / "quickstart"
+    runs = sorted((user_data_dir / "quickstart").iterdir())
+    assert len(runs) == 1, "each quickstart run gets a folder of its own"
+    out = runs[0]
     assert list((out / "demos").glob("*.mcap")) and list((out / "demos").glob("*.selection.json"))
-    assert (out / "wall-follow-left.pt").exists()
+    assert (out / "wall-follow-left.safetensors").exists()
     assert len(list((out / "figures").rglob("*.png"))) >= 4
     assert "mean vector difference" in stdout and "forward progress" in stdout
 
