@@ -28,6 +28,9 @@ from scoutd.runtime.recorder import Recorder
 from scoutd.runtime.route import Leg, RouteSource
 from scoutd.runtime.safety import SafetyLayer
 from scoutd.runtime.sources import ScriptedSource, TeleopSource
+from scoutd.runtime.loop import WIRE_LIMIT_HZ
+from scoutd.verbs.arguments import (non_negative_int, non_negative_seconds, positive_int, positive_seconds,
+                                    rate_hz)
 from scoutd.verbs.helpers import ON_ALERT, lazy, new_session_path, software_version
 
 EXIT_OK = 0
@@ -39,12 +42,16 @@ class CliError(Exception):
     """A user-facing failure: the message is one sentence saying what to do."""
 
 
-def _add_robot_options(p: argparse.ArgumentParser) -> None:
+def _add_robot_options(p: argparse.ArgumentParser, *, world_from_task: bool = False) -> None:
+    """The robot group; ``world_from_task``: the verb's --world defaults to its task's world."""
     g = p.add_argument_group("robot")
     g.add_argument("--robot", metavar="URL", help="serial device or pyserial URL of a real robot "
                    "(/dev/ttyS0, /dev/scout, socket://host:port, or an emulator pty such as /tmp/scout)")
     g.add_argument("--sim", action="store_true", help="use the in-process emulated robot (the default when --robot is not given)")
-    g.add_argument("--world", default=DEFAULT_WORLD, help="world of the emulated robot: a shipped name or a map file (default %(default)s)")
+    world_default = (", ".join(f"{w} for {t}" for t, w in DEFAULT_WORLD_FOR_TASK.items()) if world_from_task
+                     else DEFAULT_WORLD)
+    g.add_argument("--world", default=None if world_from_task else DEFAULT_WORLD,
+                   help=f"world of the emulated robot: a shipped name or a map file (default {world_default})")
     g.add_argument("--seed", type=int, default=0, help="seed of the simulation and of anything random (default %(default)s)")
     g.add_argument("--realtime", action="store_true", help="run the emulated robot in real time instead of virtual time")
     g.add_argument("--drive", choices=("serial", "odrive-can"), default="serial",
@@ -64,13 +71,26 @@ def _robot_url(args: argparse.Namespace) -> str:
     return sim_url(args.world, seed=args.seed, virtual=not args.realtime, drive=drive)
 
 
+def heading_deg(heading_rad: float) -> float:
+    """A heading as people read it next to another: degrees in -180..180, counter-clockwise positive."""
+    return math.degrees(math.remainder(heading_rad, 2.0 * math.pi))
+
+
+def _fmt_pose(x_m: float, y_m: float, heading_rad: float) -> str:
+    return f"x={x_m:+.3f} m y={y_m:+.3f} m heading={heading_deg(heading_rad):+6.1f} deg"
+
+
 def _fmt_state(state: ScoutState | None) -> str:
     if state is None:
         return "no state (link down)"
     nearest = min(state.sonar_ranges_in)
-    return (f"odometry x={state.x_m:+.3f} m y={state.y_m:+.3f} m heading={math.degrees(state.heading_rad):6.1f} deg "
+    return (f"odometry {_fmt_pose(state.x_m, state.y_m, state.heading_rad)} "
             f"wheels R={state.right_wheel_speed:+4d} L={state.left_wheel_speed:+4d} (0.1 in/s) "
             f"nearest sonar={nearest} in bumper={state.bumper:#x} battery={state.motor_voltage_v:.2f} V")
+
+
+def _fmt_counters(counters) -> str:
+    return ", ".join(f"{name.replace('_', ' ')} {value}" for name, value in vars(counters).items())
 
 
 # -- drive ----------------------------------------------------------------------------------
@@ -95,6 +115,10 @@ def cmd_drive(args: argparse.Namespace) -> int:
 
         def on_tick(tick: Tick) -> None:
             leg = tick.annotations.get("leg")
+            if args.verbose and not args.json:
+                late = f" ({tick.skipped_before} ticks skipped before)" if tick.skipped_before else ""
+                print(f"  tick {tick.index:4d} t={tick.host_monotonic_s:7.2f} s {leg or '-':<18} cmd R,L={tick.command} "
+                      f"{_fmt_state(tick.state)}{late}")
             if leg != last_leg["name"]:
                 if last_leg["name"] is not None:
                     entry = {"leg": last_leg["name"], "state": tick.state.to_dict() if tick.state else None,
@@ -103,14 +127,14 @@ def cmd_drive(args: argparse.Namespace) -> int:
                     if not args.json:
                         truth = ""
                         if entry["true_pose"]:
-                            x, y, h = entry["true_pose"]
-                            truth = f"\n    true pose x={x:+.3f} m y={y:+.3f} m heading={math.degrees(h):6.1f} deg"
+                            truth = f"\n    true pose (simulation, world frame) {_fmt_pose(*entry['true_pose'])}"
                         print(f"after {last_leg['name']:<18} {_fmt_state(tick.state)}{truth}")
                 last_leg["name"] = leg
 
         loop.add_listener(type("Printer", (), {"on_tick": staticmethod(on_tick)})())
         if not args.json:
-            print(f"driving a {route.duration_s:.1f} s route on {'the emulated robot' if robot.simulated else url}")
+            print(f"driving a {route.duration_s:.1f} s route on {'the emulated robot' if robot.simulated else url}; "
+                  "odometry starts at 0 where the route starts, headings in degrees, counter-clockwise positive")
         loop.run(duration_s=route.duration_s + 0.5)
         counters = robot.driver.counters
         summary = {"url": url, "simulated": robot.simulated, "legs": report, "ticks": loop.stats.ticks,
@@ -120,6 +144,8 @@ def cmd_drive(args: argparse.Namespace) -> int:
         else:
             print(f"{loop.stats.ticks} ticks, {loop.stats.late_ticks} late; link: {counters.frames} replies, "
                   f"{counters.bad_frames} bad frames, {counters.timeouts} timeouts")
+            if args.verbose:
+                print("link counters: " + _fmt_counters(counters))
     finally:
         robot.close()
     return EXIT_OK
@@ -305,7 +331,7 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
 
     step(1, "driving the emulated Scout through the driver and control loop")
     drive = argparse.Namespace(robot=None, sim=True, world="straight-wall", seed=args.seed, realtime=False,
-                               rate=10.0, json=False)
+                               rate=10.0, json=False, verbose=False)
     cmd_drive(drive)
 
     step(2, f"recording {args.episodes} demonstrations of left wall-following (scripted demonstrator, simulation)")
@@ -332,7 +358,7 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
         run = argparse.Namespace(model=str(model), robot=None, sim=True, world=world, seed=args.seed, realtime=False,
                                  task="wall-follow-left", duration=45.0, rate=10.0, on_alert="stop",
                                  requests=str(out / "requests.jsonl"), handover="none", handover_time=20.0,
-                                 record=str(out / "interventions"), device=None, page_command=None, json=False,
+                                 record=str(out / "interventions"), device=None, page_command=None, json=False, verbose=False,
                                  plot=str(out / "figures" / plot_dir))
         print(f"\n-- world {world}")
         run_verbs.cmd_run(run)
@@ -350,27 +376,30 @@ def build_parser() -> argparse.ArgumentParser:
         prog="scoutctl", description="Teach a Nomad Super Scout by demonstration and run what it learnt.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=_example("scoutctl quickstart\nscoutctl drive --robot /dev/ttyS0"))
-    parser.add_argument("-v", "--verbose", action="store_true", help="log runtime events to standard error")
-    parser.add_argument("--socket", default=None, metavar="PATH",
-                        help="control socket of a running scoutd (default /run/scoutd/control.sock or $SCOUTD_SOCKET); "
-                             "demo, train and run go to the daemon when one answers there")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {software_version()}",
+                        help="print the software version and exit")
+    _add_global_options(parser, default_verbose=False, default_socket=None)
     sub = parser.add_subparsers(dest="verb", metavar="VERB")
 
     p = sub.add_parser("quickstart", help="the main job on the emulated robot",
-                       formatter_class=argparse.RawDescriptionHelpFormatter, epilog=_example("scoutctl quickstart"))
+                       description="The whole method on the emulated robot, in five steps: drive a short route, "
+                                   "record demonstrations of left wall-following, filter them, train the network, "
+                                   "and run it with the on-line monitor (along a wall, then where the wall ends).",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog=_example("scoutctl quickstart\nscoutctl quickstart --episodes 2 --epochs 40 --out /tmp/qs"))
     p.add_argument("--seed", type=int, default=0, help="seed of the simulation (default %(default)s)")
     p.add_argument("--out", default="quickstart-out", help="where everything goes (default %(default)s)")
-    p.add_argument("--episodes", type=int, default=3, help="demonstration episodes (default %(default)s)")
-    p.add_argument("--episode-time", type=float, default=60.0, help="seconds per episode (default %(default)s)")
-    p.add_argument("--seeds", type=int, default=3, help="network seeds (default %(default)s)")
-    p.add_argument("--epochs", type=int, default=100, help="epochs (default %(default)s)")
+    p.add_argument("--episodes", type=positive_int, default=3, help="demonstration episodes (default %(default)s)")
+    p.add_argument("--episode-time", type=positive_seconds, default=60.0, help="seconds per episode (default %(default)s)")
+    p.add_argument("--seeds", type=positive_int, default=3, help="network seeds (default %(default)s)")
+    p.add_argument("--epochs", type=positive_int, default=100, help="epochs per network (default %(default)s)")
     p.set_defaults(func=cmd_quickstart)
 
     p = sub.add_parser("drive", help="drive a short scripted route and print state and odometry",
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        epilog=_example("scoutctl drive --sim\nscoutctl drive --robot /dev/ttyS0 --json"))
     _add_robot_options(p)
-    p.add_argument("--rate", type=float, default=10.0, help="control rate in Hz (default %(default)s)")
+    p.add_argument("--rate", type=rate_hz(WIRE_LIMIT_HZ), default=10.0, help="control rate in Hz (default %(default)s)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=cmd_drive)
 
@@ -378,16 +407,15 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        epilog=_example("scoutctl demo --sim --task wall-follow-left --episodes 3\n"
                                        "scoutctl demo --robot /dev/scout --input gamepad --episodes 5 --out ~/demos"))
-    _add_robot_options(p)
-    p.set_defaults(world=None)
+    _add_robot_options(p, world_from_task=True)
     p.add_argument("--task", default="wall-follow-left", choices=TASKS, help="what is demonstrated (default %(default)s)")
     p.add_argument("--input", choices=("gamepad", "keyboard", "scripted"), default=None,
                    help="who drives: scripted (simulation default), gamepad (robot default) or keyboard")
     p.add_argument("--device", default=None, help="gamepad device path or name (default: the first gamepad found)")
-    p.add_argument("--episodes", type=int, default=3, help="number of episodes (default %(default)s)")
-    p.add_argument("--episode-time", type=float, default=40.0, help="seconds per episode (default %(default)s)")
-    p.add_argument("--reset-time", type=float, default=3.0, help="seconds between episodes to reposition the robot (default %(default)s)")
-    p.add_argument("--rate", type=float, default=10.0, help="control rate in Hz (default %(default)s)")
+    p.add_argument("--episodes", type=positive_int, default=3, help="number of episodes (default %(default)s)")
+    p.add_argument("--episode-time", type=positive_seconds, default=40.0, help="seconds per episode (default %(default)s)")
+    p.add_argument("--reset-time", type=non_negative_seconds, default=3.0, help="seconds between episodes to reposition the robot (default %(default)s)")
+    p.add_argument("--rate", type=rate_hz(WIRE_LIMIT_HZ), default=10.0, help="control rate in Hz (default %(default)s)")
     p.add_argument("--out", default="demos", help="directory for the session file (default %(default)s)")
     p.add_argument("--json", action="store_true", help="print the session summary as JSON")
     p.set_defaults(func=cmd_demo)
@@ -397,20 +425,37 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog=_example("scoutctl demos list demos/\nscoutctl demos show demos/x.mcap --json\n"
                                        "scoutctl demos export demos/x.mcap --csv x.csv\nscoutctl demos import x.csv --out y.mcap"))
     dsub = p.add_subparsers(dest="demos_verb", metavar="ACTION", required=True)
-    q = dsub.add_parser("list", help="recordings in a directory")
-    q.add_argument("dir", nargs="?", default="demos")
-    q = dsub.add_parser("show", help="episodes, steps, durations, rates and events of a recording")
-    q.add_argument("file")
-    q.add_argument("--json", action="store_true")
-    q = dsub.add_parser("plot", help="trajectory, sonar traces and commands as a PNG")
-    q.add_argument("file")
-    q.add_argument("--out", default=None, help="PNG path (default: beside the recording)")
-    q = dsub.add_parser("export", help="write a recording as CSV (format in the README)")
-    q.add_argument("file")
-    q.add_argument("--csv", required=True)
-    q = dsub.add_parser("import", help="turn a CSV (format in the README) into a recording")
-    q.add_argument("csv")
-    q.add_argument("--out", required=True)
+    q = dsub.add_parser("list", help="recordings in a directory",
+                        description="List the recordings (.mcap) in a directory with their episodes and steps.",
+                        formatter_class=argparse.RawDescriptionHelpFormatter,
+                        epilog=_example("scoutctl demos list\nscoutctl demos list ~/demos"))
+    q.add_argument("dir", nargs="?", default="demos", help="directory of recordings (default %(default)s)")
+    q = dsub.add_parser("show", help="episodes, steps, durations, rates and events of a recording",
+                        description="Summarise one recording: every episode with its status, steps, duration, "
+                                    "achieved rate, late ticks and safety events.",
+                        formatter_class=argparse.RawDescriptionHelpFormatter,
+                        epilog=_example("scoutctl demos show demos/x.mcap\nscoutctl demos show demos/x.mcap --json"))
+    q.add_argument("file", help="recording (.mcap)")
+    q.add_argument("--json", action="store_true", help="print the summary as JSON")
+    q = dsub.add_parser("plot", help="trajectory, sonar traces and commands as a PNG",
+                        description="Draw a recording: the trajectory of every episode, sonar traces and commands.",
+                        formatter_class=argparse.RawDescriptionHelpFormatter,
+                        epilog=_example("scoutctl demos plot demos/x.mcap --out figures/x.png"))
+    q.add_argument("file", help="recording (.mcap)")
+    q.add_argument("--out", metavar="PNG", default=None, help="PNG path (default: the recording's name with .png)")
+    q = dsub.add_parser("export", help="write a recording as CSV (format in the README)",
+                        description="Write every step of a recording as one CSV row (columns in the README).",
+                        formatter_class=argparse.RawDescriptionHelpFormatter,
+                        epilog=_example("scoutctl demos export demos/x.mcap --csv x.csv"))
+    q.add_argument("file", help="recording (.mcap)")
+    q.add_argument("--csv", required=True, metavar="CSV", help="CSV file to write")
+    q = dsub.add_parser("import", help="turn a CSV (format in the README) into a recording",
+                        description="Turn a CSV of demonstration steps (columns in the README) into a recording "
+                                    "that filter and train read like any other.",
+                        formatter_class=argparse.RawDescriptionHelpFormatter,
+                        epilog=_example("scoutctl demos import x.csv --out demos/x.mcap"))
+    q.add_argument("csv", help="CSV file to read")
+    q.add_argument("--out", required=True, metavar="MCAP", help="recording to write")
     p.set_defaults(func=cmd_demos)
 
     from scoutd.verbs import learn
@@ -433,8 +478,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="MODEL", help="model bundle to write (atomically)")
     p.add_argument("--selection", choices=("auto", "none", "truth"), default="auto",
                    help="training set: auto = filtered (default), none = unfiltered, truth = ground-truth filtered (simulation)")
-    p.add_argument("--seeds", type=int, default=5, help="number of initial weight seeds (default %(default)s)")
-    p.add_argument("--epochs", type=int, default=100, help="epochs per network (default %(default)s)")
+    p.add_argument("--seeds", type=positive_int, default=5, help="number of initial weight seeds (default %(default)s)")
+    p.add_argument("--epochs", type=positive_int, default=100, help="epochs per network (default %(default)s)")
     p.add_argument("--append", metavar="DIR", default=None, help="also train on every recording in DIR (e.g. interventions)")
     learn.add_selection_options(p)
     p.add_argument("--json", action="store_true", help="print the training summary as JSON")
@@ -446,17 +491,17 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog=_example("scoutctl run wall.pt --sim --duration 60 --plot figures/\n"
                                        "scoutctl run wall.pt --robot /dev/scout --handover gamepad"))
     p.add_argument("model", help="model bundle from scoutctl train")
-    _add_robot_options(p)
-    p.set_defaults(world=None)
-    p.add_argument("--task", default="wall-follow-left", choices=TASKS, help="task, for the metrics and the simulated start pose")
-    p.add_argument("--duration", type=float, default=60.0, help="seconds to run (default %(default)s)")
-    p.add_argument("--rate", type=float, default=10.0, help="control rate in Hz (default %(default)s)")
+    _add_robot_options(p, world_from_task=True)
+    p.add_argument("--task", default="wall-follow-left", choices=TASKS,
+                   help="task, for the metrics and the simulated start pose (default %(default)s)")
+    p.add_argument("--duration", type=positive_seconds, default=60.0, help="seconds to run (default %(default)s)")
+    p.add_argument("--rate", type=rate_hz(WIRE_LIMIT_HZ), default=10.0, help="control rate in Hz (default %(default)s)")
     p.add_argument("--on-alert", choices=ON_ALERT, default="stop",
                    help="what a monitor alert does: stop the robot (default), slow it down, or only log")
     p.add_argument("--requests", default="requests.jsonl", help="requests log to append to (default %(default)s)")
     p.add_argument("--handover", choices=("none", "gamepad", "keyboard", "scripted"), default="none",
                    help="after an alert, hand control to a person (scripted: the simulated demonstrator) and record it")
-    p.add_argument("--handover-time", type=float, default=20.0, help="seconds of each hand-over (default %(default)s)")
+    p.add_argument("--handover-time", type=positive_seconds, default=20.0, help="seconds of each hand-over (default %(default)s)")
     p.add_argument("--record", default="interventions", help="directory for intervention recordings (default %(default)s)")
     p.add_argument("--device", default=None, help=argparse.SUPPRESS)
     p.add_argument("--page-command", default=None, help="command run on every request (env SCOUT_REQUEST_ID, SCOUT_ALERT_KIND)")
@@ -468,54 +513,84 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog="example: scoutctl requests --json")
     p.add_argument("--requests", default="requests.jsonl", help="requests log (default %(default)s)")
     p.add_argument("--all", action="store_true", help="closed requests too")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the requests as JSON (without the sensor history)")
     p.set_defaults(func=lazy("scoutd.verbs.run", "cmd_requests"))
 
     p = sub.add_parser("monitor", help="replay a recording through the on-line monitor and list the alerts",
-                       epilog="example: scoutctl monitor demos/run.mcap --model wall.pt")
-    p.add_argument("file")
-    p.add_argument("--model", required=True)
-    p.add_argument("--json", action="store_true")
+                       description="Feed every episode of a recording through the on-line monitor of a trained "
+                                   "model, as if the model were driving, and list where it would have alerted.",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog=_example("scoutctl monitor demos/run.mcap --model wall.pt"))
+    p.add_argument("file", help="recording (.mcap) or CSV file to replay")
+    p.add_argument("--model", required=True, metavar="MODEL", help="model bundle from scoutctl train (its monitor calibration)")
+    p.add_argument("--json", action="store_true", help="print the alerts as JSON")
     p.set_defaults(func=lazy("scoutd.verbs.run", "cmd_monitor"))
 
     p = sub.add_parser("experiment", help="reproduce the paper's experiments in simulation (Tables 1 and 2)",
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        epilog=_example("scoutctl experiment wall-follow --quick\nscoutctl experiment midline --out results/midline"))
-    p.add_argument("which", choices=("wall-follow", "midline"))
+    p.add_argument("which", choices=("wall-follow", "midline"), help="which experiment: wall-follow (Table 1) or midline (Table 2)")
     p.add_argument("--quick", action="store_true", help="a smaller version for CI (2 sets, 2 seeds, shorter runs)")
-    p.add_argument("--seeds", type=int, default=None, help="initial weight seeds per training set (default 5)")
-    p.add_argument("--sets", type=int, default=None, help="demonstration sets (default 3)")
+    p.add_argument("--seeds", type=positive_int, default=None, help="initial weight seeds per training set (default 5)")
+    p.add_argument("--sets", type=positive_int, default=None, help="demonstration sets (default 3)")
     p.add_argument("--out", default=None, help="output directory (default experiment-WHICH)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the tables' figures as JSON")
     p.set_defaults(func=lazy("scoutd.verbs.experiment", "cmd_experiment"))
 
     from scoutd.verbs import service_verbs as sv
 
     p = sub.add_parser("status", help="what the daemon is doing", epilog="example: scoutctl status --json")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the daemon's status as JSON")
     p.set_defaults(func=sv.cmd_status)
     p = sub.add_parser("watch", help="follow the daemon's events live (alerts, safety, ticks)",
                        epilog="example: scoutctl watch")
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--count", type=int, default=0, help="stop after this many events (default: until Ctrl-C)")
+    p.add_argument("--json", action="store_true", help="print each event as one JSON line")
+    p.add_argument("--count", type=non_negative_int, default=0, help="stop after this many events (default: until Ctrl-C)")
     p.set_defaults(func=sv.cmd_watch)
     p = sub.add_parser("stop", help="stop the robot now (always allowed, always first)",
-                       epilog="example: scoutctl stop")
-    p.add_argument("--robot", default=None, help="with no daemon running: stop this robot directly")
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog=_example("scoutctl stop\nscoutctl stop --robot /dev/scout"))
+    p.add_argument("--robot", default=None, metavar="URL", help="with no daemon running: stop this robot directly")
     p.set_defaults(func=sv.cmd_stop)
     p = sub.add_parser("reset", help="re-arm after a latched stop (bumper, e-stop, link loss, operator)",
                        epilog="example: scoutctl reset")
     p.set_defaults(func=sv.cmd_reset)
     p = sub.add_parser("stop-robot", help="send zero speed and ST straight to the controller (no daemon)",
-                       epilog="example: scoutctl stop-robot --device /dev/scout")
-    p.add_argument("--device", required=True)
+                       epilog="example: scoutctl stop-robot --robot /dev/scout")
+    robot = p.add_mutually_exclusive_group(required=True)
+    robot.add_argument("--robot", metavar="URL", help="serial device or pyserial URL of the robot to stop")
+    # this option's old name, kept so unit files and habits still work
+    robot.add_argument("--device", dest="robot", help=argparse.SUPPRESS)
     p.set_defaults(func=sv.cmd_stop_robot)
 
     p = sub.add_parser("emulator", help="serve an emulated Scout on a pseudo-terminal", add_help=False,
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        epilog=_example("scoutctl emulator --world hallway --link /tmp/scout"))
     p.set_defaults(func=cmd_emulator, passthrough=True)
+    _accept_global_options_after_verbs(sub)
     return parser
+
+
+def _add_global_options(p: argparse.ArgumentParser, *, default_verbose, default_socket) -> None:
+    p.add_argument("-v", "--verbose", action="store_true", default=default_verbose,
+                   help="more output: per-tick and per-leg details, link counters, runtime log lines on standard error")
+    p.add_argument("--socket", default=default_socket, metavar="PATH",
+                   help="control socket of a running scoutd (default /run/scoutd/control.sock or $SCOUTD_SOCKET); "
+                        "demo, train and run go to the daemon when one answers there")
+
+
+def _accept_global_options_after_verbs(sub) -> None:
+    """``scoutctl run m.pt -v`` as well as ``scoutctl -v run m.pt``. Given after the verb, the
+    options must not reset what was given before it, so there they have no default at all."""
+    for name, verb in sub.choices.items():
+        if name == "emulator":
+            continue  # its arguments go to the emulator untouched
+        nested = [a for a in verb._actions if isinstance(a, argparse._SubParsersAction)]
+        if nested:
+            for action in nested:
+                _accept_global_options_after_verbs(action)
+        else:
+            _add_global_options(verb, default_verbose=argparse.SUPPRESS, default_socket=argparse.SUPPRESS)
 
 
 def _through_daemon(args: argparse.Namespace) -> int | None:
@@ -544,6 +619,7 @@ def _through_daemon(args: argparse.Namespace) -> int | None:
         payload = {"files": [str(Path(f).resolve()) for f in args.files], "out": str(Path(args.out).resolve()),
                    "selection": args.selection, "seeds": args.seeds, "epochs": args.epochs, "view": args.view}
     print(f"scoutctl: handing {args.verb} to scoutd on {path}", file=sys.stderr)
+    args.forwarded = True
     if args.verb == "demo" and args.input == "keyboard":
         return sv.forward_demo_with_keyboard(payload, path)
     if args.verb == "demo" and args.input:
@@ -577,8 +653,27 @@ def main(argv: list[str] | None = None) -> int:
         print(f"scoutctl {args.verb}: {exc}", file=sys.stderr)
         return EXIT_FAILURE
     except KeyboardInterrupt:
-        print(f"scoutctl {args.verb}: interrupted; the robot was sent a stop", file=sys.stderr)
+        print(f"scoutctl {args.verb}: {_interrupted_message(args)}", file=sys.stderr)
         return 130
+
+
+#: What Ctrl-C leaves behind, per verb: only verbs that drive a robot speak of one.
+INTERRUPTED = {
+    "drive": "interrupted; the robot was sent a stop",
+    "demo": "interrupted; the robot was sent a stop and the recording was closed",
+    "run": "interrupted; the robot was sent a stop",
+    "quickstart": "interrupted; the emulated robot was stopped, the files finished so far are in {out}",
+    "train": "interrupted; no model was written",
+    "filter": "interrupted; each sidecar written so far is complete, the other recordings have none yet",
+    "experiment": "interrupted; the emulated robots were stopped, recordings and models finished so far are kept, no report was written",
+    "stop-robot": "interrupted; the stop may not have reached the robot, run scoutctl stop-robot again",
+}
+
+
+def _interrupted_message(args: argparse.Namespace) -> str:
+    if getattr(args, "forwarded", False):
+        return "interrupted; scoutctl stopped waiting for scoutd (`scoutctl status` shows the job, `scoutctl stop` stops the robot)"
+    return INTERRUPTED.get(args.verb, "interrupted").format(out=getattr(args, "out", ""))
 
 
 if __name__ == "__main__":

@@ -455,10 +455,13 @@ def main(argv: list[str] | None = None) -> int:
 
     from scoutd.service.config import DEFAULT_CONFIG_PATH, ConfigError, load_config
     from scoutd.service.logfmt import setup_logging
+    from scoutd.verbs.helpers import software_version
 
     parser = argparse.ArgumentParser(prog="scoutd", description="The Super Scout runtime daemon.",
                                      epilog="example: scoutd --config /etc/scoutd/scoutd.toml")
     parser.add_argument("--config", default=DEFAULT_CONFIG_PATH, help="configuration file (default %(default)s)")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {software_version()}",
+                        help="print the software version and exit")
     args = parser.parse_args(argv)
     try:
         config = load_config(args.config)

@@ -15,6 +15,7 @@ from pathlib import Path
 from scoutd.learning.dataset import DemoArrays
 from scoutd.learning.errors import LearningError
 from scoutd.learning.selection import SelectionParams, SelectionResult, save_sidecar, select
+from scoutd.verbs.arguments import positive_float, positive_int, whole_number
 
 
 #: Below this many usable steps a 9-6-2 network learns noise; refuse rather than write a model.
@@ -25,12 +26,20 @@ def add_selection_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("characteristic-vector filter (defaults in docs/learning.md)")
     g.add_argument("--view", default=None, help="sensor view: raw, pairs, rates, or a sum like raw+rates "
                    "(default raw; midline traversal wants pairs)")
-    g.add_argument("--key-threshold", type=float, default=None, help="absolute key-sensor threshold on the standard deviation")
-    g.add_argument("--key-sensors", type=int, default=None, metavar="K", help="use the K most consistent sensors as key sensors")
-    g.add_argument("--smoothing", choices=("moving_average", "kalman", "none"), default=None)
-    g.add_argument("--smooth-window", type=int, default=None, help="steps of the moving average")
-    g.add_argument("--slope-window", type=int, default=None, help="steps of the centred least-squares slope window")
-    g.add_argument("--tolerance", type=float, default=None, help="slope tolerance per second (default: calibrated from the data)")
+    defaults = SelectionParams()
+    g.add_argument("--key-threshold", type=positive_float, default=None, metavar="INCHES",
+                   help="key sensors are those whose standard deviation is below this (default: --key-sensors)")
+    g.add_argument("--key-sensors", type=positive_int, default=None, metavar="K",
+                   help=f"use the K most consistent sensors as key sensors (default {defaults.key_count})")
+    g.add_argument("--smoothing", choices=("moving_average", "kalman", "none"), default=None,
+                   help=f"how the distance to the characteristic vector is smoothed before its slope is taken "
+                        f"(default {defaults.smoothing})")
+    g.add_argument("--smooth-window", type=positive_int, default=None, metavar="STEPS",
+                   help=f"steps of the moving average (default: {defaults.smooth_window_s:g} s of steps)")
+    g.add_argument("--slope-window", type=whole_number(2), default=None, metavar="STEPS",
+                   help=f"steps of the centred least-squares slope window (default: {defaults.slope_window_s:g} s of steps)")
+    g.add_argument("--tolerance", type=positive_float, default=None,
+                   help="slope tolerance per second (default: calibrated from the data)")
 
 
 def selection_params(args: argparse.Namespace) -> SelectionParams:

@@ -287,7 +287,7 @@ def cmd_run(args) -> int:
     import json
     import math
 
-    from scoutd.cli import _make_input_source, _robot_url
+    from scoutd.cli import DEFAULT_WORLD_FOR_TASK, _make_input_source, _robot_url
     from scoutd.verbs.helpers import software_version
     from scoutd.robot import open_robot
     from scoutd.runtime.demo import RecordingListener
@@ -298,7 +298,7 @@ def cmd_run(args) -> int:
     bundle = load_checked_bundle(args.model)
     task = args.task
     if args.world is None:
-        args.world = {"wall-follow-left": "straight-wall", "midline": "hallway"}.get(task, "straight-wall")
+        args.world = DEFAULT_WORLD_FOR_TASK[task]
     url = _robot_url(args)
     robot = open_robot(url)
     world = None

@@ -84,7 +84,7 @@ def cmd_stop(args) -> int:
     except DaemonNotRunningError:
         if getattr(args, "robot", None):
             return stop_robot(args.robot)
-        print(f"no scoutd on {path}; to stop a robot directly: scoutctl stop-robot --device /dev/scout")
+        print(f"no scoutd on {path}; to stop a robot directly: scoutctl stop-robot --robot /dev/scout")
         return EXIT_NO_DAEMON
     print(f"stopped; safety latched ({result.get('latched')}): `scoutctl reset` re-arms")
     return 0
@@ -109,7 +109,7 @@ def stop_robot(device: str) -> int:
 
 
 def cmd_stop_robot(args) -> int:
-    return stop_robot(args.device)
+    return stop_robot(args.robot)
 
 
 def forward_to_daemon(verb: str, payload: dict, path: str) -> int:

@@ -426,7 +426,7 @@ def test_row14_the_unit_restarts_on_watchdog_failure_and_stop_robot_really_stops
     assert service["Type"] == ["notify"] and service["NotifyAccess"] == ["main"]
     [stop_post] = service["ExecStopPost"]
     words = stop_post.lstrip("-").split()
-    assert Path(words[0]).name == "scoutctl" and words[1] == "stop-robot" and words[2] == "--device"
+    assert Path(words[0]).name == "scoutctl" and words[1] == "stop-robot" and words[2] == "--robot"
     assert words[3] == load_config(REPO / "systemd" / "scoutd.toml").robot.url  # the daemon's own robot
     # The robot moves and its controller watchdog would not stop it for a long while...
     from drivers.scout import ScoutDriver
@@ -437,7 +437,7 @@ def test_row14_the_unit_restarts_on_watchdog_failure_and_stop_robot_really_stops
     expiries = rig.emulator.controller.counters.watchdog_expiries
     before_s = time.monotonic()
     # ...then what ExecStopPost runs, with the pty as the device.
-    done = scoutctl("stop-robot", "--device", rig.robot_url)
+    done = scoutctl("stop-robot", "--robot", rig.robot_url)
     assert done.returncode == 0, done.stderr
     kinds = rig.wire.kinds(since_s=before_s)
     assert "ST" in kinds and rig.wire.vms(since_s=before_s)[0][1:] == (0, 0)
