@@ -26,9 +26,25 @@ class RunMetrics:
     progress_m: float
     collisions: int
     alerts: int
+    #: The failure criterion: less than ``failure_min_progress_m`` in some ``failure_window_s``.
+    failure_window_s: float = 20.0
+    failure_min_progress_m: float = 0.3
+    #: Where it failed: the step that starts the first window without progress (None if none).
+    failure_step: int | None = None
+    #: That step's time, seconds from the first step, and the progress made in its window.
+    failure_t_s: float | None = None
+    failure_progress_m: float | None = None
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
+
+    def failure_text(self) -> str:
+        """The criterion, and where it failed: "less than 0.30 m in a 20 s window: 0.05 m from t=31.2 s"."""
+        criterion = f"less than {self.failure_min_progress_m:.2f} m in a {self.failure_window_s:g} s window"
+        if not self.failed:
+            return f"ok (fails on {criterion})"
+        return (f"FAILED: {criterion}; {self.failure_progress_m:.2f} m in the window from "
+                f"t={self.failure_t_s:.1f} s")
 
 
 def vector_differences(sonar_in: np.ndarray, view: str, key_indices, characteristic_vector) -> np.ndarray:
@@ -37,15 +53,24 @@ def vector_differences(sonar_in: np.ndarray, view: str, key_indices, characteris
     return np.sqrt(((key - np.asarray(characteristic_vector)) ** 2).sum(axis=1))
 
 
-def forward_progress_failed(along_m: np.ndarray, t: np.ndarray, window_s: float, min_progress_m: float) -> bool:
-    """True if, in some window of ``window_s`` seconds, progress along the path was below
-    ``min_progress_m`` (the paper: the robot "did not make forward progress")."""
+def forward_progress_failure(along_m: np.ndarray, t: np.ndarray, window_s: float,
+                             min_progress_m: float) -> tuple[int, float] | None:
+    """The first window of ``window_s`` seconds in which progress along the path was below
+    ``min_progress_m`` (the paper: the robot "did not make forward progress"), as (index of
+    its first step, progress in it); None if every window made progress. A run shorter than
+    one window is judged on its whole length."""
+    if not along_m.size:
+        return None
     if along_m.size < 2 or t[-1] - t[0] < window_s:
-        return bool(along_m.size and along_m[-1] - along_m[0] < min_progress_m)
+        gained = float(along_m[-1] - along_m[0])
+        return (0, gained) if gained < min_progress_m else None
     j = np.searchsorted(t, t + window_s)
-    valid = j < t.size
-    gained = along_m[j[valid]] - along_m[np.flatnonzero(valid)]
-    return bool(gained.size and gained.min() < min_progress_m)
+    starts = np.flatnonzero(j < t.size)
+    gained = along_m[j[starts]] - along_m[starts]
+    short = np.flatnonzero(gained < min_progress_m)
+    if not short.size:
+        return None
+    return int(starts[short[0]]), float(gained[short[0]])
 
 
 def run_metrics(sonar_in: np.ndarray, *, view: str, key_indices, characteristic_vector,
@@ -53,6 +78,8 @@ def run_metrics(sonar_in: np.ndarray, *, view: str, key_indices, characteristic_
                 t: np.ndarray, collisions: int, alerts: int, failure_window_s: float = 20.0,
                 failure_min_progress_m: float = 0.3) -> RunMetrics:
     diffs = vector_differences(sonar_in, view, key_indices, characteristic_vector)
+    along_m, t = np.asarray(along_m), np.asarray(t)
+    failure = forward_progress_failure(along_m, t, failure_window_s, failure_min_progress_m)
     key = make_view(view).compute(np.asarray(sonar_in, dtype=np.float64))[:, list(key_indices)]
     return RunMetrics(
         steps=int(len(sonar_in)),
@@ -60,8 +87,13 @@ def run_metrics(sonar_in: np.ndarray, *, view: str, key_indices, characteristic_
         key_sensor_std=float(key.std(axis=0).mean()) if key.size else float("nan"),
         positional_error_m=float(np.mean(np.abs(positional_error_m))) if positional_error_m.size else float("nan"),
         positional_error_kind=positional_error_kind,
-        failed=forward_progress_failed(np.asarray(along_m), np.asarray(t), failure_window_s, failure_min_progress_m),
+        failed=failure is not None,
         progress_m=float(along_m[-1] - along_m[0]) if len(along_m) else 0.0,
         collisions=int(collisions),
         alerts=int(alerts),
+        failure_window_s=float(failure_window_s),
+        failure_min_progress_m=float(failure_min_progress_m),
+        failure_step=None if failure is None else failure[0],
+        failure_t_s=None if failure is None else float(t[failure[0]] - t[0]),
+        failure_progress_m=None if failure is None else failure[1],
     )

@@ -24,6 +24,12 @@ DEGRADING = "degrading"
 OUT_OF_RANGE = "out_of_range"
 RECOVERED = "recovered"
 ALERT_KINDS = (DEGRADING, OUT_OF_RANGE)
+#: What each verdict means, for the line a person reads.
+RULES = {
+    DEGRADING: "moving away from the demonstrations",
+    OUT_OF_RANGE: "an input outside its training range",
+    RECOVERED: "back near the demonstrations",
+}
 
 DEFAULT_WINDOW = 20
 DEFAULT_MIN_DWELL = 10
@@ -43,10 +49,49 @@ class MonitorVerdict:
     slope: float
     threshold: float
     inputs_out: tuple[str, ...] = ()
+    #: For out_of_range: each named input's value and the range it left, in the input's units.
+    values_out: tuple[float, ...] = ()
+    low_out: tuple[float, ...] = ()
+    high_out: tuple[float, ...] = ()
+    #: Unit of ``distance`` and ``threshold`` (the view's: inches for raw and pairs).
+    distance_unit: str = "in"
 
     @property
     def is_alert(self) -> bool:
         return self.kind in ALERT_KINDS
+
+    def describe(self) -> str:
+        """One line naming the rule, the input, its value with unit, and the bound it crossed."""
+        rule = f"{self.kind} ({RULES[self.kind]})"
+        if self.kind == OUT_OF_RANGE and self.inputs_out:
+            parts = []
+            for name, value, low, high in zip(self.inputs_out, self.values_out, self.low_out, self.high_out):
+                unit = input_unit(name)
+                bound = f"above the bound {high:.1f} {unit}" if value > high else f"below the bound {low:.1f} {unit}"
+                parts.append(f"{input_label(name)} {value:.1f} {unit} is {bound}")
+            return f"{rule}: " + "; ".join(parts)
+        unit = self.distance_unit
+        relation = "above" if self.distance > self.threshold else "at or below"
+        return (f"{rule}: distance of the key sensors to the characteristic vector {self.distance:.2f} {unit} is "
+                f"{relation} the threshold {self.threshold:.2f} {unit}, slope {self.slope:+.3f} {unit}/s")
+
+
+def input_label(name: str) -> str:
+    """A policy input's name as people say it: ``key:sonar_2-sonar_4`` -> ``key sensor pair 2-4``."""
+    key = name.startswith("key:")
+    bare = name.removeprefix("key:")
+    if bare.startswith("rate_sonar_"):
+        label = f"rate of sonar {bare.removeprefix('rate_sonar_')}"
+    elif bare.count("sonar_") == 2 and "-" in bare:
+        first, second = bare.split("-", 1)
+        label = f"pair {first.removeprefix('sonar_')}-{second.removeprefix('sonar_')}"
+    else:
+        label = bare.replace("sonar_", "sonar ")
+    return f"key sensor {label}" if key else label
+
+
+def input_unit(name: str) -> str:
+    return "in/s" if "rate_" in name else "in"
 
 
 def _ls_slope(x: np.ndarray, y: np.ndarray) -> float:
@@ -82,6 +127,9 @@ class OnlineMonitor:
         if clear_level > threshold:
             raise LearningError(f"clear level {clear_level:g} must not exceed the threshold {threshold:g}")
         self.view = make_view(view)
+        parts = set(str(view).split("+"))
+        # rates are in in/s, raw and pairs in inches; a mix of both has no one unit
+        self.distance_unit = "in/s" if parts == {"rates"} else "view units" if "rates" in parts else "in"
         self.threshold = float(threshold)
         self.clear_level = float(clear_level)
         self.window = int(window)
@@ -147,13 +195,15 @@ class OnlineMonitor:
             self._calm_steps = self._calm_steps + 1 if distance < self.clear_level else 0
             if self._calm_steps >= self.min_dwell:
                 self._alerting = False
-                return MonitorVerdict(RECOVERED, self._step, now, distance, slope, self.threshold)
+                return MonitorVerdict(RECOVERED, self._step, now, distance, slope, self.threshold,
+                                      distance_unit=self.distance_unit)
             return None
         full = len(self._distances) == self.window
         if full and min(self._distances) > self.threshold and slope > self.slope_tol:
             self._alerting = True
             self._calm_steps = 0
-            return MonitorVerdict(DEGRADING, self._step, now, distance, slope, self.threshold)
+            return MonitorVerdict(DEGRADING, self._step, now, distance, slope, self.threshold,
+                                  distance_unit=self.distance_unit)
         return None
 
     def _range(self, inputs, distance, slope, now):
@@ -166,8 +216,11 @@ class OnlineMonitor:
         if outside.any():
             self._range_alerting = True
             self._range_calm_steps = 0
-            names = tuple(n for n, o in zip(self.input_names, outside) if o)
-            return MonitorVerdict(OUT_OF_RANGE, self._step, now, distance, slope, self.threshold, names)
+            out = np.flatnonzero(outside)
+            return MonitorVerdict(OUT_OF_RANGE, self._step, now, distance, slope, self.threshold,
+                                  tuple(self.input_names[i] for i in out), tuple(float(inputs[i]) for i in out),
+                                  tuple(float(self.input_low[i]) for i in out),
+                                  tuple(float(self.input_high[i]) for i in out), self.distance_unit)
         return None
 
 

@@ -157,10 +157,12 @@ class PolicyRun:
         record = {"kind": verdict.kind, "t": tick.host_monotonic_s, "distance": verdict.distance,
                   "slope": verdict.slope, "threshold": verdict.threshold, "odometry": pose,
                   "true_pose": list(self.true_pose()) if self.true_pose else None,
-                  "inputs_out": list(verdict.inputs_out)}
+                  "inputs_out": list(verdict.inputs_out), "values_out": list(verdict.values_out),
+                  "low_out": list(verdict.low_out), "high_out": list(verdict.high_out),
+                  "description": verdict.describe()}
         self.trace.alerts.append(record)
-        log.warning("event=demonstration_request kind=%s distance=%.2f slope=%.3f model=%s",
-                    verdict.kind, verdict.distance, verdict.slope, self.model_path)
+        log.warning("event=demonstration_request kind=%s distance=%.2f slope=%.3f model=%s detail=%r",
+                    verdict.kind, verdict.distance, verdict.slope, self.model_path, record["description"])
         self.loop.note_event(SafetyEvent("monitor_alert", tick.host_monotonic_s, record))
         if self.requests is not None:
             request_id = self.requests.open_request(kind=verdict.kind, host_monotonic_s=tick.host_monotonic_s,
@@ -311,6 +313,8 @@ def cmd_run(args) -> int:
                 robot.sim.robot.place(world.task_start(task))
         loop = ControlLoop(robot.driver, SafetyLayer(), rate_hz=args.rate, clock=robot.clock,
                            connect=ConnectSettings(zero_odometry=True))
+        if args.verbose and not args.json:
+            loop.add_listener(TickPrinter())
         handover = None
         recorder_listener = None
         if args.handover != "none":
@@ -333,6 +337,7 @@ def cmd_run(args) -> int:
         run = PolicyRun(loop, bundle, args.model, options, true_pose=robot.true_pose if robot.simulated else None)
         trace = run.run()
         metrics = run.metrics(world)
+        counters = robot.driver.counters
     finally:
         robot.close()
     summary = {"model": args.model, "robot": url, "simulated": robot.simulated, "task": task,
@@ -356,14 +361,43 @@ def cmd_run(args) -> int:
         print(f"  mean vector difference   {m.mean_vector_difference:8.2f}")
         print(f"  key-sensor std           {m.key_sensor_std:8.2f}")
         print(f"  positional error         {m.positional_error_m:8.3f} m  ({m.positional_error_kind})")
-        print(f"  forward progress         {m.progress_m:8.2f} m  {'FAILED (no forward progress)' if m.failed else ''}")
+        print(f"  forward progress         {m.progress_m:8.2f} m  {m.failure_text()}{_failure_place(trace, m)}")
         print(f"  collisions               {m.collisions:8d}")
         print(f"  alerts                   {m.alerts:8d}" + (f"  (requests logged in {args.requests})" if m.alerts else ""))
+        for a in trace.alerts:
+            print(f"  alert at t={a['t']:.1f} s: {a['description']}")
+        if args.verbose:
+            from scoutd.cli import _fmt_counters
+
+            print(f"  loop: {loop.stats.ticks} ticks, {loop.stats.late_ticks} late, {loop.stats.link_errors} link errors, "
+                  f"{loop.stats.reconnects} reconnects, {loop.stats.achieved_rate_hz():.1f} Hz achieved")
+            print(f"  link counters: {_fmt_counters(counters)}")
         for i in run.interventions:
             print(f"  intervention recorded: episode {i['episode']} ({i['steps']} steps) for request {i['request_id']}")
         if "plot" in summary:
             print(f"  plot: {summary['plot']}")
     return 0
+
+
+def _failure_place(trace: Trace, m: RunMetrics) -> str:
+    """Where the run stopped making progress: the pose at the start of that window."""
+    if m.failure_step is None or m.failure_step >= len(trace.odometry):
+        return ""
+    truth = trace.truth[m.failure_step]
+    if truth is not None:
+        return f" at x={truth[0]:+.2f} m y={truth[1]:+.2f} m (true pose, simulation)"
+    x, y, _ = trace.odometry[m.failure_step]
+    return f" at x={x:+.2f} m y={y:+.2f} m (odometry)"
+
+
+class TickPrinter:
+    """``-v``: one line per control tick (who drove, the command, odometry, nearest sonar)."""
+
+    def on_tick(self, tick: Tick) -> None:
+        from scoutd.cli import _fmt_state
+
+        print(f"  tick {tick.index:4d} t={tick.host_monotonic_s:7.2f} s {tick.source:<8} cmd R,L={tick.command} "
+              f"{_fmt_state(tick.state)}", flush=True)
 
 
 def cmd_requests(args) -> int:
@@ -400,12 +434,13 @@ def cmd_monitor(args) -> int:
         for v in replay(monitor, demo.sonar_in[part], demo.t[part]):
             pose = demo.pose[part][v.step].tolist() if demo.pose is not None else None
             alerts.append({"episode": eid, "step": v.step, "t": v.t, "kind": v.kind, "distance": v.distance,
-                           "slope": v.slope, "threshold": v.threshold, "pose": pose})
+                           "slope": v.slope, "threshold": v.threshold, "pose": pose,
+                           "inputs_out": list(v.inputs_out), "values_out": list(v.values_out),
+                           "low_out": list(v.low_out), "high_out": list(v.high_out), "description": v.describe()})
     if args.json:
         print(json.dumps(alerts, indent=2, default=float))
     else:
         for a in alerts:
-            print(f"episode {a['episode']} step {a['step']:5d} t={a['t']:8.2f} s  {a['kind']:12} "
-                  f"distance {a['distance']:.2f} > {a['threshold']:.2f}, slope {a['slope']:+.3f}")
+            print(f"episode {a['episode']} step {a['step']:5d} t={a['t']:8.2f} s  {a['description']}")
         print(f"{len(alerts)} alerts in {demo.steps} steps")
     return 0

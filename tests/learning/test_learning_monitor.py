@@ -86,3 +86,34 @@ def test_bad_monitor_settings_are_rejected(calibration):
         OnlineMonitor([18.0], [4], threshold=5.0, window=1)
     with pytest.raises(LearningError, match="one characteristic reading per key sensor"):
         OnlineMonitor([18.0, 3.0], [4], threshold=5.0)
+
+
+def test_an_out_of_range_alert_names_the_rule_the_input_its_value_and_the_bound(calibration):
+    monitor = OnlineMonitor.from_calibration(calibration)
+    stream = _steady_stream(steps=60)
+    stream[40:, 12] = 30.0  # an obstacle where training only ever saw no echo
+    [alert] = replay(monitor, stream, np.arange(len(stream)) * 0.1)
+    line = alert.describe()
+    low = calibration["input_low"][calibration["input_names"].index("sonar_12")]
+    assert line.startswith("out_of_range (an input outside its training range)")
+    assert f"sonar 12 30.0 in is below the bound {low:.1f} in" in line
+    assert "distance" not in line  # the range rule is not about the distance
+
+
+def test_a_degrading_alert_names_the_distance_with_unit_and_the_threshold(calibration):
+    monitor = OnlineMonitor.from_calibration(calibration)
+    stream = _drifting(_steady_stream(), start=100)
+    [alert] = replay(monitor, stream, np.arange(len(stream)) * 0.1)
+    line = alert.describe()
+    assert line.startswith("degrading (moving away from the demonstrations)")
+    assert f"{alert.distance:.2f} in is above the threshold {alert.threshold:.2f} in" in line
+
+
+@pytest.mark.parametrize(("name", "label"), [
+    ("sonar_3", "sonar 3"), ("key:sonar_4", "key sensor sonar 4"),
+    ("key:sonar_2-sonar_4", "key sensor pair 2-4"), ("key:rate_sonar_5", "key sensor rate of sonar 5"),
+])
+def test_inputs_are_named_as_people_say_them(name, label):
+    from scoutd.learning.monitor import input_label
+
+    assert input_label(name) == label
