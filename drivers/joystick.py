@@ -279,8 +279,7 @@ def _open_evdev(path: str) -> InputDeviceLike:
         import evdev
     except ImportError as exc:  # evdev exists only on Linux
         raise LinkError(
-            "gamepad input needs the 'evdev' package (Linux only); "
-            "use --input keyboard or --input scripted instead"
+            "gamepad input needs the 'evdev' package (Linux only): install it with pip install evdev"
         ) from exc
     return evdev.InputDevice(path)
 
@@ -304,7 +303,8 @@ class Gamepad:
     exponential back-off from ``reopen_initial_s`` to ``reopen_max_s``. After a reopen the
     deadman must be pressed again: a held button gives no new press event.
 
-    Raises `LinkError` from the constructor if the device cannot be found or opened.
+    Raises `LinkError` from the constructor if the device cannot be found or opened; the message
+    says how to fix the device, not which other input to use (the front end knows what fits).
     """
 
     def __init__(
@@ -364,8 +364,8 @@ class Gamepad:
         wanted = f"named like {spec!r}" if spec else "with the configured sticks and deadman button"
         found = "; found: " + ", ".join(seen) if seen else "; no input devices are readable"
         raise LinkError(
-            f"no gamepad {wanted}{found}. Plug one in (and check you are in the 'input' group), "
-            "pass its path, or drive with --input keyboard or --input scripted"
+            f"no gamepad {wanted}{found}. Plug one in (and check you are in the 'input' group) "
+            "or pass its path"
         )
 
     def _open_path(self, path: str) -> InputDeviceLike:
@@ -373,13 +373,11 @@ class Gamepad:
             return self._open_device(path)
         except PermissionError as exc:
             raise LinkError(
-                f"no permission to read the gamepad at {path}: add this user to the 'input' "
-                "group, or drive with --input keyboard or --input scripted"
+                f"no permission to read the gamepad at {path}: add this user to the 'input' group"
             ) from exc
         except OSError as exc:
             raise LinkError(
-                f"no gamepad at {path} ({exc.strerror or exc}): plug it in or pass the right "
-                "device, or drive with --input keyboard or --input scripted"
+                f"no gamepad at {path} ({exc.strerror or exc}): plug it in or pass the right device"
             ) from exc
 
     def _matches(self, candidate: InputDeviceLike, spec: str | None) -> bool:

@@ -149,7 +149,8 @@ class TerminalKeyboard:
     terminal goes away (EOF, or EIO when an SSH session drops) the source reports
     `DISCONNECTED_INPUT` from then on.
 
-    Raises `LinkError` from the constructor if ``fd`` is not a terminal.
+    Raises `LinkError` from the constructor if ``fd`` is not a terminal. Its message says what
+    is wrong with the terminal only: which other input fits is the front end's to say.
     """
 
     def __init__(
@@ -162,9 +163,8 @@ class TerminalKeyboard:
         self._fd = sys.stdin.fileno() if fd is None else fd
         if not os.isatty(self._fd):
             raise LinkError(
-                f"keyboard input needs a terminal, but file descriptor {self._fd} is not one; "
-                "run in a terminal (ssh -t for remote sessions) or use --input joystick "
-                "or --input scripted"
+                f"keyboard input needs a terminal, but file descriptor {self._fd} is not one: "
+                "run in a terminal (ssh -t for remote sessions)"
             )
         self._state = KeyboardState(hold_s)
         self._clock = clock

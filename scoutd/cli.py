@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from collections.abc import Callable
 
-from firmware_proto.errors import ScoutError
+from firmware_proto.errors import LinkError, ScoutError
 from firmware_proto.state import ScoutState
 
 from scoutd.robot import DEFAULT_WORLD, open_robot, sim_url
@@ -180,11 +180,22 @@ class StatusLine:
             self.stream.flush()
 
 
-def _make_input_source(args: argparse.Namespace, robot, world_name: str):
-    """The command source for --input, and the sim reset hook (None on a real robot)."""
+def _other_inputs(option: str, failed: str, simulated: bool) -> str:
+    """The inputs that can drive this robot instead of ``failed``, as the user types them."""
+    others = [name for name in ("gamepad", "keyboard") + (("scripted",) if simulated else ()) if name != failed]
+    return " or ".join(f"{option} {name}" for name in others)
+
+
+def _make_input_source(args: argparse.Namespace, robot, world_name: str, *, option: str = "--input"):
+    """The command source for ``args.input``, and the sim reset hook (None on a real robot).
+
+    ``option`` is how the verb spells the choice (``--input`` for demo, ``--handover`` for run),
+    so every hint names an option the user can type into the same command and have accepted.
+    """
     if args.input == "scripted":
         if not robot.simulated:
-            raise CliError("--input scripted drives the simulated robot only; use --sim, or --input gamepad|keyboard")
+            raise CliError(f"{option} scripted drives the simulated robot only; use --sim instead of --robot, "
+                           f"or {_other_inputs(option, 'scripted', False)}")
         from sim_backend.demonstrators import make_demonstrator
         from sim_backend.world import Pose, World
 
@@ -194,14 +205,18 @@ def _make_input_source(args: argparse.Namespace, robot, world_name: str):
                            f"choose another --world or --task")
         source = ScriptedSource(lambda n: make_demonstrator(args.task, world, args.seed * 1000 + n),
                                 lambda: Pose(*robot.true_pose()))
-    elif args.input == "gamepad":
-        from drivers.joystick import Gamepad
-
-        source = TeleopSource(Gamepad(device=args.device))
     else:
-        from drivers.keyboard import TerminalKeyboard
+        try:
+            if args.input == "gamepad":
+                from drivers.joystick import Gamepad
 
-        source = TeleopSource(TerminalKeyboard())
+                source = TeleopSource(Gamepad(device=args.device))
+            else:
+                from drivers.keyboard import TerminalKeyboard
+
+                source = TeleopSource(TerminalKeyboard())
+        except LinkError as exc:
+            raise CliError(f"{exc}; or use {_other_inputs(option, args.input, robot.simulated)}") from exc
     reset_hook = None
     if robot.simulated:
         from sim_backend.world import World

@@ -319,7 +319,7 @@ def cmd_run(args) -> int:
         recorder_listener = None
         if args.handover != "none":
             args.input = args.handover
-            handover, _ = _make_input_source(args, robot, args.world)
+            handover, _ = _make_input_source(args, robot, args.world, option="--handover")
             out_dir = Path(args.record)
             out_dir.mkdir(parents=True, exist_ok=True)
             from scoutd.verbs.helpers import new_session_path

@@ -333,13 +333,14 @@ def test_no_device_given_picks_the_first_with_sticks_and_deadman():
     assert gamepad.device_path == pad.path
 
 
-def test_missing_device_names_the_path_and_the_alternatives():
+def test_missing_device_names_the_path_and_what_to_do():
     inputs, clock = FakeInputDir(), FakeClock()
     with pytest.raises(LinkError) as caught:
         make_gamepad(inputs, clock, "/dev/input/by-id/usb-pad-event-joystick")
     message = str(caught.value)
     assert "/dev/input/by-id/usb-pad-event-joystick" in message
-    assert "--input keyboard" in message and "scripted" in message
+    assert "plug it in" in message
+    assert "--input" not in message  # which other input fits is the front end's to say (scoutd.cli)
 
 
 def test_missing_named_device_lists_what_was_found():

@@ -142,8 +142,9 @@ def test_terminal_hangup_reads_disconnected(pty_pair):
 def test_not_a_terminal_is_a_clear_error():
     read_end, write_end = os.pipe()
     try:
-        with pytest.raises(LinkError, match="not .*terminal.*--input"):
+        with pytest.raises(LinkError, match="not one: run in a terminal") as caught:
             TerminalKeyboard(read_end)
+        assert "--input" not in str(caught.value)  # the front end adds the input that fits
     finally:
         os.close(read_end)
         os.close(write_end)
