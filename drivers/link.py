@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import errno
 import logging
+import os
+import stat
 import time
 from collections.abc import Callable
 from typing import Literal
@@ -53,9 +55,28 @@ def _prepare_url_handlers(url: str) -> None:
         serial.protocol_handler_packages.append(SIM_HANDLER_PACKAGE)
 
 
+def _is_terminal_device(path: str) -> bool:
+    """True if ``path`` is a character device that answers terminal ioctls (a serial port or a pty)."""
+    try:
+        if not stat.S_ISCHR(os.stat(path).st_mode):
+            return False
+        fd = os.open(path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+    except OSError:
+        return True  # cannot tell: let the original error speak
+    try:
+        return os.isatty(fd)
+    finally:
+        os.close(fd)
+
+
 def open_error(url: str, exc: BaseException) -> LinkError:
     """One sentence for a failed open: what is wrong with ``url`` and what to do next."""
     code = getattr(exc, "errno", None)
+    if not _is_url(url) and os.path.exists(url) and (code in (errno.ENOTTY, errno.EISDIR)
+                                                     or not _is_terminal_device(url)):
+        # pyserial would say "Could not configure port: (25, 'Inappropriate ioctl for device')"
+        return LinkError(f"{url} is not a serial device: the robot's port is usually /dev/scout or "
+                         f"/dev/ttyUSB0. {_EMULATOR_HINT}")
     if code in (errno.ENOENT, errno.ENODEV, errno.ENXIO):
         return LinkError(f"no serial device at {url}: is the robot connected? {_EMULATOR_HINT}")
     if code in (errno.EAGAIN, errno.EWOULDBLOCK, errno.EBUSY):

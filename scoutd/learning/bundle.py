@@ -170,11 +170,37 @@ def load_bundle(path: str | os.PathLike) -> dict:
         bundle = torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError as exc:
         raise BundleError(f"{where}: no such bundle; train one first or check the path") from exc
-    except Exception as exc:  # torch raises a variety of errors for torn or foreign files
-        raise BundleError(f"{where}: cannot read bundle ({type(exc).__name__}: {exc}); the file is "
-                          "torn or corrupt, retrain or restore it") from exc
+    except IsADirectoryError as exc:
+        raise BundleError(f"{where}: is a folder, not a model bundle; give the bundle's file") from exc
+    except Exception as exc:  # torch's own words ("Please file an issue") would mislead: say ours
+        raise BundleError(f"{where}: {_why_unreadable(Path(path))}") from exc
     _validate(bundle, where)
     return bundle
+
+
+#: torch.save writes a zip archive; every zip begins with a local file header.
+_ZIP_MAGIC = b"PK\x03\x04"
+
+
+def _why_unreadable(path: Path) -> str:
+    """Why torch could not load ``path``, in words that say what to do."""
+    import zipfile
+
+    retrain = "train a new one with `scoutctl train`, or check the path"
+    try:
+        with open(path, "rb") as stream:
+            head = stream.read(len(_ZIP_MAGIC))
+    except OSError as exc:
+        return f"cannot read the file ({exc.strerror or exc}); check the path and its permissions"
+    if not head:
+        return f"the file is empty, not a model bundle; {retrain}"
+    if head != _ZIP_MAGIC:
+        return f"not a model bundle (not a file `scoutctl train` writes); {retrain}"
+    if not zipfile.is_zipfile(path):
+        return (f"the model bundle is torn (the file ends before its last part: an interrupted copy?); "
+                f"copy it again or {retrain}")
+    return (f"a PyTorch file, but not a superscout model bundle (it holds objects other than plain "
+            f"weights and settings); {retrain}")
 
 
 def policy_from_bundle(bundle: dict) -> Policy:

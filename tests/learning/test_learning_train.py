@@ -127,10 +127,31 @@ def test_torn_bundle_is_a_bundle_error_naming_the_file(trained, demo_and_selecti
     data = path.read_bytes()
     torn = tmp_path / "torn.policy"
     torn.write_bytes(data[: len(data) // 2])
-    with pytest.raises(BundleError, match="torn.policy.*torn or corrupt"):
+    with pytest.raises(BundleError, match="torn.policy: the model bundle is torn.*scoutctl train") as caught:
         load_bundle(torn)
+    assert "PytorchStreamReader" not in str(caught.value)
     with pytest.raises(BundleError, match="no such bundle"):
         load_bundle(tmp_path / "absent.policy")
+
+
+#: What torch says of files it cannot load; none of it may reach the user.
+TORCH_WORDS = ("weights_only", "Please file an issue", "PytorchStreamReader", "UnpicklingError", "load key")
+
+
+def test_random_bytes_and_foreign_torch_files_are_named_in_our_words(tmp_path):
+    noise = tmp_path / "noise.pt"
+    noise.write_bytes(np.random.default_rng(1).bytes(4096))
+    foreign = tmp_path / "foreign.pt"
+    torch.save(torch.nn.Linear(2, 2), foreign)  # a whole module: not plain data
+    empty = tmp_path / "empty.pt"
+    empty.write_bytes(b"")
+    for path, words in ((noise, "not a model bundle"), (foreign, "a PyTorch file, but not a superscout model bundle"),
+                        (empty, "the file is empty")):
+        with pytest.raises(BundleError) as caught:
+            load_bundle(path)
+        message = str(caught.value)
+        assert message.startswith(f"{path}: {words}") and "scoutctl train" in message, message
+        assert not any(w in message for w in TORCH_WORDS), message
 
 
 def test_mismatched_bundle_is_a_bundle_error(trained, demo_and_selection, tmp_path):
