@@ -16,6 +16,7 @@ from __future__ import annotations
 import csv
 import errno
 import fcntl
+import io
 import json
 import math
 import os
@@ -540,10 +541,18 @@ def import_csv(csv_path: str | os.PathLike, out_mcap: str | os.PathLike, *,
 
 def _read_csv(csv_path: Path) -> list[tuple[int, list[dict]]]:
     try:
-        stream = open(csv_path, newline="")
+        data = csv_path.read_bytes()
     except OSError as exc:
-        raise CsvFormatError(f"{csv_path}: cannot read CSV: {exc}") from exc
-    with stream:
+        raise CsvFormatError(f"{csv_path}: cannot read CSV: {exc.strerror or exc}") from exc
+    not_text = (f"{csv_path}: not a CSV text file (it holds binary data); give a CSV in the format of the "
+                "README, such as `scoutctl demos export` writes, or check the file name")
+    try:
+        text = data.decode("utf-8-sig")  # a spreadsheet's byte-order mark is not part of the header
+    except UnicodeDecodeError as exc:
+        raise CsvFormatError(not_text) from exc
+    if "\0" in text:
+        raise CsvFormatError(not_text)
+    with io.StringIO(text, newline="") as stream:
         reader = csv.reader(stream)
         header = next(reader, None)
         if header is None:

@@ -1,0 +1,85 @@
+"""Messages that send the user the right way: a binary file given as CSV is named, Ctrl-C
+speaks of the robot only where a verb drives one, -v adds output, headings print alike."""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+import pytest
+
+from scoutd import cli
+
+
+@pytest.fixture
+def binary_csv(tmp_path):
+    path = tmp_path / "photo.csv"
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + np.random.default_rng(2).bytes(2048))
+    return path
+
+
+@pytest.mark.parametrize("verb", ["demos import", "filter", "train"])
+def test_a_binary_file_given_as_csv_is_named_and_said_not_to_be_text(verb, binary_csv, run_cli, tmp_path):
+    argv = {"demos import": ["demos", "import", binary_csv, "--out", tmp_path / "x.mcap"],
+            "filter": ["filter", binary_csv],
+            "train": ["train", binary_csv, "--out", tmp_path / "m.pt"]}[verb]
+    code, _, err = run_cli(*argv)
+    assert code != 0
+    assert f"{binary_csv}: not a CSV text file" in err and "codec" not in err, err
+    assert len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "x.mcap").exists() and not (tmp_path / "m.pt").exists()
+
+
+@pytest.mark.parametrize(("verb", "robot"), [
+    ("train", False), ("filter", False), ("monitor", False), ("demos", False), ("requests", False),
+    ("drive", True), ("demo", True), ("run", True),
+])
+def test_ctrl_c_speaks_of_a_robot_only_where_the_verb_drives_one(verb, robot, monkeypatch, capsys, tmp_path):
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    argv = {"train": ["train", "x.mcap", "--out", tmp_path / "m.pt"], "filter": ["filter", "x.mcap"],
+            "monitor": ["monitor", "x.mcap", "--model", "m.pt"], "demos": ["demos", "list"],
+            "requests": ["requests"], "drive": ["drive", "--sim"], "demo": ["demo", "--sim"],
+            "run": ["run", "m.pt", "--sim"]}[verb]
+    args = cli.build_parser().parse_args([str(a) for a in argv])
+    monkeypatch.setattr(cli, "build_parser", lambda: _Fixed(args, interrupted))
+    assert cli.main([]) == 130
+    err = capsys.readouterr().err
+    assert err.startswith(f"scoutctl {verb}: interrupted")
+    assert ("robot" in err) == robot, err
+    if verb == "train":
+        assert "no model was written" in err
+
+
+class _Fixed:
+    """A parser stand-in that returns parsed ``args`` whose verb function raises Ctrl-C."""
+
+    def __init__(self, args, func) -> None:
+        args.func = func
+        self.args = args
+
+    def parse_known_args(self, argv):
+        return self.args, []
+
+
+def test_drive_prints_headings_alike_and_labels_them_and_v_adds_ticks(run_cli):
+    code, quiet, err = run_cli("drive", "--sim")
+    assert code == 0, err
+    code, verbose, err = run_cli("drive", "--sim", "-v")
+    assert code == 0, err
+    assert "tick " not in quiet and "link counters" not in quiet
+    assert len(re.findall(r"^  tick ", verbose, re.M)) > 50 and "link counters: transactions" in verbose
+    assert "true pose (simulation, world frame)" in quiet and "odometry x=" in quiet
+    headings = [float(h) for h in re.findall(r"heading=\s*([-+]?\d+\.\d)", quiet)]
+    assert headings and all(-180.0 <= h <= 180.0 for h in headings)
+    # after the right turn both say about -90: the same convention, counter-clockwise positive
+    after_turn = [float(h) for h in re.findall(r"heading=\s*([-+]?\d+\.\d)", quiet.split("after turn right")[1])[:2]]
+    assert all(abs(h + 90) < 15 for h in after_turn), after_turn
+
+
+@pytest.mark.parametrize(("rad", "deg"), [(0.0, 0.0), (3 * math.pi / 2, -90.0), (-math.pi / 2, -90.0),
+                                          (math.radians(359.0), -1.0), (math.radians(181.0), -179.0)])
+def test_headings_print_in_minus_180_to_180(rad, deg):
+    assert cli.heading_deg(rad) == pytest.approx(deg)
