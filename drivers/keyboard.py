@@ -5,13 +5,7 @@ Owns: the pure key decoder (`KeyboardState`: bytes, including arrow escape seque
 polls, the terminal restored on close). Must never: decide wheel speeds, talk to the robot,
 block the caller, or leave the terminal in cbreak mode after `close`.
 
-Keys:
-
-    w / Up      forward        s / Down    backward
-    a / Left    turn left      d / Right   turn right
-    space       deadman on/off (toggle)    t   turbo on/off (toggle)
-    n           "next" episode             r   "rerecord" this episode
-    q           "stop" the session
+The keys are in ``KEY_HELP``, which the front end shows when keyboard teleop starts.
 
 A terminal sends no key-up events, only a key's first press and then its auto-repeats. So a
 motion key sets a target (full deflection) that holds for ``hold_s`` (default 0.3 s) after the
@@ -34,6 +28,15 @@ from collections.abc import Callable
 
 from drivers.joystick import DISCONNECTED_INPUT, JoystickInput
 from firmware_proto.errors import LinkError
+
+#: The keys, as shown on screen when keyboard teleop starts.
+KEY_HELP = """keyboard teleop keys:
+  w / Up      forward        s / Down    backward
+  a / Left    turn left      d / Right   turn right
+  space       deadman on/off (toggle; the robot moves only while it is on)
+  t           turbo on/off (toggle)
+  n           next episode   r           re-record this episode
+  q           stop the session           Ctrl-C  stop now"""
 
 ESC = 0x1B
 _MAX_ESCAPE_LEN = 16

@@ -212,9 +212,10 @@ def _make_input_source(args: argparse.Namespace, robot, world_name: str, *, opti
 
                 source = TeleopSource(Gamepad(device=args.device))
             else:
-                from drivers.keyboard import TerminalKeyboard
+                from drivers.keyboard import KEY_HELP, TerminalKeyboard
 
                 source = TeleopSource(TerminalKeyboard())
+                print(KEY_HELP, file=sys.stderr, flush=True)
         except LinkError as exc:
             raise CliError(f"{exc}; or use {_other_inputs(option, args.input, robot.simulated)}") from exc
     reset_hook = None
@@ -278,9 +279,15 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
+        kept = 0
         for r in reports:
+            # numbered as the status line numbers them: from 1, a re-recorded attempt keeps its number
+            if r.status == "discarded":
+                print(f"episode {kept + 1}/{plan.episodes}: discarded (re-recorded)")
+                continue
+            kept += 1
             rate = r.stats.get("loop_rate_hz", 0)
-            print(f"episode {r.episode}: {r.status}, {r.steps} steps, {r.duration_s:.1f} s, {rate:.1f} Hz, "
+            print(f"episode {kept}/{plan.episodes}: {r.status}, {r.steps} steps, {r.duration_s:.1f} s, {rate:.1f} Hz, "
                   f"{r.stats.get('late_ticks', 0)} late ticks, {r.stats.get('safety_events', 0)} safety events")
         print(f"recorded {path}")
     return EXIT_OK

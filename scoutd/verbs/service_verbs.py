@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 
 from scoutd.service.control_client import ControlClient, ControlClientError, DaemonNotRunningError
 from scoutd.service.control_socket import DEFAULT_SOCKET_PATH
@@ -127,7 +128,7 @@ def forward_demo_with_keyboard(payload: dict, path: str) -> int:
     import threading
     import time
 
-    from drivers.keyboard import TerminalKeyboard
+    from drivers.keyboard import KEY_HELP, TerminalKeyboard
 
     seat = ControlClient(path, timeout_s=5.0)
     seat.request("seat", action="acquire")
@@ -147,6 +148,7 @@ def forward_demo_with_keyboard(payload: dict, path: str) -> int:
     worker.start()
     try:
         with TerminalKeyboard() as keyboard:
+            print(KEY_HELP, file=sys.stderr, flush=True)
             while not done.is_set():
                 js = keyboard.read()
                 seat.request("teleop", forward=js.forward, turn=js.turn, deadman=js.deadman, turbo=js.turbo,

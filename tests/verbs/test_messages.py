@@ -83,3 +83,46 @@ def test_drive_prints_headings_alike_and_labels_them_and_v_adds_ticks(run_cli):
                                           (math.radians(359.0), -1.0), (math.radians(181.0), -179.0)])
 def test_headings_print_in_minus_180_to_180(rad, deg):
     assert cli.heading_deg(rad) == pytest.approx(deg)
+
+
+class _StatusRecorder:
+    lines: list[str] = []
+
+    def __init__(self, *args, **kwargs) -> None:
+        pass
+
+    def __call__(self, text: str) -> None:
+        self.lines.append(text)
+
+    def done(self) -> None:
+        pass
+
+
+def test_episodes_are_counted_from_1_in_the_status_line_and_the_summary(run_cli, monkeypatch, tmp_path):
+    _StatusRecorder.lines = []
+    monkeypatch.setattr(cli, "StatusLine", _StatusRecorder)
+    code, out, err = run_cli("demo", "--sim", "--episodes", "2", "--episode-time", "2", "--reset-time", "0.5",
+                             "--out", tmp_path)
+    assert code == 0, err
+    in_status = sorted({int(m) for line in _StatusRecorder.lines for m in re.findall(r"^episode (\d+)/2", line)})
+    in_summary = [int(m) for m in re.findall(r"^episode (\d+)/2: complete", out, re.M)]
+    assert in_status == in_summary == [1, 2]
+
+
+def test_keyboard_teleop_shows_its_keys_when_it_starts(run_cli, monkeypatch, tmp_path):
+    import os
+    import sys
+
+    from drivers.keyboard import KEY_HELP
+
+    controller, device = os.openpty()
+    terminal = os.fdopen(device, "r")
+    monkeypatch.setattr(sys, "stdin", terminal)
+    try:
+        code, out, err = run_cli("demo", "--sim", "--input", "keyboard", "--episodes", "1", "--episode-time", "1",
+                                 "--reset-time", "0", "--out", tmp_path)
+    finally:
+        terminal.close()
+        os.close(controller)
+    assert code == 0, err
+    assert KEY_HELP in err and "deadman" in KEY_HELP and "re-record" in KEY_HELP
