@@ -23,12 +23,11 @@ from firmware_proto.state import ScoutState
 
 from scoutd.robot import DEFAULT_WORLD, open_robot, sim_url
 from scoutd.runtime.demo import DemoPlan, DemoSession, RecordingListener
-from scoutd.runtime.loop import ConnectSettings, ControlLoop, Tick
+from scoutd.runtime.loop import WIRE_LIMIT_HZ, ConnectSettings, ControlLoop, Tick
 from scoutd.runtime.recorder import Recorder
 from scoutd.runtime.route import Leg, RouteSource
 from scoutd.runtime.safety import SafetyLayer
 from scoutd.runtime.sources import ScriptedSource, TeleopSource
-from scoutd.runtime.loop import WIRE_LIMIT_HZ
 from scoutd.verbs.arguments import (non_negative_int, non_negative_seconds, positive_int, positive_seconds,
                                     rate_hz)
 from scoutd.verbs.helpers import ON_ALERT, lazy, new_session_path, software_version

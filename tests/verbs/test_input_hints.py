@@ -21,12 +21,11 @@ QUICK_DEMO = ["--episodes", "1", "--episode-time", "2", "--reset-time", "0"]
 @pytest.fixture
 def no_terminal_and_no_gamepad(monkeypatch):
     """Standard input is not a terminal, and no gamepad is plugged in."""
-    stdin = open(os.devnull)
-    monkeypatch.setattr(sys, "stdin", stdin)
     real = joystick.Gamepad
-    monkeypatch.setattr(joystick, "Gamepad", lambda **kw: real(list_devices=lambda: [], **kw))
-    yield
-    stdin.close()
+    monkeypatch.setattr(joystick, "Gamepad", lambda **kw: real(list_devices=list, **kw))
+    with open(os.devnull) as stdin:
+        monkeypatch.setattr(sys, "stdin", stdin)
+        yield
 
 
 @pytest.fixture(scope="module")

@@ -70,7 +70,7 @@ def test_drive_prints_headings_alike_and_labels_them_and_v_adds_ticks(run_cli):
     code, verbose, err = run_cli("drive", "--sim", "-v")
     assert code == 0, err
     assert "tick " not in quiet and "link counters" not in quiet
-    assert len(re.findall(r"^  tick ", verbose, re.M)) > 50 and "link counters: transactions" in verbose
+    assert len(re.findall(r"^  tick ", verbose, re.MULTILINE)) > 50 and "link counters: transactions" in verbose
     assert "true pose (simulation, world frame)" in quiet and "odometry x=" in quiet
     headings = [float(h) for h in re.findall(r"heading=\s*([-+]?\d+\.\d)", quiet)]
     assert headings and all(-180.0 <= h <= 180.0 for h in headings)
@@ -86,7 +86,9 @@ def test_headings_print_in_minus_180_to_180(rad, deg):
 
 
 class _StatusRecorder:
-    lines: list[str] = []
+    """Stands in for the terminal's status line and keeps every line it was given."""
+
+    lines: list[str]
 
     def __init__(self, *args, **kwargs) -> None:
         pass
@@ -105,7 +107,7 @@ def test_episodes_are_counted_from_1_in_the_status_line_and_the_summary(run_cli,
                              "--out", tmp_path)
     assert code == 0, err
     in_status = sorted({int(m) for line in _StatusRecorder.lines for m in re.findall(r"^episode (\d+)/2", line)})
-    in_summary = [int(m) for m in re.findall(r"^episode (\d+)/2: complete", out, re.M)]
+    in_summary = [int(m) for m in re.findall(r"^episode (\d+)/2: complete", out, re.MULTILINE)]
     assert in_status == in_summary == [1, 2]
 
 
@@ -119,7 +121,7 @@ def test_keyboard_teleop_shows_its_keys_when_it_starts(run_cli, monkeypatch, tmp
     terminal = os.fdopen(device, "r")
     monkeypatch.setattr(sys, "stdin", terminal)
     try:
-        code, out, err = run_cli("demo", "--sim", "--input", "keyboard", "--episodes", "1", "--episode-time", "1",
+        code, _, err = run_cli("demo", "--sim", "--input", "keyboard", "--episodes", "1", "--episode-time", "1",
                                  "--reset-time", "0", "--out", tmp_path)
     finally:
         terminal.close()
