@@ -542,7 +542,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "model, as if the model were driving, and list where it would have alerted.",
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        epilog=_example("scoutctl monitor demos/run.mcap --model wall.pt"))
-    p.add_argument("file", help="recording (.mcap) or CSV file to replay")
+    p.add_argument("file", help="recording (.mcap) to replay")
     p.add_argument("--model", required=True, metavar="MODEL", help="model bundle from scoutctl train (its monitor calibration)")
     p.add_argument("--json", action="store_true", help="print the alerts as JSON")
     p.set_defaults(func=lazy("scoutd.verbs.run", "cmd_monitor"))

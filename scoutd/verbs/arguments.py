@@ -67,6 +67,14 @@ def positive_float(text: str) -> float:
     return value
 
 
+def non_negative_float(text: str) -> float:
+    """A number of 0 or more (a tolerance that may be zero)."""
+    value = _number(text, float, "a number, 0 or more")
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a number, 0 or more, got {text!r}")
+    return value
+
+
 def rate_hz(limit_hz: float) -> Callable[[str], float]:
     """A control rate above 0 and at most ``limit_hz`` (the serial line's limit)."""
 

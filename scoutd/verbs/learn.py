@@ -15,7 +15,7 @@ from pathlib import Path
 from scoutd.learning.dataset import DemoArrays
 from scoutd.learning.errors import LearningError
 from scoutd.learning.selection import SelectionParams, SelectionResult, save_sidecar, select
-from scoutd.verbs.arguments import positive_float, positive_int, whole_number
+from scoutd.verbs.arguments import non_negative_float, positive_float, positive_int, whole_number
 
 
 #: Below this many usable steps a 9-6-2 network learns noise; refuse rather than write a model.
@@ -38,7 +38,7 @@ def add_selection_options(p: argparse.ArgumentParser) -> None:
                    help=f"steps of the moving average (default: {defaults.smooth_window_s:g} s of steps)")
     g.add_argument("--slope-window", type=whole_number(2), default=None, metavar="STEPS",
                    help=f"steps of the centred least-squares slope window (default: {defaults.slope_window_s:g} s of steps)")
-    g.add_argument("--tolerance", type=positive_float, default=None,
+    g.add_argument("--tolerance", type=non_negative_float, default=None,
                    help="slope tolerance per second (default: calibrated from the data)")
 
 
