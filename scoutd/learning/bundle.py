@@ -256,9 +256,8 @@ def _load_torch_legacy(path: str | os.PathLike, where: str) -> dict:
                           "where torch is (`scoutctl model convert`) or install 'superscout[train]'") from exc
     try:
         bundle = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many types for torn or foreign files; its text is for its developers
-        raise BundleError(f"{where}: a torch file that is not a readable superscout bundle (torn, or saved by "
-                          "something else); retrain with `scoutctl train` or restore the file") from exc
+    except Exception as exc:  # torch's own words ("Please file an issue") would mislead: say ours
+        raise BundleError(f"{where}: {_why_unreadable(Path(path))}") from exc
     return _numpy_tree(bundle)
 
 
@@ -266,15 +265,22 @@ def _load_safetensors(data: bytes, where: str) -> dict:
     from safetensors import SafetensorError
     from safetensors.numpy import load
 
+    if not data:
+        raise BundleError(f"{where}: the file is empty, not a model bundle; train a new one with `scoutctl train`, "
+                          "or check the path")
+
+    retrain = "train a new one with `scoutctl train`, or check the path"
+    header_len = int.from_bytes(data[:8], "little") if len(data) >= 8 else 0
     try:
         tensors = load(data)
         # The header is JSON after an 8-byte little-endian length: safetensors.numpy.load gives
         # the tensors only, so the metadata is read from the header here.
-        header_len = int.from_bytes(data[:8], "little")
         header = json.loads(data[8:8 + header_len])
     except (SafetensorError, ValueError, UnicodeDecodeError) as exc:
-        raise BundleError(f"{where}: the file is torn or corrupt (not a readable safetensors file); retrain with "
-                          "`scoutctl train` or restore the file") from exc
+        if BUNDLE_FORMAT.encode() in data[8:8 + min(header_len, 1 << 20)]:
+            raise BundleError(f"{where}: the model bundle is torn (the file ends before its last part: an "
+                              f"interrupted copy?); copy it again or {retrain}") from exc
+        raise BundleError(f"{where}: not a model bundle (not a file `scoutctl train` writes); {retrain}") from exc
     text = (header.get("__metadata__") or {}).get(METADATA_KEY)
     if text is None:
         raise BundleError(f"{where}: a safetensors file but not a superscout policy bundle; train one with "
@@ -312,6 +318,31 @@ def load_bundle(path: str | os.PathLike) -> dict:
     _validate(bundle, where)
     bundle["file_format"] = file_format
     return bundle
+
+
+#: torch.save writes a zip archive; every zip begins with a local file header.
+_ZIP_MAGIC = b"PK\x03\x04"
+
+
+def _why_unreadable(path: Path) -> str:
+    """Why torch could not load the old-format bundle ``path``, in words that say what to do."""
+    import zipfile
+
+    retrain = "train a new one with `scoutctl train`, or check the path"
+    try:
+        with open(path, "rb") as stream:
+            head = stream.read(len(_ZIP_MAGIC))
+    except OSError as exc:
+        return f"cannot read the file ({exc.strerror or exc}); check the path and its permissions"
+    if not head:
+        return f"the file is empty, not a model bundle; {retrain}"
+    if head != _ZIP_MAGIC:
+        return f"not a model bundle (not a file `scoutctl train` writes); {retrain}"
+    if not zipfile.is_zipfile(path):
+        return (f"the model bundle is torn (the file ends before its last part: an interrupted copy?); "
+                f"copy it again or {retrain}")
+    return (f"a PyTorch file, but not a superscout model bundle (it holds objects other than plain "
+            f"weights and settings); {retrain}")
 
 
 def policy_from_bundle(bundle: dict) -> Policy:

@@ -21,6 +21,7 @@ import csv
 import errno
 import io
 import fcntl
+import io
 import json
 import math
 import os
@@ -630,10 +631,18 @@ def _record_csv(csv_path: Path, episodes: list[tuple[int, list[dict]]], out_mcap
 
 def _read_csv(csv_path: Path) -> list[tuple[int, list[dict]]]:
     try:
-        stream = open(csv_path, newline="")
+        data = csv_path.read_bytes()
     except OSError as exc:
-        raise CsvFormatError(f"{csv_path}: cannot read CSV: {exc}") from exc
-    with stream:
+        raise CsvFormatError(f"{csv_path}: cannot read CSV: {exc.strerror or exc}") from exc
+    not_text = (f"{csv_path}: not a CSV text file (it holds binary data); give a CSV in the format of the "
+                "README, such as `scoutctl demos export` writes, or check the file name")
+    try:
+        text = data.decode("utf-8-sig")  # a spreadsheet's byte-order mark is not part of the header
+    except UnicodeDecodeError as exc:
+        raise CsvFormatError(not_text) from exc
+    if "\0" in text:
+        raise CsvFormatError(not_text)
+    with io.StringIO(text, newline="") as stream:
         reader = csv.reader(stream)
         header = next(reader, None)
         if header is None:

@@ -127,10 +127,31 @@ def test_torn_bundle_is_a_bundle_error_naming_the_file(trained, demo_and_selecti
     data = path.read_bytes()
     torn = tmp_path / "torn.policy"
     torn.write_bytes(data[: len(data) // 2])
-    with pytest.raises(BundleError, match="torn.policy.*torn or corrupt"):
+    with pytest.raises(BundleError, match="torn.policy: the model bundle is torn.*scoutctl train") as caught:
         load_bundle(torn)
+    assert "PytorchStreamReader" not in str(caught.value)
     with pytest.raises(BundleError, match="no such bundle"):
         load_bundle(tmp_path / "absent.policy")
+
+
+#: What torch says of files it cannot load; none of it may reach the user.
+TORCH_WORDS = ("weights_only", "Please file an issue", "PytorchStreamReader", "UnpicklingError", "load key")
+
+
+def test_random_bytes_and_foreign_torch_files_are_named_in_our_words(tmp_path):
+    noise = tmp_path / "noise.pt"
+    noise.write_bytes(np.random.default_rng(1).bytes(4096))
+    foreign = tmp_path / "foreign.pt"
+    torch.save(torch.nn.Linear(2, 2), foreign)  # a whole module: not plain data
+    empty = tmp_path / "empty.pt"
+    empty.write_bytes(b"")
+    for path, words in ((noise, "not a model bundle"), (foreign, "a PyTorch file, but not a superscout model bundle"),
+                        (empty, "the file is empty")):
+        with pytest.raises(BundleError) as caught:
+            load_bundle(path)
+        message = str(caught.value)
+        assert message.startswith(f"{path}: {words}") and "scoutctl train" in message, message
+        assert not any(w in message for w in TORCH_WORDS), message
 
 
 def test_mismatched_bundle_is_a_bundle_error(trained, demo_and_selection, tmp_path):
@@ -168,10 +189,10 @@ def test_bundles_are_safetensors_and_every_kind_of_wrong_file_is_one_bundle_erro
     assert tensors["layers.0.weight"].shape == (trained.layer_sizes[1], trained.layer_sizes[0])
     assert load_bundle(path)["file_format"] == "safetensors"
     cases = {
-        "random.bin": (bytes(range(256)) * 8, "torn or corrupt"),
-        "empty.bin": (b"", "torn or corrupt"),
+        "random.bin": (bytes(range(256)) * 8, "not a model bundle"),
+        "empty.bin": (b"", "the file is empty"),
         "foreign.safetensors": (save({"w": np.zeros(3)}), "not a superscout policy bundle"),
-        "torn.safetensors": (path.read_bytes()[:-40], "torn or corrupt"),
+        "torn.safetensors": (path.read_bytes()[:-40], "the model bundle is torn"),
     }
     for name, (data, message) in cases.items():
         (tmp_path / name).write_bytes(data)
