@@ -259,19 +259,48 @@ class JoystickDemonstrator:
         return room
 
 
-def make_demonstrator(task: str, world: World, seed: int, **params: object) -> JoystickDemonstrator:
+#: Demonstrator styles: whole people, not single knobs. "brisk" is the default person above.
+#: "deliberate" is a second, different person used to score the filter without retuning it on
+#: them: slower everywhere, slower to react (0.6 s), gradual shallow drive-outs at cruise-like
+#: speed, smaller offsets, headings left pointing further away, gentler and longer corrections,
+#: a shakier hand, and repositionings that come more often.
+DEMONSTRATOR_STYLES: dict[str, dict[str, object]] = {
+    "brisk": {},
+    "deliberate": {
+        "reaction_delay_s": 0.6,
+        "stick_noise": 0.06,
+        "stick_noise_tau_s": 0.7,
+        "cruise_forward": 0.4,
+        "reposition_forward": 0.45,
+        "reposition_interval_s": (8.0, 14.0),
+        "first_reposition_after_s": (3.0, 6.0),
+        "offset_m": (0.15, 0.45),
+        "approach_deg": (20.0, 35.0),
+        "final_heading_deg": (-5.0, 35.0),
+        "cut_back_rad_per_m": 2.5,
+        "max_cut_back_deg": 35.0,
+    },
+}
+
+
+def make_demonstrator(task: str, world: World, seed: int, style: str = "brisk",
+                      **params: object) -> JoystickDemonstrator:
     """A seeded person demonstrating ``task`` (one of :data:`DEMONSTRATOR_TASKS`) in ``world``.
 
-    Keyword arguments override :class:`DemonstratorParams` fields.
+    ``style`` names one of :data:`DEMONSTRATOR_STYLES`; keyword arguments override its
+    :class:`DemonstratorParams` fields.
 
     Raises:
-        ValueError: unknown task, a world without that task, or an unknown or bad parameter.
+        ValueError: unknown task, style or parameter, a world without that task, or a bad value.
     """
     if task not in DEMONSTRATOR_TASKS:
         raise ValueError(f"no demonstrator for task {task!r}; choose one of: {', '.join(DEMONSTRATOR_TASKS)}")
+    if style not in DEMONSTRATOR_STYLES:
+        raise ValueError(f"no demonstrator style {style!r}; choose one of: {', '.join(DEMONSTRATOR_STYLES)}")
     world.task(task)
     known = {f.name for f in dataclasses.fields(DemonstratorParams)}
     unknown = sorted(set(params) - known)
     if unknown:
         raise ValueError(f"unknown demonstrator parameter(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
-    return JoystickDemonstrator(task, world, np.random.default_rng(seed), DemonstratorParams(**params))
+    merged = {**DEMONSTRATOR_STYLES[style], **params}
+    return JoystickDemonstrator(task, world, np.random.default_rng(seed), DemonstratorParams(**merged))

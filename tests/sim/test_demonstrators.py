@@ -13,6 +13,7 @@ from firmware_proto.units import METRES_PER_TENTH_INCH, twist_to_wheels
 from sim_backend.demonstrators import (
     DEFAULT_MAX_ANGULAR_RAD_S,
     DEFAULT_MAX_LINEAR_M_S,
+    DEMONSTRATOR_STYLES,
     DemonstratorStep,
     make_demonstrator,
 )
@@ -48,9 +49,9 @@ class Run:
 
 
 @lru_cache(maxsize=None)
-def run(task: str, world_name: str, seed: int, seconds: float = 60.0) -> Run:
+def run(task: str, world_name: str, seed: int, seconds: float = 60.0, style: str = "brisk") -> Run:
     world = World.load(world_name)
-    demonstrator = make_demonstrator(task, world, seed)
+    demonstrator = make_demonstrator(task, world, seed, style=style)
     robot = SimRobot(world, seed=seed, start_pose=world.task_start(task))
     robot.configure_sonar(STANDARD_RATE_4MS, STANDARD_FIRING_ORDER, now_ms=0)
     steps, poses, sonar, distance, bumpers, blocked, finished = [], [], [], [], [], [], []
@@ -198,3 +199,27 @@ def test_unknown_task_world_without_the_task_and_unknown_parameter_are_refused()
 
 def test_stick_scale_constants_match_the_test_convention():
     assert (DEFAULT_MAX_LINEAR_M_S, DEFAULT_MAX_ANGULAR_RAD_S) == (0.3, 0.8)
+
+
+# ----------------------------------------------------------------------------- styles
+
+
+@pytest.mark.parametrize("task, world_name", [("wall-follow-left", "straight-wall"), ("midline", "hallway")])
+def test_the_deliberate_person_drives_out_slower_and_still_stays_safe_and_mostly_on_the_path(task, world_name):
+    brisk, deliberate = run(task, world_name, 1), run(task, world_name, 1, style="deliberate")
+    assert not deliberate.bumper_bits.any() and not deliberate.blocked.any()
+    assert 0.1 < deliberate.label.mean() < 0.45 and len(deliberate.phases()) >= 3
+
+    def drive_out_forward(r: Run) -> float:
+        return float(np.mean([s.forward for s in r.steps if s.repositioning]))
+
+    assert drive_out_forward(deliberate) < 0.8 * drive_out_forward(brisk)
+
+
+def test_an_unknown_style_is_refused_and_parameters_still_override_a_style():
+    world = World.load("straight-wall")
+    with pytest.raises(ValueError, match="style"):
+        make_demonstrator("wall-follow-left", world, 0, style="sloppy")
+    person = make_demonstrator("wall-follow-left", world, 0, style="deliberate", reaction_delay_s=0.1)
+    assert person.params.reaction_delay_s == 0.1
+    assert person.params.cruise_forward == DEMONSTRATOR_STYLES["deliberate"]["cruise_forward"]
