@@ -33,8 +33,14 @@ MAD_TO_SIGMA = 1.4826
 __all__ = [
     "LearningError", "SelectionParams", "SelectionResult", "select", "save_sidecar", "load_sidecar",
     "sidecar_path", "demo_sha256", "episode_bounds", "median_step_s", "moving_average", "window_slopes",
-    "kalman_level_slope", "calibrate_tolerance", "key_distance", "score_against_labels",
+    "kalman_level_slope", "calibrate_tolerance", "key_distance", "score_against_labels", "hysteresis_keep",
+    "SELECTION_METHODS",
 ]
+
+#: "paper": drop a step when its slope exceeds the tolerance (§2.2 as written). "hysteresis"
+#: (default): a drop starts there but lasts while the slope stays above a lower release level,
+#: so the slow start and end of a repositioning are dropped with its fast middle.
+SELECTION_METHODS = ("hysteresis", "paper")
 
 
 @dataclass(frozen=True)
@@ -73,8 +79,17 @@ class SelectionParams:
     tolerance_k: float = 1.25
     core_quantile: float = 0.25  # quantile of |slope| that estimates the noise (method "core")
     tolerance_quantile: float = 0.5  # of the positive slopes (method "quantile")
+    # how a dropped stretch is decided from the slope (SELECTION_METHODS)
+    method: str = "hysteresis"
+    #: Release level of "hysteresis", x the slope-noise sigma (never above the tolerance): 0.75
+    #: measured best on seeds 1-6 of both tasks (docs/learning.md).
+    release_k: float = 0.75
 
     def __post_init__(self) -> None:
+        if self.method not in SELECTION_METHODS:
+            raise LearningError(f"method must be one of {', '.join(SELECTION_METHODS)}, got {self.method!r}")
+        if not self.release_k >= 0.0:
+            raise LearningError(f"release_k must be >= 0, got {self.release_k}")
         if self.smoothing not in ("moving_average", "kalman", "none"):
             raise LearningError(f"smoothing must be moving_average, kalman or none, got {self.smoothing!r}")
         if self.slope_source not in ("window", "kalman"):
@@ -228,19 +243,31 @@ def window_slopes(values: np.ndarray, t: np.ndarray, window: int, start: np.ndar
     half-window of each episode share the slope of the nearest full window that fits; a
     shrinking window would fit a line through one point at the very edge. The caller makes
     sure every episode holds at least ``window`` steps.
+
+    Window sums come from prefix sums (O(T), no (T, window) gather), time taken relative to its
+    episode's first step; the result matches a per-window centred fit to ~1e-10 in/s.
     """
+    values = np.asarray(values, dtype=np.float64)
     index = np.arange(values.shape[0])
     lo = np.clip(index - (window - 1) // 2, start, end - window)
-    members = lo[:, None] + np.arange(window)[None, :]
-    x = t[members]
-    x = x - x.mean(axis=1, keepdims=True)
-    y = values[members]
-    y = y - y.mean(axis=1, keepdims=True)
-    sxx = np.einsum("ij,ij->i", x, x)
-    if np.any(sxx <= 0.0):
-        bad = int(np.flatnonzero(sxx <= 0.0)[0])
+    hi = lo + window
+    x = np.asarray(t, dtype=np.float64) - np.asarray(t, dtype=np.float64)[start]
+
+    def window_sum(series: np.ndarray) -> np.ndarray:
+        # Extended precision for the running sums only: a window's sum is a difference of two
+        # prefixes ~1e9 apart, which in float64 would cost ~1e-7 in/s of slope.
+        prefix = np.zeros(series.shape[0] + 1, dtype=np.longdouble)
+        np.cumsum(series, dtype=np.longdouble, out=prefix[1:])
+        return (prefix[hi] - prefix[lo]).astype(np.float64)
+
+    sx, sy = window_sum(x), window_sum(values)
+    mean_x, mean_y = sx / window, sy / window
+    sxx = window_sum(x * x) - sx * mean_x
+    sxy = window_sum(x * values) - sx * mean_y
+    if np.any(sxx <= 1e-12 * np.maximum(1.0, mean_x * mean_x) * window):
+        bad = int(np.flatnonzero(sxx <= 1e-12 * np.maximum(1.0, mean_x * mean_x) * window)[0])
         raise LearningError(f"timestamps do not advance inside the slope window at step {bad}: check t")
-    return np.einsum("ij,ij->i", x, y) / sxx
+    return sxy / sxx
 
 
 def robust_noise_sigma(values: np.ndarray) -> float:
@@ -317,6 +344,22 @@ def calibrate_tolerance(slopes: np.ndarray, method: str = "core", k: float = 3.0
     return (float(np.quantile(positive, quantile)) if positive.size else 0.0), sigma
 
 
+def hysteresis_keep(slope: np.ndarray, tolerance: float, release: float, episode: np.ndarray) -> np.ndarray:
+    """Keep mask: drop each stretch whose slope stays above ``release`` and somewhere exceeds
+    ``tolerance``; stretches never cross an episode boundary. ``release`` >= ``tolerance`` is
+    the paper's plain threshold."""
+    slope = np.asarray(slope, dtype=np.float64)
+    if slope.size == 0:
+        return np.ones(0, dtype=bool)
+    release = min(release, tolerance)
+    above = slope > release
+    episode = np.asarray(episode)
+    new_run = np.concatenate(([True], (above[1:] != above[:-1]) | (episode[1:] != episode[:-1])))
+    run = np.cumsum(new_run) - 1
+    peak = np.maximum.reduceat(slope, np.flatnonzero(new_run))
+    return ~(above & (peak[run] > tolerance))
+
+
 def key_distance(values: np.ndarray, key_indices, characteristic_vector: np.ndarray) -> np.ndarray:
     """Euclidean distance v(t) between key-sensor readings and the characteristic vector."""
     diff = values[:, list(key_indices)] - np.asarray(characteristic_vector)[None, :]
@@ -340,7 +383,7 @@ def demo_sha256(demo: DemoArrays) -> str:
     for name, dtype in (("sonar_in", np.float64), ("cmd", np.float64), ("episode", np.int64), ("t", np.float64)):
         array = np.ascontiguousarray(getattr(demo, name), dtype=dtype)
         digest.update(f"{name}{array.shape}".encode())
-        digest.update(array.tobytes())
+        digest.update(memoryview(array).cast("B"))  # the buffer itself: no copy
     return digest.hexdigest()
 
 
@@ -425,7 +468,10 @@ def select(demo: DemoArrays, params: SelectionParams | None = None, **overrides)
     else:
         tolerance = float(params.tolerance)
         noise = calibrate_tolerance(slope, core_quantile=params.core_quantile)[1]
-    keep = slope <= tolerance
+    if params.method == "paper":
+        keep = slope <= tolerance
+    else:
+        keep = hysteresis_keep(slope, tolerance, params.release_k * noise, demo.episode)
     if not keep.any():
         raise LearningError(
             f"{demo.source or 'demonstration'}: the selection keeps no step (tolerance "

@@ -49,9 +49,10 @@ def test_default_filter_drops_the_repositioning_of_a_recorded_session(recorded, 
 
 @pytest.mark.parametrize("task, view", [("wall-follow-left", "raw"), ("midline", "pairs")])
 def test_zero_tolerance_drops_about_half_of_the_steady_steps_and_the_calibrated_one_almost_none(recorded, task, view):
+    # The paper's plain threshold: a step is dropped exactly when its own slope is too steep.
     demo = recorded[task]
-    calibrated = select(demo, view=view)
-    strict = select(demo, view=view, tolerance=0.0)
+    calibrated = select(demo, view=view, method="paper")
+    strict = select(demo, view=view, tolerance=0.0, method="paper")
     steady = ~demo.label & (np.abs(calibrated.slope) <= calibrated.tolerance)
     assert 0.3 < np.mean(~strict.keep[steady]) < 0.7
     assert not np.any(~calibrated.keep[steady])

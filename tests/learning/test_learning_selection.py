@@ -11,7 +11,7 @@ import pytest
 from scoutd.learning.dataset import DemoArrays
 from scoutd.learning.errors import LearningError
 from scoutd.learning.selection import (
-    calibrate_tolerance, episode_bounds, load_sidecar, moving_average, save_sidecar, select,
+    calibrate_tolerance, episode_bounds, hysteresis_keep, load_sidecar, moving_average, save_sidecar, select,
     sidecar_path, window_slopes,
 )
 from test_learning_synthetic import SYNTHETIC_FILTER, midline_traversal, wall_following
@@ -22,6 +22,43 @@ def test_slope_of_a_linear_ramp_is_exact_everywhere_including_edges():
     ramp = 3.0 + 2.5 * t
     start, end = episode_bounds(np.zeros(40, dtype=int))
     np.testing.assert_allclose(window_slopes(ramp, t, 11, start, end), 2.5)
+
+
+def test_prefix_sum_slopes_equal_a_per_window_fit_on_long_noisy_data_far_from_time_zero():
+    rng = np.random.default_rng(5)
+    episode = np.repeat(np.arange(4), 2500)
+    t = 5000.0 + np.arange(10_000) * 0.1 + rng.uniform(0, 0.01, 10_000) + episode * 900.0
+    values = np.cumsum(rng.normal(0, 1, 10_000)) + 200.0
+    start, end = episode_bounds(episode)
+    window = 41
+    lo = np.clip(np.arange(10_000) - 20, start, end - window)
+    members = lo[:, None] + np.arange(window)
+    x = t[members] - t[members].mean(axis=1, keepdims=True)
+    y = values[members] - values[members].mean(axis=1, keepdims=True)
+    direct = (x * y).sum(axis=1) / (x * x).sum(axis=1)
+    np.testing.assert_allclose(window_slopes(values, t, window, start, end), direct, rtol=0, atol=1e-8)
+
+
+def test_hysteresis_drops_the_slow_shoulders_of_a_steep_stretch_but_never_a_merely_slow_one():
+    slope = np.array([0.0, 0.5, 0.8, 2.0, 0.8, 0.5, 0.0, 0.6, 0.8, 0.6, 0.0])
+    episode = np.zeros(11, dtype=int)
+    keep = hysteresis_keep(slope, tolerance=1.0, release=0.4, episode=episode)
+    assert keep.tolist() == [True, False, False, False, False, False, True, True, True, True, True]
+    # A release at or above the tolerance is the paper's plain threshold.
+    np.testing.assert_array_equal(hysteresis_keep(slope, 1.0, 5.0, episode), slope <= 1.0)
+    # A stretch never continues into the next episode.
+    split = np.array([0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1])
+    assert hysteresis_keep(slope, 1.0, 0.4, split)[4:6].tolist() == [True, True]
+
+
+def test_method_paper_is_the_plain_threshold_and_an_unknown_method_is_refused():
+    demo = wall_following(episodes=1)
+    paper = select(demo, method="paper")
+    np.testing.assert_array_equal(paper.keep, paper.slope <= paper.tolerance)
+    default = select(demo)
+    assert default.params["method"] == "hysteresis" and not np.any(default.keep & ~paper.keep)
+    with pytest.raises(LearningError, match="method"):
+        select(demo, method="edges")
 
 
 def test_slope_uses_time_not_step_count():

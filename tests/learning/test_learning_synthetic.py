@@ -23,7 +23,7 @@ SONAR_ANGLES = np.deg2rad(np.arange(16) * 22.5)
 #: lasts 1-2 s, so the 1 s slope window and 3-sigma tolerance first tuned on it fit it better
 #: than the defaults, which are chosen on the simulator's recordings (ring refresh ~1 s,
 #: repositionings of 3-5 s; docs/learning.md, tests/learning/test_learning_quality.py).
-SYNTHETIC_FILTER = {"key_mode": "relative", "slope_window_s": 1.0, "tolerance_k": 3.0}
+SYNTHETIC_FILTER = {"key_mode": "relative", "slope_window_s": 1.0, "tolerance_k": 3.0, "method": "paper"}
 TARGET_LEFT_IN = 18.0  # what sonar 4 reads when the robot is where the demonstrator wants it
 
 
