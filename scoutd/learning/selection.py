@@ -47,7 +47,9 @@ SELECTION_METHODS = ("hysteresis", "paper")
 class SelectionParams:
     """Every knob of the filter; defaults are argued in docs/learning.md."""
 
-    view: str = "raw"
+    #: "auto" (default): chosen from the recording by view_choice.choose_view, with its reasons
+    #: kept in the result's ``extra["view_choice"]``; or a view name such as raw, pairs, raw+rates.
+    view: str = "auto"
     # key sensors (characteristic.KeySensorRule): the single most consistent one, as the paper
     # found ("Sonar 4 was the only one falling below the threshold"); measured best on the
     # simulator recordings (docs/learning.md)
@@ -442,7 +444,15 @@ def select(demo: DemoArrays, params: SelectionParams | None = None, **overrides)
     if params.smooth_window is None or params.slope_window is None:
         params = params.in_steps(median_step_s(demo))
     _check_episode_lengths(demo, params)
-    view = make_view(params.view, params.informative_rule())
+    extra: dict = {}
+    view_spec = params.view
+    if view_spec == "auto":
+        from scoutd.learning.view_choice import choose_view
+
+        choice = choose_view(demo, params.key_rule(), params.informative_rule())
+        view_spec = choice.view
+        extra["view_choice"] = choice.to_dict()
+    view = make_view(view_spec, params.informative_rule())
     readings = view(demo)
     character: Characteristic = find_characteristic(readings, params.key_rule())
     distance = key_distance(readings.values, character.key_indices, character.characteristic_vector)
@@ -500,6 +510,7 @@ def select(demo: DemoArrays, params: SelectionParams | None = None, **overrides)
         data_sha256=demo_sha256(demo),
         source=demo.source,
         scores=score_against_labels(keep, demo.label) if demo.label is not None else None,
+        extra=extra,
     )
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from scoutd.learning.dataset import DemoArrays
 from scoutd.learning.errors import LearningError
-from scoutd.learning.selection import SelectionParams, SelectionResult, save_sidecar, select
+from scoutd.learning.selection import SELECTION_METHODS, SelectionParams, SelectionResult, save_sidecar, select
 
 
 #: Below this many usable steps a 9-6-2 network learns noise; refuse rather than write a model.
@@ -23,8 +23,10 @@ MIN_TRAINING_STEPS = 50
 
 def add_selection_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("characteristic-vector filter (defaults in docs/learning.md)")
-    g.add_argument("--view", default=None, help="sensor view: raw, pairs, rates, or a sum like raw+rates "
-                   "(default raw; midline traversal wants pairs)")
+    g.add_argument("--view", default=None, help="sensor view: auto, raw, pairs, rates, or a sum like raw+rates "
+                   "(default auto: chosen from the recordings, with the reason printed)")
+    g.add_argument("--method", choices=SELECTION_METHODS, default=None,
+                   help="hysteresis (default) or paper (the plain slope threshold of the paper, as a baseline)")
     g.add_argument("--key-threshold", type=float, default=None, help="absolute key-sensor threshold on the standard deviation")
     g.add_argument("--key-sensors", type=int, default=None, metavar="K", help="use the K most consistent sensors as key sensors")
     g.add_argument("--smoothing", choices=("moving_average", "kalman", "none"), default=None)
@@ -43,8 +45,8 @@ def selection_params(args: argparse.Namespace) -> SelectionParams:
         overrides.update(key_mode="absolute", key_threshold=args.key_threshold)
     if args.key_sensors is not None:
         overrides.update(key_mode="count", key_count=args.key_sensors)
-    for name in ("smoothing", "smooth_window", "slope_window", "tolerance"):
-        if getattr(args, name) is not None:
+    for name in ("smoothing", "smooth_window", "slope_window", "tolerance", "method"):
+        if getattr(args, name, None) is not None:
             overrides[name] = getattr(args, name)
     return SelectionParams(**overrides)
 
@@ -91,6 +93,14 @@ def _episode_table(demo: DemoArrays, result: SelectionResult) -> list[dict]:
     return rows
 
 
+def _print_view_choice(result: SelectionResult) -> None:
+    choice = result.extra.get("view_choice")
+    if choice:
+        print(f"  {choice['reason']}")
+        if choice["warning"]:
+            print(f"  warning: {choice['warning']}")
+
+
 def cmd_filter(args: argparse.Namespace) -> int:
     params = selection_params(args)
     report = []
@@ -103,6 +113,7 @@ def cmd_filter(args: argparse.Namespace) -> int:
             "key_sensors": result.key_names, "characteristic_vector": result.characteristic_vector.tolist(),
             "tolerance": result.tolerance, "kept_fraction": result.kept_fraction,
             "episodes": _episode_table(demo, result), "scores": result.scores,
+            "view_choice": result.extra.get("view_choice"),
         }
         if args.plot:
             from scoutd.reports.filter_plots import plot_deviations, plot_selection_trajectory
@@ -118,6 +129,7 @@ def cmd_filter(args: argparse.Namespace) -> int:
         if not args.json:
             cv = ", ".join(f"{n}={v:.1f}" for n, v in zip(result.key_names, result.characteristic_vector))
             print(f"{path}")
+            _print_view_choice(result)
             print(f"  key sensors: {', '.join(result.key_names)}; characteristic vector: {cv}")
             print(f"  slope tolerance {result.tolerance:.3g}/s; kept {result.kept_fraction:.1%} of {demo.steps} steps")
             for row in entry["episodes"]:
@@ -170,12 +182,14 @@ def cmd_train(args: argparse.Namespace) -> int:
         files += [str(p) for p in list_recordings(args.append) if str(p) not in files]
     path, trained, result = train_from_files(files, args.out, params=selection_params(args), selection=args.selection,
                                              seeds=args.seeds, epochs=args.epochs, progress=None if not args.json else False)
-    summary = {"model": str(path), "files": files, **trained.summary(),
+    summary = {"model": str(path), "files": files, **trained.summary(), "view": result.view,
+               "view_choice": result.extra.get("view_choice"),
                "key_sensors": result.key_names, "kept_fraction": result.kept_fraction}
     if args.json:
         print(json.dumps(summary, indent=2, default=float))
     else:
         best = trained.per_seed[trained.best_index]
+        _print_view_choice(result)
         print(f"trained {len(trained.per_seed)} networks {trained.layer_sizes} on {summary['train_steps']} steps "
               f"(selection {args.selection}, {result.kept_fraction:.1%} kept); best seed {best['seed']}")
         for s in trained.per_seed:

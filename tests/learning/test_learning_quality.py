@@ -42,8 +42,8 @@ def recorded(tmp_path_factory):
 def test_default_filter_drops_the_repositioning_of_a_recorded_session(recorded, task, view, key_sensor):
     demo = recorded[task]
     assert demo.label is not None and 0.1 < demo.label.mean() < 0.4
-    result = select(demo, view=view)
-    assert result.key_names == [key_sensor]
+    result = select(demo)  # every default, the view included (auto)
+    assert result.view == view and result.key_names == [key_sensor]
     assert result.scores["precision"] >= FLOOR and result.scores["recall"] >= FLOOR
 
 

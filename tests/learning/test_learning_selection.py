@@ -182,7 +182,7 @@ def test_a_selection_that_keeps_nothing_is_a_clear_error():
     sonar[:, 4] += np.where(np.arange(100) % 2, 0.4, 0.0)  # not exactly constant anywhere
     demo = DemoArrays(sonar_in=sonar, cmd=np.zeros((100, 2)), episode=np.zeros(100, int), t=t)
     with pytest.raises(LearningError, match="keeps no step.*raise the tolerance"):
-        select(demo, tolerance=0.5, key_mode="count", key_count=1)
+        select(demo, view="raw", tolerance=0.5, key_mode="count", key_count=1)
 
 
 def test_bad_parameters_are_rejected_with_the_name():

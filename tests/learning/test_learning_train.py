@@ -46,7 +46,7 @@ def test_same_seed_gives_identical_weights(demo_and_selection):
 
 def test_default_network_is_9_6_2_with_one_key_sensor(demo_and_selection):
     demo, _ = demo_and_selection
-    result = select(demo, key_mode="count", key_count=1)
+    result = select(demo, view="raw", key_mode="count", key_count=1)
     out = train(demo, result, seeds=[0], epochs=1, progress=False)
     assert out.layer_sizes == [9, 6, 2]
     assert out.inputs.names[-1] == "key:sonar_4"

@@ -125,7 +125,7 @@ def test_empty_selection(tmp_path, run_cli):
     # The key sensor drifts away from its usual reading for the whole demonstration.
     data = _write_csv(tmp_path / "d.csv", _rows(300, lambda i: 20 + 0.3 * i, others=False))
     model = tmp_path / "m.pt"
-    _assert_one_clear_error(*run_cli("train", data, "--out", model, "--key-sensors", "1", "--tolerance", "0"),
+    _assert_one_clear_error(*run_cli("train", data, "--out", model, "--view", "raw", "--key-sensors", "1", "--tolerance", "0"),
                             model, "keeps no step", "fewer than")
 
 

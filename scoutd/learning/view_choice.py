@@ -1,0 +1,154 @@
+"""The sensor view chosen from the recordings themselves (``--view auto``).
+
+Owns: scoring each candidate view (``raw``, ``pairs``, ``rates``) by how well its key sensor
+describes a demonstrated behaviour, picking the best, naming the runner-up and the margin,
+warning when the margin is small, and estimating from how the margin grew between half and
+all of the data how much more demonstration would settle it. Must never: read files, look at
+the demonstrator's labels, or filter (``selection.select`` does, with the view chosen here).
+
+The score of a view is the product of two dimensionless ratios, lower is better:
+
+* consistency: the key sensor's standard deviation over the median deviation of the view's
+  informative sensors (the paper's idea of a key sensor, relative to that view's spread);
+* concentration: the median over the 90th percentile of the key sensor's distance to its
+  characteristic reading, i.e. how much of the time it sits at that reading compared with
+  its excursions. A rate view's key sensor (a derivative of readings that refresh once a
+  second) or a sensor that drifts scores near 1 here, however small its deviation.
+
+Either ratio alone picked a wrong view on some simulator recordings (docs/learning.md).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from scoutd.learning.characteristic import KeySensorRule, find_characteristic
+from scoutd.learning.dataset import DemoArrays
+from scoutd.learning.errors import LearningError
+from scoutd.learning.views import InformativeRule, make_view
+
+#: Candidate views; compositions are not scored (their best sensor is one of these views').
+AUTO_VIEWS = ("raw", "pairs", "rates")
+#: Below this relative margin (runner-up score / best - 1) the choice is reported as unsettled.
+SMALL_MARGIN = 0.5
+#: Below this relative margin between the two most consistent sensors the key sensor is unsettled.
+SMALL_KEY_MARGIN = 0.10
+
+
+@dataclass(frozen=True)
+class ViewScore:
+    view: str
+    score: float
+    consistency: float
+    concentration: float
+    key_sensor: str
+    key_runner_up: str
+    key_margin: float  # runner-up deviation / key deviation - 1
+
+
+@dataclass(frozen=True)
+class ViewChoice:
+    """The chosen view with its reasons; ``to_dict`` is what the sidecar stores."""
+
+    view: str
+    runner_up: str
+    margin: float
+    scores: tuple[ViewScore, ...]
+    half_data_margin: float
+    warning: str
+    reason: str
+
+    def to_dict(self) -> dict:
+        return {"view": self.view, "runner_up": self.runner_up, "margin": self.margin,
+                "half_data_margin": self.half_data_margin, "warning": self.warning, "reason": self.reason,
+                "scores": [asdict(s) for s in self.scores]}
+
+
+def score_view(demo: DemoArrays, view: str, key_rule: KeySensorRule, informative: InformativeRule) -> ViewScore:
+    """How well ``view``'s most consistent sensor describes the demonstration (lower is better)."""
+    readings = make_view(view, informative)(demo)
+    character = find_characteristic(readings, KeySensorRule(mode="count", k=1, bins=key_rule.bins))
+    deviations = character.deviations[~readings.uninformative]
+    key = character.key_indices[0]
+    ordered = np.sort(deviations)
+    consistency = float(ordered[0] / max(np.median(deviations), 1e-12))
+    distance = np.abs(readings.values[:, key] - character.characteristic_vector[0])
+    concentration = float(np.median(distance) / max(np.quantile(distance, 0.9), 1e-12))
+    if np.quantile(distance, 0.9) <= 1e-12:
+        concentration = 1.0  # never leaves its reading: says nothing about the behaviour
+    others = [i for i in np.argsort(character.deviations) if not readings.uninformative[i] and i != key]
+    runner = int(others[0]) if others else key
+    key_margin = float(character.deviations[runner] / max(character.deviations[key], 1e-12) - 1.0) if others else math.inf
+    return ViewScore(view, consistency * concentration, consistency, concentration, readings.sensor_names[key],
+                     readings.sensor_names[runner], key_margin)
+
+
+def _first_half(demo: DemoArrays) -> DemoArrays:
+    """The first half of every episode: the same person, half the demonstration."""
+    keep = np.zeros(demo.steps, dtype=bool)
+    for _, part in demo.episode_slices():
+        keep[part.start:part.start + (part.stop - part.start) // 2] = True
+    label = None if demo.label is None else demo.label[keep]
+    pose = None if demo.pose is None else demo.pose[keep]
+    return DemoArrays(demo.sonar_in[keep], demo.cmd[keep], demo.episode[keep], demo.t[keep], label, pose,
+                      demo.source, demo.meta)
+
+
+def _ranked(demo: DemoArrays, key_rule: KeySensorRule, informative: InformativeRule) -> list[ViewScore]:
+    scores = []
+    for view in AUTO_VIEWS:
+        try:
+            scores.append(score_view(demo, view, key_rule, informative))
+        except LearningError:
+            continue  # e.g. every sensor of the view uninformative: it cannot be chosen
+    return sorted(scores, key=lambda s: s.score)
+
+
+def _margin(ranked: list[ViewScore]) -> float:
+    return ranked[1].score / max(ranked[0].score, 1e-12) - 1.0 if len(ranked) > 1 else math.inf
+
+
+def choose_view(demo: DemoArrays, key_rule: KeySensorRule | None = None,
+                informative: InformativeRule | None = None) -> ViewChoice:
+    """Pick the view of the demonstration whose key sensor best describes the behaviour.
+
+    Raises:
+        LearningError: no candidate view has an informative sensor.
+    """
+    key_rule = key_rule or KeySensorRule()
+    informative = informative or InformativeRule()
+    ranked = _ranked(demo, key_rule, informative)
+    if not ranked:
+        raise LearningError(f"{demo.source or 'demonstration'}: no view has an informative sensor: check that "
+                            "the sonars were switched on")
+    best, margin = ranked[0], _margin(ranked)
+    runner = ranked[1].view if len(ranked) > 1 else ""
+    half = _ranked(_first_half(demo), key_rule, informative) if demo.steps >= 4 else []
+    half_margin = _margin(half) if half and half[0].view == best.view else -_margin(half) if half else math.nan
+    reason = (f"view {best.view}: key sensor {best.key_sensor} holds its reading most consistently "
+              f"(score {best.score:.3g} = consistency {best.consistency:.2f} x concentration "
+              f"{best.concentration:.2f}); runner-up {runner or 'none'}"
+              + (f" scores {ranked[1].score:.3g}, margin {margin:.0%}" if runner else ""))
+    warnings = []
+    if margin < SMALL_MARGIN:
+        warnings.append(f"the view is unsettled (runner-up {runner} within {margin:.0%}); "
+                        + _more_data(demo, margin, half_margin, SMALL_MARGIN) + f", or give --view {best.view}")
+    if best.key_margin < SMALL_KEY_MARGIN:
+        warnings.append(f"the key sensor is unsettled ({best.key_runner_up} within {best.key_margin:.0%} of "
+                        f"{best.key_sensor}): record longer sessions or give --key-sensors")
+    return ViewChoice(best.view, runner, margin, tuple(ranked), half_margin, "; ".join(warnings), reason)
+
+
+def _more_data(demo: DemoArrays, margin: float, half_margin: float, wanted: float) -> str:
+    """How much more demonstration would lift the margin to ``wanted``, from its growth so far."""
+    duration_s = sum(float(demo.t[p.stop - 1] - demo.t[p.start]) for _, p in demo.episode_slices())
+    if not math.isfinite(half_margin) or half_margin <= -1.0 or margin <= half_margin:
+        return (f"it did not grow from half to all of the {duration_s:.0f} s recorded, so more of the same "
+                "demonstration may not settle it")
+    growth = math.log1p(margin) - math.log1p(half_margin)  # per doubling of the data
+    doublings = (math.log1p(wanted) - math.log1p(margin)) / growth
+    more_s = duration_s * (2.0 ** doublings - 1.0)
+    return f"about {more_s:.0f} s more demonstration would settle it (the margin grew {growth:.2f} log per doubling)"

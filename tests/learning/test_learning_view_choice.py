@@ -1,0 +1,49 @@
+"""``--view auto``: the view chosen from the recording, with its reason, runner-up and margin."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from scoutd.learning.selection import load_sidecar, save_sidecar, select
+from scoutd.learning.view_choice import AUTO_VIEWS, _more_data, choose_view
+from test_learning_synthetic import midline_traversal, wall_following
+
+
+def test_auto_picks_raw_for_wall_following_and_pairs_for_the_midline():
+    assert choose_view(wall_following()).view == "raw"
+    assert choose_view(midline_traversal()).view == "pairs"
+
+
+def test_the_choice_names_its_reason_runner_up_and_margin_and_scores_every_candidate():
+    choice = choose_view(midline_traversal())
+    assert choice.runner_up in AUTO_VIEWS and choice.runner_up != choice.view
+    assert choice.margin > 0 and sorted(s.view for s in choice.scores) == sorted(AUTO_VIEWS)
+    assert "runner-up" in choice.reason and choice.view in choice.reason
+
+
+def test_auto_is_the_default_and_its_choice_is_kept_in_the_sidecar(tmp_path):
+    demo = midline_traversal()
+    result = select(demo)
+    assert result.params["view"] == "auto" and result.view == "pairs"
+    np.testing.assert_array_equal(result.keep, select(demo, view="pairs").keep)
+    back = load_sidecar(save_sidecar(result, tmp_path / "demo.mcap"))
+    assert back.extra["view_choice"]["view"] == "pairs"
+    assert back.extra["view_choice"]["runner_up"] == result.extra["view_choice"]["runner_up"]
+
+
+def test_a_close_call_is_warned_about_with_what_would_settle_it():
+    # On the synthetic wall following raw wins, but pairs (sonar 4 against a far sonar) is close.
+    choice = choose_view(wall_following())
+    assert choice.view == "raw" and choice.margin < 0.5
+    assert "unsettled" in choice.warning and "--view raw" in choice.warning
+    # Its margin was wider on the first half of each episode, so more data is not the cure.
+    assert choice.half_data_margin > choice.margin and "did not grow" in choice.warning
+
+
+def test_a_margin_that_grows_with_data_is_extrapolated_to_the_demonstration_that_would_settle_it():
+    demo = wall_following()
+    recorded_s = sum(float(demo.t[p.stop - 1] - demo.t[p.start]) for _, p in demo.episode_slices())
+    # Margin 0.1 on half the data, 0.2 on all: log(1.5/1.2) / log(1.2/1.1) = 2.56 more doublings.
+    text = _more_data(demo, 0.2, 0.1, 0.5)
+    expected = recorded_s * (2.0 ** (np.log(1.5 / 1.2) / np.log(1.2 / 1.1)) - 1.0)
+    assert f"about {expected:.0f} s more demonstration" in text
