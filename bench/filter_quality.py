@@ -1,12 +1,13 @@
 """Bench: quality of the characteristic-vector filter on simulated demonstrations.
 
-Owns: recording scripted demonstration sessions in virtual time through ``scoutctl demo`` (two
-worker processes), scoring the filter's dropped steps against the demonstrator's ground-truth
-labels (precision and recall, mean and worst over seeds, kept fraction) with the defaults, with
-tolerance 0 and with the former defaults, and measuring how far the errors sit from a label
+Owns: scoring the filter's dropped steps against the demonstrator's ground-truth
+labels (precision and recall, mean and worst over seeds, kept fraction) for both demonstrator
+styles with the defaults (hysteresis), the paper's plain threshold, --view auto, tolerance 0
+and the former defaults, and measuring how far the errors sit from a label
 boundary. Prints the figures and writes bench/results/filter_quality.json. Must never: tune
-anything (the defaults were chosen on seeds 1-6; this reports on seeds 7-12 by default) or
-assert a quality.
+anything (the defaults were chosen on seeds 1-6 of the brisk person; this reports on seeds 7-12
+by default, and the deliberate person was never tuned on) or assert a quality. Recording is
+bench/_sessions.py's.
 
     .venv/bin/python bench/filter_quality.py                 # seeds 7-12, ~1-2 min
     .venv/bin/python bench/filter_quality.py --sessions all --seeds 1-6 --keep /tmp/demos
@@ -21,7 +22,6 @@ import os
 import sys
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -30,6 +30,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench._common import write_result  # noqa: E402
+from bench._sessions import SessionJob, record_all  # noqa: E402
 
 #: (name, task, world, view): the shipped world of each task, plus wall following along the
 #: hallway's left wall (a second wall on the right, so the right-hand sonars echo too).
@@ -54,22 +55,6 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def record(job: tuple[str, str, int, str]) -> str:
-    """One session of the scripted demonstrator, recorded through the CLI in virtual time."""
-    task, world, seed, out_dir = job
-    from scoutd.cli import main
-
-    existing = sorted(Path(out_dir).glob("*.mcap"))
-    if existing:
-        return str(existing[0])
-    with contextlib.redirect_stdout(io.StringIO()):
-        code = main(["demo", "--sim", "--task", task, "--world", world, "--seed", str(seed),
-                     "--episodes", str(EPISODES), "--episode-time", str(EPISODE_TIME_S), "--out", out_dir])
-    if code != 0:
-        raise RuntimeError(f"scoutctl demo failed for {task} on {world}, seed {seed} (exit {code})")
-    return str(sorted(Path(out_dir).glob("*.mcap"))[0])
-
-
 def boundary_distance_s(label: np.ndarray, t: np.ndarray, episode: np.ndarray) -> np.ndarray:
     """Per step: seconds to the nearest change of label within its episode (inf if none)."""
     out = np.full(label.shape, np.inf)
@@ -88,7 +73,7 @@ def steady_steps(demo, view: str) -> np.ndarray:
     """Steps holding the task: not labelled, and the default slope within its tolerance."""
     from scoutd.learning.selection import select
 
-    reference = select(demo, view=view)
+    reference = select(demo, view=view, method="paper")
     return ~demo.label & (np.abs(reference.slope) <= reference.tolerance)
 
 
@@ -141,6 +126,8 @@ def main() -> None:
     parser.add_argument("--seeds", default="7-12", help="seeds, e.g. 7-12 or 1,3,5 (default 7-12: held out)")
     parser.add_argument("--sessions", default=DEFAULT_SESSIONS,
                         help=f"comma list of session names, or all (default {DEFAULT_SESSIONS})")
+    parser.add_argument("--styles", default="brisk,deliberate",
+                        help="demonstrator styles (sim_backend.demonstrators.DEMONSTRATOR_STYLES; default brisk,deliberate)")
     parser.add_argument("--keep", default=None, help="folder to keep (and reuse) the recordings in")
     args = parser.parse_args()
     seeds = parse_seeds(args.seeds)
@@ -148,32 +135,36 @@ def main() -> None:
 
     from scoutd.runtime.recording import load_demo_arrays
 
+    styles = args.styles.split(",")
     began = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="filter-quality-") as scratch:
         root = Path(args.keep or scratch)
-        jobs = [(task, world, seed, str(root / f"{task}_{world}_{seed}")) for _, task, world, _ in sessions for seed in seeds]
-        with ProcessPoolExecutor(max_workers=2) as pool:
-            files = dict(zip([(j[0], j[1], j[2]) for j in jobs], pool.map(record, jobs)))
+        jobs = [SessionJob(task, world, seed, style, EPISODES, EPISODE_TIME_S, str(root / f"{task}_{world}_{style}_{seed}"))
+                for style in styles for _, task, world, _ in sessions for seed in seeds]
+        files = {(j.task, j.world, j.style, j.seed): path for j, path in zip(jobs, record_all(jobs))}
         record_s = time.perf_counter() - began
         figures = {"seeds": seeds, "episodes": EPISODES, "episode_time_s": EPISODE_TIME_S,
                    "record_s": record_s, "tasks": {}}
-        for name, task, world, view in sessions:
-            demos = [(seed, load_demo_arrays([files[(task, world, seed)]])) for seed in seeds]
-            figures["tasks"][name] = {
-                "view": view,
-                "labelled_fraction": float(np.mean([d.label.mean() for _, d in demos])),
-                "default": score(demos, view),
-                "tolerance_0": score(demos, view, tolerance=0.0),
-                "former_defaults": score(demos, view, **FORMER_DEFAULTS),
-                "errors": error_anatomy(demos, view),
-            }
+        for style in styles:
+            for name, task, world, view in sessions:
+                demos = [(seed, load_demo_arrays([files[(task, world, style, seed)]])) for seed in seeds]
+                figures["tasks"][f"{name} [{style}]"] = {
+                    "view": view, "style": style,
+                    "labelled_fraction": float(np.mean([d.label.mean() for _, d in demos])),
+                    "default": score(demos, view),
+                    "paper": score(demos, view, method="paper"),
+                    "tolerance_0": score(demos, view, tolerance=0.0, method="paper"),
+                    "former_defaults": score(demos, view, method="paper", **FORMER_DEFAULTS),
+                    "view_auto": score(demos, "auto"),
+                    "errors": error_anatomy(demos, view),
+                }
     figures["total_s"] = time.perf_counter() - began
 
     print(f"filter quality on seeds {args.seeds} ({EPISODES} x {EPISODE_TIME_S:g} s each), "
           f"recorded in {record_s:.0f} s, total {figures['total_s']:.0f} s")
     for name, task_figures in figures["tasks"].items():
         print(f"\n{name} (view {task_figures['view']}, {task_figures['labelled_fraction']:.0%} labelled repositioning)")
-        for setting in ("default", "tolerance_0", "former_defaults"):
+        for setting in ("default", "paper", "view_auto", "tolerance_0", "former_defaults"):
             s = task_figures[setting]["summary"]
             print(f"  {setting:16s} precision {s['precision']['mean']:.3f} (worst {s['precision']['worst']:.3f})"
                   f"  recall {s['recall']['mean']:.3f} (worst {s['recall']['worst']:.3f})"

@@ -1,8 +1,9 @@
 """Bench: the selection filter on 36,000 steps x 16 sonars, against a per-step pure-Python baseline.
 
 Owns: a synthetic demonstration of that size, the vectorised timing (median of several runs,
-one core), and a straightforward per-step Python implementation of the same method (distance,
-centred moving average, centred least-squares slope, threshold) to compare with. Prints the
+one core) of both methods, and a straightforward per-step Python implementation of each (distance,
+centred moving average, centred least-squares slope, threshold or hysteresis) to compare with
+and to check the masks against. Prints the
 figures and writes bench/results/filter_speed.json. Must never: assert a speed.
 
     .venv/bin/python bench/filter_speed.py
@@ -10,7 +11,6 @@ figures and writes bench/results/filter_speed.json. Must never: assert a speed.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import statistics
@@ -23,6 +23,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core, as the target says
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from bench._common import write_result  # noqa: E402
 from scoutd.learning.dataset import DemoArrays  # noqa: E402
 from scoutd.learning.selection import select  # noqa: E402
 
@@ -49,8 +50,12 @@ def synthetic_demo(steps: int = STEPS, episodes: int = EPISODES, seed: int = 0) 
     return DemoArrays(sonar_in=sonar, cmd=np.zeros((steps, 2)), episode=episode, t=t + episode * 1000.0)
 
 
-def python_baseline(sonar, t, episode, key, characteristic, smooth_window, slope_window, tolerance):
-    """The same method, one step at a time in plain Python (lists, no numpy)."""
+def python_baseline(sonar, t, episode, key, characteristic, smooth_window, slope_window, tolerance,
+                    release=None):
+    """The same method, one step at a time in plain Python (lists, no numpy).
+
+    ``release`` None is the paper's threshold; a number adds the hysteresis pass: a stretch of
+    slopes above ``release`` is dropped when one of them exceeds ``tolerance``."""
     rows = sonar.tolist()
     times = t.tolist()
     eps = episode.tolist()
@@ -71,53 +76,73 @@ def python_baseline(sonar, t, episode, key, characteristic, smooth_window, slope
     for i in range(n):
         lo, hi = max(i - before, start[i]), min(i + after + 1, end[i])
         smoothed.append(sum(distance[lo:hi]) / (hi - lo))
-    keep = []
+    slopes = []
     for i in range(n):
         lo = min(max(i - (slope_window - 1) // 2, start[i]), end[i] - slope_window)
         xs, ys = times[lo:lo + slope_window], smoothed[lo:lo + slope_window]
         mx, my = sum(xs) / slope_window, sum(ys) / slope_window
         sxy = sum((x - mx) * (y - my) for x, y in zip(xs, ys))
         sxx = sum((x - mx) ** 2 for x in xs)
-        keep.append(sxy / sxx <= tolerance)
+        slopes.append(sxy / sxx)
+    if release is None:
+        return [s <= tolerance for s in slopes]
+    release = min(release, tolerance)
+    keep = [True] * n
+    i = 0
+    while i < n:
+        if slopes[i] <= release:
+            i += 1
+            continue
+        j = i
+        while j < n and slopes[j] > release and eps[j] == eps[i]:
+            j += 1
+        if max(slopes[i:j]) > tolerance:
+            keep[i:j] = [False] * (j - i)
+        i = j
     return keep
+
+
+def timed(demo, **overrides):
+    select(demo, **overrides)  # warm caches and imports
+    times = []
+    for _ in range(RUNS):
+        begin = time.perf_counter()
+        result = select(demo, **overrides)
+        times.append(time.perf_counter() - begin)
+    return result, times
 
 
 def main() -> None:
     demo = synthetic_demo()
-    select(demo)  # warm caches and imports
-    times = []
-    for _ in range(RUNS):
+    figures = {"steps": STEPS, "sonars": 16, "episodes": EPISODES, "runs": RUNS, "target_s": 0.035, "methods": {}}
+    # The view is given (raw): the target is the filter's; --view auto adds view_choice's cost,
+    # reported on its own line below.
+    for method in ("paper", "hysteresis"):
+        result, times = timed(demo, view="raw", method=method)
+        vector_s = statistics.median(times)
+        # The baseline is given the characteristic and tolerance found above: it repeats only the
+        # per-step part, where a loop hurts, on every step (nothing scaled).
         begin = time.perf_counter()
-        result = select(demo)
-        times.append(time.perf_counter() - begin)
-    vector_s = statistics.median(times)
-
-    # The baseline is given the characteristic and tolerance found above: it repeats only the
-    # per-step part, which is where a loop hurts. It is fast enough to run on every step, so
-    # nothing is scaled (lower slice_steps to time a slice and scale linearly).
-    slice_steps = STEPS
-    part = slice(0, slice_steps)
-    begin = time.perf_counter()
-    keep = python_baseline(demo.sonar_in[part], demo.t[part], demo.episode[part], result.key_indices,
-                           result.characteristic_vector.tolist(), result.params["smooth_window"],
-                           result.params["slope_window"], result.tolerance)
-    baseline_s = (time.perf_counter() - begin) * STEPS / slice_steps
-    agree = float(np.mean(np.array(keep) == result.keep[part]))
-
-    figures = {
-        "steps": STEPS, "sonars": 16, "episodes": EPISODES, "runs": RUNS,
-        "vectorised_median_s": vector_s, "vectorised_min_s": min(times),
-        "python_baseline_s": baseline_s, "python_baseline_steps_timed": slice_steps,
-        "python_baseline_excludes": "deviations, histogram, tolerance calibration",
-        "speedup": baseline_s / vector_s, "target_s": 0.050, "mask_agreement": agree,
-        "key_sensors": result.key_names, "kept_fraction": result.kept_fraction,
-    }
-    print(f"filter {STEPS} x 16: median {vector_s * 1e3:.1f} ms (min {min(times) * 1e3:.1f} ms, "
-          f"target 50 ms); per-step Python {baseline_s * 1e3:.0f} ms; speedup x{figures['speedup']:.0f}; "
-          f"masks agree on {agree:.4%} of steps")
-    out = Path(__file__).resolve().parent / "results"
-    out.mkdir(exist_ok=True)
-    (out / "filter_speed.json").write_text(json.dumps(figures, indent=2) + "\n")
+        keep = python_baseline(demo.sonar_in, demo.t, demo.episode, result.key_indices,
+                               result.characteristic_vector.tolist(), result.params["smooth_window"],
+                               result.params["slope_window"], result.tolerance,
+                               None if method == "paper" else result.params["release_k"] * result.slope_noise)
+        baseline_s = time.perf_counter() - begin
+        agree = float(np.mean(np.array(keep) == result.keep))
+        figures["methods"][method] = {
+            "vectorised_median_s": vector_s, "vectorised_min_s": min(times), "python_baseline_s": baseline_s,
+            "speedup": baseline_s / vector_s, "mask_agreement": agree, "masks_identical": agree == 1.0,
+            "key_sensors": result.key_names, "kept_fraction": result.kept_fraction,
+        }
+        print(f"filter {STEPS} x 16, method {method}: median {vector_s * 1e3:.1f} ms (min {min(times) * 1e3:.1f} ms, "
+              f"target 35 ms); per-step Python {baseline_s * 1e3:.0f} ms; speedup x{baseline_s / vector_s:.0f}; "
+              f"masks agree on {agree:.4%} of steps")
+    _, times = timed(demo)
+    figures["view_auto_median_s"] = statistics.median(times)
+    print(f"with --view auto (three views scored, on all and on half of the data): median "
+          f"{figures['view_auto_median_s'] * 1e3:.1f} ms")
+    figures["python_baseline_excludes"] = "deviations, histogram, tolerance calibration, view choice"
+    print(f"wrote {write_result('filter_speed', figures)}")
 
 
 if __name__ == "__main__":
