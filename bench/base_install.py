@@ -17,7 +17,6 @@ Needs the package registry (or pip's cache) to build the environments.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import subprocess

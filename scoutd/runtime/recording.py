@@ -21,7 +21,6 @@ import csv
 import errno
 import io
 import fcntl
-import io
 import json
 import math
 import os

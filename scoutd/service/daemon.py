@@ -27,7 +27,7 @@ from typing import Any
 from drivers.joystick import JoystickInput
 from firmware_proto.errors import PortBusyError, ScoutError
 
-from scoutd.runtime.loop import ConnectSettings, ControlLoop, IdleSource, SourceOutput, SystemClock, Tick
+from scoutd.runtime.loop import ConnectSettings, ControlLoop, SourceOutput, SystemClock, Tick
 from scoutd.runtime.safety import ResetRefusedError, SafetyConfig, SafetyLayer
 from scoutd.runtime.teleop import TeleopMapping
 from scoutd.service.config import Config
@@ -430,7 +430,7 @@ class Daemon:
 
         files = [str(f) for f in args.get("files", [])] or [str(p) for p in sorted(self.data.demos.glob("*.mcap"))]
         out = str(args.get("out") or self.data.models / f"model{BUNDLE_SUFFIX}")
-        outcome = train_from_files(files, out, params=SelectionParams(view=args.get("view") or "raw"),
+        outcome = train_from_files(files, out, params=SelectionParams(**({"view": args["view"]} if args.get("view") else {})),
                                    selection=args.get("selection", "auto"),
                                    seeds=int(args.get("seeds", 5)), epochs=int(args.get("epochs", 100)),
                                    progress=False, force=bool(args.get("force")),

@@ -215,6 +215,7 @@ def markdown(report: dict) -> str:
 def check_experiment_out(out: Path, *, force: bool) -> None:
     """Before any work: ``out`` is new, or holds an earlier experiment (replaced only with
     ``force``); no file of another kind is ever written over."""
+    from scoutd.learning.bundle import BUNDLE_SUFFIX
     from scoutd.outputs import OutputRefusedError, check_output, is_kind
 
     if out.exists() and not out.is_dir():

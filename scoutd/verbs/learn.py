@@ -11,21 +11,20 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from scoutd.learning.dataset import DemoArrays
 from scoutd.learning.errors import LearningError
-from scoutd.learning.selection import (SelectionParams, SelectionResult, load_sidecar, save_sidecar, select,
-                                       sidecar_path)
-from scoutd.learning.views import view_for_task
+from scoutd.learning.selection import (SELECTION_METHODS, SelectionParams, SelectionResult, load_sidecar, save_sidecar,
+                                       select, sidecar_path)
 from scoutd.outputs import check_output
+
+from scoutd.verbs.arguments import non_negative_float, positive_float, positive_int, whole_number
+from scoutd.verbs.helpers import require_torch
 
 if TYPE_CHECKING:
     from scoutd.learning.train import TrainResult
-from scoutd.verbs.helpers import require_torch
-from scoutd.verbs.arguments import non_negative_float, positive_float, positive_int, whole_number
 
 
 #: Below this many usable steps a 9-6-2 network learns noise; refuse rather than write a model.
@@ -34,10 +33,10 @@ MIN_TRAINING_STEPS = 50
 
 def add_selection_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("characteristic-vector filter (defaults in docs/learning.md)")
-    g.add_argument("--view", default=None, help="sensor view: raw, pairs, rates, or a sum like raw+rates "
-                   "(default: from the task recorded in the file, pairs for midline, raw for wall-follow-left "
-                   "and for files with no task; filter chooses per file, train refuses files whose tasks "
-                   "want different views unless --view is given)")
+    g.add_argument("--view", default=None, help="sensor view: auto, raw, pairs, rates, or a sum like raw+rates "
+                   "(default auto: chosen from the recordings, with the reason and the runner-up printed)")
+    g.add_argument("--method", choices=SELECTION_METHODS, default=None,
+                   help="hysteresis (default) or paper (the plain slope threshold of the paper, as a baseline)")
     defaults = SelectionParams()
     g.add_argument("--key-threshold", type=positive_float, default=None, metavar="INCHES",
                    help="key sensors are those whose standard deviation is below this (default: --key-sensors)")
@@ -64,8 +63,8 @@ def selection_params(args: argparse.Namespace) -> SelectionParams:
         overrides.update(key_mode="absolute", key_threshold=args.key_threshold)
     if args.key_sensors is not None:
         overrides.update(key_mode="count", key_count=args.key_sensors)
-    for name in ("smoothing", "smooth_window", "slope_window", "tolerance"):
-        if getattr(args, name) is not None:
+    for name in ("smoothing", "smooth_window", "slope_window", "tolerance", "method"):
+        if getattr(args, name, None) is not None:
             overrides[name] = getattr(args, name)
     return SelectionParams(**overrides)
 
@@ -113,23 +112,6 @@ def _csv_via_import(path: Path) -> DemoArrays:
     return DemoArrays(demo.sonar_in, demo.cmd, demo.episode, demo.t, demo.label, demo.pose, str(path), demo.meta)
 
 
-def recorded_view(demo: DemoArrays, where: str) -> tuple[str, str]:
-    """The view the task(s) recorded in ``demo`` call for, and why (for the user).
-
-    Raises:
-        LearningError: the files hold tasks that call for different views.
-    """
-    tasks = demo.meta.get("tasks") or [None]
-    views = {view_for_task(task) for task in tasks}
-    if len(views) > 1:
-        named = ", ".join(sorted({str(task) for task in tasks}))
-        raise LearningError(f"{where}: these recordings are of different tasks ({named}) whose default views differ "
-                            f"({', '.join(sorted(views))}); give --view, or use the files of one task at a time")
-    known = sorted({task for task in tasks if isinstance(task, str)})
-    reason = f"for the recorded task {', '.join(known)}" if known else "no task recorded"
-    return views.pop(), reason
-
-
 def _previous_sidecar(path: Path) -> str | None:
     """What an existing sidecar at ``path`` said, in a few words; None when there is none."""
     if not path.exists():
@@ -161,27 +143,30 @@ def _filter_outputs(path: str, plot_dir: str | None) -> tuple[Path, list[Path]]:
     return sidecar, figures
 
 
+def _print_view_choice(result: SelectionResult) -> None:
+    choice = result.extra.get("view_choice")
+    if choice:
+        print(f"  {choice['reason']}")
+        if choice["warning"]:
+            print(f"  warning: {choice['warning']}")
+
+
 def cmd_filter(args: argparse.Namespace) -> int:
     params = selection_params(args)
     report = []
     outputs = {path: _filter_outputs(path, args.plot) for path in args.files}
     for path in args.files:
         demo = load_demos([path])
-        if args.view:
-            view_reason = "--view"
-            file_params = params
-        else:
-            view, view_reason = recorded_view(demo, str(path))
-            file_params = replace(params, view=view)
-        result = select(demo, file_params)
+        result = select(demo, params)
         previous = _previous_sidecar(sidecar_path(path))
         sidecar = save_sidecar(result, path)
         entry = {
-            "file": str(path), "sidecar": str(sidecar), "view": result.view, "view_reason": view_reason,
+            "file": str(path), "sidecar": str(sidecar), "view": result.view,
             "replaced": previous,
             "key_sensors": result.key_names, "characteristic_vector": result.characteristic_vector.tolist(),
             "tolerance": result.tolerance, "kept_fraction": result.kept_fraction,
             "episodes": _episode_table(demo, result), "scores": result.scores,
+            "view_choice": result.extra.get("view_choice"),
         }
         if args.plot:
             from scoutd.reports.filter_plots import plot_deviations, plot_selection_trajectory
@@ -196,7 +181,7 @@ def cmd_filter(args: argparse.Namespace) -> int:
         if not args.json:
             cv = ", ".join(f"{n}={v:.1f}" for n, v in zip(result.key_names, result.characteristic_vector))
             print(f"{path}")
-            print(f"  view {result.view} ({view_reason})")
+            _print_view_choice(result)
             print(f"  key sensors: {', '.join(result.key_names)}; characteristic vector: {cv}")
             print(f"  slope tolerance {result.tolerance:.3g}/s; kept {result.kept_fraction:.1%} of {demo.steps} steps")
             for row in entry["episodes"]:
@@ -230,12 +215,12 @@ class TrainOutcome:
 
 def train_from_files(files: list[str], out: str, *, params: SelectionParams, selection: str, seeds: int,
                      epochs: int, progress: bool | None = None, force: bool = False,
-                     exclude_interrupted: bool = False, view_from_task: bool = False) -> TrainOutcome:
+                     exclude_interrupted: bool = False) -> TrainOutcome:
     """Everything ``scoutctl train`` does.
 
     The selection is computed over all the files together, so one characteristic vector
-    describes the whole training set; with ``view_from_task`` its view is the one the recorded
-    task calls for (as ``filter`` chooses it). Nothing is written unless training succeeds, and
+    describes the whole training set (and, with the default view "auto", one view chosen from
+    all of them). Nothing is written unless training succeeds, and
     never over an input, a file that is not a model bundle, or (unless ``force``) an existing
     bundle. A torn recording is trained on from its intact part, and its complete copy is
     written beside it (the outcome's ``recovered_files`` says where). Interrupted episodes
@@ -249,8 +234,6 @@ def train_from_files(files: list[str], out: str, *, params: SelectionParams, sel
     if not out_path.parent.exists():
         raise LearningError(f"{out_path.parent}: the folder for the model does not exist; create it first")
     demo = load_demos(files, exclude_cut_short=exclude_interrupted, recover=True)
-    if view_from_task:
-        params = replace(params, view=recorded_view(demo, ", ".join(files))[0])
     result = select(demo, params)
     usable = demo.steps if selection == "none" else int(result.keep.sum())
     if usable < MIN_TRAINING_STEPS:
@@ -274,11 +257,11 @@ def cmd_train(args: argparse.Namespace) -> int:
         files += [str(p) for p in list_recordings(args.append) if str(p) not in files]
     outcome = train_from_files(files, args.out, params=selection_params(args), selection=args.selection,
                                seeds=args.seeds, epochs=args.epochs, progress=None if not args.json else False,
-                               force=args.force, exclude_interrupted=args.exclude_interrupted,
-                               view_from_task=not args.view)
+                               force=args.force, exclude_interrupted=args.exclude_interrupted)
     path, trained, result = outcome.path, outcome.trained, outcome.selection
     recovered = [{"file": original, "copy": copy, "note": note} for original, copy, note in outcome.recovered_files]
     summary = {"model": str(path), "files": files, **trained.summary(), "view": result.view,
+               "view_choice": result.extra.get("view_choice"),
                "key_sensors": result.key_names, "kept_fraction": result.kept_fraction,
                "recovered_files": recovered, "excluded_interrupted_episodes": outcome.excluded_interrupted_episodes}
     if args.json:
@@ -290,6 +273,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         if summary["excluded_interrupted_episodes"]:
             print(f"left out {summary['excluded_interrupted_episodes']} interrupted episode(s) (--exclude-interrupted)")
         best = trained.per_seed[trained.best_index]
+        _print_view_choice(result)
         print(f"trained {len(trained.per_seed)} networks {trained.layer_sizes} on {summary['train_steps']} steps "
               f"(selection {args.selection}, view {result.view}, {result.kept_fraction:.1%} kept); best seed {best['seed']}")
         for s in trained.per_seed:

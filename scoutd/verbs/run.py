@@ -292,7 +292,6 @@ def load_checked_bundle(path: str) -> dict:
 # -- the verbs ------------------------------------------------------------------------------
 def cmd_run(args) -> int:
     import json
-    import math
 
     from scoutd.cli import DEFAULT_WORLD_FOR_TASK, _make_input_source, _robot_url, layout
     from scoutd.verbs.helpers import software_version
@@ -333,7 +332,6 @@ def cmd_run(args) -> int:
             handover, _ = _make_input_source(args, robot, args.world, option="--handover")
             out_dir = Path(args.record) if args.record else layout(args).interventions
             out_dir.mkdir(parents=True, exist_ok=True)
-            from scoutd.verbs.helpers import new_session_path
 
             path = new_session_path(out_dir, f"intervention-{task}")
             meta = {"robot": {"url": url, "simulated": robot.simulated, "world": args.world if robot.simulated else None},
@@ -356,7 +354,6 @@ def cmd_run(args) -> int:
                "interventions": run.interventions, "events": sorted(set(trace.events))}
     if args.plot:
         from scoutd.reports.run_plots import plot_run
-        from scoutd.verbs.helpers import new_session_path
 
         truth = [p for p in trace.truth if p is not None]
         xy = np.asarray(truth if len(truth) == len(trace.t) and truth else trace.odometry)[:, :2] if trace.t else np.zeros((0, 2))

@@ -50,7 +50,7 @@ from scoutd.learning.bundle import load_bundle, save_bundle
 from scoutd.runtime.recorder import Recorder
 from scoutd.runtime.recording import open_recording
 from scoutd.service.config import load_config
-from scoutd.service.control_client import ControlClient, RequestFailedError
+from scoutd.service.control_client import RequestFailedError
 from sim_backend.fault_proxy import HOST_TO_ROBOT, ROBOT_TO_HOST
 
 

@@ -10,7 +10,6 @@ from firmware_proto import messages as m
 from firmware_proto import units
 from firmware_proto.framing import decode_frame
 from firmware_proto.messages import decode_command, decode_reply
-from firmware_proto.state import ScoutState
 from support import nomadic_client_vectors
 
 VECTORS = nomadic_client_vectors()

@@ -16,7 +16,6 @@ import stat
 import sys
 import tempfile
 import threading
-from pathlib import Path
 
 import pytest
 from support import NOBODY, run_as_nobody

@@ -128,7 +128,7 @@ def test_empty_selection(tmp_path, run_cli):
     # The key sensor drifts away from its usual reading for the whole demonstration.
     data = _write_csv(tmp_path / "d.csv", _rows(300, lambda i: 20 + 0.3 * i, others=False))
     model = tmp_path / "m.pt"
-    _assert_one_clear_error(*run_cli("train", data, "--out", model, "--key-sensors", "1", "--tolerance", "0"),
+    _assert_one_clear_error(*run_cli("train", data, "--out", model, "--view", "raw", "--key-sensors", "1", "--tolerance", "0"),
                             model, "keeps no step", "fewer than")
 
 
@@ -150,8 +150,8 @@ def midline_demo(tmp_path_factory):
     return next(out.glob("*.mcap"))
 
 
-def test_filter_takes_the_view_from_the_recorded_task_and_an_explicit_view_wins(midline_demo, wall_demo,
-                                                                                tmp_path, run_cli):
+def test_filter_chooses_the_view_from_the_data_per_file_and_an_explicit_view_wins(midline_demo, wall_demo,
+                                                                                 tmp_path, run_cli):
     midline, wall = tmp_path / midline_demo.name, tmp_path / wall_demo.name
     midline.write_bytes(midline_demo.read_bytes())
     wall.write_bytes(wall_demo.read_bytes())
@@ -159,13 +159,13 @@ def test_filter_takes_the_view_from_the_recorded_task_and_an_explicit_view_wins(
     assert code == 0, err
     by_file = {entry["file"]: entry for entry in json.loads(out)}
     assert load_sidecar(sidecar_path(midline)).view == "pairs" and by_file[str(midline)]["view"] == "pairs"
-    assert "midline" in by_file[str(midline)]["view_reason"]
-    assert load_sidecar(sidecar_path(wall)).view == "raw"  # each file gets its own task's view
+    choice = by_file[str(midline)]["view_choice"]
+    assert choice["reason"] and choice["runner_up"] != "pairs"  # why, and against what
+    assert load_sidecar(sidecar_path(wall)).view == "raw"  # each file gets the view its own data calls for
 
     code, out, err = run_cli("filter", midline, "--view", "raw")
     assert code == 0, err
     assert load_sidecar(sidecar_path(midline)).view == "raw"
-    assert "view raw (--view)" in out
 
 
 def test_filter_says_when_it_replaces_a_sidecar(midline_demo, tmp_path, run_cli):
@@ -178,19 +178,15 @@ def test_filter_says_when_it_replaces_a_sidecar(midline_demo, tmp_path, run_cli)
     assert code == 0, err
     line = next(line for line in out.splitlines() if "replaced" in line)
     assert f"replaced {sidecar_path(midline)} (previous: view pairs, key sensors " in line
-    sidecar_path(midline).write_text("{not json")
+    sidecar_path(midline).write_text("{not json")  # not ours: never replaced
     code, out, err = run_cli("filter", midline, "--json")
-    assert code == 0, err
-    assert json.loads(out)["replaced"] == "unreadable"
+    assert code != 0 and "not a selection sidecar of ours" in err
+    assert sidecar_path(midline).read_text() == "{not json"
 
 
-def test_train_refuses_files_whose_tasks_want_different_views(midline_demo, wall_demo, tmp_path, run_cli):
-    model = tmp_path / "mixed.pt"
-    code, out, err = run_cli("train", midline_demo, wall_demo, "--out", model, "--seeds", "1", "--epochs", "1")
-    assert code != 0 and not model.exists()
-    assert len(err.strip().splitlines()) == 1
-    assert "different tasks" in err and "--view" in err and "midline" in err and "wall-follow-left" in err
-    code, out, err = run_cli("train", midline_demo, "--out", tmp_path / "mid.pt", "--seeds", "1", "--epochs", "1",
-                             "--json")
+def test_train_chooses_one_view_from_all_its_files_and_reports_why(midline_demo, tmp_path, run_cli):
+    code, out, err = run_cli("train", midline_demo, "--out", tmp_path / "mid.safetensors", "--seeds", "1",
+                             "--epochs", "1", "--json")
     assert code == 0, err
-    assert json.loads(out)["view"] == "pairs"
+    summary = json.loads(out)
+    assert summary["view"] == "pairs" and summary["view_choice"]["reason"]
