@@ -28,7 +28,7 @@ from scoutd.runtime.loop import ControlLoop, IdleSource, Tick
 from scoutd.runtime.policy_source import PolicySource
 from scoutd.runtime.requests import RequestsLog
 from scoutd.runtime.safety import ResetRefusedError, SafetyEvent
-from scoutd.outputs import check_output
+from scoutd.outputs import OutputRefusedError, check_output
 from scoutd.verbs.helpers import ON_ALERT, new_session_path
 
 log = logging.getLogger("scoutd.run")
@@ -306,6 +306,8 @@ def cmd_run(args) -> int:
     requests_path = check_output(args.requests or layout(args).requests, "requests", inputs=[args.model],
                                  replaceable=True)
     # One file per run, never over an earlier one: runs are compared side by side.
+    if args.plot and Path(args.plot).exists() and not Path(args.plot).is_dir():
+        raise OutputRefusedError(f"{args.plot} is a file, not a folder; give --plot a folder for the run's figure")
     plot_path = check_output(new_session_path(Path(args.plot), f"run-{Path(args.model).stem}", suffix=".png"),
                              "figure", inputs=[args.model]) if args.plot else None
     task = args.task

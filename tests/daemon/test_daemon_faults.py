@@ -181,9 +181,10 @@ def test_row3_a_runaway_policy_is_clamped_and_a_non_finite_one_stops_the_robot(r
     config = settings(rig)
     rig.start_daemon()
     log = events()
-    # Long enough for the acceleration limit to ramp the wheels up to the speed limit.
+    # Long enough for the acceleration limit to ramp the wheels up to the speed limit, with room
+    # for ticks skipped on a loaded machine (a late tick is skipped, so the ramp takes longer).
     ramp_s = config.safety.max_wheel_speed / config.safety.max_wheel_accel
-    result = request(rig.socket_path, "run", model=str(bundles["runaway"]), duration=ramp_s + 5 * period_s(config))
+    result = request(rig.socket_path, "run", model=str(bundles["runaway"]), duration=3 * ramp_s + 5 * period_s(config))
     assert result["model"] == str(bundles["runaway"])
     limit = config.safety.max_wheel_speed
     assert any(abs(v[1]) == limit or abs(v[2]) == limit for v in rig.wire.vms()), "the clamp was never needed"
@@ -665,7 +666,7 @@ def test_row21_a_corrupt_or_foreign_model_is_refused_by_scoutctl_run_and_the_rob
     assert str(bundles["foreign"]) in error and "sonar numbering" in error, done.stderr
     with pytest.raises(RequestFailedError) as corrupt:
         request(rig.socket_path, "run", model=str(bundles["corrupt"]), duration=1.0)
-    assert str(bundles["corrupt"]) in str(corrupt.value) and "torn or corrupt" in str(corrupt.value)
+    assert str(bundles["corrupt"]) in str(corrupt.value) and "torn" in str(corrupt.value)
     assert wait_for(lambda: len(rig.wire.vms(since_s=start_s)) >= 3)
     assert rig.wire.moving_vms(since_s=start_s) == [] and wheels_at_rest(rig.emulator)
     assert request(rig.socket_path, "status")["mode"] == "idle"

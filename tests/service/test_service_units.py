@@ -109,7 +109,7 @@ def test_service_type_watchdog_and_restart(unit):
     assert service["WatchdogSec"] == ["2"] and service["Restart"] == ["on-failure"]
     assert float(service["TimeoutStopSec"][0]) >= 15
     assert "StartLimitIntervalSec" in unit["Unit"] and "StartLimitBurst" in unit["Unit"]
-    assert service["ExecStopPost"] == ["-/usr/bin/scoutctl stop-robot --device /dev/scout"]
+    assert service["ExecStopPost"] == ["-/usr/bin/scoutctl stop-robot --robot /dev/scout"]
 
 
 def test_service_user_and_sandbox(unit):

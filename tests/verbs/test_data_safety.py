@@ -142,13 +142,12 @@ def test_filter_replaces_its_sidecar_but_never_a_foreign_file_in_its_place(small
 
 
 def test_run_checks_its_plot_and_requests_log_before_driving(wall_model, tmp_path, run_cli):
-    figures = tmp_path / "fig"
-    figures.mkdir()
-    (figures / "run-trajectory.png").write_text("my notes")
-    code, out, err = run_cli("run", wall_model, "--sim", "--duration", "5", "--plot", figures)
+    notes = tmp_path / "fig"
+    notes.write_text("my notes")  # --plot names a folder; a file there is never replaced
+    code, out, err = run_cli("run", wall_model, "--sim", "--duration", "5", "--plot", notes)
     assert code != 0 and not out
-    _one_error_line(err, "run-trajectory.png", "not a PNG")
-    assert (figures / "run-trajectory.png").read_text() == "my notes"
+    _one_error_line(err, str(notes), "not a folder")
+    assert notes.read_text() == "my notes"
 
     recording = tmp_path / "r.mcap"
     recording.write_bytes(b"\x89MCAP0\r\n" + b"\0" * 64)
