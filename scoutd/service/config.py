@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import ipaddress
 import math
 import os
 import re
@@ -224,6 +225,25 @@ class DriveSection:
                                          minimum=0.05, maximum=5.0, only_when=_CAN)
 
 
+def _listen_address(value: str) -> str | None:
+    try:
+        ipaddress.ip_address(value)
+    except ValueError:
+        return ("an IP address to listen on, such as 127.0.0.1 (this computer only) or 0.0.0.0 "
+                "(every network: the protocol has no authentication)")
+    return None
+
+
+@dataclass(frozen=True)
+class LiveSection:
+    enabled: bool = setting(False, "bool", "serve the Foxglove live view (WebSocket, foxglove.sdk.v1)")
+    address: str = setting("127.0.0.1", "str", "address the live view listens on; anything but "
+                           "127.0.0.1 exposes it to the network", check=_listen_address)
+    port: int = setting(8765, "int", "TCP port of the live view", minimum=1, maximum=65535)
+    allow_teleop: bool = setting(False, "bool", "accept velocity commands from Foxglove's Teleop panel "
+                                 "(no authentication: trusted network or SSH tunnel only)")
+
+
 @dataclass(frozen=True)
 class LogSection:
     level: str = setting("info", "str", "log level", choices=("debug", "info", "warning", "error"))
@@ -238,6 +258,7 @@ SECTIONS: dict[str, type] = {
     "socket": SocketSection,
     "monitor": MonitorSection,
     "drive": DriveSection,
+    "live": LiveSection,
     "log": LogSection,
 }
 
@@ -252,6 +273,7 @@ class Config:
     socket: SocketSection = field(default_factory=SocketSection)
     monitor: MonitorSection = field(default_factory=MonitorSection)
     drive: DriveSection = field(default_factory=DriveSection)
+    live: LiveSection = field(default_factory=LiveSection)
     log: LogSection = field(default_factory=LogSection)
     #: The file it came from (None: built from defaults in code).
     source: str | None = field(default=None, compare=False)

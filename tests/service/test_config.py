@@ -260,3 +260,19 @@ def test_check_command(capsys, tmp_path):
     bad = write(tmp_path, "[loop]\nrate_hz = 100\n")
     assert cfg.main([str(bad)]) == 1
     assert "loop.rate_hz" in capsys.readouterr().err
+
+
+def test_live_section_defaults_to_off_on_localhost(tmp_path):
+    live = load_config(write(tmp_path, "")).live
+    assert (live.enabled, live.address, live.port, live.allow_teleop) == (False, "127.0.0.1", 8765, False)
+
+
+@pytest.mark.parametrize("text, key, expected", [
+    ('[live]\naddress = "localhost:8765"\n', "live.address", "an IP address"),
+    ('[live]\nport = 70000\n', "live.port", "70000"),
+    ('[live]\nallow_teleop = "yes"\n', "live.allow_teleop", "true or false"),
+    ('[live]\nenable = true\n', "live.enable", "enabled"),
+])
+def test_live_section_errors_name_the_key(tmp_path, text, key, expected):
+    err = error_of(tmp_path, text)
+    assert key in str(err) and expected in str(err)
