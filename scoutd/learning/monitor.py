@@ -166,6 +166,15 @@ class OnlineMonitor:
         self._calm_steps = 0
         self._range_alerting = False
         self._range_calm_steps = 0
+        #: The distance and key-sensor values of the last update (None before the first), for
+        #: the live view's plots.
+        self.last_distance: float | None = None
+        self.last_key_values: tuple[float, ...] = ()
+
+    @property
+    def alerting(self) -> bool:
+        """True between a degrading alert and its recovery."""
+        return self._alerting
 
     def update(self, sonar_in_row, t: float | None = None) -> MonitorVerdict | None:
         """Take one 16-sonar reading (inches); return a verdict when something changes."""
@@ -180,6 +189,8 @@ class OnlineMonitor:
         self._previous = (row, now)
         diff = values[self.key_indices] - self.characteristic_vector
         distance = float(np.sqrt(diff @ diff))
+        self.last_distance = distance
+        self.last_key_values = tuple(float(v) for v in values[self.key_indices])
         self._times.append(now)
         self._distances.append(distance)
         slope = _ls_slope(np.array(self._times), np.array(self._distances)) if len(self._times) > 1 else 0.0

@@ -1,0 +1,262 @@
+"""The Foxglove live view: the standard channels served over WebSocket while the loop runs.
+
+Owns: ``LiveView``, a control-loop listener and a foxglove-sdk WebSocket server (subprotocol
+``foxglove.sdk.v1``). The loop's thread only appends each immutable ``Tick`` (and the
+monitor's reading, taken there because the monitor changes on that thread) to a bounded queue;
+a publisher thread turns ticks into messages (``scoutd.live.channels``), encodes them and hands
+them to the SDK, whose own threads do the network work. When the publisher falls behind, the
+oldest tick is dropped and counted (``stats.dropped_ticks``); the SDK in turn drops the oldest
+message for a viewer that stops reading (``message_backlog_size``), so a slow or vanished
+viewer can never delay a tick. Also owns relaying client-published velocity messages to
+``BrowserTeleop`` and re-sending the static world scene to each new subscriber.
+
+Must never: block or do encoding or network work on the loop's thread, queue without bound,
+bind anywhere but the configured address (127.0.0.1 unless asked), or command the robot
+(teleop is a command source, and goes through the safety layer like any other).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import foxglove
+from foxglove import Channel, Context, Schema
+from foxglove.websocket import Capability, ChannelView, Client, ClientChannel
+
+from firmware_proto.errors import ScoutError
+
+from scoutd.live.channels import (
+    CHANNELS,
+    SIM_ONLY_TOPICS,
+    TOPIC_WORLD,
+    MonitorReading,
+    StandardChannels,
+    StepEvent,
+    WorldScene,
+    monitor_reading,
+)
+from scoutd.live.teleop import BrowserTeleop
+from scoutd.runtime.loop import Tick
+from scoutd.runtime.teleop import TeleopMapping
+
+log = logging.getLogger("scoutd.live")
+
+DEFAULT_ADDRESS = "127.0.0.1"
+DEFAULT_PORT = 8765
+#: Ticks waiting for the publisher: 5 s at 10 Hz. The publisher needs well under a millisecond
+#: per tick, so this fills only when the machine is starved, and then old ticks are worthless.
+DEFAULT_QUEUE_TICKS = 50
+#: Messages the SDK buffers per viewer before it drops the oldest (about 5 s of every channel).
+DEFAULT_VIEWER_BACKLOG = 512
+
+
+class LiveViewError(ScoutError):
+    """The live view cannot start: the message names the address and what to do."""
+
+
+@dataclass
+class LiveStats:
+    ticks_queued: int = 0
+    ticks_published: int = 0
+    dropped_ticks: int = 0
+    publish_errors: int = 0
+
+
+class _Listener:
+    """foxglove-sdk server callbacks (run on the SDK's threads): teleop and late subscribers."""
+
+    def __init__(self, view: "LiveView") -> None:
+        self._view = view
+        self._client_channels: dict[tuple[int, int], ClientChannel] = {}
+
+    def on_subscribe(self, client: Client, channel: ChannelView) -> None:
+        if channel.topic == TOPIC_WORLD:
+            self._view._scene_wanted.set()
+            self._view._wake.set()
+
+    def on_client_advertise(self, client: Client, channel: ClientChannel) -> None:
+        self._client_channels[(client.id, channel.id)] = channel
+
+    def on_client_unadvertise(self, client: Client, client_channel_id: int) -> None:
+        self._client_channels.pop((client.id, client_channel_id), None)
+        if not any(key[0] == client.id for key in self._client_channels):
+            self._view.teleop.release(client.id)
+
+    def on_message_data(self, client: Client, client_channel_id: int, data: bytes) -> None:
+        channel = self._client_channels.get((client.id, client_channel_id))
+        schema = channel.schema_name if channel is not None else ""
+        encoding = channel.encoding if channel is not None else ""
+        self._view.teleop.offer(client.id, schema, encoding, bytes(data))
+
+
+class LiveView:
+    """Serve the robot live to Foxglove (or Lichtblick) at ``ws://address:port``.
+
+    Use as a loop listener: ``view.start()``, ``loop.add_listener(view)``; the loop's
+    ``shutdown`` calls ``stop``. ``view.teleop`` is the browser's command source
+    (``loop.set_source(view.teleop)``); it refuses everything unless ``allow_teleop``.
+    ``world`` (simulation) is drawn as a static scene and ``true_pose()`` (simulation: the
+    emulator's ground truth, read on the loop's thread) drives ``base_link_true`` when the
+    source does not annotate it; ``monitor`` (an ``OnlineMonitor``, or
+    set later with ``set_monitor``) adds the monitor's plots. ``port`` 0 picks a free port
+    (see ``view.port``).
+    """
+
+    def __init__(self, address: str = DEFAULT_ADDRESS, port: int = DEFAULT_PORT, allow_teleop: bool = False, *,
+                 world: WorldScene | None = None, true_pose: Callable[[], Sequence[float] | None] | None = None,
+                 monitor=None, teleop_mapping: TeleopMapping | None = None,
+                 queue_ticks: int = DEFAULT_QUEUE_TICKS, viewer_backlog: int = DEFAULT_VIEWER_BACKLOG,
+                 name: str = "scoutd") -> None:
+        if not (isinstance(port, int) and 0 <= port <= 65535):
+            raise ValueError(f"live view port must be 0..65535, got {port!r}")
+        if not (isinstance(queue_ticks, int) and queue_ticks >= 1):
+            raise ValueError(f"queue_ticks must be a whole number >= 1, got {queue_ticks!r}")
+        self.address = address
+        self.requested_port = port
+        self.allow_teleop = bool(allow_teleop)
+        self.world = world
+        self._true_pose = true_pose
+        #: Simulation: ground truth and the world exist, so their channels are advertised.
+        self.simulated = world is not None or true_pose is not None
+        self.name = name
+        self.viewer_backlog = viewer_backlog
+        self._monitor = monitor
+        self.stats = LiveStats()
+        self.teleop = BrowserTeleop(allowed=self.allow_teleop, mapping=teleop_mapping,
+                                    on_refused=self._teleop_refused)
+        self._queue: deque = deque(maxlen=queue_ticks)
+        self._wake = threading.Event()
+        self._scene_wanted = threading.Event()
+        self._stopping = threading.Event()
+        self._context = Context()
+        self._channels: dict[str, Channel] = {}
+        self._server = None
+        self._thread: threading.Thread | None = None
+        self._mapper = StandardChannels()
+        self._anchor: tuple[float, int] | None = None
+        self._stopped = False
+
+    # -- lifetime --------------------------------------------------------------------------
+    def start(self) -> "LiveView":
+        """Open the channels and the server. Raises ``LiveViewError`` when it cannot listen."""
+        for topic, spec in CHANNELS.items():
+            if topic in SIM_ONLY_TOPICS and not self.simulated:
+                continue
+            self._channels[topic] = Channel(
+                topic, message_encoding=spec.message_encoding, context=self._context,
+                schema=Schema(name=spec.schema_name, encoding=spec.schema_encoding, data=spec.schema_data))
+        try:
+            self._server = foxglove.start_server(
+                name=self.name, host=self.address, port=self.requested_port, context=self._context,
+                capabilities=[Capability.ClientPublish], supported_encodings=["json"],
+                server_listener=_Listener(self), message_backlog_size=self.viewer_backlog)
+        except Exception as exc:  # the SDK raises its own RuntimeError for bind failures
+            for channel in self._channels.values():
+                channel.close()
+            raise LiveViewError(
+                f"cannot serve the live view on {self.address}:{self.requested_port} ({exc}); "
+                "choose another port ([live] port or --live ADDR:PORT) or stop what uses it") from exc
+        self._thread = threading.Thread(target=self._publish_loop, name="scoutd-live", daemon=True)
+        self._thread.start()
+        log.info("event=live_view address=%s port=%s teleop=%s", self.address, self.port, self.allow_teleop)
+        return self
+
+    @property
+    def port(self) -> int:
+        return self._server.port if self._server is not None else self.requested_port
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.address}:{self.port}"
+
+    def set_monitor(self, monitor) -> None:
+        """Plot this ``OnlineMonitor`` (None: none) from the next tick on."""
+        self._monitor = monitor
+
+    def stop(self) -> None:
+        """Publish what is queued, then close the server. Idempotent."""
+        if self._stopped:
+            return
+        self._stopped = True
+        self._stopping.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        if self._server is not None:
+            self._server.stop()
+        for channel in self._channels.values():
+            channel.close()
+
+    def __enter__(self) -> "LiveView":
+        return self.start()
+
+    def __exit__(self, *exc_info) -> None:
+        self.stop()
+
+    # -- the loop's thread: a few appends, nothing else -------------------------------------
+    def on_tick(self, tick: Tick) -> None:
+        reading = monitor_reading(self._monitor) if self._monitor is not None else None
+        true_pose = tick.annotations.get("true_pose")
+        if true_pose is None and self._true_pose is not None:
+            true_pose = self._true_pose()
+        if len(self._queue) == self._queue.maxlen:
+            self.stats.dropped_ticks += 1
+        self._queue.append((tick, reading, true_pose))
+        self.stats.ticks_queued += 1
+        self._wake.set()
+
+    # -- the publisher thread ----------------------------------------------------------------
+    def _publish_loop(self) -> None:
+        while True:
+            self._wake.wait()
+            self._wake.clear()
+            if self._scene_wanted.is_set():
+                self._scene_wanted.clear()
+                self._publish_scene()
+            while self._queue:
+                tick, reading, true_pose = self._queue.popleft()
+                try:
+                    self._publish_tick(tick, reading, true_pose)
+                except Exception as exc:  # a bad tick must not end the view; say so once per kind
+                    self.stats.publish_errors += 1
+                    if self.stats.publish_errors == 1:
+                        log.error("event=live_publish_error error=%r", f"{type(exc).__name__}: {exc}")
+            if self._stopping.is_set():
+                return
+
+    def _unix_ns(self, host_monotonic_s: float) -> int:
+        if self._anchor is None:
+            self._anchor = (host_monotonic_s, time.time_ns())
+        start_s, start_ns = self._anchor
+        return start_ns + round((host_monotonic_s - start_s) * 1e9)
+
+    def _publish_tick(self, tick: Tick, reading: MonitorReading | None, true_pose) -> None:
+        time_ns = self._unix_ns(tick.host_monotonic_s)
+        messages = self._mapper.step(
+            time_ns, tick.state, command=tick.command, source=tick.source, latched=tick.latched,
+            true_pose=true_pose,
+            events=[StepEvent(e.kind, e.detail) for e in tick.events], monitor=reading)
+        for message in messages:
+            channel = self._channels.get(message.topic)
+            if channel is not None:
+                channel.log(message.data, log_time=message.log_time_ns)
+        self.stats.ticks_published += 1
+
+    def _publish_scene(self) -> None:
+        if self.world is None:
+            return
+        message = StandardChannels.scene(time.time_ns(), self.world)
+        self._channels[TOPIC_WORLD].log(message.data, log_time=message.log_time_ns)
+
+    def _teleop_refused(self, client_id: int, reason: str) -> None:
+        # On the server's thread: straight to the log channel, never through the tick queue.
+        for message in StandardChannels.log_messages(time.time_ns(), [StepEvent(
+                "teleop_refused", {"reason": f"client {client_id}: {reason}"})]):
+            channel = self._channels.get(message.topic)
+            if channel is not None:
+                channel.log(message.data, log_time=message.log_time_ns)
