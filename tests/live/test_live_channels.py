@@ -1,0 +1,139 @@
+"""The pure mapping onto Foxglove's schemas: SI units, REP-103 angles, the frame tree."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+from foxglove.messages import LaserScan, Pose, Quaternion, Vector3
+
+from firmware_proto.state import ScoutState
+from foxglove_client import double, fields, packed_doubles
+from scoutd.live.channels import (
+    CHANNELS,
+    SONAR_RING_RADIUS_M,
+    TOPIC_BUMPER,
+    TOPIC_LOG,
+    TOPIC_MONITOR,
+    TOPIC_PATH,
+    TOPIC_SCAN,
+    TOPIC_TF,
+    TOPIC_WHEELS,
+    TOPIC_WORLD,
+    MonitorReading,
+    StandardChannels,
+    StepEvent,
+    WorldScene,
+)
+
+T0 = 1_700_000_000_123_456_789
+
+
+def by_topic(messages):
+    out = {}
+    for message in messages:
+        out.setdefault(message.topic, []).append(message)
+    return out
+
+
+def test_field_numbers_used_by_the_tests_match_the_sdk():
+    scan = fields(LaserScan(start_angle=0.5, end_angle=1.5, ranges=[1.0, 2.0], frame_id="f",
+                            pose=Pose(position=Vector3(x=3.0), orientation=Quaternion(w=1.0))).encode())
+    assert double(scan, 4) == 0.5 and double(scan, 5) == 1.5
+    assert packed_doubles(scan[6][0]) == [1.0, 2.0] and scan[2] == [b"f"]
+    assert double(fields(fields(scan[3][0])[1][0]), 1) == 3.0
+
+
+def test_sonar_ring_as_a_laser_scan_in_metres_at_the_ring_angles():
+    ranges_in = tuple(range(10, 26))
+    ranges_in = ranges_in[:5] + (255,) + ranges_in[6:]
+    msgs = by_topic(StandardChannels().step(T0, ScoutState(sonar_ranges_in=ranges_in)))
+    scan = fields(msgs[TOPIC_SCAN][0].data)
+    assert scan[2] == [b"base_link"]
+    assert double(scan, 4) == 0.0
+    assert double(scan, 5) == pytest.approx(math.radians(337.5))
+    ranges = packed_doubles(scan[6][0])
+    assert len(ranges) == 16
+    for sonar, reading in enumerate(ranges_in):
+        if reading == 255:
+            assert ranges[sonar] == math.inf  # no echo: no return, not 6.5 m
+        else:
+            assert ranges[sonar] == pytest.approx(reading * 0.0254 + SONAR_RING_RADIUS_M)
+    assert SONAR_RING_RADIUS_M == pytest.approx(7.5 * 0.0254)
+
+
+def test_frames_odom_to_base_link_and_world_to_true_pose_in_simulation():
+    channels = StandardChannels()
+    state = ScoutState(x_tenth_in=1000, y_tenth_in=-500, heading_tenth_deg=900)
+    tf = fields(by_topic(channels.step(T0, state, true_pose=(2.0, 1.0, 0.0)))[TOPIC_TF][0].data)
+    transforms = {}
+    for raw in tf[1]:
+        t = fields(raw)
+        translation = fields(t[4][0])
+        rotation = fields(t[5][0])
+        transforms[(t[2][0].decode(), t[3][0].decode())] = (
+            double(translation, 1), double(translation, 2), 2 * math.atan2(double(rotation, 3), double(rotation, 4)))
+    x, y, heading = transforms[("odom", "base_link")]
+    assert (x, y, heading) == pytest.approx((2.54, -1.27, math.pi / 2))
+    assert transforms[("world", "base_link_true")] == pytest.approx((2.0, 1.0, 0.0))
+    # world -> odom is fixed at the first step so that base_link starts on base_link_true
+    wx, wy, wh = transforms[("world", "odom")]
+    assert wx + math.cos(wh) * x - math.sin(wh) * y == pytest.approx(2.0)
+    assert wy + math.sin(wh) * x + math.cos(wh) * y == pytest.approx(1.0)
+    assert not any("world" in key for key in transforms if key[0] == "world" and key[1] == "base_link")
+
+
+def test_the_trail_keeps_the_recent_path_only():
+    channels = StandardChannels(trail_length=3)
+    for i in range(5):
+        msgs = by_topic(channels.step(T0 + i, ScoutState(x_tenth_in=100 * i)))
+    poses = fields(msgs[TOPIC_PATH][0].data)[3]
+    xs = [double(fields(fields(p)[1][0]), 1) for p in poses]
+    assert xs == pytest.approx([0.508, 0.762, 1.016])
+
+
+def test_wheels_bumper_and_monitor_are_plottable_si_numbers():
+    state = ScoutState(right_wheel_speed=100, left_wheel_speed=100, bumper=0b000101)
+    reading = MonitorReading(distance=10.0, threshold=20.0, alerting=True, unit="in", key_sensors=(3, 4),
+                             key_values=(30.0, 40.0), characteristic_vector=(31.0, 39.0))
+    msgs = by_topic(StandardChannels().step(T0, state, command=(50, -50), source="human", monitor=reading))
+    wheels = json.loads(msgs[TOPIC_WHEELS][0].data)
+    assert wheels["command_right_m_s"] == pytest.approx(0.127)
+    assert wheels["command_left_m_s"] == pytest.approx(-0.127)
+    assert wheels["linear_m_s"] == pytest.approx(0.254) and wheels["angular_rad_s"] == pytest.approx(0.0)
+    assert json.loads(msgs[TOPIC_BUMPER][0].data)["zones"] == [True, False, True, False, False, False]
+    monitor = json.loads(msgs[TOPIC_MONITOR][0].data)
+    assert monitor["distance"] == pytest.approx(0.254) and monitor["threshold"] == pytest.approx(0.508)
+    assert monitor["alert"] == 1.0 and monitor["unit"] == "m" and monitor["key_sensors"] == [3, 4]
+    assert monitor["characteristic_vector"] == pytest.approx([31 * 0.0254, 39 * 0.0254])
+
+
+def test_events_become_logs_with_levels():
+    events = [StepEvent("safety.bumper_latched", {"bumper": 1}),
+              StepEvent("monitor_alert", {"description": "drifting", "request_id": "r-7"}),
+              StepEvent("command_timeout", {})]
+    logs = [fields(m.data) for m in StandardChannels().step(T0, None, events=events)]
+    assert [double(log, 2) for log in logs] == [4, 3, 2]  # error, warning, info
+    assert b"demonstration request r-7: drifting" == logs[1][3][0]
+    timestamp = fields(logs[0][1][0])
+    assert (timestamp[1][0], timestamp[2][0]) == (T0 // 10**9, T0 % 10**9)
+
+
+def test_world_scene_has_the_walls_and_the_ideal_path():
+    world = WorldScene("w", walls=((0.0, 0.0, 1.0, 0.0), (1.0, 0.0, 1.0, 1.0)), ideal_path=((0.0, 0.5), (1.0, 0.5)))
+    update = fields(StandardChannels.scene(T0, world).data)
+    entity = fields(update[2][0])
+    assert entity[2] == [b"world"]
+    lines = [fields(raw) for raw in entity[11]]  # SceneEntity.lines
+    assert [len(line[5]) for line in lines] == [4, 2]
+
+
+def test_every_channel_has_a_standard_or_json_schema():
+    for topic, spec in CHANNELS.items():
+        assert spec.schema_name.startswith("foxglove.") == (spec.message_encoding == "protobuf"), topic
+        assert spec.schema_data
+    assert CHANNELS[TOPIC_SCAN].schema_name == "foxglove.LaserScan"
+    assert CHANNELS[TOPIC_LOG].schema_name == "foxglove.Log"
+    assert CHANNELS[TOPIC_WORLD].schema_name == "foxglove.SceneUpdate"
+    assert CHANNELS[TOPIC_TF].schema_name == "foxglove.FrameTransforms"
