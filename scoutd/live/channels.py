@@ -208,6 +208,23 @@ class WorldScene:
         return cls(str(world.name), walls, path)  # type: ignore[arg-type]
 
 
+def world_scene_from_meta(meta: Mapping[str, Any]) -> WorldScene | None:
+    """The simulated world a session's metadata names (``robot.world``, ``task``), or None: a
+    real robot, no world named, or a world file no longer found (nothing to draw then)."""
+    robot = meta.get("robot") if isinstance(meta, Mapping) else None
+    name = robot.get("world") if isinstance(robot, Mapping) else None
+    if not isinstance(name, str) or not name:
+        return None
+    from sim_backend.world import World  # simulation only
+
+    try:
+        world = World.load(name)
+    except ValueError:  # unknown name, or a map file moved or broken (WorldFileError)
+        return None
+    task = meta.get("task")
+    return WorldScene.of(world, task if isinstance(task, str) else None)
+
+
 def sonar_scan_ranges_m(sonar_ranges_in: Sequence[int]) -> list[float]:
     """LaserScan ranges from the robot centre, in order of angle; no echo is +inf."""
     return [math.inf if r >= NO_ECHO_IN else r * METRES_PER_INCH + SONAR_RING_RADIUS_M

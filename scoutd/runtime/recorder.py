@@ -15,6 +15,11 @@ plus the monotonic time elapsed since, so a wall clock stepped during a session 
 reorders the file nor moves its records in a viewer. Files before this rule carry monotonic
 ``log_time``; no reader looks at ``log_time``, so they read the same.
 
+Standard channels: beside today's channels, which stay the source of truth for our readers,
+a new recording carries the Foxglove channels of ``scoutd.live.channels`` (sonar scan, frames,
+path, wheels, bumper, log, and in simulation the world), so Foxglove draws it unaided. They are
+derived from the same step and event records, never read back by our readers.
+
 Must never: overwrite an existing file, rewrite or delete a record once written (a discarded
 episode is only marked), retry a failed write, or read the robot.
 """
@@ -32,7 +37,10 @@ from mcap.writer import CompressionType, IndexType, Writer
 
 from firmware_proto.errors import ScoutError
 
+from firmware_proto.state import ScoutState
 from scoutd.durable import USER_DATA_MODE, fsync_directory
+from scoutd.live.channels import CHANNELS as STANDARD_CHANNELS
+from scoutd.live.channels import StandardChannels, StepEvent, world_scene_from_meta
 
 FORMAT_VERSION = 1
 PROFILE = "superscout"
@@ -161,8 +169,9 @@ class Recorder:
 
     ``clock`` must be monotonic (seconds); it timestamps the session, events, labels and
     markers and paces the periodic fsync; ``log_time`` is that time moved onto the Unix epoch
-    (see the module docstring). Raises ``RecordingError`` if ``path`` exists, its directory is
-    missing, or the file cannot be created.
+    (see the module docstring). ``standard_channels`` False writes only today's channels (a
+    file as older versions wrote it). Raises ``RecordingError`` if ``path`` exists, its
+    directory is missing, or the file cannot be created.
     """
 
     def __init__(
@@ -172,6 +181,7 @@ class Recorder:
         *,
         fsync_interval_s: float = 1.0,
         clock: Callable[[], float] = time.monotonic,
+        standard_channels: bool = True,
     ) -> None:
         if not fsync_interval_s > 0:
             raise ValueError(f"fsync_interval_s must be > 0 seconds, got {fsync_interval_s!r}")
@@ -188,6 +198,7 @@ class Recorder:
         self._episode_last_s: float | None = None
         self._episode_safety_events = 0
         self._sequence: dict[int, int] = {}
+        self._standard = StandardChannels() if standard_channels else None
         started_unix_ns = time.time_ns()
         session = {
             "format_version": FORMAT_VERSION,
@@ -231,8 +242,18 @@ class Recorder:
                 self._channels[topic] = self._writer.register_channel(
                     topic=topic, message_encoding="json", schema_id=schema_id
                 )
+            if self._standard is not None:
+                for topic, spec in STANDARD_CHANNELS.items():
+                    schema_id = self._writer.register_schema(
+                        name=spec.schema_name, encoding=spec.schema_encoding, data=spec.schema_data)
+                    self._channels[topic] = self._writer.register_channel(
+                        topic=topic, message_encoding=spec.message_encoding, schema_id=schema_id)
             self._writer.add_metadata("session", {"json": session_bytes.decode()})
             self._write(SESSION_TOPIC, session_bytes, session["started_host_monotonic_s"])
+            scene = world_scene_from_meta(session_meta) if self._standard is not None else None
+            if scene is not None:
+                started_s = session["started_host_monotonic_s"]
+                self._write_standard([self._standard.scene(self._unix_time_ns(started_s), scene)], started_s)
             self._sync()
             fsync_directory(self.path.parent)  # the new entry must last too
         except RecordingError:
@@ -344,6 +365,11 @@ class Recorder:
             "true_pose": step.get("true_pose"),
         }
         self._write(STEP_TOPIC, _encode(record, "step"), host_s)
+        if self._standard is not None:
+            self._write_standard(self._standard.step(
+                self._unix_time_ns(host_s), ScoutState.from_dict(step["state"]),
+                command=(record["cmd"]["right"], record["cmd"]["left"]), source=record["source"],
+                true_pose=record["true_pose"]), host_s)
         self._episode_steps += 1
         if self._episode_first_s is None:
             self._episode_first_s = host_s
@@ -372,6 +398,9 @@ class Recorder:
         record = {"episode": self._episode, "host_monotonic_s": host_s, "kind": str(kind),
                   "detail": dict(detail or {})}
         self._write(EVENT_TOPIC, _encode(record, "event"), host_s)
+        if self._standard is not None:
+            self._write_standard(self._standard.log_messages(
+                self._unix_time_ns(host_s), [StepEvent(record["kind"], record["detail"])]), host_s)
         if safety is None:
             safety = str(kind).startswith("safety")
         if safety and self._episode is not None:
@@ -457,6 +486,10 @@ class Recorder:
                                      publish_time=log_time_ns, sequence=sequence)
         except (OSError, ValueError) as exc:
             self._fail(exc, "writing")
+
+    def _write_standard(self, messages, host_s: float) -> None:
+        for message in messages:
+            self._write(message.topic, message.data, host_s)
 
     def _unix_time_ns(self, host_s: float) -> int:
         """``host_s`` on the session's monotonic clock as Unix nanoseconds (never negative)."""

@@ -11,6 +11,7 @@ import pytest
 from mcap.reader import make_reader
 
 from _record_worker import SESSION_META, realistic_step
+from scoutd.live.channels import CHANNELS as STANDARD_CHANNELS
 from scoutd.runtime import recorder as recorder_module
 from scoutd.runtime.recorder import CHANNEL_SCHEMAS, EPISODE_TOPIC, Recorder, RecordingError
 from scoutd.runtime.recording import load_demo_arrays, open_recording, summarize
@@ -27,8 +28,9 @@ class FakeClock:
 def read_messages(path):
     with open(path, "rb") as stream:
         reader = make_reader(stream)
+        # our own channels; the standard Foxglove ones beside them are protobuf
         return [(channel.topic, json.loads(message.data))
-                for _, channel, message in reader.iter_messages()]
+                for _, channel, message in reader.iter_messages(topics=list(CHANNEL_SCHEMAS))]
 
 
 def record_session(path, episodes=((5, ("a",)), (3, ("b",)), (4, ("a", "c")))):
@@ -76,8 +78,13 @@ def test_file_is_plain_mcap_with_a_schema_per_channel_and_session_first(tmp_path
         summary = reader.get_summary()
         assert summary.statistics.chunk_count == 0
         topics = {c.topic: c for c in summary.channels.values()}
-        assert set(topics) == set(CHANNEL_SCHEMAS)
-        for topic, channel in topics.items():
+        # today's channels, plus the standard Foxglove ones (tests/live checks those)
+        assert set(topics) == set(CHANNEL_SCHEMAS) | set(STANDARD_CHANNELS)
+        for topic, spec in STANDARD_CHANNELS.items():
+            schema = summary.schemas[topics[topic].schema_id]
+            assert (schema.name, schema.encoding) == (spec.schema_name, spec.schema_encoding)
+        for topic in CHANNEL_SCHEMAS:
+            channel = topics[topic]
             schema = summary.schemas[channel.schema_id]
             assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
             assert json.loads(schema.data) == CHANNEL_SCHEMAS[topic]
@@ -255,7 +262,8 @@ def test_a_file_being_recorded_is_read_as_live_not_recovered(tmp_path):
 def _log_times(path):
     with open(path, "rb") as stream:
         return [(channel.topic, message.log_time, message.publish_time, json.loads(message.data))
-                for _, channel, message in make_reader(stream).iter_messages(log_time_order=False)]
+                for _, channel, message in make_reader(stream).iter_messages(
+                    topics=list(CHANNEL_SCHEMAS), log_time_order=False)]
 
 
 def test_log_time_is_unix_nanoseconds_on_the_sessions_monotonic_clock(tmp_path):
@@ -298,13 +306,15 @@ def _rewrite_as_old_format(new_path, old_path):
         reader = make_reader(stream)
         summary = reader.get_summary()
         metadata = list(reader.iter_metadata())
-        messages = list(reader.iter_messages(log_time_order=False))
+        messages = list(reader.iter_messages(topics=list(CHANNEL_SCHEMAS), log_time_order=False))
     with open(old_path, "wb") as out:
         writer = Writer(out, use_chunking=False, compression=CompressionType.NONE,
                         index_types=IndexType.ATTACHMENT | IndexType.METADATA)
         writer.start(profile="superscout")
         channel_ids = {}
         for channel in summary.channels.values():
+            if channel.topic not in CHANNEL_SCHEMAS:
+                continue  # old files had no standard channels
             schema = summary.schemas[channel.schema_id]
             schema_id = writer.register_schema(schema.name, schema.encoding, schema.data)
             channel_ids[channel.id] = writer.register_channel(channel.topic, "json", schema_id)
