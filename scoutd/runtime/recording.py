@@ -8,6 +8,8 @@ loss left without its footer is read up to its last intact record, in memory),
 ``import_csv``: imported data becomes an MCAP session, so it meets the filter and the trainer
 exactly as recorded data does).
 
+``export_foxglove`` writes a copy that Foxglove draws (the standard channels added).
+
 Must never: write anything while reading (only ``recover_recording``, or a reader called with
 ``recover=True`` — ``scoutctl demos recover`` and training — writes the copy
 ``<name>.recovered.mcap`` beside the original), modify or delete an original recording, write
@@ -35,9 +37,12 @@ from mcap.records import Attachment, Channel, DataEnd, Header, Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 
+from firmware_proto.state import ScoutState
 from firmware_proto.units import METRES_PER_TENTH_INCH, RADIANS_PER_TENTH_DEGREE
 from scoutd.durable import atomic_write
 from scoutd.learning.dataset import SONAR_COUNT, DemoArrays
+from scoutd.live.channels import CHANNELS as STANDARD_CHANNELS
+from scoutd.live.channels import StandardChannels, StepEvent, world_scene_from_meta
 from scoutd.outputs import OutputRefusedError, check_output
 from scoutd.runtime.recorder import (
     EPISODE_TOPIC,
@@ -733,3 +738,98 @@ def _read_csv(csv_path: Path) -> list[tuple[int, list[dict]]]:
 def _compact(value: float) -> int | float:
     """Whole numbers stay ints, as the robot reports them."""
     return int(value) if value == int(value) else value
+
+
+# -- Foxglove -------------------------------------------------------------------------------
+
+
+def export_foxglove(path: str | os.PathLike, out_mcap: str | os.PathLike, *, force: bool = False) -> int:
+    """Write a copy of a recording that Foxglove draws: every record of the original as it
+    is, plus the standard channels (``scoutd.live.channels``) rebuilt from its steps and events
+    where the original has none (a file older than them). Returns the number of standard
+    messages added (0 for a file that already had them).
+
+    A torn recording is exported from its intact prefix, writing nothing beside it.
+    ``out_mcap`` is checked with ``scoutd.outputs.check_output`` (an existing recording is
+    replaced, atomically, only with ``force``). Raises ``RecordingError`` for an unreadable input.
+    """
+    path = Path(path)
+    check_output(out_mcap, "recording", inputs=[path], force=force)
+    try:
+        stream = open(path, "rb")
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot open recording: {exc}") from exc
+    with stream:
+        scan = _scan(path, stream)
+    recording = _assemble(path, scan)
+    has_standard = any(channel.topic in STANDARD_CHANNELS for channel in scan.channels.values())
+    started_s = recording.started_host_monotonic_s
+    session_ns = [m.log_time for m, value in scan.messages
+                  if scan.channels[m.channel_id].topic == SESSION_TOPIC]
+    # log_time of the session record: Unix ns in current files, monotonic ns in older ones;
+    # either way the standard messages line up with the original records.
+    start_ns = session_ns[0] if session_ns else round(started_s * 1e9)
+
+    def time_ns(host_s: float) -> int:
+        return max(0, start_ns + round((host_s - started_s) * 1e9))
+
+    added: list[tuple[int, str, bytes]] = []
+    if not has_standard:
+        mapper = StandardChannels()
+        scene = world_scene_from_meta(recording.meta)
+        if scene is not None:
+            message = mapper.scene(time_ns(started_s), scene)
+            added.append((message.log_time_ns, message.topic, message.data))
+        for episode in recording.episodes.values():
+            for step in episode.steps:
+                host_s = float(step["host_monotonic_s"])
+                for message in mapper.step(time_ns(host_s), ScoutState.from_dict(step["state"]),
+                                           command=(step["cmd"]["right"], step["cmd"]["left"]),
+                                           source=str(step.get("source", "human")),
+                                           true_pose=step.get("true_pose")):
+                    added.append((message.log_time_ns, message.topic, message.data))
+        for event in recording.events:
+            host_s = float(event.get("host_monotonic_s", started_s))
+            for message in mapper.log_messages(time_ns(host_s), [StepEvent(str(event.get("kind")),
+                                                                           dict(event.get("detail") or {}))]):
+                added.append((message.log_time_ns, message.topic, message.data))
+
+    def write(out) -> None:
+        writer = Writer(out, use_chunking=False, compression=CompressionType.NONE,
+                        index_types=IndexType.ATTACHMENT | IndexType.METADATA)
+        writer.start(profile=scan.header.profile, library=f"{scan.header.library}; exported for Foxglove by superscout")
+        schema_ids = {0: 0}
+        for schema in scan.schemas:
+            schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+        channel_ids = {}
+        for channel in scan.channels.values():
+            channel_ids[channel.id] = writer.register_channel(
+                channel.topic, channel.message_encoding, schema_ids.get(channel.schema_id, 0), dict(channel.metadata))
+        standard_ids = {}
+        if added:
+            for topic, spec in STANDARD_CHANNELS.items():
+                schema_id = writer.register_schema(spec.schema_name, spec.schema_encoding, spec.schema_data)
+                standard_ids[topic] = writer.register_channel(topic, spec.message_encoding, schema_id)
+        for metadata in scan.metadata:
+            writer.add_metadata(metadata.name, dict(metadata.metadata))
+        for attachment in scan.attachments:
+            writer.add_attachment(attachment.create_time, attachment.log_time,
+                                  attachment.name, attachment.media_type, attachment.data)
+        for message, _ in scan.messages:
+            writer.add_message(channel_ids[message.channel_id], message.log_time,
+                               message.data, message.publish_time, message.sequence)
+        sequence: dict[str, int] = {}
+        for log_time, topic, data in added:
+            sequence[topic] = sequence.get(topic, -1) + 1
+            writer.add_message(standard_ids[topic], log_time, data, log_time, sequence[topic])
+        writer.finish()
+
+    if force:
+        atomic_write(out_mcap, write)
+    else:
+        try:
+            with open(out_mcap, "xb") as out:  # a file that appeared since the check stays
+                write(out)
+        except FileExistsError:
+            raise RecordingError(f"{out_mcap}: already exists; pass --force to replace it") from None
+    return len(added)
