@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import foxglove
 from foxglove import Channel, Context, Schema
-from foxglove.websocket import Capability, ChannelView, Client, ClientChannel
+from foxglove.websocket import Capability, ChannelView, Client, ClientChannel, ServerListener
 
 from firmware_proto.errors import ScoutError
 
@@ -67,7 +67,7 @@ class LiveStats:
     publish_errors: int = 0
 
 
-class _Listener:
+class _Listener(ServerListener):
     """foxglove-sdk server callbacks (run on the SDK's threads): teleop and late subscribers."""
 
     def __init__(self, view: "LiveView") -> None:

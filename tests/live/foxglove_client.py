@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import socket
 import struct
 import time
 
@@ -16,8 +17,14 @@ _MESSAGE_DATA = 0x01
 class FoxgloveClient:
     """Connects, records the advertised channels, subscribes, reads message data."""
 
-    def __init__(self, url: str, *, max_queue: int | None = 1024) -> None:
-        self.ws = connect(url, subprotocols=[SUBPROTOCOL], max_queue=max_queue, open_timeout=10)
+    def __init__(self, url: str, *, max_queue: int | None = 1024, receive_buffer: int | None = None) -> None:
+        sock = None
+        if receive_buffer is not None:  # a small window, so a client that stops reading fills it soon
+            host, port = url.removeprefix("ws://").split(":")
+            sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, receive_buffer)
+            sock.connect((host, int(port)))
+        self.ws = connect(url, subprotocols=[SUBPROTOCOL], max_queue=max_queue, open_timeout=10, sock=sock)
         self.channels: dict[str, dict] = {}
         self.server_info: dict | None = None
         self.statuses: list[dict] = []

@@ -17,7 +17,7 @@ from scoutd.outputs import OutputRefusedError
 from scoutd.runtime.recorder import CHANNEL_SCHEMAS, Recorder
 from scoutd.runtime.recording import export_foxglove, load_demo_arrays, open_recording
 
-META = {"robot": {"url": "scoutsim://", "simulated": True, "world": "straight-wall"}, "task": "wall-follow"}
+META = {"robot": {"url": "scoutsim://", "simulated": True, "world": "straight-wall"}, "task": "wall-follow-left"}
 
 
 class Clock:
