@@ -107,3 +107,17 @@ def test_export_adds_the_standard_channels_to_an_older_recording(tmp_path):
     with pytest.raises(OutputRefusedError):
         export_foxglove(old, out)  # an existing recording needs force
     assert export_foxglove(out, tmp_path / "again.mcap") == 0  # already standard: copied as is
+
+
+def test_the_shipped_layout_names_only_channels_that_exist():
+    from pathlib import Path
+
+    layout = json.loads((Path(__file__).resolve().parents[2] / "docs" / "foxglove-layout.json").read_text())
+    panels = layout["configById"]
+    assert {"3D!scout", "RosOut!log", "Teleop!drive"} <= set(panels)
+    assert set(panels["3D!scout"]["topics"]) <= set(CHANNELS)
+    for name in ("Plot!wheels", "Plot!monitor"):
+        for path in panels[name]["paths"]:
+            topic, field = path["value"].split(".", 1)
+            from scoutd.live.channels import JSON_SCHEMAS
+            assert field in JSON_SCHEMAS[topic]["properties"], path

@@ -42,7 +42,7 @@ def test_one_seat_until_its_holder_leaves():
     teleop._on_refused = lambda client, reason: refusals.append((client, reason))
     assert teleop.offer(1, TWIST, "json", twist(0.1))
     assert not teleop.offer(2, TWIST, "json", twist(-0.1))
-    assert teleop.seat == 1 and "client 1 holds the driver's seat" in refusals[0][1]
+    assert teleop.seat == 1 and "(client 1) holds the driver's seat" in refusals[0][1]
     teleop.release(1)
     assert teleop.offer(2, TWIST, "json", twist(-0.1)) and teleop.seat == 2
 
