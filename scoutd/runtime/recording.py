@@ -266,30 +266,40 @@ def _take(scan: _Scan, record) -> bool:
     return True
 
 
+def _copy_scan(stream, scan: _Scan, library_note: str,
+               extra_channels: dict | None = None) -> tuple[Writer, dict[str, int]]:
+    """Start an unchunked MCAP on ``stream`` holding every schema, channel, metadata record,
+    attachment and message of ``scan``, plus the channels of ``extra_channels`` (topic ->
+    spec with schema_name, schema_encoding, schema_data and message_encoding). Returns the
+    writer, not finished, and the extra channels' ids, so the caller can add messages."""
+    writer = Writer(stream, use_chunking=False, compression=CompressionType.NONE,
+                    index_types=IndexType.ATTACHMENT | IndexType.METADATA)
+    writer.start(profile=scan.header.profile, library=f"{scan.header.library}; {library_note}")
+    schema_ids = {0: 0}
+    for schema in scan.schemas:
+        schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+    channel_ids = {}
+    for channel in scan.channels.values():
+        channel_ids[channel.id] = writer.register_channel(
+            channel.topic, channel.message_encoding, schema_ids.get(channel.schema_id, 0), dict(channel.metadata))
+    extra_ids = {}
+    for topic, spec in (extra_channels or {}).items():
+        schema_id = writer.register_schema(spec.schema_name, spec.schema_encoding, spec.schema_data)
+        extra_ids[topic] = writer.register_channel(topic, spec.message_encoding, schema_id)
+    for metadata in scan.metadata:
+        writer.add_metadata(metadata.name, dict(metadata.metadata))
+    for attachment in scan.attachments:
+        writer.add_attachment(attachment.create_time, attachment.log_time,
+                              attachment.name, attachment.media_type, attachment.data)
+    for message, _ in scan.messages:
+        writer.add_message(channel_ids[message.channel_id], message.log_time,
+                           message.data, message.publish_time, message.sequence)
+    return writer, extra_ids
+
+
 def _write_recovered_copy(scan: _Scan, target: Path) -> None:
     def write(stream) -> None:
-        writer = Writer(stream, use_chunking=False, compression=CompressionType.NONE,
-                        index_types=IndexType.ATTACHMENT | IndexType.METADATA)
-        writer.start(profile=scan.header.profile,
-                     library=f"{scan.header.library}; recovered by superscout")
-        schema_ids = {0: 0}
-        for schema in scan.schemas:
-            schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding,
-                                                           schema.data)
-        channel_ids = {}
-        for channel in scan.channels.values():
-            channel_ids[channel.id] = writer.register_channel(
-                channel.topic, channel.message_encoding,
-                schema_ids.get(channel.schema_id, 0), dict(channel.metadata),
-            )
-        for metadata in scan.metadata:
-            writer.add_metadata(metadata.name, dict(metadata.metadata))
-        for attachment in scan.attachments:
-            writer.add_attachment(attachment.create_time, attachment.log_time,
-                                  attachment.name, attachment.media_type, attachment.data)
-        for message, _ in scan.messages:
-            writer.add_message(channel_ids[message.channel_id], message.log_time,
-                               message.data, message.publish_time, message.sequence)
+        writer, _ = _copy_scan(stream, scan, "recovered by superscout")
         writer.finish()
 
     atomic_write(target, write)
@@ -795,29 +805,8 @@ def export_foxglove(path: str | os.PathLike, out_mcap: str | os.PathLike, *, for
                 added.append((message.log_time_ns, message.topic, message.data))
 
     def write(out) -> None:
-        writer = Writer(out, use_chunking=False, compression=CompressionType.NONE,
-                        index_types=IndexType.ATTACHMENT | IndexType.METADATA)
-        writer.start(profile=scan.header.profile, library=f"{scan.header.library}; exported for Foxglove by superscout")
-        schema_ids = {0: 0}
-        for schema in scan.schemas:
-            schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
-        channel_ids = {}
-        for channel in scan.channels.values():
-            channel_ids[channel.id] = writer.register_channel(
-                channel.topic, channel.message_encoding, schema_ids.get(channel.schema_id, 0), dict(channel.metadata))
-        standard_ids = {}
-        if added:
-            for topic, spec in STANDARD_CHANNELS.items():
-                schema_id = writer.register_schema(spec.schema_name, spec.schema_encoding, spec.schema_data)
-                standard_ids[topic] = writer.register_channel(topic, spec.message_encoding, schema_id)
-        for metadata in scan.metadata:
-            writer.add_metadata(metadata.name, dict(metadata.metadata))
-        for attachment in scan.attachments:
-            writer.add_attachment(attachment.create_time, attachment.log_time,
-                                  attachment.name, attachment.media_type, attachment.data)
-        for message, _ in scan.messages:
-            writer.add_message(channel_ids[message.channel_id], message.log_time,
-                               message.data, message.publish_time, message.sequence)
+        writer, standard_ids = _copy_scan(out, scan, "exported for Foxglove by superscout",
+                                          STANDARD_CHANNELS if added else None)
         sequence: dict[str, int] = {}
         for log_time, topic, data in added:
             sequence[topic] = sequence.get(topic, -1) + 1
