@@ -1,9 +1,12 @@
 """The host-side client of the Scout controller.
 
-Owns: the transaction model (one command at a time: drain stale input, send once, wait for the
-reply within the command's deadline, accept only an intact frame of the command's own type),
+Owns: the transaction model (one command at a time: drain stale input, send, wait for the
+reply within the command's deadline, accept only an intact frame of the command's own type;
+a command whose repetition is harmless is sent again at once when its reply is damaged or
+missing, within the same deadline),
 the robot-terms API on top of it, the link counters, and reconnecting after the link is lost.
-Must never: decide what the robot should do (no re-sending of motion after a reconnect, no
+Must never: decide what the robot should do (no re-sending of motion after a reconnect, never a
+second PR or positional MV, no
 clamping of speeds: that is the runtime's safety layer), parse bytes itself (``firmware_proto``
 does), import ``sim_backend``, or read the wall clock.
 
@@ -52,6 +55,34 @@ _REPLY_FRAME_SIZE = {
     MessageType.GET_RA: 6 + _FRAME_OVERHEAD,
     MessageType.GET_BP: 7 + _FRAME_OVERHEAD,
 }
+
+#: Commands sent again at once when their reply is damaged or missing: each leaves the
+#: controller in the same state however often it arrives (a speed, a stop, a query, a setting,
+#: an odometry redefinition). Never PR, PA or an MV with a position axis: a second one moves the
+#: robot twice as far. CONF_SER is left out too: once taken, the controller listens at another
+#: rate and the repetition can only be noise to it.
+RESENDABLE_TYPES = frozenset({
+    MessageType.VM, MessageType.GS, MessageType.ST, MessageType.LP, MessageType.ZR,
+    MessageType.DP, MessageType.DA, MessageType.CONF_TM, MessageType.CONF_SN,
+    MessageType.GET_SN, MessageType.GET_RC, MessageType.GET_RV, MessageType.GET_RA, MessageType.GET_BP,
+})
+_POSITION_MODES = frozenset({msg.MVMode.PR, msg.MVMode.PA})
+#: Sends of one command at most (the first and two resends): three VM exchanges at 38400 baud
+#: take about 50 ms of wire time, so they fit in one 100 ms tick with room for the rest of it.
+MAX_SENDS = 3
+#: How long one send waits for its reply before the next is sent: the exchange's wire time
+#: times this, plus ``SEND_SLACK_S`` for the controller's turnaround and host scheduling. A
+#: reply that is merely late is harmless (it is drained before the next command).
+SEND_WIRE_FACTOR = 1.5
+SEND_SLACK_S = 0.005
+
+
+def is_resendable(command: msg.Message) -> bool:
+    """Whether sending ``command`` twice leaves the robot as sending it once would."""
+    if isinstance(command, msg.MV):
+        return not {command.right_mode, command.left_mode, command.unused_mode} & _POSITION_MODES
+    return command.frame_type in RESENDABLE_TYPES
+
 
 #: Reads spent discarding stale input before a command; what keeps arriving after them is left
 #: to the frame finder, which never takes a frame of the wrong type as the reply.
@@ -126,6 +157,8 @@ class LinkCounters:
     timeouts: int = 0
     naks: int = 0
     wrong_replies: int = 0
+    #: Commands sent again because their reply was damaged or missing (``is_resendable`` ones).
+    resends: int = 0
     #: Bytes found waiting before a command was sent, and thrown away.
     stale_bytes_drained: int = 0
     link_errors: int = 0
@@ -145,6 +178,7 @@ class _Tally:
     timeouts: int = 0
     naks: int = 0
     wrong_replies: int = 0
+    resends: int = 0
     stale_bytes_drained: int = 0
     link_errors: int = 0
     reconnects: int = 0
@@ -185,7 +219,8 @@ class ScoutDriver:
     * ``EncodeError`` (a ``ValueError``) before anything is sent, for a value that cannot be
       put on the wire;
     * ``LinkError`` when the transport fails; the driver is then down until ``reconnect()``;
-    * ``ReplyTimeoutError`` when no intact reply arrives within the command's deadline;
+    * ``ReplyTimeoutError`` when no intact reply arrives within the command's deadline (for a
+      resendable command: to any of its sends);
     * ``NakError`` / ``WrongReplyError`` when the controller answers with a NAK or another type;
     * ``DecodeError`` for an intact reply whose payload does not fit its type.
     """
@@ -388,14 +423,40 @@ class ScoutDriver:
         assert link is not None
         self._count(transactions=1)
         try:
-            return self._exchange(link, frame, command.frame_type, self.timeouts.for_command(command))
+            return self._exchange(link, frame, command.frame_type, self.timeouts.for_command(command),
+                                  MAX_SENDS if is_resendable(command) else 1)
         except LinkError as exc:
             self._count(link_errors=1)
             self._down_reason = exc
             self._drop_link()
             raise
 
-    def _exchange(self, link: SerialLink, frame: bytes, expected_type: int, timeout_s: float) -> msg.Message:
+    def _exchange(self, link: SerialLink, frame: bytes, expected_type: int, timeout_s: float,
+                  sends: int) -> msg.Message:
+        deadline = time.monotonic() + timeout_s
+        reply_size = _REPLY_FRAME_SIZE.get(expected_type, 0)
+        # A single send waits the whole deadline; a resendable one gives each send the
+        # exchange's wire time (with a margin) unless it is the last.
+        send_s = timeout_s
+        if sends > 1 and reply_size:
+            send_s = (len(frame) + reply_size) * link.byte_time_s * SEND_WIRE_FACTOR + SEND_SLACK_S
+        for sent in range(1, sends + 1):
+            self._drain(link)
+            self._finder.reset()
+            link.write(frame)
+            last = sent == sends
+            reply = self._await_reply(link, expected_type, reply_size,
+                                      deadline if last else min(deadline, time.monotonic() + send_s), last)
+            if reply is not None:
+                return reply
+            if last or time.monotonic() >= deadline:
+                break
+            self._count(resends=1)
+        self._count(timeouts=1)
+        raise ReplyTimeoutError(f"no intact reply to {type_name(expected_type)} from {self.url} "
+                                f"within {timeout_s:g} s")
+
+    def _drain(self, link: SerialLink) -> None:
         drained = 0
         for _ in range(_MAX_DRAIN_READS):  # bounded: a babbling line must not hold the host here
             chunk = link.read_ready()
@@ -404,14 +465,17 @@ class ScoutDriver:
             drained += len(chunk)
         if drained:
             self._count(stale_bytes_drained=drained)
-        self._finder.reset()
-        link.write(frame)
-        deadline = time.monotonic() + timeout_s
-        reply_size = _REPLY_FRAME_SIZE.get(expected_type, 0)
+
+    def _await_reply(self, link: SerialLink, expected_type: int, reply_size: int, until_s: float,
+                     last: bool) -> msg.Message | None:
+        """The reply to the command just sent, or None once ``until_s`` passes without one. A
+        send that may be repeated also gives up as soon as a whole reply's worth of bytes has
+        come without an intact reply and nothing is pending in the frame finder: the reply was
+        damaged, and waiting longer cannot mend it."""
         received = 0
         while True:
             if received:
-                chunk = link.read_rest(reply_size - received, deadline)
+                chunk = link.read_rest(reply_size - received, until_s)
             else:
                 chunk = link.read_some()
             if chunk:
@@ -422,14 +486,10 @@ class ScoutDriver:
             elif self._closed:  # close() woke this read; the reply will never be wanted
                 raise LinkError(f"the driver for {self.url} was closed while waiting for "
                                 f"{type_name(expected_type)}'s reply")
-            if time.monotonic() >= deadline:
+            if time.monotonic() >= until_s or (
+                    not last and reply_size and received >= reply_size and not self._finder.pending):
                 # A false start may be holding back an intact reply that arrived behind it.
-                reply = self._first_reply(self._finder.flush(), expected_type)
-                if reply is not None:
-                    return reply
-                self._count(timeouts=1)
-                raise ReplyTimeoutError(f"no intact reply to {type_name(expected_type)} from {self.url} "
-                                        f"within {timeout_s:g} s")
+                return self._first_reply(self._finder.flush(), expected_type)
 
     def _first_reply(self, found: list, expected_type: int) -> msg.Message | None:
         """The first intact frame among ``found``, checked against the command's type."""
@@ -533,9 +593,22 @@ class ScoutDriver:
         return self._state(msg.SP(right, left))
 
     def move_relative(self, right_tenth_in: int, left_tenth_in: int) -> ScoutState:
-        """PR: move each wheel by a distance (0.1 in) at the SP speeds."""
-        return self._state(msg.PR(_whole(right_tenth_in, "right_tenth_in", "0.1 in"),
-                                  _whole(left_tenth_in, "left_tenth_in", "0.1 in")))
+        """PR: move each wheel by a distance (0.1 in) at the SP speeds.
+
+        PR is never sent twice (a second one would double the move). When its reply is lost,
+        the state is read with GS and the ``ReplyTimeoutError`` says whether the wheels are
+        turning, that is whether the move was taken; the caller decides what to do next.
+        """
+        try:
+            return self._state(msg.PR(_whole(right_tenth_in, "right_tenth_in", "0.1 in"),
+                                      _whole(left_tenth_in, "left_tenth_in", "0.1 in")))
+        except ReplyTimeoutError as exc:
+            state = self.read_state()
+            taken = state.right_wheel_speed != 0 or state.left_wheel_speed != 0
+            raise ReplyTimeoutError(
+                f"{exc}; PR was not sent again, and GS shows the wheels "
+                + ("turning: the move was taken" if taken else
+                   "at rest: the move was not taken, or has already ended")) from exc
 
     def wait_stopped(self, timeout_s: int) -> ScoutState:
         """WS: the reply comes when both wheels have stopped, or after ``timeout_s`` whole

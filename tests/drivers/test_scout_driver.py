@@ -362,11 +362,71 @@ def test_a_reply_arriving_after_its_deadline_is_never_taken_for_the_next_one(dri
     fake.answer = late_first
     with pytest.raises(ReplyTimeoutError):
         driver.read_state()
+    sends = driver.counters.resends + 1  # GS is resendable: every send is answered, late
+    late_bytes = 48 * sends
     deadline = time.monotonic() + 5.0
-    while driver.link.waiting() < 48 and time.monotonic() < deadline:
+    while driver.link.waiting() < late_bytes and time.monotonic() < deadline:
         time.sleep(0.005)
-    assert driver.read_state().x_tenth_in == 2
-    assert driver.counters.stale_bytes_drained == 48
+    assert driver.read_state().x_tenth_in == sends + 1
+    assert driver.counters.stale_bytes_drained == late_bytes
+
+
+def _damaged(raw: bytes) -> bytes:
+    return raw[:10] + bytes([raw[10] ^ 0x40]) + raw[11:]
+
+
+@pytest.mark.parametrize("fault", ["damaged", "missing"])
+def test_a_resendable_command_is_sent_again_at_once_when_its_reply_is_lost(driver, fake, fault):
+    def first_lost(frame: Frame, n: int) -> bytes:
+        reply = state_frame(frame.type, x_tenth_in=n)
+        if n > 1:
+            return reply
+        return _damaged(reply) if fault == "damaged" else b""
+
+    fake.answer = first_lost
+    state = driver.drive_wheels(40, 40)
+    assert state.x_tenth_in == 2
+    assert fake.frame_types() == [MessageType.VM, MessageType.VM]
+    counters = driver.counters
+    assert (counters.resends, counters.timeouts, counters.frames) == (1, 0, 1)
+    assert (counters.bad_frames > 0) == (fault == "damaged")
+
+
+def test_resends_stop_after_max_sends_and_the_timeout_is_counted_once(driver, fake):
+    from drivers.scout import MAX_SENDS
+
+    fake.answer = lambda frame, n: b""
+    with pytest.raises(ReplyTimeoutError, match="GS"):
+        driver.read_state()
+    assert fake.frame_types() == [MessageType.GS] * MAX_SENDS
+    assert (driver.counters.resends, driver.counters.timeouts) == (MAX_SENDS - 1, 1)
+
+
+def test_pr_is_never_sent_twice_and_the_state_says_whether_it_was_taken(driver, fake):
+    def pr_unanswered(frame: Frame, n: int) -> bytes:
+        if frame.type == MessageType.PR:
+            return b""
+        return msg.StateReply(frame.type, ScoutState(right_wheel_speed=30, left_wheel_speed=30)).to_bytes()
+
+    fake.answer = pr_unanswered
+    with pytest.raises(ReplyTimeoutError, match="PR was not sent again.*turning: the move was taken"):
+        driver.move_relative(100, 100)
+    assert fake.frame_types() == [MessageType.PR, MessageType.GS]
+    assert driver.counters.resends == 0
+
+
+@pytest.mark.parametrize(("command", "resendable"), [
+    (msg.VM(10, 10), True), (msg.GS(), True), (msg.ST(), True), (msg.LP(), True), (msg.ZR(), True),
+    (msg.DP(0, 0), True), (msg.DA(0), True), (msg.CONF_TM(1), True), (msg.GET_SN(), True),
+    (msg.GET_BP(), True), (msg.PR(10, 10), False), (msg.AC(10, 10), False),
+    (msg.MV(msg.MVMode.VM, 10, msg.MVMode.VM, 10), True),
+    (msg.MV(msg.MVMode.PR, 10, msg.MVMode.VM, 10), False),
+    (msg.MV(msg.MVMode.IGNORE, 0, msg.MVMode.PA, 10), False),
+])
+def test_only_commands_whose_repetition_is_harmless_are_resendable(command, resendable):
+    from drivers.scout import is_resendable
+
+    assert is_resendable(command) is resendable
 
 
 def test_a_port_where_nothing_answers_says_so_at_open(fake):
