@@ -4,7 +4,9 @@ Owns: the tick schedule (absolute deadlines; a late tick is counted and skipped,
 replayed), the connect sequence (controller watchdog, sonar ring, optional odometry zero),
 asking the active command source for a command, passing it through the safety layer, sending
 exactly one motion command per tick, fanning the resulting ``Tick`` out to listeners, and
-riding out link loss (stop latched, reconnect with back-off, stay stopped until re-armed).
+riding out link loss: a stale link (no intact reply for ``link_stale_s``, whatever the driver's
+resends) stops the robot until intact replies return, with no person needed; a stale stretch
+longer than ``link_latch_after_s``, an unplug or a reconnect latch the stop until re-armed.
 Must never: speak bytes (the driver does), decide motion itself (sources and safety do),
 know whether the robot is simulated, or read the wall clock.
 
@@ -18,6 +20,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -33,6 +36,8 @@ log = logging.getLogger("scoutd.loop")
 
 #: The wire limit at 38400 baud: a VM exchange (12 + 48 bytes) takes 15.6 ms (§14).
 WIRE_LIMIT_HZ = 64.0
+#: The window of the driver's resend rate shown by `scoutctl status` and `watch`.
+RESEND_WINDOW_S = 60.0
 
 
 class Clock(Protocol):
@@ -130,6 +135,9 @@ class LoopStats:
     reply_timeouts: int = 0
     reconnects: int = 0
     listener_errors: int = 0
+    #: Stale stretches that ended by themselves (no re-arm needed), and those that latched.
+    stale_recovered: int = 0
+    stale_latched: int = 0
     started_s: float | None = None
     last_tick_s: float | None = None
 
@@ -156,7 +164,8 @@ class ControlLoop:
 
     def __init__(self, driver, safety: SafetyLayer, *, rate_hz: float = 10.0,
                  clock: Clock | None = None, connect: ConnectSettings | None = None,
-                 link_stale_s: float = 0.2, reconnect_initial_s: float = 0.1,
+                 link_stale_s: float = 0.2, link_latch_after_s: float = 1.0,
+                 reconnect_initial_s: float = 0.1,
                  reconnect_max_s: float = 2.0,
                  on_error: Callable[[object, BaseException], None] | None = None) -> None:
         if not (isinstance(rate_hz, (int, float)) and 0 < rate_hz <= WIRE_LIMIT_HZ):
@@ -167,7 +176,11 @@ class ControlLoop:
         self.rate_hz = rate_hz
         self.clock = clock or SystemClock()
         self.connect_settings = connect or ConnectSettings()
+        if not (isinstance(link_stale_s, (int, float)) and 0 < link_stale_s <= link_latch_after_s):
+            raise ValueError(f"link_stale_s must be above 0 and at most link_latch_after_s ({link_latch_after_s!r}), "
+                             f"got {link_stale_s!r}")
         self.link_stale_s = link_stale_s
+        self.link_latch_after_s = link_latch_after_s
         self._reconnect_initial_s = reconnect_initial_s
         self._reconnect_max_s = reconnect_max_s
         self._on_error = on_error
@@ -186,7 +199,10 @@ class ControlLoop:
         self._shut_down = False
         self._last_source_error: str | None = None
         self._stale = False
+        self._stale_latched = False
         self._was_latched = False
+        self._resends_seen = 0
+        self._resend_times: deque[tuple[float, int]] = deque()
 
     # -- wiring --------------------------------------------------------------------------
     def add_listener(self, listener: Listener) -> None:
@@ -308,13 +324,10 @@ class ControlLoop:
                 else:
                     state = self.driver.drive_wheels(right, left)
                 sent = (right, left)
-                self._last_reply_s = self.clock.now()
+                replied_s = self.clock.now()
                 if self._stale:
-                    # Replies are back: the link is usable again, but the stop stays latched
-                    # until someone re-arms it.
-                    self._stale = False
-                    self.safety.link_restored(now)  # queues "link_restored" for the next decision
-                    log.info("event=link_restored after=stale latched=%s", self.safety.latched)
+                    self._end_stale(replied_s)
+                self._last_reply_s = replied_s
             except ReplyTimeoutError as exc:
                 sent = (right, left)  # written, but unanswered
                 self.stats.reply_timeouts += 1
@@ -326,6 +339,7 @@ class ControlLoop:
                 events.append(SafetyEvent("bad_reply", now, {"error": str(exc)}))
         if state is not None:
             self._last_state = state
+        self._note_resends(now)
         if sent is not None:
             self._was_latched = decision.latched is not None
         self.stats.ticks += 1
@@ -353,16 +367,52 @@ class ControlLoop:
             return SourceOutput()
 
     def _check_stale(self, now: float, events: list[SafetyEvent], exc: BaseException) -> None:
-        if self._stale:
-            return  # already declared: one event per stale stretch, not one per tick
-        if self._last_reply_s is None or now - self._last_reply_s >= self.link_stale_s:
+        silent_s = None if self._last_reply_s is None else now - self._last_reply_s
+        if not self._stale and (silent_s is None or silent_s >= self.link_stale_s):
             self._stale = True
-            self.safety.link_lost(now)  # its "link_lost" event comes with the next decision
+            self.safety.link_stale(now)  # the robot stops; lifted when intact replies return
             events.append(SafetyEvent("link_stale", now, {"error": str(exc)}))
             log.warning("event=link_stale error=%r", str(exc))
+        if self._stale and not self._stale_latched and (silent_s is None or silent_s >= self.link_latch_after_s):
+            self._latch_stale(now)
+
+    def _latch_stale(self, now: float) -> None:
+        """The stale stretch outlasted ``link_latch_after_s``: from here on it takes a re-arm."""
+        self._stale_latched = True
+        self.stats.stale_latched += 1
+        self.safety.link_lost(now)  # its "link_lost" event comes with the next decision
+        log.error("event=link_lost after=stale silent_s=%.2f",
+                  now - (self._last_reply_s if self._last_reply_s is not None else now))
+
+    def _end_stale(self, now: float) -> None:
+        """Intact replies are back after a stale stretch: the stop is lifted, unless it latched
+        (here too when the stretch turned out longer than ``link_latch_after_s``)."""
+        if not self._stale_latched and self._last_reply_s is not None \
+                and now - self._last_reply_s >= self.link_latch_after_s:
+            self._latch_stale(now)
+        if not self._stale_latched:
+            self.stats.stale_recovered += 1
+        self._stale = self._stale_latched = False
+        self.safety.link_restored(now)  # queues "link_restored" for the next decision
+        log.info("event=link_restored after=stale latched=%s", self.safety.latched)
+
+    def _note_resends(self, now: float) -> None:
+        # A CAN drive (and a test's fake driver) keeps no resend count: it never resends.
+        resends = getattr(getattr(self.driver, "counters", None), "resends", 0)
+        if resends != self._resends_seen:
+            self._resend_times.append((now, resends - self._resends_seen))
+            self._resends_seen = resends
+        while self._resend_times and self._resend_times[0][0] <= now - RESEND_WINDOW_S:
+            self._resend_times.popleft()
+
+    def resends_per_min(self) -> int:
+        """Commands the driver sent again over the last minute: a failing cable shows here
+        (as a rising count) well before its replies stop for long enough to stop the robot."""
+        return sum(n for _, n in tuple(self._resend_times))
 
     def _link_down(self, now: float, events: list[SafetyEvent], exc: BaseException) -> None:
         self._link_up = False
+        self._stale = self._stale_latched = False  # an unplug latches on its own
         self.stats.link_errors += 1
         self.safety.link_lost(now)  # its "link_lost" event comes with the next decision
         events.append(SafetyEvent("link_down", now, {"error": str(exc)}))

@@ -17,6 +17,10 @@ Decisions worth knowing:
   ``command_timeout_s`` has passed since it arrived; then zero, with one "command_timeout"
   event per silence. A rejected (non-finite) command counts as fresh but commands zero.
 * A latch discards the held command, so after `reset` the robot waits for a fresh one.
+* A stale link (`link_stale`: no intact reply for the loop's threshold) stops the robot under
+  the link-loss latch, but provisionally: `link_restored` lifts it without a person, so line
+  noise never needs a re-arm. `link_lost` (an unplug, a reconnect, or a stale stretch that
+  outlasted the loop's ``link_latch_after_s``) makes it a latch that only `reset` clears.
 * With no robot state yet (``state=None``) only zero is allowed: bumper and e-stop unknown.
 * Gaps between `filter` calls longer than ``max_accel_dt_s`` count as that long for the
   acceleration limit, so a stalled loop cannot release a speed step when it resumes.
@@ -169,6 +173,8 @@ class SafetyLayer:
         self._output = (0.0, 0.0)
         self._latches: dict[str, SafetyEvent] = {}
         self._link_down = False
+        #: The link-loss latch is only the provisional stop of a stale link (see `link_stale`).
+        self._link_stale_only = False
         self._bumper = 0
         self._emergency_stop = False
         self._pending: list[SafetyEvent] = []
@@ -300,18 +306,37 @@ class SafetyLayer:
             return self._latch(LATCH_OPERATOR, "operator_stop", now_s, {"reason": reason},
                                self._pending)
 
-    def link_lost(self, now_s: float) -> SafetyEvent | None:
-        """Latch a stop because the robot link failed; it outlives the reconnect until `reset`."""
+    def link_stale(self, now_s: float) -> SafetyEvent | None:
+        """Stop because no intact reply has come for a while. The stop shows as the link-loss
+        latch, but `link_restored` lifts it by itself unless `link_lost` came in between."""
         with self._lock:
             self._link_down = True
+            if LATCH_LINK_LOST in self._latches:
+                return None
+            self._link_stale_only = True
+            return self._latch(LATCH_LINK_LOST, "link_stale_stop", now_s, {}, self._pending)
+
+    def link_lost(self, now_s: float) -> SafetyEvent | None:
+        """Latch a stop because the robot link failed; it outlives the reconnect until `reset`.
+        A provisional stale-link stop becomes this latch (with its own "link_lost" event)."""
+        with self._lock:
+            self._link_down = True
+            if self._link_stale_only:
+                self._link_stale_only = False
+                del self._latches[LATCH_LINK_LOST]
             return self._latch(LATCH_LINK_LOST, "link_lost", now_s, {}, self._pending)
 
     def link_restored(self, now_s: float) -> None:
-        """The link is back; the link-loss latch stays until `reset`, which is now allowed."""
+        """The link is back. A provisional stale-link stop is lifted ("link_stale_cleared");
+        a link-loss latch stays until `reset`, which is now allowed."""
         with self._lock:
             if self._link_down:
                 self._link_down = False
                 self._pending.append(SafetyEvent("link_restored", now_s))
+            if self._link_stale_only:
+                self._link_stale_only = False
+                del self._latches[LATCH_LINK_LOST]
+                self._pending.append(SafetyEvent("link_stale_cleared", now_s))
 
     def reset(self, now_s: float) -> SafetyEvent:
         """Clear every latch and re-arm; the robot then waits for a fresh command.
@@ -335,6 +360,7 @@ class SafetyLayer:
                 )
             cleared = list(self._latches)
             self._latches.clear()
+            self._link_stale_only = False
             self._held = None
             self._last_fresh_s = None
             self._timeout_reported = False

@@ -149,8 +149,11 @@ class RobotSection:
 class LoopSection:
     rate_hz: float = setting(10.0, "float", "control loop rate", minimum=0, exclusive_minimum=True,
                              maximum=WIRE_LIMIT_HZ)
-    link_stale_s: float = setting(0.2, "float", "no reply for this long marks the link stale",
-                                  minimum=0.01, maximum=10.0)
+    link_stale_s: float = setting(0.2, "float", "no reply for this long marks the link stale and stops the robot "
+                                  "until intact replies return", minimum=0.01, maximum=10.0)
+    link_latch_after_s: float = setting(1.0, "float", "a stale link lasting this long latches the stop until "
+                                        "`scoutctl reset` (shorter ones, line noise, need nobody)",
+                                        minimum=0.01, maximum=60.0)
 
 
 @dataclass(frozen=True)
@@ -462,6 +465,10 @@ def _cross_checks(config: Config) -> list[tuple[str, str]]:
         problems.append(("loop.rate_hz", f"{config.loop.rate_hz:g} Hz leaves {period_s:g} s between commands, "
                          f"not less than robot.watchdog_s = {config.robot.watchdog_s}: the controller would "
                          "stop the robot between ticks; raise the rate or the watchdog"))
+    if config.loop.link_latch_after_s < config.loop.link_stale_s:
+        problems.append(("loop.link_latch_after_s", f"{config.loop.link_latch_after_s:g} s is shorter than "
+                         f"loop.link_stale_s = {config.loop.link_stale_s:g} s: a link cannot latch before it is "
+                         "stale; make it at least as long"))
     if config.drive.kind == "odrive-can" and config.drive.right_node_id == config.drive.left_node_id:
         problems.append(("drive.left_node_id", f"{config.drive.left_node_id} is also drive.right_node_id: "
                          "each wheel needs its own ODrive node id"))

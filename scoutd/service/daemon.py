@@ -86,6 +86,7 @@ class EventPublisher:
             state = tick.state
             self.server.publish("tick", index=tick.index, mode=self.daemon.current_mode, latched=tick.latched,
                                 command=tick.command, source=tick.source,
+                                resends_per_min=self.daemon.loop.resends_per_min() if self.daemon.loop else None,
                                 nearest_sonar_in=min(state.sonar_ranges_in) if state else None,
                                 odometry=[state.x_m, state.y_m, state.heading_rad] if state else None)
 
@@ -206,7 +207,8 @@ class Daemon:
                     rate_hz=self.config.loop.rate_hz, clock=SystemClock(),
                     connect=ConnectSettings(watchdog_s=rc.watchdog_s, sonar_rate_4ms=rc.sonar_rate_4ms,
                                             sonar_order=tuple(rc.sonar_order)),
-                    link_stale_s=self.config.loop.link_stale_s, on_error=self._listener_error)
+                    link_stale_s=self.config.loop.link_stale_s,
+                    link_latch_after_s=self.config.loop.link_latch_after_s, on_error=self._listener_error)
                 loop.connect()  # the first valid frame: only now may READY be sent
             except PortBusyError:
                 raise  # a second daemon on the same port: exit, never interleave writes
@@ -389,7 +391,8 @@ class Daemon:
             "robot": self.config.robot.url, "latched": loop.safety.latched if loop else None,
             "loop": {"ticks": loop.stats.ticks, "late_ticks": loop.stats.late_ticks,
                      "rate_hz": round(loop.stats.achieved_rate_hz(), 2), "link_errors": loop.stats.link_errors,
-                     "reconnects": loop.stats.reconnects} if loop else None,
+                     "reconnects": loop.stats.reconnects, "resends_per_min": loop.resends_per_min(),
+                     "stale_recovered": loop.stats.stale_recovered} if loop else None,
             "state": state.to_dict() if state else None,
             "job": {"kind": self._job.kind, "args": self._job.args} if self._job else None,
             "seat": self.server.seat_holder.describe() if self.server and self.server.seat_holder else None,

@@ -51,6 +51,8 @@ def cmd_status(args) -> int:
         loop = status["loop"]
         print(f"  loop {loop['rate_hz']} Hz, {loop['ticks']} ticks, {loop['late_ticks']} late, "
               f"{loop['link_errors']} link errors, {loop['reconnects']} reconnects")
+        print(f"  link: {loop['resends_per_min']} resends in the last minute (a rising count is a failing "
+              f"cable), {loop['stale_recovered']} stale stretches ridden out")
     if status.get("job"):
         print(f"  job: {status['job']['kind']} {status['job']['args']}")
     if status.get("seat"):

@@ -261,3 +261,93 @@ def test_deadman_release_sends_one_zero_command_then_the_safety_timeout_holds(ro
     assert ticks[release - 1].command != (0, 0)
     assert ticks[release].command == (0, 0) and ticks[release].source == "human"
     assert all(t.command == (0, 0) for t in ticks[release:])
+
+
+class DriverOnLoopTime:
+    """``time`` for the driver module, on the simulation's clock, so reply deadlines are counted
+    in virtual seconds as the loop's are (bench/soak.py does the same)."""
+
+    def __init__(self, clock) -> None:
+        self._clock = clock
+
+    def monotonic(self) -> float:
+        return self._clock.now()
+
+    def sleep(self, dt_s: float) -> None:
+        self._clock.sleep(dt_s)
+
+
+@pytest.fixture
+def daemon_robot():
+    """The emulated robot with the daemon's reply deadline: half the stale threshold."""
+    handle = open_robot(sim_url("straight-wall", seed=3, link=f"loop-test-{next(_link_names)}"),
+                        reply_timeout_s=0.2 / 2)
+    yield handle
+    handle.close()
+
+
+def run_with_silent_controller(robot, monkeypatch, *, silent_ticks: int, after_ticks: int = 15,
+                               rearm_at: int | None = None):
+    """Drive at a constant speed; from tick 5 on the host's commands never reach the controller
+    for ``silent_ticks`` ticks (a noisy cable losing everything), then they do again."""
+    import drivers.scout
+
+    monkeypatch.setattr(drivers.scout, "time", DriverOnLoopTime(robot.clock))
+    loop, wire = make_loop(robot, rate_hz=10, link_stale_s=0.2, link_latch_after_s=1.0)
+    loop.set_source(Constant(60, 60))
+    port = robot.driver.link.port
+    original_write = port.write
+    silent = {"on": False}
+    port.write = lambda data: len(data) if silent["on"] else original_write(data)
+    ticks = []
+
+    class Cable:
+        def on_tick(self, tick):
+            ticks.append(tick)
+            silent["on"] = 5 <= tick.index + 1 < 5 + silent_ticks
+            if rearm_at is not None and tick.index == rearm_at:
+                loop.safety.reset(robot.clock.now())
+
+    loop.add_listener(Cable())
+    loop.run(until=lambda t: t.index >= 5 + silent_ticks + after_ticks)
+    return loop, ticks
+
+
+def event_ticks(ticks, kind):
+    return [t.index for t in ticks if any(e.kind == kind for e in t.events)]
+
+
+def test_a_short_stale_stretch_stops_the_robot_then_goes_on_without_a_rearm(daemon_robot, monkeypatch):
+    loop, ticks = run_with_silent_controller(daemon_robot, monkeypatch, silent_ticks=5)  # 0.5 s < 1 s
+    stale = event_ticks(ticks, "link_stale")
+    assert len(stale) == 1 and event_ticks(ticks, "link_lost") == []
+    cleared = event_ticks(ticks, "link_stale_cleared")
+    assert len(cleared) == 1
+    answered = next(t.index for t in ticks[stale[0]:] if t.state is not None)
+    assert answered < cleared[0] <= answered + 1
+    # Stopped while stale (the stale tick's own command was already on the wire) ...
+    for t in ticks[stale[0] + 1:answered]:
+        assert t.latched == "link_lost" and t.command == (0, 0) and t.state is None, t
+    # ... and moving again once intact replies are back, with nobody re-arming.
+    assert all(t.latched is None for t in ticks[answered:])
+    assert any(t.command is not None and t.command[0] > 0 and t.state is not None for t in ticks[answered:])
+    assert (loop.stats.stale_recovered, loop.stats.stale_latched) == (1, 0)
+    assert loop.resends_per_min() > 0  # every silent tick's VM was sent again
+
+
+def test_a_stale_stretch_beyond_link_latch_after_s_latches_until_rearmed(daemon_robot, monkeypatch):
+    rearm_at = 5 + 14 + 5
+    loop, ticks = run_with_silent_controller(daemon_robot, monkeypatch, silent_ticks=14, rearm_at=rearm_at)  # 1.4 s
+    stale, lost = event_ticks(ticks, "link_stale"), event_ticks(ticks, "link_lost")
+    assert len(stale) == 1 and len(lost) == 1 and lost[0] > stale[0]
+    restored = event_ticks(ticks, "link_restored")
+    assert restored and event_ticks(ticks, "link_stale_cleared") == []
+    for t in ticks[stale[0] + 1:rearm_at + 1]:
+        assert t.latched == "link_lost" and t.command in (None, (0, 0)), t
+    assert any(t.command is not None and t.command[0] > 0 for t in ticks[rearm_at + 1:])
+    assert (loop.stats.stale_recovered, loop.stats.stale_latched) == (0, 1)
+
+
+def test_link_latch_after_s_below_the_stale_threshold_is_refused(robot):
+    with pytest.raises(ValueError, match="link_latch_after_s"):
+        make_loop(robot, link_stale_s=0.5, link_latch_after_s=0.2)

@@ -323,3 +323,31 @@ def test_the_decoded_scout_state_drives_the_latches():
     estop = MotorStatus.build(emergency_stop=True).raw
     stopped = layer.filter(0.10, None, ScoutState(motor_status=estop))
     assert kinds(stopped) == ["estop_latched"]
+
+
+def test_a_stale_link_stops_the_robot_and_intact_replies_lift_it_without_a_reset():
+    layer, t = at_speed(200)
+    event = layer.link_stale(t + 0.01)
+    assert event is not None and event.kind == "link_stale_stop"
+    held = layer.filter(t + TICK_S, WheelCommand(200, 200, "policy"), CLEAR)
+    assert not is_motion(held) and held.latched == "link_lost"
+    with pytest.raises(ResetRefusedError, match="link is still down"):
+        layer.reset(t + 0.15)
+    layer.link_restored(t + 0.3)
+    back = drive(layer, t + 0.3, 20, WheelCommand(200, 200, "policy"))
+    assert kinds(back[0]) == ["link_restored", "link_stale_cleared"] and back[0].latched is None
+    assert is_motion(back[-1])
+
+
+def test_a_stale_link_that_becomes_a_loss_stays_latched_after_the_replies_return():
+    layer, t = at_speed(200)
+    layer.link_stale(t + 0.01)
+    event = layer.link_lost(t + 1.0)
+    assert event is not None and event.kind == "link_lost"
+    assert layer.link_stale(t + 1.1) is None  # a latch is never demoted to a stale stop
+    layer.link_restored(t + 1.2)
+    back = drive(layer, t + 1.2, 20, WheelCommand(200, 200, "policy"))
+    assert "link_stale_cleared" not in [k for d in back for k in kinds(d)]
+    assert all(d.latched == "link_lost" and not is_motion(d) for d in back)
+    layer.reset(t + 3.0)
+    assert is_motion(drive(layer, t + 3.0, 10, WheelCommand(200, 200, "policy"))[-1])

@@ -173,6 +173,14 @@ def test_cross_check_loop_period_against_controller_watchdog(tmp_path):
     assert load_config(write(tmp_path, "[loop]\nrate_hz = 0.5\n[robot]\nwatchdog_s = 3\n")).loop.rate_hz == 0.5
 
 
+def test_cross_check_the_link_latch_against_the_stale_threshold(tmp_path):
+    err = error_of(tmp_path, "[loop]\nlink_stale_s = 0.5\nlink_latch_after_s = 0.3\n")
+    assert err.problems[0][0] == "loop.link_latch_after_s"
+    assert "cannot latch before it is stale" in str(err)
+    config = load_config(write(tmp_path, "[loop]\nlink_stale_s = 0.5\nlink_latch_after_s = 2\n"))
+    assert config.loop.link_latch_after_s == 2.0
+
+
 # -- the CAN drive is checked only when chosen ---------------------------------------------------
 def test_can_keys_unchecked_for_the_serial_drive(tmp_path):
     config = load_config(write(tmp_path, "[drive]\nkind = \"serial\"\nright_node_id = 99\n"))
