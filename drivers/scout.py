@@ -70,9 +70,10 @@ _POSITION_MODES = frozenset({msg.MVMode.PR, msg.MVMode.PA})
 #: Sends of one command at most (the first and two resends): three VM exchanges at 38400 baud
 #: take about 50 ms of wire time, so they fit in one 100 ms tick with room for the rest of it.
 MAX_SENDS = 3
-#: How long one send waits for its reply before the next is sent: the exchange's wire time
-#: times this, plus ``SEND_SLACK_S`` for the controller's turnaround and host scheduling. A
-#: reply that is merely late is harmless (it is drained before the next command).
+#: How long one send waits for the first byte of its reply before the next is sent: the
+#: exchange's wire time times this, plus ``SEND_SLACK_S`` for the controller's turnaround and
+#: host scheduling; after bytes without an intact reply, a silence of ``SEND_SLACK_S`` ends it.
+#: A reply that is merely late is harmless (it is drained before the next command).
 SEND_WIRE_FACTOR = 1.5
 SEND_SLACK_S = 0.005
 
@@ -445,8 +446,7 @@ class ScoutDriver:
             self._finder.reset()
             link.write(frame)
             last = sent == sends
-            reply = self._await_reply(link, expected_type, reply_size,
-                                      deadline if last else min(deadline, time.monotonic() + send_s), last)
+            reply = self._await_reply(link, expected_type, reply_size, deadline, None if last else send_s)
             if reply is not None:
                 return reply
             if last or time.monotonic() >= deadline:
@@ -466,13 +466,18 @@ class ScoutDriver:
         if drained:
             self._count(stale_bytes_drained=drained)
 
-    def _await_reply(self, link: SerialLink, expected_type: int, reply_size: int, until_s: float,
-                     last: bool) -> msg.Message | None:
-        """The reply to the command just sent, or None once ``until_s`` passes without one. A
-        send that may be repeated also gives up as soon as a whole reply's worth of bytes has
-        come without an intact reply and nothing is pending in the frame finder: the reply was
-        damaged, and waiting longer cannot mend it."""
+    def _await_reply(self, link: SerialLink, expected_type: int, reply_size: int, deadline: float,
+                     silence_s: float | None) -> msg.Message | None:
+        """The reply to the command just sent, or None once ``deadline`` passes without one.
+
+        A send that may be repeated (``silence_s`` given) gives up sooner: when nothing has
+        come for ``silence_s`` after the send (the reply is missing), or when the line falls
+        silent for ``SEND_SLACK_S`` after bytes that held no intact reply (it was damaged, and
+        waiting longer cannot mend it). While bytes keep coming it waits: a resend would only
+        meet the rest of a long reply on the line.
+        """
         received = 0
+        until_s = deadline if silence_s is None else min(deadline, time.monotonic() + silence_s)
         while True:
             if received:
                 chunk = link.read_rest(reply_size - received, until_s)
@@ -483,11 +488,12 @@ class ScoutDriver:
                 reply = self._first_reply(self._finder.feed(chunk), expected_type)
                 if reply is not None:
                     return reply
+                if silence_s is not None:
+                    until_s = min(deadline, time.monotonic() + SEND_SLACK_S)
             elif self._closed:  # close() woke this read; the reply will never be wanted
                 raise LinkError(f"the driver for {self.url} was closed while waiting for "
                                 f"{type_name(expected_type)}'s reply")
-            if time.monotonic() >= until_s or (
-                    not last and reply_size and received >= reply_size and not self._finder.pending):
+            if time.monotonic() >= until_s:
                 # A false start may be holding back an intact reply that arrived behind it.
                 return self._first_reply(self._finder.flush(), expected_type)
 

@@ -11,6 +11,7 @@ ended past the stale threshold carried the stale event").
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections import Counter
@@ -109,7 +110,10 @@ def has_event(tick, kind: str) -> bool:
 # ---------------------------------------------------------------------- row 4: replies stop
 
 STALL_AT = 5
-STALLED_TICKS_AFTER_STALE = 3
+#: Ticks the stall lasts beyond the loop's ``link_latch_after_s`` (counted from the stale
+#: event): a shorter stall is noise the loop rides out by itself (tests/runtime/test_loop.py),
+#: this one is a lost link that stays latched until re-armed.
+STALLED_TICKS_PAST_LATCH = 3
 TICKS_AFTER_RESUME = 6
 
 
@@ -119,6 +123,7 @@ def _run_stall(cable, *, rearm: bool):
     loop = make_loop(robot)
     loop.set_source(Cruise())
     ticks, marks = [], {}
+    stalled_ticks_after_stale = math.ceil(loop.link_latch_after_s / loop.period_s) + STALLED_TICKS_PAST_LATCH
 
     class Script:
         def on_tick(self, tick):
@@ -129,7 +134,7 @@ def _run_stall(cable, *, rearm: bool):
                 marks["stalled"] = tick.index
             if "stalled" in marks and "stale" not in marks and has_event(tick, "link_stale"):
                 marks["stale"] = tick.index
-            if "stale" in marks and "resumed" not in marks and tick.index >= marks["stale"] + STALLED_TICKS_AFTER_STALE:
+            if "stale" in marks and "resumed" not in marks and tick.index >= marks["stale"] + stalled_ticks_after_stale:
                 proxy.resume(ROBOT_TO_HOST)
                 marks["resumed"] = tick.index
             if "resumed" in marks and "answered" not in marks and tick.state is not None:
