@@ -1,7 +1,9 @@
 """Frame finder throughput on a long mixed stream with 1 % corrupted bytes.
 
 Prints MB/s, the ratio to the target (20 MB/s) and to the 38400-baud wire (3840 B/s), and the
-fraction of intact frames recovered. Writes bench/results/frame_finder.json.
+fraction of intact frames recovered. Writes bench/results/frame_finder.json. The figure is the
+best of three runs on the process's CPU time; the wall-clock one is printed beside it, since on
+a shared machine the wall clock also counts the time other programs held the CPU.
 
     .venv/bin/python bench/frame_finder.py
 """
@@ -50,30 +52,33 @@ def build_stream(n_frames: int, corruption: float, seed: int = 1):
 def main() -> int:
     stream, frames, corrupted = build_stream(200_000, 0.01)
     chunk = 4096
-    best = float("inf")
+    best = best_wall = float("inf")
     found: set[bytes] = set()
     for _ in range(3):
         finder = FrameFinder()
         got = []
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for pos in range(0, len(stream), chunk):
             got += finder.feed(stream[pos:pos + chunk])
         got += finder.flush()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.process_time() - c0)
+        best_wall = min(best_wall, time.perf_counter() - t0)
         found = {e.raw for e in got if isinstance(e, Frame)}
     intact = [f for i, f in enumerate(frames) if i not in corrupted]
     recovered = sum(1 for f in intact if f in found) / len(intact)
     mb_s = len(stream) / best / 1e6
     figures = {
         "stream_bytes": len(stream), "frames": len(frames), "byte_corruption": 0.01,
-        "seconds": round(best, 4), "mb_per_s": round(mb_s, 2),
+        "cpu_seconds": round(best, 4), "mb_per_s": round(mb_s, 2),
+        "wall_seconds": round(best_wall, 4), "mb_per_s_wall": round(len(stream) / best_wall / 1e6, 2),
         "ratio_to_target_20mb_s": round(mb_s / TARGET_MB_S, 3),
         "ratio_to_wire_38400": round(len(stream) / best / WIRE_BYTES_PER_S, 1),
         "intact_frames_recovered": round(recovered, 6),
         "max_buffer_bytes": finder.max_frame_size,
     }
     path = write_result("frame_finder", figures)
-    print(f"frame finder: {mb_s:.1f} MB/s = {mb_s / TARGET_MB_S:.2f} x target (20 MB/s), "
+    print(f"frame finder: {mb_s:.1f} MB/s of CPU time ({figures['mb_per_s_wall']:.1f} MB/s wall) = "
+          f"{mb_s / TARGET_MB_S:.2f} x target (20 MB/s), "
           f"{figures['ratio_to_wire_38400']:.0f} x the 38400-baud wire; "
           f"intact frames recovered {recovered:.4%} -> {path}")
     return 0

@@ -1,4 +1,4 @@
-"""Soak (reliability row 22): one simulated hour of recording with line noise and unplugs.
+"""Soak (reliability rows 22 and 23): simulated hours of recording with line noise and unplugs.
 
 Owns: running the daemon's stack (the real ``ScoutDriver``, ``ControlLoop`` with its safety
 layer, ``DemoSession`` with the ``Recorder``) against the emulated Scout for one simulated
@@ -13,12 +13,16 @@ loop's stale/link-down handling; the recorder's writes and fsyncs (paced by the 
 clock, so one fsync per simulated second). Faults:
 
 * corrupted bytes: each byte crossing the emulated cable (both ways) is replaced by another
-  value with probability ``--corrupt`` (default 0.1 %), by wrapping the emulated port's
-  ``read`` and ``write``, since a virtual-time port cannot sit behind the pty fault proxy;
+  value with probability ``--corrupt``, by wrapping the emulated port's ``read`` and ``write``,
+  since a virtual-time port cannot sit behind the pty fault proxy. ``--corrupt`` takes several
+  rates (default 0.01 %, 0.1 % and 1 %, row 23): one soak per rate, one row each, with the
+  re-arms split by cause (an unplug, line noise, a bumper), the fraction of ticks that got a
+  fresh state, the driver's resends and the acknowledged steps lost;
 * unplugs: every ``--unplug-every`` simulated seconds the cable is pulled (the port raises
   as a vanished USB adapter does) for ``--unplug-for`` seconds, then put back; the driver
   reconnects through the loop's back-off and an operator re-arms the latched stop one second
-  after the link is restored (bumper latches are re-armed the same way once clear).
+  after the link is restored (bumper latches are re-armed the same way once clear). A stale
+  link that recovers by itself within ``loop.link_latch_after_s`` needs no re-arm.
 
 Demonstrations are the scripted demonstrator's (wall-follow-left), in episodes of
 ``--episode`` seconds with the robot put back at the task start between them.
@@ -165,6 +169,12 @@ class Operator:
         self.latched_since_s: float | None = None
         self.unplugs = 0
         self.rearms = 0
+        #: Re-arms by cause: "unplug" (a link_down since the latch began), "noise" (a link-loss
+        #: latch with no unplug behind it), or the latch reason (e.g. "bumper").
+        self.rearms_by_cause: dict[str, int] = {}
+        self.unplug_behind_latch = False
+        self.fresh_ticks = 0
+        self.ticks = 0
         self.refused_rearms = 0
         self.events: dict[str, int] = {}
         self.samples: list[dict] = []
@@ -172,8 +182,12 @@ class Operator:
 
     def on_tick(self, tick) -> None:
         now = self.loop.clock.now()
+        self.ticks += 1
+        self.fresh_ticks += tick.state is not None
         for event in tick.events:
             self.events[event.kind] = self.events.get(event.kind, 0) + 1
+            if event.kind == "link_down":
+                self.unplug_behind_latch = True
         if self.replug_at_s is None and now >= self.next_unplug_s:
             self.sim.unplug()
             self.unplugs += 1
@@ -184,12 +198,17 @@ class Operator:
             self.replug_at_s = None
         if tick.latched is None:
             self.latched_since_s = None
+            self.unplug_behind_latch = self.replug_at_s is not None
         elif self.latched_since_s is None:
             self.latched_since_s = now
         elif now - self.latched_since_s >= REARM_AFTER_S and self.replug_at_s is None:
             try:
+                reason = tick.latched
                 self.loop.safety.reset(now)
                 self.rearms += 1
+                cause = ("unplug" if self.unplug_behind_latch else "noise") if reason == "link_lost" else reason
+                self.rearms_by_cause[cause] = self.rearms_by_cause.get(cause, 0) + 1
+                self.unplug_behind_latch = False
             except ResetRefusedError:
                 self.refused_rearms += 1
             self.latched_since_s = now
@@ -205,13 +224,15 @@ def soak(hours: float, corrupt: float, unplug_every_s: float, unplug_for_s: floa
     work = Path(tempfile.mkdtemp(prefix="scout-soak-"))
     cable = NoisyCable(corrupt, seed)
     url = sim_url(WORLD, seed=seed, virtual=True, link=f"soak-{os.getpid()}")
-    # The daemon's reply deadline: the link-stale threshold (scoutd.service.daemon).
-    robot = open_robot(url, reply_timeout_s=LoopSection().link_stale_s)
+    # The daemon's reply deadline and thresholds (scoutd.service.daemon).
+    settings = LoopSection()
+    robot = open_robot(url, reply_timeout_s=settings.link_stale_s / 2)
     sim = robot.sim  # the first port's handle on the shared emulator survives every reconnect
     world = World.load(WORLD)
     start_pose = world.task_start(TASK)
     loop = ControlLoop(robot.driver, SafetyLayer(), rate_hz=RATE_HZ, clock=robot.clock,
-                       connect=ConnectSettings(zero_odometry=True), link_stale_s=LoopSection().link_stale_s)
+                       connect=ConnectSettings(zero_odometry=True), link_stale_s=settings.link_stale_s,
+                       link_latch_after_s=settings.link_latch_after_s)
     recorder = Recorder(work / "soak.mcap", {"task": TASK, "world": WORLD, "soak": True}, clock=robot.clock.now)
     listener = AcknowledgingListener(recorder)
     source = ScriptedSource(lambda n: make_demonstrator(TASK, world, seed * 1000 + n), lambda: Pose(*robot.true_pose()))
@@ -233,6 +254,7 @@ def soak(hours: float, corrupt: float, unplug_every_s: float, unplug_for_s: floa
         robot.close()
     wall_s = time.monotonic() - wall_start
     simulated_s = loop.clock.now() - operator.start_s
+    counters = robot.driver.counters
 
     recording = open_recording(work / "soak.mcap")
     readable = {s["controller_time_ms"] for e in recording.episodes.values() for s in e.steps}
@@ -253,7 +275,14 @@ def soak(hours: float, corrupt: float, unplug_every_s: float, unplug_for_s: floa
         "reconnects": loop.stats.reconnects,
         "link_errors": loop.stats.link_errors,
         "reply_timeouts": loop.stats.reply_timeouts,
+        "resends": counters.resends,
+        "resends_per_min": round(counters.resends / (simulated_s / 60.0), 2),
+        "stale_recovered": loop.stats.stale_recovered,
+        "stale_latched": loop.stats.stale_latched,
+        "fresh_tick_fraction": round(operator.fresh_ticks / max(operator.ticks, 1), 5),
         "rearms": operator.rearms,
+        "rearms_by_cause": operator.rearms_by_cause,
+        "noise_rearms_per_h": round(operator.rearms_by_cause.get("noise", 0) / (simulated_s / 3600.0), 2),
         "refused_rearms": operator.refused_rearms,
         "events": operator.events,
         "episodes": len(reports),
@@ -276,23 +305,50 @@ def soak(hours: float, corrupt: float, unplug_every_s: float, unplug_for_s: floa
     return figures
 
 
+#: Row 23's corrupted-byte rates: 0.01 %, 0.1 %, 1 %.
+SWEEP_RATES = (0.0001, 0.001, 0.01)
+ROW_HEADER = (f"{'corrupt':>8} {'re-arms/h noise':>15} {'re-arms/h all':>13} {'fresh ticks':>11} "
+              f"{'resends/min':>11} {'stale ridden':>12} {'stale latched':>13} {'lost steps':>10} {'RSS +%':>7}")
+
+
+def row(figures: dict) -> str:
+    per_h = 3600.0 / figures["simulated_s"]
+    return (f"{figures['corrupt_rate']:>8.2%} {figures['noise_rearms_per_h']:>15.1f} "
+            f"{figures['rearms'] * per_h:>13.1f} {figures['fresh_tick_fraction']:>11.2%} "
+            f"{figures['resends_per_min']:>11.1f} {figures['stale_recovered']:>12} {figures['stale_latched']:>13} "
+            f"{figures['lost_acknowledged_steps']:>10} {figures['rss_growth_pct']:>7.2f}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        description="One simulated hour of demonstrations with corrupted bytes and unplugs (reliability row 22).",
-        epilog="example: .venv/bin/python bench/soak.py --hours 1")
-    parser.add_argument("--hours", type=float, default=1.0, help="simulated hours (default %(default)s)")
-    parser.add_argument("--corrupt", type=float, default=0.001, help="corrupted-byte rate (default %(default)s)")
+        description="Simulated hours of demonstrations with corrupted bytes and unplugs (reliability rows 22, 23).",
+        epilog="example: .venv/bin/python bench/soak.py --hours 1 --corrupt 0.0001 0.001 0.01")
+    parser.add_argument("--hours", type=float, default=1.0, help="simulated hours per rate (default %(default)s)")
+    parser.add_argument("--corrupt", type=float, nargs="+", default=list(SWEEP_RATES),
+                        help="corrupted-byte rates, one soak each (default %(default)s)")
     parser.add_argument("--unplug-every", type=float, default=180.0, help="simulated s between unplugs (default %(default)s)")
     parser.add_argument("--unplug-for", type=float, default=2.0, help="simulated s unplugged (default %(default)s)")
     parser.add_argument("--episode", type=float, default=55.0, help="simulated s per episode (default %(default)s)")
     parser.add_argument("--warmup", type=float, default=300.0, help="simulated s before the RSS baseline (default %(default)s)")
     parser.add_argument("--seed", type=int, default=22)
     args = parser.parse_args(argv)
-    figures = soak(args.hours, args.corrupt, args.unplug_every, args.unplug_for, args.episode, args.warmup, args.seed)
-    shown = {k: v for k, v in figures.items() if k not in ("samples", "how")}
-    for key, value in shown.items():
-        print(f"{key:>26}: {value}")
-    path = write_result("soak", figures)
+    if not all(0.0 <= rate < 1.0 for rate in args.corrupt):
+        parser.error(f"--corrupt rates are fractions of bytes in [0, 1), got {args.corrupt}")
+    if args.warmup >= args.hours * 3600.0:
+        parser.error(f"--warmup {args.warmup:g} s leaves nothing of {args.hours:g} simulated h to measure; shorten it")
+    runs = []
+    for rate in args.corrupt:
+        figures = soak(args.hours, rate, args.unplug_every, args.unplug_for, args.episode, args.warmup, args.seed)
+        runs.append(figures)
+        shown = {k: v for k, v in figures.items() if k not in ("samples", "how")}
+        print(f"-- corrupt rate {rate:.2%}")
+        for key, value in shown.items():
+            print(f"{key:>26}: {value}")
+    print()
+    print(ROW_HEADER)
+    for figures in runs:
+        print(row(figures))
+    path = write_result("soak", {"rates": args.corrupt, "hours_per_rate": args.hours, "runs": runs})
     print(f"{'written':>26}: {path}")
     return 0
 

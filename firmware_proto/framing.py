@@ -143,43 +143,49 @@ class FrameFinder:
 
     def feed(self, chunk: bytes) -> list[Frame | FrameError]:
         out: list[Frame | FrameError] = []
-        view = memoryview(chunk)
-        pos = 0
-        while pos < len(view):
-            room = self.max_frame_size - len(self._buf)
-            self._buf += view[pos : pos + room]
-            pos += room
-            self._scan(out)
+        # One bytes object per feed (the held tail and the chunk joined once), scanned whole:
+        # what is left after a scan is an incomplete candidate, shorter than one maximal frame.
+        buf = self._buf
+        data = bytes(chunk) if not buf else bytes(buf) + bytes(chunk)
+        i = self._scan_bytes(data, out)
+        self._buf = bytearray(data[i:]) if i < len(data) else bytearray()
         return out
 
     def _scan(self, out: list[Frame | FrameError]) -> None:
-        buf = self._buf
-        # One copy of the buffer per scan, then cheap bytes slices (a bytearray slice copies
-        # twice on the way to bytes). This loop is the finder's whole cost; see bench/frame_finder.py.
-        data = bytes(buf)
-        counters = self.counters
+        i = self._scan_bytes(bytes(self._buf), out)
+        if i:
+            del self._buf[:i]
+
+    def _scan_bytes(self, data: bytes, out: list[Frame | FrameError]) -> int:
+        """Append what ``data`` holds to ``out``; return where the unfinished tail begins."""
+        # This loop is the finder's whole cost (see bench/frame_finder.py), hence the local
+        # names, the batched frame count, and errors built without their Python __init__ (the
+        # fields are set directly; ``raw`` is already bytes here).
         max_length = self.max_length
         append = out.append
+        find = data.find
         new_frame = tuple.__new__  # skips the named tuple's Python-level __new__
-        frames = 0
+        new_error = Exception.__new__
+        frames = bad_lengths = bad_ends = bad_sums = garbage = 0
         i = 0
         n = len(data)
         while i < n:
             if data[i] != START:
-                j = data.find(_START_BYTES, i)
+                j = find(_START_BYTES, i)
                 if j < 0:
-                    counters.garbage_bytes += n - i
+                    garbage += n - i
                     i = n
                     break
-                counters.garbage_bytes += j - i
+                garbage += j - i
                 i = j
             if n - i < 3:
                 break
             length = data[i + 1] | (data[i + 2] << 8)
             if length < MIN_LENGTH or length > max_length:
-                counters.bad_lengths += 1
-                counters.resyncs += 1
-                append(BadLengthError(f"LENGTH {length} outside {MIN_LENGTH}..{max_length}", data[i : i + 3]))
+                bad_lengths += 1
+                error = new_error(BadLengthError, f"LENGTH {length} outside {MIN_LENGTH}..{max_length}")
+                error.raw = data[i : i + 3]
+                append(error)
                 i += 1
                 continue
             end = i + length + 4
@@ -188,21 +194,29 @@ class FrameFinder:
             # The end byte is checked before the sum: one index rejects almost every false
             # start without copying or summing anything.
             if data[end - 1] != END:
-                counters.bad_end_bytes += 1
-                counters.resyncs += 1
-                append(BadEndError(f"end byte {data[end - 1]:02x}, not 5c", data[i:end]))
+                bad_ends += 1
+                error = new_error(BadEndError, f"end byte {data[end - 1]:02x}, not 5c")
+                error.raw = data[i:end]
+                append(error)
                 i += 1
                 continue
             raw = data[i:end]
-            if (sum(raw) - raw[-1] - raw[-2]) & 0xFF != raw[-2]:
-                counters.bad_checksums += 1
-                counters.resyncs += 1
-                append(ChecksumError("checksum mismatch", raw))
+            check = raw[-2]
+            if (sum(raw) - END - check) & 0xFF != check:
+                bad_sums += 1
+                error = new_error(ChecksumError, "checksum mismatch")
+                error.raw = raw
+                append(error)
                 i += 1
                 continue
             frames += 1
             append(new_frame(Frame, (raw[3], raw[4:-2], raw)))
             i = end
+        counters = self.counters
         counters.frames += frames
-        if i:
-            del buf[:i]
+        counters.bad_lengths += bad_lengths
+        counters.bad_end_bytes += bad_ends
+        counters.bad_checksums += bad_sums
+        counters.resyncs += bad_lengths + bad_ends + bad_sums
+        counters.garbage_bytes += garbage
+        return i
