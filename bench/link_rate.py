@@ -9,9 +9,15 @@ Figures (printed and written to bench/results/link_rate.json):
 
 * ``wire_limit_hz``: 1 / (bytes per exchange x 10 bits / baud), the bytes per exchange counted
   by the driver in this run (12 + 48 for VM at 8N1: about 64 Hz at 38400);
-* ``cycles_per_s`` and ``fraction_of_wire_limit`` (target >= 0.9);
+* ``cycles_per_s`` and ``fraction_of_wire_limit`` (target >= 0.95);
 * ``cpu_ms_per_cycle``: ``time.process_time`` of this process (only the driver runs here)
-  per cycle (target <= 0.5 ms).
+  per cycle (target <= 0.25 ms);
+* a baseline measured in the same run against the same emulator: the barest possible host
+  (``os.write`` the frame, ``os.read`` until 48 bytes, nothing decoded or checked). On a busy
+  machine the emulator's own scheduling sets the ceiling; ``fraction_of_bare_host`` says how
+  much of what this machine allows right now the driver gets;
+* ``cpu_stages``: a profile pass (on CPU time) of the driver's cycle, grouped by stage:
+  encoding, the frame finder, decoding, transport system calls, transaction bookkeeping.
 
 The pty emulator paces only its replies (a pty delivers the host's bytes at once), so the
 reply-only limit is reported as well: a fraction above 1 against the full-exchange limit means
@@ -37,8 +43,12 @@ from drivers.link import BITS_PER_BYTE  # noqa: E402
 from drivers.scout import ScoutDriver  # noqa: E402
 
 RESULTS = ROOT / "bench" / "results" / "link_rate.json"
-TARGET_FRACTION = 0.9
-TARGET_CPU_MS = 0.5
+TARGET_FRACTION = 0.95
+TARGET_CPU_MS = 0.25
+#: Stages of a cycle for the CPU breakdown, by the file a profiled function lives in.
+STAGES = (("frame finder", "firmware_proto/framing.py"), ("encode/decode", "firmware_proto/"),
+          ("transport (link, pyserial, syscalls)", "drivers/link.py"), ("transport (link, pyserial, syscalls)", "serial/"),
+          ("transaction (drivers/scout.py)", "drivers/scout.py"))
 
 
 def start_emulator(link_path: Path, baud: int) -> subprocess.Popen:
@@ -90,6 +100,55 @@ def latency_breakdown(driver: ScoutDriver, cycles: int) -> dict:
     }
 
 
+def bare_host_rate(url: str, seconds: float) -> dict:
+    """The same VM exchange with nothing but system calls: the ceiling on this machine now."""
+    import os
+    import select
+
+    from firmware_proto.messages import VM
+    frames = (VM(0, 0).to_bytes(), VM(10, 10).to_bytes())
+    fd = os.open(url, os.O_RDWR | os.O_NOCTTY)
+    try:
+        import tty
+        tty.setraw(fd)
+        cycles = 0
+        cpu_start, wall_start = time.process_time(), time.monotonic()
+        while time.monotonic() - wall_start < seconds:
+            os.write(fd, frames[cycles & 1])
+            got = 0
+            while got < 48:
+                if not select.select([fd], [], [], 1.0)[0]:
+                    raise SystemExit("the emulator stopped answering the bare host")
+                got += len(os.read(fd, 4096))
+            cycles += 1
+        wall_s, cpu_s = time.monotonic() - wall_start, time.process_time() - cpu_start
+    finally:
+        os.close(fd)
+    return {"bare_host_cycles_per_s": round(cycles / wall_s, 2),
+            "bare_host_cpu_ms_per_cycle": round(1000.0 * cpu_s / cycles, 4)}
+
+
+def cpu_stages(driver: ScoutDriver, cycles: int) -> dict:
+    """CPU per cycle by stage, from a profile on CPU time (a separate pass: profiling slows the
+    cycle, so only the shares mean anything, scaled here to the measured CPU per cycle)."""
+    import cProfile
+    import pstats
+
+    profile = cProfile.Profile(time.process_time)
+    profile.enable()
+    for i in range(cycles):
+        driver.drive_wheels(i & 1, i & 1)
+    profile.disable()
+    totals: dict[str, float] = {}
+    for (filename, _line, _name), (_cc, _nc, tottime, _ct, _callers) in pstats.Stats(profile).stats.items():
+        stage = next((name for name, part in STAGES if part in filename), None)
+        if stage is None:
+            stage = "transport (link, pyserial, syscalls)" if filename == "~" else "other"
+        totals[stage] = totals.get(stage, 0.0) + tottime
+    whole = sum(totals.values()) or 1.0
+    return {stage: round(share / whole, 3) for stage, share in sorted(totals.items(), key=lambda kv: -kv[1])}
+
+
 def measure(url: str, seconds: float, baud: int) -> dict:
     with ScoutDriver.open(url, baud=baud) as driver:
         for _ in range(20):  # warm up: first-call costs are not what a control loop pays
@@ -107,6 +166,7 @@ def measure(url: str, seconds: float, baud: int) -> dict:
         cpu_s = time.process_time() - cpu_start
         after = driver.counters
         breakdown = latency_breakdown(driver, cycles=100)
+        stages = cpu_stages(driver, cycles=200)
         driver.stop()
 
     bytes_out = (after.bytes_out - before.bytes_out) / cycles
@@ -130,6 +190,7 @@ def measure(url: str, seconds: float, baud: int) -> dict:
         "target_fraction": TARGET_FRACTION,
         "target_cpu_ms_per_cycle": TARGET_CPU_MS,
         **breakdown,
+        "cpu_stage_shares": stages,
         "timeouts": after.timeouts - before.timeouts,
         "bad_frames": after.bad_frames - before.bad_frames,
         "stale_bytes_drained": after.stale_bytes_drained - before.stale_bytes_drained,
@@ -148,10 +209,12 @@ def main(argv: list[str] | None = None) -> int:
         emulator = start_emulator(link_path, args.baud)
         try:
             result = measure(str(link_path), args.seconds, args.baud)
+            result.update(bare_host_rate(str(link_path), args.seconds))
         finally:
             emulator.terminate()
             emulator.wait(timeout=10)
 
+    result["fraction_of_bare_host"] = round(result["cycles_per_s"] / result["bare_host_cycles_per_s"], 3)
     result["meets_rate_target"] = result["fraction_of_wire_limit"] >= TARGET_FRACTION
     result["meets_cpu_target"] = result["cpu_ms_per_cycle"] <= TARGET_CPU_MS
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
@@ -165,6 +228,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"median per cycle: send -> first reply byte {result['median_ms_send_to_first_reply_byte']:.2f} ms, "
           f"-> last reply byte {result['median_ms_send_to_last_reply_byte']:.2f} ms, "
           f"last reply byte -> next send {result['median_ms_host_gap_reply_to_next_send']:.3f} ms")
+    print(f"baseline, same run: a bare host (syscalls only) gets {result['bare_host_cycles_per_s']:.1f}/s at "
+          f"{result['bare_host_cpu_ms_per_cycle']:.3f} ms CPU -> the driver reaches "
+          f"{result['fraction_of_bare_host']:.3f} of what this machine allows now")
+    print("CPU per cycle by stage: " + ", ".join(
+        f"{stage} {share:.0%} ({share * result['cpu_ms_per_cycle']:.3f} ms)"
+        for stage, share in result["cpu_stage_shares"].items()))
     print(f"timeouts {result['timeouts']}, bad frames {result['bad_frames']}; wrote {RESULTS.relative_to(ROOT)}")
     return 0
 

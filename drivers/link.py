@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import errno
 import logging
+import os
+import select
 import time
 from collections.abc import Callable
 from typing import Literal
@@ -34,6 +36,8 @@ POLL_SLICE_S = 0.02
 MIN_SLEEP_S = 0.001
 #: A write that cannot finish in this time means the line is wedged, not slow.
 WRITE_TIMEOUT_S = 1.0
+#: Bytes asked of one direct read from an OS port: more than any Scout reply.
+READ_LIMIT = 4096
 #: The package that holds the emulator's pyserial URL handler (``protocol_scoutsim``).
 SIM_HANDLER_PACKAGE = "sim_backend"
 
@@ -89,6 +93,15 @@ class SerialLink:
         # a reply is best waited for by sleeping through its wire time; any other transport (a
         # socket, the emulator's URL, which may run on virtual time) is asked to block for it.
         self._sleep_for_rest = isinstance(port, serial.Serial)
+        # On an OS port (opened non-blocking by pyserial) reads and writes go straight to the
+        # descriptor: one system call where pyserial's read costs an ioctl, a select and a
+        # timeout object, which was most of the host's CPU per exchange (bench/link_rate.py).
+        # pyserial's abort pipe is watched too, so ``cancel_read`` still wakes a waiting read.
+        self._fd: int | None = None
+        self._abort_fd: int | None = None
+        if self._sleep_for_rest and isinstance(getattr(port, "fd", None), int):
+            self._fd = port.fd
+            self._abort_fd = getattr(port, "pipe_abort_read_r", None)
         # Shared with the owner on purpose, so taps survive a reconnect onto a new link.
         self._taps: list[Tap] = taps if taps is not None else []
 
@@ -138,7 +151,14 @@ class SerialLink:
     def write(self, data: bytes) -> None:
         self._tap("tx", data)
         try:
-            self._port.write(data)
+            written = 0
+            if self._fd is not None:
+                try:
+                    written = os.write(self._fd, data)
+                except BlockingIOError:
+                    written = 0
+            if written < len(data):  # the rest (a full output buffer) with pyserial's write timeout
+                self._port.write(data[written:])
         except (OSError, serial.SerialException) as exc:
             raise LinkError(f"writing to {self.url} failed: {exc}") from exc
         self.bytes_out += len(data)
@@ -152,11 +172,35 @@ class SerialLink:
 
     def read_ready(self) -> bytes:
         """Whatever has arrived, without blocking (possibly nothing)."""
+        if self._fd is not None:
+            return self._read_fd()
         n = self.waiting()
         return self._read(n) if n else b""
 
     def read_some(self) -> bytes:
         """Whatever has arrived; if nothing has, block up to ``POLL_SLICE_S`` for a first byte."""
+        if self._fd is not None:
+            data = self._read_fd()
+            if data:
+                return data
+            watched = [self._fd] if self._abort_fd is None else [self._fd, self._abort_fd]
+            try:
+                ready, _, _ = select.select(watched, [], [], POLL_SLICE_S)
+            except (OSError, ValueError) as exc:
+                raise LinkError(f"{self.url} failed: {exc}") from exc
+            if self._abort_fd is not None and self._abort_fd in ready:
+                try:
+                    os.read(self._abort_fd, 1000)
+                except OSError:
+                    pass
+                return b""
+            if not ready:
+                return b""
+            data = self._read_fd()
+            if not data:  # readable yet empty: the device has gone (pyserial says the same)
+                raise LinkError(f"reading from {self.url} failed: the device reports readiness to "
+                                f"read but returned no data (disconnected?)")
+            return data
         n = self.waiting()
         if n:
             return self._read(n)
@@ -179,6 +223,20 @@ class SerialLink:
             # Sleeping costs one wake-up; a blocking read would wake once per paced byte.
             time.sleep(wire_s)
         return self.read_some()
+
+    def _read_fd(self) -> bytes:
+        """One non-blocking read of the descriptor; b"" when nothing is waiting."""
+        try:
+            data = os.read(self._fd, READ_LIMIT)
+        except BlockingIOError:
+            return b""
+        except OSError as exc:
+            raise LinkError(f"reading from {self.url} failed: {exc}") from exc
+        if not data:  # raw mode without VMIN: nothing waiting reads as b"", not EAGAIN
+            return data
+        self.bytes_in += len(data)
+        self._tap("rx", data)
+        return data
 
     def _read(self, n: int) -> bytes:
         try:

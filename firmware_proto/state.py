@@ -7,6 +7,7 @@ Owns: ``ScoutState`` (immutable, raw firmware units, lossless both ways) and ``M
 
 from __future__ import annotations
 
+import struct
 from dataclasses import asdict, dataclass, field
 from enum import IntEnum
 
@@ -15,6 +16,9 @@ from firmware_proto.errors import DecodeError, EncodeError
 
 SONAR_COUNT = 16
 STATE_PAYLOAD_SIZE = 42
+#: The state package's layout (§5): 16 sonar bytes, bumper (u8 + u16 = 24 bits, little-endian),
+#: eight s16 fields read as u16, motor status, controller time u32, two voltage bytes.
+_STATE_LAYOUT = struct.Struct("<16BBH8HBIBB")
 BUMPER_ZONES = 6
 
 
@@ -101,23 +105,27 @@ class ScoutState:
         """Decode the 42-byte payload. Raises ``DecodeError`` for any other length."""
         if len(payload) != STATE_PAYLOAD_SIZE:
             raise DecodeError(f"Scout state payload must be {STATE_PAYLOAD_SIZE} bytes, got {len(payload)}")
-        p = bytes(payload)
-        s16 = codecs.decode_s16
+        # One struct unpack for the whole package (the driver decodes one per exchange): the
+        # sonar bytes, the 24-bit bumper as a byte and a u16, the eight sign-magnitude s16s as
+        # u16s (turned into ints below, as codecs.decode_s16 does), then the status bytes.
+        fields = _STATE_LAYOUT.unpack(payload)
+        x, y, heading, turret, right, left, turret_speed, compass = (
+            v if v < 0x8000 else -(v & 0x7FFF) for v in fields[18:26])
         return cls(
-            sonar_ranges_in=tuple(p[0:16]),
-            bumper=codecs.decode_bumper(p, 16),
-            x_tenth_in=s16(p, 19),
-            y_tenth_in=s16(p, 21),
-            heading_tenth_deg=s16(p, 23),
-            turret_tenth_deg=s16(p, 25),
-            right_wheel_speed=s16(p, 27),
-            left_wheel_speed=s16(p, 29),
-            turret_speed=s16(p, 31),
-            compass=s16(p, 33),
-            motor_status=p[35],
-            controller_time_ms=codecs.decode_u32(p, 36),
-            cpu_voltage_raw=p[40],
-            motor_voltage_raw=p[41],
+            sonar_ranges_in=fields[:16],
+            bumper=fields[16] | (fields[17] << 8),
+            x_tenth_in=x,
+            y_tenth_in=y,
+            heading_tenth_deg=heading,
+            turret_tenth_deg=turret,
+            right_wheel_speed=right,
+            left_wheel_speed=left,
+            turret_speed=turret_speed,
+            compass=compass,
+            motor_status=fields[26],
+            controller_time_ms=fields[27],
+            cpu_voltage_raw=fields[28],
+            motor_voltage_raw=fields[29],
         )
 
     def encode(self) -> bytes:
