@@ -471,3 +471,59 @@ def test_row8_absurd_length_fields_keep_the_driver_buffer_within_one_frame(cable
           f"headers, {peak[0]} overall (max frame size {finder.max_frame_size}); "
           f"{after.bad_frames - before.bad_frames} bad frames, {after.resyncs - before.resyncs} resyncs; "
           f"random fake headers: outcomes {dict(run.outcomes)}")
+
+
+# ---------------------------------------------------------------------- row 23: line noise
+
+NOISE_RATE = 0.001
+NOISE_TICKS = 120
+
+
+def test_row23_a_demonstration_recorded_at_0_1_percent_corruption_has_no_latched_stop_and_no_gap(cable, tmp_path):
+    """Both directions of the cable corrupt 0.1 % of their bytes (the paced emulator on a real
+    pty, the proxy in between): the recorded episode has no stop that needs a re-arm, and no two
+    recorded steps are further apart than the loop's ``link_latch_after_s``.
+
+    Not yet the issue's full goal (no gap beyond the stale threshold): a command whose LENGTH
+    byte is corrupted makes the controller wait for the bytes it claims, swallowing the
+    resends behind it until they fill the claim or its frame-gap timeout passes, so a short
+    stale stop still happens now and then; it ends by itself (``link_stale_cleared``)."""
+    from scoutd.runtime.demo import RecordingListener
+    from scoutd.runtime.recorder import Recorder
+    from scoutd.runtime.recording import open_recording
+
+    emu, proxy, wire = cable
+    robot = open_robot(str(proxy.link_path), reply_timeout_s=REPLY_TIMEOUT_S)
+    loop = make_loop(robot)
+    loop.set_source(Cruise())
+    recorder = Recorder(tmp_path / "noisy.mcap", {"task": "row23"}, clock=robot.clock.now)
+    listener = RecordingListener(recorder)
+    loop.add_listener(listener)
+    ticks = []
+    loop.add_listener(type("Ticks", (), {"on_tick": lambda self, t: ticks.append(t)})())
+    for direction in (HOST_TO_ROBOT, ROBOT_TO_HOST):
+        proxy.plan.set(direction, corrupt_rate=NOISE_RATE)
+    try:
+        loop.connect()
+        listener.begin()
+        loop.run(connect=False, until=lambda t: t.index >= NOISE_TICKS, shutdown=False)
+        listener.end()
+        resends = robot.driver.counters.resends
+    finally:
+        loop.shutdown()
+        recorder.close()
+        robot.close()
+    corrupted = proxy.counters(HOST_TO_ROBOT).corrupted + proxy.counters(ROBOT_TO_HOST).corrupted
+    assert corrupted > 0, "the cable corrupted nothing: raise NOISE_TICKS"
+    kinds = [e.kind for t in ticks for e in t.events]
+    assert "link_lost" not in kinds and loop.stats.stale_latched == 0, kinds
+    assert ticks[-1].latched is None
+    assert kinds.count("link_stale") == kinds.count("link_stale_cleared")  # every stale stop ended by itself
+    steps = next(iter(open_recording(tmp_path / "noisy.mcap").episodes.values())).steps
+    times = [s["host_monotonic_s"] for s in steps]
+    gaps = [b - a for a, b in zip(times, times[1:])]
+    assert len(steps) >= NOISE_TICKS * 0.8 and max(gaps) < loop.link_latch_after_s
+    print(f"\nrow 23: {corrupted} bytes corrupted over {len(ticks)} ticks; {resends} resends; "
+          f"{len(steps)} steps recorded, longest gap {max(gaps) * 1000:.0f} ms (stale threshold "
+          f"{loop.link_stale_s * 1000:.0f} ms, latch {loop.link_latch_after_s * 1000:.0f} ms); "
+          f"{kinds.count('link_stale')} stale stops, all ridden out; 0 re-arms")
