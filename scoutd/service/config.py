@@ -466,9 +466,9 @@ def _cross_checks(config: Config) -> list[tuple[str, str]]:
                          f"not less than robot.watchdog_s = {config.robot.watchdog_s}: the controller would "
                          "stop the robot between ticks; raise the rate or the watchdog"))
     if config.loop.link_latch_after_s < config.loop.link_stale_s:
-        problems.append(("loop.link_latch_after_s", f"{config.loop.link_latch_after_s:g} s is shorter than "
-                         f"loop.link_stale_s = {config.loop.link_stale_s:g} s: a link cannot latch before it is "
-                         "stale; make it at least as long"))
+        problems.append(("loop.link_latch_after_s", (
+            f"{config.loop.link_latch_after_s:g} s is shorter than loop.link_stale_s = "
+            f"{config.loop.link_stale_s:g} s: a link cannot latch before it is stale; make it at least as long")))
     if config.drive.kind == "odrive-can" and config.drive.right_node_id == config.drive.left_node_id:
         problems.append(("drive.left_node_id", f"{config.drive.left_node_id} is also drive.right_node_id: "
                          "each wheel needs its own ODrive node id"))

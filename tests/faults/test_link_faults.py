@@ -11,6 +11,7 @@ ended past the stale threshold carried the stale event").
 
 from __future__ import annotations
 
+import itertools
 import math
 import threading
 import time
@@ -492,7 +493,7 @@ def test_row23_a_demonstration_recorded_at_0_1_percent_corruption_has_no_latched
     from scoutd.runtime.recorder import Recorder
     from scoutd.runtime.recording import open_recording
 
-    emu, proxy, wire = cable
+    _emu, proxy, _wire = cable
     robot = open_robot(str(proxy.link_path), reply_timeout_s=REPLY_TIMEOUT_S)
     loop = make_loop(robot)
     loop.set_source(Cruise())
@@ -521,7 +522,7 @@ def test_row23_a_demonstration_recorded_at_0_1_percent_corruption_has_no_latched
     assert kinds.count("link_stale") == kinds.count("link_stale_cleared")  # every stale stop ended by itself
     steps = next(iter(open_recording(tmp_path / "noisy.mcap").episodes.values())).steps
     times = [s["host_monotonic_s"] for s in steps]
-    gaps = [b - a for a, b in zip(times, times[1:])]
+    gaps = [b - a for a, b in itertools.pairwise(times)]
     assert len(steps) >= NOISE_TICKS * 0.8 and max(gaps) < loop.link_latch_after_s
     print(f"\nrow 23: {corrupted} bytes corrupted over {len(ticks)} ticks; {resends} resends; "
           f"{len(steps)} steps recorded, longest gap {max(gaps) * 1000:.0f} ms (stale threshold "

@@ -293,7 +293,7 @@ def run_with_silent_controller(robot, monkeypatch, *, silent_ticks: int, after_t
     import drivers.scout
 
     monkeypatch.setattr(drivers.scout, "time", DriverOnLoopTime(robot.clock))
-    loop, wire = make_loop(robot, rate_hz=10, link_stale_s=0.2, link_latch_after_s=1.0)
+    loop, _wire = make_loop(robot, rate_hz=10, link_stale_s=0.2, link_latch_after_s=1.0)
     loop.set_source(Constant(60, 60))
     port = robot.driver.link.port
     original_write = port.write
