@@ -78,6 +78,14 @@ SEND_WIRE_FACTOR = 1.5
 SEND_SLACK_S = 0.005
 
 
+#: Zero bytes sent ahead of a resend when the send before it drew no byte at all. A command
+#: whose LENGTH byte was damaged leaves the controller waiting for the bytes that LENGTH claims
+#: (up to 255 + 4 for a damaged low byte), swallowing every resend behind it; zeros are never
+#: a START byte, so they only fill that claim, after which the controller's resync finds the
+#: resend. Without a false start they are dropped as garbage, at 3.3 ms of wire per 128 bytes.
+LENGTH_CLAIM_FILL = bytes(128)
+
+
 def is_resendable(command: msg.Message) -> bool:
     """Whether sending ``command`` twice leaves the robot as sending it once would."""
     if isinstance(command, msg.MV):
@@ -441,16 +449,19 @@ class ScoutDriver:
         send_s = timeout_s
         if sends > 1 and reply_size:
             send_s = (len(frame) + reply_size) * link.byte_time_s * SEND_WIRE_FACTOR + SEND_SLACK_S
+        silent = False
         for sent in range(1, sends + 1):
             self._drain(link)
             self._finder.reset()
-            link.write(frame)
+            link.write(LENGTH_CLAIM_FILL + frame if silent else frame)
             last = sent == sends
+            before = link.bytes_in
             reply = self._await_reply(link, expected_type, reply_size, deadline, None if last else send_s)
             if reply is not None:
                 return reply
             if last or time.monotonic() >= deadline:
                 break
+            silent = link.bytes_in == before
             self._count(resends=1)
         self._count(timeouts=1)
         raise ReplyTimeoutError(f"no intact reply to {type_name(expected_type)} from {self.url} "

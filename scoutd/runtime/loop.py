@@ -250,6 +250,10 @@ class ControlLoop:
         except LinkError as exc:
             self._link_down(self.clock.now(), self._pending_events, exc)
             return None
+        except ScoutError as exc:  # no intact reply (line noise), a NAK: the odometry is as it was
+            log.warning("event=zero_odometry_failed error=%r", str(exc))
+            self._pending_events.append(SafetyEvent("zero_odometry_failed", self.clock.now(), {"error": str(exc)}))
+            return None
         self._last_state = state
         return state
 

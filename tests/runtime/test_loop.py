@@ -351,3 +351,19 @@ def test_a_stale_stretch_beyond_link_latch_after_s_latches_until_rearmed(daemon_
 def test_link_latch_after_s_below_the_stale_threshold_is_refused(robot):
     with pytest.raises(ValueError, match="link_latch_after_s"):
         make_loop(robot, link_stale_s=0.5, link_latch_after_s=0.2)
+
+
+def test_a_zero_odometry_lost_to_line_noise_is_an_event_not_a_crash(robot, monkeypatch):
+    """Regression: the soak at 0.1 % corruption died when an episode's ZR drew no intact reply."""
+    from firmware_proto.errors import ReplyTimeoutError
+
+    loop, _wire = make_loop(robot, rate_hz=10)
+    loop.connect()
+
+    def lost(*_args):
+        raise ReplyTimeoutError("no intact reply to ZR")
+
+    monkeypatch.setattr(robot.driver, "zero_odometry", lost)
+    assert loop.zero_odometry() is None
+    tick = loop.step()
+    assert [e.kind for e in tick.events] == ["zero_odometry_failed"] and tick.latched is None
