@@ -28,7 +28,7 @@ from firmware_proto.errors import (
     ReplyTimeoutError,
     WrongReplyError,
 )
-from firmware_proto.framing import Frame, FrameFinder, encode_frame
+from firmware_proto.framing import START, Frame, FrameFinder, encode_frame
 from firmware_proto.messages import MessageType
 from firmware_proto.state import ScoutState
 
@@ -435,3 +435,20 @@ def test_a_port_where_nothing_answers_says_so_at_open(fake):
         ScoutDriver.open(fake.path, timeouts=SHORT_TIMEOUTS)
     with ScoutDriver.open(fake.path, watchdog_s=None):  # and the port was released
         pass
+
+
+def test_a_resend_after_a_silent_send_is_preceded_by_zeros_that_fill_a_damaged_length_claim(driver, fake):
+    from drivers.scout import LENGTH_CLAIM_FILL
+
+    sent: list[bytes] = []
+    driver.add_tap(lambda direction, data, t: sent.append(data) if direction == "tx" else None)
+    fake.answer = lambda frame, n: b"" if n == 1 else state_frame(frame.type, x_tenth_in=n)
+    assert driver.drive_wheels(5, 5).x_tenth_in == 2
+    vm = msg.VM(5, 5).to_bytes()
+    assert sent == [vm, LENGTH_CLAIM_FILL + vm] and START not in LENGTH_CLAIM_FILL
+    # A damaged reply (bytes came) is resent without the fill: the controller was not deaf.
+    sent.clear()
+    fake.answer = lambda frame, n: _damaged(state_frame(frame.type)) if n == 3 else state_frame(frame.type)
+    driver.drive_wheels(5, 5)
+    assert sent == [vm, vm]
+
