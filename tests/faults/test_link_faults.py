@@ -485,10 +485,9 @@ def test_row23_a_demonstration_recorded_at_0_1_percent_corruption_has_no_latched
     pty, the proxy in between): the recorded episode has no stop that needs a re-arm, and no two
     recorded steps are further apart than the loop's ``link_latch_after_s``.
 
-    Not yet the issue's full goal (no gap beyond the stale threshold): a command whose LENGTH
-    byte is corrupted makes the controller wait for the bytes it claims, swallowing the
-    resends behind it until they fill the claim or its frame-gap timeout passes, so a short
-    stale stop still happens now and then; it ends by itself (``link_stale_cleared``)."""
+    The gap bound is the latch threshold, not the stale one: a command whose LENGTH high byte
+    is corrupted makes the controller wait for up to 4 KB (the driver's zero fill covers only
+    a damaged low byte), so a short stale stop can still happen; it ends by itself."""
     from scoutd.runtime.demo import RecordingListener
     from scoutd.runtime.recorder import Recorder
     from scoutd.runtime.recording import open_recording
