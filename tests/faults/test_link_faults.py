@@ -11,6 +11,8 @@ ended past the stale threshold carried the stale event").
 
 from __future__ import annotations
 
+import itertools
+import math
 import threading
 import time
 from collections import Counter
@@ -109,7 +111,10 @@ def has_event(tick, kind: str) -> bool:
 # ---------------------------------------------------------------------- row 4: replies stop
 
 STALL_AT = 5
-STALLED_TICKS_AFTER_STALE = 3
+#: Ticks the stall lasts beyond the loop's ``link_latch_after_s`` (counted from the stale
+#: event): a shorter stall is noise the loop rides out by itself (tests/runtime/test_loop.py),
+#: this one is a lost link that stays latched until re-armed.
+STALLED_TICKS_PAST_LATCH = 3
 TICKS_AFTER_RESUME = 6
 
 
@@ -119,6 +124,7 @@ def _run_stall(cable, *, rearm: bool):
     loop = make_loop(robot)
     loop.set_source(Cruise())
     ticks, marks = [], {}
+    stalled_ticks_after_stale = math.ceil(loop.link_latch_after_s / loop.period_s) + STALLED_TICKS_PAST_LATCH
 
     class Script:
         def on_tick(self, tick):
@@ -129,7 +135,7 @@ def _run_stall(cable, *, rearm: bool):
                 marks["stalled"] = tick.index
             if "stalled" in marks and "stale" not in marks and has_event(tick, "link_stale"):
                 marks["stale"] = tick.index
-            if "stale" in marks and "resumed" not in marks and tick.index >= marks["stale"] + STALLED_TICKS_AFTER_STALE:
+            if "stale" in marks and "resumed" not in marks and tick.index >= marks["stale"] + stalled_ticks_after_stale:
                 proxy.resume(ROBOT_TO_HOST)
                 marks["resumed"] = tick.index
             if "resumed" in marks and "answered" not in marks and tick.state is not None:
@@ -466,3 +472,58 @@ def test_row8_absurd_length_fields_keep_the_driver_buffer_within_one_frame(cable
           f"headers, {peak[0]} overall (max frame size {finder.max_frame_size}); "
           f"{after.bad_frames - before.bad_frames} bad frames, {after.resyncs - before.resyncs} resyncs; "
           f"random fake headers: outcomes {dict(run.outcomes)}")
+
+
+# ---------------------------------------------------------------------- row 23: line noise
+
+NOISE_RATE = 0.001
+NOISE_TICKS = 120
+
+
+def test_row23_a_demonstration_recorded_at_0_1_percent_corruption_has_no_latched_stop_and_no_gap(cable, tmp_path):
+    """Both directions of the cable corrupt 0.1 % of their bytes (the paced emulator on a real
+    pty, the proxy in between): the recorded episode has no stop that needs a re-arm, and no two
+    recorded steps are further apart than the loop's ``link_latch_after_s``.
+
+    The gap bound is the latch threshold, not the stale one: a command whose LENGTH high byte
+    is corrupted makes the controller wait for up to 4 KB (the driver's zero fill covers only
+    a damaged low byte), so a short stale stop can still happen; it ends by itself."""
+    from scoutd.runtime.demo import RecordingListener
+    from scoutd.runtime.recorder import Recorder
+    from scoutd.runtime.recording import open_recording
+
+    _emu, proxy, _wire = cable
+    robot = open_robot(str(proxy.link_path), reply_timeout_s=REPLY_TIMEOUT_S)
+    loop = make_loop(robot)
+    loop.set_source(Cruise())
+    recorder = Recorder(tmp_path / "noisy.mcap", {"task": "row23"}, clock=robot.clock.now)
+    listener = RecordingListener(recorder)
+    loop.add_listener(listener)
+    ticks = []
+    loop.add_listener(type("Ticks", (), {"on_tick": lambda self, t: ticks.append(t)})())
+    for direction in (HOST_TO_ROBOT, ROBOT_TO_HOST):
+        proxy.plan.set(direction, corrupt_rate=NOISE_RATE)
+    try:
+        loop.connect()
+        listener.begin()
+        loop.run(connect=False, until=lambda t: t.index >= NOISE_TICKS, shutdown=False)
+        listener.end()
+        resends = robot.driver.counters.resends
+    finally:
+        loop.shutdown()
+        recorder.close()
+        robot.close()
+    corrupted = proxy.counters(HOST_TO_ROBOT).corrupted + proxy.counters(ROBOT_TO_HOST).corrupted
+    assert corrupted > 0, "the cable corrupted nothing: raise NOISE_TICKS"
+    kinds = [e.kind for t in ticks for e in t.events]
+    assert "link_lost" not in kinds and loop.stats.stale_latched == 0, kinds
+    assert ticks[-1].latched is None
+    assert kinds.count("link_stale") == kinds.count("link_stale_cleared")  # every stale stop ended by itself
+    steps = next(iter(open_recording(tmp_path / "noisy.mcap").episodes.values())).steps
+    times = [s["host_monotonic_s"] for s in steps]
+    gaps = [b - a for a, b in itertools.pairwise(times)]
+    assert len(steps) >= NOISE_TICKS * 0.8 and max(gaps) < loop.link_latch_after_s
+    print(f"\nrow 23: {corrupted} bytes corrupted over {len(ticks)} ticks; {resends} resends; "
+          f"{len(steps)} steps recorded, longest gap {max(gaps) * 1000:.0f} ms (stale threshold "
+          f"{loop.link_stale_s * 1000:.0f} ms, latch {loop.link_latch_after_s * 1000:.0f} ms); "
+          f"{kinds.count('link_stale')} stale stops, all ridden out; 0 re-arms")
