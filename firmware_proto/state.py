@@ -8,7 +8,7 @@ Owns: ``ScoutState`` (immutable, raw firmware units, lossless both ways) and ``M
 from __future__ import annotations
 
 import struct
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from enum import IntEnum
 
 from firmware_proto import codecs, units
