@@ -28,9 +28,8 @@ class SessionJob(NamedTuple):
 
 def record(job: SessionJob) -> str:
     """The session's .mcap path, recorded now unless the folder already holds one."""
-    from scoutd.cli import record_session
+    from scoutd.jobs.demo import DemoRequest, record_session
     from scoutd.robot import open_robot, sim_url
-    from scoutd.runtime.demo import DemoPlan
     from scoutd.runtime.sources import ScriptedSource
     from sim_backend.demonstrators import make_demonstrator
     from sim_backend.world import Pose, World
@@ -45,9 +44,10 @@ def record(job: SessionJob) -> str:
     try:
         source = ScriptedSource(lambda n: make_demonstrator(job.task, world, job.seed * 1000 + n, style=job.style),
                                 lambda: Pose(*robot.true_pose()))
-        path, _, _ = record_session(robot, source, DemoPlan(job.episodes, job.episode_time_s, 3.0),
-                                    out_dir=Path(job.out_dir), task=job.task, input_name="scripted", rate_hz=10.0,
-                                    world_name=job.world, reset_hook=lambda _e: robot.sim.robot.place(start))
+        path = record_session(robot, source, DemoRequest(task=job.task, episodes=job.episodes,
+                                                         episode_time=job.episode_time_s, reset_time=3.0, rate=10.0),
+                              out_dir=Path(job.out_dir), input_name="scripted", world_name=job.world,
+                              reset_hook=lambda _e: robot.sim.robot.place(start)).file
     finally:
         robot.close()
     return str(path)

@@ -83,13 +83,12 @@ ON_PATH_M = 0.2
 # -- the training pipeline, in-process --------------------------------------------------------
 def train_policy(work: Path, *, episodes: int, episode_s: float, epochs: int, seeds: int) -> tuple[Path, dict]:
     """Scripted demonstrations in straight-wall -> filter -> train -> bundle with calibration."""
-    from scoutd.cli import record_session
+    from scoutd.jobs.demo import DemoRequest, record_session
     from scoutd.learning.bundle import save_bundle
     from scoutd.learning.monitor import calibrate_monitor
     from scoutd.learning.selection import SelectionParams, select
     from scoutd.learning.train import train
     from scoutd.robot import open_robot, sim_url
-    from scoutd.runtime.demo import DemoPlan
     from scoutd.runtime.recording import load_demo_arrays
     from scoutd.runtime.sources import ScriptedSource
     from sim_backend.demonstrators import make_demonstrator
@@ -100,9 +99,10 @@ def train_policy(work: Path, *, episodes: int, episode_s: float, epochs: int, se
     robot = open_robot(sim_url(DEMO_WORLD, seed=100))
     try:
         source = ScriptedSource(lambda n: make_demonstrator(TASK, world, 1000 + n), lambda: Pose(*robot.true_pose()))
-        demo_path, _, _ = record_session(
-            robot, source, DemoPlan(episodes, episode_s, 1.0), out_dir=work, task=TASK, input_name="scripted",
-            rate_hz=10.0, world_name=DEMO_WORLD, reset_hook=lambda _e: robot.sim.robot.place(start))
+        demo_path = record_session(
+            robot, source, DemoRequest(task=TASK, episodes=episodes, episode_time=episode_s, reset_time=1.0),
+            out_dir=work, input_name="scripted", world_name=DEMO_WORLD,
+            reset_hook=lambda _e: robot.sim.robot.place(start)).file
     finally:
         robot.close()
     demo = load_demo_arrays([demo_path])
@@ -183,7 +183,7 @@ def drive(job: dict) -> dict:
     from scoutd.robot import open_robot, sim_url
     from scoutd.runtime.loop import ConnectSettings, ControlLoop
     from scoutd.runtime.safety import SafetyLayer
-    from scoutd.verbs.run import PolicyRun, RunOptions, check_bundle_against_robot
+    from scoutd.jobs.policy_run import PolicyRun, RunOptions, check_bundle_against_robot
     from sim_backend.world import Pose, World
 
     bundle = load_bundle(job["bundle"])

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 import os
-from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -31,6 +30,7 @@ from scoutd.durable import atomic_write
 from scoutd.learning.dataset import SONAR_COUNT
 from scoutd.learning.errors import BundleError
 from scoutd.learning.model import OUTPUT_NAMES, Policy
+from scoutd.version import software_version
 
 if TYPE_CHECKING:  # training types: importing them at run time would pull in torch
     from scoutd.learning.selection import SelectionResult
@@ -56,13 +56,6 @@ BUNDLE_SUFFIX = ".safetensors"
 
 __all__ = ["BundleError", "save_bundle", "write_bundle", "load_bundle", "software_version",
            "policy_from_bundle", "bundle_summary"]
-
-
-def software_version() -> str:
-    try:
-        return metadata.version("superscout")
-    except metadata.PackageNotFoundError:
-        return "0+unknown"
 
 
 def _array(values) -> np.ndarray:

@@ -26,8 +26,18 @@ from typing import Any
 
 from drivers.joystick import JoystickInput
 from firmware_proto.errors import PortBusyError, ScoutError
-
-from scoutd.runtime.loop import ConnectSettings, ControlLoop, SourceOutput, SystemClock, Tick
+from scoutd.jobs.demo import DemoRequest
+from scoutd.jobs.events import CallbackListener, JobEvent, Listeners
+from scoutd.jobs.learning import TrainRequest
+from scoutd.jobs.policy_run import RunRequest
+from scoutd.jobs.request import RequestError
+from scoutd.runtime.loop import (
+    ConnectSettings,
+    ControlLoop,
+    SourceOutput,
+    SystemClock,
+    Tick,
+)
 from scoutd.runtime.safety import ResetRefusedError, SafetyConfig, SafetyLayer
 from scoutd.runtime.teleop import TeleopMapping
 from scoutd.service.config import Config
@@ -74,7 +84,7 @@ class SocketTeleopSource:
 class EventPublisher:
     """A loop listener that forwards events (and a tick summary now and then) to subscribers."""
 
-    def __init__(self, server: ControlServer, daemon: "Daemon") -> None:
+    def __init__(self, server: ControlServer, daemon: Daemon) -> None:
         self.server = server
         self.daemon = daemon
         self._last_tick_event = 0.0
@@ -94,7 +104,7 @@ class EventPublisher:
 @dataclass
 class Job:
     kind: str  # "demo" or "run"
-    args: dict
+    request: Any  # DemoRequest or RunRequest
     done: threading.Event
     result: dict | None = None
     error: str | None = None
@@ -256,8 +266,8 @@ class Daemon:
     def _run_job(self, job: Job) -> None:
         self._job = job
         self.mode = job.kind
-        self._status(f"{job.kind}: {job.args}")
-        self.server.publish("job_started", kind=job.kind, args=job.args)
+        self._status(f"{job.kind}: {job.request.to_json()}")
+        self.server.publish("job_started", kind=job.kind, args=job.request.to_json())
         try:
             job.result = self._job_runners[job.kind](self, job)
         except Exception as exc:
@@ -271,79 +281,57 @@ class Daemon:
             self._status(f"ready: idle, robot on {self.config.robot.url}")
 
     # -- jobs (on the loop thread) ---------------------------------------------------------------
-    def _demo_job(self, job: Job) -> dict:
-        from scoutd.runtime.demo import DemoPlan, DemoSession, RecordingListener
-        from scoutd.runtime.recorder import Recorder
-        from scoutd.verbs.helpers import new_session_path, software_version
-
-        a = job.args
-        task = a.get("task", "wall-follow-left")
-        plan = DemoPlan(int(a.get("episodes", 3)), float(a.get("episode_time", 40.0)), float(a.get("reset_time", 3.0)))
-        path = new_session_path(self.data.demos, task)
-        meta = {"robot": {"url": self.config.robot.url, "simulated": self.robot.simulated},
-                "task": task, "input": "socket-teleop", "loop_rate_hz": self.loop.rate_hz,
-                "sonar": {"order": list(self.loop.connect_settings.sonar_order),
-                          "rate_4ms": self.loop.connect_settings.sonar_rate_4ms},
-                "software_version": software_version(), "configuration": self.config.to_dict()}
-        source_name = a.get("input") or ("socket" if self.server.seat_holder else self.config.teleop.input)
-        if source_name == "gamepad":
+    def _handover_source(self, name: str):
+        """The robot's own gamepad, or whoever holds the driver's seat (``socket``)."""
+        if name == "gamepad":
             from drivers.joystick import Gamepad
             from scoutd.runtime.sources import TeleopSource
 
-            source = TeleopSource(Gamepad(device=self.config.teleop.device or None), self._teleop_mapping)
-        elif source_name == "socket":
-            source = self._teleop  # the client holding the driver's seat drives
-        else:
-            raise ValueError(f"the daemon has no terminal for {source_name!r} input; use a gamepad on the robot "
-                             "or `scoutctl demo --input keyboard`, which drives through the driver's seat")
-        meta["input"] = source_name
-        listener = RecordingListener(Recorder(path, meta, clock=self.loop.clock.now))
-        session = DemoSession(self.loop, source, listener, plan, manage_loop=False)
-        job.runner = session
-        reports = session.run()
-        return {"file": str(path), "episodes": [r.__dict__ for r in reports]}
+            return TeleopSource(Gamepad(device=self.config.teleop.device or None), self._teleop_mapping)
+        if name == "socket":
+            return self._teleop
+        raise RequestError("input", f"the daemon has no terminal for {name!r} input; use a gamepad on the robot "
+                                    "or `scoutctl demo --input keyboard`, which drives through the driver's seat")
+
+    def _demo_job(self, job: Job) -> dict:
+        from scoutd.jobs.demo import DemoJob, session_meta
+
+        request: DemoRequest = job.request
+        source_name = request.input or ("socket" if self.server.seat_holder else self.config.teleop.input)
+        source = self._handover_source(source_name)
+        meta = session_meta(self.loop, robot_url=self.config.robot.url, simulated=self.robot.simulated,
+                            world_name=None, task=request.task, input_name=source_name,
+                            configuration=self.config.to_dict())
+        runner = DemoJob(request, self.loop, source, out_dir=self.data.demos, meta=meta, manage_loop=False,
+                         listeners=self._job_listeners(job))
+        job.runner = runner
+        return runner.run().to_json()
 
     def _run_model_job(self, job: Job) -> dict:
-        from scoutd.verbs.run import PolicyRun, RunOptions, load_checked_bundle
+        from scoutd.jobs.policy_run import PolicyRunJob, load_checked_bundle
 
-        a = job.args
-        model = str(a["model"])
-        bundle = load_checked_bundle(model)
-        options = RunOptions(duration_s=float(a.get("duration", 60.0)), on_alert=a.get("on_alert", self.config.monitor.on_alert),
-                             requests_path=self.data.requests,
-                             page_command=self.config.monitor.page_command or None, task=a.get("task"))
-        listener = None
-        if a.get("handover"):
-            # After an alert the driver's seat (or the robot's gamepad) takes over, and that
-            # stretch is recorded as an intervention episode that closes the request.
-            from scoutd.runtime.demo import RecordingListener
-            from scoutd.runtime.recorder import Recorder
-            from scoutd.verbs.helpers import new_session_path, software_version
+        request: RunRequest = job.request
+        if request.page_command is None and self.config.monitor.page_command:
+            request = request.replace(page_command=self.config.monitor.page_command)
+        bundle = load_checked_bundle(request.model)
+        # After an alert the driver's seat (or the robot's gamepad) takes over, and that stretch
+        # is recorded as an intervention episode that closes the request.
+        handover = self._handover_source(request.handover) if request.handover != "none" else None
+        runner = PolicyRunJob(request, self.loop, bundle=bundle, robot_url=self.config.robot.url,
+                              simulated=self.robot.simulated, requests_path=self.data.requests,
+                              interventions_dir=self.data.interventions, handover_source=handover,
+                              manage_loop=False, listeners=self._job_listeners(job))
+        job.runner = runner
+        return runner.run().to_json()
 
-            if a["handover"] == "gamepad":
-                from drivers.joystick import Gamepad
-                from scoutd.runtime.sources import TeleopSource
+    def _job_listeners(self, job: Job) -> Listeners:
+        """A job's events go to the socket's subscribers (all but the transient progress line)."""
 
-                options.handover = TeleopSource(Gamepad(device=self.config.teleop.device or None), self._teleop_mapping)
-            else:
-                options.handover = self._teleop
-            options.handover_time_s = float(a.get("handover_time", options.handover_time_s))
-            path = new_session_path(self.data.interventions, "intervention")
-            listener = RecordingListener(Recorder(path, {"robot": {"url": self.config.robot.url}, "model": model,
-                                                         "input": a["handover"], "software_version": software_version(),
-                                                         "loop_rate_hz": self.loop.rate_hz}, clock=self.loop.clock.now))
-            options.recorder_listener = listener
-            self.loop.add_listener(listener)
-        run = PolicyRun(self.loop, bundle, model, options, manage_loop=False)
-        job.runner = run
-        try:
-            trace = run.run()
-        finally:
-            if listener is not None:
-                self.loop.remove_listener(listener)
-                listener.stop()
-        return {"model": model, "alerts": trace.alerts, "requests": run.request_ids,
-                "interventions": run.interventions, "metrics": run.metrics().to_dict()}
+        def publish(event: JobEvent) -> None:
+            if event.kind != "progress":
+                self.server.publish("job_event", job=job.kind, kind=event.kind, text=event.text, **dict(event.detail))
+
+        return Listeners([CallbackListener(publish)])
 
     _job_runners = {"demo": _demo_job, "run": _run_model_job}
 
@@ -393,17 +381,17 @@ class Daemon:
                      "rate_hz": round(loop.stats.achieved_rate_hz(), 2), "link_errors": loop.stats.link_errors,
                      "reconnects": loop.stats.reconnects} if loop else None,
             "state": state.to_dict() if state else None,
-            "job": {"kind": self._job.kind, "args": self._job.args} if self._job else None,
+            "job": {"kind": self._job.kind, "args": self._job.request.to_json()} if self._job else None,
             "seat": self.server.seat_holder.describe() if self.server and self.server.seat_holder else None,
             "pid": os.getpid(),
         }
 
-    def _submit(self, kind: str, args: dict, wait: bool) -> dict:
+    def _submit(self, kind: str, request, wait: bool) -> dict:
         if not self.ready.is_set():
             raise RuntimeError(f"not ready: {self._status_text}")
         if self._job is not None or not self._jobs.empty():
             raise RuntimeError(f"busy with a {self._job.kind if self._job else 'queued'} job; `scoutctl stop` ends it")
-        job = Job(kind, dict(args), threading.Event())
+        job = Job(kind, request, threading.Event())
         self._jobs.put(job)
         if not wait:
             return {"queued": kind}
@@ -412,29 +400,36 @@ class Daemon:
             raise RuntimeError(job.error)
         return job.result or {}
 
+    @staticmethod
+    def _wait(args: dict) -> bool:
+        wait = args.pop("wait", True)
+        if not isinstance(wait, bool):
+            raise RequestError("wait", f"must be boolean, got {wait!r}")
+        return wait
+
     def _h_demo(self, args: dict, peer: PeerInfo) -> dict:
-        return self._submit("demo", args, bool(args.get("wait", True)))
+        args = dict(args)
+        wait = self._wait(args)
+        return self._submit("demo", DemoRequest.from_json(args, only=DemoRequest.SOCKET_FIELDS), wait)
 
     def _h_run(self, args: dict, peer: PeerInfo) -> dict:
+        args = dict(args)
+        wait = self._wait(args)
         if "model" not in args:
-            raise ValueError("run needs a model path")
-        return self._submit("run", args, bool(args.get("wait", True)))
+            raise RequestError("model", "run needs a model path")
+        args.setdefault("on_alert", self.config.monitor.on_alert)
+        return self._submit("run", RunRequest.from_json(args, only=RunRequest.SOCKET_FIELDS), wait)
 
     def _h_train(self, args: dict, peer: PeerInfo) -> dict:
+        from scoutd.jobs.learning import run_training
         from scoutd.learning.bundle import BUNDLE_SUFFIX
-        from scoutd.learning.selection import SelectionParams
-        from scoutd.verbs.helpers import require_torch
-        from scoutd.verbs.learn import train_from_files
 
-        require_torch("train")
-
-        files = [str(f) for f in args.get("files", [])] or [str(p) for p in sorted(self.data.demos.glob("*.mcap"))]
-        out = str(args.get("out") or self.data.models / f"model{BUNDLE_SUFFIX}")
-        outcome = train_from_files(files, out, params=SelectionParams(**({"view": args["view"]} if args.get("view") else {})),
-                                   selection=args.get("selection", "auto"),
-                                   seeds=int(args.get("seeds", 5)), epochs=int(args.get("epochs", 100)),
-                                   progress=False, force=bool(args.get("force")),
-                                   exclude_interrupted=bool(args.get("exclude_interrupted")))
+        args = dict(args)
+        if not args.get("files"):
+            args["files"] = [str(p) for p in sorted(self.data.demos.glob("*.mcap"))]
+        args["out"] = str(args.get("out") or self.data.models / f"model{BUNDLE_SUFFIX}")
+        request = TrainRequest.from_json(args, only=TrainRequest.SOCKET_FIELDS)
+        outcome = run_training(request, progress=False)
         return {"model": str(outcome.path), **outcome.trained.summary()}
 
     def _h_requests(self, args: dict, peer: PeerInfo) -> list:
@@ -462,7 +457,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from scoutd.service.config import DEFAULT_CONFIG_PATH, ConfigError, load_config
     from scoutd.service.logfmt import setup_logging
-    from scoutd.verbs.helpers import software_version
+    from scoutd.version import software_version
 
     parser = argparse.ArgumentParser(prog="scoutd", description="The Super Scout runtime daemon.",
                                      epilog="example: scoutd --config /etc/scoutd/scoutd.toml")

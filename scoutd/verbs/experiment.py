@@ -1,243 +1,49 @@
-"""``scoutctl experiment``: the paper's experiments (§3.1 wall-following, §3.2 midline), in
-simulation, end to end.
+"""``scoutctl experiment``: its parser, and printing the experiment job's progress and tables.
 
-Owns: the protocol (demonstration sets recorded by the scripted demonstrator; each set used
-unfiltered, filtered and ground-truth filtered; each trained with several initial weight
-seeds; each network run autonomously), the report in the form of Tables 1 and 2 (markdown,
-JSON, PNG) and the check against the targets. Must never: change the method to fit the
-targets; it reports what it measured.
+Owns: turning the verb's arguments into an ``ExperimentRequest`` and showing the report. Must
+never: run any part of the experiment itself (``scoutd.jobs.experiment`` does).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
-import math
-import time
-from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
-from scoutd.learning.views import view_for_task
-
-SELECTIONS = ("none", "auto", "truth")
-SELECTION_TITLES = {"none": "non-filtered", "auto": "filtered", "truth": "hand filtered"}
-
-
-@dataclass(frozen=True)
-class ExperimentPlan:
-    task: str
-    demo_world: str
-    test_world: str
-    view: str
-    sets: int = 3
-    seeds: int = 5
-    episodes: int = 3
-    episode_time_s: float = 60.0
-    epochs: int = 100
-    run_time_s: float = 60.0
-    #: Overrides of the scripted demonstrator's DemonstratorParams for the demonstrations.
-    demonstrator: tuple[tuple[str, object], ...] = ()
-
-    @staticmethod
-    def for_task(task: str, *, quick: bool, seeds: int | None, sets: int | None) -> "ExperimentPlan":
-        base = {"wall-follow": dict(task="wall-follow-left", demo_world="straight-wall", test_world="straight-wall"),
-                "midline": dict(task="midline", demo_world="hallway", test_world="hallway")}[task]
-        base["view"] = view_for_task(base["task"])  # the view filter and train choose for this task
-        if quick:
-            plan = ExperimentPlan(**base, sets=2, seeds=2, episodes=2, episode_time_s=40.0, epochs=40, run_time_s=30.0)
-        else:
-            plan = ExperimentPlan(**base)
-        changes = {}
-        if seeds is not None:
-            changes["seeds"] = seeds
-        if sets is not None:
-            changes["sets"] = sets
-        return ExperimentPlan(**{**plan.__dict__, **changes})
+from scoutd.jobs.common import require_torch
+from scoutd.jobs.events import CallbackListener, Listeners
+from scoutd.jobs.experiment import (
+    EXPERIMENTS,
+    ExperimentRequest,
+    check_experiment_out,
+    run_experiment,
+)
+from scoutd.verbs.arguments import positive_int
+from scoutd.verbs.helpers import example, layout, request_from_args
 
 
-def _mean(values) -> float:
-    values = [v for v in values if v is not None and math.isfinite(v)]
-    return float(np.mean(values)) if values else float("nan")
-
-
-def run_experiment(plan: ExperimentPlan, out_dir: Path, *, progress=print) -> dict:
-    from scoutd.cli import record_session
-    from scoutd.learning.bundle import BUNDLE_SUFFIX, load_bundle, save_bundle
-    from scoutd.learning.monitor import calibrate_monitor
-    from scoutd.learning.selection import SelectionParams, save_sidecar, select
-    from scoutd.learning.train import train
-    from scoutd.reports.run_plots import RunPath, plot_comparison
-    from scoutd.robot import open_robot, sim_url
-    from scoutd.runtime.demo import DemoPlan
-    from scoutd.runtime.loop import ConnectSettings, ControlLoop
-    from scoutd.runtime.recording import load_demo_arrays
-    from scoutd.runtime.safety import SafetyLayer
-    from scoutd.runtime.sources import ScriptedSource
-    from scoutd.verbs.run import PolicyRun, RunOptions
-    from sim_backend.demonstrators import make_demonstrator
-    from sim_backend.world import Pose, World
-
-    started = time.monotonic()
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "demos").mkdir(exist_ok=True)
-    (out_dir / "models").mkdir(exist_ok=True)
-    demo_world = World.load(plan.demo_world)
-    test_world = World.load(plan.test_world)
-    results = []
-    selection_scores = []
-    paths_by_selection: dict[str, list[RunPath]] = {s: [] for s in SELECTIONS}
-    for set_index in range(plan.sets):
-        robot = open_robot(sim_url(plan.demo_world, seed=100 + set_index))
-        try:
-            start = demo_world.task_start(plan.task)
-            source = ScriptedSource(lambda n, s=set_index: make_demonstrator(plan.task, demo_world, 1000 * (s + 1) + n,
-                                                                             **dict(plan.demonstrator)),
-                                    lambda: Pose(*robot.true_pose()))
-            demo_path, _, _ = record_session(
-                robot, source, DemoPlan(plan.episodes, plan.episode_time_s, 1.0), out_dir=out_dir / "demos",
-                task=plan.task, input_name="scripted", rate_hz=10.0, world_name=plan.demo_world,
-                reset_hook=lambda _e: robot.sim.robot.place(start))
-        finally:
-            robot.close()
-        demo = load_demo_arrays([demo_path])
-        selection = select(demo, SelectionParams(view=plan.view))
-        save_sidecar(selection, demo_path)
-        selection_scores.append({"set": set_index, **(selection.scores or {}), "key_sensors": selection.key_names})
-        progress(f"set {set_index}: {demo.steps} steps recorded, key sensors {selection.key_names}, "
-                 f"precision {selection.scores['precision']:.2f} recall {selection.scores['recall']:.2f}")
-        for sel in SELECTIONS:
-            trained = train(demo, selection, selection=sel, seeds=list(range(plan.seeds)), epochs=plan.epochs,
-                            progress=False)
-            calibration = calibrate_monitor(selection, trained.train_mask | trained.val_mask, demo=demo)
-            for index, seed_info in enumerate(trained.per_seed):
-                model_path = out_dir / "models" / f"set{set_index}-{sel}-seed{seed_info['seed']}{BUNDLE_SUFFIX}"
-                save_bundle(model_path, trained, selection, calibration, network_index=index)
-                bundle = load_bundle(model_path)
-                robot = open_robot(sim_url(plan.test_world, seed=7))
-                try:
-                    robot.sim.robot.place(test_world.task_start(plan.task))
-                    loop = ControlLoop(robot.driver, SafetyLayer(), clock=robot.clock,
-                                       connect=ConnectSettings(zero_odometry=True))
-                    run = PolicyRun(loop, bundle, str(model_path),
-                                    RunOptions(duration_s=plan.run_time_s, on_alert="continue", task=plan.task),
-                                    true_pose=robot.true_pose)
-                    trace = run.run()
-                    metrics = run.metrics(test_world)
-                finally:
-                    robot.close()
-                xy = np.asarray([p for p in trace.truth if p is not None])[:, :2] if trace.truth else np.zeros((0, 2))
-                results.append({"set": set_index, "selection": sel, "seed": seed_info["seed"],
-                                "model": str(model_path), **metrics.to_dict()})
-                paths_by_selection[sel].append(RunPath(xy, set_index, seed_info["seed"], failed=bool(metrics.failed),
-                                                       collisions=int(metrics.collisions)))
-            progress(f"set {set_index} {SELECTION_TITLES[sel]:>13}: "
-                     + ", ".join(f"mvd {r['mean_vector_difference']:.1f}{' FAIL' if r['failed'] else ''}"
-                                 for r in results if r["set"] == set_index and r["selection"] == sel))
-    report = summarise(plan, results, selection_scores)
-    report["seconds"] = round(time.monotonic() - started, 1)
-    (out_dir / "report.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
-    (out_dir / "report.md").write_text(markdown(report))
-    ideal = test_world.task(plan.task).ideal_path
-    report["plot"] = str(plot_comparison({SELECTION_TITLES[s]: paths_by_selection[s] for s in SELECTIONS},
-                                         out_dir / "trajectories.png", title=plan.task, world=test_world,
-                                         ideal_path=ideal))
-    (out_dir / "report.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
-    return report
-
-
-METRICS = (("mean_vector_difference", "mean vector difference"), ("key_sensor_std", "standard deviation"),
-           ("positional_error_m", "positional error (m)"))
-
-
-def summarise(plan: ExperimentPlan, results: list[dict], selection_scores: list[dict]) -> dict:
-    table1 = []
-    for set_index in range(plan.sets):
-        row = {"set": set_index}
-        for sel in ("none", "auto"):
-            ok = [r for r in results if r["set"] == set_index and r["selection"] == sel and not r["failed"]]
-            row[sel] = {key: _mean(r[key] for r in ok) for key, _ in METRICS} | {"networks": len(ok)}
-        table1.append(row)
-    table2 = {}
-    for sel in SELECTIONS:
-        runs = [r for r in results if r["selection"] == sel]
-        ok = [r for r in runs if not r["failed"]]
-        table2[sel] = {key: _mean(r[key] for r in ok) for key, _ in METRICS}
-        table2[sel].update(failures=sum(r["failed"] for r in runs), networks=len(runs),
-                           collisions=sum(r["collisions"] for r in runs))
-    mvd = {s: table2[s]["mean_vector_difference"] for s in SELECTIONS}
-    targets = {
-        "filtered_vs_unfiltered_mvd": {"ratio": mvd["auto"] / mvd["none"] if mvd["none"] else float("nan"),
-                                       "target": "<= 0.25", "paper": 0.245},
-        "filtered_vs_hand_filtered_mvd": {"ratio": mvd["auto"] / mvd["truth"] if mvd["truth"] else float("nan"),
-                                          "target": "<= 1.5", "paper": 3.1},
-        "failures": {"filtered": table2["auto"]["failures"], "unfiltered": table2["none"]["failures"],
-                     "target": "filtered <= unfiltered"},
-    }
-    targets["filtered_vs_unfiltered_mvd"]["met"] = bool(targets["filtered_vs_unfiltered_mvd"]["ratio"] <= 0.25)
-    targets["filtered_vs_hand_filtered_mvd"]["met"] = bool(targets["filtered_vs_hand_filtered_mvd"]["ratio"] <= 1.5)
-    targets["failures"]["met"] = bool(table2["auto"]["failures"] <= table2["none"]["failures"])
-    return {"plan": plan.__dict__, "table1": table1, "table2": table2, "targets": targets,
-            "filter_scores": selection_scores, "runs": results}
-
-
-def markdown(report: dict) -> str:
-    plan = report["plan"]
-    lines = [f"# Experiment: {plan['task']} (simulation)", "",
-             f"{plan['sets']} demonstration sets x 3 training sets x {plan['seeds']} seeds = "
-             f"{plan['sets'] * 3 * plan['seeds']} networks; each run {plan['run_time_s']:g} s in `{plan['test_world']}`. "
-             "Failed networks (no forward progress) are left out of the averages, as in the paper.", "",
-             "## Table 1: per demonstration set (mean over its networks)", "",
-             "| set | metric | non-filtered | filtered |", "|---|---|---|---|"]
-    for row in report["table1"]:
-        for key, title in METRICS:
-            lines.append(f"| {chr(ord('A') + row['set'])} | {title} | {row['none'][key]:.2f} | {row['auto'][key]:.2f} |")
-    lines += ["", "## Table 2: average over all networks", "",
-              "| metric | non-filtered | filtered | hand filtered |", "|---|---|---|---|"]
-    t2 = report["table2"]
-    for key, title in METRICS:
-        lines.append(f"| {title} | {t2['none'][key]:.2f} | {t2['auto'][key]:.2f} | {t2['truth'][key]:.2f} |")
-    lines.append(f"| failures | {t2['none']['failures']} | {t2['auto']['failures']} | {t2['truth']['failures']} |")
-    lines.append(f"| collisions | {t2['none']['collisions']} | {t2['auto']['collisions']} | {t2['truth']['collisions']} |")
-    lines += ["", "## Targets", ""]
-    for name, t in report["targets"].items():
-        value = t.get("ratio", f"{t.get('filtered')} vs {t.get('unfiltered')}")
-        shown = f"{value:.3f}" if isinstance(value, float) else value
-        lines.append(f"- {name}: {shown} (target {t['target']}{', paper ' + str(t['paper']) if 'paper' in t else ''}) "
-                     f"— {'met' if t['met'] else 'NOT met'}")
-    lines += ["", "## Filter quality against the demonstrator's ground truth", ""]
-    for s in report["filter_scores"]:
-        lines.append(f"- set {chr(ord('A') + s['set'])}: precision {s.get('precision', float('nan')):.2f}, "
-                     f"recall {s.get('recall', float('nan')):.2f}, key sensors {', '.join(s['key_sensors'])}")
-    return "\n".join(lines) + "\n"
-
-
-def check_experiment_out(out: Path, *, force: bool) -> None:
-    """Before any work: ``out`` is new, or holds an earlier experiment (replaced only with
-    ``force``); no file of another kind is ever written over."""
-    from scoutd.learning.bundle import BUNDLE_SUFFIX
-    from scoutd.outputs import OutputRefusedError, check_output, is_kind
-
-    if out.exists() and not out.is_dir():
-        raise OutputRefusedError(f"{out} is a file, not a folder; give --out a folder for the experiment")
-    report = check_output(out / "report.json", "report", force=force)
-    if (out / "report.md").exists() and not is_kind(report, "report"):
-        raise OutputRefusedError(f"{out / 'report.md'} exists and is not an experiment report of ours; "
-                                 "refusing to replace it, give --out another folder")
-    check_output(out / "trajectories.png", "figure")
-    for model in sorted((out / "models").glob(f"*{BUNDLE_SUFFIX}")):
-        check_output(model, "model", force=force)
+def add_parser(sub) -> None:
+    p = sub.add_parser("experiment", help="reproduce the paper's experiments in simulation (Tables 1 and 2)",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog=example("scoutctl experiment wall-follow --quick\nscoutctl experiment midline --out results/midline"))
+    p.add_argument("which", choices=EXPERIMENTS, help="which experiment: wall-follow (Table 1) or midline (Table 2)")
+    p.add_argument("--quick", action="store_true", help="a smaller version for CI (2 sets, 2 seeds, shorter runs)")
+    p.add_argument("--seeds", type=positive_int, default=None, help="initial weight seeds per training set (default 5)")
+    p.add_argument("--sets", type=positive_int, default=None, help="demonstration sets (default 3)")
+    p.add_argument("--out", default=None, help="output directory (default DATA/experiments/WHICH)")
+    p.add_argument("--force", action="store_true", help="run again into a directory an earlier experiment used, "
+                   "replacing its report and models")
+    p.add_argument("--json", action="store_true", help="print the tables' figures as JSON")
+    p.set_defaults(func=cmd_experiment)
 
 
 def cmd_experiment(args) -> int:
-    from scoutd.cli import layout
-    from scoutd.verbs.helpers import require_torch
-
     require_torch("scoutctl experiment")
-    plan = ExperimentPlan.for_task(args.which, quick=args.quick, seeds=args.seeds, sets=args.sets)
-    out = Path(args.out) if args.out else layout(args).experiments / args.which
-    check_experiment_out(out, force=args.force)
-    report = run_experiment(plan, out, progress=(lambda *_: None) if args.json else print)
+    request = request_from_args(ExperimentRequest, args)
+    out = Path(request.out) if request.out else layout(args).experiments / request.which
+    check_experiment_out(out, force=request.force)
+    listeners = Listeners([] if args.json else [CallbackListener(lambda event: print(event.text))])
+    report = run_experiment(request.plan(), out, listeners=listeners)
     if args.json:
         print(json.dumps({k: v for k, v in report.items() if k != "runs"}, indent=2, default=float))
     else:

@@ -9,40 +9,83 @@ about the input is wrong.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING
 
+from scoutd.jobs.learning import (
+    SMOOTHING,
+    TRAIN_SELECTIONS,
+    SelectionRequest,
+    TrainRequest,
+    load_demos,
+    run_training,
+)
 from scoutd.learning.dataset import DemoArrays
 from scoutd.learning.errors import LearningError
-from scoutd.learning.selection import (SELECTION_METHODS, SelectionParams, SelectionResult, load_sidecar, save_sidecar,
-                                       select, sidecar_path)
+from scoutd.learning.selection import (
+    SELECTION_METHODS,
+    SelectionParams,
+    SelectionResult,
+    load_sidecar,
+    save_sidecar,
+    select,
+    sidecar_path,
+)
 from scoutd.outputs import check_output
+from scoutd.verbs.arguments import (
+    non_negative_float,
+    positive_float,
+    positive_int,
+    whole_number,
+)
+from scoutd.verbs.helpers import example, request_from_args
 
-from scoutd.verbs.arguments import non_negative_float, positive_float, positive_int, whole_number
-from scoutd.verbs.helpers import require_torch
 
-if TYPE_CHECKING:
-    from scoutd.learning.train import TrainResult
+def add_parser(sub) -> None:
+    p = sub.add_parser("filter", help="run the characteristic-vector filter on demonstrations and write sidecars",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog=example("scoutctl filter demos/wall-follow-left-*.mcap --plot figures/\n"
+                                      "scoutctl filter demos/midline.mcap --view pairs --json"))
+    p.add_argument("files", nargs="+", metavar="FILE", help="recordings (.mcap) or CSV files")
+    add_selection_options(p)
+    p.add_argument("--json", action="store_true", help="print everything, including every episode's per-step mask")
+    p.add_argument("--plot", metavar="DIR", default=None, help="write the paper's Figure 2 and Figure 3 as PNGs into DIR")
+    p.set_defaults(func=cmd_filter)
 
-
-#: Below this many usable steps a 9-6-2 network learns noise; refuse rather than write a model.
-MIN_TRAINING_STEPS = 50
+    d = TrainRequest.default
+    p = sub.add_parser("train", help="train the policy network on filtered demonstrations",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog=example("scoutctl train demos/*.mcap --out wall.pt\n"
+                                      "scoutctl train demos/*.mcap --out wall-raw.pt --selection none --seeds 5 --json"))
+    p.add_argument("files", nargs="*", metavar="FILE", help="recordings (.mcap) or CSV files")
+    p.add_argument("--out", required=True, metavar="MODEL", help="model bundle to write (atomically)")
+    p.add_argument("--selection", choices=TRAIN_SELECTIONS, default=d("selection"),
+                   help="training set: auto = filtered (default %(default)s), none = unfiltered, "
+                        "truth = ground-truth filtered (simulation)")
+    p.add_argument("--seeds", type=positive_int, default=d("seeds"), help="number of initial weight seeds (default %(default)s)")
+    p.add_argument("--epochs", type=positive_int, default=d("epochs"), help="epochs per network (default %(default)s)")
+    p.add_argument("--append", metavar="DIR", default=d("append"),
+                   help="also train on every recording in DIR (e.g. interventions)")
+    p.add_argument("--force", action="store_true", help="replace an existing model bundle at --out")
+    p.add_argument("--exclude-interrupted", action="store_true",
+                   help="leave out episodes cut short (Ctrl-C, or a crash); by default their steps are used")
+    add_selection_options(p)
+    p.add_argument("--json", action="store_true", help="print the training summary as JSON")
+    p.set_defaults(func=cmd_train)
 
 
 def add_selection_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("characteristic-vector filter (defaults in docs/learning.md)")
     g.add_argument("--view", default=None, help="sensor view: auto, raw, pairs, rates, or a sum like raw+rates "
                    "(default auto: chosen from the recordings, with the reason and the runner-up printed)")
-    g.add_argument("--method", choices=SELECTION_METHODS, default=None,
+    g.add_argument("--method", choices=SELECTION_METHODS, default=SelectionRequest.default("method"),
                    help="hysteresis (default) or paper (the plain slope threshold of the paper, as a baseline)")
     defaults = SelectionParams()
     g.add_argument("--key-threshold", type=positive_float, default=None, metavar="INCHES",
                    help="key sensors are those whose standard deviation is below this (default: --key-sensors)")
     g.add_argument("--key-sensors", type=positive_int, default=None, metavar="K",
                    help=f"use the K most consistent sensors as key sensors (default {defaults.key_count})")
-    g.add_argument("--smoothing", choices=("moving_average", "kalman", "none"), default=None,
+    g.add_argument("--smoothing", choices=SMOOTHING, default=None,
                    help=f"how the distance to the characteristic vector is smoothed before its slope is taken "
                         f"(default {defaults.smoothing})")
     g.add_argument("--smooth-window", type=positive_int, default=None, metavar="STEPS",
@@ -53,63 +96,8 @@ def add_selection_options(p: argparse.ArgumentParser) -> None:
                    help="slope tolerance per second (default: calibrated from the data)")
 
 
-def selection_params(args: argparse.Namespace) -> SelectionParams:
-    overrides = {}
-    if args.view:
-        overrides["view"] = args.view
-    if args.key_threshold is not None and args.key_sensors is not None:
-        raise LearningError("give either --key-threshold or --key-sensors, not both")
-    if args.key_threshold is not None:
-        overrides.update(key_mode="absolute", key_threshold=args.key_threshold)
-    if args.key_sensors is not None:
-        overrides.update(key_mode="count", key_count=args.key_sensors)
-    for name in ("smoothing", "smooth_window", "slope_window", "tolerance", "method"):
-        if getattr(args, name, None) is not None:
-            overrides[name] = getattr(args, name)
-    return SelectionParams(**overrides)
-
-
-def load_demos(paths: list[str], *, exclude_cut_short: bool = False, recover: bool = False) -> DemoArrays:
-    """Recordings (.mcap) or CSV files, as one DemoArrays. Raises with the file named.
-
-    ``exclude_cut_short`` leaves out interrupted episodes; ``recover`` writes the complete copy
-    of a torn recording beside it (``meta["recovered_files"]``: (original, copy, note) each).
-    """
-    from scoutd.runtime import recording
-
-    if not paths:
-        raise LearningError("give at least one demonstration file")
-    parts = []
-    for path in paths:
-        p = Path(path)
-        if not p.exists():
-            raise LearningError(f"{p}: no such demonstration file")
-        if p.suffix.lower() == ".csv":
-            parts.append(_csv_via_import(p))
-        else:
-            parts.append(recording.load_demo_arrays([p], exclude_cut_short=exclude_cut_short, recover=recover))
-    demo = parts[0] if len(parts) == 1 else DemoArrays.concatenate(parts)
-    meta = {key: [item for part in parts for item in part.meta.get(key, [])] for key in ("recovered_files", "torn_files")}
-    meta["excluded_cut_short_episodes"] = sum(part.meta.get("excluded_cut_short_episodes", 0) for part in parts)
-    # the recorded tasks are kept for the default view
-    meta["tasks"] = [t for part in parts for t in part.meta.get("tasks", [None])]
-    demo = dataclasses.replace(demo, meta={**demo.meta, **meta})
-    if demo.steps == 0:
-        raise LearningError(f"{', '.join(paths)}: no usable steps (every episode discarded or empty)")
-    return demo
-
-
-def _csv_via_import(path: Path) -> DemoArrays:
-    """A CSV goes through the same path as a recording: imported to MCAP in a temp dir, read back."""
-    import tempfile
-
-    from scoutd.runtime import recording
-
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / (path.stem + ".mcap")
-        recording.import_csv(path, out)
-        demo = recording.load_demo_arrays([out])
-    return DemoArrays(demo.sonar_in, demo.cmd, demo.episode, demo.t, demo.label, demo.pose, str(path), demo.meta)
+def selection_request(args: argparse.Namespace) -> SelectionRequest:
+    return request_from_args(SelectionRequest, args)
 
 
 def _previous_sidecar(path: Path) -> str | None:
@@ -152,7 +140,7 @@ def _print_view_choice(result: SelectionResult) -> None:
 
 
 def cmd_filter(args: argparse.Namespace) -> int:
-    params = selection_params(args)
+    params = selection_request(args).selection_params()
     report = []
     outputs = {path: _filter_outputs(path, args.plot) for path in args.files}
     for path in args.files:
@@ -169,7 +157,10 @@ def cmd_filter(args: argparse.Namespace) -> int:
             "view_choice": result.extra.get("view_choice"),
         }
         if args.plot:
-            from scoutd.reports.filter_plots import plot_deviations, plot_selection_trajectory
+            from scoutd.reports.filter_plots import (
+                plot_deviations,
+                plot_selection_trajectory,
+            )
 
             deviation_png, selection_png = outputs[path][1]
             entry["plots"] = [str(plot_deviations(result, deviation_png)),
@@ -201,63 +192,10 @@ def cmd_filter(args: argparse.Namespace) -> int:
     return 0
 
 
-@dataclasses.dataclass(frozen=True)
-class TrainOutcome:
-    """What ``train_from_files`` produced: the bundle written and what it was trained from."""
-
-    path: Path
-    trained: TrainResult
-    selection: SelectionResult
-    #: (torn original, its complete copy or None, why no copy) for each torn recording used.
-    recovered_files: list[tuple[str, str | None, str]]
-    excluded_interrupted_episodes: int
-
-
-def train_from_files(files: list[str], out: str, *, params: SelectionParams, selection: str, seeds: int,
-                     epochs: int, progress: bool | None = None, force: bool = False,
-                     exclude_interrupted: bool = False) -> TrainOutcome:
-    """Everything ``scoutctl train`` does.
-
-    The selection is computed over all the files together, so one characteristic vector
-    describes the whole training set (and, with the default view "auto", one view chosen from
-    all of them). Nothing is written unless training succeeds, and
-    never over an input, a file that is not a model bundle, or (unless ``force``) an existing
-    bundle. A torn recording is trained on from its intact part, and its complete copy is
-    written beside it (the outcome's ``recovered_files`` says where). Interrupted episodes
-    are used unless ``exclude_interrupted``.
-    """
-    from scoutd.learning.bundle import save_bundle
-    from scoutd.learning.monitor import calibrate_monitor
-    from scoutd.learning.train import train
-
-    out_path = check_output(out, "model", inputs=files, force=force)
-    if not out_path.parent.exists():
-        raise LearningError(f"{out_path.parent}: the folder for the model does not exist; create it first")
-    demo = load_demos(files, exclude_cut_short=exclude_interrupted, recover=True)
-    result = select(demo, params)
-    usable = demo.steps if selection == "none" else int(result.keep.sum())
-    if usable < MIN_TRAINING_STEPS:
-        raise LearningError(
-            f"the {selection!r} selection leaves {usable} of {demo.steps} steps, fewer than the "
-            f"{MIN_TRAINING_STEPS} a network needs: record more demonstrations or loosen the filter "
-            "(--tolerance, --key-sensors)")
-    trained = train(demo, result, selection=selection, seeds=list(range(seeds)), epochs=epochs, progress=progress)
-    calibration = calibrate_monitor(result, trained.train_mask | trained.val_mask, demo=demo)
-    path = save_bundle(out_path, trained, result, calibration)
-    return TrainOutcome(path, trained, result, list(demo.meta["recovered_files"]),
-                        int(demo.meta["excluded_cut_short_episodes"]))
-
-
 def cmd_train(args: argparse.Namespace) -> int:
-    require_torch("scoutctl train")
-    files = list(args.files)
-    if args.append:
-        from scoutd.runtime.recording import list_recordings
-
-        files += [str(p) for p in list_recordings(args.append) if str(p) not in files]
-    outcome = train_from_files(files, args.out, params=selection_params(args), selection=args.selection,
-                               seeds=args.seeds, epochs=args.epochs, progress=None if not args.json else False,
-                               force=args.force, exclude_interrupted=args.exclude_interrupted)
+    request = request_from_args(TrainRequest, args, files=tuple(args.files))
+    files = request.all_files()
+    outcome = run_training(request, progress=None if not args.json else False, verb="scoutctl train")
     path, trained, result = outcome.path, outcome.trained, outcome.selection
     recovered = [{"file": original, "copy": copy, "note": note} for original, copy, note in outcome.recovered_files]
     summary = {"model": str(path), "files": files, **trained.summary(), "view": result.view,

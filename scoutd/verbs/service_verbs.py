@@ -12,10 +12,45 @@ import json
 import os
 import sys
 
-from scoutd.service.control_client import ControlClient, ControlClientError, DaemonNotRunningError
+from scoutd.service.control_client import (
+    ControlClient,
+    ControlClientError,
+    DaemonNotRunningError,
+)
 from scoutd.service.control_socket import DEFAULT_SOCKET_PATH
 
 EXIT_NO_DAEMON = 3
+
+
+def add_parser(sub) -> None:
+    import argparse
+
+    from scoutd.verbs.arguments import non_negative_int
+    from scoutd.verbs.helpers import example
+
+    p = sub.add_parser("status", help="what the daemon is doing", epilog="example: scoutctl status --json")
+    p.add_argument("--json", action="store_true", help="print the daemon's status as JSON")
+    p.set_defaults(func=cmd_status)
+    p = sub.add_parser("watch", help="follow the daemon's events live (alerts, safety, ticks)",
+                       epilog="example: scoutctl watch")
+    p.add_argument("--json", action="store_true", help="print each event as one JSON line")
+    p.add_argument("--count", type=non_negative_int, default=0, help="stop after this many events (default: until Ctrl-C)")
+    p.set_defaults(func=cmd_watch)
+    p = sub.add_parser("stop", help="stop the robot now (always allowed, always first)",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog=example("scoutctl stop\nscoutctl stop --robot /dev/scout"))
+    p.add_argument("--robot", default=None, metavar="URL", help="with no daemon running: stop this robot directly")
+    p.set_defaults(func=cmd_stop)
+    p = sub.add_parser("reset", help="re-arm after a latched stop (bumper, e-stop, link loss, operator)",
+                       epilog="example: scoutctl reset")
+    p.set_defaults(func=cmd_reset)
+    p = sub.add_parser("stop-robot", help="send zero speed and ST straight to the controller (no daemon)",
+                       epilog="example: scoutctl stop-robot --robot /dev/scout")
+    robot = p.add_mutually_exclusive_group(required=True)
+    robot.add_argument("--robot", metavar="URL", help="serial device or pyserial URL of the robot to stop")
+    # this option's old name, kept so unit files and habits still work
+    robot.add_argument("--device", dest="robot", help=argparse.SUPPRESS)
+    p.set_defaults(func=cmd_stop_robot)
 
 
 def socket_path(args) -> str:

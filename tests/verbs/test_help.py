@@ -9,7 +9,7 @@ import pytest
 
 from scoutd import cli
 from scoutd.service import daemon
-from scoutd.verbs.helpers import software_version
+from scoutd.version import software_version
 
 VERBS = [name for name in cli.build_parser()._subparsers._group_actions[0].choices]
 

@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 
 from scoutd import cli
+from scoutd.verbs import demo as demo_verb
+from scoutd.verbs.helpers import heading_deg
 
 
 @pytest.fixture
@@ -82,7 +84,7 @@ def test_drive_prints_headings_alike_and_labels_them_and_v_adds_ticks(run_cli):
 @pytest.mark.parametrize(("rad", "deg"), [(0.0, 0.0), (3 * math.pi / 2, -90.0), (-math.pi / 2, -90.0),
                                           (math.radians(359.0), -1.0), (math.radians(181.0), -179.0)])
 def test_headings_print_in_minus_180_to_180(rad, deg):
-    assert cli.heading_deg(rad) == pytest.approx(deg)
+    assert heading_deg(rad) == pytest.approx(deg)
 
 
 class _StatusRecorder:
@@ -102,7 +104,7 @@ class _StatusRecorder:
 
 def test_episodes_are_counted_from_1_in_the_status_line_and_the_summary(run_cli, monkeypatch, tmp_path):
     _StatusRecorder.lines = []
-    monkeypatch.setattr(cli, "StatusLine", _StatusRecorder)
+    monkeypatch.setattr(demo_verb, "StatusLine", _StatusRecorder)
     code, out, err = run_cli("demo", "--sim", "--episodes", "2", "--episode-time", "2", "--reset-time", "0.5",
                              "--out", tmp_path)
     assert code == 0, err

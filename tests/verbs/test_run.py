@@ -16,7 +16,7 @@ from scoutd.runtime.loop import ControlLoop, ConnectSettings
 from scoutd.runtime.recording import open_recording
 from scoutd.runtime.requests import RequestsLog
 from scoutd.runtime.safety import SafetyLayer
-from scoutd.verbs.run import PolicyRun, RunOptions
+from scoutd.jobs.policy_run import PolicyRun, RunOptions
 from sim_backend.world import World
 
 

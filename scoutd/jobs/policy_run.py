@@ -1,0 +1,484 @@
+"""The policy-run job: the trained network drives, the on-line monitor watches, an alert
+becomes a request for a demonstration and, if asked, a hand-over to a person that is recorded.
+
+Owns: ``RunRequest`` (every option of a run and its default), checking a bundle against the
+robot, ``PolicyRun`` (policy source, monitor listener, requests log, hand-over and the
+intervention recording), ``PolicyRunJob`` (the one place a run with hand-over is set up, for
+``scoutctl run`` and the daemon alike) and ``RunResult``. Must never: print, compute the method
+(``scoutd.learning``) or bypass the control loop.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shlex
+import subprocess
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from firmware_proto.state import SONAR_COUNT
+from scoutd.jobs.common import ON_ALERT, TASKS, RobotChoice, new_session_path
+from scoutd.jobs.demo import session_meta
+from scoutd.jobs.events import Listeners
+from scoutd.jobs.request import (
+    JobRequest,
+    RequestError,
+    check_choice,
+    check_rate,
+    check_seconds,
+)
+from scoutd.learning.bundle import SONAR_ORDER, load_bundle, policy_from_bundle
+from scoutd.learning.errors import BundleError, PolicyError
+from scoutd.learning.metrics import RunMetrics, run_metrics
+from scoutd.learning.monitor import OnlineMonitor
+from scoutd.runtime.demo import RecordingListener
+from scoutd.runtime.loop import WIRE_LIMIT_HZ, ControlLoop, IdleSource, Tick
+from scoutd.runtime.policy_source import PolicySource
+from scoutd.runtime.recorder import Recorder
+from scoutd.runtime.requests import RequestsLog
+from scoutd.runtime.safety import ResetRefusedError, SafetyEvent
+from scoutd.userdata import DataLayout
+
+log = logging.getLogger("scoutd.run")
+
+
+def check_bundle_against_robot(bundle: dict, path: str) -> None:
+    """Refuse a bundle trained for another sonar ring or other units (clear BundleError)."""
+    if int(bundle.get("sonar_count", -1)) != SONAR_COUNT:
+        raise BundleError(f"{path}: trained for {bundle.get('sonar_count')} sonars, this robot has {SONAR_COUNT}; "
+                          "train a model on this robot's demonstrations")
+    if bundle.get("sonar_order") != SONAR_ORDER:
+        raise BundleError(f"{path}: trained with sonar numbering {bundle.get('sonar_order')!r}, this runtime uses "
+                          f"{SONAR_ORDER!r}; retrain on recordings from this robot")
+    if not str(bundle.get("units", {}).get("sonar", "")).startswith("inches"):
+        raise BundleError(f"{path}: trained on sonar in {bundle.get('units', {}).get('sonar')!r}, the robot reports "
+                          "inches; retrain")
+
+
+@dataclass
+class Trace:
+    """What a run leaves for metrics and plots."""
+
+    t: list[float] = field(default_factory=list)
+    sonar: list[tuple[int, ...]] = field(default_factory=list)
+    odometry: list[tuple[float, float, float]] = field(default_factory=list)
+    truth: list[tuple[float, float, float] | None] = field(default_factory=list)
+    #: Per state: True while a person drove after a hand-over (the plot draws that stretch apart).
+    by_person: list[bool] = field(default_factory=list)
+    bumper_presses: int = 0
+    alerts: list[dict] = field(default_factory=list)
+    events: list[str] = field(default_factory=list)
+    policy_ticks: int = 0
+
+
+class TraceListener:
+    def __init__(self, trace: Trace, true_pose=None, in_handover=lambda: False) -> None:
+        self.trace = trace
+        self._true_pose = true_pose
+        self._in_handover = in_handover
+        self._bumper_was = 0
+
+    def on_tick(self, tick: Tick) -> None:
+        for event in tick.events:
+            self.trace.events.append(event.kind)
+        if tick.state is None:
+            return
+        s = tick.state
+        self.trace.t.append(tick.host_monotonic_s)
+        self.trace.sonar.append(s.sonar_ranges_in)
+        self.trace.odometry.append((s.x_m, s.y_m, s.heading_rad))
+        self.trace.truth.append(self._true_pose() if self._true_pose else None)
+        self.trace.by_person.append(bool(self._in_handover()))
+        if s.bumper and not self._bumper_was:
+            self.trace.bumper_presses += 1
+        self._bumper_was = s.bumper
+        if tick.source == "policy":
+            self.trace.policy_ticks += 1
+
+
+class MonitorListener:
+    """Feeds every state to the monitor; calls ``on_alert(tick, verdict, history)`` on alerts."""
+
+    def __init__(self, monitor: OnlineMonitor, on_alert, history_steps: int | None = None) -> None:
+        self.monitor = monitor
+        self.on_alert = on_alert
+        self.history: deque = deque(maxlen=history_steps or monitor.window)
+
+    def on_tick(self, tick: Tick) -> None:
+        if tick.state is None:
+            return
+        self.history.append(list(tick.state.sonar_ranges_in))
+        verdict = self.monitor.update(tick.state.sonar_ranges_in, tick.host_monotonic_s)
+        if verdict is not None and verdict.is_alert:
+            self.on_alert(tick, verdict, [list(r) for r in self.history])
+
+
+@dataclass
+class RunOptions:
+    duration_s: float = 60.0
+    on_alert: str = "stop"
+    slow_factor: float = 0.5
+    requests_path: Path | None = None
+    page_command: str | None = None
+    handover: object | None = None  # a command source that takes over after an alert
+    handover_time_s: float = 20.0
+    recorder_listener: object | None = None  # RecordingListener for interventions
+    task: str | None = None
+
+    def __post_init__(self) -> None:
+        check_choice("on_alert", self.on_alert, ON_ALERT)
+        check_seconds("duration", self.duration_s)
+
+
+class PolicyRun:
+    """One autonomous run: policy drives, monitor watches, alerts become requests."""
+
+    def __init__(self, loop: ControlLoop, bundle: dict, model_path: str, options: RunOptions, *,
+                 true_pose=None, manage_loop: bool = True, listeners: Listeners | None = None) -> None:
+        self.loop = loop
+        self.listeners = listeners or Listeners()
+        self.bundle = bundle
+        self.model_path = model_path
+        self.options = options
+        self.policy = policy_from_bundle(bundle)
+        self.source = PolicySource(self.policy)
+        self.trace = Trace()
+        self.requests = RequestsLog(options.requests_path) if options.requests_path else None
+        self.request_ids: list[str] = []
+        self._handover_pending: str | None = None
+        self.interventions: list[dict] = []
+        self.true_pose = true_pose
+        calibration = bundle.get("monitor") or {}
+        self.monitor = OnlineMonitor.from_calibration(calibration) if calibration else None
+        #: False when the loop belongs to someone else (the daemon): no connect, no shutdown.
+        self.manage_loop = manage_loop
+        self._cancel = False
+        self._listeners: list = []
+        #: True while a person has control after an alert (the daemon reports mode "intervention").
+        self.in_handover = False
+
+    def cancel(self) -> None:
+        """End the run after the current tick (thread-safe)."""
+        self._cancel = True
+
+    def _alert(self, tick: Tick, verdict, history) -> None:
+        pose = None
+        if tick.state is not None:
+            pose = [tick.state.x_m, tick.state.y_m, tick.state.heading_rad]
+        record = {"kind": verdict.kind, "t": tick.host_monotonic_s, "distance": verdict.distance,
+                  "slope": verdict.slope, "threshold": verdict.threshold, "odometry": pose,
+                  "true_pose": list(self.true_pose()) if self.true_pose else None,
+                  "inputs_out": list(verdict.inputs_out), "values_out": list(verdict.values_out),
+                  "low_out": list(verdict.low_out), "high_out": list(verdict.high_out),
+                  "description": verdict.describe()}
+        self.trace.alerts.append(record)
+        self.listeners.emit("alert", f"alert at t={record['t']:.1f} s: {record['description']}",
+                            alert_kind=verdict.kind, t=record["t"], odometry=pose)
+        log.warning("event=demonstration_request kind=%s distance=%.2f slope=%.3f model=%s detail=%r",
+                    verdict.kind, verdict.distance, verdict.slope, self.model_path, record["description"])
+        self.loop.note_event(SafetyEvent("monitor_alert", tick.host_monotonic_s, record))
+        if self.requests is not None:
+            request_id = self.requests.open_request(kind=verdict.kind, host_monotonic_s=tick.host_monotonic_s,
+                                                    pose=pose, sensor_history=history, model=self.model_path,
+                                                    detail=record)
+            self.request_ids.append(request_id)
+            record["request_id"] = request_id
+            if self.options.page_command:
+                env = {**os.environ, "SCOUT_REQUEST_ID": request_id, "SCOUT_ALERT_KIND": verdict.kind}
+                try:
+                    subprocess.Popen(shlex.split(self.options.page_command), env=env,
+                                     stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, start_new_session=True)
+                except OSError as exc:
+                    log.error("event=page_command_failed error=%r", str(exc))
+        if self.options.on_alert == "stop":
+            self.loop.safety.stop_request(tick.host_monotonic_s, f"on-line monitor: {verdict.kind}")
+            if self.options.handover is not None:
+                self._handover_pending = record.get("request_id") or "no-request"
+        elif self.options.on_alert == "slow":
+            self.source.speed_scale = self.options.slow_factor
+
+    def run(self) -> Trace:
+        if self.manage_loop:
+            self.loop.connect()
+        # Sonars keep their power-on 255 until they first fire: wait one full ring (16 firings at
+        # the configured rate) so neither the policy nor the monitor sees a blind robot.
+        settings = self.loop.connect_settings
+        ring_s = len(tuple(settings.sonar_order)) * settings.sonar_rate_4ms * 0.004
+        self.loop.set_source(IdleSource())
+        self.loop.run(duration_s=ring_s + self.loop.period_s, connect=False, shutdown=False)
+        self._listeners = [TraceListener(self.trace, self.true_pose, lambda: self.in_handover)]
+        if self.monitor is not None:
+            self._listeners.append(MonitorListener(self.monitor, self._alert))
+        for listener in self._listeners:
+            self.loop.add_listener(listener)
+        self.loop.set_source(self.source)
+        clock = self.loop.clock
+        end = clock.now() + self.options.duration_s
+        fault: list[str] = []
+
+        def until(tick: Tick) -> bool:
+            for event in tick.events:
+                if event.kind == "source_error":
+                    fault.append(str(event.detail.get("error")))
+            return bool(fault) or self._handover_pending is not None or self._cancel
+
+        try:
+            while clock.now() < end - 1e-9 and not self.loop.stopping and not fault and not self._cancel:
+                self.loop.run(duration_s=end - clock.now(), connect=False, shutdown=False, until=until)
+                if self._handover_pending is not None and not fault:
+                    self._hand_over(self._handover_pending)
+                    self._handover_pending = None
+        finally:
+            self.loop.set_source(IdleSource())
+            if self.manage_loop:
+                self.loop.shutdown()
+            for listener in self._listeners:
+                self.loop.remove_listener(listener)
+        if fault:
+            raise PolicyError(f"{self.model_path}: the policy failed ({fault[0]}); the robot was stopped")
+        return self.trace
+
+    def _hand_over(self, request_id: str) -> None:
+        """Control passes to the person; the stretch is recorded as an intervention episode."""
+        now = self.loop.clock.now()
+        try:
+            self.loop.safety.reset(now)  # the operator takes over: the monitor's stop is released to them
+        except ResetRefusedError as exc:
+            log.warning("event=handover_refused reason=%r", str(exc))
+            return
+        listener = self.options.recorder_listener
+        source = self.options.handover
+        restart = getattr(source, "restart", None)
+        if restart is not None:
+            restart()
+        episode = listener.begin(("intervention", f"request:{request_id}")) if listener is not None else None
+        self.loop.set_source(source)
+        self.in_handover = True
+        try:
+            self.loop.run(duration_s=self.options.handover_time_s, connect=False, shutdown=False,
+                          until=lambda tick: "next" in tick.control or "stop" in tick.control or self._cancel)
+        finally:
+            self.in_handover = False
+            self.loop.set_source(IdleSource())
+        if listener is not None:
+            stats = listener.end()
+            self.interventions.append({"request_id": request_id, "episode": episode, "steps": stats.get("steps")})
+            self.listeners.emit("intervention", f"intervention recorded: episode {episode} ({stats.get('steps')} steps) "
+                                                f"for request {request_id}", **self.interventions[-1])
+            if self.requests is not None and request_id != "no-request":
+                self.requests.close_request(request_id, recording=str(listener.recorder.path), episode=episode)
+        if self.monitor is not None:
+            self.monitor.reset()
+        self.policy.reset()
+        self.loop.set_source(self.source)
+
+    def metrics(self, world=None) -> RunMetrics:
+        b = self.bundle
+        sonar = np.asarray(self.trace.sonar, dtype=np.float64).reshape(-1, SONAR_COUNT)
+        t = np.asarray(self.trace.t, dtype=np.float64)
+        truth = [p for p in self.trace.truth if p is not None]
+        if world is not None and self.options.task and len(truth) == len(self.trace.t) and truth:
+            xy = np.asarray(truth)[:, :2]
+            err = np.array([world.distance_to_ideal_path(self.options.task, x, y) for x, y in xy])
+            kind = "distance from the ideal path (true pose)"
+            along = np.array([world.along_ideal_path(self.options.task, x, y) for x, y in xy])
+        else:
+            odo = np.asarray(self.trace.odometry, dtype=np.float64).reshape(-1, 3)
+            err = odo[:, 1] if odo.size else np.zeros(0)
+            kind = "odometry y (as in the paper)"
+            along = odo[:, 0] if odo.size else np.zeros(0)
+        return run_metrics(sonar, view=b["input_view"], key_indices=b["key_sensor_indices"],
+                           characteristic_vector=b["characteristic_vector"], positional_error_m=err,
+                           positional_error_kind=kind, along_m=along, t=t,
+                           collisions=self.trace.bumper_presses, alerts=len(self.trace.alerts))
+
+
+def load_checked_bundle(path: str) -> dict:
+    bundle = load_bundle(path)
+    check_bundle_against_robot(bundle, path)
+    return bundle
+
+
+
+#: ``socket``: the client holding the daemon's driver's seat takes over (daemon only).
+HANDOVER_INPUTS = ("none", "gamepad", "keyboard", "scripted", "socket")
+
+
+@dataclass(frozen=True)
+class RunRequest(JobRequest):
+    """One autonomous run of a trained model."""
+
+    model: str
+    task: str = "wall-follow-left"
+    duration: float = 60.0
+    rate: float = 10.0
+    #: The daemon's default is its [monitor] on_alert.
+    on_alert: str = "stop"
+    #: None: DATA/requests.jsonl (the daemon: its state directory's).
+    requests: str | None = None
+    handover: str = "none"
+    handover_time: float = 20.0
+    #: Folder for intervention recordings; None: DATA/interventions.
+    record: str | None = None
+    #: The daemon's is its [monitor] page_command.
+    page_command: str | None = None
+
+    SOCKET_FIELDS: ClassVar[tuple[str, ...]] = ("model", "task", "duration", "on_alert", "handover", "handover_time")
+
+    def validate(self) -> None:
+        if not self.model:
+            raise RequestError("model", "give the model bundle to run (from scoutctl train)")
+        check_choice("task", self.task, TASKS)
+        check_seconds("duration", self.duration)
+        check_rate("rate", self.rate, WIRE_LIMIT_HZ)
+        check_choice("on_alert", self.on_alert, ON_ALERT)
+        check_choice("handover", self.handover, HANDOVER_INPUTS)
+        check_seconds("handover_time", self.handover_time)
+
+
+@dataclass(frozen=True)
+class RunResult:
+    model: str
+    robot: str
+    simulated: bool
+    task: str
+    metrics: RunMetrics
+    alerts: tuple[dict, ...]
+    requests: tuple[str, ...]
+    interventions: tuple[dict, ...]
+    events: tuple[str, ...]
+    requests_path: Path | None
+    #: What the run leaves for plots (not part of the JSON form).
+    trace: Trace = field(repr=False, compare=False)
+    #: The emulated world it ran in (None on a real robot).
+    world_name: str | None = None
+    #: The loop's statistics and the link's counters at the end (for ``-v``).
+    loop_stats: Any = field(default=None, repr=False, compare=False)
+    link_counters: Any = field(default=None, repr=False, compare=False)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"model": self.model, "robot": self.robot, "simulated": self.simulated, "task": self.task,
+                "metrics": self.metrics.to_dict(), "alerts": list(self.alerts), "requests": list(self.requests),
+                "interventions": list(self.interventions), "events": list(self.events)}
+
+
+class PolicyRunJob:
+    """A run as a request asks for it, on ``loop``: the one place a run with hand-over is set up.
+
+    ``handover_source`` drives after an alert when ``request.handover`` is not "none"; that
+    stretch is recorded in a new file in ``interventions_dir``.
+    """
+
+    def __init__(self, request: RunRequest, loop: ControlLoop, *, bundle: dict, robot_url: str, simulated: bool,
+                 requests_path: Path | None, interventions_dir: Path, handover_source=None,
+                 world_name: str | None = None, true_pose=None, manage_loop: bool = True,
+                 listeners: Listeners | None = None) -> None:
+        self.request = request
+        self.loop = loop
+        self.robot_url = robot_url
+        self.simulated = simulated
+        self.requests_path = requests_path
+        self.manage_loop = manage_loop
+        self.recorder_listener: RecordingListener | None = None
+        if request.handover != "none":
+            if handover_source is None:
+                raise RequestError("--handover", f"{request.handover} has nothing to hand over to here")
+            path = new_session_path(interventions_dir, f"intervention-{request.task}")
+            meta = session_meta(loop, robot_url=robot_url, simulated=simulated, world_name=world_name,
+                                task=request.task, input_name=request.handover, model=request.model)
+            self.recorder_listener = RecordingListener(Recorder(path, meta, clock=loop.clock.now))
+        options = RunOptions(duration_s=request.duration, on_alert=request.on_alert, requests_path=requests_path,
+                             page_command=request.page_command,
+                             handover=handover_source if request.handover != "none" else None,
+                             handover_time_s=request.handover_time, recorder_listener=self.recorder_listener,
+                             task=request.task)
+        self.run_ = PolicyRun(loop, bundle, request.model, options, true_pose=true_pose, manage_loop=manage_loop,
+                              listeners=listeners)
+
+    @property
+    def in_handover(self) -> bool:
+        """True while a person has control after an alert (the daemon reports mode "intervention")."""
+        return self.run_.in_handover
+
+    def cancel(self) -> None:
+        self.run_.cancel()
+
+    def run(self, world=None) -> RunResult:
+        """``world``: the emulated world, for the distance from the task's ideal path."""
+        listener = self.recorder_listener
+        if listener is not None:
+            self.loop.add_listener(listener)
+        try:
+            trace = self.run_.run()
+        finally:
+            if listener is not None and not self.manage_loop:
+                self.loop.remove_listener(listener)
+                listener.stop()
+        return RunResult(self.request.model, self.robot_url, self.simulated, self.request.task,
+                         self.run_.metrics(world), tuple(trace.alerts), tuple(self.run_.request_ids),
+                         tuple(self.run_.interventions), tuple(sorted(set(trace.events))), self.requests_path, trace)
+
+
+def run_policy(request: RunRequest, choice: RobotChoice, *, data: DataLayout, tick_listeners=(),
+               listeners: Listeners | None = None) -> RunResult:
+    """A run on a robot this job opens (and closes): ``scoutctl run``.
+
+    Everything the run writes is checked before the robot moves: the bundle against this robot,
+    the requests log, the folder for interventions.
+
+    Raises:
+        BundleError, RequestError, OutputRefusedError, ScoutError: with the file or option named.
+    """
+    from dataclasses import replace
+
+    from scoutd.jobs.common import make_input_source
+    from scoutd.outputs import check_output
+    from scoutd.robot import open_robot
+    from scoutd.runtime.loop import ConnectSettings
+    from scoutd.runtime.safety import SafetyLayer
+
+    listeners = listeners or Listeners()
+    if request.handover == "socket":
+        raise RequestError("--handover", "socket is the daemon's driver's seat; choose gamepad, keyboard or scripted")
+    bundle = load_checked_bundle(request.model)
+    requests_path = check_output(request.requests or data.requests, "requests", inputs=[request.model],
+                                 replaceable=True)
+    world_name = choice.world_for(request.task)
+    url = choice.url(request.task)
+    robot = open_robot(url)
+    world = None
+    try:
+        if robot.simulated:
+            from sim_backend.world import World
+
+            world = World.load(world_name)
+            if request.task in world.tasks:
+                robot.sim.robot.place(world.task_start(request.task))
+        loop = ControlLoop(robot.driver, SafetyLayer(), rate_hz=request.rate, clock=robot.clock,
+                           connect=ConnectSettings(zero_odometry=True))
+        for tick_listener in tick_listeners:
+            loop.add_listener(tick_listener)
+        handover = None
+        out_dir = Path(request.record) if request.record else data.interventions
+        if request.handover != "none":
+            chosen = make_input_source(request.handover, robot, world_name=world_name, task=request.task,
+                                       seed=choice.seed, option="--handover")
+            if chosen.notice:
+                listeners.emit("notice", chosen.notice)
+            handover = chosen.source
+            out_dir.mkdir(parents=True, exist_ok=True)
+        job = PolicyRunJob(request, loop, bundle=bundle, robot_url=url, simulated=robot.simulated,
+                           requests_path=requests_path, interventions_dir=out_dir, handover_source=handover,
+                           world_name=world_name, true_pose=robot.true_pose if robot.simulated else None,
+                           listeners=listeners)
+        result = job.run(world)
+        counters = robot.driver.counters
+    finally:
+        robot.close()
+    return replace(result, world_name=world_name if robot.simulated else None, loop_stats=loop.stats,
+                   link_counters=counters)
