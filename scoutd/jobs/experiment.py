@@ -43,8 +43,8 @@ class ExperimentPlan:
 
     @staticmethod
     def for_task(task: str, *, quick: bool, seeds: int | None, sets: int | None) -> ExperimentPlan:
-        base = {"wall-follow": dict(task="wall-follow-left", demo_world="straight-wall", test_world="straight-wall"),
-                "midline": dict(task="midline", demo_world="hallway", test_world="hallway")}[task]
+        base = {"wall-follow": {"task": "wall-follow-left", "demo_world": "straight-wall", "test_world": "straight-wall"},
+                "midline": {"task": "midline", "demo_world": "hallway", "test_world": "hallway"}}[task]
         base["view"] = view_for_task(base["task"])  # the view filter and train choose for this task
         if quick:
             plan = ExperimentPlan(**base, sets=2, seeds=2, episodes=2, episode_time_s=40.0, epochs=40, run_time_s=30.0)
@@ -97,12 +97,12 @@ def run_experiment(plan: ExperimentPlan, out_dir: Path, *, listeners: Listeners 
             start = demo_world.task_start(plan.task)
             source = ScriptedSource(lambda n, s=set_index: make_demonstrator(plan.task, demo_world, 1000 * (s + 1) + n,
                                                                              **dict(plan.demonstrator)),
-                                    lambda: Pose(*robot.true_pose()))
+                                    lambda robot=robot: Pose(*robot.true_pose()))
             demo_path = record_session(
                 robot, source, DemoRequest(task=plan.task, episodes=plan.episodes, episode_time=plan.episode_time_s,
                                            reset_time=1.0, rate=10.0),
                 out_dir=out_dir / "demos", input_name="scripted", world_name=plan.demo_world,
-                reset_hook=lambda _e: robot.sim.robot.place(start)).file
+                reset_hook=lambda _e, robot=robot, start=start: robot.sim.robot.place(start)).file
         finally:
             robot.close()
         demo = load_demo_arrays([demo_path])
@@ -191,9 +191,9 @@ def summarise(plan: ExperimentPlan, results: list[dict], selection_scores: list[
 def markdown(report: dict) -> str:
     plan = report["plan"]
     lines = [f"# Experiment: {plan['task']} (simulation)", "",
-             f"{plan['sets']} demonstration sets x 3 training sets x {plan['seeds']} seeds = "
+             (f"{plan['sets']} demonstration sets x 3 training sets x {plan['seeds']} seeds = "
              f"{plan['sets'] * 3 * plan['seeds']} networks; each run {plan['run_time_s']:g} s in `{plan['test_world']}`. "
-             "Failed networks (no forward progress) are left out of the averages, as in the paper.", "",
+             "Failed networks (no forward progress) are left out of the averages, as in the paper."), "",
              "## Table 1: per demonstration set (mean over its networks)", "",
              "| set | metric | non-filtered | filtered |", "|---|---|---|---|"]
     for row in report["table1"]:

@@ -1,5 +1,5 @@
 """Small helpers shared by the verbs: the robot options, a request from parsed arguments, the
-data directory of this invocation, the lazy import of verb functions and the state line.
+data directory of this invocation, CliError and how a robot's state reads on a terminal.
 
 Owns: those. Must never: grow into a grab bag, or hold what a job does (``scoutd.jobs``);
 anything with logic of its own gets its own module.
@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import importlib
 import math
 import textwrap
 from typing import Any, TypeVar
@@ -24,17 +23,6 @@ R = TypeVar("R")
 
 class CliError(Exception):
     """A user-facing failure: the message is one sentence saying what to do."""
-
-
-def lazy(module: str, name: str):
-    """``module.name`` imported on first call: the parser stays quick (torch takes seconds to
-    import, and ``scoutctl stop`` must not wait for it)."""
-
-    def call(*args, **kwargs):
-        return getattr(importlib.import_module(module), name)(*args, **kwargs)
-
-    call.__name__ = name
-    return call
 
 
 def example(text: str) -> str:
