@@ -114,8 +114,9 @@ def add_parser(sub) -> None:
 class StatusLine:
     """One updating line on a terminal; silent when standard error is not a terminal."""
 
-    def __init__(self, stream=sys.stderr, enabled: bool | None = None) -> None:
-        self.stream = stream
+    def __init__(self, stream=None, enabled: bool | None = None) -> None:
+        # standard error as it is now, not as it was when this module was imported
+        self.stream = stream = sys.stderr if stream is None else stream
         self.enabled = stream.isatty() if enabled is None else enabled
         self._last = 0.0
 
