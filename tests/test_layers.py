@@ -29,6 +29,14 @@ FORBIDDEN = (
     ("scoutd.learning", "scoutd.verbs", "learning -> verbs: imports point down"),
     ("scoutd.learning", "scoutd.service", "learning -> service: imports point down"),
     ("scoutd.learning", "scoutd.runtime", "learning is pure functions over arrays"),
+    ("scoutd.learning", "scoutd.live", "learning is pure functions over arrays"),
+    # The live view's channel model (scoutd.live.channels, pure mapping to Foxglove schemas) is
+    # shared by the recorder and the fleet; its server and browser teleop are a front end.
+    ("scoutd.runtime", "scoutd.live.server", "runtime -> a front end (the live view's server)"),
+    ("scoutd.runtime", "scoutd.live.teleop", "runtime -> a front end (browser teleop)"),
+    ("scoutd.live", "scoutd.verbs", "front ends do not import each other"),
+    ("scoutd.live", "scoutd.service", "front ends do not import each other"),
+    ("scoutd.live", "scoutd.jobs", "live -> jobs: the live view is attached by the front end that runs the job"),
     ("drivers", "scoutd", "drivers -> scoutd: imports point down"),
     ("sim_backend", "drivers", "the emulator never imports the driver it is tested against"),
     ("sim_backend", "scoutd", "the emulator never imports the runtime"),

@@ -12,6 +12,7 @@ import pytest
 from mcap.reader import make_reader
 
 from scoutd import cli
+from scoutd.live.channels import CHANNELS as STANDARD_CHANNELS
 from scoutd.runtime.recorder import CHANNEL_SCHEMAS
 from scoutd.runtime.recording import REQUIRED_COLUMNS, import_csv
 
@@ -52,6 +53,8 @@ def _written_fields(path: Path, documented: dict[str, dict[str, str]]) -> dict[s
     found: dict[str, set[str]] = {}
     with open(path, "rb") as stream:
         for _, channel, message in make_reader(stream).iter_messages(log_time_order=False):
+            if channel.message_encoding != "json" or channel.topic in STANDARD_CHANNELS:
+                continue  # the Foxglove channels: their schemas are Foxglove's (docs/live-view.md)
             names = _flatten(json.loads(message.data), set(documented.get(channel.topic, {})))
             found.setdefault(channel.topic, set()).update(names)
     return found
@@ -108,8 +111,9 @@ def test_a_csv_import_holds_the_documented_session_fields(tmp_path):
 
 def test_the_documented_log_time_rule_holds_in_a_recorded_demo(demo_file):
     with open(demo_file, "rb") as stream:
-        messages = [(message.log_time, json.loads(message.data)) for _, _, message
-                    in make_reader(stream).iter_messages(log_time_order=False)]
+        messages = [(message.log_time, json.loads(message.data)) for _, channel, message
+                    in make_reader(stream).iter_messages(log_time_order=False)
+                    if channel.topic not in STANDARD_CHANNELS]
     session = messages[0][1]
     for log_time, value in messages:
         host_s = value.get("host_monotonic_s", session["started_host_monotonic_s"])
