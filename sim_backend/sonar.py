@@ -2,7 +2,8 @@
 
 Owns: where each transducer sits and points (protocol reference §14: number 0 straight ahead,
 counter-clockwise, 22.5 deg apart, on a 7.5 in ring), turning a wall echo into a reading in
-whole inches (6 shortest, 255 no echo) with optional noise and missed echoes, and the CONF_SN
+whole inches (6 shortest, 255 no echo) with optional noise and missed echoes (ring-wide, and
+per wall for weak reflectors), and the CONF_SN
 firing schedule (one transducer every rate x 4 ms, in the configured order, cycling).
 Must never: parse protocol bytes, read a clock (time arrives as ``now_ms``), or move the robot.
 """
@@ -162,10 +163,27 @@ class SonarRing:
         """The sixteen held readings in whole inches, transducer 0 first."""
         return tuple(self._ranges_in)
 
+    def _echo_m(self, world: World, origin: Pose) -> float:
+        """The range of the echo this firing hears: the nearest wall in the cone, except that a
+        weak reflector (``world.echo_probability`` < 1) returns its echo only with that chance and
+        otherwise lets the next wall behind it answer. Without a random generator (a noise-free
+        ring) a wall answers when its chance is at least one half, the likelier outcome."""
+        max_range_m = NO_ECHO_IN * METRES_PER_INCH
+        if np.all(world.echo_probability == 1.0):
+            return world.nearest_echo_m(origin.x, origin.y, origin.heading, self.half_angle_rad, max_range_m)
+        echoes = world.echoes_in_cone_m(origin.x, origin.y, origin.heading, self.half_angle_rad, max_range_m)
+        for wall in np.argsort(echoes):
+            if not math.isfinite(echoes[wall]):
+                break
+            chance = float(world.echo_probability[wall])
+            if chance >= 1.0 or (self._rng.random() < chance if self._rng is not None else chance >= 0.5):
+                return float(echoes[wall])
+        return math.inf
+
     def measure_in(self, sonar: int, pose: Pose, world: World) -> int:
         """One firing of transducer ``sonar`` from robot ``pose``: whole inches, 6..254 or 255."""
         origin = transducer_pose(pose, sonar)
-        echo_m = world.nearest_echo_m(origin.x, origin.y, origin.heading, self.half_angle_rad, NO_ECHO_IN * METRES_PER_INCH)
+        echo_m = self._echo_m(world, origin)
         if not math.isfinite(echo_m):
             return NO_ECHO_IN
         if self.missed_echo_prob > 0.0 and self._rng.random() < self.missed_echo_prob:

@@ -11,6 +11,9 @@ Map file format (JSON, lengths in metres, angles in degrees counter-clockwise fr
       "name": "straight-wall",
       "description": "one line saying what the world is for",
       "walls": [[x1, y1, x2, y2], ...],            # each a segment of non-zero length
+      "echo_probability": [p, ...],                # optional, one per wall, 0 < p <= 1:
+                                                     # the chance a firing gets that wall's echo
+                                                     # (weak reflectors); default 1 for all
       "start": {"x": 0.6, "y": -0.6, "heading_deg": 0.0},
       "tasks": {                                     # may be {}; a task only where it fits
         "wall-follow-left": {
@@ -123,6 +126,7 @@ class World:
         start: Pose,
         tasks: dict[str, TaskPath] | None = None,
         description: str = "",
+        echo_probability: np.ndarray | None = None,
     ) -> None:
         walls = np.asarray(walls, dtype=float).reshape(-1, 4)
         lengths = np.hypot(walls[:, 2] - walls[:, 0], walls[:, 3] - walls[:, 1])
@@ -130,6 +134,13 @@ class World:
         if bad.size:
             raise WorldFileError(f"world {name!r}: walls[{int(bad[0])}] has zero length; give two distinct end points")
         walls.setflags(write=False)
+        echo = np.ones(walls.shape[0]) if echo_probability is None else np.asarray(echo_probability, dtype=float)
+        if echo.shape != (walls.shape[0],) or not np.all((echo > 0.0) & (echo <= 1.0)):
+            raise WorldFileError(f"world {name!r}: echo_probability needs one number in (0, 1] per wall "
+                                 f"({walls.shape[0]} walls)")
+        echo.setflags(write=False)
+        #: Per wall, the chance that one firing gets its echo (1 = a good reflector).
+        self.echo_probability = echo
         self.name = name
         self.description = description
         self.walls = walls
@@ -184,8 +195,9 @@ class World:
         description = document.get("description", "")
         if not isinstance(description, str):
             raise WorldFileError(f"{source}: 'description' must be a string")
+        echo = _parse_echo_probability(document.get("echo_probability"), len(walls), source)
         try:
-            return cls(name, walls, start, tasks, description)
+            return cls(name, walls, start, tasks, description, echo)
         except WorldFileError as exc:
             raise WorldFileError(f"{source}: {exc}") from None
 
@@ -229,10 +241,19 @@ class World:
         The cone opens around ``bearing_rad`` by ``half_angle_rad`` either side (0 < half
         angle < pi/2); points farther than ``max_range_m`` do not count.
         """
+        echoes = self.echoes_in_cone_m(x, y, bearing_rad, half_angle_rad, max_range_m)
+        return float(echoes.min()) if echoes.size else math.inf
+
+    def echoes_in_cone_m(
+        self, x: float, y: float, bearing_rad: float, half_angle_rad: float, max_range_m: float
+    ) -> np.ndarray:
+        """Per wall, the distance to its nearest point inside the cone (``inf`` where it has none
+        or it lies beyond ``max_range_m``), shape (N,); see :meth:`nearest_echo_m`."""
         if not 0.0 < half_angle_rad < math.pi / 2:
             raise ValueError(f"half_angle_rad must lie in (0, pi/2), got {half_angle_rad}")
+        echoes = np.full(self.walls.shape[0], math.inf)
         if self.walls.shape[0] == 0:
-            return math.inf
+            return echoes
         a = self.walls[:, 0:2] - (x, y)
         d = self.walls[:, 2:4] - self.walls[:, 0:2]
         # The cone is the intersection of two half-planes through the apex, so clipping each
@@ -254,12 +275,13 @@ class World:
             inside &= ~((df == 0) & (f0 < 0))
         inside &= lo <= hi
         if not inside.any():
-            return math.inf
+            return echoes
         a, d, lo, hi = a[inside], d[inside], lo[inside], hi[inside]
         t_nearest = np.clip(-np.einsum("ij,ij->i", a, d) / np.einsum("ij,ij->i", d, d), lo, hi)
         points = a + t_nearest[:, None] * d
-        nearest = float(np.min(np.hypot(points[:, 0], points[:, 1])))
-        return nearest if nearest <= max_range_m else math.inf
+        nearest = np.hypot(points[:, 0], points[:, 1])
+        echoes[inside] = np.where(nearest <= max_range_m, nearest, math.inf)
+        return echoes
 
 
 # --------------------------------------------------------------------------------- helpers
@@ -291,6 +313,16 @@ def _parse_walls(raw: object, source: str) -> np.ndarray:
         if math.hypot(wall[2] - wall[0], wall[3] - wall[1]) < MIN_WALL_LENGTH_M:
             raise WorldFileError(f"{source}: walls[{index}] has zero length; give two distinct end points")
     return np.array(raw, dtype=float).reshape(-1, 4)
+
+
+def _parse_echo_probability(raw: object, walls: int, source: str) -> np.ndarray | None:
+    if raw is None:
+        return None
+    if not (isinstance(raw, list) and len(raw) == walls
+            and all(_finite_number(v) and 0.0 < v <= 1.0 for v in raw)):
+        raise WorldFileError(f"{source}: 'echo_probability' must list one number in (0, 1] per wall "
+                             f"({walls} walls), e.g. 1 for a good reflector and 0.3 for a weak one")
+    return np.array(raw, dtype=float)
 
 
 def _parse_pose(raw: object, source: str, key: str) -> Pose:

@@ -10,9 +10,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from firmware_proto.units import METRES_PER_INCH
+from sim_backend.sonar import NO_ECHO_IN, RING_RADIUS_M, SonarRing
 from sim_backend.world import Pose, World, WorldFileError, available_worlds
 
-SHIPPED = {"straight-wall", "hallway", "room", "wall-ends", "hallway-narrowing"}
+SHIPPED = {"straight-wall", "hallway", "room", "wall-ends", "hallway-narrowing", "wall-bends-away",
+           "hallway-widening", "wall-weak-echoes"}
 HALF_12_5 = math.radians(12.5)
 
 
@@ -210,3 +213,82 @@ def test_every_task_path_keeps_clear_of_walls_and_starts_on_the_path():
                 for t in np.linspace(0, 1, 20):
                     point = a + t * (b - a)
                     assert world.distances_to_walls(*point).min() >= 0.35, (name, task, point)
+
+
+# ----------------------------------------------------------------------------- gradual worlds
+
+
+def test_the_bending_wall_turns_away_a_little_more_every_half_metre():
+    walls = World.load("wall-bends-away").walls
+    headings = np.degrees(np.arctan2(walls[:, 3] - walls[:, 1], walls[:, 2] - walls[:, 0]))
+    assert headings[0] == pytest.approx(0.0) and walls[0, 2] == pytest.approx(4.0)
+    turns = np.diff(headings)
+    assert np.all((turns > -0.05) & (turns < 3.05)) and headings.max() == pytest.approx(30.0, abs=0.05)
+
+
+def test_the_widening_hallways_far_wall_is_beyond_the_sonars_reach_from_its_path():
+    world = World.load("hallway-widening")
+    ring = SonarRing()
+    start = world.task_start("wall-follow-left")
+    # Only the left wall answers from the start: the right-hand sonars hear nothing.
+    assert all(ring.measure_in(sonar, start, world) == NO_ECHO_IN for sonar in (10, 11, 12, 13, 14))
+    assert ring.measure_in(4, start, world) < NO_ECHO_IN
+
+
+# ----------------------------------------------------------------------------- weak echoes
+
+
+def test_echo_probability_defaults_to_one_per_wall_and_is_read_from_the_file():
+    assert np.all(World.load("straight-wall").echo_probability == 1.0)
+    weak = World.load("wall-weak-echoes")
+    assert weak.echo_probability.shape == (weak.walls.shape[0],)
+    assert weak.echo_probability[0] == 1.0 and np.all(np.diff(weak.echo_probability) < 0)
+
+
+@pytest.mark.parametrize("bad", [[0.5], [1.0, 0.0], [1.0, 1.5], [1.0, "x"], "1"])
+def test_a_bad_echo_probability_names_the_key_and_what_it_needs(tmp_path, bad):
+    path = tmp_path / "weak.json"
+    path.write_text(json.dumps({"name": "weak", "walls": [[0, 0, 1, 0], [1, 0, 2, 0]], "echo_probability": bad,
+                                "start": {"x": 0, "y": -0.5, "heading_deg": 0}}))
+    with pytest.raises(WorldFileError, match=r"'echo_probability' must list one number in \(0, 1\] per wall"):
+        World.load(path)
+
+
+def test_echoes_in_cone_lists_every_wall_and_nearest_echo_is_their_minimum():
+    world = world_of([[3.0, -1.0, 3.0, 1.0], [1.5, -1.0, 1.5, 1.0], [0.5, 2.0, 0.5, 3.0]])
+    echoes = world.echoes_in_cone_m(0.0, 0.0, 0.0, HALF_12_5, 10.0)
+    assert echoes == pytest.approx([3.0, 1.5, math.inf])
+    assert world.nearest_echo_m(0.0, 0.0, 0.0, HALF_12_5, 10.0) == pytest.approx(1.5)
+
+
+def _weak_front_wall(chance: float) -> World:
+    """A weak reflector 1 m ahead of a good one 2 m ahead."""
+    return World("weak", np.array([[1.0, -1.0, 1.0, 1.0], [2.0, -1.0, 2.0, 1.0]]), Pose(0.0, 0.0, 0.0),
+                 echo_probability=np.array([chance, 1.0]))
+
+
+def test_a_weak_wall_answers_as_often_as_its_echo_probability_and_the_wall_behind_it_otherwise():
+    ring = SonarRing(rng=np.random.default_rng(5))
+    world = _weak_front_wall(0.3)
+    pose = Pose(0.0, 0.0, 0.0)
+    readings = np.array([ring.measure_in(0, pose, world) for _ in range(2000)])
+    near, far = round((1.0 - RING_RADIUS_M) / METRES_PER_INCH), round((2.0 - RING_RADIUS_M) / METRES_PER_INCH)
+    assert set(readings.tolist()) == {near, far}
+    assert np.mean(readings == near) == pytest.approx(0.3, abs=0.04)
+
+
+def test_a_lone_weak_wall_that_does_not_answer_reads_no_echo_and_a_noise_free_ring_takes_the_likelier_outcome():
+    lone = World("lone", np.array([[1.0, -1.0, 1.0, 1.0]]), Pose(0, 0, 0), echo_probability=np.array([0.2]))
+    noisy = SonarRing(rng=np.random.default_rng(1))
+    assert NO_ECHO_IN in {noisy.measure_in(0, Pose(0, 0, 0), lone) for _ in range(50)}
+    assert SonarRing().measure_in(0, Pose(0, 0, 0), lone) == NO_ECHO_IN
+    assert SonarRing().measure_in(0, Pose(0, 0, 0), _weak_front_wall(0.6)) == round((1.0 - RING_RADIUS_M) / METRES_PER_INCH)
+
+
+def test_full_echo_probability_gives_the_readings_of_a_world_without_the_key():
+    walls = np.array([[0.0, 0.0, 10.0, 0.0]])
+    plain = World("plain", walls, Pose(0, 0, 0))
+    explicit = World("explicit", walls, Pose(0, 0, 0), echo_probability=np.array([1.0]))
+    a, b = SonarRing(noise_sigma_in=0.5, rng=np.random.default_rng(3)), SonarRing(noise_sigma_in=0.5, rng=np.random.default_rng(3))
+    pose = Pose(1.0, -0.6, 0.1)
+    assert [a.measure_in(k, pose, plain) for k in range(16)] == [b.measure_in(k, pose, explicit) for k in range(16)]
