@@ -60,11 +60,19 @@ DEMO_WORLD = "straight-wall"
 DEGRADATION_WORLDS = {
     "wall-ends": "the wall it follows ends at x = 5 m, open floor beyond",
     "hallway-narrowing": "a second wall on its right and one behind it from the start; the hallway narrows at x = 6 m",
+    "wall-bends-away": "from x = 4 m the wall bends away, 3 deg more every 0.5 m up to 30 deg",
+    "hallway-widening": "the followed wall steps back 0.6 m over x = 3..9 m (the far wall out of sonar range)",
+    "wall-weak-echoes": "from x = 4 m the wall returns weaker echoes, echo probability 0.9 down to 0.3",
 }
+#: How each world changes: "abrupt" ones are the range guard's, "gradual" ones the trend rule's.
+CHANGE_KIND = {"wall-ends": "abrupt", "hallway-narrowing": "abrupt", "wall-weak-echoes": "abrupt",
+               "wall-bends-away": "gradual", "hallway-widening": "gradual"}
+RULES = ("degrading", "out_of_range")
 #: As long as the demonstrations' episodes: at cruise speed (~0.15 m/s) the policy then stays
 #: about on the stretch they covered; ticks beyond it are not counted.
 CLEAN_RUN_S = 50.0
-DEGRADATION_RUN_S = {"wall-ends": 45.0, "hallway-narrowing": 30.0}
+DEGRADATION_RUN_S = {"wall-ends": 45.0, "hallway-narrowing": 30.0, "wall-bends-away": 80.0,
+                     "hallway-widening": 80.0, "wall-weak-echoes": 60.0}
 #: Each run starts a little off the task start, as a person putting the robot down would.
 START_OFFSET_M = 0.05
 START_TURN_RAD = math.radians(3.0)
@@ -142,8 +150,9 @@ def key_sonars(bundle: dict) -> tuple[int, ...]:
     return tuple(sorted({i for k in bundle["key_sensor_indices"] for i in sources[k]}))
 
 
-def scene_change(t, truth, world, scene, sonars) -> dict | None:
-    """First tick at which one of ``sonars`` would read differently in ``world`` than in ``scene``."""
+def scene_change(t, truth, world, scene, sonars, beyond_in: float = 0.0) -> dict | None:
+    """First tick at which one of ``sonars`` reads more than ``beyond_in`` differently in ``world``
+    than in ``scene`` (0: any difference)."""
     from sim_backend.sonar import SonarRing
     from sim_backend.world import Pose
 
@@ -152,7 +161,7 @@ def scene_change(t, truth, world, scene, sonars) -> dict | None:
         p = Pose(*pose)
         for sonar in sonars:
             here, trained = ring.measure_in(sonar, p, world), ring.measure_in(sonar, p, scene)
-            if here != trained:
+            if abs(here - trained) > beyond_in:
                 return {"t": float(tick_t), "x_m": float(pose[0]), "sonar": sonar,
                         "reading_in": int(here), "as_trained_in": int(trained)}
     return None
@@ -206,14 +215,20 @@ def drive(job: dict) -> dict:
         robot.close()
     truth = np.asarray(trace.truth, dtype=float)
     t = np.asarray(trace.t, dtype=float)
-    change = None if job["world"] == DEMO_WORLD else \
-        scene_change(t, truth, world, training_scene(world), key_sonars(bundle))
+    if job["world"] == DEMO_WORLD:
+        change = beyond = None
+    else:
+        scene, sonars = training_scene(world), key_sonars(bundle)
+        change = scene_change(t, truth, world, scene, sonars)
+        # The earliest the world alone could lift the monitor's distance over its threshold.
+        beyond = scene_change(t, truth, world, scene, sonars, bundle["monitor"]["threshold"])
     off_path = [world.distance_to_ideal_path(TASK, a["true_pose"][0], a["true_pose"][1]) for a in trace.alerts]
     return {"world": job["world"], "seed": job["seed"], "start": list(placed), "t0": float(t[0]),
             "t_end": float(t[-1]), "x_start": float(truth[0, 0]), "x_end": float(truth[-1, 0]),
             "x_max": float(truth[:, 0].max()), "t_at_x": [t.tolist(), truth[:, 0].tolist()],
             "off_path_m": [world.distance_to_ideal_path(TASK, x, y) for x, y in truth[:, :2]],
             "collisions": trace.bumper_presses, "t_first_bump": bumps.first_t, "key_sonars_differ": change,
+            "key_sonars_differ_beyond_threshold": beyond,
             "alerts": [{"t": a["t"], "kind": a["kind"], "x_m": a["true_pose"][0], "y_m": a["true_pose"][1],
                         "off_path_m": d, "distance": a["distance"], "inputs_out": a["inputs_out"]}
                        for a, d in zip(trace.alerts, off_path)]}
@@ -267,12 +282,26 @@ def _stats(values: list[float]) -> dict:
 
 
 def _change(world_name: str, run: dict) -> tuple[float | None, float | None]:
-    """(time of the change, time from which an alert is about it); None when it never came."""
-    if world_name == "wall-ends":
-        from sim_backend.world import World
+    """(time of the change, time from which an alert is about it); None when it never came.
 
-        end_x = float(World.load(world_name).walls[:, [0, 2]].max())
-        return _passed_x(run, end_x), _passed_x(run, end_x - END_ZONE_M)
+    wall-ends / wall-weak-echoes: the true pose passes the x where the wall ends / turns weak
+    (world file), alerts count from END_ZONE_M before it. hallway-narrowing: the first tick (its
+    walls are in range from the start). Gradual worlds: the first tick at which the key sonars'
+    noise-free picture at the true pose departs from the training scene by more than the
+    monitor's threshold; alerts count from the first tick it departs at all.
+    """
+    from sim_backend.world import World
+
+    if world_name in ("wall-ends", "wall-weak-echoes"):
+        world = World.load(world_name)
+        if world_name == "wall-ends":
+            x = float(world.walls[:, [0, 2]].max())
+        else:
+            x = float(world.walls[world.echo_probability < 1.0][:, [0, 2]].min())
+        return _passed_x(run, x), _passed_x(run, x - END_ZONE_M)
+    if CHANGE_KIND[world_name] == "gradual":
+        beyond, differ = run["key_sonars_differ_beyond_threshold"], run["key_sonars_differ"]
+        return (beyond["t"] if beyond else None), (differ["t"] if differ else None)
     return run["t0"], run["t0"]
 
 
@@ -282,26 +311,36 @@ def degradation_figures(world_name: str, runs: list[dict]) -> dict:
         t_change, t_attributable = _change(world_name, run)
         counted = [a for a in run["alerts"] if t_attributable is not None and a["t"] >= t_attributable]
         first = counted[0] if counted else None
-        first_degrading = next((a for a in counted if a["kind"] == "degrading"), None)
+        by_rule = {rule: next((a for a in counted if a["kind"] == rule), None) for rule in RULES}
         early = [a for a in run["alerts"] if t_attributable is None or a["t"] < t_attributable]
         rows.append({
             "seed": run["seed"], "t0": run["t0"], "t_change": t_change, "t_attributable": t_attributable,
-            "key_sonars_differ": run["key_sonars_differ"], "collisions": run["collisions"],
-            "t_first_bump": run["t_first_bump"], "x_max": run["x_max"],
+            "key_sonars_differ": run["key_sonars_differ"],
+            "key_sonars_differ_beyond_threshold": run["key_sonars_differ_beyond_threshold"],
+            "collisions": run["collisions"], "t_first_bump": run["t_first_bump"], "x_max": run["x_max"],
             "alert_before_bump": first is not None and (run["t_first_bump"] is None or first["t"] <= run["t_first_bump"]),
             "false_alarms_before": len(early), "detected": first is not None, "first_alert": first,
+            "first_rule": first["kind"] if first else None,
             "delay_s": first["t"] - t_change if first and t_change is not None else None,
-            "degrading_delay_s": first_degrading["t"] - t_change if first_degrading and t_change is not None else None,
+            "delay_by_rule_s": {rule: a["t"] - t_change if a and t_change is not None else None
+                                for rule, a in by_rule.items()},
             "delay_from_key_sonars_differ_s": first["t"] - run["key_sonars_differ"]["t"]
             if first and run["key_sonars_differ"] else None,
         })
     reached = [r for r in rows if r["t_attributable"] is not None]
     detected = [r for r in reached if r["detected"]]
-    return {"what": DEGRADATION_WORLDS[world_name], "runs": len(rows), "change_reached": len(reached),
-            "change_passed": sum(r["t_change"] is not None for r in rows),
+    per_rule = {}
+    for rule in RULES:
+        delays = [r["delay_by_rule_s"][rule] for r in reached if r["delay_by_rule_s"][rule] is not None]
+        per_rule[rule] = {"detected": sum(r["delay_by_rule_s"][rule] is not None for r in reached),
+                          "fired_first": sum(r["first_rule"] == rule for r in reached),
+                          "delay": _stats(delays),
+                          "within_3_s": sum(d <= 3.0 for d in delays)}
+    return {"what": DEGRADATION_WORLDS[world_name], "change_kind": CHANGE_KIND[world_name], "runs": len(rows),
+            "change_reached": len(reached), "change_passed": sum(r["t_change"] is not None for r in rows),
             "detected": len(detected), "detected_fraction": len(detected) / len(reached) if reached else math.nan,
             "delay": _stats([r["delay_s"] for r in detected if r["delay_s"] is not None]),
-            "degrading_delay": _stats([r["degrading_delay_s"] for r in detected if r["degrading_delay_s"] is not None]),
+            "by_rule": per_rule,
             "delay_from_key_sonars_differ": _stats([r["delay_from_key_sonars_differ_s"] for r in detected
                                                     if r["delay_from_key_sonars_differ_s"] is not None]),
             "alerted_before_collision": sum(r["alert_before_bump"] for r in rows if r["collisions"]),
@@ -378,7 +417,9 @@ def main() -> None:
               f"false alarms before the change {f['false_alarms_before_change']}; runs with a collision "
               f"{f['runs_with_collision']}, alerted before it in {f['alerted_before_collision']}")
         print(f"  delay, change -> first alert:             {_fmt(f['delay'])}")
-        print(f"  delay, change -> first 'degrading' alert: {_fmt(f['degrading_delay'])}")
+        for rule, g in f["by_rule"].items():
+            print(f"  rule {rule:12s}: fired in {g['detected']}/{f['change_reached']} runs, first in "
+                  f"{g['fired_first']}, within 3 s in {g['within_3_s']}; delay {_fmt(g['delay'])}")
         print(f"  delay, key sonars differ -> first alert:  {_fmt(f['delay_from_key_sonars_differ'])}")
         for r in f["per_run"]:
             first, differ = r["first_alert"], r["key_sonars_differ"]
@@ -388,6 +429,7 @@ def main() -> None:
                    f"{differ['as_trained_in']}->{differ['reading_in']} in)" if differ else "key sonars never differ"
             alert = f"first alert {first['kind']} t={first['t']:.1f} s x={first['x_m']:.2f} m" + \
                 (f" ({r['delay_s']:+.2f} s)" if r["delay_s"] is not None else "") if first else "MISSED"
+            alert += "".join(f"; {rule} {d:+.2f} s" for rule, d in r["delay_by_rule_s"].items() if d is not None)
             bump = f"bump t={r['t_first_bump']:.1f} s" if r["t_first_bump"] is not None else "no bump"
             print(f"    seed {r['seed']}: {change}; {seen}; {alert}; {bump}")
     print(f"\n{elapsed:.0f} s real time on {args.workers} workers ({cpu_s:.0f} CPU-seconds), load average "
@@ -401,7 +443,12 @@ def main() -> None:
             "false_alarm": "any alert in a clean straight-wall run while the robot is within the stretch the "
                            "demonstrations covered",
             "change": {"wall-ends": "robot's true x passes the wall's end x (world file); alerts count from "
-                                    f"{END_ZONE_M} m before it", "hallway-narrowing": "first monitored tick"},
+                                    f"{END_ZONE_M} m before it", "hallway-narrowing": "first monitored tick",
+                       "wall-weak-echoes": "robot's true x passes the start of the first weak wall (world file); "
+                                           f"alerts count from {END_ZONE_M} m before it",
+                       "gradual": "first tick at which a key sonar's noise-free reading at the true pose differs from "
+                                  "the training scene's by more than the monitor threshold; alerts count from the "
+                                  "first tick it differs at all"},
             "delay": "first counted alert minus the change (virtual seconds; negative = before the robot passed)",
             "key_sonars_differ": "first tick at which a noise-free reading of a key sensor's sonar at the true pose "
                                  "differs between the test world and the training scene (one endless wall 0.6 m left "

@@ -3,8 +3,9 @@
 Owns: ``OnlineMonitor``, a pure function of the stream of sonar readings that keeps a history
 window of distances to the characteristic vector and raises one alert per bad stretch (the
 distance stays above a threshold over the whole window and its least-squares slope is
-positive), a second guard for readings far outside the training range, the calibration of both
-from training data, and ``replay`` for offline use. Must never: command the robot, read files,
+positive: the trend rule, for changes that come gradually), a second guard for readings far
+outside the training range (for abrupt ones), the calibration of both from the steps at which
+the demonstration held the task, and ``replay`` for offline use. Every verdict names its rule. Must never: command the robot, read files,
 or alert again for a stretch it already reported.
 """
 
@@ -36,6 +37,13 @@ DEFAULT_MIN_DWELL = 10
 DEFAULT_QUANTILE = 0.95
 DEFAULT_MARGIN = 1.5
 DEFAULT_CLEAR_QUANTILE = 0.75
+#: A correction has brought the robot back once its smoothed distance has fallen this far from
+#: the excursion's peak towards the level the excursion began at (0 = at the peak, 1 = all the
+#: way back). A quarter of the height is left as room for the noise of the level it returns to.
+DEFAULT_RETURN_FRACTION = 0.75
+#: Fewer settled steps than this share of the kept ones (or than one window) describe no
+#: holding; the threshold then falls back to the steady steps.
+MIN_SETTLED_FRACTION = 0.1
 
 
 @dataclass(frozen=True)
@@ -236,38 +244,94 @@ def replay(monitor: OnlineMonitor, sonar_in: np.ndarray, t: np.ndarray | None = 
     return verdicts
 
 
+def settled_steps(selection: SelectionResult, keep: np.ndarray, episode: np.ndarray | None = None, *,
+                  return_fraction: float = DEFAULT_RETURN_FRACTION) -> np.ndarray:
+    """Mask of the kept steps at which the demonstration was *holding* the task.
+
+    A kept step with a flat slope is not always on the path: at the far end of a repositioning
+    the person lets the robot roll at a steady distance for a second or three before the
+    correction (the apex), and a correction may pause half-way. Those steps are kept (they do
+    not move away), but a threshold that counts them sits as far out as the repositionings go.
+    So every dropped stretch opens an *excursion* that lasts, through its apex and the
+    correction, until the smoothed distance has come back ``return_fraction`` of the way from
+    the excursion's peak to the level it began at (or the episode ends). Settled = kept, |slope|
+    within the selection's tolerance, and in no excursion. Uses only the recording's own
+    distance and the filter's drops, never labels or poses.
+    """
+    keep = np.asarray(keep, dtype=bool)
+    if not 0.0 < return_fraction <= 1.0:
+        raise LearningError(f"return_fraction must lie in (0, 1], got {return_fraction:g}")
+    smoothed = np.asarray(selection.smoothed, dtype=np.float64)
+    episode = np.zeros(keep.size, dtype=np.int64) if episode is None else np.asarray(episode)
+    _, episode_end = episode_bounds(episode)
+    dropped = ~keep
+    new_run = np.concatenate(([True], (dropped[1:] != dropped[:-1]) | (episode[1:] != episode[:-1])))
+    run_starts = np.flatnonzero(new_run)
+    run_ends = np.concatenate((run_starts[1:], [keep.size]))
+    excursion = np.zeros(keep.size, dtype=bool)
+    for a, b in zip(run_starts, run_ends):
+        if not dropped[a]:
+            continue
+        end = int(episode_end[a])
+        # The drop ends where the rise flattens, so its highest point is (about) the apex; if
+        # the apex still creeps up, the return level only comes out lower: a longer excursion.
+        begin_level = smoothed[a]
+        after = smoothed[b:end]
+        peak = float(smoothed[a:b].max())
+        back_level = peak - return_fraction * (peak - begin_level)
+        back = np.flatnonzero(after <= back_level)
+        excursion[a:b + (int(back[0]) if back.size else after.size)] = True
+    return keep & (np.abs(selection.slope) <= selection.tolerance) & ~excursion
+
+
 def calibrate_monitor(selection: SelectionResult, keep: np.ndarray | None = None, *,
                       demo: DemoArrays | None = None, quantile: float = DEFAULT_QUANTILE,
                       margin: float = DEFAULT_MARGIN, clear_quantile: float = DEFAULT_CLEAR_QUANTILE,
                       window: int = DEFAULT_WINDOW, min_dwell: int = DEFAULT_MIN_DWELL,
-                      slope_k: float = 3.0, range_margin_in: float = 6.0,
-                      range_margin_fraction: float = 0.1) -> dict:
-    """Monitor settings from the distances of the kept training steps.
+                      slope_k: float = 4.0, range_margin_in: float = 6.0,
+                      range_margin_fraction: float = 0.1,
+                      return_fraction: float = DEFAULT_RETURN_FRACTION) -> dict:
+    """Monitor settings from the distances of the training steps at which the person held the task.
 
-    threshold = ``quantile`` of the distances of the steady kept steps (kept, and |slope| within
-    the selection tolerance) x ``margin``; clear level = ``clear_quantile`` of them (capped at
-    0.9 x threshold). With ``demo`` also: the slope tolerance (k x the
-    noise sigma of window slopes of the raw distance on kept steps, per second) and the
-    per-input training range widened by max(range_margin_in, fraction x span). Without a
-    demo the slope tolerance is 0 (the paper's "positive slope") and there is no range guard.
+    threshold = ``quantile`` of the distances of the *settled* steps (see :func:`settled_steps`:
+    kept, flat, and not on the way out to or back from a repositioning) x ``margin``; clear
+    level = ``clear_quantile`` of them (capped at 0.9 x threshold). With too few settled steps
+    the steady kept steps are used instead (``threshold_basis`` says which). With ``demo`` also:
+    the slope tolerance (``slope_k`` x the noise sigma of window slopes of the raw distance on
+    the same steps, per second) and the per-input training range widened by
+    max(range_margin_in, fraction x span). Without a demo the slope tolerance is 0 (the paper's
+    "positive slope") and there is no range guard. Keys added since the first bundles
+    (``settled_quantiles``, ``threshold_basis``, ``settled_steps``) are reports only: the monitor
+    is built from the keys every bundle has.
     """
+"""
     keep = selection.keep if keep is None else np.asarray(keep, dtype=bool)
     if keep.shape != selection.distance.shape or not keep.any():
         raise LearningError("monitor calibration needs a keep mask of the selection's length with kept steps")
     if not (0.0 < clear_quantile <= quantile < 1.0) or margin <= 0:
         raise LearningError("need 0 < clear_quantile <= quantile < 1 and margin > 0")
     kept = selection.distance[keep]
-    # Kept steps include corrections that start far away; the threshold must describe how far
-    # the robot strays while *holding* the task, so it uses the steady kept steps (|slope|
-    # within the selection's tolerance), falling back to all kept steps if there are none.
+    episode = None if demo is None else np.asarray(demo.episode)
+    if episode is not None and episode.shape != keep.shape:
+        raise LearningError("demonstration and selection differ in length; recompute the selection")
+    settled_mask = settled_steps(selection, keep, episode, return_fraction=return_fraction)
     steady_mask = keep & (np.abs(selection.slope) <= selection.tolerance)
-    steady = selection.distance[steady_mask] if steady_mask.any() else kept
+    # Too few settled steps to describe the holding (a demonstration that is nearly all
+    # repositioning): fall back to the steady steps, then to every kept step.
+    least = max(int(window), int(np.ceil(MIN_SETTLED_FRACTION * keep.sum())))
+    if settled_mask.sum() >= least:
+        basis, basis_mask = "settled", settled_mask
+    elif steady_mask.any():
+        basis, basis_mask = "steady", steady_mask
+    else:
+        basis, basis_mask = "kept", keep
+    settled = selection.distance[basis_mask]
 
     def levels(values):
         return {f"q{int(round(q * 100))}": float(np.quantile(values, q)) for q in (0.5, 0.75, 0.9, 0.95, 0.99)}
 
-    threshold = float(np.quantile(steady, quantile) * margin)
-    clear_level = min(float(np.quantile(steady, clear_quantile)), 0.9 * threshold)
+    threshold = float(np.quantile(settled, quantile) * margin)
+    clear_level = min(float(np.quantile(settled, clear_quantile)), 0.9 * threshold)
     calibration = {
         "view": selection.view,
         "key_indices": list(selection.key_indices),
@@ -279,11 +343,14 @@ def calibrate_monitor(selection: SelectionResult, keep: np.ndarray | None = None
         "min_dwell": int(min_dwell),
         "slope_tol": 0.0,
         "quantiles": levels(kept),
-        "steady_quantiles": levels(steady),
+        "steady_quantiles": levels(selection.distance[steady_mask] if steady_mask.any() else kept),
+        "settled_quantiles": levels(settled),
+        "threshold_basis": basis,
+        "settled_steps": int(basis_mask.sum()),
         "kept_distances": kept.tolist(),
         "settings": {"quantile": quantile, "margin": margin, "clear_quantile": clear_quantile,
                      "slope_k": slope_k, "range_margin_in": range_margin_in,
-                     "range_margin_fraction": range_margin_fraction},
+                     "range_margin_fraction": range_margin_fraction, "return_fraction": return_fraction},
     }
     if demo is None:
         return calibration
@@ -296,7 +363,9 @@ def calibrate_monitor(selection: SelectionResult, keep: np.ndarray | None = None
         idx = np.flatnonzero(long_enough)
         slopes = window_slopes(selection.distance[idx], np.asarray(demo.t, float)[idx], window,
                                np.searchsorted(idx, start[idx]), np.searchsorted(idx, end[idx]))
-        calibration["slope_tol"] = calibrate_tolerance(slopes[keep[idx]], "core", slope_k)[0]
+        # The noise of the window slope while holding the task: the settled steps' slopes (a
+        # trend must stand out of that), not the kept steps', whose corrections widen it.
+        calibration["slope_tol"] = calibrate_tolerance(slopes[basis_mask[idx]], "core", slope_k)[0]
     from scoutd.learning.model import PolicyInputs
 
     inputs = PolicyInputs(selection.view, tuple(selection.key_indices), tuple(selection.key_names))

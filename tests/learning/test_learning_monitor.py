@@ -117,3 +117,88 @@ def test_inputs_are_named_as_people_say_them(name, label):
     from scoutd.learning.monitor import input_label
 
     assert input_label(name) == label
+
+
+# -- the trend rule (paper §4) and the threshold from the settled steps --------------------------
+
+
+def _trend_monitor(**settings):
+    return OnlineMonitor([16.0], [4], "raw", threshold=4.0, clear_level=2.0, slope_tol=0.5, **settings)
+
+
+def _flat_noisy(seed, steps=600, level_in=16.0, noise_in=0.7):
+    rng = np.random.default_rng(seed)
+    stream = np.full((steps, 16), 255.0)
+    stream[:, 4] = np.round(level_in + rng.normal(0.0, noise_in, steps))
+    return stream
+
+
+def test_the_trend_rule_fires_on_a_gradual_rise_one_window_after_it_crosses_the_threshold():
+    stream = _flat_noisy(seed=3)
+    rise_in_per_s = 1.0  # slow: 0.1 in per step, well inside what the range guard would allow
+    start = 200
+    stream[start:, 4] += np.clip(np.arange(len(stream) - start) * rise_in_per_s * 0.1, 0.0, 15.0)
+    monitor = _trend_monitor()
+    [alert] = replay(monitor, stream, np.arange(len(stream)) * 0.1)
+    crossing = start + int(4.0 / (rise_in_per_s * 0.1))  # where the ramp alone reaches the threshold
+    assert alert.kind == DEGRADING and alert.slope > 0.5
+    assert crossing <= alert.step <= crossing + monitor.window + 10  # the window fills above it, noise aside
+
+
+def test_the_trend_rule_stays_quiet_on_a_flat_noisy_series_even_just_under_the_threshold():
+    for seed in range(5):
+        stream = _flat_noisy(seed, level_in=18.5, noise_in=1.0)  # 2.5 in off, noise reaching past 4 in
+        assert replay(_trend_monitor(), stream, np.arange(len(stream)) * 0.1) == [], seed
+
+
+def test_settled_steps_leave_out_the_apex_of_a_repositioning_held_away_from_the_path():
+    from types import SimpleNamespace
+
+    from scoutd.learning.monitor import settled_steps
+
+    # on the path (1 in), driven out (dropped), rolled 3 s at 20 in (flat, kept), corrected back
+    # with a pause half-way, then on the path again
+    distance = np.concatenate([np.full(50, 1.0), np.linspace(1, 20, 20), np.full(30, 20.0),
+                               np.linspace(20, 10, 10), np.full(20, 10.0), np.linspace(10, 1, 10), np.full(60, 1.0)])
+    slope = np.gradient(distance, 0.1)
+    keep = np.ones(distance.size, dtype=bool)
+    keep[50:70] = False
+    selection = SimpleNamespace(smoothed=distance, distance=distance, slope=slope, tolerance=1.0)
+    settled = settled_steps(selection, keep)
+    flat = np.abs(slope) <= 1.0
+    assert flat[70:100].all() and flat[110:130].all()  # the apex and the pause are flat ...
+    assert not settled[70:140].any()  # ... but not settled
+    assert settled[:50].all() and settled[141:].all()
+
+
+def test_calibration_takes_the_threshold_from_the_settled_steps_not_the_apexes():
+    demo = wall_following()
+    selection = select(demo, **SYNTHETIC_FILTER)
+    calibration = calibrate_monitor(selection, demo=demo)
+    from scoutd.learning.monitor import settled_steps
+
+    settled = settled_steps(selection, selection.keep, demo.episode)
+    steady = selection.keep & (np.abs(selection.slope) <= selection.tolerance)
+    away = np.abs(demo.pose[:, 1]) > 0.3  # truth, for the test only: held far from the path
+    assert (steady & away).any() and not (settled & away).any()
+    assert calibration["threshold_basis"] == "settled"
+    assert calibration["threshold"] == pytest.approx(1.5 * np.quantile(selection.distance[settled], 0.95))
+    assert calibration["threshold"] < 1.5 * np.quantile(selection.distance[steady], 0.95)
+
+
+def test_calibration_without_enough_settled_steps_falls_back_to_the_steady_ones():
+    demo = wall_following()
+    selection = select(demo, **SYNTHETIC_FILTER)
+    keep = selection.keep.copy()
+    keep[:] = False
+    keep[:10] = True  # fewer than one window of kept steps
+    calibration = calibrate_monitor(selection, keep)
+    assert calibration["threshold_basis"] in ("steady", "kept")
+
+
+def test_a_calibration_without_the_new_keys_still_builds_a_monitor(calibration):
+    old = {k: v for k, v in calibration.items()
+           if k not in ("settled_quantiles", "threshold_basis", "settled_steps")}
+    old["settings"] = {k: v for k, v in old["settings"].items() if k != "return_fraction"}
+    monitor = OnlineMonitor.from_calibration(old)
+    assert monitor.threshold == calibration["threshold"]
