@@ -304,7 +304,6 @@ def calibrate_monitor(selection: SelectionResult, keep: np.ndarray | None = None
     (``settled_quantiles``, ``threshold_basis``, ``settled_steps``) are reports only: the monitor
     is built from the keys every bundle has.
     """
-"""
     keep = selection.keep if keep is None else np.asarray(keep, dtype=bool)
     if keep.shape != selection.distance.shape or not keep.any():
         raise LearningError("monitor calibration needs a keep mask of the selection's length with kept steps")
