@@ -17,6 +17,12 @@ monitor calibrated, then
   that are false alarms of the run.
   ``hallway-narrowing``: a wall on the right and one behind are in sonar range from the first
   reading, so the change is the first tick the monitor sees.
+  ``wall-weak-echoes``: as wall-ends, from the start of the first weak wall.
+  Gradual worlds (``wall-bends-away``, ``hallway-widening``): the change is the first tick at
+  which a key sonar's noise-free reading at the true pose differs from the training scene's by
+  more than the monitor's threshold; alerts count from the first tick it differs at all.
+  Every figure is given per world and per rule (trend rule ``degrading``, range guard
+  ``out_of_range``): runs in which it fired, in which it fired first, delay, and within 3 s.
   Detection delay = first attributable alert minus the change; detected fraction = runs with
   such an alert before the run ends.
 
