@@ -81,6 +81,18 @@ def test_drive_prints_headings_alike_and_labels_them_and_v_adds_ticks(run_cli):
     assert all(abs(h + 90) < 15 for h in after_turn), after_turn
 
 
+def test_v_on_run_adds_a_line_per_tick_and_the_loop_and_link_figures(wall_model, run_cli):
+    code, quiet, err = run_cli("run", wall_model, "--sim", "--duration", "5")
+    assert code == 0, err
+    code, verbose, err = run_cli("run", wall_model, "--sim", "--duration", "5", "-v")
+    assert code == 0, err
+    assert "  tick " not in quiet and "link counters" not in quiet
+    ticks = re.findall(r"^  tick +\d+ t=.* (policy|idle|safety)", verbose, re.MULTILINE)
+    assert len(ticks) >= 40, verbose[:2000]  # 5 s at 10 Hz
+    assert re.search(r"^  loop: \d+ ticks, \d+ late", verbose, re.MULTILINE)
+    assert "link counters: transactions" in verbose
+
+
 @pytest.mark.parametrize(("rad", "deg"), [(0.0, 0.0), (3 * math.pi / 2, -90.0), (-math.pi / 2, -90.0),
                                           (math.radians(359.0), -1.0), (math.radians(181.0), -179.0)])
 def test_headings_print_in_minus_180_to_180(rad, deg):
