@@ -2,11 +2,12 @@
 
 Owns: scoring the filter's dropped steps against the demonstrator's ground-truth
 labels (precision and recall, mean and worst over seeds, kept fraction) for both demonstrator
-styles with the defaults (hysteresis), the paper's plain threshold, --view auto, tolerance 0
-and the former defaults, and measuring how far the errors sit from a label
-boundary. Prints the figures and writes bench/results/filter_quality.json. Must never: tune
-anything (the defaults were chosen on seeds 1-6 of the brisk person; this reports on seeds 7-12
-by default, and the deliberate person was never tuned on) or assert a quality. Recording is
+styles with the defaults (hysteresis on the nearest-echo view), the paper's plain threshold
+(on that view, and on the paper's single-beam view), the defaults before the nearest-echo
+views, --view auto, tolerance 0 and the former defaults, and measuring how far the errors sit
+from a label boundary. Prints the figures and writes bench/results/filter_quality.json. Must never: tune
+anything (the defaults were chosen on seeds 1-6 of both persons; this reports on seeds 7-12
+by default) or assert a quality. Recording is
 bench/_sessions.py's.
 
     .venv/bin/python bench/filter_quality.py                 # seeds 7-12, ~1-2 min
@@ -30,13 +31,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench._common import write_result  # noqa: E402
 from bench._sessions import SessionJob, record_all  # noqa: E402
 
-#: (name, task, world, view): the shipped world of each task, plus wall following along the
-#: hallway's left wall (a second wall on the right, so the right-hand sonars echo too).
+#: (name, task, world, view, single-beam view): the shipped world of each task, plus wall
+#: following along the hallway's left wall (a second wall on the right, so the right-hand
+#: sonars echo too). The view is the one --view auto filters in; the single-beam view is the
+#: paper's, scored with the paper's rule and with the defaults before the nearest-echo views.
 SESSIONS = (
-    ("wall-follow-left/straight-wall", "wall-follow-left", "straight-wall", "raw"),
-    ("midline/hallway", "midline", "hallway", "pairs"),
-    ("wall-follow-left/hallway", "wall-follow-left", "hallway", "raw"),
+    ("wall-follow-left/straight-wall", "wall-follow-left", "straight-wall", "nearest", "raw"),
+    ("midline/hallway", "midline", "hallway", "opposite", "pairs"),
+    ("wall-follow-left/hallway", "wall-follow-left", "hallway", "nearest", "raw"),
 )
+#: The defaults before the nearest-echo views (single beams, 4 s slope window, release 0.75 sigma).
+SINGLE_BEAM_DEFAULTS = {"slope_window_s": 4.0, "release_k": 0.75}
 DEFAULT_SESSIONS = "wall-follow-left/straight-wall,midline/hallway"
 EPISODES = 3
 EPISODE_TIME_S = 60.0
@@ -138,21 +143,23 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="filter-quality-") as scratch:
         root = Path(args.keep or scratch)
         jobs = [SessionJob(task, world, seed, style, EPISODES, EPISODE_TIME_S, str(root / f"{task}_{world}_{style}_{seed}"))
-                for style in styles for _, task, world, _ in sessions for seed in seeds]
+                for style in styles for _, task, world, _, _ in sessions for seed in seeds]
         files = {(j.task, j.world, j.style, j.seed): path for j, path in zip(jobs, record_all(jobs))}
         record_s = time.perf_counter() - began
         figures = {"seeds": seeds, "episodes": EPISODES, "episode_time_s": EPISODE_TIME_S,
                    "record_s": record_s, "tasks": {}}
         for style in styles:
-            for name, task, world, view in sessions:
+            for name, task, world, view, beam_view in sessions:
                 demos = [(seed, load_demo_arrays([files[(task, world, style, seed)]])) for seed in seeds]
                 figures["tasks"][f"{name} [{style}]"] = {
-                    "view": view, "style": style,
+                    "view": view, "single_beam_view": beam_view, "style": style,
                     "labelled_fraction": float(np.mean([d.label.mean() for _, d in demos])),
                     "default": score(demos, view),
                     "paper": score(demos, view, method="paper"),
+                    "paper_single_beam": score(demos, beam_view, method="paper", **SINGLE_BEAM_DEFAULTS),
+                    "single_beam_defaults": score(demos, beam_view, **SINGLE_BEAM_DEFAULTS),
                     "tolerance_0": score(demos, view, tolerance=0.0, method="paper"),
-                    "former_defaults": score(demos, view, method="paper", **FORMER_DEFAULTS),
+                    "former_defaults": score(demos, beam_view, method="paper", **FORMER_DEFAULTS),
                     "view_auto": score(demos, "auto"),
                     "errors": error_anatomy(demos, view),
                 }
@@ -162,9 +169,10 @@ def main() -> None:
           f"recorded in {record_s:.0f} s, total {figures['total_s']:.0f} s")
     for name, task_figures in figures["tasks"].items():
         print(f"\n{name} (view {task_figures['view']}, {task_figures['labelled_fraction']:.0%} labelled repositioning)")
-        for setting in ("default", "paper", "view_auto", "tolerance_0", "former_defaults"):
+        for setting in ("default", "paper", "paper_single_beam", "single_beam_defaults", "view_auto", "tolerance_0",
+                        "former_defaults"):
             s = task_figures[setting]["summary"]
-            print(f"  {setting:16s} precision {s['precision']['mean']:.3f} (worst {s['precision']['worst']:.3f})"
+            print(f"  {setting:20s} precision {s['precision']['mean']:.3f} (worst {s['precision']['worst']:.3f})"
                   f"  recall {s['recall']['mean']:.3f} (worst {s['recall']['worst']:.3f})"
                   f"  kept {s['kept_fraction']['mean']:.1%}  steady dropped {s['steady_dropped_fraction']['mean']:.1%}"
                   f"  tolerance {s['tolerance']['mean']:.2f}/s")

@@ -26,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench._common import write_result  # noqa: E402
 from scoutd.learning.dataset import DemoArrays  # noqa: E402
 from scoutd.learning.selection import select  # noqa: E402
+from scoutd.learning.views import make_view  # noqa: E402
 
 STEPS = 36_000
 EPISODES = 10
@@ -115,26 +116,27 @@ def timed(demo, **overrides):
 def main() -> None:
     demo = synthetic_demo()
     figures = {"steps": STEPS, "sonars": 16, "episodes": EPISODES, "runs": RUNS, "target_s": 0.035, "methods": {}}
-    # The view is given (raw): the target is the filter's; --view auto adds view_choice's cost,
-    # reported on its own line below.
-    for method in ("paper", "hysteresis"):
-        result, times = timed(demo, view="raw", method=method)
+    # The view is given (raw, the paper's, and nearest, the one --view auto filters wall following
+    # in): the target is the filter's; --view auto adds view_choice's cost, on its own line below.
+    for view, method in (("raw", "paper"), ("raw", "hysteresis"), ("nearest", "hysteresis")):
+        result, times = timed(demo, view=view, method=method)
         vector_s = statistics.median(times)
-        # The baseline is given the characteristic and tolerance found above: it repeats only the
-        # per-step part, where a loop hurts, on every step (nothing scaled).
+        # The baseline is given the view's values, the characteristic and tolerance found above:
+        # it repeats only the per-step part, where a loop hurts, on every step (nothing scaled).
+        values = make_view(view).compute(demo.sonar_in, demo.t, demo.episode)
         begin = time.perf_counter()
-        keep = python_baseline(demo.sonar_in, demo.t, demo.episode, result.key_indices,
+        keep = python_baseline(values, demo.t, demo.episode, result.key_indices,
                                result.characteristic_vector.tolist(), result.params["smooth_window"],
                                result.params["slope_window"], result.tolerance,
                                None if method == "paper" else result.params["release_k"] * result.slope_noise)
         baseline_s = time.perf_counter() - begin
         agree = float(np.mean(np.array(keep) == result.keep))
-        figures["methods"][method] = {
+        figures["methods"][f"{method} [{view}]"] = {
             "vectorised_median_s": vector_s, "vectorised_min_s": min(times), "python_baseline_s": baseline_s,
             "speedup": baseline_s / vector_s, "mask_agreement": agree, "masks_identical": agree == 1.0,
             "key_sensors": result.key_names, "kept_fraction": result.kept_fraction,
         }
-        print(f"filter {STEPS} x 16, method {method}: median {vector_s * 1e3:.1f} ms (min {min(times) * 1e3:.1f} ms, "
+        print(f"filter {STEPS} x 16, view {view}, method {method}: median {vector_s * 1e3:.1f} ms (min {min(times) * 1e3:.1f} ms, "
               f"target 35 ms); per-step Python {baseline_s * 1e3:.0f} ms; speedup x{baseline_s / vector_s:.0f}; "
               f"masks agree on {agree:.4%} of steps")
     _, times = timed(demo)

@@ -32,6 +32,8 @@ class KeySensorRule:
     mode "median": deviation <= median_fraction x the median deviation.
     mode "absolute": deviation <= threshold (sensor units: inches, or in/s for rates).
     mode "count": the k sensors with the smallest deviation.
+    mode "named": exactly the sensors in ``names`` (e.g. the key sensor ``--view auto`` chose on
+    the single beams, measured over its arc); each must be an informative sensor of the view.
     """
 
     mode: str = "relative"
@@ -40,10 +42,14 @@ class KeySensorRule:
     threshold: float | None = None
     k: int | None = None
     bins: int = DEFAULT_BINS
+    names: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
-        if self.mode not in ("relative", "median", "absolute", "count"):
-            raise LearningError(f"key-sensor mode must be relative, median, absolute or count, got {self.mode!r}")
+        if self.mode not in ("relative", "median", "absolute", "count", "named"):
+            raise LearningError(
+                f"key-sensor mode must be relative, median, absolute, count or named, got {self.mode!r}")
+        if self.mode == "named" and not self.names:
+            raise LearningError("named key-sensor mode needs at least one sensor name")
         if self.mode == "absolute" and (self.threshold is None or self.threshold <= 0):
             raise LearningError("absolute key-sensor mode needs a threshold > 0 (e.g. --key-threshold 3)")
         if self.mode == "count" and (self.k is None or self.k < 1):
@@ -72,6 +78,8 @@ class KeySensorRule:
             return f"deviation <= {self.threshold:g}"
         if self.mode == "count":
             return f"the {self.k} most consistent sensors"
+        if self.mode == "named":
+            return f"the sensors {', '.join(self.names)}"
         if self.mode == "median":
             return f"deviation <= {self.median_fraction:g} x median deviation"
         return f"deviation <= {self.relative_ratio:g} x smallest deviation"
@@ -125,7 +133,18 @@ def find_characteristic(readings: ViewReadings, rule: KeySensorRule | None = Non
             "check that the sonars were switched on, or lower no_echo_fraction"
         )
     candidates = np.flatnonzero(informative)
-    if rule.mode == "count":
+    if rule.mode == "named":
+        unknown = [n for n in rule.names if n not in readings.sensor_names]
+        if unknown:
+            raise LearningError(f"view {readings.view!r} has no sensor {', '.join(unknown)}: name sensors of "
+                                f"that view, e.g. {readings.sensor_names[0]}")
+        key = np.array(sorted(readings.sensor_names.index(n) for n in rule.names))
+        blind = [readings.sensor_names[i] for i in key if not informative[i]]
+        if blind:
+            raise LearningError(f"key sensor {', '.join(blind)} of view {readings.view!r} is uninformative "
+                                "(no echo or constant): choose another view or key sensor")
+        cut = float(deviations[key].max())
+    elif rule.mode == "count":
         k = min(rule.k, candidates.size)
         order = candidates[np.argsort(deviations[candidates], kind="stable")]
         key = np.sort(order[:k])

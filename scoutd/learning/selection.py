@@ -58,6 +58,9 @@ class SelectionParams:
     key_fraction: float = 0.5  # mode "median": x the median deviation
     key_threshold: float | None = None
     key_count: int | None = 1
+    #: key_mode "named": exactly these sensors of the view. With view "auto" and the default single
+    #: key sensor, the choice's key sensor is used this way (view_choice.ViewChoice.key_sensor).
+    key_sensor_names: tuple[str, ...] = ()
     bins: int = 20
     # uninformative sonars (views.InformativeRule)
     no_echo_fraction: float = 0.95
@@ -69,7 +72,9 @@ class SelectionParams:
     kalman_q: float = 4.0  # white-noise "acceleration" of the distance, in^2/s^3
     kalman_r: float | None = None  # measurement variance in^2; None = from the data
     # slope
-    slope_window_s: float = 4.0  # centred; shifted inward at episode edges
+    #: Centred; shifted inward at episode edges. 3 s on the nearest-echo views (each refreshed by
+    #: three transducers); 4 s was needed on single beams, which refresh about once a second.
+    slope_window_s: float = 3.0
     slope_source: str = "window"  # or "kalman" (the smoother's slope state)
     #: Window lengths in steps; None = from the seconds above and the demonstration's median
     #: step time, so a different control rate filters the same. A result records the steps used.
@@ -83,9 +88,10 @@ class SelectionParams:
     tolerance_quantile: float = 0.5  # of the positive slopes (method "quantile")
     # how a dropped stretch is decided from the slope (SELECTION_METHODS)
     method: str = "hysteresis"
-    #: Release level of "hysteresis", x the slope-noise sigma (never above the tolerance): 0.75
-    #: measured best on seeds 1-6 of both tasks (docs/learning.md).
-    release_k: float = 0.75
+    #: Release level of "hysteresis", x the slope-noise sigma (never above the tolerance): 0.25
+    #: with the 3 s window and the nearest-echo views, chosen on seeds 1-6 of both tasks and both
+    #: persons by the worst of precision and recall (docs/learning.md).
+    release_k: float = 0.25
 
     def __post_init__(self) -> None:
         if self.method not in SELECTION_METHODS:
@@ -135,7 +141,8 @@ class SelectionParams:
 
     def key_rule(self) -> KeySensorRule:
         return KeySensorRule(mode=self.key_mode, relative_ratio=self.key_ratio, median_fraction=self.key_fraction,
-                             threshold=self.key_threshold, k=self.key_count, bins=self.bins)
+                             threshold=self.key_threshold, k=self.key_count, bins=self.bins,
+                             names=tuple(self.key_sensor_names))
 
     def informative_rule(self) -> InformativeRule:
         return InformativeRule(no_echo_fraction=self.no_echo_fraction,
@@ -446,15 +453,19 @@ def select(demo: DemoArrays, params: SelectionParams | None = None, **overrides)
     _check_episode_lengths(demo, params)
     extra: dict = {}
     view_spec = params.view
+    key_rule = params.key_rule()
     if view_spec == "auto":
         from scoutd.learning.view_choice import choose_view
 
-        choice = choose_view(demo, params.key_rule(), params.informative_rule())
+        choice = choose_view(demo, key_rule, params.informative_rule())
         view_spec = choice.view
         extra["view_choice"] = choice.to_dict()
+        if key_rule.mode == "count" and key_rule.k == 1:
+            # The default single key sensor: the one the choice made, in the view it chose.
+            key_rule = replace(key_rule, mode="named", names=(choice.key_sensor,))
     view = make_view(view_spec, params.informative_rule())
     readings = view(demo)
-    character: Characteristic = find_characteristic(readings, params.key_rule())
+    character: Characteristic = find_characteristic(readings, key_rule)
     distance = key_distance(readings.values, character.key_indices, character.characteristic_vector)
     t = np.asarray(demo.t, dtype=np.float64)
     start, end = episode_bounds(demo.episode)
@@ -490,7 +501,7 @@ def select(demo: DemoArrays, params: SelectionParams | None = None, **overrides)
         )
     per_episode = {eid: float(keep[part].mean()) for eid, part in demo.episode_slices()}
     return SelectionResult(
-        params=asdict(params),
+        params={k: list(v) if isinstance(v, tuple) else v for k, v in asdict(params).items()},  # as JSON reads back
         view=view.name,
         sensor_names=list(readings.sensor_names),
         deviations=character.deviations,

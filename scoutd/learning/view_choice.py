@@ -1,7 +1,8 @@
 """The sensor view chosen from the recordings themselves (``--view auto``).
 
 Owns: scoring each candidate view (``raw``, ``pairs``, ``rates``) by how well its key sensor
-describes a demonstrated behaviour, picking the best, naming the runner-up and the margin,
+describes a demonstrated behaviour, picking the best and the form it is filtered in
+(``FILTER_FORM``: ``nearest`` for raw, ``opposite`` for pairs), naming the runner-up and the margin,
 warning when the margin is small, and estimating from how the margin grew between half and
 all of the data how much more demonstration would settle it. Must never: read files, look at
 the demonstrator's labels, or filter (``selection.select`` does, with the view chosen here).
@@ -32,6 +33,21 @@ from scoutd.learning.views import InformativeRule, make_view
 
 #: Candidate views; compositions are not scored (their best sensor is one of these views').
 AUTO_VIEWS = ("raw", "pairs", "rates")
+#: The form a chosen view is filtered in: the same idea with every sonar measured as the nearest
+#: echo over its arc (``views.NEAREST_HALF_WIDTH``), whose range does not grow while the robot
+#: merely turns, as one beam's does. On seeds 1-6 of both tasks and both persons it lifted the
+#: worst of precision and recall from 0.80 to 0.84 (docs/learning.md). Rates have no such form.
+FILTER_FORM = {"raw": "nearest", "pairs": "opposite"}
+
+
+def arc_counterpart(sensor: str, form: str) -> str | None:
+    """The sensor of view ``form`` that measures single-beam ``sensor`` over its arc, if any.
+
+    ``sonar_4`` -> ``nearest_4``; ``sonar_4-sonar_12`` -> ``nearest_4-nearest_12`` (opposite pairs
+    only; other pairs have no arc form, as overlapping arcs often share an echo).
+    """
+    name = "-".join(part.replace("sonar_", "nearest_", 1) for part in sensor.split("-"))
+    return name if name in make_view(form).sensor_names else None
 #: Below this relative margin (runner-up score / best - 1) the choice is reported as unsettled.
 SMALL_MARGIN = 0.5
 #: Below this relative margin between the two most consistent sensors the key sensor is unsettled.
@@ -51,7 +67,11 @@ class ViewScore:
 
 @dataclass(frozen=True)
 class ViewChoice:
-    """The chosen view with its reasons; ``to_dict`` is what the sidecar stores."""
+    """The chosen view with its reasons; ``to_dict`` is what the sidecar stores.
+
+    ``scored_view`` is the candidate that won (raw, pairs or rates); ``view`` is the form it is
+    filtered in (``FILTER_FORM``); the runner-up and the margin are between candidates.
+    """
 
     view: str
     runner_up: str
@@ -60,9 +80,11 @@ class ViewChoice:
     half_data_margin: float
     warning: str
     reason: str
+    scored_view: str
+    key_sensor: str  # the chosen view's key sensor (the scored key, measured over its arc)
 
     def to_dict(self) -> dict:
-        return {"view": self.view, "runner_up": self.runner_up, "margin": self.margin,
+        return {"view": self.view, "scored_view": self.scored_view, "key_sensor": self.key_sensor, "runner_up": self.runner_up, "margin": self.margin,
                 "half_data_margin": self.half_data_margin, "warning": self.warning, "reason": self.reason,
                 "scores": [asdict(s) for s in self.scores]}
 
@@ -86,15 +108,20 @@ def score_view(demo: DemoArrays, view: str, key_rule: KeySensorRule, informative
                      readings.sensor_names[runner], key_margin)
 
 
+def demo_steps(demo: DemoArrays, keep: np.ndarray) -> DemoArrays:
+    """The steps of ``demo`` where ``keep`` is True, every per-step series with them."""
+    label = None if demo.label is None else demo.label[keep]
+    pose = None if demo.pose is None else demo.pose[keep]
+    return DemoArrays(demo.sonar_in[keep], demo.cmd[keep], demo.episode[keep], demo.t[keep], label, pose,
+                      demo.source, demo.meta)
+
+
 def _first_half(demo: DemoArrays) -> DemoArrays:
     """The first half of every episode: the same person, half the demonstration."""
     keep = np.zeros(demo.steps, dtype=bool)
     for _, part in demo.episode_slices():
         keep[part.start:part.start + (part.stop - part.start) // 2] = True
-    label = None if demo.label is None else demo.label[keep]
-    pose = None if demo.pose is None else demo.pose[keep]
-    return DemoArrays(demo.sonar_in[keep], demo.cmd[keep], demo.episode[keep], demo.t[keep], label, pose,
-                      demo.source, demo.meta)
+    return demo_steps(demo, keep)
 
 
 def _ranked(demo: DemoArrays, key_rule: KeySensorRule, informative: InformativeRule) -> list[ViewScore]:
@@ -128,18 +155,28 @@ def choose_view(demo: DemoArrays, key_rule: KeySensorRule | None = None,
     runner = ranked[1].view if len(ranked) > 1 else ""
     half = _ranked(_first_half(demo), key_rule, informative) if demo.steps >= 4 else []
     half_margin = _margin(half) if half and half[0].view == best.view else -_margin(half) if half else math.nan
-    reason = (f"view {best.view}: key sensor {best.key_sensor} holds its reading most consistently "
+    # The key sensor is chosen on the single beams, where the paper's consistency rule is
+    # settled (sonar_4, sonar_4-sonar_12 on 12/12 sessions), and measured over its arc: in the
+    # arc form itself a diagonal pair sometimes won and filtered worse (docs/learning.md).
+    view = FILTER_FORM.get(best.view, best.view)
+    key_sensor = arc_counterpart(best.key_sensor, view) if view != best.view else best.key_sensor
+    if key_sensor is None:
+        view, key_sensor = best.view, best.key_sensor
+    form = f" ({best.view}, each sonar measured as the nearest echo over its arc)" if view != best.view else ""
+    measured = f" (measured as {key_sensor})" if key_sensor != best.key_sensor else ""
+    reason = (f"view {view}{form}: key sensor {best.key_sensor}{measured} holds its reading most consistently "
               f"(score {best.score:.3g} = consistency {best.consistency:.2f} x concentration "
               f"{best.concentration:.2f}); runner-up {runner or 'none'}"
               + (f" scores {ranked[1].score:.3g}, margin {margin:.0%}" if runner else ""))
     warnings = []
     if margin < SMALL_MARGIN:
         warnings.append(f"the view is unsettled (runner-up {runner} within {margin:.0%}); "
-                        + _more_data(demo, margin, half_margin, SMALL_MARGIN) + f", or give --view {best.view}")
+                        + _more_data(demo, margin, half_margin, SMALL_MARGIN) + f", or give --view {view}")
     if best.key_margin < SMALL_KEY_MARGIN:
         warnings.append(f"the key sensor is unsettled ({best.key_runner_up} within {best.key_margin:.0%} of "
                         f"{best.key_sensor}): record longer sessions or give --key-sensors")
-    return ViewChoice(best.view, runner, margin, tuple(ranked), half_margin, "; ".join(warnings), reason)
+    return ViewChoice(view, runner, margin, tuple(ranked), half_margin, "; ".join(warnings), reason, best.view,
+                      key_sensor)
 
 
 def _more_data(demo: DemoArrays, margin: float, half_margin: float, wanted: float) -> str:

@@ -103,6 +103,11 @@ class _Component:
     def compute(self, sonar_in: np.ndarray, t: np.ndarray, episode: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
+    def uninformative(self, bad_sonar: np.ndarray, derived: str) -> np.ndarray:
+        """Per sensor: True when the sonars it is made of cannot inform it (``InformativeRule.derived``)."""
+        combine = np.any if derived == "any" else np.all
+        return np.array([bool(combine(bad_sonar[list(src)])) for src in self.sources()], dtype=bool)
+
 
 class _Raw(_Component):
     name = "raw"
@@ -177,7 +182,82 @@ class _Rates(_Component):
         return rates
 
 
-_COMPONENTS: dict[str, type[_Component]] = {"raw": _Raw, "pairs": _Pairs, "rates": _Rates}
+#: Half-width of a nearest-echo arc, in sonars: five beams 22.5 degrees apart span 90 degrees,
+#: so a surface beside the robot stays inside the arc of its sideways sonar while the robot is
+#: turned up to 45 degrees towards or away from it (repositionings set 20-50 degrees).
+NEAREST_HALF_WIDTH = 1
+
+
+def _arc(sonar: int) -> tuple[int, ...]:
+    return tuple((sonar + k) % SONAR_COUNT for k in range(-NEAREST_HALF_WIDTH, NEAREST_HALF_WIDTH + 1))
+
+
+def _nearest_ranges(sonar_in: np.ndarray, sonars) -> np.ndarray:
+    """(T, len(sonars)) smallest range over the arc of each given sonar (ring order wraps)."""
+    arcs = np.array([_arc(i) for i in sonars])
+    return sonar_in[:, arcs].min(axis=2)
+
+
+class _Nearest(_Component):
+    """Nearest echo over each sonar's arc of five beams (+-45 degrees), inches.
+
+    A single beam reads a wall at 1/cos of the heading error, so its range grows while the
+    robot merely turns; the nearest echo over the arc is the perpendicular range to the
+    wall for any heading within +-45 degrees, and is refreshed by five transducers instead of
+    one. A beam that sees nothing (255) does not matter unless the whole arc sees nothing, so
+    a sensor is uninformative only when every sonar of its arc is.
+    """
+
+    name = "nearest"
+
+    def sensor_names(self):
+        return tuple(f"nearest_{i}" for i in range(SONAR_COUNT))
+
+    def sources(self):
+        return tuple(_arc(i) for i in range(SONAR_COUNT))
+
+    def compute(self, sonar_in, t, episode):
+        return _nearest_ranges(sonar_in, range(SONAR_COUNT))
+
+    def uninformative(self, bad_sonar, derived):
+        return np.array([bool(np.all(bad_sonar[list(src)])) for src in self.sources()], dtype=bool)
+
+
+#: Opposite pairs of every other sonar (180 degrees apart): the two arcs of a pair share no
+#: beam and look at the two sides of a corridor. Pairs of nearer arcs were tried: overlapping
+#: arcs often report the same echo (a "perfectly consistent" zero difference that says
+#: nothing), and disjoint arcs 135 degrees apart won the key sensor in the hallway with a
+#: rear-against-front-right difference that filtered at F1 ~0.6 (docs/learning.md).
+_OPPOSITE_PAIRS = tuple((a, a + SONAR_COUNT // 2) for a in EVERY_OTHER_SONAR if a < SONAR_COUNT // 2)
+
+
+class _Opposite(_Component):
+    """Differences of the nearest echoes on opposite sides (4): ``pairs`` made insensitive to
+    the robot's heading, e.g. left minus right range for the midline."""
+
+    name = "opposite"
+
+    def sensor_names(self):
+        return tuple(f"nearest_{a}-nearest_{b}" for a, b in _OPPOSITE_PAIRS)
+
+    def sources(self):
+        return tuple(tuple(sorted(set(_arc(a)) | set(_arc(b)))) for a, b in _OPPOSITE_PAIRS)
+
+    def compute(self, sonar_in, t, episode):
+        near = _nearest_ranges(sonar_in, EVERY_OTHER_SONAR)
+        column = {sonar: n for n, sonar in enumerate(EVERY_OTHER_SONAR)}
+        first = np.array([column[a] for a, _ in _OPPOSITE_PAIRS])
+        second = np.array([column[b] for _, b in _OPPOSITE_PAIRS])
+        return near[:, first] - near[:, second]
+
+    def uninformative(self, bad_sonar, derived):
+        # The difference needs both ranges: unformed when either arc sees nothing at all.
+        blind = {i: bool(np.all(bad_sonar[list(_arc(i))])) for i in EVERY_OTHER_SONAR}
+        return np.array([blind[a] or blind[b] for a, b in _OPPOSITE_PAIRS], dtype=bool)
+
+
+_COMPONENTS: dict[str, type[_Component]] = {"raw": _Raw, "pairs": _Pairs, "rates": _Rates, "nearest": _Nearest,
+                                            "opposite": _Opposite}
 VIEW_NAMES = tuple(_COMPONENTS)
 
 
@@ -214,14 +294,10 @@ class View:
         """Per sensor of this view: excluded from key sensors, with the reason."""
         sonar_in = _check_sonar(sonar_in)
         bad_sonar, sonar_reasons = self.rule.uninformative_sonars(sonar_in)
-        combine = np.any if self.rule.derived == "any" else np.all
-        flags, reasons = [], []
-        for name, src in zip(self.sensor_names, self.sources):
-            flagged = bool(combine(bad_sonar[list(src)]))
-            flags.append(flagged)
-            why = "; ".join(f"sonar_{i}: {sonar_reasons[i]}" for i in src if bad_sonar[i])
-            reasons.append(why if flagged else "")
-        return np.array(flags, dtype=bool), tuple(reasons)
+        flags = np.concatenate([c.uninformative(bad_sonar, self.rule.derived) for c in self._components])
+        reasons = tuple("; ".join(f"sonar_{i}: {sonar_reasons[i]}" for i in src if bad_sonar[i]) if flagged else ""
+                        for src, flagged in zip(self.sources, flags))
+        return flags, reasons
 
     def __call__(self, demo: DemoArrays) -> ViewReadings:
         values = self.compute(demo.sonar_in, demo.t, demo.episode)

@@ -77,3 +77,13 @@ def test_bad_rule_options_are_rejected():
     with pytest.raises(LearningError, match="either"):
         KeySensorRule.from_options(threshold=2.0, k=1)
     assert KeySensorRule.from_options(k=2).mode == "count"
+
+
+def test_named_key_sensors_are_taken_as_given_and_a_wrong_name_says_what_to_name():
+    readings = make_view("raw")(wall_following(episodes=1))
+    named = find_characteristic(readings, KeySensorRule(mode="named", names=("sonar_7",)))
+    assert named.key_names == ("sonar_7",) and named.threshold_used == named.deviations[7]
+    with pytest.raises(LearningError, match="no sensor nearest_4.*e.g. sonar_0"):
+        find_characteristic(readings, KeySensorRule(mode="named", names=("nearest_4",)))
+    with pytest.raises(LearningError, match="at least one sensor name"):
+        KeySensorRule(mode="named")

@@ -119,12 +119,12 @@ def test_zero_tolerance_drops_about_half_of_the_steady_steps():
 def test_result_keeps_every_intermediate_and_per_episode_fractions():
     demo = wall_following()
     result = select(demo)
-    assert result.view == "raw" and len(result.sensor_names) == 16
+    assert result.view == "nearest" and len(result.sensor_names) == 16
     for series in (result.distance, result.smoothed, result.slope, result.keep):
         assert series.shape == (demo.steps,)
     assert set(result.episode_kept_fraction) == {0, 1, 2}
-    # The default 4 s slope window and 0.5 s smoothing, in steps at this 10 Hz demonstration.
-    assert result.params["slope_window"] == 41 and result.params["smooth_window"] == 5
+    # The default 3 s slope window and 0.5 s smoothing, in steps at this 10 Hz demonstration.
+    assert result.params["slope_window"] == 31 and result.params["smooth_window"] == 5
     assert result.tolerance > 0
     assert all(0.5 < f < 1.0 for f in result.episode_kept_fraction.values())
 

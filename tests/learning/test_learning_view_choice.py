@@ -5,13 +5,33 @@ from __future__ import annotations
 import numpy as np
 
 from scoutd.learning.selection import load_sidecar, save_sidecar, select
-from scoutd.learning.view_choice import AUTO_VIEWS, _more_data, choose_view
+from scoutd.learning.view_choice import AUTO_VIEWS, _more_data, arc_counterpart, choose_view
 from test_learning_synthetic import midline_traversal, wall_following
 
 
-def test_auto_picks_raw_for_wall_following_and_pairs_for_the_midline():
-    assert choose_view(wall_following()).view == "raw"
-    assert choose_view(midline_traversal()).view == "pairs"
+def test_auto_picks_raw_for_wall_following_and_pairs_for_the_midline_and_filters_them_over_arcs():
+    wall, midline = choose_view(wall_following()), choose_view(midline_traversal())
+    assert (wall.scored_view, wall.view, wall.key_sensor) == ("raw", "nearest", "nearest_4")
+    assert (midline.scored_view, midline.view) == ("pairs", "opposite")
+    single_beam_key = midline.scores[0].key_sensor  # e.g. sonar_2-sonar_10, an opposite pair
+    assert midline.key_sensor == arc_counterpart(single_beam_key, "opposite") is not None
+    assert f"{single_beam_key} (measured as {midline.key_sensor})" in midline.reason
+
+
+def test_the_key_sensor_chosen_on_single_beams_is_the_one_filtered_in_the_arc_form():
+    demo = midline_traversal()
+    result = select(demo)
+    chosen = result.extra["view_choice"]["key_sensor"]
+    assert result.view == "opposite" and result.key_names == [chosen]
+    # An explicit key rule is the user's: the choice gives the view only.
+    counted = select(demo, key_count=2)
+    assert counted.view == "opposite" and len(counted.key_names) == 2
+
+
+def test_a_single_beam_key_without_an_arc_form_keeps_its_own_view():
+    assert arc_counterpart("sonar_4", "nearest") == "nearest_4"
+    assert arc_counterpart("sonar_4-sonar_12", "opposite") == "nearest_4-nearest_12"
+    assert arc_counterpart("sonar_4-sonar_6", "opposite") is None  # overlapping arcs share echoes
 
 
 def test_the_choice_names_its_reason_runner_up_and_margin_and_scores_every_candidate():
@@ -24,18 +44,20 @@ def test_the_choice_names_its_reason_runner_up_and_margin_and_scores_every_candi
 def test_auto_is_the_default_and_its_choice_is_kept_in_the_sidecar(tmp_path):
     demo = midline_traversal()
     result = select(demo)
-    assert result.params["view"] == "auto" and result.view == "pairs"
-    np.testing.assert_array_equal(result.keep, select(demo, view="pairs").keep)
+    assert result.params["view"] == "auto" and result.view == "opposite"
+    chosen = (result.extra["view_choice"]["key_sensor"],)
+    np.testing.assert_array_equal(result.keep, select(demo, view="opposite", key_mode="named",
+                                                       key_sensor_names=chosen).keep)
     back = load_sidecar(save_sidecar(result, tmp_path / "demo.mcap"))
-    assert back.extra["view_choice"]["view"] == "pairs"
+    assert back.extra["view_choice"]["view"] == "opposite"
     assert back.extra["view_choice"]["runner_up"] == result.extra["view_choice"]["runner_up"]
 
 
 def test_a_close_call_is_warned_about_with_what_would_settle_it():
     # On the synthetic wall following raw wins, but pairs (sonar 4 against a far sonar) is close.
     choice = choose_view(wall_following())
-    assert choice.view == "raw" and choice.margin < 0.5
-    assert "unsettled" in choice.warning and "--view raw" in choice.warning
+    assert choice.scored_view == "raw" and choice.margin < 0.5
+    assert "unsettled" in choice.warning and "--view nearest" in choice.warning
     # Its margin was wider on the first half of each episode, so more data is not the cure.
     assert choice.half_data_margin > choice.margin and "did not grow" in choice.warning
 

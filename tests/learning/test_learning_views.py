@@ -94,3 +94,50 @@ def test_derived_sensors_of_uninformative_sonars_are_flagged():
     lenient = make_view("pairs", InformativeRule(derived="all"))(_demo(sonar))
     lenient_flagged = {n for n, f in zip(lenient.sensor_names, lenient.uninformative) if f}
     assert lenient_flagged == {"sonar_8-sonar_12"}
+
+
+def _beside_a_wall(perpendicular_in: float, headings_deg: np.ndarray) -> np.ndarray:
+    """Sonar ranges of a robot beside a wall on its left, turned by each heading (CCW positive):
+    a beam at angle a from the wall's normal reads the perpendicular range / cos a; beams that
+    point away from the wall get no echo."""
+    beam_deg = np.arange(16) * 22.5
+    off_normal = np.radians(beam_deg[None, :] + headings_deg[:, None] - 90.0)
+    with np.errstate(divide="ignore"):
+        ranges = perpendicular_in / np.cos(off_normal)
+    return np.where((np.cos(off_normal) > 0.2) & (ranges < 255.0), ranges, 255.0)
+
+
+def test_the_nearest_echo_over_an_arc_does_not_grow_while_the_robot_only_turns():
+    # The oblique-incidence trap: one beam's range grows as 1/cos of the heading, so a robot
+    # turning back towards its path looks as if it were driven further away.
+    headings = np.linspace(0.0, 30.0, 31)
+    sonar = _beside_a_wall(20.0, headings)
+    single = make_view("raw").compute(sonar)[:, 4]
+    nearest_view = make_view("nearest")
+    nearest = nearest_view.compute(sonar)[:, nearest_view.sensor_names.index("nearest_4")]
+    assert single[-1] > 1.15 * single[0]
+    assert np.all(np.abs(nearest - 20.0) <= 20.0 * (1.0 / np.cos(np.radians(11.25)) - 1.0) + 1e-9)
+    np.testing.assert_allclose(nearest, np.min(sonar[:, [3, 4, 5]], axis=1))
+
+
+def test_opposite_pairs_are_left_minus_right_style_differences_of_disjoint_arcs():
+    view = make_view("opposite")
+    assert view.sensor_names == ("nearest_0-nearest_8", "nearest_2-nearest_10", "nearest_4-nearest_12",
+                                 "nearest_6-nearest_14")
+    sonar = np.random.default_rng(3).uniform(10, 100, (40, 16))
+    values = view.compute(sonar)
+    np.testing.assert_allclose(values[:, 2], sonar[:, [3, 4, 5]].min(axis=1) - sonar[:, [11, 12, 13]].min(axis=1))
+    for src in view.sources:
+        assert len(src) == 6  # two arcs of three beams, sharing none
+
+
+def test_a_blind_beam_does_not_blind_its_arc_but_a_blind_arc_is_uninformative():
+    rng = np.random.default_rng(4)
+    sonar = rng.normal(40, 5, (200, 16))
+    sonar[:, 5] = 255.0  # one beam of arcs 4, 5 and 6 never echoes
+    sonar[:, [11, 12, 13]] = 255.0  # the whole arc of sonar 12
+    nearest = make_view("nearest")(_demo(sonar))
+    flagged = {n for n, f in zip(nearest.sensor_names, nearest.uninformative) if f}
+    assert flagged == {"nearest_12"}
+    opposite = make_view("opposite")(_demo(sonar))
+    assert {n for n, f in zip(opposite.sensor_names, opposite.uninformative) if f} == {"nearest_4-nearest_12"}
