@@ -2,9 +2,10 @@
 
 Owns: scoring the filter's dropped steps against the demonstrator's ground-truth
 labels (precision and recall, mean and worst over seeds, kept fraction) for both demonstrator
-styles with the defaults (hysteresis on the nearest-echo view), the paper's plain threshold
-(on that view, and on the paper's single-beam view), the defaults before the nearest-echo
-views, --view auto, tolerance 0 and the former defaults, and measuring how far the errors sit
+styles with the defaults (--view auto: hysteresis on the nearest-echo form of the chosen
+view, key sensor from the single beams), the paper's plain threshold (likewise, and on the
+paper's single-beam view), the defaults before the nearest-echo views, the nearest-echo view
+given with its own key choice, tolerance 0 and the former defaults, and measuring how far the errors sit
 from a label boundary. Prints the figures and writes bench/results/filter_quality.json. Must never: tune
 anything (the defaults were chosen on seeds 1-6 of both persons; this reports on seeds 7-12
 by default) or assert a quality. Recording is
@@ -154,14 +155,14 @@ def main() -> None:
                 figures["tasks"][f"{name} [{style}]"] = {
                     "view": view, "single_beam_view": beam_view, "style": style,
                     "labelled_fraction": float(np.mean([d.label.mean() for _, d in demos])),
-                    "default": score(demos, view),
-                    "paper": score(demos, view, method="paper"),
+                    "default": score(demos, "auto"),
+                    "paper": score(demos, "auto", method="paper"),
                     "paper_single_beam": score(demos, beam_view, method="paper", **SINGLE_BEAM_DEFAULTS),
                     "single_beam_defaults": score(demos, beam_view, **SINGLE_BEAM_DEFAULTS),
                     "tolerance_0": score(demos, view, tolerance=0.0, method="paper"),
                     "former_defaults": score(demos, beam_view, method="paper", **FORMER_DEFAULTS),
-                    "view_auto": score(demos, "auto"),
-                    "errors": error_anatomy(demos, view),
+                    "view_given": score(demos, view),
+                    "errors": error_anatomy(demos, "auto"),
                 }
     figures["total_s"] = time.perf_counter() - began
 
@@ -169,7 +170,7 @@ def main() -> None:
           f"recorded in {record_s:.0f} s, total {figures['total_s']:.0f} s")
     for name, task_figures in figures["tasks"].items():
         print(f"\n{name} (view {task_figures['view']}, {task_figures['labelled_fraction']:.0%} labelled repositioning)")
-        for setting in ("default", "paper", "paper_single_beam", "single_beam_defaults", "view_auto", "tolerance_0",
+        for setting in ("default", "paper", "paper_single_beam", "single_beam_defaults", "view_given", "tolerance_0",
                         "former_defaults"):
             s = task_figures[setting]["summary"]
             print(f"  {setting:20s} precision {s['precision']['mean']:.3f} (worst {s['precision']['worst']:.3f})"
