@@ -69,17 +69,28 @@ def f1_of(scores: dict) -> float:
 
 
 def score_session(demo) -> dict:
-    """The auto choice on ``demo`` and the filter's F1 in every candidate view."""
+    """The auto choice on ``demo`` and the filter's F1 had auto chosen each candidate instead.
+
+    Each candidate (raw, pairs, rates) is filtered as auto would filter it (``filter_form``: its
+    arc form with the single-beam key sensor measured over its arc), so "best" is the best
+    answer auto could have given. The single-beam views with their own key choice are scored
+    too, to show what the arc forms are worth.
+    """
     from scoutd.learning.selection import select
-    from scoutd.learning.view_choice import AUTO_VIEWS, choose_view
+    from scoutd.learning.view_choice import choose_view, filter_form
 
     choice = choose_view(demo)
-    f1 = {view: f1_of(select(demo, view=view).scores) for view in AUTO_VIEWS}
+    f1 = {}
+    for scored in choice.scores:
+        view, key = filter_form(scored)
+        f1[scored.view] = f1_of(select(demo, view=view, key_mode="named", key_sensor_names=(key,)).scores)
+    single_beam = {view: f1_of(select(demo, view=view).scores) for view in f1}
     best = max(f1, key=f1.get)
     chosen = choice.scores[0]
-    return {"auto_view": choice.view, "auto_key_sensor": chosen.key_sensor, "margin": choice.margin,
-            "key_margin": chosen.key_margin, "warned": bool(choice.warning), "f1": f1, "best_view": best,
-            "auto_is_best": choice.view == best, "f1_lost": f1[best] - f1[choice.view]}
+    return {"auto_view": choice.scored_view, "filtered_view": choice.view, "auto_key_sensor": choice.key_sensor,
+            "margin": choice.margin, "key_margin": chosen.key_margin, "warned": bool(choice.warning), "f1": f1,
+            "single_beam_f1": single_beam, "best_view": best, "auto_is_best": choice.scored_view == best,
+            "f1_lost": f1[best] - f1[choice.scored_view]}
 
 
 def summarise(rows: list[dict], full_key: str) -> dict:
@@ -92,6 +103,7 @@ def summarise(rows: list[dict], full_key: str) -> dict:
         "median_key_margin": float(np.median([r["key_margin"] for r in rows])),
         "mean_f1_lost": float(np.mean([r["f1_lost"] for r in rows])),
         "mean_f1_auto": float(np.mean([r["f1"][r["auto_view"]] for r in rows])),
+        "mean_f1_single_beam": float(np.mean([r["single_beam_f1"][r["auto_view"]] for r in rows])),
     }
 
 
@@ -126,7 +138,7 @@ def main() -> None:
         for name, task, _ in TASKS:
             recorded = {seed: load_demo_arrays([files[(task, style, seed)]]) for seed in seeds}
             full = choose_view(DemoArrays.concatenate(list(recorded.values())))
-            full_key = full.scores[0].key_sensor
+            full_key = full.key_sensor
             entry: dict = {"style": style, "full_data_view": full.view, "full_data_key_sensor": full_key,
                            "full_data_margin": full.margin, "sizes": {}}
             for size, episodes, episode_s in SIZES:
@@ -138,12 +150,13 @@ def main() -> None:
 
     print(f"view choice on seeds {args.seeds}; recorded or reused in {record_s:.0f} s, total {figures['total_s']:.0f} s")
     print(f"{'task [person]':42s} {'size':5s} {'n':>3s} {'auto=best':>9s} {'key=full':>8s} {'warned':>6s} "
-          f"{'margin':>6s} {'F1 auto':>7s} {'F1 lost':>7s}")
+          f"{'margin':>6s} {'F1 auto':>7s} {'F1 lost':>7s} {'F1 beam':>7s}")
     for name, entry in figures["tasks"].items():
         for size, data in entry["sizes"].items():
             s = data["summary"]
             print(f"{name:42s} {size:5s} {s['sessions']:3d} {s['auto_is_best']:9.0%} {s['key_is_full_data_key']:8.0%} "
-                  f"{s['warned']:6.0%} {s['median_margin']:6.2f} {s['mean_f1_auto']:7.3f} {s['mean_f1_lost']:7.3f}")
+                  f"{s['warned']:6.0%} {s['median_margin']:6.2f} {s['mean_f1_auto']:7.3f} {s['mean_f1_lost']:7.3f} "
+                  f"{s['mean_f1_single_beam']:7.3f}")
         print(f"{'':42s} full data: view {entry['full_data_view']}, key sensor {entry['full_data_key_sensor']}, "
               f"margin {entry['full_data_margin']:.2f}")
     missed = [f"{name} ({what})" for name, entry in figures["tasks"].items()

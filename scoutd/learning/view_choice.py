@@ -40,6 +40,19 @@ AUTO_VIEWS = ("raw", "pairs", "rates")
 FILTER_FORM = {"raw": "nearest", "pairs": "opposite"}
 
 
+def filter_form(scored: ViewScore) -> tuple[str, str]:
+    """(view, key sensor) a scored candidate is filtered in.
+
+    The key sensor is chosen on the single beams, where the paper's consistency rule is settled
+    (sonar_4, sonar_4-sonar_12 on 12/12 sessions), and measured over its arc: in the arc form
+    itself a diagonal pair sometimes won and filtered worse (docs/learning.md). A candidate
+    without an arc form, or whose key sensor has none, is filtered as it was scored.
+    """
+    form = FILTER_FORM.get(scored.view)
+    key = arc_counterpart(scored.key_sensor, form) if form else None
+    return (form, key) if key else (scored.view, scored.key_sensor)
+
+
 def arc_counterpart(sensor: str, form: str) -> str | None:
     """The sensor of view ``form`` that measures single-beam ``sensor`` over its arc, if any.
 
@@ -155,13 +168,7 @@ def choose_view(demo: DemoArrays, key_rule: KeySensorRule | None = None,
     runner = ranked[1].view if len(ranked) > 1 else ""
     half = _ranked(_first_half(demo), key_rule, informative) if demo.steps >= 4 else []
     half_margin = _margin(half) if half and half[0].view == best.view else -_margin(half) if half else math.nan
-    # The key sensor is chosen on the single beams, where the paper's consistency rule is
-    # settled (sonar_4, sonar_4-sonar_12 on 12/12 sessions), and measured over its arc: in the
-    # arc form itself a diagonal pair sometimes won and filtered worse (docs/learning.md).
-    view = FILTER_FORM.get(best.view, best.view)
-    key_sensor = arc_counterpart(best.key_sensor, view) if view != best.view else best.key_sensor
-    if key_sensor is None:
-        view, key_sensor = best.view, best.key_sensor
+    view, key_sensor = filter_form(best)
     form = f" ({best.view}, each sonar measured as the nearest echo over its arc)" if view != best.view else ""
     measured = f" (measured as {key_sensor})" if key_sensor != best.key_sensor else ""
     reason = (f"view {view}{form}: key sensor {best.key_sensor}{measured} holds its reading most consistently "
