@@ -24,7 +24,7 @@ def test_filter_writes_a_sidecar_and_never_touches_the_recording(wall_demo, tmp_
     assert code == 0, err
     report = json.loads(out)
     assert _sha(wall_demo) == before
-    assert report["key_sensors"] and all(name.startswith("sonar_") for name in report["key_sensors"])
+    assert report["key_sensors"] and all(name.startswith("nearest_") for name in report["key_sensors"])
     assert len(report["characteristic_vector"]) == len(report["key_sensors"])
     assert set(report["masks"]) == {"0", "1", "2"} and all(len(m) == 450 for m in report["masks"].values())
     sidecar = load_sidecar(sidecar_path(wall_demo))
@@ -158,10 +158,10 @@ def test_filter_chooses_the_view_from_the_data_per_file_and_an_explicit_view_win
     code, out, err = run_cli("filter", midline, wall, "--json")
     assert code == 0, err
     by_file = {entry["file"]: entry for entry in json.loads(out)}
-    assert load_sidecar(sidecar_path(midline)).view == "pairs" and by_file[str(midline)]["view"] == "pairs"
+    assert load_sidecar(sidecar_path(midline)).view == "opposite" and by_file[str(midline)]["view"] == "opposite"
     choice = by_file[str(midline)]["view_choice"]
-    assert choice["reason"] and choice["runner_up"] != "pairs"  # why, and against what
-    assert load_sidecar(sidecar_path(wall)).view == "raw"  # each file gets the view its own data calls for
+    assert choice["reason"] and choice["scored_view"] == "pairs" and choice["runner_up"] != "pairs"  # why, against what
+    assert load_sidecar(sidecar_path(wall)).view == "nearest"  # each file gets the view its own data calls for
 
     code, out, err = run_cli("filter", midline, "--view", "raw")
     assert code == 0, err
@@ -177,7 +177,7 @@ def test_filter_says_when_it_replaces_a_sidecar(midline_demo, tmp_path, run_cli)
     code, out, err = run_cli("filter", midline, "--view", "raw")
     assert code == 0, err
     line = next(line for line in out.splitlines() if "replaced" in line)
-    assert f"replaced {sidecar_path(midline)} (previous: view pairs, key sensors " in line
+    assert f"replaced {sidecar_path(midline)} (previous: view opposite, key sensors " in line
     sidecar_path(midline).write_text("{not json")  # not ours: never replaced
     code, out, err = run_cli("filter", midline, "--json")
     assert code != 0 and "not a selection sidecar of ours" in err
@@ -189,4 +189,4 @@ def test_train_chooses_one_view_from_all_its_files_and_reports_why(midline_demo,
                              "--epochs", "1", "--json")
     assert code == 0, err
     summary = json.loads(out)
-    assert summary["view"] == "pairs" and summary["view_choice"]["reason"]
+    assert summary["view"] == "opposite" and summary["view_choice"]["reason"]
