@@ -259,6 +259,15 @@ class _Opposite(_Component):
 _COMPONENTS: dict[str, type[_Component]] = {"raw": _Raw, "pairs": _Pairs, "rates": _Rates, "nearest": _Nearest,
                                             "opposite": _Opposite}
 VIEW_NAMES = tuple(_COMPONENTS)
+#: Components whose sensors are ranges or differences of ranges, in inches.
+RANGE_COMPONENTS = frozenset({"raw", "pairs", "nearest", "opposite"})
+
+
+def view_unit(spec: str) -> str:
+    """Unit of a view's sensors: "in" for ranges and their differences, "in/s" for rates, and
+    "view units" for a composition that mixes them."""
+    parts = {p.strip() for p in str(spec).split("+")}
+    return "in" if parts <= RANGE_COMPONENTS else "in/s" if parts == {"rates"} else "view units"
 
 
 class View:

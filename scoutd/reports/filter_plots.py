@@ -17,6 +17,7 @@ from matplotlib.patches import Patch
 
 from scoutd.learning.dataset import DemoArrays
 from scoutd.learning.selection import SelectionResult
+from scoutd.learning.views import view_unit
 from scoutd.reports.figures import new_figure, save_png
 
 KEY_COLOUR = "tab:green"
@@ -33,7 +34,7 @@ OUTSIDE_RIGHT = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "fontsize":
 
 def _units(result: SelectionResult) -> str:
     """Ranges and their differences are inches; a view with rates in it mixes units."""
-    return "in" if set(result.view.split("+")) <= {"raw", "pairs"} else "view units"
+    return "in" if view_unit(result.view) == "in" else "view units"
 
 
 def deviation_figure(result: SelectionResult) -> Figure:

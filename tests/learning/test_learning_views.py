@@ -141,3 +141,10 @@ def test_a_blind_beam_does_not_blind_its_arc_but_a_blind_arc_is_uninformative():
     assert flagged == {"nearest_12"}
     opposite = make_view("opposite")(_demo(sonar))
     assert {n for n, f in zip(opposite.sensor_names, opposite.uninformative) if f} == {"nearest_4-nearest_12"}
+
+
+def test_ranges_and_their_differences_are_inches_rates_are_inches_per_second():
+    from scoutd.learning.views import view_unit
+
+    assert [view_unit(v) for v in ("raw", "pairs", "nearest", "opposite", "nearest+raw")] == ["in"] * 5
+    assert view_unit("rates") == "in/s" and view_unit("raw+rates") == "view units"
