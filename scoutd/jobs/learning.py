@@ -2,17 +2,20 @@
 
 Owns: ``FilterRequest`` and ``TrainRequest`` (every option of the characteristic-vector filter
 and of training, with its default), reading recordings and CSV files as one training set
-(``load_demos``), ``train_from_files`` (the one training job, for ``scoutctl train`` and the
-daemon) and their results. Must never: print, compute the method itself (``scoutd.learning``
-does) or write a model when anything about the input is wrong.
+(``load_demos``), ``run_filter`` (sidecars and figures per recording), ``train_from_files``
+(the one training job, for ``scoutctl train`` and the daemon) and their typed results
+(``FilterResult``, ``TrainOutcome``). Must never: print, compute the method itself
+(``scoutd.learning`` does) or write a model when anything about the input is wrong.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
+from scoutd.jobs.events import Listeners
 from scoutd.jobs.request import JobRequest, RequestError, check_at_least, check_choice
 from scoutd.learning.dataset import DemoArrays
 from scoutd.learning.errors import LearningError
@@ -20,7 +23,10 @@ from scoutd.learning.selection import (
     SELECTION_METHODS,
     SelectionParams,
     SelectionResult,
+    load_sidecar,
+    save_sidecar,
     select,
+    sidecar_path,
 )
 from scoutd.outputs import check_output
 
@@ -72,6 +78,127 @@ class SelectionRequest(JobRequest):
             if getattr(self, name) is not None:
                 overrides[name] = getattr(self, name)
         return SelectionParams(**overrides)
+
+
+@dataclasses.dataclass(frozen=True)
+class FilterRequest(SelectionRequest):
+    """The characteristic-vector filter on recordings: a sidecar beside each (and figures)."""
+
+    #: Recordings (.mcap) or CSV files; each is filtered on its own (its own view and vector).
+    files: tuple[str, ...] = ()
+    #: Folder for the paper's Figure 2 and Figure 3 of each file as PNGs; None: no figures.
+    plot: str | None = None
+
+    def validate(self) -> None:
+        super().validate()
+        if not self.files:
+            raise RequestError("FILE", "give at least one recording (.mcap) or CSV file to filter")
+
+
+@dataclasses.dataclass(frozen=True)
+class FilterResult:
+    """What the filter found in one recording and wrote beside it."""
+
+    file: str
+    sidecar: Path
+    #: What the sidecar it replaced said, in a few words ("unreadable"); None: there was none.
+    replaced: str | None
+    view: str
+    #: How the view was chosen (reason, runner-up, warning) when it was not given; else None.
+    view_choice: Mapping[str, Any] | None
+    key_sensors: tuple[str, ...]
+    characteristic_vector: tuple[float, ...]
+    tolerance: float
+    kept_fraction: float
+    steps: int
+    #: Per episode: its id, steps and kept fraction.
+    episodes: tuple[Mapping[str, Any], ...]
+    #: Precision and recall against the demonstrator's ground truth (simulation), else None.
+    scores: Mapping[str, Any] | None
+    #: The figures written (empty without ``plot``).
+    plots: tuple[str, ...]
+    #: Per episode id: 1 for a kept step, 0 for a dropped one.
+    masks: Mapping[str, tuple[int, ...]]
+    #: The whole selection, intermediates included (its JSON form is the ``selection`` key).
+    selection: SelectionResult = dataclasses.field(repr=False, compare=False)
+
+    def to_json(self) -> dict[str, Any]:
+        out = {"file": self.file, "sidecar": str(self.sidecar), "view": self.view, "replaced": self.replaced,
+               "key_sensors": list(self.key_sensors), "characteristic_vector": list(self.characteristic_vector),
+               "tolerance": self.tolerance, "kept_fraction": self.kept_fraction, "steps": self.steps,
+               "episodes": [dict(e) for e in self.episodes], "scores": self.scores,
+               "view_choice": self.view_choice}
+        if self.plots:
+            out["plots"] = list(self.plots)
+        out["masks"] = {eid: list(mask) for eid, mask in self.masks.items()}
+        out["selection"] = self.selection.to_json_dict()
+        return out
+
+
+def _previous_sidecar(path: Path) -> str | None:
+    """What an existing sidecar at ``path`` said, in a few words; None when there is none."""
+    if not path.exists():
+        return None
+    try:
+        old = load_sidecar(path)
+    except LearningError:
+        return "unreadable"
+    return f"view {old.view}, key sensors {', '.join(old.key_names)}, kept {old.kept_fraction:.1%}"
+
+
+def _filter_outputs(path: str, plot_dir: str | None) -> tuple[Path, list[Path]]:
+    """The sidecar and figures the filter writes for ``path``, checked before any work: ours
+    are regenerated, a file of any other kind in their place is never replaced."""
+    sidecar = check_output(sidecar_path(path), "sidecar", inputs=[path])
+    figures = []
+    if plot_dir:
+        stem = Path(path).stem
+        figures = [check_output(Path(plot_dir) / f"{stem}-{name}.png", "figure", inputs=[path])
+                   for name in ("deviation", "selection")]
+    return sidecar, figures
+
+
+def run_filter(request: FilterRequest, *, listeners: Listeners | None = None) -> tuple[FilterResult, ...]:
+    """Filter each file on its own and write its sidecar (and figures); a ``filtered`` event per
+    file as it is done (``detail["result"]`` is its FilterResult).
+
+    Every output of every file is checked before the first is written.
+
+    Raises:
+        LearningError, RecordingError: a file that cannot be filtered, named.
+        OutputRefusedError: a sidecar or figure path holds a file that is not ours.
+    """
+    listeners = listeners or Listeners()
+    params = request.selection_params()
+    outputs = {path: _filter_outputs(path, request.plot) for path in request.files}
+    results = []
+    for path in request.files:
+        demo = load_demos([path])
+        selection = select(demo, params)
+        previous = _previous_sidecar(sidecar_path(path))
+        sidecar = save_sidecar(selection, path)
+        plots: tuple[str, ...] = ()
+        if request.plot:
+            from scoutd.reports.filter_plots import plot_deviations, plot_selection_trajectory
+
+            deviation_png, selection_png = outputs[path][1]
+            plots = (str(plot_deviations(selection, deviation_png)),
+                     str(plot_selection_trajectory(demo, selection, selection_png)))
+        slices = demo.episode_slices()
+        result = FilterResult(
+            file=str(path), sidecar=sidecar, replaced=previous, view=selection.view,
+            view_choice=selection.extra.get("view_choice"), key_sensors=tuple(selection.key_names),
+            characteristic_vector=tuple(float(v) for v in selection.characteristic_vector),
+            tolerance=selection.tolerance, kept_fraction=selection.kept_fraction, steps=demo.steps,
+            episodes=tuple({"episode": eid, "steps": int(part.stop - part.start),
+                            "kept_fraction": float(selection.keep[part].mean())} for eid, part in slices),
+            scores=selection.scores, plots=plots,
+            masks={str(eid): tuple(int(k) for k in selection.keep[part]) for eid, part in slices},
+            selection=selection)
+        results.append(result)
+        listeners.emit("filtered", f"{path}: kept {result.kept_fraction:.1%} of {result.steps} steps, "
+                                   f"sidecar {sidecar}", file=str(path), result=result)
+    return tuple(results)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -162,11 +289,23 @@ class TrainOutcome:
     """What ``train_from_files`` produced: the bundle written and what it was trained from."""
 
     path: Path
+    #: The recordings and CSV files trained on (``--append``'s included).
+    files: tuple[str, ...]
     trained: TrainResult
     selection: SelectionResult
     #: (torn original, its complete copy or None, why no copy) for each torn recording used.
-    recovered_files: list[tuple[str, str | None, str]]
+    recovered_files: tuple[tuple[str, str | None, str], ...]
     excluded_interrupted_episodes: int
+
+    def to_json(self) -> dict[str, Any]:
+        """The training summary: ``scoutctl train --json`` and the daemon's reply."""
+        result = self.selection
+        return {"model": str(self.path), "files": list(self.files), **self.trained.summary(), "view": result.view,
+                "view_choice": result.extra.get("view_choice"), "key_sensors": result.key_names,
+                "kept_fraction": result.kept_fraction,
+                "recovered_files": [{"file": original, "copy": copy, "note": note}
+                                    for original, copy, note in self.recovered_files],
+                "excluded_interrupted_episodes": self.excluded_interrupted_episodes}
 
 
 def train_from_files(files: list[str], out: str, *, params: SelectionParams, selection: str, seeds: int,
@@ -200,7 +339,7 @@ def train_from_files(files: list[str], out: str, *, params: SelectionParams, sel
     trained = train(demo, result, selection=selection, seeds=list(range(seeds)), epochs=epochs, progress=progress)
     calibration = calibrate_monitor(result, trained.train_mask | trained.val_mask, demo=demo)
     path = save_bundle(out_path, trained, result, calibration)
-    return TrainOutcome(path, trained, result, list(demo.meta["recovered_files"]),
+    return TrainOutcome(path, tuple(files), trained, result, tuple(tuple(r) for r in demo.meta["recovered_files"]),
                         int(demo.meta["excluded_cut_short_episodes"]))
 
 

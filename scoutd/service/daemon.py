@@ -433,7 +433,7 @@ class Daemon:
         args["out"] = str(args.get("out") or self.data.models / f"model{BUNDLE_SUFFIX}")
         request = TrainRequest.from_json(args, only=TrainRequest.SOCKET_FIELDS)
         outcome = run_training(request, progress=False)
-        return {"model": str(outcome.path), **outcome.trained.summary()}
+        return outcome.to_json()
 
     def _h_requests(self, args: dict, peer: PeerInfo) -> list:
         from scoutd.runtime.requests import RequestsLog

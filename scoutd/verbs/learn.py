@@ -1,37 +1,28 @@
 """``scoutctl filter`` and ``scoutctl train``: the paper's method on recorded demonstrations.
 
-Owns: the wiring from recording files to the pure learning functions and back to files
-(sidecars beside each recording, model bundles, figures), and what those verbs print. Must
-never: compute the method itself (``scoutd.learning`` does) or write a model when anything
-about the input is wrong.
+Owns: those verbs' parsers, turning their arguments into a ``FilterRequest`` or
+``TrainRequest``, and printing what the jobs report (each file's filter report, the training
+summary). Must never: run the filter or training itself (``scoutd.jobs.learning`` does).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
+from scoutd.jobs.events import CallbackListener, Listeners
 from scoutd.jobs.learning import (
     SMOOTHING,
     TRAIN_SELECTIONS,
+    FilterRequest,
+    FilterResult,
     SelectionRequest,
+    TrainOutcome,
     TrainRequest,
-    load_demos,
+    run_filter,
     run_training,
 )
-from scoutd.learning.dataset import DemoArrays
-from scoutd.learning.errors import LearningError
-from scoutd.learning.selection import (
-    SELECTION_METHODS,
-    SelectionParams,
-    SelectionResult,
-    load_sidecar,
-    save_sidecar,
-    select,
-    sidecar_path,
-)
-from scoutd.outputs import check_output
+from scoutd.learning.selection import SELECTION_METHODS, SelectionParams, SelectionResult
 from scoutd.verbs.arguments import (
     non_negative_float,
     positive_float,
@@ -49,7 +40,7 @@ def add_parser(sub) -> None:
     p.add_argument("files", nargs="+", metavar="FILE", help="recordings (.mcap) or CSV files")
     add_selection_options(p)
     p.add_argument("--json", action="store_true", help="print everything, including every episode's per-step mask")
-    p.add_argument("--plot", metavar="DIR", default=None, help="write the paper's Figure 2 and Figure 3 as PNGs into DIR")
+    p.add_argument("--plot", metavar="DIR", default=FilterRequest.default("plot"), help="write the paper's Figure 2 and Figure 3 as PNGs into DIR")
     p.set_defaults(func=cmd_filter)
 
     d = TrainRequest.default
@@ -96,125 +87,68 @@ def add_selection_options(p: argparse.ArgumentParser) -> None:
                    help="slope tolerance per second (default: calibrated from the data)")
 
 
-def selection_request(args: argparse.Namespace) -> SelectionRequest:
-    return request_from_args(SelectionRequest, args)
-
-
-def _previous_sidecar(path: Path) -> str | None:
-    """What an existing sidecar at ``path`` said, in a few words; None when there is none."""
-    if not path.exists():
-        return None
-    try:
-        old = load_sidecar(path)
-    except LearningError:
-        return "unreadable"
-    return f"view {old.view}, key sensors {', '.join(old.key_names)}, kept {old.kept_fraction:.1%}"
-
-
-def _episode_table(demo: DemoArrays, result: SelectionResult) -> list[dict]:
-    rows = []
-    for eid, part in demo.episode_slices():
-        row = {"episode": eid, "steps": int(part.stop - part.start), "kept_fraction": float(result.keep[part].mean())}
-        rows.append(row)
-    return rows
-
-
-def _filter_outputs(path: str, plot_dir: str | None) -> tuple[Path, list[Path]]:
-    """The sidecar and figures ``filter`` writes for ``path``, checked before any work: ours are
-    regenerated, a file of any other kind in their place is never replaced."""
-    sidecar = check_output(sidecar_path(path), "sidecar", inputs=[path])
-    figures = []
-    if plot_dir:
-        stem = Path(path).stem
-        figures = [check_output(Path(plot_dir) / f"{stem}-{name}.png", "figure", inputs=[path])
-                   for name in ("deviation", "selection")]
-    return sidecar, figures
-
-
-def _print_view_choice(result: SelectionResult) -> None:
-    choice = result.extra.get("view_choice")
+def print_view_choice(result: SelectionResult | FilterResult) -> None:
+    choice = result.view_choice if isinstance(result, FilterResult) else result.extra.get("view_choice")
     if choice:
         print(f"  {choice['reason']}")
         if choice["warning"]:
             print(f"  warning: {choice['warning']}")
 
 
-def cmd_filter(args: argparse.Namespace) -> int:
-    params = selection_request(args).selection_params()
-    report = []
-    outputs = {path: _filter_outputs(path, args.plot) for path in args.files}
-    for path in args.files:
-        demo = load_demos([path])
-        result = select(demo, params)
-        previous = _previous_sidecar(sidecar_path(path))
-        sidecar = save_sidecar(result, path)
-        entry = {
-            "file": str(path), "sidecar": str(sidecar), "view": result.view,
-            "replaced": previous,
-            "key_sensors": result.key_names, "characteristic_vector": result.characteristic_vector.tolist(),
-            "tolerance": result.tolerance, "kept_fraction": result.kept_fraction,
-            "episodes": _episode_table(demo, result), "scores": result.scores,
-            "view_choice": result.extra.get("view_choice"),
-        }
-        if args.plot:
-            from scoutd.reports.filter_plots import (
-                plot_deviations,
-                plot_selection_trajectory,
-            )
+def print_filter_result(result: FilterResult) -> None:
+    """One file's filter report as a person reads it (``scoutctl filter`` and the quickstart)."""
+    cv = ", ".join(f"{n}={v:.1f}" for n, v in zip(result.key_sensors, result.characteristic_vector, strict=True))
+    print(f"{result.file}")
+    print_view_choice(result)
+    print(f"  key sensors: {', '.join(result.key_sensors)}; characteristic vector: {cv}")
+    print(f"  slope tolerance {result.tolerance:.3g}/s; kept {result.kept_fraction:.1%} of {result.steps} steps")
+    for row in result.episodes:
+        print(f"    episode {row['episode']}: kept {row['kept_fraction']:.1%} of {row['steps']} steps")
+    if result.scores:
+        s = result.scores
+        print(f"  against the ground truth: precision {s['precision']:.2f}, recall {s['recall']:.2f} "
+              f"of the dropped steps")
+    if result.replaced is None:
+        print(f"  sidecar: {result.sidecar}")
+    else:
+        print(f"  replaced {result.sidecar} (previous: {result.replaced})")
+    for plot in result.plots:
+        print(f"  figure: {plot}")
 
-            deviation_png, selection_png = outputs[path][1]
-            entry["plots"] = [str(plot_deviations(result, deviation_png)),
-                              str(plot_selection_trajectory(demo, result, selection_png))]
-        if args.json:
-            entry["masks"] = {str(eid): result.keep[part].astype(int).tolist() for eid, part in demo.episode_slices()}
-            entry["selection"] = result.to_json_dict()
-        report.append(entry)
-        if not args.json:
-            cv = ", ".join(f"{n}={v:.1f}" for n, v in zip(result.key_names, result.characteristic_vector))
-            print(f"{path}")
-            _print_view_choice(result)
-            print(f"  key sensors: {', '.join(result.key_names)}; characteristic vector: {cv}")
-            print(f"  slope tolerance {result.tolerance:.3g}/s; kept {result.kept_fraction:.1%} of {demo.steps} steps")
-            for row in entry["episodes"]:
-                print(f"    episode {row['episode']}: kept {row['kept_fraction']:.1%} of {row['steps']} steps")
-            if result.scores:
-                s = result.scores
-                print(f"  against the ground truth: precision {s['precision']:.2f}, recall {s['recall']:.2f} "
-                      f"of the dropped steps")
-            if previous is None:
-                print(f"  sidecar: {sidecar}")
-            else:
-                print(f"  replaced {sidecar} (previous: {previous})")
-            for plot in entry.get("plots", []):
-                print(f"  figure: {plot}")
+
+def cmd_filter(args: argparse.Namespace) -> int:
+    request = request_from_args(FilterRequest, args, files=tuple(str(f) for f in args.files))
+    printer = [] if args.json else [CallbackListener(lambda event: print_filter_result(event.detail["result"]))]
+    results = run_filter(request, listeners=Listeners(printer))
     if args.json:
+        report = [r.to_json() for r in results]
         print(json.dumps(report if len(report) > 1 else report[0], indent=2))
     return 0
 
 
+def print_train_outcome(outcome: TrainOutcome) -> None:
+    """A training run as a person reads it (``scoutctl train`` and the quickstart)."""
+    trained, result = outcome.trained, outcome.selection
+    for original, copy, note in outcome.recovered_files:
+        where = f"a complete copy is in {copy}" if copy else note
+        print(f"{original} was torn (a crash cut it): trained on its readable part; {where}")
+    if outcome.excluded_interrupted_episodes:
+        print(f"left out {outcome.excluded_interrupted_episodes} interrupted episode(s) (--exclude-interrupted)")
+    best = trained.per_seed[trained.best_index]
+    print_view_choice(result)
+    print(f"trained {len(trained.per_seed)} networks {trained.layer_sizes} on {int(trained.train_mask.sum())} steps "
+          f"(selection {trained.selection}, view {result.view}, {result.kept_fraction:.1%} kept); "
+          f"best seed {best['seed']}")
+    for s in trained.per_seed:
+        print("  " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in s.items()))
+    print(f"model: {outcome.path}")
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     request = request_from_args(TrainRequest, args, files=tuple(args.files))
-    files = request.all_files()
     outcome = run_training(request, progress=None if not args.json else False, verb="scoutctl train")
-    path, trained, result = outcome.path, outcome.trained, outcome.selection
-    recovered = [{"file": original, "copy": copy, "note": note} for original, copy, note in outcome.recovered_files]
-    summary = {"model": str(path), "files": files, **trained.summary(), "view": result.view,
-               "view_choice": result.extra.get("view_choice"),
-               "key_sensors": result.key_names, "kept_fraction": result.kept_fraction,
-               "recovered_files": recovered, "excluded_interrupted_episodes": outcome.excluded_interrupted_episodes}
     if args.json:
-        print(json.dumps(summary, indent=2, default=float))
+        print(json.dumps(outcome.to_json(), indent=2, default=float))
     else:
-        for r in recovered:
-            where = f"a complete copy is in {r['copy']}" if r["copy"] else r["note"]
-            print(f"{r['file']} was torn (a crash cut it): trained on its readable part; {where}")
-        if summary["excluded_interrupted_episodes"]:
-            print(f"left out {summary['excluded_interrupted_episodes']} interrupted episode(s) (--exclude-interrupted)")
-        best = trained.per_seed[trained.best_index]
-        _print_view_choice(result)
-        print(f"trained {len(trained.per_seed)} networks {trained.layer_sizes} on {summary['train_steps']} steps "
-              f"(selection {args.selection}, view {result.view}, {result.kept_fraction:.1%} kept); best seed {best['seed']}")
-        for s in trained.per_seed:
-            print("  " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in s.items()))
-        print(f"model: {path}")
+        print_train_outcome(outcome)
     return 0
