@@ -13,8 +13,11 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -41,15 +44,21 @@ class ExperimentPlan:
     #: Overrides of the scripted demonstrator's DemonstratorParams for the demonstrations.
     demonstrator: tuple[tuple[str, object], ...] = ()
 
+    #: What ``--quick`` changes: the smaller version for CI.
+    QUICK: ClassVar[Mapping[str, Any]] = MappingProxyType(
+        {"sets": 2, "seeds": 2, "episodes": 2, "episode_time_s": 40.0, "epochs": 40, "run_time_s": 30.0})
+
+    @classmethod
+    def default(cls, name: str) -> Any:
+        """The full experiment's ``name`` (the verb's --help shows it)."""
+        return cls.__dataclass_fields__[name].default
+
     @staticmethod
     def for_task(task: str, *, quick: bool, seeds: int | None, sets: int | None) -> ExperimentPlan:
         base = {"wall-follow": {"task": "wall-follow-left", "demo_world": "straight-wall", "test_world": "straight-wall"},
                 "midline": {"task": "midline", "demo_world": "hallway", "test_world": "hallway"}}[task]
         base["view"] = view_for_task(base["task"])  # the view filter and train choose for this task
-        if quick:
-            plan = ExperimentPlan(**base, sets=2, seeds=2, episodes=2, episode_time_s=40.0, epochs=40, run_time_s=30.0)
-        else:
-            plan = ExperimentPlan(**base)
+        plan = ExperimentPlan(**base, **(ExperimentPlan.QUICK if quick else {}))
         changes = {}
         if seeds is not None:
             changes["seeds"] = seeds
@@ -58,14 +67,45 @@ class ExperimentPlan:
         return ExperimentPlan(**{**plan.__dict__, **changes})
 
 
+@dataclass(frozen=True)
+class ExperimentResult:
+    """What an experiment measured: the report of Tables 1 and 2, and where its files are."""
+
+    plan: ExperimentPlan
+    #: Per demonstration set: each metric for the non-filtered and the filtered networks.
+    table1: tuple[dict, ...]
+    #: Per training set ("none", "auto", "truth"): each metric, failures, networks and collisions.
+    table2: dict
+    #: Each target with its measured value and whether it was met.
+    targets: dict
+    #: Per demonstration set: the filter's precision and recall against the ground truth.
+    filter_scores: tuple[dict, ...]
+    #: Every network run: its set, training set, seed, model and metrics.
+    runs: tuple[dict, ...]
+    seconds: float
+    out_dir: Path
+    #: The trajectories figure.
+    plot: str
+
+    def to_json(self, *, runs: bool = False) -> dict[str, Any]:
+        """The report (``scoutctl experiment --json``); ``runs``: every run too, as report.json has."""
+        out = {"plan": dict(self.plan.__dict__), "table1": list(self.table1), "table2": self.table2,
+               "targets": self.targets, "filter_scores": list(self.filter_scores), "seconds": self.seconds,
+               "plot": self.plot}
+        if runs:
+            out["runs"] = list(self.runs)
+        return out
+
+
 def _mean(values) -> float:
     values = [v for v in values if v is not None and math.isfinite(v)]
     return float(np.mean(values)) if values else float("nan")
 
 
-def run_experiment(plan: ExperimentPlan, out_dir: Path, *, listeners: Listeners | None = None) -> dict:
-    """Record, filter, train and run as ``plan`` says, into ``out_dir``; the report as a dict.
-    Each demonstration set and training set done is a ``set`` event."""
+def run_experiment(plan: ExperimentPlan, out_dir: Path, *, listeners: Listeners | None = None) -> ExperimentResult:
+    """Record, filter, train and run as ``plan`` says, into ``out_dir`` (report.md, report.json,
+    trajectories.png, the recordings and models). Each demonstration set and training set done
+    is a ``set`` event."""
     from scoutd.jobs.demo import DemoRequest, record_session
     from scoutd.jobs.policy_run import PolicyRun, RunOptions
     from scoutd.learning.bundle import BUNDLE_SUFFIX, load_bundle, save_bundle
@@ -149,8 +189,11 @@ def run_experiment(plan: ExperimentPlan, out_dir: Path, *, listeners: Listeners 
     report["plot"] = str(plot_comparison({SELECTION_TITLES[s]: paths_by_selection[s] for s in SELECTIONS},
                                          out_dir / "trajectories.png", title=plan.task, world=test_world,
                                          ideal_path=ideal))
-    (out_dir / "report.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
-    return report
+    result = ExperimentResult(plan, tuple(report["table1"]), report["table2"], report["targets"],
+                              tuple(report["filter_scores"]), tuple(results), report["seconds"], out_dir,
+                              report["plot"])
+    (out_dir / "report.json").write_text(json.dumps(result.to_json(runs=True), indent=2, default=float) + "\n")
+    return result
 
 
 METRICS = (("mean_vector_difference", "mean vector difference"), ("key_sensor_std", "standard deviation"),
@@ -243,9 +286,9 @@ EXPERIMENTS = ("wall-follow", "midline")
 class ExperimentRequest(JobRequest):
     which: str
     quick: bool = False
-    #: None: 5 (2 with quick).
+    #: None: the plan's (ExperimentPlan's default, or its QUICK one).
     seeds: int | None = None
-    #: None: 3 (2 with quick).
+    #: None: the plan's (ExperimentPlan's default, or its QUICK one).
     sets: int | None = None
     #: None: DATA/experiments/WHICH.
     out: str | None = None

@@ -14,6 +14,7 @@ from scoutd.jobs.common import require_torch
 from scoutd.jobs.events import CallbackListener, Listeners
 from scoutd.jobs.experiment import (
     EXPERIMENTS,
+    ExperimentPlan,
     ExperimentRequest,
     check_experiment_out,
     run_experiment,
@@ -27,10 +28,16 @@ def add_parser(sub) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        epilog=example("scoutctl experiment wall-follow --quick\nscoutctl experiment midline --out results/midline"))
     p.add_argument("which", choices=EXPERIMENTS, help="which experiment: wall-follow (Table 1) or midline (Table 2)")
-    p.add_argument("--quick", action="store_true", help="a smaller version for CI (2 sets, 2 seeds, shorter runs)")
-    p.add_argument("--seeds", type=positive_int, default=None, help="initial weight seeds per training set (default 5)")
-    p.add_argument("--sets", type=positive_int, default=None, help="demonstration sets (default 3)")
-    p.add_argument("--out", default=None, help="output directory (default DATA/experiments/WHICH)")
+    full, quick = ExperimentPlan.default, ExperimentPlan.QUICK
+    p.add_argument("--quick", action="store_true", help=f"a smaller version for CI ({quick['sets']} sets, "
+                   f"{quick['seeds']} seeds, shorter runs)")
+    p.add_argument("--seeds", type=positive_int, default=ExperimentRequest.default("seeds"),
+                   help=f"initial weight seeds per training set "
+                        f"(default {full('seeds')}, {quick['seeds']} with --quick)")
+    p.add_argument("--sets", type=positive_int, default=ExperimentRequest.default("sets"),
+                   help=f"demonstration sets (default {full('sets')}, {quick['sets']} with --quick)")
+    p.add_argument("--out", default=ExperimentRequest.default("out"),
+                   help="output directory (default DATA/experiments/WHICH)")
     p.add_argument("--force", action="store_true", help="run again into a directory an earlier experiment used, "
                    "replacing its report and models")
     p.add_argument("--json", action="store_true", help="print the tables' figures as JSON")
@@ -43,12 +50,12 @@ def cmd_experiment(args) -> int:
     out = Path(request.out) if request.out else layout(args).experiments / request.which
     check_experiment_out(out, force=request.force)
     listeners = Listeners([] if args.json else [CallbackListener(lambda event: print(event.text))])
-    report = run_experiment(request.plan(), out, listeners=listeners)
+    result = run_experiment(request.plan(), out, listeners=listeners)
     if args.json:
-        print(json.dumps({k: v for k, v in report.items() if k != "runs"}, indent=2, default=float))
+        print(json.dumps(result.to_json(), indent=2, default=float))
     else:
         print()
         print((out / "report.md").read_text())
-        print(f"report: {out / 'report.md'}, {out / 'report.json'}; trajectories: {report['plot']}; "
-              f"{report['seconds']:.0f} s")
+        print(f"report: {out / 'report.md'}, {out / 'report.json'}; trajectories: {result.plot}; "
+              f"{result.seconds:.0f} s")
     return 0

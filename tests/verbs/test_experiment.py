@@ -11,7 +11,7 @@ from scoutd.jobs.experiment import SELECTIONS, ExperimentPlan, run_experiment
 def test_tiny_wall_following_experiment(tmp_path):
     plan = ExperimentPlan(task="wall-follow-left", demo_world="straight-wall", test_world="straight-wall", view="raw",
                           sets=1, seeds=1, episodes=2, episode_time_s=30.0, epochs=5, run_time_s=10.0)
-    report = run_experiment(plan, tmp_path)
+    report = run_experiment(plan, tmp_path).to_json(runs=True)
     runs = report["runs"]
     assert sorted({r["selection"] for r in runs}) == sorted(SELECTIONS) and len(runs) == 3
     assert set(report["table2"]) == set(SELECTIONS)
@@ -40,7 +40,7 @@ def test_quick_wall_following_experiment_from_the_command_line(tmp_path, run_cli
 def test_tiny_midline_experiment_uses_the_pair_differences(tmp_path):
     plan = ExperimentPlan.for_task("midline", quick=True, seeds=1, sets=1)
     plan = ExperimentPlan(**{**plan.__dict__, "episodes": 2, "episode_time_s": 30.0, "epochs": 5, "run_time_s": 10.0})
-    report = run_experiment(plan, tmp_path)
+    report = run_experiment(plan, tmp_path).to_json(runs=True)
     assert report["plan"]["view"] == "pairs" and report["plan"]["test_world"] == "hallway"
     assert all("-" in name for name in report["filter_scores"][0]["key_sensors"])  # pair sensors
     assert len(report["runs"]) == 3
