@@ -104,6 +104,27 @@ def plot_run(path_xy: np.ndarray, alerts_xy: list, out_png: str | Path, *, title
                                handover=handover), Path(out_png))
 
 
+def plot_run_result(result, out_png: str | Path, duration_s: float) -> Path:
+    """The figure of one policy run (a ``scoutd.jobs.policy_run.RunResult``): the true pose in
+    simulation, else odometry, with its alerts, the task's ideal path and the hand-over marked."""
+    trace, task = result.trace, result.task
+    world = None
+    if result.world_name is not None:
+        from sim_backend.world import World
+
+        world = World.load(result.world_name)
+    truth = [p for p in trace.truth if p is not None]
+    by_truth = bool(truth) and len(truth) == len(trace.t)
+    xy = np.asarray(truth if by_truth else trace.odometry)[:, :2] if trace.t else np.zeros((0, 2))
+    alerts_xy = [(a["true_pose"] or a["odometry"])[:2] for a in trace.alerts if (a["true_pose"] or a["odometry"])]
+    ideal = world.task(task).ideal_path if world is not None and task in world.tasks else None
+    where = f"world {result.world_name}" if result.simulated else result.robot
+    pose_kind = "true pose" if by_truth else "odometry"
+    return plot_run(xy, alerts_xy, out_png, world=world, ideal_path=ideal,
+                    handover=np.asarray(trace.by_person, dtype=bool),
+                    title=f"{Path(result.model).name} on {where}, {duration_s:g} s ({pose_kind})")
+
+
 def comparison_figure(runs: dict[str, list[RunPath]], *, title: str, world=None, ideal_path=None) -> Figure:
     """One panel per training set (e.g. unfiltered / filtered / hand-filtered), every run
     overlaid, coloured by demonstration set; failed and colliding runs marked at their end."""

@@ -14,14 +14,13 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from scoutd.jobs.common import INPUTS, ON_ALERT, TASKS, new_session_path
 from scoutd.jobs.events import CallbackListener, JobEvent, Listeners
 from scoutd.jobs.monitor_replay import MonitorReplayRequest, replay_recording
-from scoutd.jobs.policy_run import RunRequest, RunResult, Trace, run_policy
+from scoutd.jobs.policy_run import RunRequest, Trace, run_policy
 from scoutd.learning.metrics import RunMetrics
 from scoutd.outputs import OutputRefusedError, check_output
+from scoutd.reports.run_plots import plot_run_result
 from scoutd.runtime.loop import WIRE_LIMIT_HZ, Tick
 from scoutd.runtime.requests import RequestsLog
 from scoutd.verbs.arguments import positive_seconds, rate_hz
@@ -99,7 +98,7 @@ def cmd_run(args) -> int:
                         listeners=Listeners([CallbackListener(_print_notices)]))
     summary = result.to_json()
     if plot_path is not None:
-        summary["plot"] = str(_plot(result, plot_path, args.duration))
+        summary["plot"] = str(plot_run_result(result, plot_path, args.duration))
     if args.json:
         print(json.dumps(summary, indent=2, default=float))
         return 0
@@ -123,26 +122,6 @@ def cmd_run(args) -> int:
     if "plot" in summary:
         print(f"  plot: {summary['plot']}")
     return 0
-
-
-def _plot(result: RunResult, plot_path: Path, duration_s: float) -> Path:
-    from scoutd.reports.run_plots import plot_run
-
-    trace, task = result.trace, result.task
-    world = None
-    if result.world_name is not None:
-        from sim_backend.world import World
-
-        world = World.load(result.world_name)
-    truth = [p for p in trace.truth if p is not None]
-    xy = np.asarray(truth if len(truth) == len(trace.t) and truth else trace.odometry)[:, :2] if trace.t else np.zeros((0, 2))
-    alerts_xy = [(a["true_pose"] or a["odometry"])[:2] for a in trace.alerts if (a["true_pose"] or a["odometry"])]
-    ideal = world.task(task).ideal_path if world is not None and task in world.tasks else None
-    where = f"world {result.world_name}" if result.simulated else result.robot
-    pose_kind = "true pose" if len(truth) == len(trace.t) and truth else "odometry"
-    return plot_run(xy, alerts_xy, plot_path, world=world, ideal_path=ideal,
-                    handover=np.asarray(trace.by_person, dtype=bool),
-                    title=f"{Path(result.model).name} on {where}, {duration_s:g} s ({pose_kind})")
 
 
 def _failure_place(trace: Trace, m: RunMetrics) -> str:
