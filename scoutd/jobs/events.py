@@ -5,8 +5,10 @@ the ``JobListener`` protocol and ``Listeners`` (the fan-out a runner emits throu
 never: print or format for a terminal; a front end decides what to show.
 
 Kinds every front end can rely on: ``progress`` (transient, e.g. a status line; the daemon does
-not publish it), ``step`` (a stage of a composed job began), ``leg``, ``episode``, ``alert``,
-``intervention``, ``set``, ``notice`` (something the user should read, e.g. a torn file used).
+not publish it), ``step`` (a stage of a composed job began) and ``step_done`` (it ended; its
+``result`` is the stage's typed result), ``leg``, ``episode``, ``alert``, ``intervention``,
+``set``, ``filtered`` (one file's filter result, in ``result``), ``notice`` (something the user
+should read, e.g. a torn file used).
 """
 
 from __future__ import annotations

@@ -44,6 +44,8 @@ def _print_run(run) -> None:
     print(f"  mean vector difference   {m.mean_vector_difference:8.2f}")
     print(f"  forward progress         {m.progress_m:8.2f} m  {m.failure_text()}")
     print(f"  collisions {m.collisions}, alerts {m.alerts}; plot: {run.plot}")
+    for a in run.result.alerts:
+        print(f"  alert at t={a['t']:.1f} s: {a['description']}")
 
 
 class _StagePrinter:
@@ -60,7 +62,7 @@ class _StagePrinter:
             print(f"\n[{detail['stage']}/{detail['stages']}] {event.text}", flush=True)
         elif kind == "leg":
             print(f"after {detail['leg']:<18} {fmt_state(detail['state'])}")
-        elif kind in ("episode", "notice", "alert", "intervention"):
+        elif kind in ("episode", "notice"):
             if kind == "episode":
                 self.status.done()  # the status line ends before the episodes are listed
             print(event.text, flush=True)

@@ -49,6 +49,6 @@ def test_each_option_defaults_to_its_request_field(verb):
 
 
 def test_the_experiment_help_shows_the_plans_defaults():
-    text = _verb_parser("experiment").format_help()
+    text = " ".join(_verb_parser("experiment").format_help().split())
     for name in ("seeds", "sets"):
-        assert f"default {ExperimentPlan.default(name)}, {ExperimentPlan.QUICK[name]} with --quick" in " ".join(text.split())
+        assert f"default {ExperimentPlan.default(name)}, {ExperimentPlan.QUICK[name]} with --quick" in text
