@@ -8,20 +8,11 @@ import json
 
 import pytest
 
-from scoutd.jobs.common import RobotChoice
-from scoutd.jobs.demo import DemoRequest, record_demonstrations
 from scoutd.jobs.events import CallbackListener, Listeners
 from scoutd.jobs.learning import FilterRequest, FilterResult, run_filter
 from scoutd.jobs.request import RequestError
 from scoutd.learning.selection import load_sidecar, sidecar_path
 from scoutd.outputs import OutputRefusedError
-
-
-@pytest.fixture(scope="module")
-def short_demo(tmp_path_factory):
-    out = tmp_path_factory.mktemp("filter-job-demo")
-    request = DemoRequest(input="scripted", episodes=2, episode_time=15.0, reset_time=0.0, out=str(out))
-    return record_demonstrations(request, RobotChoice(sim=True, seed=5), data=None).file
 
 
 @pytest.mark.parametrize("changes, option", [
