@@ -25,6 +25,8 @@ TASKS = ("wall-follow-left", "midline")
 DEFAULT_WORLD_FOR_TASK = {"wall-follow-left": "straight-wall", "midline": "hallway"}
 #: Who can drive a demonstration or a hand-over from the command line.
 INPUTS = ("gamepad", "keyboard", "scripted")
+#: Foxglove's Teleop panel through the live view (a demonstration only: it needs the view).
+BROWSER_INPUT = "foxglove"
 #: What to install for the jobs that train (the robot's base install has no torch).
 TRAIN_EXTRA_HINT = "pip install 'superscout[train]'"
 
@@ -104,11 +106,12 @@ class InputSource:
 
 
 def make_input_source(input_name: str, robot, *, world_name: str, task: str, seed: int = 0,
-                      device: str | None = None, option: str = "--input") -> InputSource:
+                      device: str | None = None, option: str = "--input", live_view=None) -> InputSource:
     """The command source for ``input_name`` on ``robot``.
 
     ``option`` is how the verb spells the choice (``--input`` for demo, ``--handover`` for run),
     so every hint names an option the user can type into the same command and have accepted.
+    ``live_view`` (a started ``LiveView``) is where ``foxglove`` input comes from.
 
     Raises:
         RequestError: the input cannot drive this robot (with the inputs that can).
@@ -116,9 +119,16 @@ def make_input_source(input_name: str, robot, *, world_name: str, task: str, see
     from firmware_proto.errors import LinkError
     from scoutd.runtime.sources import ScriptedSource, TeleopSource
 
-    check_choice(option.lstrip("-"), input_name, INPUTS)
+    check_choice(option.lstrip("-"), input_name, (*INPUTS, BROWSER_INPUT) if live_view is not None else INPUTS)
     notice = None
-    if input_name == "scripted":
+    if input_name == BROWSER_INPUT:
+        if not live_view.allow_teleop:
+            raise RequestError(option, f"{BROWSER_INPUT} needs teleop allowed on the live view "
+                                       "([live] allow_teleop = true); or choose another input")
+        source = live_view.teleop
+        notice = (f"drive from Foxglove's Teleop panel on {live_view.url} (topic /cmd_vel); the stream is the "
+                  "deadman: 0.5 s without a message stops the robot")
+    elif input_name == "scripted":
         if not robot.simulated:
             raise RequestError(option, f"scripted drives the simulated robot only; use --sim instead of --robot, "
                                        f"or {_other_inputs(option, 'scripted', False)}")

@@ -12,8 +12,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
-from scoutd.jobs.common import INPUTS, TASKS, new_session_path
+from scoutd.jobs.common import BROWSER_INPUT, INPUTS, TASKS, new_session_path
 from scoutd.jobs.events import Listeners
+from scoutd.jobs.live import DEFAULT_LIVE, check_live, live_robot_choice, open_live_view
 from scoutd.jobs.request import (
     JobRequest,
     check_at_least,
@@ -27,8 +28,9 @@ from scoutd.runtime.recorder import Recorder
 from scoutd.runtime.safety import SafetyLayer
 from scoutd.version import software_version
 
-#: ``socket``: the client holding the daemon's driver's seat drives (daemon only).
-DEMO_INPUTS = (*INPUTS, "socket")
+#: ``foxglove``: the Teleop panel of a viewer of the live view; ``socket``: the client holding
+#: the daemon's driver's seat drives (daemon only).
+DEMO_INPUTS = (*INPUTS, BROWSER_INPUT, "socket")
 
 
 @dataclass(frozen=True)
@@ -46,6 +48,9 @@ class DemoRequest(JobRequest):
     rate: float = 10.0
     #: None: DATA/demos (the daemon: its state directory's demos/).
     out: str | None = None
+    #: ADDR:PORT to serve the Foxglove live view on; None: none, except that ``foxglove`` input
+    #: implies DEFAULT_LIVE (the daemon serves its own view, from its [live] section).
+    live: str | None = None
 
     SOCKET_FIELDS: ClassVar[tuple[str, ...]] = ("task", "input", "episodes", "episode_time", "reset_time")
 
@@ -57,6 +62,7 @@ class DemoRequest(JobRequest):
         check_seconds("episode_time", self.episode_time)
         check_seconds("reset_time", self.reset_time, zero_allowed=True)
         check_rate("rate", self.rate, WIRE_LIMIT_HZ)
+        check_live(self.live)
 
     def plan(self) -> DemoPlan:
         return DemoPlan(episodes=self.episodes, episode_time_s=self.episode_time, reset_time_s=self.reset_time)
@@ -139,10 +145,12 @@ class DemoJob:
 
 def record_session(robot, source, request: DemoRequest, *, out_dir: Path, input_name: str, world_name: str | None,
                    reset_hook=None, configuration: dict | None = None,
-                   listeners: Listeners | None = None) -> DemoResult:
+                   listeners: Listeners | None = None, tick_listeners=()) -> DemoResult:
     """One session on ``robot`` with a control loop of its own (odometry zeroed at the start)."""
     loop = ControlLoop(robot.driver, SafetyLayer(), rate_hz=request.rate, clock=robot.clock,
                        connect=ConnectSettings(zero_odometry=True))
+    for tick_listener in tick_listeners:
+        loop.add_listener(tick_listener)
     meta = session_meta(loop, robot_url=robot.url, simulated=robot.simulated, world_name=world_name,
                         task=request.task, input_name=input_name, configuration=configuration)
     job = DemoJob(request, loop, source, out_dir=out_dir, meta=meta, reset_hook=reset_hook, listeners=listeners)
@@ -153,8 +161,12 @@ def record_demonstrations(request: DemoRequest, choice, *, data, configuration: 
                           listeners: Listeners | None = None) -> DemoResult:
     """``scoutctl demo``: open the chosen robot, pick who drives, record one session, close.
 
+    ``foxglove`` input serves the live view (``request.live``, else DEFAULT_LIVE) with teleop
+    allowed: choosing it on the command line is the explicit allow.
+
     Raises:
-        RequestError: the input cannot drive this robot; SessionInterrupted on Ctrl-C.
+        RequestError: the input cannot drive this robot; LiveViewError: the live view cannot
+        listen (before the robot moves); SessionInterrupted on Ctrl-C.
     """
     from dataclasses import replace
 
@@ -166,18 +178,26 @@ def record_demonstrations(request: DemoRequest, choice, *, data, configuration: 
     if request.input == "socket":
         raise RequestError("--input", "socket is the daemon's driver's seat; choose gamepad, keyboard or scripted")
     input_name = request.input or ("scripted" if not choice.robot else "gamepad")
+    live = request.live or (DEFAULT_LIVE if input_name == BROWSER_INPUT else None)
     world_name = choice.world_for(request.task)
     if not (input_name == "scripted" and not choice.realtime) and not choice.robot:
         choice = replace(choice, realtime=True)  # a person drives the emulator in real time
+    choice = live_robot_choice(choice, live)
     robot = open_robot(choice.url(request.task))
+    view = None
     try:
+        if live is not None:
+            view = open_live_view(live, robot, task=request.task, allow_teleop=input_name == BROWSER_INPUT,
+                                  listeners=listeners)
         chosen = make_input_source(input_name, robot, world_name=world_name, task=request.task, seed=choice.seed,
-                                   device=request.device)
+                                   device=request.device, live_view=view)
         if chosen.notice:
             listeners.emit("notice", chosen.notice)
         out_dir = Path(request.out) if request.out else data.demos
         return record_session(robot, chosen.source, request, out_dir=out_dir, input_name=input_name,
                               world_name=world_name, reset_hook=chosen.reset_hook, configuration=configuration,
-                              listeners=listeners)
+                              listeners=listeners, tick_listeners=[view] if view is not None else [])
     finally:
+        if view is not None:
+            view.stop()
         robot.close()

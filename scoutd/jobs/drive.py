@@ -12,6 +12,7 @@ from typing import Any
 
 from scoutd.jobs.common import RobotChoice
 from scoutd.jobs.events import Listeners
+from scoutd.jobs.live import check_live, live_robot_choice, open_live_view
 from scoutd.jobs.request import JobRequest, check_rate
 from scoutd.runtime.loop import WIRE_LIMIT_HZ, ConnectSettings, ControlLoop, Tick
 from scoutd.runtime.route import Leg, RouteSource
@@ -28,9 +29,12 @@ DEFAULT_ROUTE = (
 @dataclass(frozen=True)
 class DriveRequest(JobRequest):
     rate: float = 10.0
+    #: ADDR:PORT to serve the Foxglove live view on (None: no live view).
+    live: str | None = None
 
     def validate(self) -> None:
         check_rate("rate", self.rate, WIRE_LIMIT_HZ)
+        check_live(self.live)
 
 
 @dataclass(frozen=True)
@@ -72,18 +76,26 @@ class _LegWatcher:
 
 def run_drive(request: DriveRequest, choice: RobotChoice, *, listeners: Listeners | None = None,
               tick_listeners=()) -> DriveResult:
-    """Drive DEFAULT_ROUTE on the chosen robot (odometry zeroed where the route starts)."""
+    """Drive DEFAULT_ROUTE on the chosen robot (odometry zeroed where the route starts).
+
+    Raises:
+        LiveViewError: ``request.live`` cannot be served (before the robot moves).
+    """
     from scoutd.robot import open_robot
 
     listeners = listeners or Listeners()
+    choice = live_robot_choice(choice, request.live)
     url = choice.url()
     robot = open_robot(url)
+    view = None
     try:
+        if request.live is not None:
+            view = open_live_view(request.live, robot, listeners=listeners)
         route = RouteSource(list(DEFAULT_ROUTE))
         loop = ControlLoop(robot.driver, SafetyLayer(), rate_hz=request.rate, clock=robot.clock,
                            connect=ConnectSettings(zero_odometry=True))
         loop.set_source(route)
-        for tick_listener in tick_listeners:
+        for tick_listener in (*tick_listeners, *([view] if view is not None else [])):
             loop.add_listener(tick_listener)
         watcher = _LegWatcher(robot, listeners)
         loop.add_listener(watcher)
@@ -93,4 +105,6 @@ def run_drive(request: DriveRequest, choice: RobotChoice, *, listeners: Listener
         return DriveResult(url, robot.simulated, tuple(watcher.legs), loop.stats.ticks, loop.stats.late_ticks,
                            robot.driver.counters)
     finally:
+        if view is not None:
+            view.stop()
         robot.close()

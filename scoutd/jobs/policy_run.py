@@ -25,6 +25,7 @@ from firmware_proto.state import SONAR_COUNT
 from scoutd.jobs.common import ON_ALERT, TASKS, RobotChoice, new_session_path
 from scoutd.jobs.demo import session_meta
 from scoutd.jobs.events import Listeners
+from scoutd.jobs.live import check_live, live_robot_choice, open_live_view
 from scoutd.jobs.request import (
     JobRequest,
     RequestError,
@@ -327,6 +328,9 @@ class RunRequest(JobRequest):
     record: str | None = None
     #: The daemon's is its [monitor] page_command.
     page_command: str | None = None
+    #: ADDR:PORT to serve the Foxglove live view on, the monitor's plots included (None: none;
+    #: the daemon serves its own view, from its [live] section).
+    live: str | None = None
 
     SOCKET_FIELDS: ClassVar[tuple[str, ...]] = ("model", "task", "duration", "on_alert", "handover", "handover_time")
 
@@ -339,6 +343,7 @@ class RunRequest(JobRequest):
         check_choice("on_alert", self.on_alert, ON_ALERT)
         check_choice("handover", self.handover, HANDOVER_INPUTS)
         check_seconds("handover_time", self.handover_time)
+        check_live(self.live)
 
 
 @dataclass(frozen=True)
@@ -373,6 +378,11 @@ class PolicyRunJob:
     ``handover_source`` drives after an alert when ``request.handover`` is not "none"; that
     stretch is recorded in a new file in ``interventions_dir``.
     """
+
+    @property
+    def monitor(self) -> OnlineMonitor | None:
+        """The run's on-line monitor (None: the bundle has no calibration), for the live view."""
+        return self.run_.monitor
 
     def __init__(self, request: RunRequest, loop: ControlLoop, *, bundle: dict, robot_url: str, simulated: bool,
                  requests_path: Path | None, interventions_dir: Path, handover_source=None,
@@ -432,7 +442,8 @@ def run_policy(request: RunRequest, choice: RobotChoice, *, data: DataLayout, ti
     the requests log, the folder for interventions.
 
     Raises:
-        BundleError, RequestError, OutputRefusedError, ScoutError: with the file or option named.
+        BundleError, RequestError, OutputRefusedError, ScoutError: with the file or option named
+        (LiveViewError when ``request.live`` cannot be served, before the robot moves).
     """
     from dataclasses import replace
 
@@ -449,10 +460,14 @@ def run_policy(request: RunRequest, choice: RobotChoice, *, data: DataLayout, ti
     requests_path = check_output(request.requests or data.requests, "requests", inputs=[request.model],
                                  replaceable=True)
     world_name = choice.world_for(request.task)
+    choice = live_robot_choice(choice, request.live)
     url = choice.url(request.task)
     robot = open_robot(url)
     world = None
+    view = None
     try:
+        if request.live is not None:
+            view = open_live_view(request.live, robot, task=request.task, listeners=listeners)
         if robot.simulated:
             from sim_backend.world import World
 
@@ -476,9 +491,14 @@ def run_policy(request: RunRequest, choice: RobotChoice, *, data: DataLayout, ti
                            requests_path=requests_path, interventions_dir=out_dir, handover_source=handover,
                            world_name=world_name, true_pose=robot.true_pose if robot.simulated else None,
                            listeners=listeners)
+        if view is not None:
+            view.set_monitor(job.monitor)
+            loop.add_listener(view)
         result = job.run(world)
         counters = robot.driver.counters
     finally:
+        if view is not None:
+            view.stop()
         robot.close()
     return replace(result, world_name=world_name if robot.simulated else None, loop_stats=loop.stats,
                    link_counters=counters)

@@ -104,14 +104,15 @@ class LiveView:
     emulator's ground truth, read on the loop's thread) drives ``base_link_true`` when the
     source does not annotate it; ``monitor`` (an ``OnlineMonitor``, or
     set later with ``set_monitor``) adds the monitor's plots. ``port`` 0 picks a free port
-    (see ``view.port``).
+    (see ``view.port``). ``seat_keeper`` (the daemon's control socket) shares the driver's
+    seat with drivers outside the view (``BrowserTeleop``).
     """
 
     def __init__(self, address: str = DEFAULT_ADDRESS, port: int = DEFAULT_PORT, allow_teleop: bool = False, *,
                  world: WorldScene | None = None, true_pose: Callable[[], Sequence[float] | None] | None = None,
                  monitor=None, teleop_mapping: TeleopMapping | None = None,
                  queue_ticks: int = DEFAULT_QUEUE_TICKS, viewer_backlog: int = DEFAULT_VIEWER_BACKLOG,
-                 name: str = "scoutd") -> None:
+                 name: str = "scoutd", seat_keeper=None) -> None:
         if not (isinstance(port, int) and 0 <= port <= 65535):
             raise ValueError(f"live view port must be 0..65535, got {port!r}")
         if not (isinstance(queue_ticks, int) and queue_ticks >= 1):
@@ -128,7 +129,7 @@ class LiveView:
         self._monitor = monitor
         self.stats = LiveStats()
         self.teleop = BrowserTeleop(allowed=self.allow_teleop, mapping=teleop_mapping,
-                                    on_refused=self._teleop_refused)
+                                    on_refused=self._teleop_refused, seat_keeper=seat_keeper)
         self._queue: deque = deque(maxlen=queue_ticks)
         self._wake = threading.Event()
         self._scene_wanted = threading.Event()

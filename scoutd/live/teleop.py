@@ -3,7 +3,9 @@
 Owns: ``BrowserTeleop``, the command source fed by velocity messages that a Foxglove client
 publishes over the live view (client-publish, JSON ``geometry_msgs/Twist``-like:
 ``linear.x`` m/s and ``angular.z`` rad/s counter-clockwise); the seat (the first client that
-publishes a command holds it until it leaves, every other client's commands are refused); and
+publishes a command holds it until it leaves, every other client's commands are refused; with a
+``SeatKeeper``, such as the daemon's control socket, the seat is the one every driver shares,
+so a browser does not get it while a socket client holds it, nor the other way round); and
 the deadman, which is the stream itself: no message for ``deadman_s`` means one zero command,
 then silence, so the safety layer's command timeout governs what follows, as for a gamepad.
 Must never: talk to the robot or bypass the safety layer (its output is a request for
@@ -21,6 +23,7 @@ import math
 import threading
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Protocol
 
 from firmware_proto.state import ScoutState
 from firmware_proto.units import twist_to_wheels
@@ -44,6 +47,20 @@ class Twist:
 
     linear_m_s: float
     angular_rad_s: float
+
+
+class SeatKeeper(Protocol):
+    """The driver's seat shared with other kinds of driver (the daemon's control socket)."""
+
+    def take_seat_for(self, holder: str) -> str | None:
+        """None when ``holder`` now has the seat, else who holds it."""
+
+    def leave_seat_for(self, holder: str) -> None: ...
+
+
+def viewer_name(client_id: int) -> str:
+    """How a viewer holding the seat is named to other drivers."""
+    return f"Foxglove viewer (client {client_id})"
 
 
 class TwistFormatError(ValueError):
@@ -75,17 +92,20 @@ class BrowserTeleop:
     client_id, reason)`` is told about each refused message (the live view logs it to the
     viewer); the same reason is logged once per client and cause, not per message.
     Velocities are clamped to ``mapping``'s full-stick figures, the same as a gamepad's.
+    ``seat_keeper``: the seat is taken from (and left to) it, shared with its other drivers.
     """
 
     def __init__(self, *, allowed: bool, mapping: TeleopMapping | None = None,
                  deadman_s: float = DEFAULT_DEADMAN_S,
-                 on_refused: Callable[[int, str], None] | None = None) -> None:
+                 on_refused: Callable[[int, str], None] | None = None,
+                 seat_keeper: SeatKeeper | None = None) -> None:
         if not (isinstance(deadman_s, (int, float)) and math.isfinite(deadman_s) and deadman_s > 0):
             raise ValueError(f"deadman_s must be a number of seconds above 0, got {deadman_s!r}")
         self.allowed = bool(allowed)
         self.mapping = mapping or TeleopMapping()
         self.deadman_s = float(deadman_s)
         self._on_refused = on_refused
+        self.seat_keeper = seat_keeper
         self._lock = threading.Lock()
         self._seat: int | None = None
         self._latest: Twist | None = None
@@ -115,21 +135,30 @@ class BrowserTeleop:
             return self._refuse(client_id, f"bad Twist: {exc}")
         with self._lock:
             if self._seat is None:
-                self._seat = client_id
-            holder = self._seat
-            if holder == client_id:
+                # lock order: this lock, then the keeper's; the keeper never calls back in here
+                elsewhere = self.seat_keeper.take_seat_for(viewer_name(client_id)) if self.seat_keeper else None
+                if elsewhere is not None:
+                    holder_text = elsewhere
+                else:
+                    self._seat = client_id
+            if self._seat is not None:
+                holder_text = f"another viewer (client {self._seat})"
+            if self._seat == client_id:
                 self._latest = twist
                 self._received += 1
                 return True
-        return self._refuse(client_id, f"another viewer (client {holder}) holds the driver's seat")
+        return self._refuse(client_id, f"{holder_text} holds the driver's seat")
 
     def release(self, client_id: int) -> None:
         """The client left or stopped publishing: free the seat if it held it (the deadman stops
         the robot within ``deadman_s``)."""
         with self._lock:
-            if self._seat == client_id:
+            held = self._seat == client_id
+            if held:
                 self._seat = None
                 self._latest = None
+        if held and self.seat_keeper is not None:
+            self.seat_keeper.leave_seat_for(viewer_name(client_id))
         self._logged = {entry for entry in self._logged if entry[0] != client_id}
 
     def _refuse(self, client_id: int, reason: str) -> bool:

@@ -18,7 +18,9 @@ Protocol, one JSON object per line each way:
 Built in: ``ping`` (who the daemon and the peer are), ``subscribe`` (this connection also
 receives every published event), ``seat`` with ``{"action": "acquire"|"release"|"status"}``
 (one client at a time may hold it; commands listed in ``seat_commands`` need it; it is
-released when its holder disconnects). ``stop`` must be given by the daemon.
+released when its holder disconnects). A driver that is not a socket client (the live view's
+browser teleop) takes the same seat with ``take_seat_for`` and leaves it with
+``leave_seat_for``, so two people never drive at once. ``stop`` must be given by the daemon.
 
 How "stop" is always first: requests are parsed on the I/O thread, but only ``stop`` and the
 built-ins run there; every other handler runs on a worker pool, so a long command (training,
@@ -278,6 +280,8 @@ class ControlServer:
         self._conns: dict[int, _Conn] = {}
         self._dirty: set[int] = set()
         self._seat: _Conn | None = None
+        #: The seat's holder when it is not a socket client ("Foxglove viewer 3"), else None.
+        self._outside_seat: str | None = None
         self._ids = itertools.count(1)
         self._stopping = threading.Event()
         self._closed = False
@@ -399,6 +403,35 @@ class ControlServer:
     def seat_holder(self) -> PeerInfo | None:
         with self._lock:
             return None if self._seat is None else self._seat.peer
+
+    def take_seat_for(self, holder: str) -> str | None:
+        """Give the driver's seat to ``holder``, a driver outside the socket, when it is free (or
+        already theirs). Returns None when ``holder`` has it, else who holds it (as people read it)."""
+        with self._lock:
+            if self._seat is not None:
+                return self._seat.peer.describe()
+            if self._outside_seat not in (None, holder):
+                return self._outside_seat
+            acquired = self._outside_seat is None
+            self._outside_seat = holder
+        if acquired:
+            log.info(kv(event="control_seat", holder=holder, reason="acquired"))
+            self.publish("seat", holder=holder, reason="acquired")
+        return None
+
+    def leave_seat_for(self, holder: str) -> None:
+        """``holder`` (outside the socket) left the seat; nothing happens if it did not hold it."""
+        with self._lock:
+            if self._outside_seat != holder:
+                return
+            self._outside_seat = None
+        self._seat_changed(None, f"released by {holder}")
+
+    @property
+    def outside_seat_holder(self) -> str | None:
+        """The seat's holder when it is a driver outside the socket, else None."""
+        with self._lock:
+            return self._outside_seat
 
     def holds_seat(self, peer: PeerInfo) -> bool:
         """For handlers that must re-check the seat while they run."""
@@ -667,18 +700,22 @@ class ControlServer:
     # -- the driver's seat ---------------------------------------------------------------------
     def _seat_note(self) -> str:
         holder = self.seat_holder
-        return "" if holder is None else f" (it is held by {holder.describe()})"
+        outside = self.outside_seat_holder
+        if holder is None and outside is None:
+            return ""
+        return f" (it is held by {holder.describe() if holder is not None else outside})"
 
     def _seat_command(self, conn: _Conn, request: _Request) -> None:
         action = request.args.get("action", "status")
         mine = self.holds_seat(conn.peer)
         if action == "status":
             holder = self.seat_holder
-            self._respond(conn, request.id, {"held": holder is not None, "mine": mine,
-                                             "holder": None if holder is None else holder.client_id})
+            outside = self.outside_seat_holder
+            self._respond(conn, request.id, {"held": holder is not None or outside is not None, "mine": mine,
+                                             "holder": outside if holder is None else holder.client_id})
         elif action == "acquire":
             with self._lock:
-                taken = self._seat is not None and self._seat is not conn
+                taken = (self._seat is not None and self._seat is not conn) or self._outside_seat is not None
                 if not taken:
                     self._seat = conn
             if taken:

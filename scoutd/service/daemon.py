@@ -10,6 +10,11 @@ job on the socket's I/O thread, or let anything but the loop thread command the 
 Jobs (a demonstration session, a policy run) run on the loop thread, one at a time; between
 jobs the loop idles with zero speed. ``stop`` latches the safety stop and cancels the job at
 once; ``reset`` re-arms.
+
+With ``[live] enabled`` the Foxglove live view is served for the daemon's whole life, attached
+to its control loop (a run's monitor joins it while the run lasts). Browser teleop
+(``[live] allow_teleop``) shares the control socket's driver's seat: whoever holds the seat,
+a socket client or a viewer, is the one person who drives.
 """
 
 from __future__ import annotations
@@ -81,6 +86,24 @@ class SocketTeleopSource:
         return self._inner.poll(now_s, state)
 
 
+class SeatedSource:
+    """Who holds the driver's seat drives: a socket client (``teleop`` requests) or a viewer of
+    the live view (its Teleop panel). The seat lets only one of them command at a time; both are
+    polled every tick so each keeps its own deadman."""
+
+    def __init__(self, socket_teleop: SocketTeleopSource, browser_teleop=None) -> None:
+        self.socket_teleop = socket_teleop
+        self.browser_teleop = browser_teleop
+
+    def poll(self, now_s: float, state) -> SourceOutput:
+        out = self.socket_teleop.poll(now_s, state)
+        if self.browser_teleop is not None:
+            browser = self.browser_teleop.poll(now_s, state)
+            if browser.command is not None:
+                return browser
+        return out
+
+
 class EventPublisher:
     """A loop listener that forwards events (and a tick summary now and then) to subscribers."""
 
@@ -131,6 +154,9 @@ class Daemon:
         self._job: Job | None = None
         self._teleop_mapping = TeleopMapping(config.teleop.max_linear_m_s, config.teleop.max_angular_rad_s)
         self._teleop = SocketTeleopSource(self._teleop_mapping)
+        #: The Foxglove live view ([live] enabled), for the daemon's whole life.
+        self.live = None
+        self._seated = SeatedSource(self._teleop)
         self._status_text = "starting"
         self.ready = threading.Event()
         self.exit_code = 0
@@ -166,6 +192,7 @@ class Daemon:
         try:
             if not self._connect_robot():
                 return 0  # asked to stop while waiting for the robot
+            self._start_live_view()
             self.pinger = WatchdogPinger(self.notifier, healthy_while_ticking(self.loop, max(1.0, 5 * self.loop.period_s)))
             self.pinger.start()
             self.notifier.ready(f"ready: idle, robot on {self.config.robot.url}")
@@ -188,6 +215,8 @@ class Daemon:
                 self.pinger.stop()
             if self.loop is not None:
                 self.loop.shutdown()
+            if self.live is not None:
+                self.live.stop()
             if self.robot is not None:
                 self.robot.close()
             self.server.close()
@@ -239,6 +268,20 @@ class Daemon:
             return True
         return False
 
+    def _start_live_view(self) -> None:
+        """Serve the live view when configured. Raises LiveViewError (the daemon exits, the
+        robot never moved) when it cannot listen."""
+        section = self.config.live
+        if not section.enabled:
+            return
+        from scoutd.jobs.live import start_live_view
+
+        self.live = start_live_view(self.robot, section.address, section.port, allow_teleop=section.allow_teleop,
+                                    teleop_mapping=self._teleop_mapping, seat_keeper=self.server, name="scoutd")
+        self._seated.browser_teleop = self.live.teleop
+        self.loop.add_listener(self.live)
+        log.info(kv(event="live_view", url=self.live.url, teleop=section.allow_teleop))
+
     def _listener_error(self, listener, exc: BaseException) -> None:
         log.error(kv(event="listener_error", listener=type(listener).__name__, error=str(exc)))
         self.loop.remove_listener(listener)
@@ -255,7 +298,7 @@ class Daemon:
                 if job is None:
                     self.mode = "idle"
                     # Idle: only the driver's seat can move the robot, and only with the deadman held.
-                    loop.set_source(self._teleop)
+                    loop.set_source(self._seated)
                     loop.run(connect=False, shutdown=False, until=lambda _t: not self._jobs.empty())
                     continue
                 self._run_job(job)
@@ -284,14 +327,20 @@ class Daemon:
 
     # -- jobs (on the loop thread) ---------------------------------------------------------------
     def _handover_source(self, name: str):
-        """The robot's own gamepad, or whoever holds the driver's seat (``socket``)."""
+        """The robot's own gamepad, whoever holds the driver's seat (``socket``: a socket client
+        or a viewer), or a viewer's Teleop panel (``foxglove``)."""
         if name == "gamepad":
             from drivers.joystick import Gamepad
             from scoutd.runtime.sources import TeleopSource
 
             return TeleopSource(Gamepad(device=self.config.teleop.device or None), self._teleop_mapping)
         if name == "socket":
-            return self._teleop
+            return self._seated
+        if name == "foxglove":
+            if self.live is None or not self.live.allow_teleop:
+                raise RequestError("input", "foxglove drives through the live view: set [live] enabled = true and "
+                                            "allow_teleop = true in scoutd.toml, or choose another input")
+            return self.live.teleop
         raise RequestError("input", f"the daemon has no terminal for {name!r} input; use a gamepad on the robot "
                                     "or `scoutctl demo --input keyboard`, which drives through the driver's seat")
 
@@ -299,7 +348,8 @@ class Daemon:
         from scoutd.jobs.demo import DemoJob, session_meta
 
         request: DemoRequest = job.request
-        source_name = request.input or ("socket" if self.server.seat_holder else self.config.teleop.input)
+        source_name = request.input or ("socket" if self.server.seat_holder else
+                                        "foxglove" if self.server.outside_seat_holder else self.config.teleop.input)
         source = self._handover_source(source_name)
         meta = session_meta(self.loop, robot_url=self.config.robot.url, simulated=self.robot.simulated,
                             world_name=None, task=request.task, input_name=source_name,
@@ -324,7 +374,13 @@ class Daemon:
                               interventions_dir=self.data.interventions, handover_source=handover,
                               manage_loop=False, listeners=self._job_listeners(job))
         job.runner = runner
-        return runner.run().to_json()
+        if self.live is not None:
+            self.live.set_monitor(runner.monitor)
+        try:
+            return runner.run().to_json()
+        finally:
+            if self.live is not None:
+                self.live.set_monitor(None)
 
     def _job_listeners(self, job: Job) -> Listeners:
         """A job's events go to the socket's subscribers (all but the transient progress line)."""
@@ -385,7 +441,9 @@ class Daemon:
                      "stale_recovered": loop.stats.stale_recovered} if loop else None,
             "state": state.to_dict() if state else None,
             "job": {"kind": self._job.kind, "args": self._job.request.to_json()} if self._job else None,
-            "seat": self.server.seat_holder.describe() if self.server and self.server.seat_holder else None,
+            "seat": self.server.seat_holder.describe() if self.server and self.server.seat_holder else
+                    (self.server.outside_seat_holder if self.server else None),
+            "live": {"url": self.live.url, "teleop": self.live.allow_teleop} if self.live is not None else None,
             "pid": os.getpid(),
         }
 

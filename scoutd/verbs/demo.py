@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from firmware_proto.errors import ScoutError
-from scoutd.jobs.common import INPUTS, TASKS
+from scoutd.jobs.common import BROWSER_INPUT, INPUTS, TASKS
 from scoutd.jobs.demo import DemoRequest, SessionInterrupted, record_demonstrations
 from scoutd.jobs.events import CallbackListener, JobEvent, Listeners
 from scoutd.outputs import check_output
@@ -26,6 +26,7 @@ from scoutd.verbs.arguments import (
     rate_hz,
 )
 from scoutd.verbs.helpers import (
+    add_live_option,
     add_robot_options,
     example,
     layout,
@@ -39,11 +40,15 @@ def add_parser(sub) -> None:
     p = sub.add_parser("demo", help="record demonstrations (a person with a gamepad or keyboard, or the scripted demonstrator in simulation)",
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        epilog=example("scoutctl demo --sim --task wall-follow-left --episodes 3\n"
-                                      "scoutctl demo --robot /dev/scout --input gamepad --episodes 5 --out ~/demos"))
+                                      "scoutctl demo --robot /dev/scout --input gamepad --episodes 5 --out ~/demos\n"
+                                      "scoutctl demo --sim --input foxglove --live 127.0.0.1:8765"))
     add_robot_options(p, world_from_task=True)
+    add_live_option(p)
     p.add_argument("--task", default=d("task"), choices=TASKS, help="what is demonstrated (default %(default)s)")
-    p.add_argument("--input", choices=INPUTS, default=d("input"),
-                   help="who drives: scripted (simulation default), gamepad (robot default) or keyboard")
+    p.add_argument("--input", choices=(*INPUTS, BROWSER_INPUT), default=d("input"),
+                   help="who drives: scripted (simulation default), gamepad (robot default), keyboard, or "
+                        f"{BROWSER_INPUT} (Foxglove's Teleop panel through the live view: implies --live and "
+                        "allows teleop from it)")
     p.add_argument("--device", default=d("device"), help="gamepad device path or name (default: the first gamepad found)")
     p.add_argument("--episodes", type=positive_int, default=d("episodes"), help="number of episodes (default %(default)s)")
     p.add_argument("--episode-time", type=positive_seconds, default=d("episode_time"),
@@ -91,13 +96,18 @@ def add_parser(sub) -> None:
                         epilog=example("scoutctl demos plot demos/x.mcap --out figures/x.png"))
     q.add_argument("file", help="recording (.mcap)")
     q.add_argument("--out", metavar="PNG", default=None, help="PNG path (default: the recording's name with .png)")
-    q = dsub.add_parser("export", help="write a recording as CSV (format in the README)",
-                        description="Write every step of a recording as one CSV row (columns in the README).",
+    q = dsub.add_parser("export", help="write a recording as CSV (format in the README), or as a copy Foxglove draws",
+                        description="Write every step of a recording as one CSV row (columns in the README), or "
+                                    "(--foxglove) a copy with the standard Foxglove channels added, for a recording "
+                                    "made before they existed (open it with docs/foxglove-layout.json).",
                         formatter_class=argparse.RawDescriptionHelpFormatter,
-                        epilog=example("scoutctl demos export demos/x.mcap --csv x.csv"))
+                        epilog=example("scoutctl demos export demos/x.mcap --csv x.csv\n"
+                                       "scoutctl demos export demos/old.mcap --foxglove old-foxglove.mcap"))
     q.add_argument("file", help="recording (.mcap)")
-    q.add_argument("--csv", required=True, metavar="CSV", help="CSV file to write")
-    q.add_argument("--force", action="store_true", help="replace an existing CSV export at --csv")
+    what = q.add_mutually_exclusive_group(required=True)
+    what.add_argument("--csv", metavar="CSV", help="CSV file to write")
+    what.add_argument("--foxglove", metavar="OUT.mcap", help="recording to write, with the standard Foxglove channels")
+    q.add_argument("--force", action="store_true", help="replace an existing export at --csv or --foxglove")
     q = dsub.add_parser("import", help="turn a CSV (format in the README) into a recording",
                         description="Turn a CSV of demonstration steps (columns in the README) into a recording "
                                     "that filter and train read like any other.",
@@ -233,6 +243,10 @@ def cmd_demos(args: argparse.Namespace) -> int:
         out = check_output(args.out or Path(args.file).with_suffix(".png"), "figure", inputs=[args.file])
         plot_demo(args.file, out)
         print(f"wrote {out}")
+    elif args.demos_verb == "export" and args.foxglove:
+        added = recording.export_foxglove(args.file, args.foxglove, force=args.force)
+        print(f"wrote {args.foxglove}" + (f" with {added} standard Foxglove messages added" if added else
+                                          " (the recording already had the standard Foxglove channels)"))
     elif args.demos_verb == "export":
         rows = recording.export_csv(args.file, args.csv, force=args.force)
         print(f"wrote {rows} rows to {args.csv}")

@@ -8,17 +8,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 from scoutd.jobs.drive import DriveRequest, run_drive
 from scoutd.jobs.events import CallbackListener, JobEvent, Listeners
 from scoutd.runtime.loop import WIRE_LIMIT_HZ, Tick
 from scoutd.verbs.arguments import rate_hz
 from scoutd.verbs.helpers import (
+    add_live_option,
     add_robot_options,
     example,
     fmt_counters,
     fmt_pose,
     fmt_state,
+    request_from_args,
     robot_choice,
 )
 
@@ -26,8 +29,10 @@ from scoutd.verbs.helpers import (
 def add_parser(sub) -> None:
     p = sub.add_parser("drive", help="drive a short scripted route and print state and odometry",
                        formatter_class=argparse.RawDescriptionHelpFormatter,
-                       epilog=example("scoutctl drive --sim\nscoutctl drive --robot /dev/ttyS0 --json"))
+                       epilog=example("scoutctl drive --sim\nscoutctl drive --robot /dev/ttyS0 --json\n"
+                                      "scoutctl drive --sim --live"))
     add_robot_options(p)
+    add_live_option(p)
     p.add_argument("--rate", type=rate_hz(WIRE_LIMIT_HZ), default=DriveRequest.default("rate"),
                    help="control rate in Hz (default %(default)s)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
@@ -44,6 +49,11 @@ class _TickLines:
               f"{fmt_state(tick.state)}{late}")
 
 
+def _print_notice(event: JobEvent) -> None:
+    if event.kind == "notice":
+        print(event.text, file=sys.stderr, flush=True)
+
+
 def _print_event(event: JobEvent) -> None:
     if event.kind == "started":
         print(f"{event.text}; odometry starts at 0 where the route starts, headings in degrees, "
@@ -55,9 +65,9 @@ def _print_event(event: JobEvent) -> None:
 
 
 def cmd_drive(args: argparse.Namespace) -> int:
-    listeners = Listeners([] if args.json else [CallbackListener(_print_event)])
+    listeners = Listeners([CallbackListener(_print_notice)] + ([] if args.json else [CallbackListener(_print_event)]))
     verbose = getattr(args, "verbose", False)
-    result = run_drive(DriveRequest(rate=args.rate), robot_choice(args), listeners=listeners,
+    result = run_drive(request_from_args(DriveRequest, args), robot_choice(args), listeners=listeners,
                        tick_listeners=[_TickLines()] if verbose and not args.json else [])
     counters = result.link_counters
     if args.json:

@@ -15,6 +15,8 @@ from typing import Any, TypeVar
 
 from firmware_proto.state import ScoutState
 from scoutd.jobs.common import DEFAULT_WORLD_FOR_TASK, RobotChoice
+from scoutd.jobs.live import DEFAULT_LIVE, parse_live
+from scoutd.jobs.request import RequestError
 from scoutd.robot import DEFAULT_WORLD
 from scoutd.userdata import DataLayout, data_layout
 
@@ -57,6 +59,22 @@ def add_robot_options(p: argparse.ArgumentParser, *, world_from_task: bool = Fal
     g.add_argument("--drive", choices=("serial", "odrive-can"), default=RobotChoice.default("drive"),
                    help="what drives the wheels: the Scout controller (serial, default) or ODrive CAN controllers "
                         "of a retrofitted Scout (odrive-can; with --sim the emulator gets emulated ones)")
+
+
+def _live_address(text: str) -> str:
+    try:
+        parse_live(text)
+    except RequestError as exc:
+        raise argparse.ArgumentTypeError(exc.message) from None
+    return text
+
+
+def add_live_option(p: argparse.ArgumentParser) -> None:
+    """``--live [ADDR:PORT]``: serve the Foxglove live view from this process."""
+    p.add_argument("--live", nargs="?", const=DEFAULT_LIVE, default=None, type=_live_address, metavar="ADDR:PORT",
+                   help=f"serve the Foxglove live view while it runs (bare: {DEFAULT_LIVE}, this computer only; "
+                        "another address exposes it, unauthenticated, to that network; port 0 picks a free one). "
+                        "Open it with docs/foxglove-layout.json; a simulated robot then moves in real time")
 
 
 def robot_choice(args: argparse.Namespace) -> RobotChoice:

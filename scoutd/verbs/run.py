@@ -26,6 +26,7 @@ from scoutd.runtime.loop import WIRE_LIMIT_HZ, Tick
 from scoutd.runtime.requests import RequestsLog
 from scoutd.verbs.arguments import positive_seconds, rate_hz
 from scoutd.verbs.helpers import (
+    add_live_option,
     add_robot_options,
     example,
     fmt_counters,
@@ -41,9 +42,11 @@ def add_parser(sub) -> None:
     p = sub.add_parser("run", help="let a trained model drive the robot, watched by the on-line monitor",
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        epilog=example("scoutctl run wall.pt --sim --duration 60 --plot figures/\n"
-                                      "scoutctl run wall.pt --robot /dev/scout --handover gamepad"))
+                                      "scoutctl run wall.pt --robot /dev/scout --handover gamepad\n"
+                                      "scoutctl run wall.pt --sim --live"))
     p.add_argument("model", help="model bundle from scoutctl train")
     add_robot_options(p, world_from_task=True)
+    add_live_option(p)
     p.add_argument("--task", default=d("task"), choices=TASKS,
                    help="task, for the metrics and the simulated start pose (default %(default)s)")
     p.add_argument("--duration", type=positive_seconds, default=d("duration"), help="seconds to run (default %(default)s)")
