@@ -109,6 +109,9 @@ def _through_daemon(args: argparse.Namespace) -> int | None:
         return None
     payload = _socket_message(args)
     print(f"scoutctl: handing {args.verb} to scoutd on {path}", file=sys.stderr)
+    if getattr(args, "live", None):
+        print("scoutctl: --live is not served for a job scoutd runs; scoutd serves its own live view when "
+              "[live] enabled = true (`scoutctl status` shows its address)", file=sys.stderr)
     args.forwarded = True
     if args.verb == "demo" and args.input == "keyboard":
         return sv.forward_demo_with_keyboard(payload, path)
