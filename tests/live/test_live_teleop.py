@@ -51,3 +51,35 @@ def test_off_refuses_everything():
     teleop = BrowserTeleop(allowed=False)
     assert not teleop.offer(1, TWIST, "json", twist(0.1))
     assert teleop.poll(0.0, None).command is None and teleop.seat is None
+
+
+class Keeper:
+    """A shared driver's seat, as the daemon's control socket keeps it."""
+
+    def __init__(self, holder=None) -> None:
+        self.holder = holder
+
+    def take_seat_for(self, holder):
+        if self.holder not in (None, holder):
+            return self.holder
+        self.holder = holder
+        return None
+
+    def leave_seat_for(self, holder):
+        if self.holder == holder:
+            self.holder = None
+
+
+def test_a_shared_seat_held_elsewhere_refuses_the_browser_until_it_is_free():
+    keeper = Keeper("client 4 (uid 1000)")
+    refusals = []
+    teleop = BrowserTeleop(allowed=True, seat_keeper=keeper, on_refused=lambda c, r: refusals.append(r))
+    assert not teleop.offer(1, TWIST, "json", twist(0.2))
+    assert refusals == ["client 4 (uid 1000) holds the driver's seat"] and teleop.seat is None
+    assert teleop.poll(0.0, None).command is None
+    keeper.holder = None  # the socket client released it
+    assert teleop.offer(1, TWIST, "json", twist(0.2)) and teleop.seat == 1
+    assert keeper.holder == "Foxglove viewer (client 1)"
+    assert keeper.take_seat_for("client 5") == "Foxglove viewer (client 1)"  # and the other way round
+    teleop.release(1)
+    assert keeper.holder is None
