@@ -315,11 +315,18 @@ class StandardChannels:
     """The standard messages of a session, step by step (keeps the trail and the world anchor).
 
     ``trail_length``: how many recent poses ``/odom/path`` and ``/sim/true_path`` carry.
+    ``trail_every``: send those trails every this many steps (every pose joins the trail
+    still); each trail is the largest message of a step, and a viewer needs it far less often
+    than the pose, which goes every step.
     """
 
-    def __init__(self, *, trail_length: int = DEFAULT_TRAIL_LENGTH) -> None:
+    def __init__(self, *, trail_length: int = DEFAULT_TRAIL_LENGTH, trail_every: int = 1) -> None:
         if not (isinstance(trail_length, int) and trail_length >= 1):
             raise ValueError(f"trail_length must be a whole number of poses >= 1, got {trail_length!r}")
+        if not (isinstance(trail_every, int) and trail_every >= 1):
+            raise ValueError(f"trail_every must be a whole number of steps >= 1, got {trail_every!r}")
+        self._trail_every = trail_every
+        self._steps_with_state = 0
         self._trail: deque[Pose] = deque(maxlen=trail_length)
         self._true_trail: deque[Pose] = deque(maxlen=trail_length)
         self._world_odom: tuple[float, float, float] | None = None
@@ -350,12 +357,16 @@ class StandardChannels:
                 ranges=sonar_scan_ranges_m(state.sonar_ranges_in)).encode())
             pose = _pose(*odom)
             self._trail.append(pose)
+            send_trail = self._steps_with_state % self._trail_every == 0
+            self._steps_with_state += 1
             add(TOPIC_POSE, PoseInFrame(timestamp=stamp, frame_id=FRAME_ODOM, pose=pose).encode())
-            add(TOPIC_PATH, PosesInFrame(timestamp=stamp, frame_id=FRAME_ODOM, poses=list(self._trail)).encode())
+            if send_trail:
+                add(TOPIC_PATH, PosesInFrame(timestamp=stamp, frame_id=FRAME_ODOM, poses=list(self._trail)).encode())
             if true_pose is not None:
                 self._true_trail.append(_pose(*(float(v) for v in true_pose)))
-                add(TOPIC_TRUE_PATH, PosesInFrame(timestamp=stamp, frame_id=FRAME_WORLD,
-                                                  poses=list(self._true_trail)).encode())
+                if send_trail:
+                    add(TOPIC_TRUE_PATH, PosesInFrame(timestamp=stamp, frame_id=FRAME_WORLD,
+                                                      poses=list(self._true_trail)).encode())
             right, left = command if command is not None else (0.0, 0.0)
             linear, angular = wheels_to_twist(state.right_wheel_speed, state.left_wheel_speed)
             add(TOPIC_WHEELS, _json({

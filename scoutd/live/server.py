@@ -53,6 +53,9 @@ DEFAULT_PORT = 8765
 DEFAULT_QUEUE_TICKS = 50
 #: Messages the SDK buffers per viewer before it drops the oldest (about 5 s of every channel).
 DEFAULT_VIEWER_BACKLOG = 512
+#: The path trails go to viewers every 5th tick (2 Hz at 10 Hz): they were most of the bytes
+#: and of the view's CPU (bench/live_cost.py), and a trail moving at 2 Hz reads the same.
+LIVE_TRAIL_EVERY_TICKS = 5
 
 
 class LiveViewError(ScoutError):
@@ -138,7 +141,7 @@ class LiveView:
         self._channels: dict[str, Channel] = {}
         self._server = None
         self._thread: threading.Thread | None = None
-        self._mapper = StandardChannels()
+        self._mapper = StandardChannels(trail_every=LIVE_TRAIL_EVERY_TICKS)
         self._anchor: tuple[float, int] | None = None
         self._stopped = False
 

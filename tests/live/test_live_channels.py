@@ -17,6 +17,7 @@ from scoutd.live.channels import (
     TOPIC_LOG,
     TOPIC_MONITOR,
     TOPIC_PATH,
+    TOPIC_POSE,
     TOPIC_SCAN,
     TOPIC_TF,
     TOPIC_WHEELS,
@@ -91,6 +92,20 @@ def test_the_trail_keeps_the_recent_path_only():
     poses = fields(msgs[TOPIC_PATH][0].data)[3]
     xs = [double(fields(fields(p)[1][0]), 1) for p in poses]
     assert xs == pytest.approx([0.508, 0.762, 1.016])
+
+
+def test_trails_can_go_every_few_steps_while_every_pose_joins_them():
+    channels = StandardChannels(trail_length=10, trail_every=3)
+    sent = []
+    for i in range(7):
+        msgs = by_topic(channels.step(T0 + i, ScoutState(x_tenth_in=100 * i), true_pose=(0.1 * i, 0.0, 0.0)))
+        assert len(msgs[TOPIC_POSE]) == 1  # the pose goes every step
+        if TOPIC_PATH in msgs:
+            assert "/sim/true_path" in msgs
+            sent.append((i, len(fields(msgs[TOPIC_PATH][0].data)[3])))
+    assert sent == [(0, 1), (3, 4), (6, 7)]
+    with pytest.raises(ValueError, match="trail_every"):
+        StandardChannels(trail_every=0)
 
 
 def test_wheels_bumper_and_monitor_are_plottable_si_numbers():

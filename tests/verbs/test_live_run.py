@@ -54,7 +54,7 @@ def test_a_simulated_run_is_watched_live_in_foxglove(wall_model, tmp_path):
         seen: dict[str, list[bytes]] = {}
         for topic, _, payload in viewer.messages(timeout_s=20):
             seen.setdefault(topic, []).append(payload)
-            if len(seen.get("/monitor", [])) >= 3 and len(seen.get("/odom/path", [])) >= 10:
+            if len(seen.get("/monitor", [])) >= 3 and len(seen.get("/odom/path", [])) >= 5:
                 break
         viewer.close()
         out, err = process.communicate(timeout=60)
