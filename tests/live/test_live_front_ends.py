@@ -192,3 +192,15 @@ def test_demos_export_foxglove_converts_an_older_recording(run_cli, tmp_path):
     assert code == 0, err
     code, _, err = run_cli("demos", "export", old, "--foxglove", out, "--csv", tmp_path / "x.csv")
     assert code == 2 and "not allowed with argument" in err
+
+
+def test_a_job_handed_to_scoutd_says_that_live_is_not_served_from_here(run_cli, monkeypatch):
+    from scoutd.verbs import service_verbs
+
+    sent = {}
+    monkeypatch.setattr(service_verbs, "daemon_available", lambda path: True)
+    monkeypatch.setattr(service_verbs, "forward_to_daemon",
+                        lambda verb, payload, path: sent.update(verb=verb, payload=payload) or 0)
+    code, _, err = run_cli("run", "model.pt", "--live")
+    assert code == 0 and sent["verb"] == "run" and "live" not in sent["payload"]
+    assert "--live is not served for a job scoutd runs" in err and "[live] enabled = true" in err
