@@ -8,9 +8,9 @@ import socket
 import threading
 
 import pytest
-
 from daemon_rig import WAIT_S, request, wait_for
 from foxglove_client import FoxgloveClient
+
 from scoutd.live.channels import CHANNELS, SIM_ONLY_TOPICS
 from scoutd.service.control_client import ControlClient, RequestFailedError
 

@@ -8,14 +8,14 @@ import socket
 import threading
 
 import pytest
+from foxglove_client import FoxgloveClient, fields
 from test_live_recording import check_standard, read, record
 
-from foxglove_client import FoxgloveClient, fields
 from scoutd import cli
 from scoutd.jobs.common import RobotChoice, make_input_source
 from scoutd.jobs.demo import DemoRequest, record_demonstrations
 from scoutd.jobs.drive import DriveRequest, run_drive
-from scoutd.jobs.events import CallbackListener, Listeners
+from scoutd.jobs.events import Listeners
 from scoutd.jobs.live import live_robot_choice
 from scoutd.jobs.request import RequestError
 from scoutd.live.channels import CHANNELS

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 from foxglove_client import FoxgloveClient, fields, packed_doubles
+
 from scoutd.live.channels import CHANNELS
 
 REPO = Path(__file__).resolve().parents[2]
