@@ -61,7 +61,7 @@ class ConfigError(ValueError):
 # -- the schema ----------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Spec:
-    """What one key accepts. ``kind`` is "int", "float", "bool", "str" or "int_list"."""
+    """What one key accepts. ``kind`` is "int", "float", "bool", "str", "int_list" or "str_list"."""
 
     kind: str
     description: str
@@ -70,7 +70,7 @@ class Spec:
     #: True: the minimum itself is not allowed (rate_hz > 0).
     exclusive_minimum: bool = False
     choices: tuple[Any, ...] | None = None
-    #: For int_list: allowed length range and item range.
+    #: For int_list (and str_list: length only): allowed length range and item range.
     length: tuple[int, int] | None = None
     items: tuple[int, int] | None = None
     #: Extra check returning an error message (what was expected) or None.
@@ -244,6 +244,58 @@ class LiveSection:
                                  "(no authentication: trusted network or SSH tunnel only)")
 
 
+#: Zenoh endpoints the fleet accepts: a link protocol, a host (name, IPv4, or [IPv6]) and a port.
+_ENDPOINT = re.compile(r"(tcp|tls|quic|udp)/(\[[0-9A-Fa-f:]+\]|[A-Za-z0-9.-]+):([0-9]{1,5})")
+
+
+def _endpoints(value: Sequence[str]) -> str | None:
+    for endpoint in value:
+        match = _ENDPOINT.fullmatch(endpoint)
+        if not match or not 1 <= int(match[3]) <= 65535:
+            return (f'Zenoh endpoints such as "tcp/192.168.1.10:7447" or "tls/0.0.0.0:7447"; '
+                    f'{_show(endpoint)} is not one')
+    return None
+
+
+def _robot_id(value: str) -> str | None:
+    # One chunk of a Zenoh key expression: no "/", and none of its wildcard characters.
+    if value == "" or re.fullmatch(r"[A-Za-z0-9_-]{1,64}", value):
+        return None
+    return "letters, digits, - and _ only (at most 64), e.g. scout-2; empty: the host name"
+
+
+def _optional_absolute_path(value: str) -> str | None:
+    return None if value == "" else _absolute_path(value)
+
+
+@dataclass(frozen=True)
+class FleetSection:
+    """Eclipse Zenoh, peer to peer (docs/fleet.md). With no endpoints the robot joins no fleet
+    and opens no port; this is the default."""
+
+    robot_id: str = setting("", "str", "this robot's name in the fleet (superscout/<robot_id>/...); "
+                            "empty: the host name", check=_robot_id)
+    listen: tuple[str, ...] = setting((), "str_list", "Zenoh endpoints to listen on; empty: none",
+                                      length=(0, 16), check=_endpoints)
+    connect: tuple[str, ...] = setting((), "str_list", "Zenoh endpoints to connect to (the workstation, "
+                                       "a router, other robots); empty: none", length=(0, 64), check=_endpoints)
+    user: str = setting("", "str", "user name for Zenoh user/password authentication; empty: no "
+                        "authentication (trusted network only)")
+    password_file: str = setting("", "str", "file of user:password lines: this node's own password and "
+                                 "every peer it accepts (mode 0600)", check=_optional_absolute_path)
+    tls_root_ca: str = setting("", "str", "PEM certificate of the fleet's certificate authority",
+                               check=_optional_absolute_path)
+    tls_certificate: str = setting("", "str", "PEM certificate of this node, signed by tls_root_ca",
+                                   check=_optional_absolute_path)
+    tls_private_key: str = setting("", "str", "PEM private key of tls_certificate (mode 0600)",
+                                   check=_optional_absolute_path)
+
+    @property
+    def configured(self) -> bool:
+        """True when the robot joins a fleet: at least one endpoint to listen on or connect to."""
+        return bool(self.listen or self.connect)
+
+
 @dataclass(frozen=True)
 class LogSection:
     level: str = setting("info", "str", "log level", choices=("debug", "info", "warning", "error"))
@@ -259,6 +311,7 @@ SECTIONS: dict[str, type] = {
     "monitor": MonitorSection,
     "drive": DriveSection,
     "live": LiveSection,
+    "fleet": FleetSection,
     "log": LogSection,
 }
 
@@ -274,6 +327,7 @@ class Config:
     monitor: MonitorSection = field(default_factory=MonitorSection)
     drive: DriveSection = field(default_factory=DriveSection)
     live: LiveSection = field(default_factory=LiveSection)
+    fleet: FleetSection = field(default_factory=FleetSection)
     log: LogSection = field(default_factory=LogSection)
     #: The file it came from (None: built from defaults in code).
     source: str | None = field(default=None, compare=False)
@@ -336,6 +390,13 @@ def _check_value(spec: Spec, value: Any) -> tuple[Any, str | None]:
             bad = [v for v in value if not ilo <= v <= ihi]
             if bad:
                 return value, f"entries {ilo}..{ihi}; {bad[0]} is not"
+    elif kind == "str_list":
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            return value, 'a list of strings, e.g. ["tcp/0.0.0.0:7447"]'
+        value = tuple(value)
+        lo, hi = spec.length or (0, len(value))
+        if not lo <= len(value) <= hi:
+            return value, f"a list of {lo}..{hi} entries, got {len(value)}"
     else:  # a schema bug, not a user error
         raise TypeError(f"unknown schema kind {kind!r}")
     if spec.choices is not None and value not in spec.choices:
@@ -487,6 +548,25 @@ def _cross_checks(config: Config) -> list[tuple[str, str]]:
     if config.drive.kind == "odrive-can" and config.drive.right_node_id == config.drive.left_node_id:
         problems.append(("drive.left_node_id", f"{config.drive.left_node_id} is also drive.right_node_id: "
                          "each wheel needs its own ODrive node id"))
+    problems += _fleet_checks(config.fleet)
+    return problems
+
+
+def _fleet_checks(fleet: FleetSection) -> list[tuple[str, str]]:
+    problems = []
+    if bool(fleet.user) != bool(fleet.password_file):
+        given, missing = ("fleet.user", "fleet.password_file") if fleet.user else ("fleet.password_file", "fleet.user")
+        problems.append((missing, f"is missing while {given} is set: authentication needs both, or neither"))
+    tls = {"fleet.tls_root_ca": fleet.tls_root_ca, "fleet.tls_certificate": fleet.tls_certificate,
+           "fleet.tls_private_key": fleet.tls_private_key}
+    if any(tls.values()) and not all(tls.values()):
+        missing = ", ".join(key for key, value in tls.items() if not value)
+        problems.append((missing.split(", ")[0], f"is missing: TLS needs all of {', '.join(tls)} ({missing} empty)"))
+    if all(tls.values()):
+        plain = [e for e in fleet.listen + fleet.connect if not e.startswith("tls/")]
+        if plain:
+            problems.append(("fleet.listen" if plain[0] in fleet.listen else "fleet.connect",
+                             f'"{plain[0]}" is not a tls/ endpoint while TLS is configured: every link must use it'))
     return problems
 
 
