@@ -55,7 +55,7 @@ TORCH_LEGACY = "torch-legacy"
 BUNDLE_SUFFIX = ".safetensors"
 
 __all__ = ["BundleError", "save_bundle", "write_bundle", "load_bundle", "software_version",
-           "policy_from_bundle", "bundle_summary"]
+           "policy_from_bundle", "bundle_summary", "check_bundle_against_robot"]
 
 
 def software_version() -> str:
@@ -343,6 +343,22 @@ def _why_unreadable(path: Path) -> str:
                 f"copy it again or {retrain}")
     return (f"a PyTorch file, but not a superscout model bundle (it holds objects other than plain "
             f"weights and settings); {retrain}")
+
+
+def check_bundle_against_robot(bundle: dict, path: str) -> None:
+    """Refuse a bundle trained for another sonar ring or other units (clear BundleError).
+
+    Learning-layer knowledge of what a bundle assumes; both ``scoutctl run`` and a model
+    installed over the fleet ask it before a bundle may drive this robot."""
+    if int(bundle.get("sonar_count", -1)) != SONAR_COUNT:
+        raise BundleError(f"{path}: trained for {bundle.get('sonar_count')} sonars, this robot has {SONAR_COUNT}; "
+                          "train a model on this robot's demonstrations")
+    if bundle.get("sonar_order") != SONAR_ORDER:
+        raise BundleError(f"{path}: trained with sonar numbering {bundle.get('sonar_order')!r}, this runtime uses "
+                          f"{SONAR_ORDER!r}; retrain on recordings from this robot")
+    if not str(bundle.get("units", {}).get("sonar", "")).startswith("inches"):
+        raise BundleError(f"{path}: trained on sonar in {bundle.get('units', {}).get('sonar')!r}, the robot reports "
+                          "inches; retrain")
 
 
 def policy_from_bundle(bundle: dict) -> Policy:

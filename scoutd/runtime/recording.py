@@ -209,6 +209,15 @@ def _held_by_recorder(stream) -> bool:
     return False
 
 
+def recording_in_progress(path: str | os.PathLike) -> bool:
+    """True while a recorder holds ``path`` open (its session is not finished yet)."""
+    try:
+        with open(path, "rb") as stream:
+            return _held_by_recorder(stream)
+    except OSError:
+        return False
+
+
 def _scan(path: Path, stream) -> _Scan:
     size = os.fstat(stream.fileno()).st_size
     counting = _CountingReader(stream)
