@@ -321,7 +321,7 @@ class FleetNode:
                 return {"result": "installed", "reason": f"{name} is already installed with this sha256"}
             return {"result": "refused", "reason": f"a different model named {name} is already installed "
                     "(it is never replaced: a running policy may use it); push it under another name"}
-        self._drop_idle_uploads()
+        self._drop_idle_uploads(also=final)
         partial = PartialFile(final, size, digest)
         upload = secrets.token_hex(8)
         with self._uploads_lock:
@@ -363,10 +363,12 @@ class FleetNode:
         return {"result": "installed", "reason": f"{name} stored in {self.layout.models}; "
                 f"used by the next run (scoutctl run --model {name})", "sha256": partial.sha256}
 
-    def _drop_idle_uploads(self) -> None:
+    def _drop_idle_uploads(self, also: Path | None = None) -> None:
+        """Close installs idle too long, and any earlier one of ``also`` (a retry resumes from
+        what that one wrote)."""
         now = time.monotonic()
         with self._uploads_lock:
             for upload, (partial, seen) in list(self._uploads.items()):
-                if now - seen > UPLOAD_IDLE_S:
+                if now - seen > UPLOAD_IDLE_S or partial.final == also:
                     partial.abandon()
                     del self._uploads[upload]

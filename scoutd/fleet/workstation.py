@@ -89,8 +89,11 @@ class FleetClient:
     """The workstation's session in the fleet (``settings.robot_id`` names the workstation)."""
 
     def __init__(self, settings: FleetSettings, *, stale_after_s: float = STALE_AFTER_S,
-                 query_timeout_s: float = QUERY_TIMEOUT_S) -> None:
+                 query_timeout_s: float = QUERY_TIMEOUT_S, chunk_bytes: int = CHUNK_BYTES) -> None:
+        if not 0 < chunk_bytes <= CHUNK_BYTES:
+            raise ValueError(f"chunk_bytes must be 1..{CHUNK_BYTES}")
         self.settings = settings
+        self.chunk_bytes = chunk_bytes
         self.stale_after_s = stale_after_s
         self.query_timeout_s = query_timeout_s
         self._heard: dict[str, tuple[float, dict]] = {}
@@ -252,18 +255,22 @@ class FleetClient:
             partial.abandon()
             result.failed.append((name, str(exc)))
             return
+        except BaseException:  # interrupted (Ctrl-C): keep what arrived for the next pull
+            partial.abandon()
+            raise
         result.fetched.append(name)
         result.bytes_fetched += entry["size"] - partial.resumed_from
 
     def _fetch_into(self, robot: str, folder: str, name: str, partial: PartialFile, progress) -> None:
         session = self._session_or_fail()
         key = keys.file_key(robot, folder, name)
-        offsets = list(range(partial.offset, partial.size, CHUNK_BYTES))
+        chunk = self.chunk_bytes
+        offsets = list(range(partial.offset, partial.size, chunk))
         pending: list[tuple[int, Any]] = []
         while offsets or pending:
             while offsets and len(pending) < WINDOW_CHUNKS:
                 offset = offsets.pop(0)
-                length = min(CHUNK_BYTES, partial.size - offset)
+                length = min(chunk, partial.size - offset)
                 pending.append((offset, session.get(f"{key}?offset={offset};length={length}",
                                                     timeout=CHUNK_TIMEOUT_S)))
             offset, replies = pending.pop(0)
@@ -298,8 +305,10 @@ class FleetClient:
             raise FleetError("no robot answered; check `fleet status` and the [fleet] endpoints")
         return [self.install(robot, path.name, data, digest) for robot in targets]
 
-    def install(self, robot: str, name: str, data: bytes, sha256: str) -> PushResult:
-        """Send ``data`` as model ``name`` announced with ``sha256`` to one robot."""
+    def install(self, robot: str, name: str, data: bytes, sha256: str, *,
+                progress: Callable[[str, int, int], None] | None = None) -> PushResult:
+        """Send ``data`` as model ``name`` announced with ``sha256`` to one robot (resuming an
+        interrupted install of the same content); ``progress(robot, bytes_sent, size)`` per chunk."""
         def step(parameters: str, payload: bytes | None = None) -> dict:
             answers = self._gather(keys.INSTALL, robot, payload=payload, parameters=parameters,
                                    timeout_s=CHUNK_TIMEOUT_S)
@@ -316,8 +325,10 @@ class FleetClient:
                 return PushResult(robot, answer["result"] == "installed", answer["reason"])
             upload, offset = answer["upload"], answer["offset"]
             while offset < len(data):
-                answer = step(f"step=chunk;upload={upload};offset={offset}", data[offset:offset + CHUNK_BYTES])
+                answer = step(f"step=chunk;upload={upload};offset={offset}", data[offset:offset + self.chunk_bytes])
                 offset = answer["offset"]
+                if progress is not None:
+                    progress(robot, offset, len(data))
             answer = step(f"step=commit;upload={upload}")
         except FleetError as exc:
             return PushResult(robot, False, str(exc))
