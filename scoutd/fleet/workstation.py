@@ -120,6 +120,10 @@ class FleetClient:
     def __exit__(self, *_exc) -> None:
         self.close()
 
+    def peer_count(self) -> int:
+        """Peers this session has a link with (a peer that failed authentication has none)."""
+        return len(self._session_or_fail().info.peers_zid())
+
     # -- listening ----------------------------------------------------------------------------
     def _heard_from(self, robot: str, status: dict) -> None:
         with self._heard_lock:
