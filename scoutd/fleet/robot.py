@@ -89,6 +89,8 @@ class FleetNode:
         self._declared: list[Any] = []
         self.dropped = 0
         self.published = 0
+        #: Publications per leaf (status, event, request, live).
+        self.published_by_leaf: collections.Counter[str] = collections.Counter()
         #: An exception that stopped the publisher thread (kept for the supervisor, style rule 8).
         self.error: BaseException | None = None
         self._last_status: dict | None = None
@@ -199,6 +201,7 @@ class FleetNode:
     def _put(self, leaf: str, payload: dict) -> None:
         self._publishers[leaf].put(_json(payload))
         self.published += 1
+        self.published_by_leaf[leaf] += 1
 
     def _changed(self, status: dict) -> bool:
         last = self._last_status

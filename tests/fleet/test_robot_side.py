@@ -1,0 +1,80 @@
+"""The robot side in one process: the loop's offers never wait on the network and drop the
+oldest when full; a partial file never takes its final name unless whole and of the right hash."""
+
+from __future__ import annotations
+
+import hashlib
+
+import pytest
+from fleet_support import free_port, wait_for
+
+from scoutd.fleet.config import FleetSettings
+from scoutd.fleet.errors import TransferError
+from scoutd.fleet.robot import FleetNode
+from scoutd.fleet.transfer import HashCache, PartialFile
+
+
+def idle_status() -> dict:
+    return {"mode": "idle", "safety": "ok", "battery_v": 12.0, "loop": {}, "model_path": None}
+
+
+def test_a_full_queue_drops_the_oldest_and_counts_it(tmp_path):
+    node = FleetNode(FleetSettings("scout-1"), tmp_path, idle_status, queue_length=4)  # never started
+    for n in range(10):
+        node.offer_event("monitor-alert", {"n": n})
+    assert node.dropped == 6
+    assert [payload["detail"]["n"] for _, payload in node._queue] == [6, 7, 8, 9]
+
+
+def test_with_the_network_gone_offers_return_and_the_publisher_keeps_running(tmp_path):
+    nobody = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there
+    with FleetNode(FleetSettings("scout-1", connect=(nobody,)), tmp_path, idle_status) as node:
+        for n in range(1000):
+            node.offer_event("monitor-alert", {"n": n})
+            node.offer_live({"n": n})
+        # Every offer was either published (to nobody) or dropped and counted; nothing waits.
+        assert wait_for(lambda: node.published_by_leaf["event"] + node.dropped == 1000, timeout_s=20)
+        assert node.published_by_leaf["live"] >= 1 and node.error is None
+
+
+def test_status_carries_the_running_model_and_its_hash(tmp_path):
+    model = tmp_path / "wall.safetensors"
+    model.write_bytes(b"weights")
+    node = FleetNode(FleetSettings("scout-1"), tmp_path, lambda: {**idle_status(), "model_path": str(model)})
+    status = node.status()
+    assert status["model"] == {"name": "wall.safetensors", "size": 7, "sha256": hashlib.sha256(b"weights").hexdigest()}
+
+
+def test_a_partial_of_the_wrong_hash_is_removed_and_never_renamed(tmp_path):
+    final = tmp_path / "x.mcap"
+    partial = PartialFile(final, 5, hashlib.sha256(b"hello").hexdigest())
+    partial.write(0, b"jello")
+    with pytest.raises(TransferError, match="does not match"):
+        partial.complete()
+    assert not final.exists() and not partial.path.exists()
+
+
+def test_a_partial_resumes_from_what_arrived_and_a_short_one_stays_partial(tmp_path):
+    final = tmp_path / "x.mcap"
+    digest = hashlib.sha256(b"hello world").hexdigest()
+    first = PartialFile(final, 11, digest)
+    first.write(0, b"hello")
+    first.abandon()
+    again = PartialFile(final, 11, digest)
+    assert again.resumed_from == 5
+    with pytest.raises(TransferError, match="5 of 11 bytes"):
+        again.complete()
+    assert not final.exists()
+    last = PartialFile(final, 11, digest)
+    last.write(5, b" world")
+    assert last.complete() == final and final.read_bytes() == b"hello world"
+    assert [p.name for p in tmp_path.iterdir()] == ["x.mcap"]
+
+
+def test_hashes_are_recomputed_only_when_a_file_changes(tmp_path):
+    path = tmp_path / "a"
+    path.write_bytes(b"one")
+    cache = HashCache()
+    assert cache.sha256(path) == (3, hashlib.sha256(b"one").hexdigest())
+    path.write_bytes(b"three")
+    assert cache.sha256(path) == (5, hashlib.sha256(b"three").hexdigest())
