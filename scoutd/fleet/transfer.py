@@ -22,7 +22,7 @@ from scoutd.fleet.errors import TransferError
 
 #: One query's worth of file. Large enough that a recording of tens of MB takes few round trips,
 #: small enough that a robot's reply never holds much memory (Zenoh fragments it on the wire).
-CHUNK_BYTES = 1 << 21
+CHUNK_BYTES = 1 << 20
 #: Chunks asked for before the first one is written: keeps the link busy during each round trip.
 WINDOW_CHUNKS = 4
 _HASH_BLOCK = 1 << 20
@@ -90,6 +90,12 @@ class PartialFile:
             have = 0
         self._stream.seek(have)
         self.offset = have
+        # Hashed as it arrives, so completing does not read the whole file again.
+        self._digest = hashlib.sha256()
+        if have:
+            with open(self.path, "rb") as prefix:
+                while block := prefix.read(_HASH_BLOCK):
+                    self._digest.update(block)
         #: Bytes already there from an interrupted transfer.
         self.resumed_from = have
 
@@ -99,6 +105,7 @@ class PartialFile:
         if self.offset + len(data) > self.size:
             raise TransferError(f"{self.final.name}: more bytes than the {self.size} announced")
         self._stream.write(data)
+        self._digest.update(data)
         self.offset += len(data)
 
     def complete(self, check: Callable[[Path], None] | None = None) -> Path:
@@ -114,7 +121,7 @@ class PartialFile:
         self._stream.close()
         if self.offset != self.size:
             raise TransferError(f"{self.final.name}: {self.offset} of {self.size} bytes arrived; try again")
-        digest = sha256_file(self.path)
+        digest = self._digest.hexdigest()
         if digest != self.sha256:
             self.path.unlink(missing_ok=True)
             raise TransferError(f"{self.final.name}: sha256 {digest[:16]}… does not match the announced "

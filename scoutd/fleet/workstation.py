@@ -16,6 +16,7 @@ import json
 import logging
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +32,8 @@ log = logging.getLogger("scoutd.fleet")
 #: A robot unheard for longer than this is shown as stale (its status comes once a second).
 STALE_AFTER_S = 3.0
 QUERY_TIMEOUT_S = 2.0
+#: Robots pulled at the same time.
+PARALLEL_ROBOTS = 4
 #: A file chunk may take longer than a small query on a loaded link.
 CHUNK_TIMEOUT_S = 10.0
 
@@ -225,13 +228,21 @@ class FleetClient:
         """
         directory = Path(directory)
         report = PullReport(directory)
-        for robot, catalog in sorted(self.catalogs(robots).items()):
-            keys.check_robot_id(robot)
-            result = report.robots.setdefault(robot, RobotPull(robot))
+        catalogs = sorted(self.catalogs(robots).items())
+        for robot, _ in catalogs:
+            report.robots[robot] = RobotPull(keys.check_robot_id(robot))
+
+        def pull_robot(robot: str, catalog: dict) -> None:
             for recording in catalog.get("recordings", []):
                 entries = [recording] + ([recording["sidecar"]] if recording.get("sidecar") else [])
                 for entry in entries:
-                    self._pull_one(robot, entry, directory / robot, result, progress)
+                    self._pull_one(robot, entry, directory / robot, report.robots[robot], progress)
+
+        # Robots are pulled side by side: each one's link and disk are used while another's
+        # chunk is on its way. An interruption in one stops the pull and is raised here.
+        with ThreadPoolExecutor(max_workers=PARALLEL_ROBOTS, thread_name_prefix="fleet-pull") as pool:
+            for done in [pool.submit(pull_robot, robot, catalog) for robot, catalog in catalogs]:
+                done.result()
         return report
 
     def _pull_one(self, robot: str, entry: dict, folder: Path, result: RobotPull, progress) -> None:
