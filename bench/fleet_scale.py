@@ -33,10 +33,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench._common import write_result  # noqa: E402
-from scoutd.fleet.config import FleetSettings  # noqa: E402
-from scoutd.fleet.robot import FleetNode  # noqa: E402
-from scoutd.fleet.workstation import FleetClient  # noqa: E402
+from bench._common import write_result
+from scoutd.fleet.config import FleetSettings
+from scoutd.fleet.robot import FleetNode
+from scoutd.fleet.workstation import FleetClient
 
 TICK_S = 0.1
 ALERT_EVERY_TICKS = 5

@@ -23,13 +23,17 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 from scoutd.fleet import keys
 from scoutd.fleet.config import FleetSettings, open_session
 from scoutd.fleet.errors import FleetError
 from scoutd.fleet.transfer import CHUNK_BYTES, HashCache, PartialFile, read_chunk
-from scoutd.learning.bundle import BUNDLE_SUFFIX, check_bundle_against_robot, load_bundle
+from scoutd.learning.bundle import (
+    BUNDLE_SUFFIX,
+    check_bundle_against_robot,
+    load_bundle,
+)
 from scoutd.learning.errors import BundleError
 from scoutd.learning.selection import SIDECAR_SUFFIX
 from scoutd.outputs import OutputRefusedError, check_output
@@ -85,7 +89,7 @@ class FleetNode:
         self._uploads: dict[str, tuple[PartialFile, float]] = {}
         self._uploads_lock = threading.Lock()
         self._thread: threading.Thread | None = None
-        self._session = None
+        self._session: Any = None
         self._declared: list[Any] = []
         self.dropped = 0
         self.published = 0
@@ -115,7 +119,7 @@ class FleetNode:
         self._latest_live = dict(snapshot)
 
     # -- lifetime -----------------------------------------------------------------------------
-    def start(self) -> FleetNode:
+    def start(self) -> Self:
         """Open the Zenoh session (ports open here), declare everything, start publishing.
 
         Raises:
@@ -165,7 +169,7 @@ class FleetNode:
                 partial.abandon()
             self._uploads.clear()
 
-    def __enter__(self) -> FleetNode:
+    def __enter__(self) -> Self:
         return self.start()
 
     def __exit__(self, *_exc) -> None:
@@ -194,7 +198,7 @@ class FleetNode:
                     self._latest_live = None
                     self._put(keys.LIVE, {"robot": self.robot, **live})
                     next_live = now + LIVE_PERIOD_S
-        except BaseException as exc:  # kept for the supervisor; never silent
+        except BaseException as exc:  # noqa: BLE001 - kept for the supervisor (style rule 8), never silent
             self.error = exc
             log.error("fleet publisher stopped: %s", exc)
 
@@ -229,7 +233,7 @@ class FleetNode:
                 handler(query)
             except FleetError as exc:
                 query.reply_err(_json({"error": str(exc)}), encoding=JSON)
-            except Exception as exc:  # a robot must answer, never crash Zenoh's thread
+            except Exception as exc:  # noqa: BLE001 - a robot must answer, never crash Zenoh's thread
                 log.warning("fleet query %s failed: %s", query.key_expr, exc)
                 query.reply_err(_json({"error": f"{type(exc).__name__}: {exc}"}), encoding=JSON)
         return answer

@@ -16,11 +16,11 @@ import json
 import logging
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 from scoutd.fleet import keys
 from scoutd.fleet.config import FleetSettings, open_session
@@ -102,7 +102,7 @@ class FleetClient:
         self._heard: dict[str, tuple[float, dict]] = {}
         self._heard_lock = threading.Lock()
         self._watchers: list[Callable[[str, dict], None]] = []
-        self._session = open_session(settings)
+        self._session: Any = open_session(settings)
         self._subscribers = [
             self._session.declare_subscriber(keys.robot_key(keys.ALL_ROBOTS, keys.STATUS), self._on_status),
             self._session.declare_subscriber(keys.robot_key(keys.ALL_ROBOTS, keys.EVENT), self._on_event),
@@ -117,7 +117,7 @@ class FleetClient:
                 subscriber.undeclare()
             session.close()
 
-    def __enter__(self) -> FleetClient:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *_exc) -> None:
@@ -148,7 +148,7 @@ class FleetClient:
         for callback in list(self._watchers):
             try:
                 callback(robot, {"channel": kind, **payload})
-            except Exception as exc:  # one broken watcher must not silence the others
+            except Exception as exc:  # noqa: BLE001 - one broken watcher must not silence the others
                 log.error("fleet watcher failed: %s", exc)
 
     def watch(self, callback: Callable[[str, dict], None]) -> Callable[[], None]:
@@ -253,8 +253,8 @@ class FleetClient:
                 result.skipped.append(name)
                 return
             if name.endswith(".mcap"):
-                result.failed.append((name, f"{final} exists with other content; it is never replaced, "
-                                            "move it away to fetch the robot's copy"))
+                why = f"{final} exists with other content; it is never replaced, move it away to fetch the robot's copy"
+                result.failed.append((name, why))
                 return
         try:
             partial = PartialFile(final, entry["size"], entry["sha256"])

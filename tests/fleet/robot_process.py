@@ -21,7 +21,11 @@ import numpy as np
 from scoutd.durable import atomic_write
 from scoutd.fleet.config import FleetSettings
 from scoutd.fleet.robot import FleetNode
-from scoutd.learning.bundle import check_bundle_against_robot, load_bundle, policy_from_bundle
+from scoutd.learning.bundle import (
+    check_bundle_against_robot,
+    load_bundle,
+    policy_from_bundle,
+)
 from scoutd.runtime.requests import RequestsLog
 from scoutd.userdata import DataLayout
 
@@ -56,7 +60,8 @@ def main() -> None:
         elif op == "record":
             target = layout.demos / command["name"]
             layout.demos.mkdir(parents=True, exist_ok=True)
-            atomic_write(target, lambda out: out.write(Path(command["source"]).read_bytes()))
+            data = Path(command["source"]).read_bytes()
+            atomic_write(target, lambda out, data=data: out.write(data))
         elif op == "next_run":
             runs = {}
             for path in sorted(layout.models.glob("*.safetensors")):

@@ -9,7 +9,13 @@ import subprocess
 
 import pytest
 
-from scoutd.fleet.config import FleetSettings, open_session, own_password, settings_from_section, zenoh_config
+from scoutd.fleet.config import (
+    FleetSettings,
+    open_session,
+    own_password,
+    settings_from_section,
+    zenoh_config,
+)
 from scoutd.fleet.errors import FleetConfigError, FleetError
 from scoutd.fleet.keys import check_file_name, file_key, robot_of
 from scoutd.service.config import ConfigError, load_config
