@@ -184,6 +184,27 @@ def run_size(size: int, seconds: float, file_mb: float, workdir: Path) -> dict:
     }
 
 
+def run_network_gone(seconds: float, workdir: Path) -> dict:
+    """One robot whose workstation never answers: the loop with the fleet off, then on."""
+    state = workdir / "gone"
+    state.mkdir()
+    settings = FleetSettings("scout-alone", connect=(f"tcp/127.0.0.1:{free_port()}",))  # nobody there
+    process = subprocess.Popen([sys.executable, __file__, "--robot", json.dumps(asdict(settings)), str(state)],
+                               stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert json.loads(process.stdout.readline()) == {"ready": "scout-alone"}
+        process.stdin.write(json.dumps({"op": "ticks", "seconds": seconds}) + "\n")
+        process.stdin.flush()
+        figures = json.loads(process.stdout.readline())
+        process.stdin.write('{"op": "quit"}\n')
+        process.stdin.flush()
+        process.wait(timeout=10)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    return figures
+
+
 def main() -> int:
     if len(sys.argv) > 1 and sys.argv[1] == "--robot":
         robot_main(sys.argv[2], sys.argv[3])
@@ -208,7 +229,11 @@ def main() -> int:
                   f"{figures['robot_fleet_cpu_ms_per_tick']:.3f} ms CPU/tick; tick late p99 off/on "
                   f"{figures['robot_tick_late_p99_ms']['fleet_off']:.2f}/"
                   f"{figures['robot_tick_late_p99_ms']['fleet_on']:.2f} ms", flush=True)
-    path = write_result("fleet_scale", {"sizes": results,
+        gone = run_network_gone(args.seconds, Path(tmp))
+        print(f"network gone: tick late p99 off/on {gone['off']['late_p99_ms']:.2f}/{gone['on']['late_p99_ms']:.2f} ms, "
+              f"CPU per tick off/on {gone['off']['cpu_ms_per_tick']:.3f}/{gone['on']['cpu_ms_per_tick']:.3f} ms, "
+              f"{gone['dropped']} dropped", flush=True)
+    path = write_result("fleet_scale", {"sizes": results, "network_gone": gone,
                                         "goals": {"alert_p99_ms_at_20": 100, "pull_ratio_to_local_copy": 0.5}})
     print(f"wrote {path}")
     return 0
