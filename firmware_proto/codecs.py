@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from operator import index
+from typing import SupportsIndex
 
 from firmware_proto.errors import DecodeError, EncodeError
 
@@ -18,13 +19,24 @@ S32_LIMIT = 0x7FFF_FFFF
 BUMPER_LIMIT = 0xFF_FFFF
 
 
-def _as_int(value: object, field: str) -> int:
-    if isinstance(value, bool):
-        return int(value)
+def whole_number(value: object) -> int | None:
+    """``value`` as an int when it is one (bools and numpy integers too), else None.
+
+    Floats are refused on purpose, even whole ones: rounding is the caller's decision.
+    """
+    if not isinstance(value, SupportsIndex):
+        return None
     try:
-        return index(value)  # ints and numpy integers; floats are refused on purpose
-    except TypeError:
-        raise EncodeError(f"{field}: {value!r} is not an integer") from None
+        return index(value)
+    except TypeError:  # an __index__ that returns something other than an int
+        return None
+
+
+def _as_int(value: object, field: str) -> int:
+    v = whole_number(value)
+    if v is None:
+        raise EncodeError(f"{field}: {value!r} is not an integer")
+    return v
 
 
 def _check_range(value: int, low: int, high: int, field: str) -> None:

@@ -166,6 +166,7 @@ class FrameFinder:
         find = data.find
         new_frame = tuple.__new__  # skips the named tuple's Python-level __new__
         new_error = Exception.__new__
+        error: FrameError  # one name for the three kinds a false start can be
         frames = bad_lengths = bad_ends = bad_sums = garbage = 0
         i = 0
         n = len(data)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import struct
 from dataclasses import asdict, dataclass
 from enum import IntEnum
+from typing import Any
 
 from firmware_proto import codecs, units
 from firmware_proto.errors import DecodeError, EncodeError
@@ -149,13 +150,13 @@ class ScoutState:
         ))
 
     # -- plain data (recording) ---------------------------------------------------------
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["sonar_ranges_in"] = list(self.sonar_ranges_in)
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "ScoutState":
+    def from_dict(cls, d: dict[str, Any]) -> "ScoutState":
         d = dict(d)
         d["sonar_ranges_in"] = tuple(d["sonar_ranges_in"])
         return cls(**d)

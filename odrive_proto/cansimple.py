@@ -270,19 +270,19 @@ Message = Heartbeat | Estop | SetAxisState | EncoderEstimates | SetControllerMod
     | BusVoltageCurrent | ClearErrors
 
 #: command id -> message class.
-MESSAGES: dict[int, type] = {cls.COMMAND_ID: cls for cls in (
+MESSAGES: dict[int, type[Message]] = {cls.COMMAND_ID: cls for cls in (
     Heartbeat, Estop, SetAxisState, EncoderEstimates, SetControllerMode, SetInputVel,
     BusVoltageCurrent, ClearErrors)}
 
 #: The messages a controller answers when the host sends a remote frame with their id.
-REQUESTABLE: frozenset[type] = frozenset({Heartbeat, EncoderEstimates, BusVoltageCurrent})
+REQUESTABLE: frozenset[type[Message]] = frozenset({Heartbeat, EncoderEstimates, BusVoltageCurrent})
 
 
 @dataclass(frozen=True, slots=True)
 class RemoteRequest:
     """Host -> controller: an RTR frame asking for one ``message`` (a class in REQUESTABLE)."""
 
-    message: type
+    message: type[Message]
 
     def __post_init__(self) -> None:
         if self.message not in REQUESTABLE:
@@ -325,7 +325,8 @@ def encode(msg: Message | RemoteRequest, node_id: int) -> tuple[int, bytes, bool
     """
     if isinstance(msg, RemoteRequest):
         return arbitration_id(node_id, msg.command_id), b"", True
-    if MESSAGES.get(getattr(type(msg), "COMMAND_ID", None)) is not type(msg):
+    command_id = getattr(type(msg), "COMMAND_ID", None)
+    if not isinstance(command_id, int) or MESSAGES.get(command_id) is not type(msg):
         raise EncodeError(f"{msg!r} is not a CANSimple message; known: "
                           f"{', '.join(c.__name__ for c in MESSAGES.values())}")
     return arbitration_id(node_id, msg.COMMAND_ID), msg.encode(), False

@@ -53,6 +53,24 @@ def test_floats_and_strings_are_not_integers():
             codecs.encode_s16(bad)
 
 
+class _IndexReturnsFloat:
+    def __index__(self):
+        return 2.0
+
+
+def test_whole_number_takes_ints_and_numpy_integers_and_refuses_the_rest():
+    import numpy as np
+
+    assert codecs.whole_number(7) == 7
+    assert codecs.whole_number(np.int16(-3)) == -3
+    assert codecs.whole_number(True) == 1
+    # A whole float is refused too: rounding is the caller's decision, never the codec's.
+    for bad in (2.0, 1.5, "7", None, np.float64(3.0), _IndexReturnsFloat()):
+        assert codecs.whole_number(bad) is None
+    with pytest.raises(EncodeError, match="is not an integer"):
+        codecs.encode_s16(_IndexReturnsFloat())
+
+
 @given(st.lists(st.integers(0, 15), max_size=17))
 def test_nibbles_round_trip_low_nibble_first(values):
     packed = codecs.encode_nibbles(values)
