@@ -24,15 +24,18 @@ command needs nothing from it; the first non-zero command arms it again (start-u
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import Protocol, TypeVar, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, TypeVar, runtime_checkable
 
 from firmware_proto import units
 from firmware_proto.errors import LinkError, RejectedError
-from firmware_proto.messages import STANDARD_SONAR_ORDER
+from firmware_proto.messages import STANDARD_SONAR_ORDER, SonarReply
 from firmware_proto.state import ScoutState
+
+if TYPE_CHECKING:  # for annotations only: a CAN-only robot never loads the serial driver (pyserial)
+    from drivers.link import SerialLink, Tap
+    from drivers.scout import LinkCounters, ReconnectPolicy, ScoutDriver
 
 #: A measured wheel speed below this (0.1 in/s) counts as standing still for the status bits.
 _MOVING_TENTH_IN_S = 0.5
@@ -90,6 +93,9 @@ class OdometryDrive(Drive, Protocol):
     @property
     def stopped(self) -> bool: ...
 
+    @property
+    def ready(self) -> bool: ...
+
 
 _T = TypeVar("_T")
 
@@ -137,7 +143,7 @@ class MergedBase:
     ``ScoutDriver``.
     """
 
-    def __init__(self, sensing, drive: OdometryDrive, *, ready_timeout_s: float | None = None) -> None:
+    def __init__(self, sensing: ScoutDriver, drive: OdometryDrive, *, ready_timeout_s: float | None = None) -> None:
         if ready_timeout_s is not None and not (isinstance(ready_timeout_s, (int, float))
                                                 and math.isfinite(ready_timeout_s) and ready_timeout_s > 0):
             raise ValueError(f"ready_timeout_s = {ready_timeout_s!r}: expected seconds > 0, or None")
@@ -220,7 +226,7 @@ class MergedBase:
     def read_state(self) -> ScoutState:
         return self._merged(self._sense(self.sensing.read_state))
 
-    def read_sonar(self):
+    def read_sonar(self) -> SonarReply:
         """The serial controller's sonar reply (GET_SN); sonar is sensing, untouched by CAN."""
         return self._sense(self.sensing.read_sonar)
 
@@ -229,7 +235,7 @@ class MergedBase:
         self.wheel_drive.stop()
         return self._merged(self._sense(self.sensing.read_state))
 
-    def reconnect(self, policy=None) -> None:
+    def reconnect(self, policy: ReconnectPolicy | None = None) -> None:
         """Bring back whichever part is down: the serial link (with ``policy``), the CAN drive
         (clear its fault, start it again, and with ``ready_timeout_s`` wait for closed loop).
         Re-sends no motion. Raises what the failing part raises (``LinkError``, or the
@@ -247,23 +253,23 @@ class MergedBase:
         return self.sensing.is_connected and self.wheel_drive.is_connected
 
     @property
-    def link(self):
+    def link(self) -> SerialLink | None:
         """The serial transport (the CAN bus belongs to the drive)."""
         return self.sensing.link
 
     @property
-    def counters(self):
+    def counters(self) -> LinkCounters:
         return self.sensing.counters
 
     @property
     def last_state(self) -> ScoutState | None:
         return self._last_state
 
-    def add_tap(self, tap) -> None:
+    def add_tap(self, tap: Tap) -> None:
         """Tap the serial link (``tap(direction, data, t)``); the drive has its own ``add_tap``."""
         self.sensing.add_tap(tap)
 
-    def remove_tap(self, tap) -> None:
+    def remove_tap(self, tap: Tap) -> None:
         self.sensing.remove_tap(tap)
 
     def close(self) -> None:

@@ -24,10 +24,11 @@ input-event-codes.h numbers, fixed ABI, so this module imports evdev only when o
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 from firmware_proto.errors import LinkError
 
@@ -264,13 +265,16 @@ class GamepadState:
 class InputDeviceLike(Protocol):
     """What `Gamepad` needs of an ``evdev.InputDevice`` (so tests can inject a fake)."""
 
-    path: str
     name: str
+
+    @property
+    def path(self) -> str | bytes: ...  # evdev keeps the path it was given, str or bytes
+
 
     def read(self) -> Iterable[Any]: ...
     def absinfo(self, axis_num: int) -> Any: ...
     def active_keys(self) -> list[int]: ...
-    def capabilities(self, absinfo: bool = ...) -> Mapping[int, list[int]]: ...
+    def capabilities(self, verbose: Literal[False] = ..., absinfo: bool = ...) -> Mapping[int, list[int]]: ...
     def close(self) -> None: ...
 
 
@@ -345,7 +349,7 @@ class Gamepad:
 
     @property
     def device_path(self) -> str | None:
-        return None if self._device is None else str(self._device.path)
+        return None if self._device is None else os.fsdecode(self._device.path)
 
     def _find_device(self) -> InputDeviceLike:
         spec = self._device_spec
@@ -400,7 +404,7 @@ class Gamepad:
         except (OSError, ValueError) as exc:
             device.close()
             raise LinkError(
-                f"input device {device.path} ({device.name}) does not report the configured "
+                f"input device {os.fsdecode(device.path)} ({device.name}) does not report the configured "
                 f"axes {self._config.axes}: {exc}. Pick another device or change the axis codes"
             ) from exc
         self._device = device

@@ -186,24 +186,26 @@ class SerialLink:
     def waiting(self) -> int:
         """Bytes that can be read now without blocking."""
         try:
-            return self._port.in_waiting
+            waiting: int = self._port.in_waiting  # pyserial is untyped: its count, typed here
+            return waiting
         except (OSError, serial.SerialException) as exc:
             raise LinkError(f"{self.url} failed: {exc}") from exc
 
     def read_ready(self) -> bytes:
         """Whatever has arrived, without blocking (possibly nothing)."""
         if self._fd is not None:
-            return self._read_fd()
+            return self._read_fd(self._fd)
         n = self.waiting()
         return self._read(n) if n else b""
 
     def read_some(self) -> bytes:
         """Whatever has arrived; if nothing has, block up to ``POLL_SLICE_S`` for a first byte."""
-        if self._fd is not None:
-            data = self._read_fd()
+        fd = self._fd
+        if fd is not None:
+            data = self._read_fd(fd)
             if data:
                 return data
-            watched = [self._fd] if self._abort_fd is None else [self._fd, self._abort_fd]
+            watched = [fd] if self._abort_fd is None else [fd, self._abort_fd]
             try:
                 ready, _, _ = select.select(watched, [], [], POLL_SLICE_S)
             except (OSError, ValueError) as exc:
@@ -216,7 +218,7 @@ class SerialLink:
                 return b""
             if not ready:
                 return b""
-            data = self._read_fd()
+            data = self._read_fd(fd)
             if not data:  # readable yet empty: the device has gone (pyserial says the same)
                 raise LinkError(f"reading from {self.url} failed: the device reports readiness to "
                                 f"read but returned no data (disconnected?)")
@@ -244,10 +246,10 @@ class SerialLink:
             time.sleep(wire_s)
         return self.read_some()
 
-    def _read_fd(self) -> bytes:
-        """One non-blocking read of the descriptor; b"" when nothing is waiting."""
+    def _read_fd(self, fd: int) -> bytes:
+        """One non-blocking read of the port's descriptor ``fd``; b"" when nothing is waiting."""
         try:
-            data = os.read(self._fd, READ_LIMIT)
+            data = os.read(fd, READ_LIMIT)
         except BlockingIOError:
             return b""
         except OSError as exc:
@@ -260,7 +262,7 @@ class SerialLink:
 
     def _read(self, n: int) -> bytes:
         try:
-            data = self._port.read(n)
+            data: bytes = self._port.read(n)  # pyserial is untyped: its bytes, typed here
         except (OSError, serial.SerialException) as exc:
             raise LinkError(f"reading from {self.url} failed: {exc}") from exc
         if data:

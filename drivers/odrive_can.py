@@ -30,18 +30,21 @@ not commanded for that long trips it.
 from __future__ import annotations
 
 import math
-import operator
 import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING, Protocol
 
-from firmware_proto import units
+from firmware_proto import codecs, units
 from firmware_proto.errors import EncodeError, LinkError, RejectedError
 from odrive_proto import cansimple as cs
 from odrive_proto.cansimple import AxisError, AxisState, ControlMode, InputMode
 
 from drivers.base import WheelOdometry
+
+if TYPE_CHECKING:  # python-can is imported when a bus is opened, not with the module
+    import can
 
 #: SocketCAN error class "bus off" in an error frame's identifier (linux/can/error.h).
 CAN_ERR_BUSOFF = 0x040
@@ -84,16 +87,15 @@ class CanBusConfig:
         unknown = sorted(set(values) - known)
         if unknown:
             raise ValueError(f"unknown CAN bus setting(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
-        return cls(**values)  # type: ignore[arg-type]
+        return cls(**values)  # type: ignore[arg-type]  # unchecked values: __post_init__ validates each
 
-    def open(self):
+    def open(self) -> can.BusABC:
         import can
 
-        kwargs = {"interface": self.interface, "channel": self.channel}
-        if self.bitrate is not None:
-            kwargs["bitrate"] = self.bitrate
         try:
-            return can.Bus(**kwargs)
+            if self.bitrate is None:
+                return can.Bus(interface=self.interface, channel=self.channel)
+            return can.Bus(interface=self.interface, channel=self.channel, bitrate=self.bitrate)
         except (can.CanError, OSError, ValueError, ImportError) as exc:
             raise LinkError(f"cannot open CAN bus {self.interface}:{self.channel}: {exc}; check the "
                             f"interface is up (ip link set {self.channel} up type can bitrate ...)") from exc
@@ -109,6 +111,14 @@ class DriveCounters:
     bus_errors: int = 0
     tap_errors: int = 0
     starts: int = 0
+
+
+class DriveClock(Protocol):
+    """The time a drive judges heartbeats and waits by: monotonic seconds."""
+
+    def now(self) -> float: ...
+
+    def sleep(self, dt_s: float) -> None: ...
 
 
 class _MonotonicClock:
@@ -157,7 +167,7 @@ class _Wheel:
 
 def describe_axis_error(bits: int) -> str:
     """``axis error 0x840 (MOTOR_FAILED, WATCHDOG_TIMER_EXPIRED)``: the bits and their names."""
-    names = [flag.name for flag in AxisError if flag and bits & flag]
+    names = [flag.name for flag in AxisError if flag.name and bits & flag]
     unknown = bits & ~sum(int(flag) for flag in AxisError)
     if unknown:
         names.append(f"unknown 0x{unknown:X}")
@@ -167,11 +177,10 @@ def describe_axis_error(bits: int) -> str:
 def _whole(value: object, name: str) -> int:
     if isinstance(value, float) and not math.isfinite(value):
         raise EncodeError(f"{name} must be finite, got {value!r}; nothing was sent")
-    try:
-        whole = operator.index(value)
-    except TypeError:
+    whole = codecs.whole_number(value)
+    if whole is None:
         raise EncodeError(f"{name} must be a whole number of 0.1 in/s, got {value!r}; "
-                          f"round it first (nothing was sent)") from None
+                          f"round it first (nothing was sent)")
     if abs(whole) > units.S16_MAX:
         raise EncodeError(f"{name} = {whole} is beyond ±{units.S16_MAX} 0.1 in/s, the range the serial "
                           f"Scout accepts; nothing was sent")
@@ -199,11 +208,11 @@ class OdriveCanDrive:
     * ``DriveFaultError`` (a ``LinkError``) once a fault is latched, until ``reconnect()``.
     """
 
-    def __init__(self, bus_or_config, right_node: int, left_node: int, wheel_radius_m: float,
+    def __init__(self, bus_or_config: can.BusABC | CanBusConfig | Mapping[str, object], right_node: int, left_node: int, wheel_radius_m: float,
                  gear_ratio: float, right_direction: int = +1, left_direction: int = -1,
                  heartbeat_timeout_s: float = 0.3, *,
                  wheel_separation_m: float = units.WHEEL_SEPARATION_M,
-                 clock=None, start: bool = True) -> None:
+                 clock: DriveClock | None = None, start: bool = True) -> None:
         for name, node in (("right_node", right_node), ("left_node", left_node)):
             if isinstance(node, bool) or not isinstance(node, int) or not 0 <= node <= cs.MAX_NODE_ID:
                 raise ValueError(f"{name} = {node!r}: expected a CANSimple node id 0..{cs.MAX_NODE_ID}")
@@ -216,9 +225,8 @@ class OdriveCanDrive:
         gear = _positive(gear_ratio, "gear_ratio", "motor turns per wheel turn, > 0")
         self.heartbeat_timeout_s = _positive(heartbeat_timeout_s, "heartbeat_timeout_s", "seconds, > 0")
         self.wheel_separation_m = _positive(wheel_separation_m, "wheel_separation_m", "metres, > 0")
-        if isinstance(bus_or_config, Mapping):
-            bus_or_config = CanBusConfig.from_dict(bus_or_config)
-        self._config = bus_or_config if isinstance(bus_or_config, CanBusConfig) else None
+        config = CanBusConfig.from_dict(bus_or_config) if isinstance(bus_or_config, Mapping) else bus_or_config
+        self._config = config if isinstance(config, CanBusConfig) else None
         metres_per_wheel_turn = 2.0 * math.pi * radius / gear
         self.right = _Wheel("right", right_node, right_direction * metres_per_wheel_turn)
         self.left = _Wheel("left", left_node, left_direction * metres_per_wheel_turn)
@@ -233,7 +241,7 @@ class OdriveCanDrive:
         self._armed = False
         self._pose = (0.0, 0.0, 0.0)
         self._samples = 0
-        self._bus = self._config.open() if self._config is not None else bus_or_config
+        self._bus = config.open() if isinstance(config, CanBusConfig) else config
         if start:
             try:
                 self.start()
@@ -438,13 +446,13 @@ class OdriveCanDrive:
     def _raise_fault(self) -> None:
         raise DriveFaultError(f"CAN drive fault: {self._fault}; call reconnect() once it is fixed")
 
-    def _send(self, node_id: int, message) -> None:
+    def _send(self, node_id: int, message: cs.Message | cs.RemoteRequest) -> None:
         import can
 
         frame_id, data, remote = cs.encode(message, node_id)
         try:
             self._bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False,
-                                       is_remote_frame=remote, dlc=message.dlc if remote else len(data)))
+                                       is_remote_frame=remote, dlc=message.dlc if isinstance(message, cs.RemoteRequest) else len(data)))
         except (can.CanError, OSError) as exc:
             self.counters.bus_errors += 1
             self._latch(f"the bus refused a frame: {exc}")
@@ -452,7 +460,7 @@ class OdriveCanDrive:
         self.counters.frames_out += 1
         self._tap("tx", frame_id, data)
 
-    def _recv_waiting(self):
+    def _recv_waiting(self) -> can.Message | None:
         import can
 
         try:
@@ -497,7 +505,7 @@ class OdriveCanDrive:
         if not self._armed and self.right.closed_loop and self.left.closed_loop:
             self._armed = True
 
-    def _on_frame(self, message) -> None:
+    def _on_frame(self, message: can.Message) -> None:
         self.counters.frames_in += 1
         data = bytes(message.data)
         self._tap("rx", message.arbitration_id, data)

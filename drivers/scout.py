@@ -18,12 +18,12 @@ never accepted, and a missing reply raises ``ReplyTimeoutError`` instead of leav
 from __future__ import annotations
 
 import math
-import operator
 import threading
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
+from firmware_proto import codecs
 from firmware_proto import messages as msg
 from firmware_proto import units
 from firmware_proto.errors import (
@@ -35,7 +35,7 @@ from firmware_proto.errors import (
     ReplyTimeoutError,
     WrongReplyError,
 )
-from firmware_proto.framing import DEFAULT_MAX_LENGTH, FrameFinder
+from firmware_proto.framing import DEFAULT_MAX_LENGTH, Frame, FrameFinder
 from firmware_proto.messages import STANDARD_SONAR_ORDER, MessageType
 from firmware_proto.state import SONAR_COUNT, STATE_PAYLOAD_SIZE, ScoutState
 
@@ -212,11 +212,11 @@ def _whole(value: object, name: str, unit: str) -> int:
     """An integer field given in firmware units; floats are refused rather than rounded."""
     if isinstance(value, float) and not math.isfinite(value):
         raise EncodeError(f"{name} must be finite, got {value!r}; nothing was sent")
-    try:
-        return operator.index(value)
-    except TypeError:
+    whole = codecs.whole_number(value)
+    if whole is None:
         raise EncodeError(f"{name} must be a whole number of {unit}, got {value!r}; "
-                          f"round it first (nothing was sent)") from None
+                          f"round it first (nothing was sent)")
+    return whole
 
 
 class ScoutDriver:
@@ -508,7 +508,7 @@ class ScoutDriver:
                 # A false start may be holding back an intact reply that arrived behind it.
                 return self._first_reply(self._finder.flush(), expected_type)
 
-    def _first_reply(self, found: list, expected_type: int) -> msg.Message | None:
+    def _first_reply(self, found: list[Frame | FrameError], expected_type: int) -> msg.Message | None:
         """The first intact frame among ``found``, checked against the command's type."""
         for item in found:
             if isinstance(item, FrameError):  # counted, skipped, never accepted
@@ -589,9 +589,9 @@ class ScoutDriver:
         """CONF_SN with an order that begins with 255: the ring stops firing."""
         return self._state(msg.CONF_SN.ring_off())
 
-    def set_watchdog(self, timeout_s: int) -> ScoutState:
+    def set_watchdog(self, timeout_s: float) -> ScoutState:
         """CONF_TM: the controller stops the wheels when no frame arrives for ``timeout_s``
-        whole seconds (0 disables it)."""
+        whole seconds (0 disables it; a whole float such as 2.0 is taken as 2)."""
         if isinstance(timeout_s, float) and timeout_s.is_integer():
             timeout_s = int(timeout_s)
         return self._state(msg.CONF_TM(_whole(timeout_s, "timeout_s", "seconds (0..255)")))
