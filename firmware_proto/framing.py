@@ -14,7 +14,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
-
 from firmware_proto.errors import (
     BadEndError,
     BadLengthError,
@@ -133,9 +132,13 @@ class FrameFinder:
         out: list[Frame | FrameError] = []
         while self._buf:
             length = self._buf[1] | (self._buf[2] << 8) if len(self._buf) >= 3 else None
-            out.append(TruncatedFrameError(
-                f"incomplete frame: LENGTH {length} needs {length + 4 if length is not None else '?'} bytes, "
-                f"only {len(self._buf)} arrived", bytes(self._buf)))
+            out.append(
+                TruncatedFrameError(
+                    f"incomplete frame: LENGTH {length} needs {length + 4 if length is not None else '?'} bytes, "
+                    f"only {len(self._buf)} arrived",
+                    bytes(self._buf),
+                )
+            )
             self.counters.resyncs += 1
             del self._buf[:1]
             self._scan(out)

@@ -61,20 +61,49 @@ class MessageType:
 
 
 #: Types a Scout does not support (§14): the controller answers them with a NAK.
-UNSUPPORTED_ON_SCOUT = frozenset({
-    MessageType.PA, MessageType.CT, MessageType.TK, MessageType.CONF_IR, MessageType.CONF_CP,
-    MessageType.CONF_LS, MessageType.CONF_SG, MessageType.GET_IR, MessageType.GET_CP,
-    MessageType.GET_LS, MessageType.GET_SG,
-})
+UNSUPPORTED_ON_SCOUT = frozenset(
+    {
+        MessageType.PA,
+        MessageType.CT,
+        MessageType.TK,
+        MessageType.CONF_IR,
+        MessageType.CONF_CP,
+        MessageType.CONF_LS,
+        MessageType.CONF_SG,
+        MessageType.GET_IR,
+        MessageType.GET_CP,
+        MessageType.GET_LS,
+        MessageType.GET_SG,
+    }
+)
 
 #: Reply types decoded as a full state package (§5): every state-returning command type.
-STATE_REPLY_TYPES = frozenset({
-    MessageType.AC, MessageType.SP, MessageType.PR, MessageType.PA, MessageType.VM,
-    MessageType.MV, MessageType.CT, MessageType.GS, MessageType.ST, MessageType.LP,
-    MessageType.DP, MessageType.DA, MessageType.WS, MessageType.ZR, MessageType.TK,
-    MessageType.CONF_IR, MessageType.CONF_SN, MessageType.CONF_LS, MessageType.CONF_TM,
-    MessageType.CONF_SG, MessageType.CONF_SER, MessageType.SETUP_LS,
-})
+STATE_REPLY_TYPES = frozenset(
+    {
+        MessageType.AC,
+        MessageType.SP,
+        MessageType.PR,
+        MessageType.PA,
+        MessageType.VM,
+        MessageType.MV,
+        MessageType.CT,
+        MessageType.GS,
+        MessageType.ST,
+        MessageType.LP,
+        MessageType.DP,
+        MessageType.DA,
+        MessageType.WS,
+        MessageType.ZR,
+        MessageType.TK,
+        MessageType.CONF_IR,
+        MessageType.CONF_SN,
+        MessageType.CONF_LS,
+        MessageType.CONF_TM,
+        MessageType.CONF_SG,
+        MessageType.CONF_SER,
+        MessageType.SETUP_LS,
+    }
+)
 
 #: The standard firing order used by every Scout driver (§10.4).
 STANDARD_SONAR_ORDER = (0, 2, 15, 1, 14, 3, 13, 4, 12, 5, 11, 6, 10, 7, 9, 8)
@@ -108,7 +137,7 @@ class Message:
         return b""
 
     @classmethod
-    def decode_payload(cls, payload: bytes) -> "Message":
+    def decode_payload(cls, payload: bytes) -> Message:
         _expect_length(cls, payload, 0)
         return cls()
 
@@ -132,11 +161,14 @@ class _AxisTriple(Message):
     def payload(self) -> bytes:
         enc = codecs.encode_s16 if self._SIGNED else codecs.encode_u16
         name = type(self).__name__
-        return (enc(self.right_wheel, f"{name}.right_wheel") + enc(self.left_wheel, f"{name}.left_wheel")
-                + enc(self.unused, f"{name}.unused"))
+        return (
+            enc(self.right_wheel, f"{name}.right_wheel")
+            + enc(self.left_wheel, f"{name}.left_wheel")
+            + enc(self.unused, f"{name}.unused")
+        )
 
     @classmethod
-    def decode_payload(cls, payload: bytes) -> "Message":
+    def decode_payload(cls, payload: bytes) -> Message:
         _expect_length(cls, payload, 6)
         dec = codecs.decode_s16 if cls._SIGNED else codecs.decode_u16
         return cls(dec(payload, 0), dec(payload, 2), dec(payload, 4))
@@ -192,10 +224,13 @@ class MV(Message):
         return b"".join(parts)
 
     @classmethod
-    def decode_payload(cls, payload: bytes) -> "MV":
+    def decode_payload(cls, payload: bytes) -> MV:
         _expect_length(cls, payload, 12)
-        v = [codecs.decode_u16(payload, 4 * i) if j == 0 else codecs.decode_s16(payload, 4 * i + 2)
-             for i in range(3) for j in range(2)]
+        v = [
+            codecs.decode_u16(payload, 4 * i) if j == 0 else codecs.decode_s16(payload, 4 * i + 2)
+            for i in range(3)
+            for j in range(2)
+        ]
         return cls(*v)
 
 
@@ -266,7 +301,7 @@ class DP(Message):
         return codecs.encode_s16(self.x_tenth_in, "DP.x_tenth_in") + codecs.encode_s16(self.y_tenth_in, "DP.y_tenth_in")
 
     @classmethod
-    def decode_payload(cls, payload: bytes) -> "DP":
+    def decode_payload(cls, payload: bytes) -> DP:
         _expect_length(cls, payload, 4)
         return cls(codecs.decode_s16(payload, 0), codecs.decode_s16(payload, 2))
 
@@ -280,11 +315,12 @@ class DA(Message):
     turret_tenth_deg: int = 0
 
     def payload(self) -> bytes:
-        return (codecs.encode_s16(self.heading_tenth_deg, "DA.heading_tenth_deg")
-                + codecs.encode_s16(self.turret_tenth_deg, "DA.turret_tenth_deg"))
+        return codecs.encode_s16(self.heading_tenth_deg, "DA.heading_tenth_deg") + codecs.encode_s16(
+            self.turret_tenth_deg, "DA.turret_tenth_deg"
+        )
 
     @classmethod
-    def decode_payload(cls, payload: bytes) -> "DA":
+    def decode_payload(cls, payload: bytes) -> DA:
         _expect_length(cls, payload, 4)
         return cls(codecs.decode_s16(payload, 0), codecs.decode_s16(payload, 2))
 
@@ -300,11 +336,12 @@ class WS(Message):
     timeout_s: int = 0
 
     def payload(self) -> bytes:
-        return (bytes((int(bool(self.right_wheel)), int(bool(self.left_wheel)), int(bool(self.unused))))
-                + codecs.encode_byte(self.timeout_s, "WS.timeout_s"))
+        return bytes(
+            (int(bool(self.right_wheel)), int(bool(self.left_wheel)), int(bool(self.unused)))
+        ) + codecs.encode_byte(self.timeout_s, "WS.timeout_s")
 
     @classmethod
-    def decode_payload(cls, payload: bytes) -> "WS":
+    def decode_payload(cls, payload: bytes) -> WS:
         _expect_length(cls, payload, 4)
         return cls(bool(payload[0]), bool(payload[1]), bool(payload[2]), payload[3])
 
@@ -320,7 +357,7 @@ class CONF_TM(Message):
         return codecs.encode_byte(self.timeout_s, "CONF_TM.timeout_s")
 
     @classmethod
-    def decode_payload(cls, payload: bytes) -> "CONF_TM":
+    def decode_payload(cls, payload: bytes) -> CONF_TM:
         _expect_length(cls, payload, 1)
         return cls(payload[0])
 
@@ -349,7 +386,7 @@ class CONF_SN(Message):
         object.__setattr__(self, "order", order)
 
     @classmethod
-    def ring_off(cls, rate_4ms: int = 15) -> "CONF_SN":
+    def ring_off(cls, rate_4ms: int = 15) -> CONF_SN:
         return cls(rate_4ms, (SONAR_ORDER_END,) + (0,) * (SONAR_COUNT - 1))
 
     @property
@@ -366,7 +403,7 @@ class CONF_SN(Message):
         return codecs.encode_byte(self.rate_4ms, "CONF_SN.rate_4ms") + bytes(self.order)
 
     @classmethod
-    def decode_payload(cls, payload: bytes) -> "CONF_SN":
+    def decode_payload(cls, payload: bytes) -> CONF_SN:
         _expect_length(cls, payload, 17)
         try:
             return cls(payload[0], tuple(payload[1:]))
@@ -386,7 +423,7 @@ class CONF_SER(Message):
         return codecs.encode_byte(self.port, "CONF_SER.port") + codecs.encode_u16(self.baud, "CONF_SER.baud")
 
     @classmethod
-    def decode_payload(cls, payload: bytes) -> "CONF_SER":
+    def decode_payload(cls, payload: bytes) -> CONF_SER:
         _expect_length(cls, payload, 3)
         return cls(payload[0], codecs.decode_u16(payload, 1))
 
@@ -402,7 +439,7 @@ class SPECIAL(Message):
         return bytes(self.user_packet)
 
     @classmethod
-    def decode_payload(cls, payload: bytes) -> "SPECIAL":
+    def decode_payload(cls, payload: bytes) -> SPECIAL:
         return cls(bytes(payload))
 
 
@@ -423,7 +460,7 @@ class StateReply(Message):
         return self.state.encode()
 
     @classmethod
-    def decode_typed(cls, frame_type: int, payload: bytes) -> "StateReply":
+    def decode_typed(cls, frame_type: int, payload: bytes) -> StateReply:
         return cls(frame_type, ScoutState.decode(payload))
 
 
@@ -434,7 +471,7 @@ class NAK(Message):
     TYPE: ClassVar[int] = MessageType.NAK
 
     @classmethod
-    def decode_payload(cls, payload: bytes) -> "NAK":
+    def decode_payload(cls, payload: bytes) -> NAK:
         # No source defines a NAK payload; the client parses none, so any payload is tolerated.
         return cls()
 
@@ -450,11 +487,12 @@ class SonarReply(Message):
     def payload(self) -> bytes:
         if len(self.sonar_ranges_in) != SONAR_COUNT:
             raise EncodeError(f"SonarReply needs {SONAR_COUNT} readings")
-        return (b"".join(codecs.encode_byte(r, "sonar") for r in self.sonar_ranges_in)
-                + codecs.encode_u32(self.controller_time_ms, "controller_time_ms"))
+        return b"".join(codecs.encode_byte(r, "sonar") for r in self.sonar_ranges_in) + codecs.encode_u32(
+            self.controller_time_ms, "controller_time_ms"
+        )
 
     @classmethod
-    def decode_payload(cls, payload: bytes) -> "SonarReply":
+    def decode_payload(cls, payload: bytes) -> SonarReply:
         _expect_length(cls, payload, SONAR_COUNT + 4)
         return cls(tuple(payload[:SONAR_COUNT]), codecs.decode_u32(payload, SONAR_COUNT))
 
@@ -473,7 +511,7 @@ class ConfigurationReply(Message):
         return b"".join(codecs.encode_s16(getattr(self, f.name), f.name) for f in fields(self))
 
     @classmethod
-    def decode_payload(cls, payload: bytes) -> "ConfigurationReply":
+    def decode_payload(cls, payload: bytes) -> ConfigurationReply:
         _expect_length(cls, payload, 8)
         return cls(*(codecs.decode_s16(payload, 2 * i) for i in range(4)))
 
@@ -491,7 +529,7 @@ class VelocityReply(Message):
         return b"".join(codecs.encode_s16(getattr(self, f.name), f.name) for f in fields(self))
 
     @classmethod
-    def decode_payload(cls, payload: bytes) -> "VelocityReply":
+    def decode_payload(cls, payload: bytes) -> VelocityReply:
         _expect_length(cls, payload, 6)
         return cls(*(codecs.decode_s16(payload, 2 * i) for i in range(3)))
 
@@ -510,7 +548,7 @@ class AccelerationReply(Message):
         return b"".join(codecs.encode_s16(getattr(self, f.name), f.name) for f in fields(self))
 
     @classmethod
-    def decode_payload(cls, payload: bytes) -> "AccelerationReply":
+    def decode_payload(cls, payload: bytes) -> AccelerationReply:
         _expect_length(cls, payload, 6)
         return cls(*(codecs.decode_s16(payload, 2 * i) for i in range(3)))
 
@@ -527,7 +565,7 @@ class BumperReply(Message):
         return codecs.encode_bumper(self.bumper) + codecs.encode_u32(self.controller_time_ms, "controller_time_ms")
 
     @classmethod
-    def decode_payload(cls, payload: bytes) -> "BumperReply":
+    def decode_payload(cls, payload: bytes) -> BumperReply:
         _expect_length(cls, payload, 7)
         return cls(codecs.decode_bumper(payload, 0), codecs.decode_u32(payload, 3))
 
@@ -543,15 +581,36 @@ class SpecialReply(Message):
         return bytes(self.user_packet)
 
     @classmethod
-    def decode_payload(cls, payload: bytes) -> "SpecialReply":
+    def decode_payload(cls, payload: bytes) -> SpecialReply:
         return cls(bytes(payload))
 
 
 # -- tables ---------------------------------------------------------------------------------
 COMMANDS: dict[int, type[Message]] = {
     cls.TYPE: cls
-    for cls in (AC, SP, PR, VM, MV, GS, ST, LP, DP, DA, ZR, WS, CONF_SN, CONF_TM, CONF_SER,
-                GET_SN, GET_RC, GET_RV, GET_RA, GET_BP, SPECIAL)
+    for cls in (
+        AC,
+        SP,
+        PR,
+        VM,
+        MV,
+        GS,
+        ST,
+        LP,
+        DP,
+        DA,
+        ZR,
+        WS,
+        CONF_SN,
+        CONF_TM,
+        CONF_SER,
+        GET_SN,
+        GET_RC,
+        GET_RV,
+        GET_RA,
+        GET_BP,
+        SPECIAL,
+    )
 }
 
 REPLIES: dict[int, type[Message]] = {

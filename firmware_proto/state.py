@@ -38,11 +38,24 @@ class MotorStatus:
     raw: int
 
     @classmethod
-    def build(cls, *, left_moving: bool = False, right_moving: bool = False,
-              battery: BatteryLevel = BatteryLevel.HIGH, plugged_in: bool = False,
-              charging: bool = False, emergency_stop: bool = False) -> "MotorStatus":
-        return cls(int(left_moving) | int(right_moving) << 1 | int(battery) << 2
-                   | int(plugged_in) << 4 | int(charging) << 5 | int(emergency_stop) << 6)
+    def build(
+        cls,
+        *,
+        left_moving: bool = False,
+        right_moving: bool = False,
+        battery: BatteryLevel = BatteryLevel.HIGH,
+        plugged_in: bool = False,
+        charging: bool = False,
+        emergency_stop: bool = False,
+    ) -> MotorStatus:
+        return cls(
+            int(left_moving)
+            | int(right_moving) << 1
+            | int(battery) << 2
+            | int(plugged_in) << 4
+            | int(charging) << 5
+            | int(emergency_stop) << 6
+        )
 
     @property
     def left_wheel_moving(self) -> bool:
@@ -102,7 +115,7 @@ class ScoutState:
 
     # -- wire ---------------------------------------------------------------------------
     @classmethod
-    def decode(cls, payload: bytes) -> "ScoutState":
+    def decode(cls, payload: bytes) -> ScoutState:
         """Decode the 42-byte payload. Raises ``DecodeError`` for any other length."""
         if len(payload) != STATE_PAYLOAD_SIZE:
             raise DecodeError(f"Scout state payload must be {STATE_PAYLOAD_SIZE} bytes, got {len(payload)}")
@@ -111,7 +124,8 @@ class ScoutState:
         # u16s (turned into ints below, as codecs.decode_s16 does), then the status bytes.
         fields = _STATE_LAYOUT.unpack(payload)
         x, y, heading, turret, right, left, turret_speed, compass = (
-            v if v < 0x8000 else -(v & 0x7FFF) for v in fields[18:26])
+            v if v < 0x8000 else -(v & 0x7FFF) for v in fields[18:26]
+        )
         return cls(
             sonar_ranges_in=fields[:16],
             bumper=fields[16] | (fields[17] << 8),
@@ -132,22 +146,24 @@ class ScoutState:
     def encode(self) -> bytes:
         """The 42-byte payload. Raises ``EncodeError`` if any field does not fit."""
         s16 = codecs.encode_s16
-        return b"".join((
-            b"".join(codecs.encode_byte(r, f"sonar_{i}") for i, r in enumerate(self.sonar_ranges_in)),
-            codecs.encode_bumper(self.bumper),
-            s16(self.x_tenth_in, "x_tenth_in"),
-            s16(self.y_tenth_in, "y_tenth_in"),
-            s16(self.heading_tenth_deg, "heading_tenth_deg"),
-            s16(self.turret_tenth_deg, "turret_tenth_deg"),
-            s16(self.right_wheel_speed, "right_wheel_speed"),
-            s16(self.left_wheel_speed, "left_wheel_speed"),
-            s16(self.turret_speed, "turret_speed"),
-            s16(self.compass, "compass"),
-            codecs.encode_byte(self.motor_status, "motor_status"),
-            codecs.encode_u32(self.controller_time_ms, "controller_time_ms"),
-            codecs.encode_byte(self.cpu_voltage_raw, "cpu_voltage_raw"),
-            codecs.encode_byte(self.motor_voltage_raw, "motor_voltage_raw"),
-        ))
+        return b"".join(
+            (
+                b"".join(codecs.encode_byte(r, f"sonar_{i}") for i, r in enumerate(self.sonar_ranges_in)),
+                codecs.encode_bumper(self.bumper),
+                s16(self.x_tenth_in, "x_tenth_in"),
+                s16(self.y_tenth_in, "y_tenth_in"),
+                s16(self.heading_tenth_deg, "heading_tenth_deg"),
+                s16(self.turret_tenth_deg, "turret_tenth_deg"),
+                s16(self.right_wheel_speed, "right_wheel_speed"),
+                s16(self.left_wheel_speed, "left_wheel_speed"),
+                s16(self.turret_speed, "turret_speed"),
+                s16(self.compass, "compass"),
+                codecs.encode_byte(self.motor_status, "motor_status"),
+                codecs.encode_u32(self.controller_time_ms, "controller_time_ms"),
+                codecs.encode_byte(self.cpu_voltage_raw, "cpu_voltage_raw"),
+                codecs.encode_byte(self.motor_voltage_raw, "motor_voltage_raw"),
+            )
+        )
 
     # -- plain data (recording) ---------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -156,7 +172,7 @@ class ScoutState:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "ScoutState":
+    def from_dict(cls, d: dict[str, Any]) -> ScoutState:
         d = dict(d)
         d["sonar_ranges_in"] = tuple(d["sonar_ranges_in"])
         return cls(**d)

@@ -82,6 +82,7 @@ class AxisError(IntFlag):
 
 # -- field checks -------------------------------------------------------------------------------
 
+
 def _check_uint(value: object, name: str, maximum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
         raise EncodeError(f"{name} must be a whole number 0..{maximum}, got {value!r}")
@@ -110,11 +111,11 @@ def _check_size(cls: type, data: bytes, sizes: tuple[int, ...]) -> None:
 def _finite_or_refuse(cls: type, data: bytes, **values: float) -> None:
     for name, value in values.items():
         if not math.isfinite(value):
-            raise CanFrameError(f"{cls.__name__}.{name} is {value!r}; a command must carry finite numbers",
-                                bytes(data))
+            raise CanFrameError(f"{cls.__name__}.{name} is {value!r}; a command must carry finite numbers", bytes(data))
 
 
 # -- messages ----------------------------------------------------------------------------------
+
 
 @dataclass(frozen=True, slots=True)
 class Heartbeat:
@@ -128,13 +129,16 @@ class Heartbeat:
     trajectory_done: int = 1
 
     def encode(self) -> bytes:
-        return struct.pack("<IBBBx", _check_uint(self.axis_error, "axis_error", _U32_MAX),
-                           _check_uint(self.axis_state, "axis_state", _U8_MAX),
-                           _check_uint(self.procedure_result, "procedure_result", _U8_MAX),
-                           _check_uint(self.trajectory_done, "trajectory_done", _U8_MAX))
+        return struct.pack(
+            "<IBBBx",
+            _check_uint(self.axis_error, "axis_error", _U32_MAX),
+            _check_uint(self.axis_state, "axis_state", _U8_MAX),
+            _check_uint(self.procedure_result, "procedure_result", _U8_MAX),
+            _check_uint(self.trajectory_done, "trajectory_done", _U8_MAX),
+        )
 
     @classmethod
-    def decode(cls, data: bytes) -> "Heartbeat":
+    def decode(cls, data: bytes) -> Heartbeat:
         _check_size(cls, data, (7, 8))
         return cls(*struct.unpack_from("<IBBB", data))
 
@@ -150,7 +154,7 @@ class Estop:
         return b""
 
     @classmethod
-    def decode(cls, data: bytes) -> "Estop":
+    def decode(cls, data: bytes) -> Estop:
         _check_size(cls, data, (0,))
         return cls()
 
@@ -167,7 +171,7 @@ class SetAxisState:
         return struct.pack("<I", _check_uint(self.requested_state, "requested_state", _U32_MAX))
 
     @classmethod
-    def decode(cls, data: bytes) -> "SetAxisState":
+    def decode(cls, data: bytes) -> SetAxisState:
         _check_size(cls, data, (cls.SIZE,))
         return cls(*struct.unpack("<I", data))
 
@@ -182,11 +186,14 @@ class EncoderEstimates:
     vel_turns_s: float
 
     def encode(self) -> bytes:
-        return struct.pack("<ff", _check_f32(self.pos_turns, "pos_turns", finite=False),
-                           _check_f32(self.vel_turns_s, "vel_turns_s", finite=False))
+        return struct.pack(
+            "<ff",
+            _check_f32(self.pos_turns, "pos_turns", finite=False),
+            _check_f32(self.vel_turns_s, "vel_turns_s", finite=False),
+        )
 
     @classmethod
-    def decode(cls, data: bytes) -> "EncoderEstimates":
+    def decode(cls, data: bytes) -> EncoderEstimates:
         _check_size(cls, data, (cls.SIZE,))
         return cls(*struct.unpack("<ff", data))
 
@@ -201,11 +208,14 @@ class SetControllerMode:
     input_mode: int
 
     def encode(self) -> bytes:
-        return struct.pack("<II", _check_uint(self.control_mode, "control_mode", _U32_MAX),
-                           _check_uint(self.input_mode, "input_mode", _U32_MAX))
+        return struct.pack(
+            "<II",
+            _check_uint(self.control_mode, "control_mode", _U32_MAX),
+            _check_uint(self.input_mode, "input_mode", _U32_MAX),
+        )
 
     @classmethod
-    def decode(cls, data: bytes) -> "SetControllerMode":
+    def decode(cls, data: bytes) -> SetControllerMode:
         _check_size(cls, data, (cls.SIZE,))
         return cls(*struct.unpack("<II", data))
 
@@ -220,11 +230,14 @@ class SetInputVel:
     torque_ff: float = 0.0
 
     def encode(self) -> bytes:
-        return struct.pack("<ff", _check_f32(self.vel_turns_s, "vel_turns_s", finite=True),
-                           _check_f32(self.torque_ff, "torque_ff", finite=True))
+        return struct.pack(
+            "<ff",
+            _check_f32(self.vel_turns_s, "vel_turns_s", finite=True),
+            _check_f32(self.torque_ff, "torque_ff", finite=True),
+        )
 
     @classmethod
-    def decode(cls, data: bytes) -> "SetInputVel":
+    def decode(cls, data: bytes) -> SetInputVel:
         _check_size(cls, data, (cls.SIZE,))
         vel, torque = struct.unpack("<ff", data)
         _finite_or_refuse(cls, data, vel_turns_s=vel, torque_ff=torque)
@@ -241,11 +254,14 @@ class BusVoltageCurrent:
     bus_current_a: float
 
     def encode(self) -> bytes:
-        return struct.pack("<ff", _check_f32(self.bus_voltage_v, "bus_voltage_v", finite=False),
-                           _check_f32(self.bus_current_a, "bus_current_a", finite=False))
+        return struct.pack(
+            "<ff",
+            _check_f32(self.bus_voltage_v, "bus_voltage_v", finite=False),
+            _check_f32(self.bus_current_a, "bus_current_a", finite=False),
+        )
 
     @classmethod
-    def decode(cls, data: bytes) -> "BusVoltageCurrent":
+    def decode(cls, data: bytes) -> BusVoltageCurrent:
         _check_size(cls, data, (cls.SIZE,))
         return cls(*struct.unpack("<ff", data))
 
@@ -261,18 +277,36 @@ class ClearErrors:
         return b""
 
     @classmethod
-    def decode(cls, data: bytes) -> "ClearErrors":
+    def decode(cls, data: bytes) -> ClearErrors:
         _check_size(cls, data, (0,))
         return cls()
 
 
-Message = Heartbeat | Estop | SetAxisState | EncoderEstimates | SetControllerMode | SetInputVel \
-    | BusVoltageCurrent | ClearErrors
+Message = (
+    Heartbeat
+    | Estop
+    | SetAxisState
+    | EncoderEstimates
+    | SetControllerMode
+    | SetInputVel
+    | BusVoltageCurrent
+    | ClearErrors
+)
 
 #: command id -> message class.
-MESSAGES: dict[int, type[Message]] = {cls.COMMAND_ID: cls for cls in (
-    Heartbeat, Estop, SetAxisState, EncoderEstimates, SetControllerMode, SetInputVel,
-    BusVoltageCurrent, ClearErrors)}
+MESSAGES: dict[int, type[Message]] = {
+    cls.COMMAND_ID: cls
+    for cls in (
+        Heartbeat,
+        Estop,
+        SetAxisState,
+        EncoderEstimates,
+        SetControllerMode,
+        SetInputVel,
+        BusVoltageCurrent,
+        ClearErrors,
+    )
+}
 
 #: The messages a controller answers when the host sends a remote frame with their id.
 REQUESTABLE: frozenset[type[Message]] = frozenset({Heartbeat, EncoderEstimates, BusVoltageCurrent})
@@ -287,8 +321,10 @@ class RemoteRequest:
     def __post_init__(self) -> None:
         if self.message not in REQUESTABLE:
             names = ", ".join(sorted(c.__name__ for c in REQUESTABLE))
-            raise EncodeError(f"a controller answers remote requests only for {names}, "
-                              f"not {getattr(self.message, '__name__', self.message)!r}")
+            raise EncodeError(
+                f"a controller answers remote requests only for {names}, "
+                f"not {getattr(self.message, '__name__', self.message)!r}"
+            )
 
     @property
     def command_id(self) -> int:
@@ -302,6 +338,7 @@ class RemoteRequest:
 
 # -- identifiers and whole frames ----------------------------------------------------------------
 
+
 def arbitration_id(node_id: int, command_id: int) -> int:
     """The 11-bit identifier of ``command_id`` for ``node_id``. Raises ``EncodeError``."""
     _check_uint(node_id, "node_id", MAX_NODE_ID)
@@ -311,8 +348,11 @@ def arbitration_id(node_id: int, command_id: int) -> int:
 
 def split_arbitration_id(arbitration_id: int) -> tuple[int, int]:
     """(node_id, command_id) of an 11-bit identifier. Raises ``CanFrameError`` above 0x7FF."""
-    if isinstance(arbitration_id, bool) or not isinstance(arbitration_id, int) \
-            or not 0 <= arbitration_id <= MAX_STANDARD_ID:
+    if (
+        isinstance(arbitration_id, bool)
+        or not isinstance(arbitration_id, int)
+        or not 0 <= arbitration_id <= MAX_STANDARD_ID
+    ):
         raise CanFrameError(f"CANSimple uses 11-bit standard identifiers 0..0x7FF, got {arbitration_id!r}")
     return arbitration_id >> COMMAND_ID_BITS, arbitration_id & MAX_COMMAND_ID
 
@@ -327,8 +367,9 @@ def encode(msg: Message | RemoteRequest, node_id: int) -> tuple[int, bytes, bool
         return arbitration_id(node_id, msg.command_id), b"", True
     command_id = getattr(type(msg), "COMMAND_ID", None)
     if not isinstance(command_id, int) or MESSAGES.get(command_id) is not type(msg):
-        raise EncodeError(f"{msg!r} is not a CANSimple message; known: "
-                          f"{', '.join(c.__name__ for c in MESSAGES.values())}")
+        raise EncodeError(
+            f"{msg!r} is not a CANSimple message; known: {', '.join(c.__name__ for c in MESSAGES.values())}"
+        )
     return arbitration_id(node_id, msg.COMMAND_ID), msg.encode(), False
 
 
@@ -342,11 +383,14 @@ def decode(arbitration_id: int, data: bytes, is_remote: bool = False) -> tuple[i
     node_id, command_id = split_arbitration_id(arbitration_id)
     cls = MESSAGES.get(command_id)
     if cls is None:
-        raise CanFrameError(f"command id 0x{command_id:03X} (frame 0x{arbitration_id:03X}) is not "
-                            f"one this codec knows", bytes(data))
+        raise CanFrameError(
+            f"command id 0x{command_id:03X} (frame 0x{arbitration_id:03X}) is not one this codec knows", bytes(data)
+        )
     if is_remote:
         if cls not in REQUESTABLE:
-            raise CanFrameError(f"remote request for {cls.__name__} (frame 0x{arbitration_id:03X}), "
-                                f"which no controller answers", bytes(data))
+            raise CanFrameError(
+                f"remote request for {cls.__name__} (frame 0x{arbitration_id:03X}), which no controller answers",
+                bytes(data),
+            )
         return node_id, RemoteRequest(cls)
     return node_id, cls.decode(bytes(data))

@@ -11,7 +11,12 @@ from hypothesis import strategies as st
 
 from firmware_proto.errors import BadEndError, BadLengthError, ChecksumError, FrameError
 from firmware_proto.framing import (
-    END, START, Frame, FrameFinder, decode_frame, encode_frame,
+    END,
+    START,
+    Frame,
+    FrameFinder,
+    decode_frame,
+    encode_frame,
 )
 
 frames = st.builds(lambda t, p: encode_frame(t, p), st.integers(0, 255), st.binary(max_size=60))
@@ -81,8 +86,10 @@ def test_resync_rescans_from_the_byte_after_a_false_start():
 def test_typed_errors_and_counters():
     finder = FrameFinder(max_length=100)
     good = encode_frame(7, b"")
-    bad_sum = bytearray(good); bad_sum[-2] ^= 1
-    bad_end = bytearray(encode_frame(7, b"")); bad_end[-1] = 0x00
+    bad_sum = bytearray(good)
+    bad_sum[-2] ^= 1
+    bad_end = bytearray(encode_frame(7, b""))
+    bad_end[-1] = 0x00
     bad_end[-2] = sum(bad_end[:-2]) & 0xFF
     absurd = bytes((START, 0xFF, 0xFF))
     events = finder.feed(bytes(bad_sum) + bytes(bad_end) + absurd + b"garbage" + good)
@@ -135,7 +142,7 @@ def test_one_percent_corruption_recovers_almost_every_intact_frame():
     pos = 0
     while pos < len(stream):
         step = rng.randrange(1, 200)
-        found.update(e.raw for e in finder.feed(bytes(stream[pos:pos + step])) if isinstance(e, Frame))
+        found.update(e.raw for e in finder.feed(bytes(stream[pos : pos + step])) if isinstance(e, Frame))
         pos += step
     recovered = sum(1 for f in intact if f in found)
     assert recovered / len(intact) >= 0.999
@@ -150,4 +157,3 @@ def test_decode_frame_rejects_each_fault_with_its_own_type():
         decode_frame(good[:-2] + bytes((good[-2] ^ 1,)) + good[-1:])
     with pytest.raises(BadLengthError):
         decode_frame(good + b"\x00")
-

@@ -42,9 +42,12 @@ def exercise(data: bytes) -> None:
                     decode(event)
                 except ScoutError:
                     pass
-    for call in (lambda: decode_frame(data), lambda: ScoutState.decode(data),
-                 lambda: m.decode_command(Frame(data[0] if data else 0, data[1:])),
-                 lambda: m.decode_reply(Frame(data[0] if data else 0, data[1:]))):
+    for call in (
+        lambda: decode_frame(data),
+        lambda: ScoutState.decode(data),
+        lambda: m.decode_command(Frame(data[0] if data else 0, data[1:])),
+        lambda: m.decode_reply(Frame(data[0] if data else 0, data[1:])),
+    ):
         try:
             call()
         except ScoutError:

@@ -32,9 +32,23 @@ def build_call(call: str) -> m.Message:
     if name == "ws":
         return m.WS(bool(ints[0]), bool(ints[1]), bool(ints[2]), ints[3])
     simple = {
-        "gs": m.GS, "st": m.ST, "lp": m.LP, "zr": m.ZR, "get_sn": m.GET_SN, "get_rc": m.GET_RC,
-        "get_rv": m.GET_RV, "get_ra": m.GET_RA, "get_bp": m.GET_BP, "conf_tm": m.CONF_TM,
-        "ac": m.AC, "sp": m.SP, "vm": m.VM, "pr": m.PR, "mv": m.MV, "dp": m.DP, "da": m.DA,
+        "gs": m.GS,
+        "st": m.ST,
+        "lp": m.LP,
+        "zr": m.ZR,
+        "get_sn": m.GET_SN,
+        "get_rc": m.GET_RC,
+        "get_rv": m.GET_RV,
+        "get_ra": m.GET_RA,
+        "get_bp": m.GET_BP,
+        "conf_tm": m.CONF_TM,
+        "ac": m.AC,
+        "sp": m.SP,
+        "vm": m.VM,
+        "pr": m.PR,
+        "mv": m.MV,
+        "dp": m.DP,
+        "da": m.DA,
         "conf_ser": m.CONF_SER,
     }
     return simple[name](*ints)
@@ -56,15 +70,28 @@ def _expected_fields(reply: m.Message) -> dict[str, int]:
     if isinstance(reply, m.StateReply):
         s = reply.state
         out = {f"sonar_{i}": r for i, r in enumerate(s.sonar_ranges_in)}
-        out.update(bumper=s.bumper, conf_x=s.x_tenth_in, conf_y=s.y_tenth_in, conf_steer=s.heading_tenth_deg,
-                   conf_turret=s.turret_tenth_deg, vel_right=s.right_wheel_speed, vel_left=s.left_wheel_speed,
-                   vel_turret=s.turret_speed, motor_status=s.motor_status, compass=s.compass)
+        out.update(
+            bumper=s.bumper,
+            conf_x=s.x_tenth_in,
+            conf_y=s.y_tenth_in,
+            conf_steer=s.heading_tenth_deg,
+            conf_turret=s.turret_tenth_deg,
+            vel_right=s.right_wheel_speed,
+            vel_left=s.left_wheel_speed,
+            vel_turret=s.turret_speed,
+            motor_status=s.motor_status,
+            compass=s.compass,
+        )
         return out
     if isinstance(reply, m.SonarReply):
         return {f"sonar_{i}": r for i, r in enumerate(reply.sonar_ranges_in)}
     if isinstance(reply, m.ConfigurationReply):
-        return dict(conf_x=reply.x_tenth_in, conf_y=reply.y_tenth_in, conf_steer=reply.heading_tenth_deg,
-                    conf_turret=reply.turret_tenth_deg)
+        return dict(
+            conf_x=reply.x_tenth_in,
+            conf_y=reply.y_tenth_in,
+            conf_steer=reply.heading_tenth_deg,
+            conf_turret=reply.turret_tenth_deg,
+        )
     if isinstance(reply, m.VelocityReply):
         return dict(vel_right=reply.right_wheel_speed, vel_left=reply.left_wheel_speed, vel_turret=reply.unused)
     if isinstance(reply, m.BumperReply):
@@ -86,7 +113,8 @@ def test_reply_decodes_to_what_the_client_decoded(vector):
 def test_worked_example_c_voltages_and_time():
     raw = bytes.fromhex(
         "01 2C 00 07 0A 0B 0C 0D 0E 0F 10 11 12 13 14 15 16 17 18 19 01 02 00 D2 84 2E 16 84 03 00 00"
-        " 64 00 32 80 00 00 00 00 03 40 E2 01 00 C8 D2 46 5C")
+        " 64 00 32 80 00 00 00 00 03 40 E2 01 00 C8 D2 46 5C"
+    )
     state = decode_reply(decode_frame(raw)).state
     assert state.bumper == 513
     assert state.controller_time_ms == 123456

@@ -19,10 +19,18 @@ states = st.builds(
     ScoutState,
     sonar_ranges_in=st.tuples(*[byte] * 16),
     bumper=st.integers(0, 2**24 - 1),
-    x_tenth_in=s16, y_tenth_in=s16, heading_tenth_deg=s16, turret_tenth_deg=s16,
-    right_wheel_speed=s16, left_wheel_speed=s16, turret_speed=s16, compass=s16,
-    motor_status=byte, controller_time_ms=st.integers(0, 2**32 - 1),
-    cpu_voltage_raw=byte, motor_voltage_raw=byte,
+    x_tenth_in=s16,
+    y_tenth_in=s16,
+    heading_tenth_deg=s16,
+    turret_tenth_deg=s16,
+    right_wheel_speed=s16,
+    left_wheel_speed=s16,
+    turret_speed=s16,
+    compass=s16,
+    motor_status=byte,
+    controller_time_ms=st.integers(0, 2**32 - 1),
+    cpu_voltage_raw=byte,
+    motor_voltage_raw=byte,
 )
 sonar_order = st.lists(st.one_of(st.integers(0, 15), st.just(255)), max_size=16).map(tuple)
 
@@ -32,9 +40,15 @@ COMMAND_STRATEGIES = {
     m.PR: st.builds(m.PR, s16, s16, s16),
     m.VM: st.builds(m.VM, s16, s16, s16),
     m.MV: st.builds(m.MV, u16, s16, u16, s16, u16, s16),
-    m.GS: st.just(m.GS()), m.ST: st.just(m.ST()), m.LP: st.just(m.LP()), m.ZR: st.just(m.ZR()),
-    m.GET_SN: st.just(m.GET_SN()), m.GET_RC: st.just(m.GET_RC()), m.GET_RV: st.just(m.GET_RV()),
-    m.GET_RA: st.just(m.GET_RA()), m.GET_BP: st.just(m.GET_BP()),
+    m.GS: st.just(m.GS()),
+    m.ST: st.just(m.ST()),
+    m.LP: st.just(m.LP()),
+    m.ZR: st.just(m.ZR()),
+    m.GET_SN: st.just(m.GET_SN()),
+    m.GET_RC: st.just(m.GET_RC()),
+    m.GET_RV: st.just(m.GET_RV()),
+    m.GET_RA: st.just(m.GET_RA()),
+    m.GET_BP: st.just(m.GET_BP()),
     m.DP: st.builds(m.DP, s16, s16),
     m.DA: st.builds(m.DA, s16, s16),
     m.WS: st.builds(m.WS, st.booleans(), st.booleans(), st.booleans(), byte),
@@ -97,6 +111,7 @@ def test_wrong_payload_length_is_a_decode_error(cls, data):
 
 def test_unknown_types_are_decode_errors():
     from firmware_proto.framing import Frame
+
     with pytest.raises(DecodeError, match="unknown command type 99"):
         m.decode_command(Frame(99, b""))
     with pytest.raises(DecodeError, match="unknown reply type 99"):

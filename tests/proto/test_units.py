@@ -17,7 +17,7 @@ def test_scout_vm_matches_the_nomadic_macro():
 
 
 def test_wheel_separation_from_rotation_constant():
-    assert units.WHEEL_SEPARATION_IN == pytest.approx(13.59, abs=0.005)
+    assert pytest.approx(13.59, abs=0.005) == units.WHEEL_SEPARATION_IN
 
 
 @given(st.floats(-1, 1), st.floats(-3, 3))
