@@ -144,8 +144,9 @@ class MergedBase:
     """
 
     def __init__(self, sensing: ScoutDriver, drive: OdometryDrive, *, ready_timeout_s: float | None = None) -> None:
-        if ready_timeout_s is not None and not (isinstance(ready_timeout_s, (int, float))
-                                                and math.isfinite(ready_timeout_s) and ready_timeout_s > 0):
+        if ready_timeout_s is not None and not (
+            isinstance(ready_timeout_s, (int, float)) and math.isfinite(ready_timeout_s) and ready_timeout_s > 0
+        ):
             raise ValueError(f"ready_timeout_s = {ready_timeout_s!r}: expected seconds > 0, or None")
         self.sensing = sensing
         self.wheel_drive = drive
@@ -205,8 +206,10 @@ class MergedBase:
         any other."""
         if not self.sensing.is_connected:
             self._stop_wheels_best_effort()
-            raise LinkError("the serial link to the Scout controller is down, so the robot is blind; "
-                            "the CAN wheels were stopped; reconnect() first")
+            raise LinkError(
+                "the serial link to the Scout controller is down, so the robot is blind; "
+                "the CAN wheels were stopped; reconnect() first"
+            )
         if self.wheel_drive.stopped:
             if right_wheel_speed == 0 and left_wheel_speed == 0:
                 return self.read_state()
@@ -279,7 +282,7 @@ class MergedBase:
         finally:
             self.sensing.close()
 
-    def __enter__(self) -> "MergedBase":
+    def __enter__(self) -> MergedBase:
         return self
 
     def __exit__(self, *exc_info: object) -> None:

@@ -98,19 +98,15 @@ class GamepadConfig:
 
     def __post_init__(self) -> None:
         if not (isinstance(self.dead_zone, (int, float)) and 0.0 <= self.dead_zone < 1.0):
-            raise ValueError(
-                f"GamepadConfig.dead_zone must be a fraction in [0, 1), got {self.dead_zone!r}"
-            )
+            raise ValueError(f"GamepadConfig.dead_zone must be a fraction in [0, 1), got {self.dead_zone!r}")
         if self.forward_axis == self.turn_axis:
             raise ValueError(
-                f"GamepadConfig.forward_axis and turn_axis are both {self.forward_axis}; "
-                "pick two different axes"
+                f"GamepadConfig.forward_axis and turn_axis are both {self.forward_axis}; pick two different axes"
             )
         unknown = set(self.episode_buttons.values()) - EPISODE_BUTTONS
         if unknown:
             raise ValueError(
-                f"GamepadConfig.episode_buttons maps to {sorted(unknown)}; "
-                f"expected only {sorted(EPISODE_BUTTONS)}"
+                f"GamepadConfig.episode_buttons maps to {sorted(unknown)}; expected only {sorted(EPISODE_BUTTONS)}"
             )
         codes = [self.deadman_button, *self.episode_buttons]
         if self.turbo_button is not None:
@@ -167,9 +163,7 @@ class GamepadState:
         self._ranges = {axis: axis_ranges[axis] for axis in config.axes}
         self._axis_values = {axis: (low + high) // 2 for axis, (low, high) in self._ranges.items()}
         if initial_axis_values:
-            self._axis_values.update(
-                {a: v for a, v in initial_axis_values.items() if a in self._ranges}
-            )
+            self._axis_values.update({a: v for a, v in initial_axis_values.items() if a in self._ranges})
         self._pressed: set[int] = set()
         self._pending_axes: dict[int, int] = {}
         self._pending_keys: dict[int, int] = {}
@@ -270,7 +264,6 @@ class InputDeviceLike(Protocol):
     @property
     def path(self) -> str | bytes: ...  # evdev keeps the path it was given, str or bytes
 
-
     def read(self) -> Iterable[Any]: ...
     def absinfo(self, axis_num: int) -> Any: ...
     def active_keys(self) -> list[int]: ...
@@ -368,17 +361,14 @@ class Gamepad:
         wanted = f"named like {spec!r}" if spec else "with the configured sticks and deadman button"
         found = "; found: " + ", ".join(seen) if seen else "; no input devices are readable"
         raise LinkError(
-            f"no gamepad {wanted}{found}. Plug one in (and check you are in the 'input' group) "
-            "or pass its path"
+            f"no gamepad {wanted}{found}. Plug one in (and check you are in the 'input' group) or pass its path"
         )
 
     def _open_path(self, path: str) -> InputDeviceLike:
         try:
             return self._open_device(path)
         except PermissionError as exc:
-            raise LinkError(
-                f"no permission to read the gamepad at {path}: add this user to the 'input' group"
-            ) from exc
+            raise LinkError(f"no permission to read the gamepad at {path}: add this user to the 'input' group") from exc
         except OSError as exc:
             raise LinkError(
                 f"no gamepad at {path} ({exc.strerror or exc}): plug it in or pass the right device"

@@ -45,7 +45,7 @@ SIM_HANDLER_PACKAGE = "sim_backend"
 Direction = Literal["tx", "rx"]
 Tap = Callable[[Direction, bytes, float], None]
 
-_EMULATOR_HINT = ("To try without a robot use --sim or `scoutctl emulator --link /tmp/scout`.")
+_EMULATOR_HINT = "To try without a robot use --sim or `scoutctl emulator --link /tmp/scout`."
 
 
 def _is_url(url: str) -> bool:
@@ -75,22 +75,32 @@ def _is_terminal_device(path: str) -> bool:
 def open_error(url: str, exc: BaseException) -> LinkError:
     """One sentence for a failed open: what is wrong with ``url`` and what to do next."""
     code = getattr(exc, "errno", None)
-    if not _is_url(url) and os.path.exists(url) and (code in (errno.ENOTTY, errno.EISDIR)
-                                                     or not _is_terminal_device(url)):
+    if (
+        not _is_url(url)
+        and os.path.exists(url)
+        and (code in (errno.ENOTTY, errno.EISDIR) or not _is_terminal_device(url))
+    ):
         # pyserial would say "Could not configure port: (25, 'Inappropriate ioctl for device')"
-        return LinkError(f"{url} is not a serial device: the robot's port is usually /dev/scout or "
-                         f"/dev/ttyUSB0. {_EMULATOR_HINT}")
+        return LinkError(
+            f"{url} is not a serial device: the robot's port is usually /dev/scout or /dev/ttyUSB0. {_EMULATOR_HINT}"
+        )
     if code in (errno.ENOENT, errno.ENODEV, errno.ENXIO):
         return LinkError(f"no serial device at {url}: is the robot connected? {_EMULATOR_HINT}")
     if code in (errno.EAGAIN, errno.EWOULDBLOCK, errno.EBUSY):
-        return PortBusyError(f"{url} is busy: another program holds it (a running scoutd or a "
-                         f"terminal program); stop that program and try again")
+        return PortBusyError(
+            f"{url} is busy: another program holds it (a running scoutd or a "
+            f"terminal program); stop that program and try again"
+        )
     if code in (errno.EACCES, errno.EPERM):
-        return LinkError(f"no permission to open {url}: add your user to the group that owns it "
-                         f"(usually `dialout`) or install the udev rule from systemd/")
+        return LinkError(
+            f"no permission to open {url}: add your user to the group that owns it "
+            f"(usually `dialout`) or install the udev rule from systemd/"
+        )
     if isinstance(exc, ValueError):
-        return LinkError(f"cannot open {url}: {exc}. Use a device path such as /dev/scout, "
-                         f"socket://host:port, or scoutsim://?world=straight-wall")
+        return LinkError(
+            f"cannot open {url}: {exc}. Use a device path such as /dev/scout, "
+            f"socket://host:port, or scoutsim://?world=straight-wall"
+        )
     return LinkError(f"cannot open {url}: {exc}")
 
 
@@ -126,8 +136,9 @@ class SerialLink:
         self._taps: list[Tap] = taps if taps is not None else []
 
     @classmethod
-    def open(cls, url: str, *, baud: int = DEFAULT_BAUD, exclusive: bool = True,
-             taps: list[Tap] | None = None) -> "SerialLink":
+    def open(
+        cls, url: str, *, baud: int = DEFAULT_BAUD, exclusive: bool = True, taps: list[Tap] | None = None
+    ) -> SerialLink:
         """Open ``url`` at ``baud`` 8N1 raw without flow control.
 
         ``exclusive`` takes an advisory lock on a real port so a second program cannot share it;
@@ -135,12 +146,22 @@ class SerialLink:
         ``ValueError`` for a baud rate the Scout does not use.
         """
         if baud not in SUPPORTED_BAUDS:
-            raise ValueError(f"baud {baud} is not one the Scout controller uses; "
-                             f"choose one of {', '.join(map(str, SUPPORTED_BAUDS))}")
+            raise ValueError(
+                f"baud {baud} is not one the Scout controller uses; "
+                f"choose one of {', '.join(map(str, SUPPORTED_BAUDS))}"
+            )
         _prepare_url_handlers(url)
-        options = dict(baudrate=baud, bytesize=serial.EIGHTBITS, parity=serial.PARITY_NONE,
-                       stopbits=serial.STOPBITS_ONE, xonxoff=False, rtscts=False, dsrdtr=False,
-                       timeout=POLL_SLICE_S, write_timeout=WRITE_TIMEOUT_S)
+        options = dict(
+            baudrate=baud,
+            bytesize=serial.EIGHTBITS,
+            parity=serial.PARITY_NONE,
+            stopbits=serial.STOPBITS_ONE,
+            xonxoff=False,
+            rtscts=False,
+            dsrdtr=False,
+            timeout=POLL_SLICE_S,
+            write_timeout=WRITE_TIMEOUT_S,
+        )
         if not _is_url(url):
             options["exclusive"] = exclusive
         try:
@@ -220,8 +241,10 @@ class SerialLink:
                 return b""
             data = self._read_fd(fd)
             if not data:  # readable yet empty: the device has gone (pyserial says the same)
-                raise LinkError(f"reading from {self.url} failed: the device reports readiness to "
-                                f"read but returned no data (disconnected?)")
+                raise LinkError(
+                    f"reading from {self.url} failed: the device reports readiness to "
+                    f"read but returned no data (disconnected?)"
+                )
             return data
         n = self.waiting()
         if n:

@@ -36,12 +36,11 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING, Protocol
 
+from drivers.base import WheelOdometry
 from firmware_proto import codecs, units
 from firmware_proto.errors import EncodeError, LinkError, RejectedError
 from odrive_proto import cansimple as cs
 from odrive_proto.cansimple import AxisError, AxisState, ControlMode, InputMode
-
-from drivers.base import WheelOdometry
 
 if TYPE_CHECKING:  # python-can is imported when a bus is opened, not with the module
     import can
@@ -75,14 +74,17 @@ class CanBusConfig:
         for name in ("interface", "channel"):
             value = getattr(self, name)
             if not (isinstance(value, str) and value):
-                raise ValueError(f"CanBusConfig.{name} = {value!r}: expected a non-empty name "
-                                 f"(e.g. interface='socketcan', channel='can0')")
-        if self.bitrate is not None and (isinstance(self.bitrate, bool) or not isinstance(self.bitrate, int)
-                                         or self.bitrate <= 0):
+                raise ValueError(
+                    f"CanBusConfig.{name} = {value!r}: expected a non-empty name "
+                    f"(e.g. interface='socketcan', channel='can0')"
+                )
+        if self.bitrate is not None and (
+            isinstance(self.bitrate, bool) or not isinstance(self.bitrate, int) or self.bitrate <= 0
+        ):
             raise ValueError(f"CanBusConfig.bitrate = {self.bitrate!r}: expected bits per second, e.g. 500000")
 
     @classmethod
-    def from_dict(cls, values: Mapping[str, object]) -> "CanBusConfig":
+    def from_dict(cls, values: Mapping[str, object]) -> CanBusConfig:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
@@ -97,8 +99,10 @@ class CanBusConfig:
                 return can.Bus(interface=self.interface, channel=self.channel)
             return can.Bus(interface=self.interface, channel=self.channel, bitrate=self.bitrate)
         except (can.CanError, OSError, ValueError, ImportError) as exc:
-            raise LinkError(f"cannot open CAN bus {self.interface}:{self.channel}: {exc}; check the "
-                            f"interface is up (ip link set {self.channel} up type can bitrate ...)") from exc
+            raise LinkError(
+                f"cannot open CAN bus {self.interface}:{self.channel}: {exc}; check the "
+                f"interface is up (ip link set {self.channel} up type can bitrate ...)"
+            ) from exc
 
 
 @dataclass
@@ -179,11 +183,14 @@ def _whole(value: object, name: str) -> int:
         raise EncodeError(f"{name} must be finite, got {value!r}; nothing was sent")
     whole = codecs.whole_number(value)
     if whole is None:
-        raise EncodeError(f"{name} must be a whole number of 0.1 in/s, got {value!r}; "
-                          f"round it first (nothing was sent)")
+        raise EncodeError(
+            f"{name} must be a whole number of 0.1 in/s, got {value!r}; round it first (nothing was sent)"
+        )
     if abs(whole) > units.S16_MAX:
-        raise EncodeError(f"{name} = {whole} is beyond ±{units.S16_MAX} 0.1 in/s, the range the serial "
-                          f"Scout accepts; nothing was sent")
+        raise EncodeError(
+            f"{name} = {whole} is beyond ±{units.S16_MAX} 0.1 in/s, the range the serial "
+            f"Scout accepts; nothing was sent"
+        )
     return whole
 
 
@@ -208,11 +215,21 @@ class OdriveCanDrive:
     * ``DriveFaultError`` (a ``LinkError``) once a fault is latched, until ``reconnect()``.
     """
 
-    def __init__(self, bus_or_config: can.BusABC | CanBusConfig | Mapping[str, object], right_node: int, left_node: int, wheel_radius_m: float,
-                 gear_ratio: float, right_direction: int = +1, left_direction: int = -1,
-                 heartbeat_timeout_s: float = 0.3, *,
-                 wheel_separation_m: float = units.WHEEL_SEPARATION_M,
-                 clock: DriveClock | None = None, start: bool = True) -> None:
+    def __init__(
+        self,
+        bus_or_config: can.BusABC | CanBusConfig | Mapping[str, object],
+        right_node: int,
+        left_node: int,
+        wheel_radius_m: float,
+        gear_ratio: float,
+        right_direction: int = +1,
+        left_direction: int = -1,
+        heartbeat_timeout_s: float = 0.3,
+        *,
+        wheel_separation_m: float = units.WHEEL_SEPARATION_M,
+        clock: DriveClock | None = None,
+        start: bool = True,
+    ) -> None:
         for name, node in (("right_node", right_node), ("left_node", left_node)):
             if isinstance(node, bool) or not isinstance(node, int) or not 0 <= node <= cs.MAX_NODE_ID:
                 raise ValueError(f"{name} = {node!r}: expected a CANSimple node id 0..{cs.MAX_NODE_ID}")
@@ -334,7 +351,7 @@ class OdriveCanDrive:
                 if self._config is not None:
                     self._shutdown_bus()
 
-    def __enter__(self) -> "OdriveCanDrive":
+    def __enter__(self) -> OdriveCanDrive:
         return self
 
     def __exit__(self, *exc_info: object) -> None:
@@ -371,8 +388,10 @@ class OdriveCanDrive:
         replaced; returns the odometry as of the frames read before sending."""
         right = _whole(right_wheel_speed, "right_wheel_speed")
         left = _whole(left_wheel_speed, "left_wheel_speed")
-        commands = [(wheel.node_id, cs.SetInputVel(self._turns_s(wheel, speed), 0.0))
-                    for wheel, speed in ((self.right, right), (self.left, left))]
+        commands = [
+            (wheel.node_id, cs.SetInputVel(self._turns_s(wheel, speed), 0.0))
+            for wheel, speed in ((self.right, right), (self.left, left))
+        ]
         for node_id, message in commands:  # an unencodable value fails here, before any is sent
             cs.encode(message, node_id)
         with self._lock:
@@ -451,8 +470,15 @@ class OdriveCanDrive:
 
         frame_id, data, remote = cs.encode(message, node_id)
         try:
-            self._bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False,
-                                       is_remote_frame=remote, dlc=message.dlc if isinstance(message, cs.RemoteRequest) else len(data)))
+            self._bus.send(
+                can.Message(
+                    arbitration_id=frame_id,
+                    data=data,
+                    is_extended_id=False,
+                    is_remote_frame=remote,
+                    dlc=message.dlc if isinstance(message, cs.RemoteRequest) else len(data),
+                )
+            )
         except (can.CanError, OSError) as exc:
             self.counters.bus_errors += 1
             self._latch(f"the bus refused a frame: {exc}")
@@ -499,8 +525,9 @@ class OdriveCanDrive:
         for wheel in (self.right, self.left):
             heard = wheel.heard_s if wheel.heard_s is not None else self._started_s
             if now - heard > self.heartbeat_timeout_s:
-                self._latch(f"no heartbeat from {wheel.name} for {now - heard:.2f} s "
-                            f"(limit {self.heartbeat_timeout_s:g} s)")
+                self._latch(
+                    f"no heartbeat from {wheel.name} for {now - heard:.2f} s (limit {self.heartbeat_timeout_s:g} s)"
+                )
                 return
         if not self._armed and self.right.closed_loop and self.left.closed_loop:
             self._armed = True

@@ -23,9 +23,9 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
-from firmware_proto import codecs
+from drivers.link import DEFAULT_BAUD, SerialLink, Tap
+from firmware_proto import codecs, units
 from firmware_proto import messages as msg
-from firmware_proto import units
 from firmware_proto.errors import (
     DecodeError,
     EncodeError,
@@ -38,8 +38,6 @@ from firmware_proto.errors import (
 from firmware_proto.framing import DEFAULT_MAX_LENGTH, Frame, FrameFinder
 from firmware_proto.messages import STANDARD_SONAR_ORDER, MessageType
 from firmware_proto.state import SONAR_COUNT, STATE_PAYLOAD_SIZE, ScoutState
-
-from drivers.link import DEFAULT_BAUD, SerialLink, Tap
 
 #: Watchdog the driver arms on every connect (§14: power-on value is 0, the host must set it).
 DEFAULT_WATCHDOG_S = 1
@@ -61,11 +59,24 @@ _REPLY_FRAME_SIZE = {
 #: an odometry redefinition). Never PR, PA or an MV with a position axis: a second one moves the
 #: robot twice as far. CONF_SER is left out too: once taken, the controller listens at another
 #: rate and the repetition can only be noise to it.
-RESENDABLE_TYPES = frozenset({
-    MessageType.VM, MessageType.GS, MessageType.ST, MessageType.LP, MessageType.ZR,
-    MessageType.DP, MessageType.DA, MessageType.CONF_TM, MessageType.CONF_SN,
-    MessageType.GET_SN, MessageType.GET_RC, MessageType.GET_RV, MessageType.GET_RA, MessageType.GET_BP,
-})
+RESENDABLE_TYPES = frozenset(
+    {
+        MessageType.VM,
+        MessageType.GS,
+        MessageType.ST,
+        MessageType.LP,
+        MessageType.ZR,
+        MessageType.DP,
+        MessageType.DA,
+        MessageType.CONF_TM,
+        MessageType.CONF_SN,
+        MessageType.GET_SN,
+        MessageType.GET_RC,
+        MessageType.GET_RV,
+        MessageType.GET_RA,
+        MessageType.GET_BP,
+    }
+)
 _POSITION_MODES = frozenset({msg.MVMode.PR, msg.MVMode.PA})
 #: Sends of one command at most (the first and two resends): three VM exchanges at 38400 baud
 #: take about 50 ms of wire time, so they fit in one 100 ms tick with room for the rest of it.
@@ -143,8 +154,10 @@ class ReconnectPolicy:
 
     def __post_init__(self) -> None:
         if not (0 < self.initial_delay_s <= self.max_delay_s):
-            raise ValueError("ReconnectPolicy needs 0 < initial_delay_s <= max_delay_s, got "
-                             f"{self.initial_delay_s} and {self.max_delay_s}")
+            raise ValueError(
+                "ReconnectPolicy needs 0 < initial_delay_s <= max_delay_s, got "
+                f"{self.initial_delay_s} and {self.max_delay_s}"
+            )
         if self.max_attempts is not None and self.max_attempts < 1:
             raise ValueError(f"ReconnectPolicy.max_attempts must be at least 1, got {self.max_attempts}")
         if self.deadline_s is not None and not self.deadline_s > 0:
@@ -214,8 +227,7 @@ def _whole(value: object, name: str, unit: str) -> int:
         raise EncodeError(f"{name} must be finite, got {value!r}; nothing was sent")
     whole = codecs.whole_number(value)
     if whole is None:
-        raise EncodeError(f"{name} must be a whole number of {unit}, got {value!r}; "
-                          f"round it first (nothing was sent)")
+        raise EncodeError(f"{name} must be a whole number of {unit}, got {value!r}; round it first (nothing was sent)")
     return whole
 
 
@@ -234,9 +246,18 @@ class ScoutDriver:
     * ``DecodeError`` for an intact reply whose payload does not fit its type.
     """
 
-    def __init__(self, link: SerialLink, *, url: str, baud: int, exclusive: bool,
-                 timeouts: ReplyTimeouts, reconnect_policy: ReconnectPolicy,
-                 watchdog_s: int | None, taps: list[Tap]) -> None:
+    def __init__(
+        self,
+        link: SerialLink,
+        *,
+        url: str,
+        baud: int,
+        exclusive: bool,
+        timeouts: ReplyTimeouts,
+        reconnect_policy: ReconnectPolicy,
+        watchdog_s: int | None,
+        taps: list[Tap],
+    ) -> None:
         self.url = url
         self._baud = baud
         self._exclusive = exclusive
@@ -257,10 +278,16 @@ class ScoutDriver:
 
     # -- life-cycle -------------------------------------------------------------------------
     @classmethod
-    def open(cls, url: str, *, baud: int = DEFAULT_BAUD, exclusive: bool = True,
-             timeouts: ReplyTimeouts | None = None,
-             reconnect_policy: ReconnectPolicy | None = None,
-             watchdog_s: int | None = DEFAULT_WATCHDOG_S) -> "ScoutDriver":
+    def open(
+        cls,
+        url: str,
+        *,
+        baud: int = DEFAULT_BAUD,
+        exclusive: bool = True,
+        timeouts: ReplyTimeouts | None = None,
+        reconnect_policy: ReconnectPolicy | None = None,
+        watchdog_s: int | None = DEFAULT_WATCHDOG_S,
+    ) -> ScoutDriver:
         """Open ``url`` (device path, ``socket://``, ``scoutsim://``) and arm the watchdog.
 
         Sends nothing but CONF_TM ``watchdog_s`` (``None`` sends nothing at all). Raises
@@ -270,18 +297,26 @@ class ScoutDriver:
             _whole(watchdog_s, "watchdog_s", "seconds")
         taps: list[Tap] = []
         link = SerialLink.open(url, baud=baud, exclusive=exclusive, taps=taps)
-        driver = cls(link, url=url, baud=baud, exclusive=exclusive,
-                     timeouts=timeouts or ReplyTimeouts(),
-                     reconnect_policy=reconnect_policy or ReconnectPolicy(),
-                     watchdog_s=watchdog_s, taps=taps)
+        driver = cls(
+            link,
+            url=url,
+            baud=baud,
+            exclusive=exclusive,
+            timeouts=timeouts or ReplyTimeouts(),
+            reconnect_policy=reconnect_policy or ReconnectPolicy(),
+            watchdog_s=watchdog_s,
+            taps=taps,
+        )
         try:
             if watchdog_s is not None:
                 driver.set_watchdog(watchdog_s)
         except ReplyTimeoutError as exc:
             driver.close()
-            raise ReplyTimeoutError(f"{url} opened but nothing answered CONF_TM within "
-                                    f"{driver.timeouts.default_s:g} s: is the robot switched on, "
-                                    f"and cabled to this port at {baud} baud?") from exc
+            raise ReplyTimeoutError(
+                f"{url} opened but nothing answered CONF_TM within "
+                f"{driver.timeouts.default_s:g} s: is the robot switched on, "
+                f"and cabled to this port at {baud} baud?"
+            ) from exc
         except BaseException:
             driver.close()
             raise
@@ -298,7 +333,7 @@ class ScoutDriver:
         with self._lock:
             self._drop_link()
 
-    def __enter__(self) -> "ScoutDriver":
+    def __enter__(self) -> ScoutDriver:
         return self
 
     def __exit__(self, *exc_info: object) -> None:
@@ -346,8 +381,10 @@ class ScoutDriver:
                     break
                 time.sleep(delay)
                 delay = min(delay * 2.0, policy.max_delay_s)
-            raise LinkError(f"could not reconnect to {self.url} after {attempts} attempts over "
-                            f"{time.monotonic() - start:.1f} s: {last_error}") from last_error
+            raise LinkError(
+                f"could not reconnect to {self.url} after {attempts} attempts over "
+                f"{time.monotonic() - start:.1f} s: {last_error}"
+            ) from last_error
 
     def _try_connect(self) -> None:
         link = SerialLink.open(self.url, baud=self._baud, exclusive=self._exclusive, taps=self._taps)
@@ -422,8 +459,9 @@ class ScoutDriver:
             if self._closed:
                 raise LinkError(f"the driver for {self.url} is closed; open a new one")
             if self._link is None:
-                raise LinkError(f"the link to {self.url} is down ({self._down_reason}); "
-                                f"call reconnect()") from self._down_reason
+                raise LinkError(
+                    f"the link to {self.url} is down ({self._down_reason}); call reconnect()"
+                ) from self._down_reason
             return self._transact(command, frame)
 
     def _transact(self, command: msg.Message, frame: bytes) -> msg.Message:
@@ -432,16 +470,22 @@ class ScoutDriver:
         assert link is not None
         self._count(transactions=1)
         try:
-            return self._exchange(link, frame, command.frame_type, self.timeouts.for_command(command),
-                                  MAX_SENDS if is_resendable(command) else 1)
+            return self._exchange(
+                link,
+                frame,
+                command.frame_type,
+                self.timeouts.for_command(command),
+                MAX_SENDS if is_resendable(command) else 1,
+            )
         except LinkError as exc:
             self._count(link_errors=1)
             self._down_reason = exc
             self._drop_link()
             raise
 
-    def _exchange(self, link: SerialLink, frame: bytes, expected_type: int, timeout_s: float,
-                  sends: int) -> msg.Message:
+    def _exchange(
+        self, link: SerialLink, frame: bytes, expected_type: int, timeout_s: float, sends: int
+    ) -> msg.Message:
         deadline = time.monotonic() + timeout_s
         reply_size = _REPLY_FRAME_SIZE.get(expected_type, 0)
         # A single send waits the whole deadline; a resendable one gives each send the
@@ -464,8 +508,7 @@ class ScoutDriver:
             silent = link.bytes_in == before
             self._count(resends=1)
         self._count(timeouts=1)
-        raise ReplyTimeoutError(f"no intact reply to {type_name(expected_type)} from {self.url} "
-                                f"within {timeout_s:g} s")
+        raise ReplyTimeoutError(f"no intact reply to {type_name(expected_type)} from {self.url} within {timeout_s:g} s")
 
     def _drain(self, link: SerialLink) -> None:
         drained = 0
@@ -477,8 +520,9 @@ class ScoutDriver:
         if drained:
             self._count(stale_bytes_drained=drained)
 
-    def _await_reply(self, link: SerialLink, expected_type: int, reply_size: int, deadline: float,
-                     silence_s: float | None) -> msg.Message | None:
+    def _await_reply(
+        self, link: SerialLink, expected_type: int, reply_size: int, deadline: float, silence_s: float | None
+    ) -> msg.Message | None:
         """The reply to the command just sent, or None once ``deadline`` passes without one.
 
         A send that may be repeated (``silence_s`` given) gives up sooner: when nothing has
@@ -490,10 +534,7 @@ class ScoutDriver:
         received = 0
         until_s = deadline if silence_s is None else min(deadline, time.monotonic() + silence_s)
         while True:
-            if received:
-                chunk = link.read_rest(reply_size - received, until_s)
-            else:
-                chunk = link.read_some()
+            chunk = link.read_rest(reply_size - received, until_s) if received else link.read_some()
             if chunk:
                 received += len(chunk)
                 reply = self._first_reply(self._finder.feed(chunk), expected_type)
@@ -502,8 +543,9 @@ class ScoutDriver:
                 if silence_s is not None:
                     until_s = min(deadline, time.monotonic() + SEND_SLACK_S)
             elif self._closed:  # close() woke this read; the reply will never be wanted
-                raise LinkError(f"the driver for {self.url} was closed while waiting for "
-                                f"{type_name(expected_type)}'s reply")
+                raise LinkError(
+                    f"the driver for {self.url} was closed while waiting for {type_name(expected_type)}'s reply"
+                )
             if time.monotonic() >= until_s:
                 # A false start may be holding back an intact reply that arrived behind it.
                 return self._first_reply(self._finder.flush(), expected_type)
@@ -529,8 +571,7 @@ class ScoutDriver:
                 self._count(naks=1)
                 raise NakError(f"the controller refused {type_name(expected_type)} with a NAK")
             self._count(wrong_replies=1)
-            raise WrongReplyError(f"asked {type_name(expected_type)}, the controller answered "
-                                  f"{type_name(item.type)}")
+            raise WrongReplyError(f"asked {type_name(expected_type)}, the controller answered {type_name(item.type)}")
         return None
 
     def _state(self, command: msg.Message) -> ScoutState:
@@ -546,17 +587,22 @@ class ScoutDriver:
     def drive_wheels(self, right_wheel_speed: int, left_wheel_speed: int) -> ScoutState:
         """VM: run the wheels at these speeds (0.1 in/s, integers) until replaced or the
         watchdog expires."""
-        return self._state(msg.VM(_whole(right_wheel_speed, "right_wheel_speed", "0.1 in/s"),
-                                  _whole(left_wheel_speed, "left_wheel_speed", "0.1 in/s")))
+        return self._state(
+            msg.VM(
+                _whole(right_wheel_speed, "right_wheel_speed", "0.1 in/s"),
+                _whole(left_wheel_speed, "left_wheel_speed", "0.1 in/s"),
+            )
+        )
 
     def drive(self, linear_m_s: float, angular_rad_s: float) -> ScoutState:
         """VM from a body velocity (m/s forward, rad/s counter-clockwise); wheel speeds are
         truncated toward zero, as Nomadic's ``scout_vm`` does."""
-        right, left = units.twist_to_wheels(_finite(linear_m_s, "linear_m_s"),
-                                            _finite(angular_rad_s, "angular_rad_s"))
+        right, left = units.twist_to_wheels(_finite(linear_m_s, "linear_m_s"), _finite(angular_rad_s, "angular_rad_s"))
         if max(abs(right), abs(left)) > units.S16_MAX:
-            raise EncodeError(f"drive({linear_m_s}, {angular_rad_s}) needs wheel speeds "
-                              f"({right:.0f}, {left:.0f}) beyond ±{units.S16_MAX} 0.1 in/s; nothing was sent")
+            raise EncodeError(
+                f"drive({linear_m_s}, {angular_rad_s}) needs wheel speeds "
+                f"({right:.0f}, {left:.0f}) beyond ±{units.S16_MAX} 0.1 in/s; nothing was sent"
+            )
         return self.drive_wheels(int(right), int(left))
 
     def stop(self) -> ScoutState:
@@ -573,8 +619,9 @@ class ScoutDriver:
 
     def set_odometry(self, x_m: float, y_m: float, heading_rad: float) -> ScoutState:
         """DP then DA: redefine the odometry pose. Both frames are checked before either is sent."""
-        dp = msg.DP(round(units.m_to_tenth_inches(_finite(x_m, "x_m"))),
-                    round(units.m_to_tenth_inches(_finite(y_m, "y_m"))))
+        dp = msg.DP(
+            round(units.m_to_tenth_inches(_finite(x_m, "x_m"))), round(units.m_to_tenth_inches(_finite(y_m, "y_m")))
+        )
         da = msg.DA(units.heading_to_wire(_finite(heading_rad, "heading_rad")))
         dp.to_bytes()
         da.to_bytes()
@@ -617,15 +664,18 @@ class ScoutDriver:
         turning, that is whether the move was taken; the caller decides what to do next.
         """
         try:
-            return self._state(msg.PR(_whole(right_tenth_in, "right_tenth_in", "0.1 in"),
-                                      _whole(left_tenth_in, "left_tenth_in", "0.1 in")))
+            return self._state(
+                msg.PR(
+                    _whole(right_tenth_in, "right_tenth_in", "0.1 in"), _whole(left_tenth_in, "left_tenth_in", "0.1 in")
+                )
+            )
         except ReplyTimeoutError as exc:
             state = self.read_state()
             taken = state.right_wheel_speed != 0 or state.left_wheel_speed != 0
             raise ReplyTimeoutError(
                 f"{exc}; PR was not sent again, and GS shows the wheels "
-                + ("turning: the move was taken" if taken else
-                   "at rest: the move was not taken, or has already ended")) from exc
+                + ("turning: the move was taken" if taken else "at rest: the move was not taken, or has already ended")
+            ) from exc
 
     def wait_stopped(self, timeout_s: int) -> ScoutState:
         """WS: the reply comes when both wheels have stopped, or after ``timeout_s`` whole

@@ -33,8 +33,14 @@ RADIUS_M, GEAR = 0.08, 10.0
 def make_board(config: CanMotorConfig | None = None, **kw):
     clock = VirtualClock()
     robot = SimRobot(World.load("straight-wall"), seed=1, sonar_noise_in=0.0)
-    board = CanMotorBoard(robot, clock, right=WheelMount(RIGHT, RADIUS_M, GEAR, +1),
-                          left=WheelMount(LEFT, RADIUS_M, GEAR, -1), config=config, **kw)
+    board = CanMotorBoard(
+        robot,
+        clock,
+        right=WheelMount(RIGHT, RADIUS_M, GEAR, +1),
+        left=WheelMount(LEFT, RADIUS_M, GEAR, -1),
+        config=config,
+        **kw,
+    )
     return board, clock, robot
 
 
@@ -83,7 +89,9 @@ def test_encoder_broadcast_off_still_answers_remote_requests():
     assert not any(isinstance(m, cs.EncoderEstimates) for _, m in decoded(run(board, clock, 0.5)))
     replies = decoded(send(board, RIGHT, cs.RemoteRequest(cs.EncoderEstimates)))
     assert replies == [(RIGHT, cs.EncoderEstimates(0.0, 0.0))]
-    assert decoded(send(board, LEFT, cs.RemoteRequest(cs.BusVoltageCurrent))) == [(LEFT, cs.BusVoltageCurrent(24.0, 0.0))]
+    assert decoded(send(board, LEFT, cs.RemoteRequest(cs.BusVoltageCurrent))) == [
+        (LEFT, cs.BusVoltageCurrent(24.0, 0.0))
+    ]
     assert decoded(send(board, LEFT, cs.RemoteRequest(cs.Heartbeat))) == [(LEFT, cs.Heartbeat(0, AxisState.IDLE, 0, 1))]
 
 
@@ -233,8 +241,12 @@ def test_settings_are_checked_by_name():
     with pytest.raises(ValueError, match="direction"):
         WheelMount(1, RADIUS_M, GEAR, 0)
     with pytest.raises(ValueError, match="node id 1"):
-        CanMotorBoard(SimRobot(World.load("straight-wall"), seed=1), VirtualClock(),
-                      right=WheelMount(1, RADIUS_M, GEAR), left=WheelMount(1, RADIUS_M, GEAR))
+        CanMotorBoard(
+            SimRobot(World.load("straight-wall"), seed=1),
+            VirtualClock(),
+            right=WheelMount(1, RADIUS_M, GEAR),
+            left=WheelMount(1, RADIUS_M, GEAR),
+        )
 
 
 def test_the_serial_controller_and_the_can_wheels_share_one_body():
@@ -243,8 +255,13 @@ def test_the_serial_controller_and_the_can_wheels_share_one_body():
     clock = VirtualClock()
     body = CanDrivenBody(SimRobot(World.load("straight-wall"), seed=1, sonar_noise_in=0.0))
     serial = ScoutController(body, clock)
-    board = CanMotorBoard(body, clock, right=WheelMount(RIGHT, RADIUS_M, GEAR, +1),
-                          left=WheelMount(LEFT, RADIUS_M, GEAR, -1), physics=serial)
+    board = CanMotorBoard(
+        body,
+        clock,
+        right=WheelMount(RIGHT, RADIUS_M, GEAR, +1),
+        left=WheelMount(LEFT, RADIUS_M, GEAR, -1),
+        physics=serial,
+    )
     serial.receive(msg.CONF_SN(15, msg.STANDARD_SONAR_ORDER).to_bytes())
     serial.receive(msg.VM(300, -300).to_bytes())  # a serial wheel command: no motors obey it
     x0 = body.true_pose.x
@@ -279,7 +296,12 @@ def test_locked_physics_steps_the_serial_controller_under_its_lock():
 
     from sim_backend.can_motor import LockedPhysics
 
-    board = CanMotorBoard(body, clock, right=WheelMount(RIGHT, RADIUS_M, GEAR), left=WheelMount(LEFT, RADIUS_M, GEAR),
-                          physics=LockedPhysics(Spy(), lock))
+    board = CanMotorBoard(
+        body,
+        clock,
+        right=WheelMount(RIGHT, RADIUS_M, GEAR),
+        left=WheelMount(LEFT, RADIUS_M, GEAR),
+        physics=LockedPhysics(Spy(), lock),
+    )
     run(board, clock, 0.1)
     assert seen and all(seen) and serial.counters.physics_steps == 20

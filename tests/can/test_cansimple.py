@@ -60,18 +60,21 @@ def test_errors_belong_to_the_scout_tree():
     assert issubclass(CanFrameError, ScoutError)
 
 
-@pytest.mark.parametrize("frame_id,data,remote,what", [
-    (0x02D, bytes(7), False, "needs 8"),
-    (0x02D, bytes(9), False, "needs 8"),
-    (0x022, b"\x00", False, "Estop needs 0"),
-    (0x021, bytes(6), False, "needs 7 or 8"),
-    (0x03F, bytes(8), False, "not one this codec knows"),
-    (0x800, bytes(8), False, "11-bit"),
-    (-1, b"", False, "11-bit"),
-    (0x02D, b"", True, "no controller answers"),
-    (0x02D, struct.pack("<ff", math.nan, 0.0), False, "finite"),
-    (0x02D, struct.pack("<ff", 1.0, math.inf), False, "finite"),
-])
+@pytest.mark.parametrize(
+    "frame_id,data,remote,what",
+    [
+        (0x02D, bytes(7), False, "needs 8"),
+        (0x02D, bytes(9), False, "needs 8"),
+        (0x022, b"\x00", False, "Estop needs 0"),
+        (0x021, bytes(6), False, "needs 7 or 8"),
+        (0x03F, bytes(8), False, "not one this codec knows"),
+        (0x800, bytes(8), False, "11-bit"),
+        (-1, b"", False, "11-bit"),
+        (0x02D, b"", True, "no controller answers"),
+        (0x02D, struct.pack("<ff", math.nan, 0.0), False, "finite"),
+        (0x02D, struct.pack("<ff", 1.0, math.inf), False, "finite"),
+    ],
+)
 def test_bad_frames_are_refused_with_a_reason(frame_id, data, remote, what):
     with pytest.raises(CanFrameError, match=what):
         cs.decode(frame_id, data, remote)
@@ -82,18 +85,21 @@ def test_telemetry_may_carry_nan():
     assert math.isnan(msg.pos_turns)
 
 
-@pytest.mark.parametrize("msg,node,what", [
-    (SetInputVel(math.nan), 1, "finite"),
-    (SetInputVel(1.0, -math.inf), 1, "finite"),
-    (SetInputVel(1e39), 1, "float32"),
-    (SetInputVel("fast"), 1, "number"),
-    (SetAxisState(-1), 1, "0..4294967295"),
-    (SetAxisState(2**32), 1, "0..4294967295"),
-    (SetAxisState(8.0), 1, "whole number"),
-    (Heartbeat(0, 256), 1, "0..255"),
-    (SetInputVel(1.0), 64, "node_id"),
-    (SetInputVel(1.0), -1, "node_id"),
-])
+@pytest.mark.parametrize(
+    "msg,node,what",
+    [
+        (SetInputVel(math.nan), 1, "finite"),
+        (SetInputVel(1.0, -math.inf), 1, "finite"),
+        (SetInputVel(1e39), 1, "float32"),
+        (SetInputVel("fast"), 1, "number"),
+        (SetAxisState(-1), 1, "0..4294967295"),
+        (SetAxisState(2**32), 1, "0..4294967295"),
+        (SetAxisState(8.0), 1, "whole number"),
+        (Heartbeat(0, 256), 1, "0..255"),
+        (SetInputVel(1.0), 64, "node_id"),
+        (SetInputVel(1.0), -1, "node_id"),
+    ],
+)
 def test_unencodable_values_are_refused(msg, node, what):
     with pytest.raises(EncodeError, match=what):
         cs.encode(msg, node)
@@ -110,7 +116,7 @@ def test_foreign_objects_are_not_encoded():
 
 
 def test_every_command_id_in_the_table_is_the_class_own():
-    assert all(cls.COMMAND_ID == cid for cid, cls in cs.MESSAGES.items())
+    assert all(cid == cls.COMMAND_ID for cid, cls in cs.MESSAGES.items())
 
 
 # -- properties ------------------------------------------------------------------------------

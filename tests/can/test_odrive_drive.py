@@ -39,8 +39,13 @@ class Rig:
         self.clock = VirtualClock()
         self.body = CanDrivenBody(SimRobot(World.load("straight-wall"), seed=1, sonar_noise_in=0.0))
         self.serial = ScoutController(self.body, self.clock) if serial else None
-        self.board = CanMotorBoard(self.body, self.clock, right=WheelMount(RIGHT, RADIUS_M, GEAR, +1),
-                                   left=WheelMount(LEFT, RADIUS_M, GEAR, -1), physics=self.serial)
+        self.board = CanMotorBoard(
+            self.body,
+            self.clock,
+            right=WheelMount(RIGHT, RADIUS_M, GEAR, +1),
+            left=WheelMount(LEFT, RADIUS_M, GEAR, -1),
+            physics=self.serial,
+        )
         self.emulator_bus = can.Bus(interface="virtual", channel=self.channel)
         self.host_bus = can.Bus(interface="virtual", channel=self.channel)
         self.pump = CanMotorPump(self.board, self.emulator_bus)
@@ -92,8 +97,12 @@ def test_the_drive_has_the_drive_shape(rig):
 def test_start_up_clears_errors_selects_velocity_passthrough_and_requests_closed_loop(rig):
     for node in (RIGHT, LEFT):
         mine = [m for n, m in rig.sent if n == node]
-        assert mine == [cs.ClearErrors(), cs.SetControllerMode(2, 1), cs.SetInputVel(0.0, 0.0),
-                        cs.SetAxisState(AxisState.CLOSED_LOOP_CONTROL)]
+        assert mine == [
+            cs.ClearErrors(),
+            cs.SetControllerMode(2, 1),
+            cs.SetInputVel(0.0, 0.0),
+            cs.SetAxisState(AxisState.CLOSED_LOOP_CONTROL),
+        ]
     rig.run(0.25)
     assert rig.board.right.closed_loop and rig.board.left.closed_loop and rig.drive.ready
 
@@ -244,12 +253,15 @@ def test_a_dead_bus_latches_a_link_fault(rig):
     rig.drive.close()  # closing a drive on a dead bus does not raise
 
 
-@pytest.mark.parametrize("right,left,what", [
-    (10.5, 0, "whole number"),
-    (0, math.nan, "finite"),
-    ("fast", 0, "whole number"),
-    (40000, 0, "beyond"),
-])
+@pytest.mark.parametrize(
+    "right,left,what",
+    [
+        (10.5, 0, "whole number"),
+        (0, math.nan, "finite"),
+        ("fast", 0, "whole number"),
+        (40000, 0, "beyond"),
+    ],
+)
 def test_unencodable_speeds_are_refused_before_sending(rig, right, left, what):
     rig.arm()
     before = len(rig.sent)
@@ -264,14 +276,17 @@ def test_zero_odometry(rig):
     assert rig.drive.zero_odometry() == WheelOdometry(0.0, 0.0, 0.0, 0.0, 0.0, rig.drive.odometry().samples)
 
 
-@pytest.mark.parametrize("kwargs,what", [
-    ({"right_node": 3, "left_node": 3}, "both 3"),
-    ({"right_node": 64}, "right_node"),
-    ({"left_direction": 0}, "left_direction"),
-    ({"wheel_radius_m": 0.0}, "wheel_radius_m"),
-    ({"gear_ratio": math.inf}, "gear_ratio"),
-    ({"heartbeat_timeout_s": -1}, "heartbeat_timeout_s"),
-])
+@pytest.mark.parametrize(
+    "kwargs,what",
+    [
+        ({"right_node": 3, "left_node": 3}, "both 3"),
+        ({"right_node": 64}, "right_node"),
+        ({"left_direction": 0}, "left_direction"),
+        ({"wheel_radius_m": 0.0}, "wheel_radius_m"),
+        ({"gear_ratio": math.inf}, "gear_ratio"),
+        ({"heartbeat_timeout_s": -1}, "heartbeat_timeout_s"),
+    ],
+)
 def test_bad_settings_are_refused_before_the_bus_is_touched(kwargs, what):
     args = {"right_node": RIGHT, "left_node": LEFT, "wheel_radius_m": RADIUS_M, "gear_ratio": GEAR, **kwargs}
     with pytest.raises(ValueError, match=what):
@@ -296,6 +311,7 @@ def test_a_bus_config_is_opened_and_closed_by_the_drive():
 
 # -- MergedBase -----------------------------------------------------------------------------------
 
+
 class FakeSensing:
     """A serial controller stand-in whose wheel fields are deliberately wrong."""
 
@@ -304,9 +320,15 @@ class FakeSensing:
         self.is_connected = True
         self.link = "serial-link"
         self.counters = "serial-counters"
-        self.state = ScoutState(sonar_ranges_in=tuple(range(16)), bumper=0b10, x_tenth_in=999,
-                                right_wheel_speed=77, left_wheel_speed=77, motor_status=0x43,
-                                controller_time_ms=1234)
+        self.state = ScoutState(
+            sonar_ranges_in=tuple(range(16)),
+            bumper=0b10,
+            x_tenth_in=999,
+            right_wheel_speed=77,
+            left_wheel_speed=77,
+            motor_status=0x43,
+            controller_time_ms=1234,
+        )
 
     def read_state(self):
         self.calls.append("GS")
@@ -454,8 +476,12 @@ def test_real_time_thread_brings_the_drive_to_closed_loop():
 
     channel = f"odrive-{uuid.uuid4().hex}"
     clock = MonotonicClock()
-    board = CanMotorBoard(SimRobot(World.load("straight-wall"), seed=1), clock,
-                          right=WheelMount(RIGHT, RADIUS_M, GEAR, +1), left=WheelMount(LEFT, RADIUS_M, GEAR, -1))
+    board = CanMotorBoard(
+        SimRobot(World.load("straight-wall"), seed=1),
+        clock,
+        right=WheelMount(RIGHT, RADIUS_M, GEAR, +1),
+        left=WheelMount(LEFT, RADIUS_M, GEAR, -1),
+    )
     emulator_bus = can.Bus(interface="virtual", channel=channel)
     host_bus = can.Bus(interface="virtual", channel=channel)
     thread = CanMotorThread(CanMotorPump(board, emulator_bus)).start()

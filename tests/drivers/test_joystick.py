@@ -5,6 +5,7 @@ from __future__ import annotations
 import errno
 import json
 from collections import namedtuple
+from itertools import pairwise
 from pathlib import Path
 
 import pytest
@@ -43,9 +44,23 @@ def press(code: int, value: int = 1) -> tuple[int, int, int]:
 
 def test_kernel_codes_match_evdev():
     ecodes = pytest.importorskip("evdev.ecodes")
-    for name in ("EV_SYN", "EV_KEY", "EV_ABS", "SYN_REPORT", "SYN_DROPPED", "ABS_X", "ABS_Y",
-                 "ABS_RX", "ABS_RY", "BTN_SOUTH", "BTN_EAST", "BTN_NORTH", "BTN_WEST",
-                 "BTN_TL", "BTN_TR"):
+    for name in (
+        "EV_SYN",
+        "EV_KEY",
+        "EV_ABS",
+        "SYN_REPORT",
+        "SYN_DROPPED",
+        "ABS_X",
+        "ABS_Y",
+        "ABS_RX",
+        "ABS_RY",
+        "BTN_SOUTH",
+        "BTN_EAST",
+        "BTN_NORTH",
+        "BTN_WEST",
+        "BTN_TL",
+        "BTN_TR",
+    ):
         assert getattr(js, name) == getattr(ecodes, name), name
 
 
@@ -257,8 +272,14 @@ class FakeInputDir:
 
 
 def make_gamepad(inputs: FakeInputDir, clock: FakeClock, device: str | None) -> Gamepad:
-    return Gamepad(device=device, open_device=inputs.open, list_devices=inputs.list,
-                   clock=clock, reopen_initial_s=0.5, reopen_max_s=2.0)
+    return Gamepad(
+        device=device,
+        open_device=inputs.open,
+        list_devices=inputs.list,
+        clock=clock,
+        reopen_initial_s=0.5,
+        reopen_max_s=2.0,
+    )
 
 
 def test_unplug_stops_and_replug_recovers():
@@ -306,7 +327,7 @@ def test_back_off_grows_to_its_ceiling():
         gamepad.read()
         if inputs.opens > before:
             attempts.append(clock.now - 100.0)
-    gaps = [b - a for a, b in zip(attempts, attempts[1:])]
+    gaps = [b - a for a, b in pairwise(attempts)]
     assert attempts[0] == 0.5
     assert gaps[:3] == [1.0, 2.0, 2.0]
     assert set(gaps) <= {1.0, 2.0}

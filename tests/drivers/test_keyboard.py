@@ -17,12 +17,19 @@ UP, DOWN, RIGHT, LEFT = b"\x1b[A", b"\x1b[B", b"\x1b[C", b"\x1b[D"
 @pytest.mark.parametrize(
     "keys, forward, turn",
     [
-        (b"w", 1.0, 0.0), (b"s", -1.0, 0.0), (b"a", 0.0, 1.0), (b"d", 0.0, -1.0),
-        (UP, 1.0, 0.0), (DOWN, -1.0, 0.0), (LEFT, 0.0, 1.0), (RIGHT, 0.0, -1.0),
+        (b"w", 1.0, 0.0),
+        (b"s", -1.0, 0.0),
+        (b"a", 0.0, 1.0),
+        (b"d", 0.0, -1.0),
+        (UP, 1.0, 0.0),
+        (DOWN, -1.0, 0.0),
+        (LEFT, 0.0, 1.0),
+        (RIGHT, 0.0, -1.0),
         (b"\x1bOA", 1.0, 0.0),  # application cursor mode
         (b"\x1b[1;5D", 0.0, 1.0),  # Ctrl+Left still steers
         (b"W", 1.0, 0.0),  # caps lock
-        (b"wa", 1.0, 1.0), (b"ws", -1.0, 0.0),
+        (b"wa", 1.0, 1.0),
+        (b"ws", -1.0, 0.0),
     ],
 )
 def test_motion_keys_set_targets(keys, forward, turn):

@@ -143,12 +143,15 @@ def test_a_nak_raises_nak_error(driver, fake):
     assert driver.counters.naks == 1
 
 
-@pytest.mark.parametrize("corrupt", [
-    pytest.param(lambda raw: raw[:-2] + bytes([(raw[-2] + 1) & 0xFF]) + raw[-1:], id="checksum"),
-    pytest.param(lambda raw: raw[:10] + bytes([raw[10] ^ 0x04]) + raw[11:], id="payload-bit-flip"),
-    pytest.param(lambda raw: raw[:-1] + b"\x00", id="end-byte"),
-    pytest.param(lambda raw: raw[:30], id="truncated"),
-])
+@pytest.mark.parametrize(
+    "corrupt",
+    [
+        pytest.param(lambda raw: raw[:-2] + bytes([(raw[-2] + 1) & 0xFF]) + raw[-1:], id="checksum"),
+        pytest.param(lambda raw: raw[:10] + bytes([raw[10] ^ 0x04]) + raw[11:], id="payload-bit-flip"),
+        pytest.param(lambda raw: raw[:-1] + b"\x00", id="end-byte"),
+        pytest.param(lambda raw: raw[:30], id="truncated"),
+    ],
+)
 def test_a_corrupt_reply_is_never_accepted(driver, fake, corrupt):
     fake.answer = lambda frame, n: corrupt(state_frame(frame.type, x_tenth_in=777))
     with pytest.raises(ReplyTimeoutError, match="GS"):
@@ -225,18 +228,21 @@ def test_a_failing_tap_is_counted_and_does_not_break_the_link(driver):
     assert driver.counters.tap_errors == len(calls)
 
 
-@pytest.mark.parametrize("call", [
-    pytest.param(lambda d: d.drive(math.nan, 0.0), id="nan-linear"),
-    pytest.param(lambda d: d.drive(0.2, math.inf), id="inf-angular"),
-    pytest.param(lambda d: d.drive(1e6, 0.0), id="too-fast-to-encode"),
-    pytest.param(lambda d: d.drive_wheels(40000, 0), id="wheel-beyond-s16"),
-    pytest.param(lambda d: d.drive_wheels(float("nan"), 0), id="wheel-nan"),
-    pytest.param(lambda d: d.drive_wheels(10.5, 0), id="wheel-fraction"),
-    pytest.param(lambda d: d.set_odometry(0.0, math.nan, 0.0), id="odometry-nan"),
-    pytest.param(lambda d: d.set_odometry(100.0, 0.0, 0.0), id="odometry-beyond-s16"),
-    pytest.param(lambda d: d.set_watchdog(300), id="watchdog-beyond-byte"),
-    pytest.param(lambda d: d.configure_sonar(15, (0, 16)), id="no-sonar-16"),
-])
+@pytest.mark.parametrize(
+    "call",
+    [
+        pytest.param(lambda d: d.drive(math.nan, 0.0), id="nan-linear"),
+        pytest.param(lambda d: d.drive(0.2, math.inf), id="inf-angular"),
+        pytest.param(lambda d: d.drive(1e6, 0.0), id="too-fast-to-encode"),
+        pytest.param(lambda d: d.drive_wheels(40000, 0), id="wheel-beyond-s16"),
+        pytest.param(lambda d: d.drive_wheels(float("nan"), 0), id="wheel-nan"),
+        pytest.param(lambda d: d.drive_wheels(10.5, 0), id="wheel-fraction"),
+        pytest.param(lambda d: d.set_odometry(0.0, math.nan, 0.0), id="odometry-nan"),
+        pytest.param(lambda d: d.set_odometry(100.0, 0.0, 0.0), id="odometry-beyond-s16"),
+        pytest.param(lambda d: d.set_watchdog(300), id="watchdog-beyond-byte"),
+        pytest.param(lambda d: d.configure_sonar(15, (0, 16)), id="no-sonar-16"),
+    ],
+)
 def test_an_unencodable_command_is_refused_with_nothing_on_the_wire(driver, fake, call):
     tx: list[bytes] = []
     driver.add_tap(lambda direction, data, t: direction == "tx" and tx.append(data))
@@ -415,14 +421,26 @@ def test_pr_is_never_sent_twice_and_the_state_says_whether_it_was_taken(driver, 
     assert driver.counters.resends == 0
 
 
-@pytest.mark.parametrize(("command", "resendable"), [
-    (msg.VM(10, 10), True), (msg.GS(), True), (msg.ST(), True), (msg.LP(), True), (msg.ZR(), True),
-    (msg.DP(0, 0), True), (msg.DA(0), True), (msg.CONF_TM(1), True), (msg.GET_SN(), True),
-    (msg.GET_BP(), True), (msg.PR(10, 10), False), (msg.AC(10, 10), False),
-    (msg.MV(msg.MVMode.VM, 10, msg.MVMode.VM, 10), True),
-    (msg.MV(msg.MVMode.PR, 10, msg.MVMode.VM, 10), False),
-    (msg.MV(msg.MVMode.IGNORE, 0, msg.MVMode.PA, 10), False),
-])
+@pytest.mark.parametrize(
+    ("command", "resendable"),
+    [
+        (msg.VM(10, 10), True),
+        (msg.GS(), True),
+        (msg.ST(), True),
+        (msg.LP(), True),
+        (msg.ZR(), True),
+        (msg.DP(0, 0), True),
+        (msg.DA(0), True),
+        (msg.CONF_TM(1), True),
+        (msg.GET_SN(), True),
+        (msg.GET_BP(), True),
+        (msg.PR(10, 10), False),
+        (msg.AC(10, 10), False),
+        (msg.MV(msg.MVMode.VM, 10, msg.MVMode.VM, 10), True),
+        (msg.MV(msg.MVMode.PR, 10, msg.MVMode.VM, 10), False),
+        (msg.MV(msg.MVMode.IGNORE, 0, msg.MVMode.PA, 10), False),
+    ],
+)
 def test_only_commands_whose_repetition_is_harmless_are_resendable(command, resendable):
     from drivers.scout import is_resendable
 
@@ -451,4 +469,3 @@ def test_a_resend_after_a_silent_send_is_preceded_by_zeros_that_fill_a_damaged_l
     fake.answer = lambda frame, n: _damaged(state_frame(frame.type)) if n == 3 else state_frame(frame.type)
     driver.drive_wheels(5, 5)
     assert sent == [vm, vm]
-
