@@ -91,10 +91,16 @@ class WheelMount:
     direction: int = 1
 
     def __post_init__(self) -> None:
-        if isinstance(self.node_id, bool) or not isinstance(self.node_id, int) or not 0 <= self.node_id <= cs.MAX_NODE_ID:
+        if (
+            isinstance(self.node_id, bool)
+            or not isinstance(self.node_id, int)
+            or not 0 <= self.node_id <= cs.MAX_NODE_ID
+        ):
             raise ValueError(f"WheelMount.node_id = {self.node_id!r}: expected 0..{cs.MAX_NODE_ID}")
         if not (math.isfinite(self.wheel_radius_m) and self.wheel_radius_m > 0):
-            raise ValueError(f"WheelMount.wheel_radius_m = {self.wheel_radius_m!r}: expected a positive radius in metres")
+            raise ValueError(
+                f"WheelMount.wheel_radius_m = {self.wheel_radius_m!r}: expected a positive radius in metres"
+            )
         if not (math.isfinite(self.gear_ratio) and self.gear_ratio > 0):
             raise ValueError(f"WheelMount.gear_ratio = {self.gear_ratio!r}: expected motor turns per wheel turn, > 0")
         if self.direction not in (1, -1):
@@ -275,7 +281,7 @@ class CanDrivenBody:
         self.robot = robot
         self._board: CanMotorBoard | None = None
 
-    def attach(self, board: "CanMotorBoard") -> None:
+    def attach(self, board: CanMotorBoard) -> None:
         if self._board is not None and self._board is not board:
             raise ValueError("this body's wheels already obey another CanMotorBoard")
         self._board = board
@@ -339,8 +345,16 @@ class CanMotorBoard:
     steps it here. Not thread-safe: one caller at a time.
     """
 
-    def __init__(self, body, clock: Clock, *, right: WheelMount, left: WheelMount,
-                 config: CanMotorConfig | None = None, physics=None) -> None:
+    def __init__(
+        self,
+        body,
+        clock: Clock,
+        *,
+        right: WheelMount,
+        left: WheelMount,
+        config: CanMotorConfig | None = None,
+        physics=None,
+    ) -> None:
         if right.node_id == left.node_id:
             raise ValueError(f"both wheels have node id {right.node_id}; each controller needs its own")
         if not isinstance(body, CanDrivenBody):
@@ -362,8 +376,15 @@ class CanMotorBoard:
         self._announce_bus_off = False
 
     # -- the sans-IO surface ---------------------------------------------------------------------
-    def receive(self, arbitration_id: int, data: bytes = b"", is_remote: bool = False,
-                *, is_error_frame: bool = False, is_extended_id: bool = False) -> list[CanFrame]:
+    def receive(
+        self,
+        arbitration_id: int,
+        data: bytes = b"",
+        is_remote: bool = False,
+        *,
+        is_error_frame: bool = False,
+        is_extended_id: bool = False,
+    ) -> list[CanFrame]:
         """One frame from the bus at the clock's present. Returns the frames now due: first the
         broadcasts that came due before it, then any answer to it."""
         now_s = self.clock.now()
@@ -420,8 +441,10 @@ class CanMotorBoard:
         return self.step_to(self.clock.now(), replay=replay)
 
     def _skip_late(self, now_s: float) -> None:
-        for name, period in (("_next_heartbeat_s", self.config.heartbeat_period_s),
-                             ("_next_encoder_s", self.config.encoder_period_s)):
+        for name, period in (
+            ("_next_heartbeat_s", self.config.heartbeat_period_s),
+            ("_next_encoder_s", self.config.encoder_period_s),
+        ):
             due = getattr(self, name)
             # The tolerance keeps float sums of periods from leaving a second stale frame due.
             skipped = int((now_s - due) / period + 1e-6) if period > 0 else 0
@@ -463,8 +486,7 @@ class CanMotorBoard:
         try:
             return self._axes[node_id]
         except KeyError:
-            raise ValueError(f"no emulated controller has node id {node_id}; "
-                             f"known: {sorted(self._axes)}") from None
+            raise ValueError(f"no emulated controller has node id {node_id}; known: {sorted(self._axes)}") from None
 
     @property
     def true_pose(self):
@@ -526,14 +548,18 @@ class CanMotorPump:
             timeout = 0.0
             if message is None:
                 break
-            sent += self._send(self.board.receive(message.arbitration_id, bytes(message.data),
-                                                  message.is_remote_frame,
-                                                  is_error_frame=message.is_error_frame,
-                                                  is_extended_id=message.is_extended_id))
+            sent += self._send(
+                self.board.receive(
+                    message.arbitration_id,
+                    bytes(message.data),
+                    message.is_remote_frame,
+                    is_error_frame=message.is_error_frame,
+                    is_extended_id=message.is_extended_id,
+                )
+            )
         return sent + self._send(self.board.poll(replay=replay))
 
-    def advance(self, dt_s: float, *, step_s: float = 0.005,
-                between: Callable[[], None] | None = None) -> None:
+    def advance(self, dt_s: float, *, step_s: float = 0.005, between: Callable[[], None] | None = None) -> None:
         """Virtual time only: let ``dt_s`` pass in ``step_s`` steps, pumping at each one and
         calling ``between()`` after it (a test's chance to service the host side)."""
         clock = self.board.clock
@@ -547,10 +573,16 @@ class CanMotorPump:
 
     def _send(self, frames: list[CanFrame]) -> int:
         for frame in frames:
-            self.bus.send(self._can.Message(
-                arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False,
-                is_remote_frame=frame.is_remote, is_error_frame=frame.is_error_frame,
-                dlc=frame.dlc if frame.dlc is not None else len(frame.data)))
+            self.bus.send(
+                self._can.Message(
+                    arbitration_id=frame.arbitration_id,
+                    data=frame.data,
+                    is_extended_id=False,
+                    is_remote_frame=frame.is_remote,
+                    is_error_frame=frame.is_error_frame,
+                    dlc=frame.dlc if frame.dlc is not None else len(frame.data),
+                )
+            )
         return len(frames)
 
 
@@ -578,7 +610,7 @@ class CanMotorThread:
     def failure(self) -> BaseException | None:
         return self._state.failure
 
-    def start(self) -> "CanMotorThread":
+    def start(self) -> CanMotorThread:
         self._thread.start()
         return self
 
@@ -587,7 +619,7 @@ class CanMotorThread:
         if self._thread.is_alive():
             self._thread.join(timeout=2.0)
 
-    def __enter__(self) -> "CanMotorThread":
+    def __enter__(self) -> CanMotorThread:
         return self.start()
 
     def __exit__(self, *exc_info: object) -> None:

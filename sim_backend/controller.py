@@ -139,7 +139,7 @@ class ControllerConfig:
             raise bad("frame_gap_timeout_s", "0 < t <= 1 s (the Nomadic client gives up on a reply after 1 s)")
 
     @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> "ControllerConfig":
+    def from_dict(cls, values: dict[str, Any]) -> ControllerConfig:
         """Build from plain settings; an unknown key is refused by name."""
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - known)
@@ -183,8 +183,9 @@ class WheelDrive:
 
     @property
     def stopped(self) -> bool:
-        return self.speed == 0.0 and (self.mode is WheelMode.LIMP
-                                      or (self.mode is WheelMode.VELOCITY and self.target_speed == 0.0))
+        return self.speed == 0.0 and (
+            self.mode is WheelMode.LIMP or (self.mode is WheelMode.VELOCITY and self.target_speed == 0.0)
+        )
 
     @property
     def driving(self) -> bool:
@@ -453,8 +454,10 @@ class ScoutController:
     _MV_MODES = frozenset({MVMode.IGNORE, MVMode.VM, MVMode.PR, MVMode.LP, MVMode.AC, MVMode.SP})
 
     def _on_mv(self, message, now_s: float) -> bytes:
-        axes = ((self._right, message.right_mode, message.right_value),
-                (self._left, message.left_mode, message.left_value))
+        axes = (
+            (self._right, message.right_mode, message.right_value),
+            (self._left, message.left_mode, message.left_value),
+        )
         # Validate every axis before touching any, so a NAKed MV changes nothing.
         if any(mode not in self._MV_MODES for mode in (message.right_mode, message.left_mode, message.unused_mode)):
             self.counters.unsupported += 1
@@ -475,8 +478,9 @@ class ScoutController:
         return self._state_reply(message.TYPE, now_s)
 
     def _on_dp(self, message, now_s: float) -> bytes:
-        self.robot.odometry.set_position(units.tenth_inches_to_m(message.x_tenth_in),
-                                         units.tenth_inches_to_m(message.y_tenth_in))
+        self.robot.odometry.set_position(
+            units.tenth_inches_to_m(message.x_tenth_in), units.tenth_inches_to_m(message.y_tenth_in)
+        )
         return self._state_reply(message.TYPE, now_s)
 
     def _on_da(self, message, now_s: float) -> bytes:
@@ -490,8 +494,9 @@ class ScoutController:
         if self.config.zeroing_time_s <= 0:
             self._zero_odometry()
             return self._state_reply(message.TYPE, now_s)
-        self._pending = _PendingReply(message.TYPE, now_s + self.config.zeroing_time_s,
-                                      done=lambda: False, on_due=self._zero_odometry)
+        self._pending = _PendingReply(
+            message.TYPE, now_s + self.config.zeroing_time_s, done=lambda: False, on_due=self._zero_odometry
+        )
         return None
 
     def _on_ws(self, message, now_s: float) -> bytes | None:
@@ -527,8 +532,9 @@ class ScoutController:
         return VelocityReply(right, left, 0).to_bytes()
 
     def _on_get_ra(self, message, now_s: float) -> bytes:
-        return AccelerationReply(int(min(self._right.acceleration, _S16_MAX)),
-                                 int(min(self._left.acceleration, _S16_MAX)), 0).to_bytes()
+        return AccelerationReply(
+            int(min(self._right.acceleration, _S16_MAX)), int(min(self._left.acceleration, _S16_MAX)), 0
+        ).to_bytes()
 
     def _on_get_bp(self, message, now_s: float) -> bytes:
         return BumperReply(self.robot.bumper_bits, self._time_ms(now_s)).to_bytes()
@@ -609,13 +615,15 @@ class ScoutController:
 
     def _odometry_wire(self) -> tuple[int, int, int]:
         x_m, y_m, heading_rad = self.robot.odometry_pose
-        return (self._saturate(units.m_to_tenth_inches(x_m)), self._saturate(units.m_to_tenth_inches(y_m)),
-                units.heading_to_wire(heading_rad))
+        return (
+            self._saturate(units.m_to_tenth_inches(x_m)),
+            self._saturate(units.m_to_tenth_inches(y_m)),
+            units.heading_to_wire(heading_rad),
+        )
 
     def _wheel_speeds_wire(self) -> tuple[int, int]:
         right_m_s, left_m_s = self.robot.wheel_speeds_m_s
-        return (self._saturate(units.m_to_tenth_inches(right_m_s)),
-                self._saturate(units.m_to_tenth_inches(left_m_s)))
+        return (self._saturate(units.m_to_tenth_inches(right_m_s)), self._saturate(units.m_to_tenth_inches(left_m_s)))
 
     def _battery_level(self, motor_v: float) -> BatteryLevel:
         if motor_v >= self.config.battery_high_v:
@@ -632,15 +640,21 @@ class ScoutController:
         right, left = self._wheel_speeds_wire()
         cpu_v, motor_v = robot.cpu_voltage_v, robot.motor_voltage_v
         status = MotorStatus.build(
-            left_moving=self._left.driving, right_moving=self._right.driving,
-            battery=self._battery_level(motor_v), plugged_in=robot.plugged_in,
-            charging=robot.charging, emergency_stop=robot.estop_pressed,
+            left_moving=self._left.driving,
+            right_moving=self._right.driving,
+            battery=self._battery_level(motor_v),
+            plugged_in=robot.plugged_in,
+            charging=robot.charging,
+            emergency_stop=robot.estop_pressed,
         )
         return ScoutState(
             sonar_ranges_in=self._sonar_ranges_in(),
             bumper=robot.bumper_bits,
-            x_tenth_in=x, y_tenth_in=y, heading_tenth_deg=heading,
-            right_wheel_speed=right, left_wheel_speed=left,
+            x_tenth_in=x,
+            y_tenth_in=y,
+            heading_tenth_deg=heading,
+            right_wheel_speed=right,
+            left_wheel_speed=left,
             motor_status=status.raw,
             controller_time_ms=self._time_ms(at_s),
             cpu_voltage_raw=units.voltage_to_raw(cpu_v, units.RANGE_CPU_VOLTAGE),
@@ -648,9 +662,15 @@ class ScoutController:
         )
 
 
-def build_controller(world: str | World, *, clock: Clock, seed: int = 0,
-                     sonar_noise_in: float = DEFAULT_SONAR_NOISE_IN, slip: float = 0.0,
-                     config: ControllerConfig | None = None) -> ScoutController:
+def build_controller(
+    world: str | World,
+    *,
+    clock: Clock,
+    seed: int = 0,
+    sonar_noise_in: float = DEFAULT_SONAR_NOISE_IN,
+    slip: float = 0.0,
+    config: ControllerConfig | None = None,
+) -> ScoutController:
     """A powered-on controller in front of a fresh ``SimRobot`` at the world's start pose.
 
     ``world`` is a ``World`` or a shipped world name or map path. Raises ``ValueError`` for an

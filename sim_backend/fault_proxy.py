@@ -90,8 +90,12 @@ class FaultRates:
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if not (isinstance(value, (int, float)) and not isinstance(value, bool)
-                    and math.isfinite(value) and 0.0 <= value <= 1.0):
+            if not (
+                isinstance(value, (int, float))
+                and not isinstance(value, bool)
+                and math.isfinite(value)
+                and 0.0 <= value <= 1.0
+            ):
                 raise ValueError(f"FaultRates.{f.name} must be a probability between 0 and 1, got {value!r}")
 
     @property
@@ -200,8 +204,9 @@ class FaultProxy:
     ``ValueError`` for a baud rate the Scout does not use.
     """
 
-    def __init__(self, upstream_path: str | os.PathLike, link_path: str | os.PathLike, *, seed: int,
-                 baud: int = DEFAULT_BAUD) -> None:
+    def __init__(
+        self, upstream_path: str | os.PathLike, link_path: str | os.PathLike, *, seed: int, baud: int = DEFAULT_BAUD
+    ) -> None:
         if baud not in SCOUT_BAUD_RATES:
             raise ValueError(f"baud {baud} is not a Scout rate; use one of {', '.join(map(str, SCOUT_BAUD_RATES))}")
         self.upstream_path = Path(upstream_path)
@@ -301,7 +306,7 @@ class FaultProxy:
         if self.error is not None:
             raise FaultProxyError(f"the fault proxy's thread failed: {self.error!r}") from self.error
 
-    def __enter__(self) -> "FaultProxy":
+    def __enter__(self) -> FaultProxy:
         return self
 
     def __exit__(self, *exc_info: object) -> None:
@@ -363,14 +368,17 @@ class FaultProxy:
         try:
             fd = os.open(self.upstream_path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
         except OSError as exc:
-            raise FaultProxyError(f"cannot open the robot end {self.upstream_path}: {exc}; start the emulator "
-                                  f"first and pass its link path") from exc
+            raise FaultProxyError(
+                f"cannot open the robot end {self.upstream_path}: {exc}; start the emulator "
+                f"first and pass its link path"
+            ) from exc
         try:
             tty.setraw(fd)
         except OSError as exc:
             os.close(fd)
-            raise FaultProxyError(f"{self.upstream_path} is not a terminal ({exc}); pass the emulator's link "
-                                  f"path") from exc
+            raise FaultProxyError(
+                f"{self.upstream_path} is not a terminal ({exc}); pass the emulator's link path"
+            ) from exc
         return fd
 
     @property

@@ -45,7 +45,11 @@ def unicycle_pose(pose: Pose, right_m_s: float, left_m_s: float, wheel_separatio
     if abs(turned) < 1e-9:
         # The arc formula divides by the turn rate; at these rates the chord is exact enough.
         mid = pose.heading + turned / 2.0
-        return Pose(pose.x + linear * dt_s * math.cos(mid), pose.y + linear * dt_s * math.sin(mid), wrap_angle(pose.heading + turned))
+        return Pose(
+            pose.x + linear * dt_s * math.cos(mid),
+            pose.y + linear * dt_s * math.sin(mid),
+            wrap_angle(pose.heading + turned),
+        )
     radius = linear / angular
     heading = pose.heading + turned
     return Pose(
@@ -254,7 +258,9 @@ class Battery:
         hours = dt_s / 3600.0
         charge = p.charge_v_per_h if self.plugged_in else 0.0
         motion = p.motion_drain_v_per_h_per_m_s * (abs(right_m_s) + abs(left_m_s)) / 2.0
-        self.cpu_voltage_v = _clamp(self.cpu_voltage_v + (charge - p.idle_drain_v_per_h) * hours, p.cpu_empty_v, p.cpu_full_v)
+        self.cpu_voltage_v = _clamp(
+            self.cpu_voltage_v + (charge - p.idle_drain_v_per_h) * hours, p.cpu_empty_v, p.cpu_full_v
+        )
         self.motor_voltage_v = _clamp(
             self.motor_voltage_v + (charge - p.idle_drain_v_per_h - motion) * hours, p.motor_empty_v, p.motor_full_v
         )

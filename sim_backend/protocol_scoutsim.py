@@ -79,8 +79,15 @@ import serial
 from serial.serialutil import PortNotOpenError, SerialBase, SerialException
 
 from firmware_proto import units
-from sim_backend.can_motor import (CanDrivenBody, CanMotorBoard, CanMotorConfig, CanMotorPump,
-                                   CanMotorThread, LockedPhysics, WheelMount)
+from sim_backend.can_motor import (
+    CanDrivenBody,
+    CanMotorBoard,
+    CanMotorConfig,
+    CanMotorPump,
+    CanMotorThread,
+    LockedPhysics,
+    WheelMount,
+)
 from sim_backend.clock import MonotonicClock, VirtualClock
 from sim_backend.controller import ControllerConfig, ScoutController
 from sim_backend.robot import SimRobot
@@ -90,11 +97,26 @@ BITS_PER_BYTE = 10
 DEFAULT_WORLD = "straight-wall"
 #: Times closer than this are the same instant (float sums of byte times are not exact).
 _EPS_S = 1e-9
-_OPTIONS = ("world", "seed", "virtual", "pacing", "sonar_noise", "slip", "watchdog", "link",
-            "drive", "can_channel", "can_nodes", "wheel_radius", "gear_ratio")
-_USAGE = ("scoutsim://?world=NAME|PATH&seed=N&virtual=0|1&pacing=0|1&sonar_noise=IN&slip=SIGMA"
-          "&watchdog=S&link=NAME&drive=serial|can&can_channel=NAME&can_nodes=R,L&wheel_radius=M"
-          "&gear_ratio=G")
+_OPTIONS = (
+    "world",
+    "seed",
+    "virtual",
+    "pacing",
+    "sonar_noise",
+    "slip",
+    "watchdog",
+    "link",
+    "drive",
+    "can_channel",
+    "can_nodes",
+    "wheel_radius",
+    "gear_ratio",
+)
+_USAGE = (
+    "scoutsim://?world=NAME|PATH&seed=N&virtual=0|1&pacing=0|1&sonar_noise=IN&slip=SIGMA"
+    "&watchdog=S&link=NAME&drive=serial|can&can_channel=NAME&can_nodes=R,L&wheel_radius=M"
+    "&gear_ratio=G"
+)
 DEFAULT_CAN_NODES = (0, 1)
 DEFAULT_WHEEL_RADIUS_M = 0.0825
 DEFAULT_GEAR_RATIO = 1.0
@@ -176,7 +198,7 @@ class SimLink:
         self.line_free_s = t
 
 
-_shared_links: "weakref.WeakValueDictionary[str, SimLink]" = weakref.WeakValueDictionary()
+_shared_links: weakref.WeakValueDictionary[str, SimLink] = weakref.WeakValueDictionary()
 _shared_lock = threading.Lock()
 
 
@@ -240,8 +262,10 @@ def _can_mounts(options: dict[str, str]) -> tuple[WheelMount, WheelMount]:
     radius = _number(options, "wheel_radius", DEFAULT_WHEEL_RADIUS_M, float)
     gear = _number(options, "gear_ratio", DEFAULT_GEAR_RATIO, float)
     try:
-        return (WheelMount(nodes[0], radius, gear, CAN_RIGHT_DIRECTION),
-                WheelMount(nodes[1], radius, gear, CAN_LEFT_DIRECTION))
+        return (
+            WheelMount(nodes[0], radius, gear, CAN_RIGHT_DIRECTION),
+            WheelMount(nodes[1], radius, gear, CAN_LEFT_DIRECTION),
+        )
     except ValueError as exc:
         raise SerialException(f"scoutsim: {exc}") from exc
 
@@ -251,8 +275,9 @@ def _attach_can(link: SimLink, body: CanDrivenBody, options: dict[str, str], ser
 
     channel = options.get("can_channel")
     if not channel:
-        raise SerialException("scoutsim: drive=can needs can_channel=NAME, the python-can virtual channel "
-                              "the host's CAN drive opens")
+        raise SerialException(
+            "scoutsim: drive=can needs can_channel=NAME, the python-can virtual channel the host's CAN drive opens"
+        )
     right, left = _can_mounts(options)
     if right.node_id == left.node_id:
         raise SerialException(f"scoutsim: can_nodes gives both wheels node {right.node_id}; each needs its own")
@@ -280,9 +305,12 @@ def _build_link(options: dict[str, str]) -> SimLink:
     kind = _drive_kind(options)
     try:
         world = World.load(options.get("world") or DEFAULT_WORLD)
-        robot = SimRobot(world, seed=_number(options, "seed", 0, int),
-                         sonar_noise_in=_number(options, "sonar_noise", 0.0, float),
-                         slip_sigma=_number(options, "slip", 0.0, float))
+        robot = SimRobot(
+            world,
+            seed=_number(options, "seed", 0, int),
+            sonar_noise_in=_number(options, "sonar_noise", 0.0, float),
+            slip_sigma=_number(options, "slip", 0.0, float),
+        )
         config = ControllerConfig(power_on_watchdog_s=watchdog)
         body = CanDrivenBody(robot) if kind == "can" else robot
         controller = ScoutController(body, clock, config=config)

@@ -104,7 +104,8 @@ class LinkClaim:
                 who = f"process {owner[0]}" if owner else "another process"
                 raise EmulatorError(
                     f"{self.link_path} is served by another emulator ({who}, see {self.lock_path}); "
-                    "stop it or pass --link another path") from None
+                    "stop it or pass --link another path"
+                ) from None
             except BaseException:
                 os.close(fd)
                 raise
@@ -128,7 +129,8 @@ class LinkClaim:
             return  # dangling, or left by an emulator that is gone: stale
         raise EmulatorError(
             f"{self.link_path} points to {target}, which another program holds open (not an emulator "
-            f"of ours); stop that program, remove {self.link_path} if it is stale, or pass --link another path")
+            f"of ours); stop that program, remove {self.link_path} if it is stale, or pass --link another path"
+        )
 
     def record(self, pty_name: str) -> None:
         if self._fd is not None:
@@ -247,8 +249,14 @@ class PtyEmulator:
     Every controller call happens under ``lock``; hold it to read the robot consistently.
     """
 
-    def __init__(self, controller: ScoutController, link_path: str | os.PathLike, *, baud: int = DEFAULT_BAUD,
-                 pacing: bool = True) -> None:
+    def __init__(
+        self,
+        controller: ScoutController,
+        link_path: str | os.PathLike,
+        *,
+        baud: int = DEFAULT_BAUD,
+        pacing: bool = True,
+    ) -> None:
         if baud not in SCOUT_BAUD_RATES:
             raise EmulatorError(f"baud {baud} is not a Scout rate; use one of {', '.join(map(str, SCOUT_BAUD_RATES))}")
         self.controller = controller
@@ -417,15 +425,25 @@ class EmulatorThread:
     exception in the serving thread is re-raised by ``stop()``.
     """
 
-    def __init__(self, world: str = DEFAULT_WORLD, link_path: str | os.PathLike | None = None, *,
-                 baud: int = DEFAULT_BAUD, seed: int = 0, pacing: bool = True, sonar_noise_in: float = 0.0,
-                 slip: float = 0.0, config: ControllerConfig | None = None) -> None:
+    def __init__(
+        self,
+        world: str = DEFAULT_WORLD,
+        link_path: str | os.PathLike | None = None,
+        *,
+        baud: int = DEFAULT_BAUD,
+        seed: int = 0,
+        pacing: bool = True,
+        sonar_noise_in: float = 0.0,
+        slip: float = 0.0,
+        config: ControllerConfig | None = None,
+    ) -> None:
         self._tempdir = None
         if link_path is None:
             self._tempdir = tempfile.TemporaryDirectory(prefix="scout-emulator-")
             link_path = Path(self._tempdir.name) / "scout"
-        controller = build_controller(world, clock=MonotonicClock(), seed=seed, sonar_noise_in=sonar_noise_in,
-                                      slip=slip, config=config)
+        controller = build_controller(
+            world, clock=MonotonicClock(), seed=seed, sonar_noise_in=sonar_noise_in, slip=slip, config=config
+        )
         self.server = PtyEmulator(controller, link_path, baud=baud, pacing=pacing)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -447,7 +465,7 @@ class EmulatorThread:
     def lock(self) -> threading.RLock:
         return self.server.lock
 
-    def start(self) -> "EmulatorThread":
+    def start(self) -> EmulatorThread:
         self.server.open_link()
         self._thread = threading.Thread(target=self._run, name="scout-emulator", daemon=True)
         self._thread.start()
@@ -477,24 +495,35 @@ class EmulatorThread:
         if self.error is not None:
             raise EmulatorError(f"the emulator thread failed: {self.error!r}") from self.error
 
-    def __enter__(self) -> "EmulatorThread":
+    def __enter__(self) -> EmulatorThread:
         return self.start()
 
     def __exit__(self, *exc_info) -> None:
         self.stop()
 
 
-def run_emulator(world: str, link_path: str | os.PathLike, baud: int = DEFAULT_BAUD, seed: int = 0, *,
-                 stop: threading.Event | None = None, pacing: bool = True, sonar_noise_in: float = 0.0,
-                 slip: float = 0.0, config: ControllerConfig | None = None, out=sys.stdout) -> None:
+def run_emulator(
+    world: str,
+    link_path: str | os.PathLike,
+    baud: int = DEFAULT_BAUD,
+    seed: int = 0,
+    *,
+    stop: threading.Event | None = None,
+    pacing: bool = True,
+    sonar_noise_in: float = 0.0,
+    slip: float = 0.0,
+    config: ControllerConfig | None = None,
+    out=sys.stdout,
+) -> None:
     """Serve the emulated Scout at ``link_path`` until ``stop`` is set, SIGINT or SIGTERM.
 
     Signal handlers are installed only when called from the main thread without a ``stop``.
     Raises ``EmulatorError`` (or ``ValueError`` for an unknown world) before serving if the
     emulator cannot start.
     """
-    controller = build_controller(world, clock=MonotonicClock(), seed=seed, sonar_noise_in=sonar_noise_in,
-                                  slip=slip, config=config)
+    controller = build_controller(
+        world, clock=MonotonicClock(), seed=seed, sonar_noise_in=sonar_noise_in, slip=slip, config=config
+    )
     server = PtyEmulator(controller, link_path, baud=baud, pacing=pacing)
     stop = stop or threading.Event()
     previous = {}
@@ -503,8 +532,11 @@ def run_emulator(world: str, link_path: str | os.PathLike, baud: int = DEFAULT_B
             previous[signum] = signal.signal(signum, lambda *_: stop.set())
     server.open_link()
     try:
-        print(f"emulator: world={world}, connect to {server.link_path} ({baud} 8N1) -> {server.slave_name}",
-              file=out, flush=True)
+        print(
+            f"emulator: world={world}, connect to {server.link_path} ({baud} 8N1) -> {server.slave_name}",
+            file=out,
+            flush=True,
+        )
         server.serve(stop)
     finally:
         server.shutdown()
@@ -518,18 +550,36 @@ def _parser() -> argparse.ArgumentParser:
         prog="scoutctl emulator",
         description="Serve an emulated Nomad Super Scout on a pseudo-terminal, in real time.",
         epilog="example: scoutctl emulator --world hallway --link /tmp/scout --seed 3\n"
-               "then point the runtime at /tmp/scout (38400 8N1); Ctrl-C stops it.",
+        "then point the runtime at /tmp/scout (38400 8N1); Ctrl-C stops it.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--world", default=DEFAULT_WORLD, help="shipped world name or a world map file (default %(default)s)")
-    parser.add_argument("--link", default=DEFAULT_LINK, help="stable path to publish for the port (default %(default)s)")
-    parser.add_argument("--baud", type=int, default=DEFAULT_BAUD, choices=SCOUT_BAUD_RATES,
-                        help="line speed used to pace replies (default %(default)s)")
+    parser.add_argument(
+        "--world", default=DEFAULT_WORLD, help="shipped world name or a world map file (default %(default)s)"
+    )
+    parser.add_argument(
+        "--link", default=DEFAULT_LINK, help="stable path to publish for the port (default %(default)s)"
+    )
+    parser.add_argument(
+        "--baud",
+        type=int,
+        default=DEFAULT_BAUD,
+        choices=SCOUT_BAUD_RATES,
+        help="line speed used to pace replies (default %(default)s)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed of the simulated noise (default %(default)s)")
-    parser.add_argument("--sonar-noise", type=float, default=0.0, metavar="INCHES", help="sonar noise standard deviation")
-    parser.add_argument("--slip", type=float, default=0.0, metavar="SIGMA", help="relative wheel-slip standard deviation")
-    parser.add_argument("--watchdog", type=int, default=0, metavar="SECONDS",
-                        help="CONF_TM value at power-on (default 0 = off, the host sets it)")
+    parser.add_argument(
+        "--sonar-noise", type=float, default=0.0, metavar="INCHES", help="sonar noise standard deviation"
+    )
+    parser.add_argument(
+        "--slip", type=float, default=0.0, metavar="SIGMA", help="relative wheel-slip standard deviation"
+    )
+    parser.add_argument(
+        "--watchdog",
+        type=int,
+        default=0,
+        metavar="SECONDS",
+        help="CONF_TM value at power-on (default 0 = off, the host sets it)",
+    )
     parser.add_argument("--no-pacing", action="store_true", help="send replies at once instead of at the baud rate")
     return parser
 
@@ -539,8 +589,16 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         config = ControllerConfig(power_on_watchdog_s=args.watchdog)
-        run_emulator(args.world, args.link, args.baud, args.seed, pacing=not args.no_pacing,
-                     sonar_noise_in=args.sonar_noise, slip=args.slip, config=config)
+        run_emulator(
+            args.world,
+            args.link,
+            args.baud,
+            args.seed,
+            pacing=not args.no_pacing,
+            sonar_noise_in=args.sonar_noise,
+            slip=args.slip,
+            config=config,
+        )
     except (EmulatorError, ValueError) as exc:
         print(f"scoutctl emulator: {exc}", file=sys.stderr)
         return 2

@@ -165,7 +165,9 @@ class SonarRing:
     def measure_in(self, sonar: int, pose: Pose, world: World) -> int:
         """One firing of transducer ``sonar`` from robot ``pose``: whole inches, 6..254 or 255."""
         origin = transducer_pose(pose, sonar)
-        echo_m = world.nearest_echo_m(origin.x, origin.y, origin.heading, self.half_angle_rad, NO_ECHO_IN * METRES_PER_INCH)
+        echo_m = world.nearest_echo_m(
+            origin.x, origin.y, origin.heading, self.half_angle_rad, NO_ECHO_IN * METRES_PER_INCH
+        )
         if not math.isfinite(echo_m):
             return NO_ECHO_IN
         if self.missed_echo_prob > 0.0 and self._rng.random() < self.missed_echo_prob:

@@ -7,6 +7,7 @@ are about behaviour at a simulated instant, never about how long anything took.
 from __future__ import annotations
 
 import math
+from itertools import pairwise
 
 import numpy as np
 import pytest
@@ -171,8 +172,20 @@ def test_a_frame_split_across_chunks_is_answered_once_complete():
     assert [f.type for f in bench.frames(out)] == [MessageType.VM]
 
 
-@pytest.mark.parametrize("frame_type", [MessageType.CT, MessageType.PA, MessageType.TK, MessageType.GET_IR,
-                                        MessageType.CONF_LS, MessageType.SETUP_LS, 99, 200, 0])
+@pytest.mark.parametrize(
+    "frame_type",
+    [
+        MessageType.CT,
+        MessageType.PA,
+        MessageType.TK,
+        MessageType.GET_IR,
+        MessageType.CONF_LS,
+        MessageType.SETUP_LS,
+        99,
+        200,
+        0,
+    ],
+)
 def test_unsupported_and_unknown_types_get_the_bare_nak(frame_type):
     bench = Bench()
     out = bench.ctl.receive(encode_frame(frame_type, b"\x00" * 7))
@@ -184,12 +197,15 @@ def test_the_n200_connect_ct_frame_is_naked():
     assert Bench().ctl.receive(bytes.fromhex("01 09 00 06 FF FF FF FF FF 01 01 0D 5C")) == NAK_FRAME
 
 
-@pytest.mark.parametrize("frame", [
-    encode_frame(MessageType.VM, b"\x64\x00\x32\x80"),  # VM payload short by one axis
-    encode_frame(MessageType.GS, b"\x00"),  # GS carries no payload
-    encode_frame(MessageType.CONF_SN, bytes([15, 0, 2, 20] + [255] * 13)),  # sonar 20 does not exist
-    encode_frame(MessageType.CONF_TM, b""),
-])
+@pytest.mark.parametrize(
+    "frame",
+    [
+        encode_frame(MessageType.VM, b"\x64\x00\x32\x80"),  # VM payload short by one axis
+        encode_frame(MessageType.GS, b"\x00"),  # GS carries no payload
+        encode_frame(MessageType.CONF_SN, bytes([15, 0, 2, 20] + [255] * 13)),  # sonar 20 does not exist
+        encode_frame(MessageType.CONF_TM, b""),
+    ],
+)
 def test_payload_that_does_not_decode_gets_a_nak(frame):
     bench = Bench()
     assert bench.ctl.receive(frame) == NAK_FRAME
@@ -197,8 +213,17 @@ def test_payload_that_does_not_decode_gets_a_nak(frame):
 
 
 def _mixed_stream() -> bytes:
-    parts = [GS().to_bytes(), b"\x01\x02garbage", VM(100, -50).to_bytes(), encode_frame(MessageType.CT, bytes(7)),
-             b"\x5c\x01\xff\xff", GET_SN().to_bytes(), CONF_SN(15).to_bytes(), GET_BP().to_bytes(), ST().to_bytes()]
+    parts = [
+        GS().to_bytes(),
+        b"\x01\x02garbage",
+        VM(100, -50).to_bytes(),
+        encode_frame(MessageType.CT, bytes(7)),
+        b"\x5c\x01\xff\xff",
+        GET_SN().to_bytes(),
+        CONF_SN(15).to_bytes(),
+        GET_BP().to_bytes(),
+        ST().to_bytes(),
+    ]
     return b"".join(parts)
 
 
@@ -209,7 +234,7 @@ def test_receive_is_independent_of_chunking(cuts):
     whole = Bench(seed=3).ctl.receive(stream)
     bench = Bench(seed=3)
     bounds = [0, *sorted(set(cuts)), len(stream)]
-    chunked = b"".join(bench.ctl.receive(stream[a:b]) for a, b in zip(bounds, bounds[1:]))
+    chunked = b"".join(bench.ctl.receive(stream[a:b]) for a, b in pairwise(bounds))
     assert chunked == whole
     assert [f.type for f in bench.frames(chunked)] == [7, 5, 8, 20, 15, 27, 9]
 
@@ -556,9 +581,16 @@ def test_build_controller_starts_at_the_world_start_pose():
     assert ctl.true_pose == World.load("straight-wall").start
 
 
-@pytest.mark.parametrize("setting, value", [("max_wheel_speed", 0), ("physics_step_s", 0.05),
-                                            ("zeroing_time_s", 1.0), ("special_reply", "maybe"),
-                                            ("power_on_watchdog_s", 256)])
+@pytest.mark.parametrize(
+    "setting, value",
+    [
+        ("max_wheel_speed", 0),
+        ("physics_step_s", 0.05),
+        ("zeroing_time_s", 1.0),
+        ("special_reply", "maybe"),
+        ("power_on_watchdog_s", 256),
+    ],
+)
 def test_bad_settings_are_refused_by_name(setting, value):
     with pytest.raises(ValueError, match=setting):
         ControllerConfig(**{setting: value})

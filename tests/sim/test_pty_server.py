@@ -92,8 +92,9 @@ def test_run_emulator_prints_where_to_connect_and_stops_on_request(tmp_path: Pat
     link = tmp_path / "scout"
     stop = threading.Event()
     out = io.StringIO()
-    thread = threading.Thread(target=run_emulator, args=("straight-wall", link, 38400, 1),
-                              kwargs={"stop": stop, "out": out}, daemon=True)
+    thread = threading.Thread(
+        target=run_emulator, args=("straight-wall", link, 38400, 1), kwargs={"stop": stop, "out": out}, daemon=True
+    )
     thread.start()
     try:
         for _ in range(500):
@@ -130,9 +131,13 @@ PROJECT = Path(__file__).resolve().parents[2]
 def _scoutctl_emulator(link: Path) -> subprocess.Popen:
     """``scoutctl emulator --link LINK`` in its own process, as a second user would start it."""
     env = dict(os.environ, PYTHONPATH=str(PROJECT))
-    return subprocess.Popen([sys.executable, "-m", "scoutd.cli", "emulator", "--link", str(link),
-                             "--no-pacing"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "scoutd.cli", "emulator", "--link", str(link), "--no-pacing"],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def _wait_for_link(link: Path, process: subprocess.Popen) -> str:
@@ -149,9 +154,13 @@ def test_a_second_emulator_refuses_a_link_a_live_one_serves_and_leaves_it_alone(
     owner = _scoutctl_emulator(link)
     try:
         target = _wait_for_link(link, owner)
-        second = subprocess.run([sys.executable, "-m", "scoutd.cli", "emulator", "--link", str(link)],
-                                env=dict(os.environ, PYTHONPATH=str(PROJECT)), capture_output=True,
-                                text=True, timeout=60)
+        second = subprocess.run(
+            [sys.executable, "-m", "scoutd.cli", "emulator", "--link", str(link)],
+            env=dict(os.environ, PYTHONPATH=str(PROJECT)),
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert second.returncode != 0
         err = second.stderr.strip()
         assert "\n" not in err and "Traceback" not in err

@@ -164,12 +164,15 @@ def test_blocking_read_with_nothing_coming_raises_instead_of_hanging():
         port.read(1)
 
 
-@pytest.mark.parametrize("url, message", [
-    ("scoutsim://?colour=red", "unknown option 'colour'"),
-    ("scoutsim://?world=no-such-world&virtual=1", "no-such-world"),
-    ("scoutsim://?seed=abc", "seed"),
-    ("scoutsim://?virtual=maybe", "virtual"),
-])
+@pytest.mark.parametrize(
+    "url, message",
+    [
+        ("scoutsim://?colour=red", "unknown option 'colour'"),
+        ("scoutsim://?world=no-such-world&virtual=1", "no-such-world"),
+        ("scoutsim://?seed=abc", "seed"),
+        ("scoutsim://?virtual=maybe", "virtual"),
+    ],
+)
 def test_bad_urls_are_refused_with_what_was_wrong(url, message):
     with pytest.raises(serial.SerialException, match=message):
         open_port(url)

@@ -105,7 +105,7 @@ def test_standard_schedule_gives_one_reading_per_60_ms_and_a_full_ring_in_960_ms
     for now_ms in range(1061, 1961):
         before = ring.ranges_in
         ring.advance(now_ms, CENTRE, world)
-        fresh_order += [i for i, (a, b) in enumerate(zip(before, ring.ranges_in)) if a != b]
+        fresh_order += [i for i, (a, b) in enumerate(zip(before, ring.ranges_in, strict=True)) if a != b]
     assert tuple(fresh_order) == STANDARD_FIRING_ORDER
     assert count_fresh(ring) == 16 and ring.firings == 16
 
