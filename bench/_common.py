@@ -14,7 +14,11 @@ def write_result(name: str, figures: dict) -> Path:
     """Write ``figures`` (plus the machine and time) to bench/results/<name>.json."""
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)
     path = RESULTS_DIR / f"{name}.json"
-    payload = {"benchmark": name, "when": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-               "machine": {"python": platform.python_version(), "cpu": platform.machine()}, **figures}
+    payload = {
+        "benchmark": name,
+        "when": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "machine": {"python": platform.python_version(), "cpu": platform.machine()},
+        **figures,
+    }
     path.write_text(json.dumps(payload, indent=2) + "\n")
     return path

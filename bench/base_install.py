@@ -62,14 +62,19 @@ def du(path: Path) -> int:
 def make_env(where: Path, source: Path) -> Path:
     venv.EnvBuilder(with_pip=True).create(where)
     python = where / "bin" / "python"
-    subprocess.run([str(python), "-m", "pip", "install", "-q", "-c", str(ROOT / "constraints.txt"), str(source)],
-                   check=True)
+    subprocess.run(
+        [str(python), "-m", "pip", "install", "-q", "-c", str(ROOT / "constraints.txt"), str(source)], check=True
+    )
     return python
 
 
 def copy_tree(dest: Path) -> Path:
-    files = subprocess.run(["git", "-C", str(ROOT), "ls-files", "--cached", "--others", "--exclude-standard"],
-                           check=True, capture_output=True, text=True).stdout.split()
+    files = subprocess.run(
+        ["git", "-C", str(ROOT), "ls-files", "--cached", "--others", "--exclude-standard"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.split()
     for name in files:
         if (ROOT / name).is_file():
             (dest / name).parent.mkdir(parents=True, exist_ok=True)
@@ -83,12 +88,21 @@ def startup(python: Path, model: Path, runs: int, cwd: Path) -> dict:
         import time
 
         start = time.time()
-        out = subprocess.run([str(python), "-c", FIRST_COMMAND, str(model), repr(start)], check=True,
-                             capture_output=True, text=True, cwd=cwd).stdout.split()
+        out = subprocess.run(
+            [str(python), "-c", FIRST_COMMAND, str(model), repr(start)],
+            check=True,
+            capture_output=True,
+            text=True,
+            cwd=cwd,
+        ).stdout.split()
         times.append(float(out[0]))
         torch_loaded.add(out[1] == "True")
-    return {"median_s": statistics.median(times), "min_s": min(times), "runs": runs,
-            "torch_imported": sorted(torch_loaded)}
+    return {
+        "median_s": statistics.median(times),
+        "min_s": min(times),
+        "runs": runs,
+        "torch_imported": sorted(torch_loaded),
+    }
 
 
 def main() -> int:
@@ -104,25 +118,40 @@ def main() -> int:
         # A model, trained here with the developer's torch, saved both ways.
         models = tmp / "models"
         models.mkdir()
-        subprocess.run([sys.executable, "-c", TRAIN_BOTH, str(models)], check=True, cwd=tmp,
-                       env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.DEVNULL)
+        subprocess.run(
+            [sys.executable, "-c", TRAIN_BOTH, str(models)],
+            check=True,
+            cwd=tmp,
+            env={**os.environ, "PYTHONPATH": str(ROOT)},
+            stdout=subprocess.DEVNULL,
+        )
         base = startup(python, models / "wall.safetensors", args.runs, tmp)
         print("adding the train extra (torch) ...", file=sys.stderr)
-        subprocess.run([str(python), "-m", "pip", "install", "-q", "-c", str(ROOT / "constraints.txt"),
-                        f"{source}[train]"], check=True)
+        subprocess.run(
+            [str(python), "-m", "pip", "install", "-q", "-c", str(ROOT / "constraints.txt"), f"{source}[train]"],
+            check=True,
+        )
         full_bytes = du(tmp / "env")
         legacy = startup(python, models / "wall.pt", args.runs, tmp)
     figures = {
         "base_install_mb": base_bytes / 1e6,
         "install_with_torch_mb": full_bytes / 1e6,
         "base_over_with_torch": base_bytes / full_bytes,
-        "startup_to_first_command": {"safetensors_numpy": base, "torch_legacy": legacy,
-                                     "ratio": base["median_s"] / legacy["median_s"]},
+        "startup_to_first_command": {
+            "safetensors_numpy": base,
+            "torch_legacy": legacy,
+            "ratio": base["median_s"] / legacy["median_s"],
+        },
     }
-    print(f"base install {figures['base_install_mb']:.0f} MB vs {figures['install_with_torch_mb']:.0f} MB with torch "
-          f"= {figures['base_over_with_torch']:.2f} of it")
-    print(f"start-up to the first command: {base['median_s'] * 1000:.0f} ms (safetensors, numpy) vs "
-          f"{legacy['median_s'] * 1000:.0f} ms (torch bundle through torch) = {figures['startup_to_first_command']['ratio']:.2f}")
+    print(
+        f"base install {figures['base_install_mb']:.0f} MB vs {figures['install_with_torch_mb']:.0f} MB with torch "
+        f"= {figures['base_over_with_torch']:.2f} of it"
+    )
+    print(
+        f"start-up to the first command: {base['median_s'] * 1000:.0f} ms (safetensors, numpy) vs "
+        f"{legacy['median_s'] * 1000:.0f} ms (torch bundle through torch) = "
+        f"{figures['startup_to_first_command']['ratio']:.2f}"
+    )
     print(f"wrote {write_result('base_install', figures)}")
     return 0
 

@@ -75,8 +75,9 @@ class Listener(threading.Thread):
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     epilog="example: .venv/bin/python bench/can_latency.py --seconds 5")
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], epilog="example: .venv/bin/python bench/can_latency.py --seconds 5"
+    )
     parser.add_argument("--seconds", type=float, default=5.0, help="length of the driving run (default 5)")
     parser.add_argument("--rate", type=float, default=10.0, help="control rate in Hz (default 10)")
     parser.add_argument("--encoder-period", type=float, default=0.01, help="emulated estimate period, s")
@@ -85,9 +86,13 @@ def main(argv: list[str] | None = None) -> int:
     channel = f"bench-{uuid.uuid4().hex}"
     clock = MonotonicClock()
     robot = SimRobot(World.load("straight-wall"), seed=1, sonar_noise_in=0.0)
-    board = CanMotorBoard(robot, clock, right=WheelMount(RIGHT, RADIUS_M, GEAR, +1),
-                          left=WheelMount(LEFT, RADIUS_M, GEAR, -1),
-                          config=CanMotorConfig(encoder_period_s=args.encoder_period))
+    board = CanMotorBoard(
+        robot,
+        clock,
+        right=WheelMount(RIGHT, RADIUS_M, GEAR, +1),
+        left=WheelMount(LEFT, RADIUS_M, GEAR, -1),
+        config=CanMotorConfig(encoder_period_s=args.encoder_period),
+    )
     emulator_bus = can.Bus(interface="virtual", channel=channel)
     host_bus = can.Bus(interface="virtual", channel=channel)
     listener = Listener(channel)
@@ -133,8 +138,10 @@ def main(argv: list[str] | None = None) -> int:
 
     frames = [f for f in listener.frames if start <= f[0] <= start + elapsed]
     latencies_ms = latencies(driving_sends[2:], listener.frames)  # the first pair starts from rest
-    kinds = Counter(cs.MESSAGES[f[1] & cs.MAX_COMMAND_ID].__name__ if f[1] & cs.MAX_COMMAND_ID in cs.MESSAGES
-                    else "other" for f in frames)
+    kinds = Counter(
+        cs.MESSAGES[f[1] & cs.MAX_COMMAND_ID].__name__ if f[1] & cs.MAX_COMMAND_ID in cs.MESSAGES else "other"
+        for f in frames
+    )
     bits = sum(FRAME_OVERHEAD_BITS + 8 * len(f[2]) for f in frames)
     figures = {
         "control_rate_hz": args.rate,
@@ -150,12 +157,16 @@ def main(argv: list[str] | None = None) -> int:
     }
     path = write_result("can_latency", figures)
     lat = figures["latency_ms"]
-    print(f"command -> estimate latency over {lat['count']} commands: median {lat['median']} ms, "
-          f"p95 {lat['p95']} ms, max {lat['max']} ms (encoder period {args.encoder_period * 1000:g} ms)")
-    print(f"bus: {figures['frames_per_s']} frames/s at {args.rate:g} Hz control "
-          f"({', '.join(f'{k} {v}' for k, v in figures['frames_per_s_by_kind'].items())}), "
-          f"{figures['bus_load_fraction_at_500kbit'] * 100:.1f}% of a 500 kbit/s bus; "
-          f"process CPU {figures['host_cpu_fraction'] * 100:.0f}%")
+    print(
+        f"command -> estimate latency over {lat['count']} commands: median {lat['median']} ms, "
+        f"p95 {lat['p95']} ms, max {lat['max']} ms (encoder period {args.encoder_period * 1000:g} ms)"
+    )
+    print(
+        f"bus: {figures['frames_per_s']} frames/s at {args.rate:g} Hz control "
+        f"({', '.join(f'{k} {v}' for k, v in figures['frames_per_s_by_kind'].items())}), "
+        f"{figures['bus_load_fraction_at_500kbit'] * 100:.1f}% of a 500 kbit/s bus; "
+        f"process CPU {figures['host_cpu_fraction'] * 100:.0f}%"
+    )
     print(f"wrote {path}")
     return 0
 
@@ -185,9 +196,12 @@ def summary(values: list[float]) -> dict:
     if not values:
         return {"count": 0, "median": None, "p95": None, "max": None}
     ordered = sorted(values)
-    return {"count": len(values), "median": round(statistics.median(ordered), 2),
-            "p95": round(ordered[min(len(ordered) - 1, int(0.95 * len(ordered)))], 2),
-            "max": round(ordered[-1], 2)}
+    return {
+        "count": len(values),
+        "median": round(statistics.median(ordered), 2),
+        "p95": round(ordered[min(len(ordered) - 1, int(0.95 * len(ordered)))], 2),
+        "max": round(ordered[-1], 2),
+    }
 
 
 if __name__ == "__main__":

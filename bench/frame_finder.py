@@ -59,7 +59,7 @@ def main() -> int:
         got = []
         t0, c0 = time.perf_counter(), time.process_time()
         for pos in range(0, len(stream), chunk):
-            got += finder.feed(stream[pos:pos + chunk])
+            got += finder.feed(stream[pos : pos + chunk])
         got += finder.flush()
         best = min(best, time.process_time() - c0)
         best_wall = min(best_wall, time.perf_counter() - t0)
@@ -68,19 +68,25 @@ def main() -> int:
     recovered = sum(1 for f in intact if f in found) / len(intact)
     mb_s = len(stream) / best / 1e6
     figures = {
-        "stream_bytes": len(stream), "frames": len(frames), "byte_corruption": 0.01,
-        "cpu_seconds": round(best, 4), "mb_per_s": round(mb_s, 2),
-        "wall_seconds": round(best_wall, 4), "mb_per_s_wall": round(len(stream) / best_wall / 1e6, 2),
+        "stream_bytes": len(stream),
+        "frames": len(frames),
+        "byte_corruption": 0.01,
+        "cpu_seconds": round(best, 4),
+        "mb_per_s": round(mb_s, 2),
+        "wall_seconds": round(best_wall, 4),
+        "mb_per_s_wall": round(len(stream) / best_wall / 1e6, 2),
         "ratio_to_target_20mb_s": round(mb_s / TARGET_MB_S, 3),
         "ratio_to_wire_38400": round(len(stream) / best / WIRE_BYTES_PER_S, 1),
         "intact_frames_recovered": round(recovered, 6),
         "max_buffer_bytes": finder.max_frame_size,
     }
     path = write_result("frame_finder", figures)
-    print(f"frame finder: {mb_s:.1f} MB/s of CPU time ({figures['mb_per_s_wall']:.1f} MB/s wall) = "
-          f"{mb_s / TARGET_MB_S:.2f} x target (20 MB/s), "
-          f"{figures['ratio_to_wire_38400']:.0f} x the 38400-baud wire; "
-          f"intact frames recovered {recovered:.4%} -> {path}")
+    print(
+        f"frame finder: {mb_s:.1f} MB/s of CPU time ({figures['mb_per_s_wall']:.1f} MB/s wall) = "
+        f"{mb_s / TARGET_MB_S:.2f} x target (20 MB/s), "
+        f"{figures['ratio_to_wire_38400']:.0f} x the 38400-baud wire; "
+        f"intact frames recovered {recovered:.4%} -> {path}"
+    )
     return 0
 
 

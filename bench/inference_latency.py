@@ -75,7 +75,7 @@ def torch_network(bundle: dict) -> torch.nn.Sequential:
     net = build_mlp(bundle["layer_sizes"], bundle["activation"])
     linear = [m for m in net if isinstance(m, torch.nn.Linear)]
     with torch.no_grad():
-        for module, layer in zip(linear, bundle["weights"]):
+        for module, layer in zip(linear, bundle["weights"], strict=True):
             module.weight.copy_(torch.from_numpy(layer["weight"]))
             module.bias.copy_(torch.from_numpy(layer["bias"]))
     return net.eval()
@@ -104,10 +104,19 @@ def latencies_us(call, iterations: int) -> tuple[np.ndarray, np.ndarray]:
 def summary(us: np.ndarray, cpu_us: np.ndarray) -> dict:
     p50, p99 = np.percentile(us, [50, 99])
     cpu50, cpu99 = np.percentile(cpu_us, [50, 99])
-    return {"p50_us": float(p50), "p99_us": float(p99), "max_us": float(us.max()), "mean_us": float(us.mean()),
-            "p50_of_target": float(p50 / TARGET_US), "p99_of_target": float(p99 / TARGET_US),
-            "max_of_target": float(us.max() / TARGET_US), "over_target": int((us > TARGET_US).sum()),
-            "cpu_p50_us": float(cpu50), "cpu_p99_us": float(cpu99), "cpu_max_us": float(cpu_us.max())}
+    return {
+        "p50_us": float(p50),
+        "p99_us": float(p99),
+        "max_us": float(us.max()),
+        "mean_us": float(us.mean()),
+        "p50_of_target": float(p50 / TARGET_US),
+        "p99_of_target": float(p99 / TARGET_US),
+        "max_of_target": float(us.max() / TARGET_US),
+        "over_target": int((us > TARGET_US).sum()),
+        "cpu_p50_us": float(cpu50),
+        "cpu_p99_us": float(cpu99),
+        "cpu_max_us": float(cpu_us.max()),
+    }
 
 
 def main() -> None:
@@ -160,8 +169,13 @@ def main() -> None:
 
     load_before = os.getloadavg()
     timings = {}
-    for name, call in (("torch_module", torch_module), ("torch_step", torch_step), ("numpy_forward", numpy_forward),
-                       ("policy_step", policy_step), ("composed_step", composed_step)):
+    for name, call in (
+        ("torch_module", torch_module),
+        ("torch_step", torch_step),
+        ("numpy_forward", numpy_forward),
+        ("policy_step", policy_step),
+        ("composed_step", composed_step),
+    ):
         policy.reset()
         reference_previous.clear()
         gc.collect()
@@ -177,38 +191,64 @@ def main() -> None:
         y = net(torch.from_numpy((input_rows[:check] - norm["input_mean"]) / norm["input_std"])).numpy()
     by_torch = y * norm["output_std"] + norm["output_mean"]
     by_numpy = policy.forward_numpy(input_rows[:check])
-    agreement = {"rows": check,
-                 "numpy_vs_torch": float(np.abs(by_numpy - by_torch).max()),
-                 "step_vs_torch": float(np.abs(stepped - by_torch).max()),
-                 "step_vs_composed": float(np.abs(stepped - composed).max())}
+    agreement = {
+        "rows": check,
+        "numpy_vs_torch": float(np.abs(by_numpy - by_torch).max()),
+        "step_vs_torch": float(np.abs(stepped - by_torch).max()),
+        "step_vs_composed": float(np.abs(stepped - composed).max()),
+    }
     load_after = os.getloadavg()
 
     torch_p50 = timings["torch_step"]["p50_us"]
     numpy_p50 = timings["numpy_forward"]["p50_us"]
-    print(f"{'-'.join(map(str, bundle['layer_sizes']))} {bundle['activation']} network, inputs "
-          f"{', '.join(bundle['input_names'])}; {n} calls each, torch threads {torch.get_num_threads()}, "
-          f"load average {load_before[0]:.1f}")
+    print(
+        f"{'-'.join(map(str, bundle['layer_sizes']))} {bundle['activation']} network, inputs "
+        f"{', '.join(bundle['input_names'])}; {n} calls each, torch threads {torch.get_num_threads()}, "
+        f"load average {load_before[0]:.1f}"
+    )
     print(f"{'path':34} {'p50 us':>8} {'p99 us':>8} {'max us':>9}  p50/1ms  p99/1ms  >1ms   cpu p50  cpu p99")
-    titles = {"torch_module": "torch module only (inference_mode)", "torch_step": "torch, 9 inputs -> wheels",
-              "numpy_forward": "numpy Policy.forward_numpy", "policy_step": "Policy.step (the loop's call)",
-              "composed_step": "step as before its fast path"}
+    titles = {
+        "torch_module": "torch module only (inference_mode)",
+        "torch_step": "torch, 9 inputs -> wheels",
+        "numpy_forward": "numpy Policy.forward_numpy",
+        "policy_step": "Policy.step (the loop's call)",
+        "composed_step": "step as before its fast path",
+    }
     for name, s in timings.items():
-        print(f"{titles[name]:34} {s['p50_us']:8.1f} {s['p99_us']:8.1f} {s['max_us']:9.1f}  {s['p50_of_target']:7.3f}"
-              f"  {s['p99_of_target']:7.3f}  {s['over_target']:4d}  {s['cpu_p50_us']:8.1f} {s['cpu_p99_us']:8.1f}")
-    print(f"max abs difference (0.1 in/s) over {check} rows: numpy vs torch {agreement['numpy_vs_torch']:.2e}, "
-          f"step vs torch {agreement['step_vs_torch']:.2e}, step vs composed {agreement['step_vs_composed']:.2e}")
+        print(
+            f"{titles[name]:34} {s['p50_us']:8.1f} {s['p99_us']:8.1f} {s['max_us']:9.1f}  {s['p50_of_target']:7.3f}"
+            f"  {s['p99_of_target']:7.3f}  {s['over_target']:4d}  {s['cpu_p50_us']:8.1f} {s['cpu_p99_us']:8.1f}"
+        )
+    print(
+        f"max abs difference (0.1 in/s) over {check} rows: numpy vs torch {agreement['numpy_vs_torch']:.2e}, "
+        f"step vs torch {agreement['step_vs_torch']:.2e}, step vs composed {agreement['step_vs_composed']:.2e}"
+    )
     verdict = "torch is faster than numpy" if torch_p50 < numpy_p50 else "numpy is faster than torch"
-    print(f"the control loop calls Policy.step (numpy, p50 {timings['policy_step']['p50_us']:.1f} us); from the same "
-          f"9 inputs {verdict} (p50 {numpy_p50:.1f} us numpy vs {torch_p50:.1f} us torch)")
-    path = write_result("inference_latency", {
-        "network": {"layer_sizes": bundle["layer_sizes"], "activation": bundle["activation"],
-                    "inputs": bundle["input_names"], "dtype": "float64"},
-        "iterations": n, "warm_up": WARM_UP, "target_us": TARGET_US, "torch_threads": torch.get_num_threads(),
-        "load_average": {"before": load_before[0], "after": load_after[0]}, "cpus": os.cpu_count(),
-        "timings": timings, "agreement_max_abs_tenth_in_s": agreement,
-        "loop_uses": "numpy via Policy.step (scoutd.runtime.policy_source.PolicySource)",
-        "torch_faster_than_numpy": bool(torch_p50 < numpy_p50),
-    })
+    print(
+        f"the control loop calls Policy.step (numpy, p50 {timings['policy_step']['p50_us']:.1f} us); from the same "
+        f"9 inputs {verdict} (p50 {numpy_p50:.1f} us numpy vs {torch_p50:.1f} us torch)"
+    )
+    path = write_result(
+        "inference_latency",
+        {
+            "network": {
+                "layer_sizes": bundle["layer_sizes"],
+                "activation": bundle["activation"],
+                "inputs": bundle["input_names"],
+                "dtype": "float64",
+            },
+            "iterations": n,
+            "warm_up": WARM_UP,
+            "target_us": TARGET_US,
+            "torch_threads": torch.get_num_threads(),
+            "load_average": {"before": load_before[0], "after": load_after[0]},
+            "cpus": os.cpu_count(),
+            "timings": timings,
+            "agreement_max_abs_tenth_in_s": agreement,
+            "loop_uses": "numpy via Policy.step (scoutd.runtime.policy_source.PolicySource)",
+            "torch_faster_than_numpy": bool(torch_p50 < numpy_p50),
+        },
+    )
     print(f"wrote {path}")
 
 

@@ -46,16 +46,33 @@ RESULTS = ROOT / "bench" / "results" / "link_rate.json"
 TARGET_FRACTION = 0.95
 TARGET_CPU_MS = 0.25
 #: Stages of a cycle for the CPU breakdown, by the file a profiled function lives in.
-STAGES = (("frame finder", "firmware_proto/framing.py"), ("encode/decode", "firmware_proto/"),
-          ("transport (link, pyserial, syscalls)", "drivers/link.py"), ("transport (link, pyserial, syscalls)", "serial/"),
-          ("transaction (drivers/scout.py)", "drivers/scout.py"))
+STAGES = (
+    ("frame finder", "firmware_proto/framing.py"),
+    ("encode/decode", "firmware_proto/"),
+    ("transport (link, pyserial, syscalls)", "drivers/link.py"),
+    ("transport (link, pyserial, syscalls)", "serial/"),
+    ("transaction (drivers/scout.py)", "drivers/scout.py"),
+)
 
 
 def start_emulator(link_path: Path, baud: int) -> subprocess.Popen:
     emulator = subprocess.Popen(
-        [sys.executable, "-m", "sim_backend.pty_server", "--link", str(link_path), "--baud", str(baud),
-         "--world", "straight-wall"],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        [
+            sys.executable,
+            "-m",
+            "sim_backend.pty_server",
+            "--link",
+            str(link_path),
+            "--baud",
+            str(baud),
+            "--world",
+            "straight-wall",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     deadline = time.monotonic() + 20.0
     while not link_path.exists():
         if emulator.poll() is not None:
@@ -106,10 +123,12 @@ def bare_host_rate(url: str, seconds: float) -> dict:
     import select
 
     from firmware_proto.messages import VM
+
     frames = (VM(0, 0).to_bytes(), VM(10, 10).to_bytes())
     fd = os.open(url, os.O_RDWR | os.O_NOCTTY)
     try:
         import tty
+
         tty.setraw(fd)
         cycles = 0
         cpu_start, wall_start = time.process_time(), time.monotonic()
@@ -124,8 +143,10 @@ def bare_host_rate(url: str, seconds: float) -> dict:
         wall_s, cpu_s = time.monotonic() - wall_start, time.process_time() - cpu_start
     finally:
         os.close(fd)
-    return {"bare_host_cycles_per_s": round(cycles / wall_s, 2),
-            "bare_host_cpu_ms_per_cycle": round(1000.0 * cpu_s / cycles, 4)}
+    return {
+        "bare_host_cycles_per_s": round(cycles / wall_s, 2),
+        "bare_host_cpu_ms_per_cycle": round(1000.0 * cpu_s / cycles, 4),
+    }
 
 
 def cpu_stages(driver: ScoutDriver, cycles: int) -> dict:
@@ -198,8 +219,9 @@ def measure(url: str, seconds: float, baud: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     epilog="example: .venv/bin/python bench/link_rate.py --seconds 5")
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], epilog="example: .venv/bin/python bench/link_rate.py --seconds 5"
+    )
     parser.add_argument("--seconds", type=float, default=5.0, help="measuring time (default %(default)s)")
     parser.add_argument("--baud", type=int, default=38400, help="line speed (default %(default)s)")
     args = parser.parse_args(argv)
@@ -220,20 +242,30 @@ def main(argv: list[str] | None = None) -> int:
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(result, indent=2) + "\n")
     print(f"VM+state cycles: {result['cycles_per_s']:.1f}/s over {result['seconds']} s at {args.baud} baud")
-    print(f"wire limit ({result['bytes_out_per_cycle']:.0f} + {result['bytes_in_per_cycle']:.0f} bytes): "
-          f"{result['wire_limit_hz']:.1f} Hz -> fraction {result['fraction_of_wire_limit']:.3f} "
-          f"(target >= {TARGET_FRACTION}); reply-only limit {result['reply_only_limit_hz']:.1f} Hz -> "
-          f"{result['fraction_of_reply_only_limit']:.3f}")
+    print(
+        f"wire limit ({result['bytes_out_per_cycle']:.0f} + {result['bytes_in_per_cycle']:.0f} bytes): "
+        f"{result['wire_limit_hz']:.1f} Hz -> fraction {result['fraction_of_wire_limit']:.3f} "
+        f"(target >= {TARGET_FRACTION}); reply-only limit {result['reply_only_limit_hz']:.1f} Hz -> "
+        f"{result['fraction_of_reply_only_limit']:.3f}"
+    )
     print(f"host CPU per cycle: {result['cpu_ms_per_cycle']:.3f} ms (target <= {TARGET_CPU_MS} ms)")
-    print(f"median per cycle: send -> first reply byte {result['median_ms_send_to_first_reply_byte']:.2f} ms, "
-          f"-> last reply byte {result['median_ms_send_to_last_reply_byte']:.2f} ms, "
-          f"last reply byte -> next send {result['median_ms_host_gap_reply_to_next_send']:.3f} ms")
-    print(f"baseline, same run: a bare host (syscalls only) gets {result['bare_host_cycles_per_s']:.1f}/s at "
-          f"{result['bare_host_cpu_ms_per_cycle']:.3f} ms CPU -> the driver reaches "
-          f"{result['fraction_of_bare_host']:.3f} of what this machine allows now")
-    print("CPU per cycle by stage: " + ", ".join(
-        f"{stage} {share:.0%} ({share * result['cpu_ms_per_cycle']:.3f} ms)"
-        for stage, share in result["cpu_stage_shares"].items()))
+    print(
+        f"median per cycle: send -> first reply byte {result['median_ms_send_to_first_reply_byte']:.2f} ms, "
+        f"-> last reply byte {result['median_ms_send_to_last_reply_byte']:.2f} ms, "
+        f"last reply byte -> next send {result['median_ms_host_gap_reply_to_next_send']:.3f} ms"
+    )
+    print(
+        f"baseline, same run: a bare host (syscalls only) gets {result['bare_host_cycles_per_s']:.1f}/s at "
+        f"{result['bare_host_cpu_ms_per_cycle']:.3f} ms CPU -> the driver reaches "
+        f"{result['fraction_of_bare_host']:.3f} of what this machine allows now"
+    )
+    print(
+        "CPU per cycle by stage: "
+        + ", ".join(
+            f"{stage} {share:.0%} ({share * result['cpu_ms_per_cycle']:.3f} ms)"
+            for stage, share in result["cpu_stage_shares"].items()
+        )
+    )
     print(f"timeouts {result['timeouts']}, bad frames {result['bad_frames']}; wrote {RESULTS.relative_to(ROOT)}")
     return 0
 

@@ -22,8 +22,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "live"))
 
-from bench._common import write_result  # noqa: E402
 from foxglove_client import FoxgloveClient  # noqa: E402
+
+from bench._common import write_result  # noqa: E402
 from scoutd.live.channels import CHANNELS, WorldScene  # noqa: E402
 from scoutd.live.server import LiveView  # noqa: E402
 from scoutd.robot import open_robot, sim_url  # noqa: E402
@@ -62,6 +63,7 @@ def measure(seconds: float, rate_hz: float, live: bool, run: int) -> dict:
         def read() -> None:
             for _ in client.messages(timeout_s=seconds + 5):
                 received[0] += 1
+
         reader = threading.Thread(target=read, daemon=True)
         reader.start()
     cpu0 = time.process_time()
@@ -70,9 +72,13 @@ def measure(seconds: float, rate_hz: float, live: bool, run: int) -> dict:
     robot.close()
     late = sorted(lateness.late_ms)
     figures = {
-        "live": live, "ticks": stats.ticks, "late_ticks": stats.late_ticks,
-        "p50_jitter_ms": late[len(late) // 2], "p99_jitter_ms": late[int(0.99 * (len(late) - 1))],
-        "max_jitter_ms": late[-1], "cpu_ms_per_tick": 1e3 * cpu_s / max(stats.ticks, 1),
+        "live": live,
+        "ticks": stats.ticks,
+        "late_ticks": stats.late_ticks,
+        "p50_jitter_ms": late[len(late) // 2],
+        "p99_jitter_ms": late[int(0.99 * (len(late) - 1))],
+        "max_jitter_ms": late[-1],
+        "cpu_ms_per_tick": 1e3 * cpu_s / max(stats.ticks, 1),
     }
     if live:
         client.close()
@@ -93,19 +99,26 @@ def main() -> None:
 
     def mean(rows, key):
         return sum(r[key] for r in rows) / len(rows)
+
     summary = {
-        "p99_jitter_off_ms": mean(off, "p99_jitter_ms"), "p99_jitter_on_ms": mean(on, "p99_jitter_ms"),
-        "cpu_ms_per_tick_off": mean(off, "cpu_ms_per_tick"), "cpu_ms_per_tick_on": mean(on, "cpu_ms_per_tick"),
+        "p99_jitter_off_ms": mean(off, "p99_jitter_ms"),
+        "p99_jitter_on_ms": mean(on, "p99_jitter_ms"),
+        "cpu_ms_per_tick_off": mean(off, "cpu_ms_per_tick"),
+        "cpu_ms_per_tick_on": mean(on, "cpu_ms_per_tick"),
     }
     summary["p99_jitter_difference_ms"] = summary["p99_jitter_on_ms"] - summary["p99_jitter_off_ms"]
     summary["cpu_per_tick_ratio"] = summary["cpu_ms_per_tick_on"] / summary["cpu_ms_per_tick_off"]
     summary["goal"] = "p99 jitter difference <= 0.2 ms and cpu ratio < 1.05"
     for row in runs:
         print(row)
-    print(f"p99 jitter off {summary['p99_jitter_off_ms']:.3f} ms, on {summary['p99_jitter_on_ms']:.3f} ms "
-          f"(difference {summary['p99_jitter_difference_ms']:+.3f} ms)")
-    print(f"CPU per tick off {summary['cpu_ms_per_tick_off']:.3f} ms, on {summary['cpu_ms_per_tick_on']:.3f} ms "
-          f"(ratio {summary['cpu_per_tick_ratio']:.3f})")
+    print(
+        f"p99 jitter off {summary['p99_jitter_off_ms']:.3f} ms, on {summary['p99_jitter_on_ms']:.3f} ms "
+        f"(difference {summary['p99_jitter_difference_ms']:+.3f} ms)"
+    )
+    print(
+        f"CPU per tick off {summary['cpu_ms_per_tick_off']:.3f} ms, on {summary['cpu_ms_per_tick_on']:.3f} ms "
+        f"(ratio {summary['cpu_per_tick_ratio']:.3f})"
+    )
     path = write_result("live_cost", {"seconds": args.seconds, "rate_hz": args.rate, "runs": runs, **summary})
     print(f"wrote {path}")
 

@@ -114,12 +114,14 @@ def measure(link: str, seconds: float, rate_hz: float) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     epilog="example: .venv/bin/python bench/loop_jitter.py --seconds 30")
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], epilog="example: .venv/bin/python bench/loop_jitter.py --seconds 30"
+    )
     parser.add_argument("--seconds", type=float, default=30.0, help="measuring time (default %(default)s)")
     parser.add_argument("--rate", type=float, default=10.0, help="control rate in Hz (default %(default)s)")
-    parser.add_argument("--baud", type=int, default=38400, help="line speed the emulator paces at "
-                                                                "(default %(default)s)")
+    parser.add_argument(
+        "--baud", type=int, default=38400, help="line speed the emulator paces at (default %(default)s)"
+    )
     args = parser.parse_args(argv)
     if not args.seconds * args.rate > 2 * WARM_UP_TICKS:
         parser.error(f"--seconds x --rate must give more than {2 * WARM_UP_TICKS} ticks")
@@ -135,16 +137,24 @@ def main(argv: list[str] | None = None) -> int:
     result["baud"] = args.baud
     path = write_result("loop_jitter", result)
 
-    print(f"control loop at {args.rate:g} Hz for {args.seconds:g} s against the pty emulator "
-          f"(own process, {args.baud} baud): {result['ticks']} ticks")
-    print(f"tick start jitter: p50 {result['jitter_ms_p50']:.3f} ms, p99 {result['jitter_ms_p99']:.3f} ms, "
-          f"max {result['jitter_ms_max']:.3f} ms; p99 / period = {result['jitter_p99_fraction_of_period']:.4f}")
-    print(f"tick work (VM exchange + safety): p50 {result['tick_work_ms_p50']:.2f} ms, "
-          f"p99 {result['tick_work_ms_p99']:.2f} ms = {result['tick_work_p99_fraction_of_period']:.3f} of the period")
-    print(f"achieved {result['achieved_rate_hz']:.3f} Hz ({result['achieved_fraction_of_rate']:.4f} of the "
-          f"configured rate); late ticks {result['late_ticks']}, reply timeouts {result['reply_timeouts']}; "
-          f"load average {result['load_average_1min'][0]} -> {result['load_average_1min'][1]} on "
-          f"{result['cpus']} CPUs")
+    print(
+        f"control loop at {args.rate:g} Hz for {args.seconds:g} s against the pty emulator "
+        f"(own process, {args.baud} baud): {result['ticks']} ticks"
+    )
+    print(
+        f"tick start jitter: p50 {result['jitter_ms_p50']:.3f} ms, p99 {result['jitter_ms_p99']:.3f} ms, "
+        f"max {result['jitter_ms_max']:.3f} ms; p99 / period = {result['jitter_p99_fraction_of_period']:.4f}"
+    )
+    print(
+        f"tick work (VM exchange + safety): p50 {result['tick_work_ms_p50']:.2f} ms, "
+        f"p99 {result['tick_work_ms_p99']:.2f} ms = {result['tick_work_p99_fraction_of_period']:.3f} of the period"
+    )
+    print(
+        f"achieved {result['achieved_rate_hz']:.3f} Hz ({result['achieved_fraction_of_rate']:.4f} of the "
+        f"configured rate); late ticks {result['late_ticks']}, reply timeouts {result['reply_timeouts']}; "
+        f"load average {result['load_average_1min'][0]} -> {result['load_average_1min'][1]} on "
+        f"{result['cpus']} CPUs"
+    )
     print(f"wrote {path.relative_to(RESULTS_DIR.parent.parent)}")
     return 0
 

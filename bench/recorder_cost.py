@@ -23,6 +23,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "runtime"))
 
 from _record_worker import SESSION_META, realistic_step  # noqa: E402
+
 from scoutd.runtime.recorder import Recorder  # noqa: E402
 from scoutd.runtime.recording import open_recording  # noqa: E402
 
@@ -75,15 +76,13 @@ def fsync_cost(directory: Path, repeats: int = 20) -> dict:
             started_s = time.perf_counter()
             os.fsync(stream.fileno())
             times_ms.append(1e3 * (time.perf_counter() - started_s))
-    return {"median_ms": statistics.median(times_ms), "max_ms": max(times_ms),
-            "bytes_between_fsyncs": 64 * 1024}
+    return {"median_ms": statistics.median(times_ms), "max_ms": max(times_ms), "bytes_between_fsyncs": 64 * 1024}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20000, help="steps per run (default 20000)")
-    parser.add_argument("--dir", type=Path, default=None,
-                        help="where to write (default: a temporary directory)")
+    parser.add_argument("--dir", type=Path, default=None, help="where to write (default: a temporary directory)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(dir=args.dir) as directory:
         directory = Path(directory)
@@ -95,14 +94,15 @@ def main() -> None:
         }
     for name in ("step_only", "step_and_label"):
         r = results[name]
-        print(f"{name:15s} {r['mean_us_per_step']:7.1f} us/step mean, "
-              f"{r['median_us_per_step']:6.1f} median, {r['p99_us_per_step']:7.1f} p99, "
-              f"{r['max_us_per_step']:8.1f} max (includes the once-a-second fsync); "
-              f"{r['bytes_per_step']:6.0f} B/step; {100 * r['share_of_100hz_tick']:.2f} % "
-              f"of a 100 Hz tick; read back {r['read_us_per_step']:.1f} us/step")
+        print(
+            f"{name:15s} {r['mean_us_per_step']:7.1f} us/step mean, "
+            f"{r['median_us_per_step']:6.1f} median, {r['p99_us_per_step']:7.1f} p99, "
+            f"{r['max_us_per_step']:8.1f} max (includes the once-a-second fsync); "
+            f"{r['bytes_per_step']:6.0f} B/step; {100 * r['share_of_100hz_tick']:.2f} % "
+            f"of a 100 Hz tick; read back {r['read_us_per_step']:.1f} us/step"
+        )
     f = results["fsync_64k"]
-    print(f"fsync of 64 KiB: {f['median_ms']:.2f} ms median, {f['max_ms']:.2f} ms max "
-          f"({results['filesystem_dir']})")
+    print(f"fsync of 64 KiB: {f['median_ms']:.2f} ms median, {f['max_ms']:.2f} ms max ({results['filesystem_dir']})")
     out = ROOT / "bench" / "results"
     out.mkdir(parents=True, exist_ok=True)
     (out / "recorder_cost.json").write_text(json.dumps(results, indent=2) + "\n")

@@ -156,8 +156,7 @@ class AcknowledgingListener(RecordingListener):
 class Operator:
     """Pulls and replugs the cable on schedule, re-arms latches, samples memory and threads."""
 
-    def __init__(self, loop: ControlLoop, sim, *, unplug_every_s: float, unplug_for_s: float,
-                 warmup_s: float) -> None:
+    def __init__(self, loop: ControlLoop, sim, *, unplug_every_s: float, unplug_for_s: float, warmup_s: float) -> None:
         self.loop = loop
         self.sim = sim
         self.unplug_every_s = unplug_every_s
@@ -213,13 +212,26 @@ class Operator:
                 self.refused_rearms += 1
             self.latched_since_s = now
         if now >= self.next_sample_s:
-            self.samples.append({"sim_s": round(now - self.start_s, 1), "rss_kb": rss_kb(),
-                                 "python_threads": threading.active_count(), "os_threads": os_threads()})
+            self.samples.append(
+                {
+                    "sim_s": round(now - self.start_s, 1),
+                    "rss_kb": rss_kb(),
+                    "python_threads": threading.active_count(),
+                    "os_threads": os_threads(),
+                }
+            )
             self.next_sample_s += SAMPLE_EVERY_S
 
 
-def soak(hours: float, corrupt: float, unplug_every_s: float, unplug_for_s: float, episode_s: float,
-         warmup_s: float, seed: int) -> dict:
+def soak(
+    hours: float,
+    corrupt: float,
+    unplug_every_s: float,
+    unplug_for_s: float,
+    episode_s: float,
+    warmup_s: float,
+    seed: int,
+) -> dict:
     duration_s = hours * 3600.0
     work = Path(tempfile.mkdtemp(prefix="scout-soak-"))
     cable = NoisyCable(corrupt, seed)
@@ -230,9 +242,15 @@ def soak(hours: float, corrupt: float, unplug_every_s: float, unplug_for_s: floa
     sim = robot.sim  # the first port's handle on the shared emulator survives every reconnect
     world = World.load(WORLD)
     start_pose = world.task_start(TASK)
-    loop = ControlLoop(robot.driver, SafetyLayer(), rate_hz=RATE_HZ, clock=robot.clock,
-                       connect=ConnectSettings(zero_odometry=True), link_stale_s=settings.link_stale_s,
-                       link_latch_after_s=settings.link_latch_after_s)
+    loop = ControlLoop(
+        robot.driver,
+        SafetyLayer(),
+        rate_hz=RATE_HZ,
+        clock=robot.clock,
+        connect=ConnectSettings(zero_odometry=True),
+        link_stale_s=settings.link_stale_s,
+        link_latch_after_s=settings.link_latch_after_s,
+    )
     recorder = Recorder(work / "soak.mcap", {"task": TASK, "world": WORLD, "soak": True}, clock=robot.clock.now)
     listener = AcknowledgingListener(recorder)
     source = ScriptedSource(lambda n: make_demonstrator(TASK, world, seed * 1000 + n), lambda: Pose(*robot.true_pose()))
@@ -267,7 +285,7 @@ def soak(hours: float, corrupt: float, unplug_every_s: float, unplug_for_s: floa
         "wall_s": round(wall_s, 1),
         "speed_up": round(simulated_s / wall_s, 1),
         "how": "virtual-time scoutsim:// emulator, real driver/loop/safety/recorder, bytes corrupted by wrapping "
-               "the emulated port, unplugged through its unplug()/replug() hooks",
+        "the emulated port, unplugged through its unplug()/replug() hooks",
         "corrupt_rate": corrupt,
         "bytes_on_cable": cable.bytes,
         "bytes_corrupted": cable.corrupted,
@@ -307,29 +325,43 @@ def soak(hours: float, corrupt: float, unplug_every_s: float, unplug_for_s: floa
 
 #: Row 23's corrupted-byte rates: 0.01 %, 0.1 %, 1 %.
 SWEEP_RATES = (0.0001, 0.001, 0.01)
-ROW_HEADER = (f"{'corrupt':>8} {'re-arms/h noise':>15} {'re-arms/h all':>13} {'fresh ticks':>11} "
-              f"{'resends/min':>11} {'stale ridden':>12} {'stale latched':>13} {'lost steps':>10} {'RSS +%':>7}")
+ROW_HEADER = (
+    f"{'corrupt':>8} {'re-arms/h noise':>15} {'re-arms/h all':>13} {'fresh ticks':>11} "
+    f"{'resends/min':>11} {'stale ridden':>12} {'stale latched':>13} {'lost steps':>10} {'RSS +%':>7}"
+)
 
 
 def row(figures: dict) -> str:
     per_h = 3600.0 / figures["simulated_s"]
-    return (f"{figures['corrupt_rate']:>8.2%} {figures['noise_rearms_per_h']:>15.1f} "
-            f"{figures['rearms'] * per_h:>13.1f} {figures['fresh_tick_fraction']:>11.2%} "
-            f"{figures['resends_per_min']:>11.1f} {figures['stale_recovered']:>12} {figures['stale_latched']:>13} "
-            f"{figures['lost_acknowledged_steps']:>10} {figures['rss_growth_pct']:>7.2f}")
+    return (
+        f"{figures['corrupt_rate']:>8.2%} {figures['noise_rearms_per_h']:>15.1f} "
+        f"{figures['rearms'] * per_h:>13.1f} {figures['fresh_tick_fraction']:>11.2%} "
+        f"{figures['resends_per_min']:>11.1f} {figures['stale_recovered']:>12} {figures['stale_latched']:>13} "
+        f"{figures['lost_acknowledged_steps']:>10} {figures['rss_growth_pct']:>7.2f}"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description="Simulated hours of demonstrations with corrupted bytes and unplugs (reliability rows 22, 23).",
-        epilog="example: .venv/bin/python bench/soak.py --hours 1 --corrupt 0.0001 0.001 0.01")
+        epilog="example: .venv/bin/python bench/soak.py --hours 1 --corrupt 0.0001 0.001 0.01",
+    )
     parser.add_argument("--hours", type=float, default=1.0, help="simulated hours per rate (default %(default)s)")
-    parser.add_argument("--corrupt", type=float, nargs="+", default=list(SWEEP_RATES),
-                        help="corrupted-byte rates, one soak each (default %(default)s)")
-    parser.add_argument("--unplug-every", type=float, default=180.0, help="simulated s between unplugs (default %(default)s)")
+    parser.add_argument(
+        "--corrupt",
+        type=float,
+        nargs="+",
+        default=list(SWEEP_RATES),
+        help="corrupted-byte rates, one soak each (default %(default)s)",
+    )
+    parser.add_argument(
+        "--unplug-every", type=float, default=180.0, help="simulated s between unplugs (default %(default)s)"
+    )
     parser.add_argument("--unplug-for", type=float, default=2.0, help="simulated s unplugged (default %(default)s)")
     parser.add_argument("--episode", type=float, default=55.0, help="simulated s per episode (default %(default)s)")
-    parser.add_argument("--warmup", type=float, default=300.0, help="simulated s before the RSS baseline (default %(default)s)")
+    parser.add_argument(
+        "--warmup", type=float, default=300.0, help="simulated s before the RSS baseline (default %(default)s)"
+    )
     parser.add_argument("--seed", type=int, default=22)
     args = parser.parse_args(argv)
     if not all(0.0 <= rate < 1.0 for rate in args.corrupt):
