@@ -140,8 +140,14 @@ def _same_file(a: Path, b: Path) -> bool:
         return False
 
 
-def check_output(target: str | os.PathLike, kind: str, *, inputs: Iterable[str | os.PathLike] = (),
-                 force: bool = False, replaceable: bool | None = None) -> Path:
+def check_output(
+    target: str | os.PathLike,
+    kind: str,
+    *,
+    inputs: Iterable[str | os.PathLike] = (),
+    force: bool = False,
+    replaceable: bool | None = None,
+) -> Path:
     """Refuse, before any work, to write ``target`` when that would destroy something.
 
     Refused: ``target`` is one of ``inputs``; it is a folder; it exists and is not of ``kind``
@@ -157,15 +163,17 @@ def check_output(target: str | os.PathLike, kind: str, *, inputs: Iterable[str |
     target = Path(target)
     for source in inputs:
         if _same_file(target, Path(source)):
-            raise OutputRefusedError(f"{target} is also an input of this command; refusing to write over it, "
-                                     f"give the output another name")
+            raise OutputRefusedError(
+                f"{target} is also an input of this command; refusing to write over it, give the output another name"
+            )
     if target.is_dir():
         raise OutputRefusedError(f"{target} is a folder; give a file name for {KIND_NAMES[kind]}")
     if not target.exists() and not target.is_symlink():
         return target
     if not is_kind(target, kind):
-        raise OutputRefusedError(f"{target} exists and is not {KIND_NAMES[kind]}; refusing to replace it, "
-                                 f"give the output another name")
+        raise OutputRefusedError(
+            f"{target} exists and is not {KIND_NAMES[kind]}; refusing to replace it, give the output another name"
+        )
     if replaceable is None:
         replaceable = kind in DERIVED_KINDS
     if not (replaceable or force):

@@ -65,20 +65,30 @@ class CanDriveSettings:
             raise ValueError(f"CanDriveSettings: both wheels have node id {self.right_node_id}; each needs its own")
         for name in ("wheel_radius_m", "gear_ratio", "heartbeat_timeout_s"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not (math.isfinite(value) and value > 0)
+            ):
                 raise ValueError(f"CanDriveSettings.{name} = {value!r}: expected a positive number")
         for name in ("right_direction", "left_direction"):
             if getattr(self, name) not in (1, -1):
                 raise ValueError(f"CanDriveSettings.{name} = {getattr(self, name)!r}: expected +1 or -1")
 
     @classmethod
-    def from_drive_section(cls, section) -> "CanDriveSettings":
+    def from_drive_section(cls, section) -> CanDriveSettings:
         """From ``scoutd.service.config.DriveSection`` (its ``can_*`` and wheel keys)."""
-        return cls(interface=section.can_interface, channel=section.can_channel,
-                   right_node_id=section.right_node_id, left_node_id=section.left_node_id,
-                   wheel_radius_m=section.wheel_radius_m, gear_ratio=section.gear_ratio,
-                   right_direction=section.right_direction, left_direction=section.left_direction,
-                   bitrate=section.can_bitrate)
+        return cls(
+            interface=section.can_interface,
+            channel=section.can_channel,
+            right_node_id=section.right_node_id,
+            left_node_id=section.left_node_id,
+            wheel_radius_m=section.wheel_radius_m,
+            gear_ratio=section.gear_ratio,
+            right_direction=section.right_direction,
+            left_direction=section.left_direction,
+            bitrate=section.can_bitrate,
+        )
 
 
 @dataclass
@@ -108,14 +118,21 @@ class RobotHandle:
         self.driver.close()
 
 
-def sim_url(world: str = DEFAULT_WORLD, *, seed: int = 0, virtual: bool = True,
-            sonar_noise_in: float = DEFAULT_SIM_SONAR_NOISE_IN, slip: float = DEFAULT_SIM_SLIP,
-            link: str | None = None, drive: str = "serial", can_channel: str | None = None) -> str:
+def sim_url(
+    world: str = DEFAULT_WORLD,
+    *,
+    seed: int = 0,
+    virtual: bool = True,
+    sonar_noise_in: float = DEFAULT_SIM_SONAR_NOISE_IN,
+    slip: float = DEFAULT_SIM_SLIP,
+    link: str | None = None,
+    drive: str = "serial",
+    can_channel: str | None = None,
+) -> str:
     """The ``scoutsim://`` URL of an emulated Scout. ``drive="odrive-can"`` (or ``"can"``)
     makes it a retrofitted one, its wheel controllers on the python-can virtual channel
     ``can_channel`` (a fresh unique name when None)."""
-    query = {"world": world, "seed": seed, "virtual": int(virtual), "sonar_noise": sonar_noise_in,
-             "slip": slip}
+    query = {"world": world, "seed": seed, "virtual": int(virtual), "sonar_noise": sonar_noise_in, "slip": slip}
     if link:
         query["link"] = link
     if _drive_name(drive) == "odrive-can":
@@ -143,12 +160,17 @@ def _sim_can_settings(options: dict[str, str], given: CanDriveSettings | None) -
         return given
     from sim_backend import protocol_scoutsim as sim  # the one place scoutd looks at the emulator
 
-    right, left = (int(n) for n in (options.get("can_nodes") or "%d,%d" % sim.DEFAULT_CAN_NODES).split(","))
+    right, left = (int(n) for n in (options.get("can_nodes") or "{},{}".format(*sim.DEFAULT_CAN_NODES)).split(","))
     return CanDriveSettings(
-        interface="virtual", channel=options["can_channel"], right_node_id=right, left_node_id=left,
+        interface="virtual",
+        channel=options["can_channel"],
+        right_node_id=right,
+        left_node_id=left,
         wheel_radius_m=float(options.get("wheel_radius") or sim.DEFAULT_WHEEL_RADIUS_M),
         gear_ratio=float(options.get("gear_ratio") or sim.DEFAULT_GEAR_RATIO),
-        right_direction=sim.CAN_RIGHT_DIRECTION, left_direction=sim.CAN_LEFT_DIRECTION)
+        right_direction=sim.CAN_RIGHT_DIRECTION,
+        left_direction=sim.CAN_LEFT_DIRECTION,
+    )
 
 
 class _EmulatorClock:
@@ -165,9 +187,15 @@ class _EmulatorClock:
             self._port.advance(dt_s)
 
 
-def open_robot(url: str, *, watchdog_s: int = 1, reply_timeout_s: float = 1.0,
-               drive: str | None = None, can: CanDriveSettings | None = None,
-               ready_timeout_s: float = DEFAULT_CAN_READY_TIMEOUT_S) -> RobotHandle:
+def open_robot(
+    url: str,
+    *,
+    watchdog_s: int = 1,
+    reply_timeout_s: float = 1.0,
+    drive: str | None = None,
+    can: CanDriveSettings | None = None,
+    ready_timeout_s: float = DEFAULT_CAN_READY_TIMEOUT_S,
+) -> RobotHandle:
     """Open ``url`` (device path, socket://, scoutsim://). Raises ``LinkError`` with a one-line
     explanation when the device is missing or busy.
 
@@ -182,11 +210,15 @@ def open_robot(url: str, *, watchdog_s: int = 1, reply_timeout_s: float = 1.0,
     sim_drive = "odrive-can" if options.get("drive") == "can" else "serial"
     kind = sim_drive if drive is None else _drive_name(drive)
     if is_sim and kind != sim_drive:
-        raise ValueError(f"drive {kind!r} does not match the emulator's ({sim_drive!r}); "
-                         f"build the URL with sim_url(..., drive={kind!r})")
+        raise ValueError(
+            f"drive {kind!r} does not match the emulator's ({sim_drive!r}); "
+            f"build the URL with sim_url(..., drive={kind!r})"
+        )
     if kind == "odrive-can" and not is_sim and can is None:
-        raise ValueError("drive 'odrive-can' needs the CAN settings of the wheel controllers "
-                         "(CanDriveSettings: interface, channel, node ids, wheel radius, gear ratio)")
+        raise ValueError(
+            "drive 'odrive-can' needs the CAN settings of the wheel controllers "
+            "(CanDriveSettings: interface, channel, node ids, wheel radius, gear ratio)"
+        )
     driver = ScoutDriver.open(url, watchdog_s=watchdog_s, timeouts=ReplyTimeouts(default_s=reply_timeout_s))
     sim = None
     clock: Clock = SystemClock()
@@ -196,8 +228,7 @@ def open_robot(url: str, *, watchdog_s: int = 1, reply_timeout_s: float = 1.0,
     if kind == "serial":
         return RobotHandle(driver, clock, url, sim)
     try:
-        base = _open_can_base(driver, _sim_can_settings(options, can) if is_sim else can, sim,
-                              ready_timeout_s)
+        base = _open_can_base(driver, _sim_can_settings(options, can) if is_sim else can, sim, ready_timeout_s)
     except BaseException:
         driver.close()
         raise
@@ -207,17 +238,26 @@ def open_robot(url: str, *, watchdog_s: int = 1, reply_timeout_s: float = 1.0,
 def _open_can_base(sensing: ScoutDriver, settings: CanDriveSettings, sim, ready_timeout_s: float) -> MergedBase:
     virtual_time = sim is not None and sim.virtual_time
     bus = CanBusConfig(settings.interface, settings.channel, settings.bitrate)
-    drive = OdriveCanDrive(bus, settings.right_node_id, settings.left_node_id, settings.wheel_radius_m,
-                           settings.gear_ratio, settings.right_direction, settings.left_direction,
-                           settings.heartbeat_timeout_s,
-                           clock=_EmulatorClock(sim) if virtual_time else None)
+    drive = OdriveCanDrive(
+        bus,
+        settings.right_node_id,
+        settings.left_node_id,
+        settings.wheel_radius_m,
+        settings.gear_ratio,
+        settings.right_direction,
+        settings.left_direction,
+        settings.heartbeat_timeout_s,
+        clock=_EmulatorClock(sim) if virtual_time else None,
+    )
     try:
         drive.wait_ready(ready_timeout_s)
     except (DriveNotReadyError, LinkError) as exc:  # unready, or silent past the heartbeat timeout
         drive.close()
-        raise LinkError(f"the CAN wheel controllers on {settings.interface}:{settings.channel} did not "
-                        f"reach closed loop: {exc}; check their power, node ids "
-                        f"({settings.right_node_id} right, {settings.left_node_id} left) and errors") from exc
+        raise LinkError(
+            f"the CAN wheel controllers on {settings.interface}:{settings.channel} did not "
+            f"reach closed loop: {exc}; check their power, node ids "
+            f"({settings.right_node_id} right, {settings.left_node_id} left) and errors"
+        ) from exc
     except BaseException:
         drive.close()
         raise

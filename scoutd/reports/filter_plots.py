@@ -44,8 +44,10 @@ def deviation_figure(result: SelectionResult) -> Figure:
     dev = np.asarray(result.deviations, dtype=float)
     positions = np.arange(dev.size)
     keys = set(result.key_indices)
-    colours = [KEY_COLOUR if i in keys else (UNINFORMATIVE_COLOUR if result.uninformative[i] else OTHER_COLOUR)
-               for i in positions]
+    colours = [
+        KEY_COLOUR if i in keys else (UNINFORMATIVE_COLOUR if result.uninformative[i] else OTHER_COLOUR)
+        for i in positions
+    ]
     ax.bar(positions, dev, color=colours, zorder=2)
     handles: list = [Patch(color=KEY_COLOUR, label="key sensor"), Patch(color=OTHER_COLOUR, label="other sensor")]
     if np.any(result.uninformative):
@@ -54,15 +56,44 @@ def deviation_figure(result: SelectionResult) -> Figure:
     # for a missing one.
     zero = np.flatnonzero(dev == 0.0)
     if zero.size:
-        ax.scatter(zero, np.zeros(zero.size), marker="D", s=28, color=[colours[i] for i in zero],
-                   edgecolors="black", linewidths=0.8, zorder=4, clip_on=False, label="zero deviation")
-        handles.append(Line2D([], [], marker="D", linestyle="none", markerfacecolor="white",
-                              markeredgecolor="black", label="zero deviation"))
+        ax.scatter(
+            zero,
+            np.zeros(zero.size),
+            marker="D",
+            s=28,
+            color=[colours[i] for i in zero],
+            edgecolors="black",
+            linewidths=0.8,
+            zorder=4,
+            clip_on=False,
+            label="zero deviation",
+        )
+        handles.append(
+            Line2D(
+                [],
+                [],
+                marker="D",
+                linestyle="none",
+                markerfacecolor="white",
+                markeredgecolor="black",
+                label="zero deviation",
+            )
+        )
     for i in sorted(keys):
-        ax.annotate(f"{dev[i]:.1f}", (i, dev[i]), xytext=(0, 3), textcoords="offset points",
-                    ha="center", va="bottom", fontsize=7, color=KEY_COLOUR, fontweight="bold")
-    cut = ax.axhline(result.key_cut, color="tab:red", linestyle="--", zorder=3,
-                     label=f"key-sensor cut {result.key_cut:.2f}")
+        ax.annotate(
+            f"{dev[i]:.1f}",
+            (i, dev[i]),
+            xytext=(0, 3),
+            textcoords="offset points",
+            ha="center",
+            va="bottom",
+            fontsize=7,
+            color=KEY_COLOUR,
+            fontweight="bold",
+        )
+    cut = ax.axhline(
+        result.key_cut, color="tab:red", linestyle="--", zorder=3, label=f"key-sensor cut {result.key_cut:.2f}"
+    )
     handles.append(cut)
     ax.set_xticks(positions, names, rotation=90, fontsize=7)
     for i, tick in enumerate(ax.get_xticklabels()):
@@ -73,8 +104,9 @@ def deviation_figure(result: SelectionResult) -> Figure:
     ax.set_ylim(bottom=0.0)
     ax.set_xlabel("sensor")
     ax.set_ylabel(f"standard deviation ({_units(result)})")
-    ax.set_title(f"Deviation per sensor ({result.view} view): key sensors {', '.join(result.key_names)}",
-                 fontsize=10, wrap=True)
+    ax.set_title(
+        f"Deviation per sensor ({result.view} view): key sensors {', '.join(result.key_names)}", fontsize=10, wrap=True
+    )
     ax.legend(handles=handles, loc="upper right", fontsize=7, framealpha=0.9)
     return fig
 
@@ -87,7 +119,7 @@ def plot_deviations(result: SelectionResult, out_png: str | Path) -> Path:
 def _spans(mask: np.ndarray) -> list[tuple[int, int]]:
     """(first, last) step of each run of True in ``mask``."""
     edges = np.flatnonzero(np.diff(np.concatenate(([0], mask.astype(np.int8), [0]))))
-    return [(int(a), int(b) - 1) for a, b in zip(edges[::2], edges[1::2])]
+    return [(int(a), int(b) - 1) for a, b in zip(edges[::2], edges[1::2], strict=True)]
 
 
 def selection_figure(demo: DemoArrays, result: SelectionResult) -> Figure:
@@ -106,8 +138,16 @@ def selection_figure(demo: DemoArrays, result: SelectionResult) -> Figure:
             ax.scatter(xy[keep, 0], xy[keep, 1], s=4, color=KEPT_COLOUR, zorder=3)
             ax.scatter(xy[~keep, 0], xy[~keep, 1], s=9, color=DROPPED_COLOUR, zorder=4)
         if truth is not None:
-            ax.scatter(pose[truth, 0], pose[truth, 1], s=70, color=TRUTH_COLOUR, alpha=0.25, linewidths=0,
-                       zorder=2, label="ground truth: repositioning")
+            ax.scatter(
+                pose[truth, 0],
+                pose[truth, 1],
+                s=70,
+                color=TRUTH_COLOUR,
+                alpha=0.25,
+                linewidths=0,
+                zorder=2,
+                label="ground truth: repositioning",
+            )
         ax.scatter([], [], s=12, color=KEPT_COLOUR, label="kept")
         ax.scatter([], [], s=12, color=DROPPED_COLOUR, label="dropped (moving away)")
         ax.set_aspect("equal", adjustable="datalim")
@@ -123,26 +163,43 @@ def selection_figure(demo: DemoArrays, result: SelectionResult) -> Figure:
     steps = np.arange(result.steps)
     for axes in (ax_d, ax_s):
         for n, (first, last) in enumerate(_spans(dropped)):
-            axes.axvspan(first - 0.5, last + 0.5, color="black", alpha=0.12, lw=0, zorder=0,
-                         label="dropped" if n == 0 else None)
+            axes.axvspan(
+                first - 0.5, last + 0.5, color="black", alpha=0.12, lw=0, zorder=0, label="dropped" if n == 0 else None
+            )
         if truth is not None:
             for n, (first, last) in enumerate(_spans(truth)):
                 # A strip along the bottom edge: the ground truth to compare the shading with.
-                axes.axvspan(first - 0.5, last + 0.5, ymin=0.0, ymax=0.05, color=TRUTH_COLOUR, alpha=0.6, lw=0,
-                             zorder=1, label="ground truth: repositioning" if n == 0 else None)
+                axes.axvspan(
+                    first - 0.5,
+                    last + 0.5,
+                    ymin=0.0,
+                    ymax=0.05,
+                    color=TRUTH_COLOUR,
+                    alpha=0.6,
+                    lw=0,
+                    zorder=1,
+                    label="ground truth: repositioning" if n == 0 else None,
+                )
         axes.set_xlim(-0.5, max(result.steps - 0.5, 0.5))
     # The smoothed line is wide and pale underneath, the raw one thin and dark on top: where
     # they coincide both stay visible.
     ax_d.plot(steps, result.smoothed, color=OTHER_COLOUR, linewidth=2.6, alpha=0.55, zorder=2, label="smoothed")
-    ax_d.plot(steps, result.distance, color="black", linewidth=0.7, zorder=3,
-              label="distance to characteristic vector")
+    ax_d.plot(steps, result.distance, color="black", linewidth=0.7, zorder=3, label="distance to characteristic vector")
     ax_d.set_ylabel(f"distance ({_units(result)})")
-    ax_d.set_title(f"Distance to the characteristic vector ({result.view} view, key sensors "
-                   f"{', '.join(result.key_names)})", fontsize=10)
+    ax_d.set_title(
+        f"Distance to the characteristic vector ({result.view} view, key sensors {', '.join(result.key_names)})",
+        fontsize=10,
+    )
     ax_d.legend(**OUTSIDE_RIGHT)
     ax_s.plot(steps, result.slope, color="tab:purple", linewidth=1, zorder=3, label="slope of smoothed distance")
-    ax_s.axhline(result.tolerance, color="tab:red", linestyle="--", linewidth=1, zorder=2,
-                 label=f"tolerance {result.tolerance:.3g}/s")
+    ax_s.axhline(
+        result.tolerance,
+        color="tab:red",
+        linestyle="--",
+        linewidth=1,
+        zorder=2,
+        label=f"tolerance {result.tolerance:.3g}/s",
+    )
     ax_s.axhline(0.0, color="grey", linewidth=0.6, zorder=2)
     ax_s.set_xlabel("step")
     ax_s.set_ylabel(f"slope ({_units(result)}/s)")

@@ -53,11 +53,12 @@ def _ideal(ax, ideal_path) -> list:
 
 def _spans(mask: np.ndarray) -> list[tuple[int, int]]:
     edges = np.flatnonzero(np.diff(np.concatenate(([0], mask.astype(np.int8), [0]))))
-    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])]
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
 
 
-def run_figure(path_xy: np.ndarray, alerts_xy: list, *, title: str, world=None, ideal_path=None,
-               handover: np.ndarray | None = None) -> Figure:
+def run_figure(
+    path_xy: np.ndarray, alerts_xy: list, *, title: str, world=None, ideal_path=None, handover: np.ndarray | None = None
+) -> Figure:
     """One run: the path (the stretches a person drove after a hand-over in another colour),
     the ideal path, the walls and a line at each monitor alert.
 
@@ -74,20 +75,40 @@ def run_figure(path_xy: np.ndarray, alerts_xy: list, *, title: str, world=None, 
         stretches = _spans(np.asarray(handover, dtype=bool)) if handover is not None else []
         for first, stop in stretches:
             # From the point before, so the stretch joins the path where control changed hands.
-            part = path_xy[max(first - 1, 0):stop]
-            ax.plot(part[:, 0], part[:, 1], color=PERSON_COLOUR, linewidth=3.5, alpha=0.85, zorder=4,
-                    solid_capstyle="round")
+            part = path_xy[max(first - 1, 0) : stop]
+            ax.plot(
+                part[:, 0], part[:, 1], color=PERSON_COLOUR, linewidth=3.5, alpha=0.85, zorder=4, solid_capstyle="round"
+            )
             # A person who did not move leaves no line: the square still shows where they took over.
             ax.plot(*path_xy[first], marker="s", markersize=11, color=PERSON_COLOUR, alpha=0.85, zorder=4)
         if stretches:
-            handles.append(Line2D([], [], color=PERSON_COLOUR, linewidth=3.5, marker="s", markersize=8,
-                                  label=f"person driving after a hand-over ({len(stretches)}x)"))
-    for n, (x, y) in enumerate(alerts_xy):
+            handles.append(
+                Line2D(
+                    [],
+                    [],
+                    color=PERSON_COLOUR,
+                    linewidth=3.5,
+                    marker="s",
+                    markersize=8,
+                    label=f"person driving after a hand-over ({len(stretches)}x)",
+                )
+            )
+    for x, y in alerts_xy:
         ax.axvline(x, color=ALERT_COLOUR, linewidth=0.8, alpha=0.6, zorder=2)
         ax.plot(x, y, marker="X", markersize=8, color=ALERT_COLOUR, markeredgecolor="white", zorder=6)
     if alerts_xy:
-        handles.append(Line2D([], [], marker="X", markersize=8, color=ALERT_COLOUR, markeredgecolor="white",
-                              linewidth=0.8, label=f"monitor alert ({len(alerts_xy)})"))
+        handles.append(
+            Line2D(
+                [],
+                [],
+                marker="X",
+                markersize=8,
+                color=ALERT_COLOUR,
+                markeredgecolor="white",
+                linewidth=0.8,
+                label=f"monitor alert ({len(alerts_xy)})",
+            )
+        )
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
@@ -97,11 +118,21 @@ def run_figure(path_xy: np.ndarray, alerts_xy: list, *, title: str, world=None, 
     return fig
 
 
-def plot_run(path_xy: np.ndarray, alerts_xy: list, out_png: str | Path, *, title: str, world=None,
-             ideal_path=None, handover: np.ndarray | None = None) -> Path:
+def plot_run(
+    path_xy: np.ndarray,
+    alerts_xy: list,
+    out_png: str | Path,
+    *,
+    title: str,
+    world=None,
+    ideal_path=None,
+    handover: np.ndarray | None = None,
+) -> Path:
     """``run_figure`` as a PNG at ``out_png``."""
-    return save_png(run_figure(path_xy, alerts_xy, title=title, world=world, ideal_path=ideal_path,
-                               handover=handover), Path(out_png))
+    return save_png(
+        run_figure(path_xy, alerts_xy, title=title, world=world, ideal_path=ideal_path, handover=handover),
+        Path(out_png),
+    )
 
 
 def comparison_figure(runs: dict[str, list[RunPath]], *, title: str, world=None, ideal_path=None) -> Figure:
@@ -113,7 +144,7 @@ def comparison_figure(runs: dict[str, list[RunPath]], *, title: str, world=None,
     colour = {s: palette(i % 10) for i, s in enumerate(demo_sets)}
     seeds = sorted({r.seed for paths in runs.values() for r in paths})
     handles: list = []
-    for ax, (name, paths) in zip(axes, runs.items()):
+    for ax, (name, paths) in zip(axes, runs.items(), strict=True):
         handles = _walls(ax, world) + _ideal(ax, ideal_path)
         for run in paths:
             xy = np.asarray(run.xy, dtype=float).reshape(-1, 2)
@@ -133,17 +164,38 @@ def comparison_figure(runs: dict[str, list[RunPath]], *, title: str, world=None,
     handles.append(Line2D([], [], linestyle="none", label=f"one line per seed ({len(seeds)} seeds)"))
     every = [r for paths in runs.values() for r in paths]
     if any(r.failed for r in every):
-        handles.append(Line2D([], [], marker="x", markersize=9, markeredgewidth=2, linestyle="none",
-                              color=ALERT_COLOUR, label="failed (no forward progress), at its end"))
+        handles.append(
+            Line2D(
+                [],
+                [],
+                marker="x",
+                markersize=9,
+                markeredgewidth=2,
+                linestyle="none",
+                color=ALERT_COLOUR,
+                label="failed (no forward progress), at its end",
+            )
+        )
     if any(r.collisions for r in every):
-        handles.append(Line2D([], [], marker="^", markersize=8, linestyle="none", color="black", fillstyle="none",
-                              label="had a collision (marked at its end)"))
+        handles.append(
+            Line2D(
+                [],
+                [],
+                marker="^",
+                markersize=8,
+                linestyle="none",
+                color="black",
+                fillstyle="none",
+                label="had a collision (marked at its end)",
+            )
+        )
     fig.suptitle(f"{title}: trajectories of every trained network", fontsize=11)
     fig.legend(handles=handles, loc="outside right upper", fontsize=8)
     return fig
 
 
-def plot_comparison(runs: dict[str, list[RunPath]], out_png: str | Path, *, title: str, world=None,
-                    ideal_path=None) -> Path:
+def plot_comparison(
+    runs: dict[str, list[RunPath]], out_png: str | Path, *, title: str, world=None, ideal_path=None
+) -> Path:
     """``comparison_figure`` as a PNG at ``out_png``."""
     return save_png(comparison_figure(runs, title=title, world=world, ideal_path=ideal_path), Path(out_png))

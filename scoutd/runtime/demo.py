@@ -59,19 +59,20 @@ class RecordingListener:
 
     def on_tick(self, tick: Tick) -> None:
         for event in tick.events:
-            self.recorder.write_event(f"safety.{event.kind}", dict(event.detail),
-                                      host_monotonic_s=event.time_s)
+            self.recorder.write_event(f"safety.{event.kind}", dict(event.detail), host_monotonic_s=event.time_s)
         if not self.recording or tick.state is None:
             return
         right, left = tick.command if tick.command is not None else (0, 0)
-        self.recorder.write_step({
-            "host_monotonic_s": tick.host_monotonic_s,
-            "state": tick.state.to_dict(),
-            "cmd": {"right": right, "left": left},
-            "source": tick.source,
-            "joystick": dict(tick.joystick) if tick.joystick is not None else None,
-            "true_pose": tick.annotations.get("true_pose"),
-        })
+        self.recorder.write_step(
+            {
+                "host_monotonic_s": tick.host_monotonic_s,
+                "state": tick.state.to_dict(),
+                "cmd": {"right": right, "left": left},
+                "source": tick.source,
+                "joystick": dict(tick.joystick) if tick.joystick is not None else None,
+                "true_pose": tick.annotations.get("true_pose"),
+            }
+        )
         if "label" in tick.annotations:
             self.recorder.write_label(self._episode_ticks, bool(tick.annotations["label"]))
         self._episode_ticks += 1
@@ -122,9 +123,17 @@ class DemoSession:
     the person repositions the robot. ``on_status(text)`` receives the live status line.
     """
 
-    def __init__(self, loop: ControlLoop, source, listener: RecordingListener, plan: DemoPlan, *,
-                 reset_hook: Callable[[int], None] | None = None,
-                 on_status: Callable[[str], None] | None = None, manage_loop: bool = True) -> None:
+    def __init__(
+        self,
+        loop: ControlLoop,
+        source,
+        listener: RecordingListener,
+        plan: DemoPlan,
+        *,
+        reset_hook: Callable[[int], None] | None = None,
+        on_status: Callable[[str], None] | None = None,
+        manage_loop: bool = True,
+    ) -> None:
         self.loop = loop
         self.source = source
         self.listener = listener
@@ -150,9 +159,11 @@ class DemoSession:
         js = tick.joystick or {}
         deadman = "held" if js.get("deadman") else "released"
         safety = tick.latched or "ok"
-        self.on_status(f"episode {episode + 1}/{self.plan.episodes} {phase} {left_s:5.1f} s left | "
-                       f"{self.loop.stats.achieved_rate_hz():4.1f} Hz | nearest sonar "
-                       f"{nearest if nearest is not None else '-':>3} in | deadman {deadman} | safety {safety}")
+        self.on_status(
+            f"episode {episode + 1}/{self.plan.episodes} {phase} {left_s:5.1f} s left | "
+            f"{self.loop.stats.achieved_rate_hz():4.1f} Hz | nearest sonar "
+            f"{nearest if nearest is not None else '-':>3} in | deadman {deadman} | safety {safety}"
+        )
 
     def _run_phase(self, duration_s: float, episode: int, phase: str) -> str:
         """Tick for ``duration_s``; returns why it ended: "time", "next", "rerecord", "stop",
@@ -214,8 +225,9 @@ class DemoSession:
                     log.info("event=episode_discarded episode=%d", episode_id)
                     continue
                 stats = self.listener.end()
-                self.reports.append(EpisodeReport(episode_id, "complete", stats.get("steps", 0),
-                                                  stats.get("duration_s", 0.0), stats))
+                self.reports.append(
+                    EpisodeReport(episode_id, "complete", stats.get("steps", 0), stats.get("duration_s", 0.0), stats)
+                )
                 log.info("event=episode_end episode=%d steps=%s", episode_id, stats.get("steps"))
                 episode_index += 1
                 if why == "stop":
@@ -233,7 +245,8 @@ class DemoSession:
                 self.listener.stop()
             if self.listener.interrupted_episode is not None:
                 episode_id, stats = self.listener.interrupted_episode
-                self.reports.append(EpisodeReport(episode_id, "interrupted", stats.get("steps", 0),
-                                                  stats.get("duration_s", 0.0), stats))
+                self.reports.append(
+                    EpisodeReport(episode_id, "interrupted", stats.get("steps", 0), stats.get("duration_s", 0.0), stats)
+                )
                 log.info("event=episode_interrupted episode=%d steps=%s", episode_id, stats.get("steps"))
         return self.reports

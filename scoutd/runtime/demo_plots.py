@@ -35,10 +35,7 @@ def demo_figure(path_or_arrays: str | os.PathLike | DemoArrays) -> Figure:
     are drawn in another colour when labels exist. Then all sonar ranges and both wheel
     commands against time, the repositioning stretches shaded.
     """
-    if isinstance(path_or_arrays, DemoArrays):
-        demo = path_or_arrays
-    else:
-        demo = load_demo_arrays([path_or_arrays])
+    demo = path_or_arrays if isinstance(path_or_arrays, DemoArrays) else load_demo_arrays([path_or_arrays])
     odometry, true_path = _paths(demo)
 
     figure = Figure(figsize=(11, 8), dpi=100)
@@ -51,18 +48,29 @@ def demo_figure(path_or_arrays: str | os.PathLike | DemoArrays) -> Figure:
     for number, (_, steps) in enumerate(demo.episode_slices()):
         first = number == 0
         if odometry is not None:
-            trajectory.plot(odometry[steps, 0], odometry[steps, 1], color="tab:blue", lw=1,
-                            label="odometry (zeroed at each episode start)" if first else None)
+            trajectory.plot(
+                odometry[steps, 0],
+                odometry[steps, 1],
+                color="tab:blue",
+                lw=1,
+                label="odometry (zeroed at each episode start)" if first else None,
+            )
         if true_path is not None:
-            trajectory.plot(true_path[steps, 0], true_path[steps, 1], color="tab:green", lw=1,
-                            label="true path" if first else None)
+            trajectory.plot(
+                true_path[steps, 0], true_path[steps, 1], color="tab:green", lw=1, label="true path" if first else None
+            )
         if demo.label is not None:
             shown = true_path if true_path is not None else odometry
             if shown is not None:
                 moving = demo.label[steps]
-                trajectory.scatter(shown[steps][moving, 0], shown[steps][moving, 1], s=6,
-                                   color="tab:red", zorder=3,
-                                   label="repositioning (ground truth)" if first else None)
+                trajectory.scatter(
+                    shown[steps][moving, 0],
+                    shown[steps][moving, 1],
+                    s=6,
+                    color="tab:red",
+                    zorder=3,
+                    label="repositioning (ground truth)" if first else None,
+                )
     trajectory.set_title("Trajectory")
     trajectory.set_xlabel("x (m)")
     trajectory.set_ylabel("y (m)")
@@ -76,8 +84,7 @@ def demo_figure(path_or_arrays: str | os.PathLike | DemoArrays) -> Figure:
     palette = colormaps["viridis"].resampled(sonar_count)
     for _, steps in demo.episode_slices():
         for index in range(sonar_count):
-            sonar.plot(demo.t[steps], demo.sonar_in[steps, index], lw=0.6,
-                       color=palette(index))
+            sonar.plot(demo.t[steps], demo.sonar_in[steps, index], lw=0.6, color=palette(index))
     # One colour bar for the sonar index instead of sixteen legend entries.
     index_scale = ScalarMappable(norm=Normalize(-0.5, sonar_count - 0.5), cmap=palette)
     figure.colorbar(index_scale, ax=sonar, label="sonar index")
@@ -113,6 +120,12 @@ def _paths(demo: DemoArrays) -> tuple[np.ndarray | None, np.ndarray | None]:
 
 def _shade(axes, t: np.ndarray, label: np.ndarray) -> None:
     edges = np.flatnonzero(np.diff(np.concatenate(([0], label.astype(np.int8), [0]))))
-    for start, stop in zip(edges[::2], edges[1::2]):
-        axes.axvspan(t[start], t[stop - 1], color="tab:red", alpha=0.15, lw=0,
-                     label="repositioning (ground truth)" if start == edges[0] else None)
+    for start, stop in zip(edges[::2], edges[1::2], strict=True):
+        axes.axvspan(
+            t[start],
+            t[stop - 1],
+            color="tab:red",
+            alpha=0.15,
+            lw=0,
+            label="repositioning (ground truth)" if start == edges[0] else None,
+        )

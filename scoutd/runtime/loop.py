@@ -25,11 +25,10 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+from drivers.scout import ReconnectPolicy
 from firmware_proto.errors import LinkError, ReplyTimeoutError, ScoutError
 from firmware_proto.messages import STANDARD_SONAR_ORDER
 from firmware_proto.state import ScoutState
-
-from drivers.scout import ReconnectPolicy
 from scoutd.runtime.safety import SafetyDecision, SafetyEvent, SafetyLayer, WheelCommand
 
 log = logging.getLogger("scoutd.loop")
@@ -162,14 +161,24 @@ class ControlLoop:
     ``failure`` for the supervisor).
     """
 
-    def __init__(self, driver, safety: SafetyLayer, *, rate_hz: float = 10.0,
-                 clock: Clock | None = None, connect: ConnectSettings | None = None,
-                 link_stale_s: float = 0.2, link_latch_after_s: float = 1.0,
-                 reconnect_initial_s: float = 0.1,
-                 reconnect_max_s: float = 2.0,
-                 on_error: Callable[[object, BaseException], None] | None = None) -> None:
+    def __init__(
+        self,
+        driver,
+        safety: SafetyLayer,
+        *,
+        rate_hz: float = 10.0,
+        clock: Clock | None = None,
+        connect: ConnectSettings | None = None,
+        link_stale_s: float = 0.2,
+        link_latch_after_s: float = 1.0,
+        reconnect_initial_s: float = 0.1,
+        reconnect_max_s: float = 2.0,
+        on_error: Callable[[object, BaseException], None] | None = None,
+    ) -> None:
         if not (isinstance(rate_hz, (int, float)) and 0 < rate_hz <= WIRE_LIMIT_HZ):
-            raise ValueError(f"rate_hz must be above 0 and at most the wire limit {WIRE_LIMIT_HZ:g} Hz, got {rate_hz!r}")
+            raise ValueError(
+                f"rate_hz must be above 0 and at most the wire limit {WIRE_LIMIT_HZ:g} Hz, got {rate_hz!r}"
+            )
         self.driver = driver
         self.safety = safety
         self.period_s = 1.0 / rate_hz
@@ -177,8 +186,10 @@ class ControlLoop:
         self.clock = clock or SystemClock()
         self.connect_settings = connect or ConnectSettings()
         if not (isinstance(link_stale_s, (int, float)) and 0 < link_stale_s <= link_latch_after_s):
-            raise ValueError(f"link_stale_s must be above 0 and at most link_latch_after_s ({link_latch_after_s!r}), "
-                             f"got {link_stale_s!r}")
+            raise ValueError(
+                f"link_stale_s must be above 0 and at most link_latch_after_s ({link_latch_after_s!r}), "
+                f"got {link_stale_s!r}"
+            )
         self.link_stale_s = link_stale_s
         self.link_latch_after_s = link_latch_after_s
         self._reconnect_initial_s = reconnect_initial_s
@@ -266,8 +277,14 @@ class ControlLoop:
     def stopping(self) -> bool:
         return self._stop.is_set()
 
-    def run(self, duration_s: float | None = None, *, connect: bool = True,
-            until: Callable[[Tick], bool] | None = None, shutdown: bool = True) -> LoopStats:
+    def run(
+        self,
+        duration_s: float | None = None,
+        *,
+        connect: bool = True,
+        until: Callable[[Tick], bool] | None = None,
+        shutdown: bool = True,
+    ) -> LoopStats:
         """Tick until ``duration_s`` (loop clock), ``until(tick)`` is true, or ``request_stop``.
 
         With ``shutdown`` (the default) it ends by sending zero speed (when the link is up) and
@@ -351,9 +368,20 @@ class ControlLoop:
             self.stats.started_s = now
         self.stats.last_tick_s = now
         source = decision.source if sent is not None else "safety"
-        tick = Tick(self._index, scheduled, now, state, sent, source, output.joystick,
-                    dict(output.annotations), output.control, tuple(events), self.safety.latched,
-                    skipped_before)
+        tick = Tick(
+            self._index,
+            scheduled,
+            now,
+            state,
+            sent,
+            source,
+            output.joystick,
+            dict(output.annotations),
+            output.control,
+            tuple(events),
+            self.safety.latched,
+            skipped_before,
+        )
         self._index += 1
         self._fan_out(tick)
         return tick
@@ -385,14 +413,19 @@ class ControlLoop:
         self._stale_latched = True
         self.stats.stale_latched += 1
         self.safety.link_lost(now)  # its "link_lost" event comes with the next decision
-        log.error("event=link_lost after=stale silent_s=%.2f",
-                  now - (self._last_reply_s if self._last_reply_s is not None else now))
+        log.error(
+            "event=link_lost after=stale silent_s=%.2f",
+            now - (self._last_reply_s if self._last_reply_s is not None else now),
+        )
 
     def _end_stale(self, now: float) -> None:
         """Intact replies are back after a stale stretch: the stop is lifted, unless it latched
         (here too when the stretch turned out longer than ``link_latch_after_s``)."""
-        if not self._stale_latched and self._last_reply_s is not None \
-                and now - self._last_reply_s >= self.link_latch_after_s:
+        if (
+            not self._stale_latched
+            and self._last_reply_s is not None
+            and now - self._last_reply_s >= self.link_latch_after_s
+        ):
             self._latch_stale(now)
         if not self._stale_latched:
             self.stats.stale_recovered += 1
@@ -427,9 +460,14 @@ class ControlLoop:
         if now < self._next_reconnect_s:
             return
         try:
-            self.driver.reconnect(ReconnectPolicy(max_attempts=1, deadline_s=None,
-                                                  initial_delay_s=self._reconnect_initial_s,
-                                                  max_delay_s=self._reconnect_max_s))
+            self.driver.reconnect(
+                ReconnectPolicy(
+                    max_attempts=1,
+                    deadline_s=None,
+                    initial_delay_s=self._reconnect_initial_s,
+                    max_delay_s=self._reconnect_max_s,
+                )
+            )
             self.connect()
         except ScoutError as exc:
             self._reconnect_delay_s = min(self._reconnect_delay_s * 2, self._reconnect_max_s)
@@ -472,4 +510,3 @@ class ControlLoop:
                 log.error("event=listener_stop_error listener=%s error=%r", type(listener).__name__, str(exc))
                 if self.failure is None:
                     self.failure = exc
-

@@ -9,7 +9,6 @@ send anything itself or hide a bad output: a non-finite reading or command raise
 from __future__ import annotations
 
 from firmware_proto.state import ScoutState
-
 from scoutd.learning.model import Policy
 from scoutd.runtime.loop import SourceOutput
 from scoutd.runtime.safety import WheelCommand

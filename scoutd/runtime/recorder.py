@@ -36,7 +36,6 @@ from pathlib import Path
 from mcap.writer import CompressionType, IndexType, Writer
 
 from firmware_proto.errors import ScoutError
-
 from firmware_proto.state import ScoutState
 from scoutd.durable import USER_DATA_MODE, fsync_directory
 from scoutd.live.channels import CHANNELS as STANDARD_CHANNELS
@@ -70,15 +69,27 @@ CHANNEL_SCHEMAS: dict[str, dict] = {
             "format_version": {"type": "integer"},
             "started_host_monotonic_s": {"type": "number"},
             "started_unix_s": {"type": "number"},
-            "meta": {"type": "object", "description": "robot, firmware, sonar order and rate, "
-                     "loop rate, software version, configuration, world and task names"},
+            "meta": {
+                "type": "object",
+                "description": "robot, firmware, sonar order and rate, "
+                "loop rate, software version, configuration, world and task names",
+            },
         },
     },
     STEP_TOPIC: {
         "title": "superscout.Step",
         "type": "object",
-        "required": ["episode", "step", "controller_time_ms", "host_monotonic_s", "state",
-                     "cmd", "source", "joystick", "true_pose"],
+        "required": [
+            "episode",
+            "step",
+            "controller_time_ms",
+            "host_monotonic_s",
+            "state",
+            "cmd",
+            "source",
+            "joystick",
+            "true_pose",
+        ],
         "properties": {
             "episode": {"type": "integer"},
             "step": {"type": "integer"},
@@ -87,11 +98,10 @@ CHANNEL_SCHEMAS: dict[str, dict] = {
             "state": {
                 "type": "object",
                 "description": "the Scout state; wheel speeds 0.1 in/s, positions 0.1 in, "
-                               "headings 0.1 degree, sonar whole inches",
+                "headings 0.1 degree, sonar whole inches",
                 "required": ["sonar_ranges_in"],
                 "properties": {
-                    "sonar_ranges_in": {"type": "array", "items": {"type": "number"},
-                                        "minItems": 16, "maxItems": 16},
+                    "sonar_ranges_in": {"type": "array", "items": {"type": "number"}, "minItems": 16, "maxItems": 16},
                 },
             },
             "cmd": {
@@ -104,8 +114,10 @@ CHANNEL_SCHEMAS: dict[str, dict] = {
             "joystick": {"type": ["object", "null"]},
             "true_pose": {
                 "description": "[x m, y m, heading rad] from the simulator, else null",
-                "type": ["array", "null"], "items": {"type": "number"},
-                "minItems": 3, "maxItems": 3,
+                "type": ["array", "null"],
+                "items": {"type": "number"},
+                "minItems": 3,
+                "maxItems": 3,
             },
         },
     },
@@ -139,8 +151,10 @@ CHANNEL_SCHEMAS: dict[str, dict] = {
         "properties": {
             "episode": {"type": "integer"},
             "phase": {"enum": list(EPISODE_PHASES)},
-            "status": {"enum": list(EPISODE_END_STATUSES),
-                       "description": "end markers only; absent in older files: complete"},
+            "status": {
+                "enum": list(EPISODE_END_STATUSES),
+                "description": "end markers only; absent in older files: complete",
+            },
             "tags": {"type": "array", "items": {"type": "string"}},
             "host_monotonic_s": {"type": "number"},
             "stats": {
@@ -211,15 +225,12 @@ class Recorder:
         session_bytes = _encode(session, "session_meta")
 
         if not self.path.parent.is_dir():
-            raise RecordingError(
-                f"{self.path}: directory {self.path.parent} does not exist; create it first"
-            )
+            raise RecordingError(f"{self.path}: directory {self.path.parent} does not exist; create it first")
         try:
             self._file = _DirectFile(self.path)
         except FileExistsError:
             raise RecordingError(
-                f"{self.path}: file already exists; recordings are never overwritten, "
-                "choose a new session name"
+                f"{self.path}: file already exists; recordings are never overwritten, choose a new session name"
             ) from None
         except OSError as exc:
             raise RecordingError(f"{self.path}: cannot create recording: {exc}") from exc
@@ -236,7 +247,8 @@ class Recorder:
             self._channels = {}
             for topic, schema in CHANNEL_SCHEMAS.items():
                 schema_id = self._writer.register_schema(
-                    name=schema["title"], encoding="jsonschema",
+                    name=schema["title"],
+                    encoding="jsonschema",
                     data=json.dumps(schema, sort_keys=True).encode(),
                 )
                 self._channels[topic] = self._writer.register_channel(
@@ -245,9 +257,11 @@ class Recorder:
             if self._standard is not None:
                 for topic, spec in STANDARD_CHANNELS.items():
                     schema_id = self._writer.register_schema(
-                        name=spec.schema_name, encoding=spec.schema_encoding, data=spec.schema_data)
+                        name=spec.schema_name, encoding=spec.schema_encoding, data=spec.schema_data
+                    )
                     self._channels[topic] = self._writer.register_channel(
-                        topic=topic, message_encoding=spec.message_encoding, schema_id=schema_id)
+                        topic=topic, message_encoding=spec.message_encoding, schema_id=schema_id
+                    )
             self._writer.add_metadata("session", {"json": session_bytes.decode()})
             self._write(SESSION_TOPIC, session_bytes, session["started_host_monotonic_s"])
             scene = world_scene_from_meta(session_meta) if self._standard is not None else None
@@ -275,9 +289,7 @@ class Recorder:
         """Open a new episode and return its id (0, 1, ... within the session)."""
         self._check_writable()
         if self._episode is not None:
-            raise RecordingError(
-                f"{self.path}: episode {self._episode} is still open; end or discard it first"
-            )
+            raise RecordingError(f"{self.path}: episode {self._episode} is still open; end or discard it first")
         tags = tuple(str(tag) for tag in tags)
         episode = self._next_episode
         self._write_marker(episode, "start", tags, {})
@@ -316,8 +328,7 @@ class Recorder:
             episode = self._require_open("discard")
         elif not 0 <= episode < self._next_episode:
             raise RecordingError(
-                f"{self.path}: no episode {episode} in this session "
-                f"(episodes so far: 0..{self._next_episode - 1})"
+                f"{self.path}: no episode {episode} in this session (episodes so far: 0..{self._next_episode - 1})"
             )
         closing = episode == self._episode
         stats = self._own_stats() if closing else {}
@@ -355,8 +366,7 @@ class Recorder:
         record = {
             "episode": episode,
             "step": index,
-            "controller_time_ms": step.get("controller_time_ms",
-                                           step["state"].get("controller_time_ms", 0)),
+            "controller_time_ms": step.get("controller_time_ms", step["state"].get("controller_time_ms", 0)),
             "host_monotonic_s": host_s,
             "state": step["state"],
             "cmd": step["cmd"],
@@ -366,10 +376,16 @@ class Recorder:
         }
         self._write(STEP_TOPIC, _encode(record, "step"), host_s)
         if self._standard is not None:
-            self._write_standard(self._standard.step(
-                self._unix_time_ns(host_s), ScoutState.from_dict(step["state"]),
-                command=(record["cmd"]["right"], record["cmd"]["left"]), source=record["source"],
-                true_pose=record["true_pose"]), host_s)
+            self._write_standard(
+                self._standard.step(
+                    self._unix_time_ns(host_s),
+                    ScoutState.from_dict(step["state"]),
+                    command=(record["cmd"]["right"], record["cmd"]["left"]),
+                    source=record["source"],
+                    true_pose=record["true_pose"],
+                ),
+                host_s,
+            )
         self._episode_steps += 1
         if self._episode_first_s is None:
             self._episode_first_s = host_s
@@ -381,13 +397,23 @@ class Recorder:
         self._check_writable()
         episode = self._require_open("label a step of")
         host_s = float(self._clock())
-        record = {"episode": episode, "step": int(step), "repositioning": bool(repositioning),
-                  "host_monotonic_s": host_s}
+        record = {
+            "episode": episode,
+            "step": int(step),
+            "repositioning": bool(repositioning),
+            "host_monotonic_s": host_s,
+        }
         self._write(LABEL_TOPIC, _encode(record, "label"), host_s)
         self._maybe_sync()
 
-    def write_event(self, kind: str, detail: dict | None = None, *,
-                    host_monotonic_s: float | None = None, safety: bool | None = None) -> None:
+    def write_event(
+        self,
+        kind: str,
+        detail: dict | None = None,
+        *,
+        host_monotonic_s: float | None = None,
+        safety: bool | None = None,
+    ) -> None:
         """Record a safety or runtime event (inside or between episodes).
 
         ``safety`` says whether it counts in the episode's ``safety_events``; by default any
@@ -395,12 +421,13 @@ class Recorder:
         """
         self._check_writable()
         host_s = float(self._clock()) if host_monotonic_s is None else host_monotonic_s
-        record = {"episode": self._episode, "host_monotonic_s": host_s, "kind": str(kind),
-                  "detail": dict(detail or {})}
+        record = {"episode": self._episode, "host_monotonic_s": host_s, "kind": str(kind), "detail": dict(detail or {})}
         self._write(EVENT_TOPIC, _encode(record, "event"), host_s)
         if self._standard is not None:
-            self._write_standard(self._standard.log_messages(
-                self._unix_time_ns(host_s), [StepEvent(record["kind"], record["detail"])]), host_s)
+            self._write_standard(
+                self._standard.log_messages(self._unix_time_ns(host_s), [StepEvent(record["kind"], record["detail"])]),
+                host_s,
+            )
         if safety is None:
             safety = str(kind).startswith("safety")
         if safety and self._episode is not None:
@@ -434,11 +461,10 @@ class Recorder:
             self._failed = exc
             self._file.close(quiet=True)
             raise RecordingError(
-                f"{self.path}: closing the recording failed ({exc}); the file will be "
-                "recovered when opened"
+                f"{self.path}: closing the recording failed ({exc}); the file will be recovered when opened"
             ) from exc
 
-    def __enter__(self) -> "Recorder":
+    def __enter__(self) -> Recorder:
         return self
 
     def __exit__(self, *exc_info) -> None:
@@ -450,14 +476,13 @@ class Recorder:
         duration = 0.0
         if self._episode_first_s is not None:
             duration = self._episode_last_s - self._episode_first_s
-        return {"steps": self._episode_steps, "duration_s": duration,
-                "safety_events": self._episode_safety_events}
+        return {"steps": self._episode_steps, "duration_s": duration, "safety_events": self._episode_safety_events}
 
-    def _write_marker(self, episode: int, phase: str, tags: tuple[str, ...], stats: dict,
-                      status: str | None = None) -> None:
+    def _write_marker(
+        self, episode: int, phase: str, tags: tuple[str, ...], stats: dict, status: str | None = None
+    ) -> None:
         host_s = float(self._clock())
-        record = {"episode": episode, "phase": phase, "tags": list(tags), "stats": stats,
-                  "host_monotonic_s": host_s}
+        record = {"episode": episode, "phase": phase, "tags": list(tags), "stats": stats, "host_monotonic_s": host_s}
         if status is not None:
             record["status"] = status
         self._write(EPISODE_TOPIC, _encode(record, "episode stats"), host_s)
@@ -482,8 +507,9 @@ class Recorder:
         self._sequence[channel] = sequence + 1
         log_time_ns = self._unix_time_ns(host_s)
         try:
-            self._writer.add_message(channel, log_time=log_time_ns, data=data,
-                                     publish_time=log_time_ns, sequence=sequence)
+            self._writer.add_message(
+                channel, log_time=log_time_ns, data=data, publish_time=log_time_ns, sequence=sequence
+            )
         except (OSError, ValueError) as exc:
             self._fail(exc, "writing")
 
@@ -533,8 +559,7 @@ class _DirectFile:
 
     def __init__(self, path: Path) -> None:
         # O_EXCL: never overwrite; a session name is used once.
-        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC,
-                           USER_DATA_MODE)
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, USER_DATA_MODE)
         self._position = 0
 
     def write(self, data) -> int:

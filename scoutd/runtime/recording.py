@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import csv
 import errno
-import io
 import fcntl
+import io
 import json
 import math
 import os
@@ -30,6 +30,7 @@ import struct
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 from mcap.exceptions import McapError
@@ -120,6 +121,14 @@ class Recording:
 # -- reading and recovery -----------------------------------------------------------------
 
 
+def _open_for_reading(path: Path) -> BinaryIO:
+    """``path`` opened for reading; an OS error becomes the ``RecordingError`` the user sees."""
+    try:
+        return open(path, "rb")
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot open recording: {exc}") from exc
+
+
 def open_recording(path: str | os.PathLike, *, recover: bool = False) -> Recording:
     """Read a session file; a torn one up to its last intact record, writing nothing, unless
     ``recover``: then a complete copy is written beside it (see ``recover_recording``).
@@ -127,11 +136,7 @@ def open_recording(path: str | os.PathLike, *, recover: bool = False) -> Recordi
     Raises ``RecordingError`` if the file is missing, is not MCAP, or ends inside its header.
     """
     path = Path(path)
-    try:
-        stream = open(path, "rb")
-    except OSError as exc:
-        raise RecordingError(f"{path}: cannot open recording: {exc}") from exc
-    with stream:
+    with _open_for_reading(path) as stream:
         live = _held_by_recorder(stream)
         scan = _scan(path, stream)
     recording = _assemble(path, scan)
@@ -202,9 +207,8 @@ def _held_by_recorder(stream) -> bool:
     except BlockingIOError:
         return True
     except OSError as exc:
-        if exc.errno in (errno.EAGAIN, errno.EACCES):
-            return True
-        return False  # a filesystem without flock: nothing can be known, treat as finished
+        # Any other errno is a filesystem without flock: nothing can be known, treat as finished.
+        return exc.errno in (errno.EAGAIN, errno.EACCES)
     fcntl.flock(stream.fileno(), fcntl.LOCK_UN)
     return False
 
@@ -266,14 +270,19 @@ def _take(scan: _Scan, record) -> bool:
     return True
 
 
-def _copy_scan(stream, scan: _Scan, library_note: str,
-               extra_channels: dict | None = None) -> tuple[Writer, dict[str, int]]:
+def _copy_scan(
+    stream, scan: _Scan, library_note: str, extra_channels: dict | None = None
+) -> tuple[Writer, dict[str, int]]:
     """Start an unchunked MCAP on ``stream`` holding every schema, channel, metadata record,
     attachment and message of ``scan``, plus the channels of ``extra_channels`` (topic ->
     spec with schema_name, schema_encoding, schema_data and message_encoding). Returns the
     writer, not finished, and the extra channels' ids, so the caller can add messages."""
-    writer = Writer(stream, use_chunking=False, compression=CompressionType.NONE,
-                    index_types=IndexType.ATTACHMENT | IndexType.METADATA)
+    writer = Writer(
+        stream,
+        use_chunking=False,
+        compression=CompressionType.NONE,
+        index_types=IndexType.ATTACHMENT | IndexType.METADATA,
+    )
     writer.start(profile=scan.header.profile, library=f"{scan.header.library}; {library_note}")
     schema_ids = {0: 0}
     for schema in scan.schemas:
@@ -281,7 +290,8 @@ def _copy_scan(stream, scan: _Scan, library_note: str,
     channel_ids = {}
     for channel in scan.channels.values():
         channel_ids[channel.id] = writer.register_channel(
-            channel.topic, channel.message_encoding, schema_ids.get(channel.schema_id, 0), dict(channel.metadata))
+            channel.topic, channel.message_encoding, schema_ids.get(channel.schema_id, 0), dict(channel.metadata)
+        )
     extra_ids = {}
     for topic, spec in (extra_channels or {}).items():
         schema_id = writer.register_schema(spec.schema_name, spec.schema_encoding, spec.schema_data)
@@ -289,11 +299,13 @@ def _copy_scan(stream, scan: _Scan, library_note: str,
     for metadata in scan.metadata:
         writer.add_metadata(metadata.name, dict(metadata.metadata))
     for attachment in scan.attachments:
-        writer.add_attachment(attachment.create_time, attachment.log_time,
-                              attachment.name, attachment.media_type, attachment.data)
+        writer.add_attachment(
+            attachment.create_time, attachment.log_time, attachment.name, attachment.media_type, attachment.data
+        )
     for message, _ in scan.messages:
-        writer.add_message(channel_ids[message.channel_id], message.log_time,
-                           message.data, message.publish_time, message.sequence)
+        writer.add_message(
+            channel_ids[message.channel_id], message.log_time, message.data, message.publish_time, message.sequence
+        )
     return writer, extra_ids
 
 
@@ -347,8 +359,14 @@ def _assemble(path: Path, scan: _Scan) -> Recording:
         for metadata in scan.metadata:
             if metadata.name == "session" and "json" in metadata.metadata:
                 session = json.loads(metadata.metadata["json"])
-    return Recording(path=path, session=session, episodes=dict(sorted(episodes.items())),
-                     events=events, message_count=len(scan.messages), torn_at=scan.torn_at)
+    return Recording(
+        path=path,
+        session=session,
+        episodes=dict(sorted(episodes.items())),
+        events=events,
+        message_count=len(scan.messages),
+        torn_at=scan.torn_at,
+    )
 
 
 # -- conversion ---------------------------------------------------------------------------
@@ -403,8 +421,9 @@ def load_demo_arrays(
             if exclude_cut_short and episode.cut_short:
                 cut_short += 1
                 continue
-            episodes_meta.append({"file": str(path), "episode": episode.episode,
-                                  "tags": list(episode.tags), "status": episode.status})
+            episodes_meta.append(
+                {"file": str(path), "episode": episode.episode, "tags": list(episode.tags), "status": episode.status}
+            )
             for step in episode.steps:
                 rows.append((recording, episode, step, episode.labels.get(step["step"])))
     if not rows:
@@ -445,9 +464,15 @@ def load_demo_arrays(
             true_pose[i] = step["true_pose"]
         odometry[i] = _odometry_pose(state)
 
-    meta = {"files": [str(p) for p in paths], "tasks": tasks, "episodes": episodes_meta, "torn_files": torn,
-            "recovered_files": recovered, "excluded_cut_short_episodes": cut_short,
-            "unlabelled_steps": count - labelled if labelled else 0}
+    meta = {
+        "files": [str(p) for p in paths],
+        "tasks": tasks,
+        "episodes": episodes_meta,
+        "torn_files": torn,
+        "recovered_files": recovered,
+        "excluded_cut_short_episodes": cut_short,
+        "unlabelled_steps": count - labelled if labelled else 0,
+    }
     have_odometry = not np.isnan(odometry).any()
     if have_odometry:
         meta["odometry_pose"] = odometry
@@ -458,17 +483,24 @@ def load_demo_arrays(
     else:
         pose, meta["pose_source"] = None, None
     return DemoArrays(
-        sonar_in=sonar, cmd=cmd, episode=episode_ids, t=t,
-        label=label if labelled else None, pose=pose,
-        source=", ".join(str(p) for p in paths), meta=meta,
+        sonar_in=sonar,
+        cmd=cmd,
+        episode=episode_ids,
+        t=t,
+        label=label if labelled else None,
+        pose=pose,
+        source=", ".join(str(p) for p in paths),
+        meta=meta,
     )
 
 
 def _odometry_pose(state: dict) -> tuple[float, float, float]:
     try:
-        return (state["x_tenth_in"] * METRES_PER_TENTH_INCH,
-                state["y_tenth_in"] * METRES_PER_TENTH_INCH,
-                state["heading_tenth_deg"] * RADIANS_PER_TENTH_DEGREE)
+        return (
+            state["x_tenth_in"] * METRES_PER_TENTH_INCH,
+            state["y_tenth_in"] * METRES_PER_TENTH_INCH,
+            state["heading_tenth_deg"] * RADIANS_PER_TENTH_DEGREE,
+        )
     except (KeyError, TypeError):
         return (math.nan, math.nan, math.nan)
 
@@ -484,19 +516,21 @@ def summarize(path: str | os.PathLike) -> dict:
     for episode in recording.episodes.values():
         times = [step["host_monotonic_s"] for step in episode.steps]
         duration = times[-1] - times[0] if len(times) > 1 else 0.0
-        episodes.append({
-            "episode": episode.episode,
-            "status": episode.status,
-            "tags": list(episode.tags),
-            "steps": len(episode.steps),
-            "duration_s": duration,
-            "achieved_rate_hz": (len(times) - 1) / duration if duration > 0 else None,
-            "loop_rate_hz": episode.stats.get("loop_rate_hz"),
-            "late_ticks": episode.stats.get("late_ticks"),
-            "safety_events": episode.stats.get("safety_events"),
-            "events": len(episode.events),
-            "labelled_steps": len(episode.labels),
-        })
+        episodes.append(
+            {
+                "episode": episode.episode,
+                "status": episode.status,
+                "tags": list(episode.tags),
+                "steps": len(episode.steps),
+                "duration_s": duration,
+                "achieved_rate_hz": (len(times) - 1) / duration if duration > 0 else None,
+                "loop_rate_hz": episode.stats.get("loop_rate_hz"),
+                "late_ticks": episode.stats.get("late_ticks"),
+                "safety_events": episode.stats.get("safety_events"),
+                "events": len(episode.events),
+                "labelled_steps": len(episode.labels),
+            }
+        )
     usable = [e for e in episodes if e["status"] != "discarded"]
     copy = recovered_path_for(recording.path)
     kinds: dict[str, int] = {}
@@ -531,8 +565,7 @@ def list_recordings(directory: str | os.PathLike) -> list[Path]:
     if not directory.is_dir():
         raise RecordingError(f"{directory}: not a directory of recordings")
     return sorted(
-        p for p in directory.glob("*.mcap")
-        if not p.name.endswith(RECOVERED_SUFFIX) and not p.name.startswith(".")
+        p for p in directory.glob("*.mcap") if not p.name.endswith(RECOVERED_SUFFIX) and not p.name.startswith(".")
     )
 
 
@@ -571,8 +604,13 @@ def export_csv(path: str | os.PathLike, out_csv: str | os.PathLike, *, force: bo
     writer.writerow(columns)
     for episode, step in steps:
         state = step["state"]
-        row = [episode.episode, repr(step["host_monotonic_s"] - start),
-               *state["sonar_ranges_in"], step["cmd"]["right"], step["cmd"]["left"]]
+        row = [
+            episode.episode,
+            repr(step["host_monotonic_s"] - start),
+            *state["sonar_ranges_in"],
+            step["cmd"]["right"],
+            step["cmd"]["left"],
+        ]
         if "x" in columns:
             row += [repr(v) for v in _odometry_pose(state)]
         if "bumper" in columns:
@@ -592,8 +630,9 @@ def export_csv(path: str | os.PathLike, out_csv: str | os.PathLike, *, force: bo
     return len(steps)
 
 
-def import_csv(csv_path: str | os.PathLike, out_mcap: str | os.PathLike, *,
-               session_meta: dict | None = None, force: bool = False) -> Path:
+def import_csv(
+    csv_path: str | os.PathLike, out_mcap: str | os.PathLike, *, session_meta: dict | None = None, force: bool = False
+) -> Path:
     """Turn a CSV of demonstration steps into an MCAP session at ``out_mcap``.
 
     Rows of one episode must be contiguous and ``t`` must not decrease within an episode.
@@ -620,27 +659,58 @@ def import_csv(csv_path: str | os.PathLike, out_mcap: str | os.PathLike, *,
     return out_mcap
 
 
-def _record_csv(csv_path: Path, episodes: list[tuple[int, list[dict]]], out_mcap: Path,
-                session_meta: dict | None) -> None:
+def _record_csv(
+    csv_path: Path, episodes: list[tuple[int, list[dict]]], out_mcap: Path, session_meta: dict | None
+) -> None:
     meta = {"source": "csv", "csv_file": csv_path.name} | dict(session_meta or {})
     # Session time 0 on the recorder's clock makes the CSV's t the step's session time.
     with Recorder(out_mcap, meta, clock=lambda: 0.0) as recorder:
         for csv_episode, rows in episodes:
             recorder.begin_episode(tags=("csv", f"csv_episode={csv_episode}"))
             for step, row in enumerate(rows):
-                state = {"sonar_ranges_in": row["sonar"],
-                         "controller_time_ms": int(round(row["t"] * 1000))}
+                state = {"sonar_ranges_in": row["sonar"], "controller_time_ms": int(round(row["t"] * 1000))}
                 if "x" in row:
                     state["x_tenth_in"] = round(row["x"] / METRES_PER_TENTH_INCH)
                     state["y_tenth_in"] = round(row["y"] / METRES_PER_TENTH_INCH)
                     state["heading_tenth_deg"] = round(row["heading"] / RADIANS_PER_TENTH_DEGREE)
                 if "bumper" in row:
                     state["bumper"] = row["bumper"]
-                recorder.write_step({"state": state, "cmd": row["cmd"], "source": "human",
-                                     "host_monotonic_s": row["t"]})
+                recorder.write_step(
+                    {"state": state, "cmd": row["cmd"], "source": "human", "host_monotonic_s": row["t"]}
+                )
                 if "label" in row:
                     recorder.write_label(step, row["label"])
             recorder.end_episode({"loop_rate_hz": None, "late_ticks": None})
+
+
+@dataclass(frozen=True)
+class _CsvLine:
+    """One data line of a demonstration CSV, read a column at a time; a bad value is a
+    ``CsvFormatError`` naming the file, line and column."""
+
+    csv_path: Path
+    line: int
+    values: list[str]
+    index: dict[str, int]
+
+    def number(self, name: str, what: str = "a finite number") -> float:
+        text = self.values[self.index[name]].strip()
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not math.isfinite(value):
+            raise CsvFormatError(f"{self.csv_path}: line {self.line}, column {name}: expected {what}, got {text!r}")
+        return value
+
+    def integer(self, name: str) -> int:
+        value = self.number(name, "an integer")
+        if value != int(value):
+            raise CsvFormatError(
+                f"{self.csv_path}: line {self.line}, column {name}: expected an "
+                f"integer, got {self.values[self.index[name]].strip()!r}"
+            )
+        return int(value)
 
 
 def _read_csv(csv_path: Path) -> list[tuple[int, list[dict]]]:
@@ -648,8 +718,10 @@ def _read_csv(csv_path: Path) -> list[tuple[int, list[dict]]]:
         data = csv_path.read_bytes()
     except OSError as exc:
         raise CsvFormatError(f"{csv_path}: cannot read CSV: {exc.strerror or exc}") from exc
-    not_text = (f"{csv_path}: not a CSV text file (it holds binary data); give a CSV in the format of the "
-                "README, such as `scoutctl demos export` writes, or check the file name")
+    not_text = (
+        f"{csv_path}: not a CSV text file (it holds binary data); give a CSV in the format of the "
+        "README, such as `scoutctl demos export` writes, or check the file name"
+    )
     try:
         text = data.decode("utf-8-sig")  # a spreadsheet's byte-order mark is not part of the header
     except UnicodeDecodeError as exc:
@@ -660,24 +732,30 @@ def _read_csv(csv_path: Path) -> list[tuple[int, list[dict]]]:
         reader = csv.reader(stream)
         header = next(reader, None)
         if header is None:
-            raise CsvFormatError(f"{csv_path}: empty file; expected a header line with "
-                                 f"{', '.join(REQUIRED_COLUMNS)}")
+            raise CsvFormatError(f"{csv_path}: empty file; expected a header line with {', '.join(REQUIRED_COLUMNS)}")
         header = [name.strip() for name in header]
         missing = [name for name in REQUIRED_COLUMNS if name not in header]
         if missing:
-            raise CsvFormatError(f"{csv_path}: line 1 (header): missing column(s) "
-                                 f"{', '.join(missing)}; required: {', '.join(REQUIRED_COLUMNS)}")
+            raise CsvFormatError(
+                f"{csv_path}: line 1 (header): missing column(s) "
+                f"{', '.join(missing)}; required: {', '.join(REQUIRED_COLUMNS)}"
+            )
         unknown = [n for n in header if n not in REQUIRED_COLUMNS + OPTIONAL_COLUMNS]
         duplicated = sorted({n for n in header if header.count(n) > 1})
         if unknown or duplicated:
-            problem = (f"unknown column(s) {', '.join(unknown)}" if unknown
-                       else f"duplicated column(s) {', '.join(duplicated)}")
-            raise CsvFormatError(f"{csv_path}: line 1 (header): {problem}; allowed: "
-                                 f"{', '.join(REQUIRED_COLUMNS + OPTIONAL_COLUMNS)}")
+            problem = (
+                f"unknown column(s) {', '.join(unknown)}"
+                if unknown
+                else f"duplicated column(s) {', '.join(duplicated)}"
+            )
+            raise CsvFormatError(
+                f"{csv_path}: line 1 (header): {problem}; allowed: {', '.join(REQUIRED_COLUMNS + OPTIONAL_COLUMNS)}"
+            )
         pose_columns = [n for n in ("x", "y", "heading") if n in header]
         if pose_columns and len(pose_columns) != 3:
-            raise CsvFormatError(f"{csv_path}: line 1 (header): x, y and heading go together; "
-                                 f"found only {', '.join(pose_columns)}")
+            raise CsvFormatError(
+                f"{csv_path}: line 1 (header): x, y and heading go together; found only {', '.join(pose_columns)}"
+            )
         index = {name: header.index(name) for name in header}
         episodes: list[tuple[int, list[dict]]] = []
         seen: set[int] = set()
@@ -686,59 +764,52 @@ def _read_csv(csv_path: Path) -> list[tuple[int, list[dict]]]:
             if not values or all(not v.strip() for v in values):
                 continue
             if len(values) != len(header):
-                raise CsvFormatError(f"{csv_path}: line {line}: {len(values)} fields, the "
-                                     f"header has {len(header)}")
+                raise CsvFormatError(f"{csv_path}: line {line}: {len(values)} fields, the header has {len(header)}")
 
-            def number(name: str, what: str = "a finite number") -> float:
-                text = values[index[name]].strip()
-                try:
-                    value = float(text)
-                except ValueError:
-                    value = math.nan
-                if not math.isfinite(value):
-                    raise CsvFormatError(f"{csv_path}: line {line}, column {name}: expected "
-                                         f"{what}, got {text!r}")
-                return value
-
-            def integer(name: str) -> int:
-                value = number(name, "an integer")
-                if value != int(value):
-                    raise CsvFormatError(f"{csv_path}: line {line}, column {name}: expected an "
-                                         f"integer, got {values[index[name]].strip()!r}")
-                return int(value)
-
-            row = {"t": number("t", "seconds (a finite number)"),
-                   "sonar": [_compact(number(n, "a range in inches")) for n in SONAR_COLUMNS],
-                   "cmd": {"right": _compact(number("cmd_right", "0.1 in/s (a finite number)")),
-                           "left": _compact(number("cmd_left", "0.1 in/s (a finite number)"))}}
-            for name, value in zip(SONAR_COLUMNS, row["sonar"]):
+            csv_line = _CsvLine(csv_path, line, values, index)
+            number, integer = csv_line.number, csv_line.integer
+            row = {
+                "t": number("t", "seconds (a finite number)"),
+                "sonar": [_compact(number(n, "a range in inches")) for n in SONAR_COLUMNS],
+                "cmd": {
+                    "right": _compact(number("cmd_right", "0.1 in/s (a finite number)")),
+                    "left": _compact(number("cmd_left", "0.1 in/s (a finite number)")),
+                },
+            }
+            for name, value in zip(SONAR_COLUMNS, row["sonar"], strict=True):
                 if value < 0:
-                    raise CsvFormatError(f"{csv_path}: line {line}, column {name}: expected a "
-                                         f"range in inches >= 0, got {value!r}")
+                    raise CsvFormatError(
+                        f"{csv_path}: line {line}, column {name}: expected a range in inches >= 0, got {value!r}"
+                    )
             if pose_columns:
-                row.update(x=number("x", "metres"), y=number("y", "metres"),
-                           heading=number("heading", "radians"))
+                row.update(x=number("x", "metres"), y=number("y", "metres"), heading=number("heading", "radians"))
             if "bumper" in index:
                 row["bumper"] = integer("bumper")
             if "label" in index:
                 text = values[index["label"]].strip().lower()
                 if text not in ("0", "1", "true", "false"):
-                    raise CsvFormatError(f"{csv_path}: line {line}, column label: expected 0, 1, "
-                                         f"true or false, got {values[index['label']]!r}")
+                    raise CsvFormatError(
+                        f"{csv_path}: line {line}, column label: expected 0, 1, "
+                        f"true or false, got {values[index['label']]!r}"
+                    )
                 row["label"] = text in ("1", "true")
             episode = integer("episode")
             if not episodes or episodes[-1][0] != episode:
                 if episode in seen:
-                    raise CsvFormatError(f"{csv_path}: line {line}, column episode: episode "
-                                         f"{episode} appeared earlier; rows of an episode must "
-                                         "be contiguous")
+                    raise CsvFormatError(
+                        f"{csv_path}: line {line}, column episode: episode "
+                        f"{episode} appeared earlier; rows of an episode must "
+                        "be contiguous"
+                    )
                 seen.add(episode)
                 episodes.append((episode, []))
             rows = episodes[-1][1]
             if rows and row["t"] < rows[-1]["t"]:
-                raise CsvFormatError(f"{csv_path}: line {line}, column t: {row['t']!r} is earlier "
-                                     f"than the previous step ({rows[-1]['t']!r}); t must not "
-                                     "decrease within an episode")
+                raise CsvFormatError(
+                    f"{csv_path}: line {line}, column t: {row['t']!r} is earlier "
+                    f"than the previous step ({rows[-1]['t']!r}); t must not "
+                    "decrease within an episode"
+                )
             rows.append(row)
     if not episodes:
         raise CsvFormatError(f"{csv_path}: header only, no data rows")
@@ -765,17 +836,12 @@ def export_foxglove(path: str | os.PathLike, out_mcap: str | os.PathLike, *, for
     """
     path = Path(path)
     check_output(out_mcap, "recording", inputs=[path], force=force)
-    try:
-        stream = open(path, "rb")
-    except OSError as exc:
-        raise RecordingError(f"{path}: cannot open recording: {exc}") from exc
-    with stream:
+    with _open_for_reading(path) as stream:
         scan = _scan(path, stream)
     recording = _assemble(path, scan)
     has_standard = any(channel.topic in STANDARD_CHANNELS for channel in scan.channels.values())
     started_s = recording.started_host_monotonic_s
-    session_ns = [m.log_time for m, value in scan.messages
-                  if scan.channels[m.channel_id].topic == SESSION_TOPIC]
+    session_ns = [m.log_time for m, value in scan.messages if scan.channels[m.channel_id].topic == SESSION_TOPIC]
     # log_time of the session record: Unix ns in current files, monotonic ns in older ones;
     # either way the standard messages line up with the original records.
     start_ns = session_ns[0] if session_ns else round(started_s * 1e9)
@@ -793,20 +859,25 @@ def export_foxglove(path: str | os.PathLike, out_mcap: str | os.PathLike, *, for
         for episode in recording.episodes.values():
             for step in episode.steps:
                 host_s = float(step["host_monotonic_s"])
-                for message in mapper.step(time_ns(host_s), ScoutState.from_dict(step["state"]),
-                                           command=(step["cmd"]["right"], step["cmd"]["left"]),
-                                           source=str(step.get("source", "human")),
-                                           true_pose=step.get("true_pose")):
+                for message in mapper.step(
+                    time_ns(host_s),
+                    ScoutState.from_dict(step["state"]),
+                    command=(step["cmd"]["right"], step["cmd"]["left"]),
+                    source=str(step.get("source", "human")),
+                    true_pose=step.get("true_pose"),
+                ):
                     added.append((message.log_time_ns, message.topic, message.data))
         for event in recording.events:
             host_s = float(event.get("host_monotonic_s", started_s))
-            for message in mapper.log_messages(time_ns(host_s), [StepEvent(str(event.get("kind")),
-                                                                           dict(event.get("detail") or {}))]):
+            for message in mapper.log_messages(
+                time_ns(host_s), [StepEvent(str(event.get("kind")), dict(event.get("detail") or {}))]
+            ):
                 added.append((message.log_time_ns, message.topic, message.data))
 
     def write(out) -> None:
-        writer, standard_ids = _copy_scan(out, scan, "exported for Foxglove by superscout",
-                                          STANDARD_CHANNELS if added else None)
+        writer, standard_ids = _copy_scan(
+            out, scan, "exported for Foxglove by superscout", STANDARD_CHANNELS if added else None
+        )
         sequence: dict[str, int] = {}
         for log_time, topic, data in added:
             sequence[topic] = sequence.get(topic, -1) + 1

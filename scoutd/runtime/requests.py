@@ -32,18 +32,37 @@ class RequestsLog:
         finally:
             os.close(fd)
 
-    def open_request(self, *, kind: str, host_monotonic_s: float, pose: list[float] | None,
-                     sensor_history: list[list[float]], model: str, detail: dict | None = None) -> str:
+    def open_request(
+        self,
+        *,
+        kind: str,
+        host_monotonic_s: float,
+        pose: list[float] | None,
+        sensor_history: list[list[float]],
+        model: str,
+        detail: dict | None = None,
+    ) -> str:
         """Append a new open request; returns its id."""
         request_id = uuid.uuid4().hex[:12]
-        self._append({"type": "request", "id": request_id, "kind": kind, "unix_s": time.time(),
-                      "host_monotonic_s": host_monotonic_s, "pose": pose, "model": model,
-                      "sensor_history": sensor_history, "detail": detail or {}})
+        self._append(
+            {
+                "type": "request",
+                "id": request_id,
+                "kind": kind,
+                "unix_s": time.time(),
+                "host_monotonic_s": host_monotonic_s,
+                "pose": pose,
+                "model": model,
+                "sensor_history": sensor_history,
+                "detail": detail or {},
+            }
+        )
         return request_id
 
     def close_request(self, request_id: str, *, recording: str, episode: int) -> None:
-        self._append({"type": "closed", "id": request_id, "unix_s": time.time(),
-                      "recording": recording, "episode": episode})
+        self._append(
+            {"type": "closed", "id": request_id, "unix_s": time.time(), "recording": recording, "episode": episode}
+        )
 
     def entries(self) -> list[dict]:
         """Every request with ``status`` "open" or "closed". A torn last line is ignored."""

@@ -11,7 +11,6 @@ from dataclasses import dataclass
 
 from firmware_proto.state import ScoutState
 from firmware_proto.units import twist_to_wheels
-
 from scoutd.runtime.loop import SourceOutput
 from scoutd.runtime.safety import WheelCommand
 

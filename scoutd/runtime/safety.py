@@ -69,10 +69,7 @@ class WheelCommand:
 
     def __post_init__(self) -> None:
         if self.source not in COMMAND_SOURCES:
-            raise ValueError(
-                f"WheelCommand.source must be one of {sorted(COMMAND_SOURCES)}, "
-                f"got {self.source!r}"
-            )
+            raise ValueError(f"WheelCommand.source must be one of {sorted(COMMAND_SOURCES)}, got {self.source!r}")
 
 
 ZERO_COMMAND = WheelCommand(0, 0, "safety")
@@ -124,12 +121,15 @@ class SafetyConfig:
             value = getattr(self, name)
             _require(
                 _is_number(value) and math.isfinite(value) and value > 0,
-                name, value, "a finite number above 0",
+                name,
+                value,
+                "a finite number above 0",
             )
         speed = self.max_wheel_speed
         _require(
             isinstance(speed, int) and not isinstance(speed, bool) and 0 < speed <= S16_MAX,
-            "max_wheel_speed", speed,
+            "max_wheel_speed",
+            speed,
             f"an integer 1..{S16_MAX} (0.1 in/s; larger cannot be encoded)",
         )
 
@@ -202,8 +202,7 @@ class SafetyLayer:
         with self._lock:
             if self._last_now_s is not None and now_s < self._last_now_s:
                 raise ValueError(
-                    f"now_s went backwards ({now_s} after {self._last_now_s}); "
-                    "pass time.monotonic() seconds"
+                    f"now_s went backwards ({now_s} after {self._last_now_s}); pass time.monotonic() seconds"
                 )
             dt = 0.0 if self._last_now_s is None else now_s - self._last_now_s
             self._last_now_s = now_s
@@ -233,9 +232,7 @@ class SafetyLayer:
                 latched=self._first_latch(),
             )
 
-    def _observe_state(
-        self, now_s: float, state: SafetyStateView | None, events: list[SafetyEvent]
-    ) -> None:
+    def _observe_state(self, now_s: float, state: SafetyStateView | None, events: list[SafetyEvent]) -> None:
         if state is None:
             return
         self._state_unknown_reported = False
@@ -262,49 +259,64 @@ class SafetyLayer:
         events.append(event)
         return event
 
-    def _take_request(
-        self, now_s: float, requested: WheelCommand | None, events: list[SafetyEvent]
-    ) -> None:
+    def _take_request(self, now_s: float, requested: WheelCommand | None, events: list[SafetyEvent]) -> None:
         if requested is None:
             silent_for = None if self._last_fresh_s is None else now_s - self._last_fresh_s
             if silent_for is not None and silent_for > self.config.command_timeout_s:
                 if not self._timeout_reported:
                     self._timeout_reported = True
                     last = self._held
-                    events.append(SafetyEvent("command_timeout", now_s, {
-                        "silent_s": silent_for,
-                        "last_command": None if last is None else [last[0], last[1]],
-                        "last_source": None if last is None else last[2],
-                    }))
+                    events.append(
+                        SafetyEvent(
+                            "command_timeout",
+                            now_s,
+                            {
+                                "silent_s": silent_for,
+                                "last_command": None if last is None else [last[0], last[1]],
+                                "last_source": None if last is None else last[2],
+                            },
+                        )
+                    )
                 self._held = None
             return
         self._last_fresh_s = now_s
         self._timeout_reported = False
         pair = _finite_pair(requested)
         if pair is None:
-            events.append(SafetyEvent("nonfinite_command", now_s, {
-                "right": repr(requested.right),
-                "left": repr(requested.left),
-                "source": requested.source,
-            }))
+            events.append(
+                SafetyEvent(
+                    "nonfinite_command",
+                    now_s,
+                    {
+                        "right": repr(requested.right),
+                        "left": repr(requested.left),
+                        "source": requested.source,
+                    },
+                )
+            )
             self._held = (0, 0, "safety")
             return
         limit = self.config.max_wheel_speed
         right = max(-limit, min(limit, int(pair[0])))
         left = max(-limit, min(limit, int(pair[1])))
         if abs(pair[0]) > limit or abs(pair[1]) > limit:
-            events.append(SafetyEvent("speed_clamped", now_s, {
-                "requested": [pair[0], pair[1]],
-                "clamped": [right, left],
-                "source": requested.source,
-            }))
+            events.append(
+                SafetyEvent(
+                    "speed_clamped",
+                    now_s,
+                    {
+                        "requested": [pair[0], pair[1]],
+                        "clamped": [right, left],
+                        "source": requested.source,
+                    },
+                )
+            )
         self._held = (right, left, requested.source)
 
     def stop_request(self, now_s: float, reason: str) -> SafetyEvent | None:
         """Latch an operator stop; returns the event, or None if one was already latched."""
         with self._lock:
-            return self._latch(LATCH_OPERATOR, "operator_stop", now_s, {"reason": reason},
-                               self._pending)
+            return self._latch(LATCH_OPERATOR, "operator_stop", now_s, {"reason": reason}, self._pending)
 
     def link_stale(self, now_s: float) -> SafetyEvent | None:
         """Stop because no intact reply has come for a while. The stop shows as the link-loss
@@ -351,13 +363,9 @@ class SafetyLayer:
                     "move the robot clear of the obstacle first"
                 )
             if self._emergency_stop:
-                raise ResetRefusedError(
-                    "cannot reset: the emergency stop is still pressed; release it first"
-                )
+                raise ResetRefusedError("cannot reset: the emergency stop is still pressed; release it first")
             if self._link_down:
-                raise ResetRefusedError(
-                    "cannot reset: the robot link is still down; wait for it to reconnect"
-                )
+                raise ResetRefusedError("cannot reset: the robot link is still down; wait for it to reconnect")
             cleared = list(self._latches)
             self._latches.clear()
             self._link_stale_only = False

@@ -16,7 +16,6 @@ from dataclasses import asdict
 
 from drivers.joystick import JoystickInput
 from firmware_proto.state import ScoutState
-
 from scoutd.runtime.loop import SourceOutput
 from scoutd.runtime.teleop import DeadmanGate, TeleopMapping
 
@@ -51,9 +50,12 @@ class ScriptedSource:
     demonstrator starts at 0 when each episode starts (``restart()``).
     """
 
-    def __init__(self, make_demonstrator: Callable[[int], object],
-                 true_pose: Callable[[], tuple[float, float, float]],
-                 mapping: TeleopMapping | None = None) -> None:
+    def __init__(
+        self,
+        make_demonstrator: Callable[[int], object],
+        true_pose: Callable[[], tuple[float, float, float]],
+        mapping: TeleopMapping | None = None,
+    ) -> None:
         self._make = make_demonstrator
         self._episodes = 0
         self.demonstrator = make_demonstrator(0)
@@ -80,8 +82,14 @@ class ScriptedSource:
             self._t0 = now_s
         pose = self._true_pose()
         sticks = self.demonstrator.step(now_s - self._t0, pose)
-        js = JoystickInput(forward=float(sticks.forward), turn=float(sticks.turn), deadman=bool(sticks.deadman),
-                           turbo=bool(sticks.turbo), buttons=frozenset(), connected=True)
+        js = JoystickInput(
+            forward=float(sticks.forward),
+            turn=float(sticks.turn),
+            deadman=bool(sticks.deadman),
+            turbo=bool(sticks.turbo),
+            buttons=frozenset(),
+            connected=True,
+        )
         self.last_input = js
         command = self.gate.command(js)
         annotations = {"true_pose": [float(v) for v in pose], "label": bool(sticks.repositioning)}
