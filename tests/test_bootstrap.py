@@ -43,7 +43,8 @@ def _project_copy(tmp_path: Path, pip_exit: int) -> Path:
         exit 3
         """)
     fake = tmp_path / "python3"
-    fake.write_text(textwrap.dedent("""\
+    fake.write_text(
+        textwrap.dedent("""\
         #!/usr/bin/env bash
         if [ "$1 $2" = "-m venv" ]; then
             mkdir -p "$3/bin"
@@ -51,7 +52,8 @@ def _project_copy(tmp_path: Path, pip_exit: int) -> Path:
             exit 0
         fi
         exit 3
-        """))
+        """)
+    )
     (tmp_path / "venv-python").write_text(venv_python)
     (tmp_path / "venv-python").chmod(0o755)
     fake.chmod(0o755)
@@ -59,9 +61,14 @@ def _project_copy(tmp_path: Path, pip_exit: int) -> Path:
 
 
 def _bootstrap(root: Path, python: str) -> subprocess.CompletedProcess:
-    return subprocess.run(["bash", str(root / "scripts" / "bootstrap.sh")], capture_output=True,
-                          text=True, stdin=subprocess.DEVNULL, timeout=120,
-                          env=dict(os.environ, PYTHON=python))
+    return subprocess.run(
+        ["bash", str(root / "scripts" / "bootstrap.sh")],
+        capture_output=True,
+        text=True,
+        stdin=subprocess.DEVNULL,
+        timeout=120,
+        env=dict(os.environ, PYTHON=python),
+    )
 
 
 def _other_packages() -> int:
@@ -80,8 +87,7 @@ def test_a_failed_install_says_what_it_was_doing_shows_pips_progress_and_the_log
     assert result.returncode == 1
     assert result.stdout == ""  # stdout belongs to whatever runs after bootstrap
     err = result.stderr
-    assert (f"installing superscout with torch (CPU build) and {_other_packages()} other packages"
-            in err)
+    assert f"installing superscout with torch (CPU build) and {_other_packages()} other packages" in err
     assert "usually 1-2 minutes on a fresh machine" in err
     assert "Downloading torch-2.13.0" in err  # pip's own progress, as it happens
     tail = err.split("the last lines of its log:", 1)[1]

@@ -17,11 +17,13 @@ def test_pyproject_declares_bsd_3_clause_with_the_licence_file():
 def test_licence_file_holds_the_three_clauses_and_our_copyright():
     text = " ".join((PROJECT / "LICENSE").read_text().split())
     assert text.startswith("BSD 3-Clause License Copyright (c) 2026 The superscout authors")
-    for clause in ("Redistributions of source code must retain the above copyright notice",
-                   "Redistributions in binary form must reproduce the above copyright notice",
-                   "Neither the name of the copyright holder nor the names of its contributors"):
+    for clause in (
+        "Redistributions of source code must retain the above copyright notice",
+        "Redistributions in binary form must reproduce the above copyright notice",
+        "Neither the name of the copyright holder nor the names of its contributors",
+    ):
         assert clause in text
-    assert "PROVIDED BY THE COPYRIGHT HOLDERS AND CONTRIBUTORS \"AS IS\"" in text
+    assert 'PROVIDED BY THE COPYRIGHT HOLDERS AND CONTRIBUTORS "AS IS"' in text
 
 
 def test_readme_has_a_licence_section_naming_it():

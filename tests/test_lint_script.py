@@ -12,8 +12,9 @@ from pathlib import Path
 PROJECT = Path(__file__).resolve().parents[1]
 
 
-def _project_copy(tmp_path: Path, *, bootstrap_exit: int = 0, ruff_check: int = 0, ruff_format: int = 0,
-                  mypy: int = 0) -> Path:
+def _project_copy(
+    tmp_path: Path, *, bootstrap_exit: int = 0, ruff_check: int = 0, ruff_format: int = 0, mypy: int = 0
+) -> Path:
     root = tmp_path / "project"
     (root / "scripts").mkdir(parents=True)
     shutil.copy(PROJECT / "scripts" / "lint.sh", root / "scripts")
@@ -28,7 +29,7 @@ def _project_copy(tmp_path: Path, *, bootstrap_exit: int = 0, ruff_check: int = 
             if [ "$1 $2" = "format --check" ]; then exit {ruff_format}; fi
             exit 9
             """),
-        "mypy": f"#!/usr/bin/env bash\necho \"mypy $*\" >>calls.log\nexit {mypy}\n",
+        "mypy": f'#!/usr/bin/env bash\necho "mypy $*" >>calls.log\nexit {mypy}\n',
     }
     for name, text in tools.items():
         (bin_dir / name).write_text(text)
@@ -49,7 +50,11 @@ def test_a_clean_tree_exits_zero_after_running_every_tool(tmp_path):
     result = _lint(root)
     assert result.returncode == 0, result.stderr
     assert (root / "calls.log").read_text().splitlines() == [
-        "bootstrap ran", "ruff check .", "ruff format --check .", "mypy "]
+        "bootstrap ran",
+        "ruff check .",
+        "ruff format --check .",
+        "mypy ",
+    ]
     assert result.stderr.strip().splitlines()[-1] == "lint: clean"
 
 

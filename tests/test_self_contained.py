@@ -16,10 +16,21 @@ PROJECT = Path(__file__).resolve().parents[1]
 # A path into the reference folder beside the repository (written out, or built from a
 # "shared" path component), or any absolute /work path.
 OUTSIDE_REFERENCE = re.compile(
-    r"\.\./shared\b|[\"']shared[\"']|\bshared/(?:protocol|design|paper)\b|(?<![\w.~-])/work\b")
+    r"\.\./shared\b|[\"']shared[\"']|\bshared/(?:protocol|design|paper)\b|(?<![\w.~-])/work\b"
+)
 # Generated or installed trees that are not part of the repository.
-NOT_PROJECT = {".git", ".venv", "__pycache__", ".pytest_cache", ".mypy_cache", ".ruff_cache",
-               ".hypothesis", "results", "build", "dist"}
+NOT_PROJECT = {
+    ".git",
+    ".venv",
+    "__pycache__",
+    ".pytest_cache",
+    ".mypy_cache",
+    ".ruff_cache",
+    ".hypothesis",
+    "results",
+    "build",
+    "dist",
+}
 
 
 def _project_text_files() -> list[Path]:
@@ -39,8 +50,11 @@ def _references_outside(path: Path) -> list[str]:
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError:  # binary data (a PNG, a recording) names no paths we care about
         return []
-    return [f"{path.relative_to(PROJECT)}:{number}: {line.strip()}"
-            for number, line in enumerate(text.splitlines(), 1) if OUTSIDE_REFERENCE.search(line)]
+    return [
+        f"{path.relative_to(PROJECT)}:{number}: {line.strip()}"
+        for number, line in enumerate(text.splitlines(), 1)
+        if OUTSIDE_REFERENCE.search(line)
+    ]
 
 
 def test_no_file_in_the_project_refers_outside_it():
@@ -49,13 +63,20 @@ def test_no_file_in_the_project_refers_outside_it():
 
 
 def test_the_pattern_catches_each_kind_of_outside_path():
-    outside = ['Path("/work/shared/protocol/nomadic-client-vectors.json")',
-               'parents[2].parent / "shared" / "protocol"',
-               "see `../shared/design/architecture.md`",
-               "ROOT = '/work/main'",
-               "cd /work && make"]
-    inside = ["Helpers shared by test folders", "_shared_links = {}", "In shared mode the board",
-              "a network/work queue", "~/work/notes"]
+    outside = [
+        'Path("/work/shared/protocol/nomadic-client-vectors.json")',
+        'parents[2].parent / "shared" / "protocol"',
+        "see `../shared/design/architecture.md`",
+        "ROOT = '/work/main'",
+        "cd /work && make",
+    ]
+    inside = [
+        "Helpers shared by test folders",
+        "_shared_links = {}",
+        "In shared mode the board",
+        "a network/work queue",
+        "~/work/notes",
+    ]
     assert [line for line in outside if not OUTSIDE_REFERENCE.search(line)] == []
     assert [line for line in inside if OUTSIDE_REFERENCE.search(line)] == []
 

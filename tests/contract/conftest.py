@@ -142,8 +142,15 @@ class CanBackend(Backend):
 
     def __init__(self, *, virtual: bool = True) -> None:
         super().__init__()
-        url = sim_url(WORLD, seed=SEED, virtual=virtual, sonar_noise_in=0.0, slip=0.0,
-                      link=f"contract-can-{uuid.uuid4().hex}", drive="odrive-can")
+        url = sim_url(
+            WORLD,
+            seed=SEED,
+            virtual=virtual,
+            sonar_noise_in=0.0,
+            slip=0.0,
+            link=f"contract-can-{uuid.uuid4().hex}",
+            drive="odrive-can",
+        )
         self.robot = open_robot(url)
         self.driver = self.robot.driver
         self._port = self.robot.sim

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import uuid
+from itertools import pairwise
 
 import pytest
 import serial
@@ -60,7 +61,8 @@ def sent_commands(backend) -> list:
     """Every CAN message the drive sends from now on."""
     sent: list = []
     backend.driver.wheel_drive.add_tap(
-        lambda direction, frame_id, data, t: direction == "tx" and sent.append(decode_sent(frame_id, data)))
+        lambda direction, frame_id, data, t: direction == "tx" and sent.append(decode_sent(frame_id, data))
+    )
     return sent
 
 
@@ -110,8 +112,11 @@ def test_a_lost_heartbeat_stops_both_wheels_and_latches_until_reconnect(can_back
 
     # The drive stopped the wheels itself when it latched: zero, then idle, on both axes.
     assert [m for m in sent if isinstance(m, (cs.SetInputVel, cs.SetAxisState))][-4:] == [
-        cs.SetInputVel(0.0, 0.0), cs.SetInputVel(0.0, 0.0),
-        cs.SetAxisState(AxisState.IDLE), cs.SetAxisState(AxisState.IDLE)]
+        cs.SetInputVel(0.0, 0.0),
+        cs.SetInputVel(0.0, 0.0),
+        cs.SetAxisState(AxisState.IDLE),
+        cs.SetAxisState(AxisState.IDLE),
+    ]
     assert_wheels_stay_still(backend)
     board.resume_heartbeats(board.left.node_id)
     backend.let_time_pass(0.3)
@@ -125,7 +130,9 @@ def test_an_axis_error_is_a_latched_stop_of_both_wheels(can_backend):
     sent = sent_commands(backend)
 
     board.raise_axis_error(board.right.node_id, AxisError.MOTOR_FAILED)
-    with pytest.raises(LinkError, match=r"right wheel controller \(node \d+\) reports axis error 0x40 \(MOTOR_FAILED\)"):
+    with pytest.raises(
+        LinkError, match=r"right wheel controller \(node \d+\) reports axis error 0x40 \(MOTOR_FAILED\)"
+    ):
         run_until(backend, lambda: driver.drive(0.3, 0.0), lambda s: False, max_s=1.0)
 
     assert_wheels_stay_still(backend)  # the healthy left wheel was idled by the host
@@ -140,8 +147,12 @@ def test_the_axis_watchdog_stops_the_wheels_when_the_host_dies(can_sim_backend):
     backend = can_sim_backend
     driver, board = backend.driver, backend.can_board
     speed_m_s = 0.3
-    state = run_until(backend, lambda: driver.drive(speed_m_s, 0.0),
-                      lambda s: units.tenth_inches_to_m(s.right_wheel_speed) >= speed_m_s - 0.01, max_s=2.0)
+    state = run_until(
+        backend,
+        lambda: driver.drive(speed_m_s, 0.0),
+        lambda s: units.tenth_inches_to_m(s.right_wheel_speed) >= speed_m_s - 0.01,
+        max_s=2.0,
+    )
     assert state.status.wheels_moving
     watchdog_s = board.config.watchdog_timeout_s
     braking_s = speed_m_s / wheel_ramp_m_s2(board)
@@ -181,6 +192,7 @@ def test_commands_feed_the_axis_watchdog_and_nothing_else_does(can_sim_backend):
 
 # -- the control loop -----------------------------------------------------------------------------
 
+
 class Forward:
     def poll(self, now_s, state):
         return SourceOutput(WheelCommand(150, 150, "human"))
@@ -191,11 +203,17 @@ def test_a_latched_can_fault_is_a_lost_link_to_the_control_loop():
     board = robot.sim.can_board
     starts: list[float] = []
     robot.driver.wheel_drive.add_tap(
-        lambda d, frame_id, data, t: d == "tx" and frame_id & cs.MAX_COMMAND_ID == cs.ClearErrors.COMMAND_ID
-        and frame_id >> cs.COMMAND_ID_BITS == board.right.node_id and starts.append(t))
+        lambda d, frame_id, data, t: (
+            d == "tx"
+            and frame_id & cs.MAX_COMMAND_ID == cs.ClearErrors.COMMAND_ID
+            and frame_id >> cs.COMMAND_ID_BITS == board.right.node_id
+            and starts.append(t)
+        )
+    )
     ticks = []
-    loop = ControlLoop(robot.driver, SafetyLayer(), rate_hz=10, clock=robot.clock,
-                       reconnect_initial_s=0.1, reconnect_max_s=0.8)
+    loop = ControlLoop(
+        robot.driver, SafetyLayer(), rate_hz=10, clock=robot.clock, reconnect_initial_s=0.1, reconnect_max_s=0.8
+    )
     loop.add_listener(type("Ticks", (), {"on_tick": lambda self, tick: ticks.append(tick)})())
     loop.set_source(Forward())
     try:
@@ -222,21 +240,25 @@ def test_a_latched_can_fault_is_a_lost_link_to_the_control_loop():
     # Stopped from the fault on, and still after the link came back: latched until re-armed.
     assert all(t.command in (None, (0, 0)) and t.latched is not None for t in after[down:])
     # Back-off: attempts while the node was dead came further and further apart.
-    gaps = [b - a for a, b in zip(attempts_while_dead[1:], attempts_while_dead[2:])]
+    gaps = [b - a for a, b in pairwise(attempts_while_dead[1:])]
     assert len(gaps) >= 3 and gaps == sorted(gaps) and gaps[-1] > gaps[0]
     assert loop.failure is None
 
 
 # -- refusals ------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("query,what", [
-    ("drive=can", "needs can_channel"),
-    ("drive=odrive", "must be serial or can"),
-    ("can_channel=x", "need drive=can"),
-    ("drive=can&can_channel=x&can_nodes=1", "two node ids"),
-    ("drive=can&can_channel=x&can_nodes=2,2", "each needs its own"),
-    ("drive=can&can_channel=x&gear_ratio=0", "gear_ratio"),
-])
+
+@pytest.mark.parametrize(
+    "query,what",
+    [
+        ("drive=can", "needs can_channel"),
+        ("drive=odrive", "must be serial or can"),
+        ("can_channel=x", "need drive=can"),
+        ("drive=can&can_channel=x&can_nodes=1", "two node ids"),
+        ("drive=can&can_channel=x&can_nodes=2,2", "each needs its own"),
+        ("drive=can&can_channel=x&gear_ratio=0", "gear_ratio"),
+    ],
+)
 def test_the_emulator_url_refuses_what_it_cannot_build(query, what):
     with pytest.raises(serial.SerialException, match=what):
         serial.serial_for_url(f"scoutsim://?virtual=1&{query}")
@@ -244,7 +266,9 @@ def test_the_emulator_url_refuses_what_it_cannot_build(query, what):
 
 def test_the_emulator_port_exposes_its_can_board_only_when_retrofitted():
     plain = serial.serial_for_url("scoutsim://?virtual=1")
-    retrofitted = serial.serial_for_url(f"scoutsim://?virtual=1&drive=can&can_channel=t-{uuid.uuid4().hex}&can_nodes=5,9")
+    retrofitted = serial.serial_for_url(
+        f"scoutsim://?virtual=1&drive=can&can_channel=t-{uuid.uuid4().hex}&can_nodes=5,9"
+    )
     assert plain.can_board is None
     assert (retrofitted.can_board.right.node_id, retrofitted.can_board.left.node_id) == (5, 9)
 

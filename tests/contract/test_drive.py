@@ -186,8 +186,7 @@ def test_driving_into_the_wall_presses_the_front_bumper_and_the_body_stops(emula
     assert 0 in bumped.bumper_zones
     at_contact = backend.true_pose()
     # Keep pushing: the wall holds the body where it touched.
-    run_until(backend, lambda: driver.drive(0.2, 0.0),
-              lambda s: controller_seconds(bumped, s) >= 0.3, max_s=1.0)
+    run_until(backend, lambda: driver.drive(0.2, 0.0), lambda s: controller_seconds(bumped, s) >= 0.3, max_s=1.0)
     pushed = backend.true_pose()
     state = brake_then_settle(backend)
 

@@ -128,6 +128,7 @@ def send_from_robot(robot_end, proxy, data: bytes) -> None:
 
 # ---------------------------------------------------------------------- transparent
 
+
 def test_without_faults_the_real_driver_talks_to_the_emulator_through_it(tmp_path):
     with EmulatorThread(seed=1) as emu, FaultProxy(emu.link_path, tmp_path / "scout", seed=1) as proxy:
         robot = open_robot(str(proxy.link_path))
@@ -168,14 +169,27 @@ def test_host_can_close_and_reopen_the_link(robot_end, proxy):
 
 # ---------------------------------------------------------------------- each fault
 
-@pytest.mark.parametrize("fault, check", [
-    ("corrupt_rate", lambda sent, got: len(got) == len(sent) and all(a != b for a, b in zip(sent, got))),
-    ("bit_flip_rate", lambda sent, got: len(got) == len(sent)
-        and all(bin(a ^ b).count("1") == 1 for a, b in zip(sent, got))),
-    ("noise_rate", lambda sent, got: len(got) == 2 * len(sent) and got[1::2] == sent),
-    ("fake_header_rate", lambda sent, got: len(got) == 4 * len(sent) and got[3::4] == sent
-        and set(got[0::4]) == {START}),
-])
+
+@pytest.mark.parametrize(
+    "fault, check",
+    [
+        (
+            "corrupt_rate",
+            lambda sent, got: len(got) == len(sent) and all(a != b for a, b in zip(sent, got, strict=True)),
+        ),
+        (
+            "bit_flip_rate",
+            lambda sent, got: (
+                len(got) == len(sent) and all(bin(a ^ b).count("1") == 1 for a, b in zip(sent, got, strict=True))
+            ),
+        ),
+        ("noise_rate", lambda sent, got: len(got) == 2 * len(sent) and got[1::2] == sent),
+        (
+            "fake_header_rate",
+            lambda sent, got: len(got) == 4 * len(sent) and got[3::4] == sent and set(got[0::4]) == {START},
+        ),
+    ],
+)
 def test_each_fault_at_certainty_damages_every_byte(robot_end, proxy, host, fault, check):
     proxy.plan.set(ROBOT_TO_HOST, **{fault: 1.0})
     send_from_robot(robot_end, proxy, PAYLOAD)
@@ -183,8 +197,12 @@ def test_each_fault_at_certainty_damages_every_byte(robot_end, proxy, host, faul
     got = read_n(host, expansion * len(PAYLOAD))
     assert check(PAYLOAD, got)
     c = settled(proxy, ROBOT_TO_HOST)
-    counter = {"corrupt_rate": c.corrupted, "bit_flip_rate": c.bits_flipped, "noise_rate": c.noise_bytes,
-               "fake_header_rate": c.fake_headers}[fault]
+    counter = {
+        "corrupt_rate": c.corrupted,
+        "bit_flip_rate": c.bits_flipped,
+        "noise_rate": c.noise_bytes,
+        "fake_header_rate": c.fake_headers,
+    }[fault]
     assert counter == len(PAYLOAD)
     assert c.bytes_delivered == len(got) and balanced(c)
 
@@ -202,8 +220,8 @@ def test_corruption_counter_matches_the_bytes_that_changed(robot_end, proxy, hos
     data = PAYLOAD * 4
     send_from_robot(robot_end, proxy, data)
     got = read_n(host, len(data))
-    changed = sum(a != b for a, b in zip(data, got))
     assert len(got) == len(data)
+    changed = sum(a != b for a, b in zip(data, got, strict=True))
     assert 0 < changed == settled(proxy, ROBOT_TO_HOST).corrupted < len(data)
 
 
@@ -219,8 +237,14 @@ def _damage_with_seed(seed: int, tmp_path: Path) -> bytes:
     try:
         with FaultProxy(end.path, tmp_path / f"scout-{seed}-{time.monotonic_ns()}", seed=seed) as proxy:
             fd = open_host(proxy.link_path)
-            proxy.plan.set(ROBOT_TO_HOST, noise_rate=0.05, corrupt_rate=0.05, bit_flip_rate=0.05,
-                           drop_rate=0.05, fake_header_rate=0.05)
+            proxy.plan.set(
+                ROBOT_TO_HOST,
+                noise_rate=0.05,
+                corrupt_rate=0.05,
+                bit_flip_rate=0.05,
+                drop_rate=0.05,
+                fake_header_rate=0.05,
+            )
             send_from_robot(end, proxy, PAYLOAD * 2)
             assert wait_for(lambda: proxy.counters(ROBOT_TO_HOST).held == 0)
             got = read_n(fd, proxy.counters(ROBOT_TO_HOST).bytes_delivered)
@@ -238,6 +262,7 @@ def test_the_same_seed_does_the_same_damage(tmp_path):
 
 
 # ---------------------------------------------------------------------- stall, unplug, inject
+
 
 def test_a_stall_holds_bytes_with_the_port_open_and_resume_delivers_them_in_order(robot_end, proxy, host):
     proxy.stall(ROBOT_TO_HOST)
@@ -317,6 +342,7 @@ def test_the_proxy_finds_the_emulator_again_after_the_emulator_unplugs(tmp_path)
 
 # ---------------------------------------------------------------------- errors
 
+
 def test_an_error_in_the_thread_is_kept_and_raised_by_close_once(robot_end, tmp_path):
     proxy = FaultProxy(robot_end.path, tmp_path / "scout", seed=1)
 
@@ -346,12 +372,15 @@ def test_a_link_path_that_is_a_real_file_is_refused(robot_end, tmp_path):
         FaultProxy(robot_end.path, tmp_path / "scout", seed=1)
 
 
-@pytest.mark.parametrize("rates, message", [
-    ({"corrupt_rate": 1.5}, "corrupt_rate must be a probability"),
-    ({"drop_rate": float("nan")}, "drop_rate must be a probability"),
-    ({"noise_rate": -0.1}, "noise_rate must be a probability"),
-    ({"garble_rate": 0.1}, "unknown fault rate garble_rate"),
-])
+@pytest.mark.parametrize(
+    "rates, message",
+    [
+        ({"corrupt_rate": 1.5}, "corrupt_rate must be a probability"),
+        ({"drop_rate": float("nan")}, "drop_rate must be a probability"),
+        ({"noise_rate": -0.1}, "noise_rate must be a probability"),
+        ({"garble_rate": 0.1}, "unknown fault rate garble_rate"),
+    ],
+)
 def test_bad_rates_are_refused_by_name(proxy, rates, message):
     with pytest.raises(ValueError, match=message):
         proxy.plan.set(ROBOT_TO_HOST, **rates)

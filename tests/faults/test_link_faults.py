@@ -80,7 +80,9 @@ class RobotWire:
         counts, offset = [], 0
         for frame in self.robot_frames():
             end = offset + len(frame.raw)
-            counts.append(sum(a != b for a, b in zip(self.from_robot[offset:end], self.to_host[offset:end])))
+            counts.append(
+                sum(a != b for a, b in zip(self.from_robot[offset:end], self.to_host[offset:end], strict=True))
+            )
             offset = end
         return counts
 
@@ -150,8 +152,7 @@ def _run_stall(cable, *, rearm: bool):
     loop.add_listener(Script())
     last = "reset" if rearm else "answered"
     try:
-        loop.run(until=lambda t: last in marks and t.index >= marks[last] + TICKS_AFTER_RESUME
-                 or t.index > 100)
+        loop.run(until=lambda t: last in marks and t.index >= marks[last] + TICKS_AFTER_RESUME or t.index > 100)
     finally:
         robot.close()
     return loop, robot, ticks, marks
@@ -161,7 +162,7 @@ def test_row4_replies_stop_with_the_port_open_link_goes_stale_and_the_stop_stays
     loop, robot, ticks, marks = _run_stall(cable, rearm=False)
     assert "stale" in marks and "answered" in marks, marks
     timeout_s = robot.driver.timeouts.default_s
-    after_stall = ticks[marks["stalled"] + 1:]
+    after_stall = ticks[marks["stalled"] + 1 :]
     first_unanswered = after_stall[0]
     assert first_unanswered.state is None
     stale_tick = ticks[marks["stale"]]
@@ -170,20 +171,25 @@ def test_row4_replies_stop_with_the_port_open_link_goes_stale_and_the_stop_stays
     assert stale_event.time_s - ticks[marks["stalled"]].host_monotonic_s >= loop.link_stale_s
     # Never missed: any unanswered tick whose reply deadline ended past the threshold (counted
     # from the first unanswered tick's start, before which the last reply had come) is stale.
-    due = [t for t in after_stall if t.state is None
-           and t.host_monotonic_s + timeout_s >= first_unanswered.host_monotonic_s + loop.link_stale_s]
+    due = [
+        t
+        for t in after_stall
+        if t.state is None and t.host_monotonic_s + timeout_s >= first_unanswered.host_monotonic_s + loop.link_stale_s
+    ]
     assert stale_tick.index <= due[0].index
     assert any(e.kind == "link_lost" for t in ticks for e in t.events)
     # The stale tick's own command was on the wire before its reply failed; from the next tick
     # on the stop is latched, through the resume and the fresh replies.
     assert ticks[marks["stale"]].latched == LATCH_LINK_LOST
-    for t in ticks[marks["stale"] + 1:]:
+    for t in ticks[marks["stale"] + 1 :]:
         assert t.latched == LATCH_LINK_LOST and t.command == (0, 0), t
     assert robot.driver.counters.timeouts >= 2 and robot.driver.counters.link_errors == 0
     latency = stale_event.time_s - marks["last_reply_s"]
-    print(f"\nrow 4: link_stale {latency * 1000:.0f} ms after the last reply; threshold "
-          f"{loop.link_stale_s * 1000:.0f} ms + one read timeout {timeout_s * 1000:.0f} ms = "
-          f"{(loop.link_stale_s + timeout_s) * 1000:.0f} ms (ticks every {loop.period_s * 1000:.0f} ms)")
+    print(
+        f"\nrow 4: link_stale {latency * 1000:.0f} ms after the last reply; threshold "
+        f"{loop.link_stale_s * 1000:.0f} ms + one read timeout {timeout_s * 1000:.0f} ms = "
+        f"{(loop.link_stale_s + timeout_s) * 1000:.0f} ms (ticks every {loop.period_s * 1000:.0f} ms)"
+    )
 
 
 def test_row4_once_replies_resume_a_reset_rearms_motion(cable):
@@ -193,11 +199,12 @@ def test_row4_once_replies_resume_a_reset_rearms_motion(cable):
     loop, robot, ticks, marks = _run_stall(cable, rearm=True)
     assert "reset" in marks, marks
     assert "refused" not in marks, f"replies are back on the open port, yet the reset was refused: {marks['refused']}"
-    after_reset = ticks[marks["reset"] + 1:]
+    after_reset = ticks[marks["reset"] + 1 :]
     assert any(t.command is not None and t.command != (0, 0) for t in after_reset)
 
 
 # ---------------------------------------------------------------------- row 5: unplugged
+
 
 def test_row5_unplug_mid_motion_link_down_watchdog_stops_wheels_reconnect_stays_stopped(cable):
     emu, proxy, wire = cable
@@ -231,8 +238,9 @@ def test_row5_unplug_mid_motion_link_down_watchdog_stops_wheels_reconnect_stays_
             now = robot.clock.now()
             if "unplugged" not in marks and tick.state is not None and tick.state.right_wheel_speed >= CRUISE // 2:
                 # The wheels may still be ramping toward the last VM: brake from the faster.
-                marks["decel_s"] = max(max(abs(w.speed), abs(w.target_speed)) / w.acceleration
-                                       for w in emu.controller.wheel_drives)
+                marks["decel_s"] = max(
+                    max(abs(w.speed), abs(w.target_speed)) / w.acceleration for w in emu.controller.wheel_drives
+                )
                 proxy.unplug()
                 marks["unplugged"] = tick.index
                 # Its counters are updated just after each write: let the last one land first.
@@ -272,21 +280,25 @@ def test_row5_unplug_mid_motion_link_down_watchdog_stops_wheels_reconnect_stays_
     unplugged_ticks = marks["replugged"] - marks["unplugged"]
     assert 2 <= marks["attempts_unplugged"] < unplugged_ticks
     # Nothing but zero speed reached the robot between the unplug and the re-arm...
-    vms = [c for c in wire.commands[marks["commands_at_unplug"]:marks["commands_at_reset"]]
-           if c.TYPE == MessageType.VM]
+    vms = [
+        c for c in wire.commands[marks["commands_at_unplug"] : marks["commands_at_reset"]] if c.TYPE == MessageType.VM
+    ]
     assert vms and all((c.right_wheel, c.left_wheel) == (0, 0) for c in vms)
-    assert all(t.latched == LATCH_LINK_LOST for t in ticks[marks["unplugged"] + 1:marks["reset"]])
+    assert all(t.latched == LATCH_LINK_LOST for t in ticks[marks["unplugged"] + 1 : marks["reset"]])
     # ...and after the re-arm the robot moves again.
-    after = [c for c in wire.commands[marks["commands_at_reset"]:] if c.TYPE == MessageType.VM]
+    after = [c for c in wire.commands[marks["commands_at_reset"] :] if c.TYPE == MessageType.VM]
     assert any(c.right_wheel > 0 for c in after)
     at_rest = marks["at_rest_s"] - marks["last_byte_s"]
     bound = connect.watchdog_s + marks["decel_s"]
-    print(f"\nrow 5: wheels at rest {at_rest:.2f} s after the last byte reached the robot; CONF_TM "
-          f"{connect.watchdog_s} s + deceleration {marks['decel_s']:.2f} s = {bound:.2f} s; "
-          f"{marks['attempts_unplugged']} reconnect attempts over {unplugged_ticks} ticks unplugged")
+    print(
+        f"\nrow 5: wheels at rest {at_rest:.2f} s after the last byte reached the robot; CONF_TM "
+        f"{connect.watchdog_s} s + deceleration {marks['decel_s']:.2f} s = {bound:.2f} s; "
+        f"{marks['attempts_unplugged']} reconnect attempts over {unplugged_ticks} ticks unplugged"
+    )
 
 
 # ---------------------------------------------------------------------- rows 6-8: damaged bytes
+
 
 @dataclass
 class Run:
@@ -310,7 +322,7 @@ class Run:
         found = {}
         i = rx.find(START)
         while i >= 0:
-            raw = rx[i:i + STATE_FRAME_SIZE]
+            raw = rx[i : i + STATE_FRAME_SIZE]
             if len(raw) == STATE_FRAME_SIZE and raw[-1] == END:
                 try:
                     reply = decode_reply(decode_frame(raw))
@@ -362,7 +374,7 @@ def check_nothing_corrupt_accepted(run: Run) -> list[int]:
             continue
         assert state in valid, f"accepted a state that no frame passing the checksum carried: {state}"
         raw = valid[state]
-        distance = min(sum(a != b for a, b in zip(raw, s)) for s in run.sent_frames if len(s) == len(raw))
+        distance = min(sum(a != b for a, b in zip(raw, s, strict=True)) for s in run.sent_frames if len(s) == len(raw))
         assert distance >= 2, "a single damaged byte always changes an 8-bit sum; it must not pass"
         collisions.append(distance)
     # Replies keep the robot's order: controller time never runs backwards among accepted states.
@@ -392,10 +404,12 @@ def test_row6_corruption_noise_and_fake_headers_never_yield_a_corrupt_reply(cabl
     assert run.outcomes["accepted"] > 0 and run.outcomes["timeout"] > 0
     intact = run.intact_frames_seen()
     genuine = sum(1 for s in run.accepted if s in run.sent_states)
-    print(f"\nrow 6: {run.exchanges} exchanges, {run.outcomes['accepted'] / run.exchanges:.1%} succeeded; "
-          f"{genuine}/{intact} intact frames recovered ({genuine / max(intact, 1):.2%}); "
-          f"{after.bad_frames - before.bad_frames} bad frames counted; corrupt frames accepted "
-          f"(8-bit sum collisions): {len(collisions)}; outcomes {dict(run.outcomes)}")
+    print(
+        f"\nrow 6: {run.exchanges} exchanges, {run.outcomes['accepted'] / run.exchanges:.1%} succeeded; "
+        f"{genuine}/{intact} intact frames recovered ({genuine / max(intact, 1):.2%}); "
+        f"{after.bad_frames - before.bad_frames} bad frames counted; corrupt frames accepted "
+        f"(8-bit sum collisions): {len(collisions)}; outcomes {dict(run.outcomes)}"
+    )
 
 
 @pytest.mark.parametrize("cable", [False], indirect=True)
@@ -411,16 +425,18 @@ def test_row7_bit_flips_inside_frames_are_rejected_and_slips_are_measured(cable)
         robot.close()
     assert proxy.counters(ROBOT_TO_HOST).bits_flipped > 0
     slips = check_nothing_corrupt_accepted(run)
-    damage = wire.damaged_bytes_per_frame()[-len(run.sent_frames):]
+    damage = wire.damaged_bytes_per_frame()[-len(run.sent_frames) :]
     flipped_frames = sum(1 for n in damage if n)
     multiple = sum(1 for n in damage if n >= 2)
     assert flipped_frames > 0 and after.bad_frames > before.bad_frames
     assert len(slips) <= multiple
-    print(f"\nrow 7: {flipped_frames} of {len(damage)} frames had flipped bits ({multiple} with two or more "
-          f"damaged bytes); {after.bad_frames - before.bad_frames} bad frames counted, "
-          f"{flipped_frames - len(slips)} rejected; {len(slips)} slipped past the 8-bit sum = "
-          f"{len(slips) / flipped_frames:.2%} of damaged frames, {len(slips) / max(multiple, 1):.2%} of multiply "
-          f"damaged ones (byte distances {slips}); outcomes {dict(run.outcomes)}")
+    print(
+        f"\nrow 7: {flipped_frames} of {len(damage)} frames had flipped bits ({multiple} with two or more "
+        f"damaged bytes); {after.bad_frames - before.bad_frames} bad frames counted, "
+        f"{flipped_frames - len(slips)} rejected; {len(slips)} slipped past the 8-bit sum = "
+        f"{len(slips) / flipped_frames:.2%} of damaged frames, {len(slips) / max(multiple, 1):.2%} of multiply "
+        f"damaged ones (byte distances {slips}); outcomes {dict(run.outcomes)}"
+    )
 
 
 @pytest.mark.parametrize("cable", [False], indirect=True)
@@ -468,10 +484,12 @@ def test_row8_absurd_length_fields_keep_the_driver_buffer_within_one_frame(cable
     assert after.bad_frames > before.bad_frames and after.resyncs > before.resyncs
     check_nothing_corrupt_accepted(held_back)
     check_nothing_corrupt_accepted(run)
-    print(f"\nrow 8: finder buffer peak {peak_behind_blob} bytes behind {held_back.exchanges} maximal false "
-          f"headers, {peak[0]} overall (max frame size {finder.max_frame_size}); "
-          f"{after.bad_frames - before.bad_frames} bad frames, {after.resyncs - before.resyncs} resyncs; "
-          f"random fake headers: outcomes {dict(run.outcomes)}")
+    print(
+        f"\nrow 8: finder buffer peak {peak_behind_blob} bytes behind {held_back.exchanges} maximal false "
+        f"headers, {peak[0]} overall (max frame size {finder.max_frame_size}); "
+        f"{after.bad_frames - before.bad_frames} bad frames, {after.resyncs - before.resyncs} resyncs; "
+        f"random fake headers: outcomes {dict(run.outcomes)}"
+    )
 
 
 # ---------------------------------------------------------------------- row 23: line noise
@@ -523,7 +541,9 @@ def test_row23_a_demonstration_recorded_at_0_1_percent_corruption_has_no_latched
     times = [s["host_monotonic_s"] for s in steps]
     gaps = [b - a for a, b in itertools.pairwise(times)]
     assert len(steps) >= NOISE_TICKS * 0.8 and max(gaps) < loop.link_latch_after_s
-    print(f"\nrow 23: {corrupted} bytes corrupted over {len(ticks)} ticks; {resends} resends; "
-          f"{len(steps)} steps recorded, longest gap {max(gaps) * 1000:.0f} ms (stale threshold "
-          f"{loop.link_stale_s * 1000:.0f} ms, latch {loop.link_latch_after_s * 1000:.0f} ms); "
-          f"{kinds.count('link_stale')} stale stops, all ridden out; 0 re-arms")
+    print(
+        f"\nrow 23: {corrupted} bytes corrupted over {len(ticks)} ticks; {resends} resends; "
+        f"{len(steps)} steps recorded, longest gap {max(gaps) * 1000:.0f} ms (stale threshold "
+        f"{loop.link_stale_s * 1000:.0f} ms, latch {loop.link_latch_after_s * 1000:.0f} ms); "
+        f"{kinds.count('link_stale')} stale stops, all ridden out; 0 re-arms"
+    )

@@ -86,8 +86,14 @@ class FoxgloveClient:
 
     # -- client publish -------------------------------------------------------------------
     def advertise(self, channel_id: int, topic: str, schema_name: str, encoding: str = "json") -> None:
-        self.ws.send(json.dumps({"op": "advertise", "channels": [
-            {"id": channel_id, "topic": topic, "encoding": encoding, "schemaName": schema_name}]}))
+        self.ws.send(
+            json.dumps(
+                {
+                    "op": "advertise",
+                    "channels": [{"id": channel_id, "topic": topic, "encoding": encoding, "schemaName": schema_name}],
+                }
+            )
+        )
 
     def unadvertise(self, channel_id: int) -> None:
         self.ws.send(json.dumps({"op": "unadvertise", "channelIds": [channel_id]}))
@@ -96,11 +102,16 @@ class FoxgloveClient:
         self.ws.send(struct.pack("<BI", _MESSAGE_DATA, channel_id) + payload)
 
     def publish_twist(self, channel_id: int, linear_x: float, angular_z: float) -> None:
-        self.publish(channel_id, json.dumps({"linear": {"x": linear_x, "y": 0, "z": 0},
-                                             "angular": {"x": 0, "y": 0, "z": angular_z}}).encode())
+        self.publish(
+            channel_id,
+            json.dumps(
+                {"linear": {"x": linear_x, "y": 0, "z": 0}, "angular": {"x": 0, "y": 0, "z": angular_z}}
+            ).encode(),
+        )
 
 
 # -- protobuf wire format (enough to read foxglove messages without the protobuf package) ---
+
 
 def _varint(data: bytes, pos: int) -> tuple[int, int]:
     value = shift = 0
@@ -128,7 +139,7 @@ def fields(data: bytes) -> dict[int, list]:
             pos += 8
         elif wire == 2:
             length, pos = _varint(data, pos)
-            value = data[pos:pos + length]
+            value = data[pos : pos + length]
             pos += length
         elif wire == 5:
             value = struct.unpack_from("<f", data, pos)[0]

@@ -7,9 +7,9 @@ import math
 
 import pytest
 from foxglove.messages import LaserScan, Pose, Quaternion, Vector3
+from foxglove_client import double, fields, packed_doubles
 
 from firmware_proto.state import ScoutState
-from foxglove_client import double, fields, packed_doubles
 from scoutd.live.channels import (
     CHANNELS,
     SONAR_RING_RADIUS_M,
@@ -38,8 +38,15 @@ def by_topic(messages):
 
 
 def test_field_numbers_used_by_the_tests_match_the_sdk():
-    scan = fields(LaserScan(start_angle=0.5, end_angle=1.5, ranges=[1.0, 2.0], frame_id="f",
-                            pose=Pose(position=Vector3(x=3.0), orientation=Quaternion(w=1.0))).encode())
+    scan = fields(
+        LaserScan(
+            start_angle=0.5,
+            end_angle=1.5,
+            ranges=[1.0, 2.0],
+            frame_id="f",
+            pose=Pose(position=Vector3(x=3.0), orientation=Quaternion(w=1.0)),
+        ).encode()
+    )
     assert double(scan, 4) == 0.5 and double(scan, 5) == 1.5
     assert packed_doubles(scan[6][0]) == [1.0, 2.0] and scan[2] == [b"f"]
     assert double(fields(fields(scan[3][0])[1][0]), 1) == 3.0
@@ -60,7 +67,7 @@ def test_sonar_ring_as_a_laser_scan_in_metres_at_the_ring_angles():
             assert ranges[sonar] == math.inf  # no echo: no return, not 6.5 m
         else:
             assert ranges[sonar] == pytest.approx(reading * 0.0254 + SONAR_RING_RADIUS_M)
-    assert SONAR_RING_RADIUS_M == pytest.approx(7.5 * 0.0254)
+    assert pytest.approx(7.5 * 0.0254) == SONAR_RING_RADIUS_M
 
 
 def test_frames_odom_to_base_link_and_world_to_true_pose_in_simulation():
@@ -73,7 +80,10 @@ def test_frames_odom_to_base_link_and_world_to_true_pose_in_simulation():
         translation = fields(t[4][0])
         rotation = fields(t[5][0])
         transforms[(t[2][0].decode(), t[3][0].decode())] = (
-            double(translation, 1), double(translation, 2), 2 * math.atan2(double(rotation, 3), double(rotation, 4)))
+            double(translation, 1),
+            double(translation, 2),
+            2 * math.atan2(double(rotation, 3), double(rotation, 4)),
+        )
     x, y, heading = transforms[("odom", "base_link")]
     assert (x, y, heading) == pytest.approx((2.54, -1.27, math.pi / 2))
     assert transforms[("world", "base_link_true")] == pytest.approx((2.0, 1.0, 0.0))
@@ -95,8 +105,15 @@ def test_the_trail_keeps_the_recent_path_only():
 
 def test_wheels_bumper_and_monitor_are_plottable_si_numbers():
     state = ScoutState(right_wheel_speed=100, left_wheel_speed=100, bumper=0b000101)
-    reading = MonitorReading(distance=10.0, threshold=20.0, alerting=True, unit="in", key_sensors=(3, 4),
-                             key_values=(30.0, 40.0), characteristic_vector=(31.0, 39.0))
+    reading = MonitorReading(
+        distance=10.0,
+        threshold=20.0,
+        alerting=True,
+        unit="in",
+        key_sensors=(3, 4),
+        key_values=(30.0, 40.0),
+        characteristic_vector=(31.0, 39.0),
+    )
     msgs = by_topic(StandardChannels().step(T0, state, command=(50, -50), source="human", monitor=reading))
     wheels = json.loads(msgs[TOPIC_WHEELS][0].data)
     assert wheels["command_right_m_s"] == pytest.approx(0.127)
@@ -110,12 +127,14 @@ def test_wheels_bumper_and_monitor_are_plottable_si_numbers():
 
 
 def test_events_become_logs_with_levels():
-    events = [StepEvent("safety.bumper_latched", {"bumper": 1}),
-              StepEvent("monitor_alert", {"description": "drifting", "request_id": "r-7"}),
-              StepEvent("command_timeout", {})]
+    events = [
+        StepEvent("safety.bumper_latched", {"bumper": 1}),
+        StepEvent("monitor_alert", {"description": "drifting", "request_id": "r-7"}),
+        StepEvent("command_timeout", {}),
+    ]
     logs = [fields(m.data) for m in StandardChannels().step(T0, None, events=events)]
     assert [double(log, 2) for log in logs] == [4, 3, 2]  # error, warning, info
-    assert b"demonstration request r-7: drifting" == logs[1][3][0]
+    assert logs[1][3][0] == b"demonstration request r-7: drifting"
     timestamp = fields(logs[0][1][0])
     assert (timestamp[1][0], timestamp[2][0]) == (T0 // 10**9, T0 % 10**9)
 

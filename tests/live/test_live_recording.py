@@ -8,10 +8,10 @@ import math
 import time
 
 import pytest
+from foxglove_client import double, fields, packed_doubles
 from mcap.reader import make_reader
 
 from firmware_proto.state import ScoutState
-from foxglove_client import double, fields, packed_doubles
 from scoutd.live.channels import CHANNELS, SONAR_RING_RADIUS_M
 from scoutd.outputs import OutputRefusedError
 from scoutd.runtime.recorder import CHANNEL_SCHEMAS, Recorder
@@ -35,9 +35,15 @@ def record(path, *, standard_channels=True, steps=6):
         for i in range(steps):
             clock.now_s += 0.1
             state = ScoutState(sonar_ranges_in=(20 + i,) * 15 + (255,), x_tenth_in=10 * i)
-            recorder.write_step({"host_monotonic_s": clock.now_s, "state": state.to_dict(),
-                                 "cmd": {"right": 40, "left": 40}, "source": "human",
-                                 "true_pose": [0.1 * i, 0.0, 0.0]})
+            recorder.write_step(
+                {
+                    "host_monotonic_s": clock.now_s,
+                    "state": state.to_dict(),
+                    "cmd": {"right": 40, "left": 40},
+                    "source": "human",
+                    "true_pose": [0.1 * i, 0.0, 0.0],
+                }
+            )
         recorder.write_event("safety.bumper_latched", {"bumper": 1})
         recorder.end_episode()
 
@@ -47,8 +53,7 @@ def read(path):
         reader = make_reader(stream)
         summary = reader.get_summary()
         schemas = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
-        messages = [(channel.topic, message.log_time, message.data)
-                    for _, channel, message in reader.iter_messages()]
+        messages = [(channel.topic, message.log_time, message.data) for _, channel, message in reader.iter_messages()]
     return schemas, messages
 
 
@@ -120,4 +125,5 @@ def test_the_shipped_layout_names_only_channels_that_exist():
         for path in panels[name]["paths"]:
             topic, field = path["value"].split(".", 1)
             from scoutd.live.channels import JSON_SCHEMAS
+
             assert field in JSON_SCHEMAS[topic]["properties"], path

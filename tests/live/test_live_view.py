@@ -12,8 +12,8 @@ import math
 import threading
 
 import pytest
-
 from foxglove_client import FoxgloveClient, double, fields, packed_doubles
+
 from scoutd.live.channels import CHANNELS, SONAR_RING_RADIUS_M, WorldScene, sonar_scan_ranges_m
 from scoutd.live.server import LiveView
 from scoutd.robot import open_robot, sim_url
@@ -42,8 +42,13 @@ class Running:
     def __init__(self, *, rate_hz=10.0, allow_teleop=False, source=None, **view_kw) -> None:
         self.robot = open_robot(sim_url("straight-wall", seed=3, virtual=False, link=f"live-{next(_links)}"))
         self.loop = ControlLoop(self.robot.driver, SafetyLayer(), rate_hz=rate_hz, clock=self.robot.clock)
-        self.view = LiveView(port=0, allow_teleop=allow_teleop, world=WorldScene.of(self.robot.sim.robot.world, "wall-follow-left"),
-                             true_pose=self.robot.true_pose, **view_kw).start()
+        self.view = LiveView(
+            port=0,
+            allow_teleop=allow_teleop,
+            world=WorldScene.of(self.robot.sim.robot.world, "wall-follow-left"),
+            true_pose=self.robot.true_pose,
+            **view_kw,
+        ).start()
         self.record = Ticks()
         self.loop.add_listener(self.record)
         self.loop.add_listener(self.view)
@@ -72,6 +77,7 @@ def running(request):
     def make(**kw):
         made.append(Running(**kw))
         return made[-1]
+
     yield make
     for run in made:
         run.close()
@@ -124,6 +130,7 @@ def wait_ticks(run, condition, max_ticks=60):
         def on_tick(self, tick):
             if condition(tick) or len(run.record.ticks) - start > max_ticks:
                 event.set()
+
     watcher = Until()
     run.loop.add_listener(watcher)
     assert event.wait(timeout=max_ticks * run.loop.period_s + 10)
@@ -141,6 +148,7 @@ def test_teleop_drives_the_robot_and_silence_stops_it(running):
     def publish():
         while not stop.wait(0.05):
             client.publish_twist(7, 0.2, 0.0)
+
     publisher = threading.Thread(target=publish, daemon=True)
     publisher.start()
     ticks = wait_ticks(run, lambda t: t.state is not None and t.state.right_wheel_speed > 0)

@@ -24,8 +24,24 @@ def run_cli(*argv, capsys=None) -> tuple[int, str]:
 
 
 def test_scripted_session_records_content_and_ground_truth(tmp_path, capsys):
-    code, out = run_cli("demo", "--sim", "--task", "wall-follow-left", "--episodes", "2", "--episode-time", "30",
-                        "--reset-time", "1", "--out", str(tmp_path), "--seed", "4", "--json", capsys=capsys)
+    code, out = run_cli(
+        "demo",
+        "--sim",
+        "--task",
+        "wall-follow-left",
+        "--episodes",
+        "2",
+        "--episode-time",
+        "30",
+        "--reset-time",
+        "1",
+        "--out",
+        str(tmp_path),
+        "--seed",
+        "4",
+        "--json",
+        capsys=capsys,
+    )
     assert code == 0
     summary = json.loads(out)
     path = summary["file"]
@@ -67,8 +83,11 @@ def test_every_step_records_state_command_source_joystick_and_pose(tmp_path):
                 pass
 
             def poll(self, now_s, state):
-                return SourceOutput(WheelCommand(40, 40, "human"), {"forward": 0.2, "deadman": True},
-                                    {"true_pose": list(robot.true_pose()), "label": False})
+                return SourceOutput(
+                    WheelCommand(40, 40, "human"),
+                    {"forward": 0.2, "deadman": True},
+                    {"true_pose": list(robot.true_pose()), "label": False},
+                )
 
         recorder = Recorder(tmp_path / "s.mcap", {"task": "test"}, clock=robot.clock.now)
         DemoSession(loop, Steady(), RecordingListener(recorder), DemoPlan(1, 2.0, 0.0)).run()
@@ -117,8 +136,20 @@ def test_rerecord_discards_the_episode_and_records_it_again(tmp_path):
 
 
 def test_demos_verbs_show_export_import(tmp_path, capsys):
-    code, out = run_cli("demo", "--sim", "--episodes", "1", "--episode-time", "5", "--reset-time", "0",
-                        "--out", str(tmp_path), "--json", capsys=capsys)
+    code, out = run_cli(
+        "demo",
+        "--sim",
+        "--episodes",
+        "1",
+        "--episode-time",
+        "5",
+        "--reset-time",
+        "0",
+        "--out",
+        str(tmp_path),
+        "--json",
+        capsys=capsys,
+    )
     path = json.loads(out)["file"]
     code, out = run_cli("demos", "show", path, "--json", capsys=capsys)
     assert code == 0 and json.loads(out)["totals"]["steps"] == 50

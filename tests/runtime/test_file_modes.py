@@ -8,8 +8,8 @@ import os
 import stat
 
 import pytest
-
 from _record_worker import SESSION_META, realistic_step
+
 from scoutd import cli
 from scoutd.durable import USER_DATA_MODE, atomic_write
 from scoutd.learning.bundle import save_bundle
@@ -36,9 +36,27 @@ def session(tmp_path_factory):
     """A simulated demo, its selection and a one-epoch model, made once (modes are set when
     the files are saved, below, not here)."""
     folder = tmp_path_factory.mktemp("demo")
-    assert cli.main(["demo", "--sim", "--task", "wall-follow-left", "--episodes", "2",
-                     "--episode-time", "6", "--reset-time", "0.5", "--seed", "2",
-                     "--out", str(folder)]) == 0
+    assert (
+        cli.main(
+            [
+                "demo",
+                "--sim",
+                "--task",
+                "wall-follow-left",
+                "--episodes",
+                "2",
+                "--episode-time",
+                "6",
+                "--reset-time",
+                "0.5",
+                "--seed",
+                "2",
+                "--out",
+                str(folder),
+            ]
+        )
+        == 0
+    )
     (recording,) = folder.glob("*.mcap")
     demo = load_demo_arrays(recording)
     selection = select(demo)
@@ -54,20 +72,23 @@ def _write_every_kind(folder, session) -> dict[str, os.PathLike]:
     sidecar = save_sidecar(selection, recording)
     model = save_bundle(folder / "model.pt", trained, selection)
     requests = RequestsLog(folder / "requests.jsonl")
-    requests.open_request(kind="novelty", host_monotonic_s=1.0, pose=None, sensor_history=[],
-                          model=str(model))
+    requests.open_request(kind="novelty", host_monotonic_s=1.0, pose=None, sensor_history=[], model=str(model))
     torn = folder / "torn.mcap"
     torn.write_bytes(demo_recording.read_bytes()[:-200])
     recovered = open_recording(torn, recover=True).recovered_path
-    return {"recording": recording, "sidecar": sidecar, "model": model,
-            "requests log": requests.path, "recovered recording": recovered}
+    return {
+        "recording": recording,
+        "sidecar": sidecar,
+        "model": model,
+        "requests log": requests.path,
+        "recovered recording": recovered,
+    }
 
 
 def test_every_kind_of_user_data_file_gets_the_one_mode_less_the_umask(tmp_path, session, umask):
     files = _write_every_kind(tmp_path, session)
     expected = USER_DATA_MODE & ~umask
-    assert {kind: oct(_mode(path)) for kind, path in files.items()} == \
-        {kind: oct(expected) for kind in files}
+    assert {kind: oct(_mode(path)) for kind, path in files.items()} == {kind: oct(expected) for kind in files}
 
 
 def test_the_one_mode_is_readable_by_others_as_users_expect_of_their_files():

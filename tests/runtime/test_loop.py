@@ -4,10 +4,11 @@ tick, connect sequence, safety latches, link loss and listener failures."""
 from __future__ import annotations
 
 import itertools
+from itertools import pairwise
 
 import pytest
 
-from firmware_proto.framing import FrameFinder, Frame
+from firmware_proto.framing import Frame, FrameFinder
 from firmware_proto.messages import MessageType, decode_command
 from scoutd.robot import open_robot, sim_url
 from scoutd.runtime.loop import ConnectSettings, ControlLoop, LoopError, SourceOutput
@@ -28,7 +29,7 @@ class WireLog:
             self.commands += [decode_command(e) for e in self.finder.feed(data) if isinstance(e, Frame)]
 
     def of_type(self, frame_type):
-        return [c for c in self.commands if c.TYPE == frame_type]
+        return [c for c in self.commands if frame_type == c.TYPE]
 
 
 @pytest.fixture
@@ -98,7 +99,7 @@ def test_late_ticks_are_counted_and_skipped_not_replayed(robot):
 
     loop.add_listener(Slow())
     loop.run(duration_s=2.0)
-    gaps = [b.scheduled_s - a.scheduled_s for a, b in zip(seen, seen[1:])]
+    gaps = [b.scheduled_s - a.scheduled_s for a, b in pairwise(seen)]
     # The 0.6 and 0.7 s slots are skipped, the 0.8 s slot runs (late, within its period)...
     assert max(gaps) == pytest.approx(0.3)
     assert min(gaps) == pytest.approx(0.1)  # ...and nothing is replayed in a burst
@@ -230,7 +231,7 @@ def test_emergency_stop_latches_until_reset(robot):
     loop.run(duration_s=2.0)
     latched = [i for i, t in enumerate(ticks) if t.latched == "estop"]
     assert latched and latched[-1] == len(ticks) - 1  # still latched after release: needs reset
-    assert all(t.command == (0, 0) for t in ticks[latched[0]:])
+    assert all(t.command == (0, 0) for t in ticks[latched[0] :])
 
 
 def test_deadman_release_sends_one_zero_command_then_the_safety_timeout_holds(robot):
@@ -280,14 +281,16 @@ class DriverOnLoopTime:
 @pytest.fixture
 def daemon_robot():
     """The emulated robot with the daemon's reply deadline: half the stale threshold."""
-    handle = open_robot(sim_url("straight-wall", seed=3, link=f"loop-test-{next(_link_names)}"),
-                        reply_timeout_s=0.2 / 2)
+    handle = open_robot(
+        sim_url("straight-wall", seed=3, link=f"loop-test-{next(_link_names)}"), reply_timeout_s=0.2 / 2
+    )
     yield handle
     handle.close()
 
 
-def run_with_silent_controller(robot, monkeypatch, *, silent_ticks: int, after_ticks: int = 15,
-                               rearm_at: int | None = None):
+def run_with_silent_controller(
+    robot, monkeypatch, *, silent_ticks: int, after_ticks: int = 15, rearm_at: int | None = None
+):
     """Drive at a constant speed; from tick 5 on the host's commands never reach the controller
     for ``silent_ticks`` ticks (a noisy cable losing everything), then they do again."""
     import drivers.scout
@@ -323,10 +326,10 @@ def test_a_short_stale_stretch_stops_the_robot_then_goes_on_without_a_rearm(daem
     assert len(stale) == 1 and event_ticks(ticks, "link_lost") == []
     cleared = event_ticks(ticks, "link_stale_cleared")
     assert len(cleared) == 1
-    answered = next(t.index for t in ticks[stale[0]:] if t.state is not None)
+    answered = next(t.index for t in ticks[stale[0] :] if t.state is not None)
     assert answered < cleared[0] <= answered + 1
     # Stopped while stale (the stale tick's own command was already on the wire) ...
-    for t in ticks[stale[0] + 1:answered]:
+    for t in ticks[stale[0] + 1 : answered]:
         assert t.latched == "link_lost" and t.command == (0, 0) and t.state is None, t
     # ... and moving again once intact replies are back, with nobody re-arming.
     assert all(t.latched is None for t in ticks[answered:])
@@ -342,9 +345,9 @@ def test_a_stale_stretch_beyond_link_latch_after_s_latches_until_rearmed(daemon_
     assert len(stale) == 1 and len(lost) == 1 and lost[0] > stale[0]
     restored = event_ticks(ticks, "link_restored")
     assert restored and event_ticks(ticks, "link_stale_cleared") == []
-    for t in ticks[stale[0] + 1:rearm_at + 1]:
+    for t in ticks[stale[0] + 1 : rearm_at + 1]:
         assert t.latched == "link_lost" and t.command in (None, (0, 0)), t
-    assert any(t.command is not None and t.command[0] > 0 for t in ticks[rearm_at + 1:])
+    assert any(t.command is not None and t.command[0] > 0 for t in ticks[rearm_at + 1 :])
     assert (loop.stats.stale_recovered, loop.stats.stale_latched) == (0, 1)
 
 

@@ -8,9 +8,9 @@ import time
 
 import numpy as np
 import pytest
+from _record_worker import SESSION_META, realistic_step
 from mcap.reader import make_reader
 
-from _record_worker import SESSION_META, realistic_step
 from scoutd.live.channels import CHANNELS as STANDARD_CHANNELS
 from scoutd.runtime import recorder as recorder_module
 from scoutd.runtime.recorder import CHANNEL_SCHEMAS, EPISODE_TOPIC, Recorder, RecordingError
@@ -29,8 +29,10 @@ def read_messages(path):
     with open(path, "rb") as stream:
         reader = make_reader(stream)
         # our own channels; the standard Foxglove ones beside them are protobuf
-        return [(channel.topic, json.loads(message.data))
-                for _, channel, message in reader.iter_messages(topics=list(CHANNEL_SCHEMAS))]
+        return [
+            (channel.topic, json.loads(message.data))
+            for _, channel, message in reader.iter_messages(topics=list(CHANNEL_SCHEMAS))
+        ]
 
 
 def record_session(path, episodes=((5, ("a",)), (3, ("b",)), (4, ("a", "c")))):
@@ -65,8 +67,13 @@ def test_round_trip_of_several_episodes(tmp_path):
     assert second.steps[0]["state"] == realistic_step(5)["state"]
     assert second.steps[0]["cmd"] == realistic_step(5)["cmd"]
     assert second.labels == {0: True, 1: False, 2: True}
-    assert second.stats == {"steps": 3, "duration_s": pytest.approx(0.02), "safety_events": 1,
-                            "loop_rate_hz": 100.0, "late_ticks": 2}
+    assert second.stats == {
+        "steps": 3,
+        "duration_s": pytest.approx(0.02),
+        "safety_events": 1,
+        "loop_rate_hz": 100.0,
+        "late_ticks": 2,
+    }
     assert [e["kind"] for e in recording.events] == ["safety.bumper"] * 3
 
 
@@ -112,8 +119,7 @@ def test_discarded_episode_is_marked_and_its_messages_kept(tmp_path):
         recorder.end_episode()
         recorder.discard_episode(0)
     recording = open_recording(path)
-    assert [e.status for e in recording.episodes.values()] == ["discarded", "discarded",
-                                                              "complete"]
+    assert [e.status for e in recording.episodes.values()] == ["discarded", "discarded", "complete"]
     assert [e.episode for e in recording.usable_episodes()] == [2]
     steps_on_disk = [v for topic, v in read_messages(path) if topic == "/step"]
     assert [s["controller_time_ms"] for s in steps_on_disk] == [0, 10, 20, 30]
@@ -139,8 +145,9 @@ def test_an_end_marker_without_a_status_reads_as_complete(tmp_path):
         recorder.begin_episode()
         recorder.write_step(realistic_step(0))
         # what end_episode() wrote before the field existed
-        recorder._write(EPISODE_TOPIC, json.dumps({"episode": 0, "phase": "end", "tags": [],
-                                                   "stats": {"steps": 1}}).encode(), 0.0)
+        recorder._write(
+            EPISODE_TOPIC, json.dumps({"episode": 0, "phase": "end", "tags": [], "stats": {"steps": 1}}).encode(), 0.0
+        )
         recorder._episode = None
     assert open_recording(path).episodes[0].status == "complete"
 
@@ -182,9 +189,11 @@ def test_fsync_error_is_fatal_and_never_retried(tmp_path, monkeypatch):
     with pytest.raises(RecordingError, match="fsync"):
         recorder.write_step(realistic_step(1))
     assert len(calls) == 1
-    for action in (lambda: recorder.write_step(realistic_step(2)),
-                   lambda: recorder.write_event("x"),
-                   lambda: recorder.end_episode()):
+    for action in (
+        lambda: recorder.write_step(realistic_step(2)),
+        lambda: recorder.write_event("x"),
+        lambda: recorder.end_episode(),
+    ):
         with pytest.raises(RecordingError, match="earlier write error"):
             action()
     recorder.close()  # closes the descriptor without a footer, raises nothing more
@@ -261,9 +270,12 @@ def test_a_file_being_recorded_is_read_as_live_not_recovered(tmp_path):
 
 def _log_times(path):
     with open(path, "rb") as stream:
-        return [(channel.topic, message.log_time, message.publish_time, json.loads(message.data))
-                for _, channel, message in make_reader(stream).iter_messages(
-                    topics=list(CHANNEL_SCHEMAS), log_time_order=False)]
+        return [
+            (channel.topic, message.log_time, message.publish_time, json.loads(message.data))
+            for _, channel, message in make_reader(stream).iter_messages(
+                topics=list(CHANNEL_SCHEMAS), log_time_order=False
+            )
+        ]
 
 
 def test_log_time_is_unix_nanoseconds_on_the_sessions_monotonic_clock(tmp_path):
@@ -308,8 +320,12 @@ def _rewrite_as_old_format(new_path, old_path):
         metadata = list(reader.iter_metadata())
         messages = list(reader.iter_messages(topics=list(CHANNEL_SCHEMAS), log_time_order=False))
     with open(old_path, "wb") as out:
-        writer = Writer(out, use_chunking=False, compression=CompressionType.NONE,
-                        index_types=IndexType.ATTACHMENT | IndexType.METADATA)
+        writer = Writer(
+            out,
+            use_chunking=False,
+            compression=CompressionType.NONE,
+            index_types=IndexType.ATTACHMENT | IndexType.METADATA,
+        )
         writer.start(profile="superscout")
         channel_ids = {}
         for channel in summary.channels.values():
@@ -327,8 +343,7 @@ def _rewrite_as_old_format(new_path, old_path):
             if channel.topic in ("/label", "/episode"):
                 value.pop("host_monotonic_s")
             old_ns = int(host_s * 1e9)
-            writer.add_message(channel_ids[channel.id], old_ns, json.dumps(value).encode(),
-                               old_ns, message.sequence)
+            writer.add_message(channel_ids[channel.id], old_ns, json.dumps(value).encode(), old_ns, message.sequence)
         writer.finish()
 
 
@@ -339,8 +354,9 @@ def test_files_with_monotonic_log_times_read_the_same(tmp_path):
     assert max(log_time for _, log_time, _, _ in _log_times(old)) < 1e12  # 1970, as before
 
     def episodes_as_read(recording):
-        return {number: (e.status, e.tags, e.stats, e.steps, e.labels, e.events)
-                for number, e in recording.episodes.items()}
+        return {
+            number: (e.status, e.tags, e.stats, e.steps, e.labels, e.events) for number, e in recording.episodes.items()
+        }
 
     assert episodes_as_read(open_recording(old)) == episodes_as_read(open_recording(new))
     old_summary, new_summary = summarize(old), summarize(new)

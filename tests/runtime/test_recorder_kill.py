@@ -37,7 +37,8 @@ def run_until_killed(path: Path, run_s: float) -> tuple[list[tuple[int, float]],
     """
     worker = subprocess.Popen(
         [sys.executable, str(WORKER), str(path), str(STEPS_PER_EPISODE), "100"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
     )
     acks: list[tuple[int, float]] = []
     pending = b""
@@ -58,16 +59,17 @@ def run_until_killed(path: Path, run_s: float) -> tuple[list[tuple[int, float]],
             if kill_at_s is not None and now_s >= kill_at_s:
                 break
             if kill_at_s is None and now_s - started_s > START_TIMEOUT_S:
-                pytest.fail("the recording worker acknowledged nothing; stderr: "
-                            + worker.stderr.read1().decode(errors="replace"))
+                pytest.fail(
+                    "the recording worker acknowledged nothing; stderr: "
+                    + worker.stderr.read1().decode(errors="replace")
+                )
             wait_s = (kill_at_s if kill_at_s is not None else started_s + START_TIMEOUT_S) - now_s
             if not selector.select(max(0.0, wait_s)):
                 continue
             chunk = os.read(fd, 65536)
             if not chunk:
                 worker.wait()
-                pytest.fail("the recording worker died by itself: "
-                            + worker.stderr.read().decode(errors="replace"))
+                pytest.fail("the recording worker died by itself: " + worker.stderr.read().decode(errors="replace"))
             take(chunk, time.monotonic())
             if kill_at_s is None and acks:
                 kill_at_s = acks[0][1] + run_s
@@ -104,19 +106,21 @@ def test_kill_9_at_random_moments_loses_no_acknowledged_step(tmp_path):
         recording = open_recording(path, recover=True)
         assert recording.torn and not recording.live, f"kill {kill}"
         assert recording.recovered_path.exists() and path.exists()
-        readable = [step["controller_time_ms"] // 10
-                    for episode in recording.episodes.values() for step in episode.steps]
+        readable = [
+            step["controller_time_ms"] // 10 for episode in recording.episodes.values() for step in episode.steps
+        ]
         assert readable == list(range(len(readable))), f"kill {kill}: gap or disorder"
 
         old = [index for index, seen_s in acks if killed_s - seen_s > FSYNC_INTERVAL_S]
         old_steps_checked += len(old)
         assert all(index < len(readable) for index in old), (
             f"kill {kill} after {run_s:.2f} s: a step acknowledged more than "
-            f"{FSYNC_INTERVAL_S} s before the kill is missing")
+            f"{FSYNC_INTERVAL_S} s before the kill is missing"
+        )
         # At most the one step in flight beyond the acknowledgements, never one short.
         assert len(acks) <= len(readable) <= len(acks) + 1, (
-            f"kill {kill} after {run_s:.2f} s: {len(acks)} acknowledged, "
-            f"{len(readable)} readable")
+            f"kill {kill} after {run_s:.2f} s: {len(acks)} acknowledged, {len(readable)} readable"
+        )
         finished = [e for e in recording.episodes.values() if e.status == "complete"]
         assert all(len(e.steps) == STEPS_PER_EPISODE for e in finished)
     assert old_steps_checked > 0

@@ -9,9 +9,9 @@ import struct
 
 import numpy as np
 import pytest
+from _record_worker import SESSION_META, realistic_step
 from mcap.reader import make_reader
 
-from _record_worker import SESSION_META, realistic_step
 from scoutd.learning.dataset import DemoArrays
 from scoutd.outputs import OutputRefusedError
 from scoutd.runtime.demo_plots import plot_demo
@@ -49,8 +49,7 @@ def record(path, episodes, *, labels=True, true_pose=True, discard=(), first_ind
             recorder.begin_episode(tags=tags)
             for step in range(steps):
                 clock.now_s += 0.1
-                recorder.write_step(realistic_step(index, with_pose=true_pose)
-                                    | {"host_monotonic_s": clock.now_s})
+                recorder.write_step(realistic_step(index, with_pose=true_pose) | {"host_monotonic_s": clock.now_s})
                 if labels:
                     recorder.write_label(step, step % 3 == 0)
                 index += 1
@@ -70,7 +69,7 @@ def message_records(data: bytes):
         end = offset + 9 + length
         if end > len(data):
             break
-        out.append((opcode, end, data[offset + 9:end]))
+        out.append((opcode, end, data[offset + 9 : end]))
         offset = end
     return out
 
@@ -79,8 +78,10 @@ def recovered_messages(path):
     with open(path, "rb") as stream:
         reader = make_reader(stream)
         assert reader.get_summary() is not None  # the copy is complete, with its summary
-        return [(message.sequence, message.log_time, message.data)
-                for _, _, message in reader.iter_messages(log_time_order=False)]
+        return [
+            (message.sequence, message.log_time, message.data)
+            for _, _, message in reader.iter_messages(log_time_order=False)
+        ]
 
 
 # -- recovery -----------------------------------------------------------------------------
@@ -114,8 +115,9 @@ def test_random_truncations_recover_every_message_before_the_cut(tmp_path):
         expected = [body for end, body in messages if end <= cut]
         got = recovered_messages(recording.recovered_path)
         # A message record body is channel(2) sequence(4) log_time(8) publish_time(8) data.
-        assert [(struct.unpack_from("<I", b, 2)[0], struct.unpack_from("<Q", b, 6)[0], b[22:])
-                for b in expected] == got, cut
+        assert [
+            (struct.unpack_from("<I", b, 2)[0], struct.unpack_from("<Q", b, 6)[0], b[22:]) for b in expected
+        ] == got, cut
         assert recording.message_count == len(expected)
         again = open_recording(recording.recovered_path)
         assert not again.torn and again.message_count == len(expected)
@@ -197,8 +199,7 @@ def test_load_demo_arrays_shapes_order_and_unique_episodes_across_files(tmp_path
     assert demo.episode.tolist() == [0] * 4 + [1] * 3 + [2] * 5
     kept = [*range(0, 4), *range(6, 9), *range(100, 105)]
     assert demo.sonar_in.tolist() == [realistic_step(i)["state"]["sonar_ranges_in"] for i in kept]
-    assert demo.cmd.tolist() == [[realistic_step(i)["cmd"]["right"], realistic_step(i)["cmd"]["left"]]
-                                 for i in kept]
+    assert demo.cmd.tolist() == [[realistic_step(i)["cmd"]["right"], realistic_step(i)["cmd"]["left"]] for i in kept]
     for _, steps in demo.episode_slices():
         assert np.all(np.diff(demo.t[steps]) > 0)
     # t counts from the session start, 0.1 s a step; episode 2 of file a follows a discard.
@@ -209,7 +210,10 @@ def test_load_demo_arrays_shapes_order_and_unique_episodes_across_files(tmp_path
     assert demo.meta["pose_source"] == "true"
     assert demo.pose[0].tolist() == realistic_step(0)["true_pose"]
     assert [(e["file"], e["episode"]) for e in demo.meta["episodes"]] == [
-        (str(first), 0), (str(first), 2), (str(second), 0)]
+        (str(first), 0),
+        (str(first), 2),
+        (str(second), 0),
+    ]
 
 
 def test_load_demo_arrays_filters_by_tag_and_falls_back_to_odometry(tmp_path):
@@ -220,9 +224,9 @@ def test_load_demo_arrays_filters_by_tag_and_falls_back_to_odometry(tmp_path):
     assert demo.label is None
     assert demo.meta["pose_source"] == "odometry"
     state = realistic_step(2)["state"]
-    assert demo.pose[0] == pytest.approx([state["x_tenth_in"] * 0.00254,
-                                          state["y_tenth_in"] * 0.00254,
-                                          np.deg2rad(state["heading_tenth_deg"] / 10)])
+    assert demo.pose[0] == pytest.approx(
+        [state["x_tenth_in"] * 0.00254, state["y_tenth_in"] * 0.00254, np.deg2rad(state["heading_tenth_deg"] / 10)]
+    )
     with pytest.raises(RecordingError, match="no usable steps with tags"):
         load_demo_arrays(path, include_tags=["nope"])
 
@@ -241,8 +245,15 @@ def test_summarize_reports_episodes_rates_and_recovery(tmp_path):
     assert first["steps"] == 11 and first["duration_s"] == pytest.approx(1.0)
     assert first["achieved_rate_hz"] == pytest.approx(10.0)
     assert first["loop_rate_hz"] == 10.0 and first["late_ticks"] == 0
-    assert summary["totals"] == {"episodes": 2, "usable_episodes": 1, "discarded_episodes": 1,
-                                 "interrupted_episodes": 0, "steps": 11, "duration_s": pytest.approx(1.0), "events": 2}
+    assert summary["totals"] == {
+        "episodes": 2,
+        "usable_episodes": 1,
+        "discarded_episodes": 1,
+        "interrupted_episodes": 0,
+        "steps": 11,
+        "duration_s": pytest.approx(1.0),
+        "events": 2,
+    }
     assert summary["events_by_kind"] == {"runtime.note": 2}
 
     torn = tmp_path / "torn.mcap"
@@ -277,8 +288,7 @@ def test_minimal_csv_imports_without_optional_columns(tmp_path):
     csv_path = tmp_path / "m.csv"
     sonar = ",".join(["40"] * 16)
     csv_path.write_text(
-        ",".join(REQUIRED_COLUMNS) + "\n"
-        + f"7,0.0,{sonar},100,90\n7,0.1,{sonar},100.5,90\n\n9,0.0,{sonar},0,0\n"
+        ",".join(REQUIRED_COLUMNS) + "\n" + f"7,0.0,{sonar},100,90\n7,0.1,{sonar},100.5,90\n\n9,0.0,{sonar},0,0\n"
     )
     demo = load_demo_arrays(import_csv(csv_path, tmp_path / "m.mcap"))
     assert demo.episode.tolist() == [0, 0, 1]
@@ -300,22 +310,25 @@ def _row(episode=0, t=0.0, sonar=40, right=10, left=10):
 @pytest.mark.parametrize(
     ("header", "rows", "message"),
     [
-        ([c for c in REQUIRED_COLUMNS if c != "sonar_7"], [_row()[:-1]],
-         r"line 1 \(header\): missing column\(s\) sonar_7"),
-        (REQUIRED_COLUMNS, [_row(), _row(t=0.1, right="fast")],
-         "line 3, column cmd_right: expected 0.1 in/s .*got 'fast'"),
+        (
+            [c for c in REQUIRED_COLUMNS if c != "sonar_7"],
+            [_row()[:-1]],
+            r"line 1 \(header\): missing column\(s\) sonar_7",
+        ),
+        (
+            REQUIRED_COLUMNS,
+            [_row(), _row(t=0.1, right="fast")],
+            "line 3, column cmd_right: expected 0.1 in/s .*got 'fast'",
+        ),
         (REQUIRED_COLUMNS, [_row(sonar="nan")], "line 2, column sonar_0: expected a range in inches"),
         (REQUIRED_COLUMNS, [_row(t="inf")], "line 2, column t: expected seconds"),
         (REQUIRED_COLUMNS, [_row(sonar=-3)], "line 2, column sonar_0: expected a range in inches >= 0"),
         (REQUIRED_COLUMNS, [_row(episode=1.5)], "line 2, column episode: expected an integer"),
         (REQUIRED_COLUMNS, [_row(), _row(t=-1.0)], "line 3, column t: .* must not decrease"),
-        (REQUIRED_COLUMNS, [_row(0), _row(1), _row(0, t=1.0)],
-         "line 4, column episode: episode 0 appeared earlier"),
+        (REQUIRED_COLUMNS, [_row(0), _row(1), _row(0, t=1.0)], "line 4, column episode: episode 0 appeared earlier"),
         (REQUIRED_COLUMNS, [_row()[:-2]], "line 2: 18 fields, the header has 20"),
-        ((*REQUIRED_COLUMNS, "sonar16"), [_row() + [1]],
-         r"line 1 \(header\): unknown column\(s\) sonar16"),
-        ((*REQUIRED_COLUMNS, "x"), [_row() + [1]],
-         r"line 1 \(header\): x, y and heading go together"),
+        ((*REQUIRED_COLUMNS, "sonar16"), [_row() + [1]], r"line 1 \(header\): unknown column\(s\) sonar16"),
+        ((*REQUIRED_COLUMNS, "x"), [_row() + [1]], r"line 1 \(header\): x, y and heading go together"),
         ((*REQUIRED_COLUMNS, "label"), [_row() + ["maybe"]], "line 2, column label: expected 0, 1"),
         (REQUIRED_COLUMNS, [], "header only, no data rows"),
     ],
@@ -342,6 +355,7 @@ def test_plot_demo_writes_a_png_from_a_file_and_from_bare_arrays(tmp_path):
     record(path, [(30, ()), (20, ())])
     out = plot_demo(path, tmp_path / "demo.png")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    bare = DemoArrays(sonar_in=np.full((5, 16), 40.0), cmd=np.zeros((5, 2)),
-                      episode=np.zeros(5, dtype=np.int64), t=np.arange(5) * 0.1)
+    bare = DemoArrays(
+        sonar_in=np.full((5, 16), 40.0), cmd=np.zeros((5, 2)), episode=np.zeros(5, dtype=np.int64), t=np.arange(5) * 0.1
+    )
     assert plot_demo(bare, tmp_path / "bare.png").read_bytes()[:4] == b"\x89PNG"

@@ -6,6 +6,7 @@ import ast
 import math
 import time
 from dataclasses import dataclass
+from itertools import pairwise
 from pathlib import Path
 
 import pytest
@@ -38,8 +39,9 @@ def kinds(decision: SafetyDecision) -> list[str]:
     return [event.kind for event in decision.events]
 
 
-def drive(layer: SafetyLayer, start_s: float, ticks: int, command: WheelCommand | None,
-          state=CLEAR) -> list[SafetyDecision]:
+def drive(
+    layer: SafetyLayer, start_s: float, ticks: int, command: WheelCommand | None, state=CLEAR
+) -> list[SafetyDecision]:
     return [layer.filter(start_s + i * TICK_S, command, state) for i in range(ticks)]
 
 
@@ -58,9 +60,14 @@ def is_motion(decision: SafetyDecision) -> bool:
 @pytest.mark.parametrize(
     "field, value",
     [
-        ("command_timeout_s", 0.0), ("command_timeout_s", math.nan),
-        ("max_wheel_speed", 40000), ("max_wheel_speed", 0), ("max_wheel_speed", 39.5),
-        ("max_wheel_speed", True), ("max_wheel_accel", -1.0), ("max_wheel_accel", math.inf),
+        ("command_timeout_s", 0.0),
+        ("command_timeout_s", math.nan),
+        ("max_wheel_speed", 40000),
+        ("max_wheel_speed", 0),
+        ("max_wheel_speed", 39.5),
+        ("max_wheel_speed", True),
+        ("max_wheel_accel", -1.0),
+        ("max_wheel_accel", math.inf),
         ("max_accel_dt_s", 0),
     ],
 )
@@ -145,7 +152,7 @@ def test_acceleration_is_limited_from_rest():
     outputs = [d.cmd.right for d in drive(layer, 0.0, 60, WheelCommand(393, 393, "policy"))]
     for i, speed in enumerate(outputs):
         assert 0 <= speed <= accel * i * TICK_S
-    steps = [b - a for a, b in zip(outputs, outputs[1:])]
+    steps = [b - a for a, b in pairwise(outputs)]
     assert max(steps) <= math.floor(accel * TICK_S) + 1
     assert outputs[-1] == 393
 
@@ -188,8 +195,7 @@ def test_bumper_latches_until_reset_and_reset_waits_for_release():
     hit = layer.filter(t + TICK_S, WheelCommand(200, 200, "policy"), State(bumper=0b000001))
     assert hit.cmd == WheelCommand(0, 0, "safety") and hit.latched == "bumper"
     assert kinds(hit) == ["bumper_latched"] and hit.events[0].detail == {"bumper": 1}
-    pressed = drive(layer, t + 2 * TICK_S, 10, WheelCommand(200, 200, "policy"),
-                    State(bumper=0b000011))
+    pressed = drive(layer, t + 2 * TICK_S, 10, WheelCommand(200, 200, "policy"), State(bumper=0b000011))
     assert not any(is_motion(d) or d.events for d in pressed)  # one event per latch
     with pytest.raises(ResetRefusedError, match="bumper still pressed"):
         layer.reset(t + 1.0)
@@ -206,8 +212,7 @@ def test_bumper_latches_until_reset_and_reset_waits_for_release():
 
 def test_estop_latches_and_refuses_reset_while_pressed():
     layer, t = at_speed(200)
-    decision = layer.filter(t + TICK_S, WheelCommand(200, 200, "human"),
-                            State(emergency_stop=True))
+    decision = layer.filter(t + TICK_S, WheelCommand(200, 200, "human"), State(emergency_stop=True))
     assert kinds(decision) == ["estop_latched"] and not is_motion(decision)
     with pytest.raises(ResetRefusedError, match="emergency stop"):
         layer.reset(t + 0.2)
@@ -290,14 +295,14 @@ requests = st.one_of(
     st.builds(WheelCommand, finite_or_not, finite_or_not, st.sampled_from(["human", "policy"])),
 )
 states = st.one_of(
-    st.just(CLEAR), st.none(),
+    st.just(CLEAR),
+    st.none(),
     st.builds(State, st.integers(0, 63), st.booleans()),
 )
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.lists(st.tuples(st.floats(0.0, 2.0), requests, states), max_size=60),
-       st.integers(1, S16_MAX))
+@given(st.lists(st.tuples(st.floats(0.0, 2.0), requests, states), max_size=60), st.integers(1, S16_MAX))
 def test_no_bad_value_ever_leaves_the_layer(steps, max_speed):
     layer = SafetyLayer(SafetyConfig(max_wheel_speed=max_speed))
     now_s = 0.0

@@ -14,8 +14,7 @@ from firmware_proto.units import m_to_tenth_inches, wheels_to_twist
 from scoutd.runtime.safety import SafetyLayer, WheelCommand
 from scoutd.runtime.teleop import DeadmanGate, TeleopMapping
 
-HELD = JoystickInput(forward=0.0, turn=0.0, deadman=True, turbo=False,
-                     buttons=frozenset(), connected=True)
+HELD = JoystickInput(forward=0.0, turn=0.0, deadman=True, turbo=False, buttons=frozenset(), connected=True)
 RELEASED = replace(HELD, deadman=False)
 
 
@@ -55,8 +54,11 @@ def test_turbo_multiplies_both_limits():
 
 @pytest.mark.parametrize(
     "kwargs, field",
-    [({"max_linear_m_s": 0.0}, "max_linear_m_s"), ({"max_angular_rad_s": math.inf},
-     "max_angular_rad_s"), ({"turbo_factor": 0.5}, "turbo_factor")],
+    [
+        ({"max_linear_m_s": 0.0}, "max_linear_m_s"),
+        ({"max_angular_rad_s": math.inf}, "max_angular_rad_s"),
+        ({"turbo_factor": 0.5}, "turbo_factor"),
+    ],
 )
 def test_bad_mapping_names_the_field(kwargs, field):
     with pytest.raises(ValueError, match=field):
@@ -68,8 +70,9 @@ def test_bad_mapping_names_the_field(kwargs, field):
 def test_any_stick_reading_maps_to_bounded_integers(forward, turn, turbo):
     mapping = TeleopMapping()
     right, left = mapping.wheel_speeds(replace(HELD, forward=forward, turn=turn, turbo=turbo))
-    bound = math.ceil(m_to_tenth_inches(
-        (mapping.max_linear_m_s + mapping.max_angular_rad_s * 0.2) * mapping.turbo_factor))
+    bound = math.ceil(
+        m_to_tenth_inches((mapping.max_linear_m_s + mapping.max_angular_rad_s * 0.2) * mapping.turbo_factor)
+    )
     assert type(right) is int and type(left) is int
     assert abs(right) <= bound and abs(left) <= bound
 
