@@ -24,10 +24,11 @@ input-event-codes.h numbers, fixed ABI, so this module imports evdev only when o
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 from firmware_proto.errors import LinkError
 
@@ -97,19 +98,15 @@ class GamepadConfig:
 
     def __post_init__(self) -> None:
         if not (isinstance(self.dead_zone, (int, float)) and 0.0 <= self.dead_zone < 1.0):
-            raise ValueError(
-                f"GamepadConfig.dead_zone must be a fraction in [0, 1), got {self.dead_zone!r}"
-            )
+            raise ValueError(f"GamepadConfig.dead_zone must be a fraction in [0, 1), got {self.dead_zone!r}")
         if self.forward_axis == self.turn_axis:
             raise ValueError(
-                f"GamepadConfig.forward_axis and turn_axis are both {self.forward_axis}; "
-                "pick two different axes"
+                f"GamepadConfig.forward_axis and turn_axis are both {self.forward_axis}; pick two different axes"
             )
         unknown = set(self.episode_buttons.values()) - EPISODE_BUTTONS
         if unknown:
             raise ValueError(
-                f"GamepadConfig.episode_buttons maps to {sorted(unknown)}; "
-                f"expected only {sorted(EPISODE_BUTTONS)}"
+                f"GamepadConfig.episode_buttons maps to {sorted(unknown)}; expected only {sorted(EPISODE_BUTTONS)}"
             )
         codes = [self.deadman_button, *self.episode_buttons]
         if self.turbo_button is not None:
@@ -166,9 +163,7 @@ class GamepadState:
         self._ranges = {axis: axis_ranges[axis] for axis in config.axes}
         self._axis_values = {axis: (low + high) // 2 for axis, (low, high) in self._ranges.items()}
         if initial_axis_values:
-            self._axis_values.update(
-                {a: v for a, v in initial_axis_values.items() if a in self._ranges}
-            )
+            self._axis_values.update({a: v for a, v in initial_axis_values.items() if a in self._ranges})
         self._pressed: set[int] = set()
         self._pending_axes: dict[int, int] = {}
         self._pending_keys: dict[int, int] = {}
@@ -264,13 +259,15 @@ class GamepadState:
 class InputDeviceLike(Protocol):
     """What `Gamepad` needs of an ``evdev.InputDevice`` (so tests can inject a fake)."""
 
-    path: str
     name: str
+
+    @property
+    def path(self) -> str | bytes: ...  # evdev keeps the path it was given, str or bytes
 
     def read(self) -> Iterable[Any]: ...
     def absinfo(self, axis_num: int) -> Any: ...
     def active_keys(self) -> list[int]: ...
-    def capabilities(self, absinfo: bool = ...) -> Mapping[int, list[int]]: ...
+    def capabilities(self, verbose: Literal[False] = ..., absinfo: bool = ...) -> Mapping[int, list[int]]: ...
     def close(self) -> None: ...
 
 
@@ -345,7 +342,7 @@ class Gamepad:
 
     @property
     def device_path(self) -> str | None:
-        return None if self._device is None else str(self._device.path)
+        return None if self._device is None else os.fsdecode(self._device.path)
 
     def _find_device(self) -> InputDeviceLike:
         spec = self._device_spec
@@ -364,17 +361,14 @@ class Gamepad:
         wanted = f"named like {spec!r}" if spec else "with the configured sticks and deadman button"
         found = "; found: " + ", ".join(seen) if seen else "; no input devices are readable"
         raise LinkError(
-            f"no gamepad {wanted}{found}. Plug one in (and check you are in the 'input' group) "
-            "or pass its path"
+            f"no gamepad {wanted}{found}. Plug one in (and check you are in the 'input' group) or pass its path"
         )
 
     def _open_path(self, path: str) -> InputDeviceLike:
         try:
             return self._open_device(path)
         except PermissionError as exc:
-            raise LinkError(
-                f"no permission to read the gamepad at {path}: add this user to the 'input' group"
-            ) from exc
+            raise LinkError(f"no permission to read the gamepad at {path}: add this user to the 'input' group") from exc
         except OSError as exc:
             raise LinkError(
                 f"no gamepad at {path} ({exc.strerror or exc}): plug it in or pass the right device"
@@ -400,7 +394,7 @@ class Gamepad:
         except (OSError, ValueError) as exc:
             device.close()
             raise LinkError(
-                f"input device {device.path} ({device.name}) does not report the configured "
+                f"input device {os.fsdecode(device.path)} ({device.name}) does not report the configured "
                 f"axes {self._config.axes}: {exc}. Pick another device or change the axis codes"
             ) from exc
         self._device = device

@@ -14,7 +14,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
-
 from firmware_proto.errors import (
     BadEndError,
     BadLengthError,
@@ -133,9 +132,13 @@ class FrameFinder:
         out: list[Frame | FrameError] = []
         while self._buf:
             length = self._buf[1] | (self._buf[2] << 8) if len(self._buf) >= 3 else None
-            out.append(TruncatedFrameError(
-                f"incomplete frame: LENGTH {length} needs {length + 4 if length is not None else '?'} bytes, "
-                f"only {len(self._buf)} arrived", bytes(self._buf)))
+            out.append(
+                TruncatedFrameError(
+                    f"incomplete frame: LENGTH {length} needs {length + 4 if length is not None else '?'} bytes, "
+                    f"only {len(self._buf)} arrived",
+                    bytes(self._buf),
+                )
+            )
             self.counters.resyncs += 1
             del self._buf[:1]
             self._scan(out)
@@ -166,6 +169,7 @@ class FrameFinder:
         find = data.find
         new_frame = tuple.__new__  # skips the named tuple's Python-level __new__
         new_error = Exception.__new__
+        error: FrameError  # one name for the three kinds a false start can be
         frames = bad_lengths = bad_ends = bad_sums = garbage = 0
         i = 0
         n = len(data)
