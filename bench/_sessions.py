@@ -42,12 +42,21 @@ def record(job: SessionJob) -> str:
     start = world.task_start(job.task)
     robot = open_robot(sim_url(job.world, seed=job.seed))
     try:
-        source = ScriptedSource(lambda n: make_demonstrator(job.task, world, job.seed * 1000 + n, style=job.style),
-                                lambda: Pose(*robot.true_pose()))
-        path = record_session(robot, source, DemoRequest(task=job.task, episodes=job.episodes,
-                                                         episode_time=job.episode_time_s, reset_time=3.0, rate=10.0),
-                              out_dir=Path(job.out_dir), input_name="scripted", world_name=job.world,
-                              reset_hook=lambda _e: robot.sim.robot.place(start)).file
+        source = ScriptedSource(
+            lambda n: make_demonstrator(job.task, world, job.seed * 1000 + n, style=job.style),
+            lambda: Pose(*robot.true_pose()),
+        )
+        path = record_session(
+            robot,
+            source,
+            DemoRequest(
+                task=job.task, episodes=job.episodes, episode_time=job.episode_time_s, reset_time=3.0, rate=10.0
+            ),
+            out_dir=Path(job.out_dir),
+            input_name="scripted",
+            world_name=job.world,
+            reset_hook=lambda _e: robot.sim.robot.place(start),
+        ).file
     finally:
         robot.close()
     return str(path)

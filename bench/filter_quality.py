@@ -88,17 +88,25 @@ def score(demos, view: str, **overrides) -> dict:
     for seed, demo in demos:
         result = select(demo, view=view, **overrides)
         steady = steady_steps(demo, view)
-        per_seed.append({
-            "seed": seed, "precision": result.scores["precision"], "recall": result.scores["recall"],
-            "kept_fraction": result.kept_fraction, "tolerance": result.tolerance,
-            "steady_dropped_fraction": float(np.mean(~result.keep[steady])),
-            "key_sensors": result.key_names,
-            "slope_window_steps": result.params["slope_window"],
-        })
+        per_seed.append(
+            {
+                "seed": seed,
+                "precision": result.scores["precision"],
+                "recall": result.scores["recall"],
+                "kept_fraction": result.kept_fraction,
+                "tolerance": result.tolerance,
+                "steady_dropped_fraction": float(np.mean(~result.keep[steady])),
+                "key_sensors": result.key_names,
+                "slope_window_steps": result.params["slope_window"],
+            }
+        )
     summary = {}
     for name in ("precision", "recall", "kept_fraction", "steady_dropped_fraction", "tolerance"):
         values = [s[name] for s in per_seed]
-        summary[name] = {"mean": float(np.mean(values)), "worst": float(min(values) if name in ("precision", "recall") else max(values))}
+        summary[name] = {
+            "mean": float(np.mean(values)),
+            "worst": float(min(values) if name in ("precision", "recall") else max(values)),
+        }
     return {"summary": summary, "per_seed": per_seed}
 
 
@@ -117,7 +125,8 @@ def error_anatomy(demos, view: str) -> dict:
     phases = [np.diff(np.flatnonzero(np.diff(np.r_[0, demo.label.astype(np.int8), 0]) != 0))[::2] for _, demo in demos]
     step_s = float(np.median(np.diff(demos[0][1].t)))
     return {
-        "false_drops": int(false_drop.size), "misses": int(miss.size),
+        "false_drops": int(false_drop.size),
+        "misses": int(miss.size),
         **{f"false_drops_within_{b}s": float(np.mean(false_drop <= b)) if false_drop.size else 0.0 for b in BOUNDARY_S},
         **{f"misses_within_{b}s": float(np.mean(miss <= b)) if miss.size else 0.0 for b in BOUNDARY_S},
         "repositioning_phase_median_s": float(np.median(np.concatenate(phases)) * step_s),
@@ -125,13 +134,18 @@ def error_anatomy(demos, view: str) -> dict:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--seeds", default="7-12", help="seeds, e.g. 7-12 or 1,3,5 (default 7-12: held out)")
-    parser.add_argument("--sessions", default=DEFAULT_SESSIONS,
-                        help=f"comma list of session names, or all (default {DEFAULT_SESSIONS})")
-    parser.add_argument("--styles", default="brisk,deliberate",
-                        help="demonstrator styles (sim_backend.demonstrators.DEMONSTRATOR_STYLES; default brisk,deliberate)")
+    parser.add_argument(
+        "--sessions", default=DEFAULT_SESSIONS, help=f"comma list of session names, or all (default {DEFAULT_SESSIONS})"
+    )
+    parser.add_argument(
+        "--styles",
+        default="brisk,deliberate",
+        help="demonstrator styles (sim_backend.demonstrators.DEMONSTRATOR_STYLES; default brisk,deliberate)",
+    )
     parser.add_argument("--keep", default=None, help="folder to keep (and reuse) the recordings in")
     args = parser.parse_args()
     seeds = parse_seeds(args.seeds)
@@ -143,17 +157,28 @@ def main() -> None:
     began = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="filter-quality-") as scratch:
         root = Path(args.keep or scratch)
-        jobs = [SessionJob(task, world, seed, style, EPISODES, EPISODE_TIME_S, str(root / f"{task}_{world}_{style}_{seed}"))
-                for style in styles for _, task, world, _, _ in sessions for seed in seeds]
+        jobs = [
+            SessionJob(task, world, seed, style, EPISODES, EPISODE_TIME_S, str(root / f"{task}_{world}_{style}_{seed}"))
+            for style in styles
+            for _, task, world, _, _ in sessions
+            for seed in seeds
+        ]
         files = {(j.task, j.world, j.style, j.seed): path for j, path in zip(jobs, record_all(jobs))}
         record_s = time.perf_counter() - began
-        figures = {"seeds": seeds, "episodes": EPISODES, "episode_time_s": EPISODE_TIME_S,
-                   "record_s": record_s, "tasks": {}}
+        figures = {
+            "seeds": seeds,
+            "episodes": EPISODES,
+            "episode_time_s": EPISODE_TIME_S,
+            "record_s": record_s,
+            "tasks": {},
+        }
         for style in styles:
             for name, task, world, view, beam_view in sessions:
                 demos = [(seed, load_demo_arrays([files[(task, world, style, seed)]])) for seed in seeds]
                 figures["tasks"][f"{name} [{style}]"] = {
-                    "view": view, "single_beam_view": beam_view, "style": style,
+                    "view": view,
+                    "single_beam_view": beam_view,
+                    "style": style,
                     "labelled_fraction": float(np.mean([d.label.mean() for _, d in demos])),
                     "default": score(demos, "auto"),
                     "paper": score(demos, "auto", method="paper"),
@@ -166,21 +191,34 @@ def main() -> None:
                 }
     figures["total_s"] = time.perf_counter() - began
 
-    print(f"filter quality on seeds {args.seeds} ({EPISODES} x {EPISODE_TIME_S:g} s each), "
-          f"recorded in {record_s:.0f} s, total {figures['total_s']:.0f} s")
+    print(
+        f"filter quality on seeds {args.seeds} ({EPISODES} x {EPISODE_TIME_S:g} s each), "
+        f"recorded in {record_s:.0f} s, total {figures['total_s']:.0f} s"
+    )
     for name, task_figures in figures["tasks"].items():
         print(f"\n{name} (view {task_figures['view']}, {task_figures['labelled_fraction']:.0%} labelled repositioning)")
-        for setting in ("default", "paper", "paper_single_beam", "single_beam_defaults", "view_given", "tolerance_0",
-                        "former_defaults"):
+        for setting in (
+            "default",
+            "paper",
+            "paper_single_beam",
+            "single_beam_defaults",
+            "view_given",
+            "tolerance_0",
+            "former_defaults",
+        ):
             s = task_figures[setting]["summary"]
-            print(f"  {setting:20s} precision {s['precision']['mean']:.3f} (worst {s['precision']['worst']:.3f})"
-                  f"  recall {s['recall']['mean']:.3f} (worst {s['recall']['worst']:.3f})"
-                  f"  kept {s['kept_fraction']['mean']:.1%}  steady dropped {s['steady_dropped_fraction']['mean']:.1%}"
-                  f"  tolerance {s['tolerance']['mean']:.2f}/s")
+            print(
+                f"  {setting:20s} precision {s['precision']['mean']:.3f} (worst {s['precision']['worst']:.3f})"
+                f"  recall {s['recall']['mean']:.3f} (worst {s['recall']['worst']:.3f})"
+                f"  kept {s['kept_fraction']['mean']:.1%}  steady dropped {s['steady_dropped_fraction']['mean']:.1%}"
+                f"  tolerance {s['tolerance']['mean']:.2f}/s"
+            )
         e = task_figures["errors"]
-        print(f"  default errors: {e['false_drops']} false drops ({e['false_drops_within_1.0s']:.0%} within 1 s of a "
-              f"label edge), {e['misses']} misses ({e['misses_within_1.0s']:.0%} within 1 s); median "
-              f"repositioning {e['repositioning_phase_median_s']:.1f} s")
+        print(
+            f"  default errors: {e['false_drops']} false drops ({e['false_drops_within_1.0s']:.0%} within 1 s of a "
+            f"label edge), {e['misses']} misses ({e['misses_within_1.0s']:.0%} within 1 s); median "
+            f"repositioning {e['repositioning_phase_median_s']:.1f} s"
+        )
     print(f"\nwrote {write_result('filter_quality', figures)}")
 
 

@@ -39,8 +39,8 @@ def synthetic_demo(steps: int = STEPS, episodes: int = EPISODES, seed: int = 0) 
     t = np.arange(steps) * 0.1
     offset = np.zeros(steps)
     for start in rng.integers(0, steps - 150, size=steps // 300):
-        offset[start:start + 50] += np.linspace(0, 20, 50)
-        offset[start + 50:start + 150] += np.linspace(20, 0, 100)
+        offset[start : start + 50] += np.linspace(0, 20, 50)
+        offset[start + 50 : start + 150] += np.linspace(20, 0, 100)
     sonar = np.full((steps, 16), 255.0)
     for i, base in ((3, 20.0), (4, 18.0), (5, 20.0), (2, 26.0), (6, 26.0)):
         sonar[:, i] = np.round(base + offset * (1.0 if i in (3, 4, 5) else 1.4) + rng.normal(0, 0.7, steps))
@@ -51,8 +51,7 @@ def synthetic_demo(steps: int = STEPS, episodes: int = EPISODES, seed: int = 0) 
     return DemoArrays(sonar_in=sonar, cmd=np.zeros((steps, 2)), episode=episode, t=t + episode * 1000.0)
 
 
-def python_baseline(sonar, t, episode, key, characteristic, smooth_window, slope_window, tolerance,
-                    release=None):
+def python_baseline(sonar, t, episode, key, characteristic, smooth_window, slope_window, tolerance, release=None):
     """The same method, one step at a time in plain Python (lists, no numpy).
 
     ``release`` None is the paper's threshold; a number adds the hysteresis pass: a stretch of
@@ -80,7 +79,7 @@ def python_baseline(sonar, t, episode, key, characteristic, smooth_window, slope
     slopes = []
     for i in range(n):
         lo = min(max(i - (slope_window - 1) // 2, start[i]), end[i] - slope_window)
-        xs, ys = times[lo:lo + slope_window], smoothed[lo:lo + slope_window]
+        xs, ys = times[lo : lo + slope_window], smoothed[lo : lo + slope_window]
         mx, my = sum(xs) / slope_window, sum(ys) / slope_window
         sxy = sum((x - mx) * (y - my) for x, y in zip(xs, ys))
         sxx = sum((x - mx) ** 2 for x in xs)
@@ -125,24 +124,40 @@ def main() -> None:
         # it repeats only the per-step part, where a loop hurts, on every step (nothing scaled).
         values = make_view(view).compute(demo.sonar_in, demo.t, demo.episode)
         begin = time.perf_counter()
-        keep = python_baseline(values, demo.t, demo.episode, result.key_indices,
-                               result.characteristic_vector.tolist(), result.params["smooth_window"],
-                               result.params["slope_window"], result.tolerance,
-                               None if method == "paper" else result.params["release_k"] * result.slope_noise)
+        keep = python_baseline(
+            values,
+            demo.t,
+            demo.episode,
+            result.key_indices,
+            result.characteristic_vector.tolist(),
+            result.params["smooth_window"],
+            result.params["slope_window"],
+            result.tolerance,
+            None if method == "paper" else result.params["release_k"] * result.slope_noise,
+        )
         baseline_s = time.perf_counter() - begin
         agree = float(np.mean(np.array(keep) == result.keep))
         figures["methods"][f"{method} [{view}]"] = {
-            "vectorised_median_s": vector_s, "vectorised_min_s": min(times), "python_baseline_s": baseline_s,
-            "speedup": baseline_s / vector_s, "mask_agreement": agree, "masks_identical": agree == 1.0,
-            "key_sensors": result.key_names, "kept_fraction": result.kept_fraction,
+            "vectorised_median_s": vector_s,
+            "vectorised_min_s": min(times),
+            "python_baseline_s": baseline_s,
+            "speedup": baseline_s / vector_s,
+            "mask_agreement": agree,
+            "masks_identical": agree == 1.0,
+            "key_sensors": result.key_names,
+            "kept_fraction": result.kept_fraction,
         }
-        print(f"filter {STEPS} x 16, view {view}, method {method}: median {vector_s * 1e3:.1f} ms (min {min(times) * 1e3:.1f} ms, "
-              f"target 35 ms); per-step Python {baseline_s * 1e3:.0f} ms; speedup x{baseline_s / vector_s:.0f}; "
-              f"masks agree on {agree:.4%} of steps")
+        print(
+            f"filter {STEPS} x 16, view {view}, method {method}: median {vector_s * 1e3:.1f} ms (min {min(times) * 1e3:.1f} ms, "
+            f"target 35 ms); per-step Python {baseline_s * 1e3:.0f} ms; speedup x{baseline_s / vector_s:.0f}; "
+            f"masks agree on {agree:.4%} of steps"
+        )
     _, times = timed(demo)
     figures["view_auto_median_s"] = statistics.median(times)
-    print(f"with --view auto (three views scored, on all and on half of the data): median "
-          f"{figures['view_auto_median_s'] * 1e3:.1f} ms")
+    print(
+        f"with --view auto (three views scored, on all and on half of the data): median "
+        f"{figures['view_auto_median_s'] * 1e3:.1f} ms"
+    )
     figures["python_baseline_excludes"] = "deviations, histogram, tolerance calibration, view choice"
     print(f"wrote {write_result('filter_speed', figures)}")
 

@@ -78,7 +78,9 @@ def ticks(seconds: float, node: FleetNode | None) -> dict:
 
 
 def robot_main(settings_json: str, state_dir: str) -> None:
-    settings = FleetSettings(**{k: tuple(v) if isinstance(v, list) else v for k, v in json.loads(settings_json).items()})
+    settings = FleetSettings(
+        **{k: tuple(v) if isinstance(v, list) else v for k, v in json.loads(settings_json).items()}
+    )
     status = {"mode": "run", "safety": "ok", "battery_v": 12.6, "loop": {"late_ticks": 0}, "model_path": None}
     node = FleetNode(settings, state_dir, lambda: status).start()
     print(json.dumps({"ready": settings.robot_id}), flush=True)
@@ -106,8 +108,12 @@ def run_size(size: int, seconds: float, file_mb: float, workdir: Path) -> dict:
         (state / "demos").mkdir(parents=True)
         (state / "demos" / f"{robot}-session.mcap").write_bytes(data)
         settings = FleetSettings(robot, connect=(ws_endpoint,))
-        process = subprocess.Popen([sys.executable, __file__, "--robot", json.dumps(asdict(settings)), str(state)],
-                                   stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        process = subprocess.Popen(
+            [sys.executable, __file__, "--robot", json.dumps(asdict(settings)), str(state)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
         robots.append((robot, state, process))
     for robot, _, process in robots:
         assert json.loads(process.stdout.readline()) == {"ready": robot}
@@ -172,14 +178,23 @@ def run_size(size: int, seconds: float, file_mb: float, workdir: Path) -> dict:
         "alerts_received": len(latencies_ms),
         "alert_latency_ms": {"p50": percentile(latencies_ms, 50), "p99": percentile(latencies_ms, 99)},
         "status_latency_ms": {"p50": percentile(status_ms, 50), "p99": percentile(status_ms, 99)},
-        "pull": {"mb": total_mb, "failed": report.failed, "mb_per_s": total_mb / pull_s,
-                 "local_copy_mb_per_s": total_mb / copy_s, "ratio_to_local_copy": copy_s / pull_s},
+        "pull": {
+            "mb": total_mb,
+            "failed": report.failed,
+            "mb_per_s": total_mb / pull_s,
+            "local_copy_mb_per_s": total_mb / copy_s,
+            "ratio_to_local_copy": copy_s / pull_s,
+        },
         "workstation_cpu_ms_per_robot_per_s": ws_cpu_s / size / seconds * 1e3,
-        "robot_cpu_ms_per_tick": {"fleet_off": sum(f["cpu_ms_per_tick"] for f in off) / size,
-                                  "fleet_on": sum(f["cpu_ms_per_tick"] for f in on) / size},
+        "robot_cpu_ms_per_tick": {
+            "fleet_off": sum(f["cpu_ms_per_tick"] for f in off) / size,
+            "fleet_on": sum(f["cpu_ms_per_tick"] for f in on) / size,
+        },
         "robot_fleet_cpu_ms_per_tick": sum(a["cpu_ms_per_tick"] - b["cpu_ms_per_tick"] for a, b in zip(on, off)) / size,
-        "robot_tick_late_p99_ms": {"fleet_off": max(f["late_p99_ms"] for f in off),
-                                   "fleet_on": max(f["late_p99_ms"] for f in on)},
+        "robot_tick_late_p99_ms": {
+            "fleet_off": max(f["late_p99_ms"] for f in off),
+            "fleet_on": max(f["late_p99_ms"] for f in on),
+        },
         "robot_drops": sum(f["dropped"] for f in robot_figures),
     }
 
@@ -189,8 +204,12 @@ def run_network_gone(seconds: float, workdir: Path) -> dict:
     state = workdir / "gone"
     state.mkdir()
     settings = FleetSettings("scout-alone", connect=(f"tcp/127.0.0.1:{free_port()}",))  # nobody there
-    process = subprocess.Popen([sys.executable, __file__, "--robot", json.dumps(asdict(settings)), str(state)],
-                               stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        [sys.executable, __file__, "--robot", json.dumps(asdict(settings)), str(state)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert json.loads(process.stdout.readline()) == {"ready": "scout-alone"}
         process.stdin.write(json.dumps({"op": "ticks", "seconds": seconds}) + "\n")
@@ -209,8 +228,9 @@ def main() -> int:
     if len(sys.argv) > 1 and sys.argv[1] == "--robot":
         robot_main(sys.argv[2], sys.argv[3])
         return 0
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     epilog="example: .venv/bin/python bench/fleet_scale.py --sizes 5 10 20")
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], epilog="example: .venv/bin/python bench/fleet_scale.py --sizes 5 10 20"
+    )
     parser.add_argument("--sizes", type=int, nargs="+", default=[5, 10, 20])
     parser.add_argument("--seconds", type=float, default=6.0, help="alert phase per fleet size (default %(default)s)")
     parser.add_argument("--file-mb", type=float, default=4.0, help="recording size per robot (default %(default)s)")
@@ -220,21 +240,29 @@ def main() -> int:
         for size in args.sizes:
             figures = run_size(size, args.seconds, args.file_mb, Path(tmp))
             results.append(figures)
-            print(f"{size:3d} robots: alert p50 {figures['alert_latency_ms']['p50']:.1f} ms "
-                  f"p99 {figures['alert_latency_ms']['p99']:.1f} ms ({figures['alerts_received']}/"
-                  f"{figures['alerts_expected']}); status p50 {figures['status_latency_ms']['p50']:.1f} ms; "
-                  f"pull {figures['pull']['mb_per_s']:.0f} MB/s = {figures['pull']['ratio_to_local_copy']:.2f} x "
-                  f"local copy ({figures['pull']['local_copy_mb_per_s']:.0f} MB/s); workstation "
-                  f"{figures['workstation_cpu_ms_per_robot_per_s']:.2f} ms CPU/robot/s; robot fleet "
-                  f"{figures['robot_fleet_cpu_ms_per_tick']:.3f} ms CPU/tick; tick late p99 off/on "
-                  f"{figures['robot_tick_late_p99_ms']['fleet_off']:.2f}/"
-                  f"{figures['robot_tick_late_p99_ms']['fleet_on']:.2f} ms", flush=True)
+            print(
+                f"{size:3d} robots: alert p50 {figures['alert_latency_ms']['p50']:.1f} ms "
+                f"p99 {figures['alert_latency_ms']['p99']:.1f} ms ({figures['alerts_received']}/"
+                f"{figures['alerts_expected']}); status p50 {figures['status_latency_ms']['p50']:.1f} ms; "
+                f"pull {figures['pull']['mb_per_s']:.0f} MB/s = {figures['pull']['ratio_to_local_copy']:.2f} x "
+                f"local copy ({figures['pull']['local_copy_mb_per_s']:.0f} MB/s); workstation "
+                f"{figures['workstation_cpu_ms_per_robot_per_s']:.2f} ms CPU/robot/s; robot fleet "
+                f"{figures['robot_fleet_cpu_ms_per_tick']:.3f} ms CPU/tick; tick late p99 off/on "
+                f"{figures['robot_tick_late_p99_ms']['fleet_off']:.2f}/"
+                f"{figures['robot_tick_late_p99_ms']['fleet_on']:.2f} ms",
+                flush=True,
+            )
         gone = run_network_gone(args.seconds, Path(tmp))
-        print(f"network gone: tick late p99 off/on {gone['off']['late_p99_ms']:.2f}/{gone['on']['late_p99_ms']:.2f} ms, "
-              f"CPU per tick off/on {gone['off']['cpu_ms_per_tick']:.3f}/{gone['on']['cpu_ms_per_tick']:.3f} ms, "
-              f"{gone['dropped']} dropped", flush=True)
-    path = write_result("fleet_scale", {"sizes": results, "network_gone": gone,
-                                        "goals": {"alert_p99_ms_at_20": 100, "pull_ratio_to_local_copy": 0.5}})
+        print(
+            f"network gone: tick late p99 off/on {gone['off']['late_p99_ms']:.2f}/{gone['on']['late_p99_ms']:.2f} ms, "
+            f"CPU per tick off/on {gone['off']['cpu_ms_per_tick']:.3f}/{gone['on']['cpu_ms_per_tick']:.3f} ms, "
+            f"{gone['dropped']} dropped",
+            flush=True,
+        )
+    path = write_result(
+        "fleet_scale",
+        {"sizes": results, "network_gone": gone, "goals": {"alert_p99_ms_at_20": 100, "pull_ratio_to_local_copy": 0.5}},
+    )
     print(f"wrote {path}")
     return 0
 

@@ -25,8 +25,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from bench._common import write_result  # noqa: E402
 from foxglove_client import FoxgloveClient  # noqa: E402
+
+from bench._common import write_result  # noqa: E402
 from scoutd.live.channels import CHANNELS, WorldScene  # noqa: E402
 from scoutd.live.server import LiveView  # noqa: E402
 from scoutd.robot import open_robot, sim_url  # noqa: E402
@@ -57,8 +58,11 @@ def measure(seconds: float, rate_hz: float, live: bool, run: int) -> dict:
     if live:
         view = LiveView(port=0, world=WorldScene.of(robot.sim.robot.world), true_pose=robot.true_pose).start()
         loop.add_listener(view)
-        viewer = subprocess.Popen([sys.executable, __file__, "--viewer", view.url, "--seconds", str(seconds)],
-                                  stdout=subprocess.PIPE, text=True)
+        viewer = subprocess.Popen(
+            [sys.executable, __file__, "--viewer", view.url, "--seconds", str(seconds)],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
         assert viewer.stdout.readline().strip() == "subscribed", "the viewer process did not subscribe"
     cpu0, loop_cpu0 = time.process_time(), time.thread_time()
     stats = loop.run(duration_s=seconds)  # on this thread: thread_time is the loop thread's CPU
@@ -66,9 +70,13 @@ def measure(seconds: float, rate_hz: float, live: bool, run: int) -> dict:
     robot.close()
     late = sorted(lateness.late_ms)
     figures = {
-        "live": live, "ticks": stats.ticks, "late_ticks": stats.late_ticks,
-        "p50_jitter_ms": late[len(late) // 2], "p99_jitter_ms": late[int(0.99 * (len(late) - 1))],
-        "max_jitter_ms": late[-1], "cpu_ms_per_tick": 1e3 * cpu_s / max(stats.ticks, 1),
+        "live": live,
+        "ticks": stats.ticks,
+        "late_ticks": stats.late_ticks,
+        "p50_jitter_ms": late[len(late) // 2],
+        "p99_jitter_ms": late[int(0.99 * (len(late) - 1))],
+        "max_jitter_ms": late[-1],
+        "cpu_ms_per_tick": 1e3 * cpu_s / max(stats.ticks, 1),
         "loop_thread_cpu_ms_per_tick": 1e3 * loop_cpu_s / max(stats.ticks, 1),
     }
     if live:
@@ -112,24 +120,35 @@ def main() -> None:
 
     def mean(rows, key):
         return sum(r[key] for r in rows) / len(rows)
+
     summary = {
-        "p99_jitter_off_ms": mean(off, "p99_jitter_ms"), "p99_jitter_on_ms": mean(on, "p99_jitter_ms"),
-        "cpu_ms_per_tick_off": mean(off, "cpu_ms_per_tick"), "cpu_ms_per_tick_on": mean(on, "cpu_ms_per_tick"),
+        "p99_jitter_off_ms": mean(off, "p99_jitter_ms"),
+        "p99_jitter_on_ms": mean(on, "p99_jitter_ms"),
+        "cpu_ms_per_tick_off": mean(off, "cpu_ms_per_tick"),
+        "cpu_ms_per_tick_on": mean(on, "cpu_ms_per_tick"),
     }
     summary["loop_thread_cpu_ms_per_tick_off"] = mean(off, "loop_thread_cpu_ms_per_tick")
     summary["loop_thread_cpu_ms_per_tick_on"] = mean(on, "loop_thread_cpu_ms_per_tick")
-    summary["loop_thread_cpu_ratio"] = summary["loop_thread_cpu_ms_per_tick_on"] / summary["loop_thread_cpu_ms_per_tick_off"]
+    summary["loop_thread_cpu_ratio"] = (
+        summary["loop_thread_cpu_ms_per_tick_on"] / summary["loop_thread_cpu_ms_per_tick_off"]
+    )
     summary["p99_jitter_difference_ms"] = summary["p99_jitter_on_ms"] - summary["p99_jitter_off_ms"]
     summary["cpu_per_tick_ratio"] = summary["cpu_ms_per_tick_on"] / summary["cpu_ms_per_tick_off"]
     summary["goal"] = "p99 jitter difference <= 0.2 ms and cpu ratio < 1.05"
     for row in runs:
         print(row)
-    print(f"p99 jitter off {summary['p99_jitter_off_ms']:.3f} ms, on {summary['p99_jitter_on_ms']:.3f} ms "
-          f"(difference {summary['p99_jitter_difference_ms']:+.3f} ms)")
-    print(f"CPU per tick off {summary['cpu_ms_per_tick_off']:.3f} ms, on {summary['cpu_ms_per_tick_on']:.3f} ms "
-          f"(ratio {summary['cpu_per_tick_ratio']:.3f}; every thread of the process)")
-    print(f"loop thread CPU per tick off {summary['loop_thread_cpu_ms_per_tick_off']:.3f} ms, "
-          f"on {summary['loop_thread_cpu_ms_per_tick_on']:.3f} ms (ratio {summary['loop_thread_cpu_ratio']:.3f})")
+    print(
+        f"p99 jitter off {summary['p99_jitter_off_ms']:.3f} ms, on {summary['p99_jitter_on_ms']:.3f} ms "
+        f"(difference {summary['p99_jitter_difference_ms']:+.3f} ms)"
+    )
+    print(
+        f"CPU per tick off {summary['cpu_ms_per_tick_off']:.3f} ms, on {summary['cpu_ms_per_tick_on']:.3f} ms "
+        f"(ratio {summary['cpu_per_tick_ratio']:.3f}; every thread of the process)"
+    )
+    print(
+        f"loop thread CPU per tick off {summary['loop_thread_cpu_ms_per_tick_off']:.3f} ms, "
+        f"on {summary['loop_thread_cpu_ms_per_tick_on']:.3f} ms (ratio {summary['loop_thread_cpu_ratio']:.3f})"
+    )
     path = write_result("live_cost", {"seconds": args.seconds, "rate_hz": args.rate, "runs": runs, **summary})
     print(f"wrote {path}")
 

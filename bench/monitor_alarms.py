@@ -71,14 +71,24 @@ DEGRADATION_WORLDS = {
     "wall-weak-echoes": "from x = 4 m the wall returns weaker echoes, echo probability 0.9 down to 0.3",
 }
 #: How each world changes: "abrupt" ones are the range guard's, "gradual" ones the trend rule's.
-CHANGE_KIND = {"wall-ends": "abrupt", "hallway-narrowing": "abrupt", "wall-weak-echoes": "abrupt",
-               "wall-bends-away": "gradual", "hallway-widening": "gradual"}
+CHANGE_KIND = {
+    "wall-ends": "abrupt",
+    "hallway-narrowing": "abrupt",
+    "wall-weak-echoes": "abrupt",
+    "wall-bends-away": "gradual",
+    "hallway-widening": "gradual",
+}
 RULES = ("degrading", "out_of_range")
 #: As long as the demonstrations' episodes: at cruise speed (~0.15 m/s) the policy then stays
 #: about on the stretch they covered; ticks beyond it are not counted.
 CLEAN_RUN_S = 50.0
-DEGRADATION_RUN_S = {"wall-ends": 45.0, "hallway-narrowing": 30.0, "wall-bends-away": 80.0,
-                     "hallway-widening": 80.0, "wall-weak-echoes": 60.0}
+DEGRADATION_RUN_S = {
+    "wall-ends": 45.0,
+    "hallway-narrowing": 30.0,
+    "wall-bends-away": 80.0,
+    "hallway-widening": 80.0,
+    "wall-weak-echoes": 60.0,
+}
 #: Each run starts a little off the task start, as a person putting the robot down would.
 START_OFFSET_M = 0.05
 START_TURN_RAD = math.radians(3.0)
@@ -114,9 +124,14 @@ def train_policy(work: Path, *, episodes: int, episode_s: float, epochs: int, se
     try:
         source = ScriptedSource(lambda n: make_demonstrator(TASK, world, 1000 + n), lambda: Pose(*robot.true_pose()))
         demo_path = record_session(
-            robot, source, DemoRequest(task=TASK, episodes=episodes, episode_time=episode_s, reset_time=1.0),
-            out_dir=work, input_name="scripted", world_name=DEMO_WORLD,
-            reset_hook=lambda _e: robot.sim.robot.place(start)).file
+            robot,
+            source,
+            DemoRequest(task=TASK, episodes=episodes, episode_time=episode_s, reset_time=1.0),
+            out_dir=work,
+            input_name="scripted",
+            world_name=DEMO_WORLD,
+            reset_hook=lambda _e: robot.sim.robot.place(start),
+        ).file
     finally:
         robot.close()
     demo = load_demo_arrays([demo_path])
@@ -124,11 +139,18 @@ def train_policy(work: Path, *, episodes: int, episode_s: float, epochs: int, se
     trained = train(demo, selection, selection="auto", seeds=list(range(seeds)), epochs=epochs, progress=False)
     calibration = calibrate_monitor(selection, trained.train_mask | trained.val_mask, demo=demo)
     bundle_path = save_bundle(work / "wall-follow.policy", trained, selection, calibration)
-    summary = {"demo_steps": int(demo.steps), "episodes": episodes, "episode_s": episode_s, "epochs": epochs,
-               "seeds": seeds, "key_sensors": list(selection.key_names),
-               "kept_fraction": float(selection.kept_fraction), "layer_sizes": list(trained.layer_sizes),
-               "demo_x_range_m": [float(demo.pose[:, 0].min()), float(demo.pose[:, 0].max())],
-               "monitor": {k: calibration[k] for k in ("threshold", "clear_level", "window", "min_dwell", "slope_tol")}}
+    summary = {
+        "demo_steps": int(demo.steps),
+        "episodes": episodes,
+        "episode_s": episode_s,
+        "epochs": epochs,
+        "seeds": seeds,
+        "key_sensors": list(selection.key_names),
+        "kept_fraction": float(selection.kept_fraction),
+        "layer_sizes": list(trained.layer_sizes),
+        "demo_x_range_m": [float(demo.pose[:, 0].min()), float(demo.pose[:, 0].max())],
+        "monitor": {k: calibration[k] for k in ("threshold", "clear_level", "window", "min_dwell", "slope_tol")},
+    }
     return bundle_path, summary
 
 
@@ -144,8 +166,13 @@ def training_scene(world, task: str = TASK):
         return [start.x + c * forward_m - s * left_m, start.y + s * forward_m + c * left_m]
 
     wall = placed(-WALL_BEHIND_M, WALL_LEFT_M) + placed(ENDLESS_M, WALL_LEFT_M)
-    return World.from_dict({"name": f"{world.name}-as-trained", "walls": [wall],
-                            "start": {"x": start.x, "y": start.y, "heading_deg": math.degrees(start.heading)}})
+    return World.from_dict(
+        {
+            "name": f"{world.name}-as-trained",
+            "walls": [wall],
+            "start": {"x": start.x, "y": start.y, "heading_deg": math.degrees(start.heading)},
+        }
+    )
 
 
 def key_sonars(bundle: dict) -> tuple[int, ...]:
@@ -168,8 +195,13 @@ def scene_change(t, truth, world, scene, sonars, beyond_in: float = 0.0) -> dict
         for sonar in sonars:
             here, trained = ring.measure_in(sonar, p, world), ring.measure_in(sonar, p, scene)
             if abs(here - trained) > beyond_in:
-                return {"t": float(tick_t), "x_m": float(pose[0]), "sonar": sonar,
-                        "reading_in": int(here), "as_trained_in": int(trained)}
+                return {
+                    "t": float(tick_t),
+                    "x_m": float(pose[0]),
+                    "sonar": sonar,
+                    "reading_in": int(here),
+                    "as_trained_in": int(trained),
+                }
     return None
 
 
@@ -194,11 +226,11 @@ class FirstBump:
 
 def drive(job: dict) -> dict:
     """One ``scoutctl run``-style run (on-alert continue) with the truth needed to judge alerts."""
+    from scoutd.jobs.policy_run import PolicyRun, RunOptions, check_bundle_against_robot
     from scoutd.learning.bundle import load_bundle
     from scoutd.robot import open_robot, sim_url
     from scoutd.runtime.loop import ConnectSettings, ControlLoop
     from scoutd.runtime.safety import SafetyLayer
-    from scoutd.jobs.policy_run import PolicyRun, RunOptions, check_bundle_against_robot
     from sim_backend.world import Pose, World
 
     bundle = load_bundle(job["bundle"])
@@ -206,16 +238,24 @@ def drive(job: dict) -> dict:
     world = World.load(job["world"])
     rng = np.random.default_rng(job["seed"])
     start = world.task_start(TASK)
-    placed = Pose(start.x, start.y + rng.uniform(-START_OFFSET_M, START_OFFSET_M),
-                  start.heading + rng.uniform(-START_TURN_RAD, START_TURN_RAD))
+    placed = Pose(
+        start.x,
+        start.y + rng.uniform(-START_OFFSET_M, START_OFFSET_M),
+        start.heading + rng.uniform(-START_TURN_RAD, START_TURN_RAD),
+    )
     robot = open_robot(sim_url(job["world"], seed=job["seed"]))
     try:
         robot.sim.robot.place(placed)
         loop = ControlLoop(robot.driver, SafetyLayer(), clock=robot.clock, connect=ConnectSettings(zero_odometry=True))
         bumps = FirstBump()
         loop.add_listener(bumps)
-        run = PolicyRun(loop, bundle, job["bundle"], RunOptions(duration_s=job["duration_s"], on_alert="continue",
-                                                                 task=TASK), true_pose=robot.true_pose)
+        run = PolicyRun(
+            loop,
+            bundle,
+            job["bundle"],
+            RunOptions(duration_s=job["duration_s"], on_alert="continue", task=TASK),
+            true_pose=robot.true_pose,
+        )
         trace = run.run()
     finally:
         robot.close()
@@ -229,15 +269,34 @@ def drive(job: dict) -> dict:
         # The earliest the world alone could lift the monitor's distance over its threshold.
         beyond = scene_change(t, truth, world, scene, sonars, bundle["monitor"]["threshold"])
     off_path = [world.distance_to_ideal_path(TASK, a["true_pose"][0], a["true_pose"][1]) for a in trace.alerts]
-    return {"world": job["world"], "seed": job["seed"], "start": list(placed), "t0": float(t[0]),
-            "t_end": float(t[-1]), "x_start": float(truth[0, 0]), "x_end": float(truth[-1, 0]),
-            "x_max": float(truth[:, 0].max()), "t_at_x": [t.tolist(), truth[:, 0].tolist()],
-            "off_path_m": [world.distance_to_ideal_path(TASK, x, y) for x, y in truth[:, :2]],
-            "collisions": trace.bumper_presses, "t_first_bump": bumps.first_t, "key_sonars_differ": change,
-            "key_sonars_differ_beyond_threshold": beyond,
-            "alerts": [{"t": a["t"], "kind": a["kind"], "x_m": a["true_pose"][0], "y_m": a["true_pose"][1],
-                        "off_path_m": d, "distance": a["distance"], "inputs_out": a["inputs_out"]}
-                       for a, d in zip(trace.alerts, off_path)]}
+    return {
+        "world": job["world"],
+        "seed": job["seed"],
+        "start": list(placed),
+        "t0": float(t[0]),
+        "t_end": float(t[-1]),
+        "x_start": float(truth[0, 0]),
+        "x_end": float(truth[-1, 0]),
+        "x_max": float(truth[:, 0].max()),
+        "t_at_x": [t.tolist(), truth[:, 0].tolist()],
+        "off_path_m": [world.distance_to_ideal_path(TASK, x, y) for x, y in truth[:, :2]],
+        "collisions": trace.bumper_presses,
+        "t_first_bump": bumps.first_t,
+        "key_sonars_differ": change,
+        "key_sonars_differ_beyond_threshold": beyond,
+        "alerts": [
+            {
+                "t": a["t"],
+                "kind": a["kind"],
+                "x_m": a["true_pose"][0],
+                "y_m": a["true_pose"][1],
+                "off_path_m": d,
+                "distance": a["distance"],
+                "inputs_out": a["inputs_out"],
+            }
+            for a, d in zip(trace.alerts, off_path)
+        ],
+    }
 
 
 # -- figures ----------------------------------------------------------------------------------
@@ -256,16 +315,22 @@ def clean_figures(runs: list[dict], covered_x_m: float) -> dict:
     on_path = [a for a in false_alarms if a["off_path_m"] <= ON_PATH_M]
     kinds = sorted({a["kind"] for a in false_alarms})
     return {
-        "runs": len(runs), "covered_x_m": covered_x_m, "watched_s": watched_s, "watched_hours": hours,
-        "false_alarms": len(false_alarms), "false_alarms_per_hour": len(false_alarms) / hours if hours else math.nan,
+        "runs": len(runs),
+        "covered_x_m": covered_x_m,
+        "watched_s": watched_s,
+        "watched_hours": hours,
+        "false_alarms": len(false_alarms),
+        "false_alarms_per_hour": len(false_alarms) / hours if hours else math.nan,
         "false_alarms_on_path": len(on_path),
         "false_alarms_on_path_per_hour": len(on_path) / hours if hours else math.nan,
         "by_kind_per_hour": {k: sum(a["kind"] == k for a in false_alarms) / hours for k in kinds},
         "runs_with_false_alarms": len({a["seed"] for a in false_alarms}),
         # How well the policy drove while watched: no alarm means little if it drifted unseen.
-        "off_path_m": {"p50": float(np.median(off_path)) if off_path else math.nan,
-                       "p95": float(np.quantile(off_path, 0.95)) if off_path else math.nan,
-                       "max": float(max(off_path, default=math.nan))},
+        "off_path_m": {
+            "p50": float(np.median(off_path)) if off_path else math.nan,
+            "p95": float(np.quantile(off_path, 0.95)) if off_path else math.nan,
+            "max": float(max(off_path, default=math.nan)),
+        },
         "watched_off_path_fraction": float(np.mean(np.asarray(off_path) > ON_PATH_M)) if off_path else math.nan,
         "collisions": sum(r["collisions"] for r in runs),
         "alerts_beyond_covered_stretch": sum(len(r["alerts"]) for r in runs) - len(false_alarms),
@@ -283,8 +348,13 @@ def _stats(values: list[float]) -> dict:
     if not values:
         return {"n": 0}
     v = np.asarray(values, dtype=float)
-    return {"n": int(v.size), "median_s": float(np.median(v)), "mean_s": float(v.mean()),
-            "min_s": float(v.min()), "max_s": float(v.max())}
+    return {
+        "n": int(v.size),
+        "median_s": float(np.median(v)),
+        "mean_s": float(v.mean()),
+        "min_s": float(v.min()),
+        "max_s": float(v.max()),
+    }
 
 
 def _change(world_name: str, run: dict) -> tuple[float | None, float | None]:
@@ -319,47 +389,71 @@ def degradation_figures(world_name: str, runs: list[dict]) -> dict:
         first = counted[0] if counted else None
         by_rule = {rule: next((a for a in counted if a["kind"] == rule), None) for rule in RULES}
         early = [a for a in run["alerts"] if t_attributable is None or a["t"] < t_attributable]
-        rows.append({
-            "seed": run["seed"], "t0": run["t0"], "t_change": t_change, "t_attributable": t_attributable,
-            "key_sonars_differ": run["key_sonars_differ"],
-            "key_sonars_differ_beyond_threshold": run["key_sonars_differ_beyond_threshold"],
-            "collisions": run["collisions"], "t_first_bump": run["t_first_bump"], "x_max": run["x_max"],
-            "alert_before_bump": first is not None and (run["t_first_bump"] is None or first["t"] <= run["t_first_bump"]),
-            "false_alarms_before": len(early), "detected": first is not None, "first_alert": first,
-            "first_rule": first["kind"] if first else None,
-            "delay_s": first["t"] - t_change if first and t_change is not None else None,
-            "delay_by_rule_s": {rule: a["t"] - t_change if a and t_change is not None else None
-                                for rule, a in by_rule.items()},
-            "delay_from_key_sonars_differ_s": first["t"] - run["key_sonars_differ"]["t"]
-            if first and run["key_sonars_differ"] else None,
-        })
+        rows.append(
+            {
+                "seed": run["seed"],
+                "t0": run["t0"],
+                "t_change": t_change,
+                "t_attributable": t_attributable,
+                "key_sonars_differ": run["key_sonars_differ"],
+                "key_sonars_differ_beyond_threshold": run["key_sonars_differ_beyond_threshold"],
+                "collisions": run["collisions"],
+                "t_first_bump": run["t_first_bump"],
+                "x_max": run["x_max"],
+                "alert_before_bump": first is not None
+                and (run["t_first_bump"] is None or first["t"] <= run["t_first_bump"]),
+                "false_alarms_before": len(early),
+                "detected": first is not None,
+                "first_alert": first,
+                "first_rule": first["kind"] if first else None,
+                "delay_s": first["t"] - t_change if first and t_change is not None else None,
+                "delay_by_rule_s": {
+                    rule: a["t"] - t_change if a and t_change is not None else None for rule, a in by_rule.items()
+                },
+                "delay_from_key_sonars_differ_s": first["t"] - run["key_sonars_differ"]["t"]
+                if first and run["key_sonars_differ"]
+                else None,
+            }
+        )
     reached = [r for r in rows if r["t_attributable"] is not None]
     detected = [r for r in reached if r["detected"]]
     per_rule = {}
     for rule in RULES:
         delays = [r["delay_by_rule_s"][rule] for r in reached if r["delay_by_rule_s"][rule] is not None]
-        per_rule[rule] = {"detected": sum(r["delay_by_rule_s"][rule] is not None for r in reached),
-                          "fired_first": sum(r["first_rule"] == rule for r in reached),
-                          "delay": _stats(delays),
-                          "within_3_s": sum(d <= 3.0 for d in delays)}
-    return {"what": DEGRADATION_WORLDS[world_name], "change_kind": CHANGE_KIND[world_name], "runs": len(rows),
-            "change_reached": len(reached), "change_passed": sum(r["t_change"] is not None for r in rows),
-            "detected": len(detected), "detected_fraction": len(detected) / len(reached) if reached else math.nan,
-            "delay": _stats([r["delay_s"] for r in detected if r["delay_s"] is not None]),
-            "by_rule": per_rule,
-            "delay_from_key_sonars_differ": _stats([r["delay_from_key_sonars_differ_s"] for r in detected
-                                                    if r["delay_from_key_sonars_differ_s"] is not None]),
-            "alerted_before_collision": sum(r["alert_before_bump"] for r in rows if r["collisions"]),
-            "runs_with_collision": sum(bool(r["collisions"]) for r in rows),
-            "false_alarms_before_change": sum(r["false_alarms_before"] for r in rows),
-            "collisions": sum(r["collisions"] for r in rows), "per_run": rows}
+        per_rule[rule] = {
+            "detected": sum(r["delay_by_rule_s"][rule] is not None for r in reached),
+            "fired_first": sum(r["first_rule"] == rule for r in reached),
+            "delay": _stats(delays),
+            "within_3_s": sum(d <= 3.0 for d in delays),
+        }
+    return {
+        "what": DEGRADATION_WORLDS[world_name],
+        "change_kind": CHANGE_KIND[world_name],
+        "runs": len(rows),
+        "change_reached": len(reached),
+        "change_passed": sum(r["t_change"] is not None for r in rows),
+        "detected": len(detected),
+        "detected_fraction": len(detected) / len(reached) if reached else math.nan,
+        "delay": _stats([r["delay_s"] for r in detected if r["delay_s"] is not None]),
+        "by_rule": per_rule,
+        "delay_from_key_sonars_differ": _stats(
+            [r["delay_from_key_sonars_differ_s"] for r in detected if r["delay_from_key_sonars_differ_s"] is not None]
+        ),
+        "alerted_before_collision": sum(r["alert_before_bump"] for r in rows if r["collisions"]),
+        "runs_with_collision": sum(bool(r["collisions"]) for r in rows),
+        "false_alarms_before_change": sum(r["false_alarms_before"] for r in rows),
+        "collisions": sum(r["collisions"] for r in rows),
+        "per_run": rows,
+    }
 
 
 def _fmt(stats: dict) -> str:
     if not stats.get("n"):
         return "none"
-    return (f"median {stats['median_s']:.2f} s, mean {stats['mean_s']:.2f} s, "
-            f"range {stats['min_s']:.2f}..{stats['max_s']:.2f} s (n={stats['n']})")
+    return (
+        f"median {stats['median_s']:.2f} s, mean {stats['mean_s']:.2f} s, "
+        f"range {stats['min_s']:.2f}..{stats['max_s']:.2f} s (n={stats['n']})"
+    )
 
 
 def main() -> None:
@@ -374,10 +468,15 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="monitor-alarms-") as tmp:
         bundle_path, training = train_policy(Path(tmp), episodes=3, episode_s=50.0, epochs=args.epochs, seeds=2)
         trained_s = time.monotonic() - began
-        print(f"trained {training['layer_sizes']} on {training['demo_steps']} steps, key sensors "
-              f"{training['key_sensors']}, threshold {training['monitor']['threshold']:.2f} ({trained_s:.0f} s)")
-        degradation_jobs = [{"bundle": str(bundle_path), "world": w, "seed": 500 + k, "duration_s": DEGRADATION_RUN_S[w]}
-                            for w in DEGRADATION_WORLDS for k in range(args.seeds)]
+        print(
+            f"trained {training['layer_sizes']} on {training['demo_steps']} steps, key sensors "
+            f"{training['key_sensors']}, threshold {training['monitor']['threshold']:.2f} ({trained_s:.0f} s)"
+        )
+        degradation_jobs = [
+            {"bundle": str(bundle_path), "world": w, "seed": 500 + k, "duration_s": DEGRADATION_RUN_S[w]}
+            for w in DEGRADATION_WORLDS
+            for k in range(args.seeds)
+        ]
         target_s = args.clean_hours * 3600.0
         covered_x = training["demo_x_range_m"][1]
         clean_runs: list[dict] = []
@@ -388,81 +487,134 @@ def main() -> None:
             while (watched := clean_figures(clean_runs, covered_x)["watched_s"]) < target_s:
                 per_run = watched / len(clean_runs) if clean_runs else CLEAN_RUN_S - 5.0
                 count = max(1, math.ceil((target_s - watched) / per_run))
-                jobs = [{"bundle": str(bundle_path), "world": DEMO_WORLD, "seed": next_seed + k,
-                         "duration_s": CLEAN_RUN_S} for k in range(count)]
+                jobs = [
+                    {"bundle": str(bundle_path), "world": DEMO_WORLD, "seed": next_seed + k, "duration_s": CLEAN_RUN_S}
+                    for k in range(count)
+                ]
                 next_seed += count
                 for done, run in enumerate(pool.map(drive, jobs), 1):
                     clean_runs.append(run)
                     if done % 10 == 0 or done == count:
-                        print(f"  clean runs: {len(clean_runs)}, "
-                              f"{clean_figures(clean_runs, covered_x)['watched_s'] / 60:.1f} simulated minutes "
-                              f"watched ({time.monotonic() - began:.0f} s)", flush=True)
+                        print(
+                            f"  clean runs: {len(clean_runs)}, "
+                            f"{clean_figures(clean_runs, covered_x)['watched_s'] / 60:.1f} simulated minutes "
+                            f"watched ({time.monotonic() - began:.0f} s)",
+                            flush=True,
+                        )
             degradation_runs = [f.result() for f in pending]
     clean = clean_figures(clean_runs, covered_x)
-    degradation = {w: degradation_figures(w, [r for r in degradation_runs if r["world"] == w])
-                   for w in DEGRADATION_WORLDS}
+    degradation = {
+        w: degradation_figures(w, [r for r in degradation_runs if r["world"] == w]) for w in DEGRADATION_WORLDS
+    }
     elapsed = time.monotonic() - began
-    cpu_s = sum(getattr(resource.getrusage(who), f) for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
-                for f in ("ru_utime", "ru_stime"))
+    cpu_s = sum(
+        getattr(resource.getrusage(who), f)
+        for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
+        for f in ("ru_utime", "ru_stime")
+    )
 
-    print(f"\nclean driving in {DEMO_WORLD}: {clean['runs']} runs, {clean['watched_hours']:.2f} simulated hours "
-          f"watched (x up to {covered_x:.2f} m, the stretch the demonstrations covered)")
-    print(f"  false alarms        {clean['false_alarms']:4d}  = {clean['false_alarms_per_hour']:.2f} per hour "
-          f"({', '.join(f'{k} {v:.2f}/h' for k, v in clean['by_kind_per_hour'].items()) or 'none'}), "
-          f"in {clean['runs_with_false_alarms']} runs")
-    print(f"  of them on the path {clean['false_alarms_on_path']:4d}  = {clean['false_alarms_on_path_per_hour']:.2f} "
-          f"per hour (robot within {ON_PATH_M} m of the ideal path)")
-    print(f"  collisions          {clean['collisions']:4d};  alerts beyond the covered stretch: "
-          f"{clean['alerts_beyond_covered_stretch']}")
+    print(
+        f"\nclean driving in {DEMO_WORLD}: {clean['runs']} runs, {clean['watched_hours']:.2f} simulated hours "
+        f"watched (x up to {covered_x:.2f} m, the stretch the demonstrations covered)"
+    )
+    print(
+        f"  false alarms        {clean['false_alarms']:4d}  = {clean['false_alarms_per_hour']:.2f} per hour "
+        f"({', '.join(f'{k} {v:.2f}/h' for k, v in clean['by_kind_per_hour'].items()) or 'none'}), "
+        f"in {clean['runs_with_false_alarms']} runs"
+    )
+    print(
+        f"  of them on the path {clean['false_alarms_on_path']:4d}  = {clean['false_alarms_on_path_per_hour']:.2f} "
+        f"per hour (robot within {ON_PATH_M} m of the ideal path)"
+    )
+    print(
+        f"  collisions          {clean['collisions']:4d};  alerts beyond the covered stretch: "
+        f"{clean['alerts_beyond_covered_stretch']}"
+    )
     off = clean["off_path_m"]
-    print(f"  distance from the ideal path while watched: median {off['p50']:.2f} m, p95 {off['p95']:.2f} m, "
-          f"max {off['max']:.2f} m; farther than {ON_PATH_M} m {clean['watched_off_path_fraction']:.0%} of the time")
+    print(
+        f"  distance from the ideal path while watched: median {off['p50']:.2f} m, p95 {off['p95']:.2f} m, "
+        f"max {off['max']:.2f} m; farther than {ON_PATH_M} m {clean['watched_off_path_fraction']:.0%} of the time"
+    )
     for w, f in degradation.items():
         print(f"\n{w}: {f['what']}")
-        print(f"  detected {f['detected']}/{f['change_reached']} runs ({f['detected_fraction']:.0%}); "
-              f"false alarms before the change {f['false_alarms_before_change']}; runs with a collision "
-              f"{f['runs_with_collision']}, alerted before it in {f['alerted_before_collision']}")
+        print(
+            f"  detected {f['detected']}/{f['change_reached']} runs ({f['detected_fraction']:.0%}); "
+            f"false alarms before the change {f['false_alarms_before_change']}; runs with a collision "
+            f"{f['runs_with_collision']}, alerted before it in {f['alerted_before_collision']}"
+        )
         print(f"  delay, change -> first alert:             {_fmt(f['delay'])}")
         for rule, g in f["by_rule"].items():
-            print(f"  rule {rule:12s}: fired in {g['detected']}/{f['change_reached']} runs, first in "
-                  f"{g['fired_first']}, within 3 s in {g['within_3_s']}; delay {_fmt(g['delay'])}")
+            print(
+                f"  rule {rule:12s}: fired in {g['detected']}/{f['change_reached']} runs, first in "
+                f"{g['fired_first']}, within 3 s in {g['within_3_s']}; delay {_fmt(g['delay'])}"
+            )
         print(f"  delay, key sonars differ -> first alert:  {_fmt(f['delay_from_key_sonars_differ'])}")
         for r in f["per_run"]:
             first, differ = r["first_alert"], r["key_sonars_differ"]
-            change = f"change t={r['t_change']:.1f} s" if r["t_change"] is not None else \
-                f"never passed (x max {r['x_max']:.2f} m)"
-            seen = f"key sonars differ t={differ['t']:.1f} s x={differ['x_m']:.2f} m (sonar {differ['sonar']} " \
-                   f"{differ['as_trained_in']}->{differ['reading_in']} in)" if differ else "key sonars never differ"
-            alert = f"first alert {first['kind']} t={first['t']:.1f} s x={first['x_m']:.2f} m" + \
-                (f" ({r['delay_s']:+.2f} s)" if r["delay_s"] is not None else "") if first else "MISSED"
+            change = (
+                f"change t={r['t_change']:.1f} s"
+                if r["t_change"] is not None
+                else f"never passed (x max {r['x_max']:.2f} m)"
+            )
+            seen = (
+                f"key sonars differ t={differ['t']:.1f} s x={differ['x_m']:.2f} m (sonar {differ['sonar']} "
+                f"{differ['as_trained_in']}->{differ['reading_in']} in)"
+                if differ
+                else "key sonars never differ"
+            )
+            alert = (
+                f"first alert {first['kind']} t={first['t']:.1f} s x={first['x_m']:.2f} m"
+                + (f" ({r['delay_s']:+.2f} s)" if r["delay_s"] is not None else "")
+                if first
+                else "MISSED"
+            )
             alert += "".join(f"; {rule} {d:+.2f} s" for rule, d in r["delay_by_rule_s"].items() if d is not None)
             bump = f"bump t={r['t_first_bump']:.1f} s" if r["t_first_bump"] is not None else "no bump"
             print(f"    seed {r['seed']}: {change}; {seen}; {alert}; {bump}")
-    print(f"\n{elapsed:.0f} s real time on {args.workers} workers ({cpu_s:.0f} CPU-seconds), load average "
-          f"{load_before[0]:.1f} at start")
-    path = write_result("monitor_alarms", {
-        "task": TASK, "demo_world": DEMO_WORLD, "training": training,
-        "clean": {**clean, "run_s": CLEAN_RUN_S, "start_offset_m": START_OFFSET_M,
-                  "start_turn_deg": math.degrees(START_TURN_RAD), "on_path_m": ON_PATH_M},
-        "degradation": degradation,
-        "definition": {
-            "false_alarm": "any alert in a clean straight-wall run while the robot is within the stretch the "
-                           "demonstrations covered",
-            "change": {"wall-ends": "robot's true x passes the wall's end x (world file); alerts count from "
-                                    f"{END_ZONE_M} m before it", "hallway-narrowing": "first monitored tick",
-                       "wall-weak-echoes": "robot's true x passes the start of the first weak wall (world file); "
-                                           f"alerts count from {END_ZONE_M} m before it",
-                       "gradual": "first tick at which a key sonar's noise-free reading at the true pose differs from "
-                                  "the training scene's by more than the monitor threshold; alerts count from the "
-                                  "first tick it differs at all"},
-            "delay": "first counted alert minus the change (virtual seconds; negative = before the robot passed)",
-            "key_sonars_differ": "first tick at which a noise-free reading of a key sensor's sonar at the true pose "
-                                 "differs between the test world and the training scene (one endless wall 0.6 m left "
-                                 "of the task start): the earliest the monitor's distance could see the change",
+    print(
+        f"\n{elapsed:.0f} s real time on {args.workers} workers ({cpu_s:.0f} CPU-seconds), load average "
+        f"{load_before[0]:.1f} at start"
+    )
+    path = write_result(
+        "monitor_alarms",
+        {
+            "task": TASK,
+            "demo_world": DEMO_WORLD,
+            "training": training,
+            "clean": {
+                **clean,
+                "run_s": CLEAN_RUN_S,
+                "start_offset_m": START_OFFSET_M,
+                "start_turn_deg": math.degrees(START_TURN_RAD),
+                "on_path_m": ON_PATH_M,
+            },
+            "degradation": degradation,
+            "definition": {
+                "false_alarm": "any alert in a clean straight-wall run while the robot is within the stretch the "
+                "demonstrations covered",
+                "change": {
+                    "wall-ends": "robot's true x passes the wall's end x (world file); alerts count from "
+                    f"{END_ZONE_M} m before it",
+                    "hallway-narrowing": "first monitored tick",
+                    "wall-weak-echoes": "robot's true x passes the start of the first weak wall (world file); "
+                    f"alerts count from {END_ZONE_M} m before it",
+                    "gradual": "first tick at which a key sonar's noise-free reading at the true pose differs from "
+                    "the training scene's by more than the monitor threshold; alerts count from the "
+                    "first tick it differs at all",
+                },
+                "delay": "first counted alert minus the change (virtual seconds; negative = before the robot passed)",
+                "key_sonars_differ": "first tick at which a noise-free reading of a key sensor's sonar at the true pose "
+                "differs between the test world and the training scene (one endless wall 0.6 m left "
+                "of the task start): the earliest the monitor's distance could see the change",
+            },
+            "real_seconds": elapsed,
+            "cpu_seconds": cpu_s,
+            "workers": args.workers,
+            "load_average_at_start": load_before[0],
         },
-        "real_seconds": elapsed, "cpu_seconds": cpu_s, "workers": args.workers, "load_average_at_start": load_before[0],
-    })
+    )
     print(f"wrote {path}")
+
 
 if __name__ == "__main__":
     main()

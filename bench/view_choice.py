@@ -40,8 +40,10 @@ from bench._sessions import SessionJob, record_all  # noqa: E402
 from bench.filter_quality import parse_seeds  # noqa: E402
 
 #: (name, task, world) of the study.
-TASKS = (("wall-follow-left/straight-wall", "wall-follow-left", "straight-wall"),
-         ("midline/hallway", "midline", "hallway"))
+TASKS = (
+    ("wall-follow-left/straight-wall", "wall-follow-left", "straight-wall"),
+    ("midline/hallway", "midline", "hallway"),
+)
 RECORDED_EPISODES = 5
 RECORDED_EPISODE_S = 60.0
 #: (name, episodes, seconds per episode): each a prefix of the recorded session.
@@ -87,10 +89,19 @@ def score_session(demo) -> dict:
     single_beam = {view: f1_of(select(demo, view=view).scores) for view in f1}
     best = max(f1, key=f1.get)
     chosen = choice.scores[0]
-    return {"auto_view": choice.scored_view, "filtered_view": choice.view, "auto_key_sensor": choice.key_sensor,
-            "margin": choice.margin, "key_margin": chosen.key_margin, "warned": bool(choice.warning), "f1": f1,
-            "single_beam_f1": single_beam, "best_view": best, "auto_is_best": choice.scored_view == best,
-            "f1_lost": f1[best] - f1[choice.scored_view]}
+    return {
+        "auto_view": choice.scored_view,
+        "filtered_view": choice.view,
+        "auto_key_sensor": choice.key_sensor,
+        "margin": choice.margin,
+        "key_margin": chosen.key_margin,
+        "warned": bool(choice.warning),
+        "f1": f1,
+        "single_beam_f1": single_beam,
+        "best_view": best,
+        "auto_is_best": choice.scored_view == best,
+        "f1_lost": f1[best] - f1[choice.scored_view],
+    }
 
 
 def summarise(rows: list[dict], full_key: str) -> dict:
@@ -108,13 +119,20 @@ def summarise(rows: list[dict], full_key: str) -> dict:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--seeds", default="1-20", help="seeds, e.g. 1-20 (default 1-20)")
-    parser.add_argument("--styles", default="brisk",
-                        help="demonstrator styles (sim_backend.demonstrators.DEMONSTRATOR_STYLES; default brisk)")
-    parser.add_argument("--cache", default="/tmp/superscout-view-choice",
-                        help="folder the 5 x 60 s recordings are kept in and reused from")
+    parser.add_argument(
+        "--styles",
+        default="brisk",
+        help="demonstrator styles (sim_backend.demonstrators.DEMONSTRATOR_STYLES; default brisk)",
+    )
+    parser.add_argument(
+        "--cache",
+        default="/tmp/superscout-view-choice",
+        help="folder the 5 x 60 s recordings are kept in and reused from",
+    )
     args = parser.parse_args()
     seeds = parse_seeds(args.seeds)
     styles = args.styles.split(",")
@@ -125,43 +143,78 @@ def main() -> None:
 
     began = time.perf_counter()
     root = Path(args.cache)
-    jobs = [SessionJob(task, world, seed, style, RECORDED_EPISODES, RECORDED_EPISODE_S,
-                       str(root / f"{task}_{world}_{style}_{seed}_{RECORDED_EPISODES}x{RECORDED_EPISODE_S:g}"))
-            for style in styles for _, task, world in TASKS for seed in seeds]
+    jobs = [
+        SessionJob(
+            task,
+            world,
+            seed,
+            style,
+            RECORDED_EPISODES,
+            RECORDED_EPISODE_S,
+            str(root / f"{task}_{world}_{style}_{seed}_{RECORDED_EPISODES}x{RECORDED_EPISODE_S:g}"),
+        )
+        for style in styles
+        for _, task, world in TASKS
+        for seed in seeds
+    ]
     files = {(j.task, j.style, j.seed): path for j, path in zip(jobs, record_all(jobs))}
     record_s = time.perf_counter() - began
 
-    figures: dict = {"seeds": seeds, "sizes": [s[0] for s in SIZES], "goal": GOAL, "goal_size": GOAL_SIZE,
-                     "full_data": "all 5 x 60 s sessions of the task and person pooled", "record_s": record_s,
-                     "tasks": {}}
+    figures: dict = {
+        "seeds": seeds,
+        "sizes": [s[0] for s in SIZES],
+        "goal": GOAL,
+        "goal_size": GOAL_SIZE,
+        "full_data": "all 5 x 60 s sessions of the task and person pooled",
+        "record_s": record_s,
+        "tasks": {},
+    }
     for style in styles:
         for name, task, _ in TASKS:
             recorded = {seed: load_demo_arrays([files[(task, style, seed)]]) for seed in seeds}
             full = choose_view(DemoArrays.concatenate(list(recorded.values())))
             full_key = full.key_sensor
-            entry: dict = {"style": style, "full_data_view": full.view, "full_data_key_sensor": full_key,
-                           "full_data_margin": full.margin, "sizes": {}}
+            entry: dict = {
+                "style": style,
+                "full_data_view": full.view,
+                "full_data_key_sensor": full_key,
+                "full_data_margin": full.margin,
+                "sizes": {},
+            }
             for size, episodes, episode_s in SIZES:
-                rows = [{"seed": seed, **score_session(session_prefix(demo, episodes, episode_s))}
-                        for seed, demo in recorded.items()]
+                rows = [
+                    {"seed": seed, **score_session(session_prefix(demo, episodes, episode_s))}
+                    for seed, demo in recorded.items()
+                ]
                 entry["sizes"][size] = {"summary": summarise(rows, full_key), "per_seed": rows}
             figures["tasks"][f"{name} [{style}]"] = entry
     figures["total_s"] = time.perf_counter() - began
 
-    print(f"view choice on seeds {args.seeds}; recorded or reused in {record_s:.0f} s, total {figures['total_s']:.0f} s")
-    print(f"{'task [person]':42s} {'size':5s} {'n':>3s} {'auto=best':>9s} {'key=full':>8s} {'warned':>6s} "
-          f"{'margin':>6s} {'F1 auto':>7s} {'F1 lost':>7s} {'F1 beam':>7s}")
+    print(
+        f"view choice on seeds {args.seeds}; recorded or reused in {record_s:.0f} s, total {figures['total_s']:.0f} s"
+    )
+    print(
+        f"{'task [person]':42s} {'size':5s} {'n':>3s} {'auto=best':>9s} {'key=full':>8s} {'warned':>6s} "
+        f"{'margin':>6s} {'F1 auto':>7s} {'F1 lost':>7s} {'F1 beam':>7s}"
+    )
     for name, entry in figures["tasks"].items():
         for size, data in entry["sizes"].items():
             s = data["summary"]
-            print(f"{name:42s} {size:5s} {s['sessions']:3d} {s['auto_is_best']:9.0%} {s['key_is_full_data_key']:8.0%} "
-                  f"{s['warned']:6.0%} {s['median_margin']:6.2f} {s['mean_f1_auto']:7.3f} {s['mean_f1_lost']:7.3f} "
-                  f"{s['mean_f1_single_beam']:7.3f}")
-        print(f"{'':42s} full data: view {entry['full_data_view']}, key sensor {entry['full_data_key_sensor']}, "
-              f"margin {entry['full_data_margin']:.2f}")
-    missed = [f"{name} ({what})" for name, entry in figures["tasks"].items()
-              for what in ("auto_is_best", "key_is_full_data_key")
-              if entry["sizes"][GOAL_SIZE]["summary"][what] < GOAL]
+            print(
+                f"{name:42s} {size:5s} {s['sessions']:3d} {s['auto_is_best']:9.0%} {s['key_is_full_data_key']:8.0%} "
+                f"{s['warned']:6.0%} {s['median_margin']:6.2f} {s['mean_f1_auto']:7.3f} {s['mean_f1_lost']:7.3f} "
+                f"{s['mean_f1_single_beam']:7.3f}"
+            )
+        print(
+            f"{'':42s} full data: view {entry['full_data_view']}, key sensor {entry['full_data_key_sensor']}, "
+            f"margin {entry['full_data_margin']:.2f}"
+        )
+    missed = [
+        f"{name} ({what})"
+        for name, entry in figures["tasks"].items()
+        for what in ("auto_is_best", "key_is_full_data_key")
+        if entry["sizes"][GOAL_SIZE]["summary"][what] < GOAL
+    ]
     print(f"goal >= {GOAL:.0%} at {GOAL_SIZE}: " + ("met" if not missed else "missed for " + ", ".join(missed)))
     print(f"wrote {write_result('view_choice', figures)}")
 

@@ -45,17 +45,27 @@ def build_parser() -> argparse.ArgumentParser:
     )
 
     parser = argparse.ArgumentParser(
-        prog="scoutctl", description="Teach a Nomad Super Scout by demonstration and run what it learnt.",
+        prog="scoutctl",
+        description="Teach a Nomad Super Scout by demonstration and run what it learnt.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog=example("scoutctl quickstart\nscoutctl drive --robot /dev/ttyS0"))
-    parser.add_argument("--version", action="version", version=f"%(prog)s {software_version()}",
-                        help="print the software version and exit")
+        epilog=example("scoutctl quickstart\nscoutctl drive --robot /dev/ttyS0"),
+    )
+    parser.add_argument(
+        "--version",
+        action="version",
+        version=f"%(prog)s {software_version()}",
+        help="print the software version and exit",
+    )
     _add_global_options(parser, default_verbose=False, default_socket=None)
-    parser.add_argument("--state-dir", metavar="DIR", default=None,
-                        help="the data directory (DATA in the verbs' help): where recordings, models, the requests "
-                             "log and figures go by default: DIR/demos, "
-                             "DIR/models, DIR/requests.jsonl, DIR/figures, DIR/quickstart (default $SUPERSCOUT_STATE_DIR, "
-                             "else $XDG_DATA_HOME/superscout, else ~/.local/share/superscout)")
+    parser.add_argument(
+        "--state-dir",
+        metavar="DIR",
+        default=None,
+        help="the data directory (DATA in the verbs' help): where recordings, models, the requests "
+        "log and figures go by default: DIR/demos, "
+        "DIR/models, DIR/requests.jsonl, DIR/figures, DIR/quickstart (default $SUPERSCOUT_STATE_DIR, "
+        "else $XDG_DATA_HOME/superscout, else ~/.local/share/superscout)",
+    )
     sub = parser.add_subparsers(dest="verb", metavar="VERB")
     quickstart.add_parser(sub)
     drive.add_parser(sub)
@@ -65,20 +75,33 @@ def build_parser() -> argparse.ArgumentParser:
     model.add_parser(sub, example)
     experiment.add_parser(sub)
     service_verbs.add_parser(sub)
-    p = sub.add_parser("emulator", help="serve an emulated Scout on a pseudo-terminal", add_help=False,
-                       formatter_class=argparse.RawDescriptionHelpFormatter,
-                       epilog=example("scoutctl emulator --world hallway --link /tmp/scout"))
+    p = sub.add_parser(
+        "emulator",
+        help="serve an emulated Scout on a pseudo-terminal",
+        add_help=False,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=example("scoutctl emulator --world hallway --link /tmp/scout"),
+    )
     p.set_defaults(func=cmd_emulator, passthrough=True)
     _accept_global_options_after_verbs(sub)
     return parser
 
 
 def _add_global_options(p: argparse.ArgumentParser, *, default_verbose, default_socket) -> None:
-    p.add_argument("-v", "--verbose", action="store_true", default=default_verbose,
-                   help="more output: per-tick and per-leg details, link counters, runtime log lines on standard error")
-    p.add_argument("--socket", default=default_socket, metavar="PATH",
-                   help="control socket of a running scoutd (default /run/scoutd/control.sock or $SCOUTD_SOCKET); "
-                        "demo, train and run go to the daemon when one answers there")
+    p.add_argument(
+        "-v",
+        "--verbose",
+        action="store_true",
+        default=default_verbose,
+        help="more output: per-tick and per-leg details, link counters, runtime log lines on standard error",
+    )
+    p.add_argument(
+        "--socket",
+        default=default_socket,
+        metavar="PATH",
+        help="control socket of a running scoutd (default /run/scoutd/control.sock or $SCOUTD_SOCKET); "
+        "demo, train and run go to the daemon when one answers there",
+    )
 
 
 def _accept_global_options_after_verbs(sub) -> None:
@@ -110,8 +133,11 @@ def _through_daemon(args: argparse.Namespace) -> int | None:
     payload = _socket_message(args)
     print(f"scoutctl: handing {args.verb} to scoutd on {path}", file=sys.stderr)
     if getattr(args, "live", None):
-        print("scoutctl: --live is not served for a job scoutd runs; scoutd serves its own live view when "
-              "[live] enabled = true (`scoutctl status` shows its address)", file=sys.stderr)
+        print(
+            "scoutctl: --live is not served for a job scoutd runs; scoutd serves its own live view when "
+            "[live] enabled = true (`scoutctl status` shows its address)",
+            file=sys.stderr,
+        )
     args.forwarded = True
     if args.verb == "demo" and args.input == "keyboard":
         return sv.forward_demo_with_keyboard(payload, path)
@@ -135,8 +161,12 @@ def _socket_message(args: argparse.Namespace) -> dict:
         request = request_from_args(RunRequest, args, model=str(Path(args.model).resolve()), handover=handover)
         fields = [f for f in RunRequest.SOCKET_FIELDS if f not in ("handover", "handover_time") or handover != "none"]
     else:
-        request = request_from_args(TrainRequest, args, files=tuple(str(Path(f).resolve()) for f in args.files),
-                                    out=str(Path(args.out).resolve()))
+        request = request_from_args(
+            TrainRequest,
+            args,
+            files=tuple(str(Path(f).resolve()) for f in args.files),
+            out=str(Path(args.out).resolve()),
+        )
         fields = list(TrainRequest.SOCKET_FIELDS)
     return request.to_json(only=fields)
 
@@ -152,8 +182,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.verb is None:
         parser.print_help()
         return EXIT_USAGE
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr,
-                        format="%(asctime)s %(levelname)s %(name)s %(message)s")
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        stream=sys.stderr,
+        format="%(asctime)s %(levelname)s %(name)s %(message)s",
+    )
     func: Callable[[argparse.Namespace], int] = args.func
     try:
         forwarded = _through_daemon(args)

@@ -84,7 +84,13 @@ class DemonstratorParams:
     def __post_init__(self) -> None:
         if self.label_mode not in ("motion", "intent"):
             raise ValueError(f"demonstrator label_mode must be 'motion' or 'intent', got {self.label_mode!r}")
-        for name in ("reposition_interval_s", "first_reposition_after_s", "offset_m", "approach_deg", "final_heading_deg"):
+        for name in (
+            "reposition_interval_s",
+            "first_reposition_after_s",
+            "offset_m",
+            "approach_deg",
+            "final_heading_deg",
+        ):
             low, high = getattr(self, name)
             if not low <= high:
                 raise ValueError(f"demonstrator {name} must be (low, high) with low <= high, got {(low, high)}")
@@ -148,8 +154,9 @@ class JoystickDemonstrator:
         if self._phase is _Phase.FINISHED:
             return DemonstratorStep(0.0, 0.0, deadman=False, turbo=False, repositioning=False)
         forward, turn = np.clip(np.array([forward, turn]) + self._hand_noise(dt), -1.0, 1.0)
-        return DemonstratorStep(float(forward), float(turn), deadman=True, turbo=False,
-                                repositioning=self._label(true_pose))
+        return DemonstratorStep(
+            float(forward), float(turn), deadman=True, turbo=False, repositioning=self._label(true_pose)
+        )
 
     def _label(self, true_pose: Pose) -> bool:
         """Ground truth for this step (see ``DemonstratorParams.label_mode``)."""
@@ -202,7 +209,9 @@ class JoystickDemonstrator:
 
         if self._phase is _Phase.DRIVE_OUT and self._side * lateral >= self._offset_m:
             self._phase = _Phase.SET_HEADING
-        if self._phase is _Phase.SET_HEADING and abs(wrap_angle(relative_heading - self._side * self._final_rad)) < math.radians(5):
+        if self._phase is _Phase.SET_HEADING and abs(
+            wrap_angle(relative_heading - self._side * self._final_rad)
+        ) < math.radians(5):
             self._phase = _Phase.FOLLOW
             self._next_reposition_t = t_s + float(self._rng.uniform(*p.reposition_interval_s))
 
@@ -283,8 +292,9 @@ DEMONSTRATOR_STYLES: dict[str, dict[str, object]] = {
 }
 
 
-def make_demonstrator(task: str, world: World, seed: int, style: str = "brisk",
-                      **params: object) -> JoystickDemonstrator:
+def make_demonstrator(
+    task: str, world: World, seed: int, style: str = "brisk", **params: object
+) -> JoystickDemonstrator:
     """A seeded person demonstrating ``task`` (one of :data:`DEMONSTRATOR_TASKS`) in ``world``.
 
     ``style`` names one of :data:`DEMONSTRATOR_STYLES`; keyword arguments override its

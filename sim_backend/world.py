@@ -62,7 +62,6 @@ def wrap_angle(angle_rad: float) -> float:
     return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
-
 class PathGeometry:
     """An ideal path polyline with arc length, projection and lateral offsets (left positive)."""
 
@@ -84,7 +83,11 @@ class PathGeometry:
         distances = np.hypot(feet[:, 0] - x, feet[:, 1] - y)
         k = int(np.argmin(distances))
         cross = self.alongs[k, 0] * (y - feet[k, 1]) - self.alongs[k, 1] * (x - feet[k, 0])
-        return float(self.cum[k] + t[k] * self.seg_lengths[k]), math.copysign(float(distances[k]), cross), float(self.headings[k])
+        return (
+            float(self.cum[k] + t[k] * self.seg_lengths[k]),
+            math.copysign(float(distances[k]), cross),
+            float(self.headings[k]),
+        )
 
     def _segment_at(self, s: float) -> tuple[int, float]:
         s = s % self.length if self.closed else min(max(s, 0.0), self.length)
@@ -136,8 +139,9 @@ class World:
         walls.setflags(write=False)
         echo = np.ones(walls.shape[0]) if echo_probability is None else np.asarray(echo_probability, dtype=float)
         if echo.shape != (walls.shape[0],) or not np.all((echo > 0.0) & (echo <= 1.0)):
-            raise WorldFileError(f"world {name!r}: echo_probability needs one number in (0, 1] per wall "
-                                 f"({walls.shape[0]} walls)")
+            raise WorldFileError(
+                f"world {name!r}: echo_probability needs one number in (0, 1] per wall ({walls.shape[0]} walls)"
+            )
         echo.setflags(write=False)
         #: Per wall, the chance that one firing gets its echo (1 = a good reflector).
         self.echo_probability = echo
@@ -150,7 +154,7 @@ class World:
     # ----------------------------------------------------------------------------- loading
 
     @classmethod
-    def load(cls, name_or_path: str | Path) -> "World":
+    def load(cls, name_or_path: str | Path) -> World:
         """Load a shipped world by name (e.g. ``"straight-wall"``) or a map file by path.
 
         Raises:
@@ -176,7 +180,7 @@ class World:
         return cls.from_dict(document, source=str(path))
 
     @classmethod
-    def from_dict(cls, document: object, *, source: str = "<dict>") -> "World":
+    def from_dict(cls, document: object, *, source: str = "<dict>") -> World:
         """Build a world from a parsed map document; errors name ``source`` and the key."""
         if not isinstance(document, dict):
             raise WorldFileError(f"{source}: a world map must be a JSON object")
@@ -318,10 +322,11 @@ def _parse_walls(raw: object, source: str) -> np.ndarray:
 def _parse_echo_probability(raw: object, walls: int, source: str) -> np.ndarray | None:
     if raw is None:
         return None
-    if not (isinstance(raw, list) and len(raw) == walls
-            and all(_finite_number(v) and 0.0 < v <= 1.0 for v in raw)):
-        raise WorldFileError(f"{source}: 'echo_probability' must list one number in (0, 1] per wall "
-                             f"({walls} walls), e.g. 1 for a good reflector and 0.3 for a weak one")
+    if not (isinstance(raw, list) and len(raw) == walls and all(_finite_number(v) and 0.0 < v <= 1.0 for v in raw)):
+        raise WorldFileError(
+            f"{source}: 'echo_probability' must list one number in (0, 1] per wall "
+            f"({walls} walls), e.g. 1 for a good reflector and 0.3 for a weak one"
+        )
     return np.array(raw, dtype=float)
 
 

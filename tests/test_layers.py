@@ -149,27 +149,61 @@ def _fake_tree(root: Path, files: dict[str, str]) -> Path:
     return root
 
 
-@pytest.mark.parametrize("files, expected", [
-    ({"scoutd/__init__.py": "", "scoutd/service/__init__.py": "", "scoutd/verbs/__init__.py": "",
-      "scoutd/verbs/run.py": "", "scoutd/service/daemon.py": "def f():\n    from scoutd.verbs.run import x\n"},
-     "scoutd.service.daemon imports scoutd.verbs.run"),
-    ({"scoutd/__init__.py": "", "scoutd/cli.py": "", "scoutd/verbs/__init__.py": "",
-      "scoutd/verbs/run.py": "from scoutd import cli\n"},
-     "scoutd.verbs.run imports scoutd.cli"),
-    ({"firmware_proto/__init__.py": "", "firmware_proto/framing.py": "from ..drivers import scout\n",
-      "drivers/__init__.py": "", "drivers/scout.py": ""},
-     "firmware_proto.framing imports drivers.scout"),
-    ({"sim_backend/__init__.py": "", "sim_backend/world.py": "import scoutd.robot\n",
-      "scoutd/__init__.py": "", "scoutd/robot.py": ""},
-     "sim_backend.world imports scoutd.robot"),
-])
+@pytest.mark.parametrize(
+    "files, expected",
+    [
+        (
+            {
+                "scoutd/__init__.py": "",
+                "scoutd/service/__init__.py": "",
+                "scoutd/verbs/__init__.py": "",
+                "scoutd/verbs/run.py": "",
+                "scoutd/service/daemon.py": "def f():\n    from scoutd.verbs.run import x\n",
+            },
+            "scoutd.service.daemon imports scoutd.verbs.run",
+        ),
+        (
+            {
+                "scoutd/__init__.py": "",
+                "scoutd/cli.py": "",
+                "scoutd/verbs/__init__.py": "",
+                "scoutd/verbs/run.py": "from scoutd import cli\n",
+            },
+            "scoutd.verbs.run imports scoutd.cli",
+        ),
+        (
+            {
+                "firmware_proto/__init__.py": "",
+                "firmware_proto/framing.py": "from ..drivers import scout\n",
+                "drivers/__init__.py": "",
+                "drivers/scout.py": "",
+            },
+            "firmware_proto.framing imports drivers.scout",
+        ),
+        (
+            {
+                "sim_backend/__init__.py": "",
+                "sim_backend/world.py": "import scoutd.robot\n",
+                "scoutd/__init__.py": "",
+                "scoutd/robot.py": "",
+            },
+            "sim_backend.world imports scoutd.robot",
+        ),
+    ],
+)
 def test_the_checker_finds_a_broken_rule_in_a_fake_tree(tmp_path, files, expected):
     found = layer_violations(import_graph(_fake_tree(tmp_path, files)))
     assert any(line.startswith(expected) for line in found), found
 
 
 def test_the_checker_finds_a_cycle_in_a_fake_tree(tmp_path):
-    root = _fake_tree(tmp_path, {"scoutd/__init__.py": "", "scoutd/a.py": "from scoutd import b\n",
-                                 "scoutd/b.py": "def f():\n    import scoutd.c\n",
-                                 "scoutd/c.py": "from .a import thing\n"})
+    root = _fake_tree(
+        tmp_path,
+        {
+            "scoutd/__init__.py": "",
+            "scoutd/a.py": "from scoutd import b\n",
+            "scoutd/b.py": "def f():\n    import scoutd.c\n",
+            "scoutd/c.py": "from .a import thing\n",
+        },
+    )
     assert import_cycles(import_graph(root)) == [["scoutd.a", "scoutd.b", "scoutd.c"]]

@@ -54,8 +54,9 @@ class FleetSettings:
             raise FleetConfigError("fleet.user and fleet.password_file: authentication needs both, or neither")
         tls = (self.tls_root_ca, self.tls_certificate, self.tls_private_key)
         if any(tls) and not all(tls):
-            raise FleetConfigError("fleet.tls_root_ca, fleet.tls_certificate, fleet.tls_private_key: "
-                                   "TLS needs all three, or none")
+            raise FleetConfigError(
+                "fleet.tls_root_ca, fleet.tls_certificate, fleet.tls_private_key: TLS needs all three, or none"
+            )
 
     @property
     def authenticated(self) -> bool:
@@ -73,10 +74,16 @@ def settings_from_section(section: FleetSection, *, robot_id: str | None = None)
         FleetConfigError: the host name is not a usable robot id (set fleet.robot_id).
     """
     name = robot_id or section.robot_id or default_robot_id()
-    return FleetSettings(robot_id=name, listen=tuple(section.listen), connect=tuple(section.connect),
-                         user=section.user, password_file=section.password_file,
-                         tls_root_ca=section.tls_root_ca, tls_certificate=section.tls_certificate,
-                         tls_private_key=section.tls_private_key)
+    return FleetSettings(
+        robot_id=name,
+        listen=tuple(section.listen),
+        connect=tuple(section.connect),
+        user=section.user,
+        password_file=section.password_file,
+        tls_root_ca=section.tls_root_ca,
+        tls_certificate=section.tls_certificate,
+        tls_private_key=section.tls_private_key,
+    )
 
 
 def default_robot_id() -> str:
@@ -95,17 +102,21 @@ def own_password(settings: FleetSettings) -> str:
         mode = path.stat().st_mode
         lines = path.read_text().splitlines()
     except OSError as exc:
-        raise FleetConfigError(f"fleet.password_file: {path}: cannot be read ({exc.strerror or exc}); "
-                               "create it with one user:password line per fleet member, mode 0600") from None
+        raise FleetConfigError(
+            f"fleet.password_file: {path}: cannot be read ({exc.strerror or exc}); "
+            "create it with one user:password line per fleet member, mode 0600"
+        ) from None
     if mode & (stat.S_IRWXG | stat.S_IRWXO):
-        raise FleetConfigError(f"fleet.password_file: {path} can be read by other users "
-                               f"(mode {stat.S_IMODE(mode):04o}); chmod 600 {path}")
+        raise FleetConfigError(
+            f"fleet.password_file: {path} can be read by other users (mode {stat.S_IMODE(mode):04o}); chmod 600 {path}"
+        )
     for line in lines:
         user, sep, password = line.strip().partition(":")
         if sep and user == settings.user and password:
             return password
-    raise FleetConfigError(f"fleet.password_file: {path} has no line {settings.user}:PASSWORD for "
-                           f"fleet.user = {settings.user!r}; add one")
+    raise FleetConfigError(
+        f"fleet.password_file: {path} has no line {settings.user}:PASSWORD for fleet.user = {settings.user!r}; add one"
+    )
 
 
 def _check_readable(key: str, value: str) -> None:
@@ -129,26 +140,33 @@ def zenoh_config(settings: FleetSettings) -> zenoh.Config:
     put("mode", "peer")
     put("listen/endpoints", list(settings.listen))
     put("connect/endpoints", list(settings.connect))
-    put("connect/timeout_ms", -1)         # keep trying a peer that is down; never give up
+    put("connect/timeout_ms", -1)  # keep trying a peer that is down; never give up
     put("connect/exit_on_failure", False)  # a robot starts with the workstation away
-    put("connect/retry", {"period_init_ms": RECONNECT_FIRST_MS, "period_max_ms": RECONNECT_MAX_MS,
-                          "period_increase_factor": 2})
+    put(
+        "connect/retry",
+        {"period_init_ms": RECONNECT_FIRST_MS, "period_max_ms": RECONNECT_MAX_MS, "period_increase_factor": 2},
+    )
     put("scouting/multicast/enabled", False)
     put("scouting/gossip/enabled", False)
     if settings.authenticated:
-        put("transport/auth/usrpwd", {"user": settings.user, "password": own_password(settings),
-                                      "dictionary_file": settings.password_file})
+        put(
+            "transport/auth/usrpwd",
+            {"user": settings.user, "password": own_password(settings), "dictionary_file": settings.password_file},
+        )
     if settings.tls:
         for key in ("tls_root_ca", "tls_certificate", "tls_private_key"):
             _check_readable(key, getattr(settings, key))
-        put("transport/link/tls", {
-            "root_ca_certificate": settings.tls_root_ca,
-            "listen_certificate": settings.tls_certificate,
-            "listen_private_key": settings.tls_private_key,
-            "connect_certificate": settings.tls_certificate,
-            "connect_private_key": settings.tls_private_key,
-            "enable_mtls": True,  # a peer without a certificate of the fleet's CA cannot link
-        })
+        put(
+            "transport/link/tls",
+            {
+                "root_ca_certificate": settings.tls_root_ca,
+                "listen_certificate": settings.tls_certificate,
+                "listen_private_key": settings.tls_private_key,
+                "connect_certificate": settings.tls_certificate,
+                "connect_private_key": settings.tls_private_key,
+                "enable_mtls": True,  # a peer without a certificate of the fleet's CA cannot link
+            },
+        )
     return config
 
 
@@ -164,5 +182,7 @@ def open_session(settings: FleetSettings) -> zenoh.Session:
     try:
         return zenoh.open(config)
     except zenoh.ZError as exc:
-        raise FleetError(f"cannot join the fleet as {settings.robot_id} (listen {list(settings.listen)}, "
-                         f"connect {list(settings.connect)}): {exc}; check the [fleet] endpoints and files") from None
+        raise FleetError(
+            f"cannot join the fleet as {settings.robot_id} (listen {list(settings.listen)}, "
+            f"connect {list(settings.connect)}): {exc}; check the [fleet] endpoints and files"
+        ) from None

@@ -42,8 +42,10 @@ _FILE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,199}")
 
 def check_robot_id(robot: str) -> str:
     if not _CHUNK.fullmatch(robot):
-        raise FleetError(f"robot id {robot!r} is not usable in the fleet: letters, digits, - and _ only "
-                         "(at most 64); set fleet.robot_id")
+        raise FleetError(
+            f"robot id {robot!r} is not usable in the fleet: letters, digits, - and _ only "
+            "(at most 64); set fleet.robot_id"
+        )
     return robot
 
 

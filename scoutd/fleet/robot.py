@@ -74,8 +74,15 @@ class FleetNode:
     or stopped over the fleet.
     """
 
-    def __init__(self, settings: FleetSettings, state_dir: str | Path, status_provider: StatusProvider, *,
-                 commands: Mapping[str, Command] | None = None, queue_length: int = QUEUE_LENGTH) -> None:
+    def __init__(
+        self,
+        settings: FleetSettings,
+        state_dir: str | Path,
+        status_provider: StatusProvider,
+        *,
+        commands: Mapping[str, Command] | None = None,
+        queue_length: int = QUEUE_LENGTH,
+    ) -> None:
         self.settings = settings
         self.robot = settings.robot_id
         self.layout = DataLayout(Path(state_dir))
@@ -130,8 +137,10 @@ class FleetNode:
         self._session = session = open_session(self.settings)
         try:
             robot = self.robot
-            self._publishers = {leaf: session.declare_publisher(keys.robot_key(robot, leaf), encoding=JSON)
-                                for leaf in (keys.STATUS, keys.EVENT, keys.REQUEST, keys.LIVE)}
+            self._publishers = {
+                leaf: session.declare_publisher(keys.robot_key(robot, leaf), encoding=JSON)
+                for leaf in (keys.STATUS, keys.EVENT, keys.REQUEST, keys.LIVE)
+            }
             answers = {
                 keys.robot_key(robot, keys.STATUS): self._answer_status,
                 keys.robot_key(robot, keys.CATALOG): self._answer_catalog,
@@ -140,8 +149,10 @@ class FleetNode:
                 keys.robot_key(robot, keys.INSTALL): self._answer_install,
                 keys.robot_key(robot, f"{keys.COMMAND}/*"): self._answer_command,
             }
-            self._declared = [session.declare_queryable(key, self._guarded(handler), complete=True)
-                              for key, handler in answers.items()]
+            self._declared = [
+                session.declare_queryable(key, self._guarded(handler), complete=True)
+                for key, handler in answers.items()
+            ]
         except BaseException:
             session.close()
             self._session = None
@@ -223,8 +234,13 @@ class FleetNode:
                 model = {"name": path.name, "sha256": digest, "size": size}
             except OSError:
                 model = {"name": path.name, "sha256": None, "size": None}
-        return {"robot": self.robot, "unix_s": time.time(), **provided, "model": model,
-                "fleet": {"dropped": self.dropped, "queued": len(self._queue), "published": self.published}}
+        return {
+            "robot": self.robot,
+            "unix_s": time.time(),
+            **provided,
+            "model": model,
+            "fleet": {"dropped": self.dropped, "queued": len(self._queue), "published": self.published},
+        }
 
     # -- queryables ---------------------------------------------------------------------------
     def _guarded(self, handler: Callable[[Any], None]) -> Callable[[Any], None]:
@@ -236,6 +252,7 @@ class FleetNode:
             except Exception as exc:  # noqa: BLE001 - a robot must answer, never crash Zenoh's thread
                 log.warning("fleet query %s failed: %s", query.key_expr, exc)
                 query.reply_err(_json({"error": f"{type(exc).__name__}: {exc}"}), encoding=JSON)
+
         return answer
 
     def _answer_status(self, query) -> None:
@@ -243,8 +260,9 @@ class FleetNode:
 
     def _answer_requests(self, query) -> None:
         entries = RequestsLog(self.layout.requests).entries()
-        query.reply(keys.robot_key(self.robot, keys.REQUESTS), _json({"robot": self.robot, "requests": entries}),
-                    encoding=JSON)
+        query.reply(
+            keys.robot_key(self.robot, keys.REQUESTS), _json({"robot": self.robot, "requests": entries}), encoding=JSON
+        )
 
     def catalog(self) -> dict:
         """Finished recordings (with their sidecars) and models, each with size and sha256."""
@@ -295,8 +313,11 @@ class FleetNode:
             offered = ", ".join(sorted(self._commands)) or "none"
             raise FleetError(f"{self.robot} offers no command {name!r} over the fleet (offered: {offered})")
         log.info("fleet command %s", name)
-        query.reply(keys.command_key(self.robot, name),
-                    _json({"robot": self.robot, "command": name, "result": command()}), encoding=JSON)
+        query.reply(
+            keys.command_key(self.robot, name),
+            _json({"robot": self.robot, "command": name, "result": command()}),
+            encoding=JSON,
+        )
 
     # -- model install ------------------------------------------------------------------------
     def _answer_install(self, query) -> None:
@@ -305,8 +326,11 @@ class FleetNode:
         if step == "begin":
             reply = self._install_begin(json.loads(query.payload.to_bytes()) if query.payload else {})
         elif step == "chunk":
-            reply = self._install_chunk(params.get("upload") or "", int(params.get("offset") or 0),
-                                        query.payload.to_bytes() if query.payload else b"")
+            reply = self._install_chunk(
+                params.get("upload") or "",
+                int(params.get("offset") or 0),
+                query.payload.to_bytes() if query.payload else b"",
+            )
         elif step == "commit":
             reply = self._install_commit(params.get("upload") or "")
         else:
@@ -315,8 +339,7 @@ class FleetNode:
 
     def _install_begin(self, offer: Mapping[str, Any]) -> dict:
         name, size, digest = offer.get("name"), offer.get("size"), offer.get("sha256")
-        if not isinstance(name, str) or not isinstance(size, int) or not isinstance(digest, str) \
-                or len(digest) != 64:
+        if not isinstance(name, str) or not isinstance(size, int) or not isinstance(digest, str) or len(digest) != 64:
             return {"result": "refused", "reason": "an install begins with the model's name, size and sha256"}
         if not name.endswith(BUNDLE_SUFFIX):
             return {"result": "refused", "reason": f"{name}: a model bundle's name ends in {BUNDLE_SUFFIX}"}
@@ -326,8 +349,11 @@ class FleetNode:
             _, have = self._hashes.sha256(final)
             if have == digest:
                 return {"result": "installed", "reason": f"{name} is already installed with this sha256"}
-            return {"result": "refused", "reason": f"a different model named {name} is already installed "
-                    "(it is never replaced: a running policy may use it); push it under another name"}
+            return {
+                "result": "refused",
+                "reason": f"a different model named {name} is already installed "
+                "(it is never replaced: a running policy may use it); push it under another name",
+            }
         self._drop_idle_uploads(also=final)
         partial = PartialFile(final, size, digest)
         upload = secrets.token_hex(8)
@@ -367,8 +393,11 @@ class FleetNode:
             log.warning("model install refused: %s", reason)
             return {"result": "refused", "reason": reason}
         log.info("model %s installed (sha256 %s)", name, partial.sha256)
-        return {"result": "installed", "reason": f"{name} stored in {self.layout.models}; "
-                f"used by the next run (scoutctl run --model {name})", "sha256": partial.sha256}
+        return {
+            "result": "installed",
+            "reason": f"{name} stored in {self.layout.models}; used by the next run (scoutctl run --model {name})",
+            "sha256": partial.sha256,
+        }
 
     def _drop_idle_uploads(self, also: Path | None = None) -> None:
         """Close installs idle too long, and any earlier one of ``also`` (a retry resumes from

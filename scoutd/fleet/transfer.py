@@ -124,8 +124,10 @@ class PartialFile:
         digest = self._digest.hexdigest()
         if digest != self.sha256:
             self.path.unlink(missing_ok=True)
-            raise TransferError(f"{self.final.name}: sha256 {digest[:16]}… does not match the announced "
-                                f"{self.sha256[:16]}…; the file changed or was damaged in transit, try again")
+            raise TransferError(
+                f"{self.final.name}: sha256 {digest[:16]}… does not match the announced "
+                f"{self.sha256[:16]}…; the file changed or was damaged in transit, try again"
+            )
         if check is not None:
             check(self.path)
         os.replace(self.path, self.final)

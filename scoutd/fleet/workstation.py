@@ -91,8 +91,14 @@ def _decode(payload) -> Any:
 class FleetClient:
     """The workstation's session in the fleet (``settings.robot_id`` names the workstation)."""
 
-    def __init__(self, settings: FleetSettings, *, stale_after_s: float = STALE_AFTER_S,
-                 query_timeout_s: float = QUERY_TIMEOUT_S, chunk_bytes: int = CHUNK_BYTES) -> None:
+    def __init__(
+        self,
+        settings: FleetSettings,
+        *,
+        stale_after_s: float = STALE_AFTER_S,
+        query_timeout_s: float = QUERY_TIMEOUT_S,
+        chunk_bytes: int = CHUNK_BYTES,
+    ) -> None:
         if not 0 < chunk_bytes <= CHUNK_BYTES:
             raise ValueError(f"chunk_bytes must be 1..{CHUNK_BYTES}")
         self.settings = settings
@@ -163,13 +169,19 @@ class FleetClient:
             raise FleetError("the fleet client is closed")
         return self._session
 
-    def _gather(self, leaf: str, robot: str = keys.ALL_ROBOTS, *, payload: bytes | None = None,
-                parameters: str = "", timeout_s: float | None = None) -> list[tuple[str, Any]]:
+    def _gather(
+        self,
+        leaf: str,
+        robot: str = keys.ALL_ROBOTS,
+        *,
+        payload: bytes | None = None,
+        parameters: str = "",
+        timeout_s: float | None = None,
+    ) -> list[tuple[str, Any]]:
         """(robot, JSON reply) from every robot answering ``superscout/<robot>/<leaf>``;
         error replies come back as ``{"error": ...}``."""
         selector = keys.robot_key(robot, leaf) + (f"?{parameters}" if parameters else "")
-        replies = self._session_or_fail().get(selector, payload=payload,
-                                              timeout=timeout_s or self.query_timeout_s)
+        replies = self._session_or_fail().get(selector, payload=payload, timeout=timeout_s or self.query_timeout_s)
         out = []
         for reply in replies:
             if reply.ok is not None:
@@ -187,8 +199,10 @@ class FleetClient:
         now = time.monotonic()
         with self._heard_lock:
             heard = dict(self._heard)
-        return [RobotRow(robot, round(now - seen, 3), now - seen > self.stale_after_s, status)
-                for robot, (seen, status) in sorted(heard.items())]
+        return [
+            RobotRow(robot, round(now - seen, 3), now - seen > self.stale_after_s, status)
+            for robot, (seen, status) in sorted(heard.items())
+        ]
 
     def requests(self) -> list[dict]:
         """Open demonstration requests from every robot answering, oldest first, each with its robot."""
@@ -217,8 +231,13 @@ class FleetClient:
         return answers[0][1]
 
     # -- pull ---------------------------------------------------------------------------------
-    def pull(self, directory: str | Path, *, robots: Iterable[str] | None = None,
-             progress: Callable[[str, str, int, int], None] | None = None) -> PullReport:
+    def pull(
+        self,
+        directory: str | Path,
+        *,
+        robots: Iterable[str] | None = None,
+        progress: Callable[[str, str, int, int], None] | None = None,
+    ) -> PullReport:
         """Fetch every finished recording and its sidecar not yet in ``directory/<robot>/``.
 
         A file already there with the same sha256 is skipped; an interrupted file resumes from
@@ -286,8 +305,7 @@ class FleetClient:
             while offsets and len(pending) < WINDOW_CHUNKS:
                 offset = offsets.pop(0)
                 length = min(chunk, partial.size - offset)
-                pending.append((offset, session.get(f"{key}?offset={offset};length={length}",
-                                                    timeout=CHUNK_TIMEOUT_S)))
+                pending.append((offset, session.get(f"{key}?offset={offset};length={length}", timeout=CHUNK_TIMEOUT_S)))
             offset, replies = pending.pop(0)
             data = None
             for reply in replies:
@@ -296,8 +314,7 @@ class FleetClient:
                 elif reply.err is not None and data is None:
                     raise TransferError(f"{robot}: {_decode(reply.err.payload).get('error')}")
             if data is None:
-                raise TransferError(f"{robot} stopped answering during {name} (at byte {offset}); "
-                                    "pull again to resume")
+                raise TransferError(f"{robot} stopped answering during {name} (at byte {offset}); pull again to resume")
             partial.write(offset, data)
             if progress is not None:
                 progress(robot, name, partial.offset, partial.size)
@@ -320,13 +337,22 @@ class FleetClient:
             raise FleetError("no robot answered; check `fleet status` and the [fleet] endpoints")
         return [self.install(robot, path.name, data, digest) for robot in targets]
 
-    def install(self, robot: str, name: str, data: bytes, sha256: str, *,
-                progress: Callable[[str, int, int], None] | None = None) -> PushResult:
+    def install(
+        self,
+        robot: str,
+        name: str,
+        data: bytes,
+        sha256: str,
+        *,
+        progress: Callable[[str, int, int], None] | None = None,
+    ) -> PushResult:
         """Send ``data`` as model ``name`` announced with ``sha256`` to one robot (resuming an
         interrupted install of the same content); ``progress(robot, bytes_sent, size)`` per chunk."""
+
         def step(parameters: str, payload: bytes | None = None) -> dict:
-            answers = self._gather(keys.INSTALL, robot, payload=payload, parameters=parameters,
-                                   timeout_s=CHUNK_TIMEOUT_S)
+            answers = self._gather(
+                keys.INSTALL, robot, payload=payload, parameters=parameters, timeout_s=CHUNK_TIMEOUT_S
+            )
             if not answers:
                 raise FleetError(f"{robot} did not answer (not in the fleet, or not authorised)")
             answer = answers[0][1]
@@ -340,7 +366,7 @@ class FleetClient:
                 return PushResult(robot, answer["result"] == "installed", answer["reason"])
             upload, offset = answer["upload"], answer["offset"]
             while offset < len(data):
-                answer = step(f"step=chunk;upload={upload};offset={offset}", data[offset:offset + self.chunk_bytes])
+                answer = step(f"step=chunk;upload={upload};offset={offset}", data[offset : offset + self.chunk_bytes])
                 offset = answer["offset"]
                 if progress is not None:
                     progress(robot, offset, len(data))

@@ -52,8 +52,10 @@ def require_torch(verb: str) -> None:
     from scoutd.learning.errors import LearningError
 
     if importlib.util.find_spec("torch") is None:
-        raise LearningError(f"{verb} trains networks and needs torch, which this install does not have: "
-                            f"{TRAIN_EXTRA_HINT} (running a model on the robot needs only the base install)")
+        raise LearningError(
+            f"{verb} trains networks and needs torch, which this install does not have: "
+            f"{TRAIN_EXTRA_HINT} (running a model on the robot needs only the base install)"
+        )
 
 
 @dataclass(frozen=True)
@@ -82,8 +84,11 @@ class RobotChoice(JobRequest):
             raise RequestError("--sim", "give either --robot URL or --sim, not both")
         if self.robot:
             if self.drive != "serial":
-                raise RequestError("--drive", "odrive-can on a real robot needs the CAN wheel settings of "
-                                   "scoutd.toml's [drive] table; run scoutd with drive.kind = \"odrive-can\", or use --sim")
+                raise RequestError(
+                    "--drive",
+                    "odrive-can on a real robot needs the CAN wheel settings of "
+                    'scoutd.toml\'s [drive] table; run scoutd with drive.kind = "odrive-can", or use --sim',
+                )
             return self.robot
         return sim_url(self.world_for(task), seed=self.seed, virtual=not self.realtime, drive=self.drive)
 
@@ -105,8 +110,17 @@ class InputSource:
     notice: str | None = None
 
 
-def make_input_source(input_name: str, robot, *, world_name: str, task: str, seed: int = 0,
-                      device: str | None = None, option: str = "--input", live_view=None) -> InputSource:
+def make_input_source(
+    input_name: str,
+    robot,
+    *,
+    world_name: str,
+    task: str,
+    seed: int = 0,
+    device: str | None = None,
+    option: str = "--input",
+    live_view=None,
+) -> InputSource:
     """The command source for ``input_name`` on ``robot``.
 
     ``option`` is how the verb spells the choice (``--input`` for demo, ``--handover`` for run),
@@ -123,24 +137,36 @@ def make_input_source(input_name: str, robot, *, world_name: str, task: str, see
     notice = None
     if input_name == BROWSER_INPUT:
         if not live_view.allow_teleop:
-            raise RequestError(option, f"{BROWSER_INPUT} needs teleop allowed on the live view "
-                                       "([live] allow_teleop = true); or choose another input")
+            raise RequestError(
+                option,
+                f"{BROWSER_INPUT} needs teleop allowed on the live view "
+                "([live] allow_teleop = true); or choose another input",
+            )
         source = live_view.teleop
-        notice = (f"drive from Foxglove's Teleop panel on {live_view.url} (topic /cmd_vel); the stream is the "
-                  "deadman: 0.5 s without a message stops the robot")
+        notice = (
+            f"drive from Foxglove's Teleop panel on {live_view.url} (topic /cmd_vel); the stream is the "
+            "deadman: 0.5 s without a message stops the robot"
+        )
     elif input_name == "scripted":
         if not robot.simulated:
-            raise RequestError(option, f"scripted drives the simulated robot only; use --sim instead of --robot, "
-                                       f"or {_other_inputs(option, 'scripted', False)}")
+            raise RequestError(
+                option,
+                f"scripted drives the simulated robot only; use --sim instead of --robot, "
+                f"or {_other_inputs(option, 'scripted', False)}",
+            )
         from sim_backend.demonstrators import make_demonstrator
         from sim_backend.world import Pose, World
 
         world = World.load(world_name)
         if task not in world.tasks:
-            raise RequestError("--world", f"world {world_name!r} has no {task!r} task (it has: "
-                                          f"{', '.join(sorted(world.tasks))}); choose another --world or --task")
-        source = ScriptedSource(lambda n: make_demonstrator(task, world, seed * 1000 + n),
-                                lambda: Pose(*robot.true_pose()))
+            raise RequestError(
+                "--world",
+                f"world {world_name!r} has no {task!r} task (it has: "
+                f"{', '.join(sorted(world.tasks))}); choose another --world or --task",
+            )
+        source = ScriptedSource(
+            lambda n: make_demonstrator(task, world, seed * 1000 + n), lambda: Pose(*robot.true_pose())
+        )
     else:
         try:
             if input_name == "gamepad":
@@ -162,4 +188,5 @@ def make_input_source(input_name: str, robot, *, world_name: str, task: str, see
 
         def reset_hook(episode: int) -> None:
             robot.sim.robot.place(start)
+
     return InputSource(source, reset_hook, notice)

@@ -75,8 +75,11 @@ class DemoResult:
     stopped_by_user: bool
 
     def to_json(self) -> dict[str, Any]:
-        return {"file": str(self.file), "episodes": [dict(r.__dict__) for r in self.episodes],
-                "stopped_by_user": self.stopped_by_user}
+        return {
+            "file": str(self.file),
+            "episodes": [dict(r.__dict__) for r in self.episodes],
+            "stopped_by_user": self.stopped_by_user,
+        }
 
 
 class SessionInterrupted(KeyboardInterrupt):
@@ -89,15 +92,26 @@ class SessionInterrupted(KeyboardInterrupt):
         self.reports = reports
 
 
-def session_meta(loop: ControlLoop, *, robot_url: str, simulated: bool, world_name: str | None, task: str | None,
-                 input_name: str, configuration: dict | None = None, **extra: Any) -> dict:
+def session_meta(
+    loop: ControlLoop,
+    *,
+    robot_url: str,
+    simulated: bool,
+    world_name: str | None,
+    task: str | None,
+    input_name: str,
+    configuration: dict | None = None,
+    **extra: Any,
+) -> dict:
     """What a recording says about how it was made (docs/recording.md), for sessions and hand-overs."""
     connect = loop.connect_settings
     return {
         "robot": {"url": robot_url, "simulated": simulated, "world": world_name if simulated else None},
         "firmware": {"watchdog_s": connect.watchdog_s, "baud": 38400},
         "sonar": {"order": list(connect.sonar_order), "rate_4ms": connect.sonar_rate_4ms},
-        "loop_rate_hz": loop.rate_hz, "task": task, "input": input_name,
+        "loop_rate_hz": loop.rate_hz,
+        "task": task,
+        "input": input_name,
         "software_version": software_version(),
         "configuration": configuration or {},
         **extra,
@@ -107,15 +121,31 @@ def session_meta(loop: ControlLoop, *, robot_url: str, simulated: bool, world_na
 class DemoJob:
     """One session on ``loop`` with ``source`` driving, recorded into a new file in ``out_dir``."""
 
-    def __init__(self, request: DemoRequest, loop: ControlLoop, source, *, out_dir: Path, meta: dict,
-                 reset_hook=None, manage_loop: bool = True, listeners: Listeners | None = None) -> None:
+    def __init__(
+        self,
+        request: DemoRequest,
+        loop: ControlLoop,
+        source,
+        *,
+        out_dir: Path,
+        meta: dict,
+        reset_hook=None,
+        manage_loop: bool = True,
+        listeners: Listeners | None = None,
+    ) -> None:
         self.request = request
         self.listeners = listeners or Listeners()
         self.path = new_session_path(out_dir, request.task)
         recorder = Recorder(self.path, meta, clock=loop.clock.now)
-        self.session = DemoSession(loop, source, RecordingListener(recorder), request.plan(), reset_hook=reset_hook,
-                                   on_status=lambda text: self.listeners.emit("progress", text),
-                                   manage_loop=manage_loop)
+        self.session = DemoSession(
+            loop,
+            source,
+            RecordingListener(recorder),
+            request.plan(),
+            reset_hook=reset_hook,
+            on_status=lambda text: self.listeners.emit("progress", text),
+            manage_loop=manage_loop,
+        )
 
     def cancel(self) -> None:
         """End the session after the current tick (thread-safe)."""
@@ -131,34 +161,65 @@ class DemoJob:
         for r in reports:
             # numbered as the status line numbers them: from 1, a re-recorded attempt keeps its number
             if r.status == "discarded":
-                self.listeners.emit("episode", f"episode {kept + 1}/{self.request.episodes}: discarded (re-recorded)",
-                                    episode=r.episode, status=r.status)
+                self.listeners.emit(
+                    "episode",
+                    f"episode {kept + 1}/{self.request.episodes}: discarded (re-recorded)",
+                    episode=r.episode,
+                    status=r.status,
+                )
                 continue
             kept += 1
             self.listeners.emit(
-                "episode", f"episode {kept}/{self.request.episodes}: {r.status}, {r.steps} steps, {r.duration_s:.1f} s, "
-                           f"{r.stats.get('loop_rate_hz', 0):.1f} Hz, {r.stats.get('late_ticks', 0)} late ticks, "
-                           f"{r.stats.get('safety_events', 0)} safety events",
-                episode=r.episode, status=r.status, steps=r.steps)
+                "episode",
+                f"episode {kept}/{self.request.episodes}: {r.status}, {r.steps} steps, {r.duration_s:.1f} s, "
+                f"{r.stats.get('loop_rate_hz', 0):.1f} Hz, {r.stats.get('late_ticks', 0)} late ticks, "
+                f"{r.stats.get('safety_events', 0)} safety events",
+                episode=r.episode,
+                status=r.status,
+                steps=r.steps,
+            )
         return DemoResult(self.path, tuple(reports), self.session.stopped_by_user)
 
 
-def record_session(robot, source, request: DemoRequest, *, out_dir: Path, input_name: str, world_name: str | None,
-                   reset_hook=None, configuration: dict | None = None,
-                   listeners: Listeners | None = None, tick_listeners=()) -> DemoResult:
+def record_session(
+    robot,
+    source,
+    request: DemoRequest,
+    *,
+    out_dir: Path,
+    input_name: str,
+    world_name: str | None,
+    reset_hook=None,
+    configuration: dict | None = None,
+    listeners: Listeners | None = None,
+    tick_listeners=(),
+) -> DemoResult:
     """One session on ``robot`` with a control loop of its own (odometry zeroed at the start)."""
-    loop = ControlLoop(robot.driver, SafetyLayer(), rate_hz=request.rate, clock=robot.clock,
-                       connect=ConnectSettings(zero_odometry=True))
+    loop = ControlLoop(
+        robot.driver,
+        SafetyLayer(),
+        rate_hz=request.rate,
+        clock=robot.clock,
+        connect=ConnectSettings(zero_odometry=True),
+    )
     for tick_listener in tick_listeners:
         loop.add_listener(tick_listener)
-    meta = session_meta(loop, robot_url=robot.url, simulated=robot.simulated, world_name=world_name,
-                        task=request.task, input_name=input_name, configuration=configuration)
+    meta = session_meta(
+        loop,
+        robot_url=robot.url,
+        simulated=robot.simulated,
+        world_name=world_name,
+        task=request.task,
+        input_name=input_name,
+        configuration=configuration,
+    )
     job = DemoJob(request, loop, source, out_dir=out_dir, meta=meta, reset_hook=reset_hook, listeners=listeners)
     return job.run()
 
 
-def record_demonstrations(request: DemoRequest, choice, *, data, configuration: dict | None = None,
-                          listeners: Listeners | None = None) -> DemoResult:
+def record_demonstrations(
+    request: DemoRequest, choice, *, data, configuration: dict | None = None, listeners: Listeners | None = None
+) -> DemoResult:
     """``scoutctl demo``: open the chosen robot, pick who drives, record one session, close.
 
     ``foxglove`` input serves the live view (``request.live``, else DEFAULT_LIVE) with teleop
@@ -187,16 +248,33 @@ def record_demonstrations(request: DemoRequest, choice, *, data, configuration: 
     view = None
     try:
         if live is not None:
-            view = open_live_view(live, robot, task=request.task, allow_teleop=input_name == BROWSER_INPUT,
-                                  listeners=listeners)
-        chosen = make_input_source(input_name, robot, world_name=world_name, task=request.task, seed=choice.seed,
-                                   device=request.device, live_view=view)
+            view = open_live_view(
+                live, robot, task=request.task, allow_teleop=input_name == BROWSER_INPUT, listeners=listeners
+            )
+        chosen = make_input_source(
+            input_name,
+            robot,
+            world_name=world_name,
+            task=request.task,
+            seed=choice.seed,
+            device=request.device,
+            live_view=view,
+        )
         if chosen.notice:
             listeners.emit("notice", chosen.notice)
         out_dir = Path(request.out) if request.out else data.demos
-        return record_session(robot, chosen.source, request, out_dir=out_dir, input_name=input_name,
-                              world_name=world_name, reset_hook=chosen.reset_hook, configuration=configuration,
-                              listeners=listeners, tick_listeners=[view] if view is not None else [])
+        return record_session(
+            robot,
+            chosen.source,
+            request,
+            out_dir=out_dir,
+            input_name=input_name,
+            world_name=world_name,
+            reset_hook=chosen.reset_hook,
+            configuration=configuration,
+            listeners=listeners,
+            tick_listeners=[view] if view is not None else [],
+        )
     finally:
         if view is not None:
             view.stop()

@@ -48,8 +48,14 @@ class DriveResult:
     link_counters: Any
 
     def to_json(self) -> dict[str, Any]:
-        return {"url": self.url, "simulated": self.simulated, "legs": list(self.legs), "ticks": self.ticks,
-                "late_ticks": self.late_ticks, "link": dict(self.link_counters.__dict__)}
+        return {
+            "url": self.url,
+            "simulated": self.simulated,
+            "legs": list(self.legs),
+            "ticks": self.ticks,
+            "late_ticks": self.late_ticks,
+            "link": dict(self.link_counters.__dict__),
+        }
 
 
 class _LegWatcher:
@@ -66,16 +72,21 @@ class _LegWatcher:
         if leg == self._leg:
             return
         if self._leg is not None:
-            entry = {"leg": self._leg, "state": tick.state.to_dict() if tick.state else None,
-                     "true_pose": self.robot.true_pose()}
+            entry = {
+                "leg": self._leg,
+                "state": tick.state.to_dict() if tick.state else None,
+                "true_pose": self.robot.true_pose(),
+            }
             self.legs.append(entry)
-            self.listeners.emit("leg", f"after {self._leg}", leg=self._leg, state=tick.state,
-                                true_pose=entry["true_pose"])
+            self.listeners.emit(
+                "leg", f"after {self._leg}", leg=self._leg, state=tick.state, true_pose=entry["true_pose"]
+            )
         self._leg = leg
 
 
-def run_drive(request: DriveRequest, choice: RobotChoice, *, listeners: Listeners | None = None,
-              tick_listeners=()) -> DriveResult:
+def run_drive(
+    request: DriveRequest, choice: RobotChoice, *, listeners: Listeners | None = None, tick_listeners=()
+) -> DriveResult:
     """Drive DEFAULT_ROUTE on the chosen robot (odometry zeroed where the route starts).
 
     Raises:
@@ -92,18 +103,27 @@ def run_drive(request: DriveRequest, choice: RobotChoice, *, listeners: Listener
         if request.live is not None:
             view = open_live_view(request.live, robot, listeners=listeners)
         route = RouteSource(list(DEFAULT_ROUTE))
-        loop = ControlLoop(robot.driver, SafetyLayer(), rate_hz=request.rate, clock=robot.clock,
-                           connect=ConnectSettings(zero_odometry=True))
+        loop = ControlLoop(
+            robot.driver,
+            SafetyLayer(),
+            rate_hz=request.rate,
+            clock=robot.clock,
+            connect=ConnectSettings(zero_odometry=True),
+        )
         loop.set_source(route)
         for tick_listener in (*tick_listeners, *([view] if view is not None else [])):
             loop.add_listener(tick_listener)
         watcher = _LegWatcher(robot, listeners)
         loop.add_listener(watcher)
-        listeners.emit("started", f"driving a {route.duration_s:.1f} s route on "
-                                  f"{'the emulated robot' if robot.simulated else url}", duration_s=route.duration_s)
+        listeners.emit(
+            "started",
+            f"driving a {route.duration_s:.1f} s route on {'the emulated robot' if robot.simulated else url}",
+            duration_s=route.duration_s,
+        )
         loop.run(duration_s=route.duration_s + 0.5)
-        return DriveResult(url, robot.simulated, tuple(watcher.legs), loop.stats.ticks, loop.stats.late_ticks,
-                           robot.driver.counters)
+        return DriveResult(
+            url, robot.simulated, tuple(watcher.legs), loop.stats.ticks, loop.stats.late_ticks, robot.driver.counters
+        )
     finally:
         if view is not None:
             view.stop()

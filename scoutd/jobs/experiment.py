@@ -46,7 +46,8 @@ class ExperimentPlan:
 
     #: What ``--quick`` changes: the smaller version for CI.
     QUICK: ClassVar[Mapping[str, Any]] = MappingProxyType(
-        {"sets": 2, "seeds": 2, "episodes": 2, "episode_time_s": 40.0, "epochs": 40, "run_time_s": 30.0})
+        {"sets": 2, "seeds": 2, "episodes": 2, "episode_time_s": 40.0, "epochs": 40, "run_time_s": 30.0}
+    )
 
     @classmethod
     def default(cls, name: str) -> Any:
@@ -55,8 +56,10 @@ class ExperimentPlan:
 
     @staticmethod
     def for_task(task: str, *, quick: bool, seeds: int | None, sets: int | None) -> ExperimentPlan:
-        base = {"wall-follow": {"task": "wall-follow-left", "demo_world": "straight-wall", "test_world": "straight-wall"},
-                "midline": {"task": "midline", "demo_world": "hallway", "test_world": "hallway"}}[task]
+        base = {
+            "wall-follow": {"task": "wall-follow-left", "demo_world": "straight-wall", "test_world": "straight-wall"},
+            "midline": {"task": "midline", "demo_world": "hallway", "test_world": "hallway"},
+        }[task]
         base["view"] = view_for_task(base["task"])  # the view filter and train choose for this task
         plan = ExperimentPlan(**base, **(ExperimentPlan.QUICK if quick else {}))
         changes = {}
@@ -89,9 +92,15 @@ class ExperimentResult:
 
     def to_json(self, *, runs: bool = False) -> dict[str, Any]:
         """The report (``scoutctl experiment --json``); ``runs``: every run too, as report.json has."""
-        out = {"plan": dict(self.plan.__dict__), "table1": list(self.table1), "table2": self.table2,
-               "targets": self.targets, "filter_scores": list(self.filter_scores), "seconds": self.seconds,
-               "plot": self.plot}
+        out = {
+            "plan": dict(self.plan.__dict__),
+            "table1": list(self.table1),
+            "table2": self.table2,
+            "targets": self.targets,
+            "filter_scores": list(self.filter_scores),
+            "seconds": self.seconds,
+            "plot": self.plot,
+        }
         if runs:
             out["runs"] = list(self.runs)
         return out
@@ -135,26 +144,39 @@ def run_experiment(plan: ExperimentPlan, out_dir: Path, *, listeners: Listeners 
         robot = open_robot(sim_url(plan.demo_world, seed=100 + set_index))
         try:
             start = demo_world.task_start(plan.task)
-            source = ScriptedSource(lambda n, s=set_index: make_demonstrator(plan.task, demo_world, 1000 * (s + 1) + n,
-                                                                             **dict(plan.demonstrator)),
-                                    lambda robot=robot: Pose(*robot.true_pose()))
+            source = ScriptedSource(
+                lambda n, s=set_index: make_demonstrator(
+                    plan.task, demo_world, 1000 * (s + 1) + n, **dict(plan.demonstrator)
+                ),
+                lambda robot=robot: Pose(*robot.true_pose()),
+            )
             demo_path = record_session(
-                robot, source, DemoRequest(task=plan.task, episodes=plan.episodes, episode_time=plan.episode_time_s,
-                                           reset_time=1.0, rate=10.0),
-                out_dir=out_dir / "demos", input_name="scripted", world_name=plan.demo_world,
-                reset_hook=lambda _e, robot=robot, start=start: robot.sim.robot.place(start)).file
+                robot,
+                source,
+                DemoRequest(
+                    task=plan.task, episodes=plan.episodes, episode_time=plan.episode_time_s, reset_time=1.0, rate=10.0
+                ),
+                out_dir=out_dir / "demos",
+                input_name="scripted",
+                world_name=plan.demo_world,
+                reset_hook=lambda _e, robot=robot, start=start: robot.sim.robot.place(start),
+            ).file
         finally:
             robot.close()
         demo = load_demo_arrays([demo_path])
         selection = select(demo, SelectionParams(view=plan.view))
         save_sidecar(selection, demo_path)
         selection_scores.append({"set": set_index, **(selection.scores or {}), "key_sensors": selection.key_names})
-        listeners.emit("set", f"set {set_index}: {demo.steps} steps recorded, key sensors {selection.key_names}, "
-                 f"precision {selection.scores['precision']:.2f} recall {selection.scores['recall']:.2f}",
-                       set=set_index)
+        listeners.emit(
+            "set",
+            f"set {set_index}: {demo.steps} steps recorded, key sensors {selection.key_names}, "
+            f"precision {selection.scores['precision']:.2f} recall {selection.scores['recall']:.2f}",
+            set=set_index,
+        )
         for sel in SELECTIONS:
-            trained = train(demo, selection, selection=sel, seeds=list(range(plan.seeds)), epochs=plan.epochs,
-                            progress=False)
+            trained = train(
+                demo, selection, selection=sel, seeds=list(range(plan.seeds)), epochs=plan.epochs, progress=False
+            )
             calibration = calibrate_monitor(selection, trained.train_mask | trained.val_mask, demo=demo)
             for index, seed_info in enumerate(trained.per_seed):
                 model_path = out_dir / "models" / f"set{set_index}-{sel}-seed{seed_info['seed']}{BUNDLE_SUFFIX}"
@@ -163,41 +185,84 @@ def run_experiment(plan: ExperimentPlan, out_dir: Path, *, listeners: Listeners 
                 robot = open_robot(sim_url(plan.test_world, seed=7))
                 try:
                     robot.sim.robot.place(test_world.task_start(plan.task))
-                    loop = ControlLoop(robot.driver, SafetyLayer(), clock=robot.clock,
-                                       connect=ConnectSettings(zero_odometry=True))
-                    run = PolicyRun(loop, bundle, str(model_path),
-                                    RunOptions(duration_s=plan.run_time_s, on_alert="continue", task=plan.task),
-                                    true_pose=robot.true_pose)
+                    loop = ControlLoop(
+                        robot.driver, SafetyLayer(), clock=robot.clock, connect=ConnectSettings(zero_odometry=True)
+                    )
+                    run = PolicyRun(
+                        loop,
+                        bundle,
+                        str(model_path),
+                        RunOptions(duration_s=plan.run_time_s, on_alert="continue", task=plan.task),
+                        true_pose=robot.true_pose,
+                    )
                     trace = run.run()
                     metrics = run.metrics(test_world)
                 finally:
                     robot.close()
                 xy = np.asarray([p for p in trace.truth if p is not None])[:, :2] if trace.truth else np.zeros((0, 2))
-                results.append({"set": set_index, "selection": sel, "seed": seed_info["seed"],
-                                "model": str(model_path), **metrics.to_dict()})
-                paths_by_selection[sel].append(RunPath(xy, set_index, seed_info["seed"], failed=bool(metrics.failed),
-                                                       collisions=int(metrics.collisions)))
-            listeners.emit("set", f"set {set_index} {SELECTION_TITLES[sel]:>13}: "
-                           + ", ".join(f"mvd {r['mean_vector_difference']:.1f}{' FAIL' if r['failed'] else ''}"
-                                       for r in results if r["set"] == set_index and r["selection"] == sel),
-                           set=set_index, selection=sel)
+                results.append(
+                    {
+                        "set": set_index,
+                        "selection": sel,
+                        "seed": seed_info["seed"],
+                        "model": str(model_path),
+                        **metrics.to_dict(),
+                    }
+                )
+                paths_by_selection[sel].append(
+                    RunPath(
+                        xy,
+                        set_index,
+                        seed_info["seed"],
+                        failed=bool(metrics.failed),
+                        collisions=int(metrics.collisions),
+                    )
+                )
+            listeners.emit(
+                "set",
+                f"set {set_index} {SELECTION_TITLES[sel]:>13}: "
+                + ", ".join(
+                    f"mvd {r['mean_vector_difference']:.1f}{' FAIL' if r['failed'] else ''}"
+                    for r in results
+                    if r["set"] == set_index and r["selection"] == sel
+                ),
+                set=set_index,
+                selection=sel,
+            )
     report = summarise(plan, results, selection_scores)
     report["seconds"] = round(time.monotonic() - started, 1)
     (out_dir / "report.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
     (out_dir / "report.md").write_text(markdown(report))
     ideal = test_world.task(plan.task).ideal_path
-    report["plot"] = str(plot_comparison({SELECTION_TITLES[s]: paths_by_selection[s] for s in SELECTIONS},
-                                         out_dir / "trajectories.png", title=plan.task, world=test_world,
-                                         ideal_path=ideal))
-    result = ExperimentResult(plan, tuple(report["table1"]), report["table2"], report["targets"],
-                              tuple(report["filter_scores"]), tuple(results), report["seconds"], out_dir,
-                              report["plot"])
+    report["plot"] = str(
+        plot_comparison(
+            {SELECTION_TITLES[s]: paths_by_selection[s] for s in SELECTIONS},
+            out_dir / "trajectories.png",
+            title=plan.task,
+            world=test_world,
+            ideal_path=ideal,
+        )
+    )
+    result = ExperimentResult(
+        plan,
+        tuple(report["table1"]),
+        report["table2"],
+        report["targets"],
+        tuple(report["filter_scores"]),
+        tuple(results),
+        report["seconds"],
+        out_dir,
+        report["plot"],
+    )
     (out_dir / "report.json").write_text(json.dumps(result.to_json(runs=True), indent=2, default=float) + "\n")
     return result
 
 
-METRICS = (("mean_vector_difference", "mean vector difference"), ("key_sensor_std", "standard deviation"),
-           ("positional_error_m", "positional error (m)"))
+METRICS = (
+    ("mean_vector_difference", "mean vector difference"),
+    ("key_sensor_std", "standard deviation"),
+    ("positional_error_m", "positional error (m)"),
+)
 
 
 def summarise(plan: ExperimentPlan, results: list[dict], selection_scores: list[dict]) -> dict:
@@ -213,52 +278,89 @@ def summarise(plan: ExperimentPlan, results: list[dict], selection_scores: list[
         runs = [r for r in results if r["selection"] == sel]
         ok = [r for r in runs if not r["failed"]]
         table2[sel] = {key: _mean(r[key] for r in ok) for key, _ in METRICS}
-        table2[sel].update(failures=sum(r["failed"] for r in runs), networks=len(runs),
-                           collisions=sum(r["collisions"] for r in runs))
+        table2[sel].update(
+            failures=sum(r["failed"] for r in runs), networks=len(runs), collisions=sum(r["collisions"] for r in runs)
+        )
     mvd = {s: table2[s]["mean_vector_difference"] for s in SELECTIONS}
     targets = {
-        "filtered_vs_unfiltered_mvd": {"ratio": mvd["auto"] / mvd["none"] if mvd["none"] else float("nan"),
-                                       "target": "<= 0.25", "paper": 0.245},
-        "filtered_vs_hand_filtered_mvd": {"ratio": mvd["auto"] / mvd["truth"] if mvd["truth"] else float("nan"),
-                                          "target": "<= 1.5", "paper": 3.1},
-        "failures": {"filtered": table2["auto"]["failures"], "unfiltered": table2["none"]["failures"],
-                     "target": "filtered <= unfiltered"},
+        "filtered_vs_unfiltered_mvd": {
+            "ratio": mvd["auto"] / mvd["none"] if mvd["none"] else float("nan"),
+            "target": "<= 0.25",
+            "paper": 0.245,
+        },
+        "filtered_vs_hand_filtered_mvd": {
+            "ratio": mvd["auto"] / mvd["truth"] if mvd["truth"] else float("nan"),
+            "target": "<= 1.5",
+            "paper": 3.1,
+        },
+        "failures": {
+            "filtered": table2["auto"]["failures"],
+            "unfiltered": table2["none"]["failures"],
+            "target": "filtered <= unfiltered",
+        },
     }
     targets["filtered_vs_unfiltered_mvd"]["met"] = bool(targets["filtered_vs_unfiltered_mvd"]["ratio"] <= 0.25)
     targets["filtered_vs_hand_filtered_mvd"]["met"] = bool(targets["filtered_vs_hand_filtered_mvd"]["ratio"] <= 1.5)
     targets["failures"]["met"] = bool(table2["auto"]["failures"] <= table2["none"]["failures"])
-    return {"plan": plan.__dict__, "table1": table1, "table2": table2, "targets": targets,
-            "filter_scores": selection_scores, "runs": results}
+    return {
+        "plan": plan.__dict__,
+        "table1": table1,
+        "table2": table2,
+        "targets": targets,
+        "filter_scores": selection_scores,
+        "runs": results,
+    }
 
 
 def markdown(report: dict) -> str:
     plan = report["plan"]
-    lines = [f"# Experiment: {plan['task']} (simulation)", "",
-             (f"{plan['sets']} demonstration sets x 3 training sets x {plan['seeds']} seeds = "
-             f"{plan['sets'] * 3 * plan['seeds']} networks; each run {plan['run_time_s']:g} s in `{plan['test_world']}`. "
-             "Failed networks (no forward progress) are left out of the averages, as in the paper."), "",
-             "## Table 1: per demonstration set (mean over its networks)", "",
-             "| set | metric | non-filtered | filtered |", "|---|---|---|---|"]
+    lines = [
+        f"# Experiment: {plan['task']} (simulation)",
+        "",
+        (
+            f"{plan['sets']} demonstration sets x 3 training sets x {plan['seeds']} seeds = "
+            f"{plan['sets'] * 3 * plan['seeds']} networks; each run {plan['run_time_s']:g} s in `{plan['test_world']}`. "
+            "Failed networks (no forward progress) are left out of the averages, as in the paper."
+        ),
+        "",
+        "## Table 1: per demonstration set (mean over its networks)",
+        "",
+        "| set | metric | non-filtered | filtered |",
+        "|---|---|---|---|",
+    ]
     for row in report["table1"]:
         for key, title in METRICS:
-            lines.append(f"| {chr(ord('A') + row['set'])} | {title} | {row['none'][key]:.2f} | {row['auto'][key]:.2f} |")
-    lines += ["", "## Table 2: average over all networks", "",
-              "| metric | non-filtered | filtered | hand filtered |", "|---|---|---|---|"]
+            lines.append(
+                f"| {chr(ord('A') + row['set'])} | {title} | {row['none'][key]:.2f} | {row['auto'][key]:.2f} |"
+            )
+    lines += [
+        "",
+        "## Table 2: average over all networks",
+        "",
+        "| metric | non-filtered | filtered | hand filtered |",
+        "|---|---|---|---|",
+    ]
     t2 = report["table2"]
     for key, title in METRICS:
         lines.append(f"| {title} | {t2['none'][key]:.2f} | {t2['auto'][key]:.2f} | {t2['truth'][key]:.2f} |")
     lines.append(f"| failures | {t2['none']['failures']} | {t2['auto']['failures']} | {t2['truth']['failures']} |")
-    lines.append(f"| collisions | {t2['none']['collisions']} | {t2['auto']['collisions']} | {t2['truth']['collisions']} |")
+    lines.append(
+        f"| collisions | {t2['none']['collisions']} | {t2['auto']['collisions']} | {t2['truth']['collisions']} |"
+    )
     lines += ["", "## Targets", ""]
     for name, t in report["targets"].items():
         value = t.get("ratio", f"{t.get('filtered')} vs {t.get('unfiltered')}")
         shown = f"{value:.3f}" if isinstance(value, float) else value
-        lines.append(f"- {name}: {shown} (target {t['target']}{', paper ' + str(t['paper']) if 'paper' in t else ''}) "
-                     f"— {'met' if t['met'] else 'NOT met'}")
+        lines.append(
+            f"- {name}: {shown} (target {t['target']}{', paper ' + str(t['paper']) if 'paper' in t else ''}) "
+            f"— {'met' if t['met'] else 'NOT met'}"
+        )
     lines += ["", "## Filter quality against the demonstrator's ground truth", ""]
     for s in report["filter_scores"]:
-        lines.append(f"- set {chr(ord('A') + s['set'])}: precision {s.get('precision', float('nan')):.2f}, "
-                     f"recall {s.get('recall', float('nan')):.2f}, key sensors {', '.join(s['key_sensors'])}")
+        lines.append(
+            f"- set {chr(ord('A') + s['set'])}: precision {s.get('precision', float('nan')):.2f}, "
+            f"recall {s.get('recall', float('nan')):.2f}, key sensors {', '.join(s['key_sensors'])}"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -272,8 +374,10 @@ def check_experiment_out(out: Path, *, force: bool) -> None:
         raise OutputRefusedError(f"{out} is a file, not a folder; give --out a folder for the experiment")
     report = check_output(out / "report.json", "report", force=force)
     if (out / "report.md").exists() and not is_kind(report, "report"):
-        raise OutputRefusedError(f"{out / 'report.md'} exists and is not an experiment report of ours; "
-                                 "refusing to replace it, give --out another folder")
+        raise OutputRefusedError(
+            f"{out / 'report.md'} exists and is not an experiment report of ours; "
+            "refusing to replace it, give --out another folder"
+        )
     check_output(out / "trajectories.png", "figure")
     for model in sorted((out / "models").glob(f"*{BUNDLE_SUFFIX}")):
         check_output(model, "model", force=force)

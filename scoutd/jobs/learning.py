@@ -123,11 +123,20 @@ class FilterResult:
     selection: SelectionResult = dataclasses.field(repr=False, compare=False)
 
     def to_json(self) -> dict[str, Any]:
-        out = {"file": self.file, "sidecar": str(self.sidecar), "view": self.view, "replaced": self.replaced,
-               "key_sensors": list(self.key_sensors), "characteristic_vector": list(self.characteristic_vector),
-               "tolerance": self.tolerance, "kept_fraction": self.kept_fraction, "steps": self.steps,
-               "episodes": [dict(e) for e in self.episodes], "scores": self.scores,
-               "view_choice": self.view_choice}
+        out = {
+            "file": self.file,
+            "sidecar": str(self.sidecar),
+            "view": self.view,
+            "replaced": self.replaced,
+            "key_sensors": list(self.key_sensors),
+            "characteristic_vector": list(self.characteristic_vector),
+            "tolerance": self.tolerance,
+            "kept_fraction": self.kept_fraction,
+            "steps": self.steps,
+            "episodes": [dict(e) for e in self.episodes],
+            "scores": self.scores,
+            "view_choice": self.view_choice,
+        }
         if self.plots:
             out["plots"] = list(self.plots)
         out["masks"] = {eid: list(mask) for eid, mask in self.masks.items()}
@@ -153,8 +162,10 @@ def _filter_outputs(path: str, plot_dir: str | None) -> tuple[Path, list[Path]]:
     figures = []
     if plot_dir:
         stem = Path(path).stem
-        figures = [check_output(Path(plot_dir) / f"{stem}-{name}.png", "figure", inputs=[path])
-                   for name in ("deviation", "selection")]
+        figures = [
+            check_output(Path(plot_dir) / f"{stem}-{name}.png", "figure", inputs=[path])
+            for name in ("deviation", "selection")
+        ]
     return sidecar, figures
 
 
@@ -182,22 +193,42 @@ def run_filter(request: FilterRequest, *, listeners: Listeners | None = None) ->
             from scoutd.reports.filter_plots import plot_deviations, plot_selection_trajectory
 
             deviation_png, selection_png = outputs[path][1]
-            plots = (str(plot_deviations(selection, deviation_png)),
-                     str(plot_selection_trajectory(demo, selection, selection_png)))
+            plots = (
+                str(plot_deviations(selection, deviation_png)),
+                str(plot_selection_trajectory(demo, selection, selection_png)),
+            )
         slices = demo.episode_slices()
         result = FilterResult(
-            file=str(path), sidecar=sidecar, replaced=previous, view=selection.view,
-            view_choice=selection.extra.get("view_choice"), key_sensors=tuple(selection.key_names),
+            file=str(path),
+            sidecar=sidecar,
+            replaced=previous,
+            view=selection.view,
+            view_choice=selection.extra.get("view_choice"),
+            key_sensors=tuple(selection.key_names),
             characteristic_vector=tuple(float(v) for v in selection.characteristic_vector),
-            tolerance=selection.tolerance, kept_fraction=selection.kept_fraction, steps=demo.steps,
-            episodes=tuple({"episode": eid, "steps": int(part.stop - part.start),
-                            "kept_fraction": float(selection.keep[part].mean())} for eid, part in slices),
-            scores=selection.scores, plots=plots,
+            tolerance=selection.tolerance,
+            kept_fraction=selection.kept_fraction,
+            steps=demo.steps,
+            episodes=tuple(
+                {
+                    "episode": eid,
+                    "steps": int(part.stop - part.start),
+                    "kept_fraction": float(selection.keep[part].mean()),
+                }
+                for eid, part in slices
+            ),
+            scores=selection.scores,
+            plots=plots,
             masks={str(eid): tuple(int(k) for k in selection.keep[part]) for eid, part in slices},
-            selection=selection)
+            selection=selection,
+        )
         results.append(result)
-        listeners.emit("filtered", f"{path}: kept {result.kept_fraction:.1%} of {result.steps} steps, "
-                                   f"sidecar {sidecar}", file=str(path), result=result)
+        listeners.emit(
+            "filtered",
+            f"{path}: kept {result.kept_fraction:.1%} of {result.steps} steps, sidecar {sidecar}",
+            file=str(path),
+            result=result,
+        )
     return tuple(results)
 
 
@@ -217,8 +248,16 @@ class TrainRequest(SelectionRequest):
     force: bool = False
     exclude_interrupted: bool = False
 
-    SOCKET_FIELDS: ClassVar[tuple[str, ...]] = ("files", "out", "selection", "seeds", "epochs", "view", "force",
-                                                "exclude_interrupted")
+    SOCKET_FIELDS: ClassVar[tuple[str, ...]] = (
+        "files",
+        "out",
+        "selection",
+        "seeds",
+        "epochs",
+        "view",
+        "force",
+        "exclude_interrupted",
+    )
 
     def validate(self) -> None:
         super().validate()
@@ -261,7 +300,9 @@ def load_demos(paths: list[str], *, exclude_cut_short: bool = False, recover: bo
         else:
             parts.append(recording.load_demo_arrays([p], exclude_cut_short=exclude_cut_short, recover=recover))
     demo = parts[0] if len(parts) == 1 else DemoArrays.concatenate(parts)
-    meta = {key: [item for part in parts for item in part.meta.get(key, [])] for key in ("recovered_files", "torn_files")}
+    meta = {
+        key: [item for part in parts for item in part.meta.get(key, [])] for key in ("recovered_files", "torn_files")
+    }
     meta["excluded_cut_short_episodes"] = sum(part.meta.get("excluded_cut_short_episodes", 0) for part in parts)
     # the recorded tasks are kept for the default view
     meta["tasks"] = [t for part in parts for t in part.meta.get("tasks", [None])]
@@ -300,17 +341,33 @@ class TrainOutcome:
     def to_json(self) -> dict[str, Any]:
         """The training summary: ``scoutctl train --json`` and the daemon's reply."""
         result = self.selection
-        return {"model": str(self.path), "files": list(self.files), **self.trained.summary(), "view": result.view,
-                "view_choice": result.extra.get("view_choice"), "key_sensors": result.key_names,
-                "kept_fraction": result.kept_fraction,
-                "recovered_files": [{"file": original, "copy": copy, "note": note}
-                                    for original, copy, note in self.recovered_files],
-                "excluded_interrupted_episodes": self.excluded_interrupted_episodes}
+        return {
+            "model": str(self.path),
+            "files": list(self.files),
+            **self.trained.summary(),
+            "view": result.view,
+            "view_choice": result.extra.get("view_choice"),
+            "key_sensors": result.key_names,
+            "kept_fraction": result.kept_fraction,
+            "recovered_files": [
+                {"file": original, "copy": copy, "note": note} for original, copy, note in self.recovered_files
+            ],
+            "excluded_interrupted_episodes": self.excluded_interrupted_episodes,
+        }
 
 
-def train_from_files(files: list[str], out: str, *, params: SelectionParams, selection: str, seeds: int,
-                     epochs: int, progress: bool | None = None, force: bool = False,
-                     exclude_interrupted: bool = False) -> TrainOutcome:
+def train_from_files(
+    files: list[str],
+    out: str,
+    *,
+    params: SelectionParams,
+    selection: str,
+    seeds: int,
+    epochs: int,
+    progress: bool | None = None,
+    force: bool = False,
+    exclude_interrupted: bool = False,
+) -> TrainOutcome:
     """Everything ``scoutctl train`` does.
 
     The selection is computed over all the files together, so one characteristic vector
@@ -335,12 +392,19 @@ def train_from_files(files: list[str], out: str, *, params: SelectionParams, sel
         raise LearningError(
             f"the {selection!r} selection leaves {usable} of {demo.steps} steps, fewer than the "
             f"{MIN_TRAINING_STEPS} a network needs: record more demonstrations or loosen the filter "
-            "(--tolerance, --key-sensors)")
+            "(--tolerance, --key-sensors)"
+        )
     trained = train(demo, result, selection=selection, seeds=list(range(seeds)), epochs=epochs, progress=progress)
     calibration = calibrate_monitor(result, trained.train_mask | trained.val_mask, demo=demo)
     path = save_bundle(out_path, trained, result, calibration)
-    return TrainOutcome(path, tuple(files), trained, result, tuple(tuple(r) for r in demo.meta["recovered_files"]),
-                        int(demo.meta["excluded_cut_short_episodes"]))
+    return TrainOutcome(
+        path,
+        tuple(files),
+        trained,
+        result,
+        tuple(tuple(r) for r in demo.meta["recovered_files"]),
+        int(demo.meta["excluded_cut_short_episodes"]),
+    )
 
 
 def run_training(request: TrainRequest, *, progress: bool | None = None, verb: str = "train") -> TrainOutcome:
@@ -349,6 +413,14 @@ def run_training(request: TrainRequest, *, progress: bool | None = None, verb: s
     from scoutd.jobs.common import require_torch
 
     require_torch(verb)
-    return train_from_files(request.all_files(), request.out, params=request.selection_params(),
-                            selection=request.selection, seeds=request.seeds, epochs=request.epochs,
-                            progress=progress, force=request.force, exclude_interrupted=request.exclude_interrupted)
+    return train_from_files(
+        request.all_files(),
+        request.out,
+        params=request.selection_params(),
+        selection=request.selection,
+        seeds=request.seeds,
+        epochs=request.epochs,
+        progress=progress,
+        force=request.force,
+        exclude_interrupted=request.exclude_interrupted,
+    )

@@ -35,8 +35,11 @@ def parse_live(text: str) -> tuple[str, int]:
     except ValueError:
         port = -1
     if not sep or not 0 <= port <= 65535:
-        raise RequestError(OPTION, f"must be ADDR:PORT with an IP address and a port 0..65535, such as "
-                                   f"{DEFAULT_LIVE} (this computer only), got {text!r}")
+        raise RequestError(
+            OPTION,
+            f"must be ADDR:PORT with an IP address and a port 0..65535, such as "
+            f"{DEFAULT_LIVE} (this computer only), got {text!r}",
+        )
     return address, port
 
 
@@ -64,8 +67,18 @@ def open_live_view(live: str, robot, *, task: str | None = None, allow_teleop: b
     return start_live_view(robot, address, port, task=task, allow_teleop=allow_teleop, listeners=listeners)
 
 
-def start_live_view(robot, address: str, port: int, *, task: str | None = None, allow_teleop: bool = False,
-                    teleop_mapping=None, seat_keeper=None, listeners=None, name: str = "scoutctl"):
+def start_live_view(
+    robot,
+    address: str,
+    port: int,
+    *,
+    task: str | None = None,
+    allow_teleop: bool = False,
+    teleop_mapping=None,
+    seat_keeper=None,
+    listeners=None,
+    name: str = "scoutctl",
+):
     """A started ``LiveView`` of ``robot`` on ``address:port``. In simulation it draws the
     emulator's world with ``task``'s ideal path, and the true pose. ``listeners`` are told its
     address (a ``notice``).
@@ -81,12 +94,26 @@ def start_live_view(robot, address: str, port: int, *, task: str | None = None, 
     if robot.simulated:
         true_pose = robot.true_pose
         scene = WorldScene.of(robot.sim.robot.world, task)
-    view = LiveView(address, port, allow_teleop, world=scene, true_pose=true_pose, teleop_mapping=teleop_mapping,
-                    seat_keeper=seat_keeper, name=name).start()
+    view = LiveView(
+        address,
+        port,
+        allow_teleop,
+        world=scene,
+        true_pose=true_pose,
+        teleop_mapping=teleop_mapping,
+        seat_keeper=seat_keeper,
+        name=name,
+    ).start()
     if listeners is not None:
-        exposed = "" if ipaddress.ip_address(view.address).is_loopback else \
-            " (reachable from the network, without authentication)"
-        listeners.emit("notice", f"live view on {view.url}{exposed}: open it in Foxglove with the layout "
-                                 f"docs/foxglove-layout.json" + ("; teleop from the browser is on" if allow_teleop else ""),
-                       live_url=view.url)
+        exposed = (
+            ""
+            if ipaddress.ip_address(view.address).is_loopback
+            else " (reachable from the network, without authentication)"
+        )
+        listeners.emit(
+            "notice",
+            f"live view on {view.url}{exposed}: open it in Foxglove with the layout "
+            f"docs/foxglove-layout.json" + ("; teleop from the browser is on" if allow_teleop else ""),
+            live_url=view.url,
+        )
     return view

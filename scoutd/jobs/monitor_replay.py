@@ -51,8 +51,21 @@ def replay_recording(request: MonitorReplayRequest) -> MonitorReplayResult:
         monitor = OnlineMonitor.from_calibration(calibration)
         for v in replay(monitor, demo.sonar_in[part], demo.t[part]):
             pose = demo.pose[part][v.step].tolist() if demo.pose is not None else None
-            alerts.append({"episode": eid, "step": v.step, "t": v.t, "kind": v.kind, "distance": v.distance,
-                           "slope": v.slope, "threshold": v.threshold, "pose": pose,
-                           "inputs_out": list(v.inputs_out), "values_out": list(v.values_out),
-                           "low_out": list(v.low_out), "high_out": list(v.high_out), "description": v.describe()})
+            alerts.append(
+                {
+                    "episode": eid,
+                    "step": v.step,
+                    "t": v.t,
+                    "kind": v.kind,
+                    "distance": v.distance,
+                    "slope": v.slope,
+                    "threshold": v.threshold,
+                    "pose": pose,
+                    "inputs_out": list(v.inputs_out),
+                    "values_out": list(v.values_out),
+                    "low_out": list(v.low_out),
+                    "high_out": list(v.high_out),
+                    "description": v.describe(),
+                }
+            )
     return MonitorReplayResult(tuple(alerts), demo.steps)

@@ -51,14 +51,19 @@ log = logging.getLogger("scoutd.run")
 def check_bundle_against_robot(bundle: dict, path: str) -> None:
     """Refuse a bundle trained for another sonar ring or other units (clear BundleError)."""
     if int(bundle.get("sonar_count", -1)) != SONAR_COUNT:
-        raise BundleError(f"{path}: trained for {bundle.get('sonar_count')} sonars, this robot has {SONAR_COUNT}; "
-                          "train a model on this robot's demonstrations")
+        raise BundleError(
+            f"{path}: trained for {bundle.get('sonar_count')} sonars, this robot has {SONAR_COUNT}; "
+            "train a model on this robot's demonstrations"
+        )
     if bundle.get("sonar_order") != SONAR_ORDER:
-        raise BundleError(f"{path}: trained with sonar numbering {bundle.get('sonar_order')!r}, this runtime uses "
-                          f"{SONAR_ORDER!r}; retrain on recordings from this robot")
+        raise BundleError(
+            f"{path}: trained with sonar numbering {bundle.get('sonar_order')!r}, this runtime uses "
+            f"{SONAR_ORDER!r}; retrain on recordings from this robot"
+        )
     if not str(bundle.get("units", {}).get("sonar", "")).startswith("inches"):
-        raise BundleError(f"{path}: trained on sonar in {bundle.get('units', {}).get('sonar')!r}, the robot reports "
-                          "inches; retrain")
+        raise BundleError(
+            f"{path}: trained on sonar in {bundle.get('units', {}).get('sonar')!r}, the robot reports inches; retrain"
+        )
 
 
 @dataclass
@@ -139,8 +144,17 @@ class RunOptions:
 class PolicyRun:
     """One autonomous run: policy drives, monitor watches, alerts become requests."""
 
-    def __init__(self, loop: ControlLoop, bundle: dict, model_path: str, options: RunOptions, *,
-                 true_pose=None, manage_loop: bool = True, listeners: Listeners | None = None) -> None:
+    def __init__(
+        self,
+        loop: ControlLoop,
+        bundle: dict,
+        model_path: str,
+        options: RunOptions,
+        *,
+        true_pose=None,
+        manage_loop: bool = True,
+        listeners: Listeners | None = None,
+    ) -> None:
         self.loop = loop
         self.listeners = listeners or Listeners()
         self.bundle = bundle
@@ -171,29 +185,58 @@ class PolicyRun:
         pose = None
         if tick.state is not None:
             pose = [tick.state.x_m, tick.state.y_m, tick.state.heading_rad]
-        record = {"kind": verdict.kind, "t": tick.host_monotonic_s, "distance": verdict.distance,
-                  "slope": verdict.slope, "threshold": verdict.threshold, "odometry": pose,
-                  "true_pose": list(self.true_pose()) if self.true_pose else None,
-                  "inputs_out": list(verdict.inputs_out), "values_out": list(verdict.values_out),
-                  "low_out": list(verdict.low_out), "high_out": list(verdict.high_out),
-                  "description": verdict.describe()}
+        record = {
+            "kind": verdict.kind,
+            "t": tick.host_monotonic_s,
+            "distance": verdict.distance,
+            "slope": verdict.slope,
+            "threshold": verdict.threshold,
+            "odometry": pose,
+            "true_pose": list(self.true_pose()) if self.true_pose else None,
+            "inputs_out": list(verdict.inputs_out),
+            "values_out": list(verdict.values_out),
+            "low_out": list(verdict.low_out),
+            "high_out": list(verdict.high_out),
+            "description": verdict.describe(),
+        }
         self.trace.alerts.append(record)
-        self.listeners.emit("alert", f"alert at t={record['t']:.1f} s: {record['description']}",
-                            alert_kind=verdict.kind, t=record["t"], odometry=pose)
-        log.warning("event=demonstration_request kind=%s distance=%.2f slope=%.3f model=%s detail=%r",
-                    verdict.kind, verdict.distance, verdict.slope, self.model_path, record["description"])
+        self.listeners.emit(
+            "alert",
+            f"alert at t={record['t']:.1f} s: {record['description']}",
+            alert_kind=verdict.kind,
+            t=record["t"],
+            odometry=pose,
+        )
+        log.warning(
+            "event=demonstration_request kind=%s distance=%.2f slope=%.3f model=%s detail=%r",
+            verdict.kind,
+            verdict.distance,
+            verdict.slope,
+            self.model_path,
+            record["description"],
+        )
         self.loop.note_event(SafetyEvent("monitor_alert", tick.host_monotonic_s, record))
         if self.requests is not None:
-            request_id = self.requests.open_request(kind=verdict.kind, host_monotonic_s=tick.host_monotonic_s,
-                                                    pose=pose, sensor_history=history, model=self.model_path,
-                                                    detail=record)
+            request_id = self.requests.open_request(
+                kind=verdict.kind,
+                host_monotonic_s=tick.host_monotonic_s,
+                pose=pose,
+                sensor_history=history,
+                model=self.model_path,
+                detail=record,
+            )
             self.request_ids.append(request_id)
             record["request_id"] = request_id
             if self.options.page_command:
                 env = {**os.environ, "SCOUT_REQUEST_ID": request_id, "SCOUT_ALERT_KIND": verdict.kind}
                 try:
-                    subprocess.Popen(shlex.split(self.options.page_command), env=env,
-                                     stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, start_new_session=True)
+                    subprocess.Popen(
+                        shlex.split(self.options.page_command),
+                        env=env,
+                        stdin=subprocess.DEVNULL,
+                        stdout=subprocess.DEVNULL,
+                        start_new_session=True,
+                    )
                 except OSError as exc:
                     log.error("event=page_command_failed error=%r", str(exc))
         if self.options.on_alert == "stop":
@@ -261,16 +304,23 @@ class PolicyRun:
         self.loop.set_source(source)
         self.in_handover = True
         try:
-            self.loop.run(duration_s=self.options.handover_time_s, connect=False, shutdown=False,
-                          until=lambda tick: "next" in tick.control or "stop" in tick.control or self._cancel)
+            self.loop.run(
+                duration_s=self.options.handover_time_s,
+                connect=False,
+                shutdown=False,
+                until=lambda tick: "next" in tick.control or "stop" in tick.control or self._cancel,
+            )
         finally:
             self.in_handover = False
             self.loop.set_source(IdleSource())
         if listener is not None:
             stats = listener.end()
             self.interventions.append({"request_id": request_id, "episode": episode, "steps": stats.get("steps")})
-            self.listeners.emit("intervention", f"intervention recorded: episode {episode} ({stats.get('steps')} steps) "
-                                                f"for request {request_id}", **self.interventions[-1])
+            self.listeners.emit(
+                "intervention",
+                f"intervention recorded: episode {episode} ({stats.get('steps')} steps) for request {request_id}",
+                **self.interventions[-1],
+            )
             if self.requests is not None and request_id != "no-request":
                 self.requests.close_request(request_id, recording=str(listener.recorder.path), episode=episode)
         if self.monitor is not None:
@@ -293,17 +343,24 @@ class PolicyRun:
             err = odo[:, 1] if odo.size else np.zeros(0)
             kind = "odometry y (as in the paper)"
             along = odo[:, 0] if odo.size else np.zeros(0)
-        return run_metrics(sonar, view=b["input_view"], key_indices=b["key_sensor_indices"],
-                           characteristic_vector=b["characteristic_vector"], positional_error_m=err,
-                           positional_error_kind=kind, along_m=along, t=t,
-                           collisions=self.trace.bumper_presses, alerts=len(self.trace.alerts))
+        return run_metrics(
+            sonar,
+            view=b["input_view"],
+            key_indices=b["key_sensor_indices"],
+            characteristic_vector=b["characteristic_vector"],
+            positional_error_m=err,
+            positional_error_kind=kind,
+            along_m=along,
+            t=t,
+            collisions=self.trace.bumper_presses,
+            alerts=len(self.trace.alerts),
+        )
 
 
 def load_checked_bundle(path: str) -> dict:
     bundle = load_bundle(path)
     check_bundle_against_robot(bundle, path)
     return bundle
-
 
 
 #: ``socket``: the client holding the daemon's driver's seat takes over (daemon only).
@@ -367,9 +424,17 @@ class RunResult:
     link_counters: Any = field(default=None, repr=False, compare=False)
 
     def to_json(self) -> dict[str, Any]:
-        return {"model": self.model, "robot": self.robot, "simulated": self.simulated, "task": self.task,
-                "metrics": self.metrics.to_dict(), "alerts": list(self.alerts), "requests": list(self.requests),
-                "interventions": list(self.interventions), "events": list(self.events)}
+        return {
+            "model": self.model,
+            "robot": self.robot,
+            "simulated": self.simulated,
+            "task": self.task,
+            "metrics": self.metrics.to_dict(),
+            "alerts": list(self.alerts),
+            "requests": list(self.requests),
+            "interventions": list(self.interventions),
+            "events": list(self.events),
+        }
 
 
 class PolicyRunJob:
@@ -384,10 +449,22 @@ class PolicyRunJob:
         """The run's on-line monitor (None: the bundle has no calibration), for the live view."""
         return self.run_.monitor
 
-    def __init__(self, request: RunRequest, loop: ControlLoop, *, bundle: dict, robot_url: str, simulated: bool,
-                 requests_path: Path | None, interventions_dir: Path, handover_source=None,
-                 world_name: str | None = None, true_pose=None, manage_loop: bool = True,
-                 listeners: Listeners | None = None) -> None:
+    def __init__(
+        self,
+        request: RunRequest,
+        loop: ControlLoop,
+        *,
+        bundle: dict,
+        robot_url: str,
+        simulated: bool,
+        requests_path: Path | None,
+        interventions_dir: Path,
+        handover_source=None,
+        world_name: str | None = None,
+        true_pose=None,
+        manage_loop: bool = True,
+        listeners: Listeners | None = None,
+    ) -> None:
         self.request = request
         self.loop = loop
         self.robot_url = robot_url
@@ -399,16 +476,29 @@ class PolicyRunJob:
             if handover_source is None:
                 raise RequestError("--handover", f"{request.handover} has nothing to hand over to here")
             path = new_session_path(interventions_dir, f"intervention-{request.task}")
-            meta = session_meta(loop, robot_url=robot_url, simulated=simulated, world_name=world_name,
-                                task=request.task, input_name=request.handover, model=request.model)
+            meta = session_meta(
+                loop,
+                robot_url=robot_url,
+                simulated=simulated,
+                world_name=world_name,
+                task=request.task,
+                input_name=request.handover,
+                model=request.model,
+            )
             self.recorder_listener = RecordingListener(Recorder(path, meta, clock=loop.clock.now))
-        options = RunOptions(duration_s=request.duration, on_alert=request.on_alert, requests_path=requests_path,
-                             page_command=request.page_command,
-                             handover=handover_source if request.handover != "none" else None,
-                             handover_time_s=request.handover_time, recorder_listener=self.recorder_listener,
-                             task=request.task)
-        self.run_ = PolicyRun(loop, bundle, request.model, options, true_pose=true_pose, manage_loop=manage_loop,
-                              listeners=listeners)
+        options = RunOptions(
+            duration_s=request.duration,
+            on_alert=request.on_alert,
+            requests_path=requests_path,
+            page_command=request.page_command,
+            handover=handover_source if request.handover != "none" else None,
+            handover_time_s=request.handover_time,
+            recorder_listener=self.recorder_listener,
+            task=request.task,
+        )
+        self.run_ = PolicyRun(
+            loop, bundle, request.model, options, true_pose=true_pose, manage_loop=manage_loop, listeners=listeners
+        )
 
     @property
     def in_handover(self) -> bool:
@@ -429,13 +519,24 @@ class PolicyRunJob:
             if listener is not None and not self.manage_loop:
                 self.loop.remove_listener(listener)
                 listener.stop()
-        return RunResult(self.request.model, self.robot_url, self.simulated, self.request.task,
-                         self.run_.metrics(world), tuple(trace.alerts), tuple(self.run_.request_ids),
-                         tuple(self.run_.interventions), tuple(sorted(set(trace.events))), self.requests_path, trace)
+        return RunResult(
+            self.request.model,
+            self.robot_url,
+            self.simulated,
+            self.request.task,
+            self.run_.metrics(world),
+            tuple(trace.alerts),
+            tuple(self.run_.request_ids),
+            tuple(self.run_.interventions),
+            tuple(sorted(set(trace.events))),
+            self.requests_path,
+            trace,
+        )
 
 
-def run_policy(request: RunRequest, choice: RobotChoice, *, data: DataLayout, tick_listeners=(),
-               listeners: Listeners | None = None) -> RunResult:
+def run_policy(
+    request: RunRequest, choice: RobotChoice, *, data: DataLayout, tick_listeners=(), listeners: Listeners | None = None
+) -> RunResult:
     """A run on a robot this job opens (and closes): ``scoutctl run``.
 
     Everything the run writes is checked before the robot moves: the bundle against this robot,
@@ -457,8 +558,9 @@ def run_policy(request: RunRequest, choice: RobotChoice, *, data: DataLayout, ti
     if request.handover == "socket":
         raise RequestError("--handover", "socket is the daemon's driver's seat; choose gamepad, keyboard or scripted")
     bundle = load_checked_bundle(request.model)
-    requests_path = check_output(request.requests or data.requests, "requests", inputs=[request.model],
-                                 replaceable=True)
+    requests_path = check_output(
+        request.requests or data.requests, "requests", inputs=[request.model], replaceable=True
+    )
     world_name = choice.world_for(request.task)
     choice = live_robot_choice(choice, request.live)
     url = choice.url(request.task)
@@ -474,23 +576,38 @@ def run_policy(request: RunRequest, choice: RobotChoice, *, data: DataLayout, ti
             world = World.load(world_name)
             if request.task in world.tasks:
                 robot.sim.robot.place(world.task_start(request.task))
-        loop = ControlLoop(robot.driver, SafetyLayer(), rate_hz=request.rate, clock=robot.clock,
-                           connect=ConnectSettings(zero_odometry=True))
+        loop = ControlLoop(
+            robot.driver,
+            SafetyLayer(),
+            rate_hz=request.rate,
+            clock=robot.clock,
+            connect=ConnectSettings(zero_odometry=True),
+        )
         for tick_listener in tick_listeners:
             loop.add_listener(tick_listener)
         handover = None
         out_dir = Path(request.record) if request.record else data.interventions
         if request.handover != "none":
-            chosen = make_input_source(request.handover, robot, world_name=world_name, task=request.task,
-                                       seed=choice.seed, option="--handover")
+            chosen = make_input_source(
+                request.handover, robot, world_name=world_name, task=request.task, seed=choice.seed, option="--handover"
+            )
             if chosen.notice:
                 listeners.emit("notice", chosen.notice)
             handover = chosen.source
             out_dir.mkdir(parents=True, exist_ok=True)
-        job = PolicyRunJob(request, loop, bundle=bundle, robot_url=url, simulated=robot.simulated,
-                           requests_path=requests_path, interventions_dir=out_dir, handover_source=handover,
-                           world_name=world_name, true_pose=robot.true_pose if robot.simulated else None,
-                           listeners=listeners)
+        job = PolicyRunJob(
+            request,
+            loop,
+            bundle=bundle,
+            robot_url=url,
+            simulated=robot.simulated,
+            requests_path=requests_path,
+            interventions_dir=out_dir,
+            handover_source=handover,
+            world_name=world_name,
+            true_pose=robot.true_pose if robot.simulated else None,
+            listeners=listeners,
+        )
         if view is not None:
             view.set_monitor(job.monitor)
             loop.add_listener(view)
@@ -500,5 +617,6 @@ def run_policy(request: RunRequest, choice: RobotChoice, *, data: DataLayout, ti
         if view is not None:
             view.stop()
         robot.close()
-    return replace(result, world_name=world_name if robot.simulated else None, loop_stats=loop.stats,
-                   link_counters=counters)
+    return replace(
+        result, world_name=world_name if robot.simulated else None, loop_stats=loop.stats, link_counters=counters
+    )

@@ -81,17 +81,25 @@ class QuickstartResult:
     runs: tuple[QuickstartRun, ...]
 
     def to_json(self) -> dict[str, Any]:
-        return {"out": str(self.out), "model": str(self.model), "requests": str(self.requests),
-                "drive": self.drive.to_json(), "demo": self.demo.to_json(), "filter": self.filter.to_json(),
-                "train": self.train.to_json(), "runs": [run.to_json() for run in self.runs]}
+        return {
+            "out": str(self.out),
+            "model": str(self.model),
+            "requests": str(self.requests),
+            "drive": self.drive.to_json(),
+            "demo": self.demo.to_json(),
+            "filter": self.filter.to_json(),
+            "train": self.train.to_json(),
+            "runs": [run.to_json() for run in self.runs],
+        }
 
 
 def quickstart_folder(request: QuickstartRequest, data: DataLayout) -> Path:
     return Path(request.out) if request.out else data.quickstart / time.strftime("%Y%m%d-%H%M%S")
 
 
-def run_quickstart(request: QuickstartRequest, *, data: DataLayout, listeners: Listeners | None = None,
-                   verb: str = "quickstart") -> QuickstartResult:
+def run_quickstart(
+    request: QuickstartRequest, *, data: DataLayout, listeners: Listeners | None = None, verb: str = "quickstart"
+) -> QuickstartResult:
     """The five stages in order, into the request's folder; the requests go to ``data.requests``.
 
     Each stage begins with a ``step`` event (``stage``, ``stages``) and ends with a ``step_done``
@@ -112,8 +120,10 @@ def run_quickstart(request: QuickstartRequest, *, data: DataLayout, listeners: L
     out = quickstart_folder(request, data)
     model = out / f"{TASK}{BUNDLE_SUFFIX}"
     if not request.force and is_kind(model, "model"):
-        raise OutputRefusedError(f"{out} holds an earlier quickstart ({model.name}); pass --force to run it again "
-                                 f"there (its model and figures are replaced), or --out DIR")
+        raise OutputRefusedError(
+            f"{out} holds an earlier quickstart ({model.name}); pass --force to run it again "
+            f"there (its model and figures are replaced), or --out DIR"
+        )
     check_output(model, "model", force=request.force)
     check_output(data.requests, "requests", replaceable=True)
     out.mkdir(parents=True, exist_ok=True)
@@ -131,10 +141,20 @@ def run_quickstart(request: QuickstartRequest, *, data: DataLayout, listeners: L
 
     stage(2, f"recording {request.episodes} demonstrations of left wall-following (scripted demonstrator, simulation)")
     demo = record_demonstrations(
-        DemoRequest(task=TASK, input="scripted", episodes=request.episodes, episode_time=request.episode_time,
-                    reset_time=RESET_TIME_S, rate=RATE_HZ, out=str(out / "demos")),
-        sim.replace(world=DEMO_WORLD), data=data, configuration={"quickstart": request.to_json()},
-        listeners=listeners)
+        DemoRequest(
+            task=TASK,
+            input="scripted",
+            episodes=request.episodes,
+            episode_time=request.episode_time,
+            reset_time=RESET_TIME_S,
+            rate=RATE_HZ,
+            out=str(out / "demos"),
+        ),
+        sim.replace(world=DEMO_WORLD),
+        data=data,
+        configuration={"quickstart": request.to_json()},
+        listeners=listeners,
+    )
     done(2, f"recorded {demo.file}", demo)
 
     stage(3, "characteristic-vector filter (figures: deviation per sensor, trajectory with dropped steps)")
@@ -142,17 +162,31 @@ def run_quickstart(request: QuickstartRequest, *, data: DataLayout, listeners: L
     done(3, f"kept {filtered.kept_fraction:.1%} of {filtered.steps} steps", filtered)
 
     stage(4, f"training the 9-6-2 network ({request.seeds} seeds, {request.epochs} epochs) on the filtered steps")
-    trained = run_training(TrainRequest(files=(str(demo.file),), out=str(model), seeds=request.seeds,
-                                        epochs=request.epochs, force=request.force), verb=verb)
+    trained = run_training(
+        TrainRequest(
+            files=(str(demo.file),), out=str(model), seeds=request.seeds, epochs=request.epochs, force=request.force
+        ),
+        verb=verb,
+    )
     done(4, f"model: {trained.path}", trained)
 
     stage(5, "running the network with the on-line monitor: along the wall, then where the wall ends")
     runs = []
     for world in RUN_WORLDS:
-        plot = check_output(new_session_path(out / "figures" / f"run-{world}", f"run-{model.stem}", suffix=".png"),
-                            "figure", inputs=[str(model)])
-        run = RunRequest(model=str(model), task=TASK, duration=RUN_TIME_S, rate=RATE_HZ, on_alert="stop",
-                         requests=str(data.requests), record=str(out / "interventions"))
+        plot = check_output(
+            new_session_path(out / "figures" / f"run-{world}", f"run-{model.stem}", suffix=".png"),
+            "figure",
+            inputs=[str(model)],
+        )
+        run = RunRequest(
+            model=str(model),
+            task=TASK,
+            duration=RUN_TIME_S,
+            rate=RATE_HZ,
+            on_alert="stop",
+            requests=str(data.requests),
+            record=str(out / "interventions"),
+        )
         result = run_policy(run, sim.replace(world=world), data=data, listeners=listeners)
         runs.append(QuickstartRun(world, result, plot_run_result(result, plot, RUN_TIME_S)))
         done(5, f"world {world}: {result.metrics.alerts} alerts", runs[-1], world=world)

@@ -41,7 +41,9 @@ def _type_name(hint: Any) -> str:
         return f"list of {_type_name(typing.get_args(hint)[0])}"
     if hint is type(None):
         return "null"
-    return {str: "string", int: "integer", float: "number", bool: "boolean"}.get(hint, getattr(hint, "__name__", str(hint)))
+    return {str: "string", int: "integer", float: "number", bool: "boolean"}.get(
+        hint, getattr(hint, "__name__", str(hint))
+    )
 
 
 def _convert(name: str, value: Any, hint: Any) -> Any:
@@ -150,5 +152,7 @@ def check_seconds(name: str, value: float, *, zero_allowed: bool = False) -> Non
 
 def check_rate(name: str, value: float, limit_hz: float) -> None:
     if not (math.isfinite(value) and 0 < value <= limit_hz):
-        raise RequestError(option_name(name), f"must be a rate in Hz above 0 and at most {limit_hz:g} "
-                                              f"(the serial line's limit), got {value!r}")
+        raise RequestError(
+            option_name(name),
+            f"must be a rate in Hz above 0 and at most {limit_hz:g} (the serial line's limit), got {value!r}",
+        )

@@ -54,8 +54,16 @@ TORCH_LEGACY = "torch-legacy"
 #: File-name suffix of new bundles (the loader reads the content, not the name).
 BUNDLE_SUFFIX = ".safetensors"
 
-__all__ = ["BundleError", "save_bundle", "write_bundle", "load_bundle", "software_version",
-           "policy_from_bundle", "bundle_summary", "check_bundle_against_robot"]
+__all__ = [
+    "BundleError",
+    "save_bundle",
+    "write_bundle",
+    "load_bundle",
+    "software_version",
+    "policy_from_bundle",
+    "bundle_summary",
+    "check_bundle_against_robot",
+]
 
 
 def _array(values) -> np.ndarray:
@@ -75,8 +83,9 @@ def _plain(value):
     return value
 
 
-def _build(train_result: TrainResult, selection: SelectionResult, monitor_calibration: dict | None,
-           network_index: int | None) -> dict:
+def _build(
+    train_result: TrainResult, selection: SelectionResult, monitor_calibration: dict | None, network_index: int | None
+) -> dict:
     index = train_result.best_index if network_index is None else network_index
     net = train_result.networks[index]
     # A torch.nn.Linear is the only module with both a 2-D weight and a bias; checking for the
@@ -90,8 +99,10 @@ def _build(train_result: TrainResult, selection: SelectionResult, monitor_calibr
         "software_version": software_version(),
         "layer_sizes": list(train_result.layer_sizes),
         "activation": train_result.activation,
-        "weights": [{"weight": _array(m.weight.detach().cpu().numpy()), "bias": _array(m.bias.detach().cpu().numpy())}
-                    for m in linear],
+        "weights": [
+            {"weight": _array(m.weight.detach().cpu().numpy()), "bias": _array(m.bias.detach().cpu().numpy())}
+            for m in linear
+        ],
         "input_names": inputs.names,
         "input_view": inputs.view,
         "base_sonars": list(inputs.base_sonars),
@@ -141,8 +152,7 @@ def _split(bundle: dict) -> tuple[dict[str, np.ndarray], dict]:
     for key in _TENSOR_FIELDS:
         if key in bundle:
             tensors[key] = _array(bundle[key])
-    rest = {k: v for k, v in bundle.items()
-            if k not in ("weights", "normalisation", "file_format", *_TENSOR_FIELDS)}
+    rest = {k: v for k, v in bundle.items() if k not in ("weights", "normalisation", "file_format", *_TENSOR_FIELDS)}
     rest["layer_count"] = len(bundle.get("weights", []))
     rest["normalisation_keys"] = sorted((bundle.get("normalisation") or {}).keys())
     return tensors, _plain(rest)
@@ -153,8 +163,9 @@ def _join(tensors: dict[str, np.ndarray], rest: dict, where: str) -> dict:
     try:
         layers = int(bundle.pop("layer_count"))
         norm_keys = list(bundle.pop("normalisation_keys"))
-        bundle["weights"] = [{"weight": tensors[f"layers.{i}.weight"], "bias": tensors[f"layers.{i}.bias"]}
-                             for i in range(layers)]
+        bundle["weights"] = [
+            {"weight": tensors[f"layers.{i}.weight"], "bias": tensors[f"layers.{i}.bias"]} for i in range(layers)
+        ]
         bundle["normalisation"] = {k: tensors[f"normalisation.{k}"] for k in norm_keys}
         for key in _TENSOR_FIELDS:
             bundle[key] = tensors[key]
@@ -178,8 +189,14 @@ def write_bundle(path: str | os.PathLike, bundle: dict) -> Path:
     return atomic_write(Path(path), lambda stream: stream.write(data))
 
 
-def save_bundle(path: str | os.PathLike, train_result: TrainResult, selection: SelectionResult,
-                monitor_calibration: dict | None = None, *, network_index: int | None = None) -> Path:
+def save_bundle(
+    path: str | os.PathLike,
+    train_result: TrainResult,
+    selection: SelectionResult,
+    monitor_calibration: dict | None = None,
+    *,
+    network_index: int | None = None,
+) -> Path:
     """Write the bundle of a training run atomically: temp file in the same folder, fsync,
     rename, folder fsync."""
     return write_bundle(path, _build(train_result, selection, monitor_calibration, network_index))
@@ -187,9 +204,21 @@ def save_bundle(path: str | os.PathLike, train_result: TrainResult, selection: S
 
 # -- loading -------------------------------------------------------------------------------------
 
-_REQUIRED = ("layer_sizes", "activation", "weights", "input_names", "input_view", "base_sonars",
-             "key_sensor_indices", "key_sensor_names", "sonar_count", "normalisation",
-             "characteristic_vector", "monitor", "training")
+_REQUIRED = (
+    "layer_sizes",
+    "activation",
+    "weights",
+    "input_names",
+    "input_view",
+    "base_sonars",
+    "key_sensor_indices",
+    "key_sensor_names",
+    "sonar_count",
+    "normalisation",
+    "characteristic_vector",
+    "monitor",
+    "training",
+)
 _ZIP_MAGIC = b"PK\x03\x04"  # torch.save's container since torch 1.6
 
 
@@ -212,17 +241,26 @@ def _validate(bundle, where: str) -> None:
         raise BundleError(f"{where}: {len(layers)} weight layers for layer sizes {sizes}")
     for i, layer in enumerate(layers):
         w, b = layer.get("weight"), layer.get("bias")
-        if not (isinstance(w, np.ndarray) and isinstance(b, np.ndarray)) or \
-                w.shape != (sizes[i + 1], sizes[i]) or b.shape != (sizes[i + 1],):
+        if (
+            not (isinstance(w, np.ndarray) and isinstance(b, np.ndarray))
+            or w.shape != (sizes[i + 1], sizes[i])
+            or b.shape != (sizes[i + 1],)
+        ):
             raise BundleError(f"{where}: layer {i} weights do not match layer sizes {sizes}")
         if not (np.isfinite(w).all() and np.isfinite(b).all()):
             raise BundleError(f"{where}: layer {i} holds non-finite weights; retrain")
-    if len(bundle["input_names"]) != sizes[0] or \
-            len(bundle["base_sonars"]) + len(bundle["key_sensor_indices"]) != sizes[0]:
+    if (
+        len(bundle["input_names"]) != sizes[0]
+        or len(bundle["base_sonars"]) + len(bundle["key_sensor_indices"]) != sizes[0]
+    ):
         raise BundleError(f"{where}: input list does not match the network's {sizes[0]} inputs")
     norm = bundle["normalisation"]
-    for key, n in (("input_mean", sizes[0]), ("input_std", sizes[0]),
-                   ("output_mean", sizes[-1]), ("output_std", sizes[-1])):
+    for key, n in (
+        ("input_mean", sizes[0]),
+        ("input_std", sizes[0]),
+        ("output_mean", sizes[-1]),
+        ("output_std", sizes[-1]),
+    ):
         value = norm.get(key) if isinstance(norm, dict) else None
         if not isinstance(value, np.ndarray) or value.shape != (n,):
             raise BundleError(f"{where}: normalisation {key} is missing or of the wrong size")
@@ -245,8 +283,10 @@ def _load_torch_legacy(path: str | os.PathLike, where: str) -> dict:
     try:
         import torch
     except ImportError as exc:
-        raise BundleError(f"{where}: an old torch-format bundle, and torch is not installed here; convert it "
-                          "where torch is (`scoutctl model convert`) or install 'superscout[train]'") from exc
+        raise BundleError(
+            f"{where}: an old torch-format bundle, and torch is not installed here; convert it "
+            "where torch is (`scoutctl model convert`) or install 'superscout[train]'"
+        ) from exc
     try:
         bundle = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch's own words ("Please file an issue") would mislead: say ours
@@ -259,8 +299,9 @@ def _load_safetensors(data: bytes, where: str) -> dict:
     from safetensors.numpy import load
 
     if not data:
-        raise BundleError(f"{where}: the file is empty, not a model bundle; train a new one with `scoutctl train`, "
-                          "or check the path")
+        raise BundleError(
+            f"{where}: the file is empty, not a model bundle; train a new one with `scoutctl train`, or check the path"
+        )
 
     retrain = "train a new one with `scoutctl train`, or check the path"
     header_len = int.from_bytes(data[:8], "little") if len(data) >= 8 else 0
@@ -268,16 +309,19 @@ def _load_safetensors(data: bytes, where: str) -> dict:
         tensors = load(data)
         # The header is JSON after an 8-byte little-endian length: safetensors.numpy.load gives
         # the tensors only, so the metadata is read from the header here.
-        header = json.loads(data[8:8 + header_len])
+        header = json.loads(data[8 : 8 + header_len])
     except (SafetensorError, ValueError, UnicodeDecodeError) as exc:
-        if BUNDLE_FORMAT.encode() in data[8:8 + min(header_len, 1 << 20)]:
-            raise BundleError(f"{where}: the model bundle is torn (the file ends before its last part: an "
-                              f"interrupted copy?); copy it again or {retrain}") from exc
+        if BUNDLE_FORMAT.encode() in data[8 : 8 + min(header_len, 1 << 20)]:
+            raise BundleError(
+                f"{where}: the model bundle is torn (the file ends before its last part: an "
+                f"interrupted copy?); copy it again or {retrain}"
+            ) from exc
         raise BundleError(f"{where}: not a model bundle (not a file `scoutctl train` writes); {retrain}") from exc
     text = (header.get("__metadata__") or {}).get(METADATA_KEY)
     if text is None:
-        raise BundleError(f"{where}: a safetensors file but not a superscout policy bundle; train one with "
-                          "`scoutctl train`")
+        raise BundleError(
+            f"{where}: a safetensors file but not a superscout policy bundle; train one with `scoutctl train`"
+        )
     try:
         rest = json.loads(text)
     except ValueError as exc:
@@ -303,7 +347,9 @@ def load_bundle(path: str | os.PathLike) -> dict:
     except IsADirectoryError as exc:
         raise BundleError(f"{where}: is a folder, not a model bundle; name the bundle file") from exc
     except OSError as exc:
-        raise BundleError(f"{where}: cannot read the bundle ({exc.strerror}); check the path and its permissions") from exc
+        raise BundleError(
+            f"{where}: cannot read the bundle ({exc.strerror}); check the path and its permissions"
+        ) from exc
     if data.startswith(_ZIP_MAGIC):
         bundle, file_format = _load_torch_legacy(path, where), TORCH_LEGACY
     else:
@@ -332,10 +378,14 @@ def _why_unreadable(path: Path) -> str:
     if head != _ZIP_MAGIC:
         return f"not a model bundle (not a file `scoutctl train` writes); {retrain}"
     if not zipfile.is_zipfile(path):
-        return (f"the model bundle is torn (the file ends before its last part: an interrupted copy?); "
-                f"copy it again or {retrain}")
-    return (f"a PyTorch file, but not a superscout model bundle (it holds objects other than plain "
-            f"weights and settings); {retrain}")
+        return (
+            f"the model bundle is torn (the file ends before its last part: an interrupted copy?); "
+            f"copy it again or {retrain}"
+        )
+    return (
+        f"a PyTorch file, but not a superscout model bundle (it holds objects other than plain "
+        f"weights and settings); {retrain}"
+    )
 
 
 def check_bundle_against_robot(bundle: dict, path: str) -> None:
@@ -344,14 +394,19 @@ def check_bundle_against_robot(bundle: dict, path: str) -> None:
     Learning-layer knowledge of what a bundle assumes; both ``scoutctl run`` and a model
     installed over the fleet ask it before a bundle may drive this robot."""
     if int(bundle.get("sonar_count", -1)) != SONAR_COUNT:
-        raise BundleError(f"{path}: trained for {bundle.get('sonar_count')} sonars, this robot has {SONAR_COUNT}; "
-                          "train a model on this robot's demonstrations")
+        raise BundleError(
+            f"{path}: trained for {bundle.get('sonar_count')} sonars, this robot has {SONAR_COUNT}; "
+            "train a model on this robot's demonstrations"
+        )
     if bundle.get("sonar_order") != SONAR_ORDER:
-        raise BundleError(f"{path}: trained with sonar numbering {bundle.get('sonar_order')!r}, this runtime uses "
-                          f"{SONAR_ORDER!r}; retrain on recordings from this robot")
+        raise BundleError(
+            f"{path}: trained with sonar numbering {bundle.get('sonar_order')!r}, this runtime uses "
+            f"{SONAR_ORDER!r}; retrain on recordings from this robot"
+        )
     if not str(bundle.get("units", {}).get("sonar", "")).startswith("inches"):
-        raise BundleError(f"{path}: trained on sonar in {bundle.get('units', {}).get('sonar')!r}, the robot reports "
-                          "inches; retrain")
+        raise BundleError(
+            f"{path}: trained on sonar in {bundle.get('units', {}).get('sonar')!r}, the robot reports inches; retrain"
+        )
 
 
 def policy_from_bundle(bundle: dict) -> Policy:
@@ -369,8 +424,9 @@ def bundle_summary(bundle: dict) -> dict:
         "inputs": list(bundle["input_names"]),
         "input_view": bundle["input_view"],
         "outputs": list(bundle.get("output_names", OUTPUT_NAMES)),
-        "key_sensors": [{"index": int(i), "name": n}
-                        for i, n in zip(bundle["key_sensor_indices"], bundle["key_sensor_names"])],
+        "key_sensors": [
+            {"index": int(i), "name": n} for i, n in zip(bundle["key_sensor_indices"], bundle["key_sensor_names"])
+        ],
         "characteristic_vector": _plain(bundle["characteristic_vector"]),
         "sonar_count": bundle["sonar_count"],
         "sonar_order": bundle.get("sonar_order"),

@@ -47,7 +47,8 @@ class KeySensorRule:
     def __post_init__(self) -> None:
         if self.mode not in ("relative", "median", "absolute", "count", "named"):
             raise LearningError(
-                f"key-sensor mode must be relative, median, absolute, count or named, got {self.mode!r}")
+                f"key-sensor mode must be relative, median, absolute, count or named, got {self.mode!r}"
+            )
         if self.mode == "named" and not self.names:
             raise LearningError("named key-sensor mode needs at least one sensor name")
         if self.mode == "absolute" and (self.threshold is None or self.threshold <= 0):
@@ -62,8 +63,12 @@ class KeySensorRule:
             raise LearningError(f"histogram bins must be >= 1, got {self.bins}")
 
     @staticmethod
-    def from_options(threshold: float | None = None, k: int | None = None,
-                     relative_ratio: float | None = None, bins: int = DEFAULT_BINS) -> "KeySensorRule":
+    def from_options(
+        threshold: float | None = None,
+        k: int | None = None,
+        relative_ratio: float | None = None,
+        bins: int = DEFAULT_BINS,
+    ) -> KeySensorRule:
         """The rule a command line gives: a threshold or k wins over the relative default."""
         if threshold is not None and k is not None:
             raise LearningError("give either a key-sensor threshold or a key-sensor count, not both")
@@ -136,13 +141,17 @@ def find_characteristic(readings: ViewReadings, rule: KeySensorRule | None = Non
     if rule.mode == "named":
         unknown = [n for n in rule.names if n not in readings.sensor_names]
         if unknown:
-            raise LearningError(f"view {readings.view!r} has no sensor {', '.join(unknown)}: name sensors of "
-                                f"that view, e.g. {readings.sensor_names[0]}")
+            raise LearningError(
+                f"view {readings.view!r} has no sensor {', '.join(unknown)}: name sensors of "
+                f"that view, e.g. {readings.sensor_names[0]}"
+            )
         key = np.array(sorted(readings.sensor_names.index(n) for n in rule.names))
         blind = [readings.sensor_names[i] for i in key if not informative[i]]
         if blind:
-            raise LearningError(f"key sensor {', '.join(blind)} of view {readings.view!r} is uninformative "
-                                "(no echo or constant): choose another view or key sensor")
+            raise LearningError(
+                f"key sensor {', '.join(blind)} of view {readings.view!r} is uninformative "
+                "(no echo or constant): choose another view or key sensor"
+            )
         cut = float(deviations[key].max())
     elif rule.mode == "count":
         k = min(rule.k, candidates.size)

@@ -64,7 +64,7 @@ class DemoArrays:
         return [(int(self.episode[s]), slice(int(s), int(e))) for s, e in zip(starts, ends)]
 
     @staticmethod
-    def concatenate(parts: list["DemoArrays"]) -> "DemoArrays":
+    def concatenate(parts: list[DemoArrays]) -> DemoArrays:
         """Join demonstrations, renumbering episodes so that ids stay unique."""
         if not parts:
             raise ValueError("no demonstrations given")

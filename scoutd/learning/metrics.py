@@ -43,8 +43,7 @@ class RunMetrics:
         criterion = f"less than {self.failure_min_progress_m:.2f} m in a {self.failure_window_s:g} s window"
         if not self.failed:
             return f"ok (fails on {criterion})"
-        return (f"FAILED: {criterion}; {self.failure_progress_m:.2f} m in the window from "
-                f"t={self.failure_t_s:.1f} s")
+        return f"FAILED: {criterion}; {self.failure_progress_m:.2f} m in the window from t={self.failure_t_s:.1f} s"
 
 
 def vector_differences(sonar_in: np.ndarray, view: str, key_indices, characteristic_vector) -> np.ndarray:
@@ -53,8 +52,9 @@ def vector_differences(sonar_in: np.ndarray, view: str, key_indices, characteris
     return np.sqrt(((key - np.asarray(characteristic_vector)) ** 2).sum(axis=1))
 
 
-def forward_progress_failure(along_m: np.ndarray, t: np.ndarray, window_s: float,
-                             min_progress_m: float) -> tuple[int, float] | None:
+def forward_progress_failure(
+    along_m: np.ndarray, t: np.ndarray, window_s: float, min_progress_m: float
+) -> tuple[int, float] | None:
     """The first window of ``window_s`` seconds in which progress along the path was below
     ``min_progress_m`` (the paper: the robot "did not make forward progress"), as (index of
     its first step, progress in it); None if every window made progress. A run shorter than
@@ -73,10 +73,21 @@ def forward_progress_failure(along_m: np.ndarray, t: np.ndarray, window_s: float
     return int(starts[short[0]]), float(gained[short[0]])
 
 
-def run_metrics(sonar_in: np.ndarray, *, view: str, key_indices, characteristic_vector,
-                positional_error_m: np.ndarray, positional_error_kind: str, along_m: np.ndarray,
-                t: np.ndarray, collisions: int, alerts: int, failure_window_s: float = 20.0,
-                failure_min_progress_m: float = 0.3) -> RunMetrics:
+def run_metrics(
+    sonar_in: np.ndarray,
+    *,
+    view: str,
+    key_indices,
+    characteristic_vector,
+    positional_error_m: np.ndarray,
+    positional_error_kind: str,
+    along_m: np.ndarray,
+    t: np.ndarray,
+    collisions: int,
+    alerts: int,
+    failure_window_s: float = 20.0,
+    failure_min_progress_m: float = 0.3,
+) -> RunMetrics:
     diffs = vector_differences(sonar_in, view, key_indices, characteristic_vector)
     along_m, t = np.asarray(along_m), np.asarray(t)
     failure = forward_progress_failure(along_m, t, failure_window_s, failure_min_progress_m)

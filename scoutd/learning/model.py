@@ -69,14 +69,13 @@ class PolicyInputs:
     def count(self) -> int:
         return len(self.base_sonars) + len(self.key_indices)
 
-    def compute(self, sonar_in: np.ndarray, t: np.ndarray | None = None,
-                episode: np.ndarray | None = None) -> np.ndarray:
+    def compute(
+        self, sonar_in: np.ndarray, t: np.ndarray | None = None, episode: np.ndarray | None = None
+    ) -> np.ndarray:
         """(T, inputs) matrix from (T, 16) sonar ranges in inches."""
         sonar_in = np.asarray(sonar_in, dtype=np.float64)
         view_values = make_view(self.view).compute(sonar_in, t, episode)
-        return np.concatenate(
-            [sonar_in[:, list(self.base_sonars)], view_values[:, list(self.key_indices)]], axis=1
-        )
+        return np.concatenate([sonar_in[:, list(self.base_sonars)], view_values[:, list(self.key_indices)]], axis=1)
 
 
 class Policy:
@@ -86,8 +85,16 @@ class Policy:
     it saw in training.
     """
 
-    def __init__(self, weights: list[tuple[np.ndarray, np.ndarray]], activation: str,
-                 inputs: PolicyInputs, input_mean, input_std, output_mean, output_std):
+    def __init__(
+        self,
+        weights: list[tuple[np.ndarray, np.ndarray]],
+        activation: str,
+        inputs: PolicyInputs,
+        input_mean,
+        input_std,
+        output_mean,
+        output_std,
+    ):
         if activation not in _NUMPY_ACTIVATIONS:
             raise LearningError(f"unknown activation {activation!r}: use one of {', '.join(ACTIVATIONS)}")
         self.weights = [(np.asarray(w, np.float64), np.asarray(b, np.float64)) for w, b in weights]
@@ -114,14 +121,24 @@ class Policy:
         self._has_previous = False
 
     @staticmethod
-    def from_bundle(bundle: dict) -> "Policy":
+    def from_bundle(bundle: dict) -> Policy:
         norm = bundle["normalisation"]
-        inputs = PolicyInputs(view=bundle["input_view"], key_indices=tuple(bundle["key_sensor_indices"]),
-                              key_names=tuple(bundle["key_sensor_names"]),
-                              base_sonars=tuple(bundle["base_sonars"]))
+        inputs = PolicyInputs(
+            view=bundle["input_view"],
+            key_indices=tuple(bundle["key_sensor_indices"]),
+            key_names=tuple(bundle["key_sensor_names"]),
+            base_sonars=tuple(bundle["base_sonars"]),
+        )
         weights = [(layer["weight"], layer["bias"]) for layer in bundle["weights"]]
-        return Policy(weights, bundle["activation"], inputs, norm["input_mean"],
-                      norm["input_std"], norm["output_mean"], norm["output_std"])
+        return Policy(
+            weights,
+            bundle["activation"],
+            inputs,
+            norm["input_mean"],
+            norm["input_std"],
+            norm["output_mean"],
+            norm["output_std"],
+        )
 
     def forward_numpy(self, inputs: np.ndarray) -> np.ndarray:
         """Wheel commands (right, left) in 0.1 in/s for rows of network inputs."""
@@ -147,7 +164,7 @@ class Policy:
             for module, (w, b) in zip(linear, self.weights):
                 module.weight.copy_(torch.from_numpy(w))
                 module.bias.copy_(torch.from_numpy(b))
-            x = (torch.from_numpy(np.atleast_2d(inputs).astype(np.float64)) - torch.from_numpy(self.input_mean))
+            x = torch.from_numpy(np.atleast_2d(inputs).astype(np.float64)) - torch.from_numpy(self.input_mean)
             y = net(x / torch.from_numpy(self.input_std)).numpy()
         return self._checked(y * self.output_std + self.output_mean)
 
@@ -177,8 +194,8 @@ class Policy:
         # The view sees exactly the one or two rows it saw in training at this step.
         values = self._view.compute(readings[first:], times[first:])
         x = self._inputs_row
-        x[0, :self._base.size] = readings[1, self._base]
-        x[0, self._base.size:] = values[-1, self._keys]
+        x[0, : self._base.size] = readings[1, self._base]
+        x[0, self._base.size :] = values[-1, self._keys]
         return self._forward(x)[0]
 
     def reset(self) -> None:

@@ -80,8 +80,10 @@ class MonitorVerdict:
             return f"{rule}: " + "; ".join(parts)
         unit = self.distance_unit
         relation = "above" if self.distance > self.threshold else "at or below"
-        return (f"{rule}: distance of the key sensors to the characteristic vector {self.distance:.2f} {unit} is "
-                f"{relation} the threshold {self.threshold:.2f} {unit}, slope {self.slope:+.3f} {unit}/s")
+        return (
+            f"{rule}: distance of the key sensors to the characteristic vector {self.distance:.2f} {unit} is "
+            f"{relation} the threshold {self.threshold:.2f} {unit}, slope {self.slope:+.3f} {unit}/s"
+        )
 
 
 def input_label(name: str) -> str:
@@ -118,11 +120,22 @@ class OnlineMonitor:
         policy input (base sonars then key sensors), margins already applied; None = no guard.
     """
 
-    def __init__(self, characteristic_vector, key_indices, view: str = "raw", *, threshold: float,
-                 window: int = DEFAULT_WINDOW, clear_level: float | None = None,
-                 min_dwell: int = DEFAULT_MIN_DWELL, slope_tol: float = 0.0,
-                 input_low=None, input_high=None, base_sonars=EVERY_OTHER_SONAR,
-                 input_names=None):
+    def __init__(
+        self,
+        characteristic_vector,
+        key_indices,
+        view: str = "raw",
+        *,
+        threshold: float,
+        window: int = DEFAULT_WINDOW,
+        clear_level: float | None = None,
+        min_dwell: int = DEFAULT_MIN_DWELL,
+        slope_tol: float = 0.0,
+        input_low=None,
+        input_high=None,
+        base_sonars=EVERY_OTHER_SONAR,
+        input_names=None,
+    ):
         self.characteristic_vector = np.asarray(characteristic_vector, dtype=np.float64)
         self.key_indices = [int(i) for i in key_indices]
         if len(self.key_indices) != self.characteristic_vector.size or not self.key_indices:
@@ -149,18 +162,27 @@ class OnlineMonitor:
         count = len(self.base_sonars) + len(self.key_indices)
         if self.input_low is not None and (self.input_low.shape != (count,) or self.input_high.shape != (count,)):
             raise LearningError(f"input range must have {count} entries (base sonars then key sensors)")
-        self.input_names = list(input_names) if input_names else (
-            [f"sonar_{i}" for i in self.base_sonars] + [f"key_{i}" for i in self.key_indices])
+        self.input_names = (
+            list(input_names)
+            if input_names
+            else ([f"sonar_{i}" for i in self.base_sonars] + [f"key_{i}" for i in self.key_indices])
+        )
         self.reset()
 
     @staticmethod
-    def from_calibration(calibration: dict) -> "OnlineMonitor":
+    def from_calibration(calibration: dict) -> OnlineMonitor:
         return OnlineMonitor(
-            calibration["characteristic_vector"], calibration["key_indices"], calibration["view"],
-            threshold=calibration["threshold"], window=calibration["window"],
-            clear_level=calibration["clear_level"], min_dwell=calibration["min_dwell"],
-            slope_tol=calibration["slope_tol"], input_low=calibration.get("input_low"),
-            input_high=calibration.get("input_high"), base_sonars=calibration.get("base_sonars", EVERY_OTHER_SONAR),
+            calibration["characteristic_vector"],
+            calibration["key_indices"],
+            calibration["view"],
+            threshold=calibration["threshold"],
+            window=calibration["window"],
+            clear_level=calibration["clear_level"],
+            min_dwell=calibration["min_dwell"],
+            slope_tol=calibration["slope_tol"],
+            input_low=calibration.get("input_low"),
+            input_high=calibration.get("input_high"),
+            base_sonars=calibration.get("base_sonars", EVERY_OTHER_SONAR),
             input_names=calibration.get("input_names"),
         )
 
@@ -192,8 +214,7 @@ class OnlineMonitor:
         if self._previous is None:
             values = self.view.compute(row, np.array([now]))[-1]
         else:
-            values = self.view.compute(np.vstack([self._previous[0], row]),
-                                       np.array([self._previous[1], now]))[-1]
+            values = self.view.compute(np.vstack([self._previous[0], row]), np.array([self._previous[1], now]))[-1]
         self._previous = (row, now)
         diff = values[self.key_indices] - self.characteristic_vector
         distance = float(np.sqrt(diff @ diff))
@@ -205,8 +226,9 @@ class OnlineMonitor:
 
         verdict = self._degradation(distance, slope, now)
         if verdict is None and self.input_low is not None:
-            verdict = self._range(np.concatenate([row[0, self.base_sonars], values[self.key_indices]]),
-                                  distance, slope, now)
+            verdict = self._range(
+                np.concatenate([row[0, self.base_sonars], values[self.key_indices]]), distance, slope, now
+            )
         return verdict
 
     def _degradation(self, distance, slope, now):
@@ -214,15 +236,17 @@ class OnlineMonitor:
             self._calm_steps = self._calm_steps + 1 if distance < self.clear_level else 0
             if self._calm_steps >= self.min_dwell:
                 self._alerting = False
-                return MonitorVerdict(RECOVERED, self._step, now, distance, slope, self.threshold,
-                                      distance_unit=self.distance_unit)
+                return MonitorVerdict(
+                    RECOVERED, self._step, now, distance, slope, self.threshold, distance_unit=self.distance_unit
+                )
             return None
         full = len(self._distances) == self.window
         if full and min(self._distances) > self.threshold and slope > self.slope_tol:
             self._alerting = True
             self._calm_steps = 0
-            return MonitorVerdict(DEGRADING, self._step, now, distance, slope, self.threshold,
-                                  distance_unit=self.distance_unit)
+            return MonitorVerdict(
+                DEGRADING, self._step, now, distance, slope, self.threshold, distance_unit=self.distance_unit
+            )
         return None
 
     def _range(self, inputs, distance, slope, now):
@@ -236,15 +260,25 @@ class OnlineMonitor:
             self._range_alerting = True
             self._range_calm_steps = 0
             out = np.flatnonzero(outside)
-            return MonitorVerdict(OUT_OF_RANGE, self._step, now, distance, slope, self.threshold,
-                                  tuple(self.input_names[i] for i in out), tuple(float(inputs[i]) for i in out),
-                                  tuple(float(self.input_low[i]) for i in out),
-                                  tuple(float(self.input_high[i]) for i in out), self.distance_unit)
+            return MonitorVerdict(
+                OUT_OF_RANGE,
+                self._step,
+                now,
+                distance,
+                slope,
+                self.threshold,
+                tuple(self.input_names[i] for i in out),
+                tuple(float(inputs[i]) for i in out),
+                tuple(float(self.input_low[i]) for i in out),
+                tuple(float(self.input_high[i]) for i in out),
+                self.distance_unit,
+            )
         return None
 
 
-def replay(monitor: OnlineMonitor, sonar_in: np.ndarray, t: np.ndarray | None = None, *,
-           include_recovered: bool = False) -> list[MonitorVerdict]:
+def replay(
+    monitor: OnlineMonitor, sonar_in: np.ndarray, t: np.ndarray | None = None, *, include_recovered: bool = False
+) -> list[MonitorVerdict]:
     """Run a recorded stream through the monitor; the alerts (and recoveries if asked)."""
     sonar_in = np.asarray(sonar_in, dtype=np.float64)
     verdicts = []
@@ -255,8 +289,13 @@ def replay(monitor: OnlineMonitor, sonar_in: np.ndarray, t: np.ndarray | None = 
     return verdicts
 
 
-def settled_steps(selection: SelectionResult, keep: np.ndarray, episode: np.ndarray | None = None, *,
-                  return_fraction: float = DEFAULT_RETURN_FRACTION) -> np.ndarray:
+def settled_steps(
+    selection: SelectionResult,
+    keep: np.ndarray,
+    episode: np.ndarray | None = None,
+    *,
+    return_fraction: float = DEFAULT_RETURN_FRACTION,
+) -> np.ndarray:
     """Mask of the kept steps at which the demonstration was *holding* the task.
 
     A kept step with a flat slope is not always on the path: at the far end of a repositioning
@@ -291,17 +330,25 @@ def settled_steps(selection: SelectionResult, keep: np.ndarray, episode: np.ndar
         peak = float(smoothed[a:b].max())
         back_level = peak - return_fraction * (peak - begin_level)
         back = np.flatnonzero(after <= back_level)
-        excursion[a:b + (int(back[0]) if back.size else after.size)] = True
+        excursion[a : b + (int(back[0]) if back.size else after.size)] = True
     return keep & (np.abs(selection.slope) <= selection.tolerance) & ~excursion
 
 
-def calibrate_monitor(selection: SelectionResult, keep: np.ndarray | None = None, *,
-                      demo: DemoArrays | None = None, quantile: float = DEFAULT_QUANTILE,
-                      margin: float = DEFAULT_MARGIN, clear_quantile: float = DEFAULT_CLEAR_QUANTILE,
-                      window: int = DEFAULT_WINDOW, min_dwell: int = DEFAULT_MIN_DWELL,
-                      slope_k: float = 4.0, range_margin_in: float = 6.0,
-                      range_margin_fraction: float = 0.1,
-                      return_fraction: float = DEFAULT_RETURN_FRACTION) -> dict:
+def calibrate_monitor(
+    selection: SelectionResult,
+    keep: np.ndarray | None = None,
+    *,
+    demo: DemoArrays | None = None,
+    quantile: float = DEFAULT_QUANTILE,
+    margin: float = DEFAULT_MARGIN,
+    clear_quantile: float = DEFAULT_CLEAR_QUANTILE,
+    window: int = DEFAULT_WINDOW,
+    min_dwell: int = DEFAULT_MIN_DWELL,
+    slope_k: float = 4.0,
+    range_margin_in: float = 6.0,
+    range_margin_fraction: float = 0.1,
+    return_fraction: float = DEFAULT_RETURN_FRACTION,
+) -> dict:
     """Monitor settings from the distances of the training steps at which the person held the task.
 
     threshold = ``quantile`` of the distances of the *settled* steps (see :func:`settled_steps`:
@@ -358,9 +405,15 @@ def calibrate_monitor(selection: SelectionResult, keep: np.ndarray | None = None
         "threshold_basis": basis,
         "settled_steps": int(basis_mask.sum()),
         "kept_distances": kept.tolist(),
-        "settings": {"quantile": quantile, "margin": margin, "clear_quantile": clear_quantile,
-                     "slope_k": slope_k, "range_margin_in": range_margin_in,
-                     "range_margin_fraction": range_margin_fraction, "return_fraction": return_fraction},
+        "settings": {
+            "quantile": quantile,
+            "margin": margin,
+            "clear_quantile": clear_quantile,
+            "slope_k": slope_k,
+            "range_margin_in": range_margin_in,
+            "range_margin_fraction": range_margin_fraction,
+            "return_fraction": return_fraction,
+        },
     }
     if demo is None:
         return calibration
@@ -371,8 +424,13 @@ def calibrate_monitor(selection: SelectionResult, keep: np.ndarray | None = None
     if long_enough.any():
         # Episodes shorter than the window never fill it on-line either; leave them out.
         idx = np.flatnonzero(long_enough)
-        slopes = window_slopes(selection.distance[idx], np.asarray(demo.t, float)[idx], window,
-                               np.searchsorted(idx, start[idx]), np.searchsorted(idx, end[idx]))
+        slopes = window_slopes(
+            selection.distance[idx],
+            np.asarray(demo.t, float)[idx],
+            window,
+            np.searchsorted(idx, start[idx]),
+            np.searchsorted(idx, end[idx]),
+        )
         # The noise of the window slope while holding the task: the settled steps' slopes (a
         # trend must stand out of that), not the kept steps', whose corrections widen it.
         calibration["slope_tol"] = calibrate_tolerance(slopes[basis_mask[idx]], "core", slope_k)[0]
@@ -382,6 +440,10 @@ def calibrate_monitor(selection: SelectionResult, keep: np.ndarray | None = None
     values = inputs.compute(demo.sonar_in, demo.t, demo.episode)[keep]
     low, high = values.min(axis=0), values.max(axis=0)
     pad = np.maximum(range_margin_in, range_margin_fraction * (high - low))
-    calibration.update(input_low=(low - pad).tolist(), input_high=(high + pad).tolist(),
-                       input_names=inputs.names, base_sonars=list(inputs.base_sonars))
+    calibration.update(
+        input_low=(low - pad).tolist(),
+        input_high=(high + pad).tolist(),
+        input_names=inputs.names,
+        base_sonars=list(inputs.base_sonars),
+    )
     return calibration

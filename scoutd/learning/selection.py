@@ -31,9 +31,23 @@ SIDECAR_VERSION = 1
 MAD_TO_SIGMA = 1.4826
 
 __all__ = [
-    "LearningError", "SelectionParams", "SelectionResult", "select", "save_sidecar", "load_sidecar",
-    "sidecar_path", "demo_sha256", "episode_bounds", "median_step_s", "moving_average", "window_slopes",
-    "kalman_level_slope", "calibrate_tolerance", "key_distance", "score_against_labels", "hysteresis_keep",
+    "LearningError",
+    "SelectionParams",
+    "SelectionResult",
+    "select",
+    "save_sidecar",
+    "load_sidecar",
+    "sidecar_path",
+    "demo_sha256",
+    "episode_bounds",
+    "median_step_s",
+    "moving_average",
+    "window_slopes",
+    "kalman_level_slope",
+    "calibrate_tolerance",
+    "key_distance",
+    "score_against_labels",
+    "hysteresis_keep",
     "SELECTION_METHODS",
 ]
 
@@ -125,28 +139,38 @@ class SelectionParams:
         if self.kalman_q <= 0 or (self.kalman_r is not None and self.kalman_r <= 0):
             raise LearningError("kalman_q and kalman_r must be > 0")
 
-    def in_steps(self, step_s: float) -> "SelectionParams":
+    def in_steps(self, step_s: float) -> SelectionParams:
         """These parameters with both windows in steps for a step time of ``step_s`` seconds.
 
         A window of W seconds spans round(W / step_s) steps, made odd (rounding up) so that it
         is centred on its step; windows already given in steps are kept.
         """
+
         def steps(seconds: float, least: int) -> int:
             count = max(least, int(round(seconds / step_s)))
             return count if count % 2 else count + 1
 
-        return replace(self,
-                       smooth_window=self.smooth_window or steps(self.smooth_window_s, 1),
-                       slope_window=self.slope_window or steps(self.slope_window_s, 2))
+        return replace(
+            self,
+            smooth_window=self.smooth_window or steps(self.smooth_window_s, 1),
+            slope_window=self.slope_window or steps(self.slope_window_s, 2),
+        )
 
     def key_rule(self) -> KeySensorRule:
-        return KeySensorRule(mode=self.key_mode, relative_ratio=self.key_ratio, median_fraction=self.key_fraction,
-                             threshold=self.key_threshold, k=self.key_count, bins=self.bins,
-                             names=tuple(self.key_sensor_names))
+        return KeySensorRule(
+            mode=self.key_mode,
+            relative_ratio=self.key_ratio,
+            median_fraction=self.key_fraction,
+            threshold=self.key_threshold,
+            k=self.key_count,
+            bins=self.bins,
+            names=tuple(self.key_sensor_names),
+        )
 
     def informative_rule(self) -> InformativeRule:
-        return InformativeRule(no_echo_fraction=self.no_echo_fraction,
-                               constant_tol_in=self.constant_tol_in, derived=self.derived_exclude)
+        return InformativeRule(
+            no_echo_fraction=self.no_echo_fraction, constant_tol_in=self.constant_tol_in, derived=self.derived_exclude
+        )
 
 
 @dataclass
@@ -195,14 +219,21 @@ class SelectionResult:
         return out
 
     @staticmethod
-    def from_json_dict(data: dict, where: str = "sidecar") -> "SelectionResult":
+    def from_json_dict(data: dict, where: str = "sidecar") -> SelectionResult:
         if data.get("format") != SIDECAR_FORMAT or data.get("format_version") != SIDECAR_VERSION:
             raise LearningError(
                 f"{where}: not a selection sidecar of format {SIDECAR_FORMAT} v{SIDECAR_VERSION}; "
                 "re-run the selection to regenerate it"
             )
-        arrays = {"deviations": float, "characteristic_vector": float, "distance": float,
-                  "smoothed": float, "slope": float, "keep": bool, "uninformative": bool}
+        arrays = {
+            "deviations": float,
+            "characteristic_vector": float,
+            "distance": float,
+            "smoothed": float,
+            "slope": float,
+            "keep": bool,
+            "uninformative": bool,
+        }
         kwargs = {}
         try:
             for f in fields(SelectionResult):
@@ -244,8 +275,7 @@ def moving_average(values: np.ndarray, window: int, start: np.ndarray, end: np.n
     return (csum[hi] - csum[lo]) / (hi - lo)
 
 
-def window_slopes(values: np.ndarray, t: np.ndarray, window: int, start: np.ndarray,
-                  end: np.ndarray) -> np.ndarray:
+def window_slopes(values: np.ndarray, t: np.ndarray, window: int, start: np.ndarray, end: np.ndarray) -> np.ndarray:
     """Least-squares slope (units per second) over a centred window of ``window`` steps.
 
     The window keeps its size at episode edges by shifting inward, so the first and last
@@ -286,8 +316,9 @@ def robust_noise_sigma(values: np.ndarray) -> float:
     return float(MAD_TO_SIGMA * np.median(np.abs(np.diff(values))) / np.sqrt(2.0))
 
 
-def kalman_level_slope(values: np.ndarray, t: np.ndarray, start: np.ndarray, end: np.ndarray,
-                       q: float, r: float) -> tuple[np.ndarray, np.ndarray]:
+def kalman_level_slope(
+    values: np.ndarray, t: np.ndarray, start: np.ndarray, end: np.ndarray, q: float, r: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Level and slope of the distance by a constant-velocity Kalman filter + RTS smoother.
 
     State (level, slope per second); process noise is white "acceleration" of spectral density
@@ -329,8 +360,9 @@ def _half_normal_quantile(q: float) -> float:
     return NormalDist().inv_cdf((1.0 + q) / 2.0)
 
 
-def calibrate_tolerance(slopes: np.ndarray, method: str = "core", k: float = 3.0,
-                        core_quantile: float = 0.25, quantile: float = 0.5) -> tuple[float, float]:
+def calibrate_tolerance(
+    slopes: np.ndarray, method: str = "core", k: float = 3.0, core_quantile: float = 0.25, quantile: float = 0.5
+) -> tuple[float, float]:
     """(tolerance, noise sigma) from the slope distribution itself.
 
     The slopes of a demonstration are a sharp peak of noise around zero (steady steps) plus
@@ -382,8 +414,13 @@ def score_against_labels(keep: np.ndarray, label: np.ndarray) -> dict:
     hits = int(np.sum(dropped & truth))
     precision = hits / int(dropped.sum()) if dropped.any() else 1.0
     recall = hits / int(truth.sum()) if truth.any() else 1.0
-    return {"precision": precision, "recall": recall, "dropped": int(dropped.sum()),
-            "labelled_repositioning": int(truth.sum()), "true_drops": hits}
+    return {
+        "precision": precision,
+        "recall": recall,
+        "dropped": int(dropped.sum()),
+        "labelled_repositioning": int(truth.sum()),
+        "true_drops": hits,
+    }
 
 
 def demo_sha256(demo: DemoArrays) -> str:
@@ -484,8 +521,9 @@ def select(demo: DemoArrays, params: SelectionParams | None = None, **overrides)
         slope = window_slopes(smoothed, t, params.slope_window, start, end)
 
     if params.tolerance is None:
-        tolerance, noise = calibrate_tolerance(slope, params.tolerance_method, params.tolerance_k,
-                                               params.core_quantile, params.tolerance_quantile)
+        tolerance, noise = calibrate_tolerance(
+            slope, params.tolerance_method, params.tolerance_k, params.core_quantile, params.tolerance_quantile
+        )
     else:
         tolerance = float(params.tolerance)
         noise = calibrate_tolerance(slope, core_quantile=params.core_quantile)[1]

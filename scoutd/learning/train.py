@@ -143,8 +143,9 @@ def _deterministic(seed: int, threads: int):
             torch.set_num_threads(previous_threads)
 
 
-def _fit_one(x_train, y_train, x_val, y_val, layer_sizes, activation, seed, epochs, lr,
-             batch_size, threads, progress, label):
+def _fit_one(
+    x_train, y_train, x_val, y_val, layer_sizes, activation, seed, epochs, lr, batch_size, threads, progress, label
+):
     with _deterministic(seed, threads):
         net = build_mlp(layer_sizes, activation)
         optimiser = torch.optim.Adam(net.parameters(), lr=lr)
@@ -156,7 +157,7 @@ def _fit_one(x_train, y_train, x_val, y_val, layer_sizes, activation, seed, epoc
             order = torch.randperm(n, generator=generator)
             net.train()
             for begin in range(0, n, batch_size):
-                batch = order[begin:begin + batch_size]
+                batch = order[begin : begin + batch_size]
                 optimiser.zero_grad()
                 loss = loss_fn(net(x_train[batch]), y_train[batch])
                 loss.backward()
@@ -177,11 +178,21 @@ def _rmse(net, x, y, y_std) -> float:
     return float(np.sqrt(np.mean(error**2)))
 
 
-def train(demos: DemoArrays, selection_result: SelectionResult | None = None, *,
-          selection: str = "auto", seeds=DEFAULT_SEEDS, epochs: int = 100,
-          hidden=DEFAULT_HIDDEN, activation: str = DEFAULT_ACTIVATION, lr: float = 0.01,
-          batch_size: int = 256, val_fraction: float = 0.2, threads: int = 1,
-          progress: bool | None = None) -> TrainResult:
+def train(
+    demos: DemoArrays,
+    selection_result: SelectionResult | None = None,
+    *,
+    selection: str = "auto",
+    seeds=DEFAULT_SEEDS,
+    epochs: int = 100,
+    hidden=DEFAULT_HIDDEN,
+    activation: str = DEFAULT_ACTIVATION,
+    lr: float = 0.01,
+    batch_size: int = 256,
+    val_fraction: float = 0.2,
+    threads: int = 1,
+    progress: bool | None = None,
+) -> TrainResult:
     """Train one network per seed; the best by validation loss is ``result.best``.
 
     ``selection_result`` supplies the key sensors (network inputs) whatever ``selection`` is;
@@ -207,8 +218,7 @@ def train(demos: DemoArrays, selection_result: SelectionResult | None = None, *,
         )
     if not np.all(np.isfinite(demos.cmd)):
         raise LearningError(f"{demos.source or 'demonstration'}: wheel commands contain NaN; repair the data")
-    inputs = PolicyInputs(view=result.view, key_indices=tuple(result.key_indices),
-                          key_names=tuple(result.key_names))
+    inputs = PolicyInputs(view=result.view, key_indices=tuple(result.key_indices), key_names=tuple(result.key_names))
     x_all = inputs.compute(demos.sonar_in, demos.t, demos.episode)
     y_all = np.asarray(demos.cmd, dtype=np.float64)
     usable = training_mask(demos, result, selection)
@@ -225,8 +235,7 @@ def train(demos: DemoArrays, selection_result: SelectionResult | None = None, *,
     y_std = np.where(y_std < MIN_STD, 1.0, y_std)
 
     def tensors(mask):
-        return (torch.from_numpy((x_all[mask] - x_mean) / x_std),
-                torch.from_numpy((y_all[mask] - y_mean) / y_std))
+        return (torch.from_numpy((x_all[mask] - x_mean) / x_std), torch.from_numpy((y_all[mask] - y_mean) / y_std))
 
     x_train, y_train = tensors(train_mask)
     x_val, y_val = tensors(val_mask)
@@ -238,9 +247,21 @@ def train(demos: DemoArrays, selection_result: SelectionResult | None = None, *,
     networks, per_seed = [], []
     try:
         for n, seed in enumerate(seeds):
-            net, history = _fit_one(x_train, y_train, x_val, y_val, layer_sizes, activation, seed,
-                                    epochs, lr, batch_size, threads, bar,
-                                    f"seed {seed} ({n + 1}/{len(seeds)})")
+            net, history = _fit_one(
+                x_train,
+                y_train,
+                x_val,
+                y_val,
+                layer_sizes,
+                activation,
+                seed,
+                epochs,
+                lr,
+                batch_size,
+                threads,
+                bar,
+                f"seed {seed} ({n + 1}/{len(seeds)})",
+            )
             networks.append(net)
             entry = {"seed": seed, "train_loss": history[-1][0], "val_loss": history[-1][1]}
             with torch.no_grad():
@@ -254,11 +275,26 @@ def train(demos: DemoArrays, selection_result: SelectionResult | None = None, *,
         bar.close()
     scores = [e["val_loss"] if np.isfinite(e["val_loss"]) else e["train_loss"] for e in per_seed]
     return TrainResult(
-        networks=networks, per_seed=per_seed, best_index=int(np.argmin(scores)),
-        layer_sizes=layer_sizes, activation=activation, inputs=inputs,
+        networks=networks,
+        per_seed=per_seed,
+        best_index=int(np.argmin(scores)),
+        layer_sizes=layer_sizes,
+        activation=activation,
+        inputs=inputs,
         normalisation={"input_mean": x_mean, "input_std": x_std, "output_mean": y_mean, "output_std": y_std},
-        selection=selection, train_mask=train_mask, val_mask=val_mask, split=split,
-        data_sha256=sha, input_low=x_all[train_mask].min(axis=0), input_high=x_all[train_mask].max(axis=0),
-        settings={"epochs": epochs, "lr": lr, "batch_size": batch_size, "val_fraction": val_fraction,
-                  "optimiser": "adam", "loss": "mse on normalised wheel commands"},
+        selection=selection,
+        train_mask=train_mask,
+        val_mask=val_mask,
+        split=split,
+        data_sha256=sha,
+        input_low=x_all[train_mask].min(axis=0),
+        input_high=x_all[train_mask].max(axis=0),
+        settings={
+            "epochs": epochs,
+            "lr": lr,
+            "batch_size": batch_size,
+            "val_fraction": val_fraction,
+            "optimiser": "adam",
+            "loss": "mse on normalised wheel commands",
+        },
     )

@@ -61,6 +61,8 @@ def arc_counterpart(sensor: str, form: str) -> str | None:
     """
     name = "-".join(part.replace("sonar_", "nearest_", 1) for part in sensor.split("-"))
     return name if name in make_view(form).sensor_names else None
+
+
 #: Below this relative margin (runner-up score / best - 1) the choice is reported as unsettled.
 SMALL_MARGIN = 0.5
 #: Below this relative margin between the two most consistent sensors the key sensor is unsettled.
@@ -97,9 +99,17 @@ class ViewChoice:
     key_sensor: str  # the chosen view's key sensor (the scored key, measured over its arc)
 
     def to_dict(self) -> dict:
-        return {"view": self.view, "scored_view": self.scored_view, "key_sensor": self.key_sensor, "runner_up": self.runner_up, "margin": self.margin,
-                "half_data_margin": self.half_data_margin, "warning": self.warning, "reason": self.reason,
-                "scores": [asdict(s) for s in self.scores]}
+        return {
+            "view": self.view,
+            "scored_view": self.scored_view,
+            "key_sensor": self.key_sensor,
+            "runner_up": self.runner_up,
+            "margin": self.margin,
+            "half_data_margin": self.half_data_margin,
+            "warning": self.warning,
+            "reason": self.reason,
+            "scores": [asdict(s) for s in self.scores],
+        }
 
 
 def score_view(demo: DemoArrays, view: str, key_rule: KeySensorRule, informative: InformativeRule) -> ViewScore:
@@ -116,24 +126,34 @@ def score_view(demo: DemoArrays, view: str, key_rule: KeySensorRule, informative
         concentration = 1.0  # never leaves its reading: says nothing about the behaviour
     others = [i for i in np.argsort(character.deviations) if not readings.uninformative[i] and i != key]
     runner = int(others[0]) if others else key
-    key_margin = float(character.deviations[runner] / max(character.deviations[key], 1e-12) - 1.0) if others else math.inf
-    return ViewScore(view, consistency * concentration, consistency, concentration, readings.sensor_names[key],
-                     readings.sensor_names[runner], key_margin)
+    key_margin = (
+        float(character.deviations[runner] / max(character.deviations[key], 1e-12) - 1.0) if others else math.inf
+    )
+    return ViewScore(
+        view,
+        consistency * concentration,
+        consistency,
+        concentration,
+        readings.sensor_names[key],
+        readings.sensor_names[runner],
+        key_margin,
+    )
 
 
 def demo_steps(demo: DemoArrays, keep: np.ndarray) -> DemoArrays:
     """The steps of ``demo`` where ``keep`` is True, every per-step series with them."""
     label = None if demo.label is None else demo.label[keep]
     pose = None if demo.pose is None else demo.pose[keep]
-    return DemoArrays(demo.sonar_in[keep], demo.cmd[keep], demo.episode[keep], demo.t[keep], label, pose,
-                      demo.source, demo.meta)
+    return DemoArrays(
+        demo.sonar_in[keep], demo.cmd[keep], demo.episode[keep], demo.t[keep], label, pose, demo.source, demo.meta
+    )
 
 
 def _first_half(demo: DemoArrays) -> DemoArrays:
     """The first half of every episode: the same person, half the demonstration."""
     keep = np.zeros(demo.steps, dtype=bool)
     for _, part in demo.episode_slices():
-        keep[part.start:part.start + (part.stop - part.start) // 2] = True
+        keep[part.start : part.start + (part.stop - part.start) // 2] = True
     return demo_steps(demo, keep)
 
 
@@ -151,8 +171,9 @@ def _margin(ranked: list[ViewScore]) -> float:
     return ranked[1].score / max(ranked[0].score, 1e-12) - 1.0 if len(ranked) > 1 else math.inf
 
 
-def choose_view(demo: DemoArrays, key_rule: KeySensorRule | None = None,
-                informative: InformativeRule | None = None) -> ViewChoice:
+def choose_view(
+    demo: DemoArrays, key_rule: KeySensorRule | None = None, informative: InformativeRule | None = None
+) -> ViewChoice:
     """Pick the view of the demonstration whose key sensor best describes the behaviour.
 
     Raises:
@@ -162,8 +183,10 @@ def choose_view(demo: DemoArrays, key_rule: KeySensorRule | None = None,
     informative = informative or InformativeRule()
     ranked = _ranked(demo, key_rule, informative)
     if not ranked:
-        raise LearningError(f"{demo.source or 'demonstration'}: no view has an informative sensor: check that "
-                            "the sonars were switched on")
+        raise LearningError(
+            f"{demo.source or 'demonstration'}: no view has an informative sensor: check that "
+            "the sonars were switched on"
+        )
     best, margin = ranked[0], _margin(ranked)
     runner = ranked[1].view if len(ranked) > 1 else ""
     half = _ranked(_first_half(demo), key_rule, informative) if demo.steps >= 4 else []
@@ -171,28 +194,38 @@ def choose_view(demo: DemoArrays, key_rule: KeySensorRule | None = None,
     view, key_sensor = filter_form(best)
     form = f" ({best.view}, each sonar measured as the nearest echo over its arc)" if view != best.view else ""
     measured = f" (measured as {key_sensor})" if key_sensor != best.key_sensor else ""
-    reason = (f"view {view}{form}: key sensor {best.key_sensor}{measured} holds its reading most consistently "
-              f"(score {best.score:.3g} = consistency {best.consistency:.2f} x concentration "
-              f"{best.concentration:.2f}); runner-up {runner or 'none'}"
-              + (f" scores {ranked[1].score:.3g}, margin {margin:.0%}" if runner else ""))
+    reason = (
+        f"view {view}{form}: key sensor {best.key_sensor}{measured} holds its reading most consistently "
+        f"(score {best.score:.3g} = consistency {best.consistency:.2f} x concentration "
+        f"{best.concentration:.2f}); runner-up {runner or 'none'}"
+        + (f" scores {ranked[1].score:.3g}, margin {margin:.0%}" if runner else "")
+    )
     warnings = []
     if margin < SMALL_MARGIN:
-        warnings.append(f"the view is unsettled (runner-up {runner} within {margin:.0%}); "
-                        + _more_data(demo, margin, half_margin, SMALL_MARGIN) + f", or give --view {view}")
+        warnings.append(
+            f"the view is unsettled (runner-up {runner} within {margin:.0%}); "
+            + _more_data(demo, margin, half_margin, SMALL_MARGIN)
+            + f", or give --view {view}"
+        )
     if best.key_margin < SMALL_KEY_MARGIN:
-        warnings.append(f"the key sensor is unsettled ({best.key_runner_up} within {best.key_margin:.0%} of "
-                        f"{best.key_sensor}): record longer sessions or give --key-sensors")
-    return ViewChoice(view, runner, margin, tuple(ranked), half_margin, "; ".join(warnings), reason, best.view,
-                      key_sensor)
+        warnings.append(
+            f"the key sensor is unsettled ({best.key_runner_up} within {best.key_margin:.0%} of "
+            f"{best.key_sensor}): record longer sessions or give --key-sensors"
+        )
+    return ViewChoice(
+        view, runner, margin, tuple(ranked), half_margin, "; ".join(warnings), reason, best.view, key_sensor
+    )
 
 
 def _more_data(demo: DemoArrays, margin: float, half_margin: float, wanted: float) -> str:
     """How much more demonstration would lift the margin to ``wanted``, from its growth so far."""
     duration_s = sum(float(demo.t[p.stop - 1] - demo.t[p.start]) for _, p in demo.episode_slices())
     if not math.isfinite(half_margin) or half_margin <= -1.0 or margin <= half_margin:
-        return (f"it did not grow from half to all of the {duration_s:.0f} s recorded, so more of the same "
-                "demonstration may not settle it")
+        return (
+            f"it did not grow from half to all of the {duration_s:.0f} s recorded, so more of the same "
+            "demonstration may not settle it"
+        )
     growth = math.log1p(margin) - math.log1p(half_margin)  # per doubling of the data
     doublings = (math.log1p(wanted) - math.log1p(margin)) / growth
-    more_s = duration_s * (2.0 ** doublings - 1.0)
+    more_s = duration_s * (2.0**doublings - 1.0)
     return f"about {more_s:.0f} s more demonstration would settle it (the margin grew {growth:.2f} log per doubling)"

@@ -83,9 +83,7 @@ class ViewReadings:
 def _check_sonar(sonar_in: np.ndarray) -> np.ndarray:
     sonar_in = np.asarray(sonar_in, dtype=np.float64)
     if sonar_in.ndim != 2 or sonar_in.shape[1] != SONAR_COUNT:
-        raise LearningError(
-            f"sonar readings must be (steps, {SONAR_COUNT}) in inches, got shape {sonar_in.shape}"
-        )
+        raise LearningError(f"sonar readings must be (steps, {SONAR_COUNT}) in inches, got shape {sonar_in.shape}")
     return sonar_in
 
 
@@ -256,8 +254,13 @@ class _Opposite(_Component):
         return np.array([blind[a] or blind[b] for a, b in _OPPOSITE_PAIRS], dtype=bool)
 
 
-_COMPONENTS: dict[str, type[_Component]] = {"raw": _Raw, "pairs": _Pairs, "rates": _Rates, "nearest": _Nearest,
-                                            "opposite": _Opposite}
+_COMPONENTS: dict[str, type[_Component]] = {
+    "raw": _Raw,
+    "pairs": _Pairs,
+    "rates": _Rates,
+    "nearest": _Nearest,
+    "opposite": _Opposite,
+}
 VIEW_NAMES = tuple(_COMPONENTS)
 #: Components whose sensors are ranges or differences of ranges, in inches.
 RANGE_COMPONENTS = frozenset({"raw", "pairs", "nearest", "opposite"})
@@ -286,8 +289,9 @@ class View:
     def sources(self) -> tuple[tuple[int, ...], ...]:
         return tuple(s for c in self._components for s in c.sources())
 
-    def compute(self, sonar_in: np.ndarray, t: np.ndarray | None = None,
-                episode: np.ndarray | None = None) -> np.ndarray:
+    def compute(
+        self, sonar_in: np.ndarray, t: np.ndarray | None = None, episode: np.ndarray | None = None
+    ) -> np.ndarray:
         """(T, S) sensor matrix from (T, 16) sonar ranges in inches.
 
         ``t`` (seconds) and ``episode`` are needed only by time-based components; without
@@ -304,8 +308,10 @@ class View:
         sonar_in = _check_sonar(sonar_in)
         bad_sonar, sonar_reasons = self.rule.uninformative_sonars(sonar_in)
         flags = np.concatenate([c.uninformative(bad_sonar, self.rule.derived) for c in self._components])
-        reasons = tuple("; ".join(f"sonar_{i}: {sonar_reasons[i]}" for i in src if bad_sonar[i]) if flagged else ""
-                        for src, flagged in zip(self.sources, flags))
+        reasons = tuple(
+            "; ".join(f"sonar_{i}: {sonar_reasons[i]}" for i in src if bad_sonar[i]) if flagged else ""
+            for src, flagged in zip(self.sources, flags)
+        )
         return flags, reasons
 
     def __call__(self, demo: DemoArrays) -> ViewReadings:
@@ -329,8 +335,7 @@ def make_view(spec: str, rule: InformativeRule | None = None) -> View:
     unknown = [p for p in parts if p not in _COMPONENTS]
     if not parts or unknown:
         raise LearningError(
-            f"unknown sensor view {spec!r}: use one of {', '.join(VIEW_NAMES)} or a '+' "
-            "composition such as 'raw+pairs'"
+            f"unknown sensor view {spec!r}: use one of {', '.join(VIEW_NAMES)} or a '+' composition such as 'raw+pairs'"
         )
     if len(set(parts)) != len(parts):
         raise LearningError(f"sensor view {spec!r} names a component twice; list each once")

@@ -94,10 +94,14 @@ JSON_SCHEMAS: dict[str, dict] = {
         "title": "superscout.Wheels",
         "type": "object",
         "properties": {
-            "command_right_m_s": _NUMBER, "command_left_m_s": _NUMBER,
-            "speed_right_m_s": _NUMBER, "speed_left_m_s": _NUMBER,
-            "linear_m_s": _NUMBER, "angular_rad_s": _NUMBER,
-            "source": {"type": "string"}, "latched": {"type": ["string", "null"]},
+            "command_right_m_s": _NUMBER,
+            "command_left_m_s": _NUMBER,
+            "speed_right_m_s": _NUMBER,
+            "speed_left_m_s": _NUMBER,
+            "linear_m_s": _NUMBER,
+            "angular_rad_s": _NUMBER,
+            "source": {"type": "string"},
+            "latched": {"type": ["string", "null"]},
         },
     },
     TOPIC_BUMPER: {
@@ -105,8 +109,12 @@ JSON_SCHEMAS: dict[str, dict] = {
         "type": "object",
         "properties": {
             "pressed": {"type": "boolean"},
-            "zones": {"type": "array", "items": {"type": "boolean"}, "minItems": BUMPER_ZONES,
-                      "maxItems": BUMPER_ZONES},
+            "zones": {
+                "type": "array",
+                "items": {"type": "boolean"},
+                "minItems": BUMPER_ZONES,
+                "maxItems": BUMPER_ZONES,
+            },
             "emergency_stop": {"type": "boolean"},
         },
     },
@@ -114,20 +122,27 @@ JSON_SCHEMAS: dict[str, dict] = {
         "title": "superscout.Monitor",
         "type": "object",
         "description": "distance to the characteristic vector; SI when the view is in inches "
-                       "(m) or inches per second (m/s), else the view's own units",
+        "(m) or inches per second (m/s), else the view's own units",
         "properties": {
-            "distance": _NUMBER, "threshold": _NUMBER, "alerting": {"type": "boolean"},
+            "distance": _NUMBER,
+            "threshold": _NUMBER,
+            "alerting": {"type": "boolean"},
             "alert": {"type": "number", "description": "1 while alerting, else 0 (for plots)"},
             "unit": {"type": "string"},
             "key_sensors": {"type": "array", "items": {"type": "integer"}},
-            "key_values": _NUMBERS, "characteristic_vector": _NUMBERS,
+            "key_values": _NUMBERS,
+            "characteristic_vector": _NUMBERS,
         },
     },
 }
 
 _FOXGLOVE_TYPES = {
-    TOPIC_TF: FrameTransforms, TOPIC_SCAN: LaserScan, TOPIC_POSE: PoseInFrame,
-    TOPIC_PATH: PosesInFrame, TOPIC_TRUE_PATH: PosesInFrame, TOPIC_LOG: Log,
+    TOPIC_TF: FrameTransforms,
+    TOPIC_SCAN: LaserScan,
+    TOPIC_POSE: PoseInFrame,
+    TOPIC_PATH: PosesInFrame,
+    TOPIC_TRUE_PATH: PosesInFrame,
+    TOPIC_LOG: Log,
     TOPIC_WORLD: SceneUpdate,
 }
 
@@ -149,8 +164,9 @@ def _channel_specs() -> dict[str, ChannelSpec]:
         schema = message_type.get_schema()
         specs[topic] = ChannelSpec(topic, "protobuf", schema.name, schema.encoding, bytes(schema.data))
     for topic, schema in JSON_SCHEMAS.items():
-        specs[topic] = ChannelSpec(topic, "json", schema["title"], "jsonschema",
-                                   json.dumps(schema, sort_keys=True).encode())
+        specs[topic] = ChannelSpec(
+            topic, "json", schema["title"], "jsonschema", json.dumps(schema, sort_keys=True).encode()
+        )
     return specs
 
 
@@ -199,7 +215,7 @@ class WorldScene:
     ideal_path: tuple[tuple[float, float], ...] = ()
 
     @classmethod
-    def of(cls, world, task: str | None = None) -> "WorldScene":
+    def of(cls, world, task: str | None = None) -> WorldScene:
         """From a ``sim_backend.world.World`` (and one of its tasks, if named and present)."""
         path: tuple[tuple[float, float], ...] = ()
         if task is not None and task in world.tasks:
@@ -227,8 +243,7 @@ def world_scene_from_meta(meta: Mapping[str, Any]) -> WorldScene | None:
 
 def sonar_scan_ranges_m(sonar_ranges_in: Sequence[int]) -> list[float]:
     """LaserScan ranges from the robot centre, in order of angle; no echo is +inf."""
-    return [math.inf if r >= NO_ECHO_IN else r * METRES_PER_INCH + SONAR_RING_RADIUS_M
-            for r in sonar_ranges_in]
+    return [math.inf if r >= NO_ECHO_IN else r * METRES_PER_INCH + SONAR_RING_RADIUS_M for r in sonar_ranges_in]
 
 
 def sonar_angle_rad(sonar: int) -> float:
@@ -259,8 +274,13 @@ def _pose(x: float, y: float, heading_rad: float) -> Pose:
 
 
 def _transform(stamp: Timestamp, parent: str, child: str, x: float, y: float, heading: float) -> FrameTransform:
-    return FrameTransform(timestamp=stamp, parent_frame_id=parent, child_frame_id=child,
-                          translation=Vector3(x=x, y=y, z=0.0), rotation=_yaw(heading))
+    return FrameTransform(
+        timestamp=stamp,
+        parent_frame_id=parent,
+        child_frame_id=child,
+        translation=Vector3(x=x, y=y, z=0.0),
+        rotation=_yaw(heading),
+    )
 
 
 def _json(record: dict) -> bytes:
@@ -286,8 +306,19 @@ def _compose_world_odom(true_pose: Sequence[float], odom: tuple[float, float, fl
 
 
 #: Event kinds (without the recorder's "safety." prefix) that stop the robot.
-_STOPPING_KINDS = frozenset({"bumper", "estop", "link_down", "link_lost", "link_stale",
-                             "source_error", "operator_stop", "latched", "teleop_refused"})
+_STOPPING_KINDS = frozenset(
+    {
+        "bumper",
+        "estop",
+        "link_down",
+        "link_lost",
+        "link_stale",
+        "source_error",
+        "operator_stop",
+        "latched",
+        "teleop_refused",
+    }
+)
 _QUIET_KINDS = frozenset({"command_timeout", "link_restored", "reset", "speed_clamped"})
 
 
@@ -306,8 +337,11 @@ def log_message(event: StepEvent, time_ns: int) -> Log:
         message = f"{kind}: {reason}" if reason else kind
         if detail and not reason:
             message += " " + json.dumps(detail, sort_keys=True, default=str)
-        level = LogLevel.Error if kind in _STOPPING_KINDS or "latch" in kind else (
-            LogLevel.Info if kind in _QUIET_KINDS else LogLevel.Warning)
+        level = (
+            LogLevel.Error
+            if kind in _STOPPING_KINDS or "latch" in kind
+            else (LogLevel.Info if kind in _QUIET_KINDS else LogLevel.Warning)
+        )
     return Log(timestamp=_stamp(time_ns), level=level, message=message, name=f"scoutd.{kind}")
 
 
@@ -331,10 +365,18 @@ class StandardChannels:
         self._true_trail: deque[Pose] = deque(maxlen=trail_length)
         self._world_odom: tuple[float, float, float] | None = None
 
-    def step(self, time_ns: int, state: ScoutState | None, *, command: tuple[float, float] | None = None,
-             source: str = "safety", latched: str | None = None,
-             true_pose: Sequence[float] | None = None, events: Iterable[StepEvent] = (),
-             monitor: MonitorReading | None = None) -> list[StandardMessage]:
+    def step(
+        self,
+        time_ns: int,
+        state: ScoutState | None,
+        *,
+        command: tuple[float, float] | None = None,
+        source: str = "safety",
+        latched: str | None = None,
+        true_pose: Sequence[float] | None = None,
+        events: Iterable[StepEvent] = (),
+        monitor: MonitorReading | None = None,
+    ) -> list[StandardMessage]:
         """Every standard message of one step. ``command`` (right, left) in 0.1 in/s."""
         stamp = _stamp(time_ns)
         out: list[StandardMessage] = []
@@ -351,10 +393,17 @@ class StandardChannels:
                 transforms.append(_transform(stamp, FRAME_WORLD, FRAME_ODOM, *self._world_odom))
                 transforms.append(_transform(stamp, FRAME_WORLD, FRAME_BASE_TRUE, *(float(v) for v in true_pose)))
             add(TOPIC_TF, FrameTransforms(transforms=transforms).encode())
-            add(TOPIC_SCAN, LaserScan(
-                timestamp=stamp, frame_id=FRAME_BASE, pose=_pose(0.0, 0.0, 0.0), start_angle=0.0,
-                end_angle=sonar_angle_rad(SONAR_COUNT - 1),
-                ranges=sonar_scan_ranges_m(state.sonar_ranges_in)).encode())
+            add(
+                TOPIC_SCAN,
+                LaserScan(
+                    timestamp=stamp,
+                    frame_id=FRAME_BASE,
+                    pose=_pose(0.0, 0.0, 0.0),
+                    start_angle=0.0,
+                    end_angle=sonar_angle_rad(SONAR_COUNT - 1),
+                    ranges=sonar_scan_ranges_m(state.sonar_ranges_in),
+                ).encode(),
+            )
             pose = _pose(*odom)
             self._trail.append(pose)
             send_trail = self._steps_with_state % self._trail_every == 0
@@ -365,19 +414,38 @@ class StandardChannels:
             if true_pose is not None:
                 self._true_trail.append(_pose(*(float(v) for v in true_pose)))
                 if send_trail:
-                    add(TOPIC_TRUE_PATH, PosesInFrame(timestamp=stamp, frame_id=FRAME_WORLD,
-                                                      poses=list(self._true_trail)).encode())
+                    add(
+                        TOPIC_TRUE_PATH,
+                        PosesInFrame(timestamp=stamp, frame_id=FRAME_WORLD, poses=list(self._true_trail)).encode(),
+                    )
             right, left = command if command is not None else (0.0, 0.0)
             linear, angular = wheels_to_twist(state.right_wheel_speed, state.left_wheel_speed)
-            add(TOPIC_WHEELS, _json({
-                "command_right_m_s": tenth_inches_to_m(right), "command_left_m_s": tenth_inches_to_m(left),
-                "speed_right_m_s": tenth_inches_to_m(state.right_wheel_speed),
-                "speed_left_m_s": tenth_inches_to_m(state.left_wheel_speed),
-                "linear_m_s": linear, "angular_rad_s": angular, "source": source, "latched": latched,
-            }))
+            add(
+                TOPIC_WHEELS,
+                _json(
+                    {
+                        "command_right_m_s": tenth_inches_to_m(right),
+                        "command_left_m_s": tenth_inches_to_m(left),
+                        "speed_right_m_s": tenth_inches_to_m(state.right_wheel_speed),
+                        "speed_left_m_s": tenth_inches_to_m(state.left_wheel_speed),
+                        "linear_m_s": linear,
+                        "angular_rad_s": angular,
+                        "source": source,
+                        "latched": latched,
+                    }
+                ),
+            )
             zones = set(state.bumper_zones)
-            add(TOPIC_BUMPER, _json({"pressed": bool(zones), "zones": [i in zones for i in range(BUMPER_ZONES)],
-                                     "emergency_stop": state.emergency_stop}))
+            add(
+                TOPIC_BUMPER,
+                _json(
+                    {
+                        "pressed": bool(zones),
+                        "zones": [i in zones for i in range(BUMPER_ZONES)],
+                        "emergency_stop": state.emergency_stop,
+                    }
+                ),
+            )
         if monitor is not None:
             out.append(self.monitor_message(time_ns, monitor))
         out.extend(self.log_messages(time_ns, events))
@@ -389,8 +457,11 @@ class StandardChannels:
         threshold, unit = distance_to_si(monitor.threshold, monitor.unit)
         record = {
             "distance": None if distance is None else distance_to_si(distance, monitor.unit)[0],
-            "threshold": threshold, "alerting": monitor.alerting, "alert": 1.0 if monitor.alerting else 0.0,
-            "unit": unit, "key_sensors": list(monitor.key_sensors),
+            "threshold": threshold,
+            "alerting": monitor.alerting,
+            "alert": 1.0 if monitor.alerting else 0.0,
+            "unit": unit,
+            "key_sensors": list(monitor.key_sensors),
             "key_values": [distance_to_si(v, monitor.unit)[0] for v in monitor.key_values if math.isfinite(v)],
             "characteristic_vector": [distance_to_si(v, monitor.unit)[0] for v in monitor.characteristic_vector],
         }
@@ -404,14 +475,26 @@ class StandardChannels:
     def scene(time_ns: int, world: WorldScene) -> StandardMessage:
         """The world's walls (grey) and the ideal path (green) as one static ``SceneUpdate``."""
         stamp = _stamp(time_ns)
-        walls = [Point3(x=x, y=y, z=0.0) for x0, y0, x1, y1 in world.walls
-                 for x, y in ((x0, y0), (x1, y1))]
-        lines = [LinePrimitive(type=LinePrimitiveLineType.LineList, pose=_pose(0.0, 0.0, 0.0),
-                               thickness=0.03, points=walls, color=Color(r=0.6, g=0.6, b=0.6, a=1.0))]
+        walls = [Point3(x=x, y=y, z=0.0) for x0, y0, x1, y1 in world.walls for x, y in ((x0, y0), (x1, y1))]
+        lines = [
+            LinePrimitive(
+                type=LinePrimitiveLineType.LineList,
+                pose=_pose(0.0, 0.0, 0.0),
+                thickness=0.03,
+                points=walls,
+                color=Color(r=0.6, g=0.6, b=0.6, a=1.0),
+            )
+        ]
         if world.ideal_path:
-            lines.append(LinePrimitive(type=LinePrimitiveLineType.LineStrip, pose=_pose(0.0, 0.0, 0.0),
-                                       thickness=0.02, points=[Point3(x=x, y=y, z=0.0) for x, y in world.ideal_path],
-                                       color=Color(r=0.2, g=0.8, b=0.3, a=1.0)))
+            lines.append(
+                LinePrimitive(
+                    type=LinePrimitiveLineType.LineStrip,
+                    pose=_pose(0.0, 0.0, 0.0),
+                    thickness=0.02,
+                    points=[Point3(x=x, y=y, z=0.0) for x, y in world.ideal_path],
+                    color=Color(r=0.2, g=0.8, b=0.3, a=1.0),
+                )
+            )
         entity = SceneEntity(timestamp=stamp, frame_id=FRAME_WORLD, id=f"world/{world.name}", lines=lines)
         return StandardMessage(TOPIC_WORLD, time_ns, SceneUpdate(entities=[entity]).encode())
 
@@ -421,8 +504,11 @@ def monitor_reading(monitor) -> MonitorReading | None:
     if monitor is None or monitor.last_distance is None:
         return None
     return MonitorReading(
-        distance=float(monitor.last_distance), threshold=float(monitor.threshold),
-        alerting=bool(monitor.alerting), unit=str(monitor.distance_unit),
+        distance=float(monitor.last_distance),
+        threshold=float(monitor.threshold),
+        alerting=bool(monitor.alerting),
+        unit=str(monitor.distance_unit),
         key_sensors=tuple(monitor.key_indices),
         key_values=tuple(float(v) for v in monitor.last_key_values),
-        characteristic_vector=tuple(float(v) for v in monitor.characteristic_vector))
+        characteristic_vector=tuple(float(v) for v in monitor.characteristic_vector),
+    )

@@ -29,7 +29,6 @@ from foxglove import Channel, Context, Schema
 from foxglove.websocket import Capability, ChannelView, Client, ClientChannel, ServerListener
 
 from firmware_proto.errors import ScoutError
-
 from scoutd.live.channels import (
     CHANNELS,
     SIM_ONLY_TOPICS,
@@ -73,7 +72,7 @@ class LiveStats:
 class _Listener(ServerListener):
     """foxglove-sdk server callbacks (run on the SDK's threads): teleop and late subscribers."""
 
-    def __init__(self, view: "LiveView") -> None:
+    def __init__(self, view: LiveView) -> None:
         self._view = view
         self._client_channels: dict[tuple[int, int], ClientChannel] = {}
 
@@ -111,11 +110,21 @@ class LiveView:
     seat with drivers outside the view (``BrowserTeleop``).
     """
 
-    def __init__(self, address: str = DEFAULT_ADDRESS, port: int = DEFAULT_PORT, allow_teleop: bool = False, *,
-                 world: WorldScene | None = None, true_pose: Callable[[], Sequence[float] | None] | None = None,
-                 monitor=None, teleop_mapping: TeleopMapping | None = None,
-                 queue_ticks: int = DEFAULT_QUEUE_TICKS, viewer_backlog: int = DEFAULT_VIEWER_BACKLOG,
-                 name: str = "scoutd", seat_keeper=None) -> None:
+    def __init__(
+        self,
+        address: str = DEFAULT_ADDRESS,
+        port: int = DEFAULT_PORT,
+        allow_teleop: bool = False,
+        *,
+        world: WorldScene | None = None,
+        true_pose: Callable[[], Sequence[float] | None] | None = None,
+        monitor=None,
+        teleop_mapping: TeleopMapping | None = None,
+        queue_ticks: int = DEFAULT_QUEUE_TICKS,
+        viewer_backlog: int = DEFAULT_VIEWER_BACKLOG,
+        name: str = "scoutd",
+        seat_keeper=None,
+    ) -> None:
         if not (isinstance(port, int) and 0 <= port <= 65535):
             raise ValueError(f"live view port must be 0..65535, got {port!r}")
         if not (isinstance(queue_ticks, int) and queue_ticks >= 1):
@@ -131,8 +140,9 @@ class LiveView:
         self.viewer_backlog = viewer_backlog
         self._monitor = monitor
         self.stats = LiveStats()
-        self.teleop = BrowserTeleop(allowed=self.allow_teleop, mapping=teleop_mapping,
-                                    on_refused=self._teleop_refused, seat_keeper=seat_keeper)
+        self.teleop = BrowserTeleop(
+            allowed=self.allow_teleop, mapping=teleop_mapping, on_refused=self._teleop_refused, seat_keeper=seat_keeper
+        )
         self._queue: deque = deque(maxlen=queue_ticks)
         self._wake = threading.Event()
         self._scene_wanted = threading.Event()
@@ -146,25 +156,35 @@ class LiveView:
         self._stopped = False
 
     # -- lifetime --------------------------------------------------------------------------
-    def start(self) -> "LiveView":
+    def start(self) -> LiveView:
         """Open the channels and the server. Raises ``LiveViewError`` when it cannot listen."""
         for topic, spec in CHANNELS.items():
             if topic in SIM_ONLY_TOPICS and not self.simulated:
                 continue
             self._channels[topic] = Channel(
-                topic, message_encoding=spec.message_encoding, context=self._context,
-                schema=Schema(name=spec.schema_name, encoding=spec.schema_encoding, data=spec.schema_data))
+                topic,
+                message_encoding=spec.message_encoding,
+                context=self._context,
+                schema=Schema(name=spec.schema_name, encoding=spec.schema_encoding, data=spec.schema_data),
+            )
         try:
             self._server = foxglove.start_server(
-                name=self.name, host=self.address, port=self.requested_port, context=self._context,
-                capabilities=[Capability.ClientPublish], supported_encodings=["json"],
-                server_listener=_Listener(self), message_backlog_size=self.viewer_backlog)
+                name=self.name,
+                host=self.address,
+                port=self.requested_port,
+                context=self._context,
+                capabilities=[Capability.ClientPublish],
+                supported_encodings=["json"],
+                server_listener=_Listener(self),
+                message_backlog_size=self.viewer_backlog,
+            )
         except Exception as exc:  # the SDK raises its own RuntimeError for bind failures
             for channel in self._channels.values():
                 channel.close()
             raise LiveViewError(
                 f"cannot serve the live view on {self.address}:{self.requested_port} ({exc}); "
-                "choose another port ([live] port or --live ADDR:PORT) or stop what uses it") from exc
+                "choose another port ([live] port or --live ADDR:PORT) or stop what uses it"
+            ) from exc
         self._thread = threading.Thread(target=self._publish_loop, name="scoutd-live", daemon=True)
         self._thread.start()
         log.info("event=live_view address=%s port=%s teleop=%s", self.address, self.port, self.allow_teleop)
@@ -196,7 +216,7 @@ class LiveView:
         for channel in self._channels.values():
             channel.close()
 
-    def __enter__(self) -> "LiveView":
+    def __enter__(self) -> LiveView:
         return self.start()
 
     def __exit__(self, *exc_info) -> None:
@@ -242,9 +262,15 @@ class LiveView:
     def _publish_tick(self, tick: Tick, reading: MonitorReading | None, true_pose) -> None:
         time_ns = self._unix_ns(tick.host_monotonic_s)
         messages = self._mapper.step(
-            time_ns, tick.state, command=tick.command, source=tick.source, latched=tick.latched,
+            time_ns,
+            tick.state,
+            command=tick.command,
+            source=tick.source,
+            latched=tick.latched,
             true_pose=true_pose,
-            events=[StepEvent(e.kind, e.detail) for e in tick.events], monitor=reading)
+            events=[StepEvent(e.kind, e.detail) for e in tick.events],
+            monitor=reading,
+        )
         for message in messages:
             channel = self._channels.get(message.topic)
             if channel is not None:
@@ -259,8 +285,9 @@ class LiveView:
 
     def _teleop_refused(self, client_id: int, reason: str) -> None:
         # On the server's thread: straight to the log channel, never through the tick queue.
-        for message in StandardChannels.log_messages(time.time_ns(), [StepEvent(
-                "teleop_refused", {"reason": f"client {client_id}: {reason}"})]):
+        for message in StandardChannels.log_messages(
+            time.time_ns(), [StepEvent("teleop_refused", {"reason": f"client {client_id}: {reason}"})]
+        ):
             channel = self._channels.get(message.topic)
             if channel is not None:
                 channel.log(message.data, log_time=message.log_time_ns)

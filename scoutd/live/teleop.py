@@ -27,7 +27,6 @@ from typing import Protocol
 
 from firmware_proto.state import ScoutState
 from firmware_proto.units import twist_to_wheels
-
 from scoutd.runtime.loop import SourceOutput
 from scoutd.runtime.safety import WheelCommand
 from scoutd.runtime.teleop import TeleopMapping
@@ -95,10 +94,15 @@ class BrowserTeleop:
     ``seat_keeper``: the seat is taken from (and left to) it, shared with its other drivers.
     """
 
-    def __init__(self, *, allowed: bool, mapping: TeleopMapping | None = None,
-                 deadman_s: float = DEFAULT_DEADMAN_S,
-                 on_refused: Callable[[int, str], None] | None = None,
-                 seat_keeper: SeatKeeper | None = None) -> None:
+    def __init__(
+        self,
+        *,
+        allowed: bool,
+        mapping: TeleopMapping | None = None,
+        deadman_s: float = DEFAULT_DEADMAN_S,
+        on_refused: Callable[[int, str], None] | None = None,
+        seat_keeper: SeatKeeper | None = None,
+    ) -> None:
         if not (isinstance(deadman_s, (int, float)) and math.isfinite(deadman_s) and deadman_s > 0):
             raise ValueError(f"deadman_s must be a number of seconds above 0, got {deadman_s!r}")
         self.allowed = bool(allowed)
@@ -127,8 +131,10 @@ class BrowserTeleop:
         if not self.allowed:
             return self._refuse(client_id, "teleop is off on this robot ([live] allow_teleop = false)")
         if schema_name not in TWIST_SCHEMAS or encoding != "json":
-            return self._refuse(client_id, f"expected a JSON Twist ({', '.join(sorted(TWIST_SCHEMAS))}), "
-                                           f"got {schema_name!r} in {encoding!r}")
+            return self._refuse(
+                client_id,
+                f"expected a JSON Twist ({', '.join(sorted(TWIST_SCHEMAS))}), got {schema_name!r} in {encoding!r}",
+            )
         try:
             twist = parse_twist(data)
         except TwistFormatError as exc:
@@ -187,11 +193,16 @@ class BrowserTeleop:
         self._driving = True
         right, left = twist_to_wheels(
             max(-self.mapping.max_linear_m_s, min(self.mapping.max_linear_m_s, twist.linear_m_s)),
-            max(-self.mapping.max_angular_rad_s, min(self.mapping.max_angular_rad_s, twist.angular_rad_s)))
+            max(-self.mapping.max_angular_rad_s, min(self.mapping.max_angular_rad_s, twist.angular_rad_s)),
+        )
         return SourceOutput(WheelCommand(int(right), int(left), "human"), self._record(twist))
 
     def _record(self, twist: Twist | None) -> dict:
         """The input as a recording stores it in the step's joystick field."""
-        return {"input": "foxglove", "seat": self._seat, "deadman": twist is not None,
-                "linear_m_s": twist.linear_m_s if twist else 0.0,
-                "angular_rad_s": twist.angular_rad_s if twist else 0.0}
+        return {
+            "input": "foxglove",
+            "seat": self._seat,
+            "deadman": twist is not None,
+            "linear_m_s": twist.linear_m_s if twist else 0.0,
+            "angular_rad_s": twist.angular_rad_s if twist else 0.0,
+        }

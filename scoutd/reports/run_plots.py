@@ -151,9 +151,15 @@ def plot_run_result(result, out_png: str | Path, duration_s: float) -> Path:
     ideal = world.task(task).ideal_path if world is not None and task in world.tasks else None
     where = f"world {result.world_name}" if result.simulated else result.robot
     pose_kind = "true pose" if by_truth else "odometry"
-    return plot_run(xy, alerts_xy, out_png, world=world, ideal_path=ideal,
-                    handover=np.asarray(trace.by_person, dtype=bool),
-                    title=f"{Path(result.model).name} on {where}, {duration_s:g} s ({pose_kind})")
+    return plot_run(
+        xy,
+        alerts_xy,
+        out_png,
+        world=world,
+        ideal_path=ideal,
+        handover=np.asarray(trace.by_person, dtype=bool),
+        title=f"{Path(result.model).name} on {where}, {duration_s:g} s ({pose_kind})",
+    )
 
 
 def comparison_figure(runs: dict[str, list[RunPath]], *, title: str, world=None, ideal_path=None) -> Figure:

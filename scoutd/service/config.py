@@ -139,68 +139,101 @@ def _interface_name(value: str) -> str | None:
 class RobotSection:
     url: str = setting("/dev/scout", "str", "serial device or pyserial URL of the robot", check=_nonempty)
     baud: int = setting(38400, "int", "serial line rate", choices=(4800, 9600, 19200, 38400))
-    watchdog_s: int = setting(1, "int", "controller watchdog CONF_TM: the robot stops this long after the last frame "
-                              "(0, which disables it, is not allowed)", minimum=1, maximum=255)
+    watchdog_s: int = setting(
+        1,
+        "int",
+        "controller watchdog CONF_TM: the robot stops this long after the last frame "
+        "(0, which disables it, is not allowed)",
+        minimum=1,
+        maximum=255,
+    )
     sonar_rate_4ms: int = setting(15, "int", "time between sonar firings, x 4 ms", minimum=1, maximum=255)
-    sonar_order: tuple[int, ...] = setting(STANDARD_SONAR_ORDER, "int_list", "sonar firing order, sonar numbers 0..15",
-                                           length=(1, 16), items=(0, 15), check=_distinct)
+    sonar_order: tuple[int, ...] = setting(
+        STANDARD_SONAR_ORDER,
+        "int_list",
+        "sonar firing order, sonar numbers 0..15",
+        length=(1, 16),
+        items=(0, 15),
+        check=_distinct,
+    )
 
 
 @dataclass(frozen=True)
 class LoopSection:
-    rate_hz: float = setting(10.0, "float", "control loop rate", minimum=0, exclusive_minimum=True,
-                             maximum=WIRE_LIMIT_HZ)
-    link_stale_s: float = setting(0.2, "float", "no reply for this long marks the link stale and stops the robot "
-                                  "until intact replies return", minimum=0.01, maximum=10.0)
-    link_latch_after_s: float = setting(1.0, "float", "a stale link lasting this long latches the stop until "
-                                        "`scoutctl reset` (shorter ones, line noise, need nobody)",
-                                        minimum=0.01, maximum=60.0)
+    rate_hz: float = setting(
+        10.0, "float", "control loop rate", minimum=0, exclusive_minimum=True, maximum=WIRE_LIMIT_HZ
+    )
+    link_stale_s: float = setting(
+        0.2,
+        "float",
+        "no reply for this long marks the link stale and stops the robot until intact replies return",
+        minimum=0.01,
+        maximum=10.0,
+    )
+    link_latch_after_s: float = setting(
+        1.0,
+        "float",
+        "a stale link lasting this long latches the stop until "
+        "`scoutctl reset` (shorter ones, line noise, need nobody)",
+        minimum=0.01,
+        maximum=60.0,
+    )
 
 
 @dataclass(frozen=True)
 class SafetySection:
-    command_timeout_s: float = setting(0.5, "float", "with no fresh command for this long the robot is stopped",
-                                       minimum=0.05, maximum=5.0)
-    max_wheel_speed: int = setting(DEFAULT_MAX_WHEEL_SPEED, "int", "wheel speed limit, 0.1 in/s",
-                                   minimum=1, maximum=S16_MAX)
-    max_wheel_accel: float = setting(float(DEFAULT_ACCELERATION), "float", "wheel acceleration limit, 0.1 in/s^2",
-                                     minimum=0, exclusive_minimum=True, maximum=S16_MAX)
+    command_timeout_s: float = setting(
+        0.5, "float", "with no fresh command for this long the robot is stopped", minimum=0.05, maximum=5.0
+    )
+    max_wheel_speed: int = setting(
+        DEFAULT_MAX_WHEEL_SPEED, "int", "wheel speed limit, 0.1 in/s", minimum=1, maximum=S16_MAX
+    )
+    max_wheel_accel: float = setting(
+        float(DEFAULT_ACCELERATION),
+        "float",
+        "wheel acceleration limit, 0.1 in/s^2",
+        minimum=0,
+        exclusive_minimum=True,
+        maximum=S16_MAX,
+    )
 
 
 @dataclass(frozen=True)
 class TeleopSection:
     input: str = setting("gamepad", "str", "teleoperation input", choices=("gamepad", "keyboard"))
     device: str = setting("", "str", "input device path; empty: the first gamepad found")
-    max_linear_m_s: float = setting(0.3, "float", "forward speed at full stick", minimum=0,
-                                    exclusive_minimum=True, maximum=1.0)
-    max_angular_rad_s: float = setting(0.8, "float", "turn rate at full stick", minimum=0,
-                                       exclusive_minimum=True, maximum=6.0)
-    deadman_button: str = setting("BTN_TL", "str", "the robot moves only while this button is held",
-                                  check=_button_name)
+    max_linear_m_s: float = setting(
+        0.3, "float", "forward speed at full stick", minimum=0, exclusive_minimum=True, maximum=1.0
+    )
+    max_angular_rad_s: float = setting(
+        0.8, "float", "turn rate at full stick", minimum=0, exclusive_minimum=True, maximum=6.0
+    )
+    deadman_button: str = setting("BTN_TL", "str", "the robot moves only while this button is held", check=_button_name)
 
 
 @dataclass(frozen=True)
 class PathsSection:
-    state_dir: str = setting("/var/lib/scoutd", "str", "demonstrations, models, state kept across restarts",
-                             check=_absolute_path)
-    runtime_dir: str = setting("/run/scoutd", "str", "files that live only while the daemon runs",
-                               check=_absolute_path)
+    state_dir: str = setting(
+        "/var/lib/scoutd", "str", "demonstrations, models, state kept across restarts", check=_absolute_path
+    )
+    runtime_dir: str = setting("/run/scoutd", "str", "files that live only while the daemon runs", check=_absolute_path)
 
 
 @dataclass(frozen=True)
 class SocketSection:
     path: str = setting("/run/scoutd/control.sock", "str", "control socket for scoutctl", check=_socket_path)
     group: str = setting("scout", "str", "members of this group may use the control socket", check=_group_name)
-    mode: int = setting(0o660, "int", "file mode of the control socket", minimum=0, maximum=0o777,
-                        check=_socket_mode, octal=True)
+    mode: int = setting(
+        0o660, "int", "file mode of the control socket", minimum=0, maximum=0o777, check=_socket_mode, octal=True
+    )
 
 
 @dataclass(frozen=True)
 class MonitorSection:
-    on_alert: str = setting("stop", "str", "what the on-line monitor does when the behaviour drifts",
-                            choices=("stop", "slow"))
-    page_command: str = setting("", "str", "command run on a demonstration request; empty: none",
-                                check=_command_line)
+    on_alert: str = setting(
+        "stop", "str", "what the on-line monitor does when the behaviour drifts", choices=("stop", "slow")
+    )
+    page_command: str = setting("", "str", "command run on a demonstration request; empty: none", check=_command_line)
 
 
 _CAN = ("kind", "odrive-can")
@@ -211,40 +244,54 @@ class DriveSection:
     kind: str = setting("serial", "str", "how the wheels are driven", choices=("serial", "odrive-can"))
     can_interface: str = setting("socketcan", "str", "python-can interface", check=_nonempty, only_when=_CAN)
     can_channel: str = setting("can0", "str", "CAN network interface", check=_interface_name, only_when=_CAN)
-    can_bitrate: int = setting(250000, "int", "CAN bit rate, bit/s", choices=(125000, 250000, 500000, 1000000),
-                               only_when=_CAN)
-    right_node_id: int = setting(0, "int", "ODrive CAN node id of the right wheel", minimum=0, maximum=63,
-                                 only_when=_CAN)
-    left_node_id: int = setting(1, "int", "ODrive CAN node id of the left wheel", minimum=0, maximum=63,
-                                only_when=_CAN)
+    can_bitrate: int = setting(
+        250000, "int", "CAN bit rate, bit/s", choices=(125000, 250000, 500000, 1000000), only_when=_CAN
+    )
+    right_node_id: int = setting(
+        0, "int", "ODrive CAN node id of the right wheel", minimum=0, maximum=63, only_when=_CAN
+    )
+    left_node_id: int = setting(1, "int", "ODrive CAN node id of the left wheel", minimum=0, maximum=63, only_when=_CAN)
     wheel_radius_m: float = setting(0.0825, "float", "wheel radius", minimum=0.01, maximum=0.5, only_when=_CAN)
-    gear_ratio: float = setting(1.0, "float", "motor turns per wheel turn", minimum=0, exclusive_minimum=True,
-                                maximum=1000.0, only_when=_CAN)
-    right_direction: int = setting(1, "int", "+1 or -1: sign of a forward turn of the right motor",
-                                   choices=(1, -1), only_when=_CAN)
-    left_direction: int = setting(-1, "int", "+1 or -1: sign of a forward turn of the left motor",
-                                  choices=(1, -1), only_when=_CAN)
-    heartbeat_timeout_s: float = setting(0.3, "float", "an ODrive silent for this long latches a drive fault",
-                                         minimum=0.05, maximum=5.0, only_when=_CAN)
+    gear_ratio: float = setting(
+        1.0, "float", "motor turns per wheel turn", minimum=0, exclusive_minimum=True, maximum=1000.0, only_when=_CAN
+    )
+    right_direction: int = setting(
+        1, "int", "+1 or -1: sign of a forward turn of the right motor", choices=(1, -1), only_when=_CAN
+    )
+    left_direction: int = setting(
+        -1, "int", "+1 or -1: sign of a forward turn of the left motor", choices=(1, -1), only_when=_CAN
+    )
+    heartbeat_timeout_s: float = setting(
+        0.3, "float", "an ODrive silent for this long latches a drive fault", minimum=0.05, maximum=5.0, only_when=_CAN
+    )
 
 
 def _listen_address(value: str) -> str | None:
     try:
         ipaddress.ip_address(value)
     except ValueError:
-        return ("an IP address to listen on, such as 127.0.0.1 (this computer only) or 0.0.0.0 "
-                "(every network: the protocol has no authentication)")
+        return (
+            "an IP address to listen on, such as 127.0.0.1 (this computer only) or 0.0.0.0 "
+            "(every network: the protocol has no authentication)"
+        )
     return None
 
 
 @dataclass(frozen=True)
 class LiveSection:
     enabled: bool = setting(False, "bool", "serve the Foxglove live view (WebSocket, foxglove.sdk.v1)")
-    address: str = setting("127.0.0.1", "str", "address the live view listens on; anything but "
-                           "127.0.0.1 exposes it to the network", check=_listen_address)
+    address: str = setting(
+        "127.0.0.1",
+        "str",
+        "address the live view listens on; anything but 127.0.0.1 exposes it to the network",
+        check=_listen_address,
+    )
     port: int = setting(8765, "int", "TCP port of the live view", minimum=1, maximum=65535)
-    allow_teleop: bool = setting(False, "bool", "accept velocity commands from Foxglove's Teleop panel "
-                                 "(no authentication: trusted network or SSH tunnel only)")
+    allow_teleop: bool = setting(
+        False,
+        "bool",
+        "accept velocity commands from Foxglove's Teleop panel (no authentication: trusted network or SSH tunnel only)",
+    )
 
 
 #: Zenoh endpoints the fleet accepts: a link protocol, a host (name, IPv4, or [IPv6]) and a port.
@@ -255,8 +302,9 @@ def _endpoints(value: Sequence[str]) -> str | None:
     for endpoint in value:
         match = _ENDPOINT.fullmatch(endpoint)
         if not match or not 1 <= int(match[3]) <= 65535:
-            return (f'Zenoh endpoints such as "tcp/192.168.1.10:7447" or "tls/0.0.0.0:7447"; '
-                    f'{_show(endpoint)} is not one')
+            return (
+                f'Zenoh endpoints such as "tcp/192.168.1.10:7447" or "tls/0.0.0.0:7447"; {_show(endpoint)} is not one'
+            )
     return None
 
 
@@ -276,22 +324,37 @@ class FleetSection:
     """Eclipse Zenoh, peer to peer (docs/fleet.md). With no endpoints the robot joins no fleet
     and opens no port; this is the default."""
 
-    robot_id: str = setting("", "str", "this robot's name in the fleet (superscout/<robot_id>/...); "
-                            "empty: the host name", check=_robot_id)
-    listen: tuple[str, ...] = setting((), "str_list", "Zenoh endpoints to listen on; empty: none",
-                                      length=(0, 16), check=_endpoints)
-    connect: tuple[str, ...] = setting((), "str_list", "Zenoh endpoints to connect to (the workstation, "
-                                       "a router, other robots); empty: none", length=(0, 64), check=_endpoints)
-    user: str = setting("", "str", "user name for Zenoh user/password authentication; empty: no "
-                        "authentication (trusted network only)")
-    password_file: str = setting("", "str", "file of user:password lines: this node's own password and "
-                                 "every peer it accepts (mode 0600)", check=_optional_absolute_path)
-    tls_root_ca: str = setting("", "str", "PEM certificate of the fleet's certificate authority",
-                               check=_optional_absolute_path)
-    tls_certificate: str = setting("", "str", "PEM certificate of this node, signed by tls_root_ca",
-                                   check=_optional_absolute_path)
-    tls_private_key: str = setting("", "str", "PEM private key of tls_certificate (mode 0600)",
-                                   check=_optional_absolute_path)
+    robot_id: str = setting(
+        "", "str", "this robot's name in the fleet (superscout/<robot_id>/...); empty: the host name", check=_robot_id
+    )
+    listen: tuple[str, ...] = setting(
+        (), "str_list", "Zenoh endpoints to listen on; empty: none", length=(0, 16), check=_endpoints
+    )
+    connect: tuple[str, ...] = setting(
+        (),
+        "str_list",
+        "Zenoh endpoints to connect to (the workstation, a router, other robots); empty: none",
+        length=(0, 64),
+        check=_endpoints,
+    )
+    user: str = setting(
+        "", "str", "user name for Zenoh user/password authentication; empty: no authentication (trusted network only)"
+    )
+    password_file: str = setting(
+        "",
+        "str",
+        "file of user:password lines: this node's own password and every peer it accepts (mode 0600)",
+        check=_optional_absolute_path,
+    )
+    tls_root_ca: str = setting(
+        "", "str", "PEM certificate of the fleet's certificate authority", check=_optional_absolute_path
+    )
+    tls_certificate: str = setting(
+        "", "str", "PEM certificate of this node, signed by tls_root_ca", check=_optional_absolute_path
+    )
+    tls_private_key: str = setting(
+        "", "str", "PEM private key of tls_certificate (mode 0600)", check=_optional_absolute_path
+    )
 
     @property
     def configured(self) -> bool:
@@ -340,15 +403,19 @@ class Config:
         out: dict[str, dict[str, Any]] = {}
         for name in SECTIONS:
             section = getattr(self, name)
-            out[name] = {f.name: list(v) if isinstance(v := getattr(section, f.name), tuple) else v
-                         for f in dataclasses.fields(section)}
+            out[name] = {
+                f.name: list(v) if isinstance(v := getattr(section, f.name), tuple) else v
+                for f in dataclasses.fields(section)
+            }
         return out
 
 
 def schema() -> dict[str, dict[str, tuple[Spec, Any]]]:
     """Every section's keys with their Spec and default (for docs and `scoutctl config`)."""
-    return {name: {f.name: (f.metadata["spec"], f.default) for f in dataclasses.fields(cls)}
-            for name, cls in SECTIONS.items()}
+    return {
+        name: {f.name: (f.metadata["spec"], f.default) for f in dataclasses.fields(cls)}
+        for name, cls in SECTIONS.items()
+    }
 
 
 # -- checking one value --------------------------------------------------------------------
@@ -405,7 +472,9 @@ def _check_value(spec: Spec, value: Any) -> tuple[Any, str | None]:
     if spec.choices is not None and value not in spec.choices:
         return value, "one of " + ", ".join(_show(c) for c in spec.choices) + _suggest(value, spec.choices)
     if kind in ("int", "float"):
-        too_low = spec.minimum is not None and (value <= spec.minimum if spec.exclusive_minimum else value < spec.minimum)
+        too_low = spec.minimum is not None and (
+            value <= spec.minimum if spec.exclusive_minimum else value < spec.minimum
+        )
         too_high = spec.maximum is not None and value > spec.maximum
         if too_low or too_high:
             return value, _expected_int(spec) if kind == "int" else _expected_number(spec, "a number")
@@ -445,21 +514,27 @@ def _read_toml(path: Path) -> dict[str, Any]:
     try:
         raw = path.read_bytes()
     except FileNotFoundError:
-        raise ConfigError(source, [("", "no such configuration file")],
-                          hint=f"Copy the example {EXAMPLE_CONFIG} to {DEFAULT_CONFIG_PATH} "
-                               f"(install -D -m 0640 {EXAMPLE_CONFIG} {DEFAULT_CONFIG_PATH}) "
-                               "or pass --config PATH.") from None
+        raise ConfigError(
+            source,
+            [("", "no such configuration file")],
+            hint=f"Copy the example {EXAMPLE_CONFIG} to {DEFAULT_CONFIG_PATH} "
+            f"(install -D -m 0640 {EXAMPLE_CONFIG} {DEFAULT_CONFIG_PATH}) "
+            "or pass --config PATH.",
+        ) from None
     except IsADirectoryError:
         raise ConfigError(source, [("", "is a directory, not a TOML file")]) from None
     except PermissionError:
-        raise ConfigError(source, [("", "cannot be read by this user (permission denied)")],
-                          hint="Make it readable by the daemon's group: chgrp scoutd FILE && chmod 0640 FILE.") from None
+        raise ConfigError(
+            source,
+            [("", "cannot be read by this user (permission denied)")],
+            hint="Make it readable by the daemon's group: chgrp scoutd FILE && chmod 0640 FILE.",
+        ) from None
     except OSError as exc:
         raise ConfigError(source, [("", f"cannot be read: {exc.strerror or exc}")]) from exc
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        line = raw[:exc.start].count(b"\n") + 1
+        line = raw[: exc.start].count(b"\n") + 1
         raise ConfigError(source, [("", f"line {line}: not UTF-8 text (byte {raw[exc.start]:#04x})")]) from None
     try:
         return tomllib.loads(text)
@@ -467,7 +542,7 @@ def _read_toml(path: Path) -> dict[str, Any]:
         message = str(exc)
         where = re.search(r"\(at line (\d+), column (\d+)\)", message)
         if where:
-            reason = message[:where.start()].strip()
+            reason = message[: where.start()].strip()
             detail = f"TOML syntax error at line {where[1]}, column {where[2]}: {reason}"
         else:
             detail = f"TOML syntax error: {message}"
@@ -499,8 +574,15 @@ def _build(data: Mapping[str, Any]) -> tuple[dict[str, Any], list[tuple[str, str
     sections: dict[str, Any] = {}
     for name in data:
         if name not in SECTIONS:
-            problems.append((f"[{name}]", "is not a known section" + _suggest_key(name, SECTIONS, brackets=True)
-                             + "; sections are " + ", ".join(f"[{s}]" for s in SECTIONS)))
+            problems.append(
+                (
+                    f"[{name}]",
+                    "is not a known section"
+                    + _suggest_key(name, SECTIONS, brackets=True)
+                    + "; sections are "
+                    + ", ".join(f"[{s}]" for s in SECTIONS),
+                )
+            )
     for name, cls in SECTIONS.items():
         table = data.get(name, {})
         if not isinstance(table, dict):
@@ -509,8 +591,15 @@ def _build(data: Mapping[str, Any]) -> tuple[dict[str, Any], list[tuple[str, str
         fields_by_name = {f.name: f for f in dataclasses.fields(cls)}
         for key in table:
             if key not in fields_by_name:
-                problems.append((f"{name}.{key}", "is not a known key" + _suggest_key(key, fields_by_name, name)
-                                 + f"; [{name}] has " + ", ".join(fields_by_name)))
+                problems.append(
+                    (
+                        f"{name}.{key}",
+                        "is not a known key"
+                        + _suggest_key(key, fields_by_name, name)
+                        + f"; [{name}] has "
+                        + ", ".join(fields_by_name),
+                    )
+                )
         values = {}
         for key, f in fields_by_name.items():
             if key not in table:
@@ -545,16 +634,31 @@ def _cross_checks(config: Config) -> list[tuple[str, str]]:
     problems = []
     period_s = 1.0 / config.loop.rate_hz
     if period_s >= config.robot.watchdog_s:
-        problems.append(("loop.rate_hz", f"{config.loop.rate_hz:g} Hz leaves {period_s:g} s between commands, "
-                         f"not less than robot.watchdog_s = {config.robot.watchdog_s}: the controller would "
-                         "stop the robot between ticks; raise the rate or the watchdog"))
+        problems.append(
+            (
+                "loop.rate_hz",
+                f"{config.loop.rate_hz:g} Hz leaves {period_s:g} s between commands, "
+                f"not less than robot.watchdog_s = {config.robot.watchdog_s}: the controller would "
+                "stop the robot between ticks; raise the rate or the watchdog",
+            )
+        )
     if config.loop.link_latch_after_s < config.loop.link_stale_s:
-        problems.append(("loop.link_latch_after_s", (
-            f"{config.loop.link_latch_after_s:g} s is shorter than loop.link_stale_s = "
-            f"{config.loop.link_stale_s:g} s: a link cannot latch before it is stale; make it at least as long")))
+        problems.append(
+            (
+                "loop.link_latch_after_s",
+                (
+                    f"{config.loop.link_latch_after_s:g} s is shorter than loop.link_stale_s = "
+                    f"{config.loop.link_stale_s:g} s: a link cannot latch before it is stale; make it at least as long"
+                ),
+            )
+        )
     if config.drive.kind == "odrive-can" and config.drive.right_node_id == config.drive.left_node_id:
-        problems.append(("drive.left_node_id", f"{config.drive.left_node_id} is also drive.right_node_id: "
-                         "each wheel needs its own ODrive node id"))
+        problems.append(
+            (
+                "drive.left_node_id",
+                f"{config.drive.left_node_id} is also drive.right_node_id: each wheel needs its own ODrive node id",
+            )
+        )
     problems += _fleet_checks(config.fleet)
     return problems
 
@@ -564,21 +668,27 @@ def _fleet_checks(fleet: FleetSection) -> list[tuple[str, str]]:
     if bool(fleet.user) != bool(fleet.password_file):
         given, missing = ("fleet.user", "fleet.password_file") if fleet.user else ("fleet.password_file", "fleet.user")
         problems.append((missing, f"is missing while {given} is set: authentication needs both, or neither"))
-    tls = {"fleet.tls_root_ca": fleet.tls_root_ca, "fleet.tls_certificate": fleet.tls_certificate,
-           "fleet.tls_private_key": fleet.tls_private_key}
+    tls = {
+        "fleet.tls_root_ca": fleet.tls_root_ca,
+        "fleet.tls_certificate": fleet.tls_certificate,
+        "fleet.tls_private_key": fleet.tls_private_key,
+    }
     if any(tls.values()) and not all(tls.values()):
         missing = ", ".join(key for key, value in tls.items() if not value)
         problems.append((missing.split(", ")[0], f"is missing: TLS needs all of {', '.join(tls)} ({missing} empty)"))
     if all(tls.values()):
         plain = [e for e in fleet.listen + fleet.connect if not e.startswith("tls/")]
         if plain:
-            problems.append(("fleet.listen" if plain[0] in fleet.listen else "fleet.connect",
-                             f'"{plain[0]}" is not a tls/ endpoint while TLS is configured: every link must use it'))
+            problems.append(
+                (
+                    "fleet.listen" if plain[0] in fleet.listen else "fleet.connect",
+                    f'"{plain[0]}" is not a tls/ endpoint while TLS is configured: every link must use it',
+                )
+            )
     return problems
 
 
-def load_config(path: str | os.PathLike[str] | None = None,
-                overrides: Mapping[str, Any] | None = None) -> Config:
+def load_config(path: str | os.PathLike[str] | None = None, overrides: Mapping[str, Any] | None = None) -> Config:
     """Read, check and return the configuration at ``path`` (default /etc/scoutd/scoutd.toml).
 
     Keys missing from the file take their defaults; ``overrides`` (``{"loop.rate_hz": 20}``)
@@ -607,9 +717,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     import json
     import sys
 
-    parser = argparse.ArgumentParser(prog="python -m scoutd.service.config",
-                                     description="Check a scoutd configuration file without starting anything.",
-                                     epilog=f"example: python -m scoutd.service.config {EXAMPLE_CONFIG}")
+    parser = argparse.ArgumentParser(
+        prog="python -m scoutd.service.config",
+        description="Check a scoutd configuration file without starting anything.",
+        epilog=f"example: python -m scoutd.service.config {EXAMPLE_CONFIG}",
+    )
     parser.add_argument("file", nargs="?", default=str(DEFAULT_CONFIG_PATH), help="default %(default)s")
     parser.add_argument("--json", action="store_true", help="print the loaded configuration as JSON")
     args = parser.parse_args(argv)

@@ -58,17 +58,21 @@ class _LineSocket:
             sock.connect(path)
         except (FileNotFoundError, ConnectionRefusedError):
             sock.close()
-            raise DaemonNotRunningError(f"no scoutd on {path}; start it with systemctl start scoutd, "
-                                        "or run scoutctl without a daemon") from None
+            raise DaemonNotRunningError(
+                f"no scoutd on {path}; start it with systemctl start scoutd, or run scoutctl without a daemon"
+            ) from None
         except PermissionError:
             sock.close()
-            raise ControlPermissionError(f"permission denied on {path}: only root, the daemon's user and members "
-                                         "of its group (socket.group in scoutd.toml, default scout) may use it; "
-                                         "sudo usermod -aG scout $USER, then log in again") from None
-        except socket.timeout:
+            raise ControlPermissionError(
+                f"permission denied on {path}: only root, the daemon's user and members "
+                "of its group (socket.group in scoutd.toml, default scout) may use it; "
+                "sudo usermod -aG scout $USER, then log in again"
+            ) from None
+        except TimeoutError:
             sock.close()
-            raise ControlTimeoutError(f"scoutd on {path} did not accept the connection in time; "
-                                      "check it with: systemctl status scoutd") from None
+            raise ControlTimeoutError(
+                f"scoutd on {path} did not accept the connection in time; check it with: systemctl status scoutd"
+            ) from None
         except OSError as exc:
             sock.close()
             raise ControlClientError(f"cannot connect to scoutd on {path}: {exc.strerror}") from exc
@@ -79,12 +83,14 @@ class _LineSocket:
         data = json.dumps(message, separators=(",", ":"), allow_nan=False).encode("utf-8") + b"\n"
         try:
             self.sock.sendall(data)
-        except socket.timeout:
-            raise ControlTimeoutError(f"scoutd on {self.path} is not reading requests; "
-                                      "check it with: systemctl status scoutd") from None
+        except TimeoutError:
+            raise ControlTimeoutError(
+                f"scoutd on {self.path} is not reading requests; check it with: systemctl status scoutd"
+            ) from None
         except OSError as exc:
-            raise ControlClientError(f"scoutd on {self.path} closed the connection ({exc.strerror}); "
-                                     "check it with: journalctl -u scoutd") from exc
+            raise ControlClientError(
+                f"scoutd on {self.path} closed the connection ({exc.strerror}); check it with: journalctl -u scoutd"
+            ) from exc
 
     def read(self, deadline_s: float | None) -> dict | None:
         """The next message, None when the daemon closed the connection."""
@@ -92,14 +98,16 @@ class _LineSocket:
             end = self._buf.find(b"\n")
             if end >= 0:
                 line = bytes(self._buf[:end])
-                del self._buf[:end + 1]
+                del self._buf[: end + 1]
                 if not line.strip():
                     continue
                 try:
                     message = json.loads(line)
                 except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-                    raise ControlClientError(f"scoutd on {self.path} sent a line that is not JSON ({exc}); "
-                                             "is the daemon the same version as scoutctl?") from None
+                    raise ControlClientError(
+                        f"scoutd on {self.path} sent a line that is not JSON ({exc}); "
+                        "is the daemon the same version as scoutctl?"
+                    ) from None
                 if not isinstance(message, dict):
                     raise ControlClientError(f"scoutd on {self.path} sent {message!r}, not a JSON object")
                 return message
@@ -108,7 +116,7 @@ class _LineSocket:
             if deadline_s is not None:
                 remaining = deadline_s - time.monotonic()
                 if remaining <= 0:
-                    raise socket.timeout
+                    raise TimeoutError
                 self.sock.settimeout(remaining)
             else:
                 self.sock.settimeout(None)
@@ -160,7 +168,7 @@ class ControlClient:
         self._conn: _LineSocket | None = None
         self._ids = itertools.count(1)
 
-    def connect(self) -> "ControlClient":
+    def connect(self) -> ControlClient:
         if self._conn is None:
             self._conn = _LineSocket(self.path, self.timeout_s)
         return self
@@ -190,13 +198,16 @@ class ControlClient:
         while True:
             try:
                 answer = self._conn.read(deadline)
-            except socket.timeout:
-                raise ControlTimeoutError(f"scoutd on {self.path} did not answer {cmd!r} in time; "
-                                          "check it with: systemctl status scoutd") from None
+            except TimeoutError:
+                raise ControlTimeoutError(
+                    f"scoutd on {self.path} did not answer {cmd!r} in time; check it with: systemctl status scoutd"
+                ) from None
             if answer is None:
                 self.close()
-                raise ControlClientError(f"scoutd on {self.path} closed the connection before answering {cmd!r}; "
-                                         "check it with: journalctl -u scoutd")
+                raise ControlClientError(
+                    f"scoutd on {self.path} closed the connection before answering {cmd!r}; "
+                    "check it with: journalctl -u scoutd"
+                )
             if "event" in answer:
                 continue  # this connection was subscribed by hand; events are read through subscribe()
             if answer.get("id") == request_id:
@@ -208,7 +219,7 @@ class ControlClient:
                 raise _failure(cmd, answer)
             # an answer to an earlier request that timed out: not ours to return
 
-    def subscribe(self, *, timeout_s: float | None = None) -> "EventStream":
+    def subscribe(self, *, timeout_s: float | None = None) -> EventStream:
         """A new connection that receives every event the daemon publishes.
 
         ``timeout_s`` bounds the wait for each event (None: wait as long as it takes).
@@ -220,7 +231,7 @@ class ControlClient:
             self._conn.close()
             self._conn = None
 
-    def __enter__(self) -> "ControlClient":
+    def __enter__(self) -> ControlClient:
         return self.connect()
 
     def __exit__(self, *exc) -> None:
@@ -233,15 +244,16 @@ class EventStream:
     Raises ControlTimeoutError when ``idle_timeout_s`` passes without an event.
     """
 
-    def __init__(self, path: str, *, connect_timeout_s: float | None = 5.0,
-                 idle_timeout_s: float | None = None) -> None:
+    def __init__(
+        self, path: str, *, connect_timeout_s: float | None = 5.0, idle_timeout_s: float | None = None
+    ) -> None:
         self.path = path
         self.idle_timeout_s = idle_timeout_s
         self._conn = _LineSocket(path, connect_timeout_s)
         try:
             self._conn.send({"id": 1, "cmd": "subscribe"})
             answer = self._conn.read(_deadline(connect_timeout_s))
-        except socket.timeout:
+        except TimeoutError:
             self.close()
             raise ControlTimeoutError(f"scoutd on {path} did not confirm the subscription in time") from None
         except ControlClientError:
@@ -263,9 +275,10 @@ class EventStream:
         while True:
             try:
                 message = self._conn.read(_deadline(self.idle_timeout_s))
-            except socket.timeout:
-                raise ControlTimeoutError(f"no event from scoutd on {self.path} "
-                                          f"within {self.idle_timeout_s:g} s") from None
+            except TimeoutError:
+                raise ControlTimeoutError(
+                    f"no event from scoutd on {self.path} within {self.idle_timeout_s:g} s"
+                ) from None
             if message is None:
                 self.close()
                 raise StopIteration
@@ -277,7 +290,7 @@ class EventStream:
             self._conn.close()
             self._conn = None
 
-    def __enter__(self) -> "EventStream":
+    def __enter__(self) -> EventStream:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -150,10 +150,14 @@ def peer_allowed(uid: int, groups: Iterable[int], *, daemon_uid: int, allowed_gi
 
 def refusal_message(uid: int, group: str | None) -> str:
     if group:
-        return (f"permission denied: uid {uid} is not root, not the daemon's user and not in group "
-                f"'{group}'; ask an administrator to run: sudo usermod -aG {group} USER (then log in again)")
-    return (f"permission denied: uid {uid} is neither root nor the daemon's user, and no group is "
-            "allowed (socket.group names no existing group)")
+        return (
+            f"permission denied: uid {uid} is not root, not the daemon's user and not in group "
+            f"'{group}'; ask an administrator to run: sudo usermod -aG {group} USER (then log in again)"
+        )
+    return (
+        f"permission denied: uid {uid} is neither root nor the daemon's user, and no group is "
+        "allowed (socket.group names no existing group)"
+    )
 
 
 def check_socket_directory(directory: str) -> None:
@@ -165,15 +169,19 @@ def check_socket_directory(directory: str) -> None:
     try:
         st = os.stat(directory)
     except FileNotFoundError:
-        raise ControlSocketError(f"the control socket's directory {directory} does not exist; create it "
-                                 "(systemd does with RuntimeDirectory=scoutd) or set socket.path") from None
+        raise ControlSocketError(
+            f"the control socket's directory {directory} does not exist; create it "
+            "(systemd does with RuntimeDirectory=scoutd) or set socket.path"
+        ) from None
     except OSError as exc:
         raise ControlSocketError(f"cannot inspect the control socket's directory {directory}: {exc.strerror}") from exc
     if not stat.S_ISDIR(st.st_mode):
         raise ControlSocketError(f"{directory} is not a directory; set socket.path to a file in a directory")
     if st.st_mode & stat.S_IWOTH:
-        raise ControlSocketError(f"refusing to create the control socket in {directory}: it is writable by every "
-                                 "user; use a private directory such as /run/scoutd (RuntimeDirectory=scoutd)")
+        raise ControlSocketError(
+            f"refusing to create the control socket in {directory}: it is writable by every "
+            "user; use a private directory such as /run/scoutd (RuntimeDirectory=scoutd)"
+        )
 
 
 def _probe(path: str) -> str:
@@ -183,8 +191,9 @@ def _probe(path: str) -> str:
     except FileNotFoundError:
         return "absent"
     if not stat.S_ISSOCK(st.st_mode):
-        raise ControlSocketError(f"{path} exists and is not a socket; refusing to replace it "
-                                 "(move it away or set socket.path)")
+        raise ControlSocketError(
+            f"{path} exists and is not a socket; refusing to replace it (move it away or set socket.path)"
+        )
     probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC)
     probe.settimeout(1.0)
     try:
@@ -194,8 +203,10 @@ def _probe(path: str) -> str:
     except FileNotFoundError:
         return "absent"
     except OSError as exc:
-        raise ControlSocketError(f"cannot tell whether another scoutd is listening on {path}: {exc.strerror}; "
-                                 "check it with: ss -xlp | grep control.sock") from exc
+        raise ControlSocketError(
+            f"cannot tell whether another scoutd is listening on {path}: {exc.strerror}; "
+            "check it with: ss -xlp | grep control.sock"
+        ) from exc
     finally:
         probe.close()
     return "live"
@@ -239,12 +250,22 @@ class ControlServer:
     is still the one we made).
     """
 
-    def __init__(self, path: str = DEFAULT_SOCKET_PATH, handlers: Mapping[str, Handler] | None = None, *,
-                 group: str | None = "scout", mode: int = 0o660, seat_commands: Iterable[str] = (),
-                 on_seat_change: Callable[[PeerInfo | None, str], None] | None = None,
-                 daemon_uid: int | None = None, workers: int = 2, max_clients: int = 32,
-                 max_line_bytes: int = 64 * 1024, max_pending_out_bytes: int = 1024 * 1024,
-                 max_in_flight: int = 8) -> None:
+    def __init__(
+        self,
+        path: str = DEFAULT_SOCKET_PATH,
+        handlers: Mapping[str, Handler] | None = None,
+        *,
+        group: str | None = "scout",
+        mode: int = 0o660,
+        seat_commands: Iterable[str] = (),
+        on_seat_change: Callable[[PeerInfo | None, str], None] | None = None,
+        daemon_uid: int | None = None,
+        workers: int = 2,
+        max_clients: int = 32,
+        max_line_bytes: int = 64 * 1024,
+        max_pending_out_bytes: int = 1024 * 1024,
+        max_in_flight: int = 8,
+    ) -> None:
         handlers = dict(handlers or {})
         if "stop" not in handlers:
             raise ValueError("handlers must include 'stop': every authorised client may always stop the robot")
@@ -252,8 +273,10 @@ class ControlServer:
         if clash:
             raise ValueError(f"handlers may not replace the built-in commands {sorted(clash)}")
         if not os.path.isabs(path) or path.startswith("@"):
-            raise ControlSocketError(f"control socket path {path!r} must be an absolute file path "
-                                     "(abstract-namespace sockets are never used)")
+            raise ControlSocketError(
+                f"control socket path {path!r} must be an absolute file path "
+                "(abstract-namespace sockets are never used)"
+            )
         if mode & 0o007:
             raise ControlSocketError(f"control socket mode {mode:#o} would let every user connect; use 0o660")
         self.path = path
@@ -298,21 +321,28 @@ class ControlServer:
         try:
             return grp.getgrnam(group).gr_gid
         except KeyError:
-            log.warning(kv(event="control_group_missing", group=group,
-                           consequence="only root and the daemon's user may connect",
-                           hint=f"create it: groupadd --system {group}"))
+            log.warning(
+                kv(
+                    event="control_group_missing",
+                    group=group,
+                    consequence="only root and the daemon's user may connect",
+                    hint=f"create it: groupadd --system {group}",
+                )
+            )
             return None
 
     # -- lifecycle -----------------------------------------------------------------------
-    def start(self) -> "ControlServer":
+    def start(self) -> ControlServer:
         """Create the socket and start serving. Raises ControlSocketError."""
         if self._thread is not None or self._closed:
             raise ControlSocketError("this control server was already started; make a new one")
         check_socket_directory(os.path.dirname(self.path) or "/")
         state = _probe(self.path)
         if state == "live":
-            raise ControlSocketError(f"another scoutd is already listening on {self.path}; stop it first "
-                                     "(systemctl stop scoutd) or give this one another socket.path")
+            raise ControlSocketError(
+                f"another scoutd is already listening on {self.path}; stop it first "
+                "(systemctl stop scoutd) or give this one another socket.path"
+            )
         if state == "stale":
             log.info(kv(event="control_stale_socket_removed", path=self.path))
             os.unlink(self.path)
@@ -331,9 +361,15 @@ class ControlServer:
                 try:
                     os.chown(self.path, -1, self.allowed_gid)
                 except OSError as exc:
-                    log.warning(kv(event="control_chown_failed", path=self.path, group=self.group,
-                                   error=exc.strerror,
-                                   hint=f"add the daemon's user to group {self.group} (SupplementaryGroups=)"))
+                    log.warning(
+                        kv(
+                            event="control_chown_failed",
+                            path=self.path,
+                            group=self.group,
+                            error=exc.strerror,
+                            hint=f"add the daemon's user to group {self.group} (SupplementaryGroups=)",
+                        )
+                    )
             st = os.stat(self.path)
             self._inode = (st.st_dev, st.st_ino)
             listener.listen(16)
@@ -346,8 +382,9 @@ class ControlServer:
                 except OSError:
                     pass
             if exc.errno == errno.EADDRINUSE:
-                raise ControlSocketError(f"{self.path} appeared while this scoutd was starting: another scoutd "
-                                         "is starting too; run only one") from exc
+                raise ControlSocketError(
+                    f"{self.path} appeared while this scoutd was starting: another scoutd is starting too; run only one"
+                ) from exc
             raise ControlSocketError(f"cannot create the control socket {self.path}: {exc.strerror}") from exc
         self._listener = listener
         self._selector = selectors.DefaultSelector()
@@ -374,7 +411,7 @@ class ControlServer:
         if self._executor is not None:
             self._executor.shutdown(wait=False, cancel_futures=True)
 
-    def __enter__(self) -> "ControlServer":
+    def __enter__(self) -> ControlServer:
         return self.start() if self._thread is None else self
 
     def __exit__(self, *exc) -> None:
@@ -531,8 +568,10 @@ class ControlServer:
             return
         if len(self._conns) >= self.max_clients:
             log.warning(kv(event="control_too_many_clients", pid=pid, uid=uid, limit=self.max_clients))
-            self._send_and_close(sock, _error_line(None, f"scoutd already serves {self.max_clients} clients; "
-                                                   "close one and try again", "busy"))
+            self._send_and_close(
+                sock,
+                _error_line(None, f"scoutd already serves {self.max_clients} clients; close one and try again", "busy"),
+            )
             return
         sock.setblocking(False)
         conn = _Conn(sock, peer)
@@ -586,7 +625,7 @@ class ControlServer:
             if end < 0:
                 break
             line = bytes(conn.inbuf[:end])
-            del conn.inbuf[:end + 1]
+            del conn.inbuf[: end + 1]
             if conn.discarding:
                 conn.discarding = False  # the tail of an over-long line
                 continue
@@ -597,8 +636,14 @@ class ControlServer:
             if not conn.discarding:
                 conn.discarding = True
                 self.bad_requests += 1
-                self._queue(conn, _error_line(None, f"request longer than {self.max_line_bytes} bytes; "
-                                              "send one JSON object per line", "bad_request"))
+                self._queue(
+                    conn,
+                    _error_line(
+                        None,
+                        f"request longer than {self.max_line_bytes} bytes; send one JSON object per line",
+                        "bad_request",
+                    ),
+                )
         return lines
 
     def _parse(self, line: bytes) -> _Request | bytes:
@@ -607,8 +652,11 @@ class ControlServer:
             message = json.loads(line)
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
             self.bad_requests += 1
-            return _error_line(None, f"malformed JSON ({exc}); send one JSON object per line, "
-                               'e.g. {"id": 1, "cmd": "ping"}', "bad_request")
+            return _error_line(
+                None,
+                f'malformed JSON ({exc}); send one JSON object per line, e.g. {{"id": 1, "cmd": "ping"}}',
+                "bad_request",
+            )
         if not isinstance(message, dict):
             self.bad_requests += 1
             return _error_line(None, 'a request must be a JSON object, e.g. {"id": 1, "cmd": "ping"}', "bad_request")
@@ -647,11 +695,23 @@ class ControlServer:
             known = ", ".join(sorted(self.handlers.keys() | BUILTIN_COMMANDS))
             self._queue(conn, _error_line(request.id, f"unknown command {cmd!r}; known: {known}", "unknown_command"))
         elif cmd in self.seat_commands and not self.holds_seat(conn.peer):
-            self._queue(conn, _error_line(request.id, f"{cmd} needs the driver's seat: send seat with "
-                                          '{"action": "acquire"} first' + self._seat_note(), "seat_required"))
+            self._queue(
+                conn,
+                _error_line(
+                    request.id,
+                    f'{cmd} needs the driver\'s seat: send seat with {{"action": "acquire"}} first' + self._seat_note(),
+                    "seat_required",
+                ),
+            )
         elif conn.in_flight >= self.max_in_flight:
-            self._queue(conn, _error_line(request.id, f"{self.max_in_flight} requests already running for this "
-                                          "client; wait for their answers", "busy"))
+            self._queue(
+                conn,
+                _error_line(
+                    request.id,
+                    f"{self.max_in_flight} requests already running for this client; wait for their answers",
+                    "busy",
+                ),
+            )
         else:
             with self._lock:
                 conn.in_flight += 1
@@ -680,8 +740,14 @@ class ControlServer:
             self._respond(conn, request.id, future.result())
 
     def _handler_failed(self, conn: _Conn, request: _Request, exc: BaseException) -> None:
-        log.error(kv(event="control_command_failed", cmd=request.cmd, client=conn.peer.client_id,
-                     error=f"{type(exc).__name__}: {exc}"))
+        log.error(
+            kv(
+                event="control_command_failed",
+                cmd=request.cmd,
+                client=conn.peer.client_id,
+                error=f"{type(exc).__name__}: {exc}",
+            )
+        )
         self._queue(conn, _error_line(request.id, f"{request.cmd} failed: {exc}", "failed"))
 
     def _respond(self, conn: _Conn, request_id: Any, result: Any) -> None:
@@ -694,8 +760,12 @@ class ControlServer:
 
     def _ping(self, conn: _Conn) -> dict:
         holder = self.seat_holder
-        return {"daemon_pid": os.getpid(), "client_id": conn.peer.client_id, "uid": conn.peer.uid,
-                "seat_holder": None if holder is None else holder.client_id}
+        return {
+            "daemon_pid": os.getpid(),
+            "client_id": conn.peer.client_id,
+            "uid": conn.peer.uid,
+            "seat_holder": None if holder is None else holder.client_id,
+        }
 
     # -- the driver's seat ---------------------------------------------------------------------
     def _seat_note(self) -> str:
@@ -711,17 +781,31 @@ class ControlServer:
         if action == "status":
             holder = self.seat_holder
             outside = self.outside_seat_holder
-            self._respond(conn, request.id, {"held": holder is not None or outside is not None, "mine": mine,
-                                             "holder": outside if holder is None else holder.client_id})
+            self._respond(
+                conn,
+                request.id,
+                {
+                    "held": holder is not None or outside is not None,
+                    "mine": mine,
+                    "holder": outside if holder is None else holder.client_id,
+                },
+            )
         elif action == "acquire":
             with self._lock:
                 taken = (self._seat is not None and self._seat is not conn) or self._outside_seat is not None
                 if not taken:
                     self._seat = conn
             if taken:
-                self._queue(conn, _error_line(request.id, "the driver's seat is taken" + self._seat_note()
-                                              + "; it is freed when that client releases it or disconnects",
-                                              "seat_taken"))
+                self._queue(
+                    conn,
+                    _error_line(
+                        request.id,
+                        "the driver's seat is taken"
+                        + self._seat_note()
+                        + "; it is freed when that client releases it or disconnects",
+                        "seat_taken",
+                    ),
+                )
                 return
             self._respond(conn, request.id, {"held": True, "mine": True, "holder": conn.peer.client_id})
             if not mine:
@@ -735,8 +819,12 @@ class ControlServer:
             self._respond(conn, request.id, {"held": False, "mine": False, "holder": None})
             self._seat_changed(None, f"released by client {conn.peer.client_id}")
         else:
-            self._queue(conn, _error_line(request.id, f"seat action must be acquire, release or status, "
-                                          f"got {action!r}", "bad_request"))
+            self._queue(
+                conn,
+                _error_line(
+                    request.id, f"seat action must be acquire, release or status, got {action!r}", "bad_request"
+                ),
+            )
 
     def _seat_changed(self, holder: PeerInfo | None, reason: str) -> None:
         log.info(kv(event="control_seat", holder=holder.client_id if holder else "none", reason=reason))
@@ -787,8 +875,7 @@ class ControlServer:
                 del conn.outbuf[:sent]
             pending = bool(conn.outbuf)
         if overflowed:
-            log.warning(kv(event="control_client_dropped", client=conn.peer.client_id,
-                           reason="not reading its events"))
+            log.warning(kv(event="control_client_dropped", client=conn.peer.client_id, reason="not reading its events"))
             self._drop(conn, "not reading")
             return
         if error is not None:

@@ -118,11 +118,17 @@ class EventPublisher:
         if tick.host_monotonic_s - self._last_tick_event >= TICK_EVENT_PERIOD_S:
             self._last_tick_event = tick.host_monotonic_s
             state = tick.state
-            self.server.publish("tick", index=tick.index, mode=self.daemon.current_mode, latched=tick.latched,
-                                command=tick.command, source=tick.source,
-                                resends_per_min=self.daemon.loop.resends_per_min() if self.daemon.loop else None,
-                                nearest_sonar_in=min(state.sonar_ranges_in) if state else None,
-                                odometry=[state.x_m, state.y_m, state.heading_rad] if state else None)
+            self.server.publish(
+                "tick",
+                index=tick.index,
+                mode=self.daemon.current_mode,
+                latched=tick.latched,
+                command=tick.command,
+                source=tick.source,
+                resends_per_min=self.daemon.loop.resends_per_min() if self.daemon.loop else None,
+                nearest_sonar_in=min(state.sonar_ranges_in) if state else None,
+                odometry=[state.x_m, state.y_m, state.heading_rad] if state else None,
+            )
 
 
 @dataclass
@@ -181,9 +187,14 @@ class Daemon:
             signal.signal(signal.SIGINT, self.request_shutdown)
         for folder in (self.data.demos, self.data.models, self.data.interventions):
             folder.mkdir(parents=True, exist_ok=True)
-        self.server = ControlServer(self.config.socket.path, self._handlers(), group=self.config.socket.group,
-                                    mode=self.config.socket.mode, seat_commands=("teleop",),
-                                    on_seat_change=self._seat_changed)
+        self.server = ControlServer(
+            self.config.socket.path,
+            self._handlers(),
+            group=self.config.socket.group,
+            mode=self.config.socket.mode,
+            seat_commands=("teleop",),
+            on_seat_change=self._seat_changed,
+        )
         try:
             self.server.start()
         except ControlSocketError as exc:
@@ -193,7 +204,9 @@ class Daemon:
             if not self._connect_robot():
                 return 0  # asked to stop while waiting for the robot
             self._start_live_view()
-            self.pinger = WatchdogPinger(self.notifier, healthy_while_ticking(self.loop, max(1.0, 5 * self.loop.period_s)))
+            self.pinger = WatchdogPinger(
+                self.notifier, healthy_while_ticking(self.loop, max(1.0, 5 * self.loop.period_s))
+            )
             self.pinger.start()
             self.notifier.ready(f"ready: idle, robot on {self.config.robot.url}")
             self.ready.set()
@@ -238,18 +251,32 @@ class Daemon:
                 # window, so systemd would restart a daemon only riding out a stall (row 4).
                 drive = self.config.drive
                 can = CanDriveSettings.from_drive_section(drive) if drive.kind == "odrive-can" else None
-                robot = open_robot(url, watchdog_s=self.config.robot.watchdog_s,
-                                   reply_timeout_s=self.config.loop.link_stale_s / 2, drive=drive.kind, can=can)
+                robot = open_robot(
+                    url,
+                    watchdog_s=self.config.robot.watchdog_s,
+                    reply_timeout_s=self.config.loop.link_stale_s / 2,
+                    drive=drive.kind,
+                    can=can,
+                )
                 rc = self.config.robot
-                loop = ControlLoop(robot.driver, SafetyLayer(SafetyConfig(
-                    command_timeout_s=self.config.safety.command_timeout_s,
-                    max_wheel_speed=self.config.safety.max_wheel_speed,
-                    max_wheel_accel=self.config.safety.max_wheel_accel)),
-                    rate_hz=self.config.loop.rate_hz, clock=SystemClock(),
-                    connect=ConnectSettings(watchdog_s=rc.watchdog_s, sonar_rate_4ms=rc.sonar_rate_4ms,
-                                            sonar_order=tuple(rc.sonar_order)),
+                loop = ControlLoop(
+                    robot.driver,
+                    SafetyLayer(
+                        SafetyConfig(
+                            command_timeout_s=self.config.safety.command_timeout_s,
+                            max_wheel_speed=self.config.safety.max_wheel_speed,
+                            max_wheel_accel=self.config.safety.max_wheel_accel,
+                        )
+                    ),
+                    rate_hz=self.config.loop.rate_hz,
+                    clock=SystemClock(),
+                    connect=ConnectSettings(
+                        watchdog_s=rc.watchdog_s, sonar_rate_4ms=rc.sonar_rate_4ms, sonar_order=tuple(rc.sonar_order)
+                    ),
                     link_stale_s=self.config.loop.link_stale_s,
-                    link_latch_after_s=self.config.loop.link_latch_after_s, on_error=self._listener_error)
+                    link_latch_after_s=self.config.loop.link_latch_after_s,
+                    on_error=self._listener_error,
+                )
                 loop.connect()  # the first valid frame: only now may READY be sent
             except PortBusyError:
                 raise  # a second daemon on the same port: exit, never interleave writes
@@ -276,8 +303,15 @@ class Daemon:
             return
         from scoutd.jobs.live import start_live_view
 
-        self.live = start_live_view(self.robot, section.address, section.port, allow_teleop=section.allow_teleop,
-                                    teleop_mapping=self._teleop_mapping, seat_keeper=self.server, name="scoutd")
+        self.live = start_live_view(
+            self.robot,
+            section.address,
+            section.port,
+            allow_teleop=section.allow_teleop,
+            teleop_mapping=self._teleop_mapping,
+            seat_keeper=self.server,
+            name="scoutd",
+        )
         self._seated.browser_teleop = self.live.teleop
         self.loop.add_listener(self.live)
         log.info(kv(event="live_view", url=self.live.url, teleop=section.allow_teleop))
@@ -338,24 +372,48 @@ class Daemon:
             return self._seated
         if name == "foxglove":
             if self.live is None or not self.live.allow_teleop:
-                raise RequestError("input", "foxglove drives through the live view: set [live] enabled = true and "
-                                            "allow_teleop = true in scoutd.toml, or choose another input")
+                raise RequestError(
+                    "input",
+                    "foxglove drives through the live view: set [live] enabled = true and "
+                    "allow_teleop = true in scoutd.toml, or choose another input",
+                )
             return self.live.teleop
-        raise RequestError("input", f"the daemon has no terminal for {name!r} input; use a gamepad on the robot "
-                                    "or `scoutctl demo --input keyboard`, which drives through the driver's seat")
+        raise RequestError(
+            "input",
+            f"the daemon has no terminal for {name!r} input; use a gamepad on the robot "
+            "or `scoutctl demo --input keyboard`, which drives through the driver's seat",
+        )
 
     def _demo_job(self, job: Job) -> dict:
         from scoutd.jobs.demo import DemoJob, session_meta
 
         request: DemoRequest = job.request
-        source_name = request.input or ("socket" if self.server.seat_holder else
-                                        "foxglove" if self.server.outside_seat_holder else self.config.teleop.input)
+        source_name = request.input or (
+            "socket"
+            if self.server.seat_holder
+            else "foxglove"
+            if self.server.outside_seat_holder
+            else self.config.teleop.input
+        )
         source = self._handover_source(source_name)
-        meta = session_meta(self.loop, robot_url=self.config.robot.url, simulated=self.robot.simulated,
-                            world_name=None, task=request.task, input_name=source_name,
-                            configuration=self.config.to_dict())
-        runner = DemoJob(request, self.loop, source, out_dir=self.data.demos, meta=meta, manage_loop=False,
-                         listeners=self._job_listeners(job))
+        meta = session_meta(
+            self.loop,
+            robot_url=self.config.robot.url,
+            simulated=self.robot.simulated,
+            world_name=None,
+            task=request.task,
+            input_name=source_name,
+            configuration=self.config.to_dict(),
+        )
+        runner = DemoJob(
+            request,
+            self.loop,
+            source,
+            out_dir=self.data.demos,
+            meta=meta,
+            manage_loop=False,
+            listeners=self._job_listeners(job),
+        )
         job.runner = runner
         return runner.run().to_json()
 
@@ -369,10 +427,18 @@ class Daemon:
         # After an alert the driver's seat (or the robot's gamepad) takes over, and that stretch
         # is recorded as an intervention episode that closes the request.
         handover = self._handover_source(request.handover) if request.handover != "none" else None
-        runner = PolicyRunJob(request, self.loop, bundle=bundle, robot_url=self.config.robot.url,
-                              simulated=self.robot.simulated, requests_path=self.data.requests,
-                              interventions_dir=self.data.interventions, handover_source=handover,
-                              manage_loop=False, listeners=self._job_listeners(job))
+        runner = PolicyRunJob(
+            request,
+            self.loop,
+            bundle=bundle,
+            robot_url=self.config.robot.url,
+            simulated=self.robot.simulated,
+            requests_path=self.data.requests,
+            interventions_dir=self.data.interventions,
+            handover_source=handover,
+            manage_loop=False,
+            listeners=self._job_listeners(job),
+        )
         job.runner = runner
         if self.live is not None:
             self.live.set_monitor(runner.monitor)
@@ -396,9 +462,14 @@ class Daemon:
     # -- control socket handlers (worker threads) ------------------------------------------------
     def _handlers(self) -> dict:
         return {
-            "stop": self._h_stop, "reset": self._h_reset, "status": self._h_status,
-            "demo": self._h_demo, "run": self._h_run, "train": self._h_train,
-            "requests": self._h_requests, "teleop": self._h_teleop,
+            "stop": self._h_stop,
+            "reset": self._h_reset,
+            "status": self._h_status,
+            "demo": self._h_demo,
+            "run": self._h_run,
+            "train": self._h_train,
+            "requests": self._h_requests,
+            "teleop": self._h_teleop,
         }
 
     def _h_stop(self, args: dict, peer: PeerInfo) -> dict:
@@ -433,16 +504,27 @@ class Daemon:
         loop = self.loop
         state = loop.last_state if loop else None
         return {
-            "status": self._status_text, "mode": self.current_mode, "ready": self.ready.is_set(),
-            "robot": self.config.robot.url, "latched": loop.safety.latched if loop else None,
-            "loop": {"ticks": loop.stats.ticks, "late_ticks": loop.stats.late_ticks,
-                     "rate_hz": round(loop.stats.achieved_rate_hz(), 2), "link_errors": loop.stats.link_errors,
-                     "reconnects": loop.stats.reconnects, "resends_per_min": loop.resends_per_min(),
-                     "stale_recovered": loop.stats.stale_recovered} if loop else None,
+            "status": self._status_text,
+            "mode": self.current_mode,
+            "ready": self.ready.is_set(),
+            "robot": self.config.robot.url,
+            "latched": loop.safety.latched if loop else None,
+            "loop": {
+                "ticks": loop.stats.ticks,
+                "late_ticks": loop.stats.late_ticks,
+                "rate_hz": round(loop.stats.achieved_rate_hz(), 2),
+                "link_errors": loop.stats.link_errors,
+                "reconnects": loop.stats.reconnects,
+                "resends_per_min": loop.resends_per_min(),
+                "stale_recovered": loop.stats.stale_recovered,
+            }
+            if loop
+            else None,
             "state": state.to_dict() if state else None,
             "job": {"kind": self._job.kind, "args": self._job.request.to_json()} if self._job else None,
-            "seat": self.server.seat_holder.describe() if self.server and self.server.seat_holder else
-                    (self.server.outside_seat_holder if self.server else None),
+            "seat": self.server.seat_holder.describe()
+            if self.server and self.server.seat_holder
+            else (self.server.outside_seat_holder if self.server else None),
             "live": {"url": self.live.url, "teleop": self.live.allow_teleop} if self.live is not None else None,
             "pid": os.getpid(),
         }
@@ -501,8 +583,14 @@ class Daemon:
         return [{k: v for k, v in e.items() if k != "sensor_history"} for e in entries]
 
     def _h_teleop(self, args: dict, peer: PeerInfo) -> dict:
-        js = JoystickInput(float(args.get("forward", 0.0)), float(args.get("turn", 0.0)), bool(args.get("deadman", False)),
-                           bool(args.get("turbo", False)), frozenset(args.get("buttons", ())), True)
+        js = JoystickInput(
+            float(args.get("forward", 0.0)),
+            float(args.get("turn", 0.0)),
+            bool(args.get("deadman", False)),
+            bool(args.get("turbo", False)),
+            frozenset(args.get("buttons", ())),
+            True,
+        )
         self._teleop.push(js)
         return {"ok": True}
 
@@ -520,11 +608,18 @@ def main(argv: list[str] | None = None) -> int:
     from scoutd.service.logfmt import setup_logging
     from scoutd.version import software_version
 
-    parser = argparse.ArgumentParser(prog="scoutd", description="The Super Scout runtime daemon.",
-                                     epilog="example: scoutd --config /etc/scoutd/scoutd.toml")
+    parser = argparse.ArgumentParser(
+        prog="scoutd",
+        description="The Super Scout runtime daemon.",
+        epilog="example: scoutd --config /etc/scoutd/scoutd.toml",
+    )
     parser.add_argument("--config", default=DEFAULT_CONFIG_PATH, help="configuration file (default %(default)s)")
-    parser.add_argument("--version", action="version", version=f"%(prog)s {software_version()}",
-                        help="print the software version and exit")
+    parser.add_argument(
+        "--version",
+        action="version",
+        version=f"%(prog)s {software_version()}",
+        help="print the software version and exit",
+    )
     args = parser.parse_args(argv)
     try:
         config = load_config(args.config)

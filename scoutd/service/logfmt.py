@@ -33,8 +33,9 @@ def quote(value: Any) -> str:
     text = str(value)
     if text and _BARE_VALUE.fullmatch(text):
         return text
-    escaped = (text.replace("\\", "\\\\").replace('"', '\\"')
-               .replace("\n", "\\n").replace("\r", "\\r").replace("\t", "\\t"))
+    escaped = (
+        text.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n").replace("\r", "\\r").replace("\t", "\\t")
+    )
     return f'"{escaped}"'
 
 
@@ -112,8 +113,9 @@ def stream_is_journal(stream: TextIO, environ: Mapping[str, str] = os.environ) -
 _OUR_HANDLER_FLAG = "_scoutd_logfmt"
 
 
-def setup_logging(level: int | str = "info", *, stream: TextIO | None = None,
-                  environ: Mapping[str, str] = os.environ) -> logging.Handler:
+def setup_logging(
+    level: int | str = "info", *, stream: TextIO | None = None, environ: Mapping[str, str] = os.environ
+) -> logging.Handler:
     """Send every logger's records to ``stream`` (stderr) in key=value form, at ``level``.
 
     Idempotent: a handler installed by an earlier call is replaced, others are left alone.

@@ -35,8 +35,11 @@ def _socket_address(value: str) -> str | None:
         return value
     if value.startswith("@") and len(value) > 1:
         return "\0" + value[1:]  # Linux abstract namespace: leading NUL, no file
-    log.warning("event=notify_socket_unsupported value=%r "
-                "hint=\"only a path or an @abstract name is understood; notifications disabled\"", value)
+    log.warning(
+        "event=notify_socket_unsupported value=%r "
+        'hint="only a path or an @abstract name is understood; notifications disabled"',
+        value,
+    )
     return None
 
 
@@ -80,7 +83,7 @@ class Notifier:
         self.send_errors = 0
 
     @classmethod
-    def from_environment(cls, environ: Mapping[str, str] = os.environ, *, pid: int | None = None) -> "Notifier":
+    def from_environment(cls, environ: Mapping[str, str] = os.environ, *, pid: int | None = None) -> Notifier:
         """The Notifier systemd set up for this process (a disabled one outside systemd).
 
         ``pid`` is the process the watchdog must belong to (default: this one); a
@@ -141,9 +144,11 @@ class Notifier:
             except OSError as exc:
                 self.send_errors += 1
                 if self.send_errors == 1:
-                    log.warning("event=notify_failed address=%r error=%r "
-                                "hint=\"further failures are only counted\"",
-                                self.address.replace("\0", "@"), str(exc))
+                    log.warning(
+                        'event=notify_failed address=%r error=%r hint="further failures are only counted"',
+                        self.address.replace("\0", "@"),
+                        str(exc),
+                    )
                 return False
             self.sent += 1
             return True
@@ -188,9 +193,14 @@ class WatchdogPinger:
     broken health check lets systemd restart us rather than hiding a fault.
     """
 
-    def __init__(self, notifier: Notifier, healthy: Callable[[], bool], *,
-                 interval_s: float | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        notifier: Notifier,
+        healthy: Callable[[], bool],
+        *,
+        interval_s: float | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         interval = notifier.watchdog_interval_s() if interval_s is None else interval_s
         if interval is not None and not interval > 0:
             raise ValueError(f"watchdog interval must be above 0 s, got {interval!r}")
@@ -231,10 +241,12 @@ class WatchdogPinger:
             if ok:
                 log.info("event=watchdog_resumed" if self._was_healthy is False else "event=watchdog_feeding")
             elif self._was_healthy is None:
-                log.info("event=watchdog_waiting reason=\"runtime has not ticked yet\"")
+                log.info('event=watchdog_waiting reason="runtime has not ticked yet"')
             else:
-                log.error("event=watchdog_withheld reason=\"runtime not healthy\" "
-                          "consequence=\"systemd restarts scoutd when WatchdogSec passes\"")
+                log.error(
+                    'event=watchdog_withheld reason="runtime not healthy" '
+                    'consequence="systemd restarts scoutd when WatchdogSec passes"'
+                )
         self._was_healthy = ok
         return ok
 

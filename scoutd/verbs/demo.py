@@ -37,88 +37,138 @@ from scoutd.verbs.helpers import (
 
 def add_parser(sub) -> None:
     d = DemoRequest.default
-    p = sub.add_parser("demo", help="record demonstrations (a person with a gamepad or keyboard, or the scripted demonstrator in simulation)",
-                       formatter_class=argparse.RawDescriptionHelpFormatter,
-                       epilog=example("scoutctl demo --sim --task wall-follow-left --episodes 3\n"
-                                      "scoutctl demo --robot /dev/scout --input gamepad --episodes 5 --out ~/demos\n"
-                                      "scoutctl demo --sim --input foxglove --live 127.0.0.1:8765"))
+    p = sub.add_parser(
+        "demo",
+        help="record demonstrations (a person with a gamepad or keyboard, or the scripted demonstrator in simulation)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=example(
+            "scoutctl demo --sim --task wall-follow-left --episodes 3\n"
+            "scoutctl demo --robot /dev/scout --input gamepad --episodes 5 --out ~/demos\n"
+            "scoutctl demo --sim --input foxglove --live 127.0.0.1:8765"
+        ),
+    )
     add_robot_options(p, world_from_task=True)
     add_live_option(p)
     p.add_argument("--task", default=d("task"), choices=TASKS, help="what is demonstrated (default %(default)s)")
-    p.add_argument("--input", choices=(*INPUTS, BROWSER_INPUT), default=d("input"),
-                   help="who drives: scripted (simulation default), gamepad (robot default), keyboard, or "
-                        f"{BROWSER_INPUT} (Foxglove's Teleop panel through the live view: implies --live and "
-                        "allows teleop from it)")
-    p.add_argument("--device", default=d("device"), help="gamepad device path or name (default: the first gamepad found)")
-    p.add_argument("--episodes", type=positive_int, default=d("episodes"), help="number of episodes (default %(default)s)")
-    p.add_argument("--episode-time", type=positive_seconds, default=d("episode_time"),
-                   help="seconds per episode (default %(default)s)")
-    p.add_argument("--reset-time", type=non_negative_seconds, default=d("reset_time"),
-                   help="seconds between episodes to reposition the robot (default %(default)s)")
-    p.add_argument("--rate", type=rate_hz(WIRE_LIMIT_HZ), default=d("rate"), help="control rate in Hz (default %(default)s)")
+    p.add_argument(
+        "--input",
+        choices=(*INPUTS, BROWSER_INPUT),
+        default=d("input"),
+        help="who drives: scripted (simulation default), gamepad (robot default), keyboard, or "
+        f"{BROWSER_INPUT} (Foxglove's Teleop panel through the live view: implies --live and "
+        "allows teleop from it)",
+    )
+    p.add_argument(
+        "--device", default=d("device"), help="gamepad device path or name (default: the first gamepad found)"
+    )
+    p.add_argument(
+        "--episodes", type=positive_int, default=d("episodes"), help="number of episodes (default %(default)s)"
+    )
+    p.add_argument(
+        "--episode-time",
+        type=positive_seconds,
+        default=d("episode_time"),
+        help="seconds per episode (default %(default)s)",
+    )
+    p.add_argument(
+        "--reset-time",
+        type=non_negative_seconds,
+        default=d("reset_time"),
+        help="seconds between episodes to reposition the robot (default %(default)s)",
+    )
+    p.add_argument(
+        "--rate", type=rate_hz(WIRE_LIMIT_HZ), default=d("rate"), help="control rate in Hz (default %(default)s)"
+    )
     p.add_argument("--out", default=d("out"), help="directory for the session file (default DATA/demos)")
     p.add_argument("--json", action="store_true", help="print the session summary as JSON")
     p.set_defaults(func=cmd_demo)
 
-    p = sub.add_parser("demos", help="list, show, plot, export, import and recover recorded demonstrations",
-                       formatter_class=argparse.RawDescriptionHelpFormatter,
-                       epilog=example("scoutctl demos list demos/\nscoutctl demos show demos/x.mcap --json\n"
-                                       "scoutctl demos export demos/x.mcap --csv x.csv\nscoutctl demos import x.csv --out y.mcap\n"
-                                       "scoutctl demos recover demos/x.mcap"))
+    p = sub.add_parser(
+        "demos",
+        help="list, show, plot, export, import and recover recorded demonstrations",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=example(
+            "scoutctl demos list demos/\nscoutctl demos show demos/x.mcap --json\n"
+            "scoutctl demos export demos/x.mcap --csv x.csv\nscoutctl demos import x.csv --out y.mcap\n"
+            "scoutctl demos recover demos/x.mcap"
+        ),
+    )
     dsub = p.add_subparsers(dest="demos_verb", metavar="ACTION", required=True)
-    q = dsub.add_parser("list", help="recordings in a directory",
-                        description="List the recordings (.mcap) in a directory with their episodes and steps. "
-                                    "A file that cannot be read is named on stderr with the reason and skipped.",
-                        formatter_class=argparse.RawDescriptionHelpFormatter,
-                        epilog=example("scoutctl demos list\nscoutctl demos list ~/demos --json"))
+    q = dsub.add_parser(
+        "list",
+        help="recordings in a directory",
+        description="List the recordings (.mcap) in a directory with their episodes and steps. "
+        "A file that cannot be read is named on stderr with the reason and skipped.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=example("scoutctl demos list\nscoutctl demos list ~/demos --json"),
+    )
     q.add_argument("dir", nargs="?", default=None, help="directory of recordings (default DATA/demos)")
-    q.add_argument("--strict", action="store_true",
-                   help="exit 1 when any file cannot be read (by default it is named on stderr and skipped)")
+    q.add_argument(
+        "--strict",
+        action="store_true",
+        help="exit 1 when any file cannot be read (by default it is named on stderr and skipped)",
+    )
     q.add_argument("--json", action="store_true", help="print the listing as JSON (unreadable files included)")
-    q = dsub.add_parser("show", help="episodes, steps, durations, rates and events of a recording",
-                        description="Summarise one recording: every episode with its status, steps, duration, "
-                                    "achieved rate, late ticks and safety events. A torn file is read up to the "
-                                    "tear and nothing is written.",
-                        formatter_class=argparse.RawDescriptionHelpFormatter,
-                        epilog=example("scoutctl demos show demos/x.mcap\nscoutctl demos show demos/x.mcap --json"))
+    q = dsub.add_parser(
+        "show",
+        help="episodes, steps, durations, rates and events of a recording",
+        description="Summarise one recording: every episode with its status, steps, duration, "
+        "achieved rate, late ticks and safety events. A torn file is read up to the "
+        "tear and nothing is written.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=example("scoutctl demos show demos/x.mcap\nscoutctl demos show demos/x.mcap --json"),
+    )
     q.add_argument("file", help="recording (.mcap)")
     q.add_argument("--json", action="store_true", help="print the summary as JSON")
-    q = dsub.add_parser("recover", help="write the readable part of a torn recording as a complete copy beside it",
-                        description="Write every intact record of a torn recording (a crash or power loss cut it) "
-                                    "to FILE.recovered.mcap, complete with its index; the original is kept.",
-                        formatter_class=argparse.RawDescriptionHelpFormatter,
-                        epilog=example("scoutctl demos recover demos/x.mcap"))
-    q.add_argument("file", help="a recording a crash or power loss cut (the original is kept); "
-                   "the copy is FILE.recovered.mcap")
-    q = dsub.add_parser("plot", help="trajectory, sonar traces and commands as a PNG",
-                        description="Draw a recording: the trajectory of every episode, sonar traces and commands.",
-                        formatter_class=argparse.RawDescriptionHelpFormatter,
-                        epilog=example("scoutctl demos plot demos/x.mcap --out figures/x.png"))
+    q = dsub.add_parser(
+        "recover",
+        help="write the readable part of a torn recording as a complete copy beside it",
+        description="Write every intact record of a torn recording (a crash or power loss cut it) "
+        "to FILE.recovered.mcap, complete with its index; the original is kept.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=example("scoutctl demos recover demos/x.mcap"),
+    )
+    q.add_argument(
+        "file", help="a recording a crash or power loss cut (the original is kept); the copy is FILE.recovered.mcap"
+    )
+    q = dsub.add_parser(
+        "plot",
+        help="trajectory, sonar traces and commands as a PNG",
+        description="Draw a recording: the trajectory of every episode, sonar traces and commands.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=example("scoutctl demos plot demos/x.mcap --out figures/x.png"),
+    )
     q.add_argument("file", help="recording (.mcap)")
     q.add_argument("--out", metavar="PNG", default=None, help="PNG path (default: the recording's name with .png)")
-    q = dsub.add_parser("export", help="write a recording as CSV (format in the README), or as a copy Foxglove draws",
-                        description="Write every step of a recording as one CSV row (columns in the README), or "
-                                    "(--foxglove) a copy with the standard Foxglove channels added, for a recording "
-                                    "made before they existed (open it with docs/foxglove-layout.json).",
-                        formatter_class=argparse.RawDescriptionHelpFormatter,
-                        epilog=example("scoutctl demos export demos/x.mcap --csv x.csv\n"
-                                       "scoutctl demos export demos/old.mcap --foxglove old-foxglove.mcap"))
+    q = dsub.add_parser(
+        "export",
+        help="write a recording as CSV (format in the README), or as a copy Foxglove draws",
+        description="Write every step of a recording as one CSV row (columns in the README), or "
+        "(--foxglove) a copy with the standard Foxglove channels added, for a recording "
+        "made before they existed (open it with docs/foxglove-layout.json).",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=example(
+            "scoutctl demos export demos/x.mcap --csv x.csv\n"
+            "scoutctl demos export demos/old.mcap --foxglove old-foxglove.mcap"
+        ),
+    )
     q.add_argument("file", help="recording (.mcap)")
     what = q.add_mutually_exclusive_group(required=True)
     what.add_argument("--csv", metavar="CSV", help="CSV file to write")
     what.add_argument("--foxglove", metavar="OUT.mcap", help="recording to write, with the standard Foxglove channels")
     q.add_argument("--force", action="store_true", help="replace an existing export at --csv or --foxglove")
-    q = dsub.add_parser("import", help="turn a CSV (format in the README) into a recording",
-                        description="Turn a CSV of demonstration steps (columns in the README) into a recording "
-                                    "that filter and train read like any other.",
-                        formatter_class=argparse.RawDescriptionHelpFormatter,
-                        epilog=example("scoutctl demos import x.csv --out demos/x.mcap"))
+    q = dsub.add_parser(
+        "import",
+        help="turn a CSV (format in the README) into a recording",
+        description="Turn a CSV of demonstration steps (columns in the README) into a recording "
+        "that filter and train read like any other.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=example("scoutctl demos import x.csv --out demos/x.mcap"),
+    )
     q.add_argument("csv", help="CSV file to read")
     q.add_argument("--out", required=True, metavar="MCAP", help="recording to write")
     q.add_argument("--force", action="store_true", help="replace an existing recording at --out")
     p.set_defaults(func=cmd_demos)
-
-
 
 
 class StatusLine:
@@ -162,8 +212,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
     configuration = {k: v for k, v in vars(args).items() if k != "func"}
     try:
         try:
-            result = record_demonstrations(request, robot_choice(args), data=layout(args), configuration=configuration,
-                                           listeners=Listeners([CallbackListener(on_event)]))
+            result = record_demonstrations(
+                request,
+                robot_choice(args),
+                data=layout(args),
+                configuration=configuration,
+                listeners=Listeners([CallbackListener(on_event)]),
+            )
         finally:
             status.done()
     except SessionInterrupted as cut:
@@ -185,15 +240,21 @@ def _torn_note(s: dict) -> str:
     """How ``demos show``/``list`` say a file is torn, and where its complete copy is."""
     if not s["torn"]:
         return ""
-    copy = f"; recovered copy: {s['recovered_path']}" if s["recovered_path"] else \
-        f"; `scoutctl demos recover {s['path']}` writes a complete copy"
+    copy = (
+        f"; recovered copy: {s['recovered_path']}"
+        if s["recovered_path"]
+        else f"; `scoutctl demos recover {s['path']}` writes a complete copy"
+    )
     return f" (torn at byte {s['torn_at_byte']}: a crash cut it; {s['totals']['steps']} steps readable{copy})"
 
 
 def _episode_counts(s: dict) -> str:
     t = s["totals"]
-    cut = [f"{t[key]} {word}" for key, word in (("interrupted_episodes", "interrupted"),
-                                                 ("discarded_episodes", "discarded")) if t[key]]
+    cut = [
+        f"{t[key]} {word}"
+        for key, word in (("interrupted_episodes", "interrupted"), ("discarded_episodes", "discarded"))
+        if t[key]
+    ]
     return f"{t['episodes']} episodes" + (f" ({', '.join(cut)})" if cut else "")
 
 
@@ -211,15 +272,34 @@ def cmd_demos(args: argparse.Namespace) -> int:
                 unreadable.append({"path": str(p), "error": str(exc)})
                 print(f"scoutctl demos list: skipped {exc}", file=sys.stderr)
         if args.json:
-            print(json.dumps({"dir": str(directory), "recordings": [
-                {"path": s["path"], "episodes": s["totals"]["episodes"], "steps": s["totals"]["steps"],
-                 "interrupted_episodes": s["totals"]["interrupted_episodes"],
-                 "discarded_episodes": s["totals"]["discarded_episodes"], "torn": s["torn"], "live": s["live"],
-                 "task": s["session"].get("task")} for s in listed], "unreadable": unreadable}, indent=2))
+            print(
+                json.dumps(
+                    {
+                        "dir": str(directory),
+                        "recordings": [
+                            {
+                                "path": s["path"],
+                                "episodes": s["totals"]["episodes"],
+                                "steps": s["totals"]["steps"],
+                                "interrupted_episodes": s["totals"]["interrupted_episodes"],
+                                "discarded_episodes": s["totals"]["discarded_episodes"],
+                                "torn": s["torn"],
+                                "live": s["live"],
+                                "task": s["session"].get("task"),
+                            }
+                            for s in listed
+                        ],
+                        "unreadable": unreadable,
+                    },
+                    indent=2,
+                )
+            )
         else:
             for s in listed:
-                print(f"{s['path']}  {_episode_counts(s)}  {s['totals']['steps']} steps"
-                      f"{'  (being recorded)' if s['live'] else ''}{_torn_note(s)}")
+                print(
+                    f"{s['path']}  {_episode_counts(s)}  {s['totals']['steps']} steps"
+                    f"{'  (being recorded)' if s['live'] else ''}{_torn_note(s)}"
+                )
             if not paths:
                 print(f"no recordings in {directory}")
         if unreadable and args.strict:
@@ -231,10 +311,12 @@ def cmd_demos(args: argparse.Namespace) -> int:
         else:
             print(f"{args.file}: {_episode_counts(s)}, {s['totals'].get('steps', 0)} steps{_torn_note(s)}")
             for e in s["episodes"]:
-                print(f"  episode {e['episode']}: {e['status']}, {e['steps']} steps, "
-                      f"{e.get('duration_s') or 0:.1f} s, {e.get('achieved_rate_hz') or 0:.1f} Hz achieved, "
-                      f"{e.get('late_ticks') or 0} late ticks, {e.get('safety_events') or 0} safety events, "
-                      f"tags {e.get('tags', [])}")
+                print(
+                    f"  episode {e['episode']}: {e['status']}, {e['steps']} steps, "
+                    f"{e.get('duration_s') or 0:.1f} s, {e.get('achieved_rate_hz') or 0:.1f} Hz achieved, "
+                    f"{e.get('late_ticks') or 0} late ticks, {e.get('safety_events') or 0} safety events, "
+                    f"tags {e.get('tags', [])}"
+                )
             if s["events_by_kind"]:
                 print("  events: " + ", ".join(f"{k} x{n}" for k, n in sorted(s["events_by_kind"].items())))
     elif args.demos_verb == "plot":
@@ -245,8 +327,14 @@ def cmd_demos(args: argparse.Namespace) -> int:
         print(f"wrote {out}")
     elif args.demos_verb == "export" and args.foxglove:
         added = recording.export_foxglove(args.file, args.foxglove, force=args.force)
-        print(f"wrote {args.foxglove}" + (f" with {added} standard Foxglove messages added" if added else
-                                          " (the recording already had the standard Foxglove channels)"))
+        print(
+            f"wrote {args.foxglove}"
+            + (
+                f" with {added} standard Foxglove messages added"
+                if added
+                else " (the recording already had the standard Foxglove channels)"
+            )
+        )
     elif args.demos_verb == "export":
         rows = recording.export_csv(args.file, args.csv, force=args.force)
         print(f"wrote {rows} rows to {args.csv}")
@@ -256,8 +344,8 @@ def cmd_demos(args: argparse.Namespace) -> int:
     elif args.demos_verb == "recover":
         rec = recording.recover_recording(args.file)
         steps = sum(len(e.steps) for e in rec.usable_episodes())
-        print(f"recovered {steps} steps of {args.file} (torn at byte {rec.torn_at}) into {rec.recovered_path}; "
-              f"the original is kept as it was")
+        print(
+            f"recovered {steps} steps of {args.file} (torn at byte {rec.torn_at}) into {rec.recovered_path}; "
+            f"the original is kept as it was"
+        )
     return 0
-
-

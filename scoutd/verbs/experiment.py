@@ -24,22 +24,39 @@ from scoutd.verbs.helpers import example, layout, request_from_args
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("experiment", help="reproduce the paper's experiments in simulation (Tables 1 and 2)",
-                       formatter_class=argparse.RawDescriptionHelpFormatter,
-                       epilog=example("scoutctl experiment wall-follow --quick\nscoutctl experiment midline --out results/midline"))
+    p = sub.add_parser(
+        "experiment",
+        help="reproduce the paper's experiments in simulation (Tables 1 and 2)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=example("scoutctl experiment wall-follow --quick\nscoutctl experiment midline --out results/midline"),
+    )
     p.add_argument("which", choices=EXPERIMENTS, help="which experiment: wall-follow (Table 1) or midline (Table 2)")
     full, quick = ExperimentPlan.default, ExperimentPlan.QUICK
-    p.add_argument("--quick", action="store_true", help=f"a smaller version for CI ({quick['sets']} sets, "
-                   f"{quick['seeds']} seeds, shorter runs)")
-    p.add_argument("--seeds", type=positive_int, default=ExperimentRequest.default("seeds"),
-                   help=f"initial weight seeds per training set "
-                        f"(default {full('seeds')}, {quick['seeds']} with --quick)")
-    p.add_argument("--sets", type=positive_int, default=ExperimentRequest.default("sets"),
-                   help=f"demonstration sets (default {full('sets')}, {quick['sets']} with --quick)")
-    p.add_argument("--out", default=ExperimentRequest.default("out"),
-                   help="output directory (default DATA/experiments/WHICH)")
-    p.add_argument("--force", action="store_true", help="run again into a directory an earlier experiment used, "
-                   "replacing its report and models")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"a smaller version for CI ({quick['sets']} sets, {quick['seeds']} seeds, shorter runs)",
+    )
+    p.add_argument(
+        "--seeds",
+        type=positive_int,
+        default=ExperimentRequest.default("seeds"),
+        help=f"initial weight seeds per training set (default {full('seeds')}, {quick['seeds']} with --quick)",
+    )
+    p.add_argument(
+        "--sets",
+        type=positive_int,
+        default=ExperimentRequest.default("sets"),
+        help=f"demonstration sets (default {full('sets')}, {quick['sets']} with --quick)",
+    )
+    p.add_argument(
+        "--out", default=ExperimentRequest.default("out"), help="output directory (default DATA/experiments/WHICH)"
+    )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="run again into a directory an earlier experiment used, replacing its report and models",
+    )
     p.add_argument("--json", action="store_true", help="print the tables' figures as JSON")
     p.set_defaults(func=cmd_experiment)
 
@@ -56,6 +73,7 @@ def cmd_experiment(args) -> int:
     else:
         print()
         print((out / "report.md").read_text())
-        print(f"report: {out / 'report.md'}, {out / 'report.json'}; trajectories: {result.plot}; "
-              f"{result.seconds:.0f} s")
+        print(
+            f"report: {out / 'report.md'}, {out / 'report.json'}; trajectories: {result.plot}; {result.seconds:.0f} s"
+        )
     return 0

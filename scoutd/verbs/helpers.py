@@ -46,19 +46,39 @@ def request_from_args(cls: type[R], args: argparse.Namespace, **given: Any) -> R
 def add_robot_options(p: argparse.ArgumentParser, *, world_from_task: bool = False) -> None:
     """The robot group; ``world_from_task``: the verb's --world defaults to its task's world."""
     g = p.add_argument_group("robot")
-    g.add_argument("--robot", metavar="URL", help="serial device or pyserial URL of a real robot "
-                   "(/dev/ttyS0, /dev/scout, socket://host:port, or an emulator pty such as /tmp/scout)")
-    g.add_argument("--sim", action="store_true", help="use the in-process emulated robot (the default when --robot is not given)")
-    world_default = (", ".join(f"{w} for {t}" for t, w in DEFAULT_WORLD_FOR_TASK.items()) if world_from_task
-                     else DEFAULT_WORLD)
-    g.add_argument("--world", default=None if world_from_task else DEFAULT_WORLD,
-                   help=f"world of the emulated robot: a shipped name or a map file (default {world_default})")
-    g.add_argument("--seed", type=int, default=RobotChoice.default("seed"),
-                   help="seed of the simulation and of anything random (default %(default)s)")
-    g.add_argument("--realtime", action="store_true", help="run the emulated robot in real time instead of virtual time")
-    g.add_argument("--drive", choices=("serial", "odrive-can"), default=RobotChoice.default("drive"),
-                   help="what drives the wheels: the Scout controller (serial, default) or ODrive CAN controllers "
-                        "of a retrofitted Scout (odrive-can; with --sim the emulator gets emulated ones)")
+    g.add_argument(
+        "--robot",
+        metavar="URL",
+        help="serial device or pyserial URL of a real robot "
+        "(/dev/ttyS0, /dev/scout, socket://host:port, or an emulator pty such as /tmp/scout)",
+    )
+    g.add_argument(
+        "--sim", action="store_true", help="use the in-process emulated robot (the default when --robot is not given)"
+    )
+    world_default = (
+        ", ".join(f"{w} for {t}" for t, w in DEFAULT_WORLD_FOR_TASK.items()) if world_from_task else DEFAULT_WORLD
+    )
+    g.add_argument(
+        "--world",
+        default=None if world_from_task else DEFAULT_WORLD,
+        help=f"world of the emulated robot: a shipped name or a map file (default {world_default})",
+    )
+    g.add_argument(
+        "--seed",
+        type=int,
+        default=RobotChoice.default("seed"),
+        help="seed of the simulation and of anything random (default %(default)s)",
+    )
+    g.add_argument(
+        "--realtime", action="store_true", help="run the emulated robot in real time instead of virtual time"
+    )
+    g.add_argument(
+        "--drive",
+        choices=("serial", "odrive-can"),
+        default=RobotChoice.default("drive"),
+        help="what drives the wheels: the Scout controller (serial, default) or ODrive CAN controllers "
+        "of a retrofitted Scout (odrive-can; with --sim the emulator gets emulated ones)",
+    )
 
 
 def _live_address(text: str) -> str:
@@ -71,10 +91,17 @@ def _live_address(text: str) -> str:
 
 def add_live_option(p: argparse.ArgumentParser) -> None:
     """``--live [ADDR:PORT]``: serve the Foxglove live view from this process."""
-    p.add_argument("--live", nargs="?", const=DEFAULT_LIVE, default=None, type=_live_address, metavar="ADDR:PORT",
-                   help=f"serve the Foxglove live view while it runs (bare: {DEFAULT_LIVE}, this computer only; "
-                        "another address exposes it, unauthenticated, to that network; port 0 picks a free one). "
-                        "Open it with docs/foxglove-layout.json; a simulated robot then moves in real time")
+    p.add_argument(
+        "--live",
+        nargs="?",
+        const=DEFAULT_LIVE,
+        default=None,
+        type=_live_address,
+        metavar="ADDR:PORT",
+        help=f"serve the Foxglove live view while it runs (bare: {DEFAULT_LIVE}, this computer only; "
+        "another address exposes it, unauthenticated, to that network; port 0 picks a free one). "
+        "Open it with docs/foxglove-layout.json; a simulated robot then moves in real time",
+    )
 
 
 def robot_choice(args: argparse.Namespace) -> RobotChoice:
@@ -95,9 +122,11 @@ def fmt_state(state: ScoutState | None) -> str:
     if state is None:
         return "no state (link down)"
     nearest = min(state.sonar_ranges_in)
-    return (f"odometry {fmt_pose(state.x_m, state.y_m, state.heading_rad)} "
-            f"wheels R={state.right_wheel_speed:+4d} L={state.left_wheel_speed:+4d} (0.1 in/s) "
-            f"nearest sonar={nearest} in bumper={state.bumper:#x} battery={state.motor_voltage_v:.2f} V")
+    return (
+        f"odometry {fmt_pose(state.x_m, state.y_m, state.heading_rad)} "
+        f"wheels R={state.right_wheel_speed:+4d} L={state.left_wheel_speed:+4d} (0.1 in/s) "
+        f"nearest sonar={nearest} in bumper={state.bumper:#x} battery={state.motor_voltage_v:.2f} V"
+    )
 
 
 def fmt_counters(counters) -> str:

@@ -33,33 +33,58 @@ from scoutd.verbs.helpers import example, request_from_args
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("filter", help="run the characteristic-vector filter on demonstrations and write sidecars",
-                       formatter_class=argparse.RawDescriptionHelpFormatter,
-                       epilog=example("scoutctl filter demos/wall-follow-left-*.mcap --plot figures/\n"
-                                      "scoutctl filter demos/midline.mcap --view pairs --json"))
+    p = sub.add_parser(
+        "filter",
+        help="run the characteristic-vector filter on demonstrations and write sidecars",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=example(
+            "scoutctl filter demos/wall-follow-left-*.mcap --plot figures/\n"
+            "scoutctl filter demos/midline.mcap --view pairs --json"
+        ),
+    )
     p.add_argument("files", nargs="+", metavar="FILE", help="recordings (.mcap) or CSV files")
     add_selection_options(p)
     p.add_argument("--json", action="store_true", help="print everything, including every episode's per-step mask")
-    p.add_argument("--plot", metavar="DIR", default=FilterRequest.default("plot"), help="write the paper's Figure 2 and Figure 3 as PNGs into DIR")
+    p.add_argument(
+        "--plot",
+        metavar="DIR",
+        default=FilterRequest.default("plot"),
+        help="write the paper's Figure 2 and Figure 3 as PNGs into DIR",
+    )
     p.set_defaults(func=cmd_filter)
 
     d = TrainRequest.default
-    p = sub.add_parser("train", help="train the policy network on filtered demonstrations",
-                       formatter_class=argparse.RawDescriptionHelpFormatter,
-                       epilog=example("scoutctl train demos/*.mcap --out wall.pt\n"
-                                      "scoutctl train demos/*.mcap --out wall-raw.pt --selection none --seeds 5 --json"))
+    p = sub.add_parser(
+        "train",
+        help="train the policy network on filtered demonstrations",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=example(
+            "scoutctl train demos/*.mcap --out wall.pt\n"
+            "scoutctl train demos/*.mcap --out wall-raw.pt --selection none --seeds 5 --json"
+        ),
+    )
     p.add_argument("files", nargs="*", metavar="FILE", help="recordings (.mcap) or CSV files")
     p.add_argument("--out", required=True, metavar="MODEL", help="model bundle to write (atomically)")
-    p.add_argument("--selection", choices=TRAIN_SELECTIONS, default=d("selection"),
-                   help="training set: auto = filtered (default %(default)s), none = unfiltered, "
-                        "truth = ground-truth filtered (simulation)")
-    p.add_argument("--seeds", type=positive_int, default=d("seeds"), help="number of initial weight seeds (default %(default)s)")
+    p.add_argument(
+        "--selection",
+        choices=TRAIN_SELECTIONS,
+        default=d("selection"),
+        help="training set: auto = filtered (default %(default)s), none = unfiltered, "
+        "truth = ground-truth filtered (simulation)",
+    )
+    p.add_argument(
+        "--seeds", type=positive_int, default=d("seeds"), help="number of initial weight seeds (default %(default)s)"
+    )
     p.add_argument("--epochs", type=positive_int, default=d("epochs"), help="epochs per network (default %(default)s)")
-    p.add_argument("--append", metavar="DIR", default=d("append"),
-                   help="also train on every recording in DIR (e.g. interventions)")
+    p.add_argument(
+        "--append", metavar="DIR", default=d("append"), help="also train on every recording in DIR (e.g. interventions)"
+    )
     p.add_argument("--force", action="store_true", help="replace an existing model bundle at --out")
-    p.add_argument("--exclude-interrupted", action="store_true",
-                   help="leave out episodes cut short (Ctrl-C, or a crash); by default their steps are used")
+    p.add_argument(
+        "--exclude-interrupted",
+        action="store_true",
+        help="leave out episodes cut short (Ctrl-C, or a crash); by default their steps are used",
+    )
     add_selection_options(p)
     p.add_argument("--json", action="store_true", help="print the training summary as JSON")
     p.set_defaults(func=cmd_train)
@@ -67,24 +92,60 @@ def add_parser(sub) -> None:
 
 def add_selection_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("characteristic-vector filter (defaults in docs/learning.md)")
-    g.add_argument("--view", default=None, help="sensor view: auto, raw, pairs, rates, or a sum like raw+rates "
-                   "(default auto: chosen from the recordings, with the reason and the runner-up printed)")
-    g.add_argument("--method", choices=SELECTION_METHODS, default=SelectionRequest.default("method"),
-                   help="hysteresis (default) or paper (the plain slope threshold of the paper, as a baseline)")
+    g.add_argument(
+        "--view",
+        default=None,
+        help="sensor view: auto, raw, pairs, rates, or a sum like raw+rates "
+        "(default auto: chosen from the recordings, with the reason and the runner-up printed)",
+    )
+    g.add_argument(
+        "--method",
+        choices=SELECTION_METHODS,
+        default=SelectionRequest.default("method"),
+        help="hysteresis (default) or paper (the plain slope threshold of the paper, as a baseline)",
+    )
     defaults = SelectionParams()
-    g.add_argument("--key-threshold", type=positive_float, default=None, metavar="INCHES",
-                   help="key sensors are those whose standard deviation is below this (default: --key-sensors)")
-    g.add_argument("--key-sensors", type=positive_int, default=None, metavar="K",
-                   help=f"use the K most consistent sensors as key sensors (default {defaults.key_count})")
-    g.add_argument("--smoothing", choices=SMOOTHING, default=None,
-                   help=f"how the distance to the characteristic vector is smoothed before its slope is taken "
-                        f"(default {defaults.smoothing})")
-    g.add_argument("--smooth-window", type=positive_int, default=None, metavar="STEPS",
-                   help=f"steps of the moving average (default: {defaults.smooth_window_s:g} s of steps)")
-    g.add_argument("--slope-window", type=whole_number(2), default=None, metavar="STEPS",
-                   help=f"steps of the centred least-squares slope window (default: {defaults.slope_window_s:g} s of steps)")
-    g.add_argument("--tolerance", type=non_negative_float, default=None,
-                   help="slope tolerance per second (default: calibrated from the data)")
+    g.add_argument(
+        "--key-threshold",
+        type=positive_float,
+        default=None,
+        metavar="INCHES",
+        help="key sensors are those whose standard deviation is below this (default: --key-sensors)",
+    )
+    g.add_argument(
+        "--key-sensors",
+        type=positive_int,
+        default=None,
+        metavar="K",
+        help=f"use the K most consistent sensors as key sensors (default {defaults.key_count})",
+    )
+    g.add_argument(
+        "--smoothing",
+        choices=SMOOTHING,
+        default=None,
+        help=f"how the distance to the characteristic vector is smoothed before its slope is taken "
+        f"(default {defaults.smoothing})",
+    )
+    g.add_argument(
+        "--smooth-window",
+        type=positive_int,
+        default=None,
+        metavar="STEPS",
+        help=f"steps of the moving average (default: {defaults.smooth_window_s:g} s of steps)",
+    )
+    g.add_argument(
+        "--slope-window",
+        type=whole_number(2),
+        default=None,
+        metavar="STEPS",
+        help=f"steps of the centred least-squares slope window (default: {defaults.slope_window_s:g} s of steps)",
+    )
+    g.add_argument(
+        "--tolerance",
+        type=non_negative_float,
+        default=None,
+        help="slope tolerance per second (default: calibrated from the data)",
+    )
 
 
 def print_view_choice(result: SelectionResult | FilterResult) -> None:
@@ -106,8 +167,9 @@ def print_filter_result(result: FilterResult) -> None:
         print(f"    episode {row['episode']}: kept {row['kept_fraction']:.1%} of {row['steps']} steps")
     if result.scores:
         s = result.scores
-        print(f"  against the ground truth: precision {s['precision']:.2f}, recall {s['recall']:.2f} "
-              f"of the dropped steps")
+        print(
+            f"  against the ground truth: precision {s['precision']:.2f}, recall {s['recall']:.2f} of the dropped steps"
+        )
     if result.replaced is None:
         print(f"  sidecar: {result.sidecar}")
     else:
@@ -136,9 +198,11 @@ def print_train_outcome(outcome: TrainOutcome) -> None:
         print(f"left out {outcome.excluded_interrupted_episodes} interrupted episode(s) (--exclude-interrupted)")
     best = trained.per_seed[trained.best_index]
     print_view_choice(result)
-    print(f"trained {len(trained.per_seed)} networks {trained.layer_sizes} on {int(trained.train_mask.sum())} steps "
-          f"(selection {trained.selection}, view {result.view}, {result.kept_fraction:.1%} kept); "
-          f"best seed {best['seed']}")
+    print(
+        f"trained {len(trained.per_seed)} networks {trained.layer_sizes} on {int(trained.train_mask.sum())} steps "
+        f"(selection {trained.selection}, view {result.view}, {result.kept_fraction:.1%} kept); "
+        f"best seed {best['seed']}"
+    )
     for s in trained.per_seed:
         print("  " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in s.items()))
     print(f"model: {outcome.path}")

@@ -18,27 +18,37 @@ CONVERT_HINT = "an old torch-format bundle; `scoutctl model convert {path}` writ
 
 
 def add_parser(sub, example) -> None:
-    p = sub.add_parser("model", help="look inside a policy bundle, or convert an old one",
-                       description="Show what a trained policy bundle holds, or convert a torch-format bundle "
-                                   "(superscout 0.1) to the safetensors format.",
-                       formatter_class=argparse.RawDescriptionHelpFormatter,
-                       epilog=example("scoutctl model show wall.safetensors\n"
-                                      "scoutctl model convert old-wall.pt"))
+    p = sub.add_parser(
+        "model",
+        help="look inside a policy bundle, or convert an old one",
+        description="Show what a trained policy bundle holds, or convert a torch-format bundle "
+        "(superscout 0.1) to the safetensors format.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=example("scoutctl model show wall.safetensors\nscoutctl model convert old-wall.pt"),
+    )
     msub = p.add_subparsers(dest="model_verb", metavar="ACTION", required=True)
-    q = msub.add_parser("show", help="inputs, layer sizes, key sensors, characteristic vector, monitor calibration, "
-                                     "training data hash and versions of a bundle",
-                        formatter_class=argparse.RawDescriptionHelpFormatter,
-                        epilog=example("scoutctl model show wall.safetensors --json"))
+    q = msub.add_parser(
+        "show",
+        help="inputs, layer sizes, key sensors, characteristic vector, monitor calibration, "
+        "training data hash and versions of a bundle",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=example("scoutctl model show wall.safetensors --json"),
+    )
     q.add_argument("model", help="the bundle file")
     q.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     q.set_defaults(func=cmd_model_show)
-    q = msub.add_parser("convert", help="rewrite an old torch-format bundle as safetensors (needs torch)",
-                        formatter_class=argparse.RawDescriptionHelpFormatter,
-                        epilog=example("scoutctl model convert old-wall.pt\n"
-                                       "scoutctl model convert old-wall.pt --out wall.safetensors"))
+    q = msub.add_parser(
+        "convert",
+        help="rewrite an old torch-format bundle as safetensors (needs torch)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=example("scoutctl model convert old-wall.pt\nscoutctl model convert old-wall.pt --out wall.safetensors"),
+    )
     q.add_argument("model", help="the old bundle (torch.save format)")
-    q.add_argument("--out", default=None,
-                   help=f"the new bundle (default: the same name with {BUNDLE_SUFFIX}); never the input itself")
+    q.add_argument(
+        "--out",
+        default=None,
+        help=f"the new bundle (default: the same name with {BUNDLE_SUFFIX}); never the input itself",
+    )
     q.set_defaults(func=cmd_model_convert)
 
 
@@ -54,18 +64,25 @@ def cmd_model_show(args: argparse.Namespace) -> int:
     training = summary["training"]
     monitor = summary["monitor"] or {}
     keys = ", ".join(f"{k['name']} (#{k['index']})" for k in summary["key_sensors"])
-    print(f"{args.model}: superscout policy bundle v{summary['format_version']} ({summary['file_format']}), "
-          f"made by superscout {summary['software_version']}")
+    print(
+        f"{args.model}: superscout policy bundle v{summary['format_version']} ({summary['file_format']}), "
+        f"made by superscout {summary['software_version']}"
+    )
     print(f"  network        {'-'.join(str(n) for n in summary['layer_sizes'])}, {summary['activation']} hidden units")
     print(f"  inputs         {', '.join(summary['inputs'])} (view {summary['input_view']})")
     print(f"  outputs        {', '.join(summary['outputs'])}")
     print(f"  key sensors    {keys}")
     print(f"  characteristic {_fmt_numbers(summary['characteristic_vector'])}")
-    calibration = ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
-                            for k, v in sorted(monitor.items()) if not isinstance(v, (list, dict)))
+    calibration = ", ".join(
+        f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
+        for k, v in sorted(monitor.items())
+        if not isinstance(v, (list, dict))
+    )
     print(f"  monitor        {calibration or 'not calibrated'}")
-    print(f"  trained on     data sha256 {training.get('data_sha256')}, selection {training.get('selection')}, "
-          f"seed {training.get('seed')}")
+    print(
+        f"  trained on     data sha256 {training.get('data_sha256')}, selection {training.get('selection')}, "
+        f"seed {training.get('seed')}"
+    )
     print(f"  sonar ring     {summary['sonar_count']} sonars, {summary['sonar_order']}")
     if summary["file_format"] == TORCH_LEGACY:
         print(f"  note           {CONVERT_HINT.format(path=args.model)}")

@@ -18,22 +18,37 @@ from scoutd.verbs.learn import print_filter_result, print_train_outcome
 
 def add_parser(sub) -> None:
     d = QuickstartRequest.default
-    p = sub.add_parser("quickstart", help="the main job on the emulated robot",
-                       description="The whole method on the emulated robot, in five steps: drive a short route, "
-                                   "record demonstrations of left wall-following, filter them, train the network, "
-                                   "and run it with the on-line monitor (along a wall, then where the wall ends).",
-                       formatter_class=argparse.RawDescriptionHelpFormatter,
-                       epilog=example("scoutctl quickstart\n"
-                                      "scoutctl quickstart --episodes 2 --epochs 40 --out /tmp/qs"))
+    p = sub.add_parser(
+        "quickstart",
+        help="the main job on the emulated robot",
+        description="The whole method on the emulated robot, in five steps: drive a short route, "
+        "record demonstrations of left wall-following, filter them, train the network, "
+        "and run it with the on-line monitor (along a wall, then where the wall ends).",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=example("scoutctl quickstart\nscoutctl quickstart --episodes 2 --epochs 40 --out /tmp/qs"),
+    )
     p.add_argument("--seed", type=int, default=d("seed"), help="seed of the simulation (default %(default)s)")
-    p.add_argument("--out", default=d("out"), help="where the recordings, model and figures go (default a new folder "
-                   "DATA/quickstart/DATE-TIME; the requests go to DATA/requests.jsonl)")
-    p.add_argument("--force", action="store_true", default=d("force"),
-                   help="run again into a folder an earlier quickstart used, replacing its model")
-    p.add_argument("--episodes", type=positive_int, default=d("episodes"),
-                   help="demonstration episodes (default %(default)s)")
-    p.add_argument("--episode-time", type=positive_seconds, default=d("episode_time"),
-                   help="seconds per episode (default %(default)s)")
+    p.add_argument(
+        "--out",
+        default=d("out"),
+        help="where the recordings, model and figures go (default a new folder "
+        "DATA/quickstart/DATE-TIME; the requests go to DATA/requests.jsonl)",
+    )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        default=d("force"),
+        help="run again into a folder an earlier quickstart used, replacing its model",
+    )
+    p.add_argument(
+        "--episodes", type=positive_int, default=d("episodes"), help="demonstration episodes (default %(default)s)"
+    )
+    p.add_argument(
+        "--episode-time",
+        type=positive_seconds,
+        default=d("episode_time"),
+        help="seconds per episode (default %(default)s)",
+    )
     p.add_argument("--seeds", type=positive_int, default=d("seeds"), help="network seeds (default %(default)s)")
     p.add_argument("--epochs", type=positive_int, default=d("epochs"), help="epochs per network (default %(default)s)")
     p.set_defaults(func=cmd_quickstart)
@@ -87,10 +102,11 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
     request = request_from_args(QuickstartRequest, args)
     printer = _StagePrinter()
     try:
-        result = run_quickstart(request, data=layout(args), listeners=Listeners([printer]),
-                                verb="scoutctl quickstart")
+        result = run_quickstart(request, data=layout(args), listeners=Listeners([printer]), verb="scoutctl quickstart")
     finally:
         printer.status.done()
-    print(f"\neverything is in {result.out}/ (recordings, sidecars, model, figures); the requests are in "
-          f"{result.requests} (`scoutctl requests` lists them)")
+    print(
+        f"\neverything is in {result.out}/ (recordings, sidecars, model, figures); the requests are in "
+        f"{result.requests} (`scoutctl requests` lists them)"
+    )
     return 0

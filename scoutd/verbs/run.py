@@ -38,47 +38,83 @@ from scoutd.verbs.helpers import (
 
 def add_parser(sub) -> None:
     d = RunRequest.default
-    p = sub.add_parser("run", help="let a trained model drive the robot, watched by the on-line monitor",
-                       formatter_class=argparse.RawDescriptionHelpFormatter,
-                       epilog=example("scoutctl run wall.pt --sim --duration 60 --plot figures/\n"
-                                      "scoutctl run wall.pt --robot /dev/scout --handover gamepad\n"
-                                      "scoutctl run wall.pt --sim --live"))
+    p = sub.add_parser(
+        "run",
+        help="let a trained model drive the robot, watched by the on-line monitor",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=example(
+            "scoutctl run wall.pt --sim --duration 60 --plot figures/\n"
+            "scoutctl run wall.pt --robot /dev/scout --handover gamepad\n"
+            "scoutctl run wall.pt --sim --live"
+        ),
+    )
     p.add_argument("model", help="model bundle from scoutctl train")
     add_robot_options(p, world_from_task=True)
     add_live_option(p)
-    p.add_argument("--task", default=d("task"), choices=TASKS,
-                   help="task, for the metrics and the simulated start pose (default %(default)s)")
-    p.add_argument("--duration", type=positive_seconds, default=d("duration"), help="seconds to run (default %(default)s)")
-    p.add_argument("--rate", type=rate_hz(WIRE_LIMIT_HZ), default=d("rate"), help="control rate in Hz (default %(default)s)")
-    p.add_argument("--on-alert", choices=ON_ALERT, default=d("on_alert"),
-                   help="what a monitor alert does: stop the robot (default %(default)s), slow it down, or only log")
+    p.add_argument(
+        "--task",
+        default=d("task"),
+        choices=TASKS,
+        help="task, for the metrics and the simulated start pose (default %(default)s)",
+    )
+    p.add_argument(
+        "--duration", type=positive_seconds, default=d("duration"), help="seconds to run (default %(default)s)"
+    )
+    p.add_argument(
+        "--rate", type=rate_hz(WIRE_LIMIT_HZ), default=d("rate"), help="control rate in Hz (default %(default)s)"
+    )
+    p.add_argument(
+        "--on-alert",
+        choices=ON_ALERT,
+        default=d("on_alert"),
+        help="what a monitor alert does: stop the robot (default %(default)s), slow it down, or only log",
+    )
     p.add_argument("--requests", default=d("requests"), help="requests log to append to (default DATA/requests.jsonl)")
-    p.add_argument("--handover", choices=("none", *INPUTS), default=d("handover"),
-                   help="after an alert, hand control to a person (scripted: the simulated demonstrator) and record it")
-    p.add_argument("--handover-time", type=positive_seconds, default=d("handover_time"),
-                   help="seconds of each hand-over (default %(default)s)")
-    p.add_argument("--record", default=d("record"), help="directory for intervention recordings (default DATA/interventions)")
+    p.add_argument(
+        "--handover",
+        choices=("none", *INPUTS),
+        default=d("handover"),
+        help="after an alert, hand control to a person (scripted: the simulated demonstrator) and record it",
+    )
+    p.add_argument(
+        "--handover-time",
+        type=positive_seconds,
+        default=d("handover_time"),
+        help="seconds of each hand-over (default %(default)s)",
+    )
+    p.add_argument(
+        "--record", default=d("record"), help="directory for intervention recordings (default DATA/interventions)"
+    )
     p.add_argument("--device", default=None, help=argparse.SUPPRESS)
-    p.add_argument("--page-command", default=d("page_command"),
-                   help="command run on every request (env SCOUT_REQUEST_ID, SCOUT_ALERT_KIND)")
+    p.add_argument(
+        "--page-command",
+        default=d("page_command"),
+        help="command run on every request (env SCOUT_REQUEST_ID, SCOUT_ALERT_KIND)",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--plot", metavar="DIR", default=None, help="write the trajectory with alert markers as a PNG")
     p.set_defaults(func=cmd_run)
 
-    p = sub.add_parser("requests", help="list the requests for new demonstrations",
-                       epilog="example: scoutctl requests --json")
+    p = sub.add_parser(
+        "requests", help="list the requests for new demonstrations", epilog="example: scoutctl requests --json"
+    )
     p.add_argument("--requests", default=None, help="requests log (default DATA/requests.jsonl)")
     p.add_argument("--all", action="store_true", help="closed requests too")
     p.add_argument("--json", action="store_true", help="print the requests as JSON (without the sensor history)")
     p.set_defaults(func=cmd_requests)
 
-    p = sub.add_parser("monitor", help="replay a recording through the on-line monitor and list the alerts",
-                       description="Feed every episode of a recording through the on-line monitor of a trained "
-                                   "model, as if the model were driving, and list where it would have alerted.",
-                       formatter_class=argparse.RawDescriptionHelpFormatter,
-                       epilog=example("scoutctl monitor demos/run.mcap --model wall.pt"))
+    p = sub.add_parser(
+        "monitor",
+        help="replay a recording through the on-line monitor and list the alerts",
+        description="Feed every episode of a recording through the on-line monitor of a trained "
+        "model, as if the model were driving, and list where it would have alerted.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=example("scoutctl monitor demos/run.mcap --model wall.pt"),
+    )
     p.add_argument("file", help="recording (.mcap) to replay")
-    p.add_argument("--model", required=True, metavar="MODEL", help="model bundle from scoutctl train (its monitor calibration)")
+    p.add_argument(
+        "--model", required=True, metavar="MODEL", help="model bundle from scoutctl train (its monitor calibration)"
+    )
     p.add_argument("--json", action="store_true", help="print the alerts as JSON")
     p.set_defaults(func=cmd_monitor)
 
@@ -94,11 +130,23 @@ def cmd_run(args) -> int:
     # One file per run, never over an earlier one: runs are compared side by side.
     if args.plot and Path(args.plot).exists() and not Path(args.plot).is_dir():
         raise OutputRefusedError(f"{args.plot} is a file, not a folder; give --plot a folder for the run's figure")
-    plot_path = check_output(new_session_path(Path(args.plot), f"run-{Path(args.model).stem}", suffix=".png"),
-                             "figure", inputs=[args.model]) if args.plot else None
+    plot_path = (
+        check_output(
+            new_session_path(Path(args.plot), f"run-{Path(args.model).stem}", suffix=".png"),
+            "figure",
+            inputs=[args.model],
+        )
+        if args.plot
+        else None
+    )
     printer = [TickPrinter()] if args.verbose and not args.json else []
-    result = run_policy(request, robot_choice(args), data=layout(args), tick_listeners=printer,
-                        listeners=Listeners([CallbackListener(_print_notices)]))
+    result = run_policy(
+        request,
+        robot_choice(args),
+        data=layout(args),
+        tick_listeners=printer,
+        listeners=Listeners([CallbackListener(_print_notices)]),
+    )
     summary = result.to_json()
     if plot_path is not None:
         summary["plot"] = str(plot_run_result(result, plot_path, args.duration))
@@ -112,13 +160,18 @@ def cmd_run(args) -> int:
     print(f"  positional error         {m.positional_error_m:8.3f} m  ({m.positional_error_kind})")
     print(f"  forward progress         {m.progress_m:8.2f} m  {m.failure_text()}{_failure_place(trace, m)}")
     print(f"  collisions               {m.collisions:8d}")
-    print(f"  alerts                   {m.alerts:8d}" + (f"  (requests logged in {result.requests_path})" if m.alerts else ""))
+    print(
+        f"  alerts                   {m.alerts:8d}"
+        + (f"  (requests logged in {result.requests_path})" if m.alerts else "")
+    )
     for a in trace.alerts:
         print(f"  alert at t={a['t']:.1f} s: {a['description']}")
     if args.verbose:
         stats = result.loop_stats
-        print(f"  loop: {stats.ticks} ticks, {stats.late_ticks} late, {stats.link_errors} link errors, "
-              f"{stats.reconnects} reconnects, {stats.achieved_rate_hz():.1f} Hz achieved")
+        print(
+            f"  loop: {stats.ticks} ticks, {stats.late_ticks} late, {stats.link_errors} link errors, "
+            f"{stats.reconnects} reconnects, {stats.achieved_rate_hz():.1f} Hz achieved"
+        )
         print(f"  link counters: {fmt_counters(result.link_counters)}")
     for i in result.interventions:
         print(f"  intervention recorded: episode {i['episode']} ({i['steps']} steps) for request {i['request_id']}")
@@ -142,8 +195,11 @@ class TickPrinter:
     """``-v``: one line per control tick (who drove, the command, odometry, nearest sonar)."""
 
     def on_tick(self, tick: Tick) -> None:
-        print(f"  tick {tick.index:4d} t={tick.host_monotonic_s:7.2f} s {tick.source:<8} cmd R,L={tick.command} "
-              f"{fmt_state(tick.state)}", flush=True)
+        print(
+            f"  tick {tick.index:4d} t={tick.host_monotonic_s:7.2f} s {tick.source:<8} cmd R,L={tick.command} "
+            f"{fmt_state(tick.state)}",
+            flush=True,
+        )
 
 
 def cmd_requests(args) -> int:
@@ -151,14 +207,27 @@ def cmd_requests(args) -> int:
     log_ = RequestsLog(path)
     entries = log_.entries() if args.all else log_.open_requests()
     if args.json:
-        print(json.dumps([{k: v for k, v in e.items() if k != "sensor_history"} | {"history_steps": len(e.get("sensor_history", []))}
-                          for e in entries], indent=2, default=float))
+        print(
+            json.dumps(
+                [
+                    {k: v for k, v in e.items() if k != "sensor_history"}
+                    | {"history_steps": len(e.get("sensor_history", []))}
+                    for e in entries
+                ],
+                indent=2,
+                default=float,
+            )
+        )
         return 0
-    print(f"{len(entries)} {'' if args.all else 'open '}request(s) in {path}"
-          f"{'' if path.exists() else ' (no log there yet: nothing has been requested)'}")
+    print(
+        f"{len(entries)} {'' if args.all else 'open '}request(s) in {path}"
+        f"{'' if path.exists() else ' (no log there yet: nothing has been requested)'}"
+    )
     for e in entries:
         pose = e.get("pose") or [float("nan")] * 3
-        print(f"{e['id']}  {e['status']:6}  {e['kind']:12}  pose x={pose[0]:+.2f} y={pose[1]:+.2f}  model={e.get('model')}")
+        print(
+            f"{e['id']}  {e['status']:6}  {e['kind']:12}  pose x={pose[0]:+.2f} y={pose[1]:+.2f}  model={e.get('model')}"
+        )
     return 0
 
 

@@ -31,21 +31,33 @@ def add_parser(sub) -> None:
     p = sub.add_parser("status", help="what the daemon is doing", epilog="example: scoutctl status --json")
     p.add_argument("--json", action="store_true", help="print the daemon's status as JSON")
     p.set_defaults(func=cmd_status)
-    p = sub.add_parser("watch", help="follow the daemon's events live (alerts, safety, ticks)",
-                       epilog="example: scoutctl watch")
+    p = sub.add_parser(
+        "watch", help="follow the daemon's events live (alerts, safety, ticks)", epilog="example: scoutctl watch"
+    )
     p.add_argument("--json", action="store_true", help="print each event as one JSON line")
-    p.add_argument("--count", type=non_negative_int, default=0, help="stop after this many events (default: until Ctrl-C)")
+    p.add_argument(
+        "--count", type=non_negative_int, default=0, help="stop after this many events (default: until Ctrl-C)"
+    )
     p.set_defaults(func=cmd_watch)
-    p = sub.add_parser("stop", help="stop the robot now (always allowed, always first)",
-                       formatter_class=argparse.RawDescriptionHelpFormatter,
-                       epilog=example("scoutctl stop\nscoutctl stop --robot /dev/scout"))
+    p = sub.add_parser(
+        "stop",
+        help="stop the robot now (always allowed, always first)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=example("scoutctl stop\nscoutctl stop --robot /dev/scout"),
+    )
     p.add_argument("--robot", default=None, metavar="URL", help="with no daemon running: stop this robot directly")
     p.set_defaults(func=cmd_stop)
-    p = sub.add_parser("reset", help="re-arm after a latched stop (bumper, e-stop, link loss, operator)",
-                       epilog="example: scoutctl reset")
+    p = sub.add_parser(
+        "reset",
+        help="re-arm after a latched stop (bumper, e-stop, link loss, operator)",
+        epilog="example: scoutctl reset",
+    )
     p.set_defaults(func=cmd_reset)
-    p = sub.add_parser("stop-robot", help="send zero speed and ST straight to the controller (no daemon)",
-                       epilog="example: scoutctl stop-robot --robot /dev/scout")
+    p = sub.add_parser(
+        "stop-robot",
+        help="send zero speed and ST straight to the controller (no daemon)",
+        epilog="example: scoutctl stop-robot --robot /dev/scout",
+    )
     robot = p.add_mutually_exclusive_group(required=True)
     robot.add_argument("--robot", metavar="URL", help="serial device or pyserial URL of the robot to stop")
     # this option's old name, kept so unit files and habits still work
@@ -75,8 +87,10 @@ def cmd_status(args) -> int:
         with ControlClient(path) as client:
             status = client.request("status")
     except DaemonNotRunningError:
-        print(f"no scoutd on {path}: scoutctl runs demo/train/run in-process (on the emulated robot "
-              "unless --robot is given)")
+        print(
+            f"no scoutd on {path}: scoutctl runs demo/train/run in-process (on the emulated robot "
+            "unless --robot is given)"
+        )
         return EXIT_NO_DAEMON
     if args.json:
         print(json.dumps(status, indent=2, default=str))
@@ -85,10 +99,14 @@ def cmd_status(args) -> int:
     print(f"  mode {status['mode']}, robot {status['robot']}, safety {status['latched'] or 'armed'}")
     if status.get("loop"):
         loop = status["loop"]
-        print(f"  loop {loop['rate_hz']} Hz, {loop['ticks']} ticks, {loop['late_ticks']} late, "
-              f"{loop['link_errors']} link errors, {loop['reconnects']} reconnects")
-        print(f"  link: {loop['resends_per_min']} resends in the last minute (a rising count is a failing "
-              f"cable), {loop['stale_recovered']} stale stretches ridden out")
+        print(
+            f"  loop {loop['rate_hz']} Hz, {loop['ticks']} ticks, {loop['late_ticks']} late, "
+            f"{loop['link_errors']} link errors, {loop['reconnects']} reconnects"
+        )
+        print(
+            f"  link: {loop['resends_per_min']} resends in the last minute (a rising count is a failing "
+            f"cable), {loop['stale_recovered']} stale stretches ridden out"
+        )
     if status.get("job"):
         print(f"  job: {status['job']['kind']} {status['job']['args']}")
     if status.get("seat"):
@@ -102,9 +120,12 @@ def cmd_watch(args) -> int:
     stream = client.subscribe(timeout_s=None)
     try:
         for n, event in enumerate(stream, start=1):
-            print(json.dumps(event, default=str) if args.json else
-                  f"{event['event']:>16}  " + " ".join(f"{k}={v}" for k, v in event.items() if k != "event"),
-                  flush=True)
+            print(
+                json.dumps(event, default=str)
+                if args.json
+                else f"{event['event']:>16}  " + " ".join(f"{k}={v}" for k, v in event.items() if k != "event"),
+                flush=True,
+            )
             if args.count and n >= args.count:
                 break
     except KeyboardInterrupt:
@@ -188,8 +209,14 @@ def forward_demo_with_keyboard(payload: dict, path: str) -> int:
             print(KEY_HELP, file=sys.stderr, flush=True)
             while not done.is_set():
                 js = keyboard.read()
-                seat.request("teleop", forward=js.forward, turn=js.turn, deadman=js.deadman, turbo=js.turbo,
-                             buttons=sorted(js.buttons))
+                seat.request(
+                    "teleop",
+                    forward=js.forward,
+                    turn=js.turn,
+                    deadman=js.deadman,
+                    turbo=js.turbo,
+                    buttons=sorted(js.buttons),
+                )
                 time.sleep(0.05)
     except KeyboardInterrupt:
         seat.request("stop")

@@ -30,7 +30,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from support import parse_unit
 
 from firmware_proto.errors import ScoutError
 from firmware_proto.framing import Frame, FrameFinder
@@ -39,6 +38,7 @@ from scoutd.service.control_client import ControlClient
 from scoutd.service.daemon import SOCKET_TELEOP_HOLD_S
 from sim_backend.fault_proxy import HOST_TO_ROBOT, FaultProxy
 from sim_backend.pty_server import EmulatorThread
+from support import parse_unit
 
 REPO = Path(__file__).resolve().parents[2]
 UNIT_PATH = REPO / "systemd" / "scoutd.service"
@@ -65,6 +65,7 @@ def wait_for(predicate, wait_s: float = WAIT_S, step_s: float = 0.01) -> bool:
 
 # -- the unit file ---------------------------------------------------------------------------------
 
+
 def unit_service() -> dict[str, list[str]]:
     return parse_unit(UNIT_PATH.read_text())["Service"]
 
@@ -76,6 +77,7 @@ def unit_seconds(key: str) -> float:
 
 
 # -- a fake systemd ---------------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class Datagram:
@@ -107,7 +109,7 @@ class NotifyCapture:
         while not self._stop.is_set():
             try:
                 data = self._sock.recv(65536)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             except OSError:
                 return
@@ -134,6 +136,7 @@ class NotifyCapture:
 
 
 # -- the cable ---------------------------------------------------------------------------------------
+
 
 class RobotWire:
     """A proxy tap: every command as the robot received it and every reply as the robot sent
@@ -171,8 +174,11 @@ class RobotWire:
 
     def vms(self, since_s: float = float("-inf"), until_s: float = float("inf")) -> list[tuple[float, int, int]]:
         """(time, right, left) of every VM the robot received in [since_s, until_s)."""
-        return [(t, c.right_wheel, c.left_wheel) for t, c in list(self.commands)
-                if c.TYPE == MessageType.VM and since_s <= t < until_s]
+        return [
+            (t, c.right_wheel, c.left_wheel)
+            for t, c in list(self.commands)
+            if c.TYPE == MessageType.VM and since_s <= t < until_s
+        ]
 
     def moving_vms(self, since_s: float = float("-inf"), until_s: float = float("inf")) -> list[tuple[float, int, int]]:
         return [v for v in self.vms(since_s, until_s) if v[1] or v[2]]
@@ -241,16 +247,23 @@ _RUN_DAEMON = "\nimport sys\nfrom scoutd.service.daemon import main\nsys.exit(ma
 
 # -- the daemon as a process ---------------------------------------------------------------------------
 
+
 class DaemonProcess:
     """One ``scoutd --config FILE`` started as systemd would start it."""
 
-    def __init__(self, config: Path, notify: NotifyCapture, log_path: Path, *, hook: str | None,
-                 watchdog_s: float) -> None:
+    def __init__(
+        self, config: Path, notify: NotifyCapture, log_path: Path, *, hook: str | None, watchdog_s: float
+    ) -> None:
         self.config = config
         self.notify = notify
         self.log_path = log_path
-        env = dict(os.environ, NOTIFY_SOCKET=str(notify.path), WATCHDOG_USEC=str(int(watchdog_s * 1e6)),
-                   PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1")
+        env = dict(
+            os.environ,
+            NOTIFY_SOCKET=str(notify.path),
+            WATCHDOG_USEC=str(int(watchdog_s * 1e6)),
+            PYTHONPATH=str(REPO),
+            PYTHONUNBUFFERED="1",
+        )
         env.pop("JOURNAL_STREAM", None)
         if hook is None:
             command = [PYTHON, "-m", "scoutd.service.daemon", "--config", str(config)]
@@ -260,8 +273,13 @@ class DaemonProcess:
         # daemon sees its own pid there, as under systemd.
         self._log = open(log_path, "ab")
         self.started_s = time.monotonic()
-        self.popen = subprocess.Popen(["/bin/sh", "-c", 'WATCHDOG_PID=$$ exec "$@"', "sh", *command],
-                                      env=env, cwd=str(REPO), stdout=self._log, stderr=subprocess.STDOUT)
+        self.popen = subprocess.Popen(
+            ["/bin/sh", "-c", 'WATCHDOG_PID=$$ exec "$@"', "sh", *command],
+            env=env,
+            cwd=str(REPO),
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+        )
 
     @property
     def pid(self) -> int:
@@ -352,11 +370,13 @@ def request(socket_path: str, cmd: str, **args):
 def scoutctl(*argv: str, wait_s: float = WAIT_S * 4) -> subprocess.CompletedProcess:
     """The real ``scoutctl`` in its own process."""
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    return subprocess.run([PYTHON, "-m", "scoutd.cli", *argv], env=env, cwd=str(REPO), capture_output=True,
-                          text=True, timeout=wait_s)
+    return subprocess.run(
+        [PYTHON, "-m", "scoutd.cli", *argv], env=env, cwd=str(REPO), capture_output=True, text=True, timeout=wait_s
+    )
 
 
 # -- the rig ----------------------------------------------------------------------------------------
+
 
 def _own_group() -> str:
     return grp.getgrgid(os.getgid()).gr_name
@@ -417,18 +437,32 @@ class Rig:
             }
             for section, keys in sections.items():
                 values.setdefault(section, {}).update(keys)
-            text = "".join(f"[{section}]\n" + "".join(f"{k} = {_toml(v)}\n" for k, v in keys.items()) + "\n"
-                           for section, keys in values.items())
+            text = "".join(
+                f"[{section}]\n" + "".join(f"{k} = {_toml(v)}\n" for k, v in keys.items()) + "\n"
+                for section, keys in values.items()
+            )
         path.write_text(text)
         return path
 
-    def start_daemon(self, config: Path | None = None, *, hook: str | None = None, ready: bool = True,
-                     notify: NotifyCapture | None = None, watchdog_s: float | None = None) -> DaemonProcess:
+    def start_daemon(
+        self,
+        config: Path | None = None,
+        *,
+        hook: str | None = None,
+        ready: bool = True,
+        notify: NotifyCapture | None = None,
+        watchdog_s: float | None = None,
+    ) -> DaemonProcess:
         """Start the real scoutd; with ``ready`` wait for its READY datagram."""
         if notify is None:
             notify = self.new_notify()
-        daemon = DaemonProcess(config or self.config(), notify, self.tmp_path / f"scoutd-{len(self.daemons)}.log",
-                               hook=hook, watchdog_s=unit_seconds("WatchdogSec") if watchdog_s is None else watchdog_s)
+        daemon = DaemonProcess(
+            config or self.config(),
+            notify,
+            self.tmp_path / f"scoutd-{len(self.daemons)}.log",
+            hook=hook,
+            watchdog_s=unit_seconds("WatchdogSec") if watchdog_s is None else watchdog_s,
+        )
         self.daemons.append(daemon)
         if ready:
             daemon.wait_ready()
@@ -498,6 +532,7 @@ def rig(bare_rig):
 
 # -- the event stream `scoutctl watch` reads ------------------------------------------------------
 
+
 class EventLog:
     """Every event the daemon publishes, with the time it arrived (a subscriber in a thread)."""
 
@@ -552,6 +587,7 @@ def events(rig):
 
 # -- policies ---------------------------------------------------------------------------------------
 
+
 def _wall_demo(steps: int = 300, episodes: int = 2, seed: int = 0):
     """A small left-wall demonstration: sonar 4 steady near 18 in, commands that correct it."""
     import numpy as np
@@ -569,8 +605,15 @@ def _wall_demo(steps: int = 300, episodes: int = 2, seed: int = 0):
         sonar = np.clip(np.round(sonar), 6, 255)
         error = sonar[:, 4] - 18.0
         cmd = np.stack([100.0 + 3.0 * error, 100.0 - 3.0 * error], axis=1)
-        parts.append(DemoArrays(sonar_in=sonar, cmd=cmd, episode=np.full(steps, episode, np.int64),
-                                t=np.arange(steps) * 0.1 + 1000.0 * episode, source=f"daemon-test-wall-{episode}"))
+        parts.append(
+            DemoArrays(
+                sonar_in=sonar,
+                cmd=cmd,
+                episode=np.full(steps, episode, np.int64),
+                t=np.arange(steps) * 0.1 + 1000.0 * episode,
+                source=f"daemon-test-wall-{episode}",
+            )
+        )
     return DemoArrays.concatenate(parts)
 
 

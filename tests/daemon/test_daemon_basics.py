@@ -14,10 +14,10 @@ import os
 import signal
 
 import pytest
-
 from daemon_rig import WAIT_S, request, unit_seconds, wait_for, wheels_at_rest
-from scoutd.service.control_client import ControlClient, RequestFailedError
+
 from scoutd.runtime.recording import open_recording
+from scoutd.service.control_client import ControlClient, RequestFailedError
 
 
 def test_ready_after_the_first_frame_then_watchdog_status_and_a_clean_stop(rig):
@@ -30,8 +30,10 @@ def test_ready_after_the_first_frame_then_watchdog_status_and_a_clean_stop(rig):
     assert any("waiting for the robot" in s for s in before), before
     assert "ready" in ready.status()
     # The loop ticks, so the watchdog is fed: two pings (a ping period is half WatchdogSec).
-    assert wait_for(lambda: len(daemon.notify.datagrams("WATCHDOG=1", since_s=ready.time_s)) >= 2,
-                    2 * unit_seconds("WatchdogSec") + WAIT_S)
+    assert wait_for(
+        lambda: len(daemon.notify.datagrams("WATCHDOG=1", since_s=ready.time_s)) >= 2,
+        2 * unit_seconds("WatchdogSec") + WAIT_S,
+    )
     status = request(rig.socket_path, "status")
     assert status["ready"] is True and status["mode"] == "idle" and status["latched"] is None
     assert status["pid"] == daemon.pid and status["loop"]["ticks"] > 0 and status["state"] is not None
@@ -53,8 +55,9 @@ def test_the_seat_is_the_one_source_of_motion_and_a_demo_records_what_it_drives(
         with pytest.raises(RequestFailedError) as refused:
             other.request("teleop", forward=1.0, deadman=True)
         assert refused.value.code == "seat_required"
-    queued = request(rig.socket_path, "demo", task="wall-follow-left", episodes=1, episode_time=2.0,
-                     reset_time=0.3, wait=False)
+    queued = request(
+        rig.socket_path, "demo", task="wall-follow-left", episodes=1, episode_time=2.0, reset_time=0.3, wait=False
+    )
     assert queued == {"queued": "demo"}
     assert wait_for(lambda: request(rig.socket_path, "status")["mode"] == "demo")
     with pytest.raises(RequestFailedError, match="busy"):
@@ -92,5 +95,7 @@ def test_stop_latches_while_the_seat_keeps_pushing_and_reset_rearms(rig):
     assert wait_for(lambda: rig.wire.moving_vms(since_s=rearm_s))
     driver.go_silent()
     assert wait_for(lambda: wheels_at_rest(rig.emulator))
-    print(f"\nstop: {len([v for v in latched_vms if v[1:] == (0, 0)])} zero commands while latched; "
-          f"status {json.dumps(request(rig.socket_path, 'status')['loop'])}")
+    print(
+        f"\nstop: {len([v for v in latched_vms if v[1:] == (0, 0)])} zero commands while latched; "
+        f"status {json.dumps(request(rig.socket_path, 'status')['loop'])}"
+    )

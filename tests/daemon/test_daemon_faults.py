@@ -27,8 +27,6 @@ import time
 from pathlib import Path
 
 import pytest
-from support import NOBODY, run_as_nobody
-
 from daemon_rig import (
     CLOCK_STEP_HOOK,
     FREEZE_HOOK,
@@ -44,6 +42,7 @@ from daemon_rig import (
     wheel_targets,
     wheels_at_rest,
 )
+
 from firmware_proto.messages import MessageType
 from firmware_proto.units import tenth_inches_to_m
 from scoutd.learning.bundle import load_bundle, save_bundle
@@ -52,7 +51,7 @@ from scoutd.runtime.recording import open_recording
 from scoutd.service.config import load_config
 from scoutd.service.control_client import RequestFailedError
 from sim_backend.fault_proxy import HOST_TO_ROBOT, ROBOT_TO_HOST
-
+from support import NOBODY, run_as_nobody
 
 
 def settings(rig):
@@ -80,6 +79,7 @@ def first_zero_index(vms) -> int | None:
 
 # ---------------------------------------------------------------------- row 1: commands stop arriving
 
+
 def test_row1_a_silent_driver_gets_zero_speed_within_the_command_timeout_plus_one_tick(rig):
     config = settings(rig)
     rig.start_daemon()
@@ -95,18 +95,21 @@ def test_row1_a_silent_driver_gets_zero_speed_within_the_command_timeout_plus_on
     after = rig.wire.vms(since_s=last_s)
     zero_at = first_zero_index(after)
     allowed_ticks = math.ceil(config.safety.command_timeout_s / period_s(config)) + 1
-    assert zero_at <= allowed_ticks, f"{zero_at} motion commands after the driver fell silent: {after[:zero_at + 1]}"
+    assert zero_at <= allowed_ticks, f"{zero_at} motion commands after the driver fell silent: {after[: zero_at + 1]}"
     assert all(v[1:] == (0, 0) for v in after[zero_at:])
     assert request(rig.socket_path, "status")["seat"] is not None  # silent, not gone
     assert wait_for(lambda: wheels_at_rest(rig.emulator))
     travel = math.dist(rig.emulator.robot.true_pose[:2], pose_at_silence[:2])
     bound = speed * config.safety.command_timeout_s * 1.6
-    print(f"\nrow 1: zero sent {after[zero_at][0] - last_s:.3f} s after the last command ({zero_at} motion ticks; "
-          f"timeout {config.safety.command_timeout_s} s + one tick {period_s(config)} s); travel {travel:.3f} m, "
-          f"v x timeout x 1.6 = {bound:.3f} m")
+    print(
+        f"\nrow 1: zero sent {after[zero_at][0] - last_s:.3f} s after the last command ({zero_at} motion ticks; "
+        f"timeout {config.safety.command_timeout_s} s + one tick {period_s(config)} s); travel {travel:.3f} m, "
+        f"v x timeout x 1.6 = {bound:.3f} m"
+    )
 
 
 # ---------------------------------------------------------------------- row 2: the host dies
+
 
 def test_row2_host_killed_while_moving_the_controller_watchdog_stops_the_wheels(rig):
     config = settings(rig)
@@ -126,24 +129,30 @@ def test_row2_host_killed_while_moving_the_controller_watchdog_stops_the_wheels(
     assert wait_for(lambda: wheels_at_rest(rig.emulator), bound_s + WAIT_S)
     at_rest_s = time.monotonic()
     assert rig.emulator.controller.counters.watchdog_expiries > expiries
-    print(f"\nrow 2: wheels at rest {at_rest_s - last_byte_s:.2f} s after the host's last byte "
-          f"(CONF_TM {config.robot.watchdog_s} s + deceleration {decel_s:.2f} s = {bound_s:.2f} s)")
+    print(
+        f"\nrow 2: wheels at rest {at_rest_s - last_byte_s:.2f} s after the host's last byte "
+        f"(CONF_TM {config.robot.watchdog_s} s + deceleration {decel_s:.2f} s = {bound_s:.2f} s)"
+    )
 
 
 # ---------------------------------------------------------------------- row 3: NaN, inf, out of range
 
 NON_FINITE_STICKS = [
-    b'{"forward": NaN, "turn": 0.0}', b'{"forward": Infinity, "turn": -Infinity}',
-    b'{"forward": -Infinity, "turn": NaN}', b'{"forward": 1e308, "turn": -1e308}',
-    b'{"forward": -1e9, "turn": 1e9}', b'{"forward": 1.0, "turn": 1e300}',
+    b'{"forward": NaN, "turn": 0.0}',
+    b'{"forward": Infinity, "turn": -Infinity}',
+    b'{"forward": -Infinity, "turn": NaN}',
+    b'{"forward": 1e308, "turn": -1e308}',
+    b'{"forward": -1e9, "turn": 1e9}',
+    b'{"forward": 1.0, "turn": 1e300}',
 ]
 
 
 def check_wire_values(rig, config) -> list[tuple[float, int, int]]:
     vms = rig.wire.vms()
     limit = config.safety.max_wheel_speed
-    assert vms and all(isinstance(r, int) and isinstance(l, int) and abs(r) <= limit and abs(l) <= limit
-                       for _, r, l in vms), max(vms, key=lambda v: max(abs(v[1]), abs(v[2])))
+    assert vms and all(
+        isinstance(r, int) and isinstance(l, int) and abs(r) <= limit and abs(l) <= limit for _, r, l in vms
+    ), max(vms, key=lambda v: max(abs(v[1]), abs(v[2])))
     counters = rig.emulator.controller.counters
     assert rig.wire.bad_to_robot == 0 and counters.bad_frames == 0 and counters.decode_errors == 0
     return vms
@@ -173,8 +182,10 @@ def test_row3_non_finite_and_absurd_teleop_from_the_socket_never_reach_the_wire(
     vms = check_wire_values(rig, config)
     assert any(v[1] or v[2] for v in rig.wire.vms(since_s=start_s))  # the finite extremes did drive
     assert daemon.alive() and request(rig.socket_path, "status")["loop"]["link_errors"] == 0
-    print(f"\nrow 3 (teleop): {len(vms)} VM commands on the wire, largest |speed| "
-          f"{max(max(abs(v[1]), abs(v[2])) for v in vms)} (limit {config.safety.max_wheel_speed}), 0 bad values")
+    print(
+        f"\nrow 3 (teleop): {len(vms)} VM commands on the wire, largest |speed| "
+        f"{max(max(abs(v[1]), abs(v[2])) for v in vms)} (limit {config.safety.max_wheel_speed}), 0 bad values"
+    )
 
 
 def test_row3_a_runaway_policy_is_clamped_and_a_non_finite_one_stops_the_robot(rig, bundles, events):
@@ -199,19 +210,24 @@ def test_row3_a_runaway_policy_is_clamped_and_a_non_finite_one_stops_the_robot(r
     assert rig.wire.moving_vms(since_s=before_s) == []  # its first output was inf: never sent
     assert log.wait_for("source_error", since_s=before_s) is not None
     vms = check_wire_values(rig, config)
-    print(f"\nrow 3 (policy): {len(vms)} VM commands, clamped to {limit}; non-finite policy: "
-          f"{failed.value}")
+    print(f"\nrow 3 (policy): {len(vms)} VM commands, clamped to {limit}; non-finite policy: {failed.value}")
 
 
 # ---------------------------------------------------------------------- row 4: replies stop
+
 
 class Watch:
     """The real ``scoutctl watch --json`` in its own process, its lines collected."""
 
     def __init__(self, socket_path: str) -> None:
         env = dict(os.environ, PYTHONPATH=str(REPO))
-        self.popen = subprocess.Popen([os.sys.executable, "-m", "scoutd.cli", "--socket", socket_path, "watch", "--json"],
-                                      env=env, cwd=str(REPO), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        self.popen = subprocess.Popen(
+            [os.sys.executable, "-m", "scoutd.cli", "--socket", socket_path, "watch", "--json"],
+            env=env,
+            cwd=str(REPO),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+        )
         self.lines: list[tuple[float, dict]] = []
         self._thread = threading.Thread(target=self._read, daemon=True)
         self._thread.start()
@@ -268,12 +284,15 @@ def test_row4_replies_stop_link_goes_stale_robot_stopped_watch_sees_it_watchdog_
         assert wait_for(lambda: rig.wire.moving_vms(since_s=rearmed_s))
     finally:
         watch.close()
-    print(f"\nrow 4: link_stale {stale['time_s'] - last_reply_s:.3f} s after the last reply (threshold "
-          f"{config.loop.link_stale_s} s + one read timeout); longest watchdog silence while stalled "
-          f"{silence:.2f} s (WatchdogSec {watchdog_s:g})")
+    print(
+        f"\nrow 4: link_stale {stale['time_s'] - last_reply_s:.3f} s after the last reply (threshold "
+        f"{config.loop.link_stale_s} s + one read timeout); longest watchdog silence while stalled "
+        f"{silence:.2f} s (WatchdogSec {watchdog_s:g})"
+    )
 
 
 # ---------------------------------------------------------------------- row 5: unplugged mid-motion
+
 
 def test_row5_unplug_mid_motion_daemon_stays_up_backs_off_and_stays_stopped_until_reset(rig, events):
     daemon = rig.start_daemon()
@@ -304,8 +323,10 @@ def test_row5_unplug_mid_motion_daemon_stays_up_backs_off_and_stays_stopped_unti
     assert daemon.alive() and not driver.errors
     silence = longest_silence(watchdog_pings(daemon), unplugged_s, reset_s)
     assert silence < watchdog_s, f"no watchdog ping for {silence:.2f} s while unplugged"
-    print(f"\nrow 5: reconnect delays {delays} s; reconnected {status['loop']['reconnects']}x; 0 motion commands "
-          f"before the reset; longest watchdog silence {silence:.2f} s (WatchdogSec {watchdog_s:g})")
+    print(
+        f"\nrow 5: reconnect delays {delays} s; reconnected {status['loop']['reconnects']}x; 0 motion commands "
+        f"before the reset; longest watchdog silence {silence:.2f} s (WatchdogSec {watchdog_s:g})"
+    )
 
 
 # ---------------------------------------------------------------------- row 10: kill -9 while recording
@@ -339,9 +360,14 @@ def test_row10_kill_9_during_a_demo_recording_loses_no_step_older_than_the_fsync
         assert readable, f"kill {kill}: nothing recorded"
         # Every VM reply the robot sent after the episode began, longer ago than the fsync
         # interval, was a step; each of them must be readable.
-        old = {state.controller_time_ms for t, kind, state in list(rig.wire.replies)
-               if kind == MessageType.VM and state is not None and t < killed_s - fsync_interval_s
-               and state.controller_time_ms >= min(readable)}
+        old = {
+            state.controller_time_ms
+            for t, kind, state in list(rig.wire.replies)
+            if kind == MessageType.VM
+            and state is not None
+            and t < killed_s - fsync_interval_s
+            and state.controller_time_ms >= min(readable)
+        }
         assert old and old <= readable, f"kill {kill}: lost {sorted(old - readable)[:5]}"
         checked.append((len(old), len(readable)))
     rig.start_daemon()  # the last kill too leaves nothing that stops a restart
@@ -388,11 +414,14 @@ def test_row13_killing_a_process_that_saves_models_never_leaves_a_torn_model(tra
     leftovers = [p.name for p in tmp_path.iterdir() if p != target]
     assert all(name.lstrip(".").startswith("model.pt.") and name.endswith(".tmp") for name in leftovers), leftovers
     assert new_versions > 0, "no kill point came after a finished save: the test saw only the old model"
-    print(f"\nrow 13: {KILL_POINTS} kill points over saves of {save_s * 1000:.0f} ms: every one loads a valid model "
-          f"({new_versions} new, {KILL_POINTS - new_versions} old); {len(leftovers)} temporary files left behind")
+    print(
+        f"\nrow 13: {KILL_POINTS} kill points over saves of {save_s * 1000:.0f} ms: every one loads a valid model "
+        f"({new_versions} new, {KILL_POINTS - new_versions} old); {len(leftovers)} temporary files left behind"
+    )
 
 
 # ---------------------------------------------------------------------- row 14: the loop freezes
+
 
 def test_row14_a_frozen_control_loop_stops_the_watchdog_pings_until_it_thaws(rig):
     watchdog_s = unit_seconds("WatchdogSec")
@@ -416,9 +445,11 @@ def test_row14_a_frozen_control_loop_stops_the_watchdog_pings_until_it_thaws(rig
     daemon.signal(signal.SIGUSR2)
     thawed_s = time.monotonic()
     assert wait_for(lambda: watchdog_pings(daemon, since_s=thawed_s), watchdog_s + WAIT_S)
-    print(f"\nrow 14: last ping {last_ping_s - frozen_s:.2f} s after the freeze; then silent for more than "
-          f"WatchdogSec {watchdog_s:g} s until thawed; pings resumed "
-          f"{watchdog_pings(daemon, since_s=thawed_s)[0] - thawed_s:.2f} s after")
+    print(
+        f"\nrow 14: last ping {last_ping_s - frozen_s:.2f} s after the freeze; then silent for more than "
+        f"WatchdogSec {watchdog_s:g} s until thawed; pings resumed "
+        f"{watchdog_pings(daemon, since_s=thawed_s)[0] - thawed_s:.2f} s after"
+    )
 
 
 def test_row14_the_unit_restarts_on_watchdog_failure_and_stop_robot_really_stops_the_robot(rig):
@@ -450,6 +481,7 @@ def test_row14_the_unit_restarts_on_watchdog_failure_and_stop_robot_really_stops
 
 # ---------------------------------------------------------------------- row 15: no robot at start
 
+
 def test_row15_no_ready_until_the_robot_answers_and_status_says_what_it_waits_for(bare_rig):
     rig = bare_rig
     daemon = rig.start_daemon(ready=False)
@@ -460,8 +492,9 @@ def test_row15_no_ready_until_the_robot_answers_and_status_says_what_it_waits_fo
         request(rig.socket_path, "demo", episodes=1, wait=False)
     # The robot appears, but says nothing: a port that opens is not a valid frame.
     rig.attach_robot(stall_replies=True)
-    assert wait_for(lambda: any("nothing answered" in s for s in daemon.notify.statuses()), WAIT_S * 2), \
+    assert wait_for(lambda: any("nothing answered" in s for s in daemon.notify.statuses()), WAIT_S * 2), (
         daemon.notify.statuses()
+    )
     assert rig.proxy.counters(ROBOT_TO_HOST).bytes_delivered == 0
     assert daemon.notify.datagrams("READY=1") == []
     resumed_s = time.monotonic()
@@ -469,12 +502,15 @@ def test_row15_no_ready_until_the_robot_answers_and_status_says_what_it_waits_fo
     ready = daemon.wait_ready(WAIT_S * 2)
     assert ready.time_s > resumed_s and len(daemon.notify.datagrams("READY=1")) == 1
     assert request(rig.socket_path, "status")["ready"] is True
-    print(f"\nrow 15: {len(daemon.notify.statuses())} STATUS lines before READY, e.g. "
-          f"{[s for s in daemon.notify.statuses() if 'nothing answered' in s][0]!r}; READY "
-          f"{ready.time_s - resumed_s:.2f} s after the first reply could arrive")
+    print(
+        f"\nrow 15: {len(daemon.notify.statuses())} STATUS lines before READY, e.g. "
+        f"{[s for s in daemon.notify.statuses() if 'nothing answered' in s][0]!r}; READY "
+        f"{ready.time_s - resumed_s:.2f} s after the first reply could arrive"
+    )
 
 
 # ---------------------------------------------------------------------- row 16: an outsider
+
 
 def _outsider_tries_to_drive(path: str) -> dict:
     """As uid 65534: connect, ask for the seat, drive, run a model, record a demo."""
@@ -484,10 +520,13 @@ def _outsider_tries_to_drive(path: str) -> dict:
         s.connect(path)
     except PermissionError:
         return {"connect": "EACCES"}
-    lines = [{"id": 1, "cmd": "seat", "args": {"action": "acquire"}},
-             {"id": 2, "cmd": "teleop", "args": {"forward": 1.0, "deadman": True}},
-             {"id": 3, "cmd": "run", "args": {"model": "/tmp/any.pt"}},
-             {"id": 4, "cmd": "demo", "args": {"episodes": 1}}, {"id": 5, "cmd": "reset"}]
+    lines = [
+        {"id": 1, "cmd": "seat", "args": {"action": "acquire"}},
+        {"id": 2, "cmd": "teleop", "args": {"forward": 1.0, "deadman": True}},
+        {"id": 3, "cmd": "run", "args": {"model": "/tmp/any.pt"}},
+        {"id": 4, "cmd": "demo", "args": {"episodes": 1}},
+        {"id": 5, "cmd": "reset"},
+    ]
     try:
         s.sendall(b"".join(json.dumps(line).encode() + b"\n" for line in lines))
     except (BrokenPipeError, ConnectionResetError):
@@ -505,7 +544,9 @@ def test_row16_an_unauthorised_user_cannot_command_motion(rig):
     assert os.geteuid() == 0, "this test switches to uid 65534 and so must run as root (as CI does)"
     daemon = rig.start_daemon()
     start_s = time.monotonic()
-    assert run_as_nobody(lambda: _outsider_tries_to_drive(rig.socket_path)) == {"connect": "EACCES"}  # the socket's mode stops it first
+    assert run_as_nobody(lambda: _outsider_tries_to_drive(rig.socket_path)) == {
+        "connect": "EACCES"
+    }  # the socket's mode stops it first
     os.chmod(rig.socket_path, 0o666)  # as if loosened by hand: the credential check must hold alone
     result = run_as_nobody(lambda: _outsider_tries_to_drive(rig.socket_path))
     assert result["connect"] == "ok"
@@ -517,19 +558,28 @@ def test_row16_an_unauthorised_user_cannot_command_motion(rig):
     assert rig.wire.moving_vms(since_s=start_s) == [] and wheels_at_rest(rig.emulator)
     refused = [line for line in daemon.log().splitlines() if "event=control_refused" in line]
     assert len(refused) == 1 and f"uid={NOBODY}" in refused[0]
-    print(f"\nrow 16: outsider refused by mode (EACCES) and by credentials ({refusal['error'][:60]}...); "
-          f"0 motion commands")
+    print(
+        f"\nrow 16: outsider refused by mode (EACCES) and by credentials ({refusal['error'][:60]}...); "
+        f"0 motion commands"
+    )
 
 
 # ---------------------------------------------------------------------- row 17: a second daemon
+
 
 def test_row17_a_second_daemon_exits_with_a_clear_message_and_never_writes_to_the_robot(rig):
     first = rig.start_daemon()
     ticks = request(rig.socket_path, "status")["loop"]["ticks"]
     cases = {
         "same socket": (rig.config("second.toml"), "another scoutd is already listening on " + rig.socket_path),
-        "same robot": (rig.config("third.toml", socket={"path": str(rig.runtime_dir / "other.sock")},
-                                  paths={"state_dir": str(rig.tmp_path / "state")}), "is busy: another program holds it"),
+        "same robot": (
+            rig.config(
+                "third.toml",
+                socket={"path": str(rig.runtime_dir / "other.sock")},
+                paths={"state_dir": str(rig.tmp_path / "state")},
+            ),
+            "is busy: another program holds it",
+        ),
     }
     figures = {}
     for name, (config, message) in cases.items():
@@ -547,8 +597,11 @@ def test_row17_a_second_daemon_exits_with_a_clear_message_and_never_writes_to_th
     assert first.alive() and request(rig.socket_path, "status")["loop"]["ticks"] > ticks
     assert rig.wire.bad_to_robot == 0 and rig.emulator.controller.counters.bad_frames == 0
     assert request(rig.socket_path, "status")["loop"]["link_errors"] == 0
-    print("\nrow 17: the second daemon exited 1 after " + ", ".join(f"{k} {v:.2f} s" for k, v in figures.items())
-          + " (process start included); the first kept ticking, 0 interleaved bytes")
+    print(
+        "\nrow 17: the second daemon exited 1 after "
+        + ", ".join(f"{k} {v:.2f} s" for k, v in figures.items())
+        + " (process start included); the first kept ticking, 0 interleaved bytes"
+    )
 
 
 # ---------------------------------------------------------------------- row 18: the wall clock steps
@@ -556,18 +609,30 @@ def test_row17_a_second_daemon_exits_with_a_clear_message_and_never_writes_to_th
 #: Where durations are measured: the loop, safety, teleop, jobs, the daemon, its socket and
 #: notifications, and the driver. None of them may read the wall clock.
 DURATION_PATHS = [
-    "scoutd/runtime/loop.py", "scoutd/runtime/safety.py", "scoutd/runtime/teleop.py", "scoutd/runtime/sources.py",
-    "scoutd/runtime/demo.py", "scoutd/runtime/policy_source.py", "scoutd/service/daemon.py",
-    "scoutd/service/notify.py", "scoutd/service/control_socket.py", "scoutd/service/control_client.py",
-    "scoutd/verbs/run.py", "drivers/scout.py", "drivers/link.py",
+    "scoutd/runtime/loop.py",
+    "scoutd/runtime/safety.py",
+    "scoutd/runtime/teleop.py",
+    "scoutd/runtime/sources.py",
+    "scoutd/runtime/demo.py",
+    "scoutd/runtime/policy_source.py",
+    "scoutd/service/daemon.py",
+    "scoutd/service/notify.py",
+    "scoutd/service/control_socket.py",
+    "scoutd/service/control_client.py",
+    "scoutd/verbs/run.py",
+    "drivers/scout.py",
+    "drivers/link.py",
 ]
 WALL_CLOCK = re.compile(r"\btime\.time(_ns)?\(|from time import[^\n]*\btime\b|\bdatetime\.(now|utcnow|today)\(")
 
 
 def test_row18_no_duration_is_measured_on_the_wall_clock():
-    offenders = [f"{path}:{n}: {line.strip()}" for path in DURATION_PATHS
-                 for n, line in enumerate((REPO / path).read_text().splitlines(), start=1)
-                 if WALL_CLOCK.search(line) and not line.lstrip().startswith("#")]
+    offenders = [
+        f"{path}:{n}: {line.strip()}"
+        for path in DURATION_PATHS
+        for n, line in enumerate((REPO / path).read_text().splitlines(), start=1)
+        if WALL_CLOCK.search(line) and not line.lstrip().startswith("#")
+    ]
     assert offenders == []
 
 
@@ -598,6 +663,7 @@ def test_row18_stepping_the_wall_clock_by_an_hour_causes_no_event(rig, events):
 
 
 # ---------------------------------------------------------------------- row 19: SIGTERM at full rate
+
 
 def test_row19_sigterm_at_full_rate_zero_speed_recorder_closed_stopping_exit_0(rig):
     stop_s = unit_seconds("TimeoutStopSec")
@@ -630,8 +696,10 @@ def test_row19_sigterm_at_full_rate_zero_speed_recorder_closed_stopping_exit_0(r
     [episode] = recording.episodes.values()
     assert episode.status == "complete" and len(episode.steps) >= 5
     assert max(max(abs(s["cmd"]["right"]), abs(s["cmd"]["left"])) for s in episode.steps) == top_speed
-    print(f"\nrow 19: exit 0 {exited_s - term_s:.2f} s after SIGTERM (TimeoutStopSec {stop_s:g}); zero speed "
-          f"after {zero_at} in-flight commands at {top_speed}; recording complete with {len(episode.steps)} steps")
+    print(
+        f"\nrow 19: exit 0 {exited_s - term_s:.2f} s after SIGTERM (TimeoutStopSec {stop_s:g}); zero speed "
+        f"after {zero_at} in-flight commands at {top_speed}; recording complete with {len(episode.steps)} steps"
+    )
 
 
 # ---------------------------------------------------------------------- row 21: bad config, bad model

@@ -31,6 +31,7 @@ class Publisher:
         def publish() -> None:
             while not self._stop.wait(0.05):
                 client.publish_twist(channel_id, linear_m_s, 0.0)
+
         self._thread = threading.Thread(target=publish, daemon=True)
         self._thread.start()
 

@@ -16,8 +16,28 @@ def artefacts(tmp_path_factory):
     with pytest.MonkeyPatch.context() as patch:
         patch.setenv("XDG_DATA_HOME", str(out / "xdg"))
         patch.delenv("SUPERSCOUT_STATE_DIR", raising=False)
-        assert cli.main(["demo", "--sim", "--task", "wall-follow-left", "--episodes", "1", "--episode-time", "30",
-                         "--reset-time", "1", "--seed", "11", "--out", str(out / "demos"), "--json"]) == 0
+        assert (
+            cli.main(
+                [
+                    "demo",
+                    "--sim",
+                    "--task",
+                    "wall-follow-left",
+                    "--episodes",
+                    "1",
+                    "--episode-time",
+                    "30",
+                    "--reset-time",
+                    "1",
+                    "--seed",
+                    "11",
+                    "--out",
+                    str(out / "demos"),
+                    "--json",
+                ]
+            )
+            == 0
+        )
         demo = next((out / "demos").glob("*.mcap"))
         assert cli.main(["filter", str(demo)]) == 0
         model = out / "wall.safetensors"

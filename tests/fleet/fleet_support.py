@@ -39,9 +39,14 @@ class RobotProcess:
 
     def start(self) -> RobotProcess:
         env = dict(os.environ, PYTHONPATH=str(REPO))
-        self.process = subprocess.Popen([sys.executable, str(ROBOT_PROCESS), json.dumps(asdict(self.settings)),
-                                         str(self.state_dir)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                        text=True, env=env, cwd=REPO)
+        self.process = subprocess.Popen(
+            [sys.executable, str(ROBOT_PROCESS), json.dumps(asdict(self.settings)), str(self.state_dir)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+            env=env,
+            cwd=REPO,
+        )
         return self
 
     def wait_ready(self) -> None:
@@ -99,8 +104,12 @@ class Fleet:
             robot = f"scout-{n}"
             state_dir = tmp_path / robot
             self.recordings[robot] = seed_state_dir(state_dir, robot, artefacts)
-            settings = FleetSettings(robot, listen=(self.endpoint(free_port()),),
-                                     connect=(self.endpoint(self.workstation_port),), **self.robot_auth(robot))
+            settings = FleetSettings(
+                robot,
+                listen=(self.endpoint(free_port()),),
+                connect=(self.endpoint(self.workstation_port),),
+                **self.robot_auth(robot),
+            )
             self.robots.append(RobotProcess(settings, state_dir).start())
         for robot in self.robots:
             robot.wait_ready()
@@ -113,11 +122,15 @@ class Fleet:
         return dict(self.auth.get("robots", {}).get(robot, self.auth.get("common", {})))
 
     def workstation(self, **extra) -> FleetClient:
-        settings = FleetSettings("workstation", listen=(self.endpoint(self.workstation_port),),
-                                 **self.auth.get("workstation", self.auth.get("common", {})))
+        settings = FleetSettings(
+            "workstation",
+            listen=(self.endpoint(self.workstation_port),),
+            **self.auth.get("workstation", self.auth.get("common", {})),
+        )
         self.client = FleetClient(settings, **extra)
-        assert wait_for(lambda: len([r for r in self.client.status() if not r.stale]) == len(self.robots)), \
+        assert wait_for(lambda: len([r for r in self.client.status() if not r.stale]) == len(self.robots)), (
             "the robots did not join the workstation"
+        )
         return self.client
 
     def close(self) -> None:

@@ -31,8 +31,7 @@ from scoutd.userdata import DataLayout
 
 
 def main() -> None:
-    settings = FleetSettings(**{k: tuple(v) if isinstance(v, list) else v
-                                for k, v in json.loads(sys.argv[1]).items()})
+    settings = FleetSettings(**{k: tuple(v) if isinstance(v, list) else v for k, v in json.loads(sys.argv[1]).items()})
     layout = DataLayout(Path(sys.argv[2]))
     requests = RequestsLog(layout.requests)
     stops: list[int] = []
@@ -51,8 +50,13 @@ def main() -> None:
         op = command["op"]
         reply: dict = {"op": op}
         if op == "request":
-            request_id = requests.open_request(kind="monitor-alert", host_monotonic_s=0.0, pose=[0.0, 0.0, 0.0],
-                                               sensor_history=[], model="wall.safetensors")
+            request_id = requests.open_request(
+                kind="monitor-alert",
+                host_monotonic_s=0.0,
+                pose=[0.0, 0.0, 0.0],
+                sensor_history=[],
+                model="wall.safetensors",
+            )
             node.offer_request(next(r for r in requests.entries() if r["id"] == request_id))
             reply["id"] = request_id
         elif op == "alert":
@@ -71,9 +75,13 @@ def main() -> None:
                 runs[path.name] = [float(w) for w in wheels]
             reply["runs"] = runs
         elif op == "state":
-            reply.update(requests=[r["id"] for r in requests.entries()],
-                         models=sorted(p.name for p in layout.models.glob("*")) if layout.models.is_dir() else [],
-                         stops=len(stops), dropped=node.dropped, error=repr(node.error) if node.error else None)
+            reply.update(
+                requests=[r["id"] for r in requests.entries()],
+                models=sorted(p.name for p in layout.models.glob("*")) if layout.models.is_dir() else [],
+                stops=len(stops),
+                dropped=node.dropped,
+                error=repr(node.error) if node.error else None,
+            )
         elif op == "quit":
             node.close()
             print(json.dumps(reply), flush=True)

@@ -28,28 +28,59 @@ def make_ca_and_certificate(folder, name: str) -> dict[str, str]:
     def openssl(*args):
         subprocess.run(["openssl", *args], check=True, capture_output=True, cwd=folder)
 
-    openssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2", "-subj", f"/CN={name}-ca",
-            "-keyout", "ca.key", "-out", "ca.pem")
+    openssl(
+        "req",
+        "-x509",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-days",
+        "2",
+        "-subj",
+        f"/CN={name}-ca",
+        "-keyout",
+        "ca.key",
+        "-out",
+        "ca.pem",
+    )
     openssl("req", "-newkey", "rsa:2048", "-nodes", "-subj", "/CN=127.0.0.1", "-keyout", "node.key", "-out", "node.csr")
     (folder / "ext.cnf").write_text("subjectAltName=IP:127.0.0.1\n")
-    openssl("x509", "-req", "-in", "node.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial", "-days", "2",
-            "-extfile", "ext.cnf", "-out", "node.pem")
+    openssl(
+        "x509",
+        "-req",
+        "-in",
+        "node.csr",
+        "-CA",
+        "ca.pem",
+        "-CAkey",
+        "ca.key",
+        "-CAcreateserial",
+        "-days",
+        "2",
+        "-extfile",
+        "ext.cnf",
+        "-out",
+        "node.pem",
+    )
     os.chmod(folder / "node.key", 0o600)
-    return {"tls_root_ca": str(folder / "ca.pem"), "tls_certificate": str(folder / "node.pem"),
-            "tls_private_key": str(folder / "node.key")}
+    return {
+        "tls_root_ca": str(folder / "ca.pem"),
+        "tls_certificate": str(folder / "node.pem"),
+        "tls_private_key": str(folder / "node.key"),
+    }
 
 
 def assert_outsider_gets_nothing(fleet: Fleet, outsider: FleetClient, artefacts, tmp_path) -> None:
     _, _, model = artefacts
-    assert outsider.peer_count() == 0                      # cannot join
+    assert outsider.peer_count() == 0  # cannot join
     assert outsider.status() == []
-    assert outsider.catalogs() == {}                       # cannot read recordings
+    assert outsider.catalogs() == {}  # cannot read recordings
     assert outsider.pull(tmp_path / "stolen").fetched == 0
     assert not any((tmp_path / "stolen").rglob("*.mcap"))
     data = model.read_bytes()
     result = outsider.install("scout-1", model.name, data, hashlib.sha256(data).hexdigest())
     assert not result.installed and "did not answer" in result.reason  # cannot install a model
-    assert "error" in outsider.command("scout-2", "stop")   # cannot stop anything
+    assert "error" in outsider.command("scout-2", "stop")  # cannot stop anything
     for robot in fleet.robots:
         state = robot.ask("state")
         assert state["models"] == [] and state["stops"] == 0
@@ -73,8 +104,12 @@ def outsiders():
 
 def test_user_password_keeps_out_a_peer_without_them_or_with_a_wrong_one(tmp_path, artefacts, outsiders):
     secrets = password_file(tmp_path / "fleet-passwords", {"robot": "r0b0t-pw", "workstation": "w0rk-pw"})
-    fleet = Fleet(tmp_path / "fleet", artefacts, common={"user": "robot", "password_file": secrets},
-                  workstation={"user": "workstation", "password_file": secrets})
+    fleet = Fleet(
+        tmp_path / "fleet",
+        artefacts,
+        common={"user": "robot", "password_file": secrets},
+        workstation={"user": "workstation", "password_file": secrets},
+    )
     try:
         targets = tuple(robot.settings.listen[0] for robot in fleet.robots)
         nobody = FleetClient(FleetSettings("nobody", connect=targets))
@@ -93,18 +128,26 @@ def test_mutual_tls_keeps_out_a_peer_without_a_certificate_of_the_fleet(tmp_path
     ours = make_ca_and_certificate(tmp_path / "ours", "fleet")
     theirs = make_ca_and_certificate(tmp_path / "theirs", "other")
     secrets = password_file(tmp_path / "fleet-passwords", {"robot": "r0b0t-pw", "workstation": "w0rk-pw"})
-    fleet = Fleet(tmp_path / "fleet", artefacts, common={"user": "robot", "password_file": secrets, **ours},
-                  workstation={"user": "workstation", "password_file": secrets, **ours})
+    fleet = Fleet(
+        tmp_path / "fleet",
+        artefacts,
+        common={"user": "robot", "password_file": secrets, **ours},
+        workstation={"user": "workstation", "password_file": secrets, **ours},
+    )
     try:
         targets = tuple(robot.settings.listen[0] for robot in fleet.robots)
         assert all(t.startswith("tls/") for t in targets)
-        plain = FleetClient(FleetSettings("plain", connect=tuple("tcp/" + t[4:] for t in targets),
-                                          user="workstation", password_file=secrets))
+        plain = FleetClient(
+            FleetSettings(
+                "plain", connect=tuple("tcp/" + t[4:] for t in targets), user="workstation", password_file=secrets
+            )
+        )
         outsiders.append(plain)
         assert_outsider_gets_nothing(fleet, plain, artefacts, tmp_path / "plain")
         # The password is right, the certificate is from another authority.
-        forged = FleetClient(FleetSettings("forged", connect=targets, user="workstation", password_file=secrets,
-                                           **theirs))
+        forged = FleetClient(
+            FleetSettings("forged", connect=targets, user="workstation", password_file=secrets, **theirs)
+        )
         outsiders.append(forged)
         assert_outsider_gets_nothing(fleet, forged, artefacts, tmp_path / "forged")
         assert_insider_gets_everything(fleet, tmp_path)

@@ -77,7 +77,9 @@ def test_a_model_pushed_to_all_robots_is_used_by_their_next_run(fleet, artefacts
     client = fleet.workstation()
     _, _, model = artefacts
     results = client.push(model)
-    assert [(r.robot, r.installed) for r in results] == [("scout-1", True), ("scout-2", True), ("scout-3", True)], results
+    assert [(r.robot, r.installed) for r in results] == [("scout-1", True), ("scout-2", True), ("scout-3", True)], (
+        results
+    )
     for robot in fleet.robots:
         runs = robot.ask("next_run")["runs"]
         assert list(runs) == [model.name] and len(runs[model.name]) == 2
@@ -148,7 +150,8 @@ def test_partition_robots_keep_logging_and_everything_arrives_once_back(fleet, t
     assert open_ids == sorted(i for ids in logged.values() for i in ids)
     report = client.pull(out)
     assert report.failed == 0 and report.fetched == 3
-    assert sorted(n for r in report.robots.values() for n in r.fetched) == \
-        sorted(f"{r.robot}-during-cut.mcap" for r in fleet.robots)
+    assert sorted(n for r in report.robots.values() for n in r.fetched) == sorted(
+        f"{r.robot}-during-cut.mcap" for r in fleet.robots
+    )
     assert pulled_files(out) == robot_files(fleet)  # nothing lost, nothing twice
     assert all(robot.ask("state")["error"] is None for robot in fleet.robots)

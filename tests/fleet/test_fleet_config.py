@@ -45,8 +45,12 @@ def test_no_fleet_section_means_no_fleet_and_no_port(tmp_path):
 
 
 def test_a_fleet_section_with_endpoints_joins(tmp_path):
-    config = load_config(write(tmp_path, '[fleet]\nrobot_id = "scout-2"\nlisten = ["tcp/0.0.0.0:7447"]\n'
-                                         'connect = ["tcp/192.168.1.20:7447"]\n'))
+    config = load_config(
+        write(
+            tmp_path,
+            '[fleet]\nrobot_id = "scout-2"\nlisten = ["tcp/0.0.0.0:7447"]\nconnect = ["tcp/192.168.1.20:7447"]\n',
+        )
+    )
     assert config.fleet.configured
     settings = settings_from_section(config.fleet)
     assert settings.robot_id == "scout-2"
@@ -56,18 +60,24 @@ def test_a_fleet_section_with_endpoints_joins(tmp_path):
     assert json.loads(zenoh.get_json("scouting/multicast/enabled")) is False
 
 
-@pytest.mark.parametrize("text, key, says", [
-    ('listen = "tcp/0.0.0.0:7447"', "fleet.listen", "a list of strings"),
-    ('listen = ["0.0.0.0:7447"]', "fleet.listen", "Zenoh endpoints such as"),
-    ('connect = ["tcp/10.0.0.1:99999"]', "fleet.connect", "is not one"),
-    ('robot_id = "scout/2"', "fleet.robot_id", "letters, digits"),
-    ('user = "robot"', "fleet.password_file", "authentication needs both"),
-    ('password_file = "relative/path"', "fleet.password_file", "absolute path"),
-    ('tls_root_ca = "/etc/scoutd/ca.pem"', "fleet.tls_certificate", "TLS needs all of"),
-    ('tls_root_ca = "/a"\ntls_certificate = "/b"\ntls_private_key = "/c"\nlisten = ["tcp/0.0.0.0:7447"]',
-     "fleet.listen", "not a tls/ endpoint"),
-    ('endpoints = []', "fleet.endpoints", "not a known key"),
-])
+@pytest.mark.parametrize(
+    "text, key, says",
+    [
+        ('listen = "tcp/0.0.0.0:7447"', "fleet.listen", "a list of strings"),
+        ('listen = ["0.0.0.0:7447"]', "fleet.listen", "Zenoh endpoints such as"),
+        ('connect = ["tcp/10.0.0.1:99999"]', "fleet.connect", "is not one"),
+        ('robot_id = "scout/2"', "fleet.robot_id", "letters, digits"),
+        ('user = "robot"', "fleet.password_file", "authentication needs both"),
+        ('password_file = "relative/path"', "fleet.password_file", "absolute path"),
+        ('tls_root_ca = "/etc/scoutd/ca.pem"', "fleet.tls_certificate", "TLS needs all of"),
+        (
+            'tls_root_ca = "/a"\ntls_certificate = "/b"\ntls_private_key = "/c"\nlisten = ["tcp/0.0.0.0:7447"]',
+            "fleet.listen",
+            "not a tls/ endpoint",
+        ),
+        ("endpoints = []", "fleet.endpoints", "not a known key"),
+    ],
+)
 def test_each_mistake_names_its_key(tmp_path, text, key, says):
     with pytest.raises(ConfigError) as info:
         load_config(write(tmp_path, f"[fleet]\n{text}\n"))

@@ -18,9 +18,16 @@ from scoutd.jobs.monitor_replay import MonitorReplayRequest
 from scoutd.jobs.policy_run import RunRequest
 from scoutd.jobs.quickstart import QuickstartRequest
 
-VERBS = {"filter": (FilterRequest,), "train": (TrainRequest,), "experiment": (ExperimentRequest,),
-         "quickstart": (QuickstartRequest,), "monitor": (MonitorReplayRequest,), "drive": (DriveRequest, RobotChoice),
-         "demo": (DemoRequest, RobotChoice), "run": (RunRequest, RobotChoice)}
+VERBS = {
+    "filter": (FilterRequest,),
+    "train": (TrainRequest,),
+    "experiment": (ExperimentRequest,),
+    "quickstart": (QuickstartRequest,),
+    "monitor": (MonitorReplayRequest,),
+    "drive": (DriveRequest, RobotChoice),
+    "demo": (DemoRequest, RobotChoice),
+    "run": (RunRequest, RobotChoice),
+}
 
 
 def _verb_parser(name: str) -> argparse.ArgumentParser:
@@ -37,8 +44,12 @@ def test_each_option_defaults_to_its_request_field(verb):
     checked = 0
     for action in _verb_parser(verb)._actions:
         for cls in VERBS[verb]:
-            if (action.dest in cls.__dataclass_fields__ and action.option_strings and not action.required
-                    and _has_default(cls, action.dest)):
+            if (
+                action.dest in cls.__dataclass_fields__
+                and action.option_strings
+                and not action.required
+                and _has_default(cls, action.dest)
+            ):
                 # --world of the task verbs defaults to the task's world (RobotChoice.world_for)
                 if action.dest == "world" and verb == "drive":
                     continue

@@ -15,13 +15,16 @@ from scoutd.learning.selection import load_sidecar, sidecar_path
 from scoutd.outputs import OutputRefusedError
 
 
-@pytest.mark.parametrize("changes, option", [
-    ({"files": ()}, "FILE"),
-    ({"key_sensors": 0}, "--key-sensors"),
-    ({"smoothing": "median"}, "--smoothing"),
-    ({"slope_window": 1}, "--slope-window"),
-    ({"key_threshold": 2.0, "key_sensors": 2}, "--key-threshold"),
-])
+@pytest.mark.parametrize(
+    "changes, option",
+    [
+        ({"files": ()}, "FILE"),
+        ({"key_sensors": 0}, "--key-sensors"),
+        ({"smoothing": "median"}, "--smoothing"),
+        ({"slope_window": 1}, "--slope-window"),
+        ({"key_threshold": 2.0, "key_sensors": 2}, "--key-threshold"),
+    ],
+)
 def test_a_bad_filter_request_names_the_option(changes, option):
     with pytest.raises(RequestError) as caught:
         FilterRequest(**{"files": ("d.mcap",), **changes})
@@ -46,8 +49,22 @@ def test_the_filter_writes_a_sidecar_per_file_and_reports_each_as_it_is_done(sho
     with pytest.raises(dataclasses.FrozenInstanceError):
         result.view = "pairs"  # type: ignore[misc]  # the point: results are frozen
     as_json = json.loads(json.dumps(result.to_json()))
-    assert {"file", "sidecar", "view", "replaced", "key_sensors", "characteristic_vector", "tolerance",
-            "kept_fraction", "episodes", "scores", "view_choice", "plots", "masks", "selection"} <= set(as_json)
+    assert {
+        "file",
+        "sidecar",
+        "view",
+        "replaced",
+        "key_sensors",
+        "characteristic_vector",
+        "tolerance",
+        "kept_fraction",
+        "episodes",
+        "scores",
+        "view_choice",
+        "plots",
+        "masks",
+        "selection",
+    } <= set(as_json)
 
     (again,) = run_filter(FilterRequest(files=(str(demo),)))
     assert again.replaced and again.replaced.startswith("view raw, key sensors ")  # what it replaced

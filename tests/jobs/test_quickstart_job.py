@@ -18,12 +18,15 @@ from scoutd.outputs import OutputRefusedError
 from scoutd.userdata import data_layout
 
 
-@pytest.mark.parametrize("changes, option", [
-    ({"episodes": 0}, "--episodes"),
-    ({"episode_time": 0.0}, "--episode-time"),
-    ({"seeds": 0}, "--seeds"),
-    ({"epochs": -1}, "--epochs"),
-])
+@pytest.mark.parametrize(
+    "changes, option",
+    [
+        ({"episodes": 0}, "--episodes"),
+        ({"episode_time": 0.0}, "--episode-time"),
+        ({"seeds": 0}, "--seeds"),
+        ({"epochs": -1}, "--epochs"),
+    ],
+)
 def test_a_bad_quickstart_request_names_the_option(changes, option):
     with pytest.raises(RequestError) as caught:
         QuickstartRequest(**changes)
@@ -39,8 +42,13 @@ def test_the_quickstart_runs_its_five_stages_in_order_with_a_typed_result_each(t
     steps = [e.detail["stage"] for e in events if e.kind == "step"]
     assert steps == [1, 2, 3, 4, 5]
     done = [(e.detail["stage"], type(e.detail["result"])) for e in events if e.kind == "step_done"]
-    assert done == [(1, DriveResult), (2, DemoResult), (3, FilterResult), (4, TrainOutcome),
-                    *[(5, QuickstartRun)] * len(RUN_WORLDS)]
+    assert done == [
+        (1, DriveResult),
+        (2, DemoResult),
+        (3, FilterResult),
+        (4, TrainOutcome),
+        *[(5, QuickstartRun)] * len(RUN_WORLDS),
+    ]
     # each stage's own events reach the quickstart's listeners, inside its stage
     kinds_in_stage = {}
     stage = 0

@@ -15,25 +15,31 @@ def test_a_request_round_trips_through_its_json_form():
     assert TrainRequest.from_json(request.to_json()) == request
 
 
-@pytest.mark.parametrize("payload, option", [
-    ({"episodes": 0}, "--episodes"),
-    ({"episode_time": -1.0}, "--episode-time"),
-    ({"task": "dance"}, "--task"),
-    ({"input": "telepathy"}, "--input"),
-    ({"rate": 500.0}, "--rate"),
-])
+@pytest.mark.parametrize(
+    "payload, option",
+    [
+        ({"episodes": 0}, "--episodes"),
+        ({"episode_time": -1.0}, "--episode-time"),
+        ({"task": "dance"}, "--task"),
+        ({"input": "telepathy"}, "--input"),
+        ({"rate": 500.0}, "--rate"),
+    ],
+)
 def test_a_bad_value_is_refused_naming_the_option(payload, option):
     with pytest.raises(RequestError) as caught:
         DemoRequest.from_json(payload)
     assert caught.value.option == option and str(caught.value).startswith(option)
 
 
-@pytest.mark.parametrize("payload, field", [
-    ({"episodes": "3"}, "episodes"),
-    ({"episodes": 2.5}, "episodes"),
-    ({"episodes": True}, "episodes"),
-    ({"episode_time": "long"}, "episode_time"),
-])
+@pytest.mark.parametrize(
+    "payload, field",
+    [
+        ({"episodes": "3"}, "episodes"),
+        ({"episodes": 2.5}, "episodes"),
+        ({"episodes": True}, "episodes"),
+        ({"episode_time": "long"}, "episode_time"),
+    ],
+)
 def test_a_wrong_type_is_refused_naming_the_field(payload, field):
     with pytest.raises(RequestError, match=rf"^{field}: must be"):
         DemoRequest.from_json(payload)

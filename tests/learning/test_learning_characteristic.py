@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_learning_synthetic import TARGET_LEFT_IN, midline_traversal, wall_following
 
 from scoutd.learning.characteristic import KeySensorRule, find_characteristic, fullest_bin_mean
 from scoutd.learning.errors import LearningError
 from scoutd.learning.views import make_view
-from test_learning_synthetic import TARGET_LEFT_IN, midline_traversal, wall_following
 
 
 def test_fullest_bin_mean_on_a_hand_example():

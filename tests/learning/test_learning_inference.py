@@ -10,17 +10,26 @@ from scoutd.learning.model import Policy, PolicyInputs
 from scoutd.learning.views import make_view
 
 
-def random_policy(view: str, key_names: tuple[str, ...], seed: int = 0, hidden: int = 6,
-                  activation: str = "tanh") -> Policy:
+def random_policy(
+    view: str, key_names: tuple[str, ...], seed: int = 0, hidden: int = 6, activation: str = "tanh"
+) -> Policy:
     names = make_view(view).sensor_names
     inputs = PolicyInputs(view=view, key_indices=tuple(names.index(n) for n in key_names), key_names=key_names)
     rng = np.random.default_rng(seed)
     n = inputs.count
-    weights = [(rng.normal(0, 0.5, (hidden, n)), rng.normal(0, 0.5, hidden)),
-               (rng.normal(0, 0.5, (2, hidden)), rng.normal(0, 0.5, 2))]
-    return Policy(weights, activation, inputs, input_mean=rng.uniform(20, 200, n),
-                  input_std=rng.uniform(5, 60, n), output_mean=np.array([100.0, 95.0]),
-                  output_std=np.array([30.0, 25.0]))
+    weights = [
+        (rng.normal(0, 0.5, (hidden, n)), rng.normal(0, 0.5, hidden)),
+        (rng.normal(0, 0.5, (2, hidden)), rng.normal(0, 0.5, 2)),
+    ]
+    return Policy(
+        weights,
+        activation,
+        inputs,
+        input_mean=rng.uniform(20, 200, n),
+        input_std=rng.uniform(5, 60, n),
+        output_mean=np.array([100.0, 95.0]),
+        output_std=np.array([30.0, 25.0]),
+    )
 
 
 def sonar_stream(steps: int, seed: int = 1) -> np.ndarray:
@@ -36,13 +45,17 @@ def composed_step(policy: Policy, stream: np.ndarray, times) -> np.ndarray:
     for i in range(len(stream)):
         lo = max(0, i - 1)
         # Without times the policy counts ticks from 0 s, 1 s apart.
-        t = np.arange(lo, i + 1, dtype=float) if times is None else np.asarray(times[lo:i + 1], float)
-        out.append(policy.forward_numpy(policy.inputs.compute(stream[lo:i + 1], t)[-1:])[0])
+        t = np.arange(lo, i + 1, dtype=float) if times is None else np.asarray(times[lo : i + 1], float)
+        out.append(policy.forward_numpy(policy.inputs.compute(stream[lo : i + 1], t)[-1:])[0])
     return np.array(out)
 
 
-CASES = [("raw", ("sonar_4",)), ("raw", ("sonar_3", "sonar_4", "sonar_5")),
-         ("pairs", ("sonar_2-sonar_14", "sonar_4-sonar_12")), ("raw+rates", ("sonar_4", "rate_sonar_4"))]
+CASES = [
+    ("raw", ("sonar_4",)),
+    ("raw", ("sonar_3", "sonar_4", "sonar_5")),
+    ("pairs", ("sonar_2-sonar_14", "sonar_4-sonar_12")),
+    ("raw+rates", ("sonar_4", "rate_sonar_4")),
+]
 
 
 @pytest.mark.parametrize("view,keys", CASES)

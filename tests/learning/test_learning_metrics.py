@@ -9,9 +9,20 @@ from scoutd.learning.metrics import forward_progress_failure, run_metrics
 
 def _metrics(along_m, t):
     sonar = np.full((len(t), 16), 40.0)
-    return run_metrics(sonar, view="raw", key_indices=[4], characteristic_vector=[40.0],
-                       positional_error_m=np.zeros(len(t)), positional_error_kind="test", along_m=along_m,
-                       t=t, collisions=0, alerts=0, failure_window_s=20.0, failure_min_progress_m=0.3)
+    return run_metrics(
+        sonar,
+        view="raw",
+        key_indices=[4],
+        characteristic_vector=[40.0],
+        positional_error_m=np.zeros(len(t)),
+        positional_error_kind="test",
+        along_m=along_m,
+        t=t,
+        collisions=0,
+        alerts=0,
+        failure_window_s=20.0,
+        failure_min_progress_m=0.3,
+    )
 
 
 def test_progress_everywhere_is_no_failure_and_says_the_criterion():

@@ -4,13 +4,18 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_learning_synthetic import SYNTHETIC_FILTER, wall_following
 
 from scoutd.learning.errors import LearningError
 from scoutd.learning.monitor import (
-    DEGRADING, OUT_OF_RANGE, RECOVERED, OnlineMonitor, calibrate_monitor, replay,
+    DEGRADING,
+    OUT_OF_RANGE,
+    RECOVERED,
+    OnlineMonitor,
+    calibrate_monitor,
+    replay,
 )
 from scoutd.learning.selection import select
-from test_learning_synthetic import SYNTHETIC_FILTER, wall_following
 
 
 @pytest.fixture(scope="module")
@@ -109,10 +114,15 @@ def test_a_degrading_alert_names_the_distance_with_unit_and_the_threshold(calibr
     assert f"{alert.distance:.2f} in is above the threshold {alert.threshold:.2f} in" in line
 
 
-@pytest.mark.parametrize(("name", "label"), [
-    ("sonar_3", "sonar 3"), ("key:sonar_4", "key sensor sonar 4"),
-    ("key:sonar_2-sonar_4", "key sensor pair 2-4"), ("key:rate_sonar_5", "key sensor rate of sonar 5"),
-])
+@pytest.mark.parametrize(
+    ("name", "label"),
+    [
+        ("sonar_3", "sonar 3"),
+        ("key:sonar_4", "key sensor sonar 4"),
+        ("key:sonar_2-sonar_4", "key sensor pair 2-4"),
+        ("key:rate_sonar_5", "key sensor rate of sonar 5"),
+    ],
+)
 def test_inputs_are_named_as_people_say_them(name, label):
     from scoutd.learning.monitor import input_label
 
@@ -158,8 +168,17 @@ def test_settled_steps_leave_out_the_apex_of_a_repositioning_held_away_from_the_
 
     # on the path (1 in), driven out (dropped), rolled 3 s at 20 in (flat, kept), corrected back
     # with a pause half-way, then on the path again
-    distance = np.concatenate([np.full(50, 1.0), np.linspace(1, 20, 20), np.full(30, 20.0),
-                               np.linspace(20, 10, 10), np.full(20, 10.0), np.linspace(10, 1, 10), np.full(60, 1.0)])
+    distance = np.concatenate(
+        [
+            np.full(50, 1.0),
+            np.linspace(1, 20, 20),
+            np.full(30, 20.0),
+            np.linspace(20, 10, 10),
+            np.full(20, 10.0),
+            np.linspace(10, 1, 10),
+            np.full(60, 1.0),
+        ]
+    )
     slope = np.gradient(distance, 0.1)
     keep = np.ones(distance.size, dtype=bool)
     keep[50:70] = False
@@ -197,8 +216,7 @@ def test_calibration_without_enough_settled_steps_falls_back_to_the_steady_ones(
 
 
 def test_a_calibration_without_the_new_keys_still_builds_a_monitor(calibration):
-    old = {k: v for k, v in calibration.items()
-           if k not in ("settled_quantiles", "threshold_basis", "settled_steps")}
+    old = {k: v for k, v in calibration.items() if k not in ("settled_quantiles", "threshold_basis", "settled_steps")}
     old["settings"] = {k: v for k, v in old["settings"].items() if k != "return_fraction"}
     monitor = OnlineMonitor.from_calibration(old)
     assert monitor.threshold == calibration["threshold"]

@@ -17,11 +17,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_learning_synthetic import wall_following
 
 from scoutd.cli import main as scoutctl
 from scoutd.learning.selection import select
 from scoutd.runtime.recording import load_demo_arrays
-from test_learning_synthetic import wall_following
 
 PRECISION_FLOOR = 0.80
 RECALL_FLOOR = 0.90
@@ -32,16 +32,32 @@ def recorded(tmp_path_factory):
     def record(task: str, seed: int):
         out = tmp_path_factory.mktemp(task)
         with contextlib.redirect_stdout(io.StringIO()):
-            code = scoutctl(["demo", "--sim", "--task", task, "--seed", str(seed), "--episodes", "2",
-                             "--episode-time", "40", "--out", str(out)])
+            code = scoutctl(
+                [
+                    "demo",
+                    "--sim",
+                    "--task",
+                    task,
+                    "--seed",
+                    str(seed),
+                    "--episodes",
+                    "2",
+                    "--episode-time",
+                    "40",
+                    "--out",
+                    str(out),
+                ]
+            )
         assert code == 0
         return load_demo_arrays(sorted(Path(out).glob("*.mcap")))
 
     return {"wall-follow-left": record("wall-follow-left", 3), "midline": record("midline", 3)}
 
 
-@pytest.mark.parametrize("task, view, key_sensor", [("wall-follow-left", "nearest", "nearest_4"),
-                                                    ("midline", "opposite", "nearest_4-nearest_12")])
+@pytest.mark.parametrize(
+    "task, view, key_sensor",
+    [("wall-follow-left", "nearest", "nearest_4"), ("midline", "opposite", "nearest_4-nearest_12")],
+)
 def test_default_filter_drops_the_repositioning_of_a_recorded_session(recorded, task, view, key_sensor):
     demo = recorded[task]
     assert demo.label is not None and 0.1 < demo.label.mean() < 0.4
@@ -64,7 +80,9 @@ def test_zero_tolerance_drops_about_half_of_the_steady_steps_and_the_calibrated_
 
 def test_the_former_one_second_window_misses_most_of_the_recorded_repositioning(recorded):
     # Each sonar refreshes about once a second, so a 1 s window sees at most one fresh reading.
-    result = select(recorded["wall-follow-left"], key_mode="relative", smooth_window=5, slope_window=11, tolerance_k=3.0)
+    result = select(
+        recorded["wall-follow-left"], key_mode="relative", smooth_window=5, slope_window=11, tolerance_k=3.0
+    )
     assert result.scores["recall"] < RECALL_FLOOR
 
 

@@ -7,14 +7,21 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from test_learning_synthetic import SYNTHETIC_FILTER, midline_traversal, wall_following
 
 from scoutd.learning.dataset import DemoArrays
 from scoutd.learning.errors import LearningError
 from scoutd.learning.selection import (
-    calibrate_tolerance, episode_bounds, hysteresis_keep, load_sidecar, moving_average, save_sidecar, select,
-    sidecar_path, window_slopes,
+    calibrate_tolerance,
+    episode_bounds,
+    hysteresis_keep,
+    load_sidecar,
+    moving_average,
+    save_sidecar,
+    select,
+    sidecar_path,
+    window_slopes,
 )
-from test_learning_synthetic import SYNTHETIC_FILTER, midline_traversal, wall_following
 
 
 def test_slope_of_a_linear_ramp_is_exact_everywhere_including_edges():
@@ -168,9 +175,18 @@ def test_nan_readings_are_a_clear_error():
 
 def test_episode_shorter_than_the_slope_window_is_a_clear_error():
     demo = wall_following(episodes=1)
-    short = DemoArrays.concatenate([demo, DemoArrays(
-        sonar_in=demo.sonar_in[:5], cmd=demo.cmd[:5], episode=np.zeros(5, int), t=demo.t[:5],
-        label=demo.label[:5])])
+    short = DemoArrays.concatenate(
+        [
+            demo,
+            DemoArrays(
+                sonar_in=demo.sonar_in[:5],
+                cmd=demo.cmd[:5],
+                episode=np.zeros(5, int),
+                t=demo.t[:5],
+                label=demo.label[:5],
+            ),
+        ]
+    )
     with pytest.raises(LearningError, match="episode 1 has 5 steps.*lower slope_window"):
         select(short)
 

@@ -99,14 +99,26 @@ def wall_following(episodes=3, steps=900, seed=0, noise_in=0.7, dead_sonar=None,
         # Repositioning mostly drives away from the wall (never into it).
         events = _events(rng, steps, repositionings, lambda r: -1.0) if repositionings else []
         sonar, cmd, label, pose = _drive(
-            steps, rng, lambda y, x: -y, lambda x: (wall_y,), events, noise_in,
+            steps,
+            rng,
+            lambda y, x: -y,
+            lambda x: (wall_y,),
+            events,
+            noise_in,
         )
         if dead_sonar is not None:
             sonar[:, dead_sonar] = 40.0
-        parts.append(DemoArrays(
-            sonar_in=sonar, cmd=cmd, episode=np.full(steps, e, dtype=np.int64),
-            t=np.arange(steps) * DT_S + 1000.0 * e, label=label, pose=pose, source=f"synthetic-wall-{e}",
-        ))
+        parts.append(
+            DemoArrays(
+                sonar_in=sonar,
+                cmd=cmd,
+                episode=np.full(steps, e, dtype=np.int64),
+                t=np.arange(steps) * DT_S + 1000.0 * e,
+                label=label,
+                pose=pose,
+                source=f"synthetic-wall-{e}",
+            )
+        )
     return DemoArrays.concatenate(parts)
 
 
@@ -121,12 +133,24 @@ def midline_traversal(episodes=3, steps=900, seed=1, noise_in=0.7):
     for e in range(episodes):
         events = _events(rng, steps, 3, lambda r: float(r.choice([-1.0, 1.0])))
         sonar, cmd, label, pose = _drive(
-            steps, rng, lambda y, x: -y, lambda x: (half_width(x), -half_width(x)), events, noise_in,
+            steps,
+            rng,
+            lambda y, x: -y,
+            lambda x: (half_width(x), -half_width(x)),
+            events,
+            noise_in,
         )
-        parts.append(DemoArrays(
-            sonar_in=sonar, cmd=cmd, episode=np.full(steps, e, dtype=np.int64),
-            t=np.arange(steps) * DT_S + 1000.0 * e, label=label, pose=pose, source=f"synthetic-hall-{e}",
-        ))
+        parts.append(
+            DemoArrays(
+                sonar_in=sonar,
+                cmd=cmd,
+                episode=np.full(steps, e, dtype=np.int64),
+                t=np.arange(steps) * DT_S + 1000.0 * e,
+                label=label,
+                pose=pose,
+                source=f"synthetic-hall-{e}",
+            )
+        )
     return DemoArrays.concatenate(parts)
 
 

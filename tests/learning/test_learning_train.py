@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from test_learning_synthetic import wall_following
 
 from scoutd.learning.bundle import BundleError, load_bundle, save_bundle, write_bundle
 from scoutd.learning.errors import LearningError, PolicyError
@@ -14,7 +15,6 @@ from scoutd.learning.model import Policy
 from scoutd.learning.monitor import calibrate_monitor
 from scoutd.learning.selection import select
 from scoutd.learning.train import split_by_episode, train
-from test_learning_synthetic import wall_following
 
 FAST = {"epochs": 5, "progress": False}
 
@@ -115,8 +115,9 @@ def test_bundle_round_trip_and_numpy_equals_torch(trained, demo_and_selection, t
     with torch.no_grad():
         norm = trained.normalisation
         expected = trained.best(torch.from_numpy((inputs - norm["input_mean"]) / norm["input_std"])).numpy()
-    np.testing.assert_allclose(policy.forward_numpy(inputs), expected * norm["output_std"] + norm["output_mean"],
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        policy.forward_numpy(inputs), expected * norm["output_std"] + norm["output_mean"], atol=1e-6
+    )
     step = policy.step(demo.sonar_in[0], demo.t[0])
     np.testing.assert_allclose(step, policy.forward_numpy(inputs[:1])[0], atol=1e-9)
 
@@ -145,8 +146,11 @@ def test_random_bytes_and_foreign_torch_files_are_named_in_our_words(tmp_path):
     torch.save(torch.nn.Linear(2, 2), foreign)  # a whole module: not plain data
     empty = tmp_path / "empty.pt"
     empty.write_bytes(b"")
-    for path, words in ((noise, "not a model bundle"), (foreign, "a PyTorch file, but not a superscout model bundle"),
-                        (empty, "the file is empty")):
+    for path, words in (
+        (noise, "not a model bundle"),
+        (foreign, "a PyTorch file, but not a superscout model bundle"),
+        (empty, "the file is empty"),
+    ):
         with pytest.raises(BundleError) as caught:
             load_bundle(path)
         message = str(caught.value)
@@ -179,8 +183,9 @@ def test_nan_in_or_out_of_the_policy_is_a_policy_error(trained, demo_and_selecti
         policy.forward_numpy(np.zeros((1, policy.inputs.count)))
 
 
-def test_bundles_are_safetensors_and_every_kind_of_wrong_file_is_one_bundle_error(trained, demo_and_selection,
-                                                                                  tmp_path):
+def test_bundles_are_safetensors_and_every_kind_of_wrong_file_is_one_bundle_error(
+    trained, demo_and_selection, tmp_path
+):
     from safetensors.numpy import load, save
 
     _, result = demo_and_selection

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+from test_learning_synthetic import midline_traversal, wall_following
 
 from scoutd.learning.selection import load_sidecar, save_sidecar, select
 from scoutd.learning.view_choice import AUTO_VIEWS, _more_data, arc_counterpart, choose_view
-from test_learning_synthetic import midline_traversal, wall_following
 
 
 def test_auto_picks_raw_for_wall_following_and_pairs_for_the_midline_and_filters_them_over_arcs():
@@ -46,8 +46,9 @@ def test_auto_is_the_default_and_its_choice_is_kept_in_the_sidecar(tmp_path):
     result = select(demo)
     assert result.params["view"] == "auto" and result.view == "opposite"
     chosen = (result.extra["view_choice"]["key_sensor"],)
-    np.testing.assert_array_equal(result.keep, select(demo, view="opposite", key_mode="named",
-                                                       key_sensor_names=chosen).keep)
+    np.testing.assert_array_equal(
+        result.keep, select(demo, view="opposite", key_mode="named", key_sensor_names=chosen).keep
+    )
     back = load_sidecar(save_sidecar(result, tmp_path / "demo.mcap"))
     assert back.extra["view_choice"]["view"] == "opposite"
     assert back.extra["view_choice"]["runner_up"] == result.extra["view_choice"]["runner_up"]

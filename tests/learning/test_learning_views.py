@@ -13,7 +13,8 @@ from scoutd.learning.views import InformativeRule, make_view
 def _demo(sonar, t=None, episode=None):
     steps = sonar.shape[0]
     return DemoArrays(
-        sonar_in=sonar, cmd=np.zeros((steps, 2)),
+        sonar_in=sonar,
+        cmd=np.zeros((steps, 2)),
         episode=np.zeros(steps, dtype=np.int64) if episode is None else episode,
         t=np.arange(steps) * 0.1 if t is None else t,
     )
@@ -122,8 +123,12 @@ def test_the_nearest_echo_over_an_arc_does_not_grow_while_the_robot_only_turns()
 
 def test_opposite_pairs_are_left_minus_right_style_differences_of_disjoint_arcs():
     view = make_view("opposite")
-    assert view.sensor_names == ("nearest_0-nearest_8", "nearest_2-nearest_10", "nearest_4-nearest_12",
-                                 "nearest_6-nearest_14")
+    assert view.sensor_names == (
+        "nearest_0-nearest_8",
+        "nearest_2-nearest_10",
+        "nearest_4-nearest_12",
+        "nearest_6-nearest_14",
+    )
     sonar = np.random.default_rng(3).uniform(10, 100, (40, 16))
     values = view.compute(sonar)
     np.testing.assert_allclose(values[:, 2], sonar[:, [3, 4, 5]].min(axis=1) - sonar[:, [11, 12, 13]].min(axis=1))

@@ -34,6 +34,7 @@ def run_cli(capsys):
             code = exc.code
         captured = capsys.readouterr()
         return code, captured.out, captured.err
+
     return run
 
 
@@ -74,6 +75,7 @@ def in_thread(target):
             box["result"] = target()
         except BaseException as exc:  # handed to the test
             box["error"] = exc
+
     thread = threading.Thread(target=run, daemon=True)
     thread.start()
     return thread, box
@@ -106,8 +108,9 @@ def test_a_live_view_makes_the_emulator_run_in_real_time():
 
 def test_drive_with_live_serves_the_world_and_the_true_pose_in_real_time():
     live = LiveUrl()
-    thread, box = in_thread(lambda: run_drive(DriveRequest(live="127.0.0.1:0"), RobotChoice(sim=True),
-                                              listeners=Listeners([live])))
+    thread, box = in_thread(
+        lambda: run_drive(DriveRequest(live="127.0.0.1:0"), RobotChoice(sim=True), listeners=Listeners([live]))
+    )
     assert live.ready.wait(30)
     viewer = FoxgloveClient(live.url)
     viewer.wait_for_channels(CHANNELS)  # the simulated channels included
@@ -125,8 +128,13 @@ def test_foxglove_input_needs_teleop_allowed():
     robot = open_robot(sim_url("straight-wall", link="live-front-ends-off"))
     try:
         with pytest.raises(RequestError, match="allow_teleop"):
-            make_input_source("foxglove", robot, world_name="straight-wall", task="wall-follow-left",
-                              live_view=LiveView(port=0, allow_teleop=False))
+            make_input_source(
+                "foxglove",
+                robot,
+                world_name="straight-wall",
+                task="wall-follow-left",
+                live_view=LiveView(port=0, allow_teleop=False),
+            )
         with pytest.raises(RequestError, match="must be one of"):  # no live view: not an input at all
             make_input_source("foxglove", robot, world_name="straight-wall", task="wall-follow-left")
     finally:
@@ -135,10 +143,14 @@ def test_foxglove_input_needs_teleop_allowed():
 
 def test_a_demonstration_driven_from_the_teleop_panel_is_recorded(tmp_path):
     live = LiveUrl()
-    request = DemoRequest(input="foxglove", live="127.0.0.1:0", episodes=1, episode_time=3.0, reset_time=0.0,
-                          out=str(tmp_path))
-    thread, box = in_thread(lambda: record_demonstrations(
-        request, RobotChoice(sim=True), data=DataLayout(tmp_path), listeners=Listeners([live])))
+    request = DemoRequest(
+        input="foxglove", live="127.0.0.1:0", episodes=1, episode_time=3.0, reset_time=0.0, out=str(tmp_path)
+    )
+    thread, box = in_thread(
+        lambda: record_demonstrations(
+            request, RobotChoice(sim=True), data=DataLayout(tmp_path), listeners=Listeners([live])
+        )
+    )
     assert live.ready.wait(30)
     viewer = FoxgloveClient(live.url)
     viewer.wait_for_channels(["/wheels"])
@@ -148,6 +160,7 @@ def test_a_demonstration_driven_from_the_teleop_panel_is_recorded(tmp_path):
     def publish():
         while not stop.wait(0.05):
             viewer.publish_twist(3, 0.2, 0.0)
+
     publisher = threading.Thread(target=publish, daemon=True)
     publisher.start()
     thread.join(60)
@@ -170,6 +183,7 @@ def test_demo_input_foxglove_implies_live_on_the_default_address(run_cli, monkey
     def refuse_to_listen(self):
         seen["where"] = (self.address, self.requested_port, self.allow_teleop)
         raise LiveViewError("stand-in: not listening in this test")
+
     monkeypatch.setattr(LiveView, "start", refuse_to_listen)
     code, _, err = run_cli("demo", "--sim", "--input", "foxglove", "--out", tmp_path)
     assert code == 1 and "stand-in" in err
@@ -199,8 +213,9 @@ def test_a_job_handed_to_scoutd_says_that_live_is_not_served_from_here(run_cli, 
 
     sent = {}
     monkeypatch.setattr(service_verbs, "daemon_available", lambda path: True)
-    monkeypatch.setattr(service_verbs, "forward_to_daemon",
-                        lambda verb, payload, path: sent.update(verb=verb, payload=payload) or 0)
+    monkeypatch.setattr(
+        service_verbs, "forward_to_daemon", lambda verb, payload, path: sent.update(verb=verb, payload=payload) or 0
+    )
     code, _, err = run_cli("run", "model.pt", "--live")
     assert code == 0 and sent["verb"] == "run" and "live" not in sent["payload"]
     assert "--live is not served for a job scoutd runs" in err and "[live] enabled = true" in err

@@ -61,17 +61,34 @@ def _written_fields(path: Path, documented: dict[str, dict[str, str]]) -> dict[s
 
 
 def _expected_from(writer: str, documented: dict[str, dict[str, str]]) -> dict[str, set[str]]:
-    return {topic: {name for name, written in fields.items()
-                    if written == "always" or f"`{writer}`" in written}
-            for topic, fields in documented.items()}
+    return {
+        topic: {name for name, written in fields.items() if written == "always" or f"`{writer}`" in written}
+        for topic, fields in documented.items()
+    }
 
 
 @pytest.fixture(scope="module")
 def demo_file(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("demo")
-    code = cli.main(["demo", "--sim", "--task", "wall-follow-left", "--episodes", "2",
-                     "--episode-time", "2", "--reset-time", "0.5", "--seed", "3",
-                     "--out", str(out), "--json"])
+    code = cli.main(
+        [
+            "demo",
+            "--sim",
+            "--task",
+            "wall-follow-left",
+            "--episodes",
+            "2",
+            "--episode-time",
+            "2",
+            "--reset-time",
+            "0.5",
+            "--seed",
+            "3",
+            "--out",
+            str(out),
+            "--json",
+        ]
+    )
     assert code == 0
     (path,) = out.glob("*.mcap")
     return path
@@ -92,32 +109,29 @@ def test_a_recorded_demo_holds_exactly_the_documented_fields(demo_file):
     assert {topic: names for topic, names in undocumented.items() if names} == {}
     expected = _expected_from("demo", documented)
     # /event is written only when something happens; its fields are checked against the schema.
-    missing = {topic: expected[topic] - written.get(topic, set())
-               for topic in expected if topic != "/event"}
+    missing = {topic: expected[topic] - written.get(topic, set()) for topic in expected if topic != "/event"}
     assert {topic: names for topic, names in missing.items() if names} == {}
 
 
 def test_a_csv_import_holds_the_documented_session_fields(tmp_path):
     documented = documented_fields()
     csv_path = tmp_path / "demo.csv"
-    csv_path.write_text(",".join(REQUIRED_COLUMNS) + "\n"
-                        + ",".join(["0", "0.0"] + ["40"] * 16 + ["10", "10"]) + "\n")
+    csv_path.write_text(",".join(REQUIRED_COLUMNS) + "\n" + ",".join(["0", "0.0"] + ["40"] * 16 + ["10", "10"]) + "\n")
     out = import_csv(csv_path, tmp_path / "demo.mcap")
-    meta_fields = {name for name in _written_fields(out, documented)["/session"]
-                   if name.startswith("meta.")}
-    assert meta_fields == {name for name in _expected_from("csv", documented)["/session"]
-                           if name.startswith("meta.")}
+    meta_fields = {name for name in _written_fields(out, documented)["/session"] if name.startswith("meta.")}
+    assert meta_fields == {name for name in _expected_from("csv", documented)["/session"] if name.startswith("meta.")}
 
 
 def test_the_documented_log_time_rule_holds_in_a_recorded_demo(demo_file):
     with open(demo_file, "rb") as stream:
-        messages = [(message.log_time, json.loads(message.data)) for _, channel, message
-                    in make_reader(stream).iter_messages(log_time_order=False)
-                    if channel.topic not in STANDARD_CHANNELS]
+        messages = [
+            (message.log_time, json.loads(message.data))
+            for _, channel, message in make_reader(stream).iter_messages(log_time_order=False)
+            if channel.topic not in STANDARD_CHANNELS
+        ]
     session = messages[0][1]
     for log_time, value in messages:
         host_s = value.get("host_monotonic_s", session["started_host_monotonic_s"])
-        expected = round((session["started_unix_s"] + host_s
-                          - session["started_host_monotonic_s"]) * 1e9)
+        expected = round((session["started_unix_s"] + host_s - session["started_host_monotonic_s"]) * 1e9)
         assert abs(log_time - expected) < 1000  # the docs' formula, within float rounding
     assert abs(messages[0][0] - time.time_ns()) < 60e9

@@ -50,7 +50,10 @@ def test_empty_file_gives_the_defaults(tmp_path):
 
 
 def test_values_are_read_and_converted(tmp_path):
-    config = load_config(write(tmp_path, """
+    config = load_config(
+        write(
+            tmp_path,
+            """
 [robot]
 url = "socket://127.0.0.1:7000"
 sonar_order = [0, 8]
@@ -60,7 +63,9 @@ rate_hz = 20
 mode = 0o600
 [log]
 level = "debug"
-"""))
+""",
+        )
+    )
     assert config.robot.url == "socket://127.0.0.1:7000"
     assert config.robot.sonar_order == (0, 8)
     assert config.loop.rate_hz == 20.0 and isinstance(config.loop.rate_hz, float)
@@ -97,7 +102,10 @@ def test_constants_match_the_runtime():
     runtime = SafetyConfig()
     section = Config().safety
     assert (section.command_timeout_s, section.max_wheel_speed, section.max_wheel_accel) == (
-        runtime.command_timeout_s, runtime.max_wheel_speed, runtime.max_wheel_accel)
+        runtime.command_timeout_s,
+        runtime.max_wheel_speed,
+        runtime.max_wheel_accel,
+    )
 
 
 # -- one clear error ----------------------------------------------------------------------------
@@ -107,31 +115,34 @@ def test_out_of_range_names_key_value_and_expectation(tmp_path):
     assert str(err).startswith(f"{tmp_path / 'scoutd.toml'}: loop.rate_hz: 100 is wrong")
 
 
-@pytest.mark.parametrize("text, key, expected", [
-    ('[robot]\nbaud = "fast"\n', "robot.baud", "one of 4800, 9600, 19200, 38400"),
-    ("[robot]\nbaud = 9601\n", "robot.baud", "one of 4800"),
-    ("[robot]\nwatchdog_s = 0\n", "robot.watchdog_s", "a whole number at least 1 and at most 255"),
-    ("[robot]\nwatchdog_s = 1.5\n", "robot.watchdog_s", "a whole number"),
-    ("[robot]\nsonar_order = [0, 16]\n", "robot.sonar_order", "entries 0..15; 16 is not"),
-    ("[robot]\nsonar_order = [1, 1]\n", "robot.sonar_order", "each sonar at most once"),
-    ("[robot]\nsonar_order = []\n", "robot.sonar_order", "a list of 1..16 entries"),
-    ('[robot]\nsonar_order = "all"\n', "robot.sonar_order", "a list of whole numbers"),
-    ('[robot]\nurl = ""\n', "robot.url", "a non-empty string"),
-    ("[loop]\nrate_hz = 0\n", "loop.rate_hz", "above 0"),
-    ("[loop]\nrate_hz = nan\n", "loop.rate_hz", "a finite number"),
-    ("[loop]\nrate_hz = true\n", "loop.rate_hz", "a finite number"),
-    ("[safety]\nmax_wheel_speed = 40000\n", "safety.max_wheel_speed", "at most 32767"),
-    ('[teleop]\ninput = "gamepd"\n', "teleop.input", 'did you mean "gamepad"?'),
-    ('[teleop]\ndeadman_button = "left shoulder"\n', "teleop.deadman_button", "BTN_TL"),
-    ('[paths]\nstate_dir = "var/lib/scoutd"\n', "paths.state_dir", "an absolute path"),
-    ('[socket]\npath = "@scoutd"\n', "socket.path", "abstract-namespace sockets are never used"),
-    ('[socket]\npath = "/run/' + "x" * 120 + '"\n', "socket.path", "at most 107 bytes"),
-    ("[socket]\nmode = 0o666\n", "socket.mode", "gives other users no access"),
-    ("[socket]\nmode = 0o060\n", "socket.mode", "daemon's own user"),
-    ('[monitor]\non_alert = "panic"\n', "monitor.on_alert", 'one of "stop", "slow"'),
-    ('[monitor]\npage_command = "notify \'unbalanced"\n', "monitor.page_command", "splits into words"),
-    ('[log]\nlevel = "verbose"\n', "log.level", 'one of "debug"'),
-])
+@pytest.mark.parametrize(
+    "text, key, expected",
+    [
+        ('[robot]\nbaud = "fast"\n', "robot.baud", "one of 4800, 9600, 19200, 38400"),
+        ("[robot]\nbaud = 9601\n", "robot.baud", "one of 4800"),
+        ("[robot]\nwatchdog_s = 0\n", "robot.watchdog_s", "a whole number at least 1 and at most 255"),
+        ("[robot]\nwatchdog_s = 1.5\n", "robot.watchdog_s", "a whole number"),
+        ("[robot]\nsonar_order = [0, 16]\n", "robot.sonar_order", "entries 0..15; 16 is not"),
+        ("[robot]\nsonar_order = [1, 1]\n", "robot.sonar_order", "each sonar at most once"),
+        ("[robot]\nsonar_order = []\n", "robot.sonar_order", "a list of 1..16 entries"),
+        ('[robot]\nsonar_order = "all"\n', "robot.sonar_order", "a list of whole numbers"),
+        ('[robot]\nurl = ""\n', "robot.url", "a non-empty string"),
+        ("[loop]\nrate_hz = 0\n", "loop.rate_hz", "above 0"),
+        ("[loop]\nrate_hz = nan\n", "loop.rate_hz", "a finite number"),
+        ("[loop]\nrate_hz = true\n", "loop.rate_hz", "a finite number"),
+        ("[safety]\nmax_wheel_speed = 40000\n", "safety.max_wheel_speed", "at most 32767"),
+        ('[teleop]\ninput = "gamepd"\n', "teleop.input", 'did you mean "gamepad"?'),
+        ('[teleop]\ndeadman_button = "left shoulder"\n', "teleop.deadman_button", "BTN_TL"),
+        ('[paths]\nstate_dir = "var/lib/scoutd"\n', "paths.state_dir", "an absolute path"),
+        ('[socket]\npath = "@scoutd"\n', "socket.path", "abstract-namespace sockets are never used"),
+        ('[socket]\npath = "/run/' + "x" * 120 + '"\n', "socket.path", "at most 107 bytes"),
+        ("[socket]\nmode = 0o666\n", "socket.mode", "gives other users no access"),
+        ("[socket]\nmode = 0o060\n", "socket.mode", "daemon's own user"),
+        ('[monitor]\non_alert = "panic"\n', "monitor.on_alert", 'one of "stop", "slow"'),
+        ('[monitor]\npage_command = "notify \'unbalanced"\n', "monitor.page_command", "splits into words"),
+        ('[log]\nlevel = "verbose"\n', "log.level", 'one of "debug"'),
+    ],
+)
 def test_wrong_values(tmp_path, text, key, expected):
     err = error_of(tmp_path, text)
     assert [k for k, _ in err.problems] == [key]
@@ -183,7 +194,7 @@ def test_cross_check_the_link_latch_against_the_stale_threshold(tmp_path):
 
 # -- the CAN drive is checked only when chosen ---------------------------------------------------
 def test_can_keys_unchecked_for_the_serial_drive(tmp_path):
-    config = load_config(write(tmp_path, "[drive]\nkind = \"serial\"\nright_node_id = 99\n"))
+    config = load_config(write(tmp_path, '[drive]\nkind = "serial"\nright_node_id = 99\n'))
     assert config.drive.kind == "serial"
 
 
@@ -203,7 +214,7 @@ def test_odrive_config_loads(tmp_path):
 
 
 def test_unknown_key_in_drive_is_an_error_whatever_the_kind(tmp_path):
-    err = error_of(tmp_path, "[drive]\ncan_chanel = \"can0\"\n")
+    err = error_of(tmp_path, '[drive]\ncan_chanel = "can0"\n')
     assert "did you mean drive.can_channel?" in str(err)
 
 
@@ -241,7 +252,7 @@ def test_syntax_error_names_line_and_column(tmp_path):
 
 def test_not_utf8(tmp_path):
     path = tmp_path / "scoutd.toml"
-    path.write_bytes(b"[log]\nlevel = \"\xff\"\n")
+    path.write_bytes(b'[log]\nlevel = "\xff"\n')
     with pytest.raises(ConfigError, match="line 2: not UTF-8"):
         load_config(path)
 
@@ -275,12 +286,15 @@ def test_live_section_defaults_to_off_on_localhost(tmp_path):
     assert (live.enabled, live.address, live.port, live.allow_teleop) == (False, "127.0.0.1", 8765, False)
 
 
-@pytest.mark.parametrize("text, key, expected", [
-    ('[live]\naddress = "localhost:8765"\n', "live.address", "an IP address"),
-    ('[live]\nport = 70000\n', "live.port", "70000"),
-    ('[live]\nallow_teleop = "yes"\n', "live.allow_teleop", "true or false"),
-    ('[live]\nenable = true\n', "live.enable", "enabled"),
-])
+@pytest.mark.parametrize(
+    "text, key, expected",
+    [
+        ('[live]\naddress = "localhost:8765"\n', "live.address", "an IP address"),
+        ("[live]\nport = 70000\n", "live.port", "70000"),
+        ('[live]\nallow_teleop = "yes"\n', "live.allow_teleop", "true or false"),
+        ("[live]\nenable = true\n", "live.enable", "enabled"),
+    ],
+)
 def test_live_section_errors_name_the_key(tmp_path, text, key, expected):
     err = error_of(tmp_path, text)
     assert key in str(err) and expected in str(err)

@@ -18,14 +18,23 @@ import tempfile
 import threading
 
 import pytest
-from support import NOBODY, run_as_nobody
 
 from scoutd.service import control_socket as cs
-from scoutd.service.control_client import (ControlClient, ControlPermissionError, DaemonNotRunningError,
-                                           RequestFailedError)
-from scoutd.service.control_socket import (ControlServer, ControlSocketError, PeerInfo,
-                                           groups_from_proc_status, peer_allowed)
+from scoutd.service.control_client import (
+    ControlClient,
+    ControlPermissionError,
+    DaemonNotRunningError,
+    RequestFailedError,
+)
+from scoutd.service.control_socket import (
+    ControlServer,
+    ControlSocketError,
+    PeerInfo,
+    groups_from_proc_status,
+    peer_allowed,
+)
 from scoutd.service.logfmt import KeyValueFormatter, kv, quote, setup_logging, stream_is_journal
+from support import NOBODY, run_as_nobody
 
 OWN_GROUP = grp.getgrgid(os.getegid()).gr_name
 
@@ -80,8 +89,14 @@ def daemon():
 
 @pytest.fixture
 def server(tmp_path, daemon):
-    srv = ControlServer(str(tmp_path / "control.sock"), daemon.handlers(), group=OWN_GROUP,
-                        seat_commands={"drive"}, on_seat_change=daemon.on_seat_change, workers=1)
+    srv = ControlServer(
+        str(tmp_path / "control.sock"),
+        daemon.handlers(),
+        group=OWN_GROUP,
+        seat_commands={"drive"},
+        on_seat_change=daemon.on_seat_change,
+        workers=1,
+    )
     srv.start()
     yield srv
     daemon.release_long.set()
@@ -160,10 +175,14 @@ def test_malformed_json_gets_an_error_and_the_connection_survives(server):
     answer = raw.line()
     assert answer["ok"] is False and answer["code"] == "bad_request" and answer["id"] is None
     assert "malformed JSON" in answer["error"]
-    for bad, fragment in [(b"[1, 2]\n", "JSON object"), (b'{"id": 1}\n', "cmd must be"),
-                          (b'{"id": 2, "cmd": "echo", "args": 5}\n', "args must be"),
-                          (b'{"id": 3, "cmd": "echo", "extra": 1}\n', "unknown field"),
-                          (b'{"id": 1.5, "cmd": "echo"}\n', "id must be"), (b"\xff\xfe\n", "malformed JSON")]:
+    for bad, fragment in [
+        (b"[1, 2]\n", "JSON object"),
+        (b'{"id": 1}\n', "cmd must be"),
+        (b'{"id": 2, "cmd": "echo", "args": 5}\n', "args must be"),
+        (b'{"id": 3, "cmd": "echo", "extra": 1}\n', "unknown field"),
+        (b'{"id": 1.5, "cmd": "echo"}\n', "id must be"),
+        (b"\xff\xfe\n", "malformed JSON"),
+    ]:
         raw.send(bad)
         answer = raw.line()
         assert answer["ok"] is False and fragment in answer["error"], bad
@@ -248,8 +267,7 @@ def test_publish_rejects_what_json_cannot_carry(server):
 
 
 def test_subscriber_that_stops_reading_is_dropped(tmp_path, daemon):
-    with ControlServer(str(tmp_path / "c.sock"), daemon.handlers(), group=OWN_GROUP,
-                       max_pending_out_bytes=4096) as srv:
+    with ControlServer(str(tmp_path / "c.sock"), daemon.handlers(), group=OWN_GROUP, max_pending_out_bytes=4096) as srv:
         with client(srv) as watcher, watcher.subscribe(timeout_s=5) as events:
             with client(srv) as other:
                 other.request("ping")
@@ -309,14 +327,17 @@ def test_seat_commands_need_the_seat(server, daemon):
 
 
 # -- who may connect -----------------------------------------------------------------------------------
-@pytest.mark.parametrize("uid, groups, allowed", [
-    (0, set(), True),               # root
-    (990, {990}, True),             # the daemon's own user
-    (1000, {1000, 1234}, True),     # a member of the allowed group
-    (1000, {1000, 27}, False),      # some other group
-    (1000, set(), False),
-    (NOBODY, {NOBODY}, False),
-])
+@pytest.mark.parametrize(
+    "uid, groups, allowed",
+    [
+        (0, set(), True),  # root
+        (990, {990}, True),  # the daemon's own user
+        (1000, {1000, 1234}, True),  # a member of the allowed group
+        (1000, {1000, 27}, False),  # some other group
+        (1000, set(), False),
+        (NOBODY, {NOBODY}, False),
+    ],
+)
 def test_access_decision(uid, groups, allowed):
     assert peer_allowed(uid, groups, daemon_uid=990, allowed_gid=1234) is allowed
 
@@ -416,8 +437,10 @@ def test_real_outsider_is_refused_by_mode_and_by_credentials(shared_dir, daemon,
     if os.geteuid() != 0:
         pytest.skip("switching to another uid needs root (CI runs as root)")
     path = os.path.join(shared_dir, "control.sock")
-    with ControlServer(path, daemon.handlers(), group=OWN_GROUP) as srv, \
-            caplog.at_level(logging.WARNING, logger="scoutd.control"):
+    with (
+        ControlServer(path, daemon.handlers(), group=OWN_GROUP) as srv,
+        caplog.at_level(logging.WARNING, logger="scoutd.control"),
+    ):
         assert run_as_nobody(lambda: _outsider(path)) == {"connect": "EACCES"}  # 0660: the file mode stops it first
         os.chmod(path, 0o666)  # as if someone loosened it by hand: the credential check must hold
         result = run_as_nobody(lambda: _outsider(path))
@@ -536,8 +559,9 @@ def test_no_daemon_message(tmp_path):
     path = str(tmp_path / "control.sock")
     with pytest.raises(DaemonNotRunningError) as info:
         ControlClient(path).request("status")
-    assert str(info.value) == (f"no scoutd on {path}; start it with systemctl start scoutd, "
-                               "or run scoutctl without a daemon")
+    assert str(info.value) == (
+        f"no scoutd on {path}; start it with systemctl start scoutd, or run scoutctl without a daemon"
+    )
 
 
 def test_client_times_out_instead_of_hanging(server, daemon):
@@ -561,8 +585,10 @@ def test_quote_and_kv():
     assert quote("two words") == '"two words"'
     assert quote("") == '""'
     assert quote('say "hi"\nnext') == '"say \\"hi\\"\\nnext"'
-    assert kv(event="control_refused", pid=12, uid=1000, reason="not in group") == \
-        'event=control_refused pid=12 uid=1000 reason="not in group"'
+    assert (
+        kv(event="control_refused", pid=12, uid=1000, reason="not in group")
+        == 'event=control_refused pid=12 uid=1000 reason="not in group"'
+    )
 
 
 def _record(msg, *args, level=logging.WARNING, **extra):
@@ -573,12 +599,18 @@ def _record(msg, *args, level=logging.WARNING, **extra):
 
 def test_formatter_keeps_field_messages_and_quotes_others():
     fmt = KeyValueFormatter(journal=True)
-    assert fmt.format(_record("event=link_down error=%r", "pty closed")) == \
-        "<4>level=warning logger=scoutd.loop event=link_down error='pty closed'"
-    assert fmt.format(_record("robot stopped by operator", level=logging.INFO)) == \
-        '<6>level=info logger=scoutd.loop msg="robot stopped by operator"'
-    assert fmt.format(_record("event=x", fields={"uid": 1000, "why": "two words"})) == \
-        '<4>level=warning logger=scoutd.loop event=x uid=1000 why="two words"'
+    assert (
+        fmt.format(_record("event=link_down error=%r", "pty closed"))
+        == "<4>level=warning logger=scoutd.loop event=link_down error='pty closed'"
+    )
+    assert (
+        fmt.format(_record("robot stopped by operator", level=logging.INFO))
+        == '<6>level=info logger=scoutd.loop msg="robot stopped by operator"'
+    )
+    assert (
+        fmt.format(_record("event=x", fields={"uid": 1000, "why": "two words"}))
+        == '<4>level=warning logger=scoutd.loop event=x uid=1000 why="two words"'
+    )
 
 
 def test_formatter_outside_journald_has_a_timestamp_and_one_line_tracebacks():
@@ -588,7 +620,7 @@ def test_formatter_outside_journald_has_a_timestamp_and_one_line_tracebacks():
     except ValueError:
         record = logging.LogRecord("scoutd", logging.ERROR, __file__, 1, "event=crash", (), sys.exc_info())
     line = fmt.format(record)
-    assert line.startswith("ts=") and " level=error " in line and "event=crash exc=\"Traceback" in line
+    assert line.startswith("ts=") and " level=error " in line and 'event=crash exc="Traceback' in line
     assert "\n" not in line
 
 

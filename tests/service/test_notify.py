@@ -104,15 +104,18 @@ def test_send_error_is_counted_not_raised(tmp_path, caplog):
     assert len([r for r in caplog.records if "notify_failed" in r.getMessage()]) == 1
 
 
-@pytest.mark.parametrize("environ, expected", [
-    ({"WATCHDOG_USEC": "2000000"}, 2.0),
-    ({"WATCHDOG_USEC": "2000000", "WATCHDOG_PID": "4242"}, 2.0),
-    ({"WATCHDOG_USEC": "2000000", "WATCHDOG_PID": "4243"}, None),
-    ({"WATCHDOG_USEC": "0"}, None),
-    ({"WATCHDOG_USEC": "soon"}, None),
-    ({"WATCHDOG_USEC": "2000000", "WATCHDOG_PID": "me"}, None),
-    ({}, None),
-])
+@pytest.mark.parametrize(
+    "environ, expected",
+    [
+        ({"WATCHDOG_USEC": "2000000"}, 2.0),
+        ({"WATCHDOG_USEC": "2000000", "WATCHDOG_PID": "4242"}, 2.0),
+        ({"WATCHDOG_USEC": "2000000", "WATCHDOG_PID": "4243"}, None),
+        ({"WATCHDOG_USEC": "0"}, None),
+        ({"WATCHDOG_USEC": "soon"}, None),
+        ({"WATCHDOG_USEC": "2000000", "WATCHDOG_PID": "me"}, None),
+        ({}, None),
+    ],
+)
 def test_watchdog_interval_honours_pid(environ, expected):
     n = Notifier.from_environment({"NOTIFY_SOCKET": "/run/systemd/notify", **environ}, pid=4242)
     assert n.watchdog_interval_s() == expected

@@ -14,9 +14,9 @@ import sys
 from pathlib import Path
 
 import pytest
-from support import parse_unit
 
 from scoutd.service.config import DEFAULT_CONFIG_PATH, Config, load_config
+from support import parse_unit
 
 REPO = Path(__file__).resolve().parents[2]
 SYSTEMD = REPO / "systemd"
@@ -96,8 +96,11 @@ def test_security_exposure_at_most_4(unit_root):
 
 def test_security_score_reads_the_unit(unit_root):
     # The same unit stripped of its sandbox must score worse, or the figure above means nothing.
-    kept = [line for line in UNIT.read_text().splitlines()
-            if not re.match(r"(Protect|Private|Restrict|System|Capability|NoNew|Lock|Memory|IPAddress|Device)", line)]
+    kept = [
+        line
+        for line in UNIT.read_text().splitlines()
+        if not re.match(r"(Protect|Private|Restrict|System|Capability|NoNew|Lock|Memory|IPAddress|Device)", line)
+    ]
     install_unit(unit_root, "\n".join(kept) + "\n")
     assert exposure(unit_root) > 4.0
 
@@ -177,8 +180,7 @@ with torch.no_grad():
 assert out.shape == (1, 2) and torch.isfinite(out).all()
 print("trained under W^X")
 """
-    result = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, timeout=120,
-                            cwd=REPO)
+    result = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, timeout=120, cwd=REPO)
     assert result.returncode == 0, result.stderr or result.stdout
     assert result.stdout.strip() == "trained under W^X"
 
@@ -189,8 +191,12 @@ def test_tmpfiles_creates_the_directories_as_the_unit_does(tmp_path, unit):
     (root / "etc").mkdir(parents=True)
     (root / "etc/passwd").write_text("root:x:0:0::/root:/bin/sh\nscoutd:x:990:990::/var/lib/scoutd:/usr/sbin/nologin\n")
     (root / "etc/group").write_text("root:x:0:\nscoutd:x:990:\n")
-    result = subprocess.run([tool("systemd-tmpfiles"), "--create", f"--root={root}", str(SYSTEMD / "scoutd.tmpfiles")],
-                            capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        [tool("systemd-tmpfiles"), "--create", f"--root={root}", str(SYSTEMD / "scoutd.tmpfiles")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert result.returncode == 0 and result.stderr == "", result.stderr
     service = unit["Service"]
     for directory, mode_key in (("run/scoutd", "RuntimeDirectoryMode"), ("var/lib/scoutd", "StateDirectoryMode")):
@@ -217,7 +223,7 @@ def udev_rules(text: str) -> list[dict[str, str]]:
         rule = {}
         for part in line.split(","):
             match = _UDEV_PAIR.fullmatch(part)
-            assert match, f"line {number}: {part!r} is not KEY==\"value\" or KEY=\"value\""
+            assert match, f'line {number}: {part!r} is not KEY=="value" or KEY="value"'
             key, attr, op, value = match.groups()
             assert key in (_MATCH_KEYS if op in ("==", "!=") else _ASSIGN_KEYS), f"line {number}: {key}{op}"
             rule[f"{key}{attr or ''}{op}"] = value

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import pytest
@@ -48,7 +48,7 @@ class Run:
         return [slice(int(a), int(b)) for a, b in zip(starts, ends)]
 
 
-@lru_cache(maxsize=None)
+@cache
 def run(task: str, world_name: str, seed: int, seconds: float = 60.0, style: str = "brisk") -> Run:
     world = World.load(world_name)
     demonstrator = make_demonstrator(task, world, seed, style=style)
@@ -72,8 +72,13 @@ def run(task: str, world_name: str, seed: int, seconds: float = 60.0, style: str
         blocked.append(result.blocked)
         finished.append(demonstrator.finished)
     return Run(
-        steps, np.array(poses), np.array(sonar, dtype=float), np.array(distance),
-        np.array(bumpers), np.array(blocked), np.array(finished),
+        steps,
+        np.array(poses),
+        np.array(sonar, dtype=float),
+        np.array(distance),
+        np.array(bumpers),
+        np.array(blocked),
+        np.array(finished),
     )
 
 
@@ -141,7 +146,9 @@ def test_midline_left_right_difference_is_steadier_while_demonstrating():
     assert max(ratios) < 1.0 and np.mean(ratios) < 0.8
 
 
-@pytest.mark.parametrize("task, world_name, end_x", [("wall-follow-left", "straight-wall", 9.5), ("midline", "hallway", 11.4)])
+@pytest.mark.parametrize(
+    "task, world_name, end_x", [("wall-follow-left", "straight-wall", 9.5), ("midline", "hallway", 11.4)]
+)
 def test_the_person_stops_before_the_world_ends(task, world_name, end_x):
     demo = run(task, world_name, 0, seconds=100.0)
     assert demo.finished[-1]

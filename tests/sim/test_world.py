@@ -14,8 +14,16 @@ from firmware_proto.units import METRES_PER_INCH
 from sim_backend.sonar import NO_ECHO_IN, RING_RADIUS_M, SonarRing
 from sim_backend.world import Pose, World, WorldFileError, available_worlds
 
-SHIPPED = {"straight-wall", "hallway", "room", "wall-ends", "hallway-narrowing", "wall-bends-away",
-           "hallway-widening", "wall-weak-echoes"}
+SHIPPED = {
+    "straight-wall",
+    "hallway",
+    "room",
+    "wall-ends",
+    "hallway-narrowing",
+    "wall-bends-away",
+    "hallway-widening",
+    "wall-weak-echoes",
+}
 HALF_12_5 = math.radians(12.5)
 
 
@@ -102,7 +110,7 @@ def test_cone_range_matches_dense_sampling_of_the_wall(segment, bearing, half_an
 
 
 def test_every_shipped_world_loads():
-    assert SHIPPED <= set(available_worlds())
+    assert set(available_worlds()) >= SHIPPED
     for name in SHIPPED:
         world = World.load(name)
         assert world.name == name
@@ -248,8 +256,16 @@ def test_echo_probability_defaults_to_one_per_wall_and_is_read_from_the_file():
 @pytest.mark.parametrize("bad", [[0.5], [1.0, 0.0], [1.0, 1.5], [1.0, "x"], "1"])
 def test_a_bad_echo_probability_names_the_key_and_what_it_needs(tmp_path, bad):
     path = tmp_path / "weak.json"
-    path.write_text(json.dumps({"name": "weak", "walls": [[0, 0, 1, 0], [1, 0, 2, 0]], "echo_probability": bad,
-                                "start": {"x": 0, "y": -0.5, "heading_deg": 0}}))
+    path.write_text(
+        json.dumps(
+            {
+                "name": "weak",
+                "walls": [[0, 0, 1, 0], [1, 0, 2, 0]],
+                "echo_probability": bad,
+                "start": {"x": 0, "y": -0.5, "heading_deg": 0},
+            }
+        )
+    )
     with pytest.raises(WorldFileError, match=r"'echo_probability' must list one number in \(0, 1\] per wall"):
         World.load(path)
 
@@ -263,8 +279,12 @@ def test_echoes_in_cone_lists_every_wall_and_nearest_echo_is_their_minimum():
 
 def _weak_front_wall(chance: float) -> World:
     """A weak reflector 1 m ahead of a good one 2 m ahead."""
-    return World("weak", np.array([[1.0, -1.0, 1.0, 1.0], [2.0, -1.0, 2.0, 1.0]]), Pose(0.0, 0.0, 0.0),
-                 echo_probability=np.array([chance, 1.0]))
+    return World(
+        "weak",
+        np.array([[1.0, -1.0, 1.0, 1.0], [2.0, -1.0, 2.0, 1.0]]),
+        Pose(0.0, 0.0, 0.0),
+        echo_probability=np.array([chance, 1.0]),
+    )
 
 
 def test_a_weak_wall_answers_as_often_as_its_echo_probability_and_the_wall_behind_it_otherwise():
@@ -282,13 +302,18 @@ def test_a_lone_weak_wall_that_does_not_answer_reads_no_echo_and_a_noise_free_ri
     noisy = SonarRing(rng=np.random.default_rng(1))
     assert NO_ECHO_IN in {noisy.measure_in(0, Pose(0, 0, 0), lone) for _ in range(50)}
     assert SonarRing().measure_in(0, Pose(0, 0, 0), lone) == NO_ECHO_IN
-    assert SonarRing().measure_in(0, Pose(0, 0, 0), _weak_front_wall(0.6)) == round((1.0 - RING_RADIUS_M) / METRES_PER_INCH)
+    assert SonarRing().measure_in(0, Pose(0, 0, 0), _weak_front_wall(0.6)) == round(
+        (1.0 - RING_RADIUS_M) / METRES_PER_INCH
+    )
 
 
 def test_full_echo_probability_gives_the_readings_of_a_world_without_the_key():
     walls = np.array([[0.0, 0.0, 10.0, 0.0]])
     plain = World("plain", walls, Pose(0, 0, 0))
     explicit = World("explicit", walls, Pose(0, 0, 0), echo_probability=np.array([1.0]))
-    a, b = SonarRing(noise_sigma_in=0.5, rng=np.random.default_rng(3)), SonarRing(noise_sigma_in=0.5, rng=np.random.default_rng(3))
+    a, b = (
+        SonarRing(noise_sigma_in=0.5, rng=np.random.default_rng(3)),
+        SonarRing(noise_sigma_in=0.5, rng=np.random.default_rng(3)),
+    )
     pose = Pose(1.0, -0.6, 0.1)
     assert [a.measure_in(k, pose, plain) for k in range(16)] == [b.measure_in(k, pose, explicit) for k in range(16)]

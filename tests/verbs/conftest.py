@@ -32,8 +32,25 @@ def run_cli(capsys):
 @pytest.fixture(scope="session")
 def wall_demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("wall-demo")
-    code = cli.main(["demo", "--sim", "--task", "wall-follow-left", "--episodes", "3", "--episode-time", "45",
-                     "--reset-time", "1", "--seed", "11", "--out", str(out), "--json"])
+    code = cli.main(
+        [
+            "demo",
+            "--sim",
+            "--task",
+            "wall-follow-left",
+            "--episodes",
+            "3",
+            "--episode-time",
+            "45",
+            "--reset-time",
+            "1",
+            "--seed",
+            "11",
+            "--out",
+            str(out),
+            "--json",
+        ]
+    )
     assert code == 0
     return next(out.glob("*.mcap"))
 

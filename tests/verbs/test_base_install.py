@@ -26,28 +26,40 @@ def base_venv(tmp_path_factory) -> Path:
     python = where / "bin" / "python"
     # A copy of the tree, so the build leaves nothing (build/, *.egg-info) in the repository.
     source = tmp_path_factory.mktemp("base-src")
-    files = subprocess.run(["git", "-C", str(ROOT), "ls-files", "--cached", "--others", "--exclude-standard"],
-                           check=True, capture_output=True,
-                           text=True).stdout.split()
+    files = subprocess.run(
+        ["git", "-C", str(ROOT), "ls-files", "--cached", "--others", "--exclude-standard"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.split()
     for name in files:
         if (ROOT / name).is_file():
             (source / name).parent.mkdir(parents=True, exist_ok=True)
             (source / name).write_bytes((ROOT / name).read_bytes())
-    done = subprocess.run([str(python), "-m", "pip", "install", "-q", "-c", str(ROOT / "constraints.txt"),
-                           str(source)], capture_output=True, text=True, timeout=900)
+    done = subprocess.run(
+        [str(python), "-m", "pip", "install", "-q", "-c", str(ROOT / "constraints.txt"), str(source)],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     return where
 
 
 def _scoutctl(venv_dir: Path, *argv, cwd: Path) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
-    return subprocess.run([str(venv_dir / "bin" / "scoutctl"), *map(str, argv)], capture_output=True, text=True,
-                          timeout=600, cwd=cwd, env=env)
+    return subprocess.run(
+        [str(venv_dir / "bin" / "scoutctl"), *map(str, argv)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=cwd,
+        env=env,
+    )
 
 
 def test_the_base_install_has_no_torch_and_runs_a_model_with_the_monitor(base_venv, wall_model, wall_demo, tmp_path):
-    probe = subprocess.run([str(base_venv / "bin" / "python"), "-c", "import torch"], capture_output=True,
-                           cwd=tmp_path)
+    probe = subprocess.run([str(base_venv / "bin" / "python"), "-c", "import torch"], capture_output=True, cwd=tmp_path)
     assert probe.returncode != 0  # torch really is absent
     assert sys.executable != str(base_venv / "bin" / "python")
     run = _scoutctl(base_venv, "run", wall_model, "--sim", "--duration", "20", "--json", cwd=tmp_path)

@@ -12,9 +12,25 @@ from scoutd.cli import EXIT_USAGE
 
 def test_demo_train_and_run_through_the_can_drive(run_cli, tmp_path):
     demos = tmp_path / "demos"
-    code, out, err = run_cli("demo", "--sim", "--drive", "odrive-can", "--task", "wall-follow-left",
-                             "--episodes", "1", "--episode-time", "30", "--reset-time", "1", "--seed", "11",
-                             "--out", demos, "--json")
+    code, out, err = run_cli(
+        "demo",
+        "--sim",
+        "--drive",
+        "odrive-can",
+        "--task",
+        "wall-follow-left",
+        "--episodes",
+        "1",
+        "--episode-time",
+        "30",
+        "--reset-time",
+        "1",
+        "--seed",
+        "11",
+        "--out",
+        demos,
+        "--json",
+    )
     assert code == 0, err
     summary = json.loads(out)
     assert [r["status"] for r in summary["episodes"]] == ["complete"]
@@ -28,8 +44,20 @@ def test_demo_train_and_run_through_the_can_drive(run_cli, tmp_path):
     code, out, err = run_cli("train", recording, "--out", model, "--seeds", "1", "--epochs", "40", "--json")
     assert code == 0 and model.exists(), err
 
-    code, out, err = run_cli("run", model, "--sim", "--drive", "odrive-can", "--duration", "15", "--json",
-                             "--requests", tmp_path / "req.jsonl", "--record", tmp_path / "interventions")
+    code, out, err = run_cli(
+        "run",
+        model,
+        "--sim",
+        "--drive",
+        "odrive-can",
+        "--duration",
+        "15",
+        "--json",
+        "--requests",
+        tmp_path / "req.jsonl",
+        "--record",
+        tmp_path / "interventions",
+    )
     assert code == 0, err
     run = json.loads(out)
     assert "drive=can" in run["robot"]

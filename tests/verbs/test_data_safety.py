@@ -30,8 +30,24 @@ def small_demo(tmp_path_factory):
     from scoutd import cli
 
     out = tmp_path_factory.mktemp("small-demo")
-    assert cli.main(["demo", "--sim", "--episodes", "2", "--episode-time", "10", "--reset-time", "0",
-                     "--out", str(out), "--json"]) == 0
+    assert (
+        cli.main(
+            [
+                "demo",
+                "--sim",
+                "--episodes",
+                "2",
+                "--episode-time",
+                "10",
+                "--reset-time",
+                "0",
+                "--out",
+                str(out),
+                "--json",
+            ]
+        )
+        == 0
+    )
     return next(out.glob("*.mcap"))
 
 
@@ -84,8 +100,7 @@ def test_train_replaces_an_existing_model_only_with_force(small_demo, tmp_path, 
 # -- demos import / export / plot -------------------------------------------------------------
 
 
-def test_demos_export_and_import_refuse_inputs_foreign_files_and_replace_only_with_force(small_demo, tmp_path,
-                                                                                        run_cli):
+def test_demos_export_and_import_refuse_inputs_foreign_files_and_replace_only_with_force(small_demo, tmp_path, run_cli):
     csv = tmp_path / "x.csv"
     assert run_cli("demos", "export", small_demo, "--csv", csv)[0] == 0
     exported = csv.read_bytes()
@@ -96,10 +111,12 @@ def test_demos_export_and_import_refuse_inputs_foreign_files_and_replace_only_wi
 
     recording = tmp_path / "r.mcap"
     recording.write_bytes(small_demo.read_bytes())
-    for argv, victim in ((("demos", "export", recording, "--csv", recording), recording),
-                         (("demos", "export", small_demo, "--csv", recording, "--force"), recording),
-                         (("demos", "import", csv, "--out", csv, "--force"), csv),
-                         (("demos", "plot", recording, "--out", recording), recording)):
+    for argv, victim in (
+        (("demos", "export", recording, "--csv", recording), recording),
+        (("demos", "export", small_demo, "--csv", recording, "--force"), recording),
+        (("demos", "import", csv, "--out", csv, "--force"), csv),
+        (("demos", "plot", recording, "--out", recording), recording),
+    ):
         before = victim.read_bytes()
         code, _, err = run_cli(*argv)
         assert code != 0, argv
@@ -188,8 +205,7 @@ def test_quickstart_refuses_an_earlier_quickstarts_folder_before_any_work(wall_m
 # -- interrupted episodes ----------------------------------------------------------------------
 
 
-def test_ctrl_c_during_demo_marks_the_episode_interrupted_and_train_can_leave_it_out(tmp_path, run_cli,
-                                                                                     monkeypatch):
+def test_ctrl_c_during_demo_marks_the_episode_interrupted_and_train_can_leave_it_out(tmp_path, run_cli, monkeypatch):
     poll = ScriptedSource.poll
     calls = {"n": 0}
 
@@ -200,8 +216,9 @@ def test_ctrl_c_during_demo_marks_the_episode_interrupted_and_train_can_leave_it
         return poll(self, now_s, state)
 
     monkeypatch.setattr(ScriptedSource, "poll", poll_then_ctrl_c)
-    code, _, err = run_cli("demo", "--sim", "--episodes", "3", "--episode-time", "30", "--reset-time", "0",
-                           "--out", tmp_path)
+    code, _, err = run_cli(
+        "demo", "--sim", "--episodes", "3", "--episode-time", "30", "--reset-time", "0", "--out", tmp_path
+    )
     monkeypatch.undo()
     assert code == 130
     [path] = tmp_path.glob("*.mcap")
@@ -215,8 +232,20 @@ def test_ctrl_c_during_demo_marks_the_episode_interrupted_and_train_can_leave_it
 
     steps = {}
     for name, extra in (("all", ()), ("complete", ("--exclude-interrupted",))):
-        code, out, err = run_cli("train", path, "--out", tmp_path / f"{name}.pt", "--selection", "none",
-                                 "--seeds", "1", "--epochs", "1", "--json", *extra)
+        code, out, err = run_cli(
+            "train",
+            path,
+            "--out",
+            tmp_path / f"{name}.pt",
+            "--selection",
+            "none",
+            "--seeds",
+            "1",
+            "--epochs",
+            "1",
+            "--json",
+            *extra,
+        )
         assert code == 0, err
         summary = json.loads(out)
         steps[name] = summary["train_steps"] + summary["val_steps"]

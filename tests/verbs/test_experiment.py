@@ -9,8 +9,18 @@ from scoutd.jobs.experiment import SELECTIONS, ExperimentPlan, run_experiment
 
 
 def test_tiny_wall_following_experiment(tmp_path):
-    plan = ExperimentPlan(task="wall-follow-left", demo_world="straight-wall", test_world="straight-wall", view="raw",
-                          sets=1, seeds=1, episodes=2, episode_time_s=30.0, epochs=5, run_time_s=10.0)
+    plan = ExperimentPlan(
+        task="wall-follow-left",
+        demo_world="straight-wall",
+        test_world="straight-wall",
+        view="raw",
+        sets=1,
+        seeds=1,
+        episodes=2,
+        episode_time_s=30.0,
+        epochs=5,
+        run_time_s=10.0,
+    )
     report = run_experiment(plan, tmp_path).to_json(runs=True)
     runs = report["runs"]
     assert sorted({r["selection"] for r in runs}) == sorted(SELECTIONS) and len(runs) == 3

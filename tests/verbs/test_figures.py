@@ -59,16 +59,25 @@ def test_figure_3_draws_every_series_above_what_could_hide_it(wall_demo):
     fig = selection_figure(demo, result)
     fig.canvas.draw()
     path_ax, distance_ax, slope_ax = fig.axes[:3]
-    assert {"kept", "dropped (moving away)", "ground truth: repositioning", "path"} <= _legend_labels(path_ax.get_legend())
+    assert {"kept", "dropped (moving away)", "ground truth: repositioning", "path"} <= _legend_labels(
+        path_ax.get_legend()
+    )
     scatters = {c.get_label(): c for c in path_ax.collections}
     truth = scatters["ground truth: repositioning"]
-    dropped = [c for c in path_ax.collections if c.get_offsets().shape[0] and
-               np.allclose(c.get_facecolor()[0], to_rgba("black"))]
+    dropped = [
+        c
+        for c in path_ax.collections
+        if c.get_offsets().shape[0] and np.allclose(c.get_facecolor()[0], to_rgba("black"))
+    ]
     assert dropped and all(c.get_zorder() > truth.get_zorder() for c in dropped)
     assert truth.get_alpha() is not None and truth.get_alpha() < 0.5  # the dots show through the rings
 
-    assert {"distance to characteristic vector", "smoothed", "dropped",
-            "ground truth: repositioning"} <= _legend_labels(distance_ax.get_legend())
+    assert {
+        "distance to characteristic vector",
+        "smoothed",
+        "dropped",
+        "ground truth: repositioning",
+    } <= _legend_labels(distance_ax.get_legend())
     raw = next(line for line in distance_ax.get_lines() if line.get_label() == "distance to characteristic vector")
     shading = [p for p in distance_ax.patches]
     assert shading and raw.get_zorder() > max(p.get_zorder() for p in shading)
@@ -85,10 +94,13 @@ def test_figure_3_draws_every_series_above_what_could_hide_it(wall_demo):
 def test_experiment_trajectories_have_a_legend():
     world = World.load("straight-wall")
     xy = np.c_[np.linspace(0.5, 3.0, 50), np.full(50, -0.6)]
-    runs = {"non-filtered": [RunPath(xy, 0, 0), RunPath(xy + 0.05, 1, 1, failed=True)],
-            "filtered": [RunPath(xy, 0, 0, collisions=2), RunPath(xy, 1, 1)]}
-    fig = comparison_figure(runs, title="wall-follow-left", world=world,
-                            ideal_path=world.task("wall-follow-left").ideal_path)
+    runs = {
+        "non-filtered": [RunPath(xy, 0, 0), RunPath(xy + 0.05, 1, 1, failed=True)],
+        "filtered": [RunPath(xy, 0, 0, collisions=2), RunPath(xy, 1, 1)],
+    }
+    fig = comparison_figure(
+        runs, title="wall-follow-left", world=world, ideal_path=world.task("wall-follow-left").ideal_path
+    )
     fig.canvas.draw()
     assert fig.legends, "the trajectory figure has no legend"
     labels = _legend_labels(fig.legends[0])
@@ -104,8 +116,11 @@ def test_run_figure_draws_the_hand_over_stretch_apart():
     by_person[20:30] = True
     fig = run_figure(xy, [(xy[19, 0], xy[19, 1])], title="m.pt on world wall-ends", handover=by_person)
     ax = fig.axes[0]
-    person = [line for line in ax.get_lines() if np.allclose(to_rgba(line.get_color()), to_rgba(PERSON_COLOUR))
-              and len(line.get_xdata()) > 1]
+    person = [
+        line
+        for line in ax.get_lines()
+        if np.allclose(to_rgba(line.get_color()), to_rgba(PERSON_COLOUR)) and len(line.get_xdata()) > 1
+    ]
     assert len(person) == 1
     assert np.allclose(person[0].get_xdata(), xy[19:30, 0])  # joins the path where control changed hands
     labels = _legend_labels(ax.get_legend())
@@ -119,15 +134,26 @@ def test_run_figure_draws_the_hand_over_stretch_apart():
 def test_two_runs_leave_two_plots(wall_model, run_cli, tmp_path):
     plots = []
     for _ in range(2):
-        code, out, err = run_cli("run", wall_model, "--sim", "--duration", "3", "--json",
-                                 "--requests", tmp_path / "req.jsonl", "--plot", tmp_path / "fig")
+        code, out, err = run_cli(
+            "run",
+            wall_model,
+            "--sim",
+            "--duration",
+            "3",
+            "--json",
+            "--requests",
+            tmp_path / "req.jsonl",
+            "--plot",
+            tmp_path / "fig",
+        )
         assert code == 0, err
         plots.append(json.loads(out)["plot"])
     assert plots[0] != plots[1]
     assert sorted(p.name for p in (tmp_path / "fig").glob("*.png")) == sorted(p.split("/")[-1] for p in plots)
     assert all(name.split("/")[-1].startswith(f"run-{wall_model.stem}-") for name in plots)
-    code, out, err = run_cli("run", wall_model, "--sim", "--duration", "3",
-                             "--requests", tmp_path / "req.jsonl", "--plot", tmp_path / "fig")
+    code, out, err = run_cli(
+        "run", wall_model, "--sim", "--duration", "3", "--requests", tmp_path / "req.jsonl", "--plot", tmp_path / "fig"
+    )
     assert code == 0, err
     printed = [line.split("plot: ", 1)[1] for line in out.splitlines() if "plot: " in line]
     assert len(printed) == 1 and printed[0] not in plots and len(list((tmp_path / "fig").glob("*.png"))) == 3

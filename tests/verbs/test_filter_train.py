@@ -49,8 +49,9 @@ def test_train_writes_a_safetensors_bundle_that_loads_without_torch(wall_model):
 @pytest.mark.parametrize("selection", ["none", "truth"])
 def test_other_training_sets(wall_demo, tmp_path, run_cli, selection):
     model = tmp_path / f"{selection}.pt"
-    code, out, err = run_cli("train", wall_demo, "--out", model, "--selection", selection,
-                             "--seeds", "1", "--epochs", "5", "--json")
+    code, out, err = run_cli(
+        "train", wall_demo, "--out", model, "--selection", selection, "--seeds", "1", "--epochs", "5", "--json"
+    )
     assert code == 0, err
     summary = json.loads(out)
     assert summary["selection"] == selection and model.exists()
@@ -120,16 +121,19 @@ def test_episode_shorter_than_the_window(tmp_path, run_cli):
 def test_no_key_sensor(tmp_path, run_cli):
     data = _write_csv(tmp_path / "d.csv", _rows(200, lambda i: 30 + (i % 7)))
     model = tmp_path / "m.pt"
-    _assert_one_clear_error(*run_cli("train", data, "--out", model, "--key-threshold", "0.0001"),
-                            model, "key sensor")
+    _assert_one_clear_error(*run_cli("train", data, "--out", model, "--key-threshold", "0.0001"), model, "key sensor")
 
 
 def test_empty_selection(tmp_path, run_cli):
     # The key sensor drifts away from its usual reading for the whole demonstration.
     data = _write_csv(tmp_path / "d.csv", _rows(300, lambda i: 20 + 0.3 * i, others=False))
     model = tmp_path / "m.pt"
-    _assert_one_clear_error(*run_cli("train", data, "--out", model, "--view", "raw", "--key-sensors", "1", "--tolerance", "0"),
-                            model, "keeps no step", "fewer than")
+    _assert_one_clear_error(
+        *run_cli("train", data, "--out", model, "--view", "raw", "--key-sensors", "1", "--tolerance", "0"),
+        model,
+        "keeps no step",
+        "fewer than",
+    )
 
 
 def test_missing_file_and_missing_output_folder(tmp_path, run_cli, wall_demo):
@@ -144,14 +148,32 @@ def midline_demo(tmp_path_factory):
     from scoutd import cli
 
     out = tmp_path_factory.mktemp("midline-demo")
-    code = cli.main(["demo", "--sim", "--task", "midline", "--episodes", "2", "--episode-time", "20",
-                     "--reset-time", "1", "--seed", "3", "--out", str(out), "--json"])
+    code = cli.main(
+        [
+            "demo",
+            "--sim",
+            "--task",
+            "midline",
+            "--episodes",
+            "2",
+            "--episode-time",
+            "20",
+            "--reset-time",
+            "1",
+            "--seed",
+            "3",
+            "--out",
+            str(out),
+            "--json",
+        ]
+    )
     assert code == 0
     return next(out.glob("*.mcap"))
 
 
-def test_filter_chooses_the_view_from_the_data_per_file_and_an_explicit_view_wins(midline_demo, wall_demo,
-                                                                                 tmp_path, run_cli):
+def test_filter_chooses_the_view_from_the_data_per_file_and_an_explicit_view_wins(
+    midline_demo, wall_demo, tmp_path, run_cli
+):
     midline, wall = tmp_path / midline_demo.name, tmp_path / wall_demo.name
     midline.write_bytes(midline_demo.read_bytes())
     wall.write_bytes(wall_demo.read_bytes())
@@ -185,8 +207,9 @@ def test_filter_says_when_it_replaces_a_sidecar(midline_demo, tmp_path, run_cli)
 
 
 def test_train_chooses_one_view_from_all_its_files_and_reports_why(midline_demo, tmp_path, run_cli):
-    code, out, err = run_cli("train", midline_demo, "--out", tmp_path / "mid.safetensors", "--seeds", "1",
-                             "--epochs", "1", "--json")
+    code, out, err = run_cli(
+        "train", midline_demo, "--out", tmp_path / "mid.safetensors", "--seeds", "1", "--epochs", "1", "--json"
+    )
     assert code == 0, err
     summary = json.loads(out)
     assert summary["view"] == "opposite" and summary["view_choice"]["reason"]

@@ -32,8 +32,24 @@ def _ids(items):
 
 
 def test_there_are_verbs():
-    assert {"quickstart", "drive", "demo", "demos", "filter", "train", "run", "monitor", "requests",
-            "experiment", "status", "watch", "stop", "reset", "stop-robot", "emulator"} <= set(VERBS)
+    assert {
+        "quickstart",
+        "drive",
+        "demo",
+        "demos",
+        "filter",
+        "train",
+        "run",
+        "monitor",
+        "requests",
+        "experiment",
+        "status",
+        "watch",
+        "stop",
+        "reset",
+        "stop-robot",
+        "emulator",
+    } <= set(VERBS)
 
 
 @pytest.mark.parametrize("verb", VERBS)
@@ -83,11 +99,14 @@ def test_version(main, capsys):
     assert capsys.readouterr().out.split()[-1] == software_version()
 
 
-@pytest.mark.parametrize("argv", [
-    ["-v", "--socket", "/tmp/x.sock", "status"],
-    ["status", "-v", "--socket", "/tmp/x.sock"],
-    ["--socket", "/tmp/x.sock", "status", "-v"],
-])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["-v", "--socket", "/tmp/x.sock", "status"],
+        ["status", "-v", "--socket", "/tmp/x.sock"],
+        ["--socket", "/tmp/x.sock", "status", "-v"],
+    ],
+)
 def test_global_options_are_accepted_before_and_after_the_verb(argv):
     args = cli.build_parser().parse_args(argv)
     assert args.verbose is True and args.socket == "/tmp/x.sock"
@@ -108,24 +127,26 @@ def test_stop_and_stop_robot_name_the_robot_the_same_way():
     assert "--device" not in parser._subparsers._group_actions[0].choices["stop-robot"].format_help()
 
 
-@pytest.mark.parametrize(("argv", "option"), [
-    (["run", "m.pt", "--duration", "-5"], "--duration"),
-    (["run", "m.pt", "--duration", "nan"], "--duration"),
-    (["quickstart", "--episodes", "0"], "--episodes"),
-    (["quickstart", "--epochs", "-1"], "--epochs"),
-    (["demo", "--episodes", "2.5"], "--episodes"),
-    (["demo", "--reset-time", "-1"], "--reset-time"),
-    (["drive", "--rate", "0"], "--rate"),
-    (["drive", "--rate", "100"], "--rate"),
-    (["train", "x.mcap", "--out", "m.pt", "--seeds", "0"], "--seeds"),
-    (["filter", "x.mcap", "--smooth-window", "0"], "--smooth-window"),
-    (["filter", "x.mcap", "--slope-window", "1"], "--slope-window"),
-    (["filter", "x.mcap", "--tolerance", "-0.1"], "--tolerance"),
-    (["experiment", "midline", "--sets", "0"], "--sets"),
-    (["watch", "--count", "-1"], "--count"),
-])
-def test_numeric_options_are_refused_by_the_parser_naming_the_option(argv, option, capsys, tmp_path,
-                                                                     monkeypatch):
+@pytest.mark.parametrize(
+    ("argv", "option"),
+    [
+        (["run", "m.pt", "--duration", "-5"], "--duration"),
+        (["run", "m.pt", "--duration", "nan"], "--duration"),
+        (["quickstart", "--episodes", "0"], "--episodes"),
+        (["quickstart", "--epochs", "-1"], "--epochs"),
+        (["demo", "--episodes", "2.5"], "--episodes"),
+        (["demo", "--reset-time", "-1"], "--reset-time"),
+        (["drive", "--rate", "0"], "--rate"),
+        (["drive", "--rate", "100"], "--rate"),
+        (["train", "x.mcap", "--out", "m.pt", "--seeds", "0"], "--seeds"),
+        (["filter", "x.mcap", "--smooth-window", "0"], "--smooth-window"),
+        (["filter", "x.mcap", "--slope-window", "1"], "--slope-window"),
+        (["filter", "x.mcap", "--tolerance", "-0.1"], "--tolerance"),
+        (["experiment", "midline", "--sets", "0"], "--sets"),
+        (["watch", "--count", "-1"], "--count"),
+    ],
+)
+def test_numeric_options_are_refused_by_the_parser_naming_the_option(argv, option, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     with pytest.raises(SystemExit) as exit_info:
         cli.main(argv)

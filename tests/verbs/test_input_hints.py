@@ -44,7 +44,7 @@ def _rerun(run_cli, argv: list[str], option: str, value: str, *, sim_instead_of_
     argv[argv.index(option) + 1] = value
     if sim_instead_of_robot:
         i = argv.index("--robot")
-        argv[i:i + 2] = ["--sim"]
+        argv[i : i + 2] = ["--sim"]
     return run_cli(*argv)
 
 
@@ -56,8 +56,9 @@ def _check_every_hint(run_cli, argv, option, failed, tmp_path):
     for value in hints:
         code, _, err2 = _rerun(run_cli, argv, option, value)
         assert "usage:" not in err2 and "invalid choice" not in err2, f"{option} {value} is not accepted: {err2}"
-        assert REFUSALS[failed] not in err2 and REFUSALS["scripted"] not in err2, \
+        assert REFUSALS[failed] not in err2 and REFUSALS["scripted"] not in err2, (
             f"the hint {option} {value} fails the same way: {err2}"
+        )
     return err, hints
 
 
@@ -74,15 +75,15 @@ def test_no_gamepad_on_the_simulator(run_cli, tmp_path, no_terminal_and_no_gamep
     assert sorted(hints) == ["keyboard", "scripted"]
 
 
-def test_no_gamepad_on_a_real_robot_never_suggests_the_scripted_demonstrator(run_cli, tmp_path, real_robot,
-                                                                            no_terminal_and_no_gamepad):
+def test_no_gamepad_on_a_real_robot_never_suggests_the_scripted_demonstrator(
+    run_cli, tmp_path, real_robot, no_terminal_and_no_gamepad
+):
     argv = ["demo", "--robot", real_robot, "--input", "gamepad", *QUICK_DEMO, "--out", tmp_path / "d"]
     err, hints = _check_every_hint(run_cli, argv, "--input", "gamepad", tmp_path)
     assert hints == ["keyboard"] and "scripted" not in err
 
 
-def test_scripted_on_a_real_robot_suggests_what_works_there(run_cli, tmp_path, real_robot,
-                                                            no_terminal_and_no_gamepad):
+def test_scripted_on_a_real_robot_suggests_what_works_there(run_cli, tmp_path, real_robot, no_terminal_and_no_gamepad):
     argv = ["demo", "--robot", real_robot, "--input", "scripted", *QUICK_DEMO, "--out", tmp_path / "d"]
     err, hints = _check_every_hint(run_cli, argv, "--input", "scripted", tmp_path)
     assert sorted(hints) == ["gamepad", "keyboard"]
@@ -91,9 +92,20 @@ def test_scripted_on_a_real_robot_suggests_what_works_there(run_cli, tmp_path, r
     assert code == 0, err
 
 
-def test_a_run_hands_over_with_the_option_it_has(run_cli, tmp_path, wall_model, real_robot,
-                                                 no_terminal_and_no_gamepad):
-    argv = ["run", wall_model, "--robot", real_robot, "--handover", "scripted", "--duration", "1",
-            "--requests", tmp_path / "r.jsonl", "--record", tmp_path / "i"]
+def test_a_run_hands_over_with_the_option_it_has(run_cli, tmp_path, wall_model, real_robot, no_terminal_and_no_gamepad):
+    argv = [
+        "run",
+        wall_model,
+        "--robot",
+        real_robot,
+        "--handover",
+        "scripted",
+        "--duration",
+        "1",
+        "--requests",
+        tmp_path / "r.jsonl",
+        "--record",
+        tmp_path / "i",
+    ]
     err, hints = _check_every_hint(run_cli, argv, "--handover", "scripted", tmp_path)
     assert sorted(hints) == ["gamepad", "keyboard"] and "--input" not in err

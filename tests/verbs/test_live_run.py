@@ -42,9 +42,27 @@ def test_a_simulated_run_is_watched_live_in_foxglove(wall_model, tmp_path):
     port = free_port()
     env = dict(os.environ, PYTHONPATH=str(REPO), XDG_DATA_HOME=str(tmp_path / "xdg"))
     process = subprocess.Popen(
-        [sys.executable, "-m", "scoutd.cli", "run", str(wall_model), "--sim", "--duration", "8", "--json",
-         "--requests", str(tmp_path / "requests.jsonl"), "--live", f"127.0.0.1:{port}"],
-        env=env, cwd=str(REPO), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            "-m",
+            "scoutd.cli",
+            "run",
+            str(wall_model),
+            "--sim",
+            "--duration",
+            "8",
+            "--json",
+            "--requests",
+            str(tmp_path / "requests.jsonl"),
+            "--live",
+            f"127.0.0.1:{port}",
+        ],
+        env=env,
+        cwd=str(REPO),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         viewer = connect(f"ws://127.0.0.1:{port}", process)
         viewer.wait_for_channels(CHANNELS)

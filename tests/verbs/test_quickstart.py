@@ -12,8 +12,9 @@ def test_quickstart_runs_the_whole_pipeline_into_the_data_directory(run_cli, use
     checkout = tmp_path / "checkout"  # stands for the repository ./scripts/run-sim.sh runs in
     checkout.mkdir()
     monkeypatch.chdir(checkout)
-    code, stdout, stderr = run_cli("quickstart", "--episodes", "2", "--episode-time", "40",
-                                   "--seeds", "1", "--epochs", "20")
+    code, stdout, stderr = run_cli(
+        "quickstart", "--episodes", "2", "--episode-time", "40", "--seeds", "1", "--epochs", "20"
+    )
     assert code == 0, stderr
     for stage in ("[1/5]", "[2/5]", "[3/5]", "[4/5]", "[5/5]"):
         assert stage in stdout

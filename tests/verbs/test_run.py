@@ -10,19 +10,29 @@ import numpy as np
 
 from firmware_proto.framing import Frame, FrameFinder
 from firmware_proto.messages import MessageType, decode_command
+from scoutd.jobs.policy_run import PolicyRun, RunOptions
 from scoutd.learning.bundle import load_bundle, write_bundle
 from scoutd.robot import open_robot, sim_url
-from scoutd.runtime.loop import ControlLoop, ConnectSettings
+from scoutd.runtime.loop import ConnectSettings, ControlLoop
 from scoutd.runtime.recording import open_recording
 from scoutd.runtime.requests import RequestsLog
 from scoutd.runtime.safety import SafetyLayer
-from scoutd.jobs.policy_run import PolicyRun, RunOptions
 from sim_backend.world import World
 
 
 def test_clean_run_follows_the_wall_and_stays_quiet(wall_model, run_cli, tmp_path):
-    code, out, err = run_cli("run", wall_model, "--sim", "--duration", "40", "--json",
-                             "--requests", tmp_path / "req.jsonl", "--plot", tmp_path / "fig")
+    code, out, err = run_cli(
+        "run",
+        wall_model,
+        "--sim",
+        "--duration",
+        "40",
+        "--json",
+        "--requests",
+        tmp_path / "req.jsonl",
+        "--plot",
+        tmp_path / "fig",
+    )
     assert code == 0, err
     summary = json.loads(out)
     m = summary["metrics"]
@@ -34,8 +44,9 @@ def test_clean_run_follows_the_wall_and_stays_quiet(wall_model, run_cli, tmp_pat
 
 def test_monitor_fires_when_the_wall_ends_and_logs_a_request(wall_model, run_cli, tmp_path):
     requests = tmp_path / "req.jsonl"
-    code, out, err = run_cli("run", wall_model, "--sim", "--world", "wall-ends", "--duration", "60", "--json",
-                             "--requests", requests)
+    code, out, err = run_cli(
+        "run", wall_model, "--sim", "--world", "wall-ends", "--duration", "60", "--json", "--requests", requests
+    )
     assert code == 0, err
     summary = json.loads(out)
     assert summary["metrics"]["alerts"] >= 1
@@ -53,15 +64,22 @@ def test_an_alert_stops_the_robot(wall_model, tmp_path):
     robot = open_robot(sim_url("wall-ends", seed=5, link="run-alert-stop"))
     sent = []
     finder = FrameFinder()
-    robot.driver.add_tap(lambda d, data, t: sent.extend(
-        decode_command(e) for e in finder.feed(data) if isinstance(e, Frame)) if d == "tx" else None)
+    robot.driver.add_tap(
+        lambda d, data, t: (
+            sent.extend(decode_command(e) for e in finder.feed(data) if isinstance(e, Frame)) if d == "tx" else None
+        )
+    )
     try:
         world = World.load("wall-ends")
         robot.sim.robot.place(world.task_start("wall-follow-left"))
         loop = ControlLoop(robot.driver, SafetyLayer(), clock=robot.clock, connect=ConnectSettings(zero_odometry=True))
-        run = PolicyRun(loop, load_bundle(wall_model), str(wall_model),
-                        RunOptions(duration_s=60, on_alert="stop", requests_path=tmp_path / "r.jsonl",
-                                   task="wall-follow-left"), true_pose=robot.true_pose)
+        run = PolicyRun(
+            loop,
+            load_bundle(wall_model),
+            str(wall_model),
+            RunOptions(duration_s=60, on_alert="stop", requests_path=tmp_path / "r.jsonl", task="wall-follow-left"),
+            true_pose=robot.true_pose,
+        )
         marker = {"vm_at_alert": None}
         original = run._alert
 
@@ -76,15 +94,32 @@ def test_an_alert_stops_the_robot(wall_model, tmp_path):
         robot.close()
     assert marker["vm_at_alert"] is not None, "the monitor never fired"
     vms = [c for c in sent if c.TYPE == MessageType.VM]
-    after = vms[marker["vm_at_alert"]:]
+    after = vms[marker["vm_at_alert"] :]
     assert after and all((c.right_wheel, c.left_wheel) == (0, 0) for c in after)
 
 
-def test_handover_records_an_intervention_that_closes_the_request_and_retrains(wall_model, wall_demo, run_cli, tmp_path):
+def test_handover_records_an_intervention_that_closes_the_request_and_retrains(
+    wall_model, wall_demo, run_cli, tmp_path
+):
     requests, record = tmp_path / "req.jsonl", tmp_path / "interventions"
-    code, out, err = run_cli("run", wall_model, "--sim", "--world", "wall-ends", "--duration", "60", "--json",
-                             "--requests", requests, "--handover", "scripted", "--handover-time", "8",
-                             "--record", record)
+    code, out, err = run_cli(
+        "run",
+        wall_model,
+        "--sim",
+        "--world",
+        "wall-ends",
+        "--duration",
+        "60",
+        "--json",
+        "--requests",
+        requests,
+        "--handover",
+        "scripted",
+        "--handover-time",
+        "8",
+        "--record",
+        record,
+    )
     assert code == 0, err
     summary = json.loads(out)
     assert summary["interventions"], summary
@@ -97,10 +132,25 @@ def test_handover_records_an_intervention_that_closes_the_request_and_retrains(w
 
     base = tmp_path / "base.pt"
     appended = tmp_path / "appended.pt"
-    assert run_cli("train", wall_demo, "--out", base, "--seeds", "1", "--epochs", "3", "--selection", "none",
-                   "--json")[0] == 0
-    code, out, err = run_cli("train", wall_demo, "--append", record, "--out", appended, "--seeds", "1",
-                             "--epochs", "3", "--selection", "none", "--json")
+    assert (
+        run_cli("train", wall_demo, "--out", base, "--seeds", "1", "--epochs", "3", "--selection", "none", "--json")[0]
+        == 0
+    )
+    code, out, err = run_cli(
+        "train",
+        wall_demo,
+        "--append",
+        record,
+        "--out",
+        appended,
+        "--seeds",
+        "1",
+        "--epochs",
+        "3",
+        "--selection",
+        "none",
+        "--json",
+    )
     assert code == 0, err
     grown = json.loads(out)
     assert str(files[0]) in grown["files"]
@@ -155,13 +205,26 @@ def test_the_run_reports_the_intervention_while_a_person_has_control(wall_model,
         world = World.load("wall-ends")
         robot.sim.robot.place(world.task_start("wall-follow-left"))
         loop = ControlLoop(robot.driver, SafetyLayer(), clock=robot.clock, connect=ConnectSettings(zero_odometry=True))
-        person = ScriptedSource(lambda n: make_demonstrator("wall-follow-left", world, 9 + n), lambda: Pose(*robot.true_pose()))
+        person = ScriptedSource(
+            lambda n: make_demonstrator("wall-follow-left", world, 9 + n), lambda: Pose(*robot.true_pose())
+        )
         listener = RecordingListener(Recorder(tmp_path / "i.mcap", {}, clock=robot.clock.now))
         loop.add_listener(listener)
-        run = PolicyRun(loop, load_bundle(wall_model), str(wall_model),
-                        RunOptions(duration_s=50, on_alert="stop", requests_path=tmp_path / "r.jsonl",
-                                   handover=person, handover_time_s=3.0, recorder_listener=listener,
-                                   task="wall-follow-left"), true_pose=robot.true_pose)
+        run = PolicyRun(
+            loop,
+            load_bundle(wall_model),
+            str(wall_model),
+            RunOptions(
+                duration_s=50,
+                on_alert="stop",
+                requests_path=tmp_path / "r.jsonl",
+                handover=person,
+                handover_time_s=3.0,
+                recorder_listener=listener,
+                task="wall-follow-left",
+            ),
+            true_pose=robot.true_pose,
+        )
         modes = []
         loop.add_listener(type("M", (), {"on_tick": lambda self, t: modes.append(run.in_handover)})())
         run.run()

@@ -23,9 +23,11 @@ def binary_csv(tmp_path):
 
 @pytest.mark.parametrize("verb", ["demos import", "filter", "train"])
 def test_a_binary_file_given_as_csv_is_named_and_said_not_to_be_text(verb, binary_csv, run_cli, tmp_path):
-    argv = {"demos import": ["demos", "import", binary_csv, "--out", tmp_path / "x.mcap"],
-            "filter": ["filter", binary_csv],
-            "train": ["train", binary_csv, "--out", tmp_path / "m.pt"]}[verb]
+    argv = {
+        "demos import": ["demos", "import", binary_csv, "--out", tmp_path / "x.mcap"],
+        "filter": ["filter", binary_csv],
+        "train": ["train", binary_csv, "--out", tmp_path / "m.pt"],
+    }[verb]
     code, _, err = run_cli(*argv)
     assert code != 0
     assert f"{binary_csv}: not a CSV text file" in err and "codec" not in err, err
@@ -33,18 +35,33 @@ def test_a_binary_file_given_as_csv_is_named_and_said_not_to_be_text(verb, binar
     assert not (tmp_path / "x.mcap").exists() and not (tmp_path / "m.pt").exists()
 
 
-@pytest.mark.parametrize(("verb", "robot"), [
-    ("train", False), ("filter", False), ("monitor", False), ("demos", False), ("requests", False),
-    ("drive", True), ("demo", True), ("run", True),
-])
+@pytest.mark.parametrize(
+    ("verb", "robot"),
+    [
+        ("train", False),
+        ("filter", False),
+        ("monitor", False),
+        ("demos", False),
+        ("requests", False),
+        ("drive", True),
+        ("demo", True),
+        ("run", True),
+    ],
+)
 def test_ctrl_c_speaks_of_a_robot_only_where_the_verb_drives_one(verb, robot, monkeypatch, capsys, tmp_path):
     def interrupted(args):
         raise KeyboardInterrupt
 
-    argv = {"train": ["train", "x.mcap", "--out", tmp_path / "m.pt"], "filter": ["filter", "x.mcap"],
-            "monitor": ["monitor", "x.mcap", "--model", "m.pt"], "demos": ["demos", "list"],
-            "requests": ["requests"], "drive": ["drive", "--sim"], "demo": ["demo", "--sim"],
-            "run": ["run", "m.pt", "--sim"]}[verb]
+    argv = {
+        "train": ["train", "x.mcap", "--out", tmp_path / "m.pt"],
+        "filter": ["filter", "x.mcap"],
+        "monitor": ["monitor", "x.mcap", "--model", "m.pt"],
+        "demos": ["demos", "list"],
+        "requests": ["requests"],
+        "drive": ["drive", "--sim"],
+        "demo": ["demo", "--sim"],
+        "run": ["run", "m.pt", "--sim"],
+    }[verb]
     args = cli.build_parser().parse_args([str(a) for a in argv])
     monkeypatch.setattr(cli, "build_parser", lambda: _Fixed(args, interrupted))
     assert cli.main([]) == 130
@@ -93,8 +110,16 @@ def test_v_on_run_adds_a_line_per_tick_and_the_loop_and_link_figures(wall_model,
     assert "link counters: transactions" in verbose
 
 
-@pytest.mark.parametrize(("rad", "deg"), [(0.0, 0.0), (3 * math.pi / 2, -90.0), (-math.pi / 2, -90.0),
-                                          (math.radians(359.0), -1.0), (math.radians(181.0), -179.0)])
+@pytest.mark.parametrize(
+    ("rad", "deg"),
+    [
+        (0.0, 0.0),
+        (3 * math.pi / 2, -90.0),
+        (-math.pi / 2, -90.0),
+        (math.radians(359.0), -1.0),
+        (math.radians(181.0), -179.0),
+    ],
+)
 def test_headings_print_in_minus_180_to_180(rad, deg):
     assert heading_deg(rad) == pytest.approx(deg)
 
@@ -117,8 +142,9 @@ class _StatusRecorder:
 def test_episodes_are_counted_from_1_in_the_status_line_and_the_summary(run_cli, monkeypatch, tmp_path):
     _StatusRecorder.lines = []
     monkeypatch.setattr(demo_verb, "StatusLine", _StatusRecorder)
-    code, out, err = run_cli("demo", "--sim", "--episodes", "2", "--episode-time", "2", "--reset-time", "0.5",
-                             "--out", tmp_path)
+    code, out, err = run_cli(
+        "demo", "--sim", "--episodes", "2", "--episode-time", "2", "--reset-time", "0.5", "--out", tmp_path
+    )
     assert code == 0, err
     in_status = sorted({int(m) for line in _StatusRecorder.lines for m in re.findall(r"^episode (\d+)/2", line)})
     in_summary = [int(m) for m in re.findall(r"^episode (\d+)/2: complete", out, re.MULTILINE)]
@@ -135,8 +161,20 @@ def test_keyboard_teleop_shows_its_keys_when_it_starts(run_cli, monkeypatch, tmp
     terminal = os.fdopen(device, "r")
     monkeypatch.setattr(sys, "stdin", terminal)
     try:
-        code, _, err = run_cli("demo", "--sim", "--input", "keyboard", "--episodes", "1", "--episode-time", "1",
-                                 "--reset-time", "0", "--out", tmp_path)
+        code, _, err = run_cli(
+            "demo",
+            "--sim",
+            "--input",
+            "keyboard",
+            "--episodes",
+            "1",
+            "--episode-time",
+            "1",
+            "--reset-time",
+            "0",
+            "--out",
+            tmp_path,
+        )
     finally:
         terminal.close()
         os.close(controller)

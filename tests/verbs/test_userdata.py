@@ -16,8 +16,12 @@ def test_the_data_directory_follows_xdg_and_can_be_overridden():
     assert default_state_dir({"HOME": "/h", "XDG_DATA_HOME": "/data", "SUPERSCOUT_STATE_DIR": "/lab"}) == Path("/lab")
     layout = data_layout("/lab")
     assert (layout.demos, layout.models, layout.requests, layout.figures, layout.quickstart) == (
-        Path("/lab/demos"), Path("/lab/models"), Path("/lab/requests.jsonl"), Path("/lab/figures"),
-        Path("/lab/quickstart"))
+        Path("/lab/demos"),
+        Path("/lab/models"),
+        Path("/lab/requests.jsonl"),
+        Path("/lab/figures"),
+        Path("/lab/quickstart"),
+    )
 
 
 def test_the_daemon_uses_the_same_layout_under_its_state_dir(tmp_path):
@@ -39,8 +43,19 @@ def test_demo_and_demos_list_default_to_the_data_directory(run_cli, user_data_di
     assert code == 0 and str(path) in out
 
     elsewhere = tmp_path.parent / f"{tmp_path.name}-state"
-    code, out, err = run_cli("--state-dir", elsewhere, "demo", "--sim", "--episodes", "1", "--episode-time", "2",
-                             "--reset-time", "0", "--json")
+    code, out, err = run_cli(
+        "--state-dir",
+        elsewhere,
+        "demo",
+        "--sim",
+        "--episodes",
+        "1",
+        "--episode-time",
+        "2",
+        "--reset-time",
+        "0",
+        "--json",
+    )
     assert code == 0, err
     assert Path(json.loads(out)["file"]).parent == elsewhere / "demos"
     code, out, _ = run_cli("--state-dir", elsewhere, "requests")
