@@ -165,6 +165,8 @@ class PolicyRun:
         self.trace = Trace()
         self.requests = RequestsLog(options.requests_path) if options.requests_path else None
         self.request_ids: list[str] = []
+        #: Steps recorded when a monitor alert stopped the robot (the metrics end there), or None.
+        self._stopped_at_step: int | None = None
         self._handover_pending: str | None = None
         self.interventions: list[dict] = []
         self.true_pose = true_pose
@@ -240,6 +242,10 @@ class PolicyRun:
                 except OSError as exc:
                     log.error("event=page_command_failed error=%r", str(exc))
         if self.options.on_alert == "stop":
+            if self._stopped_at_step is None and self.options.handover is None:
+                # The network drove until here; the run's metrics end here too (a robot held
+                # still by its monitor has not "failed to make progress").
+                self._stopped_at_step = len(self.trace.t)
             self.loop.safety.stop_request(tick.host_monotonic_s, f"on-line monitor: {verdict.kind}")
             if self.options.handover is not None:
                 self._handover_pending = record.get("request_id") or "no-request"
@@ -329,17 +335,21 @@ class PolicyRun:
         self.loop.set_source(self.source)
 
     def metrics(self, world=None) -> RunMetrics:
+        """The paper's metrics over the stretch the network drove: the whole run, or up to the
+        alert that stopped the robot (``on_alert="stop"`` without a hand-over)."""
         b = self.bundle
-        sonar = np.asarray(self.trace.sonar, dtype=np.float64).reshape(-1, SONAR_COUNT)
-        t = np.asarray(self.trace.t, dtype=np.float64)
-        truth = [p for p in self.trace.truth if p is not None]
-        if world is not None and self.options.task and len(truth) == len(self.trace.t) and truth:
+        end = len(self.trace.t) if self._stopped_at_step is None else self._stopped_at_step
+        sonar = np.asarray(self.trace.sonar[:end], dtype=np.float64).reshape(-1, SONAR_COUNT)
+        t = np.asarray(self.trace.t[:end], dtype=np.float64)
+        truth = [p for p in self.trace.truth[:end] if p is not None]
+        odometry = self.trace.odometry[:end]
+        if world is not None and self.options.task and len(truth) == end and truth:
             xy = np.asarray(truth)[:, :2]
             err = np.array([world.distance_to_ideal_path(self.options.task, x, y) for x, y in xy])
             kind = "distance from the ideal path (true pose)"
             along = np.array([world.along_ideal_path(self.options.task, x, y) for x, y in xy])
         else:
-            odo = np.asarray(self.trace.odometry, dtype=np.float64).reshape(-1, 3)
+            odo = np.asarray(odometry, dtype=np.float64).reshape(-1, 3)
             err = odo[:, 1] if odo.size else np.zeros(0)
             kind = "odometry y (as in the paper)"
             along = odo[:, 0] if odo.size else np.zeros(0)

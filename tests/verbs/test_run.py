@@ -53,6 +53,9 @@ def test_monitor_fires_when_the_wall_ends_and_logs_a_request(wall_model, run_cli
     wall_end_x = max(max(x1, x2) for x1, y1, x2, y2 in World.load("wall-ends").walls if abs(y1 - y2) < 1e-9)
     first = summary["alerts"][0]
     assert first["true_pose"][0] > wall_end_x - 1.0  # fired where the wall ends, not before
+    # The alert stopped the robot: the metrics cover what the network drove, so a robot held
+    # still by its monitor is not counted as failing to make progress.
+    assert not summary["metrics"]["failed"] and summary["metrics"]["steps"] < 600
     entries = RequestsLog(requests).open_requests()
     assert len(entries) == summary["metrics"]["alerts"]
     assert entries[0]["model"] == str(wall_model) and len(entries[0]["sensor_history"]) >= 2
