@@ -37,6 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
         demo,
         drive,
         experiment,
+        fleet,
         learn,
         model,
         quickstart,
@@ -75,6 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
     model.add_parser(sub, example)
     experiment.add_parser(sub)
     service_verbs.add_parser(sub)
+    fleet.add_parser(sub)
     p = sub.add_parser(
         "emulator",
         help="serve an emulated Scout on a pseudo-terminal",
@@ -150,6 +152,7 @@ def _socket_message(args: argparse.Namespace) -> dict:
     from scoutd.jobs.demo import DemoRequest
     from scoutd.jobs.learning import TrainRequest
     from scoutd.jobs.policy_run import RunRequest
+    from scoutd.verbs import run as run_verb
     from scoutd.verbs.helpers import request_from_args
 
     if args.verb == "demo":
@@ -158,7 +161,8 @@ def _socket_message(args: argparse.Namespace) -> dict:
     elif args.verb == "run":
         # the robot's own gamepad, or whoever holds the driver's seat
         handover = args.handover if args.handover in ("none", "gamepad") else "socket"
-        request = request_from_args(RunRequest, args, model=str(Path(args.model).resolve()), handover=handover)
+        model = run_verb.model_argument(args, forwarded=True)
+        request = request_from_args(RunRequest, args, model=model, handover=handover)
         fields = [f for f in RunRequest.SOCKET_FIELDS if f not in ("handover", "handover_time") or handover != "none"]
     else:
         request = request_from_args(
@@ -214,6 +218,7 @@ INTERRUPTED = {
     "filter": "interrupted; each sidecar written so far is complete, the other recordings have none yet",
     "experiment": "interrupted; the emulated robots were stopped, recordings and models finished so far are kept, no report was written",
     "stop-robot": "interrupted; the stop may not have reached the robot, run scoutctl stop-robot again",
+    "fleet": "interrupted; no partial file has its final name, on either side: pull or push again to resume",
 }
 
 

@@ -98,6 +98,7 @@ class FleetClient:
         stale_after_s: float = STALE_AFTER_S,
         query_timeout_s: float = QUERY_TIMEOUT_S,
         chunk_bytes: int = CHUNK_BYTES,
+        seen_path: str | Path | None = None,
     ) -> None:
         if not 0 < chunk_bytes <= CHUNK_BYTES:
             raise ValueError(f"chunk_bytes must be 1..{CHUNK_BYTES}")
@@ -107,6 +108,9 @@ class FleetClient:
         self.query_timeout_s = query_timeout_s
         self._heard: dict[str, tuple[float, dict]] = {}
         self._heard_lock = threading.Lock()
+        #: Where robots heard by earlier clients are remembered (``fleet status`` across runs).
+        self.seen_path = Path(seen_path) if seen_path is not None else None
+        self._remember_seen()
         self._watchers: list[Callable[[str, dict], None]] = []
         self._session: Any = open_session(settings)
         self._subscribers = [
@@ -196,6 +200,7 @@ class FleetClient:
         for robot, status in self._gather(keys.STATUS):
             if "error" not in status:
                 self._heard_from(robot, status)
+        self._save_seen()
         now = time.monotonic()
         with self._heard_lock:
             heard = dict(self._heard)
@@ -203,6 +208,47 @@ class FleetClient:
             RobotRow(robot, round(now - seen, 3), now - seen > self.stale_after_s, status)
             for robot, (seen, status) in sorted(heard.items())
         ]
+
+    def _remember_seen(self) -> None:
+        """Robots heard by an earlier client, with their last status, as if heard then."""
+        if self.seen_path is None or not self.seen_path.is_file():
+            return
+        try:
+            seen = json.loads(self.seen_path.read_text())
+        except (OSError, ValueError) as exc:
+            log.warning("%s: cannot read the robots heard before (%s); starting afresh", self.seen_path, exc)
+            return
+        now_mono, now_unix = time.monotonic(), time.time()
+        for robot, status in seen.items():
+            if isinstance(status, dict) and isinstance(status.get("unix_s"), (int, float)):
+                self._heard[robot] = (now_mono - max(0.0, now_unix - status["unix_s"]), status)
+
+    def _save_seen(self) -> None:
+        if self.seen_path is None:
+            return
+        with self._heard_lock:
+            seen = {robot: status for robot, (_, status) in self._heard.items()}
+        self.seen_path.parent.mkdir(parents=True, exist_ok=True)
+        staged = self.seen_path.with_name(f".{self.seen_path.name}.tmp")
+        staged.write_text(json.dumps(seen, sort_keys=True, default=str))
+        staged.replace(self.seen_path)
+
+    def wait_for_robots(self, timeout_s: float, *, settle_s: float = 1.5) -> list[RobotRow]:
+        """``status()`` once the robots have had time to link to this new session: every robot
+        heard before answers again and every linked peer has answered, after at least
+        ``settle_s`` (robots retry a lost link every second at most), or at ``timeout_s``."""
+        start = time.monotonic()
+        with self._heard_lock:
+            known = set(self._heard)
+        while True:
+            rows = self.status()
+            fresh = {r.robot for r in rows if not r.stale}
+            waited = time.monotonic() - start
+            if waited >= timeout_s:
+                return rows
+            if known <= fresh and (waited >= settle_s or known) and len(fresh) >= self.peer_count():
+                return rows
+            time.sleep(0.1)
 
     def requests(self) -> list[dict]:
         """Open demonstration requests from every robot answering, oldest first, each with its robot."""

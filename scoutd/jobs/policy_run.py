@@ -14,6 +14,7 @@ import logging
 import os
 import shlex
 import subprocess
+import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,7 +34,7 @@ from scoutd.jobs.request import (
     check_rate,
     check_seconds,
 )
-from scoutd.learning.bundle import SONAR_ORDER, load_bundle, policy_from_bundle
+from scoutd.learning.bundle import BUNDLE_SUFFIX, SONAR_ORDER, load_bundle, policy_from_bundle
 from scoutd.learning.errors import BundleError, PolicyError
 from scoutd.learning.metrics import RunMetrics, run_metrics
 from scoutd.learning.monitor import OnlineMonitor
@@ -227,6 +228,19 @@ class PolicyRun:
             )
             self.request_ids.append(request_id)
             record["request_id"] = request_id
+            # For whoever passes requests on as they are logged (the daemon's fleet member).
+            self.listeners.emit(
+                "request",
+                f"request {request_id} logged ({verdict.kind})",
+                record={
+                    "id": request_id,
+                    "kind": verdict.kind,
+                    "unix_s": time.time(),
+                    "pose": pose,
+                    "model": self.model_path,
+                    "detail": {"description": record["description"], "t": record["t"]},
+                },
+            )
             if self.options.page_command:
                 env = {**os.environ, "SCOUT_REQUEST_ID": request_id, "SCOUT_ALERT_KIND": verdict.kind}
                 try:
@@ -361,6 +375,24 @@ def load_checked_bundle(path: str) -> dict:
     bundle = load_bundle(path)
     check_bundle_against_robot(bundle, path)
     return bundle
+
+
+def installed_model(models: Path, name: str) -> str:
+    """The path of the model ``name`` in the ``models`` folder (where ``scoutctl train`` writes by
+    default and where the fleet installs pushed models).
+
+    Raises:
+        RequestError: ``name`` is a path, or no such model is there (the message lists those that are).
+    """
+    if not name or "/" in name or name.startswith("."):
+        raise RequestError("--model", f"{name!r} is not a model name; give a file name in {models}, or a path as MODEL")
+    path = Path(models) / name
+    if not path.is_file():
+        there = sorted(p.name for p in Path(models).glob(f"*{BUNDLE_SUFFIX}")) if Path(models).is_dir() else []
+        raise RequestError(
+            "--model", f"no model {name} in {models} (installed: {', '.join(there) or 'none'}); check the name"
+        )
+    return str(path)
 
 
 #: ``socket``: the client holding the daemon's driver's seat takes over (daemon only).

@@ -15,6 +15,10 @@ With ``[live] enabled`` the Foxglove live view is served for the daemon's whole 
 to its control loop (a run's monitor joins it while the run lasts). Browser teleop
 (``[live] allow_teleop``) shares the control socket's driver's seat: whoever holds the seat,
 a socket client or a viewer, is the one person who drives.
+
+With ``[fleet]`` endpoints the daemon joins the fleet for its whole life
+(``scoutd.service.fleet_member``): status, events, requests and live state go out from the
+fleet's own thread, and the fleet may only ask for a stop.
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ from firmware_proto.errors import PortBusyError, ScoutError
 from scoutd.jobs.demo import DemoRequest
 from scoutd.jobs.events import CallbackListener, JobEvent, Listeners
 from scoutd.jobs.learning import TrainRequest
-from scoutd.jobs.policy_run import RunRequest
+from scoutd.jobs.policy_run import RunRequest, installed_model
 from scoutd.jobs.request import RequestError
 from scoutd.runtime.loop import (
     ConnectSettings,
@@ -47,6 +51,7 @@ from scoutd.runtime.safety import ResetRefusedError, SafetyConfig, SafetyLayer
 from scoutd.runtime.teleop import TeleopMapping
 from scoutd.service.config import Config
 from scoutd.service.control_socket import ControlServer, ControlSocketError, PeerInfo
+from scoutd.service.fleet_member import FleetTickListener, join_fleet, loop_health, offer_logged_request
 from scoutd.service.logfmt import kv
 from scoutd.service.notify import Notifier, WatchdogPinger, healthy_while_ticking
 from scoutd.userdata import DataLayout
@@ -162,6 +167,8 @@ class Daemon:
         self._teleop = SocketTeleopSource(self._teleop_mapping)
         #: The Foxglove live view ([live] enabled), for the daemon's whole life.
         self.live = None
+        #: This robot in the fleet ([fleet] endpoints), or None.
+        self.fleet = None
         self._seated = SeatedSource(self._teleop)
         self._status_text = "starting"
         self.ready = threading.Event()
@@ -204,6 +211,7 @@ class Daemon:
             if not self._connect_robot():
                 return 0  # asked to stop while waiting for the robot
             self._start_live_view()
+            self._join_fleet()
             self.pinger = WatchdogPinger(
                 self.notifier, healthy_while_ticking(self.loop, max(1.0, 5 * self.loop.period_s))
             )
@@ -228,6 +236,8 @@ class Daemon:
                 self.pinger.stop()
             if self.loop is not None:
                 self.loop.shutdown()
+            if self.fleet is not None:
+                self.fleet.close()
             if self.live is not None:
                 self.live.stop()
             if self.robot is not None:
@@ -315,6 +325,27 @@ class Daemon:
         self._seated.browser_teleop = self.live.teleop
         self.loop.add_listener(self.live)
         log.info(kv(event="live_view", url=self.live.url, teleop=section.allow_teleop))
+
+    def _join_fleet(self) -> None:
+        def stop() -> str:
+            return f"stopped, latched: {self._stop('the fleet')['latched']}; `scoutctl reset` on the robot re-arms"
+
+        self.fleet = join_fleet(self.config.fleet, self.state_dir, self._fleet_status, stop)
+        if self.fleet is not None:
+            self.loop.add_listener(FleetTickListener(self.fleet))
+
+    def _fleet_status(self) -> dict:
+        """What the fleet publishes as this robot's status (called on the fleet's thread)."""
+        loop, job = self.loop, self._job
+        state = loop.last_state if loop else None
+        latched = loop.safety.latched if loop else None
+        return {
+            "mode": self.current_mode,
+            "safety": f"latched: {latched}" if latched else "armed",
+            "battery_v": round(state.motor_voltage_v, 2) if state else None,
+            "loop": loop_health(loop),
+            "model_path": job.request.model if job is not None and job.kind == "run" else None,
+        }
 
     def _listener_error(self, listener, exc: BaseException) -> None:
         log.error(kv(event="listener_error", listener=type(listener).__name__, error=str(exc)))
@@ -455,7 +486,11 @@ class Daemon:
             if event.kind != "progress":
                 self.server.publish("job_event", job=job.kind, kind=event.kind, text=event.text, **dict(event.detail))
 
-        return Listeners([CallbackListener(publish)])
+        listeners = [CallbackListener(publish)]
+        fleet = self.fleet
+        if fleet is not None:
+            listeners.append(CallbackListener(lambda event: offer_logged_request(fleet, event)))
+        return Listeners(listeners)
 
     _job_runners = {"demo": _demo_job, "run": _run_model_job}
 
@@ -473,13 +508,17 @@ class Daemon:
         }
 
     def _h_stop(self, args: dict, peer: PeerInfo) -> dict:
+        return self._stop(peer.describe())
+
+    def _stop(self, who: str) -> dict:
+        """Latch the safety stop and cancel the job (the socket's ``stop``, the fleet's stop)."""
         loop = self.loop
         if loop is not None:
-            loop.safety.stop_request(loop.clock.now(), f"operator stop from {peer.describe()}")
+            loop.safety.stop_request(loop.clock.now(), f"operator stop from {who}")
         job = self._job
         if job is not None and job.runner is not None:
             job.runner.cancel()
-        log.warning(kv(event="operator_stop", peer=peer.describe()))
+        log.warning(kv(event="operator_stop", peer=who))
         return {"stopped": True, "latched": loop.safety.latched if loop else None}
 
     def _h_reset(self, args: dict, peer: PeerInfo) -> dict:
@@ -509,23 +548,14 @@ class Daemon:
             "ready": self.ready.is_set(),
             "robot": self.config.robot.url,
             "latched": loop.safety.latched if loop else None,
-            "loop": {
-                "ticks": loop.stats.ticks,
-                "late_ticks": loop.stats.late_ticks,
-                "rate_hz": round(loop.stats.achieved_rate_hz(), 2),
-                "link_errors": loop.stats.link_errors,
-                "reconnects": loop.stats.reconnects,
-                "resends_per_min": loop.resends_per_min(),
-                "stale_recovered": loop.stats.stale_recovered,
-            }
-            if loop
-            else None,
+            "loop": loop_health(loop),
             "state": state.to_dict() if state else None,
             "job": {"kind": self._job.kind, "args": self._job.request.to_json()} if self._job else None,
             "seat": self.server.seat_holder.describe()
             if self.server and self.server.seat_holder
             else (self.server.outside_seat_holder if self.server else None),
             "live": {"url": self.live.url, "teleop": self.live.allow_teleop} if self.live is not None else None,
+            "fleet": {"robot": self.fleet.robot, **self.fleet.status()["fleet"]} if self.fleet is not None else None,
             "pid": os.getpid(),
         }
 
@@ -560,6 +590,9 @@ class Daemon:
         wait = self._wait(args)
         if "model" not in args:
             raise RequestError("model", "run needs a model path")
+        if isinstance(args["model"], str) and "/" not in args["model"]:
+            # A bare name is a model in this robot's models/ (e.g. one the fleet installed).
+            args["model"] = installed_model(self.data.models, args["model"])
         args.setdefault("on_alert", self.config.monitor.on_alert)
         return self._submit("run", RunRequest.from_json(args, only=RunRequest.SOCKET_FIELDS), wait)
 

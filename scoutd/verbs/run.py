@@ -17,7 +17,7 @@ from pathlib import Path
 from scoutd.jobs.common import INPUTS, ON_ALERT, TASKS, new_session_path
 from scoutd.jobs.events import CallbackListener, JobEvent, Listeners
 from scoutd.jobs.monitor_replay import MonitorReplayRequest, replay_recording
-from scoutd.jobs.policy_run import RunRequest, Trace, run_policy
+from scoutd.jobs.policy_run import RunRequest, Trace, installed_model, run_policy
 from scoutd.learning.metrics import RunMetrics
 from scoutd.outputs import OutputRefusedError, check_output
 from scoutd.reports.run_plots import plot_run_result
@@ -26,6 +26,7 @@ from scoutd.runtime.requests import RequestsLog
 from scoutd.verbs.arguments import positive_seconds, rate_hz
 from scoutd.verbs.helpers import (
     add_live_option,
+    CliError,
     add_robot_options,
     example,
     fmt_counters,
@@ -45,10 +46,19 @@ def add_parser(sub) -> None:
         epilog=example(
             "scoutctl run wall.pt --sim --duration 60 --plot figures/\n"
             "scoutctl run wall.pt --robot /dev/scout --handover gamepad\n"
-            "scoutctl run wall.pt --sim --live"
+            "scoutctl run wall.pt --sim --live\n"
+            "scoutctl run --model fleet.safetensors --robot /dev/scout   # one in DATA/models/"
         ),
     )
-    p.add_argument("model", help="model bundle from scoutctl train")
+    p.add_argument("model", nargs="?", default=None, help="model bundle from scoutctl train (a path)")
+    p.add_argument(
+        "--model",
+        dest="model_name",
+        metavar="NAME",
+        default=None,
+        help="instead of a path: the model NAME in DATA/models/ (where train writes and the fleet installs; "
+        "a run handed to scoutd uses the daemon's models/)",
+    )
     add_robot_options(p, world_from_task=True)
     add_live_option(p)
     p.add_argument(
@@ -124,7 +134,18 @@ def _print_notices(event: JobEvent) -> None:
         print(event.text, file=sys.stderr, flush=True)
 
 
+def model_argument(args, *, forwarded: bool) -> str:
+    """The model of ``scoutctl run``: MODEL (a path) or ``--model NAME``. Handed to scoutd a
+    path goes absolute and a NAME goes as it is (the daemon finds it in its own models/)."""
+    if (args.model is None) == (args.model_name is None):
+        raise CliError("run: give the model as a path (scoutctl run wall.safetensors) or by name (--model NAME), one of them")
+    if args.model_name is not None:
+        return args.model_name if forwarded else installed_model(layout(args).models, args.model_name)
+    return str(Path(args.model).resolve()) if forwarded else args.model
+
+
 def cmd_run(args) -> int:
+    args.model = model_argument(args, forwarded=False)
     request = request_from_args(RunRequest, args)
     # Every output is checked before the robot moves: a run is not repeated to save its plot.
     # One file per run, never over an earlier one: runs are compared side by side.
