@@ -107,6 +107,8 @@ class FleetClient:
         self.stale_after_s = stale_after_s
         self.query_timeout_s = query_timeout_s
         self._heard: dict[str, tuple[float, dict]] = {}
+        #: Robots this session itself heard (the others are remembered from earlier clients).
+        self._heard_now: set[str] = set()
         self._heard_lock = threading.Lock()
         #: Where robots heard by earlier clients are remembered (``fleet status`` across runs).
         self.seen_path = Path(seen_path) if seen_path is not None else None
@@ -141,6 +143,7 @@ class FleetClient:
     def _heard_from(self, robot: str, status: dict) -> None:
         with self._heard_lock:
             self._heard[robot] = (time.monotonic(), status)
+            self._heard_now.add(robot)
 
     def _on_status(self, sample) -> None:
         try:
@@ -196,16 +199,18 @@ class FleetClient:
         return out
 
     def status(self) -> list[RobotRow]:
-        """One row per robot heard since this client started, answering now or not, by name."""
+        """One row per robot heard (by this client, or remembered in ``seen_path``), answering now or
+        not, by name; one this client has not heard itself is stale."""
         for robot, status in self._gather(keys.STATUS):
             if "error" not in status:
                 self._heard_from(robot, status)
         self._save_seen()
         now = time.monotonic()
         with self._heard_lock:
-            heard = dict(self._heard)
+            heard, heard_now = dict(self._heard), set(self._heard_now)
+        # A robot only remembered from an earlier client is stale until this session hears it.
         return [
-            RobotRow(robot, round(now - seen, 3), now - seen > self.stale_after_s, status)
+            RobotRow(robot, round(now - seen, 3), now - seen > self.stale_after_s or robot not in heard_now, status)
             for robot, (seen, status) in sorted(heard.items())
         ]
 
@@ -242,7 +247,8 @@ class FleetClient:
             known = set(self._heard)
         while True:
             rows = self.status()
-            fresh = {r.robot for r in rows if not r.stale}
+            with self._heard_lock:
+                fresh = {r.robot for r in rows if not r.stale}
             waited = time.monotonic() - start
             if waited >= timeout_s:
                 return rows
