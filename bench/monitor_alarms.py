@@ -226,8 +226,8 @@ class FirstBump:
 
 def drive(job: dict) -> dict:
     """One ``scoutctl run``-style run (on-alert continue) with the truth needed to judge alerts."""
-    from scoutd.jobs.policy_run import PolicyRun, RunOptions, check_bundle_against_robot
-    from scoutd.learning.bundle import load_bundle
+    from scoutd.jobs.policy_run import PolicyRun, RunOptions
+    from scoutd.learning.bundle import check_bundle_against_robot, load_bundle
     from scoutd.robot import open_robot, sim_url
     from scoutd.runtime.loop import ConnectSettings, ControlLoop
     from scoutd.runtime.safety import SafetyLayer

@@ -34,8 +34,8 @@ from scoutd.jobs.request import (
     check_rate,
     check_seconds,
 )
-from scoutd.learning.bundle import BUNDLE_SUFFIX, SONAR_ORDER, load_bundle, policy_from_bundle
-from scoutd.learning.errors import BundleError, PolicyError
+from scoutd.learning.bundle import BUNDLE_SUFFIX, check_bundle_against_robot, load_bundle, policy_from_bundle
+from scoutd.learning.errors import PolicyError
 from scoutd.learning.metrics import RunMetrics, run_metrics
 from scoutd.learning.monitor import OnlineMonitor
 from scoutd.runtime.demo import RecordingListener
@@ -47,24 +47,6 @@ from scoutd.runtime.safety import ResetRefusedError, SafetyEvent
 from scoutd.userdata import DataLayout
 
 log = logging.getLogger("scoutd.run")
-
-
-def check_bundle_against_robot(bundle: dict, path: str) -> None:
-    """Refuse a bundle trained for another sonar ring or other units (clear BundleError)."""
-    if int(bundle.get("sonar_count", -1)) != SONAR_COUNT:
-        raise BundleError(
-            f"{path}: trained for {bundle.get('sonar_count')} sonars, this robot has {SONAR_COUNT}; "
-            "train a model on this robot's demonstrations"
-        )
-    if bundle.get("sonar_order") != SONAR_ORDER:
-        raise BundleError(
-            f"{path}: trained with sonar numbering {bundle.get('sonar_order')!r}, this runtime uses "
-            f"{SONAR_ORDER!r}; retrain on recordings from this robot"
-        )
-    if not str(bundle.get("units", {}).get("sonar", "")).startswith("inches"):
-        raise BundleError(
-            f"{path}: trained on sonar in {bundle.get('units', {}).get('sonar')!r}, the robot reports inches; retrain"
-        )
 
 
 @dataclass
