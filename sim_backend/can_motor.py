@@ -58,7 +58,7 @@ from dataclasses import dataclass, field
 from firmware_proto.errors import EncodeError
 from odrive_proto import cansimple as cs
 from odrive_proto.cansimple import AxisError, AxisState, ControlMode, InputMode
-from sim_backend.clock import Clock
+from sim_backend.clock import Clock, VirtualClock
 
 #: SocketCAN error class "bus off" (linux/can/error.h), carried in an error frame's id.
 CAN_ERR_BUSOFF = 0x040
@@ -563,6 +563,8 @@ class CanMotorPump:
         """Virtual time only: let ``dt_s`` pass in ``step_s`` steps, pumping at each one and
         calling ``between()`` after it (a test's chance to service the host side)."""
         clock = self.board.clock
+        if not isinstance(clock, VirtualClock):
+            raise TypeError(f"advance() lets virtual time pass; this board runs on a {type(clock).__name__}")
         end = clock.now() + dt_s
         self.pump()
         while clock.now() < end - _EPS_S:

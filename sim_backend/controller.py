@@ -375,7 +375,7 @@ class ScoutController:
         self._arm_watchdog(now_s)
         if self._pending is not None:
             self.counters.ws_interrupted += 1
-            self._release_pending(now_s)
+            self._release_pending(self._pending, now_s)
         reply = self._answer(frame, now_s)
         if reply is not None:
             self._emit(reply)
@@ -594,10 +594,10 @@ class ScoutController:
         self.counters.physics_steps += 1
         pending = self._pending
         if pending is not None and (pending.done() or t_end >= pending.deadline_s - 1e-9):
-            self._release_pending(t_end)
+            self._release_pending(pending, t_end)
 
-    def _release_pending(self, at_s: float) -> None:
-        pending, self._pending = self._pending, None
+    def _release_pending(self, pending: _PendingReply, at_s: float) -> None:
+        self._pending = None
         pending.on_due()
         self._emit(self._state_reply(pending.frame_type, at_s))
 

@@ -22,6 +22,7 @@ import math
 from collections import deque
 from dataclasses import dataclass
 from enum import Enum
+from typing import Any
 
 import numpy as np
 
@@ -273,7 +274,7 @@ class JoystickDemonstrator:
 #: them: slower everywhere, slower to react (0.6 s), gradual shallow drive-outs at cruise-like
 #: speed, smaller offsets, headings left pointing further away, gentler and longer corrections,
 #: a shakier hand, and repositionings that come more often.
-DEMONSTRATOR_STYLES: dict[str, dict[str, object]] = {
+DEMONSTRATOR_STYLES: dict[str, dict[str, Any]] = {
     "brisk": {},
     "deliberate": {
         "reaction_delay_s": 0.6,
@@ -292,9 +293,7 @@ DEMONSTRATOR_STYLES: dict[str, dict[str, object]] = {
 }
 
 
-def make_demonstrator(
-    task: str, world: World, seed: int, style: str = "brisk", **params: object
-) -> JoystickDemonstrator:
+def make_demonstrator(task: str, world: World, seed: int, style: str = "brisk", **params: Any) -> JoystickDemonstrator:
     """A seeded person demonstrating ``task`` (one of :data:`DEMONSTRATOR_TASKS`) in ``world``.
 
     ``style`` names one of :data:`DEMONSTRATOR_STYLES`; keyword arguments override its

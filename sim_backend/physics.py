@@ -28,6 +28,7 @@ CONTACT_TOLERANCE_M = 0.002
 _SUBSTEP_FRACTION_OF_RADIUS = 0.25
 #: The contact search stops once the centre's remaining uncertainty is this small.
 _CONTACT_RESOLUTION_M = 1e-5
+_NEEDS_RNG = "wheel slip needs a seeded numpy Generator: pass rng=np.random.default_rng(seed)"
 
 
 def _check_step_args(dt_s: float, right_m_s: float, left_m_s: float) -> None:
@@ -168,7 +169,7 @@ class Odometry:
         if not (math.isfinite(slip_sigma) and slip_sigma >= 0.0):
             raise ValueError(f"slip_sigma must be a finite number >= 0, got {slip_sigma}")
         if slip_sigma > 0.0 and rng is None:
-            raise ValueError("wheel slip needs a seeded numpy Generator: pass rng=np.random.default_rng(seed)")
+            raise ValueError(_NEEDS_RNG)
         self.wheel_separation_m = float(wheel_separation_m)
         self.slip_sigma = float(slip_sigma)
         self._rng = rng
@@ -179,6 +180,8 @@ class Odometry:
         """Add ``dt_s`` of travel at the wheel speeds the wheels achieved; returns the belief."""
         _check_step_args(dt_s, right_m_s, left_m_s)
         if self.slip_sigma > 0.0:
+            if self._rng is None:
+                raise ValueError(_NEEDS_RNG)
             slip_right, slip_left = self._rng.normal(0.0, self.slip_sigma, size=2)
             right_m_s *= 1.0 + slip_right
             left_m_s *= 1.0 + slip_left

@@ -74,6 +74,7 @@ import urllib.parse
 import weakref
 from collections import deque
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import serial
 from serial.serialutil import PortNotOpenError, SerialBase, SerialException
@@ -92,6 +93,9 @@ from sim_backend.clock import MonotonicClock, VirtualClock
 from sim_backend.controller import ControllerConfig, ScoutController
 from sim_backend.robot import SimRobot
 from sim_backend.world import World
+
+if TYPE_CHECKING:
+    import can
 
 BITS_PER_BYTE = 10
 DEFAULT_WORLD = "straight-wall"
@@ -130,7 +134,7 @@ class CanSide:
 
     board: CanMotorBoard
     pump: CanMotorPump
-    bus: object
+    bus: can.BusABC
     thread: CanMotorThread | None = None
 
 
@@ -251,7 +255,7 @@ def _drive_kind(options: dict[str, str]) -> str:
 
 def _can_mounts(options: dict[str, str]) -> tuple[WheelMount, WheelMount]:
     text = options.get("can_nodes") or ""
-    nodes = DEFAULT_CAN_NODES
+    nodes: tuple[int, ...] = DEFAULT_CAN_NODES
     if text:
         try:
             nodes = tuple(int(part) for part in text.split(","))
@@ -312,18 +316,20 @@ def _build_link(options: dict[str, str]) -> SimLink:
             slip_sigma=_number(options, "slip", 0.0, float),
         )
         config = ControllerConfig(power_on_watchdog_s=watchdog)
-        body = CanDrivenBody(robot) if kind == "can" else robot
-        controller = ScoutController(body, clock, config=config)
+        can_body = CanDrivenBody(robot) if kind == "can" else None
+        controller = ScoutController(robot if can_body is None else can_body, clock, config=config)
     except ValueError as exc:  # unknown world, bad map file, bad setting
         raise SerialException(f"scoutsim: {exc}") from exc
     link = SimLink(controller, clock, virtual=virtual)
-    if kind == "can":
-        _attach_can(link, body, options, config)
+    if can_body is not None:
+        _attach_can(link, can_body, options, config)
     return link
 
 
 class Serial(SerialBase):
     """A serial port whose far end is an emulated Scout (see the module docstring)."""
+
+    is_open: bool  # SerialBase's, set by its __init__, open() and close()
 
     def __init__(self, *args, **kwargs) -> None:
         self._link: SimLink | None = None

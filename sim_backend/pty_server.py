@@ -198,21 +198,22 @@ class PublishedPty:
         Raises ``EmulatorError`` naming what failed (no pty available, link path taken); a
         failed first open leaves the path unclaimed."""
         first = self._claim is None
-        if first:
+        if self._claim is None:
             try:
                 self._claim = LinkClaim(self.link_path)
             except OSError as exc:
                 raise EmulatorError(f"cannot claim the link {self.link_path}: {exc}") from exc
+        claim = self._claim
         step = "open a pseudo-terminal"
         try:
             self.master, self._slave, self.slave_name = _raw_pty(self.baud)
             step = f"create the link {self.link_path}"
-            self._claim.record(self.slave_name)
+            claim.record(self.slave_name)
             _publish_link(self.link_path, self.slave_name)
         except (OSError, EmulatorError) as exc:
             self._close_fds()
             if first:
-                self._claim.release()
+                claim.release()
                 self._claim = None
             if isinstance(exc, EmulatorError):
                 raise

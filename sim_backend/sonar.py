@@ -30,6 +30,7 @@ MS_PER_RATE_UNIT = 4
 #: The order and rate every Scout driver configures (§10.4): a full ring in 0.96 s.
 STANDARD_FIRING_ORDER = (0, 2, 15, 1, 14, 3, 13, 4, 12, 5, 11, 6, 10, 7, 9, 8)
 STANDARD_RATE_4MS = 15
+_NEEDS_RNG = "sonar noise needs a seeded numpy Generator: pass rng=np.random.default_rng(seed)"
 
 
 def transducer_pose(robot_pose: Pose, sonar: int) -> Pose:
@@ -67,7 +68,7 @@ class SonarRing:
         if not 0.0 <= missed_echo_prob <= 1.0:
             raise ValueError(f"sonar missed_echo_prob must lie in [0, 1], got {missed_echo_prob}")
         if (noise_sigma_in > 0.0 or missed_echo_prob > 0.0) and rng is None:
-            raise ValueError("sonar noise needs a seeded numpy Generator: pass rng=np.random.default_rng(seed)")
+            raise ValueError(_NEEDS_RNG)
         self.half_angle_rad = float(half_angle_rad)
         self.noise_sigma_in = float(noise_sigma_in)
         self.missed_echo_prob = float(missed_echo_prob)
@@ -180,17 +181,23 @@ class SonarRing:
                 return float(echoes[wall])
         return math.inf
 
+    def _noise_rng(self) -> np.random.Generator:
+        """The seeded generator noise draws from (the constructor demands one when noise is on)."""
+        if self._rng is None:
+            raise ValueError(_NEEDS_RNG)
+        return self._rng
+
     def measure_in(self, sonar: int, pose: Pose, world: World) -> int:
         """One firing of transducer ``sonar`` from robot ``pose``: whole inches, 6..254 or 255."""
         origin = transducer_pose(pose, sonar)
         echo_m = self._echo_m(world, origin)
         if not math.isfinite(echo_m):
             return NO_ECHO_IN
-        if self.missed_echo_prob > 0.0 and self._rng.random() < self.missed_echo_prob:
+        if self.missed_echo_prob > 0.0 and self._noise_rng().random() < self.missed_echo_prob:
             return NO_ECHO_IN
         reading_in = echo_m / METRES_PER_INCH
         if self.noise_sigma_in > 0.0:
-            reading_in += self._rng.normal(0.0, self.noise_sigma_in)
+            reading_in += self._noise_rng().normal(0.0, self.noise_sigma_in)
         whole_in = round(reading_in)
         if whole_in >= NO_ECHO_IN:
             return NO_ECHO_IN

@@ -91,7 +91,7 @@ class PathGeometry:
 
     def _segment_at(self, s: float) -> tuple[int, float]:
         s = s % self.length if self.closed else min(max(s, 0.0), self.length)
-        k = int(min(np.searchsorted(self.cum, s, side="right") - 1, len(self.seg_lengths) - 1))
+        k = min(int(np.searchsorted(self.cum, s, side="right")) - 1, len(self.seg_lengths) - 1)
         return k, s
 
     def point_at(self, s: float) -> np.ndarray:

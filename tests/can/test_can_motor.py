@@ -21,7 +21,7 @@ from sim_backend.can_motor import (
     CanMotorPump,
     WheelMount,
 )
-from sim_backend.clock import VirtualClock
+from sim_backend.clock import MonotonicClock, VirtualClock
 from sim_backend.controller import ScoutController
 from sim_backend.robot import SimRobot
 from sim_backend.world import World
@@ -233,6 +233,18 @@ def test_the_pump_carries_frames_both_ways_on_a_virtual_bus():
     finally:
         emulator_bus.shutdown()
         host.shutdown()
+
+
+def test_the_pump_lets_only_virtual_time_pass():
+    robot = SimRobot(World.load("straight-wall"), seed=1, sonar_noise_in=0.0)
+    mounts = {"right": WheelMount(RIGHT, RADIUS_M, GEAR, +1), "left": WheelMount(LEFT, RADIUS_M, GEAR, -1)}
+    board = CanMotorBoard(robot, MonotonicClock(), **mounts)
+    bus = can.Bus(interface="virtual", channel=f"can-motor-{uuid.uuid4().hex}")
+    try:
+        with pytest.raises(TypeError, match="lets virtual time pass; this board runs on a MonotonicClock"):
+            CanMotorPump(board, bus).advance(0.2)
+    finally:
+        bus.shutdown()
 
 
 def test_settings_are_checked_by_name():

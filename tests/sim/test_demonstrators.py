@@ -45,7 +45,7 @@ class Run:
         padded = np.concatenate(([0], self.label.astype(int), [0]))
         starts = np.flatnonzero(np.diff(padded) == 1)
         ends = np.flatnonzero(np.diff(padded) == -1)
-        return [slice(int(a), int(b)) for a, b in zip(starts, ends)]
+        return [slice(int(a), int(b)) for a, b in zip(starts, ends, strict=True)]
 
 
 @cache

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from itertools import pairwise
 
 import numpy as np
 import pytest
@@ -217,7 +218,7 @@ def test_every_task_path_keeps_clear_of_walls_and_starts_on_the_path():
             start = entry.start
             assert world.distance_to_ideal_path(task, start.x, start.y) < 0.05, (name, task)
             path = entry.ideal_path
-            for a, b in zip(path[:-1], path[1:]):
+            for a, b in pairwise(path):
                 for t in np.linspace(0, 1, 20):
                     point = a + t * (b - a)
                     assert world.distances_to_walls(*point).min() >= 0.35, (name, task, point)
