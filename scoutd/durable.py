@@ -59,7 +59,7 @@ def _create_temporary(target: Path) -> tuple[int, str]:
     raise FileExistsError(f"no free temporary name beside {target}")
 
 
-def atomic_write(target: str | os.PathLike, write: Callable[[BinaryIO], None]) -> Path:
+def atomic_write(target: str | os.PathLike, write: Callable[[BinaryIO], object]) -> Path:
     """Write ``target`` through ``write(stream)`` so that a reader, or a crash at any moment,
     sees either the old file or the whole new one, created ``USER_DATA_MODE`` less the umask
     (a replaced file takes the new mode too). Returns the target path. Temporary files that

@@ -90,7 +90,8 @@ def _build(
     net = train_result.networks[index]
     # A torch.nn.Linear is the only module with both a 2-D weight and a bias; checking for the
     # attributes keeps torch out of this module's imports.
-    linear = [m for m in net if getattr(m, "weight", None) is not None and getattr(m, "bias", None) is not None]
+    parameters = [(getattr(m, "weight", None), getattr(m, "bias", None)) for m in net]
+    linear = [(w, b) for w, b in parameters if w is not None and b is not None]
     norm = train_result.normalisation
     inputs = train_result.inputs
     return {
@@ -100,8 +101,7 @@ def _build(
         "layer_sizes": list(train_result.layer_sizes),
         "activation": train_result.activation,
         "weights": [
-            {"weight": _array(m.weight.detach().cpu().numpy()), "bias": _array(m.bias.detach().cpu().numpy())}
-            for m in linear
+            {"weight": _array(w.detach().cpu().numpy()), "bias": _array(b.detach().cpu().numpy())} for w, b in linear
         ],
         "input_names": inputs.names,
         "input_view": inputs.view,
@@ -266,6 +266,8 @@ def _validate(bundle, where: str) -> None:
             raise BundleError(f"{where}: normalisation {key} is missing or of the wrong size")
     if len(bundle["characteristic_vector"]) != len(bundle["key_sensor_indices"]):
         raise BundleError(f"{where}: characteristic vector and key sensors differ in length")
+    if len(bundle["key_sensor_names"]) != len(bundle["key_sensor_indices"]):
+        raise BundleError(f"{where}: key sensor names and indices differ in length; retrain")
 
 
 def _numpy_tree(value):
@@ -425,7 +427,8 @@ def bundle_summary(bundle: dict) -> dict:
         "input_view": bundle["input_view"],
         "outputs": list(bundle.get("output_names", OUTPUT_NAMES)),
         "key_sensors": [
-            {"index": int(i), "name": n} for i, n in zip(bundle["key_sensor_indices"], bundle["key_sensor_names"])
+            {"index": int(i), "name": n}
+            for i, n in zip(bundle["key_sensor_indices"], bundle["key_sensor_names"], strict=True)
         ],
         "characteristic_vector": _plain(bundle["characteristic_vector"]),
         "sonar_count": bundle["sonar_count"],

@@ -21,6 +21,8 @@ DEFAULT_RELATIVE_RATIO = 1.5
 #: "median" rule: key sensor if its deviation is at most this fraction of the median.
 DEFAULT_MEDIAN_FRACTION = 0.5
 DEFAULT_BINS = 20
+_NEEDS_THRESHOLD = "absolute key-sensor mode needs a threshold > 0 (e.g. --key-threshold 3)"
+_NEEDS_K = "count key-sensor mode needs k >= 1 (e.g. --key-sensors 1)"
 
 
 @dataclass(frozen=True)
@@ -52,9 +54,9 @@ class KeySensorRule:
         if self.mode == "named" and not self.names:
             raise LearningError("named key-sensor mode needs at least one sensor name")
         if self.mode == "absolute" and (self.threshold is None or self.threshold <= 0):
-            raise LearningError("absolute key-sensor mode needs a threshold > 0 (e.g. --key-threshold 3)")
+            raise LearningError(_NEEDS_THRESHOLD)
         if self.mode == "count" and (self.k is None or self.k < 1):
-            raise LearningError("count key-sensor mode needs k >= 1 (e.g. --key-sensors 1)")
+            raise LearningError(_NEEDS_K)
         if not self.relative_ratio >= 1.0:
             raise LearningError(f"relative_ratio must be >= 1, got {self.relative_ratio}")
         if not self.median_fraction > 0:
@@ -77,6 +79,18 @@ class KeySensorRule:
         if k is not None:
             return KeySensorRule(mode="count", k=k, bins=bins)
         return KeySensorRule(relative_ratio=relative_ratio or DEFAULT_RELATIVE_RATIO, bins=bins)
+
+    def count_k(self) -> int:
+        """k of a "count" rule (construction refuses a count rule without one)."""
+        if self.k is None:
+            raise LearningError(_NEEDS_K)
+        return self.k
+
+    def absolute_threshold(self) -> float:
+        """The threshold of an "absolute" rule (construction refuses one without it)."""
+        if self.threshold is None:
+            raise LearningError(_NEEDS_THRESHOLD)
+        return float(self.threshold)
 
     def describe(self) -> str:
         if self.mode == "absolute":
@@ -154,13 +168,13 @@ def find_characteristic(readings: ViewReadings, rule: KeySensorRule | None = Non
             )
         cut = float(deviations[key].max())
     elif rule.mode == "count":
-        k = min(rule.k, candidates.size)
+        k = min(rule.count_k(), candidates.size)
         order = candidates[np.argsort(deviations[candidates], kind="stable")]
         key = np.sort(order[:k])
         cut = float(deviations[order[k - 1]])
     else:
         if rule.mode == "absolute":
-            cut = float(rule.threshold)
+            cut = rule.absolute_threshold()
         elif rule.mode == "median":
             cut = float(rule.median_fraction * np.median(deviations[candidates]))
         else:

@@ -61,7 +61,7 @@ class DemoArrays:
         change = np.flatnonzero(np.diff(self.episode)) + 1
         starts = np.concatenate(([0], change))
         ends = np.concatenate((change, [self.steps]))
-        return [(int(self.episode[s]), slice(int(s), int(e))) for s, e in zip(starts, ends)]
+        return [(int(self.episode[s]), slice(int(s), int(e))) for s, e in zip(starts, ends, strict=True)]
 
     @staticmethod
     def concatenate(parts: list[DemoArrays]) -> DemoArrays:

@@ -10,10 +10,13 @@ robot, or return a non-finite wheel command.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from itertools import pairwise
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from scoutd.learning.dataset import SONAR_COUNT
 from scoutd.learning.errors import LearningError, PolicyError
@@ -26,7 +29,7 @@ DEFAULT_HIDDEN = (6,)
 DEFAULT_ACTIVATION = "tanh"
 OUTPUT_NAMES = ("right_wheel_tenth_in_s", "left_wheel_tenth_in_s")
 
-_NUMPY_ACTIVATIONS = {
+_NUMPY_ACTIVATIONS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
     "tanh": np.tanh,
     "relu": lambda x: np.maximum(x, 0.0),
     "sigmoid": lambda x: 1.0 / (1.0 + np.exp(-x)),
@@ -45,7 +48,7 @@ def build_mlp(layer_sizes: list[int], activation: str = DEFAULT_ACTIVATION) -> t
     if len(layer_sizes) < 2 or any(int(n) < 1 for n in layer_sizes):
         raise LearningError(f"layer sizes must be at least [inputs, outputs], all >= 1, got {layer_sizes}")
     layers: list[torch.nn.Module] = []
-    for i, (n_in, n_out) in enumerate(zip(layer_sizes[:-1], layer_sizes[1:])):
+    for i, (n_in, n_out) in enumerate(pairwise(layer_sizes)):
         layers.append(torch.nn.Linear(int(n_in), int(n_out), dtype=torch.float64))
         if i < len(layer_sizes) - 2:
             layers.append(torch_activations[activation]())
@@ -161,14 +164,14 @@ class Policy:
         net = build_mlp(sizes, self.activation)
         linear = [m for m in net if isinstance(m, torch.nn.Linear)]
         with torch.no_grad():
-            for module, (w, b) in zip(linear, self.weights):
+            for module, (w, b) in zip(linear, self.weights, strict=True):
                 module.weight.copy_(torch.from_numpy(w))
                 module.bias.copy_(torch.from_numpy(b))
             x = torch.from_numpy(np.atleast_2d(inputs).astype(np.float64)) - torch.from_numpy(self.input_mean)
             y = net(x / torch.from_numpy(self.input_std)).numpy()
         return self._checked(y * self.output_std + self.output_mean)
 
-    def step(self, sonar_in_row: np.ndarray, t: float | None = None) -> np.ndarray:
+    def step(self, sonar_in_row: ArrayLike, t: float | None = None) -> np.ndarray:
         """Wheel commands (right, left) in 0.1 in/s for one 16-sonar reading in inches.
 
         Raises:

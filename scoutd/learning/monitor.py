@@ -5,8 +5,8 @@ window of distances to the characteristic vector and raises one alert per bad st
 distance stays above a threshold over the whole window and its least-squares slope is
 positive: the trend rule, for changes that come gradually), a second guard for readings far
 outside the training range (for abrupt ones), the calibration of both from the steps at which
-the demonstration held the task, and ``replay`` for offline use. Every verdict names its rule. Must never: command the robot, read files,
-or alert again for a stretch it already reported.
+the demonstration held the task, and ``replay`` for offline use. Every verdict names its rule.
+Must never: command the robot, read files, or alert again for a stretch it already reported.
 """
 
 from __future__ import annotations
@@ -73,7 +73,9 @@ class MonitorVerdict:
         rule = f"{self.kind} ({RULES[self.kind]})"
         if self.kind == OUT_OF_RANGE and self.inputs_out:
             parts = []
-            for name, value, low, high in zip(self.inputs_out, self.values_out, self.low_out, self.high_out):
+            for name, value, low, high in zip(
+                self.inputs_out, self.values_out, self.low_out, self.high_out, strict=True
+            ):
                 unit = input_unit(name)
                 bound = f"above the bound {high:.1f} {unit}" if value > high else f"below the bound {low:.1f} {unit}"
                 parts.append(f"{input_label(name)} {value:.1f} {unit} is {bound}")
@@ -160,7 +162,13 @@ class OnlineMonitor:
         self.input_low = None if input_low is None else np.asarray(input_low, dtype=np.float64)
         self.input_high = None if input_high is None else np.asarray(input_high, dtype=np.float64)
         count = len(self.base_sonars) + len(self.key_indices)
-        if self.input_low is not None and (self.input_low.shape != (count,) or self.input_high.shape != (count,)):
+        if (self.input_low is None) != (self.input_high is None):
+            raise LearningError("monitor input range needs both input_low and input_high, or neither")
+        if (
+            self.input_low is not None
+            and self.input_high is not None
+            and (self.input_low.shape != (count,) or self.input_high.shape != (count,))
+        ):
             raise LearningError(f"input range must have {count} entries (base sonars then key sensors)")
         self.input_names = (
             list(input_names)
@@ -319,7 +327,7 @@ def settled_steps(
     run_starts = np.flatnonzero(new_run)
     run_ends = np.concatenate((run_starts[1:], [keep.size]))
     excursion = np.zeros(keep.size, dtype=bool)
-    for a, b in zip(run_starts, run_ends):
+    for a, b in zip(run_starts, run_ends, strict=True):
         if not dropped[a]:
             continue
         end = int(episode_end[a])

@@ -15,6 +15,7 @@ import json
 import os
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -156,6 +157,12 @@ class SelectionParams:
             slope_window=self.slope_window or steps(self.slope_window_s, 2),
         )
 
+    def window_steps(self) -> tuple[int, int]:
+        """(smoothing, slope) windows in steps, once both are in steps (see ``in_steps``)."""
+        if self.smooth_window is None or self.slope_window is None:
+            raise LearningError("the selection windows are still in seconds: convert them with in_steps first")
+        return self.smooth_window, self.slope_window
+
     def key_rule(self) -> KeySensorRule:
         return KeySensorRule(
             mode=self.key_mode,
@@ -234,16 +241,16 @@ class SelectionResult:
             "keep": bool,
             "uninformative": bool,
         }
-        kwargs = {}
+        kwargs: dict[str, Any] = {}
         try:
             for f in fields(SelectionResult):
-                value = data[f.name] if f.name not in ("source", "scores", "extra") else data.get(f.name)
+                value: Any = data[f.name] if f.name not in ("source", "scores", "extra") else data.get(f.name)
                 if f.name in arrays:
                     value = np.asarray(value, dtype=arrays[f.name])
                 elif f.name == "episode_kept_fraction":
                     value = {int(k): float(v) for k, v in value.items()}
                 kwargs[f.name] = value
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise LearningError(f"{where}: sidecar is incomplete or malformed ({exc}); re-run the selection") from exc
         kwargs["extra"] = kwargs["extra"] or {}
         kwargs["source"] = kwargs["source"] or ""
@@ -429,7 +436,7 @@ def demo_sha256(demo: DemoArrays) -> str:
     for name, dtype in (("sonar_in", np.float64), ("cmd", np.float64), ("episode", np.int64), ("t", np.float64)):
         array = np.ascontiguousarray(getattr(demo, name), dtype=dtype)
         digest.update(f"{name}{array.shape}".encode())
-        digest.update(memoryview(array).cast("B"))  # the buffer itself: no copy
+        digest.update(array.data.cast("B"))  # the buffer itself: no copy
     return digest.hexdigest()
 
 
@@ -464,9 +471,9 @@ def _check_demo(demo: DemoArrays) -> None:
             )
 
 
-def _check_episode_lengths(demo: DemoArrays, params: SelectionParams) -> None:
+def _check_episode_lengths(demo: DemoArrays, slope_window: int) -> None:
     where = demo.source or "demonstration"
-    need = max(params.slope_window, 2)
+    need = max(slope_window, 2)
     for episode_id, part in demo.episode_slices():
         length = part.stop - part.start
         if length < need:
@@ -487,7 +494,8 @@ def select(demo: DemoArrays, params: SelectionParams | None = None, **overrides)
     _check_demo(demo)
     if params.smooth_window is None or params.slope_window is None:
         params = params.in_steps(median_step_s(demo))
-    _check_episode_lengths(demo, params)
+    smooth_window, slope_window = params.window_steps()
+    _check_episode_lengths(demo, slope_window)
     extra: dict = {}
     view_spec = params.view
     key_rule = params.key_rule()
@@ -507,18 +515,18 @@ def select(demo: DemoArrays, params: SelectionParams | None = None, **overrides)
     t = np.asarray(demo.t, dtype=np.float64)
     start, end = episode_bounds(demo.episode)
 
-    kalman_slope = None
+    slope: np.ndarray | None = None  # set here only by the Kalman smoother's slope state
     if params.smoothing == "moving_average":
-        smoothed = moving_average(distance, params.smooth_window, start, end)
+        smoothed = moving_average(distance, smooth_window, start, end)
     elif params.smoothing == "kalman":
         r = params.kalman_r or max(robust_noise_sigma(distance) ** 2, 1e-6)
         smoothed, kalman_slope = kalman_level_slope(distance, t, start, end, params.kalman_q, r)
+        if params.slope_source == "kalman":
+            slope = kalman_slope
     else:
         smoothed = distance.copy()
-    if params.slope_source == "kalman":
-        slope = kalman_slope
-    else:
-        slope = window_slopes(smoothed, t, params.slope_window, start, end)
+    if slope is None:  # slope_source "window" (SelectionParams allows "kalman" only with its smoother)
+        slope = window_slopes(smoothed, t, slope_window, start, end)
 
     if params.tolerance is None:
         tolerance, noise = calibrate_tolerance(

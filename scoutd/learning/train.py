@@ -172,7 +172,7 @@ def _fit_one(
     return net, history
 
 
-def _rmse(net, x, y, y_std) -> float:
+def _rmse(net: torch.nn.Module, x: torch.Tensor, y: torch.Tensor, y_std: np.ndarray) -> float:
     """Root-mean-square wheel-command error in 0.1 in/s."""
     error = (net(x) - y).numpy() * y_std
     return float(np.sqrt(np.mean(error**2)))
@@ -234,12 +234,12 @@ def train(
     x_std = np.where(x_std < MIN_STD, 1.0, x_std)
     y_std = np.where(y_std < MIN_STD, 1.0, y_std)
 
-    def tensors(mask):
+    def tensors(mask: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         return (torch.from_numpy((x_all[mask] - x_mean) / x_std), torch.from_numpy((y_all[mask] - y_mean) / y_std))
 
     x_train, y_train = tensors(train_mask)
     x_val, y_val = tensors(val_mask)
-    clean = None
+    clean: tuple[torch.Tensor, torch.Tensor] | None = None
     if demos.label is not None:
         clean = tensors(held_out & ~np.asarray(demos.label, dtype=bool))
     layer_sizes = [inputs.count, *[int(h) for h in hidden], len(OUTPUT_NAMES)]

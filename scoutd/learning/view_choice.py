@@ -50,7 +50,9 @@ def filter_form(scored: ViewScore) -> tuple[str, str]:
     """
     form = FILTER_FORM.get(scored.view)
     key = arc_counterpart(scored.key_sensor, form) if form else None
-    return (form, key) if key else (scored.view, scored.key_sensor)
+    if form and key:
+        return form, key
+    return scored.view, scored.key_sensor
 
 
 def arc_counterpart(sensor: str, form: str) -> str | None:

@@ -310,7 +310,7 @@ class View:
         flags = np.concatenate([c.uninformative(bad_sonar, self.rule.derived) for c in self._components])
         reasons = tuple(
             "; ".join(f"sonar_{i}: {sonar_reasons[i]}" for i in src if bad_sonar[i]) if flagged else ""
-            for src, flagged in zip(self.sources, flags)
+            for src, flagged in zip(self.sources, flags, strict=True)
         )
         return flags, reasons
 
@@ -321,7 +321,7 @@ class View:
         # sonars holding equal values would pass the per-sonar test under derived="all").
         if values.shape[0]:
             flags = flags | (np.ptp(values, axis=0) <= self.rule.constant_tol_in)
-            reasons = tuple(r or ("constant series" if f else "") for r, f in zip(reasons, flags))
+            reasons = tuple(r or ("constant series" if f else "") for r, f in zip(reasons, flags, strict=True))
         return ViewReadings(self.name, self.sensor_names, values, self.sources, flags, reasons)
 
 

@@ -63,7 +63,7 @@ def test_step_and_numpy_match_torch_on_random_inputs(view, keys):
     policy = random_policy(view, keys)
     stream = sonar_stream(300)
     times = 0.1 * np.arange(len(stream))
-    stepped = np.array([policy.step(row, t) for row, t in zip(stream, times)])
+    stepped = np.array([policy.step(row, t) for row, t in zip(stream, times, strict=True)])
     inputs = policy.inputs.compute(stream, times)
     torch_out = policy.forward_torch(inputs)
     np.testing.assert_allclose(policy.forward_numpy(inputs), torch_out, atol=1e-6, rtol=0)

@@ -91,6 +91,8 @@ def test_bad_monitor_settings_are_rejected(calibration):
         OnlineMonitor([18.0], [4], threshold=5.0, window=1)
     with pytest.raises(LearningError, match="one characteristic reading per key sensor"):
         OnlineMonitor([18.0, 3.0], [4], threshold=5.0)
+    with pytest.raises(LearningError, match="both input_low and input_high, or neither"):
+        OnlineMonitor([18.0], [4], threshold=5.0, input_low=[0.0] * 9)
 
 
 def test_an_out_of_range_alert_names_the_rule_the_input_its_value_and_the_bound(calibration):

@@ -163,6 +163,12 @@ def test_bad_sidecars_are_clear_errors(tmp_path):
     bad.write_text(json.dumps({"format": "something-else"}))
     with pytest.raises(LearningError, match="not a selection sidecar"):
         load_sidecar(bad)
+    good = tmp_path / "good.mcap"
+    data = json.loads(save_sidecar(select(wall_following(episodes=1)), good).read_text())
+    data["episode_kept_fraction"] = [0.9]  # a list where the per-episode table belongs
+    bad.write_text(json.dumps(data))
+    with pytest.raises(LearningError, match="sidecar is incomplete or malformed"):
+        load_sidecar(bad)
 
 
 def test_nan_readings_are_a_clear_error():

@@ -40,8 +40,8 @@ def test_same_seed_gives_identical_weights(demo_and_selection):
     a = train(demo, result, seeds=[3], **FAST)
     b = train(demo, result, seeds=[3], **FAST)
     c = train(demo, result, seeds=[4], **FAST)
-    assert all(torch.equal(x, y) for x, y in zip(_weights(a.best), _weights(b.best)))
-    assert not all(torch.equal(x, y) for x, y in zip(_weights(a.best), _weights(c.best)))
+    assert all(torch.equal(x, y) for x, y in zip(_weights(a.best), _weights(b.best), strict=True))
+    assert not all(torch.equal(x, y) for x, y in zip(_weights(a.best), _weights(c.best), strict=True))
 
 
 def test_default_network_is_9_6_2_with_one_key_sensor(demo_and_selection):
@@ -166,6 +166,11 @@ def test_mismatched_bundle_is_a_bundle_error(trained, demo_and_selection, tmp_pa
     write_bundle(tmp_path / "bad.policy", bundle)
     with pytest.raises(BundleError, match="bad.policy.*layer 0 weights"):
         load_bundle(tmp_path / "bad.policy")
+    bundle = load_bundle(path)
+    bundle["key_sensor_names"] = [*bundle["key_sensor_names"], "sonar_99"]
+    write_bundle(tmp_path / "names.policy", bundle)
+    with pytest.raises(BundleError, match="names.policy: key sensor names and indices differ"):
+        load_bundle(tmp_path / "names.policy")
     write_bundle(tmp_path / "foreign.policy", {"format": "other", "weights": [], "normalisation": {}})
     with pytest.raises(BundleError, match="not a superscout policy bundle"):
         load_bundle(tmp_path / "foreign.policy")

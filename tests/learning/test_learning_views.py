@@ -88,12 +88,12 @@ def test_derived_sensors_of_uninformative_sonars_are_flagged():
     sonar[:, 12] = 255.0
     sonar[:, 8] = 255.0
     pairs = make_view("pairs")(_demo(sonar))
-    flagged = {n for n, f in zip(pairs.sensor_names, pairs.uninformative) if f}
+    flagged = {n for n, f in zip(pairs.sensor_names, pairs.uninformative, strict=True) if f}
     assert "sonar_8-sonar_12" in flagged  # depends only on dead sonars
     assert "sonar_4-sonar_12" in flagged  # default rule "any"
     assert "sonar_2-sonar_4" not in flagged
     lenient = make_view("pairs", InformativeRule(derived="all"))(_demo(sonar))
-    lenient_flagged = {n for n, f in zip(lenient.sensor_names, lenient.uninformative) if f}
+    lenient_flagged = {n for n, f in zip(lenient.sensor_names, lenient.uninformative, strict=True) if f}
     assert lenient_flagged == {"sonar_8-sonar_12"}
 
 
@@ -142,10 +142,12 @@ def test_a_blind_beam_does_not_blind_its_arc_but_a_blind_arc_is_uninformative():
     sonar[:, 5] = 255.0  # one beam of arcs 4, 5 and 6 never echoes
     sonar[:, [11, 12, 13]] = 255.0  # the whole arc of sonar 12
     nearest = make_view("nearest")(_demo(sonar))
-    flagged = {n for n, f in zip(nearest.sensor_names, nearest.uninformative) if f}
+    flagged = {n for n, f in zip(nearest.sensor_names, nearest.uninformative, strict=True) if f}
     assert flagged == {"nearest_12"}
     opposite = make_view("opposite")(_demo(sonar))
-    assert {n for n, f in zip(opposite.sensor_names, opposite.uninformative) if f} == {"nearest_4-nearest_12"}
+    assert {n for n, f in zip(opposite.sensor_names, opposite.uninformative, strict=True) if f} == {
+        "nearest_4-nearest_12"
+    }
 
 
 def test_ranges_and_their_differences_are_inches_rates_are_inches_per_second():
