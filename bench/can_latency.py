@@ -31,21 +31,21 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-import can  # noqa: E402
+import can  # noqa: E402  (bench scripts run from a checkout)
 
-from bench._common import write_result  # noqa: E402
-from drivers.odrive_can import OdriveCanDrive  # noqa: E402
-from odrive_proto import cansimple as cs  # noqa: E402
-from sim_backend.can_motor import (  # noqa: E402
+from bench._common import write_result  # noqa: E402  (bench scripts run from a checkout)
+from drivers.odrive_can import OdriveCanDrive  # noqa: E402  (bench scripts run from a checkout)
+from odrive_proto import cansimple as cs  # noqa: E402  (bench scripts run from a checkout)
+from sim_backend.can_motor import (  # noqa: E402  (bench scripts run from a checkout)
     CanMotorBoard,
     CanMotorConfig,
     CanMotorPump,
     CanMotorThread,
     WheelMount,
 )
-from sim_backend.clock import MonotonicClock  # noqa: E402
-from sim_backend.robot import SimRobot  # noqa: E402
-from sim_backend.world import World  # noqa: E402
+from sim_backend.clock import MonotonicClock  # noqa: E402  (bench scripts run from a checkout)
+from sim_backend.robot import SimRobot  # noqa: E402  (bench scripts run from a checkout)
+from sim_backend.world import World  # noqa: E402  (bench scripts run from a checkout)
 
 RIGHT, LEFT = 1, 2
 RADIUS_M, GEAR = 0.08, 10.0

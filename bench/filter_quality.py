@@ -29,8 +29,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from bench._common import write_result  # noqa: E402
-from bench._sessions import SessionJob, record_all  # noqa: E402
+from bench._common import write_result  # noqa: E402  (bench scripts run from a checkout)
+from bench._sessions import SessionJob, record_all  # noqa: E402  (bench scripts run from a checkout)
 
 #: (name, task, world, view, single-beam view): the shipped world of each task, plus wall
 #: following along the hallway's left wall (a second wall on the right, so the right-hand
@@ -163,7 +163,7 @@ def main() -> None:
             for _, task, world, _, _ in sessions
             for seed in seeds
         ]
-        files = {(j.task, j.world, j.style, j.seed): path for j, path in zip(jobs, record_all(jobs))}
+        files = {(j.task, j.world, j.style, j.seed): path for j, path in zip(jobs, record_all(jobs), strict=True)}
         record_s = time.perf_counter() - began
         figures = {
             "seeds": seeds,

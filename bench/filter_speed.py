@@ -23,10 +23,10 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core, as the target says
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from bench._common import write_result  # noqa: E402
-from scoutd.learning.dataset import DemoArrays  # noqa: E402
-from scoutd.learning.selection import select  # noqa: E402
-from scoutd.learning.views import make_view  # noqa: E402
+from bench._common import write_result  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.learning.dataset import DemoArrays  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.learning.selection import select  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.learning.views import make_view  # noqa: E402  (bench scripts run from a checkout)
 
 STEPS = 36_000
 EPISODES = 10
@@ -69,7 +69,7 @@ def python_baseline(sonar, t, episode, key, characteristic, smooth_window, slope
             s = i
     distance = []
     for row in rows:
-        distance.append(math.sqrt(sum((row[k] - c) ** 2 for k, c in zip(key, characteristic))))
+        distance.append(math.sqrt(sum((row[k] - c) ** 2 for k, c in zip(key, characteristic, strict=True))))
     before = (smooth_window - 1) // 2
     after = smooth_window - 1 - before
     smoothed = []
@@ -81,7 +81,7 @@ def python_baseline(sonar, t, episode, key, characteristic, smooth_window, slope
         lo = min(max(i - (slope_window - 1) // 2, start[i]), end[i] - slope_window)
         xs, ys = times[lo : lo + slope_window], smoothed[lo : lo + slope_window]
         mx, my = sum(xs) / slope_window, sum(ys) / slope_window
-        sxy = sum((x - mx) * (y - my) for x, y in zip(xs, ys))
+        sxy = sum((x - mx) * (y - my) for x, y in zip(xs, ys, strict=True))
         sxx = sum((x - mx) ** 2 for x in xs)
         slopes.append(sxy / sxx)
     if release is None:
@@ -148,9 +148,9 @@ def main() -> None:
             "kept_fraction": result.kept_fraction,
         }
         print(
-            f"filter {STEPS} x 16, view {view}, method {method}: median {vector_s * 1e3:.1f} ms (min {min(times) * 1e3:.1f} ms, "
-            f"target 35 ms); per-step Python {baseline_s * 1e3:.0f} ms; speedup x{baseline_s / vector_s:.0f}; "
-            f"masks agree on {agree:.4%} of steps"
+            f"filter {STEPS} x 16, view {view}, method {method}: median {vector_s * 1e3:.1f} ms "
+            f"(min {min(times) * 1e3:.1f} ms, target 35 ms); per-step Python {baseline_s * 1e3:.0f} ms; "
+            f"speedup x{baseline_s / vector_s:.0f}; masks agree on {agree:.4%} of steps"
         )
     _, times = timed(demo)
     figures["view_auto_median_s"] = statistics.median(times)

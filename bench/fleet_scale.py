@@ -33,10 +33,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench._common import write_result
-from scoutd.fleet.config import FleetSettings
-from scoutd.fleet.robot import FleetNode
-from scoutd.fleet.workstation import FleetClient
+from bench._common import write_result  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.fleet.config import FleetSettings  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.fleet.robot import FleetNode  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.fleet.workstation import FleetClient  # noqa: E402  (bench scripts run from a checkout)
 
 TICK_S = 0.1
 ALERT_EVERY_TICKS = 5
@@ -190,7 +190,10 @@ def run_size(size: int, seconds: float, file_mb: float, workdir: Path) -> dict:
             "fleet_off": sum(f["cpu_ms_per_tick"] for f in off) / size,
             "fleet_on": sum(f["cpu_ms_per_tick"] for f in on) / size,
         },
-        "robot_fleet_cpu_ms_per_tick": sum(a["cpu_ms_per_tick"] - b["cpu_ms_per_tick"] for a, b in zip(on, off)) / size,
+        "robot_fleet_cpu_ms_per_tick": sum(
+            a["cpu_ms_per_tick"] - b["cpu_ms_per_tick"] for a, b in zip(on, off, strict=True)
+        )
+        / size,
         "robot_tick_late_p99_ms": {
             "fleet_off": max(f["late_p99_ms"] for f in off),
             "fleet_on": max(f["late_p99_ms"] for f in on),

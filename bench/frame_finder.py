@@ -17,9 +17,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from bench._common import write_result  # noqa: E402
-from firmware_proto.framing import Frame, FrameFinder, encode_frame  # noqa: E402
-from firmware_proto.messages import STATE_REPLY_TYPES  # noqa: E402
+from bench._common import write_result  # noqa: E402  (bench scripts run from a checkout)
+from firmware_proto.framing import Frame, FrameFinder, encode_frame  # noqa: E402  (bench scripts run from a checkout)
+from firmware_proto.messages import STATE_REPLY_TYPES  # noqa: E402  (bench scripts run from a checkout)
 
 TARGET_MB_S = 20.0
 WIRE_BYTES_PER_S = 38400 / 10

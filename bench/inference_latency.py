@@ -36,12 +36,12 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from bench._common import write_result  # noqa: E402
-from scoutd.learning.bundle import load_bundle, save_bundle  # noqa: E402
-from scoutd.learning.dataset import DemoArrays  # noqa: E402
-from scoutd.learning.model import Policy, build_mlp  # noqa: E402
-from scoutd.learning.selection import select  # noqa: E402
-from scoutd.learning.train import train  # noqa: E402
+from bench._common import write_result  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.learning.bundle import load_bundle, save_bundle  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.learning.dataset import DemoArrays  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.learning.model import Policy, build_mlp  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.learning.selection import select  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.learning.train import train  # noqa: E402  (bench scripts run from a checkout)
 
 TARGET_US = 1000.0
 WARM_UP = 500

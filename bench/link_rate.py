@@ -39,8 +39,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from drivers.link import BITS_PER_BYTE  # noqa: E402
-from drivers.scout import ScoutDriver  # noqa: E402
+from drivers.link import BITS_PER_BYTE  # noqa: E402  (bench scripts run from a checkout)
+from drivers.scout import ScoutDriver  # noqa: E402  (bench scripts run from a checkout)
 
 RESULTS = ROOT / "bench" / "results" / "link_rate.json"
 TARGET_FRACTION = 0.95
@@ -88,7 +88,10 @@ def latency_breakdown(driver: ScoutDriver, cycles: int) -> dict:
     """Where a cycle's time goes, from raw-byte tap timestamps (a separate pass: the tap itself
     costs CPU that the main figures must not include)."""
     events: list[tuple[str, float]] = []
-    tap = lambda direction, data, t: events.append((direction, t))  # noqa: E731
+
+    def tap(direction: str, data: bytes, t: float) -> None:
+        events.append((direction, t))
+
     driver.add_tap(tap)
     for _ in range(cycles):
         driver.drive_wheels(0, 0)
@@ -109,7 +112,10 @@ def latency_breakdown(driver: ScoutDriver, cycles: int) -> dict:
     for tx, t in last_rx:
         replies[tx] = t
     reply_total = sorted(t - tx for tx, t in replies.items())
-    median = lambda xs: sorted(xs)[len(xs) // 2] * 1000.0  # noqa: E731
+
+    def median(xs: list[float]) -> float:
+        return sorted(xs)[len(xs) // 2] * 1000.0
+
     return {
         "median_ms_send_to_first_reply_byte": round(median(first_rx), 3),
         "median_ms_send_to_last_reply_byte": round(median(reply_total), 3),

@@ -25,14 +25,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from foxglove_client import FoxgloveClient  # noqa: E402
+from foxglove_client import FoxgloveClient  # noqa: E402  (bench scripts run from a checkout)
 
-from bench._common import write_result  # noqa: E402
-from scoutd.live.channels import CHANNELS, WorldScene  # noqa: E402
-from scoutd.live.server import LiveView  # noqa: E402
-from scoutd.robot import open_robot, sim_url  # noqa: E402
-from scoutd.runtime.loop import ControlLoop, SourceOutput  # noqa: E402
-from scoutd.runtime.safety import SafetyLayer, WheelCommand  # noqa: E402
+from bench._common import write_result  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.live.channels import CHANNELS, WorldScene  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.live.server import LiveView  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.robot import open_robot, sim_url  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.runtime.loop import ControlLoop, SourceOutput  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.runtime.safety import SafetyLayer, WheelCommand  # noqa: E402  (bench scripts run from a checkout)
 
 
 class Forward:

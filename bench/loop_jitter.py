@@ -30,11 +30,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from bench._common import RESULTS_DIR, write_result  # noqa: E402
-from bench.link_rate import start_emulator  # noqa: E402
-from scoutd.robot import open_robot  # noqa: E402
-from scoutd.runtime.loop import ControlLoop, SourceOutput, SystemClock  # noqa: E402
-from scoutd.runtime.safety import SafetyLayer, WheelCommand  # noqa: E402
+from bench._common import RESULTS_DIR, write_result  # noqa: E402  (bench scripts run from a checkout)
+from bench.link_rate import start_emulator  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.robot import open_robot  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.runtime.loop import ControlLoop, SourceOutput, SystemClock  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.runtime.safety import SafetyLayer, WheelCommand  # noqa: E402  (bench scripts run from a checkout)
 
 #: Wheel speeds of the turn on the spot (0.1 in/s): slow enough to stay clear of every wall.
 TURN_SPEED = 60

@@ -58,7 +58,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from bench._common import write_result  # noqa: E402
+from bench._common import write_result  # noqa: E402  (bench scripts run from a checkout)
 
 TASK = "wall-follow-left"
 DEMO_WORLD = "straight-wall"
@@ -190,7 +190,7 @@ def scene_change(t, truth, world, scene, sonars, beyond_in: float = 0.0) -> dict
     from sim_backend.world import Pose
 
     ring = SonarRing()  # noise-free: the difference must come from the walls, not the noise
-    for tick_t, pose in zip(t, truth):
+    for tick_t, pose in zip(t, truth, strict=True):
         p = Pose(*pose)
         for sonar in sonars:
             here, trained = ring.measure_in(sonar, p, world), ring.measure_in(sonar, p, scene)
@@ -294,7 +294,7 @@ def drive(job: dict) -> dict:
                 "distance": a["distance"],
                 "inputs_out": a["inputs_out"],
             }
-            for a, d in zip(trace.alerts, off_path)
+            for a, d in zip(trace.alerts, off_path, strict=True)
         ],
     }
 
@@ -309,7 +309,7 @@ def clean_figures(runs: list[dict], covered_x_m: float) -> dict:
         end = _passed_x(run, covered_x_m)
         end = run["t_end"] if end is None else end
         watched_s += end - run["t0"]
-        off_path += [d for d, t in zip(run["off_path_m"], run["t_at_x"][0]) if t < end]
+        off_path += [d for d, t in zip(run["off_path_m"], run["t_at_x"][0], strict=True) if t < end]
         false_alarms += [dict(a, seed=run["seed"]) for a in run["alerts"] if a["t"] < end]
     hours = watched_s / 3600.0
     on_path = [a for a in false_alarms if a["off_path_m"] <= ON_PATH_M]
@@ -603,8 +603,8 @@ def main() -> None:
                     "first tick it differs at all",
                 },
                 "delay": "first counted alert minus the change (virtual seconds; negative = before the robot passed)",
-                "key_sonars_differ": "first tick at which a noise-free reading of a key sensor's sonar at the true pose "
-                "differs between the test world and the training scene (one endless wall 0.6 m left "
+                "key_sonars_differ": "first tick at which a noise-free reading of a key sensor's sonar at the true "
+                "pose differs between the test world and the training scene (one endless wall 0.6 m left "
                 "of the task start): the earliest the monitor's distance could see the change",
             },
             "real_seconds": elapsed,

@@ -22,10 +22,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "runtime"))
 
-from _record_worker import SESSION_META, realistic_step  # noqa: E402
+from _record_worker import SESSION_META, realistic_step  # noqa: E402  (bench scripts run from a checkout)
 
-from scoutd.runtime.recorder import Recorder  # noqa: E402
-from scoutd.runtime.recording import open_recording  # noqa: E402
+from scoutd.runtime.recorder import Recorder  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.runtime.recording import open_recording  # noqa: E402  (bench scripts run from a checkout)
 
 
 def measure(steps: int, directory: Path, *, label: bool) -> dict:

@@ -44,20 +44,20 @@ from pathlib import Path
 if __name__ == "__main__":
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import drivers.link  # noqa: E402
-import drivers.scout  # noqa: E402
-from bench._common import write_result  # noqa: E402
-from scoutd.robot import open_robot, sim_url  # noqa: E402
-from scoutd.runtime.demo import DemoPlan, DemoSession, RecordingListener  # noqa: E402
-from scoutd.runtime.loop import ConnectSettings, ControlLoop  # noqa: E402
-from scoutd.runtime.recorder import Recorder  # noqa: E402
-from scoutd.runtime.recording import open_recording  # noqa: E402
-from scoutd.runtime.safety import ResetRefusedError, SafetyLayer  # noqa: E402
-from scoutd.runtime.sources import ScriptedSource  # noqa: E402
-from scoutd.service.config import LoopSection  # noqa: E402
-from sim_backend import protocol_scoutsim  # noqa: E402
-from sim_backend.demonstrators import make_demonstrator  # noqa: E402
-from sim_backend.world import Pose, World  # noqa: E402
+import drivers.link  # noqa: E402  (bench scripts run from a checkout)
+import drivers.scout  # noqa: E402  (bench scripts run from a checkout)
+from bench._common import write_result  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.robot import open_robot, sim_url  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.runtime.demo import DemoPlan, DemoSession, RecordingListener  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.runtime.loop import ConnectSettings, ControlLoop  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.runtime.recorder import Recorder  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.runtime.recording import open_recording  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.runtime.safety import ResetRefusedError, SafetyLayer  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.runtime.sources import ScriptedSource  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.service.config import LoopSection  # noqa: E402  (bench scripts run from a checkout)
+from sim_backend import protocol_scoutsim  # noqa: E402  (bench scripts run from a checkout)
+from sim_backend.demonstrators import make_demonstrator  # noqa: E402  (bench scripts run from a checkout)
+from sim_backend.world import Pose, World  # noqa: E402  (bench scripts run from a checkout)
 
 TASK = "wall-follow-left"
 WORLD = "straight-wall"

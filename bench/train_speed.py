@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from scoutd.learning.dataset import DemoArrays  # noqa: E402
-from scoutd.learning.selection import select  # noqa: E402
-from scoutd.learning.train import train  # noqa: E402
+from scoutd.learning.dataset import DemoArrays  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.learning.selection import select  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.learning.train import train  # noqa: E402  (bench scripts run from a checkout)
 
 SAMPLES = 10_000
 

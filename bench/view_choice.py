@@ -35,9 +35,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from bench._common import write_result  # noqa: E402
-from bench._sessions import SessionJob, record_all  # noqa: E402
-from bench.filter_quality import parse_seeds  # noqa: E402
+from bench._common import write_result  # noqa: E402  (bench scripts run from a checkout)
+from bench._sessions import SessionJob, record_all  # noqa: E402  (bench scripts run from a checkout)
+from bench.filter_quality import parse_seeds  # noqa: E402  (bench scripts run from a checkout)
 
 #: (name, task, world) of the study.
 TASKS = (
@@ -157,7 +157,7 @@ def main() -> None:
         for _, task, world in TASKS
         for seed in seeds
     ]
-    files = {(j.task, j.style, j.seed): path for j, path in zip(jobs, record_all(jobs))}
+    files = {(j.task, j.style, j.seed): path for j, path in zip(jobs, record_all(jobs), strict=True)}
     record_s = time.perf_counter() - began
 
     figures: dict = {
