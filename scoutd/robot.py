@@ -16,12 +16,16 @@ import math
 import urllib.parse
 import uuid
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from drivers.base import MergedBase
 from drivers.odrive_can import CanBusConfig, DriveNotReadyError, OdriveCanDrive
 from drivers.scout import ReplyTimeouts, ScoutDriver
 from firmware_proto.errors import LinkError
 from scoutd.runtime.loop import Clock, SystemClock
+
+if TYPE_CHECKING:
+    from sim_backend.protocol_scoutsim import Serial as EmulatorPort
 
 DEFAULT_WORLD = "straight-wall"
 #: Realistic sensor noise for simulated demonstrations: Polaroid rangers jitter by about an
@@ -32,6 +36,10 @@ DRIVES = ("serial", "odrive-can")
 #: How long start-up may take before both axes report closed loop (an ODrive enters it in
 #: tens of milliseconds; heartbeats come every 100 ms).
 DEFAULT_CAN_READY_TIMEOUT_S = 2.0
+_NEEDS_CAN_SETTINGS = (
+    "drive 'odrive-can' needs the CAN settings of the wheel controllers "
+    "(CanDriveSettings: interface, channel, node ids, wheel radius, gear ratio)"
+)
 
 
 @dataclass(frozen=True)
@@ -100,7 +108,7 @@ class RobotHandle:
     driver: ScoutDriver | MergedBase
     clock: Clock
     url: str
-    sim: object | None = None
+    sim: EmulatorPort | None = None
     drive: str = "serial"
 
     @property
@@ -215,20 +223,24 @@ def open_robot(
             f"build the URL with sim_url(..., drive={kind!r})"
         )
     if kind == "odrive-can" and not is_sim and can is None:
-        raise ValueError(
-            "drive 'odrive-can' needs the CAN settings of the wheel controllers "
-            "(CanDriveSettings: interface, channel, node ids, wheel radius, gear ratio)"
-        )
+        raise ValueError(_NEEDS_CAN_SETTINGS)  # before the serial link opens
     driver = ScoutDriver.open(url, watchdog_s=watchdog_s, timeouts=ReplyTimeouts(default_s=reply_timeout_s))
     sim = None
     clock: Clock = SystemClock()
     if is_sim:
-        sim = driver.link.port
+        link = driver.link
+        if link is None:  # down again already: nothing to drive
+            driver.close()
+            raise LinkError(f"{url}: the emulator's link went down while opening; try again")
+        sim = link.port
         clock = sim.clock
     if kind == "serial":
         return RobotHandle(driver, clock, url, sim)
     try:
-        base = _open_can_base(driver, _sim_can_settings(options, can) if is_sim else can, sim, ready_timeout_s)
+        settings = _sim_can_settings(options, can) if is_sim else can
+        if settings is None:
+            raise ValueError(_NEEDS_CAN_SETTINGS)
+        base = _open_can_base(driver, settings, sim, ready_timeout_s)
     except BaseException:
         driver.close()
         raise

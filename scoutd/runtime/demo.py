@@ -86,7 +86,9 @@ class RecordingListener:
         """The loop is shutting down: an episode still open was cut short (Ctrl-C, a fault)."""
         if self.recording:
             episode = self.recorder.episode
-            self.interrupted_episode = (episode, self.end(status="interrupted"))
+            stats = self.end(status="interrupted")
+            if episode is not None:  # always so while recording: an episode is open
+                self.interrupted_episode = (episode, stats)
         self.recorder.close()
 
 

@@ -32,6 +32,7 @@ import os
 import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import IO, cast
 
 from mcap.writer import CompressionType, IndexType, Writer
 
@@ -214,13 +215,14 @@ class Recorder:
         self._sequence: dict[int, int] = {}
         self._standard = StandardChannels() if standard_channels else None
         started_unix_ns = time.time_ns()
+        started_s = float(clock())
         session = {
             "format_version": FORMAT_VERSION,
-            "started_host_monotonic_s": float(clock()),
+            "started_host_monotonic_s": started_s,
             "started_unix_s": started_unix_ns / 1e9,
             "meta": session_meta,
         }
-        self._started_host_monotonic_s = session["started_host_monotonic_s"]
+        self._started_host_monotonic_s = started_s
         self._started_unix_ns = started_unix_ns
         session_bytes = _encode(session, "session_meta")
 
@@ -238,7 +240,9 @@ class Recorder:
             # Readers see the lock and know the file is still being written, not torn.
             fcntl.flock(self._file.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
             self._writer = Writer(
-                self._file,
+                # mcap's Writer calls only write, tell and flush, which _DirectFile has; it is no
+                # io class on purpose, since the Writer would put a BufferedWriter around one.
+                cast(IO[bytes], self._file),
                 use_chunking=False,
                 compression=CompressionType.NONE,
                 index_types=IndexType.ATTACHMENT | IndexType.METADATA,
@@ -263,10 +267,9 @@ class Recorder:
                         topic=topic, message_encoding=spec.message_encoding, schema_id=schema_id
                     )
             self._writer.add_metadata("session", {"json": session_bytes.decode()})
-            self._write(SESSION_TOPIC, session_bytes, session["started_host_monotonic_s"])
+            self._write(SESSION_TOPIC, session_bytes, started_s)
             scene = world_scene_from_meta(session_meta) if self._standard is not None else None
-            if scene is not None:
-                started_s = session["started_host_monotonic_s"]
+            if self._standard is not None and scene is not None:
                 self._write_standard([self._standard.scene(self._unix_time_ns(started_s), scene)], started_s)
             self._sync()
             fsync_directory(self.path.parent)  # the new entry must last too
@@ -421,15 +424,16 @@ class Recorder:
         """
         self._check_writable()
         host_s = float(self._clock()) if host_monotonic_s is None else host_monotonic_s
-        record = {"episode": self._episode, "host_monotonic_s": host_s, "kind": str(kind), "detail": dict(detail or {})}
+        kind, detail = str(kind), dict(detail or {})
+        record = {"episode": self._episode, "host_monotonic_s": host_s, "kind": kind, "detail": detail}
         self._write(EVENT_TOPIC, _encode(record, "event"), host_s)
         if self._standard is not None:
             self._write_standard(
-                self._standard.log_messages(self._unix_time_ns(host_s), [StepEvent(record["kind"], record["detail"])]),
+                self._standard.log_messages(self._unix_time_ns(host_s), [StepEvent(kind, detail)]),
                 host_s,
             )
         if safety is None:
-            safety = str(kind).startswith("safety")
+            safety = kind.startswith("safety")
         if safety and self._episode is not None:
             self._episode_safety_events += 1
         self._maybe_sync()
@@ -474,7 +478,7 @@ class Recorder:
 
     def _own_stats(self) -> dict:
         duration = 0.0
-        if self._episode_first_s is not None:
+        if self._episode_first_s is not None and self._episode_last_s is not None:
             duration = self._episode_last_s - self._episode_first_s
         return {"steps": self._episode_steps, "duration_s": duration, "safety_events": self._episode_safety_events}
 

@@ -30,7 +30,7 @@ import struct
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO
+from typing import IO, BinaryIO, cast
 
 import numpy as np
 from mcap.exceptions import McapError
@@ -184,7 +184,8 @@ class _Scan:
     channels: dict[int, Channel] = field(default_factory=dict)
     metadata: list[Metadata] = field(default_factory=list)
     attachments: list[Attachment] = field(default_factory=list)
-    messages: list[tuple[Message, dict]] = field(default_factory=list)
+    #: Each message with its decoded JSON value (any JSON type), None on a non-JSON channel.
+    messages: list[tuple[Message, object]] = field(default_factory=list)
     torn_at: int | None = None
 
 
@@ -226,7 +227,8 @@ def _scan(path: Path, stream) -> _Scan:
     size = os.fstat(stream.fileno()).st_size
     counting = _CountingReader(stream)
     # A length beyond the file is a torn or garbled length field, not a huge record.
-    records = StreamReader(counting, record_size_limit=size).records
+    # StreamReader calls only read(); _CountingReader is no io class, so it is not buffered ahead.
+    records = StreamReader(cast(IO[bytes], counting), record_size_limit=size).records
     try:
         header = next(records)
     except _TEAR_ERRORS + (StopIteration,) as exc:
@@ -777,15 +779,16 @@ def _read_csv(csv_path: Path) -> list[tuple[int, list[dict]]]:
 
             csv_line = _CsvLine(csv_path, line, values, index)
             number, integer = csv_line.number, csv_line.integer
+            sonar = [_compact(number(n, "a range in inches")) for n in SONAR_COLUMNS]
             row = {
                 "t": number("t", "seconds (a finite number)"),
-                "sonar": [_compact(number(n, "a range in inches")) for n in SONAR_COLUMNS],
+                "sonar": sonar,
                 "cmd": {
                     "right": _compact(number("cmd_right", "0.1 in/s (a finite number)")),
                     "left": _compact(number("cmd_left", "0.1 in/s (a finite number)")),
                 },
             }
-            for name, value in zip(SONAR_COLUMNS, row["sonar"], strict=True):
+            for name, value in zip(SONAR_COLUMNS, sonar, strict=True):
                 if value < 0:
                     raise CsvFormatError(
                         f"{csv_path}: line {line}, column {name}: expected a range in inches >= 0, got {value!r}"

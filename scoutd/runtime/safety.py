@@ -49,10 +49,15 @@ class ResetRefusedError(RuntimeError):
 
 
 class SafetyStateView(Protocol):
-    """The part of the robot state the safety layer reads (ScoutState satisfies it)."""
+    """The part of the robot state the safety layer reads (ScoutState satisfies it).
 
-    bumper: int
-    emergency_stop: bool
+    Read-only properties, so a frozen state (or one computing the flag) matches too."""
+
+    @property
+    def bumper(self) -> int: ...
+
+    @property
+    def emergency_stop(self) -> bool: ...
 
 
 @dataclass(frozen=True)

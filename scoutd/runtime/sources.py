@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict
+from typing import Generic, Protocol, TypeVar
 
 from drivers.joystick import JoystickInput
 from firmware_proto.state import ScoutState
@@ -42,7 +43,35 @@ class TeleopSource:
         return SourceOutput(command, joystick_record(js), {}, frozenset(js.buttons))
 
 
-class ScriptedSource:
+class DemonstratorSticks(Protocol):
+    """What a scripted demonstrator's ``step`` returns: sticks in [-1, 1], buttons, the label."""
+
+    @property
+    def forward(self) -> float: ...
+
+    @property
+    def turn(self) -> float: ...
+
+    @property
+    def deadman(self) -> bool: ...
+
+    @property
+    def turbo(self) -> bool: ...
+
+    @property
+    def repositioning(self) -> bool: ...
+
+
+#: The true pose as the demonstrator takes it: (x m, y m, heading rad), e.g. the simulator's Pose.
+PoseT = TypeVar("PoseT", bound=tuple[float, float, float])
+PoseT_contra = TypeVar("PoseT_contra", bound=tuple[float, float, float], contravariant=True)
+
+
+class ScriptedDemonstrator(Protocol[PoseT_contra]):
+    def step(self, t_s: float, true_pose: PoseT_contra, /) -> DemonstratorSticks: ...
+
+
+class ScriptedSource(Generic[PoseT]):
     """A scripted demonstrator standing in for the person (simulation only).
 
     ``make_demonstrator(n)`` builds the person for the n-th episode (so episodes differ);
@@ -52,8 +81,8 @@ class ScriptedSource:
 
     def __init__(
         self,
-        make_demonstrator: Callable[[int], object],
-        true_pose: Callable[[], tuple[float, float, float]],
+        make_demonstrator: Callable[[int], ScriptedDemonstrator[PoseT]],
+        true_pose: Callable[[], PoseT],
         mapping: TeleopMapping | None = None,
     ) -> None:
         self._make = make_demonstrator

@@ -16,7 +16,7 @@ from pathlib import Path
 if __name__ == "__main__":
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from scoutd.runtime.recorder import Recorder  # noqa: E402
+from scoutd.runtime.recorder import Recorder  # noqa: E402  (run as a script from a checkout)
 
 SESSION_META = {
     "robot": {"model": "Nomad Super Scout", "port": "scoutsim://test"},
