@@ -102,7 +102,7 @@ def _socket_path(value: str) -> str | None:
 def _socket_mode(value: int) -> str | None:
     if value & 0o007:
         return "a mode that gives other users no access (e.g. 0o660); the group decides who may connect"
-    if not value & 0o600 == 0o600:
+    if value & 0o600 != 0o600:
         return "a mode that lets the daemon's own user read and write (e.g. 0o660)"
     return None
 

@@ -169,9 +169,13 @@ class ControlClient:
         self._ids = itertools.count(1)
 
     def connect(self) -> ControlClient:
+        self._connection()
+        return self
+
+    def _connection(self) -> _LineSocket:
         if self._conn is None:
             self._conn = _LineSocket(self.path, self.timeout_s)
-        return self
+        return self._conn
 
     def request(self, cmd: str, /, **args: Any) -> Any:
         """``client.request("seat", action="acquire")`` -> the result."""
@@ -179,17 +183,17 @@ class ControlClient:
 
     def call(self, cmd: str, args: dict | None = None, *, timeout_s: float | None = None) -> Any:
         """Send ``cmd`` with ``args`` and wait for its answer (``timeout_s`` overrides the default)."""
-        self.connect()
+        conn = self._connection()
         request_id = next(self._ids)
         message = {"id": request_id, "cmd": cmd}
         if args:
             message["args"] = args
         try:
-            self._conn.send(message)
+            conn.send(message)
         except ControlClientError as exc:
             # A daemon that turns us away writes one line and closes, perhaps before our
             # request went out: that line says why, the broken pipe does not.
-            refusal = self._conn.pending_refusal() if isinstance(exc.__cause__, OSError) else None
+            refusal = conn.pending_refusal() if isinstance(exc.__cause__, OSError) else None
             self.close()
             if refusal is not None:
                 raise _failure(cmd, refusal) from None
@@ -197,7 +201,7 @@ class ControlClient:
         deadline = _deadline(self.timeout_s if timeout_s is None else timeout_s)
         while True:
             try:
-                answer = self._conn.read(deadline)
+                answer = conn.read(deadline)
             except TimeoutError:
                 raise ControlTimeoutError(
                     f"scoutd on {self.path} did not answer {cmd!r} in time; check it with: systemctl status scoutd"
@@ -249,10 +253,11 @@ class EventStream:
     ) -> None:
         self.path = path
         self.idle_timeout_s = idle_timeout_s
-        self._conn = _LineSocket(path, connect_timeout_s)
+        conn = _LineSocket(path, connect_timeout_s)
+        self._conn: _LineSocket | None = conn
         try:
-            self._conn.send({"id": 1, "cmd": "subscribe"})
-            answer = self._conn.read(_deadline(connect_timeout_s))
+            conn.send({"id": 1, "cmd": "subscribe"})
+            answer = conn.read(_deadline(connect_timeout_s))
         except TimeoutError:
             self.close()
             raise ControlTimeoutError(f"scoutd on {path} did not confirm the subscription in time") from None

@@ -37,6 +37,7 @@ looser mode set by hand. A refused peer gets one error line and is disconnected.
 from __future__ import annotations
 
 import errno
+import functools
 import grp
 import itertools
 import json
@@ -236,6 +237,17 @@ class _Request:
     args: dict
 
 
+@dataclass(frozen=True)
+class _Serving:
+    """What start() opens and the I/O thread serves with: all of it exists from start() on."""
+
+    listener: socket.socket
+    selector: selectors.BaseSelector
+    wake_r: socket.socket
+    wake_w: socket.socket
+    executor: ThreadPoolExecutor
+
+
 class ControlServer:
     """Serve ``handlers`` on the Unix socket at ``path`` from a background thread.
 
@@ -292,12 +304,8 @@ class ControlServer:
         self.max_pending_out_bytes = max_pending_out_bytes
         self.max_in_flight = max_in_flight
         self._workers = workers
-        self._executor: ThreadPoolExecutor | None = None
-        self._listener: socket.socket | None = None
         self._inode: tuple[int, int] | None = None
-        self._selector: selectors.BaseSelector | None = None
-        self._wake_r: socket.socket | None = None
-        self._wake_w: socket.socket | None = None
+        self._serving: _Serving | None = None
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
         self._conns: dict[int, _Conn] = {}
@@ -386,14 +394,14 @@ class ControlServer:
                     f"{self.path} appeared while this scoutd was starting: another scoutd is starting too; run only one"
                 ) from exc
             raise ControlSocketError(f"cannot create the control socket {self.path}: {exc.strerror}") from exc
-        self._listener = listener
-        self._selector = selectors.DefaultSelector()
-        self._wake_r, self._wake_w = socket.socketpair()
-        self._wake_r.setblocking(False)
-        self._wake_w.setblocking(False)
-        self._selector.register(listener, selectors.EVENT_READ, "listener")
-        self._selector.register(self._wake_r, selectors.EVENT_READ, "wake")
-        self._executor = ThreadPoolExecutor(max_workers=self._workers, thread_name_prefix="scoutd-control-worker")
+        selector = selectors.DefaultSelector()
+        wake_r, wake_w = socket.socketpair()
+        wake_r.setblocking(False)
+        wake_w.setblocking(False)
+        selector.register(listener, selectors.EVENT_READ, "listener")
+        selector.register(wake_r, selectors.EVENT_READ, "wake")
+        executor = ThreadPoolExecutor(max_workers=self._workers, thread_name_prefix="scoutd-control-worker")
+        self._serving = _Serving(listener, selector, wake_r, wake_w, executor)
         self._thread = threading.Thread(target=self._serve, name="scoutd-control", daemon=True)
         self._thread.start()
         log.info(kv(event="control_listening", path=self.path, mode=f"{self.mode:#o}", group=self.group or ""))
@@ -408,8 +416,8 @@ class ControlServer:
         self._wake()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join()  # from a handler on the I/O thread (stop), the loop ends by itself
-        if self._executor is not None:
-            self._executor.shutdown(wait=False, cancel_futures=True)
+        if self._serving is not None:
+            self._serving.executor.shutdown(wait=False, cancel_futures=True)
 
     def __enter__(self) -> ControlServer:
         return self.start() if self._thread is None else self
@@ -486,8 +494,15 @@ class ControlServer:
             return len(self._conns)
 
     # -- the I/O thread --------------------------------------------------------------------
+    @property
+    def _io(self) -> _Serving:
+        """The open socket, selector and workers; only the running server has them."""
+        if self._serving is None:
+            raise ControlSocketError("the control server is not started; call start() first")
+        return self._serving
+
     def _serve(self) -> None:
-        selector = self._selector
+        selector = self._io.selector
         try:
             while not self._stopping.is_set():
                 for key, mask in selector.select():
@@ -511,14 +526,14 @@ class ControlServer:
     def _teardown(self) -> None:
         for conn in list(self._conns.values()):
             self._drop(conn, "server closing")
-        for s in (self._listener, self._wake_r, self._wake_w):
-            if s is not None:
-                try:
-                    self._selector.unregister(s)
-                except (KeyError, ValueError):
-                    pass
-                s.close()
-        self._selector.close()
+        io = self._io
+        for s in (io.listener, io.wake_r, io.wake_w):
+            try:
+                io.selector.unregister(s)
+            except (KeyError, ValueError):
+                pass
+            s.close()
+        io.selector.close()
         try:
             st = os.stat(self.path)
             if (st.st_dev, st.st_ino) == self._inode:  # never remove a successor's socket
@@ -529,14 +544,14 @@ class ControlServer:
 
     def _wake(self) -> None:
         try:
-            if self._wake_w is not None:
-                self._wake_w.send(b"\0")
+            if self._serving is not None:
+                self._serving.wake_w.send(b"\0")
         except (BlockingIOError, OSError):
             pass  # a wake-up is already pending, or we are closing
 
     def _drain_wake(self) -> None:
         try:
-            while self._wake_r.recv(4096):
+            while self._io.wake_r.recv(4096):
                 pass
         except BlockingIOError:
             pass
@@ -544,7 +559,7 @@ class ControlServer:
     def _accept_all(self) -> None:
         while True:
             try:
-                sock, _ = self._listener.accept()
+                sock, _ = self._io.listener.accept()
             except (BlockingIOError, InterruptedError):
                 return
             except OSError as exc:  # EMFILE and friends: keep serving the others
@@ -577,7 +592,7 @@ class ControlServer:
         conn = _Conn(sock, peer)
         with self._lock:
             self._conns[peer.client_id] = conn
-        self._selector.register(sock, selectors.EVENT_READ, conn)
+        self._io.selector.register(sock, selectors.EVENT_READ, conn)
         log.info(kv(event="control_connected", client=peer.client_id, pid=pid, uid=uid))
 
     @staticmethod
@@ -667,17 +682,16 @@ class ControlServer:
         unknown = sorted(set(message) - {"id", "cmd", "args"})
         cmd = message.get("cmd")
         args = message.get("args", {})
-        problem = None
         if unknown:
             problem = f"unknown field(s) {', '.join(unknown)}; a request has id, cmd and args"
         elif not isinstance(cmd, str) or not cmd:
             problem = 'cmd must be a command name, e.g. "status"'
         elif not isinstance(args, dict):
             problem = "args must be a JSON object"
-        if problem:
-            self.bad_requests += 1
-            return _error_line(request_id, problem, "bad_request")
-        return _Request(request_id, cmd, args)
+        else:
+            return _Request(request_id, cmd, args)
+        self.bad_requests += 1
+        return _error_line(request_id, problem, "bad_request")
 
     def _dispatch(self, conn: _Conn, request: _Request) -> None:
         self.requests += 1
@@ -715,8 +729,8 @@ class ControlServer:
         else:
             with self._lock:
                 conn.in_flight += 1
-            future = self._executor.submit(self.handlers[cmd], request.args, conn.peer)
-            future.add_done_callback(lambda f, c=conn, r=request: self._finished(c, r, f))
+            future = self._io.executor.submit(self.handlers[cmd], request.args, conn.peer)
+            future.add_done_callback(functools.partial(self._finished, conn, request))
 
     def _run_inline(self, conn: _Conn, request: _Request, handler: Handler) -> None:
         try:
@@ -884,7 +898,7 @@ class ControlServer:
         want = selectors.EVENT_READ | (selectors.EVENT_WRITE if pending else 0)
         if want != conn.mask:
             conn.mask = want
-            self._selector.modify(conn.sock, want, conn)
+            self._io.selector.modify(conn.sock, want, conn)
 
     def _drop(self, conn: _Conn, reason: str) -> None:
         if conn.closed:
@@ -896,7 +910,7 @@ class ControlServer:
             if had_seat:
                 self._seat = None
         try:
-            self._selector.unregister(conn.sock)
+            self._io.selector.unregister(conn.sock)
         except (KeyError, ValueError):
             pass
         conn.sock.close()

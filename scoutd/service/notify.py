@@ -268,17 +268,17 @@ class WatchdogPinger:
 
     def start(self) -> bool:
         """Run checks on a background thread; False (and no thread) when there is no watchdog."""
-        if not self.active or self._thread is not None:
+        if not self.active or self.interval_s is None or self._thread is not None:
             return False
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="scoutd-watchdog", daemon=True)
-        self._thread.start()
-        return True
-
-    def _run(self) -> None:
         # Checking four times per interval keeps each ping within 3/4 of the interval even
         # when a check lands just before a ping falls due.
         step_s = self.interval_s / 4
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, args=(step_s,), name="scoutd-watchdog", daemon=True)
+        self._thread.start()
+        return True
+
+    def _run(self, step_s: float) -> None:
         while not self._stop.is_set():
             self.check()
             self._stop.wait(step_s)

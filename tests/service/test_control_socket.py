@@ -267,19 +267,22 @@ def test_publish_rejects_what_json_cannot_carry(server):
 
 
 def test_subscriber_that_stops_reading_is_dropped(tmp_path, daemon):
-    with ControlServer(str(tmp_path / "c.sock"), daemon.handlers(), group=OWN_GROUP, max_pending_out_bytes=4096) as srv:
-        with client(srv) as watcher, watcher.subscribe(timeout_s=5) as events:
-            with client(srv) as other:
-                other.request("ping")
-                assert srv.client_count == 3
-                payload = "x" * 4000
-                sent = 0
-                while srv.publish("bulk", payload=payload) and sent < 100_000:  # until it is gone
-                    sent += 1
-                assert sent < 100_000, "a subscriber that never reads was never dropped"
-                assert other.request("ping")["uid"] == os.geteuid()
-            drained = sum(1 for _ in events)  # what the kernel had buffered, then EOF
-            assert drained < sent
+    with (
+        ControlServer(str(tmp_path / "c.sock"), daemon.handlers(), group=OWN_GROUP, max_pending_out_bytes=4096) as srv,
+        client(srv) as watcher,
+        watcher.subscribe(timeout_s=5) as events,
+    ):
+        with client(srv) as other:
+            other.request("ping")
+            assert srv.client_count == 3
+            payload = "x" * 4000
+            sent = 0
+            while srv.publish("bulk", payload=payload) and sent < 100_000:  # until it is gone
+                sent += 1
+            assert sent < 100_000, "a subscriber that never reads was never dropped"
+            assert other.request("ping")["uid"] == os.geteuid()
+        drained = sum(1 for _ in events)  # what the kernel had buffered, then EOF
+        assert drained < sent
 
 
 # -- the driver's seat --------------------------------------------------------------------------------
