@@ -136,7 +136,10 @@ JSON_SCHEMAS: dict[str, dict] = {
     },
 }
 
-_FOXGLOVE_TYPES = {
+_FOXGLOVE_TYPES: dict[
+    str,
+    type[FrameTransforms] | type[LaserScan] | type[PoseInFrame] | type[PosesInFrame] | type[Log] | type[SceneUpdate],
+] = {
     TOPIC_TF: FrameTransforms,
     TOPIC_SCAN: LaserScan,
     TOPIC_POSE: PoseInFrame,
@@ -163,9 +166,9 @@ def _channel_specs() -> dict[str, ChannelSpec]:
     for topic, message_type in _FOXGLOVE_TYPES.items():
         schema = message_type.get_schema()
         specs[topic] = ChannelSpec(topic, "protobuf", schema.name, schema.encoding, bytes(schema.data))
-    for topic, schema in JSON_SCHEMAS.items():
+    for topic, json_schema in JSON_SCHEMAS.items():
         specs[topic] = ChannelSpec(
-            topic, "json", schema["title"], "jsonschema", json.dumps(schema, sort_keys=True).encode()
+            topic, "json", json_schema["title"], "jsonschema", json.dumps(json_schema, sort_keys=True).encode()
         )
     return specs
 

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import foxglove
 from foxglove import Channel, Context, Schema
-from foxglove.websocket import Capability, ChannelView, Client, ClientChannel, ServerListener
+from foxglove.websocket import Capability, ChannelView, Client, ClientChannel, ServerListener, WebSocketServer
 
 from firmware_proto.errors import ScoutError
 from scoutd.live.channels import (
@@ -149,7 +149,7 @@ class LiveView:
         self._stopping = threading.Event()
         self._context = Context()
         self._channels: dict[str, Channel] = {}
-        self._server = None
+        self._server: WebSocketServer | None = None
         self._thread: threading.Thread | None = None
         self._mapper = StandardChannels(trail_every=LIVE_TRAIL_EVERY_TICKS)
         self._anchor: tuple[float, int] | None = None
