@@ -14,7 +14,7 @@ import ipaddress
 from dataclasses import replace
 
 from scoutd.jobs.request import RequestError
-from scoutd.live.server import DEFAULT_ADDRESS, DEFAULT_PORT
+from scoutd.live.server import DEFAULT_ADDRESS, DEFAULT_PORT, LiveView
 
 #: A bare ``--live``: this computer only (reach it from another one through an SSH tunnel).
 DEFAULT_LIVE = f"{DEFAULT_ADDRESS}:{DEFAULT_PORT}"
@@ -57,7 +57,9 @@ def live_robot_choice(choice, live: str | None):
     return replace(choice, realtime=True)
 
 
-def open_live_view(live: str, robot, *, task: str | None = None, allow_teleop: bool = False, listeners=None):
+def open_live_view(
+    live: str, robot, *, task: str | None = None, allow_teleop: bool = False, listeners=None
+) -> LiveView:
     """A started ``LiveView`` of ``robot`` at ``live`` (ADDR:PORT): a job's ``--live``.
 
     Raises:
@@ -78,7 +80,7 @@ def start_live_view(
     seat_keeper=None,
     listeners=None,
     name: str = "scoutctl",
-):
+) -> LiveView:
     """A started ``LiveView`` of ``robot`` on ``address:port``. In simulation it draws the
     emulator's world with ``task``'s ideal path, and the true pose. ``listeners`` are told its
     address (a ``notice``).
@@ -88,7 +90,6 @@ def start_live_view(
         nothing has moved the robot.
     """
     from scoutd.live.channels import WorldScene
-    from scoutd.live.server import LiveView
 
     scene = true_pose = None
     if robot.simulated:

@@ -27,7 +27,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from drivers.joystick import JoystickInput
 from firmware_proto.errors import PortBusyError, ScoutError
@@ -50,6 +50,10 @@ from scoutd.service.control_socket import ControlServer, ControlSocketError, Pee
 from scoutd.service.logfmt import kv
 from scoutd.service.notify import Notifier, WatchdogPinger, healthy_while_ticking
 from scoutd.userdata import DataLayout
+
+if TYPE_CHECKING:  # both are imported when first used: the daemon starts before the robot answers
+    from scoutd.live.server import LiveView
+    from scoutd.robot import RobotHandle
 
 log = logging.getLogger("scoutd.daemon")
 
@@ -151,7 +155,7 @@ class Daemon:
         self.state_dir = Path(config.paths.state_dir)
         self.data = DataLayout(self.state_dir)  # the same folders scoutctl uses under --state-dir
         self.mode = "idle"
-        self.robot = None
+        self.robot: RobotHandle | None = None
         self.loop: ControlLoop | None = None
         self.server: ControlServer | None = None
         self.pinger: WatchdogPinger | None = None
@@ -161,7 +165,7 @@ class Daemon:
         self._teleop_mapping = TeleopMapping(config.teleop.max_linear_m_s, config.teleop.max_angular_rad_s)
         self._teleop = SocketTeleopSource(self._teleop_mapping)
         #: The Foxglove live view ([live] enabled), for the daemon's whole life.
-        self.live = None
+        self.live: LiveView | None = None
         self._seated = SeatedSource(self._teleop)
         self._status_text = "starting"
         self.ready = threading.Event()
@@ -175,6 +179,25 @@ class Daemon:
         job = self._job
         if job is not None and job.runner is not None:
             job.runner.cancel()
+
+    # -- what run() opens: the socket first, then the robot and its loop --------------------------
+    @property
+    def _open_server(self) -> ControlServer:
+        if self.server is None:
+            raise RuntimeError("the control socket is not open yet")
+        return self.server
+
+    @property
+    def _connected_robot(self) -> RobotHandle:
+        if self.robot is None:
+            raise RuntimeError("no robot connected yet")
+        return self.robot
+
+    @property
+    def _connected_loop(self) -> ControlLoop:
+        if self.loop is None:
+            raise RuntimeError("no robot connected yet")
+        return self.loop
 
     def _status(self, text: str) -> None:
         self._status_text = text
@@ -205,7 +228,7 @@ class Daemon:
                 return 0  # asked to stop while waiting for the robot
             self._start_live_view()
             self.pinger = WatchdogPinger(
-                self.notifier, healthy_while_ticking(self.loop, max(1.0, 5 * self.loop.period_s))
+                self.notifier, healthy_while_ticking(self.loop, max(1.0, 5 * self._connected_loop.period_s))
             )
             self.pinger.start()
             self.notifier.ready(f"ready: idle, robot on {self.config.robot.url}")
@@ -218,8 +241,9 @@ class Daemon:
                 if self._shutdown.is_set():
                     loop_thread.join(10.0)
                     break
-            if self.loop.failure is not None and not self._shutdown.is_set():
-                log.error(kv(event="loop_failed", error=repr(self.loop.failure)))
+            failure = self._connected_loop.failure
+            if failure is not None and not self._shutdown.is_set():
+                log.error(kv(event="loop_failed", error=repr(failure)))
                 self.exit_code = 1
         finally:
             self.notifier.stopping()
@@ -291,7 +315,7 @@ class Daemon:
                 delay = min(delay * 2, 5.0)
                 continue
             self.robot, self.loop = robot, loop
-            loop.add_listener(EventPublisher(self.server, self))
+            loop.add_listener(EventPublisher(self._open_server, self))
             return True
         return False
 
@@ -303,8 +327,8 @@ class Daemon:
             return
         from scoutd.jobs.live import start_live_view
 
-        self.live = start_live_view(
-            self.robot,
+        live = self.live = start_live_view(
+            self._connected_robot,
             section.address,
             section.port,
             allow_teleop=section.allow_teleop,
@@ -312,17 +336,18 @@ class Daemon:
             seat_keeper=self.server,
             name="scoutd",
         )
-        self._seated.browser_teleop = self.live.teleop
-        self.loop.add_listener(self.live)
-        log.info(kv(event="live_view", url=self.live.url, teleop=section.allow_teleop))
+        self._seated.browser_teleop = live.teleop
+        self._connected_loop.add_listener(live)
+        log.info(kv(event="live_view", url=live.url, teleop=section.allow_teleop))
 
     def _listener_error(self, listener, exc: BaseException) -> None:
         log.error(kv(event="listener_error", listener=type(listener).__name__, error=str(exc)))
-        self.loop.remove_listener(listener)
-        self.loop.safety.stop_request(self.loop.clock.now(), f"listener {type(listener).__name__} failed: {exc}")
+        loop = self._connected_loop
+        loop.remove_listener(listener)
+        loop.safety.stop_request(loop.clock.now(), f"listener {type(listener).__name__} failed: {exc}")
 
     def _loop_main(self) -> None:
-        loop = self.loop
+        loop = self._connected_loop
         try:
             while not self._shutdown.is_set():
                 try:
@@ -346,7 +371,7 @@ class Daemon:
         self._job = job
         self.mode = job.kind
         self._status(f"{job.kind}: {job.request.to_json()}")
-        self.server.publish("job_started", kind=job.kind, args=job.request.to_json())
+        self._open_server.publish("job_started", kind=job.kind, args=job.request.to_json())
         try:
             job.result = self._job_runners[job.kind](self, job)
         except Exception as exc:
@@ -356,7 +381,7 @@ class Daemon:
             self._job = None
             self.mode = "idle"
             job.done.set()
-            self.server.publish("job_finished", kind=job.kind, error=job.error)
+            self._open_server.publish("job_finished", kind=job.kind, error=job.error)
             self._status(f"ready: idle, robot on {self.config.robot.url}")
 
     # -- jobs (on the loop thread) ---------------------------------------------------------------
@@ -388,18 +413,15 @@ class Daemon:
         from scoutd.jobs.demo import DemoJob, session_meta
 
         request: DemoRequest = job.request
+        server, loop = self._open_server, self._connected_loop
         source_name = request.input or (
-            "socket"
-            if self.server.seat_holder
-            else "foxglove"
-            if self.server.outside_seat_holder
-            else self.config.teleop.input
+            "socket" if server.seat_holder else "foxglove" if server.outside_seat_holder else self.config.teleop.input
         )
         source = self._handover_source(source_name)
         meta = session_meta(
-            self.loop,
+            loop,
             robot_url=self.config.robot.url,
-            simulated=self.robot.simulated,
+            simulated=self._connected_robot.simulated,
             world_name=None,
             task=request.task,
             input_name=source_name,
@@ -407,7 +429,7 @@ class Daemon:
         )
         runner = DemoJob(
             request,
-            self.loop,
+            loop,
             source,
             out_dir=self.data.demos,
             meta=meta,
@@ -429,10 +451,10 @@ class Daemon:
         handover = self._handover_source(request.handover) if request.handover != "none" else None
         runner = PolicyRunJob(
             request,
-            self.loop,
+            self._connected_loop,
             bundle=bundle,
             robot_url=self.config.robot.url,
-            simulated=self.robot.simulated,
+            simulated=self._connected_robot.simulated,
             requests_path=self.data.requests,
             interventions_dir=self.data.interventions,
             handover_source=handover,
@@ -453,7 +475,9 @@ class Daemon:
 
         def publish(event: JobEvent) -> None:
             if event.kind != "progress":
-                self.server.publish("job_event", job=job.kind, kind=event.kind, text=event.text, **dict(event.detail))
+                self._open_server.publish(
+                    "job_event", job=job.kind, kind=event.kind, text=event.text, **dict(event.detail)
+                )
 
         return Listeners([CallbackListener(publish)])
 

@@ -271,7 +271,7 @@ class DaemonProcess:
             command = [PYTHON, "-c", hook + _RUN_DAEMON, "--config", str(config)]
         # systemd names the main process in WATCHDOG_PID; exec keeps the shell's pid, so the
         # daemon sees its own pid there, as under systemd.
-        self._log = open(log_path, "ab")
+        self._log = open(log_path, "ab")  # noqa: SIM115 -- lives as long as the daemon process, closed in stop()
         self.started_s = time.monotonic()
         self.popen = subprocess.Popen(
             ["/bin/sh", "-c", 'WATCHDOG_PID=$$ exec "$@"', "sh", *command],

@@ -14,6 +14,7 @@ printed (run with ``-s``); docs/reliability-tests.md maps rows to tests.
 from __future__ import annotations
 
 import inspect
+import itertools
 import json
 import math
 import os
@@ -70,7 +71,7 @@ def watchdog_pings(daemon, since_s: float = float("-inf")) -> list[float]:
 def longest_silence(times: list[float], start_s: float, end_s: float) -> float:
     """The longest stretch inside [start_s, end_s] without a ping."""
     marks = [start_s] + [t for t in times if start_s < t < end_s] + [end_s]
-    return max(b - a for a, b in zip(marks, marks[1:]))
+    return max(b - a for a, b in itertools.pairwise(marks))
 
 
 def first_zero_index(vms) -> int | None:
@@ -151,7 +152,8 @@ def check_wire_values(rig, config) -> list[tuple[float, int, int]]:
     vms = rig.wire.vms()
     limit = config.safety.max_wheel_speed
     assert vms and all(
-        isinstance(r, int) and isinstance(l, int) and abs(r) <= limit and abs(l) <= limit for _, r, l in vms
+        isinstance(right, int) and isinstance(left, int) and abs(right) <= limit and abs(left) <= limit
+        for _, right, left in vms
     ), max(vms, key=lambda v: max(abs(v[1]), abs(v[2])))
     counters = rig.emulator.controller.counters
     assert rig.wire.bad_to_robot == 0 and counters.bad_frames == 0 and counters.decode_errors == 0
@@ -303,7 +305,10 @@ def test_row5_unplug_mid_motion_daemon_stays_up_backs_off_and_stays_stopped_unti
     unplugged_s = time.monotonic()
     rig.proxy.unplug()
     assert log.wait_for("link_down", since_s=unplugged_s) is not None
-    retries = lambda: [float(x) for x in re.findall(r"event=reconnect_failed retry_in_s=([0-9.]+)", daemon.log())]
+
+    def retries() -> list[float]:
+        return [float(x) for x in re.findall(r"event=reconnect_failed retry_in_s=([0-9.]+)", daemon.log())]
+
     assert wait_for(lambda: len(retries()) >= 3), daemon.log()[-2000:]
     watchdog_s = unit_seconds("WatchdogSec")
     replugged_s = time.monotonic()
@@ -344,7 +349,7 @@ def test_row10_kill_9_during_a_demo_recording_loses_no_step_older_than_the_fsync
         driver.hold(forward=0.4, turn=0.3)
         known = set((rig.state_dir / "demos").glob("*.mcap")) if (rig.state_dir / "demos").exists() else set()
         request(rig.socket_path, "demo", episodes=1, episode_time=60.0, reset_time=0.0, wait=False)
-        assert wait_for(lambda: set((rig.state_dir / "demos").glob("*.mcap")) - known)
+        assert wait_for(lambda known=known: set((rig.state_dir / "demos").glob("*.mcap")) - known)
         [path] = set((rig.state_dir / "demos").glob("*.mcap")) - known
         time.sleep(rng.uniform(fsync_interval_s * 1.1, fsync_interval_s * 1.6))
         daemon.signal(signal.SIGKILL)
@@ -647,7 +652,7 @@ def test_row18_stepping_the_wall_clock_by_an_hour_causes_no_event(rig, events):
     for signum in (signal.SIGUSR1, signal.SIGUSR2):  # an hour ahead, then an hour behind the truth
         daemon.signal(signum)
         stepped_s = time.monotonic()
-        assert wait_for(lambda: len(rig.wire.vms(since_s=stepped_s)) >= 8)
+        assert wait_for(lambda stepped_s=stepped_s: len(rig.wire.vms(since_s=stepped_s)) >= 8)
     request(rig.socket_path, "status")  # a fresh connection is logged, stamped by the stepped clock
     end_s = time.monotonic()
     stamps = re.findall(r"ts=(\S+) level=info logger=scoutd.control event=control_connected", daemon.log())
