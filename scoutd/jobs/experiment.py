@@ -10,20 +10,25 @@ targets; it reports what it measured. It prints nothing: progress goes to listen
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
 from scoutd.jobs.events import Listeners
 from scoutd.jobs.request import JobRequest, check_at_least, check_choice
 from scoutd.learning.views import view_for_task
+
+if TYPE_CHECKING:  # imported where the experiment runs: the emulator is loaded only then
+    from scoutd.robot import RobotHandle
+    from sim_backend.world import Pose
 
 SELECTIONS = ("none", "auto", "truth")
 SELECTION_TITLES = {"none": "non-filtered", "auto": "filtered", "truth": "hand filtered"}
@@ -56,18 +61,19 @@ class ExperimentPlan:
 
     @staticmethod
     def for_task(task: str, *, quick: bool, seeds: int | None, sets: int | None) -> ExperimentPlan:
-        base = {
-            "wall-follow": {"task": "wall-follow-left", "demo_world": "straight-wall", "test_world": "straight-wall"},
-            "midline": {"task": "midline", "demo_world": "hallway", "test_world": "hallway"},
+        paper_task, demo_world, test_world = {
+            "wall-follow": ("wall-follow-left", "straight-wall", "straight-wall"),
+            "midline": ("midline", "hallway", "hallway"),
         }[task]
-        base["view"] = view_for_task(base["task"])  # the view filter and train choose for this task
-        plan = ExperimentPlan(**base, **(ExperimentPlan.QUICK if quick else {}))
-        changes = {}
+        # the view is the one filter and train choose for this task
+        plan = ExperimentPlan(
+            paper_task, demo_world, test_world, view_for_task(paper_task), **(ExperimentPlan.QUICK if quick else {})
+        )
         if seeds is not None:
-            changes["seeds"] = seeds
+            plan = replace(plan, seeds=seeds)
         if sets is not None:
-            changes["sets"] = sets
-        return ExperimentPlan(**{**plan.__dict__, **changes})
+            plan = replace(plan, sets=sets)
+        return plan
 
 
 @dataclass(frozen=True)
@@ -106,6 +112,16 @@ class ExperimentResult:
         return out
 
 
+def _true_pose(robot: RobotHandle) -> Pose:
+    """The emulated robot's true pose: how the scripted person sees it."""
+    from sim_backend.world import Pose
+
+    pose = robot.true_pose()
+    if pose is None:
+        raise RuntimeError(f"{robot.url} is not an emulated robot: a scripted person needs its true pose")
+    return Pose(*pose)
+
+
 def _mean(values) -> float:
     values = [v for v in values if v is not None and math.isfinite(v)]
     return float(np.mean(values)) if values else float("nan")
@@ -127,8 +143,8 @@ def run_experiment(plan: ExperimentPlan, out_dir: Path, *, listeners: Listeners 
     from scoutd.runtime.recording import load_demo_arrays
     from scoutd.runtime.safety import SafetyLayer
     from scoutd.runtime.sources import ScriptedSource
-    from sim_backend.demonstrators import make_demonstrator
-    from sim_backend.world import Pose, World
+    from sim_backend.demonstrators import JoystickDemonstrator, make_demonstrator
+    from sim_backend.world import World
 
     listeners = listeners or Listeners()
     started = time.monotonic()
@@ -140,16 +156,16 @@ def run_experiment(plan: ExperimentPlan, out_dir: Path, *, listeners: Listeners 
     results = []
     selection_scores = []
     paths_by_selection: dict[str, list[RunPath]] = {s: [] for s in SELECTIONS}
+    overrides: dict[str, Any] = dict(plan.demonstrator)  # make_demonstrator checks each against its field
+
+    def demonstrator(set_index: int, episode: int) -> JoystickDemonstrator:
+        return make_demonstrator(plan.task, demo_world, 1000 * (set_index + 1) + episode, **overrides)
+
     for set_index in range(plan.sets):
         robot = open_robot(sim_url(plan.demo_world, seed=100 + set_index))
         try:
             start = demo_world.task_start(plan.task)
-            source = ScriptedSource(
-                lambda n, s=set_index: make_demonstrator(
-                    plan.task, demo_world, 1000 * (s + 1) + n, **dict(plan.demonstrator)
-                ),
-                lambda robot=robot: Pose(*robot.true_pose()),
-            )
+            source = ScriptedSource(functools.partial(demonstrator, set_index), functools.partial(_true_pose, robot))
             demo_path = record_session(
                 robot,
                 source,
@@ -166,11 +182,14 @@ def run_experiment(plan: ExperimentPlan, out_dir: Path, *, listeners: Listeners 
         demo = load_demo_arrays([demo_path])
         selection = select(demo, SelectionParams(view=plan.view))
         save_sidecar(selection, demo_path)
-        selection_scores.append({"set": set_index, **(selection.scores or {}), "key_sensors": selection.key_names})
+        scores = selection.scores
+        if scores is None:
+            raise RuntimeError(f"{demo_path}: the recording has no ground-truth labels to score the filter against")
+        selection_scores.append({"set": set_index, **scores, "key_sensors": selection.key_names})
         listeners.emit(
             "set",
             f"set {set_index}: {demo.steps} steps recorded, key sensors {selection.key_names}, "
-            f"precision {selection.scores['precision']:.2f} recall {selection.scores['recall']:.2f}",
+            f"precision {scores['precision']:.2f} recall {scores['recall']:.2f}",
             set=set_index,
         )
         for sel in SELECTIONS:
@@ -268,7 +287,7 @@ METRICS = (
 def summarise(plan: ExperimentPlan, results: list[dict], selection_scores: list[dict]) -> dict:
     table1 = []
     for set_index in range(plan.sets):
-        row = {"set": set_index}
+        row: dict[str, Any] = {"set": set_index}
         for sel in ("none", "auto"):
             ok = [r for r in results if r["set"] == set_index and r["selection"] == sel and not r["failed"]]
             row[sel] = {key: _mean(r[key] for r in ok) for key, _ in METRICS} | {"networks": len(ok)}
@@ -282,7 +301,7 @@ def summarise(plan: ExperimentPlan, results: list[dict], selection_scores: list[
             failures=sum(r["failed"] for r in runs), networks=len(runs), collisions=sum(r["collisions"] for r in runs)
         )
     mvd = {s: table2[s]["mean_vector_difference"] for s in SELECTIONS}
-    targets = {
+    targets: dict[str, dict[str, Any]] = {
         "filtered_vs_unfiltered_mvd": {
             "ratio": mvd["auto"] / mvd["none"] if mvd["none"] else float("nan"),
             "target": "<= 0.25",
@@ -319,7 +338,8 @@ def markdown(report: dict) -> str:
         "",
         (
             f"{plan['sets']} demonstration sets x 3 training sets x {plan['seeds']} seeds = "
-            f"{plan['sets'] * 3 * plan['seeds']} networks; each run {plan['run_time_s']:g} s in `{plan['test_world']}`. "
+            f"{plan['sets'] * 3 * plan['seeds']} networks; "
+            f"each run {plan['run_time_s']:g} s in `{plan['test_world']}`. "
             "Failed networks (no forward progress) are left out of the averages, as in the paper."
         ),
         "",

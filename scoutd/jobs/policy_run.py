@@ -38,7 +38,7 @@ from scoutd.learning.errors import BundleError, PolicyError
 from scoutd.learning.metrics import RunMetrics, run_metrics
 from scoutd.learning.monitor import OnlineMonitor
 from scoutd.runtime.demo import RecordingListener
-from scoutd.runtime.loop import WIRE_LIMIT_HZ, ControlLoop, IdleSource, Tick
+from scoutd.runtime.loop import WIRE_LIMIT_HZ, CommandSource, ControlLoop, IdleSource, Tick
 from scoutd.runtime.policy_source import PolicySource
 from scoutd.runtime.recorder import Recorder
 from scoutd.runtime.requests import RequestsLog
@@ -131,9 +131,9 @@ class RunOptions:
     slow_factor: float = 0.5
     requests_path: Path | None = None
     page_command: str | None = None
-    handover: object | None = None  # a command source that takes over after an alert
+    handover: CommandSource | None = None  # takes over after an alert
     handover_time_s: float = 20.0
-    recorder_listener: object | None = None  # RecordingListener for interventions
+    recorder_listener: RecordingListener | None = None  # records the interventions
     task: str | None = None
 
     def __post_init__(self) -> None:
@@ -300,7 +300,8 @@ class PolicyRun:
         restart = getattr(source, "restart", None)
         if restart is not None:
             restart()
-        episode = listener.begin(("intervention", f"request:{request_id}")) if listener is not None else None
+        # the recording and its open episode, when interventions are recorded
+        recording = None if listener is None else (listener, listener.begin(("intervention", f"request:{request_id}")))
         self.loop.set_source(source)
         self.in_handover = True
         try:
@@ -313,7 +314,8 @@ class PolicyRun:
         finally:
             self.in_handover = False
             self.loop.set_source(IdleSource())
-        if listener is not None:
+        if recording is not None:
+            listener, episode = recording
             stats = listener.end()
             self.interventions.append({"request_id": request_id, "episode": episode, "steps": stats.get("steps")})
             self.listeners.emit(
