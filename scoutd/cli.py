@@ -150,11 +150,14 @@ def _socket_message(args: argparse.Namespace) -> dict:
     from scoutd.jobs.demo import DemoRequest
     from scoutd.jobs.learning import TrainRequest
     from scoutd.jobs.policy_run import RunRequest
+    from scoutd.jobs.request import JobRequest
     from scoutd.verbs.helpers import request_from_args
 
+    request: JobRequest
     if args.verb == "demo":
-        request = request_from_args(DemoRequest, args)
-        fields = [f for f in DemoRequest.SOCKET_FIELDS if f != "input" or request.input]
+        demo = request_from_args(DemoRequest, args)
+        fields = [f for f in DemoRequest.SOCKET_FIELDS if f != "input" or demo.input]
+        request = demo
     elif args.verb == "run":
         # the robot's own gamepad, or whoever holds the driver's seat
         handover = args.handover if args.handover in ("none", "gamepad") else "socket"
@@ -212,14 +215,18 @@ INTERRUPTED = {
     "quickstart": "interrupted; the emulated robot was stopped, the files finished so far are in {out}",
     "train": "interrupted; no model was written",
     "filter": "interrupted; each sidecar written so far is complete, the other recordings have none yet",
-    "experiment": "interrupted; the emulated robots were stopped, recordings and models finished so far are kept, no report was written",
+    "experiment": "interrupted; the emulated robots were stopped, recordings and models finished so far are kept, "
+    "no report was written",
     "stop-robot": "interrupted; the stop may not have reached the robot, run scoutctl stop-robot again",
 }
 
 
 def _interrupted_message(args: argparse.Namespace) -> str:
     if getattr(args, "forwarded", False):
-        return "interrupted; scoutctl stopped waiting for scoutd (`scoutctl status` shows the job, `scoutctl stop` stops the robot)"
+        return (
+            "interrupted; scoutctl stopped waiting for scoutd "
+            "(`scoutctl status` shows the job, `scoutctl stop` stops the robot)"
+        )
     return INTERRUPTED.get(args.verb, "interrupted").format(out=getattr(args, "out", ""))
 
 

@@ -16,11 +16,11 @@ from typing import Any, TypeVar
 from firmware_proto.state import ScoutState
 from scoutd.jobs.common import DEFAULT_WORLD_FOR_TASK, RobotChoice
 from scoutd.jobs.live import DEFAULT_LIVE, parse_live
-from scoutd.jobs.request import RequestError
+from scoutd.jobs.request import JobRequest, RequestError
 from scoutd.robot import DEFAULT_WORLD
 from scoutd.userdata import DataLayout, data_layout
 
-R = TypeVar("R")
+R = TypeVar("R", bound=JobRequest)
 
 
 class CliError(Exception):

@@ -226,7 +226,8 @@ def cmd_requests(args) -> int:
     for e in entries:
         pose = e.get("pose") or [float("nan")] * 3
         print(
-            f"{e['id']}  {e['status']:6}  {e['kind']:12}  pose x={pose[0]:+.2f} y={pose[1]:+.2f}  model={e.get('model')}"
+            f"{e['id']}  {e['status']:6}  {e['kind']:12}  "
+            f"pose x={pose[0]:+.2f} y={pose[1]:+.2f}  model={e.get('model')}"
         )
     return 0
 

@@ -14,7 +14,7 @@ from scoutd.fleet.workstation import STALE_AFTER_S
 from scoutd.learning.bundle import load_bundle, write_bundle
 
 
-class Interrupted(Exception):
+class TransferInterruptedError(Exception):
     """Stands for Ctrl-C or a dropped link in the middle of a transfer."""
 
 
@@ -60,9 +60,9 @@ def test_interrupted_pull_leaves_no_file_under_its_final_name_and_resumes(fleet,
 
     def cut(robot, name, done, size):
         if name == target and done >= size // 2:
-            raise Interrupted
+            raise TransferInterruptedError
 
-    with pytest.raises(Interrupted):
+    with pytest.raises(TransferInterruptedError):
         client.pull(out, robots=["scout-1"], progress=cut)
     assert not (out / "scout-1" / target).exists()
     partials = list((out / "scout-1").glob(f".{target}.*{PARTIAL_SUFFIX}"))
@@ -117,9 +117,9 @@ def test_an_interrupted_push_leaves_no_model_under_its_final_name_and_resumes(fl
 
     def cut(robot, sent, size):
         if sent >= size // 2:
-            raise Interrupted
+            raise TransferInterruptedError
 
-    with pytest.raises(Interrupted):
+    with pytest.raises(TransferInterruptedError):
         client.install("scout-1", model.name, data, digest, progress=cut)
     models = fleet.robots[0].ask("state")["models"]
     assert model.name not in models and len(models) == 1 and models[0].endswith(PARTIAL_SUFFIX)

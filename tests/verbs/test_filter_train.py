@@ -39,7 +39,8 @@ def test_train_writes_a_safetensors_bundle_that_loads_without_torch(wall_model):
     from safetensors import safe_open
 
     with safe_open(str(wall_model), framework="numpy") as f:  # any safetensors reader can open it
-        assert "layers.0.weight" in f.keys() and "superscout.bundle" in f.metadata()
+        tensor_names = f.keys()  # safe_open has keys() but no `in` of its own
+        assert "layers.0.weight" in tensor_names and "superscout.bundle" in f.metadata()
     bundle = load_bundle(wall_model)
     assert bundle["layer_sizes"][0] == 8 + len(bundle["key_sensor_indices"]) and bundle["layer_sizes"][-1] == 2
     assert bundle["monitor"]["threshold"] > 0
