@@ -28,6 +28,7 @@ from scoutd.learning.views import view_for_task
 
 if TYPE_CHECKING:  # imported where the experiment runs: the emulator is loaded only then
     from scoutd.robot import RobotHandle
+    from sim_backend.protocol_scoutsim import Serial as EmulatorPort
     from sim_backend.world import Pose
 
 SELECTIONS = ("none", "auto", "truth")
@@ -112,6 +113,13 @@ class ExperimentResult:
         return out
 
 
+def _emulator(robot: RobotHandle) -> EmulatorPort:
+    """The emulator behind ``robot``: the experiment runs in simulation only."""
+    if robot.sim is None:
+        raise RuntimeError(f"{robot.url} is not an emulated robot: the experiment runs in simulation")
+    return robot.sim
+
+
 def _true_pose(robot: RobotHandle) -> Pose:
     """The emulated robot's true pose: how the scripted person sees it."""
     from sim_backend.world import Pose
@@ -175,7 +183,7 @@ def run_experiment(plan: ExperimentPlan, out_dir: Path, *, listeners: Listeners 
                 out_dir=out_dir / "demos",
                 input_name="scripted",
                 world_name=plan.demo_world,
-                reset_hook=lambda _e, robot=robot, start=start: robot.sim.robot.place(start),
+                reset_hook=lambda _e, robot=robot, start=start: _emulator(robot).robot.place(start),
             ).file
         finally:
             robot.close()
@@ -203,7 +211,7 @@ def run_experiment(plan: ExperimentPlan, out_dir: Path, *, listeners: Listeners 
                 bundle = load_bundle(model_path)
                 robot = open_robot(sim_url(plan.test_world, seed=7))
                 try:
-                    robot.sim.robot.place(test_world.task_start(plan.task))
+                    _emulator(robot).robot.place(test_world.task_start(plan.task))
                     loop = ControlLoop(
                         robot.driver, SafetyLayer(), clock=robot.clock, connect=ConnectSettings(zero_odometry=True)
                     )

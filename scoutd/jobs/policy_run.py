@@ -572,7 +572,7 @@ def run_policy(
     try:
         if request.live is not None:
             view = open_live_view(request.live, robot, task=request.task, listeners=listeners)
-        if robot.simulated:
+        if robot.sim is not None:
             from sim_backend.world import World
 
             world = World.load(world_name)
