@@ -357,7 +357,7 @@ class Daemon:
 
         self.fleet = join_fleet(self.config.fleet, self.state_dir, self._fleet_status, stop)
         if self.fleet is not None:
-            self.loop.add_listener(FleetTickListener(self.fleet))
+            self._connected_loop.add_listener(FleetTickListener(self.fleet))
 
     def _fleet_status(self) -> dict:
         """What the fleet publishes as this robot's status (called on the fleet's thread)."""

@@ -221,7 +221,9 @@ def cmd_pull(args: argparse.Namespace) -> int:
         report = client.pull(args.dir, robots=args.robot)
     for robot, result in sorted(report.robots.items()):
         for name in result.fetched:
-            print(f"{robot}: fetched {report.directory / robot / name}" + (" (resumed)" if name in result.resumed else ""))
+            print(
+                f"{robot}: fetched {report.directory / robot / name}" + (" (resumed)" if name in result.resumed else "")
+            )
         for name, why in result.failed:
             print(f"{robot}: NOT fetched {name}: {why}")
     print(

@@ -25,8 +25,8 @@ from scoutd.runtime.loop import WIRE_LIMIT_HZ, Tick
 from scoutd.runtime.requests import RequestsLog
 from scoutd.verbs.arguments import positive_seconds, rate_hz
 from scoutd.verbs.helpers import (
-    add_live_option,
     CliError,
+    add_live_option,
     add_robot_options,
     example,
     fmt_counters,
@@ -138,7 +138,9 @@ def model_argument(args, *, forwarded: bool) -> str:
     """The model of ``scoutctl run``: MODEL (a path) or ``--model NAME``. Handed to scoutd a
     path goes absolute and a NAME goes as it is (the daemon finds it in its own models/)."""
     if (args.model is None) == (args.model_name is None):
-        raise CliError("run: give the model as a path (scoutctl run wall.safetensors) or by name (--model NAME), one of them")
+        raise CliError(
+            "run: give the model as a path (scoutctl run wall.safetensors) or by name (--model NAME), one of them"
+        )
     if args.model_name is not None:
         return args.model_name if forwarded else installed_model(layout(args).models, args.model_name)
     return str(Path(args.model).resolve()) if forwarded else args.model

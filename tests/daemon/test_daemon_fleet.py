@@ -28,6 +28,7 @@ def test_the_daemon_joins_publishes_its_state_and_a_fleet_stop_latches(rig):
     port = free_port()
     with FleetClient(FleetSettings("workstation", listen=(f"tcp/127.0.0.1:{port}",))) as workstation:
         daemon = rig.start_daemon(rig.config(fleet={"robot_id": "scout-7", "connect": [f"tcp/127.0.0.1:{port}"]}))
+
         def status_of_scout_7() -> dict | None:
             rows = [r for r in workstation.status() if r.robot == "scout-7" and not r.stale]
             return rows[0].status if rows and rows[0].status["loop"]["ticks"] > 0 else None

@@ -7,6 +7,7 @@ import json
 import shutil
 
 import pytest
+
 from scoutd import cli
 from scoutd.fleet.transfer import sha256_file
 
@@ -65,7 +66,9 @@ def test_push_refusals_are_reported_per_robot_and_fail_the_command(fleet, tmp_pa
     config = str(workstation_config(fleet, tmp_path))
     not_a_model = tmp_path / "broken.safetensors"
     not_a_model.write_bytes(b"not a bundle")
-    code, out, _ = scoutctl(capsys, tmp_path, "fleet", "push", str(not_a_model), "--robot", "scout-1", "--config", config)
+    code, out, _ = scoutctl(
+        capsys, tmp_path, "fleet", "push", str(not_a_model), "--robot", "scout-1", "--config", config
+    )
     assert code == 1 and out.startswith("scout-1: REFUSED: ") and len(out.splitlines()) == 1
 
 
