@@ -33,7 +33,7 @@ from __future__ import annotations
 import json
 import math
 from collections import deque
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Container, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -283,8 +283,12 @@ def _transform(stamp: Timestamp, parent: str, child: str, x: float, y: float, he
     )
 
 
+#: One compact encoder for every JSON message: ``json.dumps`` with options builds a new one per call.
+_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+
+
 def _json(record: dict) -> bytes:
-    return json.dumps(record, separators=(",", ":"), allow_nan=False).encode()
+    return _JSON.encode(record).encode()
 
 
 def _finite_or_none(value: float | None) -> float | None:
@@ -345,6 +349,32 @@ def log_message(event: StepEvent, time_ns: int) -> Log:
     return Log(timestamp=_stamp(time_ns), level=level, message=message, name=f"scoutd.{kind}")
 
 
+class _Trail:
+    """The recent poses of one trail, each encoded once (as a ``poses`` entry of
+    ``PosesInFrame``), and only when a trail is sent: while nobody watches, a step costs an
+    append of three floats."""
+
+    def __init__(self, length: int) -> None:
+        self._waiting: deque[tuple[tuple[float, float, float], bytes | None]] = deque(maxlen=length)
+        self._encoded: deque[bytes] = deque(maxlen=length)
+
+    def append(self, pose: tuple[float, float, float], encoded: bytes | None = None) -> None:
+        """Add a pose (x m, y m, heading rad); ``encoded``: its entry, if the step made one."""
+        self._waiting.append((pose, encoded))
+
+    def encoded_poses(self) -> bytes:
+        """The ``poses`` field of the whole trail, oldest first."""
+        while self._waiting:
+            pose, encoded = self._waiting.popleft()
+            self._encoded.append(encoded if encoded is not None else _pose_entry(pose))
+        return b"".join(self._encoded)
+
+
+def _pose_entry(pose: tuple[float, float, float]) -> bytes:
+    """A pose as field 3 of ``PoseInFrame``, which is also one entry of ``PosesInFrame.poses``."""
+    return PoseInFrame(pose=_pose(*pose)).encode()
+
+
 class StandardChannels:
     """The standard messages of a session, step by step (keeps the trail and the world anchor).
 
@@ -352,6 +382,13 @@ class StandardChannels:
     ``trail_every``: send those trails every this many steps (every pose joins the trail
     still); each trail is the largest message of a step, and a viewer needs it far less often
     than the pose, which goes every step.
+
+    Encoding is the live view's cost on every tick, so it is done in pieces: a protobuf message
+    is the concatenation of its encoded fields, so the fields that never change (frame ids,
+    the scan's geometry, the fixed ``world`` -> ``odom`` transform) are encoded once, each pose
+    once (the pose message and the trails share it), and a step encodes only the timestamp and
+    what moved. The bytes are the SDK's own encoding of the whole message, field for field
+    (tests/live/test_live_channels.py checks this).
     """
 
     def __init__(self, *, trail_length: int = DEFAULT_TRAIL_LENGTH, trail_every: int = 1) -> None:
@@ -361,9 +398,14 @@ class StandardChannels:
             raise ValueError(f"trail_every must be a whole number of steps >= 1, got {trail_every!r}")
         self._trail_every = trail_every
         self._steps_with_state = 0
-        self._trail: deque[Pose] = deque(maxlen=trail_length)
-        self._true_trail: deque[Pose] = deque(maxlen=trail_length)
+        self._trail = _Trail(trail_length)
+        self._true_trail = _Trail(trail_length)
         self._world_odom: tuple[float, float, float] | None = None
+        self._world_odom_parts: tuple[Vector3, Quaternion] | None = None
+        self._bumper_key: tuple[int, bool] | None = None
+        self._bumper_data = b""
+        self._monitor_key: tuple | None = None
+        self._monitor_tail = ""
 
     def step(
         self,
@@ -376,96 +418,116 @@ class StandardChannels:
         true_pose: Sequence[float] | None = None,
         events: Iterable[StepEvent] = (),
         monitor: MonitorReading | None = None,
+        topics: Container[str] | None = None,
     ) -> list[StandardMessage]:
-        """Every standard message of one step. ``command`` (right, left) in 0.1 in/s."""
-        stamp = _stamp(time_ns)
+        """Every standard message of one step. ``command`` (right, left) in 0.1 in/s.
+
+        ``topics``: encode only the messages of these topics (None: all). The trails and the
+        world anchor advance whatever is asked, so a viewer that subscribes late still gets
+        the whole recent path and the same frame tree.
+        """
         out: list[StandardMessage] = []
+
+        def wanted(topic: str) -> bool:
+            return topics is None or topic in topics
 
         def add(topic: str, data: bytes) -> None:
             out.append(StandardMessage(topic, time_ns, data))
 
+        stamp = _stamp(time_ns)
         if state is not None:
             odom = odometry_pose(state)
-            transforms = [_transform(stamp, FRAME_ODOM, FRAME_BASE, *odom)]
-            if true_pose is not None:
-                if self._world_odom is None:
-                    self._world_odom = _compose_world_odom(true_pose, odom)
-                transforms.append(_transform(stamp, FRAME_WORLD, FRAME_ODOM, *self._world_odom))
-                transforms.append(_transform(stamp, FRAME_WORLD, FRAME_BASE_TRUE, *(float(v) for v in true_pose)))
-            add(TOPIC_TF, FrameTransforms(transforms=transforms).encode())
-            add(
-                TOPIC_SCAN,
-                LaserScan(
-                    timestamp=stamp,
-                    frame_id=FRAME_BASE,
-                    pose=_pose(0.0, 0.0, 0.0),
-                    start_angle=0.0,
-                    end_angle=sonar_angle_rad(SONAR_COUNT - 1),
-                    ranges=sonar_scan_ranges_m(state.sonar_ranges_in),
-                ).encode(),
-            )
-            pose = _pose(*odom)
-            self._trail.append(pose)
+            true = None if true_pose is None else (float(true_pose[0]), float(true_pose[1]), float(true_pose[2]))
+            if true is not None and self._world_odom is None:
+                self._world_odom = _compose_world_odom(true, odom)
+                wx, wy, wh = self._world_odom
+                self._world_odom_parts = (Vector3(x=wx, y=wy, z=0.0), _yaw(wh))
             send_trail = self._steps_with_state % self._trail_every == 0
             self._steps_with_state += 1
-            add(TOPIC_POSE, PoseInFrame(timestamp=stamp, frame_id=FRAME_ODOM, pose=pose).encode())
-            if send_trail:
-                add(TOPIC_PATH, PosesInFrame(timestamp=stamp, frame_id=FRAME_ODOM, poses=list(self._trail)).encode())
-            if true_pose is not None:
-                self._true_trail.append(_pose(*(float(v) for v in true_pose)))
-                if send_trail:
-                    add(
-                        TOPIC_TRUE_PATH,
-                        PosesInFrame(timestamp=stamp, frame_id=FRAME_WORLD, poses=list(self._true_trail)).encode(),
-                    )
-            right, left = command if command is not None else (0.0, 0.0)
-            linear, angular = wheels_to_twist(state.right_wheel_speed, state.left_wheel_speed)
-            add(
-                TOPIC_WHEELS,
-                _json(
-                    {
-                        "command_right_m_s": tenth_inches_to_m(right),
-                        "command_left_m_s": tenth_inches_to_m(left),
-                        "speed_right_m_s": tenth_inches_to_m(state.right_wheel_speed),
-                        "speed_left_m_s": tenth_inches_to_m(state.left_wheel_speed),
-                        "linear_m_s": linear,
-                        "angular_rad_s": angular,
-                        "source": source,
-                        "latched": latched,
-                    }
-                ),
-            )
-            zones = set(state.bumper_zones)
-            add(
-                TOPIC_BUMPER,
-                _json(
-                    {
-                        "pressed": bool(zones),
-                        "zones": [i in zones for i in range(BUMPER_ZONES)],
-                        "emergency_stop": state.emergency_stop,
-                    }
-                ),
-            )
-        if monitor is not None:
+            if wanted(TOPIC_TF):
+                add(TOPIC_TF, self._frame_transforms(stamp, odom, true))
+            if wanted(TOPIC_SCAN):
+                ranges = LaserScan(ranges=sonar_scan_ranges_m(state.sonar_ranges_in)).encode()
+                add(TOPIC_SCAN, LaserScan(timestamp=stamp).encode() + _SCAN_GEOMETRY + ranges)
+            pose_entry = None
+            if wanted(TOPIC_POSE):
+                pose_entry = _pose_entry(odom)
+                add(TOPIC_POSE, PoseInFrame(timestamp=stamp).encode() + _POSE_FRAME_ID + pose_entry)
+            self._trail.append(odom, pose_entry)
+            if send_trail and wanted(TOPIC_PATH):
+                add(TOPIC_PATH, PosesInFrame(timestamp=stamp).encode() + _PATH_FRAME_ID + self._trail.encoded_poses())
+            if true is not None:
+                self._true_trail.append(true)
+                if send_trail and wanted(TOPIC_TRUE_PATH):
+                    trail = self._true_trail.encoded_poses()
+                    add(TOPIC_TRUE_PATH, PosesInFrame(timestamp=stamp).encode() + _TRUE_PATH_FRAME_ID + trail)
+            if wanted(TOPIC_WHEELS):
+                add(TOPIC_WHEELS, _wheels_json(state, command, source, latched))
+            if wanted(TOPIC_BUMPER):
+                add(TOPIC_BUMPER, self._bumper_json(state))
+        if monitor is not None and wanted(TOPIC_MONITOR):
             out.append(self.monitor_message(time_ns, monitor))
-        out.extend(self.log_messages(time_ns, events))
+        if wanted(TOPIC_LOG):
+            out.extend(self.log_messages(time_ns, events))
         return out
 
-    @staticmethod
-    def monitor_message(time_ns: int, monitor: MonitorReading) -> StandardMessage:
+    def _frame_transforms(
+        self, stamp: Timestamp, odom: tuple[float, float, float], true: tuple[float, float, float] | None
+    ) -> bytes:
+        # FrameTransforms is one repeated field: the message of three transforms is the three
+        # one-transform messages end to end.
+        data = FrameTransforms(transforms=[_transform(stamp, FRAME_ODOM, FRAME_BASE, *odom)]).encode()
+        if true is not None and self._world_odom_parts is not None:
+            translation, rotation = self._world_odom_parts
+            world_odom = FrameTransform(
+                timestamp=stamp,
+                parent_frame_id=FRAME_WORLD,
+                child_frame_id=FRAME_ODOM,
+                translation=translation,
+                rotation=rotation,
+            )
+            data += FrameTransforms(
+                transforms=[world_odom, _transform(stamp, FRAME_WORLD, FRAME_BASE_TRUE, *true)]
+            ).encode()
+        return data
+
+    def _bumper_json(self, state: ScoutState) -> bytes:
+        # The bumper is the same on almost every step: its message is made once per change.
+        key = (state.bumper, state.emergency_stop)
+        if key != self._bumper_key:
+            zones = set(state.bumper_zones)
+            self._bumper_data = _json(
+                {
+                    "pressed": bool(zones),
+                    "zones": [i in zones for i in range(BUMPER_ZONES)],
+                    "emergency_stop": state.emergency_stop,
+                }
+            )
+            self._bumper_key = key
+        return self._bumper_data
+
+    def monitor_message(self, time_ns: int, monitor: MonitorReading) -> StandardMessage:
+        # The sensors, the characteristic vector and the unit stay put for a session: they are
+        # converted and written once, and a step writes the moving figures in front of them.
+        key = (monitor.unit, monitor.key_sensors, monitor.characteristic_vector)
+        if key != self._monitor_key:
+            _, unit = distance_to_si(monitor.threshold, monitor.unit)
+            tail = {
+                "unit": unit,
+                "key_sensors": list(monitor.key_sensors),
+                "characteristic_vector": [distance_to_si(v, monitor.unit)[0] for v in monitor.characteristic_vector],
+            }
+            self._monitor_tail = _JSON.encode(tail)[1:]
+            self._monitor_key = key
         distance = _finite_or_none(monitor.distance)
-        threshold, unit = distance_to_si(monitor.threshold, monitor.unit)
-        record = {
+        head = {
             "distance": None if distance is None else distance_to_si(distance, monitor.unit)[0],
-            "threshold": threshold,
+            "threshold": distance_to_si(monitor.threshold, monitor.unit)[0],
             "alerting": monitor.alerting,
             "alert": 1.0 if monitor.alerting else 0.0,
-            "unit": unit,
-            "key_sensors": list(monitor.key_sensors),
             "key_values": [distance_to_si(v, monitor.unit)[0] for v in monitor.key_values if math.isfinite(v)],
-            "characteristic_vector": [distance_to_si(v, monitor.unit)[0] for v in monitor.characteristic_vector],
         }
-        return StandardMessage(TOPIC_MONITOR, time_ns, _json(record))
+        return StandardMessage(TOPIC_MONITOR, time_ns, (_JSON.encode(head)[:-1] + "," + self._monitor_tail).encode())
 
     @staticmethod
     def log_messages(time_ns: int, events: Iterable[StepEvent]) -> list[StandardMessage]:
@@ -497,6 +559,35 @@ class StandardChannels:
             )
         entity = SceneEntity(timestamp=stamp, frame_id=FRAME_WORLD, id=f"world/{world.name}", lines=lines)
         return StandardMessage(TOPIC_WORLD, time_ns, SceneUpdate(entities=[entity]).encode())
+
+
+def _wheels_json(state: ScoutState, command: tuple[float, float] | None, source: str, latched: str | None) -> bytes:
+    right, left = command if command is not None else (0.0, 0.0)
+    linear, angular = wheels_to_twist(state.right_wheel_speed, state.left_wheel_speed)
+    return _json(
+        {
+            "command_right_m_s": tenth_inches_to_m(right),
+            "command_left_m_s": tenth_inches_to_m(left),
+            "speed_right_m_s": tenth_inches_to_m(state.right_wheel_speed),
+            "speed_left_m_s": tenth_inches_to_m(state.left_wheel_speed),
+            "linear_m_s": linear,
+            "angular_rad_s": angular,
+            "source": source,
+            "latched": latched,
+        }
+    )
+
+
+#: The fields of the moving messages that never change, encoded once (see StandardChannels).
+_SCAN_GEOMETRY = LaserScan(
+    frame_id=FRAME_BASE,
+    pose=_pose(0.0, 0.0, 0.0),
+    start_angle=0.0,
+    end_angle=sonar_angle_rad(SONAR_COUNT - 1),
+).encode()
+_POSE_FRAME_ID = PoseInFrame(frame_id=FRAME_ODOM).encode()
+_PATH_FRAME_ID = PosesInFrame(frame_id=FRAME_ODOM).encode()
+_TRUE_PATH_FRAME_ID = PosesInFrame(frame_id=FRAME_WORLD).encode()
 
 
 def monitor_reading(monitor) -> MonitorReading | None:

@@ -6,7 +6,17 @@ import json
 import math
 
 import pytest
-from foxglove.messages import LaserScan, Pose, Quaternion, Vector3
+from foxglove.messages import (
+    FrameTransform,
+    FrameTransforms,
+    LaserScan,
+    Pose,
+    PoseInFrame,
+    PosesInFrame,
+    Quaternion,
+    Timestamp,
+    Vector3,
+)
 from foxglove_client import double, fields, packed_doubles
 
 from firmware_proto.state import ScoutState
@@ -20,12 +30,15 @@ from scoutd.live.channels import (
     TOPIC_POSE,
     TOPIC_SCAN,
     TOPIC_TF,
+    TOPIC_TRUE_PATH,
     TOPIC_WHEELS,
     TOPIC_WORLD,
     MonitorReading,
     StandardChannels,
     StepEvent,
     WorldScene,
+    sonar_angle_rad,
+    sonar_scan_ranges_m,
 )
 
 T0 = 1_700_000_000_123_456_789
@@ -171,3 +184,105 @@ def test_every_channel_has_a_standard_or_json_schema():
     assert CHANNELS[TOPIC_LOG].schema_name == "foxglove.Log"
     assert CHANNELS[TOPIC_WORLD].schema_name == "foxglove.SceneUpdate"
     assert CHANNELS[TOPIC_TF].schema_name == "foxglove.FrameTransforms"
+
+
+def _sdk_pose(x, y, heading):
+    return Pose(
+        position=Vector3(x=x, y=y, z=0.0),
+        orientation=Quaternion(x=0.0, y=0.0, z=math.sin(heading / 2), w=math.cos(heading / 2)),
+    )
+
+
+def _sdk_transform(stamp, parent, child, x, y, heading):
+    return FrameTransform(
+        timestamp=stamp,
+        parent_frame_id=parent,
+        child_frame_id=child,
+        translation=Vector3(x=x, y=y, z=0.0),
+        rotation=Quaternion(x=0.0, y=0.0, z=math.sin(heading / 2), w=math.cos(heading / 2)),
+    )
+
+
+def test_messages_encoded_in_pieces_are_the_sdks_encoding_of_the_whole_message():
+    channels = StandardChannels(trail_length=3)
+    odom_trail, true_trail = [], []
+    world_odom = None
+    for i in range(5):
+        state = ScoutState(
+            sonar_ranges_in=tuple(range(20 + i, 36 + i))[:15] + (255,),
+            x_tenth_in=100 * i,
+            y_tenth_in=-30 * i,
+            heading_tenth_deg=50 * i,
+        )
+        true = (0.3 + 0.25 * i, 0.1 * i, 0.02 * i)
+        time_ns = T0 + i * 100_000_000
+        msgs = {m.topic: m.data for m in channels.step(time_ns, state, true_pose=true)}
+        stamp = Timestamp(time_ns // 10**9, time_ns % 10**9)
+        odom = (state.x_m, state.y_m, state.heading_rad)
+        odom_trail = [*odom_trail, _sdk_pose(*odom)][-3:]
+        true_trail = [*true_trail, _sdk_pose(*true)][-3:]
+        if world_odom is None:  # read back what the first step fixed; its value is tested above
+            tf = fields(msgs[TOPIC_TF])[1]
+            t = fields(tf[1])
+            rotation = fields(t[5][0])
+            world_odom = (
+                double(fields(t[4][0]), 1),
+                double(fields(t[4][0]), 2),
+                2 * math.atan2(double(rotation, 3), double(rotation, 4)),
+            )
+        assert (
+            msgs[TOPIC_SCAN]
+            == LaserScan(
+                timestamp=stamp,
+                frame_id="base_link",
+                pose=_sdk_pose(0.0, 0.0, 0.0),
+                start_angle=0.0,
+                end_angle=sonar_angle_rad(15),  # the values are tested above; this test is about the bytes
+                ranges=sonar_scan_ranges_m(state.sonar_ranges_in),
+            ).encode()
+        )
+        assert msgs[TOPIC_POSE] == PoseInFrame(timestamp=stamp, frame_id="odom", pose=_sdk_pose(*odom)).encode()
+        assert msgs[TOPIC_PATH] == PosesInFrame(timestamp=stamp, frame_id="odom", poses=odom_trail).encode()
+        assert msgs[TOPIC_TRUE_PATH] == PosesInFrame(timestamp=stamp, frame_id="world", poses=true_trail).encode()
+        assert (
+            msgs[TOPIC_TF]
+            == FrameTransforms(
+                transforms=[
+                    _sdk_transform(stamp, "odom", "base_link", *odom),
+                    _sdk_transform(stamp, "world", "odom", *world_odom),
+                    _sdk_transform(stamp, "world", "base_link_true", *true),
+                ]
+            ).encode()
+        )
+
+
+def test_only_the_asked_topics_are_encoded_while_the_trail_keeps_every_pose():
+    channels = StandardChannels(trail_length=10)
+    for i in range(3):
+        assert channels.step(T0 + i, ScoutState(x_tenth_in=100 * i), events=[StepEvent("estop", {})], topics=()) == []
+    msgs = by_topic(channels.step(T0 + 3, ScoutState(x_tenth_in=300), topics={TOPIC_PATH, TOPIC_LOG}))
+    assert set(msgs) == {TOPIC_PATH}  # no events this step: no log message
+    xs = [double(fields(fields(p)[1][0]), 1) for p in fields(msgs[TOPIC_PATH][0].data)[3]]
+    assert xs == pytest.approx([0.0, 0.254, 0.508, 0.762])
+
+
+def test_the_bumper_and_the_monitor_follow_their_changes():
+    channels = StandardChannels()
+    reading = MonitorReading(distance=10.0, threshold=20.0, alerting=False, unit="in", characteristic_vector=(1.0,))
+    seen = []
+    for bumper, vector in ((0, (1.0,)), (0, (1.0,)), (0b10, (1.0,)), (0b10, (2.0, 3.0)), (0, (2.0, 3.0))):
+        step = channels.step(
+            T0,
+            ScoutState(bumper=bumper),
+            monitor=MonitorReading(**{**reading.__dict__, "characteristic_vector": vector}),
+        )
+        msgs = {m.topic: json.loads(m.data) for m in step if m.topic in (TOPIC_BUMPER, TOPIC_MONITOR)}
+        seen.append((msgs[TOPIC_BUMPER]["zones"][1], msgs[TOPIC_MONITOR]["characteristic_vector"]))
+        assert msgs[TOPIC_MONITOR]["distance"] == pytest.approx(0.254) and msgs[TOPIC_MONITOR]["unit"] == "m"
+    assert seen == [
+        (False, [0.0254]),
+        (False, [0.0254]),
+        (True, [0.0254]),
+        (True, pytest.approx([0.0508, 0.0762])),
+        (False, pytest.approx([0.0508, 0.0762])),
+    ]
