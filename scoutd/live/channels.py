@@ -136,14 +136,15 @@ JSON_SCHEMAS: dict[str, dict] = {
     },
 }
 
-_FOXGLOVE_TYPES = {
-    TOPIC_TF: FrameTransforms,
-    TOPIC_SCAN: LaserScan,
-    TOPIC_POSE: PoseInFrame,
-    TOPIC_PATH: PosesInFrame,
-    TOPIC_TRUE_PATH: PosesInFrame,
-    TOPIC_LOG: Log,
-    TOPIC_WORLD: SceneUpdate,
+#: The protobuf channels' schemas, each from the SDK's message type.
+_FOXGLOVE_SCHEMAS = {
+    TOPIC_TF: FrameTransforms.get_schema(),
+    TOPIC_SCAN: LaserScan.get_schema(),
+    TOPIC_POSE: PoseInFrame.get_schema(),
+    TOPIC_PATH: PosesInFrame.get_schema(),
+    TOPIC_TRUE_PATH: PosesInFrame.get_schema(),
+    TOPIC_LOG: Log.get_schema(),
+    TOPIC_WORLD: SceneUpdate.get_schema(),
 }
 
 
@@ -160,12 +161,11 @@ class ChannelSpec:
 
 def _channel_specs() -> dict[str, ChannelSpec]:
     specs = {}
-    for topic, message_type in _FOXGLOVE_TYPES.items():
-        schema = message_type.get_schema()
+    for topic, schema in _FOXGLOVE_SCHEMAS.items():
         specs[topic] = ChannelSpec(topic, "protobuf", schema.name, schema.encoding, bytes(schema.data))
-    for topic, schema in JSON_SCHEMAS.items():
+    for topic, json_schema in JSON_SCHEMAS.items():
         specs[topic] = ChannelSpec(
-            topic, "json", schema["title"], "jsonschema", json.dumps(schema, sort_keys=True).encode()
+            topic, "json", json_schema["title"], "jsonschema", json.dumps(json_schema, sort_keys=True).encode()
         )
     return specs
 

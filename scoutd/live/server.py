@@ -4,7 +4,9 @@ Owns: ``LiveView``, a control-loop listener and a foxglove-sdk WebSocket server 
 ``foxglove.sdk.v1``). The loop's thread only appends each immutable ``Tick`` (and the
 monitor's reading, taken there because the monitor changes on that thread) to a bounded queue;
 a publisher thread turns ticks into messages (``scoutd.live.channels``), encodes them and hands
-them to the SDK, whose own threads do the network work. When the publisher falls behind, the
+them to the SDK, whose own threads do the network work. Only the channels some viewer has
+subscribed to are encoded (the SDK's ``has_sinks``), so with no viewer a tick costs the loop an
+append and the publisher a trail update, and nothing is encoded or sent. When the publisher falls behind, the
 oldest tick is dropped and counted (``stats.dropped_ticks``); the SDK in turn drops the oldest
 message for a viewer that stops reading (``message_backlog_size``), so a slow or vanished
 viewer can never delay a tick. Also owns relaying client-published velocity messages to
@@ -20,18 +22,20 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import foxglove
 from foxglove import Channel, Context, Schema
-from foxglove.websocket import Capability, ChannelView, Client, ClientChannel, ServerListener
+from foxglove.websocket import Capability, ChannelView, Client, ClientChannel, ServerListener, WebSocketServer
 
 from firmware_proto.errors import ScoutError
 from scoutd.live.channels import (
     CHANNELS,
     SIM_ONLY_TOPICS,
+    TOPIC_LOG,
+    TOPIC_MONITOR,
     TOPIC_WORLD,
     MonitorReading,
     StandardChannels,
@@ -65,6 +69,8 @@ class LiveViewError(ScoutError):
 class LiveStats:
     ticks_queued: int = 0
     ticks_published: int = 0
+    #: Messages encoded and handed to the SDK, by topic (only channels a viewer subscribed to).
+    messages_published: Counter[str] = field(default_factory=Counter)
     dropped_ticks: int = 0
     publish_errors: int = 0
 
@@ -149,7 +155,9 @@ class LiveView:
         self._stopping = threading.Event()
         self._context = Context()
         self._channels: dict[str, Channel] = {}
-        self._server = None
+        self._server: WebSocketServer | None = None
+        #: Topics some viewer subscribes to, as the publisher last saw them (read by the loop).
+        self._subscribed: frozenset[str] = frozenset()
         self._thread: threading.Thread | None = None
         self._mapper = StandardChannels(trail_every=LIVE_TRAIL_EVERY_TICKS)
         self._anchor: tuple[float, int] | None = None
@@ -224,7 +232,9 @@ class LiveView:
 
     # -- the loop's thread: a few appends, nothing else -------------------------------------
     def on_tick(self, tick: Tick) -> None:
-        reading = monitor_reading(self._monitor) if self._monitor is not None else None
+        # The monitor must be read here (it changes on this thread), but only if it is watched.
+        watched = self._monitor is not None and TOPIC_MONITOR in self._subscribed
+        reading = monitor_reading(self._monitor) if watched else None
         true_pose = tick.annotations.get("true_pose")
         if true_pose is None and self._true_pose is not None:
             true_pose = self._true_pose()
@@ -235,6 +245,9 @@ class LiveView:
         self._wake.set()
 
     # -- the publisher thread ----------------------------------------------------------------
+    def _subscribed_topics(self) -> frozenset[str]:
+        return frozenset(topic for topic, channel in self._channels.items() if channel.has_sinks())
+
     def _publish_loop(self) -> None:
         while True:
             self._wake.wait()
@@ -242,10 +255,12 @@ class LiveView:
             if self._scene_wanted.is_set():
                 self._scene_wanted.clear()
                 self._publish_scene()
+            # Once per wake, not per message: a viewer's subscription lands within a tick.
+            self._subscribed = subscribed = self._subscribed_topics()
             while self._queue:
                 tick, reading, true_pose = self._queue.popleft()
                 try:
-                    self._publish_tick(tick, reading, true_pose)
+                    self._publish_tick(tick, reading, true_pose, subscribed)
                 except Exception as exc:  # a bad tick must not end the view; say so once per kind
                     self.stats.publish_errors += 1
                     if self.stats.publish_errors == 1:
@@ -259,7 +274,7 @@ class LiveView:
         start_s, start_ns = self._anchor
         return start_ns + round((host_monotonic_s - start_s) * 1e9)
 
-    def _publish_tick(self, tick: Tick, reading: MonitorReading | None, true_pose) -> None:
+    def _publish_tick(self, tick: Tick, reading: MonitorReading | None, true_pose, subscribed: frozenset[str]) -> None:
         time_ns = self._unix_ns(tick.host_monotonic_s)
         messages = self._mapper.step(
             time_ns,
@@ -270,11 +285,11 @@ class LiveView:
             true_pose=true_pose,
             events=[StepEvent(e.kind, e.detail) for e in tick.events],
             monitor=reading,
+            topics=subscribed,
         )
         for message in messages:
-            channel = self._channels.get(message.topic)
-            if channel is not None:
-                channel.log(message.data, log_time=message.log_time_ns)
+            self._channels[message.topic].log(message.data, log_time=message.log_time_ns)
+            self.stats.messages_published[message.topic] += 1
         self.stats.ticks_published += 1
 
     def _publish_scene(self) -> None:
@@ -282,12 +297,14 @@ class LiveView:
             return
         message = StandardChannels.scene(time.time_ns(), self.world)
         self._channels[TOPIC_WORLD].log(message.data, log_time=message.log_time_ns)
+        self.stats.messages_published[TOPIC_WORLD] += 1
 
     def _teleop_refused(self, client_id: int, reason: str) -> None:
         # On the server's thread: straight to the log channel, never through the tick queue.
+        channel = self._channels[TOPIC_LOG]
+        if not channel.has_sinks():
+            return
         for message in StandardChannels.log_messages(
             time.time_ns(), [StepEvent("teleop_refused", {"reason": f"client {client_id}: {reason}"})]
         ):
-            channel = self._channels.get(message.topic)
-            if channel is not None:
-                channel.log(message.data, log_time=message.log_time_ns)
+            channel.log(message.data, log_time=message.log_time_ns)

@@ -214,6 +214,22 @@ def test_a_viewer_that_stops_reading_never_delays_a_tick(running):
     stuck.close()
 
 
+def test_nothing_is_encoded_without_a_viewer_and_a_viewer_gets_only_what_it_subscribed_to(running):
+    run = running(source=Forward())
+    published = run.view.stats.messages_published
+    wait_ticks(run, lambda t: run.view.stats.ticks_published >= 10, max_ticks=40)
+    client = run.client()  # connected and shown the channels, but subscribed to none
+    wait_ticks(run, lambda t: True, max_ticks=5)
+    assert not published, "nothing is watched, so nothing may be encoded"
+    client.subscribe("/odom/path")
+    _, path = client.first("/odom/path")
+    # the trail grew while nobody watched: the first trail sent holds those ticks' poses
+    assert len(fields(path)[3]) >= 10
+    wait_ticks(run, lambda t: True, max_ticks=5)
+    assert set(published) == {"/odom/path"}
+    client.close()
+
+
 def test_the_queue_is_bounded_and_drops_the_oldest():
     view = LiveView(port=0, queue_ticks=3)  # not started: nothing consumes the queue
     run_ticks = [type("T", (), {"annotations": {}, "index": i})() for i in range(5)]
