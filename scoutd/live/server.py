@@ -20,6 +20,7 @@ bind anywhere but the configured address (127.0.0.1 unless asked), or command th
 from __future__ import annotations
 
 import logging
+import queue
 import threading
 import time
 from collections import Counter, deque
@@ -85,7 +86,7 @@ class _Listener(ServerListener):
     def on_subscribe(self, client: Client, channel: ChannelView) -> None:
         if channel.topic == TOPIC_WORLD:
             self._view._scene_wanted.set()
-            self._view._wake.set()
+            self._view._ring()
 
     def on_client_advertise(self, client: Client, channel: ClientChannel) -> None:
         self._client_channels[(client.id, channel.id)] = channel
@@ -150,7 +151,10 @@ class LiveView:
             allowed=self.allow_teleop, mapping=teleop_mapping, on_refused=self._teleop_refused, seat_keeper=seat_keeper
         )
         self._queue: deque = deque(maxlen=queue_ticks)
-        self._wake = threading.Event()
+        # The publisher's doorbell: a C-level queue put is the cheapest wake-up the loop's thread
+        # can give (a third of an Event's); at most one ring waits at a time (``_rung``).
+        self._doorbell: queue.SimpleQueue[None] = queue.SimpleQueue()
+        self._rung = False
         self._scene_wanted = threading.Event()
         self._stopping = threading.Event()
         self._context = Context()
@@ -216,7 +220,7 @@ class LiveView:
             return
         self._stopped = True
         self._stopping.set()
-        self._wake.set()
+        self._doorbell.put(None)
         if self._thread is not None:
             self._thread.join(timeout=5.0)
         if self._server is not None:
@@ -242,7 +246,12 @@ class LiveView:
             self.stats.dropped_ticks += 1
         self._queue.append((tick, reading, true_pose))
         self.stats.ticks_queued += 1
-        self._wake.set()
+        self._ring()
+
+    def _ring(self) -> None:
+        if not self._rung:
+            self._rung = True
+            self._doorbell.put(None)
 
     # -- the publisher thread ----------------------------------------------------------------
     def _subscribed_topics(self) -> frozenset[str]:
@@ -250,8 +259,8 @@ class LiveView:
 
     def _publish_loop(self) -> None:
         while True:
-            self._wake.wait()
-            self._wake.clear()
+            self._doorbell.get()
+            self._rung = False  # before draining: a tick queued from here on rings again
             if self._scene_wanted.is_set():
                 self._scene_wanted.clear()
                 self._publish_scene()
