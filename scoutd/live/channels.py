@@ -382,6 +382,9 @@ class StandardChannels:
     ``trail_every``: send those trails every this many steps (every pose joins the trail
     still); each trail is the largest message of a step, and a viewer needs it far less often
     than the pose, which goes every step.
+    ``bumper_every``: the bumper's message is the same on almost every step, so it goes when it
+    changes and otherwise every this many steps (a viewer that subscribes late, or a plot,
+    still gets it that often).
 
     Encoding is the live view's cost on every tick, so it is done in pieces: a protobuf message
     is the concatenation of its encoded fields, so the fields that never change (frame ids,
@@ -391,11 +394,16 @@ class StandardChannels:
     (tests/live/test_live_channels.py checks this).
     """
 
-    def __init__(self, *, trail_length: int = DEFAULT_TRAIL_LENGTH, trail_every: int = 1) -> None:
+    def __init__(
+        self, *, trail_length: int = DEFAULT_TRAIL_LENGTH, trail_every: int = 1, bumper_every: int = 1
+    ) -> None:
         if not (isinstance(trail_length, int) and trail_length >= 1):
             raise ValueError(f"trail_length must be a whole number of poses >= 1, got {trail_length!r}")
         if not (isinstance(trail_every, int) and trail_every >= 1):
             raise ValueError(f"trail_every must be a whole number of steps >= 1, got {trail_every!r}")
+        if not (isinstance(bumper_every, int) and bumper_every >= 1):
+            raise ValueError(f"bumper_every must be a whole number of steps >= 1, got {bumper_every!r}")
+        self._bumper_every = bumper_every
         self._trail_every = trail_every
         self._steps_with_state = 0
         self._trail = _Trail(trail_length)
@@ -404,6 +412,7 @@ class StandardChannels:
         self._world_odom_parts: tuple[Vector3, Quaternion] | None = None
         self._bumper_key: tuple[int, bool] | None = None
         self._bumper_data = b""
+        self._bumper_sent: tuple[tuple[int, bool] | None, int] = (None, 0)  # (key, step) last sent
         self._monitor_key: tuple | None = None
         self._monitor_tail = ""
 
@@ -442,7 +451,8 @@ class StandardChannels:
                 self._world_odom = _compose_world_odom(true, odom)
                 wx, wy, wh = self._world_odom
                 self._world_odom_parts = (Vector3(x=wx, y=wy, z=0.0), _yaw(wh))
-            send_trail = self._steps_with_state % self._trail_every == 0
+            step_index = self._steps_with_state
+            send_trail = step_index % self._trail_every == 0
             self._steps_with_state += 1
             if wanted(TOPIC_TF):
                 add(TOPIC_TF, self._frame_transforms(stamp, odom, true))
@@ -464,7 +474,11 @@ class StandardChannels:
             if wanted(TOPIC_WHEELS):
                 add(TOPIC_WHEELS, _wheels_json(state, command, source, latched))
             if wanted(TOPIC_BUMPER):
-                add(TOPIC_BUMPER, self._bumper_json(state))
+                data = self._bumper_json(state)
+                sent_key, sent_index = self._bumper_sent
+                if self._bumper_key != sent_key or step_index - sent_index >= self._bumper_every:
+                    add(TOPIC_BUMPER, data)
+                    self._bumper_sent = (self._bumper_key, step_index)
         if monitor is not None and wanted(TOPIC_MONITOR):
             out.append(self.monitor_message(time_ns, monitor))
         if wanted(TOPIC_LOG):

@@ -60,6 +60,10 @@ DEFAULT_VIEWER_BACKLOG = 512
 #: The path trails go to viewers every 5th tick (2 Hz at 10 Hz): they were most of the bytes
 #: and of the view's CPU (bench/live_cost.py), and a trail moving at 2 Hz reads the same.
 LIVE_TRAIL_EVERY_TICKS = 5
+#: The bumper goes to viewers when it changes and otherwise every 10th tick (1 Hz at 10 Hz): it
+#: is the same on almost every tick, and one message fewer per tick is one frame fewer for the
+#: SDK to send (bench/live_cost.py). Recordings keep it on every step.
+LIVE_BUMPER_EVERY_TICKS = 10
 
 
 class LiveViewError(ScoutError):
@@ -163,7 +167,7 @@ class LiveView:
         #: Topics some viewer subscribes to, as the publisher last saw them (read by the loop).
         self._subscribed: frozenset[str] = frozenset()
         self._thread: threading.Thread | None = None
-        self._mapper = StandardChannels(trail_every=LIVE_TRAIL_EVERY_TICKS)
+        self._mapper = StandardChannels(trail_every=LIVE_TRAIL_EVERY_TICKS, bumper_every=LIVE_BUMPER_EVERY_TICKS)
         self._anchor: tuple[float, int] | None = None
         self._stopped = False
 

@@ -286,3 +286,15 @@ def test_the_bumper_and_the_monitor_follow_their_changes():
         (True, pytest.approx([0.0508, 0.0762])),
         (False, pytest.approx([0.0508, 0.0762])),
     ]
+
+
+def test_the_bumper_can_go_on_a_change_and_otherwise_every_few_steps():
+    channels = StandardChannels(bumper_every=10)
+    sent = []
+    for i in range(26):
+        msgs = by_topic(channels.step(T0 + i, ScoutState(bumper=0b1 if 13 <= i < 15 else 0)))
+        if TOPIC_BUMPER in msgs:
+            sent.append((i, json.loads(msgs[TOPIC_BUMPER][0].data)["pressed"]))
+    assert sent == [(0, False), (10, False), (13, True), (15, False), (25, False)]
+    with pytest.raises(ValueError, match="bumper_every"):
+        StandardChannels(bumper_every=0)
