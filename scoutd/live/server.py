@@ -90,7 +90,10 @@ class _Listener(ServerListener):
     def on_subscribe(self, client: Client, channel: ChannelView) -> None:
         if channel.topic == TOPIC_WORLD:
             self._view._scene_wanted.set()
-            self._view._ring()
+        self._view._subscriptions_changed()
+
+    def on_unsubscribe(self, client: Client, channel: ChannelView) -> None:  # also on disconnect
+        self._view._subscriptions_changed()
 
     def on_client_advertise(self, client: Client, channel: ClientChannel) -> None:
         self._client_channels[(client.id, channel.id)] = channel
@@ -166,6 +169,7 @@ class LiveView:
         self._server: WebSocketServer | None = None
         #: Topics some viewer subscribes to, as the publisher last saw them (read by the loop).
         self._subscribed: frozenset[str] = frozenset()
+        self._resubscribed = threading.Event()
         self._thread: threading.Thread | None = None
         self._mapper = StandardChannels(trail_every=LIVE_TRAIL_EVERY_TICKS, bumper_every=LIVE_BUMPER_EVERY_TICKS)
         self._anchor: tuple[float, int] | None = None
@@ -258,6 +262,12 @@ class LiveView:
             self._doorbell.put(None)
 
     # -- the publisher thread ----------------------------------------------------------------
+    def _subscriptions_changed(self) -> None:
+        # The SDK has updated its sinks when it calls the listener, so asking has_sinks after
+        # this (on the publisher's next wake) sees the change; ticks in between ask nothing.
+        self._resubscribed.set()
+        self._ring()
+
     def _subscribed_topics(self) -> frozenset[str]:
         return frozenset(topic for topic, channel in self._channels.items() if channel.has_sinks())
 
@@ -268,8 +278,10 @@ class LiveView:
             if self._scene_wanted.is_set():
                 self._scene_wanted.clear()
                 self._publish_scene()
-            # Once per wake, not per message: a viewer's subscription lands within a tick.
-            self._subscribed = subscribed = self._subscribed_topics()
+            if self._resubscribed.is_set():
+                self._resubscribed.clear()
+                self._subscribed = self._subscribed_topics()
+            subscribed = self._subscribed
             while self._queue:
                 tick, reading, true_pose = self._queue.popleft()
                 try:

@@ -227,7 +227,11 @@ def test_nothing_is_encoded_without_a_viewer_and_a_viewer_gets_only_what_it_subs
     assert len(fields(path)[3]) >= 10
     wait_ticks(run, lambda t: True, max_ticks=5)
     assert set(published) == {"/odom/path"}
-    client.close()
+    client.close()  # the viewer leaves: encoding stops again
+    wait_ticks(run, lambda t: True, max_ticks=3)
+    after_leaving = published["/odom/path"]
+    wait_ticks(run, lambda t: True, max_ticks=12)
+    assert published["/odom/path"] == after_leaving
 
 
 def test_the_queue_is_bounded_and_drops_the_oldest():
