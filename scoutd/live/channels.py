@@ -269,17 +269,20 @@ def _yaw(heading_rad: float) -> Quaternion:
     return Quaternion(x=0.0, y=0.0, z=math.sin(half), w=math.cos(half))
 
 
+def _placement(x: float, y: float, heading_rad: float) -> tuple[Vector3, Quaternion]:
+    """A planar pose's position and orientation, shared by its ``Pose`` and its transform."""
+    return Vector3(x=x, y=y, z=0.0), _yaw(heading_rad)
+
+
 def _pose(x: float, y: float, heading_rad: float) -> Pose:
-    return Pose(position=Vector3(x=x, y=y, z=0.0), orientation=_yaw(heading_rad))
+    position, orientation = _placement(x, y, heading_rad)
+    return Pose(position=position, orientation=orientation)
 
 
-def _transform(stamp: Timestamp, parent: str, child: str, x: float, y: float, heading: float) -> FrameTransform:
+def _transform(stamp: Timestamp, parent: str, child: str, placement: tuple[Vector3, Quaternion]) -> FrameTransform:
+    translation, rotation = placement
     return FrameTransform(
-        timestamp=stamp,
-        parent_frame_id=parent,
-        child_frame_id=child,
-        translation=Vector3(x=x, y=y, z=0.0),
-        rotation=_yaw(heading),
+        timestamp=stamp, parent_frame_id=parent, child_frame_id=child, translation=translation, rotation=rotation
     )
 
 
@@ -366,13 +369,14 @@ class _Trail:
         """The ``poses`` field of the whole trail, oldest first."""
         while self._waiting:
             pose, encoded = self._waiting.popleft()
-            self._encoded.append(encoded if encoded is not None else _pose_entry(pose))
+            self._encoded.append(encoded if encoded is not None else _pose_entry(_placement(*pose)))
         return b"".join(self._encoded)
 
 
-def _pose_entry(pose: tuple[float, float, float]) -> bytes:
+def _pose_entry(placement: tuple[Vector3, Quaternion]) -> bytes:
     """A pose as field 3 of ``PoseInFrame``, which is also one entry of ``PosesInFrame.poses``."""
-    return PoseInFrame(pose=_pose(*pose)).encode()
+    position, orientation = placement
+    return PoseInFrame(pose=Pose(position=position, orientation=orientation)).encode()
 
 
 class StandardChannels:
@@ -388,10 +392,10 @@ class StandardChannels:
 
     Encoding is the live view's cost on every tick, so it is done in pieces: a protobuf message
     is the concatenation of its encoded fields, so the fields that never change (frame ids,
-    the scan's geometry, the fixed ``world`` -> ``odom`` transform) are encoded once, each pose
-    once (the pose message and the trails share it), and a step encodes only the timestamp and
-    what moved. The bytes are the SDK's own encoding of the whole message, field for field
-    (tests/live/test_live_channels.py checks this).
+    the scan's geometry) are encoded once, each pose once (the pose message and the trails
+    share it), the timestamp once per step, and a step encodes only what moved. The bytes are
+    the SDK's own encoding of the whole message, field for field (tests/live/test_live_channels.py
+    checks this).
     """
 
     def __init__(
@@ -450,27 +454,35 @@ class StandardChannels:
             if true is not None and self._world_odom is None:
                 self._world_odom = _compose_world_odom(true, odom)
                 wx, wy, wh = self._world_odom
-                self._world_odom_parts = (Vector3(x=wx, y=wy, z=0.0), _yaw(wh))
+                self._world_odom_parts = _placement(wx, wy, wh)
             step_index = self._steps_with_state
             send_trail = step_index % self._trail_every == 0
             self._steps_with_state += 1
-            if wanted(TOPIC_TF):
-                add(TOPIC_TF, self._frame_transforms(stamp, odom, true))
-            if wanted(TOPIC_SCAN):
+            want_tf, want_pose = wanted(TOPIC_TF), wanted(TOPIC_POSE)
+            want_path = send_trail and wanted(TOPIC_PATH)
+            want_true_path = send_trail and true is not None and wanted(TOPIC_TRUE_PATH)
+            want_scan = wanted(TOPIC_SCAN)
+            # Field 1 of the scan, the pose and the trails is the timestamp: one encoding serves all.
+            stamp_field = b""
+            if want_scan or want_pose or want_path or want_true_path:
+                stamp_field = PoseInFrame(timestamp=stamp).encode()
+            placement = _placement(*odom) if want_tf or want_pose else None
+            if want_tf and placement is not None:
+                add(TOPIC_TF, self._frame_transforms(stamp, placement, true))
+            if want_scan:
                 ranges = LaserScan(ranges=sonar_scan_ranges_m(state.sonar_ranges_in)).encode()
-                add(TOPIC_SCAN, LaserScan(timestamp=stamp).encode() + _SCAN_GEOMETRY + ranges)
+                add(TOPIC_SCAN, stamp_field + _SCAN_GEOMETRY + ranges)
             pose_entry = None
-            if wanted(TOPIC_POSE):
-                pose_entry = _pose_entry(odom)
-                add(TOPIC_POSE, PoseInFrame(timestamp=stamp).encode() + _POSE_FRAME_ID + pose_entry)
+            if want_pose and placement is not None:
+                pose_entry = _pose_entry(placement)
+                add(TOPIC_POSE, stamp_field + _POSE_FRAME_ID + pose_entry)
             self._trail.append(odom, pose_entry)
-            if send_trail and wanted(TOPIC_PATH):
-                add(TOPIC_PATH, PosesInFrame(timestamp=stamp).encode() + _PATH_FRAME_ID + self._trail.encoded_poses())
+            if want_path:
+                add(TOPIC_PATH, stamp_field + _PATH_FRAME_ID + self._trail.encoded_poses())
             if true is not None:
                 self._true_trail.append(true)
-                if send_trail and wanted(TOPIC_TRUE_PATH):
-                    trail = self._true_trail.encoded_poses()
-                    add(TOPIC_TRUE_PATH, PosesInFrame(timestamp=stamp).encode() + _TRUE_PATH_FRAME_ID + trail)
+                if want_true_path:
+                    add(TOPIC_TRUE_PATH, stamp_field + _TRUE_PATH_FRAME_ID + self._true_trail.encoded_poses())
             if wanted(TOPIC_WHEELS):
                 add(TOPIC_WHEELS, _wheels_json(state, command, source, latched))
             if wanted(TOPIC_BUMPER):
@@ -486,24 +498,13 @@ class StandardChannels:
         return out
 
     def _frame_transforms(
-        self, stamp: Timestamp, odom: tuple[float, float, float], true: tuple[float, float, float] | None
+        self, stamp: Timestamp, odom: tuple[Vector3, Quaternion], true: tuple[float, float, float] | None
     ) -> bytes:
-        # FrameTransforms is one repeated field: the message of three transforms is the three
-        # one-transform messages end to end.
-        data = FrameTransforms(transforms=[_transform(stamp, FRAME_ODOM, FRAME_BASE, *odom)]).encode()
+        transforms = [_transform(stamp, FRAME_ODOM, FRAME_BASE, odom)]
         if true is not None and self._world_odom_parts is not None:
-            translation, rotation = self._world_odom_parts
-            world_odom = FrameTransform(
-                timestamp=stamp,
-                parent_frame_id=FRAME_WORLD,
-                child_frame_id=FRAME_ODOM,
-                translation=translation,
-                rotation=rotation,
-            )
-            data += FrameTransforms(
-                transforms=[world_odom, _transform(stamp, FRAME_WORLD, FRAME_BASE_TRUE, *true)]
-            ).encode()
-        return data
+            transforms.append(_transform(stamp, FRAME_WORLD, FRAME_ODOM, self._world_odom_parts))
+            transforms.append(_transform(stamp, FRAME_WORLD, FRAME_BASE_TRUE, _placement(*true)))
+        return FrameTransforms(transforms=transforms).encode()
 
     def _bumper_json(self, state: ScoutState) -> bytes:
         # The bumper is the same on almost every step: its message is made once per change.

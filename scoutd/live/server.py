@@ -5,11 +5,12 @@ Owns: ``LiveView``, a control-loop listener and a foxglove-sdk WebSocket server 
 monitor's reading, taken there because the monitor changes on that thread) to a bounded queue;
 a publisher thread turns ticks into messages (``scoutd.live.channels``), encodes them and hands
 them to the SDK, whose own threads do the network work. Only the channels some viewer has
-subscribed to are encoded (the SDK's ``has_sinks``), so with no viewer a tick costs the loop an
-append and the publisher a trail update, and nothing is encoded or sent. When the publisher falls behind, the
-oldest tick is dropped and counted (``stats.dropped_ticks``); the SDK in turn drops the oldest
-message for a viewer that stops reading (``message_backlog_size``), so a slow or vanished
-viewer can never delay a tick. Also owns relaying client-published velocity messages to
+subscribed to are encoded (the SDK's ``has_sinks``, asked again whenever a viewer subscribes or
+leaves), so with no viewer a tick costs the loop an append and the publisher a trail update,
+and nothing is encoded or sent. When the publisher falls behind, the oldest tick is dropped
+and counted (``stats.dropped_ticks``); the SDK in turn drops the oldest message for a viewer
+that stops reading (``message_backlog_size``), so a slow or vanished viewer can never delay a
+tick. Also owns relaying client-published velocity messages to
 ``BrowserTeleop`` and re-sending the static world scene to each new subscriber.
 
 Must never: block or do encoding or network work on the loop's thread, queue without bound,
