@@ -241,3 +241,4 @@ def test_the_queue_is_bounded_and_drops_the_oldest():
         view.on_tick(tick)
     assert view.stats.dropped_ticks == 2
     assert [entry[0].index for entry in view._queue] == [2, 3, 4]
+    assert view._doorbell.qsize() == 1  # one ring waits for the publisher, however many ticks
