@@ -33,7 +33,7 @@ from __future__ import annotations
 import json
 import math
 from collections import deque
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Container, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -136,17 +136,15 @@ JSON_SCHEMAS: dict[str, dict] = {
     },
 }
 
-_FOXGLOVE_TYPES: dict[
-    str,
-    type[FrameTransforms] | type[LaserScan] | type[PoseInFrame] | type[PosesInFrame] | type[Log] | type[SceneUpdate],
-] = {
-    TOPIC_TF: FrameTransforms,
-    TOPIC_SCAN: LaserScan,
-    TOPIC_POSE: PoseInFrame,
-    TOPIC_PATH: PosesInFrame,
-    TOPIC_TRUE_PATH: PosesInFrame,
-    TOPIC_LOG: Log,
-    TOPIC_WORLD: SceneUpdate,
+#: The protobuf channels' schemas, each from the SDK's message type.
+_FOXGLOVE_SCHEMAS = {
+    TOPIC_TF: FrameTransforms.get_schema(),
+    TOPIC_SCAN: LaserScan.get_schema(),
+    TOPIC_POSE: PoseInFrame.get_schema(),
+    TOPIC_PATH: PosesInFrame.get_schema(),
+    TOPIC_TRUE_PATH: PosesInFrame.get_schema(),
+    TOPIC_LOG: Log.get_schema(),
+    TOPIC_WORLD: SceneUpdate.get_schema(),
 }
 
 
@@ -163,8 +161,7 @@ class ChannelSpec:
 
 def _channel_specs() -> dict[str, ChannelSpec]:
     specs = {}
-    for topic, message_type in _FOXGLOVE_TYPES.items():
-        schema = message_type.get_schema()
+    for topic, schema in _FOXGLOVE_SCHEMAS.items():
         specs[topic] = ChannelSpec(topic, "protobuf", schema.name, schema.encoding, bytes(schema.data))
     for topic, json_schema in JSON_SCHEMAS.items():
         specs[topic] = ChannelSpec(
@@ -272,22 +269,29 @@ def _yaw(heading_rad: float) -> Quaternion:
     return Quaternion(x=0.0, y=0.0, z=math.sin(half), w=math.cos(half))
 
 
+def _placement(x: float, y: float, heading_rad: float) -> tuple[Vector3, Quaternion]:
+    """A planar pose's position and orientation, shared by its ``Pose`` and its transform."""
+    return Vector3(x=x, y=y, z=0.0), _yaw(heading_rad)
+
+
 def _pose(x: float, y: float, heading_rad: float) -> Pose:
-    return Pose(position=Vector3(x=x, y=y, z=0.0), orientation=_yaw(heading_rad))
+    position, orientation = _placement(x, y, heading_rad)
+    return Pose(position=position, orientation=orientation)
 
 
-def _transform(stamp: Timestamp, parent: str, child: str, x: float, y: float, heading: float) -> FrameTransform:
+def _transform(stamp: Timestamp, parent: str, child: str, placement: tuple[Vector3, Quaternion]) -> FrameTransform:
+    translation, rotation = placement
     return FrameTransform(
-        timestamp=stamp,
-        parent_frame_id=parent,
-        child_frame_id=child,
-        translation=Vector3(x=x, y=y, z=0.0),
-        rotation=_yaw(heading),
+        timestamp=stamp, parent_frame_id=parent, child_frame_id=child, translation=translation, rotation=rotation
     )
 
 
+#: One compact encoder for every JSON message: ``json.dumps`` with options builds a new one per call.
+_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+
+
 def _json(record: dict) -> bytes:
-    return json.dumps(record, separators=(",", ":"), allow_nan=False).encode()
+    return _JSON.encode(record).encode()
 
 
 def _finite_or_none(value: float | None) -> float | None:
@@ -348,6 +352,33 @@ def log_message(event: StepEvent, time_ns: int) -> Log:
     return Log(timestamp=_stamp(time_ns), level=level, message=message, name=f"scoutd.{kind}")
 
 
+class _Trail:
+    """The recent poses of one trail, each encoded once (as a ``poses`` entry of
+    ``PosesInFrame``), and only when a trail is sent: while nobody watches, a step costs an
+    append of three floats."""
+
+    def __init__(self, length: int) -> None:
+        self._waiting: deque[tuple[tuple[float, float, float], bytes | None]] = deque(maxlen=length)
+        self._encoded: deque[bytes] = deque(maxlen=length)
+
+    def append(self, pose: tuple[float, float, float], encoded: bytes | None = None) -> None:
+        """Add a pose (x m, y m, heading rad); ``encoded``: its entry, if the step made one."""
+        self._waiting.append((pose, encoded))
+
+    def encoded_poses(self) -> bytes:
+        """The ``poses`` field of the whole trail, oldest first."""
+        while self._waiting:
+            pose, encoded = self._waiting.popleft()
+            self._encoded.append(encoded if encoded is not None else _pose_entry(_placement(*pose)))
+        return b"".join(self._encoded)
+
+
+def _pose_entry(placement: tuple[Vector3, Quaternion]) -> bytes:
+    """A pose as field 3 of ``PoseInFrame``, which is also one entry of ``PosesInFrame.poses``."""
+    position, orientation = placement
+    return PoseInFrame(pose=Pose(position=position, orientation=orientation)).encode()
+
+
 class StandardChannels:
     """The standard messages of a session, step by step (keeps the trail and the world anchor).
 
@@ -355,18 +386,39 @@ class StandardChannels:
     ``trail_every``: send those trails every this many steps (every pose joins the trail
     still); each trail is the largest message of a step, and a viewer needs it far less often
     than the pose, which goes every step.
+    ``bumper_every``: the bumper's message is the same on almost every step, so it goes when it
+    changes and otherwise every this many steps (a viewer that subscribes late, or a plot,
+    still gets it that often).
+
+    Encoding is the live view's cost on every tick, so it is done in pieces: a protobuf message
+    is the concatenation of its encoded fields, so the fields that never change (frame ids,
+    the scan's geometry) are encoded once, each pose once (the pose message and the trails
+    share it), the timestamp once per step, and a step encodes only what moved. The bytes are
+    the SDK's own encoding of the whole message, field for field (tests/live/test_live_channels.py
+    checks this).
     """
 
-    def __init__(self, *, trail_length: int = DEFAULT_TRAIL_LENGTH, trail_every: int = 1) -> None:
+    def __init__(
+        self, *, trail_length: int = DEFAULT_TRAIL_LENGTH, trail_every: int = 1, bumper_every: int = 1
+    ) -> None:
         if not (isinstance(trail_length, int) and trail_length >= 1):
             raise ValueError(f"trail_length must be a whole number of poses >= 1, got {trail_length!r}")
         if not (isinstance(trail_every, int) and trail_every >= 1):
             raise ValueError(f"trail_every must be a whole number of steps >= 1, got {trail_every!r}")
+        if not (isinstance(bumper_every, int) and bumper_every >= 1):
+            raise ValueError(f"bumper_every must be a whole number of steps >= 1, got {bumper_every!r}")
+        self._bumper_every = bumper_every
         self._trail_every = trail_every
         self._steps_with_state = 0
-        self._trail: deque[Pose] = deque(maxlen=trail_length)
-        self._true_trail: deque[Pose] = deque(maxlen=trail_length)
+        self._trail = _Trail(trail_length)
+        self._true_trail = _Trail(trail_length)
         self._world_odom: tuple[float, float, float] | None = None
+        self._world_odom_parts: tuple[Vector3, Quaternion] | None = None
+        self._bumper_key: tuple[int, bool] | None = None
+        self._bumper_data = b""
+        self._bumper_sent: tuple[tuple[int, bool] | None, int] = (None, 0)  # (key, step) last sent
+        self._monitor_key: tuple | None = None
+        self._monitor_tail = ""
 
     def step(
         self,
@@ -379,96 +431,118 @@ class StandardChannels:
         true_pose: Sequence[float] | None = None,
         events: Iterable[StepEvent] = (),
         monitor: MonitorReading | None = None,
+        topics: Container[str] | None = None,
     ) -> list[StandardMessage]:
-        """Every standard message of one step. ``command`` (right, left) in 0.1 in/s."""
-        stamp = _stamp(time_ns)
+        """Every standard message of one step. ``command`` (right, left) in 0.1 in/s.
+
+        ``topics``: encode only the messages of these topics (None: all). The trails and the
+        world anchor advance whatever is asked, so a viewer that subscribes late still gets
+        the whole recent path and the same frame tree.
+        """
         out: list[StandardMessage] = []
+
+        def wanted(topic: str) -> bool:
+            return topics is None or topic in topics
 
         def add(topic: str, data: bytes) -> None:
             out.append(StandardMessage(topic, time_ns, data))
 
+        stamp = _stamp(time_ns)
         if state is not None:
             odom = odometry_pose(state)
-            transforms = [_transform(stamp, FRAME_ODOM, FRAME_BASE, *odom)]
-            if true_pose is not None:
-                if self._world_odom is None:
-                    self._world_odom = _compose_world_odom(true_pose, odom)
-                transforms.append(_transform(stamp, FRAME_WORLD, FRAME_ODOM, *self._world_odom))
-                transforms.append(_transform(stamp, FRAME_WORLD, FRAME_BASE_TRUE, *(float(v) for v in true_pose)))
-            add(TOPIC_TF, FrameTransforms(transforms=transforms).encode())
-            add(
-                TOPIC_SCAN,
-                LaserScan(
-                    timestamp=stamp,
-                    frame_id=FRAME_BASE,
-                    pose=_pose(0.0, 0.0, 0.0),
-                    start_angle=0.0,
-                    end_angle=sonar_angle_rad(SONAR_COUNT - 1),
-                    ranges=sonar_scan_ranges_m(state.sonar_ranges_in),
-                ).encode(),
-            )
-            pose = _pose(*odom)
-            self._trail.append(pose)
-            send_trail = self._steps_with_state % self._trail_every == 0
+            true = None if true_pose is None else (float(true_pose[0]), float(true_pose[1]), float(true_pose[2]))
+            if true is not None and self._world_odom is None:
+                self._world_odom = _compose_world_odom(true, odom)
+                wx, wy, wh = self._world_odom
+                self._world_odom_parts = _placement(wx, wy, wh)
+            step_index = self._steps_with_state
+            send_trail = step_index % self._trail_every == 0
             self._steps_with_state += 1
-            add(TOPIC_POSE, PoseInFrame(timestamp=stamp, frame_id=FRAME_ODOM, pose=pose).encode())
-            if send_trail:
-                add(TOPIC_PATH, PosesInFrame(timestamp=stamp, frame_id=FRAME_ODOM, poses=list(self._trail)).encode())
-            if true_pose is not None:
-                self._true_trail.append(_pose(*(float(v) for v in true_pose)))
-                if send_trail:
-                    add(
-                        TOPIC_TRUE_PATH,
-                        PosesInFrame(timestamp=stamp, frame_id=FRAME_WORLD, poses=list(self._true_trail)).encode(),
-                    )
-            right, left = command if command is not None else (0.0, 0.0)
-            linear, angular = wheels_to_twist(state.right_wheel_speed, state.left_wheel_speed)
-            add(
-                TOPIC_WHEELS,
-                _json(
-                    {
-                        "command_right_m_s": tenth_inches_to_m(right),
-                        "command_left_m_s": tenth_inches_to_m(left),
-                        "speed_right_m_s": tenth_inches_to_m(state.right_wheel_speed),
-                        "speed_left_m_s": tenth_inches_to_m(state.left_wheel_speed),
-                        "linear_m_s": linear,
-                        "angular_rad_s": angular,
-                        "source": source,
-                        "latched": latched,
-                    }
-                ),
-            )
-            zones = set(state.bumper_zones)
-            add(
-                TOPIC_BUMPER,
-                _json(
-                    {
-                        "pressed": bool(zones),
-                        "zones": [i in zones for i in range(BUMPER_ZONES)],
-                        "emergency_stop": state.emergency_stop,
-                    }
-                ),
-            )
-        if monitor is not None:
+            want_tf, want_pose = wanted(TOPIC_TF), wanted(TOPIC_POSE)
+            want_path = send_trail and wanted(TOPIC_PATH)
+            want_true_path = send_trail and true is not None and wanted(TOPIC_TRUE_PATH)
+            want_scan = wanted(TOPIC_SCAN)
+            # Field 1 of the scan, the pose and the trails is the timestamp: one encoding serves all.
+            stamp_field = b""
+            if want_scan or want_pose or want_path or want_true_path:
+                stamp_field = PoseInFrame(timestamp=stamp).encode()
+            placement = _placement(*odom) if want_tf or want_pose else None
+            if want_tf and placement is not None:
+                add(TOPIC_TF, self._frame_transforms(stamp, placement, true))
+            if want_scan:
+                ranges = LaserScan(ranges=sonar_scan_ranges_m(state.sonar_ranges_in)).encode()
+                add(TOPIC_SCAN, stamp_field + _SCAN_GEOMETRY + ranges)
+            pose_entry = None
+            if want_pose and placement is not None:
+                pose_entry = _pose_entry(placement)
+                add(TOPIC_POSE, stamp_field + _POSE_FRAME_ID + pose_entry)
+            self._trail.append(odom, pose_entry)
+            if want_path:
+                add(TOPIC_PATH, stamp_field + _PATH_FRAME_ID + self._trail.encoded_poses())
+            if true is not None:
+                self._true_trail.append(true)
+                if want_true_path:
+                    add(TOPIC_TRUE_PATH, stamp_field + _TRUE_PATH_FRAME_ID + self._true_trail.encoded_poses())
+            if wanted(TOPIC_WHEELS):
+                add(TOPIC_WHEELS, _wheels_json(state, command, source, latched))
+            if wanted(TOPIC_BUMPER):
+                data = self._bumper_json(state)
+                sent_key, sent_index = self._bumper_sent
+                if self._bumper_key != sent_key or step_index - sent_index >= self._bumper_every:
+                    add(TOPIC_BUMPER, data)
+                    self._bumper_sent = (self._bumper_key, step_index)
+        if monitor is not None and wanted(TOPIC_MONITOR):
             out.append(self.monitor_message(time_ns, monitor))
-        out.extend(self.log_messages(time_ns, events))
+        if wanted(TOPIC_LOG):
+            out.extend(self.log_messages(time_ns, events))
         return out
 
-    @staticmethod
-    def monitor_message(time_ns: int, monitor: MonitorReading) -> StandardMessage:
+    def _frame_transforms(
+        self, stamp: Timestamp, odom: tuple[Vector3, Quaternion], true: tuple[float, float, float] | None
+    ) -> bytes:
+        transforms = [_transform(stamp, FRAME_ODOM, FRAME_BASE, odom)]
+        if true is not None and self._world_odom_parts is not None:
+            transforms.append(_transform(stamp, FRAME_WORLD, FRAME_ODOM, self._world_odom_parts))
+            transforms.append(_transform(stamp, FRAME_WORLD, FRAME_BASE_TRUE, _placement(*true)))
+        return FrameTransforms(transforms=transforms).encode()
+
+    def _bumper_json(self, state: ScoutState) -> bytes:
+        # The bumper is the same on almost every step: its message is made once per change.
+        key = (state.bumper, state.emergency_stop)
+        if key != self._bumper_key:
+            zones = set(state.bumper_zones)
+            self._bumper_data = _json(
+                {
+                    "pressed": bool(zones),
+                    "zones": [i in zones for i in range(BUMPER_ZONES)],
+                    "emergency_stop": state.emergency_stop,
+                }
+            )
+            self._bumper_key = key
+        return self._bumper_data
+
+    def monitor_message(self, time_ns: int, monitor: MonitorReading) -> StandardMessage:
+        # The sensors, the characteristic vector and the unit stay put for a session: they are
+        # converted and written once, and a step writes the moving figures in front of them.
+        key = (monitor.unit, monitor.key_sensors, monitor.characteristic_vector)
+        if key != self._monitor_key:
+            _, unit = distance_to_si(monitor.threshold, monitor.unit)
+            tail = {
+                "unit": unit,
+                "key_sensors": list(monitor.key_sensors),
+                "characteristic_vector": [distance_to_si(v, monitor.unit)[0] for v in monitor.characteristic_vector],
+            }
+            self._monitor_tail = _JSON.encode(tail)[1:]
+            self._monitor_key = key
         distance = _finite_or_none(monitor.distance)
-        threshold, unit = distance_to_si(monitor.threshold, monitor.unit)
-        record = {
+        head = {
             "distance": None if distance is None else distance_to_si(distance, monitor.unit)[0],
-            "threshold": threshold,
+            "threshold": distance_to_si(monitor.threshold, monitor.unit)[0],
             "alerting": monitor.alerting,
             "alert": 1.0 if monitor.alerting else 0.0,
-            "unit": unit,
-            "key_sensors": list(monitor.key_sensors),
             "key_values": [distance_to_si(v, monitor.unit)[0] for v in monitor.key_values if math.isfinite(v)],
-            "characteristic_vector": [distance_to_si(v, monitor.unit)[0] for v in monitor.characteristic_vector],
         }
-        return StandardMessage(TOPIC_MONITOR, time_ns, _json(record))
+        return StandardMessage(TOPIC_MONITOR, time_ns, (_JSON.encode(head)[:-1] + "," + self._monitor_tail).encode())
 
     @staticmethod
     def log_messages(time_ns: int, events: Iterable[StepEvent]) -> list[StandardMessage]:
@@ -500,6 +574,35 @@ class StandardChannels:
             )
         entity = SceneEntity(timestamp=stamp, frame_id=FRAME_WORLD, id=f"world/{world.name}", lines=lines)
         return StandardMessage(TOPIC_WORLD, time_ns, SceneUpdate(entities=[entity]).encode())
+
+
+def _wheels_json(state: ScoutState, command: tuple[float, float] | None, source: str, latched: str | None) -> bytes:
+    right, left = command if command is not None else (0.0, 0.0)
+    linear, angular = wheels_to_twist(state.right_wheel_speed, state.left_wheel_speed)
+    return _json(
+        {
+            "command_right_m_s": tenth_inches_to_m(right),
+            "command_left_m_s": tenth_inches_to_m(left),
+            "speed_right_m_s": tenth_inches_to_m(state.right_wheel_speed),
+            "speed_left_m_s": tenth_inches_to_m(state.left_wheel_speed),
+            "linear_m_s": linear,
+            "angular_rad_s": angular,
+            "source": source,
+            "latched": latched,
+        }
+    )
+
+
+#: The fields of the moving messages that never change, encoded once (see StandardChannels).
+_SCAN_GEOMETRY = LaserScan(
+    frame_id=FRAME_BASE,
+    pose=_pose(0.0, 0.0, 0.0),
+    start_angle=0.0,
+    end_angle=sonar_angle_rad(SONAR_COUNT - 1),
+).encode()
+_POSE_FRAME_ID = PoseInFrame(frame_id=FRAME_ODOM).encode()
+_PATH_FRAME_ID = PosesInFrame(frame_id=FRAME_ODOM).encode()
+_TRUE_PATH_FRAME_ID = PosesInFrame(frame_id=FRAME_WORLD).encode()
 
 
 def monitor_reading(monitor) -> MonitorReading | None:

@@ -4,10 +4,13 @@ Owns: ``LiveView``, a control-loop listener and a foxglove-sdk WebSocket server 
 ``foxglove.sdk.v1``). The loop's thread only appends each immutable ``Tick`` (and the
 monitor's reading, taken there because the monitor changes on that thread) to a bounded queue;
 a publisher thread turns ticks into messages (``scoutd.live.channels``), encodes them and hands
-them to the SDK, whose own threads do the network work. When the publisher falls behind, the
-oldest tick is dropped and counted (``stats.dropped_ticks``); the SDK in turn drops the oldest
-message for a viewer that stops reading (``message_backlog_size``), so a slow or vanished
-viewer can never delay a tick. Also owns relaying client-published velocity messages to
+them to the SDK, whose own threads do the network work. Only the channels some viewer has
+subscribed to are encoded (the SDK's ``has_sinks``, asked again whenever a viewer subscribes or
+leaves), so with no viewer a tick costs the loop an append and the publisher a trail update,
+and nothing is encoded or sent. When the publisher falls behind, the oldest tick is dropped
+and counted (``stats.dropped_ticks``); the SDK in turn drops the oldest message for a viewer
+that stops reading (``message_backlog_size``), so a slow or vanished viewer can never delay a
+tick. Also owns relaying client-published velocity messages to
 ``BrowserTeleop`` and re-sending the static world scene to each new subscriber.
 
 Must never: block or do encoding or network work on the loop's thread, queue without bound,
@@ -18,11 +21,12 @@ bind anywhere but the configured address (127.0.0.1 unless asked), or command th
 from __future__ import annotations
 
 import logging
+import queue
 import threading
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import foxglove
 from foxglove import Channel, Context, Schema
@@ -32,6 +36,8 @@ from firmware_proto.errors import ScoutError
 from scoutd.live.channels import (
     CHANNELS,
     SIM_ONLY_TOPICS,
+    TOPIC_LOG,
+    TOPIC_MONITOR,
     TOPIC_WORLD,
     MonitorReading,
     StandardChannels,
@@ -55,6 +61,10 @@ DEFAULT_VIEWER_BACKLOG = 512
 #: The path trails go to viewers every 5th tick (2 Hz at 10 Hz): they were most of the bytes
 #: and of the view's CPU (bench/live_cost.py), and a trail moving at 2 Hz reads the same.
 LIVE_TRAIL_EVERY_TICKS = 5
+#: The bumper goes to viewers when it changes and otherwise every 10th tick (1 Hz at 10 Hz): it
+#: is the same on almost every tick, and one message fewer per tick is one frame fewer for the
+#: SDK to send (bench/live_cost.py). Recordings keep it on every step.
+LIVE_BUMPER_EVERY_TICKS = 10
 
 
 class LiveViewError(ScoutError):
@@ -65,6 +75,8 @@ class LiveViewError(ScoutError):
 class LiveStats:
     ticks_queued: int = 0
     ticks_published: int = 0
+    #: Messages encoded and handed to the SDK, by topic (only channels a viewer subscribed to).
+    messages_published: Counter[str] = field(default_factory=Counter)
     dropped_ticks: int = 0
     publish_errors: int = 0
 
@@ -79,7 +91,10 @@ class _Listener(ServerListener):
     def on_subscribe(self, client: Client, channel: ChannelView) -> None:
         if channel.topic == TOPIC_WORLD:
             self._view._scene_wanted.set()
-            self._view._wake.set()
+        self._view._subscriptions_changed()
+
+    def on_unsubscribe(self, client: Client, channel: ChannelView) -> None:  # also on disconnect
+        self._view._subscriptions_changed()
 
     def on_client_advertise(self, client: Client, channel: ClientChannel) -> None:
         self._client_channels[(client.id, channel.id)] = channel
@@ -144,14 +159,20 @@ class LiveView:
             allowed=self.allow_teleop, mapping=teleop_mapping, on_refused=self._teleop_refused, seat_keeper=seat_keeper
         )
         self._queue: deque = deque(maxlen=queue_ticks)
-        self._wake = threading.Event()
+        # The publisher's doorbell: a C-level queue put is the cheapest wake-up the loop's thread
+        # can give (a third of an Event's); at most one ring waits at a time (``_rung``).
+        self._doorbell: queue.SimpleQueue[None] = queue.SimpleQueue()
+        self._rung = False
         self._scene_wanted = threading.Event()
         self._stopping = threading.Event()
         self._context = Context()
         self._channels: dict[str, Channel] = {}
         self._server: WebSocketServer | None = None
+        #: Topics some viewer subscribes to, as the publisher last saw them (read by the loop).
+        self._subscribed: frozenset[str] = frozenset()
+        self._resubscribed = threading.Event()
         self._thread: threading.Thread | None = None
-        self._mapper = StandardChannels(trail_every=LIVE_TRAIL_EVERY_TICKS)
+        self._mapper = StandardChannels(trail_every=LIVE_TRAIL_EVERY_TICKS, bumper_every=LIVE_BUMPER_EVERY_TICKS)
         self._anchor: tuple[float, int] | None = None
         self._stopped = False
 
@@ -208,7 +229,7 @@ class LiveView:
             return
         self._stopped = True
         self._stopping.set()
-        self._wake.set()
+        self._doorbell.put(None)
         if self._thread is not None:
             self._thread.join(timeout=5.0)
         if self._server is not None:
@@ -224,7 +245,9 @@ class LiveView:
 
     # -- the loop's thread: a few appends, nothing else -------------------------------------
     def on_tick(self, tick: Tick) -> None:
-        reading = monitor_reading(self._monitor) if self._monitor is not None else None
+        # The monitor must be read here (it changes on this thread), but only if it is watched.
+        watched = self._monitor is not None and TOPIC_MONITOR in self._subscribed
+        reading = monitor_reading(self._monitor) if watched else None
         true_pose = tick.annotations.get("true_pose")
         if true_pose is None and self._true_pose is not None:
             true_pose = self._true_pose()
@@ -232,20 +255,38 @@ class LiveView:
             self.stats.dropped_ticks += 1
         self._queue.append((tick, reading, true_pose))
         self.stats.ticks_queued += 1
-        self._wake.set()
+        self._ring()
+
+    def _ring(self) -> None:
+        if not self._rung:
+            self._rung = True
+            self._doorbell.put(None)
 
     # -- the publisher thread ----------------------------------------------------------------
+    def _subscriptions_changed(self) -> None:
+        # The SDK has updated its sinks when it calls the listener, so asking has_sinks after
+        # this (on the publisher's next wake) sees the change; ticks in between ask nothing.
+        self._resubscribed.set()
+        self._ring()
+
+    def _subscribed_topics(self) -> frozenset[str]:
+        return frozenset(topic for topic, channel in self._channels.items() if channel.has_sinks())
+
     def _publish_loop(self) -> None:
         while True:
-            self._wake.wait()
-            self._wake.clear()
+            self._doorbell.get()
+            self._rung = False  # before draining: a tick queued from here on rings again
             if self._scene_wanted.is_set():
                 self._scene_wanted.clear()
                 self._publish_scene()
+            if self._resubscribed.is_set():
+                self._resubscribed.clear()
+                self._subscribed = self._subscribed_topics()
+            subscribed = self._subscribed
             while self._queue:
                 tick, reading, true_pose = self._queue.popleft()
                 try:
-                    self._publish_tick(tick, reading, true_pose)
+                    self._publish_tick(tick, reading, true_pose, subscribed)
                 except Exception as exc:  # a bad tick must not end the view; say so once per kind
                     self.stats.publish_errors += 1
                     if self.stats.publish_errors == 1:
@@ -259,7 +300,7 @@ class LiveView:
         start_s, start_ns = self._anchor
         return start_ns + round((host_monotonic_s - start_s) * 1e9)
 
-    def _publish_tick(self, tick: Tick, reading: MonitorReading | None, true_pose) -> None:
+    def _publish_tick(self, tick: Tick, reading: MonitorReading | None, true_pose, subscribed: frozenset[str]) -> None:
         time_ns = self._unix_ns(tick.host_monotonic_s)
         messages = self._mapper.step(
             time_ns,
@@ -270,11 +311,11 @@ class LiveView:
             true_pose=true_pose,
             events=[StepEvent(e.kind, e.detail) for e in tick.events],
             monitor=reading,
+            topics=subscribed,
         )
         for message in messages:
-            channel = self._channels.get(message.topic)
-            if channel is not None:
-                channel.log(message.data, log_time=message.log_time_ns)
+            self._channels[message.topic].log(message.data, log_time=message.log_time_ns)
+            self.stats.messages_published[message.topic] += 1
         self.stats.ticks_published += 1
 
     def _publish_scene(self) -> None:
@@ -282,12 +323,14 @@ class LiveView:
             return
         message = StandardChannels.scene(time.time_ns(), self.world)
         self._channels[TOPIC_WORLD].log(message.data, log_time=message.log_time_ns)
+        self.stats.messages_published[TOPIC_WORLD] += 1
 
     def _teleop_refused(self, client_id: int, reason: str) -> None:
         # On the server's thread: straight to the log channel, never through the tick queue.
+        channel = self._channels[TOPIC_LOG]
+        if not channel.has_sinks():
+            return
         for message in StandardChannels.log_messages(
             time.time_ns(), [StepEvent("teleop_refused", {"reason": f"client {client_id}: {reason}"})]
         ):
-            channel = self._channels.get(message.topic)
-            if channel is not None:
-                channel.log(message.data, log_time=message.log_time_ns)
+            channel.log(message.data, log_time=message.log_time_ns)
