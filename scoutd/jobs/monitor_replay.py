@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from scoutd.jobs.events import Listeners
 from scoutd.jobs.request import JobRequest, RequestError
 
 
@@ -34,14 +35,15 @@ class MonitorReplayResult:
         return {"alerts": list(self.alerts), "steps": self.steps}
 
 
-def replay_recording(request: MonitorReplayRequest) -> MonitorReplayResult:
-    """Raises BundleError (no calibration, another robot) or RecordingError, the file named."""
+def replay_recording(request: MonitorReplayRequest, listeners: Listeners | None = None) -> MonitorReplayResult:
+    """Raises BundleError (no calibration, another robot) or RecordingError, the file named.
+    ``listeners`` get a "notice" for an old torch-format bundle."""
     from scoutd.jobs.policy_run import load_checked_bundle
     from scoutd.learning.errors import BundleError
     from scoutd.learning.monitor import OnlineMonitor, replay
     from scoutd.runtime.recording import load_demo_arrays
 
-    bundle = load_checked_bundle(request.model)
+    bundle = load_checked_bundle(request.model, listeners)
     calibration = bundle.get("monitor") or {}
     if not calibration:
         raise BundleError(f"{request.model}: has no monitor calibration; retrain with this version")

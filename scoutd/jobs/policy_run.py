@@ -34,7 +34,13 @@ from scoutd.jobs.request import (
     check_rate,
     check_seconds,
 )
-from scoutd.learning.bundle import BUNDLE_SUFFIX, check_bundle_against_robot, load_bundle, policy_from_bundle
+from scoutd.learning.bundle import (
+    BUNDLE_SUFFIX,
+    TORCH_LEGACY,
+    check_bundle_against_robot,
+    load_bundle,
+    policy_from_bundle,
+)
 from scoutd.learning.errors import PolicyError
 from scoutd.learning.metrics import RunMetrics, run_metrics
 from scoutd.learning.monitor import OnlineMonitor
@@ -365,9 +371,20 @@ class PolicyRun:
         )
 
 
-def load_checked_bundle(path: str) -> dict:
+#: What a run or a replay says of a bundle written by superscout 0.1 (a torch file).
+LEGACY_BUNDLE_HINT = (
+    "{path}: an old torch-format bundle (it needs torch to load); "
+    "`scoutctl model convert {path}` writes it as safetensors"
+)
+
+
+def load_checked_bundle(path: str, listeners: Listeners | None = None) -> dict:
+    """The bundle at ``path``, checked against this robot; a "notice" event to ``listeners``
+    when it is an old torch-format bundle."""
     bundle = load_bundle(path)
     check_bundle_against_robot(bundle, path)
+    if bundle.get("file_format") == TORCH_LEGACY and listeners is not None:
+        listeners.emit("notice", LEGACY_BUNDLE_HINT.format(path=path))
     return bundle
 
 
@@ -583,7 +600,7 @@ def run_policy(
     listeners = listeners or Listeners()
     if request.handover == "socket":
         raise RequestError("--handover", "socket is the daemon's driver's seat; choose gamepad, keyboard or scripted")
-    bundle = load_checked_bundle(request.model)
+    bundle = load_checked_bundle(request.model, listeners)
     requests_path = check_output(
         request.requests or data.requests, "requests", inputs=[request.model], replaceable=True
     )

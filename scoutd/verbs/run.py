@@ -256,7 +256,9 @@ def cmd_requests(args) -> int:
 
 
 def cmd_monitor(args) -> int:
-    result = replay_recording(MonitorReplayRequest(file=args.file, model=args.model))
+    result = replay_recording(
+        MonitorReplayRequest(file=args.file, model=args.model), Listeners([CallbackListener(_print_notices)])
+    )
     if args.json:
         print(json.dumps(list(result.alerts), indent=2, default=float))
     else:

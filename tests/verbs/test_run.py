@@ -235,3 +235,19 @@ def test_the_run_reports_the_intervention_while_a_person_has_control(wall_model,
         robot.close()
     assert run.interventions and any(modes) and not all(modes)
     assert run.in_handover is False  # over once the run has ended
+
+
+def test_an_old_torch_bundle_still_runs_and_says_how_to_convert_it(wall_model, run_cli, tmp_path):
+    import torch
+
+    bundle = load_bundle(wall_model)
+    old = {k: v for k, v in bundle.items() if k != "file_format"}
+    old["weights"] = [{k: torch.from_numpy(v) for k, v in layer.items()} for layer in old["weights"]]
+    old["normalisation"] = {k: torch.from_numpy(v) for k, v in old["normalisation"].items()}
+    for key in ("input_low", "input_high", "characteristic_vector"):
+        old[key] = torch.from_numpy(old[key])
+    torch.save(old, tmp_path / "old.pt")
+    code, out, err = run_cli("run", tmp_path / "old.pt", "--sim", "--duration", "3")
+    assert code == 0, err
+    hint = [line for line in err.splitlines() if "old torch-format bundle" in line]
+    assert len(hint) == 1 and f"scoutctl model convert {tmp_path / 'old.pt'}" in hint[0]
