@@ -11,12 +11,17 @@ from __future__ import annotations
 
 import importlib.util
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from scoutd.jobs.request import JobRequest, RequestError, check_choice
 from scoutd.robot import DEFAULT_WORLD, sim_url
+
+if TYPE_CHECKING:
+    from scoutd.robot import RobotHandle
+    from scoutd.runtime.loop import ControlLoop, Listener
 
 #: What an on-line monitor alert does during a run (the daemon's [monitor] section too).
 ON_ALERT = ("stop", "slow", "continue")
@@ -190,3 +195,17 @@ def make_input_source(
             robot.sim.robot.place(start)
 
     return InputSource(source, reset_hook, notice)
+
+
+def own_loop(robot: RobotHandle, rate_hz: float, tick_listeners: Iterable[Listener] = ()) -> ControlLoop:
+    """A control loop of a job's own on ``robot``: a fresh safety layer, the robot's clock, the
+    odometry zeroed when it connects, and ``tick_listeners`` attached."""
+    from scoutd.runtime.loop import ConnectSettings, ControlLoop
+    from scoutd.runtime.safety import SafetyLayer
+
+    loop = ControlLoop(
+        robot.driver, SafetyLayer(), rate_hz=rate_hz, clock=robot.clock, connect=ConnectSettings(zero_odometry=True)
+    )
+    for tick_listener in tick_listeners:
+        loop.add_listener(tick_listener)
+    return loop

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
-from scoutd.jobs.common import BROWSER_INPUT, INPUTS, TASKS, new_session_path
+from scoutd.jobs.common import BROWSER_INPUT, INPUTS, TASKS, new_session_path, own_loop
 from scoutd.jobs.events import Listeners
 from scoutd.jobs.live import DEFAULT_LIVE, check_live, live_robot_choice, open_live_view
 from scoutd.jobs.request import (
@@ -23,9 +23,8 @@ from scoutd.jobs.request import (
     check_seconds,
 )
 from scoutd.runtime.demo import DemoPlan, DemoSession, EpisodeReport, RecordingListener
-from scoutd.runtime.loop import WIRE_LIMIT_HZ, ConnectSettings, ControlLoop
+from scoutd.runtime.loop import WIRE_LIMIT_HZ, ControlLoop
 from scoutd.runtime.recorder import Recorder
-from scoutd.runtime.safety import SafetyLayer
 from scoutd.version import software_version
 
 #: ``foxglove``: the Teleop panel of a viewer of the live view; ``socket``: the client holding
@@ -195,15 +194,7 @@ def record_session(
     tick_listeners=(),
 ) -> DemoResult:
     """One session on ``robot`` with a control loop of its own (odometry zeroed at the start)."""
-    loop = ControlLoop(
-        robot.driver,
-        SafetyLayer(),
-        rate_hz=request.rate,
-        clock=robot.clock,
-        connect=ConnectSettings(zero_odometry=True),
-    )
-    for tick_listener in tick_listeners:
-        loop.add_listener(tick_listener)
+    loop = own_loop(robot, request.rate, tick_listeners)
     meta = session_meta(
         loop,
         robot_url=robot.url,

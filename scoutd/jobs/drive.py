@@ -10,13 +10,12 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from scoutd.jobs.common import RobotChoice
+from scoutd.jobs.common import RobotChoice, own_loop
 from scoutd.jobs.events import Listeners
 from scoutd.jobs.live import check_live, live_robot_choice, open_live_view
 from scoutd.jobs.request import JobRequest, check_rate
-from scoutd.runtime.loop import WIRE_LIMIT_HZ, ConnectSettings, ControlLoop, Tick
+from scoutd.runtime.loop import WIRE_LIMIT_HZ, Tick
 from scoutd.runtime.route import Leg, RouteSource
-from scoutd.runtime.safety import SafetyLayer
 
 DEFAULT_ROUTE = (
     Leg("forward 1 m", 5.0, 0.2, 0.0),
@@ -103,16 +102,8 @@ def run_drive(
         if request.live is not None:
             view = open_live_view(request.live, robot, listeners=listeners)
         route = RouteSource(list(DEFAULT_ROUTE))
-        loop = ControlLoop(
-            robot.driver,
-            SafetyLayer(),
-            rate_hz=request.rate,
-            clock=robot.clock,
-            connect=ConnectSettings(zero_odometry=True),
-        )
+        loop = own_loop(robot, request.rate, (*tick_listeners, *([view] if view is not None else [])))
         loop.set_source(route)
-        for tick_listener in (*tick_listeners, *([view] if view is not None else [])):
-            loop.add_listener(tick_listener)
         watcher = _LegWatcher(robot, listeners)
         loop.add_listener(watcher)
         listeners.emit(

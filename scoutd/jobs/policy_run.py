@@ -23,7 +23,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from firmware_proto.state import SONAR_COUNT
-from scoutd.jobs.common import ON_ALERT, TASKS, RobotChoice, new_session_path
+from scoutd.jobs.common import ON_ALERT, TASKS, RobotChoice, new_session_path, own_loop
 from scoutd.jobs.demo import session_meta
 from scoutd.jobs.events import Listeners
 from scoutd.jobs.live import check_live, live_robot_choice, open_live_view
@@ -594,8 +594,6 @@ def run_policy(
     from scoutd.jobs.common import make_input_source
     from scoutd.outputs import check_output
     from scoutd.robot import open_robot
-    from scoutd.runtime.loop import ConnectSettings
-    from scoutd.runtime.safety import SafetyLayer
 
     listeners = listeners or Listeners()
     if request.handover == "socket":
@@ -619,15 +617,7 @@ def run_policy(
             world = World.load(world_name)
             if request.task in world.tasks:
                 robot.sim.robot.place(world.task_start(request.task))
-        loop = ControlLoop(
-            robot.driver,
-            SafetyLayer(),
-            rate_hz=request.rate,
-            clock=robot.clock,
-            connect=ConnectSettings(zero_odometry=True),
-        )
-        for tick_listener in tick_listeners:
-            loop.add_listener(tick_listener)
+        loop = own_loop(robot, request.rate, tick_listeners)
         handover = None
         out_dir = Path(request.record) if request.record else data.interventions
         if request.handover != "none":
