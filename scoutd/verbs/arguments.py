@@ -43,36 +43,28 @@ positive_int = whole_number(1)
 non_negative_int = whole_number(0)
 
 
-def positive_seconds(text: str) -> float:
-    """A duration above 0 s."""
-    value = _number(text, float, "a number of seconds above 0")
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be a number of seconds above 0, got {text!r}")
-    return value
+def real_number(kind: str, *, above_zero: bool) -> Callable[[str], float]:
+    """A finite number above 0 (``above_zero``) or of 0 or more; ``kind`` is what the error
+    says was expected."""
+
+    def parse(text: str) -> float:
+        value = _number(text, float, kind)
+        if value < 0 or (above_zero and value == 0):
+            raise argparse.ArgumentTypeError(f"must be {kind}, got {text!r}")
+        return value
+
+    parse.__name__ = "number"
+    return parse
 
 
-def non_negative_seconds(text: str) -> float:
-    """A duration of 0 s or more."""
-    value = _number(text, float, "a number of seconds, 0 or more")
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be a number of seconds, 0 or more, got {text!r}")
-    return value
-
-
-def positive_float(text: str) -> float:
-    """A number above 0 (thresholds, tolerances)."""
-    value = _number(text, float, "a number above 0")
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be a number above 0, got {text!r}")
-    return value
-
-
-def non_negative_float(text: str) -> float:
-    """A number of 0 or more (a tolerance that may be zero)."""
-    value = _number(text, float, "a number, 0 or more")
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be a number, 0 or more, got {text!r}")
-    return value
+#: Durations (episode time, run time, hand-over time).
+positive_seconds = real_number("a number of seconds above 0", above_zero=True)
+#: Durations that may be zero (the reset time between episodes).
+non_negative_seconds = real_number("a number of seconds, 0 or more", above_zero=False)
+#: Thresholds.
+positive_float = real_number("a number above 0", above_zero=True)
+#: A tolerance that may be zero.
+non_negative_float = real_number("a number, 0 or more", above_zero=False)
 
 
 def rate_hz(limit_hz: float) -> Callable[[str], float]:
