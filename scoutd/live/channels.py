@@ -82,6 +82,10 @@ SONAR_RING_RADIUS_M = 7.5 * METRES_PER_INCH
 NO_ECHO_IN = 255
 #: A trail of 20 s at 10 Hz: long enough to see a manoeuvre, short enough to stay cheap.
 DEFAULT_TRAIL_LENGTH = 200
+#: In recordings the path trails go every 20th step (every 2 s at 10 Hz): every pose is already
+#: on ``/odom/pose``, and a 200-pose trail on every step made a step about 18 kB instead of
+#: under 1 kB and cost the loop thread about 0.2 ms (bench/recorder_cost.py).
+RECORDING_TRAIL_EVERY_STEPS = 20
 
 _NS = 1_000_000_000
 

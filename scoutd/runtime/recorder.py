@@ -40,7 +40,7 @@ from firmware_proto.errors import ScoutError
 from firmware_proto.state import ScoutState
 from scoutd.durable import USER_DATA_MODE, fsync_directory
 from scoutd.live.channels import CHANNELS as STANDARD_CHANNELS
-from scoutd.live.channels import StandardChannels, StepEvent, world_scene_from_meta
+from scoutd.live.channels import RECORDING_TRAIL_EVERY_STEPS, StandardChannels, StepEvent, world_scene_from_meta
 
 FORMAT_VERSION = 1
 PROFILE = "superscout"
@@ -213,7 +213,7 @@ class Recorder:
         self._episode_last_s: float | None = None
         self._episode_safety_events = 0
         self._sequence: dict[int, int] = {}
-        self._standard = StandardChannels() if standard_channels else None
+        self._standard = StandardChannels(trail_every=RECORDING_TRAIL_EVERY_STEPS) if standard_channels else None
         started_unix_ns = time.time_ns()
         started_s = float(clock())
         session = {

@@ -43,7 +43,7 @@ from firmware_proto.units import METRES_PER_TENTH_INCH, RADIANS_PER_TENTH_DEGREE
 from scoutd.durable import atomic_write
 from scoutd.learning.dataset import SONAR_COUNT, DemoArrays
 from scoutd.live.channels import CHANNELS as STANDARD_CHANNELS
-from scoutd.live.channels import StandardChannels, StepEvent, world_scene_from_meta
+from scoutd.live.channels import RECORDING_TRAIL_EVERY_STEPS, StandardChannels, StepEvent, world_scene_from_meta
 from scoutd.outputs import OutputRefusedError, check_output
 from scoutd.runtime.recorder import (
     EPISODE_TOPIC,
@@ -863,7 +863,7 @@ def export_foxglove(path: str | os.PathLike, out_mcap: str | os.PathLike, *, for
 
     added: list[tuple[int, str, bytes]] = []
     if not has_standard:
-        mapper = StandardChannels()
+        mapper = StandardChannels(trail_every=RECORDING_TRAIL_EVERY_STEPS)
         scene = world_scene_from_meta(recording.meta)
         if scene is not None:
             message = mapper.scene(time_ns(started_s), scene)
