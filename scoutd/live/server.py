@@ -10,7 +10,11 @@ leaves), so with no viewer a tick costs the loop an append and the publisher a t
 and nothing is encoded or sent. When the publisher falls behind, the oldest tick is dropped
 and counted (``stats.dropped_ticks``); the SDK in turn drops the oldest message for a viewer
 that stops reading (``message_backlog_size``), so a slow or vanished viewer can never delay a
-tick. Also owns relaying client-published velocity messages to
+tick. The publisher is woken once per ``LIVE_BATCH_S`` of ticks rather than on every tick (and
+at once for a tick that carries a safety event): each wake-up of the publisher and of the
+SDK's sender costs more than the messages it sends (bench/live_cost.py), and every tick is
+still published, with its own time, at most about a tenth of a second late. Also owns relaying
+client-published velocity messages to
 ``BrowserTeleop`` and re-sending the static world scene to each new subscriber.
 
 Must never: block or do encoding or network work on the loop's thread, queue without bound,
@@ -65,6 +69,12 @@ LIVE_TRAIL_EVERY_TICKS = 5
 #: is the same on almost every tick, and one message fewer per tick is one frame fewer for the
 #: SDK to send (bench/live_cost.py). Recordings keep it on every step.
 LIVE_BUMPER_EVERY_TICKS = 10
+#: The publisher wakes when the oldest waiting tick is this old (two ticks at 10 Hz), or at once
+#: for a tick with a safety event. Waking it and the SDK's sender once per tick cost more than
+#: encoding and sending the messages (about 30 and 25 us a wake-up, against 4 us a message); two
+#: ticks a wake-up cut the view's CPU per tick by about a third (bench/live_cost.py), and a
+#: viewer sees each tick at most this much plus a tick late, each with its own time.
+LIVE_BATCH_S = 0.08
 
 
 class LiveViewError(ScoutError):
@@ -75,6 +85,8 @@ class LiveViewError(ScoutError):
 class LiveStats:
     ticks_queued: int = 0
     ticks_published: int = 0
+    #: Times the loop (or a subscription change) woke the publisher.
+    wakeups: int = 0
     #: Messages encoded and handed to the SDK, by topic (only channels a viewer subscribed to).
     messages_published: Counter[str] = field(default_factory=Counter)
     dropped_ticks: int = 0
@@ -137,6 +149,7 @@ class LiveView:
         teleop_mapping: TeleopMapping | None = None,
         queue_ticks: int = DEFAULT_QUEUE_TICKS,
         viewer_backlog: int = DEFAULT_VIEWER_BACKLOG,
+        batch_s: float = LIVE_BATCH_S,
         name: str = "scoutd",
         seat_keeper=None,
     ) -> None:
@@ -144,6 +157,9 @@ class LiveView:
             raise ValueError(f"live view port must be 0..65535, got {port!r}")
         if not (isinstance(queue_ticks, int) and queue_ticks >= 1):
             raise ValueError(f"queue_ticks must be a whole number >= 1, got {queue_ticks!r}")
+        if not (isinstance(batch_s, int | float) and 0.0 <= batch_s <= 1.0):
+            raise ValueError(f"batch_s must be 0..1 s, got {batch_s!r}")
+        self.batch_s = float(batch_s)
         self.address = address
         self.requested_port = port
         self.allow_teleop = bool(allow_teleop)
@@ -163,6 +179,8 @@ class LiveView:
         # can give (a third of an Event's); at most one ring waits at a time (``_rung``).
         self._doorbell: queue.SimpleQueue[None] = queue.SimpleQueue()
         self._rung = False
+        #: When the first tick not yet rung for was queued (the loop's thread only).
+        self._batch_start_s: float | None = None
         self._scene_wanted = threading.Event()
         self._stopping = threading.Event()
         self._context = Context()
@@ -255,11 +273,16 @@ class LiveView:
             self.stats.dropped_ticks += 1
         self._queue.append((tick, reading, true_pose))
         self.stats.ticks_queued += 1
-        self._ring()
+        if self._batch_start_s is None:
+            self._batch_start_s = tick.host_monotonic_s
+        if tick.events or tick.host_monotonic_s - self._batch_start_s >= self.batch_s:
+            self._batch_start_s = None
+            self._ring()
 
     def _ring(self) -> None:
         if not self._rung:
             self._rung = True
+            self.stats.wakeups += 1
             self._doorbell.put(None)
 
     # -- the publisher thread ----------------------------------------------------------------

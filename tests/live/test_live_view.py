@@ -208,7 +208,9 @@ def test_a_viewer_that_stops_reading_never_delays_a_tick(running):
     assert len(ticks) >= 150 and all(t.command is not None for t in ticks)  # the loop went on
     assert run.view.stats.dropped_ticks == 0  # the publisher kept up; the SDK dropped for the viewer
     wait_ticks(run, lambda t: True, max_ticks=2)
-    assert run.view.stats.ticks_published >= run.view.stats.ticks_queued - 3
+    # the publisher kept up: no more waiting than one batch of ticks (and the few in flight)
+    one_batch = math.ceil(run.view.batch_s * 50.0) + 1
+    assert run.view.stats.ticks_published >= run.view.stats.ticks_queued - one_batch - 3
     watcher.first("/wheels", timeout_s=5)  # a healthy viewer is still served
     watcher.close()
     stuck.close()
@@ -234,11 +236,36 @@ def test_nothing_is_encoded_without_a_viewer_and_a_viewer_gets_only_what_it_subs
     assert published["/odom/path"] == after_leaving
 
 
+def fake_tick(index, host_s=0.0, events=()):
+    return type("T", (), {"annotations": {}, "index": index, "host_monotonic_s": host_s, "events": events})()
+
+
 def test_the_queue_is_bounded_and_drops_the_oldest():
     view = LiveView(port=0, queue_ticks=3)  # not started: nothing consumes the queue
-    run_ticks = [type("T", (), {"annotations": {}, "index": i})() for i in range(5)]
+    run_ticks = [fake_tick(i, 0.1 * i) for i in range(5)]
     for tick in run_ticks:
         view.on_tick(tick)
     assert view.stats.dropped_ticks == 2
     assert [entry[0].index for entry in view._queue] == [2, 3, 4]
     assert view._doorbell.qsize() == 1  # one ring waits for the publisher, however many ticks
+
+
+def test_the_publisher_is_woken_once_per_batch_of_ticks_and_at_once_for_a_safety_event():
+    view = LiveView(port=0, batch_s=0.08)  # not started: the test plays the publisher's part
+    rang = []
+
+    def tick(index, host_s, events=()):
+        view.on_tick(fake_tick(index, host_s, events))
+        rang.append(view._doorbell.qsize())
+        while not view._doorbell.empty():  # what the publisher does when it wakes
+            view._doorbell.get_nowait()
+            view._rung = False
+
+    for i in range(6):  # 10 Hz: every second tick wakes it
+        tick(i, 0.1 * i)
+    assert rang == [0, 1, 0, 1, 0, 1]
+    tick(6, 0.6, events=("bumper",))  # a safety event goes out at once
+    assert rang[-1] == 1
+    assert [entry[0].index for entry in view._queue] == list(range(7))  # every tick is kept for it
+    with pytest.raises(ValueError, match="batch_s"):
+        LiveView(port=0, batch_s=5)
