@@ -35,7 +35,7 @@ import math
 from collections import deque
 from collections.abc import Container, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 from foxglove.messages import (
     Color,
@@ -180,9 +180,9 @@ CHANNELS: dict[str, ChannelSpec] = _channel_specs()
 SIM_ONLY_TOPICS = frozenset({TOPIC_TRUE_PATH, TOPIC_WORLD})
 
 
-@dataclass(frozen=True)
-class StandardMessage:
-    """One encoded message of a standard channel, stamped with Unix nanoseconds."""
+class StandardMessage(NamedTuple):
+    """One encoded message of a standard channel, stamped with Unix nanoseconds (a named tuple:
+    made several times a tick, and a frozen dataclass costs three times as much to make)."""
 
     topic: str
     log_time_ns: int
