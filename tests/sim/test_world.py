@@ -24,6 +24,7 @@ SHIPPED = {
     "wall-bends-away",
     "hallway-widening",
     "wall-weak-echoes",
+    "wall-end-round",
 }
 HALF_12_5 = math.radians(12.5)
 
