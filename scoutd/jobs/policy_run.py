@@ -65,6 +65,8 @@ class Trace:
     truth: list[tuple[float, float, float] | None] = field(default_factory=list)
     #: Per state: True while a person drove after a hand-over (the plot draws that stretch apart).
     by_person: list[bool] = field(default_factory=list)
+    #: Per state: the bumper as read (a press is a False -> True edge).
+    bumper: list[bool] = field(default_factory=list)
     bumper_presses: int = 0
     alerts: list[dict] = field(default_factory=list)
     events: list[str] = field(default_factory=list)
@@ -89,6 +91,7 @@ class TraceListener:
         self.trace.odometry.append((s.x_m, s.y_m, s.heading_rad))
         self.trace.truth.append(self._true_pose() if self._true_pose else None)
         self.trace.by_person.append(bool(self._in_handover()))
+        self.trace.bumper.append(bool(s.bumper))
         if s.bumper and not self._bumper_was:
             self.trace.bumper_presses += 1
         self._bumper_was = s.bumper
@@ -97,15 +100,22 @@ class TraceListener:
 
 
 class MonitorListener:
-    """Feeds every state to the monitor; calls ``on_alert(tick, verdict, history)`` on alerts."""
+    """Feeds every state to the monitor; calls ``on_alert(tick, verdict, history)`` on alerts.
 
-    def __init__(self, monitor: OnlineMonitor, on_alert, history_steps: int | None = None) -> None:
+    ``paused()`` True: a person is driving after a hand-over. The monitor watches the network,
+    not the person: an alert then would stop the very demonstration it asked for.
+    """
+
+    def __init__(
+        self, monitor: OnlineMonitor, on_alert, history_steps: int | None = None, paused=lambda: False
+    ) -> None:
         self.monitor = monitor
         self.on_alert = on_alert
         self.history: deque = deque(maxlen=history_steps or monitor.window)
+        self._paused = paused
 
     def on_tick(self, tick: Tick) -> None:
-        if tick.state is None:
+        if tick.state is None or self._paused():
             return
         self.history.append(list(tick.state.sonar_ranges_in))
         verdict = self.monitor.update(tick.state.sonar_ranges_in, tick.host_monotonic_s)
@@ -265,7 +275,7 @@ class PolicyRun:
         self.loop.run(duration_s=ring_s + self.loop.period_s, connect=False, shutdown=False)
         self._listeners = [TraceListener(self.trace, self.true_pose, lambda: self.in_handover)]
         if self.monitor is not None:
-            self._listeners.append(MonitorListener(self.monitor, self._alert))
+            self._listeners.append(MonitorListener(self.monitor, self._alert, paused=lambda: self.in_handover))
         for listener in self._listeners:
             self.loop.add_listener(listener)
         self.loop.set_source(self.source)

@@ -251,3 +251,35 @@ def test_an_old_torch_bundle_still_runs_and_says_how_to_convert_it(wall_model, r
     assert code == 0, err
     hint = [line for line in err.splitlines() if "old torch-format bundle" in line]
     assert len(hint) == 1 and f"scoutctl model convert {tmp_path / 'old.pt'}" in hint[0]
+
+
+def test_the_monitor_does_not_stop_the_person_it_handed_over_to(wall_model, tmp_path):
+    # Round the end of a wall the network's sensor picture is new, and so is the person's: an
+    # alert raised while they drive used to stop them where they took over, so the recorded
+    # intervention showed nothing but a robot standing still.
+    from scoutd.jobs.common import RobotChoice
+    from scoutd.jobs.policy_run import RunRequest, run_policy
+    from scoutd.userdata import DataLayout
+
+    result = run_policy(
+        RunRequest(
+            model=str(wall_model),
+            duration=45,
+            handover="scripted",
+            handover_time=10,
+            requests=str(tmp_path / "r.jsonl"),
+            record=str(tmp_path / "interventions"),
+        ),
+        RobotChoice(sim=True, world="wall-end-round", seed=7),
+        data=DataLayout(tmp_path),
+    )
+    trace = result.trace
+    by_person = np.asarray(trace.by_person)
+    assert by_person.any(), "the run never handed over: the test needs an alert"
+    t = np.asarray(trace.t)
+    for alert in trace.alerts:
+        assert not by_person[np.searchsorted(t, alert["t"])], f"alert while the person drove: {alert['description']}"
+    xy = np.asarray(trace.truth)[:, :2]
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], by_person.astype(np.int8), [0]))))
+    for first, stop in zip(edges[::2], edges[1::2], strict=True):
+        assert np.hypot(*(xy[stop - 1] - xy[first])) > 0.3, "the person did not move the robot after the hand-over"
