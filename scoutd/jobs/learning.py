@@ -268,12 +268,26 @@ class TrainRequest(SelectionRequest):
             raise RequestError("--out", "give the model bundle to write")
 
     def all_files(self) -> list[str]:
+        """The files given, then every recording in ``append`` that holds an episode (a run
+        that never handed over leaves an intervention file of events only: nothing to learn
+        from, and no reason to refuse the folder)."""
         files = list(self.files)
         if self.append:
             from scoutd.runtime.recording import list_recordings
 
-            files += [str(p) for p in list_recordings(self.append) if str(p) not in files]
+            files += [str(p) for p in list_recordings(self.append) if str(p) not in files and _holds_an_episode(p)]
         return files
+
+
+def _holds_an_episode(path: Path) -> bool:
+    """False only for a readable recording without one episode; any other trouble is left for
+    loading to report, with the file named."""
+    from scoutd.runtime.recording import RecordingError, open_recording
+
+    try:
+        return bool(open_recording(path).episodes)
+    except RecordingError:
+        return True
 
 
 #: Below this many usable steps a 9-6-2 network learns noise; refuse rather than write a model.

@@ -283,3 +283,23 @@ def test_the_monitor_does_not_stop_the_person_it_handed_over_to(wall_model, tmp_
     edges = np.flatnonzero(np.diff(np.concatenate(([0], by_person.astype(np.int8), [0]))))
     for first, stop in zip(edges[::2], edges[1::2], strict=True):
         assert np.hypot(*(xy[stop - 1] - xy[first])) > 0.3, "the person did not move the robot after the hand-over"
+
+
+def test_retraining_with_append_passes_over_a_run_that_never_handed_over(wall_model, wall_demo, run_cli, tmp_path):
+    # A clean run with --handover still leaves its intervention file (the safety events, no
+    # episode); `train --append` on the folder refused it: "no usable steps".
+    record = tmp_path / "interventions"
+    code, out, err = run_cli(
+        "run", wall_model, "--sim", "--duration", "5", "--json", "--requests", tmp_path / "r.jsonl",
+        "--handover", "scripted", "--record", record,
+    )  # fmt: skip
+    assert code == 0, err
+    assert not json.loads(out)["interventions"]
+    (quiet,) = record.glob("*.mcap")
+    assert not open_recording(quiet).episodes
+    code, out, err = run_cli(
+        "train", wall_demo, "--append", record, "--out", tmp_path / "m.safetensors", "--seeds", "1", "--epochs", "3",
+        "--json",
+    )  # fmt: skip
+    assert code == 0, err
+    assert json.loads(out)["files"] == [str(wall_demo)]
