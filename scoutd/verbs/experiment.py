@@ -21,6 +21,7 @@ from scoutd.jobs.experiment import (
 )
 from scoutd.verbs.arguments import positive_int
 from scoutd.verbs.helpers import example, layout, request_from_args
+from scoutd.verbs.improve import add_improve_options, check_options, cmd_improve
 
 
 def add_parser(sub) -> None:
@@ -28,9 +29,16 @@ def add_parser(sub) -> None:
         "experiment",
         help="reproduce the paper's experiments in simulation (Tables 1 and 2)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog=example("scoutctl experiment wall-follow --quick\nscoutctl experiment midline --out results/midline"),
+        epilog=example(
+            "scoutctl experiment wall-follow --quick\nscoutctl experiment midline --out results/midline\n"
+            "scoutctl experiment improve --world room --rounds 3"
+        ),
     )
-    p.add_argument("which", choices=EXPERIMENTS, help="which experiment: wall-follow (Table 1) or midline (Table 2)")
+    p.add_argument(
+        "which",
+        choices=(*EXPERIMENTS, "improve"),
+        help="which experiment: wall-follow (Table 1), midline (Table 2), or improve (the ask-for-help loop)",
+    )
     full, quick = ExperimentPlan.default, ExperimentPlan.QUICK
     p.add_argument(
         "--quick",
@@ -58,10 +66,14 @@ def add_parser(sub) -> None:
         help="run again into a directory an earlier experiment used, replacing its report and models",
     )
     p.add_argument("--json", action="store_true", help="print the tables' figures as JSON")
+    add_improve_options(p)
     p.set_defaults(func=cmd_experiment)
 
 
 def cmd_experiment(args) -> int:
+    check_options(args)
+    if args.which == "improve":
+        return cmd_improve(args)
     require_torch("scoutctl experiment")
     request = request_from_args(ExperimentRequest, args)
     out = Path(request.out) if request.out else layout(args).experiments / request.which

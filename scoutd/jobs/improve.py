@@ -1,0 +1,427 @@
+"""The improve experiment (issue 13 §5, beyond the paper): close the ask-for-help loop and
+measure whether it helps.
+
+The paper proposes that the monitor's requests for new demonstrations improve the robot, but
+never tests it. This job does: a network trained on the base task (left wall-following along
+``straight-wall``) runs in a world that differs from training; on each alert the scripted
+person takes over and demonstrates (the run's existing hand-over, recorded as intervention
+episodes); the network is retrained on the base demonstrations plus every intervention so far
+(``scoutctl train --append``) and runs again, for N rounds. Each round it also runs on the
+training world, so forgetting would show.
+
+Owns: ``ImprovePlan`` / ``ImproveRequest`` (every option and its default), ``ChangedRegion``
+(where the test world differs from training, from the world files), ``run_improve`` and its
+report (markdown, JSON, one figure per round) with the goals checked. Must never: change the
+method or the person to meet a goal (it reports what it measured), print, or write into a
+folder that already holds anything.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, ClassVar
+
+import numpy as np
+
+from scoutd.jobs.events import Listeners
+from scoutd.jobs.request import JobRequest, check_at_least, check_choice
+
+TASK = "wall-follow-left"
+BASE_WORLD = "straight-wall"
+#: The worlds the loop can be tested in: each differs from straight-wall in one situation.
+IMPROVE_WORLDS: Mapping[str, str] = MappingProxyType(
+    {
+        "wall-end-round": "the wall ends: follow it round its free end and back along the far side",
+        "room": "a corner: the wall ahead turns the followed wall through 90 degrees (four of them)",
+        "hallway-narrowing": "a narrowing hallway: the left wall steps in by 0.5 m at x = 6 m",
+    }
+)
+DEFAULT_IMPROVE_WORLD = "wall-end-round"
+
+#: The changed region compares the noise-free sonar picture along each world's ideal path up to
+#: this range: what a wall-follower 0.6 m from its wall acts on (its side and diagonal sonars).
+#: Farther walls (a hallway's far side at 1.4 m) are not part of the situation it was taught.
+PICTURE_REACH_M = 1.0
+#: A sonar whose reading differs from training by more than this (about 4 in, a little over
+#: the emulator's noise) marks the path point as changed.
+PICTURE_TOLERANCE_M = 0.1
+#: Spacing of the path points the picture is computed at.
+PATH_STEP_M = 0.05
+
+
+class ChangedRegion:
+    """Where the test world differs from training, from the two world files.
+
+    Along the test world's ideal path, every ``PATH_STEP_M``: the sixteen noise-free sonar
+    ranges of a robot on the path facing along it, clipped at ``PICTURE_REACH_M``, against the
+    same picture at the middle of the training world's path. A path point is changed when any
+    sonar differs by more than ``PICTURE_TOLERANCE_M``; a position is in the changed region when
+    its nearest path point is changed (so a robot that strays off the path round a wall's end
+    still counts as being there).
+    """
+
+    def __init__(self, test_world, train_world, task: str = TASK) -> None:
+        from sim_backend.world import PathGeometry
+
+        self.world = test_world
+        self.task = task
+        self.path = PathGeometry(test_world.task(task).ideal_path)
+        train_path = PathGeometry(train_world.task(task).ideal_path)
+        middle = train_path.length / 2
+        trained = _picture(train_world, train_path.point_at(middle), train_path.heading_at(middle))
+        self.along_m = np.arange(0.0, self.path.length + 1e-9, PATH_STEP_M)
+        self.changed = np.array(
+            [
+                np.abs(_picture(test_world, self.path.point_at(s), self.path.heading_at(s)) - trained).max()
+                > PICTURE_TOLERANCE_M
+                for s in self.along_m
+            ]
+        )
+
+    def contains(self, x: float, y: float) -> bool:
+        s = self.path.project(x, y)[0]
+        return bool(self.changed[min(int(round(s / PATH_STEP_M)), len(self.changed) - 1)])
+
+    def mask(self, xy: np.ndarray) -> np.ndarray:
+        return np.array([self.contains(x, y) for x, y in np.asarray(xy).reshape(-1, 2)], dtype=bool)
+
+    def spans(self) -> list[tuple[int, int]]:
+        """The changed stretches as (first, stop) indices into ``along_m``."""
+        edges = np.flatnonzero(np.diff(np.concatenate(([0], self.changed.astype(np.int8), [0]))))
+        return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+
+    def stretches(self) -> list[np.ndarray]:
+        """The changed stretches of the ideal path, as (K, 2) point arrays (for the figure)."""
+        return [np.array([self.path.point_at(s) for s in self.along_m[a:b]]) for a, b in self.spans()]
+
+    def describe(self) -> str:
+        parts = [f"{self.along_m[a]:.2f}-{self.along_m[b - 1]:.2f} m" for a, b in self.spans()]
+        return (
+            f"along the ideal path of {self.world.name} ({self.path.length:.2f} m): {', '.join(parts) or 'nowhere'} "
+            f"(noise-free sonar picture within {PICTURE_REACH_M:g} m differs from {BASE_WORLD}'s by more than "
+            f"{PICTURE_TOLERANCE_M:g} m)"
+        )
+
+
+def _picture(world, xy: np.ndarray, heading: float) -> np.ndarray:
+    """The sixteen noise-free sonar ranges (m) of a robot at ``xy`` facing ``heading``, clipped at the reach."""
+    from sim_backend.sonar import DEFAULT_HALF_ANGLE_RAD, SONAR_COUNT, transducer_pose
+    from sim_backend.world import Pose
+
+    pose = Pose(float(xy[0]), float(xy[1]), float(heading))
+    ranges = []
+    for sonar in range(SONAR_COUNT):
+        origin = transducer_pose(pose, sonar)
+        echo_m = world.nearest_echo_m(origin.x, origin.y, origin.heading, DEFAULT_HALF_ANGLE_RAD, PICTURE_REACH_M)
+        ranges.append(min(echo_m, PICTURE_REACH_M))
+    return np.asarray(ranges)
+
+
+@dataclass(frozen=True)
+class ImprovePlan:
+    world: str = DEFAULT_IMPROVE_WORLD
+    rounds: int = 3
+    #: The base demonstrations (straight-wall), as the wall-following experiment records a set.
+    episodes: int = 3
+    episode_time_s: float = 60.0
+    seeds: int = 5
+    epochs: int = 100
+    run_time_s: float = 60.0
+    #: How long the person drives after each alert before handing back.
+    handover_time_s: float = 15.0
+    rate_hz: float = 10.0
+    #: The emulator's seed for every run (the same each round: only the model changes).
+    sim_seed: int = 7
+
+    QUICK: ClassVar[Mapping[str, Any]] = MappingProxyType(
+        {"episodes": 2, "episode_time_s": 40.0, "seeds": 1, "epochs": 40, "run_time_s": 40.0, "handover_time_s": 10.0}
+    )
+
+
+@dataclass(frozen=True)
+class ImproveRequest(JobRequest):
+    world: str = DEFAULT_IMPROVE_WORLD
+    rounds: int = 3
+    quick: bool = False
+    #: None: DATA/experiments/improve.
+    out: str | None = None
+
+    def validate(self) -> None:
+        check_choice("world", self.world, tuple(IMPROVE_WORLDS))
+        check_at_least("rounds", self.rounds, 1)
+
+    def plan(self) -> ImprovePlan:
+        return ImprovePlan(world=self.world, rounds=self.rounds, **(ImprovePlan.QUICK if self.quick else {}))
+
+
+def check_improve_out(out: Path) -> None:
+    """Before any work: ``out`` is a new or empty folder (every round's files are new, and an
+    earlier loop's interventions must never be appended to this one's by accident)."""
+    from scoutd.outputs import OutputRefusedError
+
+    if out.exists() and not out.is_dir():
+        raise OutputRefusedError(f"{out} is a file, not a folder; give --out a new folder for the experiment")
+    if out.is_dir() and any(out.iterdir()):
+        raise OutputRefusedError(
+            f"{out} already holds files (an earlier run?); give --out a new or empty folder, "
+            "the loop appends every recording it finds there"
+        )
+
+
+#: Goals of the issue, as (name, statement); the report says of each met or not met.
+GOALS = (
+    ("alerts_halved_after_one_round", "after one round, alerts in the changed region fall by half or more"),
+    ("no_collision_after_three_rounds", "after three rounds, the changed region is driven with no collision"),
+    ("original_task_error_within_10_percent", "the original task's positional error rises by no more than 10 %"),
+)
+
+
+def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = None) -> dict[str, Any]:
+    """The loop as ``plan`` says, into ``out`` (report.md, report.json, round-N.png, the base
+    demonstrations, interventions and models). A ``round`` event per round; returns the report."""
+    from scoutd.jobs.common import RobotChoice, make_input_source
+    from scoutd.jobs.demo import DemoRequest, record_session
+    from scoutd.jobs.learning import TrainRequest, run_training
+    from scoutd.jobs.policy_run import RunRequest, run_policy
+    from scoutd.learning.bundle import BUNDLE_SUFFIX
+    from scoutd.reports.improve_plots import plot_round
+    from scoutd.robot import open_robot
+    from scoutd.userdata import DataLayout
+    from sim_backend.world import World
+
+    listeners = listeners or Listeners()
+    started = time.monotonic()
+    test_world, base_world = World.load(plan.world), World.load(BASE_WORLD)
+    region = ChangedRegion(test_world, base_world)
+    data = DataLayout(out)
+    for folder in ("demos", "interventions", "models"):
+        (out / folder).mkdir(parents=True, exist_ok=True)
+
+    robot = open_robot(RobotChoice(sim=True, world=BASE_WORLD, seed=1).url(TASK))
+    try:
+        person = make_input_source("scripted", robot, world_name=BASE_WORLD, task=TASK, seed=1)
+        demo = record_session(
+            robot,
+            person.source,
+            DemoRequest(
+                task=TASK, episodes=plan.episodes, episode_time=plan.episode_time_s, reset_time=1.0, rate=plan.rate_hz
+            ),
+            out_dir=out / "demos",
+            input_name="scripted",
+            world_name=BASE_WORLD,
+            reset_hook=person.reset_hook,
+        ).file
+    finally:
+        robot.close()
+    listeners.emit(
+        "demos", f"base demonstrations: {demo} ({plan.episodes} x {plan.episode_time_s:g} s in {BASE_WORLD})"
+    )
+
+    rounds = []
+    for n in range(plan.rounds + 1):
+        model = out / "models" / f"round-{n}{BUNDLE_SUFFIX}"
+        appended = [str(p) for p in sorted((out / "interventions").glob("*.mcap"))]
+        trained = run_training(
+            TrainRequest(
+                files=(str(demo),),
+                out=str(model),
+                seeds=plan.seeds,
+                epochs=plan.epochs,
+                append=str(out / "interventions") if appended else None,
+            ),
+            progress=False,
+            verb="scoutctl experiment improve",
+        )
+        run = run_policy(
+            RunRequest(
+                model=str(model),
+                task=TASK,
+                duration=plan.run_time_s,
+                rate=plan.rate_hz,
+                on_alert="stop",
+                requests=str(data.requests),
+                handover="scripted",
+                handover_time=plan.handover_time_s,
+                record=str(out / "interventions"),
+            ),
+            RobotChoice(sim=True, world=plan.world, seed=plan.sim_seed),
+            data=data,
+        )
+        original = run_policy(
+            RunRequest(model=str(model), task=TASK, duration=plan.run_time_s, rate=plan.rate_hz, on_alert="continue"),
+            RobotChoice(sim=True, world=BASE_WORLD, seed=plan.sim_seed),
+            data=data,
+        )
+        row = round_figures(n, run, original, region, test_world)
+        row.update(
+            model=str(model),
+            trained_on=list(trained.files),
+            training_steps=int(trained.selection.keep.size),
+            key_sensors=list(trained.selection.key_names),
+        )
+        row["figure"] = str(
+            plot_round(
+                run.trace,
+                region,
+                out / f"round-{n}.png",
+                title=(
+                    f"round {n} on {plan.world}: {row['alerts']['changed_region']} alerts in the changed region, "
+                    f"{row['intervention_steps']} intervention steps recorded"
+                ),
+            )
+        )
+        rounds.append(row)
+        listeners.emit("round", round_line(row), round=n, row=row)
+
+    report = {
+        "plan": asdict(plan),
+        "task": TASK,
+        "base_world": BASE_WORLD,
+        "changed_region": region.describe(),
+        "rounds": rounds,
+        "goals": check_goals(rounds),
+        "seconds": round(time.monotonic() - started, 1),
+    }
+    (out / "report.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
+    (out / "report.md").write_text(markdown(report))
+    return report
+
+
+def round_figures(n: int, run, original, region: ChangedRegion, world) -> dict[str, Any]:
+    """One round's measurements from its run in the test world and its run on the original task."""
+    trace = run.trace
+    xy = np.asarray([p[:2] for p in trace.truth], dtype=float).reshape(-1, 2)
+    by_person = np.asarray(trace.by_person, dtype=bool)
+    network = ~by_person
+    inside = region.mask(xy)
+    bumper = np.asarray(trace.bumper, dtype=bool)
+    press = bumper & ~np.concatenate(([False], bumper[:-1]))
+    error = np.array([world.distance_to_ideal_path(TASK, x, y) for x, y in xy])
+    driven = inside & network
+    alerts_inside = [a for a in trace.alerts if a["true_pose"] and region.contains(*a["true_pose"][:2])]
+    return {
+        "round": n,
+        "alerts": {"changed_region": len(alerts_inside), "total": len(trace.alerts)},
+        "alert_kinds": sorted({a["kind"] for a in trace.alerts}),
+        "interventions": len(run.interventions),
+        "intervention_steps": int(sum(i["steps"] or 0 for i in run.interventions)),
+        "changed_region": {
+            "network_steps": int(driven.sum()),
+            "person_steps": int((inside & by_person).sum()),
+            "positional_error_m": float(error[driven].mean()) if driven.any() else None,
+            "collisions": int((press & inside).sum()),
+        },
+        "collisions": {"total": int(press.sum()), "network": int((press & network).sum())},
+        "positional_error_m": float(error[network].mean()) if network.any() else None,
+        "original_task": {
+            "positional_error_m": original.metrics.positional_error_m,
+            "mean_vector_difference": original.metrics.mean_vector_difference,
+            "collisions": original.metrics.collisions,
+            "alerts": original.metrics.alerts,
+            "failed": original.metrics.failed,
+        },
+    }
+
+
+def check_goals(rounds: list[dict]) -> dict[str, dict[str, Any]]:
+    """Each goal with what was measured; ``met`` is None when the loop ran too few rounds to say."""
+    base = rounds[0]
+    goals: dict[str, dict[str, Any]] = {}
+    before = base["alerts"]["changed_region"]
+    if len(rounds) > 1:
+        after = rounds[1]["alerts"]["changed_region"]
+        met = after <= before / 2 if before else None
+        goals["alerts_halved_after_one_round"] = {"before": before, "after": after, "met": met}
+    else:
+        goals["alerts_halved_after_one_round"] = {"before": before, "after": None, "met": None}
+    if len(rounds) > 3:
+        third = rounds[3]["changed_region"]
+        goals["no_collision_after_three_rounds"] = {
+            "collisions": third["collisions"],
+            "network_steps": third["network_steps"],
+            "met": third["collisions"] == 0 and third["network_steps"] > 0,
+        }
+    else:
+        goals["no_collision_after_three_rounds"] = {"collisions": None, "network_steps": None, "met": None}
+    errors = [r["original_task"]["positional_error_m"] for r in rounds]
+    worst = max(errors[1:], default=None)
+    ratio = worst / errors[0] if worst is not None and errors[0] else None
+    goals["original_task_error_within_10_percent"] = {
+        "round_0_m": errors[0],
+        "worst_later_m": worst,
+        "ratio": ratio,
+        "met": None if ratio is None else bool(ratio <= 1.10),
+    }
+    for name, statement in GOALS:
+        goals[name]["goal"] = statement
+    return goals
+
+
+def _m(value) -> str:
+    return "-" if value is None or (isinstance(value, float) and not math.isfinite(value)) else f"{value:.3f}"
+
+
+def round_line(row: dict) -> str:
+    """One round in a line (the verb's progress)."""
+    region, original = row["changed_region"], row["original_task"]
+    return (
+        f"round {row['round']}: alerts {row['alerts']['changed_region']} in the changed region / "
+        f"{row['alerts']['total']} total, error there {_m(region['positional_error_m'])} m, "
+        f"collisions there {region['collisions']}, original task error {_m(original['positional_error_m'])} m, "
+        f"{row['intervention_steps']} intervention steps"
+    )
+
+
+TABLE_HEADER = (
+    "| round | trained on (files) | alerts in changed region | alerts total | error in changed region (m) "
+    "| collisions in changed region | collisions total | original task error (m) | intervention steps |"
+)
+
+
+def table(report: dict) -> list[str]:
+    lines = [TABLE_HEADER, "|" + "---|" * 9]
+    for r in report["rounds"]:
+        region, original = r["changed_region"], r["original_task"]
+        lines.append(
+            f"| {r['round']} | {len(r['trained_on'])} | {r['alerts']['changed_region']} | {r['alerts']['total']} "
+            f"| {_m(region['positional_error_m'])} | {region['collisions']} "
+            f"| {r['collisions']['total']} | {_m(original['positional_error_m'])} | {r['intervention_steps']} |"
+        )
+    return lines
+
+
+def markdown(report: dict) -> str:
+    plan = report["plan"]
+    lines = [
+        f"# Improve: the ask-for-help loop on {plan['world']} (simulation)",
+        "",
+        (
+            f"Base: {plan['episodes']} x {plan['episode_time_s']:g} s of {report['task']} demonstrations in "
+            f"{report['base_world']}; each round trains ({plan['seeds']} seeds, {plan['epochs']} epochs) on them plus "
+            f"every intervention so far (`--append`), runs {plan['run_time_s']:g} s in {plan['world']} with the "
+            f"scripted person taking over for {plan['handover_time_s']:g} s on each alert, and "
+            f"{plan['run_time_s']:g} s on {report['base_world']} (the original task). Round 0 is the base network."
+        ),
+        "",
+        f"Changed region: {report['changed_region']}.",
+        "",
+        *table(report),
+        "",
+        "## Goals",
+        "",
+    ]
+    for goal in report["goals"].values():
+        verdict = {True: "met", False: "NOT met", None: "not measured (too few rounds)"}[goal["met"]]
+        shown = ", ".join(
+            f"{k} {_m(v) if isinstance(v, float) else v}" for k, v in goal.items() if k not in ("met", "goal")
+        )
+        lines.append(f"- {goal['goal']}: {shown} — {verdict}")
+    lines += ["", "## Figures", ""] + [f"- round {r['round']}: {Path(r['figure']).name}" for r in report["rounds"]]
+    lines += ["", f"{report['seconds']:.0f} s in all."]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,76 @@
+"""``scoutctl experiment improve``: its options, and printing the improve job's rounds and report.
+
+Owns: the options only ``improve`` takes (``--world``, ``--rounds``), turning them into an
+``ImproveRequest`` and showing the report. Must never: run any part of the loop itself
+(``scoutd.jobs.improve`` does).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from scoutd.jobs.common import require_torch
+from scoutd.jobs.events import CallbackListener, Listeners
+from scoutd.jobs.improve import IMPROVE_WORLDS, ImproveRequest, check_improve_out, run_improve, table
+from scoutd.verbs.arguments import positive_int
+from scoutd.verbs.helpers import CliError, layout
+
+#: The options of the paper's experiments that mean nothing to ``improve``, and the reverse.
+PAPER_ONLY = ("seeds", "sets", "force")
+IMPROVE_ONLY = ("world", "rounds")
+
+
+def add_improve_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("improve (the ask-for-help loop, beyond the paper)")
+    g.add_argument(
+        "--world",
+        choices=tuple(IMPROVE_WORLDS),
+        default=None,
+        help="the world that differs from training: "
+        + "; ".join(f"{name}: {what}" for name, what in IMPROVE_WORLDS.items())
+        + f" (default {ImproveRequest.default('world')})",
+    )
+    g.add_argument(
+        "--rounds",
+        type=positive_int,
+        default=None,
+        help="times the network is retrained on the interventions and run again "
+        f"(default {ImproveRequest.default('rounds')}; round 0, the base network, is always run)",
+    )
+
+
+def check_options(args: argparse.Namespace) -> None:
+    """One clear error for an option the chosen experiment does not take."""
+    improve = args.which == "improve"
+    for name in PAPER_ONLY if improve else IMPROVE_ONLY:
+        if getattr(args, name, None) not in (None, False):
+            other = "wall-follow and midline" if improve else "improve"
+            raise CliError(f"--{name} is an option of `scoutctl experiment {other}` only; leave it out here")
+
+
+def cmd_improve(args: argparse.Namespace) -> int:
+    require_torch("scoutctl experiment improve")
+    request = ImproveRequest(
+        world=args.world or ImproveRequest.default("world"),
+        rounds=args.rounds or ImproveRequest.default("rounds"),
+        quick=args.quick,
+        out=args.out,
+    )
+    out = Path(request.out) if request.out else layout(args).experiments / "improve"
+    check_improve_out(out)
+    listeners = Listeners([] if args.json else [CallbackListener(lambda event: print(event.text, flush=True))])
+    report = run_improve(request.plan(), out, listeners=listeners)
+    if args.json:
+        print(json.dumps(report, indent=2, default=float))
+    else:
+        print()
+        print("\n".join(table(report)))
+        print()
+        print((out / "report.md").read_text().split("## Goals", 1)[1].split("## Figures", 1)[0].strip())
+        print(
+            f"\nreport: {out / 'report.md'}, {out / 'report.json'}; figures: {out}/round-*.png; "
+            f"{report['seconds']:.0f} s"
+        )
+    return 0

@@ -1,0 +1,105 @@
+"""scoutctl experiment improve: the ask-for-help loop end to end at its quick size (every round
+trained, run with the person taking over on alerts, its interventions recorded and appended to
+the next round's training, the report and a figure per round), where the changed region is,
+and one clear error for each kind of bad input."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from scoutd.jobs.improve import GOALS, IMPROVE_WORLDS, ChangedRegion
+from sim_backend.world import World
+
+
+def test_the_changed_region_comes_from_the_world_files():
+    base = World.load("straight-wall")
+    wall_end = ChangedRegion(World.load("wall-end-round"), base)
+    # along the wall it is the training picture; round the free end (x = 5 m) it is not
+    assert not wall_end.contains(2.5, -0.6) and not wall_end.contains(2.5, 0.6)
+    assert wall_end.contains(5.6, 0.0) and wall_end.contains(4.8, -0.6) and wall_end.contains(4.8, 0.6)
+    assert len(wall_end.spans()) == 1
+    assert len(ChangedRegion(World.load("room"), base).spans()) == 4  # one per corner
+    assert not ChangedRegion(base, base).changed.any()
+    narrowing = ChangedRegion(World.load("hallway-narrowing"), base)
+    assert narrowing.contains(8.0, -0.1) and not narrowing.contains(3.0, 0.4)
+
+
+def test_quick_improve_loop_records_and_appends_the_interventions(tmp_path, run_cli):
+    out = tmp_path / "improve"
+    code, stdout, err = run_cli("experiment", "improve", "--quick", "--rounds", "1", "--json", "--out", out)
+    assert code == 0, err
+    report = json.loads(stdout)
+    assert report == json.loads((out / "report.json").read_text())
+    assert report["plan"]["world"] == "wall-end-round" and report["plan"]["rounds"] == 1
+    rounds = report["rounds"]
+    assert [r["round"] for r in rounds] == [0, 1]
+    for row in rounds:
+        assert set(row["alerts"]) == {"changed_region", "total"}
+        assert row["alerts"]["changed_region"] <= row["alerts"]["total"]
+        assert {"positional_error_m", "collisions", "network_steps"} <= set(row["changed_region"])
+        assert row["original_task"]["positional_error_m"] < 0.3
+        assert (out / f"round-{row['round']}.png").read_bytes()[:4] == b"\x89PNG"
+    # round 0 (the base network) asked for help where the wall ends, and the person's driving was recorded
+    first = rounds[0]
+    assert first["alerts"]["changed_region"] >= 1 and first["interventions"] >= 1 and first["intervention_steps"] > 0
+    recorded = sorted(str(p) for p in (out / "interventions").glob("*.mcap"))
+    assert recorded
+    # ... and round 1 was trained on the base demonstrations plus those interventions (--append)
+    assert rounds[0]["trained_on"] == [rounds[0]["trained_on"][0]]
+    assert rounds[1]["trained_on"][0] == rounds[0]["trained_on"][0]
+    assert set(rounds[0]["trained_on"][1:] + rounds[1]["trained_on"][1:]) <= set(recorded)
+    assert rounds[1]["trained_on"][1:]
+    assert rounds[1]["training_steps"] >= rounds[0]["training_steps"] + first["intervention_steps"]
+    assert set(report["goals"]) == {name for name, _ in GOALS}
+    assert report["goals"]["no_collision_after_three_rounds"]["met"] is None  # one round cannot say
+    assert isinstance(report["goals"]["alerts_halved_after_one_round"]["met"], bool)
+    md = (out / "report.md").read_text()
+    assert "Changed region" in md and "| round |" in md and "## Goals" in md
+
+
+@pytest.mark.parametrize(
+    ("argv", "said"),
+    [
+        (["--world", "moon"], "--world: invalid choice: 'moon'"),
+        (["--rounds", "0"], "--rounds: must be a whole number of at least 1"),
+    ],
+)
+def test_bad_improve_values_give_one_clear_error(argv, said, tmp_path, capsys):
+    from scoutd import cli
+
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["experiment", "improve", "--quick", "--out", str(tmp_path / "x"), *argv])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and said in err and "Traceback" not in err
+    assert [line for line in err.splitlines() if "error:" in line] == [err.strip().splitlines()[-1]]
+    assert not (tmp_path / "x").exists()
+
+
+def test_an_option_of_the_paper_experiments_is_refused_by_improve(tmp_path, run_cli):
+    code, out, err = run_cli("experiment", "improve", "--quick", "--seeds", "2", "--out", tmp_path / "x")
+    assert code != 0 and "--seeds" in err and "wall-follow and midline" in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "x").exists()
+
+
+def test_the_loop_refuses_a_folder_that_already_holds_files(tmp_path, run_cli):
+    (tmp_path / "notes.txt").write_text("mine")
+    code, out, err = run_cli("experiment", "improve", "--quick", "--out", tmp_path)
+    assert code != 0 and str(tmp_path) in err and "new or empty folder" in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert [p.name for p in tmp_path.iterdir()] == ["notes.txt"]
+
+
+def test_the_paper_experiments_refuse_the_improve_options(tmp_path, run_cli):
+    code, out, err = run_cli("experiment", "wall-follow", "--quick", "--world", "room", "--out", tmp_path / "x")
+    assert code != 0 and "--world" in err and "improve" in err
+    assert not (tmp_path / "x").exists()
+
+
+def test_every_improve_world_has_the_task_and_a_changed_region():
+    base = World.load("straight-wall")
+    for name in IMPROVE_WORLDS:
+        region = ChangedRegion(World.load(name), base)
+        assert 0 < np.mean(region.changed) < 1, name
