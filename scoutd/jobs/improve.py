@@ -136,11 +136,22 @@ class ImprovePlan:
     #: How long the person drives after each alert before handing back.
     handover_time_s: float = 15.0
     rate_hz: float = 10.0
-    #: The emulator's seed for every run (the same each round: only the model changes).
-    sim_seed: int = 7
+    #: Runs in the test world per round, the emulator (and the person) seeded 7, 8, ... (the same
+    #: seeds each round: only the model changes). One run is one draw of sonar noise; alerts
+    #: are counted per run, as means over these.
+    runs_per_round: int = 3
+    first_sim_seed: int = 7
 
     QUICK: ClassVar[Mapping[str, Any]] = MappingProxyType(
-        {"episodes": 2, "episode_time_s": 40.0, "seeds": 1, "epochs": 40, "run_time_s": 40.0, "handover_time_s": 10.0}
+        {
+            "episodes": 2,
+            "episode_time_s": 40.0,
+            "seeds": 1,
+            "epochs": 40,
+            "run_time_s": 40.0,
+            "handover_time_s": 10.0,
+            "runs_per_round": 1,
+        }
     )
 
 
@@ -238,27 +249,30 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
             progress=False,
             verb="scoutctl experiment improve",
         )
-        run = run_policy(
-            RunRequest(
-                model=str(model),
-                task=TASK,
-                duration=plan.run_time_s,
-                rate=plan.rate_hz,
-                on_alert="stop",
-                requests=str(data.requests),
-                handover="scripted",
-                handover_time=plan.handover_time_s,
-                record=str(out / "interventions"),
-            ),
-            RobotChoice(sim=True, world=plan.world, seed=plan.sim_seed),
-            data=data,
-        )
+        runs = [
+            run_policy(
+                RunRequest(
+                    model=str(model),
+                    task=TASK,
+                    duration=plan.run_time_s,
+                    rate=plan.rate_hz,
+                    on_alert="stop",
+                    requests=str(data.requests),
+                    handover="scripted",
+                    handover_time=plan.handover_time_s,
+                    record=str(out / "interventions"),
+                ),
+                RobotChoice(sim=True, world=plan.world, seed=plan.first_sim_seed + k),
+                data=data,
+            )
+            for k in range(plan.runs_per_round)
+        ]
         original = run_policy(
             RunRequest(model=str(model), task=TASK, duration=plan.run_time_s, rate=plan.rate_hz, on_alert="continue"),
-            RobotChoice(sim=True, world=BASE_WORLD, seed=plan.sim_seed),
+            RobotChoice(sim=True, world=BASE_WORLD, seed=plan.first_sim_seed),
             data=data,
         )
-        row = round_figures(n, run, original, region, test_world)
+        row = round_figures(n, runs, original, region, test_world)
         row.update(
             model=str(model),
             trained_on=list(trained.files),
@@ -267,12 +281,12 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
         )
         row["figure"] = str(
             plot_round(
-                run.trace,
+                [run.trace for run in runs],
                 region,
                 out / f"round-{n}.png",
                 title=(
-                    f"round {n} on {plan.world}: {row['alerts']['changed_region']} alerts in the changed region, "
-                    f"{row['intervention_steps']} intervention steps recorded"
+                    f"round {n} on {plan.world}, {len(runs)} run(s): {row['alerts']['changed_region']} alerts in the "
+                    f"changed region, {row['intervention_steps']} intervention steps recorded"
                 ),
             )
         )
@@ -293,8 +307,8 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
     return report
 
 
-def round_figures(n: int, run, original, region: ChangedRegion, world) -> dict[str, Any]:
-    """One round's measurements from its run in the test world and its run on the original task."""
+def _run_figures(run, region: ChangedRegion, world) -> dict[str, Any]:
+    """What one run in the test world measured: per state, where the network drove."""
     trace = run.trace
     xy = np.asarray([p[:2] for p in trace.truth], dtype=float).reshape(-1, 2)
     by_person = np.asarray(trace.by_person, dtype=bool)
@@ -303,22 +317,57 @@ def round_figures(n: int, run, original, region: ChangedRegion, world) -> dict[s
     bumper = np.asarray(trace.bumper, dtype=bool)
     press = bumper & ~np.concatenate(([False], bumper[:-1]))
     error = np.array([world.distance_to_ideal_path(TASK, x, y) for x, y in xy])
-    driven = inside & network
-    alerts_inside = [a for a in trace.alerts if a["true_pose"] and region.contains(*a["true_pose"][:2])]
     return {
-        "round": n,
-        "alerts": {"changed_region": len(alerts_inside), "total": len(trace.alerts)},
-        "alert_kinds": sorted({a["kind"] for a in trace.alerts}),
+        "alerts_changed_region": sum(
+            1 for a in trace.alerts if a["true_pose"] and region.contains(*a["true_pose"][:2])
+        ),
+        "alerts_total": len(trace.alerts),
+        "alert_kinds": [a["kind"] for a in trace.alerts],
         "interventions": len(run.interventions),
         "intervention_steps": int(sum(i["steps"] or 0 for i in run.interventions)),
-        "changed_region": {
-            "network_steps": int(driven.sum()),
-            "person_steps": int((inside & by_person).sum()),
-            "positional_error_m": float(error[driven].mean()) if driven.any() else None,
-            "collisions": int((press & inside).sum()),
+        "error_changed_region": error[inside & network],
+        "error_network": error[network],
+        "network_steps_changed_region": int((inside & network).sum()),
+        "person_steps_changed_region": int((inside & by_person).sum()),
+        "collisions_changed_region": int((press & inside).sum()),
+        "collisions_total": int(press.sum()),
+        "collisions_network": int((press & network).sum()),
+    }
+
+
+def _mean_or_none(values: np.ndarray) -> float | None:
+    return float(values.mean()) if values.size else None
+
+
+def round_figures(n: int, runs: list, original, region: ChangedRegion, world) -> dict[str, Any]:
+    """One round's measurements from its runs in the test world and its run on the original
+    task. Alerts are per run (mean over the runs, each run's count kept); errors are over every
+    state the network drove; collisions and steps are summed over the runs."""
+    each = [_run_figures(run, region, world) for run in runs]
+
+    def total(key: str) -> int:
+        return int(sum(r[key] for r in each))
+
+    return {
+        "round": n,
+        "runs": len(each),
+        "alerts": {
+            "changed_region": total("alerts_changed_region") / len(each),
+            "total": total("alerts_total") / len(each),
+            "changed_region_per_run": [r["alerts_changed_region"] for r in each],
+            "total_per_run": [r["alerts_total"] for r in each],
         },
-        "collisions": {"total": int(press.sum()), "network": int((press & network).sum())},
-        "positional_error_m": float(error[network].mean()) if network.any() else None,
+        "alert_kinds": sorted({kind for r in each for kind in r["alert_kinds"]}),
+        "interventions": total("interventions"),
+        "intervention_steps": total("intervention_steps"),
+        "changed_region": {
+            "network_steps": total("network_steps_changed_region"),
+            "person_steps": total("person_steps_changed_region"),
+            "positional_error_m": _mean_or_none(np.concatenate([r["error_changed_region"] for r in each])),
+            "collisions": total("collisions_changed_region"),
+        },
+        "collisions": {"total": total("collisions_total"), "network": total("collisions_network")},
+        "positional_error_m": _mean_or_none(np.concatenate([r["error_network"] for r in each])),
         "original_task": {
             "positional_error_m": original.metrics.positional_error_m,
             "mean_vector_difference": original.metrics.mean_vector_difference,
@@ -371,26 +420,28 @@ def round_line(row: dict) -> str:
     """One round in a line (the verb's progress)."""
     region, original = row["changed_region"], row["original_task"]
     return (
-        f"round {row['round']}: alerts {row['alerts']['changed_region']} in the changed region / "
-        f"{row['alerts']['total']} total, error there {_m(region['positional_error_m'])} m, "
+        f"round {row['round']}: alerts per run {row['alerts']['changed_region']:.2f} in the changed region / "
+        f"{row['alerts']['total']:.2f} total, error there {_m(region['positional_error_m'])} m, "
         f"collisions there {region['collisions']}, original task error {_m(original['positional_error_m'])} m, "
         f"{row['intervention_steps']} intervention steps"
     )
 
 
 TABLE_HEADER = (
-    "| round | trained on (files) | alerts in changed region | alerts total | error in changed region (m) "
-    "| collisions in changed region | collisions total | original task error (m) | intervention steps |"
+    "| round | trained on (files) | alerts per run in changed region | alerts per run | network steps in changed "
+    "region | error in changed region (m) | collisions in changed region | collisions total "
+    "| original task error (m) | intervention steps |"
 )
 
 
 def table(report: dict) -> list[str]:
-    lines = [TABLE_HEADER, "|" + "---|" * 9]
+    lines = [TABLE_HEADER, "|" + "---|" * 10]
     for r in report["rounds"]:
-        region, original = r["changed_region"], r["original_task"]
+        region, original, alerts = r["changed_region"], r["original_task"], r["alerts"]
         lines.append(
-            f"| {r['round']} | {len(r['trained_on'])} | {r['alerts']['changed_region']} | {r['alerts']['total']} "
-            f"| {_m(region['positional_error_m'])} | {region['collisions']} "
+            f"| {r['round']} | {len(r['trained_on'])} | {alerts['changed_region']:.2f} "
+            f"({'+'.join(map(str, alerts['changed_region_per_run']))}) | {alerts['total']:.2f} "
+            f"| {region['network_steps']} | {_m(region['positional_error_m'])} | {region['collisions']} "
             f"| {r['collisions']['total']} | {_m(original['positional_error_m'])} | {r['intervention_steps']} |"
         )
     return lines
@@ -404,7 +455,8 @@ def markdown(report: dict) -> str:
         (
             f"Base: {plan['episodes']} x {plan['episode_time_s']:g} s of {report['task']} demonstrations in "
             f"{report['base_world']}; each round trains ({plan['seeds']} seeds, {plan['epochs']} epochs) on them plus "
-            f"every intervention so far (`--append`), runs {plan['run_time_s']:g} s in {plan['world']} with the "
+            f"every intervention so far (`--append`), runs {plan['runs_per_round']} x {plan['run_time_s']:g} s in "
+            f"{plan['world']} (emulator seeds {plan['first_sim_seed']} on) with the "
             f"scripted person taking over for {plan['handover_time_s']:g} s on each alert, and "
             f"{plan['run_time_s']:g} s on {report['base_world']} (the original task). Round 0 is the base network."
         ),
@@ -412,6 +464,10 @@ def markdown(report: dict) -> str:
         f"Changed region: {report['changed_region']}.",
         "",
         *table(report),
+        "",
+        "Alerts are means over the runs (each run's count in brackets). The error in the changed region "
+        "is over the states the network drove there: a network that asks for help early drives less of the "
+        "region (the network steps column), so its error there covers only the approach.",
         "",
         "## Goals",
         "",

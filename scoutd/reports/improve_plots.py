@@ -1,8 +1,9 @@
-"""The improve experiment's figure: one round's run in the changed world, with its alerts, the
-person's interventions and the changed region marked.
+"""The improve experiment's figure: one round's runs in the changed world, with their alerts,
+the person's interventions and the changed region marked.
 
-Owns: that figure (built on ``run_plots.run_figure``, the changed stretches of the ideal path
-drawn as a band under it). Must never: compute metrics, alerts or the region itself.
+Owns: that figure (built on ``run_plots.run_figure`` for the round's first run, the others
+drawn thinner over it, the changed stretches of the ideal path as a band under them). Must
+never: compute metrics, alerts or the region itself.
 """
 
 from __future__ import annotations
@@ -13,31 +14,47 @@ import numpy as np
 from matplotlib.lines import Line2D
 
 from scoutd.reports.figures import save_png
-from scoutd.reports.run_plots import run_figure
+from scoutd.reports.run_plots import ALERT_COLOUR, PERSON_COLOUR, ROBOT_COLOUR, run_figure
 
 REGION_COLOUR = "gold"
 
 
-def plot_round(trace, region, out_png: str | Path, *, title: str) -> Path:
-    """``trace``: the round's run (``policy_run.Trace``, true poses); ``region``: the
-    ``ChangedRegion`` of its world. Saved as PNG at ``out_png``."""
+def _path_and_alerts(trace) -> tuple[np.ndarray, list, np.ndarray]:
     xy = np.asarray([p[:2] for p in trace.truth], dtype=float).reshape(-1, 2)
     alerts_xy = [a["true_pose"][:2] for a in trace.alerts if a["true_pose"]]
+    return xy, alerts_xy, np.asarray(trace.by_person, dtype=bool)
+
+
+def plot_round(traces: list, region, out_png: str | Path, *, title: str) -> Path:
+    """``traces``: the round's runs (``policy_run.Trace``, true poses), the first drawn in
+    full; ``region``: the ``ChangedRegion`` of their world. Saved as PNG at ``out_png``."""
+    xy, alerts_xy, by_person = _path_and_alerts(traces[0])
     fig = run_figure(
         xy,
         alerts_xy,
         title=title,
         world=region.world,
         ideal_path=region.world.task(region.task).ideal_path,
-        handover=np.asarray(trace.by_person, dtype=bool),
+        handover=by_person,
     )
     ax = fig.axes[0]
     for stretch in region.stretches():
         ax.plot(
             stretch[:, 0], stretch[:, 1], color=REGION_COLOUR, linewidth=14, alpha=0.35, zorder=0, solid_capstyle="butt"
         )
+    for trace in traces[1:]:
+        xy, alerts_xy, by_person = _path_and_alerts(trace)
+        ax.plot(xy[:, 0], xy[:, 1], color=ROBOT_COLOUR, linewidth=0.8, alpha=0.5, zorder=3)
+        person = np.where(by_person[:, None], xy, np.nan)
+        ax.plot(person[:, 0], person[:, 1], color=PERSON_COLOUR, linewidth=2.0, alpha=0.6, zorder=4)
+        for x, y in alerts_xy:
+            ax.plot(x, y, marker="X", markersize=7, color=ALERT_COLOUR, markeredgecolor="white", alpha=0.8, zorder=6)
     legend = ax.get_legend()
     handles = list(legend.legend_handles) if legend is not None else []
+    if len(traces) > 1:
+        handles.append(
+            Line2D([], [], color=ROBOT_COLOUR, linewidth=0.8, alpha=0.5, label=f"the other {len(traces) - 1} run(s)")
+        )
     handles.append(Line2D([], [], color=REGION_COLOUR, linewidth=8, alpha=0.35, label="changed region (ideal path)"))
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, borderaxespad=0.0)
     return save_png(fig, Path(out_png))

@@ -37,8 +37,8 @@ def test_quick_improve_loop_records_and_appends_the_interventions(tmp_path, run_
     rounds = report["rounds"]
     assert [r["round"] for r in rounds] == [0, 1]
     for row in rounds:
-        assert set(row["alerts"]) == {"changed_region", "total"}
-        assert row["alerts"]["changed_region"] <= row["alerts"]["total"]
+        assert row["runs"] == 1 and len(row["alerts"]["total_per_run"]) == 1
+        assert row["alerts"]["changed_region"] <= row["alerts"]["total"] == sum(row["alerts"]["total_per_run"])
         assert {"positional_error_m", "collisions", "network_steps"} <= set(row["changed_region"])
         assert row["original_task"]["positional_error_m"] < 0.3
         assert (out / f"round-{row['round']}.png").read_bytes()[:4] == b"\x89PNG"
