@@ -285,8 +285,9 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
                 region,
                 out / f"round-{n}.png",
                 title=(
-                    f"round {n} on {plan.world}, {len(runs)} run(s): {row['alerts']['changed_region']} alerts in the "
-                    f"changed region, {row['intervention_steps']} intervention steps recorded"
+                    f"round {n} on {plan.world}, {len(runs)} run(s): {row['alerts']['changed_region']:.2f} alerts per "
+                    f"run in the changed region, {row['collisions']['total']} collision(s), "
+                    f"{row['intervention_steps']} intervention steps recorded"
                 ),
             )
         )
@@ -325,6 +326,11 @@ def _run_figures(run, region: ChangedRegion, world) -> dict[str, Any]:
         "alert_kinds": [a["kind"] for a in trace.alerts],
         "interventions": len(run.interventions),
         "intervention_steps": int(sum(i["steps"] or 0 for i in run.interventions)),
+        # an alert no one took over from: the safety layer refuses the hand-over's reset while
+        # the bumper is pressed, so a network that hit the wall before the monitor spoke stays put
+        "alerts_unanswered": sum(
+            1 for a in trace.alerts if a.get("request_id") not in {i["request_id"] for i in run.interventions}
+        ),
         "error_changed_region": error[inside & network],
         "error_network": error[network],
         "network_steps_changed_region": int((inside & network).sum()),
@@ -360,6 +366,7 @@ def round_figures(n: int, runs: list, original, region: ChangedRegion, world) ->
         "alert_kinds": sorted({kind for r in each for kind in r["alert_kinds"]}),
         "interventions": total("interventions"),
         "intervention_steps": total("intervention_steps"),
+        "alerts_unanswered": total("alerts_unanswered"),
         "changed_region": {
             "network_steps": total("network_steps_changed_region"),
             "person_steps": total("person_steps_changed_region"),
@@ -430,7 +437,7 @@ def round_line(row: dict) -> str:
 TABLE_HEADER = (
     "| round | trained on (files) | alerts per run in changed region | alerts per run | network steps in changed "
     "region | error in changed region (m) | collisions in changed region | collisions total "
-    "| original task error (m) | intervention steps |"
+    "| original task error (m) | intervention steps (alerts no one took over from) |"
 )
 
 
@@ -442,7 +449,8 @@ def table(report: dict) -> list[str]:
             f"| {r['round']} | {len(r['trained_on'])} | {alerts['changed_region']:.2f} "
             f"({'+'.join(map(str, alerts['changed_region_per_run']))}) | {alerts['total']:.2f} "
             f"| {region['network_steps']} | {_m(region['positional_error_m'])} | {region['collisions']} "
-            f"| {r['collisions']['total']} | {_m(original['positional_error_m'])} | {r['intervention_steps']} |"
+            f"| {r['collisions']['total']} | {_m(original['positional_error_m'])} | {r['intervention_steps']} "
+            f"({r['alerts_unanswered']}) |"
         )
     return lines
 
@@ -467,7 +475,9 @@ def markdown(report: dict) -> str:
         "",
         "Alerts are means over the runs (each run's count in brackets). The error in the changed region "
         "is over the states the network drove there: a network that asks for help early drives less of the "
-        "region (the network steps column), so its error there covers only the approach.",
+        "region (the network steps column), so its error there covers only the approach. An alert no one "
+        "took over from came after the network had hit the wall: the safety layer refuses the hand-over's "
+        "reset while the bumper is pressed.",
         "",
         "## Goals",
         "",

@@ -45,6 +45,7 @@ def test_quick_improve_loop_records_and_appends_the_interventions(tmp_path, run_
     # round 0 (the base network) asked for help where the wall ends, and the person's driving was recorded
     first = rounds[0]
     assert first["alerts"]["changed_region"] >= 1 and first["interventions"] >= 1 and first["intervention_steps"] > 0
+    assert first["alerts_unanswered"] == first["alerts"]["total"] - first["interventions"]
     recorded = sorted(str(p) for p in (out / "interventions").glob("*.mcap"))
     assert recorded
     # ... and round 1 was trained on the base demonstrations plus those interventions (--append)
