@@ -28,11 +28,23 @@ class EncodeError(ScoutError, ValueError):
 
 
 class FrameError(ScoutError):
-    """Bytes that failed frame validation. ``raw`` holds the offending bytes if known."""
+    """Bytes that failed frame validation. ``raw`` holds the offending bytes if known.
+
+    The bytes ride in ``args`` beside the message rather than in an attribute: the frame finder
+    makes tens of thousands of these a second on a noisy stream, and an exception without an
+    instance dictionary is about half the cost to build. ``str()`` stays the message alone.
+    """
 
     def __init__(self, message: str, raw: bytes = b"") -> None:
-        super().__init__(message)
-        self.raw = bytes(raw)
+        super().__init__(message, bytes(raw))
+
+    @property
+    def raw(self) -> bytes:
+        args = self.args
+        return args[1] if len(args) > 1 else b""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
 
 
 class BadStartError(FrameError):

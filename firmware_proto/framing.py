@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import NamedTuple
+from zlib import adler32
 
 from firmware_proto.errors import (
     BadEndError,
@@ -34,6 +35,9 @@ MAX_WIRE_LENGTH = 0xFFFF
 #: frame a Scout sends or a Scout client needs is far smaller.
 DEFAULT_MAX_LENGTH = 4092
 _START_BYTES = bytes((START,))
+#: The longest LENGTH whose frame (LENGTH + 4 bytes of at most 0xFF) sums below Adler-32's
+#: modulus 65521, so that Adler-32 carries the exact byte sum.
+_ADLER_EXACT_LENGTH = 65520 // 0xFF - 4
 
 
 class Frame(NamedTuple):
@@ -161,66 +165,69 @@ class FrameFinder:
 
     def _scan_bytes(self, data: bytes, out: list[Frame | FrameError]) -> int:
         """Append what ``data`` holds to ``out``; return where the unfinished tail begins."""
-        # This loop is the finder's whole cost (see bench/frame_finder.py), hence the local
-        # names, the batched frame count, and errors built without their Python __init__ (the
-        # fields are set directly; ``raw`` is already bytes here).
+        # This loop is the finder's whole cost (see bench/frame_finder.py), hence: local names
+        # for everything it touches; the frame count taken from the list's growth at the end;
+        # errors built without their Python __init__ (``raw`` rides in ``args``, see
+        # FrameError); the end of the data found by the IndexError of reading past it, not by
+        # a bounds test per candidate; and the checksum through zlib's Adler-32, whose low
+        # half is 1 + the plain byte sum while that sum stays below 65521 (frames up to
+        # ``_ADLER_EXACT_LENGTH``), at half the cost of ``sum()``.
         max_length = self.max_length
         append = out.append
         find = data.find
+        adler = adler32
         new_frame = tuple.__new__  # skips the named tuple's Python-level __new__
         new_error = Exception.__new__
-        error: FrameError  # one name for the three kinds a false start can be
-        frames = bad_lengths = bad_ends = bad_sums = garbage = 0
+        frame_cls = Frame
+        start_byte = _START_BYTES
+        exact_length = _ADLER_EXACT_LENGTH
+        listed = len(out)
+        bad_lengths = bad_ends = bad_sums = garbage = 0
         i = 0
         n = len(data)
-        while i < n:
-            if data[i] != START:
-                j = find(_START_BYTES, i)
-                if j < 0:
-                    garbage += n - i
-                    i = n
-                    break
-                garbage += j - i
-                i = j
-            if n - i < 3:
-                break
-            length = data[i + 1] | (data[i + 2] << 8)
-            if length < MIN_LENGTH or length > max_length:
-                bad_lengths += 1
-                error = new_error(BadLengthError, f"LENGTH {length} outside {MIN_LENGTH}..{max_length}")
-                error.raw = data[i : i + 3]
-                append(error)
-                i += 1
-                continue
-            end = i + length + 4
-            if end > n:
-                break
-            # The end byte is checked before the sum: one index rejects almost every false
-            # start without copying or summing anything.
-            if data[end - 1] != END:
-                bad_ends += 1
-                error = new_error(BadEndError, f"end byte {data[end - 1]:02x}, not 5c")
-                error.raw = data[i:end]
-                append(error)
-                i += 1
-                continue
-            raw = data[i:end]
-            check = raw[-2]
-            if (sum(raw) - END - check) & 0xFF != check:
-                bad_sums += 1
-                error = new_error(ChecksumError, "checksum mismatch")
-                error.raw = raw
-                append(error)
-                i += 1
-                continue
-            frames += 1
-            append(new_frame(Frame, (raw[3], raw[4:-2], raw)))
-            i = end
+        try:
+            while True:
+                if data[i] != START:
+                    j = find(start_byte, i)
+                    if j < 0:
+                        garbage += n - i
+                        i = n
+                        break
+                    garbage += j - i
+                    i = j
+                length = data[i + 1] | (data[i + 2] << 8)
+                if length > max_length or length < MIN_LENGTH:
+                    bad_lengths += 1
+                    message = f"LENGTH {length} outside {MIN_LENGTH}..{max_length}"
+                    append(new_error(BadLengthError, message, data[i : i + 3]))
+                    i += 1
+                    continue
+                end = i + length + 4
+                # The end byte is checked before the sum: one index rejects almost every false
+                # start without copying or summing anything.
+                if data[end - 1] != END:
+                    bad_ends += 1
+                    append(new_error(BadEndError, f"end byte {data[end - 1]:02x}, not 5c", data[i:end]))
+                    i += 1
+                    continue
+                raw = data[i:end]
+                # The whole frame sums to S + CHECKSUM + END, where S must match CHECKSUM.
+                total = adler(raw) - 1 if length <= exact_length else sum(raw)
+                if (total - END - 2 * raw[-2]) & 0xFF:
+                    bad_sums += 1
+                    append(new_error(ChecksumError, "checksum mismatch", raw))
+                    i += 1
+                    continue
+                append(new_frame(frame_cls, (raw[3], raw[4:-2], raw)))
+                i = end
+        except IndexError:  # a candidate runs past the data: it waits for the next feed
+            pass
+        errors = bad_lengths + bad_ends + bad_sums
         counters = self.counters
-        counters.frames += frames
+        counters.frames += len(out) - listed - errors
         counters.bad_lengths += bad_lengths
         counters.bad_end_bytes += bad_ends
         counters.bad_checksums += bad_sums
-        counters.resyncs += bad_lengths + bad_ends + bad_sums
+        counters.resyncs += errors
         counters.garbage_bytes += garbage
         return i

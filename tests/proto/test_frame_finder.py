@@ -157,3 +157,22 @@ def test_decode_frame_rejects_each_fault_with_its_own_type():
         decode_frame(good[:-2] + bytes((good[-2] ^ 1,)) + good[-1:])
     with pytest.raises(BadLengthError):
         decode_frame(good + b"\x00")
+
+
+@pytest.mark.parametrize("length", [252, 253, 257, 258, 259, 300, 4092])
+def test_heaviest_frames_either_side_of_the_adler_bound_are_found_and_a_flipped_sum_rejected(length):
+    # A payload of 0xFF bytes makes the largest byte sum a frame of this LENGTH can carry; from
+    # LENGTH 258 on it passes Adler-32's modulus, and the finder must sum the plain way.
+    frame = encode_frame(0xFF, b"\xff" * (length - 2))
+    assert [e.raw for e in FrameFinder().feed(frame)] == [frame]
+    flipped = bytearray(frame)
+    flipped[-2] ^= 0x01
+    events = FrameFinder().feed(bytes(flipped))
+    assert not any(isinstance(e, Frame) for e in events)
+    assert any(isinstance(e, ChecksumError) and e.raw == bytes(flipped) for e in events)
+
+
+def test_a_frame_error_keeps_its_message_and_its_bytes():
+    error = ChecksumError("checksum mismatch", bytearray(b"\x01\x02"))
+    assert str(error) == "checksum mismatch" and error.raw == b"\x01\x02"
+    assert FrameError("no bytes").raw == b""
