@@ -39,6 +39,7 @@ import tempfile
 import threading
 import time
 from array import array
+from collections import deque
 from pathlib import Path
 
 if __name__ == "__main__":
@@ -80,34 +81,50 @@ def os_threads() -> int:
     return len(os.listdir("/proc/self/task"))
 
 
+#: Cable chunks kept for the timeline of a noise-caused latch (the last few seconds of traffic).
+TRACE_CHUNKS = 600
+
+
 class NoisyCable:
-    """Replaces bytes on the emulated port at ``rate`` per byte, both ways (seeded)."""
+    """Replaces bytes on the emulated port at ``rate`` per byte, both ways (seeded).
+
+    Keeps the last ``TRACE_CHUNKS`` chunks it carried (simulated time, direction, size, the
+    damaged positions with their bytes before and after, the chunk's first bytes), so that a
+    latch caused by noise can be explained afterwards.
+    """
 
     def __init__(self, rate: float, seed: int) -> None:
         self.rate = rate
         self.rng = random.Random(seed)
         self.corrupted = 0
         self.bytes = 0
+        self.clock = None
+        self.trace: deque = deque(maxlen=TRACE_CHUNKS)
         self._read = protocol_scoutsim.Serial.read
         self._write = protocol_scoutsim.Serial.write
 
-    def _damage(self, data: bytes) -> bytes:
+    def _damage(self, data: bytes, direction: str) -> bytes:
         out = bytearray(data)
+        damage = []
         for i in range(len(out)):
             if self.rng.random() < self.rate:
+                before = out[i]
                 out[i] ^= self.rng.randrange(1, 256)
+                damage.append((i, before, out[i]))
                 self.corrupted += 1
         self.bytes += len(out)
+        if out and self.clock is not None:
+            self.trace.append((self.clock.now(), direction, len(out), damage, bytes(data[:16])))
         return bytes(out)
 
     def install(self) -> None:
         cable = self
 
         def read(port, size=1):
-            return cable._damage(cable._read(port, size))
+            return cable._damage(cable._read(port, size), "in")
 
         def write(port, data):
-            cable._write(port, cable._damage(bytes(data)))
+            cable._write(port, cable._damage(bytes(data), "out"))
             return len(data)
 
         protocol_scoutsim.Serial.read = read
@@ -156,9 +173,24 @@ class AcknowledgingListener(RecordingListener):
 class Operator:
     """Pulls and replugs the cable on schedule, re-arms latches, samples memory and threads."""
 
-    def __init__(self, loop: ControlLoop, sim, *, unplug_every_s: float, unplug_for_s: float, warmup_s: float) -> None:
+    def __init__(
+        self,
+        loop: ControlLoop,
+        sim,
+        *,
+        unplug_every_s: float,
+        unplug_for_s: float,
+        warmup_s: float,
+        cable: NoisyCable | None = None,
+    ) -> None:
         self.loop = loop
         self.sim = sim
+        self.cable = cable
+        #: For each latch that line noise caused: its timeline (see ``_noise_timeline``).
+        self.noise_latches: list[dict] = []
+        #: The latch in progress: when it began, the last fresh state before it, the first after.
+        self._latch_timeline: dict | None = None
+        self.last_fresh_s: float | None = None
         self.unplug_every_s = unplug_every_s
         self.unplug_for_s = unplug_for_s
         self.warmup_s = warmup_s
@@ -179,10 +211,37 @@ class Operator:
         self.samples: list[dict] = []
         self.next_sample_s = self.start_s
 
+    def _noise_timeline(self, now: float) -> dict:
+        """What the cable carried from shortly before the last fresh state ahead of the latch
+        up to its re-arm, and how long the link went without an intact reply."""
+        onset = self._latch_timeline or {}
+        last_fresh = onset.get("last_fresh_s")
+        since = (last_fresh if last_fresh is not None else now) - 0.15
+        chunks = [] if self.cable is None else [c for c in self.cable.trace if c[0] >= since]
+        back = onset.get("first_fresh_s")
+        return {
+            "latched_at_s": round(onset.get("onset_s", now) - self.start_s, 3),
+            "without_intact_reply_s": None if last_fresh is None or back is None else round(back - last_fresh, 3),
+            "chunks": [
+                {
+                    "t_s": round(t - self.start_s, 4),
+                    "dir": direction,
+                    "bytes": size,
+                    "damaged": [f"{pos}:{before:02x}->{after:02x}" for pos, before, after in damage],
+                    "head": head.hex(" "),
+                }
+                for t, direction, size, damage, head in chunks
+            ],
+        }
+
     def on_tick(self, tick) -> None:
         now = self.loop.clock.now()
         self.ticks += 1
         self.fresh_ticks += tick.state is not None
+        if tick.state is not None:
+            self.last_fresh_s = now
+            if self._latch_timeline is not None and self._latch_timeline.get("first_fresh_s") is None:
+                self._latch_timeline["first_fresh_s"] = now
         for event in tick.events:
             self.events[event.kind] = self.events.get(event.kind, 0) + 1
             if event.kind == "link_down":
@@ -200,12 +259,17 @@ class Operator:
             self.unplug_behind_latch = self.replug_at_s is not None
         elif self.latched_since_s is None:
             self.latched_since_s = now
+            if tick.latched == "link_lost" and not self.unplug_behind_latch:
+                self._latch_timeline = {"onset_s": now, "last_fresh_s": self.last_fresh_s, "first_fresh_s": None}
         elif now - self.latched_since_s >= REARM_AFTER_S and self.replug_at_s is None:
             try:
                 reason = tick.latched
                 self.loop.safety.reset(now)
                 self.rearms += 1
                 cause = ("unplug" if self.unplug_behind_latch else "noise") if reason == "link_lost" else reason
+                if cause == "noise":
+                    self.noise_latches.append(self._noise_timeline(now))
+                self._latch_timeline = None
                 self.rearms_by_cause[cause] = self.rearms_by_cause.get(cause, 0) + 1
                 self.unplug_behind_latch = False
             except ResetRefusedError:
@@ -257,7 +321,10 @@ def soak(
     reset_s = 5.0
     episodes = max(1, int(duration_s // (episode_s + reset_s)))
     plan = DemoPlan(episodes=episodes, episode_time_s=episode_s, reset_time_s=reset_s)
-    operator = Operator(loop, sim, unplug_every_s=unplug_every_s, unplug_for_s=unplug_for_s, warmup_s=warmup_s)
+    operator = Operator(
+        loop, sim, unplug_every_s=unplug_every_s, unplug_for_s=unplug_for_s, warmup_s=warmup_s, cable=cable
+    )
+    cable.clock = robot.clock
     loop.add_listener(operator)
     session = DemoSession(loop, source, listener, plan, reset_hook=lambda _n: sim.robot.place(start_pose))
     wall_start = time.monotonic()
@@ -302,6 +369,7 @@ def soak(
         "rearms_by_cause": operator.rearms_by_cause,
         "noise_rearms_per_h": round(operator.rearms_by_cause.get("noise", 0) / (simulated_s / 3600.0), 2),
         "refused_rearms": operator.refused_rearms,
+        "noise_latches": operator.noise_latches,
         "events": operator.events,
         "episodes": len(reports),
         "ticks": loop.stats.ticks,
@@ -341,6 +409,18 @@ def row(figures: dict) -> str:
     )
 
 
+def print_noise_latch(latch: dict) -> None:
+    """One noise-caused latch: when, how long without an intact reply, and the cable's traffic
+    from just before the last fresh state (damaged bytes as position:before->after)."""
+    print(
+        f"{'noise latch':>26}: at {latch['latched_at_s']:.3f} s, "
+        f"{latch['without_intact_reply_s']} s without an intact reply"
+    )
+    for chunk in latch["chunks"]:
+        damaged = f" DAMAGED {' '.join(chunk['damaged'])}" if chunk["damaged"] else ""
+        print(f"{'':>28}{chunk['t_s']:>10.4f} {chunk['dir']:>3} {chunk['bytes']:>5} B  {chunk['head']}{damaged}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description="Simulated hours of demonstrations with corrupted bytes and unplugs (reliability rows 22, 23).",
@@ -363,6 +443,12 @@ def main(argv: list[str] | None = None) -> int:
         "--warmup", type=float, default=300.0, help="simulated s before the RSS baseline (default %(default)s)"
     )
     parser.add_argument("--seed", type=int, default=22)
+    parser.add_argument(
+        "--show-latches",
+        type=int,
+        default=3,
+        help="print the cable timeline of this many noise-caused latches per rate (default %(default)s)",
+    )
     args = parser.parse_args(argv)
     if not all(0.0 <= rate < 1.0 for rate in args.corrupt):
         parser.error(f"--corrupt rates are fractions of bytes in [0, 1), got {args.corrupt}")
@@ -372,10 +458,12 @@ def main(argv: list[str] | None = None) -> int:
     for rate in args.corrupt:
         figures = soak(args.hours, rate, args.unplug_every, args.unplug_for, args.episode, args.warmup, args.seed)
         runs.append(figures)
-        shown = {k: v for k, v in figures.items() if k not in ("samples", "how")}
+        shown = {k: v for k, v in figures.items() if k not in ("samples", "how", "noise_latches")}
         print(f"-- corrupt rate {rate:.2%}")
         for key, value in shown.items():
             print(f"{key:>26}: {value}")
+        for latch in figures["noise_latches"][: args.show_latches]:
+            print_noise_latch(latch)
     print()
     print(ROW_HEADER)
     for figures in runs:

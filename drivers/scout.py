@@ -87,14 +87,14 @@ MAX_SENDS = 3
 #: A reply that is merely late is harmless (it is drained before the next command).
 SEND_WIRE_FACTOR = 1.5
 SEND_SLACK_S = 0.005
-
-
-#: Zero bytes sent ahead of a resend when the send before it drew no byte at all. A command
-#: whose LENGTH byte was damaged leaves the controller waiting for the bytes that LENGTH claims
-#: (up to 255 + 4 for a damaged low byte), swallowing every resend behind it; zeros are never
-#: a START byte, so they only fill that claim, after which the controller's resync finds the
-#: resend. Without a false start they are dropped as garbage, at 3.3 ms of wire per 128 bytes.
-LENGTH_CLAIM_FILL = bytes(128)
+#: Sends in a row that drew no byte at all before the driver keeps the line quiet for the
+#: controller's frame gap (``ReplyTimeouts.controller_frame_gap_s``). One silent send is most
+#: often a command the controller dropped (a damaged byte failed its checksum), and a resend at
+#: once mends it. Two in a row mean the controller is likely still counting the bytes a damaged
+#: LENGTH claims: a damaged high byte claims up to 4 KB, over a second of wire at 38400 baud,
+#: and every resend only feeds that claim. Silence is what ends it: the controller abandons a
+#: partial frame after its frame gap and rescans what followed (resends included).
+QUIET_AFTER_SILENT_SENDS = 2
 
 
 def is_resendable(command: msg.Message) -> bool:
@@ -125,6 +125,10 @@ class ReplyTimeouts:
     special_s: float = 30.0
     #: WS answers after its own timeout at the latest; this is the margin on top of it.
     wait_stopped_margin_s: float = 1.0
+    #: The silence after which the controller gives up a partial frame and rescans the bytes
+    #: behind its start (the emulator's ``ControllerConfig.frame_gap_timeout_s``). The driver
+    #: keeps the line this quiet after ``QUIET_AFTER_SILENT_SENDS`` unanswered sends.
+    controller_frame_gap_s: float = 0.1
 
     def __post_init__(self) -> None:
         for name, value in asdict(self).items():
@@ -275,6 +279,10 @@ class ScoutDriver:
         self._down_reason: LinkError | None = None
         self._last_state: ScoutState | None = None
         self._last_state_monotonic: float | None = None
+        #: Sends in a row, across commands, that drew no byte; and, once there were
+        #: ``QUIET_AFTER_SILENT_SENDS``, the monotonic time before which nothing is written.
+        self._silent_sends = 0
+        self._quiet_until: float | None = None
 
     # -- life-cycle -------------------------------------------------------------------------
     @classmethod
@@ -410,6 +418,7 @@ class ScoutDriver:
         if link is None:
             return
         link.close()
+        self._silent_sends, self._quiet_until = 0, None  # a new link starts with a fresh controller parse
         with self._stats_lock:  # one step, so a counters snapshot never counts a link twice
             self._link = None
             self._tally.bytes_in += link.bytes_in
@@ -493,22 +502,65 @@ class ScoutDriver:
         send_s = timeout_s
         if sends > 1 and reply_size:
             send_s = (len(frame) + reply_size) * link.byte_time_s * SEND_WIRE_FACTOR + SEND_SLACK_S
-        silent = False
         for sent in range(1, sends + 1):
+            # A quiet stretch left by earlier sends: a reply to this command arriving in it (the
+            # controller's rescan found an earlier send) is taken; anything else was an older
+            # command's and is dropped.
+            reply = self._keep_quiet(link, expected_type if sent > 1 else None, reply_size, deadline)
+            if reply is not None:
+                return reply
+            if time.monotonic() >= deadline:
+                break
+            if sent > 1:
+                self._count(resends=1)
             self._drain(link)
             self._finder.reset()
-            link.write(LENGTH_CLAIM_FILL + frame if silent else frame)
+            link.write(frame)
+            on_wire_s = time.monotonic() + len(frame) * link.byte_time_s
             last = sent == sends
             before = link.bytes_in
             reply = self._await_reply(link, expected_type, reply_size, deadline, None if last else send_s)
+            if link.bytes_in != before:
+                self._silent_sends = 0
+            else:
+                self._silent_sends += 1
+                if self._silent_sends >= QUIET_AFTER_SILENT_SENDS:
+                    self._quiet_until = on_wire_s + self.timeouts.controller_frame_gap_s + SEND_SLACK_S
             if reply is not None:
                 return reply
             if last or time.monotonic() >= deadline:
                 break
-            silent = link.bytes_in == before
-            self._count(resends=1)
         self._count(timeouts=1)
         raise ReplyTimeoutError(f"no intact reply to {type_name(expected_type)} from {self.url} within {timeout_s:g} s")
+
+    def _keep_quiet(
+        self, link: SerialLink, expected_type: int | None, reply_size: int, deadline: float
+    ) -> msg.Message | None:
+        """Write nothing until the quiet stretch ends (or ``deadline``), reading meanwhile.
+
+        With ``expected_type`` the bytes are searched for that reply (a resend's wait);
+        without, they belong to an earlier command and are dropped as stale.
+        """
+        quiet_until = self._quiet_until
+        if quiet_until is None:
+            return None
+        until_s = min(quiet_until, deadline)
+        while time.monotonic() < until_s:
+            chunk = link.read_rest(reply_size or 1, until_s)
+            if not chunk:
+                if self._closed:
+                    raise LinkError(f"the driver for {self.url} was closed while keeping the line quiet")
+                continue
+            self._silent_sends = 0
+            if expected_type is None:
+                self._count(stale_bytes_drained=len(chunk))
+                continue
+            reply = self._first_reply(self._finder.feed(chunk), expected_type)
+            if reply is not None:
+                return reply
+        if time.monotonic() >= quiet_until:
+            self._quiet_until = None
+        return None
 
     def _drain(self, link: SerialLink) -> None:
         drained = 0

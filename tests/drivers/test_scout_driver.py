@@ -455,17 +455,24 @@ def test_a_port_where_nothing_answers_says_so_at_open(fake):
         pass
 
 
-def test_a_resend_after_a_silent_send_is_preceded_by_zeros_that_fill_a_damaged_length_claim(driver, fake):
-    from drivers.scout import LENGTH_CLAIM_FILL
+def test_after_two_silent_sends_the_line_is_kept_quiet_for_the_controller_frame_gap(driver, fake):
+    from drivers.scout import QUIET_AFTER_SILENT_SENDS
 
-    sent: list[bytes] = []
-    driver.add_tap(lambda direction, data, t: sent.append(data) if direction == "tx" else None)
-    fake.answer = lambda frame, n: b"" if n == 1 else state_frame(frame.type, x_tenth_in=n)
-    assert driver.drive_wheels(5, 5).x_tenth_in == 2
+    sent: list[tuple[bytes, float]] = []
+    driver.add_tap(lambda direction, data, t: sent.append((data, time.monotonic())) if direction == "tx" else None)
+    fake.answer = lambda frame, n: b"" if n <= QUIET_AFTER_SILENT_SENDS else state_frame(frame.type, x_tenth_in=n)
+    assert driver.drive_wheels(5, 5).x_tenth_in == QUIET_AFTER_SILENT_SENDS + 1
     vm = msg.VM(5, 5).to_bytes()
-    assert sent == [vm, LENGTH_CLAIM_FILL + vm] and START not in LENGTH_CLAIM_FILL
-    # A damaged reply (bytes came) is resent without the fill: the controller was not deaf.
+    assert [data for data, _ in sent] == [vm] * (QUIET_AFTER_SILENT_SENDS + 1)  # no fill, no extra bytes
+    # The send after the quiet stretch went out no sooner than one frame gap after the last
+    # silent one (an ordering of events, however late the threads ran).
+    assert sent[-1][1] - sent[-2][1] >= driver.timeouts.controller_frame_gap_s
+    # One silent send alone is resent at once, and a damaged reply (bytes came) too.
     sent.clear()
-    fake.answer = lambda frame, n: _damaged(state_frame(frame.type)) if n == 3 else state_frame(frame.type)
+    fake.answer = lambda frame, n: b"" if n == 4 else state_frame(frame.type)
     driver.drive_wheels(5, 5)
-    assert sent == [vm, vm]
+    assert [data for data, _ in sent] == [vm, vm]
+    sent.clear()
+    fake.answer = lambda frame, n: _damaged(state_frame(frame.type)) if n == 6 else state_frame(frame.type)
+    driver.drive_wheels(5, 5)
+    assert [data for data, _ in sent] == [vm, vm]

@@ -28,6 +28,7 @@ from firmware_proto.state import STATE_PAYLOAD_SIZE, ScoutState
 from scoutd.robot import open_robot
 from scoutd.runtime.loop import ConnectSettings, ControlLoop, SourceOutput
 from scoutd.runtime.safety import LATCH_LINK_LOST, ResetRefusedError, SafetyLayer, WheelCommand
+from scoutd.service.config import LoopSection
 from sim_backend.fault_proxy import HOST_TO_ROBOT, ROBOT_TO_HOST, FaultProxy
 from sim_backend.pty_server import EmulatorThread
 
@@ -493,6 +494,38 @@ def test_row8_absurd_length_fields_keep_the_driver_buffer_within_one_frame(cable
 
 
 # ---------------------------------------------------------------------- row 23: line noise
+
+
+def test_row23_a_command_whose_length_claims_kilobytes_is_ridden_out_by_a_quiet_line(cable):
+    """A damaged LENGTH high byte (01 08 0f: 3852 bytes claimed) in front of a VM: the
+    controller swallows every resend into that claim. The driver stops sending after two
+    silent sends, the controller abandons the claim after its frame gap, and a reply comes back
+    although the host sent far fewer bytes than the claim (a fill would need them all)."""
+    _emu, proxy, _wire = cable
+    robot = open_robot(str(proxy.link_path), reply_timeout_s=LoopSection().link_stale_s / 2)
+    false_header = bytes((START, 0x08, 0x0F))
+    claimed = (false_header[1] | false_header[2] << 8) + 4
+    try:
+        robot.driver.read_state()
+        sent_before = proxy.counters(HOST_TO_ROBOT).bytes_delivered
+        proxy.inject(HOST_TO_ROBOT, false_header)  # the command follows well within the frame gap
+        assert wait_for(lambda: proxy.counters(HOST_TO_ROBOT).injected == len(false_header))
+        failed = 0
+        for _ in range(5):
+            try:
+                robot.driver.drive_wheels(0, 0)
+                break
+            except ReplyTimeoutError:
+                failed += 1
+        else:
+            pytest.fail("no intact reply in 5 commands behind a LENGTH claiming kilobytes")
+        sent = proxy.counters(HOST_TO_ROBOT).bytes_delivered - sent_before
+        resends = robot.driver.counters.resends
+    finally:
+        robot.close()
+    assert sent < claimed
+    print(f"\nrow 23: behind a {claimed}-byte claim: {failed} command(s) timed out, {sent} B sent, {resends} resends")
+
 
 NOISE_RATE = 0.001
 NOISE_TICKS = 120
