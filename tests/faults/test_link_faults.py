@@ -533,18 +533,20 @@ NOISE_TICKS = 120
 
 def test_row23_a_demonstration_recorded_at_0_1_percent_corruption_has_no_latched_stop_and_no_gap(cable, tmp_path):
     """Both directions of the cable corrupt 0.1 % of their bytes (the paced emulator on a real
-    pty, the proxy in between): the recorded episode has no stop that needs a re-arm, and no two
-    recorded steps are further apart than the loop's ``link_latch_after_s``.
+    pty, the proxy in between, the daemon's reply deadline of half the stale threshold): the
+    recorded episode has no stop that needs a re-arm, the link is never stale, and no two
+    recorded steps are further apart than the loop's ``link_stale_s``.
 
-    The gap bound is the latch threshold, not the stale one: a command whose LENGTH high byte
-    is corrupted makes the controller wait for up to 4 KB (the driver's zero fill covers only
-    a damaged low byte), so a short stale stop can still happen; it ends by itself."""
+    The gaps are taken on the ticks' schedule (absolute deadlines), so a gap is a count of
+    periods: at 10 Hz a tick without a fresh state makes a gap of two periods, which is the
+    stale threshold; two such ticks in a row would exceed it. That is the noise a command with a
+    damaged LENGTH can cost (the controller waits out its frame gap before it listens again)."""
     from scoutd.runtime.demo import RecordingListener
     from scoutd.runtime.recorder import Recorder
     from scoutd.runtime.recording import open_recording
 
     _emu, proxy, _wire = cable
-    robot = open_robot(str(proxy.link_path), reply_timeout_s=REPLY_TIMEOUT_S)
+    robot = open_robot(str(proxy.link_path), reply_timeout_s=LoopSection().link_stale_s / 2)
     loop = make_loop(robot)
     loop.set_source(Cruise())
     recorder = Recorder(tmp_path / "noisy.mcap", {"task": "row23"}, clock=robot.clock.now)
@@ -569,14 +571,15 @@ def test_row23_a_demonstration_recorded_at_0_1_percent_corruption_has_no_latched
     kinds = [e.kind for t in ticks for e in t.events]
     assert "link_lost" not in kinds and loop.stats.stale_latched == 0, kinds
     assert ticks[-1].latched is None
-    assert kinds.count("link_stale") == kinds.count("link_stale_cleared")  # every stale stop ended by itself
+    assert "link_stale" not in kinds and "link_stale_stop" not in kinds, kinds
     steps = next(iter(open_recording(tmp_path / "noisy.mcap").episodes.values())).steps
-    times = [s["host_monotonic_s"] for s in steps]
-    gaps = [b - a for a, b in itertools.pairwise(times)]
-    assert len(steps) >= NOISE_TICKS * 0.8 and max(gaps) < loop.link_latch_after_s
+    recorded = [t for t in ticks if t.state is not None]
+    gaps = [b.scheduled_s - a.scheduled_s for a, b in itertools.pairwise(recorded)]
+    assert len(steps) >= NOISE_TICKS * 0.8 and max(gaps) <= loop.link_stale_s + 1e-9
+    wall_gaps = [b - a for a, b in itertools.pairwise(s["host_monotonic_s"] for s in steps)]
     print(
         f"\nrow 23: {corrupted} bytes corrupted over {len(ticks)} ticks; {resends} resends; "
-        f"{len(steps)} steps recorded, longest gap {max(gaps) * 1000:.0f} ms (stale threshold "
-        f"{loop.link_stale_s * 1000:.0f} ms, latch {loop.link_latch_after_s * 1000:.0f} ms); "
-        f"{kinds.count('link_stale')} stale stops, all ridden out; 0 re-arms"
+        f"{len(steps)} steps recorded, {len(ticks) - len(recorded)} ticks without a fresh state; longest gap "
+        f"{max(gaps) * 1000:.0f} ms on the schedule, {max(wall_gaps) * 1000:.0f} ms as recorded (stale threshold "
+        f"{loop.link_stale_s * 1000:.0f} ms); 0 stale stops, 0 re-arms"
     )
