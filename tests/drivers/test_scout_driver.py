@@ -28,7 +28,7 @@ from firmware_proto.errors import (
     ReplyTimeoutError,
     WrongReplyError,
 )
-from firmware_proto.framing import START, Frame, FrameFinder, encode_frame
+from firmware_proto.framing import Frame, FrameFinder, encode_frame
 from firmware_proto.messages import MessageType
 from firmware_proto.state import ScoutState
 
