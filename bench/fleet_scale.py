@@ -9,10 +9,11 @@ stamped with the wall clock every 0.5 s, first with the fleet off, then on, so i
 and tick lateness are compared in the same process. The workstation is this process: a
 FleetClient that timestamps each alert as it arrives (same machine, same clock), times
 ``status()``, then pulls every robot's recording and compares with ``shutil.copyfile`` + fsync
-of the same files. Must never: assert a speed (prints figures and ratios, writes
+of the same files, in alternating pairs (each pull a fresh workstation session), the median
+ratio reported. Must never: assert a speed (prints figures and ratios, writes
 bench/results/fleet_scale.json).
 
-Run: .venv/bin/python bench/fleet_scale.py [--sizes 5 10 20] [--seconds S] [--file-mb MB]
+Run: .venv/bin/python bench/fleet_scale.py [--sizes 5 10 20] [--seconds S] [--file-mb MB] [--repeats N]
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import json
 import os
 import shutil
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -97,7 +99,7 @@ def robot_main(settings_json: str, state_dir: str) -> None:
 
 
 # -- the workstation ------------------------------------------------------------------------
-def run_size(size: int, seconds: float, file_mb: float, workdir: Path) -> dict:
+def run_size(size: int, seconds: float, file_mb: float, repeats: int, workdir: Path) -> dict:
     ws_port = free_port()
     ws_endpoint = f"tcp/127.0.0.1:{ws_port}"
     robots = []
@@ -119,9 +121,7 @@ def run_size(size: int, seconds: float, file_mb: float, workdir: Path) -> dict:
         assert json.loads(process.stdout.readline()) == {"ready": robot}
     client = FleetClient(FleetSettings("workstation", listen=(ws_endpoint,)))
     try:
-        deadline = time.monotonic() + 60
-        while len([r for r in client.status() if not r.stale]) < size and time.monotonic() < deadline:
-            time.sleep(0.1)
+        wait_for_fleet(client, size)
         latencies_ms: list[float] = []
         lock = threading.Lock()
 
@@ -146,20 +146,16 @@ def run_size(size: int, seconds: float, file_mb: float, workdir: Path) -> dict:
             status_ms.append((time.perf_counter() - t0) * 1e3)
         assert len(rows) == size
 
-        copy_dir = workdir / f"copy{size}"
-        copy_dir.mkdir()
-        t0 = time.perf_counter()
-        for robot, state, _ in robots:
-            for source in (state / "demos").iterdir():
-                target = copy_dir / f"{robot}-{source.name}"
-                shutil.copyfile(source, target)
-                with open(target, "rb+") as stream:
-                    os.fsync(stream.fileno())
-        copy_s = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        report = client.pull(workdir / f"pulled{size}")
-        pull_s = time.perf_counter() - t0
-        total_mb = report.bytes_fetched / 1e6
+        pulls = []
+        for repeat in range(repeats):
+            if repeat:
+                # Each pull is a fresh workstation session, as `scoutctl fleet pull` is; the
+                # robots stay up (a robot daemon serves many pulls), so only the first pull
+                # meets robots that never served a file.
+                client.close()
+                client = FleetClient(FleetSettings("workstation", listen=(ws_endpoint,)))
+                wait_for_fleet(client, size)
+            pulls.append(pull_against_copy(client, robots, workdir / f"n{size}-r{repeat}"))
     finally:
         client.close()
         for _, _, process in robots:
@@ -179,11 +175,15 @@ def run_size(size: int, seconds: float, file_mb: float, workdir: Path) -> dict:
         "alert_latency_ms": {"p50": percentile(latencies_ms, 50), "p99": percentile(latencies_ms, 99)},
         "status_latency_ms": {"p50": percentile(status_ms, 50), "p99": percentile(status_ms, 99)},
         "pull": {
-            "mb": total_mb,
-            "failed": report.failed,
-            "mb_per_s": total_mb / pull_s,
-            "local_copy_mb_per_s": total_mb / copy_s,
-            "ratio_to_local_copy": copy_s / pull_s,
+            "mb": pulls[0]["mb"],
+            "failed": sum(p["failed"] for p in pulls),
+            "repeats": pulls,
+            # Median over the repeats: one pull of a few MB moves with whatever else the
+            # machine does; the first (cold robots) is kept apart to show the warm-up.
+            "mb_per_s": statistics.median(p["mb_per_s"] for p in pulls),
+            "local_copy_mb_per_s": statistics.median(p["local_copy_mb_per_s"] for p in pulls),
+            "ratio_to_local_copy": statistics.median(p["ratio_to_local_copy"] for p in pulls),
+            "first_pull_ratio_to_local_copy": pulls[0]["ratio_to_local_copy"],
         },
         "workstation_cpu_ms_per_robot_per_s": ws_cpu_s / size / seconds * 1e3,
         "robot_cpu_ms_per_tick": {
@@ -199,6 +199,39 @@ def run_size(size: int, seconds: float, file_mb: float, workdir: Path) -> dict:
             "fleet_on": max(f["late_p99_ms"] for f in on),
         },
         "robot_drops": sum(f["dropped"] for f in robot_figures),
+    }
+
+
+def wait_for_fleet(client: FleetClient, size: int, timeout_s: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while len([r for r in client.status() if not r.stale]) < size and time.monotonic() < deadline:
+        time.sleep(0.1)
+
+
+def pull_against_copy(client: FleetClient, robots: list, workdir: Path) -> dict:
+    """A plain local copy (copyfile + fsync) of every robot's recordings, then a pull of them."""
+    copy_dir = workdir / "copy"
+    copy_dir.mkdir(parents=True)
+    t0 = time.perf_counter()
+    for robot, state, _ in robots:
+        for source in (state / "demos").iterdir():
+            target = copy_dir / f"{robot}-{source.name}"
+            shutil.copyfile(source, target)
+            with open(target, "rb+") as stream:
+                os.fsync(stream.fileno())
+    copy_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    report = client.pull(workdir / "pulled")
+    pull_s = time.perf_counter() - t0
+    mb = report.bytes_fetched / 1e6
+    shutil.rmtree(copy_dir)  # the machine is shared: keep at most one copy per size on disk
+    shutil.rmtree(workdir / "pulled")
+    return {
+        "mb": mb,
+        "failed": report.failed,
+        "mb_per_s": mb / pull_s,
+        "local_copy_mb_per_s": mb / copy_s,
+        "ratio_to_local_copy": copy_s / pull_s,
     }
 
 
@@ -236,19 +269,21 @@ def main() -> int:
     )
     parser.add_argument("--sizes", type=int, nargs="+", default=[5, 10, 20])
     parser.add_argument("--seconds", type=float, default=6.0, help="alert phase per fleet size (default %(default)s)")
+    parser.add_argument("--repeats", type=int, default=5, help="pulls per fleet size, median reported (default %(default)s)")
     parser.add_argument("--file-mb", type=float, default=4.0, help="recording size per robot (default %(default)s)")
     args = parser.parse_args()
     results = []
     with tempfile.TemporaryDirectory(prefix="fleet-scale-") as tmp:
         for size in args.sizes:
-            figures = run_size(size, args.seconds, args.file_mb, Path(tmp))
+            figures = run_size(size, args.seconds, args.file_mb, args.repeats, Path(tmp))
             results.append(figures)
             print(
                 f"{size:3d} robots: alert p50 {figures['alert_latency_ms']['p50']:.1f} ms "
                 f"p99 {figures['alert_latency_ms']['p99']:.1f} ms ({figures['alerts_received']}/"
                 f"{figures['alerts_expected']}); status p50 {figures['status_latency_ms']['p50']:.1f} ms; "
                 f"pull {figures['pull']['mb_per_s']:.0f} MB/s = {figures['pull']['ratio_to_local_copy']:.2f} x "
-                f"local copy ({figures['pull']['local_copy_mb_per_s']:.0f} MB/s); workstation "
+                f"local copy ({figures['pull']['local_copy_mb_per_s']:.0f} MB/s; medians of {args.repeats}, first pull "
+                f"{figures['pull']['first_pull_ratio_to_local_copy']:.2f} x); workstation "
                 f"{figures['workstation_cpu_ms_per_robot_per_s']:.2f} ms CPU/robot/s; robot fleet "
                 f"{figures['robot_fleet_cpu_ms_per_tick']:.3f} ms CPU/tick; tick late p99 off/on "
                 f"{figures['robot_tick_late_p99_ms']['fleet_off']:.2f}/"

@@ -3,7 +3,7 @@
 Owns: ``FleetNode``. The control loop's side of it only drops snapshots into bounded queues
 (``offer_event``, ``offer_request``: oldest dropped and counted when full) or a one-slot latest
 value (``offer_live``); a thread of its own publishes them, with status once a second and on
-change and live state at 2 Hz. Zenoh's own threads answer the queryables: status, the catalog of
+change and live state at 2 Hz; another hashes finished recordings ahead of any pull. Zenoh's own threads answer the queryables: status, the catalog of
 recordings, sidecars and models with sizes and sha256, the requests log, files in chunks, model
 installs (hash, then ``load_bundle`` and the check against this robot, then an atomic rename
 into the models folder, never over an existing file) and the commands the runtime chose to
@@ -25,6 +25,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, Self
 
+from firmware_proto.errors import ScoutError
 from scoutd.fleet import keys
 from scoutd.fleet.config import FleetSettings, open_session
 from scoutd.fleet.errors import FleetError
@@ -51,6 +52,10 @@ STATUS_POLL_S = 0.1
 QUEUE_LENGTH = 256
 #: Status fields whose change is published at once (battery and loop counters change each tick).
 CHANGE_FIELDS = ("mode", "safety", "model")
+#: How often a thread of its own hashes recordings finished since it last looked, so a pull
+#: never waits for a robot to read a whole recording before its first chunk (the catalog
+#: answers from the cache; measured by bench/fleet_scale.py).
+HASH_AHEAD_PERIOD_S = 2.0
 #: An install that saw no chunk for this long is dropped (its partial is kept for a retry).
 UPLOAD_IDLE_S = 60.0
 JSON = "application/json"
@@ -92,10 +97,12 @@ class FleetNode:
         self._latest_live: dict | None = None
         self._wake = threading.Event()
         self._stop = threading.Event()
-        self._hashes = HashCache()
+        #: sha256 of served files, filled ahead of any catalog query (``_hash_ahead``).
+        self.hashes = HashCache()
         self._uploads: dict[str, tuple[PartialFile, float]] = {}
         self._uploads_lock = threading.Lock()
         self._thread: threading.Thread | None = None
+        self._hasher: threading.Thread | None = None
         self._session: Any = None
         self._declared: list[Any] = []
         self.dropped = 0
@@ -159,6 +166,8 @@ class FleetNode:
             raise
         self._thread = threading.Thread(target=self._publish_forever, name=f"fleet-{robot}", daemon=True)
         self._thread.start()
+        self._hasher = threading.Thread(target=self._hash_ahead, name=f"fleet-{robot}-hash", daemon=True)
+        self._hasher.start()
         return self
 
     def close(self) -> None:
@@ -168,6 +177,9 @@ class FleetNode:
         if self._thread is not None:
             self._thread.join(timeout=5.0)
             self._thread = None
+        if self._hasher is not None:
+            self._hasher.join(timeout=5.0)
+            self._hasher = None
         session, self._session = self._session, None
         if session is not None:
             for declared in self._declared:
@@ -213,6 +225,16 @@ class FleetNode:
             self.error = exc
             log.error("fleet publisher stopped: %s", exc)
 
+    def _hash_ahead(self) -> None:
+        """Hash what the catalog will list, off the publisher's thread (a long recording takes
+        a while to read and must not hold back an alert)."""
+        while not self._stop.is_set():
+            try:
+                self.catalog()
+            except (OSError, ScoutError) as exc:  # a file gone mid-scan: the next pass sees the rest
+                log.warning("fleet: cannot hash the recordings ahead (%s); the catalog will when asked", exc)
+            self._stop.wait(HASH_AHEAD_PERIOD_S)
+
     def _put(self, leaf: str, payload: dict) -> None:
         self._publishers[leaf].put(_json(payload))
         self.published += 1
@@ -230,7 +252,7 @@ class FleetNode:
         if model_path:
             path = Path(model_path)
             try:
-                size, digest = self._hashes.sha256(path)
+                size, digest = self.hashes.sha256(path)
                 model = {"name": path.name, "sha256": digest, "size": size}
             except OSError:
                 model = {"name": path.name, "sha256": None, "size": None}
@@ -285,7 +307,7 @@ class FleetNode:
         return out
 
     def _entry(self, folder: str, path: Path) -> dict:
-        size, digest = self._hashes.sha256(path)
+        size, digest = self.hashes.sha256(path)
         return {"folder": folder, "name": path.name, "size": size, "sha256": digest}
 
     def _answer_catalog(self, query) -> None:
@@ -346,7 +368,7 @@ class FleetNode:
         keys.check_file_name(name)
         final = self.layout.models / name
         if final.exists():
-            _, have = self._hashes.sha256(final)
+            _, have = self.hashes.sha256(final)
             if have == digest:
                 return {"result": "installed", "reason": f"{name} is already installed with this sha256"}
             return {

@@ -44,6 +44,16 @@ class HashCache:
         self._known: dict[str, tuple[int, int, str]] = {}
         self._lock = threading.Lock()
 
+    def cached(self, path: Path) -> bool:
+        """Whether ``sha256(path)`` would answer without reading the file."""
+        try:
+            st = path.stat()
+        except OSError:
+            return False
+        with self._lock:
+            known = self._known.get(str(path))
+        return known is not None and known[:2] == (st.st_size, st.st_mtime_ns)
+
     def sha256(self, path: Path) -> tuple[int, str]:
         """(size in bytes, sha256 hex) of ``path``."""
         st = path.stat()

@@ -78,3 +78,12 @@ def test_hashes_are_recomputed_only_when_a_file_changes(tmp_path):
     assert cache.sha256(path) == (3, hashlib.sha256(b"one").hexdigest())
     path.write_bytes(b"three")
     assert cache.sha256(path) == (5, hashlib.sha256(b"three").hexdigest())
+
+
+def test_a_finished_recording_is_hashed_before_any_catalog_query(tmp_path):
+    recording = tmp_path / "demos" / "scout-1-session.mcap"
+    recording.parent.mkdir()
+    recording.write_bytes(b"not read until pulled" * 1000)
+    with FleetNode(FleetSettings("scout-1"), tmp_path, idle_status) as node:
+        # The first pull's catalog then answers from the cache instead of reading every recording.
+        assert wait_for(lambda: node.hashes.cached(recording), timeout_s=10)
