@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import stat
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +19,7 @@ from typing import TYPE_CHECKING
 
 from scoutd.fleet.errors import FleetConfigError, FleetError
 from scoutd.fleet.keys import check_robot_id
+from scoutd.runtime.recorder import default_robot_id
 
 if TYPE_CHECKING:
     import zenoh
@@ -84,11 +84,6 @@ def settings_from_section(section: FleetSection, *, robot_id: str | None = None)
         tls_certificate=section.tls_certificate,
         tls_private_key=section.tls_private_key,
     )
-
-
-def default_robot_id() -> str:
-    """The host name up to its first dot (``scout-2.lab.example`` is ``scout-2``)."""
-    return socket.gethostname().split(".")[0]
 
 
 def own_password(settings: FleetSettings) -> str:

@@ -24,7 +24,7 @@ from scoutd.jobs.request import (
 )
 from scoutd.runtime.demo import DemoPlan, DemoSession, EpisodeReport, RecordingListener
 from scoutd.runtime.loop import WIRE_LIMIT_HZ, ControlLoop
-from scoutd.runtime.recorder import Recorder
+from scoutd.runtime.recorder import Recorder, default_robot_id
 from scoutd.version import software_version
 
 #: ``foxglove``: the Teleop panel of a viewer of the live view; ``socket``: the client holding
@@ -100,12 +100,21 @@ def session_meta(
     task: str | None,
     input_name: str,
     configuration: dict | None = None,
+    robot_id: str | None = None,
     **extra: Any,
 ) -> dict:
-    """What a recording says about how it was made (docs/recording.md), for sessions and hand-overs."""
+    """What a recording says about how it was made (docs/recording.md), for sessions and hand-overs.
+
+    ``robot_id`` is the robot's name in the fleet (default: the host name), so recordings pooled
+    from several robots can be told apart."""
     connect = loop.connect_settings
     return {
-        "robot": {"url": robot_url, "simulated": simulated, "world": world_name if simulated else None},
+        "robot": {
+            "id": robot_id or default_robot_id(),
+            "url": robot_url,
+            "simulated": simulated,
+            "world": world_name if simulated else None,
+        },
         "firmware": {"watchdog_s": connect.watchdog_s, "baud": 38400},
         "sonar": {"order": list(connect.sonar_order), "rate_4ms": connect.sonar_rate_4ms},
         "loop_rate_hz": loop.rate_hz,

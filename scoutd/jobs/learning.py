@@ -276,6 +276,22 @@ class TrainRequest(SelectionRequest):
         return files
 
 
+#: What the train report calls the robot of a recording made before recordings named theirs.
+UNKNOWN_ROBOT = "unknown"
+
+
+def steps_by_robot(demo: DemoArrays, train_mask) -> dict[str, dict[str, int]]:
+    """Per robot: the steps its files gave and how many of them trained (``train_mask``)."""
+    counts: dict[str, dict[str, int]] = {}
+    start = 0
+    for robot, steps in zip(demo.meta["robots"], demo.meta["file_steps"], strict=True):
+        row = counts.setdefault(robot or UNKNOWN_ROBOT, {"steps": 0, "train_steps": 0})
+        row["steps"] += steps
+        row["train_steps"] += int(train_mask[start : start + steps].sum())
+        start += steps
+    return counts
+
+
 #: Below this many usable steps a 9-6-2 network learns noise; refuse rather than write a model.
 MIN_TRAINING_STEPS = 50
 
@@ -301,7 +317,8 @@ def load_demos(paths: list[str], *, exclude_cut_short: bool = False, recover: bo
             parts.append(recording.load_demo_arrays([p], exclude_cut_short=exclude_cut_short, recover=recover))
     demo = parts[0] if len(parts) == 1 else DemoArrays.concatenate(parts)
     meta = {
-        key: [item for part in parts for item in part.meta.get(key, [])] for key in ("recovered_files", "torn_files")
+        key: [item for part in parts for item in part.meta.get(key, [])]
+        for key in ("recovered_files", "torn_files", "robots", "file_steps")
     }
     meta["excluded_cut_short_episodes"] = sum(part.meta.get("excluded_cut_short_episodes", 0) for part in parts)
     # the recorded tasks are kept for the default view
@@ -337,6 +354,9 @@ class TrainOutcome:
     #: (torn original, its complete copy or None, why no copy) for each torn recording used.
     recovered_files: tuple[tuple[str, str | None, str], ...]
     excluded_interrupted_episodes: int
+    #: Robot id (``UNKNOWN_ROBOT`` for a recording that names none) -> its steps loaded and
+    #: how many of them trained, in the order the robots first appear in the files.
+    steps_by_robot: dict[str, dict[str, int]] = dataclasses.field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         """The training summary: ``scoutctl train --json`` and the daemon's reply."""
@@ -353,6 +373,7 @@ class TrainOutcome:
                 {"file": original, "copy": copy, "note": note} for original, copy, note in self.recovered_files
             ],
             "excluded_interrupted_episodes": self.excluded_interrupted_episodes,
+            "steps_by_robot": self.steps_by_robot,
         }
 
 
@@ -404,6 +425,7 @@ def train_from_files(
         result,
         tuple(tuple(r) for r in demo.meta["recovered_files"]),
         int(demo.meta["excluded_cut_short_episodes"]),
+        steps_by_robot(demo, trained.train_mask),
     )
 
 

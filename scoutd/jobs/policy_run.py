@@ -505,6 +505,7 @@ class PolicyRunJob:
         handover_source=None,
         world_name: str | None = None,
         true_pose=None,
+        robot_id: str | None = None,
         manage_loop: bool = True,
         listeners: Listeners | None = None,
     ) -> None:
@@ -526,6 +527,7 @@ class PolicyRunJob:
                 world_name=world_name,
                 task=request.task,
                 input_name=request.handover,
+                robot_id=robot_id,
                 model=request.model,
             )
             self.recorder_listener = RecordingListener(Recorder(path, meta, clock=loop.clock.now))

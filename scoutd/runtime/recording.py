@@ -383,6 +383,14 @@ def _assemble(path: Path, scan: _Scan) -> Recording:
 # -- conversion ---------------------------------------------------------------------------
 
 
+def recording_robot_id(meta: object) -> str | None:
+    """The id of the robot a recording was made on (``meta.robot.id``); None in a recording
+    made before recordings named their robot."""
+    robot = meta.get("robot") if isinstance(meta, dict) else None
+    robot_id = robot.get("id") if isinstance(robot, dict) else None
+    return robot_id if isinstance(robot_id, str) and robot_id else None
+
+
 def load_demo_arrays(
     paths: str | os.PathLike | Iterable[str | os.PathLike],
     *,
@@ -402,7 +410,9 @@ def load_demo_arrays(
     (``meta["episodes"]`` maps them back). ``label`` comes from "/label" (None if no step has
     one; steps without one are False and counted in ``meta["unlabelled_steps"]``). ``pose`` is
     the true pose when every step has one, else odometry, else None (``meta["pose_source"]``);
-    ``meta["tasks"]`` holds the task recorded in each file (None where none was);
+    ``meta["tasks"]`` holds the task recorded in each file (None where none was), ``meta
+    ["robots"]`` the robot id of each file (``recording_robot_id``) and ``meta["file_steps"]``
+    how many of the rows came from each file, in order;
     odometry is also in ``meta["odometry_pose"]`` when available. With ``include_tags``, only
     episodes carrying at least one of those tags are kept.
     """
@@ -416,9 +426,13 @@ def load_demo_arrays(
     torn = []
     cut_short = 0
     tasks = []
+    robots = []
+    file_steps = []
     for path in paths:
         recording = open_recording(path, recover=recover)
         tasks.append(recording.meta.get("task") if isinstance(recording.meta, dict) else None)
+        robots.append(recording_robot_id(recording.meta))
+        rows_before = len(rows)
         if recording.torn:
             torn.append(str(path))
             if recover:
@@ -437,6 +451,7 @@ def load_demo_arrays(
             )
             for step in episode.steps:
                 rows.append((recording, episode, step, episode.labels.get(step["step"])))
+        file_steps.append(len(rows) - rows_before)
     if not rows:
         tags = f" with tags {sorted(wanted)}" if wanted is not None else ""
         excluded = f", {cut_short} interrupted episode(s) excluded" if cut_short else ""
@@ -478,6 +493,8 @@ def load_demo_arrays(
     meta = {
         "files": [str(p) for p in paths],
         "tasks": tasks,
+        "robots": robots,
+        "file_steps": file_steps,
         "episodes": episodes_meta,
         "torn_files": torn,
         "recovered_files": recovered,

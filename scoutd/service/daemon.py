@@ -359,6 +359,10 @@ class Daemon:
         if self.fleet is not None:
             self._connected_loop.add_listener(FleetTickListener(self.fleet))
 
+    def _robot_id(self) -> str | None:
+        """The name this robot's recordings carry: its fleet id (None: the host name)."""
+        return self.fleet.robot if self.fleet is not None else self.config.fleet.robot_id or None
+
     def _fleet_status(self) -> dict:
         """What the fleet publishes as this robot's status (called on the fleet's thread)."""
         loop, job = self.loop, self._job
@@ -458,6 +462,7 @@ class Daemon:
             task=request.task,
             input_name=source_name,
             configuration=self.config.to_dict(),
+            robot_id=self._robot_id(),
         )
         runner = DemoJob(
             request,
@@ -490,6 +495,7 @@ class Daemon:
             requests_path=self.data.requests,
             interventions_dir=self.data.interventions,
             handover_source=handover,
+            robot_id=self._robot_id(),
             manage_loop=False,
             listeners=self._job_listeners(job),
         )

@@ -205,6 +205,12 @@ def print_train_outcome(outcome: TrainOutcome) -> None:
     )
     for s in trained.per_seed:
         print("  " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in s.items()))
+    print(
+        "steps by robot: "
+        + ", ".join(
+            f"{robot} {row['steps']} ({row['train_steps']} trained)" for robot, row in outcome.steps_by_robot.items()
+        )
+    )
     print(f"model: {outcome.path}")
 
 

@@ -46,7 +46,7 @@ def test_ready_after_the_first_frame_then_watchdog_status_and_a_clean_stop(rig):
 
 
 def test_the_seat_is_the_one_source_of_motion_and_a_demo_records_what_it_drives(rig):
-    daemon = rig.start_daemon()
+    daemon = rig.start_daemon(rig.config(fleet={"robot_id": "scout-7"}))  # named, no endpoints: no port
     driver = rig.seat()
     with ControlClient(rig.socket_path, timeout_s=WAIT_S) as other:
         with pytest.raises(RequestFailedError) as taken:
@@ -73,6 +73,7 @@ def test_the_seat_is_the_one_source_of_motion_and_a_demo_records_what_it_drives(
     moving = [s for s in episode.steps if s["cmd"]["right"] or s["cmd"]["left"]]
     assert moving and all(s["source"] == "human" for s in moving)
     assert recording.meta["input"] == "socket"  # the seat holder drove
+    assert recording.meta["robot"]["id"] == "scout-7"  # what `scoutctl train` counts steps by
     assert daemon.alive()
 
 

@@ -214,3 +214,29 @@ def test_train_chooses_one_view_from_all_its_files_and_reports_why(midline_demo,
     assert code == 0, err
     summary = json.loads(out)
     assert summary["view"] == "opposite" and summary["view_choice"]["reason"]
+
+
+def test_train_reports_how_many_steps_came_from_each_robot(tmp_path, run_cli, monkeypatch):
+    import socket
+
+    recordings = []
+    for host, seed in (("scout-1.lab.example", "5"), ("scout-2", "6")):
+        monkeypatch.setattr(socket, "gethostname", lambda host=host: host)
+        out = tmp_path / host
+        demo = ("demo", "--sim", "--task", "wall-follow-left", "--episodes", "1", "--episode-time", "30")
+        code, _, err = run_cli(*demo, "--reset-time", "1", "--seed", seed, "--out", out, "--json")
+        assert code == 0, err
+        recordings.append(next(out.glob("*.mcap")))
+    train = ("train", *recordings, "--seeds", "1", "--epochs", "2")
+    code, out, err = run_cli(*train, "--out", tmp_path / "both.safetensors", "--json")
+    assert code == 0, err
+    summary = json.loads(out)
+    by_robot = summary["steps_by_robot"]
+    assert list(by_robot) == ["scout-1", "scout-2"]  # each recording names the robot it was made on
+    assert all(row["steps"] > 0 for row in by_robot.values())
+    assert sum(row["train_steps"] for row in by_robot.values()) == summary["train_steps"]
+    code, out, err = run_cli(*train, "--out", tmp_path / "again.safetensors")
+    assert code == 0, err
+    line = next(line for line in out.splitlines() if line.startswith("steps by robot: "))
+    for robot, row in by_robot.items():
+        assert f"{robot} {row['steps']} ({row['train_steps']} trained)" in line
