@@ -3,7 +3,9 @@
 Owns: ``FleetSettings`` (one frozen, checked value the robot side and the workstation side are
 built from), reading the credentials file, and ``zenoh_config``: peer mode, explicit endpoints
 only (multicast and gossip scouting off, so a robot talks to exactly the peers it was told
-about), fast reconnection, user/password authentication and mutual TLS when configured.
+about), fast reconnection, user/password authentication and mutual TLS when configured, and on
+a robot with ``operators`` named, Zenoh's own access control (``robot_access_control``): every
+authenticated peer may read, only the operators may install a model or run a command.
 Must never: open a session or a port (the robot and workstation modules do), or accept a
 credentials file other users can read.
 """
@@ -18,6 +20,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from scoutd.fleet.errors import FleetConfigError, FleetError
+from scoutd.fleet import keys
 from scoutd.fleet.keys import check_robot_id
 from scoutd.runtime.recorder import default_robot_id
 
@@ -30,6 +33,24 @@ if TYPE_CHECKING:
 #: the 3 s the partition row (24) allows, without hammering a peer that stays away.
 RECONNECT_FIRST_MS = 200
 RECONNECT_MAX_MS = 1000
+
+#: The link protocols ``fleet.listen`` and ``fleet.connect`` accept (``scoutd.service.config``):
+#: a peer on any of them is a member (it passed the authentication its link asks for).
+LINK_PROTOCOLS = ("tcp", "tls", "quic", "udp")
+#: What every member may ask a robot for and subscribe to. The robot is a wildcard because the
+#: workstation asks all robots at once (``superscout/*/status``); Zenoh allows a message only
+#: when a rule's key expression includes the message's whole key, so a query for
+#: ``superscout/**`` (which would reach the install and the commands) is refused to everyone.
+MEMBER_QUERIES = (keys.STATUS, keys.CATALOG, keys.REQUESTS, f"{keys.FILE}/**")
+MEMBER_SUBSCRIPTIONS = (keys.STATUS, keys.EVENT, keys.REQUEST, keys.LIVE)
+#: What only ``fleet.operators`` may ask a robot for.
+OPERATOR_QUERIES = (keys.INSTALL, f"{keys.COMMAND}/*")
+
+
+OPERATORS_NEED_CREDENTIALS = (
+    "fleet.operators: names who may install models and stop robots, but without credentials no peer "
+    "has a name; set fleet.user and fleet.password_file, or TLS (docs/fleet.md)"
+)
 
 
 @dataclass(frozen=True)
@@ -44,6 +65,9 @@ class FleetSettings:
     tls_root_ca: str = ""
     tls_certificate: str = ""
     tls_private_key: str = ""
+    #: User names (user/password) or certificate common names (TLS) allowed to install models
+    #: and run commands on a robot; empty: every authenticated peer.
+    operators: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         try:
@@ -57,6 +81,8 @@ class FleetSettings:
             raise FleetConfigError(
                 "fleet.tls_root_ca, fleet.tls_certificate, fleet.tls_private_key: TLS needs all three, or none"
             )
+        if self.operators and not (self.user or any(tls)):
+            raise FleetConfigError(OPERATORS_NEED_CREDENTIALS)
 
     @property
     def authenticated(self) -> bool:
@@ -83,6 +109,7 @@ def settings_from_section(section: FleetSection, *, robot_id: str | None = None)
         tls_root_ca=section.tls_root_ca,
         tls_certificate=section.tls_certificate,
         tls_private_key=section.tls_private_key,
+        operators=tuple(section.operators),
     )
 
 
@@ -119,8 +146,67 @@ def _check_readable(key: str, value: str) -> None:
         raise FleetConfigError(f"fleet.{key}: {value} cannot be read; check the path and its permissions")
 
 
-def zenoh_config(settings: FleetSettings) -> zenoh.Config:
-    """A peer-mode Zenoh configuration for ``settings``.
+def robot_access_control(settings: FleetSettings) -> dict:
+    """Zenoh's ``access_control`` section for a robot whose installs and commands only
+    ``settings.operators`` may use; everything else is refused by default.
+
+    User names are known to a robot only for links the workstation opened (Zenoh's user/password
+    check runs on the listening side), certificate common names on every TLS link.
+    """
+    robot = settings.robot_id
+    member_rules = ["member-queries", "member-subscriptions", "robot-sends"]
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": [
+            {
+                "id": "member-queries",
+                "permission": "allow",
+                "flows": ["ingress"],
+                "messages": ["query"],
+                "key_exprs": [keys.robot_key(keys.ALL_ROBOTS, leaf) for leaf in MEMBER_QUERIES],
+            },
+            {
+                "id": "member-subscriptions",
+                "permission": "allow",
+                "flows": ["ingress"],
+                "messages": ["declare_subscriber"],
+                "key_exprs": [keys.robot_key(keys.ALL_ROBOTS, leaf) for leaf in MEMBER_SUBSCRIPTIONS],
+            },
+            {
+                "id": "robot-sends",
+                "permission": "allow",
+                "flows": ["egress"],
+                "messages": ["put", "reply", "declare_queryable"],
+                "key_exprs": [keys.robot_key(robot, "**")],
+            },
+            {
+                "id": "operator-queries",
+                "permission": "allow",
+                "flows": ["ingress"],
+                "messages": ["query"],
+                "key_exprs": [keys.robot_key(keys.ALL_ROBOTS, leaf) for leaf in OPERATOR_QUERIES],
+            },
+        ],
+        "subjects": [
+            {"id": "members", "link_protocols": list(LINK_PROTOCOLS)},
+            {"id": "operators-by-user", "usernames": list(settings.operators)},
+            {"id": "operators-by-certificate", "cert_common_names": list(settings.operators)},
+        ],
+        "policies": [
+            {"id": "members-read", "rules": member_rules, "subjects": ["members"]},
+            {
+                "id": "operators-install-and-command",
+                "rules": ["operator-queries"],
+                "subjects": ["operators-by-user", "operators-by-certificate"],
+            },
+        ],
+    }
+
+
+def zenoh_config(settings: FleetSettings, *, robot: bool = False) -> zenoh.Config:
+    """A peer-mode Zenoh configuration for ``settings``; a ``robot`` with ``operators`` named
+    enforces them with Zenoh's access control.
 
     Raises:
         FleetConfigError: a credentials or certificate file cannot be used.
@@ -162,18 +248,20 @@ def zenoh_config(settings: FleetSettings) -> zenoh.Config:
                 "enable_mtls": True,  # a peer without a certificate of the fleet's CA cannot link
             },
         )
+    if robot and settings.operators:
+        put("access_control", robot_access_control(settings))
     return config
 
 
-def open_session(settings: FleetSettings) -> zenoh.Session:
-    """Open the Zenoh session (this is where ports open).
+def open_session(settings: FleetSettings, *, robot: bool = False) -> zenoh.Session:
+    """Open the Zenoh session (this is where ports open); ``robot`` as in ``zenoh_config``.
 
     Raises:
         FleetError: Zenoh refused (an endpoint in use, a bad certificate): one sentence.
     """
     import zenoh
 
-    config = zenoh_config(settings)
+    config = zenoh_config(settings, robot=robot)
     try:
         return zenoh.open(config)
     except zenoh.ZError as exc:

@@ -141,7 +141,7 @@ class FleetNode:
         """
         if self._session is not None:
             return self
-        self._session = session = open_session(self.settings)
+        self._session = session = open_session(self.settings, robot=True)
         try:
             robot = self.robot
             self._publishers = {

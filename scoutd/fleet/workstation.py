@@ -279,7 +279,9 @@ class FleetClient:
         keys.command_key(robot, name)  # checks both names
         answers = self._gather(f"{keys.COMMAND}/{name}", robot)
         if not answers:
-            return {"error": f"{robot} did not answer (not in the fleet, or not authorised)"}
+            return {
+                "error": f"{robot} did not answer (not in the fleet, or this workstation is not one of its fleet.operators)"
+            }
         return answers[0][1]
 
     # -- pull ---------------------------------------------------------------------------------
@@ -401,19 +403,22 @@ class FleetClient:
         """Send ``data`` as model ``name`` announced with ``sha256`` to one robot (resuming an
         interrupted install of the same content); ``progress(robot, bytes_sent, size)`` per chunk."""
 
-        def step(parameters: str, payload: bytes | None = None) -> dict:
-            answers = self._gather(
-                keys.INSTALL, robot, payload=payload, parameters=parameters, timeout_s=CHUNK_TIMEOUT_S
-            )
+        def step(parameters: str, payload: bytes | None = None, timeout_s: float = CHUNK_TIMEOUT_S) -> dict:
+            answers = self._gather(keys.INSTALL, robot, payload=payload, parameters=parameters, timeout_s=timeout_s)
             if not answers:
-                raise FleetError(f"{robot} did not answer (not in the fleet, or not authorised)")
+                raise FleetError(
+                    f"{robot} did not answer (not in the fleet, or this workstation is not one of its fleet.operators)"
+                )
             answer = answers[0][1]
             if "error" in answer:
                 raise FleetError(answer["error"])
             return answer
 
         try:
-            answer = step("step=begin", json.dumps({"name": name, "size": len(data), "sha256": sha256}).encode())
+            # The offer is small: a robot that does not answer it soon is away or refuses this
+            # workstation (its access control drops the query unanswered).
+            offer = json.dumps({"name": name, "size": len(data), "sha256": sha256}).encode()
+            answer = step("step=begin", offer, self.query_timeout_s)
             if answer["result"] != "ready":
                 return PushResult(robot, answer["result"] == "installed", answer["reason"])
             upload, offset = answer["upload"], answer["offset"]

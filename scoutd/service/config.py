@@ -315,6 +315,16 @@ def _robot_id(value: str) -> str | None:
     return "letters, digits, - and _ only (at most 64), e.g. scout-2; empty: the host name"
 
 
+def _member_names(value: Sequence[str]) -> str | None:
+    for name in value:
+        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._@-]{0,63}", name):
+            return (
+                "user names or certificate common names such as \"workstation\" (letters, digits, . _ - @, "
+                f"at most 64); {_show(name)} is not one"
+            )
+    return None
+
+
 def _optional_absolute_path(value: str) -> str | None:
     return None if value == "" else _absolute_path(value)
 
@@ -354,6 +364,14 @@ class FleetSection:
     )
     tls_private_key: str = setting(
         "", "str", "PEM private key of tls_certificate (mode 0600)", check=_optional_absolute_path
+    )
+    operators: tuple[str, ...] = setting(
+        (),
+        "str_list",
+        "Zenoh user names or TLS certificate common names allowed to install models and stop or start "
+        "anything on this robot; others authenticated may only read; empty: every authenticated peer",
+        length=(0, 64),
+        check=_member_names,
     )
 
     @property
@@ -676,6 +694,14 @@ def _fleet_checks(fleet: FleetSection) -> list[tuple[str, str]]:
     if any(tls.values()) and not all(tls.values()):
         missing = ", ".join(key for key, value in tls.items() if not value)
         problems.append((missing.split(", ")[0], f"is missing: TLS needs all of {', '.join(tls)} ({missing} empty)"))
+    if fleet.operators and not (fleet.user or any(tls.values())):
+        problems.append(
+            (
+                "fleet.operators",
+                "names who may install models and stop robots, but without credentials no peer has a name: "
+                "set fleet.user and fleet.password_file, or TLS (docs/fleet.md)",
+            )
+        )
     if all(tls.values()):
         plain = [e for e in fleet.listen + fleet.connect if not e.startswith("tls/")]
         if plain:

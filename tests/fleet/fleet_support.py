@@ -92,12 +92,14 @@ def wait_for(predicate, timeout_s: float = JOIN_TIMEOUT_S, step_s: float = 0.05)
 
 
 class Fleet:
-    """Three robots connected to a workstation that listens on one port."""
+    """Three robots connected to a workstation that listens on one port (or, with
+    ``workstation_connects``, listening robots the workstation connects to)."""
 
-    def __init__(self, tmp_path: Path, artefacts, *, robots: int = 3, **auth) -> None:
+    def __init__(self, tmp_path: Path, artefacts, *, robots: int = 3, workstation_connects: bool = False, **auth) -> None:
         self.tmp_path = tmp_path
         self.workstation_port = free_port()
         self.auth = auth
+        self.workstation_connects = workstation_connects
         self.robots: list[RobotProcess] = []
         self.recordings: dict[str, list[str]] = {}
         for n in range(1, robots + 1):
@@ -107,7 +109,7 @@ class Fleet:
             settings = FleetSettings(
                 robot,
                 listen=(self.endpoint(free_port()),),
-                connect=(self.endpoint(self.workstation_port),),
+                connect=() if workstation_connects else (self.endpoint(self.workstation_port),),
                 **self.robot_auth(robot),
             )
             self.robots.append(RobotProcess(settings, state_dir).start())
@@ -118,13 +120,19 @@ class Fleet:
     def endpoint(self, port: int) -> str:
         return f"{'tls' if self.auth.get('common', {}).get('tls_root_ca') else 'tcp'}/127.0.0.1:{port}"
 
+    def workstation_endpoints(self) -> dict:
+        """Where a workstation (or another client) of this fleet listens or connects."""
+        if self.workstation_connects:
+            return {"connect": tuple(robot.settings.listen[0] for robot in self.robots)}
+        return {"listen": (self.endpoint(self.workstation_port),)}
+
     def robot_auth(self, robot: str) -> dict:
         return dict(self.auth.get("robots", {}).get(robot, self.auth.get("common", {})))
 
     def workstation(self, **extra) -> FleetClient:
         settings = FleetSettings(
             "workstation",
-            listen=(self.endpoint(self.workstation_port),),
+            **self.workstation_endpoints(),
             **self.auth.get("workstation", self.auth.get("common", {})),
         )
         self.client = FleetClient(settings, **extra)

@@ -76,6 +76,9 @@ def test_a_fleet_section_with_endpoints_joins(tmp_path):
             "not a tls/ endpoint",
         ),
         ("endpoints = []", "fleet.endpoints", "not a known key"),
+        ('operators = ["workstation"]', "fleet.operators", "without credentials no peer has a name"),
+        ('user = "robot"\npassword_file = "/p"\noperators = ["work station"]', "fleet.operators", "is not one"),
+        ('user = "robot"\npassword_file = "/p"\noperators = "workstation"', "fleet.operators", "a list of strings"),
     ],
 )
 def test_each_mistake_names_its_key(tmp_path, text, key, says):
@@ -114,3 +117,20 @@ def test_keys_name_the_robot():
     key = file_key("scout-1", "demos", "wall-20260101-120000.mcap")
     assert key == "superscout/scout-1/file/demos/wall-20260101-120000.mcap"
     assert robot_of(key) == "scout-1"
+
+
+def test_operators_turn_on_zenoh_access_control_on_robots_only(tmp_path):
+    secrets = tmp_path / "passwords"
+    secrets.write_text("robot:pw\n")
+    os.chmod(secrets, 0o600)
+    settings = FleetSettings("scout-1", user="robot", password_file=str(secrets), operators=("workstation",))
+    acl = json.loads(zenoh_config(settings, robot=True).get_json("access_control"))
+    assert acl["enabled"] and acl["default_permission"] == "deny"
+    operators = [s for s in acl["subjects"] if s.get("usernames") or s.get("cert_common_names")]
+    assert {name for s in operators for name in (s.get("usernames") or []) + (s.get("cert_common_names") or [])} == {
+        "workstation"
+    }
+    assert not json.loads(zenoh_config(settings).get_json("access_control"))["enabled"]  # the workstation's
+    assert not json.loads(zenoh_config(FleetSettings("scout-1"), robot=True).get_json("access_control"))["enabled"]
+    with pytest.raises(FleetConfigError, match="fleet.operators"):
+        FleetSettings("scout-1", operators=("workstation",))
