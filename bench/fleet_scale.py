@@ -269,7 +269,9 @@ def main() -> int:
     )
     parser.add_argument("--sizes", type=int, nargs="+", default=[5, 10, 20])
     parser.add_argument("--seconds", type=float, default=6.0, help="alert phase per fleet size (default %(default)s)")
-    parser.add_argument("--repeats", type=int, default=5, help="pulls per fleet size, median reported (default %(default)s)")
+    parser.add_argument(
+        "--repeats", type=int, default=5, help="pulls per fleet size, median reported (default %(default)s)"
+    )
     parser.add_argument("--file-mb", type=float, default=4.0, help="recording size per robot (default %(default)s)")
     args = parser.parse_args()
     results = []

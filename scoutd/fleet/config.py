@@ -19,8 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from scoutd.fleet.errors import FleetConfigError, FleetError
 from scoutd.fleet import keys
+from scoutd.fleet.errors import FleetConfigError, FleetError
 from scoutd.fleet.keys import check_robot_id
 from scoutd.runtime.recorder import default_robot_id
 

@@ -3,14 +3,14 @@
 Owns: ``FleetNode``. The control loop's side of it only drops snapshots into bounded queues
 (``offer_event``, ``offer_request``: oldest dropped and counted when full) or a one-slot latest
 value (``offer_live``); a thread of its own publishes them, with status once a second and on
-change and live state at 2 Hz; another hashes finished recordings ahead of any pull. Zenoh's own threads answer the queryables: status, the catalog of
-recordings, sidecars and models with sizes and sha256, the requests log, files in chunks, model
-installs (hash, then ``load_bundle`` and the check against this robot, then an atomic rename
-into the models folder, never over an existing file) and the commands the runtime chose to
-offer. Must never: block, lock or slow the caller of an ``offer_*`` method beyond a deque
-append, delete or rewrite a recording, replace a model file (a running policy keeps the bundle
-it loaded; a new model is used by the next run), or raise into Zenoh's threads (every handler
-answers with an error reply instead).
+change and live state at 2 Hz; another hashes finished recordings ahead of any pull. Zenoh's
+own threads answer the queryables: status, the catalog of recordings, sidecars and models with
+sizes and sha256, the requests log, files in chunks, model installs (hash, then ``load_bundle``
+and the check against this robot, then an atomic rename into the models folder, never over an
+existing file) and the commands the runtime chose to offer. Must never: block, lock or slow the
+caller of an ``offer_*`` method beyond a deque append, delete or rewrite a recording, replace a
+model file (a running policy keeps the bundle it loaded; a new model is used by the next run),
+or raise into Zenoh's threads (every handler answers with an error reply instead).
 """
 
 from __future__ import annotations

@@ -37,6 +37,9 @@ QUERY_TIMEOUT_S = 2.0
 #: side by side hide that: the first pull from 20 fresh robots went from 0.3 to 0.5 x a local
 #: copy going from 4 to 8 (bench/fleet_scale.py); 16 gained nothing more.
 PARALLEL_ROBOTS = 8
+#: Why a robot may leave an install or a command unanswered: it is away, or its access control
+#: (fleet.operators) dropped the query.
+NOT_ANSWERING = "not in the fleet, or this workstation is not one of its fleet.operators"
 #: A file chunk may take longer than a small query on a loaded link.
 CHUNK_TIMEOUT_S = 10.0
 
@@ -282,9 +285,7 @@ class FleetClient:
         keys.command_key(robot, name)  # checks both names
         answers = self._gather(f"{keys.COMMAND}/{name}", robot)
         if not answers:
-            return {
-                "error": f"{robot} did not answer (not in the fleet, or this workstation is not one of its fleet.operators)"
-            }
+            return {"error": f"{robot} did not answer ({NOT_ANSWERING})"}
         return answers[0][1]
 
     # -- pull ---------------------------------------------------------------------------------
@@ -409,9 +410,7 @@ class FleetClient:
         def step(parameters: str, payload: bytes | None = None, timeout_s: float = CHUNK_TIMEOUT_S) -> dict:
             answers = self._gather(keys.INSTALL, robot, payload=payload, parameters=parameters, timeout_s=timeout_s)
             if not answers:
-                raise FleetError(
-                    f"{robot} did not answer (not in the fleet, or this workstation is not one of its fleet.operators)"
-                )
+                raise FleetError(f"{robot} did not answer ({NOT_ANSWERING})")
             answer = answers[0][1]
             if "error" in answer:
                 raise FleetError(answer["error"])

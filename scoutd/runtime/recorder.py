@@ -1,12 +1,13 @@
 """Crash-safe recording of demonstrations: one MCAP file per session, episodes inside.
 
 Owns: the ``Recorder`` (the writer side of the recording format), the channel names and their
-JSON schemas, ``RecordingError``, and the robot id a recording names by default. The file is written without chunking, every record is
-handed to the OS as soon as it is built (so ``kill -9`` loses at most the record being
-written) and fsynced at least once per ``fsync_interval_s``, at every episode end and on close
-(so power loss loses at most that interval). Any write or fsync error is fatal for the file:
-it is reported once as ``RecordingError`` and every later write is refused, because after a
-failed fsync the kernel may have dropped the pages and a retry would report success falsely.
+JSON schemas, ``RecordingError``, and the robot id a recording names by default. The file is
+written without chunking, every record is handed to the OS as soon as it is built (so
+``kill -9`` loses at most the record being written) and fsynced at least once per
+``fsync_interval_s``, at every episode end and on close (so power loss loses at most that
+interval). Any write or fsync error is fatal for the file: it is reported once as
+``RecordingError`` and every later write is refused, because after a failed fsync the kernel
+may have dropped the pages and a retry would report success falsely.
 
 Time: every record carries the host's monotonic time as a field (``host_monotonic_s``), which
 is what readers order by and measure durations with. MCAP ``log_time`` and ``publish_time``
@@ -176,12 +177,12 @@ CHANNEL_SCHEMAS: dict[str, dict] = {
 _STEP_REQUIRED = ("state", "cmd", "source")
 
 
-
 def default_robot_id() -> str:
     """The robot's id when ``fleet.robot_id`` does not name it: the host name up to its first
     dot (``scout-2.lab.example`` is ``scout-2``). Recordings carry it (``meta.robot.id``), the
     fleet publishes under it, and ``scoutctl train`` counts steps by it."""
     return socket.gethostname().split(".")[0]
+
 
 class RecordingError(ScoutError):
     """A recording cannot be written or read: the file, what went wrong, what to do."""

@@ -319,7 +319,7 @@ def _member_names(value: Sequence[str]) -> str | None:
     for name in value:
         if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._@-]{0,63}", name):
             return (
-                "user names or certificate common names such as \"workstation\" (letters, digits, . _ - @, "
+                'user names or certificate common names such as "workstation" (letters, digits, . _ - @, '
                 f"at most 64); {_show(name)} is not one"
             )
     return None

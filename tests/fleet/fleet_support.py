@@ -95,7 +95,9 @@ class Fleet:
     """Three robots connected to a workstation that listens on one port (or, with
     ``workstation_connects``, listening robots the workstation connects to)."""
 
-    def __init__(self, tmp_path: Path, artefacts, *, robots: int = 3, workstation_connects: bool = False, **auth) -> None:
+    def __init__(
+        self, tmp_path: Path, artefacts, *, robots: int = 3, workstation_connects: bool = False, **auth
+    ) -> None:
         self.tmp_path = tmp_path
         self.workstation_port = free_port()
         self.auth = auth

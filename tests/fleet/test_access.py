@@ -196,7 +196,9 @@ def test_only_the_operators_named_by_user_may_install_or_stop_and_other_members_
         workstation={"user": "workstation", "password_file": secrets},
     )
     try:
-        intern = FleetClient(FleetSettings("intern", **fleet.workstation_endpoints(), user="intern", password_file=secrets))
+        intern = FleetClient(
+            FleetSettings("intern", **fleet.workstation_endpoints(), user="intern", password_file=secrets)
+        )
         outsiders.append(intern)
         assert_only_operators_install_or_stop(fleet, intern, artefacts, tmp_path / "intern")
     finally:
