@@ -32,8 +32,14 @@ log = logging.getLogger("scoutd.fleet")
 #: A robot unheard for longer than this is shown as stale (its status comes once a second).
 STALE_AFTER_S = 3.0
 QUERY_TIMEOUT_S = 2.0
-#: Robots pulled at the same time.
-PARALLEL_ROBOTS = 4
+#: Robots pulled at the same time (each with up to WINDOW_CHUNKS chunks on their way). A robot's
+#: first replies after it starts are slow (about 10 ms a chunk, mostly waiting), so more robots
+#: side by side hide that: the first pull from 20 fresh robots went from 0.3 to 0.5 x a local
+#: copy going from 4 to 8 (bench/fleet_scale.py); 16 gained nothing more.
+PARALLEL_ROBOTS = 8
+#: Why a robot may leave an install or a command unanswered: it is away, or its access control
+#: (fleet.operators) dropped the query.
+NOT_ANSWERING = "not in the fleet, or this workstation is not one of its fleet.operators"
 #: A file chunk may take longer than a small query on a loaded link.
 CHUNK_TIMEOUT_S = 10.0
 
@@ -279,7 +285,7 @@ class FleetClient:
         keys.command_key(robot, name)  # checks both names
         answers = self._gather(f"{keys.COMMAND}/{name}", robot)
         if not answers:
-            return {"error": f"{robot} did not answer (not in the fleet, or not authorised)"}
+            return {"error": f"{robot} did not answer ({NOT_ANSWERING})"}
         return answers[0][1]
 
     # -- pull ---------------------------------------------------------------------------------
@@ -401,19 +407,20 @@ class FleetClient:
         """Send ``data`` as model ``name`` announced with ``sha256`` to one robot (resuming an
         interrupted install of the same content); ``progress(robot, bytes_sent, size)`` per chunk."""
 
-        def step(parameters: str, payload: bytes | None = None) -> dict:
-            answers = self._gather(
-                keys.INSTALL, robot, payload=payload, parameters=parameters, timeout_s=CHUNK_TIMEOUT_S
-            )
+        def step(parameters: str, payload: bytes | None = None, timeout_s: float = CHUNK_TIMEOUT_S) -> dict:
+            answers = self._gather(keys.INSTALL, robot, payload=payload, parameters=parameters, timeout_s=timeout_s)
             if not answers:
-                raise FleetError(f"{robot} did not answer (not in the fleet, or not authorised)")
+                raise FleetError(f"{robot} did not answer ({NOT_ANSWERING})")
             answer = answers[0][1]
             if "error" in answer:
                 raise FleetError(answer["error"])
             return answer
 
         try:
-            answer = step("step=begin", json.dumps({"name": name, "size": len(data), "sha256": sha256}).encode())
+            # The offer is small: a robot that does not answer it soon is away or refuses this
+            # workstation (its access control drops the query unanswered).
+            offer = json.dumps({"name": name, "size": len(data), "sha256": sha256}).encode()
+            answer = step("step=begin", offer, self.query_timeout_s)
             if answer["result"] != "ready":
                 return PushResult(robot, answer["result"] == "installed", answer["reason"])
             upload, offset = answer["upload"], answer["offset"]
