@@ -2,9 +2,10 @@
 
 Owns: scoring the filter's dropped steps against the demonstrator's ground-truth
 labels (precision and recall, mean and worst over seeds, kept fraction) for both demonstrator
-styles with the defaults (--view auto: hysteresis on the nearest-echo form of the chosen
-view, key sensor from the single beams), the paper's plain threshold (likewise, and on the
-paper's single-beam view), the defaults before the nearest-echo views, the nearest-echo view
+styles with the defaults (--view auto: the two-pass "refined" rule on the nearest-echo form of
+the chosen view, key sensor from the single beams), the one-pass "hysteresis" default before it,
+the paper's plain threshold (likewise, and on the paper's single-beam view), the defaults before
+the nearest-echo views, the nearest-echo view
 given with its own key choice, tolerance 0 and the former defaults, and measuring how far the errors sit
 from a label boundary. Prints the figures and writes bench/results/filter_quality.json. Must never: tune
 anything (the defaults were chosen on seeds 1-6 of both persons; this reports on seeds 7-12
@@ -42,7 +43,7 @@ SESSIONS = (
     ("wall-follow-left/hallway", "wall-follow-left", "hallway", "nearest", "raw"),
 )
 #: The defaults before the nearest-echo views (single beams, 4 s slope window, release 0.75 sigma).
-SINGLE_BEAM_DEFAULTS = {"slope_window_s": 4.0, "release_k": 0.75}
+SINGLE_BEAM_DEFAULTS = {"method": "hysteresis", "slope_window_s": 4.0, "release_k": 0.75}
 DEFAULT_SESSIONS = "wall-follow-left/straight-wall,midline/hallway"
 EPISODES = 3
 EPISODE_TIME_S = 60.0
@@ -181,8 +182,9 @@ def main() -> None:
                     "style": style,
                     "labelled_fraction": float(np.mean([d.label.mean() for _, d in demos])),
                     "default": score(demos, "auto"),
+                    "hysteresis": score(demos, "auto", method="hysteresis"),
                     "paper": score(demos, "auto", method="paper"),
-                    "paper_single_beam": score(demos, beam_view, method="paper", **SINGLE_BEAM_DEFAULTS),
+                    "paper_single_beam": score(demos, beam_view, **{**SINGLE_BEAM_DEFAULTS, "method": "paper"}),
                     "single_beam_defaults": score(demos, beam_view, **SINGLE_BEAM_DEFAULTS),
                     "tolerance_0": score(demos, view, tolerance=0.0, method="paper"),
                     "former_defaults": score(demos, beam_view, method="paper", **FORMER_DEFAULTS),
@@ -199,6 +201,7 @@ def main() -> None:
         print(f"\n{name} (view {task_figures['view']}, {task_figures['labelled_fraction']:.0%} labelled repositioning)")
         for setting in (
             "default",
+            "hysteresis",
             "paper",
             "paper_single_beam",
             "single_beam_defaults",

@@ -49,13 +49,21 @@ __all__ = [
     "key_distance",
     "score_against_labels",
     "hysteresis_keep",
+    "refined_keep",
     "SELECTION_METHODS",
+    "DEFAULT_SLOPE_WINDOW_S",
 ]
 
-#: "paper": drop a step when its slope exceeds the tolerance (§2.2 as written). "hysteresis"
-#: (default): a drop starts there but lasts while the slope stays above a lower release level,
-#: so the slow start and end of a repositioning are dropped with its fast middle.
-SELECTION_METHODS = ("hysteresis", "paper")
+#: "paper": drop a step when its slope exceeds the tolerance (§2.2 as written). "hysteresis":
+#: a drop starts there but lasts while the slope stays above a lower release level, so the slow
+#: start and end of a repositioning are dropped with its fast middle. "refined" (default): two
+#: passes (``refined_keep``): the stretches of "hysteresis", plus those that climb far however
+#: slowly, each then cut to where its slope stays above a fraction of its own peak.
+SELECTION_METHODS = ("refined", "hysteresis", "paper")
+#: Slope window of each method when ``slope_window_s`` is not given. 3 s for the one-pass rules
+#: (their settings were chosen at 3 s, and "paper" stays the paper's baseline); 4 s for
+#: "refined", whose second pass narrows the edges the longer window blurs (docs/learning.md).
+DEFAULT_SLOPE_WINDOW_S = {"refined": 4.0, "hysteresis": 3.0, "paper": 3.0}
 
 
 @dataclass(frozen=True)
@@ -87,9 +95,8 @@ class SelectionParams:
     kalman_q: float = 4.0  # white-noise "acceleration" of the distance, in^2/s^3
     kalman_r: float | None = None  # measurement variance in^2; None = from the data
     # slope
-    #: Centred; shifted inward at episode edges. 3 s on the nearest-echo views (each refreshed by
-    #: three transducers); 4 s was needed on single beams, which refresh about once a second.
-    slope_window_s: float = 3.0
+    #: Centred; shifted inward at episode edges. None = the method's (DEFAULT_SLOPE_WINDOW_S).
+    slope_window_s: float | None = None
     slope_source: str = "window"  # or "kalman" (the smoother's slope state)
     #: Window lengths in steps; None = from the seconds above and the demonstration's median
     #: step time, so a different control rate filters the same. A result records the steps used.
@@ -102,17 +109,33 @@ class SelectionParams:
     core_quantile: float = 0.25  # quantile of |slope| that estimates the noise (method "core")
     tolerance_quantile: float = 0.5  # of the positive slopes (method "quantile")
     # how a dropped stretch is decided from the slope (SELECTION_METHODS)
-    method: str = "hysteresis"
-    #: Release level of "hysteresis", x the slope-noise sigma (never above the tolerance): 0.25
-    #: with the 3 s window and the nearest-echo views, chosen on seeds 1-6 of both tasks and both
+    method: str = "refined"
+    #: Release level of "hysteresis" and "refined", x the slope-noise sigma (never above the
+    #: tolerance): 0.25 with the nearest-echo views, chosen on seeds 1-6 of both tasks and both
     #: persons by the worst of precision and recall (docs/learning.md).
     release_k: float = 0.25
+    #: "refined", first pass: a stretch whose slope never reaches the tolerance is still dropped
+    #: when its smoothed distance climbs at least this fraction of the median climb of the
+    #: stretches that do (a slow drive-out by a person whose slopes are all gentle). 0 = off.
+    rise_fraction: float = 0.25
+    #: "refined", second pass: each dropped stretch keeps only the steps around its steepest one
+    #: whose slope stays above this fraction of that peak (the window's blur at the edges goes).
+    peak_fraction: float = 0.2
+    #: "refined": each dropped stretch starts this much earlier, seconds. The key sonar refreshes
+    #: about once a second, so it shows the start of a drive-out late (0.5 s on average).
+    lead_s: float = 0.2
 
     def __post_init__(self) -> None:
         if self.method not in SELECTION_METHODS:
             raise LearningError(f"method must be one of {', '.join(SELECTION_METHODS)}, got {self.method!r}")
         if not self.release_k >= 0.0:
             raise LearningError(f"release_k must be >= 0, got {self.release_k}")
+        if not 0.0 <= self.rise_fraction <= 1.0:
+            raise LearningError(f"rise_fraction must be in [0, 1], got {self.rise_fraction}")
+        if not 0.0 <= self.peak_fraction < 1.0:
+            raise LearningError(f"peak_fraction must be in [0, 1), got {self.peak_fraction}")
+        if not self.lead_s >= 0.0:
+            raise LearningError(f"lead_s must be >= 0 s, got {self.lead_s}")
         if self.smoothing not in ("moving_average", "kalman", "none"):
             raise LearningError(f"smoothing must be moving_average, kalman or none, got {self.smoothing!r}")
         if self.slope_source not in ("window", "kalman"):
@@ -125,7 +148,7 @@ class SelectionParams:
             raise LearningError(f"slope_window must be >= 2 steps to fit a line, got {self.slope_window}")
         if not self.smooth_window_s >= 0.0:
             raise LearningError(f"smooth_window_s must be >= 0 s, got {self.smooth_window_s}")
-        if not self.slope_window_s > 0.0:
+        if self.slope_window_s is not None and not self.slope_window_s > 0.0:
             raise LearningError(f"slope_window_s must be > 0 s, got {self.slope_window_s}")
         if not self.tolerance_k >= 0.0:
             raise LearningError(f"tolerance_k must be >= 0, got {self.tolerance_k}")
@@ -154,8 +177,13 @@ class SelectionParams:
         return replace(
             self,
             smooth_window=self.smooth_window or steps(self.smooth_window_s, 1),
-            slope_window=self.slope_window or steps(self.slope_window_s, 2),
+            slope_window=self.slope_window or steps(self.slope_window_seconds, 2),
         )
+
+    @property
+    def slope_window_seconds(self) -> float:
+        """The slope window in seconds: the one given, else the method's default."""
+        return DEFAULT_SLOPE_WINDOW_S[self.method] if self.slope_window_s is None else self.slope_window_s
 
     def window_steps(self) -> tuple[int, int]:
         """(smoothing, slope) windows in steps, once both are in steps (see ``in_steps``)."""
@@ -408,6 +436,69 @@ def hysteresis_keep(slope: np.ndarray, tolerance: float, release: float, episode
     return ~(above & (peak[run] > tolerance))
 
 
+def refined_keep(
+    slope: np.ndarray,
+    smoothed: np.ndarray,
+    tolerance: float,
+    release: float,
+    episode: np.ndarray,
+    *,
+    rise_fraction: float = 0.25,
+    peak_fraction: float = 0.2,
+    lead_steps: int = 0,
+) -> np.ndarray:
+    """Keep mask of the two-pass rule ("refined"); stretches never cross an episode boundary.
+
+    First pass: the stretches whose slope stays above ``release`` (as ``hysteresis_keep``). One
+    is a repositioning when its slope somewhere exceeds ``tolerance``, or when its smoothed
+    distance climbs (max - min over the stretch) at least ``rise_fraction`` x the median climb
+    of those confirmed by the slope. The climb needs no noise estimate, so a person whose
+    repositionings are all gentle, and whose slope noise is overestimated, loses none of them.
+    Second pass: each repositioning keeps only the run of steps around its steepest one whose
+    slope exceeds ``peak_fraction`` x that peak, and starts ``lead_steps`` earlier (inside its
+    episode). With rise_fraction 0, peak_fraction 0 and lead 0 this is ``hysteresis_keep``.
+    """
+    slope = np.asarray(slope, dtype=np.float64)
+    smoothed = np.asarray(smoothed, dtype=np.float64)
+    steps = slope.size
+    if steps == 0:
+        return np.ones(0, dtype=bool)
+    episode = np.asarray(episode)
+    release = min(release, tolerance)
+    above = slope > release
+    new_episode = np.concatenate(([True], episode[1:] != episode[:-1]))
+    new_run = new_episode | np.concatenate(([False], above[1:] != above[:-1]))
+    firsts = np.flatnonzero(new_run)
+    run = np.cumsum(new_run) - 1
+    peak = np.maximum.reduceat(slope, firsts)
+    climb = np.maximum.reduceat(smoothed, firsts) - np.minimum.reduceat(smoothed, firsts)
+    is_up = above[firsts]
+    repositioning = is_up & (peak > tolerance)
+    if rise_fraction > 0.0 and repositioning.any():
+        repositioning |= is_up & (climb >= rise_fraction * float(np.median(climb[repositioning])))
+    if peak_fraction > 0.0:
+        # The run of steps above the cut that holds the stretch's steepest step (its first, on a tie).
+        high = above & (slope > peak_fraction * peak[run])
+        new_part = np.concatenate(([True], high[1:] != high[:-1])) | new_run
+        part = np.cumsum(new_part) - 1
+        steepest = np.flatnonzero(above & (slope == peak[run]))
+        runs_of, first_at = np.unique(run[steepest], return_index=True)
+        steepest_part = np.full(firsts.size, -1)
+        steepest_part[runs_of] = part[steepest[first_at]]
+        dropped = repositioning[run] & high & (part == steepest_part[run])
+    else:
+        dropped = repositioning[run] & above
+    if lead_steps > 0 and dropped.any():
+        begins = np.flatnonzero(dropped & (new_episode | ~np.concatenate(([False], dropped[:-1]))))
+        episode_start, _ = episode_bounds(episode)
+        earliest = np.maximum(begins - lead_steps, episode_start[begins])
+        change = np.zeros(steps + 1, dtype=np.int64)
+        np.add.at(change, earliest, 1)
+        np.add.at(change, begins, -1)
+        dropped |= np.cumsum(change[:-1]) > 0
+    return ~dropped
+
+
 def key_distance(values: np.ndarray, key_indices, characteristic_vector: np.ndarray) -> np.ndarray:
     """Euclidean distance v(t) between key-sensor readings and the characteristic vector."""
     diff = values[:, list(key_indices)] - np.asarray(characteristic_vector)[None, :]
@@ -537,8 +628,19 @@ def select(demo: DemoArrays, params: SelectionParams | None = None, **overrides)
         noise = calibrate_tolerance(slope, core_quantile=params.core_quantile)[1]
     if params.method == "paper":
         keep = slope <= tolerance
-    else:
+    elif params.method == "hysteresis":
         keep = hysteresis_keep(slope, tolerance, params.release_k * noise, demo.episode)
+    else:
+        keep = refined_keep(
+            slope,
+            smoothed,
+            tolerance,
+            params.release_k * noise,
+            demo.episode,
+            rise_fraction=params.rise_fraction,
+            peak_fraction=params.peak_fraction,
+            lead_steps=int(round(params.lead_s / median_step_s(demo))) if params.lead_s > 0 else 0,
+        )
     if not keep.any():
         raise LearningError(
             f"{demo.source or 'demonstration'}: the selection keeps no step (tolerance "

@@ -102,7 +102,8 @@ def add_selection_options(p: argparse.ArgumentParser) -> None:
         "--method",
         choices=SELECTION_METHODS,
         default=SelectionRequest.default("method"),
-        help="hysteresis (default) or paper (the plain slope threshold of the paper, as a baseline)",
+        help="refined (default: two passes, edges cut to each stretch's steep part), hysteresis (one pass), "
+        "or paper (the plain slope threshold of the paper, as a baseline)",
     )
     defaults = SelectionParams()
     g.add_argument(
@@ -138,7 +139,8 @@ def add_selection_options(p: argparse.ArgumentParser) -> None:
         type=whole_number(2),
         default=None,
         metavar="STEPS",
-        help=f"steps of the centred least-squares slope window (default: {defaults.slope_window_s:g} s of steps)",
+        help="steps of the centred least-squares slope window (default: 4 s of steps for refined, 3 s for "
+        "hysteresis and paper)",
     )
     g.add_argument(
         "--tolerance",

@@ -90,7 +90,7 @@ def test_windows_in_seconds_give_the_same_span_at_another_control_rate():
     demo = wall_following(episodes=1)
     at_10_hz = select(demo)
     at_20_hz = select(replace(demo, t=demo.t / 2.0))
-    assert (at_10_hz.params["smooth_window"], at_10_hz.params["slope_window"]) == (5, 31)
-    assert (at_20_hz.params["smooth_window"], at_20_hz.params["slope_window"]) == (11, 61)
+    assert (at_10_hz.params["smooth_window"], at_10_hz.params["slope_window"]) == (5, 41)
+    assert (at_20_hz.params["smooth_window"], at_20_hz.params["slope_window"]) == (11, 81)
     fixed = select(demo, slope_window=21)
     assert fixed.params["slope_window"] == 21

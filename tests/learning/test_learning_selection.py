@@ -15,6 +15,7 @@ from scoutd.learning.selection import (
     calibrate_tolerance,
     episode_bounds,
     hysteresis_keep,
+    refined_keep,
     load_sidecar,
     moving_average,
     save_sidecar,
@@ -58,12 +59,60 @@ def test_hysteresis_drops_the_slow_shoulders_of_a_steep_stretch_but_never_a_mere
     assert hysteresis_keep(slope, 1.0, 0.4, split)[4:6].tolist() == [True, True]
 
 
+def test_refined_cuts_each_stretch_to_where_its_slope_stays_above_a_fraction_of_its_peak():
+    # One repositioning: a long shallow shoulder (the slope window's blur) around a steep middle.
+    slope = np.array([0.0, 0.5, 0.6, 1.5, 4.0, 10.0, 6.0, 1.5, 0.6, 0.5, 0.0])
+    smoothed = np.cumsum(slope)
+    episode = np.zeros(11, dtype=int)
+    wide = hysteresis_keep(slope, tolerance=2.0, release=0.4, episode=episode)
+    assert (~wide).sum() == 9
+    keep = refined_keep(slope, smoothed, 2.0, 0.4, episode, rise_fraction=0.0, peak_fraction=0.2, lead_steps=0)
+    # Above 0.2 x 10 = 2.0: the steep middle only.
+    assert keep.tolist() == [True, True, True, True, False, False, False, True, True, True, True]
+    # With nothing to cut it is the one-pass rule.
+    np.testing.assert_array_equal(
+        refined_keep(slope, smoothed, 2.0, 0.4, episode, rise_fraction=0.0, peak_fraction=0.0, lead_steps=0), wide
+    )
+
+
+def test_refined_drops_a_slow_climb_as_far_as_the_steep_ones_which_hysteresis_keeps():
+    # Two steep repositionings climbing 10 each, then one that climbs 10 as slowly as the slope
+    # noise: its slope never reaches the tolerance, its climb is as large as theirs.
+    steep = [0.0, 5.0, 5.0, 0.0]
+    slow = [0.0] + [1.0] * 10 + [0.0]
+    wobble = [0.0, 1.0, 0.0]  # climbs 1: noise, kept
+    slope = np.array(steep + steep + slow + wobble, dtype=float)
+    dt_s = 1.0
+    smoothed = np.cumsum(slope) * dt_s
+    episode = np.zeros(slope.size, dtype=int)
+    one_pass = hysteresis_keep(slope, tolerance=2.0, release=0.5, episode=episode)
+    assert one_pass[8:20].all()
+    keep = refined_keep(slope, smoothed, 2.0, 0.5, episode, rise_fraction=0.25, peak_fraction=0.0, lead_steps=0)
+    assert not keep[9:19].any() and keep[20:].all()
+    assert not keep[1:3].any() and not keep[5:7].any()
+
+
+def test_refined_starts_each_drop_earlier_by_the_lead_but_never_before_its_episode():
+    slope = np.array([0.0, 0.0, 0.0, 5.0, 5.0, 0.0, 5.0, 5.0, 0.0])
+    smoothed = np.cumsum(slope)
+    episode = np.array([0, 0, 0, 0, 0, 0, 1, 1, 1])
+    keep = refined_keep(slope, smoothed, 2.0, 0.5, episode, rise_fraction=0.0, peak_fraction=0.2, lead_steps=2)
+    assert keep.tolist() == [True, False, False, False, False, True, False, False, True]
+
+
+def test_refined_parameters_are_checked():
+    for bad in ({"rise_fraction": -0.1}, {"peak_fraction": 1.0}, {"lead_s": -1.0}, {"slope_window_s": 0.0}):
+        with pytest.raises(LearningError, match=next(iter(bad))):
+            select(wall_following(episodes=1), **bad)
+
+
 def test_method_paper_is_the_plain_threshold_and_an_unknown_method_is_refused():
     demo = wall_following(episodes=1)
     paper = select(demo, method="paper")
     np.testing.assert_array_equal(paper.keep, paper.slope <= paper.tolerance)
-    default = select(demo)
-    assert default.params["method"] == "hysteresis" and not np.any(default.keep & ~paper.keep)
+    one_pass = select(demo, method="hysteresis")
+    assert not np.any(one_pass.keep & ~paper.keep)
+    assert select(demo).params["method"] == "refined"
     with pytest.raises(LearningError, match="method"):
         select(demo, method="edges")
 
@@ -130,8 +179,10 @@ def test_result_keeps_every_intermediate_and_per_episode_fractions():
     for series in (result.distance, result.smoothed, result.slope, result.keep):
         assert series.shape == (demo.steps,)
     assert set(result.episode_kept_fraction) == {0, 1, 2}
-    # The default 3 s slope window and 0.5 s smoothing, in steps at this 10 Hz demonstration.
-    assert result.params["slope_window"] == 31 and result.params["smooth_window"] == 5
+    # The default method's 4 s slope window and 0.5 s smoothing, in steps at this 10 Hz demonstration.
+    assert result.params["slope_window"] == 41 and result.params["smooth_window"] == 5
+    # The one-pass rules keep the 3 s their settings were chosen at.
+    assert select(demo, method="paper").params["slope_window"] == 31
     assert result.tolerance > 0
     assert all(0.5 < f < 1.0 for f in result.episode_kept_fraction.values())
 
