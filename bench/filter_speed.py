@@ -51,11 +51,14 @@ def synthetic_demo(steps: int = STEPS, episodes: int = EPISODES, seed: int = 0) 
     return DemoArrays(sonar_in=sonar, cmd=np.zeros((steps, 2)), episode=episode, t=t + episode * 1000.0)
 
 
-def python_baseline(sonar, t, episode, key, characteristic, smooth_window, slope_window, tolerance, release=None):
+def python_baseline(
+    sonar, t, episode, key, characteristic, smooth_window, slope_window, tolerance, release=None, refined=None
+):
     """The same method, one step at a time in plain Python (lists, no numpy).
 
     ``release`` None is the paper's threshold; a number adds the hysteresis pass: a stretch of
-    slopes above ``release`` is dropped when one of them exceeds ``tolerance``."""
+    slopes above ``release`` is dropped when one of them exceeds ``tolerance``. ``refined`` =
+    (rise_fraction, peak_fraction, lead_steps) adds the two-pass rule's climb test and edges."""
     rows = sonar.tolist()
     times = t.tolist()
     eps = episode.tolist()
@@ -87,7 +90,7 @@ def python_baseline(sonar, t, episode, key, characteristic, smooth_window, slope
     if release is None:
         return [s <= tolerance for s in slopes]
     release = min(release, tolerance)
-    keep = [True] * n
+    stretches = []  # (first, one past last) of each run of slopes above the release
     i = 0
     while i < n:
         if slopes[i] <= release:
@@ -96,9 +99,32 @@ def python_baseline(sonar, t, episode, key, characteristic, smooth_window, slope
         j = i
         while j < n and slopes[j] > release and eps[j] == eps[i]:
             j += 1
-        if max(slopes[i:j]) > tolerance:
-            keep[i:j] = [False] * (j - i)
+        stretches.append((i, j))
         i = j
+    keep = [True] * n
+    if refined is None:
+        for i, j in stretches:
+            if max(slopes[i:j]) > tolerance:
+                keep[i:j] = [False] * (j - i)
+        return keep
+    rise_fraction, peak_fraction, lead = refined
+    climbs = [max(smoothed[i:j]) - min(smoothed[i:j]) for i, j in stretches]
+    confirmed = [max(slopes[i:j]) > tolerance for i, j in stretches]
+    sure = sorted(c for c, ok in zip(climbs, confirmed, strict=True) if ok)
+    middle = len(sure) // 2
+    median = (sure[middle] if len(sure) % 2 else (sure[middle - 1] + sure[middle]) / 2) if sure else math.inf
+    for (i, j), climb, ok in zip(stretches, climbs, confirmed, strict=True):
+        if not (ok or (rise_fraction > 0 and climb >= rise_fraction * median)):
+            continue
+        top = max(slopes[i:j])
+        steepest = i + slopes[i:j].index(top)
+        first, last = steepest, steepest
+        while first > i and slopes[first - 1] > peak_fraction * top:
+            first -= 1
+        while last + 1 < j and slopes[last + 1] > peak_fraction * top:
+            last += 1
+        first = max(first - lead, start[i])
+        keep[first : last + 1] = [False] * (last + 1 - first)
     return keep
 
 
@@ -117,7 +143,7 @@ def main() -> None:
     figures = {"steps": STEPS, "sonars": 16, "episodes": EPISODES, "runs": RUNS, "target_s": 0.035, "methods": {}}
     # The view is given (raw, the paper's, and nearest, the one --view auto filters wall following
     # in): the target is the filter's; --view auto adds view_choice's cost, on its own line below.
-    for view, method in (("raw", "paper"), ("raw", "hysteresis"), ("nearest", "hysteresis")):
+    for view, method in (("raw", "paper"), ("raw", "hysteresis"), ("nearest", "hysteresis"), ("nearest", "refined")):
         result, times = timed(demo, view=view, method=method)
         vector_s = statistics.median(times)
         # The baseline is given the view's values, the characteristic and tolerance found above:
@@ -134,6 +160,11 @@ def main() -> None:
             result.params["slope_window"],
             result.tolerance,
             None if method == "paper" else result.params["release_k"] * result.slope_noise,
+            (
+                (result.params["rise_fraction"], result.params["peak_fraction"], round(result.params["lead_s"] / 0.1))
+                if method == "refined"
+                else None
+            ),
         )
         baseline_s = time.perf_counter() - begin
         agree = float(np.mean(np.array(keep) == result.keep))
