@@ -1,11 +1,12 @@
 """Filter quality on real simulator recordings: the defaults keep a floor well above tolerance 0.
 
 Records two short scripted sessions (virtual time, through the CLI as a user would) and scores
-the default filter against the demonstrator's labels. The floors (precision 0.80, recall 0.90)
-sit below what the defaults measure on held-out seeds 7-12 of the brisk person (precision
-0.85-0.88, recall 0.97-0.98, bench/filter_quality.py) and on these sessions (0.88-0.91 /
-0.96-0.99), with margin; the single-beam defaults before them measured 0.81-0.86 / 0.91 held
-out, and the former synthetic-tuned defaults fail them.
+the default filter against the demonstrator's labels. The floors (precision 0.90, recall 0.90)
+sit below what the default two-pass rule measures on held-out seeds 7-12 of the brisk person
+(precision 0.91-0.93, recall 0.95-0.97, bench/filter_quality.py) and on these sessions (0.93-0.96 /
+0.96), with margin. The one-pass hysteresis default before it measured 0.88 precision on the
+hallway session here (0.85-0.88 held out), so it fails them, as do the former synthetic-tuned
+defaults.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from scoutd.cli import main as scoutctl
 from scoutd.learning.selection import select
 from scoutd.runtime.recording import load_demo_arrays
 
-PRECISION_FLOOR = 0.80
+PRECISION_FLOOR = 0.90
 RECALL_FLOOR = 0.90
 
 
