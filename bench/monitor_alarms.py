@@ -102,6 +102,16 @@ END_ZONE_M = 1.0
 #: An alert while the robot is farther than this from the ideal path is the monitor reporting
 #: the policy's own drift, which is shown apart from the alerts during good driving.
 ON_PATH_M = 0.2
+#: Other calibrations of the trend rule, replayed over every run's recorded sonar (the run itself
+#: is driven with the shipped one): (name, window steps, threshold margin, slope k).
+TREND_VARIANTS = (
+    ("shipped", 20, 1.5, 4.0),
+    ("window 10", 10, 1.5, 4.0),
+    ("margin 1.25", 20, 1.25, 4.0),
+    ("slope k 2", 20, 1.5, 2.0),
+    ("window 10, margin 1.25, k 2", 10, 1.25, 2.0),
+    ("window 10, margin 1.0, k 2", 10, 1.0, 2.0),
+)
 
 
 # -- the training pipeline, in-process --------------------------------------------------------
@@ -150,7 +160,15 @@ def train_policy(work: Path, *, episodes: int, episode_s: float, epochs: int, se
         "layer_sizes": list(trained.layer_sizes),
         "demo_x_range_m": [float(demo.pose[:, 0].min()), float(demo.pose[:, 0].max())],
         "monitor": {k: calibration[k] for k in ("threshold", "clear_level", "window", "min_dwell", "slope_tol")},
+        "trend_variants": {
+            name: calibrate_monitor(
+                selection, trained.train_mask | trained.val_mask, demo=demo, window=window, margin=margin, slope_k=k
+            )
+            for name, window, margin, k in TREND_VARIANTS
+        },
     }
+    for variant in summary["trend_variants"].values():
+        variant.pop("kept_distances")
     return bundle_path, summary
 
 
@@ -203,6 +221,54 @@ def scene_change(t, truth, world, scene, sonars, beyond_in: float = 0.0) -> dict
                     "as_trained_in": int(trained),
                 }
     return None
+
+
+def ideal_path_change(t, truth, world, scene, sonars, beyond_in: float) -> dict | None:
+    """First tick at which the *ideal path's* picture departs: the noise-free key sonars at the
+    ideal-path pose nearest the robot (the test world's path, its heading) against the same
+    sonars on the training path the same distance along (straight, in ``scene``)."""
+    from sim_backend.sonar import SonarRing
+    from sim_backend.world import PathGeometry, Pose
+
+    ring = SonarRing()
+    path = PathGeometry(np.asarray(world.task(TASK).ideal_path, dtype=float))
+    start = world.task_start(TASK)
+    for tick_t, pose in zip(t, truth, strict=True):
+        along, _, _ = path.project(pose[0], pose[1])
+        x, y = path.point_at(along)
+        on_path = Pose(float(x), float(y), path.heading_at(along))
+        trained = Pose(
+            start.x + math.cos(start.heading) * along, start.y + math.sin(start.heading) * along, start.heading
+        )
+        for sonar in sonars:
+            here, as_trained = ring.measure_in(sonar, on_path, world), ring.measure_in(sonar, trained, scene)
+            if abs(here - as_trained) > beyond_in:
+                return {
+                    "t": float(tick_t),
+                    "x_m": float(pose[0]),
+                    "sonar": sonar,
+                    "reading_in": int(here),
+                    "as_trained_in": int(as_trained),
+                }
+    return None
+
+
+def monitor_level_change(t, sonar_rows, calibration: dict) -> dict | None:
+    """First tick at which the monitor's own distance has stayed above its threshold for a whole
+    window: the earliest the trend rule's level condition holds on what the robot really saw."""
+    from scoutd.learning.monitor import OnlineMonitor
+
+    monitor = OnlineMonitor.from_calibration(calibration)
+    above = 0
+    peak = 0.0
+    for tick_t, row in zip(t, sonar_rows, strict=True):
+        monitor.update(row, float(tick_t))
+        distance = float(monitor.last_distance)
+        peak = max(peak, distance)
+        above = above + 1 if distance > monitor.threshold else 0
+        if above >= monitor.window:
+            return {"t": float(tick_t), "distance": distance, "peak_distance": peak}
+    return {"t": None, "distance": None, "peak_distance": peak}
 
 
 # -- one autonomous run (in a worker process) -------------------------------------------------
@@ -262,13 +328,26 @@ def drive(job: dict) -> dict:
     truth = np.asarray(trace.truth, dtype=float)
     t = np.asarray(trace.t, dtype=float)
     if job["world"] == DEMO_WORLD:
-        change = beyond = None
+        change = beyond = ideal = level = None
     else:
         scene, sonars = training_scene(world), key_sonars(bundle)
         change = scene_change(t, truth, world, scene, sonars)
         # The earliest the world alone could lift the monitor's distance over its threshold.
         beyond = scene_change(t, truth, world, scene, sonars, bundle["monitor"]["threshold"])
+        # Two other readings of "departure", reported beside it (never used to count a detection).
+        ideal = ideal_path_change(t, truth, world, scene, sonars, bundle["monitor"]["threshold"])
+        level = monitor_level_change(t, trace.sonar, bundle["monitor"])
     off_path = [world.distance_to_ideal_path(TASK, a["true_pose"][0], a["true_pose"][1]) for a in trace.alerts]
+    trend_variants = {}
+    for name, calibration in job.get("trend_variants", {}).items():
+        from scoutd.learning.monitor import DEGRADING, OnlineMonitor, replay
+
+        alerts = replay(OnlineMonitor.from_calibration(calibration), np.asarray(trace.sonar, float), t)
+        trend_variants[name] = {
+            "threshold": calibration["threshold"],
+            "alerts_t": [v.t for v in alerts if v.kind == DEGRADING],
+            "alerts_x_m": [float(np.interp(v.t, t, truth[:, 0])) for v in alerts if v.kind == DEGRADING],
+        }
     return {
         "world": job["world"],
         "seed": job["seed"],
@@ -284,6 +363,9 @@ def drive(job: dict) -> dict:
         "t_first_bump": bumps.first_t,
         "key_sonars_differ": change,
         "key_sonars_differ_beyond_threshold": beyond,
+        "ideal_path_departs": ideal,
+        "trend_variants": trend_variants,
+        "monitor_level_departs": level,
         "alerts": [
             {
                 "t": a["t"],
@@ -397,6 +479,11 @@ def degradation_figures(world_name: str, runs: list[dict]) -> dict:
                 "t_attributable": t_attributable,
                 "key_sonars_differ": run["key_sonars_differ"],
                 "key_sonars_differ_beyond_threshold": run["key_sonars_differ_beyond_threshold"],
+                "ideal_path_departs": run.get("ideal_path_departs"),
+                "monitor_level_departs": run.get("monitor_level_departs"),
+                "trend_delay_from_monitor_level_s": by_rule["degrading"]["t"] - run["monitor_level_departs"]["t"]
+                if by_rule["degrading"] and run.get("monitor_level_departs") and run["monitor_level_departs"]["t"]
+                else None,
                 "collisions": run["collisions"],
                 "t_first_bump": run["t_first_bump"],
                 "x_max": run["x_max"],
@@ -447,6 +534,43 @@ def degradation_figures(world_name: str, runs: list[dict]) -> dict:
     }
 
 
+def variant_figures(clean_runs: list[dict], covered_x_m: float, degradation_runs: dict[str, list[dict]]) -> dict:
+    """Per trend-rule calibration: clean false alarms per hour, and per world the delay of its first
+    counted alert (from the bench's change) and the runs within 3 s."""
+    out = {}
+    for name, _, _, _ in TREND_VARIANTS:
+        watched_s, false_alarms = 0.0, 0
+        for run in clean_runs:
+            end = _passed_x(run, covered_x_m)
+            end = run["t_end"] if end is None else end
+            watched_s += end - run["t0"]
+            false_alarms += sum(a < end for a in run["trend_variants"][name]["alerts_t"])
+        worlds = {}
+        for world_name, runs in degradation_runs.items():
+            delays, early = [], 0
+            for run in runs:
+                t_change, t_attributable = _change(world_name, run)
+                times = run["trend_variants"][name]["alerts_t"]
+                early += sum(t_attributable is None or a < t_attributable for a in times)
+                counted = [a for a in times if t_attributable is not None and a >= t_attributable]
+                if counted and t_change is not None:
+                    delays.append(counted[0] - t_change)
+            worlds[world_name] = {
+                "detected": len(delays),
+                "runs": len(runs),
+                "within_3_s": sum(d <= 3.0 for d in delays),
+                "delay": _stats(delays),
+                "early_alerts": early,
+            }
+        out[name] = {
+            "threshold": clean_runs[0]["trend_variants"][name]["threshold"] if clean_runs else math.nan,
+            "clean_false_alarms": false_alarms,
+            "clean_false_alarms_per_hour": false_alarms / (watched_s / 3600.0) if watched_s else math.nan,
+            "worlds": worlds,
+        }
+    return out
+
+
 def _fmt(stats: dict) -> str:
     if not stats.get("n"):
         return "none"
@@ -473,7 +597,13 @@ def main() -> None:
             f"{training['key_sensors']}, threshold {training['monitor']['threshold']:.2f} ({trained_s:.0f} s)"
         )
         degradation_jobs = [
-            {"bundle": str(bundle_path), "world": w, "seed": 500 + k, "duration_s": DEGRADATION_RUN_S[w]}
+            {
+                "bundle": str(bundle_path),
+                "world": w,
+                "seed": 500 + k,
+                "duration_s": DEGRADATION_RUN_S[w],
+                "trend_variants": training["trend_variants"],
+            }
             for w in DEGRADATION_WORLDS
             for k in range(args.seeds)
         ]
@@ -488,7 +618,13 @@ def main() -> None:
                 per_run = watched / len(clean_runs) if clean_runs else CLEAN_RUN_S - 5.0
                 count = max(1, math.ceil((target_s - watched) / per_run))
                 jobs = [
-                    {"bundle": str(bundle_path), "world": DEMO_WORLD, "seed": next_seed + k, "duration_s": CLEAN_RUN_S}
+                    {
+                        "bundle": str(bundle_path),
+                        "world": DEMO_WORLD,
+                        "seed": next_seed + k,
+                        "duration_s": CLEAN_RUN_S,
+                        "trend_variants": training["trend_variants"],
+                    }
                     for k in range(count)
                 ]
                 next_seed += count
@@ -506,6 +642,9 @@ def main() -> None:
     degradation = {
         w: degradation_figures(w, [r for r in degradation_runs if r["world"] == w]) for w in DEGRADATION_WORLDS
     }
+    variants = variant_figures(
+        clean_runs, covered_x, {w: [r for r in degradation_runs if r["world"] == w] for w in DEGRADATION_WORLDS}
+    )
     elapsed = time.monotonic() - began
     cpu_s = sum(
         getattr(resource.getrusage(who), f)
@@ -571,6 +710,32 @@ def main() -> None:
             alert += "".join(f"; {rule} {d:+.2f} s" for rule, d in r["delay_by_rule_s"].items() if d is not None)
             bump = f"bump t={r['t_first_bump']:.1f} s" if r["t_first_bump"] is not None else "no bump"
             print(f"    seed {r['seed']}: {change}; {seen}; {alert}; {bump}")
+            if f["change_kind"] == "gradual":
+                ideal, level = r["ideal_path_departs"], r["monitor_level_departs"]
+                print(
+                    "      ideal path's picture departs: "
+                    + (f"t={ideal['t']:.1f} s x={ideal['x_m']:.2f} m" if ideal else "never")
+                    + "; monitor distance above threshold for a window: "
+                    + (f"t={level['t']:.1f} s" if level and level["t"] is not None else "never")
+                    + (f" (peak distance {level['peak_distance']:.1f})" if level else "")
+                    + (
+                        f"; trend rule {r['trend_delay_from_monitor_level_s']:+.2f} s after it"
+                        if r["trend_delay_from_monitor_level_s"] is not None
+                        else ""
+                    )
+                )
+    print("\ntrend rule (degrading) only, other calibrations replayed over the same runs' sonar:")
+    for name, v in variants.items():
+        cells = "; ".join(
+            f"{w} {g['detected']}/{g['runs']}, within 3 s {g['within_3_s']}, median "
+            + (f"{g['delay']['median_s']:+.1f} s" if g["delay"].get("n") else "-")
+            + (f", {g['early_alerts']} early" if g["early_alerts"] else "")
+            for w, g in v["worlds"].items()
+        )
+        print(
+            f"  {name:28s} threshold {v['threshold']:.2f}: clean false alarms {v['clean_false_alarms']} "
+            f"({v['clean_false_alarms_per_hour']:.2f}/h); {cells}"
+        )
     print(
         f"\n{elapsed:.0f} s real time on {args.workers} workers ({cpu_s:.0f} CPU-seconds), load average "
         f"{load_before[0]:.1f} at start"
@@ -589,6 +754,7 @@ def main() -> None:
                 "on_path_m": ON_PATH_M,
             },
             "degradation": degradation,
+            "trend_variants": variants,
             "definition": {
                 "false_alarm": "any alert in a clean straight-wall run while the robot is within the stretch the "
                 "demonstrations covered",
