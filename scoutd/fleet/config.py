@@ -3,7 +3,8 @@
 Owns: ``FleetSettings`` (one frozen, checked value the robot side and the workstation side are
 built from), reading the credentials file, and ``zenoh_config``: peer mode, explicit endpoints
 only (multicast and gossip scouting off, so a robot talks to exactly the peers it was told
-about), fast reconnection, user/password authentication and mutual TLS when configured, and on
+about), no shared memory (every byte goes over the link, as between hosts), fast
+reconnection, user/password authentication and mutual TLS when configured, and on
 a robot with ``operators`` named, Zenoh's own access control (``robot_access_control``): every
 authenticated peer may read, only the operators may install a model or run a command.
 Must never: open a session or a port (the robot and workstation modules do), or accept a
@@ -229,6 +230,12 @@ def zenoh_config(settings: FleetSettings, *, robot: bool = False) -> zenoh.Confi
     )
     put("scouting/multicast/enabled", False)
     put("scouting/gossip/enabled", False)
+    # Robots and the workstation are different hosts, so Zenoh's same-host shortcut (large
+    # payloads handed over in a shared-memory pool under /dev/shm) never helps a real fleet; on
+    # one host it costs each session a 16 MiB pool whose pages a fresh robot first touches while
+    # answering its first chunks (the slow first pull bench/fleet_scale.py saw), and it would
+    # let a bench on loopback measure a path no fleet takes. Every byte goes over the link.
+    put("transport/shared_memory/enabled", False)
     if settings.authenticated:
         put(
             "transport/auth/usrpwd",

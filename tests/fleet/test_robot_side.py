@@ -4,6 +4,7 @@ oldest when full; a partial file never takes its final name unless whole and of 
 from __future__ import annotations
 
 import hashlib
+import os
 
 import pytest
 from fleet_support import free_port, wait_for
@@ -11,7 +12,8 @@ from fleet_support import free_port, wait_for
 from scoutd.fleet.config import FleetSettings
 from scoutd.fleet.errors import TransferError
 from scoutd.fleet.robot import FleetNode
-from scoutd.fleet.transfer import HashCache, PartialFile
+from scoutd.fleet.transfer import CHUNK_BYTES, HashCache, PartialFile
+from scoutd.fleet.workstation import FleetClient
 
 
 def idle_status() -> dict:
@@ -87,3 +89,27 @@ def test_a_finished_recording_is_hashed_before_any_catalog_query(tmp_path):
     with FleetNode(FleetSettings("scout-1"), tmp_path, idle_status) as node:
         # The first pull's catalog then answers from the cache instead of reading every recording.
         assert wait_for(lambda: node.hashes.cached(recording), timeout_s=10)
+
+
+def _shared_memory_mapped() -> list[str]:
+    """Zenoh shared-memory segments (``/dev/shm/*.zenoh``) this process has mapped."""
+    with open("/proc/self/maps") as maps:
+        return sorted({line.split()[-1] for line in maps if line.rstrip().endswith(".zenoh")})
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="needs Linux /proc to see mappings")
+def test_a_pull_goes_over_the_link_as_between_hosts_never_through_shared_memory(tmp_path):
+    recording = tmp_path / "robot" / "demos" / "scout-1-session.mcap"
+    recording.parent.mkdir(parents=True)
+    data = os.urandom(3 * CHUNK_BYTES + 12345)  # large payloads are what Zenoh would hand over in shm
+    recording.write_bytes(data)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with (
+        FleetClient(FleetSettings("workstation", listen=(endpoint,))) as client,
+        FleetNode(FleetSettings("scout-1", connect=(endpoint,)), tmp_path / "robot", idle_status),
+    ):
+        assert wait_for(lambda: "scout-1" in client.catalogs(), timeout_s=20)
+        report = client.pull(tmp_path / "pulled")
+        assert report.robots["scout-1"].fetched == [recording.name]
+        assert (tmp_path / "pulled" / "scout-1" / recording.name).read_bytes() == data
+        assert _shared_memory_mapped() == []
