@@ -32,10 +32,9 @@ log = logging.getLogger("scoutd.fleet")
 #: A robot unheard for longer than this is shown as stale (its status comes once a second).
 STALE_AFTER_S = 3.0
 QUERY_TIMEOUT_S = 2.0
-#: Robots pulled at the same time (each with up to WINDOW_CHUNKS chunks on their way). A robot's
-#: first replies after it starts are slow (about 10 ms a chunk, mostly waiting), so more robots
-#: side by side hide that: the first pull from 20 fresh robots went from 0.3 to 0.5 x a local
-#: copy going from 4 to 8 (bench/fleet_scale.py); 16 gained nothing more.
+#: Robots pulled at the same time (each with up to WINDOW_CHUNKS chunks on their way): one
+#: robot's link and disk are used while another's chunk is on its way; 8 measured better than 4,
+#: 16 gained nothing more (bench/fleet_scale.py).
 PARALLEL_ROBOTS = 8
 #: Why a robot may leave an install or a command unanswered: it is away, or its access control
 #: (fleet.operators) dropped the query.
