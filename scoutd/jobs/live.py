@@ -76,6 +76,7 @@ def start_live_view(
     *,
     task: str | None = None,
     allow_teleop: bool = False,
+    rate_hz: float | None = None,
     teleop_mapping=None,
     seat_keeper=None,
     listeners=None,
@@ -83,7 +84,8 @@ def start_live_view(
 ) -> LiveView:
     """A started ``LiveView`` of ``robot`` on ``address:port``. In simulation it draws the
     emulator's world with ``task``'s ideal path, and the true pose. ``listeners`` are told its
-    address (a ``notice``).
+    address (a ``notice``). ``rate_hz``: how often a viewer is sent the moving channels (None:
+    the live view's default).
 
     Raises:
         LiveViewError: it cannot listen there (one line naming the address and what to do);
@@ -104,6 +106,7 @@ def start_live_view(
         teleop_mapping=teleop_mapping,
         seat_keeper=seat_keeper,
         name=name,
+        **({} if rate_hz is None else {"rate_hz": rate_hz}),
     ).start()
     if listeners is not None:
         exposed = (

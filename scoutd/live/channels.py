@@ -501,6 +501,16 @@ class StandardChannels:
             out.extend(self.log_messages(time_ns, events))
         return out
 
+    def follow(self, state: ScoutState | None, true_pose: Sequence[float] | None = None) -> None:
+        """Take a step's poses into the trails without making its messages (the live view's
+        ticks between two it sends); the step counts of ``trail_every`` and ``bumper_every``
+        do not advance."""
+        if state is None:
+            return
+        self._trail.append(odometry_pose(state))
+        if true_pose is not None:
+            self._true_trail.append((float(true_pose[0]), float(true_pose[1]), float(true_pose[2])))
+
     def _frame_transforms(
         self, stamp: Timestamp, odom: tuple[Vector3, Quaternion], true: tuple[float, float, float] | None
     ) -> bytes:

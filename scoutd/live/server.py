@@ -62,13 +62,19 @@ DEFAULT_PORT = 8765
 DEFAULT_QUEUE_TICKS = 50
 #: Messages the SDK buffers per viewer before it drops the oldest (about 5 s of every channel).
 DEFAULT_VIEWER_BACKLOG = 512
-#: The path trails go to viewers every 5th tick (2 Hz at 10 Hz): they were most of the bytes
-#: and of the view's CPU (bench/live_cost.py), and a trail moving at 2 Hz reads the same.
-LIVE_TRAIL_EVERY_TICKS = 5
-#: The bumper goes to viewers when it changes and otherwise every 10th tick (1 Hz at 10 Hz): it
-#: is the same on almost every tick, and one message fewer per tick is one frame fewer for the
-#: SDK to send (bench/live_cost.py). Recordings keep it on every step.
-LIVE_BUMPER_EVERY_TICKS = 10
+#: The rate a viewer is sent the moving channels at (scan, frames, pose, wheels, monitor), at
+#: most; events go out on every tick, and the trails take in every tick's pose. A viewer's eye
+#: needs no more (the sonar ring itself refreshes once in 0.96 s), recordings keep every step,
+#: and at the loop's 10 Hz the view cost 6 % more CPU per tick against 5 % allowed
+#: (bench/live_cost.py). ``[live] rate_hz`` sets it.
+DEFAULT_RATE_HZ = 5.0
+#: The path trails go every 3rd step sent (1.7 Hz at 5 Hz): they were most of the bytes and of
+#: the view's CPU (bench/live_cost.py), and a trail moving at 2 Hz reads the same.
+LIVE_TRAIL_EVERY_STEPS = 3
+#: The bumper goes when it changes and otherwise every 5th step sent (1 Hz at 5 Hz): it is the
+#: same on almost every tick, and one message fewer a step is one frame fewer for the SDK to
+#: send (bench/live_cost.py). Recordings keep it on every step.
+LIVE_BUMPER_EVERY_STEPS = 5
 #: The publisher wakes when the oldest waiting tick is this old (two ticks at 10 Hz), or at once
 #: for a tick with a safety event. Waking it and the SDK's sender once per tick cost more than
 #: encoding and sending the messages (about 30 and 25 us a wake-up, against 4 us a message); two
@@ -84,7 +90,9 @@ class LiveViewError(ScoutError):
 @dataclass
 class LiveStats:
     ticks_queued: int = 0
+    #: Ticks the publisher took from the queue; of them, the ticks sent whole (at ``rate_hz``).
     ticks_published: int = 0
+    ticks_sent: int = 0
     #: Times the loop (or a subscription change) woke the publisher.
     wakeups: int = 0
     #: Messages encoded and handed to the SDK, by topic (only channels a viewer subscribed to).
@@ -150,6 +158,7 @@ class LiveView:
         queue_ticks: int = DEFAULT_QUEUE_TICKS,
         viewer_backlog: int = DEFAULT_VIEWER_BACKLOG,
         batch_s: float = LIVE_BATCH_S,
+        rate_hz: float = DEFAULT_RATE_HZ,
         name: str = "scoutd",
         seat_keeper=None,
     ) -> None:
@@ -160,6 +169,13 @@ class LiveView:
         if not (isinstance(batch_s, int | float) and 0.0 <= batch_s <= 1.0):
             raise ValueError(f"batch_s must be 0..1 s, got {batch_s!r}")
         self.batch_s = float(batch_s)
+        if not (isinstance(rate_hz, int | float) and 0.1 <= rate_hz <= 100.0):
+            raise ValueError(f"rate_hz must be 0.1..100 Hz, got {rate_hz!r}")
+        self.rate_hz = float(rate_hz)
+        #: A tick is sent whole once this long after the last one sent (a tenth early is on time:
+        #: the loop's ticks jitter around their period).
+        self._send_every_s = 0.9 / self.rate_hz
+        self._last_sent_s: float | None = None
         self.address = address
         self.requested_port = port
         self.allow_teleop = bool(allow_teleop)
@@ -190,7 +206,7 @@ class LiveView:
         self._subscribed: frozenset[str] = frozenset()
         self._resubscribed = threading.Event()
         self._thread: threading.Thread | None = None
-        self._mapper = StandardChannels(trail_every=LIVE_TRAIL_EVERY_TICKS, bumper_every=LIVE_BUMPER_EVERY_TICKS)
+        self._mapper = StandardChannels(trail_every=LIVE_TRAIL_EVERY_STEPS, bumper_every=LIVE_BUMPER_EVERY_STEPS)
         self._anchor: tuple[float, int] | None = None
         self._stopped = False
 
@@ -325,6 +341,16 @@ class LiveView:
 
     def _publish_tick(self, tick: Tick, reading: MonitorReading | None, true_pose, subscribed: frozenset[str]) -> None:
         time_ns = self._unix_ns(tick.host_monotonic_s)
+        events = [StepEvent(e.kind, e.detail) for e in tick.events]
+        last = self._last_sent_s
+        if last is not None and tick.host_monotonic_s - last < self._send_every_s:
+            # between two sent ticks: the trails take its pose and its events go out, no more
+            self._mapper.follow(tick.state, true_pose)
+            messages = StandardChannels.log_messages(time_ns, events) if TOPIC_LOG in subscribed else []
+            self._log_all(messages)
+            self.stats.ticks_published += 1
+            return
+        self._last_sent_s = tick.host_monotonic_s
         messages = self._mapper.step(
             time_ns,
             tick.state,
@@ -332,14 +358,18 @@ class LiveView:
             source=tick.source,
             latched=tick.latched,
             true_pose=true_pose,
-            events=[StepEvent(e.kind, e.detail) for e in tick.events],
+            events=events,
             monitor=reading,
             topics=subscribed,
         )
+        self._log_all(messages)
+        self.stats.ticks_published += 1
+        self.stats.ticks_sent += 1
+
+    def _log_all(self, messages) -> None:
         for message in messages:
             self._channels[message.topic].log(message.data, log_time=message.log_time_ns)
             self.stats.messages_published[message.topic] += 1
-        self.stats.ticks_published += 1
 
     def _publish_scene(self) -> None:
         if self.world is None:

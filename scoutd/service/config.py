@@ -287,6 +287,13 @@ class LiveSection:
         check=_listen_address,
     )
     port: int = setting(8765, "int", "TCP port of the live view", minimum=1, maximum=65535)
+    rate_hz: float = setting(
+        5.0,
+        "float",
+        "most often a viewer is sent the moving channels (scan, frames, pose, wheels, monitor); events go at once",
+        minimum=0.1,
+        maximum=100.0,
+    )
     allow_teleop: bool = setting(
         False,
         "bool",

@@ -343,6 +343,7 @@ class Daemon:
             section.address,
             section.port,
             allow_teleop=section.allow_teleop,
+            rate_hz=section.rate_hz,
             teleop_mapping=self._teleop_mapping,
             seat_keeper=self.server,
             name="scoutd",

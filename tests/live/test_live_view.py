@@ -269,3 +269,36 @@ def test_the_publisher_is_woken_once_per_batch_of_ticks_and_at_once_for_a_safety
     assert [entry[0].index for entry in view._queue] == list(range(7))  # every tick is kept for it
     with pytest.raises(ValueError, match="batch_s"):
         LiveView(port=0, batch_s=5)
+
+
+def test_a_viewer_gets_the_moving_channels_at_the_view_rate_and_every_event_and_pose():
+    from firmware_proto.state import ScoutState
+    from scoutd.runtime.loop import Tick
+    from scoutd.runtime.safety import SafetyEvent
+
+    view = LiveView(port=0, rate_hz=5.0, world=None, true_pose=lambda: (0.0, 0.0, 0.0)).start()
+    client = FoxgloveClient(view.url)
+    client.wait_for_channels(["/sonar/scan", "/log", "/odom/path"])
+    client.subscribe("/sonar/scan", "/wheels", "/log", "/odom/path")
+    pause = threading.Event()  # never set: a sleep that reads as one
+    for _ in range(200):  # the SDK has taken the subscriptions (10 s at most)
+        if view._subscribed_topics() == {"/sonar/scan", "/wheels", "/log", "/odom/path"}:
+            break
+        pause.wait(0.05)
+    for i in range(20):  # 2 s of a 10 Hz loop, a bumper event on every tick
+        state = ScoutState(x_tenth_in=100 * i)
+        event = SafetyEvent("bumper_latched", 0.1 * i, {"tick": i})
+        view.on_tick(Tick(i, 0.1 * i, 100.0 + 0.1 * i, state, (0, 0), "safety", None, {}, frozenset(), (event,), None))
+    for _ in range(200):  # the publisher takes them (10 s at most)
+        if view.stats.ticks_published == 20:
+            break
+        pause.wait(0.05)
+    published = view.stats.messages_published
+    assert view.stats.ticks_published == 20 and view.stats.ticks_sent == 10
+    assert published["/sonar/scan"] == published["/wheels"] == 10  # 5 Hz of a 10 Hz loop
+    assert published["/log"] == 20  # events are never thinned
+    _, path = client.first("/odom/path", where=lambda p: len(fields(p)[3]) >= 10)
+    xs = [double(fields(fields(entry)[1][0]), 1) for entry in fields(path)[3]]
+    assert xs == pytest.approx([0.254 * i for i in range(len(xs))])  # every tick's pose, none skipped
+    client.close()
+    view.stop()
