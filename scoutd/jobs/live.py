@@ -14,7 +14,7 @@ import ipaddress
 from dataclasses import replace
 
 from scoutd.jobs.request import RequestError
-from scoutd.live.server import DEFAULT_ADDRESS, DEFAULT_PORT, LiveView
+from scoutd.live.server import DEFAULT_ADDRESS, DEFAULT_PORT, DEFAULT_RATE_HZ, LiveView
 
 #: A bare ``--live``: this computer only (reach it from another one through an SSH tunnel).
 DEFAULT_LIVE = f"{DEFAULT_ADDRESS}:{DEFAULT_PORT}"
@@ -106,7 +106,7 @@ def start_live_view(
         teleop_mapping=teleop_mapping,
         seat_keeper=seat_keeper,
         name=name,
-        **({} if rate_hz is None else {"rate_hz": rate_hz}),
+        rate_hz=DEFAULT_RATE_HZ if rate_hz is None else rate_hz,
     ).start()
     if listeners is not None:
         exposed = (
