@@ -586,7 +586,11 @@ class Daemon:
             "seat": self.server.seat_holder.describe()
             if self.server and self.server.seat_holder
             else (self.server.outside_seat_holder if self.server else None),
-            "live": {"url": self.live.url, "teleop": self.live.allow_teleop} if self.live is not None else None,
+            "live": (
+                {"url": self.live.url, "teleop": self.live.allow_teleop, "rate_hz": self.live.rate_hz}
+                if self.live is not None
+                else None
+            ),
             "fleet": {"robot": self.fleet.robot, **self.fleet.status()["fleet"]} if self.fleet is not None else None,
             "pid": os.getpid(),
         }

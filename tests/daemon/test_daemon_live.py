@@ -47,9 +47,9 @@ def live_daemon(rig, **live):
 
 
 def test_the_daemon_serves_its_loop_and_a_viewer_gets_the_seat_only_when_it_is_free(rig):
-    daemon, url = live_daemon(rig, allow_teleop=True)
+    daemon, url = live_daemon(rig, allow_teleop=True, rate_hz=2.5)
     status = request(rig.socket_path, "status")
-    assert status["live"] == {"url": url, "teleop": True}
+    assert status["live"] == {"url": url, "teleop": True, "rate_hz": 2.5}  # [live] rate_hz reaches the view
     viewer = FoxgloveClient(url)
     real_robot_topics = [t for t in CHANNELS if t not in SIM_ONLY_TOPICS]
     viewer.wait_for_channels(real_robot_topics)
