@@ -36,6 +36,8 @@ _SIDECAR_FORMAT = "superscout-selection"
 _CSV_HEADER_START = "episode,t,sonar_0,"
 #: Keys every ``scoutctl experiment`` report.json holds.
 _REPORT_KEYS = ("plan", "table1", "table2", "targets")
+#: Keys every ``scoutctl experiment --sweep`` sweep.json holds.
+_SWEEP_KEYS = ("sweep", "rows", "goals")
 
 #: kind -> what the user is told the file is not.
 KIND_NAMES = {
@@ -46,6 +48,7 @@ KIND_NAMES = {
     "csv": "a CSV export of ours",
     "requests": "a requests log of ours",
     "report": "an experiment report of ours",
+    "sweep": "a demonstrator-sweep report of ours",
 }
 #: Kinds that are rebuilt from their source whenever asked: replacing one needs no --force.
 DERIVED_KINDS = frozenset({"sidecar", "figure"})
@@ -105,12 +108,12 @@ def _is_requests(path: Path) -> bool:
     return isinstance(first, dict) and first.get("type") in ("request", "closed")
 
 
-def _is_report(path: Path) -> bool:
+def _has_keys(path: Path, keys: tuple[str, ...]) -> bool:
     try:
         data = json.loads(path.read_bytes())
     except (OSError, ValueError):
         return False
-    return isinstance(data, dict) and all(key in data for key in _REPORT_KEYS)
+    return isinstance(data, dict) and all(key in data for key in keys)
 
 
 _DETECTORS = {
@@ -120,7 +123,8 @@ _DETECTORS = {
     "figure": lambda path: _head(path, len(_PNG_MAGIC)) == _PNG_MAGIC,
     "csv": _is_csv,
     "requests": _is_requests,
-    "report": _is_report,
+    "report": lambda path: _has_keys(path, _REPORT_KEYS),
+    "sweep": lambda path: _has_keys(path, _SWEEP_KEYS),
 }
 
 

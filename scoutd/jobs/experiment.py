@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 
 from scoutd.jobs.events import Listeners
-from scoutd.jobs.request import JobRequest, check_at_least, check_choice
+from scoutd.jobs.request import JobRequest, RequestError, check_at_least, check_choice, option_name
 from scoutd.learning.views import view_for_task
 
 if TYPE_CHECKING:  # imported where the experiment runs: the emulator is loaded only then
@@ -135,11 +135,45 @@ def _mean(values) -> float:
     return float(np.mean(values)) if values else float("nan")
 
 
+def record_set(plan: ExperimentPlan, set_index: int, out_dir: Path) -> Path:
+    """Demonstration set ``set_index`` of ``plan``, recorded by the scripted person into
+    ``out_dir``: its episodes, each from the task's start, on a simulator and a person seeded by
+    the set (the same set of the same plan is the same recording)."""
+    from scoutd.jobs.demo import DemoRequest, record_session
+    from scoutd.robot import open_robot, sim_url
+    from scoutd.runtime.sources import ScriptedSource
+    from sim_backend.demonstrators import JoystickDemonstrator, make_demonstrator
+    from sim_backend.world import World
+
+    demo_world = World.load(plan.demo_world)
+    overrides: dict[str, Any] = dict(plan.demonstrator)  # make_demonstrator checks each against its field
+
+    def demonstrator(episode: int) -> JoystickDemonstrator:
+        return make_demonstrator(plan.task, demo_world, 1000 * (set_index + 1) + episode, **overrides)
+
+    robot = open_robot(sim_url(plan.demo_world, seed=100 + set_index))
+    try:
+        start = demo_world.task_start(plan.task)
+        source = ScriptedSource(demonstrator, functools.partial(_true_pose, robot))
+        return record_session(
+            robot,
+            source,
+            DemoRequest(
+                task=plan.task, episodes=plan.episodes, episode_time=plan.episode_time_s, reset_time=1.0, rate=10.0
+            ),
+            out_dir=out_dir,
+            input_name="scripted",
+            world_name=plan.demo_world,
+            reset_hook=lambda _e: _emulator(robot).robot.place(start),
+        ).file
+    finally:
+        robot.close()
+
+
 def run_experiment(plan: ExperimentPlan, out_dir: Path, *, listeners: Listeners | None = None) -> ExperimentResult:
     """Record, filter, train and run as ``plan`` says, into ``out_dir`` (report.md, report.json,
     trajectories.png, the recordings and models). Each demonstration set and training set done
     is a ``set`` event."""
-    from scoutd.jobs.demo import DemoRequest, record_session
     from scoutd.jobs.policy_run import PolicyRun, RunOptions
     from scoutd.learning.bundle import BUNDLE_SUFFIX, load_bundle, save_bundle
     from scoutd.learning.monitor import calibrate_monitor
@@ -150,8 +184,6 @@ def run_experiment(plan: ExperimentPlan, out_dir: Path, *, listeners: Listeners 
     from scoutd.runtime.loop import ConnectSettings, ControlLoop
     from scoutd.runtime.recording import load_demo_arrays
     from scoutd.runtime.safety import SafetyLayer
-    from scoutd.runtime.sources import ScriptedSource
-    from sim_backend.demonstrators import JoystickDemonstrator, make_demonstrator
     from sim_backend.world import World
 
     listeners = listeners or Listeners()
@@ -159,41 +191,29 @@ def run_experiment(plan: ExperimentPlan, out_dir: Path, *, listeners: Listeners 
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "demos").mkdir(exist_ok=True)
     (out_dir / "models").mkdir(exist_ok=True)
-    demo_world = World.load(plan.demo_world)
     test_world = World.load(plan.test_world)
     results = []
     selection_scores = []
     paths_by_selection: dict[str, list[RunPath]] = {s: [] for s in SELECTIONS}
-    overrides: dict[str, Any] = dict(plan.demonstrator)  # make_demonstrator checks each against its field
-
-    def demonstrator(set_index: int, episode: int) -> JoystickDemonstrator:
-        return make_demonstrator(plan.task, demo_world, 1000 * (set_index + 1) + episode, **overrides)
 
     for set_index in range(plan.sets):
-        robot = open_robot(sim_url(plan.demo_world, seed=100 + set_index))
-        try:
-            start = demo_world.task_start(plan.task)
-            source = ScriptedSource(functools.partial(demonstrator, set_index), functools.partial(_true_pose, robot))
-            demo_path = record_session(
-                robot,
-                source,
-                DemoRequest(
-                    task=plan.task, episodes=plan.episodes, episode_time=plan.episode_time_s, reset_time=1.0, rate=10.0
-                ),
-                out_dir=out_dir / "demos",
-                input_name="scripted",
-                world_name=plan.demo_world,
-                reset_hook=lambda _e, robot=robot, start=start: _emulator(robot).robot.place(start),
-            ).file
-        finally:
-            robot.close()
+        demo_path = record_set(plan, set_index, out_dir / "demos")
         demo = load_demo_arrays([demo_path])
         selection = select(demo, SelectionParams(view=plan.view))
         save_sidecar(selection, demo_path)
         scores = selection.scores
         if scores is None:
             raise RuntimeError(f"{demo_path}: the recording has no ground-truth labels to score the filter against")
-        selection_scores.append({"set": set_index, **scores, "key_sensors": selection.key_names})
+        selection_scores.append(
+            {
+                "set": set_index,
+                **scores,
+                "key_sensors": selection.key_names,
+                "steps": demo.steps,
+                # what the person actually did, from the ground truth (a sweep row asks for a share)
+                "repositioning_share": float(np.mean(demo.label)),
+            }
+        )
         listeners.emit(
             "set",
             f"set {set_index}: {demo.steps} steps recorded, key sensors {selection.key_names}, "
@@ -292,6 +312,47 @@ METRICS = (
 )
 
 
+#: Goals of issue 13 §3 (the paper measured filtered/unfiltered 0.245, filtered/hand-filtered 3.1).
+#: The default person: filtered within 1.15 x hand-filtered; any sweep row: within 1.3 x.
+DEFAULT_HAND_FILTERED_LIMIT = 1.15
+SWEEP_HAND_FILTERED_LIMIT = 1.3
+UNFILTERED_LIMIT = 0.25
+
+
+def _ratio(numerator: float, denominator: float) -> float:
+    return numerator / denominator if denominator and math.isfinite(denominator) else float("nan")
+
+
+def check_targets(table2: dict, *, hand_filtered_limit: float, unfiltered_limit: float | None) -> dict:
+    """Each goal with its measured value and whether it was met: the mean vector difference of
+    the filtered networks against the hand-filtered (<= ``hand_filtered_limit``) and the
+    unfiltered ones (<= ``unfiltered_limit``; None: not a goal here, reported only), and no more
+    failures or collisions with the filter than without. A ratio that cannot be measured (every
+    network of a training set failed) is not met."""
+    mvd = {s: table2[s]["mean_vector_difference"] for s in SELECTIONS}
+    vs_unfiltered = _ratio(mvd["auto"], mvd["none"])
+    vs_hand = _ratio(mvd["auto"], mvd["truth"])
+    targets: dict[str, dict[str, Any]] = {
+        "filtered_vs_unfiltered_mvd": {
+            "ratio": vs_unfiltered,
+            "target": f"<= {unfiltered_limit:g}" if unfiltered_limit is not None else "reported only",
+            "paper": 0.245,
+        },
+        "filtered_vs_hand_filtered_mvd": {"ratio": vs_hand, "target": f"<= {hand_filtered_limit:g}", "paper": 3.1},
+    }
+    if unfiltered_limit is not None:
+        targets["filtered_vs_unfiltered_mvd"]["met"] = bool(vs_unfiltered <= unfiltered_limit)
+    targets["filtered_vs_hand_filtered_mvd"]["met"] = bool(vs_hand <= hand_filtered_limit)
+    for count in ("failures", "collisions"):
+        targets[count] = {
+            "filtered": table2["auto"][count],
+            "unfiltered": table2["none"][count],
+            "target": "filtered <= unfiltered",
+            "met": bool(table2["auto"][count] <= table2["none"][count]),
+        }
+    return targets
+
+
 def summarise(plan: ExperimentPlan, results: list[dict], selection_scores: list[dict]) -> dict:
     table1 = []
     for set_index in range(plan.sets):
@@ -308,27 +369,7 @@ def summarise(plan: ExperimentPlan, results: list[dict], selection_scores: list[
         table2[sel].update(
             failures=sum(r["failed"] for r in runs), networks=len(runs), collisions=sum(r["collisions"] for r in runs)
         )
-    mvd = {s: table2[s]["mean_vector_difference"] for s in SELECTIONS}
-    targets: dict[str, dict[str, Any]] = {
-        "filtered_vs_unfiltered_mvd": {
-            "ratio": mvd["auto"] / mvd["none"] if mvd["none"] else float("nan"),
-            "target": "<= 0.25",
-            "paper": 0.245,
-        },
-        "filtered_vs_hand_filtered_mvd": {
-            "ratio": mvd["auto"] / mvd["truth"] if mvd["truth"] else float("nan"),
-            "target": "<= 1.5",
-            "paper": 3.1,
-        },
-        "failures": {
-            "filtered": table2["auto"]["failures"],
-            "unfiltered": table2["none"]["failures"],
-            "target": "filtered <= unfiltered",
-        },
-    }
-    targets["filtered_vs_unfiltered_mvd"]["met"] = bool(targets["filtered_vs_unfiltered_mvd"]["ratio"] <= 0.25)
-    targets["filtered_vs_hand_filtered_mvd"]["met"] = bool(targets["filtered_vs_hand_filtered_mvd"]["ratio"] <= 1.5)
-    targets["failures"]["met"] = bool(table2["auto"]["failures"] <= table2["none"]["failures"])
+    targets = check_targets(table2, hand_filtered_limit=DEFAULT_HAND_FILTERED_LIMIT, unfiltered_limit=UNFILTERED_LIMIT)
     return {
         "plan": plan.__dict__,
         "table1": table1,
@@ -337,6 +378,10 @@ def summarise(plan: ExperimentPlan, results: list[dict], selection_scores: list[
         "filter_scores": selection_scores,
         "runs": results,
     }
+
+
+def _verdict(target: dict) -> str:
+    return "reported only" if "met" not in target else "met" if target["met"] else "NOT met"
 
 
 def markdown(report: dict) -> str:
@@ -377,11 +422,9 @@ def markdown(report: dict) -> str:
     )
     lines += ["", "## Targets", ""]
     for name, t in report["targets"].items():
-        value = t.get("ratio", f"{t.get('filtered')} vs {t.get('unfiltered')}")
-        shown = f"{value:.3f}" if isinstance(value, float) else value
         lines.append(
-            f"- {name}: {shown} (target {t['target']}{', paper ' + str(t['paper']) if 'paper' in t else ''}) "
-            f"— {'met' if t['met'] else 'NOT met'}"
+            f"- {name}: {_target_value(t)} (target {t['target']}"
+            f"{', paper ' + str(t['paper']) if 'paper' in t else ''}) — {_verdict(t)}"
         )
     lines += ["", "## Filter quality against the demonstrator's ground truth", ""]
     for s in report["filter_scores"]:
@@ -422,15 +465,306 @@ class ExperimentRequest(JobRequest):
     seeds: int | None = None
     #: None: the plan's (ExperimentPlan's default, or its QUICK one).
     sets: int | None = None
-    #: None: DATA/experiments/WHICH.
+    #: None: DATA/experiments/WHICH (WHICH-sweep with ``sweep``).
     out: str | None = None
     force: bool = False
+    #: The demonstrator sweep (SWEEP_ROWS, each at SWEEP_SIZE or SWEEP_QUICK) instead of one experiment.
+    sweep: bool = False
 
     def validate(self) -> None:
         check_choice("which", self.which, EXPERIMENTS)
         for name in ("seeds", "sets"):
             if getattr(self, name) is not None:
                 check_at_least(name, getattr(self, name), 1)
+                if self.sweep:
+                    raise RequestError(
+                        option_name(name),
+                        f"cannot be combined with --sweep: each sweep row runs {SWEEP_SIZE['sets']} sets x "
+                        f"{SWEEP_SIZE['seeds']} seeds ({SWEEP_QUICK['sets']} x {SWEEP_QUICK['seeds']} with --quick); "
+                        f"drop {option_name(name)}, or drop --sweep for one experiment of that size",
+                    )
+
+    def out_name(self) -> str:
+        """The folder under DATA/experiments when ``out`` is not given."""
+        return f"{self.which}-sweep" if self.sweep else self.which
 
     def plan(self) -> ExperimentPlan:
         return ExperimentPlan.for_task(self.which, quick=self.quick, seeds=self.seeds, sets=self.sets)
+
+
+# ------------------------------------------------------------------------ the demonstrator sweep
+
+
+@dataclass(frozen=True)
+class SweepRow:
+    """One way of demonstrating: the scripted person's overrides for one row of the sweep."""
+
+    name: str
+    #: What the row changes, in words (the reports' row title).
+    varies: str
+    #: Overrides of DemonstratorParams, or ("style", NAME) for another person.
+    demonstrator: tuple[tuple[str, object], ...] = ()
+    #: The share of steps spent repositioning the row asks for (None: the row varies another
+    #: thing); the reports give the share measured from the ground-truth labels beside it.
+    aimed_share: float | None = None
+
+
+#: The rows, for both tasks. The default person (sim_backend.demonstrators, style "brisk")
+#: repositions about 25 % of the time; a row changes one thing about them. The share rows change
+#: only the time between repositionings. The gradual drive-outs take about 2.5 x longer, so that
+#: row also spaces them out (18-26 s instead of 8-15 s) to keep the share near the default's:
+#: the row then compares the shape of a drive-out, not how much of it there is.
+SWEEP_ROWS = (
+    SweepRow("share-10", "repositioning ~10 % of the time", (("reposition_interval_s", (35.0, 45.0)),), 0.10),
+    SweepRow("share-25", "repositioning ~25 % of the time (the default person)", (), 0.25),
+    SweepRow("share-40", "repositioning ~40 % of the time", (("reposition_interval_s", (3.0, 5.0)),), 0.40),
+    SweepRow(
+        "drive-out-brisk",
+        "brisk drive-outs (95 % stick, 45-60 deg)",
+        (("reposition_forward", 0.95), ("approach_deg", (45.0, 60.0))),
+    ),
+    SweepRow(
+        "drive-out-gradual",
+        "gradual drive-outs (45 % stick, 15-25 deg)",
+        (("reposition_forward", 0.45), ("approach_deg", (15.0, 25.0)), ("reposition_interval_s", (18.0, 26.0))),
+    ),
+    SweepRow(
+        "corrections-short",
+        "short corrections (cut back 6 rad/m, up to 60 deg)",
+        (("cut_back_rad_per_m", 6.0), ("max_cut_back_deg", 60.0)),
+    ),
+    SweepRow(
+        "corrections-long",
+        "long corrections (cut back 2 rad/m, up to 25 deg)",
+        (("cut_back_rad_per_m", 2.0), ("max_cut_back_deg", 25.0)),
+    ),
+    SweepRow("deliberate", "the second person (style deliberate)", (("style", "deliberate"),)),
+)
+#: Each row is a smaller experiment than the full one (3 sets x 5 seeds), so that the eight rows
+#: fit 30 minutes on two cores: 2 demonstration sets x 3 seeds = 18 networks a row, with the full
+#: experiment's demonstrations (3 x 60 s), training (100 epochs) and runs (60 s).
+SWEEP_SIZE: Mapping[str, Any] = MappingProxyType({"sets": 2, "seeds": 3})
+#: ``--sweep --quick``: one set, one seed, short demonstrations and runs (CI: the rows, the
+#: measured shares and the report, not the figures' precision).
+SWEEP_QUICK: Mapping[str, Any] = MappingProxyType(
+    {"sets": 1, "seeds": 1, "episodes": 2, "episode_time_s": 30.0, "epochs": 20, "run_time_s": 15.0}
+)
+#: Rows run side by side on this many processes (each trains on one thread).
+SWEEP_WORKERS = 2
+#: "Filtered/unfiltered <= 0.25 in the rows with 25 % or more repositioning": a row is one of
+#: those when its measured share is at least this (the ~25 % row measures 0.2-0.3).
+UNFILTERED_GOAL_MIN_SHARE = 0.2
+
+
+def sweep_plans(which: str, *, quick: bool) -> tuple[tuple[SweepRow, ExperimentPlan], ...]:
+    """Each row of the sweep of experiment ``which`` with the plan it runs."""
+    base = ExperimentPlan.for_task(which, quick=False, seeds=None, sets=None)
+    size = SWEEP_QUICK if quick else SWEEP_SIZE
+    return tuple((row, replace(base, demonstrator=row.demonstrator, **size)) for row in SWEEP_ROWS)
+
+
+def _run_sweep_row(plan: ExperimentPlan, out_dir: Path) -> ExperimentResult:
+    """One row in a worker process (top level, so that it can be sent there)."""
+    return run_experiment(plan, out_dir)
+
+
+def sweep_row_summary(row: SweepRow, result: ExperimentResult) -> dict[str, Any]:
+    """A row's figures: measured share, the filter's precision and recall (mean over its sets),
+    each training set's mean vector difference, failures and collisions, the ratios and goals."""
+    scores = result.filter_scores
+    steps = sum(s["steps"] for s in scores)
+    share = sum(s["repositioning_share"] * s["steps"] for s in scores) / steps
+    t2 = result.table2
+    goals = check_targets(
+        t2,
+        hand_filtered_limit=SWEEP_HAND_FILTERED_LIMIT,
+        unfiltered_limit=UNFILTERED_LIMIT if share >= UNFILTERED_GOAL_MIN_SHARE else None,
+    )
+    return {
+        "row": row.name,
+        "varies": row.varies,
+        "demonstrator": dict(row.demonstrator),
+        "aimed_share": row.aimed_share,
+        "measured_share": share,
+        "precision": _mean(s["precision"] for s in scores),
+        "recall": _mean(s["recall"] for s in scores),
+        "mvd": {sel: t2[sel]["mean_vector_difference"] for sel in SELECTIONS},
+        "filtered_vs_hand_filtered": goals["filtered_vs_hand_filtered_mvd"]["ratio"],
+        "filtered_vs_unfiltered": goals["filtered_vs_unfiltered_mvd"]["ratio"],
+        "failures": {sel: t2[sel]["failures"] for sel in SELECTIONS},
+        "collisions": {sel: t2[sel]["collisions"] for sel in SELECTIONS},
+        "networks": {sel: t2[sel]["networks"] for sel in SELECTIONS},
+        "goals": goals,
+        "met": all(g["met"] for g in goals.values() if "met" in g),
+        "report": str(result.out_dir / "report.md"),
+        "seconds": result.seconds,
+    }
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """What a demonstrator sweep measured: a summary per row, the goals over all rows."""
+
+    which: str
+    quick: bool
+    rows: tuple[dict, ...]
+    goals: dict
+    seconds: float
+    out_dir: Path
+    plot: str
+
+    def to_json(self) -> dict[str, Any]:
+        size = dict(SWEEP_QUICK if self.quick else SWEEP_SIZE)
+        return {
+            "sweep": {"which": self.which, "quick": self.quick, "per_row": size, "workers": SWEEP_WORKERS},
+            "rows": list(self.rows),
+            "goals": self.goals,
+            "seconds": self.seconds,
+            "plot": self.plot,
+        }
+
+
+def sweep_goals(rows: list[dict]) -> dict[str, Any]:
+    """Every row's goals met or not; and the default person's filtered/hand-filtered ratio against
+    its own, tighter goal (at the sweep's size: the full experiment measures it with more networks)."""
+    default = next(r for r in rows if r["row"] == "share-25")
+    return {
+        "every_row": {
+            "target": f"filtered <= {SWEEP_HAND_FILTERED_LIMIT:g} x hand-filtered in every row; "
+            f"filtered <= {UNFILTERED_LIMIT:g} x unfiltered where >= {UNFILTERED_GOAL_MIN_SHARE:.0%} is "
+            "repositioning; no more failures or collisions filtered than unfiltered",
+            "rows_met": [r["row"] for r in rows if r["met"]],
+            "rows_not_met": [r["row"] for r in rows if not r["met"]],
+            "met": all(r["met"] for r in rows),
+        },
+        "default_person": {
+            "ratio": default["filtered_vs_hand_filtered"],
+            "target": f"<= {DEFAULT_HAND_FILTERED_LIMIT:g} (row share-25, at the sweep's size)",
+            "met": bool(default["filtered_vs_hand_filtered"] <= DEFAULT_HAND_FILTERED_LIMIT),
+        },
+    }
+
+
+def run_sweep(
+    which: str, out_dir: Path, *, quick: bool = False, listeners: Listeners | None = None, workers: int = SWEEP_WORKERS
+) -> SweepResult:
+    """Every row of ``SWEEP_ROWS`` as an experiment of its own in ``out_dir/rows/ROW`` (on
+    ``workers`` processes), then sweep.md, sweep.json and sweep.png in ``out_dir``. Each row done
+    is a ``row`` event."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    from scoutd.reports.sweep_plots import plot_sweep
+
+    listeners = listeners or Listeners()
+    started = time.monotonic()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    plans = sweep_plans(which, quick=quick)
+    summaries: dict[str, dict] = {}
+
+    def done(row: SweepRow, result: ExperimentResult) -> None:
+        s = summaries[row.name] = sweep_row_summary(row, result)
+        listeners.emit(
+            "row",
+            f"row {row.name}: share {s['measured_share']:.0%}, precision {s['precision']:.2f} recall "
+            f"{s['recall']:.2f}, filtered/hand-filtered {s['filtered_vs_hand_filtered']:.2f}, "
+            f"filtered/unfiltered {s['filtered_vs_unfiltered']:.2f} ({result.seconds:.0f} s)",
+            row=row.name,
+        )
+
+    if workers <= 1:
+        for row, plan in plans:
+            done(row, run_experiment(plan, out_dir / "rows" / row.name, listeners=listeners))
+    else:
+        # spawned, not forked: a fork of a process that has run torch may hang in its thread pool
+        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = {pool.submit(_run_sweep_row, plan, out_dir / "rows" / row.name): row for row, plan in plans}
+            for future in as_completed(futures):
+                done(futures[future], future.result())
+    rows = [summaries[row.name] for row, _ in plans]
+    result = SweepResult(
+        which,
+        quick,
+        tuple(rows),
+        sweep_goals(rows),
+        round(time.monotonic() - started, 1),
+        out_dir,
+        str(plot_sweep(rows, out_dir / "sweep.png", title=f"{which} demonstrator sweep")),
+    )
+    (out_dir / "sweep.json").write_text(json.dumps(result.to_json(), indent=2, default=float) + "\n")
+    (out_dir / "sweep.md").write_text(sweep_markdown(result.to_json()))
+    return result
+
+
+def _share(value: float | None) -> str:
+    return "—" if value is None else f"{value:.0%}"
+
+
+def _counts(counts: dict) -> str:
+    return "/".join(str(counts[sel]) for sel in SELECTIONS)
+
+
+def sweep_markdown(report: dict) -> str:
+    """The sweep's table (a row per way of demonstrating) and its goals, as markdown."""
+    sweep = report["sweep"]
+    size = sweep["per_row"]
+    lines = [
+        f"# Demonstrator sweep: {sweep['which']} (simulation)",
+        "",
+        (
+            f"Each row: {size['sets']} demonstration sets x 3 training sets x {size['seeds']} seeds = "
+            f"{size['sets'] * 3 * size['seeds']} networks{' (--quick)' if sweep['quick'] else ''}. "
+            "Share: of the recorded steps, those the person spent repositioning (ground truth). "
+            "MVD: mean vector difference (unfiltered / filtered / hand-filtered). "
+            "Failures and collisions: unfiltered/filtered/hand-filtered."
+        ),
+        "",
+        "| row | share asked | share measured | precision | recall | MVD unf. | MVD filt. | MVD hand "
+        "| filt./hand | filt./unf. | failures | collisions | goals |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in report["rows"]:
+        mvd = r["mvd"]
+        lines.append(
+            f"| {r['row']} | {_share(r['aimed_share'])} | {_share(r['measured_share'])} | {r['precision']:.2f} "
+            f"| {r['recall']:.2f} | {mvd['none']:.2f} | {mvd['auto']:.2f} | {mvd['truth']:.2f} "
+            f"| {r['filtered_vs_hand_filtered']:.2f} | {r['filtered_vs_unfiltered']:.2f} "
+            f"| {_counts(r['failures'])} | {_counts(r['collisions'])} | {'met' if r['met'] else 'NOT met'} |"
+        )
+    lines += ["", "## Goals", ""]
+    for r in report["rows"]:
+        missed = [
+            f"{name} ({_target_value(g)}, target {g['target']})"
+            for name, g in r["goals"].items()
+            if not g.get("met", True)
+        ]
+        lines.append(f"- {r['row']} ({r['varies']}): " + ("met" if not missed else "NOT met: " + "; ".join(missed)))
+    goals = report["goals"]
+    lines.append(f"- every row: {_verdict(goals['every_row'])}")
+    d = goals["default_person"]
+    lines.append(f"- default person, filtered/hand-filtered {d['ratio']:.2f} (target {d['target']}): {_verdict(d)}")
+    lines += ["", f"{report['seconds']:.0f} s; per-row reports under rows/."]
+    return "\n".join(lines) + "\n"
+
+
+def _target_value(target: dict) -> str:
+    value = target.get("ratio", f"{target.get('filtered')} vs {target.get('unfiltered')}")
+    return f"{value:.3f}" if isinstance(value, float) else str(value)
+
+
+def check_sweep_out(out: Path, *, force: bool) -> None:
+    """Before any work: ``out`` is new, or holds an earlier sweep (replaced only with ``force``),
+    as ``check_experiment_out`` says for one experiment; each row's folder is checked likewise."""
+    from scoutd.outputs import OutputRefusedError, check_output, is_kind
+
+    if out.exists() and not out.is_dir():
+        raise OutputRefusedError(f"{out} is a file, not a folder; give --out a folder for the sweep")
+    report = check_output(out / "sweep.json", "sweep", force=force)
+    if (out / "sweep.md").exists() and not is_kind(report, "sweep"):
+        raise OutputRefusedError(
+            f"{out / 'sweep.md'} exists and is not a sweep report of ours; "
+            "refusing to replace it, give --out another folder"
+        )
+    check_output(out / "sweep.png", "figure")
+    for row in SWEEP_ROWS:
+        check_experiment_out(out / "rows" / row.name, force=force)

@@ -14,10 +14,14 @@ from scoutd.jobs.common import require_torch
 from scoutd.jobs.events import CallbackListener, Listeners
 from scoutd.jobs.experiment import (
     EXPERIMENTS,
+    SWEEP_ROWS,
+    SWEEP_SIZE,
     ExperimentPlan,
     ExperimentRequest,
     check_experiment_out,
+    check_sweep_out,
     run_experiment,
+    run_sweep,
 )
 from scoutd.verbs.arguments import positive_int
 from scoutd.verbs.helpers import example, layout, request_from_args
@@ -28,7 +32,11 @@ def add_parser(sub) -> None:
         "experiment",
         help="reproduce the paper's experiments in simulation (Tables 1 and 2)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog=example("scoutctl experiment wall-follow --quick\nscoutctl experiment midline --out results/midline"),
+        epilog=example(
+            "scoutctl experiment wall-follow --quick\n"
+            "scoutctl experiment midline --out results/midline\n"
+            "scoutctl experiment wall-follow --sweep"
+        ),
     )
     p.add_argument("which", choices=EXPERIMENTS, help="which experiment: wall-follow (Table 1) or midline (Table 2)")
     full, quick = ExperimentPlan.default, ExperimentPlan.QUICK
@@ -57,6 +65,14 @@ def add_parser(sub) -> None:
         action="store_true",
         help="run again into a directory an earlier experiment used, replacing its report and models",
     )
+    p.add_argument(
+        "--sweep",
+        action="store_true",
+        help=f"the demonstrator sweep: {len(SWEEP_ROWS)} ways of demonstrating "
+        f"({', '.join(row.name for row in SWEEP_ROWS)}), each an experiment of "
+        f"{SWEEP_SIZE['sets']} sets x {SWEEP_SIZE['seeds']} seeds (smaller with --quick), "
+        "into DATA/experiments/WHICH-sweep",
+    )
     p.add_argument("--json", action="store_true", help="print the tables' figures as JSON")
     p.set_defaults(func=cmd_experiment)
 
@@ -64,16 +80,20 @@ def add_parser(sub) -> None:
 def cmd_experiment(args) -> int:
     require_torch("scoutctl experiment")
     request = request_from_args(ExperimentRequest, args)
-    out = Path(request.out) if request.out else layout(args).experiments / request.which
-    check_experiment_out(out, force=request.force)
-    listeners = Listeners([] if args.json else [CallbackListener(lambda event: print(event.text))])
-    result = run_experiment(request.plan(), out, listeners=listeners)
+    out = Path(request.out) if request.out else layout(args).experiments / request.out_name()
+    listeners = Listeners([] if args.json else [CallbackListener(lambda event: print(event.text, flush=True))])
+    if request.sweep:
+        check_sweep_out(out, force=request.force)
+        sweep = run_sweep(request.which, out, quick=request.quick, listeners=listeners)
+        report_md, figure, seconds, as_json = out / "sweep.md", sweep.plot, sweep.seconds, sweep.to_json()
+    else:
+        check_experiment_out(out, force=request.force)
+        result = run_experiment(request.plan(), out, listeners=listeners)
+        report_md, figure, seconds, as_json = out / "report.md", result.plot, result.seconds, result.to_json()
     if args.json:
-        print(json.dumps(result.to_json(), indent=2, default=float))
+        print(json.dumps(as_json, indent=2, default=float))
     else:
         print()
-        print((out / "report.md").read_text())
-        print(
-            f"report: {out / 'report.md'}, {out / 'report.json'}; trajectories: {result.plot}; {result.seconds:.0f} s"
-        )
+        print(report_md.read_text())
+        print(f"report: {report_md}, {report_md.with_suffix('.json')}; figure: {figure}; {seconds:.0f} s")
     return 0

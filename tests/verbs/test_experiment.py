@@ -27,7 +27,12 @@ def test_tiny_wall_following_experiment(tmp_path):
     assert set(report["table2"]) == set(SELECTIONS)
     for row in report["table2"].values():
         assert row["networks"] == 1 and row["failures"] in (0, 1)
-    assert set(report["targets"]) == {"filtered_vs_unfiltered_mvd", "filtered_vs_hand_filtered_mvd", "failures"}
+    assert set(report["targets"]) == {
+        "filtered_vs_unfiltered_mvd",
+        "filtered_vs_hand_filtered_mvd",
+        "failures",
+        "collisions",
+    }
     assert all(isinstance(t["met"], bool) for t in report["targets"].values())
     md = (tmp_path / "report.md").read_text()
     assert "Table 1" in md and "Table 2" in md and "hand filtered" in md

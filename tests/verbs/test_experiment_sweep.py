@@ -1,0 +1,87 @@
+"""The demonstrator sweep end to end at its CI size: every row run as an experiment of its own,
+the share of repositioning measured from the ground truth and ordered as the rows ask, each
+row's figures and goals in sweep.json, sweep.md and the figure; and the options it cannot take
+refused in one line before any work."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from scoutd.jobs.experiment import SELECTIONS, SWEEP_QUICK, SWEEP_ROWS, UNFILTERED_GOAL_MIN_SHARE
+from scoutd.outputs import is_kind
+
+
+def _one_error_line(err: str, *needles: str) -> str:
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    for needle in needles:
+        assert needle in lines[0], (needle, err)
+    return lines[0]
+
+
+def test_quick_sweep_reports_every_row_with_its_measured_share(tmp_path, run_cli):
+    out = tmp_path / "sweep"
+    code, stdout, err = run_cli("experiment", "wall-follow", "--sweep", "--quick", "--json", "--out", out)
+    assert code == 0, err
+    report = json.loads(stdout)
+    assert report["sweep"] == {"which": "wall-follow", "quick": True, "per_row": dict(SWEEP_QUICK), "workers": 2}
+    rows = {r["row"]: r for r in report["rows"]}
+    assert [r["row"] for r in report["rows"]] == [row.name for row in SWEEP_ROWS]
+
+    # the share rows do what they ask: measured from the labels, in the order asked
+    shares = [rows[name]["measured_share"] for name in ("share-10", "share-25", "share-40")]
+    assert shares == sorted(shares) and shares[0] < 0.2 and shares[2] > 0.3, shares
+    for row in SWEEP_ROWS:
+        r = rows[row.name]
+        assert r["aimed_share"] == row.aimed_share and 0.0 < r["measured_share"] < 1.0
+        assert 0.0 <= r["precision"] <= 1.0 and 0.0 <= r["recall"] <= 1.0
+        assert set(r["mvd"]) == set(r["failures"]) == set(r["collisions"]) == set(SELECTIONS)
+        assert r["networks"] == dict.fromkeys(SELECTIONS, 1)
+        mvd = r["mvd"]
+        if r["failures"] == dict.fromkeys(SELECTIONS, 0):
+            assert r["filtered_vs_hand_filtered"] == pytest.approx(mvd["auto"] / mvd["truth"])
+            assert r["filtered_vs_unfiltered"] == pytest.approx(mvd["auto"] / mvd["none"])
+        goals = r["goals"]
+        assert goals["filtered_vs_hand_filtered_mvd"]["target"] == "<= 1.3"
+        # filtered/unfiltered is a goal only where a quarter or so of the time is repositioning
+        assert ("met" in goals["filtered_vs_unfiltered_mvd"]) == (r["measured_share"] >= UNFILTERED_GOAL_MIN_SHARE)
+        assert r["met"] == all(g["met"] for g in goals.values() if "met" in g)
+        assert {"failures", "collisions"} <= set(goals)
+        assert is_kind(out / "rows" / row.name / "report.json", "report")
+    assert "met" not in rows["share-10"]["goals"]["filtered_vs_unfiltered_mvd"]
+    assert report["goals"]["every_row"]["met"] == all(r["met"] for r in report["rows"])
+    assert report["goals"]["default_person"]["ratio"] == rows["share-25"]["filtered_vs_hand_filtered"]
+
+    assert is_kind(out / "sweep.json", "sweep") and json.loads((out / "sweep.json").read_text())["rows"]
+    md = (out / "sweep.md").read_text()
+    table = [line for line in md.splitlines() if line.startswith("| ") and "share" not in line.split("|")[1]]
+    assert [line.split("|")[1].strip() for line in table] == [row.name for row in SWEEP_ROWS]
+    assert "default person" in md and "every row" in md
+    assert (out / "sweep.png").read_bytes()[:4] == b"\x89PNG"
+
+    # a second sweep into the same folder needs --force, and says so before any work
+    code, _, err = run_cli("experiment", "wall-follow", "--sweep", "--quick", "--out", out)
+    assert code != 0
+    _one_error_line(err, "sweep.json", "--force")
+
+
+@pytest.mark.parametrize("option", ["--seeds", "--sets"])
+def test_sweep_refuses_a_size_of_its_own_in_one_line(option, tmp_path, run_cli):
+    out = tmp_path / "sweep"
+    code, stdout, err = run_cli("experiment", "midline", "--sweep", option, "2", "--out", out)
+    assert code != 0 and stdout == ""
+    line = _one_error_line(err, option, "--sweep", "2 sets x 3 seeds")
+    assert "drop" in line
+    assert not out.exists()
+
+
+def test_sweep_refuses_a_folder_holding_something_else(tmp_path, run_cli):
+    out = tmp_path / "sweep"
+    out.mkdir()
+    (out / "sweep.json").write_text('{"notes": 1}')
+    code, _, err = run_cli("experiment", "wall-follow", "--sweep", "--quick", "--out", out, "--force")
+    assert code != 0
+    _one_error_line(err, "sweep.json", "not a demonstrator-sweep report")
+    assert (out / "sweep.json").read_text() == '{"notes": 1}'
