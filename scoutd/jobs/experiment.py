@@ -515,7 +515,7 @@ class SweepRow:
 #: row also spaces them out (18-26 s instead of 8-15 s) to keep the share near the default's:
 #: the row then compares the shape of a drive-out, not how much of it there is.
 SWEEP_ROWS = (
-    SweepRow("share-10", "repositioning ~10 % of the time", (("reposition_interval_s", (35.0, 45.0)),), 0.10),
+    SweepRow("share-10", "repositioning ~10 % of the time", (("reposition_interval_s", (35.0, 50.0)),), 0.10),
     SweepRow("share-25", "repositioning ~25 % of the time (the default person)", (), 0.25),
     SweepRow("share-40", "repositioning ~40 % of the time", (("reposition_interval_s", (3.0, 5.0)),), 0.40),
     SweepRow(
@@ -541,9 +541,11 @@ SWEEP_ROWS = (
     SweepRow("deliberate", "the second person (style deliberate)", (("style", "deliberate"),)),
 )
 #: Each row is a smaller experiment than the full one (3 sets x 5 seeds), so that the eight rows
-#: fit 30 minutes on two cores: 2 demonstration sets x 3 seeds = 18 networks a row, with the full
-#: experiment's demonstrations (3 x 60 s), training (100 epochs) and runs (60 s).
-SWEEP_SIZE: Mapping[str, Any] = MappingProxyType({"sets": 2, "seeds": 3})
+#: fit 30 minutes on two cores shared with other work: 2 demonstration sets x 2 seeds = 12
+#: networks a row (96 in all), with the full experiment's demonstrations (3 x 60 s), training
+#: (100 epochs) and runs (60 s). A row costs about 80 CPU-seconds: ~15 s to record each set,
+#: ~4 s to train and run each network.
+SWEEP_SIZE: Mapping[str, Any] = MappingProxyType({"sets": 2, "seeds": 2})
 #: ``--sweep --quick``: one set, one seed, short demonstrations and runs (CI: the rows, the
 #: measured shares and the report, not the figures' precision).
 SWEEP_QUICK: Mapping[str, Any] = MappingProxyType(

@@ -72,7 +72,7 @@ def test_sweep_refuses_a_size_of_its_own_in_one_line(option, tmp_path, run_cli):
     out = tmp_path / "sweep"
     code, stdout, err = run_cli("experiment", "midline", "--sweep", option, "2", "--out", out)
     assert code != 0 and stdout == ""
-    line = _one_error_line(err, option, "--sweep", "2 sets x 3 seeds")
+    line = _one_error_line(err, option, "--sweep", "2 sets x 2 seeds")
     assert "drop" in line
     assert not out.exists()
 
