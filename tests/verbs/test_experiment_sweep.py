@@ -56,8 +56,8 @@ def test_quick_sweep_reports_every_row_with_its_measured_share(tmp_path, run_cli
 
     assert is_kind(out / "sweep.json", "sweep") and json.loads((out / "sweep.json").read_text())["rows"]
     md = (out / "sweep.md").read_text()
-    table = [line for line in md.splitlines() if line.startswith("| ") and "share" not in line.split("|")[1]]
-    assert [line.split("|")[1].strip() for line in table] == [row.name for row in SWEEP_ROWS]
+    first_cells = [line.split("|")[1].strip() for line in md.splitlines() if line.startswith("| ")]
+    assert first_cells == ["row"] + [row.name for row in SWEEP_ROWS]
     assert "default person" in md and "every row" in md
     assert (out / "sweep.png").read_bytes()[:4] == b"\x89PNG"
 
