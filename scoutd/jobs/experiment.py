@@ -202,7 +202,7 @@ def run_experiment(plan: ExperimentPlan, out_dir: Path, *, listeners: Listeners 
         selection = select(demo, SelectionParams(view=plan.view))
         save_sidecar(selection, demo_path)
         scores = selection.scores
-        if scores is None:
+        if scores is None or demo.label is None:
             raise RuntimeError(f"{demo_path}: the recording has no ground-truth labels to score the filter against")
         selection_scores.append(
             {
