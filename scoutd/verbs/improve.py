@@ -18,7 +18,7 @@ from scoutd.verbs.arguments import positive_int
 from scoutd.verbs.helpers import CliError, layout
 
 #: The options of the paper's experiments that mean nothing to ``improve``, and the reverse.
-PAPER_ONLY = ("seeds", "sets", "force")
+PAPER_ONLY = ("seeds", "sets", "force", "sweep")
 IMPROVE_ONLY = ("world", "rounds")
 
 
