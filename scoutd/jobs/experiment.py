@@ -435,21 +435,29 @@ def markdown(report: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _check_report_folder(out: Path, name: str, kind: str, figure: str, what: str, *, force: bool) -> None:
+    """``out`` is new, or holds an earlier ``name``.json/.md of ``kind`` (replaced only with
+    ``force``) and the ``figure`` PNG; anything of another kind there is refused."""
+    from scoutd.outputs import OutputRefusedError, check_output, is_kind
+
+    if out.exists() and not out.is_dir():
+        raise OutputRefusedError(f"{out} is a file, not a folder; give --out a folder for the {what}")
+    report = check_output(out / f"{name}.json", kind, force=force)
+    if (out / f"{name}.md").exists() and not is_kind(report, kind):
+        raise OutputRefusedError(
+            f"{out / f'{name}.md'} exists and is not {'an' if what[0] in 'aeiou' else 'a'} {what} report of ours; "
+            "refusing to replace it, give --out another folder"
+        )
+    check_output(out / figure, "figure")
+
+
 def check_experiment_out(out: Path, *, force: bool) -> None:
     """Before any work: ``out`` is new, or holds an earlier experiment (replaced only with
     ``force``); no file of another kind is ever written over."""
     from scoutd.learning.bundle import BUNDLE_SUFFIX
-    from scoutd.outputs import OutputRefusedError, check_output, is_kind
+    from scoutd.outputs import check_output
 
-    if out.exists() and not out.is_dir():
-        raise OutputRefusedError(f"{out} is a file, not a folder; give --out a folder for the experiment")
-    report = check_output(out / "report.json", "report", force=force)
-    if (out / "report.md").exists() and not is_kind(report, "report"):
-        raise OutputRefusedError(
-            f"{out / 'report.md'} exists and is not an experiment report of ours; "
-            "refusing to replace it, give --out another folder"
-        )
-    check_output(out / "trajectories.png", "figure")
+    _check_report_folder(out, "report", "report", "trajectories.png", "experiment", force=force)
     for model in sorted((out / "models").glob(f"*{BUNDLE_SUFFIX}")):
         check_output(model, "model", force=force)
 
@@ -757,16 +765,6 @@ def _target_value(target: dict) -> str:
 def check_sweep_out(out: Path, *, force: bool) -> None:
     """Before any work: ``out`` is new, or holds an earlier sweep (replaced only with ``force``),
     as ``check_experiment_out`` says for one experiment; each row's folder is checked likewise."""
-    from scoutd.outputs import OutputRefusedError, check_output, is_kind
-
-    if out.exists() and not out.is_dir():
-        raise OutputRefusedError(f"{out} is a file, not a folder; give --out a folder for the sweep")
-    report = check_output(out / "sweep.json", "sweep", force=force)
-    if (out / "sweep.md").exists() and not is_kind(report, "sweep"):
-        raise OutputRefusedError(
-            f"{out / 'sweep.md'} exists and is not a sweep report of ours; "
-            "refusing to replace it, give --out another folder"
-        )
-    check_output(out / "sweep.png", "figure")
+    _check_report_folder(out, "sweep", "sweep", "sweep.png", "sweep", force=force)
     for row in SWEEP_ROWS:
         check_experiment_out(out / "rows" / row.name, force=force)
