@@ -315,8 +315,7 @@ def _run_figures(run, region: ChangedRegion, world) -> dict[str, Any]:
     by_person = np.asarray(trace.by_person, dtype=bool)
     network = ~by_person
     inside = region.mask(xy)
-    bumper = np.asarray(trace.bumper, dtype=bool)
-    press = bumper & ~np.concatenate(([False], bumper[:-1]))
+    press = trace.presses()
     error = np.array([world.distance_to_ideal_path(TASK, x, y) for x, y in xy])
     return {
         "alerts_changed_region": sum(

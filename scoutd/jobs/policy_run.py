@@ -67,10 +67,18 @@ class Trace:
     by_person: list[bool] = field(default_factory=list)
     #: Per state: the bumper as read (a press is a False -> True edge).
     bumper: list[bool] = field(default_factory=list)
-    bumper_presses: int = 0
     alerts: list[dict] = field(default_factory=list)
     events: list[str] = field(default_factory=list)
     policy_ticks: int = 0
+
+    def presses(self) -> np.ndarray:
+        """Per state: True where the bumper went from free to pressed (a collision)."""
+        bumper = np.asarray(self.bumper, dtype=bool)
+        return bumper & ~np.concatenate(([False], bumper[:-1]))
+
+    @property
+    def bumper_presses(self) -> int:
+        return int(self.presses().sum())
 
 
 class TraceListener:
@@ -78,7 +86,6 @@ class TraceListener:
         self.trace = trace
         self._true_pose = true_pose
         self._in_handover = in_handover
-        self._bumper_was = 0
 
     def on_tick(self, tick: Tick) -> None:
         for event in tick.events:
@@ -92,9 +99,6 @@ class TraceListener:
         self.trace.truth.append(self._true_pose() if self._true_pose else None)
         self.trace.by_person.append(bool(self._in_handover()))
         self.trace.bumper.append(bool(s.bumper))
-        if s.bumper and not self._bumper_was:
-            self.trace.bumper_presses += 1
-        self._bumper_was = s.bumper
         if tick.source == "policy":
             self.trace.policy_ticks += 1
 
