@@ -420,6 +420,19 @@ def calibrate_tolerance(
     return (float(np.quantile(positive, quantile)) if positive.size else 0.0), sigma
 
 
+def _slope_runs(slope: np.ndarray, release: float, episode: np.ndarray):
+    """The stretches of steps on one side of ``release``, never across an episode boundary:
+    per step whether its slope is above, whether it starts an episode and a stretch, and its
+    stretch's index; per stretch its first step and its peak slope. ``slope`` is not empty."""
+    above = slope > release
+    new_episode = np.concatenate(([True], episode[1:] != episode[:-1]))
+    new_run = new_episode | np.concatenate(([False], above[1:] != above[:-1]))
+    firsts = np.flatnonzero(new_run)
+    run = np.cumsum(new_run) - 1
+    peak = np.maximum.reduceat(slope, firsts)
+    return above, new_episode, new_run, firsts, run, peak
+
+
 def hysteresis_keep(slope: np.ndarray, tolerance: float, release: float, episode: np.ndarray) -> np.ndarray:
     """Keep mask: drop each stretch whose slope stays above ``release`` and somewhere exceeds
     ``tolerance``; stretches never cross an episode boundary. ``release`` >= ``tolerance`` is
@@ -427,12 +440,7 @@ def hysteresis_keep(slope: np.ndarray, tolerance: float, release: float, episode
     slope = np.asarray(slope, dtype=np.float64)
     if slope.size == 0:
         return np.ones(0, dtype=bool)
-    release = min(release, tolerance)
-    above = slope > release
-    episode = np.asarray(episode)
-    new_run = np.concatenate(([True], (above[1:] != above[:-1]) | (episode[1:] != episode[:-1])))
-    run = np.cumsum(new_run) - 1
-    peak = np.maximum.reduceat(slope, np.flatnonzero(new_run))
+    above, _, _, _, run, peak = _slope_runs(slope, min(release, tolerance), np.asarray(episode))
     return ~(above & (peak[run] > tolerance))
 
 
@@ -464,13 +472,7 @@ def refined_keep(
     if steps == 0:
         return np.ones(0, dtype=bool)
     episode = np.asarray(episode)
-    release = min(release, tolerance)
-    above = slope > release
-    new_episode = np.concatenate(([True], episode[1:] != episode[:-1]))
-    new_run = new_episode | np.concatenate(([False], above[1:] != above[:-1]))
-    firsts = np.flatnonzero(new_run)
-    run = np.cumsum(new_run) - 1
-    peak = np.maximum.reduceat(slope, firsts)
+    above, new_episode, new_run, firsts, run, peak = _slope_runs(slope, min(release, tolerance), episode)
     climb = np.maximum.reduceat(smoothed, firsts) - np.minimum.reduceat(smoothed, firsts)
     is_up = above[firsts]
     repositioning = is_up & (peak > tolerance)
