@@ -420,8 +420,13 @@ def _outsider(path: str) -> dict:
     except (BrokenPipeError, ConnectionResetError):
         pass  # refused and closed before the request went out; the refusal line is still there
     data = b""
-    while chunk := s.recv(4096):
-        data += chunk
+    try:
+        while chunk := s.recv(4096):
+            data += chunk
+    except ConnectionResetError:
+        # The daemon closed while our request was still unread: the kernel resets the socket
+        # after the lines already queued, which have been read. The real client does the same.
+        pass
     return {"connect": "ok", "lines": [json.loads(line) for line in data.splitlines()]}
 
 
