@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from operator import index
-from typing import SupportsIndex
 
 from firmware_proto.errors import DecodeError, EncodeError
 
@@ -24,7 +23,11 @@ def whole_number(value: object) -> int | None:
 
     Floats are refused on purpose, even whole ones: rounding is the caller's decision.
     """
-    if not isinstance(value, SupportsIndex):
+    if type(value) is int:  # the common case, at once
+        return value
+    # What `isinstance(value, typing.SupportsIndex)` asks, at a tenth of its cost (8 us a call,
+    # five calls a VM exchange: a fifth of the driver's CPU per cycle in bench/link_rate.py).
+    if not hasattr(type(value), "__index__"):
         return None
     try:
         return index(value)
