@@ -219,16 +219,20 @@ class SerialLink:
         n = self.waiting()
         return self._read(n) if n else b""
 
-    def read_some(self) -> bytes:
-        """Whatever has arrived; if nothing has, block up to ``POLL_SLICE_S`` for a first byte."""
+    def read_some(self, wait_s: float = POLL_SLICE_S) -> bytes:
+        """Whatever has arrived; if nothing has, block up to ``wait_s`` (at most
+        ``POLL_SLICE_S``) for a first byte. Transports other than an OS port wait their own
+        read timeout, ``POLL_SLICE_S``."""
         fd = self._fd
         if fd is not None:
             data = self._read_fd(fd)
             if data:
                 return data
+            if wait_s <= 0.0:
+                return b""
             watched = [fd] if self._abort_fd is None else [fd, self._abort_fd]
             try:
-                ready, _, _ = select.select(watched, [], [], POLL_SLICE_S)
+                ready, _, _ = select.select(watched, [], [], min(wait_s, POLL_SLICE_S))
             except (OSError, ValueError) as exc:
                 raise LinkError(f"{self.url} failed: {exc}") from exc
             if self._abort_fd is not None and self._abort_fd in ready:
@@ -259,15 +263,14 @@ class SerialLink:
     def read_rest(self, n: int, latest_s: float) -> bytes:
         """Wait for about ``n`` more bytes, but not past the monotonic time ``latest_s``; return
         what has arrived (possibly fewer, possibly nothing)."""
-        if n <= 0:
-            return self.read_some()
-        if not self._sleep_for_rest:
+        if n > 0 and not self._sleep_for_rest:
             return self._read(n)
-        wire_s = min(n * self.byte_time_s, latest_s - time.monotonic())
-        if wire_s >= MIN_SLEEP_S:
-            # Sleeping costs one wake-up; a blocking read would wake once per paced byte.
-            time.sleep(wire_s)
-        return self.read_some()
+        if n > 0:
+            wire_s = min(n * self.byte_time_s, latest_s - time.monotonic())
+            if wire_s >= MIN_SLEEP_S:
+                # Sleeping costs one wake-up; a blocking read would wake once per paced byte.
+                time.sleep(wire_s)
+        return self.read_some(latest_s - time.monotonic())
 
     def _read_fd(self, fd: int) -> bytes:
         """One non-blocking read of the port's descriptor ``fd``; b"" when nothing is waiting."""

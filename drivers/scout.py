@@ -83,10 +83,15 @@ _POSITION_MODES = frozenset({msg.MVMode.PR, msg.MVMode.PA})
 MAX_SENDS = 3
 #: How long one send waits for the first byte of its reply before the next is sent: the
 #: exchange's wire time times this, plus ``SEND_SLACK_S`` for the controller's turnaround and
-#: host scheduling; after bytes without an intact reply, a silence of ``SEND_SLACK_S`` ends it.
+#: host scheduling.
 #: A reply that is merely late is harmless (it is drained before the next command).
 SEND_WIRE_FACTOR = 1.5
 SEND_SLACK_S = 0.005
+#: After bytes without an intact reply, a send gives up when nothing more has come this long past
+#: where the reply should have ended (its expected size, at the wire's pace). A controller streams
+#: a reply without a pause; an emulator sharing a loaded host's two cores (or a test's GIL) can
+#: stall for a scheduling slice, and a resend into the rest of a late reply only doubles it.
+REPLY_STALL_S = 0.02
 #: Sends in a row that drew no byte at all before the driver keeps the line quiet for the
 #: controller's frame gap (``ReplyTimeouts.controller_frame_gap_s``). One silent send is most
 #: often a command the controller dropped (a damaged byte failed its checksum), and a resend at
@@ -578,22 +583,28 @@ class ScoutDriver:
         """The reply to the command just sent, or None once ``deadline`` passes without one.
 
         A send that may be repeated (``silence_s`` given) gives up sooner: when nothing has
-        come for ``silence_s`` after the send (the reply is missing), or when the line falls
-        silent for ``SEND_SLACK_S`` after bytes that held no intact reply (it was damaged, and
-        waiting longer cannot mend it). While bytes keep coming it waits: a resend would only
+        come for ``silence_s`` after the send (the reply is missing), or when bytes that held no
+        intact reply are followed by nothing for ``REPLY_STALL_S`` past where the reply should
+        have ended (it was damaged, and waiting longer cannot mend it). While bytes keep coming it waits: a resend would only
         meet the rest of a long reply on the line.
         """
         received = 0
         until_s = deadline if silence_s is None else min(deadline, time.monotonic() + silence_s)
         while True:
-            chunk = link.read_rest(reply_size - received, until_s) if received else link.read_some()
+            if received:
+                chunk = link.read_rest(reply_size - received, until_s)
+            else:
+                chunk = link.read_some(until_s - time.monotonic())
             if chunk:
                 received += len(chunk)
                 reply = self._first_reply(self._finder.feed(chunk), expected_type)
                 if reply is not None:
                     return reply
                 if silence_s is not None:
-                    until_s = min(deadline, time.monotonic() + SEND_SLACK_S)
+                    # Counted from where the reply should end, so that its rest is waited for in
+                    # one nap (bench/link_rate.py: one wake-up a reply, was three).
+                    rest_s = max(0, reply_size - received) * link.byte_time_s
+                    until_s = min(deadline, time.monotonic() + rest_s + REPLY_STALL_S)
             elif self._closed:  # close() woke this read; the reply will never be wanted
                 raise LinkError(
                     f"the driver for {self.url} was closed while waiting for {type_name(expected_type)}'s reply"

@@ -398,6 +398,28 @@ def test_a_resendable_command_is_sent_again_at_once_when_its_reply_is_lost(drive
     assert (counters.bad_frames > 0) == (fault == "damaged")
 
 
+def test_a_reply_that_pauses_midway_is_taken_whole_without_a_resend(driver, fake):
+    """A controller streams its reply; an emulator on a loaded host can stall for a scheduling
+    slice mid-reply. A pause shorter than ``REPLY_STALL_S`` must not cost a resend."""
+    from drivers.scout import REPLY_STALL_S, SEND_SLACK_S
+
+    pause_s = 0.015  # three times the turnaround slack, and well inside the stall allowance
+    assert SEND_SLACK_S < pause_s < REPLY_STALL_S
+
+    def paused(frame: Frame, n: int) -> bytes:
+        reply = state_frame(frame.type, x_tenth_in=n)
+        fake.push(reply[:20])
+        time.sleep(pause_s)
+        return reply[20:]
+
+    fake.answer = paused
+    state = driver.drive_wheels(40, 40)
+    assert state.x_tenth_in == 1
+    assert fake.frame_types() == [MessageType.VM]
+    counters = driver.counters
+    assert (counters.resends, counters.bad_frames, counters.frames) == (0, 0, 1)
+
+
 def test_resends_stop_after_max_sends_and_the_timeout_is_counted_once(driver, fake):
     from drivers.scout import MAX_SENDS
 
