@@ -26,6 +26,7 @@ the host must reconnect from (an axis error), not a quiet stop.
 from __future__ import annotations
 
 import os
+import sys
 import time
 import uuid
 
@@ -45,6 +46,9 @@ class Backend:
     name = ""
     has_world = False
     silence_latches_a_fault = False
+    #: How much later one wheel's command may take effect than the other's. A VM sets both
+    #: wheels in one frame; a CAN base sends one frame per axis (see ``CanBackend``).
+    wheel_skew_s = 0.0
 
     def __init__(self) -> None:
         self.driver: ScoutDriver | None = None
@@ -156,6 +160,12 @@ class CanBackend(Backend):
         self._port = self.robot.sim
         self.can_board = self._port.can_board
         self.virtual = virtual
+        if not virtual:
+            # The two axes' frames go out one after the other, and here the CAN emulator is a
+            # thread of this process: it may take the GIL between them and run the other wheel
+            # alone for a switch interval (5 ms), twice on a loaded machine. On a real bus the
+            # skew is one frame's time, about 0.13 ms at 1 Mbit/s.
+            self.wheel_skew_s = 2.0 * sys.getswitchinterval()
 
     def set_acceleration(self, tenth_in_s2: int) -> None:
         """The CAN controllers' ramp is theirs to configure; check it is the one asked for."""

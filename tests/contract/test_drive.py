@@ -13,6 +13,10 @@ Tolerances, and why:
 * Odometry against the emulator's true pose: there is no slip in these worlds, so they differ
   only by the report's resolution (0.1 in = 2.5 mm, 0.1 degree) and the physics step;
   allowed 6 mm and 0.5 degree.
+* Driving straight: within those same 6 mm and 0.5 degree of the start line, except where the
+  backend's wheels may take their commands a skew apart (``wheel_skew_s``, CAN in real time):
+  one wheel then runs alone for the skew at start and at stop, turning the robot by up to
+  v x skew / wheel separation each time, and the first turn carries it sideways over the metre.
 * Sonar: no noise in these worlds; the reading is a whole number of inches, so +-1 in.
 """
 
@@ -114,9 +118,10 @@ def test_drive_one_metre_forward(backend):
     run_until(backend, lambda: driver.drive(0.5, 0.0), braking_point, max_s=5.0)
     end = brake_then_settle(backend)
 
+    skew_turn_rad = 0.5 * backend.wheel_skew_s / units.WHEEL_SEPARATION_M
     assert end.x_m == pytest.approx(1.0, abs=STOP_TOLERANCE_M)
-    assert abs(end.y_m) <= TRUTH_TOLERANCE_M
-    assert abs(heading_change_deg(0, end.heading_tenth_deg)) <= TRUTH_TOLERANCE_DEG
+    assert abs(end.y_m) <= TRUTH_TOLERANCE_M + skew_turn_rad * 1.0
+    assert abs(heading_change_deg(0, end.heading_tenth_deg)) <= TRUTH_TOLERANCE_DEG + math.degrees(2 * skew_turn_rad)
     if truth_start is not None:
         ahead, left, turned = pose_in_start_frame(truth_start, backend.true_pose())
         assert ahead == pytest.approx(end.x_m, abs=TRUTH_TOLERANCE_M)
