@@ -50,6 +50,7 @@ __all__ = [
     "score_against_labels",
     "hysteresis_keep",
     "refined_keep",
+    "drop_separation",
     "SELECTION_METHODS",
     "DEFAULT_SLOPE_WINDOW_S",
 ]
@@ -587,20 +588,58 @@ def select(demo: DemoArrays, params: SelectionParams | None = None, **overrides)
     _check_demo(demo)
     if params.smooth_window is None or params.slope_window is None:
         params = params.in_steps(median_step_s(demo))
-    smooth_window, slope_window = params.window_steps()
-    _check_episode_lengths(demo, slope_window)
-    extra: dict = {}
-    view_spec = params.view
+    _check_episode_lengths(demo, params.window_steps()[1])
     key_rule = params.key_rule()
-    if view_spec == "auto":
-        from scoutd.learning.view_choice import choose_view
+    if params.view != "auto":
+        return _select_in(demo, params, params.view, key_rule)
+    from scoutd.learning.view_choice import SMALL_MARGIN, choose_view, filter_form, settled
 
-        choice = choose_view(demo, key_rule, params.informative_rule())
-        view_spec = choice.view
-        extra["view_choice"] = choice.to_dict()
-        if key_rule.mode == "count" and key_rule.k == 1:
-            # The default single key sensor: the one the choice made, in the view it chose.
-            key_rule = replace(key_rule, mode="named", names=(choice.key_sensor,))
+    choice = choose_view(demo, key_rule, params.informative_rule())
+    single_key = key_rule.mode == "count" and key_rule.k == 1
+    # An unsettled choice (view_choice.SMALL_MARGIN) is settled by filtering in both leading
+    # candidates and keeping the one whose drops stand further out of the kept steps.
+    contenders = choice.scores[: 2 if choice.margin < SMALL_MARGIN else 1]
+    tried: list[tuple[float, SelectionResult]] = []
+    errors: list[LearningError] = []
+    for scored in contenders:
+        view_spec, key_sensor = filter_form(scored)
+        # The default single key sensor: the one the choice made, in the view it chose.
+        rule = replace(key_rule, mode="named", names=(key_sensor,)) if single_key else key_rule
+        try:
+            result = _select_in(demo, params, view_spec, rule)
+        except LearningError as exc:
+            errors.append(exc)
+            continue
+        tried.append((drop_separation(result), result))
+    if not tried:
+        raise errors[0]
+    best = max(range(len(tried)), key=lambda i: tried[i][0])
+    if len(tried) > 1:
+        choice = settled(choice, (tried[0][0], tried[1][0]), best)
+    result = tried[best][1]
+    result.extra["view_choice"] = choice.to_dict()
+    return result
+
+
+def drop_separation(result: SelectionResult) -> float:
+    """How far the dropped steps stand out of the kept ones: the median smoothed distance of the
+    dropped steps minus that of the kept, over the kept steps' median absolute deviation.
+
+    Label-free. A view in which the drops sit no further from the characteristic vector than the
+    kept steps (about 0) separates nothing; -inf when nothing is dropped.
+    """
+    dropped = ~result.keep
+    if not dropped.any():
+        return -np.inf
+    kept = result.smoothed[result.keep]
+    centre = float(np.median(kept))
+    spread = max(float(np.median(np.abs(kept - centre))), 1e-9)
+    return (float(np.median(result.smoothed[dropped])) - centre) / spread
+
+
+def _select_in(demo: DemoArrays, params: SelectionParams, view_spec: str, key_rule: KeySensorRule) -> SelectionResult:
+    """``select`` in a given view with a given key-sensor rule (``params`` already in steps)."""
+    smooth_window, slope_window = params.window_steps()
     view = make_view(view_spec, params.informative_rule())
     readings = view(demo)
     character: Characteristic = find_characteristic(readings, key_rule)
@@ -671,7 +710,6 @@ def select(demo: DemoArrays, params: SelectionParams | None = None, **overrides)
         data_sha256=demo_sha256(demo),
         source=demo.source,
         scores=score_against_labels(keep, demo.label) if demo.label is not None else None,
-        extra=extra,
     )
 
 

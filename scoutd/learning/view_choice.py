@@ -4,8 +4,10 @@ Owns: scoring each candidate view (``raw``, ``pairs``, ``rates``) by how well it
 describes a demonstrated behaviour, picking the best and the form it is filtered in
 (``FILTER_FORM``: ``nearest`` for raw, ``opposite`` for pairs), naming the runner-up and the margin,
 warning when the margin is small, and estimating from how the margin grew between half and
-all of the data how much more demonstration would settle it. Must never: read files, look at
-the demonstrator's labels, or filter (``selection.select`` does, with the view chosen here).
+all of the data how much more demonstration would settle it, and recording how an unsettled
+choice was settled (``settled``). Must never: read files, look at the demonstrator's labels, or
+filter (``selection.select`` does, with the view chosen here, and settles a small margin by
+filtering in the two leading candidates).
 
 The score of a view is the product of two dimensionless ratios, lower is better:
 
@@ -22,7 +24,7 @@ Either ratio alone picked a wrong view on some simulator recordings (docs/learni
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -99,6 +101,9 @@ class ViewChoice:
     reason: str
     scored_view: str
     key_sensor: str  # the chosen view's key sensor (the scored key, measured over its arc)
+    #: When the margin was small: the drop separation (``selection.drop_separation``) of the
+    #: best-scored candidate and of the runner-up, each filtered in its form; empty otherwise.
+    separations: tuple[float, ...] = ()
 
     def to_dict(self) -> dict:
         return {
@@ -111,6 +116,7 @@ class ViewChoice:
             "warning": self.warning,
             "reason": self.reason,
             "scores": [asdict(s) for s in self.scores],
+            "separations": list(self.separations),
         }
 
 
@@ -216,6 +222,35 @@ def choose_view(
         )
     return ViewChoice(
         view, runner, margin, tuple(ranked), half_margin, "; ".join(warnings), reason, best.view, key_sensor
+    )
+
+
+def settled(choice: ViewChoice, separations: tuple[float, float], winner: int) -> ViewChoice:
+    """``choice`` after an unsettled margin was settled by filtering in its two leading
+    candidates (``selection.select`` does): ``separations`` are their drop separations, in score
+    order, and ``winner`` (0 or 1) the one kept. Both are named in the reason; the warning stays.
+
+    On seeds 1-6 of both tasks and both persons, every session whose margin was under
+    ``SMALL_MARGIN`` was settled to the candidate that filters best (docs/learning.md): a
+    single beam in a hallway scores close to the pair but its drops sit no further out than
+    its kept steps (separation -0.5..0.7 against 0.7..2.1 for the pair).
+    """
+    first, second = choice.scores[0], choice.scores[1]
+    won, lost = (first, second) if winner == 0 else (second, first)
+    view, key_sensor = filter_form(won)
+    reason = (
+        f"{choice.reason}; settled by filtering in both: the drops stand out "
+        f"{separations[winner]:.2f} in {view} against {separations[1 - winner]:.2f} in "
+        f"{filter_form(lost)[0]}, so {view} (key sensor {key_sensor}) is used"
+    )
+    return replace(
+        choice,
+        view=view,
+        runner_up=lost.view,
+        scored_view=won.view,
+        key_sensor=key_sensor,
+        reason=reason,
+        separations=tuple(float(x) for x in separations),
     )
 
 
