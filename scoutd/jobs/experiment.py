@@ -24,7 +24,7 @@ import numpy as np
 
 from scoutd.jobs.events import Listeners
 from scoutd.jobs.request import JobRequest, RequestError, check_at_least, check_choice, option_name
-from scoutd.learning.views import view_for_task
+from scoutd.learning.selection import SelectionParams
 
 if TYPE_CHECKING:  # imported where the experiment runs: the emulator is loaded only then
     from scoutd.robot import RobotHandle
@@ -66,9 +66,10 @@ class ExperimentPlan:
             "wall-follow": ("wall-follow-left", "straight-wall", "straight-wall"),
             "midline": ("midline", "hallway", "hallway"),
         }[task]
-        # the view is the one filter and train choose for this task
+        # filtered as `scoutctl filter` and `train` filter by default (--view auto: the view
+        # chosen from each recording, in its nearest-echo form); docs/learning.md §8
         plan = ExperimentPlan(
-            paper_task, demo_world, test_world, view_for_task(paper_task), **(ExperimentPlan.QUICK if quick else {})
+            paper_task, demo_world, test_world, SelectionParams().view, **(ExperimentPlan.QUICK if quick else {})
         )
         if seeds is not None:
             plan = replace(plan, seeds=seeds)
@@ -177,7 +178,7 @@ def run_experiment(plan: ExperimentPlan, out_dir: Path, *, listeners: Listeners 
     from scoutd.jobs.policy_run import PolicyRun, RunOptions
     from scoutd.learning.bundle import BUNDLE_SUFFIX, load_bundle, save_bundle
     from scoutd.learning.monitor import calibrate_monitor
-    from scoutd.learning.selection import SelectionParams, save_sidecar, select
+    from scoutd.learning.selection import save_sidecar, select
     from scoutd.learning.train import train
     from scoutd.reports.run_plots import RunPath, plot_comparison
     from scoutd.robot import open_robot, sim_url
@@ -209,6 +210,7 @@ def run_experiment(plan: ExperimentPlan, out_dir: Path, *, listeners: Listeners 
                 "set": set_index,
                 **scores,
                 "key_sensors": selection.key_names,
+                "view": selection.view,
                 "steps": demo.steps,
                 # what the person actually did, from the ground truth (a sweep row asks for a share)
                 "repositioning_share": float(np.mean(demo.label)),
@@ -216,7 +218,7 @@ def run_experiment(plan: ExperimentPlan, out_dir: Path, *, listeners: Listeners 
         )
         listeners.emit(
             "set",
-            f"set {set_index}: {demo.steps} steps recorded, key sensors {selection.key_names}, "
+            f"set {set_index}: {demo.steps} steps recorded, view {selection.view}, key sensors {selection.key_names}, "
             f"precision {scores['precision']:.2f} recall {scores['recall']:.2f}",
             set=set_index,
         )
@@ -430,7 +432,8 @@ def markdown(report: dict) -> str:
     for s in report["filter_scores"]:
         lines.append(
             f"- set {chr(ord('A') + s['set'])}: precision {s.get('precision', float('nan')):.2f}, "
-            f"recall {s.get('recall', float('nan')):.2f}, key sensors {', '.join(s['key_sensors'])}"
+            f"recall {s.get('recall', float('nan')):.2f}, view {s.get('view', '?')}, "
+            f"key sensors {', '.join(s['key_sensors'])}"
         )
     return "\n".join(lines) + "\n"
 

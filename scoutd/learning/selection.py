@@ -125,6 +125,12 @@ class SelectionParams:
     #: "refined": each dropped stretch starts this much earlier, seconds. The key sonar refreshes
     #: about once a second, so it shows the start of a drive-out late (0.5 s on average).
     lead_s: float = 0.2
+    #: At an episode's first and last half-window the slope window is cut to the episode, but
+    #: to no less than this fraction of its length (then it shifts inward). 1 = it always shifts
+    #: whole (before issue 13 §1 again): a drive-out begun in an episode's last 2 s then shared the
+    #: slope of a window that was mostly steady and was missed. 0.75 was chosen on seeds 1-6
+    #: (worst of the eight figures 0.894 -> 0.899; 0.6: 0.898, 0.5: 0.898; docs/learning.md).
+    edge_window_fraction: float = 0.75
 
     def __post_init__(self) -> None:
         if self.method not in SELECTION_METHODS:
@@ -135,6 +141,11 @@ class SelectionParams:
             raise LearningError(f"rise_fraction must be in [0, 1], got {self.rise_fraction}")
         if not 0.0 <= self.peak_fraction < 1.0:
             raise LearningError(f"peak_fraction must be in [0, 1), got {self.peak_fraction}")
+        if not 0.0 < self.edge_window_fraction <= 1.0:
+            raise LearningError(
+                f"edge_window_fraction must be in (0, 1] (the share of the slope window kept at an "
+                f"episode's edges), got {self.edge_window_fraction}"
+            )
         if not self.lead_s >= 0.0:
             raise LearningError(f"lead_s must be >= 0 s, got {self.lead_s}")
         if self.smoothing not in ("moving_average", "kalman", "none"):
@@ -311,21 +322,28 @@ def moving_average(values: np.ndarray, window: int, start: np.ndarray, end: np.n
     return (csum[hi] - csum[lo]) / (hi - lo)
 
 
-def window_slopes(values: np.ndarray, t: np.ndarray, window: int, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+def window_slopes(
+    values: np.ndarray, t: np.ndarray, window: int, start: np.ndarray, end: np.ndarray, least: int | None = None
+) -> np.ndarray:
     """Least-squares slope (units per second) over a centred window of ``window`` steps.
 
-    The window keeps its size at episode edges by shifting inward, so the first and last
-    half-window of each episode share the slope of the nearest full window that fits; a
-    shrinking window would fit a line through one point at the very edge. The caller makes
-    sure every episode holds at least ``window`` steps.
+    At episode edges the centred window is cut to the episode, but never below ``least`` steps
+    (default ``window``): below that it shifts inward, so the first and last steps of each
+    episode share the slope of the nearest window of ``least`` steps that fits; a window shrinking
+    to the edge would fit a line through one point there. The caller makes sure every episode
+    holds at least ``window`` steps.
 
     Window sums come from prefix sums (O(T), no (T, window) gather), time taken relative to its
     episode's first step; the result matches a per-window centred fit to ~1e-10 in/s.
     """
     values = np.asarray(values, dtype=np.float64)
     index = np.arange(values.shape[0])
-    lo = np.clip(index - (window - 1) // 2, start, end - window)
-    hi = lo + window
+    least = window if least is None else min(max(int(least), 2), window)
+    lo = np.maximum(index - (window - 1) // 2, start)
+    hi = np.minimum(index - (window - 1) // 2 + window, end)
+    hi = np.minimum(np.maximum(hi, lo + least), end)  # at an episode's start: at least ``least``
+    lo = np.maximum(np.minimum(lo, hi - least), start)  # at its end
+    count = (hi - lo).astype(np.float64)
     x = np.asarray(t, dtype=np.float64) - np.asarray(t, dtype=np.float64)[start]
 
     def window_sum(series: np.ndarray) -> np.ndarray:
@@ -336,11 +354,11 @@ def window_slopes(values: np.ndarray, t: np.ndarray, window: int, start: np.ndar
         return (prefix[hi] - prefix[lo]).astype(np.float64)
 
     sx, sy = window_sum(x), window_sum(values)
-    mean_x, mean_y = sx / window, sy / window
+    mean_x, mean_y = sx / count, sy / count
     sxx = window_sum(x * x) - sx * mean_x
     sxy = window_sum(x * values) - sx * mean_y
-    if np.any(sxx <= 1e-12 * np.maximum(1.0, mean_x * mean_x) * window):
-        bad = int(np.flatnonzero(sxx <= 1e-12 * np.maximum(1.0, mean_x * mean_x) * window)[0])
+    if np.any(sxx <= 1e-12 * np.maximum(1.0, mean_x * mean_x) * count):
+        bad = int(np.flatnonzero(sxx <= 1e-12 * np.maximum(1.0, mean_x * mean_x) * count)[0])
         raise LearningError(f"timestamps do not advance inside the slope window at step {bad}: check t")
     return sxy / sxx
 
@@ -658,7 +676,8 @@ def _select_in(demo: DemoArrays, params: SelectionParams, view_spec: str, key_ru
     else:
         smoothed = distance.copy()
     if slope is None:  # slope_source "window" (SelectionParams allows "kalman" only with its smoother)
-        slope = window_slopes(smoothed, t, slope_window, start, end)
+        least = max(2, int(round(params.edge_window_fraction * slope_window)))
+        slope = window_slopes(smoothed, t, slope_window, start, end, least)
 
     if params.tolerance is None:
         tolerance, noise = calibrate_tolerance(

@@ -52,10 +52,14 @@ def test_quick_wall_following_experiment_from_the_command_line(tmp_path, run_cli
     assert t2["auto"]["mean_vector_difference"] <= t2["none"]["mean_vector_difference"] * 1.1
 
 
-def test_tiny_midline_experiment_uses_the_pair_differences(tmp_path):
+def test_tiny_midline_experiment_filters_as_filter_and_train_do(tmp_path):
+    # --view auto, as `scoutctl filter` and `train` default to: the hallway's pairs, in their
+    # nearest-echo form (before, the experiment filtered in the single-beam "pairs" view)
     plan = ExperimentPlan.for_task("midline", quick=True, seeds=1, sets=1)
     plan = ExperimentPlan(**{**plan.__dict__, "episodes": 2, "episode_time_s": 30.0, "epochs": 5, "run_time_s": 10.0})
     report = run_experiment(plan, tmp_path).to_json(runs=True)
-    assert report["plan"]["view"] == "pairs" and report["plan"]["test_world"] == "hallway"
-    assert all("-" in name for name in report["filter_scores"][0]["key_sensors"])  # pair sensors
+    assert report["plan"]["view"] == "auto" and report["plan"]["test_world"] == "hallway"
+    assert report["filter_scores"][0]["view"] == "opposite"
+    assert report["filter_scores"][0]["key_sensors"] == ["nearest_4-nearest_12"]
+    assert "view opposite" in (tmp_path / "report.md").read_text()
     assert len(report["runs"]) == 3
