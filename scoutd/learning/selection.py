@@ -602,8 +602,9 @@ def select(demo: DemoArrays, params: SelectionParams | None = None, **overrides)
         LearningError: NaN readings, an episode shorter than the slope window, no key sensor,
             or a selection that keeps nothing.
     """
-    params = replace(params or SelectionParams(), **overrides)
+    given = replace(params or SelectionParams(), **overrides)
     _check_demo(demo)
+    params = given
     if params.smooth_window is None or params.slope_window is None:
         params = params.in_steps(median_step_s(demo))
     _check_episode_lengths(demo, params.window_steps()[1])
@@ -614,45 +615,65 @@ def select(demo: DemoArrays, params: SelectionParams | None = None, **overrides)
 
     choice = choose_view(demo, key_rule, params.informative_rule())
     single_key = key_rule.mode == "count" and key_rule.k == 1
-    # An unsettled choice (view_choice.SMALL_MARGIN) is settled by filtering in both leading
-    # candidates and keeping the one whose drops stand further out of the kept steps.
-    contenders = choice.scores[: 2 if choice.margin < SMALL_MARGIN else 1]
-    tried: list[tuple[float, SelectionResult]] = []
-    errors: list[LearningError] = []
-    for scored in contenders:
+    candidates = []
+    for scored in choice.scores[: 2 if choice.margin < SMALL_MARGIN else 1]:
         view_spec, key_sensor = filter_form(scored)
         # The default single key sensor: the one the choice made, in the view it chose.
-        rule = replace(key_rule, mode="named", names=(key_sensor,)) if single_key else key_rule
-        try:
-            result = _select_in(demo, params, view_spec, rule)
-        except LearningError as exc:
-            errors.append(exc)
-            continue
-        tried.append((drop_separation(result), result))
-    if not tried:
-        raise errors[0]
-    best = max(range(len(tried)), key=lambda i: tried[i][0])
-    if len(tried) > 1:
-        choice = settled(choice, (tried[0][0], tried[1][0]), best)
-    result = tried[best][1]
+        candidates.append((view_spec, replace(key_rule, mode="named", names=(key_sensor,)) if single_key else key_rule))
+    if len(candidates) > 1:
+        # An unsettled choice (view_choice.SMALL_MARGIN): filter in both leading candidates and
+        # keep the one whose drops stand further out of the kept steps. Judged with the default
+        # two-pass rule whatever the method: the paper rule drops only the steepest middle of
+        # each repositioning, too little to judge a view by (it flipped hallway seed 11 to a
+        # single beam, 0.63 / 0.20, docs/learning.md).
+        judge = params if given.method == "refined" else _in_steps(demo, replace(given, method="refined")) or params
+        separations = [-np.inf, -np.inf]
+        results: list[SelectionResult | None] = [None, None]
+        for index, (view_spec, rule) in enumerate(candidates):
+            try:
+                results[index] = _select_in(demo, judge, view_spec, rule)
+            except LearningError:
+                continue  # e.g. keeps nothing in that view: it cannot win
+            separations[index] = drop_separation(results[index])
+        if any(r is not None for r in results):
+            winner = int(separations[1] > separations[0])
+            choice = settled(choice, (separations[0], separations[1]), winner)
+            candidates = [candidates[winner]]
+            if judge is params and (result := results[winner]) is not None:
+                result.extra["view_choice"] = choice.to_dict()
+                return result
+    result = _select_in(demo, params, *candidates[0])
     result.extra["view_choice"] = choice.to_dict()
     return result
 
 
+def _in_steps(demo: DemoArrays, params: SelectionParams) -> SelectionParams | None:
+    """``params`` with windows in steps for ``demo``, or None when an episode is shorter than
+    its slope window."""
+    params = params.in_steps(median_step_s(demo))
+    try:
+        _check_episode_lengths(demo, params.window_steps()[1])
+    except LearningError:
+        return None
+    return params
+
+
 def drop_separation(result: SelectionResult) -> float:
     """How far the dropped steps stand out of the kept ones: the median smoothed distance of the
-    dropped steps minus that of the kept, over the kept steps' median absolute deviation.
+    dropped steps minus that of the kept, over the 10-90 % range of the whole smoothed distance.
 
-    Label-free. A view in which the drops sit no further from the characteristic vector than the
-    kept steps (about 0) separates nothing; -inf when nothing is dropped.
+    Label-free and scale-free. About 0 for a view whose drops sit no further from the
+    characteristic vector than its kept steps (it separates nothing); -inf when nothing is
+    dropped. The range, not the kept steps' own spread, is the yardstick: a sensor that barely
+    moves while kept would otherwise make any drop look far (on the synthetic wall following an
+    adjacent pair then beat the nearest echo, F1 0.46 against 0.92; docs/learning.md).
     """
     dropped = ~result.keep
     if not dropped.any():
         return -np.inf
-    kept = result.smoothed[result.keep]
-    centre = float(np.median(kept))
-    spread = max(float(np.median(np.abs(kept - centre))), 1e-9)
-    return (float(np.median(result.smoothed[dropped])) - centre) / spread
+    low, high = np.quantile(result.smoothed, (0.1, 0.9))
+    shift = float(np.median(result.smoothed[dropped]) - np.median(result.smoothed[result.keep]))
+    return shift / float(high - low) if high > low else 0.0
 
 
 def _select_in(demo: DemoArrays, params: SelectionParams, view_spec: str, key_rule: KeySensorRule) -> SelectionResult:

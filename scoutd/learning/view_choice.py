@@ -102,8 +102,9 @@ class ViewChoice:
     scored_view: str
     key_sensor: str  # the chosen view's key sensor (the scored key, measured over its arc)
     #: When the margin was small: the drop separation (``selection.drop_separation``) of the
-    #: best-scored candidate and of the runner-up, each filtered in its form; empty otherwise.
-    separations: tuple[float, ...] = ()
+    #: best-scored candidate and of the runner-up, each filtered in its form (None: it dropped
+    #: nothing, or could not be filtered); empty otherwise.
+    separations: tuple[float | None, ...] = ()
 
     def to_dict(self) -> dict:
         return {
@@ -230,18 +231,20 @@ def settled(choice: ViewChoice, separations: tuple[float, float], winner: int) -
     candidates (``selection.select`` does): ``separations`` are their drop separations, in score
     order, and ``winner`` (0 or 1) the one kept. Both are named in the reason; the warning stays.
 
-    On seeds 1-6 of both tasks and both persons, every session whose margin was under
-    ``SMALL_MARGIN`` was settled to the candidate that filters best (docs/learning.md): a
-    single beam in a hallway scores close to the pair but its drops sit no further out than
-    its kept steps (separation -0.5..0.7 against 0.7..2.1 for the pair).
+    On seeds 1-6 of both tasks and both persons and on the synthetic sessions, every session
+    whose margin was under ``SMALL_MARGIN`` was settled to the candidate that filters best
+    (docs/learning.md): a single beam in a hallway scores close to the pair, but its drops sit
+    no further out than its kept steps (separation -0.06..0.17 against 0.16..0.23).
     """
     first, second = choice.scores[0], choice.scores[1]
     won, lost = (first, second) if winner == 0 else (second, first)
     view, key_sensor = filter_form(won)
+    lost_view = filter_form(lost)[0]
     reason = (
         f"{choice.reason}; settled by filtering in both: the drops stand out "
-        f"{separations[winner]:.2f} in {view} against {separations[1 - winner]:.2f} in "
-        f"{filter_form(lost)[0]}, so {view} (key sensor {key_sensor}) is used"
+        f"{separations[winner]:.2f} of the distance's range in {view} against "
+        f"{separations[1 - winner]:.2f} in {lost_view}"
+        + (f", so view {view} with key sensor {key_sensor} is used" if winner else "")
     )
     return replace(
         choice,
@@ -250,7 +253,8 @@ def settled(choice: ViewChoice, separations: tuple[float, float], winner: int) -
         scored_view=won.view,
         key_sensor=key_sensor,
         reason=reason,
-        separations=tuple(float(x) for x in separations),
+        warning=choice.warning.replace(f"--view {choice.view}", f"--view {view}"),
+        separations=tuple(float(x) if math.isfinite(x) else None for x in separations),
     )
 
 

@@ -117,6 +117,33 @@ def test_method_paper_is_the_plain_threshold_and_an_unknown_method_is_refused():
         select(demo, method="edges")
 
 
+def test_edge_windows_are_cut_to_the_episode_down_to_the_least_length_then_shift():
+    t = np.arange(60) * 0.1
+    start, end = episode_bounds(np.zeros(60, dtype=int))
+    # exact on a ramp whatever the window's length at the edges
+    np.testing.assert_allclose(window_slopes(3.0 + 2.5 * t, t, 41, start, end, least=31), 2.5)
+    # a rise begun in the episode's last second: a whole window shifted inward hardly sees it
+    late = np.where(t > 4.9, 20.0 * (t - 4.9), 0.0)
+    whole = window_slopes(late, t, 41, start, end)
+    cut = window_slopes(late, t, 41, start, end, least=31)
+    np.testing.assert_array_equal(whole, window_slopes(late, t, 41, start, end, least=41))
+    assert np.all(whole[-21:] == whole[-21]) and np.all(cut[-11:] == cut[-1]) and cut[-1] > 1.5 * whole[-1]
+    np.testing.assert_allclose(cut[20:40], whole[20:40])  # full windows inside are unchanged
+    # the first steps likewise: the window keeps at least 31 steps, so steps 0-10 share one slope
+    early = window_slopes(late[::-1], t, 41, start, end, least=31)
+    assert np.all(early[:11] == early[0]) and early[11] != early[0]
+
+
+def test_the_edge_window_fraction_is_used_and_checked():
+    demo = wall_following(episodes=1)
+    cut, whole = select(demo, view="raw"), select(demo, view="raw", edge_window_fraction=1.0)
+    assert cut.params["edge_window_fraction"] == 0.75
+    assert not np.array_equal(cut.slope, whole.slope)
+    for bad in (0.0, 1.5, float("nan")):
+        with pytest.raises(LearningError, match=r"edge_window_fraction must be in \(0, 1\]"):
+            select(demo, edge_window_fraction=bad)
+
+
 def test_slope_uses_time_not_step_count():
     t = np.cumsum(np.r_[0.0, np.full(29, 0.2)])
     start, end = episode_bounds(np.zeros(30, dtype=int))

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from test_learning_synthetic import midline_traversal, wall_following
 
-from scoutd.learning.selection import load_sidecar, save_sidecar, select
-from scoutd.learning.view_choice import AUTO_VIEWS, _more_data, arc_counterpart, choose_view
+from scoutd.learning.selection import drop_separation, load_sidecar, save_sidecar, select
+from scoutd.learning.view_choice import AUTO_VIEWS, _more_data, arc_counterpart, choose_view, filter_form
 
 
 def test_auto_picks_raw_for_wall_following_and_pairs_for_the_midline_and_filters_them_over_arcs():
@@ -70,3 +71,68 @@ def test_a_margin_that_grows_with_data_is_extrapolated_to_the_demonstration_that
     text = _more_data(demo, 0.2, 0.1, 0.5)
     expected = recorded_s * (2.0 ** (np.log(1.5 / 1.2) / np.log(1.2 / 1.1)) - 1.0)
     assert f"about {expected:.0f} s more demonstration" in text
+
+
+def test_an_unsettled_choice_is_settled_by_filtering_in_both_leading_candidates():
+    # Synthetic wall following: raw leads pairs by 16 % only, so both are filtered and the one
+    # whose drops stand further out of its kept steps is used (here raw's nearest echo).
+    demo = wall_following()
+    choice = choose_view(demo)
+    assert choice.margin < 0.5 and [s.view for s in choice.scores[:2]] == ["raw", "pairs"]
+    result = select(demo)
+    settled_choice = result.extra["view_choice"]
+    first, second = (filter_form(s) for s in choice.scores[:2])
+    candidates = [select(demo, view=v, key_mode="named", key_sensor_names=(k,)) for v, k in (first, second)]
+    separations = [drop_separation(c) for c in candidates]
+    assert settled_choice["separations"] == separations and separations[0] > separations[1]
+    assert "settled by filtering in both" in settled_choice["reason"]
+    np.testing.assert_array_equal(result.keep, candidates[0].keep)
+    assert result.scores["recall"] > candidates[1].scores["recall"]
+
+
+def test_settling_can_overturn_the_scores_and_says_so(monkeypatch):
+    import scoutd.learning.selection as selection
+
+    # The runner-up's drops stand further out: its view is used, named in reason and warning.
+    demo = wall_following()
+    monkeypatch.setattr(selection, "drop_separation", lambda r: 1.0 if r.view == "pairs" else 0.5)
+    result = select(demo)
+    choice = result.extra["view_choice"]
+    assert (result.view, choice["view"], choice["scored_view"], choice["runner_up"]) == ("pairs", "pairs", "pairs", "raw")
+    assert choice["separations"] == [0.5, 1.0] and "so view pairs" in choice["reason"]
+    assert "--view pairs" in choice["warning"]
+
+
+def test_a_settled_choice_is_not_filtered_twice():
+    # Margin >= 50 %: the choice stands as scored, no separations are measured.
+    result = select(midline_traversal())
+    assert result.extra["view_choice"]["margin"] >= 0.5 and result.extra["view_choice"]["separations"] == []
+
+
+def test_drop_separation_is_zero_for_drops_no_further_out_and_minus_inf_for_none():
+    from scoutd.learning.selection import SelectionResult
+
+    def result(smoothed, keep):
+        n = len(keep)
+        return SelectionResult(
+            {}, "raw", [], np.zeros(1), np.zeros(1, bool), [0], ["sonar_4"], 0.0, np.zeros(1),
+            np.asarray(smoothed, float), np.asarray(smoothed, float), np.zeros(n), np.asarray(keep),
+            0.0, 0.0, [0], {0: 1.0}, "",
+        )  # fmt: skip
+
+    level = np.r_[np.zeros(80), np.full(20, 10.0)]
+    assert drop_separation(result(level, np.r_[np.ones(80, bool), np.zeros(20, bool)])) == pytest.approx(1.0)
+    mixed = np.ones(100, bool)
+    mixed[::5] = False  # drops spread evenly over the same levels
+    assert drop_separation(result(level, mixed)) == pytest.approx(0.0)
+    assert drop_separation(result(level, np.ones(100, bool))) == -np.inf
+
+
+def test_the_view_is_judged_with_the_two_pass_rule_whatever_the_method():
+    # The paper rule drops only the steepest middle of each repositioning: too little to judge a
+    # view by, so the choice is settled as the default settles it, then filtered with the paper rule.
+    demo = wall_following()
+    default, paper = select(demo), select(demo, method="paper")
+    assert paper.extra["view_choice"]["separations"] == default.extra["view_choice"]["separations"]
+    assert paper.view == default.view and paper.params["method"] == "paper"
+    np.testing.assert_array_equal(paper.keep, paper.slope <= paper.tolerance)
