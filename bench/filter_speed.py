@@ -52,9 +52,12 @@ def synthetic_demo(steps: int = STEPS, episodes: int = EPISODES, seed: int = 0) 
 
 
 def python_baseline(
-    sonar, t, episode, key, characteristic, smooth_window, slope_window, tolerance, release=None, refined=None
+    sonar, t, episode, key, characteristic, smooth_window, slope_window, tolerance, release=None, refined=None, least=None
 ):
     """The same method, one step at a time in plain Python (lists, no numpy).
+
+    ``least``: the fewest steps a slope window keeps at an episode's edges (default the whole
+    window, which then shifts inward; the filter's ``edge_window_fraction`` x the window).
 
     ``release`` None is the paper's threshold; a number adds the hysteresis pass: a stretch of
     slopes above ``release`` is dropped when one of them exceeds ``tolerance``. ``refined`` =
@@ -80,10 +83,14 @@ def python_baseline(
         lo, hi = max(i - before, start[i]), min(i + after + 1, end[i])
         smoothed.append(sum(distance[lo:hi]) / (hi - lo))
     slopes = []
+    least = slope_window if least is None else least
     for i in range(n):
-        lo = min(max(i - (slope_window - 1) // 2, start[i]), end[i] - slope_window)
-        xs, ys = times[lo : lo + slope_window], smoothed[lo : lo + slope_window]
-        mx, my = sum(xs) / slope_window, sum(ys) / slope_window
+        lo = max(i - (slope_window - 1) // 2, start[i])
+        hi = min(i - (slope_window - 1) // 2 + slope_window, end[i])
+        if hi - lo < least:  # at an edge: keep ``least`` steps, shifted inward
+            lo, hi = (start[i], start[i] + least) if lo == start[i] else (end[i] - least, end[i])
+        xs, ys = times[lo:hi], smoothed[lo:hi]
+        mx, my = sum(xs) / (hi - lo), sum(ys) / (hi - lo)
         sxy = sum((x - mx) * (y - my) for x, y in zip(xs, ys, strict=True))
         sxx = sum((x - mx) ** 2 for x in xs)
         slopes.append(sxy / sxx)
@@ -165,6 +172,7 @@ def main() -> None:
                 if method == "refined"
                 else None
             ),
+            max(2, round(result.params["edge_window_fraction"] * result.params["slope_window"])),
         )
         baseline_s = time.perf_counter() - begin
         agree = float(np.mean(np.array(keep) == result.keep))

@@ -3,8 +3,9 @@
 Owns: for sessions of both tasks (wall-follow-left on straight-wall, midline on hallway) at
 2 x 40 s, 3 x 60 s and 5 x 60 s of the scripted demonstrator over many seeds, scoring every
 candidate view by the filter's F1 of dropped steps against the labels, counting how often
-``choose_view`` picks the best one, and how often its key sensor is the one chosen on the
-full data. Prints a table and writes bench/results/view_choice.json. Must never: tune the
+``select`` (``--view auto``: ``choose_view``'s pick, a small margin settled by filtering in
+both leading candidates) picks the best one, beside ``choose_view``'s scores alone, and how
+often its key sensor is the one chosen on the full data. Prints a table and writes bench/results/view_choice.json. Must never: tune the
 chooser, or assert a figure. Recording is bench/_sessions.py's.
 
 Sessions. Each seed is recorded once, 5 x 60 s (virtual time), and cached on disk (``--cache``,
@@ -81,26 +82,31 @@ def score_session(demo) -> dict:
     from scoutd.learning.selection import select
     from scoutd.learning.view_choice import choose_view, filter_form
 
+    # auto's pick is select's: choose_view's, with a small margin settled by filtering in both
     choice = choose_view(demo)
+    picked = select(demo).extra["view_choice"]
     f1 = {}
     for scored in choice.scores:
         view, key = filter_form(scored)
         f1[scored.view] = f1_of(select(demo, view=view, key_mode="named", key_sensor_names=(key,)).scores)
     single_beam = {view: f1_of(select(demo, view=view).scores) for view in f1}
     best = max(f1, key=f1.get)
-    chosen = choice.scores[0]
+    chosen = next(s for s in choice.scores if s.view == picked["scored_view"])
     return {
-        "auto_view": choice.scored_view,
-        "filtered_view": choice.view,
-        "auto_key_sensor": choice.key_sensor,
+        "auto_view": picked["scored_view"],
+        "filtered_view": picked["view"],
+        "auto_key_sensor": picked["key_sensor"],
         "margin": choice.margin,
+        "settled": bool(picked["separations"]),
+        "scores_pick": choice.scored_view,
         "key_margin": chosen.key_margin,
-        "warned": bool(choice.warning),
+        "warned": bool(picked["warning"]),
         "f1": f1,
         "single_beam_f1": single_beam,
         "best_view": best,
-        "auto_is_best": choice.scored_view == best,
-        "f1_lost": f1[best] - f1[choice.scored_view],
+        "auto_is_best": picked["scored_view"] == best,
+        "scores_pick_is_best": choice.scored_view == best,
+        "f1_lost": f1[best] - f1[picked["scored_view"]],
     }
 
 
@@ -108,6 +114,8 @@ def summarise(rows: list[dict], full_key: str) -> dict:
     return {
         "sessions": len(rows),
         "auto_is_best": float(np.mean([r["auto_is_best"] for r in rows])),
+        "scores_pick_is_best": float(np.mean([r["scores_pick_is_best"] for r in rows])),
+        "settled": float(np.mean([r["settled"] for r in rows])),
         "key_is_full_data_key": float(np.mean([r["auto_key_sensor"] == full_key for r in rows])),
         "warned": float(np.mean([r["warned"] for r in rows])),
         "median_margin": float(np.median([r["margin"] for r in rows])),
@@ -194,14 +202,16 @@ def main() -> None:
         f"view choice on seeds {args.seeds}; recorded or reused in {record_s:.0f} s, total {figures['total_s']:.0f} s"
     )
     print(
-        f"{'task [person]':42s} {'size':5s} {'n':>3s} {'auto=best':>9s} {'key=full':>8s} {'warned':>6s} "
+        f"{'task [person]':42s} {'size':5s} {'n':>3s} {'auto=best':>9s} {'scores=best':>11s} {'settled':>7s} "
+        f"{'key=full':>8s} {'warned':>6s} "
         f"{'margin':>6s} {'F1 auto':>7s} {'F1 lost':>7s} {'F1 beam':>7s}"
     )
     for name, entry in figures["tasks"].items():
         for size, data in entry["sizes"].items():
             s = data["summary"]
             print(
-                f"{name:42s} {size:5s} {s['sessions']:3d} {s['auto_is_best']:9.0%} {s['key_is_full_data_key']:8.0%} "
+                f"{name:42s} {size:5s} {s['sessions']:3d} {s['auto_is_best']:9.0%} {s['scores_pick_is_best']:11.0%} "
+                f"{s['settled']:7.0%} {s['key_is_full_data_key']:8.0%} "
                 f"{s['warned']:6.0%} {s['median_margin']:6.2f} {s['mean_f1_auto']:7.3f} {s['mean_f1_lost']:7.3f} "
                 f"{s['mean_f1_single_beam']:7.3f}"
             )

@@ -136,3 +136,10 @@ def test_the_view_is_judged_with_the_two_pass_rule_whatever_the_method():
     assert paper.extra["view_choice"]["separations"] == default.extra["view_choice"]["separations"]
     assert paper.view == default.view and paper.params["method"] == "paper"
     np.testing.assert_array_equal(paper.keep, paper.slope <= paper.tolerance)
+
+
+def test_masks_and_the_settled_choice_are_deterministic():
+    demo = wall_following()
+    first, second = select(demo), select(demo)
+    np.testing.assert_array_equal(first.keep, second.keep)
+    assert first.extra["view_choice"] == second.extra["view_choice"]
