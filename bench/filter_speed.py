@@ -52,7 +52,17 @@ def synthetic_demo(steps: int = STEPS, episodes: int = EPISODES, seed: int = 0) 
 
 
 def python_baseline(
-    sonar, t, episode, key, characteristic, smooth_window, slope_window, tolerance, release=None, refined=None, least=None
+    sonar,
+    t,
+    episode,
+    key,
+    characteristic,
+    smooth_window,
+    slope_window,
+    tolerance,
+    release=None,
+    refined=None,
+    least=None,
 ):
     """The same method, one step at a time in plain Python (lists, no numpy).
 

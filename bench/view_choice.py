@@ -5,8 +5,8 @@ Owns: for sessions of both tasks (wall-follow-left on straight-wall, midline on 
 candidate view by the filter's F1 of dropped steps against the labels, counting how often
 ``select`` (``--view auto``: ``choose_view``'s pick, a small margin settled by filtering in
 both leading candidates) picks the best one, beside ``choose_view``'s scores alone, and how
-often its key sensor is the one chosen on the full data. Prints a table and writes bench/results/view_choice.json. Must never: tune the
-chooser, or assert a figure. Recording is bench/_sessions.py's.
+often its key sensor is the one chosen on the full data. Prints a table and writes
+bench/results/view_choice.json. Must never: tune the chooser, or assert a figure. Recording is bench/_sessions.py's.
 
 Sessions. Each seed is recorded once, 5 x 60 s (virtual time), and cached on disk (``--cache``,
 default /tmp/superscout-view-choice). The 3 x 60 s session of a seed is its first three

@@ -2,10 +2,12 @@
 
 Owns: the per-step distance to the characteristic vector, its smoothing (centred moving average,
 or a Kalman filter + RTS smoother), the least-squares slope over a centred window that never
-crosses an episode boundary, the tolerance calibrated from the data's own slope noise, the
-``SelectionResult`` that keeps every parameter and intermediate series, and its JSON sidecar
-beside the demonstration. Must never: rewrite or open the demonstration file, read labels to
-decide (labels are only scored against), or loop in Python per step on the default path.
+crosses an episode boundary, the tolerance calibrated from the data's own slope noise,
+settling an unsettled ``--view auto`` choice by filtering in both leading candidates
+(``drop_separation``), the ``SelectionResult`` that keeps every parameter and intermediate
+series, and its JSON sidecar beside the demonstration. Must never: rewrite or open the
+demonstration file, read labels to decide (labels are only scored against), or loop in Python
+per step on the default path.
 """
 
 from __future__ import annotations
@@ -631,10 +633,10 @@ def select(demo: DemoArrays, params: SelectionParams | None = None, **overrides)
         results: list[SelectionResult | None] = [None, None]
         for index, (view_spec, rule) in enumerate(candidates):
             try:
-                results[index] = _select_in(demo, judge, view_spec, rule)
+                judged = _select_in(demo, judge, view_spec, rule)
             except LearningError:
                 continue  # e.g. keeps nothing in that view: it cannot win
-            separations[index] = drop_separation(results[index])
+            results[index], separations[index] = judged, drop_separation(judged)
         if any(r is not None for r in results):
             winner = int(separations[1] > separations[0])
             choice = settled(choice, (separations[0], separations[1]), winner)

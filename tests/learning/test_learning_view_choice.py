@@ -98,7 +98,8 @@ def test_settling_can_overturn_the_scores_and_says_so(monkeypatch):
     monkeypatch.setattr(selection, "drop_separation", lambda r: 1.0 if r.view == "pairs" else 0.5)
     result = select(demo)
     choice = result.extra["view_choice"]
-    assert (result.view, choice["view"], choice["scored_view"], choice["runner_up"]) == ("pairs", "pairs", "pairs", "raw")
+    assert (result.view, choice["view"], choice["scored_view"]) == ("pairs", "pairs", "pairs")
+    assert choice["runner_up"] == "raw"
     assert choice["separations"] == [0.5, 1.0] and "so view pairs" in choice["reason"]
     assert "--view pairs" in choice["warning"]
 

@@ -53,13 +53,19 @@ def test_quick_wall_following_experiment_from_the_command_line(tmp_path, run_cli
 
 
 def test_tiny_midline_experiment_filters_as_filter_and_train_do(tmp_path):
-    # --view auto, as `scoutctl filter` and `train` default to: the hallway's pairs, in their
-    # nearest-echo form (before, the experiment filtered in the single-beam "pairs" view)
+    # --view auto, as `scoutctl filter` and `train` default to (before, the experiment filtered
+    # in the task's single-beam view, "pairs" here, whatever a user's filter would have chosen)
+    from scoutd.learning.selection import load_sidecar, select
+    from scoutd.runtime.recording import load_demo_arrays
+
     plan = ExperimentPlan.for_task("midline", quick=True, seeds=1, sets=1)
     plan = ExperimentPlan(**{**plan.__dict__, "episodes": 2, "episode_time_s": 30.0, "epochs": 5, "run_time_s": 10.0})
     report = run_experiment(plan, tmp_path).to_json(runs=True)
     assert report["plan"]["view"] == "auto" and report["plan"]["test_world"] == "hallway"
-    assert report["filter_scores"][0]["view"] == "opposite"
-    assert report["filter_scores"][0]["key_sensors"] == ["nearest_4-nearest_12"]
-    assert "view opposite" in (tmp_path / "report.md").read_text()
+    (demo_path,) = (tmp_path / "demos").glob("*.mcap")
+    users = select(load_demo_arrays([demo_path]))  # what `scoutctl filter` does with it
+    scores = report["filter_scores"][0]
+    assert (scores["view"], scores["key_sensors"]) == (users.view, users.key_names)
+    assert load_sidecar(demo_path).extra["view_choice"] == users.extra["view_choice"]
+    assert f"view {users.view}" in (tmp_path / "report.md").read_text()
     assert len(report["runs"]) == 3
