@@ -2,10 +2,12 @@
 
 Owns: the per-step distance to the characteristic vector, its smoothing (centred moving average,
 or a Kalman filter + RTS smoother), the least-squares slope over a centred window that never
-crosses an episode boundary, the tolerance calibrated from the data's own slope noise, the
-``SelectionResult`` that keeps every parameter and intermediate series, and its JSON sidecar
-beside the demonstration. Must never: rewrite or open the demonstration file, read labels to
-decide (labels are only scored against), or loop in Python per step on the default path.
+crosses an episode boundary, the tolerance calibrated from the data's own slope noise,
+settling an unsettled ``--view auto`` choice by filtering in both leading candidates
+(``drop_separation``), the ``SelectionResult`` that keeps every parameter and intermediate
+series, and its JSON sidecar beside the demonstration. Must never: rewrite or open the
+demonstration file, read labels to decide (labels are only scored against), or loop in Python
+per step on the default path.
 """
 
 from __future__ import annotations
@@ -50,6 +52,7 @@ __all__ = [
     "score_against_labels",
     "hysteresis_keep",
     "refined_keep",
+    "drop_separation",
     "SELECTION_METHODS",
     "DEFAULT_SLOPE_WINDOW_S",
 ]
@@ -124,6 +127,12 @@ class SelectionParams:
     #: "refined": each dropped stretch starts this much earlier, seconds. The key sonar refreshes
     #: about once a second, so it shows the start of a drive-out late (0.5 s on average).
     lead_s: float = 0.2
+    #: At an episode's first and last half-window the slope window is cut to the episode, but
+    #: to no less than this fraction of its length (then it shifts inward). 1 = it always shifts
+    #: whole (before issue 13 §1 again): a drive-out begun in an episode's last 2 s then shared the
+    #: slope of a window that was mostly steady and was missed. 0.75 was chosen on seeds 1-6
+    #: (worst of the eight figures 0.894 -> 0.899; 0.6: 0.898, 0.5: 0.898; docs/learning.md).
+    edge_window_fraction: float = 0.75
 
     def __post_init__(self) -> None:
         if self.method not in SELECTION_METHODS:
@@ -134,6 +143,11 @@ class SelectionParams:
             raise LearningError(f"rise_fraction must be in [0, 1], got {self.rise_fraction}")
         if not 0.0 <= self.peak_fraction < 1.0:
             raise LearningError(f"peak_fraction must be in [0, 1), got {self.peak_fraction}")
+        if not 0.0 < self.edge_window_fraction <= 1.0:
+            raise LearningError(
+                f"edge_window_fraction must be in (0, 1] (the share of the slope window kept at an "
+                f"episode's edges), got {self.edge_window_fraction}"
+            )
         if not self.lead_s >= 0.0:
             raise LearningError(f"lead_s must be >= 0 s, got {self.lead_s}")
         if self.smoothing not in ("moving_average", "kalman", "none"):
@@ -310,21 +324,28 @@ def moving_average(values: np.ndarray, window: int, start: np.ndarray, end: np.n
     return (csum[hi] - csum[lo]) / (hi - lo)
 
 
-def window_slopes(values: np.ndarray, t: np.ndarray, window: int, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+def window_slopes(
+    values: np.ndarray, t: np.ndarray, window: int, start: np.ndarray, end: np.ndarray, least: int | None = None
+) -> np.ndarray:
     """Least-squares slope (units per second) over a centred window of ``window`` steps.
 
-    The window keeps its size at episode edges by shifting inward, so the first and last
-    half-window of each episode share the slope of the nearest full window that fits; a
-    shrinking window would fit a line through one point at the very edge. The caller makes
-    sure every episode holds at least ``window`` steps.
+    At episode edges the centred window is cut to the episode, but never below ``least`` steps
+    (default ``window``): below that it shifts inward, so the first and last steps of each
+    episode share the slope of the nearest window of ``least`` steps that fits; a window shrinking
+    to the edge would fit a line through one point there. The caller makes sure every episode
+    holds at least ``window`` steps.
 
     Window sums come from prefix sums (O(T), no (T, window) gather), time taken relative to its
     episode's first step; the result matches a per-window centred fit to ~1e-10 in/s.
     """
     values = np.asarray(values, dtype=np.float64)
     index = np.arange(values.shape[0])
-    lo = np.clip(index - (window - 1) // 2, start, end - window)
-    hi = lo + window
+    least = window if least is None else min(max(int(least), 2), window)
+    lo = np.maximum(index - (window - 1) // 2, start)
+    hi = np.minimum(index - (window - 1) // 2 + window, end)
+    hi = np.minimum(np.maximum(hi, lo + least), end)  # at an episode's start: at least ``least``
+    lo = np.maximum(np.minimum(lo, hi - least), start)  # at its end
+    count = (hi - lo).astype(np.float64)
     x = np.asarray(t, dtype=np.float64) - np.asarray(t, dtype=np.float64)[start]
 
     def window_sum(series: np.ndarray) -> np.ndarray:
@@ -335,11 +356,11 @@ def window_slopes(values: np.ndarray, t: np.ndarray, window: int, start: np.ndar
         return (prefix[hi] - prefix[lo]).astype(np.float64)
 
     sx, sy = window_sum(x), window_sum(values)
-    mean_x, mean_y = sx / window, sy / window
+    mean_x, mean_y = sx / count, sy / count
     sxx = window_sum(x * x) - sx * mean_x
     sxy = window_sum(x * values) - sx * mean_y
-    if np.any(sxx <= 1e-12 * np.maximum(1.0, mean_x * mean_x) * window):
-        bad = int(np.flatnonzero(sxx <= 1e-12 * np.maximum(1.0, mean_x * mean_x) * window)[0])
+    if np.any(sxx <= 1e-12 * np.maximum(1.0, mean_x * mean_x) * count):
+        bad = int(np.flatnonzero(sxx <= 1e-12 * np.maximum(1.0, mean_x * mean_x) * count)[0])
         raise LearningError(f"timestamps do not advance inside the slope window at step {bad}: check t")
     return sxy / sxx
 
@@ -583,24 +604,83 @@ def select(demo: DemoArrays, params: SelectionParams | None = None, **overrides)
         LearningError: NaN readings, an episode shorter than the slope window, no key sensor,
             or a selection that keeps nothing.
     """
-    params = replace(params or SelectionParams(), **overrides)
+    given = replace(params or SelectionParams(), **overrides)
     _check_demo(demo)
+    params = given
     if params.smooth_window is None or params.slope_window is None:
         params = params.in_steps(median_step_s(demo))
-    smooth_window, slope_window = params.window_steps()
-    _check_episode_lengths(demo, slope_window)
-    extra: dict = {}
-    view_spec = params.view
+    _check_episode_lengths(demo, params.window_steps()[1])
     key_rule = params.key_rule()
-    if view_spec == "auto":
-        from scoutd.learning.view_choice import choose_view
+    if params.view != "auto":
+        return _select_in(demo, params, params.view, key_rule)
+    from scoutd.learning.view_choice import SMALL_MARGIN, choose_view, filter_form, settled
 
-        choice = choose_view(demo, key_rule, params.informative_rule())
-        view_spec = choice.view
-        extra["view_choice"] = choice.to_dict()
-        if key_rule.mode == "count" and key_rule.k == 1:
-            # The default single key sensor: the one the choice made, in the view it chose.
-            key_rule = replace(key_rule, mode="named", names=(choice.key_sensor,))
+    choice = choose_view(demo, key_rule, params.informative_rule())
+    single_key = key_rule.mode == "count" and key_rule.k == 1
+    candidates = []
+    for scored in choice.scores[: 2 if choice.margin < SMALL_MARGIN else 1]:
+        view_spec, key_sensor = filter_form(scored)
+        # The default single key sensor: the one the choice made, in the view it chose.
+        candidates.append((view_spec, replace(key_rule, mode="named", names=(key_sensor,)) if single_key else key_rule))
+    if len(candidates) > 1:
+        # An unsettled choice (view_choice.SMALL_MARGIN): filter in both leading candidates and
+        # keep the one whose drops stand further out of the kept steps. Judged with the default
+        # two-pass rule whatever the method: the paper rule drops only the steepest middle of
+        # each repositioning, too little to judge a view by (it flipped hallway seed 11 to a
+        # single beam, 0.63 / 0.20, docs/learning.md).
+        judge = params if given.method == "refined" else _in_steps(demo, replace(given, method="refined")) or params
+        separations = [-np.inf, -np.inf]
+        results: list[SelectionResult | None] = [None, None]
+        for index, (view_spec, rule) in enumerate(candidates):
+            try:
+                judged = _select_in(demo, judge, view_spec, rule)
+            except LearningError:
+                continue  # e.g. keeps nothing in that view: it cannot win
+            results[index], separations[index] = judged, drop_separation(judged)
+        if any(r is not None for r in results):
+            winner = int(separations[1] > separations[0])
+            choice = settled(choice, (separations[0], separations[1]), winner)
+            candidates = [candidates[winner]]
+            if judge is params and (result := results[winner]) is not None:
+                result.extra["view_choice"] = choice.to_dict()
+                return result
+    result = _select_in(demo, params, *candidates[0])
+    result.extra["view_choice"] = choice.to_dict()
+    return result
+
+
+def _in_steps(demo: DemoArrays, params: SelectionParams) -> SelectionParams | None:
+    """``params`` with windows in steps for ``demo``, or None when an episode is shorter than
+    its slope window."""
+    params = params.in_steps(median_step_s(demo))
+    try:
+        _check_episode_lengths(demo, params.window_steps()[1])
+    except LearningError:
+        return None
+    return params
+
+
+def drop_separation(result: SelectionResult) -> float:
+    """How far the dropped steps stand out of the kept ones: the median smoothed distance of the
+    dropped steps minus that of the kept, over the 10-90 % range of the whole smoothed distance.
+
+    Label-free and scale-free. About 0 for a view whose drops sit no further from the
+    characteristic vector than its kept steps (it separates nothing); -inf when nothing is
+    dropped. The range, not the kept steps' own spread, is the yardstick: a sensor that barely
+    moves while kept would otherwise make any drop look far (on the synthetic wall following an
+    adjacent pair then beat the nearest echo, F1 0.46 against 0.92; docs/learning.md).
+    """
+    dropped = ~result.keep
+    if not dropped.any():
+        return -np.inf
+    low, high = np.quantile(result.smoothed, (0.1, 0.9))
+    shift = float(np.median(result.smoothed[dropped]) - np.median(result.smoothed[result.keep]))
+    return shift / float(high - low) if high > low else 0.0
+
+
+def _select_in(demo: DemoArrays, params: SelectionParams, view_spec: str, key_rule: KeySensorRule) -> SelectionResult:
+    """``select`` in a given view with a given key-sensor rule (``params`` already in steps)."""
+    smooth_window, slope_window = params.window_steps()
     view = make_view(view_spec, params.informative_rule())
     readings = view(demo)
     character: Characteristic = find_characteristic(readings, key_rule)
@@ -619,7 +699,8 @@ def select(demo: DemoArrays, params: SelectionParams | None = None, **overrides)
     else:
         smoothed = distance.copy()
     if slope is None:  # slope_source "window" (SelectionParams allows "kalman" only with its smoother)
-        slope = window_slopes(smoothed, t, slope_window, start, end)
+        least = max(2, int(round(params.edge_window_fraction * slope_window)))
+        slope = window_slopes(smoothed, t, slope_window, start, end, least)
 
     if params.tolerance is None:
         tolerance, noise = calibrate_tolerance(
@@ -671,7 +752,6 @@ def select(demo: DemoArrays, params: SelectionParams | None = None, **overrides)
         data_sha256=demo_sha256(demo),
         source=demo.source,
         scores=score_against_labels(keep, demo.label) if demo.label is not None else None,
-        extra=extra,
     )
 
 
