@@ -25,6 +25,9 @@ SHIPPED = {
     "hallway-widening",
     "wall-weak-echoes",
     "wall-end-round",
+    "hallway-straight",
+    "hallway-opens-out",
+    "hallway-closes-in",
 }
 HALF_12_5 = math.radians(12.5)
 
@@ -243,6 +246,48 @@ def test_the_widening_hallways_far_wall_is_beyond_the_sonars_reach_from_its_path
     # Only the left wall answers from the start: the right-hand sonars hear nothing.
     assert all(ring.measure_in(sonar, start, world) == NO_ECHO_IN for sonar in (10, 11, 12, 13, 14))
     assert ring.measure_in(4, start, world) < NO_ECHO_IN
+
+
+def _along_ideal_path(world_name: str, task: str, sonar: int, step_m: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """(distance along, noise-free reading in inches) of ``sonar`` at poses on the task's ideal path."""
+    from sim_backend.world import PathGeometry
+
+    world = World.load(world_name)
+    path = PathGeometry(np.asarray(world.task(task).ideal_path, dtype=float))
+    ring = SonarRing()
+    along = np.arange(0.0, path.length - 0.5, step_m)
+    readings = []
+    for s in along:
+        x, y = path.point_at(s)
+        readings.append(ring.measure_in(sonar, Pose(float(x), float(y), path.heading_at(s)), world))
+    return along, np.asarray(readings, dtype=float)
+
+
+@pytest.mark.parametrize(
+    "world_name, change_in", [("hallway-opens-out", 0.5 / 0.0254), ("hallway-closes-in", -0.3 / 0.0254)]
+)
+def test_a_gradual_hallway_changes_both_side_readings_along_its_midline(world_name, change_in):
+    # A midline follower cannot keep its trained side readings here: on the ideal path itself both
+    # sides move, by the wall's whole step, a little every tenth of a metre over the taper.
+    for sonar in (4, 12):
+        along, here = _along_ideal_path(world_name, "midline", sonar)
+        _, trained = _along_ideal_path("hallway-straight", "midline", sonar)
+        n = min(along.size, trained.size)
+        before = along[:n] < 3.3  # the beam's cone reaches the taper from about 0.6 m before x = 4 m
+        assert np.array_equal(here[:n][before], trained[:n][before])
+        taper = (along[:n] > 3.6) & (along[:n] < 6.2)
+        steps = np.diff(here[:n][taper])
+        assert np.all(steps * np.sign(change_in) >= 0) and np.count_nonzero(steps) >= 8
+        assert (here[:n] - trained[:n])[-1] == pytest.approx(change_in, abs=1.5)
+
+
+@pytest.mark.parametrize("world_name", ["wall-bends-away", "hallway-widening"])
+def test_a_wall_turning_or_stepping_away_slowly_keeps_the_followers_key_reading_on_its_ideal_path(world_name):
+    # Why these worlds cannot test "the ideal path's picture departs": 0.6 m from a wall that
+    # turns or steps away slowly, the left sonar reads what it read beside the straight wall.
+    _, here = _along_ideal_path(world_name, "wall-follow-left", 4)
+    _, straight = _along_ideal_path("straight-wall", "wall-follow-left", 4)
+    assert np.abs(here - straight[0]).max() <= 1.0
 
 
 # ----------------------------------------------------------------------------- weak echoes
