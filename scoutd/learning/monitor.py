@@ -33,6 +33,8 @@ RULES = {
 }
 
 DEFAULT_WINDOW = 20
+#: Steps the trend rule's slope is fitted over (None: the level window).
+DEFAULT_SLOPE_WINDOW: int | None = None
 DEFAULT_MIN_DWELL = 10
 DEFAULT_QUANTILE = 0.95
 DEFAULT_MARGIN = 1.5
@@ -117,8 +119,11 @@ class OnlineMonitor:
 
     threshold / clear_level: distance (view units) above which the window counts as bad, and
         below which it must stay for ``min_dwell`` steps before a new alert is possible.
-    window: history length in steps. slope_tol: the window slope (per second when times are
-        given, else per step) must exceed this. input_low / input_high: allowed range of each
+    window: the level window in steps (every distance in it above the threshold).
+    slope_window: the steps the least-squares slope is fitted over, ending at the newest (None =
+        ``window``); longer than the window it also sees the rise into the threshold, with less
+        noise per second. slope_tol: that slope (per second when times are given, else per step)
+        must exceed this. input_low / input_high: allowed range of each
         policy input (base sonars then key sensors), margins already applied; None = no guard.
     """
 
@@ -133,6 +138,7 @@ class OnlineMonitor:
         clear_level: float | None = None,
         min_dwell: int = DEFAULT_MIN_DWELL,
         slope_tol: float = 0.0,
+        slope_window: int | None = None,
         input_low=None,
         input_high=None,
         base_sonars=EVERY_OTHER_SONAR,
@@ -144,6 +150,9 @@ class OnlineMonitor:
             raise LearningError("monitor needs one characteristic reading per key sensor (at least one)")
         if window < 2:
             raise LearningError(f"monitor window must be >= 2 steps to fit a slope, got {window}")
+        slope_window = window if slope_window is None else slope_window
+        if slope_window < 2:
+            raise LearningError(f"monitor slope window must be >= 2 steps to fit a slope, got {slope_window}")
         if min_dwell < 1:
             raise LearningError(f"min_dwell must be >= 1 step, got {min_dwell}")
         clear_level = threshold if clear_level is None else clear_level
@@ -156,6 +165,7 @@ class OnlineMonitor:
         self.threshold = float(threshold)
         self.clear_level = float(clear_level)
         self.window = int(window)
+        self.slope_window = int(slope_window)
         self.min_dwell = int(min_dwell)
         self.slope_tol = float(slope_tol)
         self.base_sonars = list(base_sonars)
@@ -188,6 +198,8 @@ class OnlineMonitor:
             clear_level=calibration["clear_level"],
             min_dwell=calibration["min_dwell"],
             slope_tol=calibration["slope_tol"],
+            # bundles written before the slope window was its own setting fitted over the window
+            slope_window=calibration.get("slope_window", calibration["window"]),
             input_low=calibration.get("input_low"),
             input_high=calibration.get("input_high"),
             base_sonars=calibration.get("base_sonars", EVERY_OTHER_SONAR),
@@ -196,9 +208,11 @@ class OnlineMonitor:
 
     def reset(self) -> None:
         """Forget the history (a new run or episode begins)."""
-        self._times: deque[float] = deque(maxlen=self.window)
-        self._distances: deque[float] = deque(maxlen=self.window)
+        history = max(self.window, self.slope_window)
+        self._times: deque[float] = deque(maxlen=history)
+        self._distances: deque[float] = deque(maxlen=history)
         self._previous: tuple[np.ndarray, float] | None = None
+        self._level_min: float | None = None
         self._step = -1
         self._alerting = False
         self._calm_steps = 0
@@ -230,7 +244,11 @@ class OnlineMonitor:
         self.last_key_values = tuple(float(v) for v in values[self.key_indices])
         self._times.append(now)
         self._distances.append(distance)
-        slope = _ls_slope(np.array(self._times), np.array(self._distances)) if len(self._times) > 1 else 0.0
+        times, distances = np.array(self._times), np.array(self._distances)
+        slope = _ls_slope(times[-self.slope_window :], distances[-self.slope_window :]) if len(self._times) > 1 else 0.0
+        # Both windows full: a slope fitted over fewer steps than its tolerance was set for is noisier.
+        full = len(distances) >= max(self.window, self.slope_window)
+        self._level_min = float(distances[-self.window :].min()) if full else None
 
         verdict = self._degradation(distance, slope, now)
         if verdict is None and self.input_low is not None:
@@ -248,8 +266,7 @@ class OnlineMonitor:
                     RECOVERED, self._step, now, distance, slope, self.threshold, distance_unit=self.distance_unit
                 )
             return None
-        full = len(self._distances) == self.window
-        if full and min(self._distances) > self.threshold and slope > self.slope_tol:
+        if self._level_min is not None and self._level_min > self.threshold and slope > self.slope_tol:
             self._alerting = True
             self._calm_steps = 0
             return MonitorVerdict(
@@ -353,6 +370,7 @@ def calibrate_monitor(
     window: int = DEFAULT_WINDOW,
     min_dwell: int = DEFAULT_MIN_DWELL,
     slope_k: float = 4.0,
+    slope_window: int | None = DEFAULT_SLOPE_WINDOW,
     range_margin_in: float = 6.0,
     range_margin_fraction: float = 0.1,
     return_fraction: float = DEFAULT_RETURN_FRACTION,
@@ -363,10 +381,12 @@ def calibrate_monitor(
     kept, flat, and not on the way out to or back from a repositioning) x ``margin``; clear
     level = ``clear_quantile`` of them (capped at 0.9 x threshold). With too few settled steps
     the steady kept steps are used instead (``threshold_basis`` says which). With ``demo`` also:
-    the slope tolerance (``slope_k`` x the noise sigma of window slopes of the raw distance on
-    the same steps, per second) and the per-input training range widened by
-    max(range_margin_in, fraction x span). Without a demo the slope tolerance is 0 (the paper's
-    "positive slope") and there is no range guard. Keys added since the first bundles
+    the slope tolerance (``slope_k`` x the noise sigma of the slopes of the raw distance fitted
+    over ``slope_window`` steps (None: the level window) on the same steps, per second) and the
+    per-input training range widened by max(range_margin_in, fraction x span). Without a demo the
+    slope tolerance is 0 (the paper's "positive slope") and there is no range guard.
+    ``slope_window`` is read back with the level window as its default, so bundles without it
+    build the monitor they always did. Keys added since the first bundles
     (``settled_quantiles``, ``threshold_basis``, ``settled_steps``) are reports only: the monitor
     is built from the keys every bundle has.
     """
@@ -405,6 +425,7 @@ def calibrate_monitor(
         "threshold": threshold,
         "clear_level": clear_level,
         "window": int(window),
+        "slope_window": int(window if slope_window is None else slope_window),
         "min_dwell": int(min_dwell),
         "slope_tol": 0.0,
         "quantiles": levels(kept),
@@ -418,6 +439,7 @@ def calibrate_monitor(
             "margin": margin,
             "clear_quantile": clear_quantile,
             "slope_k": slope_k,
+            "slope_window": slope_window,
             "range_margin_in": range_margin_in,
             "range_margin_fraction": range_margin_fraction,
             "return_fraction": return_fraction,
@@ -428,14 +450,15 @@ def calibrate_monitor(
     if demo.steps != keep.size:
         raise LearningError("demonstration and selection differ in length; recompute the selection")
     start, end = episode_bounds(demo.episode)
-    long_enough = (end - start) >= window
+    fit = calibration["slope_window"]
+    long_enough = (end - start) >= max(window, fit)
     if long_enough.any():
-        # Episodes shorter than the window never fill it on-line either; leave them out.
+        # Episodes shorter than the windows never fill them on-line either; leave them out.
         idx = np.flatnonzero(long_enough)
         slopes = window_slopes(
             selection.distance[idx],
             np.asarray(demo.t, float)[idx],
-            window,
+            fit,
             np.searchsorted(idx, start[idx]),
             np.searchsorted(idx, end[idx]),
         )

@@ -222,3 +222,52 @@ def test_a_calibration_without_the_new_keys_still_builds_a_monitor(calibration):
     old["settings"] = {k: v for k, v in old["settings"].items() if k != "return_fraction"}
     monitor = OnlineMonitor.from_calibration(old)
     assert monitor.threshold == calibration["threshold"]
+
+
+# -- the trend rule's slope fitted over its own window ---------------------------------------------
+
+
+def _rise_to_a_plateau(seed=5, steps=300, start=100, rise_in=6.0, rise_steps=10, noise_in=0.3):
+    """Sonar 4 at 16 in, then a quick rise of ``rise_in`` (past the 4 in threshold) and a plateau."""
+    stream = _flat_noisy(seed, steps=steps, noise_in=0.0)
+    rng = np.random.default_rng(seed)
+    ramp = np.clip((np.arange(steps) - start) / rise_steps, 0.0, 1.0) * rise_in
+    stream[:, 4] = 16.0 + ramp + rng.normal(0.0, noise_in, steps)
+    return stream
+
+
+def test_a_slope_fitted_over_a_longer_window_sees_the_rise_into_a_plateau():
+    stream, t = _rise_to_a_plateau(), np.arange(300) * 0.1
+    # Fitted over the level window alone, the slope is flat by the time the whole window is
+    # above the threshold: the plateau is "far but not worsening" and the trend rule stays quiet.
+    assert replay(_trend_monitor(), stream, t) == []
+    # Fitted over 40 steps it still holds the rise: one alert, as soon as the level window fills.
+    monitor = _trend_monitor(slope_window=40)
+    [alert] = replay(monitor, stream, t)
+    assert alert.kind == DEGRADING and alert.slope > 0.5
+    crossing = 100 + int(np.ceil(4.0 / 6.0 * 10))  # where the rise passes the threshold
+    assert crossing + monitor.window - 1 <= alert.step <= crossing + monitor.window + 3
+
+
+def test_a_longer_slope_window_stays_quiet_far_but_not_worsening():
+    for seed in range(5):
+        stream = _flat_noisy(seed, level_in=22.0, noise_in=1.0)  # 6 in off from the first step
+        assert replay(_trend_monitor(slope_window=40), stream, np.arange(len(stream)) * 0.1) == [], seed
+
+
+def test_bad_slope_window_is_rejected():
+    with pytest.raises(LearningError, match="slope window"):
+        _trend_monitor(slope_window=1)
+
+
+def test_calibration_fits_the_slope_tolerance_over_the_slope_window_and_ships_it():
+    demo = wall_following()
+    selection = select(demo, **SYNTHETIC_FILTER)
+    level_only = calibrate_monitor(selection, demo=demo)
+    longer = calibrate_monitor(selection, demo=demo, slope_window=40)
+    assert level_only["slope_window"] == level_only["window"] == 20 and longer["slope_window"] == 40
+    # a slope over twice the steps is less noisy per second, so its 4-sigma tolerance is lower
+    assert 0 < longer["slope_tol"] < level_only["slope_tol"]
+    assert OnlineMonitor.from_calibration(longer).slope_window == 40
+    old = {k: v for k, v in longer.items() if k != "slope_window"}  # a bundle from before the setting
+    assert OnlineMonitor.from_calibration(old).slope_window == old["window"]
