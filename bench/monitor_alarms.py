@@ -1,42 +1,61 @@
 """Bench: how often the on-line monitor cries wolf, and how soon it notices a real change.
 
-Owns: one end-to-end measurement in simulation (virtual time) of ``scoutctl run``'s monitor:
-scripted left wall-following demonstrations in ``straight-wall``, a policy of the default shape
-(every other sonar plus the key sensors, 6 hidden, 2 out) trained on the filtered steps with its
-monitor calibrated, then
+Owns: one end-to-end measurement in simulation (virtual time) of ``scoutctl run``'s monitor, for
+two tasks (``TASKS``): scripted left wall-following demonstrations in ``straight-wall`` and
+scripted midline demonstrations in ``hallway-straight`` (1.6 m wide, constant), each a policy of
+the default shape (every other sonar plus the key sensors, 6 hidden, 2 out) trained on the
+filtered steps with its monitor calibrated as ``scoutctl train`` does, then per task
 
-* clean runs: the policy drives along ``straight-wall`` (seeded sonar noise, slip and a small
-  start offset per run) until at least ``--clean-hours`` of simulated driving have been
-  watched. Driving is watched while the robot is on the stretch of wall the demonstrations
-  covered; every alert there is a false alarm -> false alarms per simulated hour.
-* degradation runs in worlds the policy never saw, several seeds each, on-alert continue:
-  ``wall-ends`` (the wall stops at x = 5 m): the change is the robot passing the wall's end x
-  (from the world file and the true pose); an alert counts as a detection from the moment the
-  robot is within ``END_ZONE_M`` of the end (its 45 degree sonar sees the end from there), so a
-  detection can come before the robot passes the end (negative delay); alerts earlier than
-  that are false alarms of the run.
+* clean runs: the policy drives its demo world (seeded sonar noise, slip and a small start offset
+  per run) until at least ``--clean-hours`` of simulated driving have been watched. Driving is
+  watched while the robot is on the stretch the demonstrations covered; every alert there is a
+  false alarm -> false alarms per simulated hour.
+* degradation runs in worlds the policy never saw (``DEGRADATION_WORLDS``), several seeds each,
+  on-alert continue. Abrupt worlds (the range guard's): ``wall-ends`` (the wall stops at x = 5 m):
+  the change is the robot passing the wall's end x (from the world file and the true pose); an
+  alert counts as a detection from the moment the robot is within ``END_ZONE_M`` of the end (its
+  45 degree sonar sees the end from there), so a detection can come before the robot passes the
+  end (negative delay); alerts earlier than that are false alarms of the run.
   ``hallway-narrowing``: a wall on the right and one behind are in sonar range from the first
-  reading, so the change is the first tick the monitor sees.
-  ``wall-weak-echoes``: as wall-ends, from the start of the first weak wall.
-  Gradual worlds (``wall-bends-away``, ``hallway-widening``): the change is the first tick at
-  which a key sonar's noise-free reading at the true pose differs from the training scene's by
-  more than the monitor's threshold; alerts count from the first tick it differs at all.
-  Every figure is given per world and per rule (trend rule ``degrading``, range guard
-  ``out_of_range``): runs in which it fired, in which it fired first, delay, and within 3 s.
-  Detection delay = first attributable alert minus the change; detected fraction = runs with
-  such an alert before the run ends.
+  reading, so the change is the first tick the monitor sees. ``wall-weak-echoes``: as wall-ends,
+  from the start of the first weak wall.
 
-For every degradation run the first tick at which a noise-free reading of a key sensor's sonar
-differs between the test world and the training scene (one wall 0.6 m to the left of the task
-start, endless ahead) is reported too: the earliest moment the monitor's distance could have
-told (the range guard sees every policy input), and whether an alert came before a collision.
-Figures are printed and written to bench/results/monitor_alarms.json. Must never: assert a
-figure, or tune the monitor to the result; it measures the calibration ``scoutctl train``
-ships. Cost: about 3-4 CPU-seconds per simulated minute (the emulator's 200 Hz physics), so the
-default hour is about 4 CPU-minutes: ~2.5 min on 2 free cores, longer when they are shared;
-``--clean-hours 0.25`` gives a quick look.
+**The departure of a gradual world** (the change the trend rule's delay goal counts from, issue 13
+§4: "from the point where the ideal path's sensor picture departs from training"): the first tick
+at which the monitor's *own* distance (its view, key sensors, characteristic vector and threshold,
+from the bundle), computed on *noise-free* readings of the key sensors' sonars taken at the pose
+on the world's ideal path (world file) nearest the robot's true pose, with the path's heading,
+exceeds the monitor's threshold: the key picture a robot doing the task perfectly would see has
+left the training envelope (``ideal_path_departs``). Counted only from the first tick at which
+those readings differ at all from the training path's the same distance along (``ideal_path_changes``;
+alerts count from there too), so nothing before the world changes is a departure. Reported beside
+it, never instead of it: the same distance at the robot's *true* pose (``true_pose_departs``, what
+this robot could have seen; counted from the first tick its key sonars read differently from the
+training scene), and the first tick the monitor's noisy distance stayed above the threshold for a
+whole window (``monitor_level_departs``). A gradual world whose ideal path's key picture never
+departs does not test the trend rule's goal (printed as such): ``wall-bends-away`` and
+``hallway-widening`` (a wall-follower 0.6 m from a wall that turns or steps away slowly reads what
+it read beside the straight wall, tests/sim/test_world.py), kept for what they do test: the trend
+rule on the policy's *own* drift when it falls behind (delay from ``true_pose_departs``).
+``hallway-opens-out`` and ``hallway-closes-in`` (midline; both walls step back 0.5 m / close in
+0.3 m over 3 m) change both side readings along the midline itself, wherever a midline follower
+drives: these test the goal.
 
-    .venv/bin/python bench/monitor_alarms.py [--clean-hours 1] [--workers 2] [--seeds 6]
+Every figure is given per world and per rule (trend rule ``degrading``, range guard
+``out_of_range``): runs in which it fired, in which it fired first, delay from the change and
+within 3 s, and for gradual worlds the same from the robot's own departure. Detection delay =
+first attributable alert minus the change; detected fraction = runs with such an alert before
+the run ends. For every degradation run the first tick at which a noise-free reading of a key
+sensor's sonar at the true pose differs between the test world and the training scene (the task's
+walls, endless, placed at the task start) is reported too, and whether an alert came before a
+collision. Other calibrations of the trend rule (``TREND_VARIANTS``) are replayed over the same
+runs' recorded sonar. Figures are printed and written to bench/results/monitor_alarms.json. Must
+never: assert a figure, or tune the monitor to the result; it measures the calibration
+``scoutctl train`` ships. Cost: about 3-4 CPU-seconds per simulated minute (the emulator's 200 Hz
+physics), so the default two hours are about 8 CPU-minutes plus training; ``--clean-hours 0.25``
+gives a quick look, ``--worlds`` runs only some worlds (and their tasks).
+
+    .venv/bin/python bench/monitor_alarms.py [--clean-hours 1] [--workers 2] [--seeds 6] [--worlds W ...]
 """
 
 from __future__ import annotations
@@ -60,15 +79,44 @@ sys.path.insert(0, str(ROOT))
 
 from bench._common import write_result  # noqa: E402  (bench scripts run from a checkout)
 
-TASK = "wall-follow-left"
-DEMO_WORLD = "straight-wall"
-#: Worlds in which the trained wall-follower meets something it never saw, with what it is.
+#: Each task the bench trains: the world its demonstrations are recorded in (also the world of its
+#: clean runs) and the training scene as seen from the task start, endless walls parallel to the
+#: start heading at these offsets to the left (m; negative = to the right), from 0.6 m behind.
+#: Episodes of 50 s and training epochs: the midline needs more of both before its policy drives a
+#: clean hour (with 3 x 50 s and 100 epochs it wandered 0.24 m off the path and alerted, rightly,
+#: 3 times in 3 minutes; with 6 x 50 s and 300 epochs p95 0.09 m off the path).
+TASKS = {
+    "wall-follow-left": {
+        "demo_world": "straight-wall",
+        "scene_walls_left_m": (0.6,),
+        "episodes": 3,
+        "epochs": 100,
+    },
+    "midline": {
+        "demo_world": "hallway-straight",
+        "scene_walls_left_m": (0.8, -0.8),
+        "episodes": 6,
+        "epochs": 300,
+    },
+}
+#: Worlds in which a trained policy meets something it never saw: (its task, what it is).
 DEGRADATION_WORLDS = {
-    "wall-ends": "the wall it follows ends at x = 5 m, open floor beyond",
-    "hallway-narrowing": "a second wall on its right and one behind it from the start; the hallway narrows at x = 6 m",
-    "wall-bends-away": "from x = 4 m the wall bends away, 3 deg more every 0.5 m up to 30 deg",
-    "hallway-widening": "the followed wall steps back 0.6 m over x = 3..9 m (the far wall out of sonar range)",
-    "wall-weak-echoes": "from x = 4 m the wall returns weaker echoes, echo probability 0.9 down to 0.3",
+    "wall-ends": ("wall-follow-left", "the wall it follows ends at x = 5 m, open floor beyond"),
+    "hallway-narrowing": (
+        "wall-follow-left",
+        "a second wall on its right and one behind it from the start; the hallway narrows at x = 6 m",
+    ),
+    "wall-bends-away": ("wall-follow-left", "from x = 4 m the wall bends away, 3 deg more every 0.5 m up to 30 deg"),
+    "hallway-widening": (
+        "wall-follow-left",
+        "the followed wall steps back 0.6 m over x = 3..9 m (the far wall out of sonar range)",
+    ),
+    "wall-weak-echoes": (
+        "wall-follow-left",
+        "from x = 4 m the wall returns weaker echoes, echo probability 0.9 down to 0.3",
+    ),
+    "hallway-opens-out": ("midline", "both walls step back 0.5 m over x = 4..7 m (1.6 m -> 2.6 m wide)"),
+    "hallway-closes-in": ("midline", "both walls close in 0.3 m over x = 4..7 m (1.6 m -> 1.0 m wide)"),
 }
 #: How each world changes: "abrupt" ones are the range guard's, "gradual" ones the trend rule's.
 CHANGE_KIND = {
@@ -77,6 +125,8 @@ CHANGE_KIND = {
     "wall-weak-echoes": "abrupt",
     "wall-bends-away": "gradual",
     "hallway-widening": "gradual",
+    "hallway-opens-out": "gradual",
+    "hallway-closes-in": "gradual",
 }
 RULES = ("degrading", "out_of_range")
 #: As long as the demonstrations' episodes: at cruise speed (~0.15 m/s) the policy then stays
@@ -88,12 +138,13 @@ DEGRADATION_RUN_S = {
     "wall-bends-away": 80.0,
     "hallway-widening": 80.0,
     "wall-weak-echoes": 60.0,
+    "hallway-opens-out": 60.0,
+    "hallway-closes-in": 60.0,
 }
 #: Each run starts a little off the task start, as a person putting the robot down would.
 START_OFFSET_M = 0.05
 START_TURN_RAD = math.radians(3.0)
-#: The training scene seen from the task start: a wall 0.6 m to the left, beginning 0.6 m behind.
-WALL_LEFT_M = 0.6
+#: The training scene's walls begin this far behind the task start.
 WALL_BEHIND_M = 0.6
 ENDLESS_M = 100.0
 #: The 45 degree sonar's beam reaches about 0.9 m ahead along a wall 0.6 m away: from this far
@@ -103,20 +154,31 @@ END_ZONE_M = 1.0
 #: the policy's own drift, which is shown apart from the alerts during good driving.
 ON_PATH_M = 0.2
 #: Other calibrations of the trend rule, replayed over every run's recorded sonar (the run itself
-#: is driven with the shipped one): (name, window steps, threshold margin, slope k).
+#: is driven with the shipped one; with on-alert continue an alert never changes the driving, so a
+#: replayed calibration sees exactly what it would have shipped with): (name, level window steps,
+#: threshold margin, slope k, slope window steps; None = the level window).
 TREND_VARIANTS = (
-    ("shipped", 20, 1.5, 4.0),
-    ("window 10", 10, 1.5, 4.0),
-    ("margin 1.25", 20, 1.25, 4.0),
-    ("slope k 2", 20, 1.5, 2.0),
-    ("window 10, margin 1.25, k 2", 10, 1.25, 2.0),
-    ("window 10, margin 1.0, k 2", 10, 1.0, 2.0),
+    ("shipped", 20, 1.5, 4.0, None),
+    ("paper: slope > 0", 20, 1.5, 0.0, None),
+    ("window 10, slope > 0", 10, 1.5, 0.0, None),
+    ("window 10", 10, 1.5, 4.0, None),
+    ("margin 1.25", 20, 1.25, 4.0, None),
+    ("slope k 2", 20, 1.5, 2.0, None),
+    ("slope k 3", 20, 1.5, 3.0, None),
+    ("window 10, margin 1.25, k 2", 10, 1.25, 2.0, None),
+    ("slope over 30 steps", 20, 1.5, 4.0, 30),
+    ("slope over 40 steps", 20, 1.5, 4.0, 40),
+    ("slope over 60 steps", 20, 1.5, 4.0, 60),
+    ("slope over 40 steps, k 3", 20, 1.5, 3.0, 40),
+    ("window 10, slope over 40 steps", 10, 1.5, 4.0, 40),
 )
 
 
 # -- the training pipeline, in-process --------------------------------------------------------
-def train_policy(work: Path, *, episodes: int, episode_s: float, epochs: int, seeds: int) -> tuple[Path, dict]:
-    """Scripted demonstrations in straight-wall -> filter -> train -> bundle with calibration."""
+def train_policy(
+    work: Path, task: str, *, episodes: int, episode_s: float, epochs: int, seeds: int
+) -> tuple[Path, dict]:
+    """Scripted demonstrations of ``task`` in its demo world -> filter -> train -> bundle with calibration."""
     from scoutd.jobs.demo import DemoRequest, record_session
     from scoutd.learning.bundle import save_bundle
     from scoutd.learning.monitor import calibrate_monitor
@@ -128,18 +190,19 @@ def train_policy(work: Path, *, episodes: int, episode_s: float, epochs: int, se
     from sim_backend.demonstrators import make_demonstrator
     from sim_backend.world import Pose, World
 
-    world = World.load(DEMO_WORLD)
-    start = world.task_start(TASK)
-    robot = open_robot(sim_url(DEMO_WORLD, seed=100))
+    demo_world = TASKS[task]["demo_world"]
+    world = World.load(demo_world)
+    start = world.task_start(task)
+    robot = open_robot(sim_url(demo_world, seed=100))
     try:
-        source = ScriptedSource(lambda n: make_demonstrator(TASK, world, 1000 + n), lambda: Pose(*robot.true_pose()))
+        source = ScriptedSource(lambda n: make_demonstrator(task, world, 1000 + n), lambda: Pose(*robot.true_pose()))
         demo_path = record_session(
             robot,
             source,
-            DemoRequest(task=TASK, episodes=episodes, episode_time=episode_s, reset_time=1.0),
+            DemoRequest(task=task, episodes=episodes, episode_time=episode_s, reset_time=1.0),
             out_dir=work,
             input_name="scripted",
-            world_name=DEMO_WORLD,
+            world_name=demo_world,
             reset_hook=lambda _e: robot.sim.robot.place(start),
         ).file
     finally:
@@ -148,8 +211,10 @@ def train_policy(work: Path, *, episodes: int, episode_s: float, epochs: int, se
     selection = select(demo, SelectionParams(view="raw"))
     trained = train(demo, selection, selection="auto", seeds=list(range(seeds)), epochs=epochs, progress=False)
     calibration = calibrate_monitor(selection, trained.train_mask | trained.val_mask, demo=demo)
-    bundle_path = save_bundle(work / "wall-follow.policy", trained, selection, calibration)
+    bundle_path = save_bundle(work / f"{task}.policy", trained, selection, calibration)
     summary = {
+        "task": task,
+        "demo_world": demo_world,
         "demo_steps": int(demo.steps),
         "episodes": episodes,
         "episode_s": episode_s,
@@ -159,12 +224,20 @@ def train_policy(work: Path, *, episodes: int, episode_s: float, epochs: int, se
         "kept_fraction": float(selection.kept_fraction),
         "layer_sizes": list(trained.layer_sizes),
         "demo_x_range_m": [float(demo.pose[:, 0].min()), float(demo.pose[:, 0].max())],
-        "monitor": {k: calibration[k] for k in ("threshold", "clear_level", "window", "min_dwell", "slope_tol")},
+        "monitor": {
+            k: calibration[k] for k in ("threshold", "clear_level", "window", "slope_window", "min_dwell", "slope_tol")
+        },
         "trend_variants": {
             name: calibrate_monitor(
-                selection, trained.train_mask | trained.val_mask, demo=demo, window=window, margin=margin, slope_k=k
+                selection,
+                trained.train_mask | trained.val_mask,
+                demo=demo,
+                window=window,
+                margin=margin,
+                slope_k=k,
+                slope_window=slope_window,
             )
-            for name, window, margin, k in TREND_VARIANTS
+            for name, window, margin, k, slope_window in TREND_VARIANTS
         },
     }
     for variant in summary["trend_variants"].values():
@@ -173,8 +246,8 @@ def train_policy(work: Path, *, episodes: int, episode_s: float, epochs: int, se
 
 
 # -- what the robot could see -----------------------------------------------------------------
-def training_scene(world, task: str = TASK):
-    """The straight-wall scene placed at ``world``'s task start: one wall on the left, endless ahead."""
+def training_scene(world, task: str):
+    """``task``'s training scene placed at ``world``'s task start: its walls (``TASKS``), endless ahead."""
     from sim_backend.world import World
 
     start = world.task_start(task)
@@ -183,11 +256,11 @@ def training_scene(world, task: str = TASK):
     def placed(forward_m: float, left_m: float) -> list[float]:
         return [start.x + c * forward_m - s * left_m, start.y + s * forward_m + c * left_m]
 
-    wall = placed(-WALL_BEHIND_M, WALL_LEFT_M) + placed(ENDLESS_M, WALL_LEFT_M)
+    walls = [placed(-WALL_BEHIND_M, left) + placed(ENDLESS_M, left) for left in TASKS[task]["scene_walls_left_m"]]
     return World.from_dict(
         {
             "name": f"{world.name}-as-trained",
-            "walls": [wall],
+            "walls": walls,
             "start": {"x": start.x, "y": start.y, "heading_deg": math.degrees(start.heading)},
         }
     )
@@ -223,26 +296,36 @@ def scene_change(t, truth, world, scene, sonars, beyond_in: float = 0.0) -> dict
     return None
 
 
-def ideal_path_change(t, truth, world, scene, sonars, beyond_in: float) -> dict | None:
-    """First tick at which the *ideal path's* picture departs: the noise-free key sonars at the
-    ideal-path pose nearest the robot (the test world's path, its heading) against the same
-    sonars on the training path the same distance along (straight, in ``scene``)."""
-    from sim_backend.sonar import SonarRing
+def ideal_path_poses(truth, world, task: str) -> tuple[list, list]:
+    """Per tick, the pose on ``world``'s ideal path of ``task`` nearest the robot (its heading the
+    path's), and the pose on the training path (straight from the task start) the same distance along."""
     from sim_backend.world import PathGeometry, Pose
 
-    ring = SonarRing()
-    path = PathGeometry(np.asarray(world.task(TASK).ideal_path, dtype=float))
-    start = world.task_start(TASK)
-    for tick_t, pose in zip(t, truth, strict=True):
+    path = PathGeometry(np.asarray(world.task(task).ideal_path, dtype=float))
+    start = world.task_start(task)
+    on_path, on_training_path = [], []
+    for pose in truth:
         along, _, _ = path.project(pose[0], pose[1])
         x, y = path.point_at(along)
-        on_path = Pose(float(x), float(y), path.heading_at(along))
-        trained = Pose(
-            start.x + math.cos(start.heading) * along, start.y + math.sin(start.heading) * along, start.heading
+        on_path.append(Pose(float(x), float(y), path.heading_at(along)))
+        on_training_path.append(
+            Pose(start.x + math.cos(start.heading) * along, start.y + math.sin(start.heading) * along, start.heading)
         )
+    return on_path, on_training_path
+
+
+def ideal_path_change(t, truth, world, scene, sonars, task: str) -> dict | None:
+    """First tick at which a key sonar's noise-free reading at the ideal-path pose differs at all from
+    the same sonar's on the training path the same distance along (in ``scene``): the world has begun
+    to change under the ideal path. Alerts of a gradual world count from here."""
+    from sim_backend.sonar import SonarRing
+
+    ring = SonarRing()
+    on_path, trained = ideal_path_poses(truth, world, task)
+    for tick_t, pose, here_pose, trained_pose in zip(t, truth, on_path, trained, strict=True):
         for sonar in sonars:
-            here, as_trained = ring.measure_in(sonar, on_path, world), ring.measure_in(sonar, trained, scene)
-            if abs(here - as_trained) > beyond_in:
+            here, as_trained = ring.measure_in(sonar, here_pose, world), ring.measure_in(sonar, trained_pose, scene)
+            if here != as_trained:
                 return {
                     "t": float(tick_t),
                     "x_m": float(pose[0]),
@@ -251,6 +334,40 @@ def ideal_path_change(t, truth, world, scene, sonars, beyond_in: float) -> dict 
                     "as_trained_in": int(as_trained),
                 }
     return None
+
+
+def key_picture_distance(t, poses, world, calibration: dict, sonars) -> np.ndarray:
+    """The monitor's own distance (its view, key sensors and characteristic vector) on noise-free
+    readings of the key sensors' sonars taken at ``poses`` in ``world``, tick by tick: the key
+    picture without sensor noise or the firing schedule's hold (other sonars read 255, which no key
+    sensor's value depends on)."""
+    from scoutd.learning.monitor import OnlineMonitor
+    from sim_backend.sonar import NO_ECHO_IN, SONAR_COUNT, SonarRing
+    from sim_backend.world import Pose
+
+    ring = SonarRing()
+    monitor = OnlineMonitor.from_calibration(calibration)
+    out = np.empty(len(t))
+    for i, (tick_t, pose) in enumerate(zip(t, poses, strict=True)):
+        p = Pose(*pose)
+        row = [ring.measure_in(s, p, world) if s in sonars else NO_ECHO_IN for s in range(SONAR_COUNT)]
+        monitor.update(row, float(tick_t))
+        out[i] = monitor.last_distance
+    return out
+
+
+def picture_departs(t, truth, distance: np.ndarray, threshold: float, since: dict | None) -> dict | None:
+    """First tick, at or after ``since`` (the first tick the world reads differently from training
+    there; None: never), at which the noise-free key distance leaves the training envelope
+    (> threshold). Before it the policy's own wobble can lift the distance, which is no departure of
+    the world's picture."""
+    if since is None:
+        return None
+    beyond = np.flatnonzero((distance > threshold) & (np.asarray(t) >= since["t"]))
+    if not beyond.size:
+        return None
+    i = int(beyond[0])
+    return {"t": float(t[i]), "x_m": float(truth[i][0]), "distance": float(distance[i]), "threshold": threshold}
 
 
 def monitor_level_change(t, sonar_rows, calibration: dict) -> dict | None:
@@ -302,8 +419,9 @@ def drive(job: dict) -> dict:
     bundle = load_bundle(job["bundle"])
     check_bundle_against_robot(bundle, job["bundle"])
     world = World.load(job["world"])
+    task = job["task"]
     rng = np.random.default_rng(job["seed"])
-    start = world.task_start(TASK)
+    start = world.task_start(task)
     placed = Pose(
         start.x,
         start.y + rng.uniform(-START_OFFSET_M, START_OFFSET_M),
@@ -319,7 +437,7 @@ def drive(job: dict) -> dict:
             loop,
             bundle,
             job["bundle"],
-            RunOptions(duration_s=job["duration_s"], on_alert="continue", task=TASK),
+            RunOptions(duration_s=job["duration_s"], on_alert="continue", task=task),
             true_pose=robot.true_pose,
         )
         trace = run.run()
@@ -327,17 +445,30 @@ def drive(job: dict) -> dict:
         robot.close()
     truth = np.asarray(trace.truth, dtype=float)
     t = np.asarray(trace.t, dtype=float)
-    if job["world"] == DEMO_WORLD:
-        change = beyond = ideal = level = None
+    departures: dict = {}
+    if job["world"] == TASKS[task]["demo_world"]:
+        change = None
     else:
-        scene, sonars = training_scene(world), key_sonars(bundle)
+        scene, sonars = training_scene(world, task), key_sonars(bundle)
+        calibration = bundle["monitor"]
+        threshold = float(calibration["threshold"])
+        # The earliest tick the world differs at all under the robot's key sonars (information).
         change = scene_change(t, truth, world, scene, sonars)
-        # The earliest the world alone could lift the monitor's distance over its threshold.
-        beyond = scene_change(t, truth, world, scene, sonars, bundle["monitor"]["threshold"])
-        # Two other readings of "departure", reported beside it (never used to count a detection).
-        ideal = ideal_path_change(t, truth, world, scene, sonars, bundle["monitor"]["threshold"])
-        level = monitor_level_change(t, trace.sonar, bundle["monitor"])
-    off_path = [world.distance_to_ideal_path(TASK, a["true_pose"][0], a["true_pose"][1]) for a in trace.alerts]
+        # The departure (see the module docstring): the noise-free key picture leaves the training
+        # envelope, on the world's ideal path (the goal's) and at the true pose (what the robot saw).
+        on_path, _ = ideal_path_poses(truth, world, task)
+        ideal_distance = key_picture_distance(t, on_path, world, calibration, sonars)
+        true_distance = key_picture_distance(t, truth, world, calibration, sonars)
+        ideal_changes = ideal_path_change(t, truth, world, scene, sonars, task)
+        departures = {
+            "ideal_path_changes": ideal_changes,
+            "ideal_path_departs": picture_departs(t, truth, ideal_distance, threshold, ideal_changes),
+            "true_pose_departs": picture_departs(t, truth, true_distance, threshold, change),
+            "ideal_path_peak_distance": float(ideal_distance.max()),
+            "true_pose_peak_distance": float(true_distance.max()),
+            "monitor_level_departs": monitor_level_change(t, trace.sonar, calibration),
+        }
+    off_path = [world.distance_to_ideal_path(task, a["true_pose"][0], a["true_pose"][1]) for a in trace.alerts]
     trend_variants = {}
     for name, calibration in job.get("trend_variants", {}).items():
         from scoutd.learning.monitor import DEGRADING, OnlineMonitor, replay
@@ -358,14 +489,13 @@ def drive(job: dict) -> dict:
         "x_end": float(truth[-1, 0]),
         "x_max": float(truth[:, 0].max()),
         "t_at_x": [t.tolist(), truth[:, 0].tolist()],
-        "off_path_m": [world.distance_to_ideal_path(TASK, x, y) for x, y in truth[:, :2]],
+        "off_path_m": [world.distance_to_ideal_path(task, x, y) for x, y in truth[:, :2]],
         "collisions": trace.bumper_presses,
         "t_first_bump": bumps.first_t,
+        "task": task,
         "key_sonars_differ": change,
-        "key_sonars_differ_beyond_threshold": beyond,
-        "ideal_path_departs": ideal,
+        **departures,
         "trend_variants": trend_variants,
-        "monitor_level_departs": level,
         "alerts": [
             {
                 "t": a["t"],
@@ -439,14 +569,21 @@ def _stats(values: list[float]) -> dict:
     }
 
 
-def _change(world_name: str, run: dict) -> tuple[float | None, float | None]:
-    """(time of the change, time from which an alert is about it); None when it never came.
+def _t(event: dict | None) -> float | None:
+    return event["t"] if event else None
+
+
+def _change(world_name: str, run: dict) -> tuple[float | None, float | None, float | None]:
+    """(time of the change, time from which an alert is about it, time the robot's own picture
+    departed); None when it never came.
 
     wall-ends / wall-weak-echoes: the true pose passes the x where the wall ends / turns weak
     (world file), alerts count from END_ZONE_M before it. hallway-narrowing: the first tick (its
-    walls are in range from the start). Gradual worlds: the first tick at which the key sonars'
-    noise-free picture at the true pose departs from the training scene by more than the
-    monitor's threshold; alerts count from the first tick it departs at all.
+    walls are in range from the start). For these three the robot's own picture departs with the
+    change. Gradual worlds: the change is the departure of the ideal path's key picture
+    (``ideal_path_departs``, see the module docstring), the robot's own is ``true_pose_departs``;
+    alerts count from the first tick at which the ideal path's key sonars read differently from
+    the training path's at all (or, when they never do, the true pose's).
     """
     from sim_backend.world import World
 
@@ -456,17 +593,19 @@ def _change(world_name: str, run: dict) -> tuple[float | None, float | None]:
             x = float(world.walls[:, [0, 2]].max())
         else:
             x = float(world.walls[world.echo_probability < 1.0][:, [0, 2]].min())
-        return _passed_x(run, x), _passed_x(run, x - END_ZONE_M)
+        passed = _passed_x(run, x)
+        return passed, _passed_x(run, x - END_ZONE_M), passed
     if CHANGE_KIND[world_name] == "gradual":
-        beyond, differ = run["key_sonars_differ_beyond_threshold"], run["key_sonars_differ"]
-        return (beyond["t"] if beyond else None), (differ["t"] if differ else None)
-    return run["t0"], run["t0"]
+        attributable = _t(run["ideal_path_changes"])
+        attributable = _t(run["key_sonars_differ"]) if attributable is None else attributable
+        return _t(run["ideal_path_departs"]), attributable, _t(run["true_pose_departs"])
+    return run["t0"], run["t0"], run["t0"]
 
 
 def degradation_figures(world_name: str, runs: list[dict]) -> dict:
     rows = []
     for run in runs:
-        t_change, t_attributable = _change(world_name, run)
+        t_change, t_attributable, t_true = _change(world_name, run)
         counted = [a for a in run["alerts"] if t_attributable is not None and a["t"] >= t_attributable]
         first = counted[0] if counted else None
         by_rule = {rule: next((a for a in counted if a["kind"] == rule), None) for rule in RULES}
@@ -477,9 +616,13 @@ def degradation_figures(world_name: str, runs: list[dict]) -> dict:
                 "t0": run["t0"],
                 "t_change": t_change,
                 "t_attributable": t_attributable,
+                "t_true_pose_departs": t_true,
                 "key_sonars_differ": run["key_sonars_differ"],
-                "key_sonars_differ_beyond_threshold": run["key_sonars_differ_beyond_threshold"],
+                "ideal_path_changes": run.get("ideal_path_changes"),
                 "ideal_path_departs": run.get("ideal_path_departs"),
+                "true_pose_departs": run.get("true_pose_departs"),
+                "ideal_path_peak_distance": run.get("ideal_path_peak_distance"),
+                "true_pose_peak_distance": run.get("true_pose_peak_distance"),
                 "monitor_level_departs": run.get("monitor_level_departs"),
                 "trend_delay_from_monitor_level_s": by_rule["degrading"]["t"] - run["monitor_level_departs"]["t"]
                 if by_rule["degrading"] and run.get("monitor_level_departs") and run["monitor_level_departs"]["t"]
@@ -493,9 +636,13 @@ def degradation_figures(world_name: str, runs: list[dict]) -> dict:
                 "detected": first is not None,
                 "first_alert": first,
                 "first_rule": first["kind"] if first else None,
+                "by_rule": by_rule,
                 "delay_s": first["t"] - t_change if first and t_change is not None else None,
                 "delay_by_rule_s": {
                     rule: a["t"] - t_change if a and t_change is not None else None for rule, a in by_rule.items()
+                },
+                "delay_from_true_pose_by_rule_s": {
+                    rule: a["t"] - t_true if a and t_true is not None else None for rule, a in by_rule.items()
                 },
                 "delay_from_key_sonars_differ_s": first["t"] - run["key_sonars_differ"]["t"]
                 if first and run["key_sonars_differ"]
@@ -507,18 +654,31 @@ def degradation_figures(world_name: str, runs: list[dict]) -> dict:
     per_rule = {}
     for rule in RULES:
         delays = [r["delay_by_rule_s"][rule] for r in reached if r["delay_by_rule_s"][rule] is not None]
+        true_delays = [
+            r["delay_from_true_pose_by_rule_s"][rule]
+            for r in reached
+            if r["delay_from_true_pose_by_rule_s"][rule] is not None
+        ]
         per_rule[rule] = {
-            "detected": sum(r["delay_by_rule_s"][rule] is not None for r in reached),
+            "fired": sum(r["by_rule"][rule] is not None for r in reached),
+            "detected": len(delays),
             "fired_first": sum(r["first_rule"] == rule for r in reached),
             "delay": _stats(delays),
             "within_3_s": sum(d <= 3.0 for d in delays),
+            "delay_from_true_pose": _stats(true_delays),
+            "within_3_s_of_true_pose": sum(d <= 3.0 for d in true_delays),
         }
     return {
-        "what": DEGRADATION_WORLDS[world_name],
+        "task": DEGRADATION_WORLDS[world_name][0],
+        "what": DEGRADATION_WORLDS[world_name][1],
         "change_kind": CHANGE_KIND[world_name],
         "runs": len(rows),
         "change_reached": len(reached),
         "change_passed": sum(r["t_change"] is not None for r in rows),
+        "true_pose_departed": sum(r["t_true_pose_departs"] is not None for r in rows),
+        # A gradual world tests the trend rule as the goal specifies only where the ideal path's
+        # key picture departs from training.
+        "tests_trend_goal": CHANGE_KIND[world_name] == "gradual" and any(r["t_change"] is not None for r in rows),
         "detected": len(detected),
         "detected_fraction": len(detected) / len(reached) if reached else math.nan,
         "delay": _stats([r["delay_s"] for r in detected if r["delay_s"] is not None]),
@@ -538,7 +698,7 @@ def variant_figures(clean_runs: list[dict], covered_x_m: float, degradation_runs
     """Per trend-rule calibration: clean false alarms per hour, and per world the delay of its first
     counted alert (from the bench's change) and the runs within 3 s."""
     out = {}
-    for name, _, _, _ in TREND_VARIANTS:
+    for name, *_ in TREND_VARIANTS:
         watched_s, false_alarms = 0.0, 0
         for run in clean_runs:
             end = _passed_x(run, covered_x_m)
@@ -549,7 +709,7 @@ def variant_figures(clean_runs: list[dict], covered_x_m: float, degradation_runs
         for world_name, runs in degradation_runs.items():
             delays, early = [], 0
             for run in runs:
-                t_change, t_attributable = _change(world_name, run)
+                t_change, t_attributable, _ = _change(world_name, run)
                 times = run["trend_variants"][name]["alerts_t"]
                 early += sum(t_attributable is None or a < t_attributable for a in times)
                 counted = [a for a in times if t_attributable is not None and a >= t_attributable]
@@ -585,66 +745,93 @@ def main() -> None:
     parser.add_argument("--clean-hours", type=float, default=1.0, help="simulated hours of clean driving to watch")
     parser.add_argument("--seeds", type=int, default=6, help="degradation runs per world")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
-    parser.add_argument("--epochs", type=int, default=100)
+    parser.add_argument("--epochs", type=int, default=None, help="training epochs (default: per task, TASKS)")
+    parser.add_argument(
+        "--worlds",
+        nargs="+",
+        choices=list(DEGRADATION_WORLDS),
+        default=list(DEGRADATION_WORLDS),
+        help="degradation worlds to run (default all); only their tasks are trained and driven clean",
+    )
     args = parser.parse_args()
+    worlds = list(args.worlds)
+    tasks = [task for task in TASKS if any(DEGRADATION_WORLDS[w][0] == task for w in worlds)]
     began = time.monotonic()
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="monitor-alarms-") as tmp:
-        bundle_path, training = train_policy(Path(tmp), episodes=3, episode_s=50.0, epochs=args.epochs, seeds=2)
-        trained_s = time.monotonic() - began
-        print(
-            f"trained {training['layer_sizes']} on {training['demo_steps']} steps, key sensors "
-            f"{training['key_sensors']}, threshold {training['monitor']['threshold']:.2f} ({trained_s:.0f} s)"
-        )
+        bundles, trainings = {}, {}
+        for task in tasks:
+            bundles[task], trainings[task] = train_policy(
+                Path(tmp),
+                task,
+                episodes=TASKS[task]["episodes"],
+                episode_s=50.0,
+                epochs=args.epochs or TASKS[task]["epochs"],
+                seeds=2,
+            )
+            training = trainings[task]
+            print(
+                f"{task}: trained {training['layer_sizes']} on {training['demo_steps']} steps in "
+                f"{training['demo_world']}, key sensors {training['key_sensors']}, threshold "
+                f"{training['monitor']['threshold']:.2f}, slope tolerance {training['monitor']['slope_tol']:.2f} "
+                f"({time.monotonic() - began:.0f} s)"
+            )
         degradation_jobs = [
             {
-                "bundle": str(bundle_path),
+                "bundle": str(bundles[task]),
+                "task": task,
                 "world": w,
                 "seed": 500 + k,
                 "duration_s": DEGRADATION_RUN_S[w],
-                "trend_variants": training["trend_variants"],
+                "trend_variants": trainings[task]["trend_variants"],
             }
-            for w in DEGRADATION_WORLDS
+            for w in worlds
+            for task in [DEGRADATION_WORLDS[w][0]]
             for k in range(args.seeds)
         ]
         target_s = args.clean_hours * 3600.0
-        covered_x = training["demo_x_range_m"][1]
-        clean_runs: list[dict] = []
+        covered = {task: trainings[task]["demo_x_range_m"][1] for task in tasks}
+        clean_runs: dict[str, list[dict]] = {task: [] for task in tasks}
         context = multiprocessing.get_context("spawn")  # a forked torch thread pool can hang
         with ProcessPoolExecutor(max_workers=args.workers, mp_context=context, initializer=_worker_init) as pool:
             pending = [pool.submit(drive, job) for job in degradation_jobs]
-            next_seed = 1
-            while (watched := clean_figures(clean_runs, covered_x)["watched_s"]) < target_s:
-                per_run = watched / len(clean_runs) if clean_runs else CLEAN_RUN_S - 5.0
-                count = max(1, math.ceil((target_s - watched) / per_run))
-                jobs = [
-                    {
-                        "bundle": str(bundle_path),
-                        "world": DEMO_WORLD,
-                        "seed": next_seed + k,
-                        "duration_s": CLEAN_RUN_S,
-                        "trend_variants": training["trend_variants"],
-                    }
-                    for k in range(count)
-                ]
-                next_seed += count
-                for done, run in enumerate(pool.map(drive, jobs), 1):
-                    clean_runs.append(run)
-                    if done % 10 == 0 or done == count:
-                        print(
-                            f"  clean runs: {len(clean_runs)}, "
-                            f"{clean_figures(clean_runs, covered_x)['watched_s'] / 60:.1f} simulated minutes "
-                            f"watched ({time.monotonic() - began:.0f} s)",
-                            flush=True,
-                        )
+            for task in tasks:
+                runs, next_seed = clean_runs[task], 1
+                while (watched := clean_figures(runs, covered[task])["watched_s"]) < target_s:
+                    per_run = watched / len(runs) if runs else CLEAN_RUN_S - 5.0
+                    count = max(1, math.ceil((target_s - watched) / per_run))
+                    jobs = [
+                        {
+                            "bundle": str(bundles[task]),
+                            "task": task,
+                            "world": TASKS[task]["demo_world"],
+                            "seed": next_seed + k,
+                            "duration_s": CLEAN_RUN_S,
+                            "trend_variants": trainings[task]["trend_variants"],
+                        }
+                        for k in range(count)
+                    ]
+                    next_seed += count
+                    for done, run in enumerate(pool.map(drive, jobs), 1):
+                        runs.append(run)
+                        if done % 10 == 0 or done == count:
+                            print(
+                                f"  {task} clean runs: {len(runs)}, "
+                                f"{clean_figures(runs, covered[task])['watched_s'] / 60:.1f} simulated minutes "
+                                f"watched ({time.monotonic() - began:.0f} s)",
+                                flush=True,
+                            )
             degradation_runs = [f.result() for f in pending]
-    clean = clean_figures(clean_runs, covered_x)
-    degradation = {
-        w: degradation_figures(w, [r for r in degradation_runs if r["world"] == w]) for w in DEGRADATION_WORLDS
+    clean = {task: clean_figures(clean_runs[task], covered[task]) for task in tasks}
+    degradation = {w: degradation_figures(w, [r for r in degradation_runs if r["world"] == w]) for w in worlds}
+    variants = {
+        task: variant_figures(
+            clean_runs[task],
+            covered[task],
+            {w: [r for r in degradation_runs if r["world"] == w] for w in worlds if DEGRADATION_WORLDS[w][0] == task},
+        )
+        for task in tasks
     }
-    variants = variant_figures(
-        clean_runs, covered_x, {w: [r for r in degradation_runs if r["world"] == w] for w in DEGRADATION_WORLDS}
-    )
     elapsed = time.monotonic() - began
     cpu_s = sum(
         getattr(resource.getrusage(who), f)
@@ -652,30 +839,37 @@ def main() -> None:
         for f in ("ru_utime", "ru_stime")
     )
 
-    print(
-        f"\nclean driving in {DEMO_WORLD}: {clean['runs']} runs, {clean['watched_hours']:.2f} simulated hours "
-        f"watched (x up to {covered_x:.2f} m, the stretch the demonstrations covered)"
-    )
-    print(
-        f"  false alarms        {clean['false_alarms']:4d}  = {clean['false_alarms_per_hour']:.2f} per hour "
-        f"({', '.join(f'{k} {v:.2f}/h' for k, v in clean['by_kind_per_hour'].items()) or 'none'}), "
-        f"in {clean['runs_with_false_alarms']} runs"
-    )
-    print(
-        f"  of them on the path {clean['false_alarms_on_path']:4d}  = {clean['false_alarms_on_path_per_hour']:.2f} "
-        f"per hour (robot within {ON_PATH_M} m of the ideal path)"
-    )
-    print(
-        f"  collisions          {clean['collisions']:4d};  alerts beyond the covered stretch: "
-        f"{clean['alerts_beyond_covered_stretch']}"
-    )
-    off = clean["off_path_m"]
-    print(
-        f"  distance from the ideal path while watched: median {off['p50']:.2f} m, p95 {off['p95']:.2f} m, "
-        f"max {off['max']:.2f} m; farther than {ON_PATH_M} m {clean['watched_off_path_fraction']:.0%} of the time"
-    )
+    for task, c in clean.items():
+        print(
+            f"\n{task}, clean driving in {TASKS[task]['demo_world']}: {c['runs']} runs, {c['watched_hours']:.2f} "
+            f"simulated hours watched (x up to {covered[task]:.2f} m, the stretch the demonstrations covered)"
+        )
+        print(
+            f"  false alarms        {c['false_alarms']:4d}  = {c['false_alarms_per_hour']:.2f} per hour "
+            f"({', '.join(f'{k} {v:.2f}/h' for k, v in c['by_kind_per_hour'].items()) or 'none'}), "
+            f"in {c['runs_with_false_alarms']} runs"
+        )
+        print(
+            f"  of them on the path {c['false_alarms_on_path']:4d}  = {c['false_alarms_on_path_per_hour']:.2f} "
+            f"per hour (robot within {ON_PATH_M} m of the ideal path)"
+        )
+        print(
+            f"  collisions          {c['collisions']:4d};  alerts beyond the covered stretch: "
+            f"{c['alerts_beyond_covered_stretch']}"
+        )
+        off = c["off_path_m"]
+        print(
+            f"  distance from the ideal path while watched: median {off['p50']:.2f} m, p95 {off['p95']:.2f} m, "
+            f"max {off['max']:.2f} m; farther than {ON_PATH_M} m {c['watched_off_path_fraction']:.0%} of the time"
+        )
     for w, f in degradation.items():
-        print(f"\n{w}: {f['what']}")
+        print(f"\n{w} ({f['task']}, {f['change_kind']}): {f['what']}")
+        if f["change_kind"] == "gradual":
+            print(
+                f"  ideal path's key picture departed in {f['change_passed']}/{f['runs']} runs, the robot's own "
+                f"in {f['true_pose_departed']}/{f['runs']}: "
+                + ("tests the trend rule's goal" if f["tests_trend_goal"] else "does NOT test the trend rule's goal")
+            )
         print(
             f"  detected {f['detected']}/{f['change_reached']} runs ({f['detected_fraction']:.0%}); "
             f"false alarms before the change {f['false_alarms_before_change']}; runs with a collision "
@@ -684,16 +878,21 @@ def main() -> None:
         print(f"  delay, change -> first alert:             {_fmt(f['delay'])}")
         for rule, g in f["by_rule"].items():
             print(
-                f"  rule {rule:12s}: fired in {g['detected']}/{f['change_reached']} runs, first in "
-                f"{g['fired_first']}, within 3 s in {g['within_3_s']}; delay {_fmt(g['delay'])}"
+                f"  rule {rule:12s}: fired in {g['fired']}/{f['change_reached']} runs, first in {g['fired_first']}; "
+                f"from the change: within 3 s in {g['within_3_s']}/{f['change_passed']}, delay {_fmt(g['delay'])}"
             )
+            if f["change_kind"] == "gradual":
+                print(
+                    f"  {'':17s} from the robot's own departure: within 3 s in {g['within_3_s_of_true_pose']}/"
+                    f"{f['true_pose_departed']}, delay {_fmt(g['delay_from_true_pose'])}"
+                )
         print(f"  delay, key sonars differ -> first alert:  {_fmt(f['delay_from_key_sonars_differ'])}")
         for r in f["per_run"]:
             first, differ = r["first_alert"], r["key_sonars_differ"]
             change = (
                 f"change t={r['t_change']:.1f} s"
                 if r["t_change"] is not None
-                else f"never passed (x max {r['x_max']:.2f} m)"
+                else f"no change (x max {r['x_max']:.2f} m)"
             )
             seen = (
                 f"key sonars differ t={differ['t']:.1f} s x={differ['x_m']:.2f} m (sonar {differ['sonar']} "
@@ -711,31 +910,31 @@ def main() -> None:
             bump = f"bump t={r['t_first_bump']:.1f} s" if r["t_first_bump"] is not None else "no bump"
             print(f"    seed {r['seed']}: {change}; {seen}; {alert}; {bump}")
             if f["change_kind"] == "gradual":
-                ideal, level = r["ideal_path_departs"], r["monitor_level_departs"]
+                ideal, true, level = r["ideal_path_departs"], r["true_pose_departs"], r["monitor_level_departs"]
+                trend = r["by_rule"]["degrading"]
                 print(
-                    "      ideal path's picture departs: "
+                    "      departs: ideal path "
                     + (f"t={ideal['t']:.1f} s x={ideal['x_m']:.2f} m" if ideal else "never")
-                    + "; monitor distance above threshold for a window: "
+                    + f" (peak {r['ideal_path_peak_distance']:.1f}), true pose "
+                    + (f"t={true['t']:.1f} s x={true['x_m']:.2f} m" if true else "never")
+                    + f" (peak {r['true_pose_peak_distance']:.1f}); monitor distance above threshold for a window: "
                     + (f"t={level['t']:.1f} s" if level and level["t"] is not None else "never")
-                    + (f" (peak distance {level['peak_distance']:.1f})" if level else "")
-                    + (
-                        f"; trend rule {r['trend_delay_from_monitor_level_s']:+.2f} s after it"
-                        if r["trend_delay_from_monitor_level_s"] is not None
-                        else ""
-                    )
+                    + (f" (peak {level['peak_distance']:.1f})" if level else "")
+                    + (f"; trend rule t={trend['t']:.1f} s" if trend else "; trend rule never")
                 )
-    print("\ntrend rule (degrading) only, other calibrations replayed over the same runs' sonar:")
-    for name, v in variants.items():
-        cells = "; ".join(
-            f"{w} {g['detected']}/{g['runs']}, within 3 s {g['within_3_s']}, median "
-            + (f"{g['delay']['median_s']:+.1f} s" if g["delay"].get("n") else "-")
-            + (f", {g['early_alerts']} early" if g["early_alerts"] else "")
-            for w, g in v["worlds"].items()
-        )
-        print(
-            f"  {name:28s} threshold {v['threshold']:.2f}: clean false alarms {v['clean_false_alarms']} "
-            f"({v['clean_false_alarms_per_hour']:.2f}/h); {cells}"
-        )
+    for task, task_variants in variants.items():
+        print(f"\n{task}: trend rule (degrading) only, other calibrations replayed over the same runs' sonar:")
+        for name, v in task_variants.items():
+            cells = "; ".join(
+                f"{w} {g['detected']}/{g['runs']}, within 3 s {g['within_3_s']}, median "
+                + (f"{g['delay']['median_s']:+.1f} s" if g["delay"].get("n") else "-")
+                + (f", {g['early_alerts']} early" if g["early_alerts"] else "")
+                for w, g in v["worlds"].items()
+            )
+            print(
+                f"  {name:28s} threshold {v['threshold']:.2f}: clean false alarms {v['clean_false_alarms']} "
+                f"({v['clean_false_alarms_per_hour']:.2f}/h); {cells}"
+            )
     print(
         f"\n{elapsed:.0f} s real time on {args.workers} workers ({cpu_s:.0f} CPU-seconds), load average "
         f"{load_before[0]:.1f} at start"
@@ -743,35 +942,42 @@ def main() -> None:
     path = write_result(
         "monitor_alarms",
         {
-            "task": TASK,
-            "demo_world": DEMO_WORLD,
-            "training": training,
-            "clean": {
-                **clean,
-                "run_s": CLEAN_RUN_S,
-                "start_offset_m": START_OFFSET_M,
-                "start_turn_deg": math.degrees(START_TURN_RAD),
-                "on_path_m": ON_PATH_M,
+            "tasks": {
+                task: {
+                    **spec,
+                    "training": trainings[task],
+                    "clean": {
+                        **clean[task],
+                        "run_s": CLEAN_RUN_S,
+                        "start_offset_m": START_OFFSET_M,
+                        "start_turn_deg": math.degrees(START_TURN_RAD),
+                        "on_path_m": ON_PATH_M,
+                    },
+                    "trend_variants": variants[task],
+                }
+                for task, spec in TASKS.items()
+                if task in tasks
             },
             "degradation": degradation,
-            "trend_variants": variants,
             "definition": {
-                "false_alarm": "any alert in a clean straight-wall run while the robot is within the stretch the "
-                "demonstrations covered",
+                "false_alarm": "any alert in a clean run of a task in its demo world while the robot is within "
+                "the stretch the demonstrations covered",
                 "change": {
                     "wall-ends": "robot's true x passes the wall's end x (world file); alerts count from "
                     f"{END_ZONE_M} m before it",
                     "hallway-narrowing": "first monitored tick",
                     "wall-weak-echoes": "robot's true x passes the start of the first weak wall (world file); "
                     f"alerts count from {END_ZONE_M} m before it",
-                    "gradual": "first tick at which a key sonar's noise-free reading at the true pose differs from "
-                    "the training scene's by more than the monitor threshold; alerts count from the "
-                    "first tick it differs at all",
+                    "gradual": "departure of the ideal path's key picture: the first tick at which the monitor's "
+                    "own distance, computed on noise-free readings of the key sensors' sonars at the pose on the "
+                    "world's ideal path nearest the robot (the path's heading), exceeds the monitor's threshold; "
+                    "reported beside it, the same at the robot's true pose; alerts count from the first tick the "
+                    "ideal path's key sonars read differently from the training path's at all",
                 },
                 "delay": "first counted alert minus the change (virtual seconds; negative = before the robot passed)",
                 "key_sonars_differ": "first tick at which a noise-free reading of a key sensor's sonar at the true "
-                "pose differs between the test world and the training scene (one endless wall 0.6 m left "
-                "of the task start): the earliest the monitor's distance could see the change",
+                "pose differs between the test world and the training scene (the task's walls, endless, placed at "
+                "the task start): the earliest the monitor's distance could see the change",
             },
             "real_seconds": elapsed,
             "cpu_seconds": cpu_s,
