@@ -141,6 +141,10 @@ class ImprovePlan:
     #: are counted per run, as means over these.
     runs_per_round: int = 3
     first_sim_seed: int = 7
+    #: Runs on the original task per round, seeded as the test runs: one 60 s run's error
+    #: (about 1 cm) moves by millimetres from one noise draw to the next, so a 10 % goal is
+    #: judged on the mean of several, with its spread.
+    original_runs: int = 3
 
     QUICK: ClassVar[Mapping[str, Any]] = MappingProxyType(
         {
@@ -151,6 +155,7 @@ class ImprovePlan:
             "run_time_s": 40.0,
             "handover_time_s": 10.0,
             "runs_per_round": 1,
+            "original_runs": 1,
         }
     )
 
@@ -267,11 +272,16 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
             )
             for k in range(plan.runs_per_round)
         ]
-        original = run_policy(
-            RunRequest(model=str(model), task=TASK, duration=plan.run_time_s, rate=plan.rate_hz, on_alert="continue"),
-            RobotChoice(sim=True, world=BASE_WORLD, seed=plan.first_sim_seed),
-            data=data,
-        )
+        original = [
+            run_policy(
+                RunRequest(
+                    model=str(model), task=TASK, duration=plan.run_time_s, rate=plan.rate_hz, on_alert="continue"
+                ),
+                RobotChoice(sim=True, world=BASE_WORLD, seed=plan.first_sim_seed + k),
+                data=data,
+            )
+            for k in range(plan.original_runs)
+        ]
         row = round_figures(n, runs, original, region, test_world)
         row.update(
             model=str(model),
@@ -344,8 +354,34 @@ def _mean_or_none(values: np.ndarray) -> float | None:
     return float(values.mean()) if values.size else None
 
 
-def round_figures(n: int, runs: list, original, region: ChangedRegion, world) -> dict[str, Any]:
-    """One round's measurements from its runs in the test world and its run on the original
+def _spread(values: list[float]) -> dict[str, Any]:
+    """Mean, sample standard deviation, standard error of the mean, and the values."""
+    v = np.asarray(values, dtype=float)
+    std = float(v.std(ddof=1)) if v.size > 1 else 0.0
+    return {"mean": float(v.mean()), "std": std, "sem": std / math.sqrt(v.size), "per_run": v.tolist()}
+
+
+def original_task_figures(original: list) -> dict[str, Any]:
+    """The original task's runs of one round: the positional error as mean and spread over the
+    runs (each run one draw of noise), alerts (every one a false alarm: this is the training
+    world) and collisions summed."""
+    errors = _spread([run.metrics.positional_error_m for run in original])
+    return {
+        "positional_error_m": errors["mean"],
+        "positional_error_std_m": errors["std"],
+        "positional_error_sem_m": errors["sem"],
+        "positional_error_per_run_m": errors["per_run"],
+        "mean_vector_difference": float(np.mean([run.metrics.mean_vector_difference for run in original])),
+        "runs": len(original),
+        "collisions": int(sum(run.metrics.collisions for run in original)),
+        "alerts": int(sum(run.metrics.alerts for run in original)),
+        "alert_kinds": sorted({a["kind"] for run in original for a in run.trace.alerts}),
+        "failed": int(sum(bool(run.metrics.failed) for run in original)),
+    }
+
+
+def round_figures(n: int, runs: list, original: list, region: ChangedRegion, world) -> dict[str, Any]:
+    """One round's measurements from its runs in the test world and its runs on the original
     task. Alerts are per run (mean over the runs, each run's count kept); errors are over every
     state the network drove; collisions and steps are summed over the runs."""
     each = [_run_figures(run, region, world) for run in runs]
@@ -374,13 +410,7 @@ def round_figures(n: int, runs: list, original, region: ChangedRegion, world) ->
         },
         "collisions": {"total": total("collisions_total"), "network": total("collisions_network")},
         "positional_error_m": _mean_or_none(np.concatenate([r["error_network"] for r in each])),
-        "original_task": {
-            "positional_error_m": original.metrics.positional_error_m,
-            "mean_vector_difference": original.metrics.mean_vector_difference,
-            "collisions": original.metrics.collisions,
-            "alerts": original.metrics.alerts,
-            "failed": original.metrics.failed,
-        },
+        "original_task": original_task_figures(original),
     }
 
 
@@ -404,18 +434,42 @@ def check_goals(rounds: list[dict]) -> dict[str, dict[str, Any]]:
         }
     else:
         goals["no_collision_after_three_rounds"] = {"collisions": None, "network_steps": None, "met": None}
-    errors = [r["original_task"]["positional_error_m"] for r in rounds]
-    worst = max(errors[1:], default=None)
-    ratio = worst / errors[0] if worst is not None and errors[0] else None
-    goals["original_task_error_within_10_percent"] = {
-        "round_0_m": errors[0],
-        "worst_later_m": worst,
-        "ratio": ratio,
-        "met": None if ratio is None else bool(ratio <= 1.10),
-    }
+    goals["original_task_error_within_10_percent"] = original_task_goal(rounds)
     for name, statement in GOALS:
         goals[name]["goal"] = statement
     return goals
+
+
+def original_task_goal(rounds: list[dict]) -> dict[str, Any]:
+    """The worst later round's mean error on the original task over round 0's, with the ratio's
+    spread: each mean's standard error carried into the ratio (first order). The goal is judged
+    as stated, on the ratio of the means; ``within_noise`` says whether that ratio lies within
+    two of its standard errors of 1.10, i.e. whether more runs could turn the verdict."""
+    tasks = [r["original_task"] for r in rounds]
+    base = tasks[0]
+    later = tasks[1:]
+    if not later or not base["positional_error_m"]:
+        return {"round_0_m": base["positional_error_m"], "worst_later_m": None, "ratio": None, "met": None}
+    worst_round = max(range(len(later)), key=lambda i: later[i]["positional_error_m"]) + 1
+    worst = tasks[worst_round]
+    ratio = worst["positional_error_m"] / base["positional_error_m"]
+    relative = math.hypot(
+        worst["positional_error_sem_m"] / worst["positional_error_m"] if worst["positional_error_m"] else 0.0,
+        base["positional_error_sem_m"] / base["positional_error_m"],
+    )
+    ratio_sem = ratio * relative
+    return {
+        "round_0_m": base["positional_error_m"],
+        "round_0_std_m": base["positional_error_std_m"],
+        "worst_round": worst_round,
+        "worst_later_m": worst["positional_error_m"],
+        "worst_later_std_m": worst["positional_error_std_m"],
+        "runs_per_round": base["runs"],
+        "ratio": ratio,
+        "ratio_sem": ratio_sem,
+        "within_noise": bool(abs(ratio - 1.10) <= 2 * ratio_sem) if base["runs"] > 1 else None,
+        "met": bool(ratio <= 1.10),
+    }
 
 
 def _m(value) -> str:
@@ -428,7 +482,8 @@ def round_line(row: dict) -> str:
     return (
         f"round {row['round']}: alerts per run {row['alerts']['changed_region']:.2f} in the changed region / "
         f"{row['alerts']['total']:.2f} total, error there {_m(region['positional_error_m'])} m, "
-        f"collisions there {region['collisions']}, original task error {_m(original['positional_error_m'])} m, "
+        f"collisions there {region['collisions']}, original task error {_m(original['positional_error_m'])} "
+        f"+- {_m(original['positional_error_std_m'])} m, "
         f"{row['intervention_steps']} intervention steps"
     )
 
@@ -436,19 +491,21 @@ def round_line(row: dict) -> str:
 TABLE_HEADER = (
     "| round | trained on (files) | alerts per run in changed region | alerts per run | network steps in changed "
     "region | error in changed region (m) | collisions in changed region | collisions total "
-    "| original task error (m) | intervention steps (alerts no one took over from) |"
+    "| original task error (m, mean +- std over runs) | original task alerts | intervention steps (alerts no one "
+    "took over from) |"
 )
 
 
 def table(report: dict) -> list[str]:
-    lines = [TABLE_HEADER, "|" + "---|" * 10]
+    lines = [TABLE_HEADER, "|" + "---|" * 11]
     for r in report["rounds"]:
         region, original, alerts = r["changed_region"], r["original_task"], r["alerts"]
         lines.append(
             f"| {r['round']} | {len(r['trained_on'])} | {alerts['changed_region']:.2f} "
             f"({'+'.join(map(str, alerts['changed_region_per_run']))}) | {alerts['total']:.2f} "
             f"| {region['network_steps']} | {_m(region['positional_error_m'])} | {region['collisions']} "
-            f"| {r['collisions']['total']} | {_m(original['positional_error_m'])} | {r['intervention_steps']} "
+            f"| {r['collisions']['total']} | {_m(original['positional_error_m'])} +- "
+            f"{_m(original['positional_error_std_m'])} | {original['alerts']} | {r['intervention_steps']} "
             f"({r['alerts_unanswered']}) |"
         )
     return lines
@@ -465,7 +522,8 @@ def markdown(report: dict) -> str:
             f"every intervention so far (`--append`), runs {plan['runs_per_round']} x {plan['run_time_s']:g} s in "
             f"{plan['world']} (emulator seeds {plan['first_sim_seed']} on) with the "
             f"scripted person taking over for {plan['handover_time_s']:g} s on each alert, and "
-            f"{plan['run_time_s']:g} s on {report['base_world']} (the original task). Round 0 is the base network."
+            f"{plan['original_runs']} x {plan['run_time_s']:g} s on {report['base_world']} (the original task, "
+            "same seeds; every alert there is a false alarm). Round 0 is the base network."
         ),
         "",
         f"Changed region: {report['changed_region']}.",

@@ -41,6 +41,7 @@ def test_quick_improve_loop_records_and_appends_the_interventions(tmp_path, run_
         assert row["alerts"]["changed_region"] <= row["alerts"]["total"] == sum(row["alerts"]["total_per_run"])
         assert {"positional_error_m", "collisions", "network_steps"} <= set(row["changed_region"])
         assert row["original_task"]["positional_error_m"] < 0.3
+        assert len(row["original_task"]["positional_error_per_run_m"]) == report["plan"]["original_runs"] == 1
         assert (out / f"round-{row['round']}.png").read_bytes()[:4] == b"\x89PNG"
     # round 0 (the base network) asked for help where the wall ends, and the person's driving was recorded
     first = rounds[0]
@@ -104,3 +105,39 @@ def test_every_improve_world_has_the_task_and_a_changed_region():
     for name in IMPROVE_WORLDS:
         region = ChangedRegion(World.load(name), base)
         assert 0 < np.mean(region.changed) < 1, name
+
+
+def _round(errors_m):
+    from scoutd.jobs.improve import _spread
+
+    spread = _spread(errors_m)
+    return {
+        "original_task": {
+            "positional_error_m": spread["mean"],
+            "positional_error_std_m": spread["std"],
+            "positional_error_sem_m": spread["sem"],
+            "runs": len(errors_m),
+        }
+    }
+
+
+def test_the_original_task_goal_is_judged_on_the_mean_of_several_runs_with_the_ratios_spread():
+    from scoutd.jobs.improve import original_task_goal
+
+    # round 0 and three later rounds, three runs each (one 60 s run's error moves by millimetres)
+    goal = original_task_goal(
+        [
+            _round([0.011, 0.015, 0.017]),
+            _round([0.014, 0.017, 0.013]),
+            _round([0.012, 0.0155, 0.016]),
+            _round([0.01, 0.01, 0.01]),
+        ]
+    )
+    assert goal["worst_round"] == 1 and goal["runs_per_round"] == 3
+    assert goal["ratio"] == pytest.approx((0.044 / 3) / (0.043 / 3))
+    assert 0.05 < goal["ratio_sem"] < 0.3  # the noise of three runs is far wider than 10 %
+    assert goal["met"] is True and goal["within_noise"] is True
+    worse = original_task_goal([_round([0.010, 0.0101, 0.0099]), _round([0.020, 0.0201, 0.0199])])
+    assert worse["met"] is False and worse["within_noise"] is False and worse["ratio"] == pytest.approx(2.0)
+    single = original_task_goal([_round([0.011]), _round([0.014])])
+    assert single["ratio_sem"] == 0.0 and single["within_noise"] is None and single["met"] is False
