@@ -106,6 +106,13 @@ class _Component:
         combine = np.any if derived == "any" else np.all
         return np.array([bool(combine(bad_sonar[list(src)])) for src in self.sources()], dtype=bool)
 
+    def sentinel_steps(self, no_echo: np.ndarray, derived: str) -> np.ndarray:
+        """(T, S): per step and sensor, True when the value is made of no-echo sentinels rather
+        than measured (``no_echo`` is (T, 16): the sonar read nothing at that step). The
+        per-step counterpart of ``uninformative``, with the same rule of combination."""
+        combine = np.any if derived == "any" else np.all
+        return np.stack([combine(no_echo[:, list(src)], axis=1) for src in self.sources()], axis=1)
+
 
 class _Raw(_Component):
     name = "raw"
@@ -220,6 +227,9 @@ class _Nearest(_Component):
     def uninformative(self, bad_sonar, derived):
         return np.array([bool(np.all(bad_sonar[list(src)])) for src in self.sources()], dtype=bool)
 
+    def sentinel_steps(self, no_echo, derived):
+        return np.stack([no_echo[:, list(src)].all(axis=1) for src in self.sources()], axis=1)
+
 
 #: Opposite pairs of every other sonar (180 degrees apart): the two arcs of a pair share no
 #: beam and look at the two sides of a corridor. Pairs of nearer arcs were tried: overlapping
@@ -252,6 +262,10 @@ class _Opposite(_Component):
         # The difference needs both ranges: unformed when either arc sees nothing at all.
         blind = {i: bool(np.all(bad_sonar[list(_arc(i))])) for i in EVERY_OTHER_SONAR}
         return np.array([blind[a] or blind[b] for a, b in _OPPOSITE_PAIRS], dtype=bool)
+
+    def sentinel_steps(self, no_echo, derived):
+        blind = {i: no_echo[:, list(_arc(i))].all(axis=1) for i in EVERY_OTHER_SONAR}
+        return np.stack([blind[a] | blind[b] for a, b in _OPPOSITE_PAIRS], axis=1)
 
 
 _COMPONENTS: dict[str, type[_Component]] = {
@@ -312,6 +326,21 @@ class View:
             "; ".join(f"sonar_{i}: {sonar_reasons[i]}" for i in src if bad_sonar[i]) if flagged else ""
             for src, flagged in zip(self.sources, flags, strict=True)
         )
+        # Judged per step as well: two sonars that each see nothing on 92 % of the steps, at
+        # different times, pass one by one, yet their difference may be a sentinel at every step
+        # (seen after the improve loop appended the interventions of a turn round a wall's end:
+        # sonar_10-sonar_14 won the key sensor with a "consistent" 0 of 255 - 255).
+        if sonar_in.shape[0]:
+            no_echo = sonar_in >= self.rule.no_echo_in
+            shares = np.concatenate(
+                [c.sentinel_steps(no_echo, self.rule.derived) for c in self._components], axis=1
+            ).mean(axis=0)
+            sentinel = shares >= self.rule.no_echo_fraction
+            reasons = tuple(
+                r or (f"made of no-echo ({self.rule.no_echo_in:g}) readings on {share:.0%} of steps" if joint else "")
+                for r, joint, share in zip(reasons, sentinel & ~flags, shares, strict=True)
+            )
+            flags = flags | sentinel
         return flags, reasons
 
     def __call__(self, demo: DemoArrays) -> ViewReadings:

@@ -97,6 +97,24 @@ def test_derived_sensors_of_uninformative_sonars_are_flagged():
     assert lenient_flagged == {"sonar_8-sonar_12"}
 
 
+def test_a_pair_of_sonars_that_never_both_echo_is_uninformative_though_each_echoes_now_and_then():
+    # Each of sonars 10 and 14 sees nothing on 92 % of the steps, never at the same time as the
+    # other echoes: their difference is made of the 255 sentinel at every step, constant 0 most
+    # of the time, and must not win the key sensor (the improve loop's round-1 networks did).
+    rng = np.random.default_rng(5)
+    sonar = rng.normal(40, 5, (200, 16))
+    sonar[:, [10, 14]] = 255.0
+    sonar[:16, 10] = 30.0
+    sonar[16:32, 14] = 30.0
+    pairs = make_view("pairs")(_demo(sonar))
+    flags = dict(zip(pairs.sensor_names, pairs.uninformative, strict=True))
+    assert flags["sonar_10-sonar_14"] and not flags["sonar_2-sonar_4"]
+    reason = pairs.uninformative_reasons[pairs.sensor_names.index("sonar_10-sonar_14")]
+    assert "no-echo" in reason and "100%" in reason
+    raw = make_view("raw")(_demo(sonar))
+    assert not raw.uninformative[10] and not raw.uninformative[14]  # one by one they do see
+
+
 def _beside_a_wall(perpendicular_in: float, headings_deg: np.ndarray) -> np.ndarray:
     """Sonar ranges of a robot beside a wall on its left, turned by each heading (CCW positive):
     a beam at angle a from the wall's normal reads the perpendicular range / cos a; beams that
