@@ -4,8 +4,11 @@ Owns: ``OnlineMonitor``, a pure function of the stream of sonar readings that ke
 window of distances to the characteristic vector and raises one alert per bad stretch (the
 distance stays above a threshold over the whole window and its least-squares slope is
 positive: the trend rule, for changes that come gradually), a second guard for readings far
-outside the training range (for abrupt ones), the calibration of both from the steps at which
-the demonstration held the task, and ``replay`` for offline use. Every verdict names its rule.
+outside the training range (for abrupt ones), ``InputEnvelopeGuard`` (beyond the paper: every
+policy input, key or not, held outside the envelope of its kept training values for a while;
+the key sensors alone can stay near the characteristic vector in a situation never taught),
+the calibration of all three from the steps at which the demonstration held the task, and
+``replay`` for offline use. Every verdict names its rule.
 Must never: command the robot, read files, or alert again for a stretch it already reported.
 """
 
@@ -23,12 +26,14 @@ from scoutd.learning.views import EVERY_OTHER_SONAR, make_view
 
 DEGRADING = "degrading"
 OUT_OF_RANGE = "out_of_range"
+ENVELOPE = "envelope"
 RECOVERED = "recovered"
-ALERT_KINDS = (DEGRADING, OUT_OF_RANGE)
+ALERT_KINDS = (DEGRADING, OUT_OF_RANGE, ENVELOPE)
 #: What each verdict means, for the line a person reads.
 RULES = {
     DEGRADING: "moving away from the demonstrations",
     OUT_OF_RANGE: "an input outside its training range",
+    ENVELOPE: "an input held outside the envelope of its trained values",
     RECOVERED: "back near the demonstrations",
 }
 
@@ -41,6 +46,16 @@ DEFAULT_CLEAR_QUANTILE = 0.75
 #: the excursion's peak towards the level the excursion began at (0 = at the peak, 1 = all the
 #: way back). A quarter of the height is left as room for the noise of the level it returns to.
 DEFAULT_RETURN_FRACTION = 0.75
+#: The envelope guard (beyond the paper). Each input's envelope runs from this quantile of its
+#: kept training values to one minus it (the rarest 1 % either side are the tails of noise and
+#: misses, not the task), widened by the margin, in the input's units (inches; in/s for rates):
+#: a little over the emulator's sonar noise.
+DEFAULT_ENVELOPE_QUANTILE = 0.01
+DEFAULT_ENVELOPE_MARGIN = 4.0
+#: Steps an input must stay outside before the guard speaks: 2 s at 10 Hz. A sonar fires once a
+#: ring (16 firings x 60 ms, about 1 s), so a single miss or stray echo is held for about 10
+#: steps; two rings of the same picture are a situation, not a glitch.
+DEFAULT_ENVELOPE_DWELL = 20
 #: Fewer settled steps than this share of the kept ones (or than one window) describe no
 #: holding; the threshold then falls back to the steady steps.
 MIN_SETTLED_FRACTION = 0.1
@@ -71,7 +86,7 @@ class MonitorVerdict:
     def describe(self) -> str:
         """One line naming the rule, the input, its value with unit, and the bound it crossed."""
         rule = f"{self.kind} ({RULES[self.kind]})"
-        if self.kind == OUT_OF_RANGE and self.inputs_out:
+        if self.kind in (OUT_OF_RANGE, ENVELOPE) and self.inputs_out:
             parts = []
             for name, value, low, high in zip(
                 self.inputs_out, self.values_out, self.low_out, self.high_out, strict=True
@@ -112,6 +127,90 @@ def _ls_slope(x: np.ndarray, y: np.ndarray) -> float:
     return float(x @ (y - y.mean()) / sxx) if sxx > 0 else 0.0
 
 
+class InputEnvelopeGuard:
+    """The envelope rule (beyond the paper): an input held outside its trained envelope.
+
+    The trend rule and the range guard look at the key sensors' distance and at each input's
+    whole training range (misses and repositionings included, so nearly 0 to 255 in for most
+    sonars). A network can then meet a situation it was never taught while both stay quiet: round
+    a wall's free end the key sensor still sees the end, and no reading leaves the whole range.
+    This guard watches every policy input (base sonars and key sensors alike) against the
+    envelope of its kept training values (``low`` / ``high``, quantiles with the margin already
+    applied) and speaks once an input has stayed outside for ``dwell`` consecutive steps; it is
+    quiet again after ``min_dwell`` steps with every input inside.
+    """
+
+    def __init__(self, low, high, dwell: int = DEFAULT_ENVELOPE_DWELL, min_dwell: int = DEFAULT_MIN_DWELL):
+        self.low = np.asarray(low, dtype=np.float64)
+        self.high = np.asarray(high, dtype=np.float64)
+        if self.low.ndim != 1 or self.low.shape != self.high.shape or not self.low.size:
+            raise LearningError("the monitor's envelope needs one low and one high bound per policy input")
+        if not (np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high))) or np.any(self.low > self.high):
+            raise LearningError("the monitor's envelope bounds must be finite with low <= high; retrain the model")
+        if isinstance(dwell, bool) or not isinstance(dwell, (int, np.integer)) or dwell < 1:
+            raise LearningError(f"envelope dwell must be a whole number of steps >= 1, got {dwell!r}")
+        self.dwell = int(dwell)
+        self.min_dwell = int(min_dwell)
+        self.reset()
+
+    @staticmethod
+    def from_calibration(envelope: dict | None) -> InputEnvelopeGuard | None:
+        """The guard a calibration's ``envelope`` entry describes (None or absent: rule off)."""
+        if not envelope:
+            return None
+        try:
+            return InputEnvelopeGuard(envelope["low"], envelope["high"], envelope["dwell"])
+        except KeyError as exc:
+            raise LearningError(f"the monitor's envelope lacks {exc.args[0]!r}; retrain the model") from None
+
+    def reset(self) -> None:
+        self._outside_steps = np.zeros(self.low.size, dtype=np.int64)
+        self._alerting = False
+        self._calm_steps = 0
+
+    def update(self, inputs: np.ndarray) -> np.ndarray | None:
+        """Take one step's policy inputs; the indices of the inputs held outside when the guard
+        speaks (once per stretch), else None."""
+        outside = (inputs < self.low) | (inputs > self.high)
+        self._outside_steps = np.where(outside, self._outside_steps + 1, 0)
+        held = self._outside_steps >= self.dwell
+        if self._alerting:
+            self._calm_steps = 0 if outside.any() else self._calm_steps + 1
+            if self._calm_steps >= self.min_dwell:
+                self._alerting = False
+            return None
+        if held.any():
+            self._alerting = True
+            self._calm_steps = 0
+            return np.flatnonzero(held)
+        return None
+
+
+def envelope_from_values(values: np.ndarray, *, quantile: float, margin: float, dwell: int) -> dict:
+    """The envelope entry of a calibration from the kept steps' policy inputs (T, inputs)."""
+    values = np.asarray(values, dtype=np.float64)
+    low, high = np.quantile(values, quantile, axis=0), np.quantile(values, 1.0 - quantile, axis=0)
+    return {
+        "low": (low - margin).tolist(),
+        "high": (high + margin).tolist(),
+        "dwell": int(dwell),
+        "quantile": float(quantile),
+        "margin": float(margin),
+    }
+
+
+def check_envelope_settings(envelope, quantile, margin, dwell) -> None:
+    """One clear error for a bad envelope setting (the rule's on/off, margin, quantile, dwell)."""
+    if not isinstance(envelope, bool):
+        raise LearningError(f"envelope must be true (the rule on) or false (off), got {envelope!r}")
+    if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not (np.isfinite(margin) and margin >= 0):
+        raise LearningError(f"envelope margin must be a number >= 0 in the input's units (inches), got {margin!r}")
+    if isinstance(quantile, bool) or not isinstance(quantile, (int, float)) or not 0.0 <= quantile < 0.5:
+        raise LearningError(f"envelope quantile must lie in [0, 0.5) (0 = the whole trained range), got {quantile!r}")
+    if isinstance(dwell, bool) or not isinstance(dwell, (int, np.integer)) or dwell < 1:
+        raise LearningError(f"envelope dwell must be a whole number of steps >= 1, got {dwell!r}")
+
+
 class OnlineMonitor:
     """Feed it one sonar reading per control tick with ``update``.
 
@@ -120,6 +219,7 @@ class OnlineMonitor:
     window: history length in steps. slope_tol: the window slope (per second when times are
         given, else per step) must exceed this. input_low / input_high: allowed range of each
         policy input (base sonars then key sensors), margins already applied; None = no guard.
+    envelope: the envelope rule over the same inputs (``InputEnvelopeGuard``); None = off.
     """
 
     def __init__(
@@ -137,6 +237,7 @@ class OnlineMonitor:
         input_high=None,
         base_sonars=EVERY_OTHER_SONAR,
         input_names=None,
+        envelope: InputEnvelopeGuard | None = None,
     ):
         self.characteristic_vector = np.asarray(characteristic_vector, dtype=np.float64)
         self.key_indices = [int(i) for i in key_indices]
@@ -175,6 +276,9 @@ class OnlineMonitor:
             if input_names
             else ([f"sonar_{i}" for i in self.base_sonars] + [f"key_{i}" for i in self.key_indices])
         )
+        if envelope is not None and envelope.low.shape != (count,):
+            raise LearningError(f"the monitor's envelope must have {count} entries (base sonars then key sensors)")
+        self.envelope = envelope
         self.reset()
 
     @staticmethod
@@ -192,6 +296,7 @@ class OnlineMonitor:
             input_high=calibration.get("input_high"),
             base_sonars=calibration.get("base_sonars", EVERY_OTHER_SONAR),
             input_names=calibration.get("input_names"),
+            envelope=InputEnvelopeGuard.from_calibration(calibration.get("envelope")),
         )
 
     def reset(self) -> None:
@@ -204,6 +309,8 @@ class OnlineMonitor:
         self._calm_steps = 0
         self._range_alerting = False
         self._range_calm_steps = 0
+        if self.envelope is not None:
+            self.envelope.reset()
         #: The distance and key-sensor values of the last update (None before the first), for
         #: the live view's plots.
         self.last_distance: float | None = None
@@ -233,11 +340,33 @@ class OnlineMonitor:
         slope = _ls_slope(np.array(self._times), np.array(self._distances)) if len(self._times) > 1 else 0.0
 
         verdict = self._degradation(distance, slope, now)
+        inputs = np.concatenate([row[0, self.base_sonars], values[self.key_indices]])
         if verdict is None and self.input_low is not None:
-            verdict = self._range(
-                np.concatenate([row[0, self.base_sonars], values[self.key_indices]]), distance, slope, now
-            )
+            verdict = self._range(inputs, distance, slope, now)
+        if self.envelope is not None:
+            # Always fed, so its count of steps outside runs on while another rule speaks; a
+            # stretch another rule is reporting (alerted and not yet calm) is not reported twice.
+            held = self.envelope.update(inputs)
+            if held is not None and verdict is None and not (self._alerting or self._range_alerting):
+                verdict = self._outside(
+                    ENVELOPE, held, inputs, self.envelope.low, self.envelope.high, distance, slope, now
+                )
         return verdict
+
+    def _outside(self, kind, out, inputs, low, high, distance, slope, now) -> MonitorVerdict:
+        return MonitorVerdict(
+            kind,
+            self._step,
+            now,
+            distance,
+            slope,
+            self.threshold,
+            tuple(self.input_names[i] for i in out),
+            tuple(float(inputs[i]) for i in out),
+            tuple(float(low[i]) for i in out),
+            tuple(float(high[i]) for i in out),
+            self.distance_unit,
+        )
 
     def _degradation(self, distance, slope, now):
         if self._alerting:
@@ -267,19 +396,8 @@ class OnlineMonitor:
         if outside.any():
             self._range_alerting = True
             self._range_calm_steps = 0
-            out = np.flatnonzero(outside)
-            return MonitorVerdict(
-                OUT_OF_RANGE,
-                self._step,
-                now,
-                distance,
-                slope,
-                self.threshold,
-                tuple(self.input_names[i] for i in out),
-                tuple(float(inputs[i]) for i in out),
-                tuple(float(self.input_low[i]) for i in out),
-                tuple(float(self.input_high[i]) for i in out),
-                self.distance_unit,
+            return self._outside(
+                OUT_OF_RANGE, np.flatnonzero(outside), inputs, self.input_low, self.input_high, distance, slope, now
             )
         return None
 
@@ -356,6 +474,10 @@ def calibrate_monitor(
     range_margin_in: float = 6.0,
     range_margin_fraction: float = 0.1,
     return_fraction: float = DEFAULT_RETURN_FRACTION,
+    envelope: bool = True,
+    envelope_quantile: float = DEFAULT_ENVELOPE_QUANTILE,
+    envelope_margin: float = DEFAULT_ENVELOPE_MARGIN,
+    envelope_dwell: int = DEFAULT_ENVELOPE_DWELL,
 ) -> dict:
     """Monitor settings from the distances of the training steps at which the person held the task.
 
@@ -365,8 +487,11 @@ def calibrate_monitor(
     the steady kept steps are used instead (``threshold_basis`` says which). With ``demo`` also:
     the slope tolerance (``slope_k`` x the noise sigma of window slopes of the raw distance on
     the same steps, per second) and the per-input training range widened by
-    max(range_margin_in, fraction x span). Without a demo the slope tolerance is 0 (the paper's
-    "positive slope") and there is no range guard. Keys added since the first bundles
+    max(range_margin_in, fraction x span), and (``envelope`` true, the default) the envelope
+    rule's bounds: the ``envelope_quantile`` and 1 - it of each input over the kept steps,
+    widened by ``envelope_margin`` (input units), held ``envelope_dwell`` steps. Without a demo
+    the slope tolerance is 0 (the paper's "positive slope") and there is neither range guard nor
+    envelope. Keys added since the first bundles
     (``settled_quantiles``, ``threshold_basis``, ``settled_steps``) are reports only: the monitor
     is built from the keys every bundle has.
     """
@@ -375,6 +500,7 @@ def calibrate_monitor(
         raise LearningError("monitor calibration needs a keep mask of the selection's length with kept steps")
     if not (0.0 < clear_quantile <= quantile < 1.0) or margin <= 0:
         raise LearningError("need 0 < clear_quantile <= quantile < 1 and margin > 0")
+    check_envelope_settings(envelope, envelope_quantile, envelope_margin, envelope_dwell)
     kept = selection.distance[keep]
     episode = None if demo is None else np.asarray(demo.episode)
     if episode is not None and episode.shape != keep.shape:
@@ -421,6 +547,10 @@ def calibrate_monitor(
             "range_margin_in": range_margin_in,
             "range_margin_fraction": range_margin_fraction,
             "return_fraction": return_fraction,
+            "envelope": envelope,
+            "envelope_quantile": envelope_quantile,
+            "envelope_margin": envelope_margin,
+            "envelope_dwell": envelope_dwell,
         },
     }
     if demo is None:
@@ -454,4 +584,8 @@ def calibrate_monitor(
         input_names=inputs.names,
         base_sonars=list(inputs.base_sonars),
     )
+    if envelope:
+        calibration["envelope"] = envelope_from_values(
+            values, quantile=envelope_quantile, margin=envelope_margin, dwell=envelope_dwell
+        )
     return calibration

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from test_learning_synthetic import SYNTHETIC_FILTER, wall_following
@@ -9,6 +11,7 @@ from test_learning_synthetic import SYNTHETIC_FILTER, wall_following
 from scoutd.learning.errors import LearningError
 from scoutd.learning.monitor import (
     DEGRADING,
+    ENVELOPE,
     OUT_OF_RANGE,
     RECOVERED,
     OnlineMonitor,
@@ -93,6 +96,77 @@ def test_bad_monitor_settings_are_rejected(calibration):
         OnlineMonitor([18.0, 3.0], [4], threshold=5.0)
     with pytest.raises(LearningError, match="both input_low and input_high, or neither"):
         OnlineMonitor([18.0], [4], threshold=5.0, input_low=[0.0] * 9)
+
+
+def _envelope_low(calibration, name):
+    return calibration["envelope"]["low"][calibration["input_names"].index(name)]
+
+
+def test_an_input_held_outside_its_envelope_is_the_envelope_rules_alert(calibration):
+    # Sonar 6 is a base input, no key sensor's nearest echo (sonar 4 is nearer): a reading
+    # inside its whole training range but below what the kept steps held it at is seen only
+    # by the envelope rule, once it has lasted the dwell.
+    low = _envelope_low(calibration, "sonar_6")
+    range_low = calibration["input_low"][calibration["input_names"].index("sonar_6")]
+    closer = low - 3.0
+    assert range_low < closer
+    monitor = OnlineMonitor.from_calibration(calibration)
+    stream = _steady_stream(steps=120)
+    stream[40:80, 6] = closer
+    [alert] = replay(monitor, stream, np.arange(len(stream)) * 0.1)
+    assert alert.kind == ENVELOPE and alert.inputs_out == ("sonar_6",)
+    assert alert.step == 40 + calibration["envelope"]["dwell"] - 1
+    line = alert.describe()
+    assert line.startswith("envelope (an input held outside the envelope of its trained values)")
+    assert f"sonar 6 {closer:.1f} in is below the bound {low:.1f} in" in line
+
+
+def test_the_envelope_rule_is_quiet_inside_the_envelope_and_for_a_glitch_shorter_than_its_dwell(calibration):
+    low = _envelope_low(calibration, "sonar_6")
+    dwell = calibration["envelope"]["dwell"]
+    stream = _steady_stream(steps=200)
+    stream[20:120, 6] = low + 1.0  # near the edge of what training held, for 10 s
+    stream[140 : 140 + dwell - 1, 6] = low - 3.0  # outside, one step short of the dwell
+    assert replay(OnlineMonitor.from_calibration(calibration), stream, np.arange(len(stream)) * 0.1) == []
+
+
+def test_the_envelope_rule_is_a_setting_of_the_calibration_with_one_clear_error_per_bad_value():
+    demo = wall_following()
+    selection = select(demo, **SYNTHETIC_FILTER)
+    off = calibrate_monitor(selection, demo=demo, envelope=False)
+    assert "envelope" not in off and off["settings"]["envelope"] is False
+    stream = _steady_stream(steps=120)
+    stream[40:80, 6] = _envelope_low(calibrate_monitor(selection, demo=demo), "sonar_6") - 3.0  # fires it when on
+    assert replay(OnlineMonitor.from_calibration(off), stream, np.arange(len(stream)) * 0.1) == []
+    wide = calibrate_monitor(selection, demo=demo, envelope_margin=10.0)
+    narrow = calibrate_monitor(selection, demo=demo, envelope_margin=0.0)
+    assert np.allclose(np.subtract(narrow["envelope"]["low"], wide["envelope"]["low"]), 10.0)
+    for setting, value, said in [
+        ("envelope", "yes", "envelope must be true (the rule on) or false (off)"),
+        ("envelope_margin", -1.0, "envelope margin must be a number >= 0"),
+        ("envelope_margin", float("nan"), "envelope margin must be a number >= 0"),
+        ("envelope_quantile", 0.5, "envelope quantile must lie in [0, 0.5)"),
+        ("envelope_dwell", 0, "envelope dwell must be a whole number of steps >= 1"),
+        ("envelope_dwell", 2.5, "envelope dwell must be a whole number of steps >= 1"),
+    ]:
+        with pytest.raises(LearningError, match=re.escape(said)):
+            calibrate_monitor(selection, demo=demo, **{setting: value})
+
+
+def test_a_bundles_bad_envelope_is_one_clear_error(calibration):
+    for envelope, said in [
+        ({**calibration["envelope"], "dwell": 0}, "envelope dwell"),
+        ({**calibration["envelope"], "low": calibration["envelope"]["low"][:-1]}, "one low and one high bound"),
+        ({k: v for k, v in calibration["envelope"].items() if k != "high"}, "lacks 'high'"),
+        ({**calibration["envelope"], "low": [300.0] * len(calibration["envelope"]["low"])}, "low <= high"),
+    ]:
+        with pytest.raises(LearningError, match=re.escape(said)):
+            OnlineMonitor.from_calibration({**calibration, "envelope": envelope})
+
+
+def test_a_calibration_without_an_envelope_builds_a_monitor_without_the_rule(calibration):
+    old = {k: v for k, v in calibration.items() if k != "envelope"}
+    assert OnlineMonitor.from_calibration(old).envelope is None
 
 
 def test_an_out_of_range_alert_names_the_rule_the_input_its_value_and_the_bound(calibration):
