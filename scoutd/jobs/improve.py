@@ -145,6 +145,10 @@ class ImprovePlan:
     #: (about 1 cm) moves by millimetres from one noise draw to the next, so a 10 % goal is
     #: judged on the mean of several, with its spread.
     original_runs: int = 3
+    #: False (default): every retraining keeps the view round 0 chose from the base
+    #: demonstrations (as ``train --view VIEW``), so the key sensors keep describing the taught
+    #: task. True: each retraining chooses again (``--view auto``) over base plus interventions.
+    reselect_view: bool = False
 
     QUICK: ClassVar[Mapping[str, Any]] = MappingProxyType(
         {
@@ -167,13 +171,19 @@ class ImproveRequest(JobRequest):
     quick: bool = False
     #: None: DATA/experiments/improve.
     out: str | None = None
+    reselect_view: bool = False
 
     def validate(self) -> None:
         check_choice("world", self.world, tuple(IMPROVE_WORLDS))
         check_at_least("rounds", self.rounds, 1)
 
     def plan(self) -> ImprovePlan:
-        return ImprovePlan(world=self.world, rounds=self.rounds, **(ImprovePlan.QUICK if self.quick else {}))
+        return ImprovePlan(
+            world=self.world,
+            rounds=self.rounds,
+            reselect_view=self.reselect_view,
+            **(ImprovePlan.QUICK if self.quick else {}),
+        )
 
 
 def check_improve_out(out: Path) -> None:
@@ -240,6 +250,7 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
     )
 
     rounds = []
+    base_view = None  # round 0's choice, kept unless the plan reselects
     for n in range(plan.rounds + 1):
         model = out / "models" / f"round-{n}{BUNDLE_SUFFIX}"
         appended = [str(p) for p in sorted((out / "interventions").glob("*.mcap"))]
@@ -250,10 +261,12 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
                 seeds=plan.seeds,
                 epochs=plan.epochs,
                 append=str(out / "interventions") if appended else None,
+                view=None if plan.reselect_view else base_view,
             ),
             progress=False,
             verb="scoutctl experiment improve",
         )
+        base_view = base_view or trained.selection.view
         runs = [
             run_policy(
                 RunRequest(
@@ -288,6 +301,7 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
             trained_on=list(trained.files),
             training_steps=int(trained.selection.keep.size),
             key_sensors=list(trained.selection.key_names),
+            view=trained.selection.view,
         )
         row["figure"] = str(
             plot_round(

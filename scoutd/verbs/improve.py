@@ -19,7 +19,7 @@ from scoutd.verbs.helpers import CliError, layout
 
 #: The options of the paper's experiments that mean nothing to ``improve``, and the reverse.
 PAPER_ONLY = ("seeds", "sets", "force", "sweep")
-IMPROVE_ONLY = ("world", "rounds")
+IMPROVE_ONLY = ("world", "rounds", "reselect_view")
 
 
 def add_improve_options(p: argparse.ArgumentParser) -> None:
@@ -39,6 +39,13 @@ def add_improve_options(p: argparse.ArgumentParser) -> None:
         help="times the network is retrained on the interventions and run again "
         f"(default {ImproveRequest.default('rounds')}; round 0, the base network, is always run)",
     )
+    g.add_argument(
+        "--reselect-view",
+        action="store_true",
+        default=None,
+        help="let every retraining choose its view again from base demonstrations plus interventions "
+        "(default: keep the view round 0 chose from the base demonstrations)",
+    )
 
 
 def check_options(args: argparse.Namespace) -> None:
@@ -57,6 +64,7 @@ def cmd_improve(args: argparse.Namespace) -> int:
         rounds=args.rounds or ImproveRequest.default("rounds"),
         quick=args.quick,
         out=args.out,
+        reselect_view=bool(args.reselect_view),
     )
     out = Path(request.out) if request.out else layout(args).experiments / "improve"
     check_improve_out(out)

@@ -55,6 +55,8 @@ def test_quick_improve_loop_records_and_appends_the_interventions(tmp_path, run_
     assert set(rounds[0]["trained_on"][1:] + rounds[1]["trained_on"][1:]) <= set(recorded)
     assert rounds[1]["trained_on"][1:]
     assert rounds[1]["training_steps"] >= rounds[0]["training_steps"] + first["intervention_steps"]
+    # the retraining keeps the view round 0 chose from the base demonstrations (--reselect-view: not)
+    assert report["plan"]["reselect_view"] is False and rounds[1]["view"] == rounds[0]["view"]
     assert set(report["goals"]) == {name for name, _ in GOALS}
     assert report["goals"]["no_collision_after_three_rounds"]["met"] is None  # one round cannot say
     assert isinstance(report["goals"]["alerts_halved_after_one_round"]["met"], bool)

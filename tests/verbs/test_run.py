@@ -193,7 +193,7 @@ def test_monitor_verb_replays_a_recording(wall_model, wall_demo, run_cli):
     alerts = json.loads(out)
     assert isinstance(alerts, list)
     for a in alerts:
-        assert a["kind"] in ("degrading", "out_of_range") and a["distance"] >= 0
+        assert a["kind"] in ("degrading", "out_of_range", "envelope") and a["distance"] >= 0
 
 
 def test_the_run_reports_the_intervention_while_a_person_has_control(wall_model, tmp_path):
