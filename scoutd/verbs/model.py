@@ -79,6 +79,8 @@ def cmd_model_show(args: argparse.Namespace) -> int:
         if not isinstance(v, (list, dict))
     )
     print(f"  monitor        {calibration or 'not calibrated'}")
+    if monitor:
+        print(f"  monitor rules  {monitor_rules(monitor)}")
     print(
         f"  trained on     data sha256 {training.get('data_sha256')}, selection {training.get('selection')}, "
         f"seed {training.get('seed')}"
@@ -103,3 +105,17 @@ def cmd_model_convert(args: argparse.Namespace) -> int:
     load_bundle(target)  # the new file must read back before we say it is done
     print(f"{source} -> {target}: converted to safetensors")
     return 0
+
+
+def monitor_rules(monitor: dict) -> str:
+    """The rules a bundle's monitor runs, named as its alerts name them."""
+    rules = ["degrading (trend)"]
+    if monitor.get("input_low") is not None:
+        rules.append("out_of_range (range guard)")
+    envelope = monitor.get("envelope")
+    if envelope:
+        rules.append(
+            f"envelope (every input, margin {envelope.get('margin', float('nan')):g}, "
+            f"{envelope['dwell']} steps outside)"
+        )
+    return ", ".join(rules)

@@ -303,3 +303,10 @@ def test_retraining_with_append_passes_over_a_run_that_never_handed_over(wall_mo
     )  # fmt: skip
     assert code == 0, err
     assert json.loads(out)["files"] == [str(wall_demo)]
+
+
+def test_model_show_lists_the_monitor_rules_the_alerts_are_named_by(wall_model, run_cli):
+    code, out, err = run_cli("model", "show", wall_model)
+    assert code == 0, err
+    [line] = [line for line in out.splitlines() if line.strip().startswith("monitor rules")]
+    assert "degrading" in line and "out_of_range" in line and "envelope (every input, margin 4," in line
