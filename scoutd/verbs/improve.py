@@ -54,7 +54,8 @@ def check_options(args: argparse.Namespace) -> None:
     for name in PAPER_ONLY if improve else IMPROVE_ONLY:
         if getattr(args, name, None) not in (None, False):
             other = "wall-follow and midline" if improve else "improve"
-            raise CliError(f"--{name} is an option of `scoutctl experiment {other}` only; leave it out here")
+            flag = "--" + name.replace("_", "-")
+            raise CliError(f"{flag} is an option of `scoutctl experiment {other}` only; leave it out here")
 
 
 def cmd_improve(args: argparse.Namespace) -> int:

@@ -100,6 +100,9 @@ def test_the_paper_experiments_refuse_the_improve_options(tmp_path, run_cli):
     code, out, err = run_cli("experiment", "wall-follow", "--quick", "--world", "room", "--out", tmp_path / "x")
     assert code != 0 and "--world" in err and "improve" in err
     assert not (tmp_path / "x").exists()
+    code, out, err = run_cli("experiment", "midline", "--quick", "--reselect-view", "--out", tmp_path / "x")
+    assert code != 0 and "--reselect-view is an option of `scoutctl experiment improve` only" in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "x").exists()
 
 
 def test_every_improve_world_has_the_task_and_a_changed_region():
