@@ -585,8 +585,8 @@ class ScoutDriver:
         A send that may be repeated (``silence_s`` given) gives up sooner: when nothing has
         come for ``silence_s`` after the send (the reply is missing), or when bytes that held no
         intact reply are followed by nothing for ``REPLY_STALL_S`` past where the reply should
-        have ended (it was damaged, and waiting longer cannot mend it). While bytes keep coming it waits: a resend would only
-        meet the rest of a long reply on the line.
+        have ended (it was damaged, and waiting longer cannot mend it). While bytes keep coming
+        it waits: a resend would only meet the rest of a long reply on the line.
         """
         received = 0
         until_s = deadline if silence_s is None else min(deadline, time.monotonic() + silence_s)

@@ -30,7 +30,7 @@ def whole_number(value: object) -> int | None:
     if not hasattr(type(value), "__index__"):
         return None
     try:
-        return index(value)
+        return index(value)  # type: ignore[arg-type]  # __index__ is checked above, at run time
     except TypeError:  # an __index__ that returns something other than an int
         return None
 

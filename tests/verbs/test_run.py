@@ -193,7 +193,7 @@ def test_monitor_verb_replays_a_recording(wall_model, wall_demo, run_cli):
     alerts = json.loads(out)
     assert isinstance(alerts, list)
     for a in alerts:
-        assert a["kind"] in ("degrading", "out_of_range") and a["distance"] >= 0
+        assert a["kind"] in ("degrading", "out_of_range", "envelope") and a["distance"] >= 0
 
 
 def test_the_run_reports_the_intervention_while_a_person_has_control(wall_model, tmp_path):
@@ -303,3 +303,10 @@ def test_retraining_with_append_passes_over_a_run_that_never_handed_over(wall_mo
     )  # fmt: skip
     assert code == 0, err
     assert json.loads(out)["files"] == [str(wall_demo)]
+
+
+def test_model_show_lists_the_monitor_rules_the_alerts_are_named_by(wall_model, run_cli):
+    code, out, err = run_cli("model", "show", wall_model)
+    assert code == 0, err
+    [line] = [line for line in out.splitlines() if line.strip().startswith("monitor rules")]
+    assert "degrading" in line and "out_of_range" in line and "envelope (every input, margin 4," in line
