@@ -12,9 +12,13 @@ from __future__ import annotations
 
 import functools
 import json
+import logging
+import logging.handlers
 import math
+import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 from types import MappingProxyType
@@ -576,6 +580,47 @@ def sweep_plans(which: str, *, quick: bool) -> tuple[tuple[SweepRow, ExperimentP
     return tuple((row, replace(base, demonstrator=row.demonstrator, **size)) for row in SWEEP_ROWS)
 
 
+def _log_to(queue: Any, level: int) -> None:
+    """In a spawned worker: every log record goes to ``queue``, at the starting process's level.
+    A spawned process starts with logging unconfigured, so without this a row's runtime warnings
+    came out unformatted, past the handlers of the process that started the sweep, and ``-v``
+    never reached the rows."""
+    root = logging.getLogger()
+    root.handlers[:] = [logging.handlers.QueueHandler(queue)]
+    root.setLevel(level)
+
+
+@contextmanager
+def sweep_pool(workers: int) -> Iterator[Any]:
+    """A pool of ``workers`` spawned processes (not forked: a fork of a process that has run torch
+    may hang in its thread pool) whose log records are handled here, by this process's loggers
+    and handlers, as if the rows ran in it."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    context = multiprocessing.get_context("spawn")
+    queue = context.Queue()
+
+    def forward() -> None:
+        while (record := queue.get()) is not None:
+            logging.getLogger(record.name).handle(record)
+
+    forwarder = threading.Thread(target=forward, name="sweep-worker-logs", daemon=True)
+    forwarder.start()
+    try:
+        with ProcessPoolExecutor(
+            max_workers=workers,
+            mp_context=context,
+            initializer=_log_to,
+            initargs=(queue, logging.getLogger().getEffectiveLevel()),
+        ) as pool:
+            yield pool
+    finally:
+        queue.put(None)
+        forwarder.join()
+        queue.close()
+
+
 def _run_sweep_row(plan: ExperimentPlan, out_dir: Path) -> ExperimentResult:
     """One row in a worker process (top level, so that it can be sent there)."""
     return run_experiment(plan, out_dir)
@@ -601,7 +646,13 @@ def sweep_row_summary(row: SweepRow, result: ExperimentResult) -> dict[str, Any]
         "measured_share": share,
         "precision": _mean(s["precision"] for s in scores),
         "recall": _mean(s["recall"] for s in scores),
+        # per set: the view and key sensors its filter chose (--view auto chooses per recording),
+        # the view the set's mean vector differences are measured in
+        "views": [s["view"] for s in scores],
+        "key_sensors": [list(s["key_sensors"]) for s in scores],
         "mvd": {sel: t2[sel]["mean_vector_difference"] for sel in SELECTIONS},
+        # the same in every view: the check that a ratio of mean vector differences is not the unit's
+        "positional_error_m": {sel: t2[sel]["positional_error_m"] for sel in SELECTIONS},
         "filtered_vs_hand_filtered": goals["filtered_vs_hand_filtered_mvd"]["ratio"],
         "filtered_vs_unfiltered": goals["filtered_vs_unfiltered_mvd"]["ratio"],
         "failures": {sel: t2[sel]["failures"] for sel in SELECTIONS},
@@ -664,8 +715,7 @@ def run_sweep(
     """Every row of ``SWEEP_ROWS`` as an experiment of its own in ``out_dir/rows/ROW`` (on
     ``workers`` processes), then sweep.md, sweep.json and sweep.png in ``out_dir``. Each row done
     is a ``row`` event."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import as_completed
 
     from scoutd.reports.sweep_plots import plot_sweep
 
@@ -689,8 +739,7 @@ def run_sweep(
         for row, plan in plans:
             done(row, run_experiment(plan, out_dir / "rows" / row.name, listeners=listeners))
     else:
-        # spawned, not forked: a fork of a process that has run torch may hang in its thread pool
-        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        with sweep_pool(workers) as pool:
             futures = {pool.submit(_run_sweep_row, plan, out_dir / "rows" / row.name): row for row, plan in plans}
             for future in as_completed(futures):
                 done(futures[future], future.result())
@@ -717,6 +766,14 @@ def _counts(counts: dict) -> str:
     return "/".join(str(counts[sel]) for sel in SELECTIONS)
 
 
+def _cm(metres: float) -> str:
+    return f"{100 * metres:.1f}"
+
+
+def _views(row: dict) -> str:
+    return ", ".join(f"{view} ({'+'.join(keys)})" for view, keys in zip(row["views"], row["key_sensors"], strict=True))
+
+
 def sweep_markdown(report: dict) -> str:
     """The sweep's table (a row per way of demonstrating) and its goals, as markdown."""
     sweep = report["sweep"]
@@ -728,20 +785,24 @@ def sweep_markdown(report: dict) -> str:
             f"Each row: {size['sets']} demonstration sets x 3 training sets x {size['seeds']} seeds = "
             f"{size['sets'] * 3 * size['seeds']} networks{' (--quick)' if sweep['quick'] else ''}. "
             "Share: of the recorded steps, those the person spent repositioning (ground truth). "
-            "MVD: mean vector difference (unfiltered / filtered / hand-filtered). "
+            "View: the view and key sensor each set's filter chose; its networks' MVD (mean vector "
+            "difference: unfiltered / filtered / hand-filtered) is measured in it, so a row whose sets "
+            "chose different views averages different units. Positional error (cm, the same in every "
+            "view): unfiltered/filtered/hand-filtered. "
             "Failures and collisions: unfiltered/filtered/hand-filtered."
         ),
         "",
-        "| row | share asked | share measured | precision | recall | MVD unf. | MVD filt. | MVD hand "
-        "| filt./hand | filt./unf. | failures | collisions | goals |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| row | share asked | share measured | precision | recall | view per set | MVD unf. | MVD filt. "
+        "| MVD hand | filt./hand | filt./unf. | positional error (cm) | failures | collisions | goals |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in report["rows"]:
         mvd = r["mvd"]
         lines.append(
             f"| {r['row']} | {_share(r['aimed_share'])} | {_share(r['measured_share'])} | {r['precision']:.2f} "
-            f"| {r['recall']:.2f} | {mvd['none']:.2f} | {mvd['auto']:.2f} | {mvd['truth']:.2f} "
+            f"| {r['recall']:.2f} | {_views(r)} | {mvd['none']:.2f} | {mvd['auto']:.2f} | {mvd['truth']:.2f} "
             f"| {r['filtered_vs_hand_filtered']:.2f} | {r['filtered_vs_unfiltered']:.2f} "
+            f"| {'/'.join(_cm(r['positional_error_m'][sel]) for sel in SELECTIONS)} "
             f"| {_counts(r['failures'])} | {_counts(r['collisions'])} | {'met' if r['met'] else 'NOT met'} |"
         )
     lines += ["", "## Goals", ""]

@@ -6,10 +6,11 @@ refused in one line before any work."""
 from __future__ import annotations
 
 import json
+import logging
 
 import pytest
 
-from scoutd.jobs.experiment import SELECTIONS, SWEEP_QUICK, SWEEP_ROWS, UNFILTERED_GOAL_MIN_SHARE
+from scoutd.jobs.experiment import SELECTIONS, SWEEP_QUICK, SWEEP_ROWS, UNFILTERED_GOAL_MIN_SHARE, sweep_pool
 from scoutd.outputs import is_kind
 
 
@@ -39,6 +40,11 @@ def test_quick_sweep_reports_every_row_with_its_measured_share(tmp_path, run_cli
         assert 0.0 <= r["precision"] <= 1.0 and 0.0 <= r["recall"] <= 1.0
         assert set(r["mvd"]) == set(r["failures"]) == set(r["collisions"]) == set(SELECTIONS)
         assert r["networks"] == dict.fromkeys(SELECTIONS, 1)
+        # each set's view and key sensors (the unit its MVD is in), and the unit-free positional error
+        row_report = json.loads((out / "rows" / row.name / "report.json").read_text())
+        assert r["views"] == [s["view"] for s in row_report["filter_scores"]]
+        assert r["key_sensors"] == [s["key_sensors"] for s in row_report["filter_scores"]]
+        assert r["positional_error_m"] == {sel: row_report["table2"][sel]["positional_error_m"] for sel in SELECTIONS}
         mvd = r["mvd"]
         if r["failures"] == dict.fromkeys(SELECTIONS, 0):
             assert r["filtered_vs_hand_filtered"] == pytest.approx(mvd["auto"] / mvd["truth"])
@@ -59,6 +65,15 @@ def test_quick_sweep_reports_every_row_with_its_measured_share(tmp_path, run_cli
     first_cells = [line.split("|")[1].strip() for line in md.splitlines() if line.startswith("| ")]
     assert first_cells == ["row"] + [row.name for row in SWEEP_ROWS]
     assert "default person" in md and "every row" in md
+    for line in md.splitlines():
+        if line.startswith("| ") and line.split("|")[1].strip() in rows:
+            r = rows[line.split("|")[1].strip()]
+            assert line.split("|")[6].strip() == ", ".join(
+                f"{v} ({'+'.join(k)})" for v, k in zip(r["views"], r["key_sensors"], strict=True)
+            )
+            assert line.split("|")[12].strip() == "/".join(
+                f"{100 * r['positional_error_m'][sel]:.1f}" for sel in SELECTIONS
+            )
     assert (out / "sweep.png").read_bytes()[:4] == b"\x89PNG"
 
     # a second sweep into the same folder needs --force, and says so before any work
@@ -85,3 +100,19 @@ def test_sweep_refuses_a_folder_holding_something_else(tmp_path, run_cli):
     assert code != 0
     _one_error_line(err, "sweep.json", "not a demonstrator-sweep report")
     assert (out / "sweep.json").read_text() == '{"notes": 1}'
+
+
+def test_a_sweep_workers_log_records_are_handled_by_the_starting_process(caplog):
+    """A row's runtime log lines (a monitor alert is a warning) go through the handlers and the
+    level of the process that runs the sweep, as in one experiment: a spawned worker starts with
+    logging unconfigured, and its warnings used to bypass them (unformatted on standard error) and
+    its info lines were lost under -v."""
+    alerts = logging.getLogger("scoutd.jobs.policy_run")
+    with caplog.at_level(logging.INFO), sweep_pool(1) as pool:
+        pool.submit(alerts.warning, "event=demonstration_request kind=degrading").result()
+        pool.submit(alerts.info, "a line for -v").result()
+        pool.submit(alerts.debug, "below the level").result()
+    assert [(r.name, r.levelno, r.getMessage()) for r in caplog.records] == [
+        ("scoutd.jobs.policy_run", logging.WARNING, "event=demonstration_request kind=degrading"),
+        ("scoutd.jobs.policy_run", logging.INFO, "a line for -v"),
+    ]
