@@ -43,6 +43,8 @@ IMPROVE_WORLDS: Mapping[str, str] = MappingProxyType(
     }
 )
 DEFAULT_IMPROVE_WORLD = "wall-end-round"
+#: How a retraining holds out validation episodes (ImprovePlan.validation).
+VALIDATIONS = ("apart", "together")
 
 #: The changed region compares the noise-free sonar picture along each world's ideal path up to
 #: this range: what a wall-follower 0.6 m from its wall acts on (its side and diagonal sonars).
@@ -149,6 +151,12 @@ class ImprovePlan:
     #: demonstrations (as ``train --view VIEW``), so the key sensors keep describing the taught
     #: task. True: each retraining chooses again (``--view auto``) over base plus interventions.
     reselect_view: bool = False
+    #: How each retraining holds out its validation episodes, which choose the seed kept:
+    #: "apart" (default): the last of the base demonstrations and the last of the interventions,
+    #: each on their own (``train`` with ``validate_apart``); "together": the last episodes of all
+    #: of them, as ``train --append`` does, which are interventions only (docs/learning.md §7,
+    #: third pass: a seed that forgets the original task can win there).
+    validation: str = "apart"
 
     QUICK: ClassVar[Mapping[str, Any]] = MappingProxyType(
         {
@@ -172,16 +180,19 @@ class ImproveRequest(JobRequest):
     #: None: DATA/experiments/improve.
     out: str | None = None
     reselect_view: bool = False
+    validation: str = "apart"
 
     def validate(self) -> None:
         check_choice("world", self.world, tuple(IMPROVE_WORLDS))
         check_at_least("rounds", self.rounds, 1)
+        check_choice("validation", self.validation, VALIDATIONS)
 
     def plan(self) -> ImprovePlan:
         return ImprovePlan(
             world=self.world,
             rounds=self.rounds,
             reselect_view=self.reselect_view,
+            validation=self.validation,
             **(ImprovePlan.QUICK if self.quick else {}),
         )
 
@@ -262,6 +273,7 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
                 epochs=plan.epochs,
                 append=str(out / "interventions") if appended else None,
                 view=None if plan.reselect_view else base_view,
+                validate_apart=bool(appended) and plan.validation == "apart",
             ),
             progress=False,
             verb="scoutctl experiment improve",
@@ -302,6 +314,8 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
             training_steps=int(trained.selection.keep.size),
             key_sensors=list(trained.selection.key_names),
             view=trained.selection.view,
+            validation_split=trained.trained.split,
+            seed_kept=int(trained.trained.per_seed[trained.trained.best_index]["seed"]),
         )
         row["figure"] = str(
             plot_round(

@@ -245,6 +245,10 @@ class TrainRequest(SelectionRequest):
     epochs: int = 100
     #: Also train on every recording in this folder (e.g. interventions).
     append: str | None = None
+    #: With ``append``: hold out validation episodes from the files given and from the appended
+    #: ones each on their own, so the seed kept is judged on both (the improve loop: otherwise
+    #: the last episodes, all interventions, alone choose it, blind to the original task).
+    validate_apart: bool = False
     force: bool = False
     exclude_interrupted: bool = False
 
@@ -266,6 +270,8 @@ class TrainRequest(SelectionRequest):
         check_at_least("epochs", self.epochs, 1)
         if not self.out:
             raise RequestError("--out", "give the model bundle to write")
+        if self.validate_apart and not self.append:
+            raise RequestError("--append", "validating the appended recordings apart needs them: give --append DIR")
 
     def all_files(self) -> list[str]:
         """The files given, then every recording in ``append`` that holds an episode (a run
@@ -402,6 +408,7 @@ def train_from_files(
     progress: bool | None = None,
     force: bool = False,
     exclude_interrupted: bool = False,
+    validate_apart_from: int | None = None,
 ) -> TrainOutcome:
     """Everything ``scoutctl train`` does.
 
@@ -411,7 +418,8 @@ def train_from_files(
     never over an input, a file that is not a model bundle, or (unless ``force``) an existing
     bundle. A torn recording is trained on from its intact part, and its complete copy is
     written beside it (the outcome's ``recovered_files`` says where). Interrupted episodes
-    are used unless ``exclude_interrupted``.
+    are used unless ``exclude_interrupted``. ``validate_apart_from``: the files from this index on
+    (the appended ones) are held out for validation on their own, apart from those before it.
     """
     from scoutd.learning.bundle import save_bundle
     from scoutd.learning.monitor import calibrate_monitor
@@ -429,7 +437,12 @@ def train_from_files(
             f"{MIN_TRAINING_STEPS} a network needs: record more demonstrations or loosen the filter "
             "(--tolerance, --key-sensors)"
         )
-    trained = train(demo, result, selection=selection, seeds=list(range(seeds)), epochs=epochs, progress=progress)
+    parts = ()
+    if validate_apart_from is not None and 0 < validate_apart_from < len(files):
+        parts = (int(sum(demo.meta["file_steps"][:validate_apart_from])),)
+    trained = train(
+        demo, result, selection=selection, seeds=list(range(seeds)), epochs=epochs, progress=progress, val_parts=parts
+    )
     calibration = calibrate_monitor(result, trained.train_mask | trained.val_mask, demo=demo)
     path = save_bundle(out_path, trained, result, calibration)
     return TrainOutcome(
@@ -459,4 +472,5 @@ def run_training(request: TrainRequest, *, progress: bool | None = None, verb: s
         progress=progress,
         force=request.force,
         exclude_interrupted=request.exclude_interrupted,
+        validate_apart_from=len(request.files) if request.validate_apart else None,
     )

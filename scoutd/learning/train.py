@@ -86,25 +86,56 @@ def training_mask(demo: DemoArrays, result: SelectionResult, selection: str) -> 
     raise LearningError(f"unknown selection {selection!r}: use one of {', '.join(SELECTIONS)}")
 
 
-def split_by_episode(demo: DemoArrays, val_fraction: float) -> tuple[np.ndarray, str]:
+def split_by_episode(demo: DemoArrays, val_fraction: float, parts: tuple[int, ...] = ()) -> tuple[np.ndarray, str]:
     """Validation mask holding out whole episodes (the last ones), or a tail block of one.
 
     The last ``ceil(val_fraction x episodes)`` episodes are held out, keeping at least one for
     training. With a single episode its last ``val_fraction`` of steps is held out as one
     contiguous block, so neighbouring (nearly identical) steps do not leak into validation.
+
+    ``parts``: step indices where the data splits into parts that are each held out on their own
+    (e.g. the base demonstrations and the interventions appended to them), so the validation
+    loss, and with it the seed kept, covers every part and not only the last one.
     """
     if not 0.0 < val_fraction < 1.0:
         raise LearningError(f"validation fraction must be in (0, 1), got {val_fraction}")
     slices = demo.episode_slices()
     val = np.zeros(demo.steps, dtype=bool)
+    if not parts:
+        _hold_out(slices, val, val_fraction)
+        return val, _described(slices, val)
+    cuts = [0, *sorted(int(c) for c in parts), demo.steps]
+    if len(set(cuts)) != len(cuts) or cuts[1] <= 0 or cuts[-2] >= demo.steps:
+        raise LearningError(f"validation parts must start inside the {demo.steps} steps, got {list(parts)}")
+    hows = []
+    for first, stop in zip(cuts[:-1], cuts[1:], strict=True):
+        inside = [(eid, part) for eid, part in slices if first <= part.start < stop]
+        if any(part.stop > stop for _, part in inside):
+            raise LearningError(f"validation part at step {stop} splits an episode; start parts at episode starts")
+        part_val = np.zeros(demo.steps, dtype=bool)
+        _hold_out(inside, part_val, val_fraction)
+        val |= part_val
+        hows.append(f"steps {first}-{stop - 1}: " + _described(inside, part_val))
+    return val, "; ".join(hows)
+
+
+def _hold_out(slices: list[tuple[int, slice]], val: np.ndarray, val_fraction: float) -> None:
+    """Mark in ``val`` the held-out part of these episodes (see ``split_by_episode``)."""
     if len(slices) == 1:
-        cut = int(round(demo.steps * (1.0 - val_fraction)))
-        val[cut:] = True
-        return val, f"single episode: last {demo.steps - cut} steps held out"
+        part = slices[0][1]
+        cut = part.start + int(round((part.stop - part.start) * (1.0 - val_fraction)))
+        val[cut : part.stop] = True
+        return
     held = min(len(slices) - 1, max(1, int(np.ceil(val_fraction * len(slices)))))
     for _, part in slices[-held:]:
         val[part] = True
-    return val, f"episodes {[eid for eid, _ in slices[-held:]]} held out of {len(slices)}"
+
+
+def _described(slices: list[tuple[int, slice]], val: np.ndarray) -> str:
+    if len(slices) == 1:
+        return f"single episode: last {int(val[slices[0][1]].sum())} steps held out"
+    held = [eid for eid, part in slices if val[part.start]]
+    return f"episodes {held} held out of {len(slices)}"
 
 
 class _Progress:
@@ -190,6 +221,7 @@ def train(
     lr: float = 0.01,
     batch_size: int = 256,
     val_fraction: float = 0.2,
+    val_parts: tuple[int, ...] = (),
     threads: int = 1,
     progress: bool | None = None,
 ) -> TrainResult:
@@ -222,7 +254,7 @@ def train(
     x_all = inputs.compute(demos.sonar_in, demos.t, demos.episode)
     y_all = np.asarray(demos.cmd, dtype=np.float64)
     usable = training_mask(demos, result, selection)
-    held_out, split = split_by_episode(demos, val_fraction)
+    held_out, split = split_by_episode(demos, val_fraction, val_parts)
     train_mask, val_mask = usable & ~held_out, usable & held_out
     if train_mask.sum() < 2:
         raise LearningError(

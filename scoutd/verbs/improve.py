@@ -13,13 +13,13 @@ from pathlib import Path
 
 from scoutd.jobs.common import require_torch
 from scoutd.jobs.events import CallbackListener, Listeners
-from scoutd.jobs.improve import IMPROVE_WORLDS, ImproveRequest, check_improve_out, run_improve, table
+from scoutd.jobs.improve import IMPROVE_WORLDS, VALIDATIONS, ImproveRequest, check_improve_out, run_improve, table
 from scoutd.verbs.arguments import positive_int
 from scoutd.verbs.helpers import CliError, layout
 
 #: The options of the paper's experiments that mean nothing to ``improve``, and the reverse.
 PAPER_ONLY = ("seeds", "sets", "force", "sweep")
-IMPROVE_ONLY = ("world", "rounds", "reselect_view")
+IMPROVE_ONLY = ("world", "rounds", "reselect_view", "validation")
 
 
 def add_improve_options(p: argparse.ArgumentParser) -> None:
@@ -46,6 +46,14 @@ def add_improve_options(p: argparse.ArgumentParser) -> None:
         help="let every retraining choose its view again from base demonstrations plus interventions "
         "(default: keep the view round 0 chose from the base demonstrations)",
     )
+    g.add_argument(
+        "--validation",
+        choices=VALIDATIONS,
+        default=None,
+        help="the episodes each retraining holds out to choose its seed: apart = the last base "
+        "demonstration and the last intervention, each on their own; together = the last episodes of "
+        f"all (interventions only, blind to the original task) (default {ImproveRequest.default('validation')})",
+    )
 
 
 def check_options(args: argparse.Namespace) -> None:
@@ -66,6 +74,7 @@ def cmd_improve(args: argparse.Namespace) -> int:
         quick=args.quick,
         out=args.out,
         reselect_view=bool(args.reselect_view),
+        validation=args.validation or ImproveRequest.default("validation"),
     )
     out = Path(request.out) if request.out else layout(args).experiments / "improve"
     check_improve_out(out)

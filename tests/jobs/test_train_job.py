@@ -20,6 +20,7 @@ from scoutd.learning.bundle import load_bundle
         ({"seeds": 0}, "--seeds"),
         ({"epochs": 0}, "--epochs"),
         ({"selection": "all"}, "--selection"),
+        ({"validate_apart": True}, "--append"),
     ],
 )
 def test_a_bad_train_request_names_the_option(changes, option):
@@ -49,3 +50,22 @@ def test_training_returns_a_frozen_outcome_whose_json_is_the_summary(short_demo,
         "excluded_interrupted_episodes",
     } <= set(summary)
     assert summary["key_sensors"] == outcome.selection.key_names and load_bundle(out)
+
+
+def test_appended_recordings_can_be_validated_apart_from_the_files_given(short_demo, tmp_path):
+    """Without ``validate_apart`` the last episodes, all appended, choose the seed; with it the
+    files given hold out their own last episode too (the improve loop's original task)."""
+    import shutil
+
+    appended = tmp_path / "interventions"
+    appended.mkdir()
+    shutil.copy(short_demo, appended / "again.mcap")
+    common = {"files": (str(short_demo),), "append": str(appended), "seeds": 1, "epochs": 1}
+    together = run_training(TrainRequest(out=str(tmp_path / "a.safetensors"), **common), progress=False)
+    apart = run_training(
+        TrainRequest(out=str(tmp_path / "b.safetensors"), validate_apart=True, **common), progress=False
+    )
+    steps = int(together.trained.val_mask.size)
+    assert not together.trained.val_mask[: steps // 2].any()  # 4 episodes: the appended two held out
+    assert apart.trained.val_mask[: steps // 2].any() and apart.trained.val_mask[steps // 2 :].any()
+    assert apart.trained.split.count("held out of 2") == 2

@@ -90,6 +90,28 @@ def test_validation_holds_out_whole_episodes_or_a_tail_block(demo_and_selection)
     assert val.sum() == 100 and val[-100:].all() and "single episode" in how
 
 
+def test_validation_parts_are_each_held_out_on_their_own(demo_and_selection):
+    """Base demonstrations followed by appended ones: without parts the last episodes (the
+    appended) alone validate; with the part boundary the last of each part does."""
+    from scoutd.learning.dataset import DemoArrays
+
+    demo, _ = demo_and_selection
+    appended = DemoArrays.concatenate([demo, wall_following(episodes=2, steps=100, seed=5)])
+    boundary = demo.steps
+    together, _ = split_by_episode(appended, 0.2)
+    assert not together[:boundary].any()  # 5 episodes: the two appended ones held out
+    apart, how = split_by_episode(appended, 0.2, (boundary,))
+    assert set(np.unique(appended.episode[apart])) == {2, 4}
+    assert apart[:boundary].any() and apart[boundary:].any() and "episodes [2] held out of 3" in how
+    # one episode after the boundary: its tail block is held out, as for a single episode
+    one = DemoArrays.concatenate([demo, wall_following(episodes=1, steps=100, seed=5)])
+    val, how = split_by_episode(one, 0.2, (boundary,))
+    assert val[boundary:].sum() == 20 and val[-20:].all() and "single episode" in how
+    for bad in ((0,), (appended.steps,), (boundary + 1,)):
+        with pytest.raises(LearningError, match="validation part"):
+            split_by_episode(appended, 0.2, bad)
+
+
 def test_progress_bar_is_one_updating_line(demo_and_selection, capsys):
     demo, result = demo_and_selection
     train(demo, result, seeds=[0], epochs=3, progress=True)

@@ -57,6 +57,11 @@ def test_quick_improve_loop_records_and_appends_the_interventions(tmp_path, run_
     assert rounds[1]["training_steps"] >= rounds[0]["training_steps"] + first["intervention_steps"]
     # the retraining keeps the view round 0 chose from the base demonstrations (--reselect-view: not)
     assert report["plan"]["reselect_view"] is False and rounds[1]["view"] == rounds[0]["view"]
+    # ... and holds out a base demonstration as well as an intervention to choose its seed, so
+    # the seed kept is judged on the original task too (round 0 has only the base to hold out)
+    assert report["plan"]["validation"] == "apart" and "steps" not in rounds[0]["validation_split"]
+    base_part, appended_part = rounds[1]["validation_split"].split("; ")
+    assert "held out" in base_part and "held out" in appended_part and "seed_kept" in rounds[1]
     assert set(report["goals"]) == {name for name, _ in GOALS}
     assert report["goals"]["no_collision_after_three_rounds"]["met"] is None  # one round cannot say
     assert isinstance(report["goals"]["alerts_halved_after_one_round"]["met"], bool)
@@ -69,6 +74,7 @@ def test_quick_improve_loop_records_and_appends_the_interventions(tmp_path, run_
     [
         (["--world", "moon"], "--world: invalid choice: 'moon'"),
         (["--rounds", "0"], "--rounds: must be a whole number of at least 1"),
+        (["--validation", "half"], "--validation: invalid choice: 'half'"),
     ],
 )
 def test_bad_improve_values_give_one_clear_error(argv, said, tmp_path, capsys):
@@ -103,6 +109,9 @@ def test_the_paper_experiments_refuse_the_improve_options(tmp_path, run_cli):
     code, out, err = run_cli("experiment", "midline", "--quick", "--reselect-view", "--out", tmp_path / "x")
     assert code != 0 and "--reselect-view is an option of `scoutctl experiment improve` only" in err
     assert len(err.strip().splitlines()) == 1 and not (tmp_path / "x").exists()
+    code, out, err = run_cli("experiment", "wall-follow", "--quick", "--validation", "apart", "--out", tmp_path / "x")
+    assert code != 0 and "--validation is an option of `scoutctl experiment improve` only" in err
+    assert not (tmp_path / "x").exists()
 
 
 def test_every_improve_world_has_the_task_and_a_changed_region():
