@@ -437,9 +437,11 @@ def train_from_files(
             f"{MIN_TRAINING_STEPS} a network needs: record more demonstrations or loosen the filter "
             "(--tolerance, --key-sensors)"
         )
-    parts = ()
-    if validate_apart_from is not None and 0 < validate_apart_from < len(files):
-        parts = (int(sum(demo.meta["file_steps"][:validate_apart_from])),)
+    parts: tuple[int, ...] = ()
+    if validate_apart_from is not None:
+        cut = int(sum(demo.meta["file_steps"][:validate_apart_from]))
+        # nothing before or after the cut (every appended episode left out): one part, as without
+        parts = (cut,) if 0 < cut < demo.steps else ()
     trained = train(
         demo, result, selection=selection, seeds=list(range(seeds)), epochs=epochs, progress=progress, val_parts=parts
     )
