@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
-from scoutd.learning.characteristic import KeySensorRule, find_characteristic
+from scoutd.learning.characteristic import KeySensorRule, fullest_bin_mean
 from scoutd.learning.dataset import DemoArrays
 from scoutd.learning.errors import LearningError
 from scoutd.learning.views import InformativeRule, make_view
@@ -66,6 +66,27 @@ def arc_counterpart(sensor: str, form: str) -> str | None:
     name = "-".join(part.replace("sonar_", "nearest_", 1) for part in sensor.split("-"))
     return name if name in make_view(form).sensor_names else None
 
+
+def _has_filter_form(view: str, sensor_names: tuple[str, ...]) -> np.ndarray:
+    """Per sensor of single-beam ``view``: can it be filtered in the view's arc form
+    (``FILTER_FORM``)? All True for a view without one (rates).
+
+    Only these may be a candidate's key sensor: a pair of sonars that are not opposite has no arc
+    form, and differences two beams that see different walls (``sonar_4-sonar_14``) or overlap
+    (``sonar_4-sonar_6``). It could win the score by holding its reading while the person held
+    the wall, and then filtered at precision 0.40-0.58 where the arc form of the same recording
+    filtered at 0.87-0.98 (six sets of the demonstrator sweep; docs/learning.md).
+    """
+    form = FILTER_FORM.get(view)
+    return np.array([form is None or arc_counterpart(name, form) is not None for name in sensor_names], dtype=bool)
+
+
+#: A candidate's key sensor must be measured (not made of a no-echo sentinel) on more than this
+#: share of the steps: a pair with one side that mostly sees nothing (``sonar_2-sonar_10`` along
+#: one wall, 89 % sentinel) is that one beam minus the sentinel, held by the absence of an echo.
+#: It won the score and the settle on the sweep's share-40 wall rows (0.59 / 0.39 against
+#: 0.97 / 0.89 for ``nearest_4``). Keys picked on seeds 1-12 sit at 0-10 % sentinel.
+KEY_MEASURED_FRACTION = 0.5
 
 #: Below this relative margin (runner-up score / best - 1) the choice is reported as unsettled.
 SMALL_MARGIN = 0.5
@@ -123,21 +144,28 @@ class ViewChoice:
 
 def score_view(demo: DemoArrays, view: str, key_rule: KeySensorRule, informative: InformativeRule) -> ViewScore:
     """How well ``view``'s most consistent sensor describes the demonstration (lower is better)."""
-    readings = make_view(view, informative)(demo)
-    character = find_characteristic(readings, KeySensorRule(mode="count", k=1, bins=key_rule.bins))
-    deviations = character.deviations[~readings.uninformative]
-    key = character.key_indices[0]
-    ordered = np.sort(deviations)
-    consistency = float(ordered[0] / max(np.median(deviations), 1e-12))
-    distance = np.abs(readings.values[:, key] - character.characteristic_vector[0])
+    shape = make_view(view, informative)
+    readings = shape(demo)
+    deviations = readings.values.std(axis=0)
+    spread = deviations[~readings.uninformative]
+    measured = shape.sentinel_shares(demo.sonar_in) < 1.0 - KEY_MEASURED_FRACTION
+    eligible = ~readings.uninformative & _has_filter_form(view, readings.sensor_names) & measured
+    if not eligible.any():
+        raise LearningError(
+            f"view {view!r} has no informative sensor measured on most steps that can be filtered "
+            f"in its arc form {FILTER_FORM.get(view)!r}"
+        )
+    order = [int(i) for i in np.argsort(deviations, kind="stable") if eligible[i]]
+    key = order[0]
+    characteristic = fullest_bin_mean(readings.values[:, key], key_rule.bins)[0]
+    consistency = float(deviations[key] / max(np.median(spread), 1e-12))
+    distance = np.abs(readings.values[:, key] - characteristic)
     concentration = float(np.median(distance) / max(np.quantile(distance, 0.9), 1e-12))
     if np.quantile(distance, 0.9) <= 1e-12:
         concentration = 1.0  # never leaves its reading: says nothing about the behaviour
-    others = [i for i in np.argsort(character.deviations) if not readings.uninformative[i] and i != key]
-    runner = int(others[0]) if others else key
-    key_margin = (
-        float(character.deviations[runner] / max(character.deviations[key], 1e-12) - 1.0) if others else math.inf
-    )
+    others = order[1:]
+    runner = others[0] if others else key
+    key_margin = float(deviations[runner] / max(deviations[key], 1e-12) - 1.0) if others else math.inf
     return ViewScore(
         view,
         consistency * concentration,

@@ -317,6 +317,14 @@ class View:
         episode = np.zeros(steps, dtype=np.int64) if episode is None else np.asarray(episode)
         return np.concatenate([c.compute(sonar_in, t, episode) for c in self._components], axis=1)
 
+    def sentinel_shares(self, sonar_in: np.ndarray) -> np.ndarray:
+        """Per sensor of this view: the share of steps whose value is made of no-echo sentinels
+        (``_Component.sentinel_steps``) rather than measured."""
+        no_echo = _check_sonar(sonar_in) >= self.rule.no_echo_in
+        return np.concatenate([c.sentinel_steps(no_echo, self.rule.derived) for c in self._components], axis=1).mean(
+            axis=0
+        )
+
     def uninformative(self, sonar_in: np.ndarray) -> tuple[np.ndarray, tuple[str, ...]]:
         """Per sensor of this view: excluded from key sensors, with the reason."""
         sonar_in = _check_sonar(sonar_in)
@@ -331,10 +339,7 @@ class View:
         # (seen after the improve loop appended the interventions of a turn round a wall's end:
         # sonar_10-sonar_14 won the key sensor with a "consistent" 0 of 255 - 255).
         if sonar_in.shape[0]:
-            no_echo = sonar_in >= self.rule.no_echo_in
-            shares = np.concatenate(
-                [c.sentinel_steps(no_echo, self.rule.derived) for c in self._components], axis=1
-            ).mean(axis=0)
+            shares = self.sentinel_shares(sonar_in)
             sentinel = shares >= self.rule.no_echo_fraction
             reasons = tuple(
                 r or (f"made of no-echo ({self.rule.no_echo_in:g}) readings on {share:.0%} of steps" if joint else "")

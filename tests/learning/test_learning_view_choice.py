@@ -6,8 +6,16 @@ import numpy as np
 import pytest
 from test_learning_synthetic import midline_traversal, wall_following
 
+from scoutd.learning.dataset import DemoArrays
 from scoutd.learning.selection import drop_separation, load_sidecar, save_sidecar, select
-from scoutd.learning.view_choice import AUTO_VIEWS, _more_data, arc_counterpart, choose_view, filter_form
+from scoutd.learning.view_choice import (
+    AUTO_VIEWS,
+    FILTER_FORM,
+    _more_data,
+    arc_counterpart,
+    choose_view,
+    filter_form,
+)
 
 
 def test_auto_picks_raw_for_wall_following_and_pairs_for_the_midline_and_filters_them_over_arcs():
@@ -55,11 +63,15 @@ def test_auto_is_the_default_and_its_choice_is_kept_in_the_sidecar(tmp_path):
     assert back.extra["view_choice"]["runner_up"] == result.extra["view_choice"]["runner_up"]
 
 
+def close_call():
+    """A synthetic midline traversal on which pairs leads rates by 45 % only (unsettled)."""
+    return midline_traversal(seed=4)
+
+
 def test_a_close_call_is_warned_about_with_what_would_settle_it():
-    # On the synthetic wall following raw wins, but pairs (sonar 4 against a far sonar) is close.
-    choice = choose_view(wall_following())
-    assert choice.scored_view == "raw" and choice.margin < 0.5
-    assert "unsettled" in choice.warning and "--view nearest" in choice.warning
+    choice = choose_view(close_call())
+    assert choice.scored_view == "pairs" and choice.runner_up == "rates" and choice.margin < 0.5
+    assert "unsettled" in choice.warning and "--view opposite" in choice.warning
     # Its margin was wider on the first half of each episode, so more data is not the cure.
     assert choice.half_data_margin > choice.margin and "did not grow" in choice.warning
 
@@ -74,11 +86,11 @@ def test_a_margin_that_grows_with_data_is_extrapolated_to_the_demonstration_that
 
 
 def test_an_unsettled_choice_is_settled_by_filtering_in_both_leading_candidates():
-    # Synthetic wall following: raw leads pairs by 16 % only, so both are filtered and the one
-    # whose drops stand further out of its kept steps is used (here raw's nearest echo).
-    demo = wall_following()
+    # pairs leads rates by 45 % only, so both are filtered and the one whose drops stand further
+    # out of its kept steps is used (here the opposite pair's nearest echoes).
+    demo = close_call()
     choice = choose_view(demo)
-    assert choice.margin < 0.5 and [s.view for s in choice.scores[:2]] == ["raw", "pairs"]
+    assert choice.margin < 0.5 and [s.view for s in choice.scores[:2]] == ["pairs", "rates"]
     result = select(demo)
     settled_choice = result.extra["view_choice"]
     first, second = (filter_form(s) for s in choice.scores[:2])
@@ -94,14 +106,14 @@ def test_settling_can_overturn_the_scores_and_says_so(monkeypatch):
     import scoutd.learning.selection as selection
 
     # The runner-up's drops stand further out: its view is used, named in reason and warning.
-    demo = wall_following()
-    monkeypatch.setattr(selection, "drop_separation", lambda r: 1.0 if r.view == "pairs" else 0.5)
+    demo = close_call()
+    monkeypatch.setattr(selection, "drop_separation", lambda r: 1.0 if r.view == "rates" else 0.5)
     result = select(demo)
     choice = result.extra["view_choice"]
-    assert (result.view, choice["view"], choice["scored_view"]) == ("pairs", "pairs", "pairs")
-    assert choice["runner_up"] == "raw"
-    assert choice["separations"] == [0.5, 1.0] and "so view pairs" in choice["reason"]
-    assert "--view pairs" in choice["warning"]
+    assert (result.view, choice["view"], choice["scored_view"]) == ("rates", "rates", "rates")
+    assert choice["runner_up"] == "pairs"
+    assert choice["separations"] == [0.5, 1.0] and "so view rates" in choice["reason"]
+    assert "--view rates" in choice["warning"]
 
 
 def test_a_settled_choice_is_not_filtered_twice():
@@ -132,7 +144,7 @@ def test_drop_separation_is_zero_for_drops_no_further_out_and_minus_inf_for_none
 def test_the_view_is_judged_with_the_two_pass_rule_whatever_the_method():
     # The paper rule drops only the steepest middle of each repositioning: too little to judge a
     # view by, so the choice is settled as the default settles it, then filtered with the paper rule.
-    demo = wall_following()
+    demo = close_call()
     default, paper = select(demo), select(demo, method="paper")
     assert paper.extra["view_choice"]["separations"] == default.extra["view_choice"]["separations"]
     assert paper.view == default.view and paper.params["method"] == "paper"
@@ -140,7 +152,41 @@ def test_the_view_is_judged_with_the_two_pass_rule_whatever_the_method():
 
 
 def test_masks_and_the_settled_choice_are_deterministic():
-    demo = wall_following()
+    demo = close_call()
     first, second = select(demo), select(demo)
     np.testing.assert_array_equal(first.keep, second.keep)
     assert first.extra["view_choice"] == second.extra["view_choice"]
+
+
+def test_a_pair_of_sonars_that_are_not_opposite_is_never_a_candidates_key():
+    # On the synthetic wall following the adjacent pair sonar_4-sonar_6 (overlapping beams, no arc
+    # form) came within 16 % of raw; in the demonstrator sweep such keys (sonar_4-sonar_14,
+    # sonar_4-sonar_6, sonar_10-sonar_12) won and filtered at precision 0.40-0.58.
+    for demo in (wall_following(), midline_traversal(), close_call()):
+        for scored in choose_view(demo).scores:
+            form = FILTER_FORM.get(scored.view)
+            assert form is None or arc_counterpart(scored.key_sensor, form) is not None, scored
+            assert form is None or arc_counterpart(scored.key_runner_up, form) is not None, scored
+    assert [s.view for s in choose_view(wall_following()).scores] == ["raw", "rates"]  # no opposite pair echoes
+
+
+def far_side_now_and_then(far_in: float) -> DemoArrays:
+    """Synthetic left wall following whose right-hand sonar 12 sees a far wall (``far_in``) on
+    about 10 % of the steps, in stretches of 2 s, and nothing on the rest."""
+    demo = wall_following()
+    blocks = np.random.default_rng(0).random(demo.steps // 20 + 1) < 0.1
+    demo.sonar_in[np.repeat(blocks, 20)[: demo.steps], 12] = far_in
+    return demo
+
+
+@pytest.mark.parametrize("far_in", [200.0, 250.0])
+def test_a_key_made_of_no_echo_readings_on_most_steps_is_never_chosen(far_in):
+    # At 200 in the pair sonar_4-sonar_12 (sonar 4 minus the sentinel on 90 % of the steps) won,
+    # at 250 in sonar 12 itself (it sits at its "reading", no echo, 90 % of the time: score 0);
+    # each filtered at precision 0.13-0.50, against 0.87 / 0.99 for sonar 4's nearest echo.
+    demo = far_side_now_and_then(far_in)
+    result = select(demo)
+    assert (result.view, result.key_names) == ("nearest", ["nearest_4"])
+    assert result.scores["precision"] > 0.8 and result.scores["recall"] > 0.9
+    for scored in result.extra["view_choice"]["scores"]:
+        assert "12" not in scored["key_sensor"], scored
