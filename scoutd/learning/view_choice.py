@@ -19,6 +19,10 @@ The score of a view is the product of two dimensionless ratios, lower is better:
   second) or a sensor that drifts scores near 1 here, however small its deviation.
 
 Either ratio alone picked a wrong view on some simulator recordings (docs/learning.md).
+
+A candidate's key sensor is the most consistent of its view's sensors that can be filtered in
+the view's arc form (no non-opposite pair) and is measured, not a no-echo sentinel, on most
+steps (``KEY_MEASURED_FRACTION``); the spread it is compared with is every informative sensor's.
 """
 
 from __future__ import annotations
@@ -48,7 +52,8 @@ def filter_form(scored: ViewScore) -> tuple[str, str]:
     The key sensor is chosen on the single beams, where the paper's consistency rule is settled
     (sonar_4, sonar_4-sonar_12 on 12/12 sessions), and measured over its arc: in the arc form
     itself a diagonal pair sometimes won and filtered worse (docs/learning.md). A candidate
-    without an arc form, or whose key sensor has none, is filtered as it was scored.
+    without an arc form (rates), or a key sensor given without one, is filtered as it was scored;
+    ``score_view`` never picks such a key in a view that has an arc form.
     """
     form = FILTER_FORM.get(scored.view)
     key = arc_counterpart(scored.key_sensor, form) if form else None
