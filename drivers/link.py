@@ -35,6 +35,11 @@ BITS_PER_BYTE = 10
 POLL_SLICE_S = 0.02
 #: Sleeping for the rest of a reply only pays off above this (shorter waits block in read).
 MIN_SLEEP_S = 0.001
+#: The nap for the rest of a reply ends this much before the last byte is due, so that the last
+#: bytes wake a waiting read as they come instead of waiting out the nap's timer slack and
+#: wake-up. bench/link_rate.py, three alternating pairs on a quiet machine: 0.953-0.955 of the
+#: wire limit at 0.152-0.163 ms CPU per cycle without it, 0.960-0.961 at 0.195-0.212 ms with it.
+NAP_EARLY_S = 0.0003
 #: A write that cannot finish in this time means the line is wedged, not slow.
 WRITE_TIMEOUT_S = 1.0
 #: Bytes asked of one direct read from an OS port: more than any Scout reply.
@@ -266,7 +271,7 @@ class SerialLink:
         if n > 0 and not self._sleep_for_rest:
             return self._read(n)
         if n > 0:
-            wire_s = min(n * self.byte_time_s, latest_s - time.monotonic())
+            wire_s = min(n * self.byte_time_s - NAP_EARLY_S, latest_s - time.monotonic())
             if wire_s >= MIN_SLEEP_S:
                 # Sleeping costs one wake-up; a blocking read would wake once per paced byte.
                 time.sleep(wire_s)
