@@ -28,6 +28,8 @@ DEGRADING = "degrading"
 OUT_OF_RANGE = "out_of_range"
 ENVELOPE = "envelope"
 RECOVERED = "recovered"
+#: What ``AlertLatch.step`` says when a rule's stretch begins (each rule names its own verdict).
+ALERT = "alert"
 ALERT_KINDS = (DEGRADING, OUT_OF_RANGE, ENVELOPE)
 #: What each verdict means, for the line a person reads.
 RULES = {
@@ -129,6 +131,34 @@ def _ls_slope(x: np.ndarray, y: np.ndarray) -> float:
     return float(x @ (y - y.mean()) / sxx) if sxx > 0 else 0.0
 
 
+class AlertLatch:
+    """One rule's alert state, the same for every rule: it speaks once when its condition holds,
+    then stays quiet until ``min_dwell`` steps in a row have been calm by that rule's measure."""
+
+    def __init__(self, min_dwell: int) -> None:
+        self.min_dwell = int(min_dwell)
+        self.reset()
+
+    def reset(self) -> None:
+        self.alerting = False
+        self._calm_steps = 0
+
+    def step(self, fires: bool, calm: bool) -> str | None:
+        """Take one step: ``ALERT`` when a stretch begins, ``RECOVERED`` when an alert has been
+        calm for ``min_dwell`` steps, else None."""
+        if self.alerting:
+            self._calm_steps = self._calm_steps + 1 if calm else 0
+            if self._calm_steps >= self.min_dwell:
+                self.alerting = False
+                return RECOVERED
+            return None
+        if fires:
+            self.alerting = True
+            self._calm_steps = 0
+            return ALERT
+        return None
+
+
 class InputEnvelopeGuard:
     """The envelope rule (beyond the paper): an input held outside its trained envelope.
 
@@ -167,8 +197,7 @@ class InputEnvelopeGuard:
 
     def reset(self) -> None:
         self._outside_steps = np.zeros(self.low.size, dtype=np.int64)
-        self._alerting = False
-        self._calm_steps = 0
+        self._latch = AlertLatch(self.min_dwell)
 
     def update(self, inputs: np.ndarray) -> np.ndarray | None:
         """Take one step's policy inputs; the indices of the inputs held outside when the guard
@@ -176,16 +205,14 @@ class InputEnvelopeGuard:
         outside = (inputs < self.low) | (inputs > self.high)
         self._outside_steps = np.where(outside, self._outside_steps + 1, 0)
         held = self._outside_steps >= self.dwell
-        if self._alerting:
-            self._calm_steps = 0 if outside.any() else self._calm_steps + 1
-            if self._calm_steps >= self.min_dwell:
-                self._alerting = False
-            return None
-        if held.any():
-            self._alerting = True
-            self._calm_steps = 0
+        if self._latch.step(fires=bool(held.any()), calm=not outside.any()) == ALERT:
             return np.flatnonzero(held)
         return None
+
+    @property
+    def alerting(self) -> bool:
+        """True between the guard's alert and the end of its calm stretch."""
+        return self._latch.alerting
 
 
 def envelope_from_values(values: np.ndarray, *, quantile: float, margin: float, dwell: int) -> dict:
@@ -319,10 +346,8 @@ class OnlineMonitor:
         self._previous: tuple[np.ndarray, float] | None = None
         self._level_min: float | None = None
         self._step = -1
-        self._alerting = False
-        self._calm_steps = 0
-        self._range_alerting = False
-        self._range_calm_steps = 0
+        self._trend_latch = AlertLatch(self.min_dwell)
+        self._range_latch = AlertLatch(self.min_dwell)
         if self.envelope is not None:
             self.envelope.reset()
         #: The distance and key-sensor values of the last update (None before the first), for
@@ -333,7 +358,7 @@ class OnlineMonitor:
     @property
     def alerting(self) -> bool:
         """True between a degrading alert and its recovery."""
-        return self._alerting
+        return self._trend_latch.alerting
 
     def update(self, sonar_in_row, t: float | None = None) -> MonitorVerdict | None:
         """Take one 16-sonar reading (inches); return a verdict when something changes."""
@@ -365,7 +390,7 @@ class OnlineMonitor:
             # Always fed, so its count of steps outside runs on while another rule speaks; a
             # stretch another rule is reporting (alerted and not yet calm) is not reported twice.
             held = self.envelope.update(inputs)
-            if held is not None and verdict is None and not (self._alerting or self._range_alerting):
+            if held is not None and verdict is None and not (self._trend_latch.alerting or self._range_latch.alerting):
                 verdict = self._outside(
                     ENVELOPE, held, inputs, self.envelope.low, self.envelope.high, distance, slope, now
                 )
@@ -387,32 +412,16 @@ class OnlineMonitor:
         )
 
     def _degradation(self, distance, slope, now):
-        if self._alerting:
-            self._calm_steps = self._calm_steps + 1 if distance < self.clear_level else 0
-            if self._calm_steps >= self.min_dwell:
-                self._alerting = False
-                return MonitorVerdict(
-                    RECOVERED, self._step, now, distance, slope, self.threshold, distance_unit=self.distance_unit
-                )
+        fires = self._level_min is not None and self._level_min > self.threshold and slope > self.slope_tol
+        news = self._trend_latch.step(fires=fires, calm=distance < self.clear_level)
+        if news is None:
             return None
-        if self._level_min is not None and self._level_min > self.threshold and slope > self.slope_tol:
-            self._alerting = True
-            self._calm_steps = 0
-            return MonitorVerdict(
-                DEGRADING, self._step, now, distance, slope, self.threshold, distance_unit=self.distance_unit
-            )
-        return None
+        kind = DEGRADING if news == ALERT else RECOVERED
+        return MonitorVerdict(kind, self._step, now, distance, slope, self.threshold, distance_unit=self.distance_unit)
 
     def _range(self, inputs, distance, slope, now):
         outside = (inputs < self.input_low) | (inputs > self.input_high)
-        if self._range_alerting:
-            self._range_calm_steps = 0 if outside.any() else self._range_calm_steps + 1
-            if self._range_calm_steps >= self.min_dwell:
-                self._range_alerting = False
-            return None
-        if outside.any():
-            self._range_alerting = True
-            self._range_calm_steps = 0
+        if self._range_latch.step(fires=bool(outside.any()), calm=not outside.any()) == ALERT:
             return self._outside(
                 OUT_OF_RANGE, np.flatnonzero(outside), inputs, self.input_low, self.input_high, distance, slope, now
             )
