@@ -8,6 +8,7 @@ import socket
 import threading
 
 import pytest
+import websockets.exceptions
 from foxglove_client import FoxgloveClient, fields
 from test_live_recording import check_standard, read, record
 
@@ -158,8 +159,13 @@ def test_a_demonstration_driven_from_the_teleop_panel_is_recorded(tmp_path):
     stop = threading.Event()
 
     def publish():
+        # The view closes when the demonstration ends; a viewer then stops sending, as a browser
+        # tab does when its connection goes.
         while not stop.wait(0.05):
-            viewer.publish_twist(3, 0.2, 0.0)
+            try:
+                viewer.publish_twist(3, 0.2, 0.0)
+            except websockets.exceptions.ConnectionClosed:
+                return
 
     publisher = threading.Thread(target=publish, daemon=True)
     publisher.start()
