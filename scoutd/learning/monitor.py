@@ -179,8 +179,7 @@ class InputEnvelopeGuard:
             raise LearningError("the monitor's envelope needs one low and one high bound per policy input")
         if not (np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high))) or np.any(self.low > self.high):
             raise LearningError("the monitor's envelope bounds must be finite with low <= high; retrain the model")
-        if isinstance(dwell, bool) or not isinstance(dwell, (int, np.integer)) or dwell < 1:
-            raise LearningError(f"envelope dwell must be a whole number of steps >= 1, got {dwell!r}")
+        _check_envelope_dwell(dwell)
         self.dwell = int(dwell)
         self.min_dwell = int(min_dwell)
         self.reset()
@@ -236,6 +235,10 @@ def check_envelope_settings(envelope, quantile, margin, dwell) -> None:
         raise LearningError(f"envelope margin must be a number >= 0 in the input's units (inches), got {margin!r}")
     if isinstance(quantile, bool) or not isinstance(quantile, (int, float)) or not 0.0 <= quantile < 0.5:
         raise LearningError(f"envelope quantile must lie in [0, 0.5) (0 = the whole trained range), got {quantile!r}")
+    _check_envelope_dwell(dwell)
+
+
+def _check_envelope_dwell(dwell) -> None:
     if isinstance(dwell, bool) or not isinstance(dwell, (int, np.integer)) or dwell < 1:
         raise LearningError(f"envelope dwell must be a whole number of steps >= 1, got {dwell!r}")
 
