@@ -204,7 +204,6 @@ class LiveView:
         self._server: WebSocketServer | None = None
         #: Topics some viewer subscribes to, as the publisher last saw them (read by the loop).
         self._subscribed: frozenset[str] = frozenset()
-        self._resubscribed = threading.Event()
         self._thread: threading.Thread | None = None
         self._mapper = StandardChannels(trail_every=LIVE_TRAIL_EVERY_STEPS, bumper_every=LIVE_BUMPER_EVERY_STEPS)
         self._anchor: tuple[float, int] | None = None
@@ -303,9 +302,8 @@ class LiveView:
 
     # -- the publisher thread ----------------------------------------------------------------
     def _subscriptions_changed(self) -> None:
-        # The SDK has updated its sinks when it calls the listener, so asking has_sinks after
-        # this (on the publisher's next wake) sees the change; ticks in between ask nothing.
-        self._resubscribed.set()
+        # The publisher asks the SDK which channels have sinks on each wake; this wake makes a
+        # new subscriber's channels count at once, even with no tick waiting.
         self._ring()
 
     def _subscribed_topics(self) -> frozenset[str]:
@@ -318,10 +316,11 @@ class LiveView:
             if self._scene_wanted.is_set():
                 self._scene_wanted.clear()
                 self._publish_scene()
-            if self._resubscribed.is_set():
-                self._resubscribed.clear()
-                self._subscribed = self._subscribed_topics()
-            subscribed = self._subscribed
+            # Asked on every wake (a dozen has_sinks calls, every LIVE_BATCH_S), never only
+            # when the SDK said a subscription changed: its callback can come before the sink is
+            # in place, and a publisher that asked then missed the channel until the next change
+            # (a viewer got no /odom/path in a fresh-clone CI run).
+            self._subscribed = subscribed = self._subscribed_topics()
             while self._queue:
                 tick, reading, true_pose = self._queue.popleft()
                 try:
