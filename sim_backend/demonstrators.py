@@ -6,7 +6,8 @@ hand, and every so often deliberately drive it off to one side and set it at an 
 (repositioning), then show the correction back, as in Figure 1 of the paper. Each step carries
 the ground-truth label ``repositioning``: True exactly while the person is moving the robot
 away from the characteristic behaviour, False while demonstrating (including corrections).
-Must never: produce wheel speeds (the runtime maps sticks to wheels, e.g. with
+When a robot touched a wall, the person lifts it back onto the ideal path before the contact
+(:func:`lift_clear`, where to set it down). Must never: produce wheel speeds (the runtime maps sticks to wheels, e.g. with
 :data:`DEFAULT_MAX_LINEAR_M_S` and :data:`DEFAULT_MAX_ANGULAR_RAD_S`), read a clock, or touch
 the robot; it only sees the time and pose it is given.
 
@@ -26,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from sim_backend.physics import DEFAULT_BODY_RADIUS_M
+from sim_backend.physics import DEFAULT_BODY_RADIUS_M, bumper_bits
 from sim_backend.world import PathGeometry, Pose, World, wrap_angle
 
 DEFAULT_MAX_LINEAR_M_S = 0.3
@@ -267,6 +268,32 @@ class JoystickDemonstrator:
             normal = self._path.heading_at(s + ahead) + side * math.pi / 2
             room = min(room, self.world.nearest_echo_m(point[0], point[1], normal, math.radians(30), 5.0))
         return room
+
+
+#: How far back along the ideal path, from the point nearest a contact, a person sets down a
+#: robot they lift off a wall: the run-up to the situation they then demonstrate.
+LIFT_BACK_M = 0.5
+
+
+def lift_clear(world: World, task: str, contact: Pose, back_m: float = LIFT_BACK_M) -> Pose:
+    """Where a person sets down a robot that touched a wall: on ``task``'s ideal path, ``back_m``
+    before the path point nearest the contact (clamped to an open path's start), facing along it,
+    as a demonstration's repositioning sets it at the task's start.
+
+    Raises:
+        ValueError: the world has no such task, or that pose would touch a wall too.
+    """
+    path = PathGeometry(world.task(task).ideal_path)
+    s = path.project(contact.x, contact.y)[0] - back_m
+    if not path.closed:
+        s = max(s, 0.0)
+    point = path.point_at(s)
+    pose = Pose(float(point[0]), float(point[1]), path.heading_at(s))
+    if bumper_bits(world, pose, DEFAULT_BODY_RADIUS_M):
+        raise ValueError(
+            f"the ideal path of {task!r} in {world.name} touches a wall at {pose}; nowhere to set the robot down"
+        )
+    return pose
 
 
 #: Demonstrator styles: whole people, not single knobs. "brisk" is the default person above.

@@ -1,5 +1,7 @@
 """The policy-run job: the trained network drives, the on-line monitor watches, an alert
 becomes a request for a demonstration and, if asked, a hand-over to a person that is recorded.
+With ``lift_clear`` (the improve experiment's scripted operator, never ``scoutctl run``), a
+contact is such a request too: the operator lifts the robot clear, re-arms and takes over.
 
 Owns: ``RunRequest`` (every option of a run and its default), checking a bundle against the
 robot, ``PolicyRun`` (policy source, monitor listener, requests log, hand-over and the
@@ -16,6 +18,7 @@ import shlex
 import subprocess
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -138,6 +141,12 @@ class RunOptions:
     handover_time_s: float = 20.0
     recorder_listener: RecordingListener | None = None  # records the interventions
     task: str | None = None
+    #: After a contact, the operator lifts the robot clear of the wall: called with the true pose
+    #: at the contact (None off the simulator), it sets the robot down elsewhere. With a
+    #: ``handover``, the operator then re-arms (their explicit reset) and takes over, recorded as
+    #: an intervention for a "contact" request: a collision is a request for help. None (every
+    #: ``scoutctl run``): a contact latches the robot stopped until the run ends.
+    lift_clear: Callable[[tuple[float, float, float] | None], Any] | None = None
 
     def __post_init__(self) -> None:
         check_choice("on_alert", self.on_alert, ON_ALERT)
@@ -171,6 +180,9 @@ class PolicyRun:
         #: Steps recorded when a monitor alert stopped the robot (the metrics end there), or None.
         self._stopped_at_step: int | None = None
         self._handover_pending: str | None = None
+        #: A contact (the bumper latched) that the operator is to answer (``options.lift_clear``).
+        self._contact_pending = False
+        self._lift_clear = options.lift_clear if options.handover is not None else None
         self.interventions: list[dict] = []
         self.true_pose = true_pose
         calibration = bundle.get("monitor") or {}
@@ -291,12 +303,17 @@ class PolicyRun:
             for event in tick.events:
                 if event.kind == "source_error":
                     fault.append(str(event.detail.get("error")))
-            return bool(fault) or self._handover_pending is not None or self._cancel
+            self._note_contact(tick)
+            return bool(fault) or self._handover_pending is not None or self._contact_pending or self._cancel
 
         try:
             while clock.now() < end - 1e-9 and not self.loop.stopping and not fault and not self._cancel:
                 self.loop.run(duration_s=end - clock.now(), connect=False, shutdown=False, until=until)
-                if self._handover_pending is not None and not fault:
+                if fault:
+                    break
+                if self._contact_pending:
+                    self._answer_contact()
+                elif self._handover_pending is not None:
                     self._hand_over(self._handover_pending)
                     self._handover_pending = None
         finally:
@@ -309,37 +326,90 @@ class PolicyRun:
             raise PolicyError(f"{self.model_path}: the policy failed ({fault[0]}); the robot was stopped")
         return self.trace
 
-    def _hand_over(self, request_id: str) -> None:
-        """Control passes to the person; the stretch is recorded as an intervention episode."""
+    def _note_contact(self, tick: Tick) -> None:
+        """A contact the operator answers (``options.lift_clear``) is noted for the run to act on."""
+        if self._lift_clear is not None and any(event.kind == "bumper_latched" for event in tick.events):
+            self._contact_pending = True
+
+    def _answer_contact(self) -> None:
+        """The bumper latched: the operator lifts the robot clear, re-arms and demonstrates from
+        there (the hand-over of the alert raised with the contact, or of a "contact" request)."""
+        self._contact_pending = False
+        request_id, self._handover_pending = self._handover_pending, None
+        contact = tuple(self.true_pose()) if self.true_pose else None
+        bumper = self.loop.last_state.bumper if self.loop.last_state is not None else None
+        self.listeners.emit("contact", f"contact at t={self.loop.clock.now():.1f} s (bumper {bumper}): lifted clear")
+        log.warning("event=contact_lifted_clear bumper=%s true_pose=%s", bumper, contact)
+        try:
+            self._lift_clear(contact)
+        except ValueError as exc:
+            log.error("event=lift_clear_failed error=%r", str(exc))
+            self._lift_clear = None  # the contact stays latched, as in any run
+            return
+        # One state after the lift, so the safety layer has seen the bumper free before the re-arm.
+        self.loop.set_source(IdleSource())
+        self.loop.run(duration_s=2 * self.loop.period_s, connect=False, shutdown=False)
+        if request_id is None:
+            request_id = self._open_contact_request(contact, bumper)
+        if not self._hand_over(request_id, after_contact=True):
+            self._lift_clear = None  # still pressed after the lift: leave it latched, as in any run
+
+    def _open_contact_request(self, contact, bumper) -> str:
+        """A contact is a request for help, logged as an alert's is (its id, or "no-request")."""
+        history = next((listener.history for listener in self._listeners if isinstance(listener, MonitorListener)), [])
+        if self.requests is None:
+            return "no-request"
+        request_id = self.requests.open_request(
+            kind="contact",
+            host_monotonic_s=self.loop.clock.now(),
+            pose=list(self.trace.odometry[-1]) if self.trace.odometry else None,
+            sensor_history=[list(r) for r in history],
+            model=self.model_path,
+            detail={"description": f"contact: the bumper latched (zones {bumper})", "true_pose": contact},
+        )
+        self.request_ids.append(request_id)
+        return request_id
+
+    def _hand_over(self, request_id: str, *, after_contact: bool = False) -> bool:
+        """Control passes to the person; the stretch is recorded as an intervention episode.
+        False when the safety layer refused the re-arm (the robot stays stopped)."""
         now = self.loop.clock.now()
         try:
             self.loop.safety.reset(now)  # the operator takes over: the monitor's stop is released to them
         except ResetRefusedError as exc:
             log.warning("event=handover_refused reason=%r", str(exc))
-            return
+            return False
         listener = self.options.recorder_listener
         source = self.options.handover
         restart = getattr(source, "restart", None)
         if restart is not None:
             restart()
         # the recording and its open episode, when interventions are recorded
-        recording = None if listener is None else (listener, listener.begin(("intervention", f"request:{request_id}")))
+        tags = ("intervention", f"request:{request_id}") + (("after:contact",) if after_contact else ())
+        recording = None if listener is None else (listener, listener.begin(tags))
         self.loop.set_source(source)
         self.in_handover = True
+
+        def done(tick: Tick) -> bool:
+            self._note_contact(tick)  # the person drove into a wall: they lift it clear in turn
+            return "next" in tick.control or "stop" in tick.control or self._contact_pending or self._cancel
+
         try:
-            self.loop.run(
-                duration_s=self.options.handover_time_s,
-                connect=False,
-                shutdown=False,
-                until=lambda tick: "next" in tick.control or "stop" in tick.control or self._cancel,
-            )
+            self.loop.run(duration_s=self.options.handover_time_s, connect=False, shutdown=False, until=done)
         finally:
             self.in_handover = False
             self.loop.set_source(IdleSource())
         if recording is not None:
             listener, episode = recording
             stats = listener.end()
-            self.interventions.append({"request_id": request_id, "episode": episode, "steps": stats.get("steps")})
+            self.interventions.append(
+                {
+                    "request_id": request_id,
+                    "episode": episode,
+                    "steps": stats.get("steps"),
+                    "after_contact": after_contact,
+                }
+            )
             self.listeners.emit(
                 "intervention",
                 f"intervention recorded: episode {episode} ({stats.get('steps')} steps) for request {request_id}",
@@ -351,6 +421,7 @@ class PolicyRun:
             self.monitor.reset()
         self.policy.reset()
         self.loop.set_source(self.source)
+        return True
 
     def metrics(self, world=None) -> RunMetrics:
         """The paper's metrics over the stretch the network drove: the whole run, or up to the
@@ -445,6 +516,11 @@ class RunRequest(JobRequest):
     #: ADDR:PORT to serve the Foxglove live view on, the monitor's plots included (None: none;
     #: the daemon serves its own view, from its [live] section).
     live: str | None = None
+    #: The improve experiment's operator (simulation, ``handover="scripted"`` only): after a
+    #: contact the scripted person lifts the robot back onto the ideal path before it
+    #: (``sim_backend.demonstrators.lift_clear``), re-arms and demonstrates from there. False
+    #: (``scoutctl run``, the daemon): a contact stops the robot and latches, as always.
+    lift_clear: bool = False
 
     SOCKET_FIELDS: ClassVar[tuple[str, ...]] = ("model", "task", "duration", "on_alert", "handover", "handover_time")
 
@@ -458,6 +534,12 @@ class RunRequest(JobRequest):
         check_choice("handover", self.handover, HANDOVER_INPUTS)
         check_seconds("handover_time", self.handover_time)
         check_live(self.live)
+        if self.lift_clear and self.handover != "scripted":
+            raise RequestError(
+                "lift_clear",
+                f"only the scripted person lifts a simulated robot clear of a wall; it needs handover scripted, "
+                f"not {self.handover}",
+            )
 
 
 @dataclass(frozen=True)
@@ -522,6 +604,7 @@ class PolicyRunJob:
         robot_id: str | None = None,
         manage_loop: bool = True,
         listeners: Listeners | None = None,
+        lift_clear=None,
     ) -> None:
         self.request = request
         self.loop = loop
@@ -554,6 +637,7 @@ class PolicyRunJob:
             handover_time_s=request.handover_time,
             recorder_listener=self.recorder_listener,
             task=request.task,
+            lift_clear=lift_clear,
         )
         self.run_ = PolicyRun(
             loop, bundle, request.model, options, true_pose=true_pose, manage_loop=manage_loop, listeners=listeners
@@ -614,6 +698,8 @@ def run_policy(
     listeners = listeners or Listeners()
     if request.handover == "socket":
         raise RequestError("--handover", "socket is the daemon's driver's seat; choose gamepad, keyboard or scripted")
+    if request.lift_clear and not choice.sim:
+        raise RequestError("lift_clear", "only a simulated robot can be lifted clear by the scripted person; use --sim")
     bundle = load_checked_bundle(request.model, listeners)
     requests_path = check_output(
         request.requests or data.requests, "requests", inputs=[request.model], replaceable=True
@@ -644,6 +730,14 @@ def run_policy(
                 listeners.emit("notice", chosen.notice)
             handover = chosen.source
             out_dir.mkdir(parents=True, exist_ok=True)
+        lift = None
+        if request.lift_clear:
+            from sim_backend.demonstrators import lift_clear
+            from sim_backend.world import Pose
+
+            def lift(contact) -> None:
+                robot.sim.robot.place(lift_clear(world, request.task, Pose(*contact)))
+
         job = PolicyRunJob(
             request,
             loop,
@@ -656,6 +750,7 @@ def run_policy(
             world_name=world_name,
             true_pose=robot.true_pose if robot.simulated else None,
             listeners=listeners,
+            lift_clear=lift,
         )
         if view is not None:
             view.set_monitor(job.monitor)

@@ -310,3 +310,76 @@ def test_model_show_lists_the_monitor_rules_the_alerts_are_named_by(wall_model, 
     assert code == 0, err
     [line] = [line for line in out.splitlines() if line.strip().startswith("monitor rules")]
     assert "degrading" in line and "out_of_range" in line and "envelope (every input, margin 4," in line
+
+
+def _straight_driver(wall_model, path):
+    """The wall model with its last layer set to drive straight ahead at 0.2 m/s whatever it sees,
+    and no monitor: a network that runs into the first wall ahead (a forced contact)."""
+    bundle = load_bundle(wall_model)
+    norm = bundle["normalisation"]
+    last = bundle["weights"][-1]
+    last["weight"] = np.zeros_like(last["weight"])
+    last["bias"] = (np.full(2, 79.0) - np.asarray(norm["output_mean"])) / np.asarray(norm["output_std"])
+    bundle["monitor"] = {}
+    return write_bundle(path, bundle)
+
+
+def test_a_contact_latches_the_robot_stopped_in_scoutctl_run_even_with_a_hand_over(wall_model, run_cli, tmp_path):
+    # `scoutctl run` keeps the safety layer as it is: no one lifts the robot, nothing re-arms it
+    model = _straight_driver(wall_model, tmp_path / "straight.safetensors")
+    code, out, err = run_cli(
+        "run", model, "--sim", "--world", "room", "--duration", "25", "--json", "--handover", "scripted",
+        "--handover-time", "5", "--requests", tmp_path / "req.jsonl", "--record", tmp_path / "interventions",
+    )  # fmt: skip
+    assert code == 0, err
+    summary = json.loads(out)
+    assert summary["metrics"]["collisions"] == 1 and "bumper_latched" in summary["events"]
+    assert summary["interventions"] == [] and RequestsLog(tmp_path / "req.jsonl").entries() == []
+
+
+def test_with_lift_clear_a_contact_is_a_request_the_scripted_person_answers(wall_model, tmp_path):
+    from scoutd.jobs.common import RobotChoice
+    from scoutd.jobs.policy_run import RunRequest, run_policy
+    from scoutd.userdata import DataLayout
+
+    model = _straight_driver(wall_model, tmp_path / "straight.safetensors")
+    requests, record = tmp_path / "req.jsonl", tmp_path / "interventions"
+    result = run_policy(
+        RunRequest(
+            model=str(model), duration=25, handover="scripted", handover_time=5, requests=str(requests),
+            record=str(record), lift_clear=True,
+        ),
+        RobotChoice(sim=True, world="room", seed=3),
+        data=DataLayout(tmp_path / "data"),
+    )  # fmt: skip
+    trace = result.trace
+    presses = np.flatnonzero(trace.presses())
+    assert result.metrics.collisions >= 1 and len(presses) == result.metrics.collisions
+    contacts = [i for i in result.interventions if i["after_contact"]]
+    assert len(contacts) == len(presses) and all(i["steps"] > 0 for i in contacts)
+    # the person lifted the robot back onto the ideal path, behind the contact, and drove from there
+    world = World.load("room")
+    first = presses[0]
+    lifted = next(k for k in range(first, len(trace.truth)) if trace.by_person[k])
+    x, y, _ = trace.truth[lifted]
+    assert world.distance_to_ideal_path("wall-follow-left", x, y) < 0.05
+    assert np.hypot(x - trace.truth[first][0], y - trace.truth[first][1]) > 0.3
+    driven = [p for p, person in zip(trace.truth, trace.by_person, strict=True) if person]
+    assert np.hypot(driven[-1][0] - driven[0][0], driven[-1][1] - driven[0][1]) > 0.3
+    # each contact is a request, closed by its intervention episode (tagged as after a contact)
+    entries = RequestsLog(requests).entries()
+    assert [e["kind"] for e in entries] == ["contact"] * len(presses)
+    assert all(e["status"] == "closed" for e in entries)
+    assert {e["id"] for e in entries} == {i["request_id"] for i in contacts}
+    episodes = list(open_recording(next(record.glob("*.mcap"))).episodes.values())
+    assert len(episodes) == len(contacts) and all("after:contact" in e.tags for e in episodes)
+
+
+def test_lift_clear_needs_the_scripted_person():
+    import pytest
+
+    from scoutd.jobs.policy_run import RunRequest
+    from scoutd.jobs.request import RequestError
+
+    with pytest.raises(RequestError, match="needs handover scripted, not gamepad"):
+        RunRequest(model="m.safetensors", handover="gamepad", lift_clear=True).validate()
