@@ -7,9 +7,10 @@ hand, and every so often deliberately drive it off to one side and set it at an 
 the ground-truth label ``repositioning``: True exactly while the person is moving the robot
 away from the characteristic behaviour, False while demonstrating (including corrections).
 When a robot touched a wall, the person lifts it back onto the ideal path before the contact
-(:func:`lift_clear`, where to set it down). Must never: produce wheel speeds (the runtime maps sticks to wheels, e.g. with
-:data:`DEFAULT_MAX_LINEAR_M_S` and :data:`DEFAULT_MAX_ANGULAR_RAD_S`), read a clock, or touch
-the robot; it only sees the time and pose it is given.
+(:func:`lift_clear` says where to set it down). Must never: produce wheel speeds (the runtime
+maps sticks to wheels, e.g. with :data:`DEFAULT_MAX_LINEAR_M_S` and
+:data:`DEFAULT_MAX_ANGULAR_RAD_S`), read a clock, or touch the robot; it only sees the time and
+pose it is given.
 
 The person never presses turbo: the paper's demonstrations run at one steady speed. When the
 ideal path of an open task ends, the person stops and lets go of the deadman button
