@@ -152,10 +152,12 @@ class ImprovePlan:
     #: task. True: each retraining chooses again (``--view auto``) over base plus interventions.
     reselect_view: bool = False
     #: How each retraining holds out its validation episodes, which choose the seed kept:
-    #: "apart" (default): the last of the base demonstrations and the last of the interventions,
+    #: "apart" (default): the last of the base demonstrations and the oldest of the interventions,
     #: each on their own (``train`` with ``validate_apart``); "together": the last episodes of all
-    #: of them, as ``train --append`` does, which are interventions only (docs/learning.md §7,
-    #: third pass: a seed that forgets the original task can win there).
+    #: of them, which are interventions only (docs/learning.md §7, third pass: a seed that
+    #: forgets the original task can win there). Either way the interventions are appended
+    #: newest first, so the hold-out never takes the last round's (fourth pass: held out, the
+    #: situations the loop had just asked for help in never trained).
     validation: str = "apart"
 
     QUICK: ClassVar[Mapping[str, Any]] = MappingProxyType(
@@ -181,11 +183,15 @@ class ImproveRequest(JobRequest):
     out: str | None = None
     reselect_view: bool = False
     validation: str = "apart"
+    #: Runs in the test world per round; None: the plan's (3, or 1 with ``quick``).
+    runs: int | None = None
 
     def validate(self) -> None:
         check_choice("world", self.world, tuple(IMPROVE_WORLDS))
         check_at_least("rounds", self.rounds, 1)
         check_choice("validation", self.validation, VALIDATIONS)
+        if self.runs is not None:
+            check_at_least("runs", self.runs, 1)
 
     def plan(self) -> ImprovePlan:
         return ImprovePlan(
@@ -193,7 +199,10 @@ class ImproveRequest(JobRequest):
             rounds=self.rounds,
             reselect_view=self.reselect_view,
             validation=self.validation,
-            **(ImprovePlan.QUICK if self.quick else {}),
+            **{
+                **(ImprovePlan.QUICK if self.quick else {}),
+                **({"runs_per_round": self.runs} if self.runs is not None else {}),
+            },
         )
 
 
@@ -274,6 +283,8 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
                 append=str(out / "interventions") if appended else None,
                 view=None if plan.reselect_view else base_view,
                 validate_apart=bool(appended) and plan.validation == "apart",
+                # the newest interventions train, the oldest are held out to choose the seed
+                append_newest_first=bool(appended),
             ),
             progress=False,
             verb="scoutctl experiment improve",
@@ -291,6 +302,9 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
                     handover="scripted",
                     handover_time=plan.handover_time_s,
                     record=str(out / "interventions"),
+                    # a contact is a request for help too: the person lifts the robot clear,
+                    # re-arms and demonstrates from there (docs/learning.md §7, fourth pass)
+                    lift_clear=True,
                 ),
                 RobotChoice(sim=True, world=plan.world, seed=plan.first_sim_seed + k),
                 data=data,
@@ -363,8 +377,9 @@ def _run_figures(run, region: ChangedRegion, world) -> dict[str, Any]:
         "alert_kinds": [a["kind"] for a in trace.alerts],
         "interventions": len(run.interventions),
         "intervention_steps": int(sum(i["steps"] or 0 for i in run.interventions)),
-        # an alert no one took over from: the safety layer refuses the hand-over's reset while
-        # the bumper is pressed, so a network that hit the wall before the monitor spoke stays put
+        "contact_interventions": sum(1 for i in run.interventions if i.get("after_contact")),
+        "contact_intervention_steps": int(sum(i["steps"] or 0 for i in run.interventions if i.get("after_contact"))),
+        # an alert no one took over from (the safety layer refused the hand-over's re-arm)
         "alerts_unanswered": sum(
             1 for a in trace.alerts if a.get("request_id") not in {i["request_id"] for i in run.interventions}
         ),
@@ -429,6 +444,8 @@ def round_figures(n: int, runs: list, original: list, region: ChangedRegion, wor
         "alert_kinds": sorted({kind for r in each for kind in r["alert_kinds"]}),
         "interventions": total("interventions"),
         "intervention_steps": total("intervention_steps"),
+        "contact_interventions": total("contact_interventions"),
+        "contact_intervention_steps": total("contact_intervention_steps"),
         "alerts_unanswered": total("alerts_unanswered"),
         "changed_region": {
             "network_steps": total("network_steps_changed_region"),
@@ -512,7 +529,7 @@ def round_line(row: dict) -> str:
         f"{row['alerts']['total']:.2f} total, error there {_m(region['positional_error_m'])} m, "
         f"collisions there {region['collisions']}, original task error {_m(original['positional_error_m'])} "
         f"+- {_m(original['positional_error_std_m'])} m, "
-        f"{row['intervention_steps']} intervention steps"
+        f"{row['intervention_steps']} intervention steps ({row['contact_interventions']} hand-overs after a contact)"
     )
 
 
@@ -520,12 +537,12 @@ TABLE_HEADER = (
     "| round | trained on (files) | alerts per run in changed region | alerts per run | network steps in changed "
     "region | error in changed region (m) | collisions in changed region | collisions total "
     "| original task error (m, mean +- std over runs) | original task alerts | intervention steps (alerts no one "
-    "took over from) |"
+    "took over from) | of them after a contact (hand-overs) |"
 )
 
 
 def table(report: dict) -> list[str]:
-    lines = [TABLE_HEADER, "|" + "---|" * 11]
+    lines = [TABLE_HEADER, "|" + "---|" * 12]
     for r in report["rounds"]:
         region, original, alerts = r["changed_region"], r["original_task"], r["alerts"]
         lines.append(
@@ -534,7 +551,7 @@ def table(report: dict) -> list[str]:
             f"| {region['network_steps']} | {_m(region['positional_error_m'])} | {region['collisions']} "
             f"| {r['collisions']['total']} | {_m(original['positional_error_m'])} +- "
             f"{_m(original['positional_error_std_m'])} | {original['alerts']} | {r['intervention_steps']} "
-            f"({r['alerts_unanswered']}) |"
+            f"({r['alerts_unanswered']}) | {r['contact_intervention_steps']} ({r['contact_interventions']}) |"
         )
     return lines
 
@@ -560,9 +577,9 @@ def markdown(report: dict) -> str:
         "",
         "Alerts are means over the runs (each run's count in brackets). The error in the changed region "
         "is over the states the network drove there: a network that asks for help early drives less of the "
-        "region (the network steps column), so its error there covers only the approach. An alert no one "
-        "took over from came after the network had hit the wall: the safety layer refuses the hand-over's "
-        "reset while the bumper is pressed.",
+        "region (the network steps column), so its error there covers only the approach. A contact (the "
+        "bumper latched) is a request for help too: the person lifts the robot back onto the ideal path "
+        "before it, re-arms and demonstrates from there; those hand-overs are counted in the last column.",
         "",
         "## Goals",
         "",

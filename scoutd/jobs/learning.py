@@ -249,6 +249,11 @@ class TrainRequest(SelectionRequest):
     #: ones each on their own, so the seed kept is judged on both (the improve loop: otherwise
     #: the last episodes, all interventions, alone choose it, blind to the original task).
     validate_apart: bool = False
+    #: With ``append``: the appended recordings newest first (by name: their session time), so
+    #: the validation hold-out (the last episodes) takes the oldest of them and the newest always
+    #: train. The improve loop: each round's new interventions are the very situations it just
+    #: asked for help in; held out, they never teach (docs/learning.md §7, fourth pass).
+    append_newest_first: bool = False
     force: bool = False
     exclude_interrupted: bool = False
 
@@ -272,16 +277,20 @@ class TrainRequest(SelectionRequest):
             raise RequestError("--out", "give the model bundle to write")
         if self.validate_apart and not self.append:
             raise RequestError("--append", "validating the appended recordings apart needs them: give --append DIR")
+        if self.append_newest_first and not self.append:
+            raise RequestError("--append", "ordering the appended recordings needs them: give --append DIR")
 
     def all_files(self) -> list[str]:
         """The files given, then every recording in ``append`` that holds an episode (a run
         that never handed over leaves an intervention file of events only: nothing to learn
-        from, and no reason to refuse the folder)."""
+        from, and no reason to refuse the folder), in name order or, with
+        ``append_newest_first``, the reverse."""
         files = list(self.files)
         if self.append:
             from scoutd.runtime.recording import list_recordings
 
-            files += [str(p) for p in list_recordings(self.append) if str(p) not in files and _holds_an_episode(p)]
+            appended = [str(p) for p in list_recordings(self.append) if str(p) not in files and _holds_an_episode(p)]
+            files += sorted(appended, reverse=True) if self.append_newest_first else appended
         return files
 
 

@@ -1,5 +1,5 @@
 """The improve experiment's figure: one round's runs in the changed world, with their alerts,
-the person's interventions and the changed region marked.
+contacts, the person's interventions and the changed region marked.
 
 Owns: that figure (built on ``run_plots.run_figure`` for the round's first run, the others
 drawn thinner over it, the changed stretches of the ideal path as a band under them). Must
@@ -19,10 +19,31 @@ from scoutd.reports.run_plots import ALERT_COLOUR, PERSON_COLOUR, ROBOT_COLOUR, 
 REGION_COLOUR = "gold"
 
 
+CONTACT_COLOUR = "black"
+
+
+#: A step longer than this between two states is the person lifting the robot, not driving:
+#: the line is broken there (a Scout covers about 0.03 m in a 0.1 s step).
+LIFT_JUMP_M = 0.2
+
+
 def _path_and_alerts(trace) -> tuple[np.ndarray, list, np.ndarray]:
     xy = np.asarray([p[:2] for p in trace.truth], dtype=float).reshape(-1, 2)
+    jumps = np.flatnonzero(np.hypot(*np.diff(xy, axis=0).T) > LIFT_JUMP_M) + 1
+    xy[jumps] = np.nan
     alerts_xy = [a["true_pose"][:2] for a in trace.alerts if a["true_pose"]]
     return xy, alerts_xy, np.asarray(trace.by_person, dtype=bool)
+
+
+def _mark_contacts(ax, traces) -> int:
+    """A star where each run's bumper was pressed (the person lifted the robot clear from there)."""
+    count = 0
+    for trace in traces:
+        xy = np.asarray([p[:2] for p in trace.truth], dtype=float).reshape(-1, 2)
+        for x, y in xy[trace.presses()]:
+            ax.plot(x, y, marker="*", markersize=13, color=CONTACT_COLOUR, markeredgecolor="white", zorder=7)
+            count += 1
+    return count
 
 
 def plot_round(traces: list, region, out_png: str | Path, *, title: str) -> Path:
@@ -49,8 +70,13 @@ def plot_round(traces: list, region, out_png: str | Path, *, title: str) -> Path
         ax.plot(person[:, 0], person[:, 1], color=PERSON_COLOUR, linewidth=2.0, alpha=0.6, zorder=4)
         for x, y in alerts_xy:
             ax.plot(x, y, marker="X", markersize=7, color=ALERT_COLOUR, markeredgecolor="white", alpha=0.8, zorder=6)
+    contacts = _mark_contacts(ax, traces)
     legend = ax.get_legend()
     handles = list(legend.legend_handles) if legend is not None else []
+    if contacts:
+        handles.append(
+            Line2D([], [], marker="*", markersize=11, linestyle="none", color=CONTACT_COLOUR, label="contact (bumper)")
+        )
     if len(traces) > 1:
         handles.append(
             Line2D([], [], color=ROBOT_COLOUR, linewidth=0.8, alpha=0.5, label=f"the other {len(traces) - 1} run(s)")

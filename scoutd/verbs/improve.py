@@ -1,6 +1,6 @@
 """``scoutctl experiment improve``: its options, and printing the improve job's rounds and report.
 
-Owns: the options only ``improve`` takes (``--world``, ``--rounds``), turning them into an
+Owns: the options only ``improve`` takes (``--world``, ``--rounds``, ``--runs``, ...), turning them into an
 ``ImproveRequest`` and showing the report. Must never: run any part of the loop itself
 (``scoutd.jobs.improve`` does).
 """
@@ -13,13 +13,21 @@ from pathlib import Path
 
 from scoutd.jobs.common import require_torch
 from scoutd.jobs.events import CallbackListener, Listeners
-from scoutd.jobs.improve import IMPROVE_WORLDS, VALIDATIONS, ImproveRequest, check_improve_out, run_improve, table
+from scoutd.jobs.improve import (
+    IMPROVE_WORLDS,
+    VALIDATIONS,
+    ImprovePlan,
+    ImproveRequest,
+    check_improve_out,
+    run_improve,
+    table,
+)
 from scoutd.verbs.arguments import positive_int
 from scoutd.verbs.helpers import CliError, layout
 
 #: The options of the paper's experiments that mean nothing to ``improve``, and the reverse.
 PAPER_ONLY = ("seeds", "sets", "force", "sweep")
-IMPROVE_ONLY = ("world", "rounds", "reselect_view", "validation")
+IMPROVE_ONLY = ("world", "rounds", "runs", "reselect_view", "validation")
 
 
 def add_improve_options(p: argparse.ArgumentParser) -> None:
@@ -40,6 +48,14 @@ def add_improve_options(p: argparse.ArgumentParser) -> None:
         f"(default {ImproveRequest.default('rounds')}; round 0, the base network, is always run)",
     )
     g.add_argument(
+        "--runs",
+        type=positive_int,
+        default=None,
+        help="runs in the changed world per round, the emulator seeded 7, 8, ... the same every round "
+        f"(default {ImprovePlan.runs_per_round}, {ImprovePlan.QUICK['runs_per_round']} with --quick): "
+        "alerts are one or two a run, so more runs narrow their mean",
+    )
+    g.add_argument(
         "--reselect-view",
         action="store_true",
         default=None,
@@ -51,8 +67,9 @@ def add_improve_options(p: argparse.ArgumentParser) -> None:
         choices=VALIDATIONS,
         default=None,
         help="the episodes each retraining holds out to choose its seed: apart = the last base "
-        "demonstration and the last intervention, each on their own; together = the last episodes of "
-        f"all (interventions only, blind to the original task) (default {ImproveRequest.default('validation')})",
+        "demonstration and the oldest interventions, each on their own; together = the last episodes of "
+        "all (the oldest interventions only, blind to the original task); the newest interventions always "
+        f"train (default {ImproveRequest.default('validation')})",
     )
 
 
@@ -75,6 +92,7 @@ def cmd_improve(args: argparse.Namespace) -> int:
         out=args.out,
         reselect_view=bool(args.reselect_view),
         validation=args.validation or ImproveRequest.default("validation"),
+        runs=args.runs,
     )
     out = Path(request.out) if request.out else layout(args).experiments / "improve"
     check_improve_out(out)

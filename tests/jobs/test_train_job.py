@@ -21,6 +21,7 @@ from scoutd.learning.bundle import load_bundle
         ({"epochs": 0}, "--epochs"),
         ({"selection": "all"}, "--selection"),
         ({"validate_apart": True}, "--append"),
+        ({"append_newest_first": True}, "--append"),
     ],
 )
 def test_a_bad_train_request_names_the_option(changes, option):
@@ -69,3 +70,17 @@ def test_appended_recordings_can_be_validated_apart_from_the_files_given(short_d
     assert not together.trained.val_mask[: steps // 2].any()  # 4 episodes: the appended two held out
     assert apart.trained.val_mask[: steps // 2].any() and apart.trained.val_mask[steps // 2 :].any()
     assert apart.trained.split.count("held out of 2") == 2
+
+
+def test_appended_recordings_newest_first_leave_the_oldest_to_be_held_out(short_demo, tmp_path):
+    """The improve loop's order: the newest interventions train, the hold-out takes the oldest."""
+    import shutil
+
+    appended = tmp_path / "interventions"
+    appended.mkdir()
+    for name in ("intervention-20261215-010000.mcap", "intervention-20261215-020000.mcap"):
+        shutil.copy(short_demo, appended / name)
+    request = TrainRequest(files=(str(short_demo),), out="m.safetensors", append=str(appended))
+    oldest, newest = sorted(str(p) for p in appended.iterdir())
+    assert request.all_files() == [str(short_demo), oldest, newest]
+    assert dataclasses.replace(request, append_newest_first=True).all_files() == [str(short_demo), newest, oldest]

@@ -75,6 +75,8 @@ def test_quick_improve_loop_records_and_appends_the_interventions(tmp_path, run_
         (["--world", "moon"], "--world: invalid choice: 'moon'"),
         (["--rounds", "0"], "--rounds: must be a whole number of at least 1"),
         (["--validation", "half"], "--validation: invalid choice: 'half'"),
+        (["--runs", "0"], "--runs: must be a whole number of at least 1"),
+        (["--runs", "six"], "--runs: must be a whole number of at least 1"),
     ],
 )
 def test_bad_improve_values_give_one_clear_error(argv, said, tmp_path, capsys):
@@ -112,6 +114,57 @@ def test_the_paper_experiments_refuse_the_improve_options(tmp_path, run_cli):
     code, out, err = run_cli("experiment", "wall-follow", "--quick", "--validation", "apart", "--out", tmp_path / "x")
     assert code != 0 and "--validation is an option of `scoutctl experiment improve` only" in err
     assert not (tmp_path / "x").exists()
+    code, out, err = run_cli("experiment", "midline", "--quick", "--runs", "6", "--out", tmp_path / "x")
+    assert code != 0 and "--runs is an option of `scoutctl experiment improve` only" in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "x").exists()
+
+
+def test_runs_per_round_is_a_parameter_that_quick_does_not_override():
+    from scoutd.jobs.improve import ImprovePlan, ImproveRequest
+
+    assert ImproveRequest().plan().runs_per_round == ImprovePlan.runs_per_round == 3
+    assert ImproveRequest(quick=True).plan().runs_per_round == 1
+    assert ImproveRequest(quick=True, runs=6).plan().runs_per_round == 6
+    assert ImproveRequest(runs=6).plan().runs_per_round == 6
+
+
+def _fake_run(truth, bumper, by_person, alerts=(), interventions=()):
+    from types import SimpleNamespace
+
+    from scoutd.jobs.policy_run import Trace
+
+    trace = Trace(truth=list(truth), bumper=list(bumper), by_person=list(by_person), alerts=list(alerts))
+    return SimpleNamespace(trace=trace, interventions=tuple(interventions))
+
+
+def test_the_round_counts_a_contact_and_the_hand_over_that_answered_it():
+    from types import SimpleNamespace
+
+    from scoutd.jobs.improve import round_figures, table
+
+    world = World.load("room")
+    region = ChangedRegion(world, World.load("straight-wall"))
+    # the network drives into the first corner (0.6, 0.6 on the path; the wall at x = 0), the
+    # bumper presses, the person is handed the robot back on the path and drives 3 steps
+    truth = [(1.0, 0.6, np.pi), (0.6, 0.6, np.pi), (0.2, 0.6, np.pi), (0.2, 0.6, np.pi)]
+    truth += [(1.1, 0.6, np.pi), (1.0, 0.6, np.pi), (0.9, 0.6, np.pi)]
+    bumper = [False, False, True, True, False, False, False]
+    person = [False, False, False, False, True, True, True]
+    contact = {"request_id": "c1", "episode": 4, "steps": 3, "after_contact": True}
+    alert = {"request_id": "a1", "episode": 3, "steps": 150, "after_contact": False}
+    run = _fake_run(
+        truth, bumper, person, alerts=[{"kind": "envelope", "true_pose": [1.0, 0.6, 0.0], "request_id": "a1"}],
+        interventions=[alert, contact],
+    )  # fmt: skip
+    metrics = SimpleNamespace(positional_error_m=0.01, mean_vector_difference=0.0, collisions=0, alerts=0, failed=False)
+    original = SimpleNamespace(metrics=metrics, trace=SimpleNamespace(alerts=[]))
+    row = round_figures(0, [run], [original], region, world)
+    assert row["collisions"]["total"] == 1 and row["changed_region"]["collisions"] == 1
+    assert row["interventions"] == 2 and row["intervention_steps"] == 153
+    assert row["contact_interventions"] == 1 and row["contact_intervention_steps"] == 3
+    assert row["alerts_unanswered"] == 0
+    row.update(trained_on=["base.mcap"])
+    assert table({"rounds": [row]})[-1].endswith("| 153 (0) | 3 (1) |")
 
 
 def test_every_improve_world_has_the_task_and_a_changed_region():
