@@ -383,3 +383,48 @@ def test_lift_clear_needs_the_scripted_person():
 
     with pytest.raises(RequestError, match="needs handover scripted, not gamepad"):
         RunRequest(model="m.safetensors", handover="gamepad", lift_clear=True).validate()
+
+
+def test_a_contact_while_the_person_drives_ends_that_hand_over_and_is_answered_in_turn(wall_model, tmp_path):
+    from scoutd.jobs.common import own_loop
+    from scoutd.jobs.policy_run import PolicyRunJob, RunRequest
+    from scoutd.runtime.loop import SourceOutput
+    from scoutd.runtime.safety import WheelCommand
+    from sim_backend.demonstrators import lift_clear
+    from sim_backend.world import Pose
+
+    class StraightPerson:
+        """A person who drives straight ahead at 0.2 m/s: into the wall ahead of every corner."""
+
+        def poll(self, now_s, state):
+            return SourceOutput(command=WheelCommand(79, 79, "human"))
+
+    model = _straight_driver(wall_model, tmp_path / "straight.safetensors")
+    world = World.load("room")
+    robot = open_robot(sim_url("room", seed=3, link="run-person-contact"))
+    try:
+        robot.sim.robot.place(world.task_start("wall-follow-left"))
+        job = PolicyRunJob(
+            RunRequest(model=str(model), duration=30, handover="scripted", handover_time=10, lift_clear=True),
+            own_loop(robot, 10.0),
+            bundle=load_bundle(model),
+            robot_url="sim",
+            simulated=True,
+            requests_path=tmp_path / "req.jsonl",
+            interventions_dir=tmp_path / "interventions",
+            handover_source=StraightPerson(),
+            true_pose=robot.true_pose,
+            lift_clear=lambda contact: robot.sim.robot.place(lift_clear(world, "wall-follow-left", Pose(*contact))),
+        )
+        result = job.run(world)
+    finally:
+        robot.close()
+    presses = np.flatnonzero(result.trace.presses())
+    by_person = np.asarray(result.trace.by_person)
+    # the network's contact, then the person's own, each lifted clear and handed over again
+    assert not by_person[presses[0]] and by_person[presses[1:]].all() and len(presses) >= 2
+    # (a contact in the run's last moments may go unanswered: the run ends first)
+    assert len(presses) - 1 <= len(result.interventions) <= len(presses)
+    assert all(i["after_contact"] for i in result.interventions)
+    # a person who ran into the wall 0.9 m ahead did not drive out the 10 s hand-over
+    assert all(0 < i["steps"] < 100 for i in result.interventions)
