@@ -439,6 +439,8 @@ def round_figures(n: int, runs: list, original: list, region: ChangedRegion, wor
             "changed_region": total("alerts_changed_region") / len(each),
             "total": total("alerts_total") / len(each),
             "changed_region_per_run": [r["alerts_changed_region"] for r in each],
+            # one or two alerts a run: the spread over the runs says how far the mean can be read
+            "changed_region_std": _spread([r["alerts_changed_region"] for r in each])["std"],
             "total_per_run": [r["alerts_total"] for r in each],
         },
         "alert_kinds": sorted({kind for r in each for kind in r["alert_kinds"]}),
@@ -534,8 +536,8 @@ def round_line(row: dict) -> str:
 
 
 TABLE_HEADER = (
-    "| round | trained on (files) | alerts per run in changed region | alerts per run | network steps in changed "
-    "region | error in changed region (m) | collisions in changed region | collisions total "
+    "| round | trained on (files) | alerts per run in changed region (mean +- std, each run) | alerts per run "
+    "| network steps in changed region | error in changed region (m) | collisions in changed region | collisions total "
     "| original task error (m, mean +- std over runs) | original task alerts | intervention steps (alerts no one "
     "took over from) | of them after a contact (hand-overs) |"
 )
@@ -546,8 +548,9 @@ def table(report: dict) -> list[str]:
     for r in report["rounds"]:
         region, original, alerts = r["changed_region"], r["original_task"], r["alerts"]
         lines.append(
-            f"| {r['round']} | {len(r['trained_on'])} | {alerts['changed_region']:.2f} "
-            f"({'+'.join(map(str, alerts['changed_region_per_run']))}) | {alerts['total']:.2f} "
+            f"| {r['round']} | {len(r['trained_on'])} | {alerts['changed_region']:.2f} +- "
+            f"{alerts['changed_region_std']:.2f} ({'+'.join(map(str, alerts['changed_region_per_run']))}) "
+            f"| {alerts['total']:.2f} "
             f"| {region['network_steps']} | {_m(region['positional_error_m'])} | {region['collisions']} "
             f"| {r['collisions']['total']} | {_m(original['positional_error_m'])} +- "
             f"{_m(original['positional_error_std_m'])} | {original['alerts']} | {r['intervention_steps']} "

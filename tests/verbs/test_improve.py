@@ -164,7 +164,8 @@ def test_the_round_counts_a_contact_and_the_hand_over_that_answered_it():
     assert row["contact_interventions"] == 1 and row["contact_intervention_steps"] == 3
     assert row["alerts_unanswered"] == 0
     row.update(trained_on=["base.mcap"])
-    assert table({"rounds": [row]})[-1].endswith("| 153 (0) | 3 (1) |")
+    line = table({"rounds": [row]})[-1]
+    assert line.startswith("| 0 | 1 | 1.00 +- 0.00 (1) |") and line.endswith("| 153 (0) | 3 (1) |")
 
 
 def test_every_improve_world_has_the_task_and_a_changed_region():
