@@ -3,6 +3,7 @@
 Owns: the per-step distance to the characteristic vector, its smoothing (centred moving average,
 or a Kalman filter + RTS smoother), the least-squares slope over a centred window that never
 crosses an episode boundary, the tolerance calibrated from the data's own slope noise,
+the reach of each dropped stretch back to the recorded turn command's onset (``onset_s``),
 settling an unsettled ``--view auto`` choice by filtering in both leading candidates
 (``drop_separation``), the ``SelectionResult`` that keeps every parameter and intermediate
 series, and its JSON sidecar beside the demonstration. Must never: rewrite or open the
@@ -52,6 +53,9 @@ __all__ = [
     "score_against_labels",
     "hysteresis_keep",
     "refined_keep",
+    "turn_change",
+    "extend_to_command_onset",
+    "ONSET_TURN_CHANGE_QUANTILE",
     "drop_separation",
     "SELECTION_METHODS",
     "DEFAULT_SLOPE_WINDOW_S",
@@ -67,6 +71,10 @@ SELECTION_METHODS = ("refined", "hysteresis", "paper")
 #: (their settings were chosen at 3 s, and "paper" stays the paper's baseline); 4 s for
 #: "refined", whose second pass narrows the edges the longer window blurs (docs/learning.md).
 DEFAULT_SLOPE_WINDOW_S = {"refined": 4.0, "hysteresis": 3.0, "paper": 3.0}
+#: "refined" with ``onset_s`` > 0: a change of the turn command from one step to the next marks
+#: a manoeuvre's onset when it is larger than this quantile of the changes on the steady steps
+#: (kept by the sensor rule, |slope| within the tolerance) of the same demonstration.
+ONSET_TURN_CHANGE_QUANTILE = 0.99
 
 
 @dataclass(frozen=True)
@@ -127,6 +135,13 @@ class SelectionParams:
     #: "refined": each dropped stretch starts this much earlier, seconds. The key sonar refreshes
     #: about once a second, so it shows the start of a drive-out late (0.5 s on average).
     lead_s: float = 0.2
+    #: "refined", third pass, beyond the paper (it filters on sensor readings only): each dropped
+    #: stretch reaches back to the most recent abrupt change of the recorded turn command
+    #: (``turn_change`` above ``ONSET_TURN_CHANGE_QUANTILE`` of the steady steps' changes) at most
+    #: this many seconds before it. The person swings the stick when a drive-out begins, and the
+    #: robot turns for up to 1.5 s before the nearest echo moves. 0 = off (sensors only).
+    #: 1.5 s was chosen on seeds 1-6 (worst of the eight figures 0.899 -> 0.909; docs/learning.md).
+    onset_s: float = 1.5
     #: At an episode's first and last half-window the slope window is cut to the episode, but
     #: to no less than this fraction of its length (then it shifts inward). 1 = it always shifts
     #: whole (before issue 13 §1 again): a drive-out begun in an episode's last 2 s then shared the
@@ -150,6 +165,11 @@ class SelectionParams:
             )
         if not self.lead_s >= 0.0:
             raise LearningError(f"lead_s must be >= 0 s, got {self.lead_s}")
+        if not (self.onset_s >= 0.0 and np.isfinite(self.onset_s)):
+            raise LearningError(
+                f"onset_s must be a number of seconds, 0 or more (how far a drop may reach back to the turn "
+                f"command's onset; 0 turns it off), got {self.onset_s}"
+            )
         if self.smoothing not in ("moving_average", "kalman", "none"):
             raise LearningError(f"smoothing must be moving_average, kalman or none, got {self.smoothing!r}")
         if self.slope_source not in ("window", "kalman"):
@@ -475,6 +495,8 @@ def refined_keep(
     rise_fraction: float = 0.25,
     peak_fraction: float = 0.2,
     lead_steps: int = 0,
+    turn_changes: np.ndarray | None = None,
+    onset_steps: int = 0,
 ) -> np.ndarray:
     """Keep mask of the two-pass rule ("refined"); stretches never cross an episode boundary.
 
@@ -485,7 +507,9 @@ def refined_keep(
     repositionings are all gentle, and whose slope noise is overestimated, loses none of them.
     Second pass: each repositioning keeps only the run of steps around its steepest one whose
     slope exceeds ``peak_fraction`` x that peak, and starts ``lead_steps`` earlier (inside its
-    episode). With rise_fraction 0, peak_fraction 0 and lead 0 this is ``hysteresis_keep``.
+    episode). Third pass (``turn_changes`` given and ``onset_steps`` > 0): each stretch reaches
+    back to the turn command's onset (``extend_to_command_onset``). With rise_fraction 0,
+    peak_fraction 0, lead 0 and no third pass this is ``hysteresis_keep``.
     """
     slope = np.asarray(slope, dtype=np.float64)
     smoothed = np.asarray(smoothed, dtype=np.float64)
@@ -519,7 +543,54 @@ def refined_keep(
         np.add.at(change, earliest, 1)
         np.add.at(change, begins, -1)
         dropped |= np.cumsum(change[:-1]) > 0
+    if turn_changes is not None and onset_steps > 0 and dropped.any():
+        steady = ~dropped & (np.abs(slope) <= tolerance)
+        if steady.any():
+            limit = float(np.quantile(np.asarray(turn_changes, dtype=np.float64)[steady], ONSET_TURN_CHANGE_QUANTILE))
+            dropped = extend_to_command_onset(dropped, turn_changes, limit, onset_steps, episode)
     return ~dropped
+
+
+def turn_change(cmd: np.ndarray, episode: np.ndarray) -> np.ndarray:
+    """Per step: how much the turn command (right minus left wheel command) changed since the
+    step before, in the command's units; 0 at each episode's first step."""
+    cmd = np.asarray(cmd, dtype=np.float64)
+    if cmd.shape[0] == 0:
+        return np.zeros(0)
+    turn = cmd[:, 0] - cmd[:, 1]
+    change = np.abs(np.diff(turn, prepend=turn[:1]))
+    episode = np.asarray(episode)
+    change[np.concatenate(([True], episode[1:] != episode[:-1]))] = 0.0
+    return change
+
+
+def extend_to_command_onset(
+    dropped: np.ndarray, turn_changes: np.ndarray, limit: float, onset_steps: int, episode: np.ndarray
+) -> np.ndarray:
+    """``dropped`` with each stretch begun at step b reaching back to the latest step j in
+    [b - onset_steps, b) of its episode whose turn change exceeds ``limit``, when no step in
+    between is dropped already: steps j .. b-1 are dropped too. A stretch with no such change
+    before it is left as it is."""
+    dropped = np.asarray(dropped, dtype=bool)
+    episode = np.asarray(episode)
+    steps = dropped.size
+    index = np.arange(steps)
+    new_episode = np.concatenate(([True], episode[1:] != episode[:-1]))
+    begins = np.flatnonzero(dropped & (new_episode | ~np.concatenate(([False], dropped[:-1]))))
+    begins = begins[~new_episode[begins]]
+    if begins.size == 0:
+        return dropped
+    last_jump = np.maximum.accumulate(np.where(np.asarray(turn_changes) > limit, index, -1))
+    last_dropped = np.maximum.accumulate(np.where(dropped, index, -1))
+    episode_start, _ = episode_bounds(episode)
+    onset = last_jump[begins - 1]
+    reach = (onset >= episode_start[begins]) & (begins - onset <= onset_steps) & (last_dropped[begins - 1] < onset)
+    if not reach.any():
+        return dropped
+    change = np.zeros(steps + 1, dtype=np.int64)
+    np.add.at(change, onset[reach], 1)
+    np.add.at(change, begins[reach], -1)
+    return dropped | (np.cumsum(change[:-1]) > 0)
 
 
 def key_distance(values: np.ndarray, key_indices, characteristic_vector: np.ndarray) -> np.ndarray:
@@ -627,8 +698,14 @@ def select(demo: DemoArrays, params: SelectionParams | None = None, **overrides)
         # keep the one whose drops stand further out of the kept steps. Judged with the default
         # two-pass rule whatever the method: the paper rule drops only the steepest middle of
         # each repositioning, too little to judge a view by (it flipped hallway seed 11 to a
-        # single beam, 0.63 / 0.20, docs/learning.md).
-        judge = params if given.method == "refined" else _in_steps(demo, replace(given, method="refined")) or params
+        # single beam, 0.63 / 0.20, docs/learning.md). And on the sensor readings alone
+        # (``onset_s`` 0): the reach back to the turn command's onset adds steps whose distance
+        # has not moved yet, most in the view that shows the onset latest, which then looks the
+        # better separated (it flipped a midline share-40 sweep set to nearest_4, 0.52 / 0.55).
+        if given.method == "refined":
+            judge = params if params.onset_s == 0.0 else replace(params, onset_s=0.0)
+        else:
+            judge = _in_steps(demo, replace(given, method="refined", onset_s=0.0)) or params
         separations = [-np.inf, -np.inf]
         results: list[SelectionResult | None] = [None, None]
         for index, (view_spec, rule) in enumerate(candidates):
@@ -723,6 +800,8 @@ def _select_in(demo: DemoArrays, params: SelectionParams, view_spec: str, key_ru
             rise_fraction=params.rise_fraction,
             peak_fraction=params.peak_fraction,
             lead_steps=int(round(params.lead_s / median_step_s(demo))) if params.lead_s > 0 else 0,
+            turn_changes=turn_change(demo.cmd, demo.episode) if params.onset_s > 0 else None,
+            onset_steps=int(round(params.onset_s / median_step_s(demo))) if params.onset_s > 0 else 0,
         )
     if not keep.any():
         raise LearningError(
