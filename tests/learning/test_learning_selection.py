@@ -14,6 +14,7 @@ from scoutd.learning.errors import LearningError
 from scoutd.learning.selection import (
     calibrate_tolerance,
     episode_bounds,
+    extend_to_command_onset,
     hysteresis_keep,
     load_sidecar,
     moving_average,
@@ -21,6 +22,7 @@ from scoutd.learning.selection import (
     save_sidecar,
     select,
     sidecar_path,
+    turn_change,
     window_slopes,
 )
 
@@ -101,9 +103,87 @@ def test_refined_starts_each_drop_earlier_by_the_lead_but_never_before_its_episo
 
 
 def test_refined_parameters_are_checked():
-    for bad in ({"rise_fraction": -0.1}, {"peak_fraction": 1.0}, {"lead_s": -1.0}, {"slope_window_s": 0.0}):
-        with pytest.raises(LearningError, match=next(iter(bad))):
+    for bad in (
+        {"rise_fraction": -0.1},
+        {"peak_fraction": 1.0},
+        {"lead_s": -1.0},
+        {"slope_window_s": 0.0},
+        {"onset_s": -0.5},
+        {"onset_s": float("nan")},
+    ):
+        with pytest.raises(LearningError, match=next(iter(bad))) as caught:
             select(wall_following(episodes=1), **bad)
+        assert "\n" not in str(caught.value)
+    with pytest.raises(LearningError, match=r"onset_s must be a number of seconds, 0 or more .*0 turns it off"):
+        select(wall_following(episodes=1), onset_s=-0.5)
+
+
+def drive_outs_whose_echo_moves_late(episodes: int = 2, steps: int = 600, seed: int = 3) -> DemoArrays:
+    """Left wall following at 10 Hz whose person swings the stick to start each drive-out 1.2 s
+    before the side sonars' reading starts to grow (the robot turns first, then moves off). Each
+    sonar holds its reading for a second between refreshes, as the ring does."""
+    rng = np.random.default_rng(seed)
+    n = episodes * steps
+    turn = rng.normal(0.0, 2.0, n)  # the hand's small wobble on the turn command
+    near = 20.0 + rng.normal(0.0, 0.5, n)
+    label = np.zeros(n, dtype=bool)
+    for episode in range(episodes):
+        for start in (100, 300, 480):
+            at = episode * steps + start
+            turn[at : at + 10] -= 80.0  # turning away from the wall
+            label[at : at + 52] = True
+            near[at + 12 : at + 52] += np.linspace(0.0, 15.0, 40)
+            near[at + 52 : at + 92] += np.linspace(15.0, 0.0, 40)
+    sonar = np.full((n, 16), 255.0)
+    step = np.arange(n)
+    for order, index in enumerate((3, 4, 5)):
+        fresh = np.round(near + rng.normal(0.0, 0.3, n))
+        sonar[:, index] = fresh[np.maximum(step - (step + 3 * order) % 10, 0)]  # held between refreshes
+    episode_ids = np.repeat(np.arange(episodes), steps)
+    return DemoArrays(
+        sonar_in=sonar,
+        cmd=np.stack((100.0 + turn / 2.0, 100.0 - turn / 2.0), axis=1),
+        episode=episode_ids,
+        t=np.tile(np.arange(steps) * 0.1, episodes) + 1000.0 * episode_ids,
+        label=label,
+        source="synthetic-late-echo",
+    )
+
+
+def test_a_drive_out_whose_command_starts_before_the_echo_moves_has_its_first_steps_dropped():
+    demo = drive_outs_whose_echo_moves_late()
+    starts = np.flatnonzero(demo.label & ~np.concatenate(([False], demo.label[:-1])))
+    first_second = np.concatenate([np.arange(s, s + 10) for s in starts])
+    just_before = np.concatenate([np.arange(s - 5, s) for s in starts])
+    sensors_only = select(demo, view="raw", onset_s=0.0)
+    assert sensors_only.keep[first_second].mean() > 0.5  # the echo has not moved yet
+    result = select(demo, view="raw")
+    assert result.params["onset_s"] == 1.5
+    assert not result.keep[first_second].any()  # the stick swung: dropped from its first step
+    assert result.keep[just_before].all()  # and not a step before it
+    assert not np.any(~result.keep & sensors_only.keep & ~demo.label)  # no new false drop
+    assert result.scores["recall"] > sensors_only.scores["recall"]
+    np.testing.assert_array_equal(select(demo, view="raw").keep, result.keep)  # deterministic
+
+
+def test_the_reach_to_the_command_onset_stays_in_its_episode_its_window_and_before_other_drops():
+    episode = np.array([0] * 13 + [1] * 3)
+    dropped = np.zeros(16, dtype=bool)
+    dropped[[5, 6, 11, 12, 14]] = True
+    changes = np.zeros(16)
+    changes[[2, 8, 12]] = 50.0  # onsets 3 steps before the first two stretches, one in episode 0's end
+    wide = extend_to_command_onset(dropped, changes, 10.0, 3, episode)
+    assert np.flatnonzero(wide).tolist() == [2, 3, 4, 5, 6, 8, 9, 10, 11, 12, 14]
+    # 3 steps back is beyond a 2-step reach; an onset above the limit only counts
+    assert np.array_equal(extend_to_command_onset(dropped, changes, 10.0, 2, episode), dropped)
+    assert np.array_equal(extend_to_command_onset(dropped, changes, 60.0, 3, episode), dropped)
+    # a change inside an earlier drop is not an onset for the next stretch
+    changes[[2, 8]] = 0.0
+    changes[6] = 50.0
+    assert np.array_equal(extend_to_command_onset(dropped, changes, 10.0, 6, episode), dropped)
+    # the turn command is right minus left; its change is 0 at each episode's first step
+    cmd = np.array([[10.0, 10.0], [30.0, 10.0], [30.0, 10.0], [0.0, 40.0]])
+    assert turn_change(cmd, np.array([0, 0, 0, 1])).tolist() == [0.0, 20.0, 0.0, 0.0]
 
 
 def test_method_paper_is_the_plain_threshold_and_an_unknown_method_is_refused():

@@ -95,7 +95,13 @@ def test_an_unsettled_choice_is_settled_by_filtering_in_both_leading_candidates(
     settled_choice = result.extra["view_choice"]
     first, second = (filter_form(s) for s in choice.scores[:2])
     candidates = [select(demo, view=v, key_mode="named", key_sensor_names=(k,)) for v, k in (first, second)]
-    separations = [drop_separation(c) for c in candidates]
+    # Judged on the sensor readings alone: without the reach back to the turn command's onset,
+    # which adds steps whose distance has not moved yet (here it changes both separations).
+    judged = [
+        select(demo, view=v, key_mode="named", key_sensor_names=(k,), onset_s=0.0) for v, k in (first, second)
+    ]
+    separations = [drop_separation(c) for c in judged]
+    assert separations != [drop_separation(c) for c in candidates]
     assert settled_choice["separations"] == separations and separations[0] > separations[1]
     assert "settled by filtering in both" in settled_choice["reason"]
     np.testing.assert_array_equal(result.keep, candidates[0].keep)
