@@ -2,7 +2,8 @@
 
 Owns: a synthetic demonstration of that size, the vectorised timing (median of several runs,
 one core) of both methods, and a straightforward per-step Python implementation of each (distance,
-centred moving average, centred least-squares slope, threshold or hysteresis) to compare with
+centred moving average, centred least-squares slope, threshold or hysteresis, the two-pass
+rule's edges and its reach back to the turn command's onset) to compare with
 and to check the masks against. Prints the
 figures and writes bench/results/filter_speed.json. Must never: assert a speed.
 
@@ -25,7 +26,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench._common import write_result  # noqa: E402  (bench scripts run from a checkout)
 from scoutd.learning.dataset import DemoArrays  # noqa: E402  (bench scripts run from a checkout)
-from scoutd.learning.selection import select  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.learning.selection import (  # noqa: E402  (bench scripts run from a checkout)
+    ONSET_TURN_CHANGE_QUANTILE,
+    select,
+)
 from scoutd.learning.views import make_view  # noqa: E402  (bench scripts run from a checkout)
 
 STEPS = 36_000
@@ -38,9 +42,15 @@ def synthetic_demo(steps: int = STEPS, episodes: int = EPISODES, seed: int = 0) 
     rng = np.random.default_rng(seed)
     t = np.arange(steps) * 0.1
     offset = np.zeros(steps)
-    for start in rng.integers(0, steps - 150, size=steps // 300):
+    excursions = rng.integers(0, steps - 150, size=steps // 300)
+    for start in excursions:
         offset[start : start + 50] += np.linspace(0, 20, 50)
         offset[start + 50 : start + 150] += np.linspace(20, 0, 100)
+    # The turn command (right minus left wheel): a small wobble, and the stick swung away from
+    # the wall for a second before each excursion's offset starts to grow.
+    turn = rng.normal(0.0, 2.0, steps)
+    for start in excursions:
+        turn[max(start - 10, 0) : start] -= 80.0
     sonar = np.full((steps, 16), 255.0)
     for i, base in ((3, 20.0), (4, 18.0), (5, 20.0), (2, 26.0), (6, 26.0)):
         sonar[:, i] = np.round(base + offset * (1.0 if i in (3, 4, 5) else 1.4) + rng.normal(0, 0.7, steps))
@@ -48,11 +58,13 @@ def synthetic_demo(steps: int = STEPS, episodes: int = EPISODES, seed: int = 0) 
     for i in (2, 6):
         sonar[rng.random(steps) < 0.3, i] = 255.0
     episode = np.repeat(np.arange(episodes), steps // episodes)
-    return DemoArrays(sonar_in=sonar, cmd=np.zeros((steps, 2)), episode=episode, t=t + episode * 1000.0)
+    cmd = np.stack((100.0 + turn / 2.0, 100.0 - turn / 2.0), axis=1)
+    return DemoArrays(sonar_in=sonar, cmd=cmd, episode=episode, t=t + episode * 1000.0)
 
 
 def python_baseline(
     sonar,
+    cmd,
     t,
     episode,
     key,
@@ -71,7 +83,8 @@ def python_baseline(
 
     ``release`` None is the paper's threshold; a number adds the hysteresis pass: a stretch of
     slopes above ``release`` is dropped when one of them exceeds ``tolerance``. ``refined`` =
-    (rise_fraction, peak_fraction, lead_steps) adds the two-pass rule's climb test and edges."""
+    (rise_fraction, peak_fraction, lead_steps, onset_steps) adds the two-pass rule's climb test,
+    edges and reach back to the turn command's onset."""
     rows = sonar.tolist()
     times = t.tolist()
     eps = episode.tolist()
@@ -124,7 +137,7 @@ def python_baseline(
             if max(slopes[i:j]) > tolerance:
                 keep[i:j] = [False] * (j - i)
         return keep
-    rise_fraction, peak_fraction, lead = refined
+    rise_fraction, peak_fraction, lead, onset = refined
     climbs = [max(smoothed[i:j]) - min(smoothed[i:j]) for i, j in stretches]
     confirmed = [max(slopes[i:j]) > tolerance for i, j in stretches]
     sure = sorted(c for c, ok in zip(climbs, confirmed, strict=True) if ok)
@@ -142,6 +155,24 @@ def python_baseline(
             last += 1
         first = max(first - lead, start[i])
         keep[first : last + 1] = [False] * (last + 1 - first)
+    if onset <= 0:
+        return keep
+    turns = [right - left for right, left in cmd.tolist()]
+    changes = [0.0 if i == start[i] else abs(turns[i] - turns[i - 1]) for i in range(n)]
+    steady = sorted(c for c, k, s in zip(changes, keep, slopes, strict=True) if k and abs(s) <= tolerance)
+    if not steady:
+        return keep
+    at = ONSET_TURN_CHANGE_QUANTILE * (len(steady) - 1)  # numpy's default (linear) quantile
+    low = int(math.floor(at))
+    limit = steady[low] + (steady[min(low + 1, len(steady) - 1)] - steady[low]) * (at - low)
+    begins = [b for b in range(n) if not keep[b] and b != start[b] and keep[b - 1]]
+    for b in begins:
+        j = b - 1
+        while j >= start[b] and b - j <= onset and keep[j]:
+            if changes[j] > limit:
+                keep[j:b] = [False] * (b - j)
+                break
+            j -= 1
     return keep
 
 
@@ -169,6 +200,7 @@ def main() -> None:
         begin = time.perf_counter()
         keep = python_baseline(
             values,
+            demo.cmd,
             demo.t,
             demo.episode,
             result.key_indices,
@@ -178,7 +210,12 @@ def main() -> None:
             result.tolerance,
             None if method == "paper" else result.params["release_k"] * result.slope_noise,
             (
-                (result.params["rise_fraction"], result.params["peak_fraction"], round(result.params["lead_s"] / 0.1))
+                (
+                    result.params["rise_fraction"],
+                    result.params["peak_fraction"],
+                    round(result.params["lead_s"] / 0.1),
+                    round(result.params["onset_s"] / 0.1),
+                )
                 if method == "refined"
                 else None
             ),
@@ -201,6 +238,15 @@ def main() -> None:
             f"(min {min(times) * 1e3:.1f} ms, target 35 ms); per-step Python {baseline_s * 1e3:.0f} ms; "
             f"speedup x{baseline_s / vector_s:.0f}; masks agree on {agree:.4%} of steps"
         )
+    refined = figures["methods"]["refined [nearest]"]
+    without, times = timed(demo, view="nearest", method="refined", onset_s=0.0)
+    refined["onset_off_median_s"] = statistics.median(times)
+    refined["onset_steps_added"] = int(np.sum(without.keep)) - int(round(refined["kept_fraction"] * STEPS))
+    print(
+        f"refined [nearest] without the reach to the turn command's onset (onset_s 0): median "
+        f"{refined['onset_off_median_s'] * 1e3:.1f} ms in the same run (with it "
+        f"{refined['vectorised_median_s'] * 1e3:.1f} ms; {refined['onset_steps_added']} steps more dropped with it)"
+    )
     _, times = timed(demo)
     figures["view_auto_median_s"] = statistics.median(times)
     print(
