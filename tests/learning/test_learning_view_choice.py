@@ -97,9 +97,7 @@ def test_an_unsettled_choice_is_settled_by_filtering_in_both_leading_candidates(
     candidates = [select(demo, view=v, key_mode="named", key_sensor_names=(k,)) for v, k in (first, second)]
     # Judged on the sensor readings alone: without the reach back to the turn command's onset,
     # which adds steps whose distance has not moved yet (here it changes both separations).
-    judged = [
-        select(demo, view=v, key_mode="named", key_sensor_names=(k,), onset_s=0.0) for v, k in (first, second)
-    ]
+    judged = [select(demo, view=v, key_mode="named", key_sensor_names=(k,), onset_s=0.0) for v, k in (first, second)]
     separations = [drop_separation(c) for c in judged]
     assert separations != [drop_separation(c) for c in candidates]
     assert settled_choice["separations"] == separations and separations[0] > separations[1]
