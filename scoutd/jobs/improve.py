@@ -140,13 +140,17 @@ class ImprovePlan:
     rate_hz: float = 10.0
     #: Runs in the test world per round, the emulator (and the person) seeded 7, 8, ... (the same
     #: seeds each round: only the model changes). One run is one draw of sonar noise; alerts
-    #: are counted per run, as means over these.
-    runs_per_round: int = 3
+    #: are counted per run, as means over these. Six, not three: alerts come one or two a run,
+    #: and round 1 learns only what round 0's hand-overs covered, so with three runs the
+    #: halving goal turned on one run's luck (docs/learning.md §7, fourth pass: room
+    #: 0.67 -> 1.67 with 3 runs, 1.00 -> 0.17 with 6).
+    runs_per_round: int = 6
     first_sim_seed: int = 7
     #: Runs on the original task per round, seeded as the test runs: one 60 s run's error
     #: (about 1 cm) moves by millimetres from one noise draw to the next, so a 10 % goal is
-    #: judged on the mean of several, with its spread.
-    original_runs: int = 3
+    #: judged on the mean of several, with its spread (six: with three the ratio's standard
+    #: error was 0.14-0.21, wider than the 10 % goal).
+    original_runs: int = 6
     #: False (default): every retraining keeps the view round 0 chose from the base
     #: demonstrations (as ``train --view VIEW``), so the key sensors keep describing the taught
     #: task. True: each retraining chooses again (``--view auto``) over base plus interventions.
@@ -183,7 +187,7 @@ class ImproveRequest(JobRequest):
     out: str | None = None
     reselect_view: bool = False
     validation: str = "apart"
-    #: Runs in the test world per round; None: the plan's (3, or 1 with ``quick``).
+    #: Runs in the test world per round; None: the plan's (6, or 1 with ``quick``).
     runs: int | None = None
 
     def validate(self) -> None:

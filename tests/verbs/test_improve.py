@@ -122,10 +122,10 @@ def test_the_paper_experiments_refuse_the_improve_options(tmp_path, run_cli):
 def test_runs_per_round_is_a_parameter_that_quick_does_not_override():
     from scoutd.jobs.improve import ImprovePlan, ImproveRequest
 
-    assert ImproveRequest().plan().runs_per_round == ImprovePlan.runs_per_round == 3
+    assert ImproveRequest().plan().runs_per_round == ImprovePlan.runs_per_round == 6
     assert ImproveRequest(quick=True).plan().runs_per_round == 1
-    assert ImproveRequest(quick=True, runs=6).plan().runs_per_round == 6
-    assert ImproveRequest(runs=6).plan().runs_per_round == 6
+    assert ImproveRequest(quick=True, runs=4).plan().runs_per_round == 4
+    assert ImproveRequest(runs=2).plan().runs_per_round == 2
 
 
 def _fake_run(truth, bumper, by_person, alerts=(), interventions=()):
