@@ -21,7 +21,13 @@ import numpy as np
 
 from scoutd.learning.dataset import DemoArrays
 from scoutd.learning.errors import LearningError
-from scoutd.learning.selection import SelectionResult, calibrate_tolerance, episode_bounds, window_slopes
+from scoutd.learning.selection import (
+    SelectionResult,
+    calibrate_tolerance,
+    episode_bounds,
+    moving_average,
+    window_slopes,
+)
 from scoutd.learning.views import EVERY_OTHER_SONAR, make_view
 
 DEGRADING = "degrading"
@@ -43,6 +49,9 @@ DEFAULT_WINDOW = 20
 #: Steps the trend rule's slope is fitted over (None: the level window).
 DEFAULT_SLOPE_WINDOW: int | None = None
 DEFAULT_MIN_DWELL = 10
+#: Steps of the trailing mean the trend rule's distance is smoothed over before both of its
+#: tests (1 = the raw distance).
+DEFAULT_SMOOTH_STEPS = 1
 DEFAULT_QUANTILE = 0.95
 DEFAULT_MARGIN = 1.5
 DEFAULT_CLEAR_QUANTILE = 0.75
@@ -129,6 +138,14 @@ def _ls_slope(x: np.ndarray, y: np.ndarray) -> float:
     x = x - x.mean()
     sxx = float(x @ x)
     return float(x @ (y - y.mean()) / sxx) if sxx > 0 else 0.0
+
+
+def check_smooth_steps(smooth_steps) -> None:
+    """One clear error for a bad smoothing of the trend rule's distance."""
+    if isinstance(smooth_steps, bool) or not isinstance(smooth_steps, (int, np.integer)) or smooth_steps < 1:
+        raise LearningError(
+            f"smooth_steps must be a whole number of steps >= 1 (1 = the raw distance), got {smooth_steps!r}"
+        )
 
 
 class AlertLatch:
@@ -269,6 +286,7 @@ class OnlineMonitor:
         min_dwell: int = DEFAULT_MIN_DWELL,
         slope_tol: float = 0.0,
         slope_window: int | None = None,
+        smooth_steps: int = DEFAULT_SMOOTH_STEPS,
         input_low=None,
         input_high=None,
         base_sonars=EVERY_OTHER_SONAR,
@@ -286,6 +304,7 @@ class OnlineMonitor:
             raise LearningError(f"monitor slope window must be >= 2 steps to fit a slope, got {slope_window}")
         if min_dwell < 1:
             raise LearningError(f"min_dwell must be >= 1 step, got {min_dwell}")
+        check_smooth_steps(smooth_steps)
         clear_level = threshold if clear_level is None else clear_level
         if clear_level > threshold:
             raise LearningError(f"clear level {clear_level:g} must not exceed the threshold {threshold:g}")
@@ -299,6 +318,7 @@ class OnlineMonitor:
         self.slope_window = int(slope_window)
         self.min_dwell = int(min_dwell)
         self.slope_tol = float(slope_tol)
+        self.smooth_steps = int(smooth_steps)
         self.base_sonars = list(base_sonars)
         self.input_low = None if input_low is None else np.asarray(input_low, dtype=np.float64)
         self.input_high = None if input_high is None else np.asarray(input_high, dtype=np.float64)
@@ -334,6 +354,8 @@ class OnlineMonitor:
             slope_tol=calibration["slope_tol"],
             # bundles written before the slope window was its own setting fitted over the window
             slope_window=calibration.get("slope_window", calibration["window"]),
+            # bundles written before the smoothing: the raw distance
+            smooth_steps=calibration.get("smooth_steps", DEFAULT_SMOOTH_STEPS),
             input_low=calibration.get("input_low"),
             input_high=calibration.get("input_high"),
             base_sonars=calibration.get("base_sonars", EVERY_OTHER_SONAR),
@@ -346,6 +368,7 @@ class OnlineMonitor:
         history = max(self.window, self.slope_window)
         self._times: deque[float] = deque(maxlen=history)
         self._distances: deque[float] = deque(maxlen=history)
+        self._raw: deque[float] = deque(maxlen=self.smooth_steps)
         self._previous: tuple[np.ndarray, float] | None = None
         self._level_min: float | None = None
         self._step = -1
@@ -377,8 +400,10 @@ class OnlineMonitor:
         distance = float(np.sqrt(diff @ diff))
         self.last_distance = distance
         self.last_key_values = tuple(float(v) for v in values[self.key_indices])
+        self._raw.append(distance)
         self._times.append(now)
-        self._distances.append(distance)
+        # The trend rule's distance: the trailing mean over smooth_steps (the raw one at 1).
+        self._distances.append(sum(self._raw) / len(self._raw))
         times, distances = np.array(self._times), np.array(self._distances)
         slope = _ls_slope(times[-self.slope_window :], distances[-self.slope_window :]) if len(self._times) > 1 else 0.0
         # Both windows full: a slope fitted over fewer steps than its tolerance was set for is noisier.
@@ -501,6 +526,7 @@ def calibrate_monitor(
     min_dwell: int = DEFAULT_MIN_DWELL,
     slope_k: float = 4.0,
     slope_window: int | None = DEFAULT_SLOPE_WINDOW,
+    smooth_steps: int = DEFAULT_SMOOTH_STEPS,
     range_margin_in: float = 6.0,
     range_margin_fraction: float = 0.1,
     return_fraction: float = DEFAULT_RETURN_FRACTION,
@@ -533,6 +559,7 @@ def calibrate_monitor(
     if not (0.0 < clear_quantile <= quantile < 1.0) or margin <= 0:
         raise LearningError("need 0 < clear_quantile <= quantile < 1 and margin > 0")
     check_envelope_settings(envelope, envelope_quantile, envelope_margin, envelope_dwell)
+    check_smooth_steps(smooth_steps)
     kept = selection.distance[keep]
     episode = None if demo is None else np.asarray(demo.episode)
     if episode is not None and episode.shape != keep.shape:
@@ -564,6 +591,7 @@ def calibrate_monitor(
         "clear_level": clear_level,
         "window": int(window),
         "slope_window": int(window if slope_window is None else slope_window),
+        "smooth_steps": int(smooth_steps),
         "min_dwell": int(min_dwell),
         "slope_tol": 0.0,
         "quantiles": levels(kept),
@@ -578,6 +606,7 @@ def calibrate_monitor(
             "clear_quantile": clear_quantile,
             "slope_k": slope_k,
             "slope_window": slope_window,
+            "smooth_steps": int(smooth_steps),
             "range_margin_in": range_margin_in,
             "range_margin_fraction": range_margin_fraction,
             "return_fraction": return_fraction,
@@ -597,13 +626,13 @@ def calibrate_monitor(
     if long_enough.any():
         # Episodes shorter than the windows never fill them on-line either; leave them out.
         idx = np.flatnonzero(long_enough)
-        slopes = window_slopes(
-            selection.distance[idx],
-            np.asarray(demo.t, float)[idx],
-            fit,
-            np.searchsorted(idx, start[idx]),
-            np.searchsorted(idx, end[idx]),
-        )
+        first, last = np.searchsorted(idx, start[idx]), np.searchsorted(idx, end[idx])
+        # The distance the rule sees on-line, smoothed as it will be there (a centred mean has
+        # the trailing one's noise; only its lag differs).
+        distance = selection.distance[idx]
+        if smooth_steps > 1:
+            distance = moving_average(distance, int(smooth_steps), first, last)
+        slopes = window_slopes(distance, np.asarray(demo.t, float)[idx], fit, first, last)
         # The noise of the window slope while holding the task: the settled steps' slopes (a
         # trend must stand out of that), not the kept steps', whose corrections widen it.
         calibration["slope_tol"] = calibrate_tolerance(slopes[basis_mask[idx]], "core", slope_k)[0]

@@ -208,8 +208,8 @@ def test_inputs_are_named_as_people_say_them(name, label):
 # -- the trend rule (paper §4) and the threshold from the settled steps --------------------------
 
 
-def _trend_monitor(**settings):
-    return OnlineMonitor([16.0], [4], "raw", threshold=4.0, clear_level=2.0, slope_tol=0.5, **settings)
+def _trend_monitor(slope_tol=0.5, **settings):
+    return OnlineMonitor([16.0], [4], "raw", threshold=4.0, clear_level=2.0, slope_tol=slope_tol, **settings)
 
 
 def _flat_noisy(seed, steps=600, level_in=16.0, noise_in=0.7):
@@ -345,3 +345,64 @@ def test_calibration_fits_the_slope_tolerance_over_the_slope_window_and_ships_it
     assert OnlineMonitor.from_calibration(longer).slope_window == 40
     old = {k: v for k, v in longer.items() if k != "slope_window"}  # a bundle from before the setting
     assert OnlineMonitor.from_calibration(old).slope_window == old["window"]
+
+
+# -- the trend rule's distance smoothed over a sonar ring ------------------------------------------
+
+
+def _held_readings(seed, steps=600, level_in=22.0, noise_in=0.5, rise_in_per_s=0.0, start=300, ring_steps=10):
+    """Sonar 4 as the robot reports it: a noisy whole-inch reading once a ring (every 10 steps at
+    10 Hz), held until its transducer fires again; from ``start`` a rise of ``rise_in_per_s``."""
+    rng = np.random.default_rng(seed)
+    stream = np.full((steps, 16), 255.0)
+    true_in = level_in + np.clip(np.arange(steps) - start, 0, None) * rise_in_per_s * 0.1
+    fired = np.arange(steps) // ring_steps * ring_steps  # the step each held reading was taken at
+    stream[:, 4] = np.round(true_in[fired] + rng.normal(0.0, noise_in, steps)[fired])
+    return stream
+
+
+def test_a_distance_smoothed_over_a_ring_keeps_a_flat_held_high_distance_quiet():
+    t = np.arange(600) * 0.1
+    streams = [_held_readings(seed) for seed in range(20)]  # 6 in off: level test holds throughout
+    # Fitted over the raw held readings, a 20-step slope is a jump between two or three readings:
+    # at this tolerance one reading's noise lifts it past in most of these 60 s series.
+    raw = sum(bool(replay(_trend_monitor(slope_tol=1.45), s, t)) for s in streams)
+    assert raw >= 5
+    # Smoothed over one ring the held readings become a line between them: quiet in every series.
+    assert [replay(_trend_monitor(slope_tol=1.45, smooth_steps=10), s, t) for s in streams] == [[]] * 20
+
+
+def test_a_distance_smoothed_over_a_ring_still_catches_a_slow_noisy_rise_soon_after_the_threshold():
+    t = np.arange(600) * 0.1
+    crossing = 300 + int(np.ceil(4.0 / 0.15))  # 16 in + 1.5 in/s passes the 4 in threshold here
+    for seed in range(20):
+        stream = _held_readings(seed, level_in=16.0, rise_in_per_s=1.5)
+        [alert] = replay(_trend_monitor(slope_tol=1.45, smooth_steps=10), stream, t)
+        assert alert.kind == DEGRADING and alert.slope > 1.45
+        # one level window (20 steps), the ring's hold and the mean's lag (10 each), noise aside
+        assert crossing <= alert.step <= crossing + 50, seed
+
+
+def test_calibration_fits_the_slope_tolerance_on_the_smoothed_distance_and_ships_the_smoothing():
+    demo = wall_following()
+    selection = select(demo, **SYNTHETIC_FILTER)
+    raw = calibrate_monitor(selection, demo=demo)
+    smoothed = calibrate_monitor(selection, demo=demo, smooth_steps=10)
+    assert raw["smooth_steps"] == 1 and smoothed["smooth_steps"] == smoothed["settings"]["smooth_steps"] == 10
+    # the same steps' noise, averaged: a lower 4-sigma tolerance; the threshold is the raw one
+    assert 0 < smoothed["slope_tol"] < raw["slope_tol"]
+    assert smoothed["threshold"] == raw["threshold"]
+    assert OnlineMonitor.from_calibration(smoothed).smooth_steps == 10
+    old = {k: v for k, v in smoothed.items() if k != "smooth_steps"}  # a bundle from before the setting
+    assert OnlineMonitor.from_calibration(old).smooth_steps == 1
+
+
+@pytest.mark.parametrize("value", [0, -3, 2.5, True, "10"])
+def test_a_bad_smoothing_is_one_clear_error_naming_the_setting(value):
+    said = "smooth_steps must be a whole number of steps >= 1 (1 = the raw distance)"
+    demo = wall_following()
+    selection = select(demo, **SYNTHETIC_FILTER)
+    with pytest.raises(LearningError, match=re.escape(said)):
+        calibrate_monitor(selection, demo=demo, smooth_steps=value)
+    with pytest.raises(LearningError, match=re.escape(said)):
+        _trend_monitor(smooth_steps=value)
