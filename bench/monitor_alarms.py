@@ -155,23 +155,28 @@ END_ZONE_M = 1.0
 ON_PATH_M = 0.2
 #: Other calibrations of the trend rule, replayed over every run's recorded sonar (the run itself
 #: is driven with the shipped one; with on-alert continue an alert never changes the driving, so a
-#: replayed calibration sees exactly what it would have shipped with): (name, level window steps,
-#: threshold margin, slope k, slope window steps; None = the level window).
-TREND_VARIANTS = (
-    ("shipped", 20, 1.5, 4.0, None),
-    ("paper: slope > 0", 20, 1.5, 0.0, None),
-    ("window 10, slope > 0", 10, 1.5, 0.0, None),
-    ("window 10", 10, 1.5, 4.0, None),
-    ("margin 1.25", 20, 1.25, 4.0, None),
-    ("slope k 2", 20, 1.5, 2.0, None),
-    ("slope k 3", 20, 1.5, 3.0, None),
-    ("window 10, margin 1.25, k 2", 10, 1.25, 2.0, None),
-    ("slope over 30 steps", 20, 1.5, 4.0, 30),
-    ("slope over 40 steps", 20, 1.5, 4.0, 40),
-    ("slope over 60 steps", 20, 1.5, 4.0, 60),
-    ("slope over 40 steps, k 3", 20, 1.5, 3.0, 40),
-    ("window 10, slope over 40 steps", 10, 1.5, 4.0, 40),
-)
+#: replayed calibration sees exactly what it would have shipped with): name -> the settings of
+#: ``calibrate_monitor`` it changes (window: level window steps; margin: threshold margin;
+#: slope_k; slope_window: steps the slope is fitted over; smooth_steps: trailing mean of the
+#: distance, 10 = one sonar ring).
+TREND_VARIANTS = {
+    "shipped": {},
+    "paper: slope > 0": {"slope_k": 0.0},
+    "window 10": {"window": 10},
+    "margin 1.25": {"margin": 1.25},
+    "slope k 3": {"slope_k": 3.0},
+    "slope k 2": {"slope_k": 2.0},
+    "slope over 30 steps": {"slope_window": 30},
+    "slope over 60 steps": {"slope_window": 60},
+    "smoothed 5 steps, k 3.5": {"smooth_steps": 5, "slope_k": 3.5},
+    "smoothed 10 steps": {"smooth_steps": 10},
+    "smoothed 10 steps, k 3.75": {"smooth_steps": 10, "slope_k": 3.75},
+    "smoothed 10 steps, k 3.5": {"smooth_steps": 10, "slope_k": 3.5},
+    "smoothed 10 steps, k 3": {"smooth_steps": 10, "slope_k": 3.0},
+    "smoothed 10, slope over 25, k 3.75": {"smooth_steps": 10, "slope_window": 25, "slope_k": 3.75},
+    "smoothed 10, slope over 30": {"smooth_steps": 10, "slope_window": 30},
+    "smoothed 20 steps, k 3.5": {"smooth_steps": 20, "slope_k": 3.5},
+}
 
 
 # -- the training pipeline, in-process --------------------------------------------------------
@@ -225,23 +230,20 @@ def train_policy(
         "layer_sizes": list(trained.layer_sizes),
         "demo_x_range_m": [float(demo.pose[:, 0].min()), float(demo.pose[:, 0].max())],
         "monitor": {
-            k: calibration[k] for k in ("threshold", "clear_level", "window", "slope_window", "min_dwell", "slope_tol")
+            k: calibration[k] for k in ("threshold", "clear_level", "window", "slope_window", "smooth_steps", "min_dwell", "slope_tol")
         },
         "trend_variants": {
-            name: calibrate_monitor(
-                selection,
-                trained.train_mask | trained.val_mask,
-                demo=demo,
-                window=window,
-                margin=margin,
-                slope_k=k,
-                slope_window=slope_window,
-            )
-            for name, window, margin, k, slope_window in TREND_VARIANTS
+            name: calibrate_monitor(selection, trained.train_mask | trained.val_mask, demo=demo, **settings)
+            for name, settings in TREND_VARIANTS.items()
         },
     }
     for variant in summary["trend_variants"].values():
         variant.pop("kept_distances")
+    if os.environ.get("MONITOR_ALARMS_DUMP"):
+        import pickle
+
+        with open(Path(os.environ["MONITOR_ALARMS_DUMP"]) / f"train-{task}.pkl", "wb") as fh:
+            pickle.dump({"demo": demo, "selection": selection, "keep": trained.train_mask | trained.val_mask}, fh)
     return bundle_path, summary
 
 
@@ -496,6 +498,7 @@ def drive(job: dict) -> dict:
         "key_sonars_differ": change,
         **departures,
         "trend_variants": trend_variants,
+        **({"sonar": np.asarray(trace.sonar, float), "t": t} if os.environ.get("MONITOR_ALARMS_DUMP") else {}),
         "alerts": [
             {
                 "t": a["t"],
@@ -698,7 +701,7 @@ def variant_figures(clean_runs: list[dict], covered_x_m: float, degradation_runs
     """Per trend-rule calibration: clean false alarms per hour, and per world the delay of its first
     counted alert (from the bench's change) and the runs within 3 s."""
     out = {}
-    for name, *_ in TREND_VARIANTS:
+    for name in TREND_VARIANTS:
         watched_s, false_alarms = 0.0, 0
         for run in clean_runs:
             end = _passed_x(run, covered_x_m)
@@ -822,6 +825,11 @@ def main() -> None:
                                 flush=True,
                             )
             degradation_runs = [f.result() for f in pending]
+    if os.environ.get("MONITOR_ALARMS_DUMP"):
+        import pickle
+
+        with open(Path(os.environ["MONITOR_ALARMS_DUMP"]) / "runs.pkl", "wb") as fh:
+            pickle.dump({"clean": clean_runs, "degradation": degradation_runs, "covered": covered}, fh)
     clean = {task: clean_figures(clean_runs[task], covered[task]) for task in tasks}
     degradation = {w: degradation_figures(w, [r for r in degradation_runs if r["world"] == w]) for w in worlds}
     variants = {
