@@ -56,6 +56,10 @@ physics), so the default two hours are about 8 CPU-minutes plus training; ``--cl
 gives a quick look, ``--worlds`` runs only some worlds (and their tasks).
 
     .venv/bin/python bench/monitor_alarms.py [--clean-hours 1] [--workers 2] [--seeds 6] [--worlds W ...]
+
+With ``MONITOR_ALARMS_DUMP=DIR`` set, the training of each task (demonstration, selection, kept
+steps: ``train-TASK.pkl``) and every run with its recorded sonar (``runs.pkl``) are pickled into
+DIR, so that other trend-rule calibrations can be replayed offline without driving again.
 """
 
 from __future__ import annotations
