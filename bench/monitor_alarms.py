@@ -234,7 +234,8 @@ def train_policy(
         "layer_sizes": list(trained.layer_sizes),
         "demo_x_range_m": [float(demo.pose[:, 0].min()), float(demo.pose[:, 0].max())],
         "monitor": {
-            k: calibration[k] for k in ("threshold", "clear_level", "window", "slope_window", "smooth_steps", "min_dwell", "slope_tol")
+            k: calibration[k]
+            for k in ("threshold", "clear_level", "window", "slope_window", "smooth_steps", "min_dwell", "slope_tol")
         },
         "trend_variants": {
             name: calibrate_monitor(selection, trained.train_mask | trained.val_mask, demo=demo, **settings)

@@ -268,9 +268,11 @@ class OnlineMonitor:
     window: the level window in steps (every distance in it above the threshold).
     slope_window: the steps the least-squares slope is fitted over, ending at the newest (None =
         ``window``); longer than the window it also sees the rise into the threshold, with less
-        noise per second. slope_tol: that slope (per second when times are given, else per step)
-        must exceed this. input_low / input_high: allowed range of each
-        policy input (base sonars then key sensors), margins already applied; None = no guard.
+        noise per second. smooth_steps: the trailing mean the distance of both tests is taken
+        over (1 = raw; 10 = one sonar ring, which turns held readings into a line between them;
+        the calm test after an alert stays on the raw distance). slope_tol: that slope (per
+        second when times are given, else per step) must exceed this. input_low / input_high:
+        allowed range of each policy input (base sonars then key sensors), margins already applied; None = no guard.
     envelope: the envelope rule over the same inputs (``InputEnvelopeGuard``); None = off.
     """
 
@@ -542,7 +544,8 @@ def calibrate_monitor(
     level = ``clear_quantile`` of them (capped at 0.9 x threshold). With too few settled steps
     the steady kept steps are used instead (``threshold_basis`` says which). With ``demo`` also:
     the slope tolerance (``slope_k`` x the noise sigma of the slopes of the raw distance fitted
-    over ``slope_window`` steps (None: the level window) on the same steps, per second), the
+    over ``slope_window`` steps (None: the level window) on the same steps, per second, after
+    the trailing mean over ``smooth_steps`` the monitor will apply), the
     per-input training range widened by max(range_margin_in, fraction x span), and (``envelope``
     true, the default) the envelope rule's bounds: the ``envelope_quantile`` and 1 - it of each
     input over the kept steps, widened by ``envelope_margin`` (input units), held
