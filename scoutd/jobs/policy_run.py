@@ -340,8 +340,11 @@ class PolicyRun:
         bumper = self.loop.last_state.bumper if self.loop.last_state is not None else None
         self.listeners.emit("contact", f"contact at t={self.loop.clock.now():.1f} s (bumper {bumper}): lifted clear")
         log.warning("event=contact_lifted_clear bumper=%s true_pose=%s", bumper, contact)
+        lift = self._lift_clear
+        if lift is None:
+            return
         try:
-            self._lift_clear(contact)
+            lift(contact)
         except ValueError as exc:
             log.error("event=lift_clear_failed error=%r", str(exc))
             self._lift_clear = None  # the contact stays latched, as in any run
@@ -356,7 +359,9 @@ class PolicyRun:
 
     def _open_contact_request(self, contact, bumper) -> str:
         """A contact is a request for help, logged as an alert's is (its id, or "no-request")."""
-        history = next((listener.history for listener in self._listeners if isinstance(listener, MonitorListener)), [])
+        history: deque = next(
+            (listener.history for listener in self._listeners if isinstance(listener, MonitorListener)), deque()
+        )
         if self.requests is None:
             return "no-request"
         request_id = self.requests.open_request(
@@ -731,12 +736,14 @@ def run_policy(
             handover = chosen.source
             out_dir.mkdir(parents=True, exist_ok=True)
         lift = None
-        if request.lift_clear:
+        if request.lift_clear and robot.sim is not None and world is not None:  # a --sim run (checked above)
             from sim_backend.demonstrators import lift_clear
             from sim_backend.world import Pose
 
+            sim, lift_world = robot.sim, world
+
             def lift(contact) -> None:
-                robot.sim.robot.place(lift_clear(world, request.task, Pose(*contact)))
+                sim.robot.place(lift_clear(lift_world, request.task, Pose(*contact)))
 
         job = PolicyRunJob(
             request,
