@@ -60,7 +60,8 @@ def run_figure(
     path_xy: np.ndarray, alerts_xy: list, *, title: str, world=None, ideal_path=None, handover: np.ndarray | None = None
 ) -> Figure:
     """One run: the path (the stretches a person drove after a hand-over in another colour),
-    the ideal path, the walls and a line at each monitor alert.
+    the ideal path, the walls and a mark where each monitor alert came (at the true pose; a
+    full-height line there read as a wall in worlds whose path turns, such as the room).
 
     ``handover`` is a bool per point of ``path_xy``, True while a person had control.
     """
@@ -94,7 +95,6 @@ def run_figure(
                 )
             )
     for x, y in alerts_xy:
-        ax.axvline(x, color=ALERT_COLOUR, linewidth=0.8, alpha=0.6, zorder=2)
         ax.plot(x, y, marker="X", markersize=8, color=ALERT_COLOUR, markeredgecolor="white", zorder=6)
     if alerts_xy:
         handles.append(
@@ -105,7 +105,7 @@ def run_figure(
                 markersize=8,
                 color=ALERT_COLOUR,
                 markeredgecolor="white",
-                linewidth=0.8,
+                linestyle="none",
                 label=f"monitor alert ({len(alerts_xy)})",
             )
         )

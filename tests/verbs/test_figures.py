@@ -13,6 +13,7 @@ from matplotlib.colors import to_rgba
 from scoutd.learning.selection import select
 from scoutd.reports.filter_plots import deviation_figure, selection_figure
 from scoutd.reports.run_plots import (
+    ALERT_COLOUR,
     PERSON_COLOUR,
     RunPath,
     comparison_figure,
@@ -126,6 +127,10 @@ def test_run_figure_draws_the_hand_over_stretch_apart():
     labels = _legend_labels(ax.get_legend())
     assert "person driving after a hand-over (1x)" in labels and "monitor alert (1)" in labels
     assert "network driving" in labels
+    # The alert is one mark where it came, not a line across the axes (which in the room's
+    # loop read as walls).
+    alert_lines = [line for line in ax.get_lines() if np.allclose(to_rgba(line.get_color()), to_rgba(ALERT_COLOUR))]
+    assert [(list(line.get_xdata()), list(line.get_ydata())) for line in alert_lines] == [([xy[19, 0]], [xy[19, 1]])]
     # With no hand-over nothing is drawn or named for it.
     plain = run_figure(xy, [], title="m.pt", handover=np.zeros(40, dtype=bool)).axes[0]
     assert not any("hand-over" in label for label in _legend_labels(plain.get_legend()))
