@@ -159,13 +159,21 @@ def python_baseline(
         return keep
     turns = [right - left for right, left in cmd.tolist()]
     changes = [0.0 if i == start[i] else abs(turns[i] - turns[i - 1]) for i in range(n)]
-    steady = sorted(c for c, k, s in zip(changes, keep, slopes, strict=True) if k and abs(s) <= tolerance)
+    begins = [b for b in range(n) if not keep[b] and b != start[b] and keep[b - 1]]
+    searched = [False] * n  # the steps the reach searches ("clear": not in the onset limit's reference)
+    for b in begins:
+        for j in range(max(b - onset, start[b]), b):
+            searched[j] = True
+    steady = sorted(
+        c
+        for c, k, s, w in zip(changes, keep, slopes, searched, strict=True)
+        if k and abs(s) <= tolerance and not w
+    )
     if not steady:
         return keep
     at = ONSET_TURN_CHANGE_QUANTILE * (len(steady) - 1)  # numpy's default (linear) quantile
     low = int(math.floor(at))
     limit = steady[low] + (steady[min(low + 1, len(steady) - 1)] - steady[low]) * (at - low)
-    begins = [b for b in range(n) if not keep[b] and b != start[b] and keep[b - 1]]
     for b in begins:
         j = b - 1
         while j >= start[b] and b - j <= onset and keep[j]:

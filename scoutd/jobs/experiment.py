@@ -31,9 +31,11 @@ from scoutd.jobs.request import JobRequest, RequestError, check_at_least, check_
 from scoutd.learning.selection import SelectionParams
 
 if TYPE_CHECKING:  # imported where the experiment runs: the emulator is loaded only then
+    from scoutd.jobs.policy_run import Trace
+    from scoutd.learning.metrics import RunMetrics
     from scoutd.robot import RobotHandle
     from sim_backend.protocol_scoutsim import Serial as EmulatorPort
-    from sim_backend.world import Pose
+    from sim_backend.world import Pose, World
 
 SELECTIONS = ("none", "auto", "truth")
 SELECTION_TITLES = {"none": "non-filtered", "auto": "filtered", "truth": "hand filtered"}
@@ -175,20 +177,44 @@ def record_set(plan: ExperimentPlan, set_index: int, out_dir: Path) -> Path:
         robot.close()
 
 
+def drive_network(plan: ExperimentPlan, model_path: Path, test_world: World) -> tuple[RunMetrics, Trace]:
+    """The network saved at ``model_path`` driven as the experiment drives it: in
+    ``plan.test_world`` from the task's start, on the simulator seeded 7, for ``plan.run_time_s``,
+    alerts reported and driven through. Returns its metrics against ``test_world`` and its trace."""
+    from scoutd.jobs.policy_run import PolicyRun, RunOptions
+    from scoutd.learning.bundle import load_bundle
+    from scoutd.robot import open_robot, sim_url
+    from scoutd.runtime.loop import ConnectSettings, ControlLoop
+    from scoutd.runtime.safety import SafetyLayer
+
+    bundle = load_bundle(model_path)
+    robot = open_robot(sim_url(plan.test_world, seed=7))
+    try:
+        _emulator(robot).robot.place(test_world.task_start(plan.task))
+        loop = ControlLoop(robot.driver, SafetyLayer(), clock=robot.clock, connect=ConnectSettings(zero_odometry=True))
+        run = PolicyRun(
+            loop,
+            bundle,
+            str(model_path),
+            RunOptions(duration_s=plan.run_time_s, on_alert="continue", task=plan.task),
+            true_pose=robot.true_pose,
+        )
+        trace = run.run()
+        return run.metrics(test_world), trace
+    finally:
+        robot.close()
+
+
 def run_experiment(plan: ExperimentPlan, out_dir: Path, *, listeners: Listeners | None = None) -> ExperimentResult:
     """Record, filter, train and run as ``plan`` says, into ``out_dir`` (report.md, report.json,
     trajectories.png, the recordings and models). Each demonstration set and training set done
     is a ``set`` event."""
-    from scoutd.jobs.policy_run import PolicyRun, RunOptions
-    from scoutd.learning.bundle import BUNDLE_SUFFIX, load_bundle, save_bundle
+    from scoutd.learning.bundle import BUNDLE_SUFFIX, save_bundle
     from scoutd.learning.monitor import calibrate_monitor
     from scoutd.learning.selection import save_sidecar, select
     from scoutd.learning.train import train
     from scoutd.reports.run_plots import RunPath, plot_comparison
-    from scoutd.robot import open_robot, sim_url
-    from scoutd.runtime.loop import ConnectSettings, ControlLoop
     from scoutd.runtime.recording import load_demo_arrays
-    from scoutd.runtime.safety import SafetyLayer
     from sim_backend.world import World
 
     listeners = listeners or Listeners()
@@ -234,24 +260,7 @@ def run_experiment(plan: ExperimentPlan, out_dir: Path, *, listeners: Listeners 
             for index, seed_info in enumerate(trained.per_seed):
                 model_path = out_dir / "models" / f"set{set_index}-{sel}-seed{seed_info['seed']}{BUNDLE_SUFFIX}"
                 save_bundle(model_path, trained, selection, calibration, network_index=index)
-                bundle = load_bundle(model_path)
-                robot = open_robot(sim_url(plan.test_world, seed=7))
-                try:
-                    _emulator(robot).robot.place(test_world.task_start(plan.task))
-                    loop = ControlLoop(
-                        robot.driver, SafetyLayer(), clock=robot.clock, connect=ConnectSettings(zero_odometry=True)
-                    )
-                    run = PolicyRun(
-                        loop,
-                        bundle,
-                        str(model_path),
-                        RunOptions(duration_s=plan.run_time_s, on_alert="continue", task=plan.task),
-                        true_pose=robot.true_pose,
-                    )
-                    trace = run.run()
-                    metrics = run.metrics(test_world)
-                finally:
-                    robot.close()
+                metrics, trace = drive_network(plan, model_path, test_world)
                 xy = np.asarray([p for p in trace.truth if p is not None])[:, :2] if trace.truth else np.zeros((0, 2))
                 results.append(
                     {

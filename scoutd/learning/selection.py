@@ -56,6 +56,7 @@ __all__ = [
     "turn_change",
     "extend_to_command_onset",
     "ONSET_TURN_CHANGE_QUANTILE",
+    "ONSET_REFERENCES",
     "drop_separation",
     "SELECTION_METHODS",
     "DEFAULT_SLOPE_WINDOW_S",
@@ -75,6 +76,12 @@ DEFAULT_SLOPE_WINDOW_S = {"refined": 4.0, "hysteresis": 3.0, "paper": 3.0}
 #: a manoeuvre's onset when it is larger than this quantile of the changes on the steady steps
 #: (kept by the sensor rule, |slope| within the tolerance) of the same demonstration.
 ONSET_TURN_CHANGE_QUANTILE = 0.99
+#: Which steady steps set that quantile. "clear" (default): those not within ``onset_s`` before a
+#: dropped stretch, i.e. outside the windows the reach searches, so the onsets it looks for do not
+#: set its own limit. "steady": every steady step (before issue 13 §3's share-40 round: a person
+#: who repositions every 3-5 s has more than 1 % of the steady steps at a drive-out's onset, so
+#: the 99 % quantile was the onsets' own size and the reach missed a third of them).
+ONSET_REFERENCES = ("clear", "steady")
 
 
 @dataclass(frozen=True)
@@ -142,6 +149,8 @@ class SelectionParams:
     #: robot turns for up to 1.5 s before the nearest echo moves. 0 = off (sensors only).
     #: 1.5 s was chosen on seeds 1-6 (worst of the eight figures 0.899 -> 0.909; docs/learning.md).
     onset_s: float = 1.5
+    #: The steady steps whose turn changes set the onset limit (``ONSET_REFERENCES``).
+    onset_reference: str = "clear"
     #: At an episode's first and last half-window the slope window is cut to the episode, but
     #: to no less than this fraction of its length (then it shifts inward). 1 = it always shifts
     #: whole (before issue 13 §1 again): a drive-out begun in an episode's last 2 s then shared the
@@ -169,6 +178,11 @@ class SelectionParams:
             raise LearningError(
                 f"onset_s must be a number of seconds, 0 or more (how far a drop may reach back to the turn "
                 f"command's onset; 0 turns it off), got {self.onset_s}"
+            )
+        if self.onset_reference not in ONSET_REFERENCES:
+            raise LearningError(
+                f"onset_reference must be one of {', '.join(ONSET_REFERENCES)} (the steady steps that set the "
+                f"turn command's onset limit), got {self.onset_reference!r}"
             )
         if self.smoothing not in ("moving_average", "kalman", "none"):
             raise LearningError(f"smoothing must be moving_average, kalman or none, got {self.smoothing!r}")
@@ -497,6 +511,7 @@ def refined_keep(
     lead_steps: int = 0,
     turn_changes: np.ndarray | None = None,
     onset_steps: int = 0,
+    onset_reference: str = "clear",
 ) -> np.ndarray:
     """Keep mask of the two-pass rule ("refined"); stretches never cross an episode boundary.
 
@@ -508,7 +523,8 @@ def refined_keep(
     Second pass: each repositioning keeps only the run of steps around its steepest one whose
     slope exceeds ``peak_fraction`` x that peak, and starts ``lead_steps`` earlier (inside its
     episode). Third pass (``turn_changes`` given and ``onset_steps`` > 0): each stretch reaches
-    back to the turn command's onset (``extend_to_command_onset``). With rise_fraction 0,
+    back to the turn command's onset (``extend_to_command_onset``), the limit set by the steady
+    steps ``onset_reference`` names (``ONSET_REFERENCES``). With rise_fraction 0,
     peak_fraction 0, lead 0 and no third pass this is ``hysteresis_keep``.
     """
     slope = np.asarray(slope, dtype=np.float64)
@@ -536,19 +552,28 @@ def refined_keep(
     else:
         dropped = repositioning[run] & above
     if lead_steps > 0 and dropped.any():
-        begins = np.flatnonzero(dropped & (new_episode | ~np.concatenate(([False], dropped[:-1]))))
-        episode_start, _ = episode_bounds(episode)
-        earliest = np.maximum(begins - lead_steps, episode_start[begins])
-        change = np.zeros(steps + 1, dtype=np.int64)
-        np.add.at(change, earliest, 1)
-        np.add.at(change, begins, -1)
-        dropped |= np.cumsum(change[:-1]) > 0
+        dropped |= _steps_before_drops(dropped, lead_steps, episode)
     if turn_changes is not None and onset_steps > 0 and dropped.any():
         steady = ~dropped & (np.abs(slope) <= tolerance)
+        if onset_reference == "clear":
+            steady &= ~_steps_before_drops(dropped, onset_steps, episode)
         if steady.any():
             limit = float(np.quantile(np.asarray(turn_changes, dtype=np.float64)[steady], ONSET_TURN_CHANGE_QUANTILE))
             dropped = extend_to_command_onset(dropped, turn_changes, limit, onset_steps, episode)
     return ~dropped
+
+
+def _steps_before_drops(dropped: np.ndarray, width: int, episode: np.ndarray) -> np.ndarray:
+    """The up to ``width`` steps before each dropped stretch, inside its episode."""
+    steps = dropped.size
+    new_episode = np.concatenate(([True], episode[1:] != episode[:-1]))
+    begins = np.flatnonzero(dropped & (new_episode | ~np.concatenate(([False], dropped[:-1]))))
+    episode_start, _ = episode_bounds(episode)
+    earliest = np.maximum(begins - width, episode_start[begins])
+    change = np.zeros(steps + 1, dtype=np.int64)
+    np.add.at(change, earliest, 1)
+    np.add.at(change, begins, -1)
+    return np.cumsum(change[:-1]) > 0
 
 
 def turn_change(cmd: np.ndarray, episode: np.ndarray) -> np.ndarray:
@@ -802,6 +827,7 @@ def _select_in(demo: DemoArrays, params: SelectionParams, view_spec: str, key_ru
             lead_steps=int(round(params.lead_s / median_step_s(demo))) if params.lead_s > 0 else 0,
             turn_changes=turn_change(demo.cmd, demo.episode) if params.onset_s > 0 else None,
             onset_steps=int(round(params.onset_s / median_step_s(demo))) if params.onset_s > 0 else 0,
+            onset_reference=params.onset_reference,
         )
     if not keep.any():
         raise LearningError(

@@ -110,30 +110,42 @@ def test_refined_parameters_are_checked():
         {"slope_window_s": 0.0},
         {"onset_s": -0.5},
         {"onset_s": float("nan")},
+        {"onset_reference": "kept"},
     ):
         with pytest.raises(LearningError, match=next(iter(bad))) as caught:
             select(wall_following(episodes=1), **bad)
         assert "\n" not in str(caught.value)
     with pytest.raises(LearningError, match=r"onset_s must be a number of seconds, 0 or more .*0 turns it off"):
         select(wall_following(episodes=1), onset_s=-0.5)
+    with pytest.raises(LearningError, match=r"onset_reference must be one of clear, steady .*got 'kept'"):
+        select(wall_following(episodes=1), onset_reference="kept")
 
 
-def drive_outs_whose_echo_moves_late(episodes: int = 2, steps: int = 600, seed: int = 3) -> DemoArrays:
+def drive_outs_whose_echo_moves_late(
+    episodes: int = 2,
+    steps: int = 600,
+    seed: int = 3,
+    starts: tuple[int, ...] = (100, 300, 480),
+    swings: tuple[float, ...] = (80.0,),
+    back_steps: int = 40,
+) -> DemoArrays:
     """Left wall following at 10 Hz whose person swings the stick to start each drive-out 1.2 s
     before the side sonars' reading starts to grow (the robot turns first, then moves off). Each
-    sonar holds its reading for a second between refreshes, as the ring does."""
+    sonar holds its reading for a second between refreshes, as the ring does. Drive-out k of an
+    episode begins at step ``starts[k]`` with a swing of ``swings[k % len(swings)]``; the
+    correction brings the reading back in ``back_steps``."""
     rng = np.random.default_rng(seed)
     n = episodes * steps
     turn = rng.normal(0.0, 2.0, n)  # the hand's small wobble on the turn command
     near = 20.0 + rng.normal(0.0, 0.5, n)
     label = np.zeros(n, dtype=bool)
     for episode in range(episodes):
-        for start in (100, 300, 480):
+        for k, start in enumerate(starts):
             at = episode * steps + start
-            turn[at : at + 10] -= 80.0  # turning away from the wall
+            turn[at : at + 10] -= swings[k % len(swings)]  # turning away from the wall
             label[at : at + 52] = True
             near[at + 12 : at + 52] += np.linspace(0.0, 15.0, 40)
-            near[at + 52 : at + 92] += np.linspace(15.0, 0.0, 40)
+            near[at + 52 : at + 52 + back_steps] += np.linspace(15.0, 0.0, back_steps)
     sonar = np.full((n, 16), 255.0)
     step = np.arange(n)
     for order, index in enumerate((3, 4, 5)):
@@ -164,6 +176,31 @@ def test_a_drive_out_whose_command_starts_before_the_echo_moves_has_its_first_st
     assert not np.any(~result.keep & sensors_only.keep & ~demo.label)  # no new false drop
     assert result.scores["recall"] > sensors_only.scores["recall"]
     np.testing.assert_array_equal(select(demo, view="raw").keep, result.keep)  # deterministic
+
+
+def test_frequent_drive_outs_do_not_set_the_onset_limit_that_should_find_them():
+    # A drive-out every 11 s, half the time repositioning: its onsets are more than 1 % of the
+    # steady steps (the sensors have not seen them yet), so with every steady step as the
+    # reference the 99 % quantile is the size of the onsets themselves and the smaller swings
+    # are not reached for.
+    demo = drive_outs_whose_echo_moves_late(starts=(40, 150, 260, 370, 480), swings=(45.0, 60.0, 75.0, 90.0))
+    starts = np.flatnonzero(demo.label & ~np.concatenate(([False], demo.label[:-1])))
+    first_second = np.concatenate([np.arange(s, s + 10) for s in starts])
+    just_before = np.concatenate([np.arange(s - 5, s) for s in starts])
+    every_steady = select(demo, view="raw", onset_reference="steady")
+    assert every_steady.keep[first_second].sum() >= 10  # at least one drive-out's first second kept
+    result = select(demo, view="raw")
+    assert result.params["onset_reference"] == "clear"
+    assert not result.keep[first_second].any()
+    assert result.keep[just_before].all()
+    assert not np.any(~result.keep & every_steady.keep & ~demo.label)  # no new false drop
+    assert result.scores["recall"] > every_steady.scores["recall"]
+    np.testing.assert_array_equal(select(demo, view="raw").keep, result.keep)  # deterministic
+    # the default's occasional drive-outs filter as before
+    sparse = drive_outs_whose_echo_moves_late()
+    np.testing.assert_array_equal(
+        select(sparse, view="raw").keep, select(sparse, view="raw", onset_reference="steady").keep
+    )
 
 
 def test_the_reach_to_the_command_onset_stays_in_its_episode_its_window_and_before_other_drops():
