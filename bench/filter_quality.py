@@ -4,7 +4,8 @@ Owns: scoring the filter's dropped steps against the demonstrator's ground-truth
 labels (precision and recall, mean and worst over seeds, kept fraction) for both demonstrator
 styles with the defaults (--view auto: the two-pass "refined" rule on the nearest-echo form of
 the chosen view, key sensor from the single beams, each drop reaching back to the turn command's
-onset), the same without that reach (``onset_s`` 0, the default before), the one-pass
+onset), the same with the onset limit from every steady step (``onset_reference`` "steady",
+the default before), the same without that reach (``onset_s`` 0), the one-pass
 "hysteresis" default before it,
 the paper's plain threshold (likewise, and on the paper's single-beam view), the defaults before
 the nearest-echo views, the nearest-echo view
@@ -184,6 +185,7 @@ def main() -> None:
                     "style": style,
                     "labelled_fraction": float(np.mean([d.label.mean() for _, d in demos])),
                     "default": score(demos, "auto"),
+                    "onset_steady": score(demos, "auto", onset_reference="steady"),
                     "onset_off": score(demos, "auto", onset_s=0.0),
                     "hysteresis": score(demos, "auto", method="hysteresis"),
                     "paper": score(demos, "auto", method="paper"),
@@ -204,6 +206,7 @@ def main() -> None:
         print(f"\n{name} (view {task_figures['view']}, {task_figures['labelled_fraction']:.0%} labelled repositioning)")
         for setting in (
             "default",
+            "onset_steady",
             "onset_off",
             "hysteresis",
             "paper",

@@ -494,9 +494,17 @@ class ExperimentRequest(JobRequest):
     force: bool = False
     #: The demonstrator sweep (SWEEP_ROWS, each at SWEEP_SIZE or SWEEP_QUICK) instead of one experiment.
     sweep: bool = False
+    #: With ``sweep``: only these rows of SWEEP_ROWS, by name (empty: every row).
+    rows: tuple[str, ...] = ()
 
     def validate(self) -> None:
         check_choice("which", self.which, EXPERIMENTS)
+        if self.rows and not self.sweep:
+            raise RequestError("--rows", "chooses rows of the demonstrator sweep: add --sweep, or drop --rows")
+        names = [row.name for row in SWEEP_ROWS]
+        for name in self.rows:
+            if name not in names:
+                raise RequestError("--rows", f"no sweep row {name!r}: use one or more of {', '.join(names)}")
         for name in ("seeds", "sets"):
             if getattr(self, name) is not None:
                 check_at_least(name, getattr(self, name), 1)
@@ -582,11 +590,16 @@ SWEEP_WORKERS = 2
 UNFILTERED_GOAL_MIN_SHARE = 0.2
 
 
-def sweep_plans(which: str, *, quick: bool) -> tuple[tuple[SweepRow, ExperimentPlan], ...]:
-    """Each row of the sweep of experiment ``which`` with the plan it runs."""
+def sweep_plans(which: str, *, quick: bool, rows: tuple[str, ...] = ()) -> tuple[tuple[SweepRow, ExperimentPlan], ...]:
+    """Each row of the sweep of experiment ``which`` (those named in ``rows``, in the sweep's
+    order; empty: all) with the plan it runs."""
     base = ExperimentPlan.for_task(which, quick=False, seeds=None, sets=None)
     size = SWEEP_QUICK if quick else SWEEP_SIZE
-    return tuple((row, replace(base, demonstrator=row.demonstrator, **size)) for row in SWEEP_ROWS)
+    return tuple(
+        (row, replace(base, demonstrator=row.demonstrator, **size))
+        for row in SWEEP_ROWS
+        if not rows or row.name in rows
+    )
 
 
 def _log_to(queue: Any, level: int) -> None:
@@ -699,8 +712,9 @@ class SweepResult:
 
 def sweep_goals(rows: list[dict]) -> dict[str, Any]:
     """Every row's goals met or not; and the default person's filtered/hand-filtered ratio against
-    its own, tighter goal (at the sweep's size: the full experiment measures it with more networks)."""
-    default = next(r for r in rows if r["row"] == "share-25")
+    its own, tighter goal (at the sweep's size: the full experiment measures it with more networks;
+    None when the rows run leave share-25 out)."""
+    default = next((r for r in rows if r["row"] == "share-25"), None)
     return {
         "every_row": {
             "target": f"filtered <= {SWEEP_HAND_FILTERED_LIMIT:g} x hand-filtered in every row; "
@@ -710,7 +724,9 @@ def sweep_goals(rows: list[dict]) -> dict[str, Any]:
             "rows_not_met": [r["row"] for r in rows if not r["met"]],
             "met": all(r["met"] for r in rows),
         },
-        "default_person": {
+        "default_person": None
+        if default is None
+        else {
             "ratio": default["filtered_vs_hand_filtered"],
             "target": f"<= {DEFAULT_HAND_FILTERED_LIMIT:g} (row share-25, at the sweep's size)",
             "met": bool(default["filtered_vs_hand_filtered"] <= DEFAULT_HAND_FILTERED_LIMIT),
@@ -719,9 +735,15 @@ def sweep_goals(rows: list[dict]) -> dict[str, Any]:
 
 
 def run_sweep(
-    which: str, out_dir: Path, *, quick: bool = False, listeners: Listeners | None = None, workers: int = SWEEP_WORKERS
+    which: str,
+    out_dir: Path,
+    *,
+    quick: bool = False,
+    listeners: Listeners | None = None,
+    workers: int = SWEEP_WORKERS,
+    rows: tuple[str, ...] = (),
 ) -> SweepResult:
-    """Every row of ``SWEEP_ROWS`` as an experiment of its own in ``out_dir/rows/ROW`` (on
+    """Every row of ``SWEEP_ROWS`` (or those named in ``rows``) as an experiment of its own in ``out_dir/rows/ROW`` (on
     ``workers`` processes), then sweep.md, sweep.json and sweep.png in ``out_dir``. Each row done
     is a ``row`` event."""
     from concurrent.futures import as_completed
@@ -731,7 +753,7 @@ def run_sweep(
     listeners = listeners or Listeners()
     started = time.monotonic()
     out_dir.mkdir(parents=True, exist_ok=True)
-    plans = sweep_plans(which, quick=quick)
+    plans = sweep_plans(which, quick=quick, rows=rows)
     summaries: dict[str, dict] = {}
 
     def done(row: SweepRow, result: ExperimentResult) -> None:
@@ -752,15 +774,15 @@ def run_sweep(
             futures = {pool.submit(_run_sweep_row, plan, out_dir / "rows" / row.name): row for row, plan in plans}
             for future in as_completed(futures):
                 done(futures[future], future.result())
-    rows = [summaries[row.name] for row, _ in plans]
+    summary_rows = [summaries[row.name] for row, _ in plans]
     result = SweepResult(
         which,
         quick,
-        tuple(rows),
-        sweep_goals(rows),
+        tuple(summary_rows),
+        sweep_goals(summary_rows),
         round(time.monotonic() - started, 1),
         out_dir,
-        str(plot_sweep(rows, out_dir / "sweep.png", title=f"{which} demonstrator sweep")),
+        str(plot_sweep(summary_rows, out_dir / "sweep.png", title=f"{which} demonstrator sweep")),
     )
     (out_dir / "sweep.json").write_text(json.dumps(result.to_json(), indent=2, default=float) + "\n")
     (out_dir / "sweep.md").write_text(sweep_markdown(result.to_json()))
@@ -825,7 +847,10 @@ def sweep_markdown(report: dict) -> str:
     goals = report["goals"]
     lines.append(f"- every row: {_verdict(goals['every_row'])}")
     d = goals["default_person"]
-    lines.append(f"- default person, filtered/hand-filtered {d['ratio']:.2f} (target {d['target']}): {_verdict(d)}")
+    if d is None:
+        lines.append("- default person: row share-25 not run (--rows)")
+    else:
+        lines.append(f"- default person, filtered/hand-filtered {d['ratio']:.2f} (target {d['target']}): {_verdict(d)}")
     lines += ["", f"{report['seconds']:.0f} s; per-row reports under rows/."]
     return "\n".join(lines) + "\n"
 
@@ -835,9 +860,11 @@ def _target_value(target: dict) -> str:
     return f"{value:.3f}" if isinstance(value, float) else str(value)
 
 
-def check_sweep_out(out: Path, *, force: bool) -> None:
+def check_sweep_out(out: Path, *, force: bool, rows: tuple[str, ...] = ()) -> None:
     """Before any work: ``out`` is new, or holds an earlier sweep (replaced only with ``force``),
-    as ``check_experiment_out`` says for one experiment; each row's folder is checked likewise."""
+    as ``check_experiment_out`` says for one experiment; each row's folder to be run (those in
+    ``rows``; empty: all) is checked likewise."""
     _check_report_folder(out, "sweep", "sweep", "sweep.png", "sweep", force=force)
     for row in SWEEP_ROWS:
-        check_experiment_out(out / "rows" / row.name, force=force)
+        if not rows or row.name in rows:
+            check_experiment_out(out / "rows" / row.name, force=force)

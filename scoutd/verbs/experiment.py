@@ -79,9 +79,22 @@ def add_parser(sub) -> None:
         f"{SWEEP_SIZE['sets']} sets x {SWEEP_SIZE['seeds']} seeds (smaller with --quick), "
         "into DATA/experiments/WHICH-sweep",
     )
+    p.add_argument(
+        "--rows",
+        type=row_names,
+        default=ExperimentRequest.default("rows"),
+        metavar="ROW[,ROW...]",
+        help="with --sweep: run only these rows (comma-separated names, as listed for --sweep); "
+        "sweep.md and sweep.json then cover those rows",
+    )
     p.add_argument("--json", action="store_true", help="print the tables' figures as JSON")
     add_improve_options(p)
     p.set_defaults(func=cmd_experiment)
+
+
+def row_names(text: str) -> tuple[str, ...]:
+    """``share-40,drive-out-brisk`` -> the row names (checked against the sweep's by the request)."""
+    return tuple(name.strip() for name in text.split(",") if name.strip())
 
 
 def cmd_experiment(args) -> int:
@@ -93,8 +106,8 @@ def cmd_experiment(args) -> int:
     out = Path(request.out) if request.out else layout(args).experiments / request.out_name()
     listeners = Listeners([] if args.json else [CallbackListener(lambda event: print(event.text, flush=True))])
     if request.sweep:
-        check_sweep_out(out, force=request.force)
-        sweep = run_sweep(request.which, out, quick=request.quick, listeners=listeners)
+        check_sweep_out(out, force=request.force, rows=request.rows)
+        sweep = run_sweep(request.which, out, quick=request.quick, listeners=listeners, rows=request.rows)
         report_md, figure, seconds, as_json = out / "sweep.md", sweep.plot, sweep.seconds, sweep.to_json()
     else:
         check_experiment_out(out, force=request.force)

@@ -26,7 +26,7 @@ from scoutd.verbs.arguments import positive_int
 from scoutd.verbs.helpers import CliError, layout
 
 #: The options of the paper's experiments that mean nothing to ``improve``, and the reverse.
-PAPER_ONLY = ("seeds", "sets", "force", "sweep")
+PAPER_ONLY = ("seeds", "sets", "force", "sweep", "rows")
 IMPROVE_ONLY = ("world", "rounds", "runs", "reselect_view", "validation")
 
 

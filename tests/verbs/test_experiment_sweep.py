@@ -116,3 +116,40 @@ def test_a_sweep_workers_log_records_are_handled_by_the_starting_process(caplog)
         ("scoutd.jobs.policy_run", logging.WARNING, "event=demonstration_request kind=degrading"),
         ("scoutd.jobs.policy_run", logging.INFO, "a line for -v"),
     ]
+
+
+def test_rows_runs_only_the_rows_named_and_says_the_default_person_was_not_run(tmp_path, run_cli):
+    out = tmp_path / "sweep"
+    code, stdout, err = run_cli(
+        "experiment", "midline", "--sweep", "--quick", "--rows", "share-40", "--json", "--out", out
+    )
+    assert code == 0, err
+    report = json.loads(stdout)
+    assert [r["row"] for r in report["rows"]] == ["share-40"]
+    assert [p.name for p in (out / "rows").iterdir()] == ["share-40"]
+    assert report["goals"]["default_person"] is None
+    assert report["goals"]["every_row"]["met"] == report["rows"][0]["met"]
+    md = (out / "sweep.md").read_text()
+    assert "row share-25 not run (--rows)" in md
+    assert [line.split("|")[1].strip() for line in md.splitlines() if line.startswith("| ")] == ["row", "share-40"]
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        (("--sweep", "--rows", "share-40,share-50"), ("--rows", "'share-50'", "share-10, share-25")),
+        (("--rows", "share-40"), ("--rows", "add --sweep")),
+    ],
+)
+def test_rows_refuses_an_unknown_row_or_no_sweep_in_one_line(args, needles, tmp_path, run_cli):
+    out = tmp_path / "sweep"
+    code, stdout, err = run_cli("experiment", "midline", *args, "--out", out)
+    assert code != 0 and stdout == ""
+    _one_error_line(err, *needles)
+    assert not out.exists()
+
+
+def test_rows_is_refused_by_improve(tmp_path, run_cli):
+    code, _, err = run_cli("experiment", "improve", "--rows", "share-40", "--out", tmp_path / "improve")
+    assert code != 0
+    _one_error_line(err, "--rows", "experiment wall-follow and midline")
