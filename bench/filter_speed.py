@@ -165,9 +165,7 @@ def python_baseline(
         for j in range(max(b - onset, start[b]), b):
             searched[j] = True
     steady = sorted(
-        c
-        for c, k, s, w in zip(changes, keep, slopes, searched, strict=True)
-        if k and abs(s) <= tolerance and not w
+        c for c, k, s, w in zip(changes, keep, slopes, searched, strict=True) if k and abs(s) <= tolerance and not w
     )
     if not steady:
         return keep
@@ -254,6 +252,14 @@ def main() -> None:
         f"refined [nearest] without the reach to the turn command's onset (onset_s 0): median "
         f"{refined['onset_off_median_s'] * 1e3:.1f} ms in the same run (with it "
         f"{refined['vectorised_median_s'] * 1e3:.1f} ms; {refined['onset_steps_added']} steps more dropped with it)"
+    )
+    every_steady, times = timed(demo, view="nearest", method="refined", onset_reference="steady")
+    refined["onset_steady_median_s"] = statistics.median(times)
+    refined["onset_clear_steps_added"] = int(np.sum(every_steady.keep)) - int(round(refined["kept_fraction"] * STEPS))
+    print(
+        f"refined [nearest] with the onset limit from every steady step (onset_reference steady, the default "
+        f"before): median {refined['onset_steady_median_s'] * 1e3:.1f} ms in the same run "
+        f"({refined['onset_clear_steps_added']} steps more dropped by the default)"
     )
     _, times = timed(demo)
     figures["view_auto_median_s"] = statistics.median(times)

@@ -65,7 +65,14 @@ def _runs(label: np.ndarray, episode: np.ndarray) -> list[tuple[int, int]]:
 
 
 def difference_kinds(
-    label: np.ndarray, keep: np.ndarray, episode: np.ndarray, train_steps: np.ndarray, *, rate_hz: float, edge_s: float, after_s: float
+    label: np.ndarray,
+    keep: np.ndarray,
+    episode: np.ndarray,
+    train_steps: np.ndarray,
+    *,
+    rate_hz: float,
+    edge_s: float,
+    after_s: float,
 ) -> dict[str, np.ndarray]:
     """The steps where the filter's ``keep`` differs from the hand filter (``~label``), by kind."""
     steps = label.shape[0]
@@ -124,7 +131,10 @@ def main(argv: list[str] | None = None) -> int:
     names = [m for m in args.masks.split(",") if m]
     unknown = [m for m in names if m not in MASKS]
     if unknown or args.seeds < 1:
-        print(f"unknown mask {unknown[0]!r}: use of {', '.join(MASKS)}" if unknown else "--seeds must be >= 1", file=sys.stderr)
+        print(
+            f"unknown mask {unknown[0]!r}: use of {', '.join(MASKS)}" if unknown else "--seeds must be >= 1",
+            file=sys.stderr,
+        )
         return 2
     plan_json = json.loads(report_path.read_text())["plan"]
     plan = ExperimentPlan(**{**plan_json, "demonstrator": tuple(tuple(p) for p in plan_json["demonstrator"])})
@@ -142,13 +152,21 @@ def main(argv: list[str] | None = None) -> int:
             label = np.asarray(demo.label, dtype=bool)
             held_out, _ = split_by_episode(demo, 0.2)
             kinds = difference_kinds(
-                label, selection.keep, np.asarray(demo.episode), ~held_out, rate_hz=10.0, edge_s=args.edge_s, after_s=args.after_s
+                label,
+                selection.keep,
+                np.asarray(demo.episode),
+                ~held_out,
+                rate_hz=10.0,
+                edge_s=args.edge_s,
+                after_s=args.after_s,
             )
             entry = {"set": set_index, "counts": {k: int(v.sum()) for k, v in kinds.items()}, "masks": {}}
             print(f"set {set_index}: differences in the training episodes {entry['counts']}", flush=True)
             for name in names:
                 masked = replace(selection, keep=mask_for(name, label, selection.keep, kinds))
-                trained = train(demo, masked, selection="auto", seeds=list(range(args.seeds)), epochs=plan.epochs, progress=False)
+                trained = train(
+                    demo, masked, selection="auto", seeds=list(range(args.seeds)), epochs=plan.epochs, progress=False
+                )
                 calibration = calibrate_monitor(masked, trained.train_mask | trained.val_mask, demo=demo)
                 mvds = []
                 for index in range(args.seeds):
@@ -156,8 +174,15 @@ def main(argv: list[str] | None = None) -> int:
                     save_bundle(model, trained, masked, calibration, network_index=index)
                     metrics, _ = drive_network(plan, model, test_world)
                     mvds.append(round(float(metrics.mean_vector_difference), 3))
-                entry["masks"][name] = {"train_steps": int(trained.train_mask.sum()), "mvd": mvds, "mean": round(float(np.mean(mvds)), 3)}
-                print(f"  {name:22s} train {int(trained.train_mask.sum())}  mvd {mvds}  mean {np.mean(mvds):.2f}", flush=True)
+                entry["masks"][name] = {
+                    "train_steps": int(trained.train_mask.sum()),
+                    "mvd": mvds,
+                    "mean": round(float(np.mean(mvds)), 3),
+                }
+                print(
+                    f"  {name:22s} train {int(trained.train_mask.sum())}  mvd {mvds}  mean {np.mean(mvds):.2f}",
+                    flush=True,
+                )
             out["sets"].append(entry)
     out["seconds"] = round(time.monotonic() - started, 1)
     write_result("sweep_masks", out)
