@@ -132,7 +132,9 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [m for m in names if m not in MASKS]
     if unknown or args.seeds < 1:
         print(
-            f"unknown mask {unknown[0]!r}: use of {', '.join(MASKS)}" if unknown else "--seeds must be >= 1",
+            f"unknown mask {unknown[0]!r}: use one or more of {', '.join(MASKS)}"
+            if unknown
+            else "--seeds must be >= 1",
             file=sys.stderr,
         )
         return 2
@@ -140,6 +142,9 @@ def main(argv: list[str] | None = None) -> int:
     plan = ExperimentPlan(**{**plan_json, "demonstrator": tuple(tuple(p) for p in plan_json["demonstrator"])})
     test_world = World.load(plan.test_world)
     demos = sorted((args.row / "demos").glob("*.mcap"))
+    if not demos:
+        print(f"{args.row / 'demos'}: no recordings there; give a sweep row's folder (rows/ROW)", file=sys.stderr)
+        return 2
     wanted = {int(s) for s in args.sets.split(",") if s} or set(range(len(demos)))
     out: dict = {"row": str(args.row), "seeds": args.seeds, "edge_s": args.edge_s, "after_s": args.after_s, "sets": []}
     started = time.monotonic()
