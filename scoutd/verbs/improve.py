@@ -77,7 +77,7 @@ def check_options(args: argparse.Namespace) -> None:
     """One clear error for an option the chosen experiment does not take."""
     improve = args.which == "improve"
     for name in PAPER_ONLY if improve else IMPROVE_ONLY:
-        if getattr(args, name, None) not in (None, False):
+        if getattr(args, name, None) not in (None, False, ()):
             other = "wall-follow and midline" if improve else "improve"
             flag = "--" + name.replace("_", "-")
             raise CliError(f"{flag} is an option of `scoutctl experiment {other}` only; leave it out here")
