@@ -30,7 +30,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from scoutd.jobs.events import Listeners
-from scoutd.jobs.request import JobRequest, check_at_least, check_choice
+from scoutd.jobs.request import JobRequest, RequestError, check_at_least, check_choice
 
 TASK = "wall-follow-left"
 BASE_WORLD = "straight-wall"
@@ -163,6 +163,11 @@ class ImprovePlan:
     #: newest first, so the hold-out never takes the last round's (fourth pass: held out, the
     #: situations the loop had just asked for help in never trained).
     validation: str = "apart"
+    #: Each retraining weighs the base demonstrations at least this share of the loss, against
+    #: every intervention appended (``train --base-share``); None: by step count, where round 0's
+    #: 30 hand-overs in room (4500 steps) outnumbered the 1800 base steps 2.5 to 1 and the
+    #: original task's error rose 1.30 x (docs/learning.md §7, fifth pass).
+    base_share: float | None = 0.5
 
     QUICK: ClassVar[Mapping[str, Any]] = MappingProxyType(
         {
@@ -189,6 +194,9 @@ class ImproveRequest(JobRequest):
     validation: str = "apart"
     #: Runs in the test world per round; None: the plan's (6, or 1 with ``quick``).
     runs: int | None = None
+    #: The base demonstrations' least share of each retraining's loss; None: the plan's; 0: off
+    #: (every step weighs the same).
+    base_share: float | None = None
 
     def validate(self) -> None:
         check_choice("world", self.world, tuple(IMPROVE_WORLDS))
@@ -196,6 +204,13 @@ class ImproveRequest(JobRequest):
         check_choice("validation", self.validation, VALIDATIONS)
         if self.runs is not None:
             check_at_least("runs", self.runs, 1)
+        if self.base_share is not None and not (
+            isinstance(self.base_share, int | float) and 0.0 <= self.base_share < 1.0
+        ):
+            raise RequestError(
+                "--base-share",
+                f"must be a number from 0 (off) up to below 1 (0.5: base as much as appended), got {self.base_share!r}",
+            )
 
     def plan(self) -> ImprovePlan:
         return ImprovePlan(
@@ -203,6 +218,7 @@ class ImproveRequest(JobRequest):
             rounds=self.rounds,
             reselect_view=self.reselect_view,
             validation=self.validation,
+            **({"base_share": self.base_share or None} if self.base_share is not None else {}),
             **{
                 **(ImprovePlan.QUICK if self.quick else {}),
                 **({"runs_per_round": self.runs} if self.runs is not None else {}),
@@ -289,6 +305,7 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
                 validate_apart=bool(appended) and plan.validation == "apart",
                 # the newest interventions train, the oldest are held out to choose the seed
                 append_newest_first=bool(appended),
+                base_share=plan.base_share if appended else None,
             ),
             progress=False,
             verb="scoutctl experiment improve",
@@ -334,6 +351,8 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
             view=trained.selection.view,
             validation_split=trained.trained.split,
             seed_kept=int(trained.trained.per_seed[trained.trained.best_index]["seed"]),
+            # whether the base demonstrations were weighted up to the plan's share of the loss
+            loss_weighted=bool(trained.trained.settings.get("loss_weighted")),
         )
         row["figure"] = str(
             plot_round(
@@ -571,7 +590,9 @@ def markdown(report: dict) -> str:
         (
             f"Base: {plan['episodes']} x {plan['episode_time_s']:g} s of {report['task']} demonstrations in "
             f"{report['base_world']}; each round trains ({plan['seeds']} seeds, {plan['epochs']} epochs) on them plus "
-            f"every intervention so far (`--append`), runs {plan['runs_per_round']} x {plan['run_time_s']:g} s in "
+            f"every intervention so far (`--append`"
+            + (f", the base weighing at least {plan['base_share']:g} of the loss" if plan.get("base_share") else "")
+            + f"), runs {plan['runs_per_round']} x {plan['run_time_s']:g} s in "
             f"{plan['world']} (emulator seeds {plan['first_sim_seed']} on) with the "
             f"scripted person taking over for {plan['handover_time_s']:g} s on each alert, and "
             f"{plan['original_runs']} x {plan['run_time_s']:g} s on {report['base_world']} (the original task, "

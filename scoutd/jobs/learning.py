@@ -254,6 +254,12 @@ class TrainRequest(SelectionRequest):
     #: train. The improve loop: each round's new interventions are the very situations it just
     #: asked for help in; held out, they never teach (docs/learning.md §7, fourth pass).
     append_newest_first: bool = False
+    #: With ``append``: the files given weigh at least this share of the training (and
+    #: validation) loss as a group, however many steps the appended recordings add (0 < share < 1;
+    #: 0.5: as much as all the appended ones together); None: every step weighs the same. The
+    #: improve loop: 4500 intervention steps outnumbered 1800 base ones 2.5 to 1 and the original
+    #: task was forgotten (docs/learning.md §7, fifth pass).
+    base_share: float | None = None
     force: bool = False
     exclude_interrupted: bool = False
 
@@ -279,6 +285,16 @@ class TrainRequest(SelectionRequest):
             raise RequestError("--append", "validating the appended recordings apart needs them: give --append DIR")
         if self.append_newest_first and not self.append:
             raise RequestError("--append", "ordering the appended recordings needs them: give --append DIR")
+        if self.base_share is not None:
+            if not (isinstance(self.base_share, int | float) and 0.0 < self.base_share < 1.0):
+                raise RequestError(
+                    "--base-share",
+                    f"must be a number between 0 and 1 (0.5: base as much as appended), got {self.base_share!r}",
+                )
+            if not self.append:
+                raise RequestError(
+                    "--base-share", "weighs the files given against appended recordings: give --append DIR"
+                )
 
     def all_files(self) -> list[str]:
         """The files given, then every recording in ``append`` that holds an episode (a run
@@ -418,6 +434,8 @@ def train_from_files(
     force: bool = False,
     exclude_interrupted: bool = False,
     validate_apart_from: int | None = None,
+    base_share: float | None = None,
+    base_files: int | None = None,
 ) -> TrainOutcome:
     """Everything ``scoutctl train`` does.
 
@@ -429,6 +447,8 @@ def train_from_files(
     written beside it (the outcome's ``recovered_files`` says where). Interrupted episodes
     are used unless ``exclude_interrupted``. ``validate_apart_from``: the files from this index on
     (the appended ones) are held out for validation on their own, apart from those before it.
+    ``base_share`` with ``base_files``: the first ``base_files`` files weigh at least that share of
+    the loss as a group (``train``'s ``base_share``); nothing is weighted when no file follows them.
     """
     from scoutd.learning.bundle import save_bundle
     from scoutd.learning.monitor import calibrate_monitor
@@ -451,8 +471,20 @@ def train_from_files(
         cut = int(sum(demo.meta["file_steps"][:validate_apart_from]))
         # nothing before or after the cut (every appended episode left out): one part, as without
         parts = (cut,) if 0 < cut < demo.steps else ()
+    weighting: dict[str, Any] = {}
+    if base_share is not None and base_files is not None:
+        base_steps = int(sum(demo.meta["file_steps"][:base_files]))
+        if 0 < base_steps < demo.steps:
+            weighting = {"base_share": base_share, "base_steps": base_steps}
     trained = train(
-        demo, result, selection=selection, seeds=list(range(seeds)), epochs=epochs, progress=progress, val_parts=parts
+        demo,
+        result,
+        selection=selection,
+        seeds=list(range(seeds)),
+        epochs=epochs,
+        progress=progress,
+        val_parts=parts,
+        **weighting,
     )
     calibration = calibrate_monitor(result, trained.train_mask | trained.val_mask, demo=demo)
     path = save_bundle(out_path, trained, result, calibration)
@@ -484,4 +516,6 @@ def run_training(request: TrainRequest, *, progress: bool | None = None, verb: s
         force=request.force,
         exclude_interrupted=request.exclude_interrupted,
         validate_apart_from=len(request.files) if request.validate_apart else None,
+        base_share=request.base_share,
+        base_files=len(request.files),
     )

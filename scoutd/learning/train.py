@@ -2,7 +2,8 @@
 
 Owns: which steps train (the filter's mask, all steps, or the ground-truth labels), the
 validation split by episode, normalisation, one deterministic training run per seed with Adam
-on minibatches, the pick of the best seed by validation loss, and an optional one-line progress
+on minibatches, the optional per-step loss weights that keep the base demonstrations' share of the
+loss (``base_share``), the pick of the best seed by validation loss, and an optional one-line progress
 bar on stderr. Must never: read or write files, touch the robot, or change torch's global
 settings beyond the call (seed, threads and determinism are restored afterwards).
 """
@@ -138,6 +139,24 @@ def _described(slices: list[tuple[int, slice]], val: np.ndarray) -> str:
     return f"episodes {held} held out of {len(slices)}"
 
 
+def base_share_weights(base: np.ndarray, share: float) -> np.ndarray | None:
+    """Per-step loss weights (mean 1) under which the ``base`` steps weigh ``share`` of the loss
+    as a group, or None (plain mean) when they already weigh that much or more by their count,
+    or when either group is empty.
+
+    ``base``: bool per step, True for a step of the base demonstrations (the files given), False
+    for an appended one. Each base step weighs share / p, each appended one (1 - share) / (1 - p),
+    p the base steps' fraction: the groups' totals are then share and 1 - share of the whole.
+    """
+    if not 0.0 < share < 1.0:
+        raise LearningError(f"the base demonstrations' share of the loss must be in (0, 1), got {share}")
+    base = np.asarray(base, dtype=bool)
+    p = float(base.mean()) if base.size else 0.0
+    if p >= share or p == 0.0 or p == 1.0:
+        return None
+    return np.where(base, share / p, (1.0 - share) / (1.0 - p))
+
+
 class _Progress:
     """One updating line on stderr; silent when not a terminal or when disabled."""
 
@@ -174,14 +193,42 @@ def _deterministic(seed: int, threads: int):
             torch.set_num_threads(previous_threads)
 
 
+def _weighted_mse(w: torch.Tensor | None):
+    """The loss: torch's plain MSE without weights; with them, each step's squared error (mean
+    over the two wheels) times its weight, averaged over the steps."""
+    if w is None:
+        plain = torch.nn.MSELoss()
+        return lambda out, y, rows=None: plain(out, y)
+
+    def loss(out: torch.Tensor, y: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
+        weights = w if rows is None else w[rows]
+        return (((out - y) ** 2).mean(dim=1) * weights).mean()
+
+    return loss
+
+
 def _fit_one(
-    x_train, y_train, x_val, y_val, layer_sizes, activation, seed, epochs, lr, batch_size, threads, progress, label
+    x_train,
+    y_train,
+    x_val,
+    y_val,
+    layer_sizes,
+    activation,
+    seed,
+    epochs,
+    lr,
+    batch_size,
+    threads,
+    progress,
+    label,
+    w_train=None,
+    w_val=None,
 ):
     with _deterministic(seed, threads):
         net = build_mlp(layer_sizes, activation)
         optimiser = torch.optim.Adam(net.parameters(), lr=lr)
         generator = torch.Generator().manual_seed(seed)
-        loss_fn = torch.nn.MSELoss()
+        loss_fn, val_loss_fn = _weighted_mse(w_train), _weighted_mse(w_val)
         n = x_train.shape[0]
         history = []
         for epoch in range(epochs):
@@ -190,12 +237,12 @@ def _fit_one(
             for begin in range(0, n, batch_size):
                 batch = order[begin : begin + batch_size]
                 optimiser.zero_grad()
-                loss = loss_fn(net(x_train[batch]), y_train[batch])
+                loss = loss_fn(net(x_train[batch]), y_train[batch], batch)
                 loss.backward()
                 optimiser.step()
             with torch.no_grad():
                 train_loss = float(loss_fn(net(x_train), y_train))
-                val_loss = float(loss_fn(net(x_val), y_val)) if x_val.shape[0] else float("nan")
+                val_loss = float(val_loss_fn(net(x_val), y_val)) if x_val.shape[0] else float("nan")
             history.append((train_loss, val_loss))
             progress.show(f"{label} epoch {epoch + 1}/{epochs} loss {train_loss:.4f} val {val_loss:.4f}")
         if not np.isfinite(train_loss):
@@ -222,6 +269,8 @@ def train(
     batch_size: int = 256,
     val_fraction: float = 0.2,
     val_parts: tuple[int, ...] = (),
+    base_steps: int | None = None,
+    base_share: float | None = None,
     threads: int = 1,
     progress: bool | None = None,
 ) -> TrainResult:
@@ -229,6 +278,11 @@ def train(
 
     ``selection_result`` supplies the key sensors (network inputs) whatever ``selection`` is;
     without one the filter runs with its defaults.
+
+    ``base_share`` with ``base_steps``: the first ``base_steps`` steps (the base demonstrations;
+    the rest were appended) weigh at least ``base_share`` of the training loss as a group, and of
+    the validation loss that keeps the seed (``base_share_weights``, on each set's own counts).
+    None: every step weighs the same, the plain mean.
 
     Raises:
         LearningError: unknown selection, missing labels for "truth", a selection result from
@@ -241,6 +295,11 @@ def train(
         raise LearningError("give at least one seed")
     if epochs < 1 or batch_size < 1:
         raise LearningError("epochs and batch size must be >= 1")
+    if base_share is not None and not (base_steps is not None and 0 < base_steps < demos.steps):
+        raise LearningError(
+            f"a share of the loss for the base demonstrations needs them followed by appended steps: "
+            f"base steps {base_steps} of {demos.steps}"
+        )
     sha = demo_sha256(demos)
     result = selection_result if selection_result is not None else select(demos)
     if result.data_sha256 != sha:
@@ -271,6 +330,12 @@ def train(
 
     x_train, y_train = tensors(train_mask)
     x_val, y_val = tensors(val_mask)
+    w_train = w_val = None
+    if base_share is not None:
+        is_base = np.arange(demos.steps) < base_steps
+        w_train, w_val = (base_share_weights(is_base[mask], base_share) for mask in (train_mask, val_mask))
+        w_train = None if w_train is None else torch.from_numpy(w_train)
+        w_val = None if w_val is None else torch.from_numpy(w_val)
     clean: tuple[torch.Tensor, torch.Tensor] | None = None
     if demos.label is not None:
         clean = tensors(held_out & ~np.asarray(demos.label, dtype=bool))
@@ -293,6 +358,8 @@ def train(
                 threads,
                 bar,
                 f"seed {seed} ({n + 1}/{len(seeds)})",
+                w_train,
+                w_val,
             )
             networks.append(net)
             entry = {"seed": seed, "train_loss": history[-1][0], "val_loss": history[-1][1]}
@@ -328,5 +395,14 @@ def train(
             "val_fraction": val_fraction,
             "optimiser": "adam",
             "loss": "mse on normalised wheel commands",
+            **(
+                {
+                    "base_share": base_share,
+                    "base_train_steps": int((train_mask & (np.arange(demos.steps) < base_steps)).sum()),
+                    "loss_weighted": w_train is not None,
+                }
+                if base_share is not None
+                else {}
+            ),
         },
     )

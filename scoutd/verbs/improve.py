@@ -27,7 +27,7 @@ from scoutd.verbs.helpers import CliError, layout
 
 #: The options of the paper's experiments that mean nothing to ``improve``, and the reverse.
 PAPER_ONLY = ("seeds", "sets", "force", "sweep")
-IMPROVE_ONLY = ("world", "rounds", "runs", "reselect_view", "validation")
+IMPROVE_ONLY = ("world", "rounds", "runs", "reselect_view", "validation", "base_share")
 
 
 def add_improve_options(p: argparse.ArgumentParser) -> None:
@@ -71,6 +71,14 @@ def add_improve_options(p: argparse.ArgumentParser) -> None:
         "all (the oldest interventions only, blind to the original task); the newest interventions always "
         f"train (default {ImproveRequest.default('validation')})",
     )
+    g.add_argument(
+        "--base-share",
+        type=float,
+        default=None,
+        metavar="SHARE",
+        help="the base demonstrations' least share of each retraining's loss against all the interventions "
+        f"(train --base-share; default {ImprovePlan.base_share}; 0: off, every step weighs the same)",
+    )
 
 
 def check_options(args: argparse.Namespace) -> None:
@@ -93,6 +101,7 @@ def cmd_improve(args: argparse.Namespace) -> int:
         reselect_view=bool(args.reselect_view),
         validation=args.validation or ImproveRequest.default("validation"),
         runs=args.runs,
+        base_share=args.base_share,
     )
     out = Path(request.out) if request.out else layout(args).experiments / "improve"
     check_improve_out(out)

@@ -79,6 +79,14 @@ def add_parser(sub) -> None:
     p.add_argument(
         "--append", metavar="DIR", default=d("append"), help="also train on every recording in DIR (e.g. interventions)"
     )
+    p.add_argument(
+        "--base-share",
+        type=float,
+        default=d("base_share"),
+        metavar="SHARE",
+        help="with --append: the FILEs weigh at least this share of the loss as a group, however many "
+        "steps DIR adds (between 0 and 1; 0.5: as much as DIR; default: every step the same)",
+    )
     p.add_argument("--force", action="store_true", help="replace an existing model bundle at --out")
     p.add_argument(
         "--exclude-interrupted",

@@ -22,6 +22,11 @@ from scoutd.learning.bundle import load_bundle
         ({"selection": "all"}, "--selection"),
         ({"validate_apart": True}, "--append"),
         ({"append_newest_first": True}, "--append"),
+        ({"base_share": 0.5}, "--base-share"),
+        ({"base_share": 1.0, "append": "interventions"}, "--base-share"),
+        ({"base_share": 0.0, "append": "interventions"}, "--base-share"),
+        ({"base_share": float("nan"), "append": "interventions"}, "--base-share"),
+        ({"base_share": "half", "append": "interventions"}, "--base-share"),
     ],
 )
 def test_a_bad_train_request_names_the_option(changes, option):
@@ -84,3 +89,34 @@ def test_appended_recordings_newest_first_leave_the_oldest_to_be_held_out(short_
     oldest, newest = sorted(str(p) for p in appended.iterdir())
     assert request.all_files() == [str(short_demo), oldest, newest]
     assert dataclasses.replace(request, append_newest_first=True).all_files() == [str(short_demo), newest, oldest]
+
+
+def test_a_base_share_weighs_the_files_given_against_the_appended_ones_only(short_demo, tmp_path):
+    """With ``--append`` the files given weigh the share set; without appended steps (a folder
+    whose recordings hold no episode) the training is the plain one, network for network."""
+    import shutil
+
+    appended = tmp_path / "interventions"
+    appended.mkdir()
+    for hour in (1, 2, 3):
+        shutil.copy(short_demo, appended / f"intervention-20261215-0{hour}0000.mcap")
+    common = {"files": (str(short_demo),), "append": str(appended), "seeds": 1, "epochs": 2}
+    weighted = run_training(TrainRequest(out=str(tmp_path / "w.safetensors"), base_share=0.5, **common), progress=False)
+    summary = weighted.to_json()
+    assert summary["loss_weighted"] and summary["base_share"] == 0.5
+    assert 0 < summary["base_train_steps"] < summary["train_steps"] / 2  # a third of the steps, half the loss
+    plain = run_training(TrainRequest(out=str(tmp_path / "p.safetensors"), **common), progress=False)
+    assert "base_share" not in plain.to_json()
+    assert weighted.trained.per_seed[0]["train_loss"] != plain.trained.per_seed[0]["train_loss"]
+    # no appended steps: nothing to weigh against, the same bundle as plain training
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    alone = {"files": (str(short_demo),), "append": str(empty), "seeds": 1, "epochs": 2}
+    a = run_training(TrainRequest(out=str(tmp_path / "a.safetensors"), base_share=0.5, **alone), progress=False)
+    b = run_training(
+        TrainRequest(files=(str(short_demo),), out=str(tmp_path / "b.safetensors"), seeds=1, epochs=2), progress=False
+    )
+    assert a.trained.per_seed == b.trained.per_seed and "loss_weighted" not in a.to_json()
+    import torch
+
+    assert all(torch.equal(x, y) for x, y in zip(a.trained.best.parameters(), b.trained.best.parameters(), strict=True))

@@ -14,7 +14,8 @@ from scoutd.learning.errors import LearningError, PolicyError
 from scoutd.learning.model import Policy
 from scoutd.learning.monitor import calibrate_monitor
 from scoutd.learning.selection import select
-from scoutd.learning.train import split_by_episode, train
+from scoutd.learning.dataset import DemoArrays
+from scoutd.learning.train import base_share_weights, split_by_episode, train
 
 FAST = {"epochs": 5, "progress": False}
 
@@ -110,6 +111,64 @@ def test_validation_parts_are_each_held_out_on_their_own(demo_and_selection):
     for bad in ((0,), (appended.steps,), (boundary + 1,)):
         with pytest.raises(LearningError, match="validation part"):
             split_by_episode(appended, 0.2, bad)
+
+
+def test_base_share_weights_give_the_base_steps_their_share_as_a_group():
+    base = np.array([True] * 20 + [False] * 80)  # the base outnumbered 4 to 1
+    for share in (0.5, 0.3, 0.9):
+        w = base_share_weights(base, share)
+        assert w.sum() == pytest.approx(base.size)  # mean weight 1: the loss keeps its scale
+        assert w[base].sum() / w.sum() == pytest.approx(share)
+        assert np.unique(w[base]).size == np.unique(w[~base]).size == 1  # equal within a group
+    # a base that already weighs that much by its count, or a group that is empty: no weights
+    assert base_share_weights(base, 0.2) is None and base_share_weights(base, 0.1) is None
+    assert base_share_weights(np.ones(5, bool), 0.5) is None and base_share_weights(np.zeros(5, bool), 0.5) is None
+    for bad in (0.0, 1.0, -0.5, float("nan")):
+        with pytest.raises(LearningError, match="share of the loss must be in"):
+            base_share_weights(base, bad)
+
+
+@pytest.fixture(scope="module")
+def base_and_appended():
+    """Two base episodes followed by four appended ones: the base is a third of the steps."""
+    base = wall_following(episodes=2, steps=300)
+    demo = DemoArrays.concatenate([base, wall_following(episodes=4, steps=300)])
+    return demo, select(demo), base.steps
+
+
+def _group_mse(net, result, demo, mask, rows):
+    x = result.inputs.compute(demo.sonar_in, demo.t, demo.episode)
+    norm = result.normalisation
+    x = torch.from_numpy((x[mask & rows] - norm["input_mean"]) / norm["input_std"])
+    y = torch.from_numpy((demo.cmd[mask & rows] - norm["output_mean"]) / norm["output_std"])
+    with torch.no_grad():
+        return float(((net(x) - y) ** 2).mean())
+
+
+def test_with_a_base_share_the_loss_weighs_each_group_as_set(base_and_appended):
+    demo, selection, base_steps = base_and_appended
+    parts = {"val_parts": (base_steps,), "seeds": [0], **FAST}
+    plain = train(demo, selection, **parts)
+    weighted = train(demo, selection, base_steps=base_steps, base_share=0.5, **parts)
+    is_base = np.arange(demo.steps) < base_steps
+    summary = weighted.summary()
+    assert summary["loss_weighted"] and summary["base_share"] == 0.5
+    assert summary["base_train_steps"] == int((weighted.train_mask & is_base).sum()) < weighted.train_mask.sum() / 2
+    # the training loss reported is the two groups' mean errors, half each; the validation loss
+    # the same on its own counts (at least half: a base already half of it keeps its count)
+    for mask, key in ((weighted.train_mask, "train_loss"), (weighted.val_mask, "val_loss")):
+        share = max(0.5, float(is_base[mask].mean()))
+        base_mse = _group_mse(weighted.best, weighted, demo, mask, is_base)
+        appended_mse = _group_mse(weighted.best, weighted, demo, mask, ~is_base)
+        assert weighted.per_seed[0][key] == pytest.approx(share * base_mse + (1 - share) * appended_mse, rel=1e-9)
+    assert float(is_base[weighted.train_mask].mean()) < 0.4  # so the training loss was weighted
+    assert not all(torch.equal(a, b) for a, b in zip(_weights(plain.best), _weights(weighted.best), strict=True))
+    # a share the base already has by its count changes nothing: the same network, bit for bit
+    loose = train(demo, selection, base_steps=base_steps, base_share=0.2, **parts)
+    assert not loose.summary()["loss_weighted"] and loose.per_seed[0]["train_loss"] == plain.per_seed[0]["train_loss"]
+    assert all(torch.equal(a, b) for a, b in zip(_weights(plain.best), _weights(loose.best), strict=True))
+    with pytest.raises(LearningError, match="needs them followed by appended steps"):
+        train(demo, selection, base_steps=demo.steps, base_share=0.5, **parts)
 
 
 def test_progress_bar_is_one_updating_line(demo_and_selection, capsys):

@@ -144,6 +144,15 @@ def test_missing_file_and_missing_output_folder(tmp_path, run_cli, wall_demo):
     _assert_one_clear_error(*run_cli("train", wall_demo, "--out", deep), deep, "does not exist")
 
 
+def test_a_base_share_needs_appended_recordings_and_a_share_between_0_and_1(tmp_path, run_cli, wall_demo):
+    model = tmp_path / "m.safetensors"
+    _assert_one_clear_error(*run_cli("train", wall_demo, "--out", model, "--base-share", "0.5"), model, "--append DIR")
+    said = "--base-share: must be a number between 0 and 1"
+    for share in ("1.5", "0", "nan"):
+        argv = ("train", wall_demo, "--out", model, "--append", tmp_path, "--base-share", share)
+        _assert_one_clear_error(*run_cli(*argv), model, said)
+
+
 @pytest.fixture(scope="module")
 def midline_demo(tmp_path_factory):
     from scoutd import cli

@@ -60,6 +60,8 @@ def test_quick_improve_loop_records_and_appends_the_interventions(tmp_path, run_
     # ... and holds out a base demonstration as well as an intervention to choose its seed, so
     # the seed kept is judged on the original task too (round 0 has only the base to hold out)
     assert report["plan"]["validation"] == "apart" and "steps" not in rounds[0]["validation_split"]
+    # the base is weighted up to its share only against appended interventions (round 0 has none)
+    assert report["plan"]["base_share"] == 0.5 and rounds[0]["loss_weighted"] is False
     base_part, appended_part = rounds[1]["validation_split"].split("; ")
     assert "held out" in base_part and "held out" in appended_part and "seed_kept" in rounds[1]
     assert set(report["goals"]) == {name for name, _ in GOALS}
@@ -77,6 +79,7 @@ def test_quick_improve_loop_records_and_appends_the_interventions(tmp_path, run_
         (["--validation", "half"], "--validation: invalid choice: 'half'"),
         (["--runs", "0"], "--runs: must be a whole number of at least 1"),
         (["--runs", "six"], "--runs: must be a whole number of at least 1"),
+        (["--base-share", "half"], "--base-share: invalid float value: 'half'"),
     ],
 )
 def test_bad_improve_values_give_one_clear_error(argv, said, tmp_path, capsys):
@@ -88,6 +91,13 @@ def test_bad_improve_values_give_one_clear_error(argv, said, tmp_path, capsys):
     assert exit_info.value.code == 2 and said in err and "Traceback" not in err
     assert [line for line in err.splitlines() if "error:" in line] == [err.strip().splitlines()[-1]]
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("share", ["1", "-0.5", "nan"])
+def test_a_base_share_outside_0_to_1_is_one_clear_error(share, tmp_path, run_cli):
+    code, out, err = run_cli("experiment", "improve", "--quick", "--base-share", share, "--out", tmp_path / "x")
+    assert code == 2 and "--base-share: must be a number from 0 (off) up to below 1" in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err and not (tmp_path / "x").exists()
 
 
 def test_an_option_of_the_paper_experiments_is_refused_by_improve(tmp_path, run_cli):
@@ -114,6 +124,9 @@ def test_the_paper_experiments_refuse_the_improve_options(tmp_path, run_cli):
     code, out, err = run_cli("experiment", "wall-follow", "--quick", "--validation", "apart", "--out", tmp_path / "x")
     assert code != 0 and "--validation is an option of `scoutctl experiment improve` only" in err
     assert not (tmp_path / "x").exists()
+    code, out, err = run_cli("experiment", "wall-follow", "--quick", "--base-share", "0.5", "--out", tmp_path / "x")
+    assert code != 0 and "--base-share is an option of `scoutctl experiment improve` only" in err
+    assert not (tmp_path / "x").exists()
     code, out, err = run_cli("experiment", "midline", "--quick", "--runs", "6", "--out", tmp_path / "x")
     assert code != 0 and "--runs is an option of `scoutctl experiment improve` only" in err
     assert len(err.strip().splitlines()) == 1 and not (tmp_path / "x").exists()
@@ -126,6 +139,15 @@ def test_runs_per_round_is_a_parameter_that_quick_does_not_override():
     assert ImproveRequest(quick=True).plan().runs_per_round == 1
     assert ImproveRequest(quick=True, runs=4).plan().runs_per_round == 4
     assert ImproveRequest(runs=2).plan().runs_per_round == 2
+
+
+def test_the_base_share_is_on_by_default_and_0_turns_it_off():
+    from scoutd.jobs.improve import ImprovePlan, ImproveRequest
+
+    assert ImproveRequest().plan().base_share == ImprovePlan.base_share == 0.5
+    assert ImproveRequest(quick=True).plan().base_share == 0.5
+    assert ImproveRequest(base_share=0.3).plan().base_share == 0.3
+    assert ImproveRequest(base_share=0).plan().base_share is None
 
 
 def _fake_run(truth, bumper, by_person, alerts=(), interventions=()):
