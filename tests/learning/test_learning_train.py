@@ -10,11 +10,11 @@ import torch
 from test_learning_synthetic import wall_following
 
 from scoutd.learning.bundle import BundleError, load_bundle, save_bundle, write_bundle
+from scoutd.learning.dataset import DemoArrays
 from scoutd.learning.errors import LearningError, PolicyError
 from scoutd.learning.model import Policy
 from scoutd.learning.monitor import calibrate_monitor
 from scoutd.learning.selection import select
-from scoutd.learning.dataset import DemoArrays
 from scoutd.learning.train import base_share_weights, split_by_episode, train
 
 FAST = {"epochs": 5, "progress": False}
