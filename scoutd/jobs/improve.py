@@ -163,11 +163,12 @@ class ImprovePlan:
     #: newest first, so the hold-out never takes the last round's (fourth pass: held out, the
     #: situations the loop had just asked for help in never trained).
     validation: str = "apart"
-    #: Each retraining weighs the base demonstrations at least this share of the loss, against
-    #: every intervention appended (``train --base-share``); None: by step count, where round 0's
-    #: 30 hand-overs in room (4500 steps) outnumbered the 1800 base steps 2.5 to 1 and the
-    #: original task's error rose 1.30 x (docs/learning.md §7, fifth pass).
-    base_share: float | None = 0.5
+    #: Each retraining weighs the base demonstrations at least this share of the loss against
+    #: every intervention appended (``train --base-share``); None (default): by step count. Off,
+    #: because it did not win: in room round 0's 4500 intervention steps outnumber the 1800 base
+    #: ones 2.5 to 1, yet at 0.5 the five seeds' original-task errors spread as without it (the
+    #: seed kept decides), and the loop kept a worse one (docs/learning.md §7, fifth pass).
+    base_share: float | None = None
 
     QUICK: ClassVar[Mapping[str, Any]] = MappingProxyType(
         {

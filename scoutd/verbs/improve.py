@@ -77,7 +77,7 @@ def add_improve_options(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="SHARE",
         help="the base demonstrations' least share of each retraining's loss against all the interventions "
-        f"(train --base-share; default {ImprovePlan.base_share}; 0: off, every step weighs the same)",
+        "(train --base-share; default off, every step weighs the same; 0: off)",
     )
 
 

@@ -61,7 +61,7 @@ def test_quick_improve_loop_records_and_appends_the_interventions(tmp_path, run_
     # the seed kept is judged on the original task too (round 0 has only the base to hold out)
     assert report["plan"]["validation"] == "apart" and "steps" not in rounds[0]["validation_split"]
     # the base is weighted up to its share only against appended interventions (round 0 has none)
-    assert report["plan"]["base_share"] == 0.5 and rounds[0]["loss_weighted"] is False
+    assert report["plan"]["base_share"] is None and rounds[0]["loss_weighted"] is False
     base_part, appended_part = rounds[1]["validation_split"].split("; ")
     assert "held out" in base_part and "held out" in appended_part and "seed_kept" in rounds[1]
     assert set(report["goals"]) == {name for name, _ in GOALS}
@@ -141,11 +141,11 @@ def test_runs_per_round_is_a_parameter_that_quick_does_not_override():
     assert ImproveRequest(runs=2).plan().runs_per_round == 2
 
 
-def test_the_base_share_is_on_by_default_and_0_turns_it_off():
+def test_the_base_share_is_off_by_default_and_a_parameter_of_the_loop():
     from scoutd.jobs.improve import ImprovePlan, ImproveRequest
 
-    assert ImproveRequest().plan().base_share == ImprovePlan.base_share == 0.5
-    assert ImproveRequest(quick=True).plan().base_share == 0.5
+    assert ImproveRequest().plan().base_share is ImprovePlan.base_share is None
+    assert ImproveRequest(quick=True, base_share=0.5).plan().base_share == 0.5
     assert ImproveRequest(base_share=0.3).plan().base_share == 0.3
     assert ImproveRequest(base_share=0).plan().base_share is None
 
