@@ -214,16 +214,17 @@ class ImproveRequest(JobRequest):
             )
 
     def plan(self) -> ImprovePlan:
+        overrides: dict[str, Any] = {**(ImprovePlan.QUICK if self.quick else {})}
+        if self.runs is not None:
+            overrides["runs_per_round"] = self.runs
+        if self.base_share is not None:
+            overrides["base_share"] = self.base_share or None  # 0: off
         return ImprovePlan(
             world=self.world,
             rounds=self.rounds,
             reselect_view=self.reselect_view,
             validation=self.validation,
-            **({"base_share": self.base_share or None} if self.base_share is not None else {}),
-            **{
-                **(ImprovePlan.QUICK if self.quick else {}),
-                **({"runs_per_round": self.runs} if self.runs is not None else {}),
-            },
+            **overrides,
         )
 
 

@@ -295,11 +295,14 @@ def train(
         raise LearningError("give at least one seed")
     if epochs < 1 or batch_size < 1:
         raise LearningError("epochs and batch size must be >= 1")
-    if base_share is not None and not (base_steps is not None and 0 < base_steps < demos.steps):
-        raise LearningError(
-            f"a share of the loss for the base demonstrations needs them followed by appended steps: "
-            f"base steps {base_steps} of {demos.steps}"
-        )
+    is_base: np.ndarray | None = None  # per step: one of the base demonstrations (base_share)
+    if base_share is not None:
+        if base_steps is None or not 0 < base_steps < demos.steps:
+            raise LearningError(
+                f"a share of the loss for the base demonstrations needs them followed by appended steps: "
+                f"base steps {base_steps} of {demos.steps}"
+            )
+        is_base = np.arange(demos.steps) < base_steps
     sha = demo_sha256(demos)
     result = selection_result if selection_result is not None else select(demos)
     if result.data_sha256 != sha:
@@ -330,12 +333,13 @@ def train(
 
     x_train, y_train = tensors(train_mask)
     x_val, y_val = tensors(val_mask)
-    w_train = w_val = None
-    if base_share is not None:
-        is_base = np.arange(demos.steps) < base_steps
-        w_train, w_val = (base_share_weights(is_base[mask], base_share) for mask in (train_mask, val_mask))
-        w_train = None if w_train is None else torch.from_numpy(w_train)
-        w_val = None if w_val is None else torch.from_numpy(w_val)
+    w_train: torch.Tensor | None = None
+    w_val: torch.Tensor | None = None
+    if base_share is not None and is_base is not None:
+        w_train, w_val = (
+            None if (w := base_share_weights(is_base[mask], base_share)) is None else torch.from_numpy(w)
+            for mask in (train_mask, val_mask)
+        )
     clean: tuple[torch.Tensor, torch.Tensor] | None = None
     if demos.label is not None:
         clean = tensors(held_out & ~np.asarray(demos.label, dtype=bool))
@@ -398,10 +402,10 @@ def train(
             **(
                 {
                     "base_share": base_share,
-                    "base_train_steps": int((train_mask & (np.arange(demos.steps) < base_steps)).sum()),
+                    "base_train_steps": int((train_mask & is_base).sum()),
                     "loss_weighted": w_train is not None,
                 }
-                if base_share is not None
+                if is_base is not None
                 else {}
             ),
         },
