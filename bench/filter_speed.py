@@ -245,22 +245,23 @@ def main() -> None:
             f"speedup x{baseline_s / vector_s:.0f}; masks agree on {agree:.4%} of steps"
         )
     refined = figures["methods"]["refined [nearest]"]
-    without, times = timed(demo, view="nearest", method="refined", onset_s=0.0)
-    refined["onset_off_median_s"] = statistics.median(times)
-    refined["onset_steps_added"] = int(np.sum(without.keep)) - int(round(refined["kept_fraction"] * STEPS))
-    print(
-        f"refined [nearest] without the reach to the turn command's onset (onset_s 0): median "
-        f"{refined['onset_off_median_s'] * 1e3:.1f} ms in the same run (with it "
-        f"{refined['vectorised_median_s'] * 1e3:.1f} ms; {refined['onset_steps_added']} steps more dropped with it)"
-    )
-    every_steady, times = timed(demo, view="nearest", method="refined", onset_reference="steady")
-    refined["onset_steady_median_s"] = statistics.median(times)
-    refined["onset_clear_steps_added"] = int(np.sum(every_steady.keep)) - int(round(refined["kept_fraction"] * STEPS))
-    print(
-        f"refined [nearest] with the onset limit from every steady step (onset_reference steady, the default "
-        f"before): median {refined['onset_steady_median_s'] * 1e3:.1f} ms in the same run "
-        f"({refined['onset_clear_steps_added']} steps more dropped by the default)"
-    )
+    # The default against the rule without each of its newest parts, timed in the same run.
+    for key, without_what, settings in (
+        ("onset_off", "without the reach to the turn command's onset (onset_s 0)", {"onset_s": 0.0}),
+        (
+            "onset_steady",
+            "with the onset limit from every steady step (onset_reference steady, the default before)",
+            {"onset_reference": "steady"},
+        ),
+    ):
+        variant, times = timed(demo, view="nearest", method="refined", **settings)
+        refined[f"{key}_median_s"] = statistics.median(times)
+        refined[f"{key}_steps_dropped_less"] = int(np.sum(variant.keep)) - int(round(refined["kept_fraction"] * STEPS))
+        print(
+            f"refined [nearest] {without_what}: median {refined[f'{key}_median_s'] * 1e3:.1f} ms in the same run "
+            f"(the default {refined['vectorised_median_s'] * 1e3:.1f} ms; "
+            f"{refined[f'{key}_steps_dropped_less']} steps fewer dropped than by the default)"
+        )
     _, times = timed(demo)
     figures["view_auto_median_s"] = statistics.median(times)
     print(
