@@ -72,7 +72,26 @@ def plot_round(traces: list, region, out_png: str | Path, *, title: str) -> Path
             ax.plot(x, y, marker="X", markersize=7, color=ALERT_COLOUR, markeredgecolor="white", alpha=0.8, zorder=6)
     contacts = _mark_contacts(ax, traces)
     legend = ax.get_legend()
-    handles = list(legend.legend_handles) if legend is not None else []
+    # run_figure names the first run's alerts; the marks are every run's, so the legend counts them all.
+    handles = [
+        h
+        for h in (legend.legend_handles if legend is not None else [])
+        if not h.get_label().startswith("monitor alert")
+    ]
+    alerts = sum(len(_path_and_alerts(trace)[1]) for trace in traces)
+    if alerts:
+        handles.append(
+            Line2D(
+                [],
+                [],
+                marker="X",
+                markersize=8,
+                linestyle="none",
+                color=ALERT_COLOUR,
+                markeredgecolor="white",
+                label=f"monitor alert ({alerts} in {len(traces)} run{'s' if len(traces) > 1 else ''})",
+            )
+        )
     if contacts:
         handles.append(
             Line2D([], [], marker="*", markersize=11, linestyle="none", color=CONTACT_COLOUR, label="contact (bumper)")

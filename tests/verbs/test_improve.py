@@ -231,3 +231,26 @@ def test_the_original_task_goal_is_judged_on_the_mean_of_several_runs_with_the_r
     assert worse["met"] is False and worse["within_noise"] is False and worse["ratio"] == pytest.approx(2.0)
     single = original_task_goal([_round([0.011]), _round([0.014])])
     assert single["ratio_sem"] == 0.0 and single["within_noise"] is None and single["met"] is False
+
+
+def test_the_round_figure_counts_every_runs_alerts_in_its_legend(tmp_path, monkeypatch):
+    import scoutd.reports.improve_plots as improve_plots
+    from scoutd.jobs.improve import BASE_WORLD
+    from scoutd.jobs.policy_run import Trace
+
+    def run(alert_xs):
+        xs = np.linspace(1.0, 4.0, 30)
+        return Trace(
+            truth=[(x, -0.6, 0.0) for x in xs],
+            by_person=[False] * 30,
+            bumper=[False] * 30,
+            alerts=[{"true_pose": [x, -0.6, 0.0]} for x in alert_xs],
+        )
+
+    figures = []
+    monkeypatch.setattr(improve_plots, "save_png", lambda fig, path: figures.append(fig) or path)
+    region = ChangedRegion(World.load("wall-end-round"), World.load(BASE_WORLD))
+    # The first run, the one drawn in full, has no alert; the other two have three between them.
+    improve_plots.plot_round([run([]), run([2.0]), run([2.5, 3.0])], region, tmp_path / "round.png", title="t")
+    labels = [text.get_text() for text in figures[0].axes[0].get_legend().get_texts()]
+    assert [label for label in labels if label.startswith("monitor alert")] == ["monitor alert (3 in 3 runs)"]
