@@ -76,7 +76,7 @@ def plot_round(traces: list, region, out_png: str | Path, *, title: str) -> Path
     handles = [
         h
         for h in (legend.legend_handles if legend is not None else [])
-        if not h.get_label().startswith("monitor alert")
+        if h is not None and not str(h.get_label()).startswith("monitor alert")
     ]
     alerts = sum(len(_path_and_alerts(trace)[1]) for trace in traces)
     if alerts:
