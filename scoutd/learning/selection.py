@@ -480,7 +480,7 @@ def _slope_runs(slope: np.ndarray, release: float, episode: np.ndarray):
     per step whether its slope is above, whether it starts an episode and a stretch, and its
     stretch's index; per stretch its first step and its peak slope. ``slope`` is not empty."""
     above = slope > release
-    new_episode = np.concatenate(([True], episode[1:] != episode[:-1]))
+    new_episode = _new_episode(episode)
     new_run = new_episode | np.concatenate(([False], above[1:] != above[:-1]))
     firsts = np.flatnonzero(new_run)
     run = np.cumsum(new_run) - 1
@@ -563,17 +563,29 @@ def refined_keep(
     return ~dropped
 
 
+def _new_episode(episode: np.ndarray) -> np.ndarray:
+    """Per step: True where an episode begins."""
+    return np.concatenate(([True], episode[1:] != episode[:-1]))
+
+
+def _stretch_begins(dropped: np.ndarray, episode: np.ndarray) -> np.ndarray:
+    """The first step of each dropped stretch (a stretch never crosses an episode boundary)."""
+    return np.flatnonzero(dropped & (_new_episode(episode) | ~np.concatenate(([False], dropped[:-1]))))
+
+
+def _marked(firsts: np.ndarray, stops: np.ndarray, steps: int) -> np.ndarray:
+    """Per step: True inside any interval [first, stop) (the intervals may overlap)."""
+    change = np.zeros(steps + 1, dtype=np.int64)
+    np.add.at(change, firsts, 1)
+    np.add.at(change, stops, -1)
+    return np.cumsum(change[:-1]) > 0
+
+
 def _steps_before_drops(dropped: np.ndarray, width: int, episode: np.ndarray) -> np.ndarray:
     """The up to ``width`` steps before each dropped stretch, inside its episode."""
-    steps = dropped.size
-    new_episode = np.concatenate(([True], episode[1:] != episode[:-1]))
-    begins = np.flatnonzero(dropped & (new_episode | ~np.concatenate(([False], dropped[:-1]))))
+    begins = _stretch_begins(dropped, episode)
     episode_start, _ = episode_bounds(episode)
-    earliest = np.maximum(begins - width, episode_start[begins])
-    change = np.zeros(steps + 1, dtype=np.int64)
-    np.add.at(change, earliest, 1)
-    np.add.at(change, begins, -1)
-    return np.cumsum(change[:-1]) > 0
+    return _marked(np.maximum(begins - width, episode_start[begins]), begins, dropped.size)
 
 
 def turn_change(cmd: np.ndarray, episode: np.ndarray) -> np.ndarray:
@@ -584,8 +596,7 @@ def turn_change(cmd: np.ndarray, episode: np.ndarray) -> np.ndarray:
         return np.zeros(0)
     turn = cmd[:, 0] - cmd[:, 1]
     change = np.abs(np.diff(turn, prepend=turn[:1]))
-    episode = np.asarray(episode)
-    change[np.concatenate(([True], episode[1:] != episode[:-1]))] = 0.0
+    change[_new_episode(np.asarray(episode))] = 0.0
     return change
 
 
@@ -598,11 +609,9 @@ def extend_to_command_onset(
     before it is left as it is."""
     dropped = np.asarray(dropped, dtype=bool)
     episode = np.asarray(episode)
-    steps = dropped.size
-    index = np.arange(steps)
-    new_episode = np.concatenate(([True], episode[1:] != episode[:-1]))
-    begins = np.flatnonzero(dropped & (new_episode | ~np.concatenate(([False], dropped[:-1]))))
-    begins = begins[~new_episode[begins]]
+    index = np.arange(dropped.size)
+    begins = _stretch_begins(dropped, episode)
+    begins = begins[~_new_episode(episode)[begins]]
     if begins.size == 0:
         return dropped
     last_jump = np.maximum.accumulate(np.where(np.asarray(turn_changes) > limit, index, -1))
@@ -612,10 +621,7 @@ def extend_to_command_onset(
     reach = (onset >= episode_start[begins]) & (begins - onset <= onset_steps) & (last_dropped[begins - 1] < onset)
     if not reach.any():
         return dropped
-    change = np.zeros(steps + 1, dtype=np.int64)
-    np.add.at(change, onset[reach], 1)
-    np.add.at(change, begins[reach], -1)
-    return dropped | (np.cumsum(change[:-1]) > 0)
+    return dropped | _marked(onset[reach], begins[reach], dropped.size)
 
 
 def key_distance(values: np.ndarray, key_indices, characteristic_vector: np.ndarray) -> np.ndarray:
