@@ -169,6 +169,15 @@ class ImprovePlan:
     #: ones 2.5 to 1, yet at 0.5 the five seeds' original-task errors spread as without it (the
     #: seed kept decides), and the loop kept a worse one (docs/learning.md §7, fifth pass).
     base_share: float | None = None
+    #: After each training (round 0's too), drive every seed's network this many runs on the
+    #: original task and keep the seed with the lowest mean positional error there, as an operator
+    #: checks the retrained robot still does the taught task before trusting it; 0: keep the seed
+    #: with the lowest validation loss (open-loop, which ranks the seeds no better than chance on
+    #: the original task: docs/learning.md §7, fifth and sixth passes). These runs are seeded
+    #: ``seed_check_first_sim_seed`` on (101, 102, ...), never the test runs' seeds (7-12) that
+    #: the report scores, so the check does not choose on the runs it is judged by.
+    seed_check_runs: int = 3
+    seed_check_first_sim_seed: int = 101
 
     QUICK: ClassVar[Mapping[str, Any]] = MappingProxyType(
         {
@@ -180,6 +189,8 @@ class ImprovePlan:
             "handover_time_s": 10.0,
             "runs_per_round": 1,
             "original_runs": 1,
+            # one seed: nothing to choose between
+            "seed_check_runs": 1,
         }
     )
 
@@ -198,6 +209,9 @@ class ImproveRequest(JobRequest):
     #: The base demonstrations' least share of each retraining's loss; None: the plan's; 0: off
     #: (every step weighs the same).
     base_share: float | None = None
+    #: Runs on the original task per seed to choose the seed kept; None: the plan's; 0: off (the
+    #: lowest validation loss keeps it).
+    seed_check_runs: int | None = None
 
     def validate(self) -> None:
         check_choice("world", self.world, tuple(IMPROVE_WORLDS))
@@ -205,6 +219,8 @@ class ImproveRequest(JobRequest):
         check_choice("validation", self.validation, VALIDATIONS)
         if self.runs is not None:
             check_at_least("runs", self.runs, 1)
+        if self.seed_check_runs is not None:
+            check_at_least("seed_check_runs", self.seed_check_runs, 0)
         if self.base_share is not None and not (
             isinstance(self.base_share, int | float) and 0.0 <= self.base_share < 1.0
         ):
@@ -219,6 +235,8 @@ class ImproveRequest(JobRequest):
             overrides["runs_per_round"] = self.runs
         if self.base_share is not None:
             overrides["base_share"] = self.base_share or None  # 0: off
+        if self.seed_check_runs is not None:
+            overrides["seed_check_runs"] = self.seed_check_runs
         return ImprovePlan(
             world=self.world,
             rounds=self.rounds,
@@ -291,6 +309,19 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
         "demos", f"base demonstrations: {demo} ({plan.episodes} x {plan.episode_time_s:g} s in {BASE_WORLD})"
     )
 
+    def original_task_runs(model: Path, sim_seeds: list[int]) -> list:
+        """The model on the original task (straight-wall), one run per emulator seed."""
+        return [
+            run_policy(
+                RunRequest(
+                    model=str(model), task=TASK, duration=plan.run_time_s, rate=plan.rate_hz, on_alert="continue"
+                ),
+                RobotChoice(sim=True, world=BASE_WORLD, seed=seed),
+                data=data,
+            )
+            for seed in sim_seeds
+        ]
+
     rounds = []
     base_view = None  # round 0's choice, kept unless the plan reselects
     for n in range(plan.rounds + 1):
@@ -313,6 +344,7 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
             verb="scoutctl experiment improve",
         )
         base_view = base_view or trained.selection.view
+        seed_check = check_seeds(plan, trained, model, original_task_runs)
         runs = [
             run_policy(
                 RunRequest(
@@ -334,16 +366,7 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
             )
             for k in range(plan.runs_per_round)
         ]
-        original = [
-            run_policy(
-                RunRequest(
-                    model=str(model), task=TASK, duration=plan.run_time_s, rate=plan.rate_hz, on_alert="continue"
-                ),
-                RobotChoice(sim=True, world=BASE_WORLD, seed=plan.first_sim_seed + k),
-                data=data,
-            )
-            for k in range(plan.original_runs)
-        ]
+        original = original_task_runs(model, [plan.first_sim_seed + k for k in range(plan.original_runs)])
         row = round_figures(n, runs, original, region, test_world)
         row.update(
             model=str(model),
@@ -352,7 +375,8 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
             key_sensors=list(trained.selection.key_names),
             view=trained.selection.view,
             validation_split=trained.trained.split,
-            seed_kept=int(trained.trained.per_seed[trained.trained.best_index]["seed"]),
+            seed_kept=seed_check["kept"],
+            seed_check=seed_check,
             # whether the base demonstrations were weighted up to the plan's share of the loss
             loss_weighted=bool(trained.trained.settings.get("loss_weighted")),
         )
@@ -383,6 +407,42 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
     (out / "report.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
     (out / "report.md").write_text(markdown(report))
     return report
+
+
+def pick_seed(errors_m: Mapping[int, list[float]]) -> int:
+    """The seed whose network drove the original task's check runs with the lowest mean
+    positional error (the lower seed on a tie)."""
+    return min(errors_m, key=lambda seed: (float(np.mean(errors_m[seed])), seed))
+
+
+def check_seeds(plan: ImprovePlan, trained, model: Path, original_task_runs) -> dict[str, Any]:
+    """Choose the seed a training keeps by the original task, closed-loop (``plan.seed_check_runs``
+    runs per seed on the validation emulator seeds), and rewrite ``model`` with it. Each seed's
+    network is written beside it as ``<model>-seed-S`` for the runs. With the check off, or one
+    seed, the bundle keeps the lowest validation loss's seed and this says so."""
+    from scoutd.learning.bundle import BUNDLE_SUFFIX, save_bundle
+
+    result = trained.trained
+    by_loss = int(result.per_seed[result.best_index]["seed"])
+    if not plan.seed_check_runs or len(result.per_seed) < 2:
+        return {"kept": by_loss, "by_validation_loss": by_loss, "rule": "lowest validation loss"}
+    sim_seeds = [plan.seed_check_first_sim_seed + k for k in range(plan.seed_check_runs)]
+    errors_m: dict[int, list[float]] = {}
+    for index, entry in enumerate(result.per_seed):
+        path = model.with_name(f"{model.name.removesuffix(BUNDLE_SUFFIX)}-seed-{entry['seed']}{BUNDLE_SUFFIX}")
+        save_bundle(path, result, trained.selection, trained.calibration, network_index=index)
+        errors_m[int(entry["seed"])] = [run.metrics.positional_error_m for run in original_task_runs(path, sim_seeds)]
+    kept = pick_seed(errors_m)
+    if kept != by_loss:
+        index = next(i for i, e in enumerate(result.per_seed) if int(e["seed"]) == kept)
+        save_bundle(model, result, trained.selection, trained.calibration, network_index=index)
+    return {
+        "kept": kept,
+        "by_validation_loss": by_loss,
+        "rule": "lowest original-task error on the validation emulator seeds",
+        "sim_seeds": sim_seeds,
+        "error_m": {str(seed): float(np.mean(v)) for seed, v in errors_m.items()},
+    }
 
 
 def _run_figures(run, region: ChangedRegion, world) -> dict[str, Any]:
@@ -584,6 +644,22 @@ def table(report: dict) -> list[str]:
     return lines
 
 
+def seed_lines(report: dict) -> list[str]:
+    """Per round: which of the training's seeds was kept and why."""
+    lines = []
+    for r in report["rounds"]:
+        check = r["seed_check"]
+        line = f"- round {r['round']}: seed {check['kept']}, by the {check['rule']}"
+        if "error_m" in check:
+            errors = ", ".join(f"{seed}: {_m(e)}" for seed, e in check["error_m"].items())
+            line += (
+                f" (emulator seeds {check['sim_seeds'][0]}-{check['sim_seeds'][-1]}, mean error m per seed {errors}; "
+                f"the lowest validation loss: seed {check['by_validation_loss']})"
+            )
+        lines.append(line)
+    return lines
+
+
 def markdown(report: dict) -> str:
     plan = report["plan"]
     lines = [
@@ -610,6 +686,10 @@ def markdown(report: dict) -> str:
         "region (the network steps column), so its error there covers only the approach. A contact (the "
         "bumper latched) is a request for help too: the person lifts the robot back onto the ideal path "
         "before it, re-arms and demonstrates from there; those hand-overs are counted in the last column.",
+        "",
+        "## Seed kept",
+        "",
+        *seed_lines(report),
         "",
         "## Goals",
         "",

@@ -402,6 +402,9 @@ class TrainOutcome:
     #: Robot id (``UNKNOWN_ROBOT`` for a recording that names none) -> its steps loaded and
     #: how many of them trained, in the order the robots first appear in the files.
     steps_by_robot: dict[str, dict[str, int]] = dataclasses.field(default_factory=dict)
+    #: The monitor's calibration written into the bundle (the same for every seed's network:
+    #: ``save_bundle(..., network_index=i)`` with it writes seed i's bundle).
+    calibration: dict | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The training summary: ``scoutctl train --json`` and the daemon's reply."""
@@ -496,6 +499,7 @@ def train_from_files(
         tuple(tuple(r) for r in demo.meta["recovered_files"]),
         int(demo.meta["excluded_cut_short_episodes"]),
         steps_by_robot(demo, trained.train_mask),
+        calibration,
     )
 
 

@@ -22,12 +22,12 @@ from scoutd.jobs.improve import (
     run_improve,
     table,
 )
-from scoutd.verbs.arguments import positive_int
+from scoutd.verbs.arguments import non_negative_int, positive_int
 from scoutd.verbs.helpers import CliError, layout
 
 #: The options of the paper's experiments that mean nothing to ``improve``, and the reverse.
 PAPER_ONLY = ("seeds", "sets", "force", "sweep", "rows")
-IMPROVE_ONLY = ("world", "rounds", "runs", "reselect_view", "validation", "base_share")
+IMPROVE_ONLY = ("world", "rounds", "runs", "reselect_view", "validation", "base_share", "seed_check_runs")
 
 
 def add_improve_options(p: argparse.ArgumentParser) -> None:
@@ -79,6 +79,15 @@ def add_improve_options(p: argparse.ArgumentParser) -> None:
         help="the base demonstrations' least share of each retraining's loss against all the interventions "
         "(train --base-share; default off, every step weighs the same; 0: off)",
     )
+    g.add_argument(
+        "--seed-check-runs",
+        type=non_negative_int,
+        default=None,
+        metavar="N",
+        help="runs on the original task per seed after each training, on emulator seeds "
+        f"{ImprovePlan.seed_check_first_sim_seed} on (never the scored runs' seeds); the seed with the lowest mean "
+        f"error is kept (default {ImprovePlan.seed_check_runs}; 0: keep the lowest validation loss's seed)",
+    )
 
 
 def check_options(args: argparse.Namespace) -> None:
@@ -102,6 +111,7 @@ def cmd_improve(args: argparse.Namespace) -> int:
         validation=args.validation or ImproveRequest.default("validation"),
         runs=args.runs,
         base_share=args.base_share,
+        seed_check_runs=args.seed_check_runs,
     )
     out = Path(request.out) if request.out else layout(args).experiments / "improve"
     check_improve_out(out)
