@@ -62,6 +62,9 @@ def test_quick_improve_loop_records_and_appends_the_interventions(tmp_path, run_
     assert report["plan"]["validation"] == "apart" and "steps" not in rounds[0]["validation_split"]
     # the base is weighted up to its share only against appended interventions (round 0 has none)
     assert report["plan"]["base_share"] is None and rounds[0]["loss_weighted"] is False
+    # one seed at --quick: nothing to check, the seed is kept as trained and the report says why
+    assert rounds[1]["seed_check"] == {"kept": 0, "by_validation_loss": 0, "rule": "lowest validation loss"}
+    assert "## Seed kept" in (out / "report.md").read_text()
     base_part, appended_part = rounds[1]["validation_split"].split("; ")
     assert "held out" in base_part and "held out" in appended_part and "seed_kept" in rounds[1]
     assert set(report["goals"]) == {name for name, _ in GOALS}
@@ -80,6 +83,8 @@ def test_quick_improve_loop_records_and_appends_the_interventions(tmp_path, run_
         (["--runs", "0"], "--runs: must be a whole number of at least 1"),
         (["--runs", "six"], "--runs: must be a whole number of at least 1"),
         (["--base-share", "half"], "--base-share: invalid float value: 'half'"),
+        (["--seed-check-runs", "-1"], "--seed-check-runs: must be a whole number of at least 0"),
+        (["--seed-check-runs", "two"], "--seed-check-runs: must be a whole number of at least 0"),
     ],
 )
 def test_bad_improve_values_give_one_clear_error(argv, said, tmp_path, capsys):
@@ -148,6 +153,70 @@ def test_the_base_share_is_off_by_default_and_a_parameter_of_the_loop():
     assert ImproveRequest(quick=True, base_share=0.5).plan().base_share == 0.5
     assert ImproveRequest(base_share=0.3).plan().base_share == 0.3
     assert ImproveRequest(base_share=0).plan().base_share is None
+
+
+def test_the_seed_check_is_on_by_default_a_parameter_and_off_at_zero():
+    from scoutd.jobs.improve import ImprovePlan, ImproveRequest, RequestError
+
+    assert ImproveRequest().plan().seed_check_runs == ImprovePlan.seed_check_runs == 3
+    assert ImproveRequest(seed_check_runs=0).plan().seed_check_runs == 0
+    assert ImproveRequest(quick=True, seed_check_runs=2).plan().seed_check_runs == 2
+    with pytest.raises(RequestError, match="--seed-check-runs"):
+        ImproveRequest(seed_check_runs=-1).validate()
+    plan = ImprovePlan()
+    checked = set(range(plan.seed_check_first_sim_seed, plan.seed_check_first_sim_seed + plan.seed_check_runs))
+    scored = set(range(plan.first_sim_seed, plan.first_sim_seed + max(plan.runs_per_round, plan.original_runs)))
+    assert not checked & scored  # the check never chooses on the runs the report scores
+
+
+def _fake_training(val_losses):
+    from types import SimpleNamespace
+
+    per_seed = [{"seed": seed, "val_loss": loss} for seed, loss in enumerate(val_losses)]
+    result = SimpleNamespace(per_seed=per_seed, best_index=int(np.argmin(val_losses)))
+    return SimpleNamespace(trained=result, selection="selection", calibration={"monitor": 1})
+
+
+def _fake_bundles(monkeypatch):
+    """save_bundle records which network each path holds instead of writing it."""
+    import scoutd.learning.bundle as bundle
+
+    holds: dict[str, int] = {}
+    monkeypatch.setattr(
+        bundle, "save_bundle", lambda path, result, selection, calibration, *, network_index: holds.update(
+            {str(path): network_index}
+        )
+    )  # fmt: skip
+    return holds
+
+
+def test_the_seed_kept_is_the_one_that_drives_the_original_task_best_on_the_validation_seeds(monkeypatch, tmp_path):
+    from types import SimpleNamespace
+
+    from scoutd.jobs.improve import ImprovePlan, check_seeds, pick_seed
+
+    holds = _fake_bundles(monkeypatch)
+    # seed 1 has the lowest validation loss but drives the straight wall worst; seed 2 drives it best
+    error_by_network = {0: 0.012, 1: 0.021, 2: 0.009, 3: 0.015}
+    asked = []
+
+    def original_task_runs(path, sim_seeds):
+        asked.append(list(sim_seeds))
+        error = error_by_network[holds[str(path)]]
+        return [SimpleNamespace(metrics=SimpleNamespace(positional_error_m=error + 0.001 * k)) for k in range(len(sim_seeds))]
+
+    model = tmp_path / "round-1.safetensors"
+    holds[str(model)] = 1  # as the training wrote it: the lowest validation loss's network
+    check = check_seeds(ImprovePlan(), _fake_training([0.5, 0.2, 0.4, 0.3]), model, original_task_runs)
+    assert check["kept"] == 2 and check["by_validation_loss"] == 1
+    assert holds[str(model)] == 2  # the bundle the round runs is rewritten with the kept network
+    assert asked == [[101, 102, 103]] * 4 and check["sim_seeds"] == [101, 102, 103]
+    assert check["error_m"]["2"] == pytest.approx(0.010)
+    assert pick_seed({0: [0.01, 0.03], 1: [0.02, 0.02], 2: [0.05]}) == 0  # lowest mean, the lower seed on a tie
+    # off: the lowest validation loss keeps it, and nothing is driven or rewritten
+    asked.clear()
+    off = check_seeds(ImprovePlan(seed_check_runs=0), _fake_training([0.5, 0.2]), model, original_task_runs)
+    assert off["kept"] == 1 and asked == [] and "error_m" not in off
 
 
 def _fake_run(truth, bumper, by_person, alerts=(), interventions=()):
