@@ -203,7 +203,10 @@ def test_the_seed_kept_is_the_one_that_drives_the_original_task_best_on_the_vali
     def original_task_runs(path, sim_seeds):
         asked.append(list(sim_seeds))
         error = error_by_network[holds[str(path)]]
-        return [SimpleNamespace(metrics=SimpleNamespace(positional_error_m=error + 0.001 * k)) for k in range(len(sim_seeds))]
+        return [
+            SimpleNamespace(metrics=SimpleNamespace(positional_error_m=error + 0.001 * k))
+            for k in range(len(sim_seeds))
+        ]
 
     model = tmp_path / "round-1.safetensors"
     holds[str(model)] = 1  # as the training wrote it: the lowest validation loss's network
