@@ -175,7 +175,9 @@ class ImprovePlan:
     #: with the lowest validation loss (open-loop, which ranks the seeds no better than chance on
     #: the original task: docs/learning.md §7, fifth and sixth passes). These runs are seeded
     #: ``seed_check_first_sim_seed`` on (101, 102, ...), never the test runs' seeds (7-12) that
-    #: the report scores, so the check does not choose on the runs it is judged by.
+    #: the report scores, so the check does not choose on the runs it is judged by. On, because
+    #: it won: the worst later round's original-task ratio 1.30 -> 1.09 (room), 1.76 -> 1.48
+    #: (wall-end-round), 2.12 -> 0.94 x (hallway-narrowing), the first two goals met in all three.
     seed_check_runs: int = 3
     seed_check_first_sim_seed: int = 101
 
