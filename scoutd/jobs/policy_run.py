@@ -359,11 +359,11 @@ class PolicyRun:
 
     def _open_contact_request(self, contact, bumper) -> str:
         """A contact is a request for help, logged as an alert's is (its id, or "no-request")."""
+        if self.requests is None:
+            return "no-request"
         history: deque = next(
             (listener.history for listener in self._listeners if isinstance(listener, MonitorListener)), deque()
         )
-        if self.requests is None:
-            return "no-request"
         request_id = self.requests.open_request(
             kind="contact",
             host_monotonic_s=self.loop.clock.now(),
