@@ -56,10 +56,22 @@ physics), so the default two hours are about 8 CPU-minutes plus training; ``--cl
 gives a quick look, ``--worlds`` runs only some worlds (and their tasks).
 
     .venv/bin/python bench/monitor_alarms.py [--clean-hours 1] [--workers 2] [--seeds 6] [--worlds W ...]
+        [--networks N]
+
+**Several networks** (``--networks N``, default 1): which calibration wins, and by how much, moves
+with the network a task trains (its driving decides how far the clean runs wobble and whether it
+partly follows a gradual change), so one trained network a task is one draw. Network ``n`` is a
+whole new training: its demonstrations are recorded on emulator seed ``100 + n`` with scripted
+persons ``1000 + 100 n + episode`` (network 0 is the single network of ``--networks 1``), then
+filtered, trained and calibrated the same way, and driven through the same clean and degradation
+runs (the same run seeds). Each network's figures are printed and written as before, and the
+trend rule's, per calibration, are pooled over the networks: clean false alarms per hour over
+every network's clean hours, and runs within 3 s over every network's runs.
 
 With ``MONITOR_ALARMS_DUMP=DIR`` set, the training of each task (demonstration, selection, kept
 steps: ``train-TASK.pkl``) and every run with its recorded sonar (``runs.pkl``) are pickled into
-DIR, so that other trend-rule calibrations can be replayed offline without driving again.
+``DIR/net-N`` for network N, so that other trend-rule calibrations can be replayed offline without
+driving again.
 """
 
 from __future__ import annotations
@@ -185,9 +197,10 @@ TREND_VARIANTS = {
 
 # -- the training pipeline, in-process --------------------------------------------------------
 def train_policy(
-    work: Path, task: str, *, episodes: int, episode_s: float, epochs: int, seeds: int
+    work: Path, task: str, *, episodes: int, episode_s: float, epochs: int, seeds: int, network: int = 0
 ) -> tuple[Path, dict]:
-    """Scripted demonstrations of ``task`` in its demo world -> filter -> train -> bundle with calibration."""
+    """Scripted demonstrations of ``task`` in its demo world -> filter -> train -> bundle with
+    calibration; ``network`` picks the recording's emulator and scripted-person seeds (module docstring)."""
     from scoutd.jobs.demo import DemoRequest, record_session
     from scoutd.learning.bundle import save_bundle
     from scoutd.learning.monitor import calibrate_monitor
@@ -202,9 +215,11 @@ def train_policy(
     demo_world = TASKS[task]["demo_world"]
     world = World.load(demo_world)
     start = world.task_start(task)
-    robot = open_robot(sim_url(demo_world, seed=100))
+    robot = open_robot(sim_url(demo_world, seed=100 + network))
     try:
-        source = ScriptedSource(lambda n: make_demonstrator(task, world, 1000 + n), lambda: Pose(*robot.true_pose()))
+        source = ScriptedSource(
+            lambda n: make_demonstrator(task, world, 1000 + 100 * network + n), lambda: Pose(*robot.true_pose())
+        )
         demo_path = record_session(
             robot,
             source,
@@ -220,9 +235,10 @@ def train_policy(
     selection = select(demo, SelectionParams(view="raw"))
     trained = train(demo, selection, selection="auto", seeds=list(range(seeds)), epochs=epochs, progress=False)
     calibration = calibrate_monitor(selection, trained.train_mask | trained.val_mask, demo=demo)
-    bundle_path = save_bundle(work / f"{task}.policy", trained, selection, calibration)
+    bundle_path = save_bundle(work / f"{task}-{network}.policy", trained, selection, calibration)
     summary = {
         "task": task,
+        "network": network,
         "demo_world": demo_world,
         "demo_steps": int(demo.steps),
         "episodes": episodes,
@@ -247,9 +263,16 @@ def train_policy(
     if os.environ.get("MONITOR_ALARMS_DUMP"):
         import pickle
 
-        with open(Path(os.environ["MONITOR_ALARMS_DUMP"]) / f"train-{task}.pkl", "wb") as fh:
+        with open(dump_dir(network) / f"train-{task}.pkl", "wb") as fh:
             pickle.dump({"demo": demo, "selection": selection, "keep": trained.train_mask | trained.val_mask}, fh)
     return bundle_path, summary
+
+
+def dump_dir(network: int) -> Path:
+    """Where ``MONITOR_ALARMS_DUMP`` keeps network ``network``'s pickles (made on first use)."""
+    path = Path(os.environ["MONITOR_ALARMS_DUMP"]) / f"net-{network}"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
 
 
 # -- what the robot could see -----------------------------------------------------------------
@@ -748,92 +771,77 @@ def _fmt(stats: dict) -> str:
     )
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--clean-hours", type=float, default=1.0, help="simulated hours of clean driving to watch")
-    parser.add_argument("--seeds", type=int, default=6, help="degradation runs per world")
-    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
-    parser.add_argument("--epochs", type=int, default=None, help="training epochs (default: per task, TASKS)")
-    parser.add_argument(
-        "--worlds",
-        nargs="+",
-        choices=list(DEGRADATION_WORLDS),
-        default=list(DEGRADATION_WORLDS),
-        help="degradation worlds to run (default all); only their tasks are trained and driven clean",
-    )
-    args = parser.parse_args()
-    worlds = list(args.worlds)
-    tasks = [task for task in TASKS if any(DEGRADATION_WORLDS[w][0] == task for w in worlds)]
-    began = time.monotonic()
-    load_before = os.getloadavg()
-    with tempfile.TemporaryDirectory(prefix="monitor-alarms-") as tmp:
-        bundles, trainings = {}, {}
+def measure_network(args, network: int, tasks: list[str], worlds: list[str], work: Path, began: float) -> dict:
+    """Train network ``network`` of each task, drive its clean and degradation runs, and return the
+    figures (and the runs, for the pooled trend-rule figures)."""
+    bundles, trainings = {}, {}
+    for task in tasks:
+        bundles[task], trainings[task] = train_policy(
+            work,
+            task,
+            episodes=TASKS[task]["episodes"],
+            episode_s=50.0,
+            epochs=args.epochs or TASKS[task]["epochs"],
+            seeds=2,
+            network=network,
+        )
+        training = trainings[task]
+        print(
+            f"network {network}, {task}: trained {training['layer_sizes']} on {training['demo_steps']} steps in "
+            f"{training['demo_world']}, key sensors {training['key_sensors']}, threshold "
+            f"{training['monitor']['threshold']:.2f}, slope tolerance {training['monitor']['slope_tol']:.2f} "
+            f"({time.monotonic() - began:.0f} s)"
+        )
+    degradation_jobs = [
+        {
+            "bundle": str(bundles[task]),
+            "task": task,
+            "world": w,
+            "seed": 500 + k,
+            "duration_s": DEGRADATION_RUN_S[w],
+            "trend_variants": trainings[task]["trend_variants"],
+        }
+        for w in worlds
+        for task in [DEGRADATION_WORLDS[w][0]]
+        for k in range(args.seeds)
+    ]
+    target_s = args.clean_hours * 3600.0
+    covered = {task: trainings[task]["demo_x_range_m"][1] for task in tasks}
+    clean_runs: dict[str, list[dict]] = {task: [] for task in tasks}
+    context = multiprocessing.get_context("spawn")  # a forked torch thread pool can hang
+    with ProcessPoolExecutor(max_workers=args.workers, mp_context=context, initializer=_worker_init) as pool:
+        pending = [pool.submit(drive, job) for job in degradation_jobs]
         for task in tasks:
-            bundles[task], trainings[task] = train_policy(
-                Path(tmp),
-                task,
-                episodes=TASKS[task]["episodes"],
-                episode_s=50.0,
-                epochs=args.epochs or TASKS[task]["epochs"],
-                seeds=2,
-            )
-            training = trainings[task]
-            print(
-                f"{task}: trained {training['layer_sizes']} on {training['demo_steps']} steps in "
-                f"{training['demo_world']}, key sensors {training['key_sensors']}, threshold "
-                f"{training['monitor']['threshold']:.2f}, slope tolerance {training['monitor']['slope_tol']:.2f} "
-                f"({time.monotonic() - began:.0f} s)"
-            )
-        degradation_jobs = [
-            {
-                "bundle": str(bundles[task]),
-                "task": task,
-                "world": w,
-                "seed": 500 + k,
-                "duration_s": DEGRADATION_RUN_S[w],
-                "trend_variants": trainings[task]["trend_variants"],
-            }
-            for w in worlds
-            for task in [DEGRADATION_WORLDS[w][0]]
-            for k in range(args.seeds)
-        ]
-        target_s = args.clean_hours * 3600.0
-        covered = {task: trainings[task]["demo_x_range_m"][1] for task in tasks}
-        clean_runs: dict[str, list[dict]] = {task: [] for task in tasks}
-        context = multiprocessing.get_context("spawn")  # a forked torch thread pool can hang
-        with ProcessPoolExecutor(max_workers=args.workers, mp_context=context, initializer=_worker_init) as pool:
-            pending = [pool.submit(drive, job) for job in degradation_jobs]
-            for task in tasks:
-                runs, next_seed = clean_runs[task], 1
-                while (watched := clean_figures(runs, covered[task])["watched_s"]) < target_s:
-                    per_run = watched / len(runs) if runs else CLEAN_RUN_S - 5.0
-                    count = max(1, math.ceil((target_s - watched) / per_run))
-                    jobs = [
-                        {
-                            "bundle": str(bundles[task]),
-                            "task": task,
-                            "world": TASKS[task]["demo_world"],
-                            "seed": next_seed + k,
-                            "duration_s": CLEAN_RUN_S,
-                            "trend_variants": trainings[task]["trend_variants"],
-                        }
-                        for k in range(count)
-                    ]
-                    next_seed += count
-                    for done, run in enumerate(pool.map(drive, jobs), 1):
-                        runs.append(run)
-                        if done % 10 == 0 or done == count:
-                            print(
-                                f"  {task} clean runs: {len(runs)}, "
-                                f"{clean_figures(runs, covered[task])['watched_s'] / 60:.1f} simulated minutes "
-                                f"watched ({time.monotonic() - began:.0f} s)",
-                                flush=True,
-                            )
-            degradation_runs = [f.result() for f in pending]
+            runs, next_seed = clean_runs[task], 1
+            while (watched := clean_figures(runs, covered[task])["watched_s"]) < target_s:
+                per_run = watched / len(runs) if runs else CLEAN_RUN_S - 5.0
+                count = max(1, math.ceil((target_s - watched) / per_run))
+                jobs = [
+                    {
+                        "bundle": str(bundles[task]),
+                        "task": task,
+                        "world": TASKS[task]["demo_world"],
+                        "seed": next_seed + k,
+                        "duration_s": CLEAN_RUN_S,
+                        "trend_variants": trainings[task]["trend_variants"],
+                    }
+                    for k in range(count)
+                ]
+                next_seed += count
+                for done, run in enumerate(pool.map(drive, jobs), 1):
+                    runs.append(run)
+                    if done % 10 == 0 or done == count:
+                        print(
+                            f"  network {network}, {task} clean runs: {len(runs)}, "
+                            f"{clean_figures(runs, covered[task])['watched_s'] / 60:.1f} simulated minutes "
+                            f"watched ({time.monotonic() - began:.0f} s)",
+                            flush=True,
+                        )
+        degradation_runs = [f.result() for f in pending]
     if os.environ.get("MONITOR_ALARMS_DUMP"):
         import pickle
 
-        with open(Path(os.environ["MONITOR_ALARMS_DUMP"]) / "runs.pkl", "wb") as fh:
+        with open(dump_dir(network) / "runs.pkl", "wb") as fh:
             pickle.dump({"clean": clean_runs, "degradation": degradation_runs, "covered": covered}, fh)
     clean = {task: clean_figures(clean_runs[task], covered[task]) for task in tasks}
     degradation = {w: degradation_figures(w, [r for r in degradation_runs if r["world"] == w]) for w in worlds}
@@ -845,13 +853,22 @@ def main() -> None:
         )
         for task in tasks
     }
-    elapsed = time.monotonic() - began
-    cpu_s = sum(
-        getattr(resource.getrusage(who), f)
-        for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
-        for f in ("ru_utime", "ru_stime")
-    )
+    return {
+        "network": network,
+        "trainings": trainings,
+        "covered": covered,
+        "clean_runs": clean_runs,
+        "clean": clean,
+        "degradation": degradation,
+        "variants": variants,
+    }
 
+
+def print_network(result: dict) -> None:
+    """One network's figures, as the bench has always printed them."""
+    network, covered = result["network"], result["covered"]
+    clean, degradation, variants = result["clean"], result["degradation"], result["variants"]
+    print(f"\n=== network {network} ===")
     for task, c in clean.items():
         print(
             f"\n{task}, clean driving in {TASKS[task]['demo_world']}: {c['runs']} runs, {c['watched_hours']:.2f} "
@@ -948,30 +965,120 @@ def main() -> None:
                 f"  {name:28s} threshold {v['threshold']:.2f}: clean false alarms {v['clean_false_alarms']} "
                 f"({v['clean_false_alarms_per_hour']:.2f}/h); {cells}"
             )
+
+
+def pooled_variants(results: list[dict]) -> dict:
+    """Per task and trend-rule calibration, over every network: clean false alarms per hour (all
+    their clean hours) and, per world, runs within 3 s of the change (all their runs)."""
+    out: dict = {}
+    for task in results[0]["variants"]:
+        out[task] = {}
+        for name in TREND_VARIANTS:
+            per_net = [r["variants"][task][name] for r in results]
+            hours = sum(r["clean"][task]["watched_hours"] for r in results)
+            alarms = sum(v["clean_false_alarms"] for v in per_net)
+            worlds = {
+                w: {
+                    "runs": sum(v["worlds"][w]["runs"] for v in per_net),
+                    "detected": sum(v["worlds"][w]["detected"] for v in per_net),
+                    "within_3_s": sum(v["worlds"][w]["within_3_s"] for v in per_net),
+                    "within_3_s_by_network": [v["worlds"][w]["within_3_s"] for v in per_net],
+                }
+                for w in per_net[0]["worlds"]
+            }
+            out[task][name] = {
+                "clean_hours": hours,
+                "clean_false_alarms": alarms,
+                "clean_false_alarms_per_hour": alarms / hours if hours else math.nan,
+                "clean_false_alarms_by_network": [v["clean_false_alarms"] for v in per_net],
+                "worlds": worlds,
+            }
+    return out
+
+
+def print_pooled(pooled: dict, networks: int) -> None:
+    for task, task_variants in pooled.items():
+        print(f"\n{task}: trend rule (degrading) over {networks} networks, each calibration replayed:")
+        for name, v in task_variants.items():
+            cells = "; ".join(
+                f"{w} within 3 s {g['within_3_s']}/{g['runs']} (by network {g['within_3_s_by_network']})"
+                for w, g in v["worlds"].items()
+            )
+            print(
+                f"  {name:34s} clean false alarms {v['clean_false_alarms']} in {v['clean_hours']:.2f} h "
+                f"({v['clean_false_alarms_per_hour']:.2f}/h, by network {v['clean_false_alarms_by_network']}); {cells}"
+            )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--clean-hours", type=float, default=1.0, help="simulated hours of clean driving to watch")
+    parser.add_argument("--seeds", type=int, default=6, help="degradation runs per world")
+    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    parser.add_argument("--epochs", type=int, default=None, help="training epochs (default: per task, TASKS)")
+    parser.add_argument(
+        "--worlds",
+        nargs="+",
+        choices=list(DEGRADATION_WORLDS),
+        default=list(DEGRADATION_WORLDS),
+        help="degradation worlds to run (default all); only their tasks are trained and driven clean",
+    )
+    parser.add_argument(
+        "--networks", type=int, default=1, help="trainings a task, each on its own demonstrations (module docstring)"
+    )
+    args = parser.parse_args()
+    if args.networks < 1:
+        parser.error(f"--networks must be >= 1, got {args.networks}")
+    worlds = list(args.worlds)
+    tasks = [task for task in TASKS if any(DEGRADATION_WORLDS[w][0] == task for w in worlds)]
+    began = time.monotonic()
+    load_before = os.getloadavg()
+    with tempfile.TemporaryDirectory(prefix="monitor-alarms-") as tmp:
+        results = [measure_network(args, n, tasks, worlds, Path(tmp), began) for n in range(args.networks)]
+    pooled = pooled_variants(results)
+    elapsed = time.monotonic() - began
+    cpu_s = sum(
+        getattr(resource.getrusage(who), f)
+        for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
+        for f in ("ru_utime", "ru_stime")
+    )
+    for result in results:
+        print_network(result)
+    print_pooled(pooled, args.networks)
     print(
         f"\n{elapsed:.0f} s real time on {args.workers} workers ({cpu_s:.0f} CPU-seconds), load average "
         f"{load_before[0]:.1f} at start"
     )
-    path = write_result(
-        "monitor_alarms",
-        {
+
+    def network_figures(result: dict) -> dict:
+        return {
             "tasks": {
                 task: {
                     **spec,
-                    "training": trainings[task],
+                    "training": result["trainings"][task],
                     "clean": {
-                        **clean[task],
+                        **result["clean"][task],
                         "run_s": CLEAN_RUN_S,
                         "start_offset_m": START_OFFSET_M,
                         "start_turn_deg": math.degrees(START_TURN_RAD),
                         "on_path_m": ON_PATH_M,
                     },
-                    "trend_variants": variants[task],
+                    "trend_variants": result["variants"][task],
                 }
                 for task, spec in TASKS.items()
                 if task in tasks
             },
-            "degradation": degradation,
+            "degradation": result["degradation"],
+        }
+
+    first = network_figures(results[0])
+    path = write_result(
+        "monitor_alarms",
+        {
+            # network 0's figures at the top level, as with one network
+            **first,
+            "networks": [network_figures(r) for r in results] if args.networks > 1 else None,
+            "trend_variants_pooled": pooled,
             "definition": {
                 "false_alarm": "any alert in a clean run of a task in its demo world while the robot is within "
                 "the stretch the demonstrations covered",
