@@ -51,6 +51,10 @@ def synthetic_demo(steps: int = STEPS, episodes: int = EPISODES, seed: int = 0) 
     turn = rng.normal(0.0, 2.0, steps)
     for start in excursions:
         turn[max(start - 10, 0) : start] -= 80.0
+    # And the last 0.8 s of each episode: a drive-out its end cuts off before the echo moves.
+    length = steps // episodes
+    for end in range(length, steps + 1, length):
+        turn[end - 8 : end] -= 80.0
     sonar = np.full((steps, 16), 255.0)
     for i, base in ((3, 20.0), (4, 18.0), (5, 20.0), (2, 26.0), (6, 26.0)):
         sonar[:, i] = np.round(base + offset * (1.0 if i in (3, 4, 5) else 1.4) + rng.normal(0, 0.7, steps))
@@ -83,8 +87,9 @@ def python_baseline(
 
     ``release`` None is the paper's threshold; a number adds the hysteresis pass: a stretch of
     slopes above ``release`` is dropped when one of them exceeds ``tolerance``. ``refined`` =
-    (rise_fraction, peak_fraction, lead_steps, onset_steps) adds the two-pass rule's climb test,
-    edges and reach back to the turn command's onset."""
+    (rise_fraction, peak_fraction, lead_steps, reach_steps, change_steps, to_end) adds the
+    two-pass rule's climb test, edges, reach back to the turn command's onset (its change over
+    ``change_steps`` steps) and, with ``to_end``, the drop of a swing held to an episode's end."""
     rows = sonar.tolist()
     times = t.tolist()
     eps = episode.tolist()
@@ -137,7 +142,7 @@ def python_baseline(
             if max(slopes[i:j]) > tolerance:
                 keep[i:j] = [False] * (j - i)
         return keep
-    rise_fraction, peak_fraction, lead, onset = refined
+    rise_fraction, peak_fraction, lead, onset, span, to_end = refined
     climbs = [max(smoothed[i:j]) - min(smoothed[i:j]) for i, j in stretches]
     confirmed = [max(slopes[i:j]) > tolerance for i, j in stretches]
     sure = sorted(c for c, ok in zip(climbs, confirmed, strict=True) if ok)
@@ -158,12 +163,15 @@ def python_baseline(
     if onset <= 0:
         return keep
     turns = [right - left for right, left in cmd.tolist()]
-    changes = [0.0 if i == start[i] else abs(turns[i] - turns[i - 1]) for i in range(n)]
+    changes = [abs(turns[i] - turns[max(i - span, start[i])]) for i in range(n)]
     begins = [b for b in range(n) if not keep[b] and b != start[b] and keep[b - 1]]
     searched = [False] * n  # the steps the reach searches ("clear": not in the onset limit's reference)
     for b in begins:
         for j in range(max(b - onset, start[b]), b):
             searched[j] = True
+    if to_end:  # and each episode's last ``onset`` steps
+        for j in range(n):
+            searched[j] = searched[j] or j >= end[j] - onset
     steady = sorted(
         c for c, k, s, w in zip(changes, keep, slopes, searched, strict=True) if k and abs(s) <= tolerance and not w
     )
@@ -172,13 +180,42 @@ def python_baseline(
     at = ONSET_TURN_CHANGE_QUANTILE * (len(steady) - 1)  # numpy's default (linear) quantile
     low = int(math.floor(at))
     limit = steady[low] + (steady[min(low + 1, len(steady) - 1)] - steady[low]) * (at - low)
-    for b in begins:
-        j = b - 1
-        while j >= start[b] and b - j <= onset and keep[j]:
-            if changes[j] > limit:
-                keep[j:b] = [False] * (b - j)
-                break
+
+    def swing_onset(i):
+        """The onset of the latest swing at or before step i (None if none): walk back to the
+        latest step over the limit, then along its chain (steps less than ``span`` apart), then to
+        the first step of the chain's first window that moves the stick the window's way by half
+        its mean step."""
+        j = i
+        while j >= start[i] and changes[j] <= limit:
             j -= 1
+        if j < start[i]:
+            return None
+        first = j
+        while True:
+            earlier = [k for k in range(max(first - span + 1, start[i]), first) if changes[k] > limit]
+            if not earlier:
+                break
+            first = earlier[0]
+        if span == 1:
+            return first
+        before = max(first - span, start[i])
+        swing = turns[first] - turns[before]
+        for k in range(before + 1, first + 1):
+            if math.copysign(1.0, swing) * (turns[k] - turns[k - 1]) >= abs(swing) / (2 * span) and swing != 0:
+                return k
+        return first
+
+    for b in begins:
+        j = swing_onset(b - 1)
+        if j is not None and b - j <= onset and all(keep[j:b]):
+            keep[j:b] = [False] * (b - j)
+    if to_end:
+        for e in sorted({end[i] - 1 for i in range(n)}):
+            j = swing_onset(e) if keep[e] else None
+            held = j is not None and abs(turns[e] - turns[max(j - 1, start[e])]) > limit
+            if held and e + 1 - j <= onset and all(keep[j : e + 1]):
+                keep[j : e + 1] = [False] * (e + 1 - j)
     return keep
 
 
@@ -221,6 +258,8 @@ def main() -> None:
                     result.params["peak_fraction"],
                     round(result.params["lead_s"] / 0.1),
                     round(result.params["onset_s"] / 0.1),
+                    result.params["onset_steps"],
+                    result.params["onset_to_end"],
                 )
                 if method == "refined"
                 else None
@@ -248,6 +287,12 @@ def main() -> None:
     # The default against the rule without each of its newest parts, timed in the same run.
     for key, without_what, settings in (
         ("onset_off", "without the reach to the turn command's onset (onset_s 0)", {"onset_s": 0.0}),
+        (
+            "onset_one_step",
+            "with the one-step onset and no drop to an episode's end (onset_steps 1, onset_to_end false, "
+            "the default before)",
+            {"onset_steps": 1, "onset_to_end": False},
+        ),
         (
             "onset_steady",
             "with the onset limit from every steady step (onset_reference steady, the default before)",

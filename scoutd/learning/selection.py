@@ -3,7 +3,9 @@
 Owns: the per-step distance to the characteristic vector, its smoothing (centred moving average,
 or a Kalman filter + RTS smoother), the least-squares slope over a centred window that never
 crosses an episode boundary, the tolerance calibrated from the data's own slope noise,
-the reach of each dropped stretch back to the recorded turn command's onset (``onset_s``),
+the reach of each dropped stretch back to the recorded turn command's onset (``onset_s``,
+a swing seen over ``onset_steps`` steps) and the drop of a drive-out an episode's end cut off
+(``onset_to_end``),
 settling an unsettled ``--view auto`` choice by filtering in both leading candidates
 (``drop_separation``), the ``SelectionResult`` that keeps every parameter and intermediate
 series, and its JSON sidecar beside the demonstration. Must never: rewrite or open the
@@ -55,6 +57,8 @@ __all__ = [
     "refined_keep",
     "turn_change",
     "extend_to_command_onset",
+    "drop_cut_off_drive_outs",
+    "turn_command",
     "ONSET_TURN_CHANGE_QUANTILE",
     "ONSET_REFERENCES",
     "drop_separation",
@@ -72,9 +76,10 @@ SELECTION_METHODS = ("refined", "hysteresis", "paper")
 #: (their settings were chosen at 3 s, and "paper" stays the paper's baseline); 4 s for
 #: "refined", whose second pass narrows the edges the longer window blurs (docs/learning.md).
 DEFAULT_SLOPE_WINDOW_S = {"refined": 4.0, "hysteresis": 3.0, "paper": 3.0}
-#: "refined" with ``onset_s`` > 0: a change of the turn command from one step to the next marks
-#: a manoeuvre's onset when it is larger than this quantile of the changes on the steady steps
-#: (kept by the sensor rule, |slope| within the tolerance) of the same demonstration.
+#: "refined" with ``onset_s`` > 0: a change of the turn command over the last ``onset_steps``
+#: steps marks a manoeuvre's onset when it is larger than this quantile of the changes over as
+#: many steps on the steady steps (kept by the sensor rule, |slope| within the tolerance) of the
+#: same demonstration.
 ONSET_TURN_CHANGE_QUANTILE = 0.99
 #: Which steady steps set that quantile. "clear" (default): those not within ``onset_s`` before a
 #: dropped stretch, i.e. outside the windows the reach searches, so the onsets it looks for do not
@@ -151,6 +156,20 @@ class SelectionParams:
     onset_s: float = 1.5
     #: The steady steps whose turn changes set the onset limit (``ONSET_REFERENCES``).
     onset_reference: str = "clear"
+    #: The steps over which a change of the turn command counts toward an onset: 1 = from one
+    #: step to the next (before issue 13 §3's drive-out-brisk round); more sees a swing the
+    #: person spreads over a few steps, each step's part of it under the limit. The limit is the
+    #: same quantile of the reference steps' changes over as many steps, and a swing's onset is
+    #: the first step of it that moves the stick by its share of the limit (``_latest_onsets``).
+    #: 2 was chosen on seeds 1-6 (worst of the eight figures 0.9083 -> 0.9086; 3: 0.9084,
+    #: 4: 0.9084, 5: 0.9085; docs/learning.md).
+    onset_steps: int = 2
+    #: A drive-out the recording cut off before the sensors saw it: a swing of the turn command
+    #: within ``onset_s`` of an episode's end, with no drop after it and the stick still away
+    #: from where it was before the swing at the end, is dropped from its onset to the end
+    #: (``drop_cut_off_drive_outs``). False = off. On seeds 1-6 it drops 26 steps at 3 episode
+    #: ends, all labelled (worst figure unchanged; docs/learning.md).
+    onset_to_end: bool = True
     #: At an episode's first and last half-window the slope window is cut to the episode, but
     #: to no less than this fraction of its length (then it shifts inward). 1 = it always shifts
     #: whole (before issue 13 §1 again): a drive-out begun in an episode's last 2 s then shared the
@@ -178,6 +197,17 @@ class SelectionParams:
             raise LearningError(
                 f"onset_s must be a number of seconds, 0 or more (how far a drop may reach back to the turn "
                 f"command's onset; 0 turns it off), got {self.onset_s}"
+            )
+        whole = isinstance(self.onset_steps, (int, np.integer)) and not isinstance(self.onset_steps, bool)
+        if not (whole and self.onset_steps >= 1):
+            raise LearningError(
+                f"onset_steps must be a whole number of steps, 1 or more (the steps over which a change of the "
+                f"turn command counts toward an onset; 1 = from one step to the next), got {self.onset_steps!r}"
+            )
+        if not isinstance(self.onset_to_end, (bool, np.bool_)):
+            raise LearningError(
+                f"onset_to_end must be true or false (whether a swing of the turn command held to an episode's "
+                f"end is dropped to the end; false turns it off), got {self.onset_to_end!r}"
             )
         if self.onset_reference not in ONSET_REFERENCES:
             raise LearningError(
@@ -509,9 +539,11 @@ def refined_keep(
     rise_fraction: float = 0.25,
     peak_fraction: float = 0.2,
     lead_steps: int = 0,
-    turn_changes: np.ndarray | None = None,
-    onset_steps: int = 0,
+    turn: np.ndarray | None = None,
+    reach_steps: int = 0,
     onset_reference: str = "clear",
+    change_steps: int = 1,
+    to_end: bool = False,
 ) -> np.ndarray:
     """Keep mask of the two-pass rule ("refined"); stretches never cross an episode boundary.
 
@@ -522,10 +554,12 @@ def refined_keep(
     repositionings are all gentle, and whose slope noise is overestimated, loses none of them.
     Second pass: each repositioning keeps only the run of steps around its steepest one whose
     slope exceeds ``peak_fraction`` x that peak, and starts ``lead_steps`` earlier (inside its
-    episode). Third pass (``turn_changes`` given and ``onset_steps`` > 0): each stretch reaches
-    back to the turn command's onset (``extend_to_command_onset``), the limit set by the steady
-    steps ``onset_reference`` names (``ONSET_REFERENCES``). With rise_fraction 0,
-    peak_fraction 0, lead 0 and no third pass this is ``hysteresis_keep``.
+    episode). Third pass (the turn command ``turn`` given and ``reach_steps`` > 0): each stretch
+    reaches back to the turn command's onset (``extend_to_command_onset``; a change over
+    ``change_steps`` steps), the limit set by the steady steps ``onset_reference`` names
+    (``ONSET_REFERENCES``); with ``to_end``, a late swing at an episode's end that the person
+    still holds there is dropped to the end too (``drop_cut_off_drive_outs``). With
+    rise_fraction 0, peak_fraction 0, lead 0 and no third pass this is ``hysteresis_keep``.
     """
     slope = np.asarray(slope, dtype=np.float64)
     smoothed = np.asarray(smoothed, dtype=np.float64)
@@ -553,13 +587,20 @@ def refined_keep(
         dropped = repositioning[run] & above
     if lead_steps > 0 and dropped.any():
         dropped |= _steps_before_drops(dropped, lead_steps, episode)
-    if turn_changes is not None and onset_steps > 0 and dropped.any():
+    if turn is not None and reach_steps > 0 and dropped.any():
+        turn = np.asarray(turn, dtype=np.float64)
+        changes = _turn_change(turn, episode, change_steps)
         steady = ~dropped & (np.abs(slope) <= tolerance)
         if onset_reference == "clear":
-            steady &= ~_steps_before_drops(dropped, onset_steps, episode)
+            steady &= ~_steps_before_drops(dropped, reach_steps, episode)
+            if to_end:  # the end rule searches each episode's last reach_steps too
+                steady &= ~_steps_before_ends(reach_steps, episode)
         if steady.any():
-            limit = float(np.quantile(np.asarray(turn_changes, dtype=np.float64)[steady], ONSET_TURN_CHANGE_QUANTILE))
-            dropped = extend_to_command_onset(dropped, turn_changes, limit, onset_steps, episode)
+            limit = float(np.quantile(changes[steady], ONSET_TURN_CHANGE_QUANTILE))
+            onsets = _latest_onsets(changes, limit, change_steps, episode, turn)
+            dropped = _reach_to_onsets(dropped, onsets, reach_steps, episode)
+            if to_end:
+                dropped = _drop_to_ends(dropped, turn, onsets, limit, reach_steps, episode)
     return ~dropped
 
 
@@ -588,40 +629,146 @@ def _steps_before_drops(dropped: np.ndarray, width: int, episode: np.ndarray) ->
     return _marked(np.maximum(begins - width, episode_start[begins]), begins, dropped.size)
 
 
-def turn_change(cmd: np.ndarray, episode: np.ndarray) -> np.ndarray:
-    """Per step: how much the turn command (right minus left wheel command) changed since the
-    step before, in the command's units; 0 at each episode's first step."""
+def _steps_before_ends(width: int, episode: np.ndarray) -> np.ndarray:
+    """Each episode's last ``width`` steps (all of a shorter one)."""
+    episode_start, episode_end = episode_bounds(episode)
+    return np.arange(episode.size) >= np.maximum(episode_end - width, episode_start)
+
+
+def turn_command(cmd: np.ndarray) -> np.ndarray:
+    """Per step: the turn command, right minus left wheel command, in the command's units."""
     cmd = np.asarray(cmd, dtype=np.float64)
-    if cmd.shape[0] == 0:
+    return cmd[:, 0] - cmd[:, 1] if cmd.shape[0] else np.zeros(0)
+
+
+def _turn_change(turn: np.ndarray, episode: np.ndarray, steps: int) -> np.ndarray:
+    episode = np.asarray(episode)
+    if turn.size == 0:
         return np.zeros(0)
-    turn = cmd[:, 0] - cmd[:, 1]
-    change = np.abs(np.diff(turn, prepend=turn[:1]))
-    change[_new_episode(np.asarray(episode))] = 0.0
-    return change
+    episode_start, _ = episode_bounds(episode)
+    return np.abs(turn - turn[np.maximum(np.arange(turn.size) - steps, episode_start)])
+
+
+def turn_change(cmd: np.ndarray, episode: np.ndarray, steps: int = 1) -> np.ndarray:
+    """Per step: how much the turn command (``turn_command``) changed over the last ``steps``
+    steps (since the episode's first step, nearer its start), in the command's units; 0 at each
+    episode's first step."""
+    return _turn_change(turn_command(cmd), episode, steps)
+
+
+def _latest_onsets(
+    turn_changes: np.ndarray, limit: float, change_steps: int, episode: np.ndarray, turn: np.ndarray | None = None
+) -> np.ndarray:
+    """Per step i: the onset of the latest swing of the turn command at or before i, -1 if none.
+
+    A swing is a chain of steps whose change over ``change_steps`` steps (``turn_changes``)
+    exceeds ``limit``, each less than ``change_steps`` after the one before in the same episode
+    (their windows overlap). Its onset is the first step of its first window (inside the
+    episode) that moves the turn command ``turn`` the window's way by at least half the
+    window's mean step, else that window's last step: where the stick began to move, not the
+    steady steps the window also spans. With one step a swing is a single step, its own onset
+    (and ``turn`` is not needed)."""
+    episode = np.asarray(episode)
+    jumps = np.flatnonzero(np.asarray(turn_changes) > limit)
+    latest = np.full(episode.size, -1)
+    if jumps.size == 0:
+        return latest
+    new_chain = np.concatenate(([True], (np.diff(jumps) >= change_steps) | (episode[jumps[1:]] != episode[jumps[:-1]])))
+    firsts = jumps[new_chain][np.cumsum(new_chain) - 1]
+    if change_steps > 1:
+        if turn is None:
+            raise LearningError("a turn change over more than one step needs the turn command too, to find its onset")
+        turn = np.asarray(turn, dtype=np.float64)
+        episode_start, _ = episode_bounds(episode)
+        lo = np.maximum(firsts - change_steps, episode_start[firsts])  # the step before each window
+        swing = turn[firsts] - turn[lo]
+        least = np.abs(swing) / (2.0 * change_steps)
+        onset = firsts.copy()
+        found = np.zeros(firsts.size, dtype=bool)
+        for offset in range(1, change_steps + 1):  # a few steps, each over every swing at once
+            at = np.minimum(lo + offset, firsts)
+            moves = ~found & (at > lo) & (np.sign(swing) * (turn[at] - turn[at - 1]) >= least)
+            onset[moves], found = at[moves], found | moves
+        firsts = onset
+    latest[jumps] = firsts
+    return np.maximum.accumulate(latest)
 
 
 def extend_to_command_onset(
-    dropped: np.ndarray, turn_changes: np.ndarray, limit: float, onset_steps: int, episode: np.ndarray
+    dropped: np.ndarray,
+    turn_changes: np.ndarray,
+    limit: float,
+    reach_steps: int,
+    episode: np.ndarray,
+    change_steps: int = 1,
+    turn: np.ndarray | None = None,
 ) -> np.ndarray:
-    """``dropped`` with each stretch begun at step b reaching back to the latest step j in
-    [b - onset_steps, b) of its episode whose turn change exceeds ``limit``, when no step in
-    between is dropped already: steps j .. b-1 are dropped too. A stretch with no such change
-    before it is left as it is."""
-    dropped = np.asarray(dropped, dtype=bool)
+    """``dropped`` with each stretch begun at step b reaching back to the onset j of the latest
+    swing of the turn command before b (``_latest_onsets``: its change over ``change_steps``
+    steps, ``turn_changes``, above ``limit``), when j lies in [b - reach_steps, b) of b's episode
+    and no step from j on is dropped already: steps j .. b-1 are dropped too. A stretch with no
+    such swing before it is left as it is. With ``change_steps`` 1, j is the latest step whose
+    change from the step before exceeds the limit; more needs the turn command ``turn`` too."""
     episode = np.asarray(episode)
-    index = np.arange(dropped.size)
+    onsets = _latest_onsets(turn_changes, limit, change_steps, episode, turn)
+    return _reach_to_onsets(np.asarray(dropped, dtype=bool), onsets, reach_steps, episode)
+
+
+def drop_cut_off_drive_outs(
+    dropped: np.ndarray,
+    turn: np.ndarray,
+    turn_changes: np.ndarray,
+    limit: float,
+    reach_steps: int,
+    episode: np.ndarray,
+    change_steps: int = 1,
+) -> np.ndarray:
+    """``dropped`` with each drive-out the recording cut off dropped: in an episode whose last
+    step e is not dropped, the steps from the onset j of the latest swing of the turn command
+    ``turn`` (as ``extend_to_command_onset`` finds it) to e, when j lies within the last
+    ``reach_steps`` steps, no step from j on is dropped, and the command at e is still away
+    from the one before the swing (|turn[e] - turn[j - 1]| above ``limit``: the stick was not
+    brought back). The sensors never saw this drive-out (the episode ended before the echo
+    moved), so no stretch begins after it to reach back from."""
+    episode = np.asarray(episode)
+    turn = np.asarray(turn, dtype=np.float64)
+    onsets = _latest_onsets(turn_changes, limit, change_steps, episode, turn)
+    return _drop_to_ends(np.asarray(dropped, dtype=bool), turn, onsets, limit, reach_steps, episode)
+
+
+def _reach_to_onsets(dropped: np.ndarray, onsets: np.ndarray, reach_steps: int, episode: np.ndarray) -> np.ndarray:
     begins = _stretch_begins(dropped, episode)
     begins = begins[~_new_episode(episode)[begins]]
     if begins.size == 0:
         return dropped
-    last_jump = np.maximum.accumulate(np.where(np.asarray(turn_changes) > limit, index, -1))
+    return dropped | _reached(dropped, onsets[begins - 1], begins, reach_steps, episode)
+
+
+def _drop_to_ends(
+    dropped: np.ndarray, turn: np.ndarray, onsets: np.ndarray, limit: float, reach_steps: int, episode: np.ndarray
+) -> np.ndarray:
+    if dropped.size == 0:
+        return dropped
+    ends = np.flatnonzero(np.concatenate((episode[1:] != episode[:-1], [True])))
+    ends = ends[~dropped[ends]]
+    onset = onsets[ends]
+    # the command before the swing: the step before its onset, or the onset at an episode's start
+    at = np.maximum(onset, 0)
+    before = np.where(_new_episode(episode)[at], at, np.maximum(at - 1, 0))
+    held = (onset >= 0) & (np.abs(turn[ends] - turn[before]) > limit)
+    if not held.any():
+        return dropped
+    return dropped | _reached(dropped, onset[held], ends[held] + 1, reach_steps, episode)
+
+
+def _reached(dropped: np.ndarray, onset: np.ndarray, stops: np.ndarray, reach_steps: int, episode: np.ndarray):
+    """Per step: inside [onset, stop) for each onset in stop - 1's episode, at most
+    ``reach_steps`` before stop, with no dropped step in [onset, stop)."""
+    index = np.arange(dropped.size)
     last_dropped = np.maximum.accumulate(np.where(dropped, index, -1))
     episode_start, _ = episode_bounds(episode)
-    onset = last_jump[begins - 1]
-    reach = (onset >= episode_start[begins]) & (begins - onset <= onset_steps) & (last_dropped[begins - 1] < onset)
-    if not reach.any():
-        return dropped
-    return dropped | _marked(onset[reach], begins[reach], dropped.size)
+    ok = (onset >= episode_start[stops - 1]) & (stops - onset <= reach_steps) & (last_dropped[stops - 1] < onset)
+    return _marked(onset[ok], stops[ok], dropped.size)
 
 
 def key_distance(values: np.ndarray, key_indices, characteristic_vector: np.ndarray) -> np.ndarray:
@@ -831,9 +978,11 @@ def _select_in(demo: DemoArrays, params: SelectionParams, view_spec: str, key_ru
             rise_fraction=params.rise_fraction,
             peak_fraction=params.peak_fraction,
             lead_steps=int(round(params.lead_s / median_step_s(demo))) if params.lead_s > 0 else 0,
-            turn_changes=turn_change(demo.cmd, demo.episode) if params.onset_s > 0 else None,
-            onset_steps=int(round(params.onset_s / median_step_s(demo))) if params.onset_s > 0 else 0,
+            turn=turn_command(demo.cmd) if params.onset_s > 0 else None,
+            reach_steps=int(round(params.onset_s / median_step_s(demo))) if params.onset_s > 0 else 0,
             onset_reference=params.onset_reference,
+            change_steps=params.onset_steps,
+            to_end=params.onset_to_end,
         )
     if not keep.any():
         raise LearningError(

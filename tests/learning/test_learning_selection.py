@@ -196,11 +196,17 @@ def test_frequent_drive_outs_do_not_set_the_onset_limit_that_should_find_them():
     assert not np.any(~result.keep & every_steady.keep & ~demo.label)  # no new false drop
     assert result.scores["recall"] > every_steady.scores["recall"]
     np.testing.assert_array_equal(select(demo, view="raw").keep, result.keep)  # deterministic
-    # the default's occasional drive-outs filter as before
+    # the default's occasional drive-outs filter as before with the one-step change the
+    # reference was chosen with; with the default two-step change the clear reference drops no
+    # step the steady one keeps that is not a drive-out's
     sparse = drive_outs_whose_echo_moves_late()
+    one_step = {"onset_steps": 1, "onset_to_end": False}
     np.testing.assert_array_equal(
-        select(sparse, view="raw").keep, select(sparse, view="raw", onset_reference="steady").keep
+        select(sparse, view="raw", **one_step).keep,
+        select(sparse, view="raw", onset_reference="steady", **one_step).keep,
     )
+    clear, steady = select(sparse, view="raw"), select(sparse, view="raw", onset_reference="steady")
+    assert not np.any(~clear.keep & steady.keep & ~sparse.label)
 
 
 def test_the_reach_to_the_command_onset_stays_in_its_episode_its_window_and_before_other_drops():
