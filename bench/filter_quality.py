@@ -4,8 +4,10 @@ Owns: scoring the filter's dropped steps against the demonstrator's ground-truth
 labels (precision and recall, mean and worst over seeds, kept fraction) for both demonstrator
 styles with the defaults (--view auto: the two-pass "refined" rule on the nearest-echo form of
 the chosen view, key sensor from the single beams, each drop reaching back to the turn command's
-onset), the same with the onset limit from every steady step (``onset_reference`` "steady",
-the default before), the same without that reach (``onset_s`` 0), the one-pass
+onset, seen over two steps, and dropping a drive-out an episode's end cut off), the same with
+the one-step onset and no drop to the end (``onset_steps`` 1, ``onset_to_end`` false, the
+default before), the same with the onset limit from every steady step (``onset_reference``
+"steady"), the same without that reach (``onset_s`` 0), the one-pass
 "hysteresis" default before it,
 the paper's plain threshold (likewise, and on the paper's single-beam view), the defaults before
 the nearest-echo views, the nearest-echo view
@@ -185,6 +187,7 @@ def main() -> None:
                     "style": style,
                     "labelled_fraction": float(np.mean([d.label.mean() for _, d in demos])),
                     "default": score(demos, "auto"),
+                    "onset_one_step": score(demos, "auto", onset_steps=1, onset_to_end=False),
                     "onset_steady": score(demos, "auto", onset_reference="steady"),
                     "onset_off": score(demos, "auto", onset_s=0.0),
                     "hysteresis": score(demos, "auto", method="hysteresis"),
@@ -206,6 +209,7 @@ def main() -> None:
         print(f"\n{name} (view {task_figures['view']}, {task_figures['labelled_fraction']:.0%} labelled repositioning)")
         for setting in (
             "default",
+            "onset_one_step",
             "onset_steady",
             "onset_off",
             "hysteresis",
