@@ -172,9 +172,8 @@ def python_baseline(
     if to_end:  # and each episode's last ``onset`` steps
         for j in range(n):
             searched[j] = searched[j] or j >= end[j] - onset
-    steady = sorted(
-        c for c, k, s, w in zip(changes, keep, slopes, searched, strict=True) if k and abs(s) <= tolerance and not w
-    )
+    reference = [k and abs(s) <= tolerance and not w for k, s, w in zip(keep, slopes, searched, strict=True)]
+    steady = sorted(c for c, r in zip(changes, reference, strict=True) if r)
     if not steady:
         return keep
     at = ONSET_TURN_CHANGE_QUANTILE * (len(steady) - 1)  # numpy's default (linear) quantile
@@ -211,9 +210,12 @@ def python_baseline(
         if j is not None and b - j <= onset and all(keep[j:b]):
             keep[j:b] = [False] * (b - j)
     if to_end:
+        levels = sorted(t for t, r in zip(turns, reference, strict=True) if r)
+        middle = len(levels) // 2
+        centre = levels[middle] if len(levels) % 2 else (levels[middle - 1] + levels[middle]) / 2
         for e in sorted({end[i] - 1 for i in range(n)}):
             j = swing_onset(e) if keep[e] else None
-            held = j is not None and abs(turns[e] - turns[max(j - 1, start[e])]) > limit
+            held = j is not None and abs(turns[e] - centre) - abs(turns[max(j - 1, start[e])] - centre) > limit
             if held and e + 1 - j <= onset and all(keep[j : e + 1]):
                 keep[j : e + 1] = [False] * (e + 1 - j)
     return keep

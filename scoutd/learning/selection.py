@@ -600,7 +600,8 @@ def refined_keep(
             onsets = _latest_onsets(changes, limit, change_steps, episode, turn)
             dropped = _reach_to_onsets(dropped, onsets, reach_steps, episode)
             if to_end:
-                dropped = _drop_to_ends(dropped, turn, onsets, limit, reach_steps, episode)
+                centre = float(np.median(turn[steady]))  # the steady steps' command
+                dropped = _drop_to_ends(dropped, turn, onsets, limit, reach_steps, episode, centre)
     return ~dropped
 
 
@@ -722,18 +723,20 @@ def drop_cut_off_drive_outs(
     reach_steps: int,
     episode: np.ndarray,
     change_steps: int = 1,
+    centre: float = 0.0,
 ) -> np.ndarray:
     """``dropped`` with each drive-out the recording cut off dropped: in an episode whose last
     step e is not dropped, the steps from the onset j of the latest swing of the turn command
     ``turn`` (as ``extend_to_command_onset`` finds it) to e, when j lies within the last
-    ``reach_steps`` steps, no step from j on is dropped, and the command at e is still away
-    from the one before the swing (|turn[e] - turn[j - 1]| above ``limit``: the stick was not
-    brought back). The sensors never saw this drive-out (the episode ended before the echo
+    ``reach_steps`` steps, no step from j on is dropped, and the swing took the stick away from
+    the steady command ``centre`` and holds it there at e: |turn[e] - centre| exceeds
+    |turn[j - 1] - centre| by more than ``limit`` (a swing back toward it, a correction, is
+    not a drive-out). The sensors never saw this drive-out (the episode ended before the echo
     moved), so no stretch begins after it to reach back from."""
     episode = np.asarray(episode)
     turn = np.asarray(turn, dtype=np.float64)
     onsets = _latest_onsets(turn_changes, limit, change_steps, episode, turn)
-    return _drop_to_ends(np.asarray(dropped, dtype=bool), turn, onsets, limit, reach_steps, episode)
+    return _drop_to_ends(np.asarray(dropped, dtype=bool), turn, onsets, limit, reach_steps, episode, centre)
 
 
 def _reach_to_onsets(dropped: np.ndarray, onsets: np.ndarray, reach_steps: int, episode: np.ndarray) -> np.ndarray:
@@ -745,7 +748,13 @@ def _reach_to_onsets(dropped: np.ndarray, onsets: np.ndarray, reach_steps: int, 
 
 
 def _drop_to_ends(
-    dropped: np.ndarray, turn: np.ndarray, onsets: np.ndarray, limit: float, reach_steps: int, episode: np.ndarray
+    dropped: np.ndarray,
+    turn: np.ndarray,
+    onsets: np.ndarray,
+    limit: float,
+    reach_steps: int,
+    episode: np.ndarray,
+    centre: float,
 ) -> np.ndarray:
     if dropped.size == 0:
         return dropped
@@ -755,7 +764,7 @@ def _drop_to_ends(
     # the command before the swing: the step before its onset, or the onset at an episode's start
     at = np.maximum(onset, 0)
     before = np.where(_new_episode(episode)[at], at, np.maximum(at - 1, 0))
-    held = (onset >= 0) & (np.abs(turn[ends] - turn[before]) > limit)
+    held = (onset >= 0) & (np.abs(turn[ends] - centre) - np.abs(turn[before] - centre) > limit)
     if not held.any():
         return dropped
     return dropped | _reached(dropped, onset[held], ends[held] + 1, reach_steps, episode)

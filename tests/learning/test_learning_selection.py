@@ -13,6 +13,7 @@ from scoutd.learning.dataset import DemoArrays
 from scoutd.learning.errors import LearningError
 from scoutd.learning.selection import (
     calibrate_tolerance,
+    drop_cut_off_drive_outs,
     episode_bounds,
     extend_to_command_onset,
     hysteresis_keep,
@@ -111,6 +112,11 @@ def test_refined_parameters_are_checked():
         {"onset_s": -0.5},
         {"onset_s": float("nan")},
         {"onset_reference": "kept"},
+        {"onset_steps": 0},
+        {"onset_steps": 1.5},
+        {"onset_steps": True},
+        {"onset_to_end": "yes"},
+        {"onset_to_end": 1},
     ):
         with pytest.raises(LearningError, match=next(iter(bad))) as caught:
             select(wall_following(episodes=1), **bad)
@@ -119,6 +125,10 @@ def test_refined_parameters_are_checked():
         select(wall_following(episodes=1), onset_s=-0.5)
     with pytest.raises(LearningError, match=r"onset_reference must be one of clear, steady .*got 'kept'"):
         select(wall_following(episodes=1), onset_reference="kept")
+    with pytest.raises(LearningError, match=r"onset_steps must be a whole number of steps, 1 or more .*got 0"):
+        select(wall_following(episodes=1), onset_steps=0)
+    with pytest.raises(LearningError, match=r"onset_to_end must be true or false .*got 'yes'"):
+        select(wall_following(episodes=1), onset_to_end="yes")
 
 
 def drive_outs_whose_echo_moves_late(
@@ -128,12 +138,19 @@ def drive_outs_whose_echo_moves_late(
     starts: tuple[int, ...] = (100, 300, 480),
     swings: tuple[float, ...] = (80.0,),
     back_steps: int = 40,
+    swing_steps: int = 1,
+    flicks: float = 0.0,
+    end_swings: tuple[str, ...] = (),
 ) -> DemoArrays:
     """Left wall following at 10 Hz whose person swings the stick to start each drive-out 1.2 s
     before the side sonars' reading starts to grow (the robot turns first, then moves off). Each
     sonar holds its reading for a second between refreshes, as the ring does. Drive-out k of an
-    episode begins at step ``starts[k]`` with a swing of ``swings[k % len(swings)]``; the
-    correction brings the reading back in ``back_steps``."""
+    episode begins at step ``starts[k]`` with a swing of ``swings[k % len(swings)]``, spread
+    evenly over ``swing_steps`` steps; the correction brings the reading back in ``back_steps``.
+    ``flicks``: the share of steps at which the hand flicks the stick by 45 for one step.
+    ``end_swings[e]``: how episode e ends, "held" (a drive-out begun 0.8 s before its end, the
+    stick swung by 80 and held, labelled; the echo never moves), "back" (the stick swung by 80 and
+    brought back within its last second, not labelled) or "" (steady)."""
     rng = np.random.default_rng(seed)
     n = episodes * steps
     turn = rng.normal(0.0, 2.0, n)  # the hand's small wobble on the turn command
@@ -142,7 +159,8 @@ def drive_outs_whose_echo_moves_late(
     for episode in range(episodes):
         for k, start in enumerate(starts):
             at = episode * steps + start
-            turn[at : at + 10] -= swings[k % len(swings)]  # turning away from the wall
+            ramp = np.minimum(1.0, np.arange(1, 11) / swing_steps)
+            turn[at : at + 10] -= swings[k % len(swings)] * ramp  # turning away from the wall
             label[at : at + 52] = True
             near[at + 12 : at + 52] += np.linspace(0.0, 15.0, 40)
             near[at + 52 : at + 52 + back_steps] += np.linspace(15.0, 0.0, back_steps)
@@ -151,6 +169,16 @@ def drive_outs_whose_echo_moves_late(
     for order, index in enumerate((3, 4, 5)):
         fresh = np.round(near + rng.normal(0.0, 0.3, n))
         sonar[:, index] = fresh[np.maximum(step - (step + 3 * order) % 10, 0)]  # held between refreshes
+    if flicks > 0.0:
+        flicked = rng.random(n) < flicks
+        turn[flicked] += np.where(rng.random(int(flicked.sum())) < 0.5, -45.0, 45.0)
+    for episode, how in enumerate(end_swings):
+        end = (episode + 1) * steps
+        if how == "held":
+            turn[end - 8 : end] -= 80.0
+            label[end - 8 : end] = True
+        elif how == "back":
+            turn[end - 9 : end - 5] -= 80.0
     episode_ids = np.repeat(np.arange(episodes), steps)
     return DemoArrays(
         sonar_in=sonar,
@@ -207,6 +235,87 @@ def test_frequent_drive_outs_do_not_set_the_onset_limit_that_should_find_them():
     )
     clear, steady = select(sparse, view="raw"), select(sparse, view="raw", onset_reference="steady")
     assert not np.any(~clear.keep & steady.keep & ~sparse.label)
+
+
+def first_seconds_and_steps_before(demo: DemoArrays) -> tuple[np.ndarray, np.ndarray]:
+    """The first second of each labelled drive-out (not at an episode's end) and the 0.5 s before."""
+    starts = np.flatnonzero(demo.label & ~np.concatenate(([False], demo.label[:-1])))
+    starts = starts[np.asarray(demo.episode)[np.minimum(starts + 10, demo.label.size - 1)] == demo.episode[starts]]
+    return (
+        np.concatenate([np.arange(s, s + 10) for s in starts]),
+        np.concatenate([np.arange(s - 5, s) for s in starts]),
+    )
+
+
+def test_a_swing_spread_over_three_steps_under_the_one_step_limit_is_found_with_onset_steps_3():
+    # The hand flicks the stick by 45 for one step on 3 % of the steps, so the one-step limit is
+    # about that size; each drive-out's swing of 80 comes in three steps of 27, each under it.
+    demo = drive_outs_whose_echo_moves_late(swing_steps=3, flicks=0.03)
+    first_second, just_before = first_seconds_and_steps_before(demo)
+    one_step = select(demo, view="raw", onset_steps=1, onset_to_end=False)
+    assert one_step.keep[first_second].sum() >= 20  # the swing is not seen: most drive-outs' starts kept
+    result = select(demo, view="raw", onset_steps=3, onset_to_end=False)
+    assert not result.keep[first_second].any()  # seen over three steps: dropped from its first step
+    assert result.keep[just_before].all()  # and not a step before it
+    assert not np.any(~result.keep & one_step.keep & ~demo.label)  # no new false drop
+    assert result.scores["recall"] > one_step.scores["recall"]
+    np.testing.assert_array_equal(select(demo, view="raw", onset_steps=3, onset_to_end=False).keep, result.keep)
+    # a swing made in one step is found over three steps as over one
+    sudden = drive_outs_whose_echo_moves_late()
+    first_second, just_before = first_seconds_and_steps_before(sudden)
+    spread = select(sudden, view="raw", onset_steps=3)
+    assert not spread.keep[first_second].any() and spread.keep[just_before].all()
+
+
+def test_a_drive_out_cut_off_by_an_episodes_end_is_dropped_to_the_end_and_a_steady_end_is_not():
+    # Episode 0 ends 0.8 s into a drive-out (the stick swung and held, the echo not moved yet);
+    # episode 1 ends with the stick swung and brought back (a wobble); episode 2 ends steady.
+    demo = drive_outs_whose_echo_moves_late(episodes=3, end_swings=("held", "back", ""))
+    without = select(demo, view="raw", onset_to_end=False)
+    assert without.keep[592:600].all()  # no sensor drop after it to reach back from
+    result = select(demo, view="raw")
+    assert result.params["onset_to_end"] is True
+    assert not result.keep[592:600].any()  # dropped from the swing to the end
+    assert result.keep[585:592].all()  # and not a step before the swing
+    assert result.keep[1185:1200].all() and result.keep[1785:1800].all()  # the wobble and the steady end
+    assert not np.any(~result.keep & without.keep & ~demo.label)  # no new false drop anywhere
+    assert result.scores["recall"] > without.scores["recall"]
+
+
+def test_the_drop_to_an_episodes_end_needs_a_held_swing_within_the_reach_and_no_drop_after_it():
+    episode = np.array([0] * 10 + [1] * 10 + [2] * 10 + [3] * 10)
+    turn = np.zeros(40)
+    turn[6:10] = 50.0  # held to episode 0's end
+    turn[12:14] = 50.0  # episode 1: swung and brought back
+    turn[22:30] = 50.0  # episode 2: held, but swung 8 steps before the end
+    turn[36:40] = 50.0  # episode 3: held, with a drop after the swing
+    dropped = np.zeros(40, dtype=bool)
+    dropped[38] = True
+    changes = turn_change(np.stack((turn, np.zeros(40)), axis=1), episode)
+    out = drop_cut_off_drive_outs(dropped, turn, changes, 10.0, 5, episode)
+    assert np.flatnonzero(out).tolist() == [6, 7, 8, 9, 38]
+    assert np.flatnonzero(drop_cut_off_drive_outs(dropped, turn, changes, 10.0, 8, episode)).tolist() == [
+        6,
+        7,
+        8,
+        9,
+        22,
+        23,
+        24,
+        25,
+        26,
+        27,
+        28,
+        29,
+        38,
+    ]
+    # over two steps the swing's onset is where the stick began to move, not the window's start
+    ramp = np.zeros(10)
+    ramp[6:] = (20.0, 40.0, 40.0, 40.0)
+    two = turn_change(np.stack((ramp, np.zeros(10)), axis=1), np.zeros(10, dtype=int), steps=2)
+    assert two.tolist() == [0, 0, 0, 0, 0, 0, 20, 40, 20, 0]
+    held = drop_cut_off_drive_outs(np.zeros(10, dtype=bool), ramp, two, 30.0, 5, np.zeros(10, dtype=int), 2)
+    assert np.flatnonzero(held).tolist() == [6, 7, 8, 9]
 
 
 def test_the_reach_to_the_command_onset_stays_in_its_episode_its_window_and_before_other_drops():
