@@ -600,8 +600,7 @@ def refined_keep(
             onsets = _latest_onsets(changes, limit, change_steps, episode, turn)
             dropped = _reach_to_onsets(dropped, onsets, reach_steps, episode)
             if to_end:
-                centre = float(np.median(turn[steady]))  # the steady steps' command
-                dropped = _drop_to_ends(dropped, turn, onsets, limit, reach_steps, episode, centre)
+                dropped = _drop_to_ends(dropped, turn, onsets, limit, reach_steps, episode, steady)
     return ~dropped
 
 
@@ -736,7 +735,7 @@ def drop_cut_off_drive_outs(
     episode = np.asarray(episode)
     turn = np.asarray(turn, dtype=np.float64)
     onsets = _latest_onsets(turn_changes, limit, change_steps, episode, turn)
-    return _drop_to_ends(np.asarray(dropped, dtype=bool), turn, onsets, limit, reach_steps, episode, centre)
+    return _drop_to_ends(np.asarray(dropped, dtype=bool), turn, onsets, limit, reach_steps, episode, float(centre))
 
 
 def _reach_to_onsets(dropped: np.ndarray, onsets: np.ndarray, reach_steps: int, episode: np.ndarray) -> np.ndarray:
@@ -754,19 +753,22 @@ def _drop_to_ends(
     limit: float,
     reach_steps: int,
     episode: np.ndarray,
-    centre: float,
+    centre: float | np.ndarray,
 ) -> np.ndarray:
+    """``drop_cut_off_drive_outs`` with the onsets found; ``centre`` the steady command, or the
+    reference steps whose median it is (taken only when some episode's end is a candidate)."""
     if dropped.size == 0:
         return dropped
     ends = np.flatnonzero(np.concatenate((episode[1:] != episode[:-1], [True])))
-    ends = ends[~dropped[ends]]
     onset = onsets[ends]
-    # the command before the swing: the step before its onset, or the onset at an episode's start
-    at = np.maximum(onset, 0)
-    before = np.where(_new_episode(episode)[at], at, np.maximum(at - 1, 0))
-    held = (onset >= 0) & (np.abs(turn[ends] - centre) - np.abs(turn[before] - centre) > limit)
-    if not held.any():
+    ends, onset = ends[(onset >= 0) & ~dropped[ends]], onset[(onset >= 0) & ~dropped[ends]]
+    if ends.size == 0:
         return dropped
+    if isinstance(centre, np.ndarray):
+        centre = float(np.median(turn[centre]))
+    # the command before the swing: the step before its onset, or the onset at an episode's start
+    before = np.where(_new_episode(episode)[onset], onset, np.maximum(onset - 1, 0))
+    held = np.abs(turn[ends] - centre) - np.abs(turn[before] - centre) > limit
     return dropped | _reached(dropped, onset[held], ends[held] + 1, reach_steps, episode)
 
 
