@@ -160,14 +160,14 @@ class SelectionParams:
     #: step to the next (before issue 13 §3's drive-out-brisk round); more sees a swing the
     #: person spreads over a few steps, each step's part of it under the limit. The limit is the
     #: same quantile of the reference steps' changes over as many steps, and a swing's onset is
-    #: the first step of it that moves the stick by its share of the limit (``_latest_onsets``).
+    #: the first step of it that moves the stick its way by half its mean step (``_latest_onsets``).
     #: 2 was chosen on seeds 1-6 (worst of the eight figures 0.9083 -> 0.9086; 3: 0.9084,
-    #: 4: 0.9084, 5: 0.9085; docs/learning.md).
+    #: 4: 0.9059, 5: 0.9071; docs/learning.md).
     onset_steps: int = 2
     #: A drive-out the recording cut off before the sensors saw it: a swing of the turn command
-    #: within ``onset_s`` of an episode's end, with no drop after it and the stick still away
-    #: from where it was before the swing at the end, is dropped from its onset to the end
-    #: (``drop_cut_off_drive_outs``). False = off. On seeds 1-6 it drops 26 steps at 3 episode
+    #: within ``onset_s`` of an episode's end, with no drop after it, that took the stick away
+    #: from the steady command and holds it there at the end, is dropped from its onset to the end
+    #: (``drop_cut_off_drive_outs``). False = off. On seeds 1-6 it drops 13 steps at 2 episode
     #: ends, all labelled (worst figure unchanged; docs/learning.md).
     onset_to_end: bool = True
     #: At an episode's first and last half-window the slope window is cut to the episode, but
