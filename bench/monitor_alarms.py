@@ -174,7 +174,7 @@ ON_PATH_M = 0.2
 #: replayed calibration sees exactly what it would have shipped with): name -> the settings of
 #: ``calibrate_monitor`` it changes (window: level window steps; margin: threshold margin;
 #: slope_k; slope_window: steps the slope is fitted over; smooth_steps: trailing mean of the
-#: distance, 10 = one sonar ring).
+#: distance, 10 = one sonar ring; level_test: every distance of the window above, or its median).
 TREND_VARIANTS = {
     "shipped": {},
     "paper: slope > 0": {"slope_k": 0.0},
@@ -192,6 +192,10 @@ TREND_VARIANTS = {
     "smoothed 10, slope over 25, k 3.75": {"smooth_steps": 10, "slope_window": 25, "slope_k": 3.75},
     "smoothed 10, slope over 30": {"smooth_steps": 10, "slope_window": 30},
     "smoothed 20 steps, k 3.5": {"smooth_steps": 20, "slope_k": 3.5},
+    "level median": {"level_test": "median"},
+    "level median, k 2": {"level_test": "median", "slope_k": 2.0},
+    "level median, k 1": {"level_test": "median", "slope_k": 1.0},
+    "level median, slope > 0": {"level_test": "median", "slope_k": 0.0},
 }
 
 

@@ -2,8 +2,9 @@
 
 Owns: ``OnlineMonitor``, a pure function of the stream of sonar readings that keeps a history
 window of distances to the characteristic vector and raises one alert per bad stretch (the
-distance stays above a threshold over the whole window and its least-squares slope is
-positive: the trend rule, for changes that come gradually), a second guard for readings far
+distance stays above a threshold over the whole window, or for most of it with the
+``median`` level test, and its least-squares slope is positive: the trend rule, for changes
+that come gradually), a second guard for readings far
 outside the training range (for abrupt ones), ``InputEnvelopeGuard`` (beyond the paper: every
 policy input, key or not, held outside the envelope of its kept training values for a while;
 the key sensors alone can stay near the characteristic vector in a situation never taught),
@@ -52,6 +53,12 @@ DEFAULT_MIN_DWELL = 10
 #: Steps of the trailing mean the trend rule's distance is smoothed over before both of its
 #: tests (1 = the raw distance).
 DEFAULT_SMOOTH_STEPS = 1
+#: The trend rule's level test over its window: "every" distance above the threshold (the
+#: paper's "continually stays above"), or the window's "median" above it (at least half the
+#: window: one held noisy reading under the threshold does not restart the wait). The
+#: choice and the figures: docs/learning.md §6, "the level test over several networks".
+LEVEL_TESTS = ("every", "median")
+DEFAULT_LEVEL_TEST = "every"
 DEFAULT_QUANTILE = 0.95
 DEFAULT_MARGIN = 1.5
 DEFAULT_CLEAR_QUANTILE = 0.75
@@ -145,6 +152,15 @@ def check_smooth_steps(smooth_steps) -> None:
     if isinstance(smooth_steps, bool) or not isinstance(smooth_steps, (int, np.integer)) or smooth_steps < 1:
         raise LearningError(
             f"smooth_steps must be a whole number of steps >= 1 (1 = the raw distance), got {smooth_steps!r}"
+        )
+
+
+def check_level_test(level_test) -> None:
+    """One clear error for a level test the trend rule does not know."""
+    if not isinstance(level_test, str) or level_test not in LEVEL_TESTS:
+        raise LearningError(
+            f"level_test must be one of {', '.join(LEVEL_TESTS)} (every distance in the window above the "
+            f"threshold, or the window's median above it), got {level_test!r}"
         )
 
 
@@ -270,7 +286,8 @@ class OnlineMonitor:
         ``window``); longer than the window it also sees the rise into the threshold, with less
         noise per second. smooth_steps: the trailing mean the distance of both tests is taken
         over (1 = raw; 10 = one sonar ring, which turns held readings into a line between them;
-        the calm test after an alert stays on the raw distance). slope_tol: that slope (per
+        the calm test after an alert stays on the raw distance). level_test: "every" distance of
+        the level window above the threshold, or its "median" (``LEVEL_TESTS``). slope_tol: that slope (per
         second when times are given, else per step) must exceed this. input_low / input_high:
         allowed range of each policy input (base sonars then key sensors), margins already applied; None = no guard.
     envelope: the envelope rule over the same inputs (``InputEnvelopeGuard``); None = off.
@@ -289,6 +306,7 @@ class OnlineMonitor:
         slope_tol: float = 0.0,
         slope_window: int | None = None,
         smooth_steps: int = DEFAULT_SMOOTH_STEPS,
+        level_test: str = DEFAULT_LEVEL_TEST,
         input_low=None,
         input_high=None,
         base_sonars=EVERY_OTHER_SONAR,
@@ -307,6 +325,7 @@ class OnlineMonitor:
         if min_dwell < 1:
             raise LearningError(f"min_dwell must be >= 1 step, got {min_dwell}")
         check_smooth_steps(smooth_steps)
+        check_level_test(level_test)
         clear_level = threshold if clear_level is None else clear_level
         if clear_level > threshold:
             raise LearningError(f"clear level {clear_level:g} must not exceed the threshold {threshold:g}")
@@ -321,6 +340,7 @@ class OnlineMonitor:
         self.min_dwell = int(min_dwell)
         self.slope_tol = float(slope_tol)
         self.smooth_steps = int(smooth_steps)
+        self.level_test = level_test
         self.base_sonars = list(base_sonars)
         self.input_low = None if input_low is None else np.asarray(input_low, dtype=np.float64)
         self.input_high = None if input_high is None else np.asarray(input_high, dtype=np.float64)
@@ -358,6 +378,8 @@ class OnlineMonitor:
             slope_window=calibration.get("slope_window", calibration["window"]),
             # bundles written before the smoothing: the raw distance
             smooth_steps=calibration.get("smooth_steps", DEFAULT_SMOOTH_STEPS),
+            # bundles written before the level test was a setting: every distance above
+            level_test=calibration.get("level_test", DEFAULT_LEVEL_TEST),
             input_low=calibration.get("input_low"),
             input_high=calibration.get("input_high"),
             base_sonars=calibration.get("base_sonars", EVERY_OTHER_SONAR),
@@ -372,7 +394,7 @@ class OnlineMonitor:
         self._distances: deque[float] = deque(maxlen=history)
         self._raw: deque[float] = deque(maxlen=self.smooth_steps)
         self._previous: tuple[np.ndarray, float] | None = None
-        self._level_min: float | None = None
+        self._level: float | None = None
         self._step = -1
         self._trend_latch = AlertLatch(self.min_dwell)
         self._range_latch = AlertLatch(self.min_dwell)
@@ -410,7 +432,9 @@ class OnlineMonitor:
         slope = _ls_slope(times[-self.slope_window :], distances[-self.slope_window :]) if len(self._times) > 1 else 0.0
         # Both windows full: a slope fitted over fewer steps than its tolerance was set for is noisier.
         full = len(distances) >= max(self.window, self.slope_window)
-        self._level_min = float(distances[-self.window :].min()) if full else None
+        # The level the window holds: its lowest distance ("every" above) or its median.
+        level = np.min if self.level_test == "every" else np.median
+        self._level = float(level(distances[-self.window :])) if full else None
 
         verdict = self._degradation(distance, slope, now)
         inputs = np.concatenate([row[0, self.base_sonars], values[self.key_indices]])
@@ -442,7 +466,7 @@ class OnlineMonitor:
         )
 
     def _degradation(self, distance, slope, now):
-        fires = self._level_min is not None and self._level_min > self.threshold and slope > self.slope_tol
+        fires = self._level is not None and self._level > self.threshold and slope > self.slope_tol
         news = self._trend_latch.step(fires=fires, calm=distance < self.clear_level)
         if news is None:
             return None
@@ -529,6 +553,7 @@ def calibrate_monitor(
     slope_k: float = 4.0,
     slope_window: int | None = DEFAULT_SLOPE_WINDOW,
     smooth_steps: int = DEFAULT_SMOOTH_STEPS,
+    level_test: str = DEFAULT_LEVEL_TEST,
     range_margin_in: float = 6.0,
     range_margin_fraction: float = 0.1,
     return_fraction: float = DEFAULT_RETURN_FRACTION,
@@ -545,16 +570,16 @@ def calibrate_monitor(
     the steady kept steps are used instead (``threshold_basis`` says which). With ``demo`` also:
     the slope tolerance (``slope_k`` x the noise sigma of the slopes of the raw distance fitted
     over ``slope_window`` steps (None: the level window) on the same steps, per second, after
-    the trailing mean over ``smooth_steps`` the monitor will apply), the
-    per-input training range widened by max(range_margin_in, fraction x span), and (``envelope``
-    true, the default) the envelope rule's bounds: the ``envelope_quantile`` and 1 - it of each
-    input over the kept steps, widened by ``envelope_margin`` (input units), held
-    ``envelope_dwell`` steps. Without a demo the slope tolerance is 0 (the paper's "positive
-    slope") and there is neither range guard nor envelope. ``slope_window`` is read back with the
-    level window as its default, so bundles without it build the monitor they always did. Keys
-    added since the first bundles
-    (``settled_quantiles``, ``threshold_basis``, ``settled_steps``) are reports only: the monitor
-    is built from the keys every bundle has.
+    the trailing mean over ``smooth_steps`` the monitor will apply; ``level_test`` is stored for
+    it and changes nothing here), the per-input training range widened by max(range_margin_in,
+    fraction x span), and (``envelope`` true, the default) the envelope rule's bounds: the
+    ``envelope_quantile`` and 1 - it of each input over the kept steps, widened by
+    ``envelope_margin`` (input units), held ``envelope_dwell`` steps. Without a demo the slope
+    tolerance is 0 (the paper's "positive slope") and there is neither range guard nor
+    envelope. ``slope_window`` is read back with the level window as its default, and
+    ``level_test`` with "every", so bundles without them build the monitor they always did. Keys
+    added since the first bundles (``settled_quantiles``, ``threshold_basis``,
+    ``settled_steps``) are reports only: the monitor is built from the keys every bundle has.
     """
     keep = selection.keep if keep is None else np.asarray(keep, dtype=bool)
     if keep.shape != selection.distance.shape or not keep.any():
@@ -563,6 +588,7 @@ def calibrate_monitor(
         raise LearningError("need 0 < clear_quantile <= quantile < 1 and margin > 0")
     check_envelope_settings(envelope, envelope_quantile, envelope_margin, envelope_dwell)
     check_smooth_steps(smooth_steps)
+    check_level_test(level_test)
     kept = selection.distance[keep]
     episode = None if demo is None else np.asarray(demo.episode)
     if episode is not None and episode.shape != keep.shape:
@@ -595,6 +621,7 @@ def calibrate_monitor(
         "window": int(window),
         "slope_window": int(window if slope_window is None else slope_window),
         "smooth_steps": int(smooth_steps),
+        "level_test": level_test,
         "min_dwell": int(min_dwell),
         "slope_tol": 0.0,
         "quantiles": levels(kept),
@@ -610,6 +637,7 @@ def calibrate_monitor(
             "slope_k": slope_k,
             "slope_window": slope_window,
             "smooth_steps": int(smooth_steps),
+            "level_test": level_test,
             "range_margin_in": range_margin_in,
             "range_margin_fraction": range_margin_fraction,
             "return_fraction": return_fraction,

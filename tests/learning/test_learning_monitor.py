@@ -406,3 +406,41 @@ def test_a_bad_smoothing_is_one_clear_error_naming_the_setting(value):
         calibrate_monitor(selection, demo=demo, smooth_steps=value)
     with pytest.raises(LearningError, match=re.escape(said)):
         _trend_monitor(smooth_steps=value)
+
+
+def test_the_median_level_test_is_not_restarted_by_one_held_reading_under_the_threshold():
+    # 16 in trained, threshold 4 in: from step 100 the reading sits 6 in off, except that every
+    # tenth step (one held reading a ring) it falls back to 1 in off, as a noisy sonar's would.
+    t = np.arange(300) * 0.1
+    stream = np.full((300, 16), 255.0)
+    stream[:, 4] = 16.0
+    stream[100:, 4] = 22.0 + np.arange(200) * 0.02  # rising slowly: the slope test holds throughout
+    stream[105::10, 4] = 17.0
+    assert replay(_trend_monitor(slope_tol=0.0), stream, t) == []  # "every" waits for a clean window
+    [alert] = replay(_trend_monitor(slope_tol=0.0, level_test="median"), stream, t)
+    assert alert.kind == DEGRADING
+    assert 110 <= alert.step <= 120  # half a window above the threshold, then the window is full
+
+
+def test_the_level_test_ships_in_the_calibration_and_old_bundles_test_every_distance():
+    demo = wall_following()
+    selection = select(demo, **SYNTHETIC_FILTER)
+    every = calibrate_monitor(selection, demo=demo)
+    median = calibrate_monitor(selection, demo=demo, level_test="median")
+    assert every["level_test"] == "every" and median["level_test"] == median["settings"]["level_test"] == "median"
+    # the test changes nothing the calibration computes
+    assert (median["threshold"], median["slope_tol"]) == (every["threshold"], every["slope_tol"])
+    assert OnlineMonitor.from_calibration(median).level_test == "median"
+    old = {k: v for k, v in median.items() if k != "level_test"}  # a bundle from before the setting
+    assert OnlineMonitor.from_calibration(old).level_test == "every"
+
+
+@pytest.mark.parametrize("value", ["mean", "", None, 0.5, "Median"])
+def test_a_bad_level_test_is_one_clear_error_naming_the_setting(value):
+    said = "level_test must be one of every, median"
+    demo = wall_following()
+    selection = select(demo, **SYNTHETIC_FILTER)
+    with pytest.raises(LearningError, match=re.escape(said)):
+        calibrate_monitor(selection, demo=demo, level_test=value)
+    with pytest.raises(LearningError, match=re.escape(said)):
+        _trend_monitor(level_test=value)
