@@ -30,7 +30,9 @@ from typing import Any, ClassVar
 import numpy as np
 
 from scoutd.jobs.events import Listeners
+from scoutd.jobs.learning import check_known_radius
 from scoutd.jobs.request import JobRequest, RequestError, check_at_least, check_choice
+from scoutd.learning.known_inputs import AT_KNOWN_INPUTS, KnownInputsRule
 
 TASK = "wall-follow-left"
 BASE_WORLD = "straight-wall"
@@ -45,6 +47,9 @@ IMPROVE_WORLDS: Mapping[str, str] = MappingProxyType(
 DEFAULT_IMPROVE_WORLD = "wall-end-round"
 #: How a retraining holds out validation episodes (ImprovePlan.validation).
 VALIDATIONS = ("apart", "together")
+#: What a retraining does with an intervention step at inputs the base demonstrations already show
+#: (ImprovePlan.known_inputs): "keep" trains on it as recorded; the others as ``train``'s rule.
+KNOWN_INPUTS = ("keep", *AT_KNOWN_INPUTS)
 
 #: The changed region compares the noise-free sonar picture along each world's ideal path up to
 #: this range: what a wall-follower 0.6 m from its wall acts on (its side and diagonal sonars).
@@ -180,6 +185,16 @@ class ImprovePlan:
     #: (wall-end-round), 2.12 -> 0.94 x (hallway-narrowing), the first two goals met in all three.
     seed_check_runs: int = 3
     seed_check_first_sim_seed: int = 101
+    #: An intervention step trains only where it shows the robot a new situation: one whose
+    #: inputs lie among the base demonstrations' usable steps (mean distance to the
+    #: ``KnownInputsRule.neighbours`` nearest, in the base's standard deviations, under
+    #: ``known_radius``) repeats a question the original task already answers, and the person's
+    #: command there conflicts with the base's (third pass: 17 % of wall-end-round's intervention
+    #: steps, 1.0 in/s more turn towards the wall). "drop" leaves such steps out; "base-command"
+    #: trains them with the base neighbours' mean command; "keep": as recorded
+    #: (docs/learning.md §7, seventh pass).
+    known_inputs: str = "keep"
+    known_radius: float = KnownInputsRule.radius
 
     QUICK: ClassVar[Mapping[str, Any]] = MappingProxyType(
         {
@@ -214,6 +229,10 @@ class ImproveRequest(JobRequest):
     #: Runs on the original task per seed to choose the seed kept; None: the plan's; 0: off (the
     #: lowest validation loss keeps it).
     seed_check_runs: int | None = None
+    #: What becomes of intervention steps at the base's inputs; None: the plan's.
+    known_inputs: str | None = None
+    #: Their radius, in the base's standard deviations; None: the plan's.
+    known_radius: float | None = None
 
     def validate(self) -> None:
         check_choice("world", self.world, tuple(IMPROVE_WORLDS))
@@ -223,6 +242,10 @@ class ImproveRequest(JobRequest):
             check_at_least("runs", self.runs, 1)
         if self.seed_check_runs is not None:
             check_at_least("seed_check_runs", self.seed_check_runs, 0)
+        if self.known_inputs is not None:
+            check_choice("known_inputs", self.known_inputs, KNOWN_INPUTS)
+        if self.known_radius is not None:
+            check_known_radius(self.known_radius)
         if self.base_share is not None and not (
             isinstance(self.base_share, int | float) and 0.0 <= self.base_share < 1.0
         ):
@@ -239,6 +262,10 @@ class ImproveRequest(JobRequest):
             overrides["base_share"] = self.base_share or None  # 0: off
         if self.seed_check_runs is not None:
             overrides["seed_check_runs"] = self.seed_check_runs
+        if self.known_inputs is not None:
+            overrides["known_inputs"] = self.known_inputs
+        if self.known_radius is not None:
+            overrides["known_radius"] = float(self.known_radius)
         return ImprovePlan(
             world=self.world,
             rounds=self.rounds,
@@ -341,6 +368,8 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
                 # the newest interventions train, the oldest are held out to choose the seed
                 append_newest_first=bool(appended),
                 base_share=plan.base_share if appended else None,
+                known_inputs=plan.known_inputs if appended and plan.known_inputs != "keep" else None,
+                known_radius=plan.known_radius,
             ),
             progress=False,
             verb="scoutctl experiment improve",
@@ -381,6 +410,8 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
             seed_check=seed_check,
             # whether the base demonstrations were weighted up to the plan's share of the loss
             loss_weighted=bool(trained.trained.settings.get("loss_weighted")),
+            # the intervention steps at the base's inputs, and what became of them (None: not judged)
+            known_inputs=trained.trained.settings.get("known_inputs"),
         )
         row["figure"] = str(
             plot_round(
@@ -662,6 +693,35 @@ def seed_lines(report: dict) -> list[str]:
     return lines
 
 
+def known_inputs_clause(plan: Mapping[str, Any]) -> str:
+    """The plan's known-inputs rule, as a clause of the report's first paragraph."""
+    what = {"drop": "dropped", "base-command": "given the base neighbours' mean command"}.get(plan["known_inputs"])
+    if what is None:
+        return ", every intervention step as recorded"
+    return (
+        f", an intervention step at inputs the base already shows (mean distance to the "
+        f"{KnownInputsRule.neighbours} nearest usable base steps under {plan['known_radius']:g} of the base's "
+        f"standard deviations) {what}"
+    )
+
+
+def known_input_lines(report: dict) -> list[str]:
+    """Per round: how many of the usable intervention steps lay at the base's inputs, and what became of them."""
+    lines = []
+    for r in report["rounds"]:
+        known = r.get("known_inputs")
+        if known is None:
+            reason = "no intervention yet" if len(r["trained_on"]) < 2 else "not judged (--known-inputs keep)"
+            lines.append(f"- round {r['round']}: {reason}")
+            continue
+        what = "dropped" if known["at_known"] == "drop" else "trained with the base neighbours' mean command"
+        lines.append(
+            f"- round {r['round']}: {known['known_steps']} of {known['appended_steps']} usable intervention steps "
+            f"at the base's inputs (radius {known['radius']:g}, {known['neighbours']} neighbours), {what}"
+        )
+    return lines
+
+
 def markdown(report: dict) -> str:
     plan = report["plan"]
     lines = [
@@ -672,6 +732,7 @@ def markdown(report: dict) -> str:
             f"{report['base_world']}; each round trains ({plan['seeds']} seeds, {plan['epochs']} epochs) on them plus "
             f"every intervention so far (`--append`"
             + (f", the base weighing at least {plan['base_share']:g} of the loss" if plan.get("base_share") else "")
+            + known_inputs_clause(plan)
             + f"), runs {plan['runs_per_round']} x {plan['run_time_s']:g} s in "
             f"{plan['world']} (emulator seeds {plan['first_sim_seed']} on) with the "
             f"scripted person taking over for {plan['handover_time_s']:g} s on each alert, and "
@@ -692,6 +753,10 @@ def markdown(report: dict) -> str:
         "## Seed kept",
         "",
         *seed_lines(report),
+        "",
+        "## Intervention steps at the base's inputs",
+        "",
+        *known_input_lines(report),
         "",
         "## Goals",
         "",

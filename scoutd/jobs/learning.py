@@ -19,6 +19,7 @@ from scoutd.jobs.events import Listeners
 from scoutd.jobs.request import JobRequest, RequestError, check_at_least, check_choice
 from scoutd.learning.dataset import DemoArrays
 from scoutd.learning.errors import LearningError
+from scoutd.learning.known_inputs import AT_KNOWN_INPUTS, KnownInputsRule
 from scoutd.learning.selection import (
     SELECTION_METHODS,
     SelectionParams,
@@ -260,6 +261,14 @@ class TrainRequest(SelectionRequest):
     #: improve loop: 4500 intervention steps outnumbered 1800 base ones 2.5 to 1 and the original
     #: task was forgotten (docs/learning.md §7, fifth pass).
     base_share: float | None = None
+    #: With ``append``: what becomes of an appended step whose inputs lie among the files given's
+    #: usable steps ("drop" or "base-command", ``scoutd.learning.known_inputs``); None: it trains as
+    #: recorded. The improve loop: intervention steps at inputs the straight wall shows command
+    #: more turn there than the base, and the original task is forgotten (docs/learning.md §7).
+    known_inputs: str | None = None
+    #: The mean scaled distance to the nearest base steps under which inputs are known; None: the
+    #: rule's default (1.0).
+    known_radius: float | None = None
     force: bool = False
     exclude_interrupted: bool = False
 
@@ -295,6 +304,20 @@ class TrainRequest(SelectionRequest):
                 raise RequestError(
                     "--base-share", "weighs the files given against appended recordings: give --append DIR"
                 )
+        if self.known_inputs is not None:
+            check_choice("known_inputs", self.known_inputs, AT_KNOWN_INPUTS)
+            if not self.append:
+                raise RequestError(
+                    "--known-inputs", "judges appended recordings against the files given: give --append DIR"
+                )
+        if self.known_radius is not None:
+            check_known_radius(self.known_radius)
+
+    def known_inputs_rule(self) -> KnownInputsRule | None:
+        if self.known_inputs is None:
+            return None
+        radius = {} if self.known_radius is None else {"radius": float(self.known_radius)}
+        return KnownInputsRule(at_known=self.known_inputs, **radius)
 
     def all_files(self) -> list[str]:
         """The files given, then every recording in ``append`` that holds an episode (a run
@@ -308,6 +331,17 @@ class TrainRequest(SelectionRequest):
             appended = [str(p) for p in list_recordings(self.append) if str(p) not in files and _holds_an_episode(p)]
             files += sorted(appended, reverse=True) if self.append_newest_first else appended
         return files
+
+
+def check_known_radius(radius: Any) -> None:
+    """RequestError unless ``radius`` is a number above 0 (the known-inputs radius)."""
+    import math
+
+    if isinstance(radius, bool) or not isinstance(radius, int | float) or not math.isfinite(radius) or radius <= 0:
+        raise RequestError(
+            "--known-radius",
+            f"must be a number above 0 (the base's standard deviations; 1.0 by default), got {radius!r}",
+        )
 
 
 def _holds_an_episode(path: Path) -> bool:
@@ -439,6 +473,7 @@ def train_from_files(
     validate_apart_from: int | None = None,
     base_share: float | None = None,
     base_files: int | None = None,
+    known_inputs_rule: KnownInputsRule | None = None,
 ) -> TrainOutcome:
     """Everything ``scoutctl train`` does.
 
@@ -452,6 +487,8 @@ def train_from_files(
     (the appended ones) are held out for validation on their own, apart from those before it.
     ``base_share`` with ``base_files``: the first ``base_files`` files weigh at least that share of
     the loss as a group (``train``'s ``base_share``); nothing is weighted when no file follows them.
+    ``known_inputs_rule`` with ``base_files``: the steps of the files after them at inputs the first
+    ``base_files`` files already show are dropped or given the base's command (``train``'s).
     """
     from scoutd.learning.bundle import save_bundle
     from scoutd.learning.monitor import calibrate_monitor
@@ -475,10 +512,10 @@ def train_from_files(
         # nothing before or after the cut (every appended episode left out): one part, as without
         parts = (cut,) if 0 < cut < demo.steps else ()
     weighting: dict[str, Any] = {}
-    if base_share is not None and base_files is not None:
+    if base_files is not None and (base_share is not None or known_inputs_rule is not None):
         base_steps = int(sum(demo.meta["file_steps"][:base_files]))
         if 0 < base_steps < demo.steps:
-            weighting = {"base_share": base_share, "base_steps": base_steps}
+            weighting = {"base_share": base_share, "known_inputs_rule": known_inputs_rule, "base_steps": base_steps}
     trained = train(
         demo,
         result,
@@ -522,4 +559,5 @@ def run_training(request: TrainRequest, *, progress: bool | None = None, verb: s
         validate_apart_from=len(request.files) if request.validate_apart else None,
         base_share=request.base_share,
         base_files=len(request.files),
+        known_inputs_rule=request.known_inputs_rule(),
     )

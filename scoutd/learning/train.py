@@ -19,6 +19,7 @@ import torch
 
 from scoutd.learning.dataset import DemoArrays
 from scoutd.learning.errors import LearningError
+from scoutd.learning.known_inputs import KnownInputsRule, known_inputs
 from scoutd.learning.model import DEFAULT_ACTIVATION, DEFAULT_HIDDEN, OUTPUT_NAMES, PolicyInputs, build_mlp
 from scoutd.learning.selection import SelectionResult, demo_sha256, select
 
@@ -271,6 +272,7 @@ def train(
     val_parts: tuple[int, ...] = (),
     base_steps: int | None = None,
     base_share: float | None = None,
+    known_inputs_rule: KnownInputsRule | None = None,
     threads: int = 1,
     progress: bool | None = None,
 ) -> TrainResult:
@@ -284,6 +286,10 @@ def train(
     the validation loss that keeps the seed (``base_share_weights``, on each set's own counts).
     None: every step weighs the same, the plain mean.
 
+    ``known_inputs_rule`` with ``base_steps``: each appended step whose inputs lie among the base's
+    usable steps (``known_inputs``) is dropped, or trains with its base neighbours' mean command,
+    as the rule says; in training and validation alike. The count is in ``settings``.
+
     Raises:
         LearningError: unknown selection, missing labels for "truth", a selection result from
             other data, too few training steps, or a diverging run.
@@ -295,11 +301,12 @@ def train(
         raise LearningError("give at least one seed")
     if epochs < 1 or batch_size < 1:
         raise LearningError("epochs and batch size must be >= 1")
-    is_base: np.ndarray | None = None  # per step: one of the base demonstrations (base_share)
-    if base_share is not None:
+    is_base: np.ndarray | None = None  # per step: one of the base demonstrations
+    if base_share is not None or known_inputs_rule is not None:
         if base_steps is None or not 0 < base_steps < demos.steps:
+            what = "a share of the loss for" if base_share is not None else "judging appended steps against"
             raise LearningError(
-                f"a share of the loss for the base demonstrations needs them followed by appended steps: "
+                f"{what} the base demonstrations needs them followed by appended steps: "
                 f"base steps {base_steps} of {demos.steps}"
             )
         is_base = np.arange(demos.steps) < base_steps
@@ -314,8 +321,19 @@ def train(
         raise LearningError(f"{demos.source or 'demonstration'}: wheel commands contain NaN; repair the data")
     inputs = PolicyInputs(view=result.view, key_indices=tuple(result.key_indices), key_names=tuple(result.key_names))
     x_all = inputs.compute(demos.sonar_in, demos.t, demos.episode)
-    y_all = np.asarray(demos.cmd, dtype=np.float64)
+    y_all = np.array(demos.cmd, dtype=np.float64)  # a copy: base-command may rewrite appended rows
     usable = training_mask(demos, result, selection)
+    known_summary: dict | None = None
+    if known_inputs_rule is not None and is_base is not None:
+        base_rows, appended_rows = np.flatnonzero(usable & is_base), np.flatnonzero(usable & ~is_base)
+        if base_rows.size and appended_rows.size:
+            found = known_inputs(x_all[base_rows], y_all[base_rows], x_all[appended_rows], known_inputs_rule)
+            at_known = appended_rows[found.known]
+            if known_inputs_rule.at_known == "drop":
+                usable[at_known] = False
+            else:
+                y_all[at_known] = found.base_command[found.known]
+            known_summary = found.summary()
     held_out, split = split_by_episode(demos, val_fraction, val_parts)
     train_mask, val_mask = usable & ~held_out, usable & held_out
     if train_mask.sum() < 2:
@@ -405,8 +423,9 @@ def train(
                     "base_train_steps": int((train_mask & is_base).sum()),
                     "loss_weighted": w_train is not None,
                 }
-                if is_base is not None
+                if base_share is not None and is_base is not None
                 else {}
             ),
+            **({"known_inputs": known_summary} if known_summary is not None else {}),
         },
     )

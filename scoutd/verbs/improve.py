@@ -15,6 +15,7 @@ from scoutd.jobs.common import require_torch
 from scoutd.jobs.events import CallbackListener, Listeners
 from scoutd.jobs.improve import (
     IMPROVE_WORLDS,
+    KNOWN_INPUTS,
     VALIDATIONS,
     ImprovePlan,
     ImproveRequest,
@@ -27,7 +28,7 @@ from scoutd.verbs.helpers import CliError, layout
 
 #: The options of the paper's experiments that mean nothing to ``improve``, and the reverse.
 PAPER_ONLY = ("seeds", "sets", "force", "sweep", "rows")
-IMPROVE_ONLY = ("world", "rounds", "runs", "reselect_view", "validation", "base_share", "seed_check_runs")
+IMPROVE_ONLY = ("world", "rounds", "runs", "reselect_view", "validation", "base_share", "seed_check_runs", "known_inputs", "known_radius")
 
 
 def add_improve_options(p: argparse.ArgumentParser) -> None:
@@ -90,6 +91,25 @@ def add_improve_options(p: argparse.ArgumentParser) -> None:
     )
 
 
+    g.add_argument(
+        "--known-inputs",
+        choices=KNOWN_INPUTS,
+        default=None,
+        help="each retraining: an intervention step whose inputs lie among the base demonstrations' (the "
+        "original task already answers there, and the person's command conflicts) is kept as recorded, "
+        "dropped, or trained with the base neighbours' mean command "
+        f"(default {ImprovePlan.known_inputs})",
+    )
+    g.add_argument(
+        "--known-radius",
+        type=float,
+        default=None,
+        metavar="R",
+        help="with --known-inputs: inputs are the base's where their mean distance to the nearest base steps, "
+        f"in the base's standard deviations, is under R (default {ImprovePlan.known_radius:g})",
+    )
+
+
 def check_options(args: argparse.Namespace) -> None:
     """One clear error for an option the chosen experiment does not take."""
     improve = args.which == "improve"
@@ -112,6 +132,8 @@ def cmd_improve(args: argparse.Namespace) -> int:
         runs=args.runs,
         base_share=args.base_share,
         seed_check_runs=args.seed_check_runs,
+        known_inputs=args.known_inputs,
+        known_radius=args.known_radius,
     )
     out = Path(request.out) if request.out else layout(args).experiments / "improve"
     check_improve_out(out)
