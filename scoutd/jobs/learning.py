@@ -316,8 +316,8 @@ class TrainRequest(SelectionRequest):
     def known_inputs_rule(self) -> KnownInputsRule | None:
         if self.known_inputs is None:
             return None
-        radius = {} if self.known_radius is None else {"radius": float(self.known_radius)}
-        return KnownInputsRule(at_known=self.known_inputs, **radius)
+        radius = KnownInputsRule.radius if self.known_radius is None else float(self.known_radius)
+        return KnownInputsRule(radius=radius, at_known=self.known_inputs)
 
     def all_files(self) -> list[str]:
         """The files given, then every recording in ``append`` that holds an episode (a run

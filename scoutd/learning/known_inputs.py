@@ -52,7 +52,9 @@ class KnownInputsRule:
         if not (isinstance(self.radius, int | float) and np.isfinite(self.radius) and self.radius > 0):
             raise LearningError(f"the known-inputs radius must be a number above 0, got {self.radius!r}")
         if not (isinstance(self.neighbours, int) and self.neighbours >= 1):
-            raise LearningError(f"the known-inputs neighbours must be a whole number of at least 1, got {self.neighbours!r}")
+            raise LearningError(
+                f"the known-inputs neighbours must be a whole number of at least 1, got {self.neighbours!r}"
+            )
         if self.at_known not in AT_KNOWN_INPUTS:
             raise LearningError(f"at known inputs: use one of {', '.join(AT_KNOWN_INPUTS)}, got {self.at_known!r}")
 

@@ -28,7 +28,17 @@ from scoutd.verbs.helpers import CliError, layout
 
 #: The options of the paper's experiments that mean nothing to ``improve``, and the reverse.
 PAPER_ONLY = ("seeds", "sets", "force", "sweep", "rows")
-IMPROVE_ONLY = ("world", "rounds", "runs", "reselect_view", "validation", "base_share", "seed_check_runs", "known_inputs", "known_radius")
+IMPROVE_ONLY = (
+    "world",
+    "rounds",
+    "runs",
+    "reselect_view",
+    "validation",
+    "base_share",
+    "seed_check_runs",
+    "known_inputs",
+    "known_radius",
+)
 
 
 def add_improve_options(p: argparse.ArgumentParser) -> None:
@@ -89,7 +99,6 @@ def add_improve_options(p: argparse.ArgumentParser) -> None:
         f"{ImprovePlan.seed_check_first_sim_seed} on (never the scored runs' seeds); the seed with the lowest mean "
         f"error is kept (default {ImprovePlan.seed_check_runs}; 0: keep the lowest validation loss's seed)",
     )
-
 
     g.add_argument(
         "--known-inputs",

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 
+import numpy as np
 import pytest
 
 from scoutd.jobs.learning import TrainOutcome, TrainRequest, run_training
@@ -27,6 +28,10 @@ from scoutd.learning.bundle import load_bundle
         ({"base_share": 0.0, "append": "interventions"}, "--base-share"),
         ({"base_share": float("nan"), "append": "interventions"}, "--base-share"),
         ({"base_share": "half", "append": "interventions"}, "--base-share"),
+        ({"known_inputs": "drop"}, "--known-inputs"),
+        ({"known_inputs": "forget", "append": "interventions"}, "--known-inputs"),
+        ({"known_inputs": "drop", "append": "interventions", "known_radius": 0.0}, "--known-radius"),
+        ({"known_inputs": "drop", "append": "interventions", "known_radius": float("inf")}, "--known-radius"),
     ],
 )
 def test_a_bad_train_request_names_the_option(changes, option):
@@ -89,6 +94,32 @@ def test_appended_recordings_newest_first_leave_the_oldest_to_be_held_out(short_
     oldest, newest = sorted(str(p) for p in appended.iterdir())
     assert request.all_files() == [str(short_demo), oldest, newest]
     assert dataclasses.replace(request, append_newest_first=True).all_files() == [str(short_demo), newest, oldest]
+
+
+def test_appended_recordings_that_repeat_the_files_given_are_dropped_as_known_inputs(short_demo, tmp_path):
+    """A copy of the demonstration appended shows nothing new: with ``known_inputs="drop"``
+    its steps leave training (most: a step in a sparse stretch of the base is judged new), and
+    the files given keep every usable step."""
+    import shutil
+
+    appended = tmp_path / "interventions"
+    appended.mkdir()
+    shutil.copy(short_demo, appended / "intervention-20261215-010000.mcap")
+    common = {"files": (str(short_demo),), "append": str(appended), "seeds": 1, "epochs": 1}
+    plain = run_training(TrainRequest(out=str(tmp_path / "p.safetensors"), **common), progress=False)
+    dropped = run_training(
+        TrainRequest(out=str(tmp_path / "d.safetensors"), known_inputs="drop", **common), progress=False
+    )
+    summary = dropped.to_json()["known_inputs"]
+    half = plain.trained.train_mask.size // 2
+    usable = plain.trained.train_mask | plain.trained.val_mask
+    kept = dropped.trained.train_mask | dropped.trained.val_mask
+    assert (
+        summary["appended_steps"] == int(usable[half:].sum())
+        and summary["known_steps"] > 0.8 * summary["appended_steps"]
+    )
+    assert np.array_equal(kept[:half], usable[:half]) and int((usable & ~kept).sum()) == summary["known_steps"]
+    assert "known_inputs" not in plain.to_json()
 
 
 def test_a_base_share_weighs_the_files_given_against_the_appended_ones_only(short_demo, tmp_path):

@@ -29,7 +29,9 @@ def test_the_changed_region_comes_from_the_world_files():
 
 def test_quick_improve_loop_records_and_appends_the_interventions(tmp_path, run_cli):
     out = tmp_path / "improve"
-    code, stdout, err = run_cli("experiment", "improve", "--quick", "--rounds", "1", "--json", "--out", out)
+    code, stdout, err = run_cli(
+        "experiment", "improve", "--quick", "--rounds", "1", "--known-inputs", "drop", "--json", "--out", out
+    )
     assert code == 0, err
     report = json.loads(stdout)
     assert report == json.loads((out / "report.json").read_text())
@@ -72,6 +74,15 @@ def test_quick_improve_loop_records_and_appends_the_interventions(tmp_path, run_
     assert isinstance(report["goals"]["alerts_halved_after_one_round"]["met"], bool)
     md = (out / "report.md").read_text()
     assert "Changed region" in md and "| round |" in md and "## Goals" in md
+    # the intervention steps at the base's inputs were judged in the retraining, and the report says so
+    known = rounds[1]["known_inputs"]
+    assert rounds[0]["known_inputs"] is None and report["plan"]["known_inputs"] == "drop"
+    assert (
+        known["at_known"] == "drop" and known["radius"] == 1.0 and 0 <= known["known_steps"] <= known["appended_steps"]
+    )
+    assert "## Intervention steps at the base's inputs" in md and "- round 0: no intervention yet" in md
+    assert f"- round 1: {known['known_steps']} of {known['appended_steps']} usable intervention steps" in md
+    assert "the base already shows" in md and "dropped" in md
 
 
 @pytest.mark.parametrize(
@@ -85,6 +96,8 @@ def test_quick_improve_loop_records_and_appends_the_interventions(tmp_path, run_
         (["--base-share", "half"], "--base-share: invalid float value: 'half'"),
         (["--seed-check-runs", "-1"], "--seed-check-runs: must be a whole number of at least 0"),
         (["--seed-check-runs", "two"], "--seed-check-runs: must be a whole number of at least 0"),
+        (["--known-inputs", "maybe"], "--known-inputs: invalid choice: 'maybe'"),
+        (["--known-radius", "wide"], "--known-radius: invalid float value: 'wide'"),
     ],
 )
 def test_bad_improve_values_give_one_clear_error(argv, said, tmp_path, capsys):
@@ -103,6 +116,26 @@ def test_a_base_share_outside_0_to_1_is_one_clear_error(share, tmp_path, run_cli
     code, out, err = run_cli("experiment", "improve", "--quick", "--base-share", share, "--out", tmp_path / "x")
     assert code == 2 and "--base-share: must be a number from 0 (off) up to below 1" in err
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err and not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("radius", ["0", "-1", "nan", "inf"])
+def test_a_known_radius_not_above_0_is_one_clear_error(radius, tmp_path, run_cli):
+    code, out, err = run_cli("experiment", "improve", "--quick", "--known-radius", radius, "--out", tmp_path / "x")
+    assert code == 2 and "--known-radius: must be a number above 0" in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err and not (tmp_path / "x").exists()
+
+
+def test_the_known_inputs_rule_is_a_parameter_of_the_loop_and_reaches_the_retraining():
+    from scoutd.jobs.improve import ImprovePlan, ImproveRequest, RequestError
+
+    assert ImproveRequest().plan().known_inputs == ImprovePlan.known_inputs
+    assert ImproveRequest().plan().known_radius == ImprovePlan.known_radius == 1.0
+    assert ImproveRequest(known_inputs="base-command", known_radius=0.5).plan().known_inputs == "base-command"
+    assert ImproveRequest(quick=True, known_inputs="keep", known_radius=2).plan().known_radius == 2.0
+    with pytest.raises(RequestError, match="--known-inputs"):
+        ImproveRequest(known_inputs="ignore").validate()
+    with pytest.raises(RequestError, match="--known-radius"):
+        ImproveRequest(known_radius=True).validate()
 
 
 def test_an_option_of_the_paper_experiments_is_refused_by_improve(tmp_path, run_cli):
@@ -131,6 +164,9 @@ def test_the_paper_experiments_refuse_the_improve_options(tmp_path, run_cli):
     assert not (tmp_path / "x").exists()
     code, out, err = run_cli("experiment", "wall-follow", "--quick", "--base-share", "0.5", "--out", tmp_path / "x")
     assert code != 0 and "--base-share is an option of `scoutctl experiment improve` only" in err
+    assert not (tmp_path / "x").exists()
+    code, out, err = run_cli("experiment", "wall-follow", "--quick", "--known-inputs", "drop", "--out", tmp_path / "x")
+    assert code != 0 and "--known-inputs is an option of `scoutctl experiment improve` only" in err
     assert not (tmp_path / "x").exists()
     code, out, err = run_cli("experiment", "midline", "--quick", "--runs", "6", "--out", tmp_path / "x")
     assert code != 0 and "--runs is an option of `scoutctl experiment improve` only" in err
