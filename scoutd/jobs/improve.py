@@ -185,15 +185,19 @@ class ImprovePlan:
     #: (wall-end-round), 2.12 -> 0.94 x (hallway-narrowing), the first two goals met in all three.
     seed_check_runs: int = 3
     seed_check_first_sim_seed: int = 101
-    #: An intervention step trains only where it shows the robot a new situation: one whose
-    #: inputs lie among the base demonstrations' usable steps (mean distance to the
+    #: An intervention step trains as recorded only where it shows the robot a new situation: one
+    #: whose inputs lie among the base demonstrations' usable steps (mean distance to the
     #: ``KnownInputsRule.neighbours`` nearest, in the base's standard deviations, under
     #: ``known_radius``) repeats a question the original task already answers, and the person's
-    #: command there conflicts with the base's (third pass: 17 % of wall-end-round's intervention
-    #: steps, 1.0 in/s more turn towards the wall). "drop" leaves such steps out; "base-command"
-    #: trains them with the base neighbours' mean command; "keep": as recorded
-    #: (docs/learning.md §7, seventh pass).
-    known_inputs: str = "keep"
+    #: command there conflicts with the base's (third pass: on wall-end-round, intervention steps
+    #: at straight-wall inputs command 1.0 in/s more turn towards the wall). "base-command"
+    #: (default) trains those steps with the base neighbours' mean command; "drop" leaves them
+    #: out; "keep": as recorded. On, because it won: wall-end-round's original-task ratio 1.48 ->
+    #: 0.83 x ("drop": 1.01 x), the first two goals still met; room and hallway-narrowing
+    #: unchanged to the digit (none of their intervention steps is at the base's inputs: a wall
+    #: ahead or across the hallway is an input straight-wall never shows). docs/learning.md §7,
+    #: seventh pass.
+    known_inputs: str = "base-command"
     known_radius: float = KnownInputsRule.radius
 
     QUICK: ClassVar[Mapping[str, Any]] = MappingProxyType(

@@ -29,9 +29,7 @@ def test_the_changed_region_comes_from_the_world_files():
 
 def test_quick_improve_loop_records_and_appends_the_interventions(tmp_path, run_cli):
     out = tmp_path / "improve"
-    code, stdout, err = run_cli(
-        "experiment", "improve", "--quick", "--rounds", "1", "--known-inputs", "drop", "--json", "--out", out
-    )
+    code, stdout, err = run_cli("experiment", "improve", "--quick", "--rounds", "1", "--json", "--out", out)
     assert code == 0, err
     report = json.loads(stdout)
     assert report == json.loads((out / "report.json").read_text())
@@ -82,7 +80,7 @@ def test_quick_improve_loop_records_and_appends_the_interventions(tmp_path, run_
     )
     assert "## Intervention steps at the base's inputs" in md and "- round 0: no intervention yet" in md
     assert f"- round 1: {known['known_steps']} of {known['appended_steps']} usable intervention steps" in md
-    assert "the base already shows" in md and "dropped" in md
+    assert "the base already shows" in md and "given the base neighbours' mean command" in md
 
 
 @pytest.mark.parametrize(
@@ -125,10 +123,12 @@ def test_a_known_radius_not_above_0_is_one_clear_error(radius, tmp_path, run_cli
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err and not (tmp_path / "x").exists()
 
 
-def test_the_known_inputs_rule_is_a_parameter_of_the_loop_and_reaches_the_retraining():
+def test_the_known_inputs_rule_is_on_by_default_and_a_parameter_of_the_loop():
     from scoutd.jobs.improve import ImprovePlan, ImproveRequest, RequestError
 
-    assert ImproveRequest().plan().known_inputs == ImprovePlan.known_inputs
+    assert ImproveRequest().plan().known_inputs == ImprovePlan.known_inputs == "base-command"
+    assert ImproveRequest(quick=True).plan().known_inputs == "base-command"
+    assert ImproveRequest(known_inputs="keep").plan().known_inputs == "keep"
     assert ImproveRequest().plan().known_radius == ImprovePlan.known_radius == 1.0
     assert ImproveRequest(known_inputs="base-command", known_radius=0.5).plan().known_inputs == "base-command"
     assert ImproveRequest(quick=True, known_inputs="keep", known_radius=2).plan().known_radius == 2.0
