@@ -72,12 +72,12 @@ def test_quick_improve_loop_records_and_appends_the_interventions(tmp_path, run_
     assert isinstance(report["goals"]["alerts_halved_after_one_round"]["met"], bool)
     md = (out / "report.md").read_text()
     assert "Changed region" in md and "| round |" in md and "## Goals" in md
-    # the intervention steps at the base's inputs were judged in the retraining, and the report says so
+    # the intervention steps at the base's inputs were judged in the retraining (by default they
+    # train with the base's command), and the report says so
     known = rounds[1]["known_inputs"]
-    assert rounds[0]["known_inputs"] is None and report["plan"]["known_inputs"] == "drop"
-    assert (
-        known["at_known"] == "drop" and known["radius"] == 1.0 and 0 <= known["known_steps"] <= known["appended_steps"]
-    )
+    assert rounds[0]["known_inputs"] is None and report["plan"]["known_inputs"] == "base-command"
+    assert known["at_known"] == "base-command" and known["radius"] == report["plan"]["known_radius"]
+    assert 0 <= known["known_steps"] <= known["appended_steps"]
     assert "## Intervention steps at the base's inputs" in md and "- round 0: no intervention yet" in md
     assert f"- round 1: {known['known_steps']} of {known['appended_steps']} usable intervention steps" in md
     assert "the base already shows" in md and "given the base neighbours' mean command" in md
