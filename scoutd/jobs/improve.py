@@ -193,10 +193,10 @@ class ImprovePlan:
     #: at straight-wall inputs command 1.0 in/s more turn towards the wall). "base-command"
     #: (default) trains those steps with the base neighbours' mean command; "drop" leaves them
     #: out; "keep": as recorded. On, because it won: wall-end-round's original-task ratio 1.48 ->
-    #: 0.83 x ("drop": 1.01 x), the first two goals still met; room and hallway-narrowing
-    #: unchanged to the digit (none of their intervention steps is at the base's inputs: a wall
-    #: ahead or across the hallway is an input straight-wall never shows). docs/learning.md §7,
-    #: seventh pass.
+    #: 0.98 x (radius 2; "drop" at radius 1: 1.01 x), the first two goals still met; room and
+    #: hallway-narrowing unchanged to the digit (none of their intervention steps is at the
+    #: base's inputs: sonar 12 echoes there, and never along the straight wall).
+    #: docs/learning.md §7, seventh pass.
     known_inputs: str = "base-command"
     known_radius: float = KnownInputsRule.radius
 

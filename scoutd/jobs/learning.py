@@ -267,7 +267,7 @@ class TrainRequest(SelectionRequest):
     #: more turn there than the base, and the original task is forgotten (docs/learning.md §7).
     known_inputs: str | None = None
     #: The mean scaled distance to the nearest base steps under which inputs are known; None: the
-    #: rule's default (1.0).
+    #: rule's default (``KnownInputsRule.radius``).
     known_radius: float | None = None
     force: bool = False
     exclude_interrupted: bool = False
@@ -340,7 +340,8 @@ def check_known_radius(radius: Any) -> None:
     if isinstance(radius, bool) or not isinstance(radius, int | float) or not math.isfinite(radius) or radius <= 0:
         raise RequestError(
             "--known-radius",
-            f"must be a number above 0 (the base's standard deviations; 1.0 by default), got {radius!r}",
+            f"must be a number above 0 (in the base's standard deviations; {KnownInputsRule.radius:g} by default), "
+            f"got {radius!r}",
         )
 
 

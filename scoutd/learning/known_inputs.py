@@ -40,9 +40,11 @@ class KnownInputsRule:
     """When an appended step counts as at known inputs, and what becomes of it."""
 
     #: Mean distance, in the base's standard deviations, to the nearest base steps under which a
-    #: step's inputs are the base's: 1.0 is the third pass's measure (17 % of the kept intervention
-    #: steps of wall-end-round lay under it, commanding 1.0 in/s more turn than the base there).
-    radius: float = 1.0
+    #: step's inputs are the base's. 2.0: at the third pass's 1.0 (a quarter of wall-end-round's
+    #: usable intervention steps), the base's command in their place met the original-task goal on
+    #: round 1's interventions (0.83 x) but not on the larger set a later round had forgotten on
+    #: (1.31 x); at 2.0 (37 %) both (0.98 x and 1.01 x). docs/learning.md §7, seventh pass.
+    radius: float = 2.0
     #: How many nearest base steps the mean is over: one neighbour would call a step known beside a
     #: single stray base step (a repositioning the filter kept); ten is about one second of driving.
     neighbours: int = 10

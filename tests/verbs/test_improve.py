@@ -129,7 +129,7 @@ def test_the_known_inputs_rule_is_on_by_default_and_a_parameter_of_the_loop():
     assert ImproveRequest().plan().known_inputs == ImprovePlan.known_inputs == "base-command"
     assert ImproveRequest(quick=True).plan().known_inputs == "base-command"
     assert ImproveRequest(known_inputs="keep").plan().known_inputs == "keep"
-    assert ImproveRequest().plan().known_radius == ImprovePlan.known_radius == 1.0
+    assert ImproveRequest().plan().known_radius == ImprovePlan.known_radius == 2.0
     assert ImproveRequest(known_inputs="base-command", known_radius=0.5).plan().known_inputs == "base-command"
     assert ImproveRequest(quick=True, known_inputs="keep", known_radius=2).plan().known_radius == 2.0
     with pytest.raises(RequestError, match="--known-inputs"):
