@@ -189,8 +189,8 @@ class ImprovePlan:
     #: whose inputs lie among the base demonstrations' usable steps (mean distance to the
     #: ``KnownInputsRule.neighbours`` nearest, in the base's standard deviations, under
     #: ``known_radius``) repeats a question the original task already answers, and the person's
-    #: command there conflicts with the base's (third pass: on wall-end-round, intervention steps
-    #: at straight-wall inputs command 1.0 in/s more turn towards the wall). "base-command"
+    #: command there conflicts with the base's (on wall-end-round: the person following the wall
+    #: back along its far side, about 1 in/s of wheel difference from the base). "base-command"
     #: (default) trains those steps with the base neighbours' mean command; "drop" leaves them
     #: out; "keep": as recorded. On, because it won: wall-end-round's original-task ratio 1.48 ->
     #: 0.98 x (radius 2; "drop" at radius 1: 1.01 x), the first two goals still met; room and

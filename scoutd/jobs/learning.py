@@ -263,8 +263,8 @@ class TrainRequest(SelectionRequest):
     base_share: float | None = None
     #: With ``append``: what becomes of an appended step whose inputs lie among the files given's
     #: usable steps ("drop" or "base-command", ``scoutd.learning.known_inputs``); None: it trains as
-    #: recorded. The improve loop: intervention steps at inputs the straight wall shows command
-    #: more turn there than the base, and the original task is forgotten (docs/learning.md §7).
+    #: recorded. The improve loop: intervention steps at inputs the straight wall shows answer
+    #: them otherwise than the base, and the original task is forgotten (docs/learning.md §7).
     known_inputs: str | None = None
     #: The mean scaled distance to the nearest base steps under which inputs are known; None: the
     #: rule's default (``KnownInputsRule.radius``).

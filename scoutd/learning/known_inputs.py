@@ -1,14 +1,14 @@
 """Which appended steps show the network a new situation, and which repeat inputs the base
 demonstrations already answer (docs/learning.md §7, seventh pass).
 
-An intervention is recorded where the robot asked for help, but its first seconds, and the
-stretches where the person drives past what the robot already knows, lie at inputs the base
-demonstrations cover. There the person's command is a second answer to a question the base
-answered already (on wall-end-round: more turn towards the wall, the turn round the tip
-begun while the side sonar still reads the trained distance), and the network, fitting both,
-forgets the original task. This module measures, for each appended step, how near its inputs
-lie to the base's: the mean distance to its ``neighbours`` nearest base steps, every input
-scaled by the base's own standard deviation. Under ``radius`` the step is at *known inputs*.
+An intervention is recorded where the robot asked for help, but the person drives on past the
+new situation, through stretches the base demonstrations cover (on wall-end-round: following
+the wall back along its far side after the turn round its end). There the person's command is a
+second answer to a question the base answered already (about 1 in/s of wheel difference apart),
+and the network, fitting both, forgets the original task. This module measures, for each
+appended step, how near its inputs lie to the base's: the mean distance to its ``neighbours``
+nearest base steps, every input scaled by the base's own standard deviation. Under ``radius``
+the step is at *known inputs*.
 
 Owns: ``KnownInputsRule`` (the measure's knobs and what to do at known inputs), the distance
 (pure numpy, vectorised in blocks) and ``KnownInputs``, the per-step result with the base
