@@ -56,7 +56,12 @@ physics), so the default two hours are about 8 CPU-minutes plus training; ``--cl
 gives a quick look, ``--worlds`` runs only some worlds (and their tasks).
 
     .venv/bin/python bench/monitor_alarms.py [--clean-hours 1] [--workers 2] [--seeds 6] [--worlds W ...]
-        [--networks N]
+        [--networks N] [--view raw|auto]
+
+**The filter's view** (``--view``, default ``raw``): the single beams, so the key sensor is one
+sonar (``sonar_4`` on both tasks); every figure in docs/learning.md §6 was measured so unless it
+says otherwise. ``auto`` chooses the view from the recording, as ``scoutctl train`` does by default
+(an arc view, ``nearest_4`` on the wall, the side difference ``nearest_4-nearest_12`` on the midline).
 
 **Several networks** (``--networks N``, default 1): which calibration wins, and by how much, moves
 with the network a task trains (its driving decides how far the clean runs wobble and whether it
@@ -201,10 +206,19 @@ TREND_VARIANTS = {
 
 # -- the training pipeline, in-process --------------------------------------------------------
 def train_policy(
-    work: Path, task: str, *, episodes: int, episode_s: float, epochs: int, seeds: int, network: int = 0
+    work: Path,
+    task: str,
+    *,
+    episodes: int,
+    episode_s: float,
+    epochs: int,
+    seeds: int,
+    network: int = 0,
+    view: str = "raw",
 ) -> tuple[Path, dict]:
-    """Scripted demonstrations of ``task`` in its demo world -> filter -> train -> bundle with
-    calibration; ``network`` picks the recording's emulator and scripted-person seeds (module docstring)."""
+    """Scripted demonstrations of ``task`` in its demo world -> filter (in ``view``) -> train ->
+    bundle with calibration; ``network`` picks the recording's emulator and scripted-person seeds
+    (module docstring)."""
     from scoutd.jobs.demo import DemoRequest, record_session
     from scoutd.learning.bundle import save_bundle
     from scoutd.learning.monitor import calibrate_monitor
@@ -236,7 +250,7 @@ def train_policy(
     finally:
         robot.close()
     demo = load_demo_arrays([demo_path])
-    selection = select(demo, SelectionParams(view="raw"))
+    selection = select(demo, SelectionParams(view=view))
     trained = train(demo, selection, selection="auto", seeds=list(range(seeds)), epochs=epochs, progress=False)
     calibration = calibrate_monitor(selection, trained.train_mask | trained.val_mask, demo=demo)
     bundle_path = save_bundle(work / f"{task}-{network}.policy", trained, selection, calibration)
@@ -249,6 +263,7 @@ def train_policy(
         "episode_s": episode_s,
         "epochs": epochs,
         "seeds": seeds,
+        "view": selection.view,
         "key_sensors": list(selection.key_names),
         "kept_fraction": float(selection.kept_fraction),
         "layer_sizes": list(trained.layer_sizes),
@@ -788,11 +803,12 @@ def measure_network(args, network: int, tasks: list[str], worlds: list[str], wor
             epochs=args.epochs or TASKS[task]["epochs"],
             seeds=2,
             network=network,
+            view=args.view,
         )
         training = trainings[task]
         print(
             f"network {network}, {task}: trained {training['layer_sizes']} on {training['demo_steps']} steps in "
-            f"{training['demo_world']}, key sensors {training['key_sensors']}, threshold "
+            f"{training['demo_world']}, view {training['view']}, key sensors {training['key_sensors']}, threshold "
             f"{training['monitor']['threshold']:.2f}, slope tolerance {training['monitor']['slope_tol']:.2f} "
             f"({time.monotonic() - began:.0f} s)"
         )
@@ -1030,6 +1046,13 @@ def main() -> None:
     parser.add_argument(
         "--networks", type=int, default=1, help="trainings a task, each on its own demonstrations (module docstring)"
     )
+    parser.add_argument(
+        "--view",
+        choices=["raw", "auto"],
+        default="raw",
+        help="the filter's view: raw (the single beams; every figure in docs/learning.md §6 unless it says"
+        " otherwise) or auto (chosen from the recording, what scoutctl train does by default)",
+    )
     args = parser.parse_args()
     if args.networks < 1:
         parser.error(f"--networks must be >= 1, got {args.networks}")
@@ -1106,6 +1129,7 @@ def main() -> None:
             "real_seconds": elapsed,
             "cpu_seconds": cpu_s,
             "workers": args.workers,
+            "view": args.view,
             "load_average_at_start": load_before[0],
         },
     )
