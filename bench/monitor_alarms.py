@@ -178,10 +178,12 @@ ON_PATH_M = 0.2
 #: is driven with the shipped one; with on-alert continue an alert never changes the driving, so a
 #: replayed calibration sees exactly what it would have shipped with): name -> the settings of
 #: ``calibrate_monitor`` it changes (window: level window steps; margin: threshold margin;
-#: slope_k; slope_window: steps the slope is fitted over; smooth_steps: trailing mean of the
+#: slope_k; slope_noise_quantile: the quantile of |slope| the noise sigma is read from;
+#: slope_window: steps the slope is fitted over; smooth_steps: trailing mean of the
 #: distance, 10 = one sonar ring; level_test: every distance of the window above, or its median).
 TREND_VARIANTS = {
     "shipped": {},
+    "before: noise from the 0.25 quantile": {"slope_noise_quantile": 0.25},
     "paper: slope > 0": {"slope_k": 0.0},
     "window 10": {"window": 10},
     "margin 1.25": {"margin": 1.25},

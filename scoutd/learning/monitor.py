@@ -27,6 +27,7 @@ from scoutd.learning.selection import (
     calibrate_tolerance,
     episode_bounds,
     moving_average,
+    whole_windows,
     window_slopes,
 )
 from scoutd.learning.views import EVERY_OTHER_SONAR, make_view
@@ -58,6 +59,20 @@ DEFAULT_SMOOTH_STEPS = 1
 #: window: one held noisy reading under the threshold does not restart the wait). The
 #: choice and the figures: docs/learning.md §6, "the level test over several networks".
 LEVEL_TESTS = ("every", "median")
+#: The slope tolerance is ``slope_k`` x the noise sigma of the window slopes on the settled
+#: steps, estimated from this quantile of |slope| (over the same quantile of a half-normal,
+#: ``selection.calibrate_tolerance``'s "core" estimate). The sonar is read in whole inches once
+#: a ring and held, so a window often holds one reading and its slope is exactly 0: at the
+#: filter's 0.25 the estimate measured the share of such windows, not the noise, and on one of
+#: four trained wall networks came out at 0.14 in/s (the others 0.91-2.53), 14 false alarms an
+#: hour on clean driving. At 0.75 it lies above those zeros; only windows wholly inside settled
+#: stretches count, so no tail of a repositioning reaches it (``selection.whole_windows``).
+#: docs/learning.md §6, "the slope noise over several networks".
+DEFAULT_SLOPE_NOISE_QUANTILE = 0.75
+#: 4 sigma: at 3 a robot held still 8 in too far from the wall alerts within 30 s of synthetic
+#: noise on most seeds (tests/learning/test_learning_monitor.py), the slope test being what keeps
+#: "far but not worsening" quiet.
+DEFAULT_SLOPE_K = 4.0
 DEFAULT_LEVEL_TEST = "every"
 DEFAULT_QUANTILE = 0.95
 DEFAULT_MARGIN = 1.5
@@ -162,6 +177,21 @@ def check_level_test(level_test) -> None:
             f"level_test must be one of {', '.join(LEVEL_TESTS)} (every distance in the window above the "
             f"threshold, or the window's median above it), got {level_test!r}"
         )
+
+
+def check_slope_noise(slope_k, slope_noise_quantile) -> None:
+    """One clear error for a slope tolerance the calibration cannot compute."""
+    if not (_is_number(slope_k) and slope_k >= 0):
+        raise LearningError(f"slope_k must be a number >= 0 (0 = the paper's bare positive slope), got {slope_k!r}")
+    if not (_is_number(slope_noise_quantile) and 0 < slope_noise_quantile < 1):
+        raise LearningError(
+            f"slope_noise_quantile must be a number between 0 and 1 (the quantile of |slope| the noise sigma is "
+            f"read from; default {DEFAULT_SLOPE_NOISE_QUANTILE}), got {slope_noise_quantile!r}"
+        )
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and bool(np.isfinite(value))
 
 
 class AlertLatch:
@@ -550,7 +580,8 @@ def calibrate_monitor(
     clear_quantile: float = DEFAULT_CLEAR_QUANTILE,
     window: int = DEFAULT_WINDOW,
     min_dwell: int = DEFAULT_MIN_DWELL,
-    slope_k: float = 4.0,
+    slope_k: float = DEFAULT_SLOPE_K,
+    slope_noise_quantile: float = DEFAULT_SLOPE_NOISE_QUANTILE,
     slope_window: int | None = DEFAULT_SLOPE_WINDOW,
     smooth_steps: int = DEFAULT_SMOOTH_STEPS,
     level_test: str = DEFAULT_LEVEL_TEST,
@@ -568,9 +599,10 @@ def calibrate_monitor(
     kept, flat, and not on the way out to or back from a repositioning) x ``margin``; clear
     level = ``clear_quantile`` of them (capped at 0.9 x threshold). With too few settled steps
     the steady kept steps are used instead (``threshold_basis`` says which). With ``demo`` also:
-    the slope tolerance (``slope_k`` x the noise sigma of the slopes of the raw distance fitted
-    over ``slope_window`` steps (None: the level window) on the same steps, per second, after
-    the trailing mean over ``smooth_steps`` the monitor will apply; ``level_test`` is stored for
+    the slope tolerance (``slope_k`` x the noise sigma, from the ``slope_noise_quantile`` of
+    |slope|, of the slopes of the raw distance fitted over ``slope_window`` steps (None: the
+    level window) on the same steps, per second, after the trailing mean over ``smooth_steps``
+    the monitor will apply; ``level_test`` is stored for
     it and changes nothing here), the per-input training range widened by max(range_margin_in,
     fraction x span), and (``envelope`` true, the default) the envelope rule's bounds: the
     ``envelope_quantile`` and 1 - it of each input over the kept steps, widened by
@@ -589,6 +621,7 @@ def calibrate_monitor(
     check_envelope_settings(envelope, envelope_quantile, envelope_margin, envelope_dwell)
     check_smooth_steps(smooth_steps)
     check_level_test(level_test)
+    check_slope_noise(slope_k, slope_noise_quantile)
     kept = selection.distance[keep]
     episode = None if demo is None else np.asarray(demo.episode)
     if episode is not None and episode.shape != keep.shape:
@@ -635,6 +668,7 @@ def calibrate_monitor(
             "margin": margin,
             "clear_quantile": clear_quantile,
             "slope_k": slope_k,
+            "slope_noise_quantile": slope_noise_quantile,
             "slope_window": slope_window,
             "smooth_steps": int(smooth_steps),
             "level_test": level_test,
@@ -664,9 +698,17 @@ def calibrate_monitor(
         if smooth_steps > 1:
             distance = moving_average(distance, int(smooth_steps), first, last)
         slopes = window_slopes(distance, np.asarray(demo.t, float)[idx], fit, first, last)
-        # The noise of the window slope while holding the task: the settled steps' slopes (a
-        # trend must stand out of that), not the kept steps', whose corrections widen it.
-        calibration["slope_tol"] = calibrate_tolerance(slopes[basis_mask[idx]], "core", slope_k)[0]
+        # The noise of the window slope while holding the task: the slopes of windows that lie
+        # wholly in settled stretches (a trend must stand out of that), not the kept steps',
+        # whose corrections widen it, nor those reaching into a repositioning. Too few such
+        # windows (short stretches, or a slope window longer than them): every settled step's.
+        held = whole_windows(basis_mask[idx], np.asarray(demo.episode)[idx], fit)
+        calibration["slope_basis"] = "whole windows" if held.sum() >= window else "settled steps"
+        if held.sum() < window:
+            held = basis_mask[idx]
+        calibration["slope_tol"] = calibrate_tolerance(
+            slopes[held], "core", slope_k, core_quantile=slope_noise_quantile
+        )[0]
     from scoutd.learning.model import PolicyInputs
 
     inputs = PolicyInputs(selection.view, tuple(selection.key_indices), tuple(selection.key_names))

@@ -614,6 +614,28 @@ def _stretch_begins(dropped: np.ndarray, episode: np.ndarray) -> np.ndarray:
     return np.flatnonzero(dropped & (_new_episode(episode) | ~np.concatenate(([False], dropped[:-1]))))
 
 
+def whole_windows(mask: np.ndarray, episode: np.ndarray, window: int) -> np.ndarray:
+    """Per step: True where ``mask`` holds over the whole centred window of ``window`` steps
+    around it (as ``window_slopes`` centres it), within one stretch of ``mask`` that never
+    crosses an episode boundary."""
+    mask = np.asarray(mask, dtype=bool)
+    episode = np.asarray(episode)
+    out = np.zeros(mask.shape, dtype=bool)
+    if not mask.any():
+        return out
+    begins = _stretch_begins(mask, episode)
+    starts_here = np.zeros(mask.shape, dtype=bool)
+    starts_here[begins] = True
+    stretch = np.cumsum(starts_here) - 1  # per step: the stretch begun last at or before it (-1: none)
+    # Summed from one stretch's first step to the next one's, the steps between are False.
+    lengths = np.add.reduceat(mask.astype(np.int64), begins)
+    before, after = (window - 1) // 2, window - 1 - (window - 1) // 2
+    position = np.arange(mask.size) - begins[np.maximum(stretch, 0)]
+    inside = mask & (position >= before) & (lengths[np.maximum(stretch, 0)] - 1 - position >= after)
+    out[inside] = True
+    return out
+
+
 def _marked(firsts: np.ndarray, stops: np.ndarray, steps: int) -> np.ndarray:
     """Per step: True inside any interval [first, stop) (the intervals may overlap)."""
     change = np.zeros(steps + 1, dtype=np.int64)

@@ -444,3 +444,51 @@ def test_a_bad_level_test_is_one_clear_error_naming_the_setting(value):
         calibrate_monitor(selection, demo=demo, level_test=value)
     with pytest.raises(LearningError, match=re.escape(said)):
         _trend_monitor(level_test=value)
+
+
+def _held_integer_readings(sonar, ring_steps=10):
+    """Readings as the driver delivers them: whole inches, each held until its sonar fires again."""
+    return np.round(sonar)[(np.arange(len(sonar)) // ring_steps) * ring_steps]
+
+
+def test_the_slope_noise_is_read_above_the_windows_whose_held_reading_never_changed():
+    # Quiet sonars (0.3 in noise) read in whole inches and held for a ring: many 2 s windows of
+    # the settled steps hold a single reading, and their slope is exactly 0.
+    demo = wall_following(noise_in=0.3)
+    demo = type(demo)(**{**demo.__dict__, "sonar_in": _held_integer_readings(demo.sonar_in)})
+    selection = select(demo, **SYNTHETIC_FILTER)
+    quarter = calibrate_monitor(selection, demo=demo, slope_noise_quantile=0.25)
+    shipped = calibrate_monitor(selection, demo=demo)
+    # the filter's 0.25 quantile falls among those zeros: no tolerance left, any rise is a trend
+    assert quarter["slope_tol"] < 0.01
+    # read at 0.75, over windows wholly inside settled stretches, the noise is there
+    assert shipped["slope_tol"] > 0.5 and shipped["slope_basis"] == "whole windows"
+    assert shipped["settings"]["slope_noise_quantile"] == 0.75 and shipped["settings"]["slope_k"] == 4.0
+    # the threshold does not depend on it
+    assert shipped["threshold"] == quarter["threshold"]
+
+
+@pytest.mark.parametrize(
+    ("setting", "value", "said"),
+    [
+        ("slope_k", -1.0, "slope_k must be a number >= 0"),
+        ("slope_k", float("nan"), "slope_k must be a number >= 0"),
+        ("slope_k", True, "slope_k must be a number >= 0"),
+        ("slope_noise_quantile", 0.0, "slope_noise_quantile must be a number between 0 and 1"),
+        ("slope_noise_quantile", 1.0, "slope_noise_quantile must be a number between 0 and 1"),
+        ("slope_noise_quantile", "0.75", "slope_noise_quantile must be a number between 0 and 1"),
+    ],
+)
+def test_a_bad_slope_noise_setting_is_one_clear_error_naming_it(setting, value, said):
+    demo = wall_following()
+    selection = select(demo, **SYNTHETIC_FILTER)
+    with pytest.raises(LearningError, match=re.escape(said)):
+        calibrate_monitor(selection, demo=demo, **{setting: value})
+
+
+def test_with_settled_stretches_shorter_than_the_slope_window_every_settled_steps_slope_counts():
+    demo = wall_following()
+    selection = select(demo, **SYNTHETIC_FILTER)
+    # a 200-step slope window: no settled stretch of the synthetic demonstration is that long
+    calibration = calibrate_monitor(selection, demo=demo, slope_window=200)
+    assert calibration["slope_basis"] == "settled steps" and calibration["slope_tol"] > 0

@@ -24,6 +24,7 @@ from scoutd.learning.selection import (
     select,
     sidecar_path,
     turn_change,
+    whole_windows,
     window_slopes,
 )
 
@@ -522,3 +523,25 @@ def test_bad_parameters_are_rejected_with_the_name():
         select(wall_following(episodes=1), smoothing="median")
     with pytest.raises(LearningError, match="slope_window"):
         select(wall_following(episodes=1), slope_window=1)
+
+
+def test_whole_windows_are_the_steps_whose_centred_window_lies_in_one_stretch_of_one_episode():
+    mask = np.array([1, 1, 1, 1, 1, 0, 1, 1, 1, 1, 1, 1, 1, 1], dtype=bool)
+    episode = np.array([0] * 10 + [1] * 4)
+    # window 4 centres as window_slopes does: one step before, two after
+    assert whole_windows(mask, episode, 4).astype(int).tolist() == [0, 1, 1, 0, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0]
+    assert not whole_windows(mask, episode, 6).any()  # no stretch is 6 steps long in one episode
+    assert not whole_windows(np.zeros(5, dtype=bool), np.zeros(5, dtype=int), 2).any()
+    rng = np.random.default_rng(3)
+    for _ in range(200):  # against a step-by-step check of each window
+        n, window = int(rng.integers(1, 60)), int(rng.integers(1, 9))
+        mask, episode = rng.random(n) < 0.7, np.sort(rng.integers(0, 3, n))
+        firsts = [i - (window - 1) // 2 for i in range(n)]
+        want = [
+            first >= 0
+            and first + window <= n
+            and mask[first : first + window].all()
+            and len(set(episode[first : first + window])) == 1
+            for first in firsts
+        ]
+        assert whole_windows(mask, episode, window).tolist() == want
