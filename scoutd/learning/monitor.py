@@ -57,7 +57,7 @@ DEFAULT_SMOOTH_STEPS = 1
 #: The trend rule's level test over its window: "every" distance above the threshold (the
 #: paper's "continually stays above"), or the window's "median" above it (at least half the
 #: window: one held noisy reading under the threshold does not restart the wait). The
-#: choice and the figures: docs/learning.md §6, "the level test over several networks".
+#: choice and the figures: docs/learning.md §6, "the trend rule over several trained networks".
 LEVEL_TESTS = ("every", "median")
 #: The slope tolerance is ``slope_k`` x the noise sigma of the window slopes on the settled
 #: steps, estimated from this quantile of |slope| (over the same quantile of a half-normal,
@@ -67,7 +67,7 @@ LEVEL_TESTS = ("every", "median")
 #: four trained wall networks came out at 0.14 in/s (the others 0.91-2.53), 14 false alarms an
 #: hour on clean driving. At 0.75 it lies above those zeros; only windows wholly inside settled
 #: stretches count, so no tail of a repositioning reaches it (``selection.whole_windows``).
-#: docs/learning.md §6, "the slope noise over several networks".
+#: docs/learning.md §6, "the trend rule over several trained networks".
 DEFAULT_SLOPE_NOISE_QUANTILE = 0.75
 #: 4 sigma: at 3 a robot held still 8 in too far from the wall alerts within 30 s of synthetic
 #: noise on most seeds (tests/learning/test_learning_monitor.py), the slope test being what keeps
