@@ -416,6 +416,8 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
             loss_weighted=bool(trained.trained.settings.get("loss_weighted")),
             # the intervention steps at the base's inputs, and what became of them (None: not judged)
             known_inputs=trained.trained.settings.get("known_inputs"),
+            # hand-overs too short to filter (a contact ended them), left out of the retraining
+            skipped_short_episodes=list(trained.skipped_short_episodes),
         )
         row["figure"] = str(
             plot_round(
@@ -654,6 +656,11 @@ def round_line(row: dict) -> str:
         f"collisions there {region['collisions']}, original task error {_m(original['positional_error_m'])} "
         f"+- {_m(original['positional_error_std_m'])} m, "
         f"{row['intervention_steps']} intervention steps ({row['contact_interventions']} hand-overs after a contact)"
+        + (
+            f"; trained without {len(row['skipped_short_episodes'])} hand-over(s) too short to filter"
+            if row.get("skipped_short_episodes")
+            else ""
+        )
     )
 
 

@@ -15,6 +15,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
+import numpy as np
+
 from scoutd.jobs.events import Listeners
 from scoutd.jobs.request import JobRequest, RequestError, check_at_least, check_choice
 from scoutd.learning.dataset import DemoArrays
@@ -25,6 +27,7 @@ from scoutd.learning.selection import (
     SelectionParams,
     SelectionResult,
     load_sidecar,
+    median_step_s,
     save_sidecar,
     select,
     sidecar_path,
@@ -440,6 +443,9 @@ class TrainOutcome:
     #: The monitor's calibration written into the bundle (the same for every seed's network:
     #: ``save_bundle(..., network_index=i)`` with it writes seed i's bundle).
     calibration: dict | None = None
+    #: One line for each appended episode left out as too short to filter
+    #: (``without_short_appended_episodes``).
+    skipped_short_episodes: tuple[str, ...] = ()
 
     def to_json(self) -> dict[str, Any]:
         """The training summary: ``scoutctl train --json`` and the daemon's reply."""
@@ -456,6 +462,7 @@ class TrainOutcome:
                 {"file": original, "copy": copy, "note": note} for original, copy, note in self.recovered_files
             ],
             "excluded_interrupted_episodes": self.excluded_interrupted_episodes,
+            "skipped_short_episodes": list(self.skipped_short_episodes),
             "steps_by_robot": self.steps_by_robot,
         }
 
@@ -499,6 +506,9 @@ def train_from_files(
     if not out_path.parent.exists():
         raise LearningError(f"{out_path.parent}: the folder for the model does not exist; create it first")
     demo = load_demos(files, exclude_cut_short=exclude_interrupted, recover=True)
+    skipped: tuple[str, ...] = ()
+    if base_files is not None and len(files) > base_files:
+        demo, skipped = without_short_appended_episodes(demo, files, base_files, params)
     result = select(demo, params)
     usable = demo.steps if selection == "none" else int(result.keep.sum())
     if usable < MIN_TRAINING_STEPS:
@@ -538,6 +548,53 @@ def train_from_files(
         int(demo.meta["excluded_cut_short_episodes"]),
         steps_by_robot(demo, trained.train_mask),
         calibration,
+        skipped,
+    )
+
+
+def without_short_appended_episodes(
+    demo: DemoArrays, files: list[str], base_files: int, params: SelectionParams
+) -> tuple[DemoArrays, tuple[str, ...]]:
+    """``demo`` without the episodes of the appended files (those after the first ``base_files``)
+    that are shorter than the filter's slope window, and a line for each left out.
+
+    An appended recording is a hand-over the runtime recorded on its own (``--append``): one the
+    person's drive into a wall ended after a second or two is too short to filter, and is left
+    out rather than refusing the whole retraining. The files given are never cut: there a short
+    episode stays the filter's one clear error."""
+    windowed = params if params.slope_window is not None else params.in_steps(median_step_s(demo))
+    need = max(windowed.window_steps()[1], 2)
+    bounds = np.cumsum([0, *demo.meta["file_steps"]])
+    drop = np.zeros(demo.steps, dtype=bool)
+    notes = []
+    for _, part in demo.episode_slices():
+        length = part.stop - part.start
+        if part.start >= bounds[base_files] and length < need:
+            drop[part] = True
+            file = files[int(np.searchsorted(bounds, part.start, side="right")) - 1]
+            notes.append(
+                f"{file}: an episode of {length} steps, shorter than the filter's slope window of {need} steps"
+            )
+    if not notes:
+        return demo, ()
+    keep = ~drop
+
+    def kept(values):
+        return None if values is None else values[keep]
+
+    file_steps = [int(keep[bounds[i] : bounds[i + 1]].sum()) for i in range(len(files))]
+    return (
+        DemoArrays(
+            sonar_in=demo.sonar_in[keep],
+            cmd=demo.cmd[keep],
+            episode=demo.episode[keep],
+            t=demo.t[keep],
+            label=kept(demo.label),
+            pose=kept(demo.pose),
+            source=demo.source,
+            meta={**demo.meta, "file_steps": file_steps},
+        ),
+        tuple(notes),
     )
 
 

@@ -206,6 +206,8 @@ def print_train_outcome(outcome: TrainOutcome) -> None:
         print(f"{original} was torn (a crash cut it): trained on its readable part; {where}")
     if outcome.excluded_interrupted_episodes:
         print(f"left out {outcome.excluded_interrupted_episodes} interrupted episode(s) (--exclude-interrupted)")
+    for line in outcome.skipped_short_episodes:
+        print(f"left out {line} (--append)")
     best = trained.per_seed[trained.best_index]
     print_view_choice(result)
     print(

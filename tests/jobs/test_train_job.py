@@ -151,3 +151,37 @@ def test_a_base_share_weighs_the_files_given_against_the_appended_ones_only(shor
     import torch
 
     assert all(torch.equal(x, y) for x, y in zip(a.trained.best.parameters(), b.trained.best.parameters(), strict=True))
+
+
+def test_an_appended_episode_too_short_to_filter_is_left_out_and_named(short_demo, tmp_path):
+    """A hand-over a contact ended after a second is recorded as it happened; retraining with
+    ``--append`` leaves that episode out and says so, and the files given stay strict."""
+    import shutil
+
+    from scoutd.jobs.common import RobotChoice
+    from scoutd.jobs.demo import DemoRequest, record_demonstrations
+    from scoutd.learning.errors import LearningError
+    from scoutd.runtime.recording import load_demo_arrays
+
+    appended = tmp_path / "interventions"
+    appended.mkdir()
+    shutil.copy(short_demo, appended / "intervention-20261215-010000.mcap")
+    brief = DemoRequest(input="scripted", episodes=1, episode_time=1.0, reset_time=0.0, out=str(appended))
+    short = record_demonstrations(brief, RobotChoice(sim=True, seed=6), data=None).file
+    short_steps = load_demo_arrays([short]).steps
+    assert 2 <= short_steps < 20  # shorter than the default 3 s slope window at 10 Hz
+    outcome = run_training(
+        TrainRequest(
+            files=(str(short_demo),), out=str(tmp_path / "m.safetensors"), append=str(appended), seeds=1, epochs=1
+        ),
+        progress=False,
+    )
+    [line] = outcome.skipped_short_episodes
+    assert line.startswith(f"{short}: an episode of {short_steps} steps, shorter than the filter's slope window")
+    assert outcome.to_json()["skipped_short_episodes"] == [line]
+    assert outcome.trained.train_mask.size == 2 * load_demo_arrays([short_demo]).steps
+    with pytest.raises(LearningError, match="shorter than the slope window"):
+        run_training(
+            TrainRequest(files=(str(short_demo), str(short)), out=str(tmp_path / "n.safetensors"), seeds=1, epochs=1),
+            progress=False,
+        )
