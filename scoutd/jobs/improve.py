@@ -199,6 +199,15 @@ class ImprovePlan:
     #: docs/learning.md §7, seventh pass.
     known_inputs: str = "base-command"
     known_radius: float = KnownInputsRule.radius
+    #: A retraining is deployed only when the seed kept drives the original task's check runs
+    #: (``seed_check_runs``) within this many times round 0's error there; otherwise the round
+    #: runs the model deployed before it, as an operator would not put back a robot that does
+    #: its taught task worse, and the next round retrains on every intervention so far. None:
+    #: always deploy (as before, and whenever the check is off). 1.10: the loop's own goal.
+    #: Why: on wall-end-round one hand-over fewer in round 0 (the monitor's slope noise read at
+    #: the 0.75 quantile) gave a round 2 whose every seed drove the original task 6-11 cm off
+    #: (10.6 mm at round 0), deployed, 5.8 x. docs/learning.md §7, eighth pass.
+    forget_limit: float | None = 1.10
 
     QUICK: ClassVar[Mapping[str, Any]] = MappingProxyType(
         {
@@ -237,6 +246,9 @@ class ImproveRequest(JobRequest):
     known_inputs: str | None = None
     #: Their radius, in the base's standard deviations; None: the plan's.
     known_radius: float | None = None
+    #: The original-task check error above which a retraining is not deployed, as a multiple of
+    #: round 0's; None: the plan's; 0: off (every retraining deployed).
+    forget_limit: float | None = None
 
     def validate(self) -> None:
         check_choice("world", self.world, tuple(IMPROVE_WORLDS))
@@ -250,6 +262,16 @@ class ImproveRequest(JobRequest):
             check_choice("known_inputs", self.known_inputs, KNOWN_INPUTS)
         if self.known_radius is not None:
             check_known_radius(self.known_radius)
+        if self.forget_limit is not None and not (
+            isinstance(self.forget_limit, int | float)
+            and not isinstance(self.forget_limit, bool)
+            and (self.forget_limit == 0 or 1.0 <= self.forget_limit < float("inf"))
+        ):
+            raise RequestError(
+                "--forget-limit",
+                f"must be 0 (off) or a number of at least 1 (1.1: within 10 % of round 0's original-task error), "
+                f"got {self.forget_limit!r}",
+            )
         if self.base_share is not None and not (
             isinstance(self.base_share, int | float) and 0.0 <= self.base_share < 1.0
         ):
@@ -270,6 +292,8 @@ class ImproveRequest(JobRequest):
             overrides["known_inputs"] = self.known_inputs
         if self.known_radius is not None:
             overrides["known_radius"] = float(self.known_radius)
+        if self.forget_limit is not None:
+            overrides["forget_limit"] = float(self.forget_limit) or None  # 0: off
         return ImprovePlan(
             world=self.world,
             rounds=self.rounds,
@@ -356,6 +380,8 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
         ]
 
     rounds = []
+    base_check_error: float | None = None  # round 0's original-task check error, the forget limit's reference
+    deployed = out / "models" / f"round-0{BUNDLE_SUFFIX}"  # the model the robot runs
     base_view = None  # round 0's choice, kept unless the plan reselects
     for n in range(plan.rounds + 1):
         model = out / "models" / f"round-{n}{BUNDLE_SUFFIX}"
@@ -380,10 +406,18 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
         )
         base_view = base_view or trained.selection.view
         seed_check = check_seeds(plan, trained, model, original_task_runs)
+        check_error = checked_error(seed_check)
+        if n == 0:
+            base_check_error = check_error
+        deploy = deployment(plan.forget_limit, base_check_error, check_error) if n else {"deployed": True}
+        if deploy["deployed"]:
+            deployed = model
+        else:
+            listeners.emit("round", f"round {n}: retraining not deployed: {deploy['why']}; the round runs {deployed}")
         runs = [
             run_policy(
                 RunRequest(
-                    model=str(model),
+                    model=str(deployed),
                     task=TASK,
                     duration=plan.run_time_s,
                     rate=plan.rate_hz,
@@ -401,10 +435,12 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
             )
             for k in range(plan.runs_per_round)
         ]
-        original = original_task_runs(model, [plan.first_sim_seed + k for k in range(plan.original_runs)])
+        original = original_task_runs(deployed, [plan.first_sim_seed + k for k in range(plan.original_runs)])
         row = round_figures(n, runs, original, region, test_world)
         row.update(
-            model=str(model),
+            model=str(deployed),
+            trained_model=str(model),
+            deployment=deploy,
             trained_on=list(trained.files),
             training_steps=int(trained.selection.keep.size),
             key_sensors=list(trained.selection.key_names),
@@ -446,6 +482,29 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
     (out / "report.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
     (out / "report.md").write_text(markdown(report))
     return report
+
+
+def checked_error(seed_check: Mapping[str, Any]) -> float | None:
+    """The seed kept's mean original-task error on the check runs (None: the check was off)."""
+    errors = seed_check.get("error_m")
+    return None if not errors else float(errors[str(seed_check["kept"])])
+
+
+def deployment(limit: float | None, base_m: float | None, error_m: float | None) -> dict[str, Any]:
+    """Whether a retraining whose check error is ``error_m`` is deployed, against round 0's
+    ``base_m`` and the plan's limit (``ImprovePlan.forget_limit``)."""
+    if limit is None or base_m is None or error_m is None:
+        return {"deployed": True, "why": "no forget limit" if limit is None else "no original-task check to judge by"}
+    bound = limit * base_m
+    if error_m <= bound:
+        return {"deployed": True, "check_error_m": error_m, "limit_m": bound}
+    return {
+        "deployed": False,
+        "check_error_m": error_m,
+        "limit_m": bound,
+        "why": f"its original-task check error {error_m * 1000:.1f} mm is above {limit:g} x round 0's "
+        f"({bound * 1000:.1f} mm)",
+    }
 
 
 def pick_seed(errors_m: Mapping[int, list[float]]) -> int:
@@ -661,6 +720,7 @@ def round_line(row: dict) -> str:
             if row.get("skipped_short_episodes")
             else ""
         )
+        + ("" if row.get("deployment", {}).get("deployed", True) else f"; not deployed: {row['deployment']['why']}")
     )
 
 
@@ -733,6 +793,30 @@ def known_input_lines(report: dict) -> list[str]:
     return lines
 
 
+def deployment_lines(report: dict) -> list[str]:
+    """Per round after the first: whether its retraining was deployed, and against what."""
+    limit = report["plan"].get("forget_limit")
+    lines = []
+    for r in report["rounds"][1:]:
+        deploy = r.get("deployment") or {"deployed": True}
+        if not deploy["deployed"]:
+            lines.append(f"- round {r['round']}: not deployed, {deploy['why']}; it ran {Path(r['model']).name}")
+        elif "limit_m" in deploy:
+            lines.append(
+                f"- round {r['round']}: deployed (original-task check error {deploy['check_error_m'] * 1000:.1f} mm, "
+                f"limit {deploy['limit_m'] * 1000:.1f} mm)"
+            )
+        else:
+            lines.append(f"- round {r['round']}: deployed ({deploy.get('why', 'no limit')})")
+    rule = (
+        f"A retraining runs only when its kept seed drives the original task's check runs within {limit:g} x "
+        "round 0's error there (`--forget-limit`); otherwise the round runs the model deployed before it."
+        if limit
+        else "Every retraining is deployed (`--forget-limit 0`)."
+    )
+    return [rule, "", *lines] if lines else [rule]
+
+
 def markdown(report: dict) -> str:
     plan = report["plan"]
     lines = [
@@ -768,6 +852,10 @@ def markdown(report: dict) -> str:
         "## Intervention steps at the base's inputs",
         "",
         *known_input_lines(report),
+        "",
+        "## Deployed",
+        "",
+        *deployment_lines(report),
         "",
         "## Goals",
         "",

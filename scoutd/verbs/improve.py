@@ -38,6 +38,7 @@ IMPROVE_ONLY = (
     "seed_check_runs",
     "known_inputs",
     "known_radius",
+    "forget_limit",
 )
 
 
@@ -117,6 +118,15 @@ def add_improve_options(p: argparse.ArgumentParser) -> None:
         help="with --known-inputs: inputs are the base's where their mean distance to the nearest base steps, "
         f"in the base's standard deviations, is under R (default {ImprovePlan.known_radius:g})",
     )
+    g.add_argument(
+        "--forget-limit",
+        type=float,
+        default=None,
+        metavar="X",
+        help="a retraining whose kept seed drives the original task's check runs more than X times round 0's "
+        "error there is not deployed: the round runs the model before it "
+        f"(default {ImprovePlan.forget_limit:g}; 0: deploy every retraining)",
+    )
 
 
 def check_options(args: argparse.Namespace) -> None:
@@ -143,6 +153,7 @@ def cmd_improve(args: argparse.Namespace) -> int:
         seed_check_runs=args.seed_check_runs,
         known_inputs=args.known_inputs,
         known_radius=args.known_radius,
+        forget_limit=args.forget_limit,
     )
     out = Path(request.out) if request.out else layout(args).experiments / "improve"
     check_improve_out(out)

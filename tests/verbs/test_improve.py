@@ -152,6 +152,30 @@ def test_the_loop_refuses_a_folder_that_already_holds_files(tmp_path, run_cli):
     assert [p.name for p in tmp_path.iterdir()] == ["notes.txt"]
 
 
+@pytest.mark.parametrize("limit", ["0.5", "-1", "nan", "inf"])
+def test_a_forget_limit_below_1_is_one_clear_error(limit, tmp_path, run_cli):
+    code, out, err = run_cli("experiment", "improve", "--quick", "--forget-limit", limit, "--out", tmp_path / "x")
+    assert code == 2 and "--forget-limit: must be 0 (off) or a number of at least 1" in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err and not (tmp_path / "x").exists()
+
+
+def test_a_retraining_that_forgets_the_original_task_is_not_deployed():
+    from scoutd.jobs.improve import ImprovePlan, ImproveRequest, deployment
+
+    assert ImproveRequest().plan().forget_limit == ImprovePlan.forget_limit == 1.10
+    assert ImproveRequest(forget_limit=0).plan().forget_limit is None  # 0: off
+    assert ImproveRequest(forget_limit=1.5).plan().forget_limit == 1.5
+    within = deployment(1.10, 0.0106, 0.0111)
+    assert within["deployed"] and within["limit_m"] == pytest.approx(0.01166)
+    # wall-end-round's round 2 (docs/learning.md §7, eighth pass): every seed 6-11 cm off
+    refused = deployment(1.10, 0.0106, 0.0637)
+    assert not refused["deployed"]
+    assert refused["why"] == "its original-task check error 63.7 mm is above 1.1 x round 0's (11.7 mm)"
+    # nothing to judge by: deployed, and it says why
+    assert deployment(None, 0.0106, 0.0637)["deployed"] and deployment(1.1, None, 0.0637)["deployed"]
+    assert deployment(1.1, 0.0106, None)["why"] == "no original-task check to judge by"
+
+
 def test_the_paper_experiments_refuse_the_improve_options(tmp_path, run_cli):
     code, out, err = run_cli("experiment", "wall-follow", "--quick", "--world", "room", "--out", tmp_path / "x")
     assert code != 0 and "--world" in err and "improve" in err
