@@ -116,10 +116,19 @@ def test_a_base_share_outside_0_to_1_is_one_clear_error(share, tmp_path, run_cli
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err and not (tmp_path / "x").exists()
 
 
-@pytest.mark.parametrize("radius", ["0", "-1", "nan", "inf"])
-def test_a_known_radius_not_above_0_is_one_clear_error(radius, tmp_path, run_cli):
-    code, out, err = run_cli("experiment", "improve", "--quick", "--known-radius", radius, "--out", tmp_path / "x")
-    assert code == 2 and "--known-radius: must be a number above 0" in err
+@pytest.mark.parametrize(
+    ("option", "value", "said"),
+    [
+        *[("--known-radius", v, "--known-radius: must be a number above 0") for v in ("0", "-1", "nan", "inf")],
+        *[
+            ("--forget-limit", v, "--forget-limit: must be 0 (off) or a number of at least 1")
+            for v in ("0.5", "-1", "nan", "inf")
+        ],
+    ],
+)
+def test_a_known_radius_or_forget_limit_out_of_range_is_one_clear_error(option, value, said, tmp_path, run_cli):
+    code, out, err = run_cli("experiment", "improve", "--quick", option, value, "--out", tmp_path / "x")
+    assert code == 2 and said in err
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err and not (tmp_path / "x").exists()
 
 
@@ -150,13 +159,6 @@ def test_the_loop_refuses_a_folder_that_already_holds_files(tmp_path, run_cli):
     assert code != 0 and str(tmp_path) in err and "new or empty folder" in err
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
     assert [p.name for p in tmp_path.iterdir()] == ["notes.txt"]
-
-
-@pytest.mark.parametrize("limit", ["0.5", "-1", "nan", "inf"])
-def test_a_forget_limit_below_1_is_one_clear_error(limit, tmp_path, run_cli):
-    code, out, err = run_cli("experiment", "improve", "--quick", "--forget-limit", limit, "--out", tmp_path / "x")
-    assert code == 2 and "--forget-limit: must be 0 (off) or a number of at least 1" in err
-    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err and not (tmp_path / "x").exists()
 
 
 def test_a_retraining_that_forgets_the_original_task_is_not_deployed():
