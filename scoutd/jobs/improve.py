@@ -721,7 +721,7 @@ def round_line(row: dict) -> str:
             if row.get("skipped_short_episodes")
             else ""
         )
-        + ("" if row.get("deployment", {}).get("deployed", True) else f"; not deployed: {row['deployment']['why']}")
+        + ("" if row["deployment"]["deployed"] else f"; not deployed: {row['deployment']['why']}")
     )
 
 
@@ -799,7 +799,7 @@ def deployment_lines(report: dict) -> list[str]:
     limit = report["plan"].get("forget_limit")
     lines = []
     for r in report["rounds"][1:]:
-        deploy = r.get("deployment") or {"deployed": True}
+        deploy = r["deployment"]
         if not deploy["deployed"]:
             lines.append(f"- round {r['round']}: not deployed, {deploy['why']}; it ran {Path(r['model']).name}")
         elif "limit_m" in deploy:

@@ -28,6 +28,7 @@ from scoutd.learning.selection import (
     SelectionResult,
     load_sidecar,
     median_step_s,
+    min_episode_steps,
     save_sidecar,
     select,
     sidecar_path,
@@ -562,8 +563,7 @@ def without_short_appended_episodes(
     person's drive into a wall ended after a second or two is too short to filter, and is left
     out rather than refusing the whole retraining. The files given are never cut: there a short
     episode stays the filter's one clear error."""
-    windowed = params if params.slope_window is not None else params.in_steps(median_step_s(demo))
-    need = max(windowed.window_steps()[1], 2)
+    need = min_episode_steps(params.in_steps(median_step_s(demo)))
     bounds = np.cumsum([0, *demo.meta["file_steps"]])
     drop = np.zeros(demo.steps, dtype=bool)
     notes = []

@@ -867,9 +867,15 @@ def _check_demo(demo: DemoArrays) -> None:
             )
 
 
-def _check_episode_lengths(demo: DemoArrays, slope_window: int) -> None:
+def min_episode_steps(params: SelectionParams) -> int:
+    """The fewest steps an episode needs to be filtered with ``params`` (windows in steps, see
+    ``SelectionParams.in_steps``): one slope window."""
+    return max(params.window_steps()[1], 2)
+
+
+def _check_episode_lengths(demo: DemoArrays, params: SelectionParams) -> None:
     where = demo.source or "demonstration"
-    need = max(slope_window, 2)
+    need = min_episode_steps(params)
     for episode_id, part in demo.episode_slices():
         length = part.stop - part.start
         if length < need:
@@ -891,7 +897,7 @@ def select(demo: DemoArrays, params: SelectionParams | None = None, **overrides)
     params = given
     if params.smooth_window is None or params.slope_window is None:
         params = params.in_steps(median_step_s(demo))
-    _check_episode_lengths(demo, params.window_steps()[1])
+    _check_episode_lengths(demo, params)
     key_rule = params.key_rule()
     if params.view != "auto":
         return _select_in(demo, params, params.view, key_rule)
@@ -942,7 +948,7 @@ def _in_steps(demo: DemoArrays, params: SelectionParams) -> SelectionParams | No
     its slope window."""
     params = params.in_steps(median_step_s(demo))
     try:
-        _check_episode_lengths(demo, params.window_steps()[1])
+        _check_episode_lengths(demo, params)
     except LearningError:
         return None
     return params
