@@ -249,6 +249,9 @@ class ImproveRequest(JobRequest):
     #: The original-task check error above which a retraining is not deployed, as a multiple of
     #: round 0's; None: the plan's; 0: off (every retraining deployed).
     forget_limit: float | None = None
+    #: The first emulator seed of the scored runs (test world and original task); None: the
+    #: plan's (7). Another value is another draw of the runs, and so of the hand-overs.
+    first_sim_seed: int | None = None
 
     def validate(self) -> None:
         check_choice("world", self.world, tuple(IMPROVE_WORLDS))
@@ -258,6 +261,9 @@ class ImproveRequest(JobRequest):
             check_at_least("runs", self.runs, 1)
         if self.seed_check_runs is not None:
             check_at_least("seed_check_runs", self.seed_check_runs, 0)
+        if self.first_sim_seed is not None:
+            check_at_least("first_sim_seed", self.first_sim_seed, 0)
+            self._check_scored_seeds_apart()
         if self.known_inputs is not None:
             check_choice("known_inputs", self.known_inputs, KNOWN_INPUTS)
         if self.known_radius is not None:
@@ -280,6 +286,19 @@ class ImproveRequest(JobRequest):
                 f"must be a number from 0 (off) up to below 1 (0.5: base as much as appended), got {self.base_share!r}",
             )
 
+    def _check_scored_seeds_apart(self) -> None:
+        """The scored runs' emulator seeds never include the seed check's (it would choose on them)."""
+        plan = self.plan()
+        scored = range(plan.first_sim_seed, plan.first_sim_seed + max(plan.runs_per_round, plan.original_runs))
+        check = range(plan.seed_check_first_sim_seed, plan.seed_check_first_sim_seed + plan.seed_check_runs)
+        if set(scored) & set(check):
+            raise RequestError(
+                "--first-sim-seed",
+                f"the scored runs' seeds {scored.start}-{scored.stop - 1} would include the seed check's "
+                f"{check.start}-{check.stop - 1}; choose a first seed up to {check.start - len(scored)} "
+                f"or from {check.stop} on",
+            )
+
     def plan(self) -> ImprovePlan:
         overrides: dict[str, Any] = {**(ImprovePlan.QUICK if self.quick else {})}
         if self.runs is not None:
@@ -292,6 +311,8 @@ class ImproveRequest(JobRequest):
             overrides["known_inputs"] = self.known_inputs
         if self.known_radius is not None:
             overrides["known_radius"] = float(self.known_radius)
+        if self.first_sim_seed is not None:
+            overrides["first_sim_seed"] = self.first_sim_seed
         if self.forget_limit is not None:
             overrides["forget_limit"] = float(self.forget_limit) or None  # 0: off
         return ImprovePlan(

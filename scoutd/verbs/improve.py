@@ -39,6 +39,7 @@ IMPROVE_ONLY = (
     "known_inputs",
     "known_radius",
     "forget_limit",
+    "first_sim_seed",
 )
 
 
@@ -127,6 +128,15 @@ def add_improve_options(p: argparse.ArgumentParser) -> None:
         "error there is not deployed: the round runs the model before it "
         f"(default {ImprovePlan.forget_limit:g}; 0: deploy every retraining)",
     )
+    g.add_argument(
+        "--first-sim-seed",
+        type=non_negative_int,
+        default=None,
+        metavar="N",
+        help="the emulator seed of the first scored run in the test world and on the original task, the others "
+        f"following it (default {ImprovePlan.first_sim_seed}); another value is another draw of the runs and "
+        "their hand-overs",
+    )
 
 
 def check_options(args: argparse.Namespace) -> None:
@@ -154,6 +164,7 @@ def cmd_improve(args: argparse.Namespace) -> int:
         known_inputs=args.known_inputs,
         known_radius=args.known_radius,
         forget_limit=args.forget_limit,
+        first_sim_seed=args.first_sim_seed,
     )
     out = Path(request.out) if request.out else layout(args).experiments / "improve"
     check_improve_out(out)

@@ -178,6 +178,19 @@ def test_a_retraining_that_forgets_the_original_task_is_not_deployed():
     assert deployment(1.1, 0.0106, None)["why"] == "no original-task check to judge by"
 
 
+def test_the_first_scored_seed_is_a_parameter_kept_apart_from_the_seed_check():
+    from scoutd.jobs.improve import ImprovePlan, ImproveRequest, RequestError
+
+    assert ImproveRequest().plan().first_sim_seed == ImprovePlan.first_sim_seed == 7
+    assert ImproveRequest(first_sim_seed=21).plan().first_sim_seed == 21
+    assert ImproveRequest(first_sim_seed=104).plan().first_sim_seed == 104  # after the check's 101-103
+    with pytest.raises(RequestError, match=r"the scored runs' seeds 98-103 would include the seed check's 101-103"):
+        ImproveRequest(first_sim_seed=98)
+    ImproveRequest(first_sim_seed=98, seed_check_runs=0)  # no check: nothing to keep apart
+    with pytest.raises(RequestError, match="--first-sim-seed"):
+        ImproveRequest(first_sim_seed=-1)
+
+
 def test_the_paper_experiments_refuse_the_improve_options(tmp_path, run_cli):
     code, out, err = run_cli("experiment", "wall-follow", "--quick", "--world", "room", "--out", tmp_path / "x")
     assert code != 0 and "--world" in err and "improve" in err
