@@ -173,6 +173,8 @@ def _socket_message(args: argparse.Namespace) -> dict:
             args,
             files=tuple(str(Path(f).resolve()) for f in args.files),
             out=str(Path(args.out).resolve()),
+            key_sensor_names=tuple(args.key_sensor_names),
+            append=str(Path(args.append).resolve()) if args.append else None,
         )
         fields = list(TrainRequest.SOCKET_FIELDS)
     return request.to_json(only=fields)

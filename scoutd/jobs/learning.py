@@ -51,6 +51,10 @@ class SelectionRequest(JobRequest):
     method: str | None = None
     key_threshold: float | None = None
     key_sensors: int | None = None
+    #: Exactly these sensors of the view as key sensors (``--key-sensor``, key mode "named"): a
+    #: retraining with ``--append`` keeps the ones the base demonstrations chose, so the
+    #: characteristic vector keeps describing the taught task. Needs a view other than auto.
+    key_sensor_names: tuple[str, ...] = ()
     smoothing: str | None = None
     smooth_window: int | None = None
     slope_window: int | None = None
@@ -59,6 +63,16 @@ class SelectionRequest(JobRequest):
     def validate(self) -> None:
         if self.key_threshold is not None and self.key_sensors is not None:
             raise RequestError("--key-threshold", "give either --key-threshold or --key-sensors, not both")
+        if self.key_sensor_names:
+            if self.key_threshold is not None or self.key_sensors is not None:
+                raise RequestError(
+                    "--key-sensor", "names the key sensors itself: give it without --key-threshold or --key-sensors"
+                )
+            if self.view in (None, "auto"):
+                raise RequestError(
+                    "--key-sensor",
+                    "names sensors of one view: give that view too (--view nearest --key-sensor nearest_4)",
+                )
         if self.method is not None:
             check_choice("method", self.method, SELECTION_METHODS)
         if self.smoothing is not None:
@@ -79,6 +93,8 @@ class SelectionRequest(JobRequest):
             overrides.update(key_mode="absolute", key_threshold=self.key_threshold)
         if self.key_sensors is not None:
             overrides.update(key_mode="count", key_count=self.key_sensors)
+        if self.key_sensor_names:
+            overrides.update(key_mode="named", key_sensor_names=tuple(self.key_sensor_names))
         for name in ("smoothing", "smooth_window", "slope_window", "tolerance", "method"):
             if getattr(self, name) is not None:
                 overrides[name] = getattr(self, name)
@@ -283,6 +299,18 @@ class TrainRequest(SelectionRequest):
         "seeds",
         "epochs",
         "view",
+        # the filter's options and --append, as the verb takes them (a daemon that dropped them
+        # would train on other settings than the user asked for, and say nothing)
+        "method",
+        "key_threshold",
+        "key_sensors",
+        "key_sensor_names",
+        "smoothing",
+        "smooth_window",
+        "slope_window",
+        "tolerance",
+        "append",
+        "base_share",
         "force",
         "exclude_interrupted",
     )

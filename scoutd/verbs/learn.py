@@ -129,6 +129,16 @@ def add_selection_options(p: argparse.ArgumentParser) -> None:
         help=f"use the K most consistent sensors as key sensors (default {defaults.key_count})",
     )
     g.add_argument(
+        "--key-sensor",
+        dest="key_sensor_names",
+        action="append",
+        type=str,
+        default=[],
+        metavar="NAME",
+        help="use exactly this sensor of --view as a key sensor (repeat for more), e.g. when retraining with "
+        "--append keep the one the base demonstrations chose (scoutctl model show names it)",
+    )
+    g.add_argument(
         "--smoothing",
         choices=SMOOTHING,
         default=None,
@@ -189,7 +199,9 @@ def print_filter_result(result: FilterResult) -> None:
 
 
 def cmd_filter(args: argparse.Namespace) -> int:
-    request = request_from_args(FilterRequest, args, files=tuple(str(f) for f in args.files))
+    request = request_from_args(
+        FilterRequest, args, files=tuple(str(f) for f in args.files), key_sensor_names=tuple(args.key_sensor_names)
+    )
     printer = [] if args.json else [CallbackListener(lambda event: print_filter_result(event.detail["result"]))]
     results = run_filter(request, listeners=Listeners(printer))
     if args.json:
@@ -227,7 +239,9 @@ def print_train_outcome(outcome: TrainOutcome) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    request = request_from_args(TrainRequest, args, files=tuple(args.files))
+    request = request_from_args(
+        TrainRequest, args, files=tuple(args.files), key_sensor_names=tuple(args.key_sensor_names)
+    )
     outcome = run_training(request, progress=None if not args.json else False, verb="scoutctl train")
     if args.json:
         print(json.dumps(outcome.to_json(), indent=2, default=float))

@@ -23,6 +23,9 @@ from scoutd.outputs import OutputRefusedError
         ({"smoothing": "median"}, "--smoothing"),
         ({"slope_window": 1}, "--slope-window"),
         ({"key_threshold": 2.0, "key_sensors": 2}, "--key-threshold"),
+        ({"key_sensor_names": ("sonar_4",)}, "--key-sensor"),
+        ({"key_sensor_names": ("sonar_4",), "view": "auto"}, "--key-sensor"),
+        ({"key_sensor_names": ("sonar_4",), "view": "raw", "key_sensors": 1}, "--key-sensor"),
     ],
 )
 def test_a_bad_filter_request_names_the_option(changes, option):

@@ -125,6 +125,22 @@ def test_no_key_sensor(tmp_path, run_cli):
     _assert_one_clear_error(*run_cli("train", data, "--out", model, "--key-threshold", "0.0001"), model, "key sensor")
 
 
+def test_named_key_sensors_are_the_ones_the_filter_keys_on(tmp_path, run_cli):
+    data = _write_csv(tmp_path / "d.csv", _rows(300, lambda i: 30 + (i % 7)))
+    model = tmp_path / "m.safetensors"
+    args = ("train", data, "--out", model, "--view", "raw", "--epochs", "2", "--seeds", "1", "--json")
+    code, out, err = run_cli(*args, "--key-sensor", "sonar_4", "--key-sensor", "sonar_3")
+    assert code == 0, err
+    assert json.loads(out)["key_sensors"] == ["sonar_3", "sonar_4"]
+    # a sensor the view does not have is one clear error naming the view's sensors, and no model
+    other = tmp_path / "n.safetensors"
+    _assert_one_clear_error(
+        *run_cli(*args[:3], other, *args[4:], "--key-sensor", "pairs_4"), other, "has no sensor pairs_4", "sonar_0"
+    )
+    # without the view they belong to, refused before any work
+    _assert_one_clear_error(*run_cli("train", data, "--out", other, "--key-sensor", "sonar_4"), other, "--view")
+
+
 def test_empty_selection(tmp_path, run_cli):
     # The key sensor drifts away from its usual reading for the whole demonstration.
     data = _write_csv(tmp_path / "d.csv", _rows(300, lambda i: 20 + 0.3 * i, others=False))
