@@ -153,12 +153,18 @@ class ImprovePlan:
     first_sim_seed: int = 7
     #: Runs on the original task per round, seeded as the test runs: one 60 s run's error
     #: (about 1 cm) moves by millimetres from one noise draw to the next, so a 10 % goal is
-    #: judged on the mean of several, with its spread (six: with three the ratio's standard
-    #: error was 0.14-0.21, wider than the 10 % goal).
-    original_runs: int = 6
-    #: False (default): every retraining keeps the view round 0 chose from the base
-    #: demonstrations (as ``train --view VIEW``), so the key sensors keep describing the taught
-    #: task. True: each retraining chooses again (``--view auto``) over base plus interventions.
+    #: judged on the mean of several, with its spread. Twelve: with three the ratio's standard
+    #: error was 0.14-0.21, with six still 0.17 on wall-end-round (one run of a retrained network
+    #: at 18.6 mm, the others 8-15), wider than the 10 % goal (docs/learning.md §7, ninth pass).
+    original_runs: int = 12
+    #: False (default): every retraining keeps the view and the key sensors round 0 chose from
+    #: the base demonstrations (as ``train --view VIEW --key-sensor NAME``), so the characteristic
+    #: vector keeps describing the taught task. True: each retraining chooses both again (``--view
+    #: auto``) over base plus interventions. Why the key sensors too: with the view alone kept,
+    #: wall-end-round's interventions (the turn round the end, the far side) made nearest_13 the
+    #: most consistent sensor of the view; the base's repositionings then looked steady, every
+    #: seed drove the original task 6-11 cm off, and no later retraining was deployed
+    #: (docs/learning.md §7, ninth pass).
     reselect_view: bool = False
     #: How each retraining holds out its validation episodes, which choose the seed kept:
     #: "apart" (default): the last of the base demonstrations and the oldest of the interventions,
@@ -236,6 +242,8 @@ class ImproveRequest(JobRequest):
     validation: str = "apart"
     #: Runs in the test world per round; None: the plan's (6, or 1 with ``quick``).
     runs: int | None = None
+    #: Runs on the original task per round; None: the plan's (12, or 1 with ``quick``).
+    original_runs: int | None = None
     #: The base demonstrations' least share of each retraining's loss; None: the plan's; 0: off
     #: (every step weighs the same).
     base_share: float | None = None
@@ -259,11 +267,13 @@ class ImproveRequest(JobRequest):
         check_choice("validation", self.validation, VALIDATIONS)
         if self.runs is not None:
             check_at_least("runs", self.runs, 1)
+        if self.original_runs is not None:
+            check_at_least("original_runs", self.original_runs, 1)
         if self.seed_check_runs is not None:
             check_at_least("seed_check_runs", self.seed_check_runs, 0)
         if self.first_sim_seed is not None:
             check_at_least("first_sim_seed", self.first_sim_seed, 0)
-            self._check_scored_seeds_apart()
+        self._check_scored_seeds_apart()
         if self.known_inputs is not None:
             check_choice("known_inputs", self.known_inputs, KNOWN_INPUTS)
         if self.known_radius is not None:
@@ -292,17 +302,22 @@ class ImproveRequest(JobRequest):
         scored = range(plan.first_sim_seed, plan.first_sim_seed + max(plan.runs_per_round, plan.original_runs))
         check = range(plan.seed_check_first_sim_seed, plan.seed_check_first_sim_seed + plan.seed_check_runs)
         if set(scored) & set(check):
+            option = "--first-sim-seed" if self.first_sim_seed is not None else "--original-runs"
+            if self.first_sim_seed is None and (self.runs or 0) > (self.original_runs or 0):
+                option = "--runs"
             raise RequestError(
-                "--first-sim-seed",
+                option,
                 f"the scored runs' seeds {scored.start}-{scored.stop - 1} would include the seed check's "
-                f"{check.start}-{check.stop - 1}; choose a first seed up to {check.start - len(scored)} "
-                f"or from {check.stop} on",
+                f"{check.start}-{check.stop - 1}; choose a first seed up to {max(check.start - len(scored), 0)} "
+                f"or from {check.stop} on (--first-sim-seed), or fewer runs",
             )
 
     def plan(self) -> ImprovePlan:
         overrides: dict[str, Any] = {**(ImprovePlan.QUICK if self.quick else {})}
         if self.runs is not None:
             overrides["runs_per_round"] = self.runs
+        if self.original_runs is not None:
+            overrides["original_runs"] = self.original_runs
         if self.base_share is not None:
             overrides["base_share"] = self.base_share or None  # 0: off
         if self.seed_check_runs is not None:
@@ -404,6 +419,7 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
     base_check_error: float | None = None  # round 0's original-task check error, the forget limit's reference
     deployed = out / "models" / f"round-0{BUNDLE_SUFFIX}"  # the model the robot runs
     base_view = None  # round 0's choice, kept unless the plan reselects
+    base_keys: tuple[str, ...] = ()  # round 0's key sensors in that view, kept with it
     for n in range(plan.rounds + 1):
         model = out / "models" / f"round-{n}{BUNDLE_SUFFIX}"
         appended = [str(p) for p in sorted((out / "interventions").glob("*.mcap"))]
@@ -415,6 +431,7 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
                 epochs=plan.epochs,
                 append=str(out / "interventions") if appended else None,
                 view=None if plan.reselect_view else base_view,
+                key_sensor_names=() if plan.reselect_view else base_keys,
                 validate_apart=bool(appended) and plan.validation == "apart",
                 # the newest interventions train, the oldest are held out to choose the seed
                 append_newest_first=bool(appended),
@@ -426,6 +443,7 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
             verb="scoutctl experiment improve",
         )
         base_view = base_view or trained.selection.view
+        base_keys = base_keys or tuple(trained.selection.key_names)
         seed_check = check_seeds(plan, trained, model, original_task_runs)
         check_error = checked_error(seed_check)
         if n == 0:

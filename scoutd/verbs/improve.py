@@ -32,6 +32,7 @@ IMPROVE_ONLY = (
     "world",
     "rounds",
     "runs",
+    "original_runs",
     "reselect_view",
     "validation",
     "base_share",
@@ -69,11 +70,20 @@ def add_improve_options(p: argparse.ArgumentParser) -> None:
         "alerts are one or two a run, so more runs narrow their mean",
     )
     g.add_argument(
+        "--original-runs",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="runs on the original task per round, seeded as the runs in the changed world "
+        f"(default {ImprovePlan.original_runs}, {ImprovePlan.QUICK['original_runs']} with --quick): one run's "
+        "error moves by millimetres with the noise, so the 10 %% goal is judged on their mean",
+    )
+    g.add_argument(
         "--reselect-view",
         action="store_true",
         default=None,
-        help="let every retraining choose its view again from base demonstrations plus interventions "
-        "(default: keep the view round 0 chose from the base demonstrations)",
+        help="let every retraining choose its view and key sensors again from base demonstrations plus "
+        "interventions (default: keep the ones round 0 chose from the base demonstrations)",
     )
     g.add_argument(
         "--validation",
@@ -159,6 +169,7 @@ def cmd_improve(args: argparse.Namespace) -> int:
         reselect_view=bool(args.reselect_view),
         validation=args.validation or ImproveRequest.default("validation"),
         runs=args.runs,
+        original_runs=args.original_runs,
         base_share=args.base_share,
         seed_check_runs=args.seed_check_runs,
         known_inputs=args.known_inputs,

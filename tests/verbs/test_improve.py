@@ -57,6 +57,8 @@ def test_quick_improve_loop_records_and_appends_the_interventions(tmp_path, run_
     assert rounds[1]["training_steps"] >= rounds[0]["training_steps"] + first["intervention_steps"]
     # the retraining keeps the view round 0 chose from the base demonstrations (--reselect-view: not)
     assert report["plan"]["reselect_view"] is False and rounds[1]["view"] == rounds[0]["view"]
+    # ... and its key sensors, which the interventions would otherwise choose again
+    assert rounds[1]["key_sensors"] == rounds[0]["key_sensors"]
     # ... and holds out a base demonstration as well as an intervention to choose its seed, so
     # the seed kept is judged on the original task too (round 0 has only the base to hold out)
     assert report["plan"]["validation"] == "apart" and "steps" not in rounds[0]["validation_split"]
@@ -91,6 +93,7 @@ def test_quick_improve_loop_records_and_appends_the_interventions(tmp_path, run_
         (["--validation", "half"], "--validation: invalid choice: 'half'"),
         (["--runs", "0"], "--runs: must be a whole number of at least 1"),
         (["--runs", "six"], "--runs: must be a whole number of at least 1"),
+        (["--original-runs", "0"], "--original-runs: must be a whole number of at least 1"),
         (["--base-share", "half"], "--base-share: invalid float value: 'half'"),
         (["--seed-check-runs", "-1"], "--seed-check-runs: must be a whole number of at least 0"),
         (["--seed-check-runs", "two"], "--seed-check-runs: must be a whole number of at least 0"),
@@ -184,11 +187,25 @@ def test_the_first_scored_seed_is_a_parameter_kept_apart_from_the_seed_check():
     assert ImproveRequest().plan().first_sim_seed == ImprovePlan.first_sim_seed == 7
     assert ImproveRequest(first_sim_seed=21).plan().first_sim_seed == 21
     assert ImproveRequest(first_sim_seed=104).plan().first_sim_seed == 104  # after the check's 101-103
-    with pytest.raises(RequestError, match=r"the scored runs' seeds 98-103 would include the seed check's 101-103"):
-        ImproveRequest(first_sim_seed=98)
-    ImproveRequest(first_sim_seed=98, seed_check_runs=0)  # no check: nothing to keep apart
+    with pytest.raises(RequestError, match=r"the scored runs' seeds 92-103 would include the seed check's 101-103"):
+        ImproveRequest(first_sim_seed=92)
+    ImproveRequest(first_sim_seed=92, seed_check_runs=0)  # no check: nothing to keep apart
     with pytest.raises(RequestError, match="--first-sim-seed"):
         ImproveRequest(first_sim_seed=-1)
+    # so many runs from the default first seed that they reach the check's seeds: refused too
+    with pytest.raises(RequestError, match=r"--original-runs: the scored runs' seeds 7-106 would include"):
+        ImproveRequest(original_runs=100)
+    with pytest.raises(RequestError, match=r"--runs: the scored runs' seeds 7-106 would include"):
+        ImproveRequest(runs=100)
+
+
+def test_the_original_task_is_run_twelve_times_a_round_by_default_and_that_is_a_parameter():
+    from scoutd.jobs.improve import ImprovePlan, ImproveRequest
+
+    assert ImproveRequest().plan().original_runs == ImprovePlan.original_runs == 12
+    assert ImproveRequest(original_runs=3).plan().original_runs == 3
+    assert ImproveRequest(quick=True).plan().original_runs == 1
+    assert ImproveRequest(quick=True, original_runs=2).plan().original_runs == 2
 
 
 def test_the_paper_experiments_refuse_the_improve_options(tmp_path, run_cli):
