@@ -486,6 +486,8 @@ class TrainOutcome:
             "view": result.view,
             "view_choice": result.extra.get("view_choice"),
             "key_sensors": result.key_names,
+            # the filter's slope tolerance in force (per second): --tolerance, or calibrated
+            "tolerance": result.tolerance,
             "kept_fraction": result.kept_fraction,
             "recovered_files": [
                 {"file": original, "copy": copy, "note": note} for original, copy, note in self.recovered_files

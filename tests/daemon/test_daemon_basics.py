@@ -100,3 +100,35 @@ def test_stop_latches_while_the_seat_keeps_pushing_and_reset_rearms(rig):
         f"\nstop: {len([v for v in latched_vms if v[1:] == (0, 0)])} zero commands while latched; "
         f"status {json.dumps(request(rig.socket_path, 'status')['loop'])}"
     )
+
+
+def test_scoutctl_train_through_the_daemon_trains_with_every_option_given(rig, tmp_path):
+    """The daemon takes the filter's options as the verb does: the key sensors named, and a
+    tolerance, reach the training it runs (they used to be dropped on the way)."""
+    import csv
+
+    import numpy as np
+    from daemon_rig import scoutctl
+
+    rng = np.random.default_rng(0)
+    demo = tmp_path / "wall.csv"
+    with open(demo, "w", newline="") as f:
+        out = csv.writer(f)
+        out.writerow(["episode", "t"] + [f"sonar_{i}" for i in range(16)] + ["cmd_right", "cmd_left"])
+        for step in range(300):
+            sonar = [255] * 16
+            sonar[3], sonar[4], sonar[0] = 40 + int(rng.integers(0, 30)), 30 + step % 7, 100 + int(rng.integers(0, 50))
+            out.writerow([0, step / 10, *sonar, 50, 50])
+    rig.start_daemon()
+    model = tmp_path / "m.safetensors"
+    done = scoutctl(
+        "--socket", rig.socket_path, "train", str(demo), "--out", str(model), "--view", "raw",
+        "--key-sensor", "sonar_3", "--key-sensor", "sonar_4", "--tolerance", "0.5", "--epochs", "2", "--seeds", "1",
+        "--json",
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "handing train to scoutd" in done.stderr
+    summary = json.loads(done.stdout)
+    assert summary["key_sensors"] == ["sonar_3", "sonar_4"]
+    assert summary["tolerance"] == pytest.approx(0.5)
+    assert model.exists()
