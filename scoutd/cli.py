@@ -173,7 +173,7 @@ def _socket_message(args: argparse.Namespace) -> dict:
             args,
             files=tuple(str(Path(f).resolve()) for f in args.files),
             out=str(Path(args.out).resolve()),
-            key_sensor_names=tuple(args.key_sensor_names),
+            key_sensor_names=tuple(args.key_sensor),
             append=str(Path(args.append).resolve()) if args.append else None,
         )
         fields = list(TrainRequest.SOCKET_FIELDS)

@@ -432,6 +432,7 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
                 append=str(out / "interventions") if appended else None,
                 view=None if plan.reselect_view else base_view,
                 key_sensor_names=() if plan.reselect_view else base_keys,
+                choose_from="all" if plan.reselect_view else "files",
                 validate_apart=bool(appended) and plan.validation == "apart",
                 # the newest interventions train, the oldest are held out to choose the seed
                 append_newest_first=bool(appended),

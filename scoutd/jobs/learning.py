@@ -41,6 +41,8 @@ if TYPE_CHECKING:
 SMOOTHING = ("moving_average", "kalman", "none")
 #: The training sets: auto = filtered, none = unfiltered, truth = ground-truth filtered (simulation).
 TRAIN_SELECTIONS = ("auto", "none", "truth")
+#: With --append, the recordings the view and key sensors are chosen from (TrainRequest.choose_from).
+CHOOSE_FROM = ("files", "all")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -289,6 +291,12 @@ class TrainRequest(SelectionRequest):
     #: The mean scaled distance to the nearest base steps under which inputs are known; None: the
     #: rule's default (``KnownInputsRule.radius``).
     known_radius: float | None = None
+    #: With ``append``: where the view and key sensors are chosen when the request does not name
+    #: them: "files" (default), from the files given alone, the taught task, then applied to the
+    #: appended recordings too; "all", from everything together. Why: wall-end-round's
+    #: interventions made the right-hand sensor the most consistent of all, and a network retrained
+    #: on that key forgot the original task (docs/learning.md §7, ninth pass).
+    choose_from: str = "files"
     force: bool = False
     exclude_interrupted: bool = False
 
@@ -311,6 +319,7 @@ class TrainRequest(SelectionRequest):
         "tolerance",
         "append",
         "base_share",
+        "choose_from",
         "force",
         "exclude_interrupted",
     )
@@ -344,6 +353,7 @@ class TrainRequest(SelectionRequest):
                 )
         if self.known_radius is not None:
             check_known_radius(self.known_radius)
+        check_choice("choose_from", self.choose_from, CHOOSE_FROM)
 
     def known_inputs_rule(self) -> KnownInputsRule | None:
         if self.known_inputs is None:
@@ -485,6 +495,8 @@ class TrainOutcome:
             **self.trained.summary(),
             "view": result.view,
             "view_choice": result.extra.get("view_choice"),
+            # with --append: where the view and key sensors were chosen (None: from all the files)
+            "chosen_from": result.extra.get("chosen_from"),
             "key_sensors": result.key_names,
             # the filter's slope tolerance in force (per second): --tolerance, or calibrated
             "tolerance": result.tolerance,
@@ -513,6 +525,7 @@ def train_from_files(
     base_share: float | None = None,
     base_files: int | None = None,
     known_inputs_rule: KnownInputsRule | None = None,
+    choose_from: str = "files",
 ) -> TrainOutcome:
     """Everything ``scoutctl train`` does.
 
@@ -528,6 +541,9 @@ def train_from_files(
     the loss as a group (``train``'s ``base_share``); nothing is weighted when no file follows them.
     ``known_inputs_rule`` with ``base_files``: the steps of the files after them at inputs the first
     ``base_files`` files already show are dropped or given the base's command (``train``'s).
+    ``choose_from`` "files" with ``base_files`` and files after them: the view and key sensors are
+    those the first ``base_files`` files choose alone, unless ``params`` names the key sensors
+    (``train``'s ``choose_from``); the result's ``extra["chosen_from"]`` says so.
     """
     from scoutd.learning.bundle import save_bundle
     from scoutd.learning.monitor import calibrate_monitor
@@ -540,7 +556,12 @@ def train_from_files(
     skipped: tuple[str, ...] = ()
     if base_files is not None and len(files) > base_files:
         demo, skipped = without_short_appended_episodes(demo, files, base_files, params)
+    chosen_from: dict[str, Any] | None = None
+    if choose_from == "files" and base_files is not None and len(files) > base_files and params.key_mode != "named":
+        params, chosen_from = view_and_keys_of_files(demo, base_files, params)
     result = select(demo, params)
+    if chosen_from is not None:
+        result.extra.update(chosen_from)
     usable = demo.steps if selection == "none" else int(result.keep.sum())
     if usable < MIN_TRAINING_STEPS:
         raise LearningError(
@@ -607,25 +628,45 @@ def without_short_appended_episodes(
             )
     if not notes:
         return demo, ()
-    keep = ~drop
+    return steps_of(demo, ~drop), tuple(notes)
+
+
+def steps_of(demo: DemoArrays, keep: np.ndarray) -> DemoArrays:
+    """``demo`` with only the steps ``keep`` marks, its per-file step counts following."""
+    bounds = np.cumsum([0, *demo.meta["file_steps"]])
 
     def kept(values):
         return None if values is None else values[keep]
 
-    file_steps = [int(keep[bounds[i] : bounds[i + 1]].sum()) for i in range(len(files))]
-    return (
-        DemoArrays(
-            sonar_in=demo.sonar_in[keep],
-            cmd=demo.cmd[keep],
-            episode=demo.episode[keep],
-            t=demo.t[keep],
-            label=kept(demo.label),
-            pose=kept(demo.pose),
-            source=demo.source,
-            meta={**demo.meta, "file_steps": file_steps},
-        ),
-        tuple(notes),
+    file_steps = [int(keep[bounds[i] : bounds[i + 1]].sum()) for i in range(len(bounds) - 1)]
+    return DemoArrays(
+        sonar_in=demo.sonar_in[keep],
+        cmd=demo.cmd[keep],
+        episode=demo.episode[keep],
+        t=demo.t[keep],
+        label=kept(demo.label),
+        pose=kept(demo.pose),
+        source=demo.source,
+        meta={**demo.meta, "file_steps": file_steps},
     )
+
+
+def view_and_keys_of_files(
+    demo: DemoArrays, base_files: int, params: SelectionParams
+) -> tuple[SelectionParams, dict[str, Any]]:
+    """The settings that filter all of ``demo`` in the view and on the key sensors its first
+    ``base_files`` files choose alone (``train --append``'s ``choose_from`` "files"), and what the
+    result should carry about that choice (``view_choice`` of the files, ``chosen_from``)."""
+    cut = int(sum(demo.meta["file_steps"][:base_files]))
+    base = select(steps_of(demo, np.arange(demo.steps) < cut), params)
+    fixed = dataclasses.replace(params, view=base.view, key_mode="named", key_sensor_names=tuple(base.key_names))
+    said = {
+        "chosen_from": f"view {base.view} and key sensors {', '.join(base.key_names)} chosen from the "
+        f"{base_files} file(s) given, not the appended recordings (--choose-from all: from everything)"
+    }
+    if "view_choice" in base.extra:
+        said["view_choice"] = base.extra["view_choice"]
+    return fixed, said
 
 
 def run_training(request: TrainRequest, *, progress: bool | None = None, verb: str = "train") -> TrainOutcome:
@@ -647,5 +688,6 @@ def run_training(request: TrainRequest, *, progress: bool | None = None, verb: s
         validate_apart_from=len(request.files) if request.validate_apart else None,
         base_share=request.base_share,
         base_files=len(request.files),
+        choose_from=request.choose_from,
         known_inputs_rule=request.known_inputs_rule(),
     )

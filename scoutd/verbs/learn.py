@@ -12,6 +12,7 @@ import json
 
 from scoutd.jobs.events import CallbackListener, Listeners
 from scoutd.jobs.learning import (
+    CHOOSE_FROM,
     SMOOTHING,
     TRAIN_SELECTIONS,
     FilterRequest,
@@ -87,6 +88,14 @@ def add_parser(sub) -> None:
         help="with --append: the FILEs weigh at least this share of the loss as a group, however many "
         "steps DIR adds (between 0 and 1; 0.5: as much as DIR; default: every step the same)",
     )
+    p.add_argument(
+        "--choose-from",
+        choices=CHOOSE_FROM,
+        default=d("choose_from"),
+        help="with --append: choose the view and key sensors from the FILEs alone, the taught task, and filter "
+        "DIR's recordings the same way (files, the default), or from all of them together (all); "
+        "--key-sensor overrides both",
+    )
     p.add_argument("--force", action="store_true", help="replace an existing model bundle at --out")
     p.add_argument(
         "--exclude-interrupted",
@@ -130,7 +139,7 @@ def add_selection_options(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--key-sensor",
-        dest="key_sensor_names",
+        dest="key_sensor",
         action="append",
         type=str,
         default=[],
@@ -200,7 +209,7 @@ def print_filter_result(result: FilterResult) -> None:
 
 def cmd_filter(args: argparse.Namespace) -> int:
     request = request_from_args(
-        FilterRequest, args, files=tuple(str(f) for f in args.files), key_sensor_names=tuple(args.key_sensor_names)
+        FilterRequest, args, files=tuple(str(f) for f in args.files), key_sensor_names=tuple(args.key_sensor)
     )
     printer = [] if args.json else [CallbackListener(lambda event: print_filter_result(event.detail["result"]))]
     results = run_filter(request, listeners=Listeners(printer))
@@ -222,6 +231,8 @@ def print_train_outcome(outcome: TrainOutcome) -> None:
         print(f"left out {line} (--append)")
     best = trained.per_seed[trained.best_index]
     print_view_choice(result)
+    if result.extra.get("chosen_from"):
+        print(f"  {result.extra['chosen_from']}")
     print(
         f"trained {len(trained.per_seed)} networks {trained.layer_sizes} on {int(trained.train_mask.sum())} steps "
         f"(selection {trained.selection}, view {result.view}, {result.kept_fraction:.1%} kept); "
@@ -239,9 +250,7 @@ def print_train_outcome(outcome: TrainOutcome) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    request = request_from_args(
-        TrainRequest, args, files=tuple(args.files), key_sensor_names=tuple(args.key_sensor_names)
-    )
+    request = request_from_args(TrainRequest, args, files=tuple(args.files), key_sensor_names=tuple(args.key_sensor))
     outcome = run_training(request, progress=None if not args.json else False, verb="scoutctl train")
     if args.json:
         print(json.dumps(outcome.to_json(), indent=2, default=float))

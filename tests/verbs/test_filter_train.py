@@ -265,3 +265,41 @@ def test_train_reports_how_many_steps_came_from_each_robot(tmp_path, run_cli, mo
     line = next(line for line in out.splitlines() if line.startswith("steps by robot: "))
     for robot, row in by_robot.items():
         assert f"{robot} {row['steps']} ({row['train_steps']} trained)" in line
+
+
+def test_with_append_the_key_sensors_are_the_files_given_unless_choose_from_all(tmp_path, run_cli):
+    """The taught task's demonstrations choose the key sensor; appended recordings in which
+    another sensor is steadier (an intervention somewhere else) do not take it over, unless
+    asked (--choose-from all)."""
+    from scoutd.runtime.recording import import_csv
+
+    rng = np.random.default_rng(1)
+    base = _write_csv(tmp_path / "base.csv", _rows(300, lambda i: 30 + (i % 7)))
+    appended = tmp_path / "interventions"
+    appended.mkdir()
+    rows = []
+    for i in range(900):
+        sonar = [255] * 16
+        sonar[3], sonar[4], sonar[0] = 50 + i % 2, 20 + int(rng.integers(0, 60)), 100 + int(rng.integers(0, 50))
+        rows.append([0, i / 10] + sonar + [50, 50])
+    import_csv(_write_csv(tmp_path / "there.csv", rows), appended / "intervention-20261215-120000.mcap")
+    args = ("train", base, "--append", appended, "--view", "raw", "--epochs", "1", "--seeds", "1", "--json")
+    code, out, err = run_cli(*args, "--out", tmp_path / "files.safetensors")
+    assert code == 0, err
+    summary = json.loads(out)
+    assert summary["key_sensors"] == ["sonar_4"]
+    assert summary["chosen_from"].startswith("view raw and key sensors sonar_4 chosen from the 1 file(s) given")
+    code, out, err = run_cli(*args, "--out", tmp_path / "all.safetensors", "--choose-from", "all")
+    assert code == 0, err
+    summary = json.loads(out)
+    assert summary["key_sensors"] == ["sonar_3"] and summary["chosen_from"] is None
+    # a named key sensor is the one used, whatever --choose-from says
+    code, out, err = run_cli(*args, "--out", tmp_path / "named.safetensors", "--key-sensor", "sonar_0")
+    assert code == 0, err
+    assert json.loads(out)["key_sensors"] == ["sonar_0"]
+    # any other value is refused, on the command line and on the daemon's socket alike
+    from scoutd.jobs.learning import TrainRequest
+    from scoutd.jobs.request import RequestError
+
+    with pytest.raises(RequestError, match="--choose-from: must be one of files, all, got 'some'"):
+        TrainRequest.from_json({"out": "m.safetensors", "choose_from": "some"}, only=TrainRequest.SOCKET_FIELDS)
