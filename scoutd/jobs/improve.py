@@ -46,7 +46,7 @@ IMPROVE_WORLDS: Mapping[str, str] = MappingProxyType(
 )
 DEFAULT_IMPROVE_WORLD = "wall-end-round"
 #: How a retraining holds out validation episodes (ImprovePlan.validation).
-VALIDATIONS = ("apart", "together")
+VALIDATIONS = ("apart", "together", "none")
 #: What a retraining does with an intervention step at inputs the base demonstrations already show
 #: (ImprovePlan.known_inputs): "keep" trains on it as recorded; the others as ``train``'s rule.
 KNOWN_INPUTS = ("keep", *AT_KNOWN_INPUTS)
@@ -172,7 +172,9 @@ class ImprovePlan:
     #: of them, which are interventions only (docs/learning.md §7, third pass: a seed that
     #: forgets the original task can win there). Either way the interventions are appended
     #: newest first, so the hold-out never takes the last round's (fourth pass: held out, the
-    #: situations the loop had just asked for help in never trained).
+    #: situations the loop had just asked for help in never trained). "none": nothing held out
+    #: (the seed check chooses the seed anyway); measured worse in every loop tried, 1.58 x on
+    #: wall-end-round seeds 21-32 and rounds not deployed (docs/learning.md §7, ninth pass).
     validation: str = "apart"
     #: Each retraining weighs the base demonstrations at least this share of the loss against
     #: every intervention appended (``train --base-share``); None (default): by step count. Off,
@@ -434,6 +436,7 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
                 key_sensor_names=() if plan.reselect_view else base_keys,
                 choose_from="all" if plan.reselect_view else "files",
                 validate_apart=bool(appended) and plan.validation == "apart",
+                validation_fraction=0.0 if plan.validation == "none" else TrainRequest.validation_fraction,
                 # the newest interventions train, the oldest are held out to choose the seed
                 append_newest_first=bool(appended),
                 base_share=plan.base_share if appended else None,

@@ -297,6 +297,9 @@ class TrainRequest(SelectionRequest):
     #: interventions made the right-hand sensor the most consistent of all, and a network retrained
     #: on that key forgot the original task (docs/learning.md §7, ninth pass).
     choose_from: str = "files"
+    #: The share of episodes held out to validate on (``train``'s ``val_fraction``); 0: none, when
+    #: something else chooses the seed kept (the improve loop's seed check). Not on the command line.
+    validation_fraction: float = 0.2
     force: bool = False
     exclude_interrupted: bool = False
 
@@ -354,6 +357,10 @@ class TrainRequest(SelectionRequest):
         if self.known_radius is not None:
             check_known_radius(self.known_radius)
         check_choice("choose_from", self.choose_from, CHOOSE_FROM)
+        if not 0.0 <= self.validation_fraction < 1.0:
+            raise RequestError(
+                "validation_fraction", f"must be a share from 0 up to below 1, got {self.validation_fraction!r}"
+            )
 
     def known_inputs_rule(self) -> KnownInputsRule | None:
         if self.known_inputs is None:
@@ -526,6 +533,7 @@ def train_from_files(
     base_files: int | None = None,
     known_inputs_rule: KnownInputsRule | None = None,
     choose_from: str = "files",
+    validation_fraction: float = 0.2,
 ) -> TrainOutcome:
     """Everything ``scoutctl train`` does.
 
@@ -586,7 +594,8 @@ def train_from_files(
         seeds=list(range(seeds)),
         epochs=epochs,
         progress=progress,
-        val_parts=parts,
+        val_parts=parts if validation_fraction else (),
+        val_fraction=validation_fraction,
         **weighting,
     )
     calibration = calibrate_monitor(result, trained.train_mask | trained.val_mask, demo=demo)
@@ -689,5 +698,6 @@ def run_training(request: TrainRequest, *, progress: bool | None = None, verb: s
         base_share=request.base_share,
         base_files=len(request.files),
         choose_from=request.choose_from,
+        validation_fraction=request.validation_fraction,
         known_inputs_rule=request.known_inputs_rule(),
     )

@@ -99,10 +99,12 @@ def split_by_episode(demo: DemoArrays, val_fraction: float, parts: tuple[int, ..
     (e.g. the base demonstrations and the interventions appended to them), so the validation
     loss, and with it the seed kept, covers every part and not only the last one.
     """
-    if not 0.0 < val_fraction < 1.0:
-        raise LearningError(f"validation fraction must be in (0, 1), got {val_fraction}")
+    if not 0.0 <= val_fraction < 1.0:
+        raise LearningError(f"validation fraction must be in [0, 1), got {val_fraction}")
     slices = demo.episode_slices()
     val = np.zeros(demo.steps, dtype=bool)
+    if val_fraction == 0.0:
+        return val, "nothing held out"
     if not parts:
         _hold_out(slices, val, val_fraction)
         return val, _described(slices, val)

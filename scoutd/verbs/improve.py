@@ -91,7 +91,8 @@ def add_improve_options(p: argparse.ArgumentParser) -> None:
         default=None,
         help="the episodes each retraining holds out to choose its seed: apart = the last base "
         "demonstration and the oldest interventions, each on their own; together = the last episodes of "
-        "all (the oldest interventions only, blind to the original task); the newest interventions always "
+        "all (the oldest interventions only, blind to the original task); none = nothing held out, every "
+        "training sees every step (measured worse, docs/learning.md §7); the newest interventions always "
         f"train (default {ImproveRequest.default('validation')})",
     )
     g.add_argument(

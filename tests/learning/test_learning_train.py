@@ -91,6 +91,20 @@ def test_validation_holds_out_whole_episodes_or_a_tail_block(demo_and_selection)
     assert val.sum() == 100 and val[-100:].all() and "single episode" in how
 
 
+def test_a_validation_fraction_of_zero_holds_nothing_out_and_every_usable_step_trains(demo_and_selection):
+    demo, result = demo_and_selection
+    val, how = split_by_episode(demo, 0.0)
+    assert not val.any() and how == "nothing held out"
+    with pytest.raises(LearningError, match=r"validation fraction must be in \[0, 1\), got 1.0"):
+        split_by_episode(demo, 1.0)
+    trained = train(demo, result, seeds=[0, 1], epochs=1, progress=False, val_fraction=0.0)
+    assert not trained.val_mask.any() and trained.train_mask.sum() == result.keep.sum()
+    # no validation loss to rank the seeds by: the training loss does
+    assert all(np.isnan(e["val_loss"]) for e in trained.per_seed)
+    losses = [e["train_loss"] for e in trained.per_seed]
+    assert trained.best_index == int(np.argmin(losses))
+
+
 def test_validation_parts_are_each_held_out_on_their_own(demo_and_selection):
     """Base demonstrations followed by appended ones: without parts the last episodes (the
     appended) alone validate; with the part boundary the last of each part does."""

@@ -418,3 +418,14 @@ def test_the_round_figure_counts_every_runs_alerts_in_its_legend(tmp_path, monke
     improve_plots.plot_round([run([]), run([2.0]), run([2.5, 3.0])], region, tmp_path / "round.png", title="t")
     labels = [text.get_text() for text in figures[0].axes[0].get_legend().get_texts()]
     assert [label for label in labels if label.startswith("monitor alert")] == ["monitor alert (3 in 3 runs)"]
+
+
+def test_validation_none_trains_on_every_step_since_the_seed_check_chooses_the_seed(tmp_path, run_cli):
+    out = tmp_path / "improve"
+    code, stdout, err = run_cli(
+        "experiment", "improve", "--quick", "--rounds", "1", "--validation", "none", "--json", "--out", out
+    )
+    assert code == 0, err
+    report = json.loads(stdout)
+    assert report["plan"]["validation"] == "none"
+    assert [r["validation_split"] for r in report["rounds"]] == ["nothing held out", "nothing held out"]
