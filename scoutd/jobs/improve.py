@@ -307,10 +307,11 @@ class ImproveRequest(JobRequest):
             option = "--first-sim-seed" if self.first_sim_seed is not None else "--original-runs"
             if self.first_sim_seed is None and (self.runs or 0) > (self.original_runs or 0):
                 option = "--runs"
+            checked = f"{check.start}" if len(check) == 1 else f"{check.start}-{check.stop - 1}"
             raise RequestError(
                 option,
                 f"the scored runs' seeds {scored.start}-{scored.stop - 1} would include the seed check's "
-                f"{check.start}-{check.stop - 1}; choose a first seed up to {max(check.start - len(scored), 0)} "
+                f"{checked}; choose a first seed up to {max(check.start - len(scored), 0)} "
                 f"or from {check.stop} on (--first-sim-seed), or fewer runs",
             )
 

@@ -357,6 +357,10 @@ class TrainRequest(SelectionRequest):
         if self.known_radius is not None:
             check_known_radius(self.known_radius)
         check_choice("choose_from", self.choose_from, CHOOSE_FROM)
+        if self.choose_from != "files" and not self.append:
+            raise RequestError(
+                "--choose-from", "chooses between the files given and appended recordings: give --append DIR"
+            )
         if not 0.0 <= self.validation_fraction < 1.0:
             raise RequestError(
                 "validation_fraction", f"must be a share from 0 up to below 1, got {self.validation_fraction!r}"

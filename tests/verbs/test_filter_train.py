@@ -303,3 +303,8 @@ def test_with_append_the_key_sensors_are_the_files_given_unless_choose_from_all(
 
     with pytest.raises(RequestError, match="--choose-from: must be one of files, all, got 'some'"):
         TrainRequest.from_json({"out": "m.safetensors", "choose_from": "some"}, only=TrainRequest.SOCKET_FIELDS)
+    # and "all" means nothing without appended recordings: one clear error, no model
+    lone = tmp_path / "lone.safetensors"
+    _assert_one_clear_error(
+        *run_cli("train", base, "--out", lone, "--choose-from", "all"), lone, "--choose-from", "give --append DIR"
+    )
