@@ -216,6 +216,12 @@ class ImprovePlan:
     #: the 0.75 quantile) gave a round 2 whose every seed drove the original task 6-11 cm off
     #: (10.6 mm at round 0), deployed, 5.8 x. docs/learning.md §7, eighth pass.
     forget_limit: float | None = 1.10
+    #: A round whose retraining is not deployed runs the model before it on the same seeds, so
+    #: its scored runs repeat that round's to the step and their hand-overs are already in the
+    #: set: they are kept apart (``repeated/round-N``), and ``runs_per_round`` more runs on new
+    #: emulator seeds (this, + 100 x the round, + k) gather the hand-overs the next retraining
+    #: learns from, so the loop does not stall on the same data. Never scored.
+    gather_first_sim_seed: int = 1000
 
     QUICK: ClassVar[Mapping[str, Any]] = MappingProxyType(
         {
@@ -303,6 +309,14 @@ class ImproveRequest(JobRequest):
         plan = self.plan()
         scored = range(plan.first_sim_seed, plan.first_sim_seed + max(plan.runs_per_round, plan.original_runs))
         check = range(plan.seed_check_first_sim_seed, plan.seed_check_first_sim_seed + plan.seed_check_runs)
+        gather = range(plan.gather_first_sim_seed, plan.gather_first_sim_seed + 100 * (plan.rounds + 1))
+        if set(scored) & set(gather):
+            raise RequestError(
+                "--first-sim-seed",
+                f"the scored runs' seeds {scored.start}-{scored.stop - 1} would include the seeds "
+                f"{gather.start}-{gather.stop - 1} a round that is not deployed gathers its hand-overs on; "
+                f"choose a first seed below {gather.start - len(scored) + 1}",
+            )
         if set(scored) & set(check):
             option = "--first-sim-seed" if self.first_sim_seed is not None else "--original-runs"
             if self.first_sim_seed is None and (self.runs or 0) > (self.original_runs or 0):
@@ -418,6 +432,26 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
             for seed in sim_seeds
         ]
 
+    def changed_world_run(model: Path, sim_seed: int, record: Path):
+        return run_policy(
+            RunRequest(
+                model=str(model),
+                task=TASK,
+                duration=plan.run_time_s,
+                rate=plan.rate_hz,
+                on_alert="stop",
+                requests=str(data.requests),
+                handover="scripted",
+                handover_time=plan.handover_time_s,
+                record=str(record),
+                # a contact is a request for help too: the person lifts the robot clear,
+                # re-arms and demonstrates from there (docs/learning.md §7, fourth pass)
+                lift_clear=True,
+            ),
+            RobotChoice(sim=True, world=plan.world, seed=sim_seed),
+            data=data,
+        )
+
     rounds = []
     base_check_error: float | None = None  # round 0's original-task check error, the forget limit's reference
     deployed = out / "models" / f"round-0{BUNDLE_SUFFIX}"  # the model the robot runs
@@ -458,27 +492,16 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
             deployed = model
         else:
             listeners.emit("round", f"round {n}: retraining not deployed: {deploy['why']}; the round runs {deployed}")
-        runs = [
-            run_policy(
-                RunRequest(
-                    model=str(deployed),
-                    task=TASK,
-                    duration=plan.run_time_s,
-                    rate=plan.rate_hz,
-                    on_alert="stop",
-                    requests=str(data.requests),
-                    handover="scripted",
-                    handover_time=plan.handover_time_s,
-                    record=str(out / "interventions"),
-                    # a contact is a request for help too: the person lifts the robot clear,
-                    # re-arms and demonstrates from there (docs/learning.md §7, fourth pass)
-                    lift_clear=True,
-                ),
-                RobotChoice(sim=True, world=plan.world, seed=plan.first_sim_seed + k),
-                data=data,
-            )
-            for k in range(plan.runs_per_round)
-        ]
+
+        # a round not deployed repeats the round before it: its hand-overs are kept apart, and
+        # new seeds gather the next retraining's (ImprovePlan.gather_first_sim_seed)
+        scored_record = out / "interventions" if deploy["deployed"] else out / "repeated" / f"round-{n}"
+        scored_record.mkdir(parents=True, exist_ok=True)
+        runs = [changed_world_run(deployed, plan.first_sim_seed + k, scored_record) for k in range(plan.runs_per_round)]
+        gathered = []
+        gather_seeds = [plan.gather_first_sim_seed + 100 * n + k for k in range(plan.runs_per_round)]
+        if not deploy["deployed"]:
+            gathered = [changed_world_run(deployed, seed, out / "interventions") for seed in gather_seeds]
         original = original_task_runs(deployed, [plan.first_sim_seed + k for k in range(plan.original_runs)])
         row = round_figures(n, runs, original, region, test_world)
         row.update(
@@ -498,6 +521,16 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
             known_inputs=trained.trained.settings.get("known_inputs"),
             # hand-overs too short to filter (a contact ended them), left out of the retraining
             skipped_short_episodes=list(trained.skipped_short_episodes),
+            gathered=(
+                {
+                    "sim_seeds": gather_seeds,
+                    "interventions": sum(len(run.interventions) for run in gathered),
+                    "intervention_steps": int(sum(i["steps"] or 0 for run in gathered for i in run.interventions)),
+                    "scored_runs_recorded_in": str(scored_record),
+                }
+                if gathered
+                else None
+            ),
         )
         row["figure"] = str(
             plot_round(
@@ -766,6 +799,12 @@ def round_line(row: dict) -> str:
             else ""
         )
         + ("" if row["deployment"]["deployed"] else f"; not deployed: {row['deployment']['why']}")
+        + (
+            f"; {row['gathered']['interventions']} new hand-over(s), {row['gathered']['intervention_steps']} steps, "
+            f"gathered on emulator seeds {row['gathered']['sim_seeds'][0]}-{row['gathered']['sim_seeds'][-1]}"
+            if row.get("gathered")
+            else ""
+        )
     )
 
 
@@ -845,7 +884,14 @@ def deployment_lines(report: dict) -> list[str]:
     for r in report["rounds"][1:]:
         deploy = r["deployment"]
         if not deploy["deployed"]:
-            lines.append(f"- round {r['round']}: not deployed, {deploy['why']}; it ran {Path(r['model']).name}")
+            gathered = r.get("gathered") or {}
+            lines.append(
+                f"- round {r['round']}: not deployed, {deploy['why']}; it ran {Path(r['model']).name}, its scored runs "
+                "repeat the round before it (their hand-overs kept apart in "
+                f"repeated/{Path(gathered.get('scored_runs_recorded_in', '')).name}), and "
+                f"{gathered.get('interventions', 0)} new hand-over(s) ({gathered.get('intervention_steps', 0)} steps) "
+                f"were gathered on emulator seeds {', '.join(map(str, gathered.get('sim_seeds', [])))}"
+            )
         elif "limit_m" in deploy:
             lines.append(
                 f"- round {r['round']}: deployed (original-task check error {deploy['check_error_m'] * 1000:.1f} mm, "

@@ -6,6 +6,7 @@ and one clear error for each kind of bad input."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -192,6 +193,10 @@ def test_the_first_scored_seed_is_a_parameter_kept_apart_from_the_seed_check():
     ImproveRequest(first_sim_seed=92, seed_check_runs=0)  # no check: nothing to keep apart
     with pytest.raises(RequestError, match="--first-sim-seed"):
         ImproveRequest(first_sim_seed=-1)
+    # nor the seeds a round not deployed gathers new hand-overs on (1000 on, 100 a round)
+    with pytest.raises(RequestError, match=r"seeds 1000-1399 a round that is not deployed gathers its hand-overs on"):
+        ImproveRequest(first_sim_seed=990)
+    ImproveRequest(first_sim_seed=988)
     # so many runs from the default first seed that they reach the check's seeds: refused too
     with pytest.raises(RequestError, match=r"--original-runs: the scored runs' seeds 7-106 would include"):
         ImproveRequest(original_runs=100)
@@ -429,3 +434,37 @@ def test_validation_none_trains_on_every_step_since_the_seed_check_chooses_the_s
     report = json.loads(stdout)
     assert report["plan"]["validation"] == "none"
     assert [r["validation_split"] for r in report["rounds"]] == ["nothing held out", "nothing held out"]
+
+
+def test_a_round_not_deployed_gathers_new_hand_overs_instead_of_repeating_the_old(tmp_path, run_cli, monkeypatch):
+    """Its scored runs repeat the round before it step for step (same model, same seeds): their
+    hand-overs go apart, and runs on new seeds record what the next retraining learns from."""
+    from scoutd.jobs import improve
+
+    def refuse_round_one(limit, base_m, error_m, calls=[]):  # noqa: B006  (counts the calls)
+        calls.append(1)
+        if len(calls) == 1:
+            return {"deployed": False, "why": "refused by the test"}
+        return {"deployed": True, "why": "no forget limit"}
+
+    monkeypatch.setattr(improve, "deployment", refuse_round_one)
+    out = tmp_path / "improve"
+    code, stdout, err = run_cli("experiment", "improve", "--quick", "--rounds", "2", "--json", "--out", out)
+    assert code == 0, err
+    rounds = json.loads(stdout)["rounds"]
+    zero, one, two = rounds
+    assert not one["deployment"]["deployed"] and one["model"] == zero["model"]
+    # the scored runs repeat round 0's exactly, and are not appended again
+    assert one["alerts"] == zero["alerts"] and one["intervention_steps"] == zero["intervention_steps"]
+    repeated = sorted((out / "repeated" / "round-1").glob("*.mcap"))
+    assert len(repeated) == one["runs"]
+    appended = {Path(f).name for f in two["trained_on"][1:]}
+    assert not appended & {p.name for p in repeated}
+    # ... and the new seeds' hand-overs are: round 2 trains on round 0's and those
+    gathered = one["gathered"]
+    assert gathered["sim_seeds"] == [1100] and gathered["scored_runs_recorded_in"] == str(out / "repeated" / "round-1")
+    assert gathered["interventions"] >= 1 and gathered["intervention_steps"] > 0
+    new_files = set(two["trained_on"]) - set(one["trained_on"])
+    assert new_files and set(one["trained_on"]) <= set(two["trained_on"])
+    assert two["deployment"]["deployed"] and zero.get("gathered") is None and two.get("gathered") is None
+    assert "new hand-over(s)" in (out / "report.md").read_text()
