@@ -541,7 +541,12 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
                     f"round {n} on {plan.world}, {len(runs)} run(s): {row['alerts']['changed_region']:.2f} alerts per "
                     f"run in the changed region, {row['collisions']['total']} collision(s), "
                     f"{row['intervention_steps']} intervention steps recorded"
-                    + ("" if deploy["deployed"] else f"\nretraining not deployed: {Path(deployed).name} ran")
+                    + (
+                        ""
+                        if deploy["deployed"]
+                        else f"\nretraining not deployed: {Path(deployed).name} ran (these runs repeat the round "
+                        f"before; {row['gathered']['intervention_steps']} new steps gathered on other seeds)"
+                    )
                 ),
             )
         )
