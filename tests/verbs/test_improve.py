@@ -458,8 +458,8 @@ def test_a_round_not_deployed_gathers_new_hand_overs_instead_of_repeating_the_ol
     assert one["alerts"] == zero["alerts"] and one["intervention_steps"] == zero["intervention_steps"]
     repeated = sorted((out / "repeated" / "round-1").glob("*.mcap"))
     assert len(repeated) == one["runs"]
-    appended = {Path(f).name for f in two["trained_on"][1:]}
-    assert not appended & {p.name for p in repeated}
+    # (by folder: a file's name is its session's second, and two folders can share one)
+    assert all(Path(f).parent == out / "interventions" for f in two["trained_on"][1:])
     # ... and the new seeds' hand-overs are: round 2 trains on round 0's and those
     gathered = one["gathered"]
     assert gathered["sim_seeds"] == [1100] and gathered["scored_runs_recorded_in"] == str(out / "repeated" / "round-1")
