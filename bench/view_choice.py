@@ -55,15 +55,13 @@ GOAL = 0.95
 
 def session_prefix(demo, episodes: int, episode_s: float):
     """The first ``episodes`` episodes of ``demo``, each cut to its first ``episode_s`` seconds."""
-    from scoutd.learning.view_choice import demo_steps
-
     keep = np.zeros(demo.steps, dtype=bool)
     for n, (_, part) in enumerate(demo.episode_slices()):
         if n >= episodes:
             break
         t = demo.t[part]
         keep[part] = t - t[0] < episode_s
-    return demo_steps(demo, keep)
+    return demo.take(keep)
 
 
 def f1_of(scores: dict) -> float:

@@ -641,27 +641,7 @@ def without_short_appended_episodes(
             )
     if not notes:
         return demo, ()
-    return steps_of(demo, ~drop), tuple(notes)
-
-
-def steps_of(demo: DemoArrays, keep: np.ndarray) -> DemoArrays:
-    """``demo`` with only the steps ``keep`` marks, its per-file step counts following."""
-    bounds = np.cumsum([0, *demo.meta["file_steps"]])
-
-    def kept(values):
-        return None if values is None else values[keep]
-
-    file_steps = [int(keep[bounds[i] : bounds[i + 1]].sum()) for i in range(len(bounds) - 1)]
-    return DemoArrays(
-        sonar_in=demo.sonar_in[keep],
-        cmd=demo.cmd[keep],
-        episode=demo.episode[keep],
-        t=demo.t[keep],
-        label=kept(demo.label),
-        pose=kept(demo.pose),
-        source=demo.source,
-        meta={**demo.meta, "file_steps": file_steps},
-    )
+    return demo.take(~drop), tuple(notes)
 
 
 def view_and_keys_of_files(
@@ -671,7 +651,7 @@ def view_and_keys_of_files(
     ``base_files`` files choose alone (``train --append``'s ``choose_from`` "files"), and what the
     result should carry about that choice (``view_choice`` of the files, ``chosen_from``)."""
     cut = int(sum(demo.meta["file_steps"][:base_files]))
-    base = select(steps_of(demo, np.arange(demo.steps) < cut), params)
+    base = select(demo.take(np.arange(demo.steps) < cut), params)
     fixed = dataclasses.replace(params, view=base.view, key_mode="named", key_sensor_names=tuple(base.key_names))
     said = {
         "chosen_from": f"view {base.view} and key sensors {', '.join(base.key_names)} chosen from the "

@@ -63,6 +63,25 @@ class DemoArrays:
         ends = np.concatenate((change, [self.steps]))
         return [(int(self.episode[s]), slice(int(s), int(e))) for s, e in zip(starts, ends, strict=True)]
 
+    def take(self, keep: np.ndarray) -> DemoArrays:
+        """The steps where ``keep`` is True, every per-step series with them; ``meta["file_steps"]``
+        (the steps of each file loaded, when present) counts the steps kept of each."""
+        keep = np.asarray(keep, dtype=bool)
+        meta = self.meta
+        if "file_steps" in meta:
+            bounds = np.cumsum([0, *meta["file_steps"]])
+            meta = {**meta, "file_steps": [int(keep[a:b].sum()) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]}
+        return DemoArrays(
+            sonar_in=self.sonar_in[keep],
+            cmd=self.cmd[keep],
+            episode=self.episode[keep],
+            t=self.t[keep],
+            label=None if self.label is None else self.label[keep],
+            pose=None if self.pose is None else self.pose[keep],
+            source=self.source,
+            meta=meta,
+        )
+
     @staticmethod
     def concatenate(parts: list[DemoArrays]) -> DemoArrays:
         """Join demonstrations, renumbering episodes so that ids stay unique."""

@@ -182,21 +182,12 @@ def score_view(demo: DemoArrays, view: str, key_rule: KeySensorRule, informative
     )
 
 
-def demo_steps(demo: DemoArrays, keep: np.ndarray) -> DemoArrays:
-    """The steps of ``demo`` where ``keep`` is True, every per-step series with them."""
-    label = None if demo.label is None else demo.label[keep]
-    pose = None if demo.pose is None else demo.pose[keep]
-    return DemoArrays(
-        demo.sonar_in[keep], demo.cmd[keep], demo.episode[keep], demo.t[keep], label, pose, demo.source, demo.meta
-    )
-
-
 def _first_half(demo: DemoArrays) -> DemoArrays:
     """The first half of every episode: the same person, half the demonstration."""
     keep = np.zeros(demo.steps, dtype=bool)
     for _, part in demo.episode_slices():
         keep[part.start : part.start + (part.stop - part.start) // 2] = True
-    return demo_steps(demo, keep)
+    return demo.take(keep)
 
 
 def _ranked(demo: DemoArrays, key_rule: KeySensorRule, informative: InformativeRule) -> list[ViewScore]:
