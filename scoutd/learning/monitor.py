@@ -371,6 +371,8 @@ class OnlineMonitor:
         self.slope_tol = float(slope_tol)
         self.smooth_steps = int(smooth_steps)
         self.level_test = level_test
+        # the level the window holds: its lowest distance ("every" above) or its median
+        self._level_of = np.min if level_test == "every" else np.median
         self.base_sonars = list(base_sonars)
         self.input_low = None if input_low is None else np.asarray(input_low, dtype=np.float64)
         self.input_high = None if input_high is None else np.asarray(input_high, dtype=np.float64)
@@ -462,9 +464,7 @@ class OnlineMonitor:
         slope = _ls_slope(times[-self.slope_window :], distances[-self.slope_window :]) if len(self._times) > 1 else 0.0
         # Both windows full: a slope fitted over fewer steps than its tolerance was set for is noisier.
         full = len(distances) >= max(self.window, self.slope_window)
-        # The level the window holds: its lowest distance ("every" above) or its median.
-        level = np.min if self.level_test == "every" else np.median
-        self._level = float(level(distances[-self.window :])) if full else None
+        self._level = float(self._level_of(distances[-self.window :])) if full else None
 
         verdict = self._degradation(distance, slope, now)
         inputs = np.concatenate([row[0, self.base_sonars], values[self.key_indices]])

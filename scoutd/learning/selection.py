@@ -600,7 +600,8 @@ def refined_keep(
             onsets = _latest_onsets(changes, limit, change_steps, episode, turn)
             dropped = _reach_to_onsets(dropped, onsets, reach_steps, episode)
             if to_end:
-                dropped = _drop_to_ends(dropped, turn, onsets, limit, reach_steps, episode, steady)
+                centre = float(np.median(turn[steady]))  # the steady command
+                dropped = _drop_to_ends(dropped, turn, onsets, limit, reach_steps, episode, centre)
     return ~dropped
 
 
@@ -775,10 +776,9 @@ def _drop_to_ends(
     limit: float,
     reach_steps: int,
     episode: np.ndarray,
-    centre: float | np.ndarray,
+    centre: float,
 ) -> np.ndarray:
-    """``drop_cut_off_drive_outs`` with the onsets found; ``centre`` the steady command, or the
-    reference steps whose median it is (taken only when some episode's end is a candidate)."""
+    """``drop_cut_off_drive_outs`` with the onsets found; ``centre`` the steady command."""
     if dropped.size == 0:
         return dropped
     ends = np.flatnonzero(np.concatenate((episode[1:] != episode[:-1], [True])))
@@ -786,8 +786,6 @@ def _drop_to_ends(
     ends, onset = ends[(onset >= 0) & ~dropped[ends]], onset[(onset >= 0) & ~dropped[ends]]
     if ends.size == 0:
         return dropped
-    if isinstance(centre, np.ndarray):
-        centre = float(np.median(turn[centre]))
     # the command before the swing: the step before its onset, or the onset at an episode's start
     before = np.where(_new_episode(episode)[onset], onset, np.maximum(onset - 1, 0))
     held = np.abs(turn[ends] - centre) - np.abs(turn[before] - centre) > limit
