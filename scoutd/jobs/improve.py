@@ -158,7 +158,7 @@ class ImprovePlan:
     #: at 18.6 mm, the others 8-15), wider than the 10 % goal (docs/learning.md §7, ninth pass).
     original_runs: int = 12
     #: False (default): every retraining keeps the view and the key sensors round 0 chose from
-    #: the base demonstrations (as ``train --view VIEW --key-sensor NAME``), so the characteristic
+    #: the base demonstrations (``train --append``'s ``--choose-from files``), so the characteristic
     #: vector keeps describing the taught task. True: each retraining chooses both again (``--view
     #: auto``) over base plus interventions. Why the key sensors too: with the view alone kept,
     #: wall-end-round's interventions (the turn round the end, the far side) made nearest_13 the
@@ -455,8 +455,6 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
     rounds = []
     base_check_error: float | None = None  # round 0's original-task check error, the forget limit's reference
     deployed = out / "models" / f"round-0{BUNDLE_SUFFIX}"  # the model the robot runs
-    base_view = None  # round 0's choice, kept unless the plan reselects
-    base_keys: tuple[str, ...] = ()  # round 0's key sensors in that view, kept with it
     for n in range(plan.rounds + 1):
         model = out / "models" / f"round-{n}{BUNDLE_SUFFIX}"
         appended = [str(p) for p in sorted((out / "interventions").glob("*.mcap"))]
@@ -467,9 +465,9 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
                 seeds=plan.seeds,
                 epochs=plan.epochs,
                 append=str(out / "interventions") if appended else None,
-                view=None if plan.reselect_view else base_view,
-                key_sensor_names=() if plan.reselect_view else base_keys,
-                choose_from="all" if plan.reselect_view else "files",
+                # the view and key sensors the base demonstrations choose alone, as round 0's
+                # (train --append's default), unless the plan reselects over everything
+                choose_from="all" if plan.reselect_view and appended else "files",
                 validate_apart=bool(appended) and plan.validation == "apart",
                 validation_fraction=0.0 if plan.validation == "none" else TrainRequest.validation_fraction,
                 # the newest interventions train, the oldest are held out to choose the seed
@@ -481,8 +479,6 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
             progress=False,
             verb="scoutctl experiment improve",
         )
-        base_view = base_view or trained.selection.view
-        base_keys = base_keys or tuple(trained.selection.key_names)
         seed_check = check_seeds(plan, trained, model, original_task_runs)
         check_error = checked_error(seed_check)
         if n == 0:
