@@ -441,7 +441,9 @@ def test_a_round_not_deployed_gathers_new_hand_overs_instead_of_repeating_the_ol
     hand-overs go apart, and runs on new seeds record what the next retraining learns from."""
     from scoutd.jobs import improve
 
-    def refuse_round_one(limit, base_m, error_m, calls=[]):  # noqa: B006  (counts the calls)
+    calls = []
+
+    def refuse_round_one(limit, base_m, error_m):
         calls.append(1)
         if len(calls) == 1:
             return {"deployed": False, "why": "refused by the test"}
