@@ -397,15 +397,21 @@ def test_calibration_fits_the_slope_tolerance_on_the_smoothed_distance_and_ships
     assert OnlineMonitor.from_calibration(old).smooth_steps == 1
 
 
-@pytest.mark.parametrize("value", [0, -3, 2.5, True, "10"])
-def test_a_bad_smoothing_is_one_clear_error_naming_the_setting(value):
-    said = "smooth_steps must be a whole number of steps >= 1 (1 = the raw distance)"
+BAD_TREND_SETTINGS = [
+    *(("smooth_steps", v, "smooth_steps must be a whole number of steps >= 1 (1 = the raw distance)")
+      for v in (0, -3, 2.5, True, "10")),
+    *(("level_test", v, "level_test must be one of every, median") for v in ("mean", "", None, 0.5, "Median")),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("setting", "value", "said"), BAD_TREND_SETTINGS)
+def test_a_bad_trend_setting_is_one_clear_error_naming_it(setting, value, said):
     demo = wall_following()
     selection = select(demo, **SYNTHETIC_FILTER)
     with pytest.raises(LearningError, match=re.escape(said)):
-        calibrate_monitor(selection, demo=demo, smooth_steps=value)
+        calibrate_monitor(selection, demo=demo, **{setting: value})
     with pytest.raises(LearningError, match=re.escape(said)):
-        _trend_monitor(smooth_steps=value)
+        _trend_monitor(**{setting: value})
 
 
 def test_the_median_level_test_is_not_restarted_by_one_held_reading_under_the_threshold():
@@ -433,17 +439,6 @@ def test_the_level_test_ships_in_the_calibration_and_old_bundles_test_every_dist
     assert OnlineMonitor.from_calibration(median).level_test == "median"
     old = {k: v for k, v in median.items() if k != "level_test"}  # a bundle from before the setting
     assert OnlineMonitor.from_calibration(old).level_test == "every"
-
-
-@pytest.mark.parametrize("value", ["mean", "", None, 0.5, "Median"])
-def test_a_bad_level_test_is_one_clear_error_naming_the_setting(value):
-    said = "level_test must be one of every, median"
-    demo = wall_following()
-    selection = select(demo, **SYNTHETIC_FILTER)
-    with pytest.raises(LearningError, match=re.escape(said)):
-        calibrate_monitor(selection, demo=demo, level_test=value)
-    with pytest.raises(LearningError, match=re.escape(said)):
-        _trend_monitor(level_test=value)
 
 
 def _held_integer_readings(sonar, ring_steps=10):
