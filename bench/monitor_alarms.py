@@ -42,18 +42,19 @@ rule on the policy's *own* drift when it falls behind (delay from ``true_pose_de
 drives: these test the goal.
 
 Every figure is given per world and per rule (trend rule ``degrading``, range guard
-``out_of_range``): runs in which it fired, in which it fired first, delay from the change and
-within 3 s, and for gradual worlds the same from the robot's own departure. Detection delay =
-first attributable alert minus the change; detected fraction = runs with such an alert before
-the run ends. For every degradation run the first tick at which a noise-free reading of a key
-sensor's sonar at the true pose differs between the test world and the training scene (the task's
-walls, endless, placed at the task start) is reported too, and whether an alert came before a
-collision. Other calibrations of the trend rule (``TREND_VARIANTS``) are replayed over the same
-runs' recorded sonar. Figures are printed and written to bench/results/monitor_alarms.json. Must
-never: assert a figure, or tune the monitor to the result; it measures the calibration
-``scoutctl train`` ships. Cost: about 3-4 CPU-seconds per simulated minute (the emulator's 200 Hz
-physics), so the default two hours are about 8 CPU-minutes plus training; ``--clean-hours 0.25``
-gives a quick look, ``--worlds`` runs only some worlds (and their tasks).
+``out_of_range``, envelope rule ``envelope``): runs in which it fired, in which it fired first,
+delay from the change and within 3 s, and for gradual worlds the same from the robot's own
+departure. Detection delay = first attributable alert minus the change; detected fraction = runs
+with such an alert before the run ends. For every degradation run the first tick at which a
+noise-free reading of a key sensor's sonar at the true pose differs between the test world and the
+training scene (the task's walls, endless, placed at the task start) is reported too, and whether
+an alert came before a collision. Other calibrations of the trend rule (``TREND_VARIANTS``) are
+replayed over the same runs' recorded sonar. Figures are printed and written to
+bench/results/monitor_alarms.json. Must never: assert a figure, or tune the monitor to the result;
+it measures the calibration ``scoutctl train`` ships. Cost: about 3-4 CPU-seconds per simulated
+minute (the emulator's 200 Hz physics), so the default two hours are about 8 CPU-minutes plus
+training; ``--clean-hours 0.25`` gives a quick look, ``--worlds`` runs only some worlds (and their
+tasks).
 
     .venv/bin/python bench/monitor_alarms.py [--clean-hours 1] [--workers 2] [--seeds 6] [--worlds W ...]
         [--networks N] [--view raw|auto]
@@ -99,6 +100,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from bench._common import write_result  # noqa: E402  (bench scripts run from a checkout)
+from scoutd.learning.monitor import DEGRADING, ENVELOPE, OUT_OF_RANGE  # noqa: E402
 
 #: Each task the bench trains: the world its demonstrations are recorded in (also the world of its
 #: clean runs) and the training scene as seen from the task start, endless walls parallel to the
@@ -149,7 +151,9 @@ CHANGE_KIND = {
     "hallway-opens-out": "gradual",
     "hallway-closes-in": "gradual",
 }
-RULES = ("degrading", "out_of_range")
+#: Every rule of the monitor, each reported on its own: the trend rule, the range guard, and the
+#: envelope rule (beyond the paper; docs/learning.md §6).
+RULES = (DEGRADING, OUT_OF_RANGE, ENVELOPE)
 #: As long as the demonstrations' episodes: at cruise speed (~0.15 m/s) the policy then stays
 #: about on the stretch they covered; ticks beyond it are not counted.
 CLEAN_RUN_S = 50.0
