@@ -21,7 +21,7 @@ import math
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 from drivers.link import DEFAULT_BAUD, SerialLink, Tap
 from firmware_proto import codecs, units
@@ -200,24 +200,10 @@ class LinkCounters:
     tap_errors: int = 0
 
 
-@dataclass
-class _Tally:
-    transactions: int = 0
-    frames: int = 0
-    bad_frames: int = 0
-    decode_errors: int = 0
-    timeouts: int = 0
-    naks: int = 0
-    wrong_replies: int = 0
-    resends: int = 0
-    stale_bytes_drained: int = 0
-    link_errors: int = 0
-    reconnects: int = 0
-    reconnect_attempts: int = 0
-    # Byte and tap counts of links already closed; the open link keeps its own.
-    bytes_in: int = 0
-    bytes_out: int = 0
-    tap_errors: int = 0
+#: The counters the driver adds up itself: every one of LinkCounters but ``resyncs``, which the
+#: frame finder keeps. The byte and tap counts are those of links already closed; the open link
+#: keeps its own, and ``counters`` adds them in.
+_TALLIED = tuple(f.name for f in fields(LinkCounters) if f.name != "resyncs")
 
 
 def _finite(value: float, name: str) -> float:
@@ -279,7 +265,7 @@ class ScoutDriver:
         self._lock = threading.Lock()
         self._reconnect_lock = threading.Lock()
         self._stats_lock = threading.Lock()
-        self._tally = _Tally()
+        self._tally = dict.fromkeys(_TALLIED, 0)
         self._closed = False
         self._down_reason: LinkError | None = None
         self._last_state: ScoutState | None = None
@@ -426,9 +412,9 @@ class ScoutDriver:
         self._silent_sends, self._quiet_until = 0, None  # a new link starts with a fresh controller parse
         with self._stats_lock:  # one step, so a counters snapshot never counts a link twice
             self._link = None
-            self._tally.bytes_in += link.bytes_in
-            self._tally.bytes_out += link.bytes_out
-            self._tally.tap_errors += link.tap_errors
+            self._tally["bytes_in"] += link.bytes_in
+            self._tally["bytes_out"] += link.bytes_out
+            self._tally["tap_errors"] += link.tap_errors
 
     # -- observation --------------------------------------------------------------------------
     def add_tap(self, tap: Tap) -> None:
@@ -442,7 +428,7 @@ class ScoutDriver:
     @property
     def counters(self) -> LinkCounters:
         with self._stats_lock:
-            t = asdict(self._tally)
+            t = dict(self._tally)
             link = self._link
             if link is not None:
                 t["bytes_in"] += link.bytes_in
@@ -463,7 +449,7 @@ class ScoutDriver:
     def _count(self, **deltas: int) -> None:
         with self._stats_lock:
             for name, delta in deltas.items():
-                setattr(self._tally, name, getattr(self._tally, name) + delta)
+                self._tally[name] += delta
 
     # -- the transaction ----------------------------------------------------------------------
     def request(self, command: msg.Message) -> msg.Message:
