@@ -90,6 +90,20 @@ def _events(rng, steps, count, away_sign):
     return events
 
 
+def _episode(e, sonar, cmd, label, pose, source):
+    """One synthetic episode ``e`` as DemoArrays (10 Hz steps, episodes 1000 s apart)."""
+    steps = len(sonar)
+    return DemoArrays(
+        sonar_in=sonar,
+        cmd=cmd,
+        episode=np.full(steps, e, dtype=np.int64),
+        t=np.arange(steps) * DT_S + 1000.0 * e,
+        label=label,
+        pose=pose,
+        source=source,
+    )
+
+
 def wall_following(episodes=3, steps=900, seed=0, noise_in=0.7, dead_sonar=None, repositionings=3):
     """Left wall following: the wall is on the robot's left, sonar 4 reads ~18 in."""
     rng = np.random.default_rng(seed)
@@ -108,17 +122,7 @@ def wall_following(episodes=3, steps=900, seed=0, noise_in=0.7, dead_sonar=None,
         )
         if dead_sonar is not None:
             sonar[:, dead_sonar] = 40.0
-        parts.append(
-            DemoArrays(
-                sonar_in=sonar,
-                cmd=cmd,
-                episode=np.full(steps, e, dtype=np.int64),
-                t=np.arange(steps) * DT_S + 1000.0 * e,
-                label=label,
-                pose=pose,
-                source=f"synthetic-wall-{e}",
-            )
-        )
+        parts.append(_episode(e, sonar, cmd, label, pose, f"synthetic-wall-{e}"))
     return DemoArrays.concatenate(parts)
 
 
@@ -140,17 +144,7 @@ def midline_traversal(episodes=3, steps=900, seed=1, noise_in=0.7):
             events,
             noise_in,
         )
-        parts.append(
-            DemoArrays(
-                sonar_in=sonar,
-                cmd=cmd,
-                episode=np.full(steps, e, dtype=np.int64),
-                t=np.arange(steps) * DT_S + 1000.0 * e,
-                label=label,
-                pose=pose,
-                source=f"synthetic-hall-{e}",
-            )
-        )
+        parts.append(_episode(e, sonar, cmd, label, pose, f"synthetic-hall-{e}"))
     return DemoArrays.concatenate(parts)
 
 
