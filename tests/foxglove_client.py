@@ -7,6 +7,7 @@ import json
 import socket
 import struct
 import time
+from contextlib import ExitStack
 
 from websockets.sync.client import connect
 
@@ -24,7 +25,12 @@ class FoxgloveClient:
             sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, receive_buffer)
             sock.connect((host, int(port)))
-        self.ws = connect(url, subprotocols=[SUBPROTOCOL], max_queue=max_queue, open_timeout=10, sock=sock)
+        # Entered as a context manager, the connection's own way to be opened and closed (websockets
+        # 17.1 warns on a bare connect()); close() leaves it.
+        self._exit = ExitStack()
+        self.ws = self._exit.enter_context(
+            connect(url, subprotocols=[SUBPROTOCOL], max_queue=max_queue, open_timeout=10, sock=sock)
+        )
         self.channels: dict[str, dict] = {}
         self.server_info: dict | None = None
         self.statuses: list[dict] = []
@@ -32,7 +38,7 @@ class FoxgloveClient:
         self._next_id = 1
 
     def close(self) -> None:
-        self.ws.close()
+        self._exit.close()
 
     def _handle_text(self, text: str) -> None:
         op = json.loads(text)

@@ -149,12 +149,15 @@ class Policy:
 
     def _forward(self, rows: np.ndarray) -> np.ndarray:
         # The one numpy evaluation: ``step`` goes through it too, so both give identical bits.
-        x = (rows - self.input_mean) / self.input_std
-        for i, (w, b) in enumerate(self.weights):
-            x = x @ w.T + b
-            if i < len(self.weights) - 1:
-                x = self._act(x)
-        return self._checked(x * self.output_std + self.output_mean)
+        # An overflow is not warned about: its inf or NaN is the one clear error of ``_checked``.
+        with np.errstate(over="ignore", invalid="ignore"):
+            x = (rows - self.input_mean) / self.input_std
+            for i, (w, b) in enumerate(self.weights):
+                x = x @ w.T + b
+                if i < len(self.weights) - 1:
+                    x = self._act(x)
+            commands = x * self.output_std + self.output_mean
+        return self._checked(commands)
 
     def forward_torch(self, inputs: np.ndarray) -> np.ndarray:
         """Same as ``forward_numpy`` through a torch module (the training code path; needs torch)."""
