@@ -537,7 +537,7 @@ def train_from_files(
     base_files: int | None = None,
     known_inputs_rule: KnownInputsRule | None = None,
     choose_from: str = "files",
-    validation_fraction: float = 0.2,
+    validation_fraction: float = TrainRequest.validation_fraction,
 ) -> TrainOutcome:
     """Everything ``scoutctl train`` does.
 
@@ -598,7 +598,7 @@ def train_from_files(
         seeds=list(range(seeds)),
         epochs=epochs,
         progress=progress,
-        val_parts=parts if validation_fraction else (),
+        val_parts=parts,
         val_fraction=validation_fraction,
         **weighting,
     )
