@@ -193,6 +193,13 @@ class ImprovePlan:
     #: (wall-end-round), 2.12 -> 0.94 x (hallway-narrowing), the first two goals met in all three.
     seed_check_runs: int = 3
     seed_check_first_sim_seed: int = 101
+    #: After each retraining (round 1 on; round 0 knows only the base task), every seed's network
+    #: also drives the test world this many runs on the check seeds (``--on-alert continue``, no
+    #: hand-over) and, among the seeds the forget limit would deploy, the one that asks for help
+    #: least in the changed region (alerts plus contacts there, mean per run) is kept; the
+    #: original-task check error breaks ties. An operator checks a retrained robot on what it was
+    #: retrained for as well as on what it already did. 0: off (the original task alone chooses).
+    region_check_runs: int = 0
     #: An intervention step trains as recorded only where it shows the robot a new situation: one
     #: whose inputs lie among the base demonstrations' usable steps (mean distance to the
     #: ``KnownInputsRule.neighbours`` nearest, in the base's standard deviations, under
@@ -258,6 +265,9 @@ class ImproveRequest(JobRequest):
     #: Runs on the original task per seed to choose the seed kept; None: the plan's; 0: off (the
     #: lowest validation loss keeps it).
     seed_check_runs: int | None = None
+    #: Runs in the test world per seed after each retraining, to keep the seed that asks for help
+    #: least there; None: the plan's; 0: off.
+    region_check_runs: int | None = None
     #: What becomes of intervention steps at the base's inputs; None: the plan's.
     known_inputs: str | None = None
     #: Their radius, in the base's standard deviations; None: the plan's.
@@ -279,6 +289,8 @@ class ImproveRequest(JobRequest):
             check_at_least("original_runs", self.original_runs, 1)
         if self.seed_check_runs is not None:
             check_at_least("seed_check_runs", self.seed_check_runs, 0)
+        if self.region_check_runs is not None:
+            check_at_least("region_check_runs", self.region_check_runs, 0)
         if self.first_sim_seed is not None:
             check_at_least("first_sim_seed", self.first_sim_seed, 0)
         self._check_scored_seeds_apart()
@@ -308,7 +320,10 @@ class ImproveRequest(JobRequest):
         """The scored runs' emulator seeds never include the seed check's (it would choose on them)."""
         plan = self.plan()
         scored = range(plan.first_sim_seed, plan.first_sim_seed + max(plan.runs_per_round, plan.original_runs))
-        check = range(plan.seed_check_first_sim_seed, plan.seed_check_first_sim_seed + plan.seed_check_runs)
+        check = range(
+            plan.seed_check_first_sim_seed,
+            plan.seed_check_first_sim_seed + max(plan.seed_check_runs, plan.region_check_runs),
+        )
         gather = range(plan.gather_first_sim_seed, plan.gather_first_sim_seed + 100 * (plan.rounds + 1))
         if set(scored) & set(gather):
             raise RequestError(
@@ -339,6 +354,8 @@ class ImproveRequest(JobRequest):
             overrides["base_share"] = self.base_share or None  # 0: off
         if self.seed_check_runs is not None:
             overrides["seed_check_runs"] = self.seed_check_runs
+        if self.region_check_runs is not None:
+            overrides["region_check_runs"] = self.region_check_runs
         if self.known_inputs is not None:
             overrides["known_inputs"] = self.known_inputs
         if self.known_radius is not None:
@@ -452,6 +469,21 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
             data=data,
         )
 
+    def changed_world_check(model: Path, sim_seeds: list[int]) -> list[int]:
+        """The model in the test world on the check seeds, alerts only logged (no hand-over, nothing
+        recorded): its requests for help in the changed region, per run."""
+        runs = [
+            run_policy(
+                RunRequest(
+                    model=str(model), task=TASK, duration=plan.run_time_s, rate=plan.rate_hz, on_alert="continue"
+                ),
+                RobotChoice(sim=True, world=plan.world, seed=seed),
+                data=data,
+            )
+            for seed in sim_seeds
+        ]
+        return [region_asks(run, region, test_world) for run in runs]
+
     rounds = []
     base_check_error: float | None = None  # round 0's original-task check error, the forget limit's reference
     deployed = out / "models" / f"round-0{BUNDLE_SUFFIX}"  # the model the robot runs
@@ -479,7 +511,9 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
             progress=False,
             verb="scoutctl experiment improve",
         )
-        seed_check = check_seeds(plan, trained, model, original_task_runs)
+        region_check = changed_world_check if n and plan.region_check_runs else None
+        limit_m = plan.forget_limit * base_check_error if plan.forget_limit and base_check_error else None
+        seed_check = check_seeds(plan, trained, model, original_task_runs, region_check, limit_m)
         check_error = checked_error(seed_check)
         if n == 0:
             base_check_error = check_error
@@ -586,17 +620,50 @@ def deployment(limit: float | None, base_m: float | None, error_m: float | None)
     }
 
 
-def pick_seed(errors_m: Mapping[int, list[float]]) -> int:
+def pick_seed(
+    errors_m: Mapping[int, list[float]],
+    region_asks: Mapping[int, list[float]] | None = None,
+    limit_m: float | None = None,
+) -> int:
     """The seed whose network drove the original task's check runs with the lowest mean
-    positional error (the lower seed on a tie)."""
-    return min(errors_m, key=lambda seed: (float(np.mean(errors_m[seed])), seed))
+    positional error (the lower seed on a tie). With ``region_asks`` (each seed's requests for
+    help in the changed region per check run): among the seeds whose mean error is within
+    ``limit_m`` (every seed when None), the one that asked least, then the lowest error; when no
+    seed is within the limit, the lowest error alone (the forget limit then holds it back)."""
+
+    def error(seed: int) -> float:
+        return float(np.mean(errors_m[seed]))
+
+    if not region_asks:
+        return min(errors_m, key=lambda seed: (error(seed), seed))
+    eligible = [seed for seed in errors_m if limit_m is None or error(seed) <= limit_m]
+    if not eligible:
+        return min(errors_m, key=lambda seed: (error(seed), seed))
+    return min(eligible, key=lambda seed: (float(np.mean(region_asks[seed])), error(seed), seed))
 
 
-def check_seeds(plan: ImprovePlan, trained, model: Path, original_task_runs) -> dict[str, Any]:
+def region_asks(run, region: ChangedRegion, world) -> int:
+    """One check run's requests for help in the changed region: its alerts there and its
+    contacts there (a contact is a request for help in the loop)."""
+    figures = _run_figures(run, region, world)
+    return figures["alerts_changed_region"] + figures["collisions_changed_region"]
+
+
+def check_seeds(
+    plan: ImprovePlan,
+    trained,
+    model: Path,
+    original_task_runs,
+    region_check=None,
+    limit_m: float | None = None,
+) -> dict[str, Any]:
     """Choose the seed a training keeps by the original task, closed-loop (``plan.seed_check_runs``
     runs per seed on the validation emulator seeds), and rewrite ``model`` with it. Each seed's
-    network is written beside it as ``<model>-seed-S`` for the runs. With the check off, or one
-    seed, the bundle keeps the lowest validation loss's seed and this says so."""
+    network is written beside it as ``<model>-seed-S`` for the runs. ``region_check(path,
+    sim_seeds)``, when given, returns each seed's requests for help in the changed region per run
+    (``plan.region_check_runs`` runs on the same validation seeds), and the seed that asks least
+    among those within ``limit_m`` is kept (``pick_seed``). With the check off, or one seed, the
+    bundle keeps the lowest validation loss's seed and this says so."""
     from scoutd.learning.bundle import BUNDLE_SUFFIX, save_bundle
 
     result = trained.trained
@@ -604,22 +671,36 @@ def check_seeds(plan: ImprovePlan, trained, model: Path, original_task_runs) -> 
     if not plan.seed_check_runs or len(result.per_seed) < 2:
         return {"kept": by_loss, "by_validation_loss": by_loss, "rule": "lowest validation loss"}
     sim_seeds = [plan.seed_check_first_sim_seed + k for k in range(plan.seed_check_runs)]
+    region_seeds = [plan.seed_check_first_sim_seed + k for k in range(plan.region_check_runs)]
     errors_m: dict[int, list[float]] = {}
+    asks: dict[int, list[float]] = {}
     for index, entry in enumerate(result.per_seed):
         path = model.with_name(f"{model.name.removesuffix(BUNDLE_SUFFIX)}-seed-{entry['seed']}{BUNDLE_SUFFIX}")
         save_bundle(path, result, trained.selection, trained.calibration, network_index=index)
         errors_m[int(entry["seed"])] = [run.metrics.positional_error_m for run in original_task_runs(path, sim_seeds)]
-    kept = pick_seed(errors_m)
+        if region_check is not None and region_seeds:
+            asks[int(entry["seed"])] = [float(n) for n in region_check(path, region_seeds)]
+    kept = pick_seed(errors_m, asks or None, limit_m)
     if kept != by_loss:
         index = next(i for i, e in enumerate(result.per_seed) if int(e["seed"]) == kept)
         save_bundle(model, result, trained.selection, trained.calibration, network_index=index)
-    return {
+    check = {
         "kept": kept,
         "by_validation_loss": by_loss,
         "rule": "lowest original-task error on the validation emulator seeds",
         "sim_seeds": sim_seeds,
         "error_m": {str(seed): float(np.mean(v)) for seed, v in errors_m.items()},
     }
+    if asks:
+        check.update(
+            rule="fewest requests for help in the changed region on the validation emulator seeds, among the "
+            "seeds within the forget limit, then the lowest original-task error",
+            region_sim_seeds=region_seeds,
+            region_asks={str(seed): float(np.mean(v)) for seed, v in asks.items()},
+            limit_m=limit_m,
+            by_original_task=pick_seed(errors_m),
+        )
+    return check
 
 
 def _run_figures(run, region: ChangedRegion, world) -> dict[str, Any]:
@@ -844,6 +925,14 @@ def seed_lines(report: dict) -> list[str]:
             line += (
                 f" (emulator seeds {check['sim_seeds'][0]}-{check['sim_seeds'][-1]}, mean error m per seed {errors}; "
                 f"the lowest validation loss: seed {check['by_validation_loss']})"
+            )
+        if "region_asks" in check:
+            asks = ", ".join(f"{seed}: {a:.2f}" for seed, a in check["region_asks"].items())
+            limit = "no limit" if check["limit_m"] is None else f"limit {_m(check['limit_m'])}"
+            line += (
+                f"; requests for help in the changed region per run, emulator seeds {check['region_sim_seeds'][0]}-"
+                f"{check['region_sim_seeds'][-1]}: {asks} ({limit}; the original task alone: seed "
+                f"{check['by_original_task']})"
             )
         lines.append(line)
     return lines

@@ -37,6 +37,7 @@ IMPROVE_ONLY = (
     "validation",
     "base_share",
     "seed_check_runs",
+    "region_check_runs",
     "known_inputs",
     "known_radius",
     "forget_limit",
@@ -112,7 +113,15 @@ def add_improve_options(p: argparse.ArgumentParser) -> None:
         f"{ImprovePlan.seed_check_first_sim_seed} on (never the scored runs' seeds); the seed with the lowest mean "
         f"error is kept (default {ImprovePlan.seed_check_runs}; 0: keep the lowest validation loss's seed)",
     )
-
+    g.add_argument(
+        "--region-check-runs",
+        type=non_negative_int,
+        default=None,
+        metavar="N",
+        help="runs in the test world per seed after each retraining, on the same emulator seeds; among the seeds "
+        "within the forget limit the one with the fewest requests for help (alerts and contacts) in the changed "
+        f"region is kept (default {ImprovePlan.region_check_runs}; 0: the original task alone chooses)",
+    )
     g.add_argument(
         "--known-inputs",
         choices=KNOWN_INPUTS,
@@ -173,6 +182,7 @@ def cmd_improve(args: argparse.Namespace) -> int:
         original_runs=args.original_runs,
         base_share=args.base_share,
         seed_check_runs=args.seed_check_runs,
+        region_check_runs=args.region_check_runs,
         known_inputs=args.known_inputs,
         known_radius=args.known_radius,
         forget_limit=args.forget_limit,

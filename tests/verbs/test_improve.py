@@ -98,6 +98,7 @@ def test_quick_improve_loop_records_and_appends_the_interventions(tmp_path, run_
         (["--base-share", "half"], "--base-share: invalid float value: 'half'"),
         (["--seed-check-runs", "-1"], "--seed-check-runs: must be a whole number of at least 0"),
         (["--seed-check-runs", "two"], "--seed-check-runs: must be a whole number of at least 0"),
+        (["--region-check-runs", "-1"], "--region-check-runs: must be a whole number of at least 0"),
         (["--known-inputs", "maybe"], "--known-inputs: invalid choice: 'maybe'"),
         (["--known-radius", "wide"], "--known-radius: invalid float value: 'wide'"),
     ],
@@ -229,6 +230,11 @@ def test_the_paper_experiments_refuse_the_improve_options(tmp_path, run_cli):
     code, out, err = run_cli("experiment", "wall-follow", "--quick", "--known-inputs", "drop", "--out", tmp_path / "x")
     assert code != 0 and "--known-inputs is an option of `scoutctl experiment improve` only" in err
     assert not (tmp_path / "x").exists()
+    code, out, err = run_cli(
+        "experiment", "wall-follow", "--quick", "--region-check-runs", "3", "--out", tmp_path / "x"
+    )
+    assert code != 0 and "--region-check-runs is an option of `scoutctl experiment improve` only" in err
+    assert not (tmp_path / "x").exists()
     code, out, err = run_cli("experiment", "midline", "--quick", "--runs", "6", "--out", tmp_path / "x")
     assert code != 0 and "--runs is an option of `scoutctl experiment improve` only" in err
     assert len(err.strip().splitlines()) == 1 and not (tmp_path / "x").exists()
@@ -317,6 +323,80 @@ def test_the_seed_kept_is_the_one_that_drives_the_original_task_best_on_the_vali
     asked.clear()
     off = check_seeds(ImprovePlan(seed_check_runs=0), _fake_training([0.5, 0.2]), model, original_task_runs)
     assert off["kept"] == 1 and asked == [] and "error_m" not in off
+
+
+def test_the_region_check_keeps_the_seed_that_asks_least_among_those_within_the_forget_limit(monkeypatch, tmp_path):
+    from types import SimpleNamespace
+
+    from scoutd.jobs.improve import ImprovePlan, check_seeds, pick_seed, seed_lines
+
+    holds = _fake_bundles(monkeypatch)
+    # seed 0 drives the straight wall best but asks for help in the region every run; seed 2 never
+    # asks but forgets the straight wall (above the limit); seed 1 asks once in three, within it
+    error_by_network = {0: 0.010, 1: 0.011, 2: 0.030}
+    asks_by_network = {0: [1, 2, 1], 1: [0, 1, 0], 2: [0, 0, 0]}
+    region_asked = []
+
+    def original_task_runs(path, sim_seeds):
+        return [SimpleNamespace(metrics=SimpleNamespace(positional_error_m=error_by_network[holds[str(path)]]))] * len(
+            sim_seeds
+        )
+
+    def region_check(path, sim_seeds):
+        region_asked.append(list(sim_seeds))
+        return asks_by_network[holds[str(path)]][: len(sim_seeds)]
+
+    model = tmp_path / "round-1.safetensors"
+    holds[str(model)] = 0
+    plan = ImprovePlan(region_check_runs=3)
+    check = check_seeds(plan, _fake_training([0.1, 0.2, 0.3]), model, original_task_runs, region_check, 0.0117)
+    assert check["kept"] == 1 and holds[str(model)] == 1 and check["by_original_task"] == 0
+    assert region_asked == [[101, 102, 103]] * 3 and check["region_sim_seeds"] == [101, 102, 103]
+    assert check["region_asks"] == {"0": pytest.approx(4 / 3), "1": pytest.approx(1 / 3), "2": 0.0}
+    line = seed_lines({"rounds": [{"round": 1, "seed_check": check}]})[0]
+    assert "fewest requests for help in the changed region" in line and "0: 1.33, 1: 0.33, 2: 0.00" in line
+    assert "limit 0.012" in line and "the original task alone: seed 0" in line
+    # no limit: every seed may be kept; none within it: the lowest error alone
+    assert pick_seed({0: [0.01], 1: [0.03]}, {0: [1.0], 1: [0.0]}, None) == 1
+    assert pick_seed({0: [0.02], 1: [0.03]}, {0: [1.0], 1: [0.0]}, 0.01) == 0
+    # a tie in asks goes to the lower error, then the lower seed
+    assert pick_seed({0: [0.012], 1: [0.011], 2: [0.011]}, {0: [0.0], 1: [0.0], 2: [0.0]}, 0.02) == 1
+    # without the callable (round 0, or the check off) the original task alone chooses
+    region_asked.clear()
+    alone = check_seeds(plan, _fake_training([0.1, 0.2, 0.3]), model, original_task_runs, None, 0.0117)
+    assert alone["kept"] == 0 and region_asked == [] and "region_asks" not in alone
+
+
+def test_a_region_check_run_counts_its_alerts_and_contacts_in_the_changed_region_only():
+    from scoutd.jobs.improve import region_asks
+
+    world = World.load("room")
+    region = ChangedRegion(world, World.load("straight-wall"))
+    assert region.contains(0.6, 0.6) and not region.contains(3.0, 0.6)
+    # an alert outside the region (a false alarm on the straight part), one inside, then a contact inside
+    truth = [(3.0, 0.6, np.pi), (1.0, 0.6, np.pi), (0.6, 0.6, np.pi), (0.2, 0.6, np.pi), (0.2, 0.6, np.pi)]
+    bumper = [False, False, False, True, True]
+    alerts = [
+        {"kind": "trend", "true_pose": [3.0, 0.6, 0.0], "request_id": "a0"},
+        {"kind": "envelope", "true_pose": [0.6, 0.6, 0.0], "request_id": "a1"},
+    ]
+    run = _fake_run(truth, bumper, [False] * 5, alerts=alerts)
+    assert region_asks(run, region, world) == 2
+    assert region_asks(_fake_run(truth[:1], [False], [False]), region, world) == 0
+
+
+def test_the_region_check_is_a_parameter_and_its_seeds_are_kept_apart_from_the_scored_runs():
+    from scoutd.jobs.improve import ImprovePlan, ImproveRequest, RequestError
+
+    assert ImproveRequest().plan().region_check_runs == ImprovePlan.region_check_runs == 0  # off: it did not win
+    assert ImproveRequest(region_check_runs=3).plan().region_check_runs == 3
+    assert ImproveRequest(region_check_runs=0).plan().region_check_runs == 0
+    with pytest.raises(RequestError, match="--region-check-runs"):
+        ImproveRequest(region_check_runs=-1).validate()
+    # five region check runs take seeds 101-105: scored runs from 94 (94-105) would choose on them
+    with pytest.raises(RequestError, match=r"seed check's 101-105"):
+        ImproveRequest(first_sim_seed=94, region_check_runs=5).validate()
+    ImproveRequest(first_sim_seed=89, region_check_runs=5).validate()  # 89-100: apart
 
 
 def _fake_run(truth, bumper, by_person, alerts=(), interventions=()):
