@@ -200,6 +200,11 @@ class ImprovePlan:
     #: original-task check error breaks ties. An operator checks a retrained robot on what it was
     #: retrained for as well as on what it already did. 0: off (the original task alone chooses).
     region_check_runs: int = 0
+    #: True: every retraining's seeds start from the network the robot runs (its weights and input
+    #: scaling: ``train``'s ``start_from``) instead of afresh, so a retraining begins at a network
+    #: that does the original task and the seeds differ only in the order of the batches. False
+    #: (default): afresh.
+    warm_start: bool = False
     #: An intervention step trains as recorded only where it shows the robot a new situation: one
     #: whose inputs lie among the base demonstrations' usable steps (mean distance to the
     #: ``KnownInputsRule.neighbours`` nearest, in the base's standard deviations, under
@@ -268,6 +273,8 @@ class ImproveRequest(JobRequest):
     #: Runs in the test world per seed after each retraining, to keep the seed that asks for help
     #: least there; None: the plan's; 0: off.
     region_check_runs: int | None = None
+    #: Each retraining starts from the network the robot runs, not afresh.
+    warm_start: bool = False
     #: What becomes of intervention steps at the base's inputs; None: the plan's.
     known_inputs: str | None = None
     #: Their radius, in the base's standard deviations; None: the plan's.
@@ -367,6 +374,7 @@ class ImproveRequest(JobRequest):
         return ImprovePlan(
             world=self.world,
             rounds=self.rounds,
+            warm_start=self.warm_start,
             reselect_view=self.reselect_view,
             validation=self.validation,
             **overrides,
@@ -507,6 +515,7 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
                 base_share=plan.base_share if appended else None,
                 known_inputs=plan.known_inputs if appended and plan.known_inputs != "keep" else None,
                 known_radius=plan.known_radius,
+                start_from=str(deployed) if n and plan.warm_start else None,
             ),
             progress=False,
             verb="scoutctl experiment improve",

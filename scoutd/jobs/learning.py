@@ -300,6 +300,9 @@ class TrainRequest(SelectionRequest):
     #: The share of episodes held out to validate on (``train``'s ``val_fraction``); 0: none, when
     #: something else chooses the seed kept (the improve loop's seed check). Not on the command line.
     validation_fraction: float = 0.2
+    #: A model bundle every seed's network starts from (its weights and its input scaling) instead
+    #: of afresh; None: afresh. The improve loop's ``--warm-start``. Not on the command line.
+    start_from: str | None = None
     force: bool = False
     exclude_interrupted: bool = False
 
@@ -538,6 +541,7 @@ def train_from_files(
     known_inputs_rule: KnownInputsRule | None = None,
     choose_from: str = "files",
     validation_fraction: float = TrainRequest.validation_fraction,
+    start_from: str | None = None,
 ) -> TrainOutcome:
     """Everything ``scoutctl train`` does.
 
@@ -555,15 +559,17 @@ def train_from_files(
     ``base_files`` files already show are dropped or given the base's command (``train``'s).
     ``choose_from`` "files" with ``base_files`` and files after them: the view and key sensors are
     those the first ``base_files`` files choose alone, unless ``params`` names the key sensors
-    (``train``'s ``choose_from``); the result's ``extra["chosen_from"]`` says so.
+    (``train``'s ``choose_from``); the result's ``extra["chosen_from"]`` says so. ``start_from``: the
+    bundle every seed's network starts from (``train``'s), read before any work and never written.
     """
-    from scoutd.learning.bundle import save_bundle
+    from scoutd.learning.bundle import load_bundle, save_bundle
     from scoutd.learning.monitor import calibrate_monitor
     from scoutd.learning.train import train
 
-    out_path = check_output(out, "model", inputs=files, force=force)
+    out_path = check_output(out, "model", inputs=[*files, *([start_from] if start_from else [])], force=force)
     if not out_path.parent.exists():
         raise LearningError(f"{out_path.parent}: the folder for the model does not exist; create it first")
+    start = load_bundle(start_from) if start_from else None
     demo = load_demos(files, exclude_cut_short=exclude_interrupted, recover=True)
     skipped: tuple[str, ...] = ()
     if base_files is not None and len(files) > base_files:
@@ -600,6 +606,7 @@ def train_from_files(
         progress=progress,
         val_parts=parts,
         val_fraction=validation_fraction,
+        start_from=start,
         **weighting,
     )
     calibration = calibrate_monitor(result, trained.train_mask | trained.val_mask, demo=demo)
@@ -684,4 +691,5 @@ def run_training(request: TrainRequest, *, progress: bool | None = None, verb: s
         choose_from=request.choose_from,
         validation_fraction=request.validation_fraction,
         known_inputs_rule=request.known_inputs_rule(),
+        start_from=request.start_from,
     )

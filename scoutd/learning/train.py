@@ -11,8 +11,10 @@ settings beyond the call (seed, threads and determinism are restored afterwards)
 from __future__ import annotations
 
 import sys
+from collections.abc import Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
@@ -226,9 +228,16 @@ def _fit_one(
     label,
     w_train=None,
     w_val=None,
+    start_weights=None,
 ):
     with _deterministic(seed, threads):
         net = build_mlp(layer_sizes, activation)
+        if start_weights is not None:
+            linear = [m for m in net if isinstance(m, torch.nn.Linear)]
+            with torch.no_grad():
+                for module, (weight, bias) in zip(linear, start_weights, strict=True):
+                    module.weight.copy_(torch.from_numpy(np.asarray(weight, dtype=np.float64)))
+                    module.bias.copy_(torch.from_numpy(np.asarray(bias, dtype=np.float64)))
         optimiser = torch.optim.Adam(net.parameters(), lr=lr)
         generator = torch.Generator().manual_seed(seed)
         loss_fn, val_loss_fn = _weighted_mse(w_train), _weighted_mse(w_val)
@@ -253,6 +262,25 @@ def _fit_one(
     return net, history
 
 
+def check_start(bundle: Mapping[str, Any], inputs: PolicyInputs, layer_sizes: list[int], activation: str) -> None:
+    """A network to start from takes this training's inputs through the same layers.
+
+    Raises:
+        LearningError: its inputs, layer sizes or activation differ, saying which.
+    """
+    theirs = [str(n) for n in bundle.get("input_names", ())]
+    if theirs != inputs.names:
+        raise LearningError(
+            f"the network to start from takes the inputs {', '.join(theirs)}; this training's are "
+            f"{', '.join(inputs.names)}: train with its view and key sensors, or start afresh"
+        )
+    if [int(n) for n in bundle.get("layer_sizes", ())] != list(layer_sizes) or bundle.get("activation") != activation:
+        raise LearningError(
+            f"the network to start from has layers {bundle.get('layer_sizes')} ({bundle.get('activation')}); this "
+            f"training's are {layer_sizes} ({activation}): give the same hidden layers, or start afresh"
+        )
+
+
 def _rmse(net: torch.nn.Module, x: torch.Tensor, y: torch.Tensor, y_std: np.ndarray) -> float:
     """Root-mean-square wheel-command error in 0.1 in/s."""
     error = (net(x) - y).numpy() * y_std
@@ -275,6 +303,7 @@ def train(
     base_steps: int | None = None,
     base_share: float | None = None,
     known_inputs_rule: KnownInputsRule | None = None,
+    start_from: Mapping[str, Any] | None = None,
     threads: int = 1,
     progress: bool | None = None,
 ) -> TrainResult:
@@ -291,6 +320,11 @@ def train(
     ``known_inputs_rule`` with ``base_steps``: each appended step whose inputs lie among the base's
     usable steps (``known_inputs``) is dropped, or trains with its base neighbours' mean command,
     as the rule says; in training and validation alike. The count is in ``settings``.
+
+    ``start_from`` (a loaded bundle): every seed's network starts from its weights, and the inputs
+    and commands are scaled by its normalisation, so training begins from the network it holds
+    driving exactly as it did; the seeds then differ only in the order of the batches. Its inputs,
+    layers and activation must be this training's (``check_start``).
 
     Raises:
         LearningError: unknown selection, missing labels for "truth", a selection result from
@@ -347,6 +381,15 @@ def train(
     y_mean, y_std = y_all[train_mask].mean(axis=0), y_all[train_mask].std(axis=0)
     x_std = np.where(x_std < MIN_STD, 1.0, x_std)
     y_std = np.where(y_std < MIN_STD, 1.0, y_std)
+    layer_sizes = [inputs.count, *[int(h) for h in hidden], len(OUTPUT_NAMES)]
+    start_weights = None
+    if start_from is not None:
+        check_start(start_from, inputs, layer_sizes, activation)
+        norm = start_from["normalisation"]
+        x_mean, x_std, y_mean, y_std = (
+            np.asarray(norm[k], dtype=np.float64) for k in ("input_mean", "input_std", "output_mean", "output_std")
+        )
+        start_weights = [(layer["weight"], layer["bias"]) for layer in start_from["weights"]]
 
     def tensors(mask: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         return (torch.from_numpy((x_all[mask] - x_mean) / x_std), torch.from_numpy((y_all[mask] - y_mean) / y_std))
@@ -363,7 +406,6 @@ def train(
     clean: tuple[torch.Tensor, torch.Tensor] | None = None
     if demos.label is not None:
         clean = tensors(held_out & ~np.asarray(demos.label, dtype=bool))
-    layer_sizes = [inputs.count, *[int(h) for h in hidden], len(OUTPUT_NAMES)]
     bar = _Progress(progress)
     networks, per_seed = [], []
     try:
@@ -384,6 +426,7 @@ def train(
                 f"seed {seed} ({n + 1}/{len(seeds)})",
                 w_train,
                 w_val,
+                start_weights,
             )
             networks.append(net)
             entry = {"seed": seed, "train_loss": history[-1][0], "val_loss": history[-1][1]}
@@ -429,5 +472,15 @@ def train(
                 else {}
             ),
             **({"known_inputs": known_summary} if known_summary is not None else {}),
+            **(
+                {
+                    "started_from": {
+                        "data_sha256": start_from.get("training", {}).get("data_sha256"),
+                        "seed": start_from.get("training", {}).get("seed"),
+                    }
+                }
+                if start_from is not None
+                else {}
+            ),
         },
     )

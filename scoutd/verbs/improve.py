@@ -38,6 +38,7 @@ IMPROVE_ONLY = (
     "base_share",
     "seed_check_runs",
     "region_check_runs",
+    "warm_start",
     "known_inputs",
     "known_radius",
     "forget_limit",
@@ -123,6 +124,13 @@ def add_improve_options(p: argparse.ArgumentParser) -> None:
         f"region is kept (default {ImprovePlan.region_check_runs}; 0: the original task alone chooses)",
     )
     g.add_argument(
+        "--warm-start",
+        action="store_true",
+        default=None,
+        help="every retraining's seeds start from the network the robot runs (its weights and input scaling) "
+        "instead of afresh (default: afresh)",
+    )
+    g.add_argument(
         "--known-inputs",
         choices=KNOWN_INPUTS,
         default=None,
@@ -183,6 +191,7 @@ def cmd_improve(args: argparse.Namespace) -> int:
         base_share=args.base_share,
         seed_check_runs=args.seed_check_runs,
         region_check_runs=args.region_check_runs,
+        warm_start=bool(args.warm_start),
         known_inputs=args.known_inputs,
         known_radius=args.known_radius,
         forget_limit=args.forget_limit,

@@ -217,6 +217,38 @@ def test_bundle_round_trip_and_numpy_equals_torch(trained, demo_and_selection, t
     np.testing.assert_allclose(step, policy.forward_numpy(inputs[:1])[0], atol=1e-9)
 
 
+def test_training_can_start_from_a_bundle_exactly_where_it_drove(trained, demo_and_selection, tmp_path):
+    demo, result = demo_and_selection
+    start = load_bundle(
+        save_bundle(tmp_path / "start.safetensors", trained, result, calibrate_monitor(result, demo=demo))
+    )
+    inputs = trained.inputs.compute(demo.sonar_in, demo.t, demo.episode)[:300]
+    before = Policy.from_bundle(start).forward_numpy(inputs)
+    # another hold-out, so this training's own scaling would differ from the bundle's; at lr 0
+    # nothing moves, so each seed's network must drive exactly as the bundle did
+    held = train(demo, result, seeds=[5, 6], epochs=1, lr=0.0, val_fraction=0.5, start_from=start, progress=False)
+    own = train(demo, result, seeds=[5], epochs=1, lr=0.0, val_fraction=0.5, progress=False)
+    assert not np.allclose(own.normalisation["input_mean"], start["normalisation"]["input_mean"])
+    for k in range(2):
+        again = load_bundle(save_bundle(tmp_path / f"k{k}.safetensors", held, result, None, network_index=k))
+        np.testing.assert_allclose(Policy.from_bundle(again).forward_numpy(inputs), before, atol=1e-5)
+    assert held.settings["started_from"] == {"data_sha256": start["training"]["data_sha256"], "seed": 0}
+    afresh = load_bundle(save_bundle(tmp_path / "afresh.safetensors", own, result, None))
+    assert not np.allclose(Policy.from_bundle(afresh).forward_numpy(inputs), before, atol=1e-2)
+    assert "started_from" not in own.settings
+
+
+def test_a_bundle_with_other_inputs_or_layers_cannot_be_started_from(trained, demo_and_selection, tmp_path):
+    demo, result = demo_and_selection
+    start = load_bundle(save_bundle(tmp_path / "start.safetensors", trained, result, None))
+    other_keys = select(demo, view="raw", key_mode="count", key_count=1)
+    assert other_keys.key_names != result.key_names
+    with pytest.raises(LearningError, match=r"the network to start from takes the inputs .*train with its view"):
+        train(demo, other_keys, seeds=[0], epochs=1, start_from=start, progress=False)
+    with pytest.raises(LearningError, match=r"the network to start from has layers \[\d+, 6, 2\] \(tanh\)"):
+        train(demo, result, seeds=[0], epochs=1, hidden=(12,), start_from=start, progress=False)
+
+
 def test_torn_bundle_is_a_bundle_error_naming_the_file(trained, demo_and_selection, tmp_path):
     _, result = demo_and_selection
     path = save_bundle(tmp_path / "wall.policy", trained, result)

@@ -137,6 +137,29 @@ def test_a_known_radius_or_forget_limit_out_of_range_is_one_clear_error(option, 
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err and not (tmp_path / "x").exists()
 
 
+def test_with_warm_start_each_retraining_starts_from_the_network_the_robot_ran(tmp_path, run_cli):
+    from scoutd.jobs.improve import ImprovePlan, ImproveRequest
+    from scoutd.learning.bundle import load_bundle
+
+    assert ImproveRequest().plan().warm_start is ImprovePlan.warm_start is False  # afresh: it did not win
+    out = tmp_path / "improve"
+    code, stdout, err = run_cli(
+        "experiment", "improve", "--quick", "--rounds", "1", "--warm-start", "--json", "--out", out
+    )
+    assert code == 0, err
+    report = json.loads(stdout)
+    assert report["plan"]["warm_start"] is True
+    first, second = (load_bundle(out / "models" / f"round-{n}.safetensors") for n in (0, 1))
+    assert "started_from" not in first["training"]["settings"]  # round 0 trains afresh
+    assert second["training"]["settings"]["started_from"] == {
+        "data_sha256": first["training"]["data_sha256"],
+        "seed": first["training"]["seed"],
+    }
+    # it starts from round 0's scaling, and keeps it
+    for key in ("input_mean", "input_std", "output_mean", "output_std"):
+        np.testing.assert_array_equal(second["normalisation"][key], first["normalisation"][key])
+
+
 def test_the_known_inputs_rule_is_on_by_default_and_a_parameter_of_the_loop():
     from scoutd.jobs.improve import ImprovePlan, ImproveRequest, RequestError
 
@@ -235,6 +258,8 @@ def test_the_paper_experiments_refuse_the_improve_options(tmp_path, run_cli):
     )
     assert code != 0 and "--region-check-runs is an option of `scoutctl experiment improve` only" in err
     assert not (tmp_path / "x").exists()
+    code, out, err = run_cli("experiment", "midline", "--quick", "--warm-start", "--out", tmp_path / "x")
+    assert code != 0 and "--warm-start is an option of `scoutctl experiment improve` only" in err
     code, out, err = run_cli("experiment", "midline", "--quick", "--runs", "6", "--out", tmp_path / "x")
     assert code != 0 and "--runs is an option of `scoutctl experiment improve` only" in err
     assert len(err.strip().splitlines()) == 1 and not (tmp_path / "x").exists()
