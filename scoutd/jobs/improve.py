@@ -198,12 +198,17 @@ class ImprovePlan:
     #: hand-over) and, among the seeds the forget limit would deploy, the one that asks for help
     #: least in the changed region (alerts plus contacts there, mean per run) is kept; the
     #: original-task check error breaks ties. An operator checks a retrained robot on what it was
-    #: retrained for as well as on what it already did. 0: off (the original task alone chooses).
+    #: retrained for as well as on what it already did. 0 (default): off, the original task alone
+    #: chooses. Off, because it did not win: on the four loops that miss the halving it changed no
+    #: goal's figure; the seeds that ask least in the region are those that forget the straight
+    #: wall (docs/learning.md §7, eleventh pass).
     region_check_runs: int = 0
     #: True: every retraining's seeds start from the network the robot runs (its weights and input
     #: scaling: ``train``'s ``start_from``) instead of afresh, so a retraining begins at a network
     #: that does the original task and the seeds differ only in the order of the batches. False
-    #: (default): afresh.
+    #: (default): afresh. Off, because it did not win: all three goals in 6 of 13 loops against 9
+    #: of 13 afresh, with more retrainings held back by the forget limit (docs/learning.md §7,
+    #: eleventh pass).
     warm_start: bool = False
     #: An intervention step trains as recorded only where it shows the robot a new situation: one
     #: whose inputs lie among the base demonstrations' usable steps (mean distance to the
@@ -444,18 +449,23 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
         "demos", f"base demonstrations: {demo} ({plan.episodes} x {plan.episode_time_s:g} s in {BASE_WORLD})"
     )
 
-    def original_task_runs(model: Path, sim_seeds: list[int]) -> list:
-        """The model on the original task (straight-wall), one run per emulator seed."""
+    def watched_runs(model: Path, world: str, sim_seeds: list[int]) -> list:
+        """The model in ``world``, one run per emulator seed, alerts only logged (no hand-over,
+        nothing recorded)."""
         return [
             run_policy(
                 RunRequest(
                     model=str(model), task=TASK, duration=plan.run_time_s, rate=plan.rate_hz, on_alert="continue"
                 ),
-                RobotChoice(sim=True, world=BASE_WORLD, seed=seed),
+                RobotChoice(sim=True, world=world, seed=seed),
                 data=data,
             )
             for seed in sim_seeds
         ]
+
+    def original_task_runs(model: Path, sim_seeds: list[int]) -> list:
+        """The model on the original task (straight-wall), one run per emulator seed."""
+        return watched_runs(model, BASE_WORLD, sim_seeds)
 
     def changed_world_run(model: Path, sim_seed: int, record: Path):
         return run_policy(
@@ -478,19 +488,8 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
         )
 
     def changed_world_check(model: Path, sim_seeds: list[int]) -> list[int]:
-        """The model in the test world on the check seeds, alerts only logged (no hand-over, nothing
-        recorded): its requests for help in the changed region, per run."""
-        runs = [
-            run_policy(
-                RunRequest(
-                    model=str(model), task=TASK, duration=plan.run_time_s, rate=plan.rate_hz, on_alert="continue"
-                ),
-                RobotChoice(sim=True, world=plan.world, seed=seed),
-                data=data,
-            )
-            for seed in sim_seeds
-        ]
-        return [region_asks(run, region, test_world) for run in runs]
+        """The model's requests for help in the changed region, per run in the test world."""
+        return [region_asks(run, region, test_world) for run in watched_runs(model, plan.world, sim_seeds)]
 
     rounds = []
     base_check_error: float | None = None  # round 0's original-task check error, the forget limit's reference

@@ -392,6 +392,21 @@ def test_the_region_check_keeps_the_seed_that_asks_least_among_those_within_the_
     assert alone["kept"] == 0 and region_asked == [] and "region_asks" not in alone
 
 
+def test_a_loop_with_the_region_check_drives_each_retrained_seed_in_the_test_world(tmp_path):
+    from dataclasses import replace
+
+    from scoutd.jobs.improve import ImprovePlan, run_improve
+
+    plan = replace(ImprovePlan(**ImprovePlan.QUICK), rounds=1, seeds=2, epochs=10, region_check_runs=1)
+    report = run_improve(plan, tmp_path / "improve")
+    first, second = (r["seed_check"] for r in report["rounds"])
+    assert "region_asks" not in first  # round 0 knows only the base task
+    assert second["region_sim_seeds"] == [101] and set(second["region_asks"]) == {"0", "1"}
+    assert all(asks >= 0 for asks in second["region_asks"].values())
+    assert second["limit_m"] == pytest.approx(1.10 * first["error_m"][str(first["kept"])])
+    assert second["kept"] in (0, 1) and second["by_original_task"] in (0, 1)
+
+
 def test_a_region_check_run_counts_its_alerts_and_contacts_in_the_changed_region_only():
     from scoutd.jobs.improve import region_asks
 
