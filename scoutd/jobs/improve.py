@@ -206,8 +206,8 @@ class ImprovePlan:
     #: True: every retraining's seeds start from the network the robot runs (its weights and input
     #: scaling: ``train``'s ``start_from``) instead of afresh, so a retraining begins at a network
     #: that does the original task and the seeds differ only in the order of the batches. False
-    #: (default): afresh. Off, because it did not win: all three goals in 6 of 13 loops against 9
-    #: of 13 afresh, with more retrainings held back by the forget limit (docs/learning.md §7,
+    #: (default): afresh. Off, because it did not win: all three goals in 6 of 15 loops against 11
+    #: of 15 afresh, with more retrainings held back by the forget limit (docs/learning.md §7,
     #: eleventh pass).
     warm_start: bool = False
     #: An intervention step trains as recorded only where it shows the robot a new situation: one
