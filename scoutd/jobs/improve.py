@@ -630,11 +630,11 @@ def deployment(limit: float | None, base_m: float | None, error_m: float | None)
 
 def pick_seed(
     errors_m: Mapping[int, list[float]],
-    region_asks: Mapping[int, list[float]] | None = None,
+    asks_by_seed: Mapping[int, list[float]] | None = None,
     limit_m: float | None = None,
 ) -> int:
     """The seed whose network drove the original task's check runs with the lowest mean
-    positional error (the lower seed on a tie). With ``region_asks`` (each seed's requests for
+    positional error (the lower seed on a tie). With ``asks_by_seed`` (each seed's requests for
     help in the changed region per check run): among the seeds whose mean error is within
     ``limit_m`` (every seed when None), the one that asked least, then the lowest error; when no
     seed is within the limit, the lowest error alone (the forget limit then holds it back)."""
@@ -642,12 +642,12 @@ def pick_seed(
     def error(seed: int) -> float:
         return float(np.mean(errors_m[seed]))
 
-    if not region_asks:
+    if not asks_by_seed:
         return min(errors_m, key=lambda seed: (error(seed), seed))
     eligible = [seed for seed in errors_m if limit_m is None or error(seed) <= limit_m]
     if not eligible:
         return min(errors_m, key=lambda seed: (error(seed), seed))
-    return min(eligible, key=lambda seed: (float(np.mean(region_asks[seed])), error(seed), seed))
+    return min(eligible, key=lambda seed: (float(np.mean(asks_by_seed[seed])), error(seed), seed))
 
 
 def region_asks(run, region: ChangedRegion, world) -> int:
