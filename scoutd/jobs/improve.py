@@ -303,6 +303,12 @@ class ImproveRequest(JobRequest):
             check_at_least("seed_check_runs", self.seed_check_runs, 0)
         if self.region_check_runs is not None:
             check_at_least("region_check_runs", self.region_check_runs, 0)
+            if self.region_check_runs and self.seed_check_runs == 0:
+                raise RequestError(
+                    "--region-check-runs",
+                    "chooses among the seeds the seed check drives, and --seed-check-runs 0 turns that off: "
+                    "give --seed-check-runs 1 or more, or leave --region-check-runs out",
+                )
         if self.first_sim_seed is not None:
             check_at_least("first_sim_seed", self.first_sim_seed, 0)
         self._check_scored_seeds_apart()

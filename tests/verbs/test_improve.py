@@ -433,6 +433,10 @@ def test_the_region_check_is_a_parameter_and_its_seeds_are_kept_apart_from_the_s
     assert ImproveRequest(region_check_runs=0).plan().region_check_runs == 0
     with pytest.raises(RequestError, match="--region-check-runs"):
         ImproveRequest(region_check_runs=-1).validate()
+    # it chooses among the seeds the seed check drives: without that check it would do nothing
+    with pytest.raises(RequestError, match=r"--region-check-runs: chooses among .* --seed-check-runs 0 turns that off"):
+        ImproveRequest(region_check_runs=3, seed_check_runs=0).validate()
+    ImproveRequest(region_check_runs=0, seed_check_runs=0).validate()
     # five region check runs take seeds 101-105: scored runs from 94 (94-105) would choose on them
     with pytest.raises(RequestError, match=r"seed check's 101-105"):
         ImproveRequest(first_sim_seed=94, region_check_runs=5).validate()
