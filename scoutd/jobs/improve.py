@@ -495,7 +495,7 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
 
     def changed_world_check(model: Path, sim_seeds: list[int]) -> list[int]:
         """The model's requests for help in the changed region, per run in the test world."""
-        return [region_asks(run, region, test_world) for run in watched_runs(model, plan.world, sim_seeds)]
+        return [region_asks(run, region) for run in watched_runs(model, plan.world, sim_seeds)]
 
     rounds = []
     base_check_error: float | None = None  # round 0's original-task check error, the forget limit's reference
@@ -648,19 +648,25 @@ def pick_seed(
     def error(seed: int) -> float:
         return float(np.mean(errors_m[seed]))
 
-    if not asks_by_seed:
-        return min(errors_m, key=lambda seed: (error(seed), seed))
+    lowest_error = min(errors_m, key=lambda seed: (error(seed), seed))
     eligible = [seed for seed in errors_m if limit_m is None or error(seed) <= limit_m]
-    if not eligible:
-        return min(errors_m, key=lambda seed: (error(seed), seed))
+    if not asks_by_seed or not eligible:
+        return lowest_error
     return min(eligible, key=lambda seed: (float(np.mean(asks_by_seed[seed])), error(seed), seed))
 
 
-def region_asks(run, region: ChangedRegion, world) -> int:
+def region_asks(run, region: ChangedRegion) -> int:
     """One check run's requests for help in the changed region: its alerts there and its
     contacts there (a contact is a request for help in the loop)."""
-    figures = _run_figures(run, region, world)
-    return figures["alerts_changed_region"] + figures["collisions_changed_region"]
+    alerts, contacts = _in_region(run.trace, region)
+    return alerts + contacts
+
+
+def _in_region(trace, region: ChangedRegion) -> tuple[int, int]:
+    """A run's alerts whose true pose lies in the changed region, and its bumper presses there."""
+    xy = np.asarray([p[:2] for p in trace.truth], dtype=float).reshape(-1, 2)
+    alerts = sum(1 for a in trace.alerts if a["true_pose"] and region.contains(*a["true_pose"][:2]))
+    return alerts, int((trace.presses() & region.mask(xy)).sum())
 
 
 def check_seeds(
@@ -726,10 +732,9 @@ def _run_figures(run, region: ChangedRegion, world) -> dict[str, Any]:
     inside = region.mask(xy)
     press = trace.presses()
     error = np.array([world.distance_to_ideal_path(TASK, x, y) for x, y in xy])
+    alerts_inside, presses_inside = _in_region(trace, region)
     return {
-        "alerts_changed_region": sum(
-            1 for a in trace.alerts if a["true_pose"] and region.contains(*a["true_pose"][:2])
-        ),
+        "alerts_changed_region": alerts_inside,
         "alerts_total": len(trace.alerts),
         "alert_kinds": [a["kind"] for a in trace.alerts],
         "interventions": len(run.interventions),
@@ -744,7 +749,7 @@ def _run_figures(run, region: ChangedRegion, world) -> dict[str, Any]:
         "error_network": error[network],
         "network_steps_changed_region": int((inside & network).sum()),
         "person_steps_changed_region": int((inside & by_person).sum()),
-        "collisions_changed_region": int((press & inside).sum()),
+        "collisions_changed_region": presses_inside,
         "collisions_total": int(press.sum()),
         "collisions_network": int((press & network).sum()),
     }

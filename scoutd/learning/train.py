@@ -377,10 +377,6 @@ def train(
             f"only {int(train_mask.sum())} training steps after selection '{selection}' and the "
             "validation split: record more or lower the validation fraction"
         )
-    x_mean, x_std = x_all[train_mask].mean(axis=0), x_all[train_mask].std(axis=0)
-    y_mean, y_std = y_all[train_mask].mean(axis=0), y_all[train_mask].std(axis=0)
-    x_std = np.where(x_std < MIN_STD, 1.0, x_std)
-    y_std = np.where(y_std < MIN_STD, 1.0, y_std)
     layer_sizes = [inputs.count, *[int(h) for h in hidden], len(OUTPUT_NAMES)]
     start_weights = None
     if start_from is not None:
@@ -390,6 +386,11 @@ def train(
             np.asarray(norm[k], dtype=np.float64) for k in ("input_mean", "input_std", "output_mean", "output_std")
         )
         start_weights = [(layer["weight"], layer["bias"]) for layer in start_from["weights"]]
+    else:
+        x_mean, x_std = x_all[train_mask].mean(axis=0), x_all[train_mask].std(axis=0)
+        y_mean, y_std = y_all[train_mask].mean(axis=0), y_all[train_mask].std(axis=0)
+        x_std = np.where(x_std < MIN_STD, 1.0, x_std)
+        y_std = np.where(y_std < MIN_STD, 1.0, y_std)
 
     def tensors(mask: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         return (torch.from_numpy((x_all[mask] - x_mean) / x_std), torch.from_numpy((y_all[mask] - y_mean) / y_std))

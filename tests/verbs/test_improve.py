@@ -421,8 +421,8 @@ def test_a_region_check_run_counts_its_alerts_and_contacts_in_the_changed_region
         {"kind": "envelope", "true_pose": [0.6, 0.6, 0.0], "request_id": "a1"},
     ]
     run = _fake_run(truth, bumper, [False] * 5, alerts=alerts)
-    assert region_asks(run, region, world) == 2
-    assert region_asks(_fake_run(truth[:1], [False], [False]), region, world) == 0
+    assert region_asks(run, region) == 2
+    assert region_asks(_fake_run(truth[:1], [False], [False]), region) == 0
 
 
 def test_the_region_check_is_a_parameter_and_its_seeds_are_kept_apart_from_the_scored_runs():
