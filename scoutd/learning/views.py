@@ -187,9 +187,9 @@ class _Rates(_Component):
         return rates
 
 
-#: Half-width of a nearest-echo arc, in sonars: five beams 22.5 degrees apart span 90 degrees,
-#: so a surface beside the robot stays inside the arc of its sideways sonar while the robot is
-#: turned up to 45 degrees towards or away from it (repositionings set 20-50 degrees).
+#: Half-width of a nearest-echo arc, in sonars: three beams 22.5 degrees apart span 45 degrees,
+#: and the nearest echo over them stays within 2 % of the perpendicular range to a surface beside
+#: the robot for any heading within +-34 degrees (repositionings set 20-50 degrees).
 NEAREST_HALF_WIDTH = 1
 
 
@@ -198,18 +198,32 @@ def _arc(sonar: int) -> tuple[int, ...]:
 
 
 def _nearest_ranges(sonar_in: np.ndarray, sonars) -> np.ndarray:
-    """(T, len(sonars)) smallest range over the arc of each given sonar (ring order wraps)."""
-    arcs = np.array([_arc(i) for i in sonars])
-    return sonar_in[:, arcs].min(axis=2)
+    """(T, len(sonars)) smallest range over the arc of each given sonar (ring order wraps).
+
+    The minimum is taken over the ring shifted by each offset of the arc, on a sonar-major copy
+    (no (T, 16, arc) gather), and is returned column-major: the layout in which the filter reads
+    one sensor's steps at a time.
+    """
+    h = NEAREST_HALF_WIDTH
+    by_sonar = sonar_in.T
+    ring = np.empty((SONAR_COUNT + 2 * h, sonar_in.shape[0]), dtype=sonar_in.dtype)
+    ring[h : h + SONAR_COUNT] = by_sonar
+    ring[:h] = by_sonar[SONAR_COUNT - h :]
+    ring[h + SONAR_COUNT :] = by_sonar[:h]
+    nearest = ring[:SONAR_COUNT].copy()
+    for shift in range(1, 2 * h + 1):
+        np.minimum(nearest, ring[shift : shift + SONAR_COUNT], out=nearest)
+    sonars = list(sonars)
+    return nearest.T if sonars == list(range(SONAR_COUNT)) else nearest[sonars].T
 
 
 class _Nearest(_Component):
-    """Nearest echo over each sonar's arc of five beams (+-45 degrees), inches.
+    """Nearest echo over each sonar's arc of three beams (+-22.5 degrees), inches.
 
     A single beam reads a wall at 1/cos of the heading error, so its range grows while the
-    robot merely turns; the nearest echo over the arc is the perpendicular range to the
-    wall for any heading within +-45 degrees, and is refreshed by five transducers instead of
-    one. A beam that sees nothing (255) does not matter unless the whole arc sees nothing, so
+    robot merely turns; the nearest echo over the arc stays within 2 % of the perpendicular
+    range to the wall for any heading within +-34 degrees, and is refreshed by three
+    transducers instead of one. A beam that sees nothing (255) does not matter unless the whole arc sees nothing, so
     a sensor is uninformative only when every sonar of its arc is.
     """
 
