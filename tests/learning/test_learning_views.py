@@ -139,6 +139,17 @@ def test_the_nearest_echo_over_an_arc_does_not_grow_while_the_robot_only_turns()
     np.testing.assert_allclose(nearest, np.min(sonar[:, [3, 4, 5]], axis=1))
 
 
+def test_every_nearest_echo_is_the_minimum_over_its_arc_round_the_ring():
+    sonar = np.random.default_rng(5).integers(6, 256, (30, 16)).astype(float)
+    sonar[7, 15] = np.nan  # a torn reading stays visible in every arc that holds it
+    view = make_view("nearest")
+    values = view.compute(sonar)
+    for i in range(16):
+        arc = [(i - 1) % 16, i, (i + 1) % 16]
+        np.testing.assert_array_equal(values[:, i], sonar[:, arc].min(axis=1))
+    assert [i for i in range(16) if np.isnan(values[7, i])] == [0, 14, 15]
+
+
 def test_opposite_pairs_are_left_minus_right_style_differences_of_disjoint_arcs():
     view = make_view("opposite")
     assert view.sensor_names == (
