@@ -203,12 +203,13 @@ class ImprovePlan:
     #: goal's figure; the seeds that ask least in the region are those that forget the straight
     #: wall (docs/learning.md §7, eleventh pass).
     region_check_runs: int = 0
-    #: True: every retraining's seeds start from the network the robot runs (its weights and input
-    #: scaling: ``train``'s ``start_from``) instead of afresh, so a retraining begins at a network
-    #: that does the original task and the seeds differ only in the order of the batches. False
-    #: (default): afresh. Off, because it did not win: all three goals in 6 of 15 loops against 11
-    #: of 15 afresh, with more retrainings held back by the forget limit (docs/learning.md §7,
-    #: eleventh pass).
+    #: True: every retraining's seeds start from the network the robot runs (its weights,
+    #: re-expressed for the new training set's input and command scaling: ``train``'s
+    #: ``start_from``) instead of afresh, so a retraining begins at a network that does the
+    #: original task and the seeds differ only in the order of the batches. False (default):
+    #: afresh. Off, because it did not win: all three goals in 8 of 15 loops against 11 of 15
+    #: afresh (6 of 15 when it kept round 0's scaling), with 13 retrainings held back by the
+    #: forget limit against 2 (docs/learning.md §7, eleventh and twelfth passes).
     warm_start: bool = False
     #: An intervention step trains as recorded only where it shows the robot a new situation: one
     #: whose inputs lie among the base demonstrations' usable steps (mean distance to the

@@ -300,8 +300,8 @@ class TrainRequest(SelectionRequest):
     #: The share of episodes held out to validate on (``train``'s ``val_fraction``); 0: none, when
     #: something else chooses the seed kept (the improve loop's seed check). Not on the command line.
     validation_fraction: float = 0.2
-    #: A model bundle every seed's network starts from (its weights and its input scaling) instead
-    #: of afresh; None: afresh. The improve loop's ``--warm-start``. Not on the command line.
+    #: A model bundle every seed's network starts from (its weights, re-expressed for this set's
+    #: input scaling) instead of afresh; None: afresh. The improve loop's ``--warm-start``. Not on the command line.
     start_from: str | None = None
     force: bool = False
     exclude_interrupted: bool = False

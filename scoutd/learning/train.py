@@ -281,6 +281,35 @@ def check_start(bundle: Mapping[str, Any], inputs: PolicyInputs, layer_sizes: li
         )
 
 
+def rescale_weights(
+    weights: list[Mapping[str, Any]], scaling: Mapping[str, Any], new_scaling: Mapping[str, Any]
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """A network's layers re-expressed for other input and command scaling, computing the same
+    commands from the same readings (to rounding).
+
+    The inputs enter as (x - mean) / std; the first layer absorbs the change of mean and std, the
+    last layer the change of the commands' mean and std. The layers between are unchanged.
+    ``weights``: the bundle's layers ({"weight", "bias"}); the scalings: ``input_mean``,
+    ``input_std``, ``output_mean``, ``output_std``.
+    """
+    layers = [
+        (np.array(layer["weight"], dtype=np.float64), np.array(layer["bias"], dtype=np.float64)) for layer in weights
+    ]
+    x_mean, x_std, y_mean, y_std = (
+        np.asarray(scaling[k], dtype=np.float64) for k in ("input_mean", "input_std", "output_mean", "output_std")
+    )
+    new_x_mean, new_x_std, new_y_mean, new_y_std = (
+        np.asarray(new_scaling[k], dtype=np.float64) for k in ("input_mean", "input_std", "output_mean", "output_std")
+    )
+    weight, bias = layers[0]
+    # W (x - m) / s + b with x = s' z + m'  =  (W s'/s) z + W (m' - m) / s + b
+    layers[0] = (weight * (new_x_std / x_std), bias + weight @ ((new_x_mean - x_mean) / x_std))
+    weight, bias = layers[-1]
+    # commands y = out * t + u; the new outputs are (y - u') / t'
+    layers[-1] = (weight * (y_std / new_y_std)[:, None], (bias * y_std + y_mean - new_y_mean) / new_y_std)
+    return layers
+
+
 def _rmse(net: torch.nn.Module, x: torch.Tensor, y: torch.Tensor, y_std: np.ndarray) -> float:
     """Root-mean-square wheel-command error in 0.1 in/s."""
     error = (net(x) - y).numpy() * y_std
@@ -321,9 +350,10 @@ def train(
     usable steps (``known_inputs``) is dropped, or trains with its base neighbours' mean command,
     as the rule says; in training and validation alike. The count is in ``settings``.
 
-    ``start_from`` (a loaded bundle): every seed's network starts from its weights, and the inputs
-    and commands are scaled by its normalisation, so training begins from the network it holds
-    driving exactly as it did; the seeds then differ only in the order of the batches. Its inputs,
+    ``start_from`` (a loaded bundle): every seed's network starts from its weights, re-expressed
+    for this training set's own input and command scaling (``rescale_weights``), so training
+    begins from the network it holds driving exactly as it did; the seeds then differ only in the
+    order of the batches. Its inputs,
     layers and activation must be this training's (``check_start``).
 
     Raises:
@@ -378,19 +408,15 @@ def train(
             "validation split: record more or lower the validation fraction"
         )
     layer_sizes = [inputs.count, *[int(h) for h in hidden], len(OUTPUT_NAMES)]
+    x_mean, x_std = x_all[train_mask].mean(axis=0), x_all[train_mask].std(axis=0)
+    y_mean, y_std = y_all[train_mask].mean(axis=0), y_all[train_mask].std(axis=0)
+    x_std = np.where(x_std < MIN_STD, 1.0, x_std)
+    y_std = np.where(y_std < MIN_STD, 1.0, y_std)
+    own_scaling = {"input_mean": x_mean, "input_std": x_std, "output_mean": y_mean, "output_std": y_std}
     start_weights = None
     if start_from is not None:
         check_start(start_from, inputs, layer_sizes, activation)
-        norm = start_from["normalisation"]
-        x_mean, x_std, y_mean, y_std = (
-            np.asarray(norm[k], dtype=np.float64) for k in ("input_mean", "input_std", "output_mean", "output_std")
-        )
-        start_weights = [(layer["weight"], layer["bias"]) for layer in start_from["weights"]]
-    else:
-        x_mean, x_std = x_all[train_mask].mean(axis=0), x_all[train_mask].std(axis=0)
-        y_mean, y_std = y_all[train_mask].mean(axis=0), y_all[train_mask].std(axis=0)
-        x_std = np.where(x_std < MIN_STD, 1.0, x_std)
-        y_std = np.where(y_std < MIN_STD, 1.0, y_std)
+        start_weights = rescale_weights(start_from["weights"], start_from["normalisation"], own_scaling)
 
     def tensors(mask: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         return (torch.from_numpy((x_all[mask] - x_mean) / x_std), torch.from_numpy((y_all[mask] - y_mean) / y_std))
@@ -448,7 +474,7 @@ def train(
         layer_sizes=layer_sizes,
         activation=activation,
         inputs=inputs,
-        normalisation={"input_mean": x_mean, "input_std": x_std, "output_mean": y_mean, "output_std": y_std},
+        normalisation=own_scaling,
         selection=selection,
         train_mask=train_mask,
         val_mask=val_mask,

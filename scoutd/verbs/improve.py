@@ -127,8 +127,8 @@ def add_improve_options(p: argparse.ArgumentParser) -> None:
         "--warm-start",
         action="store_true",
         default=None,
-        help="every retraining's seeds start from the network the robot runs (its weights and input scaling) "
-        "instead of afresh (default: afresh)",
+        help="every retraining's seeds start from the network the robot runs (its weights, re-expressed for the "
+        "new training set's input scaling) instead of afresh (default: afresh)",
     )
     g.add_argument(
         "--known-inputs",

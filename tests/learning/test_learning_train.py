@@ -15,7 +15,7 @@ from scoutd.learning.errors import LearningError, PolicyError
 from scoutd.learning.model import Policy
 from scoutd.learning.monitor import calibrate_monitor
 from scoutd.learning.selection import select
-from scoutd.learning.train import base_share_weights, split_by_episode, train
+from scoutd.learning.train import base_share_weights, rescale_weights, split_by_episode, train
 
 FAST = {"epochs": 5, "progress": False}
 
@@ -229,6 +229,8 @@ def test_training_can_start_from_a_bundle_exactly_where_it_drove(trained, demo_a
     held = train(demo, result, seeds=[5, 6], epochs=1, lr=0.0, val_fraction=0.5, start_from=start, progress=False)
     own = train(demo, result, seeds=[5], epochs=1, lr=0.0, val_fraction=0.5, progress=False)
     assert not np.allclose(own.normalisation["input_mean"], start["normalisation"]["input_mean"])
+    for key, value in own.normalisation.items():  # it scales by its own set, the bundle's weights re-expressed
+        np.testing.assert_array_equal(held.normalisation[key], value)
     for k in range(2):
         again = load_bundle(save_bundle(tmp_path / f"k{k}.safetensors", held, result, None, network_index=k))
         np.testing.assert_allclose(Policy.from_bundle(again).forward_numpy(inputs), before, atol=1e-5)
@@ -236,6 +238,43 @@ def test_training_can_start_from_a_bundle_exactly_where_it_drove(trained, demo_a
     afresh = load_bundle(save_bundle(tmp_path / "afresh.safetensors", own, result, None))
     assert not np.allclose(Policy.from_bundle(afresh).forward_numpy(inputs), before, atol=1e-2)
     assert "started_from" not in own.settings
+
+
+def test_rescaled_weights_compute_the_same_commands_from_the_same_readings():
+    rng = np.random.default_rng(3)
+    sizes = [4, 6, 5, 2]
+    weights = [
+        {"weight": rng.normal(size=(n_out, n_in)), "bias": rng.normal(size=n_out)}
+        for n_in, n_out in zip(sizes[:-1], sizes[1:], strict=True)
+    ]
+    old = {
+        "input_mean": rng.normal(30, 5, 4),
+        "input_std": rng.uniform(1, 9, 4),
+        "output_mean": np.array([100.0, 90.0]),
+        "output_std": np.array([20.0, 35.0]),
+    }
+    new = {
+        "input_mean": rng.normal(60, 5, 4),
+        "input_std": rng.uniform(1, 40, 4),
+        "output_mean": np.array([80.0, 110.0]),
+        "output_std": np.array([50.0, 12.0]),
+    }
+
+    def commands(layers, scaling, readings):
+        h = (readings - scaling["input_mean"]) / scaling["input_std"]
+        for i, (w, b) in enumerate(layers):
+            h = h @ np.asarray(w).T + b
+            h = np.tanh(h) if i < len(layers) - 1 else h
+        return h * scaling["output_std"] + scaling["output_mean"]
+
+    readings = rng.uniform(6, 255, (50, 4))
+    given = [(layer["weight"], layer["bias"]) for layer in weights]
+    moved = rescale_weights(weights, old, new)
+    np.testing.assert_allclose(commands(moved, new, readings), commands(given, old, readings), rtol=1e-9, atol=1e-9)
+    for (w, b), (w0, b0) in list(zip(moved, given, strict=True))[1:-1]:  # the layers between are untouched
+        np.testing.assert_array_equal(w, w0)
+        np.testing.assert_array_equal(b, b0)
+    assert not np.allclose(moved[0][0], given[0][0]) and not np.allclose(moved[-1][1], given[-1][1])
 
 
 def test_a_bundle_with_other_inputs_or_layers_cannot_be_started_from(trained, demo_and_selection, tmp_path):

@@ -155,9 +155,8 @@ def test_with_warm_start_each_retraining_starts_from_the_network_the_robot_ran(t
         "data_sha256": first["training"]["data_sha256"],
         "seed": first["training"]["seed"],
     }
-    # it starts from round 0's scaling, and keeps it
-    for key in ("input_mean", "input_std", "output_mean", "output_std"):
-        np.testing.assert_array_equal(second["normalisation"][key], first["normalisation"][key])
+    # it scales by its own set (round 0's weights re-expressed), which holds round 0's hand-overs
+    assert not np.allclose(second["normalisation"]["input_std"], first["normalisation"]["input_std"])
 
 
 def test_the_known_inputs_rule_is_on_by_default_and_a_parameter_of_the_loop():
