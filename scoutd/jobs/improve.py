@@ -22,7 +22,7 @@ import json
 import math
 import time
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any, ClassVar
@@ -206,10 +206,12 @@ class ImprovePlan:
     #: True: every retraining's seeds start from the network the robot runs (its weights,
     #: re-expressed for the new training set's input and command scaling: ``train``'s
     #: ``start_from``) instead of afresh, so a retraining begins at a network that does the
-    #: original task and the seeds differ only in the order of the batches. False (default):
-    #: afresh. Off, because it did not win: all three goals in 8 of 15 loops against 11 of 15
-    #: afresh (6 of 15 when it kept round 0's scaling), with 13 retrainings held back by the
-    #: forget limit against 2 (docs/learning.md §7, eleventh and twelfth passes).
+    #: original task and the seeds differ only in the order of the batches; one the forget limit
+    #: holds back is retrained afresh and judged again (warm seeds forget alike, so the seed check
+    #: has nothing to choose from). False (default): afresh. Off, because it did not win
+    #: (docs/learning.md §7, eleventh and twelfth passes): all three goals in 17 of 25 loops
+    #: against 21 afresh. It halves the alerts in all 11 wall-end-round loops, but asks more in
+    #: the room, and its retrainings touched the wall in 2 of 7 hallway-narrowing loops.
     warm_start: bool = False
     #: An intervention step trains as recorded only where it shows the robot a new situation: one
     #: whose inputs lie among the base demonstrations' usable steps (mean distance to the
@@ -504,28 +506,26 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
     for n in range(plan.rounds + 1):
         model = out / "models" / f"round-{n}{BUNDLE_SUFFIX}"
         appended = [str(p) for p in sorted((out / "interventions").glob("*.mcap"))]
-        trained = run_training(
-            TrainRequest(
-                files=(str(demo),),
-                out=str(model),
-                seeds=plan.seeds,
-                epochs=plan.epochs,
-                append=str(out / "interventions") if appended else None,
-                # the view and key sensors the base demonstrations choose alone, as round 0's
-                # (train --append's default), unless the plan reselects over everything
-                choose_from="all" if plan.reselect_view and appended else "files",
-                validate_apart=bool(appended) and plan.validation == "apart",
-                validation_fraction=0.0 if plan.validation == "none" else TrainRequest.validation_fraction,
-                # the newest interventions train, the oldest are held out to choose the seed
-                append_newest_first=bool(appended),
-                base_share=plan.base_share if appended else None,
-                known_inputs=plan.known_inputs if appended and plan.known_inputs != "keep" else None,
-                known_radius=plan.known_radius,
-                start_from=str(deployed) if n and plan.warm_start else None,
-            ),
-            progress=False,
-            verb="scoutctl experiment improve",
+        warm = bool(n and plan.warm_start)
+        request = TrainRequest(
+            files=(str(demo),),
+            out=str(model),
+            seeds=plan.seeds,
+            epochs=plan.epochs,
+            append=str(out / "interventions") if appended else None,
+            # the view and key sensors the base demonstrations choose alone, as round 0's
+            # (train --append's default), unless the plan reselects over everything
+            choose_from="all" if plan.reselect_view and appended else "files",
+            validate_apart=bool(appended) and plan.validation == "apart",
+            validation_fraction=0.0 if plan.validation == "none" else TrainRequest.validation_fraction,
+            # the newest interventions train, the oldest are held out to choose the seed
+            append_newest_first=bool(appended),
+            base_share=plan.base_share if appended else None,
+            known_inputs=plan.known_inputs if appended and plan.known_inputs != "keep" else None,
+            known_radius=plan.known_radius,
+            start_from=str(deployed) if warm else None,
         )
+        trained = run_training(request, progress=False, verb="scoutctl experiment improve")
         region_check = changed_world_check if n and plan.region_check_runs else None
         limit_m = plan.forget_limit * base_check_error if plan.forget_limit and base_check_error else None
         seed_check = check_seeds(plan, trained, model, original_task_runs, region_check, limit_m)
@@ -533,6 +533,16 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
         if n == 0:
             base_check_error = check_error
         deploy = deployment(plan.forget_limit, base_check_error, check_error) if n else {"deployed": True}
+        warm_fallback = None
+        if warm and not deploy["deployed"]:
+            # the warm seeds forgot alike: retrain afresh, whose seeds differ more, and judge that
+            warm_fallback = {"warm_check_error_m": check_error, "warm_why": deploy["why"]}
+            trained = run_training(
+                replace(request, start_from=None, force=True), progress=False, verb="scoutctl experiment improve"
+            )
+            seed_check = check_seeds(plan, trained, model, original_task_runs, region_check, limit_m)
+            check_error = checked_error(seed_check)
+            deploy = deployment(plan.forget_limit, base_check_error, check_error)
         if deploy["deployed"]:
             deployed = model
         else:
@@ -560,6 +570,7 @@ def run_improve(plan: ImprovePlan, out: Path, *, listeners: Listeners | None = N
             validation_split=trained.trained.split,
             seed_kept=seed_check["kept"],
             seed_check=seed_check,
+            warm_fallback=warm_fallback,
             # whether the base demonstrations were weighted up to the plan's share of the loss
             loss_weighted=bool(trained.trained.settings.get("loss_weighted")),
             # the intervention steps at the base's inputs, and what became of them (None: not judged)
@@ -1009,6 +1020,9 @@ def deployment_lines(report: dict) -> list[str]:
             )
         else:
             lines.append(f"- round {r['round']}: deployed ({deploy.get('why', 'no limit')})")
+        if r.get("warm_fallback"):
+            why = r["warm_fallback"]["warm_why"]
+            lines[-1] += f"; retrained afresh, since the warm-started retraining was held back ({why})"
     rule = (
         f"A retraining runs only when its kept seed drives the original task's check runs within {limit:g} x "
         "round 0's error there (`--forget-limit`); otherwise the round runs the model deployed before it."

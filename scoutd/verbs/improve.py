@@ -128,7 +128,8 @@ def add_improve_options(p: argparse.ArgumentParser) -> None:
         action="store_true",
         default=None,
         help="every retraining's seeds start from the network the robot runs (its weights, re-expressed for the "
-        "new training set's input scaling) instead of afresh (default: afresh)",
+        "new training set's input scaling) instead of afresh; one the forget limit holds back is retrained afresh "
+        "(default: afresh; measured worse: its retrainings touched the wall in 2 of 7 hallway-narrowing loops)",
     )
     g.add_argument(
         "--known-inputs",

@@ -15,6 +15,23 @@ from scoutd.jobs.improve import GOALS, IMPROVE_WORLDS, ChangedRegion
 from sim_backend.world import World
 
 
+def refuse_the_first_deployment(monkeypatch) -> list[int]:
+    """The loop's deployment verdicts, with the first (round 1's) refused and every later one
+    deployed; returns the list the verdicts are counted in."""
+    from scoutd.jobs import improve
+
+    verdicts: list[int] = []
+
+    def verdict(limit, base_m, error_m):
+        verdicts.append(1)
+        if len(verdicts) == 1:
+            return {"deployed": False, "why": "refused by the test"}
+        return {"deployed": True, "why": "no forget limit"}
+
+    monkeypatch.setattr(improve, "deployment", verdict)
+    return verdicts
+
+
 def test_the_changed_region_comes_from_the_world_files():
     base = World.load("straight-wall")
     wall_end = ChangedRegion(World.load("wall-end-round"), base)
@@ -157,6 +174,23 @@ def test_with_warm_start_each_retraining_starts_from_the_network_the_robot_ran(t
     }
     # it scales by its own set (round 0's weights re-expressed), which holds round 0's hand-overs
     assert not np.allclose(second["normalisation"]["input_std"], first["normalisation"]["input_std"])
+
+
+def test_a_warm_retraining_the_forget_limit_holds_back_is_retrained_afresh(tmp_path, run_cli, monkeypatch):
+    from scoutd.learning.bundle import load_bundle
+
+    verdicts = refuse_the_first_deployment(monkeypatch)
+    out = tmp_path / "improve"
+    code, stdout, err = run_cli(
+        "experiment", "improve", "--quick", "--rounds", "1", "--warm-start", "--json", "--out", out
+    )
+    assert code == 0, err
+    zero, one = json.loads(stdout)["rounds"]
+    assert len(verdicts) == 2  # the warm retraining, then the one afresh
+    assert zero["warm_fallback"] is None and one["warm_fallback"]["warm_why"] == "refused by the test"
+    assert one["deployment"]["deployed"] and one["model"] == one["trained_model"]
+    assert "started_from" not in load_bundle(one["model"])["training"]["settings"]  # afresh
+    assert "retrained afresh" in (out / "report.md").read_text()
 
 
 def test_the_known_inputs_rule_is_on_by_default_and_a_parameter_of_the_loop():
@@ -562,17 +596,7 @@ def test_validation_none_trains_on_every_step_since_the_seed_check_chooses_the_s
 def test_a_round_not_deployed_gathers_new_hand_overs_instead_of_repeating_the_old(tmp_path, run_cli, monkeypatch):
     """Its scored runs repeat the round before it step for step (same model, same seeds): their
     hand-overs go apart, and runs on new seeds record what the next retraining learns from."""
-    from scoutd.jobs import improve
-
-    calls = []
-
-    def refuse_round_one(limit, base_m, error_m):
-        calls.append(1)
-        if len(calls) == 1:
-            return {"deployed": False, "why": "refused by the test"}
-        return {"deployed": True, "why": "no forget limit"}
-
-    monkeypatch.setattr(improve, "deployment", refuse_round_one)
+    refuse_the_first_deployment(monkeypatch)
     out = tmp_path / "improve"
     code, stdout, err = run_cli("experiment", "improve", "--quick", "--rounds", "2", "--json", "--out", out)
     assert code == 0, err
