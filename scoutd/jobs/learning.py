@@ -301,7 +301,8 @@ class TrainRequest(SelectionRequest):
     #: something else chooses the seed kept (the improve loop's seed check). Not on the command line.
     validation_fraction: float = 0.2
     #: A model bundle every seed's network starts from (its weights, re-expressed for this set's
-    #: input scaling) instead of afresh; None: afresh. The improve loop's ``--warm-start``. Not on the command line.
+    #: input scaling) instead of afresh; None: afresh. The improve loop's ``--warm-start``. Not on
+    #: the command line.
     start_from: str | None = None
     force: bool = False
     exclude_interrupted: bool = False

@@ -353,8 +353,8 @@ def train(
     ``start_from`` (a loaded bundle): every seed's network starts from its weights, re-expressed
     for this training set's own input and command scaling (``rescale_weights``), so training
     begins from the network it holds driving exactly as it did; the seeds then differ only in the
-    order of the batches. Its inputs,
-    layers and activation must be this training's (``check_start``).
+    order of the batches. Its inputs, layers and activation must be this training's
+    (``check_start``).
 
     Raises:
         LearningError: unknown selection, missing labels for "truth", a selection result from
