@@ -670,15 +670,18 @@ def pick_seed(
 def region_asks(run, region: ChangedRegion) -> int:
     """One check run's requests for help in the changed region: its alerts there and its
     contacts there (a contact is a request for help in the loop)."""
-    alerts, contacts = _in_region(run.trace, region)
-    return alerts + contacts
+    trace = run.trace
+    return _alerts_in_region(trace, region) + int((trace.presses() & region.mask(_truth_xy(trace))).sum())
 
 
-def _in_region(trace, region: ChangedRegion) -> tuple[int, int]:
-    """A run's alerts whose true pose lies in the changed region, and its bumper presses there."""
-    xy = np.asarray([p[:2] for p in trace.truth], dtype=float).reshape(-1, 2)
-    alerts = sum(1 for a in trace.alerts if a["true_pose"] and region.contains(*a["true_pose"][:2]))
-    return alerts, int((trace.presses() & region.mask(xy)).sum())
+def _truth_xy(trace) -> np.ndarray:
+    """(T, 2) true position per step, metres."""
+    return np.asarray([p[:2] for p in trace.truth], dtype=float).reshape(-1, 2)
+
+
+def _alerts_in_region(trace, region: ChangedRegion) -> int:
+    """A run's alerts whose true pose lies in the changed region."""
+    return sum(1 for a in trace.alerts if a["true_pose"] and region.contains(*a["true_pose"][:2]))
 
 
 def check_seeds(
@@ -738,15 +741,14 @@ def check_seeds(
 def _run_figures(run, region: ChangedRegion, world) -> dict[str, Any]:
     """What one run in the test world measured: per state, where the network drove."""
     trace = run.trace
-    xy = np.asarray([p[:2] for p in trace.truth], dtype=float).reshape(-1, 2)
+    xy = _truth_xy(trace)
     by_person = np.asarray(trace.by_person, dtype=bool)
     network = ~by_person
     inside = region.mask(xy)
     press = trace.presses()
     error = np.array([world.distance_to_ideal_path(TASK, x, y) for x, y in xy])
-    alerts_inside, presses_inside = _in_region(trace, region)
     return {
-        "alerts_changed_region": alerts_inside,
+        "alerts_changed_region": _alerts_in_region(trace, region),
         "alerts_total": len(trace.alerts),
         "alert_kinds": [a["kind"] for a in trace.alerts],
         "interventions": len(run.interventions),
@@ -761,7 +763,7 @@ def _run_figures(run, region: ChangedRegion, world) -> dict[str, Any]:
         "error_network": error[network],
         "network_steps_changed_region": int((inside & network).sum()),
         "person_steps_changed_region": int((inside & by_person).sum()),
-        "collisions_changed_region": presses_inside,
+        "collisions_changed_region": int((press & inside).sum()),
         "collisions_total": int(press.sum()),
         "collisions_network": int((press & network).sum()),
     }

@@ -295,12 +295,14 @@ def rescale_weights(
     layers = [
         (np.array(layer["weight"], dtype=np.float64), np.array(layer["bias"], dtype=np.float64)) for layer in weights
     ]
-    x_mean, x_std, y_mean, y_std = (
-        np.asarray(scaling[k], dtype=np.float64) for k in ("input_mean", "input_std", "output_mean", "output_std")
-    )
-    new_x_mean, new_x_std, new_y_mean, new_y_std = (
-        np.asarray(new_scaling[k], dtype=np.float64) for k in ("input_mean", "input_std", "output_mean", "output_std")
-    )
+
+    def unpacked(given: Mapping[str, Any]) -> tuple[np.ndarray, ...]:
+        return tuple(
+            np.asarray(given[k], dtype=np.float64) for k in ("input_mean", "input_std", "output_mean", "output_std")
+        )
+
+    x_mean, x_std, y_mean, y_std = unpacked(scaling)
+    new_x_mean, new_x_std, new_y_mean, new_y_std = unpacked(new_scaling)
     weight, bias = layers[0]
     # W (x - m) / s + b with x = s' z + m'  =  (W s'/s) z + W (m' - m) / s + b
     layers[0] = (weight * (new_x_std / x_std), bias + weight @ ((new_x_mean - x_mean) / x_std))
