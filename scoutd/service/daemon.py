@@ -29,7 +29,7 @@ import queue
 import signal
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -39,7 +39,7 @@ from scoutd.jobs.demo import DemoRequest
 from scoutd.jobs.events import CallbackListener, JobEvent, Listeners
 from scoutd.jobs.learning import TrainRequest
 from scoutd.jobs.policy_run import RunRequest, installed_model
-from scoutd.jobs.request import RequestError
+from scoutd.jobs.request import JobRequest, RequestError
 from scoutd.runtime.loop import (
     ConnectSettings,
     ControlLoop,
@@ -68,6 +68,33 @@ MODES = ("idle", "demo", "run", "intervention")
 SOCKET_TELEOP_HOLD_S = 0.3
 #: Tick events to subscribers at most this often (safety and monitor events go out at once).
 TICK_EVENT_PERIOD_S = 0.5
+
+
+#: The episode-control presses a ``teleop`` message may carry (drivers.joystick.JoystickInput).
+TELEOP_BUTTONS = ("next", "rerecord", "stop")
+
+
+@dataclass(frozen=True)
+class TeleopMessage(JobRequest):
+    """The args of the socket's ``teleop``: sticks in -1..1, the deadman and turbo as JSON
+    booleans (a string ``"false"`` is refused, never read as held), episode presses by name."""
+
+    forward: float = 0.0
+    turn: float = 0.0
+    deadman: bool = False
+    turbo: bool = False
+    buttons: tuple[str, ...] = field(default_factory=tuple)
+
+    def validate(self) -> None:
+        for name in ("forward", "turn"):
+            if not -1.0 <= getattr(self, name) <= 1.0:
+                raise RequestError(name, f"must be a stick position from -1 to 1, got {getattr(self, name)!r}")
+        unknown = sorted(set(self.buttons) - set(TELEOP_BUTTONS))
+        if unknown:
+            raise RequestError("buttons", f"unknown {', '.join(unknown)}; use {', '.join(TELEOP_BUTTONS)}")
+
+    def joystick(self) -> JoystickInput:
+        return JoystickInput(self.forward, self.turn, self.deadman, self.turbo, frozenset(self.buttons), True)
 
 
 class SocketTeleopSource:
@@ -247,6 +274,13 @@ class Daemon:
             loop_thread.start()
             while loop_thread.is_alive():
                 loop_thread.join(0.2)
+                if not self.server.running and not self._shutdown.is_set():
+                    # Nobody could stop the robot any more: stop it, and exit for systemd to restart.
+                    why = repr(self.server.failure) if self.server.failure else "it stopped serving"
+                    log.error(kv(event="control_server_failed", error=why, action="robot stopped, daemon exits"))
+                    self._stop("the daemon: its control socket failed")
+                    self.exit_code = 1
+                    self.request_shutdown()
                 if self._shutdown.is_set():
                     loop_thread.join(10.0)
                     break
@@ -652,15 +686,13 @@ class Daemon:
         return [{k: v for k, v in e.items() if k != "sensor_history"} for e in entries]
 
     def _h_teleop(self, args: dict, peer: PeerInfo) -> dict:
-        js = JoystickInput(
-            float(args.get("forward", 0.0)),
-            float(args.get("turn", 0.0)),
-            bool(args.get("deadman", False)),
-            bool(args.get("turbo", False)),
-            frozenset(args.get("buttons", ())),
-            True,
-        )
-        self._teleop.push(js)
+        try:
+            message = TeleopMessage.from_json(args)
+        except RequestError:
+            # a message no stick could send: the robot stops, as if the stick were let go
+            self._teleop.push(JoystickInput(0.0, 0.0, False, False, frozenset(), True))
+            raise
+        self._teleop.push(message.joystick())
         return {"ok": True}
 
     def _seat_changed(self, holder: PeerInfo | None, reason: str) -> None:

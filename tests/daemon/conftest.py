@@ -242,6 +242,21 @@ signal.signal(signal.SIGUSR1, _ahead)
 signal.signal(signal.SIGUSR2, _back)
 """
 
+#: SIGUSR1 breaks the control socket's I/O thread at its next wake-up, outside any one client:
+#: a bug the per-client guard cannot contain (the daemon must stop the robot and exit).
+SERVER_BREAK_HOOK = """
+import signal
+from scoutd.service import control_socket as _cs
+_broken = [False]
+signal.signal(signal.SIGUSR1, lambda *_: _broken.__setitem__(0, True))
+_flush_dirty = _cs.ControlServer._flush_dirty
+def _breaking_flush_dirty(self):
+    if _broken[0]:
+        raise RuntimeError("the control server's I/O thread broke (test hook)")
+    return _flush_dirty(self)
+_cs.ControlServer._flush_dirty = _breaking_flush_dirty
+"""
+
 _RUN_DAEMON = "\nimport sys\nfrom scoutd.service.daemon import main\nsys.exit(main())\n"
 
 

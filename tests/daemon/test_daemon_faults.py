@@ -32,8 +32,10 @@ from daemon_rig import (
     CLOCK_STEP_HOOK,
     FREEZE_HOOK,
     REPO,
+    SERVER_BREAK_HOOK,
     TELEOP_PERIOD_S,
     WAIT_S,
+    Seat,
     deceleration_s,
     request,
     scoutctl,
@@ -160,7 +162,21 @@ def check_wire_values(rig, config) -> list[tuple[float, int, int]]:
     return vms
 
 
-def test_row3_non_finite_and_absurd_teleop_from_the_socket_never_reach_the_wire(rig):
+#: Sticks no joystick sends, each with the field its refusal names. ``"deadman": "false"`` once
+#: drove the robot at full stick: a non-empty string read as a held deadman.
+MISTYPED_STICKS = [
+    (b'{"forward": 1.0, "deadman": "false"}', "deadman"),
+    (b'{"forward": "0.5", "deadman": true}', "forward"),
+    (b'{"forward": true, "deadman": true}', "forward"),
+    (b'{"forward": 1.0, "deadman": true, "turbo": "no"}', "turbo"),
+    (b'{"forward": 1.0, "deadman": true, "buttons": "abc"}', "buttons"),
+    (b'{"forward": 1.0, "deadman": true, "buttons": 5}', "buttons"),
+    (b'{"forward": 1.0, "deadman": true, "buttons": ["fire"]}', "buttons"),
+    (b'{"forward": 1.0, "deadman": true, "bogus": 1}', "bogus"),
+]
+
+
+def test_row3_non_finite_absurd_or_mistyped_teleop_from_the_socket_is_refused_and_never_moves_the_robot(rig):
     config = settings(rig)
     daemon = rig.start_daemon()
     raw = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -174,18 +190,25 @@ def test_row3_non_finite_and_absurd_teleop_from_the_socket_never_reach_the_wire(
 
     assert call(b'{"id": 0, "cmd": "seat", "args": {"action": "acquire"}}')["ok"]
     start_s = time.monotonic()
-    answers = []
-    for n, stick in enumerate(NON_FINITE_STICKS * 3):
-        args = stick[:-1] + b', "deadman": true, "turbo": true}'
-        answers.append(call(b'{"id": %d, "cmd": "teleop", "args": %s}' % (n + 1, args)))
+    sticks = [(stick[:-1] + b', "deadman": true, "turbo": true}', "(forward|turn)") for stick in NON_FINITE_STICKS]
+    for n, (args, field) in enumerate((sticks + MISTYPED_STICKS) * 2):
+        answer = call(b'{"id": %d, "cmd": "teleop", "args": %s}' % (n + 1, args))
+        assert answer["ok"] is False and re.match(f"teleop failed: {field}: ", answer["error"]), (args, answer)
+        time.sleep(TELEOP_PERIOD_S)
+    refused_s = time.monotonic()
+    # the refusals are of the messages, not of the driver: a real stick still drives
+    for n in range(6):
+        assert call(b'{"id": %d, "cmd": "teleop", "args": {"forward": 0.5, "deadman": true}}' % (100 + n))["ok"]
         time.sleep(TELEOP_PERIOD_S)
     raw.close()
-    assert all(a["ok"] for a in answers), answers  # accepted as sticks, then made harmless
     vms = check_wire_values(rig, config)
-    assert any(v[1] or v[2] for v in rig.wire.vms(since_s=start_s))  # the finite extremes did drive
+    moved = rig.wire.moving_vms(since_s=start_s, until_s=refused_s)
+    assert moved == [], moved[:3]
+    assert rig.wire.moving_vms(since_s=refused_s)
     assert daemon.alive() and request(rig.socket_path, "status")["loop"]["link_errors"] == 0
     print(
-        f"\nrow 3 (teleop): {len(vms)} VM commands on the wire, largest |speed| "
+        f"\nrow 3 (teleop): {2 * (len(sticks) + len(MISTYPED_STICKS))} bad sticks refused, 0 wheel commands "
+        f"while they came; {len(vms)} VM commands in all, largest |speed| "
         f"{max(max(abs(v[1]), abs(v[2])) for v in vms)} (limit {config.safety.max_wheel_speed}), 0 bad values"
     )
 
@@ -482,6 +505,26 @@ def test_row14_the_unit_restarts_on_watchdog_failure_and_stop_robot_really_stops
     assert wait_for(lambda: wheels_at_rest(rig.emulator))
     assert rig.emulator.controller.counters.watchdog_expiries == expiries  # stopped by the command
     print(f"\nrow 14: stop-robot sent {kinds}; {done.stdout.strip()}")
+
+
+def test_a_control_socket_that_stops_serving_stops_the_robot_and_the_daemon_exits_for_a_restart(rig):
+    """Nobody could send stop any more: the daemon must not run on, unreachable, with the robot
+    moving (a user's probe once left it so); it stops the robot and exits 1 for systemd."""
+    daemon = rig.start_daemon(hook=SERVER_BREAK_HOOK)
+    seat = Seat(rig.socket_path)
+    seat.hold(0.5)
+    assert wait_for(lambda: rig.wire.moving_vms())
+    daemon.signal(signal.SIGUSR1)
+    broken_s = time.monotonic()
+    assert wait_for(lambda: not daemon.alive(), 10.0 + WAIT_S)
+    seat.close()
+    assert daemon.popen.returncode == 1
+    log = daemon.log()
+    assert "event=control_server_failed" in log and "robot stopped, daemon exits" in log
+    last = rig.wire.vms(since_s=broken_s)[-1]
+    assert last[1:] == (0, 0) and wait_for(lambda: wheels_at_rest(rig.emulator))
+    assert not os.path.exists(rig.socket_path)
+    print(f"\ncontrol socket broken: daemon exited 1 {time.monotonic() - broken_s:.2f} s later, wheels at rest")
 
 
 # ---------------------------------------------------------------------- row 15: no robot at start
