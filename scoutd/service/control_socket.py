@@ -226,6 +226,9 @@ class _Conn:
         self.subscribed = False
         self.in_flight = 0
         self.closed = False
+        #: Admitted over ``max_clients``: may only stop (and ping), so that stop is always served.
+        self.stop_only = False
+        self.close_when_sent = False  # a refusal is queued: close once it is on the wire
         self.overflowed = False  # fell too far behind: drop it on the I/O thread
         self.mask = selectors.EVENT_READ
 
@@ -257,6 +260,11 @@ class ControlServer:
     ``on_seat_change(holder_or_None, reason)`` is told, on the I/O thread, whenever the seat
     changes hands (the daemon stops the robot when its driver leaves).
 
+    Past ``max_clients`` a client is still admitted, to ``stop`` (and ``ping``) only: any
+    other request is answered ``busy`` and the connection closed; ``stop_only_clients`` such
+    places are kept, the oldest given up for a newcomer. Whatever goes wrong while serving one
+    client drops that client only. ``failure`` holds what stopped the I/O thread, if anything.
+
     ``start()`` raises ControlSocketError when the socket cannot be made safely or another
     daemon answers on ``path``. ``close()`` is idempotent and removes the socket file (if it
     is still the one we made).
@@ -277,6 +285,7 @@ class ControlServer:
         max_line_bytes: int = 64 * 1024,
         max_pending_out_bytes: int = 1024 * 1024,
         max_in_flight: int = 8,
+        stop_only_clients: int = 8,
     ) -> None:
         handlers = dict(handlers or {})
         if "stop" not in handlers:
@@ -303,6 +312,7 @@ class ControlServer:
         self.max_line_bytes = max_line_bytes
         self.max_pending_out_bytes = max_pending_out_bytes
         self.max_in_flight = max_in_flight
+        self.stop_only_clients = stop_only_clients
         self._workers = workers
         self._inode: tuple[int, int] | None = None
         self._serving: _Serving | None = None
@@ -511,17 +521,25 @@ class ControlServer:
                     elif key.data == "wake":
                         self._drain_wake()
                     else:
-                        conn: _Conn = key.data
-                        if mask & selectors.EVENT_READ and not conn.closed:
-                            self._read(conn)
-                        if mask & selectors.EVENT_WRITE and not conn.closed:
-                            self._flush(conn)
+                        self._serve_conn(key.data, mask)
                 self._flush_dirty()
         except Exception as exc:
             self.failure = exc
             log.exception(kv(event="control_server_crashed", error=f"{type(exc).__name__}: {exc}"))
         finally:
             self._teardown()
+
+    def _serve_conn(self, conn: _Conn, mask: int) -> None:
+        """One client's turn: whatever goes wrong with it drops that client, never the server
+        (a ``stop`` from the others must still be heard)."""
+        try:
+            if mask & selectors.EVENT_READ and not conn.closed:
+                self._read(conn)
+            if mask & selectors.EVENT_WRITE and not conn.closed:
+                self._flush(conn)
+        except Exception as exc:
+            log.exception(kv(event="control_client_failed", client=conn.peer.client_id, error=f"{type(exc).__name__}"))
+            self._drop(conn, f"{type(exc).__name__} while serving it")
 
     def _teardown(self) -> None:
         for conn in list(self._conns.values()):
@@ -581,15 +599,17 @@ class ControlServer:
             log.warning(kv(event="control_refused", pid=pid, uid=uid, gid=gid, group=self.group or ""))
             self._send_and_close(sock, _error_line(None, refusal_message(uid, self.group), "permission_denied"))
             return
-        if len(self._conns) >= self.max_clients:
+        stop_only = len(self._conns) >= self.max_clients
+        if stop_only:
+            # Over the limit a client is still admitted, to stop the robot and nothing else
+            # (README: stop is always allowed); the oldest such client makes room when they fill.
             log.warning(kv(event="control_too_many_clients", pid=pid, uid=uid, limit=self.max_clients))
-            self._send_and_close(
-                sock,
-                _error_line(None, f"scoutd already serves {self.max_clients} clients; close one and try again", "busy"),
-            )
-            return
+            extra = [c for c in self._conns.values() if c.stop_only]
+            if len(extra) >= self.stop_only_clients:
+                self._drop(extra[0], "its stop-only place was needed")
         sock.setblocking(False)
         conn = _Conn(sock, peer)
+        conn.stop_only = stop_only
         with self._lock:
             self._conns[peer.client_id] = conn
         self._io.selector.register(sock, selectors.EVENT_READ, conn)
@@ -672,6 +692,11 @@ class ControlServer:
                 f'malformed JSON ({exc}); send one JSON object per line, e.g. {{"id": 1, "cmd": "ping"}}',
                 "bad_request",
             )
+        except RecursionError:
+            self.bad_requests += 1
+            return _error_line(
+                None, "JSON nested too deeply; a request is a flat object of id, cmd and args", "bad_request"
+            )
         if not isinstance(message, dict):
             self.bad_requests += 1
             return _error_line(None, 'a request must be a JSON object, e.g. {"id": 1, "cmd": "ping"}', "bad_request")
@@ -700,6 +725,17 @@ class ControlServer:
             self._run_inline(conn, request, self.handlers["stop"])
         elif cmd == "ping":
             self._respond(conn, request.id, self._ping(conn))
+        elif conn.stop_only:
+            conn.close_when_sent = True
+            self._queue(
+                conn,
+                _error_line(
+                    request.id,
+                    f"scoutd already serves {self.max_clients} clients; close one and try again "
+                    "(stop is served even so)",
+                    "busy",
+                ),
+            )
         elif cmd == "subscribe":
             conn.subscribed = True
             self._respond(conn, request.id, {"subscribed": True})
@@ -894,6 +930,9 @@ class ControlServer:
             return
         if error is not None:
             self._drop(conn, error)
+            return
+        if conn.close_when_sent and not pending:
+            self._drop(conn, "refused")
             return
         want = selectors.EVENT_READ | (selectors.EVENT_WRITE if pending else 0)
         if want != conn.mask:

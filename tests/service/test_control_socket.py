@@ -192,6 +192,62 @@ def test_malformed_json_gets_an_error_and_the_connection_survives(server):
     raw.close()
 
 
+def test_json_nested_too_deeply_is_a_bad_request_and_the_server_lives(server):
+    """Found by a user's probe: one 60 KB line of nested lists raised RecursionError in the
+    I/O thread, which closed the socket while the daemon ran on, unreachable for stop."""
+    raw = Raw(server.path)
+    raw.send(b'{"id": 1, "cmd": "ping", "args": {"a": ' + b"[" * 30_000 + b"]" * 30_000 + b"}}\n")
+    answer = raw.line()
+    assert answer["code"] == "bad_request" and "nested too deeply" in answer["error"]
+    raw.send(b'{"id": 2, "cmd": "echo", "args": {"still": "here"}}\n')
+    assert raw.line() == {"id": 2, "ok": True, "result": {"still": "here"}}
+    raw.close()
+    assert server.running and server.failure is None
+
+
+def test_a_client_that_breaks_the_server_is_dropped_alone(server, daemon, monkeypatch):
+    parse = server._parse
+
+    def fragile(line):
+        if b"poison" in line:
+            raise MemoryError("a request the server did not foresee")
+        return parse(line)
+
+    monkeypatch.setattr(server, "_parse", fragile)
+    with client(server) as other:
+        raw = Raw(server.path)
+        raw.send(b'{"cmd": "echo", "args": {"x": "poison"}}\n')
+        assert raw.file.readline() == b""  # that client is closed ...
+        raw.close()
+        assert other.request("stop") == {"stopped": True}  # ... and the others are still served
+    assert server.running and server.failure is None
+
+
+def test_stop_is_served_past_the_client_limit_and_nothing_else_is(tmp_path, daemon):
+    with ControlServer(
+        str(tmp_path / "c.sock"), daemon.handlers(), group=OWN_GROUP, max_clients=2, stop_only_clients=2
+    ) as srv:
+        held = [client(srv), client(srv)]
+        assert all(c.request("echo", n=1) == {"n": 1} for c in held)  # the two places are taken
+        with client(srv) as late:
+            assert late.request("stop") == {"stopped": True}
+            assert late.request("ping")["daemon_pid"] == os.getpid()
+            with pytest.raises(RequestFailedError, match="already serves 2 clients.*stop is served") as info:
+                late.request("status")
+            assert info.value.code == "busy"
+        # the stop-only places are few and the oldest is given up for a newcomer
+        idle = [Raw(srv.path) for _ in range(2)]
+        with client(srv) as newest:
+            assert newest.request("stop") == {"stopped": True}
+        assert idle[0].file.readline() == b""
+        for raw in idle:
+            raw.close()
+        assert all(c.request("echo", n=2) == {"n": 2} for c in held)  # the admitted ones never noticed
+        for c in held:
+            c.close()
+        assert daemon.stops == 2
+
+
 def test_over_long_line_is_refused_and_the_connection_survives(tmp_path, daemon):
     with ControlServer(str(tmp_path / "c.sock"), daemon.handlers(), group=OWN_GROUP, max_line_bytes=1024) as srv:
         raw = Raw(srv.path)
