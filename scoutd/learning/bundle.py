@@ -28,8 +28,9 @@ import numpy as np
 
 from scoutd.durable import atomic_write
 from scoutd.learning.dataset import SONAR_COUNT
-from scoutd.learning.errors import BundleError
+from scoutd.learning.errors import BundleError, LearningError
 from scoutd.learning.model import OUTPUT_NAMES, Policy
+from scoutd.learning.views import make_view
 from scoutd.version import software_version
 
 if TYPE_CHECKING:  # training types: importing them at run time would pull in torch
@@ -268,6 +269,35 @@ def _validate(bundle, where: str) -> None:
         raise BundleError(f"{where}: characteristic vector and key sensors differ in length")
     if len(bundle["key_sensor_names"]) != len(bundle["key_sensor_indices"]):
         raise BundleError(f"{where}: key sensor names and indices differ in length; retrain")
+    _validate_inputs(bundle, where)
+
+
+def _validate_inputs(bundle: dict, where: str) -> None:
+    """What the network reads must exist on this robot, and its scaling must divide: a bundle
+    that passes here never fails on its first reading (a sonar 99, a zero spread)."""
+    base = bundle["base_sonars"]
+    if not all(_is_index(i, SONAR_COUNT) for i in base):
+        raise BundleError(f"{where}: base sonars {base} name sonars outside 0-{SONAR_COUNT - 1}; retrain")
+    try:
+        view = make_view(bundle["input_view"])
+    except LearningError as exc:
+        raise BundleError(f"{where}: {exc}; retrain with this software") from None
+    keys = bundle["key_sensor_indices"]
+    if not all(_is_index(i, len(view.sensor_names)) for i in keys):
+        raise BundleError(
+            f"{where}: key sensor indices {keys} are outside the {view.name!r} view's "
+            f"{len(view.sensor_names)} sensors; retrain"
+        )
+    norm = bundle["normalisation"]
+    for key in ("input_mean", "input_std", "output_mean", "output_std"):
+        value = norm[key]
+        if not np.isfinite(value).all() or (key.endswith("_std") and not (value > 0).all()):
+            kind = "finite and above 0" if key.endswith("_std") else "finite"
+            raise BundleError(f"{where}: normalisation {key} must be {kind}; the bundle is corrupt, retrain")
+
+
+def _is_index(value, count: int) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < count
 
 
 def _numpy_tree(value):
@@ -312,7 +342,7 @@ def _load_safetensors(data: bytes, where: str) -> dict:
         # The header is JSON after an 8-byte little-endian length: safetensors.numpy.load gives
         # the tensors only, so the metadata is read from the header here.
         header = json.loads(data[8 : 8 + header_len])
-    except (SafetensorError, ValueError, UnicodeDecodeError) as exc:
+    except (SafetensorError, ValueError, UnicodeDecodeError, RecursionError) as exc:
         if BUNDLE_FORMAT.encode() in data[8 : 8 + min(header_len, 1 << 20)]:
             raise BundleError(
                 f"{where}: the model bundle is torn (the file ends before its last part: an "
@@ -326,7 +356,7 @@ def _load_safetensors(data: bytes, where: str) -> dict:
         )
     try:
         rest = json.loads(text)
-    except ValueError as exc:
+    except (ValueError, RecursionError) as exc:
         raise BundleError(f"{where}: the bundle's metadata is not valid JSON; the file is corrupt, retrain") from exc
     if not isinstance(rest, dict) or rest.get("format") != BUNDLE_FORMAT:
         raise BundleError(f"{where}: not a superscout policy bundle; train one with `scoutctl train`")
@@ -356,7 +386,13 @@ def load_bundle(path: str | os.PathLike) -> dict:
         bundle, file_format = _load_torch_legacy(path, where), TORCH_LEGACY
     else:
         bundle, file_format = _load_safetensors(data, where), SAFETENSORS
-    _validate(bundle, where)
+    try:
+        _validate(bundle, where)
+    except (TypeError, AttributeError, KeyError, ValueError) as exc:
+        if isinstance(exc, BundleError):
+            raise
+        # hand-edited metadata: a field of the wrong kind (a number where a list goes)
+        raise BundleError(f"{where}: the bundle's fields are of the wrong kind ({exc}); retrain") from None
     bundle["file_format"] = file_format
     return bundle
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -340,6 +341,43 @@ def test_mismatched_bundle_is_a_bundle_error(trained, demo_and_selection, tmp_pa
     write_bundle(tmp_path / "foreign.policy", {"format": "other", "weights": [], "normalisation": {}})
     with pytest.raises(BundleError, match="not a superscout policy bundle"):
         load_bundle(tmp_path / "foreign.policy")
+
+
+def test_a_bundle_that_reads_what_the_robot_lacks_or_cannot_scale_is_refused_on_load(
+    trained, demo_and_selection, tmp_path
+):
+    """Found by pushing hand-edited bundles over the fleet: they installed, then failed on the
+    first reading. Each is one BundleError on load, naming the file and the field."""
+    _, result = demo_and_selection
+    path = save_bundle(tmp_path / "wall.safetensors", trained, result)
+    zero_std = load_bundle(path)["normalisation"]["input_std"].copy()
+    zero_std[0] = 0.0
+    cases = {
+        "sonar99": (lambda b: b["base_sonars"].__setitem__(0, 99), "base sonars .* outside 0-15"),
+        "key99": (lambda b: b["key_sensor_indices"].__setitem__(0, 99), "key sensor indices .* outside"),
+        "keybool": (lambda b: b["key_sensor_indices"].__setitem__(0, True), "key sensor indices"),
+        "view": (lambda b: b.__setitem__("input_view", "sideways"), "unknown sensor view 'sideways'"),
+        "std0": (
+            lambda b: b["normalisation"].__setitem__("input_std", zero_std),
+            "input_std must be finite and above 0",
+        ),
+        "sizes": (lambda b: b.__setitem__("layer_sizes", 5), "fields are of the wrong kind"),
+    }
+    for name, (edit, message) in cases.items():
+        bundle = load_bundle(path)
+        edit(bundle)
+        write_bundle(tmp_path / f"{name}.safetensors", bundle)
+        with pytest.raises(BundleError, match=f"{name}.safetensors: .*{message}"):
+            load_bundle(tmp_path / f"{name}.safetensors")
+    from safetensors.numpy import load, save
+
+    data = path.read_bytes()
+    metadata = json.loads(data[8 : 8 + int.from_bytes(data[:8], "little")])["__metadata__"]
+    key, text = next(iter(metadata.items()))
+    deep = text.replace('"activation":', '"nested": ' + "[" * 100_000 + "]" * 100_000 + ', "activation":', 1)
+    (tmp_path / "deep.safetensors").write_bytes(save(load(data), metadata={key: deep}))
+    with pytest.raises(BundleError, match="deep.safetensors: the bundle's metadata is not valid JSON"):
+        load_bundle(tmp_path / "deep.safetensors")
 
 
 def test_nan_in_or_out_of_the_policy_is_a_policy_error(trained, demo_and_selection, tmp_path):
