@@ -72,6 +72,8 @@ def parse_twist(data: bytes) -> Twist:
         value = json.loads(data)
     except (UnicodeDecodeError, ValueError) as exc:
         raise TwistFormatError(f"not JSON ({exc})") from None
+    except RecursionError:
+        raise TwistFormatError("JSON nested too deeply for a Twist") from None
     if not isinstance(value, Mapping):
         raise TwistFormatError("not a JSON object with linear and angular")
     numbers = []

@@ -33,7 +33,10 @@ def test_speeds_are_clamped_like_a_gamepad_and_bad_messages_refused():
     assert teleop.poll(0.1, None).command == fast
     assert not teleop.offer(1, TWIST, "json", b'{"linear": {"x": "fast"}}')
     assert not teleop.offer(1, "std_msgs/String", "json", twist(0.1))
-    assert teleop.refused == 2
+    # nested past the JSON parser's depth: once a RecursionError in the server's callback
+    assert not teleop.offer(1, TWIST, "json", b"[" * 100_000 + b"]" * 100_000)
+    assert teleop.refused == 3
+    assert teleop.poll(0.2, None).command == fast  # refusals leave the last good stick as it was
 
 
 def test_one_seat_until_its_holder_leaves():
