@@ -18,6 +18,7 @@ from __future__ import annotations
 import collections
 import json
 import logging
+import re
 import secrets
 import threading
 import time
@@ -29,7 +30,7 @@ from firmware_proto.errors import ScoutError
 from scoutd.fleet import keys
 from scoutd.fleet.config import FleetSettings, open_session
 from scoutd.fleet.errors import FleetError
-from scoutd.fleet.transfer import CHUNK_BYTES, HashCache, PartialFile, read_chunk
+from scoutd.fleet.transfer import CHUNK_BYTES, PARTIAL_SUFFIX, HashCache, PartialFile, read_chunk
 from scoutd.learning.bundle import (
     BUNDLE_SUFFIX,
     check_bundle_against_robot,
@@ -58,7 +59,14 @@ CHANGE_FIELDS = ("mode", "safety", "model")
 HASH_AHEAD_PERIOD_S = 2.0
 #: An install that saw no chunk for this long is dropped (its partial is kept for a retry).
 UPLOAD_IDLE_S = 60.0
+#: A partial left by a dropped install is kept this long for a retry to resume, then removed.
+PARTIAL_KEEP_S = 24 * 3600.0
+#: The largest model an install accepts: a 9-6-2 bundle is a few kB, so this bounds what one
+#: offer may make the robot write, not any model one would train.
+MAX_MODEL_BYTES = 64 << 20
 JSON = "application/json"
+
+_SHA256 = re.compile(r"[0-9a-f]{64}")
 
 StatusProvider = Callable[[], Mapping[str, Any]]
 Command = Callable[[], str]
@@ -324,8 +332,8 @@ class FleetNode:
         if folder != "models" and path.suffix == ".mcap" and recording_in_progress(path):
             raise FleetError(f"{self.robot}: {name} is still being recorded; pull it when it is finished")
         params = query.parameters
-        offset = int(params.get("offset") or 0)
-        length = int(params.get("length") or CHUNK_BYTES)
+        offset = _count(params, "offset", 0)
+        length = _count(params, "length", CHUNK_BYTES)
         query.reply(keys.file_key(self.robot, folder, name), read_chunk(path, offset, length))
 
     def _answer_command(self, query) -> None:
@@ -346,11 +354,15 @@ class FleetNode:
         params = query.parameters
         step = params.get("step")
         if step == "begin":
-            reply = self._install_begin(json.loads(query.payload.to_bytes()) if query.payload else {})
+            try:
+                offer = json.loads(query.payload.to_bytes()) if query.payload else {}
+            except (ValueError, RecursionError):
+                offer = None
+            reply = self._install_begin(offer)
         elif step == "chunk":
             reply = self._install_chunk(
                 params.get("upload") or "",
-                int(params.get("offset") or 0),
+                _count(params, "offset", 0),
                 query.payload.to_bytes() if query.payload else b"",
             )
         elif step == "commit":
@@ -359,10 +371,24 @@ class FleetNode:
             raise FleetError(f"model install step {step!r}: one of begin, chunk, commit")
         query.reply(keys.robot_key(self.robot, keys.INSTALL), _json({"robot": self.robot, **reply}), encoding=JSON)
 
-    def _install_begin(self, offer: Mapping[str, Any]) -> dict:
+    def _install_begin(self, offer: Any) -> dict:
+        begins = "an install begins with a JSON object of the model's name, size (bytes) and sha256 (64 hex digits)"
+        if not isinstance(offer, Mapping):
+            return {"result": "refused", "reason": begins}
         name, size, digest = offer.get("name"), offer.get("size"), offer.get("sha256")
-        if not isinstance(name, str) or not isinstance(size, int) or not isinstance(digest, str) or len(digest) != 64:
-            return {"result": "refused", "reason": "an install begins with the model's name, size and sha256"}
+        if (
+            not isinstance(name, str)
+            or not isinstance(size, int)
+            or isinstance(size, bool)
+            or not isinstance(digest, str)
+            or not _SHA256.fullmatch(digest)
+        ):
+            return {"result": "refused", "reason": begins}
+        if not 0 < size <= MAX_MODEL_BYTES:
+            return {
+                "result": "refused",
+                "reason": f"{name}: {size} bytes; a model bundle is 1 byte to {MAX_MODEL_BYTES >> 20} MiB",
+            }
         if not name.endswith(BUNDLE_SUFFIX):
             return {"result": "refused", "reason": f"{name}: a model bundle's name ends in {BUNDLE_SUFFIX}"}
         keys.check_file_name(name)
@@ -377,6 +403,7 @@ class FleetNode:
                 "(it is never replaced: a running policy may use it); push it under another name",
             }
         self._drop_idle_uploads(also=final)
+        self._remove_old_partials()
         partial = PartialFile(final, size, digest)
         upload = secrets.token_hex(8)
         with self._uploads_lock:
@@ -409,9 +436,10 @@ class FleetNode:
 
         try:
             partial.complete(check)
-        except (BundleError, OutputRefusedError, FleetError) as exc:
+        except Exception as exc:  # noqa: BLE001 - whatever refuses it, no partial stays behind
             partial.abandon(keep=False)
-            reason = str(exc).replace(str(partial.path), name)
+            known = isinstance(exc, (BundleError, OutputRefusedError, FleetError))
+            reason = (str(exc) if known else f"{name}: {type(exc).__name__}: {exc}").replace(str(partial.path), name)
             log.warning("model install refused: %s", reason)
             return {"result": "refused", "reason": reason}
         log.info("model %s installed (sha256 %s)", name, partial.sha256)
@@ -420,6 +448,19 @@ class FleetNode:
             "reason": f"{name} stored in {self.layout.models}; used by the next run (scoutctl run --model {name})",
             "sha256": partial.sha256,
         }
+
+    def _remove_old_partials(self) -> None:
+        """Partials no install has touched for ``PARTIAL_KEEP_S``: no retry is coming for them."""
+        with self._uploads_lock:
+            active = {partial.path for partial, _ in self._uploads.values()}
+        cutoff = time.time() - PARTIAL_KEEP_S
+        for path in self.layout.models.glob(f".*{PARTIAL_SUFFIX}"):
+            try:
+                if path not in active and path.stat().st_mtime < cutoff:
+                    path.unlink()
+                    log.info("removed %s: a model install left it more than a day ago", path.name)
+            except OSError:
+                pass  # gone meanwhile, or not ours to remove: the next install looks again
 
     def _drop_idle_uploads(self, also: Path | None = None) -> None:
         """Close installs idle too long, and any earlier one of ``also`` (a retry resumes from
@@ -430,3 +471,13 @@ class FleetNode:
                 if now - seen > UPLOAD_IDLE_S or partial.final == also:
                     partial.abandon()
                     del self._uploads[upload]
+
+
+def _count(params: Mapping[str, str], name: str, default: int) -> int:
+    """A query parameter that counts bytes: a whole number, 0 or more."""
+    text = params.get(name)
+    if not text:
+        return default
+    if not str(text).isdigit():
+        raise FleetError(f"{name} must be a whole number of bytes, 0 or more, got {text!r}")
+    return int(text)

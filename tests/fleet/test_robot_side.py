@@ -113,3 +113,47 @@ def test_a_pull_goes_over_the_link_as_between_hosts_never_through_shared_memory(
         assert report.robots["scout-1"].fetched == [recording.name]
         assert (tmp_path / "pulled" / "scout-1" / recording.name).read_bytes() == data
         assert _shared_memory_mapped() == []
+
+
+def test_an_install_offer_that_no_workstation_sends_is_refused_with_what_an_offer_holds(tmp_path):
+    """Found by raw queries: a list, a 1 PB size or a sha256 of slashes reached the disk code."""
+    node = FleetNode(FleetSettings("scout-1"), tmp_path, idle_status)  # never started
+    good = {"name": "wall.safetensors", "size": 100, "sha256": hashlib.sha256(b"x").hexdigest()}
+    for offer, says in [
+        (None, "a JSON object"),
+        (["wall.safetensors", 100], "a JSON object"),
+        ({**good, "size": 10**15}, "a model bundle is 1 byte to 64 MiB"),
+        ({**good, "size": 0}, "a model bundle is 1 byte to 64 MiB"),
+        ({**good, "size": True}, "size (bytes)"),
+        ({**good, "sha256": "/" * 64}, "64 hex digits"),
+        ({**good, "sha256": good["sha256"].upper()}, "64 hex digits"),
+    ]:
+        reply = node._install_begin(offer)
+        assert reply["result"] == "refused" and says in reply["reason"], (offer, reply)
+    assert not list(tmp_path.rglob("*.part"))  # nothing was written for any of them
+    assert node._install_begin(good)["result"] == "ready"
+
+
+def test_a_commit_refused_for_any_reason_leaves_no_partial_and_old_partials_are_removed(tmp_path, monkeypatch):
+    from scoutd.fleet import robot
+
+    node = FleetNode(FleetSettings("scout-1"), tmp_path, idle_status)
+    models = tmp_path / "models"
+    models.mkdir()
+    old = models / ".gone.safetensors.0123456789abcdef.part"
+    old.write_bytes(b"left by an install that never came back")
+    os.utime(old, (1, 1))
+    data = b"not a bundle at all"
+    reply = node._install_begin(
+        {"name": "odd.safetensors", "size": len(data), "sha256": hashlib.sha256(data).hexdigest()}
+    )
+    assert not old.exists()  # more than a day old: no retry is coming for it
+    node._install_chunk(reply["upload"], 0, data)
+
+    def surprise(path):
+        raise RecursionError("maximum recursion depth exceeded")
+
+    monkeypatch.setattr(robot, "load_bundle", surprise)
+    done = node._install_commit(reply["upload"])
+    assert done["result"] == "refused" and "odd.safetensors: RecursionError" in done["reason"]
+    assert list(models.iterdir()) == []
