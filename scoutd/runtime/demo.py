@@ -168,8 +168,9 @@ class DemoSession:
         )
 
     def _run_phase(self, duration_s: float, episode: int, phase: str) -> str:
-        """Tick for ``duration_s``; returns why it ended: "time", "next", "rerecord", "stop",
-        "finished" (a scripted demonstrator reached the end of its path)."""
+        """Tick for ``duration_s``; returns why it ended: "time", "next", "rerecord", "stop" (the
+        person's stop press), "cancelled" (``cancel``, or the loop told to stop: an operator's
+        stop, SIGTERM), "finished" (a scripted demonstrator reached the end of its path)."""
         start = self.loop.clock.now()
         outcome = {"why": "time"}
 
@@ -177,7 +178,7 @@ class DemoSession:
             left = duration_s - (self.loop.clock.now() - start)
             self._status(tick, episode, max(0.0, left), phase)
             if self._cancel:
-                outcome["why"] = "stop"
+                outcome["why"] = "cancelled"
                 return True
             for word in ("stop", "rerecord", "next"):
                 if word in tick.control:
@@ -190,7 +191,7 @@ class DemoSession:
 
         self.loop.run(duration_s=duration_s, connect=False, until=until, shutdown=False)
         if self.loop.stopping:
-            outcome["why"] = "stop"
+            outcome["why"] = "cancelled"
         return outcome["why"]
 
     def run(self) -> list[EpisodeReport]:
@@ -226,13 +227,21 @@ class DemoSession:
                     self.reports.append(EpisodeReport(episode_id, "discarded", 0, 0.0))
                     log.info("event=episode_discarded episode=%d", episode_id)
                     continue
-                stats = self.listener.end()
+                # cut short from outside, the episode did not run its course (train
+                # --exclude-interrupted leaves it out); the person's own stop press ends it whole
+                status = "interrupted" if why == "cancelled" else "complete"
+                stats = self.listener.end(status)
                 self.reports.append(
-                    EpisodeReport(episode_id, "complete", stats.get("steps", 0), stats.get("duration_s", 0.0), stats)
+                    EpisodeReport(episode_id, status, stats.get("steps", 0), stats.get("duration_s", 0.0), stats)
                 )
-                log.info("event=episode_end episode=%d steps=%s", episode_id, stats.get("steps"))
+                log.info(
+                    "event=episode_%s episode=%d steps=%s",
+                    "end" if status == "complete" else status,
+                    episode_id,
+                    stats.get("steps"),
+                )
                 episode_index += 1
-                if why == "stop":
+                if why in ("stop", "cancelled"):
                     self.stopped_by_user = True
                     break
         except KeyboardInterrupt:

@@ -55,9 +55,10 @@ EPISODE_TOPIC = "/episode"
 
 COMMAND_SOURCES = ("human", "policy", "safety")
 EPISODE_PHASES = ("start", "end", "discarded")
-#: How an episode ended, in its "end" marker. "interrupted": cut short (Ctrl-C, the session
-#: closed under it); its steps are valid but it did not run its course. Files written before
-#: the field existed have no status: their ended episodes read as "complete".
+#: How an episode ended, in its "end" marker. "interrupted": cut short (Ctrl-C, an operator's
+#: stop, SIGTERM, the session closed under it); its steps are valid but it did not run its
+#: course. Files written before the field existed have no status: their ended episodes read as
+#: "complete".
 EPISODE_END_STATUSES = ("complete", "interrupted")
 
 _EPISODE_ID = {"type": ["integer", "null"]}

@@ -742,11 +742,12 @@ def test_row19_sigterm_at_full_rate_zero_speed_recorder_closed_stopping_exit_0(r
     recording = open_recording(path)
     assert not recording.torn and recording.torn_at is None and not recording.live
     [episode] = recording.episodes.values()
-    assert episode.status == "complete" and len(episode.steps) >= 5
+    # whole and closed, and marked as cut short: it did not run its course
+    assert episode.status == "interrupted" and len(episode.steps) >= 5
     assert max(max(abs(s["cmd"]["right"]), abs(s["cmd"]["left"])) for s in episode.steps) == top_speed
     print(
         f"\nrow 19: exit 0 {exited_s - term_s:.2f} s after SIGTERM (TimeoutStopSec {stop_s:g}); zero speed "
-        f"after {zero_at} in-flight commands at {top_speed}; recording complete with {len(episode.steps)} steps"
+        f"after {zero_at} in-flight commands at {top_speed}; recording closed, episode interrupted, {len(episode.steps)} steps"
     )
 
 

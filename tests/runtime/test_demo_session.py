@@ -214,3 +214,46 @@ def test_ctrl_c_mid_episode_marks_the_cut_episode_interrupted(tmp_path):
     # its steps are valid: kept by default, dropped on request
     assert load_demo_arrays([tmp_path / "c.mcap"]).steps == 32
     assert load_demo_arrays([tmp_path / "c.mcap"], exclude_cut_short=True).steps == 20
+
+
+class _PressAfter:
+    """A person who drives steadily and, ``ticks`` ticks into episode 2, either presses the
+    stop button (``press``) or has the session cancelled under them (an operator's stop)."""
+
+    def __init__(self, ticks: int, press: bool) -> None:
+        self.ticks, self.press = ticks, press
+        self.episode = -1
+        self.polls = 0
+        self.session: DemoSession | None = None
+
+    def restart(self):
+        self.episode += 1
+
+    def poll(self, now_s, state):
+        control: frozenset[str] = frozenset()
+        if self.episode == 1:
+            self.polls += 1
+            if self.polls == self.ticks:
+                if self.press:
+                    control = frozenset({"stop"})
+                else:
+                    self.session.cancel()
+        return SourceOutput(WheelCommand(30, 30, "human"), {"deadman": True}, {}, control=control)
+
+
+@pytest.mark.parametrize("press, status", [(True, "complete"), (False, "interrupted")])
+def test_an_episode_cancelled_from_outside_is_interrupted_and_the_persons_stop_ends_it_whole(tmp_path, press, status):
+    """Found by a user: an episode cut short by `scoutctl stop` or SIGTERM read as complete, so
+    `train --exclude-interrupted` kept it."""
+    robot = open_robot(sim_url("straight-wall", seed=3, link=f"demo-cancel-{press}"))
+    person = _PressAfter(12, press)
+    try:
+        loop = ControlLoop(robot.driver, SafetyLayer(), clock=robot.clock)
+        recorder = Recorder(tmp_path / "c.mcap", {}, clock=robot.clock.now)
+        session = person.session = DemoSession(loop, person, RecordingListener(recorder), DemoPlan(3, 2.0, 0.0))
+        session.run()
+    finally:
+        robot.close()
+    assert session.stopped_by_user and not session.interrupted
+    assert [r.status for r in session.reports] == ["complete", status]
+    assert [e.status for e in open_recording(tmp_path / "c.mcap").episodes.values()] == ["complete", status]
