@@ -237,7 +237,8 @@ class LiveView:
                 channel.close()
             raise LiveViewError(
                 f"cannot serve the live view on {self.address}:{self.requested_port} ({exc}); "
-                "choose another port ([live] port or --live ADDR:PORT) or stop what uses it"
+                "choose another port ([live] port or --live ADDR:PORT) or stop what uses it; under the "
+                "systemd unit, allow AF_INET and the address first (systemd/README.md, when to loosen it)"
             ) from exc
         self._thread = threading.Thread(target=self._publish_loop, name="scoutd-live", daemon=True)
         self._thread.start()

@@ -385,7 +385,8 @@ class ControlServer:
                             path=self.path,
                             group=self.group,
                             error=exc.strerror,
-                            hint=f"add the daemon's user to group {self.group} (SupplementaryGroups=)",
+                            hint=f"add the daemon's user to group {self.group} (SupplementaryGroups=); under a "
+                            "system call filter, allow @chown (systemd/scoutd.service does)",
                         )
                     )
             st = os.stat(self.path)

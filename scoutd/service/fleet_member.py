@@ -87,7 +87,14 @@ def join_fleet(
         node = FleetNode(settings_from_section(section), state_dir, status, commands={"stop": stop})
         node.start()
     except FleetError as exc:
-        log.error(kv(event="fleet_failed", error=str(exc), hint="the daemon runs on without the fleet"))
+        log.error(
+            kv(
+                event="fleet_failed",
+                error=str(exc),
+                hint="the daemon runs on without the fleet; under the systemd unit, allow AF_INET and the "
+                "fleet's addresses (systemd/README.md, when to loosen it)",
+            )
+        )
         return None
     log.info(kv(event="fleet_joined", robot=node.robot, listen=list(section.listen), connect=list(section.connect)))
     return node

@@ -747,7 +747,8 @@ def test_row19_sigterm_at_full_rate_zero_speed_recorder_closed_stopping_exit_0(r
     assert max(max(abs(s["cmd"]["right"]), abs(s["cmd"]["left"])) for s in episode.steps) == top_speed
     print(
         f"\nrow 19: exit 0 {exited_s - term_s:.2f} s after SIGTERM (TimeoutStopSec {stop_s:g}); zero speed "
-        f"after {zero_at} in-flight commands at {top_speed}; recording closed, episode interrupted, {len(episode.steps)} steps"
+        f"after {zero_at} in-flight commands at {top_speed}; recording closed, episode interrupted, "
+        f"{len(episode.steps)} steps"
     )
 
 

@@ -127,6 +127,33 @@ def test_service_user_and_sandbox(unit):
     assert service["IPAddressDeny"] == ["any"] and service["UMask"] == ["0027"]
 
 
+def syscall_group(name: str) -> set[str]:
+    """The system calls of ``@name`` as systemd-analyze lists them, nested groups expanded."""
+    done = subprocess.run(
+        [tool("systemd-analyze"), "syscall-filter", "--no-pager", name], capture_output=True, text=True, check=True
+    )
+    calls: set[str] = set()
+    for line in done.stdout.splitlines()[1:]:
+        word = line.strip()
+        if not word or word.startswith("#"):
+            continue
+        calls |= syscall_group(word) if word.startswith("@") else {word}
+    return calls
+
+
+def test_the_system_call_filter_lets_the_daemon_give_its_socket_to_group_scout(unit):
+    """Found by a user: ~@privileged took @chown with it, so the socket stayed root's group
+    and members of scout could not connect. Lines apply in order, each adding or removing."""
+    allowed: set[str] = set()
+    for line in unit["Service"]["SystemCallFilter"]:
+        remove = line.startswith("~")
+        for word in line.lstrip("~").split():
+            calls = syscall_group(word) if word.startswith("@") else {word}
+            allowed = allowed - calls if remove else allowed | calls
+    assert {"chown", "fchown", "fchownat"} <= allowed
+    assert not {"mount", "reboot", "init_module", "settimeofday"} & allowed  # still no privileged calls
+
+
 def test_unit_agrees_with_the_default_config(unit):
     service = unit["Service"]
     defaults = Config()
