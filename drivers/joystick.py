@@ -49,6 +49,30 @@ BTN_WEST = 0x134
 BTN_TL = 0x136
 BTN_TR = 0x137
 
+#: The gamepad buttons by their evdev names (linux/input-event-codes.h), for configuration
+#: files: the letter aliases are the same codes as the compass names.
+BUTTON_CODES: dict[str, int] = {
+    "BTN_SOUTH": BTN_SOUTH,
+    "BTN_A": BTN_SOUTH,
+    "BTN_EAST": BTN_EAST,
+    "BTN_B": BTN_EAST,
+    "BTN_C": 0x132,
+    "BTN_NORTH": BTN_NORTH,
+    "BTN_X": BTN_NORTH,
+    "BTN_WEST": BTN_WEST,
+    "BTN_Y": BTN_WEST,
+    "BTN_Z": 0x135,
+    "BTN_TL": BTN_TL,
+    "BTN_TR": BTN_TR,
+    "BTN_TL2": 0x138,
+    "BTN_TR2": 0x139,
+    "BTN_SELECT": 0x13A,
+    "BTN_START": 0x13B,
+    "BTN_MODE": 0x13C,
+    "BTN_THUMBL": 0x13D,
+    "BTN_THUMBR": 0x13E,
+}
+
 EPISODE_BUTTONS = frozenset({"next", "rerecord", "stop"})
 
 KEY_RELEASED = 0

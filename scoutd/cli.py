@@ -134,6 +134,13 @@ def _through_daemon(args: argparse.Namespace) -> int | None:
         return None
     payload = _socket_message(args)
     print(f"scoutctl: handing {args.verb} to scoutd on {path}", file=sys.stderr)
+    unsent = _options_not_sent(args, payload)
+    if unsent:
+        print(
+            f"scoutctl: scoutd runs the job with its own settings for {', '.join(unsent)} (not sent to it); "
+            "give --sim or --robot URL to run it here with them",
+            file=sys.stderr,
+        )
     if getattr(args, "live", None):
         print(
             "scoutctl: --live is not served for a job scoutd runs; scoutd serves its own live view when "
@@ -144,6 +151,38 @@ def _through_daemon(args: argparse.Namespace) -> int | None:
     if args.verb == "demo" and args.input == "keyboard":
         return sv.forward_demo_with_keyboard(payload, path)
     return sv.forward_to_daemon(args.verb, payload, path)
+
+
+def _options_not_sent(args: argparse.Namespace, payload: dict) -> list[str]:
+    """The options the user gave that the socket's message cannot carry (docs/control-socket.md):
+    each as typed, with its value (``--rate 5.0``), so that none is dropped unseen."""
+    from scoutd.jobs.demo import DemoRequest
+    from scoutd.jobs.learning import TrainRequest
+    from scoutd.jobs.policy_run import RunRequest
+    from scoutd.jobs.request import JobRequest, option_name
+
+    classes: dict[str, type[JobRequest]] = {"demo": DemoRequest, "run": RunRequest, "train": TrainRequest}
+    cls = classes[args.verb]
+
+    def plain(value):
+        return tuple(value) if isinstance(value, list) else value
+
+    unsent = []
+    for name in cls.field_types():
+        if name in payload or name == "live" or not hasattr(args, name):
+            continue  # --live has a notice of its own
+        value = getattr(args, name)
+        try:
+            default = cls.default(name)
+        except KeyError:
+            default = None
+        if value is not None and plain(value) != plain(default):
+            unsent.append(option_name(name) + ("" if isinstance(value, bool) else f" {value}"))
+    if args.verb == "run" and args.handover not in ("none", "gamepad"):
+        unsent.append(f"--handover {args.handover} (whoever holds the driver's seat takes over)")
+    if getattr(args, "plot", None):
+        unsent.append(f"--plot {args.plot}")
+    return unsent
 
 
 def _socket_message(args: argparse.Namespace) -> dict:

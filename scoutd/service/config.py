@@ -123,8 +123,30 @@ def _nonempty(value: str) -> str | None:
     return None if value.strip() else "a non-empty string"
 
 
-def _button_name(value: str) -> str | None:
-    return None if re.fullmatch(r"BTN_[A-Z0-9_]+", value) else "an evdev button name such as BTN_TL"
+#: Who can drive a daemon's demonstration (scoutd.service.daemon, ``_handover_source``).
+TELEOP_INPUTS = ("gamepad", "socket", "foxglove")
+
+
+def _teleop_input(value: str) -> str | None:
+    if value in TELEOP_INPUTS:
+        return None
+    expected = "one of " + ", ".join(_show(c) for c in TELEOP_INPUTS)
+    if value == "keyboard":
+        why = "the daemon has no terminal for a keyboard; `scoutctl demo --input keyboard` drives from yours"
+        return f"{expected}: {why}, through the driver's seat"
+    return expected + _suggest(value, TELEOP_INPUTS)
+
+
+def _deadman_button(value: str) -> str | None:
+    from drivers.joystick import BUTTON_CODES, GamepadConfig
+
+    if value not in BUTTON_CODES:
+        return f"a gamepad button's evdev name such as BTN_TL (one of {', '.join(BUTTON_CODES)})"
+    try:
+        GamepadConfig(deadman_button=BUTTON_CODES[value])
+    except ValueError:
+        return "a button of no other role (BTN_TR is turbo; BTN_SOUTH, BTN_WEST, BTN_EAST end episodes)"
+    return None
 
 
 def _group_name(value: str) -> str | None:
@@ -200,7 +222,13 @@ class SafetySection:
 
 @dataclass(frozen=True)
 class TeleopSection:
-    input: str = setting("gamepad", "str", "teleoperation input", choices=("gamepad", "keyboard"))
+    input: str = setting(
+        "gamepad",
+        "str",
+        "who drives a demonstration nobody holds the seat for: the robot's gamepad, a socket client, "
+        "a live-view viewer (keyboard needs a terminal: `scoutctl demo --input keyboard` drives through the seat)",
+        check=_teleop_input,
+    )
     device: str = setting("", "str", "input device path; empty: the first gamepad found")
     max_linear_m_s: float = setting(
         0.3, "float", "forward speed at full stick", minimum=0, exclusive_minimum=True, maximum=1.0
@@ -208,7 +236,9 @@ class TeleopSection:
     max_angular_rad_s: float = setting(
         0.8, "float", "turn rate at full stick", minimum=0, exclusive_minimum=True, maximum=6.0
     )
-    deadman_button: str = setting("BTN_TL", "str", "the robot moves only while this button is held", check=_button_name)
+    deadman_button: str = setting(
+        "BTN_TL", "str", "the robot moves only while this button is held", check=_deadman_button
+    )
 
 
 @dataclass(frozen=True)

@@ -460,10 +460,11 @@ class Daemon:
         """The robot's own gamepad, whoever holds the driver's seat (``socket``: a socket client
         or a viewer), or a viewer's Teleop panel (``foxglove``)."""
         if name == "gamepad":
-            from drivers.joystick import Gamepad
+            from drivers.joystick import BUTTON_CODES, Gamepad, GamepadConfig
             from scoutd.runtime.sources import TeleopSource
 
-            return TeleopSource(Gamepad(device=self.config.teleop.device or None), self._teleop_mapping)
+            pad = GamepadConfig(deadman_button=BUTTON_CODES[self.config.teleop.deadman_button])
+            return TeleopSource(Gamepad(pad, device=self.config.teleop.device or None), self._teleop_mapping)
         if name == "socket":
             return self._seated
         if name == "foxglove":

@@ -379,3 +379,12 @@ def test_closed_gamepad_reads_disconnected():
         assert gamepad.read().deadman
     assert pad.closed and gamepad.read() == DISCONNECTED_INPUT
     gamepad.close()
+
+
+def test_the_button_names_a_configuration_may_use_are_the_kernels_codes():
+    """[teleop] deadman_button names a button; the table must agree with evdev's own."""
+    from evdev import ecodes
+
+    assert js.BUTTON_CODES  # every name below is checked against the kernel's table
+    for name, code in js.BUTTON_CODES.items():
+        assert ecodes.ecodes[name] == code, name

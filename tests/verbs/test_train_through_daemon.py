@@ -38,3 +38,26 @@ def test_the_message_carries_the_filters_options_and_append_and_the_daemon_takes
     )
     assert received == local
     assert received.selection_params() == local.selection_params()
+
+
+def test_options_the_message_cannot_carry_are_named_when_a_job_is_handed_over(tmp_path, monkeypatch):
+    """Found by a user: --record, --plot, --rate and --handover keyboard were dropped without a
+    word when run went to the daemon. They are named (none of the train options are: all go)."""
+    from scoutd.cli import _options_not_sent
+
+    monkeypatch.chdir(tmp_path)
+    parser = build_parser()
+    run = parser.parse_args(
+        ["run", "m.safetensors", "--duration", "2", "--rate", "5", "--record", "r.mcap", "--plot", "figs",
+         "--handover", "keyboard"]
+    )  # fmt: skip
+    unsent = _options_not_sent(run, _socket_message(run))
+    assert "--rate 5.0" in unsent and "--record r.mcap" in unsent and "--plot figs" in unsent
+    assert any(u.startswith("--handover keyboard") for u in unsent)
+    assert not any(u.startswith("--duration") for u in unsent)  # that one is sent
+    plain = parser.parse_args(["run", "m.safetensors"])
+    assert _options_not_sent(plain, _socket_message(plain)) == []
+    demo = parser.parse_args(["demo", "--episodes", "2", "--out", "mine"])
+    assert _options_not_sent(demo, _socket_message(demo)) == ["--out mine"]
+    train = parser.parse_args(["train", "a.mcap", "--out", "m.safetensors", "--view", "nearest", "--seeds", "2"])
+    assert _options_not_sent(train, _socket_message(train)) == []
