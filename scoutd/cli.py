@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -244,6 +245,10 @@ def main(argv: list[str] | None = None) -> int:
     except (CliError, RequestError) as exc:
         print(f"scoutctl: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except BrokenPipeError:
+        # the reader went away (`scoutctl status | head -2`): not this command's failure to report
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except (ScoutError, ValueError, OSError, RuntimeError) as exc:
         print(f"scoutctl {args.verb}: {exc}", file=sys.stderr)
         return EXIT_FAILURE

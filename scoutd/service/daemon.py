@@ -97,6 +97,10 @@ class TeleopMessage(JobRequest):
         return JoystickInput(self.forward, self.turn, self.deadman, self.turbo, frozenset(self.buttons), True)
 
 
+class DaemonStartError(RuntimeError):
+    """What keeps the daemon from starting, said in the configuration's words (exit 1)."""
+
+
 class SocketTeleopSource:
     """Teleoperation from the client holding the driver's seat (``teleop`` requests)."""
 
@@ -205,6 +209,8 @@ class Daemon:
         self._status_text = "starting"
         self.ready = threading.Event()
         self.exit_code = 0
+        #: Why the configured fleet could not be joined (status says so), None when it was or is off.
+        self.fleet_error: str | None = None
 
     # -- life-cycle ---------------------------------------------------------------------------
     def request_shutdown(self, *_signal_args) -> None:
@@ -244,7 +250,13 @@ class Daemon:
             signal.signal(signal.SIGTERM, self.request_shutdown)
             signal.signal(signal.SIGINT, self.request_shutdown)
         for folder in (self.data.demos, self.data.models, self.data.interventions):
-            folder.mkdir(parents=True, exist_ok=True)
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise DaemonStartError(
+                    f"[paths] state_dir = {self.config.paths.state_dir!r}: cannot make {folder} ({exc.strerror}); "
+                    "set it to a folder the daemon's user may create and write (the unit's StateDirectory=)"
+                ) from None
         self.server = ControlServer(
             self.config.socket.path,
             self._handlers(),
@@ -390,7 +402,10 @@ class Daemon:
         def stop() -> str:
             return f"stopped, latched: {self._stop('the fleet')['latched']}; `scoutctl reset` on the robot re-arms"
 
-        self.fleet = join_fleet(self.config.fleet, self.state_dir, self._fleet_status, stop)
+        def failed(why: str) -> None:
+            self.fleet_error = why
+
+        self.fleet = join_fleet(self.config.fleet, self.state_dir, self._fleet_status, stop, failed)
         if self.fleet is not None:
             self._connected_loop.add_listener(FleetTickListener(self.fleet))
 
@@ -626,7 +641,13 @@ class Daemon:
                 if self.live is not None
                 else None
             ),
-            "fleet": {"robot": self.fleet.robot, **self.fleet.status()["fleet"]} if self.fleet is not None else None,
+            "fleet": (
+                {"robot": self.fleet.robot, **self.fleet.status()["fleet"]}
+                if self.fleet is not None
+                else {"error": self.fleet_error}
+                if self.fleet_error
+                else None
+            ),
             "pid": os.getpid(),
         }
 
@@ -731,7 +752,7 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(config.log.level)
     try:
         return Daemon(config).run()
-    except (ControlSocketError, ScoutError, OSError) as exc:
+    except (ControlSocketError, ScoutError, OSError, DaemonStartError) as exc:
         print(f"scoutd: {exc}", file=__import__("sys").stderr)
         return 1
 

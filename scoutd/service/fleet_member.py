@@ -78,9 +78,10 @@ def join_fleet(
     state_dir: Path,
     status: Callable[[], Mapping[str, Any]],
     stop: Callable[[], str],
+    on_failure: Callable[[str], None] | None = None,
 ) -> FleetNode | None:
     """The started node, or None: no ``[fleet]`` endpoints (no port opened), or the fleet could
-    not be joined (one log line; the daemon runs on without it)."""
+    not be joined (one log line, and ``on_failure(why)``; the daemon runs on without it)."""
     if not section.configured:
         return None
     try:
@@ -95,6 +96,8 @@ def join_fleet(
                 "fleet's addresses (systemd/README.md, when to loosen it)",
             )
         )
+        if on_failure is not None:
+            on_failure(str(exc))
         return None
     log.info(kv(event="fleet_joined", robot=node.robot, listen=list(section.listen), connect=list(section.connect)))
     return node

@@ -81,17 +81,24 @@ def daemon_available(path: str) -> bool:
         return False
 
 
+def no_daemon(path: str, what_then: str) -> int:
+    """The one answer of status, watch, stop and reset when no daemon runs: on standard error,
+    exit 3."""
+    print(f"scoutctl: no scoutd on {path}; {what_then}", file=sys.stderr)
+    return EXIT_NO_DAEMON
+
+
 def cmd_status(args) -> int:
     path = socket_path(args)
     try:
         with ControlClient(path) as client:
             status = client.request("status")
     except DaemonNotRunningError:
-        print(
-            f"no scoutd on {path}: scoutctl runs demo/train/run in-process (on the emulated robot "
-            "unless --robot is given)"
+        if args.json:
+            print(json.dumps({"running": False, "socket": path}))
+        return no_daemon(
+            path, "scoutctl runs demo/train/run in-process (on the emulated robot unless --robot is given)"
         )
-        return EXIT_NO_DAEMON
     if args.json:
         print(json.dumps(status, indent=2, default=str))
         return 0
@@ -111,13 +118,25 @@ def cmd_status(args) -> int:
         print(f"  job: {status['job']['kind']} {status['job']['args']}")
     if status.get("seat"):
         print(f"  driver's seat: {status['seat']}")
+    live = status.get("live")
+    if live:
+        print(f"  live view: {live['url']} (teleop {'allowed' if live['teleop'] else 'off'}, {live['rate_hz']} Hz)")
+    fleet = status.get("fleet")
+    if fleet and fleet.get("error"):
+        print(f"  fleet: NOT joined ({fleet['error']}); the robot runs without it")
+    elif fleet:
+        print(f"  fleet: joined as {fleet['robot']}, {fleet['published']} published, {fleet['dropped']} dropped")
     return 0
 
 
 def cmd_watch(args) -> int:
     path = socket_path(args)
     client = ControlClient(path)
-    stream = client.subscribe(timeout_s=None)
+    try:
+        stream = client.subscribe(timeout_s=None)
+    except DaemonNotRunningError:
+        return no_daemon(path, "start it with systemctl start scoutd; there is nothing to watch")
+    n = 0
     try:
         for n, event in enumerate(stream, start=1):
             print(
@@ -127,12 +146,17 @@ def cmd_watch(args) -> int:
                 flush=True,
             )
             if args.count and n >= args.count:
-                break
+                return 0
     except KeyboardInterrupt:
-        pass
+        return 0
     finally:
         stream.close()
-    return 0
+    print(
+        f"scoutctl watch: scoutd on {path} closed the connection after {n} event(s): it stopped or restarted "
+        "(systemctl status scoutd)",
+        file=sys.stderr,
+    )
+    return 1
 
 
 def cmd_stop(args) -> int:
@@ -143,15 +167,21 @@ def cmd_stop(args) -> int:
     except DaemonNotRunningError:
         if getattr(args, "robot", None):
             return stop_robot(args.robot)
-        print(f"no scoutd on {path}; to stop a robot directly: scoutctl stop-robot --robot /dev/scout")
-        return EXIT_NO_DAEMON
-    print(f"stopped; safety latched ({result.get('latched')}): `scoutctl reset` re-arms")
+        return no_daemon(path, "to stop a robot directly: scoutctl stop-robot --robot /dev/scout")
+    if result.get("latched") is None:
+        print("stop sent; scoutd has no robot connected yet, so nothing was moving")
+        return 0
+    print(f"stopped; safety latched ({result['latched']}): `scoutctl reset` re-arms")
     return 0
 
 
 def cmd_reset(args) -> int:
-    with ControlClient(socket_path(args)) as client:
-        result = client.request("reset")
+    path = socket_path(args)
+    try:
+        with ControlClient(path) as client:
+            result = client.request("reset")
+    except DaemonNotRunningError:
+        return no_daemon(path, "there is nothing to re-arm; a robot stopped by stop-robot needs no reset")
     print(f"re-armed; safety {result.get('latched') or 'armed'}")
     return 0
 
