@@ -546,6 +546,17 @@ def run_emulator(
         print("emulator: stopped", file=out, flush=True)
 
 
+def _seed(text: str) -> int:
+    """--seed: a whole number, 0 or more (the emulator's random generators take no other)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a whole number, 0 or more, got {text!r}")
+    return value
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="scoutctl emulator",
@@ -567,7 +578,7 @@ def _parser() -> argparse.ArgumentParser:
         choices=SCOUT_BAUD_RATES,
         help="line speed used to pace replies (default %(default)s)",
     )
-    parser.add_argument("--seed", type=int, default=0, help="seed of the simulated noise (default %(default)s)")
+    parser.add_argument("--seed", type=_seed, default=0, help="seed of the simulated noise (default %(default)s)")
     parser.add_argument(
         "--sonar-noise", type=float, default=0.0, metavar="INCHES", help="sonar noise standard deviation"
     )

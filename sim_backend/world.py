@@ -168,6 +168,11 @@ class World:
             path = shipped
         elif Path(text).is_file():
             path = Path(text)
+        elif "/" in text or text.endswith(".json"):
+            raise ValueError(
+                f"world map {text!r}: no such file; check the path, or use a shipped world: "
+                + ", ".join(available_worlds())
+            )
         else:
             raise ValueError(
                 f"unknown world {text!r}: give a map file path or one of the shipped worlds: "
@@ -175,7 +180,9 @@ class World:
             )
         try:
             document = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        except UnicodeDecodeError:
+            raise WorldFileError(f"{path}: not a world map (not UTF-8 text); give a world's JSON map file") from None
+        except (OSError, json.JSONDecodeError) as exc:
             raise WorldFileError(f"{path}: cannot read world map ({exc})") from exc
         return cls.from_dict(document, source=str(path))
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from scoutd.jobs.request import JobRequest, RequestError, check_choice
+from scoutd.jobs.request import JobRequest, RequestError, check_at_least, check_choice
 from scoutd.robot import DEFAULT_WORLD, sim_url
 
 if TYPE_CHECKING:
@@ -77,6 +77,7 @@ class RobotChoice(JobRequest):
 
     def validate(self) -> None:
         check_choice("drive", self.drive, ("serial", "odrive-can"))
+        check_at_least("seed", self.seed, 0)
 
     def world_for(self, task: str | None) -> str:
         if self.world is not None:
@@ -94,6 +95,11 @@ class RobotChoice(JobRequest):
                     "odrive-can on a real robot needs the CAN wheel settings of "
                     'scoutd.toml\'s [drive] table; run scoutd with drive.kind = "odrive-can", or use --sim',
                 )
+            for option, given in (("--world", self.world is not None), ("--realtime", self.realtime)):
+                if given:
+                    raise RequestError(
+                        option, "applies to the emulated robot only (--sim); a real robot drives in the real world"
+                    )
             return self.robot
         return sim_url(self.world_for(task), seed=self.seed, virtual=not self.realtime, drive=self.drive)
 

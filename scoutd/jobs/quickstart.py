@@ -55,6 +55,7 @@ class QuickstartRequest(JobRequest):
         check_seconds("episode_time", self.episode_time)
         check_at_least("seeds", self.seeds, 1)
         check_at_least("epochs", self.epochs, 1)
+        check_at_least("seed", self.seed, 0)
 
 
 @dataclass(frozen=True)

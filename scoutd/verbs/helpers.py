@@ -19,6 +19,7 @@ from scoutd.jobs.live import DEFAULT_LIVE, parse_live
 from scoutd.jobs.request import JobRequest, RequestError
 from scoutd.robot import DEFAULT_WORLD
 from scoutd.userdata import DataLayout, data_layout
+from scoutd.verbs.arguments import non_negative_int
 
 R = TypeVar("R", bound=JobRequest)
 
@@ -60,12 +61,12 @@ def add_robot_options(p: argparse.ArgumentParser, *, world_from_task: bool = Fal
     )
     g.add_argument(
         "--world",
-        default=None if world_from_task else DEFAULT_WORLD,
+        default=None,  # None: not given (RobotChoice.world_for chooses; a real robot refuses one)
         help=f"world of the emulated robot: a shipped name or a map file (default {world_default})",
     )
     g.add_argument(
         "--seed",
-        type=int,
+        type=non_negative_int,
         default=RobotChoice.default("seed"),
         help="seed of the simulation and of anything random (default %(default)s)",
     )

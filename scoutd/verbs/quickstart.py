@@ -10,7 +10,7 @@ import argparse
 
 from scoutd.jobs.events import JobEvent, Listeners
 from scoutd.jobs.quickstart import QuickstartRequest, run_quickstart
-from scoutd.verbs.arguments import positive_int, positive_seconds
+from scoutd.verbs.arguments import non_negative_int, positive_int, positive_seconds
 from scoutd.verbs.demo import StatusLine
 from scoutd.verbs.helpers import example, fmt_state, layout, request_from_args
 from scoutd.verbs.learn import print_filter_result, print_train_outcome
@@ -27,7 +27,9 @@ def add_parser(sub) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=example("scoutctl quickstart\nscoutctl quickstart --episodes 2 --epochs 40 --out /tmp/qs"),
     )
-    p.add_argument("--seed", type=int, default=d("seed"), help="seed of the simulation (default %(default)s)")
+    p.add_argument(
+        "--seed", type=non_negative_int, default=d("seed"), help="seed of the simulation (default %(default)s)"
+    )
     p.add_argument(
         "--out",
         default=d("out"),

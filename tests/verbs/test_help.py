@@ -144,6 +144,11 @@ def test_stop_and_stop_robot_name_the_robot_the_same_way():
         (["filter", "x.mcap", "--tolerance", "-0.1"], "--tolerance"),
         (["experiment", "midline", "--sets", "0"], "--sets"),
         (["watch", "--count", "-1"], "--count"),
+        # a negative seed failed later, naming the simulator's internal URL
+        (["run", "m.pt", "--seed", "-1"], "--seed"),
+        (["demo", "--sim", "--seed", "-1"], "--seed"),
+        (["quickstart", "--seed", "-1", "--out", "q"], "--seed"),
+        (["emulator", "--seed", "-1"], "--seed"),
     ],
 )
 def test_numeric_options_are_refused_by_the_parser_naming_the_option(argv, option, capsys, tmp_path, monkeypatch):
@@ -154,3 +159,25 @@ def test_numeric_options_are_refused_by_the_parser_naming_the_option(argv, optio
     err = capsys.readouterr().err
     assert f"argument {option}:" in err and "Traceback" not in err
     assert list(tmp_path.iterdir()) == []  # refused before any work: quickstart made no folder
+
+
+@pytest.mark.parametrize("argv", [["--world", "hallway"], ["--realtime"]])
+def test_a_simulator_option_with_a_real_robot_is_refused_not_ignored(argv, capsys, tmp_path):
+    """Found by a user: `run --robot /tmp/s --world hallway --realtime` drove, ignoring both."""
+    code = cli.main(
+        ["--socket", str(tmp_path / "none.sock"), "drive", "--robot", str(tmp_path / "no-such-port"), *argv]
+    )
+    err = capsys.readouterr().err
+    assert code == cli.EXIT_USAGE and f"{argv[0]}: applies to the emulated robot only (--sim)" in err
+
+
+def test_a_world_file_that_is_missing_or_not_a_map_says_which(capsys, tmp_path):
+    for world, says in [
+        (str(tmp_path / "nowhere.json"), "no such file; check the path"),
+        (str(tmp_path / "binary.json"), "not a world map (not UTF-8 text)"),
+        ("nowhere", "unknown world 'nowhere': give a map file path"),
+    ]:
+        (tmp_path / "binary.json").write_bytes(b"\x89PNG\xff\xfe")
+        code = cli.main(["--socket", str(tmp_path / "none.sock"), "drive", "--sim", "--world", world])
+        err = capsys.readouterr().err
+        assert code != 0 and says in err and "Traceback" not in err, (world, err)
