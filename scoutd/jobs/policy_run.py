@@ -514,6 +514,8 @@ class RunRequest(JobRequest):
     requests: str | None = None
     handover: str = "none"
     handover_time: float = 20.0
+    #: The gamepad of ``handover="gamepad"`` (None: the first one found).
+    device: str | None = None
     #: Folder for intervention recordings; None: DATA/interventions.
     record: str | None = None
     #: The daemon's is its [monitor] page_command.
@@ -538,6 +540,8 @@ class RunRequest(JobRequest):
         check_choice("on_alert", self.on_alert, ON_ALERT)
         check_choice("handover", self.handover, HANDOVER_INPUTS)
         check_seconds("handover_time", self.handover_time)
+        if self.device is not None and self.handover != "gamepad":
+            raise RequestError("--device", "names the gamepad of --handover gamepad; give that too, or drop --device")
         check_live(self.live)
         if self.lift_clear and self.handover != "scripted":
             raise RequestError(
@@ -729,7 +733,13 @@ def run_policy(
         out_dir = Path(request.record) if request.record else data.interventions
         if request.handover != "none":
             chosen = make_input_source(
-                request.handover, robot, world_name=world_name, task=request.task, seed=choice.seed, option="--handover"
+                request.handover,
+                robot,
+                world_name=world_name,
+                task=request.task,
+                seed=choice.seed,
+                device=request.device,
+                option="--handover",
             )
             if chosen.notice:
                 listeners.emit("notice", chosen.notice)

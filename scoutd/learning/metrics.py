@@ -58,12 +58,14 @@ def forward_progress_failure(
     """The first window of ``window_s`` seconds in which progress along the path was below
     ``min_progress_m`` (the paper: the robot "did not make forward progress"), as (index of
     its first step, progress in it); None if every window made progress. A run shorter than
-    one window is judged on its whole length."""
+    one window is judged on its whole length at the same rate: ``min_progress_m`` scaled by its
+    duration over ``window_s`` (a healthy 2 s run made 0.26 m and was called failed against 0.3 m)."""
     if not along_m.size:
         return None
     if along_m.size < 2 or t[-1] - t[0] < window_s:
         gained = float(along_m[-1] - along_m[0])
-        return (0, gained) if gained < min_progress_m else None
+        needed_m = min_progress_m * float(t[-1] - t[0]) / window_s
+        return (0, gained) if gained < needed_m else None
     j = np.searchsorted(t, t + window_s)
     starts = np.flatnonzero(j < t.size)
     gained = along_m[j[starts]] - along_m[starts]

@@ -95,7 +95,11 @@ def add_parser(sub) -> None:
     p.add_argument(
         "--record", default=d("record"), help="directory for intervention recordings (default DATA/interventions)"
     )
-    p.add_argument("--device", default=None, help=argparse.SUPPRESS)
+    p.add_argument(
+        "--device",
+        default=d("device"),
+        help="gamepad device path or name for --handover gamepad (default: the first gamepad found)",
+    )
     p.add_argument(
         "--page-command",
         default=d("page_command"),

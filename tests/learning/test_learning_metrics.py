@@ -47,6 +47,10 @@ def test_a_run_shorter_than_the_window_is_judged_on_its_length():
     t = np.arange(0, 5, 0.1)
     assert forward_progress_failure(np.zeros(t.size), t, 20.0, 0.3) == (0, 0.0)
     assert forward_progress_failure(np.linspace(0, 1, t.size), t, 20.0, 0.3) is None
+    # at the window's rate: a healthy 2 s run (0.26 m) is not failed, a stalled one is
+    t = np.arange(0, 2.05, 0.1)
+    assert forward_progress_failure(np.linspace(0, 0.26, t.size), t, 20.0, 0.3) is None
+    assert forward_progress_failure(np.linspace(0, 0.01, t.size), t, 20.0, 0.3) == (0, 0.01)
 
 
 def test_the_run_summary_says_where_progress_stopped():

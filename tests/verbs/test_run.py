@@ -187,6 +187,18 @@ def test_a_torn_model_is_refused_before_the_robot_is_touched(wall_model, run_cli
     assert "torn.pt" in err and "definitely-not-a-robot" not in err  # failed on the bundle, never opened the port
 
 
+def test_the_handover_gamepad_is_the_one_device_names(wall_model, run_cli, tmp_path):
+    """Found by a user: the error said "pass its path", but run had only a hidden --device that
+    nothing read."""
+    missing = tmp_path / "no-such-event-device"
+    code, out, err = run_cli(
+        "run", wall_model, "--sim", "--handover", "gamepad", "--device", missing, "--duration", "1"
+    )
+    assert code != 0 and f"no gamepad at {missing}" in err
+    code, out, err = run_cli("run", wall_model, "--sim", "--device", missing, "--duration", "1")
+    assert code != 0 and "--device: names the gamepad of --handover gamepad" in err
+
+
 def test_monitor_verb_replays_a_recording(wall_model, wall_demo, run_cli):
     code, out, err = run_cli("monitor", wall_demo, "--model", wall_model, "--json")
     assert code == 0, err
