@@ -183,3 +183,50 @@ def check_output(
     if not (replaceable or force):
         raise OutputRefusedError(f"{target} already exists; pass --force to replace it, or give another name")
     return target
+
+
+def _nearest_existing(path: Path) -> Path:
+    """The path itself or its nearest ancestor that this user can see (os.path.exists: a folder
+    they may not traverse reads as absent, never raises)."""
+    for candidate in (path, *path.parents):
+        if os.path.exists(candidate):
+            return candidate
+    return Path("/")
+
+
+def check_output_folder(folder: str | os.PathLike, option: str) -> Path:
+    """Refuse, before any work, a folder output (``option``, e.g. ``--out``) that cannot be
+    made or written: a file is in its place, or the nearest folder that exists is not writable.
+    Never creates it. Returns ``folder`` as a Path.
+
+    Raises:
+        OutputRefusedError: one sentence naming the path, why, and what to do.
+    """
+    folder = Path(folder)
+    if os.path.exists(folder) and not os.path.isdir(folder):
+        raise OutputRefusedError(f"{option} {folder}: is a file, not a folder; name a folder (it is made if needed)")
+    base = _nearest_existing(folder)
+    if not os.path.isdir(base):
+        raise OutputRefusedError(f"{option} {folder}: {base} is a file, not a folder; name a folder")
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise OutputRefusedError(f"{option} {folder}: {base} is not writable by you; name a folder you may write")
+    return folder
+
+
+def check_output_parent(target: str | os.PathLike, option: str) -> Path:
+    """Refuse, before any work, a file output whose folder does not exist or is not writable
+    (the verb writes the file, not its folder). Returns ``target`` as a Path.
+
+    Raises:
+        OutputRefusedError: one sentence naming the folder, why, and what to do.
+    """
+    target = Path(target)
+    parent = target.parent
+    if not os.path.isdir(parent):
+        base = _nearest_existing(parent)
+        if os.path.isdir(base) and not os.access(base, os.X_OK):
+            raise OutputRefusedError(f"{option} {target}: the folder {base} may not be entered by you; write elsewhere")
+        raise OutputRefusedError(f"{option} {target}: the folder {parent} does not exist; create it first")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise OutputRefusedError(f"{option} {target}: the folder {parent} is not writable by you; write elsewhere")
+    return target

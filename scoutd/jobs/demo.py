@@ -233,11 +233,14 @@ def record_demonstrations(
 
     from scoutd.jobs.common import make_input_source
     from scoutd.jobs.request import RequestError
+    from scoutd.outputs import check_output_folder
     from scoutd.robot import open_robot
 
     listeners = listeners or Listeners()
     if request.input == "socket":
         raise RequestError("--input", "socket is the daemon's driver's seat; choose gamepad, keyboard or scripted")
+    if request.out:
+        check_output_folder(request.out, "--out")  # before the robot moves
     input_name = request.input or ("scripted" if not choice.robot else "gamepad")
     live = request.live or (DEFAULT_LIVE if input_name == BROWSER_INPUT else None)
     world_name = choice.world_for(request.task)

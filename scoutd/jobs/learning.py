@@ -33,7 +33,7 @@ from scoutd.learning.selection import (
     select,
     sidecar_path,
 )
-from scoutd.outputs import check_output
+from scoutd.outputs import check_output, check_output_parent
 
 if TYPE_CHECKING:
     from scoutd.learning.train import TrainResult
@@ -568,8 +568,7 @@ def train_from_files(
     from scoutd.learning.train import train
 
     out_path = check_output(out, "model", inputs=[*files, *([start_from] if start_from else [])], force=force)
-    if not out_path.parent.exists():
-        raise LearningError(f"{out_path.parent}: the folder for the model does not exist; create it first")
+    check_output_parent(out_path, "--out")  # before training: a folder it cannot write fails now, not after
     start = load_bundle(start_from) if start_from else None
     demo = load_demos(files, exclude_cut_short=exclude_interrupted, recover=True)
     skipped: tuple[str, ...] = ()

@@ -701,10 +701,12 @@ def run_policy(
     from dataclasses import replace
 
     from scoutd.jobs.common import make_input_source
-    from scoutd.outputs import check_output
+    from scoutd.outputs import check_output, check_output_folder
     from scoutd.robot import open_robot
 
     listeners = listeners or Listeners()
+    if request.record and request.handover != "none":
+        check_output_folder(request.record, "--record")  # before the robot moves
     if request.handover == "socket":
         raise RequestError("--handover", "socket is the daemon's driver's seat; choose gamepad, keyboard or scripted")
     if request.lift_clear and not choice.sim:

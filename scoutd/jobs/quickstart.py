@@ -21,7 +21,7 @@ from scoutd.jobs.events import Listeners
 from scoutd.jobs.learning import FilterRequest, FilterResult, TrainOutcome, TrainRequest, run_filter, run_training
 from scoutd.jobs.policy_run import RunRequest, RunResult, run_policy
 from scoutd.jobs.request import JobRequest, check_at_least, check_seconds
-from scoutd.outputs import OutputRefusedError, check_output, is_kind
+from scoutd.outputs import OutputRefusedError, check_output, check_output_folder, is_kind
 from scoutd.userdata import DataLayout
 
 STAGES = 5
@@ -118,7 +118,7 @@ def run_quickstart(
 
     require_torch(verb)
     listeners = listeners or Listeners()
-    out = quickstart_folder(request, data)
+    out = check_output_folder(quickstart_folder(request, data), "--out")
     model = out / f"{TASK}{BUNDLE_SUFFIX}"
     if not request.force and is_kind(model, "model"):
         raise OutputRefusedError(

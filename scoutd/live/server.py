@@ -235,9 +235,15 @@ class LiveView:
         except Exception as exc:  # the SDK raises its own RuntimeError for bind failures
             for channel in self._channels.values():
                 channel.close()
+            if "assign requested address" in str(exc) or "not available" in str(exc).lower():
+                what = (
+                    f"{self.address} is no address of this machine; give one of its own (127.0.0.1 for this "
+                    "machine only, 0.0.0.0 for every interface) in [live] address or --live ADDR:PORT"
+                )
+            else:
+                what = "choose another port ([live] port or --live ADDR:PORT) or stop what uses it"
             raise LiveViewError(
-                f"cannot serve the live view on {self.address}:{self.requested_port} ({exc}); "
-                "choose another port ([live] port or --live ADDR:PORT) or stop what uses it; under the "
+                f"cannot serve the live view on {self.address}:{self.requested_port} ({exc}); {what}; under the "
                 "systemd unit, allow AF_INET and the address first (systemd/README.md, when to loosen it)"
             ) from exc
         self._thread = threading.Thread(target=self._publish_loop, name="scoutd-live", daemon=True)

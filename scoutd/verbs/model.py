@@ -13,6 +13,7 @@ from pathlib import Path
 
 from scoutd.learning.bundle import BUNDLE_SUFFIX, TORCH_LEGACY, bundle_summary, load_bundle, write_bundle
 from scoutd.learning.errors import BundleError
+from scoutd.outputs import check_output_parent
 
 CONVERT_HINT = "an old torch-format bundle; `scoutctl model convert {path}` writes it as safetensors"
 
@@ -101,6 +102,7 @@ def cmd_model_convert(args: argparse.Namespace) -> int:
         raise BundleError(f"{source}: already a safetensors bundle; nothing to convert")
     if target.exists():
         raise BundleError(f"{target}: exists; remove it or name another file with --out")
+    check_output_parent(target, "--out")
     write_bundle(target, bundle)
     load_bundle(target)  # the new file must read back before we say it is done
     print(f"{source} -> {target}: converted to safetensors")

@@ -302,3 +302,12 @@ def test_a_viewer_gets_the_moving_channels_at_the_view_rate_and_every_event_and_
     assert xs == pytest.approx([0.254 * i for i in range(len(xs))])  # every tick's pose, none skipped
     client.close()
     view.stop()
+
+
+def test_an_address_that_is_not_this_machines_is_named_as_the_problem_not_the_port():
+    """Found by a user: `run --live 8.8.8.8:8765` said "choose another port"."""
+    from scoutd.live.server import LiveViewError
+
+    with pytest.raises(LiveViewError, match="192.0.2.1 is no address of this machine") as refused:
+        LiveView(address="192.0.2.1", port=0).start()  # TEST-NET-1: never a local address
+    assert "choose another port" not in str(refused.value)
