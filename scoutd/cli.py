@@ -14,6 +14,7 @@ import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from firmware_proto.errors import ScoutError
 from scoutd.jobs.request import RequestError
@@ -132,6 +133,12 @@ def _through_daemon(args: argparse.Namespace) -> int | None:
         return None
     path = sv.socket_path(args)
     if not sv.daemon_available(path):
+        if getattr(args, "socket", None) or os.environ.get("SCOUTD_SOCKET"):
+            print(
+                f"scoutctl: no scoutd answers on {path}; running {args.verb} here instead "
+                "(on the emulated robot unless --robot is given)",
+                file=sys.stderr,
+            )
         return None
     payload = _socket_message(args)
     print(f"scoutctl: handing {args.verb} to scoutd on {path}", file=sys.stderr)
@@ -237,11 +244,14 @@ def main(argv: list[str] | None = None) -> int:
         format="%(asctime)s %(levelname)s %(name)s %(message)s",
     )
     func: Callable[[argparse.Namespace], int] = args.func
+    terminated, restore = _end_on_sigterm_as_on_ctrl_c()
     try:
         forwarded = _through_daemon(args)
         if forwarded is not None:
             return forwarded
-        return func(args)
+        code = func(args)
+        # a verb that ends its own Ctrl-C (demo) says 130; a SIGTERM says 143, as a shell would
+        return 143 if code == 130 and terminated.is_set() else code
     except (CliError, RequestError) as exc:
         print(f"scoutctl: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -254,7 +264,33 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_FAILURE
     except KeyboardInterrupt:
         print(f"scoutctl {args.verb}: {_interrupted_message(args)}", file=sys.stderr)
-        return 130
+        return 143 if terminated.is_set() else 130
+    finally:
+        restore()
+
+
+def _end_on_sigterm_as_on_ctrl_c() -> tuple[Any, Callable[[], None]]:
+    """SIGTERM (``kill``, ``timeout``, a closing session manager) ends a verb as Ctrl-C does:
+    the robot stopped, the recording closed with its cut episode marked interrupted, no torn
+    file (it used to kill the process mid-write). Returns the event set when it came, and what
+    puts the previous handler back (scoutctl is called in-process by tests and front ends)."""
+    import signal
+    import threading
+
+    came = threading.Event()
+
+    def handler(signum, frame):
+        came.set()
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is not threading.main_thread():
+        return came, lambda: None
+    previous = signal.signal(signal.SIGTERM, handler)
+
+    def restore() -> None:
+        signal.signal(signal.SIGTERM, previous)
+
+    return came, restore
 
 
 #: What Ctrl-C leaves behind, per verb: only verbs that drive a robot speak of one.

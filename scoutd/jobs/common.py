@@ -58,9 +58,16 @@ def require_torch(verb: str) -> None:
 
     if importlib.util.find_spec("torch") is None:
         raise LearningError(
-            f"{verb} trains networks and needs torch, which this install does not have: "
+            f"training needs torch, which this install does not have: "
             f"{TRAIN_EXTRA_HINT} (running a model on the robot needs only the base install)"
         )
+    try:
+        import torch  # noqa: F401 - only whether it imports
+    except Exception as exc:  # noqa: BLE001 - a broken install raises anything (OSError, ImportError, ...)
+        raise LearningError(
+            f"training needs torch, which is installed but does not import ({type(exc).__name__}: {exc}); "
+            f"reinstall it: {TRAIN_EXTRA_HINT}"
+        ) from None
 
 
 @dataclass(frozen=True)
@@ -78,6 +85,8 @@ class RobotChoice(JobRequest):
     def validate(self) -> None:
         check_choice("drive", self.drive, ("serial", "odrive-can"))
         check_at_least("seed", self.seed, 0)
+        if self.robot is not None and not self.robot.strip():
+            raise RequestError("--robot", "is empty; give the robot's serial device or URL, or --sim")
 
     def world_for(self, task: str | None) -> str:
         if self.world is not None:

@@ -542,6 +542,15 @@ class RunRequest(JobRequest):
         check_seconds("handover_time", self.handover_time)
         if self.device is not None and self.handover != "gamepad":
             raise RequestError("--device", "names the gamepad of --handover gamepad; give that too, or drop --device")
+        if self.handover == "none":
+            for option, given in (
+                ("--record", self.record is not None),
+                ("--handover-time", self.handover_time != type(self).default("handover_time")),
+            ):
+                if given:
+                    raise RequestError(option, "applies to a hand-over; give --handover too, or drop it")
+        if self.page_command:
+            check_page_command(self.page_command)
         check_live(self.live)
         if self.lift_clear and self.handover != "scripted":
             raise RequestError(
@@ -549,6 +558,21 @@ class RunRequest(JobRequest):
                 f"only the scripted person lifts a simulated robot clear of a wall; it needs handover scripted, "
                 f"not {self.handover}",
             )
+
+
+def check_page_command(command: str) -> None:
+    """The command run on every request must split into words and name a program that exists,
+    checked before the robot moves (at the first alert would be too late to say)."""
+    import shutil
+
+    try:
+        words = shlex.split(command)
+    except ValueError as exc:
+        raise RequestError("--page-command", f"does not split into words ({exc}); quote it as a shell would") from None
+    if not words:
+        raise RequestError("--page-command", "is empty; give a command, or drop the option")
+    if shutil.which(words[0]) is None:
+        raise RequestError("--page-command", f"{words[0]}: no such program; give one on PATH or its full path")
 
 
 @dataclass(frozen=True)

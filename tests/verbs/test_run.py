@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from firmware_proto.framing import Frame, FrameFinder
 from firmware_proto.messages import MessageType, decode_command
@@ -440,3 +441,37 @@ def test_a_contact_while_the_person_drives_ends_that_hand_over_and_is_answered_i
     assert all(i["after_contact"] for i in result.interventions)
     # a person who ran into the wall 0.9 m ahead did not drive out the 10 s hand-over
     assert all(0 < i["steps"] < 100 for i in result.interventions)
+
+
+def test_run_options_that_would_be_ignored_or_fail_late_are_refused_first(wall_model, run_cli, tmp_path):
+    """Found by a user: --record without --handover was ignored, a --page-command that does
+    not exist failed only at the first alert, --robot '' drove the simulator."""
+    for argv, says in [
+        (["--record", tmp_path / "rec"], "--record: applies to a hand-over; give --handover too"),
+        (["--handover-time", "5"], "--handover-time: applies to a hand-over"),
+        (["--page-command", "no-such-pager --now"], "--page-command: no-such-pager: no such program"),
+        (["--page-command", "'unbalanced"], "--page-command: does not split into words"),
+    ]:
+        code, out, err = run_cli("run", wall_model, "--sim", "--duration", "1", *argv)
+        assert code != 0 and says in err, (argv, err)
+    code, out, err = run_cli("run", wall_model, "--robot", "", "--duration", "1")
+    assert code != 0 and "--robot: is empty" in err
+
+
+def test_a_torch_that_is_installed_but_broken_is_one_line(monkeypatch):
+    import builtins
+
+    from scoutd.jobs.common import require_torch
+    from scoutd.learning.errors import LearningError
+
+    real_import = builtins.__import__
+
+    def broken(name, *args, **kwargs):
+        if name == "torch":
+            raise OSError("libtorch_cpu.so: cannot open shared object file")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.delitem(__import__("sys").modules, "torch", raising=False)
+    monkeypatch.setattr(builtins, "__import__", broken)
+    with pytest.raises(LearningError, match="installed but does not import .*libtorch_cpu.so.*reinstall"):
+        require_torch("scoutctl train")

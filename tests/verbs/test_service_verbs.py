@@ -123,3 +123,11 @@ def test_a_reader_that_goes_away_ends_the_command_quietly(tmp_path):
         env={**os.environ, "PYTHONPATH": str(__import__("pathlib").Path(__file__).resolve().parents[2])},
     )
     assert "Broken pipe" not in done.stderr and "Traceback" not in done.stderr, done.stderr
+
+
+def test_a_socket_named_where_no_daemon_answers_is_said_before_running_here(tmp_path, capsys):
+    """Found by a user: an explicit --socket pointing at nothing fell back to the simulator unseen."""
+    code = cli.main(["--socket", str(tmp_path / "none.sock"), "train", str(tmp_path / "missing.mcap"), "--out", "m"])
+    err = capsys.readouterr().err
+    assert code != 0
+    assert f"no scoutd answers on {tmp_path / 'none.sock'}; running train here instead" in err
