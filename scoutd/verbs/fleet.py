@@ -19,6 +19,7 @@ from pathlib import Path
 
 from scoutd.fleet.config import settings_from_section
 from scoutd.fleet.workstation import FleetClient, RobotRow
+from scoutd.outputs import check_output_folder
 from scoutd.service.config import ConfigError, load_config
 from scoutd.verbs.helpers import CliError, example, layout
 
@@ -155,11 +156,21 @@ def cmd_status(args: argparse.Namespace) -> int:
         print(json.dumps([{"robot": r.robot, "age_s": r.age_s, "stale": r.stale, **r.status} for r in rows], indent=2))
         return 0
     if not rows:
-        print("no robot heard; check that the robots' [fleet] connect points at this workstation's listen")
-        return 1
+        return _no_robot_heard(args)
     for row in rows:
         print(fmt_row(row))
     return 0
+
+
+def _no_robot_heard(args: argparse.Namespace) -> int:
+    """One line on standard error, exit 1: nothing to show is not an empty fleet."""
+    print(
+        f"scoutctl fleet: no robot heard in {args.wait:g} s; check that the robots and this workstation reach "
+        "each other (a [fleet] connect on one side naming a listen on the other) and use the fleet's "
+        "credentials (a wrong user or password is not reported, the peers just never meet)",
+        file=sys.stderr,
+    )
+    return 1
 
 
 def _fmt_event(robot: str, event: dict) -> str:
@@ -198,8 +209,12 @@ def cmd_watch(args: argparse.Namespace) -> int:
 
 def cmd_requests(args: argparse.Namespace) -> int:
     with open_client(args) as client:
-        client.wait_for_robots(args.wait)
+        rows = client.wait_for_robots(args.wait)
         found = client.requests()
+    if not rows:
+        if args.json:
+            print("[]")
+        return _no_robot_heard(args)
     if args.json:
         print(json.dumps([{k: v for k, v in r.items() if k != "sensor_history"} for r in found], indent=2))
         return 0
@@ -214,6 +229,7 @@ def cmd_requests(args: argparse.Namespace) -> int:
 
 
 def cmd_pull(args: argparse.Namespace) -> int:
+    check_output_folder(args.dir, "DIR")  # one line now, not one per file later
     with open_client(args) as client:
         rows = client.wait_for_robots(args.wait)
         if not any(not r.stale for r in rows):

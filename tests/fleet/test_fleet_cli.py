@@ -102,3 +102,29 @@ def test_run_model_name_is_a_model_in_the_state_dirs_models(tmp_path, artefacts,
     assert code == 2 and "no model missing.safetensors in" in err and "installed.safetensors" in err
     code, _, err = scoutctl(capsys, tmp_path, "run", "--sim", "--duration", "2")
     assert code == 2 and "or by name (--model NAME)" in err
+
+
+def test_no_robot_heard_is_one_line_and_a_failure_for_status_and_requests(tmp_path, capsys):
+    """Found by a user: `fleet requests` said "0 open request(s)", exit 0, with no robot reachable."""
+    from fleet_support import free_port
+
+    path = tmp_path / "fleet.toml"
+    path.write_text(f'[fleet]\nrobot_id = "workstation"\nconnect = ["tcp/127.0.0.1:{free_port()}"]\n')
+    for verb in ("status", "requests"):
+        code, out, err = scoutctl(capsys, tmp_path, "fleet", verb, "--config", str(path), "--wait", "0.5")
+        assert code == 1 and out == "", (verb, out)
+        [line] = err.strip().splitlines()
+        assert "no robot heard in 0.5 s" in line and "credentials" in line
+
+
+def test_pull_into_a_file_is_one_line_before_anything_is_asked(tmp_path, capsys):
+    from fleet_support import free_port
+
+    path = tmp_path / "fleet.toml"
+    path.write_text(f'[fleet]\nrobot_id = "workstation"\nconnect = ["tcp/127.0.0.1:{free_port()}"]\n')
+    a_file = tmp_path / "pulled"
+    a_file.write_text("")
+    code, out, err = scoutctl(capsys, tmp_path, "fleet", "pull", str(a_file), "--config", str(path))
+    assert code != 0 and out == ""
+    [line] = err.strip().splitlines()
+    assert f"DIR {a_file}: is a file, not a folder" in line
