@@ -224,7 +224,9 @@ class PolicyRun:
             t=record["t"],
             odometry=pose,
         )
-        log.warning(
+        # info, not a warning: every front end says the alert itself (the run's "alert at t=..."
+        # line, the daemon's event), so this is the log's copy (the journal's, or -v's)
+        log.info(
             "event=demonstration_request kind=%s distance=%.2f slope=%.3f model=%s detail=%r",
             verdict.kind,
             verdict.distance,

@@ -186,7 +186,6 @@ def run_quickstart(
             rate=RATE_HZ,
             on_alert="stop",
             requests=str(data.requests),
-            record=str(out / "interventions"),
         )
         result = run_policy(run, sim.replace(world=world), data=data, listeners=listeners)
         runs.append(QuickstartRun(world, result, plot_run_result(result, plot, RUN_TIME_S)))

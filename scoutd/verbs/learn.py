@@ -60,8 +60,8 @@ def add_parser(sub) -> None:
         help="train the policy network on filtered demonstrations",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=example(
-            "scoutctl train demos/*.mcap --out wall.pt\n"
-            "scoutctl train demos/*.mcap --out wall-raw.pt --selection none --seeds 5 --json"
+            "scoutctl train demos/*.mcap --out wall.safetensors\n"
+            "scoutctl train demos/*.mcap --out wall-raw.safetensors --selection none --seeds 5 --json"
         ),
     )
     p.add_argument("files", nargs="*", metavar="FILE", help="recordings (.mcap) or CSV files")

@@ -44,9 +44,9 @@ def add_parser(sub) -> None:
         help="let a trained model drive the robot, watched by the on-line monitor",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=example(
-            "scoutctl run wall.pt --sim --duration 60 --plot figures/\n"
-            "scoutctl run wall.pt --robot /dev/scout --handover gamepad\n"
-            "scoutctl run wall.pt --sim --live\n"
+            "scoutctl run wall.safetensors --sim --duration 60 --plot figures/\n"
+            "scoutctl run wall.safetensors --robot /dev/scout --handover gamepad\n"
+            "scoutctl run wall.safetensors --sim --live\n"
             "scoutctl run --model fleet.safetensors --robot /dev/scout   # one in DATA/models/"
         ),
     )
@@ -56,8 +56,8 @@ def add_parser(sub) -> None:
         dest="model_name",
         metavar="NAME",
         default=None,
-        help="instead of a path: the model NAME in DATA/models/ (where train writes and the fleet installs; "
-        "a run handed to scoutd uses the daemon's models/)",
+        help="instead of a path: the model NAME in DATA/models/ (where the fleet installs models; train writes "
+        "where its --out says; a run handed to scoutd uses the daemon's models/)",
     )
     add_robot_options(p, world_from_task=True)
     add_live_option(p)
@@ -123,7 +123,7 @@ def add_parser(sub) -> None:
         description="Feed every episode of a recording through the on-line monitor of a trained "
         "model, as if the model were driving, and list where it would have alerted.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog=example("scoutctl monitor demos/run.mcap --model wall.pt"),
+        epilog=example("scoutctl monitor demos/run.mcap --model wall.safetensors"),
     )
     p.add_argument("file", help="recording (.mcap) to replay")
     p.add_argument(
