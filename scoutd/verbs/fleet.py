@@ -105,6 +105,16 @@ def add_parser(sub) -> None:
     who.add_argument("--all", action="store_true", help="every robot answering now")
     q.set_defaults(func=cmd_push)
 
+    q = action(
+        "stop",
+        "stop some robots or all now: each latches its safety stop (`scoutctl reset` on the robot re-arms)",
+        "scoutctl fleet stop --all\nscoutctl fleet stop --robot scout-2",
+    )
+    who = q.add_mutually_exclusive_group(required=True)
+    who.add_argument("--robot", action="append", metavar="R", help="this robot (repeatable)")
+    who.add_argument("--all", action="store_true", help="every robot heard now")
+    q.set_defaults(func=cmd_stop)
+
 
 def open_client(args: argparse.Namespace) -> FleetClient:
     """The workstation's session, from its --config file.
@@ -256,3 +266,17 @@ def cmd_push(args: argparse.Namespace) -> int:
     for result in results:
         print(f"{result.robot}: {'installed' if result.installed else 'REFUSED'}: {result.reason}")
     return 0 if all(r.installed for r in results) else 1
+
+
+def cmd_stop(args: argparse.Namespace) -> int:
+    """Each robot's answer on a line; exit 1 when any did not stop (it did not answer, or
+    refused: only the fleet's operators may stop, docs/fleet.md)."""
+    with open_client(args) as client:
+        rows = client.wait_for_robots(args.wait)
+        robots = [r.robot for r in rows if not r.stale] if args.all else list(args.robot)
+        if not robots:
+            return _no_robot_heard(args)
+        answers = {robot: client.command(robot, "stop") for robot in robots}
+    for robot, answer in answers.items():
+        print(f"{robot}: " + (f"NOT stopped: {answer['error']}" if "error" in answer else str(answer.get("result"))))
+    return 1 if any("error" in answer for answer in answers.values()) else 0

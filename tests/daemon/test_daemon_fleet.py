@@ -62,7 +62,7 @@ def test_a_fleet_it_cannot_join_is_one_log_line_and_the_daemon_runs_on(rig):
         port = taken.getsockname()[1]
         daemon = rig.start_daemon(rig.config(fleet={"listen": [f"tcp/127.0.0.1:{port}"]}))
         status = request(rig.socket_path, "status")
-        assert status["ready"] is True and status["fleet"] is None
+        assert status["ready"] is True and "cannot join the fleet" in status["fleet"]["error"]  # status says so
         failed = [line for line in daemon.log().splitlines() if "fleet_failed" in line]
         assert len(failed) == 1 and "cannot join the fleet" in failed[0], daemon.log()
         assert "Traceback" not in daemon.log()
@@ -80,3 +80,22 @@ def test_a_logged_request_is_offered_without_its_sensor_history(tmp_path):
     offer_logged_request(node, JobEvent("alert", "alert at t=1.0 s", MappingProxyType({})))
     offer_logged_request(node, JobEvent("request", "request abc logged", MappingProxyType({"record": record})))
     assert list(node._queue) == [("request", {**record, "status": "open"})]
+
+
+def test_scoutctl_fleet_stop_stops_the_robots_named_and_says_so(rig, tmp_path, capsys):
+    """README and docs/fleet.md speak of stopping from the workstation; only the Python client
+    could. Now `scoutctl fleet stop`, and a robot that does not answer fails the command."""
+    from scoutd import cli
+
+    port = free_port()
+    config = tmp_path / "fleet.toml"
+    config.write_text(f'[fleet]\nrobot_id = "workstation"\nlisten = ["tcp/127.0.0.1:{port}"]\n')
+    rig.start_daemon(rig.config(fleet={"robot_id": "scout-8", "connect": [f"tcp/127.0.0.1:{port}"]}))
+    argv = ["--state-dir", str(tmp_path / "ws"), "fleet", "stop", "--config", str(config), "--wait", str(WAIT_S)]
+    code = cli.main([*argv, "--robot", "scout-8"])
+    out = capsys.readouterr().out
+    assert code == 0 and out.startswith("scout-8: stopped, latched: ") and len(out.splitlines()) == 1, out
+    assert request(rig.socket_path, "status")["latched"] is not None
+    code = cli.main([*argv[:-2], "--wait", "1", "--robot", "scout-nobody"])
+    out = capsys.readouterr().out
+    assert code == 1 and out.startswith("scout-nobody: NOT stopped: scout-nobody did not answer"), out
