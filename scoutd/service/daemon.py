@@ -265,11 +265,7 @@ class Daemon:
             seat_commands=("teleop",),
             on_seat_change=self._seat_changed,
         )
-        try:
-            self.server.start()
-        except ControlSocketError as exc:
-            log.error(kv(event="socket_failed", error=str(exc)))
-            raise
+        self.server.start()  # a ControlSocketError is main()'s one line (it was logged twice)
         try:
             if not self._connect_robot():
                 return 0  # asked to stop while waiting for the robot

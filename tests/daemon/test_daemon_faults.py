@@ -638,6 +638,7 @@ def test_row17_a_second_daemon_exits_with_a_clear_message_and_never_writes_to_th
         assert code == 1, f"{name}: exit code {code}"
         errors = [line for line in second.log().splitlines() if line.startswith("scoutd:")]
         assert len(errors) == 1 and message in errors[0], second.log()
+        assert sum(message in line for line in second.log().splitlines()) == 1, second.log()  # said once
         assert second.notify.datagrams("READY=1") == []
         # Not one byte from the second: only the first's steady VMs since it started.
         assert set(rig.wire.kinds(since_s=started_s)) <= {"VM"}
