@@ -289,10 +289,12 @@ class FleetNode:
         query.reply(keys.robot_key(self.robot, keys.STATUS), _json(self.status()), encoding=JSON)
 
     def _answer_requests(self, query) -> None:
-        entries = RequestsLog(self.layout.requests).entries()
-        query.reply(
-            keys.robot_key(self.robot, keys.REQUESTS), _json({"robot": self.robot, "requests": entries}), encoding=JSON
-        )
+        read = RequestsLog(self.layout.requests).read()
+        note = read.unreadable_note(self.layout.requests)
+        if note:
+            log.warning("fleet requests: %s", note)
+        answer = {"robot": self.robot, "requests": read.entries, "unreadable_lines": len(read.unreadable_lines)}
+        query.reply(keys.robot_key(self.robot, keys.REQUESTS), _json(answer), encoding=JSON)
 
     def catalog(self) -> dict:
         """Finished recordings (with their sidecars) and models, each with size and sha256."""

@@ -699,9 +699,11 @@ class Daemon:
     def _h_requests(self, args: dict, peer: PeerInfo) -> list:
         from scoutd.runtime.requests import RequestsLog
 
-        log_ = RequestsLog(self.data.requests)
-        entries = log_.entries() if args.get("all") else log_.open_requests()
-        return [{k: v for k, v in e.items() if k != "sensor_history"} for e in entries]
+        read = RequestsLog(self.data.requests).read(open_only=not args.get("all"))
+        note = read.unreadable_note(self.data.requests)
+        if note:
+            log.warning(kv(event="requests_unreadable_lines", detail=note))
+        return [{k: v for k, v in e.items() if k != "sensor_history"} for e in read.entries]
 
     def _h_teleop(self, args: dict, peer: PeerInfo) -> dict:
         try:

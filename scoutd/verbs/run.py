@@ -231,8 +231,11 @@ class TickPrinter:
 
 def cmd_requests(args) -> int:
     path = Path(args.requests) if args.requests else layout(args).requests
-    log_ = RequestsLog(path)
-    entries = log_.entries() if args.all else log_.open_requests()
+    read = RequestsLog(path).read(open_only=not args.all)
+    entries = read.entries
+    note = read.unreadable_note(path)
+    if note:
+        print(f"scoutctl requests: {note}", file=sys.stderr)
     if args.json:
         print(
             json.dumps(

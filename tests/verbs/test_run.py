@@ -475,3 +475,20 @@ def test_a_torch_that_is_installed_but_broken_is_one_line(monkeypatch):
     monkeypatch.setattr(builtins, "__import__", broken)
     with pytest.raises(LearningError, match="installed but does not import .*libtorch_cpu.so.*reinstall"):
         require_torch("scoutctl train")
+
+
+def test_requests_lists_the_request_logged_after_a_torn_line_and_says_what_it_skipped(run_cli, tmp_path):
+    requests = tmp_path / "r.jsonl"
+    log = RequestsLog(requests)
+    first = log.open_request(kind="novelty", host_monotonic_s=1.0, pose=None, sensor_history=[], model="m")
+    requests.write_bytes(requests.read_bytes() + requests.read_bytes()[:30])  # torn by a crash
+    second = log.open_request(kind="novelty", host_monotonic_s=2.0, pose=None, sensor_history=[], model="m")
+    code, out, err = run_cli("requests", "--requests", requests)
+    assert code == 0
+    assert out.startswith("2 open request(s)") and first in out and second in out
+    assert err.strip().splitlines() == [
+        f"scoutctl requests: {requests}: skipped 1 unreadable line (line 2: torn by a crash mid-append, "
+        "or not a request record), left in place; every other line was read"
+    ]
+    code, out, err = run_cli("requests", "--requests", requests, "--json")
+    assert [r["id"] for r in json.loads(out)] == [first, second] and "skipped 1 unreadable line" in err
