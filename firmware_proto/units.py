@@ -22,8 +22,10 @@ ROTATION_CONSTANT_IN_PER_DEG = 0.118597
 WHEEL_SEPARATION_IN = 2.0 * ROTATION_CONSTANT_IN_PER_DEG * 180.0 / math.pi
 WHEEL_SEPARATION_M = WHEEL_SEPARATION_IN * METRES_PER_INCH
 
-#: Largest magnitude a sign-magnitude 16-bit field can carry.
+#: Largest magnitude a sign-magnitude 16-bit field can carry (a wheel speed, 0.1 in/s, among them).
 S16_MAX = 32767
+#: Largest sonar range a reading carries: one byte of whole inches, 255 meaning no echo (§5).
+SONAR_MAX_IN = 255
 #: Emulator default wheel-speed limit (§14), 0.1 in/s (about 1 m/s).
 DEFAULT_MAX_WHEEL_SPEED = 393
 #: Emulator default acceleration until AC sets another (§14), 0.1 in/s^2.

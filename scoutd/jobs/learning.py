@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
+from firmware_proto.units import S16_MAX, SONAR_MAX_IN
 from scoutd.jobs.events import Listeners
 from scoutd.jobs.request import JobRequest, RequestError, check_at_least, check_choice
 from scoutd.learning.dataset import DemoArrays
@@ -452,6 +453,7 @@ def load_demos(paths: list[str], *, exclude_cut_short: bool = False, recover: bo
             parts.append(_csv_via_import(p))
         else:
             parts.append(recording.load_demo_arrays([p], exclude_cut_short=exclude_cut_short, recover=recover))
+        _check_readings(parts[-1], p)
     demo = parts[0] if len(parts) == 1 else DemoArrays.concatenate(parts)
     meta = {
         key: [item for part in parts for item in part.meta.get(key, [])]
@@ -464,6 +466,34 @@ def load_demos(paths: list[str], *, exclude_cut_short: bool = False, recover: bo
     if demo.steps == 0:
         raise LearningError(f"{', '.join(paths)}: no usable steps (every episode discarded or empty)")
     return demo
+
+
+def _check_readings(demo: DemoArrays, path: Path) -> None:
+    """Refuse sonar ranges and wheel commands that no robot reports or can be sent (a sonar
+    byte is 0-255 in, a wheel speed at most 32767 0.1 in/s): the filter and the scaling of
+    training would overflow on them and write sidecars and bundles that cannot drive."""
+    sonar_names = [f"sonar_{i}" for i in range(demo.sonar_in.shape[1])]
+    for values, names, limits in (
+        (
+            demo.sonar_in,
+            sonar_names,
+            (0, SONAR_MAX_IN, f"sonar ranges outside 0-{SONAR_MAX_IN} in (what a sonar reports)"),
+        ),
+        (
+            demo.cmd,
+            ["cmd_right", "cmd_left"],
+            (-S16_MAX, S16_MAX, f"wheel commands beyond +-{S16_MAX} 0.1 in/s (what the protocol carries)"),
+        ),
+    ):
+        low, high, what = limits
+        bad = ~(np.isfinite(values) & (values >= low) & (values <= high))
+        if bad.any():
+            step, column = (int(i) for i in np.argwhere(bad)[0])
+            raise LearningError(
+                f"{path}: {int(bad.any(axis=1).sum())} step(s) hold {what}, first step {step}: "
+                f"{names[column]} = {values[step, column]:g}; leave the file out, or correct the CSV it came "
+                "from and import it again"
+            )
 
 
 def _csv_via_import(path: Path) -> DemoArrays:

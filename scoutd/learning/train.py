@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from firmware_proto.units import S16_MAX, SONAR_MAX_IN
 from scoutd.learning.dataset import DemoArrays
 from scoutd.learning.errors import LearningError
 from scoutd.learning.known_inputs import KnownInputsRule, known_inputs
@@ -312,6 +313,27 @@ def rescale_weights(
     return layers
 
 
+def _scaling(values: np.ndarray, names, what: str, source: str | None) -> tuple[np.ndarray, np.ndarray]:
+    """Each column's mean and std over the training steps (a std below ``MIN_STD`` is 1), or a
+    LearningError naming the first column whose scaling is not a finite number above 0: values
+    no robot reports (a sonar of 1e300 in) would write a bundle that cannot drive."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        mean, std = values.mean(axis=0), values.std(axis=0)
+    std = np.where(std < MIN_STD, 1.0, std)
+    for i, name in enumerate(names):
+        if not (np.isfinite(mean[i]) and np.isfinite(std[i]) and std[i] > 0):
+            column = values[:, i]
+            finite = column[np.isfinite(column)]
+            largest = f"{np.abs(finite).max():.3g}" if finite.size else "none"
+            raise LearningError(
+                f"{source or 'demonstration'}: cannot scale {what} {name} for training (its mean or spread "
+                f"over the training steps is not a finite number; {column.size - finite.size} non-finite "
+                f"value(s), largest finite magnitude {largest}); a sonar reports 0-{SONAR_MAX_IN} in and a wheel "
+                f"command is within +-{S16_MAX} 0.1 in/s: repair the data or leave the file out"
+            )
+    return mean, std
+
+
 def _rmse(net: torch.nn.Module, x: torch.Tensor, y: torch.Tensor, y_std: np.ndarray) -> float:
     """Root-mean-square wheel-command error in 0.1 in/s."""
     error = (net(x) - y).numpy() * y_std
@@ -410,10 +432,8 @@ def train(
             "validation split: record more or lower the validation fraction"
         )
     layer_sizes = [inputs.count, *[int(h) for h in hidden], len(OUTPUT_NAMES)]
-    x_mean, x_std = x_all[train_mask].mean(axis=0), x_all[train_mask].std(axis=0)
-    y_mean, y_std = y_all[train_mask].mean(axis=0), y_all[train_mask].std(axis=0)
-    x_std = np.where(x_std < MIN_STD, 1.0, x_std)
-    y_std = np.where(y_std < MIN_STD, 1.0, y_std)
+    x_mean, x_std = _scaling(x_all[train_mask], inputs.names, "input", demos.source)
+    y_mean, y_std = _scaling(y_all[train_mask], OUTPUT_NAMES, "wheel command", demos.source)
     own_scaling = {"input_mean": x_mean, "input_std": x_std, "output_mean": y_mean, "output_std": y_std}
     start_weights = None
     if start_from is not None:

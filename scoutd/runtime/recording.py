@@ -39,7 +39,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 
 from firmware_proto.state import ScoutState
-from firmware_proto.units import METRES_PER_TENTH_INCH, RADIANS_PER_TENTH_DEGREE
+from firmware_proto.units import METRES_PER_TENTH_INCH, RADIANS_PER_TENTH_DEGREE, S16_MAX, SONAR_MAX_IN
 from scoutd.durable import atomic_write
 from scoutd.learning.dataset import SONAR_COUNT, DemoArrays
 from scoutd.live.channels import CHANNELS as STANDARD_CHANNELS
@@ -711,6 +711,11 @@ def _record_csv(
             recorder.end_episode({"loop_rate_hz": None, "late_ticks": None})
 
 
+#: What a CSV value must be, as its error says: the ranges the robot can report and be sent.
+_SONAR_RANGE = f"a range in inches from 0 to {SONAR_MAX_IN} (what a sonar reports; {SONAR_MAX_IN} = no echo)"
+_WHEEL_SPEED = f"a wheel speed in 0.1 in/s from -{S16_MAX} to {S16_MAX} (what the protocol carries)"
+
+
 @dataclass(frozen=True)
 class _CsvLine:
     """One data line of a demonstration CSV, read a column at a time; a bad value is a
@@ -729,6 +734,16 @@ class _CsvLine:
             value = math.nan
         if not math.isfinite(value):
             raise CsvFormatError(f"{self.csv_path}: line {self.line}, column {name}: expected {what}, got {text!r}")
+        return value
+
+    def within(self, name: str, low: float, high: float, what: str) -> float:
+        """A finite number in ``low..high``; ``what`` says the range and why it is the range."""
+        value = self.number(name, what)
+        if not low <= value <= high:
+            raise CsvFormatError(
+                f"{self.csv_path}: line {self.line}, column {name}: expected {what}, "
+                f"got {self.values[self.index[name]].strip()!r}"
+            )
         return value
 
     def integer(self, name: str) -> int:
@@ -795,21 +810,16 @@ def _read_csv(csv_path: Path) -> list[tuple[int, list[dict]]]:
                 raise CsvFormatError(f"{csv_path}: line {line}: {len(values)} fields, the header has {len(header)}")
 
             csv_line = _CsvLine(csv_path, line, values, index)
-            number, integer = csv_line.number, csv_line.integer
-            sonar = [_compact(number(n, "a range in inches")) for n in SONAR_COLUMNS]
+            number, integer, within = csv_line.number, csv_line.integer, csv_line.within
+            sonar = [_compact(within(n, 0, SONAR_MAX_IN, _SONAR_RANGE)) for n in SONAR_COLUMNS]
             row = {
                 "t": number("t", "seconds (a finite number)"),
                 "sonar": sonar,
                 "cmd": {
-                    "right": _compact(number("cmd_right", "0.1 in/s (a finite number)")),
-                    "left": _compact(number("cmd_left", "0.1 in/s (a finite number)")),
+                    "right": _compact(within("cmd_right", -S16_MAX, S16_MAX, _WHEEL_SPEED)),
+                    "left": _compact(within("cmd_left", -S16_MAX, S16_MAX, _WHEEL_SPEED)),
                 },
             }
-            for name, value in zip(SONAR_COLUMNS, sonar, strict=True):
-                if value < 0:
-                    raise CsvFormatError(
-                        f"{csv_path}: line {line}, column {name}: expected a range in inches >= 0, got {value!r}"
-                    )
             if pose_columns:
                 row.update(x=number("x", "metres"), y=number("y", "metres"), heading=number("heading", "radians"))
             if "bumper" in index:

@@ -185,3 +185,50 @@ def test_an_appended_episode_too_short_to_filter_is_left_out_and_named(short_dem
             TrainRequest(files=(str(short_demo), str(short)), out=str(tmp_path / "n.safetensors"), seeds=1, epochs=1),
             progress=False,
         )
+
+
+def _impossible_recording(path, *, sonar_4=40.0, cmd_right=10.0):
+    """A recording whose every third step holds ``sonar_4`` and ``cmd_right``: values no robot
+    reports or is sent, written past the import's checks (as a corrupt or foreign file would)."""
+    from scoutd.runtime.recorder import Recorder
+
+    with Recorder(path, {"source": "test"}, clock=lambda: 0.0) as recorder:
+        recorder.begin_episode(tags=())
+        for step in range(300):
+            odd = step % 3 == 0
+            sonar = [40 + step % 7] * 16
+            sonar[4] = sonar_4 if odd else 40
+            recorder.write_step(
+                {
+                    "state": {"sonar_ranges_in": sonar, "controller_time_ms": step * 100},
+                    "cmd": {"right": cmd_right if odd else 10, "left": 10},
+                    "source": "human",
+                    "host_monotonic_s": step * 0.1,
+                }
+            )
+        recorder.end_episode({"loop_rate_hz": None, "late_ticks": None})
+    return path
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning")
+@pytest.mark.parametrize(
+    ("values", "message"),
+    [
+        ({"sonar_4": 1e300}, r"100 step\(s\) hold sonar ranges outside 0-255 in .* sonar_4 = 1e[+]300"),
+        ({"sonar_4": 99999}, r"100 step\(s\) hold sonar ranges outside 0-255 in .* sonar_4 = 99999"),
+        ({"cmd_right": 1e12}, r"100 step\(s\) hold wheel commands beyond [+]-32767 0.1 in/s .* cmd_right = 1e[+]12"),
+    ],
+)
+def test_training_and_the_filter_refuse_values_no_robot_reports_and_write_nothing(tmp_path, values, message):
+    """Found by a user audit: such a file trained a bundle whose input_std was inf (exit 0)."""
+    from scoutd.jobs.learning import FilterRequest, run_filter
+    from scoutd.learning.errors import LearningError
+    from scoutd.learning.selection import sidecar_path
+
+    path = _impossible_recording(tmp_path / "impossible.mcap", **values)
+    out = tmp_path / "m.safetensors"
+    with pytest.raises(LearningError, match=f"impossible.mcap: {message}.*leave the file out"):
+        run_training(TrainRequest(files=(str(path),), out=str(out), seeds=1, epochs=2), progress=False)
+    with pytest.raises(LearningError, match=f"impossible.mcap: {message}"):
+        run_filter(FilterRequest(files=(str(path),)))
+    assert not out.exists() and not sidecar_path(path).exists()

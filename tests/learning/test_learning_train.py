@@ -457,3 +457,15 @@ def test_model_show_prints_what_the_bundle_holds(trained, demo_and_selection, tm
     assert "key sensors" in text and trained.data_sha256 in text
     assert main(["model", "show", str(tmp_path / "absent.safetensors")]) != 0
     assert "no such bundle" in capsys.readouterr().err
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning")
+def test_training_refuses_a_scaling_that_is_not_finite_rather_than_return_it(demo_and_selection):
+    """Found by a user audit: wheel commands of 1e200 trained a bundle whose output_std was inf
+    (numpy's overflow warning on the terminal, exit 0). One LearningError naming the command."""
+    demo, _ = demo_and_selection
+    cmd = demo.cmd.copy()
+    cmd[::3, 0] = 1e200
+    huge = replace(demo, cmd=cmd, source="huge.mcap")
+    with pytest.raises(LearningError, match="huge.mcap: cannot scale wheel command right_wheel_tenth_in_s"):
+        train(huge, select(huge), seeds=[0], **FAST)

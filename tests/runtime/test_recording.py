@@ -318,11 +318,17 @@ def _row(episode=0, t=0.0, sonar=40, right=10, left=10):
         (
             REQUIRED_COLUMNS,
             [_row(), _row(t=0.1, right="fast")],
-            "line 3, column cmd_right: expected 0.1 in/s .*got 'fast'",
+            "line 3, column cmd_right: expected a wheel speed in 0.1 in/s .*got 'fast'",
         ),
         (REQUIRED_COLUMNS, [_row(sonar="nan")], "line 2, column sonar_0: expected a range in inches"),
         (REQUIRED_COLUMNS, [_row(t="inf")], "line 2, column t: expected seconds"),
-        (REQUIRED_COLUMNS, [_row(sonar=-3)], "line 2, column sonar_0: expected a range in inches >= 0"),
+        (REQUIRED_COLUMNS, [_row(sonar=-3)], "line 2, column sonar_0: expected a range in inches from 0 to 255"),
+        # Found by a user audit: impossible values were imported, and training then wrote a
+        # bundle whose input_std was inf. What a sonar reports and the protocol carries, no more.
+        (REQUIRED_COLUMNS, [_row(), _row(t=0.1, sonar=256)], "line 3, column sonar_0: .*0 to 255 .*got '256'"),
+        (REQUIRED_COLUMNS, [_row(sonar="1e300")], r"line 2, column sonar_0: .*0 to 255 .*got '1e300'"),
+        (REQUIRED_COLUMNS, [_row(right="1e12")], r"line 2, column cmd_right: .*-32767 to 32767 .*got '1e12'"),
+        (REQUIRED_COLUMNS, [_row(left=-32768)], "line 2, column cmd_left: .*-32767 to 32767 .*got '-32768'"),
         (REQUIRED_COLUMNS, [_row(episode=1.5)], "line 2, column episode: expected an integer"),
         (REQUIRED_COLUMNS, [_row(), _row(t=-1.0)], "line 3, column t: .* must not decrease"),
         (REQUIRED_COLUMNS, [_row(0), _row(1), _row(0, t=1.0)], "line 4, column episode: episode 0 appeared earlier"),
@@ -338,6 +344,12 @@ def test_bad_csv_gets_one_clear_error_naming_file_line_and_column(tmp_path, head
     with pytest.raises(CsvFormatError, match=f"bad.csv: {message}"):
         import_csv(path, tmp_path / "out.mcap")
     assert not (tmp_path / "out.mcap").exists()
+
+
+def test_csv_values_at_the_robots_limits_are_imported(tmp_path):
+    path = _csv(tmp_path, REQUIRED_COLUMNS, [_row(sonar=0, right=32767, left=-32767), _row(t=0.1, sonar=255)])
+    demo = load_demo_arrays(import_csv(path, tmp_path / "out.mcap"))
+    assert demo.sonar_in[:, 0].tolist() == [0.0, 255.0] and demo.cmd[0].tolist() == [32767.0, -32767.0]
 
 
 def test_empty_csv_is_refused(tmp_path):
