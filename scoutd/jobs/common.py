@@ -2,6 +2,7 @@
 check, and choosing and opening a robot.
 
 Owns: ``TASKS`` and their default worlds, ``ON_ALERT``, ``new_session_path``,
+``writable_folder`` (a folder outputs will go to, made and tried before the first is written),
 ``require_torch``, ``RobotChoice`` (the robot options of a verb, turned into a URL) and
 ``make_input_source`` (who drives: a gamepad, the keyboard or the scripted demonstrator). Must
 never: print, parse arguments, or decide motion.
@@ -10,6 +11,7 @@ never: print, parse arguments, or decide motion.
 from __future__ import annotations
 
 import importlib.util
+import tempfile
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -46,6 +48,40 @@ def new_session_path(out_dir: Path, stem: str, suffix: str = ".mcap") -> Path:
         n += 1
         path = out_dir / f"{base}-{n}{suffix}"
     return path
+
+
+def writable_folder(folder: str | Path, what: str, *, make: bool = True) -> Path:
+    """``folder``, made if missing (with ``make``) and tried by creating and removing a file in it,
+    so that a job refuses before writing its first output rather than after; ``what`` names
+    what goes there ("the figures (--plot)"). A folder this made is removed again on refusal.
+
+    Raises:
+        OutputRefusedError: one line naming the folder, why and what to do.
+    """
+    from scoutd.outputs import OutputRefusedError
+
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise OutputRefusedError(f"{folder} is a file, not a folder; give a folder for {what}")
+    made = [p for p in (folder, *folder.parents) if not p.exists()] if make else []
+    doing = "make"
+    try:
+        if made:
+            folder.mkdir(parents=True, exist_ok=True)
+        doing = "write in"
+        with tempfile.TemporaryFile(dir=folder, prefix=".scoutd-try-"):
+            pass
+    except OSError as exc:
+        for created in made:  # deepest first
+            try:
+                created.rmdir()
+            except OSError:
+                break
+        raise OutputRefusedError(
+            f"{folder}: cannot {doing} this folder for {what}: {exc.strerror or exc}; nothing was "
+            "written, give a folder you can write to"
+        ) from None
+    return folder
 
 
 def require_torch(verb: str) -> None:

@@ -5,7 +5,8 @@ and of training, with its default), reading recordings and CSV files as one trai
 (``load_demos``), ``run_filter`` (sidecars and figures per recording), ``train_from_files``
 (the one training job, for ``scoutctl train`` and the daemon) and their typed results
 (``FilterResult``, ``TrainOutcome``). Must never: print, compute the method itself
-(``scoutd.learning`` does) or write a model when anything about the input is wrong.
+(``scoutd.learning`` does), write a model when anything about the input is wrong, or write
+a sidecar or figure before every file given was read and every output and folder checked.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 
 from firmware_proto.units import S16_MAX, SONAR_MAX_IN
+from scoutd.jobs.common import writable_folder
 from scoutd.jobs.events import Listeners
 from scoutd.jobs.request import JobRequest, RequestError, check_at_least, check_choice
 from scoutd.learning.dataset import DemoArrays
@@ -193,34 +195,56 @@ def _filter_outputs(path: str, plot_dir: str | None) -> tuple[Path, list[Path]]:
     return sidecar, figures
 
 
+def _figure(png: Path, draw, *args) -> str:
+    """``draw(*args, png)``; a figure that cannot be written is one LearningError naming it."""
+    try:
+        return str(draw(*args, png))
+    except OSError as exc:
+        raise LearningError(
+            f"{png}: cannot write the figure: {exc.strerror or exc}; no sidecar was changed, free some "
+            "space or give --plot another folder"
+        ) from None
+
+
 def run_filter(request: FilterRequest, *, listeners: Listeners | None = None) -> tuple[FilterResult, ...]:
     """Filter each file on its own and write its sidecar (and figures); a ``filtered`` event per
-    file as it is done (``detail["result"]`` is its FilterResult).
+    file as its sidecar is written (``detail["result"]`` is its FilterResult).
 
-    Every output of every file is checked before the first is written.
+    Every file is read and filtered, every output checked and every folder written to tried
+    (the figure folder made) before the first figure or sidecar is written; the figures go
+    before the sidecars, so that a failure at any point leaves every sidecar as it was.
 
     Raises:
         LearningError, RecordingError: a file that cannot be filtered, named.
-        OutputRefusedError: a sidecar or figure path holds a file that is not ours.
+        OutputRefusedError: a sidecar or figure path holds a file that is not ours, or a folder
+            they go to cannot be made or written.
     """
     listeners = listeners or Listeners()
     params = request.selection_params()
     outputs = {path: _filter_outputs(path, request.plot) for path in request.files}
-    results = []
+    filtered = []
     for path in request.files:
         demo = load_demos([path])
-        selection = select(demo, params)
-        previous = _previous_sidecar(sidecar_path(path))
-        sidecar = save_sidecar(selection, path)
-        plots: tuple[str, ...] = ()
+        filtered.append((path, demo, select(demo, params)))
+    for folder in dict.fromkeys(outputs[path][0].parent for path in request.files):
+        writable_folder(folder, "the selection sidecars beside the recordings", make=False)
+    if request.plot:  # last: a figure folder it made goes again when it cannot be written
+        writable_folder(request.plot, "the figures (--plot)")
+    plots: dict[str, tuple[str, ...]] = {}
+    for path, demo, selection in filtered:
+        plots[path] = ()
         if request.plot:
             from scoutd.reports.filter_plots import plot_deviations, plot_selection_trajectory
 
             deviation_png, selection_png = outputs[path][1]
-            plots = (
-                str(plot_deviations(selection, deviation_png)),
-                str(plot_selection_trajectory(demo, selection, selection_png)),
+            plots[path] = (
+                _figure(deviation_png, plot_deviations, selection),
+                _figure(selection_png, plot_selection_trajectory, demo, selection),
             )
+    results = []
+    for path, demo, selection in filtered:
+        previous = _previous_sidecar(sidecar_path(path))
+        sidecar = save_sidecar(selection, path)
         slices = demo.episode_slices()
         result = FilterResult(
             file=str(path),
@@ -242,7 +266,7 @@ def run_filter(request: FilterRequest, *, listeners: Listeners | None = None) ->
                 for eid, part in slices
             ),
             scores=selection.scores,
-            plots=plots,
+            plots=plots[path],
             masks={str(eid): tuple(int(k) for k in selection.keep[part]) for eid, part in slices},
             selection=selection,
         )

@@ -232,6 +232,27 @@ def test_filter_says_when_it_replaces_a_sidecar(midline_demo, tmp_path, run_cli)
     assert sidecar_path(midline).read_text() == "{not json"
 
 
+def test_a_failed_filter_leaves_every_sidecar_as_it_was_with_one_line(wall_demo, tmp_path, run_cli):
+    """Found by a user audit: a random-bytes second file, or a --plot folder that cannot be
+    made, came after the first sidecar had been replaced (the second with a raw Errno)."""
+    demo = tmp_path / wall_demo.name
+    demo.write_bytes(wall_demo.read_bytes())
+    code, _, err = run_cli("filter", demo)
+    assert code == 0, err
+    before = _sha(sidecar_path(demo))
+    noise = tmp_path / "rand.mcap"
+    noise.write_bytes(np.random.default_rng(3).bytes(5000))
+    for argv, named in (
+        ((demo, noise, "--method", "paper"), f"{noise}: not a readable MCAP recording"),
+        ((demo, "--method", "paper", "--plot", "/sys/kernel/x"), "/sys/kernel/x: cannot make this folder"),
+    ):
+        code, out, err = run_cli("filter", *argv)
+        assert code == 1 and out == ""
+        assert len(err.strip().splitlines()) == 1 and named in err and "Errno" not in err, err
+        assert _sha(sidecar_path(demo)) == before
+    assert not sidecar_path(noise).exists()
+
+
 def test_train_chooses_one_view_from_all_its_files_and_reports_why(midline_demo, tmp_path, run_cli):
     code, out, err = run_cli(
         "train", midline_demo, "--out", tmp_path / "mid.safetensors", "--seeds", "1", "--epochs", "1", "--json"
