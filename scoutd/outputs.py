@@ -1,12 +1,16 @@
 """Where a verb may write: the one check made before any output file is created or replaced.
 
 Owns: telling by its content what an existing file is (a model bundle, a selection sidecar, a
-recording, a figure, a CSV export, a requests log, an experiment report of ours) and
+recording, a figure, a CSV export, a requests log, an experiment report of ours), what made a
+recording (``recording_origin``: a recorder's session, ``demos import``, a Foxglove export or
+a recovered copy, from the marks those writers leave in it) and
 ``check_output``, which refuses to write over one of the verb's inputs, over a file that is
 not of the kind being written (a "foreign" file: a recording where a model goes, a document
 where a figure goes), or, unless the user passed ``--force``, over an existing output of the
-same kind. Derived kinds (sidecars, figures, recovered copies) are regenerated from their
-source, so replacing one of ours is expected and needs no ``--force``.
+same kind. Derived kinds (sidecars, figures) are regenerated from their source, so replacing
+one of ours is expected and needs no ``--force``; a verb that writes a recording replaces only
+one it made itself (an imported recording, a Foxglove export, a recovered copy), never a
+recorded session, not even with ``--force``.
 
 Must never: write, delete or create anything, or import torch (the model check reads the header or the zip
 archive torch writes, so that ``scoutctl demos plot`` stays quick).
@@ -16,9 +20,14 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 import zipfile
 from collections.abc import Iterable
 from pathlib import Path
+
+from mcap.exceptions import McapError
+from mcap.records import Channel, Header, Message, Metadata
+from mcap.stream_reader import StreamReader
 
 from firmware_proto.errors import ScoutError
 
@@ -39,16 +48,36 @@ _REPORT_KEYS = ("plan", "table1", "table2", "targets")
 #: Keys every ``scoutctl experiment --sweep`` sweep.json holds.
 _SWEEP_KEYS = ("sweep", "rows", "goals")
 
+#: What ``scoutd.runtime.recording`` appends to the MCAP header's library of a file it writes
+#: from another ("<library>; <mark>"): the last mark says what made the file.
+RECOVERED_MARK = "recovered by superscout"
+FOXGLOVE_MARK = "exported for Foxglove by superscout"
+#: ``meta.source`` of the session a ``demos import`` recording holds.
+_IMPORTED_SOURCE = "csv"
+#: The session is among a recording's first records; a file without one in this many is no import.
+_SESSION_WITHIN_RECORDS = 1000
+
 #: kind -> what the user is told the file is not.
 KIND_NAMES = {
     "model": "a model bundle of ours",
     "sidecar": "a selection sidecar of ours",
     "recording": "a recording (MCAP)",
+    "imported": "a recording `scoutctl demos import` wrote",
+    "foxglove": "a Foxglove export `scoutctl demos export --foxglove` wrote",
+    "recovered": "a recovered copy `scoutctl demos recover` (or train) wrote",
     "figure": "a PNG figure",
     "csv": "a CSV export of ours",
     "requests": "a requests log of ours",
     "report": "an experiment report of ours",
     "sweep": "a demonstrator-sweep report of ours",
+}
+#: ``recording_origin`` -> what the user is told a recording is. The kinds among its keys are
+#: recordings a verb replaces only when it made them itself.
+ORIGIN_NAMES = {
+    "recorded": "a recorded session",
+    "imported": "an imported recording",
+    "foxglove": "a Foxglove export",
+    "recovered": "a recovered copy",
 }
 #: Kinds that are rebuilt from their source whenever asked: replacing one needs no --force.
 DERIVED_KINDS = frozenset({"sidecar", "figure"})
@@ -116,10 +145,60 @@ def _has_keys(path: Path, keys: tuple[str, ...]) -> bool:
     return isinstance(data, dict) and all(key in data for key in keys)
 
 
+def _session_source(records) -> object:
+    """``meta.source`` of the session among ``records`` (after the header); None if none is found."""
+    session_channels = set()
+    for _, record in zip(range(_SESSION_WITHIN_RECORDS), records, strict=False):
+        text: str | bytes | None = None
+        if isinstance(record, Metadata) and record.name == "session":
+            text = record.metadata.get("json")
+        elif isinstance(record, Channel) and record.topic == "/session":
+            session_channels.add(record.id)
+        elif isinstance(record, Message) and record.channel_id in session_channels:
+            text = record.data
+        if text is not None:
+            session = json.loads(text)
+            meta = session.get("meta") if isinstance(session, dict) else None
+            return meta.get("source") if isinstance(meta, dict) else None
+    return None
+
+
+def recording_origin(path: str | os.PathLike) -> str | None:
+    """What made the recording at ``path``, by its content: "recovered" (a complete copy of a
+    torn file), "foxglove" (a Foxglove export), "imported" (``demos import``), "recorded" (a
+    recorder's own session: a demonstration, a run, interventions; also any other MCAP file);
+    None for a file that is not MCAP or cannot be read."""
+    path = Path(path)
+    try:
+        if _head(path, len(_MCAP_MAGIC)) != _MCAP_MAGIC:
+            return None
+        with open(path, "rb") as stream:
+            size = os.fstat(stream.fileno()).st_size
+            records = StreamReader(stream, record_size_limit=max(size, 1)).records
+            header = next(records)
+            if not isinstance(header, Header):
+                return None
+            mark = header.library.rpartition(";")[2].strip()
+            if mark == RECOVERED_MARK:
+                return "recovered"
+            if mark == FOXGLOVE_MARK:
+                return "foxglove"
+            try:
+                source = _session_source(records)
+            except (McapError, EOFError, struct.error, ValueError):
+                source = None  # torn or damaged before its session: not one import wrote whole
+            return "imported" if source == _IMPORTED_SOURCE else "recorded"
+    except (OSError, McapError, EOFError, struct.error, ValueError, StopIteration):
+        return None
+
+
 _DETECTORS = {
     "model": _is_model,
     "sidecar": _is_sidecar,
     "recording": lambda path: _head(path, len(_MCAP_MAGIC)) == _MCAP_MAGIC,
+    "imported": lambda path: recording_origin(path) == "imported",
+    "foxglove": lambda path: recording_origin(path) == "foxglove",
+    "recovered": lambda path: recording_origin(path) == "recovered",
     "figure": lambda path: _head(path, len(_PNG_MAGIC)) == _PNG_MAGIC,
     "csv": _is_csv,
     "requests": _is_requests,
@@ -175,8 +254,10 @@ def check_output(
     if not target.exists() and not target.is_symlink():
         return target
     if not is_kind(target, kind):
+        origin = recording_origin(target) if kind in ORIGIN_NAMES else None
+        said = f" (it is {ORIGIN_NAMES[origin]}, which --force never replaces)" if origin else ""
         raise OutputRefusedError(
-            f"{target} exists and is not {KIND_NAMES[kind]}; refusing to replace it, give the output another name"
+            f"{target} exists and is not {KIND_NAMES[kind]}{said}; refusing to replace it, give the output another name"
         )
     if replaceable is None:
         replaceable = kind in DERIVED_KINDS

@@ -12,8 +12,11 @@ exactly as recorded data does).
 
 Must never: write anything while reading (only ``recover_recording``, or a reader called with
 ``recover=True`` — ``scoutctl demos recover`` and training — writes the copy
-``<name>.recovered.mcap`` beside the original), modify or delete an original recording, write
-a recovered copy of a file that a live recorder still holds, or read ``/label`` into anything
+``<stem>.recovered.mcap`` beside the original), modify or delete an original recording, write
+a recovered copy of a file that a live recorder still holds or over a file that is not an
+earlier recovered copy of the same original, replace a recorded session on import or export
+(only what that verb wrote before, and then the replaced file's stale selection sidecar goes
+with it), or read ``/label`` into anything
 but ``DemoArrays.label`` (the filter must not see it).
 """
 
@@ -44,7 +47,15 @@ from scoutd.durable import atomic_write
 from scoutd.learning.dataset import SONAR_COUNT, DemoArrays
 from scoutd.live.channels import CHANNELS as STANDARD_CHANNELS
 from scoutd.live.channels import RECORDING_TRAIL_EVERY_STEPS, StandardChannels, StepEvent, world_scene_from_meta
-from scoutd.outputs import OutputRefusedError, check_output
+from scoutd.outputs import (
+    FOXGLOVE_MARK,
+    ORIGIN_NAMES,
+    RECOVERED_MARK,
+    OutputRefusedError,
+    check_output,
+    is_kind,
+    recording_origin,
+)
 from scoutd.runtime.recorder import (
     EPISODE_TOPIC,
     EVENT_TOPIC,
@@ -133,7 +144,10 @@ def open_recording(path: str | os.PathLike, *, recover: bool = False) -> Recordi
     """Read a session file; a torn one up to its last intact record, writing nothing, unless
     ``recover``: then a complete copy is written beside it (see ``recover_recording``).
 
-    Raises ``RecordingError`` if the file is missing, is not MCAP, or ends inside its header.
+    Raises ``RecordingError`` if the file is missing, is not MCAP, or ends inside its header;
+    with ``recover``, ``OutputRefusedError`` if a torn file's copy would replace a file that is
+    not an earlier recovered copy of it (a copy that cannot be written for another reason is
+    ``recovery_note``).
     """
     path = Path(path)
     with _open_for_reading(path) as stream:
@@ -145,27 +159,77 @@ def open_recording(path: str | os.PathLike, *, recover: bool = False) -> Recordi
         recording.torn = True
         if recover:
             target = recovered_path_for(path)
+            _check_recovered_target(target, path, scan)
             try:
-                check_output(target, "recording", inputs=[path], replaceable=True)
                 _write_recovered_copy(scan, target)
                 recording.recovered_path = target
-            except (OSError, RecordingError, OutputRefusedError) as exc:
+            except (OSError, RecordingError) as exc:
                 recording.recovery_note = f"recovered copy not written to {target}: {exc}"
     return recording
 
 
+def _message_keys(scan: _Scan) -> list[tuple]:
+    """What a copy of ``scan`` must repeat, message by message (channel ids may differ)."""
+    return [
+        (scan.channels[m.channel_id].topic, m.log_time, m.publish_time, m.sequence, m.data) for m, _ in scan.messages
+    ]
+
+
+def _holds_part_of(copy: Path, source: _Scan) -> bool:
+    """Whether the recording ``copy`` is a recovered copy of ``source``: marked as one, and its
+    messages the first of ``source``'s (all of them, or those of an earlier, shorter cut)."""
+    if not is_kind(copy, "recovered"):
+        return False
+    try:
+        with _open_for_reading(copy) as stream:
+            copied = _message_keys(_scan(copy, stream))
+    except (OSError, RecordingError):
+        return False
+    return copied == _message_keys(source)[: len(copied)]
+
+
+def _check_recovered_target(target: Path, source: Path, scan: _Scan) -> None:
+    """Refuse to write the recovered copy of ``source`` over anything but an earlier recovered
+    copy of the same file (rewriting that one loses nothing)."""
+    if target.is_dir():
+        raise OutputRefusedError(
+            f"{target} is a folder where the recovered copy of {source} goes; move it away, then run again"
+        )
+    if (target.exists() or target.is_symlink()) and not _holds_part_of(target, scan):
+        origin = recording_origin(target)
+        said = f" (it is {ORIGIN_NAMES[origin]}{' of other data' if origin == 'recovered' else ''})" if origin else ""
+        raise OutputRefusedError(
+            f"{target} exists and is not a recovered copy of {source}{said}; refusing to replace it: "
+            "move or rename it, then run again"
+        )
+
+
+def recovered_copy_of(copy: str | os.PathLike, source: str | os.PathLike) -> bool:
+    """Whether ``copy`` is a recovered copy of the recording ``source`` (what recovering
+    ``source`` wrote, now or from an earlier, shorter cut of it): both are then one recording."""
+    try:
+        with _open_for_reading(Path(source)) as stream:
+            scan = _scan(Path(source), stream)
+    except (OSError, RecordingError):
+        return False
+    return _holds_part_of(Path(copy), scan)
+
+
 def recovered_path_for(path: str | os.PathLike) -> Path:
-    """Where the recovered copy of ``path`` goes: ``<name>.recovered.mcap`` beside it."""
+    """Where the recovered copy of ``path`` goes: ``<stem>.recovered.mcap`` beside it
+    (``x.mcap``: ``x.recovered.mcap``)."""
     path = Path(path)
     return path.with_name(path.name.removesuffix(".mcap") + RECOVERED_SUFFIX)
 
 
 def recover_recording(path: str | os.PathLike) -> Recording:
     """Write the intact prefix of a torn recording as a complete copy beside it; the original
-    is kept as it is. The copy is rewritten from the original on every call.
+    is kept as it is. The copy is rewritten from the original on every call; a file in its
+    place that is not an earlier recovered copy of the same original is never replaced.
 
     Raises ``RecordingError`` if the file cannot be read, is complete, is still being
-    recorded, or the copy cannot be written (the message says where and why).
+    recorded, or the copy cannot be written (the message says where and why);
+    ``OutputRefusedError`` if the copy's place holds another file.
     """
     recording = open_recording(path, recover=True)
     if recording.live:
@@ -322,7 +386,7 @@ def _copy_scan(
 
 def _write_recovered_copy(scan: _Scan, target: Path) -> None:
     def write(stream) -> None:
-        writer, _ = _copy_scan(stream, scan, "recovered by superscout")
+        writer, _ = _copy_scan(stream, scan, RECOVERED_MARK)
         writer.finish()
 
     atomic_write(target, write)
@@ -914,9 +978,7 @@ def export_foxglove(path: str | os.PathLike, out_mcap: str | os.PathLike, *, for
                 added.append((message.log_time_ns, message.topic, message.data))
 
     def write(out) -> None:
-        writer, standard_ids = _copy_scan(
-            out, scan, "exported for Foxglove by superscout", STANDARD_CHANNELS if added else None
-        )
+        writer, standard_ids = _copy_scan(out, scan, FOXGLOVE_MARK, STANDARD_CHANNELS if added else None)
         sequence: dict[str, int] = {}
         for log_time, topic, data in added:
             sequence[topic] = sequence.get(topic, -1) + 1

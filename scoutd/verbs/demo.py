@@ -124,12 +124,15 @@ def add_parser(sub) -> None:
         "recover",
         help="write the readable part of a torn recording as a complete copy beside it",
         description="Write every intact record of a torn recording (a crash or power loss cut it) "
-        "to FILE.recovered.mcap, complete with its index; the original is kept.",
+        "to a copy beside it, complete with its index (x.mcap: x.recovered.mcap); the original is kept. "
+        "An earlier recovered copy of the same file is rewritten; any other file at that name is never "
+        "replaced (move it away first).",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=example("scoutctl demos recover demos/x.mcap"),
     )
     q.add_argument(
-        "file", help="a recording a crash or power loss cut (the original is kept); the copy is FILE.recovered.mcap"
+        "file",
+        help="a recording a crash or power loss cut (the original is kept); the copy of x.mcap is x.recovered.mcap",
     )
     q = dsub.add_parser(
         "plot",

@@ -25,6 +25,7 @@ from scoutd.runtime.recording import (
     load_demo_arrays,
     open_recording,
     recover_recording,
+    recovered_copy_of,
     summarize,
 )
 
@@ -158,9 +159,46 @@ def test_recovery_never_replaces_a_foreign_file_at_the_copys_name(tmp_path):
     torn.write_bytes(finished.read_bytes()[:-300])
     notes = tmp_path / "t.recovered.mcap"
     notes.write_text("my notes")
-    with pytest.raises(RecordingError, match="not a recording"):
+    with pytest.raises(OutputRefusedError, match="not a recovered copy of"):
         recover_recording(torn)
     assert notes.read_text() == "my notes"
+
+
+def test_recovery_replaces_only_an_earlier_copy_of_the_same_torn_file(tmp_path):
+    finished, other = tmp_path / "s.mcap", tmp_path / "o.mcap"
+    record(finished, [(6, ()), (4, ())])
+    record(other, [(5, ())], first_index=100)
+    data = finished.read_bytes()
+    torn, copy = tmp_path / "t.mcap", tmp_path / "t.recovered.mcap"
+    torn.write_bytes(data[:-300])
+    # another torn file's recovered copy, given this one's name
+    other_torn = tmp_path / "u.mcap"
+    other_torn.write_bytes(other.read_bytes()[:-300])
+    other_copy = recover_recording(other_torn).recovered_path
+    for victim, what in ((finished, "a recorded session"), (other_copy, "a recovered copy of other data")):
+        copy.write_bytes(victim.read_bytes())
+        for recover in (recover_recording, lambda path: open_recording(path, recover=True)):
+            with pytest.raises(OutputRefusedError, match=f"not a recovered copy of .*{what}.*move or rename it"):
+                recover(torn)
+            assert copy.read_bytes() == victim.read_bytes()
+        assert not recovered_copy_of(copy, torn)
+    copy.unlink()
+
+    # an earlier copy of this file is rewritten; so is one from a shorter cut of it
+    first = recover_recording(torn)
+    assert recovered_copy_of(copy, torn) and recover_recording(torn).message_count == first.message_count
+    shorter = tmp_path / "shorter.mcap"
+    shorter.write_bytes(data[: len(data) // 2])
+    copy.write_bytes(recover_recording(shorter).recovered_path.read_bytes())
+    assert recovered_copy_of(copy, torn)
+    assert open_recording(copy).message_count < first.message_count
+    recover_recording(torn)
+    assert open_recording(copy).message_count == first.message_count
+    # a copy holding more than the torn file now does would lose data: refused
+    torn.write_bytes(data[: len(data) // 2])
+    with pytest.raises(OutputRefusedError, match="not a recovered copy of"):
+        recover_recording(torn)
+    assert open_recording(copy).message_count == first.message_count
 
 
 def test_zeroed_tail_after_power_loss_is_cut_at_the_tear(tmp_path):

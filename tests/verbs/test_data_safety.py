@@ -302,3 +302,26 @@ def test_training_on_a_torn_file_recovers_it_and_says_so(small_demo, tmp_path, r
     assert code == 0, err
     copy = tmp_path / "torn.recovered.mcap"
     assert copy.exists() and f"{torn} was torn" in out and str(copy) in out
+
+
+def test_recover_and_train_never_replace_a_recording_at_the_copys_name(small_demo, tmp_path, run_cli):
+    torn = tmp_path / "torn.mcap"
+    torn.write_bytes(small_demo.read_bytes()[:-2000])
+    copy = tmp_path / "torn.recovered.mcap"
+    copy.write_bytes(small_demo.read_bytes())  # a real recording someone named so
+    before = _listing(tmp_path)
+    for argv in (
+        ("demos", "recover", torn),
+        ("train", torn, "--out", tmp_path / "m.pt", "--seeds", "1", "--epochs", "1"),
+    ):
+        code, out, err = run_cli(*argv)
+        assert code != 0, argv
+        _one_error_line(err, str(copy), "not a recovered copy of", "recorded session", "move or rename it")
+        assert _listing(tmp_path) == before, argv
+
+    copy.unlink()
+    assert run_cli("demos", "recover", torn)[0] == 0
+    code, out, err = run_cli("demos", "recover", torn)  # its own copy is rewritten
+    assert code == 0 and str(copy) in out, err
+    code, out, err = run_cli("train", torn, "--out", tmp_path / "m.pt", "--seeds", "1", "--epochs", "1")
+    assert code == 0 and str(copy) in out, err
