@@ -730,25 +730,39 @@ def import_csv(
     Rows of one episode must be contiguous and ``t`` must not decrease within an episode.
     Raises ``CsvFormatError`` (naming file, line, column) for missing columns, non-numeric or
     non-finite values; ``OutputRefusedError`` if ``out_mcap`` is the CSV itself, is not a
-    recording, or is an existing recording and ``force`` is false (with ``force`` it is
-    replaced whole, by a rename, once the new recording is complete).
+    recording an import wrote (a recorded session is never replaced), or is one and ``force``
+    is false (with ``force`` it is replaced whole, by a rename, once the new recording is
+    complete). A selection sidecar of ours beside ``out_mcap`` describes other data: it is
+    removed before the new recording takes the name.
     """
     csv_path = Path(csv_path)
     out_mcap = Path(out_mcap)
-    check_output(out_mcap, "recording", inputs=[csv_path], force=force)
+    check_output(out_mcap, "imported", inputs=[csv_path], force=force)
     episodes = _read_csv(csv_path)
     if force and out_mcap.exists():
         # Recorders never overwrite: record beside it, then replace it in one rename.
         fresh = out_mcap.with_name(f".{out_mcap.name}.{os.getpid()}.importing")
         try:
             _record_csv(csv_path, episodes, fresh, session_meta)
+            _remove_stale_sidecar(out_mcap)
             os.replace(fresh, out_mcap)
         finally:
             if fresh.exists():
                 fresh.unlink()
         return out_mcap
+    _remove_stale_sidecar(out_mcap)
     _record_csv(csv_path, episodes, out_mcap, session_meta)
     return out_mcap
+
+
+def _remove_stale_sidecar(recording: Path) -> None:
+    """Remove the selection sidecar of ours beside ``recording``, which is about to be
+    (re)written: the sidecar was computed from other data (a file of another kind is left)."""
+    from scoutd.learning.selection import sidecar_path
+
+    sidecar = sidecar_path(recording)
+    if is_kind(sidecar, "sidecar"):
+        sidecar.unlink(missing_ok=True)
 
 
 def _record_csv(
@@ -934,11 +948,13 @@ def export_foxglove(path: str | os.PathLike, out_mcap: str | os.PathLike, *, for
     messages added (0 for a file that already had them).
 
     A torn recording is exported from its intact prefix, writing nothing beside it.
-    ``out_mcap`` is checked with ``scoutd.outputs.check_output`` (an existing recording is
-    replaced, atomically, only with ``force``). Raises ``RecordingError`` for an unreadable input.
+    ``out_mcap`` is checked with ``scoutd.outputs.check_output``: an earlier Foxglove export
+    is replaced, atomically, only with ``force`` (its stale selection sidecar, if any, removed);
+    any other recording never. Raises ``RecordingError`` for an unreadable input.
     """
     path = Path(path)
-    check_output(out_mcap, "recording", inputs=[path], force=force)
+    out_mcap = Path(out_mcap)
+    check_output(out_mcap, "foxglove", inputs=[path], force=force)
     with _open_for_reading(path) as stream:
         scan = _scan(path, stream)
     recording = _assemble(path, scan)
@@ -986,10 +1002,12 @@ def export_foxglove(path: str | os.PathLike, out_mcap: str | os.PathLike, *, for
         writer.finish()
 
     if force:
+        _remove_stale_sidecar(out_mcap)
         atomic_write(out_mcap, write)
     else:
         try:
             with open(out_mcap, "xb") as out:  # a file that appeared since the check stays
+                _remove_stale_sidecar(out_mcap)
                 write(out)
         except FileExistsError:
             raise RecordingError(f"{out_mcap}: already exists; pass --force to replace it") from None

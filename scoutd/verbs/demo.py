@@ -159,7 +159,12 @@ def add_parser(sub) -> None:
     what = q.add_mutually_exclusive_group(required=True)
     what.add_argument("--csv", metavar="CSV", help="CSV file to write")
     what.add_argument("--foxglove", metavar="OUT.mcap", help="recording to write, with the standard Foxglove channels")
-    q.add_argument("--force", action="store_true", help="replace an existing export at --csv or --foxglove")
+    q.add_argument(
+        "--force",
+        action="store_true",
+        help="replace an earlier export at --csv or --foxglove (never a recorded session; a replaced "
+        "recording's selection sidecar is removed)",
+    )
     q = dsub.add_parser(
         "import",
         help="turn a CSV (format in the README) into a recording",
@@ -170,7 +175,12 @@ def add_parser(sub) -> None:
     )
     q.add_argument("csv", help="CSV file to read")
     q.add_argument("--out", required=True, metavar="MCAP", help="recording to write")
-    q.add_argument("--force", action="store_true", help="replace an existing recording at --out")
+    q.add_argument(
+        "--force",
+        action="store_true",
+        help="replace an earlier imported recording at --out (never a recorded session; its selection "
+        "sidecar is removed)",
+    )
     p.set_defaults(func=cmd_demos)
 
 

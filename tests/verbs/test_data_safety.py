@@ -325,3 +325,43 @@ def test_recover_and_train_never_replace_a_recording_at_the_copys_name(small_dem
     assert code == 0 and str(copy) in out, err
     code, out, err = run_cli("train", torn, "--out", tmp_path / "m.pt", "--seeds", "1", "--epochs", "1")
     assert code == 0 and str(copy) in out, err
+
+
+def test_import_and_foxglove_export_force_replace_only_their_own_files_and_drop_the_stale_sidecar(
+    small_demo, tmp_path, run_cli
+):
+    csv = tmp_path / "x.csv"
+    assert run_cli("demos", "export", small_demo, "--csv", csv)[0] == 0
+    recorded = tmp_path / "good.mcap"
+    recorded.write_bytes(small_demo.read_bytes())
+    assert run_cli("filter", recorded, "--json")[0] == 0
+    imported, exported = tmp_path / "imported.mcap", tmp_path / "exported.mcap"
+    assert run_cli("demos", "import", csv, "--out", imported)[0] == 0
+    assert run_cli("demos", "export", small_demo, "--foxglove", exported)[0] == 0
+
+    # --force never replaces what the verb did not write itself, nor touches its sidecar
+    for argv, victim, what in (
+        (("demos", "import", csv, "--out", recorded, "--force"), recorded, "a recorded session"),
+        (("demos", "import", csv, "--out", exported, "--force"), exported, "a Foxglove export"),
+        (("demos", "export", small_demo, "--foxglove", recorded, "--force"), recorded, "a recorded session"),
+        (("demos", "export", small_demo, "--foxglove", imported, "--force"), imported, "an imported recording"),
+    ):
+        before = _listing(tmp_path)
+        code, _, err = run_cli(*argv)
+        assert code != 0, argv
+        _one_error_line(err, str(victim), f"(it is {what}", "another name")
+        assert _listing(tmp_path) == before, argv
+
+    # its own earlier output is replaced with --force, and the sidecar computed from it goes
+    for argv, target in (
+        (("demos", "import", csv, "--out", imported, "--force"), imported),
+        (("demos", "export", small_demo, "--foxglove", exported, "--force"), exported),
+    ):
+        assert run_cli("filter", target, "--json")[0] == 0
+        sidecar = tmp_path / f"{target.name}.selection.json"
+        assert sidecar.exists()
+        code, _, err = run_cli(*argv)
+        assert code == 0, err
+        assert not sidecar.exists(), argv
+        assert open_recording(target).message_count > 0
+    assert (tmp_path / "good.mcap.selection.json").exists()
