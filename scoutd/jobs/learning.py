@@ -2,16 +2,19 @@
 
 Owns: ``FilterRequest`` and ``TrainRequest`` (every option of the characteristic-vector filter
 and of training, with its default), reading recordings and CSV files as one training set
-(``load_demos``), ``run_filter`` (sidecars and figures per recording), ``train_from_files``
-(the one training job, for ``scoutctl train`` and the daemon) and their typed results
-(``FilterResult``, ``TrainOutcome``). Must never: print, compute the method itself
-(``scoutd.learning`` does), write a model when anything about the input is wrong, or write
-a sidecar or figure before every file given was read and every output and folder checked.
+(``load_demos``; ``distinct_recordings``: each recording once), ``run_filter`` (sidecars and
+figures per recording), ``train_from_files`` (the one training job, for ``scoutctl train`` and
+the daemon) and their typed results (``FilterResult``, ``TrainOutcome``). Must never: print,
+compute the method itself (``scoutd.learning`` does), write a model when anything about the
+input is wrong, or write a sidecar or figure before every file given was read and every output
+and folder checked.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
@@ -438,6 +441,56 @@ def _holds_an_episode(path: Path) -> bool:
         return True
 
 
+def _same_path(a: Path, b: Path) -> bool:
+    try:
+        return a.resolve() == b.resolve() or os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def _content_hash(path: Path) -> str | None:
+    digest = hashlib.sha256()
+    try:
+        with open(path, "rb") as stream:
+            while block := stream.read(1 << 20):
+                digest.update(block)
+    except OSError:
+        return None  # loading names the file and the trouble
+    return digest.hexdigest()
+
+
+def distinct_recordings(files: list[str]) -> tuple[list[int], tuple[str, ...]]:
+    """The indices of ``files`` that are each a recording of their own, and a line for each
+    one left out: the same file (or the same content) given again, or a torn recording given
+    with its recovered copy (one recording: the copy repeats the torn file's readable part).
+    Of each such group the first given is kept, so a file given stays before an appended one."""
+    from scoutd.runtime.recording import recovered_copy_of, recovered_path_for
+
+    kept: list[int] = []
+    hashes: dict[int, str | None] = {}
+    notes = []
+    for index, name in enumerate(files):
+        path = Path(name)
+        hashes[index] = _content_hash(path)
+        note = None
+        for earlier in kept:
+            other = Path(files[earlier])
+            if _same_path(path, other):
+                note = f"{name}: the same file as {files[earlier]}, given twice"
+            elif hashes[index] is not None and hashes[index] == hashes[earlier]:
+                note = f"{name}: the same content as {files[earlier]}"
+            elif _same_path(recovered_path_for(other), path) and recovered_copy_of(path, other):
+                note = f"{name}: the recovered copy of {files[earlier]}, one recording with it"
+            elif _same_path(recovered_path_for(path), other) and recovered_copy_of(other, path):
+                note = f"{name}: the torn original of {files[earlier]}, its recovered copy: one recording"
+            if note:
+                notes.append(f"{note}; trained on once, from {files[earlier]}")
+                break
+        if note is None:
+            kept.append(index)
+    return kept, tuple(notes)
+
+
 #: What the train report calls the robot of a recording made before recordings named theirs.
 UNKNOWN_ROBOT = "unknown"
 
@@ -554,6 +607,8 @@ class TrainOutcome:
     #: One line for each appended episode left out as too short to filter
     #: (``without_short_appended_episodes``).
     skipped_short_episodes: tuple[str, ...] = ()
+    #: One line for each file left out as a recording already trained on (``distinct_recordings``).
+    duplicate_files: tuple[str, ...] = ()
 
     def to_json(self) -> dict[str, Any]:
         """The training summary: ``scoutctl train --json`` and the daemon's reply."""
@@ -575,6 +630,7 @@ class TrainOutcome:
             ],
             "excluded_interrupted_episodes": self.excluded_interrupted_episodes,
             "skipped_short_episodes": list(self.skipped_short_episodes),
+            "duplicate_files": list(self.duplicate_files),
             "steps_by_robot": self.steps_by_robot,
         }
 
@@ -610,6 +666,9 @@ def train_from_files(
     (the appended ones) are held out for validation on their own, apart from those before it.
     ``base_share`` with ``base_files``: the first ``base_files`` files weigh at least that share of
     the loss as a group (``train``'s ``base_share``); nothing is weighted when no file follows them.
+    Each recording is trained on once: a file given twice (by path or content), or a torn file's
+    recovered copy given with it, is left out after its first (``distinct_recordings``; the
+    outcome's ``duplicate_files`` says which), and the counts above are of the files kept.
     ``known_inputs_rule`` with ``base_files``: the steps of the files after them at inputs the first
     ``base_files`` files already show are dropped or given the base's command (``train``'s).
     ``choose_from`` "files" with ``base_files`` and files after them: the view and key sensors are
@@ -624,6 +683,14 @@ def train_from_files(
     out_path = check_output(out, "model", inputs=[*files, *([start_from] if start_from else [])], force=force)
     check_output_parent(out_path, "--out")  # before training: a folder it cannot write fails now, not after
     start = load_bundle(start_from) if start_from else None
+    keep, duplicates = distinct_recordings(files)
+    if duplicates:
+
+        def kept_before(count: int | None) -> int | None:
+            return None if count is None else sum(1 for index in keep if index < count)
+
+        base_files, validate_apart_from = kept_before(base_files), kept_before(validate_apart_from)
+        files = [files[index] for index in keep]
     demo = load_demos(files, exclude_cut_short=exclude_interrupted, recover=True)
     skipped: tuple[str, ...] = ()
     if base_files is not None and len(files) > base_files:
@@ -675,6 +742,7 @@ def train_from_files(
         steps_by_robot(demo, trained.train_mask),
         calibration,
         skipped,
+        duplicates,
     )
 
 

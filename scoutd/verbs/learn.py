@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 from scoutd.jobs.events import CallbackListener, Listeners
 from scoutd.jobs.learning import (
@@ -252,6 +253,8 @@ def print_train_outcome(outcome: TrainOutcome) -> None:
 def cmd_train(args: argparse.Namespace) -> int:
     request = request_from_args(TrainRequest, args, files=tuple(args.files), key_sensor_names=tuple(args.key_sensor))
     outcome = run_training(request, progress=None if not args.json else False, verb="scoutctl train")
+    for line in outcome.duplicate_files:
+        print(f"scoutctl train: note: {line}", file=sys.stderr)
     if args.json:
         print(json.dumps(outcome.to_json(), indent=2, default=float))
     else:

@@ -63,14 +63,12 @@ def test_training_returns_a_frozen_outcome_whose_json_is_the_summary(short_demo,
     assert summary["key_sensors"] == outcome.selection.key_names and load_bundle(out)
 
 
-def test_appended_recordings_can_be_validated_apart_from_the_files_given(short_demo, tmp_path):
+def test_appended_recordings_can_be_validated_apart_from_the_files_given(short_demo, short_demo_again, tmp_path):
     """Without ``validate_apart`` the last episodes, all appended, choose the seed; with it the
     files given hold out their own last episode too (the improve loop's original task)."""
-    import shutil
-
     appended = tmp_path / "interventions"
     appended.mkdir()
-    shutil.copy(short_demo, appended / "again.mcap")
+    short_demo_again(appended / "again.mcap")
     common = {"files": (str(short_demo),), "append": str(appended), "seeds": 1, "epochs": 1}
     together = run_training(TrainRequest(out=str(tmp_path / "a.safetensors"), **common), progress=False)
     apart = run_training(
@@ -96,15 +94,15 @@ def test_appended_recordings_newest_first_leave_the_oldest_to_be_held_out(short_
     assert dataclasses.replace(request, append_newest_first=True).all_files() == [str(short_demo), newest, oldest]
 
 
-def test_appended_recordings_that_repeat_the_files_given_are_dropped_as_known_inputs(short_demo, tmp_path):
-    """A copy of the demonstration appended shows nothing new: with ``known_inputs="drop"``
-    its steps leave training (most: a step in a sparse stretch of the base is judged new), and
-    the files given keep every usable step."""
-    import shutil
-
+def test_appended_recordings_that_repeat_the_files_given_are_dropped_as_known_inputs(
+    short_demo, short_demo_again, tmp_path
+):
+    """The demonstration recorded again and appended shows nothing new: with
+    ``known_inputs="drop"`` its steps leave training (most: a step in a sparse stretch of the
+    base is judged new), and the files given keep every usable step."""
     appended = tmp_path / "interventions"
     appended.mkdir()
-    shutil.copy(short_demo, appended / "intervention-20261215-010000.mcap")
+    short_demo_again(appended / "intervention-20261215-010000.mcap")
     common = {"files": (str(short_demo),), "append": str(appended), "seeds": 1, "epochs": 1}
     plain = run_training(TrainRequest(out=str(tmp_path / "p.safetensors"), **common), progress=False)
     dropped = run_training(
@@ -122,15 +120,13 @@ def test_appended_recordings_that_repeat_the_files_given_are_dropped_as_known_in
     assert "known_inputs" not in plain.to_json()
 
 
-def test_a_base_share_weighs_the_files_given_against_the_appended_ones_only(short_demo, tmp_path):
+def test_a_base_share_weighs_the_files_given_against_the_appended_ones_only(short_demo, short_demo_again, tmp_path):
     """With ``--append`` the files given weigh the share set; without appended steps (a folder
     whose recordings hold no episode) the training is the plain one, network for network."""
-    import shutil
-
     appended = tmp_path / "interventions"
     appended.mkdir()
     for hour in (1, 2, 3):
-        shutil.copy(short_demo, appended / f"intervention-20261215-0{hour}0000.mcap")
+        short_demo_again(appended / f"intervention-20261215-0{hour}0000.mcap")
     common = {"files": (str(short_demo),), "append": str(appended), "seeds": 1, "epochs": 2}
     weighted = run_training(TrainRequest(out=str(tmp_path / "w.safetensors"), base_share=0.5, **common), progress=False)
     summary = weighted.to_json()
@@ -153,11 +149,9 @@ def test_a_base_share_weighs_the_files_given_against_the_appended_ones_only(shor
     assert all(torch.equal(x, y) for x, y in zip(a.trained.best.parameters(), b.trained.best.parameters(), strict=True))
 
 
-def test_an_appended_episode_too_short_to_filter_is_left_out_and_named(short_demo, tmp_path):
+def test_an_appended_episode_too_short_to_filter_is_left_out_and_named(short_demo, short_demo_again, tmp_path):
     """A hand-over a contact ended after a second is recorded as it happened; retraining with
     ``--append`` leaves that episode out and says so, and the files given stay strict."""
-    import shutil
-
     from scoutd.jobs.common import RobotChoice
     from scoutd.jobs.demo import DemoRequest, record_demonstrations
     from scoutd.learning.errors import LearningError
@@ -165,7 +159,7 @@ def test_an_appended_episode_too_short_to_filter_is_left_out_and_named(short_dem
 
     appended = tmp_path / "interventions"
     appended.mkdir()
-    shutil.copy(short_demo, appended / "intervention-20261215-010000.mcap")
+    short_demo_again(appended / "intervention-20261215-010000.mcap")
     brief = DemoRequest(input="scripted", episodes=1, episode_time=1.0, reset_time=0.0, out=str(appended))
     short = record_demonstrations(brief, RobotChoice(sim=True, seed=6), data=None).file
     short_steps = load_demo_arrays([short]).steps
@@ -232,3 +226,27 @@ def test_training_and_the_filter_refuse_values_no_robot_reports_and_write_nothin
     with pytest.raises(LearningError, match=f"impossible.mcap: {message}"):
         run_filter(FilterRequest(files=(str(path),)))
     assert not out.exists() and not sidecar_path(path).exists()
+
+
+def test_distinct_recordings_keeps_the_first_of_each_recording_and_names_the_rest(
+    short_demo, short_demo_again, tmp_path
+):
+    from scoutd.jobs.learning import distinct_recordings
+    from scoutd.runtime.recording import recover_recording
+
+    torn = tmp_path / "t.mcap"
+    torn.write_bytes(short_demo.read_bytes()[:-2000])
+    copy = recover_recording(torn).recovered_path
+    again = short_demo_again(tmp_path / "a.mcap")
+    # a recording of its own that only has a recovered copy's name: a.mcap is not torn
+    named_like_a_copy = short_demo_again(tmp_path / "a.recovered.mcap")
+    files = [str(p) for p in (short_demo, torn, copy, again, named_like_a_copy, short_demo)]
+    keep, notes = distinct_recordings(files)
+    assert keep == [0, 1, 3, 4]
+    assert notes == (
+        f"{copy}: the recovered copy of {torn}, one recording with it; trained on once, from {torn}",
+        f"{short_demo}: the same file as {short_demo}, given twice; trained on once, from {short_demo}",
+    )
+    keep, [note] = distinct_recordings([str(copy), str(torn)])
+    assert keep == [0] and note.startswith(f"{torn}: the torn original of {copy}")
+    assert distinct_recordings([str(torn), str(short_demo)]) == ([0, 1], ())  # a cut is not a copy

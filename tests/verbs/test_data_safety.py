@@ -365,3 +365,40 @@ def test_import_and_foxglove_export_force_replace_only_their_own_files_and_drop_
         assert not sidecar.exists(), argv
         assert open_recording(target).message_count > 0
     assert (tmp_path / "good.mcap.selection.json").exists()
+
+
+def test_train_uses_each_recording_once_and_says_what_it_left_out(small_demo, tmp_path, run_cli):
+    demos = tmp_path / "demos"
+    demos.mkdir()
+    torn = demos / "t.mcap"
+    torn.write_bytes(small_demo.read_bytes()[:-2000])
+    assert run_cli("demos", "recover", torn)[0] == 0
+    copy = demos / "t.recovered.mcap"
+
+    def train(*files):
+        code, out, err = run_cli(
+            "train", *files, "--out", tmp_path / "m.pt", "--force", "--selection", "none", "--seeds", "1",
+            "--epochs", "1", "--json",
+        )  # fmt: skip
+        assert code == 0, err
+        summary = json.loads(out)
+        return summary["train_steps"] + summary["val_steps"], summary, err
+
+    alone, _, err = train(torn)
+    assert not err
+    # `train demos/*.mcap` after a first run: the torn file and its copy are one recording
+    steps, summary, err = train(*sorted(demos.glob("*.mcap")))
+    assert steps == alone and summary["files"] == [str(torn)]
+    _one_error_line(err, "note", str(copy), f"recovered copy of {torn}", "trained on once")
+    assert summary["duplicate_files"] == [err.strip().removeprefix("scoutctl train: note: ")]
+
+    # the same file given twice, or its content under another name: once
+    once, _, _ = train(small_demo)
+    twin = tmp_path / "twin.mcap"
+    twin.write_bytes(small_demo.read_bytes())
+    steps, summary, err = train(small_demo, small_demo, twin)
+    assert steps == once and summary["files"] == [str(small_demo)]
+    notes = err.splitlines()
+    assert len(notes) == 2 and "Traceback" not in err
+    assert f"{small_demo}: the same file as {small_demo}, given twice" in notes[0]
+    assert f"{twin}: the same content as {small_demo}" in notes[1]
