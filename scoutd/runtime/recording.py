@@ -2,7 +2,8 @@
 
 Owns: ``open_recording`` (every complete record of a session file; a file that a crash or power
 loss left without its footer is read up to its last intact record, in memory),
-``recover_recording`` (the one place a complete copy of a torn file is written),
+``recover_recording`` (the one place a complete copy of a torn file is written) and
+``recovered_copy_of`` (whether a file is such a copy of a given one),
 ``load_demo_arrays`` (recordings as the learning pipeline sees them), ``summarize`` and
 ``list_recordings`` (for ``scoutctl demos``), and the CSV interchange (``export_csv``,
 ``import_csv``: imported data becomes an MCAP session, so it meets the filter and the trainer
@@ -631,8 +632,9 @@ def summarize(path: str | os.PathLike) -> dict:
     return {
         "path": str(recording.path),
         "torn": recording.torn,
-        # a copy an earlier `scoutctl demos recover` (or training) left, if any
-        "recovered_path": str(copy) if recording.torn and copy.exists() else None,
+        # a copy an earlier `scoutctl demos recover` (or training) left, if any; a file that
+        # only has its name is not one
+        "recovered_path": str(copy) if recording.torn and recovered_copy_of(copy, recording.path) else None,
         "live": recording.live,
         "torn_at_byte": recording.torn_at,
         "session": recording.meta,

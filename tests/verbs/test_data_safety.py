@@ -402,3 +402,16 @@ def test_train_uses_each_recording_once_and_says_what_it_left_out(small_demo, tm
     assert len(notes) == 2 and "Traceback" not in err
     assert f"{small_demo}: the same file as {small_demo}, given twice" in notes[0]
     assert f"{twin}: the same content as {small_demo}" in notes[1]
+
+
+def test_demos_show_names_only_a_real_recovered_copy_as_the_torn_files_copy(small_demo, tmp_path, run_cli):
+    torn = tmp_path / "torn.mcap"
+    torn.write_bytes(small_demo.read_bytes()[:-2000])
+    copy = tmp_path / "torn.recovered.mcap"
+    copy.write_bytes(small_demo.read_bytes())  # a recording that only has the copy's name
+    code, out, _ = run_cli("demos", "show", torn, "--json")
+    assert code == 0 and json.loads(out)["recovered_path"] is None
+    copy.unlink()
+    assert run_cli("demos", "recover", torn)[0] == 0
+    code, out, _ = run_cli("demos", "show", torn, "--json")
+    assert code == 0 and json.loads(out)["recovered_path"] == str(copy)
