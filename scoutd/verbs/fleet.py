@@ -38,7 +38,7 @@ def default_config_path() -> Path:
 def add_parser(sub) -> None:
     p = sub.add_parser(
         "fleet",
-        help="every robot of the fleet from this workstation: status, events, requests, pull, push",
+        help="every robot of the fleet from this workstation: status, events, requests, pull, push, stop",
         description="The workstation's side of the fleet (docs/fleet.md). Its [fleet] section "
         "(the same keys as in scoutd.toml) comes from --config: robot_id names the workstation, "
         "listen is where the robots' connect points.",
