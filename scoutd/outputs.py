@@ -278,7 +278,8 @@ def _nearest_existing(path: Path) -> Path:
 def check_output_folder(folder: str | os.PathLike, option: str) -> Path:
     """Refuse, before any work, a folder output (``option``, e.g. ``--out``) that cannot be
     made or written: a file is in its place, or the nearest folder that exists is not writable.
-    Never creates it. Returns ``folder`` as a Path.
+    Never creates it (a check before the robot moves; ``scoutd.jobs.common.writable_folder``
+    makes and tries a folder just before a job writes into it). Returns ``folder`` as a Path.
 
     Raises:
         OutputRefusedError: one sentence naming the path, why, and what to do.

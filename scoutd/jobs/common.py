@@ -54,6 +54,7 @@ def writable_folder(folder: str | Path, what: str, *, make: bool = True) -> Path
     """``folder``, made if missing (with ``make``) and tried by creating and removing a file in it,
     so that a job refuses before writing its first output rather than after; ``what`` names
     what goes there ("the figures (--plot)"). A folder this made is removed again on refusal.
+    (``scoutd.outputs.check_output_folder`` is the check with no side effect, made earlier.)
 
     Raises:
         OutputRefusedError: one line naming the folder, why and what to do.
