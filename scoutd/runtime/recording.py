@@ -54,6 +54,7 @@ from scoutd.outputs import (
     RECOVERED_MARK,
     OutputRefusedError,
     check_output,
+    check_output_parent,
     is_kind,
     recording_origin,
 )
@@ -683,6 +684,7 @@ def export_csv(path: str | os.PathLike, out_csv: str | os.PathLike, *, force: bo
     export is replaced, atomically, only with ``force``).
     """
     check_output(out_csv, "csv", inputs=[path], force=force)
+    check_output_parent(out_csv, "--csv")
     recording = open_recording(path)
     steps = [(episode, step) for episode in recording.usable_episodes() for step in episode.steps]
     columns = list(REQUIRED_COLUMNS)
@@ -957,6 +959,7 @@ def export_foxglove(path: str | os.PathLike, out_mcap: str | os.PathLike, *, for
     path = Path(path)
     out_mcap = Path(out_mcap)
     check_output(out_mcap, "foxglove", inputs=[path], force=force)
+    check_output_parent(out_mcap, "--foxglove")
     with _open_for_reading(path) as stream:
         scan = _scan(path, stream)
     recording = _assemble(path, scan)

@@ -17,7 +17,7 @@ from firmware_proto.errors import ScoutError
 from scoutd.jobs.common import BROWSER_INPUT, INPUTS, TASKS
 from scoutd.jobs.demo import DemoRequest, SessionInterrupted, record_demonstrations
 from scoutd.jobs.events import CallbackListener, JobEvent, Listeners
-from scoutd.outputs import check_output
+from scoutd.outputs import check_output, check_output_parent
 from scoutd.runtime.loop import WIRE_LIMIT_HZ
 from scoutd.verbs.arguments import (
     non_negative_seconds,
@@ -336,6 +336,7 @@ def cmd_demos(args: argparse.Namespace) -> int:
         from scoutd.runtime.demo_plots import plot_demo
 
         out = check_output(args.out or Path(args.file).with_suffix(".png"), "figure", inputs=[args.file])
+        check_output_parent(out, "--out")
         plot_demo(args.file, out)
         print(f"wrote {out}")
     elif args.demos_verb == "export" and args.foxglove:

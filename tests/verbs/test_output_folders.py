@@ -68,3 +68,16 @@ def test_folders_the_user_may_not_write_are_refused_without_creating_anything(re
     os.chmod(shared, 0o700)
     said = run_as_nobody(attempt)  # now out of reach: the folder nobody may enter is named
     assert "may not be entered by you" in said["parent"] and "not writable by you" in said["folder"]
+
+
+def test_plot_and_export_into_a_missing_folder_are_one_line(tmp_path, run_cli, wall_demo):
+    missing = tmp_path / "no-such-folder"
+    for argv, option in [
+        (["demos", "plot", wall_demo, "--out", missing / "x.png"], "--out"),
+        (["demos", "export", wall_demo, "--csv", missing / "x.csv"], "--csv"),
+        (["demos", "export", wall_demo, "--foxglove", missing / "x.mcap"], "--foxglove"),
+    ]:
+        code, out, err = run_cli(*argv)
+        assert code != 0, argv
+        one_line(err, f"{option} {missing}", "does not exist; create it first")
+    assert not missing.exists()
