@@ -55,8 +55,6 @@ def test_demo_train_and_run_through_the_can_drive(run_cli, tmp_path):
         "--json",
         "--requests",
         tmp_path / "req.jsonl",
-        "--record",
-        tmp_path / "interventions",
     )
     assert code == 0, err
     run = json.loads(out)
