@@ -216,7 +216,8 @@ def is_kind(path: str | os.PathLike, kind: str) -> bool:
         return False
 
 
-def _same_file(a: Path, b: Path) -> bool:
+def same_file(a: Path, b: Path) -> bool:
+    """The same file by path or by inode (a link, another spelling); False when either cannot be read."""
     try:
         return a.resolve() == b.resolve() or (a.exists() and b.exists() and os.path.samefile(a, b))
     except OSError:
@@ -245,7 +246,7 @@ def check_output(
         raise ValueError(f"unknown output kind {kind!r}; one of {', '.join(KIND_NAMES)}")
     target = Path(target)
     for source in inputs:
-        if _same_file(target, Path(source)):
+        if same_file(target, Path(source)):
             raise OutputRefusedError(
                 f"{target} is also an input of this command; refusing to write over it, give the output another name"
             )

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
@@ -39,7 +38,7 @@ from scoutd.learning.selection import (
     select,
     sidecar_path,
 )
-from scoutd.outputs import check_output, check_output_parent
+from scoutd.outputs import check_output, check_output_parent, same_file
 
 if TYPE_CHECKING:
     from scoutd.learning.train import TrainResult
@@ -441,13 +440,6 @@ def _holds_an_episode(path: Path) -> bool:
         return True
 
 
-def _same_path(a: Path, b: Path) -> bool:
-    try:
-        return a.resolve() == b.resolve() or os.path.samefile(a, b)
-    except OSError:
-        return False
-
-
 def _content_hash(path: Path) -> str | None:
     digest = hashlib.sha256()
     try:
@@ -475,13 +467,13 @@ def distinct_recordings(files: list[str]) -> tuple[list[int], tuple[str, ...]]:
         note = None
         for earlier in kept:
             other = Path(files[earlier])
-            if _same_path(path, other):
+            if same_file(path, other):
                 note = f"{name}: the same file as {files[earlier]}, given twice"
             elif hashes[index] is not None and hashes[index] == hashes[earlier]:
                 note = f"{name}: the same content as {files[earlier]}"
-            elif _same_path(recovered_path_for(other), path) and recovered_copy_of(path, other):
+            elif same_file(recovered_path_for(other), path) and recovered_copy_of(path, other):
                 note = f"{name}: the recovered copy of {files[earlier]}, one recording with it"
-            elif _same_path(recovered_path_for(path), other) and recovered_copy_of(other, path):
+            elif same_file(recovered_path_for(path), other) and recovered_copy_of(other, path):
                 note = f"{name}: the torn original of {files[earlier]}, its recovered copy: one recording"
             if note:
                 notes.append(f"{note}; trained on once, from {files[earlier]}")
