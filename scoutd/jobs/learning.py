@@ -38,6 +38,7 @@ from scoutd.learning.selection import (
     select,
     sidecar_path,
 )
+from scoutd.learning.views import make_view
 from scoutd.outputs import check_output, check_output_parent, same_file
 
 if TYPE_CHECKING:
@@ -80,6 +81,11 @@ class SelectionRequest(JobRequest):
                     "--key-sensor",
                     "names sensors of one view: give that view too (--view nearest --key-sensor nearest_4)",
                 )
+        if self.view is not None and self.view != "auto":
+            try:
+                make_view(self.view)  # the one that names the views, before any file is read
+            except LearningError as exc:
+                raise RequestError("--view", f"{exc}, or auto (the default: chosen from the recordings)") from None
         if self.method is not None:
             check_choice("method", self.method, SELECTION_METHODS)
         if self.smoothing is not None:

@@ -476,21 +476,10 @@ class Daemon:
 
             pad = GamepadConfig(deadman_button=BUTTON_CODES[self.config.teleop.deadman_button])
             return TeleopSource(Gamepad(pad, device=self.config.teleop.device or None), self._teleop_mapping)
-        if name == "socket":
-            return self._seated
-        if name == "foxglove":
-            if self.live is None or not self.live.allow_teleop:
-                raise RequestError(
-                    "input",
-                    "foxglove drives through the live view: set [live] enabled = true and "
-                    "allow_teleop = true in scoutd.toml, or choose another input",
-                )
+        self._check_input(name)  # what is left: socket, or foxglove with a live view serving
+        if name == "foxglove" and self.live is not None:
             return self.live.teleop
-        raise RequestError(
-            "input",
-            f"the daemon has no terminal for {name!r} input; use a gamepad on the robot "
-            "or `scoutctl demo --input keyboard`, which drives through the driver's seat",
-        )
+        return self._seated
 
     def _demo_job(self, job: Job) -> dict:
         from scoutd.jobs.demo import DemoJob, session_meta
@@ -671,7 +660,28 @@ class Daemon:
     def _h_demo(self, args: dict, peer: PeerInfo) -> dict:
         args = dict(args)
         wait = self._wait(args)
-        return self._submit("demo", DemoRequest.from_json(args, only=DemoRequest.SOCKET_FIELDS), wait)
+        request = DemoRequest.from_json(args, only=DemoRequest.SOCKET_FIELDS)
+        if request.input is not None:
+            self._check_input(request.input)  # refused now, not after job_started
+        return self._submit("demo", request, wait)
+
+    def _check_input(self, name: str) -> None:
+        """Refuse an input the daemon cannot drive with (``_handover_source``'s choices)."""
+        if name in ("gamepad", "socket"):
+            return
+        if name == "foxglove":
+            if self.live is None or not self.live.allow_teleop:
+                raise RequestError(
+                    "input",
+                    "foxglove drives through the live view: set [live] enabled = true and "
+                    "allow_teleop = true in scoutd.toml, or choose another input",
+                )
+            return
+        raise RequestError(
+            "input",
+            f"the daemon has no terminal for {name!r} input; use a gamepad on the robot "
+            "or `scoutctl demo --input keyboard`, which drives through the driver's seat",
+        )
 
     def _h_run(self, args: dict, peer: PeerInfo) -> dict:
         args = dict(args)

@@ -276,6 +276,13 @@ def cmd_demos(args: argparse.Namespace) -> int:
 
     if args.demos_verb == "list":
         directory = Path(args.dir) if args.dir else layout(args).demos
+        if not args.dir and not directory.exists():
+            # a fresh data folder: nothing recorded yet is not an error
+            if args.json:
+                print(json.dumps({"dir": str(directory), "recordings": [], "unreadable": []}))
+            else:
+                print(f"{directory}: no recordings yet; record some with `scoutctl demo` (or `scoutctl quickstart`)")
+            return 0
         paths = recording.list_recordings(directory)
         listed, unreadable = [], []
         for p in paths:

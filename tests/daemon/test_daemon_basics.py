@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 
 import pytest
@@ -132,3 +133,12 @@ def test_scoutctl_train_through_the_daemon_trains_with_every_option_given(rig, t
     assert summary["key_sensors"] == ["sonar_3", "sonar_4"]
     assert summary["tolerance"] == pytest.approx(0.5)
     assert model.exists()
+
+
+def test_a_demo_input_the_daemon_cannot_drive_with_is_refused_before_the_job_starts(rig):
+    """It used to be queued, announced with job_started, and only then failed."""
+    rig.start_daemon()
+    for name, says in [("keyboard", "no terminal for 'keyboard'"), ("foxglove", "set [live] enabled = true")]:
+        with pytest.raises(RequestFailedError, match=f"input: .*{re.escape(says)}"):
+            request(rig.socket_path, "demo", input=name, episodes=1, episode_time=1.0, wait=False)
+    assert request(rig.socket_path, "status")["mode"] == "idle"

@@ -180,3 +180,21 @@ def test_keyboard_teleop_shows_its_keys_when_it_starts(run_cli, monkeypatch, tmp
         os.close(controller)
     assert code == 0, err
     assert KEY_HELP in err and "deadman" in KEY_HELP and "re-record" in KEY_HELP
+
+
+def test_a_fresh_data_folder_has_no_recordings_yet_which_is_no_error(tmp_path, run_cli):
+    """Found by a user: `demos list` on a new machine said "not a directory of recordings"."""
+    code, out, err = run_cli("--state-dir", tmp_path / "new", "demos", "list")
+    assert code == 0 and "no recordings yet; record some with `scoutctl demo`" in out and err == ""
+    code, out, err = run_cli("--state-dir", tmp_path / "new", "demos", "list", "--json")
+    assert code == 0 and '"recordings": []' in out
+    code, out, err = run_cli("demos", "list", tmp_path / "named-but-missing")  # a folder the user named
+    assert code != 0 and "not a directory of recordings" in err
+
+
+@pytest.mark.parametrize(
+    "view, says", [("", "unknown sensor view ''"), ("raw+raw", "sensor view 'raw+raw' names a component twice")]
+)
+def test_a_view_no_filter_has_is_refused_before_any_file_is_read(view, says, run_cli, tmp_path):
+    code, out, err = run_cli("filter", tmp_path / "not-read.mcap", "--view", view)
+    assert code != 0 and f"--view: {says}" in err and "or auto (the default" in err
