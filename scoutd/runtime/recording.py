@@ -602,10 +602,21 @@ def _odometry_pose(state: dict) -> tuple[float, float, float]:
 # -- summaries ----------------------------------------------------------------------------
 
 
+def _ours(recording, path: str | os.PathLike):
+    """``recording``, unless it is an MCAP file some other program wrote: no session record and
+    no episode (one of ours holds its session from its first write; a torn one is ours too)."""
+    if not recording.meta and not recording.episodes and not recording.torn:
+        raise RecordingError(
+            f"{path}: an MCAP file, but not a recording superscout wrote (it holds no session); "
+            "record one with `scoutctl demo`, or make one from a CSV with `scoutctl demos import`"
+        )
+    return recording
+
+
 def summarize(path: str | os.PathLike) -> dict:
     """What ``scoutctl demos show`` prints: per episode and totals, JSON-able. Writes nothing:
     a torn file is summarised from its intact prefix."""
-    recording = open_recording(path)
+    recording = _ours(open_recording(path), path)
     episodes = []
     for episode in recording.episodes.values():
         times = [step["host_monotonic_s"] for step in episode.steps]
@@ -685,7 +696,7 @@ def export_csv(path: str | os.PathLike, out_csv: str | os.PathLike, *, force: bo
     """
     check_output(out_csv, "csv", inputs=[path], force=force)
     check_output_parent(out_csv, "--csv")
-    recording = open_recording(path)
+    recording = _ours(open_recording(path), path)
     steps = [(episode, step) for episode in recording.usable_episodes() for step in episode.steps]
     columns = list(REQUIRED_COLUMNS)
     if steps and all(not math.isnan(_odometry_pose(s["state"])[0]) for _, s in steps):

@@ -26,6 +26,7 @@ from scoutd.verbs.arguments import (
     rate_hz,
 )
 from scoutd.verbs.helpers import (
+    CliError,
     add_live_option,
     add_robot_options,
     example,
@@ -342,6 +343,8 @@ def cmd_demos(args: argparse.Namespace) -> int:
     elif args.demos_verb == "plot":
         from scoutd.runtime.demo_plots import plot_demo
 
+        if args.out and Path(args.out).suffix.lower() != ".png":
+            raise CliError(f"--out {args.out}: the figure is a PNG image; name it .png")
         out = check_output(args.out or Path(args.file).with_suffix(".png"), "figure", inputs=[args.file])
         check_output_parent(out, "--out")
         plot_demo(args.file, out)

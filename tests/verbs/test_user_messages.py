@@ -198,3 +198,26 @@ def test_a_fresh_data_folder_has_no_recordings_yet_which_is_no_error(tmp_path, r
 def test_a_view_no_filter_has_is_refused_before_any_file_is_read(view, says, run_cli, tmp_path):
     code, out, err = run_cli("filter", tmp_path / "not-read.mcap", "--view", view)
     assert code != 0 and f"--view: {says}" in err and "or auto (the default" in err
+
+
+def test_an_mcap_file_another_program_wrote_is_named_as_such_not_shown_empty(tmp_path, run_cli):
+    """Found by a user: `demos show` said "0 episodes, 0 steps" (exit 0), export wrote an empty CSV."""
+    from mcap.writer import Writer
+
+    foreign = tmp_path / "foreign.mcap"
+    with open(foreign, "wb") as stream:
+        writer = Writer(stream)
+        writer.start()
+        schema = writer.register_schema(name="x", encoding="jsonschema", data=b"{}")
+        channel = writer.register_channel(topic="/x", message_encoding="json", schema_id=schema)
+        writer.add_message(channel, log_time=1, data=b"{}", publish_time=1)
+        writer.finish()
+    for argv in (["demos", "show", foreign], ["demos", "export", foreign, "--csv", tmp_path / "f.csv"]):
+        code, out, err = run_cli(*argv)
+        assert code != 0 and "not a recording superscout wrote (it holds no session)" in err, argv
+    assert not (tmp_path / "f.csv").exists()
+
+
+def test_a_figure_named_other_than_png_is_refused(tmp_path, run_cli, wall_demo):
+    code, out, err = run_cli("demos", "plot", wall_demo, "--out", tmp_path / "figure.txt")
+    assert code != 0 and "the figure is a PNG image; name it .png" in err and not (tmp_path / "figure.txt").exists()
